@@ -1,0 +1,1 @@
+"""Evaluation: metrics over trajectories, tables, plots, reports, vision benchmarks."""

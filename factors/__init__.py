@@ -1,0 +1,1 @@
+"""GTSAM custom factors with analytic Jacobians, and IMU preintegration helpers."""

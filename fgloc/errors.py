@@ -1,0 +1,44 @@
+"""Typed errors of fgloc. Each names what was wrong and where (file, row, column) when it can."""
+
+from __future__ import annotations
+
+
+class FglocError(Exception):
+    """Base class of every error fgloc raises on purpose."""
+
+
+class GeometryError(FglocError, ValueError):
+    """A geometric computation has no valid answer (degenerate conic, no ellipse, ...)."""
+
+
+class FlightFormatError(FglocError, ValueError):
+    """A flight directory file is missing or malformed.
+
+    ``file`` is the file's path, ``row`` the 1-based data row (the header is row 0) and ``column``
+    the column or field name; any of them may be None when it does not apply.
+    """
+
+    def __init__(self, message: str, file: str | None = None, row: int | None = None, column: str | None = None):
+        self.file, self.row, self.column = file, row, column
+        where = ", ".join(
+            part
+            for part in (
+                f"file {file}" if file is not None else None,
+                f"row {row}" if row is not None else None,
+                f"column {column!r}" if column is not None else None,
+            )
+            if part
+        )
+        super().__init__(f"{where}: {message}" if where else message)
+
+
+class OutputExistsError(FglocError, FileExistsError):
+    """An output folder is not empty and overwriting was not requested."""
+
+
+class SimulationError(FglocError, RuntimeError):
+    """The simulator was given an impossible scenario or diverged."""
+
+
+class EstimationError(FglocError, RuntimeError):
+    """An estimator could not produce an estimate (no measurements, divergence, ...)."""

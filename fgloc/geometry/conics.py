@@ -1,0 +1,236 @@
+"""Conics: circle projection, ellipse parameters, fitting and circle pose from a conic.
+
+A conic is the symmetric 3x3 matrix ``C = [[a, b, d], [b, c, e], [d, e, f]]`` with
+``[u, v, 1] C [u, v, 1]^T = 0`` (DESIGN.md). In normalized camera coordinates it is written ``Q``;
+in undistorted pixel coordinates ``C = K^-T Q K^-1`` so that ``Q = K^T C K``. Conics are defined up
+to scale; functions that return one normalize it with :func:`normalize_conic`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fgloc.errors import GeometryError
+
+
+@dataclass(frozen=True)
+class EllipseParameters:
+    """An ellipse by its centre (px), semi-axes (``major >= minor``, px) and the angle of the major
+    axis from the image u-axis toward v (rad, in [0, pi))."""
+
+    center: tuple[float, float]
+    major: float
+    minor: float
+    angle: float
+
+
+@dataclass(frozen=True)
+class CirclePose:
+    """One solution of the circle pose from its image: centre ``p`` and unit normal ``n`` in the
+    camera frame C (the normal points toward the camera, ``n_z < 0``)."""
+
+    center: np.ndarray
+    normal: np.ndarray
+
+
+def coefficients_to_matrix(coefficients: np.ndarray) -> np.ndarray:
+    """``(a, b, c, d, e, f)`` of DESIGN.md (``b, d, e`` are the half cross terms) to the 3x3 conic."""
+    a, b, c, d, e, f = np.asarray(coefficients, dtype=float)
+    return np.array([[a, b, d], [b, c, e], [d, e, f]])
+
+
+def matrix_to_coefficients(C: np.ndarray) -> np.ndarray:
+    """The 3x3 conic to its six coefficients ``(a, b, c, d, e, f)``."""
+    C = np.asarray(C, dtype=float)
+    return np.array([C[0, 0], C[0, 1], C[1, 1], C[0, 2], C[1, 2], C[2, 2]])
+
+
+def normalize_conic(C: np.ndarray) -> np.ndarray:
+    """Scale a conic to unit Frobenius norm with the sign that makes ``a + c > 0`` (for an ellipse
+    this gives the two positive eigenvalues the circle-pose formula expects)."""
+    C = 0.5 * (np.asarray(C, dtype=float) + np.asarray(C, dtype=float).T)
+    norm = np.linalg.norm(C)
+    if not np.isfinite(norm) or norm == 0.0:
+        raise GeometryError("conic is zero or not finite")
+    sign = 1.0 if C[0, 0] + C[1, 1] >= 0.0 else -1.0
+    return sign * C / norm
+
+
+def circle_to_normalized_conic(center: np.ndarray, normal: np.ndarray, radius: float) -> np.ndarray:
+    """Image conic ``Q`` of a 3D circle (centre and normal in the camera frame, metres) in normalized
+    camera coordinates ``x = (X/Z, Y/Z, 1)``.
+
+    A ray ``x`` meets the circle's plane at ``(n.c / n.x) x``; it lies on the circle when
+    ``|(n.c) x - (n.x) c|^2 = r^2 (n.x)^2``, a quadratic form in ``x``.
+    """
+    c = np.asarray(center, dtype=float)
+    n = np.asarray(normal, dtype=float)
+    n = n / np.linalg.norm(n)
+    d = float(n @ c)
+    Q = d * d * np.eye(3) - d * (np.outer(c, n) + np.outer(n, c)) + (c @ c - radius * radius) * np.outer(n, n)
+    return normalize_conic(Q)
+
+
+def circle_to_pixel_conic(center: np.ndarray, normal: np.ndarray, radius: float, K: np.ndarray) -> np.ndarray:
+    """Image conic ``C = K^-T Q K^-1`` of a 3D circle in undistorted pixel coordinates."""
+    K_inv = np.linalg.inv(K)
+    return normalize_conic(K_inv.T @ circle_to_normalized_conic(center, normal, radius) @ K_inv)
+
+
+def pixel_to_normalized_conic(C: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """``Q = K^T C K``, normalized."""
+    return normalize_conic(K.T @ C @ K)
+
+
+def translate_conic(C_patch: np.ndarray, dx: float, dy: float) -> np.ndarray:
+    """Conic of a patch whose pixel (0, 0) sits at image pixel (dx, dy), in image coordinates:
+    ``C_img = T^T C_patch T`` with ``T = [[1, 0, -dx], [0, 1, -dy], [0, 0, 1]]``."""
+    T = np.array([[1.0, 0.0, -dx], [0.0, 1.0, -dy], [0.0, 0.0, 1.0]])
+    return T.T @ np.asarray(C_patch, dtype=float) @ T
+
+
+def is_ellipse(C: np.ndarray) -> bool:
+    """True when the conic is a real, non-degenerate ellipse."""
+    C = np.asarray(C, dtype=float)
+    if C[0, 0] * C[1, 1] - C[0, 1] ** 2 <= 0.0:
+        return False
+    # Real (not imaginary): the centre value has the opposite sign of a.
+    return bool(np.linalg.det(C) * (C[0, 0] + C[1, 1]) < 0.0)
+
+
+def conic_to_ellipse(C: np.ndarray) -> EllipseParameters:
+    """Centre, semi-axes and angle of an ellipse conic; :class:`GeometryError` if it is none."""
+    C = normalize_conic(C)
+    if not is_ellipse(C):
+        raise GeometryError("conic is not a real ellipse")
+    A = C[:2, :2]
+    center = -np.linalg.solve(A, C[:2, 2])
+    # Value of the quadratic form at the centre: x^T A x = -f_c defines the ellipse about it.
+    f_center = C[2, 2] + C[:2, 2] @ center
+    eigenvalues, eigenvectors = np.linalg.eigh(A)
+    semi = np.sqrt(-f_center / eigenvalues)  # eigenvalues ascending -> semi descending
+    major_axis = eigenvectors[:, 0]
+    angle = float(np.arctan2(major_axis[1], major_axis[0]) % np.pi)
+    return EllipseParameters((float(center[0]), float(center[1])), float(semi[0]), float(semi[1]), angle)
+
+
+def ellipse_to_conic(ellipse: EllipseParameters) -> np.ndarray:
+    """The (normalized) conic of an ellipse given by its parameters."""
+    cx, cy = ellipse.center
+    ca, sa = np.cos(ellipse.angle), np.sin(ellipse.angle)
+    Rm = np.array([[ca, -sa], [sa, ca]])
+    A = Rm @ np.diag([1.0 / ellipse.major**2, 1.0 / ellipse.minor**2]) @ Rm.T
+    c = np.array([cx, cy])
+    C = np.zeros((3, 3))
+    C[:2, :2] = A
+    C[:2, 2] = C[2, :2] = -A @ c
+    C[2, 2] = c @ A @ c - 1.0
+    return normalize_conic(C)
+
+
+def sample_ellipse(ellipse: EllipseParameters, angles: np.ndarray) -> np.ndarray:
+    """Points (N, 2) on an ellipse at the given parametric angles (rad)."""
+    ca, sa = np.cos(ellipse.angle), np.sin(ellipse.angle)
+    x = ellipse.major * np.cos(angles)
+    y = ellipse.minor * np.sin(angles)
+    return np.column_stack(
+        [ellipse.center[0] + ca * x - sa * y, ellipse.center[1] + sa * x + ca * y]
+    )
+
+
+def algebraic_residuals(C: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """``[u, v, 1] C [u, v, 1]^T`` for each of (N, 2) points."""
+    h = np.column_stack([points, np.ones(len(points))])
+    return np.einsum("ni,ij,nj->n", h, C, h)
+
+
+def sampson_distances(C: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """First-order geometric (Sampson) distance in pixels of (N, 2) points to a conic."""
+    h = np.column_stack([points, np.ones(len(points))])
+    value = np.einsum("ni,ij,nj->n", h, C, h)
+    gradient = 2.0 * (h @ C)[:, :2]
+    return np.abs(value) / np.maximum(np.linalg.norm(gradient, axis=1), 1e-300)
+
+
+def fit_ellipse(points: np.ndarray) -> np.ndarray:
+    """Direct least-squares ellipse fit (Fitzgibbon et al. 1999) in the numerically stable form of
+    Halir and Flusser (1998). Points are centred and scaled first (Hartley-style), which keeps the
+    scatter matrix well conditioned for small, distant ellipses. Returns a normalized conic;
+    :class:`GeometryError` when fewer than 5 points or no ellipse fits."""
+    points = np.asarray(points, dtype=float)
+    if len(points) < 5:
+        raise GeometryError(f"ellipse fit needs at least 5 points, got {len(points)}")
+    mean = points.mean(axis=0)
+    scale = np.sqrt(2.0) / max(np.sqrt(np.mean(np.sum((points - mean) ** 2, axis=1))), 1e-12)
+    x = (points[:, 0] - mean[0]) * scale
+    y = (points[:, 1] - mean[1]) * scale
+    D1 = np.column_stack([x * x, x * y, y * y])
+    D2 = np.column_stack([x, y, np.ones_like(x)])
+    S1, S2, S3 = D1.T @ D1, D1.T @ D2, D2.T @ D2
+    try:
+        T = -np.linalg.solve(S3, S2.T)
+    except np.linalg.LinAlgError as error:
+        raise GeometryError("ellipse fit: degenerate point set") from error
+    M = S1 + S2 @ T
+    M = np.array([M[2] / 2.0, -M[1], M[0] / 2.0])
+    eigenvalues, eigenvectors = np.linalg.eig(M)
+    eigenvectors = np.real(eigenvectors)
+    condition = 4.0 * eigenvectors[0] * eigenvectors[2] - eigenvectors[1] ** 2
+    valid = np.flatnonzero(condition > 0.0)
+    if len(valid) == 0:
+        raise GeometryError("ellipse fit: no elliptical solution")
+    a1 = eigenvectors[:, valid[np.argmin(np.abs(np.real(eigenvalues[valid])))]]
+    a2 = T @ a1
+    A, B, Cc, D, E, F = a1[0], a1[1], a1[2], a2[0], a2[1], a2[2]
+    conic_scaled = np.array([[A, B / 2.0, D / 2.0], [B / 2.0, Cc, E / 2.0], [D / 2.0, E / 2.0, F]])
+    # Undo the normalization: x_s = S (x - mean)  ->  C = H^T C_s H with H mapping pixels to scaled.
+    H = np.array([[scale, 0.0, -scale * mean[0]], [0.0, scale, -scale * mean[1]], [0.0, 0.0, 1.0]])
+    return normalize_conic(H.T @ conic_scaled @ H)
+
+
+def circle_poses_from_conic(Q: np.ndarray, radius: float) -> list[CirclePose]:
+    """The two circle poses (camera frame) consistent with a normalized-camera conic ``Q`` and the
+    circle's radius (Kanatani 1993; paper section III-B-1, DESIGN.md formula).
+
+    With ``lambda1 >= lambda2 > 0 > lambda3`` and eigenvectors ``v1, v2, v3``, the sign ``s3`` is fixed
+    by chirality (``p_z > 0``) and the pair ``(s1, s2)`` up to a common sign by ``n_z < 0``, which leaves
+    two solutions. A fronto-parallel circle gives two identical ones.
+    """
+    Q = normalize_conic(Q)
+    eigenvalues, eigenvectors = np.linalg.eigh(Q)
+    if np.sum(eigenvalues > 0.0) == 1:
+        eigenvalues, eigenvectors = -eigenvalues, eigenvectors
+        Q = -Q
+        eigenvalues, eigenvectors = np.linalg.eigh(Q)
+    positives = eigenvalues > 0.0
+    if np.sum(positives) != 2:
+        raise GeometryError("conic does not have signature (2, 1): not the image of a circle")
+    order = np.argsort(eigenvalues)[::-1]  # lambda1 >= lambda2 > 0 > lambda3
+    l1, l2, l3 = eigenvalues[order]
+    v1, _, v3 = eigenvectors[:, order[0]], eigenvectors[:, order[1]], eigenvectors[:, order[2]]
+    alpha = np.sqrt(max(l1 - l2, 0.0) / (l1 - l3))
+    beta = np.sqrt(max(l2 - l3, 0.0) / (l1 - l3))
+    scale = radius / np.sqrt(-l1 * l3)
+    solutions: list[CirclePose] = []
+    for s1, s2 in ((1.0, 1.0), (1.0, -1.0)):
+        n = s1 * alpha * v1 + s2 * beta * v3
+        p = scale * (s1 * l3 * alpha * v1 + s2 * l1 * beta * v3)
+        if n[2] > 0.0:  # normal toward the camera
+            n = -n
+            p = -p  # flipping (s1, s2) together flips p as well
+        if p[2] < 0.0:  # s3: in front of the camera
+            p = -p
+        solutions.append(CirclePose(center=p, normal=n / np.linalg.norm(n)))
+    return solutions
+
+
+def disambiguate_normals(first: list[CirclePose], second: list[CirclePose]) -> tuple[int, int]:
+    """Indices ``(i, j)`` of the solutions of two coplanar markers whose normals agree best
+    (``argmax n_1i . n_2j``, paper section III-B-1)."""
+    best = max(
+        ((i, j) for i in range(len(first)) for j in range(len(second))),
+        key=lambda ij: float(first[ij[0]].normal @ second[ij[1]].normal),
+    )
+    return best

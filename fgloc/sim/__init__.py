@@ -1,0 +1,1 @@
+"""Physically based simulation of survey flights: paths, slung-load dynamics, sensors, camera."""

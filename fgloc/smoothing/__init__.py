@@ -1,0 +1,1 @@
+"""fgloc.smoothing"""

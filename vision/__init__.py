@@ -1,0 +1,1 @@
+"""Vision: images -> conics (proposals, correlation tracking with PSR, arc-based ellipse detection)."""
