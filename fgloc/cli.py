@@ -33,6 +33,11 @@ def friendly_errors(command: Callable) -> Callable:
     return wrapper
 
 
+@app.callback()
+def main() -> None:
+    """fgloc: simulate survey flights, extract conics from video, filter and smooth the bird's trajectory."""
+
+
 @app.command()
 def version() -> None:
     """Print the fgloc version."""
