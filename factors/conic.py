@@ -1,0 +1,153 @@
+"""Direct conic factor: compare the measured ring ellipses with the ones the state predicts.
+
+This skips the circle-pose step (no eigen-decomposition, no sign ambiguity). For one marker seen in
+one frame, the state gives the marker centre and normal in the camera frame,
+``c = R_CG (p_L + R_GL t_LF - p_C) + dt`` and ``n = R_CG R_GL e_z``; each ring of radius ``r`` then
+projects to the normalized-camera conic (fgloc.geometry.conics.circle_to_normalized_conic, unscaled)
+
+    Q = (n.c)^2 I - (n.c)(c n^T + n c^T) + (|c|^2 - r^2) n n^T.
+
+Residual (documented choice): the signed Sampson distances, in undistorted pixels, of points sampled
+once (at factor construction) on each MEASURED ellipse to the PREDICTED conic,
+
+    s_j = x_j^T C x_j / (2 |(C x_j)_{u,v}|),   C = K^-T Q K^-1,   x_j = (u_j, v_j, 1).
+
+It is invariant to the conic's scale and sign convention, zero exactly when the predicted ellipse
+passes through the sampled points, a first-order geometric distance, and smooth wherever the
+predicted conic's gradient at the points is non-zero (always, near a non-degenerate ellipse). The
+Jacobians are analytic (chain rule through Q's polynomial form), checked against numerical ones
+in tests/test_factors_conic.py. Sampled points are correlated through the fit they come from; the
+point sigma should therefore be the fit's edge-point sigma scaled by sqrt(points / edge points).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+
+from fgloc.geometry.conics import conic_to_ellipse, sample_ellipse
+from fgloc.geometry.so3 import hat
+
+_E3 = np.array([0.0, 0.0, 1.0])
+
+
+@dataclass(frozen=True)
+class RingObservation:
+    """One measured ring: its radius (m) and points (N, 2) sampled on its measured ellipse (px)."""
+
+    radius: float
+    points: np.ndarray
+
+
+def sample_measured_ellipse(C: np.ndarray, count: int) -> np.ndarray:
+    """``count`` points at equal parametric angles on the ellipse of conic ``C`` (px)."""
+    ellipse = conic_to_ellipse(C)
+    return sample_ellipse(ellipse, np.arange(count) * (2.0 * np.pi / count))
+
+
+def _conic_and_derivatives(c: np.ndarray, n: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Unscaled normalized conic Q (3x3) and its derivatives dQ/dc, dQ/dn (3, 3, 3), index 0 the
+    component."""
+    d = float(n @ c)
+    S = np.outer(c, n) + np.outer(n, c)
+    N = np.outer(n, n)
+    w = float(c @ c) - radius * radius
+    Q = d * d * np.eye(3) - d * S + w * N
+    I = np.eye(3)
+    dQ_dc = np.empty((3, 3, 3))
+    dQ_dn = np.empty((3, 3, 3))
+    for k in range(3):
+        e = I[k]
+        Sk_c = np.outer(e, n) + np.outer(n, e)  # dS/dc_k
+        Sk_n = np.outer(c, e) + np.outer(e, c)  # dS/dn_k
+        dQ_dc[k] = 2.0 * d * n[k] * I - n[k] * S - d * Sk_c + 2.0 * c[k] * N
+        dQ_dn[k] = 2.0 * d * c[k] * I - c[k] * S - d * Sk_n + w * Sk_c
+    return Q, dQ_dc, dQ_dn
+
+
+def sampson_residuals(
+    c: np.ndarray, n: np.ndarray, rings: list[RingObservation], K: np.ndarray, with_jacobian: bool = True
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Signed Sampson distances (px) of every ring's sampled points to the conic predicted from the
+    camera-frame centre ``c`` and normal ``n``; with the Jacobian (M, 6) with respect to ``(c, n)``."""
+    K_inv = np.linalg.inv(K)
+    residuals, jacobians = [], []
+    for ring in rings:
+        x = np.column_stack([ring.points, np.ones(len(ring.points))])
+        m = x @ K_inv.T  # normalized homogeneous points: x^T C x = m^T Q m
+        Q, dQ_dc, dQ_dn = _conic_and_derivatives(c, n, ring.radius)
+        Qm = m @ Q  # (N, 3), Q symmetric
+        a = np.einsum("ni,ni->n", m, Qm)
+        g = (Qm @ K_inv)[:, :2]  # pixel gradient / 2:  (K^-T Q m)_{u,v}
+        h = np.linalg.norm(g, axis=1)
+        residuals.append(a / (2.0 * h))
+        if with_jacobian:
+            dQ = np.concatenate([dQ_dc, dQ_dn])  # (6, 3, 3)
+            dQm = np.einsum("kij,nj->nki", dQ, m)  # (N, 6, 3)
+            da = np.einsum("ni,nki->nk", m, dQm)
+            dg = np.einsum("nki,ij->nkj", dQm, K_inv)[:, :, :2]
+            dh = np.einsum("nkj,nj->nk", dg, g) / h[:, None]
+            jacobians.append(da / (2.0 * h[:, None]) - (a / (2.0 * h * h))[:, None] * dh)
+    residual = np.concatenate(residuals)
+    return residual, (np.vstack(jacobians) if with_jacobian else None)
+
+
+def marker_in_camera(
+    R_GL: np.ndarray, p_L: np.ndarray, t_LF: np.ndarray, dt: np.ndarray, R_CG: np.ndarray, p_C: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Camera-frame centre and unit normal (+z_L) of a marker."""
+    return R_CG @ (p_L + R_GL @ t_LF - p_C) + dt, R_CG @ R_GL @ _E3
+
+
+def conic_residual_and_jacobians(
+    R_GL: np.ndarray,
+    p_L: np.ndarray,
+    t_LF: np.ndarray,
+    dt: np.ndarray,
+    R_CG: np.ndarray,
+    p_C: np.ndarray,
+    rings: list[RingObservation],
+    K: np.ndarray,
+) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Residual (px) and Jacobians with respect to the pose (M x 6), ``t_LF`` and ``dt`` (M x 3)."""
+    c, n = marker_in_camera(R_GL, p_L, t_LF, dt, R_CG, p_C)
+    residual, J = sampson_residuals(c, n, rings, K)
+    J_c, J_n = J[:, :3], J[:, 3:]
+    A = R_CG @ R_GL
+    # dc/domega = -A hat(t_LF), dc/dnu = A, dn/domega = -A hat(e_z), dc/dt_LF = A, dc/ddt = I.
+    J_pose = np.hstack([-J_c @ A @ hat(t_LF) - J_n @ A @ hat(_E3), J_c @ A])
+    return residual, [J_pose, J_c @ A, J_c]
+
+
+def conic_factor(
+    pose_key: int,
+    marker_key: int,
+    offset_key: int,
+    rings: list[RingObservation],
+    R_CG: np.ndarray,
+    p_C: np.ndarray,
+    K: np.ndarray,
+    noise: gtsam.noiseModel.Base,
+) -> gtsam.CustomFactor:
+    """A CustomFactor on ``(X, t_LF, dt)`` for the measured rings of one marker in one frame;
+    ``noise`` has one sigma (px) per sampled point, ``sum(len(r.points))`` in all."""
+    R_CG = np.asarray(R_CG, dtype=float).copy()
+    p_C = np.asarray(p_C, dtype=float).copy()
+    K = np.asarray(K, dtype=float).copy()
+    rings = [RingObservation(float(r.radius), np.asarray(r.points, dtype=float).copy()) for r in rings]
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
+        pose = values.atPose3(pose_key)
+        R_GL = pose.rotation().matrix()
+        t_LF = values.atPoint3(marker_key)
+        dt = values.atPoint3(offset_key)
+        if H is None:
+            c, n = marker_in_camera(R_GL, np.asarray(pose.translation()), t_LF, dt, R_CG, p_C)
+            return sampson_residuals(c, n, rings, K, with_jacobian=False)[0]
+        residual, jacobians = conic_residual_and_jacobians(R_GL, np.asarray(pose.translation()), t_LF, dt, R_CG, p_C, rings, K)
+        H[0], H[1], H[2] = jacobians
+        return residual
+
+    return gtsam.CustomFactor(noise, [pose_key, marker_key, offset_key], error)

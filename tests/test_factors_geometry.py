@@ -1,0 +1,93 @@
+"""Jacobian checks of the fiducial-position, rope-length and AHRS rotation factors at random states."""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from factor_checks import analytic_jacobians, numerical_jacobians, random_pose, random_rotation
+from factors.common import RobustKernel, gaussian, robust, sigmas
+from factors.fiducial import fiducial_position_factor, predict_fiducial
+from factors.rope import rope_length_factor
+from factors.rotation import ahrs_covariance, ahrs_rotation_factor
+from fgloc.geometry import so3
+
+X, F, D, L = 1, 2, 3, 4
+seeds = st.integers(0, 2**32 - 1)
+
+
+def _values(rng: np.random.Generator) -> gtsam.Values:
+    values = gtsam.Values()
+    values.insert(X, random_pose(rng))
+    values.insert(F, rng.normal(0.0, 0.3, 3))
+    values.insert(D, rng.normal(0.0, 0.05, 3))
+    values.insert(L, float(rng.uniform(5.0, 9.0)))
+    return values
+
+
+@settings(max_examples=25, deadline=None)
+@given(seeds)
+def test_fiducial_jacobians_match_numerical(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    values = _values(rng)
+    covariance = np.diag(rng.uniform(0.01, 0.1, 3) ** 2)
+    factor = fiducial_position_factor(X, F, D, rng.normal(0, 5, 3), random_rotation(rng), rng.normal(0, 10, 3), gaussian(covariance))
+    np.testing.assert_allclose(analytic_jacobians(factor, values), numerical_jacobians(factor, values), atol=1e-5, rtol=1e-6)
+
+
+def test_fiducial_residual_is_zero_at_the_truth() -> None:
+    rng = np.random.default_rng(3)
+    values = _values(rng)
+    R_CG, p_C = random_rotation(rng), rng.normal(0, 10, 3)
+    pose = values.atPose3(X)
+    y = predict_fiducial(pose.rotation().matrix(), pose.translation(), values.atPoint3(F), values.atPoint3(D), R_CG, p_C)
+    factor = fiducial_position_factor(X, F, D, y, R_CG, p_C, sigmas(0.05, 3))
+    assert np.abs(factor.unwhitenedError(values)).max() < 1e-12
+    # The camera sees the marker where it is: y is the marker centre in C.
+    marker_G = pose.translation() + pose.rotation().matrix() @ values.atPoint3(F)
+    np.testing.assert_allclose(R_CG.T @ (y - values.atPoint3(D)) + p_C, marker_G, atol=1e-12)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seeds)
+def test_rope_jacobians_match_numerical(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    values = _values(rng)
+    factor = rope_length_factor(X, L, rng.normal(0, 10, 3), sigmas(0.05, 1))
+    np.testing.assert_allclose(analytic_jacobians(factor, values), numerical_jacobians(factor, values), atol=1e-5, rtol=1e-6)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seeds, st.floats(0.0, 2.5))
+def test_rotation_jacobians_match_numerical(seed: int, error_angle: float) -> None:
+    rng = np.random.default_rng(seed)
+    values = _values(rng)
+    R_GL = values.atPose3(X).rotation().matrix()
+    axis = rng.normal(size=3)
+    R_reference = R_GL @ so3.exp(axis / np.linalg.norm(axis) * error_angle)
+    noise = gaussian(ahrs_covariance(R_reference, np.radians(0.2), np.radians(1.0)))
+    factor = ahrs_rotation_factor(X, R_reference, noise)
+    np.testing.assert_allclose(analytic_jacobians(factor, values), numerical_jacobians(factor, values), atol=1e-4, rtol=1e-5)
+
+
+def test_ahrs_covariance_puts_heading_about_vertical() -> None:
+    rng = np.random.default_rng(5)
+    R_reference = random_rotation(rng)
+    covariance = ahrs_covariance(R_reference, 0.01, 0.1)
+    vertical_L = R_reference.T @ np.array([0.0, 0.0, 1.0])
+    assert np.isclose(vertical_L @ covariance @ vertical_L, 0.1**2)
+
+
+def test_robust_kernel_downweights_large_residuals() -> None:
+    rng = np.random.default_rng(7)
+    values = _values(rng)
+    R_CG, p_C = random_rotation(rng), rng.normal(0, 10, 3)
+    pose = values.atPose3(X)
+    y = predict_fiducial(pose.rotation().matrix(), pose.translation(), values.atPoint3(F), values.atPoint3(D), R_CG, p_C)
+    outlier = y + np.array([1.0, 0.0, 0.0])  # 20 sigma
+    plain = fiducial_position_factor(X, F, D, outlier, R_CG, p_C, sigmas(0.05, 3))
+    huber = fiducial_position_factor(X, F, D, outlier, R_CG, p_C, robust(sigmas(0.05, 3), RobustKernel.HUBER, 1.345))
+    cauchy = fiducial_position_factor(X, F, D, outlier, R_CG, p_C, robust(sigmas(0.05, 3), RobustKernel.CAUCHY, 2.0))
+    assert cauchy.error(values) < huber.error(values) < plain.error(values)
