@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import shutil
 import tempfile
 from dataclasses import dataclass, field, fields
@@ -42,6 +43,7 @@ IMU_CSV = "imu.csv"
 AHRS_CSV = "ahrs.csv"
 FRAMES_CSV = "frames.csv"
 CONICS_CSV = "conics.csv"
+TRUTH_CONICS_CSV = "truth_conics.csv"  # noise-free conics of a simulated flight, same format as conics.csv
 TRUTH_CSV = "truth.csv"
 ESTIMATE_CSV = "estimate.csv"
 
@@ -52,6 +54,19 @@ CONIC_COLUMNS = ["a", "b", "c", "d", "e", "f"]
 
 # Tolerance on |q| - 1 before a quaternion counts as corrupt rather than rounded.
 _QUATERNION_NORM_TOLERANCE = 1e-3
+# Unit sanity of the bird IMU. 40 rad/s is above the range of common MEMS gyros (2000 deg/s), so a
+# larger sample is almost certainly in deg/s. A hanging bird's accelerometer sees about g on average;
+# a median magnitude outside these bounds means g or mg units, or a broken file.
+_GYRO_LIMIT = 40.0
+_ACCEL_LIMIT = 200.0
+_ACCEL_MEDIAN_RANGE = (2.0, 50.0)
+# Gyro-vs-AHRS unit check: windows (s) over which both rotations are compared, the least AHRS rotation
+# (rad) for a window to count (below it the AHRS noise dominates), and the ratio of integrated gyro
+# angle to AHRS angle above which the gyro is taken to be in deg/s (which gives 57.3).
+_UNIT_WINDOW = 1.0
+_UNIT_MIN_ROTATION = 0.05
+_UNIT_MIN_WINDOWS = 3
+_UNIT_RATIO_LIMIT = 8.0
 
 
 class Ring(str, Enum):
@@ -342,6 +357,19 @@ class Flight:
 # Atomic output
 
 
+def _umask() -> int:
+    """The process umask (reading it means setting it; it is restored at once)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _publish_mode(path: Path | str, directory: bool = False) -> None:
+    """Give a temporary file or folder the permissions a plain ``open``/``mkdir`` would have:
+    mkstemp/mkdtemp create them private (0600/0700), which would make outputs unreadable to others."""
+    os.chmod(path, (0o777 if directory else 0o666) & ~_umask())
+
+
 def atomic_write_text(path: Path | str, text: str) -> None:
     """Write text to ``path`` through a temporary file in the same folder and ``os.replace``."""
     path = Path(path)
@@ -350,6 +378,9 @@ def atomic_write_text(path: Path | str, text: str) -> None:
     try:
         with os.fdopen(handle, "w", newline="") as stream:
             stream.write(text)
+            stream.flush()
+            os.fsync(stream.fileno())  # the rename must not outrun the data after a crash
+        _publish_mode(temporary)
         os.replace(temporary, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -365,6 +396,9 @@ def atomic_write_bytes(path: Path | str, data: bytes) -> None:
     try:
         with os.fdopen(handle, "wb") as stream:
             stream.write(data)
+            stream.flush()
+            os.fsync(stream.fileno())
+        _publish_mode(temporary)
         os.replace(temporary, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -385,11 +419,14 @@ def atomic_directory(path: Path | str, force: bool = False) -> Iterator[Path]:
     temporary folder is removed and ``path`` is left exactly as it was.
     """
     path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise OutputExistsError(f"{path} exists and is not a folder")
     if path.exists() and any(path.iterdir()) and not force:
         raise OutputExistsError(f"{path} is not empty (use --force to overwrite)")
     path.parent.mkdir(parents=True, exist_ok=True)
     temporary = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
     try:
+        _publish_mode(temporary, directory=True)
         yield temporary
         if path.exists():
             retired = Path(tempfile.mkdtemp(prefix=f".{path.name}.old.", dir=path.parent))
@@ -413,11 +450,18 @@ def _read_csv(path: Path, required: list[str], optional: list[str] = (), keep_al
     try:
         frame = pd.read_csv(path, dtype=str, keep_default_na=False)
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as error:
-        raise FlightFormatError(f"not a readable CSV file ({error})", file=str(path)) from error
+        # pandas names the 1-based file line of a ragged row; the header is line 1 = row 0.
+        line = re.search(r"line (\d+)", str(error))
+        raise FlightFormatError(
+            f"not a readable CSV file ({str(error).strip()})", file=str(path), row=int(line.group(1)) - 1 if line else None
+        ) from error
     frame.columns = [c.strip() for c in frame.columns]
     for column in required:
         if column not in frame.columns:
-            raise FlightFormatError("required column is missing", file=str(path), column=column)
+            # Row 0 is the header, where the column should have been.
+            raise FlightFormatError(
+                f"required column is missing (header has {list(frame.columns)})", file=str(path), row=0, column=column
+            )
     if len(frame) == 0:
         raise FlightFormatError("file has no data rows", file=str(path))
     if keep_all:
@@ -457,7 +501,9 @@ def _check_quaternions(path: Path, q: np.ndarray) -> np.ndarray:
     bad = np.abs(norms - 1.0) > _QUATERNION_NORM_TOLERANCE
     if bad.any():
         row = int(np.flatnonzero(bad)[0])
-        raise FlightFormatError(f"quaternion norm {norms[row]:.6g} is far from 1", str(path), row + 1, "qw")
+        raise FlightFormatError(
+            f"quaternion (qw, qx, qy, qz) has norm {norms[row]:.6g}, far from 1", str(path), row + 1, "qw"
+        )
     return q / norms[:, None]
 
 
@@ -475,7 +521,20 @@ def _columns(path: Path, frame: pd.DataFrame, names: list[str]) -> np.ndarray:
 
 
 def _std_columns(path: Path, frame: pd.DataFrame) -> dict[str, np.ndarray]:
-    return {c[4:]: _numeric(path, frame, c) for c in frame.columns if c.startswith("std_")}
+    std = {}
+    for column in frame.columns:
+        if column.startswith("std_"):
+            values = _numeric(path, frame, column)
+            _check_nonnegative(path, values, column)
+            std[column[4:]] = values
+    return std
+
+
+def _check_nonnegative(path: Path, values: np.ndarray, column: str) -> None:
+    bad = values < 0.0
+    if bad.any():
+        row = int(np.flatnonzero(bad)[0])
+        raise FlightFormatError(f"a standard deviation cannot be negative ({values[row]:.6g})", str(path), row + 1, column)
 
 
 def read_master(path: Path) -> PoseSeries:
@@ -499,9 +558,57 @@ def read_imu(path: Path) -> ImuSeries:
     gyro = _columns(path, frame, gyro_names)
     accel = _columns(path, frame, accel_names)
     for k in range(3):
-        _check_range(path, gyro[:, k], gyro_names[k], 40.0, "rad/s")  # 2000 deg/s: degrees given?
-        _check_range(path, accel[:, k], accel_names[k], 200.0, "m/s^2")
+        _check_range(path, gyro[:, k], gyro_names[k], _GYRO_LIMIT, "rad/s")
+        _check_range(path, accel[:, k], accel_names[k], _ACCEL_LIMIT, "m/s^2")
+    magnitude = np.linalg.norm(accel, axis=1)
+    median = float(np.median(magnitude))
+    low, high = _ACCEL_MEDIAN_RANGE
+    if not low <= median <= high:
+        # Name the row and axis a user can look at: the sample closest to the median magnitude.
+        row = int(np.argmin(np.abs(magnitude - median)))
+        axis = int(np.argmax(np.abs(accel[row])))
+        raise FlightFormatError(
+            f"median specific force {median:.4g} m/s^2 is far from g = 9.81 (expected m/s^2; given in g?)",
+            str(path),
+            row + 1,
+            accel_names[axis],
+        )
     return ImuSeries(t, gyro, accel)
+
+
+def check_gyro_units(imu: ImuSeries, ahrs: AttitudeSeries, imu_path: Path | str = IMU_CSV) -> None:
+    """Unit sanity of the gyro against the AHRS: over one-second windows in which the AHRS turns
+    noticeably, the integrated gyro rate must turn by about as much. A gyro logged in deg/s turns
+    57.3 times too far; :class:`FlightFormatError` then names imu.csv and its largest sample in the
+    first offending window. Windows where the AHRS barely moves say nothing and are skipped, so a
+    still bird (or a constant AHRS) passes."""
+    start, end = max(imu.t[0], ahrs.t[0]), min(imu.t[-1], ahrs.t[-1])
+    if len(imu) < 2 or len(ahrs) < 2 or end - start < _UNIT_MIN_WINDOWS * _UNIT_WINDOW:
+        return
+    edges = np.arange(start, end + 1e-9, _UNIT_WINDOW)
+    attitude = Slerp(ahrs.t, Rotation.from_quat(ahrs.quaternion[:, [1, 2, 3, 0]]))(edges)
+    ahrs_angle = (attitude[:-1].inv() * attitude[1:]).magnitude()
+    # Trapezoidal integral of the body rate; over a short window it is the rotation vector of R_L0L1.
+    steps = np.diff(imu.t)[:, None] * 0.5 * (imu.gyro[1:] + imu.gyro[:-1])
+    integral = np.vstack([np.zeros(3), np.cumsum(steps, axis=0)])
+    at_edges = np.column_stack([np.interp(edges, imu.t, integral[:, k]) for k in range(3)])
+    gyro_angle = np.linalg.norm(np.diff(at_edges, axis=0), axis=1)
+    moving = np.flatnonzero(ahrs_angle > _UNIT_MIN_ROTATION)
+    if len(moving) < _UNIT_MIN_WINDOWS:
+        return
+    ratios = gyro_angle[moving] / ahrs_angle[moving]
+    ratio = float(np.median(ratios))
+    if ratio > _UNIT_RATIO_LIMIT:
+        window = moving[int(np.flatnonzero(ratios > _UNIT_RATIO_LIMIT)[0])]
+        inside = np.flatnonzero((imu.t >= edges[window]) & (imu.t <= edges[window + 1]))
+        row, axis = np.unravel_index(int(np.argmax(np.abs(imu.gyro[inside]))), (len(inside), 3))
+        raise FlightFormatError(
+            f"the gyro turns {ratio:.3g} times as far as ahrs.csv (median over {len(moving)} "
+            f"{_UNIT_WINDOW:g}-s windows; deg/s would give 57.3): expected rad/s, given in deg/s?",
+            str(imu_path),
+            int(inside[row]) + 1,
+            ["gx", "gy", "gz"][int(axis)],
+        )
 
 
 def read_ahrs(path: Path) -> AttitudeSeries:
@@ -518,15 +625,25 @@ def read_frames(path: Path) -> FrameIndex:
     t = _numeric(path, frame, "t")
     _check_time(path, t)
     index = _numeric(path, frame, "frame", integer=True)
-    files = frame["file"].tolist() if "file" in frame.columns else None
+    _check_time(path, index.astype(float), column="frame")
+    files = frame["file"].str.strip().tolist() if "file" in frame.columns else None
     return FrameIndex(index, t, files)
 
 
-def read_conics(path: Path, marker_ids: tuple[int, ...] | None = None) -> ConicSeries:
-    """conics.csv: ring conics; marker ids are checked against flight.yaml when given."""
+def read_conics(
+    path: Path, marker_ids: tuple[int, ...] | None = None, frame_ids: np.ndarray | None = None
+) -> ConicSeries:
+    """conics.csv (or truth_conics.csv): ring conics; marker ids are checked against flight.yaml and
+    frame numbers against frames.csv when given."""
     frame = _read_csv(path, ["t", "frame", "marker", "ring", *CONIC_COLUMNS, "score"], ["source"])
     t = _numeric(path, frame, "t")
     _check_time(path, t, strict=False)
+    frames = _numeric(path, frame, "frame", integer=True)
+    if frame_ids is not None:
+        unknown = ~np.isin(frames, frame_ids)
+        if unknown.any():
+            row = int(np.flatnonzero(unknown)[0])
+            raise FlightFormatError(f"frame {frames[row]} is not in frames.csv", str(path), row + 1, "frame")
     marker = _numeric(path, frame, "marker", integer=True)
     if marker_ids is not None:
         unknown = ~np.isin(marker, marker_ids)
@@ -544,7 +661,7 @@ def read_conics(path: Path, marker_ids: tuple[int, ...] | None = None) -> ConicS
     source = frame["source"].to_numpy(dtype=object) if "source" in frame.columns else None
     return ConicSeries(
         t,
-        _numeric(path, frame, "frame", integer=True),
+        frames,
         marker,
         ring.astype(str),
         _columns(path, frame, CONIC_COLUMNS),
@@ -557,6 +674,9 @@ def read_trajectory(path: Path) -> Trajectory:
     """truth.csv or estimate.csv."""
     frame = _read_csv(path, ["t", *POSITION_COLUMNS, *QUATERNION_COLUMNS], keep_all=True)
     numeric = pd.DataFrame({c: _numeric(path, frame, c) for c in frame.columns})
+    for column in numeric.columns:
+        if column.startswith("std_"):
+            _check_nonnegative(path, numeric[column].to_numpy(), column)
     _check_time(path, numeric["t"].to_numpy())
     trajectory = Trajectory.from_frame(numeric)
     trajectory.quaternion = _check_quaternions(path, trajectory.quaternion)
@@ -591,16 +711,33 @@ def conics_frame(conics: ConicSeries) -> pd.DataFrame:
 
 
 def _vector(value: Any, size: int, where: str, file: str) -> np.ndarray:
-    array = np.asarray(value, dtype=float) if value is not None else None
+    try:
+        # Strings and booleans would convert silently ("1" -> 1.0); YAML lists of numbers only.
+        if isinstance(value, (str, bytes, bool)) or value is None:
+            raise TypeError
+        array = np.asarray(value, dtype=float)
+        if any(isinstance(v, (str, bool)) for v in np.asarray(value, dtype=object).reshape(-1)):
+            raise TypeError
+    except (TypeError, ValueError):
+        array = None
     if array is None or array.size != size or not np.all(np.isfinite(array)):
         raise FlightFormatError(f"expected {size} finite numbers, got {value!r}", file=file, column=where)
     return array.reshape(-1) if size in (3, 5) else array
 
 
 def _field(mapping: dict, key: str, where: str, file: str) -> Any:
-    if not isinstance(mapping, dict) or key not in mapping:
+    if not isinstance(mapping, dict):
+        raise FlightFormatError(f"expected a mapping with field {key!r}, got {mapping!r}", file=file, column=where or key)
+    if key not in mapping:
         raise FlightFormatError("required field is missing", file=file, column=f"{where}.{key}" if where else key)
     return mapping[key]
+
+
+def _integer(mapping: dict, key: str, where: str, file: str, low: int, high: int) -> int:
+    value = _number(mapping, key, where, file, low, high)
+    if value != int(value):
+        raise FlightFormatError(f"expected an integer, got {mapping[key]!r}", file=file, column=f"{where}.{key}")
+    return int(value)
 
 
 def _number(mapping: dict, key: str, where: str, file: str, low: float, high: float, default: float | None = None) -> float:
@@ -648,7 +785,7 @@ def config_from_dict(data: Any, file: str = FLIGHT_YAML) -> FlightConfig:
     if not isinstance(data, dict):
         raise FlightFormatError("top level must be a mapping", file=file)
     version = _field(data, "schema_version", "", file)
-    if version != SCHEMA_VERSION:
+    if isinstance(version, bool) or version != SCHEMA_VERSION:
         raise FlightFormatError(f"schema_version {version!r} is not supported (expected {SCHEMA_VERSION})", file=file, column="schema_version")
     origin_data = _field(data, "origin", "", file)
     origin = GeodeticOrigin(
@@ -658,9 +795,13 @@ def config_from_dict(data: Any, file: str = FLIGHT_YAML) -> FlightConfig:
     )
     cam = _field(data, "camera", "", file)
     K = _vector(_field(cam, "K", "camera", file), 9, "camera.K", file).reshape(3, 3)
+    if K[0, 0] <= 0.0 or K[1, 1] <= 0.0 or np.any(K[1:, 0] != 0.0) or K[2, 1] != 0.0 or K[2, 2] != 1.0:
+        raise FlightFormatError(
+            "K must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0 (pixels)", file=file, column="camera.K"
+        )
     distortion = _vector(cam.get("distortion", [0, 0, 0, 0, 0]), 5, "camera.distortion", file)
-    width = int(_number(cam, "width", "camera", file, 16, 100000))
-    height = int(_number(cam, "height", "camera", file, 16, 100000))
+    width = _integer(cam, "width", "camera", file, 16, 100000)
+    height = _integer(cam, "height", "camera", file, 16, 100000)
     camera = CameraConfig(
         PinholeCamera(K, distortion, width, height),
         fps=_number(cam, "fps", "camera", file, 0.1, 10000),
@@ -697,6 +838,8 @@ def config_from_dict(data: Any, file: str = FLIGHT_YAML) -> FlightConfig:
     gnss_data = _field(data, "gnss", "", file)
     gnss = GnssNoise(**{f.name: _number(gnss_data, f.name, "gnss", file, 0.0, 1e4) for f in fields(GnssNoise)})
     metadata = data.get("metadata") or {}
+    if not isinstance(metadata, dict):
+        raise FlightFormatError(f"metadata must be a mapping, got {metadata!r}", file=file, column="metadata")
     return FlightConfig(origin, camera, extrinsics, tuple(markers), rope, imu, ahrs, gnss, dict(metadata), version)
 
 
@@ -723,13 +866,20 @@ def load_flight(directory: Path | str, conics_file: str = CONICS_CSV) -> Flight:
     config = read_config(directory / FLIGHT_YAML)
     optional = lambda name: directory / name if (directory / name).is_file() else None  # noqa: E731
     frames_path, conics_path, truth_path = optional(FRAMES_CSV), optional(conics_file), optional(TRUTH_CSV)
+    master = read_master(directory / MASTER_CSV)
+    imu = read_imu(directory / IMU_CSV)
+    ahrs = read_ahrs(directory / AHRS_CSV)
+    check_gyro_units(imu, ahrs, directory / IMU_CSV)
+    frames = read_frames(frames_path) if frames_path else None
     return Flight(
         config=config,
-        master=read_master(directory / MASTER_CSV),
-        imu=read_imu(directory / IMU_CSV),
-        ahrs=read_ahrs(directory / AHRS_CSV),
-        frames=read_frames(frames_path) if frames_path else None,
-        conics=read_conics(conics_path, config.marker_ids) if conics_path else None,
+        master=master,
+        imu=imu,
+        ahrs=ahrs,
+        frames=frames,
+        conics=read_conics(conics_path, config.marker_ids, None if frames is None else frames.frame)
+        if conics_path
+        else None,
         truth=read_trajectory(truth_path) if truth_path else None,
         directory=directory,
     )
