@@ -16,7 +16,8 @@ It is invariant to the conic's scale and sign convention, zero exactly when the 
 passes through the sampled points, a first-order geometric distance, and smooth wherever the
 predicted conic's gradient at the points is non-zero (always, near a non-degenerate ellipse). The
 Jacobians are analytic (chain rule through Q's polynomial form), checked against numerical ones
-in tests/test_factors_conic.py. Sampled points are correlated through the fit they come from; the
+in tests/test_factors_conic.py. As in the fiducial factor, the bird is carried from its keyframe to
+the exposure time of the ellipse (``p_L + v delay``, ``R_GL dR``). Sampled points are correlated through the fit they come from; the
 point sigma should therefore be the fit's edge-point sigma scaled by sqrt(points / edge points).
 """
 
@@ -101,28 +102,54 @@ def marker_in_camera(
     return R_CG @ (p_L + R_GL @ t_LF - p_C) + dt, R_CG @ R_GL @ _E3
 
 
+def point_weights(points: np.ndarray) -> np.ndarray:
+    """Perimeter length (px) each of (N, 2) consecutive points on a closed curve stands for (half the
+    distance to each neighbour): the number of 1-px edge points a sampled point represents."""
+    forward = np.linalg.norm(np.roll(points, -1, axis=0) - points, axis=1)
+    return 0.5 * (forward + np.roll(forward, 1))
+
+
+def point_sigmas(rings: list[RingObservation], edge_noise_px: float, edge_spacing_px: float = 1.0) -> np.ndarray:
+    """One-sigma (px) of each sampled point so that the points carry the information of the fit:
+    a point standing for ``w`` edge points (spaced ``edge_spacing_px``, noise ``edge_noise_px``) gets
+    ``edge_noise_px / sqrt(w / edge_spacing_px)``."""
+    weights = np.concatenate([point_weights(r.points) for r in rings]) / edge_spacing_px
+    return edge_noise_px / np.sqrt(np.maximum(weights, 1e-6))
+
+
 def conic_residual_and_jacobians(
     R_GL: np.ndarray,
     p_L: np.ndarray,
+    v: np.ndarray,
     t_LF: np.ndarray,
     dt: np.ndarray,
     R_CG: np.ndarray,
     p_C: np.ndarray,
     rings: list[RingObservation],
     K: np.ndarray,
-) -> tuple[np.ndarray, list[np.ndarray]]:
-    """Residual (px) and Jacobians with respect to the pose (M x 6), ``t_LF`` and ``dt`` (M x 3)."""
-    c, n = marker_in_camera(R_GL, p_L, t_LF, dt, R_CG, p_C)
-    residual, J = sampson_residuals(c, n, rings, K)
+    delay: float = 0.0,
+    dR: np.ndarray | None = None,
+    with_jacobian: bool = True,
+) -> tuple[np.ndarray, list[np.ndarray] | None]:
+    """Residual (px) and Jacobians with respect to the pose (M x 6), the velocity, ``t_LF`` and
+    ``dt`` (M x 3), for the bird carried ``delay`` s from its keyframe (rotation ``dR``)."""
+    dR = np.eye(3) if dR is None else dR
+    R_exposure = R_GL @ dR
+    c, n = marker_in_camera(R_exposure, p_L + delay * v, t_LF, dt, R_CG, p_C)
+    residual, J = sampson_residuals(c, n, rings, K, with_jacobian)
+    if not with_jacobian:
+        return residual, None
     J_c, J_n = J[:, :3], J[:, 3:]
     A = R_CG @ R_GL
-    # dc/domega = -A hat(t_LF), dc/dnu = A, dn/domega = -A hat(e_z), dc/dt_LF = A, dc/ddt = I.
-    J_pose = np.hstack([-J_c @ A @ hat(t_LF) - J_n @ A @ hat(_E3), J_c @ A])
-    return residual, [J_pose, J_c @ A, J_c]
+    # With R_GL <- R_GL exp(omega): dc/domega = -A hat(dR t_LF), dn/domega = -A hat(dR e_z);
+    # dc/dnu = A, dc/dv = delay R_CG, dc/dt_LF = A dR, dc/ddt = I.
+    J_pose = np.hstack([-J_c @ A @ hat(dR @ t_LF) - J_n @ A @ hat(dR @ _E3), J_c @ A])
+    return residual, [J_pose, delay * (J_c @ R_CG), J_c @ A @ dR, J_c]
 
 
 def conic_factor(
     pose_key: int,
+    velocity_key: int,
     marker_key: int,
     offset_key: int,
     rings: list[RingObservation],
@@ -130,24 +157,27 @@ def conic_factor(
     p_C: np.ndarray,
     K: np.ndarray,
     noise: gtsam.noiseModel.Base,
+    delay: float = 0.0,
+    dR: np.ndarray | None = None,
 ) -> gtsam.CustomFactor:
-    """A CustomFactor on ``(X, t_LF, dt)`` for the measured rings of one marker in one frame;
-    ``noise`` has one sigma (px) per sampled point, ``sum(len(r.points))`` in all."""
+    """A CustomFactor on ``(X, V, t_LF, dt)`` for the measured rings of one marker in one frame,
+    exposed ``delay`` s after the keyframe; ``noise`` has one sigma (px) per sampled point,
+    ``sum(len(r.points))`` in all (see :func:`point_sigmas`)."""
     R_CG = np.asarray(R_CG, dtype=float).copy()
     p_C = np.asarray(p_C, dtype=float).copy()
     K = np.asarray(K, dtype=float).copy()
+    dR = np.eye(3) if dR is None else np.asarray(dR, dtype=float).copy()
+    delay = float(delay)
     rings = [RingObservation(float(r.radius), np.asarray(r.points, dtype=float).copy()) for r in rings]
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
         pose = values.atPose3(pose_key)
-        R_GL = pose.rotation().matrix()
-        t_LF = values.atPoint3(marker_key)
-        dt = values.atPoint3(offset_key)
-        if H is None:
-            c, n = marker_in_camera(R_GL, np.asarray(pose.translation()), t_LF, dt, R_CG, p_C)
-            return sampson_residuals(c, n, rings, K, with_jacobian=False)[0]
-        residual, jacobians = conic_residual_and_jacobians(R_GL, np.asarray(pose.translation()), t_LF, dt, R_CG, p_C, rings, K)
-        H[0], H[1], H[2] = jacobians
+        residual, jacobians = conic_residual_and_jacobians(
+            pose.rotation().matrix(), np.asarray(pose.translation()), values.atVector(velocity_key),
+            values.atPoint3(marker_key), values.atPoint3(offset_key), R_CG, p_C, rings, K, delay, dR, H is not None,
+        )
+        if H is not None:
+            H[0], H[1], H[2], H[3] = jacobians
         return residual
 
-    return gtsam.CustomFactor(noise, [pose_key, marker_key, offset_key], error)
+    return gtsam.CustomFactor(noise, [pose_key, velocity_key, marker_key, offset_key], error)

@@ -9,12 +9,20 @@ from hypothesis import strategies as st
 
 from factor_checks import analytic_jacobians, numerical_jacobians
 from factors.common import sigmas
-from factors.conic import RingObservation, conic_factor, marker_in_camera, sample_measured_ellipse, sampson_residuals
+from factors.conic import (
+    RingObservation,
+    conic_factor,
+    marker_in_camera,
+    point_sigmas,
+    point_weights,
+    sample_measured_ellipse,
+    sampson_residuals,
+)
 from fgloc.geometry import so3
 from fgloc.geometry.camera import intrinsics_from_fov
 from fgloc.geometry.conics import circle_to_pixel_conic, sampson_distances
 
-X, F, D = 1, 2, 3
+X, F, D, V = 1, 2, 3, 4
 K = intrinsics_from_fov(2704, 1520, np.radians(90.0))
 RADII = (0.1342, 0.055)
 
@@ -29,6 +37,7 @@ def _scene(rng: np.random.Generator) -> tuple[gtsam.Values, np.ndarray, np.ndarr
     values.insert(X, gtsam.Pose3(gtsam.Rot3(R_GL), p_L))
     values.insert(F, np.array([*rng.normal(0, 0.3, 2), 0.05]))
     values.insert(D, rng.normal(0.0, 0.03, 3))
+    values.insert(V, rng.normal(0.0, 3.0, 3))
     return values, R_GC.T, p_C
 
 
@@ -40,7 +49,7 @@ def _true_rings(values: gtsam.Values, R_CG: np.ndarray, p_C: np.ndarray, count: 
 
 def test_residual_vanishes_at_the_true_state() -> None:
     values, R_CG, p_C = _scene(np.random.default_rng(1))
-    factor = conic_factor(X, F, D, _true_rings(values, R_CG, p_C), R_CG, p_C, K, sigmas(0.5, 16))
+    factor = conic_factor(X, V, F, D, _true_rings(values, R_CG, p_C), R_CG, p_C, K, sigmas(0.5, 16))
     assert np.abs(factor.unwhitenedError(values)).max() < 1e-6
 
 
@@ -63,7 +72,9 @@ def test_conic_jacobians_match_numerical(seed: int) -> None:
     rng = np.random.default_rng(seed)
     values, R_CG, p_C = _scene(rng)
     rings = [RingObservation(r.radius, r.points + rng.normal(0, 1.0, r.points.shape)) for r in _true_rings(values, R_CG, p_C)]
-    factor = conic_factor(X, F, D, rings, R_CG, p_C, K, sigmas(1.0, 16))
+    delay = float(rng.uniform(-0.02, 0.02))
+    dR = so3.exp(rng.normal(0.0, 0.01, 3))
+    factor = conic_factor(X, V, F, D, rings, R_CG, p_C, K, sigmas(1.0, 16), delay, dR)
     analytic, numerical = analytic_jacobians(factor, values), numerical_jacobians(factor, values, step=1e-6)
     scale = np.abs(numerical).max()
     np.testing.assert_allclose(analytic, numerical, atol=1e-5 * scale, rtol=1e-4)
@@ -72,7 +83,7 @@ def test_conic_jacobians_match_numerical(seed: int) -> None:
 def test_single_ring_observation() -> None:
     values, R_CG, p_C = _scene(np.random.default_rng(4))
     rings = _true_rings(values, R_CG, p_C, count=6)[:1]
-    factor = conic_factor(X, F, D, rings, R_CG, p_C, K, sigmas(1.0, 6))
+    factor = conic_factor(X, V, F, D, rings, R_CG, p_C, K, sigmas(1.0, 6))
     assert factor.dim() == 6
     shifted = values.retract(_pose_shift(values, np.array([0, 0, 0, 0.02, 0.0, 0.0])))
     assert np.abs(factor.unwhitenedError(shifted)).max() > 0.5  # 2 cm at 7 m is several pixels
@@ -83,4 +94,17 @@ def _pose_shift(values: gtsam.Values, xi: np.ndarray) -> gtsam.VectorValues:
     delta.insert(X, xi)
     delta.insert(F, np.zeros(3))
     delta.insert(D, np.zeros(3))
+    delta.insert(V, np.zeros(3))
     return delta
+
+
+def test_point_sigmas_carry_the_fit_information() -> None:
+    values, R_CG, p_C = _scene(np.random.default_rng(6))
+    dense = _true_rings(values, R_CG, p_C, count=64)
+    sparse = _true_rings(values, R_CG, p_C, count=8)
+    for ring_dense, ring_sparse in zip(dense, sparse):
+        perimeter = point_weights(ring_dense.points).sum()
+        # Information sum(1 / sigma^2) equals the perimeter's edge points / noise^2 at any sampling.
+        for ring in (ring_dense, ring_sparse):
+            information = np.sum(1.0 / point_sigmas([ring], 0.5) ** 2)
+            assert np.isclose(information, perimeter / 0.25, rtol=0.05)

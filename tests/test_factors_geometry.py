@@ -14,7 +14,7 @@ from factors.rope import rope_length_factor
 from factors.rotation import ahrs_covariance, ahrs_rotation_factor
 from fgloc.geometry import so3
 
-X, F, D, L = 1, 2, 3, 4
+X, F, D, L, V = 1, 2, 3, 4, 5
 seeds = st.integers(0, 2**32 - 1)
 
 
@@ -24,6 +24,7 @@ def _values(rng: np.random.Generator) -> gtsam.Values:
     values.insert(F, rng.normal(0.0, 0.3, 3))
     values.insert(D, rng.normal(0.0, 0.05, 3))
     values.insert(L, float(rng.uniform(5.0, 9.0)))
+    values.insert(V, rng.normal(0.0, 3.0, 3))
     return values
 
 
@@ -33,7 +34,11 @@ def test_fiducial_jacobians_match_numerical(seed: int) -> None:
     rng = np.random.default_rng(seed)
     values = _values(rng)
     covariance = np.diag(rng.uniform(0.01, 0.1, 3) ** 2)
-    factor = fiducial_position_factor(X, F, D, rng.normal(0, 5, 3), random_rotation(rng), rng.normal(0, 10, 3), gaussian(covariance))
+    delay = float(rng.uniform(-0.02, 0.02))
+    dR = so3.exp(rng.normal(0.0, 0.01, 3))
+    factor = fiducial_position_factor(
+        X, V, F, D, rng.normal(0, 5, 3), random_rotation(rng), rng.normal(0, 10, 3), gaussian(covariance), delay, dR
+    )
     np.testing.assert_allclose(analytic_jacobians(factor, values), numerical_jacobians(factor, values), atol=1e-5, rtol=1e-6)
 
 
@@ -43,8 +48,13 @@ def test_fiducial_residual_is_zero_at_the_truth() -> None:
     R_CG, p_C = random_rotation(rng), rng.normal(0, 10, 3)
     pose = values.atPose3(X)
     y = predict_fiducial(pose.rotation().matrix(), pose.translation(), values.atPoint3(F), values.atPoint3(D), R_CG, p_C)
-    factor = fiducial_position_factor(X, F, D, y, R_CG, p_C, sigmas(0.05, 3))
+    factor = fiducial_position_factor(X, V, F, D, y, R_CG, p_C, sigmas(0.05, 3))
     assert np.abs(factor.unwhitenedError(values)).max() < 1e-12
+    # Seen 10 ms later, the bird has moved by v * 10 ms (and turned by dR).
+    dR = so3.exp(np.array([0.0, 0.0, 0.01]))
+    late = fiducial_position_factor(X, V, F, D, y, R_CG, p_C, sigmas(0.05, 3), 0.01, dR)
+    moved = 0.01 * values.atVector(V) + pose.rotation().matrix() @ (dR - np.eye(3)) @ values.atPoint3(F)
+    np.testing.assert_allclose(late.unwhitenedError(values), R_CG @ moved, atol=1e-12)
     # The camera sees the marker where it is: y is the marker centre in C.
     marker_G = pose.translation() + pose.rotation().matrix() @ values.atPoint3(F)
     np.testing.assert_allclose(R_CG.T @ (y - values.atPoint3(D)) + p_C, marker_G, atol=1e-12)
@@ -87,7 +97,7 @@ def test_robust_kernel_downweights_large_residuals() -> None:
     pose = values.atPose3(X)
     y = predict_fiducial(pose.rotation().matrix(), pose.translation(), values.atPoint3(F), values.atPoint3(D), R_CG, p_C)
     outlier = y + np.array([1.0, 0.0, 0.0])  # 20 sigma
-    plain = fiducial_position_factor(X, F, D, outlier, R_CG, p_C, sigmas(0.05, 3))
-    huber = fiducial_position_factor(X, F, D, outlier, R_CG, p_C, robust(sigmas(0.05, 3), RobustKernel.HUBER, 1.345))
-    cauchy = fiducial_position_factor(X, F, D, outlier, R_CG, p_C, robust(sigmas(0.05, 3), RobustKernel.CAUCHY, 2.0))
+    plain = fiducial_position_factor(X, V, F, D, outlier, R_CG, p_C, sigmas(0.05, 3))
+    huber = fiducial_position_factor(X, V, F, D, outlier, R_CG, p_C, robust(sigmas(0.05, 3), RobustKernel.HUBER, 1.345))
+    cauchy = fiducial_position_factor(X, V, F, D, outlier, R_CG, p_C, robust(sigmas(0.05, 3), RobustKernel.CAUCHY, 2.0))
     assert cauchy.error(values) < huber.error(values) < plain.error(values)
