@@ -1,0 +1,288 @@
+"""Generic unscented Kalman filter on a product of SO(3) factors and a vector part (paper Alg. 1).
+
+The state is ``chi = (R_1, ..., R_a, x)`` with ``R_j`` in SO(3) and ``x`` in R^b; its uncertainty is
+the paper's left-multiplicative concentrated Gaussian ``chi = chi_bar (+) xi``, ``xi ~ N(0, P)``, with
+``R (+) xi_R = R exp(xi_R^)`` (the mean multiplies the perturbation from the left) and
+``x (+) xi_x = x + xi_x``; ``(-)`` is ``log(R_bar^T R)^v`` and ``x - x_bar``. Tangent vectors are ordered
+``[xi_R1, ..., xi_Ra, xi_x]``.
+
+Propagation draws sigma points on ``diag(P, Q)`` (state with process noise), pushes them through
+the (vectorized) process model, takes the propagated central point as the mean and
+``P = sum W_c eps eps^T`` with ``eps = chi_i (-) chi_bar``. Updates draw sigma points on
+``diag(P, R)`` (state with measurement noise); vector outputs use the weighted mean, SO(3) outputs
+the weighted Karcher mean (``argmin sum W_m |y_i (-) y_bar|^2``). Weights are Julier/van der Merwe
+with configurable ``alpha, beta, kappa``.
+
+Robustness: covariances are symmetrized; :func:`robust_cholesky` retries with growing jitter and
+finally clips eigenvalues, counting and logging each repair in :class:`Diagnostics`; an update whose
+result is not finite is rejected (counted) instead of poisoning the state.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Callable
+
+import numpy as np
+
+from fgloc.errors import EstimationError
+from fgloc.ukf import lie
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class ProductSpace:
+    """``SO(3)^n_rot x R^n_vec``; tangent dimension ``3 n_rot + n_vec``."""
+
+    n_rot: int
+    n_vec: int
+
+    @property
+    def dim(self) -> int:
+        return 3 * self.n_rot + self.n_vec
+
+
+@dataclass
+class State:
+    """A point of a :class:`ProductSpace`: ``rotations`` (n_rot, 3, 3) and ``vector`` (n_vec,)."""
+
+    rotations: np.ndarray
+    vector: np.ndarray
+
+    def copy(self) -> "State":
+        return State(self.rotations.copy(), self.vector.copy())
+
+
+@dataclass
+class SigmaBatch:
+    """S points of a :class:`ProductSpace`: ``rotations`` (S, n_rot, 3, 3), ``vector`` (S, n_vec)."""
+
+    rotations: np.ndarray
+    vector: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.vector)
+
+    def point(self, i: int) -> State:
+        return State(self.rotations[i].copy(), self.vector[i].copy())
+
+
+def retract(state: State, xi: np.ndarray, space: ProductSpace) -> SigmaBatch:
+    """``chi (+) xi`` for (S, dim) tangent vectors: ``R exp(xi_R)`` and ``x + xi_x``."""
+    xi = np.atleast_2d(xi)
+    nr = 3 * space.n_rot
+    rot = xi[:, :nr].reshape(len(xi), space.n_rot, 3)
+    rotations = np.einsum("rij,srjk->srik", state.rotations, lie.exp(rot))
+    return SigmaBatch(rotations, state.vector[None, :] + xi[:, nr:])
+
+
+def local(batch: SigmaBatch, mean: State, space: ProductSpace) -> np.ndarray:
+    """``chi_i (-) chi_bar`` for a batch: (S, dim) tangent vectors."""
+    relative = np.einsum("rji,srjk->srik", mean.rotations, batch.rotations)
+    rot = lie.log(relative).reshape(len(batch), 3 * space.n_rot)
+    return np.concatenate([rot, batch.vector - mean.vector[None, :]], axis=1)
+
+
+def retract_state(state: State, xi: np.ndarray, space: ProductSpace) -> State:
+    """``chi (+) xi`` for one tangent vector."""
+    return retract(state, xi[None, :], space).point(0)
+
+
+@dataclass(frozen=True)
+class UnscentedParameters:
+    """Scaled unscented transform parameters (Julier 1997 / van der Merwe 2004): spread ``alpha``,
+    prior-knowledge ``beta`` (2 is optimal for Gaussians), secondary scaling ``kappa``."""
+
+    alpha: float = 0.1
+    beta: float = 2.0
+    kappa: float = 0.0
+
+
+@dataclass(frozen=True)
+class Weights:
+    """Sigma-point weights for dimension ``n``: mean ``wm`` and covariance ``wc`` (2n+1,), and the
+    spread ``gamma = sqrt(n + lambda)``."""
+
+    wm: np.ndarray
+    wc: np.ndarray
+    gamma: float
+
+
+def sigma_weights(n: int, parameters: UnscentedParameters) -> Weights:
+    """Merwe scaled weights: ``lambda = alpha^2 (n + kappa) - n``, ``W_m0 = lambda / (n + lambda)``,
+    ``W_c0 = W_m0 + 1 - alpha^2 + beta``, ``W_i = 1 / (2 (n + lambda))``."""
+    a, b, k = parameters.alpha, parameters.beta, parameters.kappa
+    lam = a * a * (n + k) - n
+    if n + lam <= 0.0:
+        raise ValueError(f"unscented parameters give n + lambda = {n + lam} <= 0")
+    wm = np.full(2 * n + 1, 0.5 / (n + lam))
+    wc = wm.copy()
+    wm[0] = lam / (n + lam)
+    wc[0] = wm[0] + 1.0 - a * a + b
+    return Weights(wm, wc, float(np.sqrt(n + lam)))
+
+
+@dataclass
+class Diagnostics:
+    """Counts of numerical repairs and rejected updates during a run (also logged)."""
+
+    jitter_repairs: int = 0
+    eigen_clips: int = 0
+    nonfinite_rejections: int = 0
+    messages: list[str] = field(default_factory=list)
+
+    def note(self, message: str) -> None:
+        if len(self.messages) < 50:
+            self.messages.append(message)
+        log.warning(message)
+
+
+def symmetrize(P: np.ndarray) -> np.ndarray:
+    """``(P + P^T) / 2``."""
+    return 0.5 * (P + P.T)
+
+
+def robust_cholesky(P: np.ndarray, diagnostics: Diagnostics | None = None, where: str = "") -> np.ndarray:
+    """Lower Cholesky factor of a (nearly) positive semi-definite matrix that never fails on finite
+    input: symmetrize, try plain Cholesky, then add jitter ``10^k * 1e-12 * mean(diag)`` for
+    k = 0..6, then clip eigenvalues at ``1e-12 * max eigenvalue``. Repairs are counted and logged;
+    non-finite input raises :class:`EstimationError` (nothing sensible can be recovered)."""
+    P = symmetrize(np.asarray(P, dtype=float))
+    if not np.all(np.isfinite(P)):
+        raise EstimationError(f"covariance is not finite{' in ' + where if where else ''}")
+    try:
+        return np.linalg.cholesky(P)
+    except np.linalg.LinAlgError:
+        pass
+    n = len(P)
+    scale = max(float(np.mean(np.abs(np.diag(P)))), 1e-300)
+    for k in range(7):
+        jitter = scale * 1e-12 * 10.0**k
+        try:
+            L = np.linalg.cholesky(P + jitter * np.eye(n))
+        except np.linalg.LinAlgError:
+            continue
+        if diagnostics is not None:
+            diagnostics.jitter_repairs += 1
+            diagnostics.note(f"cholesky repaired with jitter {jitter:.3g}{' in ' + where if where else ''}")
+        return L
+    w, V = np.linalg.eigh(P)
+    floor = max(float(w.max()), scale) * 1e-12
+    clipped = np.clip(w, floor, None)
+    if diagnostics is not None:
+        diagnostics.eigen_clips += 1
+        diagnostics.note(f"cholesky: clipped {int(np.sum(w < floor))} eigenvalue(s) (min {w.min():.3g}){' in ' + where if where else ''}")
+    repaired = symmetrize((V * clipped) @ V.T)
+    try:
+        return np.linalg.cholesky(repaired)
+    except np.linalg.LinAlgError:
+        return V * np.sqrt(clipped)  # a valid square root (not triangular) of the clipped matrix
+
+
+class OutputKind(str, Enum):
+    """Type of a measurement: vectors average linearly, SO(3) outputs by the Karcher mean."""
+
+    VECTOR = "vector"
+    SO3 = "so3"
+
+
+@dataclass(frozen=True)
+class UpdateResult:
+    """Outcome of one update: ``accepted`` (False when gated or not finite), normalized innovation
+    squared ``nis``, innovation (m,) and its covariance (m, m), and ``gated``."""
+
+    accepted: bool
+    nis: float
+    innovation: np.ndarray
+    innovation_covariance: np.ndarray
+    gated: bool = False
+
+
+ProcessModel = Callable[[SigmaBatch, np.ndarray], SigmaBatch]
+MeasurementModel = Callable[[SigmaBatch, np.ndarray], np.ndarray]
+
+
+def _block_factor(P: np.ndarray, N: np.ndarray, diagnostics: Diagnostics | None, where: str) -> np.ndarray:
+    """Cholesky factor of ``diag(P, N)`` (blockwise: the blocks are independent)."""
+    n, q = len(P), len(N)
+    L = np.zeros((n + q, n + q))
+    L[:n, :n] = robust_cholesky(P, diagnostics, where + " state")
+    if q:
+        L[n:, n:] = robust_cholesky(N, diagnostics, where + " noise")
+    return L
+
+
+class UnscentedFilter:
+    """Algorithm 1 of the paper on a :class:`ProductSpace` (see the module docstring)."""
+
+    def __init__(self, space: ProductSpace, parameters: UnscentedParameters = UnscentedParameters(),
+                 diagnostics: Diagnostics | None = None):
+        self.space = space
+        self.parameters = parameters
+        self.diagnostics = diagnostics if diagnostics is not None else Diagnostics()
+        self._weights: dict[int, Weights] = {}
+
+    def weights(self, n: int) -> Weights:
+        """Cached :func:`sigma_weights` for augmented dimension ``n``."""
+        if n not in self._weights:
+            self._weights[n] = sigma_weights(n, self.parameters)
+        return self._weights[n]
+
+    def _sigma(self, mean: State, P: np.ndarray, noise_cov: np.ndarray, where: str):
+        n, q = len(P), len(noise_cov)
+        w = self.weights(n + q)
+        L = _block_factor(P, noise_cov, self.diagnostics, where)
+        delta = np.zeros((2 * (n + q) + 1, n + q))
+        delta[1 : n + q + 1] = w.gamma * L.T
+        delta[n + q + 1 :] = -w.gamma * L.T
+        return w, delta, retract(mean, delta[:, :n], self.space), delta[:, n:]
+
+    def propagate(self, mean: State, P: np.ndarray, f: ProcessModel, Q: np.ndarray) -> tuple[State, np.ndarray]:
+        """Propagation: sigma points on ``diag(P, Q)`` through ``f(points, noise)``; the mean is the
+        propagated central point, ``P = sum W_c eps eps^T``."""
+        w, _, points, noise = self._sigma(mean, P, Q, "propagation")
+        moved = f(points, noise)
+        new_mean = moved.point(0)
+        eps = local(moved, new_mean, self.space)
+        P_new = symmetrize(np.einsum("s,si,sj->ij", w.wc[1:], eps[1:], eps[1:]))
+        if not (np.all(np.isfinite(P_new)) and np.all(np.isfinite(new_mean.vector)) and np.all(np.isfinite(new_mean.rotations))):
+            raise EstimationError("propagation produced non-finite values")
+        return new_mean, P_new
+
+    def update(self, mean: State, P: np.ndarray, h: MeasurementModel, y: np.ndarray, R: np.ndarray,
+               kind: OutputKind = OutputKind.VECTOR, gate: float | None = None) -> tuple[State, np.ndarray, UpdateResult]:
+        """Update with measurement ``y`` (vector, or a 3x3 rotation for SO(3) outputs) of noise
+        covariance ``R``: sigma points on ``diag(P, R)`` through ``h(points, noise)``. When ``gate``
+        is given and the normalized innovation squared exceeds it, the update is skipped
+        (``gated``)."""
+        n = len(P)
+        w, delta, points, noise = self._sigma(mean, P, R, "update")
+        Y = h(points, noise)
+        if kind is OutputKind.SO3:
+            y_bar = lie.weighted_mean(Y, w.wm, initial=Y[0])
+            eps_y = lie.log(np.einsum("ji,sjk->sik", y_bar, Y))
+            innovation = lie.log(y_bar.T @ np.asarray(y))
+        else:
+            y_bar = w.wm @ Y
+            eps_y = Y - y_bar
+            innovation = np.asarray(y, dtype=float) - y_bar
+        Pyy = symmetrize(np.einsum("s,si,sj->ij", w.wc, eps_y, eps_y))
+        Pxy = np.einsum("s,si,sj->ij", w.wc[1:], delta[1:, :n], eps_y[1:])
+        L = robust_cholesky(Pyy, self.diagnostics, "innovation covariance")
+        whitened = np.linalg.solve(L, innovation)
+        nis = float(whitened @ whitened)
+        if gate is not None and nis > gate:
+            return mean, P, UpdateResult(False, nis, innovation, Pyy, gated=True)
+        # K = Pxy Pyy^-1 via the Cholesky factor: K^T = L^-T L^-1 Pxy^T.
+        K = np.linalg.solve(L.T, np.linalg.solve(L, Pxy.T)).T
+        xi = K @ innovation
+        P_new = symmetrize(P - K @ Pyy @ K.T)
+        new_mean = retract_state(mean, xi, self.space)
+        if not (np.all(np.isfinite(P_new)) and np.all(np.isfinite(new_mean.vector)) and np.all(np.isfinite(new_mean.rotations))):
+            self.diagnostics.nonfinite_rejections += 1
+            self.diagnostics.note("update rejected: non-finite result")
+            return mean, P, UpdateResult(False, nis, innovation, Pyy)
+        return new_mean, P_new, UpdateResult(True, nis, innovation, Pyy)
