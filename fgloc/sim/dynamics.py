@@ -1,0 +1,219 @@
+"""Slung-load dynamics: the bird as a spherical pendulum under the UAV, with drag, gusts and yaw.
+
+Translational model (rope taut, massless, inextensible): the bird origin is
+``p_L = p_A + l u`` with ``|u| = 1`` and ``p_A = p_B + R_GB p_BA`` the UAV's attach point. With the
+relative specific force ``f = g + F_drag / m - a_A`` the constrained equation of motion is
+
+    u'' = (f - (f . u) u) / l - |u'|^2 u,
+
+integrated by classical RK4 at ``rate`` Hz (1 kHz default); after each step ``u`` is renormalized and
+``u'`` projected onto the tangent plane, so ``|p_L - p_A| = l`` holds to rounding. Quadratic drag
+``F_drag = -1/2 rho CdA |v_r| v_r`` acts on the air-relative velocity ``v_r = v_L - w`` (wind with
+gusts).
+
+Attitude: the bird hangs from its top, so ``z_L = -u`` (it tilts with the rope), and its forward
+axis ``y_L`` lies at heading ``theta``, a damped torsional oscillator that weathervanes into the
+airflow: ``theta'' = -k_w |v_rh| (sin(theta) v_rx - cos(theta) v_ry) - k_r sin(theta - psi_B)
+- (c_0 + c_a |v_rh|) theta' + tau_gust`` (``v_rh`` the horizontal air-relative velocity, ``psi_B``
+the UAV heading that the rope's torsional stiffness pulls toward, ``tau_gust`` filtered noise).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from fgloc.errors import SimulationError
+
+GRAVITY_Z = -9.80665
+
+
+@dataclass(frozen=True)
+class BirdSpec:
+    """Physical parameters of the bird: mass (kg), drag area CdA (m^2), air density (kg/m^3),
+    weathervane gain ``k_w`` (rad/s^2 per (m/s)^2 at 90 deg), rope torsion ``k_r`` (1/s^2), yaw
+    damping ``c_0`` (1/s) and aerodynamic yaw damping ``c_a`` (1/m), gust torque sigma (rad/s^2) and
+    its correlation time (s), height of the top surface above the origin (m, where the rope enters)."""
+
+    mass: float = 1.6
+    drag_area: float = 0.05
+    air_density: float = 1.225
+    weathervane_gain: float = 0.16
+    rope_torsion: float = 0.03
+    yaw_damping: float = 0.05
+    yaw_aero_damping: float = 0.06
+    yaw_torque_sigma: float = 0.08
+    yaw_torque_tau: float = 0.8
+    top_height: float = 0.07
+
+
+@dataclass
+class PendulumForcing:
+    """Inputs on the half-step grid ``t0 + i h / 2``: attach-point velocity and acceleration (m/s,
+    m/s^2), wind (m/s), UAV heading (rad) and gust yaw torque (rad/s^2)."""
+
+    t0: float
+    h: float
+    v_A: np.ndarray  # (2n+1, 3)
+    a_A: np.ndarray  # (2n+1, 3)
+    wind: np.ndarray  # (2n+1, 3)
+    uav_heading: np.ndarray  # (2n+1,)
+    yaw_torque: np.ndarray  # (2n+1,)
+
+
+@dataclass
+class PendulumState:
+    """States on the integration grid ``t0 + j h``: rope direction ``u`` (A to L), its rate,
+    the bird heading ``theta`` (forward axis from East toward North) and its rate."""
+
+    t: np.ndarray
+    u: np.ndarray  # (n+1, 3)
+    u_dot: np.ndarray  # (n+1, 3)
+    theta: np.ndarray  # (n+1,)
+    theta_dot: np.ndarray  # (n+1,)
+
+
+def equilibrium_direction(bird: BirdSpec, wind: np.ndarray, v_A: np.ndarray) -> np.ndarray:
+    """Rope direction ``u`` at rest relative to the attach point: gravity plus steady drag."""
+    k = 0.5 * bird.air_density * bird.drag_area / bird.mass
+    v_r = np.asarray(v_A, float) - np.asarray(wind, float)
+    f = np.array([0.0, 0.0, GRAVITY_Z]) - k * np.linalg.norm(v_r) * v_r
+    return f / np.linalg.norm(f)
+
+
+def integrate_pendulum(
+    forcing: PendulumForcing,
+    length: float,
+    bird: BirdSpec,
+    u0: np.ndarray,
+    theta0: float,
+    progress=None,
+) -> PendulumState:
+    """RK4 integration of the slung bird (module docstring) over the forcing's grid.
+
+    The inner loop is plain Python floats on purpose: for a 8-dimensional state that is several
+    times faster than numpy's per-call overhead. ``progress(fraction)`` is called now and then."""
+    n = (len(forcing.v_A) - 1) // 2
+    if n < 1 or length <= 0:
+        raise SimulationError("pendulum: empty time grid or non-positive rope length")
+    h = forcing.h
+    l = float(length)
+    inv_l = 1.0 / l
+    k_drag = 0.5 * bird.air_density * bird.drag_area / bird.mass
+    k_w, k_r = bird.weathervane_gain, bird.rope_torsion
+    c0, ca = bird.yaw_damping, bird.yaw_aero_damping
+    vA = forcing.v_A.tolist()
+    aA = forcing.a_A.tolist()
+    W = forcing.wind.tolist()
+    psi = forcing.uav_heading.tolist()
+    tau = forcing.yaw_torque.tolist()
+    sqrt, sin, cos = math.sqrt, math.sin, math.cos
+
+    def rhs(i, ux, uy, uz, wx, wy, wz, th, thd):
+        va, aa, wi = vA[i], aA[i], W[i]
+        # air-relative bird velocity
+        rx = va[0] + l * wx - wi[0]
+        ry = va[1] + l * wy - wi[1]
+        rz = va[2] + l * wz - wi[2]
+        sp = sqrt(rx * rx + ry * ry + rz * rz)
+        fx = -k_drag * sp * rx - aa[0]
+        fy = -k_drag * sp * ry - aa[1]
+        fz = GRAVITY_Z - k_drag * sp * rz - aa[2]
+        fu = fx * ux + fy * uy + fz * uz
+        w2 = wx * wx + wy * wy + wz * wz
+        ax = (fx - fu * ux) * inv_l - w2 * ux
+        ay = (fy - fu * uy) * inv_l - w2 * uy
+        az = (fz - fu * uz) * inv_l - w2 * uz
+        sh = sqrt(rx * rx + ry * ry)
+        st, ct = sin(th), cos(th)
+        thdd = (
+            -k_w * sh * (st * rx - ct * ry)
+            - k_r * sin(th - psi[i])
+            - (c0 + ca * sh) * thd
+            + tau[i]
+        )
+        return wx, wy, wz, ax, ay, az, thd, thdd
+
+    U = np.empty((n + 1, 3))
+    Ud = np.empty((n + 1, 3))
+    TH = np.empty(n + 1)
+    THd = np.empty(n + 1)
+    u0 = np.asarray(u0, float) / np.linalg.norm(u0)
+    ux, uy, uz = u0
+    wx = wy = wz = 0.0
+    th, thd = float(theta0), 0.0
+    out_u, out_w, out_t = [], [], []
+    report_every = max(n // 50, 1)
+    hh = 0.5 * h
+    h6 = h / 6.0
+    for j in range(n + 1):
+        out_u.append((ux, uy, uz))
+        out_w.append((wx, wy, wz))
+        out_t.append((th, thd))
+        if j == n:
+            break
+        i = 2 * j
+        k1 = rhs(i, ux, uy, uz, wx, wy, wz, th, thd)
+        k2 = rhs(i + 1, ux + hh * k1[0], uy + hh * k1[1], uz + hh * k1[2], wx + hh * k1[3], wy + hh * k1[4], wz + hh * k1[5], th + hh * k1[6], thd + hh * k1[7])
+        k3 = rhs(i + 1, ux + hh * k2[0], uy + hh * k2[1], uz + hh * k2[2], wx + hh * k2[3], wy + hh * k2[4], wz + hh * k2[5], th + hh * k2[6], thd + hh * k2[7])
+        k4 = rhs(i + 2, ux + h * k3[0], uy + h * k3[1], uz + h * k3[2], wx + h * k3[3], wy + h * k3[4], wz + h * k3[5], th + h * k3[6], thd + h * k3[7])
+        ux += h6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
+        uy += h6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+        uz += h6 * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2])
+        wx += h6 * (k1[3] + 2 * k2[3] + 2 * k3[3] + k4[3])
+        wy += h6 * (k1[4] + 2 * k2[4] + 2 * k3[4] + k4[4])
+        wz += h6 * (k1[5] + 2 * k2[5] + 2 * k3[5] + k4[5])
+        th += h6 * (k1[6] + 2 * k2[6] + 2 * k3[6] + k4[6])
+        thd += h6 * (k1[7] + 2 * k2[7] + 2 * k3[7] + k4[7])
+        # Back onto the constraint manifold: |u| = 1, u . u' = 0 (keeps |p_L - p_A| = l exactly).
+        norm = sqrt(ux * ux + uy * uy + uz * uz)
+        ux, uy, uz = ux / norm, uy / norm, uz / norm
+        radial = wx * ux + wy * uy + wz * uz
+        wx, wy, wz = wx - radial * ux, wy - radial * uy, wz - radial * uz
+        if not (abs(wx) + abs(wy) + abs(wz) < 1e3):
+            raise SimulationError(f"pendulum integration diverged at t = {forcing.t0 + j * h:.3f} s")
+        if progress is not None and j % report_every == 0:
+            progress(j / n)
+    U[:] = out_u
+    Ud[:] = out_w
+    TT = np.asarray(out_t)
+    TH[:], THd[:] = TT[:, 0], TT[:, 1]
+    t = forcing.t0 + h * np.arange(n + 1)
+    return PendulumState(t, U, Ud, TH, THd)
+
+
+def bird_rotation(u: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) bird attitude ``R_GL`` from rope direction ``u`` (A to L) and heading ``theta``:
+    ``z_L = -u``, forward axis ``y_L`` in the vertical plane of heading ``theta``."""
+    z = -np.atleast_2d(u)
+    h = np.column_stack([np.cos(theta), np.sin(theta), np.zeros_like(theta)])
+    x = np.cross(h, z)
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    y = np.cross(z, x)
+    return np.stack([x, y, z], axis=-1)
+
+
+def bird_angular_velocity(u: np.ndarray, u_dot: np.ndarray, theta: np.ndarray, theta_dot: np.ndarray) -> np.ndarray:
+    """(N, 3) body angular rate of :func:`bird_rotation` in L (rad/s), by differentiating the frame
+    construction analytically: ``omega^ = R^T dR/dt``."""
+    z = -np.atleast_2d(u)
+    zd = -np.atleast_2d(u_dot)
+    theta = np.asarray(theta, float)
+    theta_dot = np.asarray(theta_dot, float)
+    h = np.column_stack([np.cos(theta), np.sin(theta), np.zeros_like(theta)])
+    hd = theta_dot[:, None] * np.column_stack([-np.sin(theta), np.cos(theta), np.zeros_like(theta)])
+    n = np.cross(h, z)
+    nd = np.cross(hd, z) + np.cross(h, zd)
+    norm = np.linalg.norm(n, axis=1, keepdims=True)
+    x = n / norm
+    xd = (nd - x * np.sum(x * nd, axis=1, keepdims=True)) / norm
+    y = np.cross(z, x)
+    # (R^T R')_{ij} = col_i . col_j'; omega_x = z . y' = -y . z', omega_y = x . z', omega_z = y . x'.
+    return np.column_stack([-np.sum(y * zd, axis=1), np.sum(x * zd, axis=1), np.sum(y * xd, axis=1)])
+
+
+def swing_angle(u: np.ndarray) -> np.ndarray:
+    """(N,) angle of the rope from the vertical (rad)."""
+    return np.arccos(np.clip(-np.atleast_2d(u)[:, 2], -1.0, 1.0))

@@ -1,0 +1,358 @@
+"""The simulator: scenario -> ground truth (World) and a conic-level flight (Flight).
+
+Random draws come from independent child streams of one ``numpy.random.SeedSequence(seed)`` (path,
+wind, hidden errors, IMU, AHRS, GNSS/INS, conics), so the same seed always gives the same flight and
+turning one effect off does not reshuffle the others. No global random state is touched.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import pandas as pd
+from scipy.interpolate import CubicSpline, make_interp_spline
+from scipy.ndimage import gaussian_filter1d
+from scipy.spatial.transform import Rotation
+
+from fgloc import __version__
+from fgloc.errors import SimulationError
+from fgloc.flight import (
+    AttitudeNoise,
+    AttitudeSeries,
+    CameraConfig,
+    ConicSeries,
+    Extrinsics,
+    Flight,
+    FlightConfig,
+    FrameIndex,
+    GnssNoise,
+    ImuNoise,
+    ImuSeries,
+    Marker,
+    PoseSeries,
+    Rope,
+    Trajectory,
+    atomic_directory,
+    atomic_write_csv,
+    conics_frame,
+    write_flight_files,
+)
+from fgloc.geometry.camera import PinholeCamera, intrinsics_from_fov
+from fgloc.geometry.frames import GeodeticOrigin
+from fgloc.sim.conic_sim import ConicSimSettings, simulate_conics
+from fgloc.sim.dynamics import (
+    PendulumForcing,
+    PendulumState,
+    bird_rotation,
+    equilibrium_direction,
+    integrate_pendulum,
+    swing_angle,
+)
+from fgloc.sim.paths import UavPath, build_path
+from fgloc.sim.scenarios import Scenario, load_scenario, scenario_to_dict, validate_scenario
+from fgloc.sim.sensors import (
+    gauss_markov,
+    imu_increments,
+    matrices_to_quaternions,
+    simulate_ahrs,
+    simulate_gnss_ins,
+    simulate_imu,
+)
+from fgloc.sim.world import World
+
+TRUTH_CONICS_CSV = "truth_conics.csv"
+WARMUP = 4.0  # s of dynamics before t = 0, so the bird's start-up transient is mostly gone
+TAIL = 2.0  # s of dynamics after the flight, covering late exposures and interpolation
+PATH_MARGIN = 6.0  # s of path beyond both ends of the dynamics
+
+
+@dataclass(frozen=True)
+class HiddenErrors:
+    """The simulator's effects the estimator must not be told: residual camera time offset (s),
+    camera lever-arm misalignment (m, in B), camera rotation misalignment (rotation vector, rad),
+    true rope length minus nominal (m), nominal minus true marker centres (m, in L)."""
+
+    time_offset: float
+    lever_arm: np.ndarray
+    camera_rotation: np.ndarray
+    rope_length: float
+    marker_offsets: dict[int, np.ndarray]
+
+
+@dataclass
+class Simulation:
+    """A simulated flight: what the estimators get (``flight``), what really happened (``world``),
+    the exact conics (``truth_conics``) and diagnostics for plots."""
+
+    flight: Flight
+    world: World
+    truth_conics: ConicSeries
+    scenario: Scenario
+    seed: int
+    hidden: HiddenErrors
+    path: UavPath
+    pendulum: PendulumState
+    visible: dict[int, np.ndarray] = field(default_factory=dict)
+
+    def save(self, directory: Path | str, force: bool = False) -> Path:
+        """Write the flight directory (plus truth_conics.csv) atomically."""
+        with atomic_directory(directory, force=force) as temporary:
+            write_simulation_files(self, temporary)
+        return Path(directory)
+
+
+def write_simulation_files(simulation: Simulation, directory: Path | str) -> None:
+    """Write every file of a simulated flight into an existing folder (each file atomically)."""
+    directory = Path(directory)
+    write_flight_files(simulation.flight, directory)
+    atomic_write_csv(directory / TRUTH_CONICS_CSV, conics_frame(simulation.truth_conics))
+
+
+def _random_direction(rng: np.random.Generator, magnitude_range: tuple[float, float]) -> np.ndarray:
+    direction = rng.standard_normal(3)
+    return direction / np.linalg.norm(direction) * rng.uniform(*magnitude_range)
+
+
+def draw_hidden_errors(scenario: Scenario, rng: np.random.Generator, perfect: bool) -> HiddenErrors:
+    """Draw the hidden offsets of a flight (all zero when ``perfect``)."""
+    spec = scenario.errors
+    draws = HiddenErrors(
+        time_offset=float(rng.choice([-1.0, 1.0]) * rng.uniform(*spec.time_offset)),
+        lever_arm=_random_direction(rng, spec.lever_arm),
+        camera_rotation=rng.standard_normal(3) * math.radians(spec.camera_rotation_deg),
+        rope_length=float(rng.choice([-1.0, 1.0]) * rng.uniform(*spec.rope_length)),
+        marker_offsets={m.id: _random_direction(rng, spec.marker_position) for m in scenario.markers},
+    )
+    if perfect:
+        return HiddenErrors(0.0, np.zeros(3), np.zeros(3), 0.0, {m.id: np.zeros(3) for m in scenario.markers})
+    return draws
+
+
+def _wind_series(scenario: Scenario, rng: np.random.Generator, t0: float, t1: float) -> CubicSpline:
+    """Mean wind plus Dryden-like gusts: first-order Gauss-Markov per axis at 50 Hz, smoothed (so
+    the gusts have a second-order roll-off) and interpolated by a cubic spline."""
+    spec = scenario.wind
+    dt = 0.02
+    t = np.arange(t0 - 1.0, t1 + 1.0 + dt, dt)
+    sigma = np.array([spec.gust_sigma, spec.gust_sigma, spec.gust_sigma_vertical])
+    gusts = gauss_markov(rng, len(t), dt, sigma, spec.gust_tau)
+    gusts = gaussian_filter1d(gusts, 0.15 / dt, axis=0, mode="nearest")
+    direction = math.radians(spec.direction_deg)
+    mean = spec.speed * np.array([math.cos(direction), math.sin(direction), 0.0])
+    return CubicSpline(t, mean + gusts, axis=0), mean
+
+
+def build_config(scenario: Scenario, seed: int, perfect: bool, hidden: HiddenErrors) -> FlightConfig:
+    """flight.yaml content: nominal values only (what a survey engineer would write down)."""
+    cam = scenario.camera
+    K = intrinsics_from_fov(cam.width, cam.height, math.radians(cam.hfov_deg))
+    imu, ahrs, gnss = scenario.imu, scenario.ahrs, scenario.gnss
+    markers = tuple(
+        Marker(m.id, m.outer_d, m.inner_d, np.asarray(m.t_LF, float) + hidden.marker_offsets[m.id]) for m in scenario.markers
+    )
+    metadata = {
+        "source": "simulation",
+        "scenario": scenario.name,
+        "seed": int(seed),
+        "perfect": bool(perfect),
+        "fgloc_version": __version__,
+        "duration": float(scenario.duration),
+        "imu_sample_convention": "mean rate and specific force over [t_k, t_k+1] in the body frame at t_k",
+        "noise_applied": not perfect,
+        "conic_pixel_sigma": 0.0 if perfect else float(scenario.conics.pixel_sigma),
+        "imu_initial_bias_sigma": {
+            "gyro": math.radians(imu.gyro_initial_bias_deg_h) / 3600.0,
+            "accel": imu.accel_initial_bias_mg * 1e-3 * 9.80665,
+        },
+    }
+    return FlightConfig(
+        origin=GeodeticOrigin(*scenario.origin),
+        camera=CameraConfig(
+            PinholeCamera(K, np.asarray(cam.distortion, float), cam.width, cam.height),
+            fps=cam.fps,
+            readout=cam.readout,
+            time_offset=0.0,
+        ),
+        extrinsics=Extrinsics(np.asarray(cam.R_BC, float), np.asarray(cam.p_BC, float)),
+        markers=markers,
+        rope=Rope(scenario.rope_length, np.asarray(scenario.p_BA, float)),
+        imu=ImuNoise(imu.gyro_noise_density, imu.gyro_bias_random_walk, imu.accel_noise_density, imu.accel_bias_random_walk, imu.rate),
+        ahrs=AttitudeNoise(math.radians(ahrs.roll_pitch_deg), math.radians(ahrs.heading_deg), ahrs.rate),
+        gnss=GnssNoise(gnss.position_sigma, math.radians(gnss.roll_pitch_deg), math.radians(gnss.heading_deg), gnss.rate),
+        metadata=metadata,
+    )
+
+
+def _uniform_times(rate: float, duration: float) -> np.ndarray:
+    return np.arange(int(math.floor(duration * rate + 1e-9)) + 1) / rate
+
+
+def simulate(
+    scenario: Scenario | str,
+    seed: int | None = None,
+    duration: float | None = None,
+    perfect: bool = False,
+    progress: Callable[[float], None] | None = None,
+) -> Simulation:
+    """Simulate a flight: UAV path, slung bird dynamics, sensors and conic measurements.
+
+    ``scenario`` is a :class:`Scenario` or a name/YAML path for :func:`load_scenario`; ``seed``
+    defaults to the scenario's; ``duration`` (s) overrides the scenario's; ``perfect`` turns every
+    sensor noise, bias, offset and misalignment off (the physics, gusts included, stays).
+    ``progress(fraction)`` is called with increasing fractions in [0, 1]. Deterministic by seed."""
+    if not isinstance(scenario, Scenario):
+        scenario = load_scenario(scenario)
+    if duration is not None:
+        scenario = scenario.with_duration(duration)
+    validate_scenario(scenario)
+    seed = int(scenario.seed if seed is None else seed)
+    report = progress or (lambda fraction: None)
+    report(0.0)
+    streams = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(8)]
+    rng_path, rng_wind, rng_errors, rng_imu, rng_ahrs, rng_gnss, rng_conics, rng_yaw = streams
+
+    hidden = draw_hidden_errors(scenario, rng_errors, perfect)
+    config = build_config(scenario, seed, perfect, hidden)
+    T = scenario.duration
+    t_start, t_end = -WARMUP, T + TAIL
+    wind, wind_mean = _wind_series(scenario, rng_wind, t_start, t_end)
+    path = build_path(scenario.path, T + TAIL + WARMUP, rng_path, wind_mean, margin=WARMUP + PATH_MARGIN)
+    if path.t_start > t_start - 1.0 or path.t_end < t_end + 1.0:
+        raise SimulationError("internal: UAV path does not cover the simulated interval")
+
+    # Attach point p_A = p_B + R_GB p_BA: its lever-arm term is splined from 100 Hz samples of the
+    # exact attitude so its velocity and acceleration are available everywhere.
+    p_BA = np.asarray(scenario.p_BA, float)
+    t_lever = np.arange(t_start - 1.0, t_end + 1.0 + 1e-9, 0.01)
+    lever = make_interp_spline(t_lever, path.rotation(t_lever) @ p_BA, k=5)
+
+    h = 1.0 / scenario.dynamics_rate
+    n_steps = int(round((t_end - t_start) / h))
+    t_half = t_start + 0.5 * h * np.arange(2 * n_steps + 1)
+    yaw_torque = CubicSpline(
+        t_lever, gauss_markov(rng_yaw, len(t_lever), 0.01, scenario.bird.yaw_torque_sigma, scenario.bird.yaw_torque_tau, dims=1)[:, 0]
+    )
+    forcing = PendulumForcing(
+        t0=t_start,
+        h=h,
+        v_A=path.position(t_half, 1) + lever(t_half, 1),
+        a_A=path.position(t_half, 2) + lever(t_half, 2),
+        wind=wind(t_half),
+        uav_heading=path.heading(t_half),
+        yaw_torque=yaw_torque(t_half),
+    )
+    length = scenario.rope_length + hidden.rope_length
+    u0 = equilibrium_direction(scenario.bird, wind(t_start), forcing.v_A[0])
+    air = forcing.v_A[0] - forcing.wind[0]
+    theta0 = math.atan2(air[1], air[0]) if np.hypot(air[0], air[1]) > 0.3 else float(forcing.uav_heading[0])
+    state = integrate_pendulum(forcing, length, scenario.bird, u0, theta0, progress=lambda f: report(0.05 + 0.55 * f))
+    report(0.6)
+
+    # Dense truth on the dynamics grid.
+    t_grid = state.t
+    grid_B = path.position(t_grid)
+    R_GB_grid = path.rotation(t_grid)
+    p_A = grid_B + lever(t_grid)
+    v_A = forcing.v_A[::2]
+    p_L = p_A + length * state.u
+    v_L = v_A + length * state.u_dot
+    R_GL = bird_rotation(state.u, state.theta)
+
+    def grid_index(times: np.ndarray) -> np.ndarray:
+        index = np.rint((times - t_start) / h).astype(np.int64)
+        if np.any(np.abs(t_grid[index] - times) > 1e-6):
+            raise SimulationError("internal: sensor times are not on the dynamics grid")
+        return index
+
+    # Bird IMU: exact increments over [t_k, t_k+1], then noise and biases.
+    t_imu = _uniform_times(scenario.imu.rate, T)
+    j_imu = grid_index(t_imu)
+    step = int(round(scenario.dynamics_rate / scenario.imu.rate))
+    j_next = j_imu + step
+    gyro, accel = imu_increments(
+        np.concatenate([R_GL[j_imu], R_GL[j_next[-1:]]]), np.concatenate([v_L[j_imu], v_L[j_next[-1:]]]), 1.0 / scenario.imu.rate
+    )
+    imu = simulate_imu(rng_imu, gyro, accel, scenario.imu, perfect)
+
+    t_ahrs = _uniform_times(scenario.ahrs.rate, T)
+    ahrs_q = simulate_ahrs(rng_ahrs, R_GL[grid_index(t_ahrs)], scenario.ahrs, perfect)
+    t_gnss = _uniform_times(scenario.gnss.rate, T)
+    j_gnss = grid_index(t_gnss)
+    gnss_p, gnss_q = simulate_gnss_ins(rng_gnss, R_GB_grid[j_gnss], grid_B[j_gnss], scenario.gnss, perfect)
+    report(0.65)
+
+    # Ground truth shared with the renderer.
+    R_BC_true = Rotation.from_rotvec(hidden.camera_rotation).as_matrix() @ config.extrinsics.R_BC
+    p_BC_true = config.extrinsics.p_BC + hidden.lever_arm
+    world = World(
+        config=config,
+        uav=PoseSeries(t_grid, grid_B, matrices_to_quaternions(R_GB_grid)),
+        bird=PoseSeries(t_grid, p_L, matrices_to_quaternions(R_GL)),
+        R_BC=R_BC_true,
+        p_BC=p_BC_true,
+        time_offset=hidden.time_offset,
+        t_LF={m.id: np.asarray(m.t_LF, float) for m in scenario.markers},
+        rope_length=length,
+        p_BA=p_BA.copy(),
+        bird_top_height=scenario.bird.top_height,
+        metadata={"scenario": scenario.name, "seed": seed, "perfect": perfect, "wind_mean": wind_mean.tolist()},
+    )
+
+    # Camera frames and conics.
+    cam = scenario.camera
+    stamps = np.arange(cam.start, T - 0.5 * cam.readout - abs(hidden.time_offset) - 1e-9, 1.0 / cam.fps)
+    frames = FrameIndex(np.arange(len(stamps), dtype=np.int64), stamps)
+    conic_spec = scenario.conics
+    settings = ConicSimSettings(
+        pixel_sigma=conic_spec.pixel_sigma,
+        blur_factor=conic_spec.blur_factor,
+        partial_arc_probability=conic_spec.partial_arc_probability,
+        partial_arc_span_deg=conic_spec.partial_arc_span_deg,
+        max_view_angle_deg=conic_spec.max_view_angle_deg,
+        max_occluded_fraction=conic_spec.max_occluded_fraction,
+        rope_diameter=conic_spec.rope_diameter,
+        rope_margin_px=conic_spec.rope_margin_px,
+        image_margin_px=conic_spec.image_margin_px,
+        points_per_pixel=conic_spec.points_per_pixel,
+        exposure=cam.exposure,
+        perfect=perfect,
+    )
+    conics = simulate_conics(world, frames, settings, rng_conics, progress=lambda f: report(0.65 + 0.33 * f))
+
+    # Truth at the IMU times.
+    R_CB_nominal = config.extrinsics.R_BC.T
+    dt_CB = -R_CB_nominal @ (p_BC_true - config.extrinsics.p_BC)
+    n = len(t_imu)
+    columns = {"rope_length": np.full(n, length)}
+    for k, axis in enumerate("xyz"):
+        columns[f"dt_{axis}"] = np.full(n, dt_CB[k])
+    for m in scenario.markers:
+        for k, axis in enumerate("xyz"):
+            columns[f"tf{m.id}_{axis}"] = np.full(n, m.t_LF[k])
+    for k, axis in enumerate("xyz"):
+        columns[f"bg_{axis}"] = imu.gyro_bias[:, k]
+    for k, axis in enumerate("xyz"):
+        columns[f"ba_{axis}"] = imu.accel_bias[:, k]
+    columns["swing"] = swing_angle(state.u[j_imu])
+    truth = Trajectory(t_imu, p_L[j_imu], matrices_to_quaternions(R_GL[j_imu]), v_L[j_imu], columns)
+
+    flight = Flight(
+        config=config,
+        master=PoseSeries(t_gnss, gnss_p, gnss_q),
+        imu=ImuSeries(t_imu, imu.gyro, imu.accel),
+        ahrs=AttitudeSeries(t_ahrs, ahrs_q),
+        frames=frames,
+        conics=conics.conics,
+        truth=truth,
+    )
+    report(1.0)
+    return Simulation(flight, world, conics.truth, scenario, seed, hidden, path, state, conics.visible)
+
+
+def truth_frame(simulation: Simulation) -> pd.DataFrame:
+    """truth.csv as a DataFrame (convenience for notebooks)."""
+    return simulation.flight.truth.to_frame()
