@@ -116,3 +116,44 @@ def info(directory: Path = typer.Argument(..., help="A flight directory.")) -> N
         out.print(f"marker {marker_id}: both rings in {100 * share:.1f} % of frames")
     true = f" (truth {summary.true_rope_length:.3f} m)" if summary.true_rope_length is not None else ""
     out.print(f"rope length (nominal): {summary.rope_length:.3f} m{true}")
+
+
+# --- detect-ellipses (vision.ellipse) ---------------------------------------------------------
+@app.command("detect-ellipses")
+@friendly_errors
+def detect_ellipses_command(
+    image: Path = typer.Argument(..., help="An image file (grayscale or colour)."),
+    out: Path | None = typer.Option(None, help="Write a PNG with the detected ellipses drawn."),
+) -> None:
+    """Detect ellipses (ring-marker edges) in an image, print a table and optionally draw them."""
+    import cv2
+    import numpy as np
+    from rich.table import Table
+
+    from fgloc.errors import FlightFormatError
+    from vision.ellipse import Polarity, detect_ellipses, pair_rings
+
+    picture = cv2.imread(str(image), cv2.IMREAD_UNCHANGED)
+    if picture is None:
+        raise FlightFormatError("cannot read the image (missing or not an image)", file=str(image))
+    found = detect_ellipses(picture)
+    marker_of = {id(e): k for k, pair in enumerate(pair_rings(found)) for e in (pair.outer, pair.inner)}
+    table = Table(title=f"{len(found)} ellipses in {image.name}")
+    for name in ("#", "centre u", "centre v", "semi-major", "semi-minor", "angle deg", "score", "inside", "marker"):
+        table.add_column(name, justify="right")
+    for k, e in enumerate(found):
+        inside = "dark" if e.polarity is Polarity.DARK_INSIDE else "bright"
+        marker = str(marker_of.get(id(e), "-"))
+        table.add_row(str(k), f"{e.center[0]:.2f}", f"{e.center[1]:.2f}", f"{e.axes[0]:.2f}", f"{e.axes[1]:.2f}", f"{np.degrees(e.angle):.1f}", f"{e.score:.2f}", inside, marker)
+    Console(width=120).print(table)
+    if out is not None:
+        canvas = picture if picture.ndim == 3 else cv2.cvtColor(picture, cv2.COLOR_GRAY2BGR)
+        canvas = np.ascontiguousarray(canvas[:, :, :3]).astype(np.uint8)
+        for e in found:
+            colour = (0, 0, 255) if e.polarity is Polarity.DARK_INSIDE else (0, 200, 0)
+            box = ((e.center[0], e.center[1]), (2 * e.axes[0], 2 * e.axes[1]), float(np.degrees(e.angle)))
+            cv2.ellipse(canvas, box, colour, 1, cv2.LINE_AA)
+            cv2.drawMarker(canvas, (int(round(e.center[0])), int(round(e.center[1]))), colour, cv2.MARKER_CROSS, 5, 1)
+        if not cv2.imwrite(str(out), canvas):
+            raise FlightFormatError("cannot write the drawing", file=str(out))
+        console.print(f"wrote {out}")

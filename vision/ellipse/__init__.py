@@ -1,0 +1,13 @@
+"""Arc-based ellipse detector (paper III-A-2), one module per stage.
+
+``segments`` (LSD + PCA straightness) -> ``arcs`` (linking) -> ``span`` (Yuen span angle) ->
+``grouping`` (mutual region constraint, direct fit, on-the-fly pruning) -> ``clustering`` (mean
+shift) -> ``refine`` (subpixel edges along normals) -> ``validation`` -> ``detector`` (the chain and
+the output conics); ``rings`` pairs the outer and inner edges of ring markers.
+"""
+
+from vision.ellipse.detector import detect_ellipses
+from vision.ellipse.rings import RingPair, pair_rings
+from vision.ellipse.types import DetectedEllipse, DetectorConfig, Polarity
+
+__all__ = ["detect_ellipses", "DetectedEllipse", "DetectorConfig", "Polarity", "RingPair", "pair_rings"]

@@ -1,0 +1,115 @@
+"""The arc-based ellipse detector (paper III-A-2): stages chained, with subpixel refinement and output.
+
+image -> (roi crop) -> LSD segments + PCA straightness -> arcs (linking) -> span ranking ->
+grouping / fitting / on-the-fly pruning -> mean-shift clustering -> subpixel refinement ->
+validation -> duplicate suppression -> conics in full-image (undistorted) pixel coordinates.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fgloc.errors import GeometryError
+from fgloc.geometry.camera import PinholeCamera
+from fgloc.geometry.conics import conic_to_ellipse, fit_ellipse, normalize_conic, sampson_distances, translate_conic
+from vision.ellipse.arcs import link_arcs
+from vision.ellipse.clustering import cluster_candidates
+from vision.ellipse.grouping import group_and_fit
+from vision.ellipse.refine import RefinedEllipse, refine_ellipse
+from vision.ellipse.rings import pair_rings
+from vision.ellipse.sampling import prepare_image, to_gray_u8
+from vision.ellipse.segments import analyse_segments, run_lsd
+from vision.ellipse.types import DetectedEllipse, DetectorConfig, Polarity
+from vision.ellipse.validation import validate
+
+
+def _crop(image: np.ndarray, roi: tuple[int, int, int, int] | None) -> tuple[np.ndarray, int, int]:
+    h, w = image.shape[:2]
+    if roi is None:
+        return image, 0, 0
+    x, y, rw, rh = (int(round(v)) for v in roi)
+    x0, y0 = max(x, 0), max(y, 0)
+    x1, y1 = min(x + rw, w), min(y + rh, h)
+    if x1 - x0 < 8 or y1 - y0 < 8:
+        raise GeometryError(f"roi {tuple(roi)} leaves less than 8x8 pixels inside the {w}x{h} image")
+    return image[y0:y1, x0:x1], x0, y0
+
+
+def _is_duplicate(a: DetectedEllipse, b: DetectedEllipse, config: DetectorConfig) -> bool:
+    if a.polarity is not b.polarity:
+        return False
+    distance = np.hypot(a.center[0] - b.center[0], a.center[1] - b.center[1])
+    if distance > config.duplicate_center_rel * min(a.axes[1], b.axes[1]) + 0.5:
+        return False
+    return abs(np.log(a.axes[0] / b.axes[0])) < 0.1 and abs(np.log(a.axes[1] / b.axes[1])) < 0.1
+
+
+def _output(refined: RefinedEllipse, polarity: Polarity, score: float, dx: int, dy: int, camera: PinholeCamera | None) -> DetectedEllipse | None:
+    """Express a refined ellipse in full-image pixel coordinates, undistorting its edge points and
+    refitting when a camera is given."""
+    if camera is None:
+        conic = normalize_conic(translate_conic(refined.conic, dx, dy))
+        points = refined.points + np.array([dx, dy])
+    else:
+        points = camera.undistort_pixels(refined.points + np.array([dx, dy]))
+        try:
+            conic = fit_ellipse(points)
+        except GeometryError:
+            return None
+    try:
+        ellipse = conic_to_ellipse(conic)
+    except GeometryError:
+        return None
+    rms = float(np.sqrt(np.mean(sampson_distances(conic, points) ** 2)))
+    return DetectedEllipse(
+        conic=conic,
+        center=ellipse.center,
+        axes=(ellipse.major, ellipse.minor),
+        angle=ellipse.angle,
+        score=float(score),
+        polarity=polarity,
+        rms=rms,
+        n_points=len(points),
+    )
+
+
+def detect_ellipses(
+    image: np.ndarray,
+    roi: tuple[int, int, int, int] | None = None,
+    camera: PinholeCamera | None = None,
+    config: DetectorConfig = DetectorConfig(),
+) -> list[DetectedEllipse]:
+    """Detect ellipses (e.g. ring-marker edges) in a grayscale or BGR image, optionally inside
+    ``roi = (x, y, w, h)`` (raw image pixels, clipped to the image).
+
+    Returns the validated ellipses, best score first, as conics in full-image pixel coordinates;
+    when ``camera`` is given the edge points are undistorted before the final fit, so the conics
+    are in undistorted pixels of ``camera.K`` (DESIGN.md). Each ellipse carries its polarity, which
+    :func:`vision.ellipse.rings.pair_rings` uses to pair a marker's outer and inner edges.
+    """
+    gray_u8, dx, dy = _crop(to_gray_u8(image), roi)
+    data = prepare_image(gray_u8)
+    shape = data.shape
+    segments = analyse_segments(run_lsd(gray_u8, config), data, config)
+    arcs = link_arcs(segments, config)
+    candidates = cluster_candidates(group_and_fit(arcs, config, shape), config)
+    contrast_threshold = max(config.min_contrast, config.relative_contrast * data.intensity_range, 6.0 * data.noise)
+    accepted: list[tuple[float, RefinedEllipse, Polarity]] = []
+    for candidate in candidates:
+        refined = refine_ellipse(data, candidate.conic, candidate.polarity, config, contrast_threshold)
+        if refined is None:
+            continue
+        verdict = validate(refined, shape, config)
+        if verdict.accepted:
+            accepted.append((verdict.support, refined, candidate.polarity))
+    accepted.sort(key=lambda item: -item[0])
+    results: list[DetectedEllipse] = []
+    for score, refined, polarity in accepted:
+        detected = _output(refined, polarity, score, dx, dy, camera)
+        if detected is None or any(_is_duplicate(detected, kept, config) for kept in results):
+            continue
+        results.append(detected)
+    # Weakly supported edges (partly hidden) are kept only when their ring partner confirms them:
+    # a lone half ellipse is as likely the round end of the bird's body.
+    paired = {id(e) for pair in pair_rings(results) for e in (pair.outer, pair.inner)}
+    return [e for e in results if e.score >= config.min_support_unpaired or id(e) in paired]

@@ -1,0 +1,155 @@
+"""Grouping arcs under the mutual region constraint, direct ellipse fitting and on-the-fly pruning.
+
+Arcs are visited by decreasing span angle. Two arcs may belong to one ellipse only if each lies in
+the other's region: on the inner side of the tangent lines at both ends of the other (paper
+III-A-2, ``n_i . v_j >= 0`` for all four end combinations, checked both ways; a one-way check lets
+through arcs such as the paper's arc 6). The query arc collects compatible arcs, largest span
+first, while the joint direct least-squares fit (Halir-Flusser) stays consistent. A fitted ellipse
+whose span recomputed about its own centre exceeds ``salient_span`` is salient: every ungrouped arc
+of the same polarity whose mean distance to it is small is absorbed (pruned from the queue) and the
+ellipse refitted, which removes most of the combinatorial trials.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fgloc.errors import GeometryError
+from fgloc.geometry.conics import EllipseParameters, conic_to_ellipse, fit_ellipse, is_ellipse, sampson_distances
+from vision.ellipse.arcs import Arc
+from vision.ellipse.types import DetectorConfig, Polarity
+
+_REGION_TOLERANCE = 1.0  # px: ridge noise at the arc ends
+_COVERAGE_BINS = 72
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A fitted ellipse candidate (patch pixel coordinates) with the arcs and points it came from."""
+
+    conic: np.ndarray
+    ellipse: EllipseParameters
+    polarity: Polarity
+    arcs: tuple[int, ...]
+    points: np.ndarray
+    coverage: float
+    rms: float
+
+
+def mutual_region_matrix(arcs: list[Arc], tolerance: float = _REGION_TOLERANCE) -> np.ndarray:
+    """Boolean (n, n): arcs i and j have the same polarity and each lies in the other's region."""
+    n = len(arcs)
+    if n == 0:
+        return np.zeros((0, 0), bool)
+    ends = np.array([[a.start, a.end] for a in arcs])  # (n, 2, 2)
+    normals = np.array([[a.inward0, a.inward1] for a in arcs])
+    side = np.array([a.side for a in arcs])
+    # v[i, k, j, l] = ends[j, l] - ends[i, k];  test normals[i, k] . v >= -tol
+    v = ends[None, None, :, :, :] - ends[:, :, None, None, :]
+    dots = np.einsum("ikd,ikjld->ikjl", normals, v)
+    one_way = np.all(dots >= -tolerance, axis=(1, 3))
+    ok = one_way & one_way.T & (side[:, None] == side[None, :])
+    np.fill_diagonal(ok, False)
+    return ok
+
+
+def angular_coverage(ellipse: EllipseParameters, points: np.ndarray) -> float:
+    """Angle (rad) of the ellipse covered by points, in its parametric angle, in 5-degree bins."""
+    if len(points) == 0:
+        return 0.0
+    ca, sa = np.cos(ellipse.angle), np.sin(ellipse.angle)
+    dx = points[:, 0] - ellipse.center[0]
+    dy = points[:, 1] - ellipse.center[1]
+    x = (ca * dx + sa * dy) / ellipse.major
+    y = (-sa * dx + ca * dy) / ellipse.minor
+    bins = ((np.arctan2(y, x) + np.pi) / (2 * np.pi) * _COVERAGE_BINS).astype(int) % _COVERAGE_BINS
+    return float(len(np.unique(bins)) * 2 * np.pi / _COVERAGE_BINS)
+
+
+def fit_checked(points: np.ndarray, config: DetectorConfig, shape: tuple[int, int]) -> tuple[np.ndarray, EllipseParameters, float] | None:
+    """Direct fit with shape checks: conic, parameters and RMS Sampson distance, or None when the
+    points give no plausible ellipse for a patch of this shape."""
+    if len(points) < 6:
+        return None
+    try:
+        conic = fit_ellipse(points)
+        if not is_ellipse(conic):
+            return None
+        ellipse = conic_to_ellipse(conic)
+    except GeometryError:
+        return None
+    h, w = shape
+    if (
+        ellipse.minor < config.min_semi_minor
+        or ellipse.major < config.min_semi_major
+        or ellipse.minor < config.min_axis_ratio * ellipse.major
+        or ellipse.major > 1.5 * np.hypot(h, w)
+        or not (-ellipse.major <= ellipse.center[0] <= w + ellipse.major)
+        or not (-ellipse.major <= ellipse.center[1] <= h + ellipse.major)
+    ):
+        return None
+    rms = float(np.sqrt(np.mean(sampson_distances(conic, points) ** 2)))
+    return conic, ellipse, rms
+
+
+def group_and_fit(arcs: list[Arc], config: DetectorConfig, shape: tuple[int, int]) -> list[Candidate]:
+    """Candidate ellipses from arcs: grouping by the mutual region constraint, largest span first,
+    direct fitting and on-the-fly pruning with salient ellipses."""
+    n = len(arcs)
+    if n == 0:
+        return []
+    compatible = mutual_region_matrix(arcs)
+    spans = np.array([a.span for a in arcs])
+    order = np.argsort(-spans)
+    rank = np.empty(n, int)
+    rank[order] = np.arange(n)
+    consumed = np.zeros(n, bool)
+    candidates: list[Candidate] = []
+    for query in order:
+        if consumed[query]:
+            continue
+        group = [int(query)]
+        points = arcs[query].points
+        fit = fit_checked(points, config, shape) if spans[query] >= config.min_group_span else None
+        if fit is not None and fit[2] > config.max_group_rms:
+            fit = None
+        partners = [int(j) for j in np.flatnonzero(compatible[query] & ~consumed)]
+        partners.sort(key=lambda j: rank[j])
+        for j in partners[: config.max_candidates_per_arc]:
+            if not all(compatible[j, g] for g in group):
+                continue
+            trial_points = np.concatenate([points, arcs[j].points])
+            trial = fit_checked(trial_points, config, shape)
+            if trial is None or trial[2] > config.max_group_rms:
+                continue
+            # the new arc must itself lie on the joint ellipse, not only the group on average
+            if float(np.mean(sampson_distances(trial[0], arcs[j].points))) > config.prune_distance:
+                continue
+            group.append(j)
+            points, fit = trial_points, trial
+        if fit is None:
+            continue
+        conic, ellipse, rms = fit
+        coverage = angular_coverage(ellipse, points)
+        if coverage < config.min_group_span:
+            continue
+        if coverage >= config.salient_span:
+            added = False
+            side = arcs[query].side
+            for j in range(n):
+                if consumed[j] or j in group or arcs[j].side != side:
+                    continue
+                if float(np.mean(sampson_distances(conic, arcs[j].points))) <= config.prune_distance:
+                    group.append(j)
+                    points = np.concatenate([points, arcs[j].points])
+                    added = True
+            if added:
+                refit = fit_checked(points, config, shape)
+                if refit is not None:
+                    conic, ellipse, rms = refit
+                    coverage = angular_coverage(ellipse, points)
+            consumed[group] = True
+        candidates.append(Candidate(conic, ellipse, arcs[query].polarity, tuple(group), points, coverage, rms))
+    return candidates

@@ -1,0 +1,147 @@
+"""Subpixel refinement of a detected ellipse on edge points found along its normals.
+
+The detector's first fit comes from LSD ridge points, good to a few tenths of a pixel. For the
+~0.1 px the sensor fusion needs, the image is resampled (bilinear) along the normal of the current
+ellipse at about one point per pixel of perimeter; along each profile the directional derivative
+with the expected polarity is maximised and the maximum located by parabolic interpolation
+(gradient-maximum edge, as Canny's non-maximum suppression but along the model's normal). Points
+are kept only where the step across the profile has the contrast of a real edge and the 2D
+gradient there agrees in direction with the normal, which drops profiles that hit a rope edge or a
+gap. The ellipse is refitted (Halir-Flusser) with robust rejection of outliers by Sampson distance,
+and the whole is iterated with a shrinking window.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fgloc.errors import GeometryError
+from fgloc.geometry.conics import EllipseParameters, conic_to_ellipse, fit_ellipse, normalize_conic, sample_ellipse, sampson_distances
+from vision.ellipse.sampling import ImageData, bilinear
+from vision.ellipse.types import DetectorConfig, Polarity
+
+_STEP = 0.5  # px between profile samples
+_MIN_INLIER_THRESHOLD = 0.3  # px: never reject points closer than this to the fit
+_MAX_SAMPLES = 1500
+
+
+@dataclass(frozen=True)
+class RefinedEllipse:
+    """The refined conic (patch pixel coordinates), its inlier edge points (same coordinates, as
+    measured in the image, i.e. still distorted), the number of profiles sampled, the parametric
+    angles of the inliers, the RMS Sampson residual of the inliers and the median edge contrast."""
+
+    conic: np.ndarray
+    ellipse: EllipseParameters
+    points: np.ndarray
+    samples: int
+    inlier_angles: np.ndarray
+    rms: float
+    contrast: float
+
+
+def perimeter(ellipse: EllipseParameters) -> float:
+    """Ramanujan's approximation of the perimeter (px)."""
+    a, b = ellipse.major, ellipse.minor
+    return float(np.pi * (3 * (a + b) - np.sqrt((3 * a + b) * (a + 3 * b))))
+
+
+def edge_points_along_normals(
+    data: ImageData, conic: np.ndarray, polarity: Polarity, half_width: float, contrast_threshold: float, max_misalignment: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """Subpixel gradient-maximum edge points along the normals of an ellipse: (points (K, 2),
+    parametric angles (K,), contrast (K,), number of profiles sampled)."""
+    ellipse = conic_to_ellipse(conic)
+    count = int(np.clip(round(perimeter(ellipse)), 24, _MAX_SAMPLES))
+    theta = np.linspace(0.0, 2 * np.pi, count, endpoint=False)
+    base = sample_ellipse(ellipse, theta)
+    C = normalize_conic(conic)
+    normal = base @ C[:2, :2].T + C[:2, 2]  # gradient of the quadratic form: outward (inside < 0)
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    offsets = np.arange(-half_width - 1.0, half_width + 1.0 + 1e-9, _STEP)
+    px = base[:, None, 0] + offsets[None, :] * normal[:, None, 0]
+    py = base[:, None, 1] + offsets[None, :] * normal[:, None, 1]
+    sign = 1.0 if polarity is Polarity.DARK_INSIDE else -1.0
+    profile = sign * bilinear(data.gray, px, py).astype(np.float64)
+    derivative = np.zeros_like(profile)
+    derivative[:, 1:-1] = (profile[:, 2:] - profile[:, :-2]) / (2 * _STEP)
+    inner = np.abs(offsets) <= half_width
+    masked = np.where(inner[None, :], derivative, -np.inf)
+    k = np.argmax(masked, axis=1)
+    rows = np.arange(count)
+    lo = np.clip(k - 1, 0, len(offsets) - 1)
+    hi = np.clip(k + 1, 0, len(offsets) - 1)
+    d0, d1, d2 = derivative[rows, lo], derivative[rows, k], derivative[rows, hi]
+    curvature = d0 - 2 * d1 + d2
+    interior = (k > 0) & (k < len(offsets) - 1) & inner[lo] & inner[hi] & (curvature < 0)
+    delta = np.where(interior, 0.5 * (d0 - d2) / np.where(curvature < 0, curvature, -1.0), 0.0)
+    t = offsets[k] + np.clip(delta, -0.5, 0.5) * _STEP
+    contrast = profile[:, -1] - profile[:, 0]
+    points = base + t[:, None] * normal
+    gx = bilinear(data.gx, points[:, 0], points[:, 1])
+    gy = bilinear(data.gy, points[:, 0], points[:, 1])
+    along = sign * (gx * normal[:, 0] + gy * normal[:, 1])
+    magnitude = np.hypot(gx, gy)
+    aligned = along >= np.cos(max_misalignment) * magnitude
+    keep = interior & (d1 > 0) & (contrast >= contrast_threshold) & aligned & (magnitude > 0)
+    return points[keep], theta[keep], contrast[keep], count
+
+
+def _robust_fit(points: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """Fit, drop points beyond 3 robust sigmas (at least the floor), refit; (conic, inlier mask)."""
+    inliers = np.ones(len(points), bool)
+    conic = None
+    for _ in range(3):
+        if inliers.sum() < 6:
+            return None
+        try:
+            conic = fit_ellipse(points[inliers])
+            conic_to_ellipse(conic)
+        except GeometryError:
+            return None
+        residual = sampson_distances(conic, points)
+        sigma = 1.4826 * float(np.median(residual[inliers]))
+        new = residual <= max(3.0 * sigma, _MIN_INLIER_THRESHOLD)
+        if np.array_equal(new, inliers):
+            break
+        inliers = new
+    return conic, inliers
+
+
+def refine_ellipse(data: ImageData, conic: np.ndarray, polarity: Polarity, config: DetectorConfig, contrast_threshold: float) -> RefinedEllipse | None:
+    """Iterated subpixel refinement of one ellipse; None when too few edge points support it."""
+    try:
+        ellipse = conic_to_ellipse(conic)
+    except GeometryError:
+        return None
+    result = None
+    for iteration in range(config.refine_iterations):
+        # Wide first (the initial fit may be off by a pixel or two), narrower once converged; never
+        # so wide that the ring's other edge enters the window.
+        half_width = config.profile_half_width if iteration == 0 else 0.5 * config.profile_half_width
+        half_width = float(np.clip(min(half_width, 0.3 * ellipse.minor), 1.0, config.profile_half_width))
+        points, angles, contrast, count = edge_points_along_normals(
+            data, conic, polarity, half_width, contrast_threshold, config.max_gradient_misalignment
+        )
+        if len(points) < 6:
+            return None
+        fit = _robust_fit(points)
+        if fit is None:
+            return None
+        new_conic, inliers = fit
+        try:
+            new_ellipse = conic_to_ellipse(new_conic)
+        except GeometryError:
+            return None
+        residual = sampson_distances(new_conic, points[inliers])
+        result = RefinedEllipse(
+            new_conic, new_ellipse, points[inliers], count, angles[inliers],
+            float(np.sqrt(np.mean(residual**2))), float(np.median(contrast[inliers])),
+        )
+        moved = np.hypot(new_ellipse.center[0] - ellipse.center[0], new_ellipse.center[1] - ellipse.center[1])
+        conic, ellipse = new_conic, new_ellipse
+        if iteration > 0 and moved < 1e-3:
+            break
+    return result

@@ -1,0 +1,70 @@
+"""Image sampling helpers shared by the detector's stages: bilinear lookup, gradients, noise level."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ImageData:
+    """A grayscale patch as float32 with its Sobel gradients (per pixel, i.e. divided by 8), its noise
+    standard deviation and its robust intensity range (1..99 %)."""
+
+    gray: np.ndarray
+    gx: np.ndarray
+    gy: np.ndarray
+    noise: float
+    intensity_range: float
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.gray.shape
+
+
+def prepare_image(gray: np.ndarray) -> ImageData:
+    """Gradients, noise level (Immerkaer 1996, robust to edges) and intensity range of a patch."""
+    gray = np.ascontiguousarray(gray, dtype=np.float32)
+    gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=3, scale=0.125, borderType=cv2.BORDER_REPLICATE)
+    gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=3, scale=0.125, borderType=cv2.BORDER_REPLICATE)
+    h, w = gray.shape
+    if h > 3 and w > 3:
+        kernel = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
+        response = np.abs(cv2.filter2D(gray, cv2.CV_32F, kernel)[1:-1, 1:-1])
+        # the median over the absolute Laplacian-of-noise keeps strong edges from inflating it
+        noise = float(np.median(response)) / 0.6745 / 6.0
+    else:
+        noise = 0.0
+    lo, hi = np.percentile(gray, [1.0, 99.0]) if gray.size else (0.0, 0.0)
+    return ImageData(gray, gx, gy, noise, float(hi - lo))
+
+
+def bilinear(image: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Bilinear samples of a float32 image at arrays of (x, y) positions (border replicated)."""
+    shape = np.shape(x)
+    map_x = np.ascontiguousarray(np.reshape(x, (1, -1)), dtype=np.float32)
+    map_y = np.ascontiguousarray(np.reshape(y, (1, -1)), dtype=np.float32)
+    if map_x.size == 0:
+        return np.zeros(shape, np.float32)
+    out = cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return out.reshape(shape)
+
+
+def to_gray_u8(image: np.ndarray) -> np.ndarray:
+    """Grayscale 8-bit view of a grayscale or BGR(A) image of any numeric type (scaled to 0..255 when
+    it is not already 8-bit)."""
+    image = np.asarray(image)
+    if image.ndim == 3:
+        if image.shape[2] == 1:
+            image = image[:, :, 0]
+        else:
+            image = cv2.cvtColor(image[:, :, :3].astype(np.float32), cv2.COLOR_BGR2GRAY)
+    if image.dtype == np.uint8:
+        return image
+    image = image.astype(np.float32)
+    if image.size and (image.max() > 255.0 or image.min() < 0.0 or image.max() <= 1.0):
+        lo, hi = float(image.min()), float(image.max())
+        image = (image - lo) * (255.0 / max(hi - lo, 1e-12))
+    return np.clip(np.round(image), 0, 255).astype(np.uint8)

@@ -1,0 +1,179 @@
+"""Line segments (OpenCV's LSD) with their support's covariance and the PCA straightness indicator.
+
+OpenCV's ``LineSegmentDetector`` returns endpoints, width, precision and NFA but not the support
+region the paper's straightness indicator is computed from. We rebuild it: across each segment, at
+one-pixel steps along it, the gradient component normal to the segment (with the segment's
+polarity) weights a centroid that locates the edge ridge to subpixel precision. The weighted 2x2
+covariance of these ridge points gives the eigenvalues ``l1 >= l2`` and the indicator
+``l1 / l2`` (paper III-A-2: the straighter, the larger). A straight edge's ``l2`` is its edge noise
+alone; an arc adds the variance of its sagitta ``4 s^2 / 45``. The noise is measured on the segment
+itself, as the residual variance of a parabola through the ridge points, so the limit on the ratio
+is derived per segment (an F-test at ~99.8 % plus a minimal sagitta) rather than hand-set.
+
+Orientation convention (enforced here, not taken from OpenCV): the gradient (dark to bright) lies
+on the right of ``p0 -> p1``, where ``left(d) = (-d_y, d_x)`` is the normal with
+``cross(d, left(d)) = +1`` and ``right = -left``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from vision.ellipse.sampling import ImageData, bilinear
+from vision.ellipse.types import DetectorConfig
+
+# F(1, n) quantile near 99.8 %: a sagitta test that a straight edge fails about once in 500.
+_F_CRIT = 10.0
+_HALF_WIDTH = 3.0  # px across the segment searched for the edge ridge
+_ACROSS_STEP = 0.5
+
+
+@dataclass(frozen=True)
+class SegmentSet:
+    """Oriented line segments with their ridge points and shape statistics (arrays over N segments).
+
+    ``points``/``owner``: ridge points (M, 2) sorted by owning segment; ``first``: (N + 1) offsets
+    into them. ``ratio``: PCA straightness indicator ``l1/l2``; ``ratio_limit``: the ratio a
+    straight segment with the measured edge noise would not fall below; ``curved = ratio <
+    ratio_limit``. ``side``: +1 when the centre of curvature is on the left of the direction, -1 on
+    the right, 0 when not curved. ``curvature``: signed, positive to the left (1/px).
+    ``tangent0``/``tangent1``: unit tangents at the two ends from the parabola through the ridge.
+    """
+
+    p0: np.ndarray
+    p1: np.ndarray
+    direction: np.ndarray
+    length: np.ndarray
+    ratio: np.ndarray
+    ratio_limit: np.ndarray
+    curved: np.ndarray
+    side: np.ndarray
+    curvature: np.ndarray
+    tangent0: np.ndarray
+    tangent1: np.ndarray
+    points: np.ndarray
+    owner: np.ndarray
+    first: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.length)
+
+    def segment_points(self, index: int) -> np.ndarray:
+        """Ridge points of one segment, in order from ``p0`` to ``p1``."""
+        return self.points[self.first[index] : self.first[index + 1]]
+
+
+def left_normal(direction: np.ndarray) -> np.ndarray:
+    """``(-d_y, d_x)`` for (N, 2) or (2,) directions: ``cross(d, left) = +1``."""
+    direction = np.asarray(direction)
+    return np.stack([-direction[..., 1], direction[..., 0]], axis=-1)
+
+
+def cross2(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """z-component of the 2D cross product, broadcast over leading axes."""
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def run_lsd(gray_u8: np.ndarray, config: DetectorConfig) -> np.ndarray:
+    """LSD segments ``(N, 4)`` as ``x0, y0, x1, y1`` (OpenCV's detector, standard refinement, which
+    splits curved regions into shorter, straighter pieces)."""
+    lsd = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD, config.lsd_scale)
+    lines = lsd.detect(gray_u8)[0]
+    if lines is None:
+        return np.zeros((0, 4), np.float64)
+    return lines.reshape(-1, 4).astype(np.float64)
+
+
+def _empty() -> SegmentSet:
+    z2 = np.zeros((0, 2))
+    z1 = np.zeros(0)
+    return SegmentSet(z2, z2, z2, z1, z1, z1, z1.astype(bool), z1.astype(int), z1, z2, z2, z2, z1.astype(int), np.zeros(1, int))
+
+
+def analyse_segments(lines: np.ndarray, data: ImageData, config: DetectorConfig) -> SegmentSet:
+    """Orient LSD segments by gradient polarity, locate their edge ridge to subpixel precision and
+    compute the PCA straightness indicator and curvature of each (fully vectorized)."""
+    if len(lines) == 0:
+        return _empty()
+    p0 = lines[:, :2].copy()
+    p1 = lines[:, 2:].copy()
+    length = np.linalg.norm(p1 - p0, axis=1)
+    keep = length >= config.min_segment_length
+    p0, p1, length = p0[keep], p1[keep], length[keep]
+    if len(length) == 0:
+        return _empty()
+    direction = (p1 - p0) / length[:, None]
+
+    # Polarity: flip segments whose gradient points to the left, so it is always on the right.
+    mids = (p0[:, None, :] + (p1 - p0)[:, None, :] * np.array([0.25, 0.5, 0.75])[None, :, None])
+    gxm = bilinear(data.gx, mids[..., 0], mids[..., 1])
+    gym = bilinear(data.gy, mids[..., 0], mids[..., 1])
+    nl = left_normal(direction)
+    flip = (gxm * nl[:, None, 0] + gym * nl[:, None, 1]).sum(axis=1) > 0
+    p0[flip], p1[flip] = p1[flip].copy(), p0[flip].copy()
+    direction[flip] *= -1.0
+    right = -left_normal(direction)
+
+    # Ridge: along each segment at ~1 px steps, a gradient-weighted centroid across it.
+    counts = np.maximum(np.ceil(length).astype(int) + 1, 3)
+    owner = np.repeat(np.arange(len(length)), counts)
+    first = np.concatenate([[0], np.cumsum(counts)])
+    local = np.arange(len(owner)) - first[owner]
+    s = local / (counts[owner] - 1.0) * length[owner]
+    across = np.arange(-_HALF_WIDTH, _HALF_WIDTH + 1e-9, _ACROSS_STEP)
+    base = p0[owner] + s[:, None] * direction[owner]
+    px = base[:, None, 0] + across[None, :] * right[owner, None, 0]
+    py = base[:, None, 1] + across[None, :] * right[owner, None, 1]
+    g = bilinear(data.gx, px, py) * right[owner, None, 0] + bilinear(data.gy, px, py) * right[owner, None, 1]
+    w = np.maximum(g, 0.0).astype(np.float64)
+    w = w * w  # sharpen toward the gradient maximum, away from neighbouring edges
+    wsum = w.sum(axis=1)
+    valid = wsum > 1e-9
+    offset = np.where(valid, (w * across[None, :]).sum(axis=1) / np.maximum(wsum, 1e-12), 0.0)
+    weight = np.where(valid, np.sqrt(wsum), 0.0)
+    points = base + offset[:, None] * right[owner]
+
+    # Weighted statistics per segment in its own frame (s along, o across), via bincount.
+    n = len(length)
+
+    def total(values: np.ndarray) -> np.ndarray:
+        return np.bincount(owner, weights=values, minlength=n)
+
+    sc = s - 0.5 * length[owner]
+    W = np.maximum(total(weight), 1e-12)
+    ms, mo = total(weight * sc) / W, total(weight * offset) / W
+    ds, do = sc - ms[owner], offset - mo[owner]
+    css, coo, cso = total(weight * ds * ds) / W, total(weight * do * do) / W, total(weight * ds * do) / W
+    half_trace = 0.5 * (css + coo)
+    root = np.sqrt(np.maximum(0.25 * (css - coo) ** 2 + cso * cso, 0.0))
+    l1, l2 = half_trace + root, np.maximum(half_trace - root, 1e-12)
+    ratio = l1 / l2
+
+    # Weighted parabola o = a sc^2 + b sc + c through the ridge: curvature and the edge noise.
+    S = np.stack([total(weight * sc**k) for k in range(5)], axis=1)
+    T = np.stack([total(weight * offset * sc**k) for k in range(3)], axis=1)
+    A = np.stack([np.stack([S[:, 4], S[:, 3], S[:, 2]], 1), np.stack([S[:, 3], S[:, 2], S[:, 1]], 1), np.stack([S[:, 2], S[:, 1], S[:, 0]], 1)], 1)
+    rhs = np.stack([T[:, 2], T[:, 1], T[:, 0]], 1)
+    A = A + np.eye(3)[None] * 1e-9 * np.maximum(S[:, 0], 1.0)[:, None, None]
+    abc = np.linalg.solve(A, rhs[..., None])[..., 0]
+    a, b, c = abc[:, 0], abc[:, 1], abc[:, 2]
+    residual = offset - (a[owner] * sc * sc + b[owner] * sc + c[owner])
+    sigma2 = total(weight * residual * residual) / W
+    dof = np.maximum(counts - 3.0, 1.0)
+    ratio_limit = l1 / (sigma2 * (1.0 + _F_CRIT / dof) + 4.0 * config.min_sagitta**2 / 45.0)
+    curved = ratio < ratio_limit
+    # o grows to the right: a < 0 bulges right, i.e. the centre of curvature is on the left.
+    side = np.where(curved, np.where(a < 0, 1, -1), 0)
+    curvature = -2.0 * a
+
+    def tangent(at: np.ndarray) -> np.ndarray:
+        slope = 2.0 * a * at + b
+        t = direction + slope[:, None] * right
+        return t / np.linalg.norm(t, axis=1, keepdims=True)
+
+    tangent0 = tangent(-0.5 * length)
+    tangent1 = tangent(0.5 * length)
+    return SegmentSet(p0, p1, direction, length, ratio, ratio_limit, curved, side, curvature, tangent0, tangent1, points, owner, first)
