@@ -87,16 +87,6 @@ def _circle_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return e1, e2
 
 
-def _segment_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Distance of (N, 2) points to the segment a-b (2-vectors)."""
-    ab = b - a
-    length2 = float(ab @ ab)
-    if length2 < 1e-12:
-        return np.linalg.norm(points - a, axis=1)
-    s = np.clip(((points - a) @ ab) / length2, 0.0, 1.0)
-    return np.linalg.norm(points - (a + s[:, None] * ab), axis=1)
-
-
 def simulate_conics(world: World, frames: FrameIndex, settings: ConicSimSettings, rng: np.random.Generator, progress=None) -> ConicSimResult:
     """Simulate conics.csv rows (and their exact counterparts) for every frame (module docstring)."""
     config = world.config
@@ -126,106 +116,120 @@ def simulate_conics(world: World, frames: FrameIndex, settings: ConicSimSettings
         rows[marker.id] = row
         exposure[marker.id] = t_e
 
-    settings_sigma = 0.0 if settings.perfect else settings.pixel_sigma
+    sigma0 = 0.0 if settings.perfect else settings.pixel_sigma
+    visible = {m.id: np.zeros(n_frames, bool) for m in markers}
+    # rows: (t, frame, marker, ring, a..f, score) measured and exact
     out_rows: list[tuple] = []
     truth_rows: list[tuple] = []
-    visible = {m.id: np.zeros(n_frames, bool) for m in markers}
-    report_every = max(n_frames // 40, 1)
-    half_rope_px_extra = settings.rope_margin_px
+    nominal_depth = max(float(world.rope_length or config.rope.length), 0.5)
 
-    for marker in markers:
+    for m_index, marker in enumerate(markers):
         t_e = exposure[marker.id]
         R_GC, p_C = world.camera_poses(t_e)
         R_GL, p_L = world.bird_poses(t_e)
         R_CG = np.swapaxes(R_GC, 1, 2)
         centre = np.einsum("nij,nj->ni", R_CG, p_L + R_GL @ world.t_LF[marker.id] - p_C)
         normal = np.einsum("nij,nj->ni", R_CG, R_GL[:, :, 2])
-        # Velocity of the centre in the image for motion blur: finite difference over 1 ms.
+        # Image velocity of the centre for motion blur: finite difference over 1 ms.
         R_GC2, p_C2 = world.camera_poses(t_e + 1e-3)
         R_GL2, p_L2 = world.bird_poses(t_e + 1e-3)
         centre2 = np.einsum("nji,nj->ni", R_GC2, p_L2 + R_GL2 @ world.t_LF[marker.id] - p_C2)
-        # Rope ends in C.
+        # Rope ends in C; the rope is straight in undistorted pixels. Clip it where it passes next
+        # to the camera (depth below 5 cm), so the projection stays finite.
         p_A, p_top = world.rope_segments(t_e)
         rope_a = np.einsum("nij,nj->ni", R_CG, p_A - p_C)
         rope_b = np.einsum("nij,nj->ni", R_CG, p_top - p_C)
+        near = 0.05
+        rope_ok = rope_b[:, 2] > near
+        clip = rope_a[:, 2] < near
+        s_clip = np.where(clip & rope_ok, (near - rope_b[:, 2]) / np.where(clip, rope_a[:, 2] - rope_b[:, 2], 1.0), 1.0)
+        rope_a = rope_b + s_clip[:, None] * (rope_a - rope_b)
+        safe_b = np.where(rope_ok[:, None], rope_b, np.array([0.0, 0.0, 1.0]))
+        safe_a = np.where(rope_ok[:, None], rope_a, np.array([0.0, 0.0, 1.0]))
+        rope_a2 = camera.project(safe_a, distorted=False)
+        rope_b2 = camera.project(safe_b, distorted=False)
+        rope_half_width = 0.5 * settings.rope_diameter * focal / safe_b[:, 2] + settings.rope_margin_px
 
         distance = np.linalg.norm(centre, axis=1)
         facing = -np.sum(normal * centre, axis=1) / np.maximum(distance, 1e-9)
-        view_ok = (centre[:, 2] > 0.3) & (facing > np.cos(np.radians(settings.max_view_angle_deg)))
-        radii = np.array([marker.radius(r) for r in _RINGS])
-        true_C = {
-            ring: circles_to_pixel_conics(centre, normal, np.full(n_frames, radii[k]), K) for k, ring in enumerate(_RINGS)
-        }
-        e1, e2 = _circle_basis(normal)
+        candidate = (centre[:, 2] > 0.3) & (facing > np.cos(np.radians(settings.max_view_angle_deg)))
+        index = np.flatnonzero(candidate)
+        if len(index) == 0:
+            continue
+        c, nrm = centre[index], normal[index]
+        e1, e2 = _circle_basis(nrm)
+        speed = np.linalg.norm(
+            camera.project(centre2[index], distorted=False) - camera.project(c, distorted=False), axis=1
+        ) / 1e-3
+        sigma = sigma0 + (0.0 if settings.perfect else settings.blur_factor) * speed * settings.exposure
+        n_outer = int(np.clip(np.ceil(settings.points_per_pixel * 2 * np.pi * marker.radius(Ring.OUTER) * focal / nominal_depth), 24, 720))
+        in_view = np.ones(len(index), bool)
+        ring_data = []
+        for k, ring in enumerate(_RINGS):
+            radius = marker.radius(ring)
+            n_pts = n_outer if k == 0 else int(np.clip(np.ceil(n_outer * radius / marker.radius(Ring.OUTER)), 16, 720))
+            phi = np.linspace(0.0, 2 * np.pi, n_pts, endpoint=False)[None, :] + rng.uniform(0.0, 2 * np.pi, (len(index), 1))
+            points = c[:, None, :] + radius * (np.cos(phi)[:, :, None] * e1[:, None, :] + np.sin(phi)[:, :, None] * e2[:, None, :])
+            front = np.all(points[:, :, 2] > near, axis=1)
+            z = np.where(points[:, :, 2:3] > near, points[:, :, 2:3], 1.0)
+            undistorted = camera.normalized_to_pixels((points[:, :, :2] / z).reshape(-1, 2)).reshape(len(index), n_pts, 2)
+            raw = camera.distort_pixels(undistorted.reshape(-1, 2)).reshape(len(index), n_pts, 2)
+            inside = camera.contains(raw.reshape(-1, 2), settings.image_margin_px).reshape(len(index), n_pts).all(axis=1)
+            if k == 0:
+                in_view &= front & inside  # the whole outer ring must be in the raw image
+            ab = rope_b2[index] - rope_a2[index]
+            length2 = np.maximum(np.sum(ab * ab, axis=1), 1e-12)
+            rel = undistorted - rope_a2[index][:, None, :]
+            s = np.clip(np.einsum("fpk,fk->fp", rel, ab) / length2[:, None], 0.0, 1.0)
+            gap = np.linalg.norm(rel - s[:, :, None] * ab[:, None, :], axis=2)
+            hidden = (gap < rope_half_width[index][:, None]) & rope_ok[index][:, None]
+            keep = ~hidden
+            ring_ok = hidden.mean(axis=1) <= settings.max_occluded_fraction
+            if not settings.perfect:
+                partial = rng.random(len(index)) < settings.partial_arc_probability
+                span = np.radians(rng.uniform(*settings.partial_arc_span_deg, len(index)))
+                start = rng.uniform(0.0, 2 * np.pi, len(index))
+                arc = ((phi - start[:, None]) % (2 * np.pi)) < span[:, None]
+                keep &= np.where(partial[:, None], arc, True)
+                noisy = raw + rng.standard_normal(raw.shape) * sigma[:, None, None]
+                measured = camera.undistort_pixels(noisy.reshape(-1, 2)).reshape(raw.shape)
+            else:
+                measured = undistorted
+            ring_data.append((ring, radius, keep, ring_ok, measured))
 
-        for i in np.flatnonzero(view_ok):
-            # Outer ring fully inside the raw image (with margin), else the marker is not detected.
-            n_outer = int(np.clip(np.ceil(settings.points_per_pixel * 2 * np.pi * radii[0] * focal / centre[i, 2]), 24, 720))
-            kept_any = False
-            ring_rows = []
-            for k, ring in enumerate(_RINGS):
-                r = radii[k]
-                n_pts = n_outer if k == 0 else int(np.clip(np.ceil(n_outer * radii[1] / radii[0]), 16, 720))
-                phi = np.linspace(0.0, 2 * np.pi, n_pts, endpoint=False) + rng.uniform(0.0, 2 * np.pi)
-                points_C = centre[i] + r * (np.cos(phi)[:, None] * e1[i] + np.sin(phi)[:, None] * e2[i])
-                if np.any(points_C[:, 2] <= 0.05):
-                    break
-                undistorted = camera.project(points_C, distorted=False)
-                raw = camera.distort_pixels(undistorted)
-                if k == 0 and not np.all(camera.contains(raw, settings.image_margin_px)):
-                    break
-                keep = np.ones(n_pts, bool)
-                # Rope: a straight line in undistorted pixels; points within its half width are hidden.
-                a3, b3 = rope_a[i], rope_b[i]
-                if b3[2] > 0.05:
-                    if a3[2] < 0.05:  # clip the rope where it passes behind/next to the camera
-                        s = (0.05 - b3[2]) / (a3[2] - b3[2])
-                        a3 = b3 + s * (a3 - b3)
-                    a2 = camera.project(a3, distorted=False)[0]
-                    b2 = camera.project(b3, distorted=False)[0]
-                    half_width = 0.5 * settings.rope_diameter * focal / b3[2] + half_rope_px_extra
-                    hidden = _segment_distance(undistorted, a2, b2) < half_width
-                    if hidden.mean() > settings.max_occluded_fraction:
-                        continue
-                    keep &= ~hidden
-                coefficients_true = tuple(_coefficients(true_C[ring][i : i + 1])[0])
-                if settings.perfect:
-                    ring_rows.append((ring, coefficients_true, float(keep.mean()), coefficients_true))
-                    kept_any = True
-                    continue
-                if rng.random() < settings.partial_arc_probability:
-                    span = np.radians(rng.uniform(*settings.partial_arc_span_deg))
-                    start = rng.uniform(0.0, 2 * np.pi)
-                    keep &= ((phi - start) % (2 * np.pi)) < span
-                if keep.sum() < 12:
-                    continue
-                image_speed = np.linalg.norm(
-                    camera.project(centre2[i], distorted=False)[0] - camera.project(centre[i], distorted=False)[0]
-                ) / 1e-3
-                blur_px = image_speed * settings.exposure
-                sigma = settings_sigma + settings.blur_factor * blur_px
-                noisy_raw = raw[keep] + rng.standard_normal((int(keep.sum()), 2)) * sigma
-                measured = camera.undistort_pixels(noisy_raw)
-                try:
-                    C = fit_ellipse(measured)
-                except GeometryError:
-                    continue
-                if not is_ellipse(C):
-                    continue
-                rms = float(np.sqrt(np.mean(sampson_distances(C, measured) ** 2)))
-                score = float(np.clip(keep.mean() * np.exp(-rms / 1.0), 0.0, 1.0))
-                ring_rows.append((ring, tuple(_coefficients(C[None])[0]), score, coefficients_true))
-                kept_any = True
-            if not kept_any:
+        true_conics = {
+            ring: circles_to_pixel_conics(c, nrm, np.full(len(index), radius), K) for ring, radius, *_ in ring_data
+        }
+        for f_local, i in enumerate(index):
+            if not in_view[f_local]:
                 continue
-            rings_seen = set()
-            for ring, coefficients, score, coefficients_true in ring_rows:
+            seen = 0
+            for ring, radius, keep, ring_ok, measured in ring_data:
+                if not ring_ok[f_local]:
+                    continue
+                exact = _coefficients(true_conics[ring][f_local : f_local + 1])[0]
+                mask = keep[f_local]
+                if settings.perfect:
+                    coefficients, score = exact, float(mask.mean())
+                else:
+                    if mask.sum() < 12:
+                        continue
+                    points = measured[f_local][mask]
+                    try:
+                        C = fit_ellipse(points)
+                    except GeometryError:
+                        continue
+                    if not is_ellipse(C):
+                        continue
+                    rms = float(np.sqrt(np.mean(sampson_distances(C, points) ** 2)))
+                    coefficients = _coefficients(C[None])[0]
+                    score = float(np.clip(mask.mean() * np.exp(-rms), 0.0, 1.0))
                 out_rows.append((stamps[i], int(frames.frame[i]), marker.id, ring.value, *coefficients, score))
-                truth_rows.append((stamps[i], int(frames.frame[i]), marker.id, ring.value, *coefficients_true, 1.0))
-                rings_seen.add(ring)
-            visible[marker.id][i] = len(rings_seen) == 2
-            if progress is not None and i % report_every == 0:
-                progress((list(m.id for m in markers).index(marker.id) + i / n_frames) / len(markers))
+                truth_rows.append((stamps[i], int(frames.frame[i]), marker.id, ring.value, *exact, 1.0))
+                seen += 1
+            visible[marker.id][i] = seen == 2
+            if progress is not None and f_local % 200 == 0:
+                progress((m_index + f_local / len(index)) / len(markers))
 
     return ConicSimResult(_series(out_rows), _series(truth_rows), visible)
 

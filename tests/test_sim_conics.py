@@ -1,0 +1,175 @@
+"""Conic-level camera simulation: exact truth conics, detector-like noise, visibility rules."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from fgloc.flight import PoseSeries, Ring
+from fgloc.geometry.conics import (
+    circle_poses_from_conic,
+    circle_to_pixel_conic,
+    coefficients_to_matrix,
+    normalize_conic,
+    pixel_to_normalized_conic,
+    sampson_distances,
+)
+from fgloc.sim import simulate
+from fgloc.sim.conic_sim import ConicSimSettings, circles_to_pixel_conics, simulate_conics
+from fgloc.sim.scenarios import load_scenario
+from fgloc.sim.simulator import build_config, draw_hidden_errors
+from fgloc.sim.world import World, circles_in_camera
+from fgloc.flight import FrameIndex
+
+
+@pytest.fixture(scope="module")
+def flight():
+    return simulate("flight2", duration=10.0, seed=3)
+
+
+def _exposure_for(world: World, stamp: float, marker_id: int) -> float:
+    """The simulator's rule: exposure time at the marker centre's raw image row (two iterations)."""
+    camera = world.config.camera.model
+    t = world.exposure_time(stamp)
+    for _ in range(2):
+        circles = [c for c in circles_in_camera(world, t) if c.marker == marker_id]
+        row = camera.project(circles[0].center, distorted=True)[0, 1]
+        t = world.exposure_time(stamp, row)
+    return t
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.floats(-1.5, 1.5), st.floats(-1.0, 1.0), st.floats(5.0, 9.0), st.floats(-0.9, 0.9), st.floats(-0.9, 0.9), st.floats(0.04, 0.2)
+)
+def test_vectorized_circle_conic_matches_geometry(x, y, z, nx, ny, radius):
+    normal = np.array([nx, ny, -1.0])
+    K = np.array([[1352.0, 0.0, 1351.5], [0.0, 1352.0, 759.5], [0.0, 0.0, 1.0]])
+    expected = circle_to_pixel_conic(np.array([x, y, z]), normal, radius, K)
+    got = circles_to_pixel_conics(np.array([[x, y, z]]), normal[None], np.array([radius]), K)[0]
+    assert np.allclose(got, expected, atol=1e-12)
+
+
+def test_truth_conics_pass_through_projected_circles(flight):
+    world, truth = flight.world, flight.truth_conics
+    camera = world.config.camera.model
+    rows = np.linspace(0, len(truth) - 1, 25).astype(int)
+    worst = 0.0
+    for r in rows:
+        marker_id, ring = int(truth.marker[r]), Ring(truth.ring[r])
+        t = _exposure_for(world, float(truth.t[r]), marker_id)
+        circle = next(c for c in circles_in_camera(world, t) if c.marker == marker_id and c.ring is ring)
+        helper = np.cross(circle.normal, [1.0, 0.0, 0.0])
+        e1 = helper / np.linalg.norm(helper)
+        e2 = np.cross(circle.normal, e1)
+        phi = np.linspace(0, 2 * np.pi, 60, endpoint=False)
+        points = circle.center + circle.radius * (np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2)
+        pixels = camera.project(points, distorted=False)
+        C = normalize_conic(coefficients_to_matrix(truth.coefficients[r]))
+        worst = max(worst, sampson_distances(C, pixels).max())
+    assert worst < 1e-6
+
+
+def test_measured_conics_give_circle_poses_within_centimetres(flight):
+    """Noise at a plausible level: circle centre from one simulated outer conic within a few cm at
+    ~7 m, but not exact (there is noise)."""
+    world, conics = flight.world, flight.flight.conics
+    K = world.config.camera.model.K
+    errors = []
+    for r in np.flatnonzero(conics.ring == Ring.OUTER.value)[::7]:
+        marker_id = int(conics.marker[r])
+        t = _exposure_for(world, float(conics.t[r]), marker_id)
+        circle = next(c for c in circles_in_camera(world, t) if c.marker == marker_id and c.ring is Ring.OUTER)
+        Q = pixel_to_normalized_conic(coefficients_to_matrix(conics.coefficients[r]), K)
+        poses = circle_poses_from_conic(Q, circle.radius)
+        errors.append(min(np.linalg.norm(p.center - circle.center) for p in poses))
+    errors = np.array(errors)
+    assert len(errors) > 50
+    assert np.median(errors) < 0.03
+    assert np.percentile(errors, 95) < 0.10
+    assert np.median(errors) > 1e-4
+
+
+def test_conic_table_is_well_formed(flight):
+    conics, frames = flight.flight.conics, flight.flight.frames
+    assert set(np.unique(conics.source)) == {"sim"}
+    assert np.all((conics.score >= 0) & (conics.score <= 1))
+    assert np.all(np.isin(conics.t, frames.t))
+    assert set(np.unique(conics.marker)) <= {1, 2}
+    # The measured conics are close to the exact ones row by row.
+    assert len(flight.truth_conics) == len(conics)
+    assert np.array_equal(flight.truth_conics.frame, conics.frame)
+
+
+def test_viewing_angle_limit(flight):
+    world, conics = flight.world, flight.flight.conics
+    limit = np.radians(load_scenario("flight2").conics.max_view_angle_deg)
+    for r in range(0, len(conics), 97):
+        t = _exposure_for(world, float(conics.t[r]), int(conics.marker[r]))
+        circle = next(c for c in circles_in_camera(world, t) if c.marker == conics.marker[r])
+        angle = np.arccos(-circle.normal @ circle.center / np.linalg.norm(circle.center))
+        assert angle <= limit
+
+
+def _static_world(heading: float, tilt: float = 0.0, altitude: float = 30.0) -> World:
+    """A hovering UAV and a bird hanging straight below, with bird heading (rad) and an extra tilt
+    of the bird about its x axis (rad, rope direction unchanged: only used to test the view limit)."""
+    scenario = load_scenario("flight2")
+    hidden = draw_hidden_errors(scenario, np.random.default_rng(0), perfect=True)
+    config = build_config(scenario, 0, True, hidden)
+    t = np.array([-1.0, 10.0])
+    p_BA = config.rope.p_BA
+    p_B = np.array([[0.0, 0.0, altitude]] * 2)
+    p_L = p_B + p_BA + np.array([0.0, 0.0, -config.rope.length])
+    c, s = np.cos(heading), np.sin(heading)
+    # forward axis y_L at heading from East: R = Rz(heading - 90 deg)
+    yaw = heading - np.pi / 2
+    Rz = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+    Rx = np.array([[1, 0, 0], [0, np.cos(tilt), -np.sin(tilt)], [0, np.sin(tilt), np.cos(tilt)]])
+    from fgloc.geometry.so3 import matrix_to_quaternion
+
+    q_L = matrix_to_quaternion(Rz @ Rx)
+    _ = (c, s)
+    return World(
+        config=config,
+        uav=PoseSeries(t, p_B, np.array([[1.0, 0, 0, 0]] * 2)),
+        bird=PoseSeries(t, p_L, np.array([q_L] * 2)),
+        R_BC=config.extrinsics.R_BC,
+        p_BC=config.extrinsics.p_BC,
+        time_offset=0.0,
+        t_LF={m.id: np.asarray(m.t_LF, float) for m in scenario.markers},
+        rope_length=config.rope.length,
+        p_BA=p_BA,
+    )
+
+
+def test_rope_hides_edge_points_of_a_ring_it_crosses():
+    frames = FrameIndex(np.arange(3), np.array([1.0, 1.1, 1.2]))
+    perfect = ConicSimSettings(perfect=True)
+    # Markers across the bird (x_L) with the bird heading North: the rope (which runs toward +y_B
+    # in the image, where the camera sits ahead of the attach point) misses both rings.
+    clear = simulate_conics(_static_world(np.pi / 2), frames, perfect, np.random.default_rng(0))
+    assert np.all(clear.conics.score == 1.0)
+    # Bird yawed by 90 deg: the markers lie along the rope's image line; the one on the rope's side
+    # loses the edge points under the rope, the other stays whole.
+    crossed = simulate_conics(_static_world(0.0), frames, perfect, np.random.default_rng(0))
+    scores = {(int(m), r): s for m, r, s in zip(crossed.conics.marker, crossed.conics.ring, crossed.conics.score)}
+    assert min(scores.values()) < 0.99
+    assert max(scores.values()) == 1.0
+    # A rope as wide as the marker hides most of it: the rings are dropped.
+    wide = dataclasses.replace(perfect, rope_diameter=0.3)
+    dropped = simulate_conics(_static_world(0.0), frames, wide, np.random.default_rng(0))
+    assert len(dropped.conics) < len(crossed.conics)
+
+
+def test_oblique_markers_are_dropped():
+    frames = FrameIndex(np.arange(2), np.array([1.0, 1.1]))
+    settings_ = ConicSimSettings(perfect=True, max_view_angle_deg=65.0)
+    upright = simulate_conics(_static_world(np.pi / 2, tilt=0.0), frames, settings_, np.random.default_rng(0))
+    oblique = simulate_conics(_static_world(np.pi / 2, tilt=np.radians(75.0)), frames, settings_, np.random.default_rng(0))
+    assert len(upright.conics) == 8
+    assert len(oblique.conics) == 0
