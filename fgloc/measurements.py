@@ -21,7 +21,9 @@ Per frame and marker (paper section III-B-1):
    half their difference enters the covariance (the ambiguity becomes uncertainty, not a guess).
    Each ring then takes its solution closest to the marker's normal.
 3. Rings combined by information weighting when their centres agree (squared Mahalanobis distance
-   below ``options.ring_gate``); otherwise the outer ring alone (larger, better conditioned).
+   below ``options.ring_gate``). Otherwise (a partial arc or a bad fit on one ring; nothing in the
+   conic says which) by default the midpoint with the covariance widened by the disagreement
+   (``RingConflict.UNION``; ``OUTER`` keeps the outer ring, ``DROP`` drops the fix).
 4. Rolling shutter: the conic's centre row ``v`` is exposed at ``t + readout (v / (height-1) - 0.5)``.
 
 Measurement covariance (first-order propagation of edge-point noise through the pose formula):
@@ -56,6 +58,14 @@ _CHI2_3_MEDIAN = float(chi2.ppf(0.5, 3))
 DEFAULT_EDGE_NOISE_PX = 0.5
 
 
+class RingConflict(str, Enum):
+    """What to do when a marker's two rings disagree (beyond ``ring_gate``)."""
+
+    UNION = "union"  # midpoint, covariance widened by the disagreement (default)
+    OUTER = "outer"  # trust the outer (larger) ring
+    DROP = "drop"  # no fix from this marker in this frame
+
+
 class NormalResolution(str, Enum):
     """How the circle-pose sign ambiguity of a fix was resolved."""
 
@@ -83,6 +93,7 @@ class MeasurementOptions:
     min_score: float = -np.inf
     covariance_floor: float = 1e-8
     min_calibration_pairs: int = 20
+    ring_conflict: RingConflict = RingConflict.UNION
 
 
 @dataclass(frozen=True)
@@ -365,7 +376,13 @@ def _marker_fix(obs: _MarkerObs, choice: int | None, sigma2: float, options: Mea
         if agreement <= options.ring_gate:
             p, S = _fuse(p1, S1 + floor, p2, S2 + floor)
             return p, S, normal, agreement, (Ring.OUTER, Ring.INNER)
-        return p1, S1 + floor, normal, agreement, (Ring.OUTER,)
+        if options.ring_conflict is RingConflict.OUTER:
+            return p1, S1 + floor, normal, agreement, (Ring.OUTER,)
+        if options.ring_conflict is RingConflict.DROP:
+            return None
+        # UNION: one of the two is wrong and nothing says which; the midpoint with half the
+        # disagreement as one sigma along it covers both.
+        return 0.5 * (p1 + p2), 0.5 * (S1 + S2) + floor + 0.25 * np.outer(diff, diff), normal, agreement, (Ring.OUTER, Ring.INNER)
     (ring, (p, S)), = per_ring.items()
     return p, S + floor, normal, float("nan"), (ring,)
 
@@ -422,7 +439,10 @@ def fiducial_fixes(flight: Flight, options: MeasurementOptions = MeasurementOpti
         choices = _resolve(markers, history, t_frame, options.temporal_window)
         for m, (choice, how) in choices.items():
             obs = markers[m]
-            p, S, normal, agreement, rings = _marker_fix(obs, choice, sigma2, options)
+            fused = _marker_fix(obs, choice, sigma2, options)
+            if fused is None:
+                continue
+            p, S, normal, agreement, rings = fused
             if choice is not None:
                 history[m] = (t_frame, normal)
             row = float(obs.rings[rings[0]][3][1])

@@ -13,6 +13,7 @@ from fgloc.geometry.conics import circle_poses_from_conic, circle_to_normalized_
 from fgloc.measurements import (
     MeasurementOptions,
     NormalResolution,
+    RingConflict,
     attach_point,
     calibrate_edge_noise,
     camera_pose,
@@ -143,7 +144,11 @@ def test_disagreeing_rings_are_not_fused():
     fixes = fiducial_fixes(minimal_flight(config, conic_series(rows)), MeasurementOptions(edge_noise_px=0.3))
     bad = [f for f in fixes if f.frame == 1]
     good = [f for f in fixes if f.frame != 1]
-    assert all(f.rings == (Ring.OUTER,) and f.ring_agreement > 100 for f in bad)
+    assert all(f.ring_agreement > 100 and f.covariance_C[0, 0] > 0.25 * 0.05**2 for f in bad)
+    outer = fiducial_fixes(minimal_flight(config, conic_series(rows)), MeasurementOptions(edge_noise_px=0.3, ring_conflict=RingConflict.OUTER))
+    assert all(f.rings == (Ring.OUTER,) for f in outer if f.frame == 1)
+    dropped = fiducial_fixes(minimal_flight(config, conic_series(rows)), MeasurementOptions(edge_noise_px=0.3, ring_conflict=RingConflict.DROP))
+    assert {f.frame for f in dropped} == {0, 2}
     assert all(f.rings == (Ring.OUTER, Ring.INNER) for f in good)
 
 
