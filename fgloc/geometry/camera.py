@@ -2,7 +2,8 @@
 
 Distortion coefficients are OpenCV's ``(k1, k2, p1, p2, k3)``. ``distort`` maps normalized
 undistorted coordinates to normalized distorted ones; ``undistort_pixels`` inverts it by fixed-point
-iteration (as ``cv2.undistortPoints`` does), accurate to well below 1e-6 px for mild distortion.
+iteration (as ``cv2.undistortPoints`` does) refined by Newton steps, accurate to well below 1e-6 px
+wherever the distortion model is invertible.
 """
 
 from __future__ import annotations
@@ -31,8 +32,27 @@ class PinholeCamera:
         yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
         return np.column_stack([xd, yd])
 
+    def distortion_jacobian(self, normalized: np.ndarray) -> np.ndarray:
+        """(N, 2, 2) Jacobian of :meth:`distort` at (N, 2) normalized undistorted coordinates."""
+        k1, k2, p1, p2, k3 = np.asarray(self.distortion, dtype=float)
+        x, y = normalized[:, 0], normalized[:, 1]
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        slope = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d radial / d r2
+        cross = 2.0 * x * y * slope + 2.0 * p1 * x + 2.0 * p2 * y
+        J = np.empty((len(x), 2, 2))
+        J[:, 0, 0] = radial + 2.0 * x * x * slope + 2.0 * p1 * y + 6.0 * p2 * x
+        J[:, 0, 1] = cross
+        J[:, 1, 0] = cross
+        J[:, 1, 1] = radial + 2.0 * y * y * slope + 6.0 * p1 * y + 2.0 * p2 * x
+        return J
+
     def undistort_normalized(self, distorted: np.ndarray, iterations: int = 20) -> np.ndarray:
-        """Invert :meth:`distort` on (N, 2) normalized distorted coordinates."""
+        """Invert :meth:`distort` on (N, 2) normalized distorted coordinates: OpenCV's fixed-point
+        iteration for a start, then Newton steps, which keep full precision toward the image corners
+        where the fixed point converges slowly under stronger distortion. Where the model has no
+        inverse (beyond the radius at which it folds back) the result is meaningless."""
+        distorted = np.asarray(distorted, dtype=float)
         k1, k2, p1, p2, k3 = np.asarray(self.distortion, dtype=float)
         xd, yd = distorted[:, 0], distorted[:, 1]
         x, y = xd.copy(), yd.copy()
@@ -43,7 +63,38 @@ class PinholeCamera:
             dy = p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
             x = (xd - dx) / radial
             y = (yd - dy) / radial
-        return np.column_stack([x, y])
+        estimate = np.column_stack([x, y])
+        residual = self.distort(estimate) - distorted
+        # Under strong pincushion the fixed point can diverge; start Newton from the better of the two.
+        start_residual = self.distort(distorted) - distorted
+        worse = ~(np.sum(residual**2, axis=1) <= np.sum(start_residual**2, axis=1))
+        estimate = np.where(worse[:, None], distorted, estimate)
+        residual = np.where(worse[:, None], start_residual, residual)
+        for _ in range(12):
+            J = self.distortion_jacobian(estimate)
+            det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
+            usable = np.abs(det) > 1e-12
+            safe = np.where(usable, det, 1.0)
+            step = np.column_stack(
+                [
+                    (J[:, 1, 1] * residual[:, 0] - J[:, 0, 1] * residual[:, 1]) / safe,
+                    (J[:, 0, 0] * residual[:, 1] - J[:, 1, 0] * residual[:, 0]) / safe,
+                ]
+            )
+            step = np.where(usable[:, None], step, 0.0)
+            improved = np.zeros(len(estimate), dtype=bool)
+            # Backtracking: take the longest of 1, 1/2, 1/4, ... that lowers the residual, so a
+            # point the fixed point already solved stays put and a poor start still converges.
+            for fraction in (1.0, 0.5, 0.25, 0.125):
+                candidate = estimate - fraction * step
+                candidate_residual = self.distort(candidate) - distorted
+                better = ~improved & (np.sum(candidate_residual**2, axis=1) < np.sum(residual**2, axis=1))
+                estimate = np.where(better[:, None], candidate, estimate)
+                residual = np.where(better[:, None], candidate_residual, residual)
+                improved |= better
+            if not improved.any():
+                break
+        return estimate
 
     def pixels_to_normalized(self, pixels: np.ndarray) -> np.ndarray:
         """(N, 2) pixels (no distortion involved) to normalized coordinates via ``K^-1``."""

@@ -36,17 +36,23 @@ def geodetic_to_ecef(latitude: np.ndarray, longitude: np.ndarray, height: np.nda
 
 def ecef_to_geodetic(ecef: np.ndarray) -> np.ndarray:
     """ECEF (..., 3) to geodetic (..., 3) = (lat deg, lon deg, h m), by Bowring's iteration."""
+    ecef = np.asarray(ecef, dtype=float)
     x, y, z = ecef[..., 0], ecef[..., 1], ecef[..., 2]
     lon = np.arctan2(y, x)
     p = np.hypot(x, y)
     lat = np.arctan2(z, p * (1.0 - _E2))
     for _ in range(6):
+        h = _height(p, z, lat)
         n = _A / np.sqrt(1.0 - _E2 * np.sin(lat) ** 2)
-        h = p / np.cos(lat) - n
         lat = np.arctan2(z, p * (1.0 - _E2 * n / (n + h)))
-    n = _A / np.sqrt(1.0 - _E2 * np.sin(lat) ** 2)
-    h = p / np.cos(lat) - n
-    return np.stack([np.degrees(lat), np.degrees(lon), h], axis=-1)
+    return np.stack([np.degrees(lat), np.degrees(lon), _height(p, z, lat)], axis=-1)
+
+
+def _height(p: np.ndarray, z: np.ndarray, lat: np.ndarray) -> np.ndarray:
+    """Ellipsoidal height at latitude ``lat`` of a point at distance ``p`` from the axis and ``z``.
+    ``p cos + z sin - a^2 / N`` instead of ``p / cos - N``, which loses millimetres near the poles."""
+    sin, cos = np.sin(lat), np.cos(lat)
+    return p * cos + z * sin - _A * np.sqrt(1.0 - _E2 * sin * sin)
 
 
 def rotation_ecef_to_enu(origin: GeodeticOrigin) -> np.ndarray:
