@@ -103,6 +103,16 @@ def read_video_frames(directory: Path, indices: Sequence[int]) -> dict[int, np.n
     return images
 
 
+def sample_from_image(image: np.ndarray, centers_raw: np.ndarray, radii: np.ndarray, downscale: float) -> FrameSample:
+    """A training sample from a raw full-resolution frame with its marker centres (raw px, (K, 2))
+    and outer radii (px, (K,)): the frame is made grey and downscaled by ``downscale``."""
+    gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
+    size = (int(round(gray.shape[1] / downscale)), int(round(gray.shape[0] / downscale)))
+    small = cv2.resize(gray, size, interpolation=cv2.INTER_AREA)
+    centers = np.asarray(centers_raw, float).reshape(-1, 2) / downscale
+    return FrameSample(small, centers, np.asarray(radii, float).reshape(-1) / downscale)
+
+
 def samples_from_flight(directory: Path | str, downscale: float = 4.0, every: int = 5, max_frames: int | None = None) -> list[FrameSample]:
     """Training samples from a rendered flight: every ``every``-th frame, downscaled by
     ``downscale``, with marker centres and outer radii from truth_conics.csv (undistorted pixels,
@@ -126,9 +136,7 @@ def samples_from_flight(directory: Path | str, downscale: float = 4.0, every: in
                 raw = camera.distort_pixels(np.array([ellipse.center]))[0]
                 centers.append(raw / downscale)
                 radii.append(np.sqrt(ellipse.major * ellipse.minor) / downscale)
-        size = (int(round(image.shape[1] / downscale)), int(round(image.shape[0] / downscale)))
-        small = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
-        samples.append(FrameSample(small, np.asarray(centers, float).reshape(-1, 2), np.asarray(radii, float)))
+        samples.append(sample_from_image(image, np.asarray(centers).reshape(-1, 2) * downscale, np.asarray(radii) * downscale, downscale))
     return samples
 
 

@@ -1,0 +1,500 @@
+"""The visual processing module (paper §III-A): frames -> ring conics.
+
+Per frame: decode, downscale (e.g. 2704 x 1520 -> 676 x 380), advance the correlation tracker of
+every tracked marker on the downscaled frame (PSR-gated), detect the rings' ellipses in a
+full-resolution ROI around each tracked marker, and, for markers that are not tracked, run the
+proposal network (or the classical fallback) on the downscaled frame, verify the proposals by
+ellipse detection in their full-resolution ROIs, give them identities from the flight geometry
+(:mod:`vision.tracking.identity`) and start their trackers. Conics are in undistorted full-image
+pixels (the detector undistorts edge points before fitting), one row per (frame, marker, ring).
+
+Decoding runs in a background thread (OpenCV releases the GIL), so it overlaps the processing.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+from enum import Enum
+from pathlib import Path
+from typing import Callable, Iterator, Sequence
+
+import cv2
+import numpy as np
+
+from fgloc.errors import FlightFormatError
+from fgloc.flight import FRAMES_CSV, ConicSeries, FlightConfig, Ring, load_flight, read_frames
+from fgloc.geometry.camera import PinholeCamera
+from vision.proposals import Proposal, Proposer, default_proposer
+from vision.tracking import LayoutPredictor, MarkerTracks, assign_identities
+
+Progress = Callable[[int, int], None]
+PREVIOUS_CONICS_CSV = "conics.previous.csv"
+# A lone outer ellipse (inner ring occluded or unresolved) counts only with this much edge support.
+_SINGLE_OUTER_MIN_SCORE = 0.6
+
+
+class Source(str, Enum):
+    """How a marker's ROI was found in a frame."""
+
+    DETECT = "detect"
+    TRACK = "track"
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Settings of :func:`run_vision`.
+
+    ``downscale``: full / working image size ratio (proposals and tracking run on the working
+    image). ``roi_scale``: ROI half-side in outer radii. ``tracker``: name for
+    :func:`vision.tracking.make_tracker`. ``max_proposals``: proposals verified per detection
+    frame. ``detect_every``: with a marker missing, run proposals every this many frames.
+    ``max_track_misses``: frames a tracked marker may go without a verified ellipse before its
+    tracker is dropped. ``model``: ONNX proposal model (None: the shipped one, or the classical
+    method when absent). ``threads``: OpenCV threads.
+    """
+
+    downscale: float = 4.0
+    roi_scale: float = 2.0
+    tracker: str = "kcf"
+    max_proposals: int = 6
+    detect_every: int = 1
+    max_track_misses: int = 3
+    model: Path | None = None
+    use_tracking: bool = True
+    threads: int = 2
+
+
+@dataclass
+class RegionRecord:
+    """One full-resolution ROI of a frame: centre (raw distorted px), half side (px), the marker it
+    belongs to (None for a proposal that no ellipse verified) and how it was found."""
+
+    center: tuple[float, float]
+    half_size: float
+    marker: int | None
+    source: Source
+    verified: bool
+
+
+@dataclass
+class FrameRecord:
+    """What the pipeline did on one frame (for evaluation)."""
+
+    row: int
+    frame: int
+    t: float
+    regions: list[RegionRecord] = field(default_factory=list)
+
+
+@dataclass
+class VisionStats:
+    """Counts and timings of a run. ``stage_seconds``: processing time per stage (decode is the
+    reader thread's time, overlapped with the rest); ``seconds``: wall time of the whole run."""
+
+    frames: int = 0
+    seconds: float = 0.0
+    stage_seconds: dict[str, float] = field(default_factory=lambda: {"decode": 0.0, "track": 0.0, "proposals": 0.0, "detect": 0.0})
+    detection_frames: int = 0
+    tracked_markers: int = 0
+    detected_markers: int = 0
+    records: list[FrameRecord] = field(default_factory=list)
+
+    @property
+    def fps(self) -> float:
+        return self.frames / self.seconds if self.seconds > 0 else 0.0
+
+
+@dataclass(frozen=True)
+class RingDetection:
+    """Both ring conics of one marker in undistorted full-image pixels, with the ellipse centre in
+    raw (distorted) full-image pixels and the outer radius (px), and a confidence score."""
+
+    outer: np.ndarray
+    inner: np.ndarray | None
+    raw_center: tuple[float, float]
+    radius: float
+    score: float
+
+
+# --------------------------------------------------------------------------------------------
+# Frames
+
+
+def iterate_frames(directory: Path, downscale: float, rows: Sequence[int] | None = None, prefetch: int = 4) -> Iterator[tuple[int, np.ndarray, np.ndarray, float]]:
+    """(row, full grey frame, downscaled grey frame, decode seconds) for the frames.csv rows
+    ``rows`` (default all), decoded in a background thread from ``images/`` or ``video.mp4``."""
+    frames = read_frames(directory / FRAMES_CSV)
+    wanted = list(range(len(frames))) if rows is None else sorted(int(r) for r in rows)
+    slots: queue.Queue = queue.Queue(maxsize=prefetch)
+    stop = threading.Event()
+
+    def shrink(gray: np.ndarray) -> np.ndarray:
+        size = (int(round(gray.shape[1] / downscale)), int(round(gray.shape[0] / downscale)))
+        return cv2.resize(gray, size, interpolation=cv2.INTER_AREA)
+
+    def put(item) -> bool:
+        while not stop.is_set():
+            try:
+                slots.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def reader() -> None:
+        try:
+            if frames.file is not None:
+                for row in wanted:
+                    start = time.perf_counter()
+                    path = directory / "images" / frames.file[row]
+                    gray = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+                    if gray is None:
+                        raise FlightFormatError("image cannot be read", file=str(path))
+                    if not put((row, gray, shrink(gray), time.perf_counter() - start)):
+                        return
+            else:
+                video = directory / "video.mp4"
+                capture = cv2.VideoCapture(str(video))
+                if not capture.isOpened():
+                    raise FlightFormatError("video cannot be opened (and frames.csv names no image files)", file=str(video))
+                try:
+                    position, targets = 0, iter(wanted)
+                    target = next(targets, None)
+                    while target is not None:
+                        start = time.perf_counter()
+                        if position < target:
+                            if not capture.grab():
+                                break
+                            position += 1
+                            continue
+                        ok, frame = capture.read()
+                        position += 1
+                        if not ok:
+                            break
+                        gray = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+                        if not put((target, gray, shrink(gray), time.perf_counter() - start)):
+                            return
+                        target = next(targets, None)
+                finally:
+                    capture.release()
+            put(None)
+        except BaseException as error:  # handed to the consumer, which re-raises it
+            put(error)
+
+    thread = threading.Thread(target=reader, daemon=True)
+    thread.start()
+    try:
+        while True:
+            item = slots.get()
+            if item is None:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+    finally:
+        stop.set()
+        thread.join(timeout=5)
+
+
+# --------------------------------------------------------------------------------------------
+# Ring detection in a ROI
+
+
+def _default_detector():
+    from vision import detect_ellipses
+
+    return detect_ellipses
+
+
+def choose_ring(ellipses: list, near: tuple[float, float] | None = None):
+    """The (outer, inner-or-None) ellipses of the one marker a ROI holds: among the concentric
+    pairs of :func:`vision.ellipse.pair_rings` the one nearest ``near`` (undistorted px), else a
+    lone well-supported outer edge (inner ring occluded or unresolved), else None."""
+    from vision.ellipse import pair_rings
+
+    def distance(ellipse) -> float:
+        return 0.0 if near is None else float(np.hypot(ellipse.center[0] - near[0], ellipse.center[1] - near[1]))
+
+    pairs = pair_rings(ellipses)
+    if pairs:
+        best = min(pairs, key=lambda p: distance(p.outer) / p.outer.axes[0] - 0.5 * (p.outer.score + p.inner.score))
+        return best.outer, best.inner
+    singles = [e for e in ellipses if _is_dark_inside(e) and e.score >= _SINGLE_OUTER_MIN_SCORE]
+    if not singles:
+        return None
+    return min(singles, key=lambda e: distance(e) / e.axes[0] - e.score), None
+
+
+def _is_dark_inside(ellipse) -> bool:
+    polarity = getattr(ellipse, "polarity", None)
+    return polarity is None or getattr(polarity, "value", polarity) == "dark_inside"
+
+
+class RingDetector:
+    """Ellipse detection in a full-resolution ROI, then ring pairing; returns a
+    :class:`RingDetection` or None."""
+
+    def __init__(self, config: FlightConfig, detector: Callable | None = None):
+        self.camera: PinholeCamera = config.camera.model
+        self._detect = detector or _default_detector()
+
+    def detect(self, image: np.ndarray, center: tuple[float, float], half_size: float) -> RingDetection | None:
+        """Rings in the square ROI of ``half_size`` px around ``center`` (raw full-image px)."""
+        h, w = image.shape[:2]
+        x0, y0 = max(int(center[0] - half_size), 0), max(int(center[1] - half_size), 0)
+        x1, y1 = min(int(center[0] + half_size) + 1, w), min(int(center[1] + half_size) + 1, h)
+        if x1 - x0 < 8 or y1 - y0 < 8:
+            return None
+        ellipses = self._detect(image, roi=(x0, y0, x1 - x0, y1 - y0), camera=self.camera)
+        near = tuple(self.camera.undistort_pixels(np.array([center]))[0])
+        pair = choose_ring(ellipses, near)
+        if pair is None:
+            return None
+        outer, inner = pair
+        raw = self.camera.distort_pixels(np.array([outer.center]))[0]
+        score = float(np.mean([outer.score, inner.score])) if inner is not None else float(outer.score)
+        radius = float(np.sqrt(outer.axes[0] * outer.axes[1]))
+        return RingDetection(outer.conic, None if inner is None else inner.conic, (float(raw[0]), float(raw[1])), radius, score)
+
+
+# --------------------------------------------------------------------------------------------
+# The per-frame state machine
+
+
+class VisionProcessor:
+    """Frame-by-frame visual processing of one flight (see module doc). ``process`` takes the full
+    and downscaled grey frames with the frame time and returns the ring detections by marker id."""
+
+    def __init__(self, config: FlightConfig, layout: LayoutPredictor | None, settings: PipelineConfig = PipelineConfig(),
+                 proposer: Proposer | None = None, detector: Callable | None = None):
+        self.config = config
+        self.settings = settings
+        self.layout = layout
+        self.proposer = proposer or default_proposer(settings.model)
+        self.rings = RingDetector(config, detector)
+        self.tracks = MarkerTracks(settings.tracker)
+        self.marker_ids = list(config.marker_ids)
+        self.misses: dict[int, int] = {}
+        self.last_position: dict[int, tuple[int, np.ndarray]] = {}  # id -> (frame count, undistorted px)
+        self.count = 0
+        self.last_detection = -(10**9)
+        camera = config.camera.model
+        # Expected outer radius (px) of a marker hanging at the rope length below the camera: a floor
+        # for ROI sizes when a tracker's box shrinks.
+        outer = max(m.outer_diameter for m in config.markers) / 2
+        self.nominal_radius = float(camera.K[0, 0] * outer / max(config.rope.length, 1.0))
+        self.timing = {"track": 0.0, "proposals": 0.0, "detect": 0.0}
+
+    def _roi_half(self, radius: float) -> float:
+        return self.settings.roi_scale * max(radius, 0.4 * self.nominal_radius)
+
+    def process(self, full: np.ndarray, small: np.ndarray, t: float) -> tuple[dict[int, tuple[RingDetection, Source]], list[RegionRecord]]:
+        """Detections by marker id (with how they were found) and the ROIs examined."""
+        s = self.settings
+        ds = s.downscale
+        found: dict[int, tuple[RingDetection, Source]] = {}
+        regions: list[RegionRecord] = []
+        self.count += 1
+
+        start = time.perf_counter()
+        states = self.tracks.update(small) if s.use_tracking else {}
+        self.timing["track"] += time.perf_counter() - start
+
+        start = time.perf_counter()
+        for marker, state in states.items():
+            center = (state.center[0] * ds, state.center[1] * ds)
+            half = self._roi_half(0.5 * state.size[0] * ds)
+            detection = self.rings.detect(full, center, half)
+            regions.append(RegionRecord(center, half, marker, Source.TRACK, detection is not None))
+            if detection is None:
+                self.misses[marker] = self.misses.get(marker, 0) + 1
+                if self.misses[marker] > s.max_track_misses:
+                    self.tracks.drop(marker)
+                continue
+            self.misses[marker] = 0
+            found[marker] = (detection, Source.TRACK)
+            # The ellipse centre is sharper than the correlation peak: keep the tracker on it.
+            self.tracks.correct(marker, (detection.raw_center[0] / ds, detection.raw_center[1] / ds))
+        self.timing["detect"] += time.perf_counter() - start
+
+        missing = [m for m in self.marker_ids if m not in found and m not in self.tracks]
+        if missing and self.count - self.last_detection >= s.detect_every:
+            self.last_detection = self.count
+            self._detect_missing(full, small, t, missing, found, regions)
+        for marker, (detection, _) in found.items():
+            self.last_position[marker] = (self.count, self._undistorted(detection.raw_center))
+        return found, regions
+
+    def _undistorted(self, raw: tuple[float, float]) -> np.ndarray:
+        return self.rings.camera.undistort_pixels(np.array([raw]))[0]
+
+    def _detect_missing(self, full, small, t, missing, found, regions) -> None:
+        s = self.settings
+        ds = s.downscale
+        start = time.perf_counter()
+        proposals: list[Proposal] = self.proposer.propose(small, s.max_proposals + len(found))
+        self.timing["proposals"] += time.perf_counter() - start
+
+        start = time.perf_counter()
+        taken = [np.asarray(d.raw_center) for d, _ in found.values()] + [np.asarray(c) * ds for c in self.tracks.positions().values()]
+        candidates: list[RingDetection] = []
+        for proposal in proposals:
+            center = np.asarray(proposal.center) * ds
+            if any(np.hypot(*(center - p)) < max(1.0 * proposal.radius * ds, 0.5 * self.nominal_radius) for p in taken):
+                continue  # a marker we already have
+            half = self._roi_half(proposal.radius * ds)
+            detection = self.rings.detect(full, (float(center[0]), float(center[1])), half)
+            regions.append(RegionRecord((float(center[0]), float(center[1])), half, None, Source.DETECT, detection is not None))
+            if detection is None:
+                continue
+            if any(np.hypot(*(np.asarray(detection.raw_center) - np.asarray(c.raw_center))) < 0.5 * detection.radius for c in candidates):
+                continue  # two proposals on one marker
+            candidates.append(detection)
+            taken.append(np.asarray(detection.raw_center))
+            if len(candidates) >= s.max_proposals:
+                break
+        self.timing["detect"] += time.perf_counter() - start
+        if not candidates:
+            return
+        points = np.array([self._undistorted(c.raw_center) for c in candidates])
+        fixed = {m: self._undistorted(d.raw_center) for m, (d, _) in found.items()}
+        fixed.update({m: self._undistorted(tuple(np.asarray(c) * ds)) for m, c in self.tracks.positions().items() if m not in fixed})
+        assignment = self._assign(points, missing, fixed, t)
+        for index, marker in assignment.items():
+            detection = candidates[index]
+            found[marker] = (detection, Source.DETECT)
+            for region in regions:
+                if region.marker is None and region.verified and np.hypot(region.center[0] - detection.raw_center[0], region.center[1] - detection.raw_center[1]) < region.half_size:
+                    region.marker = marker
+            if s.use_tracking:
+                center = (detection.raw_center[0] / ds, detection.raw_center[1] / ds)
+                self.tracks.start(marker, small, center, (2 * detection.radius / ds, 2 * detection.radius / ds))
+                self.misses[marker] = 0
+
+    def _assign(self, points: np.ndarray, missing: list[int], fixed: dict[int, np.ndarray], t: float) -> dict[int, int]:
+        """Identities of verified candidates: a marker seen in the last few frames keeps its id when a
+        candidate is close to where it was; the rest by the predicted layout."""
+        assignment: dict[int, int] = {}
+        free = list(missing)
+        for marker in list(free):
+            seen = self.last_position.get(marker)
+            if seen is None or self.count - seen[0] > 5 or len(points) == 0:
+                continue
+            distance = np.linalg.norm(points - seen[1], axis=1)
+            for k in np.argsort(distance):
+                if k not in assignment and distance[k] < 1.5 * self.nominal_radius:
+                    assignment[int(k)] = marker
+                    free.remove(marker)
+                    fixed[marker] = points[k]
+                    break
+        rest = [k for k in range(len(points)) if k not in assignment]
+        if rest and free:
+            predicted = self.layout.predict(t) if self.layout is not None else {}
+            if predicted:
+                sub = assign_identities(points[rest], free, predicted, fixed)
+            else:
+                order = np.argsort(points[rest][:, 0])  # no geometry at all: left to right
+                sub = {int(k): m for k, m in zip(order, free)}
+            assignment.update({rest[k]: m for k, m in sub.items()})
+        return assignment
+
+
+# --------------------------------------------------------------------------------------------
+# The whole flight
+
+
+def run_vision(
+    flight_directory: Path | str,
+    progress: Progress | None = None,
+    settings: PipelineConfig = PipelineConfig(),
+    rows: Sequence[int] | None = None,
+    proposer: Proposer | None = None,
+    detector: Callable | None = None,
+) -> tuple[ConicSeries, VisionStats]:
+    """Extract ring conics from a flight directory's frames (video.mp4, or images/ per
+    frames.csv). Returns the conics (undistorted full-image pixels, ``source`` "detect" or
+    "track") and run statistics with per-frame records. ``progress(done, total)`` is called after
+    each frame; ``rows`` restricts the run to those frames.csv rows (a segment)."""
+    directory = Path(flight_directory)
+    flight = load_flight(directory, conics_file="__none__")
+    if flight.frames is None:
+        raise FlightFormatError("file is missing (no frames to process)", file=str(directory / FRAMES_CSV))
+    cv2.setNumThreads(settings.threads)
+    layout = LayoutPredictor(flight.config, flight.master, flight.ahrs)
+    processor = VisionProcessor(flight.config, layout, settings, proposer, detector)
+    frames = flight.frames
+    total = len(frames) if rows is None else len(rows)
+    stats = VisionStats()
+    out_t, out_frame, out_marker, out_ring, out_coef, out_score, out_source = [], [], [], [], [], [], []
+    start = time.perf_counter()
+    for done, (row, full, small, decode_seconds) in enumerate(iterate_frames(directory, settings.downscale, rows), start=1):
+        stats.stage_seconds["decode"] += decode_seconds
+        t = float(frames.t[row])
+        found, regions = processor.process(full, small, t)
+        record = FrameRecord(row, int(frames.frame[row]), t, regions)
+        stats.records.append(record)
+        if any(r.source is Source.DETECT for r in regions):
+            stats.detection_frames += 1
+        for marker in sorted(found):
+            detection, source = found[marker]
+            stats.tracked_markers += source is Source.TRACK
+            stats.detected_markers += source is Source.DETECT
+            for ring, conic in ((Ring.OUTER, detection.outer), (Ring.INNER, detection.inner)):
+                if conic is None:
+                    continue
+                C = conic / np.linalg.norm(conic)
+                out_t.append(t)
+                out_frame.append(int(frames.frame[row]))
+                out_marker.append(marker)
+                out_ring.append(ring.value)
+                out_coef.append([C[0, 0], C[0, 1], C[1, 1], C[0, 2], C[1, 2], C[2, 2]])
+                out_score.append(detection.score)
+                out_source.append(source.value)
+        stats.frames = done
+        if progress is not None:
+            progress(done, total)
+    stats.seconds = time.perf_counter() - start
+    for key, value in processor.timing.items():
+        stats.stage_seconds[key] = value
+    conics = ConicSeries(
+        np.asarray(out_t, float),
+        np.asarray(out_frame, int),
+        np.asarray(out_marker, int),
+        np.asarray(out_ring, dtype=object).astype(str),
+        np.asarray(out_coef, float).reshape(-1, 6),
+        np.asarray(out_score, float),
+        np.asarray(out_source, dtype=object),
+    )
+    return conics, stats
+
+
+def write_conics(directory: Path | str, conics: ConicSeries) -> Path:
+    """Write DIR/conics.csv atomically, keeping an existing one as conics.previous.csv."""
+    from fgloc.flight import CONICS_CSV, atomic_write_bytes, atomic_write_csv, conics_frame
+
+    directory = Path(directory)
+    path = directory / CONICS_CSV
+    if path.is_file():
+        # Copy, not move: conics.csv stays complete at every instant.
+        atomic_write_bytes(directory / PREVIOUS_CONICS_CSV, path.read_bytes())
+    atomic_write_csv(path, conics_frame(conics))
+    return path
+
+
+__all__ = [
+    "FrameRecord",
+    "PipelineConfig",
+    "RegionRecord",
+    "RingDetection",
+    "RingDetector",
+    "Source",
+    "VisionProcessor",
+    "VisionStats",
+    "iterate_frames",
+    "choose_ring",
+    "run_vision",
+    "write_conics",
+]
