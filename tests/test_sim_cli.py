@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import importlib.util
+import importlib
 
 import pytest
 from typer.testing import CliRunner
@@ -82,7 +82,14 @@ def test_bad_scenario_is_a_clear_error(tmp_path):
     assert not (tmp_path / "x").exists()
 
 
-@pytest.mark.skipif(importlib.util.find_spec("fgloc.sim.render") is not None, reason="renderer is installed")
+def _renderer_available() -> bool:
+    try:
+        return hasattr(importlib.import_module("fgloc.sim.render"), "render_flight")
+    except ImportError:
+        return False
+
+
+@pytest.mark.skipif(_renderer_available(), reason="the renderer is installed")
 def test_render_without_renderer_is_a_clear_error(tmp_path):
     result = _run("simulate", "--scenario", "flight1", "--out", str(tmp_path / "x"), "--duration", "1", "--render")
     assert result.exit_code == 2

@@ -19,7 +19,7 @@ from fgloc.geometry.conics import (
     sampson_distances,
 )
 from fgloc.sim import simulate
-from fgloc.sim.conic_sim import ConicSimSettings, circles_to_pixel_conics, simulate_conics
+from fgloc.sim.conic_sim import ConicNoiseSpec, circles_to_pixel_conics, simulate_conics
 from fgloc.sim.scenarios import load_scenario
 from fgloc.sim.simulator import build_config, draw_hidden_errors
 from fgloc.sim.world import World, circles_in_camera
@@ -149,27 +149,27 @@ def _static_world(heading: float, tilt: float = 0.0, altitude: float = 30.0) -> 
 
 def test_rope_hides_edge_points_of_a_ring_it_crosses():
     frames = FrameIndex(np.arange(3), np.array([1.0, 1.1, 1.2]))
-    perfect = ConicSimSettings(perfect=True)
+    perfect = ConicNoiseSpec()
     # Markers across the bird (x_L) with the bird heading North: the rope (which runs toward +y_B
     # in the image, where the camera sits ahead of the attach point) misses both rings.
-    clear = simulate_conics(_static_world(np.pi / 2), frames, perfect, np.random.default_rng(0))
+    clear = simulate_conics(_static_world(np.pi / 2), frames, perfect, np.random.default_rng(0), perfect=True)
     assert np.all(clear.conics.score == 1.0)
     # Bird yawed by 90 deg: the markers lie along the rope's image line; the one on the rope's side
     # loses the edge points under the rope, the other stays whole.
-    crossed = simulate_conics(_static_world(0.0), frames, perfect, np.random.default_rng(0))
+    crossed = simulate_conics(_static_world(0.0), frames, perfect, np.random.default_rng(0), perfect=True)
     scores = {(int(m), r): s for m, r, s in zip(crossed.conics.marker, crossed.conics.ring, crossed.conics.score)}
     assert min(scores.values()) < 0.99
     assert max(scores.values()) == 1.0
     # A rope as wide as the marker hides most of it: the rings are dropped.
     wide = dataclasses.replace(perfect, rope_diameter=0.3)
-    dropped = simulate_conics(_static_world(0.0), frames, wide, np.random.default_rng(0))
+    dropped = simulate_conics(_static_world(0.0), frames, wide, np.random.default_rng(0), perfect=True)
     assert len(dropped.conics) < len(crossed.conics)
 
 
 def test_oblique_markers_are_dropped():
     frames = FrameIndex(np.arange(2), np.array([1.0, 1.1]))
-    settings_ = ConicSimSettings(perfect=True, max_view_angle_deg=65.0)
-    upright = simulate_conics(_static_world(np.pi / 2, tilt=0.0), frames, settings_, np.random.default_rng(0))
-    oblique = simulate_conics(_static_world(np.pi / 2, tilt=np.radians(75.0)), frames, settings_, np.random.default_rng(0))
+    settings_ = ConicNoiseSpec(max_view_angle_deg=65.0)
+    upright = simulate_conics(_static_world(np.pi / 2, tilt=0.0), frames, settings_, np.random.default_rng(0), perfect=True)
+    oblique = simulate_conics(_static_world(np.pi / 2, tilt=np.radians(75.0)), frames, settings_, np.random.default_rng(0), perfect=True)
     assert len(upright.conics) == 8
     assert len(oblique.conics) == 0

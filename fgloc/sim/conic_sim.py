@@ -23,21 +23,34 @@ _RINGS = (Ring.OUTER, Ring.INNER)
 
 
 @dataclass(frozen=True)
-class ConicSimSettings:
-    """Detector-like perturbation settings (see :class:`fgloc.sim.scenarios.ConicNoiseSpec`)."""
+class ConicNoiseSpec:
+    """Detector-like conic perturbation.
+
+    ``pixel_sigma``: edge-point noise (px, raw image); ``blur_factor``: extra noise per px of motion
+    blur; ``edge_bias_sigma``: per ring and frame, a radial shift of all its edge points (px), the
+    systematic edge-localization error of a real detector (threshold, blur, print quality), which
+    mostly shows up as a depth error; ``partial_arc_probability`` and ``partial_arc_span_deg``:
+    chance of seeing only an arc and the span kept; ``miss_probability``: random detector misses
+    per marker and frame; ``max_blur_px``: markers blurred more than this are not detected;
+    ``max_view_angle_deg``: widest angle between ring normal and line of sight still detected;
+    ``max_occluded_fraction``: share of a ring's edge the rope may hide before the ring is dropped;
+    ``rope_diameter`` (m) and ``rope_margin_px`` (dark halo, px); ``image_margin_px``: the outer
+    ring must lie this far inside the raw image; ``points_per_pixel``: edge points per px of
+    circumference at the nominal rope length."""
 
     pixel_sigma: float = 0.2
     blur_factor: float = 0.05
-    partial_arc_probability: float = 0.08
+    edge_bias_sigma: float = 0.08
+    partial_arc_probability: float = 0.05
     partial_arc_span_deg: tuple[float, float] = (150.0, 300.0)
+    miss_probability: float = 0.01
+    max_blur_px: float = 12.0
     max_view_angle_deg: float = 65.0
     max_occluded_fraction: float = 0.5
     rope_diameter: float = 0.006
     rope_margin_px: float = 1.5
     image_margin_px: float = 4.0
     points_per_pixel: float = 1.0
-    exposure: float = 0.002
-    perfect: bool = False
 
 
 @dataclass
@@ -87,8 +100,19 @@ def _circle_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return e1, e2
 
 
-def simulate_conics(world: World, frames: FrameIndex, settings: ConicSimSettings, rng: np.random.Generator, progress=None) -> ConicSimResult:
-    """Simulate conics.csv rows (and their exact counterparts) for every frame (module docstring)."""
+def simulate_conics(
+    world: World,
+    frames: FrameIndex,
+    settings: ConicNoiseSpec,
+    rng: np.random.Generator,
+    exposure: float = 0.002,
+    perfect: bool = False,
+    progress=None,
+) -> ConicSimResult:
+    """Simulate conics.csv rows (and their exact counterparts) for every frame (module docstring).
+
+    ``exposure`` (s) sets motion blur; ``perfect`` keeps the visibility rules but reports the exact
+    conics (no noise, no partial arcs, no random misses)."""
     config = world.config
     camera = config.camera.model
     K = camera.K
@@ -101,7 +125,7 @@ def simulate_conics(world: World, frames: FrameIndex, settings: ConicSimSettings
     # Exposure time per (frame, marker): iterate once on the marker centre's raw image row.
     t_centre = world.exposure_time(stamps)
     rows = {}
-    exposure = {}
+    exposure_times = {}
     for marker in markers:
         t_e = t_centre
         for _ in range(2):
@@ -114,9 +138,9 @@ def simulate_conics(world: World, frames: FrameIndex, settings: ConicSimSettings
             row = np.clip(row, 0.0, camera.height - 1.0)
             t_e = world.exposure_time(stamps, row)
         rows[marker.id] = row
-        exposure[marker.id] = t_e
+        exposure_times[marker.id] = t_e
 
-    sigma0 = 0.0 if settings.perfect else settings.pixel_sigma
+    sigma0 = 0.0 if perfect else settings.pixel_sigma
     visible = {m.id: np.zeros(n_frames, bool) for m in markers}
     # rows: (t, frame, marker, ring, a..f, score) measured and exact
     out_rows: list[tuple] = []
@@ -124,7 +148,7 @@ def simulate_conics(world: World, frames: FrameIndex, settings: ConicSimSettings
     nominal_depth = max(float(world.rope_length or config.rope.length), 0.5)
 
     for m_index, marker in enumerate(markers):
-        t_e = exposure[marker.id]
+        t_e = exposure_times[marker.id]
         R_GC, p_C = world.camera_poses(t_e)
         R_GL, p_L = world.bird_poses(t_e)
         R_CG = np.swapaxes(R_GC, 1, 2)
@@ -161,9 +185,13 @@ def simulate_conics(world: World, frames: FrameIndex, settings: ConicSimSettings
         speed = np.linalg.norm(
             camera.project(centre2[index], distorted=False) - camera.project(c, distorted=False), axis=1
         ) / 1e-3
-        sigma = sigma0 + (0.0 if settings.perfect else settings.blur_factor) * speed * settings.exposure
+        blur = speed * exposure
+        sigma = sigma0 + (0.0 if perfect else settings.blur_factor) * blur
+        detected = np.ones(len(index), bool)
+        if not perfect:
+            detected = (blur <= settings.max_blur_px) & (rng.random(len(index)) >= settings.miss_probability)
         n_outer = int(np.clip(np.ceil(settings.points_per_pixel * 2 * np.pi * marker.radius(Ring.OUTER) * focal / nominal_depth), 24, 720))
-        in_view = np.ones(len(index), bool)
+        in_view = detected.copy()
         ring_data = []
         for k, ring in enumerate(_RINGS):
             radius = marker.radius(ring)
@@ -185,13 +213,18 @@ def simulate_conics(world: World, frames: FrameIndex, settings: ConicSimSettings
             hidden = (gap < rope_half_width[index][:, None]) & rope_ok[index][:, None]
             keep = ~hidden
             ring_ok = hidden.mean(axis=1) <= settings.max_occluded_fraction
-            if not settings.perfect:
+            if not perfect:
                 partial = rng.random(len(index)) < settings.partial_arc_probability
                 span = np.radians(rng.uniform(*settings.partial_arc_span_deg, len(index)))
                 start = rng.uniform(0.0, 2 * np.pi, len(index))
                 arc = ((phi - start[:, None]) % (2 * np.pi)) < span[:, None]
                 keep &= np.where(partial[:, None], arc, True)
-                noisy = raw + rng.standard_normal(raw.shape) * sigma[:, None, None]
+                # Radial edge bias: shift the ring's points away from (or toward) their centre.
+                centre_raw = raw.mean(axis=1, keepdims=True)
+                outward = raw - centre_raw
+                outward /= np.maximum(np.linalg.norm(outward, axis=2, keepdims=True), 1e-9)
+                bias = rng.standard_normal((len(index), 1, 1)) * settings.edge_bias_sigma
+                noisy = raw + bias * outward + rng.standard_normal(raw.shape) * sigma[:, None, None]
                 measured = camera.undistort_pixels(noisy.reshape(-1, 2)).reshape(raw.shape)
             else:
                 measured = undistorted
@@ -209,7 +242,7 @@ def simulate_conics(world: World, frames: FrameIndex, settings: ConicSimSettings
                     continue
                 exact = _coefficients(true_conics[ring][f_local : f_local + 1])[0]
                 mask = keep[f_local]
-                if settings.perfect:
+                if perfect:
                     coefficients, score = exact, float(mask.mean())
                 else:
                     if mask.sum() < 12:

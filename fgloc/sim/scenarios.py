@@ -18,6 +18,7 @@ from typing import Any, get_type_hints
 import yaml
 
 from fgloc.errors import SimulationError
+from fgloc.sim.conic_sim import ConicNoiseSpec
 from fgloc.sim.dynamics import BirdSpec
 from fgloc.sim.paths import HeadingMode, PathKind, PathSpec
 from fgloc.sim.sensors import AhrsSpec, GnssSpec, ImuSpec
@@ -62,25 +63,6 @@ class WindSpec:
     gust_sigma: float = 0.8
     gust_sigma_vertical: float = 0.3
     gust_tau: float = 1.5
-
-
-@dataclass(frozen=True)
-class ConicNoiseSpec:
-    """Detector-like conic perturbation: edge-point noise (px) plus a motion-blur term (px of noise
-    per px of blur), the chance of a partial arc and its kept span (deg), the widest viewing angle
-    (deg between ring normal and line of sight) still detected, the share of a ring's edge points
-    the rope may hide before the ring is dropped, rope diameter (m) and extra edge margin (px)."""
-
-    pixel_sigma: float = 0.2
-    blur_factor: float = 0.05
-    partial_arc_probability: float = 0.08
-    partial_arc_span_deg: tuple[float, float] = (150.0, 300.0)
-    max_view_angle_deg: float = 65.0
-    max_occluded_fraction: float = 0.5
-    rope_diameter: float = 0.006
-    rope_margin_px: float = 1.5
-    image_margin_px: float = 4.0
-    points_per_pixel: float = 1.0
 
 
 @dataclass(frozen=True)

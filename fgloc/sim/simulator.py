@@ -43,7 +43,7 @@ from fgloc.flight import (
 )
 from fgloc.geometry.camera import PinholeCamera, intrinsics_from_fov
 from fgloc.geometry.frames import GeodeticOrigin
-from fgloc.sim.conic_sim import ConicSimSettings, simulate_conics
+from fgloc.sim.conic_sim import simulate_conics
 from fgloc.sim.dynamics import (
     PendulumForcing,
     PendulumState,
@@ -306,22 +306,9 @@ def simulate(
     cam = scenario.camera
     stamps = np.arange(cam.start, T - 0.5 * cam.readout - abs(hidden.time_offset) - 1e-9, 1.0 / cam.fps)
     frames = FrameIndex(np.arange(len(stamps), dtype=np.int64), stamps)
-    conic_spec = scenario.conics
-    settings = ConicSimSettings(
-        pixel_sigma=conic_spec.pixel_sigma,
-        blur_factor=conic_spec.blur_factor,
-        partial_arc_probability=conic_spec.partial_arc_probability,
-        partial_arc_span_deg=conic_spec.partial_arc_span_deg,
-        max_view_angle_deg=conic_spec.max_view_angle_deg,
-        max_occluded_fraction=conic_spec.max_occluded_fraction,
-        rope_diameter=conic_spec.rope_diameter,
-        rope_margin_px=conic_spec.rope_margin_px,
-        image_margin_px=conic_spec.image_margin_px,
-        points_per_pixel=conic_spec.points_per_pixel,
-        exposure=cam.exposure,
-        perfect=perfect,
+    conics = simulate_conics(
+        world, frames, scenario.conics, rng_conics, exposure=cam.exposure, perfect=perfect, progress=lambda f: report(0.65 + 0.33 * f)
     )
-    conics = simulate_conics(world, frames, settings, rng_conics, progress=lambda f: report(0.65 + 0.33 * f))
 
     # Truth at the IMU times.
     R_CB_nominal = config.extrinsics.R_BC.T
