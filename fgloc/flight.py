@@ -9,8 +9,10 @@ A flight directory is the one interface between stages::
     frames.csv    camera frames (+ video.mp4 or images/)        -> FrameIndex
     conics.csv    ring conics in undistorted pixels             -> ConicSeries
     truth.csv     simulated truth, same columns as estimate.csv -> Trajectory
+    truth_conics.csv  noise-free conics (simulator), conics.csv format -> ConicSeries
+    estimate.csv  output of ``fgloc filter`` / ``fgloc smooth``        -> Trajectory
 
-Readers validate everything they read and raise :class:`FlightFormatError` naming file, row and
+docs/flight-format.md documents every field, unit, frame and check. Readers validate everything they read and raise :class:`FlightFormatError` naming file, row and
 column. Writers are atomic: a temporary file in the same folder, then ``os.replace``.
 """
 
@@ -493,7 +495,10 @@ def _check_time(path: Path, t: np.ndarray, strict: bool = True, column: str = "t
     if bad.any():
         row = int(np.flatnonzero(bad)[0]) + 2
         word = "increasing" if strict else "non-decreasing"
-        raise FlightFormatError(f"time is not {word} ({t[row - 2]!r} then {t[row - 1]!r})", str(path), row, column)
+        what = "time" if column == "t" else f"{column!r}"
+        raise FlightFormatError(
+            f"{what} is not {word} ({t[row - 2]:.17g} in row {row - 1}, then {t[row - 1]:.17g})", str(path), row, column
+        )
 
 
 def _check_quaternions(path: Path, q: np.ndarray) -> np.ndarray:

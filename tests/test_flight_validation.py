@@ -423,7 +423,7 @@ def test_time_going_backwards_in_conics(flight_dir: Path) -> None:
 
 def test_frame_numbers_not_increasing(flight_dir: Path) -> None:
     _set_cell(flight_dir / "frames.csv", 20, "frame", "3")
-    _expect(flight_dir, "frames.csv", 20, "frame", "not increasing")
+    _expect(flight_dir, "frames.csv", 20, "frame", "'frame' is not increasing (18 in row 19, then 3)")
 
 
 def test_unknown_marker_id(flight_dir: Path) -> None:
