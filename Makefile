@@ -26,5 +26,15 @@ test: $(STAMP)
 bench: $(STAMP)
 	for b in benchmarks/bench_*.py; do $(BIN)/python $$b || exit 1; done
 
+# OpenCV contrib's ellipse detectors, in their own venv (contrib cannot share one with the project's
+# opencv-python-headless), on the patch set that benchmarks/bench_ellipse.py saves.
+PEERS := .peers/venv
+peers: $(STAMP)
+	test -x $(PEERS)/bin/python || $(PYTHON) -m venv $(PEERS)
+	$(PEERS)/bin/pip install -q numpy opencv-contrib-python-headless
+	test -f .peers/ellipse_patchset.npz || $(BIN)/python benchmarks/bench_ellipse.py
+	$(PEERS)/bin/python benchmarks/peers_ellipse.py
+	$(BIN)/python benchmarks/bench_ellipse.py --score-peers
+
 clean:
 	rm -rf $(VENV) $(DEMO_DIR) build *.egg-info

@@ -11,7 +11,7 @@ import numpy as np
 
 from fgloc.errors import GeometryError
 from fgloc.geometry.camera import PinholeCamera
-from fgloc.geometry.conics import conic_to_ellipse, fit_ellipse, normalize_conic, sampson_distances, translate_conic
+from fgloc.geometry.conics import EllipseParameters, conic_to_ellipse, fit_ellipse, normalize_conic, sampson_distances, translate_conic
 from vision.ellipse.arcs import link_arcs
 from vision.ellipse.clustering import cluster_candidates
 from vision.ellipse.grouping import group_and_fit
@@ -20,7 +20,7 @@ from vision.ellipse.rings import pair_rings
 from vision.ellipse.sampling import prepare_image, to_gray_u8
 from vision.ellipse.segments import analyse_segments, run_lsd
 from vision.ellipse.types import DetectedEllipse, DetectorConfig, Polarity
-from vision.ellipse.validation import validate
+from vision.ellipse.validation import quick_support, validate
 
 
 def _crop(image: np.ndarray, roi: tuple[int, int, int, int] | None) -> tuple[np.ndarray, int, int]:
@@ -35,13 +35,36 @@ def _crop(image: np.ndarray, roi: tuple[int, int, int, int] | None) -> tuple[np.
     return image[y0:y1, x0:x1], x0, y0
 
 
-def _is_duplicate(a: DetectedEllipse, b: DetectedEllipse, config: DetectorConfig) -> bool:
-    if a.polarity is not b.polarity:
-        return False
+def _same_ellipse(a: EllipseParameters, b: EllipseParameters, center_rel: float = 0.15, axis_log: float = 0.1) -> bool:
     distance = np.hypot(a.center[0] - b.center[0], a.center[1] - b.center[1])
-    if distance > config.duplicate_center_rel * min(a.axes[1], b.axes[1]) + 0.5:
+    if distance > center_rel * min(a.minor, b.minor) + 0.5:
         return False
-    return abs(np.log(a.axes[0] / b.axes[0])) < 0.1 and abs(np.log(a.axes[1] / b.axes[1])) < 0.1
+    return abs(np.log(a.major / b.major)) < axis_log and abs(np.log(a.minor / b.minor)) < axis_log
+
+
+def _parameters(e: DetectedEllipse) -> EllipseParameters:
+    return EllipseParameters(e.center, e.axes[0], e.axes[1], e.angle)
+
+
+def _is_duplicate(a: DetectedEllipse, b: DetectedEllipse, config: DetectorConfig) -> bool:
+    return a.polarity is b.polarity and _same_ellipse(_parameters(a), _parameters(b), config.duplicate_center_rel)
+
+
+def _ring_filter(results: list[DetectedEllipse], config: DetectorConfig) -> list[DetectedEllipse]:
+    """Keep strong edges and weak edges confirmed by their ring partner (a lone half ellipse is as
+    likely the round end of the bird's body); drop the white surround of a paired marker (a
+    bright-inside ellipse concentric with and enclosing its outer edge), which is no ring."""
+    pairs = pair_rings(results)
+    paired = {id(e) for pair in pairs for e in (pair.outer, pair.inner)}
+
+    def surround(e: DetectedEllipse) -> bool:
+        return e.polarity is Polarity.BRIGHT_INSIDE and id(e) not in paired and any(
+            np.hypot(e.center[0] - p.outer.center[0], e.center[1] - p.outer.center[1]) <= 0.15 * p.outer.axes[1] + 1.0
+            and e.axes[1] > p.outer.axes[1]
+            for p in pairs
+        )
+
+    return [e for e in results if (e.score >= config.min_support_unpaired or id(e) in paired) and not surround(e)]
 
 
 def _output(refined: RefinedEllipse, polarity: Polarity, score: float, dx: int, dy: int, camera: PinholeCamera | None) -> DetectedEllipse | None:
@@ -94,8 +117,14 @@ def detect_ellipses(
     arcs = link_arcs(segments, config)
     candidates = cluster_candidates(group_and_fit(arcs, config, shape), config)
     contrast_threshold = max(config.min_contrast, config.relative_contrast * data.intensity_range, 6.0 * data.noise)
+    # A blurred step of height h has a peak gradient of about h / (2.5 sigma): a loose floor.
+    gradient_threshold = 0.15 * contrast_threshold
     accepted: list[tuple[float, RefinedEllipse, Polarity]] = []
-    for candidate in candidates:
+    for candidate in sorted(candidates, key=lambda c: -c.coverage):
+        if any(polarity is candidate.polarity and _same_ellipse(refined.ellipse, candidate.ellipse) for _, refined, polarity in accepted):
+            continue  # refining it again would converge to the same ellipse
+        if quick_support(data, candidate.conic, candidate.ellipse, candidate.polarity, config, gradient_threshold) < 0.8 * config.min_support:
+            continue
         refined = refine_ellipse(data, candidate.conic, candidate.polarity, config, contrast_threshold)
         if refined is None:
             continue
@@ -109,7 +138,4 @@ def detect_ellipses(
         if detected is None or any(_is_duplicate(detected, kept, config) for kept in results):
             continue
         results.append(detected)
-    # Weakly supported edges (partly hidden) are kept only when their ring partner confirms them:
-    # a lone half ellipse is as likely the round end of the bird's body.
-    paired = {id(e) for pair in pair_rings(results) for e in (pair.outer, pair.inner)}
-    return [e for e in results if e.score >= config.min_support_unpaired or id(e) in paired]
+    return _ring_filter(results, config)

@@ -108,7 +108,7 @@ def group_and_fit(arcs: list[Arc], config: DetectorConfig, shape: tuple[int, int
     consumed = np.zeros(n, bool)
     candidates: list[Candidate] = []
     for query in order:
-        if consumed[query]:
+        if consumed[query] or spans[query] < config.min_query_span:
             continue
         group = [int(query)]
         points = arcs[query].points
@@ -119,6 +119,9 @@ def group_and_fit(arcs: list[Arc], config: DetectorConfig, shape: tuple[int, int
         partners.sort(key=lambda j: rank[j])
         for j in partners[: config.max_candidates_per_arc]:
             if not all(compatible[j, g] for g in group):
+                continue
+            # with a usable ellipse already, an arc far from it is not worth a trial fit
+            if fit is not None and float(np.mean(sampson_distances(fit[0], arcs[j].points))) > 4.0 * config.prune_distance:
                 continue
             trial_points = np.concatenate([points, arcs[j].points])
             trial = fit_checked(trial_points, config, shape)

@@ -41,15 +41,23 @@ def prepare_image(gray: np.ndarray) -> ImageData:
     return ImageData(gray, gx, gy, noise, float(hi - lo))
 
 
+_REMAP_COLUMNS = 4096  # cv2.remap needs map sides below 32767
+
+
 def bilinear(image: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Bilinear samples of a float32 image at arrays of (x, y) positions (border replicated)."""
     shape = np.shape(x)
-    map_x = np.ascontiguousarray(np.reshape(x, (1, -1)), dtype=np.float32)
-    map_y = np.ascontiguousarray(np.reshape(y, (1, -1)), dtype=np.float32)
-    if map_x.size == 0:
+    n = int(np.prod(shape))
+    if n == 0:
         return np.zeros(shape, np.float32)
-    out = cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    return out.reshape(shape)
+    columns = min(n, _REMAP_COLUMNS)
+    rows = -(-n // columns)
+    map_x = np.zeros(rows * columns, np.float32)
+    map_y = np.zeros(rows * columns, np.float32)
+    map_x[:n] = np.ravel(x)
+    map_y[:n] = np.ravel(y)
+    out = cv2.remap(image, map_x.reshape(rows, columns), map_y.reshape(rows, columns), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return out.ravel()[:n].reshape(shape)
 
 
 def to_gray_u8(image: np.ndarray) -> np.ndarray:

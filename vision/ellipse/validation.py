@@ -15,8 +15,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import binom
 
-from vision.ellipse.refine import RefinedEllipse
-from vision.ellipse.types import DetectorConfig
+from fgloc.geometry.conics import EllipseParameters, normalize_conic, sample_ellipse
+from vision.ellipse.refine import RefinedEllipse, perimeter
+from vision.ellipse.sampling import ImageData, bilinear
+from vision.ellipse.types import DetectorConfig, Polarity
 
 _COVERAGE_BINS = 72
 
@@ -49,3 +51,23 @@ def validate(refined: RefinedEllipse, shape: tuple[int, int], config: DetectorCo
         and log10_nfa < 0.0
     )
     return Validation(float(support), float(coverage), refined.rms, float(log10_nfa), bool(accepted))
+
+
+def quick_support(data: ImageData, conic: np.ndarray, ellipse: EllipseParameters, polarity: Polarity, config: DetectorConfig, gradient_threshold: float) -> float:
+    """Fast validation of a candidate before refinement: the fraction of up to 96 points around the
+    ellipse where, within one pixel along the normal, the gradient is strong, has the expected
+    polarity and is aligned with the normal."""
+    count = int(np.clip(round(perimeter(ellipse)), 16, 96))
+    theta = np.linspace(0.0, 2 * np.pi, count, endpoint=False)
+    base = sample_ellipse(ellipse, theta)
+    C = normalize_conic(conic)
+    normal = base @ C[:2, :2].T + C[:2, 2]
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    sign = 1.0 if polarity is Polarity.DARK_INSIDE else -1.0
+    offsets = np.array([-1.0, 0.0, 1.0])
+    px = base[:, None, 0] + offsets[None, :] * normal[:, None, 0]
+    py = base[:, None, 1] + offsets[None, :] * normal[:, None, 1]
+    gx, gy = bilinear(data.gx, px, py), bilinear(data.gy, px, py)
+    along = sign * (gx * normal[:, None, 0] + gy * normal[:, None, 1])
+    good = (along >= np.cos(config.max_gradient_misalignment) * np.hypot(gx, gy)) & (along >= gradient_threshold)
+    return float(np.mean(np.any(good, axis=1)))

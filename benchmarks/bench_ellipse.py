@@ -1,0 +1,224 @@
+"""Benchmark of the arc-based ellipse detector (vision.ellipse) against OpenCV contrib's detectors.
+
+Sets (seeded, regenerated each run):
+- ``synthetic_patches``: 200x200 marker patches (tilt 0-60 deg, rope occlusion, blur, noise, JPEG,
+  textured ground, capsule-shaped bird body) plus marker-free patches;
+- ``rendered_patches``: 200x200 crops around the markers of frames from fgloc.sim.render (when the
+  renderer is importable), truth conics mapped to raw patch pixels;
+- ``full_synthetic`` and ``rendered_full``: full 676x380 frames.
+A ring counts as a target when at least 40 % of it is visible and its semi-minor axis is >= 3 px;
+others are "don't care". Scores: precision / recall / F at IoU >= 0.8, centre error of matches,
+time per image (wall and process CPU; the machine is shared, wall times are noisy).
+
+The patch sets are saved to ``.peers/ellipse_patchset.npz`` for ``benchmarks/peers_ellipse.py``
+(run by ``make peers`` in its own environment); ``--score-peers`` scores the detections it wrote
+and merges them into ``benchmarks/results/ellipse.json``.
+
+    .venv/bin/python benchmarks/bench_ellipse.py [--quick]
+    make peers
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from evaluation.ellipse_metrics import DetectionScore, score_image  # noqa: E402
+from evaluation.ellipse_synth import PatchSettings, random_full_image, random_marker_patch  # noqa: E402
+from fgloc.geometry.conics import conic_to_ellipse, fit_ellipse, sample_ellipse  # noqa: E402
+from vision import detect_ellipses  # noqa: E402
+
+RESULTS = ROOT / "benchmarks" / "results" / "ellipse.json"
+PATCHSET = ROOT / ".peers" / "ellipse_patchset.npz"
+PEER_DETECTIONS = ROOT / ".peers" / "ellipse_peer_detections.npz"
+MIN_VISIBLE = 0.4
+MIN_SEMI_MINOR = 3.0
+
+
+def _care(conic: np.ndarray, visible: float) -> bool:
+    return visible >= MIN_VISIBLE and conic_to_ellipse(conic).minor >= MIN_SEMI_MINOR
+
+
+def synthetic_sets(quick: bool) -> dict[str, list[dict]]:
+    rng = np.random.default_rng(2026)
+    n_patches, n_empty, n_full = (40, 10, 4) if quick else (150, 30, 15)
+    patches = []
+    for k in range(n_patches + n_empty):
+        p = random_marker_patch(rng, PatchSettings(marker=k < n_patches))
+        patches.append({"image": p.image, "truth": [t.conic for t in p.truth], "care": [_care(t.conic, t.visible) for t in p.truth]})
+    full = []
+    for _ in range(n_full):
+        f = random_full_image(rng)
+        full.append({"image": f.image, "truth": [t.conic for t in f.truth], "care": [_care(t.conic, t.visible) for t in f.truth]})
+    return {"synthetic_patches": patches, "full_synthetic": full}
+
+
+def _raw_conic(conic_undistorted: np.ndarray, camera, scale: float, dx: float, dy: float) -> np.ndarray:
+    """A truth conic (undistorted full-image px) as a conic in raw pixels of a crop / rescaled image:
+    distort points of it and refit (the distorted image of a small ellipse is an ellipse to far below
+    0.01 px)."""
+    points = sample_ellipse(conic_to_ellipse(conic_undistorted), np.linspace(0, 2 * np.pi, 256, endpoint=False))
+    raw = camera.distort_pixels(points)
+    raw = (raw + 0.5) * scale - 0.5 - np.array([dx, dy])
+    return fit_ellipse(raw)
+
+
+def rendered_sets(quick: bool) -> dict[str, list[dict]]:
+    """Marker patches and downscaled full frames from the project's renderer, when it is there."""
+    try:
+        from fgloc.sim import simulate
+        from fgloc.sim.render import Scene, render_frame
+    except ImportError as error:  # the renderer has not landed in this checkout
+        print(f"rendered sets skipped: {error}")
+        return {}
+    patches, full, undistorted = [], [], []
+    runs = [("flight1", 11), ("flight2", 12), ("flight3", 13)]
+    frames_per_run = 2 if quick else 5
+    for name, seed in runs:
+        simulation = simulate(name, seed=seed, duration=12.0)
+        scene = Scene.from_seed(seed)
+        camera = simulation.world.config.camera.model
+        times = simulation.flight.frames.t
+        for t in np.linspace(times[20], times[-20], frames_per_run):
+            frame = render_frame(simulation.world, scene, float(t))
+            gray = frame.image if frame.image.ndim == 2 else cv2.cvtColor(frame.image, cv2.COLOR_BGR2GRAY)
+            h, w = gray.shape
+            for marker in sorted({r.marker for r in frame.rings}):
+                rings = [r for r in frame.rings if r.marker == marker]
+                cu, cv = rings[0].center_raw
+                x0 = int(np.clip(round(cu) - 100, 0, w - 200))
+                y0 = int(np.clip(round(cv) - 100, 0, h - 200))
+                patch = gray[y0 : y0 + 200, x0 : x0 + 200].copy()
+                truth = [_raw_conic(r.conic, camera, 1.0, x0, y0) for r in rings]
+                patches.append({"image": patch, "truth": truth, "care": [_care(c, r.score) for c, r in zip(truth, rings)]})
+                undistorted.append({"frame": gray, "roi": (x0, y0, 200, 200), "camera": camera, "truth": [r.conic for r in rings], "care": [_care(r.conic, r.score) for r in rings]})
+            small = cv2.resize(gray, (676, 380), interpolation=cv2.INTER_AREA)
+            scale = 676.0 / w
+            truth = [_raw_conic(r.conic, camera, scale, 0.0, 0.0) for r in frame.rings]
+            full.append({"image": small, "truth": truth, "care": [_care(c, r.score) for c, r in zip(truth, frame.rings)]})
+    return {"rendered_patches": patches, "rendered_full": full, "rendered_roi_camera": undistorted}
+
+
+def run_fgloc(items: list[dict]) -> dict:
+    score = DetectionScore()
+    cpu = []
+    for item in items:
+        start, start_cpu = time.perf_counter(), time.process_time()
+        if "frame" in item:
+            found = detect_ellipses(item["frame"], roi=item["roi"], camera=item["camera"])
+        else:
+            found = detect_ellipses(item["image"])
+        seconds = time.perf_counter() - start
+        cpu.append(time.process_time() - start_cpu)
+        score_image(score, [e.conic for e in found], item["truth"], item["care"], seconds)
+    summary = score.summary()
+    summary["cpu_median_ms"] = float(np.median(cpu) * 1e3)
+    summary["images"] = len(items)
+    return summary
+
+
+def save_patchset(sets: dict[str, list[dict]]) -> None:
+    arrays = {}
+    for name, items in sets.items():
+        if items and "frame" in items[0]:
+            continue  # the peers have no camera model: raw images only
+        for k, item in enumerate(items):
+            arrays[f"{name}/{k:04d}/image"] = item["image"]
+            arrays[f"{name}/{k:04d}/truth"] = np.array(item["truth"]).reshape(-1, 3, 3)
+            arrays[f"{name}/{k:04d}/care"] = np.array(item["care"], bool)
+    PATCHSET.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(PATCHSET, **arrays)
+
+
+def load_patchset() -> dict[str, list[dict]]:
+    data = np.load(PATCHSET)
+    sets: dict[str, dict[int, dict]] = {}
+    for key in data.files:
+        name, index, field = key.split("/")
+        sets.setdefault(name, {}).setdefault(int(index), {})[field] = data[key]
+    return {name: [items[k] for k in sorted(items)] for name, items in sets.items()}
+
+
+def score_peers() -> dict:
+    """Score the detections peers_ellipse.py wrote (conics per image, times) with the same metrics."""
+    sets = load_patchset()
+    detections = np.load(PEER_DETECTIONS)
+    results: dict[str, dict] = {}
+    for name, items in sets.items():
+        for peer in ("edge_drawing", "find_ellipses"):
+            if f"{peer}/{name}/0000/conics" not in detections.files:
+                continue
+            score = DetectionScore()
+            cpu = []
+            for k, item in enumerate(items):
+                conics = detections[f"{peer}/{name}/{k:04d}/conics"].reshape(-1, 3, 3)
+                wall, cpu_s = detections[f"{peer}/{name}/{k:04d}/time"]
+                cpu.append(cpu_s)
+                score_image(score, list(conics), list(item["truth"]), list(item["care"]), float(wall))
+            summary = score.summary()
+            summary["cpu_median_ms"] = float(np.median(cpu) * 1e3)
+            summary["images"] = len(items)
+            results.setdefault(name, {})[peer] = summary
+    return results
+
+
+def print_table(results: dict) -> None:
+    header = f"{'set':22s} {'detector':14s} {'imgs':>5s} {'P':>6s} {'R':>6s} {'F':>6s} {'ctr med px':>10s} {'ctr p90':>8s} {'ms wall':>8s} {'ms cpu':>7s}"
+    print(header)
+    print("-" * len(header))
+    for name, by_detector in results.items():
+        for detector, s in by_detector.items():
+            print(
+                f"{name:22s} {detector:14s} {s['images']:5d} {s['precision']:6.3f} {s['recall']:6.3f} {s['f_measure']:6.3f} "
+                f"{s['center_error_median']:10.3f} {s['center_error_p90']:8.3f} {s['time_median_ms']:8.1f} {s['cpu_median_ms']:7.1f}"
+            )
+
+
+def _write(results: dict) -> None:
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    tmp = RESULTS.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps({"sets": results, "overlap_threshold": 0.8, "min_visible": MIN_VISIBLE, "min_semi_minor": MIN_SEMI_MINOR}, indent=2))
+    tmp.replace(RESULTS)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer images")
+    parser.add_argument("--score-peers", action="store_true", help="merge the peers' detections into the results")
+    args = parser.parse_args()
+    if args.score_peers:
+        results = json.loads(RESULTS.read_text())["sets"] if RESULTS.exists() else {}
+        for name, peers in score_peers().items():
+            results.setdefault(name, {}).update(peers)
+        _write(results)
+        print_table(results)
+        return
+    sets = synthetic_sets(args.quick)
+    sets.update(rendered_sets(args.quick))
+    save_patchset(sets)
+    results = {}
+    for name, items in sets.items():
+        if items:
+            results[name] = {"fgloc": run_fgloc(items)}
+    if RESULTS.exists():  # keep the peers' rows of an earlier `make peers`
+        old = json.loads(RESULTS.read_text()).get("sets", {})
+        for name in results:
+            for detector, summary in old.get(name, {}).items():
+                if detector != "fgloc":
+                    results[name].setdefault(detector, summary)
+    _write(results)
+    print_table(results)
+    print(f"wrote {RESULTS.relative_to(ROOT)}; patch set for the peers in {PATCHSET.relative_to(ROOT)}")
+
+
+if __name__ == "__main__":
+    main()
