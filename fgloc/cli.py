@@ -157,3 +157,44 @@ def detect_ellipses_command(
         if not cv2.imwrite(str(out), canvas):
             raise FlightFormatError("cannot write the drawing", file=str(out))
         console.print(f"wrote {out}")
+
+
+# --- compare (fgloc.pipeline) ----------------------------------------------------------------
+@app.command()
+@friendly_errors
+def compare(
+    directory: Path = typer.Argument(..., help="Flight directory (conics.csv, or a video for the vision pipeline)."),
+    out: Path = typer.Option(..., help="Report folder; replaced whole on success, left as it was on failure."),
+    measurement: str = typer.Option("position", help="Smoothers' vision factor: position (marker fixes) or conic."),
+    video: bool | None = typer.Option(None, "--video/--no-video", help="Run the vision pipeline on the flight's video first (default: when it has one)."),
+    methods: str = typer.Option("ukf,fixed-lag,batch", help="Comma-separated methods: ukf, fixed-lag, batch."),
+    force: bool = typer.Option(False, help="Replace a non-empty OUT that is not a previous comparison."),
+) -> None:
+    """Run the UKF, fixed-lag and batch smoothers on one flight's conics, evaluate them against the
+    truth and write OUT/report.md, OUT/report.html and OUT/<method>/estimate.csv."""
+    from fgloc.pipeline import print_comparison, run_compare_with_progress
+
+    result = run_compare_with_progress(
+        directory, out, console, methods=[m.strip() for m in methods.split(",") if m.strip()],
+        measurement=measurement, use_video="auto" if video is None else video, force=force,
+    )
+    print_comparison(result, Console())
+
+
+# --- demo (fgloc.sim + fgloc.pipeline) -------------------------------------------------------
+@app.command()
+@friendly_errors
+def demo(
+    out: Path = typer.Option(Path("demo"), help="Demo folder: OUT/flight (simulated) and OUT/report."),
+    duration: float = typer.Option(90.0, help="Seconds of flight2 to simulate."),
+    seed: int | None = typer.Option(None, help="Random seed (default: the scenario's)."),
+    video: bool = typer.Option(False, "--video/--no-video", help="Render the camera video and run the vision pipeline (slow)."),
+    measurement: str = typer.Option("position", help="Smoothers' vision factor: position or conic."),
+    force: bool = typer.Option(False, help="Use a non-empty OUT that is not a previous demo."),
+) -> None:
+    """Simulate flight2 into OUT/flight, compare filter and smoothers into OUT/report, print the table."""
+    from fgloc.pipeline import print_comparison, run_compare_with_progress, simulate_demo_flight
+
+    flight = simulate_demo_flight(out, console, duration=duration, seed=seed, video=video, force=force)
+    result = run_compare_with_progress(flight, out / "report", console, measurement=measurement, use_video=video, force=True)
+    print_comparison(result, Console())

@@ -1,0 +1,279 @@
+"""The filter-versus-smoother report: Markdown with PNG figures beside it, and one self-contained
+HTML page (figures embedded as base64 PNG, inline CSS, no external resource).
+
+:func:`write_report` renders a :class:`evaluation.comparison.Comparison` into a folder:
+``report.md`` + ``paths.png``, ``errors.png``, ``convergence.png``, ``runtime.png``,
+``efficiency.png`` (when there is a bound), and ``report.html``. The tables come from
+:func:`accuracy_rows`, :func:`summary_rows` and :func:`parameter_rows`, so the Markdown, the HTML
+and the CLI's printed table show the same numbers.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from evaluation import report_plots
+from evaluation.comparison import AXES, Comparison
+from fgloc.flight import atomic_write_bytes, atomic_write_text
+
+REPORT_MD = "report.md"
+REPORT_HTML = "report.html"
+
+Rows = list[list[str]]
+
+
+@dataclass(frozen=True)
+class Figure:
+    """One figure of the report: file name, caption and PNG bytes."""
+
+    name: str
+    caption: str
+    png: bytes
+
+
+@dataclass(frozen=True)
+class ReportPaths:
+    """Where :func:`write_report` wrote the report."""
+
+    markdown: Path
+    html: Path
+    figures: tuple[Path, ...]
+
+
+def _cm(value: float) -> str:
+    return f"{100.0 * value:.2f}" if np.isfinite(value) else "-"
+
+
+def accuracy_rows(comparison: Comparison) -> tuple[list[str], Rows]:
+    """The paper's table per method (ME and SD per axis, cm), with RMSE and, when the bound is
+    known, RMSE / sqrt(CRB) as further rows. Returns (header, rows)."""
+    header = ["Method", "Result", "East", "North", "Up"]
+    rows: Rows = []
+    for name, evaluation in comparison.evaluations.items():
+        rows.append([name, "ME (cm)", *(_cm(v) for v in evaluation.me)])
+        rows.append(["", "SD (cm)", *(_cm(v) for v in evaluation.sd)])
+        rows.append(["", "RMSE (cm)", *(_cm(v) for v in evaluation.rmse)])
+        if evaluation.efficiency is not None:
+            rows.append(["", "RMSE/√CRB", *(f"{v:.2f}" for v in evaluation.efficiency)])
+    return header, rows
+
+
+def _nees_text(evaluation) -> str:
+    if evaluation.nees_band is None or not np.isfinite(evaluation.nees_mean):
+        return "-"
+    low, high = evaluation.nees_band
+    verdict = {True: "inside", False: "outside", None: ""}[evaluation.nees_consistent]
+    return f"{evaluation.nees_mean:.2f} [{low:.2f}, {high:.2f}] {verdict}"
+
+
+def summary_rows(comparison: Comparison) -> tuple[list[str], Rows]:
+    """Per method: status, 3D RMSE and maximum (cm), mean position NEES with its 95 % band (3 dof),
+    runtime and real-time factor. Returns (header, rows)."""
+    header = ["Method", "Status", "3D RMSE (cm)", "3D max (cm)", "NEES mean [95 % band]", "Runtime (s)", "Speed (x real time)"]
+    rows: Rows = []
+    for run in comparison.runs:
+        evaluation = comparison.evaluations.get(run.name)
+        status = "ok" if run.ok else f"failed: {run.error}"
+        factor = comparison.real_time_factor(run)
+        row = [run.name, status]
+        if evaluation is not None:
+            row += [_cm(evaluation.rmse_3d), _cm(evaluation.max_3d), _nees_text(evaluation)]
+        else:
+            row += ["-", "-", "-"]
+        row += [f"{run.runtime:.1f}", f"{factor:.1f}" if run.ok else "-"]
+        rows.append(row)
+    return header, rows
+
+
+def _parameter_label(name: str) -> str:
+    if name == "rope_length":
+        return "l"
+    head, axis = name.rsplit("_", 1)
+    return f"dt {axis}" if head == "dt" else f"t_F{head[2:]} {axis}"
+
+
+def parameter_rows(comparison: Comparison) -> tuple[list[str], Rows]:
+    """Final value of l, dt and t_F per method against the truth (mm for dt and t_F errors, m for
+    values). Returns (header, rows)."""
+    header = ["Method", "Parameter", "Estimate (m)", "Truth (m)", "Error (mm)", "1σ (mm)"]
+    rows: Rows = []
+    for name, evaluation in comparison.evaluations.items():
+        for k, p in enumerate(evaluation.parameters):
+            sigma = f"{1e3 * p.sigma:.1f}" if np.isfinite(p.sigma) else "-"
+            rows.append([name if k == 0 else "", _parameter_label(p.name), f"{p.estimate:.4f}", f"{p.truth:.4f}", f"{1e3 * p.error:+.1f}", sigma])
+    return header, rows
+
+
+def bound_rows(comparison: Comparison) -> tuple[list[str], Rows]:
+    """Root mean Cramer-Rao sigma per axis over each method's evaluated span (cm)."""
+    header = ["Method", "√CRB East (cm)", "√CRB North (cm)", "√CRB Up (cm)"]
+    rows = [[name, *(_cm(v) for v in e.bound_rms)] for name, e in comparison.evaluations.items() if e.bound_rms is not None]
+    return header, rows
+
+
+# --------------------------------------------------------------------------------------------
+# Figures
+
+
+def make_figures(comparison: Comparison) -> list[Figure]:
+    """The report's figures as PNG bytes (efficiency only with a bound and evaluations)."""
+    plots: list[tuple[str, str, Callable]] = [
+        ("paths.png", "Paths (top view): UAV GNSS/INS, bird truth and each method's bird estimate.", report_plots.plot_paths),
+    ]
+    if comparison.evaluations:
+        plots.append(("errors.png", "Position error over time per axis; grey spans: no vision measurement; grey band: Cramer-Rao bound ±1σ.", report_plots.plot_errors))
+    plots.append(("convergence.png", "Convergence of rope length l, camera offset dt and marker centres t_F against the truth.", report_plots.plot_convergence))
+    plots.append(("runtime.png", "Runtime per method and real-time factor (flight duration / runtime).", report_plots.plot_runtime))
+    if any(e.efficiency is not None for e in comparison.evaluations.values()):
+        plots.append(("efficiency.png", "Efficiency: RMSE / sqrt(Cramer-Rao bound) per axis.", report_plots.plot_efficiency))
+    return [Figure(name, caption, report_plots.figure_png(draw(comparison))) for name, caption, draw in plots]
+
+
+# --------------------------------------------------------------------------------------------
+# Markdown and HTML
+
+
+def _intro(comparison: Comparison) -> list[tuple[str, str]]:
+    items = [
+        ("Flight", comparison.flight),
+        ("Duration", f"{comparison.duration:.1f} s"),
+        ("Conics", comparison.conics_source),
+        ("Smoother vision factor", comparison.measurement),
+        ("Vision outages", f"{len(comparison.outages)} ({sum(b - a for a, b in comparison.outages):.1f} s in total)"),
+    ]
+    if comparison.vision:
+        v = comparison.vision
+        items.append(("Vision pipeline", f"{v.get('frames', 0)} frames in {v.get('seconds', 0.0):.1f} s ({v.get('fps', 0.0):.1f} frames/s)"))
+    if comparison.bound is not None:
+        items.append(("Cramer-Rao bound", f"batch graph linearized at the truth, {len(comparison.bound)} keyframes"
+                      + (f", {comparison.bound_runtime:.1f} s" if comparison.bound_runtime is not None else "")))
+    elif comparison.bound_error:
+        items.append(("Cramer-Rao bound", f"not available: {comparison.bound_error}"))
+    if comparison.created:
+        items.append(("Created", comparison.created))
+    return items
+
+
+_EXPLANATION = (
+    "ME: mean absolute error, SD: standard deviation of the error, per East/North/Up axis (the paper's table); "
+    "RMSE per axis and 3D. Errors are estimate minus truth over each method's whole output. NEES: mean 3-dof position "
+    "NEES with the two-sided 95 % chi-square band for the NEES series' effective number of independent samples "
+    "(1 per sample would be far too narrow: neighbouring errors are correlated). RMSE/√CRB: RMSE over the root mean "
+    "Cramer-Rao variance of the smoothing problem as modelled on the same span; 1 is the bound. The filter is causal "
+    "and the bound is the smoothing bound, so the filter cannot reach 1; effects the estimators do not model "
+    "(e.g. the simulator's hidden camera time offset) make every method exceed it. Runtimes: one run on a shared "
+    "machine, noisy."
+)
+
+
+def _markdown_table(header: list[str], rows: Rows) -> str:
+    escape = lambda s: s.replace("|", "\\|")  # noqa: E731
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" if k < 2 else "---:" for k in range(len(header))) + "|"]
+    lines += ["| " + " | ".join(escape(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def render_markdown(comparison: Comparison, figures: list[Figure]) -> str:
+    """report.md: intro, tables, figures as relative image links."""
+    parts = ["# Filter vs smoother: bird localization report", ""]
+    parts += [f"- **{k}**: {v}" for k, v in _intro(comparison)]
+    parts += ["", "## Accuracy (paper format)", ""]
+    if comparison.evaluations:
+        parts += [_markdown_table(*accuracy_rows(comparison)), ""]
+    else:
+        parts += ["No truth.csv in the flight: no accuracy figures.", ""]
+    parts += ["## Summary", "", _markdown_table(*summary_rows(comparison)), ""]
+    header, rows = parameter_rows(comparison)
+    if rows:
+        parts += ["## Final parameters against the truth", "", _markdown_table(header, rows), ""]
+    header, rows = bound_rows(comparison)
+    if rows:
+        parts += ["## Cramer-Rao bound", "", _markdown_table(header, rows), ""]
+    parts += [_EXPLANATION, ""]
+    for note in comparison.notes:
+        parts.append(f"> {note}")
+    if comparison.notes:
+        parts.append("")
+    parts += ["## Figures", ""]
+    for figure in figures:
+        parts += [f"![{figure.caption}]({figure.name})", "", f"*{figure.caption}*", ""]
+    return "\n".join(parts)
+
+
+_CSS = """
+body { font-family: -apple-system, "Segoe UI", Helvetica, Arial, sans-serif; margin: 2em auto; max-width: 1200px; color: #222; padding: 0 1em; }
+h1 { font-size: 1.6em; } h2 { font-size: 1.25em; margin-top: 1.6em; border-bottom: 1px solid #ddd; }
+table { border-collapse: collapse; margin: 0.6em 0; font-size: 0.92em; }
+th, td { border: 1px solid #ccc; padding: 0.25em 0.7em; } th { background: #f2f2f2; }
+td.num { text-align: right; font-variant-numeric: tabular-nums; }
+td.failed { color: #b00; }
+figure { margin: 1.2em 0; } figure img { max-width: 100%; border: 1px solid #eee; }
+figcaption { font-size: 0.9em; color: #555; }
+p.note { background: #fff8e0; padding: 0.4em 0.8em; border-left: 3px solid #e0b000; }
+p.explain { font-size: 0.9em; color: #444; }
+"""
+
+
+def _html_table(header: list[str], rows: Rows) -> str:
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
+    body = []
+    for row in rows:
+        cells = []
+        for k, cell in enumerate(row):
+            css = "num" if k >= 2 else ("failed" if cell.startswith("failed") else "")
+            cells.append(f'<td class="{css}">{html.escape(cell)}</td>' if css else f"<td>{html.escape(cell)}</td>")
+        body.append("<tr>" + "".join(cells) + "</tr>")
+    return f"<table><thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>"
+
+
+def render_html(comparison: Comparison, figures: list[Figure]) -> str:
+    """report.html: the same content as the Markdown with the figures embedded (data: URIs)."""
+    parts = [
+        "<!DOCTYPE html>",
+        '<html lang="en"><head><meta charset="utf-8">',
+        "<title>Filter vs smoother report</title>",
+        f"<style>{_CSS}</style></head><body>",
+        "<h1>Filter vs smoother: bird localization report</h1>",
+        "<ul>" + "".join(f"<li><b>{html.escape(k)}</b>: {html.escape(v)}</li>" for k, v in _intro(comparison)) + "</ul>",
+        "<h2>Accuracy (paper format)</h2>",
+        _html_table(*accuracy_rows(comparison)) if comparison.evaluations else "<p>No truth.csv in the flight: no accuracy figures.</p>",
+        "<h2>Summary</h2>",
+        _html_table(*summary_rows(comparison)),
+    ]
+    header, rows = parameter_rows(comparison)
+    if rows:
+        parts += ["<h2>Final parameters against the truth</h2>", _html_table(header, rows)]
+    header, rows = bound_rows(comparison)
+    if rows:
+        parts += ["<h2>Cramer-Rao bound</h2>", _html_table(header, rows)]
+    parts.append(f'<p class="explain">{html.escape(_EXPLANATION)}</p>')
+    parts += [f'<p class="note">{html.escape(note)}</p>' for note in comparison.notes]
+    parts.append("<h2>Figures</h2>")
+    for figure in figures:
+        data = base64.b64encode(figure.png).decode("ascii")
+        parts.append(
+            f'<figure><img alt="{html.escape(figure.name)}" src="data:image/png;base64,{data}">'
+            f"<figcaption>{html.escape(figure.caption)}</figcaption></figure>"
+        )
+    parts.append("</body></html>")
+    return "\n".join(parts) + "\n"
+
+
+def write_report(comparison: Comparison, directory: Path | str) -> ReportPaths:
+    """Render the report into an existing folder: the PNG figures, report.md and report.html, each
+    written atomically. Returns the paths."""
+    directory = Path(directory)
+    figures = make_figures(comparison)
+    paths = []
+    for figure in figures:
+        atomic_write_bytes(directory / figure.name, figure.png)
+        paths.append(directory / figure.name)
+    atomic_write_text(directory / REPORT_MD, render_markdown(comparison, figures))
+    atomic_write_text(directory / REPORT_HTML, render_html(comparison, figures))
+    return ReportPaths(directory / REPORT_MD, directory / REPORT_HTML, tuple(paths))

@@ -1,0 +1,257 @@
+"""Figures of the filter-versus-smoother report (matplotlib, Agg; each function returns a Figure).
+
+Each function takes a :class:`evaluation.comparison.Comparison` and draws one figure; the report
+saves them as PNG (:func:`figure_png`). Colours are fixed per method so that every figure of a
+report reads the same; vision outages are shaded grey wherever time is the x axis.
+"""
+
+from __future__ import annotations
+
+import io
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+
+from evaluation.comparison import AXES, Comparison  # noqa: E402
+
+METHOD_COLORS = {"ukf": "tab:blue", "fixed-lag": "tab:orange", "batch": "tab:green", "ukf-vector": "tab:purple"}
+COMPONENT_COLORS = ("tab:red", "tab:green", "tab:blue")  # x/E, y/N, z/U
+OUTAGE_COLOR = "#f6d5d5"  # light red: distinct from the grey Cramer-Rao band
+DPI = 110
+
+
+def method_color(name: str) -> str:
+    """The fixed colour of a method (grey for unknown names)."""
+    return METHOD_COLORS.get(name, "0.4")
+
+
+def figure_png(figure: Figure) -> bytes:
+    """PNG bytes of a figure (no software metadata, so the bytes depend only on the content), and
+    close it."""
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", dpi=DPI, metadata={"Software": None})
+    plt.close(figure)
+    return buffer.getvalue()
+
+
+def shade_outages(ax, outages: list[tuple[float, float]], label: bool = True) -> None:
+    """Grey spans over the vision outages (s) on a time axis."""
+    for k, (start, end) in enumerate(outages):
+        ax.axvspan(start, end, color=OUTAGE_COLOR, lw=0, zorder=0, label="no vision" if label and k == 0 else None)
+
+
+def _ok_runs(comparison: Comparison) -> list:
+    return [run for run in comparison.runs if run.ok]
+
+
+def plot_paths(comparison: Comparison) -> Figure:
+    """Top view (East/North) per method: the UAV's GNSS/INS path, the bird's true path and the
+    method's estimate, on equal axes shared by all panels."""
+    runs = _ok_runs(comparison)
+    count = max(1, len(runs))
+    fig, axes = plt.subplots(1, count, figsize=(4.6 * count + 0.6, 4.8), sharex=True, sharey=True, squeeze=False)
+    for ax, run in zip(axes[0], runs or [None]):
+        ax.plot(comparison.uav_position[:, 0], comparison.uav_position[:, 1], color="0.6", lw=1.0, label="UAV (GNSS/INS)")
+        if comparison.truth is not None:
+            ax.plot(comparison.truth.position[:, 0], comparison.truth.position[:, 1], color="black", lw=1.2, label="bird truth")
+        if run is not None:
+            p = run.estimate.position
+            ax.plot(p[:, 0], p[:, 1], color=method_color(run.name), lw=1.0, ls="--", label=f"bird {run.name}")
+            ax.set_title(run.name)
+        ax.plot(*comparison.uav_position[0, :2], "o", color="0.6", ms=4)
+        ax.set_xlabel("East (m)")
+        ax.set_aspect("equal", adjustable="box")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", fontsize=8)
+    axes[0][0].set_ylabel("North (m)")
+    fig.suptitle("Paths, top view (dot: UAV start)")
+    fig.tight_layout()
+    return fig
+
+
+def _error_limit(values: list[np.ndarray]) -> tuple[float, bool]:
+    """A y limit that shows the bulk of the errors: 1.3 x the largest 99th percentile of |error|;
+    and whether some samples (typically the start-up transient) fall outside it."""
+    stacked = np.concatenate([np.abs(v[np.isfinite(v)]) for v in values]) if values else np.zeros(1)
+    if stacked.size == 0:
+        return 1.0, False
+    limit = 1.3 * max(float(np.percentile(np.abs(v[np.isfinite(v)]), 99)) for v in values if np.isfinite(v).any())
+    limit = max(limit, 1e-3)
+    return limit, bool(np.max(stacked) > limit)
+
+
+def plot_errors(comparison: Comparison) -> Figure:
+    """Position error (estimate - truth) over time per axis (E, N, U) for every evaluated method,
+    with the Cramer-Rao bound's +/- 1 sigma as a grey band and vision outages shaded."""
+    fig, axes = plt.subplots(3, 1, figsize=(11, 7.5), sharex=True)
+    evaluations = [e for e in comparison.evaluations.values() if e.errors is not None]
+    bound = comparison.bound
+    for k, (ax, axis) in enumerate(zip(axes, AXES)):
+        shade_outages(ax, comparison.outages, label=k == 0)
+        if bound is not None:
+            sigma = bound.std[axis]
+            ax.fill_between(bound.t, -sigma, sigma, color="tab:gray", alpha=0.35, lw=0, label="CRB ±1σ" if k == 0 else None)
+        for evaluation in evaluations:
+            ax.plot(evaluation.errors.t, evaluation.errors.position[:, k], color=method_color(evaluation.name), lw=0.9,
+                    label=f"{evaluation.name} (RMSE {100 * evaluation.rmse[k]:.1f} cm)")
+        ax.axhline(0.0, color="black", lw=0.5)
+        values = [e.errors.position[:, k] for e in evaluations]
+        if values:
+            limit, clipped = _error_limit(values)
+            ax.set_ylim(-limit, limit)
+            if clipped:
+                ax.text(0.995, 0.97, "some samples beyond the axis", transform=ax.transAxes, ha="right", va="top", fontsize=7, color="0.3")
+        ax.set_ylabel(f"{axis} error (m)")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper left", fontsize=7, ncol=5)
+    axes[-1].set_xlabel("t (s)")
+    fig.suptitle("Bird position error against the truth (grey spans: no vision)")
+    fig.tight_layout()
+    return fig
+
+
+def _parameter_groups(comparison: Comparison) -> list[tuple[str, list[str]]]:
+    """Rows of the convergence figure: rope length, dt, then each marker centre."""
+    names: set[str] = set()
+    for run in _ok_runs(comparison):
+        names.update(run.estimate.columns)
+    groups = []
+    if "rope_length" in names:
+        groups.append(("l", ["rope_length"]))
+    if {"dt_x", "dt_y", "dt_z"} <= names:
+        groups.append(("dt", ["dt_x", "dt_y", "dt_z"]))
+    markers = sorted({n.split("_")[0] for n in names if n.startswith("tf") and n.endswith("_x")}, key=lambda s: (len(s), s))
+    for marker in markers:
+        groups.append((f"t_F{marker[2:]}", [f"{marker}_x", f"{marker}_y", f"{marker}_z"]))
+    return groups
+
+
+def plot_convergence(comparison: Comparison) -> Figure:
+    """Slow parameters over time, one column per method: rope length l (estimate and truth, m) and
+    the errors (estimate - truth, mm) of the camera offset dt and the marker centres t_F per
+    component, with the estimate's +/- 1 sigma shaded; without truth the estimates themselves."""
+    runs = _ok_runs(comparison)
+    groups = _parameter_groups(comparison)
+    truth = comparison.truth
+    rows, cols = max(1, len(groups)), max(1, len(runs))
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols + 0.8, 2.3 * rows + 0.8), sharex=True, squeeze=False)
+    for c, run in enumerate(runs):
+        estimate = run.estimate
+        for r, (label, names) in enumerate(groups):
+            ax = axes[r][c]
+            shade_outages(ax, comparison.outages, label=False)
+            for k, name in enumerate(names):
+                if name not in estimate.columns:
+                    continue
+                value = estimate.columns[name]
+                sigma = estimate.std.get(name)
+                has_truth = truth is not None and name in truth.columns
+                reference = np.interp(estimate.t, truth.t, truth.columns[name]) if has_truth else None
+                color = COMPONENT_COLORS[k % 3] if len(names) > 1 else method_color(run.name)
+                component = name.split("_")[-1] if len(names) > 1 else name
+                if name == "rope_length" or reference is None:
+                    ax.plot(estimate.t, value, color=color, lw=1.0, label=component)
+                    if sigma is not None:
+                        ax.fill_between(estimate.t, value - sigma, value + sigma, color=color, alpha=0.2, lw=0)
+                    if reference is not None:
+                        ax.plot(estimate.t, reference, color="black", lw=0.8, ls="--", label="truth")
+                    ax.set_ylabel(f"{label} (m)")
+                else:
+                    error = 1e3 * (value - reference)
+                    ax.plot(estimate.t, error, color=color, lw=1.0, label=f"{component}")
+                    if sigma is not None:
+                        ax.fill_between(estimate.t, error - 1e3 * sigma, error + 1e3 * sigma, color=color, alpha=0.15, lw=0)
+                    ax.axhline(0.0, color="black", lw=0.5)
+                    ax.set_ylabel(f"{label} error (mm)")
+            if name == "rope_length" and sigma is not None and len(value) > 10:
+                # The prior's spread hides the converged part; show the last 90 % of the run.
+                tail = value[len(value) // 10:]
+                spread = [tail]
+                if reference is not None:
+                    spread.append(reference[len(value) // 10:])
+                low, high = min(float(np.min(s)) for s in spread), max(float(np.max(s)) for s in spread)
+                pad = max(0.02, 0.3 * (high - low))
+                ax.set_ylim(low - pad, high + pad)
+            elif len(names) > 1 and truth is not None:
+                tails = [1e3 * (estimate.columns[n] - np.interp(estimate.t, truth.t, truth.columns[n]))[len(estimate.t) // 10:]
+                         for n in names if n in estimate.columns and n in truth.columns]
+                if tails:
+                    limit = 1.3 * max(float(np.max(np.abs(t))) for t in tails) + 1.0
+                    ax.set_ylim(-limit, limit)
+            ax.grid(alpha=0.3)
+            if r == 0:
+                ax.set_title(run.name)
+            if c == 0 or r == 0:
+                ax.legend(loc="best", fontsize=7, ncol=3)
+    for ax in axes[-1]:
+        ax.set_xlabel("t (s)")
+    fig.suptitle("Convergence of rope length l, camera offset dt and marker centres t_F (shaded: ±1σ; y axes fit the last 90 %)")
+    fig.tight_layout()
+    return fig
+
+
+def plot_runtime(comparison: Comparison) -> Figure:
+    """Wall-clock runtime per method (and of the vision stage and the bound when they ran), each
+    annotated with its real-time factor (flight duration / runtime)."""
+    labels, seconds, colors, failed = [], [], [], []
+    if comparison.vision is not None and comparison.vision.get("seconds"):
+        labels.append("vision (video -> conics)")
+        seconds.append(float(comparison.vision["seconds"]))
+        colors.append("0.5")
+        failed.append(False)
+    for run in comparison.runs:
+        labels.append(run.name if run.ok else f"{run.name} (failed)")
+        seconds.append(run.runtime)
+        colors.append(method_color(run.name))
+        failed.append(not run.ok)
+    if comparison.bound_runtime is not None:
+        labels.append("Cramer-Rao bound")
+        seconds.append(comparison.bound_runtime)
+        colors.append("0.7")
+        failed.append(comparison.bound is None)
+    fig, ax = plt.subplots(figsize=(9, 0.6 * len(labels) + 1.4))
+    y = np.arange(len(labels))[::-1]
+    bars = ax.barh(y, seconds, color=colors)
+    for bar, yi, s, bad in zip(bars, y, seconds, failed):
+        if bad:
+            bar.set_hatch("//")
+            bar.set_alpha(0.4)
+            text = f"  failed after {s:.1f} s"
+        else:
+            factor = comparison.duration / s if s > 0 else float("inf")
+            speed = f"{factor:.1f}x faster than real time" if factor >= 1 else f"{1 / factor:.1f}x slower than real time"
+            text = f"  {s:.1f} s  ({speed})"
+        ax.text(s, yi, text, va="center", fontsize=8)
+    ax.set_yticks(y, labels)
+    ax.set_xlim(0, 1.6 * max(seconds + [1e-3]))
+    ax.set_xlabel(f"wall-clock time (s) for {comparison.duration:.1f} s of flight")
+    ax.set_title("Runtime (one run on a shared machine: noisy)")
+    ax.grid(axis="x", alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def plot_efficiency(comparison: Comparison) -> Figure:
+    """RMSE over the root of the Cramer-Rao bound per method and axis (1: the bound; the bound is
+    the smoothing bound of the modelled problem, so a causal filter stays above 1)."""
+    evaluations = [e for e in comparison.evaluations.values() if e.efficiency is not None]
+    fig, ax = plt.subplots(figsize=(8, 4))
+    width = 0.8 / max(1, len(evaluations))
+    x = np.arange(3)
+    for k, evaluation in enumerate(evaluations):
+        bars = ax.bar(x + (k - (len(evaluations) - 1) / 2) * width, evaluation.efficiency, width, color=method_color(evaluation.name), label=evaluation.name)
+        for bar, value in zip(bars, evaluation.efficiency):
+            ax.text(bar.get_x() + bar.get_width() / 2, bar.get_height(), f"{value:.2f}", ha="center", va="bottom", fontsize=8)
+    ax.axhline(1.0, color="black", lw=1.0, ls="--", label="bound")
+    ax.set_xticks(x, ["East", "North", "Up"])
+    ax.set_ylabel("RMSE / sqrt(CRB)")
+    ax.set_ylim(0, None)
+    ax.set_title("Efficiency against the Cramer-Rao bound (lower is better, 1 is the bound)")
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    return fig

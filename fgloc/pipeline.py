@@ -1,0 +1,387 @@
+"""Orchestration: compare the paper's UKF with the fixed-lag and batch smoothers on one flight.
+
+:func:`compare` loads a flight directory, optionally turns its video into conics first (the vision
+pipeline writes the flight's conics.csv, keeping the old one as conics.previous.csv), runs every
+requested method on the SAME conics, times each, evaluates each against truth.csv when the flight
+has one (the paper's ME/SD table, RMSE, 3D, NEES, final l/dt/t_F), computes the Cramer-Rao bound
+(batch graph linearized at the truth) for the efficiency RMSE/sqrt(CRB), and writes the output
+folder whole and atomically: ``OUT/<method>/estimate.csv`` (+ ``errors.csv``), ``summary.json``,
+``report.md`` with its PNG figures and a self-contained ``report.html``.
+
+Failure policy: a method that raises is recorded as failed (its error is in the report) and the
+others go on; when every method fails, or the flight cannot be read, :func:`compare` raises and a
+previous OUT is left exactly as it was. OUT is only replaced when it is empty, is a previous
+comparison (has summary.json), or ``force`` is given.
+"""
+
+from __future__ import annotations
+
+import datetime
+import time
+import traceback
+from dataclasses import dataclass, replace
+from enum import Enum
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from evaluation.comparison import (
+    SUMMARY_JSON,
+    Comparison,
+    MethodEvaluation,
+    MethodRun,
+    evaluate_method,
+    resample_for_plots,
+    save_comparison,
+)
+from evaluation.metrics import outages as find_outages
+from evaluation.report import ReportPaths, write_report
+from fgloc.errors import EstimationError, FglocError, FlightFormatError, OutputExistsError
+from fgloc.flight import Flight, Trajectory, atomic_directory, load_flight
+
+# A vision outage is a gap of more than this many frame periods without a conic (two missed frames
+# in a row are common and not what the figures should shade).
+OUTAGE_FRAMES = 3.5
+
+Progress = Callable[[str, float], None]
+
+
+class Method(str, Enum):
+    """The estimators :func:`compare` runs: the paper's UKF and the two factor-graph smoothers."""
+
+    UKF = "ukf"
+    FIXED_LAG = "fixed-lag"
+    BATCH = "batch"
+
+
+class VideoMode(str, Enum):
+    """Whether to run the video-to-conics pipeline first: ``auto`` when the flight has a video (or
+    images/) and the vision package is importable, ``on`` always (error when impossible), ``off``
+    never (use conics.csv as it is)."""
+
+    AUTO = "auto"
+    ON = "on"
+    OFF = "off"
+
+
+ALL_METHODS = (Method.UKF, Method.FIXED_LAG, Method.BATCH)
+MEASUREMENTS = ("position", "conic")  # values of fgloc.smoothing.MeasurementKind
+
+
+@dataclass
+class ComparisonResult:
+    """What :func:`compare` produced: the output folder, the in-memory comparison and the report's
+    paths (``report.markdown``, ``report.html``)."""
+
+    out: Path
+    comparison: Comparison
+    report: ReportPaths
+
+    @property
+    def evaluations(self) -> dict[str, MethodEvaluation]:
+        return self.comparison.evaluations
+
+
+def _video_mode(value: VideoMode | bool | str) -> VideoMode:
+    if isinstance(value, bool):
+        return VideoMode.ON if value else VideoMode.OFF
+    return VideoMode(value)
+
+
+def has_video(directory: Path) -> bool:
+    """Whether a flight directory has camera frames to process (video.mp4 or images/)."""
+    return (directory / "video.mp4").is_file() or (directory / "images").is_dir()
+
+
+def _run_vision(directory: Path, report: Progress) -> dict:
+    """Video -> conics with the vision pipeline, written to the flight's conics.csv as `fgloc
+    vision` does. Returns the run's statistics."""
+    from vision.pipeline import run_vision, write_conics
+
+    conics, stats = run_vision(directory, progress=lambda done, total: report("vision", done / max(total, 1)))
+    if len(conics) == 0:
+        raise EstimationError(f"the vision pipeline found no ring conics in {stats.frames} frames of {directory}")
+    write_conics(directory, conics)
+    return {"frames": stats.frames, "seconds": stats.seconds, "fps": stats.fps, "conics": len(conics),
+            "tracked_markers": stats.tracked_markers, "detected_markers": stats.detected_markers}
+
+
+def _finite_std(trajectory: Trajectory) -> tuple[Trajectory, list[str]]:
+    """The trajectory without std columns that have non-finite values (estimate.csv holds finite
+    numbers only; a NaN sigma means the method did not report one), and the dropped names."""
+    dropped = [name for name, values in trajectory.std.items() if not np.all(np.isfinite(values))]
+    if not dropped:
+        return trajectory, []
+    return replace(trajectory, std={k: v for k, v in trajectory.std.items() if k not in dropped}), dropped
+
+
+def _error_text(error: BaseException) -> str:
+    if isinstance(error, FglocError):
+        return str(error)
+    where = traceback.extract_tb(error.__traceback__)[-1] if error.__traceback__ else None
+    location = f" at {Path(where.filename).name}:{where.lineno}" if where else ""
+    return f"{type(error).__name__}{location}: {error}"
+
+
+def run_method(flight: Flight, method: Method, measurement: str, filter_options=None, smoother_options=None,
+               progress: Callable[[float], None] | None = None) -> MethodRun:
+    """Run one estimator on a flight and time it (wall clock). Any exception becomes a failed
+    :class:`MethodRun` carrying the error's message."""
+    method = Method(method)
+    report = progress or (lambda fraction: None)
+    start = time.perf_counter()
+    try:
+        if method is Method.UKF:
+            from fgloc.ukf.filter import FilterMethod, FilterOptions, run_filter
+
+            result = run_filter(flight, FilterMethod.UKF, filter_options or FilterOptions(), progress=report)
+            counts = {"used": result.used, "gated": result.gated, "forced": result.forced, "edge_noise_px": result.edge_noise_px}
+            estimate, covariance, diagnostics = result.trajectory, result.position_covariance, counts
+        else:
+            from fgloc.smoothing import MeasurementKind, SmootherMethod, SmootherOptions, run_smoother
+
+            options = replace(smoother_options or SmootherOptions(), measurement=MeasurementKind(measurement))
+            result = run_smoother(flight, SmootherMethod(method.value), options, progress=report)
+            estimate, covariance, diagnostics = result.trajectory, None, dict(result.diagnostics)
+    except Exception as error:  # noqa: BLE001  one method's failure must not hide the others' results
+        return MethodRun(method.value, None, time.perf_counter() - start, _error_text(error))
+    runtime = time.perf_counter() - start
+    estimate, dropped = _finite_std(estimate)
+    if dropped:
+        diagnostics["std_not_reported"] = dropped
+    return MethodRun(method.value, estimate, runtime, None, diagnostics, covariance)
+
+
+def _bound(flight: Flight, measurement: str, smoother_options, report: Progress) -> tuple[Trajectory | None, str | None, float | None]:
+    """The Cramer-Rao bound (None and the reason when it cannot be computed), and its runtime."""
+    if flight.truth is None:
+        return None, "the flight has no truth.csv", None
+    start = time.perf_counter()
+    try:
+        from fgloc.smoothing import MeasurementKind, SmootherOptions, cramer_rao_bound
+
+        options = replace(smoother_options or SmootherOptions(), measurement=MeasurementKind(measurement))
+        report("bound", 0.0)
+        bound = cramer_rao_bound(flight, options)
+    except Exception as error:  # noqa: BLE001  the comparison stands without its bound
+        return None, _error_text(error), time.perf_counter() - start
+    report("bound", 1.0)
+    missing = [a for a in ("east", "north", "up") if a not in bound.std or not np.all(np.isfinite(bound.std[a]))]
+    if missing:
+        return None, f"the bound has no finite sigma for {missing}", time.perf_counter() - start
+    bound, _ = _finite_std(bound)
+    return bound, None, time.perf_counter() - start
+
+
+def _check_out(out: Path, force: bool) -> None:
+    """Only an empty folder or a previous comparison is replaced without ``force``."""
+    if out.exists() and not out.is_dir():
+        raise OutputExistsError(f"{out} exists and is not a folder")
+    if out.exists() and any(out.iterdir()) and not (out / SUMMARY_JSON).is_file() and not force:
+        raise OutputExistsError(f"{out} is not empty and is not a previous comparison (use --force to replace it)")
+
+
+def compare(
+    flight_directory: Path | str,
+    out: Path | str,
+    methods: Sequence[Method | str] = ALL_METHODS,
+    measurement: str = "position",
+    use_video: VideoMode | bool | str = VideoMode.AUTO,
+    progress: Progress | None = None,
+    force: bool = False,
+    filter_options=None,
+    smoother_options=None,
+    bound: bool = True,
+    t_min: float | None = None,
+) -> ComparisonResult:
+    """Compare filter and smoothers on a flight and write the report folder ``out`` (see the module
+    docstring for what is written and the failure policy).
+
+    ``methods``: any of ukf, fixed-lag, batch (in that order of running). ``measurement``: the
+    smoothers' vision factor, ``position`` (marker-centre fixes, the filter's measurement) or
+    ``conic`` (direct conic factor); the UKF always uses fixes. ``use_video``: :class:`VideoMode`
+    or a bool. ``progress(stage, fraction)`` with stages vision, ukf, fixed-lag, batch, bound,
+    report. ``filter_options``/``smoother_options``: :class:`fgloc.ukf.filter.FilterOptions` and
+    :class:`fgloc.smoothing.SmootherOptions` (defaults when None). ``bound``: compute the
+    Cramer-Rao bound (needs truth). ``t_min``: evaluate only samples after this time (s).
+    Raises :class:`FlightFormatError` for an unreadable flight, :class:`OutputExistsError` for an
+    OUT that must not be replaced, :class:`EstimationError` when every method failed."""
+    directory, out = Path(flight_directory), Path(out)
+    report = progress or (lambda stage, fraction: None)
+    try:
+        methods = [Method(m) for m in methods]
+    except ValueError as error:
+        raise EstimationError(f"{error}; known methods: {[m.value for m in Method]}") from error
+    if str(getattr(measurement, "value", measurement)) not in MEASUREMENTS:
+        raise EstimationError(f"unknown measurement {measurement!r}; use one of {list(MEASUREMENTS)}")
+    measurement = str(getattr(measurement, "value", measurement))
+    if not methods:
+        raise EstimationError("no method to compare")
+    mode = _video_mode(use_video)
+    _check_out(out, force)
+    flight = load_flight(directory)
+    notes: list[str] = []
+    vision_stats = None
+    video = has_video(directory) and flight.frames is not None
+    vision_available = True
+    try:
+        import vision.pipeline  # noqa: F401
+    except ImportError as error:
+        vision_available = False
+        vision_problem = str(error)
+    if mode is VideoMode.ON and not video:
+        raise FlightFormatError("no video.mp4 or images/ (with frames.csv) to run the vision pipeline on", file=str(directory))
+    if mode is VideoMode.ON and not vision_available:
+        raise EstimationError(f"the vision pipeline is not available ({vision_problem})")
+    if mode is not VideoMode.OFF and video and vision_available:
+        vision_stats = _run_vision(directory, report)
+        flight = load_flight(directory)
+        conics_source = f"vision pipeline on the flight's video ({vision_stats['conics']} conics, written to conics.csv)"
+    else:
+        count = 0 if flight.conics is None else len(flight.conics)
+        conics_source = f"conics.csv as found ({count} conics)"
+        if mode is VideoMode.AUTO and video and not vision_available:
+            notes.append(f"The flight has a video but the vision pipeline is not available ({vision_problem}); conics.csv was used.")
+    if measurement == "conic" and Method.UKF in methods:
+        notes.append("The UKF always uses marker-position fixes (the paper's filter); 'conic' applies to the smoothers.")
+    runs = []
+    for method in methods:
+        report(method.value, 0.0)
+        run = run_method(flight, method, measurement, filter_options, smoother_options,
+                         progress=lambda fraction, name=method.value: report(name, fraction))
+        report(method.value, 1.0)
+        runs.append(run)
+        if "std_not_reported" in run.diagnostics:
+            notes.append(f"{run.name} reported no finite one-sigma for {run.diagnostics['std_not_reported']}; those std columns are left out.")
+    if not any(run.ok for run in runs):
+        raise EstimationError("every method failed: " + "; ".join(f"{r.name}: {r.error}" for r in runs))
+    truth = flight.truth
+    crb, bound_error, bound_runtime = (None, "not requested", None)
+    if bound:
+        crb, bound_error, bound_runtime = _bound(flight, measurement, smoother_options, report)
+    evaluations: dict[str, MethodEvaluation] = {}
+    if truth is not None:
+        for run in runs:
+            if run.ok:
+                try:
+                    evaluations[run.name] = evaluate_method(run, truth, crb, t_min)
+                except ValueError as error:
+                    notes.append(f"{run.name} could not be evaluated: {error}")
+    fps = flight.config.camera.fps
+    vision_times = np.unique(flight.conics.t) if flight.conics is not None and len(flight.conics) else np.array([])
+    gaps = find_outages(vision_times, OUTAGE_FRAMES / fps, flight.start, flight.end)
+    uav = resample_for_plots(Trajectory(flight.master.t, flight.master.position, flight.master.quaternion))
+    comparison = Comparison(
+        flight=str(directory),
+        duration=flight.end - flight.start,
+        measurement=str(measurement),
+        conics_source=conics_source,
+        runs=runs,
+        evaluations=evaluations,
+        truth=None if truth is None else resample_for_plots(truth),
+        uav_t=uav.t,
+        uav_position=uav.position,
+        bound=crb,
+        bound_error=bound_error,
+        bound_runtime=bound_runtime,
+        outages=gaps,
+        vision=vision_stats,
+        notes=notes,
+        created=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+    )
+    report("report", 0.0)
+    with atomic_directory(out, force=True) as temporary:
+        save_comparison(comparison, temporary)
+        paths = write_report(comparison, temporary)
+    report("report", 1.0)
+    final = ReportPaths(out / paths.markdown.name, out / paths.html.name, tuple(out / p.name for p in paths.figures))
+    return ComparisonResult(out, comparison, final)
+
+
+# --------------------------------------------------------------------------------------------
+# Command-line helpers (``fgloc compare`` and ``fgloc demo``): rich progress and tables
+
+DEMO_SCENARIO = "flight2"
+DEMO_FLIGHT = "flight"
+DEMO_REPORT = "report"
+
+
+def run_compare_with_progress(directory: Path | str, out: Path | str, console, **kwargs) -> ComparisonResult:
+    """:func:`compare` with a rich progress bar per stage on ``console`` (a rich Console)."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    columns = (TextColumn("{task.description:<10}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn())
+    with Progress(*columns, console=console) as bar:
+        tasks: dict[str, int] = {}
+
+        def update(stage: str, fraction: float) -> None:
+            if stage not in tasks:
+                tasks[stage] = bar.add_task(stage, total=1.0)
+            bar.update(tasks[stage], completed=min(max(fraction, 0.0), 1.0))
+
+        return compare(directory, out, progress=update, **kwargs)
+
+
+def print_comparison(result: ComparisonResult, console) -> None:
+    """Print the paper-format table, the summary table and the report's paths (rich Console)."""
+    from rich.table import Table
+
+    from evaluation.report import accuracy_rows, summary_rows
+
+    comparison = result.comparison
+    if comparison.evaluations:
+        header, rows = accuracy_rows(comparison)
+        table = Table(*header, title=f"Bird position error, {comparison.duration:.0f} s of flight (paper format)")
+        for k, row in enumerate(rows):
+            table.add_row(*row, end_section=k + 1 < len(rows) and rows[k + 1][0] != "")
+        console.print(table)
+    header, rows = summary_rows(comparison)
+    table = Table(*header, title="Summary")
+    for row in rows:
+        table.add_row(*row)
+    console.print(table)
+    for note in comparison.notes:
+        console.print(f"note: {note}")
+    if comparison.bound_error:
+        console.print(f"Cramer-Rao bound not available: {comparison.bound_error}")
+    console.print(f"report: {result.report.html}")
+    console.print(f"report (Markdown): {result.report.markdown}")
+
+
+def simulate_demo_flight(out: Path | str, console, duration: float = 90.0, seed: int | None = None, video: bool = False,
+                         force: bool = False) -> Path:
+    """Simulate the demo flight (flight2, ``duration`` s) into OUT/flight with rich progress; with
+    ``video`` also render its frames (needs :func:`fgloc.sim.render.render_flight`). OUT may be
+    empty, absent or a previous demo (only flight/ and report/ in it) unless ``force``."""
+    import importlib
+
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from fgloc.errors import SimulationError
+    from fgloc.sim import simulate, write_simulation_files
+
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise OutputExistsError(f"{out} exists and is not a folder")
+    if out.exists() and not force:
+        foreign = [p.name for p in out.iterdir() if p.name not in (DEMO_FLIGHT, DEMO_REPORT) and not p.name.startswith(".")]
+        if foreign:
+            raise OutputExistsError(f"{out} holds other files than a previous demo ({foreign[:3]}); use --force or another --out")
+    render_flight = None
+    if video:
+        try:
+            render_flight = importlib.import_module("fgloc.sim.render").render_flight
+        except (ImportError, AttributeError) as error:
+            raise SimulationError(f"--video needs fgloc.sim.render.render_flight, which is not available ({error})") from error
+    flight_directory = out / DEMO_FLIGHT
+    columns = (TextColumn("{task.description:<10}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn())
+    with atomic_directory(flight_directory, force=True) as temporary, Progress(*columns, console=console) as bar:
+        task = bar.add_task("simulate", total=1.0)
+        simulation = simulate(DEMO_SCENARIO, seed=seed, duration=duration, progress=lambda f: bar.update(task, completed=f))
+        write_simulation_files(simulation, temporary)
+        if render_flight is not None:
+            task = bar.add_task("render", total=1.0)
+            render_flight(simulation.world, simulation.flight, temporary, lambda f: bar.update(task, completed=f))
+    console.print(f"simulated {DEMO_SCENARIO} (seed {simulation.seed}, {duration:.0f} s) into {flight_directory}")
+    return flight_directory
