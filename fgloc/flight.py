@@ -497,7 +497,7 @@ def _check_time(path: Path, t: np.ndarray, strict: bool = True, column: str = "t
         word = "increasing" if strict else "non-decreasing"
         what = "time" if column == "t" else f"{column!r}"
         raise FlightFormatError(
-            f"{what} is not {word} ({t[row - 2]:.17g} in row {row - 1}, then {t[row - 1]:.17g})", str(path), row, column
+            f"{what} is not {word} ({float(t[row - 2])!r} in row {row - 1}, then {float(t[row - 1])!r})", str(path), row, column
         )
 
 

@@ -102,7 +102,8 @@ def make_flight() -> Flight:
     ahrs = AttitudeSeries(t_imu[ahrs_index], q_GL[ahrs_index])
 
     t_frames = np.arange(0.0, DURATION, 1.0 / 30.0)
-    frames = FrameIndex(np.arange(len(t_frames)), t_frames, [f"images/{k:06d}.png" for k in range(len(t_frames))])
+    # Image names are relative to images/ (vision.pipeline reads directory / "images" / file).
+    frames = FrameIndex(np.arange(len(t_frames)), t_frames, [f"{k:06d}.png" for k in range(len(t_frames))])
 
     K = config.camera.model.K
     rows = []
@@ -396,6 +397,13 @@ def test_ragged_row_names_its_row(flight_dir: Path) -> None:
     _expect(flight_dir, "ahrs.csv", 6, None, "not a readable CSV")
 
 
+def test_short_row_names_its_first_missing_cell(flight_dir: Path) -> None:
+    lines = (flight_dir / "ahrs.csv").read_text().splitlines()
+    lines[6] = ",".join(lines[6].split(",")[:3])  # row 6 lost qy and qz
+    (flight_dir / "ahrs.csv").write_text("\n".join(lines) + "\n")
+    _expect(flight_dir, "ahrs.csv", 6, "qy", "not a finite number")
+
+
 def test_empty_file(flight_dir: Path) -> None:
     (flight_dir / "master.csv").write_text("")
     _expect(flight_dir, "master.csv", None, None, "not a readable CSV")
@@ -423,7 +431,7 @@ def test_time_going_backwards_in_conics(flight_dir: Path) -> None:
 
 def test_frame_numbers_not_increasing(flight_dir: Path) -> None:
     _set_cell(flight_dir / "frames.csv", 20, "frame", "3")
-    _expect(flight_dir, "frames.csv", 20, "frame", "'frame' is not increasing (18 in row 19, then 3)")
+    _expect(flight_dir, "frames.csv", 20, "frame", "'frame' is not increasing (18.0 in row 19, then 3.0)")
 
 
 def test_unknown_marker_id(flight_dir: Path) -> None:
