@@ -72,6 +72,12 @@ def _raw_conic(conic_undistorted: np.ndarray, camera, scale: float, dx: float, d
     return fit_ellipse(raw)
 
 
+def _inside_fraction(conic: np.ndarray, width: int, height: int) -> float:
+    points = sample_ellipse(conic_to_ellipse(conic), np.linspace(0, 2 * np.pi, 360, endpoint=False))
+    inside = (points[:, 0] >= 1) & (points[:, 0] <= width - 2) & (points[:, 1] >= 1) & (points[:, 1] <= height - 2)
+    return float(np.mean(inside))
+
+
 def rendered_sets(quick: bool) -> dict[str, list[dict]]:
     """Marker patches and downscaled full frames from the project's renderer, when it is there."""
     try:
@@ -98,9 +104,13 @@ def rendered_sets(quick: bool) -> dict[str, list[dict]]:
                 x0 = int(np.clip(round(cu) - 100, 0, w - 200))
                 y0 = int(np.clip(round(cv) - 100, 0, h - 200))
                 patch = gray[y0 : y0 + 200, x0 : x0 + 200].copy()
-                truth = [_raw_conic(r.conic, camera, 1.0, x0, y0) for r in rings]
-                patches.append({"image": patch, "truth": truth, "care": [_care(c, r.score) for c, r in zip(truth, rings)]})
-                undistorted.append({"frame": gray, "roi": (x0, y0, 200, 200), "camera": camera, "truth": [r.conic for r in rings], "care": [_care(r.conic, r.score) for r in rings]})
+                # every ring in the crop is truth (a neighbour marker too), its visibility including
+                # the part cut off by the crop
+                truth = [_raw_conic(r.conic, camera, 1.0, x0, y0) for r in frame.rings]
+                visible = [r.score * _inside_fraction(c, 200, 200) for c, r in zip(truth, frame.rings)]
+                care = [_care(c, v) for c, v in zip(truth, visible)]
+                patches.append({"image": patch, "truth": truth, "care": care})
+                undistorted.append({"frame": gray, "roi": (x0, y0, 200, 200), "camera": camera, "truth": [r.conic for r in frame.rings], "care": care})
             small = cv2.resize(gray, (676, 380), interpolation=cv2.INTER_AREA)
             scale = 676.0 / w
             truth = [_raw_conic(r.conic, camera, scale, 0.0, 0.0) for r in frame.rings]

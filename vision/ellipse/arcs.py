@@ -46,9 +46,10 @@ def _turn(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.arctan2(cross2(a, b), np.sum(a * b, axis=-1))
 
 
-def link_arcs(segments: SegmentSet, config: DetectorConfig) -> list[Arc]:
-    """Link curved segments into arcs and estimate each arc's span angle."""
-    candidates = np.flatnonzero(segments.curved)
+def link_arcs(segments: SegmentSet, config: DetectorConfig, min_strength: float = 0.0) -> list[Arc]:
+    """Link curved segments whose edge strength reaches ``min_strength`` into arcs and estimate
+    each arc's span angle."""
+    candidates = np.flatnonzero(segments.curved & (segments.strength >= min_strength))
     if len(candidates) == 0:
         return []
     p0, p1 = segments.p0[candidates], segments.p1[candidates]

@@ -114,16 +114,17 @@ def detect_ellipses(
     data = prepare_image(gray_u8)
     shape = data.shape
     segments = analyse_segments(run_lsd(gray_u8, config), data, config)
-    arcs = link_arcs(segments, config)
-    candidates = cluster_candidates(group_and_fit(arcs, config, shape), config)
     contrast_threshold = max(config.min_contrast, config.relative_contrast * data.intensity_range, 6.0 * data.noise)
-    # A blurred step of height h has a peak gradient of about h / (2.5 sigma): a loose floor.
+    # A step of height h blurred by sigma ~ 1-2 px peaks at h / (2.5 sigma): a loose floor that
+    # keeps marker edges and drops most ground texture before any grouping.
     gradient_threshold = 0.15 * contrast_threshold
+    arcs = link_arcs(segments, config, min_strength=config.segment_strength * contrast_threshold)
+    candidates = cluster_candidates(group_and_fit(arcs, config, shape), config)
     accepted: list[tuple[float, RefinedEllipse, Polarity]] = []
-    for candidate in sorted(candidates, key=lambda c: -c.coverage):
+    for candidate in sorted(candidates, key=lambda c: -c.coverage)[: config.max_refined]:
         if any(polarity is candidate.polarity and _same_ellipse(refined.ellipse, candidate.ellipse) for _, refined, polarity in accepted):
             continue  # refining it again would converge to the same ellipse
-        if quick_support(data, candidate.conic, candidate.ellipse, candidate.polarity, config, gradient_threshold) < 0.8 * config.min_support:
+        if quick_support(data, candidate.conic, candidate.ellipse, candidate.polarity, config, gradient_threshold) < config.min_support:
             continue
         refined = refine_ellipse(data, candidate.conic, candidate.polarity, config, contrast_threshold)
         if refined is None:

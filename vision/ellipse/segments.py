@@ -40,7 +40,8 @@ class SegmentSet:
     straight segment with the measured edge noise would not fall below; ``curved = ratio <
     ratio_limit``. ``side``: +1 when the centre of curvature is on the left of the direction, -1 on
     the right, 0 when not curved. ``curvature``: signed, positive to the left (1/px).
-    ``tangent0``/``tangent1``: unit tangents at the two ends from the parabola through the ridge.
+    ``tangent0``/``tangent1``: unit tangents at the two ends from the parabola through the ridge;
+    ``strength``: median peak gradient across the segment (gray levels / px).
     """
 
     p0: np.ndarray
@@ -54,6 +55,7 @@ class SegmentSet:
     curvature: np.ndarray
     tangent0: np.ndarray
     tangent1: np.ndarray
+    strength: np.ndarray
     points: np.ndarray
     owner: np.ndarray
     first: np.ndarray
@@ -90,7 +92,7 @@ def run_lsd(gray_u8: np.ndarray, config: DetectorConfig) -> np.ndarray:
 def _empty() -> SegmentSet:
     z2 = np.zeros((0, 2))
     z1 = np.zeros(0)
-    return SegmentSet(z2, z2, z2, z1, z1, z1, z1.astype(bool), z1.astype(int), z1, z2, z2, z2, z1.astype(int), np.zeros(1, int))
+    return SegmentSet(z2, z2, z2, z1, z1, z1, z1.astype(bool), z1.astype(int), z1, z2, z2, z1, z2, z1.astype(int), np.zeros(1, int))
 
 
 def analyse_segments(lines: np.ndarray, data: ImageData, config: DetectorConfig) -> SegmentSet:
@@ -176,4 +178,7 @@ def analyse_segments(lines: np.ndarray, data: ImageData, config: DetectorConfig)
 
     tangent0 = tangent(-0.5 * length)
     tangent1 = tangent(0.5 * length)
-    return SegmentSet(p0, p1, direction, length, ratio, ratio_limit, curved, side, curvature, tangent0, tangent1, points, owner, first)
+    # Edge strength: median over the segment of the peak gradient across it (gray levels per px).
+    peak = g.max(axis=1)
+    strength = np.array([np.median(peak[first[k] : first[k + 1]]) for k in range(n)])
+    return SegmentSet(p0, p1, direction, length, ratio, ratio_limit, curved, side, curvature, tangent0, tangent1, strength, points, owner, first)

@@ -45,6 +45,9 @@ class DetectorConfig:
     # Line segments (OpenCV's LSD; scale 1 keeps small ellipses, refine STD splits curved regions).
     lsd_scale: float = 1.0
     min_segment_length: float = 3.5
+    # Curved segments weaker than this fraction of the edge contrast threshold (peak gradient per
+    # px) are ground texture, not marker edges, which are the strongest edges of a patch.
+    segment_strength: float = 0.5
     # Straightness (PCA): a segment is straight when its support's smaller eigenvalue is explained by
     # edge noise plus a sagitta below `min_sagitta`.
     min_sagitta: float = 0.25
@@ -65,7 +68,8 @@ class DetectorConfig:
     cluster_bandwidth_px: float = 3.0
     cluster_bandwidth_rel: float = 0.08
     cluster_bandwidth_angle: float = np.deg2rad(12.0)
-    # Subpixel refinement.
+    # Subpixel refinement (of at most `max_refined` candidates, widest coverage first).
+    max_refined: int = 24
     refine_iterations: int = 3
     profile_half_width: float = 4.0
     max_gradient_misalignment: float = np.deg2rad(30.0)

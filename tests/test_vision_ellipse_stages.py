@@ -1,0 +1,112 @@
+"""Stage tests of the ellipse detector: straightness, span, region constraint, clustering, metrics."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from evaluation.ellipse_metrics import DetectionScore, ellipse_overlap, score_image
+from fgloc.geometry.conics import EllipseParameters, ellipse_to_conic
+from vision.ellipse import DetectedEllipse, Polarity, pair_rings
+from vision.ellipse.arcs import link_arcs
+from vision.ellipse.clustering import mean_shift
+from vision.ellipse.grouping import mutual_region_matrix
+from vision.ellipse.sampling import prepare_image
+from vision.ellipse.segments import analyse_segments, run_lsd
+from vision.ellipse.span import span_angle
+from vision.ellipse.types import DetectorConfig
+
+
+def _segments(image: np.ndarray):
+    config = DetectorConfig()
+    return analyse_segments(run_lsd(image, config), prepare_image(image), config)
+
+
+def test_pca_indicator_separates_lines_from_arcs():
+    rng = np.random.default_rng(0)
+    image = np.full((200, 200), 200.0)
+    cv2.rectangle(image, (20, 30), (180, 80), 40, -1)  # straight edges
+    cv2.circle(image, (100, 145), 35, 40, -1, cv2.LINE_AA)  # curved edge
+    image = np.clip(cv2.GaussianBlur(image, (0, 0), 1.0) + rng.normal(0, 2, image.shape), 0, 255).astype(np.uint8)
+    segments = _segments(image)
+    mid = 0.5 * (segments.p0 + segments.p1)
+    on_circle = np.abs(np.linalg.norm(mid - [100, 145], axis=1) - 35) < 3
+    on_box = (mid[:, 1] < 90) & (segments.length > 20)
+    assert on_circle.sum() >= 4 and on_box.sum() >= 2
+    assert np.all(segments.ratio[on_box] > segments.ratio_limit[on_box])  # straight
+    assert np.mean(segments.curved[on_circle]) > 0.8
+    # dark disc: the centre of curvature is on the left (gradient on the right points outward)
+    assert np.all(segments.side[on_circle & segments.curved] == 1)
+
+
+def test_arcs_of_a_circle_link_and_span():
+    image = np.full((200, 200), 210, np.uint8)
+    cv2.circle(image, (100, 100), 50, 30, -1, cv2.LINE_AA)
+    image[:, 100:] = 210  # half a disc: one arc of about 180 degrees on the left
+    image = cv2.GaussianBlur(image, (0, 0), 0.8)
+    arcs = link_arcs(_segments(image), DetectorConfig())
+    best = max(arcs, key=lambda a: a.span)
+    assert len(best.segments) >= 3
+    assert np.rad2deg(best.span) == pytest.approx(180.0, abs=35.0)
+
+
+def test_yuen_span_on_exact_circle_arc():
+    theta = np.linspace(0.0, np.deg2rad(120.0), 50)
+    points = np.column_stack([10 * np.cos(theta), 10 * np.sin(theta)])
+    tangent = lambda t: np.array([-np.sin(t), np.cos(t)])  # noqa: E731
+    span = span_angle(points, (tangent(theta[0]), tangent(theta[25]), tangent(theta[-1])), -points[25] / 10)
+    assert np.rad2deg(span) == pytest.approx(120.0, abs=1.0)
+
+
+def test_mutual_region_constraint():
+    from vision.ellipse.arcs import Arc
+
+    def arc(t0: float, t1: float, center=(0.0, 0.0), radius=10.0) -> Arc:
+        theta = np.linspace(t0, t1, 20)
+        pts = np.column_stack([center[0] + radius * np.cos(theta), center[1] + radius * np.sin(theta)])
+        inward = lambda t: -np.array([np.cos(t), np.sin(t)])  # noqa: E731
+        tangent = lambda t: np.array([-np.sin(t), np.cos(t)])  # noqa: E731
+        return Arc((0,), 1, pts, pts[0], pts[-1], tangent(t0), tangent(t1), inward(t0), inward(t1), t1 - t0, radius * (t1 - t0))
+
+    same_a, same_b = arc(0.0, 1.0), arc(2.5, 3.5)
+    far = arc(2.5, 3.5, center=(40.0, 0.0))  # an arc of another circle, outside both regions
+    ok = mutual_region_matrix([same_a, same_b, far])
+    assert ok[0, 1] and ok[1, 0]
+    assert not ok[0, 2] and not ok[1, 2]
+
+
+def test_mean_shift_finds_modes():
+    rng = np.random.default_rng(1)
+    points = np.vstack([rng.normal(0, 0.1, (20, 4)), rng.normal(5, 0.1, (15, 4))])
+    labels = mean_shift(points, 1.0)
+    assert len(np.unique(labels)) == 2
+    assert len(np.unique(labels[:20])) == 1 and len(np.unique(labels[20:])) == 1
+
+
+def test_overlap_of_concentric_circles_is_area_ratio():
+    small = ellipse_to_conic(EllipseParameters((0.0, 0.0), 9.0, 9.0, 0.0))
+    big = ellipse_to_conic(EllipseParameters((0.0, 0.0), 10.0, 10.0, 0.0))
+    assert ellipse_overlap(small, big) == pytest.approx(0.81, abs=0.01)
+    assert ellipse_overlap(big, big) == pytest.approx(1.0)
+    far = ellipse_to_conic(EllipseParameters((50.0, 0.0), 10.0, 10.0, 0.0))
+    assert ellipse_overlap(big, far) == 0.0
+    score = DetectionScore()
+    score_image(score, [small, far], [big], [True])
+    assert (score.true_positives, score.false_positives, score.false_negatives) == (1, 1, 0)
+    assert score.f_measure == pytest.approx(2 / 3)
+
+
+def _detected(center, axes, polarity) -> DetectedEllipse:
+    e = EllipseParameters(center, axes[0], axes[1], 0.3)
+    return DetectedEllipse(ellipse_to_conic(e), center, axes, 0.3, 1.0, polarity)
+
+
+def test_pair_rings_pairs_concentric_opposite_polarity():
+    outer = _detected((50.0, 50.0), (20.0, 15.0), Polarity.DARK_INSIDE)
+    inner = _detected((50.3, 49.9), (8.2, 6.1), Polarity.BRIGHT_INSIDE)
+    stray = _detected((120.0, 50.0), (8.0, 6.0), Polarity.BRIGHT_INSIDE)
+    same = _detected((50.0, 50.0), (8.0, 6.0), Polarity.DARK_INSIDE)
+    pairs = pair_rings([outer, stray, inner, same])
+    assert len(pairs) == 1 and pairs[0].outer is outer and pairs[0].inner is inner
+    assert pairs[0].ratio == pytest.approx(0.41, abs=0.01)
