@@ -360,7 +360,12 @@ class Flight:
 
 
 def _umask() -> int:
-    """The process umask (reading it means setting it; it is restored at once)."""
+    """The process umask. Linux reports it in /proc; elsewhere reading it means setting it, which is
+    restored at once (to a common default in between, in case another thread creates a file)."""
+    with contextlib.suppress(OSError, ValueError):
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
     mask = os.umask(0o022)
     os.umask(mask)
     return mask

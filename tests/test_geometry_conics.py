@@ -277,10 +277,11 @@ def test_fit_ellipse_exact_on_noiseless_points(ellipse: EllipseParameters, count
     C = fit_ellipse(points)
     assert is_ellipse(C)
     scale = ellipse.major + np.hypot(*ellipse.center)
-    assert sampson_distances(C, points).max() < 1e-7 * scale
+    assert sampson_distances(C, points).max() < 1e-8 * scale
     fitted = conic_to_ellipse(C)
-    np.testing.assert_allclose(fitted.center, ellipse.center, atol=1e-6 * scale)
-    assert abs(fitted.major - ellipse.major) < 1e-6 * scale and abs(fitted.minor - ellipse.minor) < 1e-6 * scale
+    # Relative to the ellipse's size plus its distance from the pixel origin (the data's scale).
+    np.testing.assert_allclose(fitted.center, ellipse.center, atol=1e-8 * scale)
+    assert abs(fitted.major - ellipse.major) < 1e-8 * scale and abs(fitted.minor - ellipse.minor) < 1e-8 * scale
 
 
 def test_fit_ellipse_exact_on_a_typical_ring_image() -> None:
