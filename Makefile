@@ -35,6 +35,8 @@ peers: $(STAMP)
 	test -f .peers/ellipse_patchset.npz || $(BIN)/python benchmarks/bench_ellipse.py
 	$(PEERS)/bin/python benchmarks/peers_ellipse.py
 	$(BIN)/python benchmarks/bench_ellipse.py --score-peers
+	test -f benchmarks/results/tracking.json || $(BIN)/python benchmarks/bench_tracking.py
+	$(BIN)/python benchmarks/bench_tracking.py --only-peers
 
 clean:
 	rm -rf $(VENV) $(DEMO_DIR) build *.egg-info

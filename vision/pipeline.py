@@ -28,12 +28,16 @@ from fgloc.errors import FlightFormatError
 from fgloc.flight import FRAMES_CSV, ConicSeries, FlightConfig, Ring, load_flight, read_frames
 from fgloc.geometry.camera import PinholeCamera
 from vision.proposals import Proposal, Proposer, default_proposer
+from fgloc.geometry.conics import EllipseParameters, conic_to_ellipse, ellipse_to_conic
 from vision.tracking import LayoutPredictor, MarkerTracks, assign_identities
+from vision.tracking.refine import refine_ring
 
 Progress = Callable[[int, int], None]
 PREVIOUS_CONICS_CSV = "conics.previous.csv"
 # A lone outer ellipse (inner ring occluded or unresolved) counts only with this much edge support.
 _SINGLE_OUTER_MIN_SCORE = 0.6
+# Largest inner/outer centre offset (px) of a refined marker (perspective offsets are ~0.05 px here).
+_CONCENTRIC_TOLERANCE_PX = 0.3
 
 
 class Source(str, Enum):
@@ -53,7 +57,10 @@ class PipelineConfig:
     frame. ``detect_every``: with a marker missing, run proposals every this many frames.
     ``max_track_misses``: frames a tracked marker may go without a verified ellipse before its
     tracker is dropped. ``model``: ONNX proposal model (None: the shipped one, or the classical
-    method when absent). ``threads``: OpenCV threads.
+    method when absent). ``use_tracking``: False detects from proposals in every frame.
+    ``refine``: in tracked frames re-measure the rings from the previous frame's ellipses
+    (:mod:`vision.tracking.refine`) before falling back to the arc-based detector. ``threads``:
+    OpenCV threads.
     """
 
     downscale: float = 4.0
@@ -64,6 +71,7 @@ class PipelineConfig:
     max_track_misses: int = 3
     model: Path | None = None
     use_tracking: bool = True
+    refine: bool = True
     threads: int = 2
 
 
@@ -109,10 +117,11 @@ class VisionStats:
 
 @dataclass(frozen=True)
 class RingDetection:
-    """Both ring conics of one marker in undistorted full-image pixels, with the ellipse centre in
-    raw (distorted) full-image pixels and the outer radius (px), and a confidence score."""
+    """The ring conics of one marker in undistorted full-image pixels (either may be None when that
+    edge was not measured), the marker centre in raw (distorted) full-image pixels, the outer radius
+    (px) and a confidence score."""
 
-    outer: np.ndarray
+    outer: np.ndarray | None
     inner: np.ndarray | None
     raw_center: tuple[float, float]
     radius: float
@@ -239,6 +248,7 @@ class RingDetector:
 
     def __init__(self, config: FlightConfig, detector: Callable | None = None):
         self.camera: PinholeCamera = config.camera.model
+        self.inner_ratio = float(np.mean([m.inner_diameter / m.outer_diameter for m in config.markers]))
         self._detect = detector or _default_detector()
 
     def detect(self, image: np.ndarray, center: tuple[float, float], half_size: float) -> RingDetection | None:
@@ -258,6 +268,34 @@ class RingDetector:
         score = float(np.mean([outer.score, inner.score])) if inner is not None else float(outer.score)
         radius = float(np.sqrt(outer.axes[0] * outer.axes[1]))
         return RingDetection(outer.conic, None if inner is None else inner.conic, (float(raw[0]), float(raw[1])), radius, score)
+
+    def refine(self, image: np.ndarray, previous: RingDetection, shift: tuple[float, float]) -> RingDetection | None:
+        """Re-measure a tracked marker's rings from its previous detection moved by ``shift`` (raw
+        px) (:func:`vision.tracking.refine.refine_ring`); None unless the outer edge is found."""
+        if previous.outer is None:
+            return None
+        outer = refine_ring(image, previous.outer, shift, True, self.camera)
+        if outer is None:
+            return None
+        ellipse = conic_to_ellipse(outer.conic)
+        if previous.inner is not None:
+            inner = refine_ring(image, previous.inner, shift, False, self.camera)
+        else:
+            # Inner edge lost last frame (rope): predict it from this frame's outer edge, scaled by
+            # the markers' inner/outer ratio about its centre (the same circle plane).
+            q = self.inner_ratio
+            guess = ellipse_to_conic(EllipseParameters(ellipse.center, q * ellipse.major, q * ellipse.minor, ellipse.angle))
+            inner = refine_ring(image, guess, (0.0, 0.0), False, self.camera)
+        if inner is not None:
+            # The two edges of one marker are concentric to far below a pixel at these sizes; an inner
+            # fit pulled off centre (by the rope) is dropped rather than published.
+            inner_ellipse = conic_to_ellipse(inner.conic)
+            offset = np.hypot(inner_ellipse.center[0] - ellipse.center[0], inner_ellipse.center[1] - ellipse.center[1])
+            if offset > max(_CONCENTRIC_TOLERANCE_PX, 0.02 * ellipse.major):
+                inner = None
+        raw = self.camera.distort_pixels(np.array([ellipse.center]))[0]
+        score = outer.support if inner is None else 0.5 * (outer.support + inner.support)
+        return RingDetection(outer.conic, None if inner is None else inner.conic, (float(raw[0]), float(raw[1])), float(np.sqrt(ellipse.major * ellipse.minor)), score)
 
 
 # --------------------------------------------------------------------------------------------
@@ -279,6 +317,7 @@ class VisionProcessor:
         self.marker_ids = list(config.marker_ids)
         self.misses: dict[int, int] = {}
         self.last_position: dict[int, tuple[int, np.ndarray]] = {}  # id -> (frame count, undistorted px)
+        self.previous: dict[int, RingDetection] = {}  # last frame's detection of each tracked marker
         self.count = 0
         self.last_detection = -(10**9)
         camera = config.camera.model
@@ -307,15 +346,23 @@ class VisionProcessor:
         for marker, state in states.items():
             center = (state.center[0] * ds, state.center[1] * ds)
             half = self._roi_half(0.5 * state.size[0] * ds)
-            detection = self.rings.detect(full, center, half)
+            detection = None
+            previous = self.previous.get(marker)
+            if previous is not None and s.refine:
+                shift = (center[0] - previous.raw_center[0], center[1] - previous.raw_center[1])
+                detection = self.rings.refine(full, previous, shift)
+            if detection is None:
+                detection = self.rings.detect(full, center, half)
             regions.append(RegionRecord(center, half, marker, Source.TRACK, detection is not None))
             if detection is None:
                 self.misses[marker] = self.misses.get(marker, 0) + 1
+                self.previous.pop(marker, None)
                 if self.misses[marker] > s.max_track_misses:
                     self.tracks.drop(marker)
                 continue
             self.misses[marker] = 0
             found[marker] = (detection, Source.TRACK)
+            self.previous[marker] = detection
             # The ellipse centre is sharper than the correlation peak: keep the tracker on it.
             self.tracks.correct(marker, (detection.raw_center[0] / ds, detection.raw_center[1] / ds))
         self.timing["detect"] += time.perf_counter() - start
@@ -373,6 +420,7 @@ class VisionProcessor:
                 center = (detection.raw_center[0] / ds, detection.raw_center[1] / ds)
                 self.tracks.start(marker, small, center, (2 * detection.radius / ds, 2 * detection.radius / ds))
                 self.misses[marker] = 0
+                self.previous[marker] = detection
 
     def _assign(self, points: np.ndarray, missing: list[int], fixed: dict[int, np.ndarray], t: float) -> dict[int, int]:
         """Identities of verified candidates: a marker seen in the last few frames keeps its id when a

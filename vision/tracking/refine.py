@@ -1,0 +1,145 @@
+"""Seeded ring refinement: re-measure a tracked marker's ellipses from their previous frame.
+
+While a marker is tracked, its ring ellipses in the next frame are close to last frame's, moved by
+the correlation tracker's displacement. Instead of searching the ROI for arcs from scratch, each
+ring is re-measured directly: along the outward normals of the predicted ellipse (raw, distorted
+pixels) the intensity profile is sampled, the edge of the expected polarity (outer ring: dark
+inside, bright outside; inner ring: the reverse) is located to sub-pixel precision at the maximum
+of the directional derivative, the edge points are undistorted, and an ellipse is fitted directly
+(Halir-Flusser) with two rounds of outlier rejection (the rope, glare). The result is validated
+(support, residual, size change) and otherwise rejected, in which case the caller falls back to the
+full arc-based detector. This costs well under a millisecond per ring instead of the detector's
+tens of milliseconds, which is what keeps the pipeline at video rate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from fgloc.errors import GeometryError
+from fgloc.geometry.camera import PinholeCamera
+from fgloc.geometry.conics import conic_to_ellipse, fit_ellipse, normalize_conic, sampson_distances
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """``points``: edge samples per ring; ``search``: half length of each profile in units of the
+    ring's radius (at least ``min_search`` px); ``step`` (px) between profile samples;
+    ``min_gradient``: weakest accepted edge (grey levels per px); ``min_support``: fraction of the
+    samples that must end up on the fitted ellipse; ``max_rms`` (px); ``max_size_change``: allowed
+    relative change of the semi-axes from the prediction; ``min_step``: weakest accepted intensity
+    step across the edge, relative to the ring's median step."""
+
+    points: int = 72
+    search: float = 0.25
+    min_search: float = 4.0
+    step: float = 0.5
+    min_gradient: float = 6.0
+    min_support: float = 0.6
+    max_rms: float = 0.5
+    max_size_change: float = 0.2
+    min_step: float = 0.7
+
+
+@dataclass(frozen=True)
+class RefinedRing:
+    """A re-measured ring: normalized conic (undistorted px), the fraction of samples supporting it
+    and the RMS Sampson residual (px) of those samples."""
+
+    conic: np.ndarray
+    support: float
+    rms: float
+
+
+def _outline(conic: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """Points (N, 2) and outward unit normals (N, 2) of an ellipse conic, and its semi-axes."""
+    ellipse = conic_to_ellipse(conic)
+    theta = np.linspace(0.0, 2.0 * np.pi, count, endpoint=False)
+    ca, sa = np.cos(ellipse.angle), np.sin(ellipse.angle)
+    R = np.array([[ca, -sa], [sa, ca]])
+    local = np.column_stack([ellipse.major * np.cos(theta), ellipse.minor * np.sin(theta)])
+    points = local @ R.T + np.asarray(ellipse.center)
+    normals = np.column_stack([np.cos(theta) / ellipse.major, np.sin(theta) / ellipse.minor]) @ R.T
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    return points, normals, ellipse.major, ellipse.minor
+
+
+def refine_ring(
+    image: np.ndarray,
+    conic: np.ndarray,
+    shift: tuple[float, float],
+    dark_inside: bool,
+    camera: PinholeCamera,
+    config: RefineConfig = RefineConfig(),
+) -> RefinedRing | None:
+    """Re-measure one ring edge in a grey full-resolution raw ``image``.
+
+    ``conic``: the ring's previous conic (undistorted px); ``shift``: the marker's predicted raw
+    pixel displacement since; ``dark_inside``: True for the outer edge of a ring marker. Returns
+    None when the edge is not found convincingly (see module doc)."""
+    try:
+        points_u, normals, major, minor = _outline(normalize_conic(conic), config.points)
+    except GeometryError:
+        return None
+    # Move the outline to the raw image: distort the points (normals barely change under mild
+    # distortion; a slightly tilted search line still crosses the edge on the edge).
+    points = camera.distort_pixels(points_u) + np.asarray(shift, float)
+    radius = np.sqrt(major * minor)
+    half = max(config.min_search, config.search * radius)
+    offsets = np.arange(-half, half + 1e-9, config.step)
+    coordinates = points[:, None, :] + offsets[None, :, None] * normals[:, None, :]
+    profiles = cv2.remap(
+        image,
+        coordinates[..., 0].astype(np.float32),
+        coordinates[..., 1].astype(np.float32),
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_REPLICATE,
+    ).astype(np.float32)
+    derivative = np.diff(profiles, axis=1) / config.step  # along the outward normal
+    if not dark_inside:
+        derivative = -derivative
+    k = np.argmax(derivative, axis=1)
+    peak = derivative[np.arange(len(k)), k]
+    inner = (k > 0) & (k < derivative.shape[1] - 1)
+    # Step height across the edge: the profile's two ends, dark side and bright side. Where the rope
+    # (or glare) covers the ring, one side is neither ring black nor plate white and the step is
+    # small, however sharp the rope's own edge is; such samples are dropped.
+    sign = 1.0 if dark_inside else -1.0
+    step = sign * (profiles[:, -2:].mean(axis=1) - profiles[:, :2].mean(axis=1))
+    strong = inner & (peak >= max(config.min_gradient, 0.35 * float(np.median(peak)))) & (step >= config.min_step * float(np.median(step)))
+    if strong.sum() < 6:
+        return None
+    rows = np.flatnonzero(strong)
+    kk = k[rows]
+    left, centre, right = derivative[rows, kk - 1], derivative[rows, kk], derivative[rows, kk + 1]
+    denominator = left - 2.0 * centre + right
+    delta = np.where(np.abs(denominator) > 1e-9, 0.5 * (left - right) / np.where(np.abs(denominator) > 1e-9, denominator, 1.0), 0.0)
+    # Derivative sample j sits between profile samples j and j+1.
+    position = offsets[0] + (kk + 0.5 + np.clip(delta, -0.5, 0.5)) * config.step
+    edges = points[rows] + position[:, None] * normals[rows]
+    edges = camera.undistort_pixels(edges)
+    keep = np.ones(len(edges), bool)
+    fitted = None
+    for _ in range(3):
+        if keep.sum() < 6:
+            return None
+        try:
+            fitted = fit_ellipse(edges[keep])
+        except GeometryError:
+            return None
+        distance = sampson_distances(fitted, edges)
+        spread = 1.4826 * float(np.median(distance[keep]))
+        keep = distance <= max(3.0 * spread, 0.35)
+    try:
+        fitted_ellipse = conic_to_ellipse(fitted)
+    except GeometryError:
+        return None
+    support = float(keep.sum()) / config.points
+    rms = float(np.sqrt(np.mean(sampson_distances(fitted, edges[keep]) ** 2)))
+    change = max(abs(fitted_ellipse.major / major - 1.0), abs(fitted_ellipse.minor / minor - 1.0))
+    if support < config.min_support or rms > config.max_rms or change > config.max_size_change:
+        return None
+    return RefinedRing(normalize_conic(fitted), support, rms)
