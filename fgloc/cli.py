@@ -118,6 +118,78 @@ def info(directory: Path = typer.Argument(..., help="A flight directory.")) -> N
     out.print(f"rope length (nominal): {summary.rope_length:.3f} m{true}")
 
 
+# --- vision (vision.pipeline) ----------------------------------------------------------------
+@app.command("vision")
+@friendly_errors
+def vision_command(
+    directory: Path = typer.Argument(..., help="Flight directory with frames.csv and video.mp4 or images/."),
+    tracker: str = typer.Option("kcf", help="Correlation tracker: mosse, kcf, dsst or kcf-dsst."),
+    model: Path | None = typer.Option(None, help="ONNX proposal model (default: the shipped one)."),
+) -> None:
+    """Extract ring conics from the flight's frames into DIR/conics.csv (the old one is kept as
+    conics.previous.csv)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    from vision.pipeline import PipelineConfig, run_vision, write_conics
+
+    columns = (TextColumn("vision"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn())
+    with Progress(*columns, console=console) as bar:
+        task = bar.add_task("frames", total=None)
+        conics, stats = run_vision(
+            directory, progress=lambda done, total: bar.update(task, completed=done, total=total), settings=PipelineConfig(tracker=tracker, model=model)
+        )
+    path = write_conics(directory, conics)
+    console.print(
+        f"wrote {path}: {len(conics)} conics from {stats.frames} frames in {stats.seconds:.1f} s ({stats.fps:.1f} frames/s); "
+        f"markers tracked {stats.tracked_markers}, detected {stats.detected_markers}"
+    )
+
+
+# --- train-detector (vision.proposals.train on frames rendered by fgloc.sim) ------------------
+@app.command("train-detector")
+@friendly_errors
+def train_detector(
+    out: Path = typer.Option(..., help="Output ONNX file (a .json recipe is written beside it)."),
+    seed: int = typer.Option(0, help="Random seed of the flights, scenes and training."),
+    minutes: float = typer.Option(4.0, help="Training wall time (min)."),
+    frames: int = typer.Option(60, help="Rendered training frames per (scenario, seed)."),
+) -> None:
+    """Train the marker-proposal network on rendered frames of simulated flights (CPU, minutes)."""
+    import numpy as np
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from fgloc.geometry.conics import conic_to_ellipse
+    from fgloc.sim import simulate as run_simulation
+    from fgloc.sim.render import Scene, render_frame
+    from vision.proposals.train import TrainConfig, export_onnx, recipe_of, sample_from_image, train_heatmap
+
+    rng = np.random.default_rng(seed)
+    # Training flights and one more flight (another seed: other path, swing, scene) held out whole.
+    runs = [(name, 1000 + seed * 10 + k) for name in ("flight1", "flight2", "flight3") for k in range(2)]
+    runs.append(("flight2", 1000 + seed * 10 + 9))
+    columns = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.fields[note]}"), TimeElapsedColumn())
+    samples, validation = [], []
+    with Progress(*columns, console=console) as bar:
+        task = bar.add_task("rendering", total=len(runs) * frames, note="")
+        for index, (name, run_seed) in enumerate(runs):
+            simulation = run_simulation(name, seed=run_seed, duration=45.0)
+            scene = Scene.from_seed(run_seed)
+            times = np.sort(rng.choice(simulation.flight.frames.t[30:], size=frames, replace=False))
+            for k, t in enumerate(times):
+                rendered = render_frame(simulation.world, scene, float(t))
+                outer = [r for r in rendered.rings if r.ring.value == "outer"]
+                radii = [np.sqrt(e.major * e.minor) for e in (conic_to_ellipse(r.conic) for r in outer)]
+                sample = sample_from_image(rendered.image, np.array([r.center_raw for r in outer]), np.array(radii), 4.0)
+                (validation if index == len(runs) - 1 else samples).append(sample)
+                bar.update(task, advance=1)
+        config = TrainConfig(seed=seed, minutes=minutes)
+        task = bar.add_task("training", total=1.0, note="")
+        model, report = train_heatmap(samples, config, validation, progress=lambda f, loss: bar.update(task, completed=f, note=f"loss {loss:.3f}"))
+    data = {"runs": [{"scenario": n, "seed": s, "duration": 45.0} for n, s in runs[:-1]], "validation_run": {"scenario": runs[-1][0], "seed": runs[-1][1]}, "frames_per_run": frames, "downscale": 4.0, "train_frames": len(samples), "validation_frames": len(validation)}
+    export_onnx(model, out, recipe_of(config, report, data))
+    console.print(f"wrote {out}: {report.iterations} iterations in {report.seconds:.0f} s, validation {report.validation}")
+
+
 # --- detect-ellipses (vision.ellipse) ---------------------------------------------------------
 @app.command("detect-ellipses")
 @friendly_errors
