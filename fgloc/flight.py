@@ -12,8 +12,9 @@ A flight directory is the one interface between stages::
     truth_conics.csv  noise-free conics (simulator), conics.csv format -> ConicSeries
     estimate.csv  output of ``fgloc filter`` / ``fgloc smooth``        -> Trajectory
 
-docs/flight-format.md documents every field, unit, frame and check. Readers validate everything they read and raise :class:`FlightFormatError` naming file, row and
-column. Writers are atomic: a temporary file in the same folder, then ``os.replace``.
+docs/flight-format.md documents every field, unit, frame and check. Readers validate everything
+they read and raise :class:`FlightFormatError` naming file, row and column. Writers are atomic: a
+temporary file in the same folder, then ``os.replace``.
 """
 
 from __future__ import annotations

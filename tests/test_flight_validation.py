@@ -423,7 +423,8 @@ def test_time_not_increasing(flight_dir: Path, name: str, row: int) -> None:
 
 def test_time_going_backwards_in_conics(flight_dir: Path) -> None:
     """conics.csv has several rows per frame, so equal times are fine but going back is not."""
-    _edit_csv(flight_dir / "conics.csv", lambda f: f)  # rows 1..4 share one frame time: valid
+    t = pd.read_csv(flight_dir / "conics.csv")["t"].to_numpy()
+    assert np.any(np.diff(t) == 0.0)  # rows of one frame share its time
     load_flight(flight_dir)
     _set_cell(flight_dir / "conics.csv", 9, "t", "-1.0")
     _expect(flight_dir, "conics.csv", 9, "t", "non-decreasing")
