@@ -670,12 +670,17 @@ def read_conics(
         row = int(np.flatnonzero(bad)[0])
         raise FlightFormatError(f"ring {ring[row]!r} is not one of {sorted(valid_rings)}", str(path), row + 1, "ring")
     source = frame["source"].to_numpy(dtype=object) if "source" in frame.columns else None
+    coefficients = _columns(path, frame, CONIC_COLUMNS)
+    zero = ~np.any(coefficients != 0.0, axis=1)
+    if zero.any():
+        row = int(np.flatnonzero(zero)[0])
+        raise FlightFormatError("conic coefficients are all zero (no conic)", str(path), row + 1, "a")
     return ConicSeries(
         t,
         frames,
         marker,
         ring.astype(str),
-        _columns(path, frame, CONIC_COLUMNS),
+        coefficients,
         _numeric(path, frame, "score"),
         source,
     )

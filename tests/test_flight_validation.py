@@ -446,6 +446,12 @@ def test_unknown_frame_in_conics(flight_dir: Path) -> None:
     _expect(flight_dir, "conics.csv", 5, "frame", "not in frames.csv")
 
 
+def test_all_zero_conic(flight_dir: Path) -> None:
+    for column in "abcdef":
+        _set_cell(flight_dir / "conics.csv", 7, column, "0")
+    _expect(flight_dir, "conics.csv", 7, "a", "all zero")
+
+
 def test_unknown_ring(flight_dir: Path) -> None:
     _set_cell(flight_dir / "conics.csv", 3, "ring", "middle")
     _expect(flight_dir, "conics.csv", 3, "ring", "'middle' is not one of")
