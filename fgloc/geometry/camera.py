@@ -65,7 +65,16 @@ class PinholeCamera:
             y = (yd - dy) / radial
         estimate = np.column_stack([x, y])
         residual = self.distort(estimate) - distorted
-        # Under strong pincushion the fixed point can diverge; start Newton from the better of the two.
+        # Mild distortion converges in the fixed point already (1e-13); refine only the rest.
+        pending = np.flatnonzero(np.sum(residual**2, axis=1) > 1e-26)
+        if len(pending):
+            estimate[pending] = self._newton_undistort(distorted[pending], estimate[pending], residual[pending])
+        return estimate
+
+    def _newton_undistort(self, distorted: np.ndarray, estimate: np.ndarray, residual: np.ndarray) -> np.ndarray:
+        """Newton refinement of :meth:`undistort_normalized` for the points the fixed point left
+        unconverged (strong distortion, image corners)."""
+        # Under strong pincushion the fixed point can diverge; start from the better of it and xd.
         start_residual = self.distort(distorted) - distorted
         worse = ~(np.sum(residual**2, axis=1) <= np.sum(start_residual**2, axis=1))
         estimate = np.where(worse[:, None], distorted, estimate)
@@ -83,8 +92,8 @@ class PinholeCamera:
             )
             step = np.where(usable[:, None], step, 0.0)
             improved = np.zeros(len(estimate), dtype=bool)
-            # Backtracking: take the longest of 1, 1/2, 1/4, ... that lowers the residual, so a
-            # point the fixed point already solved stays put and a poor start still converges.
+            # Backtracking: the longest of 1, 1/2, 1/4, 1/8 that lowers the residual, so a point
+            # already solved stays put and a poor start still converges.
             for fraction in (1.0, 0.5, 0.25, 0.125):
                 candidate = estimate - fraction * step
                 candidate_residual = self.distort(candidate) - distorted
