@@ -254,13 +254,13 @@ def ellipse_information(theta: np.ndarray, spacing_px: float = 1.0, samples: int
     grad = 2.0 * np.einsum("nij,nsj->nsi", A, d)
     dF = np.stack([-grad[..., 0], -grad[..., 1], d[..., 0] ** 2, 2.0 * d[..., 0] * d[..., 1], d[..., 1] ** 2], -1)
     g = dF / np.linalg.norm(grad, axis=-1, keepdims=True)
-    return np.einsum("ns,nsi,nsj->nij", weight, g, g)
+    return np.swapaxes(g * weight[..., None], 1, 2) @ g
 
 
 def _ring_geometry(conics: np.ndarray, radii: np.ndarray, K: np.ndarray, spacing_px: float):
     """Poses, unit-noise position covariances and centre rows of (N,3,3) pixel conics."""
     theta = conic_to_theta(conics)
-    Q = np.einsum("ji,njk,kl->nil", K, conics, K)
+    Q = K.T @ conics @ K
     centers, normals = circle_poses_batch(Q, radii)
     info = ellipse_information(np.nan_to_num(theta, nan=1.0), spacing_px)
     # Relative steps: pixels for the centre, a small fraction of A for its entries.
@@ -274,117 +274,159 @@ def _ring_geometry(conics: np.ndarray, radii: np.ndarray, K: np.ndarray, spacing
             moved = theta.copy()
             moved[:, k] += sign * step[:, k]
             Cm = theta_to_conic(moved)
-            Qm = np.einsum("ji,njk,kl->nil", K, Cm, K)
+            Qm = K.T @ Cm @ K
             cm, nm = circle_poses_batch(Qm, radii)
             # Follow each nominal branch: the perturbed solution with the closer normal.
-            dots = np.einsum("nbi,nci->nbc", normals, nm)
+            dots = normals @ np.swapaxes(nm, 1, 2)
             pick = np.argmax(dots, axis=2)  # (N, 2)
             derivative.append(np.take_along_axis(cm, pick[:, :, None], axis=1))
         jac[:, :, :, k] = (derivative[0] - derivative[1]) / (2.0 * step[:, k, None, None])
     info_reg = info + 1e-12 * np.eye(5) * np.trace(info, axis1=1, axis2=2)[:, None, None]
     cov_theta = np.linalg.inv(info_reg)
     cov_theta = np.nan_to_num(cov_theta, nan=0.0)
-    cov = np.einsum("nbik,nkl,nbjl->nbij", jac, cov_theta, jac)
+    cov = jac @ cov_theta[:, None] @ np.swapaxes(jac, -1, -2)
     return centers, normals, cov, theta
 
 
-def _fuse(p1, S1, p2, S2):
-    I1, I2 = np.linalg.inv(S1), np.linalg.inv(S2)
-    S = np.linalg.inv(I1 + I2)
-    return S @ (I1 @ p1 + I2 @ p2), 0.5 * (S + S.T)
-
-
 @dataclass
-class _MarkerObs:
-    marker: int
-    rings: dict  # Ring -> (centers (2,3), normals (2,3), unit covariances (2,3,3), theta (5,), conic)
+class _Observations:
+    """One row per (frame, marker) with both rings' candidate solutions (NaN when a ring is absent).
+
+    ``centers``/``normals`` (G, 2 rings, 2 solutions, 3), ``cov`` unit-noise covariances
+    (G, 2, 2, 3, 3), ``present`` (G, 2) outer/inner seen, ``row`` (G,) centre row (px) of the
+    reference ring, ``conics`` (G, 2, 3, 3) pixel conics."""
+
+    t: np.ndarray
+    frame: np.ndarray
+    marker: np.ndarray
+    centers: np.ndarray
+    normals: np.ndarray
+    cov: np.ndarray
+    present: np.ndarray
+    row: np.ndarray
+    conics: np.ndarray
+
+    @property
+    def reference_normals(self) -> np.ndarray:
+        """(G, 2, 3) candidate normals of the outer ring, or of the inner one when it is alone."""
+        return np.where(self.present[:, 0, None, None], self.normals[:, 0], self.normals[:, 1])
 
 
-def _unit_fixes(flight: Flight, options: MeasurementOptions):
-    """Per (frame, marker) observations with unit-noise covariances, grouped by frame."""
+def _observations(flight: Flight, options: MeasurementOptions) -> _Observations | None:
+    """Batched circle poses of every usable conic, grouped by (frame, marker)."""
     conics = flight.conics
     if conics is None or len(conics) == 0:
-        return []
-    keep = conics.score >= options.min_score
-    conics = conics.select(keep)
+        return None
+    conics = conics.select(conics.score >= options.min_score)
     config = flight.config
-    radii = np.array([config.marker(int(m)).radius(r) for m, r in zip(conics.marker, conics.ring)])
+    radius_of = {(m.id, r.value): m.radius(r) for m in config.markers for r in Ring}
+    radii = np.array([radius_of[(int(m), str(r))] for m, r in zip(conics.marker, conics.ring)])
     matrices = conics.matrices()
     matrices = matrices / np.linalg.norm(matrices, axis=(1, 2), keepdims=True)
-    K = config.camera.model.K
-    centers, normals, cov, theta = _ring_geometry(matrices, radii, K, options.edge_spacing_px)
+    centers, normals, cov, theta = _ring_geometry(matrices, radii, config.camera.model.K, options.edge_spacing_px)
     good = np.all(np.isfinite(centers.reshape(len(centers), -1)), axis=1) & np.all(np.isfinite(theta), axis=1)
-    frames: dict[int, tuple[float, dict[int, _MarkerObs]]] = {}
-    for i in np.flatnonzero(good):
-        frame = int(conics.frame[i])
-        t_frame, markers = frames.setdefault(frame, (float(conics.t[i]), {}))
-        marker = int(conics.marker[i])
-        obs = markers.setdefault(marker, _MarkerObs(marker, {}))
-        obs.rings[Ring(conics.ring[i])] = (centers[i], normals[i], cov[i], theta[i], matrices[i])
-    return sorted(((f, t, m) for f, (t, m) in frames.items()), key=lambda item: item[1])
+    idx = np.flatnonzero(good)
+    if len(idx) == 0:
+        return None
+    keys = np.stack([conics.frame[idx], conics.marker[idx]], axis=1)
+    unique, group = np.unique(keys, axis=0, return_inverse=True)
+    group = group.reshape(-1)
+    G = len(unique)
+    ring = (conics.ring[idx] == Ring.INNER.value).astype(int)
+    out_centers = np.full((G, 2, 2, 3), np.nan)
+    out_normals = np.full((G, 2, 2, 3), np.nan)
+    out_cov = np.full((G, 2, 2, 3, 3), np.nan)
+    out_conics = np.full((G, 2, 3, 3), np.nan)
+    present = np.zeros((G, 2), bool)
+    rows = np.full((G, 2), np.nan)
+    t = np.zeros(G)
+    out_centers[group, ring] = centers[idx]
+    out_normals[group, ring] = normals[idx]
+    out_cov[group, ring] = cov[idx]
+    out_conics[group, ring] = matrices[idx]
+    present[group, ring] = True
+    rows[group, ring] = theta[idx, 1]
+    t[group] = conics.t[idx]
+    row = np.where(present[:, 0], rows[:, 0], rows[:, 1])
+    order = np.lexsort((unique[:, 1], t))
+    return _Observations(t[order], unique[order, 0], unique[order, 1], out_centers[order], out_normals[order],
+                         out_cov[order], present[order], row[order], out_conics[order])
 
 
-def _resolve(obs_by_marker: dict[int, _MarkerObs], history: dict[int, tuple[float, np.ndarray]], t: float,
-             window: float) -> dict[int, tuple[int | None, NormalResolution]]:
-    """Chosen outer-ring (or only ring) solution index per marker, and how it was chosen."""
-    def reference(obs: _MarkerObs):
-        return obs.rings.get(Ring.OUTER) or obs.rings.get(Ring.INNER)
+def _resolve_all(obs: _Observations, window: float) -> tuple[np.ndarray, np.ndarray]:
+    """Chosen reference solution per (frame, marker) (-1 unresolved) and how (NormalResolution)."""
+    G = len(obs.t)
+    choice = np.full(G, -1)
+    how = np.full(G, NormalResolution.UNRESOLVED.value, dtype=object)
+    ref = obs.reference_normals
+    # Frames with several markers: the paper's rule on the first two, the others follow.
+    frames, start, count = np.unique(obs.frame, return_index=True, return_counts=True)
+    multi = count >= 2
+    if multi.any():
+        a = start[multi]
+        b = a + 1
+        dots = ref[a] @ np.swapaxes(ref[b], 1, 2)  # (F, 2, 2)
+        best = np.argmax(dots.reshape(len(a), 4), axis=1)
+        i, j = best // 2, best % 2
+        normal = ref[a, i] + ref[b, j]
+        for offset in range(int(count.max())):
+            has = multi & (count > offset)
+            rows = start[has] + offset
+            nrm = normal[np.searchsorted(a, start[has])]
+            choice[rows] = np.argmax(np.einsum("gki,gi->gk", ref[rows], nrm), axis=1)
+            how[rows] = NormalResolution.TWO_MARKERS.value
+    # Lone markers: the same marker's latest resolved normal within the window (in time order).
+    lone = np.flatnonzero(choice < 0)
+    if len(lone):
+        last: dict[int, tuple[float, np.ndarray]] = {}
+        resolved = np.flatnonzero(choice >= 0)
+        pointer = 0
+        for g in lone:
+            while pointer < len(resolved) and obs.t[resolved[pointer]] <= obs.t[g]:
+                r = resolved[pointer]
+                last[int(obs.marker[r])] = (obs.t[r], ref[r, choice[r]])
+                pointer += 1
+            previous = last.get(int(obs.marker[g]))
+            if previous is not None and obs.t[g] - previous[0] <= window:
+                choice[g] = int(np.argmax(ref[g] @ previous[1]))
+                how[g] = NormalResolution.TEMPORAL.value
+                last[int(obs.marker[g])] = (obs.t[g], ref[g, choice[g]])
+    return choice, how
 
-    result: dict[int, tuple[int | None, NormalResolution]] = {}
-    ids = sorted(obs_by_marker)
-    if len(ids) >= 2:
-        # Paper: the pair of solutions whose normals agree best; with more markers, the first two
-        # fix the reference normal and the others follow it.
-        ref = {m: reference(obs_by_marker[m]) for m in ids}
-        n1, n2 = ref[ids[0]][1], ref[ids[1]][1]
-        dots = n1 @ n2.T
-        i, j = np.unravel_index(int(np.argmax(dots)), dots.shape)
-        normal = n1[i] + n2[j]
-        for m in ids:
-            result[m] = (int(np.argmax(ref[m][1] @ normal)), NormalResolution.TWO_MARKERS)
-        return result
-    m = ids[0]
-    ref = reference(obs_by_marker[m])
-    previous = history.get(m)
-    if previous is not None and t - previous[0] <= window:
-        return {m: (int(np.argmax(ref[1] @ previous[1])), NormalResolution.TEMPORAL)}
-    return {m: (None, NormalResolution.UNRESOLVED)}
+
+def _select(obs: _Observations, choice: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per ring, the solution matching the marker's chosen normal (averaged when unresolved):
+    positions (G, 2, 3), unit-noise covariances (G, 2, 3, 3), the marker normal (G, 3) and the
+    ambiguity covariance (G, 2, 3, 3; half the solutions' difference, zero when resolved)."""
+    G = len(obs.t)
+    ref = obs.reference_normals
+    resolved = choice >= 0
+    normal = np.where(resolved[:, None], ref[np.arange(G), np.maximum(choice, 0)], ref[:, 0] + ref[:, 1])
+    normal = normal / np.linalg.norm(normal, axis=1, keepdims=True)
+    k = np.argmax(np.einsum("grsi,gi->grs", np.nan_to_num(obs.normals), normal), axis=2)  # (G, 2)
+    g_idx, r_idx = np.meshgrid(np.arange(G), np.arange(2), indexing="ij")
+    p = obs.centers[g_idx, r_idx, k]
+    S = obs.cov[g_idx, r_idx, k]
+    ambiguity = np.zeros_like(S)
+    if (~resolved).any():
+        u = ~resolved
+        c = obs.centers[u]  # (U, 2, 2, 3)
+        half = 0.5 * (c[:, :, 0] - c[:, :, 1])
+        p[u] = 0.5 * (c[:, :, 0] + c[:, :, 1])
+        S[u] = 0.5 * (obs.cov[u][:, :, 0] + obs.cov[u][:, :, 1])
+        ambiguity[u] = half[..., :, None] * half[..., None, :]
+    return p, S, normal, ambiguity
 
 
-def _marker_fix(obs: _MarkerObs, choice: int | None, sigma2: float, options: MeasurementOptions):
-    """Position, covariance, normal, ring agreement and rings of one marker in one frame."""
-    ref_ring = Ring.OUTER if Ring.OUTER in obs.rings else Ring.INNER
-    ref = obs.rings[ref_ring]
-    per_ring = {}
-    if choice is None:
-        normal = ref[1][0] + ref[1][1]
-        normal /= np.linalg.norm(normal)
-        for ring, (c, n, S, _, _) in obs.rings.items():
-            p = 0.5 * (c[0] + c[1])
-            half = 0.5 * (c[0] - c[1])
-            per_ring[ring] = (p, 0.5 * (S[0] + S[1]) * sigma2 + np.outer(half, half))
-    else:
-        normal = ref[1][choice]
-        for ring, (c, n, S, _, _) in obs.rings.items():
-            k = int(np.argmax(n @ normal))
-            per_ring[ring] = (c[k], S[k] * sigma2)
-    floor = options.covariance_floor * np.eye(3)
-    if len(per_ring) == 2:
-        (p1, S1), (p2, S2) = per_ring[Ring.OUTER], per_ring[Ring.INNER]
-        diff = p1 - p2
-        agreement = float(diff @ np.linalg.solve(S1 + S2 + 2 * floor, diff))
-        if agreement <= options.ring_gate:
-            p, S = _fuse(p1, S1 + floor, p2, S2 + floor)
-            return p, S, normal, agreement, (Ring.OUTER, Ring.INNER)
-        if options.ring_conflict is RingConflict.OUTER:
-            return p1, S1 + floor, normal, agreement, (Ring.OUTER,)
-        if options.ring_conflict is RingConflict.DROP:
-            return None
-        # UNION: one of the two is wrong and nothing says which; the midpoint with half the
-        # disagreement as one sigma along it covers both.
-        return 0.5 * (p1 + p2), 0.5 * (S1 + S2) + floor + 0.25 * np.outer(diff, diff), normal, agreement, (Ring.OUTER, Ring.INNER)
-    (ring, (p, S)), = per_ring.items()
-    return p, S + floor, normal, float("nan"), (ring,)
+def _ring_statistics(p: np.ndarray, S: np.ndarray, present: np.ndarray) -> np.ndarray:
+    """Squared Mahalanobis distance between the two rings' centres with unit-noise covariances (G,);
+    NaN where a ring is missing."""
+    both = present.all(axis=1)
+    out = np.full(len(p), np.nan)
+    if both.any():
+        d = p[both, 0] - p[both, 1]
+        out[both] = np.einsum("gi,gi->g", d, np.linalg.solve(S[both, 0] + S[both, 1], d[..., None])[..., 0])
+    return out
 
 
 def calibrate_edge_noise(flight: Flight, options: MeasurementOptions = MeasurementOptions()) -> float | None:
@@ -393,29 +435,18 @@ def calibrate_edge_noise(flight: Flight, options: MeasurementOptions = Measureme
     The rings of a marker are independent fits of the same centre, so with unit edge noise their
     squared Mahalanobis distance is ``sigma^2 chi2(3)``; the median ratio estimates ``sigma^2``
     robustly (outliers do not move a median). None if fewer than ``options.min_calibration_pairs``
-    frames show both rings of a marker."""
-    return _calibrate(_unit_fixes(flight, options), options)
+    frames show both rings of a marker with a resolved sign."""
+    obs = _observations(flight, options)
+    if obs is None:
+        return None
+    choice, _ = _resolve_all(obs, options.temporal_window)
+    return _calibrate(obs, choice, options)
 
 
-def _calibrate(grouped, options: MeasurementOptions) -> float | None:
-    stats = []
-    history: dict[int, tuple[float, np.ndarray]] = {}
-    for _, t, markers in grouped:
-        choices = _resolve(markers, history, t, options.temporal_window)
-        for m, (choice, _) in choices.items():
-            obs = markers[m]
-            if len(obs.rings) != 2 or choice is None:
-                continue
-            ref = obs.rings[Ring.OUTER]
-            normal = ref[1][choice]
-            history[m] = (t, normal)
-            pr = []
-            for ring in (Ring.OUTER, Ring.INNER):
-                c, n, S, _, _ = obs.rings[ring]
-                k = int(np.argmax(n @ normal))
-                pr.append((c[k], S[k]))
-            diff = pr[0][0] - pr[1][0]
-            stats.append(float(diff @ np.linalg.solve(pr[0][1] + pr[1][1], diff)))
+def _calibrate(obs: _Observations, choice: np.ndarray, options: MeasurementOptions) -> float | None:
+    p, S, _, _ = _select(obs, choice)
+    stats = _ring_statistics(p, S, obs.present)
+    stats = stats[(choice >= 0) & np.isfinite(stats)]
     if len(stats) < options.min_calibration_pairs:
         return None
     return float(np.sqrt(np.median(stats) / _CHI2_3_MEDIAN))
@@ -426,35 +457,57 @@ def fiducial_fixes(flight: Flight, options: MeasurementOptions = MeasurementOpti
 
     See the module docstring for the steps and the covariance model. Conics that are not images of
     a circle are skipped. Returns an empty list when the flight has no conics."""
-    grouped = _unit_fixes(flight, options)
+    obs = _observations(flight, options)
+    if obs is None:
+        return []
+    choice, how = _resolve_all(obs, options.temporal_window)
     sigma = options.edge_noise_px
     if sigma is None:
-        sigma = _calibrate(grouped, options) or DEFAULT_EDGE_NOISE_PX
+        sigma = _calibrate(obs, choice, options) or DEFAULT_EDGE_NOISE_PX
     sigma2 = sigma * sigma
+    p, S_unit, normal, ambiguity = _select(obs, choice)
+    S = S_unit * sigma2 + ambiguity
+    floor = options.covariance_floor * np.eye(3)
+    G = len(obs.t)
+    both = obs.present.all(axis=1)
+    agreement = np.full(G, np.nan)
+    agreement[both] = _ring_statistics(p[both], S[both] + 2 * floor, obs.present[both])
+    position = np.where(obs.present[:, 0, None], p[:, 0], p[:, 1])
+    covariance = np.where(obs.present[:, 0, None, None], S[:, 0], S[:, 1]) + floor
+    rings = np.where(obs.present[:, 0], 1, 2)  # 1: outer only, 2: inner only, 3: both fused, 4: union
+    keep = np.ones(G, bool)
+    fuse = both & (agreement <= options.ring_gate)
+    if fuse.any():
+        I1 = np.linalg.inv(S[fuse, 0] + floor)
+        I2 = np.linalg.inv(S[fuse, 1] + floor)
+        fused = np.linalg.inv(I1 + I2)
+        covariance[fuse] = 0.5 * (fused + np.swapaxes(fused, 1, 2))
+        position[fuse] = (fused @ ((I1 @ p[fuse, 0][..., None]) + (I2 @ p[fuse, 1][..., None])))[..., 0]
+        rings[fuse] = 3
+    conflict = both & ~(agreement <= options.ring_gate)
+    if conflict.any():
+        if options.ring_conflict is RingConflict.DROP:
+            keep &= ~conflict
+        elif options.ring_conflict is RingConflict.UNION:
+            # One ring is wrong and nothing says which: the midpoint, with half the disagreement as
+            # one sigma along it.
+            d = p[conflict, 0] - p[conflict, 1]
+            position[conflict] = 0.5 * (p[conflict, 0] + p[conflict, 1])
+            covariance[conflict] = 0.5 * (S[conflict, 0] + S[conflict, 1]) + floor + 0.25 * d[:, :, None] * d[:, None, :]
+            rings[conflict] = 4
+    ring_names = {1: (Ring.OUTER,), 2: (Ring.INNER,), 3: (Ring.OUTER, Ring.INNER), 4: (Ring.OUTER, Ring.INNER)}
     camera = flight.config.camera
-    height = camera.model.height
-    fixes: list[FiducialFix] = []
-    history: dict[int, tuple[float, np.ndarray]] = {}
-    for frame, t_frame, markers in grouped:
-        choices = _resolve(markers, history, t_frame, options.temporal_window)
-        for m, (choice, how) in choices.items():
-            obs = markers[m]
-            fused = _marker_fix(obs, choice, sigma2, options)
-            if fused is None:
-                continue
-            p, S, normal, agreement, rings = fused
-            if choice is not None:
-                history[m] = (t_frame, normal)
-            row = float(obs.rings[rings[0]][3][1])
-            t = t_frame + camera.readout * (row / (height - 1) - 0.5)
-            fixes.append(
-                FiducialFix(
-                    t=t, frame=frame, marker=m, position_C=p, covariance_C=0.5 * (S + S.T), normal_C=normal,
-                    ring_agreement=agreement, rings=rings,
-                    conics={ring: value[4] for ring, value in obs.rings.items()},
-                    resolution=how, t_frame=t_frame, row=row, edge_noise_px=float(sigma),
-                )
-            )
+    t = obs.t + camera.readout * (obs.row / (camera.model.height - 1) - 0.5)
+    fixes = []
+    for g in np.flatnonzero(keep):
+        fixes.append(FiducialFix(
+            t=float(t[g]), frame=int(obs.frame[g]), marker=int(obs.marker[g]), position_C=position[g],
+            covariance_C=covariance[g], normal_C=normal[g], ring_agreement=float(agreement[g]),
+            rings=ring_names[int(rings[g])],
+            conics={r: obs.conics[g, k] for k, r in enumerate((Ring.OUTER, Ring.INNER)) if obs.present[g, k]},
+            resolution=NormalResolution(how[g]), t_frame=float(obs.t[g]), row=float(obs.row[g]),
+            edge_noise_px=float(sigma),
+        ))
     fixes.sort(key=lambda fix: (fix.t, fix.marker))
     return fixes
 

@@ -141,3 +141,18 @@ def test_gate_rejects_outlier_and_keeps_state():
     np.testing.assert_array_equal(same.vector, state.vector)
     _, _, result = ukf.update(state, P, h, np.array([1.0, 0.0]), np.eye(2), gate=13.8)
     assert result.accepted and result.nis == pytest.approx(0.5)
+
+
+def test_block_gating_drops_only_the_outlier_block():
+    space = ProductSpace(0, 2)
+    ukf = UnscentedFilter(space)
+    state, P = State(np.zeros((0, 3, 3)), np.zeros(2)), np.eye(2)
+    h = lambda pts, v: np.concatenate([pts.vector, pts.vector], axis=1) + v  # noqa: E731
+    y = np.array([0.5, 0.0, 40.0, 0.0])
+    new, P_new, result = ukf.update(state, P, h, y, np.eye(4), blocks=[np.array([0, 1]), np.array([2, 3])],
+                                    block_gates=[13.8, 13.8])
+    assert result.accepted and result.block_gated == (False, True)
+    # Same as updating with the first block alone.
+    alone, P_alone, _ = ukf.update(state, P, lambda pts, v: pts.vector + v, y[:2], np.eye(2))
+    np.testing.assert_allclose(new.vector, alone.vector, atol=1e-12)
+    np.testing.assert_allclose(P_new, P_alone, atol=1e-12)

@@ -75,15 +75,29 @@ def retract(state: State, xi: np.ndarray, space: ProductSpace) -> SigmaBatch:
     xi = np.atleast_2d(xi)
     nr = 3 * space.n_rot
     rot = xi[:, :nr].reshape(len(xi), space.n_rot, 3)
-    rotations = np.einsum("rij,srjk->srik", state.rotations, lie.exp(rot))
+    rotations = np.broadcast_to(state.rotations, (len(xi),) + state.rotations.shape).copy()
+    # Sigma points from the lower-triangular factor mostly leave the rotations alone: only the
+    # rows that move them pay for exp.
+    moving = np.flatnonzero(np.any(rot != 0.0, axis=(1, 2)))
+    if len(moving):
+        rotations[moving] = state.rotations[None] @ lie.exp(rot[moving])
     return SigmaBatch(rotations, state.vector[None, :] + xi[:, nr:])
 
 
 def local(batch: SigmaBatch, mean: State, space: ProductSpace) -> np.ndarray:
     """``chi_i (-) chi_bar`` for a batch: (S, dim) tangent vectors."""
-    relative = np.einsum("rji,srjk->srik", mean.rotations, batch.rotations)
-    rot = lie.log(relative).reshape(len(batch), 3 * space.n_rot)
-    return np.concatenate([rot, batch.vector - mean.vector[None, :]], axis=1)
+    S = len(batch)
+    out = np.empty((S, space.dim))
+    nr = 3 * space.n_rot
+    out[:, nr:] = batch.vector - mean.vector[None, :]
+    if nr:
+        # Points whose rotations equal the mean's (most of a sigma set) have a zero rotation part.
+        moved = np.flatnonzero(np.any((batch.rotations != mean.rotations[None]).reshape(S, -1), axis=1))
+        out[:, :nr] = 0.0
+        if len(moved):
+            relative = np.swapaxes(mean.rotations, -1, -2)[None] @ batch.rotations[moved]
+            out[moved, :nr] = lie.log(relative).reshape(len(moved), nr)
+    return out
 
 
 def retract_state(state: State, xi: np.ndarray, space: ProductSpace) -> State:
@@ -199,6 +213,8 @@ class UpdateResult:
     innovation: np.ndarray
     innovation_covariance: np.ndarray
     gated: bool = False
+    block_nis: tuple[float, ...] = ()
+    block_gated: tuple[bool, ...] = ()
 
 
 ProcessModel = Callable[[SigmaBatch, np.ndarray], SigmaBatch]
@@ -206,13 +222,22 @@ MeasurementModel = Callable[[SigmaBatch, np.ndarray], np.ndarray]
 
 
 def _block_factor(P: np.ndarray, N: np.ndarray, diagnostics: Diagnostics | None, where: str) -> np.ndarray:
-    """Cholesky factor of ``diag(P, N)`` (blockwise: the blocks are independent)."""
-    n, q = len(P), len(N)
+    """Cholesky factor of ``diag(P, N)`` (blockwise: the blocks are independent). ``N`` may be given
+    as a 1-D array of variances (a diagonal covariance)."""
+    n = len(P)
+    q = len(N)
     L = np.zeros((n + q, n + q))
     L[:n, :n] = robust_cholesky(P, diagnostics, where + " state")
     if q:
-        L[n:, n:] = robust_cholesky(N, diagnostics, where + " noise")
+        if N.ndim == 1:
+            L[range(n, n + q), range(n, n + q)] = np.sqrt(np.maximum(N, 0.0))
+        else:
+            L[n:, n:] = robust_cholesky(N, diagnostics, where + " noise")
     return L
+
+
+def _finite(*arrays: np.ndarray) -> bool:
+    return bool(np.isfinite(sum(float(np.sum(a)) for a in arrays)))
 
 
 class UnscentedFilter:
@@ -232,57 +257,104 @@ class UnscentedFilter:
         return self._weights[n]
 
     def _sigma(self, mean: State, P: np.ndarray, noise_cov: np.ndarray, where: str):
+        """Weights, increments ``[0; gamma L^T; -gamma L^T]`` on ``diag(P, noise)``, the sigma states
+        ``mean (+) increment`` and the noise parts."""
         n, q = len(P), len(noise_cov)
-        w = self.weights(n + q)
+        N = n + q
+        w = self.weights(N)
         L = _block_factor(P, noise_cov, self.diagnostics, where)
-        delta = np.zeros((2 * (n + q) + 1, n + q))
-        delta[1 : n + q + 1] = w.gamma * L.T
-        delta[n + q + 1 :] = -w.gamma * L.T
-        return w, delta, retract(mean, delta[:, :n], self.space), delta[:, n:]
+        delta = np.empty((2 * N + 1, N))
+        delta[0] = 0.0
+        delta[1 : N + 1] = w.gamma * L.T
+        delta[N + 1 :] = -delta[1 : N + 1]
+        nr = 3 * self.space.n_rot
+        rotations = np.broadcast_to(mean.rotations, (2 * N + 1,) + mean.rotations.shape).copy()
+        if nr:
+            # Only the first columns of the lower factor move the rotations; exp(-phi) = exp(phi)^T.
+            rot = delta[1 : N + 1, :nr].reshape(N, self.space.n_rot, 3)
+            moving = np.flatnonzero(np.any(rot != 0.0, axis=(1, 2)))
+            if len(moving):
+                E = lie.exp(rot[moving])
+                rotations[1 + moving] = mean.rotations[None] @ E
+                rotations[N + 1 + moving] = mean.rotations[None] @ np.swapaxes(E, -1, -2)
+        points = SigmaBatch(rotations, mean.vector[None, :] + delta[:, nr:n])
+        return w, delta, points, delta[:, n:]
 
     def propagate(self, mean: State, P: np.ndarray, f: ProcessModel, Q: np.ndarray) -> tuple[State, np.ndarray]:
         """Propagation: sigma points on ``diag(P, Q)`` through ``f(points, noise)``; the mean is the
-        propagated central point, ``P = sum W_c eps eps^T``."""
+        propagated central point, ``P = sum W_c eps eps^T``. ``Q`` is a covariance matrix or a 1-D
+        array of variances (diagonal)."""
         w, _, points, noise = self._sigma(mean, P, Q, "propagation")
         moved = f(points, noise)
         new_mean = moved.point(0)
-        eps = local(moved, new_mean, self.space)
-        P_new = symmetrize(np.einsum("s,si,sj->ij", w.wc[1:], eps[1:], eps[1:]))
-        if not (np.all(np.isfinite(P_new)) and np.all(np.isfinite(new_mean.vector)) and np.all(np.isfinite(new_mean.rotations))):
+        eps = local(moved, new_mean, self.space)[1:]
+        P_new = symmetrize((eps.T * w.wc[1:]) @ eps)
+        if not _finite(P_new, new_mean.vector, new_mean.rotations):
             raise EstimationError("propagation produced non-finite values")
         return new_mean, P_new
 
     def update(self, mean: State, P: np.ndarray, h: MeasurementModel, y: np.ndarray, R: np.ndarray,
-               kind: OutputKind = OutputKind.VECTOR, gate: float | None = None) -> tuple[State, np.ndarray, UpdateResult]:
+               kind: OutputKind = OutputKind.VECTOR, gate: float | None = None,
+               blocks: list[np.ndarray] | None = None, block_gates: list[float | None] | None = None,
+               ) -> tuple[State, np.ndarray, UpdateResult]:
         """Update with measurement ``y`` (vector, or a 3x3 rotation for SO(3) outputs) of noise
-        covariance ``R``: sigma points on ``diag(P, R)`` through ``h(points, noise)``. When ``gate``
-        is given and the normalized innovation squared exceeds it, the update is skipped
-        (``gated``)."""
+        covariance ``R``: sigma points on ``diag(P, R)`` through ``h(points, noise)``.
+
+        Gating: with ``gate``, an update whose normalized innovation squared exceeds it is skipped
+        (``gated``). A stacked vector measurement may be split into ``blocks`` (index arrays into
+        ``y``) with their own ``block_gates``: blocks whose marginal NIS exceeds their gate are
+        dropped and the update uses the others (the sigma outputs are reused: marginalizing the
+        unscented transform over dropped outputs is exact)."""
         n = len(P)
         w, delta, points, noise = self._sigma(mean, P, R, "update")
         Y = h(points, noise)
         if kind is OutputKind.SO3:
             y_bar = lie.weighted_mean(Y, w.wm, initial=Y[0])
-            eps_y = lie.log(np.einsum("ji,sjk->sik", y_bar, Y))
+            eps_y = lie.log(np.swapaxes(y_bar, -1, -2)[None] @ Y)
             innovation = lie.log(y_bar.T @ np.asarray(y))
         else:
             y_bar = w.wm @ Y
             eps_y = Y - y_bar
             innovation = np.asarray(y, dtype=float) - y_bar
-        Pyy = symmetrize(np.einsum("s,si,sj->ij", w.wc, eps_y, eps_y))
-        Pxy = np.einsum("s,si,sj->ij", w.wc[1:], delta[1:, :n], eps_y[1:])
-        L = robust_cholesky(Pyy, self.diagnostics, "innovation covariance")
-        whitened = np.linalg.solve(L, innovation)
-        nis = float(whitened @ whitened)
+        Pyy = symmetrize((eps_y.T * w.wc) @ eps_y)
+        block_nis: list[float] = []
+        block_gated: list[bool] = []
+        if blocks is not None:
+            keep = np.zeros(len(innovation), bool)
+            for b, index in enumerate(blocks):
+                sub = Pyy[np.ix_(index, index)]
+                try:
+                    value = float(innovation[index] @ np.linalg.solve(sub, innovation[index]))
+                except np.linalg.LinAlgError:
+                    value = np.inf
+                threshold = None if block_gates is None else block_gates[b]
+                rejected = threshold is not None and not value <= threshold
+                block_nis.append(value)
+                block_gated.append(rejected)
+                keep[index] = not rejected
+            if not keep.any():
+                return mean, P, UpdateResult(False, np.inf, innovation, Pyy, True, tuple(block_nis), tuple(block_gated))
+            if not keep.all():
+                eps_y, innovation, Pyy = eps_y[:, keep], innovation[keep], Pyy[np.ix_(keep, keep)]
+        Pxy = (delta[1:, :n].T * w.wc[1:]) @ eps_y[1:]
+        # One solve gives Pyy^-1 [Pxy^T | innovation]; a robust factor only if Pyy is not SPD.
+        rhs = np.concatenate([Pxy.T, innovation[:, None]], axis=1)
+        try:
+            np.linalg.cholesky(Pyy)
+            solved = np.linalg.solve(Pyy, rhs)
+        except np.linalg.LinAlgError:
+            L = robust_cholesky(Pyy, self.diagnostics, "innovation covariance")
+            Pyy = L @ L.T
+            solved = np.linalg.solve(Pyy, rhs)
+        nis = float(innovation @ solved[:, -1])
         if gate is not None and nis > gate:
-            return mean, P, UpdateResult(False, nis, innovation, Pyy, gated=True)
-        # K = Pxy Pyy^-1 via the Cholesky factor: K^T = L^-T L^-1 Pxy^T.
-        K = np.linalg.solve(L.T, np.linalg.solve(L, Pxy.T)).T
+            return mean, P, UpdateResult(False, nis, innovation, Pyy, True, tuple(block_nis), tuple(block_gated))
+        K = solved[:, :-1].T
         xi = K @ innovation
-        P_new = symmetrize(P - K @ Pyy @ K.T)
+        P_new = symmetrize(P - K @ Pxy.T)
         new_mean = retract_state(mean, xi, self.space)
-        if not (np.all(np.isfinite(P_new)) and np.all(np.isfinite(new_mean.vector)) and np.all(np.isfinite(new_mean.rotations))):
+        if not _finite(P_new, new_mean.vector, new_mean.rotations):
             self.diagnostics.nonfinite_rejections += 1
             self.diagnostics.note("update rejected: non-finite result")
-            return mean, P, UpdateResult(False, nis, innovation, Pyy)
-        return new_mean, P_new, UpdateResult(True, nis, innovation, Pyy)
+            return mean, P, UpdateResult(False, nis, innovation, Pyy, False, tuple(block_nis), tuple(block_gated))
+        return new_mean, P_new, UpdateResult(True, nis, innovation, Pyy, False, tuple(block_nis), tuple(block_gated))

@@ -1,0 +1,221 @@
+"""The paper's slung-load model (section III-C): state layout, IMU process model, measurements.
+
+State ``x = {R_GL; p_L, v_L, l, dt_CB, t_LF_1..m}`` on ``SO(3) x R^(10 + 3m)``; vector layout
+``[p(3), v(3), l, dt(3), tf_1(3), ..., tf_m(3)]``, tangent layout ``[theta(3), p, v, l, dt, tf...]``.
+
+Process (bird IMU, no bias states, as in the paper): between two filter epochs the IMU samples are
+preintegrated with the simulator's/GTSAM's zero-order-hold convention (sample ``k`` is the mean rate
+and specific force over ``[t_k, t_k+1]``)::
+
+    dR = prod exp(w_k dt_k),  dv = sum dR_k a_k dt_k,  dp = sum (dv_k dt_k + dR_k a_k dt_k^2 / 2)
+
+and each sigma point moves exactly with the full-rate IMU (the central point is the full-rate
+mean propagation). Process noise over an interval ``T`` enters as the discrete model::
+
+    R' = R dR exp(n_theta),                 n_theta ~ N(0, s_g^2 T I)
+    v' = v + g T + R dv + R dR n_v,         n_v     ~ N(0, s_a^2 T I)
+    p' = p + v T + g T^2/2 + R dp + R dR (n_v T/2 + n_p),  n_p ~ N(0, s_a^2 T^3/12 I)
+    l' = l + n_l,  dt' = dt + n_dt,  tf_i' = tf_i + n_tf   (random walks, densities in FilterOptions)
+
+so angle, velocity and position variances and the v-p correlation match white gyro/accel noise
+of densities ``s_g``, ``s_a`` (flight.yaml ``imu``) integrated over ``T``.
+
+Measurements (paper eq. for y_R, y_p, y_l):
+* AHRS rotation ``y_R = log(R_bar^T R_GL) + n``, measured 0; noise roll/pitch and heading sigmas
+  (flight.yaml ``ahrs``) given about G's axes and rotated into L.
+* fiducial ``y_p_i = R_CG (p_L + R_GL t_LF_i - p_B) + t_CB + dt_CB + n`` with the fix's covariance.
+* rope ``y_l = |p_L - p_A| - l + n`` measured 0 (``p_A`` the attach point).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fgloc.flight import ImuSeries
+from fgloc.ukf import lie
+from fgloc.ukf.core import ProductSpace, SigmaBatch
+
+GRAVITY = np.array([0.0, 0.0, -9.80665])
+
+
+@dataclass(frozen=True)
+class StateLayout:
+    """Index bookkeeping for ``m`` markers (vector part and tangent offsets)."""
+
+    marker_ids: tuple[int, ...]
+
+    @property
+    def space(self) -> ProductSpace:
+        return ProductSpace(1, 10 + 3 * len(self.marker_ids))
+
+    @property
+    def dim(self) -> int:
+        return self.space.dim
+
+    # vector-part slices
+    P = slice(0, 3)
+    V = slice(3, 6)
+    L = 6
+    DT = slice(7, 10)
+
+    def tf(self, k: int) -> slice:
+        """Vector-part slice of the k-th marker's ``t_LF``."""
+        return slice(10 + 3 * k, 13 + 3 * k)
+
+    # tangent offsets = vector offsets + 3 (the rotation comes first)
+    @staticmethod
+    def tangent(vector_index: int | slice) -> int | slice:
+        if isinstance(vector_index, slice):
+            return slice(vector_index.start + 3, vector_index.stop + 3)
+        return vector_index + 3
+
+    @property
+    def noise_dim(self) -> int:
+        """Process noise: theta(3), v(3), p(3), l(1), dt(3), tf(3m)."""
+        return 13 + 3 * len(self.marker_ids)
+
+
+@dataclass(frozen=True)
+class ProcessNoise:
+    """Continuous-time densities: gyro (rad/s/sqrt(Hz)), accel (m/s^2/sqrt(Hz)), rope length,
+    lever-arm misalignment and marker-position random walks (m/sqrt(s))."""
+
+    gyro: float
+    accel: float
+    rope: float
+    dt: float
+    tf: float
+
+    def variances(self, layout: StateLayout, T: float) -> np.ndarray:
+        """Variances (the diagonal) of the discrete process noise over ``T`` s (module docstring)."""
+        m = len(layout.marker_ids)
+        rates = np.concatenate([
+            np.full(3, self.gyro**2),
+            np.full(3, self.accel**2),
+            np.full(3, self.accel**2 * T * T / 12.0),
+            [self.rope**2],
+            np.full(3, self.dt**2),
+            np.full(3 * m, self.tf**2),
+        ])
+        return np.maximum(rates * T, 1e-30)
+
+    def covariance(self, layout: StateLayout, T: float) -> np.ndarray:
+        """Diagonal discrete process-noise covariance matrix over ``T`` s."""
+        return np.diag(self.variances(layout, T))
+
+
+@dataclass
+class Preintegrated:
+    """IMU increments over consecutive epoch intervals: ``dR`` (K, 3, 3), ``dv`` (K, 3), ``dp`` (K, 3),
+    interval lengths ``T`` (K,) (s)."""
+
+    dR: np.ndarray
+    dv: np.ndarray
+    dp: np.ndarray
+    T: np.ndarray
+
+
+def preintegrate(imu: ImuSeries, epochs: np.ndarray) -> Preintegrated:
+    """Zero-order-hold IMU increments between consecutive ``epochs`` (sorted, s), vectorized over
+    intervals. The sample in force at a time is the last one at or before it (the first before the
+    IMU starts)."""
+    epochs = np.asarray(epochs, dtype=float)
+    inside = imu.t[(imu.t > epochs[0]) & (imu.t < epochs[-1])]
+    breaks = np.union1d(epochs, inside)
+    start, dt = breaks[:-1], np.diff(breaks)
+    sample = np.clip(np.searchsorted(imu.t, start, side="right") - 1, 0, len(imu.t) - 1)
+    interval = np.searchsorted(epochs, start, side="right") - 1
+    K = len(epochs) - 1
+    counts = np.bincount(interval, minlength=K)
+    M = int(counts.max()) if len(counts) else 0
+    first = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    slot = np.arange(len(start)) - first[interval]
+    D = np.zeros((K, M))
+    W = np.zeros((K, M, 3))
+    A = np.zeros((K, M, 3))
+    D[interval, slot] = dt
+    W[interval, slot] = imu.gyro[sample]
+    A[interval, slot] = imu.accel[sample]
+    dR = np.tile(np.eye(3), (K, 1, 1))
+    dv = np.zeros((K, 3))
+    dp = np.zeros((K, 3))
+    for j in range(M):
+        h = D[:, j]
+        acc = np.einsum("kij,kj->ki", dR, A[:, j])
+        dp += dv * h[:, None] + 0.5 * acc * (h * h)[:, None]
+        dv += acc * h[:, None]
+        dR = dR @ lie.exp(W[:, j] * h[:, None])
+    return Preintegrated(dR, dv, dp, np.diff(epochs))
+
+
+def process(points: SigmaBatch, noise: np.ndarray, layout: StateLayout, dR: np.ndarray, dv: np.ndarray,
+            dp: np.ndarray, T: float) -> SigmaBatch:
+    """Vectorized discrete process model of the module docstring for one interval."""
+    R = points.rotations[:, 0]
+    x = points.vector
+    n_theta = noise[:, 0:3]
+    RdR = R @ dR
+    new_R = RdR.copy()
+    turning = np.flatnonzero(np.any(n_theta != 0.0, axis=1))  # only gyro-noise sigma points
+    if len(turning):
+        new_R[turning] = RdR[turning] @ lie.exp(n_theta[turning])
+    v = x[:, 3:6]
+    out = x.copy()
+    # [R dv | R dp] in one product, then the accel noise rotated by R dR.
+    increments = R @ np.stack([dv, dp], axis=1)
+    kicks = RdR @ np.stack([noise[:, 3:6], 0.5 * T * noise[:, 3:6] + noise[:, 6:9]], axis=2)
+    out[:, 3:6] = v + GRAVITY * T + increments[:, :, 0] + kicks[:, :, 0]
+    out[:, 0:3] = x[:, 0:3] + v * T + 0.5 * GRAVITY * T * T + increments[:, :, 1] + kicks[:, :, 1]
+    out[:, 6:] += noise[:, 9:]
+    return SigmaBatch(new_R[:, None], out)
+
+
+def fiducial_model(points: SigmaBatch, noise: np.ndarray, k: int, R_CG: np.ndarray, t_CB: np.ndarray,
+                   p_B: np.ndarray) -> np.ndarray:
+    """Paper's y_p for the k-th marker over a sigma batch, plus additive noise: (S, 3)."""
+    R = points.rotations[:, 0]
+    x = points.vector
+    tf = x[:, 10 + 3 * k : 13 + 3 * k]
+    p_F = x[:, 0:3] + (R @ tf[:, :, None])[:, :, 0]
+    return (p_F - p_B) @ R_CG.T + t_CB + x[:, 7:10] + noise
+
+
+def rope_model(points: SigmaBatch, noise: np.ndarray, p_A: np.ndarray) -> np.ndarray:
+    """Virtual rope measurement ``|p_L - p_A| - l`` plus noise: (S, 1)."""
+    x = points.vector
+    return (np.linalg.norm(x[:, 0:3] - p_A, axis=1) - x[:, 6])[:, None] + noise
+
+
+def ahrs_model(points: SigmaBatch, noise: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
+    """Paper's ``y_R = log(R_bar^T R_GL)`` plus noise: (S, 3)."""
+    relative = R_ref.T[None] @ points.rotations[:, 0]
+    return lie.log(relative) + noise
+
+
+def frame_model(points: SigmaBatch, noise: np.ndarray, slots: list[int], delta: np.ndarray, E: np.ndarray,
+                accel: np.ndarray, R_CG: np.ndarray, t_CB: np.ndarray, p_B: np.ndarray,
+                p_A: np.ndarray | None) -> np.ndarray:
+    """Stacked measurement of one frame over a sigma batch: each fix ``i`` (marker slot ``slots[i]``)
+    at its rolling-shutter exposure time ``t + delta_i``, then the rope at ``t`` when ``p_A`` is given.
+
+    The state at the epoch ``t`` is carried to ``t + delta`` with the IMU in force at ``t``:
+    ``R(t+d) = R E`` with ``E = exp(gyro d)``, ``p(t+d) = p + v d + (R a + g) d^2 / 2`` (exact for the
+    zero-order-hold IMU; ``|d|`` is at most half the readout time). ``R_CG`` (n,3,3) and ``p_B`` (n,3)
+    are the master's camera rotation and position at each fix's time. Returns (S, 3n [+1])."""
+    R = points.rotations[:, 0]
+    x = points.vector
+    p, v, dt = x[:, 0:3], x[:, 3:6], x[:, 7:10]
+    acc = R @ accel + GRAVITY
+    outputs = []
+    for i, k in enumerate(slots):
+        d = float(delta[i])
+        tf = x[:, 10 + 3 * k : 13 + 3 * k]
+        R_i = R @ E[i] if d != 0.0 else R
+        p_i = p + v * d + 0.5 * d * d * acc if d != 0.0 else p
+        p_F = p_i + (R_i @ tf[:, :, None])[:, :, 0]
+        outputs.append((p_F - p_B[i]) @ R_CG[i].T + t_CB + dt)
+    if p_A is not None:
+        outputs.append((np.linalg.norm(p - p_A, axis=1) - x[:, 6])[:, None])
+    return np.concatenate(outputs, axis=1) + noise
