@@ -8,6 +8,7 @@ corrupted one way at a time; each corruption must raise :class:`FlightFormatErro
 from __future__ import annotations
 
 import os
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -135,9 +136,15 @@ def make_flight() -> Flight:
     return Flight(config, master, ImuSeries(t_imu, gyro, accel), ahrs, frames, conics, truth)
 
 
+@pytest.fixture(scope="module")
+def pristine_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One valid flight written once; tests corrupt copies of it."""
+    return save_flight(make_flight(), tmp_path_factory.mktemp("pristine") / "flight")
+
+
 @pytest.fixture()
-def flight_dir(tmp_path: Path) -> Path:
-    return save_flight(make_flight(), tmp_path / "flight")
+def flight_dir(pristine_dir: Path, tmp_path: Path) -> Path:
+    return Path(shutil.copytree(pristine_dir, tmp_path / "flight"))
 
 
 # --------------------------------------------------------------------------------------------
