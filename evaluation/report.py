@@ -19,7 +19,7 @@ from typing import Callable
 import numpy as np
 
 from evaluation import report_plots
-from evaluation.comparison import AXES, Comparison
+from evaluation.comparison import Comparison
 from fgloc.flight import atomic_write_bytes, atomic_write_text
 
 REPORT_MD = "report.md"
@@ -68,18 +68,18 @@ def _nees_text(evaluation) -> str:
     if evaluation.nees_band is None or not np.isfinite(evaluation.nees_mean):
         return "-"
     low, high = evaluation.nees_band
-    verdict = {True: "inside", False: "outside", None: ""}[evaluation.nees_consistent]
+    verdict = {True: "in", False: "out", None: ""}[evaluation.nees_consistent]
     return f"{evaluation.nees_mean:.2f} [{low:.2f}, {high:.2f}] {verdict}"
 
 
 def summary_rows(comparison: Comparison) -> tuple[list[str], Rows]:
     """Per method: status, 3D RMSE and maximum (cm), mean position NEES with its 95 % band (3 dof),
     runtime and real-time factor. Returns (header, rows)."""
-    header = ["Method", "Status", "3D RMSE (cm)", "3D max (cm)", "NEES mean [95 % band]", "Runtime (s)", "Speed (x real time)"]
+    header = ["Method", "Status", "3D RMSE (cm)", "3D max (cm)", "NEES [95 % band]", "Runtime (s)", "x real time"]
     rows: Rows = []
     for run in comparison.runs:
         evaluation = comparison.evaluations.get(run.name)
-        status = "ok" if run.ok else f"failed: {run.error}"
+        status = "ok" if run.ok else "failed"
         factor = comparison.real_time_factor(run)
         row = [run.name, status]
         if evaluation is not None:
@@ -89,6 +89,14 @@ def summary_rows(comparison: Comparison) -> tuple[list[str], Rows]:
         row += [f"{run.runtime:.1f}", f"{factor:.1f}" if run.ok else "-"]
         rows.append(row)
     return header, rows
+
+
+def failure_lines(comparison: Comparison) -> list[str]:
+    """One line per failed method (and the missing bound): what went wrong."""
+    lines = [f"{run.name} failed after {run.runtime:.1f} s: {run.error}" for run in comparison.runs if not run.ok]
+    if comparison.bound is None and comparison.bound_error:
+        lines.append(f"Cramer-Rao bound not available: {comparison.bound_error}")
+    return lines
 
 
 def _parameter_label(name: str) -> str:
@@ -167,8 +175,10 @@ _EXPLANATION = (
     "(1 per sample would be far too narrow: neighbouring errors are correlated). RMSE/√CRB: RMSE over the root mean "
     "Cramer-Rao variance of the smoothing problem as modelled on the same span; 1 is the bound. The filter is causal "
     "and the bound is the smoothing bound, so the filter cannot reach 1; effects the estimators do not model "
-    "(e.g. the simulator's hidden camera time offset) make every method exceed it. Runtimes: one run on a shared "
-    "machine, noisy."
+    "(e.g. the simulator's hidden camera time offset) push every method above it, while one realization of slow errors "
+    "can land a short run below it. The bound's position sigmas include the UAV's GNSS/INS error when the smoother "
+    "counts it (its default): no method can remove that error, so when it dominates, all ratios move towards 1. "
+    "Runtimes: wall clock of one run on a shared machine, noisy; x real time = flight duration / runtime."
 )
 
 
@@ -189,6 +199,9 @@ def render_markdown(comparison: Comparison, figures: list[Figure]) -> str:
     else:
         parts += ["No truth.csv in the flight: no accuracy figures.", ""]
     parts += ["## Summary", "", _markdown_table(*summary_rows(comparison)), ""]
+    failures = failure_lines(comparison)
+    if failures:
+        parts += ["**Failures**", ""] + [f"- {line}" for line in failures] + [""]
     header, rows = parameter_rows(comparison)
     if rows:
         parts += ["## Final parameters against the truth", "", _markdown_table(header, rows), ""]
@@ -212,7 +225,7 @@ h1 { font-size: 1.6em; } h2 { font-size: 1.25em; margin-top: 1.6em; border-botto
 table { border-collapse: collapse; margin: 0.6em 0; font-size: 0.92em; }
 th, td { border: 1px solid #ccc; padding: 0.25em 0.7em; } th { background: #f2f2f2; }
 td.num { text-align: right; font-variant-numeric: tabular-nums; }
-td.failed { color: #b00; }
+td.failed, ul.failed { color: #b00; }
 figure { margin: 1.2em 0; } figure img { max-width: 100%; border: 1px solid #eee; }
 figcaption { font-size: 0.9em; color: #555; }
 p.note { background: #fff8e0; padding: 0.4em 0.8em; border-left: 3px solid #e0b000; }
@@ -226,7 +239,7 @@ def _html_table(header: list[str], rows: Rows) -> str:
     for row in rows:
         cells = []
         for k, cell in enumerate(row):
-            css = "num" if k >= 2 else ("failed" if cell.startswith("failed") else "")
+            css = "num" if k >= 2 else ("failed" if cell == "failed" else "")
             cells.append(f'<td class="{css}">{html.escape(cell)}</td>' if css else f"<td>{html.escape(cell)}</td>")
         body.append("<tr>" + "".join(cells) + "</tr>")
     return f"<table><thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>"
@@ -246,6 +259,9 @@ def render_html(comparison: Comparison, figures: list[Figure]) -> str:
         "<h2>Summary</h2>",
         _html_table(*summary_rows(comparison)),
     ]
+    failures = failure_lines(comparison)
+    if failures:
+        parts.append('<p><b>Failures</b></p><ul class="failed">' + "".join(f"<li>{html.escape(line)}</li>" for line in failures) + "</ul>")
     header, rows = parameter_rows(comparison)
     if rows:
         parts += ["<h2>Final parameters against the truth</h2>", _html_table(header, rows)]

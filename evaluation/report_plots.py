@@ -154,7 +154,7 @@ def plot_convergence(comparison: Comparison) -> Figure:
                 color = COMPONENT_COLORS[k % 3] if len(names) > 1 else method_color(run.name)
                 component = name.split("_")[-1] if len(names) > 1 else name
                 if name == "rope_length" or reference is None:
-                    ax.plot(estimate.t, value, color=color, lw=1.0, label=component)
+                    ax.plot(estimate.t, value, color=color, lw=1.0, label="estimate" if name == "rope_length" else component)
                     if sigma is not None:
                         ax.fill_between(estimate.t, value - sigma, value + sigma, color=color, alpha=0.2, lw=0)
                     if reference is not None:
@@ -167,12 +167,12 @@ def plot_convergence(comparison: Comparison) -> Figure:
                         ax.fill_between(estimate.t, error - 1e3 * sigma, error + 1e3 * sigma, color=color, alpha=0.15, lw=0)
                     ax.axhline(0.0, color="black", lw=0.5)
                     ax.set_ylabel(f"{label} error (mm)")
-            if name == "rope_length" and sigma is not None and len(value) > 10:
+            if names == ["rope_length"] and "rope_length" in estimate.columns and len(estimate.t) > 10:
                 # The prior's spread hides the converged part; show the last 90 % of the run.
-                tail = value[len(value) // 10:]
-                spread = [tail]
-                if reference is not None:
-                    spread.append(reference[len(value) // 10:])
+                value = estimate.columns["rope_length"]
+                spread = [value[len(value) // 10:]]
+                if truth is not None and "rope_length" in truth.columns:
+                    spread.append(np.interp(estimate.t, truth.t, truth.columns["rope_length"])[len(value) // 10:])
                 low, high = min(float(np.min(s)) for s in spread), max(float(np.max(s)) for s in spread)
                 pad = max(0.02, 0.3 * (high - low))
                 ax.set_ylim(low - pad, high + pad)

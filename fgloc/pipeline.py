@@ -116,12 +116,19 @@ def _finite_std(trajectory: Trajectory) -> tuple[Trajectory, list[str]]:
     return replace(trajectory, std={k: v for k, v in trajectory.std.items() if k not in dropped}), dropped
 
 
+ERROR_TEXT_LIMIT = 240  # characters of an error message kept for the report's tables
+
+
 def _error_text(error: BaseException) -> str:
-    if isinstance(error, FglocError):
-        return str(error)
-    where = traceback.extract_tb(error.__traceback__)[-1] if error.__traceback__ else None
-    location = f" at {Path(where.filename).name}:{where.lineno}" if where else ""
-    return f"{type(error).__name__}{location}: {error}"
+    """One line for the report: the error type and where it was raised (for unexpected errors)
+    and the message's first non-empty line (GTSAM's messages run over many lines)."""
+    lines = [line.strip() for line in str(error).splitlines() if line.strip()]
+    message = " ".join(lines[:1]) or type(error).__name__
+    if not isinstance(error, FglocError):
+        where = traceback.extract_tb(error.__traceback__)[-1] if error.__traceback__ else None
+        location = f" at {Path(where.filename).name}:{where.lineno}" if where else ""
+        message = f"{type(error).__name__}{location}: {message}"
+    return message if len(message) <= ERROR_TEXT_LIMIT else message[: ERROR_TEXT_LIMIT - 3] + "..."
 
 
 def run_method(flight: Flight, method: Method, measurement: str, filter_options=None, smoother_options=None,
@@ -327,7 +334,9 @@ def print_comparison(result: ComparisonResult, console) -> None:
     """Print the paper-format table, the summary table and the report's paths (rich Console)."""
     from rich.table import Table
 
-    from evaluation.report import accuracy_rows, summary_rows
+    from rich.markup import escape
+
+    from evaluation.report import accuracy_rows, failure_lines, summary_rows
 
     comparison = result.comparison
     if comparison.evaluations:
@@ -341,10 +350,10 @@ def print_comparison(result: ComparisonResult, console) -> None:
     for row in rows:
         table.add_row(*row)
     console.print(table)
+    for line in failure_lines(comparison):
+        console.print(f"[red]{escape(line)}[/]")
     for note in comparison.notes:
-        console.print(f"note: {note}")
-    if comparison.bound_error:
-        console.print(f"Cramer-Rao bound not available: {comparison.bound_error}")
+        console.print(f"note: {escape(note)}")
     console.print(f"report: {result.report.html}")
     console.print(f"report (Markdown): {result.report.markdown}")
 
