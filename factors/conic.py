@@ -16,8 +16,8 @@ It is invariant to the conic's scale and sign convention, zero exactly when the 
 passes through the sampled points, a first-order geometric distance, and smooth wherever the
 predicted conic's gradient at the points is non-zero (always, near a non-degenerate ellipse). The
 Jacobians are analytic (chain rule through Q's polynomial form), checked against numerical ones
-in tests/test_factors_conic.py. As in the fiducial factor, the bird is carried from its keyframe to
-the exposure time of the ellipse (``p_L + v delay``, ``R_GL dR``). Sampled points are correlated through the fit they come from; the
+in tests/test_factors_conic.py. As in the fiducial factor, centre and normal come from the exposure
+geometry of :mod:`factors.exposure` (rolling-shutter delay, camera time offset). Sampled points are correlated through the fit they come from; the
 point sigma should therefore be the fit's edge-point sigma scaled by sqrt(points / edge points).
 """
 
@@ -29,7 +29,7 @@ import gtsam
 import numpy as np
 
 from fgloc.geometry.conics import conic_to_ellipse, sample_ellipse
-from fgloc.geometry.so3 import hat
+from factors.exposure import Exposure, marker_view
 
 _E3 = np.array([0.0, 0.0, 1.0])
 
@@ -98,7 +98,7 @@ def sampson_residuals(
 def marker_in_camera(
     R_GL: np.ndarray, p_L: np.ndarray, t_LF: np.ndarray, dt: np.ndarray, R_CG: np.ndarray, p_C: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Camera-frame centre and unit normal (+z_L) of a marker."""
+    """Camera-frame centre and unit normal (+z_L) of a marker (no delay, no time offset)."""
     return R_CG @ (p_L + R_GL @ t_LF - p_C) + dt, R_CG @ R_GL @ _E3
 
 
@@ -118,66 +118,60 @@ def point_sigmas(rings: list[RingObservation], edge_noise_px: float, edge_spacin
 
 
 def conic_residual_and_jacobians(
+    exposure: Exposure,
     R_GL: np.ndarray,
     p_L: np.ndarray,
     v: np.ndarray,
     t_LF: np.ndarray,
     dt: np.ndarray,
-    R_CG: np.ndarray,
-    p_C: np.ndarray,
+    tau: float,
+    gnss_error: np.ndarray,
     rings: list[RingObservation],
     K: np.ndarray,
-    delay: float = 0.0,
-    dR: np.ndarray | None = None,
     with_jacobian: bool = True,
 ) -> tuple[np.ndarray, list[np.ndarray] | None]:
-    """Residual (px) and Jacobians with respect to the pose (M x 6), the velocity, ``t_LF`` and
-    ``dt`` (M x 3), for the bird carried ``delay`` s from its keyframe (rotation ``dR``)."""
-    dR = np.eye(3) if dR is None else dR
-    R_exposure = R_GL @ dR
-    c, n = marker_in_camera(R_exposure, p_L + delay * v, t_LF, dt, R_CG, p_C)
-    residual, J = sampson_residuals(c, n, rings, K, with_jacobian)
+    """Residual (px) and Jacobians with respect to the pose (M x 6), the velocity, ``t_LF``, ``dt``
+    (M x 3), ``tau`` (M x 1) and the UAV position error (M x 3) at the exposure (see
+    :mod:`factors.exposure`)."""
+    view = marker_view(exposure, R_GL, p_L, v, t_LF, dt, tau, gnss_error)
+    residual, J = sampson_residuals(view.c, view.n, rings, K, with_jacobian)
     if not with_jacobian:
         return residual, None
     J_c, J_n = J[:, :3], J[:, 3:]
-    A = R_CG @ R_GL
-    # With R_GL <- R_GL exp(omega): dc/domega = -A hat(dR t_LF), dn/domega = -A hat(dR e_z);
-    # dc/dnu = A, dc/dv = delay R_CG, dc/dt_LF = A dR, dc/ddt = I.
-    J_pose = np.hstack([-J_c @ A @ hat(dR @ t_LF) - J_n @ A @ hat(dR @ _E3), J_c @ A])
-    return residual, [J_pose, delay * (J_c @ R_CG), J_c @ A @ dR, J_c]
+    return residual, [
+        J_c @ view.c_pose + J_n @ view.n_pose,
+        J_c @ view.c_velocity,
+        J_c @ view.c_marker,
+        J_c,
+        J_c @ view.c_tau + J_n @ view.n_tau,
+        J_c @ view.c_gnss,
+    ]
 
 
 def conic_factor(
-    pose_key: int,
-    velocity_key: int,
-    marker_key: int,
-    offset_key: int,
+    keys: tuple[int, int, int, int, int, int],
     rings: list[RingObservation],
-    R_CG: np.ndarray,
-    p_C: np.ndarray,
+    exposure: Exposure,
     K: np.ndarray,
     noise: gtsam.noiseModel.Base,
-    delay: float = 0.0,
-    dR: np.ndarray | None = None,
 ) -> gtsam.CustomFactor:
-    """A CustomFactor on ``(X, V, t_LF, dt)`` for the measured rings of one marker in one frame,
-    exposed ``delay`` s after the keyframe; ``noise`` has one sigma (px) per sampled point,
-    ``sum(len(r.points))`` in all (see :func:`point_sigmas`)."""
-    R_CG = np.asarray(R_CG, dtype=float).copy()
-    p_C = np.asarray(p_C, dtype=float).copy()
-    K = np.asarray(K, dtype=float).copy()
-    dR = np.eye(3) if dR is None else np.asarray(dR, dtype=float).copy()
-    delay = float(delay)
-    rings = [RingObservation(float(r.radius), np.asarray(r.points, dtype=float).copy()) for r in rings]
+    """A CustomFactor on ``keys = (X, V, t_LF, dt, tau, e)`` for the measured rings of one marker in one
+    frame at ``exposure``; ``noise`` has one sigma (px) per sampled point, ``sum(len(r.points))`` in
+    all (see :func:`point_sigmas`)."""
+    exposure = exposure.normalized()
+    K = np.array(K, dtype=float)
+    rings = [RingObservation(float(r.radius), np.array(r.points, dtype=float)) for r in rings]
+    pose_key, velocity_key, marker_key, offset_key, tau_key, gnss_key = keys
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
         pose = values.atPose3(pose_key)
         residual, jacobians = conic_residual_and_jacobians(
-            pose.rotation().matrix(), np.asarray(pose.translation()), values.atVector(velocity_key),
-            values.atPoint3(marker_key), values.atPoint3(offset_key), R_CG, p_C, rings, K, delay, dR, H is not None,
+            exposure, pose.rotation().matrix(), np.asarray(pose.translation()), values.atVector(velocity_key),
+            values.atPoint3(marker_key), values.atPoint3(offset_key), values.atDouble(tau_key),
+            values.atPoint3(gnss_key), rings, K, H is not None,
         )
         if H is not None:
-            H[0], H[1], H[2], H[3] = jacobians
+            H[0], H[1], H[2], H[3], H[4], H[5] = jacobians
         return residual
 
-    return gtsam.CustomFactor(noise, [pose_key, velocity_key, marker_key, offset_key], error)
+    return gtsam.CustomFactor(noise, list(keys), error)

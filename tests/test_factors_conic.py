@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 
 from factor_checks import analytic_jacobians, numerical_jacobians
 from factors.common import sigmas
+from factors.exposure import Exposure
 from factors.conic import (
     RingObservation,
     conic_factor,
@@ -22,7 +23,8 @@ from fgloc.geometry import so3
 from fgloc.geometry.camera import intrinsics_from_fov
 from fgloc.geometry.conics import circle_to_pixel_conic, sampson_distances
 
-X, F, D, V = 1, 2, 3, 4
+X, F, D, V, T, E = 1, 2, 3, 4, 5, 6
+KEYS = (X, V, F, D, T, E)
 K = intrinsics_from_fov(2704, 1520, np.radians(90.0))
 RADII = (0.1342, 0.055)
 
@@ -38,6 +40,8 @@ def _scene(rng: np.random.Generator) -> tuple[gtsam.Values, np.ndarray, np.ndarr
     values.insert(F, np.array([*rng.normal(0, 0.3, 2), 0.05]))
     values.insert(D, rng.normal(0.0, 0.03, 3))
     values.insert(V, rng.normal(0.0, 3.0, 3))
+    values.insert(T, 0.0)
+    values.insert(E, np.zeros(3))
     return values, R_GC.T, p_C
 
 
@@ -49,7 +53,7 @@ def _true_rings(values: gtsam.Values, R_CG: np.ndarray, p_C: np.ndarray, count: 
 
 def test_residual_vanishes_at_the_true_state() -> None:
     values, R_CG, p_C = _scene(np.random.default_rng(1))
-    factor = conic_factor(X, V, F, D, _true_rings(values, R_CG, p_C), R_CG, p_C, K, sigmas(0.5, 16))
+    factor = conic_factor(KEYS, _true_rings(values, R_CG, p_C), Exposure(R_CG, p_C), K, sigmas(0.5, 16))
     assert np.abs(factor.unwhitenedError(values)).max() < 1e-6
 
 
@@ -72,9 +76,13 @@ def test_conic_jacobians_match_numerical(seed: int) -> None:
     rng = np.random.default_rng(seed)
     values, R_CG, p_C = _scene(rng)
     rings = [RingObservation(r.radius, r.points + rng.normal(0, 1.0, r.points.shape)) for r in _true_rings(values, R_CG, p_C)]
-    delay = float(rng.uniform(-0.02, 0.02))
-    dR = so3.exp(rng.normal(0.0, 0.01, 3))
-    factor = conic_factor(X, V, F, D, rings, R_CG, p_C, K, sigmas(1.0, 16), delay, dR)
+    values.update(T, float(rng.uniform(-0.01, 0.01)))
+    values.update(E, rng.normal(0.0, 0.02, 3))
+    exposure = Exposure(
+        R_CG, p_C, float(rng.uniform(-0.02, 0.02)), so3.exp(rng.normal(0.0, 0.01, 3)), so3.hat(rng.normal(0, 0.5, 3)) @ R_CG,
+        rng.normal(0, 5, 3),
+    )
+    factor = conic_factor(KEYS, rings, exposure, K, sigmas(1.0, 16))
     analytic, numerical = analytic_jacobians(factor, values), numerical_jacobians(factor, values, step=1e-6)
     scale = np.abs(numerical).max()
     np.testing.assert_allclose(analytic, numerical, atol=1e-5 * scale, rtol=1e-4)
@@ -83,7 +91,7 @@ def test_conic_jacobians_match_numerical(seed: int) -> None:
 def test_single_ring_observation() -> None:
     values, R_CG, p_C = _scene(np.random.default_rng(4))
     rings = _true_rings(values, R_CG, p_C, count=6)[:1]
-    factor = conic_factor(X, V, F, D, rings, R_CG, p_C, K, sigmas(1.0, 6))
+    factor = conic_factor(KEYS, rings, Exposure(R_CG, p_C), K, sigmas(1.0, 6))
     assert factor.dim() == 6
     shifted = values.retract(_pose_shift(values, np.array([0, 0, 0, 0.02, 0.0, 0.0])))
     assert np.abs(factor.unwhitenedError(shifted)).max() > 0.5  # 2 cm at 7 m is several pixels
@@ -95,6 +103,8 @@ def _pose_shift(values: gtsam.Values, xi: np.ndarray) -> gtsam.VectorValues:
     delta.insert(F, np.zeros(3))
     delta.insert(D, np.zeros(3))
     delta.insert(V, np.zeros(3))
+    delta.insert(T, np.zeros(1))
+    delta.insert(E, np.zeros(3))
     return delta
 
 

@@ -1,1 +1,24 @@
-"""fgloc.smoothing"""
+"""Factor-graph smoothing of a flight (GTSAM): graph construction, initialization, full batch and
+fixed-lag runners, marginal covariances and the Cramer-Rao bound.
+
+Public API: :func:`run_smoother` ``(flight, method, options) -> SmootherResult(.trajectory, .runtime,
+.diagnostics, .head)``, :class:`SmootherMethod`, :class:`SmootherOptions`, :class:`MeasurementKind`,
+:func:`cramer_rao_bound` ``(flight, options) -> Trajectory`` (std columns = the bound's sigmas).
+"""
+
+from factors.common import RobustKernel
+from fgloc.smoothing.api import build_graph, cramer_rao_bound, initial_values, run_smoother
+from fgloc.smoothing.options import BatchSolver, MeasurementKind, SmootherMethod, SmootherOptions, SmootherResult
+
+__all__ = [
+    "BatchSolver",
+    "MeasurementKind",
+    "RobustKernel",
+    "SmootherMethod",
+    "SmootherOptions",
+    "SmootherResult",
+    "build_graph",
+    "cramer_rao_bound",
+    "initial_values",
+    "run_smoother",
+]

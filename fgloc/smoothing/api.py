@@ -1,0 +1,127 @@
+"""The smoother's entry points: :func:`run_smoother` and :func:`cramer_rao_bound`."""
+
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+import gtsam
+import numpy as np
+
+from fgloc.errors import EstimationError
+from fgloc.flight import Flight, Trajectory
+from fgloc.smoothing.batch import marginal_covariances, solve_batch
+from fgloc.smoothing.graph import FlightGraph
+from fgloc.smoothing.initialization import trajectory_initial_values, truth_values, vision_initial_values
+from fgloc.smoothing.keyframes import build_keyframes
+from fgloc.smoothing.options import SmootherMethod, SmootherOptions, SmootherResult
+from fgloc.smoothing.output import values_to_trajectory
+
+Progress = Callable[[float], None]
+
+
+def build_graph(flight: Flight, options: SmootherOptions) -> FlightGraph:
+    """Keyframes and factors of a flight (nothing optimized yet)."""
+    return FlightGraph(flight, build_keyframes(flight, options), options)
+
+
+def initial_values(graph: FlightGraph, initial: Trajectory | None = None) -> gtsam.Values:
+    """Initial values: from ``initial`` (e.g. the UKF's estimate) when given, else vision plus AHRS."""
+    return vision_initial_values(graph) if initial is None else trajectory_initial_values(graph, initial)
+
+
+def run_smoother(
+    flight: Flight,
+    method: SmootherMethod | str = SmootherMethod.BATCH,
+    options: SmootherOptions = SmootherOptions(),
+    initial: Trajectory | None = None,
+    progress: Progress | None = None,
+) -> SmootherResult:
+    """Smooth a flight with the factor graph: full batch (Levenberg-Marquardt over all keyframes) or
+    fixed lag (incremental smoother over a ``options.lag`` s window). ``initial`` (a previous
+    estimate, e.g. the UKF's) seeds the batch; otherwise vision plus AHRS does. ``progress(fraction)``
+    is called with increasing fractions. Raises :class:`EstimationError` when the flight cannot be
+    estimated (no keyframes, no measurements, a singular graph that cannot be recovered)."""
+    method = SmootherMethod(method)
+    report = progress or (lambda fraction: None)
+    start = time.perf_counter()
+    graph = build_graph(flight, options)
+    report(0.1)
+    if method is SmootherMethod.BATCH:
+        result = _run_batch(graph, initial, report)
+    else:
+        from fgloc.smoothing.fixed_lag import run_fixed_lag
+
+        result = run_fixed_lag(graph, initial_values(graph, initial), report)
+    result.runtime = time.perf_counter() - start
+    result.diagnostics.update(_counts(graph))
+    report(1.0)
+    return result
+
+
+def _counts(graph: FlightGraph) -> dict:
+    return {
+        "keyframes": len(graph),
+        "position_factors": sum(len(kf.positions) for kf in graph.keyframes),
+        "conic_factors": sum(len(kf.conics) for kf in graph.keyframes),
+        "keyframes_with_vision": sum(kf.has_vision for kf in graph.keyframes),
+        "imu_gaps": len(graph.imu_gaps()),
+        "edge_noise_px": graph.edge_noise_px,
+        "measurement": graph.options.measurement.value,
+        "robust": graph.options.robust.value,
+    }
+
+
+def _all_keys(graph: FlightGraph) -> list[int]:
+    return [key for k in range(len(graph)) for key in graph.keys.of_keyframe(k)]
+
+
+def _run_batch(graph: FlightGraph, initial: Trajectory | None, report: Progress) -> SmootherResult:
+    options = graph.options
+    values0 = initial_values(graph, initial)
+    report(0.2)
+    values, batch_report = solve_batch(graph, values0, options)
+    report(0.8)
+    factors = graph.full_graph(values0)
+    ordering = graph.ordering()
+    covariances = None
+    diagnostics = {"iterations": batch_report.iterations, "initial_error": batch_report.initial_error,
+                   "final_error": batch_report.final_error, "converged": batch_report.converged,
+                   "solver": batch_report.solver, "optimize_seconds": batch_report.seconds}
+    if options.marginals:
+        marginal_start = time.perf_counter()
+        try:
+            covariances = marginal_covariances(factors, values, ordering, _all_keys(graph))
+        except RuntimeError as error:  # gtsam's IndeterminantLinearSystemException
+            diagnostics["marginals_error"] = str(error).splitlines()[0]
+        diagnostics["marginals_seconds"] = time.perf_counter() - marginal_start
+    trajectory = values_to_trajectory(
+        np.array([kf.t for kf in graph.keyframes]), list(range(len(graph))), values, graph.keys, covariances,
+    )
+    return SmootherResult(trajectory, 0.0, diagnostics)
+
+
+def cramer_rao_bound(flight: Flight, options: SmootherOptions = SmootherOptions()) -> Trajectory:
+    """The Cramer-Rao bound of the smoothing problem as modelled: the batch graph (robust kernels off)
+    linearized at the truth; its marginal covariances are the inverse Fisher information of the
+    modelled measurements and priors. Returns the truth at the keyframes with ``std`` columns = the
+    bound's one-sigma per time and axis (the UAV's position error is a state of the graph, so
+    east/north/up include it). Needs ``flight.truth``; the UAV's position error at the truth is
+    taken as zero (it is not in truth.csv) and the bound does not depend on it."""
+    if flight.truth is None:
+        raise EstimationError("the Cramer-Rao bound needs the flight's truth (truth.csv)")
+    from dataclasses import replace
+
+    from factors.common import RobustKernel
+
+    options = replace(options, robust=RobustKernel.NONE)
+    graph = build_graph(flight, options)
+    values = truth_values(graph, flight.truth)
+    factors = graph.full_graph(values)
+    try:
+        covariances = marginal_covariances(factors, values, graph.ordering(), _all_keys(graph))
+    except RuntimeError as error:
+        raise EstimationError(f"the graph linearized at the truth is singular: {str(error).splitlines()[0]}") from error
+    return values_to_trajectory(
+        np.array([kf.t for kf in graph.keyframes]), list(range(len(graph))), values, graph.keys, covariances,
+    )

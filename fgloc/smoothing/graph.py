@@ -1,0 +1,270 @@
+"""The factor graph of a flight: variables per keyframe and the factors that tie them.
+
+Variables at keyframe k: bird pose ``X(k)`` (R_GL, p_L), velocity ``V(k)``, IMU bias ``B(k)``, rope
+length ``L(k)`` (double), camera-frame offset ``D(k)`` (Point3), residual camera time offset
+``T(k)`` (double, s), the UAV's GNSS/INS position error ``G(k)`` (Point3, G) and one marker centre
+``M(k, i)`` (Point3) per marker.
+
+Why a UAV position-error state: every vision and rope factor is relative to the UAV's reported
+pose, so its slowly varying error (flight.yaml ``gnss.position_sigma``, correlated over
+``gnss_correlation_time``) moves the bird one to one. Left out, the graph explains the error's drift
+with whatever else can move the bird (dt, which turns with the UAV) and the estimate drifts by
+decimetres; as a Gauss-Markov state it is explained as what it is and its variance ends up in the
+bird's marginal covariance. Factors, grouped by the newest keyframe they touch (so the fixed-lag smoother
+can add them as keyframes arrive):
+
+* k = 0: priors on everything (the position/velocity around the initialization, the rope length and
+  the marker centres around flight.yaml, dt and the biases around zero);
+* IMU preintegration k-1 -> k (CombinedImuFactor: pose, velocity, bias; the bias random walk is in
+  it); an IMU gap longer than ``max_imu_gap`` gets only a bias random-walk factor;
+* random walks k-1 -> k of the rope length, dt, the time offset and each marker centre (built-in
+  BetweenFactors), a Gauss-Markov factor on the UAV position error;
+* the rope-length constraint at every keyframe; an AHRS rotation factor every ``ahrs_interval``;
+* the vision factors of the keyframe's frame (fiducial position or direct conic), optionally robust.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+from scipy.stats import chi2
+
+from factors.common import RobustKernel, gaussian, robust, sigmas
+from factors.conic import conic_factor, point_sigmas, sampson_residuals
+from factors.fiducial import fiducial_position_factor
+from factors.gauss_markov import gauss_markov_factor
+from factors.imu import combined_imu_factor, preintegrate, preintegration_params
+from factors.random_walk import point_walk_factor, scalar_walk_factor, walk_sigma
+from factors.rope import rope_length_factor
+from factors.rotation import ahrs_covariance, ahrs_rotation_factor
+from fgloc.flight import Flight
+from fgloc.smoothing.keyframes import KeyframeSet
+from fgloc.smoothing.options import MeasurementKind, SmootherOptions
+
+_MARKER_SLOTS = 100
+
+
+@dataclass(frozen=True)
+class Keys:
+    """gtsam keys of the variables at each keyframe."""
+
+    marker_ids: tuple[int, ...]
+
+    @staticmethod
+    def pose(k: int) -> int:
+        return gtsam.symbol("x", k)
+
+    @staticmethod
+    def velocity(k: int) -> int:
+        return gtsam.symbol("v", k)
+
+    @staticmethod
+    def bias(k: int) -> int:
+        return gtsam.symbol("b", k)
+
+    @staticmethod
+    def rope(k: int) -> int:
+        return gtsam.symbol("l", k)
+
+    @staticmethod
+    def offset(k: int) -> int:
+        return gtsam.symbol("d", k)
+
+    @staticmethod
+    def time_offset(k: int) -> int:
+        return gtsam.symbol("t", k)
+
+    @staticmethod
+    def gnss(k: int) -> int:
+        return gtsam.symbol("g", k)
+
+    def marker(self, k: int, marker_id: int) -> int:
+        return gtsam.symbol("m", k * _MARKER_SLOTS + self.marker_ids.index(marker_id))
+
+    def of_keyframe(self, k: int) -> list[int]:
+        """Every key of keyframe k, in a fixed order."""
+        return [self.pose(k), self.velocity(k), self.bias(k), self.rope(k), self.offset(k), self.time_offset(k), self.gnss(k)] + [
+            self.marker(k, m) for m in self.marker_ids
+        ]
+
+
+def robust_threshold(dimension: int, quantile: float) -> float:
+    """Whitened-norm threshold of a robust kernel on a ``dimension``-D residual: the square root of
+    the chi-square quantile (gtsam applies the kernel to the norm of the whole whitened residual)."""
+    return float(np.sqrt(chi2.ppf(quantile, dimension)))
+
+
+class FlightGraph:
+    """Builds the factors of a flight keyframe by keyframe (see the module docstring)."""
+
+    def __init__(self, flight: Flight, keyframe_set: KeyframeSet, options: SmootherOptions):
+        self.flight = flight
+        self.keyframes = keyframe_set.keyframes
+        self.fixes = keyframe_set.fixes
+        self.edge_noise_px = keyframe_set.edge_noise_px
+        self.options = options
+        self.keys = Keys(flight.config.marker_ids)
+        self.params = preintegration_params(flight.config.imu)
+        self.pims: list[gtsam.PreintegratedCombinedMeasurements | None] = [None]
+        imu_t = flight.imu.t
+        for k in range(1, len(self.keyframes)):
+            t0, t1 = self.keyframes[k - 1].t, self.keyframes[k].t
+            lo, hi = np.searchsorted(imu_t, [t0, t1])
+            samples = imu_t[max(lo - 1, 0) : min(hi + 1, len(imu_t))]
+            gap = float(np.max(np.diff(samples))) if len(samples) > 1 else np.inf
+            if gap > options.max_imu_gap:
+                self.pims.append(None)
+            else:
+                self.pims.append(preintegrate(self.params, flight.imu, t0, t1, gtsam.imuBias.ConstantBias(), start_index=int(lo)))
+        self.ahrs_keyframes = self._ahrs_schedule()
+        self.vision_floor = np.diag(np.asarray(keyframe_set.vision_floor, dtype=float) ** 2)
+
+    def __len__(self) -> int:
+        return len(self.keyframes)
+
+    def _ahrs_schedule(self) -> set[int]:
+        chosen, last = set(), -np.inf
+        for kf in self.keyframes:
+            if kf.t - last >= self.options.ahrs_interval - 1e-9:
+                chosen.add(kf.index)
+                last = kf.t
+        return chosen
+
+    def imu_gaps(self) -> list[int]:
+        """Keyframes k whose IMU link k-1 -> k is broken by a gap."""
+        return [k for k in range(1, len(self.pims)) if self.pims[k] is None]
+
+    # ----------------------------------------------------------------------------------------
+
+    def prior_factors(self, initial: gtsam.Values) -> gtsam.NonlinearFactorGraph:
+        """Priors at the first keyframe (see the module docstring)."""
+        o, keys, config = self.options, self.keys, self.flight.config
+        graph = gtsam.NonlinearFactorGraph()
+        pose = initial.atPose3(keys.pose(0))
+        # The rotation is left to the AHRS factor (a loose pi-sigma keeps the prior full rank).
+        graph.add(gtsam.PriorFactorPose3(keys.pose(0), pose, sigmas([np.pi] * 3 + [o.position_prior_sigma] * 3)))
+        graph.add(gtsam.PriorFactorVector(keys.velocity(0), initial.atVector(keys.velocity(0)), sigmas(o.velocity_prior_sigma, 3)))
+        graph.add(
+            gtsam.PriorFactorConstantBias(
+                keys.bias(0), gtsam.imuBias.ConstantBias(), sigmas([o.accel_bias_prior_sigma] * 3 + [o.gyro_bias_prior_sigma] * 3)
+            )
+        )
+        graph.add(gtsam.PriorFactorDouble(keys.rope(0), config.rope.length, sigmas(o.rope_prior_sigma, 1)))
+        graph.add(gtsam.PriorFactorPoint3(keys.offset(0), np.zeros(3), sigmas(o.offset_prior_sigma, 3)))
+        graph.add(gtsam.PriorFactorDouble(keys.time_offset(0), 0.0, sigmas(o.time_offset_prior_sigma, 1)))
+        graph.add(gtsam.PriorFactorPoint3(keys.gnss(0), np.zeros(3), self._gnss_sigma()))
+        for marker in config.markers:
+            graph.add(gtsam.PriorFactorPoint3(keys.marker(0, marker.id), marker.t_LF, sigmas(o.marker_prior_sigma, 3)))
+        return graph
+
+    def motion_factors(self, k: int) -> gtsam.NonlinearFactorGraph:
+        """IMU and random-walk factors from keyframe k-1 to k (empty for k = 0)."""
+        graph = gtsam.NonlinearFactorGraph()
+        if k == 0:
+            return graph
+        o, keys = self.options, self.keys
+        dt = self.keyframes[k].t - self.keyframes[k - 1].t
+        pim = self.pims[k]
+        if pim is not None:
+            graph.add(combined_imu_factor(keys.pose(k - 1), keys.velocity(k - 1), keys.pose(k), keys.velocity(k), keys.bias(k - 1), keys.bias(k), pim))
+        else:
+            imu = self.flight.config.imu
+            walk = [walk_sigma(imu.accel_bias_random_walk, dt)] * 3 + [walk_sigma(imu.gyro_bias_random_walk, dt)] * 3
+            graph.add(gtsam.BetweenFactorConstantBias(keys.bias(k - 1), keys.bias(k), gtsam.imuBias.ConstantBias(), sigmas(walk)))
+        graph.add(scalar_walk_factor(keys.rope(k - 1), keys.rope(k), walk_sigma(o.rope_walk, dt)))
+        graph.add(point_walk_factor(keys.offset(k - 1), keys.offset(k), walk_sigma(o.offset_walk, dt)))
+        graph.add(scalar_walk_factor(keys.time_offset(k - 1), keys.time_offset(k), walk_sigma(o.time_offset_walk, dt)))
+        gnss = self.flight.config.gnss
+        graph.add(gauss_markov_factor(keys.gnss(k - 1), keys.gnss(k), gnss.position_sigma, o.gnss_correlation_time, dt))
+        for m in keys.marker_ids:
+            graph.add(point_walk_factor(keys.marker(k - 1, m), keys.marker(k, m), walk_sigma(o.marker_walk, dt)))
+        return graph
+
+    def ahrs_factors(self, k: int) -> gtsam.NonlinearFactorGraph:
+        """The AHRS rotation factor at keyframe k when it is on the AHRS schedule."""
+        graph = gtsam.NonlinearFactorGraph()
+        if k in self.ahrs_keyframes:
+            kf, ahrs = self.keyframes[k], self.flight.config.ahrs
+            covariance = ahrs_covariance(kf.R_ahrs, ahrs.roll_pitch_sigma, ahrs.heading_sigma)
+            graph.add(ahrs_rotation_factor(self.keys.pose(k), kf.R_ahrs, gaussian(covariance)))
+        return graph
+
+    def measurement_factors(self, k: int, measurement: MeasurementKind | None = None) -> gtsam.NonlinearFactorGraph:
+        """Rope, AHRS and vision factors at keyframe k."""
+        o, keys, config = self.options, self.keys, self.flight.config
+        kf = self.keyframes[k]
+        graph = gtsam.NonlinearFactorGraph()
+        graph.add(rope_length_factor(keys.pose(k), keys.rope(k), kf.p_A, sigmas(o.rope_sigma, 1), keys.gnss(k)))
+        graph.push_back(self.ahrs_factors(k))
+        kind = measurement or o.measurement
+        if kind is MeasurementKind.POSITION:
+            for obs in kf.positions:
+                noise = robust(gaussian(obs.covariance_C + self.vision_floor), o.robust, robust_threshold(3, o.robust_quantile))
+                graph.add(fiducial_position_factor(self.vision_keys(k, obs.marker), obs.position_C, obs.exposure, noise))
+        else:
+            K = config.camera.model.K
+            for obs in kf.conics:
+                dimension = sum(len(r.points) for r in obs.rings)
+                noise = robust(gaussian(self.conic_covariance(obs)), o.robust, robust_threshold(dimension, o.robust_quantile))
+                graph.add(conic_factor(self.vision_keys(k, obs.marker), obs.rings, obs.exposure, K, noise))
+        return graph
+
+    def vision_keys(self, k: int, marker_id: int) -> tuple[int, int, int, int, int, int]:
+        """Keys of a vision factor at keyframe k: pose, velocity, marker centre, dt, time offset, UAV
+        position error."""
+        keys = self.keys
+        return (keys.pose(k), keys.velocity(k), keys.marker(k, marker_id), keys.offset(k), keys.time_offset(k), keys.gnss(k))
+
+    def conic_covariance(self, obs) -> np.ndarray:
+        """Covariance (px^2) of a conic factor's residuals: per-point edge noise plus the vision floor.
+        A white shift of the marker centre in C moves all sampled points together, so the floor
+        enters as ``J_c Sigma_floor J_c^T`` (``J_c`` the residuals' Jacobian with respect to the
+        centre, at the frame's fix)."""
+        covariance = np.diag(point_sigmas(obs.rings, self.edge_noise_px) ** 2)
+        if obs.view is not None and np.any(self.vision_floor):
+            _, J = sampson_residuals(obs.view[0], obs.view[1], obs.rings, self.flight.config.camera.model.K)
+            J_c = J[:, :3]
+            covariance = covariance + J_c @ self.vision_floor @ J_c.T
+        return covariance
+
+    def _gnss_sigma(self) -> gtsam.noiseModel.Base:
+        return sigmas(max(self.flight.config.gnss.position_sigma, 1e-6), 3)
+
+    def keyframe_factors(self, k: int, initial: gtsam.Values | None = None) -> gtsam.NonlinearFactorGraph:
+        """All factors whose newest keyframe is k (priors too for k = 0, around ``initial``)."""
+        graph = gtsam.NonlinearFactorGraph()
+        if k == 0:
+            if initial is None:
+                raise ValueError("the first keyframe's priors need the initial values")
+            graph.push_back(self.prior_factors(initial))
+        graph.push_back(self.motion_factors(k))
+        graph.push_back(self.measurement_factors(k))
+        return graph
+
+    def builtin_graph(self, initial: gtsam.Values) -> gtsam.NonlinearFactorGraph:
+        """Every factor except the rope and vision ones (those the vectorized batch solver evaluates
+        itself, :mod:`fgloc.smoothing.vectorized`): priors, IMU, random walks, AHRS."""
+        graph = gtsam.NonlinearFactorGraph()
+        graph.push_back(self.prior_factors(initial))
+        for k in range(len(self.keyframes)):
+            graph.push_back(self.motion_factors(k))
+            graph.push_back(self.ahrs_factors(k))
+        return graph
+
+    def full_graph(self, initial: gtsam.Values) -> gtsam.NonlinearFactorGraph:
+        """The whole flight's graph."""
+        graph = gtsam.NonlinearFactorGraph()
+        for k in range(len(self.keyframes)):
+            graph.push_back(self.keyframe_factors(k, initial))
+        return graph
+
+    def ordering(self) -> gtsam.Ordering:
+        """Elimination order along time: the graph is a chain of keyframes, so eliminating keyframe
+        by keyframe keeps the fill-in to one keyframe's separator (as good as COLAMD, no cost)."""
+        ordering = gtsam.Ordering()
+        for k in range(len(self.keyframes)):
+            for key in self.keys.of_keyframe(k):
+                ordering.push_back(key)
+        return ordering

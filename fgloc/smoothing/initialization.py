@@ -1,0 +1,112 @@
+"""Initial values of the graph: from a previous estimate (the UKF's) or from vision plus the AHRS.
+
+Vision plus AHRS ("dead reckoning plus vision"): at each keyframe with fixes, the bird position is
+``p_F - R_GL t_LF`` averaged over its markers, with ``p_F`` the fix carried to G through the UAV's
+camera pose and ``R_GL`` the AHRS; keyframes without vision are interpolated in time (or hung below
+the attach point by the rope length when the flight has no vision at all). Velocities are the time
+derivative of a smoothed position track. Biases and dt start at zero, rope length and marker
+centres at flight.yaml's values.
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+from scipy.ndimage import uniform_filter1d
+
+from fgloc.flight import Trajectory
+from fgloc.geometry import so3
+from fgloc.smoothing.graph import FlightGraph
+from fgloc.smoothing.keyframes import camera_poses
+
+# Seconds of the moving average applied to vision positions before differentiating them.
+_VELOCITY_SMOOTHING = 0.5
+
+
+def vision_initial_values(graph: FlightGraph) -> gtsam.Values:
+    """Initial values from the fiducial fixes and the AHRS (see the module docstring)."""
+    config = graph.flight.config
+    keyframes = graph.keyframes
+    t = np.array([kf.t for kf in keyframes])
+    R_ahrs = np.array([kf.R_ahrs for kf in keyframes])
+    sums = np.zeros((len(t), 3))
+    counts = np.zeros(len(t))
+    fixes = graph.fixes
+    if fixes:
+        fix_t = np.array([f.t for f in fixes])
+        R_CG, p_C = camera_poses(graph.flight, fix_t)
+        index = np.clip(np.searchsorted(t, fix_t), 0, len(t) - 1)
+        index = np.where((index > 0) & (np.abs(fix_t - t[np.maximum(index - 1, 0)]) < np.abs(fix_t - t[index])), index - 1, index)
+        for i, fix in enumerate(fixes):
+            p_F = p_C[i] + R_CG[i].T @ fix.position_C
+            k = index[i]
+            sums[k] += p_F - R_ahrs[k] @ config.marker(fix.marker).t_LF
+            counts[k] += 1
+    seen = counts > 0
+    position = np.empty((len(t), 3))
+    if seen.sum() >= 2:
+        mean = sums[seen] / counts[seen, None]
+        for axis in range(3):
+            position[:, axis] = np.interp(t, t[seen], mean[:, axis])
+    else:
+        position = np.array([kf.p_A for kf in keyframes]) - np.array([0.0, 0.0, config.rope.length])
+    window = max(int(round(_VELOCITY_SMOOTHING / max(np.median(np.diff(t)), 1e-6))), 1)
+    smooth = uniform_filter1d(position, size=window, axis=0, mode="nearest")
+    velocity = np.gradient(smooth, t, axis=0)
+    return _values(graph, position, R_ahrs, velocity, None)
+
+
+def trajectory_initial_values(graph: FlightGraph, estimate: Trajectory) -> gtsam.Values:
+    """Initial values interpolated from a previous estimate (e.g. the UKF's) at the keyframes; columns
+    it lacks (velocity, rope length, dt, marker centres, biases) fall back to the defaults."""
+    t = np.array([kf.t for kf in graph.keyframes])
+    position = np.column_stack([np.interp(t, estimate.t, estimate.position[:, k]) for k in range(3)])
+    rotations = _slerp(estimate, t)
+    if estimate.velocity is not None:
+        velocity = np.column_stack([np.interp(t, estimate.t, estimate.velocity[:, k]) for k in range(3)])
+    else:
+        velocity = np.gradient(position, t, axis=0)
+    columns = {name: np.interp(t, estimate.t, values) for name, values in estimate.columns.items()}
+    return _values(graph, position, rotations, velocity, columns)
+
+
+def truth_values(graph: FlightGraph, truth: Trajectory) -> gtsam.Values:
+    """The true state at the keyframes (for the Cramer-Rao bound): like
+    :func:`trajectory_initial_values` on truth.csv."""
+    return trajectory_initial_values(graph, truth)
+
+
+def _slerp(trajectory: Trajectory, t: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation, Slerp
+
+    times = np.clip(t, trajectory.t[0], trajectory.t[-1])
+    return Slerp(trajectory.t, Rotation.from_quat(trajectory.quaternion[:, [1, 2, 3, 0]]))(times).as_matrix()
+
+
+def _column(columns: dict[str, np.ndarray] | None, name: str, k: int, default: float) -> float:
+    if columns is None or name not in columns:
+        return float(default)
+    value = float(columns[name][k])
+    return value if np.isfinite(value) else float(default)
+
+
+def _values(graph: FlightGraph, position: np.ndarray, rotations: np.ndarray, velocity: np.ndarray, columns) -> gtsam.Values:
+    config, keys = graph.flight.config, graph.keys
+    values = gtsam.Values()
+    for k in range(len(graph.keyframes)):
+        R = so3.project_to_so3(rotations[k])
+        values.insert(keys.pose(k), gtsam.Pose3(gtsam.Rot3(R), position[k]))
+        values.insert(keys.velocity(k), np.asarray(velocity[k], dtype=float))
+        accel = [_column(columns, f"ba_{a}", k, 0.0) for a in "xyz"]
+        gyro = [_column(columns, f"bg_{a}", k, 0.0) for a in "xyz"]
+        values.insert(keys.bias(k), gtsam.imuBias.ConstantBias(np.array(accel), np.array(gyro)))
+        values.insert(keys.rope(k), _column(columns, "rope_length", k, config.rope.length))
+        values.insert(keys.offset(k), np.array([_column(columns, f"dt_{a}", k, 0.0) for a in "xyz"]))
+        values.insert(keys.time_offset(k), _column(columns, "time_offset", k, 0.0))
+        values.insert(keys.gnss(k), np.array([_column(columns, f"gnss_{a}", k, 0.0) for a in "xyz"]))
+        for marker in config.markers:
+            values.insert(
+                keys.marker(k, marker.id),
+                np.array([_column(columns, f"tf{marker.id}_{a}", k, marker.t_LF[i]) for i, a in enumerate("xyz")]),
+            )
+    return values

@@ -1,0 +1,100 @@
+"""Options, method names and the result record of the factor-graph smoother."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Any
+
+from factors.common import RobustKernel
+from fgloc.flight import Trajectory
+
+
+class SmootherMethod(str, Enum):
+    """Full batch (all keyframes at once) or fixed-lag (incremental, bounded window)."""
+
+    BATCH = "batch"
+    FIXED_LAG = "fixed-lag"
+
+
+class MeasurementKind(str, Enum):
+    """Vision factor: marker-centre fixes (circle pose) or the direct conic (Sampson) factor."""
+
+    POSITION = "position"
+    CONIC = "conic"
+
+
+class BatchSolver(str, Enum):
+    """How the batch graph is optimized (see :func:`fgloc.smoothing.batch.solve_batch`)."""
+
+    SPARSE_LM = "sparse-lm"  # vectorized vision/rope linearization + banded Cholesky (default)
+    PYTHON_LM = "python-lm"  # Levenberg-Marquardt driven from Python over gtsam's GaussianFactorGraph
+    GTSAM_LM = "gtsam-lm"  # gtsam's LevenbergMarquardtOptimizer (copies Values per CustomFactor)
+
+
+@dataclass(frozen=True)
+class SmootherOptions:
+    """Knobs of the smoother; every default is a physical prior, not a fit to a simulated seed.
+
+    Measurement: ``measurement`` kind, ``conic_points`` points sampled per ring, ``edge_noise_px``
+    (None: self-calibrated from ring disagreement, see fgloc.measurements), ``robust`` kernel with
+    its threshold at the ``robust_quantile`` of the chi-square of the factor's dimension.
+    Process: random-walk densities (unit/sqrt(s)) of the rope length, the camera-frame offset ``dt``,
+    the camera time offset (prior sigma ``time_offset_prior_sigma`` s around 0) and the marker centres; ``rope_sigma`` (m) of the rope constraint (sag, stretch, the rope
+    entering the bird off its origin). Priors at the first keyframe: rope length (around flight.yaml's
+    nominal), ``dt`` (around 0), marker centres (around flight.yaml), biases (around 0), position and
+    velocity (around the initialization). ``ahrs_interval`` (s): spacing of AHRS rotation factors;
+    the AHRS errors are time-correlated, so one factor per interval keeps the graph from averaging
+    a correlated error as if it were white. ``max_imu_gap`` (s): longer IMU gaps break the IMU chain.
+    Fixed lag: ``lag`` (s), ``relinearize_threshold``, ``head_covariance``. Batch: ``max_iterations``,
+    ``relative_tolerance``, ``solver``. ``marginals``: compute one-sigma columns.
+    ``keyframe_stride``: use every n-th camera frame as a keyframe. ``gnss_correlation_time`` (s): of
+    the UAV's position error (post-processed RTK errors wander over tens of seconds).
+    ``vision_floor``: one-sigma (m, camera axes) of white noise that the fixes' covariances miss
+    (UAV solution jitter, model error); None estimates it from the flight
+    (:func:`fgloc.smoothing.noise.vision_noise_floor`).
+    """
+
+    measurement: MeasurementKind = MeasurementKind.POSITION
+    robust: RobustKernel = RobustKernel.NONE
+    robust_quantile: float = 0.99
+    conic_points: int = 8
+    edge_noise_px: float | None = None
+    rope_sigma: float = 0.02
+    rope_walk: float = 1e-3
+    offset_walk: float = 1e-4
+    time_offset_walk: float = 1e-5
+    time_offset_prior_sigma: float = 0.02
+    marker_walk: float = 1e-4
+    rope_prior_sigma: float = 0.2
+    offset_prior_sigma: float = 0.1
+    marker_prior_sigma: float = 0.05
+    gyro_bias_prior_sigma: float = 1e-3
+    accel_bias_prior_sigma: float = 0.02
+    position_prior_sigma: float = 1.0
+    velocity_prior_sigma: float = 2.0
+    ahrs_interval: float = 1.0
+    max_imu_gap: float = 0.1
+    lag: float = 2.0
+    relinearize_threshold: float = 0.01
+    head_covariance: bool = True
+    max_iterations: int = 50
+    relative_tolerance: float = 1e-7
+    solver: BatchSolver = BatchSolver.SPARSE_LM
+    marginals: bool = True
+    keyframe_stride: int = 1
+    gnss_correlation_time: float = 20.0
+    vision_floor: tuple[float, float, float] | None = None
+
+
+@dataclass
+class SmootherResult:
+    """A smoother run: ``trajectory`` (batch: the smoothed estimate; fixed lag: each keyframe's
+    estimate when it left the window), ``head`` (fixed lag: each keyframe's estimate when it was the
+    newest; None for batch), ``runtime`` (s, wall clock of the estimation, graph building included),
+    ``diagnostics`` (iterations, errors, recoveries, counts)."""
+
+    trajectory: Trajectory
+    runtime: float
+    diagnostics: dict[str, Any] = field(default_factory=dict)
+    head: Trajectory | None = None

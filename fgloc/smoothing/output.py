@@ -1,0 +1,107 @@
+"""Graph values and marginal covariances to a :class:`fgloc.flight.Trajectory` (estimate.csv).
+
+Columns, as the filter writes them: t, east/north/up, qw..qz, ve/vn/vu, rope_length, time_offset
+(the estimated residual camera time offset, s; not a column of the filter), dt_x..z,
+tf<id>_x..z, bg_x..z, ba_x..z, and ``std_<column>`` one-sigma columns (plus std_roll/pitch/yaw of
+the rotation's tangent in G) and gnss_x..z, the estimated error of the UAV's reported position.
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+
+from fgloc.flight import Trajectory
+from fgloc.geometry import so3
+from fgloc.smoothing.graph import Keys
+
+AXES = "xyz"
+
+
+def values_to_trajectory(
+    times: np.ndarray,
+    indices: list[int],
+    values: gtsam.Values,
+    keys: Keys,
+    covariances: dict[int, np.ndarray] | None = None,
+) -> Trajectory:
+    """A Trajectory of the keyframes ``indices`` (at ``times``) from ``values``; ``covariances`` (key ->
+    tangent covariance) fills the std columns where present."""
+    n = len(indices)
+    position = np.empty((n, 3))
+    quaternion = np.empty((n, 4))
+    velocity = np.empty((n, 3))
+    columns: dict[str, np.ndarray] = {"rope_length": np.empty(n), "time_offset": np.empty(n)}
+    for a in AXES:
+        columns[f"dt_{a}"] = np.empty(n)
+    for m in keys.marker_ids:
+        for a in AXES:
+            columns[f"tf{m}_{a}"] = np.empty(n)
+    for name in ("bg", "ba", "gnss"):
+        for a in AXES:
+            columns[f"{name}_{a}"] = np.empty(n)
+    std: dict[str, np.ndarray] = {}
+    if covariances is not None:
+        for name in ["east", "north", "up", "roll", "pitch", "yaw", "ve", "vn", "vu", *columns]:
+            std[name] = np.full(n, np.nan)
+    for row, k in enumerate(indices):
+        pose = values.atPose3(keys.pose(k))
+        R = pose.rotation().matrix()
+        position[row] = pose.translation()
+        quaternion[row] = so3.matrix_to_quaternion(R)
+        velocity[row] = values.atVector(keys.velocity(k))
+        bias = values.atConstantBias(keys.bias(k))
+        columns["rope_length"][row] = values.atDouble(keys.rope(k))
+        columns["time_offset"][row] = values.atDouble(keys.time_offset(k))
+        offset = values.atPoint3(keys.offset(k))
+        gnss = values.atPoint3(keys.gnss(k))
+        gyro, accel = bias.gyroscope(), bias.accelerometer()
+        for i, a in enumerate(AXES):
+            columns[f"dt_{a}"][row] = offset[i]
+            columns[f"bg_{a}"][row] = gyro[i]
+            columns[f"ba_{a}"][row] = accel[i]
+            columns[f"gnss_{a}"][row] = gnss[i]
+            for m in keys.marker_ids:
+                columns[f"tf{m}_{a}"][row] = values.atPoint3(keys.marker(k, m))[i]
+        if covariances is None:
+            continue
+        _fill_std(std, row, k, R, keys, covariances)
+    return Trajectory(np.asarray(times, dtype=float), position, quaternion, velocity, columns, std)
+
+
+def _sigma(covariance: np.ndarray) -> np.ndarray:
+    return np.sqrt(np.clip(np.diag(np.atleast_2d(covariance)), 0.0, None))
+
+
+def _fill_std(std, row, k, R, keys: Keys, covariances) -> None:
+    pose_cov = covariances.get(keys.pose(k))
+    if pose_cov is not None:
+        # Tangent (omega, nu) in the body: position covariance in G is R S_nu R^T, rotation R S_w R^T.
+        position_cov = R @ pose_cov[3:, 3:] @ R.T
+        for name, value in zip(("east", "north", "up"), _sigma(position_cov)):
+            std[name][row] = value
+        for name, value in zip(("roll", "pitch", "yaw"), _sigma(R @ pose_cov[:3, :3] @ R.T)):
+            std[name][row] = value
+    velocity_cov = covariances.get(keys.velocity(k))
+    if velocity_cov is not None:
+        for name, value in zip(("ve", "vn", "vu"), _sigma(velocity_cov)):
+            std[name][row] = value
+    bias_cov = covariances.get(keys.bias(k))
+    if bias_cov is not None:
+        sigma = _sigma(bias_cov)  # ConstantBias tangent: accelerometer first, then gyroscope
+        for i, a in enumerate(AXES):
+            std[f"ba_{a}"][row], std[f"bg_{a}"][row] = sigma[i], sigma[3 + i]
+    for name, key in (("rope_length", keys.rope(k)), ("time_offset", keys.time_offset(k))):
+        scalar_cov = covariances.get(key)
+        if scalar_cov is not None:
+            std[name][row] = float(_sigma(scalar_cov)[0])
+    for prefix, key in (("dt", keys.offset(k)), ("gnss", keys.gnss(k))):
+        vector_cov = covariances.get(key)
+        if vector_cov is not None:
+            for i, a in enumerate(AXES):
+                std[f"{prefix}_{a}"][row] = _sigma(vector_cov)[i]
+    for m in keys.marker_ids:
+        marker_cov = covariances.get(keys.marker(k, m))
+        if marker_cov is not None:
+            for i, a in enumerate(AXES):
+                std[f"tf{m}_{a}"][row] = _sigma(marker_cov)[i]

@@ -1,0 +1,173 @@
+"""Levenberg-Marquardt over a whole flight with a banded normal-equation solve.
+
+Per iteration: gtsam linearizes the built-in factors (IMU, priors, random walks, AHRS) in C++ and
+hands them over as one sparse matrix (``sparseJacobian_``); the vision and rope factors are
+linearized for all measurements at once with numpy (:mod:`fgloc.smoothing.vectorized`). With the
+columns ordered keyframe by keyframe the normal equations are banded (a keyframe couples only to
+its neighbours), so each damped solve is one banded Cholesky (LAPACK), linear in the flight's
+length. Measured on this machine: see benchmarks/bench_smoothing.py.
+"""
+
+from __future__ import annotations
+
+import time
+
+import gtsam
+import numpy as np
+import scipy.sparse as sp
+from threadpoolctl import threadpool_limits
+from scipy.linalg import LinAlgError, cho_solve_banded, cholesky_banded
+
+from fgloc.smoothing.batch import BatchReport
+from fgloc.smoothing.graph import FlightGraph
+from fgloc.smoothing.vectorized import Block, VectorizedFactors, gather
+
+_LAMBDA_INITIAL = 1e-6
+_LAMBDA_MAX = 1e8
+
+
+class _Layout:
+    """Column offsets of every key: gtsam's (sorted keys) and the banded solver's (by keyframe)."""
+
+    def __init__(self, graph: FlightGraph, values: gtsam.Values):
+        zero = values.zeroVectors()
+        self.dims = {key: len(zero.at(key)) for key in values.keys()}
+        self.sorted_keys = sorted(self.dims)
+        self.gtsam_offset, offset = {}, 0
+        for key in self.sorted_keys:
+            self.gtsam_offset[key] = offset
+            offset += self.dims[key]
+        self.size = offset
+        self.band_offset, offset = {}, 0
+        for k in range(len(graph)):
+            for key in graph.keys.of_keyframe(k):
+                self.band_offset[key] = offset
+                offset += self.dims[key]
+        # gtsam column -> banded column
+        self.permutation = np.empty(self.size, dtype=np.int64)
+        for key in self.sorted_keys:
+            d = self.dims[key]
+            self.permutation[self.gtsam_offset[key] : self.gtsam_offset[key] + d] = self.band_offset[key] + np.arange(d)
+        self.key_offset_lookup = self.band_offset
+
+
+def _block_triplets(block: Block, layout: _Layout, row0: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+    n, d = block.residual.shape
+    rows = row0 + np.arange(n * d).reshape(n, d)
+    I, J, V = [], [], []
+    for jac, keys in zip(block.jacobians, block.keys):
+        width = jac.shape[2]
+        offsets = np.array([layout.band_offset[int(key)] for key in keys])
+        cols = offsets[:, None, None] + np.arange(width)[None, None, :]
+        I.append(np.broadcast_to(rows[:, :, None], (n, d, width)).ravel())
+        J.append(np.broadcast_to(cols, (n, d, width)).ravel())
+        V.append(jac.ravel())
+    return np.concatenate(I), np.concatenate(J), np.concatenate(V), -block.residual.ravel(), row0 + n * d
+
+
+class SparseProblem:
+    """The batch problem in a form the banded solver can linearize quickly."""
+
+    def __init__(self, graph: FlightGraph, values: gtsam.Values):
+        self.graph = graph
+        self.builtin = graph.builtin_graph(values)
+        self.vectorized = VectorizedFactors(graph)
+        self.layout = _Layout(graph, values)
+        missing = set(self.layout.dims) - set(self.builtin.keys())
+        for key in missing:  # keep gtsam's column numbering complete (negligible information)
+            self.builtin.add(gtsam.PriorFactorVector(key, np.zeros(self.layout.dims[key]), gtsam.noiseModel.Isotropic.Sigma(self.layout.dims[key], 1e6)))
+        self.key_list = list(self.layout.dims)
+
+    def error(self, values: gtsam.Values) -> float:
+        s = gather(self.graph, values)
+        return float(self.builtin.error(values) + sum(block.loss.sum() for block in self.vectorized.blocks(s)))
+
+    def linearize(self, values: gtsam.Values) -> tuple[sp.csr_matrix, np.ndarray, float]:
+        """Whitened Jacobian (banded column order), right-hand side ``-r`` and the error."""
+        linear = self.builtin.linearize(values)
+        triplets = linear.sparseJacobian_()
+        i = triplets[0].astype(np.int64) - 1
+        j = triplets[1].astype(np.int64) - 1
+        v = triplets[2]
+        rhs_column = j == self.layout.size
+        rows_builtin = int(i.max()) + 1 if len(i) else 0
+        b = np.zeros(rows_builtin)
+        b[i[rhs_column]] = v[rhs_column]
+        keep = ~rhs_column
+        I, J, V, B = [i[keep]], [self.layout.permutation[j[keep]]], [v[keep]], [b]
+        error = 0.5 * float(b @ b)
+        row = rows_builtin
+        for block in self.vectorized.blocks(gather(self.graph, values)):
+            bi, bj, bv, bb, row = _block_triplets(block, self.layout, row)
+            I.append(bi); J.append(bj); V.append(bv); B.append(bb)
+            error += float(block.loss.sum())
+        A = sp.csr_matrix((np.concatenate(V), (np.concatenate(I), np.concatenate(J))), shape=(row, self.layout.size))
+        return A, np.concatenate(B), error
+
+    def retract(self, values: gtsam.Values, delta_banded: np.ndarray) -> gtsam.Values:
+        delta = gtsam.VectorValues()
+        for key in self.key_list:
+            offset = self.layout.band_offset[key]
+            delta.insert(key, delta_banded[offset : offset + self.layout.dims[key]])
+        return values.retract(delta)
+
+
+def _banded(H: sp.spmatrix) -> tuple[np.ndarray, int]:
+    upper = sp.triu(H, format="coo")
+    u = int((upper.col - upper.row).max()) if upper.nnz else 0
+    ab = np.zeros((u + 1, H.shape[0]), order="F")
+    ab[u + upper.row - upper.col, upper.col] = upper.data
+    return ab, u
+
+
+def optimize_sparse(graph: FlightGraph, values: gtsam.Values, max_iterations: int = 50, tolerance: float = 1e-7) -> tuple[gtsam.Values, BatchReport]:
+    """Levenberg-Marquardt (Marquardt's diagonal scaling) on the whole flight (see the module docstring)."""
+    # One BLAS thread: the banded factorizations are small per call, and OpenBLAS's threads spin
+    # against each other on a shared machine (measured: 6.8 s instead of 0.02 s for one solve).
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _optimize_sparse(graph, values, max_iterations, tolerance)
+
+
+def _optimize_sparse(graph: FlightGraph, values: gtsam.Values, max_iterations: int, tolerance: float) -> tuple[gtsam.Values, BatchReport]:
+    start = time.perf_counter()
+    problem = SparseProblem(graph, values)
+    report = BatchReport(solver="sparse-lm")
+    damping = _LAMBDA_INITIAL
+    A, b, error = problem.linearize(values)
+    report.initial_error = error
+    report.errors.append(error)
+    for iteration in range(max_iterations):
+        H = (A.T @ A).tocsr()
+        g = A.T @ b
+        ab, u = _banded(H)
+        diagonal = np.maximum(ab[u].copy(), 1e-9)
+        improved = False
+        while damping <= _LAMBDA_MAX:
+            damped = ab.copy(order="F")
+            damped[u] += damping * diagonal
+            try:
+                factor = cholesky_banded(damped, lower=False, check_finite=False)
+                step = cho_solve_banded((factor, False), g, check_finite=False)
+            except LinAlgError:
+                damping *= 10.0
+                continue
+            candidate = problem.retract(values, step)
+            candidate_error = problem.error(candidate)
+            if np.isfinite(candidate_error) and candidate_error < error:
+                decrease = (error - candidate_error) / max(error, 1e-300)
+                values, improved = candidate, True
+                damping = max(damping / 10.0, 1e-12)
+                break
+            damping *= 10.0
+        report.iterations = iteration + 1
+        if not improved:
+            report.converged = True
+            break
+        A, b, error = problem.linearize(values)
+        report.errors.append(error)
+        if decrease < tolerance:
+            report.converged = True
+            break
+    report.final_error = error
+    report.seconds = time.perf_counter() - start
+    return values, report
