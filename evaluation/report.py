@@ -135,8 +135,8 @@ def make_figures(comparison: Comparison) -> list[Figure]:
         ("paths.png", "Paths (top view): UAV GNSS/INS, bird truth and each method's bird estimate.", report_plots.plot_paths),
     ]
     if comparison.evaluations:
-        plots.append(("errors.png", "Position error over time per axis; grey spans: no vision measurement; grey band: Cramer-Rao bound ±1σ.", report_plots.plot_errors))
-    plots.append(("convergence.png", "Convergence of rope length l, camera offset dt and marker centres t_F against the truth.", report_plots.plot_convergence))
+        plots.append(("errors.png", "Position error over time per axis; red spans: no vision measurement; grey band: Cramer-Rao bound ±1σ.", report_plots.plot_errors))
+    plots.append(("convergence.png", "Rope length l, camera offset dt and marker centres t_F against the truth over time. The filter's curves are its running estimates (convergence); a smoother's are its smoothed values, each using the whole flight (fixed lag: up to the lag).", report_plots.plot_convergence))
     plots.append(("runtime.png", "Runtime per method and real-time factor (flight duration / runtime).", report_plots.plot_runtime))
     if any(e.efficiency is not None for e in comparison.evaluations.values()):
         plots.append(("efficiency.png", "Efficiency: RMSE / sqrt(Cramer-Rao bound) per axis.", report_plots.plot_efficiency))

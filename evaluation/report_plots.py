@@ -109,7 +109,7 @@ def plot_errors(comparison: Comparison) -> Figure:
         ax.grid(alpha=0.3)
         ax.legend(loc="upper left", fontsize=7, ncol=5)
     axes[-1].set_xlabel("t (s)")
-    fig.suptitle("Bird position error against the truth (grey spans: no vision)")
+    fig.suptitle("Bird position error against the truth (red spans: no vision; grey band: Cramer-Rao bound ±1σ)")
     fig.tight_layout()
     return fig
 

@@ -358,7 +358,7 @@ def print_comparison(result: ComparisonResult, console) -> None:
     console.print(f"report (Markdown): {result.report.markdown}")
 
 
-def simulate_demo_flight(out: Path | str, console, duration: float = 90.0, seed: int | None = None, video: bool = False,
+def simulate_demo_flight(out: Path | str, console, duration: float = 120.0, seed: int | None = None, video: bool = False,
                          force: bool = False) -> Path:
     """Simulate the demo flight (flight2, ``duration`` s) into OUT/flight with rich progress; with
     ``video`` also render its frames (needs :func:`fgloc.sim.render.render_flight`). OUT may be
