@@ -52,16 +52,18 @@ def _is_duplicate(a: DetectedEllipse, b: DetectedEllipse, config: DetectorConfig
 
 def _ring_filter(results: list[DetectedEllipse], config: DetectorConfig) -> list[DetectedEllipse]:
     """Keep strong edges and weak edges confirmed by their ring partner (a lone half ellipse is as
-    likely the round end of the bird's body); drop the white surround of a paired marker (a
-    bright-inside ellipse concentric with and enclosing its outer edge), which is no ring."""
-    pairs = pair_rings(results)
-    paired = {id(e) for pair in pairs for e in (pair.outer, pair.inner)}
+    likely the round end of the bird's body); drop the white surround of a marker (a bright-inside
+    ellipse concentric with and enclosing a dark-inside one: the plate around the ring), which is
+    no ring edge."""
+    paired = {id(e) for pair in pair_rings(results) for e in (pair.outer, pair.inner)}
+    outers = [e for e in results if e.polarity is Polarity.DARK_INSIDE]
 
     def surround(e: DetectedEllipse) -> bool:
-        return e.polarity is Polarity.BRIGHT_INSIDE and id(e) not in paired and any(
-            np.hypot(e.center[0] - p.outer.center[0], e.center[1] - p.outer.center[1]) <= 0.15 * p.outer.axes[1] + 1.0
-            and e.axes[1] > p.outer.axes[1]
-            for p in pairs
+        return e.polarity is Polarity.BRIGHT_INSIDE and any(
+            np.hypot(e.center[0] - o.center[0], e.center[1] - o.center[1]) <= 0.15 * o.axes[1] + 1.0
+            and e.axes[0] > o.axes[0]
+            and e.axes[1] > o.axes[1]
+            for o in outers
         )
 
     return [e for e in results if (e.score >= config.min_support_unpaired or id(e) in paired) and not surround(e)]
@@ -129,7 +131,7 @@ def detect_ellipses(
         refined = refine_ellipse(data, candidate.conic, candidate.polarity, config, contrast_threshold)
         if refined is None:
             continue
-        verdict = validate(refined, shape, config)
+        verdict = validate(refined, shape, config, data.noise)
         if verdict.accepted:
             accepted.append((verdict.support, refined, candidate.polarity))
     accepted.sort(key=lambda item: -item[0])

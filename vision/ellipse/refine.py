@@ -23,15 +23,19 @@ from vision.ellipse.sampling import ImageData, bilinear
 from vision.ellipse.types import DetectorConfig, Polarity
 
 _STEP = 0.5  # px between profile samples
-_MIN_INLIER_THRESHOLD = 0.3  # px: never reject points closer than this to the fit
+_MIN_INLIER_THRESHOLD = 0.2  # px: never reject points closer than this to the fit
+_ROBUST_PASSES = 4
+_STEP_RANGE = (0.65, 1.5)  # accepted edge step heights, relative to the ellipse's median
 _MAX_SAMPLES = 1500
 
 
 @dataclass(frozen=True)
 class RefinedEllipse:
     """The refined conic (patch pixel coordinates), its inlier edge points (same coordinates, as
-    measured in the image, i.e. still distorted), the number of profiles sampled, the parametric
-    angles of the inliers, the RMS Sampson residual of the inliers and the median edge contrast."""
+    measured in the image, i.e. still distorted), the number of profiles sampled inside the image
+    (the part of the ellipse that can be seen at all), the parametric
+    angles of the inliers, the RMS Sampson residual of the inliers, the median edge contrast (gray
+    levels across the profile) and the median peak directional derivative (gray levels / px)."""
 
     conic: np.ndarray
     ellipse: EllipseParameters
@@ -40,6 +44,7 @@ class RefinedEllipse:
     inlier_angles: np.ndarray
     rms: float
     contrast: float
+    peak_gradient: float
 
 
 def perimeter(ellipse: EllipseParameters) -> float:
@@ -50,9 +55,10 @@ def perimeter(ellipse: EllipseParameters) -> float:
 
 def edge_points_along_normals(
     data: ImageData, conic: np.ndarray, polarity: Polarity, half_width: float, contrast_threshold: float, max_misalignment: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
     """Subpixel gradient-maximum edge points along the normals of an ellipse: (points (K, 2),
-    parametric angles (K,), contrast (K,), number of profiles sampled)."""
+    parametric angles (K,), contrast (K,), peak derivative (K,), number of profiles sampled inside
+    the image)."""
     ellipse = conic_to_ellipse(conic)
     count = int(np.clip(round(perimeter(ellipse)), 24, _MAX_SAMPLES))
     theta = np.linspace(0.0, 2 * np.pi, count, endpoint=False)
@@ -85,15 +91,20 @@ def edge_points_along_normals(
     along = sign * (gx * normal[:, 0] + gy * normal[:, 1])
     magnitude = np.hypot(gx, gy)
     aligned = along >= np.cos(max_misalignment) * magnitude
-    keep = interior & (d1 > 0) & (contrast >= contrast_threshold) & aligned & (magnitude > 0)
-    return points[keep], theta[keep], contrast[keep], count
+    # A profile that leaves the image measures the replicated border, not an edge.
+    h, w = data.shape
+    inside = (px.min(axis=1) >= 0) & (py.min(axis=1) >= 0) & (px.max(axis=1) <= w - 1) & (py.max(axis=1) <= h - 1)
+    keep = inside & interior & (d1 > 0) & (contrast >= contrast_threshold) & aligned & (magnitude > 0)
+    return points[keep], theta[keep], contrast[keep], d1[keep], int(np.count_nonzero(inside))
 
 
 def _robust_fit(points: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    """Fit, drop points beyond 3 robust sigmas (at least the floor), refit; (conic, inlier mask)."""
+    """Fit, drop points beyond 2.5 robust sigmas (never closer than the floor), refit, a few times;
+    (conic, inlier mask). Edge points where a rope or a gap meets the ring lie pixels off the
+    ellipse and go in the first passes."""
     inliers = np.ones(len(points), bool)
     conic = None
-    for _ in range(3):
+    for _ in range(_ROBUST_PASSES):
         if inliers.sum() < 6:
             return None
         try:
@@ -103,7 +114,7 @@ def _robust_fit(points: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
             return None
         residual = sampson_distances(conic, points)
         sigma = 1.4826 * float(np.median(residual[inliers]))
-        new = residual <= max(3.0 * sigma, _MIN_INLIER_THRESHOLD)
+        new = residual <= max(2.5 * sigma, _MIN_INLIER_THRESHOLD)
         if np.array_equal(new, inliers):
             break
         inliers = new
@@ -120,11 +131,16 @@ def refine_ellipse(data: ImageData, conic: np.ndarray, polarity: Polarity, confi
     for iteration in range(config.refine_iterations):
         # Wide first (the initial fit may be off by a pixel or two), narrower once converged; never
         # so wide that the ring's other edge enters the window.
-        half_width = config.profile_half_width if iteration == 0 else 0.5 * config.profile_half_width
+        half_width = config.profile_half_width if iteration == 0 else config.profile_half_width / (1.0 + iteration)
         half_width = float(np.clip(min(half_width, 0.3 * ellipse.minor), 1.0, config.profile_half_width))
-        points, angles, contrast, count = edge_points_along_normals(
+        points, angles, contrast, peak, count = edge_points_along_normals(
             data, conic, polarity, half_width, contrast_threshold, config.max_gradient_misalignment
         )
+        # One ring edge has one step height (black to white, slowly shaded); a rope or body edge
+        # next to it has another, and is dropped here before it can bias the fit.
+        typical = float(np.median(contrast)) if len(contrast) else 0.0
+        same_step = (contrast >= _STEP_RANGE[0] * typical) & (contrast <= _STEP_RANGE[1] * typical)
+        points, angles, contrast, peak = points[same_step], angles[same_step], contrast[same_step], peak[same_step]
         if len(points) < 6:
             return None
         fit = _robust_fit(points)
@@ -138,7 +154,7 @@ def refine_ellipse(data: ImageData, conic: np.ndarray, polarity: Polarity, confi
         residual = sampson_distances(new_conic, points[inliers])
         result = RefinedEllipse(
             new_conic, new_ellipse, points[inliers], count, angles[inliers],
-            float(np.sqrt(np.mean(residual**2))), float(np.median(contrast[inliers])),
+            float(np.sqrt(np.mean(residual**2))), float(np.median(contrast[inliers])), float(np.median(peak[inliers])),
         )
         moved = np.hypot(new_ellipse.center[0] - ellipse.center[0], new_ellipse.center[1] - ellipse.center[1])
         conic, ellipse = new_conic, new_ellipse

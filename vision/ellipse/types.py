@@ -75,9 +75,11 @@ class DetectorConfig:
     max_gradient_misalignment: float = np.deg2rad(30.0)
     # Validation.
     min_support: float = 0.35  # for an edge paired with its ring partner (concentric, opposite polarity)
-    min_support_unpaired: float = 0.7  # alone: a capsule's round end covers about half an ellipse
+    min_support_unpaired: float = 0.8  # alone: a capsule's round end covers about half an ellipse
     min_coverage: float = 0.35
     min_contrast: float = 12.0  # gray levels (8-bit) across an edge
     relative_contrast: float = 0.12  # of the patch's 1..99 % intensity range
     max_rms: float = 0.8
+    rms_floor: float = 0.25
+    rms_noise_factor: float = 6.0
     duplicate_center_rel: float = 0.15

@@ -34,8 +34,11 @@ class Validation:
     accepted: bool
 
 
-def validate(refined: RefinedEllipse, shape: tuple[int, int], config: DetectorConfig) -> Validation:
-    """Compute the indicators of a refined ellipse and decide."""
+def validate(refined: RefinedEllipse, shape: tuple[int, int], config: DetectorConfig, noise: float = 0.0) -> Validation:
+    """Compute the indicators of a refined ellipse and decide. ``noise`` is the image noise (gray
+    levels): the residual allowed is a floor (interpolation, rendering) plus a multiple of the edge
+    localization noise ``noise / peak gradient`` (a round-ended stripe fitted by an ellipse leaves
+    systematic residuals far above it)."""
     k = len(refined.points)
     support = k / max(refined.samples, 1)
     bins = ((refined.inlier_angles % (2 * np.pi)) / (2 * np.pi) * _COVERAGE_BINS).astype(int) % _COVERAGE_BINS
@@ -47,7 +50,7 @@ def validate(refined: RefinedEllipse, shape: tuple[int, int], config: DetectorCo
     accepted = (
         support >= config.min_support
         and coverage >= config.min_coverage
-        and refined.rms <= config.max_rms
+        and refined.rms <= min(config.max_rms, config.rms_floor + config.rms_noise_factor * noise / max(refined.peak_gradient, 1e-6))
         and log10_nfa < 0.0
     )
     return Validation(float(support), float(coverage), refined.rms, float(log10_nfa), bool(accepted))
