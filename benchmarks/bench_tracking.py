@@ -75,7 +75,9 @@ def render_segment(scenario: str, start: float, seconds: float, cache: Path) -> 
     writer.release()
     pd.DataFrame({"frame": frames.frame[rows], "t": frames.t[rows]}).to_csv(directory / FRAMES_CSV, index=False, float_format="%.17g")
     pd.DataFrame(truth, columns=["t", "frame", "marker", "ring", *CONIC_COLUMNS, "score"]).to_csv(directory / "truth_conics.csv", index=False, float_format="%.17g")
-    (directory / "conics.csv").unlink(missing_ok=True)
+    # The simulator's conic-level measurements stay beside, for the video-vs-conics comparison.
+    if (directory / "conics.csv").is_file():
+        os.replace(directory / "conics.csv", directory / "conics.sim.csv")
     (directory / "done").write_text("ok\n")
     return directory
 

@@ -66,7 +66,7 @@ class PipelineConfig:
     downscale: float = 4.0
     roi_scale: float = 2.0
     tracker: str = "kcf"
-    max_proposals: int = 6
+    max_proposals: int = 4
     detect_every: int = 1
     max_track_misses: int = 3
     model: Path | None = None
@@ -366,6 +366,7 @@ class VisionProcessor:
             # The ellipse centre is sharper than the correlation peak: keep the tracker on it.
             self.tracks.correct(marker, (detection.raw_center[0] / ds, detection.raw_center[1] / ds))
         self.timing["detect"] += time.perf_counter() - start
+        self._resolve_collisions(found)
 
         missing = [m for m in self.marker_ids if m not in found and m not in self.tracks]
         if missing and self.count - self.last_detection >= s.detect_every:
@@ -374,6 +375,28 @@ class VisionProcessor:
         for marker, (detection, _) in found.items():
             self.last_position[marker] = (self.count, self._undistorted(detection.raw_center))
         return found, regions
+
+    def _resolve_collisions(self, found: dict[int, tuple[RingDetection, Source]]) -> None:
+        """Two trackers that ended up on one marker (one drifted onto its neighbour): keep the marker
+        whose previous position is closer, send the other back to detection."""
+        markers = sorted(found)
+        for i, a in enumerate(markers):
+            for b in markers[i + 1 :]:
+                if a not in found or b not in found:
+                    continue
+                da, db = found[a][0], found[b][0]
+                if np.hypot(da.raw_center[0] - db.raw_center[0], da.raw_center[1] - db.raw_center[1]) > 0.5 * max(da.radius, db.radius):
+                    continue
+                here = self._undistorted(da.raw_center)
+
+                def distance(marker: int) -> float:
+                    seen = self.last_position.get(marker)
+                    return float(np.linalg.norm(seen[1] - here)) if seen is not None else np.inf
+
+                loser = b if distance(a) <= distance(b) else a
+                del found[loser]
+                self.tracks.drop(loser)
+                self.previous.pop(loser, None)
 
     def _undistorted(self, raw: tuple[float, float]) -> np.ndarray:
         return self.rings.camera.undistort_pixels(np.array([raw]))[0]
@@ -401,8 +424,8 @@ class VisionProcessor:
                 continue  # two proposals on one marker
             candidates.append(detection)
             taken.append(np.asarray(detection.raw_center))
-            if len(candidates) >= s.max_proposals:
-                break
+            if len(candidates) >= len(missing):
+                break  # proposals come best first: the rest would only cost detector time
         self.timing["detect"] += time.perf_counter() - start
         if not candidates:
             return

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import time
+import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
@@ -46,8 +47,8 @@ class TrainConfig:
 
     seed: int = 0
     minutes: float = 4.0
-    crop: int = 96
-    batch: int = 32
+    crop: int = 80
+    batch: int = 16
     learning_rate: float = 3e-3
     width: int = 16
     positive_fraction: float = 0.7
@@ -254,6 +255,9 @@ def train_heatmap(
         raise ValueError("no training samples")
     torch.manual_seed(config.seed)
     torch.set_num_threads(config.threads)
+    # The crops are small: OpenCV's own thread pool would only fight torch's for the cores.
+    cv_threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
     rng = np.random.default_rng(config.seed)
     model = HeatmapNet(config.width)
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.learning_rate, weight_decay=1e-4)
@@ -279,6 +283,7 @@ def train_heatmap(
         if progress is not None and iteration % 20 == 0:
             progress(min(elapsed / budget, 1.0), smoothed)
     model.eval()
+    cv2.setNumThreads(cv_threads)
     report = TrainReport(iteration, time.perf_counter() - start, smoothed)
     if validation:
         report.validation = evaluate_proposals(lambda image: _torch_propose(model, image), validation)
@@ -323,6 +328,18 @@ def export_onnx(model: HeatmapNet, path: Path | str, recipe: dict) -> Path:
     model = model.eval()
     buffer = io.BytesIO()
     example = torch.zeros(1, 1, 96, 96)
+    with warnings.catch_warnings():
+        # The TorchScript exporter warns that it is deprecated in favour of dynamo, which needs
+        # onnxscript (not installed); the TorchScript path is the one cv2.dnn reads reliably.
+        warnings.simplefilter("ignore", DeprecationWarning)
+        warnings.simplefilter("ignore", UserWarning)
+        _export(model, example, buffer)
+    atomic_write_bytes(path, buffer.getvalue())
+    atomic_write_text(path.with_suffix(".json"), json.dumps(recipe, indent=2, default=_jsonable))
+    return path
+
+
+def _export(model: HeatmapNet, example: torch.Tensor, buffer) -> None:
     torch.onnx.export(
         model,
         example,
@@ -333,9 +350,6 @@ def export_onnx(model: HeatmapNet, path: Path | str, recipe: dict) -> Path:
         dynamic_axes={"image": {2: "height", 3: "width"}, "heatmap": {2: "rows", 3: "cols"}},
         dynamo=False,
     )
-    atomic_write_bytes(path, buffer.getvalue())
-    atomic_write_text(path.with_suffix(".json"), json.dumps(recipe, indent=2, default=_jsonable))
-    return path
 
 
 def _jsonable(value):
