@@ -270,3 +270,163 @@ def demo(
     flight = simulate_demo_flight(out, console, duration=duration, seed=seed, video=video, force=force)
     result = run_compare_with_progress(flight, out / "report", console, measurement=measurement, use_video=video, force=True)
     print_comparison(result, Console())
+
+
+# --- smooth (fgloc.smoothing) ----------------------------------------------------------------
+@app.command()
+@friendly_errors
+def smooth(
+    directory: Path = typer.Argument(..., help="Flight directory (conics.csv, imu.csv, master.csv, ahrs.csv, flight.yaml)."),
+    out: Path = typer.Option(..., help="Output folder: OUT/estimate.csv (+ head.csv for fixed-lag, diagnostics.json)."),
+    method: str = typer.Option("batch", help="batch (Levenberg-Marquardt over all keyframes) or fixed-lag."),
+    lag: float = typer.Option(2.0, help="Fixed-lag window (s)."),
+    measurement: str = typer.Option("position", help="Vision factor: position (marker fixes) or conic (direct conic factor)."),
+    robust: str = typer.Option("none", help="Robust kernel on the vision factors: none, huber or cauchy."),
+    force: bool = typer.Option(False, help="Overwrite a non-empty OUT."),
+) -> None:
+    """Smooth a flight with the GTSAM factor graph and write OUT/estimate.csv (the filter's format)."""
+    import json
+    from dataclasses import replace
+
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from fgloc.errors import EstimationError
+    from fgloc.flight import atomic_directory, atomic_write_text, load_flight, write_trajectory
+    from fgloc.smoothing import MeasurementKind, RobustKernel, SmootherMethod, SmootherOptions, run_smoother
+
+    def choice(kind, value, name):
+        try:
+            return kind(value)
+        except ValueError as error:
+            raise EstimationError(f"--{name} {value!r}: use one of {[k.value for k in kind]}") from error
+
+    options = SmootherOptions(
+        measurement=choice(MeasurementKind, measurement, "measurement"), robust=choice(RobustKernel, robust, "robust"), lag=lag
+    )
+    smoother_method = choice(SmootherMethod, method, "method")
+    if lag <= 0.0:
+        raise EstimationError(f"--lag must be positive, got {lag}")
+    flight = load_flight(directory)
+    columns = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn())
+    with Progress(*columns, console=console) as bar:
+        task = bar.add_task(f"smoothing ({smoother_method.value}, {options.measurement.value})", total=1.0)
+        result = run_smoother(flight, smoother_method, options, progress=lambda f: bar.update(task, completed=f))
+
+    def finite(trajectory):  # estimate.csv holds finite numbers only: drop sigmas that were not computed
+        return replace(trajectory, std={k: v for k, v in trajectory.std.items() if np.all(np.isfinite(v))})
+
+    import numpy as np
+
+    with atomic_directory(out, force=force) as temporary:
+        write_trajectory(temporary / "estimate.csv", finite(result.trajectory))
+        if result.head is not None:
+            write_trajectory(temporary / "head.csv", finite(result.head))
+        atomic_write_text(temporary / "diagnostics.json", json.dumps({"runtime": result.runtime, **result.diagnostics}, indent=2, default=str))
+    d = result.diagnostics
+    console.print(
+        f"wrote {out}/estimate.csv: {d.get('keyframes')} keyframes, {smoother_method.value}, {options.measurement.value}, "
+        f"robust {options.robust.value}, {result.runtime:.1f} s"
+        + (f", {len(d['recoveries'])} recoveries" if d.get("recoveries") else "")
+    )
+
+
+@app.command("filter")
+@friendly_errors
+def filter_command(
+    directory: Path = typer.Argument(..., help="Flight directory with conics.csv."),
+    out: Path = typer.Option(..., "--out", help="Output folder for estimate.csv (must be empty unless --force)."),
+    method: str = typer.Option("ukf", "--method", help="ukf (UKF on Lie groups) or ukf-vector (additive-quaternion baseline)."),
+    force: bool = typer.Option(False, "--force", help="Overwrite a non-empty output folder."),
+) -> None:
+    """Filter a flight with the paper's UKF: writes OUT/estimate.csv (with std_ columns) and filter.json."""
+    import json
+
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from fgloc.errors import EstimationError
+    from fgloc.flight import atomic_directory, atomic_write_text, load_flight, write_trajectory
+    from fgloc.ukf import FilterMethod, run_filter
+
+    try:
+        chosen = FilterMethod(method)
+    except ValueError as error:
+        raise EstimationError(f"--method {method!r}: use one of {[m.value for m in FilterMethod]}") from error
+    flight = load_flight(directory)
+    columns = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn())
+    with Progress(*columns, console=console) as bar:
+        task = bar.add_task(f"filtering ({chosen.value})", total=1.0)
+        result = run_filter(flight, chosen, progress=lambda f: bar.update(task, completed=f))
+    summary = {
+        "method": chosen.value, "runtime_s": result.runtime, "used": result.used, "gated": result.gated,
+        "forced": result.forced, "edge_noise_px": result.edge_noise_px,
+        "cholesky_repairs": result.diagnostics.jitter_repairs + result.diagnostics.eigen_clips,
+        "nonfinite_rejections": result.diagnostics.nonfinite_rejections,
+        "fix_times": sorted({round(u[0], 6) for u in result.updates if u[1] == "fiducial"}),
+    }
+    with atomic_directory(out, force=force) as temporary:
+        write_trajectory(temporary / "estimate.csv", result.trajectory)
+        atomic_write_text(temporary / "filter.json", json.dumps(summary, indent=1))
+    console.print(
+        f"wrote {out}/estimate.csv: {len(result.trajectory)} samples, {chosen.value}, {result.runtime:.1f} s; "
+        f"used {result.used}, gated {result.gated}"
+    )
+
+
+@app.command("evaluate")
+@friendly_errors
+def evaluate_command(
+    out: Path = typer.Argument(..., help="Folder with estimate.csv (from fgloc filter or fgloc smooth)."),
+    truth: Path = typer.Option(..., "--truth", help="Flight directory with truth.csv."),
+    plot: bool = typer.Option(False, "--plot", help="Also write OUT/errors.png (E/N/U error, vision outages shaded)."),
+    settle: float = typer.Option(30.0, "--settle", help="Seconds after the start before parameter errors count (s)."),
+) -> None:
+    """Print the paper's accuracy table (ME, SD per E/N/U), RMSE, 3D error, NEES with its 95 % band and
+    the parameter errors (rope length, dt, t_F) of an estimate against the simulated truth."""
+    import json
+
+    import numpy as np
+    from rich.table import Table
+
+    from evaluation import metrics
+    from evaluation.plots import plot_position_errors
+    from evaluation.tables import summarize
+    from fgloc.errors import FlightFormatError
+    from fgloc.flight import ESTIMATE_CSV, TRUTH_CSV, load_flight, read_trajectory
+
+    estimate = read_trajectory(out / ESTIMATE_CSV)
+    flight = load_flight(truth)
+    if flight.truth is None:
+        raise FlightFormatError("no truth.csv: evaluation needs a simulated flight", file=str(truth / TRUTH_CSV))
+    try:
+        s = summarize(estimate, flight.truth, settle_time=settle)
+    except ValueError as error:
+        raise FlightFormatError(f"cannot evaluate: {error}", file=str(out / ESTIMATE_CSV)) from error
+    table = Table(title=f"Accuracy of {out / ESTIMATE_CSV} ({s.duration:.0f} s)")
+    for name in ("", "East", "North", "Up"):
+        table.add_column(name, justify="right")
+    table.add_row("ME (m)", *(f"{v:.4f}" for v in s.me))
+    table.add_row("SD (m)", *(f"{v:.4f}" for v in s.sd))
+    table.add_row("RMSE (m)", *(f"{v:.4f}" for v in s.rmse))
+    table.add_row("bias (m)", *(f"{v:+.4f}" for v in s.bias))
+    console.print(table)
+    consistency = "inside" if s.nees_consistent else "OUTSIDE"
+    console.print(
+        f"3D error: RMSE {s.rmse_3d:.4f} m, mean {s.mean_3d:.4f} m, max {s.max_3d:.4f} m; attitude {s.rotation_deg:.3f} deg\n"
+        f"position NEES {s.nees:.2f} (3 dof; 95 % band [{s.nees_band[0]:.2f}, {s.nees_band[1]:.2f}] for "
+        f"{s.nees_samples:.0f} effectively independent samples) -> {consistency}"
+    )
+    params = Table(title=f"Parameters (error = estimate - truth; max after {settle:g} s)")
+    params.add_column("column")
+    params.add_column("final error (m)", justify="right")
+    params.add_column("max |error| after settle (m)", justify="right")
+    for name, value in s.final.items():
+        params.add_row(name, f"{value:+.4f}", f"{s.settled_max.get(name, float('nan')):.4f}")
+    console.print(params)
+    if plot:
+        fix_times = np.asarray(flight.conics.t if flight.conics is not None else [])
+        info = out / "filter.json"
+        if info.is_file():
+            fix_times = np.asarray(json.loads(info.read_text()).get("fix_times", fix_times))
+        gaps = metrics.outages(fix_times, 0.5, start=float(estimate.t[0]), end=float(estimate.t[-1])) if len(fix_times) else []
+        path = plot_position_errors(estimate, flight.truth, out / "errors.png", gaps, title=str(out))
+        console.print(f"wrote {path}")
