@@ -1,7 +1,7 @@
 """Simulator benchmark: wall time of a conic-level flight2 (180 s) and what it produced.
 
 Run: ``.venv/bin/python benchmarks/bench_sim.py [--scenario flight2] [--repeat 1]``. Prints a table
-and writes ``benchmarks/results/sim.json``. Target: simulate() of flight2 in at most 15 s on one
+and writes ``benchmarks/results/sim.json`` (one entry per scenario). Target: simulate() of flight2 in at most 15 s on one
 core. Timings on a shared machine are noisy: the JSON records every repeat.
 """
 
@@ -93,7 +93,15 @@ def main() -> int:
         "note": "wall-clock on a shared 2-core machine; other developers' jobs add noise",
     }
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(result, indent=2) + "\n")
+    # One entry per scenario; re-running a scenario replaces its entry only.
+    try:
+        previous = json.loads(RESULTS.read_text())
+        if not isinstance(previous, dict) or "scenario" in previous:
+            previous = {}
+    except (OSError, ValueError):
+        previous = {}
+    previous[args.scenario] = result
+    RESULTS.write_text(json.dumps(previous, indent=2, sort_keys=True) + "\n")
 
     print(f"{'scenario':<28}{args.scenario}")
     print(f"{'simulated duration (s)':<28}{sim.scenario.duration:.0f}")

@@ -8,8 +8,10 @@ relative specific force ``f = g + F_drag / m - a_A`` the constrained equation of
 
 integrated by classical RK4 at ``rate`` Hz (1 kHz default); after each step ``u`` is renormalized and
 ``u'`` projected onto the tangent plane, so ``|p_L - p_A| = l`` holds to rounding. Quadratic drag
-``F_drag = -1/2 rho CdA |v_r| v_r`` acts on the air-relative velocity ``v_r = v_L - w`` (wind with
-gusts).
+acts on the air-relative velocity ``v_r = v_L - w`` (wind with gusts) and is anisotropic, as for a
+slender bird: ``F_drag = -1/2 rho |v_r| (CdA_axial (v_r . y_L) y_L + CdA_cross (v_r - (v_r . y_L) y_L))``
+with the bird's long axis ``y_L``; the cross-flow area includes the rope's share. The large
+cross-flow drag is what damps lateral swing; the small axial drag sets the trailing angle.
 
 Attitude: the bird hangs from its top, so ``z_L = -u`` (it tilts with the rope), and its forward
 axis ``y_L`` lies at heading ``theta``, a damped torsional oscillator that weathervanes into the
@@ -32,13 +34,15 @@ GRAVITY_Z = -9.80665
 
 @dataclass(frozen=True)
 class BirdSpec:
-    """Physical parameters of the bird: mass (kg), drag area CdA (m^2), air density (kg/m^3),
+    """Physical parameters of the bird: mass (kg), axial and cross-flow drag areas CdA (m^2), air
+    density (kg/m^3),
     weathervane gain ``k_w`` (rad/s^2 per (m/s)^2 at 90 deg), rope torsion ``k_r`` (1/s^2), yaw
     damping ``c_0`` (1/s) and aerodynamic yaw damping ``c_a`` (1/m), gust torque sigma (rad/s^2) and
     its correlation time (s), height of the top surface above the origin (m, where the rope enters)."""
 
     mass: float = 1.6
-    drag_area: float = 0.05
+    drag_area: float = 0.015  # axial CdA (m^2): nose into the airflow
+    cross_drag_area: float = 0.08  # cross-flow CdA (m^2): broadside bird plus rope
     air_density: float = 1.225
     weathervane_gain: float = 0.16
     rope_torsion: float = 0.03
@@ -77,7 +81,7 @@ class PendulumState:
 
 def equilibrium_direction(bird: BirdSpec, wind: np.ndarray, v_A: np.ndarray) -> np.ndarray:
     """Rope direction ``u`` at rest relative to the attach point: gravity plus steady drag."""
-    k = 0.5 * bird.air_density * bird.drag_area / bird.mass
+    k = 0.5 * bird.air_density * bird.cross_drag_area / bird.mass  # at rest the bird is not yet aligned
     v_r = np.asarray(v_A, float) - np.asarray(wind, float)
     f = np.array([0.0, 0.0, GRAVITY_Z]) - k * np.linalg.norm(v_r) * v_r
     return f / np.linalg.norm(f)
@@ -101,7 +105,8 @@ def integrate_pendulum(
     h = forcing.h
     l = float(length)
     inv_l = 1.0 / l
-    k_drag = 0.5 * bird.air_density * bird.drag_area / bird.mass
+    k_axial = 0.5 * bird.air_density * bird.drag_area / bird.mass
+    k_cross = 0.5 * bird.air_density * bird.cross_drag_area / bird.mass
     k_w, k_r = bird.weathervane_gain, bird.rope_torsion
     c0, ca = bird.yaw_damping, bird.yaw_aero_damping
     vA = forcing.v_A.tolist()
@@ -118,16 +123,23 @@ def integrate_pendulum(
         ry = va[1] + l * wy - wi[1]
         rz = va[2] + l * wz - wi[2]
         sp = sqrt(rx * rx + ry * ry + rz * rz)
-        fx = -k_drag * sp * rx - aa[0]
-        fy = -k_drag * sp * ry - aa[1]
-        fz = GRAVITY_Z - k_drag * sp * rz - aa[2]
+        st, ct = sin(th), cos(th)
+        # long axis y_L: the heading direction projected onto the plane normal to z_L = -u
+        hz = -(ct * ux + st * uy)  # h . z_L
+        yx, yy, yz = ct + hz * ux, st + hz * uy, hz * uz  # h - (h . z) z with z = -u
+        yn = 1.0 / sqrt(yx * yx + yy * yy + yz * yz)
+        yx, yy, yz = yx * yn, yy * yn, yz * yn
+        ra = rx * yx + ry * yy + rz * yz
+        ka, kc = k_axial * sp, k_cross * sp
+        fx = -(ka - kc) * ra * yx - kc * rx - aa[0]
+        fy = -(ka - kc) * ra * yy - kc * ry - aa[1]
+        fz = GRAVITY_Z - (ka - kc) * ra * yz - kc * rz - aa[2]
         fu = fx * ux + fy * uy + fz * uz
         w2 = wx * wx + wy * wy + wz * wz
         ax = (fx - fu * ux) * inv_l - w2 * ux
         ay = (fy - fu * uy) * inv_l - w2 * uy
         az = (fz - fu * uz) * inv_l - w2 * uz
         sh = sqrt(rx * rx + ry * ry)
-        st, ct = sin(th), cos(th)
         thdd = (
             -k_w * sh * (st * rx - ct * ry)
             - k_r * sin(th - psi[i])

@@ -73,7 +73,7 @@ class PathSpec:
     start_heading_deg: float = 90.0  # direction of the first leg, from East toward North
     hover: float = 3.0  # s of hover before the UAV starts to move
     max_acceleration: float = 1.5  # m/s^2, along track
-    smoothing: float = 0.6  # s, sigma of the Gaussian corner smoothing
+    smoothing: float = 1.5  # s, sigma of the Gaussian corner smoothing (gentle turn entries)
     drag_per_mass: float = 0.25  # 1/s, linear body drag of the UAV (sets its pitch at speed)
 
 
@@ -98,7 +98,7 @@ def reference_legs(spec: PathSpec, duration: float, rng: np.random.Generator) ->
             add(Leg(length=spec.line_length, speed=spec.speed, up=spec.altitude))
             side = 1.0 if k % 2 == 0 else -1.0
             # A lawnmower turn: half circle of diameter = line spacing.
-            add(Leg(radius=0.5 * spec.line_spacing, angle=side * math.pi, speed=0.8 * spec.speed, up=spec.altitude))
+            add(Leg(radius=0.5 * spec.line_spacing, angle=side * math.pi, speed=0.9 * spec.speed, up=spec.altitude))
             k += 1
     elif spec.kind is PathKind.COMPLEX:
         pattern = [
@@ -123,15 +123,18 @@ def reference_legs(spec: PathSpec, duration: float, rng: np.random.Generator) ->
             return speed * speed / (9.80665 * math.tan(math.radians(bank_deg)))
 
         fast, medium = spec.max_speed, 0.5 * (spec.speed + spec.max_speed)
+        # Straight legs between the turns keep the turn sequence from pumping the ~5 s pendulum
+        # (a slalom with a ~5 s period would swing the bird to absurd angles).
         pattern = [
             lambda: Leg(length=spec.line_length, speed=fast, up=spec.altitude),
-            lambda: Leg(radius=radius(medium, 20.0), angle=math.radians(180.0), speed=medium, up=spec.altitude + 2.0),
+            lambda: Leg(radius=radius(medium, 26.0), angle=math.radians(180.0), speed=medium, up=spec.altitude + 2.0),
             lambda: Leg(length=0.5 * spec.line_length, speed=medium, up=spec.altitude + 2.0),
-            lambda: Leg(radius=radius(spec.speed, 20.0), angle=math.radians(-90.0), speed=spec.speed, up=spec.altitude + 2.0),
-            lambda: Leg(radius=radius(spec.speed, 20.0), angle=math.radians(90.0), speed=spec.speed, up=spec.altitude),
-            lambda: Leg(radius=radius(spec.speed, 20.0), angle=math.radians(-90.0), speed=spec.speed, up=spec.altitude),
+            lambda: Leg(radius=radius(spec.speed, 26.0), angle=math.radians(-120.0), speed=spec.speed, up=spec.altitude + 2.0),
+            lambda: Leg(length=0.4 * spec.line_length, speed=fast, up=spec.altitude),
+            lambda: Leg(radius=radius(spec.speed, 26.0), angle=math.radians(150.0), speed=spec.speed, up=spec.altitude),
             lambda: Leg(length=spec.line_length * rng.uniform(0.7, 1.0), speed=fast, up=spec.altitude - 2.0),
-            lambda: Leg(radius=radius(medium, 21.0), angle=math.radians(200.0), speed=medium, up=spec.altitude),
+            lambda: Leg(radius=radius(medium, 26.0), angle=math.radians(-200.0), speed=medium, up=spec.altitude),
+            lambda: Leg(length=0.3 * spec.line_length, speed=medium, up=spec.altitude),
         ]
         while total_time < budget:
             add(pattern[k % len(pattern)]())

@@ -119,14 +119,16 @@ BUILTIN: dict[str, Scenario] = {
     "flight1": Scenario(
         name="flight1",
         duration=112.0,
-        path=PathSpec(kind=PathKind.SURVEY, speed=4.0, max_speed=5.0, line_length=70.0, line_spacing=10.0, start_heading_deg=90.0),
+        path=PathSpec(
+            kind=PathKind.SURVEY, speed=4.0, max_speed=5.0, line_length=70.0, line_spacing=16.0, start_heading_deg=90.0, smoothing=1.5
+        ),
         markers=_markers(0.2196, 0.09),
         seed=1,
     ),
     "flight2": Scenario(
         name="flight2",
         duration=180.0,
-        path=PathSpec(kind=PathKind.COMPLEX, speed=4.5, max_speed=6.0, line_length=60.0, turn_radius=6.0, start_heading_deg=45.0),
+        path=PathSpec(kind=PathKind.COMPLEX, speed=5.0, max_speed=6.0, line_length=60.0, turn_radius=6.0, start_heading_deg=45.0),
         markers=_markers(0.2684, 0.11),
         wind=WindSpec(speed=3.0, direction_deg=-20.0, gust_sigma=1.0),
         seed=2,
@@ -135,7 +137,7 @@ BUILTIN: dict[str, Scenario] = {
         name="flight3",
         duration=103.0,
         path=PathSpec(
-            kind=PathKind.AGILE, speed=6.0, max_speed=10.0, line_length=70.0, start_heading_deg=0.0, max_acceleration=2.5, smoothing=0.5
+            kind=PathKind.AGILE, speed=6.0, max_speed=10.0, line_length=120.0, start_heading_deg=0.0, max_acceleration=1.5, smoothing=1.5
         ),
         markers=_markers(0.2684, 0.11),
         wind=WindSpec(speed=2.5, direction_deg=120.0, gust_sigma=1.0),
@@ -231,7 +233,10 @@ def validate_scenario(scenario: Scenario) -> None:
         (abs(scenario.dynamics_rate / scenario.imu.rate - round(scenario.dynamics_rate / scenario.imu.rate)) < 1e-9, "dynamics_rate must be a multiple of imu.rate"),
         (len({m.id for m in scenario.markers}) == len(scenario.markers), "marker ids must be unique"),
         (all(0 < m.inner_d < m.outer_d for m in scenario.markers), "markers need 0 < inner_d < outer_d"),
-        (scenario.bird.mass > 0 and scenario.bird.drag_area >= 0, "bird.mass must be positive, bird.drag_area non-negative"),
+        (
+            scenario.bird.mass > 0 and scenario.bird.drag_area >= 0 and scenario.bird.cross_drag_area >= 0,
+            "bird.mass must be positive, bird.drag_area and bird.cross_drag_area non-negative",
+        ),
     ]
     for ok, message in checks:
         if not ok:
