@@ -35,7 +35,7 @@ sys.path.insert(0, str(ROOT))
 from evaluation.ellipse_metrics import DetectionScore, score_image  # noqa: E402
 from evaluation.ellipse_synth import PatchSettings, random_full_image, random_marker_patch  # noqa: E402
 from fgloc.geometry.conics import conic_to_ellipse, fit_ellipse, sample_ellipse  # noqa: E402
-from vision import detect_ellipses  # noqa: E402
+from vision import DetectorConfig, detect_ellipses  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "ellipse.json"
 PATCHSET = ROOT / ".peers" / "ellipse_patchset.npz"
@@ -118,15 +118,15 @@ def rendered_sets(quick: bool) -> dict[str, list[dict]]:
     return {"rendered_patches": patches, "rendered_full": full, "rendered_roi_camera": undistorted}
 
 
-def run_fgloc(items: list[dict]) -> dict:
+def run_fgloc(items: list[dict], config: DetectorConfig = DetectorConfig()) -> dict:
     score = DetectionScore()
     cpu = []
     for item in items:
         start, start_cpu = time.perf_counter(), time.process_time()
         if "frame" in item:
-            found = detect_ellipses(item["frame"], roi=item["roi"], camera=item["camera"])
+            found = detect_ellipses(item["frame"], roi=item["roi"], camera=item["camera"], config=config)
         else:
-            found = detect_ellipses(item["image"])
+            found = detect_ellipses(item["image"], config=config)
         seconds = time.perf_counter() - start
         cpu.append(time.process_time() - start_cpu)
         score_image(score, [e.conic for e in found], item["truth"], item["care"], seconds)
@@ -182,13 +182,13 @@ def score_peers() -> dict:
 
 
 def print_table(results: dict) -> None:
-    header = f"{'set':22s} {'detector':14s} {'imgs':>5s} {'P':>6s} {'R':>6s} {'F':>6s} {'ctr med px':>10s} {'ctr p90':>8s} {'ms wall':>8s} {'ms cpu':>7s}"
+    header = f"{'set':22s} {'detector':16s} {'imgs':>5s} {'P':>6s} {'R':>6s} {'F':>6s} {'ctr med px':>10s} {'ctr p90':>8s} {'ms wall':>8s} {'ms cpu':>7s}"
     print(header)
     print("-" * len(header))
     for name, by_detector in results.items():
         for detector, s in by_detector.items():
             print(
-                f"{name:22s} {detector:14s} {s['images']:5d} {s['precision']:6.3f} {s['recall']:6.3f} {s['f_measure']:6.3f} "
+                f"{name:22s} {detector:16s} {s['images']:5d} {s['precision']:6.3f} {s['recall']:6.3f} {s['f_measure']:6.3f} "
                 f"{s['center_error_median']:10.3f} {s['center_error_p90']:8.3f} {s['time_median_ms']:8.1f} {s['cpu_median_ms']:7.1f}"
             )
 
@@ -219,11 +219,13 @@ def main() -> None:
     for name, items in sets.items():
         if items:
             results[name] = {"fgloc": run_fgloc(items)}
+            if "full" in name:  # whole frames: markers only ~5 px across, LSD on the 2x image
+                results[name]["fgloc_upsample2"] = run_fgloc(items, DetectorConfig(lsd_upsample=2, min_segment_length=1.75))
     if RESULTS.exists():  # keep the peers' rows of an earlier `make peers`
         old = json.loads(RESULTS.read_text()).get("sets", {})
         for name in results:
             for detector, summary in old.get(name, {}).items():
-                if detector != "fgloc":
+                if not detector.startswith("fgloc"):
                     results[name].setdefault(detector, summary)
     _write(results)
     print_table(results)

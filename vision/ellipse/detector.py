@@ -123,14 +123,17 @@ def detect_ellipses(
     arcs = link_arcs(segments, config, min_strength=config.segment_strength * contrast_threshold)
     candidates = cluster_candidates(group_and_fit(arcs, config, shape), config)
     accepted: list[tuple[float, RefinedEllipse, Polarity]] = []
+    tried: list[tuple[EllipseParameters, Polarity]] = []
     for candidate in sorted(candidates, key=lambda c: -c.coverage)[: config.max_refined]:
-        if any(polarity is candidate.polarity and _same_ellipse(refined.ellipse, candidate.ellipse) for _, refined, polarity in accepted):
+        if any(polarity is candidate.polarity and _same_ellipse(e, candidate.ellipse) for e, polarity in tried):
             continue  # refining it again would converge to the same ellipse
+        tried.append((candidate.ellipse, candidate.polarity))
         if quick_support(data, candidate.conic, candidate.ellipse, candidate.polarity, config, gradient_threshold) < config.min_support:
             continue
         refined = refine_ellipse(data, candidate.conic, candidate.polarity, config, contrast_threshold)
         if refined is None:
             continue
+        tried.append((refined.ellipse, candidate.polarity))
         verdict = validate(refined, shape, config, data.noise)
         if verdict.accepted:
             accepted.append((verdict.support, refined, candidate.polarity))

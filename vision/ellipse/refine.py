@@ -24,16 +24,16 @@ from vision.ellipse.types import DetectorConfig, Polarity
 
 _STEP = 0.5  # px between profile samples
 _MIN_INLIER_THRESHOLD = 0.2  # px: never reject points closer than this to the fit
-_ROBUST_PASSES = 4
+_ROBUST_PASSES = 3
 _STEP_RANGE = (0.65, 1.5)  # accepted edge step heights, relative to the ellipse's median
-_MAX_SAMPLES = 1500
+_MAX_SAMPLES = 400  # profiles around a large ellipse: its centre noise is far below 0.01 px then
 
 
 @dataclass(frozen=True)
 class RefinedEllipse:
     """The refined conic (patch pixel coordinates), its inlier edge points (same coordinates, as
     measured in the image, i.e. still distorted), the number of profiles sampled inside the image
-    (the part of the ellipse that can be seen at all), the parametric
+    (the part of the ellipse that can be seen at all) and in all, the parametric
     angles of the inliers, the RMS Sampson residual of the inliers, the median edge contrast (gray
     levels across the profile) and the median peak directional derivative (gray levels / px)."""
 
@@ -41,6 +41,7 @@ class RefinedEllipse:
     ellipse: EllipseParameters
     points: np.ndarray
     samples: int
+    profiles: int
     inlier_angles: np.ndarray
     rms: float
     contrast: float
@@ -55,10 +56,10 @@ def perimeter(ellipse: EllipseParameters) -> float:
 
 def edge_points_along_normals(
     data: ImageData, conic: np.ndarray, polarity: Polarity, half_width: float, contrast_threshold: float, max_misalignment: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, int]:
     """Subpixel gradient-maximum edge points along the normals of an ellipse: (points (K, 2),
     parametric angles (K,), contrast (K,), peak derivative (K,), number of profiles sampled inside
-    the image)."""
+    the image, number of profiles in all)."""
     ellipse = conic_to_ellipse(conic)
     count = int(np.clip(round(perimeter(ellipse)), 24, _MAX_SAMPLES))
     theta = np.linspace(0.0, 2 * np.pi, count, endpoint=False)
@@ -95,7 +96,7 @@ def edge_points_along_normals(
     h, w = data.shape
     inside = (px.min(axis=1) >= 0) & (py.min(axis=1) >= 0) & (px.max(axis=1) <= w - 1) & (py.max(axis=1) <= h - 1)
     keep = inside & interior & (d1 > 0) & (contrast >= contrast_threshold) & aligned & (magnitude > 0)
-    return points[keep], theta[keep], contrast[keep], d1[keep], int(np.count_nonzero(inside))
+    return points[keep], theta[keep], contrast[keep], d1[keep], int(np.count_nonzero(inside)), count
 
 
 def _robust_fit(points: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
@@ -133,7 +134,7 @@ def refine_ellipse(data: ImageData, conic: np.ndarray, polarity: Polarity, confi
         # so wide that the ring's other edge enters the window.
         half_width = config.profile_half_width if iteration == 0 else config.profile_half_width / (1.0 + iteration)
         half_width = float(np.clip(min(half_width, 0.3 * ellipse.minor), 1.0, config.profile_half_width))
-        points, angles, contrast, peak, count = edge_points_along_normals(
+        points, angles, contrast, peak, count, profiles = edge_points_along_normals(
             data, conic, polarity, half_width, contrast_threshold, config.max_gradient_misalignment
         )
         # One ring edge has one step height (black to white, slowly shaded); a rope or body edge
@@ -141,8 +142,8 @@ def refine_ellipse(data: ImageData, conic: np.ndarray, polarity: Polarity, confi
         typical = float(np.median(contrast)) if len(contrast) else 0.0
         same_step = (contrast >= _STEP_RANGE[0] * typical) & (contrast <= _STEP_RANGE[1] * typical)
         points, angles, contrast, peak = points[same_step], angles[same_step], contrast[same_step], peak[same_step]
-        if len(points) < 6:
-            return None
+        if len(points) < max(6, config.min_support * count):
+            return None  # cannot pass validation: do not spend more passes on it
         fit = _robust_fit(points)
         if fit is None:
             return None
@@ -153,11 +154,11 @@ def refine_ellipse(data: ImageData, conic: np.ndarray, polarity: Polarity, confi
             return None
         residual = sampson_distances(new_conic, points[inliers])
         result = RefinedEllipse(
-            new_conic, new_ellipse, points[inliers], count, angles[inliers],
+            new_conic, new_ellipse, points[inliers], count, profiles, angles[inliers],
             float(np.sqrt(np.mean(residual**2))), float(np.median(contrast[inliers])), float(np.median(peak[inliers])),
         )
         moved = np.hypot(new_ellipse.center[0] - ellipse.center[0], new_ellipse.center[1] - ellipse.center[1])
         conic, ellipse = new_conic, new_ellipse
-        if iteration > 0 and moved < 1e-3:
-            break
+        if iteration > 0 and moved < 0.02:
+            break  # converged: the next pass would move the centre by far less than its noise
     return result

@@ -81,12 +81,18 @@ def cross2(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def run_lsd(gray_u8: np.ndarray, config: DetectorConfig) -> np.ndarray:
     """LSD segments ``(N, 4)`` as ``x0, y0, x1, y1`` (OpenCV's detector, standard refinement, which
-    splits curved regions into shorter, straighter pieces)."""
+    splits curved regions into shorter, straighter pieces). With ``config.lsd_upsample = k > 1``
+    LSD runs on the image enlarged k times (bilinear) and the segments are mapped back: LSD's
+    a-contrario test rejects the few-pixel segments of ellipses only ~5 px across, which it accepts
+    when they are k times longer."""
     lsd = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD, config.lsd_scale)
-    lines = lsd.detect(gray_u8)[0]
+    k = int(config.lsd_upsample)
+    image = gray_u8 if k <= 1 else cv2.resize(gray_u8, None, fx=k, fy=k, interpolation=cv2.INTER_LINEAR)
+    lines = lsd.detect(image)[0]
     if lines is None:
         return np.zeros((0, 4), np.float64)
-    return lines.reshape(-1, 4).astype(np.float64)
+    lines = lines.reshape(-1, 4).astype(np.float64)
+    return lines if k <= 1 else (lines + 0.5) / k - 0.5  # pixel centres: u = (u_k + 0.5) / k - 0.5
 
 
 def _empty() -> SegmentSet:

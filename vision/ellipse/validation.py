@@ -41,18 +41,20 @@ def validate(refined: RefinedEllipse, shape: tuple[int, int], config: DetectorCo
     systematic residuals far above it)."""
     k = len(refined.points)
     support = k / max(refined.samples, 1)
-    bins = ((refined.inlier_angles % (2 * np.pi)) / (2 * np.pi) * _COVERAGE_BINS).astype(int) % _COVERAGE_BINS
-    coverage = len(np.unique(bins)) / _COVERAGE_BINS
-    # Probability that a random gradient direction passes the polarity + alignment test.
-    p = config.max_gradient_misalignment / np.pi
-    log10_tests = 2.5 * np.log10(max(shape[0] * shape[1], 1))
-    log10_nfa = log10_tests + float(binom.logsf(k - 1, refined.samples, p)) / np.log(10.0)
-    accepted = (
+    # no more bins than profiles around the ellipse, or a small ellipse could never be covered
+    n_bins = int(min(_COVERAGE_BINS, max(refined.profiles, 1)))
+    bins = ((refined.inlier_angles % (2 * np.pi)) / (2 * np.pi) * n_bins).astype(int) % n_bins
+    coverage = len(np.unique(bins)) / n_bins
+    geometric = (
         support >= config.min_support
         and coverage >= config.min_coverage
         and refined.rms <= min(config.max_rms, config.rms_floor + config.rms_noise_factor * noise / max(refined.peak_gradient, 1e-6))
-        and log10_nfa < 0.0
     )
+    # Probability that a random gradient direction passes the polarity + alignment test.
+    p = config.max_gradient_misalignment / np.pi
+    log10_tests = 2.5 * np.log10(max(shape[0] * shape[1], 1))
+    log10_nfa = log10_tests + float(binom.logsf(k - 1, refined.samples, p)) / np.log(10.0) if geometric else np.inf
+    accepted = geometric and log10_nfa < 0.0
     return Validation(float(support), float(coverage), refined.rms, float(log10_nfa), bool(accepted))
 
 
