@@ -68,14 +68,14 @@ def _nees_text(evaluation) -> str:
     if evaluation.nees_band is None or not np.isfinite(evaluation.nees_mean):
         return "-"
     low, high = evaluation.nees_band
-    verdict = {True: "in", False: "out", None: ""}[evaluation.nees_consistent]
-    return f"{evaluation.nees_mean:.2f} [{low:.2f}, {high:.2f}] {verdict}"
+    verdict = {True: "in", False: "OUT", None: ""}[evaluation.nees_consistent]
+    return f"{evaluation.nees_mean:.2f} {verdict} [{low:.2f},{high:.2f}]"
 
 
 def summary_rows(comparison: Comparison) -> tuple[list[str], Rows]:
     """Per method: status, 3D RMSE and maximum (cm), mean position NEES with its 95 % band (3 dof),
     runtime and real-time factor. Returns (header, rows)."""
-    header = ["Method", "Status", "3D RMSE (cm)", "3D max (cm)", "NEES [95 % band]", "Runtime (s)", "x real time"]
+    header = ["Method", "Status", "3D RMSE (cm)", "3D max (cm)", "NEES [95% band]", "Runtime (s)", "x real time"]
     rows: Rows = []
     for run in comparison.runs:
         evaluation = comparison.evaluations.get(run.name)

@@ -258,7 +258,7 @@ def compare(
 @friendly_errors
 def demo(
     out: Path = typer.Option(Path("demo"), help="Demo folder: OUT/flight (simulated) and OUT/report."),
-    duration: float = typer.Option(120.0, help="Seconds of flight2 to simulate (the scenario has 180)."),
+    duration: float | None = typer.Option(None, help="Seconds of flight2 to simulate (default: all 180)."),
     seed: int | None = typer.Option(None, help="Random seed (default: the scenario's)."),
     video: bool = typer.Option(False, "--video/--no-video", help="Render the camera video and run the vision pipeline (slow)."),
     measurement: str = typer.Option("position", help="Smoothers' vision factor: position or conic."),

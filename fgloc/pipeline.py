@@ -121,9 +121,9 @@ ERROR_TEXT_LIMIT = 240  # characters of an error message kept for the report's t
 
 def _error_text(error: BaseException) -> str:
     """One line for the report: the error type and where it was raised (for unexpected errors)
-    and the message's first non-empty line (GTSAM's messages run over many lines)."""
-    lines = [line.strip() for line in str(error).splitlines() if line.strip()]
-    message = " ".join(lines[:1]) or type(error).__name__
+    and the message's first paragraph on one line (GTSAM's messages run over many lines)."""
+    paragraph = str(error).strip().split("\n\n")[0]
+    message = " ".join(line.strip() for line in paragraph.splitlines() if line.strip()) or type(error).__name__
     if not isinstance(error, FglocError):
         where = traceback.extract_tb(error.__traceback__)[-1] if error.__traceback__ else None
         location = f" at {Path(where.filename).name}:{where.lineno}" if where else ""
@@ -358,9 +358,9 @@ def print_comparison(result: ComparisonResult, console) -> None:
     console.print(f"report (Markdown): {result.report.markdown}")
 
 
-def simulate_demo_flight(out: Path | str, console, duration: float = 120.0, seed: int | None = None, video: bool = False,
+def simulate_demo_flight(out: Path | str, console, duration: float | None = None, seed: int | None = None, video: bool = False,
                          force: bool = False) -> Path:
-    """Simulate the demo flight (flight2, ``duration`` s) into OUT/flight with rich progress; with
+    """Simulate the demo flight (flight2, ``duration`` s, default the scenario's) into OUT/flight with rich progress; with
     ``video`` also render its frames (needs :func:`fgloc.sim.render.render_flight`). OUT may be
     empty, absent or a previous demo (only flight/ and report/ in it) unless ``force``."""
     import importlib
@@ -392,5 +392,6 @@ def simulate_demo_flight(out: Path | str, console, duration: float = 120.0, seed
         if render_flight is not None:
             task = bar.add_task("render", total=1.0)
             render_flight(simulation.world, simulation.flight, temporary, lambda f: bar.update(task, completed=f))
-    console.print(f"simulated {DEMO_SCENARIO} (seed {simulation.seed}, {duration:.0f} s) into {flight_directory}")
+    flight = simulation.flight
+    console.print(f"simulated {DEMO_SCENARIO} (seed {simulation.seed}, {flight.end - flight.start:.0f} s) into {flight_directory}")
     return flight_directory

@@ -156,3 +156,32 @@ def test_evaluate_method_on_a_known_offset() -> None:
     # NEES of a constant (0.03, -0.04, 0) error with 0.1 sigmas is 0.25 at every sample.
     assert evaluation.nees_mean == pytest.approx(0.25)
     assert evaluation.parameters[0].error == pytest.approx(0.03)
+
+
+def test_video_route_runs_the_vision_pipeline(tmp_path: Path) -> None:
+    """A flight with rendered images/ (and no conics.csv): compare extracts the conics first."""
+    import cv2
+    import pandas as pd
+
+    from fgloc.sim.render import Scene, render_frame
+
+    simulation = simulate("flight2", seed=7, duration=3.0)
+    directory = simulation.save(tmp_path / "flight")
+    frames = simulation.flight.frames
+    rows = list(range(30, 40))  # a third of a second; the vision pipeline is the slow part
+    (directory / "images").mkdir()
+    scene = Scene.from_seed(7)
+    files = []
+    for row in rows:
+        name = f"frame_{int(frames.frame[row]):05d}.png"
+        assert cv2.imwrite(str(directory / "images" / name), render_frame(simulation.world, scene, float(frames.t[row])).image)
+        files.append(name)
+    pd.DataFrame({"frame": frames.frame[rows], "t": frames.t[rows], "file": files}).to_csv(directory / "frames.csv", index=False)
+    (directory / "conics.csv").unlink()  # its frames are no longer in frames.csv
+    result = compare(directory, tmp_path / "report", methods=("ukf",), use_video="auto", bound=False)
+    assert result.comparison.vision["frames"] == len(rows)
+    assert result.comparison.vision["conics"] >= len(rows)  # both rings of at least one marker per frame
+    assert "vision pipeline" in result.comparison.conics_source
+    conics = load_flight(directory).conics
+    assert set(np.unique(conics.frame)) <= set(frames.frame[rows].tolist())
+    assert result.comparison.run("ukf").ok
