@@ -45,6 +45,10 @@ def run_smoother(
     method = SmootherMethod(method)
     report = progress or (lambda fraction: None)
     start = time.perf_counter()
+    if method is SmootherMethod.FIXED_LAG:
+        from dataclasses import replace
+
+        options = replace(options, keyframe_stride=options.fixed_lag_stride)
     graph = build_graph(flight, options)
     report(0.1)
     if method is SmootherMethod.BATCH:

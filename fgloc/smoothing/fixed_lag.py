@@ -30,16 +30,23 @@ _LOOSE = {"pose": [0.5] * 3 + [1.0] * 3, "velocity": 5.0, "bias": [0.1] * 3 + [0
 
 def is_indeterminant(error: Exception) -> bool:
     """True for gtsam's IndeterminantLinearSystemException (raised as RuntimeError in Python)."""
-    return "ndeterminant" in str(error)
+    return "ndetermina" in str(error)  # gtsam spells it both "Indeterminant" and "Indeterminate"
 
 
 def _params(options) -> gtsam.ISAM2Params:
     params = gtsam.ISAM2Params()
     params.setRelinearizeThreshold(options.relinearize_threshold)
-    params.relinearizeSkip = 1
+    # Relinearizing the whole window at every keyframe re-runs every vision factor's Python callback
+    # with a copy of the window's Values and re-eliminates the window (measured: 53 ms per keyframe);
+    # checking every few keyframes keeps the work proportional to what is new.
+    params.relinearizeSkip = options.relinearize_skip
     # Marginalization removes factors every step; without reusing their slots the factor index grows
     # without bound (and so does ISAM2's bookkeeping).
     params.findUnusedFactorSlots = True
+    # Cholesky on the normal equations squares the conditioning; with sub-millisecond time-offset and
+    # millimetre parameter random walks next to metre-level states it reports near-singular systems
+    # that QR (on the Jacobians) solves fine (measured on flight2: Cholesky fails at keyframe 1).
+    params.setFactorization("QR")
     return params
 
 
@@ -151,6 +158,21 @@ def _covariances(smoother: gtsam.IncrementalFixedLagSmoother, keys: list[int]) -
     return out
 
 
+def _hold_parameter_covariances(graph: FlightGraph, covariances: dict[int, np.ndarray]) -> None:
+    """Fill the covariances between the keyframes where they were computed with the latest computed
+    one (sampled every covariance_interval; the pose's is held in the body frame)."""
+    keys = graph.keys
+    latest: dict[str, np.ndarray] = {}
+    for k in range(len(graph)):
+        for name, key in (("pose", keys.pose(k)), ("velocity", keys.velocity(k)), ("bias", keys.bias(k)), ("rope", keys.rope(k)), ("offset", keys.offset(k)),
+                          ("tau", keys.time_offset(k)), ("gnss", keys.gnss(k)),
+                          *((f"m{m}", keys.marker(k, m)) for m in keys.marker_ids)):
+            if key in covariances:
+                latest[name] = covariances[key]
+            elif name in latest:
+                covariances[key] = latest[name]
+
+
 def run_fixed_lag(graph: FlightGraph, initial: gtsam.Values, report=lambda fraction: None) -> SmootherResult:
     """Run the fixed-lag smoother over the flight (see the module docstring)."""
     options, keys = graph.options, graph.keys
@@ -164,13 +186,19 @@ def run_fixed_lag(graph: FlightGraph, initial: gtsam.Values, report=lambda fract
     recoveries: list[dict] = []
     times = np.array([kf.t for kf in graph.keyframes])
 
+    last_parameter_time = -np.inf
+
     def retire(indices: list[int]) -> None:
+        nonlocal last_parameter_time
         for j in indices:
             kf_keys = keys.of_keyframe(j)
             for key in kf_keys:
                 lagged_values.insert(key, _any(estimate, key) if key != keys.pose(j) else estimate.atPose3(key))
-            if options.marginals:
+            if options.marginals and times[j] - last_parameter_time >= options.covariance_interval - 1e-9:
+                # A marginal of the window's oldest keyframe costs milliseconds in ISAM2 (it sits deepest
+                # in the Bayes tree): one keyframe every covariance_interval, held in between.
                 lagged_cov.update(_covariances(window.smoother, kf_keys))
+                last_parameter_time = times[j]
 
     for k in range(n):
         leaving = [j for j in window.keyframes if times[j] < times[k] - options.lag]
@@ -189,14 +217,15 @@ def run_fixed_lag(graph: FlightGraph, initial: gtsam.Values, report=lambda fract
         head_keys = keys.of_keyframe(k)
         for key in head_keys:
             head_values.insert(key, _any(estimate, key) if key != keys.pose(k) else estimate.atPose3(key))
-        if options.head_covariance or options.marginals:
-            last_good_cov = _covariances(window.smoother, head_keys)
-            if options.head_covariance:
-                head_cov.update(last_good_cov)
+        if options.head_covariance:
+            last_good_cov = _covariances(window.smoother, [keys.pose(k), keys.velocity(k)])
+            head_cov.update(last_good_cov)
         if k % 50 == 0:
             report(0.1 + 0.85 * k / n)
     retire(window.keyframes)
     indices = list(range(n))
+    if options.marginals:
+        _hold_parameter_covariances(graph, lagged_cov)
     lagged = values_to_trajectory(times, indices, lagged_values, keys, lagged_cov if options.marginals else None)
     head = values_to_trajectory(times, indices, head_values, keys, head_cov if options.head_covariance else None)
     return SmootherResult(lagged, 0.0, {"recoveries": recoveries, "lag": options.lag}, head)

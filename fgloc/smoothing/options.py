@@ -46,7 +46,11 @@ class SmootherOptions:
     velocity (around the initialization). ``ahrs_interval`` (s): spacing of AHRS rotation factors;
     the AHRS errors are time-correlated, so one factor per interval keeps the graph from averaging
     a correlated error as if it were white. ``max_imu_gap`` (s): longer IMU gaps break the IMU chain.
-    Fixed lag: ``lag`` (s), ``relinearize_threshold``, ``head_covariance``. Batch: ``max_iterations``,
+    Fixed lag: ``lag`` (s), ISAM2's ``relinearize_threshold`` and ``relinearize_skip``,
+    ``head_covariance`` (pose and velocity sigmas of the head estimate), ``covariance_interval`` (s)
+    between marginals of the lagged estimate (held in between), ``fixed_lag_stride``: the fixed-lag
+    smoother's keyframe stride (every 3rd frame = 10 Hz; the frames in between are carried to their
+    keyframe by its velocity and gyro over at most 1.5 frame periods). Batch: ``max_iterations``,
     ``relative_tolerance``, ``solver``. ``marginals``: compute one-sigma columns.
     ``keyframe_stride``: use every n-th camera frame as a keyframe. ``gnss_correlation_time`` (s): of
     the UAV's position error (post-processed RTK errors wander over tens of seconds).
@@ -76,7 +80,10 @@ class SmootherOptions:
     ahrs_interval: float = 1.0
     max_imu_gap: float = 0.1
     lag: float = 2.0
-    relinearize_threshold: float = 0.01
+    relinearize_threshold: float = 0.05
+    relinearize_skip: int = 10
+    covariance_interval: float = 0.5
+    fixed_lag_stride: int = 3
     head_covariance: bool = True
     max_iterations: int = 50
     relative_tolerance: float = 1e-7
