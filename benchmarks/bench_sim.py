@@ -51,14 +51,14 @@ def main() -> int:
 
     runs = []
     for _ in range(args.repeat):
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         sim = simulate(args.scenario, seed=args.seed)
-        simulate_s = time.perf_counter() - start
+        simulate_s, simulate_cpu_s = time.perf_counter() - start, time.process_time() - cpu
         with tempfile.TemporaryDirectory() as folder:
             start = time.perf_counter()
             write_simulation_files(sim, folder)
             write_s = time.perf_counter() - start
-        runs.append({"simulate_s": simulate_s, "write_s": write_s})
+        runs.append({"simulate_s": simulate_s, "simulate_cpu_s": simulate_cpu_s, "write_s": write_s})
 
     flight = sim.flight
     errors = _circle_pose_errors(sim)
@@ -69,6 +69,7 @@ def main() -> int:
         "duration_s": sim.scenario.duration,
         "runs": runs,
         "simulate_s_best": min(r["simulate_s"] for r in runs),
+        "simulate_cpu_s_best": min(r["simulate_cpu_s"] for r in runs),
         "write_s_best": min(r["write_s"] for r in runs),
         "target_simulate_s": 15.0,
         "dynamics_rate_hz": sim.scenario.dynamics_rate,
@@ -107,6 +108,7 @@ def main() -> int:
     print(f"{'simulated duration (s)':<28}{sim.scenario.duration:.0f}")
     all_runs = ", ".join(f"{r['simulate_s']:.2f}" for r in runs)
     print(f"{'simulate() wall (s)':<28}{result['simulate_s_best']:.2f}   (target <= 15; runs: {all_runs})")
+    print(f"{'simulate() CPU (s)':<28}{result['simulate_cpu_s_best']:.2f}   (process time: less sensitive to other jobs)")
     print(f"{'write files wall (s)':<28}{result['write_s_best']:.2f}")
     print(f"{'frames / conics':<28}{len(flight.frames)} / {len(flight.conics)}")
     print(f"{'marker visibility':<28}" + ", ".join(f"{k}: {100 * v:.1f} %" for k, v in result["marker_visibility"].items()))

@@ -87,6 +87,30 @@ def _normalize(C: np.ndarray) -> np.ndarray:
     return C * (sign / norm)[:, None, None]
 
 
+def _to_pixels(K: np.ndarray, normalized: np.ndarray) -> np.ndarray:
+    """``K`` applied elementwise to (..., 2) normalized coordinates. Same as
+    :meth:`PinholeCamera.normalized_to_pixels`, without the (N, 3) @ (3, 3) product that a
+    multi-threaded BLAS makes slow on a busy machine."""
+    x, y = normalized[..., 0], normalized[..., 1]
+    return np.stack([K[0, 0] * x + K[0, 1] * y + K[0, 2], K[1, 1] * y + K[1, 2]], axis=-1)
+
+
+def _distort_pixels(camera, pixels: np.ndarray) -> np.ndarray:
+    """(N, 2) undistorted pixels to raw (distorted) pixels with the camera's distortion model."""
+    return _to_pixels(camera.K, camera.distort(camera.pixels_to_normalized(pixels)))
+
+
+def _undistort_pixels(camera, pixels: np.ndarray) -> np.ndarray:
+    """(N, 2) raw pixels to undistorted pixels with the camera's (Newton-refined) inverse model."""
+    return _to_pixels(camera.K, camera.undistort_normalized(camera.pixels_to_normalized(pixels)))
+
+
+def _project(camera, points: np.ndarray, distorted: bool) -> np.ndarray:
+    """:meth:`PinholeCamera.project` without the BLAS product (see :func:`_to_pixels`)."""
+    normalized = points[:, :2] / points[:, 2:3]
+    return _to_pixels(camera.K, camera.distort(normalized) if distorted else normalized)
+
+
 def _coefficients(C: np.ndarray) -> np.ndarray:
     return np.column_stack([C[:, 0, 0], C[:, 0, 1], C[:, 1, 1], C[:, 0, 2], C[:, 1, 2], C[:, 2, 2]])
 
@@ -134,7 +158,7 @@ def simulate_conics(
             centre_C = np.einsum("nji,nj->ni", R_GC, p_L + R_GL @ world.t_LF[marker.id] - p_C)
             depth_ok = centre_C[:, 2] > 0.1
             safe = np.where(depth_ok[:, None], centre_C, np.array([0.0, 0.0, 1.0]))
-            row = camera.project(safe, distorted=True)[:, 1]
+            row = _project(camera, safe, True)[:, 1]
             row = np.clip(row, 0.0, camera.height - 1.0)
             t_e = world.exposure_time(stamps, row)
         rows[marker.id] = row
@@ -170,8 +194,8 @@ def simulate_conics(
         rope_a = rope_b + s_clip[:, None] * (rope_a - rope_b)
         safe_b = np.where(rope_ok[:, None], rope_b, np.array([0.0, 0.0, 1.0]))
         safe_a = np.where(rope_ok[:, None], rope_a, np.array([0.0, 0.0, 1.0]))
-        rope_a2 = camera.project(safe_a, distorted=False)
-        rope_b2 = camera.project(safe_b, distorted=False)
+        rope_a2 = _project(camera, safe_a, False)
+        rope_b2 = _project(camera, safe_b, False)
         rope_half_width = 0.5 * settings.rope_diameter * focal / safe_b[:, 2] + settings.rope_margin_px
 
         distance = np.linalg.norm(centre, axis=1)
@@ -183,7 +207,7 @@ def simulate_conics(
         c, nrm = centre[index], normal[index]
         e1, e2 = _circle_basis(nrm)
         speed = np.linalg.norm(
-            camera.project(centre2[index], distorted=False) - camera.project(c, distorted=False), axis=1
+            _project(camera, centre2[index], False) - _project(camera, c, False), axis=1
         ) / 1e-3
         blur = speed * exposure
         sigma = sigma0 + (0.0 if perfect else settings.blur_factor) * blur
@@ -200,8 +224,8 @@ def simulate_conics(
             points = c[:, None, :] + radius * (np.cos(phi)[:, :, None] * e1[:, None, :] + np.sin(phi)[:, :, None] * e2[:, None, :])
             front = np.all(points[:, :, 2] > near, axis=1)
             z = np.where(points[:, :, 2:3] > near, points[:, :, 2:3], 1.0)
-            undistorted = camera.normalized_to_pixels((points[:, :, :2] / z).reshape(-1, 2)).reshape(len(index), n_pts, 2)
-            raw = camera.distort_pixels(undistorted.reshape(-1, 2)).reshape(len(index), n_pts, 2)
+            undistorted = _to_pixels(K, points[:, :, :2] / z)
+            raw = _distort_pixels(camera, undistorted.reshape(-1, 2)).reshape(len(index), n_pts, 2)
             inside = camera.contains(raw.reshape(-1, 2), settings.image_margin_px).reshape(len(index), n_pts).all(axis=1)
             if k == 0:
                 in_view &= front & inside  # the whole outer ring must be in the raw image
@@ -225,7 +249,7 @@ def simulate_conics(
                 outward /= np.maximum(np.linalg.norm(outward, axis=2, keepdims=True), 1e-9)
                 bias = rng.standard_normal((len(index), 1, 1)) * settings.edge_bias_sigma
                 noisy = raw + bias * outward + rng.standard_normal(raw.shape) * sigma[:, None, None]
-                measured = camera.undistort_pixels(noisy.reshape(-1, 2)).reshape(raw.shape)
+                measured = _undistort_pixels(camera, noisy.reshape(-1, 2)).reshape(raw.shape)
             else:
                 measured = undistorted
             ring_data.append((ring, radius, keep, ring_ok, measured))

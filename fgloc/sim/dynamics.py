@@ -109,76 +109,68 @@ def integrate_pendulum(
     k_cross = 0.5 * bird.air_density * bird.cross_drag_area / bird.mass
     k_w, k_r = bird.weathervane_gain, bird.rope_torsion
     c0, ca = bird.yaw_damping, bird.yaw_aero_damping
-    vA = forcing.v_A.tolist()
-    aA = forcing.a_A.tolist()
-    W = forcing.wind.tolist()
-    psi = forcing.uav_heading.tolist()
-    tau = forcing.yaw_torque.tolist()
+    # One tuple per half step: base air-relative velocity (v_A - w), attach-point acceleration,
+    # cos/sin of the UAV heading and the gust torque; a single index and unpack per RHS call.
+    psi = forcing.uav_heading
+    F = np.column_stack([forcing.v_A - forcing.wind, forcing.a_A, np.cos(psi), np.sin(psi), forcing.yaw_torque]).tolist()
     sqrt, sin, cos = math.sqrt, math.sin, math.cos
 
-    def rhs(i, ux, uy, uz, wx, wy, wz, th, thd):
-        va, aa, wi = vA[i], aA[i], W[i]
-        # air-relative bird velocity
-        rx = va[0] + l * wx - wi[0]
-        ry = va[1] + l * wy - wi[1]
-        rz = va[2] + l * wz - wi[2]
+    def rhs(f, ux, uy, uz, wx, wy, wz, th, thd):
+        """Accelerations (u'', theta'') at one stage; the velocities are state components."""
+        bx, by, bz, aax, aay, aaz, cpsi, spsi, tau = f
+        rx = bx + l * wx  # air-relative bird velocity
+        ry = by + l * wy
+        rz = bz + l * wz
         sp = sqrt(rx * rx + ry * ry + rz * rz)
         st, ct = sin(th), cos(th)
         # long axis y_L: the heading direction projected onto the plane normal to z_L = -u
         hz = -(ct * ux + st * uy)  # h . z_L
-        yx, yy, yz = ct + hz * ux, st + hz * uy, hz * uz  # h - (h . z) z with z = -u
+        yx, yy, yz = ct + hz * ux, st + hz * uy, hz * uz
         yn = 1.0 / sqrt(yx * yx + yy * yy + yz * yz)
-        yx, yy, yz = yx * yn, yy * yn, yz * yn
-        ra = rx * yx + ry * yy + rz * yz
-        ka, kc = k_axial * sp, k_cross * sp
-        fx = -(ka - kc) * ra * yx - kc * rx - aa[0]
-        fy = -(ka - kc) * ra * yy - kc * ry - aa[1]
-        fz = GRAVITY_Z - (ka - kc) * ra * yz - kc * rz - aa[2]
+        kc = k_cross * sp
+        kd = (k_axial * sp - kc) * (rx * yx + ry * yy + rz * yz) * yn * yn
+        fx = -kd * yx - kc * rx - aax
+        fy = -kd * yy - kc * ry - aay
+        fz = GRAVITY_Z - kd * yz - kc * rz - aaz
         fu = fx * ux + fy * uy + fz * uz
         w2 = wx * wx + wy * wy + wz * wz
-        ax = (fx - fu * ux) * inv_l - w2 * ux
-        ay = (fy - fu * uy) * inv_l - w2 * uy
-        az = (fz - fu * uz) * inv_l - w2 * uz
         sh = sqrt(rx * rx + ry * ry)
-        thdd = (
-            -k_w * sh * (st * rx - ct * ry)
-            - k_r * sin(th - psi[i])
-            - (c0 + ca * sh) * thd
-            + tau[i]
+        return (
+            (fx - fu * ux) * inv_l - w2 * ux,
+            (fy - fu * uy) * inv_l - w2 * uy,
+            (fz - fu * uz) * inv_l - w2 * uz,
+            -k_w * sh * (st * rx - ct * ry) - k_r * (st * cpsi - ct * spsi) - (c0 + ca * sh) * thd + tau,
         )
-        return wx, wy, wz, ax, ay, az, thd, thdd
 
-    U = np.empty((n + 1, 3))
-    Ud = np.empty((n + 1, 3))
-    TH = np.empty(n + 1)
-    THd = np.empty(n + 1)
     u0 = np.asarray(u0, float) / np.linalg.norm(u0)
     ux, uy, uz = u0
     wx = wy = wz = 0.0
     th, thd = float(theta0), 0.0
-    out_u, out_w, out_t = [], [], []
+    out = []
     report_every = max(n // 50, 1)
     hh = 0.5 * h
     h6 = h / 6.0
     for j in range(n + 1):
-        out_u.append((ux, uy, uz))
-        out_w.append((wx, wy, wz))
-        out_t.append((th, thd))
+        out.append((ux, uy, uz, wx, wy, wz, th, thd))
         if j == n:
             break
         i = 2 * j
-        k1 = rhs(i, ux, uy, uz, wx, wy, wz, th, thd)
-        k2 = rhs(i + 1, ux + hh * k1[0], uy + hh * k1[1], uz + hh * k1[2], wx + hh * k1[3], wy + hh * k1[4], wz + hh * k1[5], th + hh * k1[6], thd + hh * k1[7])
-        k3 = rhs(i + 1, ux + hh * k2[0], uy + hh * k2[1], uz + hh * k2[2], wx + hh * k2[3], wy + hh * k2[4], wz + hh * k2[5], th + hh * k2[6], thd + hh * k2[7])
-        k4 = rhs(i + 2, ux + h * k3[0], uy + h * k3[1], uz + h * k3[2], wx + h * k3[3], wy + h * k3[4], wz + h * k3[5], th + h * k3[6], thd + h * k3[7])
-        ux += h6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
-        uy += h6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
-        uz += h6 * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2])
-        wx += h6 * (k1[3] + 2 * k2[3] + 2 * k3[3] + k4[3])
-        wy += h6 * (k1[4] + 2 * k2[4] + 2 * k3[4] + k4[4])
-        wz += h6 * (k1[5] + 2 * k2[5] + 2 * k3[5] + k4[5])
-        th += h6 * (k1[6] + 2 * k2[6] + 2 * k3[6] + k4[6])
-        thd += h6 * (k1[7] + 2 * k2[7] + 2 * k3[7] + k4[7])
+        f0, f1, f2 = F[i], F[i + 1], F[i + 2]
+        a1x, a1y, a1z, t1 = rhs(f0, ux, uy, uz, wx, wy, wz, th, thd)
+        w2x, w2y, w2z, d2 = wx + hh * a1x, wy + hh * a1y, wz + hh * a1z, thd + hh * t1
+        a2x, a2y, a2z, t2 = rhs(f1, ux + hh * wx, uy + hh * wy, uz + hh * wz, w2x, w2y, w2z, th + hh * thd, d2)
+        w3x, w3y, w3z, d3 = wx + hh * a2x, wy + hh * a2y, wz + hh * a2z, thd + hh * t2
+        a3x, a3y, a3z, t3 = rhs(f1, ux + hh * w2x, uy + hh * w2y, uz + hh * w2z, w3x, w3y, w3z, th + hh * d2, d3)
+        w4x, w4y, w4z, d4 = wx + h * a3x, wy + h * a3y, wz + h * a3z, thd + h * t3
+        a4x, a4y, a4z, t4 = rhs(f2, ux + h * w3x, uy + h * w3y, uz + h * w3z, w4x, w4y, w4z, th + h * d3, d4)
+        ux += h6 * (wx + 2.0 * (w2x + w3x) + w4x)
+        uy += h6 * (wy + 2.0 * (w2y + w3y) + w4y)
+        uz += h6 * (wz + 2.0 * (w2z + w3z) + w4z)
+        th += h6 * (thd + 2.0 * (d2 + d3) + d4)
+        wx += h6 * (a1x + 2.0 * (a2x + a3x) + a4x)
+        wy += h6 * (a1y + 2.0 * (a2y + a3y) + a4y)
+        wz += h6 * (a1z + 2.0 * (a2z + a3z) + a4z)
+        thd += h6 * (t1 + 2.0 * (t2 + t3) + t4)
         # Back onto the constraint manifold: |u| = 1, u . u' = 0 (keeps |p_L - p_A| = l exactly).
         norm = sqrt(ux * ux + uy * uy + uz * uz)
         ux, uy, uz = ux / norm, uy / norm, uz / norm
@@ -188,12 +180,9 @@ def integrate_pendulum(
             raise SimulationError(f"pendulum integration diverged at t = {forcing.t0 + j * h:.3f} s")
         if progress is not None and j % report_every == 0:
             progress(j / n)
-    U[:] = out_u
-    Ud[:] = out_w
-    TT = np.asarray(out_t)
-    TH[:], THd[:] = TT[:, 0], TT[:, 1]
+    states = np.asarray(out)
     t = forcing.t0 + h * np.arange(n + 1)
-    return PendulumState(t, U, Ud, TH, THd)
+    return PendulumState(t, states[:, 0:3], states[:, 3:6], states[:, 6].copy(), states[:, 7].copy())
 
 
 def bird_rotation(u: np.ndarray, theta: np.ndarray) -> np.ndarray:
