@@ -100,9 +100,12 @@ def test_conic_table_is_well_formed(flight):
     assert np.all((conics.score >= 0) & (conics.score <= 1))
     assert np.all(np.isin(conics.t, frames.t))
     assert set(np.unique(conics.marker)) <= {1, 2}
-    # The measured conics are close to the exact ones row by row.
-    assert len(flight.truth_conics) == len(conics)
-    assert np.array_equal(flight.truth_conics.frame, conics.frame)
+    # Every measured ring is geometrically visible, so it has an exact conic; the detector misses a few.
+    truth = flight.truth_conics
+    measured = set(zip(conics.frame.tolist(), conics.marker.tolist(), conics.ring.tolist()))
+    exact = set(zip(truth.frame.tolist(), truth.marker.tolist(), truth.ring.tolist()))
+    assert measured <= exact
+    assert 0.9 * len(exact) < len(measured) < len(exact)
 
 
 def test_viewing_angle_limit(flight):

@@ -55,7 +55,9 @@ class ConicNoiseSpec:
 
 @dataclass
 class ConicSimResult:
-    """Measured and exact conics, plus per-frame visibility of each marker (both rings kept)."""
+    """Measured conics (what the detector reports), the exact conic of every geometrically visible
+    ring (a superset: includes rings the detector missed), and per-frame visibility of each marker
+    (both rings measured)."""
 
     conics: ConicSeries
     truth: ConicSeries
@@ -215,7 +217,7 @@ def simulate_conics(
         if not perfect:
             detected = (blur <= settings.max_blur_px) & (rng.random(len(index)) >= settings.miss_probability)
         n_outer = int(np.clip(np.ceil(settings.points_per_pixel * 2 * np.pi * marker.radius(Ring.OUTER) * focal / nominal_depth), 24, 720))
-        in_view = detected.copy()
+        in_view = np.ones(len(index), bool)
         ring_data = []
         for k, ring in enumerate(_RINGS):
             radius = marker.radius(ring)
@@ -264,12 +266,15 @@ def simulate_conics(
             for ring, radius, keep, ring_ok, measured in ring_data:
                 if not ring_ok[f_local]:
                     continue
+                # Geometrically visible: the exact conic goes to truth_conics.csv whether or not
+                # the (simulated) detector reports it.
                 exact = _coefficients(true_conics[ring][f_local : f_local + 1])[0]
+                truth_rows.append((stamps[i], int(frames.frame[i]), marker.id, ring.value, *exact, 1.0))
                 mask = keep[f_local]
                 if perfect:
                     coefficients, score = exact, float(mask.mean())
                 else:
-                    if mask.sum() < 12:
+                    if not detected[f_local] or mask.sum() < 12:
                         continue
                     points = measured[f_local][mask]
                     try:
@@ -282,7 +287,6 @@ def simulate_conics(
                     coefficients = _coefficients(C[None])[0]
                     score = float(np.clip(mask.mean() * np.exp(-rms), 0.0, 1.0))
                 out_rows.append((stamps[i], int(frames.frame[i]), marker.id, ring.value, *coefficients, score))
-                truth_rows.append((stamps[i], int(frames.frame[i]), marker.id, ring.value, *exact, 1.0))
                 seen += 1
             visible[marker.id][i] = seen == 2
             if progress is not None and f_local % 200 == 0:
