@@ -347,10 +347,14 @@ def filter_command(
     from fgloc.flight import atomic_directory, atomic_write_text, load_flight, write_trajectory
     from fgloc.ukf import FilterMethod, run_filter
 
+    from fgloc.errors import OutputExistsError
+
     try:
         chosen = FilterMethod(method)
     except ValueError as error:
         raise EstimationError(f"--method {method!r}: use one of {[m.value for m in FilterMethod]}") from error
+    if out.exists() and any(out.iterdir()) and not force:  # refuse before the work, not after
+        raise OutputExistsError(f"{out} is not empty (use --force to overwrite)")
     flight = load_flight(directory)
     columns = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn())
     with Progress(*columns, console=console) as bar:
