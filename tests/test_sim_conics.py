@@ -153,19 +153,19 @@ def _static_world(heading: float, tilt: float = 0.0, altitude: float = 30.0) -> 
 def test_rope_hides_edge_points_of_a_ring_it_crosses():
     frames = FrameIndex(np.arange(3), np.array([1.0, 1.1, 1.2]))
     perfect = ConicNoiseSpec()
-    # Markers across the bird (x_L) with the bird heading North: the rope (which runs toward +y_B
-    # in the image, where the camera sits ahead of the attach point) misses both rings.
-    clear = simulate_conics(_static_world(np.pi / 2), frames, perfect, np.random.default_rng(0), perfect=True)
+    # Markers along the bird (y_L), bird heading East while the UAV faces North: the rope (which
+    # enters the image from the attach point's side, behind the camera along -y_B) misses both rings.
+    clear = simulate_conics(_static_world(0.0), frames, perfect, np.random.default_rng(0), perfect=True)
     assert np.all(clear.conics.score == 1.0)
-    # Bird yawed by 90 deg: the markers lie along the rope's image line; the one on the rope's side
+    # Bird heading North like the UAV: the markers lie along the rope's image line; the rear one
     # loses the edge points under the rope, the other stays whole.
-    crossed = simulate_conics(_static_world(0.0), frames, perfect, np.random.default_rng(0), perfect=True)
+    crossed = simulate_conics(_static_world(np.pi / 2), frames, perfect, np.random.default_rng(0), perfect=True)
     scores = {(int(m), r): s for m, r, s in zip(crossed.conics.marker, crossed.conics.ring, crossed.conics.score)}
     assert min(scores.values()) < 0.99
-    assert max(scores.values()) == 1.0
+    assert scores[(1, "outer")] < 0.99 and scores[(2, "outer")] == 1.0
     # A rope as wide as the marker hides most of it: the rings are dropped.
     wide = dataclasses.replace(perfect, rope_diameter=0.3)
-    dropped = simulate_conics(_static_world(0.0), frames, wide, np.random.default_rng(0), perfect=True)
+    dropped = simulate_conics(_static_world(np.pi / 2), frames, wide, np.random.default_rng(0), perfect=True)
     assert len(dropped.conics) < len(crossed.conics)
 
 

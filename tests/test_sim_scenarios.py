@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from fgloc.errors import SimulationError
@@ -24,7 +25,7 @@ def test_builtin_scenarios_follow_the_paper(name, duration, outer, inner, kind):
     assert {m.id for m in scenario.markers} == {1, 2}
     for marker in scenario.markers:
         assert (marker.outer_d, marker.inner_d) == (outer, inner)
-    separation = abs(scenario.markers[0].t_LF[0] - scenario.markers[1].t_LF[0])
+    separation = float(np.linalg.norm(np.subtract(scenario.markers[0].t_LF, scenario.markers[1].t_LF)))
     assert 0.5 <= separation <= 0.6
     assert scenario.rope_length == 7.0
     assert scenario.camera.width == 2704 and scenario.camera.height == 1520

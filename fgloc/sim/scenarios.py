@@ -107,11 +107,12 @@ class Scenario:
 
 
 def _markers(outer: float, inner: float) -> tuple[MarkerSpec, ...]:
-    # Two markers across the bird's top (x_L), 0.56 m apart: the rope (along y from the camera's
-    # point of view, see CameraSpec.p_BC) crosses them only when the bird yaws against the UAV.
+    # Two markers along the bird's long axis y_L (the axis it weathervanes into the airflow), 0.56 m
+    # apart on its top surface. In forward flight the rope, which enters the image from the side of
+    # the attach point (behind the camera), often crosses the rear marker (id 1).
     return (
-        MarkerSpec(1, outer, inner, (-0.28, 0.02, 0.07)),
-        MarkerSpec(2, outer, inner, (0.28, 0.02, 0.07)),
+        MarkerSpec(1, outer, inner, (0.02, -0.28, 0.07)),
+        MarkerSpec(2, outer, inner, (0.02, 0.28, 0.07)),
     )
 
 

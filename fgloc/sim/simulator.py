@@ -32,6 +32,7 @@ from fgloc.flight import (
     GnssNoise,
     ImuNoise,
     ImuSeries,
+    TRUTH_CONICS_CSV as _TRUTH_CONICS_CSV,
     Marker,
     PoseSeries,
     Rope,
@@ -64,7 +65,7 @@ from fgloc.sim.sensors import (
 )
 from fgloc.sim.world import World
 
-TRUTH_CONICS_CSV = "truth_conics.csv"
+TRUTH_CONICS_CSV = _TRUTH_CONICS_CSV  # re-exported from fgloc.flight
 WARMUP = 4.0  # s of dynamics before t = 0, so the bird's start-up transient is mostly gone
 TAIL = 2.0  # s of dynamics after the flight, covering late exposures and interpolation
 PATH_MARGIN = 6.0  # s of path beyond both ends of the dynamics
