@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-import importlib
+import sys
+import types
+from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
@@ -82,18 +84,31 @@ def test_bad_scenario_is_a_clear_error(tmp_path):
     assert not (tmp_path / "x").exists()
 
 
-def _renderer_available() -> bool:
-    try:
-        return hasattr(importlib.import_module("fgloc.sim.render"), "render_flight")
-    except ImportError:
-        return False
-
-
-@pytest.mark.skipif(_renderer_available(), reason="the renderer is installed")
-def test_render_without_renderer_is_a_clear_error(tmp_path):
+def test_render_without_renderer_is_a_clear_error(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "fgloc.sim.render", None)  # import now raises ImportError
     result = _run("simulate", "--scenario", "flight1", "--out", str(tmp_path / "x"), "--duration", "1", "--render")
     assert result.exit_code == 2
     assert "fgloc.sim.render" in result.output
+    assert not (tmp_path / "x").exists()
+
+
+def test_render_calls_the_renderer_inside_the_atomic_directory(tmp_path, monkeypatch):
+    calls = []
+
+    def fake_render_flight(world, flight, directory, progress):
+        calls.append((world, flight))
+        assert (Path(directory) / "conics.csv").is_file()  # flight files come first
+        (Path(directory) / "video.mp4").write_bytes(b"fake")
+        progress(1.0)
+
+    module = types.ModuleType("fgloc.sim.render")
+    module.render_flight = fake_render_flight
+    monkeypatch.setitem(sys.modules, "fgloc.sim.render", module)
+    out = tmp_path / "r"
+    result = _run("simulate", "--scenario", "flight1", "--out", str(out), "--duration", "1", "--render")
+    assert result.exit_code == 0, result.output
+    assert len(calls) == 1 and calls[0][1].frames is not None
+    assert (out / "video.mp4").read_bytes() == b"fake"
 
 
 def test_info(simulated):
