@@ -10,7 +10,7 @@ import numpy as np
 
 from fgloc.errors import EstimationError
 from fgloc.flight import Flight, Trajectory
-from fgloc.smoothing.batch import marginal_covariances, solve_batch
+from fgloc.smoothing.batch import first_line, marginal_covariances, solve_batch
 from fgloc.smoothing.graph import FlightGraph
 from fgloc.smoothing.initialization import trajectory_initial_values, truth_values, vision_initial_values
 from fgloc.smoothing.keyframes import build_keyframes
@@ -86,8 +86,6 @@ def _run_batch(graph: FlightGraph, initial: Trajectory | None, report: Progress)
     report(0.2)
     values, batch_report = solve_batch(graph, values0, options)
     report(0.8)
-    factors = graph.full_graph(values0)
-    ordering = graph.ordering()
     covariances = None
     diagnostics = {"iterations": batch_report.iterations, "initial_error": batch_report.initial_error,
                    "final_error": batch_report.final_error, "converged": batch_report.converged,
@@ -95,14 +93,28 @@ def _run_batch(graph: FlightGraph, initial: Trajectory | None, report: Progress)
     if options.marginals:
         marginal_start = time.perf_counter()
         try:
-            covariances = marginal_covariances(factors, values, ordering, _all_keys(graph))
-        except RuntimeError as error:  # gtsam's IndeterminantLinearSystemException
-            diagnostics["marginals_error"] = str(error).splitlines()[0]
+            covariances = flight_marginals(graph, values)
+        except (RuntimeError, np.linalg.LinAlgError) as error:  # singular information matrix
+            diagnostics["marginals_error"] = first_line(error)
         diagnostics["marginals_seconds"] = time.perf_counter() - marginal_start
     trajectory = values_to_trajectory(
         np.array([kf.t for kf in graph.keyframes]), list(range(len(graph))), values, graph.keys, covariances,
     )
     return SmootherResult(trajectory, 0.0, diagnostics)
+
+
+def flight_marginals(graph: FlightGraph, values: gtsam.Values) -> dict[int, np.ndarray]:
+    """Marginal covariances of every variable at ``values``: the banded Cholesky and its selected
+    inversion (fgloc.smoothing.sparse_lm.banded_marginals). The information matrix's condition
+    number reaches 1e13-1e14 (bias random walks over 33 ms next to metre-level states), where gtsam's
+    multifrontal Cholesky and QR report indeterminate systems; LAPACK's banded Cholesky does not
+    (checked against a dense inverse to 1e-7 relative). gtsam's Bayes tree is the fallback."""
+    from fgloc.smoothing.sparse_lm import banded_marginals
+
+    try:
+        return banded_marginals(graph, values)
+    except np.linalg.LinAlgError:
+        return marginal_covariances(graph.full_graph(values), values, graph.ordering(), _all_keys(graph))
 
 
 def cramer_rao_bound(flight: Flight, options: SmootherOptions = SmootherOptions()) -> Trajectory:
@@ -121,11 +133,10 @@ def cramer_rao_bound(flight: Flight, options: SmootherOptions = SmootherOptions(
     options = replace(options, robust=RobustKernel.NONE)
     graph = build_graph(flight, options)
     values = truth_values(graph, flight.truth)
-    factors = graph.full_graph(values)
     try:
-        covariances = marginal_covariances(factors, values, graph.ordering(), _all_keys(graph))
-    except RuntimeError as error:
-        raise EstimationError(f"the graph linearized at the truth is singular: {str(error).splitlines()[0]}") from error
+        covariances = flight_marginals(graph, values)
+    except (RuntimeError, np.linalg.LinAlgError) as error:
+        raise EstimationError(f"the graph linearized at the truth is singular: {first_line(error)}") from error
     return values_to_trajectory(
         np.array([kf.t for kf in graph.keyframes]), list(range(len(graph))), values, graph.keys, covariances,
     )

@@ -49,8 +49,8 @@ def optimize_batch(
     initial: gtsam.Values,
     ordering: gtsam.Ordering,
     solver: BatchSolver = BatchSolver.PYTHON_LM,
-    max_iterations: int = 50,
-    relative_tolerance: float = 1e-7,
+    max_iterations: int = 30,
+    relative_tolerance: float = 1e-6,
 ) -> tuple[gtsam.Values, BatchReport]:
     """Minimize the graph's error from ``initial``; the one entry point for every batch solver."""
     start = time.perf_counter()
@@ -148,7 +148,20 @@ def marginal_covariances(
     graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, ordering: gtsam.Ordering, keys: list[int]
 ) -> dict[int, np.ndarray]:
     """Marginal covariances of ``keys`` (tangent space at ``values``), from one multifrontal
-    elimination of the graph linearized at ``values``. Raises RuntimeError (gtsam's
-    IndeterminantLinearSystem) when the system is singular."""
-    bayes_tree = graph.linearize(values).eliminateMultifrontal(ordering)
+    elimination of the graph linearized at ``values``: Cholesky, and QR when Cholesky reports an
+    indeterminate system (it squares the condition number, and the graph mixes metre-level states
+    with sub-millimetre random walks). Raises RuntimeError (gtsam's IndeterminantLinearSystem)
+    when even QR finds the system singular."""
+    linear = graph.linearize(values)
+    try:
+        bayes_tree = linear.eliminateMultifrontal(ordering)
+    except RuntimeError as error:
+        if "ndetermina" not in str(error):
+            raise
+        bayes_tree = linear.eliminateMultifrontal(ordering, gtsam.EliminateQR)
     return {key: bayes_tree.marginalCovariance(key) for key in keys}
+
+
+def first_line(error: BaseException) -> str:
+    """The first non-empty line of an error message (gtsam's run over many lines)."""
+    return next((line.strip() for line in str(error).splitlines() if line.strip()), type(error).__name__)

@@ -18,6 +18,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
+from fgloc.smoothing.batch import first_line
 from fgloc.smoothing.graph import FlightGraph
 from fgloc.smoothing.options import SmootherResult
 from fgloc.smoothing.output import values_to_trajectory
@@ -211,7 +212,7 @@ def run_fixed_lag(graph: FlightGraph, initial: gtsam.Values, report=lambda fract
         except RuntimeError as error:
             if not is_indeterminant(error):
                 raise
-            recoveries.append({"keyframe": k, "t": float(times[k]), "error": str(error).splitlines()[0]})
+            recoveries.append({"keyframe": k, "t": float(times[k]), "error": first_line(error)})
             window = _recover(graph, k, estimate, last_good_cov, factors, values, window, retire)
         estimate = window.smoother.calculateEstimate()
         head_keys = keys.of_keyframe(k)

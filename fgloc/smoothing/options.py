@@ -85,8 +85,8 @@ class SmootherOptions:
     covariance_interval: float = 0.5
     fixed_lag_stride: int = 3
     head_covariance: bool = True
-    max_iterations: int = 50
-    relative_tolerance: float = 1e-7
+    max_iterations: int = 30
+    relative_tolerance: float = 1e-6
     solver: BatchSolver = BatchSolver.SPARSE_LM
     marginals: bool = True
     keyframe_stride: int = 1

@@ -171,3 +171,50 @@ def _optimize_sparse(graph: FlightGraph, values: gtsam.Values, max_iterations: i
     report.final_error = error
     report.seconds = time.perf_counter() - start
     return values, report
+
+
+def _selected_inverse(factor: np.ndarray) -> np.ndarray:
+    """Band of ``H^-1`` from the upper banded Cholesky factor of ``H = U^T U`` (LAPACK layout
+    ``factor[u + i - j, j] = U[i, j]``), by the Takahashi recursion from the last column back:
+    ``S_ij = delta_ij / U_jj^2 - (1 / U_jj) sum_k U_jk S_ik`` over ``j < k <= j + u``; only entries
+    inside the band are ever needed. Returns ``band[i - j, j] = S[i, j]`` for ``0 <= i - j <= u``."""
+    u = factor.shape[0] - 1
+    n = factor.shape[1]
+    band = np.zeros((u + 1, n))
+    a = np.arange(u)
+    D = np.abs(a[:, None] - a[None, :])
+    Mn = np.minimum(a[:, None], a[None, :])
+    for j in range(n - 1, -1, -1):
+        diagonal = factor[u, j]
+        width = min(u, n - 1 - j)
+        if width == 0:
+            band[0, j] = 1.0 / diagonal**2
+            continue
+        l = factor[u - 1 - np.arange(width), j + 1 + np.arange(width)]  # U[j, j+1 .. j+width]
+        S = band[D[:width, :width], j + 1 + Mn[:width, :width]]
+        column = -(S @ l) / diagonal
+        band[1 : width + 1, j] = column
+        band[0, j] = 1.0 / diagonal**2 - (l @ column) / diagonal
+    return band
+
+
+def banded_marginals(graph: FlightGraph, values: gtsam.Values) -> dict[int, np.ndarray]:
+    """Marginal covariance of every key at ``values`` (tangent space), from the banded normal
+    equations: one LAPACK banded Cholesky and the selected inversion of its band. Raises
+    LinAlgError when the information matrix is not positive definite."""
+    with threadpool_limits(limits=1, user_api="blas"):
+        problem = SparseProblem(graph, values)
+        A, _, _ = problem.linearize(values)
+        ab, u = _banded((A.T @ A).tocsr())
+        factor = cholesky_banded(ab, lower=False, check_finite=False)
+        band = _selected_inverse(factor)
+    out = {}
+    for key, offset in problem.layout.band_offset.items():
+        d = problem.layout.dims[key]
+        block = np.empty((d, d))
+        for r in range(d):
+            for c in range(d):
+                i, j = max(r, c), min(r, c)
+                block[r, c] = band[i - j, offset + j]
+        out[key] = block
+    return out
