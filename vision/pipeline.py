@@ -30,7 +30,7 @@ from fgloc.geometry.camera import PinholeCamera
 from vision.proposals import Proposal, Proposer, default_proposer
 from fgloc.geometry.conics import EllipseParameters, conic_to_ellipse, ellipse_to_conic
 from vision.tracking import LayoutPredictor, MarkerTracks, assign_identities
-from vision.tracking.refine import refine_ring
+from vision.tracking.refine import refine_ring, undistort_pixels
 
 Progress = Callable[[int, int], None]
 PREVIOUS_CONICS_CSV = "conics.previous.csv"
@@ -132,6 +132,48 @@ class RingDetection:
 # Frames
 
 
+# Video-range luma (16..235) to full-range grey, as OpenCV's BGR decode + BGR2GRAY gives it.
+_LUMA_TO_GRAY = np.clip(np.round((np.arange(256) - 16.0) * 255.0 / 219.0), 0, 255).astype(np.uint8)
+
+
+def open_gray_video(path: Path) -> tuple[cv2.VideoCapture, Callable[[np.ndarray], np.ndarray]]:
+    """Open a video for grey frames, as cheaply as this OpenCV build allows.
+
+    Decoding straight to the luma plane (FFmpeg with ``CAP_PROP_CONVERT_RGB`` off) skips the
+    YUV->BGR conversion and the BGR->grey one, about half of the decode time of a 2704 x 1520
+    frame. OpenCV documents that mode as format-dependent, so it is used only when the first frame,
+    mapped from video range to full range, agrees with the BGR decode made grey (mean difference
+    below 1.5 grey levels); otherwise the video is decoded to BGR and converted."""
+    video = str(path)
+    reference = cv2.VideoCapture(video)
+    if not reference.isOpened():
+        raise FlightFormatError("video cannot be opened (and frames.csv names no image files)", file=video)
+    ok, first = reference.read()
+    reference.release()
+    bgr_to_gray = lambda frame: cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY) if frame.ndim == 3 else frame  # noqa: E731
+    if ok:
+        # OpenCV warns (once per open) that the raw mode is untested for planar formats: that is
+        # what the check below is for, so the warning is silenced while opening.
+        level = cv2.utils.logging.getLogLevel()
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
+        try:
+            raw = cv2.VideoCapture(video, cv2.CAP_FFMPEG, [cv2.CAP_PROP_CONVERT_RGB, 0])
+            good, luma = raw.read() if raw.isOpened() else (False, None)
+            raw.release()
+            expected = bgr_to_gray(first)
+            if good and luma is not None and luma.ndim == 2 and luma.shape == expected.shape and luma.dtype == np.uint8:
+                if float(np.mean(np.abs(cv2.LUT(luma, _LUMA_TO_GRAY).astype(np.int16) - expected))) < 1.5:
+                    capture = cv2.VideoCapture(video, cv2.CAP_FFMPEG, [cv2.CAP_PROP_CONVERT_RGB, 0])
+                    if capture.isOpened():
+                        return capture, lambda frame: cv2.LUT(frame, _LUMA_TO_GRAY)
+        finally:
+            cv2.utils.logging.setLogLevel(level)
+    capture = cv2.VideoCapture(video)
+    if not capture.isOpened():
+        raise FlightFormatError("video cannot be opened (and frames.csv names no image files)", file=video)
+    return capture, bgr_to_gray
+
+
 def iterate_frames(directory: Path, downscale: float, rows: Sequence[int] | None = None, prefetch: int = 4) -> Iterator[tuple[int, np.ndarray, np.ndarray, float]]:
     """(row, full grey frame, downscaled grey frame, decode seconds) for the frames.csv rows
     ``rows`` (default all), decoded in a background thread from ``images/`` or ``video.mp4``."""
@@ -166,9 +208,7 @@ def iterate_frames(directory: Path, downscale: float, rows: Sequence[int] | None
                         return
             else:
                 video = directory / "video.mp4"
-                capture = cv2.VideoCapture(str(video))
-                if not capture.isOpened():
-                    raise FlightFormatError("video cannot be opened (and frames.csv names no image files)", file=str(video))
+                capture, to_gray = open_gray_video(video)
                 try:
                     position, targets = 0, iter(wanted)
                     target = next(targets, None)
@@ -183,7 +223,7 @@ def iterate_frames(directory: Path, downscale: float, rows: Sequence[int] | None
                         position += 1
                         if not ok:
                             break
-                        gray = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+                        gray = to_gray(frame)
                         if not put((target, gray, shrink(gray), time.perf_counter() - start)):
                             return
                         target = next(targets, None)
@@ -259,7 +299,7 @@ class RingDetector:
         if x1 - x0 < 8 or y1 - y0 < 8:
             return None
         ellipses = self._detect(image, roi=(x0, y0, x1 - x0, y1 - y0), camera=self.camera)
-        near = tuple(self.camera.undistort_pixels(np.array([center]))[0])
+        near = tuple(undistort_pixels(self.camera, np.array([center]))[0])
         pair = choose_ring(ellipses, near)
         if pair is None:
             return None
@@ -399,7 +439,7 @@ class VisionProcessor:
                 self.previous.pop(loser, None)
 
     def _undistorted(self, raw: tuple[float, float]) -> np.ndarray:
-        return self.rings.camera.undistort_pixels(np.array([raw]))[0]
+        return undistort_pixels(self.rings.camera, np.array([raw]))[0]
 
     def _detect_missing(self, full, small, t, missing, found, regions) -> None:
         s = self.settings

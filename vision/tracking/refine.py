@@ -24,6 +24,10 @@ from fgloc.geometry.camera import PinholeCamera
 from fgloc.geometry.conics import conic_to_ellipse, fit_ellipse, normalize_conic, sampson_distances
 
 
+# Distance (px) from an edge at which its two sides' intensities are read.
+_STEP_REACH_PX = 2.0
+
+
 @dataclass(frozen=True)
 class RefineConfig:
     """``points``: edge samples per ring; ``search``: half length of each profile in units of the
@@ -33,7 +37,7 @@ class RefineConfig:
     relative change of the semi-axes from the prediction; ``min_step``: weakest accepted intensity
     step across the edge, relative to the ring's median step."""
 
-    points: int = 72
+    points: int = 48
     search: float = 0.25
     min_search: float = 4.0
     step: float = 0.5
@@ -52,6 +56,18 @@ class RefinedRing:
     conic: np.ndarray
     support: float
     rms: float
+
+
+_UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-14)
+
+
+def undistort_pixels(camera: PinholeCamera, pixels: np.ndarray) -> np.ndarray:
+    """Raw (distorted) pixels (N, 2) to undistorted pixels of ``camera.K``: OpenCV's iterative
+    undistortion run to convergence (same model and result as
+    :meth:`PinholeCamera.undistort_pixels` to ~1e-12 px, about 8x faster on edge-point sets)."""
+    points = np.ascontiguousarray(np.asarray(pixels, float).reshape(-1, 1, 2))
+    distortion = np.asarray(camera.distortion, float)
+    return cv2.undistortPoints(points, camera.K, distortion, None, None, camera.K, _UNDISTORT_CRITERIA).reshape(-1, 2)
 
 
 def _outline(conic: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray, float, float]:
@@ -104,11 +120,15 @@ def refine_ring(
     k = np.argmax(derivative, axis=1)
     peak = derivative[np.arange(len(k)), k]
     inner = (k > 0) & (k < derivative.shape[1] - 1)
-    # Step height across the edge: the profile's two ends, dark side and bright side. Where the rope
+    # Step height across the edge, 2 px to either side of it (the white plate around a marker is
+    # only a few px wide, so the profile's ends may lie on the bird or the ground). Where the rope
     # (or glare) covers the ring, one side is neither ring black nor plate white and the step is
     # small, however sharp the rope's own edge is; such samples are dropped.
-    sign = 1.0 if dark_inside else -1.0
-    step = sign * (profiles[:, -2:].mean(axis=1) - profiles[:, :2].mean(axis=1))
+    reach = max(int(round(_STEP_REACH_PX / config.step)), 1)
+    index = np.arange(len(k))
+    outside = profiles[index, np.minimum(k + 1 + reach, profiles.shape[1] - 1)]
+    inside = profiles[index, np.maximum(k - reach, 0)]
+    step = (outside - inside) if dark_inside else (inside - outside)
     strong = inner & (peak >= max(config.min_gradient, 0.35 * float(np.median(peak)))) & (step >= config.min_step * float(np.median(step)))
     if strong.sum() < 6:
         return None
@@ -120,10 +140,10 @@ def refine_ring(
     # Derivative sample j sits between profile samples j and j+1.
     position = offsets[0] + (kk + 0.5 + np.clip(delta, -0.5, 0.5)) * config.step
     edges = points[rows] + position[:, None] * normals[rows]
-    edges = camera.undistort_pixels(edges)
+    edges = undistort_pixels(camera, edges)
     keep = np.ones(len(edges), bool)
     fitted = None
-    for _ in range(3):
+    for _ in range(2):
         if keep.sum() < 6:
             return None
         try:
