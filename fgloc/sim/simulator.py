@@ -188,6 +188,12 @@ def build_config(scenario: Scenario, seed: int, perfect: bool, hidden: HiddenErr
     )
 
 
+def _master_std(scenario: Scenario, n: int) -> dict[str, np.ndarray]:
+    """One-sigma position columns of master.csv (the GNSS/INS solution's own error estimate)."""
+    sigma = math.hypot(scenario.gnss.position_sigma, scenario.gnss.position_white)
+    return {name: np.full(n, sigma) for name in ("east", "north", "up")}
+
+
 def _uniform_times(rate: float, duration: float) -> np.ndarray:
     return np.arange(int(math.floor(duration * rate + 1e-9)) + 1) / rate
 
@@ -330,7 +336,7 @@ def simulate(
 
     flight = Flight(
         config=config,
-        master=PoseSeries(t_gnss, gnss_p, gnss_q),
+        master=PoseSeries(t_gnss, gnss_p, gnss_q, _master_std(scenario, len(t_gnss))),
         imu=ImuSeries(t_imu, imu.gyro, imu.accel),
         ahrs=AttitudeSeries(t_ahrs, ahrs_q),
         frames=frames,
