@@ -37,8 +37,9 @@ NEES_CONFIDENCE = 0.95
 class MethodRun:
     """One estimator's run over a flight: its ``name`` (ukf, fixed-lag, batch), the ``estimate``
     (None when it failed, then ``error`` says why), wall-clock ``runtime`` (s), ``diagnostics``
-    (counts, iterations, as the estimator reports them) and, when the estimator has them, full
-    position covariances (N, 3, 3) [m^2] at the estimate's samples."""
+    (counts, iterations, as the estimator reports them), when the estimator has them, full
+    position covariances (N, 3, 3) [m^2] at the estimate's samples, and the process CPU time
+    ``cpu_time`` (s, all threads; less sensitive than the wall clock to a shared machine's load)."""
 
     name: str
     estimate: Trajectory | None
@@ -46,6 +47,7 @@ class MethodRun:
     error: str | None = None
     diagnostics: dict[str, Any] = field(default_factory=dict)
     position_covariance: np.ndarray | None = None
+    cpu_time: float | None = None
 
     @property
     def ok(self) -> bool:
@@ -393,7 +395,8 @@ def save_comparison(comparison: Comparison, directory: str | Path) -> None:
         "bound_error": comparison.bound_error,
         "bound_runtime": comparison.bound_runtime,
         "plot_rate_hz": PLOT_RATE,
-        "runs": [{"name": r.name, "runtime": r.runtime, "error": r.error, "diagnostics": r.diagnostics} for r in comparison.runs],
+        "runs": [{"name": r.name, "runtime": r.runtime, "cpu_time": r.cpu_time, "error": r.error, "diagnostics": r.diagnostics}
+                 for r in comparison.runs],
         "evaluations": {name: evaluation_to_dict(e) for name, e in comparison.evaluations.items()},
     }
     atomic_write_text(directory / SUMMARY_JSON, json.dumps(jsonable(summary), indent=2) + "\n")
@@ -421,7 +424,9 @@ def load_comparison(directory: str | Path) -> Comparison:
     for item in summary["runs"]:
         estimate_path = directory / item["name"] / "estimate.csv"
         estimate = read_trajectory(estimate_path) if item.get("error") is None and estimate_path.is_file() else None
-        runs.append(MethodRun(item["name"], estimate, float(item["runtime"]), item.get("error"), item.get("diagnostics") or {}))
+        cpu = item.get("cpu_time")
+        runs.append(MethodRun(item["name"], estimate, float(item["runtime"]), item.get("error"), item.get("diagnostics") or {},
+                              cpu_time=None if cpu is None else float(cpu)))
     evaluations = {}
     for name, data in summary["evaluations"].items():
         errors_path = directory / name / ERRORS_CSV

@@ -75,7 +75,7 @@ def _nees_text(evaluation) -> str:
 def summary_rows(comparison: Comparison) -> tuple[list[str], Rows]:
     """Per method: status, 3D RMSE and maximum (cm), mean position NEES with its 95 % band (3 dof),
     runtime and real-time factor. Returns (header, rows)."""
-    header = ["Method", "Status", "3D RMSE (cm)", "3D max (cm)", "NEES [95% band]", "Runtime (s)", "x real time"]
+    header = ["Method", "Status", "3D RMSE (cm)", "3D max (cm)", "NEES [95% band]", "Runtime (s)", "CPU (s)", "x real time"]
     rows: Rows = []
     for run in comparison.runs:
         evaluation = comparison.evaluations.get(run.name)
@@ -86,7 +86,7 @@ def summary_rows(comparison: Comparison) -> tuple[list[str], Rows]:
             row += [_cm(evaluation.rmse_3d), _cm(evaluation.max_3d), _nees_text(evaluation)]
         else:
             row += ["-", "-", "-"]
-        row += [f"{run.runtime:.1f}", f"{factor:.1f}" if run.ok else "-"]
+        row += [f"{run.runtime:.1f}", "-" if run.cpu_time is None else f"{run.cpu_time:.1f}", f"{factor:.1f}" if run.ok else "-"]
         rows.append(row)
     return header, rows
 
@@ -176,9 +176,11 @@ _EXPLANATION = (
     "Cramer-Rao variance of the smoothing problem as modelled on the same span; 1 is the bound. The filter is causal "
     "and the bound is the smoothing bound, so the filter cannot reach 1; effects the estimators do not model "
     "(e.g. the simulator's hidden camera time offset) push every method above it, while one realization of slow errors "
-    "can land a short run below it. The bound's position sigmas include the UAV's GNSS/INS error when the smoother "
-    "counts it (its default): no method can remove that error, so when it dominates, all ratios move towards 1. "
-    "Runtimes: wall clock of one run on a shared machine, noisy; x real time = flight duration / runtime."
+    "can land a run below it, and so can noise that the model states larger than the simulator draws it (the bound is "
+    "that of the model as the smoother states it). The bound's position sigmas include the UAV's GNSS/INS error when "
+    "the smoother counts it (its default): no method can remove that error, so when it dominates, all ratios move "
+    "towards 1. Runtimes: wall clock of one run on a shared machine, noisy; CPU: process CPU time of the run (all "
+    "threads); x real time = flight duration / wall-clock runtime."
 )
 
 

@@ -197,26 +197,29 @@ def plot_convergence(comparison: Comparison) -> Figure:
 def plot_runtime(comparison: Comparison) -> Figure:
     """Wall-clock runtime per method (and of the vision stage and the bound when they ran), each
     annotated with its real-time factor (flight duration / runtime)."""
-    labels, seconds, colors, failed = [], [], [], []
+    labels, seconds, colors, failed, cpu = [], [], [], [], []
     if comparison.vision is not None and comparison.vision.get("seconds"):
         labels.append("vision (video -> conics)")
         seconds.append(float(comparison.vision["seconds"]))
         colors.append("0.5")
         failed.append(False)
+        cpu.append(None)
     for run in comparison.runs:
         labels.append(run.name if run.ok else f"{run.name} (failed)")
         seconds.append(run.runtime)
         colors.append(method_color(run.name))
         failed.append(not run.ok)
+        cpu.append(run.cpu_time)
     if comparison.bound_runtime is not None:
         labels.append("Cramer-Rao bound")
         seconds.append(comparison.bound_runtime)
         colors.append("0.7")
         failed.append(comparison.bound is None)
+        cpu.append(None)
     fig, ax = plt.subplots(figsize=(9, 0.6 * len(labels) + 1.4))
     y = np.arange(len(labels))[::-1]
     bars = ax.barh(y, seconds, color=colors)
-    for bar, yi, s, bad in zip(bars, y, seconds, failed):
+    for bar, yi, s, bad, c in zip(bars, y, seconds, failed, cpu):
         if bad:
             bar.set_hatch("//")
             bar.set_alpha(0.4)
@@ -224,10 +227,10 @@ def plot_runtime(comparison: Comparison) -> Figure:
         else:
             factor = comparison.duration / s if s > 0 else float("inf")
             speed = f"{factor:.1f}x faster than real time" if factor >= 1 else f"{1 / factor:.1f}x slower than real time"
-            text = f"  {s:.1f} s  ({speed})"
+            text = f"  {s:.1f} s  ({speed})" + (f", CPU {c:.1f} s" if c is not None else "")
         ax.text(s, yi, text, va="center", fontsize=8)
     ax.set_yticks(y, labels)
-    ax.set_xlim(0, 1.6 * max(seconds + [1e-3]))
+    ax.set_xlim(0, 1.75 * max(seconds + [1e-3]))
     ax.set_xlabel(f"wall-clock time (s) for {comparison.duration:.1f} s of flight")
     ax.set_title("Runtime (one run on a shared machine: noisy)")
     ax.grid(axis="x", alpha=0.3)

@@ -137,7 +137,7 @@ def run_method(flight: Flight, method: Method, measurement: str, filter_options=
     :class:`MethodRun` carrying the error's message."""
     method = Method(method)
     report = progress or (lambda fraction: None)
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     try:
         if method is Method.UKF:
             from fgloc.ukf.filter import FilterMethod, FilterOptions, run_filter
@@ -152,12 +152,12 @@ def run_method(flight: Flight, method: Method, measurement: str, filter_options=
             result = run_smoother(flight, SmootherMethod(method.value), options, progress=report)
             estimate, covariance, diagnostics = result.trajectory, None, dict(result.diagnostics)
     except Exception as error:  # noqa: BLE001  one method's failure must not hide the others' results
-        return MethodRun(method.value, None, time.perf_counter() - start, _error_text(error))
-    runtime = time.perf_counter() - start
+        return MethodRun(method.value, None, time.perf_counter() - start, _error_text(error), cpu_time=time.process_time() - cpu_start)
+    runtime, cpu_time = time.perf_counter() - start, time.process_time() - cpu_start
     estimate, dropped = _finite_std(estimate)
     if dropped:
         diagnostics["std_not_reported"] = dropped
-    return MethodRun(method.value, estimate, runtime, None, diagnostics, covariance)
+    return MethodRun(method.value, estimate, runtime, None, diagnostics, covariance, cpu_time)
 
 
 def _bound(flight: Flight, measurement: str, smoother_options, report: Progress) -> tuple[Trajectory | None, str | None, float | None]:
@@ -339,6 +339,8 @@ def print_comparison(result: ComparisonResult, console) -> None:
     from evaluation.report import accuracy_rows, failure_lines, summary_rows
 
     comparison = result.comparison
+    if not console.is_terminal:  # piped or captured: rich would assume 80 columns and wrap the tables
+        console.width = max(console.width, 112)
     if comparison.evaluations:
         header, rows = accuracy_rows(comparison)
         table = Table(*header, title=f"Bird position error, {comparison.duration:.0f} s of flight (paper format)")
