@@ -166,6 +166,37 @@ def pipeline_runs(directory: Path, repeats: int, settings: PipelineConfig) -> di
     }
 
 
+def end_to_end(directory: Path, start: float, methods: tuple[str, ...] = ("ukf", "batch")) -> dict:
+    """Per-axis errors of the estimators on the segment twice: from the simulator's conic-level
+    measurements (conics.sim.csv, cut to the segment) and from the rendered video through the vision
+    pipeline; evaluated after ``start + 5`` s. Returns both and their ratio (video / conics)."""
+    import shutil
+
+    from fgloc.pipeline import compare
+
+    results = {}
+    with tempfile.TemporaryDirectory() as scratch:
+        for mode in ("conics", "video"):
+            flight = Path(scratch) / mode / "flight"
+            shutil.copytree(directory, flight, ignore=shutil.ignore_patterns("video.mp4") if mode == "conics" else None)
+            if mode == "conics":
+                table = pd.read_csv(directory / "conics.sim.csv")
+                times = pd.read_csv(directory / FRAMES_CSV)["t"]
+                table[(table["t"] >= times.min() - 1e-9) & (table["t"] <= times.max() + 1e-9)].to_csv(flight / "conics.csv", index=False, float_format="%.17g")
+            began = time.perf_counter()
+            result = compare(flight, Path(scratch) / mode / "report", methods=list(methods), use_video=(mode == "video"), bound=False, t_min=start + 5.0)
+            results[mode] = {
+                name: {"me": np.asarray(e.me).tolist(), "sd": np.asarray(e.sd).tolist(), "rmse_3d": float(e.rmse_3d)}
+                for name, e in result.evaluations.items()
+            }
+            results[mode]["seconds"] = time.perf_counter() - began
+    results["ratio_me"] = {
+        name: (np.asarray(results["video"][name]["me"]) / np.asarray(results["conics"][name]["me"])).tolist()
+        for name in results["conics"] if name in results["video"] and name != "seconds"
+    }
+    return results
+
+
 def print_tracker_table(tracking: dict, flights: list[str]) -> None:
     """The paper's tracker table from tracking.json content."""
     print("\nTracker endurance: first failure time (s) per flight segment, mean FPS (676x380, update only)")
@@ -187,6 +218,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "fgloc-bench-tracking")
     parser.add_argument("--tracker", default="kcf", help="pipeline tracker")
+    parser.add_argument("--e2e", action="store_true", help="also compare filter/smoother errors from video vs conic-level measurements on flight2")
     parser.add_argument("--only-peers", action="store_true", help="run only the OpenCV contrib trackers (make peers) and merge them into tracking.json")
     args = parser.parse_args()
     cv2.setNumThreads(2)
@@ -215,12 +247,21 @@ def main() -> None:
     for name, directory in directories.items():
         repeats = args.repeats if name == "flight2" else 1
         vision["flights"][name] = pipeline_runs(directory, repeats, settings)
+    if args.e2e and "flight2" in directories:
+        vision["end_to_end_flight2"] = end_to_end(directories["flight2"], args.start)
     (RESULTS / "vision_pipeline.json").write_text(json.dumps(vision, indent=2))
     print("\nVisual processing success rates and speed (2704x1520 video; machine shared: medians)")
     print(f"{'flight':<10}{'VP':>8}{'VPED':>8}{'wrong':>7}{'err px':>8}{'fps':>8}  ms/frame by stage")
     for name, r in vision["flights"].items():
         stages = " ".join(f"{k} {v:.1f}" for k, v in r["ms_per_frame_by_stage"].items())
         print(f"{name:<10}{100 * r['vp']:>7.1f}%{100 * r['vped']:>7.1f}%{r['wrong_conics']:>7}{r['median_center_error_px']:>8.3f}{r['fps_median']:>8.1f}  {stages}")
+    if "end_to_end_flight2" in vision:
+        e2e = vision["end_to_end_flight2"]
+        print("\nEnd to end on flight2 (per-axis ME E/N/U, m): conic-level measurements vs video -> vision")
+        for name in e2e["ratio_me"]:
+            conics_me, video_me = e2e["conics"][name]["me"], e2e["video"][name]["me"]
+            ratio = e2e["ratio_me"][name]
+            print(f"{name:<10} conics {' '.join(f'{v:.3f}' for v in conics_me)}  video {' '.join(f'{v:.3f}' for v in video_me)}  ratio {' '.join(f'{v:.2f}' for v in ratio)}")
 
 
 if __name__ == "__main__":

@@ -27,9 +27,9 @@ def rendered_samples():
 
     samples = []
     for scenario, seed in (("flight1", 77), ("flight3", 78)):
-        simulation = simulate(scenario, seed=seed, duration=10.0)
+        simulation = simulate(scenario, seed=seed, duration=7.0)
         scene = Scene.from_seed(seed)
-        for t in simulation.flight.frames.t[[60, 150, 260]]:
+        for t in simulation.flight.frames.t[[60, 120, 180]]:
             rendered = render_frame(simulation.world, scene, float(t))
             outer = [r for r in rendered.rings if r.ring.value == "outer"]
             radii = [np.sqrt(e.major * e.minor) for e in (conic_to_ellipse(r.conic) for r in outer)]
