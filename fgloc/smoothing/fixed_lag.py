@@ -154,7 +154,7 @@ def _covariances(smoother: gtsam.IncrementalFixedLagSmoother, keys: list[int]) -
     for key in keys:
         try:
             out[key] = smoother.marginalCovariance(key)
-        except RuntimeError:
+        except (RuntimeError, IndexError):  # a smoother that just failed may have lost the key
             continue
     return out
 

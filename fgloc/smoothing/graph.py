@@ -16,7 +16,8 @@ can add them as keyframes arrive):
 * k = 0: priors on everything (the position/velocity around the initialization, the rope length and
   the marker centres around flight.yaml, dt and the biases around zero);
 * IMU preintegration k-1 -> k (CombinedImuFactor: pose, velocity, bias; the bias random walk is in
-  it); an IMU gap longer than ``max_imu_gap`` gets only a bias random-walk factor;
+  it); an IMU gap longer than ``max_imu_gap`` gets a bias random-walk factor and a loose velocity
+  continuity factor instead;
 * random walks k-1 -> k of the rope length, dt, the time offset and each marker centre (built-in
   BetweenFactors), a Gauss-Markov factor on the UAV position error;
 * the rope-length constraint at every keyframe; an AHRS rotation factor every ``ahrs_interval``;
@@ -173,6 +174,9 @@ class FlightGraph:
             imu = self.flight.config.imu
             walk = [walk_sigma(imu.accel_bias_random_walk, dt)] * 3 + [walk_sigma(imu.gyro_bias_random_walk, dt)] * 3
             graph.add(gtsam.BetweenFactorConstantBias(keys.bias(k - 1), keys.bias(k), gtsam.imuBias.ConstantBias(), sigmas(walk)))
+            # Without the IMU the velocity is only held by continuity: the bird's accelerations stay
+            # within gap_acceleration (m/s^2), so the change over dt is within that times dt.
+            graph.add(gtsam.BetweenFactorVector(keys.velocity(k - 1), keys.velocity(k), np.zeros(3), sigmas(o.gap_acceleration * dt, 3)))
         graph.add(scalar_walk_factor(keys.rope(k - 1), keys.rope(k), walk_sigma(o.rope_walk, dt)))
         graph.add(point_walk_factor(keys.offset(k - 1), keys.offset(k), walk_sigma(o.offset_walk, dt)))
         graph.add(scalar_walk_factor(keys.time_offset(k - 1), keys.time_offset(k), walk_sigma(o.time_offset_walk, dt)))

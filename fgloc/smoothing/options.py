@@ -45,7 +45,8 @@ class SmootherOptions:
     nominal), ``dt`` (around 0), marker centres (around flight.yaml), biases (around 0), position and
     velocity (around the initialization). ``ahrs_interval`` (s): spacing of AHRS rotation factors;
     the AHRS errors are time-correlated, so one factor per interval keeps the graph from averaging
-    a correlated error as if it were white. ``max_imu_gap`` (s): longer IMU gaps break the IMU chain.
+    a correlated error as if it were white. ``max_imu_gap`` (s): longer IMU gaps break the IMU chain (bridged by velocity continuity within
+    ``gap_acceleration`` m/s^2).
     Fixed lag: ``lag`` (s), ISAM2's ``relinearize_threshold`` and ``relinearize_skip``,
     ``head_covariance`` (pose and velocity sigmas of the head estimate), ``covariance_interval`` (s)
     between marginals of the lagged estimate (held in between), ``fixed_lag_stride``: the fixed-lag
@@ -79,6 +80,7 @@ class SmootherOptions:
     velocity_prior_sigma: float = 2.0
     ahrs_interval: float = 1.0
     max_imu_gap: float = 0.1
+    gap_acceleration: float = 10.0
     lag: float = 2.0
     relinearize_threshold: float = 0.05
     relinearize_skip: int = 10

@@ -1,0 +1,164 @@
+"""Smoother benchmark: speed (fixed-lag real-time factor, batch runtime) and accuracy against the
+UKF and the Cramer-Rao bound on conic-level simulated flights, with an outlier test.
+
+    .venv/bin/python benchmarks/bench_smoothing.py [--scenarios flight1,flight2,flight3] [--seed N]
+        [--skip-outliers] [--out benchmarks/results/smoothing.json]
+
+Per scenario: UKF (fgloc.ukf.run_filter), fixed-lag (position fixes; lagged and head estimates),
+batch with position fixes, batch with the direct conic factor; RMSE per E/N/U axis against the
+truth at each method's output times; the Cramer-Rao bound of each batch graph as modelled (graph
+linearized at the truth) and RMSE / sqrt(mean bound variance) per axis. Outliers (flight2 only):
+5 % of the conic rows moved by 8-40 px (random direction), batch with no kernel, Huber and Cauchy,
+against the clean run. Wall-clock times on a shared 2-core machine: noisy, compare within a run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from evaluation.metrics import rmse  # noqa: E402
+from fgloc.flight import Flight  # noqa: E402
+from fgloc.geometry.conics import matrix_to_coefficients, translate_conic  # noqa: E402
+from fgloc.sim import load_scenario, simulate  # noqa: E402
+from fgloc.smoothing import (  # noqa: E402
+    MeasurementKind,
+    RobustKernel,
+    SmootherMethod,
+    SmootherOptions,
+    cramer_rao_bound,
+    run_smoother,
+)
+
+AXES = ("east", "north", "up")
+
+
+def inject_outliers(flight: Flight, fraction: float, seed: int) -> Flight:
+    """A copy of the flight with ``fraction`` of its conic rows translated by 8-40 px."""
+    rng = np.random.default_rng(seed)
+    conics = flight.conics
+    chosen = rng.random(len(conics)) < fraction
+    matrices = conics.matrices()
+    coefficients = conics.coefficients.copy()
+    for i in np.flatnonzero(chosen):
+        angle = rng.uniform(0, 2 * np.pi)
+        shift = rng.uniform(8.0, 40.0)
+        moved = translate_conic(matrices[i], shift * np.cos(angle), shift * np.sin(angle))
+        coefficients[i] = matrix_to_coefficients(moved / np.linalg.norm(moved))
+    new_conics = replace(conics, coefficients=coefficients)
+    return replace(flight, conics=new_conics)
+
+
+def axis_rmse(trajectory, truth) -> list[float]:
+    return [float(x) for x in rmse(trajectory, truth)]
+
+
+def bound_sigma(bound) -> list[float]:
+    return [float(np.sqrt(np.mean(bound.std[a] ** 2))) for a in AXES]
+
+
+def run_scenario(name: str, seed: int | None, do_outliers: bool) -> dict:
+    out: dict = {"scenario": name}
+    start = time.perf_counter()
+    simulation = simulate(load_scenario(name), seed=seed)
+    flight = simulation.flight
+    duration = float(flight.frames.t[-1] - flight.frames.t[0])
+    out.update(seed=simulation.seed, duration=duration, simulate_seconds=time.perf_counter() - start)
+    truth = flight.truth
+    methods: dict = {}
+    try:
+        from fgloc.ukf.filter import run_filter
+
+        start = time.perf_counter()
+        result = run_filter(flight)
+        methods["ukf"] = {"rmse": axis_rmse(result.trajectory, truth), "runtime": time.perf_counter() - start}
+    except Exception as error:  # noqa: BLE001  the benchmark reports what it could not run
+        methods["ukf"] = {"error": str(error).splitlines()[0]}
+    result = run_smoother(flight, SmootherMethod.FIXED_LAG, SmootherOptions())
+    methods["fixed-lag"] = {
+        "rmse": axis_rmse(result.trajectory, truth),
+        "head_rmse": axis_rmse(result.head, truth),
+        "runtime": result.runtime,
+        "realtime_factor": duration / result.runtime,
+        "recoveries": len(result.diagnostics.get("recoveries", [])),
+    }
+    for kind in (MeasurementKind.POSITION, MeasurementKind.CONIC):
+        options = SmootherOptions(measurement=kind)
+        result = run_smoother(flight, SmootherMethod.BATCH, options)
+        entry = {"rmse": axis_rmse(result.trajectory, truth), "runtime": result.runtime,
+                 "iterations": result.diagnostics.get("iterations"),
+                 "std": [float(np.sqrt(np.mean(result.trajectory.std[a] ** 2))) for a in AXES]}
+        start = time.perf_counter()
+        bound = cramer_rao_bound(flight, options)
+        entry["bound_sigma"] = bound_sigma(bound)
+        entry["rmse_over_bound"] = [r / b for r, b in zip(entry["rmse"], entry["bound_sigma"])]
+        entry["bound_seconds"] = time.perf_counter() - start
+        methods[f"batch-{kind.value}"] = entry
+    out["methods"] = methods
+    if do_outliers:
+        dirty = inject_outliers(flight, 0.05, 1234)
+        outliers = {"clean": methods["batch-position"]["rmse"]}
+        for kernel in RobustKernel:
+            result = run_smoother(dirty, SmootherMethod.BATCH, SmootherOptions(robust=kernel))
+            outliers[kernel.value] = axis_rmse(result.trajectory, truth)
+        outliers["clean_huber"] = axis_rmse(run_smoother(flight, SmootherMethod.BATCH, SmootherOptions(robust=RobustKernel.HUBER)).trajectory, truth)
+        out["outliers_5pct"] = outliers
+    return out
+
+
+def print_tables(results: list[dict]) -> None:
+    print("\nRMSE per axis (m): east / north / up")
+    print(f"{'scenario':10s} {'method':16s} {'east':>8s} {'north':>8s} {'up':>8s} {'runtime s':>10s}")
+    for r in results:
+        for method, entry in r["methods"].items():
+            if "error" in entry:
+                print(f"{r['scenario']:10s} {method:16s} failed: {entry['error']}")
+                continue
+            e = entry["rmse"]
+            print(f"{r['scenario']:10s} {method:16s} {e[0]:8.4f} {e[1]:8.4f} {e[2]:8.4f} {entry['runtime']:10.1f}")
+            if method == "fixed-lag":
+                h = entry["head_rmse"]
+                print(f"{'':10s} {'  (head)':16s} {h[0]:8.4f} {h[1]:8.4f} {h[2]:8.4f}   x{entry['realtime_factor']:.2f} real time")
+    print("\nBatch RMSE / sqrt(Cramer-Rao bound) per axis")
+    for r in results:
+        for method in ("batch-position", "batch-conic"):
+            entry = r["methods"][method]
+            q, b = entry["rmse_over_bound"], entry["bound_sigma"]
+            print(f"{r['scenario']:10s} {method:16s} {q[0]:6.2f} {q[1]:6.2f} {q[2]:6.2f}   (bound sigma {b[0]:.4f} {b[1]:.4f} {b[2]:.4f} m)")
+    for r in results:
+        if "outliers_5pct" in r:
+            print(f"\nOutliers ({r['scenario']}, 5 % of conics moved 8-40 px), batch position RMSE (m):")
+            for name, e in r["outliers_5pct"].items():
+                print(f"  {name:12s} {e[0]:8.4f} {e[1]:8.4f} {e[2]:8.4f}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--scenarios", default="flight1,flight2,flight3")
+    parser.add_argument("--seed", type=int, default=None, help="Seed for every scenario (default: each scenario's own).")
+    parser.add_argument("--skip-outliers", action="store_true")
+    parser.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "smoothing.json"))
+    args = parser.parse_args()
+    results = []
+    for name in [s.strip() for s in args.scenarios.split(",") if s.strip()]:
+        results.append(run_scenario(name, args.seed, do_outliers=(name == "flight2" and not args.skip_outliers)))
+        print(json.dumps(results[-1]), flush=True)
+    print_tables(results)
+    from fgloc.flight import atomic_write_text
+
+    payload = {"machine": platform.platform(), "python": platform.python_version(), "note": "wall clock on a shared 2-core machine", "results": results}
+    atomic_write_text(args.out, json.dumps(payload, indent=2))
+    print(f"\nwrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()

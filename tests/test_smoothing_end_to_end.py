@@ -1,0 +1,112 @@
+"""End to end on short simulated flights: batch and fixed-lag beat loose bounds, the fixed-lag
+smoother recovers from an indeterminate system, robust kernels hold against outlier conics, and
+`fgloc smooth` writes a readable estimate.csv."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from evaluation.metrics import rmse
+from fgloc.cli import app
+from fgloc.flight import read_trajectory, save_flight
+from fgloc.geometry.conics import matrix_to_coefficients, translate_conic
+from fgloc.sim import load_scenario, simulate
+from fgloc.smoothing import MeasurementKind, RobustKernel, SmootherMethod, SmootherOptions, run_smoother
+from fgloc.smoothing.fixed_lag import run_fixed_lag
+from fgloc.smoothing.graph import FlightGraph
+from fgloc.smoothing.initialization import vision_initial_values
+from fgloc.smoothing.keyframes import build_keyframes
+
+import gtsam
+
+
+@pytest.fixture(scope="module")
+def simulation():
+    return simulate(load_scenario("flight2"), seed=202, duration=15.0)
+
+
+@pytest.fixture(scope="module")
+def batch(simulation):
+    return run_smoother(simulation.flight, SmootherMethod.BATCH, SmootherOptions())
+
+
+def _outliers(flight, fraction: float, seed: int):
+    rng = np.random.default_rng(seed)
+    conics = flight.conics
+    coefficients = conics.coefficients.copy()
+    matrices = conics.matrices()
+    for i in np.flatnonzero(rng.random(len(conics)) < fraction):
+        angle, shift = rng.uniform(0, 2 * np.pi), rng.uniform(8.0, 40.0)
+        moved = translate_conic(matrices[i], shift * np.cos(angle), shift * np.sin(angle))
+        coefficients[i] = matrix_to_coefficients(moved / np.linalg.norm(moved))
+    return replace(flight, conics=replace(conics, coefficients=coefficients))
+
+
+def test_batch_beats_a_loose_bound_and_its_sigmas_are_honest(simulation, batch) -> None:
+    truth = simulation.flight.truth
+    error = rmse(batch.trajectory, truth)
+    # 15 s leave the camera offset dt weakly observable (it needs the UAV to turn): decimetre-level.
+    assert np.all(error < 0.12), error
+    assert batch.diagnostics["converged"]
+    sigma = np.array([np.sqrt(np.mean(batch.trajectory.std[a] ** 2)) for a in ("east", "north", "up")])
+    assert np.all(np.isfinite(sigma))
+    # The reported sigmas cover the error (not over-confident by more than 3x on any axis).
+    assert np.all(error < 3.0 * sigma), (error, sigma)
+    assert abs(batch.trajectory.columns["rope_length"][-1] - truth.columns["rope_length"][-1]) < 0.1
+
+
+def test_fixed_lag_runs_with_head_and_lagged_estimates(simulation) -> None:
+    flight = simulation.flight
+    result = run_smoother(flight, SmootherMethod.FIXED_LAG, SmootherOptions(lag=1.0))
+    assert result.head is not None and len(result.head) == len(result.trajectory)
+    assert np.all(rmse(result.trajectory, flight.truth) < 0.2)
+    assert np.all(np.isfinite(result.trajectory.std["east"]))
+
+
+class _BrokenLink(FlightGraph):
+    """A graph whose motion factors into one keyframe are missing: its velocity, bias and slowly
+    varying parameters are unconstrained when it arrives, as after a data dropout."""
+
+    broken = 20
+
+    def motion_factors(self, k: int) -> gtsam.NonlinearFactorGraph:
+        return gtsam.NonlinearFactorGraph() if k == self.broken else super().motion_factors(k)
+
+
+def test_fixed_lag_recovers_from_an_indeterminate_system(simulation) -> None:
+    flight = simulation.flight
+    options = SmootherOptions(keyframe_stride=3, lag=1.0)
+    graph = _BrokenLink(flight, build_keyframes(flight, options), options)
+    result = run_fixed_lag(graph, vision_initial_values(graph))
+    recoveries = result.diagnostics["recoveries"]
+    assert recoveries and recoveries[0]["keyframe"] == _BrokenLink.broken
+    assert "ndetermina" in recoveries[0]["error"]
+    assert np.all(np.isfinite(result.trajectory.position))
+    assert np.all(rmse(result.trajectory, flight.truth) < 0.3)
+
+
+def test_robust_kernel_holds_against_outlier_conics(simulation, batch) -> None:
+    flight = simulation.flight
+    dirty = _outliers(flight, 0.05, 7)
+    clean = np.linalg.norm(rmse(batch.trajectory, flight.truth))
+    plain = np.linalg.norm(rmse(run_smoother(dirty, SmootherMethod.BATCH, SmootherOptions(marginals=False)).trajectory, flight.truth))
+    options = SmootherOptions(robust=RobustKernel.CAUCHY, marginals=False)
+    robust = np.linalg.norm(rmse(run_smoother(dirty, SmootherMethod.BATCH, options).trajectory, flight.truth))
+    assert robust < plain
+    assert robust < 1.5 * clean + 0.01, (robust, clean, plain)
+
+
+def test_smooth_cli_writes_estimate(tmp_path, simulation) -> None:
+    short = simulate(load_scenario("flight2"), seed=203, duration=4.0).flight
+    directory = save_flight(short, tmp_path / "flight")
+    out = tmp_path / "smoothed"
+    result = CliRunner().invoke(app, ["smooth", str(directory), "--method", "batch", "--measurement", "conic", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    estimate = read_trajectory(out / "estimate.csv")
+    assert len(estimate) > 50 and "std_east" in estimate.to_frame().columns
+    bad = CliRunner().invoke(app, ["smooth", str(directory), "--method", "nope", "--out", str(tmp_path / "x")])
+    assert bad.exit_code == 2 and "nope" in bad.output
