@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from vision.ellipse.segments import SegmentSet, cross2, left_normal
 from vision.ellipse.span import span_angle
@@ -57,23 +58,32 @@ def link_arcs(segments: SegmentSet, config: DetectorConfig, min_strength: float 
     side = segments.side[candidates]
     length = segments.length[candidates]
     n = len(candidates)
-    gap_vec = p0[None, :, :] - p1[:, None, :]  # from end of i to start of j
-    gap = np.linalg.norm(gap_vec, axis=2)
-    turn = _turn(d[:, None, :], d[None, :, :]) * side[:, None]
-    max_gap = np.maximum(config.max_link_gap, 0.25 * np.minimum(length[:, None], length[None, :]))
+    # Candidate links: starts near ends (KD-tree), then the proximity / convexity / curvature tests.
+    reach = max(config.max_link_gap, 0.25 * float(length.max()))
+    i, j = [], []
+    for a, near in enumerate(cKDTree(p0).query_ball_point(p1, reach)):
+        i.extend([a] * len(near))
+        j.extend(near)
+    i, j = np.array(i, int), np.array(j, int)
+    gap_vec = p0[j] - p1[i]  # from the end of i to the start of j
+    gap = np.linalg.norm(gap_vec, axis=1)
+    turn = _turn(d[i], d[j]) * side[i]
+    shorter = np.minimum(length[i], length[j])
+    max_gap = np.maximum(config.max_link_gap, 0.25 * shorter)
     # The join must move forward along i (no large overlap) and the turn must be toward the centre.
-    forward = np.sum(gap_vec * d[:, None, :], axis=2) > -0.5 * np.minimum(length[:, None], length[None, :])
+    forward = np.sum(gap_vec * d[i], axis=1) > -0.5 * shorter
     ok = (
-        (side[:, None] == side[None, :])
+        (i != j)
+        & (side[i] == side[j])
         & (gap <= max_gap)
         & (turn > -np.deg2rad(8.0))
         & (turn < config.max_link_turn)
         & forward
     )
-    np.fill_diagonal(ok, False)
-    cost = gap / max_gap + np.abs(turn) / config.max_link_turn
-    pairs = np.argwhere(ok)
-    order = np.argsort(cost[ok])
+    i, j = i[ok], j[ok]
+    cost = gap[ok] / max_gap[ok] + np.abs(turn[ok]) / config.max_link_turn
+    pairs = np.column_stack([i, j])
+    order = np.argsort(cost)
     successor = -np.ones(n, int)
     predecessor = -np.ones(n, int)
     chain_id = np.arange(n)  # union-find root, to refuse cycles

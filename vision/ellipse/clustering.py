@@ -35,15 +35,10 @@ def mean_shift(points: np.ndarray, bandwidth: float = 1.0) -> np.ndarray:
         if moved < 1e-3 * bandwidth:
             break
     labels = -np.ones(len(points), int)
-    centres: list[np.ndarray] = []
-    mode_tree_points = modes
     for i in range(len(points)):
-        if labels[i] >= 0:
-            continue
-        label = len(centres)
-        centres.append(mode_tree_points[i])
-        close = np.linalg.norm(mode_tree_points - mode_tree_points[i], axis=1) < 0.5 * bandwidth
-        labels[close & (labels < 0)] = label
+        if labels[i] < 0:
+            close = np.linalg.norm(modes - modes[i], axis=1) < 0.5 * bandwidth
+            labels[close & (labels < 0)] = labels.max() + 1
     return labels
 
 

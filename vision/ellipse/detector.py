@@ -15,6 +15,7 @@ from fgloc.geometry.conics import EllipseParameters, conic_to_ellipse, fit_ellip
 from vision.ellipse.arcs import link_arcs
 from vision.ellipse.clustering import cluster_candidates
 from vision.ellipse.grouping import group_and_fit
+from vision.ellipse.partner import has_partner, search_partner
 from vision.ellipse.refine import RefinedEllipse, refine_ellipse
 from vision.ellipse.rings import pair_rings
 from vision.ellipse.sampling import prepare_image, to_gray_u8
@@ -55,7 +56,13 @@ def _ring_filter(results: list[DetectedEllipse], config: DetectorConfig) -> list
     likely the round end of the bird's body); drop the white surround of a marker (a bright-inside
     ellipse concentric with and enclosing a dark-inside one: the plate around the ring), which is
     no ring edge."""
-    paired = {id(e) for pair in pair_rings(results) for e in (pair.outer, pair.inner)}
+    # Two weak edges confirm each other only when tightly concentric (perspective moves the two
+    # centres by a small fraction of a pixel at these sizes); a strong partner confirms loosely.
+    paired = set()
+    for pair in pair_rings(results):
+        strong = max(pair.outer.score, pair.inner.score) >= config.min_support_unpaired
+        if strong or pair.center_distance <= 0.03 * pair.outer.axes[1] + 1.0:
+            paired.update((id(pair.outer), id(pair.inner)))
     outers = [e for e in results if e.polarity is Polarity.DARK_INSIDE]
 
     def surround(e: DetectedEllipse) -> bool:
@@ -137,6 +144,13 @@ def detect_ellipses(
         verdict = validate(refined, shape, config, data.noise)
         if verdict.accepted:
             accepted.append((verdict.support, refined, candidate.polarity))
+    # A marker edge found without its partner: look for the partner where the ring puts it.
+    for score, refined, polarity in list(accepted):
+        others = [(r.ellipse, p) for _, r, p in accepted]
+        if score >= config.partner_search_support and not has_partner(refined.ellipse, polarity, others):
+            partner = search_partner(data, refined, polarity, config, contrast_threshold)
+            if partner is not None and not any(p is partner[2] and _same_ellipse(r.ellipse, partner[1].ellipse) for _, r, p in accepted):
+                accepted.append(partner)
     accepted.sort(key=lambda item: -item[0])
     results: list[DetectedEllipse] = []
     for score, refined, polarity in accepted:

@@ -41,7 +41,7 @@ class SegmentSet:
     ratio_limit``. ``side``: +1 when the centre of curvature is on the left of the direction, -1 on
     the right, 0 when not curved. ``curvature``: signed, positive to the left (1/px).
     ``tangent0``/``tangent1``: unit tangents at the two ends from the parabola through the ridge;
-    ``strength``: median peak gradient across the segment (gray levels / px).
+    ``strength``: mean peak gradient across the segment (gray levels / px).
     """
 
     p0: np.ndarray
@@ -184,7 +184,6 @@ def analyse_segments(lines: np.ndarray, data: ImageData, config: DetectorConfig)
 
     tangent0 = tangent(-0.5 * length)
     tangent1 = tangent(0.5 * length)
-    # Edge strength: median over the segment of the peak gradient across it (gray levels per px).
-    peak = g.max(axis=1)
-    strength = np.array([np.median(peak[first[k] : first[k + 1]]) for k in range(n)])
+    # Edge strength: mean over the segment of the peak gradient across it (gray levels per px).
+    strength = np.bincount(owner, weights=g.max(axis=1), minlength=n) / counts
     return SegmentSet(p0, p1, direction, length, ratio, ratio_limit, curved, side, curvature, tangent0, tangent1, strength, points, owner, first)

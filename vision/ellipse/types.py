@@ -16,7 +16,7 @@ class Polarity(str, Enum):
     BRIGHT_INSIDE = "bright_inside"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # identity equality: the conic is an array
 class DetectedEllipse:
     """One detected ellipse in full-image (undistorted when a camera was given) pixel coordinates.
 
@@ -77,6 +77,7 @@ class DetectorConfig:
     # Validation.
     min_support: float = 0.35  # for an edge paired with its ring partner (concentric, opposite polarity)
     min_support_unpaired: float = 0.8  # alone: a capsule's round end covers about half an ellipse
+    partner_search_support: float = 0.6  # edges this well supported get their ring partner searched
     min_coverage: float = 0.35
     min_contrast: float = 12.0  # gray levels (8-bit) across an edge
     relative_contrast: float = 0.12  # of the patch's 1..99 % intensity range

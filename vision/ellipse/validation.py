@@ -34,11 +34,12 @@ class Validation:
     accepted: bool
 
 
-def validate(refined: RefinedEllipse, shape: tuple[int, int], config: DetectorConfig, noise: float = 0.0) -> Validation:
+def validate(refined: RefinedEllipse, shape: tuple[int, int], config: DetectorConfig, noise: float = 0.0, log10_tests: float | None = None) -> Validation:
     """Compute the indicators of a refined ellipse and decide. ``noise`` is the image noise (gray
     levels): the residual allowed is a floor (interpolation, rendering) plus a multiple of the edge
     localization noise ``noise / peak gradient`` (a round-ended stripe fitted by an ellipse leaves
-    systematic residuals far above it)."""
+    systematic residuals far above it). ``log10_tests``: number of ellipses that could have been
+    tried (default: all ellipses of the patch, ``(w h)^(5/2)``; fewer for a guided search)."""
     k = len(refined.points)
     support = k / max(refined.samples, 1)
     # no more bins than profiles around the ellipse, or a small ellipse could never be covered
@@ -52,7 +53,8 @@ def validate(refined: RefinedEllipse, shape: tuple[int, int], config: DetectorCo
     )
     # Probability that a random gradient direction passes the polarity + alignment test.
     p = config.max_gradient_misalignment / np.pi
-    log10_tests = 2.5 * np.log10(max(shape[0] * shape[1], 1))
+    if log10_tests is None:
+        log10_tests = 2.5 * np.log10(max(shape[0] * shape[1], 1))
     log10_nfa = log10_tests + float(binom.logsf(k - 1, refined.samples, p)) / np.log(10.0) if geometric else np.inf
     accepted = geometric and log10_nfa < 0.0
     return Validation(float(support), float(coverage), refined.rms, float(log10_nfa), bool(accepted))
