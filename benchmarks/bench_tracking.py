@@ -166,14 +166,19 @@ def pipeline_runs(directory: Path, repeats: int, settings: PipelineConfig) -> di
     }
 
 
-def end_to_end(directory: Path, start: float, methods: tuple[str, ...] = ("ukf", "batch")) -> dict:
+def end_to_end(directory: Path, scenario: str, start: float, seconds: float, methods: tuple[str, ...] = ("ukf", "batch")) -> dict:
     """Per-axis errors of the estimators on the segment twice: from the simulator's conic-level
     measurements (conics.sim.csv, cut to the segment) and from the rendered video through the vision
     pipeline; evaluated after ``start + 5`` s. Returns both and their ratio (video / conics)."""
     import shutil
 
+    from fgloc.flight import conics_frame
     from fgloc.pipeline import compare
+    from fgloc.sim import simulate
 
+    if not (directory / "conics.sim.csv").is_file():  # segments cached before it was kept
+        simulation = simulate(scenario, duration=start + seconds + 1.0)
+        conics_frame(simulation.flight.conics).to_csv(directory / "conics.sim.csv", index=False, float_format="%.17g")
     results = {}
     with tempfile.TemporaryDirectory() as scratch:
         for mode in ("conics", "video"):
@@ -248,7 +253,7 @@ def main() -> None:
         repeats = args.repeats if name == "flight2" else 1
         vision["flights"][name] = pipeline_runs(directory, repeats, settings)
     if args.e2e and "flight2" in directories:
-        vision["end_to_end_flight2"] = end_to_end(directories["flight2"], args.start)
+        vision["end_to_end_flight2"] = end_to_end(directories["flight2"], "flight2", args.start, args.seconds)
     (RESULTS / "vision_pipeline.json").write_text(json.dumps(vision, indent=2))
     print("\nVisual processing success rates and speed (2704x1520 video; machine shared: medians)")
     print(f"{'flight':<10}{'VP':>8}{'VPED':>8}{'wrong':>7}{'err px':>8}{'fps':>8}  ms/frame by stage")

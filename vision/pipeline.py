@@ -152,8 +152,8 @@ def open_gray_video(path: Path) -> tuple[cv2.VideoCapture, Callable[[np.ndarray]
     reference.release()
     bgr_to_gray = lambda frame: cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY) if frame.ndim == 3 else frame  # noqa: E731
     if ok:
-        # OpenCV warns (once per open) that the raw mode is untested for planar formats: that is
-        # what the check below is for, so the warning is silenced while opening.
+        # OpenCV warns that the raw mode is untested for planar formats: that is what the check
+        # below is for, so the warning is silenced while probing (the reader silences its own).
         level = cv2.utils.logging.getLogLevel()
         cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
         try:
@@ -209,6 +209,10 @@ def iterate_frames(directory: Path, downscale: float, rows: Sequence[int] | None
             else:
                 video = directory / "video.mp4"
                 capture, to_gray = open_gray_video(video)
+                # OpenCV logs the raw-mode warning at the first decode of every capture, and
+                # counts it only once actually printed: keep it quiet while this reader runs.
+                level = cv2.utils.logging.getLogLevel()
+                cv2.utils.logging.setLogLevel(min(level, cv2.utils.logging.LOG_LEVEL_ERROR))
                 try:
                     position, targets = 0, iter(wanted)
                     target = next(targets, None)
@@ -229,6 +233,7 @@ def iterate_frames(directory: Path, downscale: float, rows: Sequence[int] | None
                         target = next(targets, None)
                 finally:
                     capture.release()
+                    cv2.utils.logging.setLogLevel(level)
             put(None)
         except BaseException as error:  # handed to the consumer, which re-raises it
             put(error)
