@@ -83,6 +83,7 @@ class MethodEvaluation:
     """Accuracy of one method against the truth (see the module docstring). Arrays of three are per
     axis (E, N, U) in metres. ``nees_mean`` with ``nees_band`` (95 % two-sided, from
     ``nees_samples`` effective samples) is NaN/None when the estimate has no position sigmas;
+    ``rotation_deg`` the mean attitude error (deg);
     ``nees_source`` says which covariance was used. ``bound_rms`` (m) and ``efficiency``
     (RMSE / bound_rms, dimensionless) are None without a bound."""
 
@@ -103,6 +104,7 @@ class MethodEvaluation:
     bound_rms: np.ndarray | None = None
     efficiency: np.ndarray | None = None
     errors: ErrorSeries | None = field(default=None, repr=False)
+    rotation_deg: float = float("nan")
 
     @property
     def nees_consistent(self) -> bool | None:
@@ -132,12 +134,11 @@ def bound_rms(bound: Trajectory, start: float, end: float) -> np.ndarray:
     return np.sqrt(np.nanmean(sigma**2, axis=0))
 
 
-def error_series(estimate: Trajectory, truth: Trajectory, covariances: np.ndarray | None = None,
-                 t_min: float | None = None) -> ErrorSeries:
+def error_series(estimate: Trajectory, truth: Trajectory, covariances: np.ndarray | None = None) -> ErrorSeries:
     """Position errors, sigmas and NEES of an estimate against the truth at the estimate's times
-    (within the truth's span, after ``t_min`` s). Full position ``covariances`` (M, 3, 3) [m^2]
+    (within the truth's span). Full position ``covariances`` (M, 3, 3) [m^2]
     give the NEES when present, else the diagonal of the std columns."""
-    errors = metrics._errors(estimate, truth, t_min)  # noqa: SLF001  shared alignment rule
+    errors = metrics.align(estimate, truth)
     has_std = all(c in estimate.std for c in POSITION_COLUMNS)
     sigma = (
         np.column_stack([estimate.std[c][errors.mask] for c in POSITION_COLUMNS])
@@ -145,63 +146,59 @@ def error_series(estimate: Trajectory, truth: Trajectory, covariances: np.ndarra
         else np.full_like(errors.position, np.nan)
     )
     if covariances is not None:
-        nees = metrics.position_nees(estimate, truth, t_min, covariances)
+        nees = metrics.position_nees(estimate, truth, covariances=covariances)
     elif has_std and np.all(np.isfinite(sigma)) and np.all(sigma > 0):
-        nees = metrics.position_nees(estimate, truth, t_min)
+        nees = metrics.position_nees(estimate, truth)
     else:
         nees = np.full(len(errors.t), np.nan)
     return ErrorSeries(errors.t, errors.position, sigma, nees)
 
 
-def evaluate_method(run: MethodRun, truth: Trajectory, bound: Trajectory | None = None,
-                    t_min: float | None = None) -> MethodEvaluation:
-    """The paper's table, RMSE, NEES with band, final parameter errors and efficiency of one run
-    (which must have an estimate) against the truth; see :class:`MethodEvaluation`."""
+def evaluate_method(run: MethodRun, truth: Trajectory, bound: Trajectory | None = None) -> MethodEvaluation:
+    """The paper's table, RMSE, attitude error, NEES with band (from
+    :func:`evaluation.tables.summarize`), final parameter values and errors, the error series and
+    the efficiency against ``bound`` of one run (which must have an estimate); see
+    :class:`MethodEvaluation`."""
+    from evaluation.tables import summarize
+
     estimate = run.estimate
     if estimate is None:
         raise ValueError(f"{run.name} has no estimate to evaluate ({run.error})")
-    series = error_series(estimate, truth, run.position_covariance, t_min)
-    e = series.position
-    finite_nees = series.nees[np.isfinite(series.nees)]
-    if len(finite_nees):
-        samples = metrics.effective_sample_size(finite_nees)
-        nees_mean = float(np.mean(finite_nees))
-        band = metrics.nees_band(3, samples, NEES_CONFIDENCE)
-    else:
-        samples, nees_mean, band = 0.0, float("nan"), None
-    source = "full covariance" if run.position_covariance is not None else ("std columns" if band else "none")
-    final = metrics.final_column_errors(estimate, truth, parameter_names(estimate, truth))
-    index = int(np.flatnonzero(metrics.align(estimate, truth).mask)[-1])  # last sample the errors use
+    summary = summarize(estimate, truth, run.position_covariance, columns=parameter_names(estimate, truth))
+    series = error_series(estimate, truth, run.position_covariance)
+    has_nees = bool(np.isfinite(summary.nees))
+    band = (float(summary.nees_band[0]), float(summary.nees_band[1])) if has_nees else None
+    source = "full covariance" if run.position_covariance is not None else ("std columns" if has_nees else "none")
+    index = int(np.flatnonzero(metrics.align(estimate, truth).mask)[-1])  # the sample 'final' refers to
     parameters = []
-    for name, error in final.items():
+    for name, error in summary.final.items():
         value = float(estimate.columns[name][index])
         sigma = float(estimate.std[name][index]) if name in estimate.std else float("nan")
         parameters.append(ParameterError(name, value, value - error, error, sigma))
     span = (float(series.t[0]), float(series.t[-1]))
-    rmse = np.sqrt(np.mean(e**2, axis=0))
     bound_axes = efficiency = None
     if bound is not None:
         bound_axes = bound_rms(bound, *span)
-        efficiency = rmse / bound_axes
-    norms = np.linalg.norm(e, axis=1)
+        efficiency = summary.rmse / bound_axes
     return MethodEvaluation(
         name=run.name,
         samples=len(series.t),
         span=span,
-        me=np.mean(np.abs(e), axis=0),
-        sd=np.std(e, axis=0),
-        bias=np.mean(e, axis=0),
-        rmse=rmse,
-        rmse_3d=float(np.sqrt(np.mean(norms**2))),
-        max_3d=float(np.max(norms)),
-        nees_mean=nees_mean,
+        me=summary.me,
+        sd=summary.sd,
+        bias=summary.bias,
+        rmse=summary.rmse,
+        rmse_3d=summary.rmse_3d,
+        max_3d=summary.max_3d,
+        nees_mean=summary.nees if has_nees else float("nan"),
         nees_band=band,
-        nees_samples=float(samples),
+        nees_samples=float(summary.nees_samples) if has_nees else 0.0,
         nees_source=source,
         parameters=parameters,
         bound_rms=bound_axes,
         efficiency=efficiency,
         errors=series,
+        rotation_deg=summary.rotation_deg,
     )
 
 
@@ -232,6 +229,7 @@ def evaluation_to_dict(evaluation: MethodEvaluation) -> dict[str, Any]:
         "parameters": [vars(p) | {"sigma": None if not np.isfinite(p.sigma) else p.sigma} for p in evaluation.parameters],
         "bound_rms": _array(evaluation.bound_rms),
         "efficiency": _array(evaluation.efficiency),
+        "rotation_deg": evaluation.rotation_deg,
     }
 
 
@@ -259,6 +257,7 @@ def evaluation_from_dict(data: dict[str, Any], errors: ErrorSeries | None = None
         bound_rms=optional("bound_rms"),
         efficiency=optional("efficiency"),
         errors=errors,
+        rotation_deg=float("nan") if data.get("rotation_deg") is None else float(data["rotation_deg"]),
     )
 
 

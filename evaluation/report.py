@@ -73,9 +73,9 @@ def _nees_text(evaluation) -> str:
 
 
 def summary_rows(comparison: Comparison) -> tuple[list[str], Rows]:
-    """Per method: status, 3D RMSE and maximum (cm), mean position NEES with its 95 % band (3 dof),
+    """Per method: status, 3D RMSE and maximum (cm), mean attitude error (deg), mean position NEES with its 95 % band (3 dof),
     runtime and real-time factor. Returns (header, rows)."""
-    header = ["Method", "Status", "3D RMSE (cm)", "3D max (cm)", "NEES [95% band]", "Runtime (s)", "CPU (s)", "x real time"]
+    header = ["Method", "Status", "3D RMSE (cm)", "3D max (cm)", "Att. (deg)", "NEES [95% band]", "Runtime (s)", "CPU (s)", "x real time"]
     rows: Rows = []
     for run in comparison.runs:
         evaluation = comparison.evaluations.get(run.name)
@@ -83,9 +83,10 @@ def summary_rows(comparison: Comparison) -> tuple[list[str], Rows]:
         factor = comparison.real_time_factor(run)
         row = [run.name, status]
         if evaluation is not None:
-            row += [_cm(evaluation.rmse_3d), _cm(evaluation.max_3d), _nees_text(evaluation)]
+            attitude = f"{evaluation.rotation_deg:.2f}" if np.isfinite(evaluation.rotation_deg) else "-"
+            row += [_cm(evaluation.rmse_3d), _cm(evaluation.max_3d), attitude, _nees_text(evaluation)]
         else:
-            row += ["-", "-", "-"]
+            row += ["-", "-", "-", "-"]
         row += [f"{run.runtime:.1f}", "-" if run.cpu_time is None else f"{run.cpu_time:.1f}", f"{factor:.1f}" if run.ok else "-"]
         rows.append(row)
     return header, rows
@@ -170,7 +171,7 @@ def _intro(comparison: Comparison) -> list[tuple[str, str]]:
 
 _EXPLANATION = (
     "ME: mean absolute error, SD: standard deviation of the error, per East/North/Up axis (the paper's table); "
-    "RMSE per axis and 3D. Errors are estimate minus truth over each method's whole output. NEES: mean 3-dof position "
+    "RMSE per axis and 3D; Att.: mean attitude error. Errors are estimate minus truth over each method's whole output. NEES: mean 3-dof position "
     "NEES with the two-sided 95 % chi-square band for the NEES series' effective number of independent samples "
     "(1 per sample would be far too narrow: neighbouring errors are correlated). RMSE/√CRB: RMSE over the root mean "
     "Cramer-Rao variance of the smoothing problem as modelled on the same span; 1 is the bound. The filter is causal "

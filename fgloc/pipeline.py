@@ -200,7 +200,6 @@ def compare(
     filter_options=None,
     smoother_options=None,
     bound: bool = True,
-    t_min: float | None = None,
 ) -> ComparisonResult:
     """Compare filter and smoothers on a flight and write the report folder ``out`` (see the module
     docstring for what is written and the failure policy).
@@ -211,7 +210,7 @@ def compare(
     or a bool. ``progress(stage, fraction)`` with stages vision, ukf, fixed-lag, batch, bound,
     report. ``filter_options``/``smoother_options``: :class:`fgloc.ukf.filter.FilterOptions` and
     :class:`fgloc.smoothing.SmootherOptions` (defaults when None). ``bound``: compute the
-    Cramer-Rao bound (needs truth). ``t_min``: evaluate only samples after this time (s).
+    Cramer-Rao bound (needs truth).
     Raises :class:`FlightFormatError` for an unreadable flight, :class:`OutputExistsError` for an
     OUT that must not be replaced, :class:`EstimationError` when every method failed."""
     directory, out = Path(flight_directory), Path(out)
@@ -272,7 +271,7 @@ def compare(
         for run in runs:
             if run.ok:
                 try:
-                    evaluations[run.name] = evaluate_method(run, truth, crb, t_min)
+                    evaluations[run.name] = evaluate_method(run, truth, crb)
                 except ValueError as error:
                     notes.append(f"{run.name} could not be evaluated: {error}")
     fps = flight.config.camera.fps
