@@ -147,7 +147,9 @@ def detect_ellipses(
     # A marker edge found without its partner: look for the partner where the ring puts it.
     for score, refined, polarity in list(accepted):
         others = [(r.ellipse, p) for _, r, p in accepted]
-        if score >= config.partner_search_support and not has_partner(refined.ellipse, polarity, others):
+        # (only from an edge seen nearly whole: a border-cut edge's geometry is too loose a guide)
+        seen_whole = refined.samples >= 0.9 * refined.profiles
+        if score >= config.partner_search_support and seen_whole and not has_partner(refined.ellipse, polarity, others):
             partner = search_partner(data, refined, polarity, config, contrast_threshold)
             if partner is not None and not any(p is partner[2] and _same_ellipse(r.ellipse, partner[1].ellipse) for _, r, p in accepted):
                 accepted.append(partner)

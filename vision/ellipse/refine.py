@@ -18,13 +18,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from fgloc.errors import GeometryError
-from fgloc.geometry.conics import EllipseParameters, conic_to_ellipse, fit_ellipse, normalize_conic, sample_ellipse, sampson_distances
+from fgloc.geometry.conics import EllipseParameters, conic_to_ellipse, fit_ellipse, is_ellipse, normalize_conic, sample_ellipse, sampson_distances
 from vision.ellipse.sampling import ImageData, bilinear
 from vision.ellipse.types import DetectorConfig, Polarity
 
 _STEP = 0.5  # px between profile samples
 _MIN_INLIER_THRESHOLD = 0.2  # px: never reject points closer than this to the fit
 _ROBUST_PASSES = 3
+_FIRST_PASS_PROFILES = 96
 _STEP_RANGE = (0.65, 1.5)  # accepted edge step heights, relative to the ellipse's median
 _MAX_SAMPLES = 400  # profiles around a large ellipse: its centre noise is far below 0.01 px then
 
@@ -55,13 +56,14 @@ def perimeter(ellipse: EllipseParameters) -> float:
 
 
 def edge_points_along_normals(
-    data: ImageData, conic: np.ndarray, polarity: Polarity, half_width: float, contrast_threshold: float, max_misalignment: float
+    data: ImageData, conic: np.ndarray, polarity: Polarity, half_width: float, contrast_threshold: float, max_misalignment: float,
+    max_profiles: int = _MAX_SAMPLES,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, int]:
     """Subpixel gradient-maximum edge points along the normals of an ellipse: (points (K, 2),
     parametric angles (K,), contrast (K,), peak derivative (K,), number of profiles sampled inside
     the image, number of profiles in all)."""
     ellipse = conic_to_ellipse(conic)
-    count = int(np.clip(round(perimeter(ellipse)), 24, _MAX_SAMPLES))
+    count = int(np.clip(round(perimeter(ellipse)), 24, max_profiles))
     theta = np.linspace(0.0, 2 * np.pi, count, endpoint=False)
     base = sample_ellipse(ellipse, theta)
     C = normalize_conic(conic)
@@ -110,8 +112,9 @@ def _robust_fit(points: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
             return None
         try:
             conic = fit_ellipse(points[inliers])
-            conic_to_ellipse(conic)
         except GeometryError:
+            return None
+        if not is_ellipse(conic):
             return None
         residual = sampson_distances(conic, points)
         sigma = 1.4826 * float(np.median(residual[inliers]))
@@ -134,8 +137,10 @@ def refine_ellipse(data: ImageData, conic: np.ndarray, polarity: Polarity, confi
         # so wide that the ring's other edge enters the window.
         half_width = config.profile_half_width if iteration == 0 else config.profile_half_width / (1.0 + iteration)
         half_width = float(np.clip(min(half_width, 0.3 * ellipse.minor), 1.0, config.profile_half_width))
+        # The first, wide pass only has to bring the ellipse within the narrow window: fewer profiles.
         points, angles, contrast, peak, count, profiles = edge_points_along_normals(
-            data, conic, polarity, half_width, contrast_threshold, config.max_gradient_misalignment
+            data, conic, polarity, half_width, contrast_threshold, config.max_gradient_misalignment,
+            _FIRST_PASS_PROFILES if iteration == 0 else _MAX_SAMPLES,
         )
         # One ring edge has one step height (black to white, slowly shaded); a rope or body edge
         # next to it has another, and is dropped here before it can bias the fit.
