@@ -144,7 +144,10 @@ def test_noise_levels_are_plausible(noisy_flight3):
 
 
 def test_determinism_by_seed():
-    a = simulate("flight1", duration=3.0, seed=11)
+    fractions = []
+    a = simulate("flight1", duration=3.0, seed=11, progress=fractions.append)
+    assert fractions[0] == 0.0 and fractions[-1] == 1.0
+    assert np.all(np.diff(fractions) >= 0.0) and len(fractions) > 10
     b = simulate("flight1", duration=3.0, seed=11)
     c = simulate("flight1", duration=3.0, seed=12)
     assert np.array_equal(a.flight.imu.gyro, b.flight.imu.gyro)
