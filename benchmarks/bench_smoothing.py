@@ -2,7 +2,7 @@
 UKF and the Cramer-Rao bound on conic-level simulated flights, with an outlier test.
 
     .venv/bin/python benchmarks/bench_smoothing.py [--scenarios flight1,flight2,flight3] [--seed N]
-        [--skip-outliers] [--out benchmarks/results/smoothing.json]
+        [--skip-outliers] [--out benchmarks/results/smoothing.json] [--append]
 
 Per scenario: UKF (fgloc.ukf.run_filter), fixed-lag (position fixes; lagged and head estimates),
 batch with position fixes, batch with the direct conic factor; RMSE per E/N/U axis against the
@@ -147,16 +147,21 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=None, help="Seed for every scenario (default: each scenario's own).")
     parser.add_argument("--skip-outliers", action="store_true")
     parser.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "smoothing.json"))
+    parser.add_argument("--append", action="store_true", help="Merge into OUT's results (by scenario) instead of replacing it.")
     args = parser.parse_args()
     results = []
     for name in [s.strip() for s in args.scenarios.split(",") if s.strip()]:
         results.append(run_scenario(name, args.seed, do_outliers=(name == "flight2" and not args.skip_outliers)))
         print(json.dumps(results[-1]), flush=True)
-    print_tables(results)
     from fgloc.flight import atomic_write_text
 
+    if args.append and Path(args.out).is_file():
+        previous = json.loads(Path(args.out).read_text()).get("results", [])
+        names = {r["scenario"] for r in results}
+        results = [r for r in previous if r["scenario"] not in names] + results
     payload = {"machine": platform.platform(), "python": platform.python_version(), "note": "wall clock on a shared 2-core machine", "results": results}
     atomic_write_text(args.out, json.dumps(payload, indent=2))
+    print_tables(results)
     print(f"\nwrote {args.out}")
 
 

@@ -278,7 +278,7 @@ def demo(
 def smooth(
     directory: Path = typer.Argument(..., help="Flight directory (conics.csv, imu.csv, master.csv, ahrs.csv, flight.yaml)."),
     out: Path = typer.Option(..., help="Output folder: OUT/estimate.csv (+ head.csv for fixed-lag, diagnostics.json)."),
-    method: str = typer.Option("batch", help="batch (Levenberg-Marquardt over all keyframes) or fixed-lag."),
+    method: str = typer.Option("batch", help="batch (Levenberg-Marquardt over all keyframes), fixed-lag or isam2."),
     lag: float = typer.Option(2.0, help="Fixed-lag window (s)."),
     measurement: str = typer.Option("position", help="Vision factor: position (marker fixes) or conic (direct conic factor)."),
     robust: str = typer.Option("none", help="Robust kernel on the vision factors: none, huber or cauchy."),

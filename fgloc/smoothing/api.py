@@ -45,10 +45,12 @@ def run_smoother(
     method = SmootherMethod(method)
     report = progress or (lambda fraction: None)
     start = time.perf_counter()
-    if method is SmootherMethod.FIXED_LAG:
+    if method is not SmootherMethod.BATCH:
         from dataclasses import replace
 
         options = replace(options, keyframe_stride=options.fixed_lag_stride)
+        if method is SmootherMethod.ISAM2:
+            options = replace(options, lag=float(flight.end - flight.start) + 1.0)
     graph = build_graph(flight, options)
     report(0.1)
     if method is SmootherMethod.BATCH:

@@ -160,8 +160,9 @@ class FlightGraph:
             graph.add(gtsam.PriorFactorPoint3(keys.marker(0, marker.id), marker.t_LF, sigmas(o.marker_prior_sigma, 3)))
         return graph
 
-    def motion_factors(self, k: int) -> gtsam.NonlinearFactorGraph:
-        """IMU and random-walk factors from keyframe k-1 to k (empty for k = 0)."""
+    def motion_factors(self, k: int, gauss_markov: bool = True) -> gtsam.NonlinearFactorGraph:
+        """IMU and random-walk factors from keyframe k-1 to k (empty for k = 0); the UAV
+        position-error factor unless ``gauss_markov`` is False."""
         graph = gtsam.NonlinearFactorGraph()
         if k == 0:
             return graph
@@ -180,8 +181,9 @@ class FlightGraph:
         graph.add(scalar_walk_factor(keys.rope(k - 1), keys.rope(k), walk_sigma(o.rope_walk, dt)))
         graph.add(point_walk_factor(keys.offset(k - 1), keys.offset(k), walk_sigma(o.offset_walk, dt)))
         graph.add(scalar_walk_factor(keys.time_offset(k - 1), keys.time_offset(k), walk_sigma(o.time_offset_walk, dt)))
-        gnss = self.flight.config.gnss
-        graph.add(gauss_markov_factor(keys.gnss(k - 1), keys.gnss(k), gnss.position_sigma, o.gnss_correlation_time, dt))
+        if gauss_markov:
+            gnss = self.flight.config.gnss
+            graph.add(gauss_markov_factor(keys.gnss(k - 1), keys.gnss(k), gnss.position_sigma, o.gnss_correlation_time, dt))
         for m in keys.marker_ids:
             graph.add(point_walk_factor(keys.marker(k - 1, m), keys.marker(k, m), walk_sigma(o.marker_walk, dt)))
         return graph
@@ -248,12 +250,13 @@ class FlightGraph:
         return graph
 
     def builtin_graph(self, initial: gtsam.Values) -> gtsam.NonlinearFactorGraph:
-        """Every factor except the rope and vision ones (those the vectorized batch solver evaluates
-        itself, :mod:`fgloc.smoothing.vectorized`): priors, IMU, random walks, AHRS."""
+        """Every factor except the rope, vision and UAV position-error ones (those the vectorized
+        batch solver evaluates itself, :mod:`fgloc.smoothing.vectorized`): priors, IMU, random
+        walks, AHRS."""
         graph = gtsam.NonlinearFactorGraph()
         graph.push_back(self.prior_factors(initial))
         for k in range(len(self.keyframes)):
-            graph.push_back(self.motion_factors(k))
+            graph.push_back(self.motion_factors(k, gauss_markov=False))
             graph.push_back(self.ahrs_factors(k))
         return graph
 

@@ -11,10 +11,14 @@ from fgloc.flight import Trajectory
 
 
 class SmootherMethod(str, Enum):
-    """Full batch (all keyframes at once) or fixed-lag (incremental, bounded window)."""
+    """Full batch (all keyframes at once, Levenberg-Marquardt), fixed-lag (incremental, bounded
+    window) or ISAM2 (incremental over the whole flight: the fixed-lag machinery with an unbounded
+    lag; each update re-runs the vision factors' callbacks with a copy of every value, so it slows
+    down as the flight grows: for short flights and cross-checks)."""
 
     BATCH = "batch"
     FIXED_LAG = "fixed-lag"
+    ISAM2 = "isam2"
 
 
 class MeasurementKind(str, Enum):

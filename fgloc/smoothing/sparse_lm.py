@@ -48,7 +48,7 @@ class _Layout:
         for key in self.sorted_keys:
             d = self.dims[key]
             self.permutation[self.gtsam_offset[key] : self.gtsam_offset[key] + d] = self.band_offset[key] + np.arange(d)
-        self.key_offset_lookup = self.band_offset
+        self.offset_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
 
 def _block_triplets(block: Block, layout: _Layout, row0: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
@@ -57,7 +57,11 @@ def _block_triplets(block: Block, layout: _Layout, row0: int) -> tuple[np.ndarra
     I, J, V = [], [], []
     for jac, keys in zip(block.jacobians, block.keys):
         width = jac.shape[2]
-        offsets = np.array([layout.band_offset[int(key)] for key in keys])
+        cached = layout.offset_cache.get(id(keys))
+        if cached is None or cached[0] is not keys:  # key arrays are built once per block
+            cached = (keys, np.array([layout.band_offset[int(key)] for key in keys]))
+            layout.offset_cache[id(keys)] = cached
+        offsets = cached[1]
         cols = offsets[:, None, None] + np.arange(width)[None, None, :]
         I.append(np.broadcast_to(rows[:, :, None], (n, d, width)).ravel())
         J.append(np.broadcast_to(cols, (n, d, width)).ravel())
@@ -80,7 +84,7 @@ class SparseProblem:
 
     def error(self, values: gtsam.Values) -> float:
         s = gather(self.graph, values)
-        return float(self.builtin.error(values) + sum(block.loss.sum() for block in self.vectorized.blocks(s)))
+        return float(self.builtin.error(values) + sum(block.loss.sum() for block in self.vectorized.blocks(s, with_jacobians=False)))
 
     def linearize(self, values: gtsam.Values) -> tuple[sp.csr_matrix, np.ndarray, float]:
         """Whitened Jacobian (banded column order), right-hand side ``-r`` and the error."""

@@ -18,6 +18,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from factors.common import RobustKernel
+from factors.gauss_markov import gauss_markov_parameters
 from fgloc.smoothing.graph import FlightGraph, robust_threshold
 from fgloc.smoothing.options import MeasurementKind
 
@@ -173,22 +174,29 @@ class VectorizedFactors:
         c_marker = MR @ g["dR"]
         c_tau = (np.einsum("nij,nj->ni", g["W"], q) + np.einsum("nij,nj->ni", M, v - g["u"]))[:, :, None]
         n_tau = np.einsum("nij,nj->ni", g["W"], RnL)[:, :, None]
-        keys = self.graph.keys
-        key_lists = [
-            np.array([keys.pose(i) for i in k]),
-            np.array([keys.velocity(i) for i in k]),
-            np.array([keys.marker(i, m) for i, m in zip(k, g["marker"])]),
-            np.array([keys.offset(i) for i in k]),
-            np.array([keys.time_offset(i) for i in k]),
-            np.array([keys.gnss(i) for i in k]),
-        ]
-        return c, n, c_pose, n_pose, c_vel, c_marker, c_tau, n_tau, M, key_lists
+        if "keys" not in g:
+            keys = self.graph.keys
+            g["keys"] = [
+                np.array([keys.pose(i) for i in k]),
+                np.array([keys.velocity(i) for i in k]),
+                np.array([keys.marker(i, m) for i, m in zip(k, g["marker"])]),
+                np.array([keys.offset(i) for i in k]),
+                np.array([keys.time_offset(i) for i in k]),
+                np.array([keys.gnss(i) for i in k]),
+            ]
+        return c, n, c_pose, n_pose, c_vel, c_marker, c_tau, n_tau, M, g["keys"]
 
     def vision_blocks(self, s: StateArrays, with_jacobians: bool = True) -> list[Block]:
         blocks = []
         for g in self.groups:
             c, n, c_pose, n_pose, c_vel, c_marker, c_tau, n_tau, M, key_lists = self._views(g, s)
             I3 = np.broadcast_to(np.eye(3), c_pose.shape[:1] + (3, 3))
+            if not with_jacobians:
+                residual = c - g["measured"] if self.kind is MeasurementKind.POSITION else _sampson_batch(c, n, g, False)[0]
+                residual = np.einsum("nij,nj->ni", g["whiten"], residual)
+                _, _, loss = _robustify(residual, [], self.kernel, g["threshold"])
+                blocks.append(Block(residual, [], key_lists, loss))
+                continue
             if self.kind is MeasurementKind.POSITION:
                 residual = c - g["measured"]
                 J = [c_pose, c_vel, c_marker, I3, c_tau, M]
@@ -205,6 +213,9 @@ class VectorizedFactors:
 
     def rope_block(self, s: StateArrays) -> Block:
         keys = self.graph.keys
+        if not hasattr(self, "_rope_keys"):
+            k = self.rope_k
+            self._rope_keys = [np.array([keys.pose(i) for i in k]), np.array([keys.rope(i) for i in k]), np.array([keys.gnss(i) for i in k])]
         d = s.p - self.rope_pA + s.gnss
         dist = np.linalg.norm(d, axis=1)
         u = d / np.maximum(dist, 1e-9)[:, None]
@@ -212,15 +223,33 @@ class VectorizedFactors:
         J_pose = np.concatenate([np.zeros((len(u), 1, 3)), np.einsum("ni,nij->nj", u, s.R)[:, None, :]], axis=2) / self.rope_sigma
         J_rope = -np.ones((len(u), 1, 1)) / self.rope_sigma
         J_gnss = u[:, None, :] / self.rope_sigma
-        k = self.rope_k
-        key_lists = [np.array([keys.pose(i) for i in k]), np.array([keys.rope(i) for i in k]), np.array([keys.gnss(i) for i in k])]
-        return Block(residual, [J_pose, J_rope, J_gnss], key_lists, 0.5 * residual[:, 0] ** 2)
+        return Block(residual, [J_pose, J_rope, J_gnss], self._rope_keys, 0.5 * residual[:, 0] ** 2)
 
-    def blocks(self, s: StateArrays) -> list[Block]:
-        return [self.rope_block(s), *self.vision_blocks(s)]
+    def gauss_markov_block(self, s: StateArrays) -> Block:
+        """The UAV position-error Gauss-Markov factors (factors.gauss_markov) between keyframes."""
+        if not hasattr(self, "_gm"):
+            keys, kfs = self.graph.keys, self.graph.keyframes
+            gnss = self.graph.flight.config.gnss
+            params = [gauss_markov_parameters(gnss.position_sigma, self.graph.options.gnss_correlation_time, kfs[k].t - kfs[k - 1].t)
+                      for k in range(1, len(kfs))]
+            phi = np.array([p[0] for p in params])
+            sigma = np.array([p[1] for p in params])
+            self._gm = (phi, sigma, [np.array([keys.gnss(k - 1) for k in range(1, len(kfs))]), np.array([keys.gnss(k) for k in range(1, len(kfs))])])
+        phi, sigma, key_lists = self._gm
+        residual = (s.gnss[1:] - phi[:, None] * s.gnss[:-1]) / sigma[:, None]
+        I3 = np.eye(3)
+        J0 = (-phi / sigma)[:, None, None] * I3
+        J1 = (1.0 / sigma)[:, None, None] * I3
+        return Block(residual, [J0, J1], key_lists, 0.5 * np.sum(residual**2, axis=1))
+
+    def blocks(self, s: StateArrays, with_jacobians: bool = True) -> list[Block]:
+        out = [self.rope_block(s), *self.vision_blocks(s, with_jacobians)]
+        if len(s.gnss) > 1:
+            out.append(self.gauss_markov_block(s))
+        return out
 
 
-def _sampson_batch(c: np.ndarray, n: np.ndarray, g: dict) -> tuple[np.ndarray, np.ndarray]:
+def _sampson_batch(c: np.ndarray, n: np.ndarray, g: dict, with_jacobians: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
     """Vectorized :func:`factors.conic.sampson_residuals`: residuals (N, M) and Jacobians (N, M, 6)."""
     d = np.einsum("ni,ni->n", n, c)
     S = c[:, :, None] * n[:, None, :] + n[:, :, None] * c[:, None, :]
@@ -232,6 +261,11 @@ def _sampson_batch(c: np.ndarray, n: np.ndarray, g: dict) -> tuple[np.ndarray, n
     for m, radius in g["rings"]:
         w = cc - radius**2
         Q = d[:, None, None] ** 2 * I - d[:, None, None] * S + w[:, None, None] * Nn
+        if not with_jacobians:
+            Qm = m @ Q  # Q symmetric: (Q m_p) for every point p
+            grad = (Qm @ K_inv)[:, :, :2]
+            residuals.append(np.einsum("npi,npi->np", m, Qm) / (2.0 * np.linalg.norm(grad, axis=2)))
+            continue
         dQ = np.empty((len(c), 6, 3, 3))
         for k in range(3):
             e = I[k]
@@ -249,4 +283,4 @@ def _sampson_batch(c: np.ndarray, n: np.ndarray, g: dict) -> tuple[np.ndarray, n
         dg = np.einsum("npki,ij->npkj", dQm, K_inv)[:, :, :, :2]
         dh = np.einsum("npkj,npj->npk", dg, grad) / h[:, :, None]
         jacobians.append(da / (2.0 * h[:, :, None]) - (a / (2.0 * h * h))[:, :, None] * dh)
-    return np.concatenate(residuals, axis=1), np.concatenate(jacobians, axis=1)
+    return np.concatenate(residuals, axis=1), (np.concatenate(jacobians, axis=1) if with_jacobians else None)
