@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fgloc.flight import PoseSeries, Ring
+from fgloc.flight import FrameIndex, PoseSeries, Ring
 from fgloc.geometry.conics import (
     circle_poses_from_conic,
     circle_to_pixel_conic,
@@ -22,8 +22,8 @@ from fgloc.sim import simulate
 from fgloc.sim.conic_sim import ConicNoiseSpec, circles_to_pixel_conics, simulate_conics
 from fgloc.sim.scenarios import load_scenario
 from fgloc.sim.simulator import build_config, draw_hidden_errors
+from fgloc.geometry.so3 import matrix_to_quaternion
 from fgloc.sim.world import World, circles_in_camera
-from fgloc.flight import FrameIndex
 
 
 @pytest.fixture(scope="module")
@@ -128,15 +128,11 @@ def _static_world(heading: float, tilt: float = 0.0, altitude: float = 30.0) -> 
     p_BA = config.rope.p_BA
     p_B = np.array([[0.0, 0.0, altitude]] * 2)
     p_L = p_B + p_BA + np.array([0.0, 0.0, -config.rope.length])
-    c, s = np.cos(heading), np.sin(heading)
     # forward axis y_L at heading from East: R = Rz(heading - 90 deg)
     yaw = heading - np.pi / 2
     Rz = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
     Rx = np.array([[1, 0, 0], [0, np.cos(tilt), -np.sin(tilt)], [0, np.sin(tilt), np.cos(tilt)]])
-    from fgloc.geometry.so3 import matrix_to_quaternion
-
     q_L = matrix_to_quaternion(Rz @ Rx)
-    _ = (c, s)
     return World(
         config=config,
         uav=PoseSeries(t, p_B, np.array([[1.0, 0, 0, 0]] * 2)),

@@ -11,11 +11,13 @@ hidden by the rope removed), undistorted with the camera model and refitted with
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
 from fgloc.errors import GeometryError
 from fgloc.flight import ConicSeries, FrameIndex, Ring
+from fgloc.geometry.camera import PinholeCamera
 from fgloc.geometry.conics import fit_ellipse, is_ellipse, sampson_distances
 from fgloc.sim.world import World
 
@@ -97,17 +99,17 @@ def _to_pixels(K: np.ndarray, normalized: np.ndarray) -> np.ndarray:
     return np.stack([K[0, 0] * x + K[0, 1] * y + K[0, 2], K[1, 1] * y + K[1, 2]], axis=-1)
 
 
-def _distort_pixels(camera, pixels: np.ndarray) -> np.ndarray:
+def _distort_pixels(camera: PinholeCamera, pixels: np.ndarray) -> np.ndarray:
     """(N, 2) undistorted pixels to raw (distorted) pixels with the camera's distortion model."""
     return _to_pixels(camera.K, camera.distort(camera.pixels_to_normalized(pixels)))
 
 
-def _undistort_pixels(camera, pixels: np.ndarray) -> np.ndarray:
+def _undistort_pixels(camera: PinholeCamera, pixels: np.ndarray) -> np.ndarray:
     """(N, 2) raw pixels to undistorted pixels with the camera's (Newton-refined) inverse model."""
     return _to_pixels(camera.K, camera.undistort_normalized(camera.pixels_to_normalized(pixels)))
 
 
-def _project(camera, points: np.ndarray, distorted: bool) -> np.ndarray:
+def _project(camera: PinholeCamera, points: np.ndarray, distorted: bool) -> np.ndarray:
     """:meth:`PinholeCamera.project` without the BLAS product (see :func:`_to_pixels`)."""
     normalized = points[:, :2] / points[:, 2:3]
     return _to_pixels(camera.K, camera.distort(normalized) if distorted else normalized)
@@ -133,7 +135,7 @@ def simulate_conics(
     rng: np.random.Generator,
     exposure: float = 0.002,
     perfect: bool = False,
-    progress=None,
+    progress: Callable[[float], None] | None = None,
 ) -> ConicSimResult:
     """Simulate conics.csv rows (and their exact counterparts) for every frame (module docstring).
 
@@ -146,7 +148,6 @@ def simulate_conics(
     stamps = np.asarray(frames.t, float)
     n_frames = len(stamps)
     markers = config.markers
-    R_CB = world.R_BC.T
 
     # Exposure time per (frame, marker): iterate once on the marker centre's raw image row.
     t_centre = world.exposure_time(stamps)

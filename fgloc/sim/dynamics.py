@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -93,7 +94,7 @@ def integrate_pendulum(
     bird: BirdSpec,
     u0: np.ndarray,
     theta0: float,
-    progress=None,
+    progress: Callable[[float], None] | None = None,
 ) -> PendulumState:
     """RK4 integration of the slung bird (module docstring) over the forcing's grid.
 

@@ -54,7 +54,7 @@ from fgloc.sim.dynamics import (
     swing_angle,
 )
 from fgloc.sim.paths import UavPath, build_path
-from fgloc.sim.scenarios import Scenario, load_scenario, scenario_to_dict, validate_scenario
+from fgloc.sim.scenarios import Scenario, load_scenario, validate_scenario
 from fgloc.sim.sensors import (
     gauss_markov,
     imu_increments,

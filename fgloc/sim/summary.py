@@ -4,10 +4,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from fgloc.flight import Flight, Ring, load_flight
+
+if TYPE_CHECKING:  # the simulator imports this module's users, not the other way round
+    from fgloc.sim.simulator import Simulation
 
 
 @dataclass(frozen=True)
@@ -83,7 +87,7 @@ def summarize_directory(directory: Path | str) -> FlightSummary:
     return summarize_flight(load_flight(directory))
 
 
-def plot_simulation(simulation, path: Path | str) -> None:
+def plot_simulation(simulation: "Simulation", path: Path | str) -> None:
     """PNG of the UAV and bird paths (plan view and height) and the rope's swing angle."""
     import matplotlib
 

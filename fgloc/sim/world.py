@@ -66,7 +66,7 @@ class World:
     bird_top_height: float = 0.07  # height of the bird's top surface above its origin along z_L (m)
     metadata: dict = field(default_factory=dict)  # e.g. scenario name, seed, wind
 
-    def exposure_time(self, t_frame, row=None):
+    def exposure_time(self, t_frame: float | np.ndarray, row: float | np.ndarray | None = None) -> float | np.ndarray:
         """True exposure time of a frame stamp, at an image row (centre row when None). Works on
         floats or numpy arrays (broadcast)."""
         camera = self.config.camera
