@@ -64,18 +64,20 @@ def accuracy_rows(comparison: Comparison) -> tuple[list[str], Rows]:
     return header, rows
 
 
-def _nees_text(evaluation) -> str:
+def _nees_text(evaluation) -> tuple[str, str]:
+    """Mean NEES with its verdict ("in"/"OUT" of the band), and the band."""
     if evaluation.nees_band is None or not np.isfinite(evaluation.nees_mean):
-        return "-"
+        return "-", "-"
     low, high = evaluation.nees_band
     verdict = {True: "in", False: "OUT", None: ""}[evaluation.nees_consistent]
-    return f"{evaluation.nees_mean:.2f} {verdict} [{low:.2f},{high:.2f}]"
+    return f"{evaluation.nees_mean:.2f} {verdict}", f"{low:.2f}-{high:.2f}"
 
 
 def summary_rows(comparison: Comparison) -> tuple[list[str], Rows]:
     """Per method: status, 3D RMSE and maximum (cm), mean attitude error (deg), mean position NEES with its 95 % band (3 dof),
     runtime and real-time factor. Returns (header, rows)."""
-    header = ["Method", "Status", "3D RMSE (cm)", "3D max (cm)", "Att. (deg)", "NEES [95% band]", "Runtime (s)", "CPU (s)", "x real time"]
+    header = ["Method", "Status", "3D RMSE (cm)", "3D max (cm)", "Att. (deg)", "NEES", "NEES 95% band", "Runtime (s)", "CPU (s)",
+              "x real time"]
     rows: Rows = []
     for run in comparison.runs:
         evaluation = comparison.evaluations.get(run.name)
@@ -84,9 +86,9 @@ def summary_rows(comparison: Comparison) -> tuple[list[str], Rows]:
         row = [run.name, status]
         if evaluation is not None:
             attitude = f"{evaluation.rotation_deg:.2f}" if np.isfinite(evaluation.rotation_deg) else "-"
-            row += [_cm(evaluation.rmse_3d), _cm(evaluation.max_3d), attitude, _nees_text(evaluation)]
+            row += [_cm(evaluation.rmse_3d), _cm(evaluation.max_3d), attitude, *_nees_text(evaluation)]
         else:
-            row += ["-", "-", "-", "-"]
+            row += ["-", "-", "-", "-", "-"]
         row += [f"{run.runtime:.1f}", "-" if run.cpu_time is None else f"{run.cpu_time:.1f}", f"{factor:.1f}" if run.ok else "-"]
         rows.append(row)
     return header, rows

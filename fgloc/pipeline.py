@@ -339,7 +339,7 @@ def print_comparison(result: ComparisonResult, console) -> None:
 
     comparison = result.comparison
     if not console.is_terminal:  # piped or captured: rich would assume 80 columns and wrap the tables
-        console.width = max(console.width, 112)
+        console.width = max(console.width, 124)
     if comparison.evaluations:
         header, rows = accuracy_rows(comparison)
         table = Table(*header, title=f"Bird position error, {comparison.duration:.0f} s of flight (paper format)")
