@@ -63,6 +63,7 @@ def test_yaml_scenario_overrides_a_base(tmp_path):
         ("duration: -1\n", "duration must exceed"),
         ("path: {kind: loop}\n", "'path.kind'"),
         ("- 1\n- 2\n", "mapping"),
+        ("ahrs: {rate: 30}\n", "multiple of ahrs.rate"),
     ],
 )
 def test_bad_yaml_scenarios_are_clear_errors(tmp_path, text, message):

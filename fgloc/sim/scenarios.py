@@ -222,6 +222,14 @@ def scenario_from_dict(data: dict, default_name: str = "custom") -> Scenario:
     return scenario
 
 
+def _divides(rate: float, dynamics_rate: float) -> bool:
+    """Sensor samples must fall on the dynamics grid (they are taken from it, not interpolated)."""
+    if rate <= 0:
+        return False
+    ratio = dynamics_rate / rate
+    return abs(ratio - round(ratio)) < 1e-9
+
+
 def validate_scenario(scenario: Scenario) -> None:
     """Reject scenarios the simulator cannot run, with a message naming the key."""
     checks = [
@@ -231,7 +239,9 @@ def validate_scenario(scenario: Scenario) -> None:
         (scenario.path.max_acceleration > 0, "path.max_acceleration must be positive"),
         (scenario.dynamics_rate >= 200.0, "dynamics_rate must be at least 200 Hz"),
         (scenario.camera.fps > 0 and scenario.imu.rate > 0 and scenario.ahrs.rate > 0 and scenario.gnss.rate > 0, "rates must be positive"),
-        (abs(scenario.dynamics_rate / scenario.imu.rate - round(scenario.dynamics_rate / scenario.imu.rate)) < 1e-9, "dynamics_rate must be a multiple of imu.rate"),
+        (_divides(scenario.imu.rate, scenario.dynamics_rate), "dynamics_rate must be a multiple of imu.rate"),
+        (_divides(scenario.ahrs.rate, scenario.dynamics_rate), "dynamics_rate must be a multiple of ahrs.rate"),
+        (_divides(scenario.gnss.rate, scenario.dynamics_rate), "dynamics_rate must be a multiple of gnss.rate"),
         (len({m.id for m in scenario.markers}) == len(scenario.markers), "marker ids must be unique"),
         (all(0 < m.inner_d < m.outer_d for m in scenario.markers), "markers need 0 < inner_d < outer_d"),
         (
