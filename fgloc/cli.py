@@ -336,6 +336,7 @@ def filter_command(
     directory: Path = typer.Argument(..., help="Flight directory with conics.csv."),
     out: Path = typer.Option(..., "--out", help="Output folder for estimate.csv (must be empty unless --force)."),
     method: str = typer.Option("ukf", "--method", help="ukf (UKF on Lie groups) or ukf-vector (additive-quaternion baseline)."),
+    imu_bias: bool = typer.Option(False, "--imu-bias", help="Also estimate IMU biases (extension beyond the paper's state)."),
     force: bool = typer.Option(False, "--force", help="Overwrite a non-empty output folder."),
 ) -> None:
     """Filter a flight with the paper's UKF: writes OUT/estimate.csv (with std_ columns) and filter.json."""
@@ -345,9 +346,8 @@ def filter_command(
 
     from fgloc.errors import EstimationError
     from fgloc.flight import atomic_directory, atomic_write_text, load_flight, write_trajectory
-    from fgloc.ukf import FilterMethod, run_filter
-
     from fgloc.errors import OutputExistsError
+    from fgloc.ukf import FilterMethod, FilterOptions, run_filter
 
     try:
         chosen = FilterMethod(method)
@@ -359,9 +359,9 @@ def filter_command(
     columns = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn())
     with Progress(*columns, console=console) as bar:
         task = bar.add_task(f"filtering ({chosen.value})", total=1.0)
-        result = run_filter(flight, chosen, progress=lambda f: bar.update(task, completed=f))
+        result = run_filter(flight, chosen, FilterOptions(estimate_imu_bias=imu_bias), progress=lambda f: bar.update(task, completed=f))
     summary = {
-        "method": chosen.value, "runtime_s": result.runtime, "used": result.used, "gated": result.gated,
+        "method": chosen.value, "imu_bias": imu_bias, "runtime_s": result.runtime, "used": result.used, "gated": result.gated,
         "forced": result.forced, "edge_noise_px": result.edge_noise_px,
         "cholesky_repairs": result.diagnostics.jitter_repairs + result.diagnostics.eigen_clips,
         "nonfinite_rejections": result.diagnostics.nonfinite_rejections,

@@ -49,6 +49,32 @@ def test_end_to_end_accuracy(flight, result):
     assert np.allclose(np.linalg.norm(est.quaternion, axis=1), 1.0)
 
 
+def test_exact_fix_times_agrees_with_frame_updates(flight, result):
+    exact = run_filter(flight, FilterMethod.UKF, FilterOptions(exact_fix_times=True, rope_interval=0.03))
+    a = metrics.mean_absolute_error(result.trajectory, flight.truth)
+    b = metrics.mean_absolute_error(exact.trajectory, flight.truth)
+    # Fix-by-fix updates treat the frame's shared master error as independent per fix: still
+    # within the loose bound, and the stacked frame update is at least as accurate.
+    assert np.all(b < 0.07), b
+    assert a.mean() <= b.mean() + 0.005, (a, b)
+    assert exact.used["fiducial"] == result.used["fiducial"]
+
+
+def test_imu_bias_extension(flight):
+    extended = run_filter(flight, FilterMethod.UKF, FilterOptions(estimate_imu_bias=True))
+    s = summarize(extended.trajectory, flight.truth, extended.position_covariance, settle_time=10.0)
+    assert np.all(s.me < 0.07), s.me
+    for name in ("bg_x", "ba_z"):
+        assert name in extended.trajectory.columns and name in extended.trajectory.std
+    # Biases are consistent with their reported sigmas (horizontal accel bias trades off against
+    # tilt, so only consistency is asked, not convergence, in 25 s).
+    truth = metrics.interpolate_trajectory(flight.truth, extended.trajectory.t[-1:]).columns
+    for name in ("bg_x", "bg_y", "bg_z", "ba_x", "ba_y", "ba_z"):
+        error = extended.trajectory.columns[name][-1] - truth[name][0]
+        assert abs(error) < 4.0 * extended.trajectory.std[name][-1], name
+    assert s.nees < 12.0
+
+
 def test_preintegration_matches_sample_by_sample_integration(flight):
     imu = flight.imu
     epochs = np.array([imu.t[3] + 0.001, imu.t[10] + 0.004, imu.t[11], imu.t[30] + 0.002])

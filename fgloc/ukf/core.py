@@ -164,7 +164,16 @@ def robust_cholesky(P: np.ndarray, diagnostics: Diagnostics | None = None, where
     input: symmetrize, try plain Cholesky, then add jitter ``10^k * 1e-12 * mean(diag)`` for
     k = 0..6, then clip eigenvalues at ``1e-12 * max eigenvalue``. Repairs are counted and logged;
     non-finite input raises :class:`EstimationError` (nothing sensible can be recovered)."""
-    P = symmetrize(np.asarray(P, dtype=float))
+    P = np.asarray(P, dtype=float)
+    if np.array_equal(P, P.T):
+        try:
+            # Fast path: the filter keeps its covariances symmetric; a finite factor proves the input.
+            L = np.linalg.cholesky(P)
+            if np.isfinite(L.sum()):
+                return L
+        except np.linalg.LinAlgError:
+            pass
+    P = symmetrize(P)
     if not np.all(np.isfinite(P)):
         raise EstimationError(f"covariance is not finite{' in ' + where if where else ''}")
     try:
@@ -234,6 +243,28 @@ def _block_factor(P: np.ndarray, N: np.ndarray, diagnostics: Diagnostics | None,
         else:
             L[n:, n:] = robust_cholesky(N, diagnostics, where + " noise")
     return L
+
+
+def _block_nis(Pyy: np.ndarray, innovation: np.ndarray, blocks: list[np.ndarray]) -> np.ndarray:
+    """Marginal NIS ``nu_b^T Pyy_bb^-1 nu_b`` of each block (batched by block size; inf when a
+    block's covariance is singular)."""
+    values = np.full(len(blocks), np.inf)
+    sizes: dict[int, list[int]] = {}
+    for b, index in enumerate(blocks):
+        sizes.setdefault(len(index), []).append(b)
+    for size, members in sizes.items():
+        idx = np.stack([blocks[b] for b in members])  # (k, size)
+        sub = Pyy[idx[:, :, None], idx[:, None, :]]
+        nu = innovation[idx]
+        try:
+            values[members] = np.einsum("ki,ki->k", nu, np.linalg.solve(sub, nu[..., None])[..., 0])
+        except np.linalg.LinAlgError:
+            for b in members:
+                try:
+                    values[b] = float(innovation[blocks[b]] @ np.linalg.solve(Pyy[np.ix_(blocks[b], blocks[b])], innovation[blocks[b]]))
+                except np.linalg.LinAlgError:
+                    pass
+    return values
 
 
 def _finite(*arrays: np.ndarray) -> bool:
@@ -321,12 +352,9 @@ class UnscentedFilter:
         block_gated: list[bool] = []
         if blocks is not None:
             keep = np.zeros(len(innovation), bool)
+            values = _block_nis(Pyy, innovation, blocks)
             for b, index in enumerate(blocks):
-                sub = Pyy[np.ix_(index, index)]
-                try:
-                    value = float(innovation[index] @ np.linalg.solve(sub, innovation[index]))
-                except np.linalg.LinAlgError:
-                    value = np.inf
+                value = float(values[b])
                 threshold = None if block_gates is None else block_gates[b]
                 rejected = threshold is not None and not value <= threshold
                 block_nis.append(value)

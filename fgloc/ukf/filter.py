@@ -1,22 +1,30 @@
 """Running the paper's filter over a flight: schedule, initialization, sequential updates, output.
 
 :func:`run_filter` turns a :class:`fgloc.flight.Flight` with conics into a
-:class:`fgloc.flight.Trajectory` estimate (with ``std_<column>``). Measurements are applied in time
-order, each after propagating to its own time (fixes at their rolling-shutter exposure time):
+:class:`fgloc.flight.Trajectory` estimate (with ``std_<column>``). The filter propagates with the
+full-rate IMU (sigma points moved through the preintegrated increments between epochs) and applies
+measurements in time order at their epochs:
 
-* fiducial fixes from :func:`fgloc.measurements.fiducial_fixes` (every fix);
-* the virtual rope length at the first fix after every ``rope_interval`` seconds;
+* one epoch per camera frame: the frame's fiducial fixes (:func:`fgloc.measurements.fiducial_fixes`)
+  and the virtual rope length are one stacked update. Each fix is predicted at its own
+  rolling-shutter exposure time ``t + delta`` (|delta| <= readout / 2) by carrying the state from the
+  epoch with the IMU in force (exact for the zero-order-hold IMU). Stacking matters because the
+  fixes and the rope share the UAV master-pose error (below); per-block chi-square gating keeps one
+  bad fix from rejecting the frame. ``exact_fix_times`` instead propagates to every fix's own time
+  and updates fix by fix (each stacked with a rope measurement, thinned by ``rope_interval``);
 * the AHRS rotation once per ``ahrs_interval`` seconds: the AHRS errors are slow drifts
   (DESIGN.md), so neighbouring samples are not independent and feeding all of them as white noise
   would make the filter trust the AHRS far more than it deserves;
-* output samples every ``1 / output_rate`` seconds, and propagation-only epochs so that no interval
-  exceeds ``max_interval``.
+* propagation-only epochs so that no interval exceeds ``max_interval``; output samples at the first
+  epoch after each tick of the ``output_rate`` clock (posterior, after that epoch's updates).
 
-Consistency with the UAV's GNSS/INS: fixes and the rope are relative to the master solution, whose
-errors are slow (post-processed RTK, DESIGN.md) and move the whole estimate with them; averaging
-many fixes cannot remove them. With ``master_consider`` (default) the reported position covariance
-adds the master's position uncertainty (``std_east`` ... of master.csv, or flight.yaml gnss
-``position_sigma``) and the attitude uncertainty times the rope lever as a consider term.
+UAV GNSS/INS (master) errors: fixes and the rope are relative to the master pose, whose errors
+(~1.5 cm, slow) are the same for every fix of a frame and for the rope's attach point. The stacked
+noise covariance carries them as one shared term (``master_in_measurements``), and with
+``master_consider`` the reported position covariance adds the master position uncertainty again as
+a consider term: slow errors move the whole estimate and averaging fixes cannot remove them.
+The residual camera time-sync error (``time_sync_sigma``) enters the same way, through each fix's
+rate of change.
 """
 
 from __future__ import annotations
@@ -80,6 +88,9 @@ class FilterOptions:
     master pose uncertainty it is transformed with (position sigma and attitude sigmas times the
     lever), plus the residual camera time-sync uncertainty ``time_sync_sigma`` [s] times the rate of
     change of the fix (UAV rotation and bird-UAV relative velocity).
+    Extension beyond the paper's state: ``estimate_imu_bias`` adds gyro and accel bias states
+    (random walks with flight.yaml's bias random-walk densities; priors ``initial_gyro_bias_sigma``
+    [rad/s] and ``initial_accel_bias_sigma`` [m/s^2], generous values for an ADIS16488-class IMU).
     Gating: ``gate_probability`` chi-square acceptance (None disables); after
     ``max_consecutive_gated`` rejections in a row of one stream the next measurement is accepted
     unconditionally (a filter that has lost track must be able to recover).
@@ -106,6 +117,9 @@ class FilterOptions:
     gate_probability: float | None = 0.9999
     max_consecutive_gated: int = 30
     master_consider: bool = True
+    estimate_imu_bias: bool = False
+    initial_gyro_bias_sigma: float = 1.75e-4
+    initial_accel_bias_sigma: float = 0.01
 
 
 @dataclass
@@ -339,7 +353,7 @@ def initial_state(flight: Flight, schedule: Schedule, layout: StateLayout, optio
     _, p_before = flight.master.interpolate(fix.t - 0.1)
     _, p_after = flight.master.interpolate(fix.t + 0.1)
     v0 = (p_after[0] - p_before[0]) / 0.2
-    vector = np.concatenate([p_L, v0, [config.rope.length], np.zeros(3), *tf_nominal])
+    vector = np.concatenate([p_L, v0, [config.rope.length], np.zeros(3), *tf_nominal] + ([np.zeros(6)] if layout.imu_bias else []))
     n = layout.dim
     P = np.zeros((n, n))
     S_theta = ahrs_covariance(flight, R_GL)
@@ -363,6 +377,10 @@ def initial_state(flight: Flight, schedule: Schedule, layout: StateLayout, optio
         P[sl, sl] = stf2 * np.eye(3)
     P[p, tfk] = -R_GL * stf2
     P[tfk, p] = P[p, tfk].T
+    if layout.imu_bias:
+        b = 3 + layout.bias
+        P[b : b + 3, b : b + 3] = options.initial_gyro_bias_sigma**2 * np.eye(3)
+        P[b + 3 : b + 6, b + 3 : b + 6] = options.initial_accel_bias_sigma**2 * np.eye(3)
     return State(R_GL[None].copy(), vector), 0.5 * (P + P.T)
 
 
@@ -373,6 +391,7 @@ def process_noise(flight: Flight, options: FilterOptions) -> ProcessNoise:
         gyro=imu.gyro_noise_density * options.imu_noise_scale,
         accel=imu.accel_noise_density * options.imu_noise_scale,
         rope=options.rope_density, dt=options.dt_density, tf=options.tf_density,
+        gyro_bias=imu.gyro_bias_random_walk, accel_bias=imu.accel_bias_random_walk,
     )
 
 
@@ -410,6 +429,12 @@ def trajectory_from_samples(flight: Flight, t: np.ndarray, rotations: np.ndarray
         for k, axis in enumerate("xyz"):
             columns[f"tf{marker.id}_{axis}"] = vectors[:, 10 + 3 * j + k]
             stds[f"tf{marker.id}_{axis}"] = std[:, 13 + 3 * j + k]
+    m = len(flight.config.markers)
+    if vectors.shape[1] >= 16 + 3 * m:  # IMU bias states
+        b = 10 + 3 * m
+        for k, axis in enumerate("xyz"):
+            columns[f"bg_{axis}"], stds[f"bg_{axis}"] = vectors[:, b + k], std[:, 3 + b + k]
+            columns[f"ba_{axis}"], stds[f"ba_{axis}"] = vectors[:, b + 3 + k], std[:, 3 + b + 3 + k]
     pos_std = np.sqrt(np.diagonal(P_pos, axis1=1, axis2=2))
     std_columns = {"east": pos_std[:, 0], "north": pos_std[:, 1], "up": pos_std[:, 2],
                    "ve": std[:, 6], "vn": std[:, 7], "vu": std[:, 8], "rope_length": std[:, 9]}
@@ -458,7 +483,7 @@ def run_manifold_filter(flight: Flight, options: FilterOptions = FilterOptions()
     """The paper's UKF on Lie groups over a flight (see :func:`run_filter`)."""
     started = time.perf_counter()
     fixes, schedule = prepare(flight, options)
-    layout = StateLayout(flight.config.marker_ids)
+    layout = StateLayout(flight.config.marker_ids, options.estimate_imu_bias)
     ukf = UnscentedFilter(layout.space, options.unscented)
     noise = process_noise(flight, options)
     mean, P = initial_state(flight, schedule, layout, options)

@@ -8,6 +8,7 @@ dimensions with the same small-angle series.
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 _SMALL = 1e-4
 
@@ -24,6 +25,9 @@ def hat_batch(phi: np.ndarray) -> np.ndarray:
 def exp(phi: np.ndarray) -> np.ndarray:
     """Rodrigues over (..., 3) rotation vectors (rad) -> (..., 3, 3)."""
     phi = np.asarray(phi, dtype=float)
+    if phi.ndim == 2 and len(phi):
+        # scipy's compiled Rodrigues (series near zero) is several times cheaper per call.
+        return Rotation.from_rotvec(phi).as_matrix()
     x, y, z = phi[..., 0], phi[..., 1], phi[..., 2]
     theta2 = x * x + y * y + z * z
     if theta2.size and theta2.min() >= _SMALL * _SMALL:

@@ -42,13 +42,21 @@ GRAVITY = np.array([0.0, 0.0, -9.80665])
 
 @dataclass(frozen=True)
 class StateLayout:
-    """Index bookkeeping for ``m`` markers (vector part and tangent offsets)."""
+    """Index bookkeeping for ``m`` markers (vector part and tangent offsets). With ``imu_bias``
+    (an extension beyond the paper's state) the vector part ends with the gyro and accel biases
+    ``[b_g(3), b_a(3)]``."""
 
     marker_ids: tuple[int, ...]
+    imu_bias: bool = False
 
     @property
     def space(self) -> ProductSpace:
-        return ProductSpace(1, 10 + 3 * len(self.marker_ids))
+        return ProductSpace(1, 10 + 3 * len(self.marker_ids) + (6 if self.imu_bias else 0))
+
+    @property
+    def bias(self) -> int:
+        """Vector-part offset of ``b_g`` (``b_a`` follows); only with ``imu_bias``."""
+        return 10 + 3 * len(self.marker_ids)
 
     @property
     def dim(self) -> int:
@@ -73,8 +81,8 @@ class StateLayout:
 
     @property
     def noise_dim(self) -> int:
-        """Process noise: theta(3), v(3), p(3), l(1), dt(3), tf(3m)."""
-        return 13 + 3 * len(self.marker_ids)
+        """Process noise: theta(3), v(3), p(3), l(1), dt(3), tf(3m) [, b_g(3), b_a(3)]."""
+        return 13 + 3 * len(self.marker_ids) + (6 if self.imu_bias else 0)
 
 
 @dataclass(frozen=True)
@@ -87,19 +95,23 @@ class ProcessNoise:
     rope: float
     dt: float
     tf: float
+    gyro_bias: float = 0.0
+    accel_bias: float = 0.0
 
     def variances(self, layout: StateLayout, T: float) -> np.ndarray:
         """Variances (the diagonal) of the discrete process noise over ``T`` s (module docstring)."""
         m = len(layout.marker_ids)
-        rates = np.concatenate([
+        parts = [
             np.full(3, self.gyro**2),
             np.full(3, self.accel**2),
             np.full(3, self.accel**2 * T * T / 12.0),
             [self.rope**2],
             np.full(3, self.dt**2),
             np.full(3 * m, self.tf**2),
-        ])
-        return np.maximum(rates * T, 1e-30)
+        ]
+        if layout.imu_bias:
+            parts += [np.full(3, self.gyro_bias**2), np.full(3, self.accel_bias**2)]
+        return np.maximum(np.concatenate(parts) * T, 1e-30)
 
     def covariance(self, layout: StateLayout, T: float) -> np.ndarray:
         """Diagonal discrete process-noise covariance matrix over ``T`` s."""
@@ -152,10 +164,19 @@ def preintegrate(imu: ImuSeries, epochs: np.ndarray) -> Preintegrated:
 
 def process(points: SigmaBatch, noise: np.ndarray, layout: StateLayout, dR: np.ndarray, dv: np.ndarray,
             dp: np.ndarray, T: float) -> SigmaBatch:
-    """Vectorized discrete process model of the module docstring for one interval."""
+    """Vectorized discrete process model of the module docstring for one interval. With IMU bias
+    states the increments are corrected to first order for each point's biases (constant over the
+    interval): ``dR exp(-b_g T)``, ``dv - dR_mid b_a T``, ``dp - dR_mid b_a T^2 / 2`` with ``dR_mid``
+    approximated by ``I`` (errors of order ``|w| T |b| T``, negligible for T <= 50 ms)."""
     R = points.rotations[:, 0]
     x = points.vector
     n_theta = noise[:, 0:3]
+    if layout.imu_bias:
+        b = layout.bias
+        b_g, b_a = x[:, b : b + 3], x[:, b + 3 : b + 6]
+        dR = dR[None] @ lie.exp(-b_g * T)
+        dv = dv[None] - b_a * T
+        dp = dp[None] - 0.5 * b_a * T * T
     RdR = R @ dR
     new_R = RdR.copy()
     turning = np.flatnonzero(np.any(n_theta != 0.0, axis=1))  # only gyro-noise sigma points
@@ -164,7 +185,7 @@ def process(points: SigmaBatch, noise: np.ndarray, layout: StateLayout, dR: np.n
     v = x[:, 3:6]
     out = x.copy()
     # [R dv | R dp] in one product, then the accel noise rotated by R dR.
-    increments = R @ np.stack([dv, dp], axis=1)
+    increments = R @ np.stack(np.broadcast_arrays(dv, dp), axis=-1) if layout.imu_bias else R @ np.stack([dv, dp], axis=1)
     kicks = RdR @ np.stack([noise[:, 3:6], 0.5 * T * noise[:, 3:6] + noise[:, 6:9]], axis=2)
     out[:, 3:6] = v + GRAVITY * T + increments[:, :, 0] + kicks[:, :, 0]
     out[:, 0:3] = x[:, 0:3] + v * T + 0.5 * GRAVITY * T * T + increments[:, :, 1] + kicks[:, :, 1]

@@ -15,6 +15,7 @@ posterior, as in the manifold filter.
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from typing import Callable
 
 import numpy as np
@@ -72,6 +73,7 @@ def run_vector_filter(flight: Flight, options: FilterOptions = FilterOptions(),
     """The additive-quaternion UKF (filterpy) on the same schedule and measurements as
     :func:`fgloc.ukf.filter.run_manifold_filter`."""
     started = time.perf_counter()
+    options = replace(options, estimate_imu_bias=False)  # the baseline keeps the paper's state
     fixes, schedule = prepare(flight, options)
     layout = StateLayout(flight.config.marker_ids)
     noise = process_noise(flight, options)

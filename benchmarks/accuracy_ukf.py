@@ -1,0 +1,106 @@
+"""Accuracy of the UKF on Lie groups (and the additive-quaternion baseline) over flights and seeds.
+
+For each built-in scenario (flight1, flight2, flight3) and seed (the scenario's default and three
+others), the conic-level flight is simulated (or taken from ``--cache``), filtered with the paper's
+state and with the IMU-bias extension, and scored
+against truth: the paper's ME/SD per East/North/Up, RMSE, 3D error, NEES with its 95 % band,
+rope length / dt / t_F errors (final and worst after 30 s), gated counts and runtime. The baseline
+runs on the flights named by ``--vector`` (default: flight3, the agile one).
+
+    .venv/bin/python benchmarks/accuracy_ukf.py [--seeds default 11 12 13] [--cache DIR] [--vector flight3]
+
+Writes ``benchmarks/results/ukf_accuracy.json`` and prints the tables (Markdown).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from evaluation.tables import AccuracySummary, paper_table_markdown, summarize, summary_markdown  # noqa: E402
+from fgloc.flight import load_flight, save_flight  # noqa: E402
+from fgloc.ukf import FilterMethod, FilterOptions, run_filter  # noqa: E402
+
+RESULTS = ROOT / "benchmarks" / "results" / "ukf_accuracy.json"
+PAPER_ME = {"flight1": [0.0332, 0.0510, 0.0732], "flight2": [0.0338, 0.0553, 0.0412], "flight3": [0.0619, 0.0423, 0.0528]}
+
+
+def _flight(cache: Path, scenario: str, seed: str):
+    directory = cache / f"{scenario}_seed{seed}"
+    if not (directory / "flight.yaml").is_file():
+        from fgloc.sim import load_scenario, simulate
+
+        simulation = simulate(load_scenario(scenario), seed=None if seed == "default" else int(seed))
+        save_flight(simulation.flight, directory, force=True)
+    return load_flight(directory)
+
+
+def _record(s: AccuracySummary, result) -> dict:
+    return {
+        "me": s.me.tolist(), "sd": s.sd.tolist(), "rmse": s.rmse.tolist(), "bias": s.bias.tolist(),
+        "rmse_3d": s.rmse_3d, "mean_3d": s.mean_3d, "max_3d": s.max_3d, "rotation_deg": s.rotation_deg,
+        "nees": s.nees, "nees_samples": s.nees_samples, "nees_band": list(s.nees_band), "nees_inside": s.nees_consistent,
+        "final": s.final, "max_after_30s": s.settled_max,
+        "rope_final_abs": abs(s.final.get("rope_length", np.nan)),
+        "dt_max_after_30s": s.parameter_max("dt_"), "tf_max_after_30s": s.parameter_max("tf"),
+        "dt_final_max": s.parameter_max("dt_", final=True), "tf_final_max": s.parameter_max("tf", final=True),
+        "used": result.used, "gated": result.gated, "forced": result.forced, "runtime_s": result.runtime,
+        "edge_noise_px": result.edge_noise_px,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--flights", nargs="+", default=["flight1", "flight2", "flight3"])
+    parser.add_argument("--seeds", nargs="+", default=["default", "11", "12", "13"])
+    parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "fgloc_accuracy_ukf",
+                        help="folder of simulated flights (reused when present; delete it after simulator changes)")
+    parser.add_argument("--vector", nargs="*", default=["flight3"], help="flights on which to run the baseline too")
+    parser.add_argument("--no-bias", action="store_true", help="skip the IMU-bias extension runs")
+    args = parser.parse_args()
+    runs = []
+    configurations = {
+        "ukf": (FilterMethod.UKF, FilterOptions()),
+        "ukf+imu-bias": (FilterMethod.UKF, FilterOptions(estimate_imu_bias=True)),
+        "ukf-vector": (FilterMethod.UKF_VECTOR, FilterOptions()),
+    }
+    rows: dict[str, dict[str, AccuracySummary]] = {name: {} for name in configurations}
+    for scenario in args.flights:
+        for seed in args.seeds:
+            flight = _flight(args.cache, scenario, seed)
+            name = f"{scenario} seed {flight.config.metadata.get('seed', seed)}"
+            for label, (method, options) in configurations.items():
+                if method is FilterMethod.UKF_VECTOR and scenario not in args.vector:
+                    continue
+                if label == "ukf+imu-bias" and args.no_bias:
+                    continue
+                result = run_filter(flight, method, options)
+                s = summarize(result.trajectory, flight.truth, result.position_covariance, settle_time=30.0)
+                rows[label][name] = s
+                runs.append({"flight": scenario, "seed": flight.config.metadata.get("seed", seed), "method": label,
+                             "duration_s": s.duration, **_record(s, result)})
+                print(f"{name:>18} {label:>12}: ME {np.round(s.me, 4)} NEES {s.nees:.2f} "
+                      f"[{s.nees_band[0]:.2f}, {s.nees_band[1]:.2f}] rope {s.final.get('rope_length', np.nan):+.3f} "
+                      f"dt<{s.parameter_max('dt_'):.3f} tf<{s.parameter_max('tf'):.3f} ({result.runtime:.1f} s)", flush=True)
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(json.dumps({"paper_me": PAPER_ME, "runs": runs}, indent=1, default=float))
+    titles = {"ukf": "UKF on Lie groups, the paper's state", "ukf+imu-bias": "UKF on Lie groups + IMU bias states (extension)",
+              "ukf-vector": "Additive-quaternion baseline (filterpy), the paper's state"}
+    for label, table in rows.items():
+        if table:
+            print(f"\n{titles[label]} (paper table: ME and SD, m)\n")
+            print(paper_table_markdown(table))
+            print("\n" + summary_markdown(table))
+    print(f"\n-> {RESULTS.relative_to(ROOT)}")
+
+
+if __name__ == "__main__":
+    main()
