@@ -6,8 +6,8 @@ Sets (seeded, regenerated each run):
 - ``rendered_patches``: 200x200 crops around the markers of frames from fgloc.sim.render (when the
   renderer is importable), truth conics mapped to raw patch pixels;
 - ``full_synthetic`` and ``rendered_full``: full 676x380 frames.
-A ring counts as a target when at least 40 % of it is visible and its semi-minor axis is >= 3 px;
-others are "don't care". Scores: precision / recall / F at IoU >= 0.8, centre error of matches,
+A ring counts as a target when at least 40 % of it is visible (not under the rope), its
+semi-minor axis is >= 3 px and, in crops, at least 60 % of it is inside; others are "don't care". Scores: precision / recall / F at IoU >= 0.8, centre error of matches,
 time per image (wall and process CPU; the machine is shared, wall times are noisy).
 
 The patch sets are saved to ``.peers/ellipse_patchset.npz`` for ``benchmarks/peers_ellipse.py``
@@ -42,6 +42,7 @@ PATCHSET = ROOT / ".peers" / "ellipse_patchset.npz"
 PEER_DETECTIONS = ROOT / ".peers" / "ellipse_peer_detections.npz"
 MIN_VISIBLE = 0.4
 MIN_SEMI_MINOR = 3.0
+MIN_INSIDE = 0.6  # of a ring's perimeter inside a crop (DetectorConfig.min_inside_fraction)
 
 
 def _care(conic: np.ndarray, visible: float) -> bool:
@@ -107,8 +108,7 @@ def rendered_sets(quick: bool) -> dict[str, list[dict]]:
                 # every ring in the crop is truth (a neighbour marker too), its visibility including
                 # the part cut off by the crop
                 truth = [_raw_conic(r.conic, camera, 1.0, x0, y0) for r in frame.rings]
-                visible = [r.score * _inside_fraction(c, 200, 200) for c, r in zip(truth, frame.rings)]
-                care = [_care(c, v) for c, v in zip(truth, visible)]
+                care = [_care(c, r.score) and _inside_fraction(c, 200, 200) >= MIN_INSIDE for c, r in zip(truth, frame.rings)]
                 patches.append({"image": patch, "truth": truth, "care": care})
                 undistorted.append({"frame": gray, "roi": (x0, y0, 200, 200), "camera": camera, "truth": [r.conic for r in frame.rings], "care": care})
             small = cv2.resize(gray, (676, 380), interpolation=cv2.INTER_AREA)
@@ -196,7 +196,8 @@ def print_table(results: dict) -> None:
 def _write(results: dict) -> None:
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     tmp = RESULTS.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps({"sets": results, "overlap_threshold": 0.8, "min_visible": MIN_VISIBLE, "min_semi_minor": MIN_SEMI_MINOR}, indent=2))
+    meta = {"overlap_threshold": 0.8, "min_visible": MIN_VISIBLE, "min_semi_minor": MIN_SEMI_MINOR, "min_inside": MIN_INSIDE}
+    tmp.write_text(json.dumps({"sets": results, **meta}, indent=2))
     tmp.replace(RESULTS)
 
 

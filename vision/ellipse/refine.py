@@ -26,6 +26,7 @@ _STEP = 0.5  # px between profile samples
 _MIN_INLIER_THRESHOLD = 0.2  # px: never reject points closer than this to the fit
 _ROBUST_PASSES = 3
 _FIRST_PASS_PROFILES = 96
+_BROAD_LOBE = 3  # samples above half maximum from which the centroid replaces the parabola
 _STEP_RANGE = (0.65, 1.5)  # accepted edge step heights, relative to the ellipse's median
 _MAX_SAMPLES = 400  # profiles around a large ellipse: its centre noise is far below 0.01 px then
 
@@ -87,6 +88,19 @@ def edge_points_along_normals(
     interior = (k > 0) & (k < len(offsets) - 1) & inner[lo] & inner[hi] & (curvature < 0)
     delta = np.where(interior, 0.5 * (d0 - d2) / np.where(curvature < 0, curvature, -1.0), 0.0)
     t = offsets[k] + np.clip(delta, -0.5, 0.5) * _STEP
+    # A blurred edge has a broad derivative peak that three samples locate poorly: take the
+    # centroid of the derivative above half its maximum over the peak's own (contiguous) lobe,
+    # which is the edge itself for any symmetric blur and averages the noise over the lobe.
+    index = np.arange(len(offsets))[None, :]
+    half = 0.5 * d1[:, None]
+    below = (derivative < half) | ~inner[None, :]
+    left = np.where(below & (index < k[:, None]), index, -1).max(axis=1)
+    right = np.where(below & (index > k[:, None]), index, len(offsets)).min(axis=1)
+    lobe = (index > left[:, None]) & (index < right[:, None])
+    weight = np.where(lobe, derivative - half, 0.0)
+    total = weight.sum(axis=1)
+    broad = (right - left - 1 >= _BROAD_LOBE) & (total > 0)
+    t = np.where(broad, (weight * offsets[None, :]).sum(axis=1) / np.where(total > 0, total, 1.0), t)
     contrast = profile[:, -1] - profile[:, 0]
     points = base + t[:, None] * normal
     gx = bilinear(data.gx, points[:, 0], points[:, 1])

@@ -79,6 +79,7 @@ class DetectorConfig:
     min_support_unpaired: float = 0.8  # alone: a capsule's round end covers about half an ellipse
     partner_search_support: float = 0.6  # edges this well supported get their ring partner searched
     min_coverage: float = 0.35
+    min_inside_fraction: float = 0.6  # of the perimeter inside the image: a border-cut arc is too loose
     min_contrast: float = 12.0  # gray levels (8-bit) across an edge
     relative_contrast: float = 0.12  # of the patch's 1..99 % intensity range
     max_rms: float = 0.8

@@ -47,7 +47,8 @@ def validate(refined: RefinedEllipse, shape: tuple[int, int], config: DetectorCo
     bins = ((refined.inlier_angles % (2 * np.pi)) / (2 * np.pi) * n_bins).astype(int) % n_bins
     coverage = len(np.unique(bins)) / n_bins
     geometric = (
-        support >= config.min_support
+        refined.samples >= config.min_inside_fraction * refined.profiles
+        and support >= config.min_support
         and coverage >= config.min_coverage
         and refined.rms <= min(config.max_rms, config.rms_floor + config.rms_noise_factor * noise / max(refined.peak_gradient, 1e-6))
     )
