@@ -187,9 +187,10 @@ _EXPLANATION = (
 )
 
 
-def _markdown_table(header: list[str], rows: Rows) -> str:
+def _markdown_table(header: list[str], rows: Rows, text_columns: int = 2) -> str:
     escape = lambda s: s.replace("|", "\\|")  # noqa: E731
-    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" if k < 2 else "---:" for k in range(len(header))) + "|"]
+    rule = "|" + "|".join("---" if k < text_columns else "---:" for k in range(len(header))) + "|"
+    lines = ["| " + " | ".join(header) + " |", rule]
     lines += ["| " + " | ".join(escape(c) for c in row) + " |" for row in rows]
     return "\n".join(lines)
 
@@ -212,7 +213,7 @@ def render_markdown(comparison: Comparison, figures: list[Figure]) -> str:
         parts += ["## Final parameters against the truth", "", _markdown_table(header, rows), ""]
     header, rows = bound_rows(comparison)
     if rows:
-        parts += ["## Cramer-Rao bound", "", _markdown_table(header, rows), ""]
+        parts += ["## Cramer-Rao bound", "", _markdown_table(header, rows, text_columns=1), ""]
     parts += [_EXPLANATION, ""]
     for note in comparison.notes:
         parts.append(f"> {note}")
