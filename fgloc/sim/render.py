@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 import os
+import shutil
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -38,7 +39,7 @@ import numpy as np
 import pandas as pd
 
 from fgloc.errors import SimulationError
-from fgloc.flight import CONIC_COLUMNS, Flight, FrameIndex, Ring, atomic_write_csv
+from fgloc.flight import CONIC_COLUMNS, FRAMES_CSV, TRUTH_CONICS_CSV, Flight, FrameIndex, Ring, atomic_write_csv
 from fgloc.geometry.conics import circle_to_pixel_conic, matrix_to_coefficients, translate_conic
 from fgloc.sim.render_assets import (
     NOISE_BANK_MARGIN,
@@ -59,14 +60,13 @@ from fgloc.sim.render_geometry import (
     circle_outline,
     distortion_limit,
     draw_supersampled,
+    attach_point,
     fixed_point,
     frame_poses,
     project_rolling,
-    window_world,
 )
-from fgloc.sim.world import World, circles_in_camera
+from fgloc.sim.world import World, circles_in_camera, interpolate_poses
 
-TRUTH_CONICS_CSV = "truth_conics.csv"
 VIDEO_FILE = "video.mp4"
 IMAGES_DIR = "images"
 TRUTH_SOURCE = "render-truth"
@@ -111,7 +111,7 @@ class Scene:
     color: ColorMode = ColorMode.GRAY
     ground_up: float | None = None
     texture_size: int = 2048
-    texel: float = 0.03
+    texel: float = 0.04
     ground_style: GroundStyle = GroundStyle()
     ground_scale: float = 0.5
     brightness: float = 1.0
@@ -134,7 +134,7 @@ class Scene:
     plate_margin: float = 0.025
     plate_color: Color = (235.0, 235.0, 235.0)
     ring_color: Color = (22.0, 22.0, 22.0)
-    rope_diameter: float = 0.008
+    rope_diameter: float = 0.006
     rope_color: Color = (40.0, 200.0, 220.0)
     rope_near: float = 0.05
     exposure: float = 0.002
@@ -204,12 +204,12 @@ class Scene:
     # -- cached assets ---------------------------------------------------------------------------
 
     def pyramid(self) -> list[np.ndarray]:
-        """Ground texture mip levels (computed once per scene)."""
+        """Ground texture mip levels, each as a 2x2 mosaic of the tile (computed once per scene)."""
         if "pyramid" not in self._cache:
             texture = make_ground_texture(self.seed, self.texture_size, self.texel, self.ground_style)
             if self.color is ColorMode.GRAY:
                 texture = cv2.cvtColor(texture, cv2.COLOR_BGR2GRAY)
-            self._cache["pyramid"] = make_pyramid(texture)
+            self._cache["pyramid"] = [np.tile(level, (2, 2) + (1,) * (level.ndim - 2)) for level in make_pyramid(texture)]
         return self._cache["pyramid"]
 
     def clouds(self) -> np.ndarray:
@@ -335,26 +335,15 @@ def _render_ground(world: World, scene: Scene, poses: FramePoses, assets: _Camer
     """The raw-pixel ground image and the cloud light factor at the bird (1 = sunlit)."""
     K = poses.camera.K
     t_center = float(world.exposure_time(poses.t_frame))
-    local = poses.world
-    R_GC, p_C = local.camera_pose(t_center)
+    R_GC, p_C = world.camera_pose(t_center)
     canvas_view = _Canvas(assets, K, R_GC.T, p_C)
     ground_up = _ground_up(world, scene)
     height_above = p_C[2] - ground_up
-    if height_above <= 0.5:
-        raise SimulationError(f"camera is {height_above:.2f} m above the ground plane at t={t_center:.3f} s")
-    # Ground sampling of one canvas pixel at the optical axis: pick the mip level that matches it.
     axis_up = -R_GC[2, 2]  # cosine between the optical axis and the downward vertical
     distance = height_above / max(axis_up, 0.2)
-    footprint = distance / (K[0, 0] * assets.maps.scale)
-    pyramid = scene.pyramid()
-    level = int(np.clip(np.floor(np.log2(max(footprint / scene.texel, 1.0))), 0, len(pyramid) - 1))
-    texture = pyramid[level]
-    unit = scene.texel * (1 << level)
-    tile = unit * texture.shape[0]
-    H = canvas_view.plane_homography(_tile_origin(p_C, tile, ground_up), unit)
-    width, height = canvas_view.size
-    canvas = cv2.warpPerspective(texture, H, (width, height), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+    canvas = _warp_ground(world, scene, poses, assets, canvas_view, ground_up)
     _fill_sky(canvas, canvas_view, scene)
+    width, height = canvas_view.size
 
     # Cloud shadows: a coarse warp of the drifting cloud field, upsampled.
     clouds = scene.clouds()
@@ -375,11 +364,10 @@ def _render_ground(world: World, scene: Scene, poses: FramePoses, assets: _Camer
     for polygon_G in bird_shadow:
         _darken(canvas, canvas_view.project(_on_ground(polygon_G, ground_up, sun)), scene.shadow_strength, distance)
 
-    # Motion blur and rolling shutter of the ground, from the image motion of the ground point on
-    # the optical axis.
+    # Motion blur of the ground, from the image motion of the ground point on the optical axis.
     nadir = p_C + R_GC[:, 2] * (height_above / max(axis_up, 0.2))
     def canvas_at(t: float) -> np.ndarray:
-        R, p = local.camera_pose(t)
+        R, p = world.camera_pose(t)
         return _Canvas(assets, K, R.T, p).project(nadir[None, :])[0]
 
     half = 0.5 * scene.exposure
@@ -387,21 +375,63 @@ def _render_ground(world: World, scene: Scene, poses: FramePoses, assets: _Camer
     if kernel is not None:
         canvas = cv2.filter2D(canvas, -1, kernel, borderType=cv2.BORDER_REPLICATE)
     maps = assets.maps
-    skew = canvas_at(float(world.exposure_time(poses.t_frame, poses.camera.height - 1.0))) - canvas_at(
-        float(world.exposure_time(poses.t_frame, 0.0))
-    )
-    map_x, map_y = maps.map_x, maps.map_y
-    if np.hypot(*skew) > 0.02:
-        map_x = cv2.scaleAdd(maps.row_fraction, -float(skew[0]), maps.map_x)
-        map_y = cv2.scaleAdd(maps.row_fraction, -float(skew[1]), maps.map_y)
-    image = cv2.remap(canvas, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    image = cv2.remap(canvas, maps.map_x, maps.map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
     # The cloud light on the bird: the cloud field where the sun ray through the bird meets the ground.
-    _, p_L = local.bird_pose(t_center)
+    _, p_L = world.bird_pose(t_center)
     shade_point = _on_ground(p_L[None, :], ground_up, sun)[0, :2] - drift
     index = (shade_point / cloud_unit) % clouds.shape[0]
     bird_light = float(cv2.getRectSubPix(clouds.astype(np.float32), (1, 1), (float(index[0]), float(index[1])))[0, 0]) / 255.0
     return image, bird_light
+
+
+GROUND_BANDS = 24
+
+
+def _warp_ground(world: World, scene: Scene, poses: FramePoses, assets: _CameraAssets, view: _Canvas, ground_up: float) -> np.ndarray:
+    """Warp the ground texture into the canvas, in horizontal bands each at its rows' exposure time
+    (rolling shutter; bands are ~30 rows, so the residual step between bands is a 1/24 of the
+    ground's motion during the readout).
+
+    The mip level matches the ground resolution at the optical axis; texels are read from a 2x2
+    mosaic of the tile, placed so that the whole footprint falls inside it when it is smaller than
+    a tile (the fast path of warpPerspective)."""
+    K = poses.camera.K
+    height_above = view.p_C[2] - ground_up
+    if height_above <= 0.5:
+        raise SimulationError(f"camera is {height_above:.2f} m above the ground plane at t={poses.t_frame:.3f} s")
+    distance = height_above / max(-view.R_CG[2, 2], 0.2)
+    footprint = distance / (K[0, 0] * assets.maps.scale)
+    pyramid = scene.pyramid()
+    level = int(np.clip(np.floor(np.log2(max(footprint / scene.texel, 1.0))), 0, len(pyramid) - 1))
+    width, height = view.size
+    corners = np.array([[0.0, 0.0, 1.0], [width, 0.0, 1.0], [width, height, 1.0], [0.0, height, 1.0]])
+    # Ground points of the canvas corners (None beyond the horizon).
+    rays = corners @ np.linalg.inv(view.SK).T @ view.R_CG  # rows: ray directions in G
+    hits = rays[:, 2] < -1e-3
+    mosaic = pyramid[level]
+    unit = scene.texel * (1 << level)
+    tile = unit * (mosaic.shape[0] // 2)  # the same ground size at every level
+    origin = _tile_origin(view.p_C, tile, ground_up)
+    if hits.all():
+        ground = view.p_C[:2] + rays[:, :2] * ((ground_up - view.p_C[2]) / rays[:, 2])[:, None]
+        low, high = ground.min(axis=0) - 1.0, ground.max(axis=0) + 1.0
+        if np.max(high - low) < tile:
+            origin = np.array([*(np.floor(low / tile) * tile), ground_up])
+    # Otherwise (horizon in view, or a footprint larger than a tile) texel coordinates leave the
+    # mosaic and wrap: slower, still correct since the mosaic is periodic.
+    canvas = np.empty((height, width) + ((scene.channels,) if scene.channels > 1 else ()), np.uint8)
+    bands = GROUND_BANDS if world.config.camera.readout > 0 else 1
+    edges = np.linspace(0, height, bands + 1).round().astype(int)
+    s, oy = assets.maps.scale, assets.maps.origin[1]
+    # Each band's exposure time from its middle row (undistorted rows ~ raw rows here).
+    rows = np.clip(0.5 * (edges[:-1] + edges[1:]) / s + oy, 0.0, poses.camera.height - 1.0)
+    R_GC_bands, p_C_bands = world.camera_poses(np.atleast_1d(world.exposure_time(poses.t_frame, rows)))
+    for y0, y1, R_GC, p_C in zip(edges[:-1], edges[1:], R_GC_bands, p_C_bands):
+        band_view = _Canvas(assets, K, R_GC.T, p_C)
+        H = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, -float(y0)], [0.0, 0.0, 1.0]]) @ band_view.plane_homography(origin, unit)
+        canvas[y0:y1] = cv2.warpPerspective(mosaic, H, (width, y1 - y0), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+    return canvas
 
 
 def _fill_sky(canvas: np.ndarray, view: _Canvas, scene: Scene) -> None:
@@ -455,7 +485,7 @@ class _BirdShape:
 
 def _bird_layout(world: World, scene: Scene, depth: float, focal: float) -> tuple[list[_BirdShape], np.ndarray]:
     """Outlines in L (painter's order) for a bird ``depth`` m from a camera of ``focal`` px, and the
-    rope's end on the bird (L): the top surface on the z axis, i.e. on the rope's line."""
+    rope's end on the bird (L): where it enters the top surface, on the z axis (the rope's line)."""
     markers = world.config.markers
     centers = np.array([world.t_LF[m.id] for m in markers])
     top = float(np.max(centers[:, 2])) if scene.body_top is None else float(scene.body_top)
@@ -481,7 +511,7 @@ def _bird_layout(world: World, scene: Scene, depth: float, focal: float) -> tupl
         ):
             outline = circle_outline(c, radius, _outline_count(radius, depth, focal))
             shapes.append(_BirdShape(outline, color, marker.id if ring else None, ring))
-    return shapes, np.array([0.0, 0.0, top])
+    return shapes, np.array([0.0, 0.0, world.bird_top_height])
 
 
 def _outline_count(radius: float, depth: float, focal: float) -> int:
@@ -549,12 +579,11 @@ def render_frame(world: World, scene: Scene, t_frame: float) -> RenderedFrame:
     shapes, top_L = _bird_layout(world, scene, depth, focal)
 
     # -- bird shadow polygons (G, centre time) for the ground pass
-    local = poses.world
-    R_GL, p_L = local.bird_pose(float(t_center[0]))
+    R_GL, p_L = world.bird_pose(float(t_center[0]))
     body_G = shapes[0].outline_L @ R_GL.T + p_L
     shadows = [body_G]
-    R_GB_c, p_B_c = local.uav.interpolate(float(t_center[0]))
-    attach_G = p_B_c[0] + R_GB_c[0] @ np.asarray(world.config.rope.p_BA, float)
+    R_GB_c, p_B_c = interpolate_poses(world.uav, float(t_center[0]))
+    attach_G = p_B_c[0] + R_GB_c[0] @ attach_point(world)
     top_G = p_L + R_GL @ top_L
     rope_dir = top_G - attach_G
     side = np.cross(rope_dir, [0.0, 0.0, 1.0])
@@ -594,7 +623,7 @@ def render_frame(world: World, scene: Scene, t_frame: float) -> RenderedFrame:
             bird_box = (x0, y0, x1, y1)
 
     # -- rope, in front of the bird
-    rope_line, rope_widths = _rope_geometry(poses, scene, top_L, limit)
+    rope_line, rope_widths = _rope_geometry(poses, scene, top_L, limit) if scene.rope_diameter > 0 else (np.zeros((0, 2)), np.zeros(0))
     _draw_rope(image, rope_line, rope_widths, scene.paint(scene.rope_color, bird_light))
 
     # -- truth conics of rings entirely inside the image
@@ -629,7 +658,7 @@ def _ring_truths(world: World, poses: FramePoses, outlines: dict, rope_line: np.
         if not projection.valid[0]:
             continue
         t_exposure = float(projection.time[0])
-        circles = [c for c in circles_in_camera(poses.world, t_exposure) if c.marker == marker.id]
+        circles = [c for c in circles_in_camera(world, t_exposure) if c.marker == marker.id]
         for circle in circles:
             uv, valid = outlines.get((marker.id, circle.ring), (None, False))
             if uv is None or not valid:
@@ -638,7 +667,8 @@ def _ring_truths(world: World, poses: FramePoses, outlines: dict, rope_line: np.
             facing = float(circle.normal @ circle.center) < 0.0
             if not (np.all(inside) and facing):
                 continue
-            if len(rope_line) >= 2:
+            near_rope = len(rope_line) >= 2 and _boxes_overlap(uv, rope_line, 0.5 * float(np.max(rope_widths)) + 1.0)
+            if near_rope:
                 covered = _point_segment_distance(uv, rope_line) < 0.5 * _nearest_width(uv, rope_line, rope_widths) + 0.75
                 score = 1.0 - float(np.mean(covered))
             else:
@@ -647,6 +677,16 @@ def _ring_truths(world: World, poses: FramePoses, outlines: dict, rope_line: np.
             box = (float(uv[:, 0].min()), float(uv[:, 1].min()), float(uv[:, 0].max()), float(uv[:, 1].max()))
             truths.append(RingTruth(marker.id, circle.ring, conic, t_exposure, projection.uv[0].copy(), box, score))
     return truths
+
+
+def _boxes_overlap(a: np.ndarray, b: np.ndarray, margin: float) -> bool:
+    """Whether the bounding boxes of two point sets, grown by ``margin``, overlap."""
+    return bool(
+        a[:, 0].min() <= b[:, 0].max() + margin
+        and b[:, 0].min() <= a[:, 0].max() + margin
+        and a[:, 1].min() <= b[:, 1].max() + margin
+        and b[:, 1].min() <= a[:, 1].max() + margin
+    )
 
 
 def _nearest_width(points: np.ndarray, line: np.ndarray, widths: np.ndarray) -> np.ndarray:
@@ -677,3 +717,192 @@ def _finish(image: np.ndarray, scene: Scene, assets: _CameraAssets, t_frame: flo
     window = assets.noise[dy : dy + height, dx : dx + width]
     scale = scene.noise_sigma / NOISE_BANK_SIGMA
     return cv2.addWeighted(image, gain, window, scale, -128.0 * scale)
+
+
+# ------------------------------------------------------------------------------------------------
+# Marker patches for the vision stage
+
+
+@dataclass(frozen=True)
+class MarkerPatch:
+    """A crop around one marker: ``image`` (uint8), the image pixel ``offset`` (dx, dy) of patch
+    pixel (0, 0), and the truth ``conics`` of its visible rings in patch coordinates. With
+    ``undistorted`` the patch is resampled on the undistorted pixel grid, so the conics describe
+    the patch pixels directly; otherwise it is a raw crop and the conics are undistorted image
+    conics shifted by the offset (``translate_conic(C_patch, dx, dy)`` gives the image conic)."""
+
+    marker: int
+    image: np.ndarray
+    offset: tuple[int, int]
+    conics: dict[Ring, np.ndarray]
+    undistorted: bool
+
+
+def render_marker_patch(frame: RenderedFrame, camera, marker: int, margin: float = 0.6, undistorted: bool = True) -> MarkerPatch | None:
+    """Crop the region of one marker from a rendered frame (``camera``: the world's true
+    :class:`~fgloc.geometry.camera.PinholeCamera`): the outer ring's box grown by ``margin`` times
+    its size on every side. None when the marker's outer ring is not visible in the frame."""
+    outer = frame.ring(marker, Ring.OUTER)
+    if outer is None:
+        return None
+    u0, v0, u1, v1 = outer.box
+    grow = margin * max(u1 - u0, v1 - v0)
+    if undistorted:
+        corners = camera.undistort_pixels(np.array([[u0, v0], [u1, v0], [u0, v1], [u1, v1]], float))
+        u0, v0 = corners.min(axis=0)
+        u1, v1 = corners.max(axis=0)
+    dx, dy = int(math.floor(u0 - grow)), int(math.floor(v0 - grow))
+    width, height = int(math.ceil(u1 + grow)) - dx + 1, int(math.ceil(v1 + grow)) - dy + 1
+    if undistorted:
+        xs, ys = np.meshgrid(np.arange(width, dtype=float) + dx, np.arange(height, dtype=float) + dy)
+        raw = camera.distort_pixels(np.column_stack([xs.ravel(), ys.ravel()]))
+        map_x = raw[:, 0].reshape(height, width).astype(np.float32)
+        map_y = raw[:, 1].reshape(height, width).astype(np.float32)
+        image = cv2.remap(frame.image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    else:
+        image = cv2.copyMakeBorder(
+            frame.image[max(dy, 0) : dy + height, max(dx, 0) : dx + width],
+            max(-dy, 0), max(dy + height - frame.image.shape[0], 0), max(-dx, 0), max(dx + width - frame.image.shape[1], 0),
+            cv2.BORDER_REPLICATE,
+        )
+    # C_patch = T^-T C_img T^-1 with T the patch -> image shift of translate_conic.
+    T_inv = np.array([[1.0, 0.0, dx], [0.0, 1.0, dy], [0.0, 0.0, 1.0]])
+    conics = {}
+    for ring in Ring:
+        truth = frame.ring(marker, ring)
+        if truth is not None:
+            conics[ring] = T_inv.T @ truth.conic @ T_inv
+    return MarkerPatch(marker, image, (dx, dy), conics, undistorted)
+
+
+# ------------------------------------------------------------------------------------------------
+# Whole flights
+
+
+@dataclass(frozen=True)
+class RenderSummary:
+    """What :func:`render_flight` wrote: the video (or the image folder), the truth conics file,
+    the number of frames and the wall-clock time (s)."""
+
+    directory: Path
+    video: Path | None
+    images: Path | None
+    truth_conics: Path
+    frames: int
+    seconds: float
+
+
+def truth_rows(frame_number: int, frame: RenderedFrame) -> list[dict]:
+    """truth_conics.csv rows of one rendered frame (t is the frame stamp)."""
+    rows = []
+    for truth in frame.rings:
+        coefficients = matrix_to_coefficients(truth.conic)
+        row = {"t": frame.t, "frame": int(frame_number), "marker": int(truth.marker), "ring": truth.ring.value}
+        row.update(dict(zip(CONIC_COLUMNS, coefficients)))
+        row.update({"score": truth.score, "source": TRUTH_SOURCE})
+        rows.append(row)
+    return rows
+
+
+def video_supported(width: int, height: int, color: bool, directory: Path | str | None = None) -> bool:
+    """Whether this OpenCV build writes an .mp4 (fourcc :data:`VIDEO_FOURCC`) of this size and reads
+    it back: a one-frame probe."""
+    with tempfile.TemporaryDirectory(dir=directory) as folder:
+        path = os.path.join(folder, "probe.mp4")
+        writer = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*VIDEO_FOURCC), 30.0, (width, height), color)
+        if not writer.isOpened():
+            return False
+        writer.write(np.zeros((height, width, 3) if color else (height, width), np.uint8))
+        writer.release()
+        capture = cv2.VideoCapture(path)
+        ok, image = capture.read()
+        capture.release()
+        return bool(ok) and image is not None and image.shape[:2] == (height, width)
+
+
+def render_flight(
+    world: World,
+    flight: Flight,
+    directory: Path | str,
+    progress: Callable[[float], None] | None = None,
+    scene: Scene | None = None,
+    video: bool = True,
+    truth_file: str = TRUTH_CONICS_CSV,
+) -> RenderSummary:
+    """Render every frame of ``flight.frames`` into ``directory/video.mp4`` (fourcc 'mp4v'; frame k
+    of the video is row k of frames.csv), or, when ``video`` is False or this OpenCV cannot write
+    and read back mp4, into ``directory/images/NNNNNN.png`` with a ``file`` column in frames.csv.
+    Writes ``directory/<truth_file>`` (t = frame stamp, one row per visible ring, source
+    ``render-truth``) and frames.csv. ``scene`` defaults to ``Scene.from_seed`` of the flight's
+    seed. ``progress(fraction)`` is called as frames complete. Every file is written atomically."""
+    if flight.frames is None or len(flight.frames) == 0:
+        raise SimulationError("the flight has no frames to render (frames.csv is empty or missing)")
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    scene = scene or Scene.from_seed(int(flight.config.metadata.get("seed", 0)))
+    camera = world.config.camera
+    width, height = camera.model.width, camera.model.height
+    color = scene.color is ColorMode.BGR
+    report = progress or (lambda fraction: None)
+    use_video = video and video_supported(width, height, color, directory)
+    start = time.perf_counter()
+    frames: FrameIndex = flight.frames
+    rows: list[dict] = []
+    files: list[str] | None = None
+    temporary = Path(tempfile.mkdtemp(prefix=".render.", dir=directory))
+    try:
+        writer = None
+        if use_video:
+            video_tmp = temporary / VIDEO_FILE
+            writer = cv2.VideoWriter(str(video_tmp), cv2.VideoWriter_fourcc(*VIDEO_FOURCC), float(camera.fps), (width, height), color)
+            if not writer.isOpened():
+                raise SimulationError(f"cv2.VideoWriter could not open {video_tmp} although the probe succeeded")
+        else:
+            files = []
+            (temporary / IMAGES_DIR).mkdir()
+        for k, (number, stamp) in enumerate(zip(frames.frame, frames.t)):
+            rendered = render_frame(world, scene, float(stamp))
+            rows.extend(truth_rows(int(number), rendered))
+            if writer is not None:
+                writer.write(rendered.image)
+            else:
+                name = f"{int(number):06d}.png"
+                if not cv2.imwrite(str(temporary / IMAGES_DIR / name), rendered.image):
+                    raise SimulationError(f"could not write image {temporary / IMAGES_DIR / name}")
+                files.append(name)
+            report((k + 1) / len(frames))
+        if writer is not None:
+            writer.release()
+            capture = cv2.VideoCapture(str(temporary / VIDEO_FILE))
+            count = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
+            capture.release()
+            if count != len(frames):
+                raise SimulationError(f"video.mp4 has {count} frames after writing, expected {len(frames)}")
+        columns = ["t", "frame", "marker", "ring", *CONIC_COLUMNS, "score", "source"]
+        table = pd.DataFrame(rows, columns=columns)
+        atomic_write_csv(directory / truth_file, table)
+        frame_table = {"frame": np.asarray(frames.frame), "t": np.asarray(frames.t)}
+        if files is not None:
+            frame_table["file"] = files
+        atomic_write_csv(directory / FRAMES_CSV, pd.DataFrame(frame_table))
+        if writer is not None:
+            os.replace(temporary / VIDEO_FILE, directory / VIDEO_FILE)
+        else:
+            target = directory / IMAGES_DIR
+            if target.exists():
+                retired = Path(tempfile.mkdtemp(prefix=".images.old.", dir=directory))
+                os.replace(target, retired / IMAGES_DIR)
+                os.replace(temporary / IMAGES_DIR, target)
+                shutil.rmtree(retired, ignore_errors=True)
+            else:
+                os.replace(temporary / IMAGES_DIR, target)
+    finally:
+        shutil.rmtree(temporary, ignore_errors=True)
+    return RenderSummary(
+        directory,
+        directory / VIDEO_FILE if use_video else None,
+        None if use_video else directory / IMAGES_DIR,
+        directory / truth_file,
+        len(frames),
+        time.perf_counter() - start,
+    )

@@ -55,9 +55,9 @@ class GroundStyle:
 
     grass: tuple[float, float, float] = (55.0, 120.0, 75.0)
     dry_grass: tuple[float, float, float] = (80.0, 150.0, 160.0)
-    soil: tuple[float, float, float] = (70.0, 100.0, 125.0)
+    soil: tuple[float, float, float] = (100.0, 130.0, 155.0)
     soil_fraction: float = 0.3
-    blade_contrast: float = 0.22
+    blade_contrast: float = 0.15
     patch_contrast: float = 0.18
 
 
@@ -134,13 +134,11 @@ def make_noise_bank(seed: int, width: int, height: int, channels: int) -> np.nda
 @dataclass(frozen=True)
 class CameraMaps:
     """For every raw (distorted) pixel: its undistorted pixel coordinate scaled into the ground canvas
-    (``map_x``, ``map_y``, float32, for ``cv2.remap``), the row fraction ``v / (H - 1) - 0.5`` used
-    for the rolling shutter, the canvas geometry (``origin`` = undistorted pixel at canvas pixel
+    (``map_x``, ``map_y``, float32, for ``cv2.remap``), the canvas geometry (``origin`` = undistorted pixel at canvas pixel
     (0, 0), ``scale`` canvas px per px, ``size`` (w, h)) and the vignetting gain (uint8, 255 = 1)."""
 
     map_x: np.ndarray
     map_y: np.ndarray
-    row_fraction: np.ndarray
     origin: tuple[float, float]
     scale: float
     size: tuple[int, int]
@@ -172,8 +170,6 @@ def make_camera_maps(camera: PinholeCamera, scale: float, vignetting: float) -> 
     size = (int(np.ceil((u.max() - origin[0] + margin) * scale)) + 1, int(np.ceil((v.max() - origin[1] + margin) * scale)) + 1)
     map_x = ((u - origin[0]) * scale).astype(np.float32)
     map_y = ((v - origin[1]) * scale).astype(np.float32)
-    rows = np.arange(camera.height, dtype=np.float32) / (camera.height - 1) - 0.5
-    row_fraction = np.ascontiguousarray(np.broadcast_to(rows[:, None], (camera.height, camera.width)))
     gain = None
     if vignetting > 0.0:
         cx, cy = camera.K[0, 2], camera.K[1, 2]
@@ -181,4 +177,4 @@ def make_camera_maps(camera: PinholeCamera, scale: float, vignetting: float) -> 
         yy = (np.arange(camera.height, dtype=np.float32) - cy)[:, None]
         r2 = (xx * xx + yy * yy) / float(cx * cx + cy * cy)
         gain = np.clip(np.rint(255.0 * (1.0 - vignetting * r2 * r2)), 0, 255).astype(np.uint8)
-    return CameraMaps(map_x, map_y, row_fraction, origin, scale, size, gain)
+    return CameraMaps(map_x, map_y, origin, scale, size, gain)

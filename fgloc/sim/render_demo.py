@@ -52,23 +52,24 @@ class DemoMotion:
 
 
 def demo_config(
-    readout: float = 0.025,
-    distortion: tuple[float, float, float, float, float] = (-0.08, 0.02, 0.0, 0.0, 0.0),
+    readout: float = 0.015,
+    distortion: tuple[float, float, float, float, float] = (-0.045, 0.012, 0.0002, -0.0001, 0.0),
     outer_diameter: float = 0.2684,
     inner_diameter: float = 0.11,
 ) -> FlightConfig:
     """The paper-like configuration: 2704x1520 camera, HFOV 90 deg, mild barrel distortion, rolling
-    shutter ``readout`` (s), two ring markers 0.7 m apart on the bird's x axis, 7 m rope."""
+    shutter ``readout`` (s), two ring markers 0.56 m apart across the bird's top, 7 m rope (the
+    simulator's flight2 layout, docs/scenarios.md)."""
     K = intrinsics_from_fov(2704, 1520, np.radians(90.0))
     return FlightConfig(
         origin=GeodeticOrigin(46.5, 6.6, 400.0),
         camera=CameraConfig(PinholeCamera(K, np.array(distortion, float), 2704, 1520), fps=30.0, readout=readout),
-        extrinsics=Extrinsics(R_BC_DOWN.copy(), np.array([0.0, 0.05, -0.1])),
+        extrinsics=Extrinsics(R_BC_DOWN.copy(), np.array([0.0, 0.12, -0.15])),
         markers=(
-            Marker(1, outer_diameter, inner_diameter, np.array([-0.35, 0.0, 0.05])),
-            Marker(2, outer_diameter, inner_diameter, np.array([0.35, 0.0, 0.05])),
+            Marker(1, outer_diameter, inner_diameter, np.array([-0.28, 0.02, 0.07])),
+            Marker(2, outer_diameter, inner_diameter, np.array([0.28, 0.02, 0.07])),
         ),
-        rope=Rope(7.0, np.array([0.0, 0.0, -0.2])),
+        rope=Rope(7.0, np.array([0.0, 0.0, -0.25])),
         imu=ImuNoise(8.7e-5, 1e-6, 4.8e-4, 1e-5, 200.0),
         ahrs=AttitudeNoise(np.radians(0.2), np.radians(1.0), 50.0),
         gnss=GnssNoise(0.015, np.radians(0.015), np.radians(0.05), 100.0),
@@ -123,6 +124,9 @@ def demo_world(
         p_BC=config.extrinsics.p_BC + np.array([0.003, -0.002, 0.001]),
         time_offset=time_offset,
         t_LF={m.id: np.asarray(m.t_LF, float) + np.array([0.002, -0.001, 0.0]) for m in config.markers},
+        rope_length=length,
+        p_BA=np.asarray(config.rope.p_BA, float).copy(),
+        bird_top_height=0.07,
     )
 
 

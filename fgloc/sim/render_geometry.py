@@ -10,13 +10,11 @@ between samples (the motion is smooth over the ~2 ms between samples; the error 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
 
-from fgloc.flight import PoseSeries
 from fgloc.geometry.camera import PinholeCamera
 from fgloc.sim.world import World
 
@@ -26,36 +24,13 @@ SHIFT = 8
 NEAR = 0.05
 
 
-def window_series(series: PoseSeries, t_min: float, t_max: float) -> PoseSeries:
-    """The samples of a pose series that bracket ``[t_min, t_max]`` (interpolation on the window
-    equals interpolation on the whole series, at a cost independent of the flight's length)."""
-    i0 = max(int(np.searchsorted(series.t, t_min, side="right")) - 2, 0)
-    i1 = min(int(np.searchsorted(series.t, t_max, side="left")) + 2, len(series.t))
-    if i1 - i0 < 2:
-        i0, i1 = max(min(i0, len(series.t) - 2), 0), min(max(i1, 2), len(series.t))
-    return PoseSeries(series.t[i0:i1], series.position[i0:i1], series.quaternion[i0:i1])
-
-
-def window_world(world: World, t_min: float, t_max: float) -> World:
-    """A copy of ``world`` whose pose series are cut to the window around ``[t_min, t_max]``."""
-    return replace(world, uav=window_series(world.uav, t_min, t_max), bird=window_series(world.bird, t_min, t_max))
-
-
-def _interpolate(series: PoseSeries, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rotations (N, 3, 3) and positions (N, 3) at ``times``; like :meth:`PoseSeries.interpolate`."""
-    if len(series.t) == 1:
-        R = Rotation.from_quat(series.quaternion[:, [1, 2, 3, 0]]).as_matrix()
-        return np.repeat(R, len(times), 0), np.repeat(series.position, len(times), 0)
-    return series.interpolate(times)
-
-
 @dataclass(frozen=True)
 class FramePoses:
     """Camera and bird poses at sample ``times`` covering one frame's exposure.
 
     ``R_CG``, ``p_C``: camera orientation (G to C) and centre in G; ``R_CL``, ``t_CL``: bird frame in
     the camera frame (``X_C = R_CL x_L + t_CL``); ``A_C``: the rope attach point in C (rigid on the
-    UAV, so constant); ``camera``: the true pinhole model; ``t_frame`` the frame stamp."""
+    UAV, so constant); ``camera``: the true pinhole model; ``t_frame`` the frame stamp; ``world``."""
 
     t_frame: float
     times: np.ndarray
@@ -110,16 +85,18 @@ def frame_poses(world: World, t_frame: float, exposure: float, samples: int = 9)
     t_first = world.exposure_time(t_frame, 0.0) - 0.5 * exposure - 1e-3
     t_last = world.exposure_time(t_frame, float(height - 1)) + 0.5 * exposure + 1e-3
     times = np.linspace(t_first, t_last, samples)
-    local = window_world(world, t_first - 0.05, t_last + 0.05)
-    R_GB, p_B = _interpolate(local.uav, times)
-    R_GL, p_L = _interpolate(local.bird, times)
-    R_GC = R_GB @ world.R_BC
-    p_C = p_B + R_GB @ world.p_BC
+    R_GC, p_C = world.camera_poses(times)
+    R_GL, p_L = world.bird_poses(times)
     R_CG = np.transpose(R_GC, (0, 2, 1))
     R_CL = R_CG @ R_GL
     t_CL = np.einsum("nij,nj->ni", R_CG, p_L - p_C)
-    A_C = world.R_BC.T @ (np.asarray(world.config.rope.p_BA, float) - world.p_BC)
-    return FramePoses(t_frame, times, R_CG, p_C, R_CL, t_CL, A_C, camera.model, local)
+    A_C = world.R_BC.T @ (attach_point(world) - world.p_BC)
+    return FramePoses(t_frame, times, R_CG, p_C, R_CL, t_CL, A_C, camera.model, world)
+
+
+def attach_point(world: World) -> np.ndarray:
+    """The true rope attach point in B (the configured one when the world does not say)."""
+    return np.asarray(world.config.rope.p_BA if world.p_BA is None else world.p_BA, float)
 
 
 def distortion_limit(camera: PinholeCamera) -> float:
