@@ -172,3 +172,28 @@ def test_oblique_markers_are_dropped():
     oblique = simulate_conics(_static_world(np.pi / 2, tilt=np.radians(75.0)), frames, settings_, np.random.default_rng(0), perfect=True)
     assert len(upright.conics) == 8
     assert len(oblique.conics) == 0
+
+
+def test_exact_conics_agree_with_the_design_measurement_model(flight):
+    """DESIGN.md: y_p = R_CG (p_L + R_GL t_LF - p_B) + t_CB + dt_CB with t_CB = -R_CB p_BC (nominal)
+    and the truth columns dt_* and tf*_*: evaluated with the true poses at the exposure time, it
+    must equal the circle centre recovered from the exact conic."""
+    world, truth_conics, flight_ = flight.world, flight.truth_conics, flight.flight
+    config, truth = flight_.config, flight_.truth
+    K = config.camera.model.K
+    R_CB = config.extrinsics.R_BC.T
+    t_CB = -R_CB @ config.extrinsics.p_BC
+    dt_CB = np.array([truth.columns[f"dt_{a}"][0] for a in "xyz"])
+    worst = 0.0
+    for r in np.flatnonzero(truth_conics.ring == Ring.OUTER.value)[::11]:
+        marker_id = int(truth_conics.marker[r])
+        t = _exposure_for(world, float(truth_conics.t[r]), marker_id)
+        R_GB, p_B = world.uav.interpolate(t)
+        R_GL, p_L = world.bird_pose(t)
+        t_LF = np.array([truth.columns[f"tf{marker_id}_{a}"][0] for a in "xyz"])
+        y_p = R_CB @ R_GB[0].T @ (p_L + R_GL @ t_LF - p_B[0]) + t_CB + dt_CB
+        Q = pixel_to_normalized_conic(coefficients_to_matrix(truth_conics.coefficients[r]), K)
+        radius = config.marker(marker_id).radius(Ring.OUTER)
+        centre = min((p.center for p in circle_poses_from_conic(Q, radius)), key=lambda c: np.linalg.norm(c - y_p))
+        worst = max(worst, np.linalg.norm(centre - y_p))
+    assert worst < 1e-6
