@@ -126,6 +126,10 @@ def test_perfect_flight_has_no_hidden_effects(perfect_flight2):
     R_true = Rotation.from_quat(truth.quaternion[::2][:, [1, 2, 3, 0]]).as_matrix()
     assert np.abs(R_ahrs - R_true).max() < 1e-9
     assert config.metadata["perfect"] is True
+    # Perfect conics are the exact ones (visibility rules still apply, no random misses).
+    conics, exact = sim.flight.conics, sim.truth_conics
+    assert len(conics) == len(exact) > 0
+    assert np.array_equal(conics.coefficients, exact.coefficients)
 
 
 def test_noise_levels_are_plausible(noisy_flight3):
