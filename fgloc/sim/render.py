@@ -40,7 +40,7 @@ import pandas as pd
 
 from fgloc.errors import SimulationError
 from fgloc.flight import CONIC_COLUMNS, FRAMES_CSV, TRUTH_CONICS_CSV, Flight, FrameIndex, Ring, atomic_write_csv
-from fgloc.geometry.conics import circle_to_pixel_conic, matrix_to_coefficients, translate_conic
+from fgloc.geometry.conics import circle_to_pixel_conic, matrix_to_coefficients
 from fgloc.sim.render_assets import (
     NOISE_BANK_MARGIN,
     NOISE_BANK_SIGMA,
@@ -226,11 +226,8 @@ class Scene:
         key = (model.width, model.height, tuple(np.ravel(model.K)), tuple(np.ravel(model.distortion)))
         if self._cache.get("camera_key") != key:
             maps = make_camera_maps(model, self.ground_scale, self.vignetting)
-            vignetting = maps.vignetting
-            if vignetting is not None and self.channels == 3:
-                vignetting = cv2.cvtColor(vignetting, cv2.COLOR_GRAY2BGR)
             noise = make_noise_bank(self.seed, model.width, model.height, self.channels) if self.noise_sigma > 0 else None
-            self._cache["camera"] = _CameraAssets(maps, vignetting, noise, distortion_limit(model))
+            self._cache["camera"] = _CameraAssets(maps, noise, distortion_limit(model))
             self._cache["camera_key"] = key
         return self._cache["camera"]
 
@@ -238,7 +235,6 @@ class Scene:
 @dataclass(frozen=True)
 class _CameraAssets:
     maps: CameraMaps
-    vignetting: np.ndarray | None
     noise: np.ndarray | None
     limit: float
 
@@ -355,6 +351,8 @@ def _render_ground(world: World, scene: Scene, poses: FramePoses, assets: _Camer
     )
     small = cv2.warpPerspective(clouds, H_cloud, (width // coarse + 2, height // coarse + 2), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
     light = cv2.resize(small, None, fx=coarse, fy=coarse, interpolation=cv2.INTER_LINEAR)[:height, :width]
+    if assets.maps.canvas_vignetting is not None:
+        light = cv2.multiply(light, assets.maps.canvas_vignetting, scale=1.0 / 255.0)
     if scene.channels == 3:
         light = cv2.cvtColor(light, cv2.COLOR_GRAY2BGR)
     canvas = cv2.multiply(canvas, light, scale=1.0 / 255.0)
@@ -385,13 +383,13 @@ def _render_ground(world: World, scene: Scene, poses: FramePoses, assets: _Camer
     return image, bird_light
 
 
-GROUND_BANDS = 24
+GROUND_BANDS = 12
 
 
 def _warp_ground(world: World, scene: Scene, poses: FramePoses, assets: _CameraAssets, view: _Canvas, ground_up: float) -> np.ndarray:
     """Warp the ground texture into the canvas, in horizontal bands each at its rows' exposure time
-    (rolling shutter; bands are ~30 rows, so the residual step between bands is a 1/24 of the
-    ground's motion during the readout).
+    (rolling shutter; bands are ~60 canvas rows, so the residual step between bands is 1/12 of
+    the ground's motion during the readout, well below a pixel at survey speeds).
 
     The mip level matches the ground resolution at the optical axis; texels are read from a 2x2
     mosaic of the tile, placed so that the whole footprint falls inside it when it is smaller than
@@ -562,120 +560,159 @@ def _draw_rope(image: np.ndarray, line: np.ndarray, widths: np.ndarray, color: t
     cv2.fillPoly(image, [fixed_point(polygon)], color, cv2.LINE_AA, SHIFT)
 
 
+_UAV_CROSS = np.array(
+    [[0.55, 0.06], [0.06, 0.06], [0.06, 0.55], [-0.06, 0.55], [-0.06, 0.06], [-0.55, 0.06],
+     [-0.55, -0.06], [-0.06, -0.06], [-0.06, -0.55], [0.06, -0.55], [0.06, -0.06], [0.55, -0.06]]
+)  # the UAV's outline in B (m) for its cast shadow: four arms
+
+
+def _shadow_casters(world: World, scene: Scene, body_L: np.ndarray, top_L: np.ndarray, t: float) -> list[np.ndarray]:
+    """Polygons in G (at true time ``t``) whose shadows fall on the ground: bird body, rope, UAV."""
+    R_GL, p_L = world.bird_pose(t)
+    R_GB, p_B = (a[0] for a in interpolate_poses(world.uav, t))
+    attach = p_B + R_GB @ attach_point(world)
+    top = p_L + R_GL @ top_L
+    side = np.cross(top - attach, [0.0, 0.0, 1.0])
+    side = side / max(float(np.linalg.norm(side)), 1e-9) * 0.5 * scene.rope_diameter
+    uav = np.column_stack([_UAV_CROSS, np.zeros(len(_UAV_CROSS))]) @ R_GB.T + p_B
+    return [body_L @ R_GL.T + p_L, np.array([attach + side, top + side, top - side, attach - side]), uav]
+
+
+def _box(points: np.ndarray, pad: int, width: int, height: int) -> tuple[int, int, int, int] | None:
+    """Integer pixel box around points grown by ``pad``, clipped to the image (None if empty)."""
+    x0, y0 = np.floor(points.min(axis=0)).astype(int) - pad
+    x1, y1 = np.ceil(points.max(axis=0)).astype(int) + pad + 1
+    x0, y0, x1, y1 = max(int(x0), 0), max(int(y0), 0), min(int(x1), width), min(int(y1), height)
+    return (x0, y0, x1, y1) if x1 > x0 and y1 > y0 else None
+
+
+def _supersampling(box: tuple[int, int, int, int], wanted: int) -> int:
+    """The supersampling factor, reduced for huge boxes (bird very close) to bound memory."""
+    area = (box[2] - box[0]) * (box[3] - box[1])
+    return int(max(1, min(wanted, math.floor(math.sqrt(16e6 / area)))))
+
+
 def render_frame(world: World, scene: Scene, t_frame: float) -> RenderedFrame:
     """Render the raw (distorted) camera image of the frame stamped ``t_frame`` (frames.csv time;
     the true exposure is ``World.exposure_time``) and the truth conic of every ring entirely inside
     it. Deterministic: the same world, scene and stamp give the same image."""
     camera = world.config.camera.model
     width, height = camera.width, camera.height
-    focal = float(camera.K[0, 0])
     assets = scene.camera_assets(world)
     poses = frame_poses(world, t_frame, scene.exposure)
     limit = assets.limit
-    t_center = poses.row_times(np.array([0.5 * (height - 1)]))
+    t_center = float(poses.row_times(np.array([0.5 * (height - 1)]))[0])
 
     # Circle vertex counts follow the bird's projected size.
-    depth = float(poses.bird_points(np.zeros((1, 3)), t_center)[0, 2])
-    shapes, top_L = _bird_layout(world, scene, depth, focal)
+    depth = float(poses.bird_points(np.zeros((1, 3)), np.array([t_center]))[0, 2])
+    shapes, top_L = _bird_layout(world, scene, depth, float(camera.K[0, 0]))
+    image, bird_light = _render_ground(world, scene, poses, assets, _shadow_casters(world, scene, shapes[0].outline_L, top_L, t_center))
 
-    # -- bird shadow polygons (G, centre time) for the ground pass
-    R_GL, p_L = world.bird_pose(float(t_center[0]))
-    body_G = shapes[0].outline_L @ R_GL.T + p_L
-    shadows = [body_G]
-    R_GB_c, p_B_c = interpolate_poses(world.uav, float(t_center[0]))
-    attach_G = p_B_c[0] + R_GB_c[0] @ attach_point(world)
-    top_G = p_L + R_GL @ top_L
-    rope_dir = top_G - attach_G
-    side = np.cross(rope_dir, [0.0, 0.0, 1.0])
-    side = side / max(np.linalg.norm(side), 1e-9) * 0.5 * scene.rope_diameter
-    shadows.append(np.array([attach_G + side, top_G + side, top_G - side, attach_G - side]))
-    uav_arm = np.array([[0.55, 0.06, 0.0], [0.06, 0.06, 0.0], [0.06, 0.55, 0.0], [-0.06, 0.55, 0.0], [-0.06, 0.06, 0.0], [-0.55, 0.06, 0.0],
-                        [-0.55, -0.06, 0.0], [-0.06, -0.06, 0.0], [-0.06, -0.55, 0.0], [0.06, -0.55, 0.0], [0.06, -0.06, 0.0], [0.55, -0.06, 0.0]])
-    shadows.append(uav_arm @ R_GB_c[0].T + p_B_c[0])
-
-    image, bird_light = _render_ground(world, scene, poses, assets, shadows)
-
-    # -- bird: project every outline with the rolling shutter
-    drawn: list[tuple[np.ndarray, tuple]] = []
+    # -- bird: every outline vertex and marker centre projected at once, with the rolling shutter
+    markers = world.config.markers
+    centers_L = np.array([world.t_LF[m.id] for m in markers])
+    points_L = np.vstack([shape.outline_L for shape in shapes] + [centers_L])
+    projection = project_rolling(poses, lambda times: poses.bird_points(points_L, times), len(points_L), limit)
+    splits = np.cumsum([len(shape.outline_L) for shape in shapes])
+    uvs, valids = np.split(projection.uv, splits), np.split(projection.valid, splits)
+    centers = {m.id: (projection.uv[splits[-1] + k], bool(projection.valid[splits[-1] + k]), float(projection.time[splits[-1] + k])) for k, m in enumerate(markers)}
+    # The bird is small: one vignetting gain (at its centre) and one cloud light for all of it.
+    light = bird_light
+    if assets.maps.vignetting is not None and centers:
+        u, v = np.clip(np.rint(np.mean([c[0] for c in centers.values()], axis=0)).astype(int), 0, [width - 1, height - 1])
+        light *= float(assets.maps.vignetting[v, u]) / 255.0
+    body, plates = [], {}
     ring_outlines: dict[tuple[int, Ring], tuple[np.ndarray, bool]] = {}
-    all_points = []
-    for shape in shapes:
-        outline = shape.outline_L
-        projection = project_rolling(poses, lambda times, x=outline: poses.bird_points(x, times), len(outline), limit)
-        if not np.all(projection.valid):
-            if shape.ring is not None:
-                ring_outlines[(shape.marker, shape.ring)] = (projection.uv, False)
-            continue
-        uv = projection.uv
-        drawn.append((uv, scene.paint(shape.color, bird_light)))
-        all_points.append(uv)
+    for shape, uv, valid in zip(shapes, uvs, valids):
         if shape.ring is not None:
-            ring_outlines[(shape.marker, shape.ring)] = (uv, True)
-    bird_box = None
-    if all_points:
-        points = np.vstack(all_points)
-        x0, y0 = np.floor(points.min(axis=0)).astype(int) - 2
-        x1, y1 = np.ceil(points.max(axis=0)).astype(int) + 3
-        x0, y0, x1, y1 = max(int(x0), 0), max(int(y0), 0), min(int(x1), width), min(int(y1), height)
-        if x1 > x0 and y1 > y0:
-            factor = int(max(1, min(scene.supersample, math.floor(math.sqrt(16e6 / ((x1 - x0) * (y1 - y0)))))))
-            draw_supersampled(image, (x0, y0, x1, y1), drawn, factor)
-            bird_box = (x0, y0, x1, y1)
+            ring_outlines[(shape.marker, shape.ring)] = (uv, bool(valid.all()))
+        if not valid.all():
+            continue
+        polygon = (uv, scene.paint(shape.color, light))
+        if shape.marker is None:
+            body.append(polygon)
+        else:
+            plates.setdefault(shape.marker, []).append(polygon)
+    drawn = [p for p, _ in body] + [p for group in plates.values() for p, _ in group]
+    bird_box = _box(np.vstack(drawn), 2, width, height) if drawn else None
+    if bird_box is not None:
+        # Body at 4x supersampling, each marker plate at the full factor in its own box (painting
+        # over the already anti-aliased body composites the plate's partial pixels correctly).
+        if body:
+            draw_supersampled(image, bird_box, body, _supersampling(bird_box, min(4, scene.supersample)))
+        for group in plates.values():
+            box = _box(np.vstack([p for p, _ in group]), 2, width, height)
+            if box is not None:
+                draw_supersampled(image, box, group, _supersampling(box, scene.supersample))
 
     # -- rope, in front of the bird
-    rope_line, rope_widths = _rope_geometry(poses, scene, top_L, limit) if scene.rope_diameter > 0 else (np.zeros((0, 2)), np.zeros(0))
-    _draw_rope(image, rope_line, rope_widths, scene.paint(scene.rope_color, bird_light))
+    if scene.rope_diameter > 0:
+        rope_line, rope_widths = _rope_geometry(poses, scene, top_L, limit)
+    else:
+        rope_line, rope_widths = np.zeros((0, 2)), np.zeros(0)
+    _draw_rope(image, rope_line, rope_widths, scene.paint(scene.rope_color, light))
 
     # -- truth conics of rings entirely inside the image
-    rings = _ring_truths(world, poses, ring_outlines, rope_line, rope_widths, limit)
+    rings = _ring_truths(world, camera, centers, ring_outlines, rope_line, rope_widths)
 
-    # -- motion blur of the bird region
+    # -- motion blur of the bird region, from the bird's image motion during the exposure
     if bird_box is not None:
         half = 0.5 * scene.exposure
-        times = np.array([t_center[0] - half, t_center[0] + half])
-        centre = np.repeat(top_L[None, :], 2, 0)
-        moved = camera.project(poses.bird_points(centre, times))
+        moved = camera.project(poses.bird_points(np.repeat(top_L[None, :], 2, 0), np.array([t_center - half, t_center + half])))
         kernel = blur_kernel(moved[1] - moved[0])
         if kernel is not None:
-            r = kernel.shape[0] // 2 + 1
-            x0, y0, x1, y1 = bird_box
-            px0, py0, px1, py1 = max(x0 - 2 * r, 0), max(y0 - 2 * r, 0), min(x1 + 2 * r, width), min(y1 + 2 * r, height)
-            blurred = cv2.filter2D(image[py0:py1, px0:px1], -1, kernel, borderType=cv2.BORDER_REPLICATE)
-            ix0, iy0, ix1, iy1 = max(x0 - r, 0), max(y0 - r, 0), min(x1 + r, width), min(y1 + r, height)
-            image[iy0:iy1, ix0:ix1] = blurred[iy0 - py0 : iy1 - py0, ix0 - px0 : ix1 - px0]
+            _blur_region(image, bird_box, kernel)
 
-    image = _finish(image, scene, assets, t_frame, float(t_center[0]))
+    image = _finish(image, scene, assets, t_frame, t_center)
     return RenderedFrame(image, float(t_frame), rings, bird_box, (rope_line, rope_widths))
 
 
-def _ring_truths(world: World, poses: FramePoses, outlines: dict, rope_line: np.ndarray, rope_widths: np.ndarray, limit: float) -> list[RingTruth]:
-    camera = poses.camera
+def _blur_region(image: np.ndarray, box: tuple[int, int, int, int], kernel: np.ndarray) -> None:
+    """Filter ``image`` in place within ``box`` grown by the kernel radius (read with a margin, so
+    the written part sees real neighbours, not a replicated border)."""
+    height, width = image.shape[:2]
+    r = kernel.shape[0] // 2 + 1
+    x0, y0, x1, y1 = box
+    px0, py0, px1, py1 = max(x0 - 2 * r, 0), max(y0 - 2 * r, 0), min(x1 + 2 * r, width), min(y1 + 2 * r, height)
+    blurred = cv2.filter2D(image[py0:py1, px0:px1], -1, kernel, borderType=cv2.BORDER_REPLICATE)
+    ix0, iy0, ix1, iy1 = max(x0 - r, 0), max(y0 - r, 0), min(x1 + r, width), min(y1 + r, height)
+    image[iy0:iy1, ix0:ix1] = blurred[iy0 - py0 : iy1 - py0, ix0 - px0 : ix1 - px0]
+
+
+def _ring_truths(world: World, camera, centers: dict, outlines: dict, rope_line: np.ndarray, rope_widths: np.ndarray) -> list[RingTruth]:
+    """Truth of every ring whose drawn outline is entirely inside the image and faces the camera,
+    at the exposure time of its marker centre's row (as the conic simulator does)."""
     width, height = camera.width, camera.height
     truths = []
     for marker in world.config.markers:
-        center_L = world.t_LF[marker.id][None, :]
-        projection = project_rolling(poses, lambda times: poses.bird_points(center_L, times), 1, limit)
-        if not projection.valid[0]:
+        center_raw, valid, t_exposure = centers[marker.id]
+        if not valid:
             continue
-        t_exposure = float(projection.time[0])
-        circles = [c for c in circles_in_camera(world, t_exposure) if c.marker == marker.id]
-        for circle in circles:
-            uv, valid = outlines.get((marker.id, circle.ring), (None, False))
-            if uv is None or not valid:
+        for circle in circles_in_camera(world, t_exposure):
+            if circle.marker != marker.id:
+                continue
+            uv, drawn = outlines.get((marker.id, circle.ring), (None, False))
+            if uv is None or not drawn:
                 continue
             inside = (uv[:, 0] >= 0) & (uv[:, 0] <= width - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= height - 1)
-            facing = float(circle.normal @ circle.center) < 0.0
-            if not (np.all(inside) and facing):
+            if not (np.all(inside) and float(circle.normal @ circle.center) < 0.0):
                 continue
-            near_rope = len(rope_line) >= 2 and _boxes_overlap(uv, rope_line, 0.5 * float(np.max(rope_widths)) + 1.0)
-            if near_rope:
-                covered = _point_segment_distance(uv, rope_line) < 0.5 * _nearest_width(uv, rope_line, rope_widths) + 0.75
-                score = 1.0 - float(np.mean(covered))
-            else:
-                score = 1.0
+            score = 1.0
+            reach = 0.5 * float(np.max(rope_widths)) + 1.0 if len(rope_widths) else 0.0
+            if len(rope_line) >= 2 and _boxes_overlap(uv, rope_line, reach):
+                # Only the rope segments near the ring matter.
+                low, high = uv.min(axis=0) - reach, uv.max(axis=0) + reach
+                a, b = rope_line[:-1], rope_line[1:]
+                near = np.all(np.minimum(a, b) <= high, axis=1) & np.all(np.maximum(a, b) >= low, axis=1)
+                keep = np.flatnonzero(near)
+                if len(keep):
+                    index = np.unique(np.concatenate([keep, keep + 1]))
+                    line, widths = rope_line[index], rope_widths[index]
+                    covered = _point_segment_distance(uv, line) < 0.5 * _nearest_width(uv, line, widths) + 0.75
+                    score = 1.0 - float(np.mean(covered))
             conic = circle_to_pixel_conic(circle.center, circle.normal, circle.radius, camera.K)
             box = (float(uv[:, 0].min()), float(uv[:, 1].min()), float(uv[:, 0].max()), float(uv[:, 1].max()))
-            truths.append(RingTruth(marker.id, circle.ring, conic, t_exposure, projection.uv[0].copy(), box, score))
+            truths.append(RingTruth(marker.id, circle.ring, conic, t_exposure, np.array(center_raw, float), box, score))
     return truths
 
 
@@ -703,10 +740,8 @@ def _illumination(scene: Scene, t: float) -> float:
 
 
 def _finish(image: np.ndarray, scene: Scene, assets: _CameraAssets, t_frame: float, t_true: float) -> np.ndarray:
-    """Vignetting, illumination gain and sensor noise (a window of the noise bank at a per-frame
-    offset drawn from the scene seed and the frame stamp)."""
-    if assets.vignetting is not None:
-        image = cv2.multiply(image, assets.vignetting, scale=1.0 / 255.0)
+    """Illumination gain and sensor noise (a window of the noise bank at a per-frame offset drawn
+    from the scene seed and the frame stamp)."""
     gain = _illumination(scene, t_true)
     if assets.noise is None:
         return cv2.convertScaleAbs(image, alpha=gain)

@@ -135,7 +135,8 @@ def make_noise_bank(seed: int, width: int, height: int, channels: int) -> np.nda
 class CameraMaps:
     """For every raw (distorted) pixel: its undistorted pixel coordinate scaled into the ground canvas
     (``map_x``, ``map_y``, float32, for ``cv2.remap``), the canvas geometry (``origin`` = undistorted pixel at canvas pixel
-    (0, 0), ``scale`` canvas px per px, ``size`` (w, h)) and the vignetting gain (uint8, 255 = 1)."""
+    (0, 0), ``scale`` canvas px per px, ``size`` (w, h)) and the vignetting gain (uint8, 255 = 1)
+    per raw pixel and per canvas pixel."""
 
     map_x: np.ndarray
     map_y: np.ndarray
@@ -143,6 +144,7 @@ class CameraMaps:
     scale: float
     size: tuple[int, int]
     vignetting: np.ndarray | None
+    canvas_vignetting: np.ndarray | None
 
 
 def undistorted_grid(camera: PinholeCamera, step: int = 8) -> tuple[np.ndarray, np.ndarray]:
@@ -170,11 +172,17 @@ def make_camera_maps(camera: PinholeCamera, scale: float, vignetting: float) -> 
     size = (int(np.ceil((u.max() - origin[0] + margin) * scale)) + 1, int(np.ceil((v.max() - origin[1] + margin) * scale)) + 1)
     map_x = ((u - origin[0]) * scale).astype(np.float32)
     map_y = ((v - origin[1]) * scale).astype(np.float32)
-    gain = None
+    gain = canvas_gain = None
     if vignetting > 0.0:
         cx, cy = camera.K[0, 2], camera.K[1, 2]
-        xx = (np.arange(camera.width, dtype=np.float32) - cx)[None, :]
-        yy = (np.arange(camera.height, dtype=np.float32) - cy)[:, None]
-        r2 = (xx * xx + yy * yy) / float(cx * cx + cy * cy)
-        gain = np.clip(np.rint(255.0 * (1.0 - vignetting * r2 * r2)), 0, 255).astype(np.uint8)
-    return CameraMaps(map_x, map_y, origin, scale, size, gain)
+
+        def vignette(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+            r2 = ((u - cx) ** 2 + (v - cy) ** 2) / float(cx * cx + cy * cy)
+            return np.clip(np.rint(255.0 * (1.0 - vignetting * r2 * r2)), 0, 255).astype(np.uint8)
+
+        gain = vignette(np.arange(camera.width, dtype=float)[None, :], np.arange(camera.height, dtype=float)[:, None])
+        # The same gain on the ground canvas: at the raw position of each canvas pixel.
+        cu, cv = np.meshgrid(np.arange(size[0]) / scale + origin[0], np.arange(size[1]) / scale + origin[1])
+        raw = camera.distort_pixels(np.column_stack([cu.ravel(), cv.ravel()]))
+        canvas_gain = vignette(raw[:, 0], raw[:, 1]).reshape(size[1], size[0])
+    return CameraMaps(map_x, map_y, origin, scale, size, gain, canvas_gain)
