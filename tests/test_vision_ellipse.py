@@ -10,7 +10,7 @@ from evaluation.ellipse_synth import MarkerPlacement, PatchSettings, random_mark
 from fgloc.geometry.camera import PinholeCamera
 from fgloc.geometry.conics import conic_to_ellipse, normalize_conic, sample_ellipse
 from vision import DetectedEllipse, detect_ellipses, pair_rings
-from vision.ellipse import Polarity
+from vision.ellipse import DetectorConfig, Polarity
 
 
 def _normal(tilt_deg: float, azimuth: float = 0.7) -> np.ndarray:
@@ -120,3 +120,18 @@ def test_bad_roi_raises_typed_error():
 
     with pytest.raises(GeometryError):
         detect_ellipses(np.zeros((50, 50), np.uint8), roi=(60, 60, 10, 10))
+
+
+def test_small_tilted_marker_pairs_through_partner_search():
+    # Outer edge 20 x 10 px, inner ~8 x 4 px and blurred: the inner ring's arcs never form a group;
+    # the search guided by the outer edge finds it (and without the search it is missed).
+    patch = _marker_patch(6, tilt=60.0, radius=20.0, noise=3.0, blur=1.4)
+    inner = next(t for t in patch.truth if t.ring == "inner")
+    without = detect_ellipses(patch.image, config=DetectorConfig(partner_search_support=2.0))
+    assert _match(without, inner.conic) is None
+    found = detect_ellipses(patch.image)
+    for truth in patch.truth:
+        match = _match(found, truth.conic)
+        assert match is not None, truth.ring
+        assert _center_error(match, truth.conic) < 0.25
+    assert len(pair_rings(found)) == 1

@@ -2,8 +2,9 @@
 
 ``segments`` (LSD + PCA straightness) -> ``arcs`` (linking) -> ``span`` (Yuen span angle) ->
 ``grouping`` (mutual region constraint, direct fit, on-the-fly pruning) -> ``clustering`` (mean
-shift) -> ``refine`` (subpixel edges along normals) -> ``validation`` -> ``detector`` (the chain and
-the output conics); ``rings`` pairs the outer and inner edges of ring markers.
+shift) -> ``refine`` (subpixel edges along normals) -> ``validation`` -> ``partner`` (guided search
+for a ring's missing edge) -> ``detector`` (the chain and the output conics); ``rings`` pairs the
+outer and inner edges of ring markers. ``sampling`` and ``types`` hold shared helpers and records.
 """
 
 from vision.ellipse.detector import detect_ellipses

@@ -1,8 +1,9 @@
 """The arc-based ellipse detector (paper III-A-2): stages chained, with subpixel refinement and output.
 
 image -> (roi crop) -> LSD segments + PCA straightness -> arcs (linking) -> span ranking ->
-grouping / fitting / on-the-fly pruning -> mean-shift clustering -> subpixel refinement ->
-validation -> duplicate suppression -> conics in full-image (undistorted) pixel coordinates.
+grouping / fitting / on-the-fly pruning -> mean-shift clustering -> fast validation -> subpixel
+refinement -> validation -> ring-guided search for a missing partner edge -> duplicate
+suppression and ring filter -> conics in full-image (undistorted) pixel coordinates.
 """
 
 from __future__ import annotations
@@ -123,7 +124,7 @@ def detect_ellipses(
     data = prepare_image(gray_u8)
     shape = data.shape
     segments = analyse_segments(run_lsd(gray_u8, config), data, config)
-    contrast_threshold = max(config.min_contrast, config.relative_contrast * data.intensity_range, 6.0 * data.noise)
+    contrast_threshold = max(config.min_contrast, config.relative_contrast * data.intensity_range, 4.0 * data.noise)
     # A step of height h blurred by sigma ~ 1-2 px peaks at h / (2.5 sigma): a loose floor that
     # keeps marker edges and drops most ground texture before any grouping.
     gradient_threshold = 0.15 * contrast_threshold

@@ -101,7 +101,8 @@ def edge_points_along_normals(
     total = weight.sum(axis=1)
     broad = (right - left - 1 >= _BROAD_LOBE) & (total > 0)
     t = np.where(broad, (weight * offsets[None, :]).sum(axis=1) / np.where(total > 0, total, 1.0), t)
-    contrast = profile[:, -1] - profile[:, 0]
+    # step height across the profile, each side averaged over three samples (1 px) against noise
+    contrast = profile[:, -3:].mean(axis=1) - profile[:, :3].mean(axis=1)
     points = base + t[:, None] * normal
     gx = bilinear(data.gx, points[:, 0], points[:, 1])
     gy = bilinear(data.gy, points[:, 0], points[:, 1])
