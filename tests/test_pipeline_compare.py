@@ -185,3 +185,14 @@ def test_video_route_runs_the_vision_pipeline(tmp_path: Path) -> None:
     conics = load_flight(directory).conics
     assert set(np.unique(conics.frame)) <= set(frames.frame[rows].tolist())
     assert result.comparison.run("ukf").ok
+
+
+def test_compare_without_truth_reports_estimates_only(flight_dir: Path, tmp_path: Path) -> None:
+    flight = tmp_path / "flight"
+    shutil.copytree(flight_dir, flight)
+    (flight / "truth.csv").unlink()
+    result = compare(flight, tmp_path / "report", methods=("ukf",), use_video=False)
+    assert result.evaluations == {} and result.comparison.bound is None
+    assert "truth" in result.comparison.bound_error
+    assert (result.out / "ukf" / "estimate.csv").is_file() and not (result.out / "errors.png").exists()
+    assert "No truth.csv" in (result.out / "report.md").read_text()
