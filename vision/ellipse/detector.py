@@ -52,6 +52,13 @@ def _is_duplicate(a: DetectedEllipse, b: DetectedEllipse, config: DetectorConfig
     return a.polarity is b.polarity and _same_ellipse(_parameters(a), _parameters(b), config.duplicate_center_rel)
 
 
+def _encloses(big: EllipseParameters, small: EllipseParameters) -> bool:
+    """``big`` is concentric with ``small`` and larger along both axes (a marker's white surround
+    around its outer edge)."""
+    distance = np.hypot(big.center[0] - small.center[0], big.center[1] - small.center[1])
+    return distance <= 0.15 * small.minor + 1.0 and big.major > small.major and big.minor > small.minor
+
+
 def _ring_filter(results: list[DetectedEllipse], config: DetectorConfig) -> list[DetectedEllipse]:
     """Keep strong edges and weak edges confirmed by their ring partner (a lone half ellipse is as
     likely the round end of the bird's body); drop the white surround of a marker (a bright-inside
@@ -67,12 +74,7 @@ def _ring_filter(results: list[DetectedEllipse], config: DetectorConfig) -> list
     outers = [e for e in results if e.polarity is Polarity.DARK_INSIDE]
 
     def surround(e: DetectedEllipse) -> bool:
-        return e.polarity is Polarity.BRIGHT_INSIDE and any(
-            np.hypot(e.center[0] - o.center[0], e.center[1] - o.center[1]) <= 0.15 * o.axes[1] + 1.0
-            and e.axes[0] > o.axes[0]
-            and e.axes[1] > o.axes[1]
-            for o in outers
-        )
+        return e.polarity is Polarity.BRIGHT_INSIDE and any(_encloses(_parameters(e), _parameters(o)) for o in outers)
 
     return [e for e in results if (e.score >= config.min_support_unpaired or id(e) in paired) and not surround(e)]
 
@@ -136,6 +138,10 @@ def detect_ellipses(
         if any(polarity is candidate.polarity and _same_ellipse(e, candidate.ellipse) for e, polarity in tried):
             continue  # refining it again would converge to the same ellipse
         tried.append((candidate.ellipse, candidate.polarity))
+        if candidate.polarity is Polarity.BRIGHT_INSIDE and any(
+            p is Polarity.DARK_INSIDE and _encloses(candidate.ellipse, r.ellipse) for _, r, p in accepted
+        ):
+            continue  # the white surround of a marker already found: the ring filter drops it anyway
         if quick_support(data, candidate.conic, candidate.ellipse, candidate.polarity, config, gradient_threshold) < config.min_support:
             continue
         refined = refine_ellipse(data, candidate.conic, candidate.polarity, config, contrast_threshold)

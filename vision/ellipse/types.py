@@ -61,7 +61,7 @@ class DetectorConfig:
     max_group_rms: float = 1.2
     prune_distance: float = 1.5
     max_candidates_per_arc: int = 6
-    min_query_span: float = np.deg2rad(15.0)  # shorter arcs only join groups started by others
+    min_query_span: float = np.deg2rad(30.0)  # shorter arcs only join groups started by others
     min_semi_minor: float = 2.5
     min_semi_major: float = 4.0
     min_axis_ratio: float = 0.12
