@@ -193,6 +193,7 @@ class Scene:
 
     @property
     def channels(self) -> int:
+        """1 for grayscale images, 3 for BGR."""
         return 1 if self.color is ColorMode.GRAY else 3
 
     def paint(self, color: Color, gain: float = 1.0) -> tuple:
@@ -338,7 +339,6 @@ def _render_ground(world: World, scene: Scene, poses: FramePoses, assets: _Camer
     axis_up = -R_GC[2, 2]  # cosine between the optical axis and the downward vertical
     distance = height_above / max(axis_up, 0.2)
     canvas = _warp_ground(world, scene, poses, assets, canvas_view, ground_up)
-    _fill_sky(canvas, canvas_view, scene)
     width, height = canvas_view.size
 
     # Cloud shadows: a coarse warp of the drifting cloud field, upsampled.
@@ -359,8 +359,13 @@ def _render_ground(world: World, scene: Scene, poses: FramePoses, assets: _Camer
 
     # Cast shadows of the bird, rope and UAV.
     sun = _sun_direction(scene)
+    metres_per_px = distance / (K[0, 0] * assets.maps.scale)
     for polygon_G in bird_shadow:
-        _darken(canvas, canvas_view.project(_on_ground(polygon_G, ground_up, sun)), scene.shadow_strength, distance)
+        # Penumbra: the sun's angular radius (4.65 mrad) times the caster's height above ground.
+        penumbra = 0.00465 * max(float(np.mean(polygon_G[:, 2])) - ground_up, 0.0) / sun[2] / metres_per_px
+        _darken(canvas, canvas_view.project(_on_ground(polygon_G, ground_up, sun)), scene.shadow_strength, penumbra)
+
+    _fill_sky(canvas, canvas_view, scene)  # after the ground's shading, which does not apply to it
 
     # Motion blur of the ground, from the image motion of the ground point on the optical axis.
     nadir = p_C + R_GC[:, 2] * (height_above / max(axis_up, 0.2))
@@ -454,19 +459,22 @@ def _fill_sky(canvas: np.ndarray, view: _Canvas, scene: Scene) -> None:
         cv2.fillPoly(canvas, [fixed_point(np.array(polygon))], scene.paint((235.0, 215.0, 200.0)), cv2.LINE_AA, SHIFT)
 
 
-def _darken(canvas: np.ndarray, polygon: np.ndarray, strength: float, distance: float) -> None:
-    """Multiply the canvas by ``1 - strength`` inside a polygon (canvas px), with a soft edge."""
+def _darken(canvas: np.ndarray, polygon: np.ndarray, strength: float, penumbra: float) -> None:
+    """Multiply the canvas by ``1 - strength`` inside a polygon (canvas px), with a soft edge of
+    about ``penumbra`` px."""
     if not np.all(np.isfinite(polygon)):
         return
     width, height = canvas.shape[1], canvas.shape[0]
-    x0, y0 = np.floor(polygon.min(axis=0)).astype(int) - 4
-    x1, y1 = np.ceil(polygon.max(axis=0)).astype(int) + 5
+    sigma = max(0.7, 0.5 * penumbra)
+    pad = int(np.ceil(3 * sigma)) + 2
+    x0, y0 = np.floor(polygon.min(axis=0)).astype(int) - pad
+    x1, y1 = np.ceil(polygon.max(axis=0)).astype(int) + pad + 1
     x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, width), min(y1, height)
     if x1 - x0 < 2 or y1 - y0 < 2 or (x1 - x0) * (y1 - y0) > 4e6:
         return
     mask = np.zeros((y1 - y0, x1 - x0), np.float32)
     cv2.fillPoly(mask, [fixed_point(polygon - [x0, y0])], 1.0, cv2.LINE_AA, SHIFT)
-    mask = cv2.GaussianBlur(mask, (0, 0), 1.0)
+    mask = cv2.GaussianBlur(mask, (0, 0), sigma)
     factor = 1.0 - strength * mask
     patch = canvas[y0:y1, x0:x1].astype(np.float32)
     patch *= factor[..., None] if patch.ndim == 3 else factor
