@@ -172,7 +172,7 @@ def end_to_end(directory: Path, scenario: str, start: float, seconds: float, met
     pipeline; evaluated after ``start + 5`` s. Returns both and their ratio (video / conics)."""
     import shutil
 
-    from fgloc.flight import conics_frame
+    from fgloc.flight import conics_frame, read_trajectory
     from fgloc.pipeline import compare
     from fgloc.sim import simulate
 
@@ -189,15 +189,22 @@ def end_to_end(directory: Path, scenario: str, start: float, seconds: float, met
                 times = pd.read_csv(directory / FRAMES_CSV)["t"]
                 table[(table["t"] >= times.min() - 1e-9) & (table["t"] <= times.max() + 1e-9)].to_csv(flight / "conics.csv", index=False, float_format="%.17g")
             began = time.perf_counter()
-            result = compare(flight, Path(scratch) / mode / "report", methods=list(methods), use_video=(mode == "video"), bound=False, t_min=start + 5.0)
-            results[mode] = {
-                name: {"me": np.asarray(e.me).tolist(), "sd": np.asarray(e.sd).tolist(), "rmse_3d": float(e.rmse_3d)}
-                for name, e in result.evaluations.items()
-            }
-            results[mode]["seconds"] = time.perf_counter() - began
+            report = Path(scratch) / mode / "report"
+            compare(flight, report, methods=list(methods), use_video=(mode == "video"), bound=False)
+            truth = read_trajectory(flight / "truth.csv")
+            results[mode] = {"seconds": time.perf_counter() - began}
+            for name in methods:
+                path = report / name / "estimate.csv"
+                if not path.is_file():
+                    continue
+                estimate = read_trajectory(path)
+                window = (estimate.t >= start + 5.0) & (estimate.t <= float(pd.read_csv(directory / FRAMES_CSV)["t"].max()))
+                true = np.column_stack([np.interp(estimate.t[window], truth.t, truth.position[:, k]) for k in range(3)])
+                error = estimate.position[window] - true
+                results[mode][name] = {"me": np.mean(np.abs(error), axis=0).tolist(), "sd": np.std(error, axis=0).tolist(), "samples": int(window.sum())}
     results["ratio_me"] = {
         name: (np.asarray(results["video"][name]["me"]) / np.asarray(results["conics"][name]["me"])).tolist()
-        for name in results["conics"] if name in results["video"] and name != "seconds"
+        for name in methods if name in results["conics"] and name in results["video"]
     }
     return results
 

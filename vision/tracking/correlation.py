@@ -169,18 +169,33 @@ class CorrelationTracker:
         d = (np.sum(x * x) + np.sum(z * z) - 2.0 * cross) / x.size
         return np.fft.fft2(np.exp(-np.maximum(d, 0.0) / self.config.kernel_sigma**2))
 
-    def _train(self, x: np.ndarray, rate: float) -> None:
-        xf = np.fft.fft2(x)
+    def _perturbed(self, image: np.ndarray) -> list[np.ndarray]:
+        """The initial window plus small random rotations and scalings of it (Bolme 2010 trains
+        MOSSE's first filter on such a set: one sample alone gives a brittle filter)."""
+        n = self.config.template
+        raw = crop_resized(image, self.center, self._window_size(), (n, n))
+        rng = np.random.default_rng(0)  # fixed: the tracker is deterministic
+        samples = [_preprocess(raw, self._window)]
+        for _ in range(8):
+            M = cv2.getRotationMatrix2D((0.5 * (n - 1), 0.5 * (n - 1)), float(rng.uniform(-10, 10)), float(rng.uniform(0.95, 1.05)))
+            warped = cv2.warpAffine(raw, M, (n, n), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+            samples.append(_preprocess(warped, self._window))
+        return samples
+
+    def _train(self, x: np.ndarray | list[np.ndarray], rate: float) -> None:
         c = self.config
         if c.kind is TrackerKind.MOSSE:
-            numerator = self._label_f * np.conj(xf)
-            denominator = xf * np.conj(xf)
+            xs = x if isinstance(x, list) else [x]
+            xfs = [np.fft.fft2(v) for v in xs]
+            numerator = sum(self._label_f * np.conj(v) for v in xfs) / len(xfs)
+            denominator = sum(v * np.conj(v) for v in xfs) / len(xfs)
             if rate >= 1.0:
                 self._numerator, self._denominator = numerator, denominator
             else:
                 self._numerator = (1 - rate) * self._numerator + rate * numerator
                 self._denominator = (1 - rate) * self._denominator + rate * denominator
         else:
+            xf = np.fft.fft2(x)
             alpha_f = self._label_f / (self._kernel_f(xf, x, xf, x) + c.regularization)
             if rate >= 1.0:
                 self._alpha_f, self._model_x = alpha_f, x
@@ -230,7 +245,10 @@ class CorrelationTracker:
         s = max(float(max(size)), self.config.min_size)
         self.center = (float(center[0]), float(center[1]))
         self.size = (s, s)
-        self._train(self._features(image, self.center), 1.0)
+        if self.config.kind is TrackerKind.MOSSE:
+            self._train(self._perturbed(image), 1.0)
+        else:
+            self._train(self._features(image, self.center), 1.0)
         if self.config.scale_adaptive:
             self._train_scale(image, 1.0)
         self.last = TrackState(self.center, self.size, float("inf"), True)
