@@ -120,21 +120,38 @@ def test_ring_edges_lie_on_truth_conics(world, frames):
 
 
 def test_edges_follow_rolling_shutter_and_motion(scene):
-    """A fast swing (bird ~1.5 m/s across the image) with a long readout: the rendered rings still
-    follow the truth conics, which are taken at the exposure time of the marker's row."""
-    fast = demo_world(duration=2.0, motion=DemoMotion(swing_east=0.2, swing_north=0.15, heading_amplitude=0.6))
-    fast = replace(fast, config=replace(fast.config, camera=replace(fast.config.camera, readout=0.03)))
+    """A fast swing (bird ~1.6 m/s) with a 30 ms readout and the camera tilted 20 deg so that the
+    bird is imaged ~500 rows from the centre row: the rings are exposed ~10 ms off the centre-row
+    time and sit px away from where a global shutter would put them, yet their edges follow the
+    truth conics, which are taken at the exposure time of the marker's row."""
+    fast = demo_world(duration=2.0, motion=DemoMotion(swing_east=0.2, swing_north=0.2, heading_amplitude=0.6))
+    tilt = cv2.Rodrigues(np.array([np.radians(20.0), 0.0, 0.0]))[0]
+    fast = replace(fast, R_BC=fast.R_BC @ tilt, config=replace(fast.config, camera=replace(fast.config.camera, readout=0.03)))
     frame = render_frame(fast, replace(scene, exposure=0.0005), 1.0)
     assert len(frame.rings) == 4
     camera = fast.config.camera.model
     for truth in frame.rings:
         errors = edge_errors(frame, truth, camera)
         assert np.max(errors) < 0.5, (truth.marker, truth.ring, np.max(errors))
+    # Where a global shutter at the centre-row time would have put marker 1.
+    truth = frame.ring(1, Ring.OUTER)
+    assert abs(truth.center_raw[1] - 0.5 * (camera.height - 1)) > 300
+    R_GC, p_C = fast.camera_pose(fast.exposure_time(1.0))
+    R_GL, p_L = fast.bird_pose(fast.exposure_time(1.0))
+    global_shutter = camera.project(R_GC.T @ (p_L + R_GL @ fast.t_LF[1] - p_C))[0]
+    assert np.linalg.norm(global_shutter - truth.center_raw) > 1.5
+    # The truth's exposure time is the rolling-shutter fixed point of the marker centre's row.
+    t = fast.exposure_time(1.0)
+    for _ in range(6):
+        R_GC, p_C = fast.camera_pose(t)
+        R_GL, p_L = fast.bird_pose(t)
+        row = camera.project(R_GC.T @ (p_L + R_GL @ fast.t_LF[1] - p_C))[0, 1]
+        t = fast.exposure_time(1.0, row)
+    assert truth.time == pytest.approx(t, abs=1e-6)
     # The truth times differ by the readout time between the two markers' rows.
     rows = {t.marker: t.center_raw[1] for t in frame.rings}
     times = {t.marker: t.time for t in frame.rings}
-    expected = 0.03 * (rows[2] - rows[1]) / (camera.height - 1)
-    assert times[2] - times[1] == pytest.approx(expected, abs=1e-4)
+    assert times[2] - times[1] == pytest.approx(0.03 * (rows[2] - rows[1]) / (camera.height - 1), abs=1e-4)
 
 
 def quiet(scene: Scene, **changes) -> Scene:
