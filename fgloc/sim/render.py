@@ -5,17 +5,23 @@ A frame is composed in this order (all in the true camera geometry of the :class
 1. ground: a procedural, tileable grass/soil texture (mip level chosen by ground resolution) warped
    by the ground-plane homography into an undistorted canvas (at ``Scene.ground_scale`` of the image
    resolution), darkened by drifting cloud shadows and by the shadows of the bird, rope and UAV,
-   motion-blurred, then remapped to raw (distorted) pixels through precomputed tables; the rolling
-   shutter of the ground is applied to first order (a per-row shift along the ground's image motion);
+   motion-blurred, then remapped to raw (distorted) pixels through precomputed tables; the ground is
+   warped in 12 row bands, each with the camera pose at its rows' exposure time (rolling shutter);
 2. bird: body (a capsule along the markers' axis), white marker plates, black annuli between the
    outer and inner ring circles; every outline vertex is projected with lens distortion at the
-   exposure time of the row it lands on (exact rolling shutter), and drawn with 8x8 supersampling,
-   so edges sit where the geometry says to ~0.01 px;
+   exposure time of the row it lands on (exact rolling shutter), and drawn with supersampling (4x
+   body, 8x plates and rings), so ring edges sit where the geometry says to ~0.01 px;
 3. rope: the straight segment from the UAV attach point to the bird's top surface (on the line
    through the bird origin, where the dynamics' rope ends), drawn anti-aliased with its perspective
    width; it is in front of the bird and occludes markers when it crosses them;
 4. motion blur of the bird region (a centred line kernel from the bird's image motion during the
-   exposure), illumination gain (slow variation + auto-exposure flicker), vignetting, sensor noise.
+   exposure), illumination gain (slow variation + auto-exposure flicker), sensor noise; vignetting
+   is applied to the ground canvas and to the bird's colours.
+
+Public API: :class:`Scene` (appearance, deterministic by seed; :meth:`Scene.from_seed`),
+:func:`render_frame` -> :class:`RenderedFrame` (image + :class:`RingTruth` per visible ring),
+:func:`render_flight` (video.mp4 or images/, truth_conics.csv, frames.csv),
+:func:`render_marker_patch` -> :class:`MarkerPatch`. See docs/rendering.md.
 
 Truth conics (:class:`RingTruth`) are in UNDISTORTED pixel coordinates (DESIGN.md), of the ring's 3D
 circle at the exposure time of the row of the marker's centre, computed with
