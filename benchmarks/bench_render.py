@@ -6,7 +6,8 @@ Run: ``.venv/bin/python benchmarks/bench_render.py [--frames 30] [--scenario fli
 separately) with ``cv2.setNumThreads(1)``; per frame it records wall time and process CPU time,
 and reports medians (the machine is shared: wall medians are noisy, CPU medians less so). The video
 mode includes MPEG-4 ('mp4v') encoding through cv2.VideoWriter. Prints a table and writes
-``benchmarks/results/render.json``. Target: at least 15 frames/s (gray) on one core.
+``benchmarks/results/render.json``. Target: at least 15 frames/s (gray) on one core. Also reports
+how far independently detected ring edges (the tests' finder) lie from the truth conics.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import argparse
 import json
 import os
 import platform
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -26,6 +28,29 @@ from fgloc.sim import simulate
 from fgloc.sim.render import VIDEO_FOURCC, ColorMode, Scene, render_frame
 
 RESULTS = Path(__file__).resolve().parent / "results" / "render.json"
+# The independent sub-pixel edge finder of the tests (tests/test_sim_render.py).
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from test_sim_render import edge_errors  # noqa: E402
+
+
+def _accuracy(world, scene: Scene, stamps: np.ndarray) -> dict:
+    """Sampson distances (px) of independently found, undistorted ring edge points to the truth
+    conics (rays clear of the rope), over all visible rings of the given frames."""
+    camera = world.config.camera.model
+    errors, rings = [], 0
+    for t in stamps:
+        frame = render_frame(world, scene, float(t))
+        for truth in frame.rings:
+            errors.append(edge_errors(frame, truth, camera))
+            rings += 1
+    errors = np.concatenate(errors)
+    return {
+        "rings": rings,
+        "edge_points": int(len(errors)),
+        "median_px": float(np.median(errors)),
+        "p95_px": float(np.percentile(errors, 95)),
+        "max_px": float(np.max(errors)),
+    }
 
 
 def _measure(world, scene: Scene, stamps: np.ndarray, video: bool) -> dict:
@@ -92,6 +117,11 @@ def main() -> int:
             f"{mode:<14}{row['wall_ms_median']:>9.1f}{row['wall_ms_p90']:>9.1f}{row['cpu_ms_median']:>9.1f}"
             f"{row['fps_wall_median']:>10.1f}{row['fps_cpu_median']:>9.1f}"
         )
+    accuracy = _accuracy(world, Scene.from_seed(args.seed), stamps[:: max(len(stamps) // 10, 1)])
+    print(
+        f"ring edges vs truth conics ({accuracy['rings']} rings, {accuracy['edge_points']} points): "
+        f"median {accuracy['median_px']:.3f} px, p95 {accuracy['p95_px']:.3f} px, max {accuracy['max_px']:.3f} px"
+    )
     for row in rows:
         if "setup_wall_s" in row:
             print(f"one-time assets ({row['color']}): {row['setup_wall_s']:.2f} s wall, {row['setup_cpu_s']:.2f} s cpu")
@@ -109,6 +139,7 @@ def main() -> int:
                 "load_average": list(os.getloadavg()),
                 "note": "shared, noisy machine: medians; cpu = process time (less affected by other load)",
                 "results": rows,
+                "edge_accuracy": accuracy,
             },
             indent=2,
         )
