@@ -242,7 +242,7 @@ def plot_efficiency(comparison: Comparison) -> Figure:
     """RMSE over the root of the Cramer-Rao bound per method and axis (1: the bound; the bound is
     the smoothing bound of the modelled problem, so a causal filter stays above 1)."""
     evaluations = [e for e in comparison.evaluations.values() if e.efficiency is not None]
-    fig, ax = plt.subplots(figsize=(8, 4))
+    fig, ax = plt.subplots(figsize=(9, 4))
     width = 0.8 / max(1, len(evaluations))
     x = np.arange(3)
     for k, evaluation in enumerate(evaluations):
@@ -252,9 +252,10 @@ def plot_efficiency(comparison: Comparison) -> Figure:
     ax.axhline(1.0, color="black", lw=1.0, ls="--", label="bound")
     ax.set_xticks(x, ["East", "North", "Up"])
     ax.set_ylabel("RMSE / sqrt(CRB)")
-    ax.set_ylim(0, None)
+    top = max([1.0] + [float(np.nanmax(e.efficiency)) for e in evaluations if np.isfinite(e.efficiency).any()])
+    ax.set_ylim(0, 1.15 * top)
     ax.set_title("Efficiency against the Cramer-Rao bound (lower is better, 1 is the bound)")
     ax.grid(axis="y", alpha=0.3)
-    ax.legend(loc="best", fontsize=8)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     fig.tight_layout()
     return fig
