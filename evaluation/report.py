@@ -166,6 +166,8 @@ def _intro(comparison: Comparison) -> list[tuple[str, str]]:
                       + (f", {comparison.bound_runtime:.1f} s" if comparison.bound_runtime is not None else "")))
     elif comparison.bound_error:
         items.append(("Cramer-Rao bound", f"not available: {comparison.bound_error}"))
+    if comparison.evaluations:
+        items.append(("NEES covariance", ", ".join(f"{n}: {e.nees_source}" for n, e in comparison.evaluations.items())))
     if comparison.created:
         items.append(("Created", comparison.created))
     return items
