@@ -156,7 +156,7 @@ def test_edges_follow_rolling_shutter_and_motion(scene):
 
 def quiet(scene: Scene, **changes) -> Scene:
     """The scene without noise and photometric variation (gain exactly 1), for pixel-value checks."""
-    return replace(scene, noise_sigma=0.0, vignetting=0.0, brightness=1.0, brightness_variation=0.0, flicker=0.0, cloud_shadow=0.0, **changes)
+    return replace(scene, noise_sigma=0.0, shot_noise=0.0, vignetting=0.0, brightness=1.0, brightness_variation=0.0, flicker=0.0, cloud_shadow=0.0, **changes)
 
 
 def test_rope_occludes_the_marker_it_crosses(scene):

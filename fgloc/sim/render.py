@@ -110,8 +110,10 @@ class Scene:
     lighter ``stripe_color`` stripe, top surface at ``body_top`` (m in L; None = highest marker),
     white plates ``plate_margin`` m wider than the outer ring, ring and plate colours. Rope:
     ``rope_diameter`` (m), ``rope_color``, not drawn closer than ``rope_near`` m to the camera (out of
-    focus). Camera: ``exposure`` (s, for motion blur), ``noise_sigma`` (DN), ``vignetting`` (gain loss
-    at the corners), ``supersample`` factor, output ``color`` mode."""
+    focus). Camera: ``exposure`` (s, for motion blur), ``noise_sigma`` (DN, signal-independent read
+    noise), ``shot_noise`` (DN at full scale: photon noise of sigma ``shot_noise * sqrt(I / 255)``,
+    0 = off, costs ~5 ms per frame), ``vignetting`` (gain loss at the corners), ``supersample``
+    factor, output ``color`` mode."""
 
     seed: int = 0
     color: ColorMode = ColorMode.GRAY
@@ -145,6 +147,7 @@ class Scene:
     rope_near: float = 0.05
     exposure: float = 0.002
     noise_sigma: float = 2.0
+    shot_noise: float = 0.0
     vignetting: float = 0.15
     supersample: int = 8
     _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
@@ -192,6 +195,7 @@ class Scene:
             rope_color=jitter([(40.0, 200.0, 220.0), (220.0, 220.0, 220.0), (40.0, 40.0, 40.0)][int(rng.integers(3))], 0.1),
             exposure=float(rng.uniform(0.0005, 0.004)),
             noise_sigma=float(rng.uniform(1.0, 4.0)),
+            shot_noise=float(rng.uniform(0.0, 3.0)),
             vignetting=float(rng.uniform(0.05, 0.25)),
         )
         values.update(overrides)
@@ -233,7 +237,8 @@ class Scene:
         key = (model.width, model.height, tuple(np.ravel(model.K)), tuple(np.ravel(model.distortion)))
         if self._cache.get("camera_key") != key:
             maps = make_camera_maps(model, self.ground_scale, self.vignetting)
-            noise = make_noise_bank(self.seed, model.width, model.height, self.channels) if self.noise_sigma > 0 else None
+            noisy = self.noise_sigma > 0 or self.shot_noise > 0
+            noise = make_noise_bank(self.seed, model.width, model.height, self.channels) if noisy else None
             self._cache["camera"] = _CameraAssets(maps, noise, distortion_limit(model))
             self._cache["camera_key"] = key
         return self._cache["camera"]
@@ -753,6 +758,9 @@ def _illumination(scene: Scene, t: float) -> float:
     return scene.brightness * (1.0 + slow + fast)
 
 
+_SQRT_LUT = np.clip(np.rint(255.0 * np.sqrt(np.arange(256) / 255.0)), 0, 255).astype(np.uint8)
+
+
 def _finish(image: np.ndarray, scene: Scene, assets: _CameraAssets, t_frame: float, t_true: float) -> np.ndarray:
     """Illumination gain and sensor noise (a window of the noise bank at a per-frame offset drawn
     from the scene seed and the frame stamp)."""
@@ -761,11 +769,21 @@ def _finish(image: np.ndarray, scene: Scene, assets: _CameraAssets, t_frame: flo
         return cv2.convertScaleAbs(image, alpha=gain)
     stamp = int(round(t_frame * 1e6)) % (1 << 62)
     rng = np.random.default_rng(np.random.SeedSequence([scene.seed, stamp, 0xF4A3E]))
-    dy, dx = rng.integers(0, NOISE_BANK_MARGIN, 2)
+    dy, dx, sy, sx = rng.integers(0, NOISE_BANK_MARGIN, 4)
     height, width = image.shape[:2]
     window = assets.noise[dy : dy + height, dx : dx + width]
     scale = scene.noise_sigma / NOISE_BANK_SIGMA
-    return cv2.addWeighted(image, gain, window, scale, -128.0 * scale)
+    image = cv2.addWeighted(image, gain, window, scale, -128.0 * scale)
+    if scene.shot_noise > 0.0:
+        # Photon noise: sigma = shot_noise * sqrt(I / 255) = shot_noise * S / 255 with S from a
+        # lookup table; (N - 128) S / 255 is formed as N S / 255 - 128 S / 255 (N: another window
+        # of the bank, sigma NOISE_BANK_SIGMA).
+        root = cv2.LUT(image, _SQRT_LUT)
+        product = cv2.multiply(root, assets.noise[sy : sy + height, sx : sx + width], scale=1.0 / 255.0)
+        a = scene.shot_noise / NOISE_BANK_SIGMA
+        shot = cv2.addWeighted(product, a, root, -a * 128.0 / 255.0, 0.0, dtype=cv2.CV_16S)
+        image = cv2.add(image, shot, dtype=cv2.CV_8U)
+    return image
 
 
 # ------------------------------------------------------------------------------------------------
