@@ -312,3 +312,16 @@ def test_image_folder_fallback(world, scene, tmp_path):
         stored = cv2.imread(str(tmp_path / "images" / name), cv2.IMREAD_UNCHANGED)
         assert np.array_equal(stored, render_frame(world, scene, float(t)).image)  # lossless
     assert not (tmp_path / "video.mp4").exists()
+
+
+def test_rerendering_replaces_the_other_format(world, scene, tmp_path):
+    """Switching between video and image folder leaves no stale copy of the other format."""
+    frames = demo_frames(world, start=0.8, count=1)
+    render_flight(world, flight_of(world, frames), tmp_path, scene=scene, video=False)
+    assert (tmp_path / "images" / "000000.png").is_file()
+    render_flight(world, flight_of(world, frames), tmp_path, scene=scene)
+    assert (tmp_path / "video.mp4").is_file() and not (tmp_path / "images").exists()
+    assert read_frames(tmp_path / "frames.csv").file is None
+    render_flight(world, flight_of(world, frames), tmp_path, scene=scene, video=False)
+    assert not (tmp_path / "video.mp4").exists() and read_frames(tmp_path / "frames.csv").file == ["000000.png"]
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary leftovers

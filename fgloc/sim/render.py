@@ -954,7 +954,10 @@ def render_flight(
         atomic_write_csv(directory / FRAMES_CSV, pd.DataFrame(frame_table))
         if writer is not None:
             os.replace(temporary / VIDEO_FILE, directory / VIDEO_FILE)
+            if (directory / IMAGES_DIR).is_dir():  # a stale image folder would contradict frames.csv
+                shutil.rmtree(directory / IMAGES_DIR)
         else:
+            (directory / VIDEO_FILE).unlink(missing_ok=True)
             target = directory / IMAGES_DIR
             if target.exists():
                 retired = Path(tempfile.mkdtemp(prefix=".images.old.", dir=directory))
