@@ -60,11 +60,8 @@ def link_arcs(segments: SegmentSet, config: DetectorConfig, min_strength: float 
     n = len(candidates)
     # Candidate links: starts near ends (KD-tree), then the proximity / convexity / curvature tests.
     reach = max(config.max_link_gap, 0.25 * float(length.max()))
-    i, j = [], []
-    for a, near in enumerate(cKDTree(p0).query_ball_point(p1, reach)):
-        i.extend([a] * len(near))
-        j.extend(near)
-    i, j = np.array(i, int), np.array(j, int)
+    near = cKDTree(p1).sparse_distance_matrix(cKDTree(p0), reach, output_type="ndarray")
+    i, j = near["i"].astype(int), near["j"].astype(int)
     gap_vec = p0[j] - p1[i]  # from the end of i to the start of j
     gap = np.linalg.norm(gap_vec, axis=1)
     turn = _turn(d[i], d[j]) * side[i]

@@ -38,21 +38,53 @@ class Candidate:
     rms: float
 
 
+@dataclass(frozen=True)
+class _ArcTable:
+    """Arc ends, inward end normals, sides and points of all arcs as arrays (owner per point)."""
+
+    ends: np.ndarray  # (n, 2, 2)
+    normals: np.ndarray  # (n, 2, 2)
+    side: np.ndarray
+    points: np.ndarray
+    owner: np.ndarray
+    counts: np.ndarray
+
+    @staticmethod
+    def of(arcs: list[Arc]) -> "_ArcTable":
+        counts = np.array([len(a.points) for a in arcs])
+        return _ArcTable(
+            np.array([[a.start, a.end] for a in arcs]),
+            np.array([[a.inward0, a.inward1] for a in arcs]),
+            np.array([a.side for a in arcs]),
+            np.concatenate([a.points for a in arcs]),
+            np.repeat(np.arange(len(arcs)), counts),
+            counts,
+        )
+
+    def compatible_with(self, i: int, tolerance: float = _REGION_TOLERANCE) -> np.ndarray:
+        """Boolean (n,): the mutual region constraint between arc i and every arc."""
+        # arc j's ends on the inner side of arc i's end tangents ...
+        v = self.ends[None, :, :, :] - self.ends[i][:, None, None, :]  # (k, n, l, 2)
+        inside_i = np.all(np.einsum("kd,knld->knl", self.normals[i], v) >= -tolerance, axis=(0, 2))
+        # ... and arc i's ends on the inner side of arc j's end tangents
+        w = self.ends[i][None, None, :, :] - self.ends[:, :, None, :]  # (n, k, l, 2)
+        inside_j = np.all(np.einsum("nkd,nkld->nkl", self.normals, w) >= -tolerance, axis=(1, 2))
+        ok = inside_i & inside_j & (self.side == self.side[i])
+        ok[i] = False
+        return ok
+
+    def mean_distances(self, conic: np.ndarray) -> np.ndarray:
+        """Mean Sampson distance of each arc's points to a conic, (n,)."""
+        d = sampson_distances(conic, self.points)
+        return np.bincount(self.owner, weights=d, minlength=len(self.counts)) / self.counts
+
+
 def mutual_region_matrix(arcs: list[Arc], tolerance: float = _REGION_TOLERANCE) -> np.ndarray:
     """Boolean (n, n): arcs i and j have the same polarity and each lies in the other's region."""
-    n = len(arcs)
-    if n == 0:
+    if not arcs:
         return np.zeros((0, 0), bool)
-    ends = np.array([[a.start, a.end] for a in arcs])  # (n, 2, 2)
-    normals = np.array([[a.inward0, a.inward1] for a in arcs])
-    side = np.array([a.side for a in arcs])
-    # v[i, k, j, l] = ends[j, l] - ends[i, k];  test normals[i, k] . v >= -tol
-    v = ends[None, None, :, :, :] - ends[:, :, None, None, :]
-    dots = np.einsum("ikd,ikjld->ikjl", normals, v)
-    one_way = np.all(dots >= -tolerance, axis=(1, 3))
-    ok = one_way & one_way.T & (side[:, None] == side[None, :])
-    np.fill_diagonal(ok, False)
-    return ok
+    table = _ArcTable.of(arcs)
+    return np.array([table.compatible_with(i, tolerance) for i in range(len(arcs))])
 
 
 def angular_coverage(ellipse: EllipseParameters, points: np.ndarray) -> float:
@@ -100,14 +132,21 @@ def group_and_fit(arcs: list[Arc], config: DetectorConfig, shape: tuple[int, int
     n = len(arcs)
     if n == 0:
         return []
-    compatible = mutual_region_matrix(arcs)
+    table = _ArcTable.of(arcs)
     spans = np.array([a.span for a in arcs])
     order = np.argsort(-spans)
     rank = np.empty(n, int)
     rank[order] = np.arange(n)
     consumed = np.zeros(n, bool)
+    compatible: dict[int, np.ndarray] = {}  # rows of the mutual region matrix, computed when needed
+
+    def row(i: int) -> np.ndarray:
+        if i not in compatible:
+            compatible[i] = table.compatible_with(i)
+        return compatible[i]
+
     candidates: list[Candidate] = []
-    for query in order:
+    for query in order[: config.max_queries]:
         if consumed[query] or spans[query] < config.min_query_span:
             continue
         group = [int(query)]
@@ -115,10 +154,10 @@ def group_and_fit(arcs: list[Arc], config: DetectorConfig, shape: tuple[int, int
         fit = fit_checked(points, config, shape) if spans[query] >= config.min_group_span else None
         if fit is not None and fit[2] > config.max_group_rms:
             fit = None
-        partners = [int(j) for j in np.flatnonzero(compatible[query] & ~consumed)]
+        partners = [int(j) for j in np.flatnonzero(row(query) & ~consumed)]
         partners.sort(key=lambda j: rank[j])
         for j in partners[: config.max_candidates_per_arc]:
-            if not all(compatible[j, g] for g in group):
+            if not all(row(g)[j] for g in group[1:]):
                 continue
             # with a usable ellipse already, an arc far from it is not worth a trial fit
             if fit is not None and float(np.mean(sampson_distances(fit[0], arcs[j].points))) > 4.0 * config.prune_distance:
@@ -139,16 +178,12 @@ def group_and_fit(arcs: list[Arc], config: DetectorConfig, shape: tuple[int, int
         if coverage < config.min_group_span:
             continue
         if coverage >= config.salient_span:
-            added = False
-            side = arcs[query].side
-            for j in range(n):
-                if consumed[j] or j in group or arcs[j].side != side:
-                    continue
-                if float(np.mean(sampson_distances(conic, arcs[j].points))) <= config.prune_distance:
-                    group.append(j)
-                    points = np.concatenate([points, arcs[j].points])
-                    added = True
-            if added:
+            absorb = (table.mean_distances(conic) <= config.prune_distance) & ~consumed & (table.side == arcs[query].side)
+            absorb[group] = False
+            extra = [int(j) for j in np.flatnonzero(absorb)]
+            if extra:
+                group.extend(extra)
+                points = np.concatenate([points] + [arcs[j].points for j in extra])
                 refit = fit_checked(points, config, shape)
                 if refit is not None:
                     conic, ellipse, rms = refit

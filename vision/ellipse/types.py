@@ -61,6 +61,7 @@ class DetectorConfig:
     max_group_rms: float = 1.2
     prune_distance: float = 1.5
     max_candidates_per_arc: int = 6
+    max_queries: int = 100  # arcs (largest span first) that start a group; in clutter the rest are texture
     min_query_span: float = np.deg2rad(30.0)  # shorter arcs only join groups started by others
     min_semi_minor: float = 2.5
     min_semi_major: float = 4.0
