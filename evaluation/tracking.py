@@ -107,8 +107,10 @@ def success_rates(truth: dict[tuple[int, int, str], TruthRing], regions: pd.Data
 
     ``regions``: one row per ROI with columns frame, x, y (raw centre), half (half side, px);
     ``conics``: the vision output. Also returns the number of judged (frame, marker) pairs, wrong
-    conics (output that matches no truth of its marker and ring) and the median centre error (px)
-    of the matched outer conics."""
+    conics (output that does not match the truth of its marker and ring) and the median centre error (px)
+    of the matched outer conics. A conic with no truth for its (frame, marker, ring) counts as
+    wrong when it matches another marker's ring (a swapped identity), else as unjudged (the ring
+    is cut by the image border, where the rendered truth has none)."""
     frame_set = set(frames) if frames is not None else {k[0] for k in truth}
     targets = [t for k, t in truth.items() if k[2] == "outer" and k[0] in frame_set]
     by_frame: dict[int, np.ndarray] = {int(f): g[["x", "y", "half"]].to_numpy(float) for f, g in regions.groupby("frame")} if len(regions) else {}
@@ -132,19 +134,29 @@ def success_rates(truth: dict[tuple[int, int, str], TruthRing], regions: pd.Data
         if ok:
             vped += 1
             errors.append(float(np.hypot(ellipse.center[0] - target.center[0], ellipse.center[1] - target.center[1])))
-    wrong = 0
+    wrong = unjudged = 0
     for key, coefficients in output.items():
         if key[0] not in frame_set:
             continue
         t = truth.get(key)
-        if t is None or not _matches(_ellipse_of(coefficients), t):
+        ellipse = _ellipse_of(coefficients)
+        if t is not None:
+            wrong += not _matches(ellipse, t)
+            continue
+        # No truth for this ring: the rendered truth holds only rings entirely inside the image,
+        # so a marker cut by the image border is not judged, unless the conic is another marker's.
+        others = [v for k, v in truth.items() if k[0] == key[0] and k[2] == key[2] and k[1] != key[1]]
+        if any(_matches(ellipse, o) for o in others):
             wrong += 1
+        else:
+            unjudged += 1
     n = len(targets)
     return {
         "judged": n,
         "vp": vp / n if n else float("nan"),
         "vped": vped / n if n else float("nan"),
         "wrong_conics": wrong,
+        "unjudged_conics": unjudged,
         "median_center_error_px": float(np.median(errors)) if errors else float("nan"),
     }
 

@@ -175,3 +175,14 @@ def test_layout_predictor_places_markers_by_bird_attitude(bird_yaw):
     expected = 1352 * 0.5 / 7.0 * np.array([np.cos(np.radians(bird_yaw)), -np.sin(np.radians(bird_yaw))])
     assert offset == pytest.approx(expected, abs=0.5)
     assert (predicted[1] + predicted[2]) / 2 == pytest.approx([1351.5, 759.5], abs=0.5)
+
+
+def test_a_lone_marker_at_the_image_edge_is_the_one_whose_partner_is_outside():
+    predicted = {1: np.array([1300.0, 760.0]), 2: np.array([1400.0, 760.0])}
+    # The bird swung far left: one marker is seen near the left border. Were it marker 2, marker 1
+    # would be 100 px further left, outside the image: consistent. Were it marker 1, marker 2 would
+    # be inside the image and seen.
+    point = np.array([[60.0, 700.0]])
+    assert assign_identities(point, [1, 2], predicted, bounds=(2704.0, 1520.0, 20.0)) == {0: 2}
+    point = np.array([[2650.0, 700.0]])
+    assert assign_identities(point, [1, 2], predicted, bounds=(2704.0, 1520.0, 20.0)) == {0: 1}

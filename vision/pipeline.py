@@ -364,6 +364,7 @@ class VisionProcessor:
         self.last_position: dict[int, tuple[int, np.ndarray]] = {}  # id -> (frame count, undistorted px)
         self.previous: dict[int, RingDetection] = {}  # last frame's detection of each tracked marker
         self.count = 0
+        self.relabels = 0
         self.last_detection = -(10**9)
         camera = config.camera.model
         # Expected outer radius (px) of a marker hanging at the rope length below the camera: a floor
@@ -417,9 +418,43 @@ class VisionProcessor:
         if missing and self.count - self.last_detection >= s.detect_every:
             self.last_detection = self.count
             self._detect_missing(full, small, t, missing, found, regions)
+        found = self._check_identities(found, t)
+        for region in regions:
+            if region.marker is not None and region.verified:
+                for marker, (detection, _) in found.items():
+                    if np.hypot(region.center[0] - detection.raw_center[0], region.center[1] - detection.raw_center[1]) < region.half_size:
+                        region.marker = marker
         for marker, (detection, _) in found.items():
             self.last_position[marker] = (self.count, self._undistorted(detection.raw_center))
         return found, regions
+
+    def _bounds(self) -> tuple[float, float, float]:
+        camera = self.rings.camera
+        return (float(camera.width), float(camera.height), self.nominal_radius)
+
+    def _check_identities(self, found: dict[int, tuple[RingDetection, Source]], t: float) -> dict[int, tuple[RingDetection, Source]]:
+        """With every marker in view, the predicted layout (how the markers sit relative to each
+        other, from the attitudes) decides identities reliably: if it prefers another labelling
+        than the one carried by the trackers (a marker identified alone earlier, when that was
+        ambiguous), relabel the markers and their trackers."""
+        if self.layout is None or len(found) < 2 or len(found) != len(self.marker_ids):
+            return found
+        predicted = self.layout.predict(t)
+        if any(m not in predicted for m in found):
+            return found
+        markers = sorted(found)
+        points = np.array([self._undistorted(found[m][0].raw_center) for m in markers])
+        best = assign_identities(points, markers, predicted)
+        if all(best.get(k) == m for k, m in enumerate(markers)):
+            return found
+        relabel = {markers[k]: best[k] for k in range(len(markers))}
+        trackers, previous = dict(self.tracks.trackers), dict(self.previous)
+        self.tracks.trackers = {relabel.get(m, m): tr for m, tr in trackers.items()}
+        self.previous = {relabel.get(m, m): d for m, d in previous.items()}
+        self.misses = {relabel.get(m, m): v for m, v in self.misses.items()}
+        self.last_position = {relabel.get(m, m): v for m, v in self.last_position.items()}
+        self.relabels += 1
+        return {relabel[m]: found[m] for m in markers}
 
     def _resolve_collisions(self, found: dict[int, tuple[RingDetection, Source]]) -> None:
         """Two trackers that ended up on one marker (one drifted onto its neighbour): keep the marker
@@ -510,7 +545,7 @@ class VisionProcessor:
         if rest and free:
             predicted = self.layout.predict(t) if self.layout is not None else {}
             if predicted:
-                sub = assign_identities(points[rest], free, predicted, fixed)
+                sub = assign_identities(points[rest], free, predicted, fixed, self._bounds())
             else:
                 order = np.argsort(points[rest][:, 0])  # no geometry at all: left to right
                 sub = {int(k): m for k, m in zip(order, free)}

@@ -34,10 +34,10 @@ class LayoutPredictor:
 
     def predict(self, t: float) -> dict[int, np.ndarray]:
         """Marker id -> predicted (u, v) undistorted pixel position at time ``t`` (s)."""
-        R_GB, p_B = self.master.interpolate(t)
-        R_GB, p_B = R_GB[0], p_B[0]
-        q = _interpolate_quaternion(self.ahrs, t)
-        R_GL = _quaternion_matrix(q)
+        # Local interpolation: PoseSeries.interpolate builds a Slerp over the whole series per call.
+        R_GB = _quaternion_matrix(_interpolate_quaternion(self.master.t, self.master.quaternion, t))
+        p_B = np.array([np.interp(t, self.master.t, self.master.position[:, k]) for k in range(3)])
+        R_GL = _quaternion_matrix(_interpolate_quaternion(self.ahrs.t, self.ahrs.quaternion, t))
         rope = self.config.rope
         p_A = p_B + R_GB @ rope.p_BA
         p_L = p_A - np.array([0.0, 0.0, rope.length])
@@ -54,14 +54,16 @@ class LayoutPredictor:
         return positions
 
 
-def _interpolate_quaternion(series: AttitudeSeries, t: float) -> np.ndarray:
-    k = int(np.clip(np.searchsorted(series.t, t), 1, len(series.t) - 1))
-    t0, t1 = series.t[k - 1], series.t[k]
+def _interpolate_quaternion(times: np.ndarray, quaternions: np.ndarray, t: float) -> np.ndarray:
+    if len(times) == 1:
+        return quaternions[0]
+    k = int(np.clip(np.searchsorted(times, t), 1, len(times) - 1))
+    t0, t1 = times[k - 1], times[k]
     w = float(np.clip((t - t0) / max(t1 - t0, 1e-12), 0.0, 1.0))
-    q0, q1 = series.quaternion[k - 1], series.quaternion[k]
+    q0, q1 = quaternions[k - 1], quaternions[k]
     if np.dot(q0, q1) < 0:
         q1 = -q1
-    q = (1 - w) * q0 + w * q1  # nlerp: the AHRS is sampled far faster than attitude changes
+    q = (1 - w) * q0 + w * q1  # nlerp: 100+ Hz series, far faster than the attitude changes
     return q / np.linalg.norm(q)
 
 
@@ -81,6 +83,7 @@ def assign_identities(
     free_ids: list[int],
     predicted: dict[int, np.ndarray],
     fixed: dict[int, np.ndarray] | None = None,
+    bounds: tuple[float, float, float] | None = None,
 ) -> dict[int, int]:
     """Assign candidate points (N, 2) to marker ids in ``free_ids``; returns point index -> id.
 
@@ -88,6 +91,11 @@ def assign_identities(
     ``fixed`` the positions of markers whose identity is already known (tracked), which take part
     in the layout fit. The assignment with the most assigned points wins, ties broken by the layout
     cost (see module doc). Ids without a prediction are assigned last, in order.
+
+    ``bounds`` = (width, height, margin) of the image: a marker left unassigned would, under a
+    hypothesis, sit at its predicted position plus the fitted common shift; if that spot is inside
+    the image (by ``margin`` px) the marker should have been seen there, so the hypothesis is
+    penalized. This decides a single visible marker at the edge of the view (its partner outside).
     """
     fixed = dict(fixed or {})
     points = np.asarray(points, dtype=float).reshape(-1, 2)
@@ -99,7 +107,7 @@ def assign_identities(
     for chosen in itertools.permutations(range(len(points)), count):
         for ids in itertools.permutations(usable, count):
             assignment = dict(zip(chosen, ids))
-            cost = _layout_cost(points, assignment, predicted, fixed)
+            cost = _layout_cost(points, assignment, predicted, fixed, bounds)
             if best is None or cost < best[1]:
                 best = (count, cost, assignment)
     result = dict(best[2]) if best is not None else {}
@@ -110,10 +118,27 @@ def assign_identities(
     return result
 
 
-def _layout_cost(points: np.ndarray, assignment: dict[int, int], predicted: dict[int, np.ndarray], fixed: dict[int, np.ndarray]) -> float:
+def _layout_cost(
+    points: np.ndarray,
+    assignment: dict[int, int],
+    predicted: dict[int, np.ndarray],
+    fixed: dict[int, np.ndarray],
+    bounds: tuple[float, float, float] | None = None,
+) -> float:
     observed = [points[k] for k in assignment] + [fixed[i] for i in fixed if i in predicted]
     expected = [predicted[i] for i in assignment.values()] + [predicted[i] for i in fixed if i in predicted]
     observed_a, expected_a = np.asarray(observed), np.asarray(expected)
     shift = (observed_a - expected_a).mean(axis=0)
     layout = float(np.sum((observed_a - expected_a - shift) ** 2))
-    return layout + _SHIFT_WEIGHT * float(shift @ shift)
+    cost = layout + _SHIFT_WEIGHT * float(shift @ shift)
+    if bounds is not None:
+        width, height, margin = bounds
+        seen = set(assignment.values()) | set(fixed)
+        for marker, position in predicted.items():
+            if marker in seen:
+                continue
+            u, v = position + shift
+            if margin <= u <= width - 1 - margin and margin <= v <= height - 1 - margin:
+                # It should have been visible: as costly as a layout error of the full image size.
+                cost += float(width * width + height * height)
+    return cost
