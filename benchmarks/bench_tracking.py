@@ -50,10 +50,16 @@ def render_segment(scenario: str, start: float, seconds: float, cache: Path) -> 
     from fgloc.sim.render import VIDEO_FOURCC, Scene, render_frame
 
     directory = cache / f"{scenario}_{start:g}_{seconds:g}"
-    if (directory / "done").is_file():
-        return directory
-    directory.mkdir(parents=True, exist_ok=True)
     simulation = simulate(scenario, duration=start + seconds + 1.0)
+    if (directory / "done").is_file():
+        # Reuse only a rendering of this very simulation (the simulator may have changed since).
+        cached = pd.read_csv(directory / "truth.csv")[["east", "north", "up"]].to_numpy(float)
+        current = simulation.flight.truth.position
+        if cached.shape == current.shape and np.abs(cached - current).max() < 1e-6:
+            return directory
+        print(f"  {directory} is from another simulation: rendering again", flush=True)
+        (directory / "done").unlink()
+    directory.mkdir(parents=True, exist_ok=True)
     write_simulation_files(simulation, directory)
     frames = simulation.flight.frames
     rows = np.flatnonzero((frames.t >= start) & (frames.t < start + seconds))
@@ -176,8 +182,11 @@ def end_to_end(directory: Path, scenario: str, start: float, seconds: float, met
     from fgloc.pipeline import compare
     from fgloc.sim import simulate
 
+    simulation = simulate(scenario, duration=start + seconds + 1.0)
+    cached = pd.read_csv(directory / "truth.csv")[["east", "north", "up"]].to_numpy(float)
+    if cached.shape != simulation.flight.truth.position.shape or np.abs(cached - simulation.flight.truth.position).max() > 1e-6:
+        raise RuntimeError(f"{directory} was not rendered from the current simulation; render it again")
     if not (directory / "conics.sim.csv").is_file():  # segments cached before it was kept
-        simulation = simulate(scenario, duration=start + seconds + 1.0)
         conics_frame(simulation.flight.conics).to_csv(directory / "conics.sim.csv", index=False, float_format="%.17g")
     results = {}
     with tempfile.TemporaryDirectory() as scratch:

@@ -1,12 +1,16 @@
 """The visual processing module (paper §III-A): frames -> ring conics.
 
 Per frame: decode, downscale (e.g. 2704 x 1520 -> 676 x 380), advance the correlation tracker of
-every tracked marker on the downscaled frame (PSR-gated), detect the rings' ellipses in a
-full-resolution ROI around each tracked marker, and, for markers that are not tracked, run the
-proposal network (or the classical fallback) on the downscaled frame, verify the proposals by
-ellipse detection in their full-resolution ROIs, give them identities from the flight geometry
-(:mod:`vision.tracking.identity`) and start their trackers. Conics are in undistorted full-image
-pixels (the detector undistorts edge points before fitting), one row per (frame, marker, ring).
+every tracked marker on the downscaled frame (PSR-gated), then measure the rings at full
+resolution: for a tracked marker, first by re-measuring last frame's ellipses moved by the
+tracker's displacement (:mod:`vision.tracking.refine`, sub-pixel edges along normals and a direct
+fit, validated), else by the arc-based ellipse detector in the ROI around the tracker. Markers that
+are not tracked are looked for with the proposal network (or the classical fallback) on the
+downscaled frame; proposals are verified by the ellipse detector in their full-resolution ROIs, get
+identities from the flight geometry (:mod:`vision.tracking.identity`) and start trackers. When
+every marker is in view the predicted layout re-checks the identities the trackers carry. Conics
+are in undistorted full-image pixels (edge points are undistorted before fitting), one row per
+(frame, marker, ring), ``source`` "detect" (found by proposal) or "track".
 
 Decoding runs in a background thread (OpenCV releases the GIL), so it overlaps the processing.
 """
