@@ -9,7 +9,8 @@ batch with position fixes, batch with the direct conic factor; RMSE per E/N/U ax
 truth at each method's output times; the Cramer-Rao bound of each batch graph as modelled (graph
 linearized at the truth) and RMSE / sqrt(mean bound variance) per axis. Outliers (flight2 only):
 5 % of the conic rows moved by 8-40 px (random direction), batch with no kernel, Huber and Cauchy,
-against the clean run. Wall-clock times on a shared 2-core machine: noisy, compare within a run.
+against the clean run. Wall-clock times on a shared 2-core machine are noisy (other jobs take the
+cores); CPU seconds of this process are reported next to them.
 """
 
 from __future__ import annotations
@@ -79,22 +80,32 @@ def run_scenario(name: str, seed: int | None, do_outliers: bool) -> dict:
         from fgloc.ukf.filter import run_filter
 
         start = time.perf_counter()
+        cpu = time.process_time()
         result = run_filter(flight)
-        methods["ukf"] = {"rmse": axis_rmse(result.trajectory, truth), "runtime": time.perf_counter() - start}
+        methods["ukf"] = {"rmse": axis_rmse(result.trajectory, truth), "runtime": time.perf_counter() - start,
+                          "cpu_seconds": time.process_time() - cpu}
+        print(f"  {name} ukf done", flush=True)
     except Exception as error:  # noqa: BLE001  the benchmark reports what it could not run
         methods["ukf"] = {"error": str(error).splitlines()[0]}
+    cpu = time.process_time()
     result = run_smoother(flight, SmootherMethod.FIXED_LAG, SmootherOptions())
+    cpu = time.process_time() - cpu
     methods["fixed-lag"] = {
         "rmse": axis_rmse(result.trajectory, truth),
         "head_rmse": axis_rmse(result.head, truth),
         "runtime": result.runtime,
+        "cpu_seconds": cpu,
         "realtime_factor": duration / result.runtime,
+        "realtime_factor_cpu": duration / cpu,
         "recoveries": len(result.diagnostics.get("recoveries", [])),
     }
     for kind in (MeasurementKind.POSITION, MeasurementKind.CONIC):
         options = SmootherOptions(measurement=kind)
+        cpu = time.process_time()
         result = run_smoother(flight, SmootherMethod.BATCH, options)
-        entry = {"rmse": axis_rmse(result.trajectory, truth), "runtime": result.runtime,
+        cpu = time.process_time() - cpu
+        print(f"  {name} batch-{kind.value}: {result.runtime:.1f} s wall, {cpu:.1f} s cpu", flush=True)
+        entry = {"rmse": axis_rmse(result.trajectory, truth), "runtime": result.runtime, "cpu_seconds": cpu,
                  "iterations": result.diagnostics.get("iterations"),
                  "std": [float(np.sqrt(np.mean(result.trajectory.std[a] ** 2))) for a in AXES]}
         start = time.perf_counter()
@@ -110,24 +121,34 @@ def run_scenario(name: str, seed: int | None, do_outliers: bool) -> dict:
         for kernel in RobustKernel:
             result = run_smoother(dirty, SmootherMethod.BATCH, SmootherOptions(robust=kernel))
             outliers[kernel.value] = axis_rmse(result.trajectory, truth)
-        outliers["clean_huber"] = axis_rmse(run_smoother(flight, SmootherMethod.BATCH, SmootherOptions(robust=RobustKernel.HUBER)).trajectory, truth)
         out["outliers_5pct"] = outliers
+        # The fixes' ring gating already drops most moved conics; the direct conic factor sees every
+        # one, so the kernels are tested there too (on the scenario's first 60 s: conic batches are slow).
+        short = simulate(load_scenario(name), seed=seed, duration=60.0).flight
+        conic = {"clean": axis_rmse(run_smoother(short, SmootherMethod.BATCH, SmootherOptions(measurement=MeasurementKind.CONIC, marginals=False)).trajectory, short.truth)}
+        dirty_short = inject_outliers(short, 0.05, 1234)
+        for kernel in RobustKernel:
+            options = SmootherOptions(measurement=MeasurementKind.CONIC, robust=kernel, marginals=False)
+            conic[kernel.value] = axis_rmse(run_smoother(dirty_short, SmootherMethod.BATCH, options).trajectory, short.truth)
+        out["outliers_5pct_conic_60s"] = conic
     return out
 
 
 def print_tables(results: list[dict]) -> None:
     print("\nRMSE per axis (m): east / north / up")
-    print(f"{'scenario':10s} {'method':16s} {'east':>8s} {'north':>8s} {'up':>8s} {'runtime s':>10s}")
+    print(f"{'scenario':10s} {'method':16s} {'east':>8s} {'north':>8s} {'up':>8s} {'wall s':>8s} {'cpu s':>8s}")
     for r in results:
         for method, entry in r["methods"].items():
             if "error" in entry:
                 print(f"{r['scenario']:10s} {method:16s} failed: {entry['error']}")
                 continue
             e = entry["rmse"]
-            print(f"{r['scenario']:10s} {method:16s} {e[0]:8.4f} {e[1]:8.4f} {e[2]:8.4f} {entry['runtime']:10.1f}")
+            cpu = entry.get("cpu_seconds", float("nan"))
+            print(f"{r['scenario']:10s} {method:16s} {e[0]:8.4f} {e[1]:8.4f} {e[2]:8.4f} {entry['runtime']:8.1f} {cpu:8.1f}")
             if method == "fixed-lag":
                 h = entry["head_rmse"]
-                print(f"{'':10s} {'  (head)':16s} {h[0]:8.4f} {h[1]:8.4f} {h[2]:8.4f}   x{entry['realtime_factor']:.2f} real time")
+                print(f"{'':10s} {'  (head)':16s} {h[0]:8.4f} {h[1]:8.4f} {h[2]:8.4f}   x{entry['realtime_factor']:.2f} real time (wall)"
+                      + (f", x{entry['realtime_factor_cpu']:.2f} (cpu)" if "realtime_factor_cpu" in entry else ""))
     print("\nBatch RMSE / sqrt(Cramer-Rao bound) per axis")
     for r in results:
         for method in ("batch-position", "batch-conic"):
@@ -135,10 +156,11 @@ def print_tables(results: list[dict]) -> None:
             q, b = entry["rmse_over_bound"], entry["bound_sigma"]
             print(f"{r['scenario']:10s} {method:16s} {q[0]:6.2f} {q[1]:6.2f} {q[2]:6.2f}   (bound sigma {b[0]:.4f} {b[1]:.4f} {b[2]:.4f} m)")
     for r in results:
-        if "outliers_5pct" in r:
-            print(f"\nOutliers ({r['scenario']}, 5 % of conics moved 8-40 px), batch position RMSE (m):")
-            for name, e in r["outliers_5pct"].items():
-                print(f"  {name:12s} {e[0]:8.4f} {e[1]:8.4f} {e[2]:8.4f}")
+        for key, label in (("outliers_5pct", "batch position, whole flight"), ("outliers_5pct_conic_60s", "batch conic, first 60 s")):
+            if key in r:
+                print(f"\nOutliers ({r['scenario']}, 5 % of conics moved 8-40 px), {label}, RMSE (m):")
+                for name, e in r[key].items():
+                    print(f"  {name:12s} {e[0]:8.4f} {e[1]:8.4f} {e[2]:8.4f}")
 
 
 def main() -> None:

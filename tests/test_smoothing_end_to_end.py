@@ -90,14 +90,17 @@ def test_fixed_lag_recovers_from_an_indeterminate_system(simulation) -> None:
 
 
 def test_robust_kernel_holds_against_outlier_conics(simulation, batch) -> None:
+    # The direct conic factor sees every moved conic (the fixes' ring gating drops most of them).
     flight = simulation.flight
     dirty = _outliers(flight, 0.05, 7)
-    clean = np.linalg.norm(rmse(batch.trajectory, flight.truth))
-    plain = np.linalg.norm(rmse(run_smoother(dirty, SmootherMethod.BATCH, SmootherOptions(marginals=False)).trajectory, flight.truth))
-    options = SmootherOptions(robust=RobustKernel.CAUCHY, marginals=False)
-    robust = np.linalg.norm(rmse(run_smoother(dirty, SmootherMethod.BATCH, options).trajectory, flight.truth))
-    assert robust < plain
-    assert robust < 1.5 * clean + 0.01, (robust, clean, plain)
+    conic = dict(measurement=MeasurementKind.CONIC, marginals=False)
+
+    def error(f, **options):
+        return np.linalg.norm(rmse(run_smoother(f, SmootherMethod.BATCH, SmootherOptions(**conic, **options)).trajectory, flight.truth))
+
+    clean, plain, robust = error(flight), error(dirty), error(dirty, robust=RobustKernel.CAUCHY)
+    assert robust < plain, (robust, plain)
+    assert robust < 1.2 * clean + 0.005, (robust, clean, plain)
 
 
 def test_smooth_cli_writes_estimate(tmp_path, simulation) -> None:

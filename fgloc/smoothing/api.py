@@ -14,7 +14,7 @@ from fgloc.smoothing.batch import first_line, marginal_covariances, solve_batch
 from fgloc.smoothing.graph import FlightGraph
 from fgloc.smoothing.initialization import trajectory_initial_values, truth_values, vision_initial_values
 from fgloc.smoothing.keyframes import build_keyframes
-from fgloc.smoothing.options import SmootherMethod, SmootherOptions, SmootherResult
+from fgloc.smoothing.options import MeasurementKind, SmootherMethod, SmootherOptions, SmootherResult
 from fgloc.smoothing.output import values_to_trajectory
 
 Progress = Callable[[float], None]
@@ -85,13 +85,23 @@ def _all_keys(graph: FlightGraph) -> list[int]:
 def _run_batch(graph: FlightGraph, initial: Trajectory | None, report: Progress) -> SmootherResult:
     options = graph.options
     values0 = initial_values(graph, initial)
+    diagnostics_pre = {}
+    if options.measurement is MeasurementKind.CONIC and any(kf.has_vision for kf in graph.keyframes):
+        # The conic factor's Sampson residuals converge slowly from a rough start (measured on flight2:
+        # 30 iterations not enough); the position-fix graph of the same keyframes converges in about
+        # eight and puts the conic problem next to its minimum.
+        from dataclasses import replace
+
+        position_graph = FlightGraph(graph.flight, build_keyframes(graph.flight, replace(options, measurement=MeasurementKind.POSITION)), replace(options, measurement=MeasurementKind.POSITION))
+        values0, pre = solve_batch(position_graph, values0, position_graph.options)
+        diagnostics_pre = {"position_warm_start_iterations": pre.iterations}
     report(0.2)
     values, batch_report = solve_batch(graph, values0, options)
     report(0.8)
     covariances = None
     diagnostics = {"iterations": batch_report.iterations, "initial_error": batch_report.initial_error,
                    "final_error": batch_report.final_error, "converged": batch_report.converged,
-                   "solver": batch_report.solver, "optimize_seconds": batch_report.seconds}
+                   "solver": batch_report.solver, "optimize_seconds": batch_report.seconds, **diagnostics_pre}
     if options.marginals:
         marginal_start = time.perf_counter()
         try:

@@ -43,14 +43,17 @@ class SmootherOptions:
     Measurement: ``measurement`` kind, ``conic_points`` points sampled per ring, ``edge_noise_px``
     (None: self-calibrated from ring disagreement, see fgloc.measurements), ``robust`` kernel with
     its threshold at the ``robust_quantile`` of the chi-square of the factor's dimension.
-    Process: random-walk densities (unit/sqrt(s)) of the rope length, the camera-frame offset ``dt``,
-    the camera time offset (prior sigma ``time_offset_prior_sigma`` s around 0) and the marker centres; ``rope_sigma`` (m) of the rope constraint (sag, stretch, the rope
-    entering the bird off its origin). Priors at the first keyframe: rope length (around flight.yaml's
+    Process: random-walk densities (unit/sqrt(s)) of the rope length, the camera-frame offset
+    ``dt``, the camera time offset (prior sigma ``time_offset_prior_sigma`` s around 0) and the
+    marker centres; ``rope_sigma`` (m) of the rope constraint (a taut 7 m rope under the bird is
+    straight to millimetres; the rope's entry point moves with the bird's tilt by a few). The rope,
+    dt and marker priors are the UKF's (fgloc.ukf.filter.FilterOptions), so that filter and
+    smoothers compare on the same prior knowledge. Priors at the first keyframe: rope length (around flight.yaml's
     nominal), ``dt`` (around 0), marker centres (around flight.yaml), biases (around 0), position and
     velocity (around the initialization). ``ahrs_interval`` (s): spacing of AHRS rotation factors;
     the AHRS errors are time-correlated, so one factor per interval keeps the graph from averaging
-    a correlated error as if it were white. ``max_imu_gap`` (s): longer IMU gaps break the IMU chain (bridged by velocity continuity within
-    ``gap_acceleration`` m/s^2).
+    a correlated error as if it were white. ``max_imu_gap`` (s): longer IMU gaps break the IMU chain
+    (bridged by velocity continuity within ``gap_acceleration`` m/s^2).
     Fixed lag: ``lag`` (s), ISAM2's ``relinearize_threshold`` and ``relinearize_skip``,
     ``head_covariance`` (pose and velocity sigmas of the head estimate), ``covariance_interval`` (s)
     between marginals of the lagged estimate (held in between), ``fixed_lag_stride``: the fixed-lag
@@ -69,15 +72,15 @@ class SmootherOptions:
     robust_quantile: float = 0.99
     conic_points: int = 8
     edge_noise_px: float | None = None
-    rope_sigma: float = 0.02
+    rope_sigma: float = 0.005
     rope_walk: float = 1e-3
     offset_walk: float = 1e-4
     time_offset_walk: float = 1e-5
     time_offset_prior_sigma: float = 0.02
     marker_walk: float = 1e-4
-    rope_prior_sigma: float = 0.2
-    offset_prior_sigma: float = 0.1
-    marker_prior_sigma: float = 0.05
+    rope_prior_sigma: float = 0.1
+    offset_prior_sigma: float = 0.05
+    marker_prior_sigma: float = 0.03
     gyro_bias_prior_sigma: float = 1e-3
     accel_bias_prior_sigma: float = 0.02
     position_prior_sigma: float = 1.0
