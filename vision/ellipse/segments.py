@@ -88,6 +88,10 @@ def run_lsd(gray_u8: np.ndarray, config: DetectorConfig) -> np.ndarray:
     lsd = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD, config.lsd_scale)
     k = int(config.lsd_upsample)
     image = gray_u8 if k <= 1 else cv2.resize(gray_u8, None, fx=k, fy=k, interpolation=cv2.INTER_LINEAR)
+    if config.lsd_presmooth > 0:
+        # Light smoothing stops LSD growing regions on pixel noise (fewer, cleaner segments, about
+        # half the time); the ridge is still located on the unsmoothed image's gradients.
+        image = cv2.GaussianBlur(image, (0, 0), config.lsd_presmooth * k)
     lines = lsd.detect(image)[0]
     if lines is None:
         return np.zeros((0, 4), np.float64)
