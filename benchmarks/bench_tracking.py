@@ -145,13 +145,14 @@ def peers_table(tasks: dict[str, dict]) -> dict | None:
         return json.loads(out_file.read_text())
 
 
-def pipeline_runs(directory: Path, repeats: int, settings: PipelineConfig) -> dict:
-    """Success rates and speed of the pipeline on one segment (median over ``repeats`` runs)."""
+def pipeline_runs(directory: Path, repeats: int, settings: PipelineConfig, rows=None) -> dict:
+    """Success rates and speed of the pipeline on one segment (median over ``repeats`` runs);
+    ``rows`` restricts it to those frames."""
     config = read_config(directory / "flight.yaml")
     truth = read_truth(directory / "truth_conics.csv", config.camera.model)
     runs = []
     for _ in range(repeats):
-        conics, stats = run_vision(directory, settings=settings)
+        conics, stats = run_vision(directory, settings=settings, rows=rows)
         runs.append((stats.fps, conics, stats))
     runs.sort(key=lambda r: r[0])
     fps, conics, stats = runs[len(runs) // 2]
@@ -268,6 +269,11 @@ def main() -> None:
     for name, directory in directories.items():
         repeats = args.repeats if name == "flight2" else 1
         vision["flights"][name] = pipeline_runs(directory, repeats, settings)
+    # Detection alone (no tracking: proposals + ellipse detection on every 4th frame), which
+    # exercises the proposal network on every frame instead of only when a track is lost.
+    for name, directory in directories.items():
+        frames = len(pd.read_csv(directory / FRAMES_CSV))
+        vision["flights"][name]["detection_only"] = pipeline_runs(directory, 1, PipelineConfig(use_tracking=False), rows=range(0, frames, 4))
     if args.e2e and "flight2" in directories:
         vision["end_to_end_flight2"] = end_to_end(directories["flight2"], "flight2", args.start, args.seconds)
     (RESULTS / "vision_pipeline.json").write_text(json.dumps(vision, indent=2))
@@ -276,6 +282,10 @@ def main() -> None:
     for name, r in vision["flights"].items():
         stages = " ".join(f"{k} {v:.1f}" for k, v in r["ms_per_frame_by_stage"].items())
         print(f"{name:<10}{100 * r['vp']:>7.1f}%{100 * r['vped']:>7.1f}%{r['wrong_conics']:>7}{r['median_center_error_px']:>8.3f}{r['fps_median']:>8.1f}  {stages}")
+    print("\nDetection only (no tracking; every 4th frame): proposals + ellipse detection")
+    for name, r in vision["flights"].items():
+        d = r["detection_only"]
+        print(f"{name:<10}{100 * d['vp']:>7.1f}%{100 * d['vped']:>7.1f}%{d['wrong_conics']:>7}{d['median_center_error_px']:>8.3f}{d['fps_median']:>8.1f}")
     if "end_to_end_flight2" in vision:
         e2e = vision["end_to_end_flight2"]
         print("\nEnd to end on flight2 (per-axis ME E/N/U, m): conic-level measurements vs video -> vision")

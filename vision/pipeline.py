@@ -511,23 +511,97 @@ class VisionProcessor:
             if len(candidates) >= len(missing):
                 break  # proposals come best first: the rest would only cost detector time
         self.timing["detect"] += time.perf_counter() - start
-        if not candidates:
+        if len(candidates) == 1 and not found and len(missing) >= 2:
+            if self._adopt_by_partner(candidates[0], missing, full, small, t, found, regions):
+                return
+        if candidates:
+            self._adopt(candidates, missing, found, regions, small, t)
+        self._search_partners(full, small, t, found, regions)
+
+    def _adopt_by_partner(self, candidate: RingDetection, missing, full, small, t, found, regions) -> bool:
+        """One marker found, nothing known: each identity hypothesis predicts where the partner is;
+        the hypothesis whose partner ROI holds a ring wins and both markers are adopted. False when
+        no hypothesis is confirmed (the caller then decides by the layout cost alone)."""
+        if self.layout is None:
+            return False
+        predicted = self.layout.predict(t)
+        here = self._undistorted(candidate.raw_center)
+        confirmed = []
+        for marker in missing:
+            partners = [m for m in missing if m != marker and m in predicted]
+            if marker not in predicted or not partners:
+                continue
+            trial: dict[int, tuple[RingDetection, Source]] = {marker: (candidate, Source.DETECT)}
+            for partner in partners:
+                guess = here + predicted[partner] - predicted[marker]
+                raw = self.rings.camera.distort_pixels(guess[None])[0]
+                if not self.rings.camera.contains(raw[None], margin=0.5 * self.nominal_radius)[0]:
+                    continue
+                half = self._roi_half(candidate.radius) * 1.25
+                detection = self.rings.detect(full, (float(raw[0]), float(raw[1])), half)
+                if detection is not None and np.hypot(detection.raw_center[0] - candidate.raw_center[0], detection.raw_center[1] - candidate.raw_center[1]) > candidate.radius:
+                    trial[partner] = (detection, Source.DETECT)
+            if len(trial) > 1:
+                confirmed.append(trial)
+        if len(confirmed) != 1:
+            return False  # none, or both hypotheses confirmed (ambiguous): no decision here
+        for marker, (detection, _) in confirmed[0].items():
+            regions.append(RegionRecord(detection.raw_center, self._roi_half(detection.radius), marker, Source.DETECT, True))
+            self._start(marker, detection, small, found)
+        return True
+
+    def _search_partners(self, full, small, t, found, regions) -> None:
+        """A marker still missing while another is found: the predicted layout says where it sits
+        relative to the found one, so its ROI is searched directly (proposals can miss a marker
+        right beside another one)."""
+        if self.layout is None or not found:
             return
+        missing = [m for m in self.marker_ids if m not in found and m not in self.tracks]
+        if not missing:
+            return
+        predicted = self.layout.predict(t)
+        anchors = [(m, self._undistorted(d.raw_center)) for m, (d, _) in found.items() if m in predicted]
+        if not anchors:
+            return
+        start = time.perf_counter()
+        for marker in missing:
+            if marker not in predicted:
+                continue
+            guess = np.mean([p + predicted[marker] - predicted[m] for m, p in anchors], axis=0)
+            raw = self.rings.camera.distort_pixels(guess[None])[0]
+            if not self.rings.camera.contains(raw[None], margin=0.5 * self.nominal_radius)[0]:
+                continue
+            radius = float(np.mean([d.radius for d, _ in found.values()]))
+            half = self._roi_half(radius) * 1.25  # the layout is good to a fraction of the marker size
+            detection = self.rings.detect(full, (float(raw[0]), float(raw[1])), half)
+            regions.append(RegionRecord((float(raw[0]), float(raw[1])), half, marker if detection else None, Source.DETECT, detection is not None))
+            if detection is None or any(np.hypot(detection.raw_center[0] - d.raw_center[0], detection.raw_center[1] - d.raw_center[1]) < 0.5 * d.radius for d, _ in found.values()):
+                continue
+            self._start(marker, detection, small, found)
+        self.timing["detect"] += time.perf_counter() - start
+
+    def _start(self, marker: int, detection: RingDetection, small: np.ndarray, found) -> None:
+        found[marker] = (detection, Source.DETECT)
+        if self.settings.use_tracking:
+            ds = self.settings.downscale
+            center = (detection.raw_center[0] / ds, detection.raw_center[1] / ds)
+            self.tracks.start(marker, small, center, (2 * detection.radius / ds, 2 * detection.radius / ds))
+            self.misses[marker] = 0
+            self.previous[marker] = detection
+
+    def _adopt(self, candidates, missing, found, regions, small, t) -> None:
+        """Identities for verified candidates, and their trackers."""
+        ds = self.settings.downscale
         points = np.array([self._undistorted(c.raw_center) for c in candidates])
         fixed = {m: self._undistorted(d.raw_center) for m, (d, _) in found.items()}
         fixed.update({m: self._undistorted(tuple(np.asarray(c) * ds)) for m, c in self.tracks.positions().items() if m not in fixed})
         assignment = self._assign(points, missing, fixed, t)
         for index, marker in assignment.items():
             detection = candidates[index]
-            found[marker] = (detection, Source.DETECT)
             for region in regions:
                 if region.marker is None and region.verified and np.hypot(region.center[0] - detection.raw_center[0], region.center[1] - detection.raw_center[1]) < region.half_size:
                     region.marker = marker
-            if s.use_tracking:
-                center = (detection.raw_center[0] / ds, detection.raw_center[1] / ds)
-                self.tracks.start(marker, small, center, (2 * detection.radius / ds, 2 * detection.radius / ds))
-                self.misses[marker] = 0
-                self.previous[marker] = detection
+            self._start(marker, detection, small, found)
 
     def _assign(self, points: np.ndarray, missing: list[int], fixed: dict[int, np.ndarray], t: float) -> dict[int, int]:
         """Identities of verified candidates: a marker seen in the last few frames keeps its id when a
