@@ -113,3 +113,13 @@ def test_smooth_cli_writes_estimate(tmp_path, simulation) -> None:
     assert len(estimate) > 50 and "std_east" in estimate.to_frame().columns
     bad = CliRunner().invoke(app, ["smooth", str(directory), "--method", "nope", "--out", str(tmp_path / "x")])
     assert bad.exit_code == 2 and "nope" in bad.output
+
+
+def test_isam2_over_the_whole_flight_agrees_with_batch() -> None:
+    flight = simulate(load_scenario("flight2"), seed=204, duration=6.0).flight
+    incremental = run_smoother(flight, SmootherMethod.ISAM2, SmootherOptions())
+    full = run_smoother(flight, SmootherMethod.BATCH, SmootherOptions())
+    assert np.all(rmse(incremental.trajectory, flight.truth) < 0.1)
+    # Same model, same data: the two estimates differ by far less than the error scale.
+    position = np.column_stack([np.interp(full.trajectory.t, incremental.trajectory.t, incremental.trajectory.position[:, k]) for k in range(3)])
+    assert np.sqrt(np.mean((position - full.trajectory.position) ** 2)) < 0.05
