@@ -25,7 +25,9 @@ def _normalize(gray: np.ndarray) -> np.ndarray:
 class HeatmapConfig:
     """Detection threshold on the heatmap probability and the maximum number of proposals."""
 
-    threshold: float = 0.3
+    # Measured on 33 frames of three unseen flights: recall 1.0 with 0.24 false proposals per frame
+    # at 0.5 (2.1 at 0.3); false ones only cost a verification by the ellipse detector.
+    threshold: float = 0.5
     max_count: int = 8
 
 

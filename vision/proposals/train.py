@@ -286,18 +286,22 @@ def train_heatmap(
     cv2.setNumThreads(cv_threads)
     report = TrainReport(iteration, time.perf_counter() - start, smoothed)
     if validation:
-        report.validation = evaluate_proposals(lambda image: _torch_propose(model, image), validation)
+        from vision.proposals.heatmap import HeatmapConfig
+
+        report.validation = {**evaluate_proposals(lambda image: _torch_propose(model, image), validation), "threshold": HeatmapConfig().threshold}
     return model, report
 
 
 def _torch_propose(model: HeatmapNet, image: np.ndarray):
     from vision.proposals.common import Proposal, local_maxima
+    from vision.proposals.heatmap import HeatmapConfig
 
     with torch.no_grad():
         h, w = image.shape
         padded = cv2.copyMakeBorder(image, 0, (-h) % STRIDE, 0, (-w) % STRIDE, cv2.BORDER_REPLICATE)
         out = model(torch.from_numpy(normalize(padded)))[0].numpy()
-    return [Proposal((c * STRIDE, r * STRIDE), float(np.exp(out[1, r, c])), float(out[0, r, c])) for r, c in local_maxima(out[0], 2, 0.3, 8)]
+    threshold = HeatmapConfig().threshold
+    return [Proposal((c * STRIDE, r * STRIDE), float(np.exp(out[1, r, c])), float(out[0, r, c])) for r, c in local_maxima(out[0], 2, threshold, 8)]
 
 
 def evaluate_proposals(propose: Callable, samples: Sequence[FrameSample]) -> dict:
