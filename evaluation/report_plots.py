@@ -18,7 +18,7 @@ from matplotlib.figure import Figure  # noqa: E402
 
 from evaluation.comparison import AXES, Comparison  # noqa: E402
 
-METHOD_COLORS = {"ukf": "tab:blue", "fixed-lag": "tab:orange", "batch": "tab:green", "ukf-vector": "tab:purple"}
+METHOD_COLORS = {"ukf": "tab:blue", "fixed-lag": "tab:orange", "batch": "tab:green", "ukf-vector": "tab:purple", "ukf-bias": "tab:cyan"}
 COMPONENT_COLORS = ("tab:red", "tab:green", "tab:blue")  # x/E, y/N, z/U
 OUTAGE_COLOR = "#f6d5d5"  # light red: distinct from the grey Cramer-Rao band
 DPI = 110

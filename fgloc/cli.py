@@ -239,7 +239,7 @@ def compare(
     out: Path = typer.Option(..., help="Report folder; replaced whole on success, left as it was on failure."),
     measurement: str = typer.Option("position", help="Smoothers' vision factor: position (marker fixes) or conic."),
     video: bool | None = typer.Option(None, "--video/--no-video", help="Run the vision pipeline on the flight's video first (default: when it has one)."),
-    methods: str = typer.Option("ukf,fixed-lag,batch", help="Comma-separated methods: ukf, fixed-lag, batch."),
+    methods: str = typer.Option("ukf,fixed-lag,batch", help="Comma-separated methods: ukf, ukf-bias, fixed-lag, batch."),
     force: bool = typer.Option(False, help="Replace a non-empty OUT that is not a previous comparison."),
 ) -> None:
     """Run the UKF, fixed-lag and batch smoothers on one flight's conics, evaluate them against the
@@ -335,8 +335,8 @@ def smooth(
 def filter_command(
     directory: Path = typer.Argument(..., help="Flight directory with conics.csv."),
     out: Path = typer.Option(..., "--out", help="Output folder for estimate.csv (must be empty unless --force)."),
-    method: str = typer.Option("ukf", "--method", help="ukf (UKF on Lie groups) or ukf-vector (additive-quaternion baseline)."),
-    imu_bias: bool = typer.Option(False, "--imu-bias", help="Also estimate IMU biases (extension beyond the paper's state)."),
+    method: str = typer.Option("ukf", "--method", help="ukf (UKF on Lie groups, the paper's state), ukf-bias (plus IMU bias states) or ukf-vector (additive-quaternion baseline)."),
+    imu_bias: bool = typer.Option(False, "--imu-bias", help="Same as --method ukf-bias (kept for existing scripts)."),
     force: bool = typer.Option(False, "--force", help="Overwrite a non-empty output folder."),
 ) -> None:
     """Filter a flight with the paper's UKF: writes OUT/estimate.csv (with std_ columns) and filter.json."""
@@ -353,15 +353,19 @@ def filter_command(
         chosen = FilterMethod(method)
     except ValueError as error:
         raise EstimationError(f"--method {method!r}: use one of {[m.value for m in FilterMethod]}") from error
+    if imu_bias:
+        if chosen is FilterMethod.UKF_VECTOR:
+            raise EstimationError("--imu-bias: the vector baseline keeps the paper's state (use --method ukf-bias)")
+        chosen = FilterMethod.UKF_BIAS
     if out.exists() and any(out.iterdir()) and not force:  # refuse before the work, not after
         raise OutputExistsError(f"{out} is not empty (use --force to overwrite)")
     flight = load_flight(directory)
     columns = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn())
     with Progress(*columns, console=console) as bar:
         task = bar.add_task(f"filtering ({chosen.value})", total=1.0)
-        result = run_filter(flight, chosen, FilterOptions(estimate_imu_bias=imu_bias), progress=lambda f: bar.update(task, completed=f))
+        result = run_filter(flight, chosen, FilterOptions(), progress=lambda f: bar.update(task, completed=f))
     summary = {
-        "method": chosen.value, "imu_bias": imu_bias, "runtime_s": result.runtime, "used": result.used, "gated": result.gated,
+        "method": chosen.value, "imu_bias": chosen is FilterMethod.UKF_BIAS, "runtime_s": result.runtime, "used": result.used, "gated": result.gated,
         "forced": result.forced, "edge_noise_px": result.edge_noise_px,
         "cholesky_repairs": result.diagnostics.jitter_repairs + result.diagnostics.eigen_clips,
         "nonfinite_rejections": result.diagnostics.nonfinite_rejections,

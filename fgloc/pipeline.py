@@ -48,9 +48,11 @@ Progress = Callable[[str, float], None]
 
 
 class Method(str, Enum):
-    """The estimators :func:`compare` runs: the paper's UKF and the two factor-graph smoothers."""
+    """The estimators :func:`compare` can run: the paper's UKF (``ukf-bias``: with IMU bias states)
+    and the two factor-graph smoothers."""
 
     UKF = "ukf"
+    UKF_BIAS = "ukf-bias"
     FIXED_LAG = "fixed-lag"
     BATCH = "batch"
 
@@ -139,10 +141,10 @@ def run_method(flight: Flight, method: Method, measurement: str, filter_options=
     report = progress or (lambda fraction: None)
     start, cpu_start = time.perf_counter(), time.process_time()
     try:
-        if method is Method.UKF:
+        if method in (Method.UKF, Method.UKF_BIAS):
             from fgloc.ukf.filter import FilterMethod, FilterOptions, run_filter
 
-            result = run_filter(flight, FilterMethod.UKF, filter_options or FilterOptions(), progress=report)
+            result = run_filter(flight, FilterMethod(method.value), filter_options or FilterOptions(), progress=report)
             counts = {"used": result.used, "gated": result.gated, "forced": result.forced, "edge_noise_px": result.edge_noise_px}
             estimate, covariance, diagnostics = result.trajectory, result.position_covariance, counts
         else:
@@ -204,7 +206,7 @@ def compare(
     """Compare filter and smoothers on a flight and write the report folder ``out`` (see the module
     docstring for what is written and the failure policy).
 
-    ``methods``: any of ukf, fixed-lag, batch (in that order of running). ``measurement``: the
+    ``methods``: any of ukf, ukf-bias, fixed-lag, batch (run in the order given). ``measurement``: the
     smoothers' vision factor, ``position`` (marker-centre fixes, the filter's measurement) or
     ``conic`` (direct conic factor); the UKF always uses fixes. ``use_video``: :class:`VideoMode`
     or a bool. ``progress(stage, fraction)`` with stages vision, ukf, fixed-lag, batch, bound,
@@ -249,7 +251,7 @@ def compare(
         conics_source = f"conics.csv as found ({count} conics)"
         if mode is VideoMode.AUTO and video and not vision_available:
             notes.append(f"The flight has a video but the vision pipeline is not available ({vision_problem}); conics.csv was used.")
-    if measurement == "conic" and Method.UKF in methods:
+    if measurement == "conic" and (Method.UKF in methods or Method.UKF_BIAS in methods):
         notes.append("The UKF always uses marker-position fixes (the paper's filter); 'conic' applies to the smoothers.")
     runs = []
     for method in methods:

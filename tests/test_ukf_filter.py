@@ -61,7 +61,7 @@ def test_exact_fix_times_agrees_with_frame_updates(flight, result):
 
 
 def test_imu_bias_extension(flight):
-    extended = run_filter(flight, FilterMethod.UKF, FilterOptions(estimate_imu_bias=True))
+    extended = run_filter(flight, FilterMethod.UKF_BIAS)
     s = summarize(extended.trajectory, flight.truth, extended.position_covariance, settle_time=10.0)
     assert np.all(s.me < 0.07), s.me
     for name in ("bg_x", "ba_z"):

@@ -62,9 +62,12 @@ from fgloc.ukf.slung_load import (
 
 
 class FilterMethod(str, Enum):
-    """``ukf``: the paper's UKF on Lie groups; ``ukf-vector``: the additive-quaternion baseline."""
+    """``ukf``: the paper's UKF on Lie groups with exactly the paper's state; ``ukf-bias``: the same
+    filter with gyro and accel bias states added (extension); ``ukf-vector``: the additive-quaternion
+    baseline (paper's state)."""
 
     UKF = "ukf"
+    UKF_BIAS = "ukf-bias"
     UKF_VECTOR = "ukf-vector"
 
 
@@ -88,9 +91,17 @@ class FilterOptions:
     master pose uncertainty it is transformed with (position sigma and attitude sigmas times the
     lever), plus the residual camera time-sync uncertainty ``time_sync_sigma`` [s] times the rate of
     change of the fix (UAV rotation and bird-UAV relative velocity).
-    Extension beyond the paper's state: ``estimate_imu_bias`` adds gyro and accel bias states
-    (random walks with flight.yaml's bias random-walk densities; priors ``initial_gyro_bias_sigma``
-    [rad/s] and ``initial_accel_bias_sigma`` [m/s^2], generous values for an ADIS16488-class IMU).
+    Unmodelled IMU biases (paper's state, :attr:`FilterMethod.UKF` and the vector baseline): with
+    ``bias_equivalent_noise`` the gyro/accel densities add the white noise equivalent to a bias held
+    over ``bias_window`` [s] (:func:`bias_equivalent_densities`; turn-on level from flight.yaml
+    metadata ``imu_initial_bias_sigma`` when stated, else the bias priors below).
+    Time-correlated AHRS errors: each used sample's variance is multiplied by
+    :func:`correlated_sample_factor` for ``ahrs_interval`` and the correlation times
+    ``ahrs_tilt_correlation`` / ``ahrs_heading_correlation`` [s] (first-order Gauss-Markov; 0 = white).
+    Bias states (:attr:`FilterMethod.UKF_BIAS`, extension beyond the paper's state): random walks
+    with flight.yaml's bias random-walk densities; priors ``initial_gyro_bias_sigma`` [rad/s] and
+    ``initial_accel_bias_sigma`` [m/s^2] (generous values for an ADIS16488-class IMU), or flight.yaml's
+    stated turn-on levels when ``bias_prior_from_flight``.
     Gating: ``gate_probability`` chi-square acceptance (None disables); after
     ``max_consecutive_gated`` rejections in a row of one stream the next measurement is accepted
     unconditionally (a filter that has lost track must be able to recover).
@@ -117,9 +128,13 @@ class FilterOptions:
     gate_probability: float | None = 0.9999
     max_consecutive_gated: int = 30
     master_consider: bool = True
-    estimate_imu_bias: bool = False
     initial_gyro_bias_sigma: float = 1.75e-4
     initial_accel_bias_sigma: float = 0.01
+    bias_prior_from_flight: bool = False
+    bias_equivalent_noise: bool = True
+    bias_window: float = 1.0
+    ahrs_tilt_correlation: float = 5.0
+    ahrs_heading_correlation: float = 60.0
 
 
 @dataclass
@@ -328,11 +343,34 @@ def group_noise(schedule: Schedule, group: FrameGroup, velocity: np.ndarray, pos
     return R
 
 
-def ahrs_covariance(flight: Flight, R_GL: np.ndarray) -> np.ndarray:
-    """AHRS noise about L's axes: flight.yaml roll/pitch and heading sigmas given about G's axes."""
+def ahrs_covariance(flight: Flight, R_GL: np.ndarray, options: FilterOptions | None = None) -> np.ndarray:
+    """AHRS noise about L's axes: flight.yaml roll/pitch and heading sigmas given about G's axes.
+
+    With ``options`` (the covariance of a fused sample, not of the prior) each axis' variance is
+    multiplied by the correlation factor :func:`correlated_sample_factor` for the AHRS sample
+    interval ``options.ahrs_interval`` and the tilt / heading correlation times."""
     a = flight.config.ahrs
-    S_G = np.diag([a.roll_pitch_sigma**2, a.roll_pitch_sigma**2, a.heading_sigma**2])
-    return R_GL.T @ S_G @ R_GL
+    variances = np.array([a.roll_pitch_sigma**2, a.roll_pitch_sigma**2, a.heading_sigma**2])
+    if options is not None:
+        tilt = correlated_sample_factor(options.ahrs_interval, options.ahrs_tilt_correlation)
+        heading = correlated_sample_factor(options.ahrs_interval, options.ahrs_heading_correlation)
+        variances = variances * np.array([tilt, tilt, heading])
+    return R_GL.T @ np.diag(variances) @ R_GL
+
+
+def correlated_sample_factor(interval: float, correlation_time: float) -> float:
+    """Variance factor ``(1 + rho) / (1 - rho)``, ``rho = exp(-interval / correlation_time)``, for
+    fusing samples of a first-order Gauss-Markov error as if they were white.
+
+    The mean of ``N`` samples ``interval`` apart of a stationary Gauss-Markov error of variance
+    ``s^2`` has variance ``s^2 (1 + rho) / (N (1 - rho))`` for large ``N``: samples fused as independent
+    with their variance multiplied by this factor give the filter the information the stream really
+    carries over long spans (one sample still cannot be trusted beyond ``s``). 1 for white errors
+    (``correlation_time`` <= 0) or samples far apart."""
+    if correlation_time <= 0.0 or interval <= 0.0:
+        return 1.0 if correlation_time <= 0.0 else float("inf")
+    rho = float(np.exp(-interval / correlation_time))
+    return (1.0 + rho) / (1.0 - rho)
 
 
 def initial_state(flight: Flight, schedule: Schedule, layout: StateLayout, options: FilterOptions) -> tuple[State, np.ndarray]:
@@ -379,17 +417,56 @@ def initial_state(flight: Flight, schedule: Schedule, layout: StateLayout, optio
     P[tfk, p] = P[p, tfk].T
     if layout.imu_bias:
         b = 3 + layout.bias
-        P[b : b + 3, b : b + 3] = options.initial_gyro_bias_sigma**2 * np.eye(3)
-        P[b + 3 : b + 6, b + 3 : b + 6] = options.initial_accel_bias_sigma**2 * np.eye(3)
+        sigma_g, sigma_a = (turn_on_bias_sigma(flight, options) if options.bias_prior_from_flight
+                            else (options.initial_gyro_bias_sigma, options.initial_accel_bias_sigma))
+        P[b : b + 3, b : b + 3] = sigma_g**2 * np.eye(3)
+        P[b + 3 : b + 6, b + 3 : b + 6] = sigma_a**2 * np.eye(3)
     return State(R_GL[None].copy(), vector), 0.5 * (P + P.T)
 
 
-def process_noise(flight: Flight, options: FilterOptions) -> ProcessNoise:
-    """Process noise densities from flight.yaml's IMU and the options' random walks."""
+def turn_on_bias_sigma(flight: Flight, options: FilterOptions) -> tuple[float, float]:
+    """One-sigma turn-on (residual) IMU bias levels (gyro rad/s, accel m/s^2): flight.yaml's
+    ``metadata.imu_initial_bias_sigma`` when the flight states them (the simulator does; a datasheet
+    would), else the options' bias priors ``initial_gyro_bias_sigma``/``initial_accel_bias_sigma``."""
+    stated = flight.config.metadata.get("imu_initial_bias_sigma") or {}
+    try:
+        gyro = float(stated.get("gyro", options.initial_gyro_bias_sigma))
+        accel = float(stated.get("accel", options.initial_accel_bias_sigma))
+    except (AttributeError, TypeError, ValueError):
+        return options.initial_gyro_bias_sigma, options.initial_accel_bias_sigma
+    return gyro, accel
+
+
+def bias_equivalent_densities(flight: Flight, options: FilterOptions) -> tuple[float, float]:
+    """White-noise densities (gyro rad/s/sqrt(Hz), accel m/s^2/sqrt(Hz)) equivalent to the IMU biases
+    the paper's state does not carry.
+
+    A bias ``b`` that stays constant over a window ``T_w`` (``options.bias_window``) integrates to an
+    angle (velocity) error ``b T_w`` of variance ``sigma_b^2 T_w^2``; white noise of density ``q``
+    integrates to ``q^2 T_w``. Equal variances at the window give ``q^2 = sigma_b^2 T_w``. The bias
+    level ``sigma_b^2`` is the turn-on level (:func:`turn_on_bias_sigma`) plus the flight-averaged
+    growth of flight.yaml's bias random walk, ``sigma_rw^2 D / 2`` over a flight of ``D`` s."""
     imu = flight.config.imu
+    duration = float(flight.imu.t[-1] - flight.imu.t[0]) if len(flight.imu.t) > 1 else 0.0
+    gyro0, accel0 = turn_on_bias_sigma(flight, options)
+    var_g = gyro0**2 + imu.gyro_bias_random_walk**2 * duration / 2.0
+    var_a = accel0**2 + imu.accel_bias_random_walk**2 * duration / 2.0
+    return float(np.sqrt(var_g * options.bias_window)), float(np.sqrt(var_a * options.bias_window))
+
+
+def process_noise(flight: Flight, options: FilterOptions, imu_bias: bool = False) -> ProcessNoise:
+    """Process noise densities from flight.yaml's IMU and the options' random walks. Without IMU bias
+    states (``imu_bias`` False) and with ``options.bias_equivalent_noise``, the gyro and accel
+    densities add (in quadrature) the bias-equivalent white noise of
+    :func:`bias_equivalent_densities`."""
+    imu = flight.config.imu
+    gyro = imu.gyro_noise_density * options.imu_noise_scale
+    accel = imu.accel_noise_density * options.imu_noise_scale
+    if options.bias_equivalent_noise and not imu_bias:
+        q_g, q_a = bias_equivalent_densities(flight, options)
+        gyro, accel = float(np.hypot(gyro, q_g)), float(np.hypot(accel, q_a))
     return ProcessNoise(
-        gyro=imu.gyro_noise_density * options.imu_noise_scale,
-        accel=imu.accel_noise_density * options.imu_noise_scale,
+        gyro=gyro, accel=accel,
         rope=options.rope_density, dt=options.dt_density, tf=options.tf_density,
         gyro_bias=imu.gyro_bias_random_walk, accel_bias=imu.accel_bias_random_walk,
     )
@@ -479,13 +556,14 @@ def prepare(flight: Flight, options: FilterOptions) -> tuple[list[FiducialFix], 
 
 
 def run_manifold_filter(flight: Flight, options: FilterOptions = FilterOptions(),
-                        progress: Callable[[float], None] | None = None) -> FilterResult:
-    """The paper's UKF on Lie groups over a flight (see :func:`run_filter`)."""
+                        progress: Callable[[float], None] | None = None, imu_bias: bool = False) -> FilterResult:
+    """The paper's UKF on Lie groups over a flight (see :func:`run_filter`); ``imu_bias`` adds the
+    bias states (:attr:`FilterMethod.UKF_BIAS`)."""
     started = time.perf_counter()
     fixes, schedule = prepare(flight, options)
-    layout = StateLayout(flight.config.marker_ids, options.estimate_imu_bias)
+    layout = StateLayout(flight.config.marker_ids, imu_bias)
     ukf = UnscentedFilter(layout.space, options.unscented)
-    noise = process_noise(flight, options)
+    noise = process_noise(flight, options, imu_bias)
     mean, P = initial_state(flight, schedule, layout, options)
     gate = _Gate(options)
     used = {k.value: 0 for k in MeasurementKind}
@@ -535,7 +613,7 @@ def run_manifold_filter(flight: Flight, options: FilterOptions = FilterOptions()
             else:
                 R_ref = schedule.ahrs_R[action.index]
                 h = lambda pts, w, R_ref=R_ref: ahrs_model(pts, w, R_ref)  # noqa: E731
-                mean, P, result = ukf.update(mean, P, h, np.zeros(3), ahrs_covariance(flight, R_ref),
+                mean, P, result = ukf.update(mean, P, h, np.zeros(3), ahrs_covariance(flight, R_ref, options),
                                              gate=gate.threshold("ahrs", 3))
                 if gate.record("ahrs", result.gated):
                     forced["ahrs"] += 1
@@ -549,7 +627,7 @@ def run_manifold_filter(flight: Flight, options: FilterOptions = FilterOptions()
     consider = consider_covariance(flight, schedule.output_t, out_x[:, 0:3]) if options.master_consider else None
     trajectory, P_pos = trajectory_from_samples(flight, schedule.output_t, out_R, out_x, out_P, consider)
     return FilterResult(
-        trajectory=trajectory, method=FilterMethod.UKF, used=used, gated=gated, forced=forced,
+        trajectory=trajectory, method=FilterMethod.UKF_BIAS if imu_bias else FilterMethod.UKF, used=used, gated=gated, forced=forced,
         runtime=time.perf_counter() - started, position_covariance=P_pos, diagnostics=ukf.diagnostics,
         edge_noise_px=fixes[0].edge_noise_px, updates=updates,
     )
@@ -559,13 +637,13 @@ def run_filter(flight: Flight, method: FilterMethod = FilterMethod.UKF, options:
                progress: Callable[[float], None] | None = None) -> FilterResult:
     """Filter a flight's conics, IMU, AHRS and master solution into the bird's trajectory.
 
-    ``method``: :attr:`FilterMethod.UKF` (paper's UKF on Lie groups) or
-    :attr:`FilterMethod.UKF_VECTOR` (additive-quaternion baseline in filterpy). ``progress`` is
-    called with the fraction done. Raises :class:`fgloc.errors.EstimationError` when the flight has
-    no usable conics."""
+    ``method``: :attr:`FilterMethod.UKF` (paper's UKF on Lie groups, the paper's state),
+    :attr:`FilterMethod.UKF_BIAS` (the same with IMU bias states) or :attr:`FilterMethod.UKF_VECTOR`
+    (additive-quaternion baseline in filterpy). ``progress`` is called with the fraction done.
+    Raises :class:`fgloc.errors.EstimationError` when the flight has no usable conics."""
     method = FilterMethod(method)
-    if method is FilterMethod.UKF:
-        return run_manifold_filter(flight, options, progress)
+    if method in (FilterMethod.UKF, FilterMethod.UKF_BIAS):
+        return run_manifold_filter(flight, options, progress, imu_bias=method is FilterMethod.UKF_BIAS)
     from fgloc.ukf.vector_baseline import run_vector_filter
 
     return run_vector_filter(flight, options, progress)

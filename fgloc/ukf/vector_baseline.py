@@ -15,7 +15,6 @@ posterior, as in the manifold filter.
 from __future__ import annotations
 
 import time
-from dataclasses import replace
 from typing import Callable
 
 import numpy as np
@@ -73,7 +72,6 @@ def run_vector_filter(flight: Flight, options: FilterOptions = FilterOptions(),
     """The additive-quaternion UKF (filterpy) on the same schedule and measurements as
     :func:`fgloc.ukf.filter.run_manifold_filter`."""
     started = time.perf_counter()
-    options = replace(options, estimate_imu_bias=False)  # the baseline keeps the paper's state
     fixes, schedule = prepare(flight, options)
     layout = StateLayout(flight.config.marker_ids)
     noise = process_noise(flight, options)
@@ -197,7 +195,7 @@ def run_vector_filter(flight: Flight, options: FilterOptions = FilterOptions(),
                 R_ref = schedule.ahrs_R[action.index]
                 zero = np.zeros((1, 3))
                 hx = lambda x, R_ref=R_ref: ahrs_model(_batch(x), zero, R_ref)[0]  # noqa: E731
-                R = ahrs_covariance(flight, R_ref)
+                R = ahrs_covariance(flight, R_ref, options)
                 nis_list, rejected_list, accepted = gated_update(hx, np.zeros(3), R, [np.arange(3)], [gate.threshold("ahrs", 3)])
                 if gate.record("ahrs", rejected_list[0]):
                     forced["ahrs"] += 1
