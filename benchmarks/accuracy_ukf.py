@@ -2,10 +2,13 @@
 
 For each built-in scenario (flight1, flight2, flight3) and seed (the scenario's default and three
 others), the conic-level flight is simulated (or taken from ``--cache``), filtered with the paper's
-state and with the IMU-bias extension, and scored
+state (``ukf``) and with the IMU-bias extension (``ukf-bias``), and scored
 against truth: the paper's ME/SD per East/North/Up, RMSE, 3D error, NEES with its 95 % band,
-rope length / dt / t_F errors (final and worst after 30 s), gated counts and runtime. The baseline
-runs on the flights named by ``--vector`` (default: flight3, the agile one).
+rope length / dt / t_F errors (final and worst after 30 s), the final rope and dt_z errors in units
+of their reported sigmas (the rope / camera-offset degeneracy), gated counts and runtime. The
+baseline runs on the flights named by ``--vector`` (default: flight3, the agile one). A last table
+counts, per configuration, the runs meeting each target (ME <= the paper's per axis, |rope| <= 2 cm
+final, max |dt| <= 2 cm after 30 s, NEES inside its band, |rope| and |dt_z| within 3 sigma).
 
     .venv/bin/python benchmarks/accuracy_ukf.py [--seeds default 11 12 13] [--cache DIR] [--vector flight3]
 
@@ -52,9 +55,37 @@ def _record(s: AccuracySummary, result) -> dict:
         "rope_final_abs": abs(s.final.get("rope_length", np.nan)),
         "dt_max_after_30s": s.parameter_max("dt_"), "tf_max_after_30s": s.parameter_max("tf"),
         "dt_final_max": s.parameter_max("dt_", final=True), "tf_final_max": s.parameter_max("tf", final=True),
+        "rope_final_sigma": float(result.trajectory.std["rope_length"][-1]),
+        "dt_z_final_sigma": float(result.trajectory.std["dt_z"][-1]),
+        "rope_final_z": float(s.final.get("rope_length", np.nan) / result.trajectory.std["rope_length"][-1]),
+        "dt_z_final_z": float(s.final.get("dt_z", np.nan) / result.trajectory.std["dt_z"][-1]),
         "used": result.used, "gated": result.gated, "forced": result.forced, "runtime_s": result.runtime,
         "edge_noise_px": result.edge_noise_px,
     }
+
+
+def _degeneracy_markdown(runs: list[dict]) -> str:
+    """Final rope-length and dt_z errors with their reported sigmas (m) and the ratio."""
+    lines = ["| Run | rope err (m) | rope sigma (m) | rope err/sigma | dt_z err (m) | dt_z sigma (m) | dt_z err/sigma |",
+             "|---|---:|---:|---:|---:|---:|---:|"]
+    for r in runs:
+        lines.append(f"| {r['flight']} seed {r['seed']} | {r['final']['rope_length']:+.3f} | {r['rope_final_sigma']:.3f} | "
+                     f"{r['rope_final_z']:+.1f} | {r['final']['dt_z']:+.3f} | {r['dt_z_final_sigma']:.3f} | {r['dt_z_final_z']:+.1f} |")
+    return "\n".join(lines)
+
+
+def _counts_markdown(runs: list[dict]) -> str:
+    """Per configuration: runs meeting each target (see the module docstring)."""
+    lines = ["| Configuration | runs | ME <= paper (all axes) | rope <= 2 cm | dt <= 2 cm after 30 s | NEES in band | rope, dt_z within 3 sigma |",
+             "|---|---:|---:|---:|---:|---:|---:|"]
+    for label in dict.fromkeys(r["method"] for r in runs):
+        mine = [r for r in runs if r["method"] == label]
+        count = lambda test: sum(1 for r in mine if test(r))  # noqa: E731
+        lines.append(
+            f"| {label} | {len(mine)} | {count(lambda r: all(m <= p for m, p in zip(r['me'], PAPER_ME[r['flight']])))} | "
+            f"{count(lambda r: r['rope_final_abs'] <= 0.02)} | {count(lambda r: r['dt_max_after_30s'] <= 0.02)} | "
+            f"{count(lambda r: r['nees_inside'])} | {count(lambda r: abs(r['rope_final_z']) <= 3 and abs(r['dt_z_final_z']) <= 3)} |")
+    return "\n".join(lines)
 
 
 def main() -> None:
@@ -69,7 +100,7 @@ def main() -> None:
     runs = []
     configurations = {
         "ukf": (FilterMethod.UKF, FilterOptions()),
-        "ukf+imu-bias": (FilterMethod.UKF, FilterOptions(estimate_imu_bias=True)),
+        "ukf-bias": (FilterMethod.UKF_BIAS, FilterOptions()),
         "ukf-vector": (FilterMethod.UKF_VECTOR, FilterOptions()),
     }
     rows: dict[str, dict[str, AccuracySummary]] = {name: {} for name in configurations}
@@ -80,25 +111,30 @@ def main() -> None:
             for label, (method, options) in configurations.items():
                 if method is FilterMethod.UKF_VECTOR and scenario not in args.vector:
                     continue
-                if label == "ukf+imu-bias" and args.no_bias:
+                if label == "ukf-bias" and args.no_bias:
                     continue
                 result = run_filter(flight, method, options)
                 s = summarize(result.trajectory, flight.truth, result.position_covariance, settle_time=30.0)
                 rows[label][name] = s
                 runs.append({"flight": scenario, "seed": flight.config.metadata.get("seed", seed), "method": label,
                              "duration_s": s.duration, **_record(s, result)})
+                r = runs[-1]
                 print(f"{name:>18} {label:>12}: ME {np.round(s.me, 4)} NEES {s.nees:.2f} "
                       f"[{s.nees_band[0]:.2f}, {s.nees_band[1]:.2f}] rope {s.final.get('rope_length', np.nan):+.3f} "
+                      f"({r['rope_final_z']:+.1f} sigma) dt_z {s.final.get('dt_z', np.nan):+.3f} ({r['dt_z_final_z']:+.1f} sigma) "
                       f"dt<{s.parameter_max('dt_'):.3f} tf<{s.parameter_max('tf'):.3f} ({result.runtime:.1f} s)", flush=True)
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps({"paper_me": PAPER_ME, "runs": runs}, indent=1, default=float))
-    titles = {"ukf": "UKF on Lie groups, the paper's state", "ukf+imu-bias": "UKF on Lie groups + IMU bias states (extension)",
+    titles = {"ukf": "UKF on Lie groups, the paper's state", "ukf-bias": "UKF on Lie groups + IMU bias states (extension)",
               "ukf-vector": "Additive-quaternion baseline (filterpy), the paper's state"}
     for label, table in rows.items():
         if table:
             print(f"\n{titles[label]} (paper table: ME and SD, m)\n")
             print(paper_table_markdown(table))
             print("\n" + summary_markdown(table))
+            print("\n" + _degeneracy_markdown([r for r in runs if r["method"] == label]))
+    print("\nTargets met (runs)\n")
+    print(_counts_markdown(runs))
     print(f"\n-> {RESULTS.relative_to(ROOT)}")
 
 

@@ -16,6 +16,7 @@ from fgloc.ukf import FilterMethod, FilterOptions, run_filter
 from fgloc.ukf.filter import (
     ahrs_covariance,
     bias_equivalent_densities,
+    bias_window,
     correlated_sample_factor,
     process_noise,
     turn_on_bias_sigma,
@@ -79,6 +80,8 @@ def test_bias_equivalent_noise(short):
     for noise in (process_noise(short, options, imu_bias=True),
                   process_noise(short, replace(options, bias_equivalent_noise=False))):
         assert (noise.gyro, noise.accel) == (imu.gyro_noise_density, imu.accel_noise_density)
+    # Default window: the nominal rope's pendulum period.
+    assert bias_window(short, FilterOptions()) == pytest.approx(2 * np.pi * np.sqrt(short.config.rope.length / 9.80665))
     # Without stated turn-on levels the bias priors of the options are used.
     metadata = {k: v for k, v in short.config.metadata.items() if k != "imu_initial_bias_sigma"}
     bare = replace(short, config=replace(short.config, metadata=metadata))

@@ -51,6 +51,7 @@ from fgloc.measurements import (
 from fgloc.ukf import lie
 from fgloc.ukf.core import Diagnostics, State, UnscentedFilter, UnscentedParameters
 from fgloc.ukf.slung_load import (
+    GRAVITY,
     Preintegrated,
     ProcessNoise,
     StateLayout,
@@ -93,8 +94,9 @@ class FilterOptions:
     change of the fix (UAV rotation and bird-UAV relative velocity).
     Unmodelled IMU biases (paper's state, :attr:`FilterMethod.UKF` and the vector baseline): with
     ``bias_equivalent_noise`` the gyro/accel densities add the white noise equivalent to a bias held
-    over ``bias_window`` [s] (:func:`bias_equivalent_densities`; turn-on level from flight.yaml
-    metadata ``imu_initial_bias_sigma`` when stated, else the bias priors below).
+    over ``bias_window`` [s] (None: the nominal rope's pendulum period; see
+    :func:`bias_equivalent_densities`; turn-on level from flight.yaml metadata
+    ``imu_initial_bias_sigma`` when stated, else the bias priors below).
     Time-correlated AHRS errors: each used sample's variance is multiplied by
     :func:`correlated_sample_factor` for ``ahrs_interval`` and the correlation times
     ``ahrs_tilt_correlation`` / ``ahrs_heading_correlation`` [s] (first-order Gauss-Markov; 0 = white).
@@ -132,7 +134,7 @@ class FilterOptions:
     initial_accel_bias_sigma: float = 0.01
     bias_prior_from_flight: bool = False
     bias_equivalent_noise: bool = True
-    bias_window: float = 1.0
+    bias_window: float | None = None
     ahrs_tilt_correlation: float = 5.0
     ahrs_heading_correlation: float = 60.0
 
@@ -441,17 +443,34 @@ def bias_equivalent_densities(flight: Flight, options: FilterOptions) -> tuple[f
     """White-noise densities (gyro rad/s/sqrt(Hz), accel m/s^2/sqrt(Hz)) equivalent to the IMU biases
     the paper's state does not carry.
 
-    A bias ``b`` that stays constant over a window ``T_w`` (``options.bias_window``) integrates to an
-    angle (velocity) error ``b T_w`` of variance ``sigma_b^2 T_w^2``; white noise of density ``q``
-    integrates to ``q^2 T_w``. Equal variances at the window give ``q^2 = sigma_b^2 T_w``. The bias
-    level ``sigma_b^2`` is the turn-on level (:func:`turn_on_bias_sigma`) plus the flight-averaged
-    growth of flight.yaml's bias random walk, ``sigma_rw^2 D / 2`` over a flight of ``D`` s."""
+    A bias ``b`` that stays constant over a window ``T_w`` integrates to an angle (velocity) error
+    ``b T_w`` of variance ``sigma_b^2 T_w^2``; white noise of density ``q`` integrates to ``q^2 T_w``.
+    Equal variances at the window give ``q^2 = sigma_b^2 T_w``. The bias level ``sigma_b^2`` is the
+    turn-on level (:func:`turn_on_bias_sigma`) plus the flight-averaged growth of flight.yaml's bias
+    random walk, ``sigma_rw^2 D / 2`` over a flight of ``D`` s.
+
+    The window (:func:`bias_window`): the camera pins the bird's position every frame, so a bias
+    matters only through what the filter infers from the IMU's dynamics against the camera (how it
+    separates rope length from the camera offset along the rope, and velocity): the bird's
+    motion relative to the UAV is the pendulum swing, so the time scale over which the IMU's
+    integrated motion is compared with the camera is one swing period ``2 pi sqrt(l / g)`` of the
+    nominal rope (5.3 s for 7 m). Over shorter spans the white equivalent overstates the bias' effect,
+    over longer spans (where the camera has long corrected it) it understates it."""
     imu = flight.config.imu
     duration = float(flight.imu.t[-1] - flight.imu.t[0]) if len(flight.imu.t) > 1 else 0.0
     gyro0, accel0 = turn_on_bias_sigma(flight, options)
     var_g = gyro0**2 + imu.gyro_bias_random_walk**2 * duration / 2.0
     var_a = accel0**2 + imu.accel_bias_random_walk**2 * duration / 2.0
-    return float(np.sqrt(var_g * options.bias_window)), float(np.sqrt(var_a * options.bias_window))
+    window = bias_window(flight, options)
+    return float(np.sqrt(var_g * window)), float(np.sqrt(var_a * window))
+
+
+def bias_window(flight: Flight, options: FilterOptions) -> float:
+    """Window (s) of :func:`bias_equivalent_densities`: ``options.bias_window``, or when None the
+    pendulum period ``2 pi sqrt(l / g)`` of flight.yaml's nominal rope length ``l``."""
+    if options.bias_window is not None:
+        return float(options.bias_window)
+    return float(2.0 * np.pi * np.sqrt(flight.config.rope.length / -GRAVITY[2]))
 
 
 def process_noise(flight: Flight, options: FilterOptions, imu_bias: bool = False) -> ProcessNoise:
