@@ -144,7 +144,7 @@ def detect_ellipses(
             continue  # the white surround of a marker already found: the ring filter drops it anyway
         if quick_support(data, candidate.conic, candidate.ellipse, candidate.polarity, config, gradient_threshold) < config.min_support:
             continue
-        refined = refine_ellipse(data, candidate.conic, candidate.polarity, config, contrast_threshold)
+        refined = refine_ellipse(data, candidate.conic, candidate.polarity, config, contrast_threshold, candidate.ellipse)
         if refined is None:
             continue
         tried.append((refined.ellipse, candidate.polarity))

@@ -58,13 +58,15 @@ def perimeter(ellipse: EllipseParameters) -> float:
 
 def edge_points_along_normals(
     data: ImageData, conic: np.ndarray, polarity: Polarity, half_width: float, contrast_threshold: float, max_misalignment: float,
-    max_profiles: int = _MAX_SAMPLES,
+    max_profiles: int = _MAX_SAMPLES, ellipse: EllipseParameters | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, int]:
     """Subpixel gradient-maximum edge points along the normals of an ellipse: (points (K, 2),
     parametric angles (K,), contrast (K,), peak derivative (K,), number of profiles sampled inside
-    the image, number of profiles in all)."""
-    ellipse = conic_to_ellipse(conic)
-    count = int(np.clip(round(perimeter(ellipse)), 24, max_profiles))
+    the image, number of profiles in all). ``ellipse``: the parameters of ``conic`` when the caller
+    has them already (saves converting again)."""
+    if ellipse is None:
+        ellipse = conic_to_ellipse(conic)
+    count = min(max(int(round(perimeter(ellipse))), 24), max_profiles)
     theta = np.linspace(0.0, 2 * np.pi, count, endpoint=False)
     base = sample_ellipse(ellipse, theta)
     C = normalize_conic(conic)
@@ -81,8 +83,8 @@ def edge_points_along_normals(
     masked = np.where(inner[None, :], derivative, -np.inf)
     k = np.argmax(masked, axis=1)
     rows = np.arange(count)
-    lo = np.clip(k - 1, 0, len(offsets) - 1)
-    hi = np.clip(k + 1, 0, len(offsets) - 1)
+    lo = np.maximum(k - 1, 0)  # (np.clip is slow on small arrays)
+    hi = np.minimum(k + 1, len(offsets) - 1)
     d0, d1, d2 = derivative[rows, lo], derivative[rows, k], derivative[rows, hi]
     curvature = d0 - 2 * d1 + d2
     interior = (k > 0) & (k < len(offsets) - 1) & inner[lo] & inner[hi] & (curvature < 0)
@@ -102,7 +104,7 @@ def edge_points_along_normals(
     broad = (right - left - 1 >= _BROAD_LOBE) & (total > 0)
     t = np.where(broad, (weight * offsets[None, :]).sum(axis=1) / np.where(total > 0, total, 1.0), t)
     # step height across the profile, each side averaged over three samples (1 px) against noise
-    contrast = profile[:, -3:].mean(axis=1) - profile[:, :3].mean(axis=1)
+    contrast = (profile[:, -3] + profile[:, -2] + profile[:, -1]) / 3.0 - (profile[:, 0] + profile[:, 1] + profile[:, 2]) / 3.0
     points = base + t[:, None] * normal
     gx = bilinear(data.gx, points[:, 0], points[:, 1])
     gy = bilinear(data.gy, points[:, 0], points[:, 1])
@@ -111,7 +113,9 @@ def edge_points_along_normals(
     aligned = along >= np.cos(max_misalignment) * magnitude
     # A profile that leaves the image measures the replicated border, not an edge.
     h, w = data.shape
-    inside = (px.min(axis=1) >= 0) & (py.min(axis=1) >= 0) & (px.max(axis=1) <= w - 1) & (py.max(axis=1) <= h - 1)
+    # (a profile is a straight segment: its extremes are its two ends)
+    ends_x, ends_y = px[:, [0, -1]], py[:, [0, -1]]
+    inside = (ends_x.min(axis=1) >= 0) & (ends_y.min(axis=1) >= 0) & (ends_x.max(axis=1) <= w - 1) & (ends_y.max(axis=1) <= h - 1)
     keep = inside & interior & (d1 > 0) & (contrast >= contrast_threshold) & aligned & (magnitude > 0)
     return points[keep], theta[keep], contrast[keep], d1[keep], int(np.count_nonzero(inside)), count
 
@@ -140,22 +144,27 @@ def _robust_fit(points: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     return conic, inliers
 
 
-def refine_ellipse(data: ImageData, conic: np.ndarray, polarity: Polarity, config: DetectorConfig, contrast_threshold: float) -> RefinedEllipse | None:
-    """Iterated subpixel refinement of one ellipse; None when too few edge points support it."""
-    try:
-        ellipse = conic_to_ellipse(conic)
-    except GeometryError:
-        return None
-    result = None
+def refine_ellipse(
+    data: ImageData, conic: np.ndarray, polarity: Polarity, config: DetectorConfig, contrast_threshold: float,
+    ellipse: EllipseParameters | None = None,
+) -> RefinedEllipse | None:
+    """Iterated subpixel refinement of one ellipse; None when too few edge points support it.
+    ``ellipse``: the parameters of ``conic`` when the caller has them already."""
+    if ellipse is None:
+        try:
+            ellipse = conic_to_ellipse(conic)
+        except GeometryError:
+            return None
+    last = None  # the latest pass's fit; the record is built once, from the pass that is returned
     for iteration in range(config.refine_iterations):
         # Wide first (the initial fit may be off by a pixel or two), narrower once converged; never
         # so wide that the ring's other edge enters the window.
         half_width = config.profile_half_width if iteration == 0 else config.profile_half_width / (1.0 + iteration)
-        half_width = float(np.clip(min(half_width, 0.3 * ellipse.minor), 1.0, config.profile_half_width))
+        half_width = float(min(max(min(half_width, 0.3 * ellipse.minor), 1.0), config.profile_half_width))
         # The first, wide pass only has to bring the ellipse within the narrow window: fewer profiles.
         points, angles, contrast, peak, count, profiles = edge_points_along_normals(
             data, conic, polarity, half_width, contrast_threshold, config.max_gradient_misalignment,
-            _FIRST_PASS_PROFILES if iteration == 0 else _MAX_SAMPLES,
+            _FIRST_PASS_PROFILES if iteration == 0 else _MAX_SAMPLES, ellipse,
         )
         # One ring edge has one step height (black to white, slowly shaded); a rope or body edge
         # next to it has another, and is dropped here before it can bias the fit.
@@ -172,13 +181,16 @@ def refine_ellipse(data: ImageData, conic: np.ndarray, polarity: Polarity, confi
             new_ellipse = conic_to_ellipse(new_conic)
         except GeometryError:
             return None
-        residual = sampson_distances(new_conic, points[inliers])
-        result = RefinedEllipse(
-            new_conic, new_ellipse, points[inliers], count, profiles, angles[inliers],
-            float(np.sqrt(np.mean(residual**2))), float(np.median(contrast[inliers])), float(np.median(peak[inliers])),
-        )
+        last = (new_conic, new_ellipse, points[inliers], count, profiles, angles[inliers], contrast[inliers], peak[inliers])
         moved = np.hypot(new_ellipse.center[0] - ellipse.center[0], new_ellipse.center[1] - ellipse.center[1])
         conic, ellipse = new_conic, new_ellipse
         if iteration > 0 and moved < 0.02:
             break  # converged: the next pass would move the centre by far less than its noise
-    return result
+    if last is None:
+        return None
+    new_conic, new_ellipse, inlier_points, count, profiles, inlier_angles, contrast, peak = last
+    residual = sampson_distances(new_conic, inlier_points)
+    return RefinedEllipse(
+        new_conic, new_ellipse, inlier_points, count, profiles, inlier_angles,
+        float(np.sqrt(np.mean(residual**2))), float(np.median(contrast)), float(np.median(peak)),
+    )

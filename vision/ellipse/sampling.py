@@ -34,11 +34,39 @@ def prepare_image(gray: np.ndarray) -> ImageData:
         kernel = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
         response = np.abs(cv2.filter2D(gray, cv2.CV_32F, kernel)[1:-1, 1:-1])
         # the median over the absolute Laplacian-of-noise keeps strong edges from inflating it
-        noise = float(np.median(response)) / 0.6745 / 6.0
+        noise = _median_of_integers(response) / 0.6745 / 6.0
     else:
         noise = 0.0
-    lo, hi = np.percentile(gray, [1.0, 99.0]) if gray.size else (0.0, 0.0)
+    lo, hi = _percentiles_of_integers(gray, (1.0, 99.0)) if gray.size else (0.0, 0.0)
     return ImageData(gray, gx, gy, noise, float(hi - lo))
+
+
+def _sorted_values_at(counts: np.ndarray, ranks: np.ndarray) -> np.ndarray:
+    """Values at 0-based ``ranks`` of the sorted sample whose histogram over 0, 1, 2, ... is ``counts``."""
+    return np.searchsorted(np.cumsum(counts), np.asarray(ranks) + 1).astype(np.float64)
+
+
+def _median_of_integers(values: np.ndarray) -> float:
+    """``np.median`` of non-negative integer-valued floats, by counting instead of sorting (the
+    detector's images are 8-bit, so the Laplacian response is an integer); same value."""
+    n = values.size
+    a, b = _sorted_values_at(np.bincount(values.astype(np.int64).ravel()), [(n - 1) // 2, n // 2])
+    return float(0.5 * (a + b))
+
+
+def _percentiles_of_integers(values: np.ndarray, q: tuple[float, ...]) -> np.ndarray:
+    """``np.percentile`` (its default linear interpolation, same arithmetic, so the same value) of
+    non-negative integer-valued floats, by counting instead of partitioning."""
+    n = values.size
+    quantiles = np.true_divide(np.asarray(q, np.float64), 100)
+    virtual = (n - 1) * quantiles
+    previous = np.floor(virtual)
+    following = np.minimum(previous + 1, n - 1)
+    gamma = virtual - previous
+    order = _sorted_values_at(np.bincount(values.astype(np.int64).ravel()), np.concatenate([previous, following]).astype(np.int64))
+    a, b = order[: len(q)].astype(values.dtype), order[len(q) :].astype(values.dtype)
+    difference = b - a
+    return np.where(gamma >= 0.5, b - difference * (1 - gamma), a + difference * gamma)
 
 
 _REMAP_COLUMNS = 4096  # cv2.remap needs map sides below 32767
