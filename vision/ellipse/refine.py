@@ -14,11 +14,13 @@ and the whole is iterated with a shrinking window.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
 from fgloc.errors import GeometryError
-from fgloc.geometry.conics import EllipseParameters, conic_to_ellipse, fit_ellipse, is_ellipse, normalize_conic, sample_ellipse, sampson_distances
+from fgloc.geometry.conics import EllipseParameters, conic_to_ellipse, is_ellipse, normalize_conic, sample_ellipse, sampson_distances
+from vision.ellipse.conicfit import fit_ellipse
 from vision.ellipse.sampling import ImageData, bilinear
 from vision.ellipse.types import DetectorConfig, Polarity
 
@@ -56,6 +58,26 @@ def perimeter(ellipse: EllipseParameters) -> float:
     return float(np.pi * (3 * (a + b) - np.sqrt((3 * a + b) * (a + 3 * b))))
 
 
+@lru_cache(maxsize=512)
+def _angles(count: int) -> np.ndarray:
+    """Parametric angles of ``count`` profiles around an ellipse (cached: a few hundred counts occur)."""
+    theta = np.linspace(0.0, 2 * np.pi, count, endpoint=False)
+    theta.flags.writeable = False
+    return theta
+
+
+@lru_cache(maxsize=256)
+def _profile_grid(half_width: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Offsets along a profile, the mask of the searched window and the sample indices (cached per
+    half width, of which a refinement uses a handful)."""
+    offsets = np.arange(-half_width - 1.0, half_width + 1.0 + 1e-9, _STEP)
+    inner = np.abs(offsets) <= half_width
+    index = np.arange(len(offsets))[None, :]
+    for array in (offsets, inner, index):
+        array.flags.writeable = False
+    return offsets, inner, index
+
+
 def edge_points_along_normals(
     data: ImageData, conic: np.ndarray, polarity: Polarity, half_width: float, contrast_threshold: float, max_misalignment: float,
     max_profiles: int = _MAX_SAMPLES, ellipse: EllipseParameters | None = None,
@@ -67,19 +89,18 @@ def edge_points_along_normals(
     if ellipse is None:
         ellipse = conic_to_ellipse(conic)
     count = min(max(int(round(perimeter(ellipse))), 24), max_profiles)
-    theta = np.linspace(0.0, 2 * np.pi, count, endpoint=False)
+    theta = _angles(count)
     base = sample_ellipse(ellipse, theta)
     C = normalize_conic(conic)
     normal = base @ C[:2, :2].T + C[:2, 2]  # gradient of the quadratic form: outward (inside < 0)
-    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
-    offsets = np.arange(-half_width - 1.0, half_width + 1.0 + 1e-9, _STEP)
+    normal /= np.sqrt(normal[:, 0] * normal[:, 0] + normal[:, 1] * normal[:, 1])[:, None]
+    offsets, inner, index = _profile_grid(float(half_width))
     px = base[:, None, 0] + offsets[None, :] * normal[:, None, 0]
     py = base[:, None, 1] + offsets[None, :] * normal[:, None, 1]
     sign = 1.0 if polarity is Polarity.DARK_INSIDE else -1.0
     profile = sign * bilinear(data.gray, px, py).astype(np.float64)
     derivative = np.zeros_like(profile)
     derivative[:, 1:-1] = (profile[:, 2:] - profile[:, :-2]) / (2 * _STEP)
-    inner = np.abs(offsets) <= half_width
     masked = np.where(inner[None, :], derivative, -np.inf)
     k = np.argmax(masked, axis=1)
     rows = np.arange(count)
@@ -89,11 +110,10 @@ def edge_points_along_normals(
     curvature = d0 - 2 * d1 + d2
     interior = (k > 0) & (k < len(offsets) - 1) & inner[lo] & inner[hi] & (curvature < 0)
     delta = np.where(interior, 0.5 * (d0 - d2) / np.where(curvature < 0, curvature, -1.0), 0.0)
-    t = offsets[k] + np.clip(delta, -0.5, 0.5) * _STEP
+    t = offsets[k] + np.minimum(np.maximum(delta, -0.5), 0.5) * _STEP
     # A blurred edge has a broad derivative peak that three samples locate poorly: take the
     # centroid of the derivative above half its maximum over the peak's own (contiguous) lobe,
     # which is the edge itself for any symmetric blur and averages the noise over the lobe.
-    index = np.arange(len(offsets))[None, :]
     half = 0.5 * d1[:, None]
     below = (derivative < half) | ~inner[None, :]
     left = np.where(below & (index < k[:, None]), index, -1).max(axis=1)
