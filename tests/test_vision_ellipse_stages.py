@@ -114,3 +114,33 @@ def test_pair_rings_pairs_concentric_opposite_polarity():
     pairs = pair_rings([outer, stray, inner, same])
     assert len(pairs) == 1 and pairs[0].outer is outer and pairs[0].inner is inner
     assert pairs[0].ratio == pytest.approx(0.41, abs=0.01)
+
+
+def test_fast_fit_and_counting_statistics_match_the_reference():
+    """The detector's own fit and its counting median / percentiles are speed-ups only: they must
+    return exactly what fgloc.geometry.conics.fit_ellipse, np.median and np.percentile return."""
+    from fgloc.errors import GeometryError
+    from fgloc.geometry.conics import fit_ellipse as reference_fit
+    from vision.ellipse.conicfit import fit_ellipse
+    from vision.ellipse.sampling import _median_of_integers, _percentiles_of_integers
+
+    rng = np.random.default_rng(7)
+    for k in range(300):
+        n = int(rng.integers(5, 300))
+        t = np.sort(rng.uniform(0.0, rng.uniform(0.5, 2 * np.pi), n))
+        a, b = rng.uniform(2.0, 120.0, 2)
+        points = np.column_stack([rng.uniform(0, 200) + a * np.cos(t), rng.uniform(0, 200) + b * np.sin(t)])
+        points = points + rng.normal(0.0, rng.uniform(0.0, 2.0), points.shape)
+        if k % 10 == 0:
+            points = rng.uniform(0, 200, (n, 2))  # often no ellipse
+        try:
+            expected = reference_fit(points)
+        except GeometryError:
+            with pytest.raises(GeometryError):
+                fit_ellipse(points)
+            continue
+        assert np.array_equal(fit_ellipse(points), expected)
+    for n in (1, 2, 9, 64, 1000, 40000):
+        values = rng.integers(0, 256, n).astype(np.float32)
+        assert _median_of_integers(values) == float(np.median(values))
+        assert np.array_equal(_percentiles_of_integers(values, (1.0, 99.0)), np.percentile(values, [1.0, 99.0]))
