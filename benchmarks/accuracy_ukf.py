@@ -10,7 +10,7 @@ baseline runs on the flights named by ``--vector`` (default: flight3, the agile 
 counts, per configuration, the runs meeting each target (ME <= the paper's per axis, |rope| <= 2 cm
 final, max |dt| <= 2 cm after 30 s, NEES inside its band, |rope| and |dt_z| within 3 sigma).
 
-    .venv/bin/python benchmarks/accuracy_ukf.py [--seeds default 11 12 13] [--cache DIR] [--vector flight3]
+    .venv/bin/python benchmarks/accuracy_ukf.py [--seeds default 11 12 13] [--cache DIR] [--vector flight3] [--white]
 
 Writes ``benchmarks/results/ukf_accuracy.json`` and prints the tables (Markdown).
 """
@@ -28,6 +28,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from evaluation.metrics import nees_band  # noqa: E402
 from evaluation.tables import AccuracySummary, paper_table_markdown, summarize, summary_markdown  # noqa: E402
 from fgloc.flight import load_flight, save_flight  # noqa: E402
 from fgloc.ukf import FilterMethod, FilterOptions, run_filter  # noqa: E402
@@ -74,17 +75,29 @@ def _degeneracy_markdown(runs: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def _pooled_nees(runs: list[dict]) -> str:
+    """Mean NEES over runs weighted by their effective sample sizes, with the 95 % band of that many
+    samples: the per-run band assumes the NEES series' autocorrelation captures the slow errors (the
+    master's 20-30 s drift), which one 100-180 s run barely samples; pooled runs test calibration."""
+    samples = np.array([r["nees_samples"] for r in runs], float)
+    values = np.array([r["nees"] for r in runs], float)
+    pooled = float(np.sum(samples * values) / np.sum(samples))
+    low, high = nees_band(3, float(np.sum(samples)))
+    return f"{pooled:.2f} [{low:.2f}, {high:.2f}]"
+
+
 def _counts_markdown(runs: list[dict]) -> str:
     """Per configuration: runs meeting each target (see the module docstring)."""
-    lines = ["| Configuration | runs | ME <= paper (all axes) | rope <= 2 cm | dt <= 2 cm after 30 s | NEES in band | rope, dt_z within 3 sigma |",
-             "|---|---:|---:|---:|---:|---:|---:|"]
+    lines = ["| Configuration | runs | ME <= paper (all axes) | rope <= 2 cm | dt <= 2 cm after 30 s | NEES in band | rope, dt_z within 3 sigma | pooled NEES [95 % band] |",
+             "|---|---:|---:|---:|---:|---:|---:|---|"]
     for label in dict.fromkeys(r["method"] for r in runs):
         mine = [r for r in runs if r["method"] == label]
         count = lambda test: sum(1 for r in mine if test(r))  # noqa: E731
         lines.append(
             f"| {label} | {len(mine)} | {count(lambda r: all(m <= p for m, p in zip(r['me'], PAPER_ME[r['flight']])))} | "
             f"{count(lambda r: r['rope_final_abs'] <= 0.02)} | {count(lambda r: r['dt_max_after_30s'] <= 0.02)} | "
-            f"{count(lambda r: r['nees_inside'])} | {count(lambda r: abs(r['rope_final_z']) <= 3 and abs(r['dt_z_final_z']) <= 3)} |")
+            f"{count(lambda r: r['nees_inside'])} | {count(lambda r: abs(r['rope_final_z']) <= 3 and abs(r['dt_z_final_z']) <= 3)} | "
+            f"{_pooled_nees(mine)} |")
     return "\n".join(lines)
 
 
@@ -96,12 +109,17 @@ def main() -> None:
                         help="folder of simulated flights (reused when present; delete it after simulator changes)")
     parser.add_argument("--vector", nargs="*", default=["flight3"], help="flights on which to run the baseline too")
     parser.add_argument("--no-bias", action="store_true", help="skip the IMU-bias extension runs")
+    parser.add_argument("--white", action="store_true",
+                        help="also run 'ukf-white': the paper's state with no bias-equivalent noise and the AHRS fused as "
+                             "white (the tuning before the consistency terms; for before/after tables)")
     args = parser.parse_args()
     runs = []
     configurations = {
         "ukf": (FilterMethod.UKF, FilterOptions()),
         "ukf-bias": (FilterMethod.UKF_BIAS, FilterOptions()),
         "ukf-vector": (FilterMethod.UKF_VECTOR, FilterOptions()),
+        "ukf-white": (FilterMethod.UKF, FilterOptions(bias_equivalent_noise=False, ahrs_tilt_correlation=0.0,
+                                                      ahrs_heading_correlation=0.0)),
     }
     rows: dict[str, dict[str, AccuracySummary]] = {name: {} for name in configurations}
     for scenario in args.flights:
@@ -111,7 +129,7 @@ def main() -> None:
             for label, (method, options) in configurations.items():
                 if method is FilterMethod.UKF_VECTOR and scenario not in args.vector:
                     continue
-                if label == "ukf-bias" and args.no_bias:
+                if (label == "ukf-bias" and args.no_bias) or (label == "ukf-white" and not args.white):
                     continue
                 result = run_filter(flight, method, options)
                 s = summarize(result.trajectory, flight.truth, result.position_covariance, settle_time=30.0)
@@ -126,7 +144,8 @@ def main() -> None:
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps({"paper_me": PAPER_ME, "runs": runs}, indent=1, default=float))
     titles = {"ukf": "UKF on Lie groups, the paper's state", "ukf-bias": "UKF on Lie groups + IMU bias states (extension)",
-              "ukf-vector": "Additive-quaternion baseline (filterpy), the paper's state"}
+              "ukf-vector": "Additive-quaternion baseline (filterpy), the paper's state",
+              "ukf-white": "UKF on Lie groups, the paper's state, no bias-equivalent noise, AHRS fused as white (before)"}
     for label, table in rows.items():
         if table:
             print(f"\n{titles[label]} (paper table: ME and SD, m)\n")

@@ -25,6 +25,14 @@ noise covariance carries them as one shared term (``master_in_measurements``), a
 a consider term: slow errors move the whole estimate and averaging fixes cannot remove them.
 The residual camera time-sync error (``time_sync_sigma``) enters the same way, through each fix's
 rate of change.
+
+Consistency of the paper's state (:attr:`FilterMethod.UKF`): the state has no IMU biases, so the
+gyro/accel process noise adds the white noise equivalent to flight.yaml's bias levels held over
+one pendulum period (:func:`bias_equivalent_densities`); without it the filter trusts the IMU's
+long-term dynamics, which are what separate rope length from the camera offset along the rope, and
+reports rope/dt_z sigmas of ~1 cm while both drift by 5-15 cm together. The AHRS samples, thinned to
+``ahrs_interval``, carry time-correlated errors: each used sample's variance is inflated by
+:func:`correlated_sample_factor`. :attr:`FilterMethod.UKF_BIAS` estimates the biases instead.
 """
 
 from __future__ import annotations
@@ -99,7 +107,9 @@ class FilterOptions:
     ``imu_initial_bias_sigma`` when stated, else the bias priors below).
     Time-correlated AHRS errors: each used sample's variance is multiplied by
     :func:`correlated_sample_factor` for ``ahrs_interval`` and the correlation times
-    ``ahrs_tilt_correlation`` / ``ahrs_heading_correlation`` [s] (first-order Gauss-Markov; 0 = white).
+    ``ahrs_tilt_correlation`` / ``ahrs_heading_correlation`` [s] (first-order Gauss-Markov; 0 = white;
+    flight.yaml states only the sigmas: the defaults, 5 s tilt and 60 s heading drift, are the
+    AHRS-class behaviour DESIGN.md describes; longer is the safe side).
     Bias states (:attr:`FilterMethod.UKF_BIAS`, extension beyond the paper's state): random walks
     with flight.yaml's bias random-walk densities; priors ``initial_gyro_bias_sigma`` [rad/s] and
     ``initial_accel_bias_sigma`` [m/s^2] (generous values for an ADIS16488-class IMU), or flight.yaml's
