@@ -117,11 +117,12 @@ def test_pair_rings_pairs_concentric_opposite_polarity():
 
 
 def test_fast_fit_and_counting_statistics_match_the_reference():
-    """The detector's own fit and its counting median / percentiles are speed-ups only: they must
-    return exactly what fgloc.geometry.conics.fit_ellipse, np.median and np.percentile return."""
+    """The detector's own fit, Sampson distances and counting median / percentiles are speed-ups
+    only: they must return exactly what fgloc.geometry.conics and np.median / np.percentile return."""
     from fgloc.errors import GeometryError
     from fgloc.geometry.conics import fit_ellipse as reference_fit
-    from vision.ellipse.conicfit import fit_ellipse
+    from fgloc.geometry.conics import sampson_distances as reference_sampson
+    from vision.ellipse.conicfit import fit_ellipse, sampson_distances
     from vision.ellipse.sampling import _median_of_integers, _percentiles_of_integers
 
     rng = np.random.default_rng(7)
@@ -140,6 +141,7 @@ def test_fast_fit_and_counting_statistics_match_the_reference():
                 fit_ellipse(points)
             continue
         assert np.array_equal(fit_ellipse(points), expected)
+        assert np.array_equal(sampson_distances(expected, points), reference_sampson(expected, points))
     for n in (1, 2, 9, 64, 1000, 40000):
         values = rng.integers(0, 256, n).astype(np.float32)
         assert _median_of_integers(values) == float(np.median(values))

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from vision.ellipse.segments import SegmentSet, cross2, left_normal
+from vision.ellipse.segments import SegmentSet, cross2
 from vision.ellipse.span import span_angle
 from vision.ellipse.types import DetectorConfig, Polarity
 
@@ -100,6 +100,11 @@ def link_arcs(segments: SegmentSet, config: DetectorConfig, min_strength: float 
         successor[i], predecessor[j] = j, i
         chain_id[rj] = ri
 
+    # turn from each linked segment to its successor, for all links at once
+    linked = np.flatnonzero(successor >= 0)
+    step_to_next = np.zeros(n)
+    step_to_next[linked] = np.abs(_turn(d[linked], d[successor[linked]]))
+    step_to_next = step_to_next.tolist()
     arcs: list[Arc] = []
     for head in np.flatnonzero(predecessor < 0):
         chain = [head]
@@ -108,7 +113,7 @@ def link_arcs(segments: SegmentSet, config: DetectorConfig, min_strength: float 
         # An arc never turns a full circle: split a chain before it would close on itself.
         piece, total_turn = [chain[0]], 0.0
         for previous, nxt in zip(chain[:-1], chain[1:]):
-            step = abs(float(_turn(d[previous], d[nxt])))
+            step = step_to_next[previous]
             if total_turn + step > 2.0 * np.pi - 0.3:
                 arcs.append(_make_arc(segments, [int(candidates[k]) for k in piece]))
                 piece, total_turn = [], 0.0
@@ -119,15 +124,24 @@ def link_arcs(segments: SegmentSet, config: DetectorConfig, min_strength: float 
     return arcs
 
 
+def _inward(tangent: np.ndarray, side: int) -> np.ndarray:
+    """``side * left_normal(tangent)`` for one tangent, without the stacking of the array version."""
+    return np.array([-side * tangent[1], side * tangent[0]])
+
+
 def _make_arc(segments: SegmentSet, chain: list[int]) -> Arc:
-    points = np.concatenate([segments.segment_points(k) for k in chain])
+    points = np.concatenate([segments.segment_points(k) for k in chain]) if len(chain) > 1 else segments.segment_points(chain[0])
     side = int(segments.side[chain[0]])
     t0 = segments.tangent0[chain[0]]
     t1 = segments.tangent1[chain[-1]]
     middle = len(points) // 2
-    owner_of_middle = chain[int(np.searchsorted(np.cumsum([len(segments.segment_points(k)) for k in chain]), middle, side="right"))] if len(chain) > 1 else chain[0]
+    if len(chain) > 1:
+        ends = np.cumsum([int(segments.first[k + 1] - segments.first[k]) for k in chain])
+        owner_of_middle = chain[int(np.searchsorted(ends, middle, side="right"))]
+    else:
+        owner_of_middle = chain[0]
     tm = segments.direction[owner_of_middle]
-    inward_m = side * left_normal(tm)
+    inward_m = _inward(tm, side)
     span = span_angle(points, (t0, tm, t1), inward_m)
     return Arc(
         segments=tuple(chain),
@@ -137,8 +151,8 @@ def _make_arc(segments: SegmentSet, chain: list[int]) -> Arc:
         end=points[-1],
         tangent0=t0,
         tangent1=t1,
-        inward0=side * left_normal(t0),
-        inward1=side * left_normal(t1),
+        inward0=_inward(t0, side),
+        inward1=_inward(t1, side),
         span=float(span),
         length=float(np.sum(segments.length[chain])),
     )

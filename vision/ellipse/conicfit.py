@@ -1,8 +1,10 @@
-"""The direct ellipse fit the detector calls some 40 times per patch, without per-call overhead.
+"""The direct ellipse fit and Sampson distances the detector calls some 40 and 80 times per patch,
+without per-call overhead.
 
-:func:`fit_ellipse` is :func:`fgloc.geometry.conics.fit_ellipse` (Halir-Flusser on centred and
-scaled points) with the same arithmetic in the same order, so it returns the same conic to the last
-bit (tests/test_vision_ellipse_stages.py checks this); it only builds its arrays with fewer numpy
+:func:`fit_ellipse` and :func:`sampson_distances` are those of :mod:`fgloc.geometry.conics`
+(Halir-Flusser on centred and scaled points; first-order geometric distance) with the same
+arithmetic in the same order, so they return the same values to the last bit
+(tests/test_vision_ellipse_stages.py checks this); they only build their arrays with fewer numpy
 calls, which is most of the cost for the 20-400 points of a ring edge.
 """
 
@@ -57,3 +59,16 @@ def fit_ellipse(points: np.ndarray) -> np.ndarray:
     conic_scaled = np.array([[A, B / 2.0, D / 2.0], [B / 2.0, Cc, E / 2.0], [D / 2.0, E / 2.0, F]])
     H = np.array([[scale, 0.0, -scale * mean[0]], [0.0, scale, -scale * mean[1]], [0.0, 0.0, 1.0]])
     return normalize_conic(H.T @ conic_scaled @ H)
+
+
+def sampson_distances(C: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """First-order geometric (Sampson) distances (px) of (N, 2) points to a conic, as
+    :func:`fgloc.geometry.conics.sampson_distances` (same arithmetic, same values)."""
+    n = len(points)
+    h = np.empty((n, 3))
+    h[:, :2] = points
+    h[:, 2] = 1.0
+    value = np.einsum("ni,ij,nj->n", h, C, h)
+    gradient = 2.0 * (h @ C)[:, :2]
+    norm = np.sqrt(gradient[:, 0] * gradient[:, 0] + gradient[:, 1] * gradient[:, 1])
+    return np.abs(value) / np.maximum(norm, 1e-300)

@@ -10,44 +10,64 @@ span for a circle.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from vision.ellipse.segments import cross2
+# The arithmetic is on Python floats: an arc needs a dozen 2-vector operations, for which numpy's
+# per-call overhead is most of the cost (this runs once per arc, dozens of arcs per patch).
+_Vec = tuple[float, float]
 
 
-def _intersect(p: np.ndarray, d: np.ndarray, q: np.ndarray, e: np.ndarray) -> np.ndarray | None:
-    """Intersection of the lines ``p + s d`` and ``q + t e``; None when nearly parallel."""
-    denominator = cross2(d, e)
-    if abs(denominator) < 1e-6 * np.linalg.norm(d) * np.linalg.norm(e):
+def _cross(a: _Vec, b: _Vec) -> float:
+    return a[0] * b[1] - a[1] * b[0]
+
+
+def _intersect_f(p: _Vec, d: _Vec, q: _Vec, e: _Vec) -> _Vec | None:
+    denominator = _cross(d, e)
+    if abs(denominator) < 1e-6 * math.hypot(*d) * math.hypot(*e):
         return None
-    s = cross2(q - p, e) / denominator
-    return p + s * d
+    s = _cross((q[0] - p[0], q[1] - p[1]), e) / denominator
+    return (p[0] + s * d[0], p[1] + s * d[1])
 
 
-def _angle_between(a: np.ndarray, b: np.ndarray) -> float:
-    return float(abs(np.arctan2(cross2(a, b), float(a @ b))))
+def _angle_f(a: _Vec, b: _Vec) -> float:
+    return abs(math.atan2(_cross(a, b), a[0] * b[0] + a[1] * b[1]))
+
+
+def _yuen_f(points: tuple[_Vec, _Vec, _Vec], tangents: tuple[_Vec, _Vec, _Vec]) -> _Vec | None:
+    (p1, p2, p3), (t1, t2, t3) = points, tangents
+    q12 = _intersect_f(p1, t1, p2, t2)
+    q23 = _intersect_f(p2, t2, p3, t3)
+    if q12 is None or q23 is None:
+        return None
+    m12 = (0.5 * (p1[0] + p2[0]), 0.5 * (p1[1] + p2[1]))
+    m23 = (0.5 * (p2[0] + p3[0]), 0.5 * (p2[1] + p3[1]))
+    return _intersect_f(m12, (q12[0] - m12[0], q12[1] - m12[1]), m23, (q23[0] - m23[0], q23[1] - m23[1]))
+
+
+def _vec(a: np.ndarray) -> _Vec:
+    return (float(a[0]), float(a[1]))
 
 
 def yuen_center(points: tuple[np.ndarray, np.ndarray, np.ndarray], tangents: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray | None:
     """Ellipse centre estimated from three points and their unit tangents, or None."""
-    (p1, p2, p3), (t1, t2, t3) = points, tangents
-    q12 = _intersect(p1, t1, p2, t2)
-    q23 = _intersect(p2, t2, p3, t3)
-    if q12 is None or q23 is None:
-        return None
-    m12, m23 = 0.5 * (p1 + p2), 0.5 * (p2 + p3)
-    return _intersect(m12, q12 - m12, m23, q23 - m23)
+    center = _yuen_f(tuple(_vec(p) for p in points), tuple(_vec(t) for t in tangents))
+    return None if center is None else np.array(center)
 
 
 def span_angle(points: np.ndarray, tangents: tuple[np.ndarray, np.ndarray, np.ndarray], inward: np.ndarray) -> float:
     """Span angle (rad) of an arc given its ordered ridge points (first, middle and last are used),
     the tangents there and the inward normal at the middle point."""
-    p1, p2, p3 = points[0], points[len(points) // 2], points[-1]
-    t1, t2, t3 = tangents
-    turn = _angle_between(t1, t2) + _angle_between(t2, t3)
-    center = yuen_center((p1, p2, p3), (t1, t2, t3))
-    if center is None or float((center - p2) @ inward) <= 0.0:
+    p1, p2, p3 = _vec(points[0]), _vec(points[len(points) // 2]), _vec(points[-1])
+    t1, t2, t3 = (_vec(t) for t in tangents)
+    turn = _angle_f(t1, t2) + _angle_f(t2, t3)
+    center = _yuen_f((p1, p2, p3), (t1, t2, t3))
+    if center is None or (center[0] - p2[0]) * float(inward[0]) + (center[1] - p2[1]) * float(inward[1]) <= 0.0:
         return turn
-    span = _angle_between(p1 - center, p2 - center) + _angle_between(p2 - center, p3 - center)
+    r1 = (p1[0] - center[0], p1[1] - center[1])
+    r2 = (p2[0] - center[0], p2[1] - center[1])
+    r3 = (p3[0] - center[0], p3[1] - center[1])
+    span = _angle_f(r1, r2) + _angle_f(r2, r3)
     # A centre far outside the arc's plausible range is noise: keep the tangent turn then.
     return span if span < 2.0 * turn + 0.5 else turn
