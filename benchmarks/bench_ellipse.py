@@ -8,7 +8,8 @@ Sets (seeded, regenerated each run):
 - ``full_synthetic`` and ``rendered_full``: full 676x380 frames.
 A ring counts as a target when at least 40 % of it is visible (not under the rope), its
 semi-minor axis is >= 3 px and, in crops, at least 60 % of it is inside; others are "don't care". Scores: precision / recall / F at IoU >= 0.8, centre error of matches,
-time per image (wall and process CPU; the machine is shared, wall times are noisy).
+time per image (wall and process CPU, one thread for OpenCV and BLAS; the machine is shared, wall
+times are noisy).
 
 The patch sets are saved to ``.peers/ellipse_patchset.npz`` for ``benchmarks/peers_ellipse.py``
 (run by ``make peers`` in its own environment); ``--score-peers`` scores the detections it wrote
@@ -206,6 +207,11 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="fewer images")
     parser.add_argument("--score-peers", action="store_true", help="merge the peers' detections into the results")
     args = parser.parse_args()
+    # CPU time of one thread (OpenCV and BLAS would otherwise spread work over the shared cores)
+    from threadpoolctl import threadpool_limits
+
+    cv2.setNumThreads(1)
+    threadpool_limits(1)
     if args.score_peers:
         results = json.loads(RESULTS.read_text())["sets"] if RESULTS.exists() else {}
         for name, peers in score_peers().items():
