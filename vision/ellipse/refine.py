@@ -59,7 +59,7 @@ def perimeter(ellipse: EllipseParameters) -> float:
 
 
 @lru_cache(maxsize=512)
-def _angles(count: int) -> np.ndarray:
+def profile_angles(count: int) -> np.ndarray:
     """Parametric angles of ``count`` profiles around an ellipse (cached: a few hundred counts occur)."""
     theta = np.linspace(0.0, 2 * np.pi, count, endpoint=False)
     theta.flags.writeable = False
@@ -89,7 +89,7 @@ def edge_points_along_normals(
     if ellipse is None:
         ellipse = conic_to_ellipse(conic)
     count = min(max(int(round(perimeter(ellipse))), 24), max_profiles)
-    theta = _angles(count)
+    theta = profile_angles(count)
     base = sample_ellipse(ellipse, theta)
     C = normalize_conic(conic)
     normal = base @ C[:2, :2].T + C[:2, 2]  # gradient of the quadratic form: outward (inside < 0)

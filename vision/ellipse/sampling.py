@@ -78,7 +78,11 @@ def bilinear(image: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     n = int(np.prod(shape))
     if n == 0:
         return np.zeros(shape, np.float32)
-    columns = min(n, _REMAP_COLUMNS)
+    if n <= _REMAP_COLUMNS:  # one row: no padding (most calls, a few hundred points)
+        map_x = np.ascontiguousarray(np.ravel(x), dtype=np.float32).reshape(1, n)
+        map_y = np.ascontiguousarray(np.ravel(y), dtype=np.float32).reshape(1, n)
+        return cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(shape)
+    columns = _REMAP_COLUMNS
     rows = -(-n // columns)
     map_x = np.zeros(rows * columns, np.float32)
     map_y = np.zeros(rows * columns, np.float32)

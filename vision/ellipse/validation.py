@@ -16,11 +16,12 @@ import numpy as np
 from scipy.stats import binom
 
 from fgloc.geometry.conics import EllipseParameters, normalize_conic, sample_ellipse
-from vision.ellipse.refine import RefinedEllipse, perimeter
+from vision.ellipse.refine import RefinedEllipse, perimeter, profile_angles
 from vision.ellipse.sampling import ImageData, bilinear
 from vision.ellipse.types import DetectorConfig, Polarity
 
 _COVERAGE_BINS = 72
+_QUICK_OFFSETS = np.array([-1.0, 0.0, 1.0])  # px along the normal searched by quick_support
 
 
 @dataclass(frozen=True)
@@ -65,17 +66,17 @@ def quick_support(data: ImageData, conic: np.ndarray, ellipse: EllipseParameters
     """Fast validation of a candidate before refinement: the fraction of up to 96 points around the
     ellipse where, within one pixel along the normal, the gradient is strong, has the expected
     polarity and is aligned with the normal."""
-    count = int(np.clip(round(perimeter(ellipse)), 16, 96))
-    theta = np.linspace(0.0, 2 * np.pi, count, endpoint=False)
+    count = min(max(int(round(perimeter(ellipse))), 16), 96)
+    theta = profile_angles(count)
     base = sample_ellipse(ellipse, theta)
     C = normalize_conic(conic)
     normal = base @ C[:2, :2].T + C[:2, 2]
-    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    normal /= np.sqrt(normal[:, 0] * normal[:, 0] + normal[:, 1] * normal[:, 1])[:, None]
     sign = 1.0 if polarity is Polarity.DARK_INSIDE else -1.0
-    offsets = np.array([-1.0, 0.0, 1.0])
+    offsets = _QUICK_OFFSETS
     px = base[:, None, 0] + offsets[None, :] * normal[:, None, 0]
     py = base[:, None, 1] + offsets[None, :] * normal[:, None, 1]
     gx, gy = bilinear(data.gx, px, py), bilinear(data.gy, px, py)
     along = sign * (gx * normal[:, None, 0] + gy * normal[:, None, 1])
     good = (along >= np.cos(config.max_gradient_misalignment) * np.hypot(gx, gy)) & (along >= gradient_threshold)
-    return float(np.mean(np.any(good, axis=1)))
+    return np.count_nonzero(np.any(good, axis=1)) / count
