@@ -2,8 +2,8 @@
 
 image -> (roi crop) -> LSD segments + PCA straightness -> arcs (linking) -> span ranking ->
 grouping / fitting / on-the-fly pruning -> mean-shift clustering -> fast validation -> subpixel
-refinement -> validation -> ring-guided search for a missing partner edge -> duplicate
-suppression and ring filter -> conics in full-image (undistorted) pixel coordinates.
+refinement (all candidates together) -> validation -> ring-guided search for a missing partner edge
+-> duplicate suppression and ring filter -> conics in full-image (undistorted) pixel coordinates.
 """
 
 from __future__ import annotations
@@ -17,12 +17,12 @@ from vision.ellipse.arcs import link_arcs
 from vision.ellipse.clustering import cluster_candidates
 from vision.ellipse.grouping import group_and_fit
 from vision.ellipse.partner import has_partner, search_partner
-from vision.ellipse.refine import RefinedEllipse, refine_ellipse
+from vision.ellipse.refine import RefinedEllipse, refine_ellipses
 from vision.ellipse.rings import pair_rings
 from vision.ellipse.sampling import prepare_image, to_gray_u8
 from vision.ellipse.segments import analyse_segments, run_lsd
 from vision.ellipse.types import DetectedEllipse, DetectorConfig, Polarity
-from vision.ellipse.validation import quick_support, validate
+from vision.ellipse.validation import quick_supports, validate
 
 
 def _crop(image: np.ndarray, roi: tuple[int, int, int, int] | None) -> tuple[np.ndarray, int, int]:
@@ -134,7 +134,16 @@ def detect_ellipses(
     candidates = cluster_candidates(group_and_fit(arcs, config, shape), config)
     accepted: list[tuple[float, RefinedEllipse, Polarity]] = []
     tried: list[tuple[EllipseParameters, Polarity]] = []
-    for candidate in sorted(candidates, key=lambda c: -c.coverage)[: config.max_refined]:
+    queue = sorted(candidates, key=lambda c: -c.coverage)[: config.max_refined]
+    # Fast validation and refinement depend on the candidate alone: done for all candidates at once
+    # (the refinement's profiles sampled together), used below in the order of the queue. The few
+    # the loop skips (duplicates, a marker's white surround) are refined in vain, which costs far
+    # less than one refinement at a time.
+    supported = [support >= config.min_support for support in quick_supports(data, queue, config, gradient_threshold)]
+    seeds = [(c.conic, c.ellipse, c.polarity) for c, ok in zip(queue, supported) if ok]
+    refinements = iter(refine_ellipses(data, seeds, config, contrast_threshold))
+    for candidate, ok in zip(queue, supported):
+        refined = next(refinements) if ok else None
         if any(polarity is candidate.polarity and _same_ellipse(e, candidate.ellipse) for e, polarity in tried):
             continue  # refining it again would converge to the same ellipse
         tried.append((candidate.ellipse, candidate.polarity))
@@ -142,9 +151,8 @@ def detect_ellipses(
             p is Polarity.DARK_INSIDE and _encloses(candidate.ellipse, r.ellipse) for _, r, p in accepted
         ):
             continue  # the white surround of a marker already found: the ring filter drops it anyway
-        if quick_support(data, candidate.conic, candidate.ellipse, candidate.polarity, config, gradient_threshold) < config.min_support:
+        if not ok:
             continue
-        refined = refine_ellipse(data, candidate.conic, candidate.polarity, config, contrast_threshold, candidate.ellipse)
         if refined is None:
             continue
         tried.append((refined.ellipse, candidate.polarity))

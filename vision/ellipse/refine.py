@@ -88,22 +88,43 @@ def edge_points_along_normals(
     has them already (saves converting again)."""
     if ellipse is None:
         ellipse = conic_to_ellipse(conic)
-    count = min(max(int(round(perimeter(ellipse))), 24), max_profiles)
-    theta = profile_angles(count)
-    base = sample_ellipse(ellipse, theta)
-    C = normalize_conic(conic)
-    normal = base @ C[:2, :2].T + C[:2, 2]  # gradient of the quadratic form: outward (inside < 0)
-    normal /= np.sqrt(normal[:, 0] * normal[:, 0] + normal[:, 1] * normal[:, 1])[:, None]
+    return _edge_points_batch(data, [(conic, ellipse, polarity)], half_width, contrast_threshold, max_misalignment, max_profiles)[0]
+
+
+def _edge_points_batch(
+    data: ImageData, seeds: list[tuple[np.ndarray, EllipseParameters, Polarity]], half_width: float, contrast_threshold: float,
+    max_misalignment: float, max_profiles: int,
+) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, int]]:
+    """:func:`edge_points_along_normals` of several ellipses with one profile window: the profiles of
+    all are stacked and processed together (each row exactly as alone; numpy's per-call overhead
+    is most of the cost for one ellipse), the results split per ellipse."""
+    counts, thetas, bases, normals, signs = [], [], [], [], []
+    for conic, ellipse, polarity in seeds:
+        count = min(max(int(round(perimeter(ellipse))), 24), max_profiles)
+        theta = profile_angles(count)
+        base = sample_ellipse(ellipse, theta)
+        C = normalize_conic(conic)
+        normal = base @ C[:2, :2].T + C[:2, 2]  # gradient of the quadratic form: outward (inside < 0)
+        normal /= np.sqrt(normal[:, 0] * normal[:, 0] + normal[:, 1] * normal[:, 1])[:, None]
+        counts.append(count)
+        thetas.append(theta)
+        bases.append(base)
+        normals.append(normal)
+        signs.append(1.0 if polarity is Polarity.DARK_INSIDE else -1.0)
+    if len(seeds) == 1:
+        base, normal, sign = bases[0], normals[0], signs[0]
+    else:
+        base, normal = np.concatenate(bases), np.concatenate(normals)
+        sign = np.repeat(np.array(signs), counts)[:, None]
     offsets, inner, index = _profile_grid(float(half_width))
     px = base[:, None, 0] + offsets[None, :] * normal[:, None, 0]
     py = base[:, None, 1] + offsets[None, :] * normal[:, None, 1]
-    sign = 1.0 if polarity is Polarity.DARK_INSIDE else -1.0
     profile = sign * bilinear(data.gray, px, py).astype(np.float64)
     derivative = np.zeros_like(profile)
     derivative[:, 1:-1] = (profile[:, 2:] - profile[:, :-2]) / (2 * _STEP)
     masked = np.where(inner[None, :], derivative, -np.inf)
     k = np.argmax(masked, axis=1)
-    rows = np.arange(count)
+    rows = np.arange(len(k))
     lo = np.maximum(k - 1, 0)  # (np.clip is slow on small arrays)
     hi = np.minimum(k + 1, len(offsets) - 1)
     d0, d1, d2 = derivative[rows, lo], derivative[rows, k], derivative[rows, hi]
@@ -128,7 +149,7 @@ def edge_points_along_normals(
     points = base + t[:, None] * normal
     gx = bilinear(data.gx, points[:, 0], points[:, 1])
     gy = bilinear(data.gy, points[:, 0], points[:, 1])
-    along = sign * (gx * normal[:, 0] + gy * normal[:, 1])
+    along = (sign if len(seeds) == 1 else sign[:, 0]) * (gx * normal[:, 0] + gy * normal[:, 1])
     magnitude = np.hypot(gx, gy)
     aligned = along >= np.cos(max_misalignment) * magnitude
     # A profile that leaves the image measures the replicated border, not an edge.
@@ -137,7 +158,14 @@ def edge_points_along_normals(
     ends_x, ends_y = px[:, [0, -1]], py[:, [0, -1]]
     inside = (ends_x.min(axis=1) >= 0) & (ends_y.min(axis=1) >= 0) & (ends_x.max(axis=1) <= w - 1) & (ends_y.max(axis=1) <= h - 1)
     keep = inside & interior & (d1 > 0) & (contrast >= contrast_threshold) & aligned & (magnitude > 0)
-    return points[keep], theta[keep], contrast[keep], d1[keep], int(np.count_nonzero(inside)), count
+    results = []
+    first = 0
+    for count, theta in zip(counts, thetas):
+        rows = slice(first, first + count)
+        kept = keep[rows]
+        results.append((points[rows][kept], theta[kept], contrast[rows][kept], d1[rows][kept], int(np.count_nonzero(inside[rows])), count))
+        first += count
+    return results
 
 
 def _robust_fit(points: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
@@ -175,42 +203,75 @@ def refine_ellipse(
             ellipse = conic_to_ellipse(conic)
         except GeometryError:
             return None
-    last = None  # the latest pass's fit; the record is built once, from the pass that is returned
+    return refine_ellipses(data, [(conic, ellipse, polarity)], config, contrast_threshold)[0]
+
+
+def refine_ellipses(
+    data: ImageData, seeds: list[tuple[np.ndarray, EllipseParameters, Polarity]], config: DetectorConfig, contrast_threshold: float,
+) -> list[RefinedEllipse | None]:
+    """:func:`refine_ellipse` of several ellipses (conic, its parameters, polarity) at once: each
+    goes through exactly its own passes, but the profiles of all ellipses in the same pass with the
+    same window are sampled and searched together."""
+    conics = [seed[0] for seed in seeds]
+    ellipses = [seed[1] for seed in seeds]
+    last: list[tuple | None] = [None] * len(seeds)  # each one's latest fit; records are built at the end
+    alive = [True] * len(seeds)  # False once refinement failed (the result is None)
+    running = list(range(len(seeds)))
     for iteration in range(config.refine_iterations):
+        if not running:
+            break
         # Wide first (the initial fit may be off by a pixel or two), narrower once converged; never
         # so wide that the ring's other edge enters the window.
-        half_width = config.profile_half_width if iteration == 0 else config.profile_half_width / (1.0 + iteration)
-        half_width = float(min(max(min(half_width, 0.3 * ellipse.minor), 1.0), config.profile_half_width))
-        # The first, wide pass only has to bring the ellipse within the narrow window: fewer profiles.
-        points, angles, contrast, peak, count, profiles = edge_points_along_normals(
-            data, conic, polarity, half_width, contrast_threshold, config.max_gradient_misalignment,
-            _FIRST_PASS_PROFILES if iteration == 0 else _MAX_SAMPLES, ellipse,
-        )
-        # One ring edge has one step height (black to white, slowly shaded); a rope or body edge
-        # next to it has another, and is dropped here before it can bias the fit.
-        typical = float(np.median(contrast)) if len(contrast) else 0.0
-        same_step = (contrast >= _STEP_RANGE[0] * typical) & (contrast <= _STEP_RANGE[1] * typical)
-        points, angles, contrast, peak = points[same_step], angles[same_step], contrast[same_step], peak[same_step]
-        if len(points) < max(6, config.min_support * count):
-            return None  # cannot pass validation: do not spend more passes on it
-        fit = _robust_fit(points)
-        if fit is None:
-            return None
-        new_conic, inliers = fit
-        try:
-            new_ellipse = conic_to_ellipse(new_conic)
-        except GeometryError:
-            return None
-        last = (new_conic, new_ellipse, points[inliers], count, profiles, angles[inliers], contrast[inliers], peak[inliers])
-        moved = np.hypot(new_ellipse.center[0] - ellipse.center[0], new_ellipse.center[1] - ellipse.center[1])
-        conic, ellipse = new_conic, new_ellipse
-        if iteration > 0 and moved < 0.02:
-            break  # converged: the next pass would move the centre by far less than its noise
-    if last is None:
-        return None
-    new_conic, new_ellipse, inlier_points, count, profiles, inlier_angles, contrast, peak = last
-    residual = sampson_distances(new_conic, inlier_points)
-    return RefinedEllipse(
-        new_conic, new_ellipse, inlier_points, count, profiles, inlier_angles,
-        float(np.sqrt(np.mean(residual**2))), float(np.median(contrast)), float(np.median(peak)),
-    )
+        nominal = config.profile_half_width if iteration == 0 else config.profile_half_width / (1.0 + iteration)
+        windows: dict[float, list[int]] = {}
+        for i in running:
+            half_width = float(min(max(min(nominal, 0.3 * ellipses[i].minor), 1.0), config.profile_half_width))
+            windows.setdefault(half_width, []).append(i)
+        passes = {}
+        for half_width, members in windows.items():
+            # The first, wide pass only has to bring the ellipse within the narrow window: fewer profiles.
+            found = _edge_points_batch(
+                data, [(conics[i], ellipses[i], seeds[i][2]) for i in members], half_width, contrast_threshold,
+                config.max_gradient_misalignment, _FIRST_PASS_PROFILES if iteration == 0 else _MAX_SAMPLES,
+            )
+            passes.update(zip(members, found))
+        still = []
+        for i in running:
+            points, angles, contrast, peak, count, profiles = passes[i]
+            # One ring edge has one step height (black to white, slowly shaded); a rope or body edge
+            # next to it has another, and is dropped here before it can bias the fit.
+            typical = float(np.median(contrast)) if len(contrast) else 0.0
+            same_step = (contrast >= _STEP_RANGE[0] * typical) & (contrast <= _STEP_RANGE[1] * typical)
+            points, angles, contrast, peak = points[same_step], angles[same_step], contrast[same_step], peak[same_step]
+            if len(points) < max(6, config.min_support * count):
+                alive[i] = False  # cannot pass validation: do not spend more passes on it
+                continue
+            fit = _robust_fit(points)
+            if fit is None:
+                alive[i] = False
+                continue
+            new_conic, inliers = fit
+            try:
+                new_ellipse = conic_to_ellipse(new_conic)
+            except GeometryError:
+                alive[i] = False
+                continue
+            last[i] = (new_conic, new_ellipse, points[inliers], count, profiles, angles[inliers], contrast[inliers], peak[inliers])
+            ellipse = ellipses[i]
+            moved = np.hypot(new_ellipse.center[0] - ellipse.center[0], new_ellipse.center[1] - ellipse.center[1])
+            conics[i], ellipses[i] = new_conic, new_ellipse
+            if not (iteration > 0 and moved < 0.02):  # else converged: a next pass would move the centre by far less than its noise
+                still.append(i)
+        running = still
+    results: list[RefinedEllipse | None] = []
+    for i in range(len(seeds)):
+        if not alive[i] or last[i] is None:
+            results.append(None)
+            continue
+        new_conic, new_ellipse, inlier_points, count, profiles, inlier_angles, contrast, peak = last[i]
+        residual = sampson_distances(new_conic, inlier_points)
+        results.append(RefinedEllipse(
+            new_conic, new_ellipse, inlier_points, count, profiles, inlier_angles,
+            float(np.sqrt(np.mean(residual**2))), float(np.median(contrast)), float(np.median(peak)),
+        ))
+    return results

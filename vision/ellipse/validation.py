@@ -66,17 +66,38 @@ def quick_support(data: ImageData, conic: np.ndarray, ellipse: EllipseParameters
     """Fast validation of a candidate before refinement: the fraction of up to 96 points around the
     ellipse where, within one pixel along the normal, the gradient is strong, has the expected
     polarity and is aligned with the normal."""
-    count = min(max(int(round(perimeter(ellipse))), 16), 96)
-    theta = profile_angles(count)
-    base = sample_ellipse(ellipse, theta)
-    C = normalize_conic(conic)
-    normal = base @ C[:2, :2].T + C[:2, 2]
-    normal /= np.sqrt(normal[:, 0] * normal[:, 0] + normal[:, 1] * normal[:, 1])[:, None]
-    sign = 1.0 if polarity is Polarity.DARK_INSIDE else -1.0
+    return _quick_supports(data, [(conic, ellipse, polarity)], config, gradient_threshold)[0]
+
+
+def quick_supports(data: ImageData, candidates: list, config: DetectorConfig, gradient_threshold: float) -> list[float]:
+    """:func:`quick_support` of several candidates (with ``conic``, ``ellipse`` and ``polarity``),
+    their points sampled together."""
+    return _quick_supports(data, [(c.conic, c.ellipse, c.polarity) for c in candidates], config, gradient_threshold)
+
+
+def _quick_supports(
+    data: ImageData, seeds: list[tuple[np.ndarray, EllipseParameters, Polarity]], config: DetectorConfig, gradient_threshold: float,
+) -> list[float]:
+    if not seeds:
+        return []
+    counts, bases, normals, signs = [], [], [], []
+    for conic, ellipse, polarity in seeds:
+        count = min(max(int(round(perimeter(ellipse))), 16), 96)
+        base = sample_ellipse(ellipse, profile_angles(count))
+        C = normalize_conic(conic)
+        normal = base @ C[:2, :2].T + C[:2, 2]
+        normal /= np.sqrt(normal[:, 0] * normal[:, 0] + normal[:, 1] * normal[:, 1])[:, None]
+        counts.append(count)
+        bases.append(base)
+        normals.append(normal)
+        signs.append(1.0 if polarity is Polarity.DARK_INSIDE else -1.0)
+    base, normal = np.concatenate(bases), np.concatenate(normals)
+    sign = np.repeat(np.array(signs), counts)[:, None]
     offsets = _QUICK_OFFSETS
     px = base[:, None, 0] + offsets[None, :] * normal[:, None, 0]
     py = base[:, None, 1] + offsets[None, :] * normal[:, None, 1]
     gx, gy = bilinear(data.gx, px, py), bilinear(data.gy, px, py)
     along = sign * (gx * normal[:, None, 0] + gy * normal[:, None, 1])
-    good = (along >= np.cos(config.max_gradient_misalignment) * np.hypot(gx, gy)) & (along >= gradient_threshold)
-    return np.count_nonzero(np.any(good, axis=1)) / count
+    good = np.any((along >= np.cos(config.max_gradient_misalignment) * np.hypot(gx, gy)) & (along >= gradient_threshold), axis=1)
+    ends = np.cumsum([0] + counts)
+    return [np.count_nonzero(good[ends[i] : ends[i + 1]]) / counts[i] for i in range(len(seeds))]
