@@ -116,14 +116,54 @@ def test_pair_rings_pairs_concentric_opposite_polarity():
     assert pairs[0].ratio == pytest.approx(0.41, abs=0.01)
 
 
-def test_fast_fit_and_counting_statistics_match_the_reference():
-    """The detector's own fit, Sampson distances and counting median / percentiles are speed-ups
-    only: they must return exactly what fgloc.geometry.conics and np.median / np.percentile return."""
+def _reference_fit(points):
+    """Halir-Flusser written plainly (column_stack), the form the in-place fit must reproduce."""
     from fgloc.errors import GeometryError
-    from fgloc.geometry.conics import fit_ellipse as reference_fit
-    from fgloc.geometry.conics import sampson_distances as reference_sampson
-    from vision.ellipse.conicfit import fit_ellipse, sampson_distances
+    from fgloc.geometry.conics import normalize_conic
+
+    if len(points) < 5:
+        raise GeometryError("too few points")
+    mean = points.mean(axis=0)
+    scale = np.sqrt(2.0) / max(np.sqrt(np.mean(np.sum((points - mean) ** 2, axis=1))), 1e-12)
+    x = (points[:, 0] - mean[0]) * scale
+    y = (points[:, 1] - mean[1]) * scale
+    D1 = np.column_stack([x * x, x * y, y * y])
+    D2 = np.column_stack([x, y, np.ones_like(x)])
+    S1, S2, S3 = D1.T @ D1, D1.T @ D2, D2.T @ D2
+    try:
+        T = -np.linalg.solve(S3, S2.T)
+    except np.linalg.LinAlgError as error:
+        raise GeometryError("degenerate") from error
+    M = S1 + S2 @ T
+    M = np.array([M[2] / 2.0, -M[1], M[0] / 2.0])
+    eigenvalues, eigenvectors = np.linalg.eig(M)
+    eigenvectors = np.real(eigenvectors)
+    valid = np.flatnonzero(4.0 * eigenvectors[0] * eigenvectors[2] - eigenvectors[1] ** 2 > 0.0)
+    if len(valid) == 0:
+        raise GeometryError("no ellipse")
+    a1 = eigenvectors[:, valid[np.argmin(np.abs(np.real(eigenvalues[valid])))]]
+    A, B, Cc = a1
+    D, E, F = T @ a1
+    conic = np.array([[A, B / 2.0, D / 2.0], [B / 2.0, Cc, E / 2.0], [D / 2.0, E / 2.0, F]])
+    H = np.array([[scale, 0.0, -scale * mean[0]], [0.0, scale, -scale * mean[1]], [0.0, 0.0, 1.0]])
+    return normalize_conic(H.T @ conic @ H)
+
+
+def _reference_sampson(C, points):
+    h = np.column_stack([points, np.ones(len(points))])
+    value = np.einsum("ni,ij,nj->n", h, C, h)
+    return np.abs(value) / np.maximum(np.linalg.norm(2.0 * (h @ C)[:, :2], axis=1), 1e-300)
+
+
+def test_fast_fit_and_counting_statistics_match_the_reference():
+    """The in-place fit and Sampson distances of fgloc.geometry.conics (which the detector calls
+    ~40 and ~80 times per patch) and the detector's counting median / percentiles are speed-ups
+    only: they must return what the plain formulations and np.median / np.percentile return."""
+    from fgloc.errors import GeometryError
+    from fgloc.geometry.conics import fit_ellipse, sampson_distances
     from vision.ellipse.sampling import _median_of_integers, _percentiles_of_integers
+
+    reference_fit, reference_sampson = _reference_fit, _reference_sampson
 
     rng = np.random.default_rng(7)
     for k in range(300):
@@ -140,8 +180,8 @@ def test_fast_fit_and_counting_statistics_match_the_reference():
             with pytest.raises(GeometryError):
                 fit_ellipse(points)
             continue
-        assert np.array_equal(fit_ellipse(points), expected)
-        assert np.array_equal(sampson_distances(expected, points), reference_sampson(expected, points))
+        np.testing.assert_allclose(fit_ellipse(points), expected, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(sampson_distances(expected, points), reference_sampson(expected, points), rtol=1e-12, atol=1e-15)
     for n in (1, 2, 9, 64, 1000, 40000):
         values = rng.integers(0, 256, n).astype(np.float32)
         assert _median_of_integers(values) == float(np.median(values))

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
 import numpy as np
 
 from fgloc.errors import GeometryError
@@ -147,27 +149,44 @@ def algebraic_residuals(C: np.ndarray, points: np.ndarray) -> np.ndarray:
 
 
 def sampson_distances(C: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """First-order geometric (Sampson) distance in pixels of (N, 2) points to a conic."""
-    h = np.column_stack([points, np.ones(len(points))])
+    """First-order geometric (Sampson) distance in pixels of (N, 2) points to a conic.
+
+    Arrays are filled in place rather than stacked: the ellipse detector calls this some 80 times
+    per patch on 20-400 points, where numpy's per-call overhead dominates."""
+    n = len(points)
+    h = np.empty((n, 3))
+    h[:, :2] = points
+    h[:, 2] = 1.0
     value = np.einsum("ni,ij,nj->n", h, C, h)
     gradient = 2.0 * (h @ C)[:, :2]
-    return np.abs(value) / np.maximum(np.linalg.norm(gradient, axis=1), 1e-300)
+    norm = np.sqrt(gradient[:, 0] * gradient[:, 0] + gradient[:, 1] * gradient[:, 1])
+    return np.abs(value) / np.maximum(norm, 1e-300)
 
 
 def fit_ellipse(points: np.ndarray) -> np.ndarray:
     """Direct least-squares ellipse fit (Fitzgibbon et al. 1999) in the numerically stable form of
     Halir and Flusser (1998). Points are centred and scaled first (Hartley-style), which keeps the
-    scatter matrix well conditioned for small, distant ellipses. Returns a normalized conic;
+    scatter matrix well conditioned for small, distant ellipses. Arrays are filled in place (the detector fits ~40 candidates per patch). Returns a normalized conic;
     :class:`GeometryError` when fewer than 5 points or no ellipse fits."""
     points = np.asarray(points, dtype=float)
-    if len(points) < 5:
-        raise GeometryError(f"ellipse fit needs at least 5 points, got {len(points)}")
+    n = len(points)
+    if n < 5:
+        raise GeometryError(f"ellipse fit needs at least 5 points, got {n}")
     mean = points.mean(axis=0)
-    scale = np.sqrt(2.0) / max(np.sqrt(np.mean(np.sum((points - mean) ** 2, axis=1))), 1e-12)
-    x = (points[:, 0] - mean[0]) * scale
-    y = (points[:, 1] - mean[1]) * scale
-    D1 = np.column_stack([x * x, x * y, y * y])
-    D2 = np.column_stack([x, y, np.ones_like(x)])
+    centred = points - mean
+    spread = centred * centred
+    rms = math.sqrt(float(np.mean(spread[:, 0] + spread[:, 1])))
+    scale = math.sqrt(2.0) / max(rms, 1e-12)
+    x = centred[:, 0] * scale
+    y = centred[:, 1] * scale
+    D1 = np.empty((n, 3))
+    D1[:, 0] = x * x
+    D1[:, 1] = x * y
+    D1[:, 2] = y * y
+    D2 = np.empty((n, 3))
+    D2[:, 0] = x
+    D2[:, 1] = y
+    D2[:, 2] = 1.0
     S1, S2, S3 = D1.T @ D1, D1.T @ D2, D2.T @ D2
     try:
         T = -np.linalg.solve(S3, S2.T)
@@ -185,7 +204,6 @@ def fit_ellipse(points: np.ndarray) -> np.ndarray:
     a2 = T @ a1
     A, B, Cc, D, E, F = a1[0], a1[1], a1[2], a2[0], a2[1], a2[2]
     conic_scaled = np.array([[A, B / 2.0, D / 2.0], [B / 2.0, Cc, E / 2.0], [D / 2.0, E / 2.0, F]])
-    # Undo the normalization: x_s = S (x - mean)  ->  C = H^T C_s H with H mapping pixels to scaled.
     H = np.array([[scale, 0.0, -scale * mean[0]], [0.0, scale, -scale * mean[1]], [0.0, 0.0, 1.0]])
     return normalize_conic(H.T @ conic_scaled @ H)
 

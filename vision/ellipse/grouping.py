@@ -19,7 +19,7 @@ import numpy as np
 from fgloc.errors import GeometryError
 from fgloc.geometry.conics import EllipseParameters, conic_to_ellipse, is_ellipse
 from vision.ellipse.arcs import Arc
-from vision.ellipse.conicfit import fit_ellipse, sampson_distances
+from fgloc.geometry.conics import fit_ellipse, sampson_distances
 from vision.ellipse.types import DetectorConfig, Polarity
 
 _REGION_TOLERANCE = 1.0  # px: ridge noise at the arc ends

@@ -20,7 +20,7 @@ import numpy as np
 
 from fgloc.errors import GeometryError
 from fgloc.geometry.conics import EllipseParameters, conic_to_ellipse, is_ellipse, normalize_conic, sample_ellipse
-from vision.ellipse.conicfit import fit_ellipse, sampson_distances
+from fgloc.geometry.conics import fit_ellipse, sampson_distances
 from vision.ellipse.sampling import ImageData, bilinear
 from vision.ellipse.types import DetectorConfig, Polarity
 
