@@ -574,6 +574,64 @@ class _Gate:
         return forced
 
 
+class _Tally:
+    """Counts of used, gated and forced measurements per kind, and the per-update records, kept
+    the same way by the manifold filter and the vector-space baseline."""
+
+    def __init__(self, gate: _Gate):
+        self.gate = gate
+        self.used = {k.value: 0 for k in MeasurementKind}
+        self.gated = {k.value: 0 for k in MeasurementKind}
+        self.forced = {k.value: 0 for k in MeasurementKind}
+        self.updates: list[tuple[float, str, float, bool]] = []
+
+    def record(self, t: float, stream: str, kind: str, nis: float, rejected: bool, accepted: bool) -> None:
+        """One measurement block's outcome: gated (rejected), used (part of an accepted update)."""
+        if self.gate.record(stream, rejected):
+            self.forced[kind] += 1
+        if rejected:
+            self.gated[kind] += 1
+        elif accepted:
+            self.used[kind] += 1
+        self.updates.append((t, kind, nis, accepted and not rejected))
+
+
+@dataclass
+class FrameBlocks:
+    """One camera frame stacked as one measurement: each marker's fix (3 rows) and, when present,
+    the rope pseudo-measurement (1 row), with the gating block, stream and kind of each part."""
+
+    y: np.ndarray
+    R: np.ndarray
+    streams: list[str]
+    kinds: list[MeasurementKind]
+    blocks: list[np.ndarray]
+    gates: list[float | None]
+    R_CG: np.ndarray
+    p_B: np.ndarray
+
+
+def frame_blocks(schedule: Schedule, group, velocity: np.ndarray, position: np.ndarray,
+                 options: FilterOptions, gate: _Gate) -> FrameBlocks:
+    """The stacked measurement of one frame group at the current velocity and position estimate."""
+    idx = group.fixes
+    has_rope = group.p_A is not None
+    y = np.concatenate([schedule.fixes[i].position_C for i in idx] + ([np.zeros(1)] if has_rope else []))
+    streams = [f"marker{schedule.fixes[i].marker}" for i in idx] + (["rope"] if has_rope else [])
+    kinds = [MeasurementKind.FIDUCIAL] * len(idx) + ([MeasurementKind.ROPE] if has_rope else [])
+    blocks = [np.arange(3 * a, 3 * a + 3) for a in range(len(idx))] + ([np.array([3 * len(idx)])] if has_rope else [])
+    return FrameBlocks(
+        y=y,
+        R=group_noise(schedule, group, velocity, position, options),
+        streams=streams,
+        kinds=kinds,
+        blocks=blocks,
+        gates=[gate.threshold(stream, len(block)) for stream, block in zip(streams, blocks)],
+        R_CG=schedule.fix_R_CG[idx],
+        p_B=schedule.fix_p_B[idx],
+    )
+
+
 def prepare(flight: Flight, options: FilterOptions) -> tuple[list[FiducialFix], Schedule]:
     """Fixes and schedule, with the checks every method needs."""
     if flight.conics is None or len(flight.conics) == 0:
@@ -595,10 +653,7 @@ def run_manifold_filter(flight: Flight, options: FilterOptions = FilterOptions()
     noise = process_noise(flight, options, imu_bias)
     mean, P = initial_state(flight, schedule, layout, options)
     gate = _Gate(options)
-    used = {k.value: 0 for k in MeasurementKind}
-    gated = {k.value: 0 for k in MeasurementKind}
-    forced = {k.value: 0 for k in MeasurementKind}
-    updates: list[tuple[float, str, float, bool]] = []
+    tally = _Tally(gate)
     n_out = len(schedule.output_t)
     out_R = np.zeros((n_out, 3, 3))
     out_x = np.zeros((n_out, layout.space.n_vec))
@@ -620,45 +675,26 @@ def run_manifold_filter(flight: Flight, options: FilterOptions = FilterOptions()
                 out_P[action.index] = P
             elif action.kind == "frame":
                 group = schedule.groups[action.index]
-                idx = group.fixes
-                R_CG, p_B = schedule.fix_R_CG[idx], schedule.fix_p_B[idx]
-                y = np.concatenate([schedule.fixes[i].position_C for i in idx] + ([np.zeros(1)] if group.p_A is not None else []))
-                R = group_noise(schedule, group, mean.vector[3:6], mean.vector[0:3], options)
-                streams = [f"marker{schedule.fixes[i].marker}" for i in idx] + (["rope"] if group.p_A is not None else [])
-                kinds = [MeasurementKind.FIDUCIAL] * len(idx) + ([MeasurementKind.ROPE] if group.p_A is not None else [])
-                blocks = [np.arange(3 * a, 3 * a + 3) for a in range(len(idx))] + ([np.array([3 * len(idx)])] if group.p_A is not None else [])
-                gates = [gate.threshold(s, len(b)) for s, b in zip(streams, blocks)]
-                h = lambda pts, w, g=group, R_CG=R_CG, p_B=p_B: frame_model(  # noqa: E731
+                frame = frame_blocks(schedule, group, mean.vector[3:6], mean.vector[0:3], options, gate)
+                h = lambda pts, w, g=group, R_CG=frame.R_CG, p_B=frame.p_B: frame_model(  # noqa: E731
                     pts, w, g.slots, g.delta, g.E, g.accel, R_CG, t_CB, p_B, g.p_A)
-                mean, P, result = ukf.update(mean, P, h, y, R, blocks=blocks, block_gates=gates)
-                for s, kind, nis, rejected in zip(streams, kinds, result.block_nis, result.block_gated):
-                    if gate.record(s, rejected):
-                        forced[kind.value] += 1
-                    if rejected:
-                        gated[kind.value] += 1
-                    elif result.accepted:
-                        used[kind.value] += 1
-                    updates.append((t, kind.value, nis, result.accepted and not rejected))
+                mean, P, result = ukf.update(mean, P, h, frame.y, frame.R, blocks=frame.blocks, block_gates=frame.gates)
+                for stream, kind, nis, rejected in zip(frame.streams, frame.kinds, result.block_nis, result.block_gated):
+                    tally.record(t, stream, kind.value, nis, rejected, result.accepted)
             else:
                 R_ref = schedule.ahrs_R[action.index]
                 h = lambda pts, w, R_ref=R_ref: ahrs_model(pts, w, R_ref)  # noqa: E731
                 mean, P, result = ukf.update(mean, P, h, np.zeros(3), ahrs_covariance(flight, R_ref, options),
                                              gate=gate.threshold("ahrs", 3))
-                if gate.record("ahrs", result.gated):
-                    forced["ahrs"] += 1
-                if result.gated:
-                    gated["ahrs"] += 1
-                elif result.accepted:
-                    used["ahrs"] += 1
-                updates.append((t, "ahrs", result.nis, result.accepted))
+                tally.record(t, "ahrs", MeasurementKind.AHRS.value, result.nis, result.gated, result.accepted)
         if progress is not None and (e % report_every == 0 or e == n_epochs - 1):
             progress((e + 1) / n_epochs)
     consider = consider_covariance(flight, schedule.output_t, out_x[:, 0:3]) if options.master_consider else None
     trajectory, P_pos = trajectory_from_samples(flight, schedule.output_t, out_R, out_x, out_P, consider)
     return FilterResult(
-        trajectory=trajectory, method=FilterMethod.UKF_BIAS if imu_bias else FilterMethod.UKF, used=used, gated=gated, forced=forced,
+        trajectory=trajectory, method=FilterMethod.UKF_BIAS if imu_bias else FilterMethod.UKF, used=tally.used, gated=tally.gated, forced=tally.forced,
         runtime=time.perf_counter() - started, position_covariance=P_pos, diagnostics=ukf.diagnostics,
-        edge_noise_px=fixes[0].edge_noise_px, updates=updates,
+        edge_noise_px=fixes[0].edge_noise_px, updates=tally.updates,
     )
 
 

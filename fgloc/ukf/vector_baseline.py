@@ -30,9 +30,10 @@ from fgloc.ukf.filter import (
     FilterResult,
     MeasurementKind,
     _Gate,
+    _Tally,
     ahrs_covariance,
     consider_covariance,
-    group_noise,
+    frame_blocks,
     initial_state,
     prepare,
     process_noise,
@@ -140,10 +141,7 @@ def run_vector_filter(flight: Flight, options: FilterOptions = FilterOptions(),
         return nis_list, rejected_list, bool(keep.any())
 
     gate = _Gate(options)
-    used = {k.value: 0 for k in MeasurementKind}
-    gated = {k.value: 0 for k in MeasurementKind}
-    forced = {k.value: 0 for k in MeasurementKind}
-    updates: list[tuple[float, str, float, bool]] = []
+    tally = _Tally(gate)
     n_out = len(schedule.output_t)
     out_R = np.zeros((n_out, 3, 3))
     out_x = np.zeros((n_out, n_vec))
@@ -171,39 +169,20 @@ def run_vector_filter(flight: Flight, options: FilterOptions = FilterOptions(),
                 out_P[action.index] = J @ ukf.P @ J.T
             elif action.kind == "frame":
                 group = schedule.groups[action.index]
-                idx = group.fixes
-                R_CG, p_B = schedule.fix_R_CG[idx], schedule.fix_p_B[idx]
-                z = np.concatenate([schedule.fixes[i].position_C for i in idx] + ([np.zeros(1)] if group.p_A is not None else []))
-                R = group_noise(schedule, group, ukf.x[7:10], ukf.x[4:7], options)
-                streams = [f"marker{schedule.fixes[i].marker}" for i in idx] + (["rope"] if group.p_A is not None else [])
-                kinds = [MeasurementKind.FIDUCIAL] * len(idx) + ([MeasurementKind.ROPE] if group.p_A is not None else [])
-                blocks = [np.arange(3 * a, 3 * a + 3) for a in range(len(idx))] + ([np.array([3 * len(idx)])] if group.p_A is not None else [])
-                gates = [gate.threshold(s, len(b)) for s, b in zip(streams, blocks)]
-                zero = np.zeros((1, len(z)))
-                hx = lambda x, g=group, R_CG=R_CG, p_B=p_B: frame_model(  # noqa: E731
+                frame = frame_blocks(schedule, group, ukf.x[7:10], ukf.x[4:7], options, gate)
+                zero = np.zeros((1, len(frame.y)))
+                hx = lambda x, g=group, R_CG=frame.R_CG, p_B=frame.p_B: frame_model(  # noqa: E731
                     _batch(x), zero, g.slots, g.delta, g.E, g.accel, R_CG, t_CB, p_B, g.p_A)[0]
-                nis_list, rejected_list, accepted = gated_update(hx, z, R, blocks, gates)
-                for s, kind, nis, rejected in zip(streams, kinds, nis_list, rejected_list):
-                    if gate.record(s, rejected):
-                        forced[kind.value] += 1
-                    if rejected:
-                        gated[kind.value] += 1
-                    else:
-                        used[kind.value] += 1
-                    updates.append((t, kind.value, nis, accepted and not rejected))
+                nis_list, rejected_list, accepted = gated_update(hx, frame.y, frame.R, frame.blocks, frame.gates)
+                for stream, kind, nis, rejected in zip(frame.streams, frame.kinds, nis_list, rejected_list):
+                    tally.record(t, stream, kind.value, nis, rejected, accepted)
             else:
                 R_ref = schedule.ahrs_R[action.index]
                 zero = np.zeros((1, 3))
                 hx = lambda x, R_ref=R_ref: ahrs_model(_batch(x), zero, R_ref)[0]  # noqa: E731
                 R = ahrs_covariance(flight, R_ref, options)
                 nis_list, rejected_list, accepted = gated_update(hx, np.zeros(3), R, [np.arange(3)], [gate.threshold("ahrs", 3)])
-                if gate.record("ahrs", rejected_list[0]):
-                    forced["ahrs"] += 1
-                if rejected_list[0]:
-                    gated["ahrs"] += 1
-                else:
-                    used["ahrs"] += 1
-                updates.append((t, "ahrs", nis_list[0], accepted))
+                tally.record(t, "ahrs", MeasurementKind.AHRS.value, nis_list[0], rejected_list[0], accepted)
         if not np.all(np.isfinite(ukf.x)) or not np.all(np.isfinite(ukf.P)):
             from fgloc.errors import EstimationError
 
@@ -213,7 +192,7 @@ def run_vector_filter(flight: Flight, options: FilterOptions = FilterOptions(),
     consider = consider_covariance(flight, schedule.output_t, out_x[:, 0:3]) if options.master_consider else None
     trajectory, P_pos = trajectory_from_samples(flight, schedule.output_t, out_R, out_x, out_P, consider)
     return FilterResult(
-        trajectory=trajectory, method=FilterMethod.UKF_VECTOR, used=used, gated=gated, forced=forced,
+        trajectory=trajectory, method=FilterMethod.UKF_VECTOR, used=tally.used, gated=tally.gated, forced=tally.forced,
         runtime=time.perf_counter() - started, position_covariance=P_pos, diagnostics=diagnostics,
-        edge_noise_px=fixes[0].edge_noise_px, updates=updates,
+        edge_noise_px=fixes[0].edge_noise_px, updates=tally.updates,
     )
