@@ -96,6 +96,10 @@ class FilterOptions:
     ``dt_density``, ``tf_density`` [m/sqrt(s)]; ``imu_noise_scale`` multiplies flight.yaml's densities.
     Priors (one sigma): ``initial_velocity_sigma`` [m/s], ``initial_rope_sigma``, ``initial_dt_sigma``,
     ``initial_tf_sigma`` [m] about the nominal values of flight.yaml (dt about 0).
+    Initial attitude: the AHRS sample at the first fix with the AHRS's flight.yaml sigmas, or
+    ``initial_attitude_sigma`` [rad] per axis (about G's axes) when set; ``initial_attitude_error``
+    [rad] is a rotation vector about G's axes applied to that sample (an experiment knob: start the
+    filter from a known wrong attitude, e.g. an AHRS not yet aligned; zero in normal use).
     Measurement noise of a fix: its vision covariance, plus (``master_in_measurements``) the
     master pose uncertainty it is transformed with (position sigma and attitude sigmas times the
     lever), plus the residual camera time-sync uncertainty ``time_sync_sigma`` [s] times the rate of
@@ -147,6 +151,8 @@ class FilterOptions:
     bias_window: float | None = None
     ahrs_tilt_correlation: float = 5.0
     ahrs_heading_correlation: float = 60.0
+    initial_attitude_sigma: float | None = None
+    initial_attitude_error: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 @dataclass
@@ -395,7 +401,7 @@ def initial_state(flight: Flight, schedule: Schedule, layout: StateLayout, optio
     k = schedule.marker_index[fix.marker]
     R0 = Rotation.from_quat(flight.ahrs.quaternion[:, [1, 2, 3, 0]])
     i = int(np.clip(np.searchsorted(flight.ahrs.t, fix.t), 0, len(flight.ahrs.t) - 1))
-    R_GL = R0[i].as_matrix()
+    R_GL = lie.exp(np.asarray(options.initial_attitude_error, float)[None])[0] @ R0[i].as_matrix()
     R_CG, t_CB, p_B = schedule.fix_R_CG[0], schedule.fix_t_CB[0], schedule.fix_p_B[0]
     tf_nominal = [np.asarray(m.t_LF, float) for m in config.markers]
     p_F = fiducial_to_global(R_CG, t_CB, p_B, fix.position_C)
@@ -406,7 +412,8 @@ def initial_state(flight: Flight, schedule: Schedule, layout: StateLayout, optio
     vector = np.concatenate([p_L, v0, [config.rope.length], np.zeros(3), *tf_nominal] + ([np.zeros(6)] if layout.imu_bias else []))
     n = layout.dim
     P = np.zeros((n, n))
-    S_theta = ahrs_covariance(flight, R_GL)
+    S_theta = (ahrs_covariance(flight, R_GL) if options.initial_attitude_sigma is None
+               else options.initial_attitude_sigma**2 * np.eye(3))
     th, p, v, lt, dt = slice(0, 3), slice(3, 6), slice(6, 9), 9, slice(10, 13)
     tfk = slice(13 + 3 * k, 16 + 3 * k)
     sdt2, stf2 = options.initial_dt_sigma**2, options.initial_tf_sigma**2

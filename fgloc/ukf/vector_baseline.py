@@ -50,11 +50,25 @@ def xi_matrix(q: np.ndarray) -> np.ndarray:
     return np.array([[-x, -y, -z], [w, -z, y], [z, w, -x], [-y, x, w]])
 
 
-def _normalized(x: np.ndarray) -> np.ndarray:
+def _normalized(x: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit quaternion with ``qw >= 0`` and the covariance that goes with it (symmetrized).
+
+    ``q`` and ``-q`` are the same rotation, but the flip is the linear map ``x -> D x`` with
+    ``D = diag(-I_4, I)``: the covariance must become ``D P D`` (the cross-covariances of ``q`` with
+    everything else change sign). Flipping the mean alone (as before) silently inverts every
+    attitude-position/velocity/marker correlation each time the bird's heading crosses 180 deg
+    (``qw`` through 0), after which one frame update drove the heading sigma from 0.8 to 0.03 deg
+    with the error unchanged (flight3 seed 3, t = 0.75 s)."""
     out = x.copy()
     q = out[:4] / np.linalg.norm(out[:4])
-    out[:4] = q if q[0] >= 0.0 else -q
-    return out
+    P = 0.5 * (P + P.T)
+    if q[0] < 0.0:
+        q = -q
+        P = P.copy()
+        P[:4, 4:] *= -1.0
+        P[4:, :4] *= -1.0
+    out[:4] = q
+    return out, P
 
 
 def _batch(x: np.ndarray) -> SigmaBatch:
@@ -136,8 +150,7 @@ def run_vector_filter(flight: Flight, options: FilterOptions = FilterOptions(),
             sel = np.flatnonzero(keep)
             ukf._dim_z = len(sel)
             ukf.update(z[sel], R=R[np.ix_(sel, sel)], hx=lambda x: hx(x)[sel])
-            ukf.x = _normalized(ukf.x)
-            ukf.P = 0.5 * (ukf.P + ukf.P.T)
+            ukf.x, ukf.P = _normalized(ukf.x, ukf.P)
         return nis_list, rejected_list, bool(keep.any())
 
     gate = _Gate(options)
@@ -155,8 +168,7 @@ def run_vector_filter(flight: Flight, options: FilterOptions = FilterOptions(),
             T = float(pre.T[e - 1])
             ukf.Q = process_covariance(ukf.x[:4] / np.linalg.norm(ukf.x[:4]), T)
             ukf.predict(dt=T, dR=pre.dR[e - 1], dv=pre.dv[e - 1], dp=pre.dp[e - 1])
-            ukf.x = _normalized(ukf.x)
-            ukf.P = 0.5 * (ukf.P + ukf.P.T)
+            ukf.x, ukf.P = _normalized(ukf.x, ukf.P)
         t = float(schedule.epochs[e])
         for action in schedule.actions[e]:
             if action.kind == "output":

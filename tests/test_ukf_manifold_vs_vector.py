@@ -1,0 +1,83 @@
+"""Manifold UKF vs the additive-quaternion baseline under large attitude uncertainty (degraded AHRS),
+and the initial-attitude options the comparison uses (benchmarks/manifold_vs_vector.py)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from evaluation import metrics
+from fgloc.ukf import FilterMethod, FilterOptions, lie, run_filter
+from fgloc.ukf.filter import initial_state, prepare
+from fgloc.ukf.slung_load import StateLayout
+
+DEGRADED = Path(__file__).resolve().parents[1] / "benchmarks" / "flight3_degraded_ahrs.yaml"
+
+
+@pytest.fixture(scope="module")
+def degraded_flight():
+    from fgloc.sim import load_scenario, simulate
+
+    return simulate(load_scenario(DEGRADED), seed=3, duration=20.0).flight
+
+
+def test_degraded_scenario_reaches_the_filter(degraded_flight):
+    # The filter must be told the degraded sigmas (it reads them from flight.yaml's ahrs section).
+    assert np.degrees(degraded_flight.config.ahrs.heading_sigma) == pytest.approx(15.0)
+    assert np.degrees(degraded_flight.config.ahrs.roll_pitch_sigma) == pytest.approx(2.5)
+
+
+def test_both_methods_run_and_manifold_not_worse(degraded_flight):
+    results = {m: run_filter(degraded_flight, m) for m in (FilterMethod.UKF, FilterMethod.UKF_VECTOR)}
+    rmse, att = {}, {}
+    for method, result in results.items():
+        assert np.all(np.isfinite(result.trajectory.position))
+        t_min = float(result.trajectory.t[0]) + 5.0
+        rmse[method] = metrics.rmse_3d(result.trajectory, degraded_flight.truth, t_min=t_min)
+        att[method] = float(np.mean(metrics.rotation_error_deg(result.trajectory, degraded_flight.truth, t_min=t_min)))
+        assert rmse[method] < 0.5, (method, rmse[method])  # neither diverges
+    # Margins well above the seed-to-seed noise of a 20 s flight: only a real regression of the
+    # manifold filter relative to the baseline trips these.
+    assert rmse[FilterMethod.UKF] <= 1.25 * rmse[FilterMethod.UKF_VECTOR] + 0.005, rmse
+    assert att[FilterMethod.UKF] <= 1.25 * att[FilterMethod.UKF_VECTOR] + 0.05, att
+
+
+def test_initial_attitude_options(degraded_flight):
+    options = FilterOptions()
+    _, schedule = prepare(degraded_flight, options)
+    layout = StateLayout(degraded_flight.config.marker_ids)
+    mean0, P0 = initial_state(degraded_flight, schedule, layout, options)
+    error = (0.1, -0.2, 0.3)
+    perturbed = FilterOptions(initial_attitude_error=error, initial_attitude_sigma=0.5)
+    mean1, P1 = initial_state(degraded_flight, schedule, layout, perturbed)
+    # The error is a rotation about G's axes applied to the AHRS attitude.
+    np.testing.assert_allclose(mean1.rotations[0], lie.exp(np.array([error]))[0] @ mean0.rotations[0], atol=1e-12)
+    np.testing.assert_allclose(P1[:3, :3], 0.25 * np.eye(3), atol=1e-15)
+    # The defaults leave the prior as it was: the AHRS attitude and its flight.yaml covariance.
+    np.testing.assert_array_equal(FilterOptions().initial_attitude_error, (0.0, 0.0, 0.0))
+    assert FilterOptions().initial_attitude_sigma is None
+    sigma = np.sqrt(np.linalg.eigvalsh(P0[:3, :3]))
+    np.testing.assert_allclose(sigma, np.sort([degraded_flight.config.ahrs.roll_pitch_sigma] * 2
+                                              + [degraded_flight.config.ahrs.heading_sigma]), rtol=1e-9)
+
+
+def test_vector_baseline_sign_flip_carries_the_covariance():
+    # q and -q are one rotation; the flip to qw >= 0 is x -> D x with D = diag(-I4, I), so the
+    # covariance must become D P D (regression: the mean alone was flipped, inverting every
+    # attitude cross-covariance whenever the heading crossed 180 deg).
+    from fgloc.ukf.vector_baseline import _normalized
+
+    rng = np.random.default_rng(4)
+    A = rng.normal(size=(7, 7))
+    P = A @ A.T
+    x = np.concatenate([[-0.1, 0.2, -0.3, 0.9], rng.normal(size=3)])
+    x_new, P_new = _normalized(x, P)
+    D = np.diag([-1.0] * 4 + [1.0] * 3)
+    np.testing.assert_allclose(x_new[:4], -x[:4] / np.linalg.norm(x[:4]))
+    np.testing.assert_allclose(x_new[4:], x[4:])
+    np.testing.assert_allclose(P_new, D @ P @ D)
+    kept, P_kept = _normalized(-x, P)  # qw already >= 0: nothing but the normalization
+    np.testing.assert_allclose(kept[:4], -x[:4] / np.linalg.norm(x[:4]))
+    np.testing.assert_allclose(P_kept, P)
