@@ -54,7 +54,8 @@ def main() -> None:
     best_wall = min(r["wall_s"] for r in runs)
     best_cpu = min(r["cpu_s"] for r in runs)
     report = {
-        "flight": str(directory),
+        # Provenance from flight.yaml rather than the (temporary, machine-specific) folder.
+        "flight": {k: flight.config.metadata.get(k) for k in ("scenario", "seed", "perfect")},
         "flight_duration_s": duration,
         "imu_rate_hz": float(flight.config.imu.rate),
         "imu_samples": len(flight.imu),
