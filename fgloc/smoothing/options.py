@@ -8,6 +8,7 @@ from typing import Any
 
 from factors.common import RobustKernel
 from fgloc.flight import Trajectory
+from fgloc.measurements import PRIORS
 
 
 class SmootherMethod(str, Enum):
@@ -72,15 +73,15 @@ class SmootherOptions:
     robust_quantile: float = 0.99
     conic_points: int = 8
     edge_noise_px: float | None = None
-    rope_sigma: float = 0.005
+    rope_sigma: float = PRIORS.rope_sigma
     rope_walk: float = 1e-3
     offset_walk: float = 1e-4
     time_offset_walk: float = 1e-5
     time_offset_prior_sigma: float = 0.02
     marker_walk: float = 1e-4
-    rope_prior_sigma: float = 0.1
-    offset_prior_sigma: float = 0.05
-    marker_prior_sigma: float = 0.03
+    rope_prior_sigma: float = PRIORS.rope_length_sigma
+    offset_prior_sigma: float = PRIORS.offset_sigma
+    marker_prior_sigma: float = PRIORS.marker_sigma
     gyro_bias_prior_sigma: float = 1e-3
     accel_bias_prior_sigma: float = 0.02
     position_prior_sigma: float = 1.0

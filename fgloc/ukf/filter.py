@@ -49,6 +49,7 @@ from scipy.stats import chi2
 from fgloc.errors import EstimationError
 from fgloc.flight import Flight, Trajectory
 from fgloc.measurements import (
+    PRIORS,
     FiducialFix,
     MeasurementOptions,
     attach_point,
@@ -129,15 +130,15 @@ class FilterOptions:
     max_interval: float = 0.05
     ahrs_interval: float = 1.0
     rope_interval: float = 0.0
-    rope_sigma: float = 0.005
+    rope_sigma: float = PRIORS.rope_sigma
     rope_density: float = 1e-4
     dt_density: float = 1e-4
     tf_density: float = 1e-4
     imu_noise_scale: float = 1.0
     initial_velocity_sigma: float = 1.0
-    initial_rope_sigma: float = 0.1
-    initial_dt_sigma: float = 0.05
-    initial_tf_sigma: float = 0.03
+    initial_rope_sigma: float = PRIORS.rope_length_sigma
+    initial_dt_sigma: float = PRIORS.offset_sigma
+    initial_tf_sigma: float = PRIORS.marker_sigma
     time_sync_sigma: float = 0.005
     master_in_measurements: bool = True
     exact_fix_times: bool = False
