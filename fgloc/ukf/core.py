@@ -7,11 +7,20 @@ the paper's left-multiplicative concentrated Gaussian ``chi = chi_bar (+) xi``, 
 ``[xi_R1, ..., xi_Ra, xi_x]``.
 
 Propagation draws sigma points on ``diag(P, Q)`` (state with process noise), pushes them through
-the (vectorized) process model, takes the propagated central point as the mean and
-``P = sum W_c eps eps^T`` with ``eps = chi_i (-) chi_bar``. Updates draw sigma points on
-``diag(P, R)`` (state with measurement noise); vector outputs use the weighted mean, SO(3) outputs
-the weighted Karcher mean (``argmin sum W_m |y_i (-) y_bar|^2``). Weights are Julier/van der Merwe
-with configurable ``alpha, beta, kappa``.
+the (vectorized) process model, takes the propagated central point as the mean (Algorithm 1,
+``chi_bar_k|k-1 = chi^s0_k``) and ``P = sum W_c eps eps^T`` with ``eps = chi_i (-) chi_bar``. Updates
+draw sigma points on ``diag(P, R)`` (state with measurement noise); vector outputs use the weighted
+mean, SO(3) outputs the weighted Karcher mean (``argmin sum W_m |y_i (-) y_bar|^2``), and the state
+is corrected by ``chi_bar (+) xi`` with ``P = P - P_xy K^T`` (Algorithm 1). Weights are Julier/van der
+Merwe with configurable ``alpha, beta, kappa``.
+
+Two departures from Algorithm 1, off by default (:class:`UnscentedParameters`):
+``propagated_mean=SIGMA_MEAN`` replaces the central point by the weighted intrinsic mean of the
+propagated sigma points (:func:`sigma_mean`: Karcher mean per SO(3) factor, weighted mean of the
+vector part), with the covariance taken about it; ``reset=True`` carries the posterior covariance,
+which lives in the tangent space at the prior mean, to the tangent space at the corrected mean,
+``P <- J P J^T`` with ``J`` = the SO(3) right Jacobian of the correction (:func:`reset_jacobian`),
+as error-state filters do.
 
 Robustness: covariances are symmetrized; :func:`robust_cholesky` retries with growing jitter and
 finally clips eigenvalues, counting and logging each repair in :class:`Diagnostics`; an update whose
@@ -105,14 +114,60 @@ def retract_state(state: State, xi: np.ndarray, space: ProductSpace) -> State:
     return retract(state, xi[None, :], space).point(0)
 
 
+class PropagatedMean(str, Enum):
+    """Mean after propagation: ``CENTRAL`` is the propagated central sigma point (paper, Alg. 1);
+    ``SIGMA_MEAN`` the weighted intrinsic mean of all propagated sigma points (:func:`sigma_mean`)."""
+
+    CENTRAL = "central"
+    SIGMA_MEAN = "sigma-mean"
+
+
 @dataclass(frozen=True)
 class UnscentedParameters:
     """Scaled unscented transform parameters (Julier 1997 / van der Merwe 2004): spread ``alpha``,
-    prior-knowledge ``beta`` (2 is optimal for Gaussians), secondary scaling ``kappa``."""
+    prior-knowledge ``beta`` (2 is optimal for Gaussians), secondary scaling ``kappa``; and the two
+    optional departures from Algorithm 1 (module docstring): ``propagated_mean`` and ``reset``."""
 
     alpha: float = 0.1
     beta: float = 2.0
     kappa: float = 0.0
+    propagated_mean: PropagatedMean = PropagatedMean.CENTRAL
+    reset: bool = False
+
+
+def sigma_mean(batch: SigmaBatch, weights: np.ndarray, space: ProductSpace, initial: State | None = None,
+               iterations: int = 10, tolerance: float = 1e-12) -> State:
+    """Weighted intrinsic mean of a sigma batch on ``SO(3)^a x R^b``: for each rotation factor the
+    weighted Karcher mean ``argmin_R sum_i w_i |log(R^T R_i)|^2`` (:func:`lie.weighted_mean`, started
+    at ``initial``, default the first point), for the vector part ``sum_i w_i x_i``. The product
+    metric separates the factors, so these together minimize ``sum_i w_i |chi_i (-) chi_bar|^2``.
+    ``weights`` (S,) must sum to one (negative entries, as UKF weights have, are allowed)."""
+    weights = np.asarray(weights, dtype=float)
+    start = batch.point(0) if initial is None else initial
+    rotations = np.empty((space.n_rot, 3, 3))
+    for j in range(space.n_rot):
+        R_j = batch.rotations[:, j]
+        if np.all(R_j == start.rotations[j][None]):
+            rotations[j] = start.rotations[j]  # every point agrees: nothing to average
+        else:
+            rotations[j] = lie.weighted_mean(R_j, weights, initial=start.rotations[j], iterations=iterations,
+                                             tolerance=tolerance)
+    return State(rotations, weights @ batch.vector)
+
+
+def reset_jacobian(xi: np.ndarray, space: ProductSpace) -> np.ndarray:
+    """Jacobian ``J`` (dim, dim) of the reset after a correction ``chi_bar' = chi_bar (+) xi``: a
+    posterior ``chi_bar (+) (xi + d)``, ``d ~ N(0, P)``, equals ``chi_bar' (+) (J d)`` to first order in
+    ``d``, so the covariance about the corrected mean is ``J P J^T``. ``J`` is block diagonal: the SO(3)
+    right Jacobian ``J_r(xi_Rj)`` (``exp(xi + d) = exp(xi) exp(J_r(xi) d)``) per rotation factor,
+    identity on the vector part (``+`` needs no reset)."""
+    xi = np.asarray(xi, dtype=float)
+    J = np.eye(space.dim)
+    if space.n_rot:
+        blocks = lie.right_jacobian(xi[: 3 * space.n_rot].reshape(space.n_rot, 3))
+        for j in range(space.n_rot):
+            J[3 * j : 3 * j + 3, 3 * j : 3 * j + 3] = blocks[j]
+    return J
 
 
 @dataclass(frozen=True)
@@ -313,13 +368,19 @@ class UnscentedFilter:
 
     def propagate(self, mean: State, P: np.ndarray, f: ProcessModel, Q: np.ndarray) -> tuple[State, np.ndarray]:
         """Propagation: sigma points on ``diag(P, Q)`` through ``f(points, noise)``; the mean is the
-        propagated central point, ``P = sum W_c eps eps^T``. ``Q`` is a covariance matrix or a 1-D
-        array of variances (diagonal)."""
+        propagated central point (or, with ``propagated_mean=SIGMA_MEAN``, the weighted intrinsic
+        mean of the propagated points), ``P = sum W_c eps eps^T`` about it. ``Q`` is a covariance
+        matrix or a 1-D array of variances (diagonal)."""
         w, _, points, noise = self._sigma(mean, P, Q, "propagation")
         moved = f(points, noise)
-        new_mean = moved.point(0)
-        eps = local(moved, new_mean, self.space)[1:]
-        P_new = symmetrize((eps.T * w.wc[1:]) @ eps)
+        if self.parameters.propagated_mean is PropagatedMean.SIGMA_MEAN:
+            new_mean = sigma_mean(moved, w.wm, self.space, initial=moved.point(0))
+            eps = local(moved, new_mean, self.space)
+            P_new = symmetrize((eps.T * w.wc) @ eps)
+        else:
+            new_mean = moved.point(0)
+            eps = local(moved, new_mean, self.space)[1:]  # the central point's own eps is zero
+            P_new = symmetrize((eps.T * w.wc[1:]) @ eps)
         if not _finite(P_new, new_mean.vector, new_mean.rotations):
             raise EstimationError("propagation produced non-finite values")
         return new_mean, P_new
@@ -380,6 +441,9 @@ class UnscentedFilter:
         K = solved[:, :-1].T
         xi = K @ innovation
         P_new = symmetrize(P - K @ Pxy.T)
+        if self.parameters.reset and self.space.n_rot:
+            J = reset_jacobian(xi, self.space)
+            P_new = symmetrize(J @ P_new @ J.T)
         new_mean = retract_state(mean, xi, self.space)
         if not _finite(P_new, new_mean.vector, new_mean.rotations):
             self.diagnostics.nonfinite_rejections += 1
