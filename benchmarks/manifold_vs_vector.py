@@ -1,6 +1,12 @@
 """Manifold UKF (FilterMethod.UKF) against the additive-quaternion baseline (FilterMethod.UKF_VECTOR)
 on the agile flight3, under growing attitude uncertainty.
 
+Methods (``--methods``): ``paper`` the manifold UKF exactly as Algorithm 1 (propagated mean = central
+sigma point, no covariance reset: the default of :class:`fgloc.ukf.core.UnscentedParameters`);
+``mean`` the same with the weighted intrinsic (Karcher) mean of the propagated sigma points;
+``reset`` with the covariance reset ``P <- J_r P J_r^T`` after each correction; ``mean+reset`` both;
+``vector`` the filterpy additive-quaternion baseline.
+
 Conditions (same simulated flights, same schedule, measurements, noise and gating for both filters;
 only the attitude parametrization differs):
 
@@ -13,16 +19,21 @@ only the attitude parametrization differs):
   initial attitude sigma per axis (``FilterOptions.initial_attitude_error`` /
   ``initial_attitude_sigma``); the first AHRS sample (~1 s later, 1 deg) pulls it back in one
   strongly nonlinear update;
-* ``degraded+initial``: both.
+* ``degraded+initial``: both;
+* ``no-heading-ahrs``: ``benchmarks/flight3_no_heading_ahrs.yaml`` (an AHRS with flight3's tilt but
+  no usable heading: an unknown offset of 90 deg sigma drifting over 1 h; the filter starts from it
+  with a 90 deg heading sigma). The initial heading errors of seeds 3 11 12 13 21 are 88, 30, -173,
+  -39 and 59 deg: the large-error regime the paper's manifold argument is about.
 
-Per run: ME (mean absolute error) per East/North/Up after ``--settle`` s, position NEES with its
-95 % band, attitude error (mean over the run, mean and max after the settle time), max 3D error
-after settling, failures (an exception, or a non-finite estimate) and divergences (max 3D error
+Per run: ME (mean absolute error) and RMSE per East/North/Up after ``--settle`` s, position NEES
+with its 95 % band, attitude error (mean over the run, mean and max after the settle time), heading
+error (yaw of ``R_est R_true^T``) at the first and the last output, max 3D error after settling, failures (an exception, or a non-finite estimate) and divergences (max 3D error
 after settling > ``--diverge`` m), numerical repairs, gated/forced counts, runtime (wall clock,
 noisy: 2 shared cores). Seeds are paired: the table also gives the per-seed difference
 vector minus manifold.
 
     .venv/bin/python benchmarks/manifold_vs_vector.py [--seeds 3 11 12 13 21] [--duration S] [--cache DIR]
+        [--methods paper mean reset mean+reset vector] [--conditions ...]
 
 Writes ``benchmarks/results/manifold_vs_vector.json`` and prints Markdown tables.
 """
@@ -45,11 +56,24 @@ sys.path.insert(0, str(ROOT))
 from evaluation import metrics  # noqa: E402
 from evaluation.tables import summarize  # noqa: E402
 from fgloc.flight import load_flight, save_flight  # noqa: E402
+from evaluation.metrics import interpolate_trajectory  # noqa: E402
 from fgloc.ukf import FilterMethod, FilterOptions, run_filter  # noqa: E402
+from fgloc.ukf.core import PropagatedMean, UnscentedParameters  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "manifold_vs_vector.json"
 DEGRADED = ROOT / "benchmarks" / "flight3_degraded_ahrs.yaml"
-METHODS = {"manifold (ukf)": FilterMethod.UKF, "vector (ukf-vector)": FilterMethod.UKF_VECTOR}
+NO_HEADING = ROOT / "benchmarks" / "flight3_no_heading_ahrs.yaml"
+_SIGMA_MEAN = PropagatedMean.SIGMA_MEAN
+# key: (label, method, unscented parameters or None for the defaults)
+METHODS = {
+    "paper": ("manifold (ukf, Alg. 1)", FilterMethod.UKF, UnscentedParameters()),
+    "mean": ("manifold + sigma mean", FilterMethod.UKF, UnscentedParameters(propagated_mean=_SIGMA_MEAN)),
+    "reset": ("manifold + reset", FilterMethod.UKF, UnscentedParameters(reset=True)),
+    "mean+reset": ("manifold + mean + reset", FilterMethod.UKF, UnscentedParameters(propagated_mean=_SIGMA_MEAN, reset=True)),
+    "vector": ("vector (ukf-vector)", FilterMethod.UKF_VECTOR, None),
+}
+SCENARIO_OF = {"default": "flight3", "degraded-ahrs": str(DEGRADED), "initial-error": "flight3",
+               "degraded+initial": str(DEGRADED), "no-heading-ahrs": str(NO_HEADING)}
 
 
 def _flight(cache: Path, scenario: str, seed: int, duration: float | None):
@@ -70,6 +94,18 @@ def initial_error(seed: int, degrees: float) -> tuple[float, float, float]:
     return tuple(float(v) for v in np.radians(degrees) * axis / np.linalg.norm(axis))
 
 
+def heading_error_deg(trajectory, truth) -> np.ndarray:
+    """Heading (yaw) error per output sample, degrees in (-180, 180]: the rotation about G's vertical
+    of ``D = R_est R_true^T`` (exact when D is a pure yaw; the tilt errors here are < 3 deg)."""
+    inside = (trajectory.t >= truth.t[0]) & (trajectory.t <= truth.t[-1])
+    reference = interpolate_trajectory(truth, trajectory.t[inside])
+    from scipy.spatial.transform import Rotation
+
+    D = (Rotation.from_quat(trajectory.quaternion[inside][:, [1, 2, 3, 0]])
+         * Rotation.from_quat(reference.quaternion[:, [1, 2, 3, 0]]).inv()).as_matrix()
+    return np.degrees(np.arctan2(D[:, 1, 0] - D[:, 0, 1], D[:, 0, 0] + D[:, 1, 1]))
+
+
 def score(result, flight, settle: float, diverge: float) -> dict:
     """The run's numbers (see the module docstring)."""
     s = summarize(result.trajectory, flight.truth, result.position_covariance, settle_time=settle)
@@ -78,11 +114,14 @@ def score(result, flight, settle: float, diverge: float) -> dict:
     att_settled = metrics.rotation_error_deg(result.trajectory, flight.truth, t_min=t_settle)
     e3 = metrics.error_3d(result.trajectory, flight.truth, t_min=t_settle)
     me = metrics.mean_absolute_error(result.trajectory, flight.truth, t_min=t_settle)
+    rmse = metrics.rmse(result.trajectory, flight.truth, t_min=t_settle)
+    heading = heading_error_deg(result.trajectory, flight.truth)
     finite = bool(np.all(np.isfinite(result.trajectory.position)))
     d = result.diagnostics
     return {
         "failed": not finite, "diverged": (not finite) or float(np.max(e3)) > diverge,
-        "me": me.tolist(), "me_all": s.me.tolist(), "rmse_3d": s.rmse_3d, "max_3d_settled": float(np.max(e3)),
+        "me": me.tolist(), "rmse": rmse.tolist(), "me_all": s.me.tolist(),
+        "heading_initial_deg": float(heading[0]), "heading_final_deg": float(heading[-1]), "rmse_3d": s.rmse_3d, "max_3d_settled": float(np.max(e3)),
         "att_mean_deg": float(np.mean(att)), "att_settled_mean_deg": float(np.mean(att_settled)),
         "att_settled_max_deg": float(np.max(att_settled)), "att_max_deg": float(np.max(att)),
         "nees": s.nees, "nees_samples": s.nees_samples, "nees_band": list(s.nees_band), "nees_inside": s.nees_consistent,
@@ -104,24 +143,31 @@ def _pooled_nees(runs: list[dict]) -> str:
 
 def summary_markdown(runs: list[dict], conditions: list[str]) -> str:
     """One row per condition and method: means over seeds of the successful runs."""
-    lines = ["| Condition | Method | runs | failed / diverged | ME E/N/U (m) | att. mean (deg) | att. after settle mean / max (deg) | "
-             "max 3D after settle (m) | pooled NEES [95 % band] | NEES in band | repairs | gated AHRS | runtime (s) |",
-             "|---|---|---:|---:|---|---:|---:|---:|---|---:|---:|---:|---:|"]
+    lines = ["| Condition | Method | runs | failed / diverged | ME E/N/U (m) | RMSE E/N/U (m) | att. mean (deg) | "
+             "att. after settle mean / max (deg) | final heading err. mean / max (deg) | max 3D after settle (m) | "
+             "pooled NEES [95 % band] | NEES in band | repairs | gated fixes | runtime (s) |",
+             "|---|---|---:|---:|---|---|---:|---:|---:|---:|---|---:|---:|---:|---:|"]
+    labels = list(dict.fromkeys(r["method"] for r in runs))
     for c in conditions:
-        for label in METHODS:
+        for label in labels:
             mine = [r for r in runs if r["condition"] == c and r["method"] == label]
             ok = [r for r in mine if not r["failed"]]
+            if not mine:
+                continue
             if not ok:
-                lines.append(f"| {c} | {label} | {len(mine)} | {len(mine)} / {len(mine)} | - | - | - | - | - | - | - | - | - |")
+                lines.append(f"| {c} | {label} | {len(mine)} | {len(mine)} / {len(mine)} |" + " - |" * 11)
                 continue
             mean = lambda k: float(np.mean([r[k] for r in ok]))  # noqa: E731
             me = np.mean([r["me"] for r in ok], axis=0)
+            rm = np.sqrt(np.mean(np.square([r["rmse"] for r in ok]), axis=0))  # RMSE over the pooled seeds
+            head = [abs(r["heading_final_deg"]) for r in ok]
             lines.append(
                 f"| {c} | {label} | {len(mine)} | {sum(r['failed'] for r in mine)} / {sum(r['diverged'] for r in mine)} | "
-                f"{me[0]:.4f} / {me[1]:.4f} / {me[2]:.4f} | {mean('att_mean_deg'):.3f} | "
+                f"{me[0]:.4f} / {me[1]:.4f} / {me[2]:.4f} | {rm[0]:.4f} / {rm[1]:.4f} / {rm[2]:.4f} | {mean('att_mean_deg'):.3f} | "
                 f"{mean('att_settled_mean_deg'):.3f} / {max(r['att_settled_max_deg'] for r in ok):.3f} | "
+                f"{np.mean(head):.3f} / {max(head):.3f} | "
                 f"{max(r['max_3d_settled'] for r in ok):.3f} | {_pooled_nees(ok)} | {sum(r['nees_inside'] for r in ok)}/{len(ok)} | "
-                f"{sum(r['repairs'] for r in ok)} | {sum(r['gated'].get('ahrs', 0) for r in ok)} | {mean('runtime_s'):.1f} |")
+                f"{sum(r['repairs'] for r in ok)} | {sum(r['gated'].get('fiducial', 0) for r in ok)} | {mean('runtime_s'):.1f} |")
     return "\n".join(lines)
 
 
@@ -130,11 +176,13 @@ def paired_markdown(runs: list[dict], conditions: list[str]) -> str:
     lines = ["| Condition | seed | ME E/N/U manifold (m) | ME E/N/U vector (m) | RMSE 3D manifold / vector (m) | "
              "att. after settle manifold / vector (deg) | NEES manifold / vector | d ME Up (mm) | d RMSE 3D (mm) |",
              "|---|---:|---|---|---|---|---|---:|---:|"]
-    labels = list(METHODS)
+    labels = [METHODS["paper"][0], METHODS["vector"][0]]
     for c in conditions:
         for seed in dict.fromkeys(r["seed"] for r in runs if r["condition"] == c):
             pair = {r["method"]: r for r in runs if r["condition"] == c and r["seed"] == seed}
             if len(pair) < 2:
+                continue
+            if labels[0] not in pair or labels[1] not in pair:
                 continue
             a, b = pair[labels[0]], pair[labels[1]]
             if a["failed"] or b["failed"]:
@@ -155,39 +203,43 @@ def main() -> None:
     parser.add_argument("--settle", type=float, default=10.0, help="scoring starts this long after the first fix (s)")
     parser.add_argument("--diverge", type=float, default=0.5, help="max 3D error after settling that counts as diverged (m)")
     parser.add_argument("--initial-error-deg", type=float, default=30.0)
-    parser.add_argument("--conditions", nargs="+", default=["default", "degraded-ahrs", "initial-error", "degraded+initial"])
+    parser.add_argument("--conditions", nargs="+", default=list(SCENARIO_OF), choices=list(SCENARIO_OF))
+    parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
+    parser.add_argument("--out", type=Path, default=RESULTS, help="JSON results (default: benchmarks/results/manifold_vs_vector.json)")
     parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "fgloc_manifold_vs_vector")
     args = parser.parse_args()
-    scenario_of = {"default": "flight3", "degraded-ahrs": str(DEGRADED), "initial-error": "flight3", "degraded+initial": str(DEGRADED)}
     runs = []
     for condition in args.conditions:
         for seed in args.seeds:
-            flight = _flight(args.cache, scenario_of[condition], seed, args.duration)
+            flight = _flight(args.cache, SCENARIO_OF[condition], seed, args.duration)
             options = FilterOptions()
             if "initial" in condition:
                 options = replace(options, initial_attitude_error=initial_error(seed, args.initial_error_deg),
                                   initial_attitude_sigma=float(np.radians(args.initial_error_deg)))
-            for label, method in METHODS.items():
-                record = {"condition": condition, "seed": seed, "method": label}
+            for key in args.methods:
+                label, method, unscented = METHODS[key]
+                record = {"condition": condition, "seed": seed, "method": label, "method_key": key}
+                run_options = options if unscented is None else replace(options, unscented=unscented)
                 try:
-                    record.update(score(run_filter(flight, method, options), flight, args.settle, args.diverge))
+                    record.update(score(run_filter(flight, method, run_options), flight, args.settle, args.diverge))
                 except Exception as error:  # a failure is a result here, not a crash of the benchmark
                     record.update({"failed": True, "diverged": True, "error": f"{type(error).__name__}: {error}",
                                    "traceback": traceback.format_exc(limit=3)})
                 runs.append(record)
                 r = record
-                text = (f"ME {np.round(r['me'], 4)} att {r['att_settled_mean_deg']:.3f}/{r['att_settled_max_deg']:.3f} deg "
+                text = (f"ME {np.round(r['me'], 4)} heading {r['heading_initial_deg']:.1f} -> {r['heading_final_deg']:.2f} deg att {r['att_settled_mean_deg']:.3f}/{r['att_settled_max_deg']:.3f} deg "
                         f"NEES {r['nees']:.2f} max3D {r['max_3d_settled']:.3f} ({r['runtime_s']:.1f} s)") if not r["failed"] else r.get("error", "non-finite")
-                print(f"{condition:>17} seed {seed:>3} {label:>19}: {text}", flush=True)
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps({"settle_s": args.settle, "diverge_m": args.diverge, "duration_s": args.duration,
+                print(f"{condition:>17} seed {seed:>3} {label:>24}: {text}", flush=True)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps({"settle_s": args.settle, "diverge_m": args.diverge, "duration_s": args.duration,
                                    "initial_error_deg": args.initial_error_deg, "degraded_scenario": DEGRADED.name,
-                                   "seeds": args.seeds, "runs": runs}, indent=1, default=float))
+                                   "no_heading_scenario": NO_HEADING.name, "methods": args.methods,
+                                   "conditions": args.conditions, "seeds": args.seeds, "runs": runs}, indent=1, default=float))
     print(f"\nManifold vs vector-space UKF, flight3 (agile), seeds {args.seeds}; scored after {args.settle:g} s\n")
     print(summary_markdown(runs, args.conditions))
-    print("\nPer seed (d = vector minus manifold; positive = manifold better)\n")
+    print("\nPer seed, Algorithm 1 against the vector baseline (d = vector minus manifold; positive = manifold better)\n")
     print(paired_markdown(runs, args.conditions))
-    print(f"\n-> {RESULTS.relative_to(ROOT)}")
+    print(f"\n-> {args.out}")
 
 
 if __name__ == "__main__":
