@@ -316,3 +316,67 @@ def test_fit_ellipse_rejects_degenerate_input() -> None:
         fit_ellipse(np.zeros((4, 2)))
     with pytest.raises(GeometryError):
         fit_ellipse(np.column_stack([np.arange(10.0), 2 * np.arange(10.0)]))  # collinear
+
+
+def _arc_point_sets(rng: np.random.Generator, count: int) -> list[np.ndarray]:
+    """Noisy arcs of random ellipses (3-300 points, short arcs to full turns), as the detector fits."""
+    sets = []
+    for _ in range(count):
+        n = int(rng.integers(3, 300))
+        start = rng.uniform(0.0, 2 * np.pi)
+        angles = start + np.sort(rng.uniform(0.0, rng.uniform(0.3, 2 * np.pi), n))
+        axes = np.sort(rng.uniform(2.0, 80.0, 2))
+        ellipse = EllipseParameters(tuple(rng.uniform(-50.0, 250.0, 2)), float(axes[1]), float(axes[0]), rng.uniform(0.0, np.pi))
+        sets.append(sample_ellipse(ellipse, angles) + rng.normal(0.0, rng.uniform(0.0, 2.0), (n, 2)))
+    sets.append(np.column_stack([np.arange(10.0), 2 * np.arange(10.0)]))  # collinear
+    sets.append(np.ones((8, 2)))  # one point repeated
+    sets.append(np.zeros((4, 2)))  # too few
+    return sets
+
+
+def test_batched_fit_and_conversion_equal_the_single_ones_bit_for_bit() -> None:
+    """fit_ellipses_batched / conics_to_ellipses / are_ellipses / normalize_conics give exactly the
+    values (and the failures) of fit_ellipse / conic_to_ellipse / is_ellipse / normalize_conic."""
+    from fgloc.geometry.conics import are_ellipses, conics_to_ellipses, fit_ellipses_batched, normalize_conics
+
+    sets = _arc_point_sets(np.random.default_rng(5), 150)
+    conics, ok = fit_ellipses_batched(sets)
+    for points, conic, fitted in zip(sets, conics, ok):
+        try:
+            expected = fit_ellipse(points)
+        except GeometryError:
+            assert not fitted and np.all(np.isnan(conic))
+            continue
+        assert fitted and np.array_equal(conic, expected)
+    assert ok.sum() >= 140 and not ok[-3:].any()
+    good = conics[ok]
+    assert np.array_equal(are_ellipses(good), np.array([is_ellipse(c) for c in good]))
+    # unnormalized, sign-flipped inputs, a hyperbola and a zero conic for the conversions
+    scaled = np.concatenate([good * -3.5, [coefficients_to_matrix([1.0, 0.0, -1.0, 0.0, 0.0, -1.0]), np.zeros((3, 3))]])
+    normalized, normal_ok = normalize_conics(scaled)
+    for C, n, n_ok in zip(scaled, normalized, normal_ok):
+        try:
+            expected = normalize_conic(C)
+        except GeometryError:
+            assert not n_ok
+            continue
+        assert n_ok and np.array_equal(n, expected)
+    for C, ellipse in zip(scaled, conics_to_ellipses(scaled)):
+        try:
+            assert ellipse == conic_to_ellipse(C)
+        except GeometryError:
+            assert ellipse is None
+
+
+def test_batched_sampson_distances_equal_the_single_ones() -> None:
+    """Equal to rounding: the algebraic value of a point 100 px out cancels terms ~1e4 times larger,
+    and the two evaluate them in different orders."""
+    from fgloc.geometry.conics import fit_ellipses_batched, sampson_distances_batched
+
+    sets = _arc_point_sets(np.random.default_rng(6), 20)[:20]
+    conics, ok = fit_ellipses_batched(sets)
+    sets = [p for p, good in zip(sets, ok) if good]
+    owner = np.repeat(np.arange(len(sets)), [len(p) for p in sets])
+    batched = sampson_distances_batched(conics[ok], np.concatenate(sets), owner)
+    single = np.concatenate([sampson_distances(C, p) for C, p in zip(conics[ok], sets)])
+    np.testing.assert_allclose(batched, single, rtol=1e-8, atol=1e-9)

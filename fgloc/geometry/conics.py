@@ -163,15 +163,10 @@ def sampson_distances(C: np.ndarray, points: np.ndarray) -> np.ndarray:
     return np.abs(value) / np.maximum(norm, 1e-300)
 
 
-def fit_ellipse(points: np.ndarray) -> np.ndarray:
-    """Direct least-squares ellipse fit (Fitzgibbon et al. 1999) in the numerically stable form of
-    Halir and Flusser (1998). Points are centred and scaled first (Hartley-style), which keeps the
-    scatter matrix well conditioned for small, distant ellipses. Arrays are filled in place (the detector fits ~40 candidates per patch). Returns a normalized conic;
-    :class:`GeometryError` when fewer than 5 points or no ellipse fits."""
-    points = np.asarray(points, dtype=float)
+def _scatter_matrices(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+    """Halir-Flusser scatter matrices ``S1, S2, S3`` of (N, 2) points after centring and scaling
+    (Hartley-style), with the mean and the scale used."""
     n = len(points)
-    if n < 5:
-        raise GeometryError(f"ellipse fit needs at least 5 points, got {n}")
     mean = points.mean(axis=0)
     centred = points - mean
     spread = centred * centred
@@ -187,7 +182,19 @@ def fit_ellipse(points: np.ndarray) -> np.ndarray:
     D2[:, 0] = x
     D2[:, 1] = y
     D2[:, 2] = 1.0
-    S1, S2, S3 = D1.T @ D1, D1.T @ D2, D2.T @ D2
+    return D1.T @ D1, D1.T @ D2, D2.T @ D2, mean, scale
+
+
+def fit_ellipse(points: np.ndarray) -> np.ndarray:
+    """Direct least-squares ellipse fit (Fitzgibbon et al. 1999) in the numerically stable form of
+    Halir and Flusser (1998). Points are centred and scaled first (Hartley-style), which keeps the
+    scatter matrix well conditioned for small, distant ellipses. Arrays are filled in place (the detector fits ~40 candidates per patch). Returns a normalized conic;
+    :class:`GeometryError` when fewer than 5 points or no ellipse fits."""
+    points = np.asarray(points, dtype=float)
+    n = len(points)
+    if n < 5:
+        raise GeometryError(f"ellipse fit needs at least 5 points, got {n}")
+    S1, S2, S3, mean, scale = _scatter_matrices(points)
     try:
         T = -np.linalg.solve(S3, S2.T)
     except np.linalg.LinAlgError as error:
@@ -252,3 +259,127 @@ def disambiguate_normals(first: list[CirclePose], second: list[CirclePose]) -> t
         key=lambda ij: float(first[ij[0]].normal @ second[ij[1]].normal),
     )
     return best
+
+
+def sampson_distances_batched(conics: np.ndarray, points: np.ndarray, owner: np.ndarray) -> np.ndarray:
+    """:func:`sampson_distances` of many point sets at once: point ``n`` (of ``points`` (N, 2)) to
+    the conic ``conics[owner[n]]`` ((k, 3, 3)). One pass over all points instead of one call per
+    set (the ellipse detector measures a dozen sets of 20-400 points per pass)."""
+    c = np.asarray(conics, dtype=float).reshape(-1, 9)[owner]
+    x, y = points[:, 0], points[:, 1]
+    # rows of C applied to (x, y, 1): the value is h . (C h), the gradient 2 (C h)[:2]
+    r0 = c[:, 0] * x + c[:, 1] * y + c[:, 2]
+    r1 = c[:, 3] * x + c[:, 4] * y + c[:, 5]
+    r2 = c[:, 6] * x + c[:, 7] * y + c[:, 8]
+    value = x * r0 + y * r1 + r2
+    norm = 2.0 * np.sqrt(r0 * r0 + r1 * r1)
+    return np.abs(value) / np.maximum(norm, 1e-300)
+
+
+def normalize_conics(conics: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`normalize_conic` of a stack of conics (k, 3, 3), bit for bit the same values (the norm
+    by stacked matrix products, which numpy hands to the same BLAS dot per conic); ``(conics,
+    ok)``, ``ok`` False (and the conic NaN) where :func:`normalize_conic` would raise."""
+    C = np.asarray(conics, dtype=float)
+    C = 0.5 * (C + np.swapaxes(C, 1, 2))
+    flat = C.reshape(len(C), 1, 9)
+    with np.errstate(invalid="ignore", over="ignore"):
+        norm = np.sqrt((flat @ np.swapaxes(flat, 1, 2))[:, 0, 0])
+    ok = np.isfinite(norm) & (norm != 0.0)
+    sign = np.where(C[:, 0, 0] + C[:, 1, 1] >= 0.0, 1.0, -1.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        C = sign[:, None, None] * C / norm[:, None, None]
+    C[~ok] = np.nan
+    return C, ok
+
+
+def fit_ellipses_batched(point_sets: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`fit_ellipse` of many point sets at once, bit for bit the same conics: each set's
+    scatter matrices as in :func:`fit_ellipse`, then the 3x3 solves, eigenproblems and conic
+    assembly of all sets stacked (numpy runs the same LAPACK/BLAS routine per matrix), so the
+    per-call overhead of those is paid once, not per set. Returns ``(conics (k, 3, 3), ok (k,))``:
+    ``ok[i]`` is False, and ``conics[i]`` NaN, where :func:`fit_ellipse` would raise
+    :class:`GeometryError` (fewer than 5 points, a degenerate set, no elliptical solution)."""
+    k = len(point_sets)
+    conics = np.full((k, 3, 3), np.nan)
+    ok = np.zeros(k, bool)
+    usable = [i for i in range(k) if len(point_sets[i]) >= 5]
+    if not usable:
+        return conics, ok
+    m = len(usable)
+    S1, S2, S3 = np.empty((m, 3, 3)), np.empty((m, 3, 3)), np.empty((m, 3, 3))
+    means, scales = np.empty((m, 2)), np.empty(m)
+    for row, i in enumerate(usable):
+        S1[row], S2[row], S3[row], means[row], scales[row] = _scatter_matrices(np.asarray(point_sets[i], dtype=float))
+    good = np.ones(m, bool)
+    S2T = np.ascontiguousarray(np.swapaxes(S2, 1, 2))
+    try:
+        T = -np.linalg.solve(S3, S2T)
+    except np.linalg.LinAlgError:  # one singular set fails the stacked solve: solve one by one
+        T = np.zeros((m, 3, 3))
+        for row in range(m):
+            try:
+                T[row] = -np.linalg.solve(S3[row], S2T[row])
+            except np.linalg.LinAlgError:
+                good[row] = False
+    M = S1 + S2 @ T
+    M = np.stack([M[:, 2] / 2.0, -M[:, 1], M[:, 0] / 2.0], axis=1)
+    M[~good] = np.eye(3)  # placeholders, discarded below
+    eigenvalues, eigenvectors = np.linalg.eig(M)
+    eigenvectors = np.real(eigenvectors)
+    condition = 4.0 * eigenvectors[:, 0, :] * eigenvectors[:, 2, :] - eigenvectors[:, 1, :] ** 2
+    valid = condition > 0.0
+    good &= valid.any(axis=1)
+    choice = np.argmin(np.where(valid, np.abs(np.real(eigenvalues)), np.inf), axis=1)
+    a1 = np.ascontiguousarray(eigenvectors[np.arange(m), :, choice])  # (m, 3)
+    a2 = (T @ a1[:, :, None])[:, :, 0]
+    A, B, Cc, D, E, F = a1[:, 0], a1[:, 1], a1[:, 2], a2[:, 0], a2[:, 1], a2[:, 2]
+    scaled = np.stack([A, B / 2.0, D / 2.0, B / 2.0, Cc, E / 2.0, D / 2.0, E / 2.0, F], axis=1).reshape(m, 3, 3)
+    H = np.zeros((m, 3, 3))
+    H[:, 0, 0] = scales
+    H[:, 0, 2] = -scales * means[:, 0]
+    H[:, 1, 1] = scales
+    H[:, 1, 2] = -scales * means[:, 1]
+    H[:, 2, 2] = 1.0
+    with np.errstate(invalid="ignore", over="ignore"):
+        C, normalized = normalize_conics(np.swapaxes(H, 1, 2) @ scaled @ H)
+    good &= normalized
+    rows = np.array(usable)[good]
+    conics[rows] = C[good]
+    ok[rows] = True
+    return conics, ok
+
+
+def conics_to_ellipses(conics: np.ndarray) -> list[EllipseParameters | None]:
+    """:func:`conic_to_ellipse` of a stack of conics (k, 3, 3), bit for bit the same parameters, None
+    where it would raise (not a real ellipse); the 2x2 solves and eigenproblems run stacked."""
+    if len(conics) == 0:
+        return []
+    C, finite = normalize_conics(conics)
+    C = np.where(finite[:, None, None], C, np.eye(3))
+    ellipse = finite & (C[:, 0, 0] * C[:, 1, 1] - C[:, 0, 1] ** 2 > 0.0)
+    ellipse &= np.linalg.det(C) * (C[:, 0, 0] + C[:, 1, 1]) < 0.0
+    C = np.where(ellipse[:, None, None], C, np.eye(3))
+    A = np.ascontiguousarray(C[:, :2, :2])
+    d = np.ascontiguousarray(C[:, :2, 2])
+    center = -np.linalg.solve(A, d[:, :, None])[:, :, 0]
+    f_center = C[:, 2, 2] + (d[:, None, :] @ center[:, :, None])[:, 0, 0]
+    eigenvalues, eigenvectors = np.linalg.eigh(A)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        semi = np.sqrt(-f_center[:, None] / eigenvalues)
+    angle = np.arctan2(eigenvectors[:, 1, 0], eigenvectors[:, 0, 0]) % np.pi
+    return [
+        EllipseParameters((float(center[i, 0]), float(center[i, 1])), float(semi[i, 0]), float(semi[i, 1]), float(angle[i])) if ellipse[i] else None
+        for i in range(len(C))
+    ]
+
+
+def are_ellipses(conics: np.ndarray) -> np.ndarray:
+    """:func:`is_ellipse` of a stack of conics (k, 3, 3): boolean (k,)."""
+    C = np.asarray(conics, dtype=float)
+    if len(C) == 0:
+        return np.zeros(0, bool)
+    finite = np.all(np.isfinite(C.reshape(len(C), 9)), axis=1)
+    C = np.where(finite[:, None, None], C, 0.0)
+    positive = C[:, 0, 0] * C[:, 1, 1] - C[:, 0, 1] ** 2 > 0.0
+    return finite & positive & (np.linalg.det(C) * (C[:, 0, 0] + C[:, 1, 1]) < 0.0)

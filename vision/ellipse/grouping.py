@@ -17,9 +17,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from fgloc.errors import GeometryError
-from fgloc.geometry.conics import EllipseParameters, conic_to_ellipse, is_ellipse
+from fgloc.geometry.conics import (
+    EllipseParameters, are_ellipses, conic_to_ellipse, conics_to_ellipses, fit_ellipse, fit_ellipses_batched, is_ellipse,
+    sampson_distances, sampson_distances_batched,
+)
 from vision.ellipse.arcs import Arc
-from fgloc.geometry.conics import fit_ellipse, sampson_distances
 from vision.ellipse.types import DetectorConfig, Polarity
 
 _REGION_TOLERANCE = 1.0  # px: ridge noise at the arc ends
@@ -74,6 +76,21 @@ class _ArcTable:
         ok[i] = False
         return ok
 
+    def region_rows(self, rows: np.ndarray, tolerance: float = _REGION_TOLERANCE) -> np.ndarray:
+        """Boolean (len(rows), n): :meth:`compatible_with` of several arcs, in one go (the same
+        products)."""
+        rows = np.asarray(rows, dtype=int)
+        ends_i = self.ends[rows]
+        # arc j's ends on the inner side of arc i's end tangents ...
+        v = self.ends[None, :, None, :, :] - ends_i[:, None, :, None, :]  # (i, j, k, l, 2)
+        inside_i = np.all(np.einsum("ikd,ijkld->ijkl", self.normals[rows], v) >= -tolerance, axis=(2, 3))
+        # ... and arc i's ends on the inner side of arc j's end tangents
+        w = ends_i[:, None, None, :, :] - self.ends[None, :, :, None, :]  # (i, j, k, l, 2)
+        inside_j = np.all(np.einsum("jkd,ijkld->ijkl", self.normals, w) >= -tolerance, axis=(2, 3))
+        ok = inside_i & inside_j & (self.side[rows][:, None] == self.side[None, :])
+        ok[np.arange(len(rows)), rows] = False
+        return ok
+
     def mean_distances(self, conic: np.ndarray) -> np.ndarray:
         """Mean Sampson distance of each arc's points to a conic, (n,)."""
         d = sampson_distances(conic, self.points)
@@ -84,8 +101,7 @@ def mutual_region_matrix(arcs: list[Arc], tolerance: float = _REGION_TOLERANCE) 
     """Boolean (n, n): arcs i and j have the same polarity and each lies in the other's region."""
     if not arcs:
         return np.zeros((0, 0), bool)
-    table = _ArcTable.of(arcs)
-    return np.array([table.compatible_with(i, tolerance) for i in range(len(arcs))])
+    return _ArcTable.of(arcs).region_rows(np.arange(len(arcs)), tolerance)
 
 
 def angular_coverage(ellipse: EllipseParameters, points: np.ndarray) -> float:
@@ -101,9 +117,22 @@ def angular_coverage(ellipse: EllipseParameters, points: np.ndarray) -> float:
     return float(len(np.unique(bins)) * 2 * np.pi / _COVERAGE_BINS)
 
 
-def fit_checked(points: np.ndarray, config: DetectorConfig, shape: tuple[int, int]) -> tuple[np.ndarray, EllipseParameters, float] | None:
-    """Direct fit with shape checks: conic, parameters and RMS Sampson distance, or None when the
-    points give no plausible ellipse for a patch of this shape."""
+def _plausible(ellipse: EllipseParameters, config: DetectorConfig, shape: tuple[int, int]) -> bool:
+    """The shape checks of :func:`fit_checked`: an ellipse a patch of this shape can hold."""
+    h, w = shape
+    return not (
+        ellipse.minor < config.min_semi_minor
+        or ellipse.major < config.min_semi_major
+        or ellipse.minor < config.min_axis_ratio * ellipse.major
+        or ellipse.major > 1.5 * np.hypot(h, w)
+        or not (-ellipse.major <= ellipse.center[0] <= w + ellipse.major)
+        or not (-ellipse.major <= ellipse.center[1] <= h + ellipse.major)
+    )
+
+
+def _fit_with_distances(points: np.ndarray, config: DetectorConfig, shape: tuple[int, int]) -> tuple[tuple[np.ndarray, EllipseParameters, float], np.ndarray] | None:
+    """:func:`fit_checked` and the Sampson distance of every point (the grouping reuses those of a
+    trial's new arc instead of measuring them again)."""
     if len(points) < 6:
         return None
     try:
@@ -113,18 +142,49 @@ def fit_checked(points: np.ndarray, config: DetectorConfig, shape: tuple[int, in
         ellipse = conic_to_ellipse(conic)
     except GeometryError:
         return None
-    h, w = shape
-    if (
-        ellipse.minor < config.min_semi_minor
-        or ellipse.major < config.min_semi_major
-        or ellipse.minor < config.min_axis_ratio * ellipse.major
-        or ellipse.major > 1.5 * np.hypot(h, w)
-        or not (-ellipse.major <= ellipse.center[0] <= w + ellipse.major)
-        or not (-ellipse.major <= ellipse.center[1] <= h + ellipse.major)
-    ):
+    if not _plausible(ellipse, config, shape):
         return None
-    rms = float(np.sqrt(np.mean(sampson_distances(conic, points) ** 2)))
-    return conic, ellipse, rms
+    distances = sampson_distances(conic, points)
+    return (conic, ellipse, float(np.sqrt(np.mean(distances**2)))), distances
+
+
+def fit_checked(points: np.ndarray, config: DetectorConfig, shape: tuple[int, int]) -> tuple[np.ndarray, EllipseParameters, float] | None:
+    """Direct fit with shape checks: conic, parameters and RMS Sampson distance, or None when the
+    points give no plausible ellipse for a patch of this shape."""
+    fit = _fit_with_distances(points, config, shape)
+    return None if fit is None else fit[0]
+
+
+def fit_checked_batch(point_sets: list[np.ndarray], config: DetectorConfig, shape: tuple[int, int]) -> list[tuple[np.ndarray, EllipseParameters, float] | None]:
+    """:func:`fit_checked` of several point sets, fitted together (fgloc.geometry.conics'
+    batched Halir-Flusser fit, stacked conversions and one Sampson pass)."""
+    results: list[tuple[np.ndarray, EllipseParameters, float] | None] = [None] * len(point_sets)
+    usable = [i for i, p in enumerate(point_sets) if len(p) >= 6]
+    if not usable:
+        return results
+    conics, ok = fit_ellipses_batched([point_sets[i] for i in usable])
+    ok &= are_ellipses(conics)
+    fitted = [m for m in range(len(usable)) if ok[m]]
+    ellipses = conics_to_ellipses(conics[fitted])
+    kept = [(m, e) for m, e in zip(fitted, ellipses) if e is not None and _plausible(e, config, shape)]
+    if not kept:
+        return results
+    sizes = [len(point_sets[usable[m]]) for m, _ in kept]
+    owner = np.repeat(np.arange(len(kept)), sizes)
+    distances = sampson_distances_batched(conics[[m for m, _ in kept]], np.concatenate([point_sets[usable[m]] for m, _ in kept]), owner)
+    rms = np.sqrt(np.bincount(owner, weights=distances * distances, minlength=len(kept)) / np.array(sizes))
+    for (m, ellipse), value in zip(kept, rms):
+        results[usable[m]] = (conics[m], ellipse, float(value))
+    return results
+
+
+def _far_arcs(conic: np.ndarray, point_sets: list[np.ndarray], keys: list[int], limit: float) -> dict[int, bool]:
+    """For each arc (points, key): whether its mean Sampson distance to the conic exceeds ``limit``,
+    measured for all arcs in one pass."""
+    sizes = [len(p) for p in point_sets]
+    distances = sampson_distances(conic, np.concatenate(point_sets))
+    bounds = np.concatenate([[0], np.cumsum(sizes)]).tolist()
+    return {k: float(np.mean(distances[bounds[m] : bounds[m + 1]])) > limit for m, k in enumerate(keys)}
 
 
 def group_and_fit(arcs: list[Arc], config: DetectorConfig, shape: tuple[int, int]) -> list[Candidate]:
@@ -139,39 +199,52 @@ def group_and_fit(arcs: list[Arc], config: DetectorConfig, shape: tuple[int, int
     rank = np.empty(n, int)
     rank[order] = np.arange(n)
     consumed = np.zeros(n, bool)
-    compatible: dict[int, np.ndarray] = {}  # rows of the mutual region matrix, computed when needed
+    queries = [int(q) for q in order[: config.max_queries] if spans[q] >= config.min_query_span]
+    # rows of the mutual region matrix: the queries' all at once, a group member's when needed
+    compatible: dict[int, np.ndarray] = dict(zip(queries, table.region_rows(np.array(queries, int)))) if queries else {}
 
     def row(i: int) -> np.ndarray:
         if i not in compatible:
             compatible[i] = table.compatible_with(i)
         return compatible[i]
 
+    # The fit of each query arc alone depends on that arc only: all fitted together up front (the
+    # few arcs consumed before their turn are fitted in vain, far cheaper than one call each).
+    alone = [q for q in queries if spans[q] >= config.min_group_span]
+    first_fits = dict(zip(alone, fit_checked_batch([arcs[q].points for q in alone], config, shape)))
+
     candidates: list[Candidate] = []
-    for query in order[: config.max_queries]:
-        if consumed[query] or spans[query] < config.min_query_span:
+    for query in queries:
+        if consumed[query]:
             continue
-        group = [int(query)]
+        group = [query]
         points = arcs[query].points
-        fit = fit_checked(points, config, shape) if spans[query] >= config.min_group_span else None
+        fit = first_fits.get(query)
         if fit is not None and fit[2] > config.max_group_rms:
             fit = None
         partners = [int(j) for j in np.flatnonzero(row(query) & ~consumed)]
         partners.sort(key=lambda j: rank[j])
-        for j in partners[: config.max_candidates_per_arc]:
+        partners = partners[: config.max_candidates_per_arc]
+        far: dict[int, bool] | None = None  # partner -> far from the current fit (measured when needed)
+        for j in partners:
             if not all(row(g)[j] for g in group[1:]):
                 continue
             # with a usable ellipse already, an arc far from it is not worth a trial fit
-            if fit is not None and float(np.mean(sampson_distances(fit[0], arcs[j].points))) > 4.0 * config.prune_distance:
-                continue
+            if fit is not None:
+                if far is None:
+                    far = _far_arcs(fit[0], [arcs[p].points for p in partners], partners, 4.0 * config.prune_distance)
+                if far[j]:
+                    continue
             trial_points = np.concatenate([points, arcs[j].points])
-            trial = fit_checked(trial_points, config, shape)
-            if trial is None or trial[2] > config.max_group_rms:
+            measured = _fit_with_distances(trial_points, config, shape)
+            if measured is None or measured[0][2] > config.max_group_rms:
                 continue
+            trial, distances = measured
             # the new arc must itself lie on the joint ellipse, not only the group on average
-            if float(np.mean(sampson_distances(trial[0], arcs[j].points))) > config.prune_distance:
+            if float(np.mean(distances[len(points) :])) > config.prune_distance:
                 continue
             group.append(j)
-            points, fit = trial_points, trial
+            points, fit, far = trial_points, trial, None
         if fit is None:
             continue
         conic, ellipse, rms = fit

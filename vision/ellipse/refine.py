@@ -19,8 +19,10 @@ from functools import lru_cache
 import numpy as np
 
 from fgloc.errors import GeometryError
-from fgloc.geometry.conics import EllipseParameters, conic_to_ellipse, is_ellipse, normalize_conic, sample_ellipse
-from fgloc.geometry.conics import fit_ellipse, sampson_distances
+from fgloc.geometry.conics import (
+    EllipseParameters, are_ellipses, conic_to_ellipse, conics_to_ellipses, fit_ellipses_batched, normalize_conics,
+    sampson_distances_batched,
+)
 from vision.ellipse.sampling import ImageData, bilinear
 from vision.ellipse.types import DetectorConfig, Polarity
 
@@ -66,6 +68,16 @@ def profile_angles(count: int) -> np.ndarray:
     return theta
 
 
+@lru_cache(maxsize=512)
+def _profile_trig(count: int) -> tuple[np.ndarray, np.ndarray]:
+    """``cos`` and ``sin`` of :func:`profile_angles` (cached with them)."""
+    theta = profile_angles(count)
+    cos_t, sin_t = np.cos(theta), np.sin(theta)
+    cos_t.flags.writeable = False
+    sin_t.flags.writeable = False
+    return cos_t, sin_t
+
+
 @lru_cache(maxsize=256)
 def _profile_grid(half_width: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Offsets along a profile, the mask of the searched window and the sample indices (cached per
@@ -88,108 +100,171 @@ def edge_points_along_normals(
     has them already (saves converting again)."""
     if ellipse is None:
         ellipse = conic_to_ellipse(conic)
-    return _edge_points_batch(data, [(conic, ellipse, polarity)], half_width, contrast_threshold, max_misalignment, max_profiles)[0]
+    return _edge_points_batch(data, [(conic, ellipse, polarity)], [half_width], contrast_threshold, max_misalignment, max_profiles)[0]
 
 
 def _edge_points_batch(
-    data: ImageData, seeds: list[tuple[np.ndarray, EllipseParameters, Polarity]], half_width: float, contrast_threshold: float,
+    data: ImageData, seeds: list[tuple[np.ndarray, EllipseParameters, Polarity]], half_widths: list[float], contrast_threshold: float,
     max_misalignment: float, max_profiles: int,
 ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, int]]:
-    """:func:`edge_points_along_normals` of several ellipses with one profile window: the profiles of
-    all are stacked and processed together (each row exactly as alone; numpy's per-call overhead
-    is most of the cost for one ellipse), the results split per ellipse."""
-    counts, thetas, bases, normals, signs = [], [], [], [], []
-    for conic, ellipse, polarity in seeds:
-        count = min(max(int(round(perimeter(ellipse))), 24), max_profiles)
-        theta = profile_angles(count)
-        base = sample_ellipse(ellipse, theta)
-        C = normalize_conic(conic)
-        normal = base @ C[:2, :2].T + C[:2, 2]  # gradient of the quadratic form: outward (inside < 0)
-        normal /= np.sqrt(normal[:, 0] * normal[:, 0] + normal[:, 1] * normal[:, 1])[:, None]
-        counts.append(count)
-        thetas.append(theta)
-        bases.append(base)
-        normals.append(normal)
-        signs.append(1.0 if polarity is Polarity.DARK_INSIDE else -1.0)
-    if len(seeds) == 1:
-        base, normal, sign = bases[0], normals[0], signs[0]
-    else:
-        base, normal = np.concatenate(bases), np.concatenate(normals)
-        sign = np.repeat(np.array(signs), counts)[:, None]
-    offsets, inner, index = _profile_grid(float(half_width))
-    px = base[:, None, 0] + offsets[None, :] * normal[:, None, 0]
-    py = base[:, None, 1] + offsets[None, :] * normal[:, None, 1]
-    profile = sign * bilinear(data.gray, px, py).astype(np.float64)
+    """:func:`edge_points_along_normals` of several ellipses, each with its own profile window
+    (``half_widths``): the profiles of all are stacked, padded to the longest window, and processed
+    together (each row as alone: the padding lies outside every mask; numpy's per-call overhead is
+    most of the cost for one ellipse), the results split per ellipse."""
+    counts = [min(max(int(round(perimeter(e))), 24), max_profiles) for _, e, _ in seeds]
+    thetas = [profile_angles(c) for c in counts]
+    trig = [_profile_trig(c) for c in counts]
+    cos_t = np.concatenate([t[0] for t in trig]) if len(seeds) > 1 else trig[0][0]
+    sin_t = np.concatenate([t[1] for t in trig]) if len(seeds) > 1 else trig[0][1]
+    # per-profile ellipse parameters, to place the profiles of all ellipses at once (the same
+    # arithmetic as sample_ellipse)
+    params = np.array([[e.center[0], e.center[1], e.major, e.minor, e.angle] for _, e, _ in seeds])
+    C, _ = normalize_conics(np.array([c for c, _, _ in seeds]).reshape(-1, 3, 3))
+    sign_of = np.array([1.0 if p is Polarity.DARK_INSIDE else -1.0 for _, _, p in seeds])
+    grids = {w: _profile_grid(float(w)) for w in dict.fromkeys(half_widths)}
+    width = max(len(g[0]) for g in grids.values())
+    # padded offsets (the last offset repeated: finite, and never inside a window) and windows
+    window_of = {w: k for k, w in enumerate(grids)}
+    padded = np.array([np.concatenate([g[0], np.full(width - len(g[0]), g[0][-1])]) for g in grids.values()])
+    padded_inner = np.array([np.concatenate([g[1], np.zeros(width - len(g[1]), bool)]) for g in grids.values()])
+    lengths = np.array([len(g[0]) for g in grids.values()])
+    per = np.repeat(np.arange(len(seeds)), counts)
+    seed_window = np.array([window_of[w] for w in half_widths])
+    window = seed_window[per]
+    offsets, inner, length = padded[window], padded_inner[window], lengths[window]
+    angle = params[:, 4]
+    ca, sa = np.cos(angle)[per], np.sin(angle)[per]
+    x = params[per, 2] * cos_t
+    y = params[per, 3] * sin_t
+    base = np.column_stack([params[per, 0] + ca * x - sa * y, params[per, 1] + sa * x + ca * y])
+    # gradient of the quadratic form: outward (inside < 0); one small product per ellipse, as alone
+    bounds = np.concatenate([[0], np.cumsum(counts)]).tolist()
+    normal = np.empty_like(base)
+    for i in range(len(seeds)):
+        normal[bounds[i] : bounds[i + 1]] = base[bounds[i] : bounds[i + 1]] @ C[i, :2, :2].T + C[i, :2, 2]
+    normal /= np.sqrt(normal[:, 0] * normal[:, 0] + normal[:, 1] * normal[:, 1])[:, None]
+    sign = sign_of[per]
+    rows = np.arange(len(per))
+    index = np.arange(width)[None, :]
+    last = length - 1
+    px = base[:, None, 0] + offsets * normal[:, None, 0]
+    py = base[:, None, 1] + offsets * normal[:, None, 1]
+    profile = sign[:, None] * bilinear(data.gray, px, py).astype(np.float64)
     derivative = np.zeros_like(profile)
     derivative[:, 1:-1] = (profile[:, 2:] - profile[:, :-2]) / (2 * _STEP)
-    masked = np.where(inner[None, :], derivative, -np.inf)
+    derivative[index >= last[:, None]] = 0.0  # the end of a shorter window, as alone
+    masked = np.where(inner, derivative, -np.inf)
     k = np.argmax(masked, axis=1)
-    rows = np.arange(len(k))
     lo = np.maximum(k - 1, 0)  # (np.clip is slow on small arrays)
-    hi = np.minimum(k + 1, len(offsets) - 1)
+    hi = np.minimum(k + 1, last)
     d0, d1, d2 = derivative[rows, lo], derivative[rows, k], derivative[rows, hi]
     curvature = d0 - 2 * d1 + d2
-    interior = (k > 0) & (k < len(offsets) - 1) & inner[lo] & inner[hi] & (curvature < 0)
+    interior = (k > 0) & (k < last) & inner[rows, lo] & inner[rows, hi] & (curvature < 0)
     delta = np.where(interior, 0.5 * (d0 - d2) / np.where(curvature < 0, curvature, -1.0), 0.0)
-    t = offsets[k] + np.minimum(np.maximum(delta, -0.5), 0.5) * _STEP
+    t = offsets[rows, k] + np.minimum(np.maximum(delta, -0.5), 0.5) * _STEP
     # A blurred edge has a broad derivative peak that three samples locate poorly: take the
     # centroid of the derivative above half its maximum over the peak's own (contiguous) lobe,
     # which is the edge itself for any symmetric blur and averages the noise over the lobe.
     half = 0.5 * d1[:, None]
-    below = (derivative < half) | ~inner[None, :]
+    below = (derivative < half) | ~inner
     left = np.where(below & (index < k[:, None]), index, -1).max(axis=1)
-    right = np.where(below & (index > k[:, None]), index, len(offsets)).min(axis=1)
+    right = np.where(below & (index > k[:, None]), index, width).min(axis=1)
     lobe = (index > left[:, None]) & (index < right[:, None])
     weight = np.where(lobe, derivative - half, 0.0)
-    total = weight.sum(axis=1)
+    moment = weight * offsets
+    if len(grids) == 1:
+        total, moment = weight.sum(axis=1), moment.sum(axis=1)
+    else:  # sums over each window's own length (numpy's pairwise sums then add as for one window)
+        total, summed = np.empty(len(per)), np.empty(len(per))
+        for k, g in enumerate(grids.values()):
+            rows_k = window == k
+            total[rows_k] = weight[rows_k, : len(g[0])].sum(axis=1)
+            summed[rows_k] = moment[rows_k, : len(g[0])].sum(axis=1)
+        moment = summed
     broad = (right - left - 1 >= _BROAD_LOBE) & (total > 0)
-    t = np.where(broad, (weight * offsets[None, :]).sum(axis=1) / np.where(total > 0, total, 1.0), t)
+    t = np.where(broad, moment / np.where(total > 0, total, 1.0), t)
     # step height across the profile, each side averaged over three samples (1 px) against noise
-    contrast = (profile[:, -3] + profile[:, -2] + profile[:, -1]) / 3.0 - (profile[:, 0] + profile[:, 1] + profile[:, 2]) / 3.0
+    contrast = (profile[rows, last - 2] + profile[rows, last - 1] + profile[rows, last]) / 3.0 - (profile[:, 0] + profile[:, 1] + profile[:, 2]) / 3.0
     points = base + t[:, None] * normal
     gx = bilinear(data.gx, points[:, 0], points[:, 1])
     gy = bilinear(data.gy, points[:, 0], points[:, 1])
-    along = (sign if len(seeds) == 1 else sign[:, 0]) * (gx * normal[:, 0] + gy * normal[:, 1])
+    along = sign * (gx * normal[:, 0] + gy * normal[:, 1])
     magnitude = np.hypot(gx, gy)
     aligned = along >= np.cos(max_misalignment) * magnitude
     # A profile that leaves the image measures the replicated border, not an edge.
     h, w = data.shape
     # (a profile is a straight segment: its extremes are its two ends)
-    ends_x, ends_y = px[:, [0, -1]], py[:, [0, -1]]
+    ends_x = np.column_stack([px[:, 0], px[rows, last]])
+    ends_y = np.column_stack([py[:, 0], py[rows, last]])
     inside = (ends_x.min(axis=1) >= 0) & (ends_y.min(axis=1) >= 0) & (ends_x.max(axis=1) <= w - 1) & (ends_y.max(axis=1) <= h - 1)
     keep = inside & interior & (d1 > 0) & (contrast >= contrast_threshold) & aligned & (magnitude > 0)
     results = []
     first = 0
-    for count, theta in zip(counts, thetas):
-        rows = slice(first, first + count)
-        kept = keep[rows]
-        results.append((points[rows][kept], theta[kept], contrast[rows][kept], d1[rows][kept], int(np.count_nonzero(inside[rows])), count))
+    for count, angles in zip(counts, thetas):
+        span = slice(first, first + count)
+        kept = keep[span]
+        results.append((points[span][kept], angles[kept], contrast[span][kept], d1[span][kept], int(np.count_nonzero(inside[span])), count))
         first += count
     return results
 
 
-def _robust_fit(points: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    """Fit, drop points beyond 2.5 robust sigmas (never closer than the floor), refit, a few times;
-    (conic, inlier mask). Edge points where a rope or a gap meets the ring lie pixels off the
-    ellipse and go in the first passes."""
-    inliers = np.ones(len(points), bool)
-    conic = None
+def segment_medians(values: np.ndarray, owner: np.ndarray, count: int) -> np.ndarray:
+    """``np.median`` of ``values[owner == i]`` for every ``i < count`` (0 where a set is empty), by one
+    sort of all values instead of one median call per set; the same values (the middle element,
+    or the mean of the two middle ones)."""
+    result = np.zeros(count)
+    if len(values) == 0:
+        return result
+    order = np.lexsort((values, owner))
+    ordered = values[order]
+    sizes = np.bincount(owner, minlength=count)
+    first = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    present = sizes > 0
+    lo = (first + (sizes - 1) // 2)[present]
+    hi = (first + sizes // 2)[present]
+    result[present] = (ordered[lo] + ordered[hi]) / 2.0
+    return result
+
+
+def _robust_fits(point_sets: list[np.ndarray]) -> list[tuple[np.ndarray, np.ndarray] | None]:
+    """Robust fit of each point set: fit, drop points beyond 2.5 robust sigmas (never closer than
+    the floor), refit, a few times; (conic, inlier mask) or None. Edge points where a rope or a gap
+    meets the ring lie pixels off the ellipse and go in the first passes. The sets still iterating
+    are fitted together in each pass (each exactly through its own passes)."""
+    results: list[tuple[np.ndarray, np.ndarray] | None] = [None] * len(point_sets)
+    inliers = [np.ones(len(p), bool) for p in point_sets]
+    conics: list[np.ndarray | None] = [None] * len(point_sets)
+    active = list(range(len(point_sets)))
     for _ in range(_ROBUST_PASSES):
-        if inliers.sum() < 6:
-            return None
-        try:
-            conic = fit_ellipse(points[inliers])
-        except GeometryError:
-            return None
-        if not is_ellipse(conic):
-            return None
-        residual = sampson_distances(conic, points)
-        sigma = 1.4826 * float(np.median(residual[inliers]))
-        new = residual <= max(2.5 * sigma, _MIN_INLIER_THRESHOLD)
-        if np.array_equal(new, inliers):
+        active = [i for i in active if np.count_nonzero(inliers[i]) >= 6]
+        if not active:
             break
-        inliers = new
-    return conic, inliers
+        fitted, ok = fit_ellipses_batched([point_sets[i][inliers[i]] for i in active])
+        ok &= are_ellipses(fitted)
+        kept = [i for i, good in zip(active, ok) if good]
+        if not kept:
+            active = []
+            break
+        fitted = fitted[ok]
+        sizes = [len(point_sets[i]) for i in kept]
+        owner = np.repeat(np.arange(len(kept)), sizes)
+        residual = sampson_distances_batched(fitted, np.concatenate([point_sets[i] for i in kept]), owner)
+        old = np.concatenate([inliers[i] for i in kept])
+        sigma = 1.4826 * segment_medians(residual[old], owner[old], len(kept))
+        new = residual <= np.maximum(2.5 * sigma, _MIN_INLIER_THRESHOLD)[owner]
+        changed = np.bincount(owner[new != old], minlength=len(kept)) > 0
+        bounds = np.concatenate([[0], np.cumsum(sizes)]).tolist()
+        active = []
+        for m, i in enumerate(kept):
+            conics[i] = fitted[m]
+            if changed[m]:
+                inliers[i] = new[bounds[m] : bounds[m + 1]]
+                active.append(i)
+            else:
+                results[i] = (fitted[m], inliers[i])
+    for i in active:  # passes used up: the last fit with the inliers it selected
+        results[i] = (conics[i], inliers[i])
+    return results
 
 
 def refine_ellipse(
@@ -211,7 +286,7 @@ def refine_ellipses(
 ) -> list[RefinedEllipse | None]:
     """:func:`refine_ellipse` of several ellipses (conic, its parameters, polarity) at once: each
     goes through exactly its own passes, but the profiles of all ellipses in the same pass with the
-    same window are sampled and searched together."""
+    same window are sampled and searched together, and their robust fits run together."""
     conics = [seed[0] for seed in seeds]
     ellipses = [seed[1] for seed in seeds]
     last: list[tuple | None] = [None] * len(seeds)  # each one's latest fit; records are built at the end
@@ -223,55 +298,61 @@ def refine_ellipses(
         # Wide first (the initial fit may be off by a pixel or two), narrower once converged; never
         # so wide that the ring's other edge enters the window.
         nominal = config.profile_half_width if iteration == 0 else config.profile_half_width / (1.0 + iteration)
-        windows: dict[float, list[int]] = {}
-        for i in running:
-            half_width = float(min(max(min(nominal, 0.3 * ellipses[i].minor), 1.0), config.profile_half_width))
-            windows.setdefault(half_width, []).append(i)
-        passes = {}
-        for half_width, members in windows.items():
-            # The first, wide pass only has to bring the ellipse within the narrow window: fewer profiles.
-            found = _edge_points_batch(
-                data, [(conics[i], ellipses[i], seeds[i][2]) for i in members], half_width, contrast_threshold,
-                config.max_gradient_misalignment, _FIRST_PASS_PROFILES if iteration == 0 else _MAX_SAMPLES,
-            )
-            passes.update(zip(members, found))
-        still = []
-        for i in running:
+        half_widths = [float(min(max(min(nominal, 0.3 * ellipses[i].minor), 1.0), config.profile_half_width)) for i in running]
+        # The first, wide pass only has to bring the ellipse within the narrow window: fewer profiles.
+        found = _edge_points_batch(
+            data, [(conics[i], ellipses[i], seeds[i][2]) for i in running], half_widths, contrast_threshold,
+            config.max_gradient_misalignment, _FIRST_PASS_PROFILES if iteration == 0 else _MAX_SAMPLES,
+        )
+        passes = dict(zip(running, found))
+        # One ring edge has one step height (black to white, slowly shaded); a rope or body edge next
+        # to it has another, and is dropped here before it can bias the fit.
+        contrasts = [passes[i][2] for i in running]
+        typical = segment_medians(np.concatenate(contrasts), np.repeat(np.arange(len(running)), [len(c) for c in contrasts]), len(running))
+        candidates, point_sets, kept_data = [], [], []
+        for m, i in enumerate(running):
             points, angles, contrast, peak, count, profiles = passes[i]
-            # One ring edge has one step height (black to white, slowly shaded); a rope or body edge
-            # next to it has another, and is dropped here before it can bias the fit.
-            typical = float(np.median(contrast)) if len(contrast) else 0.0
-            same_step = (contrast >= _STEP_RANGE[0] * typical) & (contrast <= _STEP_RANGE[1] * typical)
-            points, angles, contrast, peak = points[same_step], angles[same_step], contrast[same_step], peak[same_step]
-            if len(points) < max(6, config.min_support * count):
+            same_step = (contrast >= _STEP_RANGE[0] * typical[m]) & (contrast <= _STEP_RANGE[1] * typical[m])
+            if np.count_nonzero(same_step) < max(6, config.min_support * count):
                 alive[i] = False  # cannot pass validation: do not spend more passes on it
                 continue
-            fit = _robust_fit(points)
+            candidates.append(i)
+            point_sets.append(points[same_step])
+            kept_data.append((angles[same_step], contrast[same_step], peak[same_step], count, profiles))
+        fits = _robust_fits(point_sets)
+        good = [m for m, fit in enumerate(fits) if fit is not None]
+        for m, fit in enumerate(fits):
             if fit is None:
+                alive[candidates[m]] = False
+        new_ellipses = conics_to_ellipses(np.array([fits[m][0] for m in good]).reshape(-1, 3, 3))
+        still = []
+        for m, new_ellipse in zip(good, new_ellipses):
+            i = candidates[m]
+            if new_ellipse is None:
                 alive[i] = False
                 continue
-            new_conic, inliers = fit
-            try:
-                new_ellipse = conic_to_ellipse(new_conic)
-            except GeometryError:
-                alive[i] = False
-                continue
-            last[i] = (new_conic, new_ellipse, points[inliers], count, profiles, angles[inliers], contrast[inliers], peak[inliers])
+            new_conic, inliers = fits[m]
+            angles, contrast, peak, count, profiles = kept_data[m]
+            last[i] = (new_conic, new_ellipse, point_sets[m][inliers], count, profiles, angles[inliers], contrast[inliers], peak[inliers])
             ellipse = ellipses[i]
             moved = np.hypot(new_ellipse.center[0] - ellipse.center[0], new_ellipse.center[1] - ellipse.center[1])
             conics[i], ellipses[i] = new_conic, new_ellipse
             if not (iteration > 0 and moved < 0.02):  # else converged: a next pass would move the centre by far less than its noise
                 still.append(i)
-        running = still
-    results: list[RefinedEllipse | None] = []
-    for i in range(len(seeds)):
-        if not alive[i] or last[i] is None:
-            results.append(None)
-            continue
-        new_conic, new_ellipse, inlier_points, count, profiles, inlier_angles, contrast, peak = last[i]
-        residual = sampson_distances(new_conic, inlier_points)
-        results.append(RefinedEllipse(
-            new_conic, new_ellipse, inlier_points, count, profiles, inlier_angles,
-            float(np.sqrt(np.mean(residual**2))), float(np.median(contrast)), float(np.median(peak)),
-        ))
+        running = sorted(still)
+    done = [i for i in range(len(seeds)) if alive[i] and last[i] is not None]
+    results: list[RefinedEllipse | None] = [None] * len(seeds)
+    if not done:
+        return results
+    sizes = [len(last[i][2]) for i in done]
+    owner = np.repeat(np.arange(len(done)), sizes)
+    residual = sampson_distances_batched(np.array([last[i][0] for i in done]), np.concatenate([last[i][2] for i in done]), owner)
+    rms = np.sqrt(np.bincount(owner, weights=residual**2, minlength=len(done)) / np.maximum(sizes, 1))
+    contrast = segment_medians(np.concatenate([last[i][6] for i in done]), owner, len(done))
+    peak = segment_medians(np.concatenate([last[i][7] for i in done]), owner, len(done))
+    for m, i in enumerate(done):
+        new_conic, new_ellipse, inlier_points, count, profiles, inlier_angles, _, _ = last[i]
+        results[i] = RefinedEllipse(
+            new_conic, new_ellipse, inlier_points, count, profiles, inlier_angles, float(rms[m]), float(contrast[m]), float(peak[m]),
+        )
     return results
