@@ -125,12 +125,14 @@ def detect_ellipses(
     gray_u8, dx, dy = _crop(to_gray_u8(image), roi)
     data = prepare_image(gray_u8)
     shape = data.shape
-    segments = analyse_segments(run_lsd(gray_u8, config), data, config)
     contrast_threshold = max(config.min_contrast, config.relative_contrast * data.intensity_range, 4.0 * data.noise)
     # A step of height h blurred by sigma ~ 1-2 px peaks at h / (2.5 sigma): a loose floor that
     # keeps marker edges and drops most ground texture before any grouping.
     gradient_threshold = 0.15 * contrast_threshold
-    arcs = link_arcs(segments, config, min_strength=config.segment_strength * contrast_threshold)
+    # (segments too weak to be linked are dropped inside the analysis, before their shape statistics)
+    min_strength = config.segment_strength * contrast_threshold
+    segments = analyse_segments(run_lsd(gray_u8, config), data, config, min_strength=min_strength)
+    arcs = link_arcs(segments, config, min_strength=min_strength)
     candidates = cluster_candidates(group_and_fit(arcs, config, shape), config)
     accepted: list[tuple[float, RefinedEllipse, Polarity]] = []
     tried: list[tuple[EllipseParameters, Polarity]] = []

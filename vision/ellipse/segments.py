@@ -105,9 +105,12 @@ def _empty() -> SegmentSet:
     return SegmentSet(z2, z2, z2, z1, z1, z1, z1.astype(bool), z1.astype(int), z1, z2, z2, z1, z2, z1.astype(int), np.zeros(1, int))
 
 
-def analyse_segments(lines: np.ndarray, data: ImageData, config: DetectorConfig) -> SegmentSet:
+def analyse_segments(lines: np.ndarray, data: ImageData, config: DetectorConfig, min_strength: float = 0.0) -> SegmentSet:
     """Orient LSD segments by gradient polarity, locate their edge ridge to subpixel precision and
-    compute the PCA straightness indicator and curvature of each (fully vectorized)."""
+    compute the PCA straightness indicator and curvature of each (fully vectorized). Segments
+    whose edge strength is below ``min_strength`` are dropped as soon as it is known (the
+    detector links only stronger ones; in ground texture they are most of LSD's output), the
+    others are analysed exactly as with all segments present."""
     if len(lines) == 0:
         return _empty()
     p0 = lines[:, :2].copy()
@@ -140,6 +143,18 @@ def analyse_segments(lines: np.ndarray, data: ImageData, config: DetectorConfig)
     px = base[:, None, 0] + across[None, :] * right[owner, None, 0]
     py = base[:, None, 1] + across[None, :] * right[owner, None, 1]
     g = bilinear(data.gx, px, py) * right[owner, None, 0] + bilinear(data.gy, px, py) * right[owner, None, 1]
+    # Edge strength: mean over the segment of the peak gradient across it (gray levels per px).
+    strength = np.bincount(owner, weights=g.max(axis=1), minlength=len(length)) / counts
+    if min_strength > 0.0:
+        strong = strength >= min_strength
+        if not strong.all():
+            if not strong.any():
+                return _empty()
+            rows = strong[owner]
+            p0, p1, direction, length, right, counts, strength = (a[strong] for a in (p0, p1, direction, length, right, counts, strength))
+            g, s, base = g[rows], s[rows], base[rows]
+            owner = np.repeat(np.arange(len(length)), counts)
+            first = np.concatenate([[0], np.cumsum(counts)])
     w = np.maximum(g, 0.0).astype(np.float64)
     w = w * w  # sharpen toward the gradient maximum, away from neighbouring edges
     wsum = w.sum(axis=1)
@@ -188,6 +203,4 @@ def analyse_segments(lines: np.ndarray, data: ImageData, config: DetectorConfig)
 
     tangent0 = tangent(-0.5 * length)
     tangent1 = tangent(0.5 * length)
-    # Edge strength: mean over the segment of the peak gradient across it (gray levels per px).
-    strength = np.bincount(owner, weights=g.max(axis=1), minlength=n) / counts
     return SegmentSet(p0, p1, direction, length, ratio, ratio_limit, curved, side, curvature, tangent0, tangent1, strength, points, owner, first)
