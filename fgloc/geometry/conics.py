@@ -185,6 +185,39 @@ def _scatter_matrices(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
     return D1.T @ D1, D1.T @ D2, D2.T @ D2, mean, scale
 
 
+def _scatter_matrices_batched(point_sets: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_scatter_matrices` of several (N_i, 2) point sets, bit for bit: the elementwise steps
+    run once over all points, only the sums (numpy's pairwise reductions, BLAS products) per set,
+    exactly as for one set. Returns stacked ``S1, S2, S3`` (k, 3, 3), means (k, 2), scales (k,)."""
+    k = len(point_sets)
+    sizes = [len(p) for p in point_sets]
+    bounds = np.concatenate([[0], np.cumsum(sizes)]).tolist()
+    points = np.concatenate(point_sets)
+    means = np.empty((k, 2))
+    for i in range(k):
+        means[i] = np.add.reduce(points[bounds[i] : bounds[i + 1]], axis=0) / sizes[i]
+    owner = np.repeat(np.arange(k), sizes)
+    centred = points - means[owner]
+    spread = centred * centred
+    radial = spread[:, 0] + spread[:, 1]
+    rms = np.array([math.sqrt(float(np.add.reduce(radial[bounds[i] : bounds[i + 1]]) / sizes[i])) for i in range(k)])
+    scales = math.sqrt(2.0) / np.maximum(rms, 1e-12)
+    x = centred[:, 0] * scales[owner]
+    y = centred[:, 1] * scales[owner]
+    D = np.empty((len(points), 6))
+    D[:, 0] = x * x
+    D[:, 1] = x * y
+    D[:, 2] = y * y
+    D[:, 3] = x
+    D[:, 4] = y
+    D[:, 5] = 1.0
+    S1, S2, S3 = np.empty((k, 3, 3)), np.empty((k, 3, 3)), np.empty((k, 3, 3))
+    for i in range(k):
+        D1, D2 = D[bounds[i] : bounds[i + 1], :3], D[bounds[i] : bounds[i + 1], 3:]
+        S1[i], S2[i], S3[i] = D1.T @ D1, D1.T @ D2, D2.T @ D2
+    return S1, S2, S3, means, scales
+
+
 def fit_ellipse(points: np.ndarray) -> np.ndarray:
     """Direct least-squares ellipse fit (Fitzgibbon et al. 1999) in the numerically stable form of
     Halir and Flusser (1998). Points are centred and scaled first (Hartley-style), which keeps the
@@ -307,10 +340,7 @@ def fit_ellipses_batched(point_sets: list[np.ndarray]) -> tuple[np.ndarray, np.n
     if not usable:
         return conics, ok
     m = len(usable)
-    S1, S2, S3 = np.empty((m, 3, 3)), np.empty((m, 3, 3)), np.empty((m, 3, 3))
-    means, scales = np.empty((m, 2)), np.empty(m)
-    for row, i in enumerate(usable):
-        S1[row], S2[row], S3[row], means[row], scales[row] = _scatter_matrices(np.asarray(point_sets[i], dtype=float))
+    S1, S2, S3, means, scales = _scatter_matrices_batched([np.asarray(point_sets[i], dtype=float) for i in usable])
     good = np.ones(m, bool)
     S2T = np.ascontiguousarray(np.swapaxes(S2, 1, 2))
     try:
