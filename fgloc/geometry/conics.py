@@ -52,8 +52,10 @@ def matrix_to_coefficients(C: np.ndarray) -> np.ndarray:
 def normalize_conic(C: np.ndarray) -> np.ndarray:
     """Scale a conic to unit Frobenius norm with the sign that makes ``a + c > 0`` (for an ellipse
     this gives the two positive eigenvalues the circle-pose formula expects)."""
-    C = 0.5 * (np.asarray(C, dtype=float) + np.asarray(C, dtype=float).T)
-    norm = np.linalg.norm(C)
+    C = np.asarray(C, dtype=float)
+    C = 0.5 * (C + C.T)
+    flat = C.ravel()
+    norm = math.sqrt(float(flat.dot(flat)))  # np.linalg.norm's Frobenius norm, without its dispatch
     if not np.isfinite(norm) or norm == 0.0:
         raise GeometryError("conic is zero or not finite")
     sign = 1.0 if C[0, 0] + C[1, 1] >= 0.0 else -1.0
@@ -167,10 +169,11 @@ def _scatter_matrices(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
     """Halir-Flusser scatter matrices ``S1, S2, S3`` of (N, 2) points after centring and scaling
     (Hartley-style), with the mean and the scale used."""
     n = len(points)
-    mean = points.mean(axis=0)
+    # (np.add.reduce / n is what np.mean computes, without its dispatch)
+    mean = np.add.reduce(points, axis=0) / n
     centred = points - mean
     spread = centred * centred
-    rms = math.sqrt(float(np.mean(spread[:, 0] + spread[:, 1])))
+    rms = math.sqrt(float(np.add.reduce(spread[:, 0] + spread[:, 1]) / n))
     scale = math.sqrt(2.0) / max(rms, 1e-12)
     x = centred[:, 0] * scale
     y = centred[:, 1] * scale

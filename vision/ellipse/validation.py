@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import binom
+from scipy.special import betainc
 
 from fgloc.geometry.conics import EllipseParameters, normalize_conic, sample_ellipse
 from vision.ellipse.refine import RefinedEllipse, perimeter, profile_angles
@@ -33,6 +33,18 @@ class Validation:
     rms: float
     log10_nfa: float
     accepted: bool
+
+
+def _log_binomial_tail(k: int, n: int, p: float) -> float:
+    """``log P(X >= k)`` for ``X ~ Binomial(n, p)``: ``scipy.stats.binom.logsf(k - 1, n, p)``, whose
+    tail is the regularized incomplete beta ``I_p(k, n - k + 1)``, without its argument handling
+    (most of its cost: the detector validates a dozen ellipses per patch)."""
+    if k <= 0:
+        return 0.0
+    if k > n:
+        return -np.inf
+    with np.errstate(divide="ignore"):  # a tail below the smallest double: -inf, as binom.logsf
+        return float(np.log(betainc(k, n - k + 1, p)))
 
 
 def validate(refined: RefinedEllipse, shape: tuple[int, int], config: DetectorConfig, noise: float = 0.0, log10_tests: float | None = None) -> Validation:
@@ -57,7 +69,7 @@ def validate(refined: RefinedEllipse, shape: tuple[int, int], config: DetectorCo
     p = config.max_gradient_misalignment / np.pi
     if log10_tests is None:
         log10_tests = 2.5 * np.log10(max(shape[0] * shape[1], 1))
-    log10_nfa = log10_tests + float(binom.logsf(k - 1, refined.samples, p)) / np.log(10.0) if geometric else np.inf
+    log10_nfa = log10_tests + _log_binomial_tail(k, refined.samples, p) / np.log(10.0) if geometric else np.inf
     accepted = geometric and log10_nfa < 0.0
     return Validation(float(support), float(coverage), refined.rms, float(log10_nfa), bool(accepted))
 
