@@ -81,3 +81,15 @@ def test_vector_baseline_sign_flip_carries_the_covariance():
     kept, P_kept = _normalized(-x, P)  # qw already >= 0: nothing but the normalization
     np.testing.assert_allclose(kept[:4], -x[:4] / np.linalg.norm(x[:4]))
     np.testing.assert_allclose(P_kept, P)
+
+
+def test_no_heading_scenario_is_flight3_without_an_ahrs_heading():
+    # benchmarks/flight3_no_heading_ahrs.yaml: flight3 with the AHRS heading an unknown offset of
+    # 90 deg sigma (slow drift); tilt and everything else as flight3.
+    from fgloc.sim import load_scenario
+
+    base = load_scenario("flight3")
+    no_heading = load_scenario(DEGRADED.parent / "flight3_no_heading_ahrs.yaml")
+    assert no_heading.ahrs.heading_deg == 90.0 and no_heading.ahrs.heading_tau == 3600.0
+    assert no_heading.ahrs.roll_pitch_deg == base.ahrs.roll_pitch_deg
+    assert no_heading.imu == base.imu and no_heading.markers == base.markers and no_heading.duration == base.duration
