@@ -16,7 +16,7 @@ from fgloc.geometry.conics import EllipseParameters, conic_to_ellipse, fit_ellip
 from vision.ellipse.arcs import link_arcs
 from vision.ellipse.clustering import cluster_candidates
 from vision.ellipse.grouping import group_and_fit
-from vision.ellipse.partner import has_partner, search_partner
+from vision.ellipse.partner import has_partner, search_partners
 from vision.ellipse.refine import RefinedEllipse, refine_ellipses
 from vision.ellipse.rings import pair_rings
 from vision.ellipse.sampling import prepare_image, to_gray_u8
@@ -161,13 +161,20 @@ def detect_ellipses(
         verdict = validate(refined, shape, config, data.noise)
         if verdict.accepted:
             accepted.append((verdict.support, refined, candidate.polarity))
-    # A marker edge found without its partner: look for the partner where the ring puts it.
-    for score, refined, polarity in list(accepted):
+    # A marker edge found without its partner: look for the partner where the ring puts it. The
+    # searches depend on the found edge alone: those wanted before any partner is added (a superset
+    # of those wanted below, as partners only ever satisfy the test) are run together.
+    def wants_search(score: float, refined: RefinedEllipse, polarity: Polarity) -> bool:
         others = [(r.ellipse, p) for _, r, p in accepted]
         # (only from an edge seen nearly whole: a border-cut edge's geometry is too loose a guide)
         seen_whole = refined.samples >= 0.9 * refined.profiles
-        if score >= config.partner_search_support and seen_whole and not has_partner(refined.ellipse, polarity, others):
-            partner = search_partner(data, refined, polarity, config, contrast_threshold)
+        return score >= config.partner_search_support and seen_whole and not has_partner(refined.ellipse, polarity, others)
+
+    wanted = [k for k, item in enumerate(accepted) if wants_search(*item)]
+    searches = dict(zip(wanted, search_partners(data, [(accepted[k][1], accepted[k][2]) for k in wanted], config, contrast_threshold)))
+    for k, (score, refined, polarity) in enumerate(list(accepted)):
+        if k in searches and wants_search(score, refined, polarity):
+            partner = searches[k]
             if partner is not None and not any(p is partner[2] and _same_ellipse(r.ellipse, partner[1].ellipse) for _, r, p in accepted):
                 accepted.append(partner)
     accepted.sort(key=lambda item: -item[0])

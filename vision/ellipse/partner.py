@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from fgloc.geometry.conics import EllipseParameters, ellipse_to_conic, normalize_conic, sample_ellipse
-from vision.ellipse.refine import RefinedEllipse, refine_ellipse
+from fgloc.errors import GeometryError
+from fgloc.geometry.conics import EllipseParameters, conic_to_ellipse, ellipse_to_conic, normalize_conic, sample_ellipse
+from vision.ellipse.refine import RefinedEllipse, refine_ellipses
 from vision.ellipse.sampling import ImageData, bilinear
 from vision.ellipse.types import DetectorConfig, Polarity
 from vision.ellipse.validation import validate
@@ -62,21 +63,42 @@ def search_partner(
 ) -> tuple[float, RefinedEllipse, Polarity] | None:
     """Look for the other edge of the ring whose one edge ``found`` is; (score, refined, polarity)
     when it is there and validates, else None."""
-    ellipse = found.ellipse
-    target = _opposite(polarity)
-    scales = _INNER_SCALES if polarity is Polarity.DARK_INSIDE else _OUTER_SCALES
-    scales = scales[(scales * ellipse.minor >= config.min_semi_minor) & (scales * ellipse.major <= 1.5 * np.hypot(*data.shape))]
-    if len(scales) == 0:
-        return None
-    response = scale_response(data, ellipse, scales, target)
-    best = int(np.argmax(response))
-    if response[best] < 0.15 * contrast_threshold:
-        return None
-    s = float(scales[best])
-    seed = ellipse_to_conic(EllipseParameters(ellipse.center, s * ellipse.major, s * ellipse.minor, ellipse.angle))
-    refined = refine_ellipse(data, seed, target, config, contrast_threshold)
-    if refined is None:
-        return None
-    # The search tried one family of ellipses (the scales), not every ellipse of the patch.
-    verdict = validate(refined, data.shape, config, data.noise, log10_tests=float(np.log10(len(scales))))
-    return (verdict.support, refined, target) if verdict.accepted else None
+    return search_partners(data, [(found, polarity)], config, contrast_threshold)[0]
+
+
+def search_partners(
+    data: ImageData, founds: list[tuple[RefinedEllipse, Polarity]], config: DetectorConfig, contrast_threshold: float
+) -> list[tuple[float, RefinedEllipse, Polarity] | None]:
+    """:func:`search_partner` of several found edges, their seeds refined together (each exactly as
+    alone)."""
+    results: list[tuple[float, RefinedEllipse, Polarity] | None] = [None] * len(founds)
+    seeds, searched = [], []
+    for k, (found, polarity) in enumerate(founds):
+        ellipse = found.ellipse
+        target = _opposite(polarity)
+        scales = _INNER_SCALES if polarity is Polarity.DARK_INSIDE else _OUTER_SCALES
+        scales = scales[(scales * ellipse.minor >= config.min_semi_minor) & (scales * ellipse.major <= 1.5 * np.hypot(*data.shape))]
+        if len(scales) == 0:
+            continue
+        response = scale_response(data, ellipse, scales, target)
+        best = int(np.argmax(response))
+        if response[best] < 0.15 * contrast_threshold:
+            continue
+        s = float(scales[best])
+        seed = EllipseParameters(ellipse.center, s * ellipse.major, s * ellipse.minor, ellipse.angle)
+        # (the parameters of the seed conic as refine_ellipse would convert them)
+        conic = ellipse_to_conic(seed)
+        try:
+            parameters = conic_to_ellipse(conic)
+        except GeometryError:
+            continue
+        seeds.append((conic, parameters, target))
+        searched.append((k, target, len(scales)))
+    for (k, target, tests), refined in zip(searched, refine_ellipses(data, seeds, config, contrast_threshold)):
+        if refined is None:
+            continue
+        # The search tried one family of ellipses (the scales), not every ellipse of the patch.
+        verdict = validate(refined, data.shape, config, data.noise, log10_tests=float(np.log10(tests)))
+        if verdict.accepted:
+            results[k] = (verdict.support, refined, target)
+    return results

@@ -167,8 +167,10 @@ def _edge_points_batch(
     # which is the edge itself for any symmetric blur and averages the noise over the lobe.
     half = 0.5 * d1[:, None]
     below = (derivative < half) | ~inner
-    left = np.where(below & (index < k[:, None]), index, -1).max(axis=1)
-    right = np.where(below & (index > k[:, None]), index, width).min(axis=1)
+    # nearest sample below half maximum on each side of the peak (1 <= k <= last - 1: the window's
+    # ends lie outside it and count as below), by running extremes of the below-positions
+    left = np.maximum.accumulate(np.where(below, index, -1), axis=1)[rows, k - 1]
+    right = np.minimum.accumulate(np.where(below, index, width)[:, ::-1], axis=1)[rows, width - 2 - k]
     lobe = (index > left[:, None]) & (index < right[:, None])
     weight = np.where(lobe, derivative - half, 0.0)
     moment = weight * offsets
@@ -193,10 +195,9 @@ def _edge_points_batch(
     aligned = along >= np.cos(max_misalignment) * magnitude
     # A profile that leaves the image measures the replicated border, not an edge.
     h, w = data.shape
-    # (a profile is a straight segment: its extremes are its two ends)
-    ends_x = np.column_stack([px[:, 0], px[rows, last]])
-    ends_y = np.column_stack([py[:, 0], py[rows, last]])
-    inside = (ends_x.min(axis=1) >= 0) & (ends_y.min(axis=1) >= 0) & (ends_x.max(axis=1) <= w - 1) & (ends_y.max(axis=1) <= h - 1)
+    # (a profile is a straight segment: inside when both its ends are)
+    x0, x1, y0, y1 = px[:, 0], px[rows, last], py[:, 0], py[rows, last]
+    inside = (x0 >= 0) & (x1 >= 0) & (y0 >= 0) & (y1 >= 0) & (x0 <= w - 1) & (x1 <= w - 1) & (y0 <= h - 1) & (y1 <= h - 1)
     keep = inside & interior & (d1 > 0) & (contrast >= contrast_threshold) & aligned & (magnitude > 0)
     results = []
     first = 0
