@@ -48,7 +48,7 @@ def run_smoother(
     if method is not SmootherMethod.BATCH:
         from dataclasses import replace
 
-        options = replace(options, keyframe_stride=options.fixed_lag_stride)
+        options = replace(options, keyframe_stride=options.fixed_lag_stride, parameter_segment=options.fixed_lag_parameter_segment)
         if method is SmootherMethod.ISAM2:
             options = replace(options, lag=float(flight.end - flight.start) + 1.0)
     graph = build_graph(flight, options)

@@ -6,6 +6,14 @@ when it was the newest, i.e. a filter with IMU preintegration) and the **lagged*
 keyframe's estimate just before it leaves the window, i.e. smoothed with ``lag`` s of future
 measurements); the latter is ``SmootherResult.trajectory``.
 
+Slowly varying parameters (rope length, dt, time offset, marker centres): with
+``options.parameter_segment`` (run_smoother sets it from ``fixed_lag_parameter_segment``) the
+keyframes of a segment share one variable of each; a variable's timestamp is refreshed by every
+keyframe that uses it, so it stays in the window until its segment's last keyframe leaves (inf:
+never) and marginalizing older keyframes folds their information into it. Without segments each
+keyframe has its own, tied by random walks. The outputs are per keyframe either way: a keyframe's
+parameters are the estimate of its variables at the moment its estimate is taken.
+
 Recovery: an IndeterminantLinearSystem from ISAM2 (e.g. an IMU dropout leaves the new keyframe's
 velocity and bias unconstrained) must not end a run. The smoother is rebuilt around the last good
 head keyframe with priors from its estimate and marginal covariance (re-anchoring); if the new
@@ -19,7 +27,7 @@ import gtsam
 import numpy as np
 
 from fgloc.smoothing.batch import first_line
-from fgloc.smoothing.graph import FlightGraph
+from fgloc.smoothing.graph import FlightGraph, Keys
 from fgloc.smoothing.options import SmootherResult
 from fgloc.smoothing.output import values_to_trajectory
 
@@ -61,35 +69,53 @@ class _Window:
 
     def update(self, factors: gtsam.NonlinearFactorGraph, values: gtsam.Values, k: int) -> None:
         t = self.graph.keyframes[k].t
+        # Every variable keyframe k uses is stamped with its time, the parameters it shares with
+        # earlier keyframes (parameter segments) too: they stay while a keyframe in the window uses
+        # them (a shared one is keyframe k-1's, stamped one keyframe ago, so still held).
         timestamps = {key: t for key in values.keys()}
+        for key in self.graph.keys.parameters_of(k):
+            timestamps[key] = t
         self.smoother.update(factors, values, timestamps)
         if not self.keyframes or self.keyframes[-1] != k:
             self.keyframes.append(k)
 
 
 def _loose_priors(graph: FlightGraph, k: int, values: gtsam.Values) -> gtsam.NonlinearFactorGraph:
+    """Loose priors on keyframe k's variables that ``values`` holds (parameters shared with an
+    earlier keyframe are not among a new keyframe's values)."""
     keys = graph.keys
     noise = lambda s, d=None: gtsam.noiseModel.Diagonal.Sigmas(np.full(d, s) if d else np.asarray(s, float))  # noqa: E731
+    table = [
+        (keys.pose(k), gtsam.PriorFactorPose3, values.atPose3, noise(_LOOSE["pose"])),
+        (keys.velocity(k), gtsam.PriorFactorVector, values.atVector, noise(_LOOSE["velocity"], 3)),
+        (keys.bias(k), gtsam.PriorFactorConstantBias, values.atConstantBias, noise(_LOOSE["bias"])),
+        (keys.rope(k), gtsam.PriorFactorDouble, values.atDouble, noise(_LOOSE["rope"], 1)),
+        (keys.offset(k), gtsam.PriorFactorPoint3, values.atPoint3, noise(_LOOSE["offset"], 3)),
+        (keys.time_offset(k), gtsam.PriorFactorDouble, values.atDouble, noise(_LOOSE["time_offset"], 1)),
+        (keys.gnss(k), gtsam.PriorFactorPoint3, values.atPoint3, noise(_LOOSE["gnss"], 3)),
+        *((keys.marker(k, m), gtsam.PriorFactorPoint3, values.atPoint3, noise(_LOOSE["marker"], 3)) for m in keys.marker_ids),
+    ]
     priors = gtsam.NonlinearFactorGraph()
-    priors.add(gtsam.PriorFactorPose3(keys.pose(k), values.atPose3(keys.pose(k)), noise(_LOOSE["pose"])))
-    priors.add(gtsam.PriorFactorVector(keys.velocity(k), values.atVector(keys.velocity(k)), noise(_LOOSE["velocity"], 3)))
-    priors.add(gtsam.PriorFactorConstantBias(keys.bias(k), values.atConstantBias(keys.bias(k)), noise(_LOOSE["bias"])))
-    priors.add(gtsam.PriorFactorDouble(keys.rope(k), values.atDouble(keys.rope(k)), noise(_LOOSE["rope"], 1)))
-    priors.add(gtsam.PriorFactorPoint3(keys.offset(k), values.atPoint3(keys.offset(k)), noise(_LOOSE["offset"], 3)))
-    priors.add(gtsam.PriorFactorDouble(keys.time_offset(k), values.atDouble(keys.time_offset(k)), noise(_LOOSE["time_offset"], 1)))
-    priors.add(gtsam.PriorFactorPoint3(keys.gnss(k), values.atPoint3(keys.gnss(k)), noise(_LOOSE["gnss"], 3)))
-    for m in keys.marker_ids:
-        priors.add(gtsam.PriorFactorPoint3(keys.marker(k, m), values.atPoint3(keys.marker(k, m)), noise(_LOOSE["marker"], 3)))
+    for key, cls, getter, model in table:
+        if values.exists(key):
+            priors.add(cls(key, getter(key), model))
     return priors
 
 
-def _anchor_priors(graph: FlightGraph, k: int, values: gtsam.Values, covariances: dict[int, np.ndarray]) -> gtsam.NonlinearFactorGraph:
-    """Priors holding keyframe k at ``values`` with its marginal covariances (loose where missing)."""
+def _anchor_priors(graph: FlightGraph, k: int, values: gtsam.Values, covariances: dict[int, np.ndarray],
+                   joint: tuple[list[int], np.ndarray] | None = None) -> gtsam.NonlinearFactorGraph:
+    """Priors holding keyframe k at ``values`` with its marginal covariances (loose where missing);
+    ``joint`` (keys, covariance), when given, is one prior on those vector-valued keys together."""
     loose = _loose_priors(graph, k, values)
     priors = gtsam.NonlinearFactorGraph()
+    jointly = set(joint[0]) if joint is not None and all(values.exists(key) for key in joint[0]) else set()
+    if jointly:
+        priors.add(_joint_prior(joint[0], values, joint[1]))
     for i in range(loose.size()):
         factor = loose.at(i)
         key = factor.keys()[0]
+        if key in jointly:
+            continue
         covariance = covariances.get(key)
         if covariance is None:
             priors.add(factor)
@@ -97,6 +123,40 @@ def _anchor_priors(graph: FlightGraph, k: int, values: gtsam.Values, covariances
         model = gtsam.noiseModel.Gaussian.Covariance(0.5 * (covariance + covariance.T) + 1e-12 * np.eye(len(covariance)))
         priors.add(_prior_like(factor, values, key, model))
     return priors
+
+
+def _joint_prior(keys: list[int], values: gtsam.Values, covariance: np.ndarray) -> gtsam.CustomFactor:
+    """One Gaussian prior on several vector-valued variables (doubles and Point3s) at ``values``
+    with their joint covariance: the rope length and dt are strongly correlated (both move the
+    bird along the rope), so separate marginal priors would claim information the smoother never
+    had."""
+    vector = lambda v, key: np.atleast_1d(np.asarray(_any(v, key), dtype=float))  # noqa: E731
+    mean = [vector(values, key) for key in keys]
+    dims = [len(m) for m in mean]
+    starts = np.cumsum([0] + dims)
+    x0 = np.concatenate(mean)
+    model = gtsam.noiseModel.Gaussian.Covariance(0.5 * (covariance + covariance.T) + 1e-12 * np.eye(len(covariance)))
+
+    def error(this: gtsam.CustomFactor, v: gtsam.Values, H: list | None) -> np.ndarray:
+        if H is not None:
+            for i in range(len(keys)):
+                block = np.zeros((len(x0), dims[i]))
+                block[starts[i] : starts[i + 1]] = np.eye(dims[i])
+                H[i] = block
+        return np.concatenate([vector(v, key) for key in keys]) - x0
+
+    return gtsam.CustomFactor(model, keys, error)
+
+
+def _joint_covariance(smoother: gtsam.IncrementalFixedLagSmoother, keys: list[int]) -> tuple[list[int], np.ndarray] | None:
+    """Joint marginal covariance of ``keys`` in the window (None when ISAM2 cannot give it)."""
+    vector = gtsam.KeyVector()
+    for key in keys:
+        vector.append(key)
+    try:
+        return list(keys), smoother.getISAM2().jointMarginalCovariance(vector).fullMatrix()
+    except (RuntimeError, IndexError):
+        return None
 
 
 def _prior_like(factor, values: gtsam.Values, key: int, model) -> gtsam.NonlinearFactor:
@@ -128,15 +188,16 @@ def _predict(graph: FlightGraph, k: int, estimate: gtsam.Values, initial: gtsam.
             values.insert(keys.pose(k), initial.atPose3(keys.pose(k)))
             values.insert(keys.velocity(k), initial.atVector(keys.velocity(k)))
         values.insert(keys.bias(k), bias)
-        values.insert(keys.rope(k), estimate.atDouble(keys.rope(k - 1)))
-        values.insert(keys.offset(k), estimate.atPoint3(keys.offset(k - 1)))
-        values.insert(keys.time_offset(k), estimate.atDouble(keys.time_offset(k - 1)))
         values.insert(keys.gnss(k), estimate.atPoint3(keys.gnss(k - 1)))
-        for m in keys.marker_ids:
-            values.insert(keys.marker(k, m), estimate.atPoint3(keys.marker(k - 1, m)))
+        for key, previous in zip(keys.parameters_of(k), keys.parameters_of(k - 1)):
+            if not estimate.exists(key):  # a new parameter segment (or keyframe) starts at the previous value
+                values.insert(key, _any(estimate, previous))
         return values
     for key in keys.of_keyframe(k):
-        values.insert(key, initial.atPose3(key) if key == keys.pose(k) else _any(initial, key))
+        if key == keys.pose(k):
+            values.insert(key, initial.atPose3(key))
+        elif not estimate.exists(key):  # parameters shared with a keyframe in the window are there
+            values.insert(key, _any(initial, key))
     return values
 
 
@@ -159,10 +220,10 @@ def _covariances(smoother: gtsam.IncrementalFixedLagSmoother, keys: list[int]) -
     return out
 
 
-def _hold_parameter_covariances(graph: FlightGraph, covariances: dict[int, np.ndarray]) -> None:
-    """Fill the covariances between the keyframes where they were computed with the latest computed
-    one (sampled every covariance_interval; the pose's is held in the body frame)."""
-    keys = graph.keys
+def _hold_parameter_covariances(graph: FlightGraph, keys: Keys, covariances: dict[int, np.ndarray]) -> None:
+    """Fill the covariances (under the per-keyframe ``keys``) between the keyframes where they were
+    computed with the latest computed one (sampled every covariance_interval; the pose's is held in
+    the body frame)."""
     latest: dict[str, np.ndarray] = {}
     for k in range(len(graph)):
         for name, key in (("pose", keys.pose(k)), ("velocity", keys.velocity(k)), ("bias", keys.bias(k)), ("rope", keys.rope(k)), ("offset", keys.offset(k)),
@@ -177,6 +238,8 @@ def _hold_parameter_covariances(graph: FlightGraph, covariances: dict[int, np.nd
 def run_fixed_lag(graph: FlightGraph, initial: gtsam.Values, report=lambda fraction: None) -> SmootherResult:
     """Run the fixed-lag smoother over the flight (see the module docstring)."""
     options, keys = graph.options, graph.keys
+    # The outputs are per keyframe even where keyframes share parameter variables.
+    out_keys = Keys(keys.marker_ids)
     n = len(graph)
     window = _Window(graph)
     lagged_values, head_values = gtsam.Values(), gtsam.Values()
@@ -184,21 +247,28 @@ def run_fixed_lag(graph: FlightGraph, initial: gtsam.Values, report=lambda fract
     head_cov: dict[int, np.ndarray] = {}
     estimate = gtsam.Values()
     last_good_cov: dict[int, np.ndarray] = {}
+    parameter_joint: tuple[list[int], np.ndarray] | None = None
     recoveries: list[dict] = []
     times = np.array([kf.t for kf in graph.keyframes])
 
     last_parameter_time = -np.inf
+    last_head_parameter_time = -np.inf
+
+    def store(target: gtsam.Values, j: int) -> None:
+        for key, out in zip(keys.of_keyframe(j), out_keys.of_keyframe(j)):
+            target.insert(out, estimate.atPose3(key) if key == keys.pose(j) else _any(estimate, key))
+
+    def renamed(covariances: dict[int, np.ndarray], j: int) -> dict[int, np.ndarray]:
+        return {out: covariances[key] for key, out in zip(keys.of_keyframe(j), out_keys.of_keyframe(j)) if key in covariances}
 
     def retire(indices: list[int]) -> None:
         nonlocal last_parameter_time
         for j in indices:
-            kf_keys = keys.of_keyframe(j)
-            for key in kf_keys:
-                lagged_values.insert(key, _any(estimate, key) if key != keys.pose(j) else estimate.atPose3(key))
+            store(lagged_values, j)
             if options.marginals and times[j] - last_parameter_time >= options.covariance_interval - 1e-9:
                 # A marginal of the window's oldest keyframe costs milliseconds in ISAM2 (it sits deepest
                 # in the Bayes tree): one keyframe every covariance_interval, held in between.
-                lagged_cov.update(_covariances(window.smoother, kf_keys))
+                lagged_cov.update(renamed(_covariances(window.smoother, keys.of_keyframe(j)), j))
                 last_parameter_time = times[j]
 
     for k in range(n):
@@ -213,27 +283,31 @@ def run_fixed_lag(graph: FlightGraph, initial: gtsam.Values, report=lambda fract
             if not is_indeterminant(error):
                 raise
             recoveries.append({"keyframe": k, "t": float(times[k]), "error": first_line(error)})
-            window = _recover(graph, k, estimate, last_good_cov, factors, values, window, retire)
+            window = _recover(graph, k, estimate, last_good_cov, factors, values, window, retire, parameter_joint)
         estimate = window.smoother.calculateEstimate()
-        head_keys = keys.of_keyframe(k)
-        for key in head_keys:
-            head_values.insert(key, _any(estimate, key) if key != keys.pose(k) else estimate.atPose3(key))
+        store(head_values, k)
         if options.head_covariance:
             last_good_cov = _covariances(window.smoother, [keys.pose(k), keys.velocity(k)])
             head_cov.update(last_good_cov)
+        if keys.segments is not None and times[k] - last_head_parameter_time >= options.covariance_interval - 1e-9:
+            # What the shared parameters have accumulated must survive a recovery (re-anchoring):
+            # their marginals (cheap: they sit at the Bayes tree's root) every covariance_interval.
+            parameter_joint = _joint_covariance(window.smoother, keys.parameters_of(k))
+            last_head_parameter_time = times[k]
         if k % 50 == 0:
             report(0.1 + 0.85 * k / n)
     retire(window.keyframes)
     indices = list(range(n))
     if options.marginals:
-        _hold_parameter_covariances(graph, lagged_cov)
-    lagged = values_to_trajectory(times, indices, lagged_values, keys, lagged_cov if options.marginals else None)
-    head = values_to_trajectory(times, indices, head_values, keys, head_cov if options.head_covariance else None)
+        _hold_parameter_covariances(graph, out_keys, lagged_cov)
+    lagged = values_to_trajectory(times, indices, lagged_values, out_keys, lagged_cov if options.marginals else None)
+    head = values_to_trajectory(times, indices, head_values, out_keys, head_cov if options.head_covariance else None)
     return SmootherResult(lagged, 0.0, {"recoveries": recoveries, "lag": options.lag}, head)
 
 
-def _recover(graph, k, estimate, last_good_cov, factors, values, window, retire) -> _Window:
-    """Rebuild the smoother around the last good head keyframe (k-1) and add keyframe k again."""
+def _recover(graph, k, estimate, last_good_cov, factors, values, window, retire, parameter_joint=None) -> _Window:
+    """Rebuild the smoother around the last good head keyframe (k-1) and add keyframe k again
+    (the shared parameters, if any, with their last joint covariance)."""
     keys = graph.keys
     # Keyframes still in the old window other than the anchor leave now, with their last estimates.
     anchor = k - 1 if k > 0 and estimate.exists(keys.pose(k - 1)) else None
@@ -243,7 +317,7 @@ def _recover(graph, k, estimate, last_good_cov, factors, values, window, retire)
         anchor_values = gtsam.Values()
         for key in keys.of_keyframe(anchor):
             anchor_values.insert(key, _any(estimate, key) if key != keys.pose(anchor) else estimate.atPose3(key))
-        fresh.update(_anchor_priors(graph, anchor, anchor_values, last_good_cov), anchor_values, anchor)
+        fresh.update(_anchor_priors(graph, anchor, anchor_values, last_good_cov, parameter_joint), anchor_values, anchor)
     try:
         fresh.update(factors, values, k)
     except RuntimeError as error:
@@ -251,7 +325,7 @@ def _recover(graph, k, estimate, last_good_cov, factors, values, window, retire)
             raise
         fresh = _Window(graph)
         if anchor is not None:
-            fresh.update(_anchor_priors(graph, anchor, anchor_values, last_good_cov), anchor_values, anchor)
+            fresh.update(_anchor_priors(graph, anchor, anchor_values, last_good_cov, parameter_joint), anchor_values, anchor)
         closed = gtsam.NonlinearFactorGraph()
         closed.push_back(factors)
         closed.push_back(_loose_priors(graph, k, values))

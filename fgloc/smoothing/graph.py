@@ -19,7 +19,9 @@ can add them as keyframes arrive):
   it); an IMU gap longer than ``max_imu_gap`` gets a bias random-walk factor and a loose velocity
   continuity factor instead;
 * random walks k-1 -> k of the rope length, dt, the time offset and each marker centre (built-in
-  BetweenFactors), a Gauss-Markov factor on the UAV position error;
+  BetweenFactors), a Gauss-Markov factor on the UAV position error. With parameter segments
+  (``options.parameter_segment`` s, :class:`Keys`) the keyframes of a segment share one variable of
+  each parameter and the walks tie consecutive segments only (inf: one variable for the flight);
 * the rope-length constraint at every keyframe; an AHRS rotation factor every ``ahrs_interval``;
 * the vision factors of the keyframe's frame (fiducial position or direct conic), optionally robust.
 """
@@ -49,9 +51,16 @@ _MARKER_SLOTS = 100
 
 @dataclass(frozen=True)
 class Keys:
-    """gtsam keys of the variables at each keyframe."""
+    """gtsam keys of the variables at each keyframe. ``segments`` (one index per keyframe, None: the
+    keyframe's own index) names the variable of the slowly varying parameters (rope length, dt,
+    time offset, marker centres) that keyframe k uses: keyframes of one segment share it."""
 
     marker_ids: tuple[int, ...]
+    segments: tuple[int, ...] | None = None
+
+    def segment(self, k: int) -> int:
+        """Index of the parameter variables keyframe k uses."""
+        return k if self.segments is None else self.segments[k]
 
     @staticmethod
     def pose(k: int) -> int:
@@ -65,30 +74,41 @@ class Keys:
     def bias(k: int) -> int:
         return gtsam.symbol("b", k)
 
-    @staticmethod
-    def rope(k: int) -> int:
-        return gtsam.symbol("l", k)
+    def rope(self, k: int) -> int:
+        return gtsam.symbol("l", self.segment(k))
 
-    @staticmethod
-    def offset(k: int) -> int:
-        return gtsam.symbol("d", k)
+    def offset(self, k: int) -> int:
+        return gtsam.symbol("d", self.segment(k))
 
-    @staticmethod
-    def time_offset(k: int) -> int:
-        return gtsam.symbol("t", k)
+    def time_offset(self, k: int) -> int:
+        return gtsam.symbol("t", self.segment(k))
 
     @staticmethod
     def gnss(k: int) -> int:
         return gtsam.symbol("g", k)
 
     def marker(self, k: int, marker_id: int) -> int:
-        return gtsam.symbol("m", k * _MARKER_SLOTS + self.marker_ids.index(marker_id))
+        return gtsam.symbol("m", self.segment(k) * _MARKER_SLOTS + self.marker_ids.index(marker_id))
 
     def of_keyframe(self, k: int) -> list[int]:
         """Every key of keyframe k, in a fixed order."""
         return [self.pose(k), self.velocity(k), self.bias(k), self.rope(k), self.offset(k), self.time_offset(k), self.gnss(k)] + [
             self.marker(k, m) for m in self.marker_ids
         ]
+
+    def parameters_of(self, k: int) -> list[int]:
+        """The slowly varying parameters' keys of keyframe k (shared within its segment)."""
+        return [self.rope(k), self.offset(k), self.time_offset(k)] + [self.marker(k, m) for m in self.marker_ids]
+
+
+def parameter_segments(times: np.ndarray, segment: float | None) -> tuple[int, ...] | None:
+    """Segment index per keyframe for parameter variables ``segment`` s long (from the first
+    keyframe); None or 0: one per keyframe (None returned); inf: one for the whole flight."""
+    if segment is None or segment <= 0.0:
+        return None
+    if np.isinf(segment):
+        return tuple(0 for _ in times)
+    return tuple(int(i) for i in np.floor((np.asarray(times) - times[0]) / segment + 1e-9))
 
 
 def robust_threshold(dimension: int, quantile: float) -> float:
@@ -106,7 +126,7 @@ class FlightGraph:
         self.fixes = keyframe_set.fixes
         self.edge_noise_px = keyframe_set.edge_noise_px
         self.options = options
-        self.keys = Keys(flight.config.marker_ids)
+        self.keys = Keys(flight.config.marker_ids, parameter_segments(np.array([kf.t for kf in self.keyframes]), options.parameter_segment))
         self.params = preintegration_params(flight.config.imu)
         self.pims: list[gtsam.PreintegratedCombinedMeasurements | None] = [None]
         imu_t = flight.imu.t
@@ -178,15 +198,29 @@ class FlightGraph:
             # Without the IMU the velocity is only held by continuity: the bird's accelerations stay
             # within gap_acceleration (m/s^2), so the change over dt is within that times dt.
             graph.add(gtsam.BetweenFactorVector(keys.velocity(k - 1), keys.velocity(k), np.zeros(3), sigmas(o.gap_acceleration * dt, 3)))
-        graph.add(scalar_walk_factor(keys.rope(k - 1), keys.rope(k), walk_sigma(o.rope_walk, dt)))
-        graph.add(point_walk_factor(keys.offset(k - 1), keys.offset(k), walk_sigma(o.offset_walk, dt)))
-        graph.add(scalar_walk_factor(keys.time_offset(k - 1), keys.time_offset(k), walk_sigma(o.time_offset_walk, dt)))
+        # Parameter variables of consecutive segments (keyframes without segments): the walk over
+        # the time between the segments' first keyframes; none inside a segment.
+        walks = keys.segment(k) != keys.segment(k - 1)
+        span = self.keyframes[k].t - self.keyframes[self.segment_start(k - 1)].t
+        if walks:
+            graph.add(scalar_walk_factor(keys.rope(k - 1), keys.rope(k), walk_sigma(o.rope_walk, span)))
+            graph.add(point_walk_factor(keys.offset(k - 1), keys.offset(k), walk_sigma(o.offset_walk, span)))
+            graph.add(scalar_walk_factor(keys.time_offset(k - 1), keys.time_offset(k), walk_sigma(o.time_offset_walk, span)))
         if gauss_markov:
             gnss = self.flight.config.gnss
             graph.add(gauss_markov_factor(keys.gnss(k - 1), keys.gnss(k), gnss.position_sigma, o.gnss_correlation_time, dt))
-        for m in keys.marker_ids:
-            graph.add(point_walk_factor(keys.marker(k - 1, m), keys.marker(k, m), walk_sigma(o.marker_walk, dt)))
+        for m in keys.marker_ids if walks else ():
+            graph.add(point_walk_factor(keys.marker(k - 1, m), keys.marker(k, m), walk_sigma(o.marker_walk, span)))
         return graph
+
+    def segment_start(self, k: int) -> int:
+        """The first keyframe of keyframe k's parameter segment."""
+        if self.keys.segments is None:
+            return k
+        j = k
+        while j > 0 and self.keys.segment(j - 1) == self.keys.segment(k):
+            j -= 1
+        return j
 
     def ahrs_factors(self, k: int) -> gtsam.NonlinearFactorGraph:
         """The AHRS rotation factor at keyframe k when it is on the AHRS schedule."""

@@ -100,10 +100,12 @@ def _values(graph: FlightGraph, position: np.ndarray, rotations: np.ndarray, vel
         accel = [_column(columns, f"ba_{a}", k, 0.0) for a in "xyz"]
         gyro = [_column(columns, f"bg_{a}", k, 0.0) for a in "xyz"]
         values.insert(keys.bias(k), gtsam.imuBias.ConstantBias(np.array(accel), np.array(gyro)))
+        values.insert(keys.gnss(k), np.array([_column(columns, f"gnss_{a}", k, 0.0) for a in "xyz"]))
+        if values.exists(keys.rope(k)):
+            continue  # parameters shared with the previous keyframe (parameter segments)
         values.insert(keys.rope(k), _column(columns, "rope_length", k, config.rope.length))
         values.insert(keys.offset(k), np.array([_column(columns, f"dt_{a}", k, 0.0) for a in "xyz"]))
         values.insert(keys.time_offset(k), _column(columns, "time_offset", k, 0.0))
-        values.insert(keys.gnss(k), np.array([_column(columns, f"gnss_{a}", k, 0.0) for a in "xyz"]))
         for marker in config.markers:
             values.insert(
                 keys.marker(k, marker.id),

@@ -61,7 +61,11 @@ class SmootherOptions:
     smoother's keyframe stride (every 3rd frame = 10 Hz; the frames in between are carried to their
     keyframe by its velocity and gyro over at most 1.5 frame periods). Batch: ``max_iterations``,
     ``relative_tolerance``, ``solver``. ``marginals``: compute one-sigma columns.
-    ``keyframe_stride``: use every n-th camera frame as a keyframe. ``gnss_correlation_time`` (s): of
+    ``keyframe_stride``: use every n-th camera frame as a keyframe. ``parameter_segment`` (s): the
+    rope length, dt, time offset and marker centres are one variable per segment of this length,
+    tied across segments by their random walks (None: one per keyframe; inf: one for the whole
+    flight); the batch's banded solver needs None. ``fixed_lag_parameter_segment``: the fixed-lag
+    smoother's (and ISAM2's) ``parameter_segment``. ``gnss_correlation_time`` (s): of
     the UAV's position error (post-processed RTK errors wander over tens of seconds).
     ``vision_floor``: one-sigma (m, camera axes) of white noise that the fixes' covariances miss
     (UAV solution jitter, model error); None estimates it from the flight
@@ -100,6 +104,8 @@ class SmootherOptions:
     solver: BatchSolver = BatchSolver.SPARSE_LM
     marginals: bool = True
     keyframe_stride: int = 1
+    parameter_segment: float | None = None
+    fixed_lag_parameter_segment: float | None = None
     gnss_correlation_time: float = 20.0
     vision_floor: tuple[float, float, float] | None = None
 
