@@ -53,8 +53,8 @@ def cluster_candidates(candidates: list[Candidate], config: DetectorConfig) -> l
     if len(candidates) <= 1:
         return list(candidates)
     result: list[Candidate] = []
-    polarities = np.array([c.polarity.value for c in candidates])
-    for polarity in np.unique(polarities):
+    polarities = [c.polarity.value for c in candidates]
+    for polarity in sorted(set(polarities)):  # (np.unique's order, without its cost)
         members = [c for c, p in zip(candidates, polarities) if p == polarity]
         features = np.array(
             [
@@ -68,12 +68,12 @@ def cluster_candidates(candidates: list[Candidate], config: DetectorConfig) -> l
             ]
         )
         labels = mean_shift(features, 1.0)
-        for label in np.unique(labels):
+        for label in range(int(labels.max()) + 1):  # mean_shift labels 0, 1, ... in order
             group = [members[i] for i in np.flatnonzero(labels == label)]
             roundish = np.array([c.ellipse.minor / c.ellipse.major > 0.92 for c in group])
             if len(group) > 1 and not np.all(roundish):
                 angle_labels = _circular_mean_shift(np.array([c.ellipse.angle for c in group]), config.cluster_bandwidth_angle)
-                subgroups = [[group[i] for i in np.flatnonzero(angle_labels == a)] for a in np.unique(angle_labels)]
+                subgroups = [[group[i] for i in np.flatnonzero(angle_labels == a)] for a in range(int(angle_labels.max()) + 1)]
             else:
                 subgroups = [group]
             for sub in subgroups:

@@ -114,7 +114,8 @@ def angular_coverage(ellipse: EllipseParameters, points: np.ndarray) -> float:
     x = (ca * dx + sa * dy) / ellipse.major
     y = (-sa * dx + ca * dy) / ellipse.minor
     bins = ((np.arctan2(y, x) + np.pi) / (2 * np.pi) * _COVERAGE_BINS).astype(int) % _COVERAGE_BINS
-    return float(len(np.unique(bins)) * 2 * np.pi / _COVERAGE_BINS)
+    # (the number of distinct bins, counted without np.unique's sort)
+    return float(np.count_nonzero(np.bincount(bins, minlength=_COVERAGE_BINS)) * 2 * np.pi / _COVERAGE_BINS)
 
 
 def _plausible(ellipse: EllipseParameters, config: DetectorConfig, shape: tuple[int, int]) -> bool:

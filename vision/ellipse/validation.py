@@ -58,7 +58,7 @@ def validate(refined: RefinedEllipse, shape: tuple[int, int], config: DetectorCo
     # no more bins than profiles around the ellipse, or a small ellipse could never be covered
     n_bins = int(min(_COVERAGE_BINS, max(refined.profiles, 1)))
     bins = ((refined.inlier_angles % (2 * np.pi)) / (2 * np.pi) * n_bins).astype(int) % n_bins
-    coverage = len(np.unique(bins)) / n_bins
+    coverage = np.count_nonzero(np.bincount(bins, minlength=n_bins)) / n_bins  # distinct bins, without a sort
     geometric = (
         refined.samples >= config.min_inside_fraction * refined.profiles
         and support >= config.min_support
