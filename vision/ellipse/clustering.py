@@ -16,6 +16,7 @@ from vision.ellipse.grouping import Candidate
 from vision.ellipse.types import DetectorConfig
 
 _MAX_ITERATIONS = 30
+_DENSE_UP_TO = 64  # points for which mean_shift compares all distances instead of querying a KD-tree
 
 
 def mean_shift(points: np.ndarray, bandwidth: float = 1.0) -> np.ndarray:
@@ -25,10 +26,15 @@ def mean_shift(points: np.ndarray, bandwidth: float = 1.0) -> np.ndarray:
     points = np.asarray(points, dtype=float)
     if len(points) == 0:
         return np.zeros(0, int)
-    tree = cKDTree(points)
+    tree = cKDTree(points) if len(points) > _DENSE_UP_TO else None
     modes = points.copy()
     for _ in range(_MAX_ITERATIONS):
-        neighbours = tree.query_ball_point(modes, bandwidth)
+        if tree is None:  # a handful of candidates: all distances at once beat the tree's queries (same sets, sorted)
+            difference = modes[:, None, :] - points[None, :, :]
+            within = np.sum(difference * difference, axis=2) <= bandwidth * bandwidth
+            neighbours = [np.flatnonzero(row).tolist() for row in within]
+        else:
+            neighbours = tree.query_ball_point(modes, bandwidth)
         shifted = np.array([points[idx].mean(axis=0) if idx else m for idx, m in zip(neighbours, modes)])
         moved = np.max(np.linalg.norm(shifted - modes, axis=1))
         modes = shifted
