@@ -72,6 +72,24 @@ class NormalResolution(str, Enum):
     TWO_MARKERS = "two_markers"  # paper: normals of two markers in the same frame agree best
     TEMPORAL = "temporal"  # closest to the same marker's recent resolved normal
     UNRESOLVED = "unresolved"  # both solutions averaged, difference added to the covariance
+    ATTITUDE = "attitude"  # no ambiguity: the plane normal came from the attitudes (NormalSource.ATTITUDE)
+
+
+class NormalSource(str, Enum):
+    """Where the marker plane's orientation of a fix comes from.
+
+    ``CONIC``: the circle pose's own normal (paper, Kanatani). Its range is biased under edge noise:
+    near-frontal views (the bird below a downward camera) turn the noise's ellipticity into an
+    apparent tilt, and a tilted circle of the same major axis is nearer, so the range comes out
+    short at first order in the noise (measured on simulated flights: -0.08 % outer, -0.44 % inner
+    ring, 5-30 mm at 7 m). ``ATTITUDE``: the normal ``+z_L`` in C from the bird's AHRS and the UAV's
+    GNSS/INS attitude (``R_CG R_GL e_z``, ~0.2 deg against ~2.5 deg from the conic), and the centre of
+    the circle of that orientation in the conic's cone (:func:`circle_centre_given_normal`);
+    the attitude error enters the fix covariance. Used only when the flight's data say the attitude
+    normal is the more precise one (else the conic's, e.g. with a degraded AHRS)."""
+
+    CONIC = "conic"
+    ATTITUDE = "attitude"
 
 
 @dataclass(frozen=True)
@@ -99,7 +117,13 @@ class MeasurementOptions:
     distance below which the two rings are fused (default chi-square 3 dof, 99.9 %).
     ``temporal_window``: s within which a marker's previous normal resolves its sign.
     ``min_score``: conics with a lower score are ignored. ``covariance_floor``: m^2 added to the
-    diagonal (model error not captured by edge noise, e.g. sub-pixel bias).
+    diagonal (model error not captured by edge noise, e.g. sub-pixel bias). ``normal_source``: the
+    marker plane's orientation from the conic (paper) or from the attitudes (:class:`NormalSource`).
+    ``edge_bias_px``: one-sigma radial shift of all edge points of a ring in a frame (px; the
+    detector's systematic edge localization: threshold, blur, print quality), which scales the
+    ellipse and moves the centre along the line of sight by ``range * bias / radius_px``; None
+    calibrates it together with the edge noise from the rings' disagreement along and across the
+    line of sight (:func:`_calibrate`); 0 leaves it out of the covariance.
     """
 
     edge_noise_px: float | None = None
@@ -110,6 +134,8 @@ class MeasurementOptions:
     covariance_floor: float = 1e-8
     min_calibration_pairs: int = 20
     ring_conflict: RingConflict = RingConflict.UNION
+    normal_source: NormalSource = NormalSource.CONIC
+    edge_bias_px: float | None = 0.0
 
 
 @dataclass(frozen=True)
@@ -137,6 +163,7 @@ class FiducialFix:
     t_frame: float = 0.0
     row: float = 0.0
     edge_noise_px: float = DEFAULT_EDGE_NOISE_PX
+    edge_bias_px: float = 0.0
 
     @property
     def range(self) -> float:
@@ -224,6 +251,42 @@ def circle_poses_batch(Q: np.ndarray, radius: np.ndarray) -> tuple[np.ndarray, n
     return centers, normals
 
 
+def circle_centre_given_normal(Q: np.ndarray, normal: np.ndarray, radius: np.ndarray) -> np.ndarray:
+    """Centre (N, 3) of the circle of radius ``radius`` (N,) whose plane has the unit normal
+    ``normal`` (N, 3, camera frame) in the cone of each normalized-camera conic ``Q`` (N, 3, 3).
+
+    The image of the centre is the pole of the plane's vanishing line ``n``: ``c ~ Q^-1 n``. On the
+    plane ``n . X = -h`` the centre is ``X0 = -h Q^-1 n / (n^T Q^-1 n)`` and the cone cuts the conic
+    ``[u v] M [u v]^T = -X0^T Q X0`` (``M = E^T Q E``, ``E`` a basis of the plane), whose
+    area-equivalent radius is ``h / sqrt(-n^T Q^-1 n sqrt(det M))``; equating it with ``radius``
+    gives ``h``. Exact for the true normal (the same centre as Kanatani's solution); a slightly
+    wrong normal (the section is then an ellipse) moves the centre by an amount odd in the normal's
+    error (~1 mm at 7 m for 0.2 deg), so an independent zero-mean normal error adds no bias. Rows
+    where no such section exists come back NaN."""
+    Q = 0.5 * (Q + np.swapaxes(Q, -1, -2))
+    Q = Q / np.linalg.norm(Q, axis=(-2, -1), keepdims=True)
+    n = np.asarray(normal, dtype=float)
+    n = n / np.linalg.norm(n, axis=-1, keepdims=True)
+    Qi = np.linalg.inv(Q)
+    Qin = np.einsum("nij,nj->ni", Qi, n)
+    q = np.einsum("ni,ni->n", n, Qin)
+    sign = np.where(q < 0.0, 1.0, -1.0)  # the conic's sign for which n^T Q^-1 n < 0
+    Q, Qin, q = Q * sign[:, None, None], Qin * sign[:, None], q * sign
+    helper = np.where(np.abs(n[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
+    a = np.cross(n, helper)
+    a /= np.linalg.norm(a, axis=-1, keepdims=True)
+    b = np.cross(n, a)
+    E = np.stack([a, b], axis=2)
+    M = np.swapaxes(E, 1, 2) @ Q @ E
+    det = np.linalg.det(M)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        h = np.asarray(radius, dtype=float) * np.sqrt(-q * np.sqrt(np.where(det > 0.0, det, np.nan)))
+        X0 = (-h / q)[:, None] * Qin
+    X0 = X0 * np.where(X0[:, 2:3] < 0.0, -1.0, 1.0)
+    X0[~np.all(np.isfinite(X0), axis=1)] = np.nan
+    return X0
+
+
 def conic_to_theta(C: np.ndarray) -> np.ndarray:
     """(N, 3, 3) ellipse conics to ``theta = (c_u, c_v, A11, A12, A22)`` with
     ``(x - c)^T A (x - c) = 1`` (px, 1/px^2). Non-ellipses give NaN rows."""
@@ -302,6 +365,86 @@ def _ring_geometry(conics: np.ndarray, radii: np.ndarray, K: np.ndarray, spacing
     cov_theta = np.nan_to_num(cov_theta, nan=0.0)
     cov = jac @ cov_theta[:, None] @ np.swapaxes(jac, -1, -2)
     return centers, normals, cov, theta
+
+
+def _attitude_normals(flight: Flight, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Marker-plane normals ``+z_L`` in C (N, 3) at times ``t`` from the AHRS (slerp) and the master
+    attitude, and their covariances (N, 3, 3): flight.yaml's AHRS and GNSS/INS roll/pitch and heading
+    sigmas about G's axes, mapped through ``d(R z) = -hat(R z) dtheta``."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    ahrs = flight.ahrs
+    times = np.clip(t, ahrs.t[0], ahrs.t[-1])
+    if len(ahrs.t) > 1:
+        R_GL = Slerp(ahrs.t, Rotation.from_quat(ahrs.quaternion[:, [1, 2, 3, 0]]))(times).as_matrix()
+    else:
+        R_GL = np.repeat(ahrs.rotations()[:1], len(t), axis=0)
+    R_GB, _ = flight.master.interpolate(t)
+    R_CG, _ = camera_pose(flight.config, R_GB)
+    z_G = R_GL[:, :, 2]
+    a, g = flight.config.ahrs, flight.config.gnss
+    S_theta = np.diag([a.roll_pitch_sigma**2 + g.roll_pitch_sigma**2, a.roll_pitch_sigma**2 + g.roll_pitch_sigma**2,
+                       a.heading_sigma**2 + g.heading_sigma**2])
+    H = np.zeros((len(t), 3, 3))
+    H[:, 0, 1], H[:, 0, 2], H[:, 1, 2] = -z_G[:, 2], z_G[:, 1], -z_G[:, 0]
+    H[:, 1, 0], H[:, 2, 0], H[:, 2, 1] = z_G[:, 2], -z_G[:, 1], z_G[:, 0]
+    S_G = H @ S_theta @ np.swapaxes(H, 1, 2)
+    return np.einsum("nij,nj->ni", R_CG, z_G), R_CG @ S_G @ np.swapaxes(R_CG, 1, 2)
+
+
+def _attitude_geometry(conics: np.ndarray, radii: np.ndarray, normals: np.ndarray, S_normal: np.ndarray,
+                       K: np.ndarray, spacing_px: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Centres given the normals (:func:`circle_centre_given_normal`) of (N,3,3) pixel conics, their
+    unit-edge-noise covariances (``J I^-1 J^T`` by central differences through theta, as for the
+    conic's own pose) and the covariance due to the normal's error (``J_n S_normal J_n^T``)."""
+    theta = conic_to_theta(conics)
+    radii = np.asarray(radii, dtype=float)
+    centre = circle_centre_given_normal(K.T @ conics @ K, normals, radii)
+    info = ellipse_information(np.nan_to_num(theta, nan=1.0), spacing_px)
+    step = np.column_stack([np.full(len(theta), 1e-3), np.full(len(theta), 1e-3),
+                            np.repeat(1e-4 * np.abs(theta[:, [2, 4]]).max(axis=1, keepdims=True), 3, axis=1)])
+    step = np.nan_to_num(step, nan=1e-6)
+    jac = np.zeros((len(theta), 3, 5))
+    for k in range(5):
+        moved = [theta.copy(), theta.copy()]
+        moved[0][:, k] += step[:, k]
+        moved[1][:, k] -= step[:, k]
+        plus, minus = (circle_centre_given_normal(K.T @ theta_to_conic(m) @ K, normals, radii) for m in moved)
+        jac[:, :, k] = (plus - minus) / (2.0 * step[:, k, None])
+    info_reg = info + 1e-12 * np.eye(5) * np.trace(info, axis1=1, axis2=2)[:, None, None]
+    cov_theta = np.nan_to_num(np.linalg.inv(info_reg), nan=0.0)
+    cov = np.nan_to_num(jac @ cov_theta @ np.swapaxes(jac, 1, 2), nan=0.0)
+    # Normal error: two tangent directions, central differences of the centre.
+    helper = np.where(np.abs(normals[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
+    e1 = np.cross(normals, helper)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(normals, e1)
+    T = np.stack([e1, e2], axis=2)  # (N, 3, 2)
+    eps = 1e-4
+    J_n = np.zeros((len(theta), 3, 2))
+    Q = K.T @ conics @ K
+    for j, e in enumerate((e1, e2)):
+        plus = circle_centre_given_normal(Q, normals + eps * e, radii)
+        minus = circle_centre_given_normal(Q, normals - eps * e, radii)
+        J_n[:, :, j] = (plus - minus) / (2.0 * eps)
+    S_t = np.swapaxes(T, 1, 2) @ S_normal @ T
+    cov_normal = np.nan_to_num(J_n @ S_t @ np.swapaxes(J_n, 1, 2), nan=0.0)
+    return centre, cov, cov_normal
+
+
+def _scale_sensitivity(conics: np.ndarray, radii: np.ndarray, normals: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Centre displacement (N, 3, m/px) per px of radial edge shift of (N,3,3) pixel conics: the
+    ellipse scaled about its centre by ``1 + b / rho`` (``rho`` its mean semi-axis), the plane
+    orientation held (a uniform scaling does not change the ellipse's shape)."""
+    theta = conic_to_theta(conics)
+    rho = np.abs(theta[:, 2] * theta[:, 4] - theta[:, 3] ** 2) ** -0.25
+    b = 1e-2
+    out = []
+    for sign in (1.0, -1.0):
+        moved = theta.copy()
+        moved[:, 2:] /= ((1.0 + sign * b / rho) ** 2)[:, None]
+        out.append(circle_centre_given_normal(K.T @ theta_to_conic(moved) @ K, normals, radii))
+    return np.nan_to_num((out[0] - out[1]) / (2.0 * b), nan=0.0)
 
 
 @dataclass
@@ -456,16 +599,129 @@ def calibrate_edge_noise(flight: Flight, options: MeasurementOptions = Measureme
     if obs is None:
         return None
     choice, _ = _resolve_all(obs, options.temporal_window)
-    return _calibrate(obs, choice, options)
+    p, S_unit, _, _, _, usable, _, scale = _poses(flight, obs, choice, options)
+    calibrated = _calibrate(p, S_unit, scale, obs.present, usable, options)
+    return None if calibrated is None else calibrated[0]
 
 
-def _calibrate(obs: _Observations, choice: np.ndarray, options: MeasurementOptions) -> float | None:
-    p, S, _, _ = _select(obs, choice)
-    stats = _ring_statistics(p, S, obs.present)
-    stats = stats[(choice >= 0) & np.isfinite(stats)]
-    if len(stats) < options.min_calibration_pairs:
+def _calibrate(p: np.ndarray, S_unit: np.ndarray, scale: np.ndarray, present: np.ndarray, usable: np.ndarray,
+               options: MeasurementOptions) -> tuple[float, float] | None:
+    """Edge noise and edge bias (px) from the two rings' disagreement (None: too few pairs).
+
+    With the bias known (``options.edge_bias_px`` a number) only the edge noise is fitted: the
+    median squared Mahalanobis distance equals the chi-square(3) median. With ``edge_bias_px`` None
+    both are fitted from the two parts of the disagreement ``d`` that each dominates: across the line
+    of sight (the bias moves the centre along it) the median 2-dof statistic fixes the noise, along it
+    the median 1-dof statistic fixes the bias; alternated to a fixed point (each median is monotone
+    in its own parameter)."""
+    from scipy.optimize import brentq
+
+    rows = present.all(axis=1) & usable & np.all(np.isfinite(p.reshape(len(p), -1)), axis=1)
+    if rows.sum() < options.min_calibration_pairs:
         return None
-    return float(np.sqrt(np.median(stats) / _CHI2_3_MEDIAN))
+    d = p[rows, 0] - p[rows, 1]
+    Su = S_unit[rows, 0] + S_unit[rows, 1]
+    s0, s1 = scale[rows, 0], scale[rows, 1]
+    Sb = s0[:, :, None] * s0[:, None, :] + s1[:, :, None] * s1[:, None, :]
+    bias = options.edge_bias_px
+    if bias is not None:
+        stats = np.einsum("gi,gi->g", d, np.linalg.solve(Su + bias**2 * Sb, d[..., None])[..., 0])
+        if bias == 0.0:
+            return float(np.sqrt(np.median(stats) / _CHI2_3_MEDIAN)), 0.0
+        # The bias term does not scale with the noise: solve median(stat(sigma)) = chi2(3) median.
+        ratio = lambda sg: np.median(np.einsum("gi,gi->g", d, np.linalg.solve(sg**2 * Su + bias**2 * Sb, d[..., None])[..., 0])) - _CHI2_3_MEDIAN  # noqa: E731
+        return (float(brentq(ratio, 1e-4, 1e3)) if ratio(1e-4) > 0.0 > ratio(1e3) else float(np.sqrt(np.median(stats) / _CHI2_3_MEDIAN))), float(bias)
+    u = s0 + s1
+    u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-300)
+    helper = np.where(np.abs(u[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
+    e1 = np.cross(u, helper)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    P = np.stack([e1, np.cross(u, e1)], axis=2)  # (G, 3, 2) across the line of sight
+    PT = np.swapaxes(P, 1, 2)
+    d_across = np.einsum("gji,gj->gi", P, d)
+    Su_across, Sb_across = PT @ Su @ P, PT @ Sb @ P
+    d_along = np.einsum("gi,gi->g", u, d)
+    su_along, sb_along = np.einsum("gi,gij,gj->g", u, Su, u), np.einsum("gi,gij,gj->g", u, Sb, u)
+    chi2_2, chi2_1 = float(chi2.ppf(0.5, 2)), float(chi2.ppf(0.5, 1))
+    noise, bias = float(np.sqrt(np.median(np.einsum("gi,gi->g", d, np.linalg.solve(Su, d[..., None])[..., 0])) / _CHI2_3_MEDIAN)), 0.0
+    for _ in range(20):
+        across = lambda sg: np.median(np.einsum("gi,gi->g", d_across, np.linalg.solve(sg**2 * Su_across + bias**2 * Sb_across, d_across[..., None])[..., 0])) - chi2_2  # noqa: E731
+        noise_new = float(brentq(across, 1e-4, 1e3)) if across(1e-4) > 0.0 > across(1e3) else noise
+        along = lambda sb: np.median(d_along**2 / (noise_new**2 * su_along + sb**2 * sb_along)) - chi2_1  # noqa: E731
+        bias_new = float(brentq(along, 0.0, 1e2)) if along(0.0) > 0.0 > along(1e2) else 0.0
+        done = abs(noise_new - noise) < 1e-4 * noise and abs(bias_new - bias) < 1e-4 * max(bias, 1e-3)
+        noise, bias = noise_new, bias_new
+        if done:
+            break
+    return noise, bias
+
+
+def _exposure_times(flight: Flight, obs: _Observations) -> np.ndarray:
+    """Rolling-shutter exposure time of each (frame, marker)'s centre row (s)."""
+    camera = flight.config.camera
+    return obs.t + camera.readout * (obs.row / (camera.model.height - 1) - 0.5)
+
+
+def _attitude_normal_better(obs: _Observations, choice: np.ndarray, conic_normal: np.ndarray, normals: np.ndarray,
+                            S_normal: np.ndarray) -> bool:
+    """Whether the attitudes' normal is the more precise one on this flight: the angle between the
+    conic's resolved normal and the attitudes' has per-axis variance ``s_conic^2 + s_att^2`` (median
+    of the 2-dof squared angle over the chi-square(2) median); ``s_att^2`` is the stated attitude
+    variance (mean over the flight). A poor AHRS (e.g. one without a usable magnetometer whose tilt
+    suffers from sustained accelerations) keeps the conic's own normal."""
+    rows = (choice >= 0) & obs.present[:, 0]
+    if rows.sum() < 20:
+        return True
+    cosine = np.clip(np.einsum("gi,gi->g", conic_normal[rows], normals[rows]), -1.0, 1.0)
+    total = float(np.median(np.arccos(cosine) ** 2) / chi2.ppf(0.5, 2))
+    attitude = float(np.mean(np.trace(S_normal[rows], axis1=1, axis2=2)) / 2.0)
+    return attitude < total - attitude
+
+
+def _poses(flight: Flight, obs: _Observations, choice: np.ndarray, options: MeasurementOptions):
+    """Per (frame, marker) and ring: centres (G, 2, 3), unit-edge-noise covariances (G, 2, 3, 3),
+    the marker normal (G, 3), the sign-ambiguity covariance (G, 2, 3, 3), the covariance shared by
+    both rings (G, 3, 3; the attitude normal's error), which rows have a resolved orientation
+    (usable for the edge-noise calibration), which use the attitude normal, and the centres' shift
+    per px of radial edge bias (G, 2, 3; zero when the bias is not modelled). With
+    ``NormalSource.ATTITUDE``, when the attitudes' normal is the more precise one on the flight
+    (:func:`_attitude_normal_better`), rows whose attitude-normal centres are all finite use them;
+    the others keep the conic's own pose."""
+    p, S_unit, normal, ambiguity = _select(obs, choice)
+    G = len(obs.t)
+    shared = np.zeros((G, 3, 3))
+    usable = choice >= 0
+    attitude = np.zeros(G, bool)
+    if options.normal_source is NormalSource.ATTITUDE:
+        normals, S_normal = _attitude_normals(flight, _exposure_times(flight, obs))
+    if options.normal_source is NormalSource.ATTITUDE and _attitude_normal_better(obs, choice, normal, normals, S_normal):
+        radius_of = {(m.id, r): m.radius(r) for m in flight.config.markers for r in Ring}
+        g_idx, r_idx = np.nonzero(obs.present)
+        rings = (Ring.OUTER, Ring.INNER)
+        radii = np.array([radius_of[(int(obs.marker[g]), rings[r])] for g, r in zip(g_idx, r_idx)])
+        centre, cov, cov_normal = _attitude_geometry(obs.conics[g_idx, r_idx], radii, normals[g_idx], S_normal[g_idx],
+                                                     flight.config.camera.model.K, options.edge_spacing_px)
+        p_att = np.full((G, 2, 3), np.nan)
+        S_att = np.zeros((G, 2, 3, 3))
+        S_n = np.zeros((G, 2, 3, 3))
+        p_att[g_idx, r_idx], S_att[g_idx, r_idx], S_n[g_idx, r_idx] = centre, cov, cov_normal
+        finite = np.all(np.isfinite(p_att), axis=2) | ~obs.present
+        attitude = np.all(finite, axis=1) & (centre.size > 0)
+        p[attitude] = np.where(obs.present[attitude, :, None], p_att[attitude], p[attitude])
+        S_unit[attitude] = S_att[attitude]
+        normal[attitude] = normals[attitude]
+        ambiguity[attitude] = 0.0
+        count = np.maximum(obs.present.sum(axis=1), 1)[:, None, None]
+        shared[attitude] = (S_n.sum(axis=1) / count)[attitude]
+        usable = usable | attitude
+    scale = np.zeros((G, 2, 3))
+    if options.edge_bias_px is None or options.edge_bias_px > 0.0:
+        g_idx, r_idx = np.nonzero(obs.present)
+        radius_of = {(m.id, r): m.radius(r) for m in flight.config.markers for r in Ring}
+        rings = (Ring.OUTER, Ring.INNER)
+        radii = np.array([radius_of[(int(obs.marker[g]), rings[r])] for g, r in zip(g_idx, r_idx)])
+        scale[g_idx, r_idx] = _scale_sensitivity(obs.conics[g_idx, r_idx], radii, normal[g_idx], flight.config.camera.model.K)
+    return p, S_unit, normal, ambiguity, shared, usable, attitude, scale
 
 
 def fiducial_fixes(flight: Flight, options: MeasurementOptions = MeasurementOptions()) -> list[FiducialFix]:
@@ -477,12 +733,18 @@ def fiducial_fixes(flight: Flight, options: MeasurementOptions = MeasurementOpti
     if obs is None:
         return []
     choice, how = _resolve_all(obs, options.temporal_window)
-    sigma = options.edge_noise_px
-    if sigma is None:
-        sigma = _calibrate(obs, choice, options) or DEFAULT_EDGE_NOISE_PX
+    p, S_unit, normal, ambiguity, shared, usable, attitude, scale = _poses(flight, obs, choice, options)
+    how[attitude] = NormalResolution.ATTITUDE.value
+    sigma, bias = options.edge_noise_px, options.edge_bias_px
+    if sigma is None or bias is None:
+        calibrated = _calibrate(p, S_unit, scale, obs.present, usable,
+                                options if sigma is None else replace(options, edge_bias_px=None))
+        if sigma is None:
+            sigma = calibrated[0] if calibrated is not None else DEFAULT_EDGE_NOISE_PX
+        if bias is None:
+            bias = calibrated[1] if calibrated is not None else 0.0
     sigma2 = sigma * sigma
-    p, S_unit, normal, ambiguity = _select(obs, choice)
-    S = S_unit * sigma2 + ambiguity
+    S = S_unit * sigma2 + ambiguity + bias**2 * scale[..., :, None] * scale[..., None, :]
     floor = options.covariance_floor * np.eye(3)
     G = len(obs.t)
     both = obs.present.all(axis=1)
@@ -511,9 +773,11 @@ def fiducial_fixes(flight: Flight, options: MeasurementOptions = MeasurementOpti
             position[conflict] = 0.5 * (p[conflict, 0] + p[conflict, 1])
             covariance[conflict] = 0.5 * (S[conflict, 0] + S[conflict, 1]) + floor + 0.25 * d[:, :, None] * d[:, None, :]
             rings[conflict] = 4
+    # The attitude normal's error is common to both rings: it is not in their disagreement and not
+    # reduced by fusing them.
+    covariance = covariance + shared
     ring_names = {1: (Ring.OUTER,), 2: (Ring.INNER,), 3: (Ring.OUTER, Ring.INNER), 4: (Ring.OUTER, Ring.INNER)}
-    camera = flight.config.camera
-    t = obs.t + camera.readout * (obs.row / (camera.model.height - 1) - 0.5)
+    t = _exposure_times(flight, obs)
     fixes = []
     for g in np.flatnonzero(keep):
         fixes.append(FiducialFix(
@@ -522,7 +786,7 @@ def fiducial_fixes(flight: Flight, options: MeasurementOptions = MeasurementOpti
             rings=ring_names[int(rings[g])],
             conics={r: obs.conics[g, k] for k, r in enumerate((Ring.OUTER, Ring.INNER)) if obs.present[g, k]},
             resolution=NormalResolution(how[g]), t_frame=float(obs.t[g]), row=float(obs.row[g]),
-            edge_noise_px=float(sigma),
+            edge_noise_px=float(sigma), edge_bias_px=float(bias),
         ))
     fixes.sort(key=lambda fix: (fix.t, fix.marker))
     return fixes

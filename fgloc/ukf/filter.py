@@ -52,6 +52,7 @@ from fgloc.measurements import (
     PRIORS,
     FiducialFix,
     MeasurementOptions,
+    NormalSource,
     attach_point,
     camera_pose,
     fiducial_fixes,
@@ -119,13 +120,18 @@ class FilterOptions:
     with flight.yaml's bias random-walk densities; priors ``initial_gyro_bias_sigma`` [rad/s] and
     ``initial_accel_bias_sigma`` [m/s^2] (generous values for an ADIS16488-class IMU), or flight.yaml's
     stated turn-on levels when ``bias_prior_from_flight``.
+    Fixes (``measurements``): the marker plane's normal from the AHRS and the UAV attitude rather than
+    from the conic (:class:`fgloc.measurements.NormalSource`; the conic's own normal shortens the
+    range at near-frontal views by 0.1-0.5 %, which the rope length, t_F z and dt_z absorb), and the
+    rings' radial edge bias calibrated into the fix covariance (``edge_bias_px`` None; without it
+    the depth sigma of a fix is about half its error).
     Gating: ``gate_probability`` chi-square acceptance (None disables); after
     ``max_consecutive_gated`` rejections in a row of one stream the next measurement is accepted
     unconditionally (a filter that has lost track must be able to recover).
     """
 
     unscented: UnscentedParameters = UnscentedParameters()
-    measurements: MeasurementOptions = MeasurementOptions()
+    measurements: MeasurementOptions = MeasurementOptions(normal_source=NormalSource.ATTITUDE, edge_bias_px=None)
     output_rate: float = 10.0
     max_interval: float = 0.05
     ahrs_interval: float = 1.0
