@@ -8,7 +8,8 @@ rope length / dt / t_F errors (final and worst after 30 s), the final rope and d
 of their reported sigmas (the rope / camera-offset degeneracy), gated counts and runtime. The
 baseline runs on the flights named by ``--vector`` (default: flight3, the agile one). A last table
 counts, per configuration, the runs meeting each target (ME <= the paper's per axis, |rope| <= 2 cm
-final, max |dt| <= 2 cm after 30 s, NEES inside its band, |rope| and |dt_z| within 3 sigma).
+final, max |dt| and max |t_F| <= 2 cm after 30 s, NEES inside its band, |rope| and |dt_z| within 3
+sigma). What is achievable for rope, dt and t_F: benchmarks/bound_ukf.py (Cramer-Rao bound).
 
     .venv/bin/python benchmarks/accuracy_ukf.py [--seeds default 11 12 13] [--cache DIR] [--vector flight3] [--white]
 
@@ -88,14 +89,15 @@ def _pooled_nees(runs: list[dict]) -> str:
 
 def _counts_markdown(runs: list[dict]) -> str:
     """Per configuration: runs meeting each target (see the module docstring)."""
-    lines = ["| Configuration | runs | ME <= paper (all axes) | rope <= 2 cm | dt <= 2 cm after 30 s | NEES in band | rope, dt_z within 3 sigma | pooled NEES [95 % band] |",
-             "|---|---:|---:|---:|---:|---:|---:|---|"]
+    lines = ["| Configuration | runs | ME <= paper (all axes) | rope <= 2 cm | dt <= 2 cm after 30 s | t_F <= 2 cm after 30 s | NEES in band | rope, dt_z within 3 sigma | pooled NEES [95 % band] |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---|"]
     for label in dict.fromkeys(r["method"] for r in runs):
         mine = [r for r in runs if r["method"] == label]
         count = lambda test: sum(1 for r in mine if test(r))  # noqa: E731
         lines.append(
             f"| {label} | {len(mine)} | {count(lambda r: all(m <= p for m, p in zip(r['me'], PAPER_ME[r['flight']])))} | "
             f"{count(lambda r: r['rope_final_abs'] <= 0.02)} | {count(lambda r: r['dt_max_after_30s'] <= 0.02)} | "
+            f"{count(lambda r: r['tf_max_after_30s'] <= 0.02)} | "
             f"{count(lambda r: r['nees_inside'])} | {count(lambda r: abs(r['rope_final_z']) <= 3 and abs(r['dt_z_final_z']) <= 3)} | "
             f"{_pooled_nees(mine)} |")
     return "\n".join(lines)

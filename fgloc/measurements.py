@@ -364,7 +364,7 @@ def _ring_geometry(conics: np.ndarray, radii: np.ndarray, K: np.ndarray, spacing
     cov_theta = np.linalg.inv(info_reg)
     cov_theta = np.nan_to_num(cov_theta, nan=0.0)
     cov = jac @ cov_theta[:, None] @ np.swapaxes(jac, -1, -2)
-    return centers, normals, cov, theta
+    return centers, normals, cov, theta, cov_theta
 
 
 def _attitude_normals(flight: Flight, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -393,14 +393,14 @@ def _attitude_normals(flight: Flight, t: np.ndarray) -> tuple[np.ndarray, np.nda
 
 
 def _attitude_geometry(conics: np.ndarray, radii: np.ndarray, normals: np.ndarray, S_normal: np.ndarray,
-                       K: np.ndarray, spacing_px: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                       K: np.ndarray, cov_theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Centres given the normals (:func:`circle_centre_given_normal`) of (N,3,3) pixel conics, their
-    unit-edge-noise covariances (``J I^-1 J^T`` by central differences through theta, as for the
-    conic's own pose) and the covariance due to the normal's error (``J_n S_normal J_n^T``)."""
+    unit-edge-noise covariances (``J cov_theta J^T``, ``cov_theta`` the (N,5,5) unit-noise
+    covariance of theta, ``J`` by central differences through theta, as for the conic's own pose)
+    and the covariance due to the normal's error (``J_n S_normal J_n^T``)."""
     theta = conic_to_theta(conics)
     radii = np.asarray(radii, dtype=float)
     centre = circle_centre_given_normal(K.T @ conics @ K, normals, radii)
-    info = ellipse_information(np.nan_to_num(theta, nan=1.0), spacing_px)
     step = np.column_stack([np.full(len(theta), 1e-3), np.full(len(theta), 1e-3),
                             np.repeat(1e-4 * np.abs(theta[:, [2, 4]]).max(axis=1, keepdims=True), 3, axis=1)])
     step = np.nan_to_num(step, nan=1e-6)
@@ -411,8 +411,6 @@ def _attitude_geometry(conics: np.ndarray, radii: np.ndarray, normals: np.ndarra
         moved[1][:, k] -= step[:, k]
         plus, minus = (circle_centre_given_normal(K.T @ theta_to_conic(m) @ K, normals, radii) for m in moved)
         jac[:, :, k] = (plus - minus) / (2.0 * step[:, k, None])
-    info_reg = info + 1e-12 * np.eye(5) * np.trace(info, axis1=1, axis2=2)[:, None, None]
-    cov_theta = np.nan_to_num(np.linalg.inv(info_reg), nan=0.0)
     cov = np.nan_to_num(jac @ cov_theta @ np.swapaxes(jac, 1, 2), nan=0.0)
     # Normal error: two tangent directions, central differences of the centre.
     helper = np.where(np.abs(normals[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
@@ -464,6 +462,7 @@ class _Observations:
     present: np.ndarray
     row: np.ndarray
     conics: np.ndarray
+    cov_theta: np.ndarray | None = None  # (G, 2, 5, 5) unit-noise covariance of each ring's theta
 
     @property
     def reference_normals(self) -> np.ndarray:
@@ -482,7 +481,7 @@ def _observations(flight: Flight, options: MeasurementOptions) -> _Observations 
     radii = np.array([radius_of[(int(m), str(r))] for m, r in zip(conics.marker, conics.ring)])
     matrices = conics.matrices()
     matrices = matrices / np.linalg.norm(matrices, axis=(1, 2), keepdims=True)
-    centers, normals, cov, theta = _ring_geometry(matrices, radii, config.camera.model.K, options.edge_spacing_px)
+    centers, normals, cov, theta, cov_theta = _ring_geometry(matrices, radii, config.camera.model.K, options.edge_spacing_px)
     good = np.all(np.isfinite(centers.reshape(len(centers), -1)), axis=1) & np.all(np.isfinite(theta), axis=1)
     idx = np.flatnonzero(good)
     if len(idx) == 0:
@@ -503,13 +502,15 @@ def _observations(flight: Flight, options: MeasurementOptions) -> _Observations 
     out_normals[group, ring] = normals[idx]
     out_cov[group, ring] = cov[idx]
     out_conics[group, ring] = matrices[idx]
+    out_cov_theta = np.zeros((G, 2, 5, 5))
+    out_cov_theta[group, ring] = cov_theta[idx]
     present[group, ring] = True
     rows[group, ring] = theta[idx, 1]
     t[group] = conics.t[idx]
     row = np.where(present[:, 0], rows[:, 0], rows[:, 1])
     order = np.lexsort((unique[:, 1], t))
     return _Observations(t[order], unique[order, 0], unique[order, 1], out_centers[order], out_normals[order],
-                         out_cov[order], present[order], row[order], out_conics[order])
+                         out_cov[order], present[order], row[order], out_conics[order], out_cov_theta[order])
 
 
 def _resolve_all(obs: _Observations, window: float) -> tuple[np.ndarray, np.ndarray]:
@@ -700,7 +701,7 @@ def _poses(flight: Flight, obs: _Observations, choice: np.ndarray, options: Meas
         rings = (Ring.OUTER, Ring.INNER)
         radii = np.array([radius_of[(int(obs.marker[g]), rings[r])] for g, r in zip(g_idx, r_idx)])
         centre, cov, cov_normal = _attitude_geometry(obs.conics[g_idx, r_idx], radii, normals[g_idx], S_normal[g_idx],
-                                                     flight.config.camera.model.K, options.edge_spacing_px)
+                                                     flight.config.camera.model.K, obs.cov_theta[g_idx, r_idx])
         p_att = np.full((G, 2, 3), np.nan)
         S_att = np.zeros((G, 2, 3, 3))
         S_n = np.zeros((G, 2, 3, 3))
