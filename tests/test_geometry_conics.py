@@ -349,6 +349,10 @@ def test_batched_fit_and_conversion_equal_the_single_ones_bit_for_bit() -> None:
             continue
         assert fitted and np.array_equal(conic, expected)
     assert ok.sum() >= 140 and not ok[-3:].any()
+    for few in (sets[:1], sets[:2], sets[-3:-1]):  # small batches take the single functions' path
+        small, small_ok = fit_ellipses_batched(few)
+        assert np.array_equal(small_ok, ok[[k for k, p in enumerate(sets) if any(p is q for q in few)]])
+        assert np.array_equal(small[small_ok], conics[[k for k, p in enumerate(sets) if any(p is q for q in few)]][small_ok])
     good = conics[ok]
     assert np.array_equal(are_ellipses(good), np.array([is_ellipse(c) for c in good]))
     # unnormalized, sign-flipped inputs, a hyperbola and a zero conic for the conversions

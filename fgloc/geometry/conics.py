@@ -317,6 +317,14 @@ def normalize_conics(conics: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     by stacked matrix products, which numpy hands to the same BLAS dot per conic); ``(conics,
     ok)``, ``ok`` False (and the conic NaN) where :func:`normalize_conic` would raise."""
     C = np.asarray(conics, dtype=float)
+    if len(C) <= _SINGLE_UP_TO:
+        out, ok = np.full((len(C), 3, 3), np.nan), np.zeros(len(C), bool)
+        for i, conic in enumerate(C):
+            try:
+                out[i], ok[i] = normalize_conic(conic), True
+            except GeometryError:
+                pass
+        return out, ok
     C = 0.5 * (C + np.swapaxes(C, 1, 2))
     flat = C.reshape(len(C), 1, 9)
     with np.errstate(invalid="ignore", over="ignore"):
@@ -327,6 +335,12 @@ def normalize_conics(conics: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         C = sign[:, None, None] * C / norm[:, None, None]
     C[~ok] = np.nan
     return C, ok
+
+
+_SINGLE_UP_TO = 2  # sets up to which the batched functions call the single ones (faster, same values)
+_ROW_FACTORS = np.array([[0.5], [-1.0], [0.5]])
+_CONIC_INDEX = np.array([0, 1, 3, 1, 2, 4, 3, 4, 5])
+_CONIC_FACTORS = np.array([1.0, 0.5, 0.5, 0.5, 1.0, 0.5, 0.5, 0.5, 1.0])
 
 
 def fit_ellipses_batched(point_sets: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -340,7 +354,13 @@ def fit_ellipses_batched(point_sets: list[np.ndarray]) -> tuple[np.ndarray, np.n
     conics = np.full((k, 3, 3), np.nan)
     ok = np.zeros(k, bool)
     usable = [i for i in range(k) if len(point_sets[i]) >= 5]
-    if not usable:
+    if len(usable) <= _SINGLE_UP_TO:  # stacking costs more than it saves for one or two sets
+        for i in usable:
+            try:
+                conics[i] = fit_ellipse(point_sets[i])
+                ok[i] = True
+            except GeometryError:
+                pass
         return conics, ok
     m = len(usable)
     S1, S2, S3, means, scales = _scatter_matrices_batched([np.asarray(point_sets[i], dtype=float) for i in usable])
@@ -356,7 +376,7 @@ def fit_ellipses_batched(point_sets: list[np.ndarray]) -> tuple[np.ndarray, np.n
             except np.linalg.LinAlgError:
                 good[row] = False
     M = S1 + S2 @ T
-    M = np.stack([M[:, 2] / 2.0, -M[:, 1], M[:, 0] / 2.0], axis=1)
+    M = M[:, [2, 1, 0], :] * _ROW_FACTORS  # rows M2 / 2, -M1, M0 / 2 (exact scalings)
     M[~good] = np.eye(3)  # placeholders, discarded below
     eigenvalues, eigenvectors = np.linalg.eig(M)
     eigenvectors = np.real(eigenvectors)
@@ -366,8 +386,8 @@ def fit_ellipses_batched(point_sets: list[np.ndarray]) -> tuple[np.ndarray, np.n
     choice = np.argmin(np.where(valid, np.abs(np.real(eigenvalues)), np.inf), axis=1)
     a1 = np.ascontiguousarray(eigenvectors[np.arange(m), :, choice])  # (m, 3)
     a2 = (T @ a1[:, :, None])[:, :, 0]
-    A, B, Cc, D, E, F = a1[:, 0], a1[:, 1], a1[:, 2], a2[:, 0], a2[:, 1], a2[:, 2]
-    scaled = np.stack([A, B / 2.0, D / 2.0, B / 2.0, Cc, E / 2.0, D / 2.0, E / 2.0, F], axis=1).reshape(m, 3, 3)
+    # [[A, B/2, D/2], [B/2, C, E/2], [D/2, E/2, F]] from (A, B, C) = a1, (D, E, F) = a2
+    scaled = (np.concatenate([a1, a2], axis=1)[:, _CONIC_INDEX] * _CONIC_FACTORS).reshape(m, 3, 3)
     H = np.zeros((m, 3, 3))
     H[:, 0, 0] = scales
     H[:, 0, 2] = -scales * means[:, 0]
@@ -388,6 +408,14 @@ def conics_to_ellipses(conics: np.ndarray) -> list[EllipseParameters | None]:
     where it would raise (not a real ellipse); the 2x2 solves and eigenproblems run stacked."""
     if len(conics) == 0:
         return []
+    if len(conics) <= _SINGLE_UP_TO:
+        result: list[EllipseParameters | None] = []
+        for conic in conics:
+            try:
+                result.append(conic_to_ellipse(conic))
+            except GeometryError:
+                result.append(None)
+        return result
     C, finite = normalize_conics(conics)
     C = np.where(finite[:, None, None], C, np.eye(3))
     ellipse = finite & (C[:, 0, 0] * C[:, 1, 1] - C[:, 0, 1] ** 2 > 0.0)
@@ -412,6 +440,8 @@ def are_ellipses(conics: np.ndarray) -> np.ndarray:
     C = np.asarray(conics, dtype=float)
     if len(C) == 0:
         return np.zeros(0, bool)
+    if len(C) <= _SINGLE_UP_TO:
+        return np.array([bool(np.all(np.isfinite(c))) and is_ellipse(c) for c in C])
     finite = np.all(np.isfinite(C.reshape(len(C), 9)), axis=1)
     C = np.where(finite[:, None, None], C, 0.0)
     positive = C[:, 0, 0] * C[:, 1, 1] - C[:, 0, 1] ** 2 > 0.0
