@@ -5,7 +5,10 @@ Methods (``--methods``): ``paper`` the manifold UKF exactly as Algorithm 1 (prop
 sigma point, no covariance reset: the default of :class:`fgloc.ukf.core.UnscentedParameters`);
 ``mean`` the same with the weighted intrinsic (Karcher) mean of the propagated sigma points;
 ``reset`` with the covariance reset ``P <- J_r P J_r^T`` after each correction; ``mean+reset`` both;
-``vector`` the filterpy additive-quaternion baseline.
+``iterated`` / ``iterated+reset`` with each vector update re-linearized twice about its own result
+(``UnscentedParameters.iterations = 3``: iterated posterior linearization, beyond Algorithm 1 and
+beyond the textbook baseline, which does one pass); ``vector`` the filterpy additive-quaternion
+baseline.
 
 Conditions (same simulated flights, same schedule, measurements, noise and gating for both filters;
 only the attitude parametrization differs):
@@ -70,8 +73,11 @@ METHODS = {
     "mean": ("manifold + sigma mean", FilterMethod.UKF, UnscentedParameters(propagated_mean=_SIGMA_MEAN)),
     "reset": ("manifold + reset", FilterMethod.UKF, UnscentedParameters(reset=True)),
     "mean+reset": ("manifold + mean + reset", FilterMethod.UKF, UnscentedParameters(propagated_mean=_SIGMA_MEAN, reset=True)),
+    "iterated": ("manifold + iterated (3)", FilterMethod.UKF, UnscentedParameters(iterations=3)),
+    "iterated+reset": ("manifold + iterated (3) + reset", FilterMethod.UKF, UnscentedParameters(iterations=3, reset=True)),
     "vector": ("vector (ukf-vector)", FilterMethod.UKF_VECTOR, None),
 }
+DEFAULT_METHODS = ["paper", "mean", "reset", "mean+reset", "vector"]
 SCENARIO_OF = {"default": "flight3", "degraded-ahrs": str(DEGRADED), "initial-error": "flight3",
                "degraded+initial": str(DEGRADED), "no-heading-ahrs": str(NO_HEADING)}
 
@@ -147,7 +153,7 @@ def summary_markdown(runs: list[dict], conditions: list[str]) -> str:
              "att. after settle mean / max (deg) | final heading err. mean / max (deg) | max 3D after settle (m) | "
              "pooled NEES [95 % band] | NEES in band | repairs | gated fixes | runtime (s) |",
              "|---|---|---:|---:|---|---|---:|---:|---:|---:|---|---:|---:|---:|---:|"]
-    labels = list(dict.fromkeys(r["method"] for r in runs))
+    labels = [v[0] for v in METHODS.values() if any(r["method"] == v[0] for r in runs)]
     for c in conditions:
         for label in labels:
             mine = [r for r in runs if r["condition"] == c and r["method"] == label]
@@ -204,7 +210,10 @@ def main() -> None:
     parser.add_argument("--diverge", type=float, default=0.5, help="max 3D error after settling that counts as diverged (m)")
     parser.add_argument("--initial-error-deg", type=float, default=30.0)
     parser.add_argument("--conditions", nargs="+", default=list(SCENARIO_OF), choices=list(SCENARIO_OF))
-    parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
+    parser.add_argument("--methods", nargs="+", default=DEFAULT_METHODS, choices=list(METHODS))
+    parser.add_argument("--update", action="store_true",
+                        help="merge into the existing --out file: replace its runs of the same condition, seed and "
+                             "method, keep the others (run one method without rerunning the rest)")
     parser.add_argument("--out", type=Path, default=RESULTS, help="JSON results (default: benchmarks/results/manifold_vs_vector.json)")
     parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "fgloc_manifold_vs_vector")
     args = parser.parse_args()
@@ -230,6 +239,13 @@ def main() -> None:
                 text = (f"ME {np.round(r['me'], 4)} heading {r['heading_initial_deg']:.1f} -> {r['heading_final_deg']:.2f} deg att {r['att_settled_mean_deg']:.3f}/{r['att_settled_max_deg']:.3f} deg "
                         f"NEES {r['nees']:.2f} max3D {r['max_3d_settled']:.3f} ({r['runtime_s']:.1f} s)") if not r["failed"] else r.get("error", "non-finite")
                 print(f"{condition:>17} seed {seed:>3} {label:>24}: {text}", flush=True)
+    if args.update and args.out.is_file():
+        previous = json.loads(args.out.read_text())
+        mine = {(r["condition"], r["seed"], r["method"]) for r in runs}
+        runs = [r for r in previous["runs"] if (r["condition"], r["seed"], r["method"]) not in mine] + runs
+        args.methods = list(dict.fromkeys(previous.get("methods", []) + args.methods))
+        args.conditions = list(dict.fromkeys(previous.get("conditions", []) + args.conditions))
+        args.seeds = sorted(set(previous.get("seeds", [])) | set(args.seeds))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({"settle_s": args.settle, "diverge_m": args.diverge, "duration_s": args.duration,
                                    "initial_error_deg": args.initial_error_deg, "degraded_scenario": DEGRADED.name,

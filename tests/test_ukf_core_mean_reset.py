@@ -166,3 +166,50 @@ def test_sigma_mean_propagation_keeps_the_second_order_mean():
     np.testing.assert_allclose(m_a.vector[0], expected, rtol=1e-7)  # (tiny roll/pitch variances aside)
     assert m_a.vector[0] < 0.95
     assert np.all(np.linalg.eigvalsh(P_a) > -1e-12)
+
+
+def test_iterated_update_is_the_kalman_update_for_linear_models():
+    rng = np.random.default_rng(7)
+    n, m = 4, 2
+    H = rng.normal(size=(m, n))
+    A = rng.normal(size=(n, n))
+    P = A @ A.T + np.eye(n)
+    R = np.diag([0.2, 0.5])
+    x = rng.normal(size=n)
+    y = rng.normal(size=m)
+    h = lambda pts, v: pts.vector @ H.T + v  # noqa: E731
+    state = State(np.zeros((0, 3, 3)), x)
+    single = UnscentedFilter(ProductSpace(0, n), UnscentedParameters(0.5, 2.0, 0.0))
+    iterated = UnscentedFilter(ProductSpace(0, n), UnscentedParameters(0.5, 2.0, 0.0, iterations=4))
+    m1, P1, _ = single.update(state, P, h, y, R)
+    m4, P4, _ = iterated.update(state, P, h, y, R)
+    np.testing.assert_allclose(m4.vector, m1.vector, atol=1e-9)
+    np.testing.assert_allclose(P4, P1, atol=1e-9)
+
+
+def _two_vector_problem(iterations: int, reset: bool = False):
+    # The bird's heading from two body-fixed points seen in G (like two fiducials): y = R t_k. The
+    # prior heading is 70 deg off with a 60 deg sigma; the measurement is precise (1 mm on 20 cm).
+    space = ProductSpace(1, 0)
+    truth = so3.exp(np.array([0.0, 0.0, np.radians(70.0)]))
+    t = np.array([[0.2, 0.0, 0.0], [0.0, 0.15, -0.05]])
+    y = (truth @ t.T).T.ravel()
+    P = np.diag([np.radians(2.0) ** 2, np.radians(2.0) ** 2, np.radians(60.0) ** 2])
+    R = np.full(6, 1e-3**2)
+    h = lambda pts, v: np.einsum("sij,kj->ski", pts.rotations[:, 0], t).reshape(len(v), 6) + v  # noqa: E731
+    ukf = UnscentedFilter(space, UnscentedParameters(iterations=iterations, reset=reset))
+    mean, P_new, result = ukf.update(State(np.eye(3)[None].copy(), np.zeros(0)), P, h, y, R)
+    error = np.degrees(np.linalg.norm(so3.log(truth.T @ mean.rotations[0])))
+    return error, P_new, result
+
+
+def test_iterated_update_recovers_a_large_heading_error():
+    single, P1, r1 = _two_vector_problem(1)
+    iterated, P5, r5 = _two_vector_problem(6, reset=True)
+    assert r1.accepted and r5.accepted and r1.nis == r5.nis  # gating / NIS from the first pass
+    # One pass linearizes at the prior (70 deg off) and stops far from the truth; re-linearizing
+    # about the posterior converges to it (the measurement pins the heading to ~0.3 deg).
+    assert single > 5.0
+    assert iterated < 0.05
+    assert np.sqrt(P5[2, 2]) < np.radians(1.0)
+    assert np.all(np.linalg.eigvalsh(P5) > 0)

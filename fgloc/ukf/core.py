@@ -20,7 +20,8 @@ propagated sigma points (:func:`sigma_mean`: Karcher mean per SO(3) factor, weig
 vector part), with the covariance taken about it; ``reset=True`` carries the posterior covariance,
 which lives in the tangent space at the prior mean, to the tangent space at the corrected mean,
 ``P <- J P J^T`` with ``J`` = the SO(3) right Jacobian of the correction (:func:`reset_jacobian`),
-as error-state filters do.
+as error-state filters do. ``iterations > 1`` (vector outputs) re-linearizes an update about its own
+result (iterated posterior linearization, :meth:`UnscentedFilter.update`); Algorithm 1 is one pass.
 
 Robustness: covariances are symmetrized; :func:`robust_cholesky` retries with growing jitter and
 finally clips eigenvalues, counting and logging each repair in :class:`Diagnostics`; an update whose
@@ -133,6 +134,7 @@ class UnscentedParameters:
     kappa: float = 0.0
     propagated_mean: PropagatedMean = PropagatedMean.CENTRAL
     reset: bool = False
+    iterations: int = 1
 
 
 def sigma_mean(batch: SigmaBatch, weights: np.ndarray, space: ProductSpace, initial: State | None = None,
@@ -392,6 +394,16 @@ class UnscentedFilter:
         """Update with measurement ``y`` (vector, or a 3x3 rotation for SO(3) outputs) of noise
         covariance ``R``: sigma points on ``diag(P, R)`` through ``h(points, noise)``.
 
+        With ``parameters.iterations = k > 1`` (vector outputs only) the update is repeated k - 1 times
+        as an iterated posterior linearization: sigma points are redrawn about the current
+        posterior ``(chi_j, P_j)``, ``h`` is statistically linearized there (``H = P_xy^T P_j^-1``,
+        residual covariance ``Omega = P_yy - H P_j H^T``, noise included), and the PRIOR, expressed
+        in the tangent space at ``chi_j`` (mean ``chi_bar (-) chi_j``, covariance transported by
+        ``J_r^-1``), is updated with that linear model. The first pass is exactly Algorithm 1's
+        update; for a linear ``h`` the iterations change nothing; for a strongly nonlinear one
+        (a heading tens of degrees off) the gain is taken where the posterior is instead of at the
+        prior mean. Gating and the reported NIS are those of the first pass.
+
         Gating: with ``gate``, an update whose normalized innovation squared exceeds it is skipped
         (``gated``). A stacked vector measurement may be split into ``blocks`` (index arrays into
         ``y``) with their own ``block_gates``: blocks whose marginal NIS exceeds their gate are
@@ -411,8 +423,9 @@ class UnscentedFilter:
         Pyy = symmetrize((eps_y.T * w.wc) @ eps_y)
         block_nis: list[float] = []
         block_gated: list[bool] = []
+        keep = np.ones(len(innovation), bool)
         if blocks is not None:
-            keep = np.zeros(len(innovation), bool)
+            keep[:] = False
             values = _block_nis(Pyy, innovation, blocks)
             for b, index in enumerate(blocks):
                 value = float(values[b])
@@ -441,12 +454,57 @@ class UnscentedFilter:
         K = solved[:, :-1].T
         xi = K @ innovation
         P_new = symmetrize(P - K @ Pxy.T)
+        base = mean  # the posterior is base (+) (xi + d), d ~ N(0, P_new)
+        if self.parameters.iterations > 1 and kind is OutputKind.VECTOR:
+            base, xi, P_new = self._iterate(mean, P, h, np.asarray(y, dtype=float)[keep], R, keep, xi, P_new)
         if self.parameters.reset and self.space.n_rot:
             J = reset_jacobian(xi, self.space)
             P_new = symmetrize(J @ P_new @ J.T)
-        new_mean = retract_state(mean, xi, self.space)
+        new_mean = retract_state(base, xi, self.space)
         if not _finite(P_new, new_mean.vector, new_mean.rotations):
             self.diagnostics.nonfinite_rejections += 1
             self.diagnostics.note("update rejected: non-finite result")
             return mean, P, UpdateResult(False, nis, innovation, Pyy, False, tuple(block_nis), tuple(block_gated))
         return new_mean, P_new, UpdateResult(True, nis, innovation, Pyy, False, tuple(block_nis), tuple(block_gated))
+
+    def _iterate(self, prior: State, P: np.ndarray, h: MeasurementModel, y: np.ndarray, R: np.ndarray,
+                 keep: np.ndarray, xi: np.ndarray, P_post: np.ndarray) -> tuple[State, np.ndarray, np.ndarray]:
+        """The re-linearization passes of :meth:`update` (see there) after a first pass that gave the
+        posterior ``prior (+) (xi + d)``, ``d ~ N(0, P_post)``. Returns ``(base, xi, P)`` of the same
+        form after the last pass: ``base`` is the last linearization point, the posterior mean is
+        ``base (+) xi`` and ``P`` lives in the tangent space at ``base``, as a single pass leaves it
+        (the optional reset then moves it to the posterior mean)."""
+        n = len(P)
+        space = self.space
+        base = prior
+        for _ in range(self.parameters.iterations - 1):
+            chi = retract_state(base, xi, space)
+            J = reset_jacobian(xi, space)
+            Sigma = symmetrize(J @ P_post @ J.T)  # the current posterior, about chi
+            w, delta, points, noise = self._sigma(chi, Sigma, R, "iterated update")
+            Y = h(points, noise)[:, keep]
+            y_bar = w.wm @ Y
+            eps_y = Y - y_bar
+            Pyy = symmetrize((eps_y.T * w.wc) @ eps_y)
+            Pxy = (delta[1:, :n].T * w.wc[1:]) @ eps_y[1:]
+            L = robust_cholesky(Sigma, self.diagnostics, "iterated update")
+            H = np.linalg.solve(L.T, np.linalg.solve(L, Pxy)).T  # statistical linearization Pxy^T Sigma^-1
+            Omega = symmetrize(Pyy - H @ Pxy)  # what the linear model leaves unexplained (noise included)
+            # The prior in chi's tangent space: prior exp(e) = chi exp(mu) exp(e) ~ chi exp(mu + J_r(mu)^-1 e).
+            mu = local(SigmaBatch(prior.rotations[None], prior.vector[None]), chi, space)[0]
+            A = np.linalg.inv(reset_jacobian(mu, space))
+            P_mu = symmetrize(A @ P @ A.T)
+            S = symmetrize(H @ P_mu @ H.T + Omega)
+            try:
+                K = np.linalg.solve(S, H @ P_mu).T
+            except np.linalg.LinAlgError:
+                break
+            d = mu + K @ (y - y_bar - H @ mu)
+            P_chi = symmetrize(P_mu - K @ S @ K.T)
+            if not _finite(d, P_chi):
+                break
+            step = float(np.max(np.abs(d)))
+            base, xi, P_post = chi, d, P_chi
+            if step < 1e-10:
+                break
+        return base, xi, P_post
