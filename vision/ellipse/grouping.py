@@ -91,10 +91,19 @@ class _ArcTable:
         ok[np.arange(len(rows)), rows] = False
         return ok
 
-    def mean_distances(self, conic: np.ndarray) -> np.ndarray:
-        """Mean Sampson distance of each arc's points to a conic, (n,)."""
-        d = sampson_distances(conic, self.points)
-        return np.bincount(self.owner, weights=d, minlength=len(self.counts)) / self.counts
+    def mean_distances(self, conic: np.ndarray, arcs: np.ndarray | None = None) -> np.ndarray:
+        """Mean Sampson distance of each arc's points to a conic, (n,); with a boolean ``arcs``
+        mask, measured for those arcs only (the others NaN; the same values for those measured)."""
+        if arcs is None:
+            d = sampson_distances(conic, self.points)
+            return np.bincount(self.owner, weights=d, minlength=len(self.counts)) / self.counts
+        result = np.full(len(self.counts), np.nan)
+        if not arcs.any():
+            return result
+        rows = arcs[self.owner]
+        d = sampson_distances(conic, self.points[rows])
+        result[arcs] = (np.bincount(self.owner[rows], weights=d, minlength=len(self.counts)) / self.counts)[arcs]
+        return result
 
 
 def mutual_region_matrix(arcs: list[Arc], tolerance: float = _REGION_TOLERANCE) -> np.ndarray:
@@ -253,8 +262,9 @@ def group_and_fit(arcs: list[Arc], config: DetectorConfig, shape: tuple[int, int
         if coverage < config.min_group_span:
             continue
         if coverage >= config.salient_span:
-            absorb = (table.mean_distances(conic) <= config.prune_distance) & ~consumed & (table.side == arcs[query].side)
-            absorb[group] = False
+            eligible = ~consumed & (table.side == arcs[query].side)
+            eligible[group] = False
+            absorb = eligible & (table.mean_distances(conic, eligible) <= config.prune_distance)
             extra = [int(j) for j in np.flatnonzero(absorb)]
             if extra:
                 group.extend(extra)
