@@ -14,7 +14,7 @@ mean, SO(3) outputs the weighted Karcher mean (``argmin sum W_m |y_i (-) y_bar|^
 is corrected by ``chi_bar (+) xi`` with ``P = P - P_xy K^T`` (Algorithm 1). Weights are Julier/van der
 Merwe with configurable ``alpha, beta, kappa``.
 
-Two departures from Algorithm 1, off by default (:class:`UnscentedParameters`):
+Three departures from Algorithm 1, off by default (:class:`UnscentedParameters`):
 ``propagated_mean=SIGMA_MEAN`` replaces the central point by the weighted intrinsic mean of the
 propagated sigma points (:func:`sigma_mean`: Karcher mean per SO(3) factor, weighted mean of the
 vector part), with the covariance taken about it; ``reset=True`` carries the posterior covariance,
@@ -126,8 +126,9 @@ class PropagatedMean(str, Enum):
 @dataclass(frozen=True)
 class UnscentedParameters:
     """Scaled unscented transform parameters (Julier 1997 / van der Merwe 2004): spread ``alpha``,
-    prior-knowledge ``beta`` (2 is optimal for Gaussians), secondary scaling ``kappa``; and the two
-    optional departures from Algorithm 1 (module docstring): ``propagated_mean`` and ``reset``."""
+    prior-knowledge ``beta`` (2 is optimal for Gaussians), secondary scaling ``kappa``; and the
+    optional departures from Algorithm 1 (module docstring): ``propagated_mean``, ``reset`` and
+    ``iterations`` (passes per vector update; 1 = Algorithm 1)."""
 
     alpha: float = 0.1
     beta: float = 2.0
