@@ -25,8 +25,8 @@ only the attitude parametrization differs):
 * ``degraded+initial``: both;
 * ``no-heading-ahrs``: ``benchmarks/flight3_no_heading_ahrs.yaml`` (an AHRS with flight3's tilt but
   no usable heading: an unknown offset of 90 deg sigma drifting over 1 h; the filter starts from it
-  with a 90 deg heading sigma). The initial heading errors of seeds 3 11 12 13 21 are 88, 30, -173,
-  -39 and 59 deg: the large-error regime the paper's manifold argument is about.
+  with a 90 deg heading sigma). The heading errors at the first output of seeds 3 11 12 13 21 are
+  88, 29, -173, -38 and 59 deg: the large-error regime the paper's manifold argument is about.
 
 Per run: ME (mean absolute error) and RMSE per East/North/Up after ``--settle`` s, position NEES
 with its 95 % band, attitude error (mean over the run, mean and max after the settle time), heading
