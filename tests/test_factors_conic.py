@@ -83,7 +83,9 @@ def test_conic_jacobians_match_numerical(seed: int) -> None:
         rng.normal(0, 5, 3),
     )
     factor = conic_factor(KEYS, rings, exposure, K, sigmas(1.0, 16))
-    analytic, numerical = analytic_jacobians(factor, values), numerical_jacobians(factor, values, step=1e-6)
+    # Step 1e-7: near a ring point whose Sampson gradient is small the residual is strongly curved in
+    # tau (seed 112567190: the 1e-6 central difference is 0.14 % off, 1e-8 agrees to 1e-7).
+    analytic, numerical = analytic_jacobians(factor, values), numerical_jacobians(factor, values, step=1e-7)
     scale = np.abs(numerical).max()
     np.testing.assert_allclose(analytic, numerical, atol=1e-5 * scale, rtol=1e-4)
 

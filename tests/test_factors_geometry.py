@@ -36,7 +36,7 @@ def _values(rng: np.random.Generator) -> gtsam.Values:
 def _exposure(rng: np.random.Generator) -> Exposure:
     return Exposure(
         random_rotation(rng), rng.normal(0, 10, 3), float(rng.uniform(-0.02, 0.02)), so3.exp(rng.normal(0.0, 0.01, 3)),
-        so3.hat(rng.normal(0, 0.5, 3)) @ random_rotation(rng), rng.normal(0, 5, 3),
+        so3.hat(rng.normal(0, 0.5, 3)) @ random_rotation(rng), rng.normal(0, 5, 3), rng.normal(0.0, 1.0, 3),
     )
 
 
@@ -69,6 +69,12 @@ def test_fiducial_residual_is_zero_at_the_truth() -> None:
     values.update(T, 0.01)
     offset = fiducial_position_factor(KEYS, y, Exposure(R_CG, p_C, 0.0, dR), sigmas(0.05, 3))
     np.testing.assert_allclose(offset.unwhitenedError(values), R_CG @ moved, atol=1e-12)
+    # With the bird's body rate, a time offset also turns it by exp(tau omega) (the exposure's dR
+    # covers the delay only).
+    omega = np.array([0.1, -0.2, 0.4])
+    turning = fiducial_position_factor(KEYS, y, Exposure(R_CG, p_C, 0.0, None, omega=omega), sigmas(0.05, 3))
+    turned = 0.01 * values.atVector(V) + pose.rotation().matrix() @ (so3.exp(0.01 * omega) - np.eye(3)) @ values.atPoint3(F)
+    np.testing.assert_allclose(turning.unwhitenedError(values), R_CG @ turned, atol=1e-12)
     # A UAV position error e moves the true camera centre to p_C - e.
     values.update(T, 0.0)
     values.update(E, np.array([0.01, -0.02, 0.03]))

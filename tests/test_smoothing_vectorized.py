@@ -20,6 +20,9 @@ def flight():
 def test_vectorized_linearization_matches_custom_factors(flight, kind) -> None:
     graph = build_graph(flight, SmootherOptions(measurement=kind))
     values = initial_values(graph)
+    # A non-zero camera time offset: the bird is carried (moved and turned) over it as well.
+    for key in {graph.keys.time_offset(k) for k in range(len(graph))}:
+        values.update(key, 0.004)
     problem = SparseProblem(graph, values)
     A, b, error = problem.linearize(values)
     full = graph.full_graph(values)

@@ -83,15 +83,19 @@ def camera_poses(flight: Flight, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return R_CG, p_C
 
 
-# Half-width (s) of the central difference giving the camera's motion at an exposure; the UAV's
-# solution is at 100 Hz, so this spans two of its samples.
-_RATE_STEP = 0.01
+# Half-width (s) of the central difference giving the camera's motion at an exposure. The UAV's
+# solution (100 Hz) carries white position noise (simulated: 2 mm per sample); over +-10 ms it put
+# ~14 cm/s of noise into the camera velocity, comparable to the bird's relative velocity that makes
+# the time offset observable, and the time offset came out at 30-50 % of the truth (regression
+# dilution). Over +-50 ms the noise is ~3 cm/s and the UAV's motion is still locally quadratic.
+_RATE_STEP = 0.05
 
 
 def exposures(flight: Flight, t: np.ndarray, keyframes: list[Keyframe], owner: np.ndarray) -> list[Exposure | None]:
     """Exposure geometry of measurements stamped ``t`` (s, rolling-shutter corrected) that belong to
     the keyframes ``owner`` (-1: none): the camera pose at ``t``, its time derivative and the
-    bird's carry from the keyframe (delay and gyro rotation)."""
+    bird's carry from the keyframe (delay, gyro rotation, and the gyro rate that turns the bird
+    over the time offset)."""
     R_CG, p_C = camera_poses(flight, t)
     R_plus, p_plus = camera_poses(flight, t + _RATE_STEP)
     R_minus, p_minus = camera_poses(flight, t - _RATE_STEP)
@@ -104,7 +108,7 @@ def exposures(flight: Flight, t: np.ndarray, keyframes: list[Keyframe], owner: n
             continue
         kf = keyframes[owner[i]]
         delay = float(t[i] - kf.t)
-        out.append(Exposure(R_CG[i], p_C[i], delay, delay_rotation(kf, delay), R_rate[i], p_rate[i]))
+        out.append(Exposure(R_CG[i], p_C[i], delay, delay_rotation(kf, delay), R_rate[i], p_rate[i], kf.gyro))
     return out
 
 

@@ -19,6 +19,7 @@ from scipy.stats import chi2
 
 from factors.common import RobustKernel
 from factors.gauss_markov import gauss_markov_parameters
+from fgloc.geometry.so3 import exp_batch
 from fgloc.smoothing.graph import FlightGraph, robust_threshold
 from fgloc.smoothing.options import MeasurementKind
 
@@ -150,6 +151,7 @@ class VectorizedFactors:
             "dR": np.array([x.dR for x in e]),
             "W": np.array([x.R_CG_rate for x in e]),
             "u": np.array([x.p_C_rate for x in e]),
+            "omega": np.array([x.omega for x in e]),
         }
 
     # ------------------------------------------------------------------------------------
@@ -161,19 +163,23 @@ class VectorizedFactors:
         t_F = s.markers[k, slot]
         sdel = g["delay"] + tau
         M = g["R_CG"] + tau[:, None, None] * g["W"]
-        rm = np.einsum("nij,nj->ni", g["dR"], t_F)
+        omega = g["omega"]
+        D = g["dR"] @ exp_batch(tau[:, None] * omega)  # the bird's turn over delay, then over tau
+        rm = np.einsum("nij,nj->ni", D, t_F)
         q = p + sdel[:, None] * v + np.einsum("nij,nj->ni", R, rm) - g["p_C"] + e - tau[:, None] * g["u"]
         c = np.einsum("nij,nj->ni", M, q) + dt
-        nL = g["dR"][:, :, 2]
+        nL = D[:, :, 2]
         RnL = np.einsum("nij,nj->ni", R, nL)
         n = np.einsum("nij,nj->ni", M, RnL)
         MR = M @ R
+        MRD = MR @ D
         c_pose = np.concatenate([-MR @ hat_batch(rm), MR], axis=2)
         n_pose = np.concatenate([-MR @ hat_batch(nL), np.zeros_like(MR)], axis=2)
         c_vel = sdel[:, None, None] * M
-        c_marker = MR @ g["dR"]
-        c_tau = (np.einsum("nij,nj->ni", g["W"], q) + np.einsum("nij,nj->ni", M, v - g["u"]))[:, :, None]
-        n_tau = np.einsum("nij,nj->ni", g["W"], RnL)[:, :, None]
+        c_marker = MRD
+        c_tau = (np.einsum("nij,nj->ni", g["W"], q) + np.einsum("nij,nj->ni", M, v - g["u"])
+                 + np.einsum("nij,nj->ni", MRD, np.cross(omega, t_F)))[:, :, None]
+        n_tau = (np.einsum("nij,nj->ni", g["W"], RnL) + np.einsum("nij,nj->ni", MRD, np.cross(omega, E3)))[:, :, None]
         if "keys" not in g:
             keys = self.graph.keys
             g["keys"] = [
