@@ -2,7 +2,8 @@
 UKF and the Cramer-Rao bound on conic-level simulated flights, with an outlier test.
 
     .venv/bin/python benchmarks/bench_smoothing.py [--scenarios flight1,flight2,flight3] [--seed N]
-        [--skip-outliers] [--out benchmarks/results/smoothing.json] [--append]
+        [--methods ukf,fixed-lag,batch-position,batch-conic] [--skip-outliers]
+        [--out benchmarks/results/smoothing.json] [--append]
 
 Per scenario: UKF (fgloc.ukf.run_filter), fixed-lag (position fixes; lagged and head estimates),
 batch with position fixes, batch with the direct conic factor; RMSE per E/N/U axis against the
@@ -67,30 +68,28 @@ def bound_sigma(bound) -> list[float]:
     return [float(np.sqrt(np.mean(bound.std[a] ** 2))) for a in AXES]
 
 
-def run_scenario(name: str, seed: int | None, do_outliers: bool) -> dict:
-    out: dict = {"scenario": name}
-    start = time.perf_counter()
-    simulation = simulate(load_scenario(name), seed=seed)
-    flight = simulation.flight
-    duration = float(flight.frames.t[-1] - flight.frames.t[0])
-    out.update(seed=simulation.seed, duration=duration, simulate_seconds=time.perf_counter() - start)
-    truth = flight.truth
-    methods: dict = {}
+ALL_METHODS = ("ukf", "fixed-lag", "batch-position", "batch-conic")
+
+
+def _ukf(name: str, flight: Flight, truth) -> dict:
     try:
         from fgloc.ukf.filter import run_filter
 
         start = time.perf_counter()
         cpu = time.process_time()
         result = run_filter(flight)
-        methods["ukf"] = {"rmse": axis_rmse(result.trajectory, truth), "runtime": time.perf_counter() - start,
-                          "cpu_seconds": time.process_time() - cpu}
         print(f"  {name} ukf done", flush=True)
+        return {"rmse": axis_rmse(result.trajectory, truth), "runtime": time.perf_counter() - start,
+                "cpu_seconds": time.process_time() - cpu}
     except Exception as error:  # noqa: BLE001  the benchmark reports what it could not run
-        methods["ukf"] = {"error": str(error).splitlines()[0]}
+        return {"error": str(error).splitlines()[0]}
+
+
+def _fixed_lag(flight: Flight, truth, duration: float) -> dict:
     cpu = time.process_time()
     result = run_smoother(flight, SmootherMethod.FIXED_LAG, SmootherOptions())
     cpu = time.process_time() - cpu
-    methods["fixed-lag"] = {
+    return {
         "rmse": axis_rmse(result.trajectory, truth),
         "head_rmse": axis_rmse(result.head, truth),
         "runtime": result.runtime,
@@ -99,23 +98,43 @@ def run_scenario(name: str, seed: int | None, do_outliers: bool) -> dict:
         "realtime_factor_cpu": duration / cpu,
         "recoveries": len(result.diagnostics.get("recoveries", [])),
     }
+
+
+def _batch(name: str, flight: Flight, truth, kind: MeasurementKind) -> dict:
+    options = SmootherOptions(measurement=kind)
+    cpu = time.process_time()
+    result = run_smoother(flight, SmootherMethod.BATCH, options)
+    cpu = time.process_time() - cpu
+    print(f"  {name} batch-{kind.value}: {result.runtime:.1f} s wall, {cpu:.1f} s cpu", flush=True)
+    entry = {"rmse": axis_rmse(result.trajectory, truth), "runtime": result.runtime, "cpu_seconds": cpu,
+             "iterations": result.diagnostics.get("iterations"),
+             "std": [float(np.sqrt(np.mean(result.trajectory.std[a] ** 2))) for a in AXES]}
+    start = time.perf_counter()
+    bound = cramer_rao_bound(flight, options)
+    entry["bound_sigma"] = bound_sigma(bound)
+    entry["rmse_over_bound"] = [r / b for r, b in zip(entry["rmse"], entry["bound_sigma"])]
+    entry["bound_seconds"] = time.perf_counter() - start
+    return entry
+
+
+def run_scenario(name: str, seed: int | None, do_outliers: bool, selected: tuple[str, ...] = ALL_METHODS) -> dict:
+    out: dict = {"scenario": name}
+    start = time.perf_counter()
+    simulation = simulate(load_scenario(name), seed=seed)
+    flight = simulation.flight
+    duration = float(flight.frames.t[-1] - flight.frames.t[0])
+    out.update(seed=simulation.seed, duration=duration, simulate_seconds=time.perf_counter() - start)
+    truth = flight.truth
+    methods: dict = {}
+    if "ukf" in selected:
+        methods["ukf"] = _ukf(name, flight, truth)
+    if "fixed-lag" in selected:
+        methods["fixed-lag"] = _fixed_lag(flight, truth, duration)
     for kind in (MeasurementKind.POSITION, MeasurementKind.CONIC):
-        options = SmootherOptions(measurement=kind)
-        cpu = time.process_time()
-        result = run_smoother(flight, SmootherMethod.BATCH, options)
-        cpu = time.process_time() - cpu
-        print(f"  {name} batch-{kind.value}: {result.runtime:.1f} s wall, {cpu:.1f} s cpu", flush=True)
-        entry = {"rmse": axis_rmse(result.trajectory, truth), "runtime": result.runtime, "cpu_seconds": cpu,
-                 "iterations": result.diagnostics.get("iterations"),
-                 "std": [float(np.sqrt(np.mean(result.trajectory.std[a] ** 2))) for a in AXES]}
-        start = time.perf_counter()
-        bound = cramer_rao_bound(flight, options)
-        entry["bound_sigma"] = bound_sigma(bound)
-        entry["rmse_over_bound"] = [r / b for r, b in zip(entry["rmse"], entry["bound_sigma"])]
-        entry["bound_seconds"] = time.perf_counter() - start
-        methods[f"batch-{kind.value}"] = entry
+        if f"batch-{kind.value}" in selected:
+            methods[f"batch-{kind.value}"] = _batch(name, flight, truth, kind)
     out["methods"] = methods
-    if do_outliers:
+    if do_outliers and "batch-position" in methods:
         dirty = inject_outliers(flight, 0.05, 1234)
         outliers = {"clean": methods["batch-position"]["rmse"]}
         for kernel in RobustKernel:
@@ -152,6 +171,8 @@ def print_tables(results: list[dict]) -> None:
     print("\nBatch RMSE / sqrt(Cramer-Rao bound) per axis")
     for r in results:
         for method in ("batch-position", "batch-conic"):
+            if method not in r["methods"]:
+                continue
             entry = r["methods"][method]
             q, b = entry["rmse_over_bound"], entry["bound_sigma"]
             print(f"{r['scenario']:10s} {method:16s} {q[0]:6.2f} {q[1]:6.2f} {q[2]:6.2f}   (bound sigma {b[0]:.4f} {b[1]:.4f} {b[2]:.4f} m)")
@@ -167,13 +188,18 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scenarios", default="flight1,flight2,flight3")
     parser.add_argument("--seed", type=int, default=None, help="Seed for every scenario (default: each scenario's own).")
+    parser.add_argument("--methods", default=",".join(ALL_METHODS), help="Comma-separated subset of " + ", ".join(ALL_METHODS) + ".")
     parser.add_argument("--skip-outliers", action="store_true")
     parser.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "smoothing.json"))
     parser.add_argument("--append", action="store_true", help="Merge into OUT's results (by scenario) instead of replacing it.")
     args = parser.parse_args()
     results = []
     for name in [s.strip() for s in args.scenarios.split(",") if s.strip()]:
-        results.append(run_scenario(name, args.seed, do_outliers=(name == "flight2" and not args.skip_outliers)))
+        selected = tuple(m.strip() for m in args.methods.split(",") if m.strip())
+        unknown = set(selected) - set(ALL_METHODS)
+        if unknown:
+            parser.error(f"unknown methods: {', '.join(sorted(unknown))}")
+        results.append(run_scenario(name, args.seed, do_outliers=(name == "flight2" and not args.skip_outliers), selected=selected))
         print(json.dumps(results[-1]), flush=True)
     from fgloc.flight import atomic_write_text
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import Any
@@ -65,7 +66,10 @@ class SmootherOptions:
     rope length, dt, time offset and marker centres are one variable per segment of this length,
     tied across segments by their random walks (None: one per keyframe; inf: one for the whole
     flight); the batch's banded solver needs None. ``fixed_lag_parameter_segment``: the fixed-lag
-    smoother's (and ISAM2's) ``parameter_segment``. ``gnss_correlation_time`` (s): of
+    smoother's (and ISAM2's) ``parameter_segment``; inf by default: the simulated and real rigs'
+    rope, lever arm and markers do not change in flight, one variable each stays in the window and
+    collects what marginalization folds in (measured: the same accuracy as per-keyframe walks, about
+    3x faster, since a keyframe then carries 18 instead of 29 dimensions). ``gnss_correlation_time`` (s): of
     the UAV's position error (post-processed RTK errors wander over tens of seconds).
     ``vision_floor``: one-sigma (m, camera axes) of white noise that the fixes' covariances miss
     (UAV solution jitter, model error); None estimates it from the flight
@@ -105,7 +109,7 @@ class SmootherOptions:
     marginals: bool = True
     keyframe_stride: int = 1
     parameter_segment: float | None = None
-    fixed_lag_parameter_segment: float | None = None
+    fixed_lag_parameter_segment: float | None = math.inf
     gnss_correlation_time: float = 20.0
     vision_floor: tuple[float, float, float] | None = None
 
