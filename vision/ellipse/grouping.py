@@ -26,6 +26,7 @@ from vision.ellipse.types import DetectorConfig, Polarity
 
 _REGION_TOLERANCE = 1.0  # px: ridge noise at the arc ends
 _COVERAGE_BINS = 72
+_BATCHED_REGION_ENTRIES = 20000  # (query, arc) pairs up to which the region rows are computed in one go
 
 
 @dataclass(frozen=True)
@@ -210,8 +211,11 @@ def group_and_fit(arcs: list[Arc], config: DetectorConfig, shape: tuple[int, int
     rank[order] = np.arange(n)
     consumed = np.zeros(n, bool)
     queries = [int(q) for q in order[: config.max_queries] if spans[q] >= config.min_query_span]
-    # rows of the mutual region matrix: the queries' all at once, a group member's when needed
-    compatible: dict[int, np.ndarray] = dict(zip(queries, table.region_rows(np.array(queries, int)))) if queries else {}
+    # rows of the mutual region matrix: the queries' all at once when that is a small array (a patch's
+    # few dozen arcs), else (whole frames, thousands of arcs) each row when needed
+    compatible: dict[int, np.ndarray] = {}
+    if queries and len(queries) * n <= _BATCHED_REGION_ENTRIES:
+        compatible = dict(zip(queries, table.region_rows(np.array(queries, int))))
 
     def row(i: int) -> np.ndarray:
         if i not in compatible:
