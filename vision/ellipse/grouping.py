@@ -12,6 +12,7 @@ ellipse refitted, which removes most of the combinatorial trials.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -114,11 +115,17 @@ def mutual_region_matrix(arcs: list[Arc], tolerance: float = _REGION_TOLERANCE) 
     return _ArcTable.of(arcs).region_rows(np.arange(len(arcs)), tolerance)
 
 
+def _mean(values: np.ndarray) -> float:
+    """``float(np.mean(values))`` of a non-empty 1-D array (the same sum and division, without its
+    dispatch, which costs more than the sum at these sizes)."""
+    return float(np.add.reduce(values) / len(values))
+
+
 def angular_coverage(ellipse: EllipseParameters, points: np.ndarray) -> float:
     """Angle (rad) of the ellipse covered by points, in its parametric angle, in 5-degree bins."""
     if len(points) == 0:
         return 0.0
-    ca, sa = np.cos(ellipse.angle), np.sin(ellipse.angle)
+    ca, sa = math.cos(ellipse.angle), math.sin(ellipse.angle)
     dx = points[:, 0] - ellipse.center[0]
     dy = points[:, 1] - ellipse.center[1]
     x = (ca * dx + sa * dy) / ellipse.major
@@ -156,7 +163,7 @@ def _fit_with_distances(points: np.ndarray, config: DetectorConfig, shape: tuple
     if not _plausible(ellipse, config, shape):
         return None
     distances = sampson_distances(conic, points)
-    return (conic, ellipse, float(np.sqrt(np.mean(distances**2)))), distances
+    return (conic, ellipse, math.sqrt(_mean(distances * distances))), distances
 
 
 def fit_checked(points: np.ndarray, config: DetectorConfig, shape: tuple[int, int]) -> tuple[np.ndarray, EllipseParameters, float] | None:
@@ -195,7 +202,7 @@ def _far_arcs(conic: np.ndarray, point_sets: list[np.ndarray], keys: list[int], 
     sizes = [len(p) for p in point_sets]
     distances = sampson_distances(conic, np.concatenate(point_sets))
     bounds = np.concatenate([[0], np.cumsum(sizes)]).tolist()
-    return {k: float(np.mean(distances[bounds[m] : bounds[m + 1]])) > limit for m, k in enumerate(keys)}
+    return {k: _mean(distances[bounds[m] : bounds[m + 1]]) > limit for m, k in enumerate(keys)}
 
 
 def group_and_fit(arcs: list[Arc], config: DetectorConfig, shape: tuple[int, int]) -> list[Candidate]:
@@ -255,7 +262,7 @@ def group_and_fit(arcs: list[Arc], config: DetectorConfig, shape: tuple[int, int
                 continue
             trial, distances = measured
             # the new arc must itself lie on the joint ellipse, not only the group on average
-            if float(np.mean(distances[len(points) :])) > config.prune_distance:
+            if _mean(distances[len(points) :]) > config.prune_distance:
                 continue
             group.append(j)
             points, fit, far = trial_points, trial, None
