@@ -205,7 +205,8 @@ def test_fast_statistics_of_validation_and_refinement_match_scipy_and_numpy():
     sizes = rng.integers(0, 40, 30)
     owner = rng.permutation(np.repeat(np.arange(30), sizes))
     values = rng.normal(size=len(owner)).round(1)  # ties, as in counted contrasts
-    medians = segment_medians(values, owner, 31)
-    for i in range(31):
-        expected = float(np.median(values[owner == i])) if np.any(owner == i) else 0.0
-        assert medians[i] == expected
+    for labels in (owner, np.sort(owner)):  # scattered sets (one sort) and contiguous ones (partitions)
+        medians = segment_medians(values, labels, 31)
+        for i in range(31):
+            expected = float(np.median(values[labels == i])) if np.any(labels == i) else 0.0
+            assert medians[i] == expected

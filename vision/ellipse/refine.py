@@ -210,15 +210,24 @@ def _edge_points_batch(
 
 
 def segment_medians(values: np.ndarray, owner: np.ndarray, count: int) -> np.ndarray:
-    """``np.median`` of ``values[owner == i]`` for every ``i < count`` (0 where a set is empty), by one
-    sort of all values instead of one median call per set; the same values (the middle element,
-    or the mean of the two middle ones)."""
+    """``np.median`` of ``values[owner == i]`` for every ``i < count`` (0 where a set is empty); the
+    same values (the middle element, or the mean of the two middle ones), by a partition of each
+    set when the sets are contiguous (``owner`` ascending, as the refinement builds them), else by
+    one sort of all values."""
     result = np.zeros(count)
     if len(values) == 0:
         return result
+    sizes = np.bincount(owner, minlength=count)
+    if np.all(owner[1:] >= owner[:-1]):
+        bounds = np.concatenate([[0], np.cumsum(sizes)]).tolist()
+        for i, n in enumerate(sizes.tolist()):
+            if n:
+                lo, hi = (n - 1) // 2, n // 2
+                part = np.partition(values[bounds[i] : bounds[i + 1]], [lo, hi] if lo != hi else lo)
+                result[i] = (part[lo] + part[hi]) / 2.0
+        return result
     order = np.lexsort((values, owner))
     ordered = values[order]
-    sizes = np.bincount(owner, minlength=count)
     first = np.concatenate([[0], np.cumsum(sizes)[:-1]])
     present = sizes > 0
     lo = (first + (sizes - 1) // 2)[present]
