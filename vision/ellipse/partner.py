@@ -14,7 +14,7 @@ import numpy as np
 from fgloc.errors import GeometryError
 from fgloc.geometry.conics import EllipseParameters, conic_to_ellipse, ellipse_to_conic, normalize_conic, sample_ellipse
 from vision.ellipse.refine import RefinedEllipse, refine_ellipses
-from vision.ellipse.sampling import ImageData, bilinear
+from vision.ellipse.sampling import ImageData, bilinear_many
 from vision.ellipse.types import DetectorConfig, Polarity
 from vision.ellipse.validation import validate
 
@@ -49,8 +49,7 @@ def scale_response(data: ImageData, ellipse: EllipseParameters, scales: np.ndarr
     normal = unit @ normalize_conic(C)[:2, :2].T
     normal /= np.linalg.norm(normal, axis=1, keepdims=True)
     points = np.array(ellipse.center)[None, None, :] + scales[:, None, None] * unit[None, :, :]
-    gx = bilinear(data.gx, points[..., 0], points[..., 1])
-    gy = bilinear(data.gy, points[..., 0], points[..., 1])
+    gx, gy = bilinear_many((data.gx, data.gy), points[..., 0], points[..., 1])
     sign = 1.0 if polarity is Polarity.DARK_INSIDE else -1.0
     along = sign * (gx * normal[None, :, 0] + gy * normal[None, :, 1])
     h, w = data.shape

@@ -23,7 +23,7 @@ from fgloc.geometry.conics import (
     EllipseParameters, are_ellipses, conic_to_ellipse, conics_to_ellipses, fit_ellipses_batched, normalize_conics,
     sampson_distances_batched,
 )
-from vision.ellipse.sampling import ImageData, bilinear
+from vision.ellipse.sampling import ImageData, bilinear, bilinear_many
 from vision.ellipse.types import DetectorConfig, Polarity
 
 _STEP = 0.5  # px between profile samples
@@ -188,8 +188,7 @@ def _edge_points_batch(
     # step height across the profile, each side averaged over three samples (1 px) against noise
     contrast = (profile[rows, last - 2] + profile[rows, last - 1] + profile[rows, last]) / 3.0 - (profile[:, 0] + profile[:, 1] + profile[:, 2]) / 3.0
     points = base + t[:, None] * normal
-    gx = bilinear(data.gx, points[:, 0], points[:, 1])
-    gy = bilinear(data.gy, points[:, 0], points[:, 1])
+    gx, gy = bilinear_many((data.gx, data.gy), points[:, 0], points[:, 1])
     along = sign * (gx * normal[:, 0] + gy * normal[:, 1])
     magnitude = np.hypot(gx, gy)
     aligned = along >= np.cos(max_misalignment) * magnitude

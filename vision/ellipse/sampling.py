@@ -74,22 +74,30 @@ _REMAP_COLUMNS = 4096  # cv2.remap needs map sides below 32767
 
 def bilinear(image: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Bilinear samples of a float32 image at arrays of (x, y) positions (border replicated)."""
+    return bilinear_many((image,), x, y)[0]
+
+
+def bilinear_many(images: tuple[np.ndarray, ...], x: np.ndarray, y: np.ndarray) -> list[np.ndarray]:
+    """:func:`bilinear` of several images (e.g. both gradient components) at the same positions:
+    the maps are converted once and reused (the same samples as one call per image)."""
     shape = np.shape(x)
     n = int(np.prod(shape))
     if n == 0:
-        return np.zeros(shape, np.float32)
+        return [np.zeros(shape, np.float32) for _ in images]
     if n <= _REMAP_COLUMNS:  # one row: no padding (most calls, a few hundred points)
         map_x = np.ascontiguousarray(np.ravel(x), dtype=np.float32).reshape(1, n)
         map_y = np.ascontiguousarray(np.ravel(y), dtype=np.float32).reshape(1, n)
-        return cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(shape)
+        return [cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(shape) for image in images]
     columns = _REMAP_COLUMNS
     rows = -(-n // columns)
     map_x = np.zeros(rows * columns, np.float32)
     map_y = np.zeros(rows * columns, np.float32)
     map_x[:n] = np.ravel(x)
     map_y[:n] = np.ravel(y)
-    out = cv2.remap(image, map_x.reshape(rows, columns), map_y.reshape(rows, columns), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    return out.ravel()[:n].reshape(shape)
+    map_x, map_y = map_x.reshape(rows, columns), map_y.reshape(rows, columns)
+    return [
+        cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).ravel()[:n].reshape(shape) for image in images
+    ]
 
 
 def to_gray_u8(image: np.ndarray) -> np.ndarray:

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from vision.ellipse.sampling import ImageData, bilinear
+from vision.ellipse.sampling import ImageData, bilinear_many
 from vision.ellipse.types import DetectorConfig
 
 # F(1, n) quantile near 99.8 %: a sagitta test that a straight edge fails about once in 500.
@@ -124,8 +124,7 @@ def analyse_segments(lines: np.ndarray, data: ImageData, config: DetectorConfig,
 
     # Polarity: flip segments whose gradient points to the left, so it is always on the right.
     mids = (p0[:, None, :] + (p1 - p0)[:, None, :] * np.array([0.25, 0.5, 0.75])[None, :, None])
-    gxm = bilinear(data.gx, mids[..., 0], mids[..., 1])
-    gym = bilinear(data.gy, mids[..., 0], mids[..., 1])
+    gxm, gym = bilinear_many((data.gx, data.gy), mids[..., 0], mids[..., 1])
     nl = left_normal(direction)
     flip = (gxm * nl[:, None, 0] + gym * nl[:, None, 1]).sum(axis=1) > 0
     p0[flip], p1[flip] = p1[flip].copy(), p0[flip].copy()
@@ -142,7 +141,8 @@ def analyse_segments(lines: np.ndarray, data: ImageData, config: DetectorConfig,
     base = p0[owner] + s[:, None] * direction[owner]
     px = base[:, None, 0] + across[None, :] * right[owner, None, 0]
     py = base[:, None, 1] + across[None, :] * right[owner, None, 1]
-    g = bilinear(data.gx, px, py) * right[owner, None, 0] + bilinear(data.gy, px, py) * right[owner, None, 1]
+    gx, gy = bilinear_many((data.gx, data.gy), px, py)
+    g = gx * right[owner, None, 0] + gy * right[owner, None, 1]
     # Edge strength: mean over the segment of the peak gradient across it (gray levels per px).
     strength = np.bincount(owner, weights=g.max(axis=1), minlength=len(length)) / counts
     if min_strength > 0.0:

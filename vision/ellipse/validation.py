@@ -17,7 +17,7 @@ from scipy.special import betainc
 
 from fgloc.geometry.conics import EllipseParameters, normalize_conic, sample_ellipse
 from vision.ellipse.refine import RefinedEllipse, perimeter, profile_angles
-from vision.ellipse.sampling import ImageData, bilinear
+from vision.ellipse.sampling import ImageData, bilinear_many
 from vision.ellipse.types import DetectorConfig, Polarity
 
 _COVERAGE_BINS = 72
@@ -108,7 +108,7 @@ def _quick_supports(
     offsets = _QUICK_OFFSETS
     px = base[:, None, 0] + offsets[None, :] * normal[:, None, 0]
     py = base[:, None, 1] + offsets[None, :] * normal[:, None, 1]
-    gx, gy = bilinear(data.gx, px, py), bilinear(data.gy, px, py)
+    gx, gy = bilinear_many((data.gx, data.gy), px, py)
     along = sign * (gx * normal[:, None, 0] + gy * normal[:, None, 1])
     good = np.any((along >= np.cos(config.max_gradient_misalignment) * np.hypot(gx, gy)) & (along >= gradient_threshold), axis=1)
     ends = np.cumsum([0] + counts)
