@@ -90,6 +90,30 @@ def _profile_grid(half_width: float) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return offsets, inner, index
 
 
+def profile_points(seeds: list[tuple[np.ndarray, EllipseParameters, Polarity]], counts: list[int]) -> tuple[np.ndarray, np.ndarray]:
+    """Points at :func:`profile_angles` (``counts[i]`` of them) around each seed's ellipse and the
+    unit outward normals there, stacked: the arithmetic of ``sample_ellipse`` and of the conic's
+    gradient ``x C[:2, :2]^T + C[:2, 2]`` (one small product per ellipse, as alone), for all
+    ellipses at once."""
+    trig = [_profile_trig(c) for c in counts]
+    cos_t = np.concatenate([t[0] for t in trig]) if len(seeds) > 1 else trig[0][0]
+    sin_t = np.concatenate([t[1] for t in trig]) if len(seeds) > 1 else trig[0][1]
+    params = np.array([[e.center[0], e.center[1], e.major, e.minor, e.angle] for _, e, _ in seeds])
+    C, _ = normalize_conics(np.array([c for c, _, _ in seeds]).reshape(-1, 3, 3))
+    per = np.repeat(np.arange(len(seeds)), counts)
+    angle = params[:, 4]
+    ca, sa = np.cos(angle)[per], np.sin(angle)[per]
+    x = params[per, 2] * cos_t
+    y = params[per, 3] * sin_t
+    base = np.column_stack([params[per, 0] + ca * x - sa * y, params[per, 1] + sa * x + ca * y])
+    bounds = np.concatenate([[0], np.cumsum(counts)]).tolist()
+    normal = np.empty_like(base)
+    for i in range(len(seeds)):
+        normal[bounds[i] : bounds[i + 1]] = base[bounds[i] : bounds[i + 1]] @ C[i, :2, :2].T + C[i, :2, 2]
+    normal /= np.sqrt(normal[:, 0] * normal[:, 0] + normal[:, 1] * normal[:, 1])[:, None]
+    return base, normal
+
+
 def edge_points_along_normals(
     data: ImageData, conic: np.ndarray, polarity: Polarity, half_width: float, contrast_threshold: float, max_misalignment: float,
     max_profiles: int = _MAX_SAMPLES, ellipse: EllipseParameters | None = None,
@@ -113,13 +137,6 @@ def _edge_points_batch(
     most of the cost for one ellipse), the results split per ellipse."""
     counts = [min(max(int(round(perimeter(e))), 24), max_profiles) for _, e, _ in seeds]
     thetas = [profile_angles(c) for c in counts]
-    trig = [_profile_trig(c) for c in counts]
-    cos_t = np.concatenate([t[0] for t in trig]) if len(seeds) > 1 else trig[0][0]
-    sin_t = np.concatenate([t[1] for t in trig]) if len(seeds) > 1 else trig[0][1]
-    # per-profile ellipse parameters, to place the profiles of all ellipses at once (the same
-    # arithmetic as sample_ellipse)
-    params = np.array([[e.center[0], e.center[1], e.major, e.minor, e.angle] for _, e, _ in seeds])
-    C, _ = normalize_conics(np.array([c for c, _, _ in seeds]).reshape(-1, 3, 3))
     sign_of = np.array([1.0 if p is Polarity.DARK_INSIDE else -1.0 for _, _, p in seeds])
     grids = {w: _profile_grid(float(w)) for w in dict.fromkeys(half_widths)}
     width = max(len(g[0]) for g in grids.values())
@@ -132,17 +149,7 @@ def _edge_points_batch(
     seed_window = np.array([window_of[w] for w in half_widths])
     window = seed_window[per]
     offsets, inner, length = padded[window], padded_inner[window], lengths[window]
-    angle = params[:, 4]
-    ca, sa = np.cos(angle)[per], np.sin(angle)[per]
-    x = params[per, 2] * cos_t
-    y = params[per, 3] * sin_t
-    base = np.column_stack([params[per, 0] + ca * x - sa * y, params[per, 1] + sa * x + ca * y])
-    # gradient of the quadratic form: outward (inside < 0); one small product per ellipse, as alone
-    bounds = np.concatenate([[0], np.cumsum(counts)]).tolist()
-    normal = np.empty_like(base)
-    for i in range(len(seeds)):
-        normal[bounds[i] : bounds[i + 1]] = base[bounds[i] : bounds[i + 1]] @ C[i, :2, :2].T + C[i, :2, 2]
-    normal /= np.sqrt(normal[:, 0] * normal[:, 0] + normal[:, 1] * normal[:, 1])[:, None]
+    base, normal = profile_points(seeds, counts)
     sign = sign_of[per]
     rows = np.arange(len(per))
     index = np.arange(width)[None, :]

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import betainc
 
-from fgloc.geometry.conics import EllipseParameters, normalize_conic, sample_ellipse
-from vision.ellipse.refine import RefinedEllipse, perimeter, profile_angles
+from fgloc.geometry.conics import EllipseParameters
+from vision.ellipse.refine import RefinedEllipse, perimeter, profile_points
 from vision.ellipse.sampling import ImageData, bilinear_many
 from vision.ellipse.types import DetectorConfig, Polarity
 
@@ -92,24 +92,14 @@ def _quick_supports(
 ) -> list[float]:
     if not seeds:
         return []
-    counts, bases, normals, signs = [], [], [], []
-    for conic, ellipse, polarity in seeds:
-        count = min(max(int(round(perimeter(ellipse))), 16), 96)
-        base = sample_ellipse(ellipse, profile_angles(count))
-        C = normalize_conic(conic)
-        normal = base @ C[:2, :2].T + C[:2, 2]
-        normal /= np.sqrt(normal[:, 0] * normal[:, 0] + normal[:, 1] * normal[:, 1])[:, None]
-        counts.append(count)
-        bases.append(base)
-        normals.append(normal)
-        signs.append(1.0 if polarity is Polarity.DARK_INSIDE else -1.0)
-    base, normal = np.concatenate(bases), np.concatenate(normals)
-    sign = np.repeat(np.array(signs), counts)[:, None]
+    counts = [min(max(int(round(perimeter(ellipse))), 16), 96) for _, ellipse, _ in seeds]
+    base, normal = profile_points(seeds, counts)
+    sign = np.repeat(np.array([1.0 if polarity is Polarity.DARK_INSIDE else -1.0 for _, _, polarity in seeds]), counts)[:, None]
     offsets = _QUICK_OFFSETS
     px = base[:, None, 0] + offsets[None, :] * normal[:, None, 0]
     py = base[:, None, 1] + offsets[None, :] * normal[:, None, 1]
     gx, gy = bilinear_many((data.gx, data.gy), px, py)
     along = sign * (gx * normal[:, None, 0] + gy * normal[:, None, 1])
     good = np.any((along >= np.cos(config.max_gradient_misalignment) * np.hypot(gx, gy)) & (along >= gradient_threshold), axis=1)
-    ends = np.cumsum([0] + counts)
-    return [np.count_nonzero(good[ends[i] : ends[i + 1]]) / counts[i] for i in range(len(seeds))]
+    supported = np.add.reduceat(good.astype(np.int64), np.concatenate([[0], np.cumsum(counts)[:-1]]))
+    return [int(k) / n for k, n in zip(supported, counts)]
