@@ -59,6 +59,21 @@ def test_batch_beats_a_loose_bound_and_its_sigmas_are_honest(simulation, batch) 
     assert abs(batch.trajectory.columns["rope_length"][-1] - truth.columns["rope_length"][-1]) < 0.1
 
 
+def test_batch_recovers_the_camera_time_offset() -> None:
+    # 6 ms: the camera turns with the UAV and the bird yaws (0.4 rad/s) during it. Without the
+    # bird's turn over the offset and with camera rates from +-10 ms of the noisy UAV solution the
+    # batch put it at 0.2 / -0.5 ms (sigma 0.4 ms) on this flight; now within a fraction of a sigma.
+    scenario = load_scenario("flight2").with_duration(20.0)
+    scenario = replace(scenario, errors=replace(scenario.errors, time_offset=(0.006, 0.006)))
+    simulation = simulate(scenario, seed=7)
+    result = run_smoother(simulation.flight, SmootherMethod.BATCH, SmootherOptions())
+    middle = len(result.trajectory.t) // 2
+    estimate = result.trajectory.columns["time_offset"][middle]
+    sigma = result.trajectory.std["time_offset"][middle]
+    assert abs(estimate - simulation.hidden.time_offset) < max(4.0 * sigma, 1e-3)
+    assert sigma < 1.5e-3
+
+
 def test_fixed_lag_runs_with_head_and_lagged_estimates(simulation) -> None:
     flight = simulation.flight
     result = run_smoother(flight, SmootherMethod.FIXED_LAG, SmootherOptions(lag=1.0))
