@@ -165,6 +165,12 @@ def sampson_distances(C: np.ndarray, points: np.ndarray) -> np.ndarray:
     return np.abs(value) / np.maximum(norm, 1e-300)
 
 
+_SINGLE_UP_TO = 2  # sets up to which the batched functions call the single ones (faster, same values)
+_ROW_FACTORS = np.array([[0.5], [-1.0], [0.5]])
+_CONIC_INDEX = np.array([0, 1, 3, 1, 2, 4, 3, 4, 5])
+_CONIC_FACTORS = np.array([1.0, 0.5, 0.5, 0.5, 1.0, 0.5, 0.5, 0.5, 1.0])
+
+
 def _scatter_matrices(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
     """Halir-Flusser scatter matrices ``S1, S2, S3`` of (N, 2) points after centring and scaling
     (Hartley-style), with the mean and the scale used."""
@@ -236,7 +242,7 @@ def fit_ellipse(points: np.ndarray) -> np.ndarray:
     except np.linalg.LinAlgError as error:
         raise GeometryError("ellipse fit: degenerate point set") from error
     M = S1 + S2 @ T
-    M = np.array([M[2] / 2.0, -M[1], M[0] / 2.0])
+    M = M[[2, 1, 0]] * _ROW_FACTORS  # rows M2 / 2, -M1, M0 / 2 (exact scalings)
     eigenvalues, eigenvectors = np.linalg.eig(M)
     eigenvectors = np.real(eigenvectors)
     condition = 4.0 * eigenvectors[0] * eigenvectors[2] - eigenvectors[1] ** 2
@@ -245,8 +251,8 @@ def fit_ellipse(points: np.ndarray) -> np.ndarray:
         raise GeometryError("ellipse fit: no elliptical solution")
     a1 = eigenvectors[:, valid[np.argmin(np.abs(np.real(eigenvalues[valid])))]]
     a2 = T @ a1
-    A, B, Cc, D, E, F = a1[0], a1[1], a1[2], a2[0], a2[1], a2[2]
-    conic_scaled = np.array([[A, B / 2.0, D / 2.0], [B / 2.0, Cc, E / 2.0], [D / 2.0, E / 2.0, F]])
+    # [[A, B/2, D/2], [B/2, C, E/2], [D/2, E/2, F]] from (A, B, C) = a1, (D, E, F) = a2
+    conic_scaled = (np.concatenate([a1, a2])[_CONIC_INDEX] * _CONIC_FACTORS).reshape(3, 3)
     H = np.array([[scale, 0.0, -scale * mean[0]], [0.0, scale, -scale * mean[1]], [0.0, 0.0, 1.0]])
     return normalize_conic(H.T @ conic_scaled @ H)
 
@@ -335,12 +341,6 @@ def normalize_conics(conics: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         C = sign[:, None, None] * C / norm[:, None, None]
     C[~ok] = np.nan
     return C, ok
-
-
-_SINGLE_UP_TO = 2  # sets up to which the batched functions call the single ones (faster, same values)
-_ROW_FACTORS = np.array([[0.5], [-1.0], [0.5]])
-_CONIC_INDEX = np.array([0, 1, 3, 1, 2, 4, 3, 4, 5])
-_CONIC_FACTORS = np.array([1.0, 0.5, 0.5, 0.5, 1.0, 0.5, 0.5, 0.5, 1.0])
 
 
 def fit_ellipses_batched(point_sets: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
