@@ -83,6 +83,10 @@ def _profile_grid(half_width: float) -> tuple[np.ndarray, np.ndarray, np.ndarray
     """Offsets along a profile, the mask of the searched window and the sample indices (cached per
     half width, of which a refinement uses a handful)."""
     offsets = np.arange(-half_width - 1.0, half_width + 1.0 + 1e-9, _STEP)
+    # (the sample at -half_width is in the window or not by the rounding of -half_width - 1 + 1: a
+    # last-bit change of an ellipse's semi-minor axis, hence of any arithmetic upstream, changes
+    # the window of small ellipses and their refined edges; the batched stages keep every value
+    # bit for bit for that reason)
     inner = np.abs(offsets) <= half_width
     index = np.arange(len(offsets))[None, :]
     for array in (offsets, inner, index):
