@@ -30,23 +30,31 @@ def test_degraded_scenario_reaches_the_filter(degraded_flight):
     assert np.degrees(degraded_flight.config.ahrs.roll_pitch_sigma) == pytest.approx(2.5)
 
 
-def test_both_methods_run_and_manifold_not_worse(degraded_flight):
-    # The paper's measurement front-end (the conic's own normal, edge noise only), as the
-    # manifold_vs_vector benchmark was measured: the comparison is of the filters on identical fixes.
-    # (On this 20 s flight the attitude comparison is seed-sensitive: seed 4 gives 4.4 deg manifold vs
-    # 2.5 deg baseline with either front-end; with the UKF's default fixes seed 3 gives 0.38 vs 0.13.)
+def test_both_methods_survive_a_degraded_ahrs(degraded_flight):
+    # Which of the two wins under large attitude uncertainty depends on the seed (seed 4 of this 20 s
+    # flight: 4.4 deg manifold vs 2.5 deg baseline; benchmarks/manifold_vs_vector.py has the table
+    # over seeds), so the test asserts what holds for every seed: both stay finite and neither
+    # diverges, on identical fixes (the paper's front-end).
     options = FilterOptions(measurements=MeasurementOptions())
-    results = {m: run_filter(degraded_flight, m, options) for m in (FilterMethod.UKF, FilterMethod.UKF_VECTOR)}
-    rmse, att = {}, {}
-    for method, result in results.items():
-        assert np.all(np.isfinite(result.trajectory.position))
+    for method in (FilterMethod.UKF, FilterMethod.UKF_VECTOR):
+        result = run_filter(degraded_flight, method, options)
+        assert np.all(np.isfinite(result.trajectory.position)), method
         t_min = float(result.trajectory.t[0]) + 5.0
-        rmse[method] = metrics.rmse_3d(result.trajectory, degraded_flight.truth, t_min=t_min)
-        att[method] = float(np.mean(metrics.rotation_error_deg(result.trajectory, degraded_flight.truth, t_min=t_min)))
-        assert rmse[method] < 0.5, (method, rmse[method])  # neither diverges
-    # Margins for this seed's fixes (see above: not a seed-independent claim).
-    assert rmse[FilterMethod.UKF] <= 1.25 * rmse[FilterMethod.UKF_VECTOR] + 0.005, rmse
-    assert att[FilterMethod.UKF] <= 1.25 * att[FilterMethod.UKF_VECTOR] + 0.05, att
+        assert metrics.rmse_3d(result.trajectory, degraded_flight.truth, t_min=t_min) < 0.5, method
+        assert float(np.max(metrics.rotation_error_deg(result.trajectory, degraded_flight.truth, t_min=t_min))) < 20.0
+
+
+def test_manifold_and_vector_agree_on_default_sensors():
+    # With an AHRS-quality attitude the concentrated Gaussian is nearly flat, so the two
+    # parametrizations must give the same estimate (measured: to 0.1 mm on flight3, 180 s).
+    from fgloc.sim import load_scenario, simulate
+
+    flight = simulate(load_scenario("flight3"), seed=5, duration=12.0).flight
+    manifold = run_filter(flight, FilterMethod.UKF, FilterOptions()).trajectory
+    vector = run_filter(flight, FilterMethod.UKF_VECTOR, FilterOptions()).trajectory
+    np.testing.assert_allclose(manifold.t, vector.t)
+    difference = np.linalg.norm(manifold.position - vector.position, axis=1)
+    assert float(np.sqrt(np.mean(difference**2))) < 2e-3, float(np.sqrt(np.mean(difference**2)))
 
 
 def test_initial_attitude_options(degraded_flight):
