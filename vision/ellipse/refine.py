@@ -301,12 +301,36 @@ def refine_ellipse(
     return refine_ellipses(data, [(conic, ellipse, polarity)], config, contrast_threshold)[0]
 
 
+def _inside_fractions(ellipses: list[EllipseParameters], shape: tuple[int, int], max_profiles: int) -> np.ndarray:
+    """Fraction of each ellipse's profile points (at the count of a full pass) inside the image. A
+    profile counts as seen only when its whole window is inside, so this bounds the fraction of
+    seen profiles from above for the same ellipse."""
+    counts = [min(max(int(round(perimeter(e))), 24), max_profiles) for e in ellipses]
+    trig = [_profile_trig(c) for c in counts]
+    cos_t = np.concatenate([t[0] for t in trig])
+    sin_t = np.concatenate([t[1] for t in trig])
+    params = np.array([[e.center[0], e.center[1], e.major, e.minor, e.angle] for e in ellipses])
+    per = np.repeat(np.arange(len(ellipses)), counts)
+    ca, sa = np.cos(params[per, 4]), np.sin(params[per, 4])
+    x = params[per, 2] * cos_t
+    y = params[per, 3] * sin_t
+    u = params[per, 0] + ca * x - sa * y
+    v = params[per, 1] + sa * x + ca * y
+    h, w = shape
+    inside = (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
+    return np.bincount(per, weights=inside, minlength=len(ellipses)) / np.asarray(counts)
+
+
 def refine_ellipses(
     data: ImageData, seeds: list[tuple[np.ndarray, EllipseParameters, Polarity]], config: DetectorConfig, contrast_threshold: float,
+    min_inside_fraction: float = 0.0,
 ) -> list[RefinedEllipse | None]:
     """:func:`refine_ellipse` of several ellipses (conic, its parameters, polarity) at once: each
     goes through exactly its own passes, but the profiles of all ellipses in the same pass with the
-    same window are sampled and searched together, and their robust fits run together."""
+    same window are sampled and searched together, and their robust fits run together.
+    ``min_inside_fraction``: an ellipse whose fit after a pass leaves less than this fraction of
+    its perimeter inside the image is given up (None) instead of refined further (validation
+    rejects such an ellipse: :attr:`DetectorConfig.min_inside_fraction`)."""
     conics = [seed[0] for seed in seeds]
     ellipses = [seed[1] for seed in seeds]
     last: list[tuple | None] = [None] * len(seeds)  # each one's latest fit; records are built at the end
@@ -359,6 +383,16 @@ def refine_ellipses(
             conics[i], ellipses[i] = new_conic, new_ellipse
             if not (iteration > 0 and moved < 0.02):  # else converged: a next pass would move the centre by far less than its noise
                 still.append(i)
+        if min_inside_fraction > 0.0 and still and iteration + 1 < config.refine_iterations:
+            # Border-cut ellipses (a neighbour marker half outside a patch) would be refined in
+            # full only to fail validation's visibility test; the fit after a pass is close to the
+            # final one, and this bound ignores the profile windows (which validation's count
+            # includes), so it gives up only on ellipses well outside.
+            visible = _inside_fractions([ellipses[i] for i in still], data.shape, _MAX_SAMPLES)
+            for i, fraction in zip(list(still), visible):
+                if fraction < min_inside_fraction:
+                    alive[i] = False
+                    still.remove(i)
         running = sorted(still)
     done = [i for i in range(len(seeds)) if alive[i] and last[i] is not None]
     results: list[RefinedEllipse | None] = [None] * len(seeds)
