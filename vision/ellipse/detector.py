@@ -131,7 +131,7 @@ def detect_ellipses(
     gradient_threshold = 0.15 * contrast_threshold
     # (segments too weak to be linked are dropped inside the analysis, before their shape statistics)
     min_strength = config.segment_strength * contrast_threshold
-    segments = analyse_segments(run_lsd(gray_u8, config), data, config, min_strength=min_strength)
+    segments = analyse_segments(run_lsd(gray_u8, config, config.lsd_gradient_floor * min_strength), data, config, min_strength=min_strength)
     arcs = link_arcs(segments, config, min_strength=min_strength)
     candidates = cluster_candidates(group_and_fit(arcs, config, shape), config)
     accepted: list[tuple[float, RefinedEllipse, Polarity]] = []
@@ -143,7 +143,7 @@ def detect_ellipses(
     # less than one refinement at a time.
     supported = [support >= config.min_support for support in quick_supports(data, queue, config, gradient_threshold)]
     seeds = [(c.conic, c.ellipse, c.polarity) for c, ok in zip(queue, supported) if ok]
-    refinements = iter(refine_ellipses(data, seeds, config, contrast_threshold))
+    refinements = iter(refine_ellipses(data, seeds, config, contrast_threshold, config.min_inside_fraction))
     for candidate, ok in zip(queue, supported):
         refined = next(refinements) if ok else None
         if any(polarity is candidate.polarity and _same_ellipse(e, candidate.ellipse) for e, polarity in tried):

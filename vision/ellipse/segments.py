@@ -79,14 +79,24 @@ def cross2(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
 
 
-def run_lsd(gray_u8: np.ndarray, config: DetectorConfig) -> np.ndarray:
+_LSD_QUANT = 2.0  # OpenCV's defaults (those of the LSD paper)
+_LSD_ANGLE = np.deg2rad(22.5)
+
+
+def run_lsd(gray_u8: np.ndarray, config: DetectorConfig, min_gradient: float = 0.0) -> np.ndarray:
     """LSD segments ``(N, 4)`` as ``x0, y0, x1, y1`` (OpenCV's detector, standard refinement, which
     splits curved regions into shorter, straighter pieces). With ``config.lsd_upsample = k > 1``
     LSD runs on the image enlarged k times (bilinear) and the segments are mapped back: LSD's
     a-contrario test rejects the few-pixel segments of ellipses only ~5 px across, which it accepts
-    when they are k times longer."""
-    lsd = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD, config.lsd_scale)
+    when they are k times longer. ``min_gradient``: pixels with a weaker gradient norm (gray levels
+    per px) start or join no region."""
     k = int(config.lsd_upsample)
+    # LSD grows regions only over pixels whose gradient norm exceeds rho = quant / sin(ang_th)
+    # (quant = 2: 8-bit quantization). Pixels far weaker than any edge the detector will link are
+    # ground texture: a floor of ``min_gradient`` (gray levels per px of the input image, per
+    # enlarged px below) on rho saves growing their regions; LSD is otherwise as by default.
+    quant = max(_LSD_QUANT, min_gradient / max(k, 1) * np.sin(_LSD_ANGLE))
+    lsd = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD, config.lsd_scale, 0.6, quant, np.rad2deg(_LSD_ANGLE))
     image = gray_u8 if k <= 1 else cv2.resize(gray_u8, None, fx=k, fy=k, interpolation=cv2.INTER_LINEAR)
     if config.lsd_presmooth > 0:
         # Light smoothing stops LSD growing regions on pixel noise (fewer, cleaner segments, about

@@ -45,6 +45,10 @@ class DetectorConfig:
     # Line segments (OpenCV's LSD; scale 1 keeps small ellipses, refine STD splits curved regions).
     lsd_scale: float = 1.0
     lsd_presmooth: float = 0.8  # Gaussian sigma (px) applied to LSD's input only
+    # LSD ignores pixels whose gradient is below this fraction of `segment_strength`'s floor: the
+    # ridge of a linkable edge and its flanks a pixel either side (>= 60 % of the peak for a blur
+    # of sigma >= 1 px) stay above it.
+    lsd_gradient_floor: float = 0.5
     lsd_upsample: int = 1  # 2 finds ellipses ~5 px across (e.g. markers in a whole 676x380 frame), 4x the LSD time
     min_segment_length: float = 3.5
     # Curved segments weaker than this fraction of the edge contrast threshold (peak gradient per
