@@ -35,10 +35,22 @@ after settling > ``--diverge`` m), numerical repairs, gated/forced counts, runti
 noisy: 2 shared cores). Seeds are paired: the table also gives the per-seed difference
 vector minus manifold.
 
-    .venv/bin/python benchmarks/manifold_vs_vector.py [--seeds 3 11 12 13 21] [--duration S] [--cache DIR]
-        [--methods paper mean reset mean+reset vector] [--conditions ...]
+Sigma-point spread (``--alpha``, ``--beta``, ``--kappa``; default: :class:`UnscentedParameters`'
+alpha 0.1, beta 2, kappa 0): the Merwe scaling parameters, applied to every method of the run, the
+manifold variants and the vector baseline alike (the baseline's ``MerweScaledSigmaPoints`` reads
+``FilterOptions.unscented``). The sigma points sit at ``+-sqrt(n + lambda) = +-alpha sqrt(n + kappa)``
+standard deviations: on flight3 (two markers) n = 19 for the manifold filter's tangent space and 20 for
+the baseline's quaternion state, so alpha 0.1 puts them at about +-0.44 sigma (almost a
+central-difference linearization), alpha 0.5 at +-2.2 sigma and alpha 1 (kappa 0) at +-4.4 sigma.
+A run with non-default values carries them in every record (``alpha``, ``beta``, ``kappa``) and in
+the method label (e.g. ``vector (ukf-vector) [alpha 1]``), so runs at several spreads can share one
+JSON (``--update`` or ``--merge``).
 
-Writes ``benchmarks/results/manifold_vs_vector.json`` and prints Markdown tables.
+    .venv/bin/python benchmarks/manifold_vs_vector.py [--seeds 3 11 12 13 21] [--duration S] [--cache DIR]
+        [--methods paper mean reset mean+reset vector] [--conditions ...] [--alpha A --beta B --kappa K]
+        [--out FILE] [--update] [--merge PART.json ...]
+
+Writes ``benchmarks/results/manifold_vs_vector.json`` (or ``--out``) and prints Markdown tables.
 """
 
 from __future__ import annotations
@@ -80,6 +92,30 @@ METHODS = {
 DEFAULT_METHODS = ["paper", "mean", "reset", "mean+reset", "vector"]
 SCENARIO_OF = {"default": "flight3", "degraded-ahrs": str(DEGRADED), "initial-error": "flight3",
                "degraded+initial": str(DEGRADED), "no-heading-ahrs": str(NO_HEADING)}
+
+
+_DEFAULT_UT = UnscentedParameters()
+
+
+def spread_of(record: dict) -> tuple[float, float, float]:
+    """``(alpha, beta, kappa)`` of a run record (records written before the option had the defaults)."""
+    return tuple(float(record.get(k, getattr(_DEFAULT_UT, k))) for k in ("alpha", "beta", "kappa"))
+
+
+def spread_suffix(alpha: float, beta: float, kappa: float) -> str:
+    """Label suffix naming the non-default UT parameters ('' for the defaults: old labels unchanged)."""
+    parts = [f"{name} {value:g}" for name, value, default in
+             (("alpha", alpha, _DEFAULT_UT.alpha), ("beta", beta, _DEFAULT_UT.beta), ("kappa", kappa, _DEFAULT_UT.kappa))
+             if value != default]
+    return f" [{', '.join(parts)}]" if parts else ""
+
+
+def _method_order(runs: list[dict]) -> list[str]:
+    """Method labels in METHODS order, then by spread."""
+    keys = list(METHODS)
+    ordered = sorted(runs, key=lambda r: (keys.index(r["method_key"]) if r.get("method_key") in keys else len(keys),
+                                          spread_of(r)))
+    return list(dict.fromkeys(r["method"] for r in ordered))
 
 
 def _flight(cache: Path, scenario: str, seed: int, duration: float | None):
@@ -153,7 +189,7 @@ def summary_markdown(runs: list[dict], conditions: list[str]) -> str:
              "att. after settle mean / max (deg) | final heading err. mean / max (deg) | max 3D after settle (m) | "
              "pooled NEES [95 % band] | NEES in band | repairs | gated fixes | runtime (s) |",
              "|---|---|---:|---:|---|---|---:|---:|---:|---:|---|---:|---:|---:|---:|"]
-    labels = [v[0] for v in METHODS.values() if any(r["method"] == v[0] for r in runs)]
+    labels = _method_order(runs)
     for c in conditions:
         for label in labels:
             mine = [r for r in runs if r["condition"] == c and r["method"] == label]
@@ -178,27 +214,29 @@ def summary_markdown(runs: list[dict], conditions: list[str]) -> str:
 
 
 def paired_markdown(runs: list[dict], conditions: list[str]) -> str:
-    """Per seed: ME Up, 3D RMSE and settled attitude error of both, and vector minus manifold."""
+    """Per seed and spread (alpha, beta, kappa): ME Up, 3D RMSE and settled attitude error of Algorithm 1
+    and the vector baseline at the same spread, and vector minus manifold."""
     lines = ["| Condition | seed | ME E/N/U manifold (m) | ME E/N/U vector (m) | RMSE 3D manifold / vector (m) | "
              "att. after settle manifold / vector (deg) | NEES manifold / vector | d ME Up (mm) | d RMSE 3D (mm) |",
              "|---|---:|---|---|---|---|---|---:|---:|"]
-    labels = [METHODS["paper"][0], METHODS["vector"][0]]
-    for c in conditions:
-        for seed in dict.fromkeys(r["seed"] for r in runs if r["condition"] == c):
-            pair = {r["method"]: r for r in runs if r["condition"] == c and r["seed"] == seed}
-            if len(pair) < 2:
-                continue
-            if labels[0] not in pair or labels[1] not in pair:
-                continue
-            a, b = pair[labels[0]], pair[labels[1]]
-            if a["failed"] or b["failed"]:
-                lines.append(f"| {c} | {seed} | {'failed' if a['failed'] else '-'} | {'failed' if b['failed'] else '-'} | | | | | |")
-                continue
-            f = lambda me: " / ".join(f"{v:.4f}" for v in me)  # noqa: E731
-            lines.append(
-                f"| {c} | {seed} | {f(a['me'])} | {f(b['me'])} | {a['rmse_3d']:.4f} / {b['rmse_3d']:.4f} | "
-                f"{a['att_settled_mean_deg']:.3f} / {b['att_settled_mean_deg']:.3f} | {a['nees']:.2f} / {b['nees']:.2f} | "
-                f"{1000 * (b['me'][2] - a['me'][2]):+.1f} | {1000 * (b['rmse_3d'] - a['rmse_3d']):+.1f} |")
+    for spread in sorted(dict.fromkeys(spread_of(r) for r in runs)):
+        suffix = spread_suffix(*spread)
+        labels = [METHODS["paper"][0] + suffix, METHODS["vector"][0] + suffix]
+        for c in conditions:
+            for seed in dict.fromkeys(r["seed"] for r in runs if r["condition"] == c):
+                pair = {r["method"]: r for r in runs if r["condition"] == c and r["seed"] == seed}
+                if labels[0] not in pair or labels[1] not in pair:
+                    continue
+                a, b = pair[labels[0]], pair[labels[1]]
+                c_label = c + suffix
+                if a["failed"] or b["failed"]:
+                    lines.append(f"| {c_label} | {seed} | {'failed' if a['failed'] else '-'} | {'failed' if b['failed'] else '-'} | | | | | |")
+                    continue
+                f = lambda me: " / ".join(f"{v:.4f}" for v in me)  # noqa: E731
+                lines.append(
+                    f"| {c_label} | {seed} | {f(a['me'])} | {f(b['me'])} | {a['rmse_3d']:.4f} / {b['rmse_3d']:.4f} | "
+                    f"{a['att_settled_mean_deg']:.3f} / {b['att_settled_mean_deg']:.3f} | {a['nees']:.2f} / {b['nees']:.2f} | "
+                    f"{1000 * (b['me'][2] - a['me'][2]):+.1f} | {1000 * (b['rmse_3d'] - a['rmse_3d']):+.1f} |")
     return "\n".join(lines)
 
 
@@ -211,24 +249,38 @@ def main() -> None:
     parser.add_argument("--initial-error-deg", type=float, default=30.0)
     parser.add_argument("--conditions", nargs="+", default=list(SCENARIO_OF), choices=list(SCENARIO_OF))
     parser.add_argument("--methods", nargs="+", default=DEFAULT_METHODS, choices=list(METHODS))
+    parser.add_argument("--alpha", type=float, default=_DEFAULT_UT.alpha,
+                        help="UT spread alpha for every method of the run (default %(default)s)")
+    parser.add_argument("--beta", type=float, default=_DEFAULT_UT.beta, help="UT beta (default %(default)s)")
+    parser.add_argument("--kappa", type=float, default=_DEFAULT_UT.kappa, help="UT kappa (default %(default)s)")
+    parser.add_argument("--merge", nargs="+", type=Path, default=None,
+                        help="run nothing: merge the runs of --methods and --conditions in these result files (later "
+                             "files replace runs of the same condition, seed and method label) into --out, print the tables")
     parser.add_argument("--update", action="store_true",
                         help="merge into the existing --out file: replace its runs of the same condition, seed and "
                              "method, keep the others (run one method without rerunning the rest)")
     parser.add_argument("--out", type=Path, default=RESULTS, help="JSON results (default: benchmarks/results/manifold_vs_vector.json)")
     parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "fgloc_manifold_vs_vector")
     args = parser.parse_args()
+    if args.merge:
+        _merge(args.merge, args.out, args.methods, args.conditions)
+        return
+    spread = {"alpha": args.alpha, "beta": args.beta, "kappa": args.kappa}
+    suffix = spread_suffix(args.alpha, args.beta, args.kappa)
     runs = []
     for condition in args.conditions:
         for seed in args.seeds:
             flight = _flight(args.cache, SCENARIO_OF[condition], seed, args.duration)
-            options = FilterOptions()
+            # One set of UT parameters for every method: the vector baseline reads options.unscented.
+            options = FilterOptions(unscented=replace(FilterOptions().unscented, **spread))
             if "initial" in condition:
                 options = replace(options, initial_attitude_error=initial_error(seed, args.initial_error_deg),
                                   initial_attitude_sigma=float(np.radians(args.initial_error_deg)))
             for key in args.methods:
                 label, method, unscented = METHODS[key]
-                record = {"condition": condition, "seed": seed, "method": label, "method_key": key}
-                run_options = options if unscented is None else replace(options, unscented=unscented)
+                label = label + suffix
+                record = {"condition": condition, "seed": seed, "method": label, "method_key": key, **spread}
+                run_options = options if unscented is None else replace(options, unscented=replace(unscented, **spread))
                 try:
                     record.update(score(run_filter(flight, method, run_options), flight, args.settle, args.diverge))
                 except Exception as error:  # a failure is a result here, not a crash of the benchmark
@@ -238,7 +290,7 @@ def main() -> None:
                 r = record
                 text = (f"ME {np.round(r['me'], 4)} heading {r['heading_initial_deg']:.1f} -> {r['heading_final_deg']:.2f} deg att {r['att_settled_mean_deg']:.3f}/{r['att_settled_max_deg']:.3f} deg "
                         f"NEES {r['nees']:.2f} max3D {r['max_3d_settled']:.3f} ({r['runtime_s']:.1f} s)") if not r["failed"] else r.get("error", "non-finite")
-                print(f"{condition:>17} seed {seed:>3} {label:>24}: {text}", flush=True)
+                print(f"{condition:>17} seed {seed:>3} {label:>36}: {text}", flush=True)
     if args.update and args.out.is_file():
         previous = json.loads(args.out.read_text())
         mine = {(r["condition"], r["seed"], r["method"]) for r in runs}
@@ -256,6 +308,33 @@ def main() -> None:
     print("\nPer seed, Algorithm 1 against the vector baseline (d = vector minus manifold; positive = manifold better)\n")
     print(paired_markdown(runs, args.conditions))
     print(f"\n-> {args.out}")
+
+
+def _merge(parts: list[Path], out: Path, methods: list[str], conditions: list[str]) -> None:
+    """Merge the runs of ``methods`` (keys) and ``conditions`` in result files (the runs of later files
+    replace those of the same condition, seed and method label), write ``out`` with the first file's
+    settings and the union of the kept methods/conditions/seeds."""
+    merged: dict = {}
+    runs: dict = {}
+    for part in parts:
+        data = json.loads(part.read_text())
+        if not merged:
+            merged = {k: v for k, v in data.items() if k not in ("runs", "methods", "conditions", "seeds", "commit")}
+        kept = [r for r in data["runs"] if r.get("method_key") in methods and r["condition"] in conditions]
+        for k, field in (("methods", "method_key"), ("conditions", "condition")):
+            merged[k] = list(dict.fromkeys(merged.get(k, []) + [r[field] for r in kept]))
+        merged["seeds"] = sorted(set(merged.get("seeds", [])) | {r["seed"] for r in kept})
+        merged.setdefault("parts", []).append({"file": part.name, "commit": data.get("commit")})
+        for r in kept:
+            runs[(r["condition"], r["seed"], r["method"])] = r
+    merged["runs"] = list(runs.values())
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(merged, indent=1, default=float))
+    conditions = [c for c in SCENARIO_OF if c in merged["conditions"]]
+    print(summary_markdown(merged["runs"], conditions))
+    print("\nPer seed, Algorithm 1 against the vector baseline at the same spread (d = vector minus manifold)\n")
+    print(paired_markdown(merged["runs"], conditions))
+    print(f"\n-> {out}")
 
 
 if __name__ == "__main__":
