@@ -210,3 +210,50 @@ def test_fast_statistics_of_validation_and_refinement_match_scipy_and_numpy():
         for i in range(31):
             expected = float(np.median(values[labels == i])) if np.any(labels == i) else 0.0
             assert medians[i] == expected
+
+
+def test_lsd_gradient_floor_drops_texture_keeps_the_edge():
+    """Pixels below the floor grow no LSD region: weak texture yields (almost) no segments, while a
+    strong disc edge is still covered by curved segments."""
+    rng = np.random.default_rng(3)
+    image = np.full((200, 200), 128.0)
+    cv2.circle(image, (100, 100), 40, 30, -1, cv2.LINE_AA)
+    texture = cv2.GaussianBlur(rng.normal(0, 40, image.shape), (0, 0), 1.5)  # gradients up to ~8 / px
+    image = np.clip(cv2.GaussianBlur(image, (0, 0), 1.0) + texture, 0, 255).astype(np.uint8)
+    config = DetectorConfig()
+    data = prepare_image(image)
+    plain, floored = run_lsd(image, config), run_lsd(image, config, 12.0)
+    def on_circle(lines: np.ndarray) -> np.ndarray:
+        mid = 0.5 * (lines[:, :2] + lines[:, 2:])
+        return np.abs(np.linalg.norm(mid - [100, 100], axis=1) - 40) < 2.5
+
+    assert np.count_nonzero(~on_circle(plain)) >= 20 and np.count_nonzero(~on_circle(floored)) <= 3
+    kept = analyse_segments(floored, data, config)
+    mid = 0.5 * (kept.p0 + kept.p1)
+    ring = np.abs(np.linalg.norm(mid - [100, 100], axis=1) - 40) < 2.5
+    assert kept.length[ring].sum() >= 0.8 * 2 * np.pi * 40  # the edge is still covered
+
+
+def test_refinement_gives_up_on_an_ellipse_mostly_outside():
+    """A disc mostly outside the patch: refined in full it fails validation's visibility test; with
+    that fraction given, the refinement stops early (None). A disc inside is refined either way."""
+    from vision.ellipse.refine import refine_ellipses
+    from vision.ellipse.validation import validate
+
+    image = np.full((120, 120), 210.0)
+    cv2.circle(image, (60, 60), 20, 30, -1, cv2.LINE_AA)
+    cv2.circle(image, (128, 30), 22, 30, -1, cv2.LINE_AA)  # ~60 % of its edge outside the patch
+    image = cv2.GaussianBlur(image, (0, 0), 1.0).astype(np.uint8)
+    data = prepare_image(image)
+    config = DetectorConfig()
+    seeds = []
+    for (u, v), r in (((60.4, 59.7), 20.5), ((127.6, 30.3), 21.6)):
+        e = EllipseParameters((u, v), r, r * 0.98, 0.3)
+        seeds.append((ellipse_to_conic(e), e, Polarity.DARK_INSIDE))
+    full = refine_ellipses(data, seeds, config, 20.0)
+    early = refine_ellipses(data, seeds, config, 20.0, config.min_inside_fraction)
+    assert full[0] is not None and early[0] is not None
+    np.testing.assert_array_equal(full[0].conic, early[0].conic)
+    assert validate(full[0], data.shape, config, data.noise).accepted
+    assert full[1] is not None and not validate(full[1], data.shape, config, data.noise).accepted
+    assert early[1] is None
