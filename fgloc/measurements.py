@@ -138,6 +138,12 @@ class MeasurementOptions:
     edge_bias_px: float | None = 0.0
 
 
+CALIBRATED_FIXES = MeasurementOptions(normal_source=NormalSource.ATTITUDE, edge_bias_px=None)
+"""The fix front-end every estimator uses by default (the UKF and the smoothers see the same fixes):
+the attitude normal where the flight's data say it is the more precise, and the rings' radial edge
+bias calibrated into the covariance. ``MeasurementOptions()`` is the paper's front-end."""
+
+
 @dataclass(frozen=True)
 class FiducialFix:
     """One marker seen in one frame: the marker centre in the camera frame C.

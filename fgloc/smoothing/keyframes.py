@@ -150,7 +150,7 @@ def build_keyframes(flight: Flight, options: SmootherOptions) -> KeyframeSet:
         index = np.where(np.abs(times - t[index - 1]) <= np.abs(times - t[index]), index - 1, index)
         return np.where(np.abs(times - t[index]) <= 0.5 * period, index, -1)
 
-    fixes = fiducial_fixes(flight) if flight.conics is not None else []
+    fixes = fiducial_fixes(flight, options.measurements) if flight.conics is not None else []
     edge_noise = options.edge_noise_px
     if edge_noise is None:
         edge_noise = (fixes[0].edge_noise_px if fixes else None) or calibrate_edge_noise(flight) or DEFAULT_EDGE_NOISE_PX

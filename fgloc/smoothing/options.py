@@ -9,7 +9,7 @@ from typing import Any
 
 from factors.common import RobustKernel
 from fgloc.flight import Trajectory
-from fgloc.measurements import PRIORS
+from fgloc.measurements import CALIBRATED_FIXES, PRIORS, MeasurementOptions
 
 
 class SmootherMethod(str, Enum):
@@ -75,10 +75,12 @@ class SmootherOptions:
     the UAV's position error (post-processed RTK errors wander over tens of seconds).
     ``vision_floor``: one-sigma (m, camera axes) of white noise that the fixes' covariances miss
     (UAV solution jitter, model error); None estimates it from the flight
-    (:func:`fgloc.smoothing.noise.vision_noise_floor`).
+    (:func:`fgloc.smoothing.noise.vision_noise_floor`). ``measurements``: the fix front-end
+    (:data:`fgloc.measurements.CALIBRATED_FIXES`, the UKF's, so filter and smoothers see the same fixes).
     """
 
     measurement: MeasurementKind = MeasurementKind.POSITION
+    measurements: MeasurementOptions = CALIBRATED_FIXES
     robust: RobustKernel = RobustKernel.NONE
     robust_quantile: float = 0.99
     conic_points: int = 8

@@ -49,10 +49,10 @@ from scipy.stats import chi2
 from fgloc.errors import EstimationError
 from fgloc.flight import Flight, Trajectory
 from fgloc.measurements import (
+    CALIBRATED_FIXES,
     PRIORS,
     FiducialFix,
     MeasurementOptions,
-    NormalSource,
     attach_point,
     camera_pose,
     fiducial_fixes,
@@ -131,7 +131,7 @@ class FilterOptions:
     """
 
     unscented: UnscentedParameters = UnscentedParameters()
-    measurements: MeasurementOptions = MeasurementOptions(normal_source=NormalSource.ATTITUDE, edge_bias_px=None)
+    measurements: MeasurementOptions = CALIBRATED_FIXES
     output_rate: float = 10.0
     max_interval: float = 0.05
     ahrs_interval: float = 1.0
