@@ -38,10 +38,13 @@ vector minus manifold.
 Sigma-point spread (``--alpha``, ``--beta``, ``--kappa``; default: :class:`UnscentedParameters`'
 alpha 0.1, beta 2, kappa 0): the Merwe scaling parameters, applied to every method of the run, the
 manifold variants and the vector baseline alike (the baseline's ``MerweScaledSigmaPoints`` reads
-``FilterOptions.unscented``). The sigma points sit at ``+-sqrt(n + lambda) = +-alpha sqrt(n + kappa)``
-standard deviations: on flight3 (two markers) n = 19 for the manifold filter's tangent space and 20 for
-the baseline's quaternion state, so alpha 0.1 puts them at about +-0.44 sigma (almost a
-central-difference linearization), alpha 0.5 at +-2.2 sigma and alpha 1 (kappa 0) at +-4.4 sigma.
+``FilterOptions.unscented``). The sigma points sit at ``+-sqrt(N + lambda) = +-alpha sqrt(N + kappa)``
+standard deviations, N the dimension the points are drawn in. Equal parameters are not equal spreads:
+on flight3 (two markers) the baseline draws in its 20-dim quaternion state (additive noise), so
+alpha 0.1 / 0.5 / 1 put its points at +-0.45 / 2.2 / 4.5 sigma; the manifold filter draws in its
+19-dim tangent space augmented with the noise (measured: N = 38 in propagation, 26 for a fix, 22
+for an AHRS sample, 23 for the rope), i.e. +-0.62 / 3.1 / 6.2 sigma in propagation and +-0.51 / 2.5
+/ 5.1 sigma in a fix update.
 A run with non-default values carries them in every record (``alpha``, ``beta``, ``kappa``) and in
 the method label (e.g. ``vector (ukf-vector) [alpha 1]``), so runs at several spreads can share one
 JSON (``--update`` or ``--merge``).
