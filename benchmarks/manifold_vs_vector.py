@@ -42,9 +42,9 @@ manifold variants and the vector baseline alike (the baseline's ``MerweScaledSig
 standard deviations, N the dimension the points are drawn in. Equal parameters are not equal spreads:
 on flight3 (two markers) the baseline draws in its 20-dim quaternion state (additive noise), so
 alpha 0.1 / 0.5 / 1 put its points at +-0.45 / 2.2 / 4.5 sigma; the manifold filter draws in its
-19-dim tangent space augmented with the noise (measured: N = 38 in propagation, 26 for a fix, 22
-for an AHRS sample, 23 for the rope), i.e. +-0.62 / 3.1 / 6.2 sigma in propagation and +-0.51 / 2.5
-/ 5.1 sigma in a fix update.
+19-dim tangent space augmented with the noise (measured: N = 38 in propagation, 26 for a frame
+with both markers' fixes and the rope, 23 with one fix and the rope, 22 for an AHRS sample), i.e.
++-0.62 / 3.1 / 6.2 sigma in propagation and +-0.51 / 2.5 / 5.1 sigma in a two-fix update.
 A run with non-default values carries them in every record (``alpha``, ``beta``, ``kappa``) and in
 the method label (e.g. ``vector (ukf-vector) [alpha 1]``), so runs at several spreads can share one
 JSON (``--update`` or ``--merge``).
