@@ -7,7 +7,7 @@ vision (the last keyframe's sigma = the filtering bound at that time) and on the
 last keyframe's sigma = the filtering bound at the end), next to the UKF's reported sigma and error
 at the same two times. The parameters' random walks are the UKF's (``FilterOptions``): the truth is
 constant, so a looser walk would only weaken the bound. The graph's fixes are the smoother's
-(the paper's conic normal, edge-noise covariance plus the graph's estimated vision floor); the
+(``SmootherOptions.measurements`` = the UKF's ``CALIBRATED_FIXES``, plus the graph's estimated vision floor); the
 priors are the shared ``PRIORS`` (rope 10 cm, dt 5 cm, t_F 3 cm), which barely constrain l and dt_z.
 
     .venv/bin/python benchmarks/bound_ukf.py [--flights flight1 flight2 flight3] [--seeds default 11 12 13]
