@@ -57,7 +57,7 @@ def normalize_conic(C: np.ndarray) -> np.ndarray:
     C = 0.5 * (C + C.T)
     flat = C.ravel()
     norm = math.sqrt(float(flat.dot(flat)))  # np.linalg.norm's Frobenius norm, without its dispatch
-    if not np.isfinite(norm) or norm == 0.0:
+    if not math.isfinite(norm) or norm == 0.0:  # (math's test of the Python float: np.isfinite's verdict)
         raise GeometryError("conic is zero or not finite")
     sign = 1.0 if C[0, 0] + C[1, 1] >= 0.0 else -1.0
     return sign * C / norm
