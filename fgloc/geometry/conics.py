@@ -101,9 +101,8 @@ def is_ellipse(C: np.ndarray) -> bool:
     C = np.asarray(C, dtype=float)
     if C[0, 0] * C[1, 1] - C[0, 1] ** 2 <= 0.0:
         return False
-    # Real (not imaginary): the centre value has the opposite sign of a. (LAPACK's determinant
-    # gufunc directly: np.linalg.det's value without its checks.)
-    return bool(_umath_linalg.det(C, signature="d->d") * (C[0, 0] + C[1, 1]) < 0.0)
+    # Real (not imaginary): the centre value has the opposite sign of a.
+    return bool(np.linalg.det(C) * (C[0, 0] + C[1, 1]) < 0.0)
 
 
 def conic_to_ellipse(C: np.ndarray) -> EllipseParameters:
@@ -112,21 +111,14 @@ def conic_to_ellipse(C: np.ndarray) -> EllipseParameters:
     if not is_ellipse(C):
         raise GeometryError("conic is not a real ellipse")
     A = C[:2, :2]
-    # np.linalg.solve / eigh's LAPACK gufuncs directly (the same values without the wrappers'
-    # overhead; the detector converts a few hundred conics per patch). A singular A (impossible
-    # for an ellipse but for rounding) gives NaNs there instead of LinAlgError.
-    with np.errstate(invalid="ignore", over="ignore", divide="ignore", under="ignore"):
-        center = -_umath_linalg.solve1(A, C[:2, 2], signature="dd->d")
-        # Value of the quadratic form at the centre: x^T A x = -f_c defines the ellipse about it.
-        f_center = C[2, 2] + C[:2, 2] @ center
-        eigenvalues, eigenvectors = _umath_linalg.eigh_lo(A, signature="d->dd")
-    cu, cv = float(center[0]), float(center[1])
-    if not (math.isfinite(cu) and math.isfinite(cv)):
-        raise GeometryError("conic is not a real ellipse")
+    center = -np.linalg.solve(A, C[:2, 2])
+    # Value of the quadratic form at the centre: x^T A x = -f_c defines the ellipse about it.
+    f_center = C[2, 2] + C[:2, 2] @ center
+    eigenvalues, eigenvectors = np.linalg.eigh(A)
     semi = np.sqrt(-f_center / eigenvalues)  # eigenvalues ascending -> semi descending
     major_axis = eigenvectors[:, 0]
     angle = float(np.arctan2(major_axis[1], major_axis[0]) % np.pi)
-    return EllipseParameters((cu, cv), float(semi[0]), float(semi[1]), angle)
+    return EllipseParameters((float(center[0]), float(center[1])), float(semi[0]), float(semi[1]), angle)
 
 
 def ellipse_to_conic(ellipse: EllipseParameters) -> np.ndarray:
@@ -386,20 +378,24 @@ def fit_ellipses_batched(point_sets: list[np.ndarray]) -> tuple[np.ndarray, np.n
     S1, S2, S3, means, scales = _scatter_matrices_batched([np.asarray(point_sets[i], dtype=float) for i in usable])
     good = np.ones(m, bool)
     S2T = np.ascontiguousarray(np.swapaxes(S2, 1, 2))
-    # np.linalg.solve / eig's LAPACK gufuncs directly, as in fit_ellipse (each matrix solved on its
-    # own, the same values); a singular set's rows come out NaN instead of failing the stack.
-    with np.errstate(invalid="ignore", over="ignore", divide="ignore", under="ignore"):
-        T = -_umath_linalg.solve(S3, S2T, signature="dd->d")
-        M = S1 + S2 @ T
-        M = M[:, [2, 1, 0], :] * _ROW_FACTORS  # rows M2 / 2, -M1, M0 / 2 (exact scalings)
-        good &= np.isfinite(M.reshape(m, 9)).all(axis=1)
-        M[~good] = np.eye(3)  # placeholders, discarded below
-        eigenvalues, eigenvectors = _umath_linalg.eig(M, signature="d->DD")
-    eigenvectors = eigenvectors.real
+    try:
+        T = -np.linalg.solve(S3, S2T)
+    except np.linalg.LinAlgError:  # one singular set fails the stacked solve: solve one by one
+        T = np.zeros((m, 3, 3))
+        for row in range(m):
+            try:
+                T[row] = -np.linalg.solve(S3[row], S2T[row])
+            except np.linalg.LinAlgError:
+                good[row] = False
+    M = S1 + S2 @ T
+    M = M[:, [2, 1, 0], :] * _ROW_FACTORS  # rows M2 / 2, -M1, M0 / 2 (exact scalings)
+    M[~good] = np.eye(3)  # placeholders, discarded below
+    eigenvalues, eigenvectors = np.linalg.eig(M)
+    eigenvectors = np.real(eigenvectors)
     condition = 4.0 * eigenvectors[:, 0, :] * eigenvectors[:, 2, :] - eigenvectors[:, 1, :] ** 2
     valid = condition > 0.0
     good &= valid.any(axis=1)
-    choice = np.argmin(np.where(valid, np.abs(eigenvalues.real), np.inf), axis=1)
+    choice = np.argmin(np.where(valid, np.abs(np.real(eigenvalues)), np.inf), axis=1)
     a1 = np.ascontiguousarray(eigenvectors[np.arange(m), :, choice])  # (m, 3)
     a2 = (T @ a1[:, :, None])[:, :, 0]
     # [[A, B/2, D/2], [B/2, C, E/2], [D/2, E/2, F]] from (A, B, C) = a1, (D, E, F) = a2
@@ -435,16 +431,13 @@ def conics_to_ellipses(conics: np.ndarray) -> list[EllipseParameters | None]:
     C, finite = normalize_conics(conics)
     C = np.where(finite[:, None, None], C, np.eye(3))
     ellipse = finite & (C[:, 0, 0] * C[:, 1, 1] - C[:, 0, 1] ** 2 > 0.0)
-    ellipse &= _umath_linalg.det(C, signature="d->d") * (C[:, 0, 0] + C[:, 1, 1]) < 0.0
+    ellipse &= np.linalg.det(C) * (C[:, 0, 0] + C[:, 1, 1]) < 0.0
     C = np.where(ellipse[:, None, None], C, np.eye(3))
     A = np.ascontiguousarray(C[:, :2, :2])
     d = np.ascontiguousarray(C[:, :2, 2])
-    # np.linalg's LAPACK gufuncs directly, as in conic_to_ellipse (same values, less overhead)
-    with np.errstate(invalid="ignore", over="ignore", divide="ignore", under="ignore"):
-        center = -_umath_linalg.solve(A, d[:, :, None], signature="dd->d")[:, :, 0]
-        f_center = C[:, 2, 2] + (d[:, None, :] @ center[:, :, None])[:, 0, 0]
-        eigenvalues, eigenvectors = _umath_linalg.eigh_lo(A, signature="d->dd")
-    ellipse &= np.isfinite(center).all(axis=1)
+    center = -np.linalg.solve(A, d[:, :, None])[:, :, 0]
+    f_center = C[:, 2, 2] + (d[:, None, :] @ center[:, :, None])[:, 0, 0]
+    eigenvalues, eigenvectors = np.linalg.eigh(A)
     with np.errstate(invalid="ignore", divide="ignore"):
         semi = np.sqrt(-f_center[:, None] / eigenvalues)
     angle = np.arctan2(eigenvectors[:, 1, 0], eigenvectors[:, 0, 0]) % np.pi
@@ -464,4 +457,4 @@ def are_ellipses(conics: np.ndarray) -> np.ndarray:
     finite = np.all(np.isfinite(C.reshape(len(C), 9)), axis=1)
     C = np.where(finite[:, None, None], C, 0.0)
     positive = C[:, 0, 0] * C[:, 1, 1] - C[:, 0, 1] ** 2 > 0.0
-    return finite & positive & (_umath_linalg.det(C, signature="d->d") * (C[:, 0, 0] + C[:, 1, 1]) < 0.0)
+    return finite & positive & (np.linalg.det(C) * (C[:, 0, 0] + C[:, 1, 1]) < 0.0)
