@@ -13,7 +13,6 @@ from dataclasses import dataclass
 import math
 
 import numpy as np
-from numpy.linalg import _umath_linalg  # the LAPACK gufuncs behind np.linalg (see fit_ellipse)
 
 from fgloc.errors import GeometryError
 
@@ -238,30 +237,19 @@ def fit_ellipse(points: np.ndarray) -> np.ndarray:
     if n < 5:
         raise GeometryError(f"ellipse fit needs at least 5 points, got {n}")
     S1, S2, S3, mean, scale = _scatter_matrices(points)
-    # LAPACK's solve and eigensolver through numpy.linalg's gufuncs directly: the same routines on the
-    # same arrays (bit for bit np.linalg.solve / eig), without the wrappers' checks and errstate
-    # contexts, which cost more than the 3x3 problems themselves. A singular S3 gives NaNs there.
-    with np.errstate(invalid="ignore", over="ignore", divide="ignore", under="ignore"):
-        T = -_umath_linalg.solve(S3, S2.T, signature="dd->d")
-        M = S1 + S2 @ T
-        M = M[[2, 1, 0]] * _ROW_FACTORS  # rows M2 / 2, -M1, M0 / 2 (exact scalings)
-        finite = bool(np.isfinite(M).all())
-        if finite:
-            eigenvalues, eigenvectors = _umath_linalg.eig(M, signature="d->DD")
-    if not finite:
-        raise GeometryError("ellipse fit: degenerate point set")
-    # (np.linalg.eig hands back these same real parts, as a view of the same layout, when all its
-    # eigenvalues are real; np.real of its complex result is this view too)
-    values, eigenvectors = eigenvalues.real.tolist(), eigenvectors.real
-    v0, v1, v2 = eigenvectors.tolist()
-    best, best_abs = -1, math.inf
-    for j in range(3):
-        # 4 v0 v2 - v1^2 > 0 (the elliptical solution), smallest |eigenvalue| first among ties
-        if 4.0 * v0[j] * v2[j] - v1[j] * v1[j] > 0.0 and abs(values[j]) < best_abs:
-            best, best_abs = j, abs(values[j])
-    if best < 0:
+    try:
+        T = -np.linalg.solve(S3, S2.T)
+    except np.linalg.LinAlgError as error:
+        raise GeometryError("ellipse fit: degenerate point set") from error
+    M = S1 + S2 @ T
+    M = M[[2, 1, 0]] * _ROW_FACTORS  # rows M2 / 2, -M1, M0 / 2 (exact scalings)
+    eigenvalues, eigenvectors = np.linalg.eig(M)
+    eigenvectors = np.real(eigenvectors)
+    condition = 4.0 * eigenvectors[0] * eigenvectors[2] - eigenvectors[1] ** 2
+    valid = np.flatnonzero(condition > 0.0)
+    if len(valid) == 0:
         raise GeometryError("ellipse fit: no elliptical solution")
-    a1 = eigenvectors[:, best]
+    a1 = eigenvectors[:, valid[np.argmin(np.abs(np.real(eigenvalues[valid])))]]
     a2 = T @ a1
     # [[A, B/2, D/2], [B/2, C, E/2], [D/2, E/2, F]] from (A, B, C) = a1, (D, E, F) = a2
     conic_scaled = (np.concatenate([a1, a2])[_CONIC_INDEX] * _CONIC_FACTORS).reshape(3, 3)
