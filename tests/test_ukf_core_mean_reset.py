@@ -8,6 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fgloc.geometry import so3
+from fgloc.geometry.so3 import right_jacobian_batch
 from fgloc.ukf import lie
 from fgloc.ukf.core import (
     OutputKind,
@@ -93,7 +94,7 @@ def test_reset_jacobian_matches_a_numerical_one(xi_R, scale):
 def test_batched_right_jacobian_equals_the_geometry_one():
     rng = np.random.default_rng(5)
     phi = rng.normal(size=(20, 3)) * np.r_[np.full(10, 1e-6), np.full(10, 1.5)][:, None]
-    J = lie.right_jacobian(phi)
+    J = right_jacobian_batch(phi)
     for k in range(20):
         np.testing.assert_allclose(J[k], so3.right_jacobian(phi[k]), atol=1e-12)
 

@@ -22,6 +22,15 @@ def hat(phi: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
+def hat_batch(phi: np.ndarray) -> np.ndarray:
+    """:func:`hat` over (..., 3) vectors, returning (..., 3, 3)."""
+    K = np.zeros(phi.shape[:-1] + (3, 3))
+    K[..., 0, 1], K[..., 0, 2] = -phi[..., 2], phi[..., 1]
+    K[..., 1, 0], K[..., 1, 2] = phi[..., 2], -phi[..., 0]
+    K[..., 2, 0], K[..., 2, 1] = -phi[..., 1], phi[..., 0]
+    return K
+
+
 def vee(matrix: np.ndarray) -> np.ndarray:
     """Inverse of :func:`hat`: the 3-vector of a (nearly) skew-symmetric matrix."""
     return 0.5 * np.array(
@@ -80,6 +89,21 @@ def right_jacobian(phi: np.ndarray) -> np.ndarray:
         b = (1.0 - np.cos(theta)) / theta2
         c = (theta - np.sin(theta)) / (theta2 * theta)
     return np.eye(3) - b * K + c * (K @ K)
+
+
+def right_jacobian_batch(phi: np.ndarray) -> np.ndarray:
+    """:func:`right_jacobian` over (..., 3) rotation vectors, returning (..., 3, 3):
+    ``J_r = I - (1 - cos t) / t^2 K + (t - sin t) / t^3 K^2``, ``K = phi^``, ``t = |phi|`` (the same
+    series below the small angle)."""
+    phi = np.asarray(phi, dtype=float)
+    theta2 = np.sum(phi * phi, axis=-1)
+    small = theta2 < _SMALL_ANGLE * _SMALL_ANGLE
+    safe2 = np.where(small, 1.0, theta2)
+    theta = np.sqrt(safe2)
+    b = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(theta)) / safe2)
+    c = np.where(small, 1.0 / 6.0 - theta2 / 120.0, (theta - np.sin(theta)) / (safe2 * theta))
+    K = hat_batch(phi)
+    return np.eye(3) - b[..., None, None] * K + c[..., None, None] * (K @ K)
 
 
 def left_jacobian(phi: np.ndarray) -> np.ndarray:
@@ -171,10 +195,7 @@ def exp_batch(phi: np.ndarray) -> np.ndarray:
     safe = np.where(small, 1.0, theta)
     a = np.where(small, 1.0 - theta2 / 6.0, np.sin(safe) / safe)
     b = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(safe)) / (safe * safe))
-    K = np.zeros(phi.shape[:-1] + (3, 3))
-    K[..., 0, 1], K[..., 0, 2] = -phi[..., 2], phi[..., 1]
-    K[..., 1, 0], K[..., 1, 2] = phi[..., 2], -phi[..., 0]
-    K[..., 2, 0], K[..., 2, 1] = -phi[..., 1], phi[..., 0]
+    K = hat_batch(phi)
     return np.eye(3) + a[..., None, None] * K + b[..., None, None] * (K @ K)
 
 

@@ -19,20 +19,11 @@ from scipy.stats import chi2
 
 from factors.common import RobustKernel
 from factors.gauss_markov import gauss_markov_parameters
-from fgloc.geometry.so3 import exp_batch
+from fgloc.geometry.so3 import exp_batch, hat_batch
 from fgloc.smoothing.graph import FlightGraph, robust_threshold
 from fgloc.smoothing.options import MeasurementKind
 
 E3 = np.array([0.0, 0.0, 1.0])
-
-
-def hat_batch(v: np.ndarray) -> np.ndarray:
-    """(N, 3) -> (N, 3, 3) skew matrices."""
-    H = np.zeros(v.shape[:-1] + (3, 3))
-    H[..., 0, 1], H[..., 0, 2] = -v[..., 2], v[..., 1]
-    H[..., 1, 0], H[..., 1, 2] = v[..., 2], -v[..., 0]
-    H[..., 2, 0], H[..., 2, 1] = -v[..., 1], v[..., 0]
-    return H
 
 
 @dataclass

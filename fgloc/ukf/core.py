@@ -38,6 +38,7 @@ from typing import Callable
 import numpy as np
 
 from fgloc.errors import EstimationError
+from fgloc.geometry.so3 import right_jacobian_batch
 from fgloc.ukf import lie
 
 log = logging.getLogger(__name__)
@@ -167,7 +168,7 @@ def reset_jacobian(xi: np.ndarray, space: ProductSpace) -> np.ndarray:
     xi = np.asarray(xi, dtype=float)
     J = np.eye(space.dim)
     if space.n_rot:
-        blocks = lie.right_jacobian(xi[: 3 * space.n_rot].reshape(space.n_rot, 3))
+        blocks = right_jacobian_batch(xi[: 3 * space.n_rot].reshape(space.n_rot, 3))
         for j in range(space.n_rot):
             J[3 * j : 3 * j + 3, 3 * j : 3 * j + 3] = blocks[j]
     return J

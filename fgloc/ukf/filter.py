@@ -48,6 +48,7 @@ from scipy.stats import chi2
 
 from fgloc.errors import EstimationError
 from fgloc.flight import Flight, Trajectory
+from fgloc.geometry.so3 import hat_batch
 from fgloc.measurements import (
     CALIBRATED_FIXES,
     PRIORS,
@@ -270,7 +271,7 @@ def build_schedule(flight: Flight, fixes: list[FiducialFix], options: FilterOpti
     v_B = (p_b - p_a) / (2 * h)
     # Attitude error (B frame) moves a fix by R_CB hat(R_BG d) dtheta with d = p_F - p_B.
     d_B = (fix_y - t_CB) @ config.extrinsics.R_BC.T
-    J_att = np.einsum("ij,njk->nik", config.extrinsics.R_BC.T, lie.hat_batch(d_B))
+    J_att = np.einsum("ij,njk->nik", config.extrinsics.R_BC.T, hat_batch(d_B))
     gnss = config.gnss
     S_att = np.diag([gnss.roll_pitch_sigma**2, gnss.roll_pitch_sigma**2, gnss.heading_sigma**2])
     S_pB_fix = np.einsum("ni,ij->nij", _master_sigma(flight, fix_t) ** 2, np.eye(3))
@@ -426,7 +427,7 @@ def initial_state(flight: Flight, schedule: Schedule, layout: StateLayout, optio
     sdt2, stf2 = options.initial_dt_sigma**2, options.initial_tf_sigma**2
     R_GC = R_CG.T
     # p_L = p_B + R_GC (y - t_CB - dt) - R_GL exp(theta) tf_k, linearized.
-    J_theta = R_GL @ lie.hat_batch(tf_nominal[k])  # d p_L / d theta
+    J_theta = R_GL @ hat_batch(tf_nominal[k])  # d p_L / d theta
     P[th, th] = S_theta
     P[p, p] = R_GC @ fix.covariance_C @ R_GC.T + sdt2 * np.eye(3) + stf2 * np.eye(3) + J_theta @ S_theta @ J_theta.T
     P[p, th] = J_theta @ S_theta
@@ -525,7 +526,7 @@ def consider_covariance(flight: Flight, t: np.ndarray, position: np.ndarray) -> 
         sigma[:, k] = np.interp(t, master.t, column) if column is not None else gnss.position_sigma
     S = np.einsum("ni,ij->nij", sigma**2, np.eye(3))
     _, p_B = master.interpolate(t)
-    lever = lie.hat_batch(position - p_B)
+    lever = hat_batch(position - p_B)
     S_att = np.diag([gnss.roll_pitch_sigma**2, gnss.roll_pitch_sigma**2, gnss.heading_sigma**2])
     return S + np.einsum("nij,jk,nlk->nil", lever, S_att, lever)
 

@@ -13,15 +13,6 @@ from scipy.spatial.transform import Rotation
 _SMALL = 1e-4
 
 
-def hat_batch(phi: np.ndarray) -> np.ndarray:
-    """(..., 3) -> (..., 3, 3) skew-symmetric matrices."""
-    K = np.zeros(phi.shape[:-1] + (3, 3))
-    K[..., 0, 1], K[..., 0, 2] = -phi[..., 2], phi[..., 1]
-    K[..., 1, 0], K[..., 1, 2] = phi[..., 2], -phi[..., 0]
-    K[..., 2, 0], K[..., 2, 1] = -phi[..., 1], phi[..., 0]
-    return K
-
-
 def exp(phi: np.ndarray) -> np.ndarray:
     """Rodrigues over (..., 3) rotation vectors (rad) -> (..., 3, 3)."""
     phi = np.asarray(phi, dtype=float)
@@ -96,20 +87,3 @@ def weighted_mean(rotations: np.ndarray, weights: np.ndarray, initial: np.ndarra
         if float(step @ step) < tolerance * tolerance:
             break
     return mean
-
-
-def right_jacobian(phi: np.ndarray) -> np.ndarray:
-    """Right Jacobian of SO(3) over (..., 3) rotation vectors -> (..., 3, 3), with
-    ``exp(phi + d) ~= exp(phi) exp(J_r(phi) d)`` for small ``d``:
-    ``J_r = I - (1 - cos t) / t^2 K + (t - sin t) / t^3 K^2``, ``K = phi^``, ``t = |phi|`` (series below
-    ``1e-4`` rad). The filter's reset step uses it to carry a covariance from the tangent space at
-    the prior mean to the tangent space at the corrected mean."""
-    phi = np.asarray(phi, dtype=float)
-    theta2 = np.sum(phi * phi, axis=-1)
-    small = theta2 < _SMALL * _SMALL
-    safe2 = np.where(small, 1.0, theta2)
-    theta = np.sqrt(safe2)
-    b = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(theta)) / safe2)
-    c = np.where(small, 1.0 / 6.0 - theta2 / 120.0, (theta - np.sin(theta)) / (safe2 * theta))
-    K = hat_batch(phi)
-    return np.eye(3) - b[..., None, None] * K + c[..., None, None] * (K @ K)
