@@ -50,6 +50,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from fgloc.flight import Flight, FlightConfig, Ring
+from fgloc.geometry.so3 import hat_batch
 
 # Median of the chi-square distribution with 3 degrees of freedom: the ring-disagreement statistic
 # with unit edge noise divided by it gives sigma^2.
@@ -257,6 +258,15 @@ def circle_poses_batch(Q: np.ndarray, radius: np.ndarray) -> tuple[np.ndarray, n
     return centers, normals
 
 
+def _tangent_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors (N, 3) orthogonal to the unit vectors ``n`` (N, 3) and to each other:
+    ``a = n x h / |n x h|`` with ``h`` the x axis (the y axis where ``n`` is near x), ``b = n x a``."""
+    helper = np.where(np.abs(n[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
+    a = np.cross(n, helper)
+    a /= np.linalg.norm(a, axis=-1, keepdims=True)
+    return a, np.cross(n, a)
+
+
 def circle_centre_given_normal(Q: np.ndarray, normal: np.ndarray, radius: np.ndarray) -> np.ndarray:
     """Centre (N, 3) of the circle of radius ``radius`` (N,) whose plane has the unit normal
     ``normal`` (N, 3, camera frame) in the cone of each normalized-camera conic ``Q`` (N, 3, 3).
@@ -278,11 +288,7 @@ def circle_centre_given_normal(Q: np.ndarray, normal: np.ndarray, radius: np.nda
     q = np.einsum("ni,ni->n", n, Qin)
     sign = np.where(q < 0.0, 1.0, -1.0)  # the conic's sign for which n^T Q^-1 n < 0
     Q, Qin, q = Q * sign[:, None, None], Qin * sign[:, None], q * sign
-    helper = np.where(np.abs(n[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
-    a = np.cross(n, helper)
-    a /= np.linalg.norm(a, axis=-1, keepdims=True)
-    b = np.cross(n, a)
-    E = np.stack([a, b], axis=2)
+    E = np.stack(_tangent_basis(n), axis=2)
     M = np.swapaxes(E, 1, 2) @ Q @ E
     det = np.linalg.det(M)
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -391,9 +397,7 @@ def _attitude_normals(flight: Flight, t: np.ndarray) -> tuple[np.ndarray, np.nda
     a, g = flight.config.ahrs, flight.config.gnss
     S_theta = np.diag([a.roll_pitch_sigma**2 + g.roll_pitch_sigma**2, a.roll_pitch_sigma**2 + g.roll_pitch_sigma**2,
                        a.heading_sigma**2 + g.heading_sigma**2])
-    H = np.zeros((len(t), 3, 3))
-    H[:, 0, 1], H[:, 0, 2], H[:, 1, 2] = -z_G[:, 2], z_G[:, 1], -z_G[:, 0]
-    H[:, 1, 0], H[:, 2, 0], H[:, 2, 1] = z_G[:, 2], -z_G[:, 1], z_G[:, 0]
+    H = hat_batch(z_G)
     S_G = H @ S_theta @ np.swapaxes(H, 1, 2)
     return np.einsum("nij,nj->ni", R_CG, z_G), R_CG @ S_G @ np.swapaxes(R_CG, 1, 2)
 
@@ -406,7 +410,8 @@ def _attitude_geometry(conics: np.ndarray, radii: np.ndarray, normals: np.ndarra
     and the covariance due to the normal's error (``J_n S_normal J_n^T``)."""
     theta = conic_to_theta(conics)
     radii = np.asarray(radii, dtype=float)
-    centre = circle_centre_given_normal(K.T @ conics @ K, normals, radii)
+    Q = K.T @ conics @ K
+    centre = circle_centre_given_normal(Q, normals, radii)
     step = np.column_stack([np.full(len(theta), 1e-3), np.full(len(theta), 1e-3),
                             np.repeat(1e-4 * np.abs(theta[:, [2, 4]]).max(axis=1, keepdims=True), 3, axis=1)])
     step = np.nan_to_num(step, nan=1e-6)
@@ -419,14 +424,10 @@ def _attitude_geometry(conics: np.ndarray, radii: np.ndarray, normals: np.ndarra
         jac[:, :, k] = (plus - minus) / (2.0 * step[:, k, None])
     cov = np.nan_to_num(jac @ cov_theta @ np.swapaxes(jac, 1, 2), nan=0.0)
     # Normal error: two tangent directions, central differences of the centre.
-    helper = np.where(np.abs(normals[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
-    e1 = np.cross(normals, helper)
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    e2 = np.cross(normals, e1)
+    e1, e2 = _tangent_basis(normals)
     T = np.stack([e1, e2], axis=2)  # (N, 3, 2)
     eps = 1e-4
     J_n = np.zeros((len(theta), 3, 2))
-    Q = K.T @ conics @ K
     for j, e in enumerate((e1, e2)):
         plus = circle_centre_given_normal(Q, normals + eps * e, radii)
         minus = circle_centre_given_normal(Q, normals - eps * e, radii)
@@ -640,10 +641,7 @@ def _calibrate(p: np.ndarray, S_unit: np.ndarray, scale: np.ndarray, present: np
         return (float(brentq(ratio, 1e-4, 1e3)) if ratio(1e-4) > 0.0 > ratio(1e3) else float(np.sqrt(np.median(stats) / _CHI2_3_MEDIAN))), float(bias)
     u = s0 + s1
     u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-300)
-    helper = np.where(np.abs(u[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
-    e1 = np.cross(u, helper)
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    P = np.stack([e1, np.cross(u, e1)], axis=2)  # (G, 3, 2) across the line of sight
+    P = np.stack(_tangent_basis(u), axis=2)  # (G, 3, 2) across the line of sight
     PT = np.swapaxes(P, 1, 2)
     d_across = np.einsum("gji,gj->gi", P, d)
     Su_across, Sb_across = PT @ Su @ P, PT @ Sb @ P
@@ -699,13 +697,14 @@ def _poses(flight: Flight, obs: _Observations, choice: np.ndarray, options: Meas
     shared = np.zeros((G, 3, 3))
     usable = choice >= 0
     attitude = np.zeros(G, bool)
+    # The rings present, one row each, and their radii (m).
+    g_idx, r_idx = np.nonzero(obs.present)
+    radius_of = {(m.id, r): m.radius(r) for m in flight.config.markers for r in Ring}
+    rings = (Ring.OUTER, Ring.INNER)
+    radii = np.array([radius_of[(int(obs.marker[g]), rings[r])] for g, r in zip(g_idx, r_idx)])
     if options.normal_source is NormalSource.ATTITUDE:
         normals, S_normal = _attitude_normals(flight, _exposure_times(flight, obs))
     if options.normal_source is NormalSource.ATTITUDE and _attitude_normal_better(obs, choice, normal, normals, S_normal):
-        radius_of = {(m.id, r): m.radius(r) for m in flight.config.markers for r in Ring}
-        g_idx, r_idx = np.nonzero(obs.present)
-        rings = (Ring.OUTER, Ring.INNER)
-        radii = np.array([radius_of[(int(obs.marker[g]), rings[r])] for g, r in zip(g_idx, r_idx)])
         centre, cov, cov_normal = _attitude_geometry(obs.conics[g_idx, r_idx], radii, normals[g_idx], S_normal[g_idx],
                                                      flight.config.camera.model.K, obs.cov_theta[g_idx, r_idx])
         p_att = np.full((G, 2, 3), np.nan)
@@ -723,10 +722,6 @@ def _poses(flight: Flight, obs: _Observations, choice: np.ndarray, options: Meas
         usable = usable | attitude
     scale = np.zeros((G, 2, 3))
     if options.edge_bias_px is None or options.edge_bias_px > 0.0:
-        g_idx, r_idx = np.nonzero(obs.present)
-        radius_of = {(m.id, r): m.radius(r) for m in flight.config.markers for r in Ring}
-        rings = (Ring.OUTER, Ring.INNER)
-        radii = np.array([radius_of[(int(obs.marker[g]), rings[r])] for g, r in zip(g_idx, r_idx)])
         scale[g_idx, r_idx] = _scale_sensitivity(obs.conics[g_idx, r_idx], radii, normal[g_idx], flight.config.camera.model.K)
     return p, S_unit, normal, ambiguity, shared, usable, attitude, scale
 
