@@ -151,12 +151,15 @@ class AttitudeNoise:
 
 @dataclass(frozen=True)
 class GnssNoise:
-    """UAV GNSS/INS one-sigma errors: position (m), roll/pitch and heading (rad); rate (Hz)."""
+    """UAV GNSS/INS one-sigma errors: position (m), roll/pitch and heading (rad); rate (Hz);
+    ``position_correlation_time`` (s): how long the position error stays correlated (optional in
+    flight.yaml; 20 s when absent, since post-processed RTK errors wander over tens of seconds)."""
 
     position_sigma: float
     roll_pitch_sigma: float
     heading_sigma: float
     rate: float = 100.0
+    position_correlation_time: float = 20.0
 
 
 @dataclass(frozen=True)
@@ -852,7 +855,10 @@ def config_from_dict(data: Any, file: str = FLIGHT_YAML) -> FlightConfig:
     ahrs_data = _field(data, "ahrs", "", file)
     ahrs = AttitudeNoise(**{f.name: _number(ahrs_data, f.name, "ahrs", file, 0.0, 1e4) for f in fields(AttitudeNoise)})
     gnss_data = _field(data, "gnss", "", file)
-    gnss = GnssNoise(**{f.name: _number(gnss_data, f.name, "gnss", file, 0.0, 1e4) for f in fields(GnssNoise)})
+    gnss = GnssNoise(
+        **{f.name: _number(gnss_data, f.name, "gnss", file, 0.0, 1e4) for f in fields(GnssNoise) if f.name != "position_correlation_time"},
+        position_correlation_time=_number(gnss_data, "position_correlation_time", "gnss", file, 0.01, 1e6, default=GnssNoise.position_correlation_time),
+    )
     metadata = data.get("metadata") or {}
     if not isinstance(metadata, dict):
         raise FlightFormatError(f"metadata must be a mapping, got {metadata!r}", file=file, column="metadata")

@@ -668,3 +668,13 @@ def test_missing_directory(tmp_path: Path) -> None:
     with pytest.raises(FlightFormatError, match="does not exist") as caught:
         load_flight(tmp_path / "nowhere")
     assert caught.value.file == str(tmp_path / "nowhere")
+
+
+def test_gnss_correlation_time_is_optional_and_checked(flight_dir: Path) -> None:
+    # Flights written before the field existed still load, with the documented default.
+    _edit_yaml(flight_dir / "flight.yaml", lambda d: d["gnss"].pop("position_correlation_time", None))
+    assert load_flight(flight_dir).config.gnss.position_correlation_time == GnssNoise.position_correlation_time
+    _edit_yaml(flight_dir / "flight.yaml", lambda d: d["gnss"].update(position_correlation_time=45.0))
+    assert load_flight(flight_dir).config.gnss.position_correlation_time == 45.0
+    _edit_yaml(flight_dir / "flight.yaml", lambda d: d["gnss"].update(position_correlation_time=0.0))
+    _expect_yaml(flight_dir, "gnss.position_correlation_time", "outside")

@@ -138,3 +138,14 @@ def test_isam2_over_the_whole_flight_agrees_with_batch() -> None:
     # Same model, same data: the two estimates differ by far less than the error scale.
     position = np.column_stack([np.interp(full.trajectory.t, incremental.trajectory.t, incremental.trajectory.position[:, k]) for k in range(3)])
     assert np.sqrt(np.mean((position - full.trajectory.position) ** 2)) < 0.05
+
+
+def test_gnss_correlation_time_comes_from_the_flight(simulation) -> None:
+    # The simulator writes its scenario's error correlation into flight.yaml; the graph reads it
+    # there unless the option overrides it.
+    flight = simulation.flight
+    assert flight.config.gnss.position_correlation_time == simulation.scenario.gnss.position_tau
+    other = replace(flight, config=replace(flight.config, gnss=replace(flight.config.gnss, position_correlation_time=60.0)))
+    assert FlightGraph(other, build_keyframes(other, SmootherOptions()), SmootherOptions()).gnss_correlation_time == 60.0
+    forced = SmootherOptions(gnss_correlation_time=5.0)
+    assert FlightGraph(other, build_keyframes(other, forced), forced).gnss_correlation_time == 5.0

@@ -7,7 +7,7 @@ length ``L(k)`` (double), camera-frame offset ``D(k)`` (Point3), residual camera
 
 Why a UAV position-error state: every vision and rope factor is relative to the UAV's reported
 pose, so its slowly varying error (flight.yaml ``gnss.position_sigma``, correlated over
-``gnss_correlation_time``) moves the bird one to one. Left out, the graph explains the error's drift
+``gnss.position_correlation_time``) moves the bird one to one. Left out, the graph explains the error's drift
 with whatever else can move the bird (dt, which turns with the UAV) and the estimate drifts by
 decimetres; as a Gauss-Markov state it is explained as what it is and its variance ends up in the
 bird's marginal covariance. Factors, grouped by the newest keyframe they touch (so the fixed-lag smoother
@@ -208,7 +208,7 @@ class FlightGraph:
             graph.add(scalar_walk_factor(keys.time_offset(k - 1), keys.time_offset(k), walk_sigma(o.time_offset_walk, span)))
         if gauss_markov:
             gnss = self.flight.config.gnss
-            graph.add(gauss_markov_factor(keys.gnss(k - 1), keys.gnss(k), gnss.position_sigma, o.gnss_correlation_time, dt))
+            graph.add(gauss_markov_factor(keys.gnss(k - 1), keys.gnss(k), gnss.position_sigma, self.gnss_correlation_time, dt))
         for m in keys.marker_ids if walks else ():
             graph.add(point_walk_factor(keys.marker(k - 1, m), keys.marker(k, m), walk_sigma(o.marker_walk, span)))
         return graph
@@ -268,6 +268,12 @@ class FlightGraph:
             J_c = J[:, :3]
             covariance = covariance + J_c @ self.vision_floor @ J_c.T
         return covariance
+
+    @property
+    def gnss_correlation_time(self) -> float:
+        """Correlation time (s) of the UAV's position error: the option when set, else flight.yaml's."""
+        chosen = self.options.gnss_correlation_time
+        return self.flight.config.gnss.position_correlation_time if chosen is None else chosen
 
     def _gnss_sigma(self) -> gtsam.noiseModel.Base:
         return sigmas(max(self.flight.config.gnss.position_sigma, 1e-6), 3)

@@ -72,7 +72,7 @@ class SmootherOptions:
     rope, lever arm and markers do not change in flight, one variable each stays in the window and
     collects what marginalization folds in (measured: the same accuracy as per-keyframe walks, about
     3x faster, since a keyframe then carries 18 instead of 29 dimensions). ``gnss_correlation_time`` (s): of
-    the UAV's position error (post-processed RTK errors wander over tens of seconds).
+    the UAV's position error; None takes flight.yaml's ``gnss.position_correlation_time``.
     ``vision_floor``: one-sigma (m, camera axes) of white noise that the fixes' covariances miss
     (UAV solution jitter, model error); None estimates it from the flight
     (:func:`fgloc.smoothing.noise.vision_noise_floor`). ``measurements``: the fix front-end
@@ -114,7 +114,7 @@ class SmootherOptions:
     keyframe_stride: int = 1
     parameter_segment: float | None = None
     fixed_lag_parameter_segment: float | None = math.inf
-    gnss_correlation_time: float = 20.0
+    gnss_correlation_time: float | None = None
     vision_floor: tuple[float, float, float] | None = None
 
 

@@ -227,7 +227,7 @@ class VectorizedFactors:
         if not hasattr(self, "_gm"):
             keys, kfs = self.graph.keys, self.graph.keyframes
             gnss = self.graph.flight.config.gnss
-            params = [gauss_markov_parameters(gnss.position_sigma, self.graph.options.gnss_correlation_time, kfs[k].t - kfs[k - 1].t)
+            params = [gauss_markov_parameters(gnss.position_sigma, self.graph.gnss_correlation_time, kfs[k].t - kfs[k - 1].t)
                       for k in range(1, len(kfs))]
             phi = np.array([p[0] for p in params])
             sigma = np.array([p[1] for p in params])
