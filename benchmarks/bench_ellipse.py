@@ -15,8 +15,10 @@ The patch sets are saved to ``.peers/ellipse_patchset.npz`` for ``benchmarks/pee
 (run by ``make peers`` in its own environment); ``--score-peers`` scores the detections it wrote
 and merges them into ``benchmarks/results/ellipse.json``.
 
-    .venv/bin/python benchmarks/bench_ellipse.py [--quick]
+    .venv/bin/python benchmarks/bench_ellipse.py [--quick] [--stages]
     make peers
+
+``--stages`` also prints the detector's CPU time per stage (mean ms per image) on the patch sets.
 """
 
 from __future__ import annotations
@@ -137,6 +139,59 @@ def run_fgloc(items: list[dict], config: DetectorConfig = DetectorConfig()) -> d
     return summary
 
 
+# Stages of vision.ellipse.detector.detect_ellipses, timed where the detector calls them.
+STAGES = (
+    "prepare_image", "run_lsd", "analyse_segments", "link_arcs", "group_and_fit", "cluster_candidates", "quick_supports",
+    "refine_ellipses", "validate", "search_partners", "_output", "_ring_filter",
+)
+
+
+def stage_profile(items: list[dict]) -> dict[str, float]:
+    """Mean process CPU time (ms per image) of each detector stage, and of the whole call
+    (``total``; ``other`` is what no stage covers), each image's fastest of three runs (the
+    machine is shared: the minimum is the least disturbed). The stage functions are wrapped in the
+    detector's namespace for the measurement only."""
+    from vision.ellipse import detector
+
+    spent: dict[str, float] = {}
+
+    def timed(name: str, function):
+        def wrapper(*args, **kwargs):
+            start = time.process_time()
+            try:
+                return function(*args, **kwargs)
+            finally:
+                spent[name] = spent.get(name, 0.0) + time.process_time() - start
+
+        return wrapper
+
+    originals = {name: getattr(detector, name) for name in STAGES}
+    sums = dict.fromkeys((*STAGES, "other", "total"), 0.0)
+    try:
+        for name, function in originals.items():
+            setattr(detector, name, timed(name, function))
+        for item in items:
+            best: tuple[float, dict[str, float]] | None = None
+            for _ in range(3):
+                spent.clear()
+                start = time.process_time()
+                if "frame" in item:
+                    detector.detect_ellipses(item["frame"], roi=item["roi"], camera=item["camera"])
+                else:
+                    detector.detect_ellipses(item["image"])
+                total = time.process_time() - start
+                if best is None or total < best[0]:
+                    best = (total, dict(spent))
+            for name in STAGES:
+                sums[name] += best[1].get(name, 0.0)
+            sums["total"] += best[0]
+            sums["other"] += best[0] - sum(best[1].values())
+    finally:
+        for name, function in originals.items():
+            setattr(detector, name, function)
+    return {name: 1e3 * value / max(len(items), 1) for name, value in sums.items()}
+
+
 def save_patchset(sets: dict[str, list[dict]]) -> None:
     arrays = {}
     for name, items in sets.items():
@@ -206,6 +261,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer images")
     parser.add_argument("--score-peers", action="store_true", help="merge the peers' detections into the results")
+    parser.add_argument("--stages", action="store_true", help="also print the CPU time per detector stage on the patch sets")
     args = parser.parse_args()
     # CPU time of one thread (OpenCV and BLAS would otherwise spread work over the shared cores)
     from threadpoolctl import threadpool_limits
@@ -237,6 +293,12 @@ def main() -> None:
     _write(results)
     print_table(results)
     print(f"wrote {RESULTS.relative_to(ROOT)}; patch set for the peers in {PATCHSET.relative_to(ROOT)}")
+    if args.stages:
+        print("\nCPU ms per image by stage (mean over images of each one's fastest of 3 runs)")
+        for name in ("rendered_patches", "synthetic_patches"):
+            if sets.get(name):
+                profile = stage_profile(sets[name])
+                print(f"{name}: " + "  ".join(f"{stage} {ms:.2f}" for stage, ms in profile.items()))
 
 
 if __name__ == "__main__":
