@@ -19,6 +19,16 @@ Jacobians are analytic (chain rule through Q's polynomial form), checked against
 in tests/test_factors_conic.py. As in the fiducial factor, centre and normal come from the exposure
 geometry of :mod:`factors.exposure` (rolling-shutter delay, camera time offset). Sampled points are correlated through the fit they come from; the
 point sigma should therefore be the fit's edge-point sigma scaled by sqrt(points / edge points).
+
+Noise model (fgloc.smoothing.graph.FlightGraph.conic_covariance): per-point edge noise
+(:func:`point_sigmas`), plus the ring's radial edge bias (:func:`ring_bias_covariance`: a shift of
+all of a ring's edge points along their normals moves every sampled point's residual by the same
+amount), plus the vision floor through the centre Jacobian. This matters for the batch solver
+beyond the weights: Gauss-Newton drops the term ``sum_i r_i d2 r_i`` of the Hessian, which is not
+small for this residual when ``r_i`` is many sigmas (the Sampson distance is quadratic in the
+predicted ring's size and strongly curved in depth, the direction the conic determines worst); a
+noise model that leaves factors with chi-square in the hundreds (bias left out; partial arcs)
+makes the steps overshoot along those directions and Levenberg-Marquardt converge only linearly.
 """
 
 from __future__ import annotations
@@ -93,6 +103,21 @@ def sampson_residuals(
             jacobians.append(da / (2.0 * h[:, None]) - (a / (2.0 * h * h))[:, None] * dh)
     residual = np.concatenate(residuals)
     return residual, (np.vstack(jacobians) if with_jacobian else None)
+
+
+def ring_bias_covariance(rings: list[RingObservation], edge_bias_px: float) -> np.ndarray:
+    """Covariance (px^2) of the residuals that a radial edge bias of one-sigma ``edge_bias_px`` adds:
+    the detector's edge localization shifts all edge points of a ring along the curve's normal by one
+    common amount ``b`` (independent per ring and frame), which moves the measured ellipse by ``b``
+    and so every point sampled on it by ``b`` in Sampson distance (to first order): ``b^2`` in every
+    entry of that ring's block, zero between rings."""
+    sizes = [len(r.points) for r in rings]
+    covariance = np.zeros((sum(sizes), sum(sizes)))
+    start = 0
+    for size in sizes:
+        covariance[start : start + size, start : start + size] = edge_bias_px * edge_bias_px
+        start += size
+    return covariance
 
 
 def marker_in_camera(

@@ -16,6 +16,7 @@ from factors.conic import (
     marker_in_camera,
     point_sigmas,
     point_weights,
+    ring_bias_covariance,
     sample_measured_ellipse,
     sampson_residuals,
 )
@@ -120,3 +121,30 @@ def test_point_sigmas_carry_the_fit_information() -> None:
         for ring in (ring_dense, ring_sparse):
             information = np.sum(1.0 / point_sigmas([ring], 0.5) ** 2)
             assert np.isclose(information, perimeter / 0.25, rtol=0.05)
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(0.01, 0.3), st.sampled_from([-1.0, 1.0]))
+def test_ring_bias_covariance_is_a_common_shift_of_the_rings_residuals(seed: int, size: float, sign: float) -> None:
+    """A radial edge bias b (every edge point of one ring moved by b along the curve's normal)
+    moves each of that ring's residuals by about b and leaves the other ring's alone: the
+    covariance ring_bias_covariance models, b^2 in that ring's block."""
+    rng = np.random.default_rng(seed)
+    bias = sign * size
+    values, R_CG, p_C = _scene(rng)
+    rings = _true_rings(values, R_CG, p_C)
+    pose = values.atPose3(X)
+    c, n = marker_in_camera(pose.rotation().matrix(), pose.translation(), values.atPoint3(F), values.atPoint3(D), R_CG, p_C)
+    C = circle_to_pixel_conic(c, n, rings[0].radius, K)
+    x = np.column_stack([rings[0].points, np.ones(len(rings[0].points))])
+    normals = (x @ C)[:, :2]
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    shifted = [RingObservation(rings[0].radius, rings[0].points + bias * normals), rings[1]]
+    residual, _ = sampson_residuals(c, n, shifted, K, with_jacobian=False)
+    np.testing.assert_allclose(np.abs(residual[:8]), abs(bias), rtol=0.05, atol=1e-6)
+    assert np.abs(residual[8:]).max() < 1e-6
+    assert np.ptp(np.sign(residual[:8])) == 0  # one common sign
+    covariance = ring_bias_covariance(shifted, 0.08)
+    np.testing.assert_allclose(covariance[:8, :8], 0.0064)
+    np.testing.assert_allclose(covariance[8:, 8:], 0.0064)
+    assert not covariance[:8, 8:].any()

@@ -35,7 +35,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from factors.common import RobustKernel, gaussian, robust, sigmas
-from factors.conic import conic_factor, point_sigmas, sampson_residuals
+from factors.conic import conic_factor, point_sigmas, ring_bias_covariance, sampson_residuals
 from factors.fiducial import fiducial_position_factor
 from factors.gauss_markov import gauss_markov_factor
 from factors.imu import combined_imu_factor, preintegrate, preintegration_params
@@ -125,6 +125,8 @@ class FlightGraph:
         self.keyframes = keyframe_set.keyframes
         self.fixes = keyframe_set.fixes
         self.edge_noise_px = keyframe_set.edge_noise_px
+        # The rings' radial edge bias as the fix front-end calibrated it (0 when it is not modelled).
+        self.edge_bias_px = float(self.fixes[0].edge_bias_px) if self.fixes else 0.0
         self.options = options
         self.keys = Keys(flight.config.marker_ids, parameter_segments(np.array([kf.t for kf in self.keyframes]), options.parameter_segment))
         self.params = preintegration_params(flight.config.imu)
@@ -258,15 +260,34 @@ class FlightGraph:
         return (keys.pose(k), keys.velocity(k), keys.marker(k, marker_id), keys.offset(k), keys.time_offset(k), keys.gnss(k))
 
     def conic_covariance(self, obs) -> np.ndarray:
-        """Covariance (px^2) of a conic factor's residuals: per-point edge noise plus the vision floor.
-        A white shift of the marker centre in C moves all sampled points together, so the floor
-        enters as ``J_c Sigma_floor J_c^T`` (``J_c`` the residuals' Jacobian with respect to the
-        centre, at the frame's fix)."""
+        """Covariance (px^2) of a conic factor's residuals: per-point edge noise, the rings' radial
+        edge bias (``self.edge_bias_px``, the fix front-end's calibration; b^2 per ring block,
+        factors.conic.ring_bias_covariance) and the vision floor. A white shift of the marker centre
+        in C moves all sampled points together, so the floor enters as ``J_c Sigma_floor J_c^T``
+        (``J_c`` the residuals' Jacobian with respect to the centre, at the frame's fix).
+
+        Consistency with the observation's own fix (``options.conic_consistency_quantile``; None
+        skips it): when the residuals at the fix have a chi-square above that quantile of their
+        dimension (a partial arc or a bad fit of one ring, which the model above does not describe;
+        the fix front-end widens such fixes by the rings' disagreement, RingConflict.UNION), the
+        covariance is scaled up to bring it to the quantile. Left as it is, such a factor sits at a
+        chi-square of hundreds at the optimum and Gauss-Newton's missing second-order term makes the
+        batch converge linearly (see factors.conic)."""
         covariance = np.diag(point_sigmas(obs.rings, self.edge_noise_px) ** 2)
-        if obs.view is not None and np.any(self.vision_floor):
-            _, J = sampson_residuals(obs.view[0], obs.view[1], obs.rings, self.flight.config.camera.model.K)
+        if self.edge_bias_px > 0.0:
+            covariance = covariance + ring_bias_covariance(obs.rings, self.edge_bias_px)
+        if obs.view is None:
+            return covariance
+        residual, J = sampson_residuals(obs.view[0], obs.view[1], obs.rings, self.flight.config.camera.model.K)
+        if np.any(self.vision_floor):
             J_c = J[:, :3]
             covariance = covariance + J_c @ self.vision_floor @ J_c.T
+        quantile = self.options.conic_consistency_quantile
+        if quantile is not None:
+            statistic = float(residual @ np.linalg.solve(covariance, residual))
+            gate = float(chi2.ppf(quantile, len(residual)))
+            if statistic > gate:
+                covariance = covariance * (statistic / gate)
         return covariance
 
     @property

@@ -44,7 +44,10 @@ class SmootherOptions:
 
     Measurement: ``measurement`` kind, ``conic_points`` points sampled per ring, ``edge_noise_px``
     (None: self-calibrated from ring disagreement, see fgloc.measurements), ``robust`` kernel with
-    its threshold at the ``robust_quantile`` of the chi-square of the factor's dimension.
+    its threshold at the ``robust_quantile`` of the chi-square of the factor's dimension,
+    ``conic_consistency_quantile``: a conic factor whose residuals at its own fix exceed this
+    chi-square quantile gets its covariance scaled up to it (None: off; see
+    :meth:`fgloc.smoothing.graph.FlightGraph.conic_covariance`).
     Process: random-walk densities (unit/sqrt(s)) of the rope length, the camera-frame offset
     ``dt``, the camera time offset (prior sigma ``time_offset_prior_sigma`` s around 0) and the
     marker centres; ``rope_sigma`` (m) of the rope constraint (a taut 7 m rope under the bird is
@@ -116,6 +119,7 @@ class SmootherOptions:
     fixed_lag_parameter_segment: float | None = math.inf
     gnss_correlation_time: float | None = None
     vision_floor: tuple[float, float, float] | None = None
+    conic_consistency_quantile: float | None = 0.99
 
 
 @dataclass
