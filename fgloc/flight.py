@@ -20,6 +20,7 @@ temporary file in the same folder, then ``os.replace``.
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import re
 import shutil
@@ -142,11 +143,31 @@ class ImuNoise:
 
 @dataclass(frozen=True)
 class AttitudeNoise:
-    """One-sigma attitude errors (rad) about the horizontal axes and heading; rate (Hz)."""
+    """One-sigma attitude errors (rad) about the horizontal axes and heading; rate (Hz);
+    ``tilt_correlation_time`` / ``heading_correlation_time`` (s): how long the roll/pitch and heading
+    errors stay correlated (first-order Gauss-Markov; optional in flight.yaml, 5 s and 60 s when
+    absent: the AHRS-class slow tilt error and heading drift; 0 = white)."""
 
     roll_pitch_sigma: float
     heading_sigma: float
     rate: float
+    tilt_correlation_time: float = 5.0
+    heading_correlation_time: float = 60.0
+
+
+def correlated_sample_factor(interval: float, correlation_time: float) -> float:
+    """Variance factor ``(1 + rho) / (1 - rho)``, ``rho = exp(-interval / correlation_time)``, for
+    fusing samples of a first-order Gauss-Markov error as if they were white.
+
+    The mean of ``N`` samples ``interval`` apart of a stationary Gauss-Markov error of variance
+    ``s^2`` has variance ``s^2 (1 + rho) / (N (1 - rho))`` for large ``N``: samples fused as independent
+    with their variance multiplied by this factor give an estimator the information the stream really
+    carries over long spans (one sample still cannot be trusted beyond ``s``). 1 for white errors
+    (``correlation_time`` <= 0) or samples far apart."""
+    if correlation_time <= 0.0 or interval <= 0.0:
+        return 1.0 if correlation_time <= 0.0 else float("inf")
+    rho = math.exp(-interval / correlation_time)
+    return (1.0 + rho) / (1.0 - rho)
 
 
 @dataclass(frozen=True)
@@ -799,6 +820,9 @@ def config_to_dict(config: FlightConfig) -> dict[str, Any]:
     }
 
 
+_AHRS_OPTIONAL = ("tilt_correlation_time", "heading_correlation_time")
+
+
 def config_from_dict(data: Any, file: str = FLIGHT_YAML) -> FlightConfig:
     """Validate and convert parsed flight.yaml content."""
     if not isinstance(data, dict):
@@ -853,7 +877,10 @@ def config_from_dict(data: Any, file: str = FLIGHT_YAML) -> FlightConfig:
     imu_data = _field(data, "imu", "", file)
     imu = ImuNoise(**{f.name: _number(imu_data, f.name, "imu", file, 0.0, 1e4) for f in fields(ImuNoise)})
     ahrs_data = _field(data, "ahrs", "", file)
-    ahrs = AttitudeNoise(**{f.name: _number(ahrs_data, f.name, "ahrs", file, 0.0, 1e4) for f in fields(AttitudeNoise)})
+    ahrs = AttitudeNoise(
+        **{f.name: _number(ahrs_data, f.name, "ahrs", file, 0.0, 1e4) for f in fields(AttitudeNoise) if f.name not in _AHRS_OPTIONAL},
+        **{name: _number(ahrs_data, name, "ahrs", file, 0.0, 1e6, default=getattr(AttitudeNoise, name)) for name in _AHRS_OPTIONAL},
+    )
     gnss_data = _field(data, "gnss", "", file)
     gnss = GnssNoise(
         **{f.name: _number(gnss_data, f.name, "gnss", file, 0.0, 1e4) for f in fields(GnssNoise) if f.name != "position_correlation_time"},

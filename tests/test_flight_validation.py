@@ -678,3 +678,18 @@ def test_gnss_correlation_time_is_optional_and_checked(flight_dir: Path) -> None
     assert load_flight(flight_dir).config.gnss.position_correlation_time == 45.0
     _edit_yaml(flight_dir / "flight.yaml", lambda d: d["gnss"].update(position_correlation_time=0.0))
     _expect_yaml(flight_dir, "gnss.position_correlation_time", "outside")
+
+
+def test_ahrs_correlation_times_are_optional_and_checked(flight_dir: Path) -> None:
+    def drop(d: dict) -> None:
+        d["ahrs"].pop("tilt_correlation_time", None)
+        d["ahrs"].pop("heading_correlation_time", None)
+
+    _edit_yaml(flight_dir / "flight.yaml", drop)
+    ahrs = load_flight(flight_dir).config.ahrs
+    assert (ahrs.tilt_correlation_time, ahrs.heading_correlation_time) == (
+        AttitudeNoise.tilt_correlation_time,
+        AttitudeNoise.heading_correlation_time,
+    )
+    _edit_yaml(flight_dir / "flight.yaml", lambda d: d["ahrs"].update(heading_correlation_time=-1.0))
+    _expect_yaml(flight_dir, "ahrs.heading_correlation_time", "outside")

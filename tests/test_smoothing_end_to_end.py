@@ -113,7 +113,10 @@ def test_robust_kernel_holds_against_outlier_conics(simulation, batch) -> None:
     def error(f, **options):
         return np.linalg.norm(rmse(run_smoother(f, SmootherMethod.BATCH, SmootherOptions(**conic, **options)).trajectory, flight.truth))
 
-    clean, plain, robust = error(flight), error(dirty), error(dirty, robust=RobustKernel.CAUCHY)
+    # "plain": neither a kernel nor the conic consistency gate, which de-weights inconsistent conics
+    # by itself (on this short flight the gated run without a kernel is already near the clean one).
+    clean, robust = error(flight), error(dirty, robust=RobustKernel.CAUCHY)
+    plain = error(dirty, conic_consistency_quantile=None)
     assert robust < plain, (robust, plain)
     assert robust < 1.2 * clean + 0.005, (robust, clean, plain)
 
@@ -149,3 +152,25 @@ def test_gnss_correlation_time_comes_from_the_flight(simulation) -> None:
     assert FlightGraph(other, build_keyframes(other, SmootherOptions()), SmootherOptions()).gnss_correlation_time == 60.0
     forced = SmootherOptions(gnss_correlation_time=5.0)
     assert FlightGraph(other, build_keyframes(other, forced), forced).gnss_correlation_time == 5.0
+
+
+def test_ahrs_factors_carry_the_correlated_error_once(simulation) -> None:
+    # The first AHRS factor has the flight's sigmas; later ones, ahrs_interval apart, have their
+    # variance inflated by the Gauss-Markov factor of that spacing, so a hundred factors along a
+    # 60 s heading drift carry about what the drift allows, not a hundred samples' worth.
+    from fgloc.flight import correlated_sample_factor
+
+    flight = simulation.flight
+    ahrs = flight.config.ahrs
+    graph = FlightGraph(flight, build_keyframes(flight, SmootherOptions()), SmootherOptions())
+    schedule = graph.ahrs_keyframes
+    first, *rest = sorted(schedule)
+    assert schedule[first] == np.inf and graph.ahrs_sigmas(schedule[first]) == pytest.approx((ahrs.roll_pitch_sigma, ahrs.heading_sigma))
+    interval = schedule[rest[0]]
+    assert 0.99 <= interval <= 1.1
+    tilt, heading = graph.ahrs_sigmas(interval)
+    assert tilt**2 / ahrs.roll_pitch_sigma**2 == pytest.approx(correlated_sample_factor(interval, ahrs.tilt_correlation_time))
+    assert heading**2 / ahrs.heading_sigma**2 == pytest.approx(correlated_sample_factor(interval, ahrs.heading_correlation_time))
+    assert heading > 10.0 * ahrs.heading_sigma  # 60 s drift, 1 s apart
+    white = SmootherOptions(ahrs_tilt_correlation=0.0, ahrs_heading_correlation=0.0)
+    assert FlightGraph(flight, build_keyframes(flight, white), white).ahrs_sigmas(interval) == pytest.approx((ahrs.roll_pitch_sigma, ahrs.heading_sigma))

@@ -182,7 +182,7 @@ def build_config(scenario: Scenario, seed: int, perfect: bool, hidden: HiddenErr
         markers=markers,
         rope=Rope(scenario.rope_length, np.asarray(scenario.p_BA, float)),
         imu=ImuNoise(imu.gyro_noise_density, imu.gyro_bias_random_walk, imu.accel_noise_density, imu.accel_bias_random_walk, imu.rate),
-        ahrs=AttitudeNoise(math.radians(ahrs.roll_pitch_deg), math.radians(ahrs.heading_deg), ahrs.rate),
+        ahrs=AttitudeNoise(math.radians(ahrs.roll_pitch_deg), math.radians(ahrs.heading_deg), ahrs.rate, ahrs.tilt_tau, ahrs.heading_tau),
         gnss=GnssNoise(gnss.position_sigma, math.radians(gnss.roll_pitch_deg), math.radians(gnss.heading_deg), gnss.rate, gnss.position_tau),
         metadata=metadata,
     )

@@ -28,6 +28,7 @@ can add them as keyframes arrive):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import gtsam
@@ -42,7 +43,7 @@ from factors.imu import combined_imu_factor, preintegrate, preintegration_params
 from factors.random_walk import point_walk_factor, scalar_walk_factor, walk_sigma
 from factors.rope import rope_length_factor
 from factors.rotation import ahrs_covariance, ahrs_rotation_factor
-from fgloc.flight import Flight
+from fgloc.flight import Flight, correlated_sample_factor
 from fgloc.smoothing.keyframes import KeyframeSet
 from fgloc.smoothing.options import MeasurementKind, SmootherOptions
 
@@ -147,13 +148,32 @@ class FlightGraph:
     def __len__(self) -> int:
         return len(self.keyframes)
 
-    def _ahrs_schedule(self) -> set[int]:
-        chosen, last = set(), -np.inf
+    def _ahrs_schedule(self) -> dict[int, float]:
+        """Keyframes that carry an AHRS factor, each with the time (s) since the previous one (inf
+        for the first)."""
+        chosen, last = {}, -np.inf
         for kf in self.keyframes:
             if kf.t - last >= self.options.ahrs_interval - 1e-9:
-                chosen.add(kf.index)
+                chosen[kf.index] = kf.t - last
                 last = kf.t
         return chosen
+
+    def ahrs_sigmas(self, interval: float) -> tuple[float, float]:
+        """Roll/pitch and heading sigmas (rad) of an AHRS factor ``interval`` s after the previous one.
+
+        The AHRS errors are slow Gauss-Markov drifts (5 s tilt, 60 s heading for an AHRS-class unit):
+        factors one second apart are far from independent, and fused at the plain sigmas they would
+        average a heading error that has not changed as if it had been measured a hundred times. Each
+        factor's variance is multiplied by :func:`fgloc.flight.correlated_sample_factor`, as the
+        UKF does, so the graph takes from the stream the information it really carries over long
+        spans (the first factor keeps the plain sigmas)."""
+        ahrs, o = self.flight.config.ahrs, self.options
+        tilt = o.ahrs_tilt_correlation if o.ahrs_tilt_correlation is not None else ahrs.tilt_correlation_time
+        heading = o.ahrs_heading_correlation if o.ahrs_heading_correlation is not None else ahrs.heading_correlation_time
+        return (
+            ahrs.roll_pitch_sigma * math.sqrt(correlated_sample_factor(interval, tilt)),
+            ahrs.heading_sigma * math.sqrt(correlated_sample_factor(interval, heading)),
+        )
 
     def imu_gaps(self) -> list[int]:
         """Keyframes k whose IMU link k-1 -> k is broken by a gap."""
@@ -228,8 +248,8 @@ class FlightGraph:
         """The AHRS rotation factor at keyframe k when it is on the AHRS schedule."""
         graph = gtsam.NonlinearFactorGraph()
         if k in self.ahrs_keyframes:
-            kf, ahrs = self.keyframes[k], self.flight.config.ahrs
-            covariance = ahrs_covariance(kf.R_ahrs, ahrs.roll_pitch_sigma, ahrs.heading_sigma)
+            kf = self.keyframes[k]
+            covariance = ahrs_covariance(kf.R_ahrs, *self.ahrs_sigmas(self.ahrs_keyframes[k]))
             graph.add(ahrs_rotation_factor(self.keys.pose(k), kf.R_ahrs, gaussian(covariance)))
         return graph
 

@@ -56,8 +56,9 @@ class SmootherOptions:
     smoothers compare on the same prior knowledge. Priors at the first keyframe: rope length (around flight.yaml's
     nominal), ``dt`` (around 0), marker centres (around flight.yaml), biases (around 0), position and
     velocity (around the initialization). ``ahrs_interval`` (s): spacing of AHRS rotation factors;
-    the AHRS errors are time-correlated, so one factor per interval keeps the graph from averaging
-    a correlated error as if it were white. ``max_imu_gap`` (s): longer IMU gaps break the IMU chain
+    the AHRS errors are time-correlated, so each factor's variance is inflated for the correlation
+    over that spacing (:meth:`FlightGraph.ahrs_sigmas`) with the correlation times
+    ``ahrs_tilt_correlation`` / ``ahrs_heading_correlation`` (s; None: flight.yaml's). ``max_imu_gap`` (s): longer IMU gaps break the IMU chain
     (bridged by velocity continuity within ``gap_acceleration`` m/s^2).
     Fixed lag: ``lag`` (s), ISAM2's ``relinearize_threshold`` and ``relinearize_skip``,
     ``head_covariance`` (pose and velocity sigmas of the head estimate), ``covariance_interval`` (s)
@@ -102,6 +103,8 @@ class SmootherOptions:
     position_prior_sigma: float = 1.0
     velocity_prior_sigma: float = 2.0
     ahrs_interval: float = 1.0
+    ahrs_tilt_correlation: float | None = None
+    ahrs_heading_correlation: float | None = None
     max_imu_gap: float = 0.1
     gap_acceleration: float = 10.0
     lag: float = 2.0

@@ -47,7 +47,7 @@ from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
 from fgloc.errors import EstimationError
-from fgloc.flight import Flight, Trajectory
+from fgloc.flight import Flight, Trajectory, correlated_sample_factor
 from fgloc.geometry.so3 import hat_batch
 from fgloc.measurements import (
     CALIBRATED_FIXES,
@@ -115,8 +115,8 @@ class FilterOptions:
     Time-correlated AHRS errors: each used sample's variance is multiplied by
     :func:`correlated_sample_factor` for ``ahrs_interval`` and the correlation times
     ``ahrs_tilt_correlation`` / ``ahrs_heading_correlation`` [s] (first-order Gauss-Markov; 0 = white;
-    flight.yaml states only the sigmas: the defaults, 5 s tilt and 60 s heading drift, are the
-    AHRS-class behaviour DESIGN.md describes; longer is the safe side).
+    None: flight.yaml's ``ahrs.tilt_correlation_time`` / ``ahrs.heading_correlation_time``, 5 s tilt
+    and 60 s heading drift when the file does not state them; longer is the safe side).
     Bias states (:attr:`FilterMethod.UKF_BIAS`, extension beyond the paper's state): random walks
     with flight.yaml's bias random-walk densities; priors ``initial_gyro_bias_sigma`` [rad/s] and
     ``initial_accel_bias_sigma`` [m/s^2] (generous values for an ADIS16488-class IMU), or flight.yaml's
@@ -157,8 +157,8 @@ class FilterOptions:
     bias_prior_from_flight: bool = False
     bias_equivalent_noise: bool = True
     bias_window: float | None = None
-    ahrs_tilt_correlation: float = 5.0
-    ahrs_heading_correlation: float = 60.0
+    ahrs_tilt_correlation: float | None = None
+    ahrs_heading_correlation: float | None = None
     initial_attitude_sigma: float | None = None
     initial_attitude_error: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
@@ -369,6 +369,10 @@ def group_noise(schedule: Schedule, group: FrameGroup, velocity: np.ndarray, pos
     return R
 
 
+def _chosen(option: float | None, from_flight: float) -> float:
+    return from_flight if option is None else option
+
+
 def ahrs_covariance(flight: Flight, R_GL: np.ndarray, options: FilterOptions | None = None) -> np.ndarray:
     """AHRS noise about L's axes: flight.yaml roll/pitch and heading sigmas given about G's axes.
 
@@ -378,25 +382,10 @@ def ahrs_covariance(flight: Flight, R_GL: np.ndarray, options: FilterOptions | N
     a = flight.config.ahrs
     variances = np.array([a.roll_pitch_sigma**2, a.roll_pitch_sigma**2, a.heading_sigma**2])
     if options is not None:
-        tilt = correlated_sample_factor(options.ahrs_interval, options.ahrs_tilt_correlation)
-        heading = correlated_sample_factor(options.ahrs_interval, options.ahrs_heading_correlation)
+        tilt = correlated_sample_factor(options.ahrs_interval, _chosen(options.ahrs_tilt_correlation, a.tilt_correlation_time))
+        heading = correlated_sample_factor(options.ahrs_interval, _chosen(options.ahrs_heading_correlation, a.heading_correlation_time))
         variances = variances * np.array([tilt, tilt, heading])
     return R_GL.T @ np.diag(variances) @ R_GL
-
-
-def correlated_sample_factor(interval: float, correlation_time: float) -> float:
-    """Variance factor ``(1 + rho) / (1 - rho)``, ``rho = exp(-interval / correlation_time)``, for
-    fusing samples of a first-order Gauss-Markov error as if they were white.
-
-    The mean of ``N`` samples ``interval`` apart of a stationary Gauss-Markov error of variance
-    ``s^2`` has variance ``s^2 (1 + rho) / (N (1 - rho))`` for large ``N``: samples fused as independent
-    with their variance multiplied by this factor give the filter the information the stream really
-    carries over long spans (one sample still cannot be trusted beyond ``s``). 1 for white errors
-    (``correlation_time`` <= 0) or samples far apart."""
-    if correlation_time <= 0.0 or interval <= 0.0:
-        return 1.0 if correlation_time <= 0.0 else float("inf")
-    rho = float(np.exp(-interval / correlation_time))
-    return (1.0 + rho) / (1.0 - rho)
 
 
 def initial_state(flight: Flight, schedule: Schedule, layout: StateLayout, options: FilterOptions) -> tuple[State, np.ndarray]:
