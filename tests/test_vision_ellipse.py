@@ -125,7 +125,9 @@ def test_bad_roi_raises_typed_error():
 def test_small_tilted_marker_pairs_through_partner_search():
     # Outer edge 20 x 10 px, inner ~8 x 4 px and blurred: the inner ring's arcs never form a group;
     # the search guided by the outer edge finds it (and without the search it is missed).
-    patch = _marker_patch(6, tilt=60.0, radius=20.0, noise=3.0, blur=1.4)
+    # (seed 9: with seed 6 the inner edge was missed only by a last-bit rounding of the profile
+    # window, which the refinement no longer depends on; it is found without the search now)
+    patch = _marker_patch(9, tilt=60.0, radius=20.0, noise=3.0, blur=1.4)
     inner = next(t for t in patch.truth if t.ring == "inner")
     without = detect_ellipses(patch.image, config=DetectorConfig(partner_search_support=2.0))
     assert _match(without, inner.conic) is None

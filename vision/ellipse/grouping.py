@@ -23,6 +23,7 @@ from fgloc.geometry.conics import (
     sampson_distances, sampson_distances_batched,
 )
 from vision.ellipse.arcs import Arc
+from vision.ellipse.kernels import group_arcs
 from vision.ellipse.types import DetectorConfig, Polarity
 
 _REGION_TOLERANCE = 1.0  # px: ridge noise at the arc ends
@@ -207,7 +208,41 @@ def _far_arcs(conic: np.ndarray, point_sets: list[np.ndarray], keys: list[int], 
 
 def group_and_fit(arcs: list[Arc], config: DetectorConfig, shape: tuple[int, int]) -> list[Candidate]:
     """Candidate ellipses from arcs: grouping by the mutual region constraint, largest span first,
-    direct fitting and on-the-fly pruning with salient ellipses."""
+    direct fitting and on-the-fly pruning with salient ellipses. One call of the compiled kernel
+    :func:`vision.ellipse.kernels.group_arcs`, the arithmetic of :func:`group_and_fit_reference`
+    element by element (the same groups, fits to rounding)."""
+    n = len(arcs)
+    if n == 0:
+        return []
+    spans = np.array([a.span for a in arcs], dtype=float)
+    order = np.argsort(-spans)
+    queries = np.array([int(q) for q in order[: config.max_queries] if spans[q] >= config.min_query_span], dtype=np.int64)
+    if len(queries) == 0:
+        return []
+    counts = np.array([len(a.points) for a in arcs])
+    starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    h, w = shape
+    found, query, conic, params, coverage, rms, size, members = group_arcs(
+        np.array([[a.start, a.end] for a in arcs], dtype=float), np.array([[a.inward0, a.inward1] for a in arcs], dtype=float),
+        np.array([a.side for a in arcs], dtype=np.int64), np.concatenate([a.points for a in arcs]).astype(float), starts, spans,
+        order.astype(np.int64), queries, _REGION_TOLERANCE, float(config.min_group_span), float(config.salient_span),
+        float(config.max_group_rms), float(config.prune_distance), int(config.max_candidates_per_arc), float(config.min_semi_minor),
+        float(config.min_semi_major), float(config.min_axis_ratio), float(h), float(w), _COVERAGE_BINS,
+    )
+    candidates = []
+    for c in range(found):
+        group = tuple(members[c, : size[c]].tolist())
+        cx, cy, major, minor, angle = params[c].tolist()
+        candidates.append(Candidate(
+            conic[c], EllipseParameters((cx, cy), major, minor, angle), arcs[int(query[c])].polarity, group,
+            np.concatenate([arcs[g].points for g in group]), float(coverage[c]), float(rms[c]),
+        ))
+    return candidates
+
+
+def group_and_fit_reference(arcs: list[Arc], config: DetectorConfig, shape: tuple[int, int]) -> list[Candidate]:
+    """The numpy formulation of :func:`group_and_fit` (the reference the compiled kernel is tested
+    against)."""
     n = len(arcs)
     if n == 0:
         return []

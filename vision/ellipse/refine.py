@@ -23,6 +23,7 @@ from fgloc.geometry.conics import (
     EllipseParameters, are_ellipses, conic_to_ellipse, conics_to_ellipses, fit_ellipses_batched, normalize_conics,
     sampson_distances_batched,
 )
+from vision.ellipse.kernels import refine_all
 from vision.ellipse.sampling import ImageData, bilinear, bilinear_many
 from vision.ellipse.types import DetectorConfig, Polarity
 
@@ -83,11 +84,10 @@ def _profile_grid(half_width: float) -> tuple[np.ndarray, np.ndarray, np.ndarray
     """Offsets along a profile, the mask of the searched window and the sample indices (cached per
     half width, of which a refinement uses a handful)."""
     offsets = np.arange(-half_width - 1.0, half_width + 1.0 + 1e-9, _STEP)
-    # (the sample at -half_width is in the window or not by the rounding of -half_width - 1 + 1: a
-    # last-bit change of an ellipse's semi-minor axis, hence of any arithmetic upstream, changes
-    # the window of small ellipses and their refined edges; the batched stages keep every value
-    # bit for bit for that reason)
-    inner = np.abs(offsets) <= half_width
+    # (the sample at -half_width, -half_width - 1 + 2 * 0.5, is in the window whatever the rounding
+    # of that sum: without the 1e-9 a last-bit change of a small ellipse's semi-minor axis, hence of
+    # any arithmetic upstream, moved it in or out and changed the refined edge)
+    inner = np.abs(offsets) <= half_width + 1e-9
     index = np.arange(len(offsets))[None, :]
     for array in (offsets, inner, index):
         array.flags.writeable = False
@@ -325,7 +325,40 @@ def refine_ellipses(
     data: ImageData, seeds: list[tuple[np.ndarray, EllipseParameters, Polarity]], config: DetectorConfig, contrast_threshold: float,
     min_inside_fraction: float = 0.0,
 ) -> list[RefinedEllipse | None]:
-    """:func:`refine_ellipse` of several ellipses (conic, its parameters, polarity) at once: each
+    """:func:`refine_ellipse` of several ellipses (conic, its parameters, polarity) at once, each
+    through exactly its own passes: the compiled kernel :func:`vision.ellipse.kernels.refine_all`
+    (one call for all seeds), the arithmetic of :func:`refine_ellipses_reference` element by
+    element (the same edges and fits to rounding). ``min_inside_fraction``: an ellipse whose fit
+    after a pass leaves less than this fraction of its perimeter inside the image is given up
+    (None) instead of refined further."""
+    if not seeds:
+        return []
+    conics = np.array([np.asarray(c, dtype=float) for c, _, _ in seeds]).reshape(-1, 3, 3)
+    params = np.array([[e.center[0], e.center[1], e.major, e.minor, e.angle] for _, e, _ in seeds], dtype=float)
+    signs = np.array([1.0 if p is Polarity.DARK_INSIDE else -1.0 for _, _, p in seeds])
+    ok, conic, fitted, n_inliers, points, angles, counts, stats = refine_all(
+        data.gray, data.gx, data.gy, conics, params, signs, int(config.refine_iterations), float(config.profile_half_width),
+        float(contrast_threshold), float(np.cos(config.max_gradient_misalignment)), float(config.min_support),
+        float(min_inside_fraction), _FIRST_PASS_PROFILES, _MAX_SAMPLES,
+    )
+    results: list[RefinedEllipse | None] = [None] * len(seeds)
+    for i in np.flatnonzero(ok).tolist():
+        n = int(n_inliers[i])
+        cx, cy, major, minor, angle = fitted[i].tolist()
+        rms, contrast, peak = stats[i].tolist()
+        results[i] = RefinedEllipse(
+            conic[i], EllipseParameters((cx, cy), major, minor, angle), points[i, :n], int(counts[i, 0]), int(counts[i, 1]),
+            angles[i, :n], rms, contrast, peak,
+        )
+    return results
+
+
+def refine_ellipses_reference(
+    data: ImageData, seeds: list[tuple[np.ndarray, EllipseParameters, Polarity]], config: DetectorConfig, contrast_threshold: float,
+    min_inside_fraction: float = 0.0,
+) -> list[RefinedEllipse | None]:
+    """The numpy formulation of :func:`refine_ellipses` (the reference the compiled kernel is
+    tested against): :func:`refine_ellipse` of several ellipses (conic, its parameters, polarity) at once: each
     goes through exactly its own passes, but the profiles of all ellipses in the same pass with the
     same window are sampled and searched together, and their robust fits run together.
     ``min_inside_fraction``: an ellipse whose fit after a pass leaves less than this fraction of

@@ -1,0 +1,151 @@
+"""The ellipse detector's compiled kernels against the numpy formulations they replace."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from evaluation.ellipse_synth import PatchSettings, random_marker_patch
+from fgloc.errors import GeometryError
+from fgloc.geometry.conics import EllipseParameters, conic_to_ellipse, ellipse_to_conic, fit_ellipse, sample_ellipse
+from vision.ellipse import kernels
+from vision.ellipse.arcs import link_arcs
+from vision.ellipse.grouping import group_and_fit, group_and_fit_reference
+from vision.ellipse.refine import refine_ellipses, refine_ellipses_reference
+from vision.ellipse.sampling import bilinear, prepare_image
+from vision.ellipse.segments import analyse_segments, run_lsd
+from vision.ellipse.types import DetectorConfig, Polarity
+
+
+def test_bilinear_is_cv2_remap_to_the_bit():
+    rng = np.random.default_rng(3)
+    image = rng.integers(0, 256, (37, 53)).astype(np.float32)
+    # inside, on the border, outside (replicated), on integer and half-integer positions
+    x = np.concatenate([rng.uniform(-4, 57, 3000), np.arange(-2, 55, 0.5)])
+    y = np.concatenate([rng.uniform(-4, 41, 3000), np.linspace(-2, 39, len(np.arange(-2, 55, 0.5)))])
+    np.testing.assert_array_equal(kernels.bilinear_points(image, x, y), bilinear(image, x, y))
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    cx=st.floats(-50, 250), cy=st.floats(-50, 250), major=st.floats(3, 150), ratio=st.floats(0.15, 1.0),
+    angle=st.floats(0, np.pi), first=st.floats(0, 2 * np.pi), extent=st.floats(1.0, 2 * np.pi),
+    count=st.integers(6, 300), noise=st.floats(0, 0.5), seed=st.integers(0, 2**16),
+)
+def test_halir_flusser_kernel_matches_fit_ellipse(cx, cy, major, ratio, angle, first, extent, count, noise, seed):
+    ellipse = EllipseParameters((cx, cy), major, major * ratio, angle)
+    points = sample_ellipse(ellipse, first + np.linspace(0, extent, count))
+    points = points + np.random.default_rng(seed).normal(0, noise, points.shape)
+    conic, ok = kernels.fit_ellipse_hf(points)
+    try:
+        expected = fit_ellipse(points)
+    except GeometryError:
+        assert not ok
+        return
+    assert ok
+    np.testing.assert_allclose(conic, expected, atol=1e-8)
+    params, ok = kernels.conic_parameters(conic)
+    reference = conic_to_ellipse(expected)
+    if ok:
+        np.testing.assert_allclose(params[:4], [*reference.center, reference.major, reference.minor], rtol=1e-7, atol=1e-7)
+        if reference.major > 1.001 * reference.minor:  # (a circle's axis angle is arbitrary)
+            turn = abs(params[4] - reference.angle) % np.pi
+            assert min(turn, np.pi - turn) < 1e-6
+
+
+def test_halir_flusser_kernel_rejects_what_fit_ellipse_rejects():
+    line = np.column_stack([np.arange(20.0), 2.0 * np.arange(20.0) + 1.0])
+    with pytest.raises(GeometryError):
+        fit_ellipse(line)
+    assert not kernels.fit_ellipse_hf(line)[1]
+    assert not kernels.fit_ellipse_hf(np.zeros((4, 2)))[1]
+    hyperbola = np.column_stack([np.linspace(1, 5, 30), 1.0 / np.linspace(1, 5, 30)])
+    conic, ok = kernels.fit_ellipse_hf(hyperbola)  # the direct fit is ellipse-specific: still an ellipse
+    assert ok and kernels.is_ellipse_conic(conic)
+    np.testing.assert_allclose(conic, fit_ellipse(hyperbola), atol=1e-8)
+
+
+def test_conic_parameters_of_a_known_ellipse():
+    ellipse = EllipseParameters((40.25, -7.5), 12.0, 5.0, 2.0)
+    params, ok = kernels.conic_parameters(ellipse_to_conic(ellipse))
+    assert ok
+    np.testing.assert_allclose(params, [40.25, -7.5, 12.0, 5.0, 2.0], atol=1e-10)
+    assert not kernels.conic_parameters(np.diag([1.0, 1.0, 1.0]))[1]  # imaginary
+    assert not kernels.conic_parameters(np.diag([1.0, -1.0, 1.0]))[1]  # hyperbola
+
+
+def test_median_of_is_numpy_median():
+    rng = np.random.default_rng(5)
+    for n in (1, 2, 3, 10, 11, 400):
+        values = rng.normal(size=n)
+        assert kernels.median_of(values) == np.median(values)
+
+
+def _patches(count: int) -> list[np.ndarray]:
+    rng = np.random.default_rng(11)
+    return [random_marker_patch(rng, PatchSettings(marker=True)).image for _ in range(count)]
+
+
+def _stages(image: np.ndarray, config: DetectorConfig):
+    data = prepare_image(image)
+    contrast = max(config.min_contrast, config.relative_contrast * data.intensity_range, 4.0 * data.noise)
+    strength = config.segment_strength * contrast
+    segments = analyse_segments(run_lsd(image, config, config.lsd_gradient_floor * strength), data, config, min_strength=strength)
+    return data, contrast, link_arcs(segments, config, min_strength=strength)
+
+
+def test_grouping_kernel_gives_the_reference_groups():
+    config = DetectorConfig()
+    found = 0
+    for image in _patches(6):
+        data, _, arcs = _stages(image, config)
+        fast, slow = group_and_fit(arcs, config, data.shape), group_and_fit_reference(arcs, config, data.shape)
+        assert [c.arcs for c in fast] == [c.arcs for c in slow]
+        for a, b in zip(fast, slow):
+            assert a.polarity is b.polarity
+            np.testing.assert_allclose(a.conic, b.conic, atol=1e-9)
+            np.testing.assert_array_equal(a.points, b.points)
+            assert a.coverage == pytest.approx(b.coverage, abs=1e-12) and a.rms == pytest.approx(b.rms, rel=1e-8)
+        found += len(fast)
+    assert found >= 6
+
+
+def test_refinement_kernel_matches_the_reference():
+    """The same edge points, inliers and fits (to rounding) for every seed of a few patches."""
+    config = DetectorConfig()
+    compared = 0
+    for image in _patches(6):
+        data, contrast, arcs = _stages(image, config)
+        seeds = [(c.conic, c.ellipse, c.polarity) for c in group_and_fit(arcs, config, data.shape)]
+        fast = refine_ellipses(data, seeds, config, contrast, config.min_inside_fraction)
+        slow = refine_ellipses_reference(data, seeds, config, contrast, config.min_inside_fraction)
+        for a, b in zip(fast, slow):
+            assert (a is None) == (b is None)
+            if a is None:
+                continue
+            assert len(a.points) == len(b.points) and a.samples == b.samples and a.profiles == b.profiles
+            np.testing.assert_allclose(a.points, b.points, atol=1e-9)
+            np.testing.assert_allclose(a.conic, b.conic, atol=1e-9)
+            np.testing.assert_allclose(a.inlier_angles, b.inlier_angles, atol=1e-12)
+            assert a.rms == pytest.approx(b.rms, rel=1e-6, abs=1e-12)
+            assert a.contrast == pytest.approx(b.contrast, abs=1e-9) and a.peak_gradient == pytest.approx(b.peak_gradient, abs=1e-9)
+            compared += 1
+    assert compared >= 10
+
+
+def test_refinement_kernel_polarity_and_failure():
+    """A dark disc refines as dark-inside and fails as bright-inside (the derivative has the wrong
+    sign along every profile)."""
+    image = np.full((100, 100), 200.0)
+    cv2.circle(image, (50, 48), 25, 40, -1, cv2.LINE_AA)
+    image = cv2.GaussianBlur(image, (0, 0), 1.2).astype(np.uint8)
+    data = prepare_image(image)
+    seed = EllipseParameters((50.6, 47.5), 25.8, 24.9, 0.4)
+    seeds = [(ellipse_to_conic(seed), seed, Polarity.DARK_INSIDE), (ellipse_to_conic(seed), seed, Polarity.BRIGHT_INSIDE)]
+    dark, bright = refine_ellipses(data, seeds, DetectorConfig(), 20.0)
+    assert bright is None and dark is not None
+    assert np.hypot(dark.ellipse.center[0] - 50.0, dark.ellipse.center[1] - 48.0) < 0.1
+    assert abs(dark.ellipse.major - 25.0) < 0.3 and dark.samples == dark.profiles

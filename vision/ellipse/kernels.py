@@ -1,0 +1,885 @@
+"""Compiled (numba, nopython) kernels of the ellipse detector's hot loops.
+
+The detector's stages were numpy over arrays of a few dozen to a few hundred elements, where the
+per-call overhead of numpy, not the arithmetic, was most of the time. These kernels do the same
+arithmetic element by element in one compiled call per stage (over all candidates), as small pure
+functions over arrays. ``cache=True`` keeps the machine code in ``__pycache__`` next to this file,
+so only the first import on a machine pays the compilation.
+
+- :func:`bilinear_at`: bilinear sample with replicated border, the arithmetic of OpenCV 5's
+  ``cv2.remap(INTER_LINEAR, BORDER_REPLICATE)`` on float32 images and maps (two fused
+  multiply-adds along x, one along y), to the bit on the cases checked in the tests.
+- :func:`fit_ellipse_hf`: the Halir-Flusser direct fit of :func:`fgloc.geometry.conics.fit_ellipse`
+  (centring and scaling, scatter matrices, the reduced 3x3 eigenproblem solved from its
+  characteristic cubic with Newton polishing and eigenvectors from row cross products).
+- :func:`conic_parameters`: :func:`fgloc.geometry.conics.conic_to_ellipse` (closed-form 2x2 eigen).
+- :func:`refine_all`: the iterated subpixel refinement of :mod:`vision.ellipse.refine` for all
+  seeds: edge points along the normals, the contrast filter, the robust fit, convergence and the
+  visibility give-up, and the final record statistics.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+_STEP = 0.5
+_BROAD_LOBE = 3
+_MIN_INLIER_THRESHOLD = 0.2
+_ROBUST_PASSES = 3
+_STEP_LO, _STEP_HI = 0.65, 1.5
+
+
+@njit(cache=True, inline="always")
+def _fma32(a, b, c):
+    # float32 fused multiply-add: the float64 product of two float32 values is exact
+    return np.float32(np.float64(a) * np.float64(b) + np.float64(c))
+
+
+@njit(cache=True)
+def bilinear_at(image, x, y):
+    """Bilinear sample of a float32 image at (x, y) (float32 coordinates), border replicated."""
+    h, w = image.shape
+    fx0 = math.floor(x)
+    fy0 = math.floor(y)
+    ax = np.float32(x - np.float32(fx0))
+    ay = np.float32(y - np.float32(fy0))
+    x0 = int(fx0)
+    y0 = int(fy0)
+    xa = min(max(x0, 0), w - 1)
+    xb = min(max(x0 + 1, 0), w - 1)
+    ya = min(max(y0, 0), h - 1)
+    yb = min(max(y0 + 1, 0), h - 1)
+    p00, p01 = image[ya, xa], image[ya, xb]
+    p10, p11 = image[yb, xa], image[yb, xb]
+    t0 = _fma32(ax, p01 - p00, p00)
+    t1 = _fma32(ax, p11 - p10, p10)
+    return _fma32(ay, t1 - t0, t0)
+
+
+@njit(cache=True)
+def bilinear_points(image, x, y):
+    """:func:`bilinear_at` of arrays of positions (float64, rounded to float32 as cv2.remap's maps)."""
+    out = np.empty(len(x), np.float32)
+    for n in range(len(x)):
+        out[n] = bilinear_at(image, np.float32(x[n]), np.float32(y[n]))
+    return out
+
+
+@njit(cache=True)
+def _copy(src, dst):
+    """dst[:] = src of 1-D arrays (a loop: slice assignment costs numba compile time)."""
+    for i in range(len(src)):
+        dst[i] = src[i]
+
+
+@njit(cache=True)
+def _copy_rows(src, a, b, dst, at):
+    """dst[at : at + b - a] = src[a:b] of (n, 2) arrays."""
+    for i in range(b - a):
+        dst[at + i, 0] = src[a + i, 0]
+        dst[at + i, 1] = src[a + i, 1]
+
+
+@njit(cache=True)
+def _matmul3(A, B):
+    """A B of 3x3 matrices (loops: numba's ``@`` would go through BLAS and cost compile time)."""
+    out = np.zeros((3, 3))
+    for r in range(3):
+        for c in range(3):
+            out[r, c] = A[r, 0] * B[0, c] + A[r, 1] * B[1, c] + A[r, 2] * B[2, c]
+    return out
+
+
+@njit(cache=True)
+def median_of(values):
+    """``np.median`` of a non-empty 1-D array (the middle element or the mean of the two middle
+    ones) by an insertion sort of a copy (a few hundred values at most)."""
+    v = values.copy()
+    n = len(v)
+    for i in range(1, n):
+        x = v[i]
+        j = i - 1
+        while j >= 0 and v[j] > x:
+            v[j + 1] = v[j]
+            j -= 1
+        v[j + 1] = x
+    return (v[(n - 1) // 2] + v[n // 2]) / 2.0
+
+
+@njit(cache=True)
+def _solve3(A, B):
+    """X with A X = B (3x3, B 3xk) by Gaussian elimination with partial pivoting; ok False when singular."""
+    M = A.copy()
+    X = B.copy()
+    k = X.shape[1]
+    for c in range(3):
+        p = c
+        for r in range(c + 1, 3):
+            if abs(M[r, c]) > abs(M[p, c]):
+                p = r
+        if M[p, c] == 0.0 or not math.isfinite(M[p, c]):
+            return X, False
+        if p != c:
+            for j in range(3):
+                M[c, j], M[p, j] = M[p, j], M[c, j]
+            for j in range(k):
+                X[c, j], X[p, j] = X[p, j], X[c, j]
+        for r in range(c + 1, 3):
+            f = M[r, c] / M[c, c]
+            for j in range(c, 3):
+                M[r, j] -= f * M[c, j]
+            for j in range(k):
+                X[r, j] -= f * X[c, j]
+    for c in range(2, -1, -1):
+        for j in range(k):
+            s = X[c, j]
+            for r in range(c + 1, 3):
+                s -= M[c, r] * X[r, j]
+            X[c, j] = s / M[c, c]
+    return X, True
+
+
+@njit(cache=True)
+def _cubic_real_roots(M):
+    """Real eigenvalues of a 3x3 matrix (roots of its characteristic cubic), Newton-polished."""
+    tr = M[0, 0] + M[1, 1] + M[2, 2]
+    minors = (M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]) + (M[0, 0] * M[2, 2] - M[0, 2] * M[2, 0]) + (M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1])
+    det = (
+        M[0, 0] * (M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1])
+        - M[0, 1] * (M[1, 0] * M[2, 2] - M[1, 2] * M[2, 0])
+        + M[0, 2] * (M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0])
+    )
+    # lambda^3 - tr lambda^2 + minors lambda - det = 0; depressed with lambda = t + tr / 3
+    shift = tr / 3.0
+    p = minors - tr * tr / 3.0
+    q = -(2.0 * tr * tr * tr / 27.0 - tr * minors / 3.0 + det)
+    # t^3 + p t + q = 0
+    roots = np.empty(3)
+    disc = (q / 2.0) ** 2 + (p / 3.0) ** 3
+    if disc > 0.0:
+        s = math.sqrt(disc)
+        u = -q / 2.0 + s if q <= 0.0 else -q / 2.0 - s  # the larger in magnitude (no cancellation)
+        cu = math.copysign(abs(u) ** (1.0 / 3.0), u)
+        t = cu - p / (3.0 * cu) if cu != 0.0 else 0.0
+        roots[0] = t + shift
+        count = 1
+    else:
+        r = math.sqrt(max(-p / 3.0, 0.0))
+        if r == 0.0:
+            roots[0] = roots[1] = roots[2] = shift
+        else:
+            c = max(min(-q / (2.0 * r * r * r), 1.0), -1.0)
+            phi = math.acos(c) / 3.0
+            for j in range(3):
+                roots[j] = 2.0 * r * math.cos(phi - 2.0 * math.pi * j / 3.0) + shift
+        count = 3
+    for j in range(count):  # Newton polish on the characteristic polynomial
+        x = roots[j]
+        for _ in range(3):
+            f = ((x - tr) * x + minors) * x - det
+            d = (3.0 * x - 2.0 * tr) * x + minors
+            if d == 0.0:
+                break
+            step = f / d
+            x -= step
+            if abs(step) <= 1e-16 * abs(x):
+                break
+        roots[j] = x
+    return roots[:count]
+
+
+@njit(cache=True)
+def _eigenvector(M, lam):
+    """Unit eigenvector of a 3x3 matrix for a simple real eigenvalue: the largest cross product of
+    two rows of ``M - lam I`` (orthogonal to all three rows)."""
+    a0, a1, a2 = M[0, 0] - lam, M[0, 1], M[0, 2]
+    b0, b1, b2 = M[1, 0], M[1, 1] - lam, M[1, 2]
+    c0, c1, c2 = M[2, 0], M[2, 1], M[2, 2] - lam
+    best = np.zeros(3)
+    best_norm = -1.0
+    for pair in range(3):
+        if pair == 0:
+            u0, u1, u2, v0, v1, v2 = a0, a1, a2, b0, b1, b2
+        elif pair == 1:
+            u0, u1, u2, v0, v1, v2 = a0, a1, a2, c0, c1, c2
+        else:
+            u0, u1, u2, v0, v1, v2 = b0, b1, b2, c0, c1, c2
+        x = u1 * v2 - u2 * v1
+        y = u2 * v0 - u0 * v2
+        z = u0 * v1 - u1 * v0
+        n = x * x + y * y + z * z
+        if n > best_norm:
+            best_norm = n
+            best[0], best[1], best[2] = x, y, z
+    if not best_norm > 0.0:
+        return best, False
+    s = math.sqrt(best_norm)
+    best /= s
+    return best, True
+
+
+@njit(cache=True)
+def normalize_conic_flat(C):
+    """``fgloc.geometry.conics.normalize_conic`` of a 3x3 conic: (symmetrized, unit Frobenius norm,
+    a + c >= 0), ok False when zero or not finite."""
+    out = np.empty((3, 3))
+    total = 0.0
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = 0.5 * (C[i, j] + C[j, i])
+            total += out[i, j] * out[i, j]
+    norm = math.sqrt(total)
+    if not math.isfinite(norm) or norm == 0.0:
+        return out, False
+    sign = 1.0 if out[0, 0] + out[1, 1] >= 0.0 else -1.0
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = sign * out[i, j] / norm
+    return out, True
+
+
+@njit(cache=True)
+def is_ellipse_conic(C):
+    """``fgloc.geometry.conics.is_ellipse`` of a finite 3x3 conic."""
+    for i in range(3):
+        for j in range(3):
+            if not math.isfinite(C[i, j]):
+                return False
+    if C[0, 0] * C[1, 1] - C[0, 1] ** 2 <= 0.0:
+        return False
+    det = (
+        C[0, 0] * (C[1, 1] * C[2, 2] - C[1, 2] * C[2, 1])
+        - C[0, 1] * (C[1, 0] * C[2, 2] - C[1, 2] * C[2, 0])
+        + C[0, 2] * (C[1, 0] * C[2, 1] - C[1, 1] * C[2, 0])
+    )
+    return det * (C[0, 0] + C[1, 1]) < 0.0
+
+
+@njit(cache=True)
+def fit_ellipse_hf(points):
+    """Halir-Flusser direct least-squares ellipse fit of (N, 2) points (as
+    ``fgloc.geometry.conics.fit_ellipse``): (normalized conic 3x3, ok); ok False where that
+    function raises (fewer than 5 points, a degenerate set, no elliptical solution)."""
+    conic = np.full((3, 3), np.nan)
+    n = points.shape[0]
+    if n < 5:
+        return conic, False
+    mx = 0.0
+    my = 0.0
+    for i in range(n):
+        mx += points[i, 0]
+        my += points[i, 1]
+    mx /= n
+    my /= n
+    spread = 0.0
+    for i in range(n):
+        dx = points[i, 0] - mx
+        dy = points[i, 1] - my
+        spread += dx * dx + dy * dy
+    scale = math.sqrt(2.0) / max(math.sqrt(spread / n), 1e-12)
+    S1 = np.zeros((3, 3))
+    S2 = np.zeros((3, 3))
+    S3 = np.zeros((3, 3))
+    d1 = np.empty(3)
+    d2 = np.empty(3)
+    for i in range(n):
+        x = (points[i, 0] - mx) * scale
+        y = (points[i, 1] - my) * scale
+        d1[0], d1[1], d1[2] = x * x, x * y, y * y
+        d2[0], d2[1], d2[2] = x, y, 1.0
+        for r in range(3):
+            for c in range(3):
+                S1[r, c] += d1[r] * d1[c]
+                S2[r, c] += d1[r] * d2[c]
+                S3[r, c] += d2[r] * d2[c]
+    S2T = np.empty((3, 3))
+    for r in range(3):
+        for c in range(3):
+            S2T[r, c] = S2[c, r]
+    T, solved = _solve3(S3, S2T)
+    if not solved:
+        return conic, False
+    for r in range(3):
+        for c in range(3):
+            T[r, c] = -T[r, c]
+    M0 = _matmul3(S2, T)
+    for r in range(3):
+        for c in range(3):
+            M0[r, c] += S1[r, c]
+    M = np.empty((3, 3))
+    for c in range(3):  # rows M2 / 2, -M1, M0 / 2
+        M[0, c] = 0.5 * M0[2, c]
+        M[1, c] = -M0[1, c]
+        M[2, c] = 0.5 * M0[0, c]
+    roots = _cubic_real_roots(M)
+    best = -1
+    best_value = np.inf
+    a1 = np.zeros(3)
+    for j in range(len(roots)):
+        v, found = _eigenvector(M, roots[j])
+        if not found:
+            continue
+        if 4.0 * v[0] * v[2] - v[1] * v[1] > 0.0 and abs(roots[j]) < best_value:
+            best_value = abs(roots[j])
+            best = j
+            a1[0], a1[1], a1[2] = v[0], v[1], v[2]
+    if best < 0:
+        return conic, False
+    a2 = np.zeros(3)
+    for r in range(3):
+        a2[r] = T[r, 0] * a1[0] + T[r, 1] * a1[1] + T[r, 2] * a1[2]
+    A, B, Cc = a1[0], a1[1], a1[2]
+    D, E, F = a2[0], a2[1], a2[2]
+    # [[A, B/2, D/2], [B/2, C, E/2], [D/2, E/2, F]] back to pixels by H = [[s, 0, -s mx], [0, s, -s my], [0, 0, 1]]
+    scaled = np.empty((3, 3))
+    scaled[0, 0], scaled[0, 1], scaled[0, 2] = A, 0.5 * B, 0.5 * D
+    scaled[1, 0], scaled[1, 1], scaled[1, 2] = 0.5 * B, Cc, 0.5 * E
+    scaled[2, 0], scaled[2, 1], scaled[2, 2] = 0.5 * D, 0.5 * E, F
+    H = np.zeros((3, 3))
+    H[0, 0], H[0, 2], H[1, 1], H[1, 2], H[2, 2] = scale, -scale * mx, scale, -scale * my, 1.0
+    HT = np.zeros((3, 3))
+    for r in range(3):
+        for c in range(3):
+            HT[r, c] = H[c, r]
+    return normalize_conic_flat(_matmul3(_matmul3(HT, scaled), H))
+
+
+@njit(cache=True)
+def conic_parameters(C):
+    """``fgloc.geometry.conics.conic_to_ellipse``: (centre x, centre y, major, minor, angle), ok
+    False when the conic is not a real ellipse."""
+    params = np.zeros(5)
+    N, ok = normalize_conic_flat(C)
+    if not ok or not is_ellipse_conic(N):
+        return params, False
+    a, b, c = N[0, 0], N[0, 1], N[1, 1]
+    d, e = N[0, 2], N[1, 2]
+    det = a * c - b * b
+    cx = -(c * d - b * e) / det
+    cy = -(a * e - b * d) / det
+    f_center = N[2, 2] + d * cx + e * cy
+    half = 0.5 * (a + c)
+    r = math.hypot(0.5 * (a - c), b)
+    large = half + r
+    small = det / large
+    params[0], params[1] = cx, cy
+    params[2] = math.sqrt(-f_center / small)
+    params[3] = math.sqrt(-f_center / large)
+    # the major axis is the eigenvector of the smaller eigenvalue, perpendicular to that of the larger
+    angle = 0.5 * math.atan2(2.0 * b, a - c) + 0.5 * math.pi
+    params[4] = angle % math.pi
+    if not (math.isfinite(params[2]) and math.isfinite(params[3])):
+        return params, False
+    return params, True
+
+
+@njit(cache=True)
+def perimeter_of(major, minor):
+    """Ramanujan's perimeter approximation (px), as ``vision.ellipse.refine.perimeter``."""
+    return math.pi * (3 * (major + minor) - math.sqrt((3 * major + minor) * (major + 3 * minor)))
+
+
+@njit(cache=True)
+def profile_count(major, minor, max_profiles):
+    """Profiles around an ellipse: about one per pixel of perimeter, 24 to ``max_profiles``."""
+    return min(max(int(np.rint(perimeter_of(major, minor))), 24), max_profiles)
+
+
+@njit(cache=True)
+def profile_offsets(half_width):
+    """``np.arange(-half_width - 1, half_width + 1 + 1e-9, 0.5)`` (numpy's arange fill: start + i
+    delta with delta = (start + step) - start) and the window mask ``|offset| <= half_width``
+    (to 1e-9: the sample at -half_width is in whatever the rounding, as in refine._profile_grid)."""
+    start = -half_width - 1.0
+    stop = half_width + 1.0 + 1e-9
+    n = int(math.ceil((stop - start) / _STEP))
+    offsets = np.empty(n)
+    offsets[0] = start
+    delta = (start + _STEP) - start
+    if n > 1:
+        offsets[1] = start + _STEP
+    for i in range(2, n):
+        offsets[i] = start + i * delta
+    inner = np.abs(offsets) <= half_width + 1e-9
+    return offsets, inner
+
+
+@njit(cache=True)
+def edge_points(gray, gx, gy, conic, params, sign, half_width, count, contrast_threshold, cos_misalignment,
+                points, angles, contrasts, peaks):
+    """Gradient-maximum edge points along ``count`` normals of one ellipse (as
+    ``vision.ellipse.refine.edge_points_along_normals``), written to the first K rows of
+    ``points``, ``angles``, ``contrasts``, ``peaks``. Returns (K, profiles inside the image)."""
+    h, w = gray.shape
+    C, _ = normalize_conic_flat(conic)
+    offsets, inner = profile_offsets(half_width)
+    width = len(offsets)
+    last = width - 1
+    profile = np.empty(width)
+    derivative = np.zeros(width)
+    cx, cy, major, minor, angle = params[0], params[1], params[2], params[3], params[4]
+    ca, sa = math.cos(angle), math.sin(angle)
+    step = 2.0 * math.pi / count
+    kept = 0
+    inside_count = 0
+    for r in range(count):
+        theta = r * step
+        ex = major * math.cos(theta)
+        ey = minor * math.sin(theta)
+        bx = cx + ca * ex - sa * ey
+        by = cy + sa * ex + ca * ey
+        nx = bx * C[0, 0] + by * C[0, 1] + C[0, 2]
+        ny = bx * C[1, 0] + by * C[1, 1] + C[1, 2]
+        nn = math.sqrt(nx * nx + ny * ny)
+        nx /= nn
+        ny /= nn
+        for j in range(width):
+            profile[j] = sign * np.float64(bilinear_at(gray, np.float32(bx + offsets[j] * nx), np.float32(by + offsets[j] * ny)))
+        x0, x1 = bx + offsets[0] * nx, bx + offsets[last] * nx
+        y0, y1 = by + offsets[0] * ny, by + offsets[last] * ny
+        inside = x0 >= 0 and x1 >= 0 and y0 >= 0 and y1 >= 0 and x0 <= w - 1 and x1 <= w - 1 and y0 <= h - 1 and y1 <= h - 1
+        if inside:
+            inside_count += 1
+        else:
+            continue
+        for j in range(1, last):
+            derivative[j] = (profile[j + 1] - profile[j - 1]) / (2 * _STEP)
+        k = 0
+        best = -np.inf
+        for j in range(width):
+            if inner[j] and derivative[j] > best:
+                best = derivative[j]
+                k = j
+        if not (0 < k < last):
+            continue
+        d0, d1, d2 = derivative[k - 1], derivative[k], derivative[k + 1]
+        curvature = d0 - 2 * d1 + d2
+        if not (inner[k - 1] and inner[k + 1] and curvature < 0 and d1 > 0):
+            continue
+        contrast = (profile[last - 2] + profile[last - 1] + profile[last]) / 3.0 - (profile[0] + profile[1] + profile[2]) / 3.0
+        if not contrast >= contrast_threshold:
+            continue
+        delta = 0.5 * (d0 - d2) / curvature
+        t = offsets[k] + min(max(delta, -0.5), 0.5) * _STEP
+        # a blurred edge: centroid of the derivative above half maximum over the peak's own lobe
+        half = 0.5 * d1
+        left = -1
+        for j in range(k - 1, -1, -1):
+            if derivative[j] < half or not inner[j]:
+                left = j
+                break
+        right = width
+        for j in range(k + 1, width):
+            if derivative[j] < half or not inner[j]:
+                right = j
+                break
+        total = 0.0
+        moment = 0.0
+        for j in range(left + 1, right):
+            weight = derivative[j] - half
+            total += weight
+            moment += weight * offsets[j]
+        if right - left - 1 >= _BROAD_LOBE and total > 0:
+            t = moment / total
+        px = bx + t * nx
+        py = by + t * ny
+        gxv = bilinear_at(gx, np.float32(px), np.float32(py))
+        gyv = bilinear_at(gy, np.float32(px), np.float32(py))
+        along = sign * (gxv * nx + gyv * ny)
+        magnitude = np.float32(math.hypot(gxv, gyv))
+        if not (along >= cos_misalignment * magnitude and magnitude > 0):
+            continue
+        points[kept, 0] = px
+        points[kept, 1] = py
+        angles[kept] = theta
+        contrasts[kept] = contrast
+        peaks[kept] = d1
+        kept += 1
+    return kept, inside_count
+
+
+@njit(cache=True)
+def sampson_distance(C, x, y):
+    """First-order geometric distance (px) of (x, y) to a conic."""
+    r0 = C[0, 0] * x + C[0, 1] * y + C[0, 2]
+    r1 = C[1, 0] * x + C[1, 1] * y + C[1, 2]
+    r2 = C[2, 0] * x + C[2, 1] * y + C[2, 2]
+    value = x * r0 + y * r1 + r2
+    return abs(value) / max(2.0 * math.sqrt(r0 * r0 + r1 * r1), 1e-300)
+
+
+@njit(cache=True)
+def robust_fit(points):
+    """Robust Halir-Flusser fit (as ``vision.ellipse.refine._robust_fits`` of one set): fit, keep
+    points within 2.5 robust sigmas of Sampson distance (never closer than 0.2 px), refit, up to
+    three passes. Returns (conic, inlier mask, ok)."""
+    n = points.shape[0]
+    inliers = np.ones(n, np.bool_)
+    conic = np.full((3, 3), np.nan)
+    residual = np.empty(n)
+    for _ in range(_ROBUST_PASSES):
+        m = 0
+        for i in range(n):
+            if inliers[i]:
+                m += 1
+        if m < 6:
+            return conic, inliers, False
+        subset = np.empty((m, 2))
+        m = 0
+        for i in range(n):
+            if inliers[i]:
+                subset[m, 0], subset[m, 1] = points[i, 0], points[i, 1]
+                m += 1
+        fitted, ok = fit_ellipse_hf(subset)
+        if not ok or not is_ellipse_conic(fitted):
+            return conic, inliers, False
+        conic = fitted
+        old = np.empty(m)
+        m = 0
+        for i in range(n):
+            residual[i] = sampson_distance(conic, points[i, 0], points[i, 1])
+            if inliers[i]:
+                old[m] = residual[i]
+                m += 1
+        limit = max(2.5 * (1.4826 * median_of(old)), _MIN_INLIER_THRESHOLD)
+        changed = False
+        for i in range(n):
+            new = residual[i] <= limit
+            if new != inliers[i]:
+                changed = True
+            inliers[i] = new
+        if not changed:
+            return conic, inliers, True
+    return conic, inliers, True
+
+
+@njit(cache=True)
+def inside_fraction(params, h, w, max_profiles):
+    """Fraction of an ellipse's profile points (at the count of a full pass) inside an h x w image."""
+    count = profile_count(params[2], params[3], max_profiles)
+    ca, sa = math.cos(params[4]), math.sin(params[4])
+    step = 2.0 * math.pi / count
+    inside = 0
+    for r in range(count):
+        ex = params[2] * math.cos(r * step)
+        ey = params[3] * math.sin(r * step)
+        u = params[0] + ca * ex - sa * ey
+        v = params[1] + sa * ex + ca * ey
+        if u >= 0 and u <= w - 1 and v >= 0 and v <= h - 1:
+            inside += 1
+    return inside / count
+
+
+@njit(cache=True)
+def refine_all(gray, gx, gy, conics, params, signs, iterations, profile_half_width, contrast_threshold, cos_misalignment,
+               min_support, min_inside_fraction, first_pass_profiles, max_profiles):
+    """The iterated refinement of every seed (conics (k, 3, 3), their parameters (k, 5), polarity
+    signs (k,): +1 dark inside): as ``vision.ellipse.refine.refine_ellipses``, seed by seed.
+    Returns per seed: ok (k,), conic (k, 3, 3), parameters (k, 5), inlier count (k,), inlier
+    points (k, max_profiles, 2) and parametric angles (k, max_profiles), profiles inside the image
+    and in all (k, 2), and RMS Sampson residual, median contrast, median peak derivative (k, 3)."""
+    k = conics.shape[0]
+    h, w = gray.shape
+    ok_out = np.zeros(k, np.bool_)
+    conic_out = np.zeros((k, 3, 3))
+    params_out = np.zeros((k, 5))
+    n_out = np.zeros(k, np.int64)
+    points_out = np.zeros((k, max_profiles, 2))
+    angles_out = np.zeros((k, max_profiles))
+    counts_out = np.zeros((k, 2), np.int64)
+    stats_out = np.zeros((k, 3))
+    points = np.empty((max_profiles, 2))
+    angles = np.empty(max_profiles)
+    contrasts = np.empty(max_profiles)
+    peaks = np.empty(max_profiles)
+    last_contrast = np.empty(max_profiles)
+    last_peak = np.empty(max_profiles)
+    for s in range(k):
+        conic = conics[s].copy()
+        p = params[s].copy()
+        have = False
+        alive = True
+        for iteration in range(iterations):
+            nominal = profile_half_width if iteration == 0 else profile_half_width / (1.0 + iteration)
+            half_width = min(max(min(nominal, 0.3 * p[3]), 1.0), profile_half_width)
+            count = profile_count(p[2], p[3], first_pass_profiles if iteration == 0 else max_profiles)
+            kept, inside = edge_points(gray, gx, gy, conic, p, signs[s], half_width, count, contrast_threshold,
+                                       cos_misalignment, points, angles, contrasts, peaks)
+            # one ring edge has one step height: drop the profiles of another (a rope's, the body's)
+            typical = median_of(contrasts[:kept]) if kept > 0 else 0.0
+            same = np.zeros(kept, np.bool_)
+            m = 0
+            for i in range(kept):
+                same[i] = contrasts[i] >= _STEP_LO * typical and contrasts[i] <= _STEP_HI * typical
+                if same[i]:
+                    m += 1
+            if m < max(6.0, min_support * inside):
+                alive = False
+                break
+            subset = np.empty((m, 2))
+            sub_angles = np.empty(m)
+            sub_contrast = np.empty(m)
+            sub_peak = np.empty(m)
+            m = 0
+            for i in range(kept):
+                if same[i]:
+                    subset[m, 0], subset[m, 1] = points[i, 0], points[i, 1]
+                    sub_angles[m] = angles[i]
+                    sub_contrast[m] = contrasts[i]
+                    sub_peak[m] = peaks[i]
+                    m += 1
+            new_conic, inliers, fitted = robust_fit(subset)
+            if not fitted:
+                alive = False
+                break
+            new_params, is_ok = conic_parameters(new_conic)
+            if not is_ok:
+                alive = False
+                break
+            q = 0
+            for i in range(m):
+                if inliers[i]:
+                    points_out[s, q, 0], points_out[s, q, 1] = subset[i, 0], subset[i, 1]
+                    angles_out[s, q] = sub_angles[i]
+                    last_contrast[q] = sub_contrast[i]
+                    last_peak[q] = sub_peak[i]
+                    q += 1
+            n_out[s] = q
+            counts_out[s, 0] = inside
+            counts_out[s, 1] = count
+            have = True
+            moved = math.hypot(new_params[0] - p[0], new_params[1] - p[1])
+            conic = new_conic
+            p = new_params
+            if iteration > 0 and moved < 0.02:
+                break  # converged: a next pass would move the centre by far less than its noise
+            if min_inside_fraction > 0.0 and iteration + 1 < iterations:
+                if inside_fraction(p, h, w, max_profiles) < min_inside_fraction:
+                    alive = False
+                    break
+        if not (alive and have):
+            continue
+        ok_out[s] = True
+        _copy(conic.ravel(), conic_out[s].ravel())
+        _copy(p, params_out[s])
+        q = n_out[s]
+        total = 0.0
+        for i in range(q):
+            d = sampson_distance(conic, points_out[s, i, 0], points_out[s, i, 1])
+            total += d * d
+        stats_out[s, 0] = math.sqrt(total / max(q, 1))
+        stats_out[s, 1] = median_of(last_contrast[:q]) if q > 0 else 0.0
+        stats_out[s, 2] = median_of(last_peak[:q]) if q > 0 else 0.0
+    return ok_out, conic_out, params_out, n_out, points_out, angles_out, counts_out, stats_out
+
+
+@njit(cache=True)
+def _region_row(i, ends, normals, side, tolerance, out):
+    """Mutual region constraint between arc i and every arc (as
+    ``vision.ellipse.grouping._ArcTable.compatible_with``), into ``out``."""
+    n = ends.shape[0]
+    for j in range(n):
+        ok = side[j] == side[i] and j != i
+        if ok:
+            for k in range(2):
+                for l in range(2):
+                    # arc j's ends on the inner side of arc i's end tangents, and i's of j's
+                    a = normals[i, k, 0] * (ends[j, l, 0] - ends[i, k, 0]) + normals[i, k, 1] * (ends[j, l, 1] - ends[i, k, 1])
+                    b = normals[j, k, 0] * (ends[i, l, 0] - ends[j, k, 0]) + normals[j, k, 1] * (ends[i, l, 1] - ends[j, k, 1])
+                    if not (a >= -tolerance and b >= -tolerance):
+                        ok = False
+        out[j] = ok
+
+
+@njit(cache=True)
+def coverage_of(params, points, n, bins):
+    """Angle (rad) of an ellipse covered by the first n points, in its parametric angle, in ``bins``
+    bins (as ``vision.ellipse.grouping.angular_coverage``)."""
+    if n == 0:
+        return 0.0
+    ca, sa = math.cos(params[4]), math.sin(params[4])
+    seen = np.zeros(bins, np.bool_)
+    for i in range(n):
+        dx = points[i, 0] - params[0]
+        dy = points[i, 1] - params[1]
+        x = (ca * dx + sa * dy) / params[2]
+        y = (-sa * dx + ca * dy) / params[3]
+        b = int((math.atan2(y, x) + math.pi) / (2 * math.pi) * bins) % bins
+        seen[b] = True
+    return np.count_nonzero(seen) * 2 * math.pi / bins
+
+
+@njit(cache=True)
+def fit_checked_kernel(points, min_semi_minor, min_semi_major, min_axis_ratio, h, w, distances):
+    """Direct fit with the shape checks of ``vision.ellipse.grouping.fit_checked``: (conic,
+    parameters, RMS Sampson distance, ok), the distance of every point into ``distances``."""
+    n = points.shape[0]
+    params = np.zeros(5)
+    if n < 6:
+        return np.zeros((3, 3)), params, 0.0, False
+    conic, ok = fit_ellipse_hf(points)
+    if not ok or not is_ellipse_conic(conic):
+        return conic, params, 0.0, False
+    params, ok = conic_parameters(conic)
+    if not ok:
+        return conic, params, 0.0, False
+    cx, cy, major, minor = params[0], params[1], params[2], params[3]
+    if (minor < min_semi_minor or major < min_semi_major or minor < min_axis_ratio * major or major > 1.5 * math.hypot(h, w)
+            or not (-major <= cx <= w + major) or not (-major <= cy <= h + major)):
+        return conic, params, 0.0, False
+    total = 0.0
+    for i in range(n):
+        d = sampson_distance(conic, points[i, 0], points[i, 1])
+        distances[i] = d
+        total += d * d
+    return conic, params, math.sqrt(total / n), True
+
+
+@njit(cache=True)
+def group_arcs(ends, normals, side, points, starts, spans, order, queries, tolerance, min_group_span, salient_span,
+               max_group_rms, prune_distance, max_candidates, min_semi_minor, min_semi_major, min_axis_ratio, h, w, bins):
+    """The grouping of ``vision.ellipse.grouping.group_and_fit`` over arrays: arcs' ends and inward
+    end normals (n, 2, 2), sides (n,), their points stacked (arc a's are ``points[starts[a]:
+    starts[a + 1]]``), spans, the arcs by decreasing span (``order``) and the query arcs in that
+    order. Returns the candidates' count c, query arc (c,), conic (c, 3, 3), parameters (c, 5),
+    coverage (c,), RMS (c,), group sizes (c,) and member arcs (c, n) in group order."""
+    n = ends.shape[0]
+    q = len(queries)
+    rank = np.empty(n, np.int64)
+    for r in range(n):
+        rank[order[r]] = r
+    slot = np.full(n, -1, np.int64)  # region rows computed on demand, cached
+    rows = np.zeros((min(n, q * (max_candidates + 1) + 1), n), np.bool_)
+    used_rows = 0
+    consumed = np.zeros(n, np.bool_)
+    total_points = points.shape[0]
+    current = np.empty((total_points, 2))
+    trial = np.empty((total_points, 2))
+    distances = np.empty(total_points)
+    out_query = np.zeros(q, np.int64)
+    out_conic = np.zeros((q, 3, 3))
+    out_params = np.zeros((q, 5))
+    out_coverage = np.zeros(q)
+    out_rms = np.zeros(q)
+    out_size = np.zeros(q, np.int64)
+    out_members = np.zeros((q, n), np.int64)
+    group = np.empty(n, np.int64)
+    partners = np.empty(max_candidates, np.int64)
+    far = np.zeros(max_candidates, np.bool_)
+    c = 0
+    for query in queries:
+        if consumed[query]:
+            continue
+        if slot[query] < 0:
+            _region_row(query, ends, normals, side, tolerance, rows[used_rows])
+            slot[query] = used_rows
+            used_rows += 1
+        size = 1
+        group[0] = query
+        length = starts[query + 1] - starts[query]
+        _copy_rows(points, starts[query], starts[query + 1], current, 0)
+        have = False
+        conic = np.zeros((3, 3))
+        params = np.zeros(5)
+        rms = 0.0
+        if spans[query] >= min_group_span:
+            conic, params, rms, have = fit_checked_kernel(current[:length], min_semi_minor, min_semi_major, min_axis_ratio, h, w, distances)
+            if have and rms > max_group_rms:
+                have = False
+        count = 0
+        row_q = rows[slot[query]]
+        for r in range(n):
+            j = order[r]
+            if row_q[j] and not consumed[j]:
+                if count < max_candidates:
+                    partners[count] = j
+                    count += 1
+        far_known = False
+        for m in range(count):
+            j = partners[m]
+            compatible = True
+            for g in range(1, size):
+                if not rows[slot[group[g]]][j]:
+                    compatible = False
+                    break
+            if not compatible:
+                continue
+            # with a usable ellipse already, an arc far from it is not worth a trial fit
+            if have:
+                if not far_known:
+                    for mm in range(count):
+                        p = partners[mm]
+                        total = 0.0
+                        for t in range(starts[p], starts[p + 1]):
+                            total += sampson_distance(conic, points[t, 0], points[t, 1])
+                        far[mm] = total / (starts[p + 1] - starts[p]) > 4.0 * prune_distance
+                    far_known = True
+                if far[m]:
+                    continue
+            extra = starts[j + 1] - starts[j]
+            _copy_rows(current, 0, length, trial, 0)
+            _copy_rows(points, starts[j], starts[j + 1], trial, length)
+            t_conic, t_params, t_rms, t_ok = fit_checked_kernel(trial[: length + extra], min_semi_minor, min_semi_major, min_axis_ratio, h, w, distances)
+            if not t_ok or t_rms > max_group_rms:
+                continue
+            # the new arc must itself lie on the joint ellipse, not only the group on average
+            total = 0.0
+            for t in range(length, length + extra):
+                total += distances[t]
+            if total / extra > prune_distance:
+                continue
+            group[size] = j
+            size += 1
+            if slot[j] < 0:
+                _region_row(j, ends, normals, side, tolerance, rows[used_rows])
+                slot[j] = used_rows
+                used_rows += 1
+            _copy_rows(points, starts[j], starts[j + 1], current, length)
+            length += extra
+            conic, params, rms, have = t_conic, t_params, t_rms, True
+            far_known = False
+        if not have:
+            continue
+        coverage = coverage_of(params, current, length, bins)
+        if coverage < min_group_span:
+            continue
+        if coverage >= salient_span:
+            in_group = np.zeros(n, np.bool_)
+            for g in range(size):
+                in_group[group[g]] = True
+            added = 0
+            for a in range(n):
+                if consumed[a] or side[a] != side[query] or in_group[a]:
+                    continue
+                total = 0.0
+                for t in range(starts[a], starts[a + 1]):
+                    total += sampson_distance(conic, points[t, 0], points[t, 1])
+                if total / (starts[a + 1] - starts[a]) <= prune_distance:
+                    group[size] = a
+                    size += 1
+                    added += 1
+            if added:
+                for g in range(size - added, size):
+                    a = group[g]
+                    extra = starts[a + 1] - starts[a]
+                    _copy_rows(points, starts[a], starts[a + 1], current, length)
+                    length += extra
+                r_conic, r_params, r_rms, r_ok = fit_checked_kernel(current[:length], min_semi_minor, min_semi_major, min_axis_ratio, h, w, distances)
+                if r_ok:
+                    conic, params, rms = r_conic, r_params, r_rms
+                    coverage = coverage_of(params, current, length, bins)
+            for g in range(size):
+                consumed[group[g]] = True
+        out_query[c] = query
+        _copy(conic.ravel(), out_conic[c].ravel())
+        _copy(params, out_params[c])
+        out_coverage[c] = coverage
+        out_rms[c] = rms
+        out_size[c] = size
+        for g in range(size):
+            out_members[c, g] = group[g]
+        c += 1
+    return c, out_query, out_conic, out_params, out_coverage, out_rms, out_size, out_members
