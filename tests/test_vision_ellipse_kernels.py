@@ -16,7 +16,7 @@ from vision.ellipse.arcs import link_arcs
 from vision.ellipse.grouping import group_and_fit, group_and_fit_reference
 from vision.ellipse.refine import refine_ellipses, refine_ellipses_reference
 from vision.ellipse.sampling import bilinear, prepare_image
-from vision.ellipse.segments import analyse_segments, run_lsd
+from vision.ellipse.segments import analyse_segments, analyse_segments_reference, run_lsd
 from vision.ellipse.types import DetectorConfig, Polarity
 
 
@@ -95,6 +95,21 @@ def _stages(image: np.ndarray, config: DetectorConfig):
     strength = config.segment_strength * contrast
     segments = analyse_segments(run_lsd(image, config, config.lsd_gradient_floor * strength), data, config, min_strength=strength)
     return data, contrast, link_arcs(segments, config, min_strength=strength)
+
+
+@pytest.mark.parametrize("min_strength", [0.0, 12.0])
+def test_segment_kernel_matches_the_reference(min_strength):
+    config = DetectorConfig()
+    for image in _patches(4):
+        data = prepare_image(image)
+        lines = run_lsd(image, config)
+        fast = analyse_segments(lines, data, config, min_strength=min_strength)
+        slow = analyse_segments_reference(lines, data, config, min_strength=min_strength)
+        assert len(fast) == len(slow) > 10
+        for field in ("curved", "side", "owner", "first", "p0", "p1", "direction", "length"):
+            np.testing.assert_array_equal(getattr(fast, field), getattr(slow, field), err_msg=field)
+        for field in ("points", "ratio", "ratio_limit", "curvature", "tangent0", "tangent1", "strength"):
+            np.testing.assert_allclose(getattr(fast, field), getattr(slow, field), rtol=1e-12, atol=1e-12, err_msg=field)
 
 
 def test_grouping_kernel_gives_the_reference_groups():

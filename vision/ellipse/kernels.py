@@ -4,11 +4,12 @@ The detector's stages were numpy over arrays of a few dozen to a few hundred ele
 per-call overhead of numpy, not the arithmetic, was most of the time. These kernels do the same
 arithmetic element by element in one compiled call per stage (over all candidates), as small pure
 functions over arrays. ``cache=True`` keeps the machine code in ``__pycache__`` next to this file,
-so only the first import on a machine pays the compilation.
+so only the first call on a machine (after each edit of this file) pays the compilation; the
+three stage kernels release the GIL (the video reader thread runs meanwhile).
 
-- :func:`bilinear_at`: bilinear sample with replicated border, the arithmetic of OpenCV 5's
-  ``cv2.remap(INTER_LINEAR, BORDER_REPLICATE)`` on float32 images and maps (two fused
-  multiply-adds along x, one along y), to the bit on the cases checked in the tests.
+- :func:`bilinear_at`, :func:`bilinear_pair`: bilinear sample with replicated border, the
+  arithmetic of OpenCV 5's ``cv2.remap(INTER_LINEAR, BORDER_REPLICATE)`` on float32 images and
+  maps (two fused multiply-adds along x, one along y), to the bit on the cases tested.
 - :func:`fit_ellipse_hf`: the Halir-Flusser direct fit of :func:`fgloc.geometry.conics.fit_ellipse`
   (centring and scaling, scatter matrices, the reduced 3x3 eigenproblem solved from its
   characteristic cubic with Newton polishing and eigenvectors from row cross products).
@@ -16,6 +17,14 @@ so only the first import on a machine pays the compilation.
 - :func:`refine_all`: the iterated subpixel refinement of :mod:`vision.ellipse.refine` for all
   seeds: edge points along the normals, the contrast filter, the robust fit, convergence and the
   visibility give-up, and the final record statistics.
+- :func:`group_arcs`: the grouping of :mod:`vision.ellipse.grouping` (region rows on demand, trial
+  fits, far-arc skipping, salient absorption) for all query arcs of a patch.
+- :func:`segment_ridges`: the ridge points and straightness statistics of
+  :func:`vision.ellipse.segments.analyse_segments` for all segments.
+
+Each has its numpy formulation beside it (``*_reference``) that the tests compare it with: the
+same groups, inliers and decisions on every benchmark set, values to ~1e-9 (the 3x3 eigenvector
+and solves are not LAPACK's, so the last bits differ).
 """
 
 from __future__ import annotations
@@ -38,16 +47,18 @@ def _fma32(a, b, c):
     return np.float32(np.float64(a) * np.float64(b) + np.float64(c))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def bilinear_at(image, x, y):
     """Bilinear sample of a float32 image at (x, y) (float32 coordinates), border replicated."""
     h, w = image.shape
-    fx0 = math.floor(x)
-    fy0 = math.floor(y)
-    ax = np.float32(x - np.float32(fx0))
-    ay = np.float32(y - np.float32(fy0))
-    x0 = int(fx0)
-    y0 = int(fy0)
+    x0 = int(x)  # floor (int truncates toward zero)
+    if x0 > x:
+        x0 -= 1
+    y0 = int(y)
+    if y0 > y:
+        y0 -= 1
+    ax = np.float32(x - np.float32(x0))
+    ay = np.float32(y - np.float32(y0))
     xa = min(max(x0, 0), w - 1)
     xb = min(max(x0 + 1, 0), w - 1)
     ya = min(max(y0, 0), h - 1)
@@ -57,6 +68,32 @@ def bilinear_at(image, x, y):
     t0 = _fma32(ax, p01 - p00, p00)
     t1 = _fma32(ax, p11 - p10, p10)
     return _fma32(ay, t1 - t0, t0)
+
+
+@njit(cache=True, inline="always")
+def bilinear_pair(first, second, x, y):
+    """:func:`bilinear_at` of two images of one shape (e.g. both gradient components) at one
+    position, the cell and weights found once."""
+    h, w = first.shape
+    x0 = int(x)  # floor (int truncates toward zero)
+    if x0 > x:
+        x0 -= 1
+    y0 = int(y)
+    if y0 > y:
+        y0 -= 1
+    ax = np.float32(x - np.float32(x0))
+    ay = np.float32(y - np.float32(y0))
+    xa = min(max(x0, 0), w - 1)
+    xb = min(max(x0 + 1, 0), w - 1)
+    ya = min(max(y0, 0), h - 1)
+    yb = min(max(y0 + 1, 0), h - 1)
+    p00, p01, p10, p11 = first[ya, xa], first[ya, xb], first[yb, xa], first[yb, xb]
+    t0 = _fma32(ax, p01 - p00, p00)
+    t1 = _fma32(ax, p11 - p10, p10)
+    q00, q01, q10, q11 = second[ya, xa], second[ya, xb], second[yb, xa], second[yb, xb]
+    u0 = _fma32(ax, q01 - q00, q00)
+    u1 = _fma32(ax, q11 - q10, q10)
+    return _fma32(ay, t1 - t0, t0), _fma32(ay, u1 - u0, u0)
 
 
 @njit(cache=True)
@@ -486,8 +523,7 @@ def edge_points(gray, gx, gy, conic, params, sign, half_width, count, contrast_t
             t = moment / total
         px = bx + t * nx
         py = by + t * ny
-        gxv = bilinear_at(gx, np.float32(px), np.float32(py))
-        gyv = bilinear_at(gy, np.float32(px), np.float32(py))
+        gxv, gyv = bilinear_pair(gx, gy, np.float32(px), np.float32(py))
         along = sign * (gxv * nx + gyv * ny)
         magnitude = np.float32(math.hypot(gxv, gyv))
         if not (along >= cos_misalignment * magnitude and magnitude > 0):
@@ -573,7 +609,7 @@ def inside_fraction(params, h, w, max_profiles):
     return inside / count
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def refine_all(gray, gx, gy, conics, params, signs, iterations, profile_half_width, contrast_threshold, cos_misalignment,
                min_support, min_inside_fraction, first_pass_profiles, max_profiles):
     """The iterated refinement of every seed (conics (k, 3, 3), their parameters (k, 5), polarity
@@ -738,7 +774,7 @@ def fit_checked_kernel(points, min_semi_minor, min_semi_major, min_axis_ratio, h
     return conic, params, math.sqrt(total / n), True
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def group_arcs(ends, normals, side, points, starts, spans, order, queries, tolerance, min_group_span, salient_span,
                max_group_rms, prune_distance, max_candidates, min_semi_minor, min_semi_major, min_axis_ratio, h, w, bins):
     """The grouping of ``vision.ellipse.grouping.group_and_fit`` over arrays: arcs' ends and inward
@@ -883,3 +919,177 @@ def group_arcs(ends, normals, side, points, starts, spans, order, queries, toler
             out_members[c, g] = group[g]
         c += 1
     return c, out_query, out_conic, out_params, out_coverage, out_rms, out_size, out_members
+
+
+@njit(cache=True)
+def _numpy_sum(values, n):
+    """Sum of the first n values in numpy's order for a contiguous row (its pairwise sum: eight
+    partial sums, combined as a tree, then the rest one by one; n below 128)."""
+    if n < 8:
+        total = 0.0
+        for i in range(n):
+            total += values[i]
+        return total
+    r0, r1, r2, r3 = values[0], values[1], values[2], values[3]
+    r4, r5, r6, r7 = values[4], values[5], values[6], values[7]
+    i = 8
+    while i < n - (n % 8):
+        r0 += values[i]
+        r1 += values[i + 1]
+        r2 += values[i + 2]
+        r3 += values[i + 3]
+        r4 += values[i + 4]
+        r5 += values[i + 5]
+        r6 += values[i + 6]
+        r7 += values[i + 7]
+        i += 8
+    total = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        total += values[i]
+        i += 1
+    return total
+
+
+@njit(cache=True, nogil=True)
+def segment_ridges(gx, gy, p0, direction, length, right, across, min_strength, min_sagitta, f_crit):
+    """Ridge points and shape statistics of oriented segments (as ``vision.ellipse.segments.
+    analyse_segments`` after orientation): along each at ~1 px steps the squared positive gradient
+    across it weights a centroid; the weighted covariance gives the PCA ratio, a weighted parabola
+    the curvature, end tangents and the edge noise behind the ratio limit. Segments whose mean peak
+    gradient is below ``min_strength`` are dropped. Returns the kept segments' indices (k,), point
+    counts (k,), ridge points (M, 2), strength, ratio, ratio limit, parabola coefficient a (k,) and
+    end tangents (k, 2, 2)."""
+    n = len(length)
+    m = len(across)
+    counts = np.empty(n, np.int64)
+    capacity = 0
+    for i in range(n):
+        counts[i] = max(int(math.ceil(length[i])) + 1, 3)
+        capacity += counts[i]
+    kept = np.empty(n, np.int64)
+    points = np.empty((capacity, 2))
+    strength = np.empty(n)
+    ratio = np.empty(n)
+    ratio_limit = np.empty(n)
+    curvature_a = np.empty(n)
+    tangents = np.empty((n, 2, 2))
+    wa = np.empty(m)
+    w = np.empty(m)
+    top = max(counts.max(), 1) if n > 0 else 1
+    s_of = np.empty(top)
+    off_of = np.empty(top)
+    weight_of = np.empty(top)
+    k = 0
+    used = 0
+    for i in range(n):
+        count = counts[i]
+        L = length[i]
+        dx, dy = direction[i, 0], direction[i, 1]
+        rx, ry = right[i, 0], right[i, 1]
+        peak_total = 0.0
+        for local in range(count):
+            s = local / (count - 1.0) * L
+            bx = p0[i, 0] + s * dx
+            by = p0[i, 1] + s * dy
+            peak = -np.inf
+            for a in range(m):
+                x = np.float32(bx + across[a] * rx)
+                y = np.float32(by + across[a] * ry)
+                sx, sy = bilinear_pair(gx, gy, x, y)
+                value = sx * rx + sy * ry
+                if value > peak:
+                    peak = value
+                positive = max(value, 0.0)
+                w[a] = positive * positive  # sharpened toward the gradient maximum
+                wa[a] = w[a] * across[a]
+            peak_total += peak
+            wsum = _numpy_sum(w, m)
+            if wsum > 1e-9:
+                offset = _numpy_sum(wa, m) / max(wsum, 1e-12)
+                weight = math.sqrt(wsum)
+            else:
+                offset = 0.0
+                weight = 0.0
+            s_of[local] = s
+            off_of[local] = offset
+            weight_of[local] = weight
+            points[used + local, 0] = bx + offset * rx
+            points[used + local, 1] = by + offset * ry
+        strength_i = peak_total / count
+        if min_strength > 0.0 and not strength_i >= min_strength:
+            continue
+        # weighted statistics in the segment's own frame (sc along from its middle, o across)
+        W = 0.0
+        for t in range(count):
+            W += weight_of[t]
+        W = max(W, 1e-12)
+        ms = 0.0
+        mo = 0.0
+        for t in range(count):
+            ms += weight_of[t] * (s_of[t] - 0.5 * L)
+            mo += weight_of[t] * off_of[t]
+        ms /= W
+        mo /= W
+        css = 0.0
+        coo = 0.0
+        cso = 0.0
+        S = np.zeros(5)
+        T = np.zeros(3)
+        for t in range(count):
+            sc = s_of[t] - 0.5 * L
+            ds = sc - ms
+            do = off_of[t] - mo
+            wt = weight_of[t]
+            css += wt * ds * ds
+            coo += wt * do * do
+            cso += wt * ds * do
+            S[0] += wt * 1.0
+            S[1] += wt * sc
+            S[2] += wt * (sc * sc)
+            S[3] += wt * math.pow(sc, 3.0)
+            S[4] += wt * math.pow(sc, 4.0)
+            T[0] += wt * off_of[t] * 1.0
+            T[1] += wt * off_of[t] * sc
+            T[2] += wt * off_of[t] * (sc * sc)
+        css /= W
+        coo /= W
+        cso /= W
+        half_trace = 0.5 * (css + coo)
+        root = math.sqrt(max(0.25 * (css - coo) ** 2 + cso * cso, 0.0))
+        l1 = half_trace + root
+        l2 = max(half_trace - root, 1e-12)
+        # weighted parabola o = a sc^2 + b sc + c
+        A = np.empty((3, 3))
+        A[0, 0], A[0, 1], A[0, 2] = S[4], S[3], S[2]
+        A[1, 0], A[1, 1], A[1, 2] = S[3], S[2], S[1]
+        A[2, 0], A[2, 1], A[2, 2] = S[2], S[1], S[0]
+        ridge = 1e-9 * max(S[0], 1.0)
+        for d in range(3):
+            A[d, d] = A[d, d] + ridge
+        rhs = np.empty((3, 1))
+        rhs[0, 0], rhs[1, 0], rhs[2, 0] = T[2], T[1], T[0]
+        abc, solved = _solve3(A, rhs)
+        pa, pb, pc = abc[0, 0], abc[1, 0], abc[2, 0]
+        sigma2 = 0.0
+        for t in range(count):
+            sc = s_of[t] - 0.5 * L
+            residual = off_of[t] - (pa * sc * sc + pb * sc + pc)
+            sigma2 += weight_of[t] * residual * residual
+        sigma2 /= W
+        dof = max(count - 3.0, 1.0)
+        kept[k] = i
+        strength[k] = strength_i
+        ratio[k] = l1 / l2
+        ratio_limit[k] = l1 / (sigma2 * (1.0 + f_crit / dof) + 4.0 * min_sagitta ** 2 / 45.0)
+        curvature_a[k] = pa
+        for e in range(2):
+            at = -0.5 * L if e == 0 else 0.5 * L
+            slope = 2.0 * pa * at + pb
+            tx = dx + slope * rx
+            ty = dy + slope * ry
+            norm = math.sqrt(tx * tx + ty * ty)
+            tangents[k, e, 0] = tx / norm
+            tangents[k, e, 1] = ty / norm
+        k += 1  # (a dropped segment's points are overwritten by the next one's)
+        used += count
+    return kept[:k], counts, points[:used], strength[:k], ratio[:k], ratio_limit[:k], curvature_a[:k], tangents[:k]

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from vision.ellipse.kernels import segment_ridges
 from vision.ellipse.sampling import ImageData, bilinear_many
 from vision.ellipse.types import DetectorConfig
 
@@ -115,21 +116,18 @@ def _empty() -> SegmentSet:
     return SegmentSet(z2, z2, z2, z1, z1, z1, z1.astype(bool), z1.astype(int), z1, z2, z2, z1, z2, z1.astype(int), np.zeros(1, int))
 
 
-def analyse_segments(lines: np.ndarray, data: ImageData, config: DetectorConfig, min_strength: float = 0.0) -> SegmentSet:
-    """Orient LSD segments by gradient polarity, locate their edge ridge to subpixel precision and
-    compute the PCA straightness indicator and curvature of each (fully vectorized). Segments
-    whose edge strength is below ``min_strength`` are dropped as soon as it is known (the
-    detector links only stronger ones; in ground texture they are most of LSD's output), the
-    others are analysed exactly as with all segments present."""
+def _oriented(lines: np.ndarray, data: ImageData, config: DetectorConfig) -> tuple[np.ndarray, ...] | None:
+    """LSD segments long enough, oriented with the gradient on the right: p0, p1, direction,
+    length, right normal (None when none is left)."""
     if len(lines) == 0:
-        return _empty()
+        return None
     p0 = lines[:, :2].copy()
     p1 = lines[:, 2:].copy()
     length = np.linalg.norm(p1 - p0, axis=1)
     keep = length >= config.min_segment_length
     p0, p1, length = p0[keep], p1[keep], length[keep]
     if len(length) == 0:
-        return _empty()
+        return None
     direction = (p1 - p0) / length[:, None]
 
     # Polarity: flip segments whose gradient points to the left, so it is always on the right.
@@ -140,7 +138,49 @@ def analyse_segments(lines: np.ndarray, data: ImageData, config: DetectorConfig,
     p0[flip], p1[flip] = p1[flip].copy(), p0[flip].copy()
     direction[flip] *= -1.0
     right = -left_normal(direction)
+    return p0, p1, direction, length, right
 
+
+def analyse_segments(lines: np.ndarray, data: ImageData, config: DetectorConfig, min_strength: float = 0.0) -> SegmentSet:
+    """Orient LSD segments by gradient polarity, locate their edge ridge to subpixel precision and
+    compute the PCA straightness indicator and curvature of each (fully vectorized). Segments
+    whose edge strength is below ``min_strength`` are dropped as soon as it is known (the
+    detector links only stronger ones; in ground texture they are most of LSD's output), the
+    others are analysed exactly as with all segments present."""
+    oriented = _oriented(lines, data, config)
+    if oriented is None:
+        return _empty()
+    p0, p1, direction, length, right = oriented
+
+    # Ridge, straightness and curvature of every segment: one compiled call (the arithmetic of
+    # analyse_segments_reference element by element).
+    across = np.arange(-_HALF_WIDTH, _HALF_WIDTH + 1e-9, _ACROSS_STEP)
+    kept, counts, points, strength, ratio, ratio_limit, a, tangents = segment_ridges(
+        data.gx, data.gy, p0, direction, length, right, across, float(min_strength), float(config.min_sagitta), _F_CRIT,
+    )
+    if len(kept) == 0:
+        return _empty()
+    if len(kept) < len(length):
+        p0, p1, direction, length = p0[kept], p1[kept], direction[kept], length[kept]
+    counts = counts[kept]
+    owner = np.repeat(np.arange(len(length)), counts)
+    first = np.concatenate([[0], np.cumsum(counts)])
+    curved = ratio < ratio_limit
+    # o grows to the right: a < 0 bulges right, i.e. the centre of curvature is on the left.
+    side = np.where(curved, np.where(a < 0, 1, -1), 0)
+    curvature = -2.0 * a
+    tangent0 = np.ascontiguousarray(tangents[:, 0])
+    tangent1 = np.ascontiguousarray(tangents[:, 1])
+    return SegmentSet(p0, p1, direction, length, ratio, ratio_limit, curved, side, curvature, tangent0, tangent1, strength, points, owner, first)
+
+
+def analyse_segments_reference(lines: np.ndarray, data: ImageData, config: DetectorConfig, min_strength: float = 0.0) -> SegmentSet:
+    """The numpy formulation of :func:`analyse_segments` (the reference the compiled kernel
+    :func:`vision.ellipse.kernels.segment_ridges` is tested against)."""
+    oriented = _oriented(lines, data, config)
+    if oriented is None:
+        return _empty()
+    p0, p1, direction, length, right = oriented
     # Ridge: along each segment at ~1 px steps, a gradient-weighted centroid across it.
     counts = np.maximum(np.ceil(length).astype(int) + 1, 3)
     owner = np.repeat(np.arange(len(length)), counts)
