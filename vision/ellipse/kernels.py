@@ -48,9 +48,9 @@ def _fma32(a, b, c):
 
 
 @njit(cache=True, inline="always")
-def bilinear_at(image, x, y):
-    """Bilinear sample of a float32 image at (x, y) (float32 coordinates), border replicated."""
-    h, w = image.shape
+def _cell(h, w, x, y):
+    """The bilinear cell of (x, y) in an h x w image: clamped corner columns/rows and the float32
+    weights (as cv2.remap computes them)."""
     x0 = int(x)  # floor (int truncates toward zero)
     if x0 > x:
         x0 -= 1
@@ -63,6 +63,14 @@ def bilinear_at(image, x, y):
     xb = min(max(x0 + 1, 0), w - 1)
     ya = min(max(y0, 0), h - 1)
     yb = min(max(y0 + 1, 0), h - 1)
+    return xa, xb, ya, yb, ax, ay
+
+
+@njit(cache=True, inline="always")
+def bilinear_at(image, x, y):
+    """Bilinear sample of a float32 image at (x, y) (float32 coordinates), border replicated."""
+    h, w = image.shape
+    xa, xb, ya, yb, ax, ay = _cell(h, w, x, y)
     p00, p01 = image[ya, xa], image[ya, xb]
     p10, p11 = image[yb, xa], image[yb, xb]
     t0 = _fma32(ax, p01 - p00, p00)
@@ -75,18 +83,7 @@ def bilinear_pair(first, second, x, y):
     """:func:`bilinear_at` of two images of one shape (e.g. both gradient components) at one
     position, the cell and weights found once."""
     h, w = first.shape
-    x0 = int(x)  # floor (int truncates toward zero)
-    if x0 > x:
-        x0 -= 1
-    y0 = int(y)
-    if y0 > y:
-        y0 -= 1
-    ax = np.float32(x - np.float32(x0))
-    ay = np.float32(y - np.float32(y0))
-    xa = min(max(x0, 0), w - 1)
-    xb = min(max(x0 + 1, 0), w - 1)
-    ya = min(max(y0, 0), h - 1)
-    yb = min(max(y0 + 1, 0), h - 1)
+    xa, xb, ya, yb, ax, ay = _cell(h, w, x, y)
     p00, p01, p10, p11 = first[ya, xa], first[ya, xb], first[yb, xa], first[yb, xb]
     t0 = _fma32(ax, p01 - p00, p00)
     t1 = _fma32(ax, p11 - p10, p10)
