@@ -85,9 +85,10 @@ def _ukf(name: str, flight: Flight, truth) -> dict:
         return {"error": str(error).splitlines()[0]}
 
 
-def _fixed_lag(flight: Flight, truth, duration: float) -> dict:
+def _fixed_lag(flight: Flight, truth, duration: float, lag: float | None = None) -> dict:
     cpu = time.process_time()
-    result = run_smoother(flight, SmootherMethod.FIXED_LAG, SmootherOptions())
+    options = SmootherOptions() if lag is None else SmootherOptions(lag=lag)
+    result = run_smoother(flight, SmootherMethod.FIXED_LAG, options)
     cpu = time.process_time() - cpu
     return {
         "rmse": axis_rmse(result.trajectory, truth),
@@ -117,7 +118,7 @@ def _batch(name: str, flight: Flight, truth, kind: MeasurementKind) -> dict:
     return entry
 
 
-def run_scenario(name: str, seed: int | None, do_outliers: bool, selected: tuple[str, ...] = ALL_METHODS) -> dict:
+def run_scenario(name: str, seed: int | None, do_outliers: bool, selected: tuple[str, ...] = ALL_METHODS, lag: float | None = None) -> dict:
     out: dict = {"scenario": name}
     start = time.perf_counter()
     simulation = simulate(load_scenario(name), seed=seed)
@@ -129,7 +130,7 @@ def run_scenario(name: str, seed: int | None, do_outliers: bool, selected: tuple
     if "ukf" in selected:
         methods["ukf"] = _ukf(name, flight, truth)
     if "fixed-lag" in selected:
-        methods["fixed-lag"] = _fixed_lag(flight, truth, duration)
+        methods["fixed-lag"] = _fixed_lag(flight, truth, duration, lag)
     for kind in (MeasurementKind.POSITION, MeasurementKind.CONIC):
         if f"batch-{kind.value}" in selected:
             methods[f"batch-{kind.value}"] = _batch(name, flight, truth, kind)

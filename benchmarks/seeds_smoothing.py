@@ -9,10 +9,12 @@ seed and reports, per axis, the mean RMSE of each method, the paired difference 
 
     .venv/bin/python benchmarks/seeds_smoothing.py [--scenarios flight1,flight2,flight3]
         [--seeds default,11,12,13,21,22,23] [--methods ukf,fixed-lag,batch-position]
-        [--reuse bench_smoothing.json ...] [--out benchmarks/results/smoothing_seeds.json]
+        [--lag 2.0] [--reuse bench_smoothing.json ...] [--out benchmarks/results/smoothing_seeds.json]
 
 ``--reuse`` takes cases (scenario, seed) from earlier ``bench_smoothing.py`` outputs instead of
-running them again. RMSE in metres; ``default`` is each scenario's own seed.
+running them again (only with the default lag). ``--lag`` (s) sets the fixed lag's window (the lag
+study of the README: ``--seeds default,11,12 --lag 5 --methods ukf,fixed-lag --out ...``). RMSE in
+metres; ``default`` is each scenario's own seed.
 """
 
 from __future__ import annotations
@@ -75,6 +77,7 @@ def main() -> None:
     parser.add_argument("--scenarios", default="flight1,flight2,flight3")
     parser.add_argument("--seeds", default="default,11,12,13,21,22,23")
     parser.add_argument("--methods", default="ukf,fixed-lag,batch-position")
+    parser.add_argument("--lag", type=float, default=None, help="Fixed-lag window (s); default: SmootherOptions().lag.")
     parser.add_argument("--reuse", nargs="*", default=[], help="bench_smoothing.py JSON outputs whose cases are taken as they are.")
     parser.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "smoothing_seeds.json"))
     args = parser.parse_args()
@@ -82,6 +85,8 @@ def main() -> None:
     scenarios = [s.strip() for s in args.scenarios.split(",") if s.strip()]
     seeds = [s.strip() for s in args.seeds.split(",") if s.strip()]
     reused = {}
+    if args.lag is not None and args.reuse:
+        parser.error("--reuse takes cases run with the default lag; drop it with --lag")
     for path in args.reuse:
         for case in json.loads(Path(path).read_text())["results"]:
             if all(m in case["methods"] for m in methods):
@@ -91,7 +96,7 @@ def main() -> None:
         for seed in seeds:
             key = (name, _seed_value(name, seed))
             if key not in reused:
-                reused[key] = run_scenario(name, None if seed == "default" else int(seed), do_outliers=False, selected=tuple(methods))
+                reused[key] = run_scenario(name, None if seed == "default" else int(seed), do_outliers=False, selected=tuple(methods), lag=args.lag)
             case = reused[key]
             cases.append({"scenario": name, "seed": key[1], "methods": {m: {"rmse": case["methods"][m]["rmse"]} for m in methods}})
             print(name, key[1], " | ".join(f"{m} " + " ".join(f"{1000 * v:.1f}" for v in case["methods"][m]["rmse"]) for m in methods), flush=True)
@@ -101,7 +106,8 @@ def main() -> None:
         _print(s, title)
     from fgloc.flight import atomic_write_text
 
-    payload = {"machine": platform.platform(), "python": platform.python_version(), "units": "m", "cases": cases, "summary": summary}
+    payload = {"machine": platform.platform(), "python": platform.python_version(), "units": "m", "lag": args.lag,
+               "cases": cases, "summary": summary}
     atomic_write_text(args.out, json.dumps(payload, indent=2))
     print(f"\nwrote {args.out}")
 
