@@ -98,7 +98,8 @@ def main() -> None:
             if key not in reused:
                 reused[key] = run_scenario(name, None if seed == "default" else int(seed), do_outliers=False, selected=tuple(methods), lag=args.lag)
             case = reused[key]
-            cases.append({"scenario": name, "seed": key[1], "methods": {m: {"rmse": case["methods"][m]["rmse"]} for m in methods}})
+            kept = {m: {k: case["methods"][m][k] for k in ("rmse", "realtime_factor_cpu") if k in case["methods"][m]} for m in methods}
+            cases.append({"scenario": name, "seed": key[1], "methods": kept})
             print(name, key[1], " | ".join(f"{m} " + " ".join(f"{1000 * v:.1f}" for v in case["methods"][m]["rmse"]) for m in methods), flush=True)
     summary = {"all": summarize(cases, methods)}
     summary.update({name: summarize([c for c in cases if c["scenario"] == name], methods) for name in scenarios})
