@@ -154,6 +154,19 @@ class AttitudeNoise:
     tilt_correlation_time: float = 5.0
     heading_correlation_time: float = 60.0
 
+    def fused_sigmas(
+        self, interval: float, tilt_correlation: float | None = None, heading_correlation: float | None = None
+    ) -> tuple[float, float]:
+        """Roll/pitch and heading sigmas (rad) for samples ``interval`` s apart fused as if white:
+        each variance times :func:`correlated_sample_factor` of its correlation time (the given
+        one, or this record's when None)."""
+        tilt = self.tilt_correlation_time if tilt_correlation is None else tilt_correlation
+        heading = self.heading_correlation_time if heading_correlation is None else heading_correlation
+        return (
+            self.roll_pitch_sigma * math.sqrt(correlated_sample_factor(interval, tilt)),
+            self.heading_sigma * math.sqrt(correlated_sample_factor(interval, heading)),
+        )
+
 
 def correlated_sample_factor(interval: float, correlation_time: float) -> float:
     """Variance factor ``(1 + rho) / (1 - rho)``, ``rho = exp(-interval / correlation_time)``, for

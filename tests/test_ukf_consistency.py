@@ -11,13 +11,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
-from fgloc.flight import read_trajectory, save_flight
+from fgloc.flight import correlated_sample_factor, read_trajectory, save_flight
 from fgloc.ukf import FilterMethod, FilterOptions, run_filter
 from fgloc.ukf.filter import (
     ahrs_covariance,
     bias_equivalent_densities,
     bias_window,
-    correlated_sample_factor,
     process_noise,
     turn_on_bias_sigma,
 )

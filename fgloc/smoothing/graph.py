@@ -28,7 +28,6 @@ can add them as keyframes arrive):
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import gtsam
@@ -43,7 +42,7 @@ from factors.imu import combined_imu_factor, preintegrate, preintegration_params
 from factors.random_walk import point_walk_factor, scalar_walk_factor, walk_sigma
 from factors.rope import rope_length_factor
 from factors.rotation import ahrs_covariance, ahrs_rotation_factor
-from fgloc.flight import Flight, correlated_sample_factor
+from fgloc.flight import Flight
 from fgloc.smoothing.keyframes import KeyframeSet
 from fgloc.smoothing.options import MeasurementKind, SmootherOptions
 
@@ -167,13 +166,8 @@ class FlightGraph:
         factor's variance is multiplied by :func:`fgloc.flight.correlated_sample_factor`, as the
         UKF does, so the graph takes from the stream the information it really carries over long
         spans (the first factor keeps the plain sigmas)."""
-        ahrs, o = self.flight.config.ahrs, self.options
-        tilt = o.ahrs_tilt_correlation if o.ahrs_tilt_correlation is not None else ahrs.tilt_correlation_time
-        heading = o.ahrs_heading_correlation if o.ahrs_heading_correlation is not None else ahrs.heading_correlation_time
-        return (
-            ahrs.roll_pitch_sigma * math.sqrt(correlated_sample_factor(interval, tilt)),
-            ahrs.heading_sigma * math.sqrt(correlated_sample_factor(interval, heading)),
-        )
+        o = self.options
+        return self.flight.config.ahrs.fused_sigmas(interval, o.ahrs_tilt_correlation, o.ahrs_heading_correlation)
 
     def imu_gaps(self) -> list[int]:
         """Keyframes k whose IMU link k-1 -> k is broken by a gap."""

@@ -32,7 +32,7 @@ one pendulum period (:func:`bias_equivalent_densities`); without it the filter t
 long-term dynamics, which are what separate rope length from the camera offset along the rope, and
 reports rope/dt_z sigmas of ~1 cm while both drift by 5-15 cm together. The AHRS samples, thinned to
 ``ahrs_interval``, carry time-correlated errors: each used sample's variance is inflated by
-:func:`correlated_sample_factor`. :attr:`FilterMethod.UKF_BIAS` estimates the biases instead.
+:func:`fgloc.flight.correlated_sample_factor`. :attr:`FilterMethod.UKF_BIAS` estimates the biases instead.
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
 from fgloc.errors import EstimationError
-from fgloc.flight import Flight, Trajectory, correlated_sample_factor
+from fgloc.flight import Flight, Trajectory
 from fgloc.geometry.so3 import hat_batch
 from fgloc.measurements import (
     CALIBRATED_FIXES,
@@ -113,7 +113,7 @@ class FilterOptions:
     :func:`bias_equivalent_densities`; turn-on level from flight.yaml metadata
     ``imu_initial_bias_sigma`` when stated, else the bias priors below).
     Time-correlated AHRS errors: each used sample's variance is multiplied by
-    :func:`correlated_sample_factor` for ``ahrs_interval`` and the correlation times
+    :func:`fgloc.flight.correlated_sample_factor` for ``ahrs_interval`` and the correlation times
     ``ahrs_tilt_correlation`` / ``ahrs_heading_correlation`` [s] (first-order Gauss-Markov; 0 = white;
     None: flight.yaml's ``ahrs.tilt_correlation_time`` / ``ahrs.heading_correlation_time``, 5 s tilt
     and 60 s heading drift when the file does not state them; longer is the safe side).
@@ -369,23 +369,17 @@ def group_noise(schedule: Schedule, group: FrameGroup, velocity: np.ndarray, pos
     return R
 
 
-def _chosen(option: float | None, from_flight: float) -> float:
-    return from_flight if option is None else option
-
-
 def ahrs_covariance(flight: Flight, R_GL: np.ndarray, options: FilterOptions | None = None) -> np.ndarray:
     """AHRS noise about L's axes: flight.yaml roll/pitch and heading sigmas given about G's axes.
 
     With ``options`` (the covariance of a fused sample, not of the prior) each axis' variance is
-    multiplied by the correlation factor :func:`correlated_sample_factor` for the AHRS sample
+    multiplied by the correlation factor :func:`fgloc.flight.correlated_sample_factor` for the AHRS sample
     interval ``options.ahrs_interval`` and the tilt / heading correlation times."""
     a = flight.config.ahrs
-    variances = np.array([a.roll_pitch_sigma**2, a.roll_pitch_sigma**2, a.heading_sigma**2])
-    if options is not None:
-        tilt = correlated_sample_factor(options.ahrs_interval, _chosen(options.ahrs_tilt_correlation, a.tilt_correlation_time))
-        heading = correlated_sample_factor(options.ahrs_interval, _chosen(options.ahrs_heading_correlation, a.heading_correlation_time))
-        variances = variances * np.array([tilt, tilt, heading])
-    return R_GL.T @ np.diag(variances) @ R_GL
+    tilt, heading = (a.roll_pitch_sigma, a.heading_sigma) if options is None else a.fused_sigmas(
+        options.ahrs_interval, options.ahrs_tilt_correlation, options.ahrs_heading_correlation
+    )
+    return R_GL.T @ np.diag([tilt**2, tilt**2, heading**2]) @ R_GL
 
 
 def initial_state(flight: Flight, schedule: Schedule, layout: StateLayout, options: FilterOptions) -> tuple[State, np.ndarray]:
