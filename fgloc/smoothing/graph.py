@@ -28,6 +28,7 @@ can add them as keyframes arrive):
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import gtsam
@@ -111,10 +112,17 @@ def parameter_segments(times: np.ndarray, segment: float | None) -> tuple[int, .
     return tuple(int(i) for i in np.floor((np.asarray(times) - times[0]) / segment + 1e-9))
 
 
+@functools.lru_cache(maxsize=None)
+def chi_square_quantile(quantile: float, dimension: int) -> float:
+    """``chi2.ppf(quantile, dimension)``, cached: graph building asks for the same few values once
+    per factor (~40 us each uncached)."""
+    return float(chi2.ppf(quantile, dimension))
+
+
 def robust_threshold(dimension: int, quantile: float) -> float:
     """Whitened-norm threshold of a robust kernel on a ``dimension``-D residual: the square root of
     the chi-square quantile (gtsam applies the kernel to the norm of the whole whitened residual)."""
-    return float(np.sqrt(chi2.ppf(quantile, dimension)))
+    return float(np.sqrt(chi_square_quantile(quantile, dimension)))
 
 
 class FlightGraph:
@@ -299,7 +307,7 @@ class FlightGraph:
         quantile = self.options.conic_consistency_quantile
         if quantile is not None:
             statistic = float(residual @ np.linalg.solve(covariance, residual))
-            gate = float(chi2.ppf(quantile, len(residual)))
+            gate = chi_square_quantile(quantile, len(residual))
             if statistic > gate:
                 covariance = covariance * (statistic / gate)
         return covariance
