@@ -833,7 +833,15 @@ def config_to_dict(config: FlightConfig) -> dict[str, Any]:
     }
 
 
-_AHRS_OPTIONAL = ("tilt_correlation_time", "heading_correlation_time")
+def _noise_record(record: type, data: dict, section: str, file: str, optional: dict[str, tuple[float, float]] | None = None) -> Any:
+    """A sensor-noise record from its flight.yaml section: every field required and in [0, 1e4],
+    except the ``optional`` ones (name -> range), which take the record's default when absent."""
+    optional = optional or {}
+    values = _field(data, section, "", file)
+    fields_read = {f.name: _number(values, f.name, section, file, 0.0, 1e4) for f in fields(record) if f.name not in optional}
+    for name, (low, high) in optional.items():
+        fields_read[name] = _number(values, name, section, file, low, high, default=getattr(record, name))
+    return record(**fields_read)
 
 
 def config_from_dict(data: Any, file: str = FLIGHT_YAML) -> FlightConfig:
@@ -887,18 +895,9 @@ def config_from_dict(data: Any, file: str = FLIGHT_YAML) -> FlightConfig:
         raise FlightFormatError("marker ids are not unique", file=file, column="markers")
     rope_data = _field(data, "rope", "", file)
     rope = Rope(_number(rope_data, "length", "rope", file, 0.1, 200.0), _vector(_field(rope_data, "p_BA", "rope", file), 3, "rope.p_BA", file))
-    imu_data = _field(data, "imu", "", file)
-    imu = ImuNoise(**{f.name: _number(imu_data, f.name, "imu", file, 0.0, 1e4) for f in fields(ImuNoise)})
-    ahrs_data = _field(data, "ahrs", "", file)
-    ahrs = AttitudeNoise(
-        **{f.name: _number(ahrs_data, f.name, "ahrs", file, 0.0, 1e4) for f in fields(AttitudeNoise) if f.name not in _AHRS_OPTIONAL},
-        **{name: _number(ahrs_data, name, "ahrs", file, 0.0, 1e6, default=getattr(AttitudeNoise, name)) for name in _AHRS_OPTIONAL},
-    )
-    gnss_data = _field(data, "gnss", "", file)
-    gnss = GnssNoise(
-        **{f.name: _number(gnss_data, f.name, "gnss", file, 0.0, 1e4) for f in fields(GnssNoise) if f.name != "position_correlation_time"},
-        position_correlation_time=_number(gnss_data, "position_correlation_time", "gnss", file, 0.01, 1e6, default=GnssNoise.position_correlation_time),
-    )
+    imu = _noise_record(ImuNoise, data, "imu", file)
+    ahrs = _noise_record(AttitudeNoise, data, "ahrs", file, {"tilt_correlation_time": (0.0, 1e6), "heading_correlation_time": (0.0, 1e6)})
+    gnss = _noise_record(GnssNoise, data, "gnss", file, {"position_correlation_time": (0.01, 1e6)})
     metadata = data.get("metadata") or {}
     if not isinstance(metadata, dict):
         raise FlightFormatError(f"metadata must be a mapping, got {metadata!r}", file=file, column="metadata")
