@@ -30,6 +30,7 @@ from vision.ellipse.types import DetectorConfig
 _F_CRIT = 10.0
 _HALF_WIDTH = 3.0  # px across the segment searched for the edge ridge
 _ACROSS_STEP = 0.5
+_ACROSS = np.arange(-_HALF_WIDTH, _HALF_WIDTH + 1e-9, _ACROSS_STEP)  # offsets across a segment (px)
 
 
 @dataclass(frozen=True)
@@ -116,6 +117,15 @@ def _empty() -> SegmentSet:
     return SegmentSet(z2, z2, z2, z1, z1, z1, z1.astype(bool), z1.astype(int), z1, z2, z2, z1, z2, z1.astype(int), np.zeros(1, int))
 
 
+def _bending(ratio: np.ndarray, ratio_limit: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Curved flag, side of the centre of curvature (+1 left, -1 right, 0 straight) and signed
+    curvature of segments from their PCA ratio, its limit and the parabola's ``a``."""
+    curved = ratio < ratio_limit
+    # o grows to the right: a < 0 bulges right, i.e. the centre of curvature is on the left.
+    side = np.where(curved, np.where(a < 0, 1, -1), 0)
+    return curved, side, -2.0 * a
+
+
 def _oriented(lines: np.ndarray, data: ImageData, config: DetectorConfig) -> tuple[np.ndarray, ...] | None:
     """LSD segments long enough, oriented with the gradient on the right: p0, p1, direction,
     length, right normal (None when none is left)."""
@@ -154,9 +164,8 @@ def analyse_segments(lines: np.ndarray, data: ImageData, config: DetectorConfig,
 
     # Ridge, straightness and curvature of every segment: one compiled call (the arithmetic of
     # analyse_segments_reference element by element).
-    across = np.arange(-_HALF_WIDTH, _HALF_WIDTH + 1e-9, _ACROSS_STEP)
     kept, counts, points, strength, ratio, ratio_limit, a, tangents = segment_ridges(
-        data.gx, data.gy, p0, direction, length, right, across, float(min_strength), float(config.min_sagitta), _F_CRIT,
+        data.gx, data.gy, p0, direction, length, right, _ACROSS, float(min_strength), float(config.min_sagitta), _F_CRIT,
     )
     if len(kept) == 0:
         return _empty()
@@ -165,10 +174,7 @@ def analyse_segments(lines: np.ndarray, data: ImageData, config: DetectorConfig,
     counts = counts[kept]
     owner = np.repeat(np.arange(len(length)), counts)
     first = np.concatenate([[0], np.cumsum(counts)])
-    curved = ratio < ratio_limit
-    # o grows to the right: a < 0 bulges right, i.e. the centre of curvature is on the left.
-    side = np.where(curved, np.where(a < 0, 1, -1), 0)
-    curvature = -2.0 * a
+    curved, side, curvature = _bending(ratio, ratio_limit, a)
     tangent0 = np.ascontiguousarray(tangents[:, 0])
     tangent1 = np.ascontiguousarray(tangents[:, 1])
     return SegmentSet(p0, p1, direction, length, ratio, ratio_limit, curved, side, curvature, tangent0, tangent1, strength, points, owner, first)
@@ -187,7 +193,7 @@ def analyse_segments_reference(lines: np.ndarray, data: ImageData, config: Detec
     first = np.concatenate([[0], np.cumsum(counts)])
     local = np.arange(len(owner)) - first[owner]
     s = local / (counts[owner] - 1.0) * length[owner]
-    across = np.arange(-_HALF_WIDTH, _HALF_WIDTH + 1e-9, _ACROSS_STEP)
+    across = _ACROSS
     base = p0[owner] + s[:, None] * direction[owner]
     px = base[:, None, 0] + across[None, :] * right[owner, None, 0]
     py = base[:, None, 1] + across[None, :] * right[owner, None, 1]
@@ -241,10 +247,7 @@ def analyse_segments_reference(lines: np.ndarray, data: ImageData, config: Detec
     sigma2 = total(weight * residual * residual) / W
     dof = np.maximum(counts - 3.0, 1.0)
     ratio_limit = l1 / (sigma2 * (1.0 + _F_CRIT / dof) + 4.0 * config.min_sagitta**2 / 45.0)
-    curved = ratio < ratio_limit
-    # o grows to the right: a < 0 bulges right, i.e. the centre of curvature is on the left.
-    side = np.where(curved, np.where(a < 0, 1, -1), 0)
-    curvature = -2.0 * a
+    curved, side, curvature = _bending(ratio, ratio_limit, a)
 
     def tangent(at: np.ndarray) -> np.ndarray:
         slope = 2.0 * a * at + b
