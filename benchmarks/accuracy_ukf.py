@@ -31,8 +31,8 @@ sys.path.insert(0, str(ROOT))
 
 from evaluation.metrics import nees_band  # noqa: E402
 from evaluation.tables import AccuracySummary, paper_table_markdown, summarize, summary_markdown  # noqa: E402
-from fgloc.flight import load_flight, save_flight  # noqa: E402
-from fgloc.ukf import FilterMethod, FilterOptions, run_filter  # noqa: E402
+from fgloc.base.flight import load_flight, save_flight  # noqa: E402
+from fgloc.estimation.ukf import FilterMethod, FilterOptions, run_filter  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "ukf_accuracy.json"
 PAPER_ME = {"flight1": [0.0332, 0.0510, 0.0732], "flight2": [0.0338, 0.0553, 0.0412], "flight3": [0.0619, 0.0423, 0.0528]}

@@ -1,4 +1,4 @@
-"""Filter-versus-smoother benchmark: `fgloc.pipeline.compare` on simulated flights (conic level).
+"""Filter-versus-smoother benchmark: `fgloc.app.pipeline.compare` on simulated flights (conic level).
 
 Run: ``.venv/bin/python benchmarks/bench_compare.py [--scenario flight2] [--duration 180] [--seed S]``.
 Prints the paper-format table and the summary per method (wall clock, CPU, x real time, RMSE,
@@ -21,7 +21,7 @@ from pathlib import Path
 from rich.console import Console
 
 from evaluation.comparison import SUMMARY_JSON
-from fgloc.pipeline import compare, print_comparison
+from fgloc.app.pipeline import compare, print_comparison
 from fgloc.sim import simulate
 
 RESULTS = Path(__file__).resolve().parent / "results" / "compare.json"

@@ -37,7 +37,7 @@ sys.path.insert(0, str(ROOT))
 
 from evaluation.ellipse_metrics import DetectionScore, score_image  # noqa: E402
 from evaluation.ellipse_synth import PatchSettings, random_full_image, random_marker_patch  # noqa: E402
-from fgloc.geometry.conics import conic_to_ellipse, fit_ellipse, sample_ellipse  # noqa: E402
+from fgloc.base.geometry.conics import conic_to_ellipse, fit_ellipse, sample_ellipse  # noqa: E402
 from vision import DetectorConfig, detect_ellipses  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "ellipse.json"

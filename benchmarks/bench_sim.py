@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from fgloc.flight import Ring
-from fgloc.geometry.conics import circle_poses_from_conic, coefficients_to_matrix, pixel_to_normalized_conic
+from fgloc.base.flight import Ring
+from fgloc.base.geometry.conics import circle_poses_from_conic, coefficients_to_matrix, pixel_to_normalized_conic
 from fgloc.sim import simulate, write_simulation_files
 from fgloc.sim.world import circles_in_camera
 

@@ -5,7 +5,7 @@ UKF and the Cramer-Rao bound on conic-level simulated flights, with an outlier t
         [--methods ukf,fixed-lag,batch-position,batch-conic] [--skip-outliers]
         [--out benchmarks/results/smoothing.json] [--append]
 
-Per scenario: UKF (fgloc.ukf.run_filter), fixed-lag (position fixes; lagged and head estimates),
+Per scenario: UKF (fgloc.estimation.ukf.run_filter), fixed-lag (position fixes; lagged and head estimates),
 batch with position fixes, batch with the direct conic factor; RMSE per E/N/U axis against the
 truth at each method's output times; the Cramer-Rao bound of each batch graph as modelled (graph
 linearized at the truth) and RMSE / sqrt(mean bound variance) per axis. Outliers (flight2 only):
@@ -29,10 +29,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from evaluation.metrics import rmse  # noqa: E402
-from fgloc.flight import Flight  # noqa: E402
-from fgloc.geometry.conics import matrix_to_coefficients, translate_conic  # noqa: E402
+from fgloc.base.flight import Flight  # noqa: E402
+from fgloc.base.geometry.conics import matrix_to_coefficients, translate_conic  # noqa: E402
 from fgloc.sim import load_scenario, simulate  # noqa: E402
-from fgloc.smoothing import (  # noqa: E402
+from fgloc.estimation.smoothing import (  # noqa: E402
     MeasurementKind,
     RobustKernel,
     SmootherMethod,
@@ -73,7 +73,7 @@ ALL_METHODS = ("ukf", "fixed-lag", "batch-position", "batch-conic")
 
 def _ukf(name: str, flight: Flight, truth) -> dict:
     try:
-        from fgloc.ukf.filter import run_filter
+        from fgloc.estimation.ukf.filter import run_filter
 
         start = time.perf_counter()
         cpu = time.process_time()
@@ -202,7 +202,7 @@ def main() -> None:
             parser.error(f"unknown methods: {', '.join(sorted(unknown))}")
         results.append(run_scenario(name, args.seed, do_outliers=(name == "flight2" and not args.skip_outliers), selected=selected))
         print(json.dumps(results[-1]), flush=True)
-    from fgloc.flight import atomic_write_text
+    from fgloc.base.flight import atomic_write_text
 
     if args.append and Path(args.out).is_file():
         previous = json.loads(Path(args.out).read_text()).get("results", [])

@@ -33,7 +33,7 @@ import numpy as np
 import pandas as pd
 
 from evaluation.tracking import first_failure, read_truth, success_rates, truth_track
-from fgloc.flight import CONIC_COLUMNS, FRAMES_CSV, read_config, read_frames
+from fgloc.base.flight import CONIC_COLUMNS, FRAMES_CSV, read_config, read_frames
 from vision.pipeline import PipelineConfig, iterate_frames, run_vision
 from vision.tracking import TRACKER_NAMES, make_tracker
 
@@ -179,8 +179,8 @@ def end_to_end(directory: Path, scenario: str, start: float, seconds: float, met
     pipeline; evaluated after ``start + 5`` s. Returns both and their ratio (video / conics)."""
     import shutil
 
-    from fgloc.flight import conics_frame, read_trajectory
-    from fgloc.pipeline import compare
+    from fgloc.base.flight import conics_frame, read_trajectory
+    from fgloc.app.pipeline import compare
     from fgloc.sim import simulate
 
     simulation = simulate(scenario, duration=start + seconds + 1.0)

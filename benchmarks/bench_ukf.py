@@ -1,4 +1,4 @@
-"""Speed of the paper's UKF on Lie groups (fgloc.ukf) on a full-length simulated flight.
+"""Speed of the paper's UKF on Lie groups (fgloc.estimation.ukf) on a full-length simulated flight.
 
 A 180 s flight2 (200 Hz bird IMU, 30 Hz camera, two markers) is simulated at conic level (seeded),
 then filtered end to end (fix extraction from conics included) a few times. Reports wall-clock and
@@ -23,8 +23,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from fgloc.flight import load_flight, save_flight  # noqa: E402
-from fgloc.ukf import FilterMethod, run_filter  # noqa: E402
+from fgloc.base.flight import load_flight, save_flight  # noqa: E402
+from fgloc.estimation.ukf import FilterMethod, run_filter  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "ukf.json"
 

@@ -1,6 +1,6 @@
 """What is achievable for the UKF's parameters: the Cramer-Rao bound of rope length, dt and t_F.
 
-For each flight and seed: the batch graph's Cramer-Rao bound (:func:`fgloc.smoothing.cramer_rao_bound`,
+For each flight and seed: the batch graph's Cramer-Rao bound (:func:`fgloc.estimation.smoothing.cramer_rao_bound`,
 the same physics plus IMU biases, the residual camera time offset and the UAV's correlated position
 error as unknowns, linearised at the truth) on the flight truncated to its first ``--at`` seconds of
 vision (the last keyframe's sigma = the filtering bound at that time) and on the whole flight (the
@@ -30,7 +30,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from fgloc.flight import Flight, load_flight, save_flight  # noqa: E402
+from fgloc.base.flight import Flight, load_flight, save_flight  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "ukf_bound.json"
 
@@ -91,9 +91,9 @@ def main() -> None:
     parser.add_argument("--at", type=float, default=30.0, help="s after the first fix")
     parser.add_argument("--no-ukf", action="store_true")
     args = parser.parse_args()
-    from fgloc.measurements import fiducial_fixes
-    from fgloc.smoothing import SmootherOptions, cramer_rao_bound
-    from fgloc.ukf import FilterMethod, FilterOptions, run_filter
+    from fgloc.estimation.measurements import fiducial_fixes
+    from fgloc.estimation.smoothing import SmootherOptions, cramer_rao_bound
+    from fgloc.estimation.ukf import FilterMethod, FilterOptions, run_filter
 
     ukf_options = FilterOptions()
     smoother_options = SmootherOptions(rope_walk=ukf_options.rope_density, offset_walk=ukf_options.dt_density,

@@ -2,7 +2,7 @@
 on the agile flight3, under growing attitude uncertainty.
 
 Methods (``--methods``): ``paper`` the manifold UKF exactly as Algorithm 1 (propagated mean = central
-sigma point, no covariance reset: the default of :class:`fgloc.ukf.core.UnscentedParameters`);
+sigma point, no covariance reset: the default of :class:`fgloc.estimation.ukf.core.UnscentedParameters`);
 ``mean`` the same with the weighted intrinsic (Karcher) mean of the propagated sigma points;
 ``reset`` with the covariance reset ``P <- J_r P J_r^T`` after each correction; ``mean+reset`` both;
 ``iterated`` / ``iterated+reset`` with each vector update re-linearized twice about its own result
@@ -73,10 +73,10 @@ sys.path.insert(0, str(ROOT))
 
 from evaluation import metrics  # noqa: E402
 from evaluation.tables import summarize  # noqa: E402
-from fgloc.flight import load_flight, save_flight  # noqa: E402
+from fgloc.base.flight import load_flight, save_flight  # noqa: E402
 from evaluation.metrics import interpolate_trajectory  # noqa: E402
-from fgloc.ukf import FilterMethod, FilterOptions, run_filter  # noqa: E402
-from fgloc.ukf.core import PropagatedMean, UnscentedParameters  # noqa: E402
+from fgloc.estimation.ukf import FilterMethod, FilterOptions, run_filter  # noqa: E402
+from fgloc.estimation.ukf.core import PropagatedMean, UnscentedParameters  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "manifold_vs_vector.json"
 DEGRADED = ROOT / "benchmarks" / "flight3_degraded_ahrs.yaml"

@@ -105,7 +105,7 @@ def main() -> None:
     summary.update({name: summarize([c for c in cases if c["scenario"] == name], methods) for name in scenarios})
     for title, s in summary.items():
         _print(s, title)
-    from fgloc.flight import atomic_write_text
+    from fgloc.base.flight import atomic_write_text
 
     payload = {"machine": platform.platform(), "python": platform.python_version(), "units": "m", "lag": args.lag,
                "cases": cases, "summary": summary}

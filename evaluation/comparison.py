@@ -1,7 +1,7 @@
 """Filter-versus-smoother comparison records: per-method accuracy, consistency and efficiency.
 
-Pure functions over :class:`fgloc.flight.Trajectory` (estimates, truth, the Cramer-Rao bound) and
-plain records that :mod:`evaluation.report` renders and ``fgloc.pipeline.compare`` writes:
+Pure functions over :class:`fgloc.base.flight.Trajectory` (estimates, truth, the Cramer-Rao bound) and
+plain records that :mod:`evaluation.report` renders and ``fgloc.app.pipeline.compare`` writes:
 
 * the paper's table (ME = mean absolute error, SD = standard deviation of the error, per E/N/U),
   RMSE per axis and 3D, position NEES averaged over time with its two-sided chi-square band
@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from evaluation import metrics
-from fgloc.flight import POSITION_COLUMNS, Trajectory
+from fgloc.base.flight import POSITION_COLUMNS, Trajectory
 
 AXES = metrics.AXES
 # Slow parameters whose final value the report compares with the truth (besides the markers'
@@ -367,7 +367,7 @@ def save_comparison(comparison: Comparison, directory: str | Path) -> None:
 
     import pandas as pd
 
-    from fgloc.flight import atomic_write_csv, atomic_write_text, write_trajectory
+    from fgloc.base.flight import atomic_write_csv, atomic_write_text, write_trajectory
 
     directory = Path(directory)
     for run in comparison.runs:
@@ -403,13 +403,13 @@ def save_comparison(comparison: Comparison, directory: str | Path) -> None:
 
 def load_comparison(directory: str | Path) -> Comparison:
     """Read a comparison folder written by :func:`save_comparison` (e.g. ``fgloc compare --out``).
-    Raises :class:`fgloc.errors.FlightFormatError` when summary.json is missing or unreadable."""
+    Raises :class:`fgloc.base.errors.FlightFormatError` when summary.json is missing or unreadable."""
     import json
 
     import pandas as pd
 
-    from fgloc.errors import FlightFormatError
-    from fgloc.flight import read_trajectory
+    from fgloc.base.errors import FlightFormatError
+    from fgloc.base.flight import read_trajectory
 
     directory = Path(directory)
     path = directory / SUMMARY_JSON

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fgloc.geometry.conics import conic_to_ellipse, normalize_conic
+from fgloc.base.geometry.conics import conic_to_ellipse, normalize_conic
 
 OVERLAP_THRESHOLD = 0.8
 _GRID = 160

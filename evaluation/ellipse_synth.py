@@ -2,7 +2,7 @@
 
 A ring marker (black annulus between an inner and an outer circle, on a white plate) is placed in 3D
 in front of a pinhole camera with a random tilt, projected exactly (the truth conics are the images
-of the two circles, :func:`fgloc.geometry.conics.circle_to_pixel_conic`), and rendered anti-aliased
+of the two circles, :func:`fgloc.base.geometry.conics.circle_to_pixel_conic`), and rendered anti-aliased
 over a textured background, optionally crossed by a rope, then blurred (optics and motion), shaded,
 corrupted by noise and JPEG-compressed like a video frame. Rendering is by supersampling with a
 sub-sample-level smooth edge, so the 50 % level of each edge lies on the truth conic to well below
@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from fgloc.geometry.conics import circle_to_pixel_conic, conic_to_ellipse, sample_ellipse
+from fgloc.base.geometry.conics import circle_to_pixel_conic, conic_to_ellipse, sample_ellipse
 
 SUPERSAMPLE = 4
 

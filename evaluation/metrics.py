@@ -1,6 +1,6 @@
 """Accuracy and consistency metrics over any pair of trajectories (estimate vs truth).
 
-Plain functions over :class:`fgloc.flight.Trajectory`; shared by the filter and smoother reports.
+Plain functions over :class:`fgloc.base.flight.Trajectory`; shared by the filter and smoother reports.
 The truth is interpolated to the estimate's times (positions, velocities and named columns
 linearly, rotations by slerp); estimate samples outside the truth's time span are dropped.
 Errors are ``estimate - truth`` in the local-level frame G (East, North, Up). Every function states
@@ -15,7 +15,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 from scipy.stats import chi2
 
-from fgloc.flight import POSITION_COLUMNS, Trajectory
+from fgloc.base.flight import POSITION_COLUMNS, Trajectory
 
 AXES = ("east", "north", "up")
 

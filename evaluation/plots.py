@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from evaluation import metrics
-from fgloc.flight import Trajectory, atomic_write_bytes
+from fgloc.base.flight import Trajectory, atomic_write_bytes
 
 
 def plot_position_errors(estimate: Trajectory, truth: Trajectory, path: Path | str,

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from evaluation import metrics
-from fgloc.flight import Trajectory
+from fgloc.base.flight import Trajectory
 
 PARAMETER_PREFIXES = ("rope_length", "dt_", "tf")
 

@@ -10,7 +10,7 @@
   the true semi-major axis and both semi-axes within 10 % (and the inner ring, when output, too).
 
 Everything here works on plain arrays and tables (truth from ``truth_conics.csv``, ROIs and conics
-from the vision stage), so it imports nothing outside ``fgloc.geometry`` and ``fgloc.flight``.
+from the vision stage), so it imports nothing outside ``fgloc.base.geometry`` and ``fgloc.base.flight``.
 """
 
 from __future__ import annotations
@@ -21,9 +21,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from fgloc.flight import CONIC_COLUMNS, ConicSeries
-from fgloc.geometry.camera import PinholeCamera
-from fgloc.geometry.conics import coefficients_to_matrix, conic_to_ellipse
+from fgloc.base.flight import CONIC_COLUMNS, ConicSeries
+from fgloc.base.geometry.camera import PinholeCamera
+from fgloc.base.geometry.conics import coefficients_to_matrix, conic_to_ellipse
 
 # Tolerances of a matching conic, relative to the true semi-major axis / semi-axes.
 CENTER_TOLERANCE = 0.10

@@ -3,7 +3,7 @@
 This skips the circle-pose step (no eigen-decomposition, no sign ambiguity). For one marker seen in
 one frame, the state gives the marker centre and normal in the camera frame,
 ``c = R_CG (p_L + R_GL t_LF - p_C) + dt`` and ``n = R_CG R_GL e_z``; each ring of radius ``r`` then
-projects to the normalized-camera conic (fgloc.geometry.conics.circle_to_normalized_conic, unscaled)
+projects to the normalized-camera conic (fgloc.base.geometry.conics.circle_to_normalized_conic, unscaled)
 
     Q = (n.c)^2 I - (n.c)(c n^T + n c^T) + (|c|^2 - r^2) n n^T.
 
@@ -20,7 +20,7 @@ in tests/test_factors_conic.py. As in the fiducial factor, centre and normal com
 geometry of :mod:`factors.exposure` (rolling-shutter delay, camera time offset). Sampled points are correlated through the fit they come from; the
 point sigma should therefore be the fit's edge-point sigma scaled by sqrt(points / edge points).
 
-Noise model (fgloc.smoothing.graph.FlightGraph.conic_covariance): per-point edge noise
+Noise model (fgloc.estimation.smoothing.graph.FlightGraph.conic_covariance): per-point edge noise
 (:func:`point_sigmas`), plus the ring's radial edge bias (:func:`ring_bias_covariance`: a shift of
 all of a ring's edge points along their normals moves every sampled point's residual by the same
 amount), plus the vision floor through the centre Jacobian. This matters for the batch solver
@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from fgloc.geometry.conics import conic_to_ellipse, sample_ellipse
+from fgloc.base.geometry.conics import conic_to_ellipse, sample_ellipse
 from factors.exposure import Exposure, marker_view
 
 _E3 = np.array([0.0, 0.0, 1.0])

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fgloc.geometry.so3 import exp, hat
+from fgloc.base.geometry.so3 import exp, hat
 
 E_Z = np.array([0.0, 0.0, 1.0])
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-from fgloc.flight import ImuNoise, ImuSeries
+from fgloc.base.flight import ImuNoise, ImuSeries
 
 GRAVITY = 9.80665
 

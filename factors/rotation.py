@@ -11,7 +11,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-from fgloc.geometry import so3
+from fgloc.base.geometry import so3
 
 
 def rotation_residual(R_GL: np.ndarray, R_reference: np.ndarray) -> np.ndarray:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-from fgloc.geometry import so3
+from fgloc.base.geometry import so3
 
 
 def random_rotation(rng: np.random.Generator, scale: float = np.pi) -> np.ndarray:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fgloc.flight import (
+from fgloc.base.flight import (
     AttitudeNoise,
     AttitudeSeries,
     CameraConfig,
@@ -24,9 +24,9 @@ from fgloc.flight import (
     Ring,
     Rope,
 )
-from fgloc.geometry.camera import PinholeCamera, intrinsics_from_fov
-from fgloc.geometry.conics import circle_to_pixel_conic, fit_ellipse, matrix_to_coefficients
-from fgloc.geometry.frames import GeodeticOrigin
+from fgloc.base.geometry.camera import PinholeCamera, intrinsics_from_fov
+from fgloc.base.geometry.conics import circle_to_pixel_conic, fit_ellipse, matrix_to_coefficients
+from fgloc.base.geometry.frames import GeodeticOrigin
 
 R_BC_DOWN = np.diag([1.0, -1.0, -1.0])  # camera looking down: z_C = -z_B, x_C = x_B
 

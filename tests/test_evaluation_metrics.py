@@ -7,7 +7,7 @@ import pytest
 from scipy.stats import chi2
 
 from evaluation import metrics
-from fgloc.flight import Trajectory
+from fgloc.base.flight import Trajectory
 
 
 def _identity(n):

@@ -6,7 +6,7 @@ import numpy as np
 
 from evaluation.plots import plot_position_errors
 from evaluation.tables import paper_table_markdown, parameter_markdown, summarize, summary_markdown
-from fgloc.flight import Trajectory
+from fgloc.base.flight import Trajectory
 
 
 def _pair():

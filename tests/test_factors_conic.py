@@ -20,9 +20,9 @@ from factors.conic import (
     sample_measured_ellipse,
     sampson_residuals,
 )
-from fgloc.geometry import so3
-from fgloc.geometry.camera import intrinsics_from_fov
-from fgloc.geometry.conics import circle_to_pixel_conic, sampson_distances
+from fgloc.base.geometry import so3
+from fgloc.base.geometry.camera import intrinsics_from_fov
+from fgloc.base.geometry.conics import circle_to_pixel_conic, sampson_distances
 
 X, F, D, V, T, E = 1, 2, 3, 4, 5, 6
 KEYS = (X, V, F, D, T, E)

@@ -14,7 +14,7 @@ from factors.fiducial import fiducial_position_factor, predict_fiducial
 from factors.gauss_markov import gauss_markov_factor, gauss_markov_parameters
 from factors.rope import rope_length_factor
 from factors.rotation import ahrs_covariance, ahrs_rotation_factor
-from fgloc.geometry import so3
+from fgloc.base.geometry import so3
 
 X, F, D, L, V, T, E = 1, 2, 3, 4, 5, 6, 7
 KEYS = (X, V, F, D, T, E)

@@ -10,8 +10,8 @@ from hypothesis import strategies as st
 from factor_checks import analytic_jacobians, numerical_jacobians, random_pose
 from factors.imu import GRAVITY, combined_imu_factor, preintegrate, preintegration_params
 from factors.random_walk import point_walk_factor, scalar_walk_factor, walk_sigma
-from fgloc.flight import ImuNoise, ImuSeries
-from fgloc.geometry import so3
+from fgloc.base.flight import ImuNoise, ImuSeries
+from fgloc.base.geometry import so3
 
 NOISE = ImuNoise(
     gyro_noise_density=np.radians(0.3) / 60.0,

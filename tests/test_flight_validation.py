@@ -16,8 +16,8 @@ import pandas as pd
 import pytest
 import yaml
 
-from fgloc.errors import FlightFormatError, OutputExistsError
-from fgloc.flight import (
+from fgloc.base.errors import FlightFormatError, OutputExistsError
+from fgloc.base.flight import (
     AttitudeNoise,
     AttitudeSeries,
     CameraConfig,
@@ -41,10 +41,10 @@ from fgloc.flight import (
     save_flight,
     write_trajectory,
 )
-from fgloc.geometry import so3
-from fgloc.geometry.camera import PinholeCamera, intrinsics_from_fov
-from fgloc.geometry.conics import circle_to_pixel_conic, matrix_to_coefficients
-from fgloc.geometry.frames import GeodeticOrigin
+from fgloc.base.geometry import so3
+from fgloc.base.geometry.camera import PinholeCamera, intrinsics_from_fov
+from fgloc.base.geometry.conics import circle_to_pixel_conic, matrix_to_coefficients
+from fgloc.base.geometry.frames import GeodeticOrigin
 
 GRAVITY = np.array([0.0, 0.0, -9.80665])
 DURATION = 6.0

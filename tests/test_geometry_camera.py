@@ -1,4 +1,4 @@
-"""Properties of fgloc.geometry.camera: distortion, its inverse and its Jacobian, projection."""
+"""Properties of fgloc.base.geometry.camera: distortion, its inverse and its Jacobian, projection."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from fgloc.geometry.camera import PinholeCamera, intrinsics_from_fov
+from fgloc.base.geometry.camera import PinholeCamera, intrinsics_from_fov
 
 SETTINGS = settings(max_examples=int(os.environ.get("FGLOC_HYPOTHESIS_EXAMPLES", 150)), deadline=None)
 WIDTH, HEIGHT = 2704, 1520

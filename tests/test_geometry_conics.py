@@ -1,4 +1,4 @@
-"""Properties of fgloc.geometry.conics: projection of circles, circle pose from a conic, ellipse
+"""Properties of fgloc.base.geometry.conics: projection of circles, circle pose from a conic, ellipse
 parameters, patch transform, ellipse fitting."""
 
 from __future__ import annotations
@@ -10,10 +10,10 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from fgloc.errors import GeometryError
-from fgloc.geometry import so3
-from fgloc.geometry.camera import PinholeCamera, intrinsics_from_fov
-from fgloc.geometry.conics import (
+from fgloc.base.errors import GeometryError
+from fgloc.base.geometry import so3
+from fgloc.base.geometry.camera import PinholeCamera, intrinsics_from_fov
+from fgloc.base.geometry.conics import (
     EllipseParameters,
     algebraic_residuals,
     circle_poses_from_conic,
@@ -337,7 +337,7 @@ def _arc_point_sets(rng: np.random.Generator, count: int) -> list[np.ndarray]:
 def test_batched_fit_and_conversion_equal_the_single_ones_bit_for_bit() -> None:
     """fit_ellipses_batched / conics_to_ellipses / are_ellipses / normalize_conics give exactly the
     values (and the failures) of fit_ellipse / conic_to_ellipse / is_ellipse / normalize_conic."""
-    from fgloc.geometry.conics import are_ellipses, conics_to_ellipses, fit_ellipses_batched, normalize_conics
+    from fgloc.base.geometry.conics import are_ellipses, conics_to_ellipses, fit_ellipses_batched, normalize_conics
 
     sets = _arc_point_sets(np.random.default_rng(5), 150)
     conics, ok = fit_ellipses_batched(sets)
@@ -375,7 +375,7 @@ def test_batched_fit_and_conversion_equal_the_single_ones_bit_for_bit() -> None:
 def test_batched_sampson_distances_equal_the_single_ones() -> None:
     """Equal to rounding: the algebraic value of a point 100 px out cancels terms ~1e4 times larger,
     and the two evaluate them in different orders."""
-    from fgloc.geometry.conics import fit_ellipses_batched, sampson_distances_batched
+    from fgloc.base.geometry.conics import fit_ellipses_batched, sampson_distances_batched
 
     sets = _arc_point_sets(np.random.default_rng(6), 20)[:20]
     conics, ok = fit_ellipses_batched(sets)

@@ -1,4 +1,4 @@
-"""Properties of fgloc.geometry.frames: geodetic <-> ECEF <-> ENU."""
+"""Properties of fgloc.base.geometry.frames: geodetic <-> ECEF <-> ENU."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fgloc.geometry.frames import (
+from fgloc.base.geometry.frames import (
     GeodeticOrigin,
     ecef_to_geodetic,
     enu_to_geodetic,

@@ -1,4 +1,4 @@
-"""Properties of fgloc.geometry.so3: exp/log, hat/vee, Jacobians, quaternions, batch versions."""
+"""Properties of fgloc.base.geometry.so3: exp/log, hat/vee, Jacobians, quaternions, batch versions."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from fgloc.geometry import so3
+from fgloc.base.geometry import so3
 
 # FGLOC_HYPOTHESIS_EXAMPLES raises the count for a thorough local run; the default keeps CI fast.
 SETTINGS = settings(max_examples=int(os.environ.get("FGLOC_HYPOTHESIS_EXAMPLES", 150)), deadline=None)

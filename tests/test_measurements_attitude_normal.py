@@ -1,4 +1,4 @@
-"""fgloc.measurements: circle centre given the plane normal, attitude-normal fixes, edge-bias model."""
+"""fgloc.estimation.measurements: circle centre given the plane normal, attitude-normal fixes, edge-bias model."""
 
 from __future__ import annotations
 
@@ -9,10 +9,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fgloc.flight import AttitudeSeries, Ring
-from fgloc.geometry import so3
-from fgloc.geometry.conics import circle_to_normalized_conic
-from fgloc.measurements import (
+from fgloc.base.flight import AttitudeSeries, Ring
+from fgloc.base.geometry import so3
+from fgloc.base.geometry.conics import circle_to_normalized_conic
+from fgloc.estimation.measurements import (
     MeasurementOptions,
     NormalResolution,
     NormalSource,

@@ -1,4 +1,4 @@
-"""fgloc.measurements: circle poses in batch, fixes, rolling shutter, covariance model."""
+"""fgloc.estimation.measurements: circle poses in batch, fixes, rolling shutter, covariance model."""
 
 from __future__ import annotations
 
@@ -7,10 +7,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fgloc.flight import Ring
-from fgloc.geometry import so3
-from fgloc.geometry.conics import circle_poses_from_conic, circle_to_normalized_conic
-from fgloc.measurements import (
+from fgloc.base.flight import Ring
+from fgloc.base.geometry import so3
+from fgloc.base.geometry.conics import circle_poses_from_conic, circle_to_normalized_conic
+from fgloc.estimation.measurements import (
     MeasurementOptions,
     NormalResolution,
     RingConflict,

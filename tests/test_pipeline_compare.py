@@ -1,4 +1,4 @@
-"""fgloc.pipeline.compare, evaluation.comparison/report and the ``fgloc compare`` CLI on a short
+"""fgloc.app.pipeline.compare, evaluation.comparison/report and the ``fgloc compare`` CLI on a short
 simulated flight: outputs, numbers against the metrics, a self-contained HTML page, atomicity."""
 
 from __future__ import annotations
@@ -14,10 +14,10 @@ from typer.testing import CliRunner
 
 from evaluation import metrics
 from evaluation.comparison import MethodRun, evaluate_method, load_comparison
-from fgloc.cli import app
-from fgloc.errors import EstimationError, FlightFormatError, OutputExistsError
-from fgloc.flight import Trajectory, load_flight, read_trajectory
-from fgloc.pipeline import compare
+from fgloc.app.cli import app
+from fgloc.base.errors import EstimationError, FlightFormatError, OutputExistsError
+from fgloc.base.flight import Trajectory, load_flight, read_trajectory
+from fgloc.app.pipeline import compare
 from fgloc.sim import simulate
 
 DURATION = 15.0

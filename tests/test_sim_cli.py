@@ -9,10 +9,10 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-import fgloc.errors
+import fgloc.base.errors
 import fgloc.sim
-from fgloc.cli import app
-from fgloc.flight import load_flight
+from fgloc.app.cli import app
+from fgloc.base.flight import load_flight
 from fgloc.sim.simulator import TRUTH_CONICS_CSV
 
 runner = CliRunner()
@@ -67,7 +67,7 @@ def test_failure_leaves_nothing_half_written(tmp_path, monkeypatch):
 
     def failing(simulation, directory):
         real(simulation, directory)  # files are written, then something goes wrong
-        raise fgloc.errors.SimulationError("injected failure")
+        raise fgloc.base.errors.SimulationError("injected failure")
 
     monkeypatch.setattr(fgloc.sim, "write_simulation_files", failing)
     result = _run("simulate", "--scenario", "flight1", "--out", str(out), "--duration", "2")

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fgloc.flight import FrameIndex, PoseSeries, Ring
-from fgloc.geometry.conics import (
+from fgloc.base.flight import FrameIndex, PoseSeries, Ring
+from fgloc.base.geometry.conics import (
     circle_poses_from_conic,
     circle_to_pixel_conic,
     coefficients_to_matrix,
@@ -22,7 +22,7 @@ from fgloc.sim import simulate
 from fgloc.sim.conic_sim import ConicNoiseSpec, circles_to_pixel_conics, simulate_conics
 from fgloc.sim.scenarios import load_scenario
 from fgloc.sim.simulator import build_config, draw_hidden_errors
-from fgloc.geometry.so3 import matrix_to_quaternion
+from fgloc.base.geometry.so3 import matrix_to_quaternion
 from fgloc.sim.world import World, circles_in_camera
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from fgloc.geometry import so3
+from fgloc.base.geometry import so3
 from fgloc.sim import simulate
 from fgloc.sim.dynamics import bird_angular_velocity
 from fgloc.sim.paths import build_path

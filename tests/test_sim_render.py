@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 from scipy.ndimage import map_coordinates, spline_filter
 
-from fgloc.flight import Flight, FrameIndex, Ring, read_conics, read_frames
-from fgloc.geometry.camera import PinholeCamera
-from fgloc.geometry.conics import conic_to_ellipse, is_ellipse, sample_ellipse, sampson_distances
+from fgloc.base.flight import Flight, FrameIndex, Ring, read_conics, read_frames
+from fgloc.base.geometry.camera import PinholeCamera
+from fgloc.base.geometry.conics import conic_to_ellipse, is_ellipse, sample_ellipse, sampson_distances
 from fgloc.sim.render import ColorMode, RenderedFrame, RingTruth, Scene, render_flight, render_frame, render_marker_patch
 from fgloc.sim.render_demo import DemoMotion, demo_frames, demo_world
 

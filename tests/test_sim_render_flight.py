@@ -8,8 +8,8 @@ import cv2
 import numpy as np
 import pytest
 
-from fgloc.flight import FrameIndex, load_flight
-from fgloc.geometry.conics import normalize_conic
+from fgloc.base.flight import FrameIndex, load_flight
+from fgloc.base.geometry.conics import normalize_conic
 from fgloc.sim import simulate
 from fgloc.sim.render import Scene, render_flight, render_frame
 from test_sim_render import edge_errors

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fgloc.errors import SimulationError
+from fgloc.base.errors import SimulationError
 from fgloc.sim.paths import PathKind
 from fgloc.sim.scenarios import load_scenario, scenario_to_dict
 

@@ -6,7 +6,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fgloc.geometry import so3
+from fgloc.base.geometry import so3
 from fgloc.sim.dynamics import bird_angular_velocity, bird_rotation
 from fgloc.sim.sensors import GRAVITY, ImuSpec, gauss_markov, imu_increments, random_walk, simulate_imu
 

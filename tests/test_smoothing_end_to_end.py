@@ -11,15 +11,15 @@ import pytest
 from typer.testing import CliRunner
 
 from evaluation.metrics import rmse
-from fgloc.cli import app
-from fgloc.flight import read_trajectory, save_flight
-from fgloc.geometry.conics import matrix_to_coefficients, translate_conic
+from fgloc.app.cli import app
+from fgloc.base.flight import read_trajectory, save_flight
+from fgloc.base.geometry.conics import matrix_to_coefficients, translate_conic
 from fgloc.sim import load_scenario, simulate
-from fgloc.smoothing import MeasurementKind, RobustKernel, SmootherMethod, SmootherOptions, run_smoother
-from fgloc.smoothing.fixed_lag import run_fixed_lag
-from fgloc.smoothing.graph import FlightGraph
-from fgloc.smoothing.initialization import vision_initial_values
-from fgloc.smoothing.keyframes import build_keyframes
+from fgloc.estimation.smoothing import MeasurementKind, RobustKernel, SmootherMethod, SmootherOptions, run_smoother
+from fgloc.estimation.smoothing.fixed_lag import run_fixed_lag
+from fgloc.estimation.smoothing.graph import FlightGraph
+from fgloc.estimation.smoothing.initialization import vision_initial_values
+from fgloc.estimation.smoothing.keyframes import build_keyframes
 
 import gtsam
 
@@ -158,7 +158,7 @@ def test_ahrs_factors_carry_the_correlated_error_once(simulation) -> None:
     # The first AHRS factor has the flight's sigmas; later ones, ahrs_interval apart, have their
     # variance inflated by the Gauss-Markov factor of that spacing, so a hundred factors along a
     # 60 s heading drift carry about what the drift allows, not a hundred samples' worth.
-    from fgloc.flight import correlated_sample_factor
+    from fgloc.base.flight import correlated_sample_factor
 
     flight = simulation.flight
     ahrs = flight.config.ahrs

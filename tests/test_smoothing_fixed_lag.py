@@ -12,11 +12,11 @@ import pytest
 
 from evaluation.metrics import rmse
 from fgloc.sim import load_scenario, simulate
-from fgloc.smoothing import SmootherMethod, SmootherOptions, run_smoother
-from fgloc.smoothing.fixed_lag import run_fixed_lag
-from fgloc.smoothing.graph import FlightGraph, Keys, parameter_segments
-from fgloc.smoothing.initialization import vision_initial_values
-from fgloc.smoothing.keyframes import build_keyframes
+from fgloc.estimation.smoothing import SmootherMethod, SmootherOptions, run_smoother
+from fgloc.estimation.smoothing.fixed_lag import run_fixed_lag
+from fgloc.estimation.smoothing.graph import FlightGraph, Keys, parameter_segments
+from fgloc.estimation.smoothing.initialization import vision_initial_values
+from fgloc.estimation.smoothing.keyframes import build_keyframes
 
 
 @pytest.fixture(scope="module")

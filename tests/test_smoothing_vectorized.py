@@ -13,11 +13,11 @@ from scipy.stats import chi2
 
 from factors.conic import RingObservation, sampson_residuals
 from fgloc.sim import load_scenario, simulate
-from fgloc.smoothing import MeasurementKind, SmootherMethod, SmootherOptions, build_graph, initial_values, run_smoother
-from fgloc.smoothing.graph import FlightGraph
-from fgloc.smoothing.keyframes import build_keyframes
-from fgloc.smoothing.sparse_lm import SparseProblem, _block_triplets, banded_marginals, optimize_sparse
-from fgloc.smoothing.vectorized import gather
+from fgloc.estimation.smoothing import MeasurementKind, SmootherMethod, SmootherOptions, build_graph, initial_values, run_smoother
+from fgloc.estimation.smoothing.graph import FlightGraph
+from fgloc.estimation.smoothing.keyframes import build_keyframes
+from fgloc.estimation.smoothing.sparse_lm import SparseProblem, _block_triplets, banded_marginals, optimize_sparse
+from fgloc.estimation.smoothing.vectorized import gather
 
 
 @pytest.fixture(scope="module")

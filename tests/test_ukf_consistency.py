@@ -11,9 +11,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
-from fgloc.flight import correlated_sample_factor, read_trajectory, save_flight
-from fgloc.ukf import FilterMethod, FilterOptions, run_filter
-from fgloc.ukf.filter import (
+from fgloc.base.flight import correlated_sample_factor, read_trajectory, save_flight
+from fgloc.estimation.ukf import FilterMethod, FilterOptions, run_filter
+from fgloc.estimation.ukf.filter import (
     ahrs_covariance,
     bias_equivalent_densities,
     bias_window,
@@ -88,7 +88,7 @@ def test_bias_equivalent_noise(short):
 
 
 def test_ukf_keeps_paper_state_and_ukf_bias_adds_biases(short, tmp_path):
-    from fgloc.cli import app
+    from fgloc.app.cli import app
 
     paper = run_filter(short, FilterMethod.UKF)
     biased = run_filter(short, FilterMethod.UKF_BIAS, FilterOptions(bias_prior_from_flight=True))
@@ -109,7 +109,7 @@ def test_ukf_keeps_paper_state_and_ukf_bias_adds_biases(short, tmp_path):
 
 
 def test_compare_runs_ukf_bias(short, tmp_path):
-    from fgloc.pipeline import compare
+    from fgloc.app.pipeline import compare
 
     save_flight(short, tmp_path / "flight")
     result = compare(tmp_path / "flight", tmp_path / "report", methods=("ukf", "ukf-bias"), use_video=False, bound=False)

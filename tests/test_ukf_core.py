@@ -7,9 +7,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fgloc.geometry import so3
-from fgloc.ukf import lie
-from fgloc.ukf.core import (
+from fgloc.base.geometry import so3
+from fgloc.estimation.ukf import lie
+from fgloc.estimation.ukf.core import (
     Diagnostics,
     OutputKind,
     ProductSpace,

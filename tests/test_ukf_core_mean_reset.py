@@ -7,10 +7,10 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fgloc.geometry import so3
-from fgloc.geometry.so3 import right_jacobian_batch
-from fgloc.ukf import lie
-from fgloc.ukf.core import (
+from fgloc.base.geometry import so3
+from fgloc.base.geometry.so3 import right_jacobian_batch
+from fgloc.estimation.ukf import lie
+from fgloc.estimation.ukf.core import (
     OutputKind,
     ProductSpace,
     PropagatedMean,

@@ -10,10 +10,10 @@ from typer.testing import CliRunner
 
 from evaluation import metrics
 from evaluation.tables import summarize
-from fgloc.flight import load_flight, read_trajectory, save_flight
-from fgloc.geometry.conics import coefficients_to_matrix, matrix_to_coefficients, translate_conic
-from fgloc.ukf import FilterMethod, FilterOptions, run_filter
-from fgloc.ukf.slung_load import Preintegrated, preintegrate
+from fgloc.base.flight import load_flight, read_trajectory, save_flight
+from fgloc.base.geometry.conics import coefficients_to_matrix, matrix_to_coefficients, translate_conic
+from fgloc.estimation.ukf import FilterMethod, FilterOptions, run_filter
+from fgloc.estimation.ukf.slung_load import Preintegrated, preintegrate
 
 
 @pytest.fixture(scope="module")
@@ -79,7 +79,7 @@ def test_preintegration_matches_sample_by_sample_integration(flight):
     imu = flight.imu
     epochs = np.array([imu.t[3] + 0.001, imu.t[10] + 0.004, imu.t[11], imu.t[30] + 0.002])
     pre: Preintegrated = preintegrate(imu, epochs)
-    from fgloc.geometry import so3
+    from fgloc.base.geometry import so3
 
     for k in range(len(epochs) - 1):
         a, b = epochs[k], epochs[k + 1]
@@ -119,7 +119,7 @@ def test_gating_counts_injected_outliers(flight, result):
 
 
 def test_vector_baseline_and_cli(tmp_path):
-    from fgloc.cli import app
+    from fgloc.app.cli import app
     from fgloc.sim import load_scenario, simulate
 
     short = simulate(load_scenario("flight3"), seed=7, duration=8.0).flight

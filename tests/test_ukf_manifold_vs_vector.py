@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from evaluation import metrics
-from fgloc.measurements import MeasurementOptions
-from fgloc.ukf import FilterMethod, FilterOptions, lie, run_filter
-from fgloc.ukf.filter import initial_state, prepare
-from fgloc.ukf.slung_load import StateLayout
+from fgloc.estimation.measurements import MeasurementOptions
+from fgloc.estimation.ukf import FilterMethod, FilterOptions, lie, run_filter
+from fgloc.estimation.ukf.filter import initial_state, prepare
+from fgloc.estimation.ukf.slung_load import StateLayout
 
 DEGRADED = Path(__file__).resolve().parents[1] / "benchmarks" / "flight3_degraded_ahrs.yaml"
 
@@ -80,7 +80,7 @@ def test_vector_baseline_sign_flip_carries_the_covariance():
     # q and -q are one rotation; the flip to qw >= 0 is x -> D x with D = diag(-I4, I), so the
     # covariance must become D P D (regression: the mean alone was flipped, inverting every
     # attitude cross-covariance whenever the heading crossed 180 deg).
-    from fgloc.ukf.vector_baseline import _normalized
+    from fgloc.estimation.ukf.vector_baseline import _normalized
 
     rng = np.random.default_rng(4)
     A = rng.normal(size=(7, 7))

@@ -9,9 +9,9 @@ from filterpy.kalman import MerweScaledSigmaPoints
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fgloc.ukf import FilterMethod, FilterOptions, run_filter
-from fgloc.ukf import core, vector_baseline
-from fgloc.ukf.core import UnscentedParameters, sigma_weights
+from fgloc.estimation.ukf import FilterMethod, FilterOptions, run_filter
+from fgloc.estimation.ukf import core, vector_baseline
+from fgloc.estimation.ukf.core import UnscentedParameters, sigma_weights
 
 
 @settings(max_examples=60, deadline=None)

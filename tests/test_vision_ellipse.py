@@ -7,8 +7,8 @@ import pytest
 
 from evaluation.ellipse_metrics import ellipse_overlap
 from evaluation.ellipse_synth import MarkerPlacement, PatchSettings, random_marker_patch, render_markers
-from fgloc.geometry.camera import PinholeCamera
-from fgloc.geometry.conics import conic_to_ellipse, normalize_conic, sample_ellipse
+from fgloc.base.geometry.camera import PinholeCamera
+from fgloc.base.geometry.conics import conic_to_ellipse, normalize_conic, sample_ellipse
 from vision import DetectedEllipse, detect_ellipses, pair_rings
 from vision.ellipse import DetectorConfig, Polarity
 
@@ -116,7 +116,7 @@ def test_camera_undistorts_edge_points():
 
 
 def test_bad_roi_raises_typed_error():
-    from fgloc.errors import GeometryError
+    from fgloc.base.errors import GeometryError
 
     with pytest.raises(GeometryError):
         detect_ellipses(np.zeros((50, 50), np.uint8), roi=(60, 60, 10, 10))

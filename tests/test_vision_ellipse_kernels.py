@@ -9,8 +9,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from evaluation.ellipse_synth import PatchSettings, random_marker_patch
-from fgloc.errors import GeometryError
-from fgloc.geometry.conics import EllipseParameters, conic_to_ellipse, ellipse_to_conic, fit_ellipse, sample_ellipse
+from fgloc.base.errors import GeometryError
+from fgloc.base.geometry.conics import EllipseParameters, conic_to_ellipse, ellipse_to_conic, fit_ellipse, sample_ellipse
 from vision.ellipse import kernels
 from vision.ellipse.arcs import link_arcs
 from vision.ellipse.grouping import group_and_fit, group_and_fit_reference

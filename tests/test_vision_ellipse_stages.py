@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from evaluation.ellipse_metrics import DetectionScore, ellipse_overlap, score_image
-from fgloc.geometry.conics import EllipseParameters, ellipse_to_conic
+from fgloc.base.geometry.conics import EllipseParameters, ellipse_to_conic
 from vision.ellipse import DetectedEllipse, Polarity, pair_rings
 from vision.ellipse.arcs import link_arcs
 from vision.ellipse.clustering import mean_shift
@@ -118,8 +118,8 @@ def test_pair_rings_pairs_concentric_opposite_polarity():
 
 def _reference_fit(points):
     """Halir-Flusser written plainly (column_stack), the form the in-place fit must reproduce."""
-    from fgloc.errors import GeometryError
-    from fgloc.geometry.conics import normalize_conic
+    from fgloc.base.errors import GeometryError
+    from fgloc.base.geometry.conics import normalize_conic
 
     if len(points) < 5:
         raise GeometryError("too few points")
@@ -156,11 +156,11 @@ def _reference_sampson(C, points):
 
 
 def test_fast_fit_and_counting_statistics_match_the_reference():
-    """The in-place fit and Sampson distances of fgloc.geometry.conics (which the detector calls
+    """The in-place fit and Sampson distances of fgloc.base.geometry.conics (which the detector calls
     ~40 and ~80 times per patch) and the detector's counting median / percentiles are speed-ups
     only: they must return what the plain formulations and np.median / np.percentile return."""
-    from fgloc.errors import GeometryError
-    from fgloc.geometry.conics import fit_ellipse, sampson_distances
+    from fgloc.base.errors import GeometryError
+    from fgloc.base.geometry.conics import fit_ellipse, sampson_distances
     from vision.ellipse.sampling import _median_of_integers, _percentiles_of_integers
 
     reference_fit, reference_sampson = _reference_fit, _reference_sampson

@@ -13,8 +13,8 @@ import pytest
 from typer.testing import CliRunner
 
 from evaluation.tracking import read_truth, success_rates
-from fgloc.cli import app
-from fgloc.flight import read_config, read_conics
+from fgloc.app.cli import app
+from fgloc.base.flight import read_config, read_conics
 from vision.pipeline import PipelineConfig, Source, run_vision, write_conics
 from vision_sequences import render_sequence
 

@@ -21,7 +21,7 @@ from test_vision_tracking import ring_image
 @pytest.fixture(scope="module")
 def rendered_samples():
     """Downscaled frames of a flight seed that no shipped model was trained on, with truth."""
-    from fgloc.geometry.conics import conic_to_ellipse
+    from fgloc.base.geometry.conics import conic_to_ellipse
     from fgloc.sim import simulate
     from fgloc.sim.render import Scene, render_frame
 

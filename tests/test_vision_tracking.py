@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fgloc.flight import AttitudeSeries, PoseSeries, config_from_dict
+from fgloc.base.flight import AttitudeSeries, PoseSeries, config_from_dict
 from vision.tracking import (
     TRACKER_NAMES,
     LayoutPredictor,

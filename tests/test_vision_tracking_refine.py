@@ -6,8 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from fgloc.geometry.camera import PinholeCamera, intrinsics_from_fov
-from fgloc.geometry.conics import EllipseParameters, conic_to_ellipse, ellipse_to_conic
+from fgloc.base.geometry.camera import PinholeCamera, intrinsics_from_fov
+from fgloc.base.geometry.conics import EllipseParameters, conic_to_ellipse, ellipse_to_conic
 from vision.tracking.refine import refine_ring
 
 CAMERA = PinholeCamera(intrinsics_from_fov(640, 480, np.radians(90.0)), np.zeros(5), 640, 480)

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from fgloc.flight import CONIC_COLUMNS, FRAMES_CSV
+from fgloc.base.flight import CONIC_COLUMNS, FRAMES_CSV
 from fgloc.sim import simulate, write_simulation_files
 from fgloc.sim.render import Scene, render_frame
 

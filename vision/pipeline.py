@@ -28,11 +28,11 @@ from typing import Callable, Iterator, Sequence
 import cv2
 import numpy as np
 
-from fgloc.errors import FlightFormatError
-from fgloc.flight import FRAMES_CSV, ConicSeries, FlightConfig, Ring, load_flight, read_frames
-from fgloc.geometry.camera import PinholeCamera
+from fgloc.base.errors import FlightFormatError
+from fgloc.base.flight import FRAMES_CSV, ConicSeries, FlightConfig, Ring, load_flight, read_frames
+from fgloc.base.geometry.camera import PinholeCamera
 from vision.proposals import Proposal, Proposer, default_proposer
-from fgloc.geometry.conics import EllipseParameters, conic_to_ellipse, ellipse_to_conic
+from fgloc.base.geometry.conics import EllipseParameters, conic_to_ellipse, ellipse_to_conic
 from vision.tracking import LayoutPredictor, MarkerTracks, assign_identities
 from vision.tracking.refine import refine_ring, undistort_pixels
 
@@ -702,7 +702,7 @@ def run_vision(
 
 def write_conics(directory: Path | str, conics: ConicSeries) -> Path:
     """Write DIR/conics.csv atomically, keeping an existing one as conics.previous.csv."""
-    from fgloc.flight import CONICS_CSV, atomic_write_bytes, atomic_write_csv, conics_frame
+    from fgloc.base.flight import CONICS_CSV, atomic_write_bytes, atomic_write_csv, conics_frame
 
     directory = Path(directory)
     path = directory / CONICS_CSV

@@ -5,7 +5,7 @@ exact image conics of both ring circles (undistorted pixels), visibility (in fro
 not too oblique, not hidden by the rope), then a detector-like perturbation: edge points sampled on
 the true ring, distorted to raw pixels, noised (plus motion blur, occasional partial arcs, points
 hidden by the rope removed), undistorted with the camera model and refitted with
-:func:`fgloc.geometry.conics.fit_ellipse`.
+:func:`fgloc.base.geometry.conics.fit_ellipse`.
 """
 
 from __future__ import annotations
@@ -15,10 +15,10 @@ from typing import Callable
 
 import numpy as np
 
-from fgloc.errors import GeometryError
-from fgloc.flight import ConicSeries, FrameIndex, Ring
-from fgloc.geometry.camera import PinholeCamera
-from fgloc.geometry.conics import fit_ellipse, is_ellipse, sampson_distances
+from fgloc.base.errors import GeometryError
+from fgloc.base.flight import ConicSeries, FrameIndex, Ring
+from fgloc.base.geometry.camera import PinholeCamera
+from fgloc.base.geometry.conics import fit_ellipse, is_ellipse, sampson_distances
 from fgloc.sim.world import World
 
 _RINGS = (Ring.OUTER, Ring.INNER)
@@ -67,7 +67,7 @@ class ConicSimResult:
 
 
 def circles_to_pixel_conics(center: np.ndarray, normal: np.ndarray, radius: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """Vectorized :func:`fgloc.geometry.conics.circle_to_pixel_conic`: (N, 3, 3) normalized conics
+    """Vectorized :func:`fgloc.base.geometry.conics.circle_to_pixel_conic`: (N, 3, 3) normalized conics
     of N circles (camera frame) in undistorted pixels."""
     c = np.asarray(center, float)
     n = np.asarray(normal, float)

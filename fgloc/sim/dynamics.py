@@ -28,7 +28,7 @@ from typing import Callable
 
 import numpy as np
 
-from fgloc.errors import SimulationError
+from fgloc.base.errors import SimulationError
 
 GRAVITY_Z = -9.80665
 

@@ -25,7 +25,7 @@ import numpy as np
 from scipy.interpolate import BSpline, make_interp_spline
 from scipy.ndimage import gaussian_filter1d, minimum_filter1d
 
-from fgloc.errors import SimulationError
+from fgloc.base.errors import SimulationError
 
 GRAVITY = np.array([0.0, 0.0, -9.80665])
 

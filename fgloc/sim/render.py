@@ -44,9 +44,9 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from fgloc.errors import SimulationError
-from fgloc.flight import CONIC_COLUMNS, FRAMES_CSV, TRUTH_CONICS_CSV, Flight, FrameIndex, Ring, atomic_write_csv
-from fgloc.geometry.conics import circle_to_pixel_conic, matrix_to_coefficients
+from fgloc.base.errors import SimulationError
+from fgloc.base.flight import CONIC_COLUMNS, FRAMES_CSV, TRUTH_CONICS_CSV, Flight, FrameIndex, Ring, atomic_write_csv
+from fgloc.base.geometry.conics import circle_to_pixel_conic, matrix_to_coefficients
 from fgloc.sim.render_assets import (
     NOISE_BANK_MARGIN,
     NOISE_BANK_SIGMA,
@@ -807,7 +807,7 @@ class MarkerPatch:
 
 def render_marker_patch(frame: RenderedFrame, camera, marker: int, margin: float = 0.6, undistorted: bool = True) -> MarkerPatch | None:
     """Crop the region of one marker from a rendered frame (``camera``: the world's true
-    :class:`~fgloc.geometry.camera.PinholeCamera`): the outer ring's box grown by ``margin`` times
+    :class:`~fgloc.base.geometry.camera.PinholeCamera`): the outer ring's box grown by ``margin`` times
     its size on every side. None when the marker's outer ring is not visible in the frame."""
     outer = frame.ring(marker, Ring.OUTER)
     if outer is None:

@@ -16,7 +16,7 @@ import numpy as np
 from scipy import fft as sfft
 from scipy.interpolate import RectBivariateSpline
 
-from fgloc.geometry.camera import PinholeCamera
+from fgloc.base.geometry.camera import PinholeCamera
 
 # Standard deviation of the stored noise bank (DN around 128); frames scale it to the wanted sigma.
 NOISE_BANK_SIGMA = 32.0

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from fgloc.flight import (
+from fgloc.base.flight import (
     AttitudeNoise,
     CameraConfig,
     Extrinsics,
@@ -26,8 +26,8 @@ from fgloc.flight import (
     PoseSeries,
     Rope,
 )
-from fgloc.geometry.camera import PinholeCamera, intrinsics_from_fov
-from fgloc.geometry.frames import GeodeticOrigin
+from fgloc.base.geometry.camera import PinholeCamera, intrinsics_from_fov
+from fgloc.base.geometry.frames import GeodeticOrigin
 from fgloc.sim.world import World
 
 # Camera looking down: z_C = -z_B (optical axis), x_C = x_B (columns), y_C = -y_B (rows).

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from fgloc.geometry.camera import PinholeCamera
+from fgloc.base.geometry.camera import PinholeCamera
 from fgloc.sim.world import World
 
 # Fixed-point bits of cv2.fillPoly vertex coordinates (1/256 px).

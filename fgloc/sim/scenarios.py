@@ -17,7 +17,7 @@ from typing import Any, get_type_hints
 
 import yaml
 
-from fgloc.errors import SimulationError
+from fgloc.base.errors import SimulationError
 from fgloc.sim.conic_sim import ConicNoiseSpec
 from fgloc.sim.dynamics import BirdSpec
 from fgloc.sim.paths import HeadingMode, PathKind, PathSpec

@@ -19,8 +19,8 @@ from scipy.ndimage import gaussian_filter1d
 from scipy.spatial.transform import Rotation
 
 from fgloc import __version__
-from fgloc.errors import SimulationError
-from fgloc.flight import (
+from fgloc.base.errors import SimulationError
+from fgloc.base.flight import (
     AttitudeNoise,
     AttitudeSeries,
     CameraConfig,
@@ -42,8 +42,8 @@ from fgloc.flight import (
     conics_frame,
     write_flight_files,
 )
-from fgloc.geometry.camera import PinholeCamera, intrinsics_from_fov
-from fgloc.geometry.frames import GeodeticOrigin
+from fgloc.base.geometry.camera import PinholeCamera, intrinsics_from_fov
+from fgloc.base.geometry.frames import GeodeticOrigin
 from fgloc.sim.conic_sim import simulate_conics
 from fgloc.sim.dynamics import (
     PendulumForcing,
@@ -65,7 +65,7 @@ from fgloc.sim.sensors import (
 )
 from fgloc.sim.world import World
 
-TRUTH_CONICS_CSV = _TRUTH_CONICS_CSV  # re-exported from fgloc.flight
+TRUTH_CONICS_CSV = _TRUTH_CONICS_CSV  # re-exported from fgloc.base.flight
 WARMUP = 4.0  # s of dynamics before t = 0, so the bird's start-up transient is mostly gone
 TAIL = 2.0  # s of dynamics after the flight, covering late exposures and interpolation
 PATH_MARGIN = 6.0  # s of path beyond both ends of the dynamics

@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from fgloc.flight import Flight, Ring, load_flight
+from fgloc.base.flight import Flight, Ring, load_flight
 
 if TYPE_CHECKING:  # the simulator imports this module's users, not the other way round
     from fgloc.sim.simulator import Simulation

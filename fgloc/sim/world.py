@@ -16,8 +16,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fgloc.flight import FlightConfig, PoseSeries, Ring
-from fgloc.geometry.so3 import quaternions_to_matrices
+from fgloc.base.flight import FlightConfig, PoseSeries, Ring
+from fgloc.base.geometry.so3 import quaternions_to_matrices
 
 
 def interpolate_poses(series: PoseSeries, t: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from fgloc.errors import GeometryError
-from fgloc.geometry.camera import PinholeCamera
-from fgloc.geometry.conics import EllipseParameters, conic_to_ellipse, fit_ellipse, normalize_conic, sampson_distances, translate_conic
+from fgloc.base.errors import GeometryError
+from fgloc.base.geometry.camera import PinholeCamera
+from fgloc.base.geometry.conics import EllipseParameters, conic_to_ellipse, fit_ellipse, normalize_conic, sampson_distances, translate_conic
 from vision.ellipse.arcs import link_arcs
 from vision.ellipse.clustering import cluster_candidates
 from vision.ellipse.grouping import group_and_fit

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fgloc.errors import GeometryError
-from fgloc.geometry.conics import (
+from fgloc.base.errors import GeometryError
+from fgloc.base.geometry.conics import (
     EllipseParameters, are_ellipses, conic_to_ellipse, conics_to_ellipses, fit_ellipse, fit_ellipses_batched, is_ellipse,
     sampson_distances, sampson_distances_batched,
 )
@@ -175,7 +175,7 @@ def fit_checked(points: np.ndarray, config: DetectorConfig, shape: tuple[int, in
 
 
 def fit_checked_batch(point_sets: list[np.ndarray], config: DetectorConfig, shape: tuple[int, int]) -> list[tuple[np.ndarray, EllipseParameters, float] | None]:
-    """:func:`fit_checked` of several point sets, fitted together (fgloc.geometry.conics'
+    """:func:`fit_checked` of several point sets, fitted together (fgloc.base.geometry.conics'
     batched Halir-Flusser fit, stacked conversions and one Sampson pass)."""
     results: list[tuple[np.ndarray, EllipseParameters, float] | None] = [None] * len(point_sets)
     usable = [i for i, p in enumerate(point_sets) if len(p) >= 6]

@@ -10,10 +10,10 @@ three stage kernels release the GIL (the video reader thread runs meanwhile).
 - :func:`bilinear_at`, :func:`bilinear_pair`: bilinear sample with replicated border, the
   arithmetic of OpenCV 5's ``cv2.remap(INTER_LINEAR, BORDER_REPLICATE)`` on float32 images and
   maps (two fused multiply-adds along x, one along y), to the bit on the cases tested.
-- :func:`fit_ellipse_hf`: the Halir-Flusser direct fit of :func:`fgloc.geometry.conics.fit_ellipse`
+- :func:`fit_ellipse_hf`: the Halir-Flusser direct fit of :func:`fgloc.base.geometry.conics.fit_ellipse`
   (centring and scaling, scatter matrices, the reduced 3x3 eigenproblem solved from its
   characteristic cubic with Newton polishing and eigenvectors from row cross products).
-- :func:`conic_parameters`: :func:`fgloc.geometry.conics.conic_to_ellipse` (closed-form 2x2 eigen).
+- :func:`conic_parameters`: :func:`fgloc.base.geometry.conics.conic_to_ellipse` (closed-form 2x2 eigen).
 - :func:`refine_all`: the iterated subpixel refinement of :mod:`vision.ellipse.refine` for all
   seeds: edge points along the normals, the contrast filter, the robust fit, convergence and the
   visibility give-up, and the final record statistics.
@@ -257,7 +257,7 @@ def _eigenvector(M, lam):
 
 @njit(cache=True)
 def normalize_conic_flat(C):
-    """``fgloc.geometry.conics.normalize_conic`` of a 3x3 conic: (symmetrized, unit Frobenius norm,
+    """``fgloc.base.geometry.conics.normalize_conic`` of a 3x3 conic: (symmetrized, unit Frobenius norm,
     a + c >= 0), ok False when zero or not finite."""
     out = np.empty((3, 3))
     total = 0.0
@@ -277,7 +277,7 @@ def normalize_conic_flat(C):
 
 @njit(cache=True)
 def is_ellipse_conic(C):
-    """``fgloc.geometry.conics.is_ellipse`` of a finite 3x3 conic."""
+    """``fgloc.base.geometry.conics.is_ellipse`` of a finite 3x3 conic."""
     for i in range(3):
         for j in range(3):
             if not math.isfinite(C[i, j]):
@@ -295,7 +295,7 @@ def is_ellipse_conic(C):
 @njit(cache=True)
 def fit_ellipse_hf(points):
     """Halir-Flusser direct least-squares ellipse fit of (N, 2) points (as
-    ``fgloc.geometry.conics.fit_ellipse``): (normalized conic 3x3, ok); ok False where that
+    ``fgloc.base.geometry.conics.fit_ellipse``): (normalized conic 3x3, ok); ok False where that
     function raises (fewer than 5 points, a degenerate set, no elliptical solution)."""
     conic = np.full((3, 3), np.nan)
     n = points.shape[0]
@@ -383,7 +383,7 @@ def fit_ellipse_hf(points):
 
 @njit(cache=True)
 def conic_parameters(C):
-    """``fgloc.geometry.conics.conic_to_ellipse``: (centre x, centre y, major, minor, angle), ok
+    """``fgloc.base.geometry.conics.conic_to_ellipse``: (centre x, centre y, major, minor, angle), ok
     False when the conic is not a real ellipse."""
     params = np.zeros(5)
     N, ok = normalize_conic_flat(C)

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from fgloc.errors import GeometryError
-from fgloc.geometry.conics import EllipseParameters, conic_to_ellipse, ellipse_to_conic, normalize_conic, sample_ellipse
+from fgloc.base.errors import GeometryError
+from fgloc.base.geometry.conics import EllipseParameters, conic_to_ellipse, ellipse_to_conic, normalize_conic, sample_ellipse
 from vision.ellipse.refine import RefinedEllipse, refine_ellipses
 from vision.ellipse.sampling import ImageData, bilinear_many
 from vision.ellipse.types import DetectorConfig, Polarity

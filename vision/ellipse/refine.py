@@ -18,8 +18,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from fgloc.errors import GeometryError
-from fgloc.geometry.conics import (
+from fgloc.base.errors import GeometryError
+from fgloc.base.geometry.conics import (
     EllipseParameters, are_ellipses, conic_to_ellipse, conics_to_ellipses, fit_ellipses_batched, normalize_conics,
     sampson_distances_batched,
 )

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import betainc
 
-from fgloc.geometry.conics import EllipseParameters
+from fgloc.base.geometry.conics import EllipseParameters
 from vision.ellipse.refine import RefinedEllipse, perimeter, profile_points
 from vision.ellipse.sampling import ImageData, bilinear_many
 from vision.ellipse.types import DetectorConfig, Polarity

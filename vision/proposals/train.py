@@ -23,9 +23,9 @@ import pandas as pd
 import torch
 import torch.nn.functional as F
 
-from fgloc.errors import FlightFormatError
-from fgloc.flight import FRAMES_CSV, atomic_write_bytes, atomic_write_text, read_config, read_frames
-from fgloc.geometry.conics import coefficients_to_matrix, conic_to_ellipse
+from fgloc.base.errors import FlightFormatError
+from fgloc.base.flight import FRAMES_CSV, atomic_write_bytes, atomic_write_text, read_config, read_frames
+from fgloc.base.geometry.conics import coefficients_to_matrix, conic_to_ellipse
 from vision.proposals.network import STRIDE, HeatmapNet, normalize
 
 TRUTH_CONICS_CSV = "truth_conics.csv"

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fgloc.flight import AttitudeSeries, FlightConfig, PoseSeries
+from fgloc.base.flight import AttitudeSeries, FlightConfig, PoseSeries
 
 # Weight of the common shift (the swing) relative to layout mismatch: weak, so that it only breaks
 # ties such as a single visible marker.

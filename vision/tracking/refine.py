@@ -19,9 +19,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from fgloc.errors import GeometryError
-from fgloc.geometry.camera import PinholeCamera
-from fgloc.geometry.conics import conic_to_ellipse, fit_ellipse, normalize_conic, sampson_distances
+from fgloc.base.errors import GeometryError
+from fgloc.base.geometry.camera import PinholeCamera
+from fgloc.base.geometry.conics import conic_to_ellipse, fit_ellipse, normalize_conic, sampson_distances
 
 
 # Distance (px) from an edge at which its two sides' intensities are read.

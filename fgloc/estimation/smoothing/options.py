@@ -8,8 +8,8 @@ from enum import Enum
 from typing import Any
 
 from factors.common import RobustKernel
-from fgloc.flight import Trajectory
-from fgloc.measurements import CALIBRATED_FIXES, PRIORS, MeasurementOptions
+from fgloc.base.flight import Trajectory
+from fgloc.estimation.measurements import CALIBRATED_FIXES, PRIORS, MeasurementOptions
 
 
 class SmootherMethod(str, Enum):
@@ -31,7 +31,7 @@ class MeasurementKind(str, Enum):
 
 
 class BatchSolver(str, Enum):
-    """How the batch graph is optimized (see :func:`fgloc.smoothing.batch.solve_batch`)."""
+    """How the batch graph is optimized (see :func:`fgloc.estimation.smoothing.batch.solve_batch`)."""
 
     SPARSE_LM = "sparse-lm"  # vectorized vision/rope linearization + banded Cholesky (default)
     PYTHON_LM = "python-lm"  # Levenberg-Marquardt driven from Python over gtsam's GaussianFactorGraph
@@ -43,16 +43,16 @@ class SmootherOptions:
     """Knobs of the smoother; every default is a physical prior, not a fit to a simulated seed.
 
     Measurement: ``measurement`` kind, ``conic_points`` points sampled per ring, ``edge_noise_px``
-    (None: self-calibrated from ring disagreement, see fgloc.measurements), ``robust`` kernel with
+    (None: self-calibrated from ring disagreement, see fgloc.estimation.measurements), ``robust`` kernel with
     its threshold at the ``robust_quantile`` of the chi-square of the factor's dimension,
     ``conic_consistency_quantile``: a conic factor whose residuals at its own fix exceed this
     chi-square quantile gets its covariance scaled up to it (None: off; see
-    :meth:`fgloc.smoothing.graph.FlightGraph.conic_covariance`).
+    :meth:`fgloc.estimation.smoothing.graph.FlightGraph.conic_covariance`).
     Process: random-walk densities (unit/sqrt(s)) of the rope length, the camera-frame offset
     ``dt``, the camera time offset (prior sigma ``time_offset_prior_sigma`` s around 0) and the
     marker centres; ``rope_sigma`` (m) of the rope constraint (a taut 7 m rope under the bird is
     straight to millimetres; the rope's entry point moves with the bird's tilt by a few). The rope,
-    dt and marker priors are the UKF's (fgloc.ukf.filter.FilterOptions), so that filter and
+    dt and marker priors are the UKF's (fgloc.estimation.ukf.filter.FilterOptions), so that filter and
     smoothers compare on the same prior knowledge. Priors at the first keyframe: rope length (around flight.yaml's
     nominal), ``dt`` (around 0), marker centres (around flight.yaml), biases (around 0), position and
     velocity (around the initialization). ``ahrs_interval`` (s): spacing of AHRS rotation factors;
@@ -79,8 +79,8 @@ class SmootherOptions:
     the UAV's position error; None takes flight.yaml's ``gnss.position_correlation_time``.
     ``vision_floor``: one-sigma (m, camera axes) of white noise that the fixes' covariances miss
     (UAV solution jitter, model error); None estimates it from the flight
-    (:func:`fgloc.smoothing.noise.vision_noise_floor`). ``measurements``: the fix front-end
-    (:data:`fgloc.measurements.CALIBRATED_FIXES`, the UKF's, so filter and smoothers see the same fixes).
+    (:func:`fgloc.estimation.smoothing.noise.vision_noise_floor`). ``measurements``: the fix front-end
+    (:data:`fgloc.estimation.measurements.CALIBRATED_FIXES`, the UKF's, so filter and smoothers see the same fixes).
     """
 
     measurement: MeasurementKind = MeasurementKind.POSITION

@@ -1,6 +1,6 @@
 """Fiducial fixes from ring conics, and the geometry the filter and the smoother share.
 
-Shared API (used by the UKF in :mod:`fgloc.ukf` and by the factor-graph smoother; keep it stable,
+Shared API (used by the UKF in :mod:`fgloc.estimation.ukf` and by the factor-graph smoother; keep it stable,
 extend only by adding optional fields/arguments):
 
 * :func:`fiducial_fixes` ``(flight, options) -> list[FiducialFix]`` sorted by exposure time ``t``.
@@ -49,8 +49,8 @@ from enum import Enum
 import numpy as np
 from scipy.stats import chi2
 
-from fgloc.flight import Flight, FlightConfig, Ring
-from fgloc.geometry.so3 import hat_batch
+from fgloc.base.flight import Flight, FlightConfig, Ring
+from fgloc.base.geometry.so3 import hat_batch
 
 # Median of the chi-square distribution with 3 degrees of freedom: the ring-disagreement statistic
 # with unit edge noise divided by it gives sigma^2.
@@ -226,7 +226,7 @@ def fiducial_to_global(R_CG: np.ndarray, t_CB: np.ndarray, p_B: np.ndarray, posi
 def circle_poses_batch(Q: np.ndarray, radius: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Both circle poses for each of (N, 3, 3) normalized-camera conics: centres (N, 2, 3) and unit
     normals (N, 2, 3), the same two solutions and conventions as
-    :func:`fgloc.geometry.conics.circle_poses_from_conic` (``p_z > 0``, ``n_z < 0``). Rows that are
+    :func:`fgloc.base.geometry.conics.circle_poses_from_conic` (``p_z > 0``, ``n_z < 0``). Rows that are
     not images of a circle come back NaN."""
     Q = np.asarray(Q, dtype=float)
     Q = 0.5 * (Q + np.swapaxes(Q, -1, -2))

@@ -19,9 +19,9 @@ from scipy.stats import chi2
 
 from factors.common import RobustKernel
 from factors.gauss_markov import gauss_markov_parameters
-from fgloc.geometry.so3 import exp_batch, hat_batch
-from fgloc.smoothing.graph import FlightGraph, robust_threshold
-from fgloc.smoothing.options import MeasurementKind
+from fgloc.base.geometry.so3 import exp_batch, hat_batch
+from fgloc.estimation.smoothing.graph import FlightGraph, robust_threshold
+from fgloc.estimation.smoothing.options import MeasurementKind
 
 E3 = np.array([0.0, 0.0, 1.0])
 

@@ -7,8 +7,8 @@ Public API: :func:`run_smoother` ``(flight, method, options) -> SmootherResult(.
 """
 
 from factors.common import RobustKernel
-from fgloc.smoothing.api import build_graph, cramer_rao_bound, initial_values, run_smoother
-from fgloc.smoothing.options import BatchSolver, MeasurementKind, SmootherMethod, SmootherOptions, SmootherResult
+from fgloc.estimation.smoothing.api import build_graph, cramer_rao_bound, initial_values, run_smoother
+from fgloc.estimation.smoothing.options import BatchSolver, MeasurementKind, SmootherMethod, SmootherOptions, SmootherResult
 
 __all__ = [
     "BatchSolver",

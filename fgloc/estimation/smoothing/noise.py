@@ -1,6 +1,6 @@
 """Self-calibration of the white noise the vision fixes' covariances do not describe.
 
-The fixes' covariances (fgloc.measurements) propagate edge-point noise only; the UAV's solution
+The fixes' covariances (fgloc.estimation.measurements) propagate edge-point noise only; the UAV's solution
 adds its own jitter (and the pose formula its model error), which the graph sees as fixes that
 disagree with the IMU at 30 Hz. Left out, the fixes are over-trusted by factors of several and the
 smoother bends the trajectory to follow them.
@@ -20,8 +20,8 @@ from scipy.optimize import brentq
 from scipy.spatial.transform import Rotation, Slerp
 from scipy.stats import chi2
 
-from fgloc.flight import Flight
-from fgloc.measurements import FiducialFix
+from fgloc.base.flight import Flight
+from fgloc.estimation.measurements import FiducialFix
 
 GRAVITY = np.array([0.0, 0.0, -9.80665])
 _CHI2_1_MEDIAN = float(chi2.ppf(0.5, 1))

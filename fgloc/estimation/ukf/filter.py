@@ -1,11 +1,11 @@
 """Running the paper's filter over a flight: schedule, initialization, sequential updates, output.
 
-:func:`run_filter` turns a :class:`fgloc.flight.Flight` with conics into a
-:class:`fgloc.flight.Trajectory` estimate (with ``std_<column>``). The filter propagates with the
+:func:`run_filter` turns a :class:`fgloc.base.flight.Flight` with conics into a
+:class:`fgloc.base.flight.Trajectory` estimate (with ``std_<column>``). The filter propagates with the
 full-rate IMU (sigma points moved through the preintegrated increments between epochs) and applies
 measurements in time order at their epochs:
 
-* one epoch per camera frame: the frame's fiducial fixes (:func:`fgloc.measurements.fiducial_fixes`)
+* one epoch per camera frame: the frame's fiducial fixes (:func:`fgloc.estimation.measurements.fiducial_fixes`)
   and the virtual rope length are one stacked update. Each fix is predicted at its own
   rolling-shutter exposure time ``t + delta`` (|delta| <= readout / 2) by carrying the state from the
   epoch with the IMU in force (exact for the zero-order-hold IMU). Stacking matters because the
@@ -32,7 +32,7 @@ one pendulum period (:func:`bias_equivalent_densities`); without it the filter t
 long-term dynamics, which are what separate rope length from the camera offset along the rope, and
 reports rope/dt_z sigmas of ~1 cm while both drift by 5-15 cm together. The AHRS samples, thinned to
 ``ahrs_interval``, carry time-correlated errors: each used sample's variance is inflated by
-:func:`fgloc.flight.correlated_sample_factor`. :attr:`FilterMethod.UKF_BIAS` estimates the biases instead.
+:func:`fgloc.base.flight.correlated_sample_factor`. :attr:`FilterMethod.UKF_BIAS` estimates the biases instead.
 """
 
 from __future__ import annotations
@@ -46,10 +46,10 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
-from fgloc.errors import EstimationError
-from fgloc.flight import Flight, Trajectory
-from fgloc.geometry.so3 import hat_batch
-from fgloc.measurements import (
+from fgloc.base.errors import EstimationError
+from fgloc.base.flight import Flight, Trajectory
+from fgloc.base.geometry.so3 import hat_batch
+from fgloc.estimation.measurements import (
     CALIBRATED_FIXES,
     PRIORS,
     FiducialFix,
@@ -59,9 +59,9 @@ from fgloc.measurements import (
     fiducial_fixes,
     fiducial_to_global,
 )
-from fgloc.ukf import lie
-from fgloc.ukf.core import Diagnostics, State, UnscentedFilter, UnscentedParameters
-from fgloc.ukf.slung_load import (
+from fgloc.estimation.ukf import lie
+from fgloc.estimation.ukf.core import Diagnostics, State, UnscentedFilter, UnscentedParameters
+from fgloc.estimation.ukf.slung_load import (
     GRAVITY,
     Preintegrated,
     ProcessNoise,
@@ -113,7 +113,7 @@ class FilterOptions:
     :func:`bias_equivalent_densities`; turn-on level from flight.yaml metadata
     ``imu_initial_bias_sigma`` when stated, else the bias priors below).
     Time-correlated AHRS errors: each used sample's variance is multiplied by
-    :func:`fgloc.flight.correlated_sample_factor` for ``ahrs_interval`` and the correlation times
+    :func:`fgloc.base.flight.correlated_sample_factor` for ``ahrs_interval`` and the correlation times
     ``ahrs_tilt_correlation`` / ``ahrs_heading_correlation`` [s] (first-order Gauss-Markov; 0 = white;
     None: flight.yaml's ``ahrs.tilt_correlation_time`` / ``ahrs.heading_correlation_time``, 5 s tilt
     and 60 s heading drift when the file does not state them; longer is the safe side).
@@ -122,7 +122,7 @@ class FilterOptions:
     ``initial_accel_bias_sigma`` [m/s^2] (generous values for an ADIS16488-class IMU), or flight.yaml's
     stated turn-on levels when ``bias_prior_from_flight``.
     Fixes (``measurements``): the marker plane's normal from the AHRS and the UAV attitude rather than
-    from the conic (:class:`fgloc.measurements.NormalSource`; the conic's own normal shortens the
+    from the conic (:class:`fgloc.estimation.measurements.NormalSource`; the conic's own normal shortens the
     range at near-frontal views by 0.1-0.5 %, which the rope length, t_F z and dt_z absorb), and the
     rings' radial edge bias calibrated into the fix covariance (``edge_bias_px`` None; without it
     the depth sigma of a fix is about half its error).
@@ -373,7 +373,7 @@ def ahrs_covariance(flight: Flight, R_GL: np.ndarray, options: FilterOptions | N
     """AHRS noise about L's axes: flight.yaml roll/pitch and heading sigmas given about G's axes.
 
     With ``options`` (the covariance of a fused sample, not of the prior) each axis' variance is
-    multiplied by the correlation factor :func:`fgloc.flight.correlated_sample_factor` for the AHRS sample
+    multiplied by the correlation factor :func:`fgloc.base.flight.correlated_sample_factor` for the AHRS sample
     interval ``options.ahrs_interval`` and the tilt / heading correlation times."""
     a = flight.config.ahrs
     tilt, heading = (a.roll_pitch_sigma, a.heading_sigma) if options is None else a.fused_sigmas(
@@ -703,10 +703,10 @@ def run_filter(flight: Flight, method: FilterMethod = FilterMethod.UKF, options:
     ``method``: :attr:`FilterMethod.UKF` (paper's UKF on Lie groups, the paper's state),
     :attr:`FilterMethod.UKF_BIAS` (the same with IMU bias states) or :attr:`FilterMethod.UKF_VECTOR`
     (additive-quaternion baseline in filterpy). ``progress`` is called with the fraction done.
-    Raises :class:`fgloc.errors.EstimationError` when the flight has no usable conics."""
+    Raises :class:`fgloc.base.errors.EstimationError` when the flight has no usable conics."""
     method = FilterMethod(method)
     if method in (FilterMethod.UKF, FilterMethod.UKF_BIAS):
         return run_manifold_filter(flight, options, progress, imu_bias=method is FilterMethod.UKF_BIAS)
-    from fgloc.ukf.vector_baseline import run_vector_filter
+    from fgloc.estimation.ukf.vector_baseline import run_vector_filter
 
     return run_vector_filter(flight, options, progress)

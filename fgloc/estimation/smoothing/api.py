@@ -8,14 +8,14 @@ from typing import Callable
 import gtsam
 import numpy as np
 
-from fgloc.errors import EstimationError
-from fgloc.flight import Flight, Trajectory
-from fgloc.smoothing.batch import first_line, marginal_covariances, solve_batch
-from fgloc.smoothing.graph import FlightGraph
-from fgloc.smoothing.initialization import trajectory_initial_values, truth_values, vision_initial_values
-from fgloc.smoothing.keyframes import build_keyframes
-from fgloc.smoothing.options import MeasurementKind, SmootherMethod, SmootherOptions, SmootherResult
-from fgloc.smoothing.output import values_to_trajectory
+from fgloc.base.errors import EstimationError
+from fgloc.base.flight import Flight, Trajectory
+from fgloc.estimation.smoothing.batch import first_line, marginal_covariances, solve_batch
+from fgloc.estimation.smoothing.graph import FlightGraph
+from fgloc.estimation.smoothing.initialization import trajectory_initial_values, truth_values, vision_initial_values
+from fgloc.estimation.smoothing.keyframes import build_keyframes
+from fgloc.estimation.smoothing.options import MeasurementKind, SmootherMethod, SmootherOptions, SmootherResult
+from fgloc.estimation.smoothing.output import values_to_trajectory
 
 Progress = Callable[[float], None]
 
@@ -56,7 +56,7 @@ def run_smoother(
     if method is SmootherMethod.BATCH:
         result = _run_batch(graph, initial, report)
     else:
-        from fgloc.smoothing.fixed_lag import run_fixed_lag
+        from fgloc.estimation.smoothing.fixed_lag import run_fixed_lag
 
         result = run_fixed_lag(graph, initial_values(graph, initial), report)
     result.runtime = time.perf_counter() - start
@@ -117,11 +117,11 @@ def _run_batch(graph: FlightGraph, initial: Trajectory | None, report: Progress)
 
 def flight_marginals(graph: FlightGraph, values: gtsam.Values) -> dict[int, np.ndarray]:
     """Marginal covariances of every variable at ``values``: the banded Cholesky and its selected
-    inversion (fgloc.smoothing.sparse_lm.banded_marginals). The information matrix's condition
+    inversion (fgloc.estimation.smoothing.sparse_lm.banded_marginals). The information matrix's condition
     number reaches 1e13-1e14 (bias random walks over 33 ms next to metre-level states), where gtsam's
     multifrontal Cholesky and QR report indeterminate systems; LAPACK's banded Cholesky does not
     (checked against a dense inverse to 1e-7 relative). gtsam's Bayes tree is the fallback."""
-    from fgloc.smoothing.sparse_lm import banded_marginals
+    from fgloc.estimation.smoothing.sparse_lm import banded_marginals
 
     try:
         return banded_marginals(graph, values)

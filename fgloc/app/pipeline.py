@@ -37,8 +37,8 @@ from evaluation.comparison import (
 )
 from evaluation.metrics import outages as find_outages
 from evaluation.report import ReportPaths, write_report
-from fgloc.errors import EstimationError, FglocError, FlightFormatError, OutputExistsError
-from fgloc.flight import Flight, Trajectory, atomic_directory, load_flight
+from fgloc.base.errors import EstimationError, FglocError, FlightFormatError, OutputExistsError
+from fgloc.base.flight import Flight, Trajectory, atomic_directory, load_flight
 
 # A vision outage is a gap of more than this many frame periods without a conic (two missed frames
 # in a row are common and not what the figures should shade).
@@ -68,7 +68,7 @@ class VideoMode(str, Enum):
 
 
 ALL_METHODS = (Method.UKF, Method.FIXED_LAG, Method.BATCH)
-MEASUREMENTS = ("position", "conic")  # values of fgloc.smoothing.MeasurementKind
+MEASUREMENTS = ("position", "conic")  # values of fgloc.estimation.smoothing.MeasurementKind
 
 
 @dataclass
@@ -142,13 +142,13 @@ def run_method(flight: Flight, method: Method, measurement: str, filter_options=
     start, cpu_start = time.perf_counter(), time.process_time()
     try:
         if method in (Method.UKF, Method.UKF_BIAS):
-            from fgloc.ukf.filter import FilterMethod, FilterOptions, run_filter
+            from fgloc.estimation.ukf.filter import FilterMethod, FilterOptions, run_filter
 
             result = run_filter(flight, FilterMethod(method.value), filter_options or FilterOptions(), progress=report)
             counts = {"used": result.used, "gated": result.gated, "forced": result.forced, "edge_noise_px": result.edge_noise_px}
             estimate, covariance, diagnostics = result.trajectory, result.position_covariance, counts
         else:
-            from fgloc.smoothing import MeasurementKind, SmootherMethod, SmootherOptions, run_smoother
+            from fgloc.estimation.smoothing import MeasurementKind, SmootherMethod, SmootherOptions, run_smoother
 
             options = replace(smoother_options or SmootherOptions(), measurement=MeasurementKind(measurement))
             result = run_smoother(flight, SmootherMethod(method.value), options, progress=report)
@@ -168,7 +168,7 @@ def _bound(flight: Flight, measurement: str, smoother_options, report: Progress)
         return None, "the flight has no truth.csv", None
     start = time.perf_counter()
     try:
-        from fgloc.smoothing import MeasurementKind, SmootherOptions, cramer_rao_bound
+        from fgloc.estimation.smoothing import MeasurementKind, SmootherOptions, cramer_rao_bound
 
         options = replace(smoother_options or SmootherOptions(), measurement=MeasurementKind(measurement))
         report("bound", 0.0)
@@ -210,8 +210,8 @@ def compare(
     smoothers' vision factor, ``position`` (marker-centre fixes, the filter's measurement) or
     ``conic`` (direct conic factor); the UKF always uses fixes. ``use_video``: :class:`VideoMode`
     or a bool. ``progress(stage, fraction)`` with stages vision, ukf, fixed-lag, batch, bound,
-    report. ``filter_options``/``smoother_options``: :class:`fgloc.ukf.filter.FilterOptions` and
-    :class:`fgloc.smoothing.SmootherOptions` (defaults when None). ``bound``: compute the
+    report. ``filter_options``/``smoother_options``: :class:`fgloc.estimation.ukf.filter.FilterOptions` and
+    :class:`fgloc.estimation.smoothing.SmootherOptions` (defaults when None). ``bound``: compute the
     Cramer-Rao bound (needs truth).
     Raises :class:`FlightFormatError` for an unreadable flight, :class:`OutputExistsError` for an
     OUT that must not be replaced, :class:`EstimationError` when every method failed."""
@@ -370,7 +370,7 @@ def simulate_demo_flight(out: Path | str, console, duration: float | None = None
 
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from fgloc.errors import SimulationError
+    from fgloc.base.errors import SimulationError
     from fgloc.sim import simulate, write_simulation_files
 
     out = Path(out)

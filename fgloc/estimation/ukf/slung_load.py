@@ -33,9 +33,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fgloc.flight import ImuSeries
-from fgloc.ukf import lie
-from fgloc.ukf.core import ProductSpace, SigmaBatch
+from fgloc.base.flight import ImuSeries
+from fgloc.estimation.ukf import lie
+from fgloc.estimation.ukf.core import ProductSpace, SigmaBatch
 
 GRAVITY = np.array([0.0, 0.0, -9.80665])
 

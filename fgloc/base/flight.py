@@ -35,9 +35,9 @@ import pandas as pd
 import yaml
 from scipy.spatial.transform import Rotation, Slerp
 
-from fgloc.errors import FlightFormatError, OutputExistsError
-from fgloc.geometry.camera import PinholeCamera
-from fgloc.geometry.frames import GeodeticOrigin
+from fgloc.base.errors import FlightFormatError, OutputExistsError
+from fgloc.base.geometry.camera import PinholeCamera
+from fgloc.base.geometry.frames import GeodeticOrigin
 
 SCHEMA_VERSION = 1
 

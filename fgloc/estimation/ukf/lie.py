@@ -1,6 +1,6 @@
 """Vectorized SO(3) maps for sigma-point batches, and the weighted (Karcher) mean on SO(3).
 
-:mod:`fgloc.geometry.so3` works on single elements (its ``log_batch`` loops in Python); the filter
+:mod:`fgloc.base.geometry.so3` works on single elements (its ``log_batch`` loops in Python); the filter
 needs exp/log over hundreds of sigma points per step, so these are closed-form numpy over leading
 dimensions with the same small-angle series.
 """

@@ -6,7 +6,7 @@ call costs more as the graph grows (4 ms per call at 20,000 values); ``graph.lin
 called from Python passes the Values by reference (about 7 us per trivial CustomFactor call, flat
 in the graph's size), but the vision factors' own Python bodies cost 100-200 us each. Three solvers:
 
-* ``SPARSE_LM`` (default, :mod:`fgloc.smoothing.sparse_lm`): gtsam linearizes only the built-in
+* ``SPARSE_LM`` (default, :mod:`fgloc.estimation.smoothing.sparse_lm`): gtsam linearizes only the built-in
   factors; vision and rope factors are linearized for the whole flight at once with numpy; the
   damped normal equations are banded along time and solved by LAPACK's banded Cholesky.
   20 s of flight2: 1.7 s (against 11 s for PYTHON_LM), same minimum to 1e-8 relative.
@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 
-from fgloc.smoothing.options import BatchSolver
+from fgloc.estimation.smoothing.options import BatchSolver
 
 _LAMBDA_INITIAL = 1e-4
 _LAMBDA_MIN, _LAMBDA_MAX = 1e-10, 1e10
@@ -69,11 +69,11 @@ def optimize_batch(
 
 
 def solve_batch(graph, initial: gtsam.Values, options) -> tuple[gtsam.Values, BatchReport]:
-    """Optimize a :class:`fgloc.smoothing.graph.FlightGraph` from ``initial`` with the solver of
+    """Optimize a :class:`fgloc.estimation.smoothing.graph.FlightGraph` from ``initial`` with the solver of
     ``options.solver`` (see the module docstring): the one place the batch solver is chosen."""
     solver = BatchSolver(options.solver)
     if solver is BatchSolver.SPARSE_LM:
-        from fgloc.smoothing.sparse_lm import optimize_sparse
+        from fgloc.estimation.smoothing.sparse_lm import optimize_sparse
 
         return optimize_sparse(graph, initial, options.max_iterations, options.relative_tolerance)
     return optimize_batch(graph.full_graph(initial), initial, graph.ordering(), solver, options.max_iterations, options.relative_tolerance)

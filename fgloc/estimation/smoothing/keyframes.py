@@ -15,13 +15,13 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from factors.conic import RingObservation, sample_measured_ellipse
 from factors.exposure import Exposure
-from fgloc.errors import EstimationError, GeometryError
-from fgloc.flight import Flight, Ring
-from fgloc.geometry import so3
-from fgloc.geometry.conics import conic_to_ellipse
-from fgloc.measurements import DEFAULT_EDGE_NOISE_PX, FiducialFix, attach_point, calibrate_edge_noise, fiducial_fixes
-from fgloc.smoothing.noise import vision_noise_floor
-from fgloc.smoothing.options import MeasurementKind, SmootherOptions
+from fgloc.base.errors import EstimationError, GeometryError
+from fgloc.base.flight import Flight, Ring
+from fgloc.base.geometry import so3
+from fgloc.base.geometry.conics import conic_to_ellipse
+from fgloc.estimation.measurements import DEFAULT_EDGE_NOISE_PX, FiducialFix, attach_point, calibrate_edge_noise, fiducial_fixes
+from fgloc.estimation.smoothing.noise import vision_noise_floor
+from fgloc.estimation.smoothing.options import MeasurementKind, SmootherOptions
 
 
 @dataclass
@@ -65,7 +65,7 @@ class Keyframe:
 @dataclass
 class KeyframeSet:
     """The keyframes of a flight, the fixes used for initialization, the edge noise (px) and the
-    vision noise floor (one-sigma per camera axis, m, see fgloc.smoothing.noise)."""
+    vision noise floor (one-sigma per camera axis, m, see fgloc.estimation.smoothing.noise)."""
 
     keyframes: list[Keyframe]
     fixes: list[FiducialFix]

@@ -14,10 +14,10 @@ import gtsam
 import numpy as np
 from scipy.ndimage import uniform_filter1d
 
-from fgloc.flight import Trajectory
-from fgloc.geometry import so3
-from fgloc.smoothing.graph import FlightGraph
-from fgloc.smoothing.keyframes import camera_poses
+from fgloc.base.flight import Trajectory
+from fgloc.base.geometry import so3
+from fgloc.estimation.smoothing.graph import FlightGraph
+from fgloc.estimation.smoothing.keyframes import camera_poses
 
 # Seconds of the moving average applied to vision positions before differentiating them.
 _VELOCITY_SMOOTHING = 0.5

@@ -1,7 +1,7 @@
 """The ``fgloc`` command line: a thin typer layer over the library.
 
 Each command parses its options, calls one library function and prints with rich. Library errors
-(:class:`fgloc.errors.FglocError`) become a one-line message and exit code 2, never a traceback.
+(:class:`fgloc.base.errors.FglocError`) become a one-line message and exit code 2, never a traceback.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from typing import Callable
 import typer
 from rich.console import Console
 
-from fgloc.errors import FglocError
+from fgloc.base.errors import FglocError
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Visual cooperative localization of a slung magnetometer bird.")
 console = Console(stderr=True)
@@ -67,8 +67,8 @@ def simulate(
 
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from fgloc.errors import SimulationError
-    from fgloc.flight import atomic_directory
+    from fgloc.base.errors import SimulationError
+    from fgloc.base.flight import atomic_directory
     from fgloc.sim import simulate as run_simulation
     from fgloc.sim import write_simulation_files
     from fgloc.sim.summary import plot_simulation
@@ -158,7 +158,7 @@ def train_detector(
     import numpy as np
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from fgloc.geometry.conics import conic_to_ellipse
+    from fgloc.base.geometry.conics import conic_to_ellipse
     from fgloc.sim import simulate as run_simulation
     from fgloc.sim.render import Scene, render_frame
     from vision.proposals.train import TrainConfig, export_onnx, recipe_of, sample_from_image, train_heatmap
@@ -202,7 +202,7 @@ def detect_ellipses_command(
     import numpy as np
     from rich.table import Table
 
-    from fgloc.errors import FlightFormatError
+    from fgloc.base.errors import FlightFormatError
     from vision.ellipse import Polarity, detect_ellipses, pair_rings
 
     picture = cv2.imread(str(image), cv2.IMREAD_UNCHANGED)
@@ -231,7 +231,7 @@ def detect_ellipses_command(
         console.print(f"wrote {out}")
 
 
-# --- compare (fgloc.pipeline) ----------------------------------------------------------------
+# --- compare (fgloc.app.pipeline) ----------------------------------------------------------------
 @app.command()
 @friendly_errors
 def compare(
@@ -244,7 +244,7 @@ def compare(
 ) -> None:
     """Run the UKF, fixed-lag and batch smoothers on one flight's conics, evaluate them against the
     truth and write OUT/report.md, OUT/report.html and OUT/<method>/estimate.csv."""
-    from fgloc.pipeline import print_comparison, run_compare_with_progress
+    from fgloc.app.pipeline import print_comparison, run_compare_with_progress
 
     result = run_compare_with_progress(
         directory, out, console, methods=[m.strip() for m in methods.split(",") if m.strip()],
@@ -253,7 +253,7 @@ def compare(
     print_comparison(result, Console())
 
 
-# --- demo (fgloc.sim + fgloc.pipeline) -------------------------------------------------------
+# --- demo (fgloc.sim + fgloc.app.pipeline) -------------------------------------------------------
 @app.command()
 @friendly_errors
 def demo(
@@ -265,14 +265,14 @@ def demo(
     force: bool = typer.Option(False, help="Use a non-empty OUT that is not a previous demo."),
 ) -> None:
     """Simulate flight2 into OUT/flight, compare filter and smoothers into OUT/report, print the table."""
-    from fgloc.pipeline import print_comparison, run_compare_with_progress, simulate_demo_flight
+    from fgloc.app.pipeline import print_comparison, run_compare_with_progress, simulate_demo_flight
 
     flight = simulate_demo_flight(out, console, duration=duration, seed=seed, video=video, force=force)
     result = run_compare_with_progress(flight, out / "report", console, measurement=measurement, use_video=video, force=True)
     print_comparison(result, Console())
 
 
-# --- smooth (fgloc.smoothing) ----------------------------------------------------------------
+# --- smooth (fgloc.estimation.smoothing) ----------------------------------------------------------------
 @app.command()
 @friendly_errors
 def smooth(
@@ -290,9 +290,9 @@ def smooth(
 
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from fgloc.errors import EstimationError
-    from fgloc.flight import atomic_directory, atomic_write_text, load_flight, write_trajectory
-    from fgloc.smoothing import MeasurementKind, RobustKernel, SmootherMethod, SmootherOptions, run_smoother
+    from fgloc.base.errors import EstimationError
+    from fgloc.base.flight import atomic_directory, atomic_write_text, load_flight, write_trajectory
+    from fgloc.estimation.smoothing import MeasurementKind, RobustKernel, SmootherMethod, SmootherOptions, run_smoother
 
     def choice(kind, value, name):
         try:
@@ -344,10 +344,10 @@ def filter_command(
 
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from fgloc.errors import EstimationError
-    from fgloc.flight import atomic_directory, atomic_write_text, load_flight, write_trajectory
-    from fgloc.errors import OutputExistsError
-    from fgloc.ukf import FilterMethod, FilterOptions, run_filter
+    from fgloc.base.errors import EstimationError
+    from fgloc.base.flight import atomic_directory, atomic_write_text, load_flight, write_trajectory
+    from fgloc.base.errors import OutputExistsError
+    from fgloc.estimation.ukf import FilterMethod, FilterOptions, run_filter
 
     try:
         chosen = FilterMethod(method)
@@ -398,8 +398,8 @@ def evaluate_command(
     from evaluation import metrics
     from evaluation.plots import plot_position_errors
     from evaluation.tables import summarize
-    from fgloc.errors import FlightFormatError
-    from fgloc.flight import ESTIMATE_CSV, TRUTH_CSV, load_flight, read_trajectory
+    from fgloc.base.errors import FlightFormatError
+    from fgloc.base.flight import ESTIMATE_CSV, TRUTH_CSV, load_flight, read_trajectory
 
     estimate = read_trajectory(out / ESTIMATE_CSV)
     flight = load_flight(truth)

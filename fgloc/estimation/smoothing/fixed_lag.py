@@ -26,10 +26,10 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-from fgloc.smoothing.batch import first_line
-from fgloc.smoothing.graph import FlightGraph, Keys
-from fgloc.smoothing.options import SmootherResult
-from fgloc.smoothing.output import values_to_trajectory
+from fgloc.estimation.smoothing.batch import first_line
+from fgloc.estimation.smoothing.graph import FlightGraph, Keys
+from fgloc.estimation.smoothing.options import SmootherResult
+from fgloc.estimation.smoothing.output import values_to_trajectory
 
 # Loose sigmas of the priors that close an unconstrained keyframe after a failure (per tangent
 # block: pose rotation/translation, velocity, bias acc/gyro, rope, dt, time offset, UAV error, marker).

@@ -37,9 +37,9 @@ from typing import Callable
 
 import numpy as np
 
-from fgloc.errors import EstimationError
-from fgloc.geometry.so3 import right_jacobian_batch
-from fgloc.ukf import lie
+from fgloc.base.errors import EstimationError
+from fgloc.base.geometry.so3 import right_jacobian_batch
+from fgloc.estimation.ukf import lie
 
 log = logging.getLogger(__name__)
 

@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from fgloc.errors import GeometryError
+from fgloc.base.errors import GeometryError
 
 
 @dataclass(frozen=True)

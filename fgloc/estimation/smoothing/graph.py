@@ -43,9 +43,9 @@ from factors.imu import combined_imu_factor, preintegrate, preintegration_params
 from factors.random_walk import point_walk_factor, scalar_walk_factor, walk_sigma
 from factors.rope import rope_length_factor
 from factors.rotation import ahrs_covariance, ahrs_rotation_factor
-from fgloc.flight import Flight
-from fgloc.smoothing.keyframes import KeyframeSet
-from fgloc.smoothing.options import MeasurementKind, SmootherOptions
+from fgloc.base.flight import Flight
+from fgloc.estimation.smoothing.keyframes import KeyframeSet
+from fgloc.estimation.smoothing.options import MeasurementKind, SmootherOptions
 
 _MARKER_SLOTS = 100
 
@@ -171,7 +171,7 @@ class FlightGraph:
         The AHRS errors are slow Gauss-Markov drifts (5 s tilt, 60 s heading for an AHRS-class unit):
         factors one second apart are far from independent, and fused at the plain sigmas they would
         average a heading error that has not changed as if it had been measured a hundred times. Each
-        factor's variance is multiplied by :func:`fgloc.flight.correlated_sample_factor`, as the
+        factor's variance is multiplied by :func:`fgloc.base.flight.correlated_sample_factor`, as the
         UKF does, so the graph takes from the stream the information it really carries over long
         spans (the first factor keeps the plain sigmas)."""
         o = self.options
@@ -334,7 +334,7 @@ class FlightGraph:
 
     def builtin_graph(self, initial: gtsam.Values) -> gtsam.NonlinearFactorGraph:
         """Every factor except the rope, vision and UAV position-error ones (those the vectorized
-        batch solver evaluates itself, :mod:`fgloc.smoothing.vectorized`): priors, IMU, random
+        batch solver evaluates itself, :mod:`fgloc.estimation.smoothing.vectorized`): priors, IMU, random
         walks, AHRS."""
         graph = gtsam.NonlinearFactorGraph()
         graph.push_back(self.prior_factors(initial))

@@ -1,6 +1,6 @@
 """Baseline the paper argues against: the same filter with the attitude as an additive quaternion.
 
-Everything but the attitude parametrization is shared with :mod:`fgloc.ukf.filter` (schedule,
+Everything but the attitude parametrization is shared with :mod:`fgloc.estimation.ukf.filter` (schedule,
 initialization, measurement models, noise, gating, output). The state is the plain vector
 ``x = [q(4), p, v, l, dt, tf_1..m]`` in R^(14 + 3m), filtered by filterpy's
 ``UnscentedKalmanFilter`` with ``MerweScaledSigmaPoints``: sigma points are ``x +- columns`` (a
@@ -21,10 +21,10 @@ import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 from filterpy.kalman.unscented_transform import unscented_transform
 
-from fgloc.flight import Flight
-from fgloc.geometry.so3 import matrix_to_quaternion, quaternion_to_matrix
-from fgloc.ukf.core import Diagnostics, SigmaBatch, robust_cholesky
-from fgloc.ukf.filter import (
+from fgloc.base.flight import Flight
+from fgloc.base.geometry.so3 import matrix_to_quaternion, quaternion_to_matrix
+from fgloc.estimation.ukf.core import Diagnostics, SigmaBatch, robust_cholesky
+from fgloc.estimation.ukf.filter import (
     FilterMethod,
     FilterOptions,
     FilterResult,
@@ -39,7 +39,7 @@ from fgloc.ukf.filter import (
     process_noise,
     trajectory_from_samples,
 )
-from fgloc.ukf.slung_load import GRAVITY, StateLayout, ahrs_model, frame_model
+from fgloc.estimation.ukf.slung_load import GRAVITY, StateLayout, ahrs_model, frame_model
 
 _JITTER = 1e-12
 
@@ -85,7 +85,7 @@ def _robust_sqrt(diagnostics: Diagnostics) -> Callable[[np.ndarray], np.ndarray]
 def run_vector_filter(flight: Flight, options: FilterOptions = FilterOptions(),
                       progress: Callable[[float], None] | None = None) -> FilterResult:
     """The additive-quaternion UKF (filterpy) on the same schedule and measurements as
-    :func:`fgloc.ukf.filter.run_manifold_filter`."""
+    :func:`fgloc.estimation.ukf.filter.run_manifold_filter`."""
     started = time.perf_counter()
     fixes, schedule = prepare(flight, options)
     layout = StateLayout(flight.config.marker_ids)
@@ -196,7 +196,7 @@ def run_vector_filter(flight: Flight, options: FilterOptions = FilterOptions(),
                 nis_list, rejected_list, accepted = gated_update(hx, np.zeros(3), R, [np.arange(3)], [gate.threshold("ahrs", 3)])
                 tally.record(t, "ahrs", MeasurementKind.AHRS.value, nis_list[0], rejected_list[0], accepted)
         if not np.all(np.isfinite(ukf.x)) or not np.all(np.isfinite(ukf.P)):
-            from fgloc.errors import EstimationError
+            from fgloc.base.errors import EstimationError
 
             raise EstimationError(f"vector baseline diverged at t = {t:.2f} s")
         if progress is not None and (e % report_every == 0 or e == n_epochs - 1):

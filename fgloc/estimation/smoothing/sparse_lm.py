@@ -2,7 +2,7 @@
 
 Per iteration: gtsam linearizes the built-in factors (IMU, priors, random walks, AHRS) in C++ and
 hands them over as one sparse matrix (``sparseJacobian_``); the vision and rope factors are
-linearized for all measurements at once with numpy (:mod:`fgloc.smoothing.vectorized`). With the
+linearized for all measurements at once with numpy (:mod:`fgloc.estimation.smoothing.vectorized`). With the
 columns ordered keyframe by keyframe the normal equations are banded (a keyframe couples only to
 its neighbours), so each damped solve is one banded Cholesky (LAPACK), linear in the flight's
 length. Measured on this machine: see benchmarks/bench_smoothing.py.
@@ -18,9 +18,9 @@ import scipy.sparse as sp
 from threadpoolctl import threadpool_limits
 from scipy.linalg import LinAlgError, cho_solve_banded, cholesky_banded
 
-from fgloc.smoothing.batch import BatchReport
-from fgloc.smoothing.graph import FlightGraph
-from fgloc.smoothing.vectorized import Block, VectorizedFactors, gather
+from fgloc.estimation.smoothing.batch import BatchReport
+from fgloc.estimation.smoothing.graph import FlightGraph
+from fgloc.estimation.smoothing.vectorized import Block, VectorizedFactors, gather
 
 _LAMBDA_INITIAL = 1e-6
 _LAMBDA_MAX = 1e8

@@ -1,4 +1,4 @@
-"""Graph values and marginal covariances to a :class:`fgloc.flight.Trajectory` (estimate.csv).
+"""Graph values and marginal covariances to a :class:`fgloc.base.flight.Trajectory` (estimate.csv).
 
 Columns, as the filter writes them: t, east/north/up, qw..qz, ve/vn/vu, rope_length, time_offset
 (the estimated residual camera time offset, s; not a column of the filter), dt_x..z,
@@ -11,9 +11,9 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-from fgloc.flight import Trajectory
-from fgloc.geometry import so3
-from fgloc.smoothing.graph import Keys
+from fgloc.base.flight import Trajectory
+from fgloc.base.geometry import so3
+from fgloc.estimation.smoothing.graph import Keys
 
 AXES = "xyz"
 
