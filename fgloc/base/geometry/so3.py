@@ -129,6 +129,16 @@ def left_jacobian_inverse(phi: np.ndarray) -> np.ndarray:
     return right_jacobian_inverse(-np.asarray(phi, dtype=float))
 
 
+def wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
+    """(..., 4) scalar-first ``(qw, qx, qy, qz)`` to scipy's scalar-last ``(qx, qy, qz, qw)`` (a copy)."""
+    return np.asarray(q)[..., [1, 2, 3, 0]]
+
+
+def xyzw_to_wxyz(q: np.ndarray) -> np.ndarray:
+    """(..., 4) scipy's scalar-last ``(qx, qy, qz, qw)`` to scalar-first ``(qw, qx, qy, qz)`` (a copy)."""
+    return np.asarray(q)[..., [3, 0, 1, 2]]
+
+
 def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrix of a Hamilton quaternion ``(qw, qx, qy, qz)`` (normalized first)."""
     w, x, y, z = np.asarray(q, dtype=float) / np.linalg.norm(q)
