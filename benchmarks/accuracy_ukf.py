@@ -33,6 +33,7 @@ from evaluation.metrics import nees_band  # noqa: E402
 from evaluation.tables import AccuracySummary, paper_table_markdown, summarize, summary_markdown  # noqa: E402
 from fgloc.base.flight import load_flight, save_flight  # noqa: E402
 from fgloc.estimation.ukf import FilterMethod, FilterOptions, run_filter  # noqa: E402
+from provenance import provenance  # noqa: E402  (benchmarks/provenance.py: commit, machine, date)
 
 RESULTS = ROOT / "benchmarks" / "results" / "ukf_accuracy.json"
 PAPER_ME = {"flight1": [0.0332, 0.0510, 0.0732], "flight2": [0.0338, 0.0553, 0.0412], "flight3": [0.0619, 0.0423, 0.0528]}
@@ -144,7 +145,7 @@ def main() -> None:
                       f"({r['rope_final_z']:+.1f} sigma) dt_z {s.final.get('dt_z', np.nan):+.3f} ({r['dt_z_final_z']:+.1f} sigma) "
                       f"dt<{s.parameter_max('dt_'):.3f} tf<{s.parameter_max('tf'):.3f} ({result.runtime:.1f} s)", flush=True)
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps({"paper_me": PAPER_ME, "runs": runs}, indent=1, default=float))
+    RESULTS.write_text(json.dumps({"paper_me": PAPER_ME, "runs": runs, "provenance": provenance()}, indent=1, default=float))
     titles = {"ukf": "UKF on Lie groups, the paper's state", "ukf-bias": "UKF on Lie groups + IMU bias states (extension)",
               "ukf-vector": "Additive-quaternion baseline (filterpy), the paper's state",
               "ukf-white": "UKF on Lie groups, the paper's state, no bias-equivalent noise, AHRS fused as white (before)"}

@@ -23,6 +23,7 @@ from rich.console import Console
 from evaluation.comparison import SUMMARY_JSON
 from fgloc.app.pipeline import compare, print_comparison
 from fgloc.sim import simulate
+from provenance import provenance  # noqa: E402  (benchmarks/provenance.py: commit, machine, date)
 
 RESULTS = Path(__file__).resolve().parent / "results" / "compare.json"
 
@@ -54,6 +55,8 @@ def main() -> int:
             "machine": {"python": sys.version.split()[0], "platform": platform.platform(), "cpus": os.cpu_count(),
                         "load_average": list(os.getloadavg())},
             "summary": summary,
+            # per scenario: an entry not rerun keeps the provenance of its own run
+            "provenance": provenance(),
         }
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(results, indent=2) + "\n")

@@ -39,6 +39,7 @@ from evaluation.ellipse_metrics import DetectionScore, score_image  # noqa: E402
 from evaluation.ellipse_synth import PatchSettings, random_full_image, random_marker_patch  # noqa: E402
 from fgloc.base.geometry.conics import conic_to_ellipse, fit_ellipse, sample_ellipse  # noqa: E402
 from vision import DetectorConfig, detect_ellipses  # noqa: E402
+from provenance import provenance  # noqa: E402  (benchmarks/provenance.py: commit, machine, date)
 
 RESULTS = ROOT / "benchmarks" / "results" / "ellipse.json"
 PATCHSET = ROOT / ".peers" / "ellipse_patchset.npz"
@@ -249,11 +250,11 @@ def print_table(results: dict) -> None:
             )
 
 
-def _write(results: dict) -> None:
+def _write(results: dict, previous: dict | None = None) -> None:
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     tmp = RESULTS.with_suffix(".json.tmp")
     meta = {"overlap_threshold": 0.8, "min_visible": MIN_VISIBLE, "min_semi_minor": MIN_SEMI_MINOR, "min_inside": MIN_INSIDE}
-    tmp.write_text(json.dumps({"sets": results, **meta}, indent=2))
+    tmp.write_text(json.dumps({"sets": results, **meta, "provenance": provenance(previous)}, indent=2))
     tmp.replace(RESULTS)
 
 
@@ -269,10 +270,11 @@ def main() -> None:
     cv2.setNumThreads(1)
     threadpool_limits(1)
     if args.score_peers:
-        results = json.loads(RESULTS.read_text())["sets"] if RESULTS.exists() else {}
+        earlier = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
+        results = earlier.get("sets", {})
         for name, peers in score_peers().items():
             results.setdefault(name, {}).update(peers)
-        _write(results)
+        _write(results, earlier.get("provenance"))  # fgloc's rows were measured at the earlier write
         print_table(results)
         return
     sets = synthetic_sets(args.quick)

@@ -31,6 +31,7 @@ RESULTS = Path(__file__).resolve().parent / "results" / "render.json"
 # The independent sub-pixel edge finder of the tests (tests/test_sim_render.py).
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from test_sim_render import edge_errors  # noqa: E402
+from provenance import provenance  # noqa: E402  (benchmarks/provenance.py: commit, machine, date)
 
 
 def _accuracy(world, scene: Scene, stamps: np.ndarray) -> dict:
@@ -140,6 +141,7 @@ def main() -> int:
                 "note": "shared, noisy machine: medians; cpu = process time (less affected by other load)",
                 "results": rows,
                 "edge_accuracy": accuracy,
+                "provenance": provenance(),
             },
             indent=2,
         )

@@ -21,6 +21,7 @@ from fgloc.base.flight import Ring
 from fgloc.base.geometry.conics import circle_poses_from_conic, coefficients_to_matrix, pixel_to_normalized_conic
 from fgloc.sim import simulate, write_simulation_files
 from fgloc.sim.world import circles_in_camera
+from provenance import provenance  # noqa: E402  (benchmarks/provenance.py: commit, machine, date)
 
 RESULTS = Path(__file__).resolve().parent / "results" / "sim.json"
 
@@ -92,6 +93,8 @@ def main() -> int:
         "python": sys.version.split()[0],
         "machine": platform.machine(),
         "note": "wall-clock on a shared 2-core machine; other developers' jobs add noise",
+        # per scenario: an entry not rerun keeps the provenance of its own run
+        "provenance": provenance(),
     }
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     # One entry per scenario; re-running a scenario replaces its entry only.

@@ -29,6 +29,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from evaluation.metrics import rmse  # noqa: E402
+from provenance import provenance  # noqa: E402  (benchmarks/provenance.py: commit, machine, date)
 from fgloc.base.flight import Flight  # noqa: E402
 from fgloc.base.geometry.conics import matrix_to_coefficients, translate_conic  # noqa: E402
 from fgloc.sim import load_scenario, simulate  # noqa: E402
@@ -204,11 +205,14 @@ def main() -> None:
         print(json.dumps(results[-1]), flush=True)
     from fgloc.base.flight import atomic_write_text
 
+    earlier = None
     if args.append and Path(args.out).is_file():
-        previous = json.loads(Path(args.out).read_text()).get("results", [])
+        earlier = json.loads(Path(args.out).read_text())
+        previous = earlier.get("results", [])
         names = {r["scenario"] for r in results}
         results = [r for r in previous if r["scenario"] not in names] + results
-    payload = {"machine": platform.platform(), "python": platform.python_version(), "note": "wall clock on a shared 2-core machine", "results": results}
+    payload = {"machine": platform.platform(), "python": platform.python_version(), "note": "wall clock on a shared 2-core machine", "results": results,
+               "provenance": provenance(earlier.get("provenance") if earlier else None)}
     atomic_write_text(args.out, json.dumps(payload, indent=2))
     print_tables(results)
     print(f"\nwrote {args.out}")

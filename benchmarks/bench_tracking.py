@@ -36,6 +36,7 @@ from evaluation.tracking import first_failure, read_truth, success_rates, truth_
 from fgloc.base.flight import CONIC_COLUMNS, FRAMES_CSV, read_config, read_frames
 from vision.pipeline import PipelineConfig, iterate_frames, run_vision
 from vision.tracking import TRACKER_NAMES, make_tracker
+from provenance import provenance  # noqa: E402  (benchmarks/provenance.py: commit, machine, date)
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
@@ -254,6 +255,7 @@ def main() -> None:
     if args.only_peers:
         tracking = json.loads((RESULTS / "tracking.json").read_text())
         tracking["peers"] = peers_table({name: tracking_tasks(d) for name, d in directories.items()})
+        tracking["provenance"] = provenance(tracking.get("provenance"))  # "ours" was measured at the earlier write
         (RESULTS / "tracking.json").write_text(json.dumps(tracking, indent=2))
         print_tracker_table(tracking, flights)
         return
@@ -261,6 +263,7 @@ def main() -> None:
     for name, directory in directories.items():
         tracking["ours"][name] = tracker_table(directory, TRACKER_NAMES)
     tracking["peers"] = peers_table({name: tracking_tasks(d) for name, d in directories.items()})
+    tracking["provenance"] = provenance()
     (RESULTS / "tracking.json").write_text(json.dumps(tracking, indent=2))
     print_tracker_table(tracking, flights)
 
@@ -276,6 +279,7 @@ def main() -> None:
         vision["flights"][name]["detection_only"] = pipeline_runs(directory, 1, PipelineConfig(use_tracking=False), rows=range(0, frames, 4))
     if args.e2e and "flight2" in directories:
         vision["end_to_end_flight2"] = end_to_end(directories["flight2"], "flight2", args.start, args.seconds)
+    vision["provenance"] = provenance()
     (RESULTS / "vision_pipeline.json").write_text(json.dumps(vision, indent=2))
     print("\nVisual processing success rates and speed (2704x1520 video; machine shared: medians)")
     print(f"{'flight':<10}{'VP':>8}{'VPED':>8}{'wrong':>7}{'err px':>8}{'fps':>8}  ms/frame by stage")

@@ -25,6 +25,7 @@ sys.path.insert(0, str(ROOT))
 
 from fgloc.base.flight import load_flight, save_flight  # noqa: E402
 from fgloc.estimation.ukf import FilterMethod, run_filter  # noqa: E402
+from provenance import provenance  # noqa: E402  (benchmarks/provenance.py: commit, machine, date)
 
 RESULTS = ROOT / "benchmarks" / "results" / "ukf.json"
 
@@ -70,6 +71,7 @@ def main() -> None:
         "realtime_factor_cpu": duration / best_cpu,
         "target_realtime_factor": 20.0,
         "note": "shared 2-core machine; wall times are noisy",
+        "provenance": provenance(),
     }
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(report, indent=2))

@@ -31,6 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from fgloc.base.flight import Flight, load_flight, save_flight  # noqa: E402
+from provenance import provenance  # noqa: E402  (benchmarks/provenance.py: commit, machine, date)
 
 RESULTS = ROOT / "benchmarks" / "results" / "ukf_bound.json"
 
@@ -122,7 +123,7 @@ def main() -> None:
             runs.append(record)
             print(json.dumps({k: (np.round(list(v.values()), 4).tolist() if isinstance(v, dict) else v) for k, v in record.items()}), flush=True)
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps({"parameters": PARAMETERS, "at": args.at, "runs": runs}, indent=1))
+    RESULTS.write_text(json.dumps({"parameters": PARAMETERS, "at": args.at, "runs": runs, "provenance": provenance()}, indent=1))
     print(markdown(runs))
     print(f"\n-> {RESULTS.relative_to(ROOT)}")
 

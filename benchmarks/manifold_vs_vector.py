@@ -77,6 +77,7 @@ from fgloc.base.flight import load_flight, save_flight  # noqa: E402
 from evaluation.metrics import interpolate_trajectory  # noqa: E402
 from fgloc.estimation.ukf import FilterMethod, FilterOptions, run_filter  # noqa: E402
 from fgloc.estimation.ukf.core import PropagatedMean, UnscentedParameters  # noqa: E402
+from provenance import provenance  # noqa: E402  (benchmarks/provenance.py: commit, machine, date)
 
 RESULTS = ROOT / "benchmarks" / "results" / "manifold_vs_vector.json"
 DEGRADED = ROOT / "benchmarks" / "flight3_degraded_ahrs.yaml"
@@ -294,6 +295,7 @@ def main() -> None:
                 text = (f"ME {np.round(r['me'], 4)} heading {r['heading_initial_deg']:.1f} -> {r['heading_final_deg']:.2f} deg att {r['att_settled_mean_deg']:.3f}/{r['att_settled_max_deg']:.3f} deg "
                         f"NEES {r['nees']:.2f} max3D {r['max_3d_settled']:.3f} ({r['runtime_s']:.1f} s)") if not r["failed"] else r.get("error", "non-finite")
                 print(f"{condition:>17} seed {seed:>3} {label:>36}: {text}", flush=True)
+    previous = None
     if args.update and args.out.is_file():
         previous = json.loads(args.out.read_text())
         mine = {(r["condition"], r["seed"], r["method"]) for r in runs}
@@ -305,7 +307,9 @@ def main() -> None:
     args.out.write_text(json.dumps({"settle_s": args.settle, "diverge_m": args.diverge, "duration_s": args.duration,
                                    "initial_error_deg": args.initial_error_deg, "degraded_scenario": DEGRADED.name,
                                    "no_heading_scenario": NO_HEADING.name, "methods": args.methods,
-                                   "conditions": args.conditions, "seeds": args.seeds, "runs": runs}, indent=1, default=float))
+                                   "conditions": args.conditions, "seeds": args.seeds, "runs": runs,
+                                   "provenance": provenance(previous.get("provenance") if previous else None)},
+                                  indent=1, default=float))
     print(f"\nManifold vs vector-space UKF, flight3 (agile), seeds {args.seeds}; scored after {args.settle:g} s\n")
     print(summary_markdown(runs, args.conditions))
     print("\nPer seed, Algorithm 1 against the vector baseline (d = vector minus manifold; positive = manifold better)\n")
@@ -327,10 +331,11 @@ def _merge(parts: list[Path], out: Path, methods: list[str], conditions: list[st
         for k, field in (("methods", "method_key"), ("conditions", "condition")):
             merged[k] = list(dict.fromkeys(merged.get(k, []) + [r[field] for r in kept]))
         merged["seeds"] = sorted(set(merged.get("seeds", [])) | {r["seed"] for r in kept})
-        merged.setdefault("parts", []).append({"file": part.name, "commit": data.get("commit")})
+        merged.setdefault("parts", []).append({"file": part.name, "commit": data.get("commit"), "provenance": data.get("provenance")})
         for r in kept:
             runs[(r["condition"], r["seed"], r["method"])] = r
     merged["runs"] = list(runs.values())
+    merged["provenance"] = provenance()  # of the merge; each part's own is in "parts"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(merged, indent=1, default=float))
     conditions = [c for c in SCENARIO_OF if c in merged["conditions"]]

@@ -32,6 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench_smoothing import AXES, run_scenario  # noqa: E402
 from fgloc.sim import load_scenario  # noqa: E402
+from provenance import provenance  # noqa: E402  (benchmarks/provenance.py: commit, machine, date)
 
 ORDERINGS = (("batch-position", "fixed-lag"), ("fixed-lag", "ukf"), ("batch-position", "ukf"))
 
@@ -108,7 +109,7 @@ def main() -> None:
     from fgloc.base.flight import atomic_write_text
 
     payload = {"machine": platform.platform(), "python": platform.python_version(), "units": "m", "lag": args.lag,
-               "cases": cases, "summary": summary}
+               "cases": cases, "summary": summary, "provenance": provenance()}
     atomic_write_text(args.out, json.dumps(payload, indent=2))
     print(f"\nwrote {args.out}")
 
