@@ -42,3 +42,12 @@ class SimulationError(FglocError, RuntimeError):
 
 class EstimationError(FglocError, RuntimeError):
     """An estimator could not produce an estimate (no measurements, divergence, ...)."""
+
+
+class InconsistentFlightError(FglocError, ValueError):
+    """The files of a flight do not fit together (time bases, units, camera): each is readable on its
+    own, but an estimate from them would be garbage. ``files`` names the files involved."""
+
+    def __init__(self, message: str, files: tuple[str, ...] = ()):
+        self.files = tuple(files)
+        super().__init__(message)
