@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DEMO_DIR ?= demo
 
-.PHONY: venv demo test bench peers clean
+.PHONY: venv demo test bench results peers clean
 
 venv: $(STAMP)
 
@@ -25,6 +25,10 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	for b in benchmarks/bench_*.py; do $(BIN)/python $$b || exit 1; done
+
+# docs/results.md from benchmarks/results/*.json (tests/test_results_doc.py checks it is up to date).
+results: | $(STAMP)
+	$(BIN)/python benchmarks/make_results.py
 
 # OpenCV contrib's ellipse detectors, in their own venv (contrib cannot share one with the project's
 # opencv-python-headless), on the patch set that benchmarks/bench_ellipse.py saves.

@@ -1,0 +1,415 @@
+"""Write docs/results.md from benchmarks/results/*.json (``make results``).
+
+Every figure in the tables is read from a result JSON and formatted here; nothing is typed in by
+hand, so the document cannot drift from the measurements (tests/test_results_doc.py regenerates it
+and compares). Each section names the command that reproduces its JSON and that JSON's provenance
+(commit, date, machine; see benchmarks/provenance.py). The short notes under a table are the
+project's reading of those numbers; a note that quotes a figure no JSON holds says so.
+
+    .venv/bin/python benchmarks/make_results.py [--out docs/results.md]
+
+Standard library only (no fgloc import): it runs in a second and does not depend on the code
+whose results it prints.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results"
+OUT = ROOT / "docs" / "results.md"
+AXES = 3
+
+
+def load(name: str) -> dict:
+    return json.loads((RESULTS / name).read_text())
+
+
+def f(x: float, digits: int) -> str:
+    return "–" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{digits}f}"
+
+
+def trio(v: list[float], digits: int, scale: float = 1.0, sep: str = " / ") -> str:
+    return sep.join(f(scale * x, digits) for x in v)
+
+
+def short(x: float) -> str:
+    """.0245 style (metres, four decimals, no leading zero) as the smoother tables have always used."""
+    return f"{x:.4f}".replace("0.", ".", 1)
+
+
+def span(values: list[float], digits: int, scale: float = 1.0) -> str:
+    return f"{f(scale * min(values), digits)}-{f(scale * max(values), digits)}"
+
+
+def mean(values: list[float]) -> float:
+    return sum(values) / len(values)
+
+
+def paired(diffs: list[float]) -> tuple[float, float]:
+    """Mean and standard error of paired differences."""
+    n, m = len(diffs), mean(diffs)
+    return m, math.sqrt(sum((d - m) ** 2 for d in diffs) / (n - 1) / n)
+
+
+def table(header: list[str], rows: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)] + ["| " + " | ".join(r) + " |" for r in rows]
+
+
+def provenance_line(files: dict[str, dict]) -> str:
+    """One line per JSON: commit, date, machine, as recorded in the file (or in its entries)."""
+    parts = []
+    for name, p in files.items():
+        m = p.get("machine", {})
+        if m.get("recorded") is False:
+            machine = "machine not recorded (provenance backfilled from git history: commit and date of the commit that last wrote the file)"
+        else:
+            machine = f"{m.get('cores')} cores, {m.get('cpu')}, {m.get('platform')}, Python {m.get('python')}"
+        parts.append(f"`{name}`: commit `{p.get('commit')}`, {p.get('date')}, {machine}")
+    return "Provenance: " + "; ".join(parts) + "."
+
+
+def section(title: str, command: str, files: dict[str, dict], remark: str = "") -> list[str]:
+    return ["", f"## {title}", "", f"Reproduce: `{command}`{remark}", "", provenance_line(files), ""]
+
+
+# --------------------------------------------------------------------------------------------------
+
+
+def simulator() -> list[str]:
+    sim = load("sim.json")
+    files = {f"sim.json[{k}]": v["provenance"] for k, v in sorted(sim.items())}
+    out = section("Simulator", ".venv/bin/python benchmarks/bench_sim.py --scenario flight2 --repeat 3", files, " (and `--scenario flight1`, `--scenario flight3`)")
+    rows = []
+    for name, r in sorted(sim.items()):
+        vis = " / ".join(f"{100 * v:.1f}" for _, v in sorted(r["marker_visibility"].items()))
+        rows.append([f"{name} ({r['duration_s']:.0f} s)", f"{r['simulate_s_best']:.1f} / {r['simulate_cpu_s_best']:.1f} (target <= {r['target_simulate_s']:.0f})",
+                     str(len(r["runs"])), vis, f"{r['swing_deg']['max']:.1f} / {r['swing_deg']['rms']:.1f}", f"{r['uav_speed_max_m_s']:.1f}",
+                     f"{r['uav_bank_max_deg']:.1f}", f"{100 * r['outer_circle_centre_error_m']['median']:.1f} / {100 * r['outer_circle_centre_error_m']['p95']:.1f}"])
+    out += table(["scenario", "simulate() best wall / CPU (s)", "repeats", "marker visibility 1 / 2 (%)", "swing max / rms (deg)",
+                  "UAV speed max (m/s)", "bank max (deg)", "outer-ring circle pose centre error median / p95 (cm)"], rows)
+    out += ["", "Wall times on a shared 2-core machine are noisy; the CPU time is the steadier figure."]
+    return out
+
+
+def renderer() -> list[str]:
+    r = load("render.json")
+    out = section(f"Renderer ({r['resolution'][0]}x{r['resolution'][1]}, {r['threads']} thread, medians)", ".venv/bin/python benchmarks/bench_render.py", {"render.json": r["provenance"]})
+    rows = [[r_["color"] + (" + video" if r_["video"] else ""), f(r_["wall_ms_median"], 1), f(r_["cpu_ms_median"], 1), f(r_["fps_cpu_median"], 0)] for r_ in r["results"]]
+    out += table(["mode", "wall ms", "CPU ms", "frames/s (CPU)"], rows)
+    e = r["edge_accuracy"]
+    out += ["", f"Rendered ring edges against the truth conics ({e['rings']} rings, {e['edge_points']} edge points): "
+            f"median {e['median_px']:.3f} px, p95 {e['p95_px']:.3f} px, max {e['max_px']:.3f} px."]
+    return out
+
+
+def ukf_accuracy() -> list[str]:
+    acc, speed = load("ukf_accuracy.json"), load("ukf.json")
+    out = section("UKF on Lie groups: accuracy and speed", ".venv/bin/python benchmarks/accuracy_ukf.py; .venv/bin/python benchmarks/bench_ukf.py",
+                  {"ukf_accuracy.json": acc["provenance"], "ukf.json": speed["provenance"]})
+    paper = acc["paper_me"]
+    out += ["Conic-level flights, each scenario's own seed and seeds 11, 12, 13. `ukf` is the paper's state; `ukf-bias` adds IMU bias "
+            "states; `ukf-vector` is the filterpy baseline with an additive quaternion. Paper ME (m): "
+            + ", ".join(f"{k} {trio(v, 3, sep='/')}" for k, v in paper.items()) + ".", ""]
+    methods = list(dict.fromkeys(r["method"] for r in acc["runs"]))
+    runs = sorted(acc["runs"], key=lambda r: (methods.index(r["method"]), r["flight"], r["seed"]))
+    rows = []
+    for r in runs:
+        band = r["nees_band"]
+        rows.append([r["flight"], str(r["seed"]), r["method"], trio(r["me"], 3, sep="/"), trio(r["sd"], 3, sep="/"),
+                     f"{r['nees']:.2f} [{band[0]:.2f}, {band[1]:.2f}] {'in' if r['nees_inside'] else 'out'}", f"{r['final']['rope_length']:+.3f}",
+                     f(r["dt_max_after_30s"], 3), f(r["tf_max_after_30s"], 3), str(r["gated"]["fiducial"])])
+    out += table(["flight", "seed", "method", "ME E / N / U (m)", "SD E / N / U (m)", "NEES [95 % band]", "rope final err (m)",
+                  "max dt after 30 s (m)", "max t_F after 30 s (m)", "gated fixes"], rows)
+    ukf = [r for r in acc["runs"] if r["method"] == "ukf"]
+    n = len(ukf)
+    me_ok = sum(all(abs(m) <= p for m, p in zip(r["me"], paper[r["flight"]])) for r in ukf)
+    worst_rope = max(ukf, key=lambda r: r["rope_final_abs"])
+    out += ["", f"Against the targets ({n} runs of `ukf`): ME per axis at or below the paper's in {me_ok}/{n}; "
+            f"final rope length within 2 cm in {sum(r['rope_final_abs'] <= 0.02 for r in ukf)}/{n} "
+            f"(worst {100 * worst_rope['final']['rope_length']:+.1f} cm, at {abs(worst_rope['rope_final_z']):.1f} sigma); "
+            f"average NEES inside its 95 % band in {sum(r['nees_inside'] for r in ukf)}/{n} "
+            f"({sum(r['nees'] < r['nees_band'][0] for r in ukf)} below, {sum(r['nees'] > r['nees_band'][1] for r in ukf)} above); "
+            f"t_F within 2 cm after 30 s in {sum(r['tf_max_after_30s'] <= 0.02 for r in ukf)}/{n}; "
+            f"dt within 2 cm after 30 s in {sum(r['dt_max_after_30s'] <= 0.02 for r in ukf)}/{n} "
+            f"(max {span([r['dt_max_after_30s'] for r in ukf], 1, 100)} cm; final {span([r['dt_final_max'] for r in ukf], 1, 100)} cm). "
+            "The NEES band uses the effective number of independent samples of each run.", ""]
+    fl = speed["flight"]
+    out += [f"Speed ({fl['scenario']} seed {fl['seed']}, {speed['flight_duration_s']:.0f} s, {speed['imu_rate_hz']:.0f} Hz IMU, {speed['conics']} conics, "
+            f"{speed['fixes_used']} fixes used, best of {len(speed['runs'])}): {speed['best_wall_s']:.2f} s wall, {speed['best_cpu_s']:.2f} s CPU, "
+            f"**{speed['realtime_factor_wall']:.1f}x real time** (target {speed['target_realtime_factor']:.0f}x)."]
+    return out
+
+
+def ukf_bound() -> list[str]:
+    b = load("ukf_bound.json")
+    out = section("What the data allow: Cramer-Rao bound against the UKF", ".venv/bin/python benchmarks/bound_ukf.py --seeds default 11 12 13 21 22",
+                  {"ukf_bound.json": b["provenance"]})
+    seeds = sorted({r["seed"] for r in b["runs"]})
+    out += [f"Cramer-Rao bound of the batch graph linearized at the truth, on the flight cut at first fix + {b['at']:.0f} s and on the whole flight, "
+            f"beside the UKF's sigma and largest absolute error (cm; ranges over the {len({(r['seed']) for r in b['runs'] if r['flight'] == 'flight1'})} "
+            f"seeds of each flight; seeds in the file: {', '.join(map(str, seeds))}).", ""]
+    rows = []
+    for flight in sorted({r["flight"] for r in b["runs"]}):
+        mine = [r for r in b["runs"] if r["flight"] == flight]
+        for when, label in (("mid", f"{b['at']:.0f} s"), ("end", "end")):
+            def cell(p: str) -> str:
+                return (f"{span([r[f'crb_{when}'][p] for r in mine], 2, 100)} / {span([r[f'ukf_{when}_sigma'][p] for r in mine], 2, 100)} / "
+                        f"{f(100 * max(abs(r[f'ukf_{when}_error'][p]) for r in mine), 2)}")
+            tf_worst = [max(v for k, v in r[f"crb_{when}"].items() if k.startswith("tf")) for r in mine]
+            rows.append([flight, label, cell("rope_length"), cell("dt_z"),
+                         f"{span([r[f'crb_{when}']['dt_x'] for r in mine], 2, 100)}, {span([r[f'crb_{when}']['dt_y'] for r in mine], 2, 100)}",
+                         span(tf_worst, 2, 100)])
+    out += table(["flight", "when", "l: CRB / UKF sigma / max err", "dt_z: CRB / UKF sigma / max err", "dt_x, dt_y CRB", "t_F CRB (worst axis)"], rows)
+    out += ["", "Vision, rope and AHRS fix only the sum l + dt_z; only changes of the rope's direction seen from the camera separate "
+            "the two, so the bound on dt_z shrinks with that excitation. A dt_z bound near 2 cm or above at 30 s means "
+            "\"dt within 2 cm after 30 s\" is not something these flights contain."]
+    return out
+
+
+MV_LABELS = {"paper": "Alg. 1", "reset": "reset", "iterated": "iterated", "vector": "vector"}
+
+
+def _mv_table(runs: list[dict], conditions: list[str]) -> list[str]:
+    rows = []
+    keys = list(dict.fromkeys(r["method_key"] for r in runs))
+    order = [k for k in MV_LABELS if k in keys] + [k for k in keys if k not in MV_LABELS]
+    for c in conditions:
+        for key in order:
+            mine = [r for r in runs if r["condition"] == c and r["method_key"] == key]
+            ok = [r for r in mine if not r["failed"]]
+            if not mine:
+                continue
+            if not ok:
+                rows.append([c, MV_LABELS.get(key, key), f"failed {len(mine)}/{len(mine)}"] + ["–"] * 5)
+                continue
+            rm = [math.sqrt(mean([r["rmse"][i] ** 2 for r in ok])) for i in range(AXES)]  # RMSE over the pooled seeds
+            head = [abs(r["heading_final_deg"]) for r in ok]
+            pooled = sum(r["nees_samples"] * r["nees"] for r in ok) / sum(r["nees_samples"] for r in ok)
+            digits = 2 if max(rm) >= 1.0 else 4
+            rows.append([c, MV_LABELS.get(key, key), f"{sum(r['diverged'] for r in mine)}/{len(mine)}", trio(rm, digits),
+                         f(mean([r["att_settled_mean_deg"] for r in ok]), 3), f"{f(mean(head), 2)} / {f(max(head), 2)}",
+                         f(pooled, 2) if pooled < 1000 else f(pooled, 0), f(mean([r["runtime_s"] for r in ok]), 1)])
+    return table(["condition", "method", "diverged", "RMSE E / N / U (m)", "attitude err after settling (deg)", "final heading mean / max (deg)",
+                  "pooled NEES", "runtime (s)"], rows)
+
+
+def manifold_vs_vector() -> list[str]:
+    mv = load("manifold_vs_vector.json")
+    out = section("Manifold vs vector-space UKF", ".venv/bin/python benchmarks/manifold_vs_vector.py", {"manifold_vs_vector.json": mv["provenance"]})
+    out += [f"flight3, seeds {', '.join(map(str, mv['seeds']))}; means over seeds, scored after {mv['settle_s']:.0f} s; diverged = max 3D error "
+            f"> {mv['diverge_m']} m. The file's own `commit` field records the code measured: `{mv.get('commit')}`. "
+            f"Conditions: `degraded-ahrs` = {mv['degraded_scenario']}, `no-heading-ahrs` = {mv['no_heading_scenario']} (benchmarks/), "
+            f"`initial-error` = {mv['initial_error_deg']:.0f} deg initial attitude error. "
+            "`Alg. 1` is the paper's filter as written; `reset` adds the error-state covariance reset after each correction; "
+            "`iterated` re-linearizes each update about its own result; `vector` is the filterpy additive-quaternion UKF on the same "
+            "fixes, schedule, noise, gating and prior.", ""]
+    out += _mv_table(mv["runs"], mv["conditions"])
+    nh = [r for r in mv["runs"] if r["condition"] == "no-heading-ahrs"]
+    if nh:
+        keys = [k for k in MV_LABELS if any(r["method_key"] == k for r in nh)]
+        out += ["", "Per seed without AHRS heading: initial heading error and 3D RMSE (m; * = diverged):", ""]
+        rows = []
+        for seed in sorted({r["seed"] for r in nh}):
+            mine = {r["method_key"]: r for r in nh if r["seed"] == seed}
+            first = next(iter(mine.values()))
+            rows.append([str(seed), f(first["heading_initial_deg"], 0)] + [
+                (f(mine[k]["rmse_3d"], 3) + ("*" if mine[k]["diverged"] else "")) if k in mine and not mine[k]["failed"] else "–" for k in keys])
+        out += table(["seed", "initial heading err (deg)"] + [MV_LABELS[k] for k in keys], rows)
+    alpha = load("manifold_vs_vector_alpha.json")
+    out += ["", f"Sigma-point spread (`manifold_vs_vector_alpha.json`, {len(alpha['runs'])} runs merged from {len(alpha['parts'])} parts; "
+            f"{provenance_line({'manifold_vs_vector_alpha.json': alpha['provenance']})[len('Provenance: '):]} Note in the file: {alpha.get('note', '')}"]
+    out += ["", "Read with the table: the manifold filter does not beat the vector-space baseline in general. Runtimes were taken "
+            "on a loaded machine."]
+    return out
+
+
+SMOOTHING_METHODS = (("ukf", "UKF"), ("fixed-lag", "fixed-lag 2 s"), ("batch-position", "batch, position factor"), ("batch-conic", "batch, conic factor"))
+
+
+def smoothers() -> list[str]:
+    s = load("smoothing.json")
+    out = section("Smoothers (default seeds)", ".venv/bin/python benchmarks/bench_smoothing.py", {"smoothing.json": s["provenance"]})
+    out += ["RMSE per axis E / N / U (m), conic-level, each scenario's own seed; all methods on the same calibrated fixes; fixed lag: "
+            "2 s window, every camera frame a keyframe.", ""]
+    rows = [[f"{r['scenario']} (seed {r['seed']})"] + [" ".join(short(v) for v in r["methods"][m]["rmse"]) if m in r["methods"] else "–" for m, _ in SMOOTHING_METHODS]
+            for r in s["results"]]
+    out += table(["flight"] + [label for _, label in SMOOTHING_METHODS], rows)
+    out += ["", "Batch RMSE / sqrt(Cramer-Rao bound), E / N / U (a ratio below 1 means the bound as modelled is not a lower bound "
+            "there: part of the simulated errors' time correlation is modelled as white):", ""]
+    rows = [[r["scenario"]] + [trio(r["methods"][m]["rmse_over_bound"], 2) for m in ("batch-position", "batch-conic")] for r in s["results"]]
+    out += table(["flight", "position factor", "conic factor"], rows)
+    rows = []
+    for r in s["results"]:
+        m = r["methods"]
+        rows.append([r["scenario"], f"{r['duration']:.0f}", f(m["ukf"]["runtime"], 1), f"{f(m['fixed-lag']['runtime'], 1)} ({f(m['fixed-lag']['realtime_factor_cpu'], 1)}x real time, CPU)",
+                     f"{f(m['batch-position']['runtime'], 1)} ({m['batch-position']['iterations']} it.)", f"{f(m['batch-conic']['runtime'], 1)} ({m['batch-conic']['iterations']} it.)"])
+    out += ["", "Runtime, wall seconds (the batch iterations in brackets; the conic-factor batch includes its position warm start):", ""]
+    out += table(["flight", "flight s", "UKF", "fixed-lag", "batch, position", "batch, conic"], rows)
+    for r in s["results"]:
+        for key, title in (("outliers_5pct", "whole flight, position factor"), ("outliers_5pct_conic_60s", "conic factor, first 60 s")):
+            if key in r:
+                o = r[key]
+                out += ["", f"5 % outlier conics, {r['scenario']}, {title}: " + "; ".join(f"{k} {' '.join(short(v) for v in o[k])}" for k in ("clean", "huber", "cauchy", "none")) + " (RMSE E N U, m; `none` = no robust kernel)."]
+    return out
+
+
+ORDER_LABELS = {"batch-position <= fixed-lag": "batch - fixed-lag", "fixed-lag <= ukf": "fixed-lag - UKF", "batch-position <= ukf": "batch - UKF"}
+
+
+def _ordering_cell(o: dict, i: int) -> str:
+    m, se = 1000 * o["mean"][i], 1000 * o["standard_error"][i]
+    text = f"{m:+.1f} +- {se:.1f}"
+    return (f"**{text}**" if abs(m) > 2 * se else text) + f" ({o['holds'][i]}/{o['cases']})"
+
+
+def seeds() -> list[str]:
+    s = load("smoothing_seeds.json")
+    out = section("Filter against smoothers over seeds", ".venv/bin/python benchmarks/seeds_smoothing.py", {"smoothing_seeds.json": s["provenance"]})
+    seeds_ = sorted({c["seed"] for c in s["cases"]})
+    out += [f"{len(s['cases'])} cases ({', '.join(sorted({c['scenario'] for c in s['cases']}))} x seeds {', '.join(map(str, seeds_))}, each scenario's "
+            "own seed included); mean RMSE in mm; paired difference mean +- standard error (bold beyond two standard errors) and the cases "
+            "where the ordering holds.", ""]
+    a = s["summary"]["all"]
+    labels = {"ukf": "UKF", "fixed-lag": "fixed-lag 2 s", "batch-position": "batch (position)"}
+    rows = [[labels.get(m, m)] + [f"{1000 * v:.1f}" for v in a["mean_rmse"][m]] for m in a["mean_rmse"]]
+    rows += [[ORDER_LABELS.get(k, k)] + [_ordering_cell(o, i) for i in range(AXES)] for k, o in a["orderings"].items()]
+    out += table(["", "East", "North", "Up"], rows)
+    return out
+
+
+def lag_study() -> list[str]:
+    base, lags = load("smoothing_seeds.json"), [load("smoothing_lag5.json"), load("smoothing_lag10.json")]
+    out = section("Fixed-lag window (lag study)", ".venv/bin/python benchmarks/seeds_smoothing.py --seeds default,11,12 --lag 5 --methods ukf,fixed-lag "
+                  "--out benchmarks/results/smoothing_lag5.json",
+                  {"smoothing_seeds.json (2 s)": base["provenance"], "smoothing_lag5.json": lags[0]["provenance"], "smoothing_lag10.json": lags[1]["provenance"]}, " (and the same with `--lag 10`)")
+    keys = {(c["scenario"], c["seed"]) for c in lags[0]["cases"]}
+    two = [c for c in base["cases"] if (c["scenario"], c["seed"]) in keys]  # the 2 s lag on the same cases
+    rows = []
+    for lag, cases in [(2.0, two)] + [(d["lag"], d["cases"]) for d in lags]:
+        cells = []
+        for i in range(AXES):
+            m, se = paired([c["methods"]["fixed-lag"]["rmse"][i] - c["methods"]["ukf"]["rmse"][i] for c in cases])
+            cells.append(f"{1000 * m:+.1f} +- {1000 * se:.1f}")
+        rows.append([f"{lag:g} s", str(len(cases))] + cells)
+    out += [f"Fixed lag minus UKF, RMSE per axis (mm, mean +- standard error over the same {len(keys)} cases; the 2 s row is taken "
+            "from the seed study's cases).", ""]
+    out += table(["lag", "cases", "East", "North", "Up"], rows)
+    out += ["", "The real-time factors of the 5 s and 10 s lags were not recorded in these JSONs (measured before the seed study kept them)."]
+    return out
+
+
+def compare() -> list[str]:
+    c = load("compare.json")
+    out = []
+    for scenario, entry in c.items():
+        s = entry["summary"]
+        out += section(f"Filter vs smoothers ({scenario}, seed {entry['seed']}, {entry['duration']:.0f} s, conic level)",
+                       f".venv/bin/python benchmarks/bench_compare.py --scenario {scenario} --seed {entry['seed']}",
+                       {f"compare.json[{scenario}]": entry["provenance"]}, " (the job `make demo` runs)")
+        out += ["Bird position error over the whole flight (cm). RMSE/sqrt(CRB) is the ratio to the Cramer-Rao bound of the batch "
+                f"graph linearized at the truth. Whole job (simulation included) {entry['total_wall_seconds']:.0f} s wall.", ""]
+        runs = {r["name"]: r for r in s["runs"]}
+        rows = []
+        for name, e in s["evaluations"].items():
+            r = runs[name]
+            rt = entry["duration"] / r["runtime"]
+            label = name + (" (2 s)" if name == "fixed-lag" else "")
+            rows.append([label, trio(e["me"], 2, 100), trio(e["sd"], 2, 100), trio(e["rmse"], 2, 100), trio(e["efficiency"], 2),
+                         f(100 * e["rmse_3d"], 2), f"{e['nees_mean']:.2f} [{e['nees_band'][0]:.2f}, {e['nees_band'][1]:.2f}]",
+                         f"{r['runtime']:.1f} / {r['cpu_time']:.1f}", f(rt, 0 if rt >= 10 else 1)])
+        out += table(["method", "ME E / N / U", "SD E / N / U", "RMSE E / N / U", "RMSE/sqrt(CRB) E / N / U", "3D RMSE", "NEES [95 % band]",
+                      "runtime wall / CPU (s)", "x real time"], rows)
+    return out
+
+
+ELLIPSE_SETS = {"rendered_patches": "rendered marker patches 200x200", "synthetic_patches": "synthetic patches 200x200 (marker and empty; rope, tilt, blur)",
+                "full_synthetic": "synthetic full 676x380", "rendered_full": "rendered full frames shrunk to 676x380",
+                "rendered_roi_camera": "rendered crops with the camera model (undistorted output)"}
+ELLIPSE_DETECTORS = {"fgloc": "fgloc", "fgloc_upsample2": "fgloc, LSD on the 2x image", "edge_drawing": "EdgeDrawing", "find_ellipses": "findEllipses"}
+
+
+def ellipse() -> list[str]:
+    e = load("ellipse.json")
+    out = section("Ellipse detector", ".venv/bin/python benchmarks/bench_ellipse.py [--stages]",
+                  {"ellipse.json": e["provenance"]}, ", then `make peers` for the OpenCV contrib rows")
+    out += [f"A target ring must be >= {100 * e['min_visible']:.0f} % unoccluded, semi-minor axis >= {e['min_semi_minor']:g} px, >= "
+            f"{100 * e['min_inside']:.0f} % inside the image; a match needs area IoU >= {e['overlap_threshold']:g}. CPU ms per image, one thread. "
+            "Peers: OpenCV contrib's `ximgproc.EdgeDrawing` ellipses and `ximgproc.findEllipses` on the same images.", ""]
+    rows = []
+    for key, sets in e["sets"].items():
+        for i, (det, s) in enumerate(sets.items()):
+            rows.append([ELLIPSE_SETS.get(key, key) if i == 0 else "", ELLIPSE_DETECTORS.get(det, det), str(s["images"]), f(s["precision"], 3),
+                         f(s["recall"], 3), f(s["f_measure"], 3), f(s["center_error_median"], 3), f(s["center_error_p90"], 3), f(s["cpu_median_ms"], 1)])
+    out += table(["set", "detector", "images", "P", "R", "F", "median centre err (px)", "p90 (px)", "CPU ms/image"], rows)
+    out += ["", "The detector is meant for full-resolution regions of interest (rings 20-26 px across), where the pipeline runs it; "
+            "whole frames shrunk to 676x380 leave rings too small for LSD segments."]
+    return out
+
+
+def tracking() -> list[str]:
+    t, v = load("tracking.json"), load("vision_pipeline.json")
+    out = section("Trackers and the video pipeline", ".venv/bin/python benchmarks/bench_tracking.py --e2e",
+                  {"tracking.json": t["provenance"], "vision_pipeline.json": v["provenance"]}, " (the OpenCV contrib rows: `make peers`)")
+    flights = list(t["ours"])
+    seg = t["segment"]
+    out += [f"Trackers initialised once on the truth box at {seg['start']:g} s of each flight and never re-detected, {seg['seconds']:g} s "
+            f"rendered segments (frames downscaled {seg['downscale']:g}x): first failure time (s) and FPS of the update alone (mean over flights).", ""]
+    any_ = next(iter(t["ours"].values()))
+    rows = [["segment length"] + [f(t["ours"][fl][next(iter(any_))]["sequence_time"], 1) for fl in flights] + [""]]
+    for group, prefix in (("ours", "fgloc "), ("peers", "cv2 ")):
+        table_ = t.get(group) or {}
+        names = list(dict.fromkeys(n for fl in flights for n in table_.get(fl, {})))
+        for n in names:
+            rows.append([prefix + n.upper()] + [f(table_[fl][n]["failure_time"], 1) for fl in flights] + [f(mean([table_[fl][n]["fps"] for fl in flights]), 0)])
+    out += table(["tracker"] + flights + ["FPS"], rows)
+    out += ["", "The cv2 MOSSE (legacy) tracker reports itself lost at once, so its FPS measures no tracking work.", ""]
+    out += ["Whole pipeline on the 2704x1520 video (decode + proposals/tracking + ROI ellipse detection), success rates against the "
+            "renderer's truth conics (VP: marker found, VP+ED: its ellipses too):", ""]
+    rows = []
+    for fl, r in v["flights"].items():
+        st = r["ms_per_frame_by_stage"]
+        fps = f(r["fps_median"], 0) + (f" (median of {', '.join(f(x, 0) for x in r['fps_all'])})" if len(r["fps_all"]) > 1 else "")
+        d = r["detection_only"]
+        rows.append([fl, f"{100 * r['vp']:.1f} %", f"{100 * r['vped']:.1f} %", str(r["wrong_conics"]), fps, f"{st['decode']:.1f} / {st['track']:.1f} / {st['detect']:.1f}",
+                     f"{100 * d['vped']:.1f} % at {f(d['fps_median'], 0)} frames/s"])
+    out += table(["flight", "VP", "VP+ED", "wrong conics", "frames/s", "ms/frame decode / track / detect", "detection only (no tracking): VP+ED"], rows)
+    e2e = v.get("end_to_end_flight2")
+    if e2e:
+        out += ["", "End to end on flight2: mean absolute error E / N / U (m) from conic-level measurements and from video through the vision "
+                "pipeline, and their ratio (video / conic level):", ""]
+        rows = [[est.upper() if est == "ukf" else est, trio(e2e["conics"][est]["me"], 3), trio(e2e["video"][est]["me"], 3), trio(e2e["ratio_me"][est], 2)]
+                for est in e2e["ratio_me"]]
+        out += table(["estimator", "conic-level", "video -> vision", "ratio"], rows)
+    return out
+
+
+def render_doc() -> str:
+    lines = ["# Results", "",
+             "<!-- Generated by benchmarks/make_results.py from benchmarks/results/*.json (`make results`); do not edit by hand. -->", "",
+             "Every table below is generated from a result JSON in `benchmarks/results/`. Each section names the command that writes "
+             "its JSON and the provenance recorded in it: the commit (`git describe --always --dirty`), the date (UTC) and the machine. "
+             "Results written before provenance was recorded carry the commit and date of the git commit that last wrote the file and "
+             "no machine. All were measured on a 2-core machine shared with other jobs: wall times are noisy, CPU times steadier. "
+             "Conic level means the simulator's conics (noisy edge points refitted); video means rendered frames through the vision pipeline. "
+             "How the figures evolved is in CHANGELOG.md."]
+    for part in (simulator, renderer, ukf_accuracy, ukf_bound, manifold_vs_vector, smoothers, seeds, lag_study, compare, ellipse, tracking):
+        lines += part()
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=OUT)
+    args = parser.parse_args()
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(render_doc())
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
