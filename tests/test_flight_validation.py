@@ -91,7 +91,7 @@ def make_flight() -> Flight:
     gyro = _body_rate(t_imu)
     R_GL = _integrate(t_imu, gyro)
     accel = np.einsum("nji,j->ni", R_GL, -GRAVITY)  # hanging still: a = R_LG (0 - g)
-    q_GL = so3.matrices_to_quaternions(R_GL)
+    q_GL = so3.matrix_to_quaternion(R_GL)
 
     t_master = np.arange(0.0, DURATION, 1.0 / 100.0)
     master_position = np.column_stack([2.0 * t_master, 0.5 * t_master, 30.0 + 0 * t_master])

@@ -1,4 +1,4 @@
-"""Properties of fgloc.base.geometry.so3: exp/log, hat/vee, Jacobians, quaternions, batch versions."""
+"""Properties of fgloc.base.geometry.so3: exp/log, hat/vee, Jacobians, quaternions, means, over stacks."""
 
 from __future__ import annotations
 
@@ -145,7 +145,7 @@ def test_quaternion_conventions_and_round_trip(q: np.ndarray) -> None:
     assert _is_rotation(R)
     unit = q / np.linalg.norm(q)
     # Hamilton scalar first == scipy's scalar-last convention after reordering.
-    np.testing.assert_allclose(R, Rotation.from_quat(unit[[1, 2, 3, 0]]).as_matrix(), atol=1e-14)
+    np.testing.assert_allclose(R, Rotation.from_quat(so3.wxyz_to_xyzw(unit)).as_matrix(), atol=1e-14)
     back = so3.matrix_to_quaternion(R)
     assert back[0] >= 0.0
     assert abs(np.linalg.norm(back) - 1.0) < 1e-14
@@ -174,18 +174,64 @@ batches = st.lists(rotation_vectors, min_size=1, max_size=6).map(np.array)
 
 @SETTINGS
 @given(batches)
-def test_batch_versions_agree(phis: np.ndarray) -> None:
-    Rs = so3.exp_batch(phis)
+def test_leading_dimensions_agree_with_single_elements(phis: np.ndarray) -> None:
+    """Every map over (N, ...) stacks equals the map of each element; (2, N, ...) keeps its shape."""
+    Rs = so3.exp(phis)
+    # The stacked exp is scipy's Rodrigues, the single one the closed form: equal to the last bits.
     np.testing.assert_allclose(Rs, np.array([so3.exp(p) for p in phis]), atol=1e-15)
-    np.testing.assert_allclose(so3.log_batch(Rs), np.array([so3.log(R) for R in Rs]), atol=0)
-    q = so3.matrices_to_quaternions(Rs)
-    np.testing.assert_allclose(q, np.array([so3.matrix_to_quaternion(R) for R in Rs]), atol=0)
-    np.testing.assert_allclose(so3.quaternions_to_matrices(q), np.array([so3.quaternion_to_matrix(x) for x in q]), atol=1e-15)
-    # Leading dimensions are kept.
+    np.testing.assert_array_equal(so3.log(Rs), np.array([so3.log(R) for R in Rs]))
+    np.testing.assert_array_equal(so3.hat(phis), np.array([so3.hat(p) for p in phis]))
+    np.testing.assert_array_equal(so3.vee(so3.hat(phis)), phis)
+    for jacobian in (so3.right_jacobian, so3.left_jacobian, so3.right_jacobian_inverse, so3.left_jacobian_inverse):
+        np.testing.assert_array_equal(jacobian(phis), np.array([jacobian(p) for p in phis]))
+    q = so3.matrix_to_quaternion(Rs)
+    np.testing.assert_array_equal(q, np.array([so3.matrix_to_quaternion(R) for R in Rs]))
+    np.testing.assert_array_equal(so3.quaternion_to_matrix(q), np.array([so3.quaternion_to_matrix(x) for x in q]))
+    np.testing.assert_array_equal(so3.project_to_so3(Rs), np.array([so3.project_to_so3(R) for R in Rs]))
     grid = phis[None].repeat(2, axis=0)
-    assert so3.exp_batch(grid).shape == grid.shape[:-1] + (3, 3)
-    assert so3.log_batch(so3.exp_batch(grid)).shape == grid.shape
-    assert so3.matrices_to_quaternions(so3.exp_batch(grid)).shape == grid.shape[:-1] + (4,)
+    R_grid = so3.exp(grid)
+    assert R_grid.shape == grid.shape[:-1] + (3, 3)
+    np.testing.assert_allclose(R_grid[1], Rs, atol=1e-15)
+    np.testing.assert_array_equal(so3.log(R_grid)[1], so3.log(R_grid[1]))
+    assert so3.matrix_to_quaternion(R_grid).shape == grid.shape[:-1] + (4,)
+    assert so3.right_jacobian(grid).shape == grid.shape[:-1] + (3, 3)
+
+
+@SETTINGS
+@given(batches)
+def test_group_laws_over_stacks(phis: np.ndarray) -> None:
+    """exp(phi) exp(-phi) = I, log(R^T) = -log(R) and exp(log(R)) = R, element by element."""
+    Rs = so3.exp(phis)
+    Rt = np.swapaxes(Rs, -1, -2)
+    np.testing.assert_allclose(Rs @ so3.exp(-phis), np.broadcast_to(np.eye(3), Rs.shape), atol=1e-14)
+    np.testing.assert_allclose(Rs @ Rt, np.broadcast_to(np.eye(3), Rs.shape), atol=1e-14)
+    np.testing.assert_allclose(so3.exp(so3.log(Rs)), Rs, atol=1e-14)
+    below_pi = np.linalg.norm(phis, axis=-1) < np.pi - 1e-6
+    np.testing.assert_allclose(so3.log(Rt)[below_pi], -so3.log(Rs)[below_pi], atol=1e-12)
+
+
+@SETTINGS
+@given(st.lists(quaternions, min_size=1, max_size=6).map(np.array))
+def test_scipy_order_helpers(q: np.ndarray) -> None:
+    """The scalar-last reordering is the one scipy reads, and the two helpers invert each other."""
+    xyzw = so3.wxyz_to_xyzw(q)
+    np.testing.assert_array_equal(xyzw[..., 3], q[..., 0])
+    np.testing.assert_array_equal(so3.xyzw_to_wxyz(xyzw), q)
+    np.testing.assert_array_equal(so3.wxyz_to_xyzw(q[0]), xyzw[0])
+    np.testing.assert_allclose(Rotation.from_quat(xyzw).as_matrix(), so3.quaternion_to_matrix(q), atol=1e-14)
+
+
+@SETTINGS
+@given(st.lists(moderate, min_size=2, max_size=6).map(np.array))
+def test_karcher_mean_is_stationary(phis: np.ndarray) -> None:
+    """The Karcher mean of rotations within 0.3 rad of a centre has a zero mean residual there."""
+    centre = so3.exp(np.array([0.3, -0.2, 0.5]))
+    rotations = centre[None] @ so3.exp(0.1 * phis / 3.0)
+    weights = np.full(len(phis), 1.0 / len(phis))
+    mean = so3.karcher_mean(rotations, weights, iterations=50)
+    assert _is_rotation(mean)
+    residual = weights @ so3.log(np.swapaxes(mean, -1, -2)[None] @ rotations)
+    assert np.linalg.norm(residual) < 1e-10
 
 
 @SETTINGS

@@ -8,7 +8,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fgloc.base.geometry import so3
-from fgloc.estimation.ukf import lie
 from fgloc.estimation.ukf.core import (
     Diagnostics,
     OutputKind,
@@ -70,11 +69,11 @@ def test_so3_weighted_mean_of_symmetric_set(axis, spread):
     rng = np.random.default_rng(0)
     offsets = rng.normal(size=(5, 3)) * spread
     rotations = np.array([center @ so3.exp(s * d) for d in offsets for s in (1.0, -1.0)])
-    mean = lie.weighted_mean(rotations, np.full(10, 0.1), initial=np.eye(3) if spread < 0.3 else None)
+    mean = so3.karcher_mean(rotations, np.full(10, 0.1), initial=np.eye(3) if spread < 0.3 else None)
     # Points symmetric in the tangent space at `center`: the Karcher mean is `center` to 2nd order.
     assert np.linalg.norm(so3.log(center.T @ mean)) < 0.05 * spread**2 + 1e-9
     # The first-order optimality condition holds exactly at the returned mean.
-    gradient = lie.log(np.einsum("ji,njk->nik", mean, rotations)).mean(axis=0)
+    gradient = so3.log(np.einsum("ji,njk->nik", mean, rotations)).mean(axis=0)
     assert np.linalg.norm(gradient) < 1e-9
 
 
@@ -82,16 +81,16 @@ def test_so3_mean_with_negative_weights_and_vectorized_maps():
     rng = np.random.default_rng(2)
     phi = rng.normal(size=(50, 3)) * np.r_[np.full(25, 1e-6), np.full(25, 2.0)][:, None]
     phi[0] = [np.pi - 1e-5, 0, 0]
-    R = lie.exp(phi)
+    R = so3.exp(phi)
     for k in range(50):
         np.testing.assert_allclose(R[k], so3.exp(phi[k]), atol=1e-12)
-        np.testing.assert_allclose(lie.log(R[k][None])[0], so3.log(R[k]), atol=1e-8)
+        np.testing.assert_allclose(so3.log(R[k][None])[0], so3.log(R[k]), atol=1e-8)
     w = sigma_weights(3, UnscentedParameters(0.5, 2.0, 0.0))
     center = so3.exp(np.array([0.3, -0.2, 1.0]))
     delta = np.vstack([np.zeros(3), 0.2 * np.eye(3), -0.2 * np.eye(3)])
     points = np.array([center @ so3.exp(d) for d in delta])
     assert w.wm[0] < 0
-    mean = lie.weighted_mean(points, w.wm)
+    mean = so3.karcher_mean(points, w.wm)
     assert np.linalg.norm(so3.log(center.T @ mean)) < 1e-9
 
 
@@ -104,7 +103,7 @@ def test_so3_output_update_matches_small_angle_linear_update():
     R = np.diag([1e-4, 1e-4, 1e-4])
     y = truth @ so3.exp(np.array([0.01, -0.01, 0.0]))
     state = State(truth[None].copy(), np.zeros(0))
-    h = lambda pts, v: np.einsum("sij,sjk->sik", pts.rotations[:, 0], lie.exp(v))  # noqa: E731
+    h = lambda pts, v: np.einsum("sij,sjk->sik", pts.rotations[:, 0], so3.exp(v))  # noqa: E731
     new, P_new, result = ukf.update(state, P, h, y, R, kind=OutputKind.SO3)
     K = P @ np.linalg.inv(P + R)
     expected = K @ np.array([0.01, -0.01, 0.0])

@@ -8,8 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fgloc.base.geometry import so3
-from fgloc.base.geometry.so3 import right_jacobian_batch
-from fgloc.estimation.ukf import lie
+from fgloc.base.geometry.so3 import right_jacobian
 from fgloc.estimation.ukf.core import (
     OutputKind,
     ProductSpace,
@@ -35,7 +34,7 @@ def test_sigma_mean_of_symmetric_set_is_its_centre(centre_phi, start_phi, spread
     # negative central weight) weights, from a start near it (the filter starts at the central point).
     rng = np.random.default_rng(seed)
     space = ProductSpace(2, 3)
-    centres = lie.exp(np.stack([centre_phi, -2.0 * centre_phi]))
+    centres = so3.exp(np.stack([centre_phi, -2.0 * centre_phi]))
     x = rng.normal(size=3)
     # A UKF sigma set: +-gamma (columns of a factor of P), so that sum_i w_i d_i d_i^T = P.
     n = space.dim
@@ -45,9 +44,9 @@ def test_sigma_mean_of_symmetric_set_is_its_centre(centre_phi, start_phi, spread
     P = spread**2 * (A @ A.T / n + 0.1 * np.eye(n))
     d = weights.gamma * np.linalg.cholesky(P).T
     xi = np.vstack([np.zeros(space.dim), d, -d])
-    rotations = np.stack([centres[None, j] @ lie.exp(xi[:, 3 * j : 3 * j + 3]) for j in range(2)], axis=1)
+    rotations = np.stack([centres[None, j] @ so3.exp(xi[:, 3 * j : 3 * j + 3]) for j in range(2)], axis=1)
     batch = SigmaBatch(rotations, x[None] + xi[:, 6:])
-    start = State(centres @ lie.exp(0.02 * np.stack([start_phi, -start_phi])), x + 0.3)
+    start = State(centres @ so3.exp(0.02 * np.stack([start_phi, -start_phi])), x + 0.3)
     mean = sigma_mean(batch, w, space, initial=start)
     for j in range(2):
         assert np.linalg.norm(so3.log(centres[j].T @ mean.rotations[j])) < 1e-8
@@ -66,7 +65,7 @@ def test_sigma_mean_of_rotations_about_one_axis_averages_the_angles(centre_phi, 
     w = np.array(raw_weights) / np.sum(raw_weights)
     theta = np.array(angles)
     C = so3.exp(centre_phi)
-    rotations = (C[None] @ lie.exp(theta[:, None] * a[None]))[:, None]
+    rotations = (C[None] @ so3.exp(theta[:, None] * a[None]))[:, None]
     mean = sigma_mean(SigmaBatch(rotations, np.zeros((5, 0))), w, ProductSpace(1, 0))
     expected = C @ so3.exp(float(w @ theta) * a)
     assert np.linalg.norm(so3.log(expected.T @ mean.rotations[0])) < 1e-8
@@ -81,12 +80,12 @@ def test_reset_jacobian_matches_a_numerical_one(xi_R, scale):
     J = reset_jacobian(xi, space)
     h = 1e-6
     numerical = np.zeros((space.dim, space.dim))
-    corrected = State(lie.exp(xi[None, :3]), xi[3:])
+    corrected = State(so3.exp(xi[None, :3]), xi[3:])
     for k in range(space.dim):
         e = np.zeros(space.dim)
         e[k] = h
-        plus = local(SigmaBatch(lie.exp((xi + e)[None, :3])[:, None], (xi + e)[None, 3:]), corrected, space)[0]
-        minus = local(SigmaBatch(lie.exp((xi - e)[None, :3])[:, None], (xi - e)[None, 3:]), corrected, space)[0]
+        plus = local(SigmaBatch(so3.exp((xi + e)[None, :3])[:, None], (xi + e)[None, 3:]), corrected, space)[0]
+        minus = local(SigmaBatch(so3.exp((xi - e)[None, :3])[:, None], (xi - e)[None, 3:]), corrected, space)[0]
         numerical[:, k] = (plus - minus) / (2 * h)
     np.testing.assert_allclose(J, numerical, atol=1e-7)
 
@@ -94,7 +93,7 @@ def test_reset_jacobian_matches_a_numerical_one(xi_R, scale):
 def test_batched_right_jacobian_equals_the_geometry_one():
     rng = np.random.default_rng(5)
     phi = rng.normal(size=(20, 3)) * np.r_[np.full(10, 1e-6), np.full(10, 1.5)][:, None]
-    J = right_jacobian_batch(phi)
+    J = right_jacobian(phi)
     for k in range(20):
         np.testing.assert_allclose(J[k], so3.right_jacobian(phi[k]), atol=1e-12)
 
@@ -105,7 +104,7 @@ def _rotation_problem(parameters: UnscentedParameters):
     state = State(so3.exp(np.array([0.2, -0.1, 0.4]))[None].copy(), np.zeros(0))
     P = np.diag([0.02, 0.03, 0.6])
     y = state.rotations[0] @ so3.exp(np.array([0.05, 0.1, 0.9]))
-    h = lambda pts, v: np.einsum("sij,sjk->sik", pts.rotations[:, 0], lie.exp(v))  # noqa: E731
+    h = lambda pts, v: np.einsum("sij,sjk->sik", pts.rotations[:, 0], so3.exp(v))  # noqa: E731
     return ukf, state, P, y, h
 
 

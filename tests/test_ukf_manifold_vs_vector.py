@@ -10,7 +10,8 @@ import pytest
 
 from evaluation import metrics
 from fgloc.estimation.measurements import MeasurementOptions
-from fgloc.estimation.ukf import FilterMethod, FilterOptions, lie, run_filter
+from fgloc.base.geometry import so3
+from fgloc.estimation.ukf import FilterMethod, FilterOptions, run_filter
 from fgloc.estimation.ukf.filter import initial_state, prepare
 from fgloc.estimation.ukf.slung_load import StateLayout
 
@@ -66,7 +67,7 @@ def test_initial_attitude_options(degraded_flight):
     perturbed = FilterOptions(initial_attitude_error=error, initial_attitude_sigma=0.5)
     mean1, P1 = initial_state(degraded_flight, schedule, layout, perturbed)
     # The error is a rotation about G's axes applied to the AHRS attitude.
-    np.testing.assert_allclose(mean1.rotations[0], lie.exp(np.array([error]))[0] @ mean0.rotations[0], atol=1e-12)
+    np.testing.assert_allclose(mean1.rotations[0], so3.exp(np.array([error]))[0] @ mean0.rotations[0], atol=1e-12)
     np.testing.assert_allclose(P1[:3, :3], 0.25 * np.eye(3), atol=1e-15)
     # The defaults leave the prior as it was: the AHRS attitude and its flight.yaml covariance.
     np.testing.assert_array_equal(FilterOptions().initial_attitude_error, (0.0, 0.0, 0.0))

@@ -28,6 +28,7 @@ from fgloc.base.flight import (
 )
 from fgloc.base.geometry.camera import PinholeCamera, intrinsics_from_fov
 from fgloc.base.geometry.frames import GeodeticOrigin
+from fgloc.base.geometry.so3 import xyzw_to_wxyz
 from fgloc.sim.world import World
 
 # Camera looking down: z_C = -z_B (optical axis), x_C = x_B (columns), y_C = -y_B (rows).
@@ -115,7 +116,7 @@ def demo_world(
     p_L = p_A + length * u
     heading = motion.heading + motion.heading_amplitude * np.sin(2 * np.pi * t / motion.heading_period)
     R_GL = _bird_rotation(u, heading)
-    to_q = lambda R: Rotation.from_matrix(R).as_quat()[:, [3, 0, 1, 2]]  # noqa: E731 - scalar first
+    to_q = lambda R: xyzw_to_wxyz(Rotation.from_matrix(R).as_quat())  # noqa: E731 - sign as scipy gives it
     return World(
         config=config,
         uav=PoseSeries(t, p_B, to_q(R_GB)),

@@ -22,18 +22,9 @@ import numpy as np
 from scipy.signal import lfilter
 from scipy.spatial.transform import Rotation
 
+from fgloc.base.geometry.so3 import exp, matrix_to_quaternion
+
 GRAVITY = np.array([0.0, 0.0, -9.80665])
-
-
-def matrices_to_quaternions(R: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) rotations to (N, 4) Hamilton scalar-first quaternions with ``qw >= 0`` (vectorized)."""
-    q = Rotation.from_matrix(R).as_quat()[:, [3, 0, 1, 2]]
-    return np.where(q[:, :1] < 0.0, -q, q)
-
-
-def quaternions_to_matrices(q: np.ndarray) -> np.ndarray:
-    """(N, 4) scalar-first quaternions to (N, 3, 3) rotations."""
-    return Rotation.from_quat(np.asarray(q)[:, [1, 2, 3, 0]]).as_matrix()
 
 
 def gauss_markov(rng: np.random.Generator, n: int, dt: float, sigma: np.ndarray | float, tau: float, dims: int = 3) -> np.ndarray:
@@ -159,14 +150,14 @@ def simulate_ahrs(rng: np.random.Generator, R_GL: np.ndarray, spec: AhrsSpec, pe
     """(N, 4) AHRS quaternions ``R_GL`` perturbed in G: ``exp([e_x, e_y, e_psi]) R_GL`` with
     correlated tilt errors and a slowly drifting heading error."""
     if perfect:
-        return matrices_to_quaternions(R_GL)
+        return matrix_to_quaternion(R_GL)
     n = len(R_GL)
     dt = 1.0 / spec.rate
     tilt = gauss_markov(rng, n, dt, np.radians(spec.roll_pitch_deg), spec.tilt_tau, dims=2)
     heading = gauss_markov(rng, n, dt, np.radians(spec.heading_deg), spec.heading_tau, dims=1)
     jitter = rng.standard_normal((n, 3)) * np.radians(spec.jitter_deg)
     error = np.column_stack([tilt, heading]) + jitter
-    return matrices_to_quaternions(Rotation.from_rotvec(error).as_matrix() @ R_GL)
+    return matrix_to_quaternion(exp(error) @ R_GL)
 
 
 def simulate_gnss_ins(
@@ -174,10 +165,10 @@ def simulate_gnss_ins(
 ) -> tuple[np.ndarray, np.ndarray]:
     """UAV GNSS/INS solution: (N, 3) positions and (N, 4) quaternions with time-correlated errors."""
     if perfect:
-        return p_B.copy(), matrices_to_quaternions(R_GB)
+        return p_B.copy(), matrix_to_quaternion(R_GB)
     n = len(p_B)
     dt = 1.0 / spec.rate
     position = p_B + gauss_markov(rng, n, dt, spec.position_sigma, spec.position_tau) + rng.standard_normal((n, 3)) * spec.position_white
     sig = np.radians([spec.roll_pitch_deg, spec.roll_pitch_deg, spec.heading_deg])
     error = gauss_markov(rng, n, dt, sig, spec.attitude_tau)
-    return position, matrices_to_quaternions(Rotation.from_rotvec(error).as_matrix() @ R_GB)
+    return position, matrix_to_quaternion(exp(error) @ R_GB)

@@ -44,6 +44,7 @@ from fgloc.base.flight import (
 )
 from fgloc.base.geometry.camera import PinholeCamera, intrinsics_from_fov
 from fgloc.base.geometry.frames import GeodeticOrigin
+from fgloc.base.geometry.so3 import matrix_to_quaternion
 from fgloc.sim.conic_sim import simulate_conics
 from fgloc.sim.dynamics import (
     PendulumForcing,
@@ -58,7 +59,6 @@ from fgloc.sim.scenarios import Scenario, load_scenario, validate_scenario
 from fgloc.sim.sensors import (
     gauss_markov,
     imu_increments,
-    matrices_to_quaternions,
     simulate_ahrs,
     simulate_gnss_ins,
     simulate_imu,
@@ -297,8 +297,8 @@ def simulate(
     p_BC_true = config.extrinsics.p_BC + hidden.lever_arm
     world = World(
         config=config,
-        uav=PoseSeries(t_grid, grid_B, matrices_to_quaternions(R_GB_grid)),
-        bird=PoseSeries(t_grid, p_L, matrices_to_quaternions(R_GL)),
+        uav=PoseSeries(t_grid, grid_B, matrix_to_quaternion(R_GB_grid)),
+        bird=PoseSeries(t_grid, p_L, matrix_to_quaternion(R_GL)),
         R_BC=R_BC_true,
         p_BC=p_BC_true,
         time_offset=hidden.time_offset,
@@ -332,7 +332,7 @@ def simulate(
     for k, axis in enumerate("xyz"):
         columns[f"ba_{axis}"] = imu.accel_bias[:, k]
     columns["swing"] = swing_angle(state.u[j_imu])
-    truth = Trajectory(t_imu, p_L[j_imu], matrices_to_quaternions(R_GL[j_imu]), v_L[j_imu], columns)
+    truth = Trajectory(t_imu, p_L[j_imu], matrix_to_quaternion(R_GL[j_imu]), v_L[j_imu], columns)
 
     flight = Flight(
         config=config,

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fgloc.base.flight import FlightConfig, PoseSeries, Ring
-from fgloc.base.geometry.so3 import quaternions_to_matrices
+from fgloc.base.geometry.so3 import quaternion_to_matrix
 
 
 def interpolate_poses(series: PoseSeries, t: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
@@ -35,7 +35,7 @@ def interpolate_poses(series: PoseSeries, t: np.ndarray | float) -> tuple[np.nda
     q1 = np.where(np.sum(q0 * q1, axis=1, keepdims=True) < 0.0, -q1, q1)
     q = (1.0 - fraction) * q0 + fraction * q1
     position = (1.0 - fraction) * series.position[index] + fraction * series.position[index + 1]
-    return quaternions_to_matrices(q), position
+    return quaternion_to_matrix(q), position
 
 
 @dataclass(frozen=True)

@@ -50,7 +50,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from fgloc.base.flight import Flight, FlightConfig, Ring
-from fgloc.base.geometry.so3 import hat_batch
+from fgloc.base.geometry.so3 import hat
 
 # Median of the chi-square distribution with 3 degrees of freedom: the ring-disagreement statistic
 # with unit edge noise divided by it gives sigma^2.
@@ -397,7 +397,7 @@ def _attitude_normals(flight: Flight, t: np.ndarray) -> tuple[np.ndarray, np.nda
     a, g = flight.config.ahrs, flight.config.gnss
     S_theta = np.diag([a.roll_pitch_sigma**2 + g.roll_pitch_sigma**2, a.roll_pitch_sigma**2 + g.roll_pitch_sigma**2,
                        a.heading_sigma**2 + g.heading_sigma**2])
-    H = hat_batch(z_G)
+    H = hat(z_G)
     S_G = H @ S_theta @ np.swapaxes(H, 1, 2)
     return np.einsum("nij,nj->ni", R_CG, z_G), R_CG @ S_G @ np.swapaxes(R_CG, 1, 2)
 

@@ -19,7 +19,7 @@ from scipy.stats import chi2
 
 from factors.common import RobustKernel
 from factors.gauss_markov import gauss_markov_parameters
-from fgloc.base.geometry.so3 import exp_batch, hat_batch
+from fgloc.base.geometry.so3 import exp, hat
 from fgloc.estimation.smoothing.graph import FlightGraph, robust_threshold
 from fgloc.estimation.smoothing.options import MeasurementKind
 
@@ -155,7 +155,7 @@ class VectorizedFactors:
         sdel = g["delay"] + tau
         M = g["R_CG"] + tau[:, None, None] * g["W"]
         omega = g["omega"]
-        D = g["dR"] @ exp_batch(tau[:, None] * omega)  # the bird's turn over delay, then over tau
+        D = g["dR"] @ exp(tau[:, None] * omega)  # the bird's turn over delay, then over tau
         rm = np.einsum("nij,nj->ni", D, t_F)
         q = p + sdel[:, None] * v + np.einsum("nij,nj->ni", R, rm) - g["p_C"] + e - tau[:, None] * g["u"]
         c = np.einsum("nij,nj->ni", M, q) + dt
@@ -164,8 +164,8 @@ class VectorizedFactors:
         n = np.einsum("nij,nj->ni", M, RnL)
         MR = M @ R
         MRD = MR @ D
-        c_pose = np.concatenate([-MR @ hat_batch(rm), MR], axis=2)
-        n_pose = np.concatenate([-MR @ hat_batch(nL), np.zeros_like(MR)], axis=2)
+        c_pose = np.concatenate([-MR @ hat(rm), MR], axis=2)
+        n_pose = np.concatenate([-MR @ hat(nL), np.zeros_like(MR)], axis=2)
         c_vel = sdel[:, None, None] * M
         c_marker = MRD
         c_tau = (np.einsum("nij,nj->ni", g["W"], q) + np.einsum("nij,nj->ni", M, v - g["u"])

@@ -38,8 +38,7 @@ from typing import Callable
 import numpy as np
 
 from fgloc.base.errors import EstimationError
-from fgloc.base.geometry.so3 import right_jacobian_batch
-from fgloc.estimation.ukf import lie
+from fgloc.base.geometry import so3
 
 log = logging.getLogger(__name__)
 
@@ -91,7 +90,7 @@ def retract(state: State, xi: np.ndarray, space: ProductSpace) -> SigmaBatch:
     # rows that move them pay for exp.
     moving = np.flatnonzero(np.any(rot != 0.0, axis=(1, 2)))
     if len(moving):
-        rotations[moving] = state.rotations[None] @ lie.exp(rot[moving])
+        rotations[moving] = state.rotations[None] @ so3.exp(rot[moving])
     return SigmaBatch(rotations, state.vector[None, :] + xi[:, nr:])
 
 
@@ -107,7 +106,7 @@ def local(batch: SigmaBatch, mean: State, space: ProductSpace) -> np.ndarray:
         out[:, :nr] = 0.0
         if len(moved):
             relative = np.swapaxes(mean.rotations, -1, -2)[None] @ batch.rotations[moved]
-            out[moved, :nr] = lie.log(relative).reshape(len(moved), nr)
+            out[moved, :nr] = so3.log(relative).reshape(len(moved), nr)
     return out
 
 
@@ -142,7 +141,7 @@ class UnscentedParameters:
 def sigma_mean(batch: SigmaBatch, weights: np.ndarray, space: ProductSpace, initial: State | None = None,
                iterations: int = 10, tolerance: float = 1e-12) -> State:
     """Weighted intrinsic mean of a sigma batch on ``SO(3)^a x R^b``: for each rotation factor the
-    weighted Karcher mean ``argmin_R sum_i w_i |log(R^T R_i)|^2`` (:func:`lie.weighted_mean`, started
+    weighted Karcher mean ``argmin_R sum_i w_i |log(R^T R_i)|^2`` (:func:`so3.karcher_mean`, started
     at ``initial``, default the first point), for the vector part ``sum_i w_i x_i``. The product
     metric separates the factors, so these together minimize ``sum_i w_i |chi_i (-) chi_bar|^2``.
     ``weights`` (S,) must sum to one (negative entries, as UKF weights have, are allowed)."""
@@ -154,7 +153,7 @@ def sigma_mean(batch: SigmaBatch, weights: np.ndarray, space: ProductSpace, init
         if np.all(R_j == start.rotations[j][None]):
             rotations[j] = start.rotations[j]  # every point agrees: nothing to average
         else:
-            rotations[j] = lie.weighted_mean(R_j, weights, initial=start.rotations[j], iterations=iterations,
+            rotations[j] = so3.karcher_mean(R_j, weights, initial=start.rotations[j], iterations=iterations,
                                              tolerance=tolerance)
     return State(rotations, weights @ batch.vector)
 
@@ -168,7 +167,7 @@ def reset_jacobian(xi: np.ndarray, space: ProductSpace) -> np.ndarray:
     xi = np.asarray(xi, dtype=float)
     J = np.eye(space.dim)
     if space.n_rot:
-        blocks = right_jacobian_batch(xi[: 3 * space.n_rot].reshape(space.n_rot, 3))
+        blocks = so3.right_jacobian(xi[: 3 * space.n_rot].reshape(space.n_rot, 3))
         for j in range(space.n_rot):
             J[3 * j : 3 * j + 3, 3 * j : 3 * j + 3] = blocks[j]
     return J
@@ -364,7 +363,7 @@ class UnscentedFilter:
             rot = delta[1 : N + 1, :nr].reshape(N, self.space.n_rot, 3)
             moving = np.flatnonzero(np.any(rot != 0.0, axis=(1, 2)))
             if len(moving):
-                E = lie.exp(rot[moving])
+                E = so3.exp(rot[moving])
                 rotations[1 + moving] = mean.rotations[None] @ E
                 rotations[N + 1 + moving] = mean.rotations[None] @ np.swapaxes(E, -1, -2)
         points = SigmaBatch(rotations, mean.vector[None, :] + delta[:, nr:n])
@@ -415,9 +414,9 @@ class UnscentedFilter:
         w, delta, points, noise = self._sigma(mean, P, R, "update")
         Y = h(points, noise)
         if kind is OutputKind.SO3:
-            y_bar = lie.weighted_mean(Y, w.wm, initial=Y[0])
-            eps_y = lie.log(np.swapaxes(y_bar, -1, -2)[None] @ Y)
-            innovation = lie.log(y_bar.T @ np.asarray(y))
+            y_bar = so3.karcher_mean(Y, w.wm, initial=Y[0])
+            eps_y = so3.log(np.swapaxes(y_bar, -1, -2)[None] @ Y)
+            innovation = so3.log(y_bar.T @ np.asarray(y))
         else:
             y_bar = w.wm @ Y
             eps_y = Y - y_bar

@@ -48,7 +48,8 @@ from scipy.stats import chi2
 
 from fgloc.base.errors import EstimationError
 from fgloc.base.flight import Flight, Trajectory
-from fgloc.base.geometry.so3 import hat_batch
+from fgloc.base.geometry import so3
+from fgloc.base.geometry.so3 import hat
 from fgloc.estimation.measurements import (
     CALIBRATED_FIXES,
     PRIORS,
@@ -59,7 +60,6 @@ from fgloc.estimation.measurements import (
     fiducial_fixes,
     fiducial_to_global,
 )
-from fgloc.estimation.ukf import lie
 from fgloc.estimation.ukf.core import Diagnostics, State, UnscentedFilter, UnscentedParameters
 from fgloc.estimation.ukf.slung_load import (
     GRAVITY,
@@ -266,12 +266,12 @@ def build_schedule(flight: Flight, fixes: list[FiducialFix], options: FilterOpti
     h = 0.01
     R_a, p_a = flight.master.interpolate(fix_t - h)
     R_b, p_b = flight.master.interpolate(fix_t + h)
-    omega_B = lie.log(np.einsum("nji,njk->nik", R_a, R_b)) / (2 * h)
+    omega_B = so3.log(np.einsum("nji,njk->nik", R_a, R_b)) / (2 * h)
     omega_C = omega_B @ config.extrinsics.R_BC  # rows R_CB omega_B
     v_B = (p_b - p_a) / (2 * h)
     # Attitude error (B frame) moves a fix by R_CB hat(R_BG d) dtheta with d = p_F - p_B.
     d_B = (fix_y - t_CB) @ config.extrinsics.R_BC.T
-    J_att = np.einsum("ij,njk->nik", config.extrinsics.R_BC.T, hat_batch(d_B))
+    J_att = np.einsum("ij,njk->nik", config.extrinsics.R_BC.T, hat(d_B))
     gnss = config.gnss
     S_att = np.diag([gnss.roll_pitch_sigma**2, gnss.roll_pitch_sigma**2, gnss.heading_sigma**2])
     S_pB_fix = np.einsum("ni,ij->nij", _master_sigma(flight, fix_t) ** 2, np.eye(3))
@@ -294,7 +294,7 @@ def build_schedule(flight: Flight, fixes: list[FiducialFix], options: FilterOpti
     flat = np.concatenate(members)
     owner = np.repeat(np.arange(len(members)), [len(idx) for idx in members])
     all_delta = fix_t[flat] - group_t[owner]
-    all_E = lie.exp(flight.imu.gyro[sample[owner]] * all_delta[:, None])
+    all_E = so3.exp(flight.imu.gyro[sample[owner]] * all_delta[:, None])
     starts = np.concatenate([[0], np.cumsum([len(idx) for idx in members])])
     groups = []
     for g, idx in enumerate(members):
@@ -392,7 +392,7 @@ def initial_state(flight: Flight, schedule: Schedule, layout: StateLayout, optio
     k = schedule.marker_index[fix.marker]
     R0 = Rotation.from_quat(flight.ahrs.quaternion[:, [1, 2, 3, 0]])
     i = int(np.clip(np.searchsorted(flight.ahrs.t, fix.t), 0, len(flight.ahrs.t) - 1))
-    R_GL = lie.exp(np.asarray(options.initial_attitude_error, float)[None])[0] @ R0[i].as_matrix()
+    R_GL = so3.exp(np.asarray(options.initial_attitude_error, float)[None])[0] @ R0[i].as_matrix()
     R_CG, t_CB, p_B = schedule.fix_R_CG[0], schedule.fix_t_CB[0], schedule.fix_p_B[0]
     tf_nominal = [np.asarray(m.t_LF, float) for m in config.markers]
     p_F = fiducial_to_global(R_CG, t_CB, p_B, fix.position_C)
@@ -410,7 +410,7 @@ def initial_state(flight: Flight, schedule: Schedule, layout: StateLayout, optio
     sdt2, stf2 = options.initial_dt_sigma**2, options.initial_tf_sigma**2
     R_GC = R_CG.T
     # p_L = p_B + R_GC (y - t_CB - dt) - R_GL exp(theta) tf_k, linearized.
-    J_theta = R_GL @ hat_batch(tf_nominal[k])  # d p_L / d theta
+    J_theta = R_GL @ hat(tf_nominal[k])  # d p_L / d theta
     P[th, th] = S_theta
     P[p, p] = R_GC @ fix.covariance_C @ R_GC.T + sdt2 * np.eye(3) + stf2 * np.eye(3) + J_theta @ S_theta @ J_theta.T
     P[p, th] = J_theta @ S_theta
@@ -509,7 +509,7 @@ def consider_covariance(flight: Flight, t: np.ndarray, position: np.ndarray) -> 
         sigma[:, k] = np.interp(t, master.t, column) if column is not None else gnss.position_sigma
     S = np.einsum("ni,ij->nij", sigma**2, np.eye(3))
     _, p_B = master.interpolate(t)
-    lever = hat_batch(position - p_B)
+    lever = hat(position - p_B)
     S_att = np.diag([gnss.roll_pitch_sigma**2, gnss.roll_pitch_sigma**2, gnss.heading_sigma**2])
     return S + np.einsum("nij,jk,nlk->nil", lever, S_att, lever)
 

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fgloc.base.flight import ImuSeries
-from fgloc.estimation.ukf import lie
+from fgloc.base.geometry import so3
 from fgloc.estimation.ukf.core import ProductSpace, SigmaBatch
 
 GRAVITY = np.array([0.0, 0.0, -9.80665])
@@ -158,7 +158,7 @@ def preintegrate(imu: ImuSeries, epochs: np.ndarray) -> Preintegrated:
         acc = np.einsum("kij,kj->ki", dR, A[:, j])
         dp += dv * h[:, None] + 0.5 * acc * (h * h)[:, None]
         dv += acc * h[:, None]
-        dR = dR @ lie.exp(W[:, j] * h[:, None])
+        dR = dR @ so3.exp(W[:, j] * h[:, None])
     return Preintegrated(dR, dv, dp, np.diff(epochs))
 
 
@@ -174,14 +174,14 @@ def process(points: SigmaBatch, noise: np.ndarray, layout: StateLayout, dR: np.n
     if layout.imu_bias:
         b = layout.bias
         b_g, b_a = x[:, b : b + 3], x[:, b + 3 : b + 6]
-        dR = dR[None] @ lie.exp(-b_g * T)
+        dR = dR[None] @ so3.exp(-b_g * T)
         dv = dv[None] - b_a * T
         dp = dp[None] - 0.5 * b_a * T * T
     RdR = R @ dR
     new_R = RdR.copy()
     turning = np.flatnonzero(np.any(n_theta != 0.0, axis=1))  # only gyro-noise sigma points
     if len(turning):
-        new_R[turning] = RdR[turning] @ lie.exp(n_theta[turning])
+        new_R[turning] = RdR[turning] @ so3.exp(n_theta[turning])
     v = x[:, 3:6]
     out = x.copy()
     # [R dv | R dp] in one product, then the accel noise rotated by R dR.
@@ -212,7 +212,7 @@ def rope_model(points: SigmaBatch, noise: np.ndarray, p_A: np.ndarray) -> np.nda
 def ahrs_model(points: SigmaBatch, noise: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
     """Paper's ``y_R = log(R_bar^T R_GL)`` plus noise: (S, 3)."""
     relative = R_ref.T[None] @ points.rotations[:, 0]
-    return lie.log(relative) + noise
+    return so3.log(relative) + noise
 
 
 def frame_model(points: SigmaBatch, noise: np.ndarray, slots: list[int], delta: np.ndarray, E: np.ndarray,
