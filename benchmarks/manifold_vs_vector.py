@@ -75,6 +75,7 @@ from evaluation import metrics  # noqa: E402
 from evaluation.tables import summarize  # noqa: E402
 from fgloc.base.flight import load_flight, save_flight  # noqa: E402
 from evaluation.metrics import interpolate_trajectory  # noqa: E402
+from fgloc.base.geometry.so3 import wxyz_to_xyzw  # noqa: E402
 from fgloc.estimation.ukf import FilterMethod, FilterOptions, run_filter  # noqa: E402
 from fgloc.estimation.ukf.core import PropagatedMean, UnscentedParameters  # noqa: E402
 from provenance import provenance  # noqa: E402  (benchmarks/provenance.py: commit, machine, date)
@@ -147,8 +148,8 @@ def heading_error_deg(trajectory, truth) -> np.ndarray:
     reference = interpolate_trajectory(truth, trajectory.t[inside])
     from scipy.spatial.transform import Rotation
 
-    D = (Rotation.from_quat(trajectory.quaternion[inside][:, [1, 2, 3, 0]])
-         * Rotation.from_quat(reference.quaternion[:, [1, 2, 3, 0]]).inv()).as_matrix()
+    D = (Rotation.from_quat(wxyz_to_xyzw(trajectory.quaternion[inside]))
+         * Rotation.from_quat(wxyz_to_xyzw(reference.quaternion)).inv()).as_matrix()
     return np.degrees(np.arctan2(D[:, 1, 0] - D[:, 0, 1], D[:, 0, 0] + D[:, 1, 1]))
 
 

@@ -16,6 +16,7 @@ from scipy.spatial.transform import Rotation, Slerp
 from scipy.stats import chi2
 
 from fgloc.base.flight import POSITION_COLUMNS, Trajectory
+from fgloc.base.geometry.so3 import wxyz_to_xyzw, xyzw_to_wxyz
 
 AXES = ("east", "north", "up")
 
@@ -42,8 +43,8 @@ def interpolate_trajectory(trajectory: Trajectory, t: np.ndarray) -> Trajectory:
     velocity, columns and std, slerp in rotation."""
     t = np.clip(np.asarray(t, dtype=float), trajectory.t[0], trajectory.t[-1])
     lin = lambda values: np.interp(t, trajectory.t, values)  # noqa: E731
-    slerp = Slerp(trajectory.t, Rotation.from_quat(trajectory.quaternion[:, [1, 2, 3, 0]]))
-    q = slerp(t).as_quat()[:, [3, 0, 1, 2]]
+    slerp = Slerp(trajectory.t, Rotation.from_quat(wxyz_to_xyzw(trajectory.quaternion)))
+    q = xyzw_to_wxyz(slerp(t).as_quat())
     return Trajectory(
         t=t,
         position=np.column_stack([lin(trajectory.position[:, k]) for k in range(3)]),
@@ -61,8 +62,8 @@ def align(estimate: Trajectory, truth: Trajectory) -> AlignedErrors:
         raise ValueError("estimate and truth do not overlap in time")
     t = estimate.t[mask]
     reference = interpolate_trajectory(truth, t)
-    R_est = Rotation.from_quat(estimate.quaternion[mask][:, [1, 2, 3, 0]])
-    R_true = Rotation.from_quat(reference.quaternion[:, [1, 2, 3, 0]])
+    R_est = Rotation.from_quat(wxyz_to_xyzw(estimate.quaternion[mask]))
+    R_true = Rotation.from_quat(wxyz_to_xyzw(reference.quaternion))
     rotation = (R_true.inv() * R_est).as_rotvec()
     velocity = None
     if estimate.velocity is not None and reference.velocity is not None:

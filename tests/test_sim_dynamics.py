@@ -123,7 +123,7 @@ def test_perfect_flight_has_no_hidden_effects(perfect_flight2):
     truth = sim.flight.truth
     assert all(np.all(truth.columns[f"b{s}_{a}"] == 0.0) for s in "ga" for a in "xyz")
     R_ahrs = sim.flight.ahrs.rotations()
-    R_true = Rotation.from_quat(truth.quaternion[::2][:, [1, 2, 3, 0]]).as_matrix()
+    R_true = Rotation.from_quat(so3.wxyz_to_xyzw(truth.quaternion[::2])).as_matrix()
     assert np.abs(R_ahrs - R_true).max() < 1e-9
     assert config.metadata["perfect"] is True
     # Perfect conics are the exact ones (visibility rules still apply, no random misses).

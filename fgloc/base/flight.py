@@ -38,6 +38,7 @@ from scipy.spatial.transform import Rotation, Slerp
 from fgloc.base.errors import FlightFormatError, OutputExistsError
 from fgloc.base.geometry.camera import PinholeCamera
 from fgloc.base.geometry.frames import GeodeticOrigin
+from fgloc.base.geometry.so3 import wxyz_to_xyzw
 
 SCHEMA_VERSION = 1
 
@@ -242,13 +243,13 @@ class PoseSeries:
 
     def rotations(self) -> np.ndarray:
         """(N, 3, 3) rotation matrices ``R_GX``."""
-        return Rotation.from_quat(self.quaternion[:, [1, 2, 3, 0]]).as_matrix()
+        return Rotation.from_quat(wxyz_to_xyzw(self.quaternion)).as_matrix()
 
     def interpolate(self, t: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
         """Pose at times ``t``: rotations (M, 3, 3) by slerp, positions (M, 3) linearly. Times
         outside the series are clamped to its ends."""
         times = np.clip(np.atleast_1d(np.asarray(t, dtype=float)), self.t[0], self.t[-1])
-        slerp = Slerp(self.t, Rotation.from_quat(self.quaternion[:, [1, 2, 3, 0]]))
+        slerp = Slerp(self.t, Rotation.from_quat(wxyz_to_xyzw(self.quaternion)))
         position = np.column_stack([np.interp(times, self.t, self.position[:, k]) for k in range(3)])
         return slerp(times).as_matrix(), position
 
@@ -276,7 +277,7 @@ class AttitudeSeries:
         return len(self.t)
 
     def rotations(self) -> np.ndarray:
-        return Rotation.from_quat(self.quaternion[:, [1, 2, 3, 0]]).as_matrix()
+        return Rotation.from_quat(wxyz_to_xyzw(self.quaternion)).as_matrix()
 
 
 @dataclass
@@ -341,7 +342,7 @@ class Trajectory:
         return len(self.t)
 
     def rotations(self) -> np.ndarray:
-        return Rotation.from_quat(self.quaternion[:, [1, 2, 3, 0]]).as_matrix()
+        return Rotation.from_quat(wxyz_to_xyzw(self.quaternion)).as_matrix()
 
     def to_frame(self) -> pd.DataFrame:
         """A DataFrame with the file's column names."""
@@ -634,7 +635,7 @@ def check_gyro_units(imu: ImuSeries, ahrs: AttitudeSeries, imu_path: Path | str 
     if len(imu) < 2 or len(ahrs) < 2 or end - start < _UNIT_MIN_WINDOWS * _UNIT_WINDOW:
         return
     edges = np.arange(start, end + 1e-9, _UNIT_WINDOW)
-    attitude = Slerp(ahrs.t, Rotation.from_quat(ahrs.quaternion[:, [1, 2, 3, 0]]))(edges)
+    attitude = Slerp(ahrs.t, Rotation.from_quat(wxyz_to_xyzw(ahrs.quaternion)))(edges)
     ahrs_angle = (attitude[:-1].inv() * attitude[1:]).magnitude()
     # Trapezoidal integral of the body rate; over a short window it is the rotation vector of R_L0L1.
     steps = np.diff(imu.t)[:, None] * 0.5 * (imu.gyro[1:] + imu.gyro[:-1])

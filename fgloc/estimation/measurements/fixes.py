@@ -50,7 +50,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from fgloc.base.flight import Flight, FlightConfig, Ring
-from fgloc.base.geometry.so3 import hat
+from fgloc.base.geometry.so3 import hat, wxyz_to_xyzw
 
 # Median of the chi-square distribution with 3 degrees of freedom: the ring-disagreement statistic
 # with unit edge noise divided by it gives sigma^2.
@@ -388,7 +388,7 @@ def _attitude_normals(flight: Flight, t: np.ndarray) -> tuple[np.ndarray, np.nda
     ahrs = flight.ahrs
     times = np.clip(t, ahrs.t[0], ahrs.t[-1])
     if len(ahrs.t) > 1:
-        R_GL = Slerp(ahrs.t, Rotation.from_quat(ahrs.quaternion[:, [1, 2, 3, 0]]))(times).as_matrix()
+        R_GL = Slerp(ahrs.t, Rotation.from_quat(wxyz_to_xyzw(ahrs.quaternion)))(times).as_matrix()
     else:
         R_GL = np.repeat(ahrs.rotations()[:1], len(t), axis=0)
     R_GB, _ = flight.master.interpolate(t)

@@ -80,7 +80,7 @@ def _slerp(trajectory: Trajectory, t: np.ndarray) -> np.ndarray:
     from scipy.spatial.transform import Rotation, Slerp
 
     times = np.clip(t, trajectory.t[0], trajectory.t[-1])
-    return Slerp(trajectory.t, Rotation.from_quat(trajectory.quaternion[:, [1, 2, 3, 0]]))(times).as_matrix()
+    return Slerp(trajectory.t, Rotation.from_quat(so3.wxyz_to_xyzw(trajectory.quaternion)))(times).as_matrix()
 
 
 def _column(columns: dict[str, np.ndarray] | None, name: str, k: int, default: float) -> float:

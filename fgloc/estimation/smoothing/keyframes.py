@@ -116,7 +116,7 @@ def ahrs_rotations(flight: Flight, t: np.ndarray) -> np.ndarray:
     """AHRS ``R_GL`` (N, 3, 3) at times ``t`` by slerp (clamped to the series' ends)."""
     ahrs = flight.ahrs
     times = np.clip(np.atleast_1d(t), ahrs.t[0], ahrs.t[-1])
-    return Slerp(ahrs.t, Rotation.from_quat(ahrs.quaternion[:, [1, 2, 3, 0]]))(times).as_matrix()
+    return Slerp(ahrs.t, Rotation.from_quat(so3.wxyz_to_xyzw(ahrs.quaternion)))(times).as_matrix()
 
 
 def keyframe_times(flight: Flight, stride: int = 1) -> np.ndarray:

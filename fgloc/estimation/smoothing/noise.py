@@ -21,6 +21,7 @@ from scipy.spatial.transform import Rotation, Slerp
 from scipy.stats import chi2
 
 from fgloc.base.flight import Flight
+from fgloc.base.geometry.so3 import wxyz_to_xyzw
 from fgloc.estimation.measurements import FiducialFix
 
 GRAVITY = np.array([0.0, 0.0, -9.80665])
@@ -73,5 +74,5 @@ def _imu_acceleration(flight: Flight, t: np.ndarray) -> np.ndarray:
     imu, ahrs = flight.imu, flight.ahrs
     f_L = np.column_stack([np.interp(t, imu.t, imu.accel[:, k]) for k in range(3)])
     times = np.clip(t, ahrs.t[0], ahrs.t[-1])
-    R_GL = Slerp(ahrs.t, Rotation.from_quat(ahrs.quaternion[:, [1, 2, 3, 0]]))(times).as_matrix()
+    R_GL = Slerp(ahrs.t, Rotation.from_quat(wxyz_to_xyzw(ahrs.quaternion)))(times).as_matrix()
     return np.einsum("nij,nj->ni", R_GL, f_L) + GRAVITY
