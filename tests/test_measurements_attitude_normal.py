@@ -11,13 +11,11 @@ from hypothesis import strategies as st
 
 from fgloc.base.flight import AttitudeSeries, Ring
 from fgloc.base.geometry import so3
-from fgloc.base.geometry.conics import circle_to_normalized_conic
-from fgloc.estimation.measurements import (
+from fgloc.base.geometry.conics import circle_centre_given_normal, circle_poses_batch, circle_to_normalized_conic
+from fgloc.estimation.measurements.fixes import (
     MeasurementOptions,
     NormalResolution,
     NormalSource,
-    circle_centre_given_normal,
-    circle_poses_batch,
     fiducial_fixes,
 )
 from synthetic_flight import conic_series, make_config, marker_circles, minimal_flight, ring_conic

@@ -9,20 +9,17 @@ from hypothesis import strategies as st
 
 from fgloc.base.flight import Ring
 from fgloc.base.geometry import so3
-from fgloc.base.geometry.conics import circle_poses_from_conic, circle_to_normalized_conic
-from fgloc.estimation.measurements import (
+from fgloc.base.geometry.conics import circle_poses_batch, circle_poses_from_conic, circle_to_normalized_conic, conic_to_theta, theta_to_conic
+from fgloc.estimation.measurements.fixes import (
     MeasurementOptions,
     NormalResolution,
     RingConflict,
     attach_point,
     calibrate_edge_noise,
     camera_pose,
-    circle_poses_batch,
-    conic_to_theta,
     fiducial_fixes,
     fiducial_to_global,
     predict_fiducial,
-    theta_to_conic,
 )
 from synthetic_flight import conic_series, make_config, marker_circles, minimal_flight, ring_conic
 

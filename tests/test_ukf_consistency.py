@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 
 from fgloc.base.flight import correlated_sample_factor, read_trajectory, save_flight
 from fgloc.estimation.ukf import FilterMethod, FilterOptions, run_filter
-from fgloc.estimation.ukf.filter import (
+from fgloc.estimation.ukf.noise import (
     ahrs_covariance,
     bias_equivalent_densities,
     bias_window,

@@ -12,7 +12,8 @@ from evaluation import metrics
 from fgloc.estimation.measurements import MeasurementOptions
 from fgloc.base.geometry import so3
 from fgloc.estimation.ukf import FilterMethod, FilterOptions, run_filter
-from fgloc.estimation.ukf.filter import initial_state, prepare
+from fgloc.estimation.ukf.initialization import initial_state
+from fgloc.estimation.ukf.schedule import prepare
 from fgloc.estimation.ukf.slung_load import StateLayout
 
 DEGRADED = Path(__file__).resolve().parents[1] / "benchmarks" / "flight3_degraded_ahrs.yaml"

@@ -142,7 +142,7 @@ def run_method(flight: Flight, method: Method, measurement: str, filter_options=
     start, cpu_start = time.perf_counter(), time.process_time()
     try:
         if method in (Method.UKF, Method.UKF_BIAS):
-            from fgloc.estimation.ukf.filter import FilterMethod, FilterOptions, run_filter
+            from fgloc.estimation.ukf import FilterMethod, FilterOptions, run_filter
 
             result = run_filter(flight, FilterMethod(method.value), filter_options or FilterOptions(), progress=report)
             counts = {"used": result.used, "gated": result.gated, "forced": result.forced, "edge_noise_px": result.edge_noise_px}
@@ -210,7 +210,7 @@ def compare(
     smoothers' vision factor, ``position`` (marker-centre fixes, the filter's measurement) or
     ``conic`` (direct conic factor); the UKF always uses fixes. ``use_video``: :class:`VideoMode`
     or a bool. ``progress(stage, fraction)`` with stages vision, ukf, fixed-lag, batch, bound,
-    report. ``filter_options``/``smoother_options``: :class:`fgloc.estimation.ukf.filter.FilterOptions` and
+    report. ``filter_options``/``smoother_options``: :class:`fgloc.estimation.ukf.options.FilterOptions` and
     :class:`fgloc.estimation.smoothing.SmootherOptions` (defaults when None). ``bound``: compute the
     Cramer-Rao bound (needs truth).
     Raises :class:`FlightFormatError` for an unreadable flight, :class:`OutputExistsError` for an

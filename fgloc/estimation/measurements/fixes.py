@@ -1,4 +1,4 @@
-"""Fiducial fixes from ring conics, and the geometry the filter and the smoother share.
+"""Fiducial fixes from ring conics (the front end every estimator shares), and the fix geometry.
 
 Shared API (used by the UKF in :mod:`fgloc.estimation.ukf` and by the factor-graph smoother; keep it stable,
 extend only by adding optional fields/arguments):
@@ -14,7 +14,7 @@ extend only by adding optional fields/arguments):
 
 Per frame and marker (paper section III-B-1):
 
-1. ``Q = K^T C K`` for each ring; both circle poses per ring (Kanatani; ``circle_poses_batch``).
+1. ``Q = K^T C K`` for each ring; both circle poses per ring (Kanatani; :func:`fgloc.base.geometry.conics.circle_poses_batch`).
 2. Sign disambiguation: with two markers in the frame, the pair of outer-ring solutions whose
    normals agree best (paper). With one marker, the solution closest to that marker's most recent
    resolved normal (within ``options.temporal_window``); otherwise the two solutions are averaged and
@@ -50,6 +50,14 @@ import numpy as np
 from scipy.stats import chi2
 
 from fgloc.base.flight import Flight, FlightConfig, Ring
+from fgloc.base.geometry.conics import (
+    circle_centre_given_normal,
+    circle_poses_batch,
+    conic_to_theta,
+    ellipse_information,
+    tangent_basis,
+    theta_to_conic,
+)
 from fgloc.base.geometry.so3 import hat, wxyz_to_xyzw
 
 # Median of the chi-square distribution with 3 degrees of freedom: the ring-disagreement statistic
@@ -219,135 +227,6 @@ def fiducial_to_global(R_CG: np.ndarray, t_CB: np.ndarray, p_B: np.ndarray, posi
     return p_B + np.einsum("...ji,...j->...i", R_CG, y)
 
 
-# --------------------------------------------------------------------------------------------
-# Batched conic geometry
-
-
-def circle_poses_batch(Q: np.ndarray, radius: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Both circle poses for each of (N, 3, 3) normalized-camera conics: centres (N, 2, 3) and unit
-    normals (N, 2, 3), the same two solutions and conventions as
-    :func:`fgloc.base.geometry.conics.circle_poses_from_conic` (``p_z > 0``, ``n_z < 0``). Rows that are
-    not images of a circle come back NaN."""
-    Q = np.asarray(Q, dtype=float)
-    Q = 0.5 * (Q + np.swapaxes(Q, -1, -2))
-    Q = Q / np.linalg.norm(Q, axis=(-2, -1), keepdims=True)
-    w, V = np.linalg.eigh(Q)
-    # Two positive eigenvalues required; flip the sign of conics with one.
-    flip = np.sum(w > 0.0, axis=-1) == 1
-    w = np.where(flip[:, None], -w[:, ::-1], w)
-    V = np.where(flip[:, None, None], V[:, :, ::-1], V)
-    valid = (w[:, 2] >= w[:, 1]) & (w[:, 1] > 0.0) & (w[:, 0] < 0.0)
-    l1, l2, l3 = w[:, 2], w[:, 1], w[:, 0]
-    v1, v3 = V[:, :, 2], V[:, :, 0]
-    span = np.where(valid, l1 - l3, 1.0)
-    alpha = np.sqrt(np.clip(l1 - l2, 0.0, None) / span)
-    beta = np.sqrt(np.clip(l2 - l3, 0.0, None) / span)
-    scale = np.asarray(radius, dtype=float) / np.sqrt(np.where(valid, -l1 * l3, 1.0))
-    centers = np.empty((len(Q), 2, 3))
-    normals = np.empty((len(Q), 2, 3))
-    for k, s2 in enumerate((1.0, -1.0)):
-        n = alpha[:, None] * v1 + s2 * beta[:, None] * v3
-        p = scale[:, None] * (l3[:, None] * alpha[:, None] * v1 + s2 * l1[:, None] * beta[:, None] * v3)
-        toward = np.where(n[:, 2] > 0.0, -1.0, 1.0)[:, None]
-        n, p = n * toward, p * toward
-        p = p * np.where(p[:, 2] < 0.0, -1.0, 1.0)[:, None]
-        normals[:, k] = n / np.linalg.norm(n, axis=-1, keepdims=True)
-        centers[:, k] = p
-    centers[~valid] = np.nan
-    normals[~valid] = np.nan
-    return centers, normals
-
-
-def _tangent_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Two unit vectors (N, 3) orthogonal to the unit vectors ``n`` (N, 3) and to each other:
-    ``a = n x h / |n x h|`` with ``h`` the x axis (the y axis where ``n`` is near x), ``b = n x a``."""
-    helper = np.where(np.abs(n[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
-    a = np.cross(n, helper)
-    a /= np.linalg.norm(a, axis=-1, keepdims=True)
-    return a, np.cross(n, a)
-
-
-def circle_centre_given_normal(Q: np.ndarray, normal: np.ndarray, radius: np.ndarray) -> np.ndarray:
-    """Centre (N, 3) of the circle of radius ``radius`` (N,) whose plane has the unit normal
-    ``normal`` (N, 3, camera frame) in the cone of each normalized-camera conic ``Q`` (N, 3, 3).
-
-    The image of the centre is the pole of the plane's vanishing line ``n``: ``c ~ Q^-1 n``. On the
-    plane ``n . X = -h`` the centre is ``X0 = -h Q^-1 n / (n^T Q^-1 n)`` and the cone cuts the conic
-    ``[u v] M [u v]^T = -X0^T Q X0`` (``M = E^T Q E``, ``E`` a basis of the plane), whose
-    area-equivalent radius is ``h / sqrt(-n^T Q^-1 n sqrt(det M))``; equating it with ``radius``
-    gives ``h``. Exact for the true normal (the same centre as Kanatani's solution); a slightly
-    wrong normal (the section is then an ellipse) moves the centre by an amount odd in the normal's
-    error (~1 mm at 7 m for 0.2 deg), so an independent zero-mean normal error adds no bias. Rows
-    where no such section exists come back NaN."""
-    Q = 0.5 * (Q + np.swapaxes(Q, -1, -2))
-    Q = Q / np.linalg.norm(Q, axis=(-2, -1), keepdims=True)
-    n = np.asarray(normal, dtype=float)
-    n = n / np.linalg.norm(n, axis=-1, keepdims=True)
-    Qi = np.linalg.inv(Q)
-    Qin = np.einsum("nij,nj->ni", Qi, n)
-    q = np.einsum("ni,ni->n", n, Qin)
-    sign = np.where(q < 0.0, 1.0, -1.0)  # the conic's sign for which n^T Q^-1 n < 0
-    Q, Qin, q = Q * sign[:, None, None], Qin * sign[:, None], q * sign
-    E = np.stack(_tangent_basis(n), axis=2)
-    M = np.swapaxes(E, 1, 2) @ Q @ E
-    det = np.linalg.det(M)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        h = np.asarray(radius, dtype=float) * np.sqrt(-q * np.sqrt(np.where(det > 0.0, det, np.nan)))
-        X0 = (-h / q)[:, None] * Qin
-    X0 = X0 * np.where(X0[:, 2:3] < 0.0, -1.0, 1.0)
-    X0[~np.all(np.isfinite(X0), axis=1)] = np.nan
-    return X0
-
-
-def conic_to_theta(C: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) ellipse conics to ``theta = (c_u, c_v, A11, A12, A22)`` with
-    ``(x - c)^T A (x - c) = 1`` (px, 1/px^2). Non-ellipses give NaN rows."""
-    C = np.asarray(C, dtype=float)
-    A0 = C[:, :2, :2]
-    det = A0[:, 0, 0] * A0[:, 1, 1] - A0[:, 0, 1] ** 2
-    ok = det > 0.0
-    safe = np.where(ok[:, None, None], A0, np.eye(2))
-    c = -np.linalg.solve(safe, C[:, :2, 2:3])[:, :, 0]
-    f_center = C[:, 2, 2] + np.einsum("ni,ni->n", C[:, :2, 2], c)
-    ok &= f_center * A0[:, 0, 0] < 0.0
-    A = safe / np.where(ok, -f_center, 1.0)[:, None, None]
-    theta = np.column_stack([c, A[:, 0, 0], A[:, 0, 1], A[:, 1, 1]])
-    theta[~ok] = np.nan
-    return theta
-
-
-def theta_to_conic(theta: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`conic_to_theta` (unnormalized conics, (N, 3, 3))."""
-    c = theta[:, :2]
-    A = np.empty((len(theta), 2, 2))
-    A[:, 0, 0], A[:, 0, 1], A[:, 1, 0], A[:, 1, 1] = theta[:, 2], theta[:, 3], theta[:, 3], theta[:, 4]
-    C = np.empty((len(theta), 3, 3))
-    C[:, :2, :2] = A
-    Ac = np.einsum("nij,nj->ni", A, c)
-    C[:, :2, 2] = C[:, 2, :2] = -Ac
-    C[:, 2, 2] = np.einsum("ni,ni->n", c, Ac) - 1.0
-    return C
-
-
-def ellipse_information(theta: np.ndarray, spacing_px: float = 1.0, samples: int = 64) -> np.ndarray:
-    """Fisher information (N, 5, 5) of ``theta`` for unit edge-point noise (1 px, isotropic) with one
-    edge point every ``spacing_px`` along the perimeter (see the module docstring)."""
-    A = np.empty((len(theta), 2, 2))
-    A[:, 0, 0], A[:, 0, 1], A[:, 1, 0], A[:, 1, 1] = theta[:, 2], theta[:, 3], theta[:, 3], theta[:, 4]
-    w, U = np.linalg.eigh(A)  # A = U diag(w) U^T, semi-axes 1/sqrt(w)
-    axes = 1.0 / np.sqrt(np.clip(w, 1e-300, None))
-    s = np.linspace(0.0, 2.0 * np.pi, samples, endpoint=False)
-    local = np.stack([np.cos(s)[None] * axes[:, :1], np.sin(s)[None] * axes[:, 1:]], -1)  # (N, S, 2)
-    d = np.einsum("nij,nsj->nsi", U, local)  # x - c
-    tangent_local = np.stack([-np.sin(s)[None] * axes[:, :1], np.cos(s)[None] * axes[:, 1:]], -1)
-    arc = np.linalg.norm(tangent_local, axis=-1) * (2.0 * np.pi / samples)  # perimeter per sample
-    weight = arc / spacing_px  # edge points represented by each sample
-    grad = 2.0 * np.einsum("nij,nsj->nsi", A, d)
-    dF = np.stack([-grad[..., 0], -grad[..., 1], d[..., 0] ** 2, 2.0 * d[..., 0] * d[..., 1], d[..., 1] ** 2], -1)
-    g = dF / np.linalg.norm(grad, axis=-1, keepdims=True)
-    return np.swapaxes(g * weight[..., None], 1, 2) @ g
-
-
 def _ring_geometry(conics: np.ndarray, radii: np.ndarray, K: np.ndarray, spacing_px: float):
     """Poses, unit-noise position covariances and centre rows of (N,3,3) pixel conics."""
     theta = conic_to_theta(conics)
@@ -424,7 +303,7 @@ def _attitude_geometry(conics: np.ndarray, radii: np.ndarray, normals: np.ndarra
         jac[:, :, k] = (plus - minus) / (2.0 * step[:, k, None])
     cov = np.nan_to_num(jac @ cov_theta @ np.swapaxes(jac, 1, 2), nan=0.0)
     # Normal error: two tangent directions, central differences of the centre.
-    e1, e2 = _tangent_basis(normals)
+    e1, e2 = tangent_basis(normals)
     T = np.stack([e1, e2], axis=2)  # (N, 3, 2)
     eps = 1e-4
     J_n = np.zeros((len(theta), 3, 2))
@@ -641,7 +520,7 @@ def _calibrate(p: np.ndarray, S_unit: np.ndarray, scale: np.ndarray, present: np
         return (float(brentq(ratio, 1e-4, 1e3)) if ratio(1e-4) > 0.0 > ratio(1e3) else float(np.sqrt(np.median(stats) / _CHI2_3_MEDIAN))), float(bias)
     u = s0 + s1
     u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-300)
-    P = np.stack(_tangent_basis(u), axis=2)  # (G, 3, 2) across the line of sight
+    P = np.stack(tangent_basis(u), axis=2)  # (G, 3, 2) across the line of sight
     PT = np.swapaxes(P, 1, 2)
     d_across = np.einsum("gji,gj->gi", P, d)
     Su_across, Sb_across = PT @ Su @ P, PT @ Sb @ P

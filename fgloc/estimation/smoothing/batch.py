@@ -20,28 +20,16 @@ in the graph's size), but the vision factors' own Python bodies cost 100-200 us 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
 
 import gtsam
 import numpy as np
 
 from fgloc.estimation.smoothing.options import BatchSolver
+from fgloc.estimation.smoothing.report import BatchReport
+from fgloc.estimation.smoothing.sparse_lm import optimize_sparse
 
 _LAMBDA_INITIAL = 1e-4
 _LAMBDA_MIN, _LAMBDA_MAX = 1e-10, 1e10
-
-
-@dataclass
-class BatchReport:
-    """How the optimization went: iterations, initial and final graph error, converged or not."""
-
-    iterations: int = 0
-    initial_error: float = float("nan")
-    final_error: float = float("nan")
-    converged: bool = False
-    solver: str = ""
-    seconds: float = 0.0
-    errors: list[float] = field(default_factory=list)
 
 
 def optimize_batch(
@@ -73,8 +61,6 @@ def solve_batch(graph, initial: gtsam.Values, options) -> tuple[gtsam.Values, Ba
     ``options.solver`` (see the module docstring): the one place the batch solver is chosen."""
     solver = BatchSolver(options.solver)
     if solver is BatchSolver.SPARSE_LM:
-        from fgloc.estimation.smoothing.sparse_lm import optimize_sparse
-
         return optimize_sparse(graph, initial, options.max_iterations, options.relative_tolerance)
     return optimize_batch(graph.full_graph(initial), initial, graph.ordering(), solver, options.max_iterations, options.relative_tolerance)
 

@@ -18,7 +18,7 @@ import scipy.sparse as sp
 from threadpoolctl import threadpool_limits
 from scipy.linalg import LinAlgError, cho_solve_banded, cholesky_banded
 
-from fgloc.estimation.smoothing.batch import BatchReport
+from fgloc.estimation.smoothing.report import BatchReport
 from fgloc.estimation.smoothing.graph import FlightGraph
 from fgloc.estimation.smoothing.vectorized import Block, VectorizedFactors, gather
 

@@ -1,7 +1,8 @@
 """Baseline the paper argues against: the same filter with the attitude as an additive quaternion.
 
-Everything but the attitude parametrization is shared with :mod:`fgloc.estimation.ukf.filter` (schedule,
-initialization, measurement models, noise, gating, output). The state is the plain vector
+Everything but the attitude parametrization is shared with the manifold filter: it is the other driver
+of the run loop (:mod:`fgloc.estimation.ukf.loop`: schedule, initialization, measurement models, noise,
+gating, output). The state is the plain vector
 ``x = [q(4), p, v, l, dt, tf_1..m]`` in R^(14 + 3m), filtered by filterpy's
 ``UnscentedKalmanFilter`` with ``MerweScaledSigmaPoints``: sigma points are ``x +- columns`` (a
 perturbed quaternion is not a rotation until re-normalized), the mean is the weighted arithmetic
@@ -14,32 +15,23 @@ posterior, as in the manifold filter.
 
 from __future__ import annotations
 
-import time
 from typing import Callable
 
 import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 from filterpy.kalman.unscented_transform import unscented_transform
 
+from fgloc.base.errors import EstimationError
 from fgloc.base.flight import Flight
 from fgloc.base.geometry.so3 import matrix_to_quaternion, quaternion_to_matrix
 from fgloc.estimation.ukf.core import Diagnostics, SigmaBatch, robust_cholesky
-from fgloc.estimation.ukf.filter import (
-    FilterMethod,
-    FilterOptions,
-    FilterResult,
-    MeasurementKind,
-    _Gate,
-    _Tally,
-    ahrs_covariance,
-    consider_covariance,
-    frame_blocks,
-    initial_state,
-    prepare,
-    process_noise,
-    trajectory_from_samples,
-)
-from fgloc.estimation.ukf.slung_load import GRAVITY, StateLayout, ahrs_model, frame_model
+from fgloc.estimation.ukf.initialization import initial_state
+from fgloc.estimation.ukf.loop import UpdateOutcome, run_loop
+from fgloc.estimation.ukf.noise import process_noise
+from fgloc.estimation.ukf.options import FilterMethod, FilterOptions, FilterResult
+from fgloc.estimation.ukf.schedule import Schedule
+from fgloc.estimation.ukf.slung_load import GRAVITY, StateLayout
+from fgloc.estimation.ukf.updates import Update
 
 _JITTER = 1e-12
 
@@ -82,43 +74,31 @@ def _robust_sqrt(diagnostics: Diagnostics) -> Callable[[np.ndarray], np.ndarray]
     return lambda P: robust_cholesky(P + _JITTER * np.eye(len(P)), diagnostics, "vector baseline").T
 
 
-def run_vector_filter(flight: Flight, options: FilterOptions = FilterOptions(),
-                      progress: Callable[[float], None] | None = None) -> FilterResult:
-    """The additive-quaternion UKF (filterpy) on the same schedule and measurements as
-    :func:`fgloc.estimation.ukf.filter.run_manifold_filter`."""
-    started = time.perf_counter()
-    fixes, schedule = prepare(flight, options)
-    layout = StateLayout(flight.config.marker_ids)
-    noise = process_noise(flight, options)
-    mean0, P0 = initial_state(flight, schedule, layout, options)
-    q0 = matrix_to_quaternion(mean0.rotations[0])
-    n_vec = layout.space.n_vec
-    dim_x = 4 + n_vec
-    # Tangent (theta, vector) -> (q, vector): dq = Xi(q) dtheta / 2.
-    J0 = np.zeros((dim_x, layout.dim))
-    J0[:4, :3] = 0.5 * xi_matrix(q0)
-    J0[4:, 3:] = np.eye(n_vec)
-    diagnostics = Diagnostics()
-    u = options.unscented
-    points = MerweScaledSigmaPoints(dim_x, alpha=u.alpha, beta=u.beta, kappa=u.kappa, sqrt_method=_robust_sqrt(diagnostics))
+class VectorDriver:
+    """The additive-quaternion state ``x = [q, p, v, l, dt, tf...]`` in filterpy's
+    ``UnscentedKalmanFilter``; read out in the manifold layout (``dtheta = 2 Xi^T dq``)."""
 
-    def fx(x: np.ndarray, dt: float, dR=None, dv=None, dp=None) -> np.ndarray:
-        q = x[:4] / np.linalg.norm(x[:4])
-        R = quaternion_to_matrix(q)
-        out = x.copy()
-        out[:4] = matrix_to_quaternion(R @ dR)
-        if out[:4] @ q < 0.0:
-            out[:4] = -out[:4]  # stay on the sigma point's hemisphere: the mean is arithmetic
-        v = x[7:10]
-        out[7:10] = v + GRAVITY * dt + R @ dv
-        out[4:7] = x[4:7] + v * dt + 0.5 * GRAVITY * dt * dt + R @ dp
-        return out
+    def __init__(self, flight: Flight, schedule: Schedule, options: FilterOptions):
+        self.layout = layout = StateLayout(flight.config.marker_ids)
+        self.noise = process_noise(flight, options)
+        mean0, P0 = initial_state(flight, schedule, layout, options)
+        q0 = matrix_to_quaternion(mean0.rotations[0])
+        self.n_vec = n_vec = layout.space.n_vec
+        self.dim_x = dim_x = 4 + n_vec
+        # Tangent (theta, vector) -> (q, vector): dq = Xi(q) dtheta / 2.
+        J0 = np.zeros((dim_x, layout.dim))
+        J0[:4, :3] = 0.5 * xi_matrix(q0)
+        J0[4:, 3:] = np.eye(n_vec)
+        self.diagnostics = Diagnostics()
+        u = options.unscented
+        self.points = MerweScaledSigmaPoints(dim_x, alpha=u.alpha, beta=u.beta, kappa=u.kappa,
+                                             sqrt_method=_robust_sqrt(self.diagnostics))
+        self.ukf = UnscentedKalmanFilter(dim_x=dim_x, dim_z=3, dt=0.0, hx=lambda x: x[4:7], fx=_fx, points=self.points)
+        self.ukf.x = np.concatenate([q0, mean0.vector])
+        self.ukf.P = J0 @ P0 @ J0.T + _JITTER * np.eye(dim_x)
 
-    ukf = UnscentedKalmanFilter(dim_x=dim_x, dim_z=3, dt=0.0, hx=lambda x: x[4:7], fx=fx, points=points)
-    ukf.x = np.concatenate([q0, mean0.vector])
-    ukf.P = J0 @ P0 @ J0.T + _JITTER * np.eye(dim_x)
-
-    def process_covariance(q: np.ndarray, T: float) -> np.ndarray:
+    def process_covariance(self, q: np.ndarray, T: float) -> np.ndarray:
+        dim_x, noise = self.dim_x, self.noise
         Q = np.zeros((dim_x, dim_x))
         Xi = xi_matrix(q)
         Q[:4, :4] = 0.25 * noise.gyro**2 * T * (Xi @ Xi.T)
@@ -131,16 +111,29 @@ def run_vector_filter(flight: Flight, options: FilterOptions = FilterOptions(),
         Q[14:, 14:] = noise.tf**2 * T * np.eye(dim_x - 14)
         return Q + _JITTER * np.eye(dim_x)
 
-    def gated_update(hx: Callable[[np.ndarray], np.ndarray], z: np.ndarray, R: np.ndarray,
-                     blocks: list[np.ndarray], gates: list[float | None]):
+    def propagate(self, T: float, dR: np.ndarray, dv: np.ndarray, dp: np.ndarray) -> None:
+        ukf = self.ukf
+        ukf.Q = self.process_covariance(ukf.x[:4] / np.linalg.norm(ukf.x[:4]), T)
+        ukf.predict(dt=T, dR=dR, dv=dv, dp=dp)
+        ukf.x, ukf.P = _normalized(ukf.x, ukf.P)
+
+    def vector(self) -> np.ndarray:
+        return self.ukf.x[4:]
+
+    def update(self, update: Update) -> UpdateOutcome:
         """Redraw sigma points, gate blocks on their marginal NIS, update with the rest."""
+        ukf, points = self.ukf, self.points
+        z, R = update.y, update.R
+        blocks = [np.arange(len(z))] if update.blocks is None else update.blocks
+        zero = np.zeros((1, len(z)))
+        hx = lambda x: update.model(_batch(x), zero)[0]  # noqa: E731
         ukf.sigmas_f = points.sigma_points(ukf.x, ukf.P)
         sigmas_h = np.atleast_2d([hx(s) for s in ukf.sigmas_f])
         zp, S = unscented_transform(sigmas_h, points.Wm, points.Wc, R)
         nu = z - zp
         nis_list, rejected_list = [], []
         keep = np.zeros(len(z), bool)
-        for index, threshold in zip(blocks, gates):
+        for index, threshold in zip(blocks, update.gates):
             value = float(nu[index] @ np.linalg.solve(S[np.ix_(index, index)], nu[index]))
             rejected = threshold is not None and not value <= threshold
             nis_list.append(value)
@@ -151,60 +144,37 @@ def run_vector_filter(flight: Flight, options: FilterOptions = FilterOptions(),
             ukf._dim_z = len(sel)
             ukf.update(z[sel], R=R[np.ix_(sel, sel)], hx=lambda x: hx(x)[sel])
             ukf.x, ukf.P = _normalized(ukf.x, ukf.P)
-        return nis_list, rejected_list, bool(keep.any())
+        return UpdateOutcome(nis_list, rejected_list, bool(keep.any()))
 
-    gate = _Gate(options)
-    tally = _Tally(gate)
-    n_out = len(schedule.output_t)
-    out_R = np.zeros((n_out, 3, 3))
-    out_x = np.zeros((n_out, n_vec))
-    out_P = np.zeros((n_out, layout.dim, layout.dim))
-    pre = schedule.preintegrated
-    t_CB = schedule.fix_t_CB[0]
-    n_epochs = len(schedule.epochs)
-    report_every = max(1, n_epochs // 200)
-    for e in range(n_epochs):
-        if e > 0:
-            T = float(pre.T[e - 1])
-            ukf.Q = process_covariance(ukf.x[:4] / np.linalg.norm(ukf.x[:4]), T)
-            ukf.predict(dt=T, dR=pre.dR[e - 1], dv=pre.dv[e - 1], dp=pre.dp[e - 1])
-            ukf.x, ukf.P = _normalized(ukf.x, ukf.P)
-        t = float(schedule.epochs[e])
-        for action in schedule.actions[e]:
-            if action.kind == "output":
-                q = ukf.x[:4] / np.linalg.norm(ukf.x[:4])
-                out_R[action.index] = quaternion_to_matrix(q)
-                out_x[action.index] = ukf.x[4:]
-                J = np.zeros((layout.dim, dim_x))
-                J[:3, :4] = 2.0 * xi_matrix(q).T  # dtheta = 2 Xi^T dq
-                J[3:, 4:] = np.eye(n_vec)
-                out_P[action.index] = J @ ukf.P @ J.T
-            elif action.kind == "frame":
-                group = schedule.groups[action.index]
-                frame = frame_blocks(schedule, group, ukf.x[7:10], ukf.x[4:7], options, gate)
-                zero = np.zeros((1, len(frame.y)))
-                hx = lambda x, g=group, R_CG=frame.R_CG, p_B=frame.p_B: frame_model(  # noqa: E731
-                    _batch(x), zero, g.slots, g.delta, g.E, g.accel, R_CG, t_CB, p_B, g.p_A)[0]
-                nis_list, rejected_list, accepted = gated_update(hx, frame.y, frame.R, frame.blocks, frame.gates)
-                for stream, kind, nis, rejected in zip(frame.streams, frame.kinds, nis_list, rejected_list):
-                    tally.record(t, stream, kind.value, nis, rejected, accepted)
-            else:
-                R_ref = schedule.ahrs_R[action.index]
-                zero = np.zeros((1, 3))
-                hx = lambda x, R_ref=R_ref: ahrs_model(_batch(x), zero, R_ref)[0]  # noqa: E731
-                R = ahrs_covariance(flight, R_ref, options)
-                nis_list, rejected_list, accepted = gated_update(hx, np.zeros(3), R, [np.arange(3)], [gate.threshold("ahrs", 3)])
-                tally.record(t, "ahrs", MeasurementKind.AHRS.value, nis_list[0], rejected_list[0], accepted)
-        if not np.all(np.isfinite(ukf.x)) or not np.all(np.isfinite(ukf.P)):
-            from fgloc.base.errors import EstimationError
+    def read_out(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        x = self.ukf.x
+        q = x[:4] / np.linalg.norm(x[:4])
+        J = np.zeros((self.layout.dim, self.dim_x))
+        J[:3, :4] = 2.0 * xi_matrix(q).T  # dtheta = 2 Xi^T dq
+        J[3:, 4:] = np.eye(self.n_vec)
+        return quaternion_to_matrix(q), x[4:], J @ self.ukf.P @ J.T
 
+    def check(self, t: float) -> None:
+        if not np.all(np.isfinite(self.ukf.x)) or not np.all(np.isfinite(self.ukf.P)):
             raise EstimationError(f"vector baseline diverged at t = {t:.2f} s")
-        if progress is not None and (e % report_every == 0 or e == n_epochs - 1):
-            progress((e + 1) / n_epochs)
-    consider = consider_covariance(flight, schedule.output_t, out_x[:, 0:3]) if options.master_consider else None
-    trajectory, P_pos = trajectory_from_samples(flight, schedule.output_t, out_R, out_x, out_P, consider)
-    return FilterResult(
-        trajectory=trajectory, method=FilterMethod.UKF_VECTOR, used=tally.used, gated=tally.gated, forced=tally.forced,
-        runtime=time.perf_counter() - started, position_covariance=P_pos, diagnostics=diagnostics,
-        edge_noise_px=fixes[0].edge_noise_px, updates=tally.updates,
-    )
+
+
+def _fx(x: np.ndarray, dt: float, dR=None, dv=None, dp=None) -> np.ndarray:
+    """The IMU process on the additive-quaternion state (filterpy's ``fx``)."""
+    q = x[:4] / np.linalg.norm(x[:4])
+    R = quaternion_to_matrix(q)
+    out = x.copy()
+    out[:4] = matrix_to_quaternion(R @ dR)
+    if out[:4] @ q < 0.0:
+        out[:4] = -out[:4]  # stay on the sigma point's hemisphere: the mean is arithmetic
+    v = x[7:10]
+    out[7:10] = v + GRAVITY * dt + R @ dv
+    out[4:7] = x[4:7] + v * dt + 0.5 * GRAVITY * dt * dt + R @ dp
+    return out
+
+
+def run_vector_filter(flight: Flight, options: FilterOptions = FilterOptions(),
+                      progress: Callable[[float], None] | None = None) -> FilterResult:
+    """The additive-quaternion UKF (filterpy) on the same schedule and measurements as
+    :func:`fgloc.estimation.ukf.manifold.run_manifold_filter`."""
+    return run_loop(flight, options, FilterMethod.UKF_VECTOR, lambda schedule: VectorDriver(flight, schedule, options), progress)

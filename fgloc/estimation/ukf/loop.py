@@ -1,0 +1,97 @@
+"""The one run loop of the filters over a schedule, and the interface a filter implements for it.
+
+The loop walks the schedule's epochs: propagate with the IMU increments since the previous epoch,
+then the epoch's actions in order (frame and AHRS updates, output samples of the posterior), with
+one gate and one tally for every filter. A filter (:class:`FilterDriver`) only says how it
+propagates, how it applies an :class:`~fgloc.estimation.ukf.updates.Update`, and how its state
+reads out in the manifold layout.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Callable, Protocol
+
+import numpy as np
+
+from fgloc.base.flight import Flight
+from fgloc.estimation.ukf.core import Diagnostics
+from fgloc.estimation.ukf.gating import Gate, Tally
+from fgloc.estimation.ukf.noise import consider_covariance
+from fgloc.estimation.ukf.options import FilterMethod, FilterOptions, FilterResult
+from fgloc.estimation.ukf.output import trajectory_from_samples
+from fgloc.estimation.ukf.schedule import Schedule, Step, prepare
+from fgloc.estimation.ukf.slung_load import StateLayout
+from fgloc.estimation.ukf.updates import UKF_KINDS, UPDATES, Update
+
+
+@dataclass
+class UpdateOutcome:
+    """What an update did per block: its NIS, whether its gate rejected it, and whether any block
+    was applied."""
+
+    nis: list[float]
+    rejected: list[bool]
+    accepted: bool
+
+
+class FilterDriver(Protocol):
+    """One filter under the run loop."""
+
+    diagnostics: Diagnostics
+    layout: StateLayout  # the manifold layout the driver reads out in
+
+    def propagate(self, T: float, dR: np.ndarray, dv: np.ndarray, dp: np.ndarray) -> None:
+        """Carry the state over an interval of ``T`` s with the IMU increments ``dR, dv, dp``."""
+
+    def vector(self) -> np.ndarray:
+        """The current estimate's vector part in the manifold layout (p, v, l, dt, tf...)."""
+
+    def update(self, update: Update) -> UpdateOutcome:
+        """Apply one measurement update with its gates."""
+
+    def read_out(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The current estimate as (R_GL (3,3), vector part, tangent covariance)."""
+
+    def check(self, t: float) -> None:
+        """Raise :class:`fgloc.base.errors.EstimationError` when the state is no longer usable."""
+
+
+def run_loop(flight: Flight, options: FilterOptions, method: FilterMethod, make_driver: Callable[[Schedule], FilterDriver],
+             progress: Callable[[float], None] | None = None) -> FilterResult:
+    """Prepare the schedule, run the filter ``make_driver(schedule)`` over it, and collect the result."""
+    started = time.perf_counter()
+    fixes, schedule = prepare(flight, options)
+    driver = make_driver(schedule)
+    gate = Gate(options)
+    tally = Tally(gate, UKF_KINDS)
+    n_out = len(schedule.output_t)
+    out_R = np.zeros((n_out, 3, 3))
+    out_x = np.zeros((n_out, driver.layout.space.n_vec))
+    out_P = np.zeros((n_out, driver.layout.dim, driver.layout.dim))
+    pre = schedule.preintegrated
+    n_epochs = len(schedule.epochs)
+    report_every = max(1, n_epochs // 200)
+    for e in range(n_epochs):
+        if e > 0:
+            driver.propagate(float(pre.T[e - 1]), pre.dR[e - 1], pre.dv[e - 1], pre.dp[e - 1])
+        t = float(schedule.epochs[e])
+        for action in schedule.actions[e]:
+            if action.step is Step.OUTPUT:
+                out_R[action.index], out_x[action.index], out_P[action.index] = driver.read_out()
+                continue
+            update = UPDATES[action.step](flight, schedule, action.index, driver.vector(), options, gate)
+            outcome = driver.update(update)
+            for stream, kind, nis, rejected in zip(update.streams, update.kinds, outcome.nis, outcome.rejected):
+                tally.record(t, stream, kind, nis, rejected, outcome.accepted)
+        driver.check(t)
+        if progress is not None and (e % report_every == 0 or e == n_epochs - 1):
+            progress((e + 1) / n_epochs)
+    consider = consider_covariance(flight, schedule.output_t, out_x[:, 0:3]) if options.master_consider else None
+    trajectory, P_pos = trajectory_from_samples(flight, schedule.output_t, out_R, out_x, out_P, consider)
+    return FilterResult(
+        trajectory=trajectory, method=method, used=tally.used, gated=tally.gated, forced=tally.forced,
+        runtime=time.perf_counter() - started, position_covariance=P_pos, diagnostics=driver.diagnostics,
+        edge_noise_px=fixes[0].edge_noise_px, updates=tally.updates,
+    )

@@ -1,0 +1,155 @@
+"""Noise of the filter: the frame's joint measurement noise, the AHRS noise, the process noise
+(with the white equivalent of the IMU biases the paper's state does not carry) and the UAV
+master-pose consider term.
+
+UAV GNSS/INS (master) errors: fixes and the rope are relative to the master pose, whose errors
+(~1.5 cm, slow) are the same for every fix of a frame and for the rope's attach point. The stacked
+noise covariance carries them as one shared term (``master_in_measurements``), and with
+``master_consider`` the reported position covariance adds the master position uncertainty again as
+a consider term: slow errors move the whole estimate and averaging fixes cannot remove them.
+The residual camera time-sync error (``time_sync_sigma``) enters the same way, through each fix's
+rate of change.
+
+Consistency of the paper's state (:attr:`FilterMethod.UKF`): the state has no IMU biases, so the
+gyro/accel process noise adds the white noise equivalent to flight.yaml's bias levels held over
+one pendulum period (:func:`bias_equivalent_densities`); without it the filter trusts the IMU's
+long-term dynamics, which are what separate rope length from the camera offset along the rope, and
+reports rope/dt_z sigmas of ~1 cm while both drift by 5-15 cm together. The AHRS samples, thinned to
+``ahrs_interval``, carry time-correlated errors: each used sample's variance is inflated by
+:func:`fgloc.base.flight.correlated_sample_factor`. :attr:`FilterMethod.UKF_BIAS` estimates the biases instead.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fgloc.base.flight import Flight
+from fgloc.base.geometry.so3 import hat
+from fgloc.estimation.ukf.options import FilterOptions
+from fgloc.estimation.ukf.schedule import FrameGroup, Schedule
+from fgloc.estimation.ukf.slung_load import GRAVITY, ProcessNoise
+
+
+def group_noise(schedule: Schedule, group: FrameGroup, velocity: np.ndarray, position: np.ndarray,
+                options: FilterOptions) -> np.ndarray:
+    """Joint noise covariance of a frame group's stacked measurement ``[y_1; ...; y_n; y_rope]``:
+    vision covariances, the shared master-pose error (common to every fix of the frame and to the
+    rope through the attach point), and the shared camera time-sync error."""
+    n = len(group.fixes)
+    dim = 3 * n + (1 if group.p_A is not None else 0)
+    R = np.zeros((dim, dim))
+    R[: 3 * n, : 3 * n] = group.master_cov
+    rates = np.empty(3 * n)
+    for a, i in enumerate(group.fixes):
+        fix = schedule.fixes[i]
+        R[3 * a : 3 * a + 3, 3 * a : 3 * a + 3] += fix.covariance_C
+        w, y = schedule.fix_omega_C[i], fix.position_C
+        # d y / d t = -omega x y + R_CG (v_L - v_B)
+        rates[3 * a : 3 * a + 3] = schedule.fix_R_CG[i] @ (velocity - schedule.fix_v_B[i]) - np.array(
+            [w[1] * y[2] - w[2] * y[1], w[2] * y[0] - w[0] * y[2], w[0] * y[1] - w[1] * y[0]])
+    if options.time_sync_sigma > 0.0:
+        R[: 3 * n, : 3 * n] += options.time_sync_sigma**2 * np.outer(rates, rates)
+    if group.p_A is not None:
+        u = position - group.p_A
+        u = u / max(float(np.linalg.norm(u)), 1e-9)
+        R[-1, -1] = options.rope_sigma**2 + u @ group.S_pB @ u
+        for a, i in enumerate(group.fixes):
+            # fix error -R_CG delta, rope error -u^T delta: covariance R_CG S u.
+            cross = schedule.fix_R_CG[i] @ group.S_pB @ u
+            R[3 * a : 3 * a + 3, -1] = cross
+            R[-1, 3 * a : 3 * a + 3] = cross
+    return R
+
+
+def ahrs_covariance(flight: Flight, R_GL: np.ndarray, options: FilterOptions | None = None) -> np.ndarray:
+    """AHRS noise about L's axes: flight.yaml roll/pitch and heading sigmas given about G's axes.
+
+    With ``options`` (the covariance of a fused sample, not of the prior) each axis' variance is
+    multiplied by the correlation factor :func:`fgloc.base.flight.correlated_sample_factor` for the AHRS sample
+    interval ``options.ahrs_interval`` and the tilt / heading correlation times."""
+    a = flight.config.ahrs
+    tilt, heading = (a.roll_pitch_sigma, a.heading_sigma) if options is None else a.fused_sigmas(
+        options.ahrs_interval, options.ahrs_tilt_correlation, options.ahrs_heading_correlation
+    )
+    return R_GL.T @ np.diag([tilt**2, tilt**2, heading**2]) @ R_GL
+
+
+
+def turn_on_bias_sigma(flight: Flight, options: FilterOptions) -> tuple[float, float]:
+    """One-sigma turn-on (residual) IMU bias levels (gyro rad/s, accel m/s^2): flight.yaml's
+    ``metadata.imu_initial_bias_sigma`` when the flight states them (the simulator does; a datasheet
+    would), else the options' bias priors ``initial_gyro_bias_sigma``/``initial_accel_bias_sigma``."""
+    stated = flight.config.metadata.get("imu_initial_bias_sigma") or {}
+    try:
+        gyro = float(stated.get("gyro", options.initial_gyro_bias_sigma))
+        accel = float(stated.get("accel", options.initial_accel_bias_sigma))
+    except (AttributeError, TypeError, ValueError):
+        return options.initial_gyro_bias_sigma, options.initial_accel_bias_sigma
+    return gyro, accel
+
+
+def bias_equivalent_densities(flight: Flight, options: FilterOptions) -> tuple[float, float]:
+    """White-noise densities (gyro rad/s/sqrt(Hz), accel m/s^2/sqrt(Hz)) equivalent to the IMU biases
+    the paper's state does not carry.
+
+    A bias ``b`` that stays constant over a window ``T_w`` integrates to an angle (velocity) error
+    ``b T_w`` of variance ``sigma_b^2 T_w^2``; white noise of density ``q`` integrates to ``q^2 T_w``.
+    Equal variances at the window give ``q^2 = sigma_b^2 T_w``. The bias level ``sigma_b^2`` is the
+    turn-on level (:func:`turn_on_bias_sigma`) plus the flight-averaged growth of flight.yaml's bias
+    random walk, ``sigma_rw^2 D / 2`` over a flight of ``D`` s.
+
+    The window (:func:`bias_window`): the camera pins the bird's position every frame, so a bias
+    matters only through what the filter infers from the IMU's dynamics against the camera (how it
+    separates rope length from the camera offset along the rope, and velocity): the bird's
+    motion relative to the UAV is the pendulum swing, so the time scale over which the IMU's
+    integrated motion is compared with the camera is one swing period ``2 pi sqrt(l / g)`` of the
+    nominal rope (5.3 s for 7 m). Over shorter spans the white equivalent overstates the bias' effect,
+    over longer spans (where the camera has long corrected it) it understates it."""
+    imu = flight.config.imu
+    duration = float(flight.imu.t[-1] - flight.imu.t[0]) if len(flight.imu.t) > 1 else 0.0
+    gyro0, accel0 = turn_on_bias_sigma(flight, options)
+    var_g = gyro0**2 + imu.gyro_bias_random_walk**2 * duration / 2.0
+    var_a = accel0**2 + imu.accel_bias_random_walk**2 * duration / 2.0
+    window = bias_window(flight, options)
+    return float(np.sqrt(var_g * window)), float(np.sqrt(var_a * window))
+
+
+def bias_window(flight: Flight, options: FilterOptions) -> float:
+    """Window (s) of :func:`bias_equivalent_densities`: ``options.bias_window``, or when None the
+    pendulum period ``2 pi sqrt(l / g)`` of flight.yaml's nominal rope length ``l``."""
+    if options.bias_window is not None:
+        return float(options.bias_window)
+    return float(2.0 * np.pi * np.sqrt(flight.config.rope.length / -GRAVITY[2]))
+
+
+def process_noise(flight: Flight, options: FilterOptions, imu_bias: bool = False) -> ProcessNoise:
+    """Process noise densities from flight.yaml's IMU and the options' random walks. Without IMU bias
+    states (``imu_bias`` False) and with ``options.bias_equivalent_noise``, the gyro and accel
+    densities add (in quadrature) the bias-equivalent white noise of
+    :func:`bias_equivalent_densities`."""
+    imu = flight.config.imu
+    gyro = imu.gyro_noise_density * options.imu_noise_scale
+    accel = imu.accel_noise_density * options.imu_noise_scale
+    if options.bias_equivalent_noise and not imu_bias:
+        q_g, q_a = bias_equivalent_densities(flight, options)
+        gyro, accel = float(np.hypot(gyro, q_g)), float(np.hypot(accel, q_a))
+    return ProcessNoise(
+        gyro=gyro, accel=accel,
+        rope=options.rope_density, dt=options.dt_density, tf=options.tf_density,
+        gyro_bias=imu.gyro_bias_random_walk, accel_bias=imu.accel_bias_random_walk,
+    )
+
+
+def consider_covariance(flight: Flight, t: np.ndarray, position: np.ndarray) -> np.ndarray:
+    """Master (UAV GNSS/INS) position and attitude uncertainty mapped to the bird position (N,3,3)
+    [m^2] (see the module docstring)."""
+    master, gnss = flight.master, flight.config.gnss
+    sigma = np.empty((len(t), 3))
+    for k, name in enumerate(("east", "north", "up")):
+        column = master.std.get(name)
+        sigma[:, k] = np.interp(t, master.t, column) if column is not None else gnss.position_sigma
+    S = np.einsum("ni,ij->nij", sigma**2, np.eye(3))
+    _, p_B = master.interpolate(t)
+    lever = hat(position - p_B)
+    S_att = np.diag([gnss.roll_pitch_sigma**2, gnss.roll_pitch_sigma**2, gnss.heading_sigma**2])
+    return S + np.einsum("nij,jk,nlk->nil", lever, S_att, lever)

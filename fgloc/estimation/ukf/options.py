@@ -1,0 +1,116 @@
+"""Method names, knobs and the result record of the UKF (:func:`fgloc.estimation.ukf.filter.run_filter`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+
+from fgloc.base.flight import Trajectory
+from fgloc.estimation.measurements import CALIBRATED_FIXES, PRIORS, MeasurementOptions
+from fgloc.estimation.ukf.core import Diagnostics, UnscentedParameters
+
+
+class FilterMethod(str, Enum):
+    """``ukf``: the paper's UKF on Lie groups with exactly the paper's state; ``ukf-bias``: the same
+    filter with gyro and accel bias states added (extension); ``ukf-vector``: the additive-quaternion
+    baseline (paper's state)."""
+
+    UKF = "ukf"
+    UKF_BIAS = "ukf-bias"
+    UKF_VECTOR = "ukf-vector"
+
+
+
+@dataclass(frozen=True)
+class FilterOptions:
+    """Knobs of :func:`run_filter` (units in brackets).
+
+    Rates: ``output_rate`` [Hz], ``max_interval`` [s] longest propagation step, ``ahrs_interval`` [s]
+    between used AHRS samples, ``rope_interval`` [s] between rope pseudo-measurements.
+    Noise: ``rope_sigma`` [m] of the rope constraint; random-walk densities ``rope_density``,
+    ``dt_density``, ``tf_density`` [m/sqrt(s)]; ``imu_noise_scale`` multiplies flight.yaml's densities.
+    Priors (one sigma): ``initial_velocity_sigma`` [m/s], ``initial_rope_sigma``, ``initial_dt_sigma``,
+    ``initial_tf_sigma`` [m] about the nominal values of flight.yaml (dt about 0).
+    Initial attitude: the AHRS sample at the first fix with the AHRS's flight.yaml sigmas, or
+    ``initial_attitude_sigma`` [rad] per axis (about G's axes) when set; ``initial_attitude_error``
+    [rad] is a rotation vector about G's axes applied to that sample (an experiment knob: start the
+    filter from a known wrong attitude, e.g. an AHRS not yet aligned; zero in normal use).
+    Measurement noise of a fix: its vision covariance, plus (``master_in_measurements``) the
+    master pose uncertainty it is transformed with (position sigma and attitude sigmas times the
+    lever), plus the residual camera time-sync uncertainty ``time_sync_sigma`` [s] times the rate of
+    change of the fix (UAV rotation and bird-UAV relative velocity).
+    Unmodelled IMU biases (paper's state, :attr:`FilterMethod.UKF` and the vector baseline): with
+    ``bias_equivalent_noise`` the gyro/accel densities add the white noise equivalent to a bias held
+    over ``bias_window`` [s] (None: the nominal rope's pendulum period; see
+    :func:`bias_equivalent_densities`; turn-on level from flight.yaml metadata
+    ``imu_initial_bias_sigma`` when stated, else the bias priors below).
+    Time-correlated AHRS errors: each used sample's variance is multiplied by
+    :func:`fgloc.base.flight.correlated_sample_factor` for ``ahrs_interval`` and the correlation times
+    ``ahrs_tilt_correlation`` / ``ahrs_heading_correlation`` [s] (first-order Gauss-Markov; 0 = white;
+    None: flight.yaml's ``ahrs.tilt_correlation_time`` / ``ahrs.heading_correlation_time``, 5 s tilt
+    and 60 s heading drift when the file does not state them; longer is the safe side).
+    Bias states (:attr:`FilterMethod.UKF_BIAS`, extension beyond the paper's state): random walks
+    with flight.yaml's bias random-walk densities; priors ``initial_gyro_bias_sigma`` [rad/s] and
+    ``initial_accel_bias_sigma`` [m/s^2] (generous values for an ADIS16488-class IMU), or flight.yaml's
+    stated turn-on levels when ``bias_prior_from_flight``.
+    Fixes (``measurements``): the marker plane's normal from the AHRS and the UAV attitude rather than
+    from the conic (:class:`fgloc.estimation.measurements.NormalSource`; the conic's own normal shortens the
+    range at near-frontal views by 0.1-0.5 %, which the rope length, t_F z and dt_z absorb), and the
+    rings' radial edge bias calibrated into the fix covariance (``edge_bias_px`` None; without it
+    the depth sigma of a fix is about half its error).
+    Gating: ``gate_probability`` chi-square acceptance (None disables); after
+    ``max_consecutive_gated`` rejections in a row of one stream the next measurement is accepted
+    unconditionally (a filter that has lost track must be able to recover).
+    """
+
+    unscented: UnscentedParameters = UnscentedParameters()
+    measurements: MeasurementOptions = CALIBRATED_FIXES
+    output_rate: float = 10.0
+    max_interval: float = 0.05
+    ahrs_interval: float = 1.0
+    rope_interval: float = 0.0
+    rope_sigma: float = PRIORS.rope_sigma
+    rope_density: float = 1e-4
+    dt_density: float = 1e-4
+    tf_density: float = 1e-4
+    imu_noise_scale: float = 1.0
+    initial_velocity_sigma: float = 1.0
+    initial_rope_sigma: float = PRIORS.rope_length_sigma
+    initial_dt_sigma: float = PRIORS.offset_sigma
+    initial_tf_sigma: float = PRIORS.marker_sigma
+    time_sync_sigma: float = 0.005
+    master_in_measurements: bool = True
+    exact_fix_times: bool = False
+    gate_probability: float | None = 0.9999
+    max_consecutive_gated: int = 30
+    master_consider: bool = True
+    initial_gyro_bias_sigma: float = 1.75e-4
+    initial_accel_bias_sigma: float = 0.01
+    bias_prior_from_flight: bool = False
+    bias_equivalent_noise: bool = True
+    bias_window: float | None = None
+    ahrs_tilt_correlation: float | None = None
+    ahrs_heading_correlation: float | None = None
+    initial_attitude_sigma: float | None = None
+    initial_attitude_error: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass
+class FilterResult:
+    """Output of :func:`run_filter`: the estimate (``Trajectory`` with std columns), per-stream counts
+    of used and gated measurements, forced acceptances, wall-clock ``runtime`` [s], the full
+    position covariance at each output sample (N, 3, 3) [m^2], numerical diagnostics, the edge noise
+    the fix covariances used [px], and per-update records ``(t, kind, nis, accepted)``."""
+
+    trajectory: Trajectory
+    method: FilterMethod
+    used: dict[str, int]
+    gated: dict[str, int]
+    forced: dict[str, int]
+    runtime: float
+    position_covariance: np.ndarray
+    diagnostics: Diagnostics
+    edge_noise_px: float
+    updates: list[tuple[float, str, float, bool]] = field(default_factory=list, repr=False)

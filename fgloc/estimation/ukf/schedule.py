@@ -1,0 +1,198 @@
+"""When the filter does what: epochs, frame groups, AHRS samples and output ticks of a flight.
+
+One epoch per camera frame (its fixes and the virtual rope length, one stacked update), the AHRS
+rotation once per ``ahrs_interval`` seconds (its errors are slow drifts, so neighbouring samples
+are not independent), propagation-only epochs so that no interval exceeds ``max_interval``, and
+output samples at the first epoch after each tick of the ``output_rate`` clock.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from fgloc.base.errors import EstimationError
+from fgloc.base.flight import Flight
+from fgloc.base.geometry import so3
+from fgloc.base.geometry.so3 import hat
+from fgloc.estimation.measurements import FiducialFix, attach_point, camera_pose, fiducial_fixes
+from fgloc.estimation.ukf.options import FilterOptions
+from fgloc.estimation.ukf.slung_load import Preintegrated, preintegrate
+
+
+class Step(Enum):
+    """What an epoch's action does: a camera frame's stacked update (fixes and rope), an AHRS
+    update, or an output sample of the posterior."""
+
+    FRAME = "frame"
+    AHRS = "ahrs"
+    OUTPUT = "output"
+
+
+@dataclass
+class FrameGroup:
+    """The fixes of one frame (or one fix with ``exact_fix_times``), applied together at the
+    epoch ``t``: fix indices, their exposure-time offsets ``delta`` (s) from ``t``, marker slots,
+    ``E = exp(gyro delta)`` per fix, the IMU specific force at ``t``, the master-pose part of their
+    joint noise ``master_cov`` (3n x 3n, m^2), the master position covariance ``S_pB`` (m^2) and,
+    when the rope is applied with this group, the attach point ``p_A`` at ``t``."""
+
+    t: float
+    fixes: list[int]
+    delta: np.ndarray
+    slots: list[int]
+    E: np.ndarray
+    accel: np.ndarray
+    master_cov: np.ndarray
+    S_pB: np.ndarray
+    p_A: np.ndarray | None
+
+
+
+
+@dataclass
+class Action:
+    """One thing to do at an epoch: ``step`` and the index of its frame group, AHRS sample or
+    output sample."""
+
+    step: Step
+    index: int
+
+
+@dataclass
+class Schedule:
+    """Epochs (s), actions per epoch, IMU increments between epochs and per-measurement geometry."""
+
+    epochs: np.ndarray
+    actions: list[list[Action]]
+    preintegrated: Preintegrated
+    fixes: list[FiducialFix]
+    groups: list[FrameGroup]
+    fix_R_CG: np.ndarray
+    fix_t_CB: np.ndarray
+    fix_p_B: np.ndarray
+    fix_omega_C: np.ndarray
+    fix_v_B: np.ndarray
+    ahrs_R: np.ndarray
+    ahrs_t: np.ndarray
+    output_t: np.ndarray
+    marker_index: dict[int, int]
+
+
+def _thin(times: np.ndarray, interval: float) -> np.ndarray:
+    """Indices of ``times`` keeping the first and then each one at least ``interval`` after the last kept."""
+    kept, last = [], -np.inf
+    for i, t in enumerate(times):
+        if t - last >= interval - 1e-9:
+            kept.append(i)
+            last = t
+    return np.asarray(kept, dtype=int)
+
+
+def _master_sigma(flight: Flight, t: np.ndarray) -> np.ndarray:
+    """(N, 3) one-sigma of the master position (m): master.csv std columns, else flight.yaml gnss."""
+    sigma = np.empty((len(t), 3))
+    for k, name in enumerate(("east", "north", "up")):
+        column = flight.master.std.get(name)
+        sigma[:, k] = np.interp(t, flight.master.t, column) if column is not None else flight.config.gnss.position_sigma
+    return sigma
+
+
+def build_schedule(flight: Flight, fixes: list[FiducialFix], options: FilterOptions) -> Schedule:
+    """Epochs, frame groups and actions for a flight (see the module docstring)."""
+    config = flight.config
+    t0 = fixes[0].t
+    t_end = float(min(flight.imu.t[-1], flight.master.t[-1]))
+    fixes = [f for f in fixes if f.t <= t_end]
+    fix_t = np.array([f.t for f in fixes])
+    R_GB, p_B = flight.master.interpolate(fix_t)
+    R_CG, t_CB = camera_pose(config, R_GB)
+    fix_y = np.array([f.position_C for f in fixes])
+    # Camera angular rate (in C) and UAV velocity by central differences of the master solution.
+    h = 0.01
+    R_a, p_a = flight.master.interpolate(fix_t - h)
+    R_b, p_b = flight.master.interpolate(fix_t + h)
+    omega_B = so3.log(np.einsum("nji,njk->nik", R_a, R_b)) / (2 * h)
+    omega_C = omega_B @ config.extrinsics.R_BC  # rows R_CB omega_B
+    v_B = (p_b - p_a) / (2 * h)
+    # Attitude error (B frame) moves a fix by R_CB hat(R_BG d) dtheta with d = p_F - p_B.
+    d_B = (fix_y - t_CB) @ config.extrinsics.R_BC.T
+    J_att = np.einsum("ij,njk->nik", config.extrinsics.R_BC.T, hat(d_B))
+    gnss = config.gnss
+    S_att = np.diag([gnss.roll_pitch_sigma**2, gnss.roll_pitch_sigma**2, gnss.heading_sigma**2])
+    S_pB_fix = np.einsum("ni,ij->nij", _master_sigma(flight, fix_t) ** 2, np.eye(3))
+    # Frame groups.
+    if options.exact_fix_times:
+        members = [[i] for i in range(len(fixes))]
+    else:
+        by_frame: dict[int, list[int]] = {}
+        for i, fix in enumerate(fixes):
+            by_frame.setdefault(fix.frame, []).append(i)
+        members = sorted(by_frame.values(), key=lambda idx: fix_t[idx[0]])
+    group_t = np.array([float(np.mean(fix_t[idx])) for idx in members])
+    order = np.argsort(group_t, kind="stable")
+    members, group_t = [members[k] for k in order], group_t[order]
+    rope_groups = set(_thin(group_t, options.rope_interval).tolist()) if options.rope_interval >= 0 else set()
+    R_GB_g, p_B_g = flight.master.interpolate(group_t)
+    p_A_g = attach_point(config, R_GB_g, p_B_g)
+    sample = np.clip(np.searchsorted(flight.imu.t, group_t, side="right") - 1, 0, len(flight.imu.t) - 1)
+    marker_index = {m: k for k, m in enumerate(config.marker_ids)}
+    flat = np.concatenate(members)
+    owner = np.repeat(np.arange(len(members)), [len(idx) for idx in members])
+    all_delta = fix_t[flat] - group_t[owner]
+    all_E = so3.exp(flight.imu.gyro[sample[owner]] * all_delta[:, None])
+    starts = np.concatenate([[0], np.cumsum([len(idx) for idx in members])])
+    groups = []
+    for g, idx in enumerate(members):
+        delta = all_delta[starts[g] : starts[g + 1]]
+        E = all_E[starts[g] : starts[g + 1]]
+        n = len(idx)
+        master_cov = np.zeros((3 * n, 3 * n))
+        if options.master_in_measurements:
+            for a, i in enumerate(idx):
+                for b, j in enumerate(idx):
+                    block = R_CG[i] @ S_pB_fix[i] @ R_CG[j].T + J_att[i] @ S_att @ J_att[j].T
+                    master_cov[3 * a : 3 * a + 3, 3 * b : 3 * b + 3] = block
+        groups.append(FrameGroup(
+            t=float(group_t[g]), fixes=idx, delta=delta, slots=[marker_index[fixes[i].marker] for i in idx], E=E,
+            accel=flight.imu.accel[sample[g]], master_cov=master_cov,
+            S_pB=S_pB_fix[idx[0]] if options.master_in_measurements else np.zeros((3, 3)),
+            p_A=p_A_g[g] if g in rope_groups else None,
+        ))
+    ahrs_mask = (flight.ahrs.t > t0) & (flight.ahrs.t <= t_end)
+    ahrs_idx = np.flatnonzero(ahrs_mask)[_thin(flight.ahrs.t[ahrs_mask], options.ahrs_interval)]
+    ahrs_t = flight.ahrs.t[ahrs_idx]
+    ahrs_R = Rotation.from_quat(so3.wxyz_to_xyzw(flight.ahrs.quaternion[ahrs_idx])).as_matrix()
+    base = np.unique(np.concatenate([group_t, ahrs_t, [t0, t_end]]))
+    gaps = np.diff(base)
+    fillers = [np.linspace(a, b, int(np.ceil((b - a) / options.max_interval)) + 1)[1:-1]
+               for a, b, g in zip(base[:-1], base[1:], gaps) if g > options.max_interval]
+    epochs = np.unique(np.concatenate([base, *fillers])) if fillers else base
+    # Output at the first epoch at or after each tick of the output clock (after its updates): no
+    # extra propagation, and at most max_interval late.
+    ticks = np.arange(t0, t_end + 1e-9, 1.0 / options.output_rate)
+    output_t = epochs[np.unique(np.clip(np.searchsorted(epochs, ticks - 1e-12), 0, len(epochs) - 1))]
+    actions: list[list[Action]] = [[] for _ in epochs]
+    for step, times in ((Step.FRAME, group_t), (Step.AHRS, ahrs_t), (Step.OUTPUT, output_t)):
+        for i, e in enumerate(np.searchsorted(epochs, times)):  # exact: epochs contain these times
+            actions[e].append(Action(step, i))
+    return Schedule(
+        epochs=epochs, actions=actions, preintegrated=preintegrate(flight.imu, epochs), fixes=fixes, groups=groups,
+        fix_R_CG=R_CG, fix_t_CB=np.broadcast_to(t_CB, (len(fixes), 3)), fix_p_B=p_B,
+        fix_omega_C=omega_C, fix_v_B=v_B, ahrs_R=ahrs_R, ahrs_t=ahrs_t, output_t=output_t,
+        marker_index=marker_index,
+    )
+
+
+
+def prepare(flight: Flight, options: FilterOptions) -> tuple[list[FiducialFix], Schedule]:
+    """Fixes and schedule, with the checks every method needs."""
+    if flight.conics is None or len(flight.conics) == 0:
+        raise EstimationError("flight has no conics: nothing to filter (run the vision stage or simulate conics)")
+    fixes = fiducial_fixes(flight, options.measurements)
+    if not fixes:
+        raise EstimationError("no usable fiducial fix in the flight's conics")
+    return fixes, build_schedule(flight, fixes, options)

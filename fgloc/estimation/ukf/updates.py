@@ -1,0 +1,79 @@
+"""The measurement updates of the schedule's steps, as records the run loop hands to a filter.
+
+A camera frame is one stacked update: each marker's fix (3 rows) and, when the rope is applied
+with the frame, the rope pseudo-measurement (1 row), with a chi-square gate per block (one bad fix
+does not reject the frame). Each fix is predicted at its own rolling-shutter exposure time. An
+AHRS sample is one update gated as a whole.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from fgloc.base.flight import Flight
+from fgloc.estimation.measurements.kinds import MeasurementKind
+from fgloc.estimation.ukf.gating import Gate
+from fgloc.estimation.ukf.noise import ahrs_covariance, group_noise
+from fgloc.estimation.ukf.options import FilterOptions
+from fgloc.estimation.ukf.schedule import Schedule, Step
+from fgloc.estimation.ukf.slung_load import ahrs_model, frame_model
+
+# The kinds the UKF applies (its tallies): the conic factor is the smoothers' only.
+UKF_KINDS = (MeasurementKind.FIDUCIAL, MeasurementKind.ROPE, MeasurementKind.AHRS)
+
+
+@dataclass
+class Update:
+    """One measurement update: the model ``h(points, noise) -> (S, len(y))`` over a sigma batch
+    of the manifold layout, the measurement ``y`` and its noise covariance ``R``; ``blocks`` (index
+    arrays into ``y``) gated separately with ``gates``, or None for one block gated with
+    ``gates[0]``; the stream (gating run) and kind of each block."""
+
+    model: Callable[[object, np.ndarray], np.ndarray]
+    y: np.ndarray
+    R: np.ndarray
+    blocks: list[np.ndarray] | None
+    gates: list[float | None]
+    streams: list[str]
+    kinds: list[MeasurementKind]
+
+
+def frame_update(flight: Flight, schedule: Schedule, index: int, vector: np.ndarray, options: FilterOptions,
+                 gate: Gate) -> Update:
+    """The stacked measurement of frame group ``index`` at the current estimate's vector part."""
+    group = schedule.groups[index]
+    idx = group.fixes
+    has_rope = group.p_A is not None
+    y = np.concatenate([schedule.fixes[i].position_C for i in idx] + ([np.zeros(1)] if has_rope else []))
+    streams = [f"marker{schedule.fixes[i].marker}" for i in idx] + (["rope"] if has_rope else [])
+    kinds = [MeasurementKind.FIDUCIAL] * len(idx) + ([MeasurementKind.ROPE] if has_rope else [])
+    blocks = [np.arange(3 * a, 3 * a + 3) for a in range(len(idx))] + ([np.array([3 * len(idx)])] if has_rope else [])
+    R_CG, p_B, t_CB = schedule.fix_R_CG[idx], schedule.fix_p_B[idx], schedule.fix_t_CB[0]
+
+    def model(points, noise: np.ndarray) -> np.ndarray:
+        return frame_model(points, noise, group.slots, group.delta, group.E, group.accel, R_CG, t_CB, p_B, group.p_A)
+
+    return Update(
+        model=model, y=y, R=group_noise(schedule, group, vector[3:6], vector[0:3], options), blocks=blocks,
+        gates=[gate.threshold(stream, len(block)) for stream, block in zip(streams, blocks)],
+        streams=streams, kinds=kinds,
+    )
+
+
+def ahrs_update(flight: Flight, schedule: Schedule, index: int, vector: np.ndarray, options: FilterOptions,
+                gate: Gate) -> Update:
+    """The AHRS rotation of sample ``index``: ``log(R_ref^T R_GL)`` about zero."""
+    R_ref = schedule.ahrs_R[index]
+
+    def model(points, noise: np.ndarray) -> np.ndarray:
+        return ahrs_model(points, noise, R_ref)
+
+    return Update(model=model, y=np.zeros(3), R=ahrs_covariance(flight, R_ref, options), blocks=None,
+                  gates=[gate.threshold("ahrs", 3)], streams=["ahrs"], kinds=[MeasurementKind.AHRS])
+
+
+# The update of every measuring step of the schedule (the output step measures nothing).
+UPDATES: dict[Step, Callable[..., Update]] = {Step.FRAME: frame_update, Step.AHRS: ahrs_update}
