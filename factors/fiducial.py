@@ -1,4 +1,4 @@
-"""Fiducial-position factor: the camera-frame position of a marker centre (DESIGN.md ``y_p``).
+"""Fiducial-position factor: the camera-frame position of a marker centre (docs/design.md ``y_p``).
 
 ``y_p = R_CG (p_L + R_GL t_LF - p_C) + dt``, with the camera pose ``(R_CG, p_C)`` taken from the UAV's
 GNSS/INS solution and the extrinsics (data, not states; ``R_CG (x - p_C) = R_CG (x - p_B) + t_CB``).

@@ -1,7 +1,7 @@
 """IMU preintegration between keyframes with bias states (gtsam CombinedImuFactor).
 
 Noise densities come from flight.yaml's ``imu`` section (continuous time, as gtsam expects them);
-gravity is ``-9.80665 z`` of ENU (``MakeSharedU``), which matches DESIGN.md's specific-force model
+gravity is ``-9.80665 z`` of ENU (``MakeSharedU``), which matches docs/design.md's specific-force model
 ``a = R_LG (dv/dt - g)``.
 """
 

@@ -1,4 +1,4 @@
-"""Rope-length constraint (DESIGN.md virtual measurement ``y_l = |p_L - p_A| - l = 0``).
+"""Rope-length constraint (docs/design.md virtual measurement ``y_l = |p_L - p_A| - l = 0``).
 
 ``p_A = p_B + R_GB p_BA`` is the rope's attach point in G from the UAV's solution (data); its true
 value is ``p_A - e`` with ``e`` the UAV's position error (an optional Point3 state). States: the bird

@@ -175,7 +175,7 @@ def test_oblique_markers_are_dropped():
 
 
 def test_exact_conics_agree_with_the_design_measurement_model(flight):
-    """DESIGN.md: y_p = R_CG (p_L + R_GL t_LF - p_B) + t_CB + dt_CB with t_CB = -R_CB p_BC (nominal)
+    """docs/design.md: y_p = R_CG (p_L + R_GL t_LF - p_B) + t_CB + dt_CB with t_CB = -R_CB p_BC (nominal)
     and the truth columns dt_* and tf*_*: evaluated with the true poses at the exposure time, it
     must equal the circle centre recovered from the exact conic."""
     world, truth_conics, flight_ = flight.world, flight.truth_conics, flight.flight

@@ -23,7 +23,7 @@ Public API: :class:`Scene` (appearance, deterministic by seed; :meth:`Scene.from
 :func:`render_flight` (video.mp4 or images/, truth_conics.csv, frames.csv),
 :func:`render_marker_patch` -> :class:`MarkerPatch`. See docs/rendering.md.
 
-Truth conics (:class:`RingTruth`) are in UNDISTORTED pixel coordinates (DESIGN.md), of the ring's 3D
+Truth conics (:class:`RingTruth`) are in UNDISTORTED pixel coordinates (docs/design.md), of the ring's 3D
 circle at the exposure time of the row of the marker's centre, computed with
 :func:`fgloc.sim.world.circles_in_camera` like the conic simulator.
 """

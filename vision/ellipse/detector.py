@@ -119,7 +119,7 @@ def detect_ellipses(
 
     Returns the validated ellipses, best score first, as conics in full-image pixel coordinates;
     when ``camera`` is given the edge points are undistorted before the final fit, so the conics
-    are in undistorted pixels of ``camera.K`` (DESIGN.md). Each ellipse carries its polarity, which
+    are in undistorted pixels of ``camera.K`` (docs/design.md). Each ellipse carries its polarity, which
     :func:`vision.ellipse.rings.pair_rings` uses to pair a marker's outer and inner edges.
     """
     gray_u8, dx, dy = _crop(to_gray_u8(image), roi)

@@ -20,7 +20,7 @@ class Polarity(str, Enum):
 class DetectedEllipse:
     """One detected ellipse in full-image (undistorted when a camera was given) pixel coordinates.
 
-    ``conic`` is the normalized 3x3 conic (DESIGN.md), ``center`` (u, v), ``axes`` (semi-major,
+    ``conic`` is the normalized 3x3 conic (docs/design.md), ``center`` (u, v), ``axes`` (semi-major,
     semi-minor) in px, ``angle`` of the major axis from the u-axis toward v (rad, [0, pi)), ``score``
     the fraction of the perimeter supported by a consistent subpixel edge (0..1). ``polarity`` tells
     which side is dark; ``rms`` is the RMS geometric residual (px) of the edge points of the final

@@ -1,4 +1,4 @@
-"""The flight directory (DESIGN.md): dataclasses, load, save and validation.
+"""The flight directory (docs/flight-format.md): dataclasses, load, save and validation.
 
 A flight directory is the one interface between stages::
 

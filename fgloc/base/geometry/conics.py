@@ -1,7 +1,7 @@
 """Conics: circle projection, ellipse parameters, fitting and circle pose from a conic.
 
 A conic is the symmetric 3x3 matrix ``C = [[a, b, d], [b, c, e], [d, e, f]]`` with
-``[u, v, 1] C [u, v, 1]^T = 0`` (DESIGN.md). In normalized camera coordinates it is written ``Q``;
+``[u, v, 1] C [u, v, 1]^T = 0`` (docs/design.md). In normalized camera coordinates it is written ``Q``;
 in undistorted pixel coordinates ``C = K^-T Q K^-1`` so that ``Q = K^T C K``. Conics are defined up
 to scale; functions that return one normalize it with :func:`normalize_conic`.
 """
@@ -38,7 +38,7 @@ class CirclePose:
 
 
 def coefficients_to_matrix(coefficients: np.ndarray) -> np.ndarray:
-    """``(a, b, c, d, e, f)`` of DESIGN.md (``b, d, e`` are the half cross terms) to the 3x3 conic."""
+    """``(a, b, c, d, e, f)`` of docs/design.md (``b, d, e`` are the half cross terms) to the 3x3 conic."""
     a, b, c, d, e, f = np.asarray(coefficients, dtype=float)
     return np.array([[a, b, d], [b, c, e], [d, e, f]])
 
@@ -259,7 +259,7 @@ def fit_ellipse(points: np.ndarray) -> np.ndarray:
 
 def circle_poses_from_conic(Q: np.ndarray, radius: float) -> list[CirclePose]:
     """The two circle poses (camera frame) consistent with a normalized-camera conic ``Q`` and the
-    circle's radius (Kanatani 1993; paper section III-B-1, DESIGN.md formula).
+    circle's radius (Kanatani 1993; paper section III-B-1, docs/design.md formula).
 
     With ``lambda1 >= lambda2 > 0 > lambda3`` and eigenvectors ``v1, v2, v3``, the sign ``s3`` is fixed
     by chirality (``p_z > 0``) and the pair ``(s1, s2)`` up to a common sign by ``n_z < 0``, which leaves
