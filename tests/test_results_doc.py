@@ -32,3 +32,8 @@ def test_every_result_json_records_its_provenance():
             # benchmarks/provenance.py's fields, under "provenance" or spread into the record itself
             p = record.get("provenance", record)
             assert p["commit"] and p["date"] and isinstance(p["machine"], dict), path.name
+
+
+def test_readme_summary_table_matches_the_result_json():
+    readme = (ROOT / "README.md").read_text()
+    assert _make_results().with_summary(readme) == readme, "README.md's summary table is stale: run `make results` and commit it"
