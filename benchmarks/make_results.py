@@ -165,6 +165,11 @@ def ukf_bound() -> list[str]:
                          f"{span([r[f'crb_{when}']['dt_x'] for r in mine], 2, 100)}, {span([r[f'crb_{when}']['dt_y'] for r in mine], 2, 100)}",
                          span(tf_worst, 2, 100)])
     out += table(["flight", "when", "l: CRB / UKF sigma / max err", "dt_z: CRB / UKF sigma / max err", "dt_x, dt_y CRB", "t_F CRB (worst axis)"], rows)
+    ratios = []
+    for p in ("rope_length", "dt_z"):
+        for when, label in (("mid", f"at {b['at']:.0f} s"), ("end", "at the end")):
+            ratios.append(f"{'l' if p == 'rope_length' else p} {label} {span([r[f'ukf_{when}_sigma'][p] / r[f'crb_{when}'][p] for r in b['runs']], 2)}")
+    out += ["", "UKF sigma over the bound (all runs): " + "; ".join(ratios) + "."]
     out += ["", "Vision, rope and AHRS fix only the sum l + dt_z; only changes of the rope's direction seen from the camera separate "
             "the two, so the bound on dt_z shrinks with that excitation. A dt_z bound near 2 cm or above at 30 s means "
             "\"dt within 2 cm after 30 s\" is not something these flights contain."]
