@@ -228,6 +228,19 @@ def manifold_vs_vector() -> list[str]:
     alpha = load("manifold_vs_vector_alpha.json")
     out += ["", f"Sigma-point spread (`manifold_vs_vector_alpha.json`, {len(alpha['runs'])} runs merged from {len(alpha['parts'])} parts; "
             f"{provenance_line({'manifold_vs_vector_alpha.json': alpha['provenance']})[len('Provenance: '):]} Note in the file: {alpha.get('note', '')}"]
+    spreads = sorted(dict.fromkeys(r["method"].partition(" [")[2].rstrip("]") or "alpha 0.1" for r in alpha["runs"]), key=lambda x: float(x.split()[-1]))
+    out += ["", "Diverged runs per UT spread: Alg. 1, vector (beta 2, kappa 0; alpha 0.1 is the default):", ""]
+    rows = []
+    for c in alpha["conditions"]:
+        cells = []
+        for sp in spreads:
+            def count(key: str) -> str:
+                mine = [r for r in alpha["runs"] if r["condition"] == c and r["method_key"] == key
+                        and (r["method"].partition(" [")[2].rstrip("]") or "alpha 0.1") == sp]
+                return f"{sum(r['diverged'] for r in mine)}/{len(mine)}" if mine else "–"
+            cells.append(f"{count('paper')}, {count('vector')}")
+        rows.append([c] + cells)
+    out += table(["condition"] + spreads, rows)
     out += ["", "Read with the table: the manifold filter does not beat the vector-space baseline in general. Runtimes were taken "
             "on a loaded machine."]
     return out
