@@ -34,8 +34,9 @@ import pandas as pd
 
 from evaluation.tracking import first_failure, read_truth, success_rates, truth_track
 from fgloc.base.flight import CONIC_COLUMNS, FRAMES_CSV, read_config, read_frames
-from vision.pipeline import PipelineConfig, iterate_frames, run_vision
+from vision.pipeline import PipelineConfig, run_vision
 from vision.tracking import TRACKER_NAMES, make_tracker
+from vision.video import iterate_frames
 from provenance import provenance  # noqa: E402  (benchmarks/provenance.py: commit, machine, date)
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,0 +1,130 @@
+"""Records and settings of the visual processing pipeline (frames -> ring conics)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+from pathlib import Path
+
+import numpy as np
+
+
+class Source(str, Enum):
+    """How a marker's ROI was found in a frame."""
+
+    DETECT = "detect"
+    TRACK = "track"
+
+
+class Stage(str, Enum):
+    """The timed stages of a run (keys of :attr:`VisionStats.stage_seconds` by value)."""
+
+    DECODE = "decode"
+    TRACK = "track"
+    PROPOSALS = "proposals"
+    DETECT = "detect"
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Settings of :func:`vision.pipeline.run_vision`.
+
+    ``downscale``: full / working image size ratio (proposals and tracking run on the working
+    image). ``roi_scale``: ROI half-side in outer radii. ``tracker``: name for
+    :func:`vision.tracking.make_tracker`. ``max_proposals``: proposals verified per detection
+    frame. ``detect_every``: with a marker missing, run proposals every this many frames.
+    ``max_track_misses``: frames a tracked marker may go without a verified ellipse before its
+    tracker is dropped. ``model``: ONNX proposal model (None: the shipped one, or the classical
+    method when absent). ``use_tracking``: False detects from proposals in every frame.
+    ``refine``: in tracked frames re-measure the rings from the previous frame's ellipses
+    (:mod:`vision.tracking.refine`) before falling back to the arc-based detector. ``threads``:
+    OpenCV threads. ``allow_frame_mismatch``: when frames.csv and the video (or image folder)
+    disagree in frame count, process the frames both have with a warning instead of failing.
+    """
+
+    downscale: float = 4.0
+    roi_scale: float = 2.0
+    tracker: str = "kcf"
+    max_proposals: int = 4
+    detect_every: int = 1
+    max_track_misses: int = 3
+    model: Path | None = None
+    use_tracking: bool = True
+    refine: bool = True
+    threads: int = 2
+    allow_frame_mismatch: bool = False
+
+
+@dataclass(frozen=True)
+class RingDetection:
+    """The ring conics of one marker in undistorted full-image pixels (either may be None when that
+    edge was not measured), the marker centre in raw (distorted) full-image pixels, the outer radius
+    (px) and a confidence score."""
+
+    outer: np.ndarray | None
+    inner: np.ndarray | None
+    raw_center: tuple[float, float]
+    radius: float
+    score: float
+
+
+@dataclass(frozen=True)
+class MarkerFix:
+    """A marker's rings in one frame and how its ROI was found."""
+
+    detection: RingDetection
+    source: Source
+
+
+@dataclass
+class RegionRecord:
+    """One full-resolution ROI of a frame: centre (raw distorted px), half side (px), the marker it
+    belongs to (None for a proposal that no ellipse verified) and how it was found."""
+
+    center: tuple[float, float]
+    half_size: float
+    marker: int | None
+    source: Source
+    verified: bool
+
+
+@dataclass(frozen=True)
+class FrameResult:
+    """What one frame gave: the fixes by marker id and the ROIs examined."""
+
+    fixes: dict[int, MarkerFix]
+    regions: list[RegionRecord]
+
+
+@dataclass
+class FrameRecord:
+    """What the pipeline did on one frame (for evaluation)."""
+
+    row: int
+    frame: int
+    t: float
+    regions: list[RegionRecord] = field(default_factory=list)
+
+
+@dataclass
+class VisionStats:
+    """Counts and timings of a run. ``stage_seconds``: processing time per :class:`Stage` value
+    (decode is the reader thread's time, overlapped with the rest); ``seconds``: wall time of the
+    whole run; ``warnings``: what the run accepted but the user should know (e.g. a frame count
+    mismatch allowed by option)."""
+
+    frames: int = 0
+    seconds: float = 0.0
+    stage_seconds: dict[str, float] = field(default_factory=lambda: {stage.value: 0.0 for stage in Stage})
+    detection_frames: int = 0
+    tracked_markers: int = 0
+    detected_markers: int = 0
+    records: list[FrameRecord] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def fps(self) -> float:
+        return self.frames / self.seconds if self.seconds > 0 else 0.0
+
+
+__all__ = ["FrameRecord", "FrameResult", "MarkerFix", "PipelineConfig", "RegionRecord", "RingDetection", "Source", "Stage", "VisionStats"]
