@@ -203,7 +203,7 @@ def main() -> None:
             parser.error(f"unknown methods: {', '.join(sorted(unknown))}")
         results.append(run_scenario(name, args.seed, do_outliers=(name == "flight2" and not args.skip_outliers), selected=selected))
         print(json.dumps(results[-1]), flush=True)
-    from fgloc.base.flight import atomic_write_text
+    from fgloc.base.atomic import atomic_write_text
 
     earlier = None
     if args.append and Path(args.out).is_file():

@@ -106,7 +106,7 @@ def main() -> None:
     summary.update({name: summarize([c for c in cases if c["scenario"] == name], methods) for name in scenarios})
     for title, s in summary.items():
         _print(s, title)
-    from fgloc.base.flight import atomic_write_text
+    from fgloc.base.atomic import atomic_write_text
 
     payload = {"machine": platform.platform(), "python": platform.python_version(), "units": "m", "lag": args.lag,
                "cases": cases, "summary": summary, "provenance": provenance()}

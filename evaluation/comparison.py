@@ -367,7 +367,8 @@ def save_comparison(comparison: Comparison, directory: str | Path) -> None:
 
     import pandas as pd
 
-    from fgloc.base.flight import atomic_write_csv, atomic_write_text, write_trajectory
+    from fgloc.base.atomic import atomic_write_csv, atomic_write_text
+    from fgloc.base.flight import write_trajectory
 
     directory = Path(directory)
     for run in comparison.runs:

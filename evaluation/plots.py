@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 
 from evaluation import metrics
-from fgloc.base.flight import Trajectory, atomic_write_bytes
+from fgloc.base.atomic import atomic_write_bytes
+from fgloc.base.flight import Trajectory
 
 
 def plot_position_errors(estimate: Trajectory, truth: Trajectory, path: Path | str,

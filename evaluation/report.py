@@ -20,7 +20,7 @@ import numpy as np
 
 from evaluation import report_plots
 from evaluation.comparison import Comparison
-from fgloc.base.flight import atomic_write_bytes, atomic_write_text
+from fgloc.base.atomic import atomic_write_bytes, atomic_write_text
 
 REPORT_MD = "report.md"
 REPORT_HTML = "report.html"

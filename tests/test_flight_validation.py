@@ -16,6 +16,7 @@ import pandas as pd
 import pytest
 import yaml
 
+from fgloc.base.atomic import atomic_directory, atomic_write_text
 from fgloc.base.errors import FlightFormatError, OutputExistsError
 from fgloc.base.flight import (
     AttitudeNoise,
@@ -33,14 +34,12 @@ from fgloc.base.flight import (
     PoseSeries,
     Rope,
     Trajectory,
-    atomic_directory,
-    atomic_write_text,
-    check_gyro_units,
     load_flight,
     read_trajectory,
     save_flight,
     write_trajectory,
 )
+from fgloc.base.flight.validation import check_gyro_units
 from fgloc.base.geometry import so3
 from fgloc.base.geometry.camera import PinholeCamera, intrinsics_from_fov
 from fgloc.base.geometry.conics import circle_to_pixel_conic, matrix_to_coefficients

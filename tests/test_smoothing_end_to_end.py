@@ -158,7 +158,7 @@ def test_ahrs_factors_carry_the_correlated_error_once(simulation) -> None:
     # The first AHRS factor has the flight's sigmas; later ones, ahrs_interval apart, have their
     # variance inflated by the Gauss-Markov factor of that spacing, so a hundred factors along a
     # 60 s heading drift carry about what the drift allows, not a hundred samples' worth.
-    from fgloc.base.flight import correlated_sample_factor
+    from fgloc.base.gauss_markov import correlated_sample_factor
 
     flight = simulation.flight
     ahrs = flight.config.ahrs

@@ -11,7 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
-from fgloc.base.flight import correlated_sample_factor, read_trajectory, save_flight
+from fgloc.base.flight import read_trajectory, save_flight
+from fgloc.base.gauss_markov import correlated_sample_factor
 from fgloc.estimation.ukf import FilterMethod, FilterOptions, run_filter
 from fgloc.estimation.ukf.noise import (
     ahrs_covariance,

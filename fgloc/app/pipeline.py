@@ -37,8 +37,9 @@ from evaluation.comparison import (
 )
 from evaluation.metrics import outages as find_outages
 from evaluation.report import ReportPaths, write_report
+from fgloc.base.atomic import atomic_directory
 from fgloc.base.errors import EstimationError, FglocError, FlightFormatError, OutputExistsError
-from fgloc.base.flight import Flight, Trajectory, atomic_directory, load_flight
+from fgloc.base.flight import Flight, Trajectory, load_flight
 
 # A vision outage is a gap of more than this many frame periods without a conic (two missed frames
 # in a row are common and not what the figures should shade).

@@ -44,8 +44,9 @@ import cv2
 import numpy as np
 import pandas as pd
 
+from fgloc.base.atomic import atomic_write_csv
 from fgloc.base.errors import SimulationError
-from fgloc.base.flight import CONIC_COLUMNS, FRAMES_CSV, TRUTH_CONICS_CSV, Flight, FrameIndex, Ring, atomic_write_csv
+from fgloc.base.flight import CONIC_COLUMNS, FRAMES_CSV, TRUTH_CONICS_CSV, Flight, FrameIndex, Ring
 from fgloc.base.geometry.conics import circle_to_pixel_conic, matrix_to_coefficients
 from fgloc.sim.render_assets import (
     NOISE_BANK_MARGIN,

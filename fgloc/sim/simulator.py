@@ -19,6 +19,7 @@ from scipy.ndimage import gaussian_filter1d
 from scipy.spatial.transform import Rotation
 
 from fgloc import __version__
+from fgloc.base.atomic import atomic_directory, atomic_write_csv
 from fgloc.base.errors import SimulationError
 from fgloc.base.flight import (
     AttitudeNoise,
@@ -37,8 +38,6 @@ from fgloc.base.flight import (
     PoseSeries,
     Rope,
     Trajectory,
-    atomic_directory,
-    atomic_write_csv,
     conics_frame,
     write_flight_files,
 )

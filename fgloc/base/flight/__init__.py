@@ -7,7 +7,24 @@ directories) and :mod:`~fgloc.base.flight.validation` (the checks readers apply,
 heuristic). docs/flight-format.md documents every field, unit, frame and check.
 """
 
+from fgloc.base.atomic import atomic_directory, atomic_write_bytes, atomic_write_csv, atomic_write_text
 from fgloc.base.flight.io import (
+    config_from_dict,
+    config_to_dict,
+    conics_frame,
+    load_flight,
+    read_ahrs,
+    read_config,
+    read_conics,
+    read_frames,
+    read_imu,
+    read_master,
+    read_trajectory,
+    save_flight,
+    write_flight_files,
+    write_trajectory,
+)
+from fgloc.base.flight.types import (
     AHRS_CSV,
     CONIC_COLUMNS,
     CONICS_CSV,
@@ -38,28 +55,12 @@ from fgloc.base.flight.io import (
     Ring,
     Rope,
     Trajectory,
-    atomic_directory,
-    atomic_write_bytes,
-    atomic_write_csv,
-    atomic_write_text,
-    check_gyro_units,
-    config_from_dict,
-    config_to_dict,
-    conics_frame,
-    correlated_sample_factor,
-    load_flight,
-    read_ahrs,
-    read_config,
-    read_conics,
-    read_frames,
-    read_imu,
-    read_master,
-    read_trajectory,
-    save_flight,
-    write_flight_files,
-    write_trajectory,
 )
+from fgloc.base.flight.validation import check_gyro_units
+from fgloc.base.gauss_markov import correlated_sample_factor
 
+# The atomic writers and correlated_sample_factor live in fgloc.base.atomic and
+# fgloc.base.gauss_markov; they stay importable from here, where they used to be.
 __all__ = [
     "AHRS_CSV",
     "CONIC_COLUMNS",

@@ -1,0 +1,340 @@
+"""The flight format's records: file and column names, the flight.yaml configuration and the
+time series of the CSV files (docs/flight-format.md), as dataclasses without I/O."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from scipy.spatial.transform import Rotation, Slerp
+
+from fgloc.base.gauss_markov import correlated_sample_factor
+from fgloc.base.geometry.camera import PinholeCamera
+from fgloc.base.geometry.frames import GeodeticOrigin
+from fgloc.base.geometry.so3 import wxyz_to_xyzw
+
+SCHEMA_VERSION = 1
+FLIGHT_YAML = "flight.yaml"
+MASTER_CSV = "master.csv"
+IMU_CSV = "imu.csv"
+AHRS_CSV = "ahrs.csv"
+FRAMES_CSV = "frames.csv"
+CONICS_CSV = "conics.csv"
+TRUTH_CONICS_CSV = "truth_conics.csv"  # noise-free conics of a simulated flight, same format as conics.csv
+TRUTH_CSV = "truth.csv"
+ESTIMATE_CSV = "estimate.csv"
+
+QUATERNION_COLUMNS = ["qw", "qx", "qy", "qz"]
+POSITION_COLUMNS = ["east", "north", "up"]
+VELOCITY_COLUMNS = ["ve", "vn", "vu"]
+CONIC_COLUMNS = ["a", "b", "c", "d", "e", "f"]
+
+
+class Ring(str, Enum):
+    """Which edge of a ring marker a conic belongs to."""
+
+    OUTER = "outer"
+    INNER = "inner"
+
+
+# --------------------------------------------------------------------------------------------
+# Configuration records (flight.yaml)
+
+
+@dataclass(frozen=True)
+class Marker:
+    """A ring fiducial: a black annulus between two circles in the bird's xy-plane.
+
+    ``outer_diameter``/``inner_diameter`` in metres; ``t_LF`` the centre in the bird frame L (m).
+    """
+
+    id: int
+    outer_diameter: float
+    inner_diameter: float
+    t_LF: np.ndarray
+
+    def radius(self, ring: Ring | str) -> float:
+        """Radius (m) of the given ring's circle."""
+        return 0.5 * (self.outer_diameter if Ring(ring) is Ring.OUTER else self.inner_diameter)
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """The UAV camera: pinhole model with distortion, frame rate (Hz), rolling-shutter readout time
+    (s, first to last row) and the calibrated time offset (s) already applied to frame times
+    (``t_common = t_camera + time_offset``)."""
+
+    model: PinholeCamera
+    fps: float = 30.0
+    readout: float = 0.0
+    time_offset: float = 0.0
+
+
+@dataclass(frozen=True)
+class Extrinsics:
+    """Camera mounting on the UAV: ``R_BC`` (C to B) and the camera centre ``p_BC`` in B (m)."""
+
+    R_BC: np.ndarray
+    p_BC: np.ndarray
+
+
+@dataclass(frozen=True)
+class Rope:
+    """Nominal rope length (m) from the attach point ``p_BA`` (in B, m) to the bird's origin."""
+
+    length: float
+    p_BA: np.ndarray
+
+
+@dataclass(frozen=True)
+class ImuNoise:
+    """Continuous-time IMU noise densities: gyro (rad/s/sqrt(Hz)), gyro bias random walk
+    (rad/s^2/sqrt(Hz)), accel (m/s^2/sqrt(Hz)), accel bias random walk (m/s^3/sqrt(Hz)); rate (Hz)."""
+
+    gyro_noise_density: float
+    gyro_bias_random_walk: float
+    accel_noise_density: float
+    accel_bias_random_walk: float
+    rate: float = 200.0
+
+
+@dataclass(frozen=True)
+class AttitudeNoise:
+    """One-sigma attitude errors (rad) about the horizontal axes and heading; rate (Hz);
+    ``tilt_correlation_time`` / ``heading_correlation_time`` (s): how long the roll/pitch and heading
+    errors stay correlated (first-order Gauss-Markov; optional in flight.yaml, 5 s and 60 s when
+    absent: the AHRS-class slow tilt error and heading drift; 0 = white)."""
+
+    roll_pitch_sigma: float
+    heading_sigma: float
+    rate: float
+    tilt_correlation_time: float = 5.0
+    heading_correlation_time: float = 60.0
+
+    def fused_sigmas(
+        self, interval: float, tilt_correlation: float | None = None, heading_correlation: float | None = None
+    ) -> tuple[float, float]:
+        """Roll/pitch and heading sigmas (rad) for samples ``interval`` s apart fused as if white:
+        each variance times :func:`correlated_sample_factor` of its correlation time (the given
+        one, or this record's when None)."""
+        tilt = self.tilt_correlation_time if tilt_correlation is None else tilt_correlation
+        heading = self.heading_correlation_time if heading_correlation is None else heading_correlation
+        return (
+            self.roll_pitch_sigma * math.sqrt(correlated_sample_factor(interval, tilt)),
+            self.heading_sigma * math.sqrt(correlated_sample_factor(interval, heading)),
+        )
+
+
+@dataclass(frozen=True)
+class GnssNoise:
+    """UAV GNSS/INS one-sigma errors: position (m), roll/pitch and heading (rad); rate (Hz);
+    ``position_correlation_time`` (s): how long the position error stays correlated (optional in
+    flight.yaml; 20 s when absent, since post-processed RTK errors wander over tens of seconds)."""
+
+    position_sigma: float
+    roll_pitch_sigma: float
+    heading_sigma: float
+    rate: float = 100.0
+    position_correlation_time: float = 20.0
+
+
+@dataclass(frozen=True)
+class FlightConfig:
+    """Everything in flight.yaml. ``metadata`` holds free-form provenance (scenario, seed, version)."""
+
+    origin: GeodeticOrigin
+    camera: CameraConfig
+    extrinsics: Extrinsics
+    markers: tuple[Marker, ...]
+    rope: Rope
+    imu: ImuNoise
+    ahrs: AttitudeNoise
+    gnss: GnssNoise
+    metadata: dict[str, Any] = field(default_factory=dict)
+    schema_version: int = SCHEMA_VERSION
+
+    def marker(self, marker_id: int) -> Marker:
+        """The marker with this id (KeyError if unknown)."""
+        for marker in self.markers:
+            if marker.id == marker_id:
+                return marker
+        raise KeyError(marker_id)
+
+    @property
+    def marker_ids(self) -> tuple[int, ...]:
+        return tuple(marker.id for marker in self.markers)
+
+
+# --------------------------------------------------------------------------------------------
+# Time series records (CSV files)
+
+
+@dataclass
+class PoseSeries:
+    """A pose over time, ``R_GX`` as quaternions (N, 4) and ``p_X`` (N, 3) in G; optional one-sigma
+    columns by name (e.g. ``std_east``)."""
+
+    t: np.ndarray
+    position: np.ndarray
+    quaternion: np.ndarray
+    std: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def rotations(self) -> np.ndarray:
+        """(N, 3, 3) rotation matrices ``R_GX``."""
+        return Rotation.from_quat(wxyz_to_xyzw(self.quaternion)).as_matrix()
+
+    def interpolate(self, t: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+        """Pose at times ``t``: rotations (M, 3, 3) by slerp, positions (M, 3) linearly. Times
+        outside the series are clamped to its ends."""
+        times = np.clip(np.atleast_1d(np.asarray(t, dtype=float)), self.t[0], self.t[-1])
+        slerp = Slerp(self.t, Rotation.from_quat(wxyz_to_xyzw(self.quaternion)))
+        position = np.column_stack([np.interp(times, self.t, self.position[:, k]) for k in range(3)])
+        return slerp(times).as_matrix(), position
+
+
+@dataclass
+class ImuSeries:
+    """Bird IMU samples: angular rate (rad/s) and specific force (m/s^2) in L."""
+
+    t: np.ndarray
+    gyro: np.ndarray
+    accel: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+
+@dataclass
+class AttitudeSeries:
+    """Bird attitude reference (AHRS) ``R_GL`` as quaternions (N, 4)."""
+
+    t: np.ndarray
+    quaternion: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def rotations(self) -> np.ndarray:
+        return Rotation.from_quat(wxyz_to_xyzw(self.quaternion)).as_matrix()
+
+
+@dataclass
+class FrameIndex:
+    """Camera frames: index, time of the image's centre row (s) and, for image folders, file name."""
+
+    frame: np.ndarray
+    t: np.ndarray
+    file: list[str] | None = None
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+
+@dataclass
+class ConicSeries:
+    """Ring conics in undistorted pixel coordinates, one row per (frame, marker, ring)."""
+
+    t: np.ndarray
+    frame: np.ndarray
+    marker: np.ndarray
+    ring: np.ndarray  # of Ring values as strings
+    coefficients: np.ndarray  # (N, 6): a, b, c, d, e, f
+    score: np.ndarray
+    source: np.ndarray | None = None  # e.g. "sim", "track", "detect"
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def matrices(self) -> np.ndarray:
+        """(N, 3, 3) conic matrices."""
+        a, b, c, d, e, f = self.coefficients.T
+        return np.stack([np.stack([a, b, d], -1), np.stack([b, c, e], -1), np.stack([d, e, f], -1)], -2)
+
+    def select(self, mask: np.ndarray) -> "ConicSeries":
+        """The rows where ``mask`` is true."""
+        return ConicSeries(
+            self.t[mask],
+            self.frame[mask],
+            self.marker[mask],
+            self.ring[mask],
+            self.coefficients[mask],
+            self.score[mask],
+            None if self.source is None else self.source[mask],
+        )
+
+
+@dataclass
+class Trajectory:
+    """The shared currency of estimates and truth: the bird's pose over time plus named scalar
+    columns (``rope_length``, ``dt_x``, ``tf1_x``, bias columns, ...) and one-sigma columns
+    (``std_<column>``). Same column names in truth.csv and estimate.csv."""
+
+    t: np.ndarray
+    position: np.ndarray
+    quaternion: np.ndarray
+    velocity: np.ndarray | None = None
+    columns: dict[str, np.ndarray] = field(default_factory=dict)
+    std: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def rotations(self) -> np.ndarray:
+        return Rotation.from_quat(wxyz_to_xyzw(self.quaternion)).as_matrix()
+
+    def to_frame(self) -> pd.DataFrame:
+        """A DataFrame with the file's column names."""
+        data: dict[str, np.ndarray] = {"t": self.t}
+        data.update(dict(zip(POSITION_COLUMNS, self.position.T)))
+        data.update(dict(zip(QUATERNION_COLUMNS, self.quaternion.T)))
+        if self.velocity is not None:
+            data.update(dict(zip(VELOCITY_COLUMNS, self.velocity.T)))
+        data.update(self.columns)
+        data.update({f"std_{name}": values for name, values in self.std.items()})
+        return pd.DataFrame(data)
+
+    @staticmethod
+    def from_frame(frame: pd.DataFrame) -> "Trajectory":
+        """Inverse of :meth:`to_frame` (no validation; use :func:`read_trajectory` for files)."""
+        known = {"t", *POSITION_COLUMNS, *QUATERNION_COLUMNS, *VELOCITY_COLUMNS}
+        has_velocity = all(c in frame.columns for c in VELOCITY_COLUMNS)
+        return Trajectory(
+            t=frame["t"].to_numpy(float),
+            position=frame[POSITION_COLUMNS].to_numpy(float),
+            quaternion=frame[QUATERNION_COLUMNS].to_numpy(float),
+            velocity=frame[VELOCITY_COLUMNS].to_numpy(float) if has_velocity else None,
+            columns={
+                c: frame[c].to_numpy(float) for c in frame.columns if c not in known and not c.startswith("std_")
+            },
+            std={c[4:]: frame[c].to_numpy(float) for c in frame.columns if c.startswith("std_")},
+        )
+
+
+@dataclass
+class Flight:
+    """A whole flight directory in memory. Optional parts are None when the files are absent."""
+
+    config: FlightConfig
+    master: PoseSeries
+    imu: ImuSeries
+    ahrs: AttitudeSeries
+    frames: FrameIndex | None = None
+    conics: ConicSeries | None = None
+    truth: Trajectory | None = None
+    directory: Path | None = None
+
+    @property
+    def start(self) -> float:
+        return float(self.imu.t[0])
+
+    @property
+    def end(self) -> float:
+        return float(self.imu.t[-1])
