@@ -1,4 +1,4 @@
-"""The ellipse detector's compiled kernels against the numpy formulations they replace."""
+"""The ellipse detector's compiled kernels against their oracles (tests/oracles/ellipse.py)."""
 
 from __future__ import annotations
 
@@ -13,11 +13,13 @@ from fgloc.base.errors import GeometryError
 from fgloc.base.geometry.conics import EllipseParameters, conic_to_ellipse, ellipse_to_conic, fit_ellipse, sample_ellipse
 from vision.ellipse import kernels
 from vision.ellipse.arcs import link_arcs
-from vision.ellipse.grouping import group_and_fit, group_and_fit_reference
-from vision.ellipse.refine import refine_ellipses, refine_ellipses_reference
+from vision.ellipse.grouping import group_and_fit
+from vision.ellipse.refine import refine_ellipses
 from vision.ellipse.sampling import bilinear, prepare_image
-from vision.ellipse.segments import analyse_segments, analyse_segments_reference, run_lsd
+from vision.ellipse.segments import analyse_segments, run_lsd
 from vision.ellipse.types import DetectorConfig, Polarity
+
+from oracles import ellipse as oracle
 
 
 def test_bilinear_is_cv2_remap_to_the_bit():
@@ -98,13 +100,13 @@ def _stages(image: np.ndarray, config: DetectorConfig):
 
 
 @pytest.mark.parametrize("min_strength", [0.0, 12.0])
-def test_segment_kernel_matches_the_reference(min_strength):
+def test_segment_kernel_matches_the_oracle(min_strength):
     config = DetectorConfig()
     for image in _patches(4):
         data = prepare_image(image)
         lines = run_lsd(image, config)
         fast = analyse_segments(lines, data, config, min_strength=min_strength)
-        slow = analyse_segments_reference(lines, data, config, min_strength=min_strength)
+        slow = oracle.analyse_segments(lines, data, config, min_strength=min_strength)
         assert len(fast) == len(slow) > 10
         for field in ("curved", "side", "owner", "first", "p0", "p1", "direction", "length"):
             np.testing.assert_array_equal(getattr(fast, field), getattr(slow, field), err_msg=field)
@@ -112,12 +114,12 @@ def test_segment_kernel_matches_the_reference(min_strength):
             np.testing.assert_allclose(getattr(fast, field), getattr(slow, field), rtol=1e-12, atol=1e-12, err_msg=field)
 
 
-def test_grouping_kernel_gives_the_reference_groups():
+def test_grouping_kernel_gives_the_oracle_groups():
     config = DetectorConfig()
     found = 0
     for image in _patches(6):
         data, _, arcs = _stages(image, config)
-        fast, slow = group_and_fit(arcs, config, data.shape), group_and_fit_reference(arcs, config, data.shape)
+        fast, slow = group_and_fit(arcs, config, data.shape), oracle.group_and_fit(arcs, config, data.shape)
         assert [c.arcs for c in fast] == [c.arcs for c in slow]
         for a, b in zip(fast, slow):
             assert a.polarity is b.polarity
@@ -128,7 +130,7 @@ def test_grouping_kernel_gives_the_reference_groups():
     assert found >= 6
 
 
-def test_refinement_kernel_matches_the_reference():
+def test_refinement_kernel_matches_the_oracle():
     """The same edge points, inliers and fits (to rounding) for every seed of a few patches."""
     config = DetectorConfig()
     compared = 0
@@ -136,7 +138,7 @@ def test_refinement_kernel_matches_the_reference():
         data, contrast, arcs = _stages(image, config)
         seeds = [(c.conic, c.ellipse, c.polarity) for c in group_and_fit(arcs, config, data.shape)]
         fast = refine_ellipses(data, seeds, config, contrast, config.min_inside_fraction)
-        slow = refine_ellipses_reference(data, seeds, config, contrast, config.min_inside_fraction)
+        slow = oracle.refine_ellipses(data, seeds, config, contrast, config.min_inside_fraction)
         for a, b in zip(fast, slow):
             assert (a is None) == (b is None)
             if a is None:

@@ -188,12 +188,11 @@ def test_fast_fit_and_counting_statistics_match_the_reference():
         assert np.array_equal(_percentiles_of_integers(values, (1.0, 99.0)), np.percentile(values, [1.0, 99.0]))
 
 
-def test_fast_statistics_of_validation_and_refinement_match_scipy_and_numpy():
-    """Speed-ups only: the validation's binomial tail is scipy's binom.logsf, the refinement's
-    per-set medians are np.median of each set, value for value."""
+def test_fast_statistics_of_validation_match_scipy():
+    """Speed-up only: the validation's binomial tail is scipy's binom.logsf, value for value (the
+    refinement's medians are the kernel's median_of, checked against np.median with the kernels)."""
     from scipy.stats import binom
 
-    from vision.ellipse.refine import segment_medians
     from vision.ellipse.validation import _log_binomial_tail
 
     rng = np.random.default_rng(8)
@@ -202,14 +201,6 @@ def test_fast_statistics_of_validation_and_refinement_match_scipy_and_numpy():
         k = int(rng.integers(-1, n + 3))
         p = float(rng.uniform(0.05, 0.5))
         assert _log_binomial_tail(k, n, p) == float(binom.logsf(k - 1, n, p))
-    sizes = rng.integers(0, 40, 30)
-    owner = rng.permutation(np.repeat(np.arange(30), sizes))
-    values = rng.normal(size=len(owner)).round(1)  # ties, as in counted contrasts
-    for labels in (owner, np.sort(owner)):  # scattered sets (one sort) and contiguous ones (partitions)
-        medians = segment_medians(values, labels, 31)
-        for i in range(31):
-            expected = float(np.median(values[labels == i])) if np.any(labels == i) else 0.0
-            assert medians[i] == expected
 
 
 def test_lsd_gradient_floor_drops_texture_keeps_the_edge():

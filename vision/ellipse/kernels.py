@@ -22,9 +22,10 @@ three stage kernels release the GIL (the video reader thread runs meanwhile).
 - :func:`segment_ridges`: the ridge points and straightness statistics of
   :func:`vision.ellipse.segments.analyse_segments` for all segments.
 
-Each has its numpy formulation beside it (``*_reference``) that the tests compare it with: the
-same groups, inliers and decisions on every benchmark set, values to ~1e-9 (the 3x3 eigenvector
-and solves are not LAPACK's, so the last bits differ).
+Each stage kernel has an oracle in tests/oracles/ellipse.py, the plain loop over one segment, query
+arc or ellipse that defines its result, which the tests compare it with: the same groups, inliers
+and decisions, values to ~1e-9 (the 3x3 eigenvector and solves are not LAPACK's, so the last bits
+differ).
 """
 
 from __future__ import annotations
@@ -426,7 +427,8 @@ def profile_count(major, minor, max_profiles):
 def profile_offsets(half_width):
     """``np.arange(-half_width - 1, half_width + 1 + 1e-9, 0.5)`` (numpy's arange fill: start + i
     delta with delta = (start + step) - start) and the window mask ``|offset| <= half_width``
-    (to 1e-9: the sample at -half_width is in whatever the rounding, as in refine._profile_grid)."""
+    (to 1e-9: without it a last-bit change of a small ellipse's semi-minor axis, hence of any
+    arithmetic upstream, moved the sample at -half_width in or out and changed the refined edge)."""
     start = -half_width - 1.0
     stop = half_width + 1.0 + 1e-9
     n = int(math.ceil((stop - start) / _STEP))
@@ -445,7 +447,7 @@ def profile_offsets(half_width):
 def edge_points(gray, gx, gy, conic, params, sign, half_width, count, contrast_threshold, cos_misalignment,
                 points, angles, contrasts, peaks):
     """Gradient-maximum edge points along ``count`` normals of one ellipse (as
-    ``vision.ellipse.refine.edge_points_along_normals``), written to the first K rows of
+    ``_edge_points`` of tests/oracles/ellipse.py), written to the first K rows of
     ``points``, ``angles``, ``contrasts``, ``peaks``. Returns (K, profiles inside the image)."""
     h, w = gray.shape
     C, _ = normalize_conic_flat(conic)
@@ -546,7 +548,7 @@ def sampson_distance(C, x, y):
 
 @njit(cache=True)
 def robust_fit(points):
-    """Robust Halir-Flusser fit (as ``vision.ellipse.refine._robust_fits`` of one set): fit, keep
+    """Robust Halir-Flusser fit (as ``_robust_fit`` of tests/oracles/ellipse.py): fit, keep
     points within 2.5 robust sigmas of Sampson distance (never closer than 0.2 px), refit, up to
     three passes. Returns (conic, inlier mask, ok)."""
     n = points.shape[0]
@@ -710,9 +712,9 @@ def refine_all(gray, gx, gy, conics, params, signs, iterations, profile_half_wid
 
 
 @njit(cache=True)
-def _region_row(i, ends, normals, side, tolerance, out):
+def region_row(i, ends, normals, side, tolerance, out):
     """Mutual region constraint between arc i and every arc (as
-    ``vision.ellipse.grouping._ArcTable.compatible_with``), into ``out``."""
+    ``_compatible`` of tests/oracles/ellipse.py), into ``out``."""
     n = ends.shape[0]
     for j in range(n):
         ok = side[j] == side[i] and j != i
@@ -730,7 +732,7 @@ def _region_row(i, ends, normals, side, tolerance, out):
 @njit(cache=True)
 def coverage_of(params, points, n, bins):
     """Angle (rad) of an ellipse covered by the first n points, in its parametric angle, in ``bins``
-    bins (as ``vision.ellipse.grouping.angular_coverage``)."""
+    bins (as ``_coverage`` of tests/oracles/ellipse.py)."""
     if n == 0:
         return 0.0
     ca, sa = math.cos(params[4]), math.sin(params[4])
@@ -747,7 +749,7 @@ def coverage_of(params, points, n, bins):
 
 @njit(cache=True)
 def fit_checked_kernel(points, min_semi_minor, min_semi_major, min_axis_ratio, h, w, distances):
-    """Direct fit with the shape checks of ``vision.ellipse.grouping.fit_checked``: (conic,
+    """Direct fit with the shape checks of ``_fit_checked`` of tests/oracles/ellipse.py: (conic,
     parameters, RMS Sampson distance, ok), the distance of every point into ``distances``."""
     n = points.shape[0]
     params = np.zeros(5)
@@ -807,7 +809,7 @@ def group_arcs(ends, normals, side, points, starts, spans, order, queries, toler
         if consumed[query]:
             continue
         if slot[query] < 0:
-            _region_row(query, ends, normals, side, tolerance, rows[used_rows])
+            region_row(query, ends, normals, side, tolerance, rows[used_rows])
             slot[query] = used_rows
             used_rows += 1
         size = 1
@@ -867,7 +869,7 @@ def group_arcs(ends, normals, side, points, starts, spans, order, queries, toler
             group[size] = j
             size += 1
             if slot[j] < 0:
-                _region_row(j, ends, normals, side, tolerance, rows[used_rows])
+                region_row(j, ends, normals, side, tolerance, rows[used_rows])
                 slot[j] = used_rows
                 used_rows += 1
             _copy_rows(points, starts[j], starts[j + 1], current, length)

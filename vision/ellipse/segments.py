@@ -162,8 +162,8 @@ def analyse_segments(lines: np.ndarray, data: ImageData, config: DetectorConfig,
         return _empty()
     p0, p1, direction, length, right = oriented
 
-    # Ridge, straightness and curvature of every segment: one compiled call (the arithmetic of
-    # analyse_segments_reference element by element).
+    # Ridge, straightness and curvature of every segment: one compiled call (its oracle, one
+    # segment at a time, is tests/oracles/ellipse.py).
     kept, counts, points, strength, ratio, ratio_limit, a, tangents = segment_ridges(
         data.gx, data.gy, p0, direction, length, right, _ACROSS, float(min_strength), float(config.min_sagitta), _F_CRIT,
     )
@@ -177,83 +177,4 @@ def analyse_segments(lines: np.ndarray, data: ImageData, config: DetectorConfig,
     curved, side, curvature = _bending(ratio, ratio_limit, a)
     tangent0 = np.ascontiguousarray(tangents[:, 0])
     tangent1 = np.ascontiguousarray(tangents[:, 1])
-    return SegmentSet(p0, p1, direction, length, ratio, ratio_limit, curved, side, curvature, tangent0, tangent1, strength, points, owner, first)
-
-
-def analyse_segments_reference(lines: np.ndarray, data: ImageData, config: DetectorConfig, min_strength: float = 0.0) -> SegmentSet:
-    """The numpy formulation of :func:`analyse_segments` (the reference the compiled kernel
-    :func:`vision.ellipse.kernels.segment_ridges` is tested against)."""
-    oriented = _oriented(lines, data, config)
-    if oriented is None:
-        return _empty()
-    p0, p1, direction, length, right = oriented
-    # Ridge: along each segment at ~1 px steps, a gradient-weighted centroid across it.
-    counts = np.maximum(np.ceil(length).astype(int) + 1, 3)
-    owner = np.repeat(np.arange(len(length)), counts)
-    first = np.concatenate([[0], np.cumsum(counts)])
-    local = np.arange(len(owner)) - first[owner]
-    s = local / (counts[owner] - 1.0) * length[owner]
-    across = _ACROSS
-    base = p0[owner] + s[:, None] * direction[owner]
-    px = base[:, None, 0] + across[None, :] * right[owner, None, 0]
-    py = base[:, None, 1] + across[None, :] * right[owner, None, 1]
-    gx, gy = bilinear_many((data.gx, data.gy), px, py)
-    g = gx * right[owner, None, 0] + gy * right[owner, None, 1]
-    # Edge strength: mean over the segment of the peak gradient across it (gray levels per px).
-    strength = np.bincount(owner, weights=g.max(axis=1), minlength=len(length)) / counts
-    if min_strength > 0.0:
-        strong = strength >= min_strength
-        if not strong.all():
-            if not strong.any():
-                return _empty()
-            rows = strong[owner]
-            p0, p1, direction, length, right, counts, strength = (a[strong] for a in (p0, p1, direction, length, right, counts, strength))
-            g, s, base = g[rows], s[rows], base[rows]
-            owner = np.repeat(np.arange(len(length)), counts)
-            first = np.concatenate([[0], np.cumsum(counts)])
-    w = np.maximum(g, 0.0).astype(np.float64)
-    w = w * w  # sharpen toward the gradient maximum, away from neighbouring edges
-    wsum = w.sum(axis=1)
-    valid = wsum > 1e-9
-    offset = np.where(valid, (w * across[None, :]).sum(axis=1) / np.maximum(wsum, 1e-12), 0.0)
-    weight = np.where(valid, np.sqrt(wsum), 0.0)
-    points = base + offset[:, None] * right[owner]
-
-    # Weighted statistics per segment in its own frame (s along, o across), via bincount.
-    n = len(length)
-
-    def total(values: np.ndarray) -> np.ndarray:
-        return np.bincount(owner, weights=values, minlength=n)
-
-    sc = s - 0.5 * length[owner]
-    W = np.maximum(total(weight), 1e-12)
-    ms, mo = total(weight * sc) / W, total(weight * offset) / W
-    ds, do = sc - ms[owner], offset - mo[owner]
-    css, coo, cso = total(weight * ds * ds) / W, total(weight * do * do) / W, total(weight * ds * do) / W
-    half_trace = 0.5 * (css + coo)
-    root = np.sqrt(np.maximum(0.25 * (css - coo) ** 2 + cso * cso, 0.0))
-    l1, l2 = half_trace + root, np.maximum(half_trace - root, 1e-12)
-    ratio = l1 / l2
-
-    # Weighted parabola o = a sc^2 + b sc + c through the ridge: curvature and the edge noise.
-    S = np.stack([total(weight * sc**k) for k in range(5)], axis=1)
-    T = np.stack([total(weight * offset * sc**k) for k in range(3)], axis=1)
-    A = np.stack([np.stack([S[:, 4], S[:, 3], S[:, 2]], 1), np.stack([S[:, 3], S[:, 2], S[:, 1]], 1), np.stack([S[:, 2], S[:, 1], S[:, 0]], 1)], 1)
-    rhs = np.stack([T[:, 2], T[:, 1], T[:, 0]], 1)
-    A = A + np.eye(3)[None] * 1e-9 * np.maximum(S[:, 0], 1.0)[:, None, None]
-    abc = np.linalg.solve(A, rhs[..., None])[..., 0]
-    a, b, c = abc[:, 0], abc[:, 1], abc[:, 2]
-    residual = offset - (a[owner] * sc * sc + b[owner] * sc + c[owner])
-    sigma2 = total(weight * residual * residual) / W
-    dof = np.maximum(counts - 3.0, 1.0)
-    ratio_limit = l1 / (sigma2 * (1.0 + _F_CRIT / dof) + 4.0 * config.min_sagitta**2 / 45.0)
-    curved, side, curvature = _bending(ratio, ratio_limit, a)
-
-    def tangent(at: np.ndarray) -> np.ndarray:
-        slope = 2.0 * a * at + b
-        t = direction + slope[:, None] * right
-        return t / np.linalg.norm(t, axis=1, keepdims=True)
-
-    tangent0 = tangent(-0.5 * length)
-    tangent1 = tangent(0.5 * length)
     return SegmentSet(p0, p1, direction, length, ratio, ratio_limit, curved, side, curvature, tangent0, tangent1, strength, points, owner, first)
