@@ -16,13 +16,6 @@ import numpy as np
 from factors.exposure import Exposure, marker_view
 
 
-def predict_fiducial(
-    R_GL: np.ndarray, p_L: np.ndarray, t_LF: np.ndarray, dt: np.ndarray, R_CG: np.ndarray, p_C: np.ndarray
-) -> np.ndarray:
-    """Predicted camera-frame position of a marker centre (m), no delay and no time offset."""
-    return R_CG @ (p_L + R_GL @ t_LF - p_C) + dt
-
-
 def fiducial_position_factor(
     keys: tuple[int, int, int, int, int, int],
     measured_C: np.ndarray,

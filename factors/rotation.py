@@ -24,7 +24,7 @@ def rotation_jacobian(R_GL: np.ndarray, R_reference: np.ndarray) -> np.ndarray:
     return np.hstack([so3.right_jacobian_inverse(rotation_residual(R_GL, R_reference)), np.zeros((3, 3))])
 
 
-def ahrs_covariance(R_reference: np.ndarray, roll_pitch_sigma: float, heading_sigma: float) -> np.ndarray:
+def ahrs_residual_covariance(R_reference: np.ndarray, roll_pitch_sigma: float, heading_sigma: float) -> np.ndarray:
     """Residual covariance (L coordinates) of an AHRS whose errors are ``roll_pitch_sigma`` about the
     horizontal G axes and ``heading_sigma`` about G's vertical (rad)."""
     R_LG = R_reference.T

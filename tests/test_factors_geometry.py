@@ -10,15 +10,20 @@ from hypothesis import strategies as st
 from factor_checks import analytic_jacobians, numerical_jacobians, random_pose, random_rotation
 from factors.common import RobustKernel, gaussian, robust, sigmas
 from factors.exposure import Exposure
-from factors.fiducial import fiducial_position_factor, predict_fiducial
+from factors.fiducial import fiducial_position_factor
 from factors.gauss_markov import gauss_markov_factor, gauss_markov_parameters
 from factors.rope import rope_length_factor
-from factors.rotation import ahrs_covariance, ahrs_rotation_factor
+from factors.rotation import ahrs_residual_covariance, ahrs_rotation_factor
 from fgloc.base.geometry import so3
 
 X, F, D, L, V, T, E = 1, 2, 3, 4, 5, 6, 7
 KEYS = (X, V, F, D, T, E)
 seeds = st.integers(0, 2**32 - 1)
+
+
+def _marker_in_camera(R_GL, p_L, t_LF, dt, R_CG, p_C) -> np.ndarray:
+    """The factor's model ``y_p = R_CG (p_L + R_GL t_LF - p_C) + dt`` at zero delay and time offset."""
+    return R_CG @ (p_L + R_GL @ t_LF - p_C) + dt
 
 
 def _values(rng: np.random.Generator) -> gtsam.Values:
@@ -57,7 +62,7 @@ def test_fiducial_residual_is_zero_at_the_truth() -> None:
     values.update(E, np.zeros(3))
     R_CG, p_C = random_rotation(rng), rng.normal(0, 10, 3)
     pose = values.atPose3(X)
-    y = predict_fiducial(pose.rotation().matrix(), pose.translation(), values.atPoint3(F), values.atPoint3(D), R_CG, p_C)
+    y = _marker_in_camera(pose.rotation().matrix(), pose.translation(), values.atPoint3(F), values.atPoint3(D), R_CG, p_C)
     factor = fiducial_position_factor(KEYS, y, Exposure(R_CG, p_C), sigmas(0.05, 3))
     assert np.abs(factor.unwhitenedError(values)).max() < 1e-12
     # Seen 10 ms later, the bird has moved by v * 10 ms (and turned by dR).
@@ -120,7 +125,7 @@ def test_rotation_jacobians_match_numerical(seed: int, error_angle: float) -> No
     R_GL = values.atPose3(X).rotation().matrix()
     axis = rng.normal(size=3)
     R_reference = R_GL @ so3.exp(axis / np.linalg.norm(axis) * error_angle)
-    noise = gaussian(ahrs_covariance(R_reference, np.radians(0.2), np.radians(1.0)))
+    noise = gaussian(ahrs_residual_covariance(R_reference, np.radians(0.2), np.radians(1.0)))
     factor = ahrs_rotation_factor(X, R_reference, noise)
     np.testing.assert_allclose(analytic_jacobians(factor, values), numerical_jacobians(factor, values), atol=1e-4, rtol=1e-5)
 
@@ -128,7 +133,7 @@ def test_rotation_jacobians_match_numerical(seed: int, error_angle: float) -> No
 def test_ahrs_covariance_puts_heading_about_vertical() -> None:
     rng = np.random.default_rng(5)
     R_reference = random_rotation(rng)
-    covariance = ahrs_covariance(R_reference, 0.01, 0.1)
+    covariance = ahrs_residual_covariance(R_reference, 0.01, 0.1)
     vertical_L = R_reference.T @ np.array([0.0, 0.0, 1.0])
     assert np.isclose(vertical_L @ covariance @ vertical_L, 0.1**2)
 
@@ -140,7 +145,7 @@ def test_robust_kernel_downweights_large_residuals() -> None:
     values.update(E, np.zeros(3))
     R_CG, p_C = random_rotation(rng), rng.normal(0, 10, 3)
     pose = values.atPose3(X)
-    y = predict_fiducial(pose.rotation().matrix(), pose.translation(), values.atPoint3(F), values.atPoint3(D), R_CG, p_C)
+    y = _marker_in_camera(pose.rotation().matrix(), pose.translation(), values.atPoint3(F), values.atPoint3(D), R_CG, p_C)
     outlier = y + np.array([1.0, 0.0, 0.0])  # 20 sigma
     plain = fiducial_position_factor(KEYS, outlier, Exposure(R_CG, p_C), sigmas(0.05, 3))
     huber = fiducial_position_factor(KEYS, outlier, Exposure(R_CG, p_C), robust(sigmas(0.05, 3), RobustKernel.HUBER, 1.345))

@@ -81,10 +81,11 @@ def circles_to_pixel_conics(center: np.ndarray, normal: np.ndarray, radius: np.n
     )
     K_inv = np.linalg.inv(K)
     C = K_inv.T @ Q @ K_inv
-    return _normalize(C)
+    return _symmetric_unit_conics(C)
 
 
-def _normalize(C: np.ndarray) -> np.ndarray:
+def _symmetric_unit_conics(C: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) conics made symmetric, scaled to unit Frobenius norm with ``a + c >= 0``."""
     C = 0.5 * (C + np.swapaxes(C, 1, 2))
     norm = np.linalg.norm(C.reshape(len(C), -1), axis=1)
     sign = np.where(C[:, 0, 0] + C[:, 1, 1] >= 0.0, 1.0, -1.0)

@@ -67,10 +67,10 @@ from fgloc.sim.render_geometry import (
     circle_outline,
     distortion_limit,
     draw_supersampled,
-    attach_point,
     fixed_point,
     frame_poses,
     project_rolling,
+    true_attach_point,
 )
 from fgloc.sim.world import World, circles_in_camera, interpolate_poses
 
@@ -590,7 +590,7 @@ def _shadow_casters(world: World, scene: Scene, body_L: np.ndarray, top_L: np.nd
     """Polygons in G (at true time ``t``) whose shadows fall on the ground: bird body, rope, UAV."""
     R_GL, p_L = world.bird_pose(t)
     R_GB, p_B = (a[0] for a in interpolate_poses(world.uav, t))
-    attach = p_B + R_GB @ attach_point(world)
+    attach = p_B + R_GB @ true_attach_point(world)
     top = p_L + R_GL @ top_L
     side = np.cross(top - attach, [0.0, 0.0, 1.0])
     side = side / max(float(np.linalg.norm(side)), 1e-9) * 0.5 * scene.rope_diameter

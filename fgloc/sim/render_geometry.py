@@ -90,11 +90,11 @@ def frame_poses(world: World, t_frame: float, exposure: float, samples: int = 9)
     R_CG = np.transpose(R_GC, (0, 2, 1))
     R_CL = R_CG @ R_GL
     t_CL = np.einsum("nij,nj->ni", R_CG, p_L - p_C)
-    A_C = world.R_BC.T @ (attach_point(world) - world.p_BC)
+    A_C = world.R_BC.T @ (true_attach_point(world) - world.p_BC)
     return FramePoses(t_frame, times, R_CG, p_C, R_CL, t_CL, A_C, camera.model, world)
 
 
-def attach_point(world: World) -> np.ndarray:
+def true_attach_point(world: World) -> np.ndarray:
     """The true rope attach point in B (the configured one when the world does not say)."""
     return np.asarray(world.config.rope.p_BA if world.p_BA is None else world.p_BA, float)
 
