@@ -19,6 +19,7 @@ from fgloc.base.geometry.frames import GeodeticOrigin
 from fgloc.base.geometry.so3 import wxyz_to_xyzw
 
 SCHEMA_VERSION = 1
+
 FLIGHT_YAML = "flight.yaml"
 MASTER_CSV = "master.csv"
 IMU_CSV = "imu.csv"

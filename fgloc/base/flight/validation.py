@@ -39,6 +39,8 @@ _UNIT_RATIO_LIMIT = 8.0
 
 
 def read_table(path: Path, required: list[str], optional: list[str] = (), keep_all: bool = False) -> pd.DataFrame:
+    """A CSV file as strings with its required columns present and at least one row; only the
+    required, optional and ``std_*`` columns unless ``keep_all``."""
     if not path.is_file():
         raise FlightFormatError("file is missing", file=str(path))
     try:
@@ -82,6 +84,7 @@ def numeric_column(path: Path, frame: pd.DataFrame, column: str, integer: bool =
 
 
 def check_time(path: Path, t: np.ndarray, strict: bool = True, column: str = "t") -> None:
+    """Times (or another ``column``) increasing, or non-decreasing when not ``strict``."""
     steps = np.diff(t)
     bad = steps <= 0.0 if strict else steps < 0.0
     if bad.any():
@@ -94,6 +97,7 @@ def check_time(path: Path, t: np.ndarray, strict: bool = True, column: str = "t"
 
 
 def check_quaternions(path: Path, q: np.ndarray) -> np.ndarray:
+    """(N, 4) quaternions of norm near 1, returned normalized."""
     norms = np.linalg.norm(q, axis=1)
     bad = np.abs(norms - 1.0) > _QUATERNION_NORM_TOLERANCE
     if bad.any():
@@ -105,6 +109,7 @@ def check_quaternions(path: Path, q: np.ndarray) -> np.ndarray:
 
 
 def check_range(path: Path, values: np.ndarray, column: str, limit: float, unit: str) -> None:
+    """Every ``|value|`` at most ``limit``: beyond it the file is most likely in other units."""
     bad = np.abs(values) > limit
     if bad.any():
         row = int(np.flatnonzero(bad)[0])
@@ -114,10 +119,12 @@ def check_range(path: Path, values: np.ndarray, column: str, limit: float, unit:
 
 
 def numeric_columns(path: Path, frame: pd.DataFrame, names: list[str]) -> np.ndarray:
+    """Several columns as one (N, len(names)) float array."""
     return np.column_stack([numeric_column(path, frame, name) for name in names])
 
 
 def std_columns(path: Path, frame: pd.DataFrame) -> dict[str, np.ndarray]:
+    """The ``std_<name>`` columns by ``name``, each non-negative."""
     std = {}
     for column in frame.columns:
         if column.startswith("std_"):
@@ -128,6 +135,7 @@ def std_columns(path: Path, frame: pd.DataFrame) -> dict[str, np.ndarray]:
 
 
 def check_nonnegative(path: Path, values: np.ndarray, column: str) -> None:
+    """Standard deviations are not negative."""
     bad = values < 0.0
     if bad.any():
         row = int(np.flatnonzero(bad)[0])
@@ -195,6 +203,7 @@ def check_gyro_units(imu: ImuSeries, ahrs: AttitudeSeries, imu_path: Path | str 
 
 
 def yaml_vector(value: Any, size: int, where: str, file: str) -> np.ndarray:
+    """A list of ``size`` finite numbers (no strings or booleans)."""
     try:
         # Strings and booleans would convert silently ("1" -> 1.0); YAML lists of numbers only.
         if isinstance(value, (str, bytes, bool)) or value is None:
@@ -210,6 +219,7 @@ def yaml_vector(value: Any, size: int, where: str, file: str) -> np.ndarray:
 
 
 def yaml_field(mapping: dict, key: str, where: str, file: str) -> Any:
+    """A required field of a mapping."""
     if not isinstance(mapping, dict):
         raise FlightFormatError(f"expected a mapping with field {key!r}, got {mapping!r}", file=file, column=where or key)
     if key not in mapping:
@@ -218,6 +228,7 @@ def yaml_field(mapping: dict, key: str, where: str, file: str) -> Any:
 
 
 def yaml_integer(mapping: dict, key: str, where: str, file: str, low: int, high: int) -> int:
+    """A required integer in ``[low, high]``."""
     value = yaml_number(mapping, key, where, file, low, high)
     if value != int(value):
         raise FlightFormatError(f"expected an integer, got {mapping[key]!r}", file=file, column=f"{where}.{key}")
@@ -225,6 +236,7 @@ def yaml_integer(mapping: dict, key: str, where: str, file: str, low: int, high:
 
 
 def yaml_number(mapping: dict, key: str, where: str, file: str, low: float, high: float, default: float | None = None) -> float:
+    """A number in ``[low, high]``, required unless a ``default`` is given."""
     if default is not None and (not isinstance(mapping, dict) or key not in mapping):
         return default
     value = yaml_field(mapping, key, where, file)
