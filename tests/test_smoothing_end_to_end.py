@@ -15,7 +15,7 @@ from fgloc.app.cli import app
 from fgloc.base.flight import read_trajectory, save_flight
 from fgloc.base.geometry.conics import matrix_to_coefficients, translate_conic
 from fgloc.sim import load_scenario, simulate
-from fgloc.estimation.smoothing import MeasurementKind, RobustKernel, SmootherMethod, SmootherOptions, run_smoother
+from fgloc.estimation.smoothing import RobustKernel, SmootherMethod, SmootherOptions, VisionFactor, run_smoother
 from fgloc.estimation.smoothing.fixed_lag import run_fixed_lag
 from fgloc.estimation.smoothing.graph import FlightGraph
 from fgloc.estimation.smoothing.initialization import vision_initial_values
@@ -108,7 +108,7 @@ def test_robust_kernel_holds_against_outlier_conics(simulation, batch) -> None:
     # The direct conic factor sees every moved conic (the fixes' ring gating drops most of them).
     flight = simulation.flight
     dirty = _outliers(flight, 0.05, 7)
-    conic = dict(measurement=MeasurementKind.CONIC, marginals=False)
+    conic = dict(measurement=VisionFactor.CONIC, marginals=False)
 
     def error(f, **options):
         return np.linalg.norm(rmse(run_smoother(f, SmootherMethod.BATCH, SmootherOptions(**conic, **options)).trajectory, flight.truth))

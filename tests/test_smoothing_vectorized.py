@@ -12,8 +12,9 @@ import scipy.sparse as sp
 from scipy.stats import chi2
 
 from factors.conic import RingObservation, sampson_residuals
+from fgloc.estimation.measurements import conic
 from fgloc.sim import load_scenario, simulate
-from fgloc.estimation.smoothing import MeasurementKind, SmootherMethod, SmootherOptions, build_graph, initial_values, run_smoother
+from fgloc.estimation.smoothing import SmootherMethod, SmootherOptions, VisionFactor, build_graph, initial_values, run_smoother
 from fgloc.estimation.smoothing.graph import FlightGraph
 from fgloc.estimation.smoothing.keyframes import build_keyframes
 from fgloc.estimation.smoothing.sparse_lm import SparseProblem, _block_triplets, banded_marginals, optimize_sparse
@@ -25,7 +26,7 @@ def flight():
     return simulate(load_scenario("flight2"), seed=101, duration=2.0).flight
 
 
-@pytest.mark.parametrize("kind", [MeasurementKind.POSITION, MeasurementKind.CONIC])
+@pytest.mark.parametrize("kind", [VisionFactor.POSITION, VisionFactor.CONIC])
 def test_vectorized_linearization_matches_custom_factors(flight, kind) -> None:
     graph = build_graph(flight, SmootherOptions(measurement=kind))
     values = initial_values(graph)
@@ -79,7 +80,7 @@ def _vectorized_residual(problem: SparseProblem, values: gtsam.Values) -> np.nda
     return np.concatenate([b.residual.ravel() for b in problem.vectorized.blocks(gather(problem.graph, values), with_jacobians=False)])
 
 
-@pytest.mark.parametrize("kind", [MeasurementKind.POSITION, MeasurementKind.CONIC])
+@pytest.mark.parametrize("kind", [VisionFactor.POSITION, VisionFactor.CONIC])
 def test_vectorized_jacobians_match_central_differences(flight, kind) -> None:
     """Every key a vision, rope or Gauss-Markov block touches, at a state off the truth (perturbed,
     a non-zero camera time offset and UAV position error): the analytic Jacobian against central
@@ -118,7 +119,7 @@ def test_conic_covariance_widens_an_observation_its_fix_cannot_explain(flight) -
     """A ring with half its sampled points moved 2 px (as a partial-arc fit does) gets its factor's
     covariance scaled so that the chi-square at its fix equals the gate; a clean observation keeps
     its covariance (edge noise, edge bias, floor), and the gate can be switched off."""
-    options = SmootherOptions(measurement=MeasurementKind.CONIC)
+    options = SmootherOptions(measurement=VisionFactor.CONIC)
     graph = build_graph(flight, options)
     ungated = FlightGraph(flight, build_keyframes(flight, options), replace(options, conic_consistency_quantile=None))
     assert graph.edge_bias_px > 0.0
@@ -130,15 +131,15 @@ def test_conic_covariance_widens_an_observation_its_fix_cannot_explain(flight) -
         residual, _ = sampson_residuals(obs.view[0], obs.view[1], obs.rings, K, with_jacobian=False)
         return float(residual @ np.linalg.solve(covariance, residual))
 
-    clean = next(obs for obs in observations if statistic(obs, ungated.conic_covariance(obs)) < gate)
-    np.testing.assert_array_equal(graph.conic_covariance(clean), ungated.conic_covariance(clean))
+    clean = next(obs for obs in observations if statistic(obs, conic.covariance(ungated, obs)) < gate)
+    np.testing.assert_array_equal(conic.covariance(graph, clean), conic.covariance(ungated, clean))
     inner = clean.rings[1]
     moved = inner.points.copy()
     moved[:4] += 2.0 * (moved[:4] - moved.mean(axis=0)) / np.linalg.norm(moved[:4] - moved.mean(axis=0), axis=1, keepdims=True)
     bad = replace(clean, rings=[clean.rings[0], RingObservation(inner.radius, moved)])
-    plain = ungated.conic_covariance(bad)
+    plain = conic.covariance(ungated, bad)
     assert statistic(bad, plain) > 10 * gate
-    widened = graph.conic_covariance(bad)
+    widened = conic.covariance(graph, bad)
     np.testing.assert_allclose(widened, plain * statistic(bad, plain) / gate, rtol=1e-12)
     assert np.isclose(statistic(bad, widened), gate, rtol=1e-9)
 
@@ -149,6 +150,6 @@ def test_conic_batch_converges_like_the_position_batch() -> None:
     edge-bias and consistency terms: 19 iterations on this flight, the cost still falling by ~1e-6
     per iteration at the end, gain ratios around 0.13)."""
     short = simulate(load_scenario("flight2"), duration=10.0).flight
-    result = run_smoother(short, SmootherMethod.BATCH, SmootherOptions(measurement=MeasurementKind.CONIC, marginals=False))
+    result = run_smoother(short, SmootherMethod.BATCH, SmootherOptions(measurement=VisionFactor.CONIC, marginals=False))
     assert result.diagnostics["converged"]
     assert result.diagnostics["iterations"] <= 9

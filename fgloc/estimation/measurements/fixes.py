@@ -44,7 +44,7 @@ Mahalanobis distances fixes the scale; see :func:`calibrate_edge_noise`).
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from enum import Enum
+from enum import Enum, IntEnum
 
 import numpy as np
 from scipy.stats import chi2
@@ -73,6 +73,20 @@ class RingConflict(str, Enum):
     UNION = "union"  # midpoint, covariance widened by the disagreement (default)
     OUTER = "outer"  # trust the outer (larger) ring
     DROP = "drop"  # no fix from this marker in this frame
+
+
+class RingUse(IntEnum):
+    """Which rings a fix was made from (an int enum: it is held per fix in a numpy array while the
+    fixes are built)."""
+
+    OUTER_ONLY = 1  # only the outer ring was seen
+    INNER_ONLY = 2  # only the inner ring was seen
+    FUSED = 3  # both, information-weighted (their centres agree)
+    UNION = 4  # both, midpoint widened by their disagreement (RingConflict.UNION)
+
+    @property
+    def rings(self) -> tuple[Ring, ...]:
+        return {RingUse.OUTER_ONLY: (Ring.OUTER,), RingUse.INNER_ONLY: (Ring.INNER,)}.get(self, (Ring.OUTER, Ring.INNER))
 
 
 class NormalResolution(str, Enum):
@@ -486,8 +500,8 @@ def calibrate_edge_noise(flight: Flight, options: MeasurementOptions = Measureme
     if obs is None:
         return None
     choice, _ = _resolve_all(obs, options.temporal_window)
-    p, S_unit, _, _, _, usable, _, scale = _poses(flight, obs, choice, options)
-    calibrated = _calibrate(p, S_unit, scale, obs.present, usable, options)
+    poses = _poses(flight, obs, choice, options)
+    calibrated = _calibrate(poses.p, poses.S_unit, poses.scale, obs.present, poses.usable, options)
     return None if calibrated is None else calibrated[0]
 
 
@@ -562,7 +576,21 @@ def _attitude_normal_better(obs: _Observations, choice: np.ndarray, conic_normal
     return attitude < total - attitude
 
 
-def _poses(flight: Flight, obs: _Observations, choice: np.ndarray, options: MeasurementOptions):
+@dataclass
+class _Poses:
+    """Per (frame, marker) and ring, the circle poses a fix is made from (see :func:`_poses`)."""
+
+    p: np.ndarray  # (G, 2, 3) centres
+    S_unit: np.ndarray  # (G, 2, 3, 3) unit-edge-noise covariances
+    normal: np.ndarray  # (G, 3) the marker plane's normal
+    ambiguity: np.ndarray  # (G, 2, 3, 3) sign-ambiguity covariance
+    shared: np.ndarray  # (G, 3, 3) covariance common to both rings (the attitude normal's error)
+    usable: np.ndarray  # (G,) orientation resolved: usable for the edge-noise calibration
+    attitude: np.ndarray  # (G,) the attitude normal was used
+    scale: np.ndarray  # (G, 2, 3) centre shift per px of radial edge bias
+
+
+def _poses(flight: Flight, obs: _Observations, choice: np.ndarray, options: MeasurementOptions) -> _Poses:
     """Per (frame, marker) and ring: centres (G, 2, 3), unit-edge-noise covariances (G, 2, 3, 3),
     the marker normal (G, 3), the sign-ambiguity covariance (G, 2, 3, 3), the covariance shared by
     both rings (G, 3, 3; the attitude normal's error), which rows have a resolved orientation
@@ -602,7 +630,7 @@ def _poses(flight: Flight, obs: _Observations, choice: np.ndarray, options: Meas
     scale = np.zeros((G, 2, 3))
     if options.edge_bias_px is None or options.edge_bias_px > 0.0:
         scale[g_idx, r_idx] = _scale_sensitivity(obs.conics[g_idx, r_idx], radii, normal[g_idx], flight.config.camera.model.K)
-    return p, S_unit, normal, ambiguity, shared, usable, attitude, scale
+    return _Poses(p, S_unit, normal, ambiguity, shared, usable, attitude, scale)
 
 
 def fiducial_fixes(flight: Flight, options: MeasurementOptions = MeasurementOptions()) -> list[FiducialFix]:
@@ -614,7 +642,9 @@ def fiducial_fixes(flight: Flight, options: MeasurementOptions = MeasurementOpti
     if obs is None:
         return []
     choice, how = _resolve_all(obs, options.temporal_window)
-    p, S_unit, normal, ambiguity, shared, usable, attitude, scale = _poses(flight, obs, choice, options)
+    poses = _poses(flight, obs, choice, options)
+    p, S_unit, normal, ambiguity, shared, usable, attitude, scale = (
+        poses.p, poses.S_unit, poses.normal, poses.ambiguity, poses.shared, poses.usable, poses.attitude, poses.scale)
     how[attitude] = NormalResolution.ATTITUDE.value
     sigma, bias = options.edge_noise_px, options.edge_bias_px
     if sigma is None or bias is None:
@@ -633,7 +663,7 @@ def fiducial_fixes(flight: Flight, options: MeasurementOptions = MeasurementOpti
     agreement[both] = _ring_statistics(p[both], S[both] + 2 * floor, obs.present[both])
     position = np.where(obs.present[:, 0, None], p[:, 0], p[:, 1])
     covariance = np.where(obs.present[:, 0, None, None], S[:, 0], S[:, 1]) + floor
-    rings = np.where(obs.present[:, 0], 1, 2)  # 1: outer only, 2: inner only, 3: both fused, 4: union
+    rings = np.where(obs.present[:, 0], RingUse.OUTER_ONLY, RingUse.INNER_ONLY)
     keep = np.ones(G, bool)
     fuse = both & (agreement <= options.ring_gate)
     if fuse.any():
@@ -642,7 +672,7 @@ def fiducial_fixes(flight: Flight, options: MeasurementOptions = MeasurementOpti
         fused = np.linalg.inv(I1 + I2)
         covariance[fuse] = 0.5 * (fused + np.swapaxes(fused, 1, 2))
         position[fuse] = (fused @ ((I1 @ p[fuse, 0][..., None]) + (I2 @ p[fuse, 1][..., None])))[..., 0]
-        rings[fuse] = 3
+        rings[fuse] = RingUse.FUSED
     conflict = both & ~(agreement <= options.ring_gate)
     if conflict.any():
         if options.ring_conflict is RingConflict.DROP:
@@ -653,18 +683,17 @@ def fiducial_fixes(flight: Flight, options: MeasurementOptions = MeasurementOpti
             d = p[conflict, 0] - p[conflict, 1]
             position[conflict] = 0.5 * (p[conflict, 0] + p[conflict, 1])
             covariance[conflict] = 0.5 * (S[conflict, 0] + S[conflict, 1]) + floor + 0.25 * d[:, :, None] * d[:, None, :]
-            rings[conflict] = 4
+            rings[conflict] = RingUse.UNION
     # The attitude normal's error is common to both rings: it is not in their disagreement and not
     # reduced by fusing them.
     covariance = covariance + shared
-    ring_names = {1: (Ring.OUTER,), 2: (Ring.INNER,), 3: (Ring.OUTER, Ring.INNER), 4: (Ring.OUTER, Ring.INNER)}
     t = _exposure_times(flight, obs)
     fixes = []
     for g in np.flatnonzero(keep):
         fixes.append(FiducialFix(
             t=float(t[g]), frame=int(obs.frame[g]), marker=int(obs.marker[g]), position_C=position[g],
             covariance_C=covariance[g], normal_C=normal[g], ring_agreement=float(agreement[g]),
-            rings=ring_names[int(rings[g])],
+            rings=RingUse(int(rings[g])).rings,
             conics={r: obs.conics[g, k] for k, r in enumerate((Ring.OUTER, Ring.INNER)) if obs.present[g, k]},
             resolution=NormalResolution(how[g]), t_frame=float(obs.t[g]), row=float(obs.row[g]),
             edge_noise_px=float(sigma), edge_bias_px=float(bias),

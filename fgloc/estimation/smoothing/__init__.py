@@ -2,21 +2,21 @@
 fixed-lag runners, marginal covariances and the Cramer-Rao bound.
 
 Public API: :func:`run_smoother` ``(flight, method, options) -> SmootherResult(.trajectory, .runtime,
-.diagnostics, .head)``, :class:`SmootherMethod`, :class:`SmootherOptions`, :class:`MeasurementKind`,
+.diagnostics, .head)``, :class:`SmootherMethod`, :class:`SmootherOptions`, :class:`VisionFactor`,
 :func:`cramer_rao_bound` ``(flight, options) -> Trajectory`` (std columns = the bound's sigmas).
 """
 
 from factors.common import RobustKernel
 from fgloc.estimation.smoothing.api import build_graph, cramer_rao_bound, initial_values, run_smoother
-from fgloc.estimation.smoothing.options import BatchSolver, MeasurementKind, SmootherMethod, SmootherOptions, SmootherResult
+from fgloc.estimation.smoothing.options import BatchSolver, SmootherMethod, SmootherOptions, SmootherResult, VisionFactor
 
 __all__ = [
     "BatchSolver",
-    "MeasurementKind",
     "RobustKernel",
     "SmootherMethod",
     "SmootherOptions",
     "SmootherResult",
+    "VisionFactor",
     "build_graph",
     "cramer_rao_bound",
     "initial_values",

@@ -14,7 +14,7 @@ from fgloc.estimation.smoothing.batch import first_line, marginal_covariances, s
 from fgloc.estimation.smoothing.graph import FlightGraph
 from fgloc.estimation.smoothing.initialization import trajectory_initial_values, truth_values, vision_initial_values
 from fgloc.estimation.smoothing.keyframes import build_keyframes
-from fgloc.estimation.smoothing.options import MeasurementKind, SmootherMethod, SmootherOptions, SmootherResult
+from fgloc.estimation.smoothing.options import SmootherMethod, SmootherOptions, SmootherResult, VisionFactor
 from fgloc.estimation.smoothing.output import values_to_trajectory
 
 Progress = Callable[[float], None]
@@ -86,13 +86,13 @@ def _run_batch(graph: FlightGraph, initial: Trajectory | None, report: Progress)
     options = graph.options
     values0 = initial_values(graph, initial)
     diagnostics_pre = {}
-    if options.measurement is MeasurementKind.CONIC and any(kf.has_vision for kf in graph.keyframes):
+    if options.measurement is VisionFactor.CONIC and any(kf.has_vision for kf in graph.keyframes):
         # The conic factor's Sampson residuals converge slowly from a rough start (measured on flight2:
         # 30 iterations not enough); the position-fix graph of the same keyframes converges in about
         # eight and puts the conic problem next to its minimum.
         from dataclasses import replace
 
-        position_graph = FlightGraph(graph.flight, build_keyframes(graph.flight, replace(options, measurement=MeasurementKind.POSITION)), replace(options, measurement=MeasurementKind.POSITION))
+        position_graph = FlightGraph(graph.flight, build_keyframes(graph.flight, replace(options, measurement=VisionFactor.POSITION)), replace(options, measurement=VisionFactor.POSITION))
         values0, pre = solve_batch(position_graph, values0, position_graph.options)
         diagnostics_pre = {"position_warm_start_iterations": pre.iterations}
     report(0.2)

@@ -28,24 +28,19 @@ can add them as keyframes arrive):
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 
 import gtsam
 import numpy as np
-from scipy.stats import chi2
 
-from factors.common import RobustKernel, gaussian, robust, sigmas
-from factors.conic import conic_factor, point_sigmas, ring_bias_covariance, sampson_residuals
-from factors.fiducial import fiducial_position_factor
+from factors.common import sigmas
 from factors.gauss_markov import gauss_markov_factor
 from factors.imu import combined_imu_factor, preintegrate, preintegration_params
 from factors.random_walk import point_walk_factor, scalar_walk_factor, walk_sigma
-from factors.rope import rope_length_factor
-from factors.rotation import ahrs_covariance, ahrs_rotation_factor
 from fgloc.base.flight import Flight
+from fgloc.estimation.measurements.registry import smoother_measurements
 from fgloc.estimation.smoothing.keyframes import KeyframeSet
-from fgloc.estimation.smoothing.options import MeasurementKind, SmootherOptions
+from fgloc.estimation.smoothing.options import SmootherOptions, VisionFactor
 
 _MARKER_SLOTS = 100
 
@@ -110,19 +105,6 @@ def parameter_segments(times: np.ndarray, segment: float | None) -> tuple[int, .
     if np.isinf(segment):
         return tuple(0 for _ in times)
     return tuple(int(i) for i in np.floor((np.asarray(times) - times[0]) / segment + 1e-9))
-
-
-@functools.lru_cache(maxsize=None)
-def chi_square_quantile(quantile: float, dimension: int) -> float:
-    """``chi2.ppf(quantile, dimension)``, cached: graph building asks for the same few values once
-    per factor (~40 us each uncached)."""
-    return float(chi2.ppf(quantile, dimension))
-
-
-def robust_threshold(dimension: int, quantile: float) -> float:
-    """Whitened-norm threshold of a robust kernel on a ``dimension``-D residual: the square root of
-    the chi-square quantile (gtsam applies the kernel to the norm of the whole whitened residual)."""
-    return float(np.sqrt(chi_square_quantile(quantile, dimension)))
 
 
 class FlightGraph:
@@ -246,33 +228,14 @@ class FlightGraph:
             j -= 1
         return j
 
-    def ahrs_factors(self, k: int) -> gtsam.NonlinearFactorGraph:
-        """The AHRS rotation factor at keyframe k when it is on the AHRS schedule."""
+    def measurement_factors(self, k: int, measurement: VisionFactor | None = None) -> gtsam.NonlinearFactorGraph:
+        """The registered measurements' factors at keyframe k (rope, AHRS and the vision factor of
+        ``measurement``, default the options'), from :data:`fgloc.estimation.measurements.registry.REGISTRY`."""
+        vision = VisionFactor(measurement or self.options.measurement).kind
         graph = gtsam.NonlinearFactorGraph()
-        if k in self.ahrs_keyframes:
-            kf = self.keyframes[k]
-            covariance = ahrs_covariance(kf.R_ahrs, *self.ahrs_sigmas(self.ahrs_keyframes[k]))
-            graph.add(ahrs_rotation_factor(self.keys.pose(k), kf.R_ahrs, gaussian(covariance)))
-        return graph
-
-    def measurement_factors(self, k: int, measurement: MeasurementKind | None = None) -> gtsam.NonlinearFactorGraph:
-        """Rope, AHRS and vision factors at keyframe k."""
-        o, keys, config = self.options, self.keys, self.flight.config
-        kf = self.keyframes[k]
-        graph = gtsam.NonlinearFactorGraph()
-        graph.add(rope_length_factor(keys.pose(k), keys.rope(k), kf.p_A, sigmas(o.rope_sigma, 1), keys.gnss(k)))
-        graph.push_back(self.ahrs_factors(k))
-        kind = measurement or o.measurement
-        if kind is MeasurementKind.POSITION:
-            for obs in kf.positions:
-                noise = robust(gaussian(obs.covariance_C + self.vision_floor), o.robust, robust_threshold(3, o.robust_quantile))
-                graph.add(fiducial_position_factor(self.vision_keys(k, obs.marker), obs.position_C, obs.exposure, noise))
-        else:
-            K = config.camera.model.K
-            for obs in kf.conics:
-                dimension = sum(len(r.points) for r in obs.rings)
-                noise = robust(gaussian(self.conic_covariance(obs)), o.robust, robust_threshold(dimension, o.robust_quantile))
-                graph.add(conic_factor(self.vision_keys(k, obs.marker), obs.rings, obs.exposure, K, noise))
+        for entry in smoother_measurements(vision):
+            for factor in entry.graph_factors(self, k):
+                graph.add(factor)
         return graph
 
     def vision_keys(self, k: int, marker_id: int) -> tuple[int, int, int, int, int, int]:
@@ -280,37 +243,6 @@ class FlightGraph:
         position error."""
         keys = self.keys
         return (keys.pose(k), keys.velocity(k), keys.marker(k, marker_id), keys.offset(k), keys.time_offset(k), keys.gnss(k))
-
-    def conic_covariance(self, obs) -> np.ndarray:
-        """Covariance (px^2) of a conic factor's residuals: per-point edge noise, the rings' radial
-        edge bias (``self.edge_bias_px``, the fix front-end's calibration; b^2 per ring block,
-        factors.conic.ring_bias_covariance) and the vision floor. A white shift of the marker centre
-        in C moves all sampled points together, so the floor enters as ``J_c Sigma_floor J_c^T``
-        (``J_c`` the residuals' Jacobian with respect to the centre, at the frame's fix).
-
-        Consistency with the observation's own fix (``options.conic_consistency_quantile``; None
-        skips it): when the residuals at the fix have a chi-square above that quantile of their
-        dimension (a partial arc or a bad fit of one ring, which the model above does not describe;
-        the fix front-end widens such fixes by the rings' disagreement, RingConflict.UNION), the
-        covariance is scaled up to bring it to the quantile. Left as it is, such a factor sits at a
-        chi-square of hundreds at the optimum and Gauss-Newton's missing second-order term makes the
-        batch converge linearly (see factors.conic)."""
-        covariance = np.diag(point_sigmas(obs.rings, self.edge_noise_px) ** 2)
-        if self.edge_bias_px > 0.0:
-            covariance = covariance + ring_bias_covariance(obs.rings, self.edge_bias_px)
-        if obs.view is None:
-            return covariance
-        residual, J = sampson_residuals(obs.view[0], obs.view[1], obs.rings, self.flight.config.camera.model.K)
-        if np.any(self.vision_floor):
-            J_c = J[:, :3]
-            covariance = covariance + J_c @ self.vision_floor @ J_c.T
-        quantile = self.options.conic_consistency_quantile
-        if quantile is not None:
-            statistic = float(residual @ np.linalg.solve(covariance, residual))
-            gate = chi_square_quantile(quantile, len(residual))
-            if statistic > gate:
-                covariance = covariance * (statistic / gate)
-        return covariance
 
     @property
     def gnss_correlation_time(self) -> float:
@@ -333,14 +265,17 @@ class FlightGraph:
         return graph
 
     def builtin_graph(self, initial: gtsam.Values) -> gtsam.NonlinearFactorGraph:
-        """Every factor except the rope, vision and UAV position-error ones (those the vectorized
-        batch solver evaluates itself, :mod:`fgloc.estimation.smoothing.vectorized`): priors, IMU, random
-        walks, AHRS."""
+        """Every factor the vectorized batch solver does not evaluate itself
+        (:mod:`fgloc.estimation.smoothing.vectorized`): priors, IMU, random walks, and the registered
+        measurements without a vectorized form (the AHRS)."""
+        unvectorized = [m for m in smoother_measurements(self.options.measurement.kind) if m.vectorized is None]
         graph = gtsam.NonlinearFactorGraph()
         graph.push_back(self.prior_factors(initial))
         for k in range(len(self.keyframes)):
             graph.push_back(self.motion_factors(k, gauss_markov=False))
-            graph.push_back(self.ahrs_factors(k))
+            for entry in unvectorized:
+                for factor in entry.graph_factors(self, k):
+                    graph.add(factor)
         return graph
 
     def full_graph(self, initial: gtsam.Values) -> gtsam.NonlinearFactorGraph:

@@ -21,7 +21,7 @@ from fgloc.base.geometry import so3
 from fgloc.base.geometry.conics import conic_to_ellipse
 from fgloc.estimation.measurements import DEFAULT_EDGE_NOISE_PX, FiducialFix, attach_point, calibrate_edge_noise, fiducial_fixes
 from fgloc.estimation.smoothing.noise import vision_noise_floor
-from fgloc.estimation.smoothing.options import MeasurementKind, SmootherOptions
+from fgloc.estimation.smoothing.options import SmootherOptions, VisionFactor
 
 
 @dataclass
@@ -162,12 +162,12 @@ def build_keyframes(flight: Flight, options: SmootherOptions) -> KeyframeSet:
             floor = vision_noise_floor(
                 flight, fixes, np.array([e.R_CG for e in fix_exposures]), np.array([e.p_C for e in fix_exposures])
             )
-        if options.measurement is MeasurementKind.POSITION:
+        if options.measurement is VisionFactor.POSITION:
             for i, exposure in enumerate(exposures(flight, np.array([f.t for f in fixes]), keyframes, owner)):
                 if exposure is not None:
                     fix = fixes[i]
                     keyframes[owner[i]].positions.append(PositionObservation(fix.marker, exposure, fix.position_C, fix.covariance_C))
-    if options.measurement is MeasurementKind.CONIC and flight.conics is not None and len(flight.conics):
+    if options.measurement is VisionFactor.CONIC and flight.conics is not None and len(flight.conics):
         _attach_conics(flight, keyframes, nearest, options, {(f.frame, f.marker): f for f in fixes})
     return KeyframeSet(keyframes, fixes, float(edge_noise), floor)
 

@@ -9,7 +9,7 @@ from typing import Any
 
 from factors.common import RobustKernel
 from fgloc.base.flight import Trajectory
-from fgloc.estimation.measurements import CALIBRATED_FIXES, PRIORS, MeasurementOptions
+from fgloc.estimation.measurements import CALIBRATED_FIXES, PRIORS, MeasurementKind, MeasurementOptions
 
 
 class SmootherMethod(str, Enum):
@@ -23,11 +23,16 @@ class SmootherMethod(str, Enum):
     ISAM2 = "isam2"
 
 
-class MeasurementKind(str, Enum):
-    """Vision factor: marker-centre fixes (circle pose) or the direct conic (Sampson) factor."""
+class VisionFactor(str, Enum):
+    """Which vision factor the smoother uses: marker-centre fixes (circle pose) or the direct conic
+    (Sampson) factor; :attr:`kind` is the registered measurement kind it selects."""
 
     POSITION = "position"
     CONIC = "conic"
+
+    @property
+    def kind(self) -> MeasurementKind:
+        return MeasurementKind.FIDUCIAL if self is VisionFactor.POSITION else MeasurementKind.CONIC
 
 
 class BatchSolver(str, Enum):
@@ -42,12 +47,12 @@ class BatchSolver(str, Enum):
 class SmootherOptions:
     """Knobs of the smoother; every default is a physical prior, not a fit to a simulated seed.
 
-    Measurement: ``measurement`` kind, ``conic_points`` points sampled per ring, ``edge_noise_px``
+    Measurement: ``measurement`` the vision factor (:class:`VisionFactor`), ``conic_points`` points sampled per ring, ``edge_noise_px``
     (None: self-calibrated from ring disagreement, see fgloc.estimation.measurements), ``robust`` kernel with
     its threshold at the ``robust_quantile`` of the chi-square of the factor's dimension,
     ``conic_consistency_quantile``: a conic factor whose residuals at its own fix exceed this
     chi-square quantile gets its covariance scaled up to it (None: off; see
-    :meth:`fgloc.estimation.smoothing.graph.FlightGraph.conic_covariance`).
+    :func:`fgloc.estimation.measurements.conic.covariance`).
     Process: random-walk densities (unit/sqrt(s)) of the rope length, the camera-frame offset
     ``dt``, the camera time offset (prior sigma ``time_offset_prior_sigma`` s around 0) and the
     marker centres; ``rope_sigma`` (m) of the rope constraint (a taut 7 m rope under the bird is
@@ -83,7 +88,7 @@ class SmootherOptions:
     (:data:`fgloc.estimation.measurements.CALIBRATED_FIXES`, the UKF's, so filter and smoothers see the same fixes).
     """
 
-    measurement: MeasurementKind = MeasurementKind.POSITION
+    measurement: VisionFactor = VisionFactor.POSITION
     measurements: MeasurementOptions = CALIBRATED_FIXES
     robust: RobustKernel = RobustKernel.NONE
     robust_quantile: float = 0.99

@@ -20,7 +20,8 @@ from scipy.linalg import LinAlgError, cho_solve_banded, cholesky_banded
 
 from fgloc.estimation.smoothing.report import BatchReport
 from fgloc.estimation.smoothing.graph import FlightGraph
-from fgloc.estimation.smoothing.vectorized import Block, VectorizedFactors, gather
+from fgloc.estimation.measurements.arrays import Block
+from fgloc.estimation.smoothing.vectorized import VectorizedFactors, gather
 
 _LAMBDA_INITIAL = 1e-6
 _LAMBDA_MAX = 1e8

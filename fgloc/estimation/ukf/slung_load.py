@@ -35,6 +35,7 @@ import numpy as np
 
 from fgloc.base.flight import ImuSeries
 from fgloc.base.geometry import so3
+from fgloc.estimation.measurements import ahrs, fiducial, rope
 from fgloc.estimation.ukf.core import ProductSpace, SigmaBatch
 
 GRAVITY = np.array([0.0, 0.0, -9.80665])
@@ -211,8 +212,7 @@ def rope_model(points: SigmaBatch, noise: np.ndarray, p_A: np.ndarray) -> np.nda
 
 def ahrs_model(points: SigmaBatch, noise: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
     """Paper's ``y_R = log(R_bar^T R_GL)`` plus noise: (S, 3)."""
-    relative = R_ref.T[None] @ points.rotations[:, 0]
-    return so3.log(relative) + noise
+    return ahrs.ukf_ahrs(points.rotations[:, 0], R_ref) + noise
 
 
 def frame_model(points: SigmaBatch, noise: np.ndarray, slots: list[int], delta: np.ndarray, E: np.ndarray,
@@ -229,14 +229,8 @@ def frame_model(points: SigmaBatch, noise: np.ndarray, slots: list[int], delta: 
     x = points.vector
     p, v, dt = x[:, 0:3], x[:, 3:6], x[:, 7:10]
     acc = R @ accel + GRAVITY
-    outputs = []
-    for i, k in enumerate(slots):
-        d = float(delta[i])
-        tf = x[:, 10 + 3 * k : 13 + 3 * k]
-        R_i = R @ E[i] if d != 0.0 else R
-        p_i = p + v * d + 0.5 * d * d * acc if d != 0.0 else p
-        p_F = p_i + (R_i @ tf[:, :, None])[:, :, 0]
-        outputs.append((p_F - p_B[i]) @ R_CG[i].T + t_CB + dt)
+    outputs = [fiducial.ukf_fix(R, p, v, dt, x[:, 10 + 3 * k : 13 + 3 * k], delta[i], E[i], acc, R_CG[i], t_CB, p_B[i])
+               for i, k in enumerate(slots)]
     if p_A is not None:
-        outputs.append((np.linalg.norm(p - p_A, axis=1) - x[:, 6])[:, None])
+        outputs.append(rope.ukf_rope(p, x[:, 6], p_A))
     return np.concatenate(outputs, axis=1) + noise

@@ -15,14 +15,15 @@ import numpy as np
 
 from fgloc.base.flight import Flight
 from fgloc.estimation.measurements.kinds import MeasurementKind
+from fgloc.estimation.measurements.registry import ukf_kinds
 from fgloc.estimation.ukf.gating import Gate
 from fgloc.estimation.ukf.noise import ahrs_covariance, group_noise
 from fgloc.estimation.ukf.options import FilterOptions
 from fgloc.estimation.ukf.schedule import Schedule, Step
 from fgloc.estimation.ukf.slung_load import ahrs_model, frame_model
 
-# The kinds the UKF applies (its tallies): the conic factor is the smoothers' only.
-UKF_KINDS = (MeasurementKind.FIDUCIAL, MeasurementKind.ROPE, MeasurementKind.AHRS)
+# The kinds the UKF applies (its tallies), from the registry: the conic factor is the smoothers' only.
+UKF_KINDS = tuple(ukf_kinds())
 
 
 @dataclass

@@ -1,0 +1,56 @@
+"""The virtual rope length: a taut rope keeps the bird at the rope's length from its attach point
+under the UAV, ``|p_L - p_A| - l = 0`` (``p_A`` from the UAV's reported pose, moved by the UAV's
+position error in the graph).
+
+* UKF: :func:`ukf_rope`, stacked with a frame's fixes (they share the UAV pose error).
+* Graph: :func:`graph_factors`, the CustomFactor :func:`factors.rope.rope_length_factor` at every
+  keyframe; :class:`RopeBlocks` its vectorized form for the default batch solver.
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+
+from factors.common import sigmas
+from factors.rope import rope_length_factor
+from fgloc.estimation.measurements.arrays import Block
+from fgloc.estimation.measurements.kinds import MeasurementKind
+
+KIND = MeasurementKind.ROPE
+
+
+def ukf_rope(p: np.ndarray, length: np.ndarray, p_A: np.ndarray) -> np.ndarray:
+    """``|p_L - p_A| - l`` over sigma points: positions (S, 3), rope lengths (S,); returns (S, 1)."""
+    return (np.linalg.norm(p - p_A, axis=1) - length)[:, None]
+
+
+def graph_factors(graph, k: int) -> list[gtsam.NonlinearFactor]:
+    """The rope factor of keyframe k of a :class:`fgloc.estimation.smoothing.graph.FlightGraph`."""
+    keys = graph.keys
+    return [rope_length_factor(keys.pose(k), keys.rope(k), graph.keyframes[k].p_A, sigmas(graph.options.rope_sigma, 1), keys.gnss(k))]
+
+
+class RopeBlocks:
+    """Every keyframe's rope factor as arrays (built once, evaluated per iteration)."""
+
+    def __init__(self, graph):
+        self.graph = graph
+        kfs = graph.keyframes
+        self.rope_k = np.arange(len(kfs))
+        self.rope_pA = np.array([kf.p_A for kf in kfs])
+        self.rope_sigma = graph.options.rope_sigma
+
+    def blocks(self, s, with_jacobians: bool = True) -> list[Block]:
+        keys = self.graph.keys
+        if not hasattr(self, "_rope_keys"):
+            k = self.rope_k
+            self._rope_keys = [np.array([keys.pose(i) for i in k]), np.array([keys.rope(i) for i in k]), np.array([keys.gnss(i) for i in k])]
+        d = s.p - self.rope_pA + s.gnss
+        dist = np.linalg.norm(d, axis=1)
+        u = d / np.maximum(dist, 1e-9)[:, None]
+        residual = ((dist - s.rope) / self.rope_sigma)[:, None]
+        J_pose = np.concatenate([np.zeros((len(u), 1, 3)), np.einsum("ni,nij->nj", u, s.R)[:, None, :]], axis=2) / self.rope_sigma
+        J_rope = -np.ones((len(u), 1, 1)) / self.rope_sigma
+        J_gnss = u[:, None, :] / self.rope_sigma
+        return [Block(residual, [J_pose, J_rope, J_gnss], self._rope_keys, 0.5 * residual[:, 0] ** 2)]
