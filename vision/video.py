@@ -67,10 +67,13 @@ class FrameInventory:
 
     def error(self) -> InconsistentFlightError:
         """The typed error a disagreement is (names both counts and both files)."""
-        what = "image files of it exist in" if self.source is FrameSource.IMAGES else "frames are decoded from"
+        if self.source is FrameSource.IMAGES:
+            found, cause = f"only {self.held} of their image files are in {self.source_path}", "deleted or renamed images"
+        else:
+            found, cause = f"{self.source_path} holds {self.held}", "a truncated or re-encoded video"
         return InconsistentFlightError(
-            f"{self.frames_file} lists {self.listed} frames but {self.held} {what} {self.source_path} (a truncated video, deleted "
-            "images or another flight's frames.csv?); --allow-frame-mismatch processes the frames both have",
+            f"{self.frames_file} lists {self.listed} frames but {found} ({cause}, or another flight's frames.csv?); "
+            "--allow-frame-mismatch processes the frames both have",
             files=(str(self.frames_file), str(self.source_path)),
         )
 
@@ -78,7 +81,7 @@ class FrameInventory:
         """The message of a disagreement accepted by option, listing the frames processed."""
         numbers = [int(frames.frame[r]) for r in processed]
         return (
-            f"frames.csv ({self.frames_file}) lists {self.listed} frames but {self.source_path} holds {self.held}: "
+            f"{self.frames_file} lists {self.listed} frames but {self.source_path} holds {self.held}: "
             f"processed {len(numbers)} frames ({_ranges(numbers)})"
         )
 
