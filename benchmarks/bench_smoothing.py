@@ -34,10 +34,10 @@ from fgloc.base.flight import Flight  # noqa: E402
 from fgloc.base.geometry.conics import matrix_to_coefficients, translate_conic  # noqa: E402
 from fgloc.sim import load_scenario, simulate  # noqa: E402
 from fgloc.estimation.smoothing import (  # noqa: E402
-    MeasurementKind,
     RobustKernel,
     SmootherMethod,
     SmootherOptions,
+    VisionFactor,
     cramer_rao_bound,
     run_smoother,
 )
@@ -102,7 +102,7 @@ def _fixed_lag(flight: Flight, truth, duration: float, lag: float | None = None)
     }
 
 
-def _batch(name: str, flight: Flight, truth, kind: MeasurementKind) -> dict:
+def _batch(name: str, flight: Flight, truth, kind: VisionFactor) -> dict:
     options = SmootherOptions(measurement=kind)
     cpu = time.process_time()
     result = run_smoother(flight, SmootherMethod.BATCH, options)
@@ -132,7 +132,7 @@ def run_scenario(name: str, seed: int | None, do_outliers: bool, selected: tuple
         methods["ukf"] = _ukf(name, flight, truth)
     if "fixed-lag" in selected:
         methods["fixed-lag"] = _fixed_lag(flight, truth, duration, lag)
-    for kind in (MeasurementKind.POSITION, MeasurementKind.CONIC):
+    for kind in (VisionFactor.POSITION, VisionFactor.CONIC):
         if f"batch-{kind.value}" in selected:
             methods[f"batch-{kind.value}"] = _batch(name, flight, truth, kind)
     out["methods"] = methods
@@ -146,10 +146,10 @@ def run_scenario(name: str, seed: int | None, do_outliers: bool, selected: tuple
         # The fixes' ring gating already drops most moved conics; the direct conic factor sees every
         # one, so the kernels are tested there too (on the scenario's first 60 s: conic batches are slow).
         short = simulate(load_scenario(name), seed=seed, duration=60.0).flight
-        conic = {"clean": axis_rmse(run_smoother(short, SmootherMethod.BATCH, SmootherOptions(measurement=MeasurementKind.CONIC, marginals=False)).trajectory, short.truth)}
+        conic = {"clean": axis_rmse(run_smoother(short, SmootherMethod.BATCH, SmootherOptions(measurement=VisionFactor.CONIC, marginals=False)).trajectory, short.truth)}
         dirty_short = inject_outliers(short, 0.05, 1234)
         for kernel in RobustKernel:
-            options = SmootherOptions(measurement=MeasurementKind.CONIC, robust=kernel, marginals=False)
+            options = SmootherOptions(measurement=VisionFactor.CONIC, robust=kernel, marginals=False)
             conic[kernel.value] = axis_rmse(run_smoother(dirty_short, SmootherMethod.BATCH, options).trajectory, short.truth)
         out["outliers_5pct_conic_60s"] = conic
     return out

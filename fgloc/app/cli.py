@@ -125,9 +125,6 @@ def vision_command(
     directory: Path = typer.Argument(..., help="Flight directory with frames.csv and video.mp4 or images/."),
     tracker: str = typer.Option("kcf", help="Correlation tracker: mosse, kcf, dsst or kcf-dsst."),
     model: Path | None = typer.Option(None, help="ONNX proposal model (default: the shipped one)."),
-    allow_frame_mismatch: bool = typer.Option(
-        False, "--allow-frame-mismatch", help="When frames.csv and the video or images/ disagree in frame count, process the frames both have (with a warning)."
-    ),
 ) -> None:
     """Extract ring conics from the flight's frames into DIR/conics.csv (the old one is kept as
     conics.previous.csv)."""
@@ -139,10 +136,8 @@ def vision_command(
     with Progress(*columns, console=console) as bar:
         task = bar.add_task("frames", total=None)
         conics, stats = run_vision(
-            directory, progress=lambda done, total: bar.update(task, completed=done, total=total), settings=PipelineConfig(tracker=tracker, model=model, allow_frame_mismatch=allow_frame_mismatch),
+            directory, progress=lambda done, total: bar.update(task, completed=done, total=total), settings=PipelineConfig(tracker=tracker, model=model)
         )
-    for warning in stats.warnings:
-        console.print(f"[bold yellow]warning:[/] {warning}")
     path = write_conics(directory, conics)
     console.print(
         f"wrote {path}: {len(conics)} conics from {stats.frames} frames in {stats.seconds:.1f} s ({stats.fps:.1f} frames/s); "
@@ -297,7 +292,7 @@ def smooth(
 
     from fgloc.base.errors import EstimationError
     from fgloc.base.flight import atomic_directory, atomic_write_text, load_flight, write_trajectory
-    from fgloc.estimation.smoothing import MeasurementKind, RobustKernel, SmootherMethod, SmootherOptions, run_smoother
+    from fgloc.estimation.smoothing import RobustKernel, SmootherMethod, SmootherOptions, VisionFactor, run_smoother
 
     def choice(kind, value, name):
         try:
@@ -306,7 +301,7 @@ def smooth(
             raise EstimationError(f"--{name} {value!r}: use one of {[k.value for k in kind]}") from error
 
     options = SmootherOptions(
-        measurement=choice(MeasurementKind, measurement, "measurement"), robust=choice(RobustKernel, robust, "robust"), lag=lag
+        measurement=choice(VisionFactor, measurement, "measurement"), robust=choice(RobustKernel, robust, "robust"), lag=lag
     )
     smoother_method = choice(SmootherMethod, method, "method")
     if lag <= 0.0:

@@ -69,7 +69,7 @@ class VideoMode(str, Enum):
 
 
 ALL_METHODS = (Method.UKF, Method.FIXED_LAG, Method.BATCH)
-MEASUREMENTS = ("position", "conic")  # values of fgloc.estimation.smoothing.MeasurementKind
+MEASUREMENTS = ("position", "conic")  # values of fgloc.estimation.smoothing.VisionFactor
 
 
 @dataclass
@@ -149,9 +149,9 @@ def run_method(flight: Flight, method: Method, measurement: str, filter_options=
             counts = {"used": result.used, "gated": result.gated, "forced": result.forced, "edge_noise_px": result.edge_noise_px}
             estimate, covariance, diagnostics = result.trajectory, result.position_covariance, counts
         else:
-            from fgloc.estimation.smoothing import MeasurementKind, SmootherMethod, SmootherOptions, run_smoother
+            from fgloc.estimation.smoothing import SmootherMethod, SmootherOptions, VisionFactor, run_smoother
 
-            options = replace(smoother_options or SmootherOptions(), measurement=MeasurementKind(measurement))
+            options = replace(smoother_options or SmootherOptions(), measurement=VisionFactor(measurement))
             result = run_smoother(flight, SmootherMethod(method.value), options, progress=report)
             estimate, covariance, diagnostics = result.trajectory, None, dict(result.diagnostics)
     except Exception as error:  # noqa: BLE001  one method's failure must not hide the others' results
@@ -169,9 +169,9 @@ def _bound(flight: Flight, measurement: str, smoother_options, report: Progress)
         return None, "the flight has no truth.csv", None
     start = time.perf_counter()
     try:
-        from fgloc.estimation.smoothing import MeasurementKind, SmootherOptions, cramer_rao_bound
+        from fgloc.estimation.smoothing import SmootherOptions, VisionFactor, cramer_rao_bound
 
-        options = replace(smoother_options or SmootherOptions(), measurement=MeasurementKind(measurement))
+        options = replace(smoother_options or SmootherOptions(), measurement=VisionFactor(measurement))
         report("bound", 0.0)
         bound = cramer_rao_bound(flight, options)
     except Exception as error:  # noqa: BLE001  the comparison stands without its bound
