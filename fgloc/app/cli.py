@@ -125,6 +125,9 @@ def vision_command(
     directory: Path = typer.Argument(..., help="Flight directory with frames.csv and video.mp4 or images/."),
     tracker: str = typer.Option("kcf", help="Correlation tracker: mosse, kcf, dsst or kcf-dsst."),
     model: Path | None = typer.Option(None, help="ONNX proposal model (default: the shipped one)."),
+    allow_frame_mismatch: bool = typer.Option(
+        False, "--allow-frame-mismatch", help="When frames.csv and the video or images/ disagree in frame count, process the frames both have (with a warning)."
+    ),
 ) -> None:
     """Extract ring conics from the flight's frames into DIR/conics.csv (the old one is kept as
     conics.previous.csv)."""
@@ -136,8 +139,10 @@ def vision_command(
     with Progress(*columns, console=console) as bar:
         task = bar.add_task("frames", total=None)
         conics, stats = run_vision(
-            directory, progress=lambda done, total: bar.update(task, completed=done, total=total), settings=PipelineConfig(tracker=tracker, model=model)
+            directory, progress=lambda done, total: bar.update(task, completed=done, total=total), settings=PipelineConfig(tracker=tracker, model=model, allow_frame_mismatch=allow_frame_mismatch),
         )
+    for warning in stats.warnings:
+        console.print(f"[bold yellow]warning:[/] {warning}")
     path = write_conics(directory, conics)
     console.print(
         f"wrote {path}: {len(conics)} conics from {stats.frames} frames in {stats.seconds:.1f} s ({stats.fps:.1f} frames/s); "
