@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fgloc.base.flight import AttitudeSeries, FlightConfig, PoseSeries
+from fgloc.base.geometry.so3 import quaternion_to_matrix
 
 # Weight of the common shift (the swing) relative to layout mismatch: weak, so that it only breaks
 # ties such as a single visible marker.
@@ -35,9 +36,9 @@ class LayoutPredictor:
     def predict(self, t: float) -> dict[int, np.ndarray]:
         """Marker id -> predicted (u, v) undistorted pixel position at time ``t`` (s)."""
         # Local interpolation: PoseSeries.interpolate builds a Slerp over the whole series per call.
-        R_GB = _quaternion_matrix(_interpolate_quaternion(self.master.t, self.master.quaternion, t))
+        R_GB = quaternion_to_matrix(_interpolate_quaternion(self.master.t, self.master.quaternion, t))
         p_B = np.array([np.interp(t, self.master.t, self.master.position[:, k]) for k in range(3)])
-        R_GL = _quaternion_matrix(_interpolate_quaternion(self.ahrs.t, self.ahrs.quaternion, t))
+        R_GL = quaternion_to_matrix(_interpolate_quaternion(self.ahrs.t, self.ahrs.quaternion, t))
         rope = self.config.rope
         p_A = p_B + R_GB @ rope.p_BA
         p_L = p_A - np.array([0.0, 0.0, rope.length])
@@ -65,17 +66,6 @@ def _interpolate_quaternion(times: np.ndarray, quaternions: np.ndarray, t: float
         q1 = -q1
     q = (1 - w) * q0 + w * q1  # nlerp: 100+ Hz series, far faster than the attitude changes
     return q / np.linalg.norm(q)
-
-
-def _quaternion_matrix(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = q
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
 
 
 def assign_identities(
