@@ -185,7 +185,8 @@ def test_leading_dimensions_agree_with_single_elements(phis: np.ndarray) -> None
     for jacobian in (so3.right_jacobian, so3.left_jacobian, so3.right_jacobian_inverse, so3.left_jacobian_inverse):
         np.testing.assert_array_equal(jacobian(phis), np.array([jacobian(p) for p in phis]))
     q = so3.matrix_to_quaternion(Rs)
-    np.testing.assert_array_equal(q, np.array([so3.matrix_to_quaternion(R) for R in Rs]))
+    # Stacks are scipy's Shepperd, single matrices the one written out: equal to the last bits.
+    np.testing.assert_allclose(q, np.array([so3.matrix_to_quaternion(R) for R in Rs]), atol=1e-15)
     np.testing.assert_array_equal(so3.quaternion_to_matrix(q), np.array([so3.quaternion_to_matrix(x) for x in q]))
     np.testing.assert_array_equal(so3.project_to_so3(Rs), np.array([so3.project_to_so3(R) for R in Rs]))
     grid = phis[None].repeat(2, axis=0)

@@ -165,11 +165,31 @@ def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
 
 
 def matrix_to_quaternion(R: np.ndarray) -> np.ndarray:
-    """Hamilton quaternions (..., 4) ``(qw, qx, qy, qz)`` of (..., 3, 3) rotations, with ``qw >= 0``."""
+    """Hamilton quaternions (..., 4) ``(qw, qx, qy, qz)`` of (..., 3, 3) rotations, with ``qw >= 0``.
+
+    Shepperd's method: branch on the largest of the trace and the diagonal for stability. Stacks go
+    to scipy's compiled version of it (the simulator converts whole trajectories); a single matrix
+    (the filters and smoothers, row by row) is converted here, which is several times cheaper than a
+    scipy call. The two agree to ~1e-16."""
     R = np.asarray(R, dtype=float)
-    # scipy branches on the largest of the trace and the diagonal (Shepperd), compiled.
-    q = xyzw_to_wxyz(Rotation.from_matrix(R.reshape(-1, 3, 3)).as_quat()).reshape(R.shape[:-2] + (4,))
-    return np.where(q[..., :1] < 0.0, -q, q)
+    if R.ndim > 2:
+        q = xyzw_to_wxyz(Rotation.from_matrix(R.reshape(-1, 3, 3)).as_quat()).reshape(R.shape[:-2] + (4,))
+        return np.where(q[..., :1] < 0.0, -q, q)
+    trace = np.trace(R)
+    if trace > max(R[0, 0], R[1, 1], R[2, 2]):
+        s = 2.0 * np.sqrt(1.0 + trace)
+        q = np.array([0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s])
+    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
+        q = np.array([(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s])
+    elif R[1, 1] > R[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
+        q = np.array([(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s])
+    else:
+        s = 2.0 * np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
+        q = np.array([(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s])
+    q /= np.linalg.norm(q)
+    return q if q[0] >= 0.0 else -q
 
 
 def project_to_so3(M: np.ndarray) -> np.ndarray:
