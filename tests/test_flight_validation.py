@@ -16,7 +16,7 @@ import pandas as pd
 import pytest
 import yaml
 
-from fgloc.base.atomic import atomic_directory, atomic_write_text
+from fgloc.base.atomic import OUTPUT_MARKER, OutputKind, atomic_directory, atomic_write_text, clean_stale_temporaries, read_output_marker
 from fgloc.base.errors import FlightFormatError, OutputExistsError
 from fgloc.base.flight import (
     AttitudeNoise,
@@ -251,7 +251,7 @@ def test_round_trip_optional_files_absent(tmp_path: Path) -> None:
     flight.frames = flight.conics = flight.truth = None
     loaded = load_flight(save_flight(flight, tmp_path / "flight"))
     assert loaded.frames is None and loaded.conics is None and loaded.truth is None
-    assert sorted(p.name for p in (tmp_path / "flight").iterdir()) == ["ahrs.csv", "flight.yaml", "imu.csv", "master.csv"]
+    assert sorted(p.name for p in (tmp_path / "flight").iterdir()) == [OUTPUT_MARKER, "ahrs.csv", "flight.yaml", "imu.csv", "master.csv"]
 
 
 def test_trajectory_round_trip_without_velocity(tmp_path: Path) -> None:
@@ -281,7 +281,7 @@ def test_atomic_directory_keeps_previous_output_when_body_raises(tmp_path: Path)
     out.mkdir()
     (out / "old.txt").write_text("previous result")
     with pytest.raises(RuntimeError, match="crash"):
-        with atomic_directory(out, force=True) as temporary:
+        with atomic_directory(out, OutputKind.ESTIMATE, force=True) as temporary:
             (temporary / "new.txt").write_text("half written")
             raise RuntimeError("crash")
     assert [p.name for p in out.iterdir()] == ["old.txt"]
@@ -293,11 +293,45 @@ def test_atomic_directory_replaces_whole_folder_on_success(tmp_path: Path) -> No
     out = tmp_path / "out"
     out.mkdir()
     (out / "old.txt").write_text("previous result")
-    with atomic_directory(out, force=True) as temporary:
+    with atomic_directory(out, OutputKind.ESTIMATE, force=True) as temporary:
         (temporary / "new.txt").write_text("new result")
         assert not (out / "new.txt").exists(), "output visible before the body finished"
-    assert [p.name for p in out.iterdir()] == ["new.txt"]
+    assert sorted(p.name for p in out.iterdir()) == [OUTPUT_MARKER, "new.txt"]
+    assert read_output_marker(out) is OutputKind.ESTIMATE
     assert [p.name for p in tmp_path.iterdir()] == ["out"]
+
+
+def _dead_pid() -> int:
+    import subprocess
+    import sys
+
+    child = subprocess.Popen([sys.executable, "-c", "pass"])
+    child.wait()
+    return child.pid
+
+
+def test_stale_temporaries_of_a_killed_run_are_cleaned_and_the_previous_output_restored(tmp_path: Path) -> None:
+    import json
+    import socket
+
+    out = tmp_path / "out"
+    owner = json.dumps({"kind": "estimate", "pid": _dead_pid(), "host": socket.gethostname()})
+    # Killed while filling its temporary folder:
+    (tmp_path / ".out.abc123").mkdir()
+    (tmp_path / ".out.abc123" / OUTPUT_MARKER).write_text(owner)
+    (tmp_path / ".out.abc123" / "estimate.csv").write_text("half")
+    # Killed between moving the previous output aside and moving the new one in:
+    (tmp_path / ".out.old.def456" / "old").mkdir(parents=True)
+    (tmp_path / ".out.old.def456" / OUTPUT_MARKER).write_text(owner)
+    (tmp_path / ".out.old.def456" / "old" / "estimate.csv").write_text("previous result")
+    # A live run's temporary folder (this process) is not touched:
+    live = tmp_path / ".out.live99"
+    live.mkdir()
+    (live / OUTPUT_MARKER).write_text(json.dumps({"kind": "estimate", "pid": os.getpid(), "host": socket.gethostname()}))
+    removed = clean_stale_temporaries(out)
+    assert sorted(p.name for p in removed) == [".out.abc123", ".out.old.def456"]
+    assert (out / "estimate.csv").read_text() == "previous result"
+    assert live.is_dir()
 
 
 def test_atomic_directory_refuses_non_empty_folder_without_force(tmp_path: Path) -> None:
@@ -305,7 +339,7 @@ def test_atomic_directory_refuses_non_empty_folder_without_force(tmp_path: Path)
     out.mkdir()
     (out / "keep.txt").write_text("keep me")
     with pytest.raises(OutputExistsError, match="not empty"):
-        with atomic_directory(out):
+        with atomic_directory(out, OutputKind.ESTIMATE):
             pytest.fail("body must not run")
     with pytest.raises(OutputExistsError):
         save_flight(make_flight(), out)

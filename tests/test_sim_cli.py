@@ -51,14 +51,24 @@ def test_simulate_refuses_a_non_empty_directory(simulated):
     assert sorted(p.name for p in simulated.iterdir()) == before
 
 
-def test_force_overwrites(tmp_path):
+def test_force_overwrites_a_previous_flight(tmp_path):
     out = tmp_path / "f"
-    out.mkdir()
+    assert _run("simulate", "--scenario", "flight3", "--out", str(out), "--duration", "2").exit_code == 0
     (out / "stale.txt").write_text("old")
     result = _run("simulate", "--scenario", "flight3", "--out", str(out), "--duration", "2", "--force", "--perfect")
     assert result.exit_code == 0, result.output
     assert not (out / "stale.txt").exists()
     assert load_flight(out).config.metadata["perfect"] is True
+
+
+def test_force_never_replaces_a_folder_fgloc_did_not_write(tmp_path):
+    out = tmp_path / "f"
+    out.mkdir()
+    (out / "survey-notes.txt").write_text("mine")
+    result = _run("simulate", "--scenario", "flight3", "--out", str(out), "--duration", "2", "--force")
+    assert result.exit_code == 2
+    assert "not written by fgloc" in result.output
+    assert [p.name for p in out.iterdir()] == ["survey-notes.txt"]
 
 
 def test_failure_leaves_nothing_half_written(tmp_path, monkeypatch):

@@ -68,7 +68,8 @@ def simulate(
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from fgloc.base.errors import SimulationError
-    from fgloc.base.flight import atomic_directory
+    from fgloc.app.outputs import check_output
+    from fgloc.base.atomic import OutputKind, atomic_directory
     from fgloc.sim import simulate as run_simulation
     from fgloc.sim import write_simulation_files
     from fgloc.sim.summary import plot_simulation
@@ -79,8 +80,9 @@ def simulate(
             render_flight = importlib.import_module("fgloc.sim.render").render_flight
         except (ImportError, AttributeError) as error:
             raise SimulationError(f"--render needs fgloc.sim.render.render_flight, which is not available ({error})") from error
+    check_output(out, OutputKind.FLIGHT, [], force)
     columns = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn())
-    with atomic_directory(out, force=force) as temporary, Progress(*columns, console=console) as bar:
+    with atomic_directory(out, OutputKind.FLIGHT, force=force) as temporary, Progress(*columns, console=console) as bar:
         task = bar.add_task("simulating", total=1.0)
         simulation = run_simulation(scenario, seed=seed, duration=duration, perfect=perfect, progress=lambda f: bar.update(task, completed=f))
         write_simulation_files(simulation, temporary)
@@ -296,7 +298,10 @@ def smooth(
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from fgloc.base.errors import EstimationError
-    from fgloc.base.flight import atomic_directory, atomic_write_text, load_flight, write_trajectory
+    from fgloc.app.outputs import check_output
+    from fgloc.base.atomic import OutputKind, atomic_directory, atomic_write_text
+    from fgloc.base.flight import load_flight, write_trajectory
+    from fgloc.base.consistency import check_flight
     from fgloc.estimation.smoothing import RobustKernel, SmootherMethod, SmootherOptions, VisionFactor, run_smoother
 
     def choice(kind, value, name):
@@ -311,7 +316,9 @@ def smooth(
     smoother_method = choice(SmootherMethod, method, "method")
     if lag <= 0.0:
         raise EstimationError(f"--lag must be positive, got {lag}")
+    check_output(out, OutputKind.ESTIMATE, [directory], force)  # before the work, not after
     flight = load_flight(directory)
+    check_flight(flight)
     columns = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn())
     with Progress(*columns, console=console) as bar:
         task = bar.add_task(f"smoothing ({smoother_method.value}, {options.measurement.value})", total=1.0)
@@ -322,7 +329,7 @@ def smooth(
 
     import numpy as np
 
-    with atomic_directory(out, force=force) as temporary:
+    with atomic_directory(out, OutputKind.ESTIMATE, force=force) as temporary:
         write_trajectory(temporary / "estimate.csv", finite(result.trajectory))
         if result.head is not None:
             write_trajectory(temporary / "head.csv", finite(result.head))
@@ -350,8 +357,10 @@ def filter_command(
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from fgloc.base.errors import EstimationError
-    from fgloc.base.flight import atomic_directory, atomic_write_text, load_flight, write_trajectory
-    from fgloc.base.errors import OutputExistsError
+    from fgloc.app.outputs import check_output
+    from fgloc.base.atomic import OutputKind, atomic_directory, atomic_write_text
+    from fgloc.base.flight import load_flight, write_trajectory
+    from fgloc.base.consistency import check_flight
     from fgloc.estimation.ukf import FilterMethod, FilterOptions, run_filter
 
     try:
@@ -362,9 +371,9 @@ def filter_command(
         if chosen is FilterMethod.UKF_VECTOR:
             raise EstimationError("--imu-bias: the vector baseline keeps the paper's state (use --method ukf-bias)")
         chosen = FilterMethod.UKF_BIAS
-    if out.exists() and any(out.iterdir()) and not force:  # refuse before the work, not after
-        raise OutputExistsError(f"{out} is not empty (use --force to overwrite)")
+    check_output(out, OutputKind.ESTIMATE, [directory], force)  # before the work, not after
     flight = load_flight(directory)
+    check_flight(flight)
     columns = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn())
     with Progress(*columns, console=console) as bar:
         task = bar.add_task(f"filtering ({chosen.value})", total=1.0)
@@ -376,7 +385,7 @@ def filter_command(
         "nonfinite_rejections": result.diagnostics.nonfinite_rejections,
         "fix_times": sorted({round(u[0], 6) for u in result.updates if u[1] == "fiducial"}),
     }
-    with atomic_directory(out, force=force) as temporary:
+    with atomic_directory(out, OutputKind.ESTIMATE, force=force) as temporary:
         write_trajectory(temporary / "estimate.csv", result.trajectory)
         atomic_write_text(temporary / "filter.json", json.dumps(summary, indent=1))
     console.print(

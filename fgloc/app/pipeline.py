@@ -37,7 +37,7 @@ from evaluation.comparison import (
 )
 from evaluation.metrics import outages as find_outages
 from evaluation.report import ReportPaths, write_report
-from fgloc.base.atomic import atomic_directory
+from fgloc.base.atomic import OutputKind, atomic_directory
 from fgloc.base.errors import EstimationError, FglocError, FlightFormatError, OutputExistsError
 from fgloc.base.flight import Flight, Trajectory, load_flight
 
@@ -300,7 +300,7 @@ def compare(
         created=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
     )
     report("report", 0.0)
-    with atomic_directory(out, force=True) as temporary:
+    with atomic_directory(out, OutputKind.REPORT, force=True) as temporary:
         save_comparison(comparison, temporary)
         paths = write_report(comparison, temporary)
     report("report", 1.0)
@@ -389,7 +389,7 @@ def simulate_demo_flight(out: Path | str, console, duration: float | None = None
             raise SimulationError(f"--video needs fgloc.sim.render.render_flight, which is not available ({error})") from error
     flight_directory = out / DEMO_FLIGHT
     columns = (TextColumn("{task.description:<10}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn())
-    with atomic_directory(flight_directory, force=True) as temporary, Progress(*columns, console=console) as bar:
+    with atomic_directory(flight_directory, OutputKind.FLIGHT, force=True) as temporary, Progress(*columns, console=console) as bar:
         task = bar.add_task("simulate", total=1.0)
         simulation = simulate(DEMO_SCENARIO, seed=seed, duration=duration, progress=lambda f: bar.update(task, completed=f))
         write_simulation_files(simulation, temporary)

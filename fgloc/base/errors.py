@@ -51,3 +51,11 @@ class InconsistentFlightError(FglocError, ValueError):
     def __init__(self, message: str, files: tuple[str, ...] = ()):
         self.files = tuple(files)
         super().__init__(message)
+
+
+class OutputOverlapsInputError(FglocError, ValueError):
+    """An output folder is, or holds, something the run reads: replacing it would destroy input."""
+
+
+class OutputNotWritableError(FglocError, PermissionError):
+    """An output folder cannot be created or written (read-only place, a file in the way)."""

@@ -19,7 +19,7 @@ from scipy.ndimage import gaussian_filter1d
 from scipy.spatial.transform import Rotation
 
 from fgloc import __version__
-from fgloc.base.atomic import atomic_directory, atomic_write_csv
+from fgloc.base.atomic import OutputKind, atomic_directory, atomic_write_csv
 from fgloc.base.errors import SimulationError
 from fgloc.base.flight import (
     AttitudeNoise,
@@ -100,7 +100,7 @@ class Simulation:
 
     def save(self, directory: Path | str, force: bool = False) -> Path:
         """Write the flight directory (plus truth_conics.csv) atomically."""
-        with atomic_directory(directory, force=force) as temporary:
+        with atomic_directory(directory, OutputKind.FLIGHT, force=force) as temporary:
             write_simulation_files(self, temporary)
         return Path(directory)
 

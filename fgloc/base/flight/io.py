@@ -26,7 +26,7 @@ import numpy as np
 import pandas as pd
 import yaml
 
-from fgloc.base.atomic import atomic_directory, atomic_write_csv, atomic_write_text
+from fgloc.base.atomic import OutputKind, atomic_directory, atomic_write_csv, atomic_write_text
 from fgloc.base.errors import FlightFormatError
 from fgloc.base.flight.types import (
     AHRS_CSV,
@@ -364,6 +364,6 @@ def write_flight_files(flight: Flight, directory: Path | str) -> None:
 
 def save_flight(flight: Flight, directory: Path | str, force: bool = False) -> Path:
     """Write a whole flight directory atomically (see :func:`atomic_directory`)."""
-    with atomic_directory(directory, force=force) as temporary:
+    with atomic_directory(directory, OutputKind.FLIGHT, force=force) as temporary:
         write_flight_files(flight, temporary)
     return Path(directory)
