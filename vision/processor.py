@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import time
 from contextlib import contextmanager
+from dataclasses import dataclass, field
 from typing import Callable, Iterator
 
 import numpy as np
@@ -29,6 +30,18 @@ Fixes = dict[int, MarkerFix]
 
 # Frames after which a marker's last seen position no longer decides its identity.
 _RECENT_FRAMES = 5
+
+
+@dataclass
+class _Frame:
+    """The frame being processed: full and downscaled grey images, its time, the fixes found so far
+    and the ROIs examined."""
+
+    full: np.ndarray
+    small: np.ndarray
+    t: float
+    fixes: Fixes = field(default_factory=dict)
+    regions: list[RegionRecord] = field(default_factory=list)
 
 
 class VisionProcessor:
@@ -81,27 +94,26 @@ class VisionProcessor:
     def process(self, full: np.ndarray, small: np.ndarray, t: float) -> FrameResult:
         """Fixes by marker id and the ROIs examined."""
         self.count += 1
-        found: Fixes = {}
-        regions: list[RegionRecord] = []
-        self._follow_tracked(full, small, found, regions)
-        self._resolve_collisions(found)
-        missing = [m for m in self.marker_ids if m not in found and m not in self.tracks]
+        frame = _Frame(full, small, t)
+        self._follow_tracked(frame)
+        self._resolve_collisions(frame.fixes)
+        missing = [m for m in self.marker_ids if m not in frame.fixes and m not in self.tracks]
         if missing and self.count - self.last_detection >= self.settings.detect_every:
             self.last_detection = self.count
-            self._detect_missing(full, small, t, missing, found, regions)
-        found = self._check_identities(found, t)
-        self._label_regions(regions, found)
-        for marker, fix in found.items():
+            self._detect_missing(frame, missing)
+        frame.fixes = self._check_identities(frame.fixes, t)
+        self._label_regions(frame.regions, frame.fixes)
+        for marker, fix in frame.fixes.items():
             self.last_position[marker] = (self.count, self._undistorted(fix.detection.raw_center))
-        return FrameResult(found, regions)
+        return FrameResult(frame.fixes, frame.regions)
 
-    def _follow_tracked(self, full: np.ndarray, small: np.ndarray, found: Fixes, regions: list[RegionRecord]) -> None:
+    def _follow_tracked(self, frame: _Frame) -> None:
         """Advance the trackers and measure each tracked marker's rings; a tracker that misses its
         marker too many frames in a row is dropped."""
         s = self.settings
         ds = s.downscale
         with self._timed(Stage.TRACK):
-            states = self.tracks.update(small) if s.use_tracking else {}
+            states = self.tracks.update(frame.small) if s.use_tracking else {}
         with self._timed(Stage.DETECT):
             for marker, state in states.items():
                 center = (state.center[0] * ds, state.center[1] * ds)
@@ -110,10 +122,10 @@ class VisionProcessor:
                 previous = self.previous.get(marker)
                 if previous is not None and s.refine:
                     shift = (center[0] - previous.raw_center[0], center[1] - previous.raw_center[1])
-                    detection = self.rings.refine(full, previous, shift)
+                    detection = self.rings.refine(frame.full, previous, shift)
                 if detection is None:
-                    detection = self.rings.detect(full, center, half)
-                regions.append(RegionRecord(center, half, marker, Source.TRACK, detection is not None))
+                    detection = self.rings.detect(frame.full, center, half)
+                frame.regions.append(RegionRecord(center, half, marker, Source.TRACK, detection is not None))
                 if detection is None:
                     self.misses[marker] = self.misses.get(marker, 0) + 1
                     self.previous.pop(marker, None)
@@ -121,7 +133,7 @@ class VisionProcessor:
                         self.tracks.drop(marker)
                     continue
                 self.misses[marker] = 0
-                found[marker] = MarkerFix(detection, Source.TRACK)
+                frame.fixes[marker] = MarkerFix(detection, Source.TRACK)
                 self.previous[marker] = detection
                 # The ellipse centre is sharper than the correlation peak: keep the tracker on it.
                 self.tracks.correct(marker, (detection.raw_center[0] / ds, detection.raw_center[1] / ds))
@@ -214,34 +226,34 @@ class VisionProcessor:
     # ----------------------------------------------------------------------------------------
     # Markers that are not tracked
 
-    def _detect_missing(self, full, small, t, missing: list[int], found: Fixes, regions: list[RegionRecord]) -> None:
+    def _detect_missing(self, frame: _Frame, missing: list[int]) -> None:
         """Proposals on the downscaled frame, verified by the ellipse detector at full resolution,
         for the markers not tracked; then identities and trackers for what they found."""
         s = self.settings
         with self._timed(Stage.PROPOSALS):
-            proposals: list[Proposal] = self.proposer.propose(small, s.max_proposals + len(found))
+            proposals: list[Proposal] = self.proposer.propose(frame.small, s.max_proposals + len(frame.fixes))
         with self._timed(Stage.DETECT):
-            candidates = self._verify_proposals(full, proposals, missing, found, regions)
-        if len(candidates) == 1 and not found and len(missing) >= 2:
-            if self._adopt_by_partner(candidates[0], missing, full, small, t, found, regions):
+            candidates = self._verify_proposals(frame, proposals, missing)
+        if len(candidates) == 1 and not frame.fixes and len(missing) >= 2:
+            if self._adopt_by_partner(frame, candidates[0], missing):
                 return
         if candidates:
-            self._adopt(candidates, missing, found, regions, small, t)
-        self._search_partners(full, small, t, found, regions)
+            self._adopt(frame, candidates, missing)
+        self._search_partners(frame)
 
-    def _verify_proposals(self, full, proposals: list[Proposal], missing: list[int], found: Fixes, regions: list[RegionRecord]) -> list[RingDetection]:
+    def _verify_proposals(self, frame: _Frame, proposals: list[Proposal], missing: list[int]) -> list[RingDetection]:
         """The rings in the ROIs of the proposals that are not on a marker already had, best
         proposal first, at most one per missing marker."""
         ds = self.settings.downscale
-        taken = [np.asarray(fix.detection.raw_center) for fix in found.values()] + [np.asarray(c) * ds for c in self.tracks.positions().values()]
+        taken = [np.asarray(fix.detection.raw_center) for fix in frame.fixes.values()] + [np.asarray(c) * ds for c in self.tracks.positions().values()]
         candidates: list[RingDetection] = []
         for proposal in proposals:
             center = np.asarray(proposal.center) * ds
             if any(np.hypot(*(center - p)) < max(1.0 * proposal.radius * ds, 0.5 * self.nominal_radius) for p in taken):
                 continue  # a marker we already have
             half = self._roi_half(proposal.radius * ds)
-            detection = self.rings.detect(full, (float(center[0]), float(center[1])), half)
-            regions.append(RegionRecord((float(center[0]), float(center[1])), half, None, Source.DETECT, detection is not None))
+            detection = self.rings.detect(frame.full, (float(center[0]), float(center[1])), half)
+            frame.regions.append(RegionRecord((float(center[0]), float(center[1])), half, None, Source.DETECT, detection is not None))
             if detection is None:
                 continue
             if any(np.hypot(*(np.asarray(detection.raw_center) - np.asarray(c.raw_center))) < 0.5 * detection.radius for c in candidates):
@@ -252,13 +264,13 @@ class VisionProcessor:
                 break  # proposals come best first: the rest would only cost detector time
         return candidates
 
-    def _adopt_by_partner(self, candidate: RingDetection, missing, full, small, t, found: Fixes, regions: list[RegionRecord]) -> bool:
+    def _adopt_by_partner(self, frame: _Frame, candidate: RingDetection, missing: list[int]) -> bool:
         """One marker found, nothing known: each identity hypothesis predicts where the partner is;
         the hypothesis whose partner ROI holds a ring wins and both markers are adopted. False when
         no hypothesis is confirmed (the caller then decides by the layout cost alone)."""
         if self.layout is None:
             return False
-        predicted = self.layout.predict(t)
+        predicted = self.layout.predict(frame.t)
         here = self._undistorted(candidate.raw_center)
         confirmed = []
         for marker in missing:
@@ -272,7 +284,7 @@ class VisionProcessor:
                 if not self.rings.camera.contains(raw[None], margin=0.5 * self.nominal_radius)[0]:
                     continue
                 half = self._roi_half(candidate.radius) * 1.25
-                detection = self.rings.detect(full, (float(raw[0]), float(raw[1])), half)
+                detection = self.rings.detect(frame.full, (float(raw[0]), float(raw[1])), half)
                 if detection is not None and np.hypot(detection.raw_center[0] - candidate.raw_center[0], detection.raw_center[1] - candidate.raw_center[1]) > candidate.radius:
                     trial[partner] = detection
             if len(trial) > 1:
@@ -280,20 +292,21 @@ class VisionProcessor:
         if len(confirmed) != 1:
             return False  # none, or both hypotheses confirmed (ambiguous): no decision here
         for marker, detection in confirmed[0].items():
-            regions.append(RegionRecord(detection.raw_center, self._roi_half(detection.radius), marker, Source.DETECT, True))
-            self._start(marker, detection, small, found)
+            frame.regions.append(RegionRecord(detection.raw_center, self._roi_half(detection.radius), marker, Source.DETECT, True))
+            self._start(frame, marker, detection)
         return True
 
-    def _search_partners(self, full, small, t, found: Fixes, regions: list[RegionRecord]) -> None:
+    def _search_partners(self, frame: _Frame) -> None:
         """A marker still missing while another is found: the predicted layout says where it sits
         relative to the found one, so its ROI is searched directly (proposals can miss a marker
         right beside another one)."""
+        found = frame.fixes
         if self.layout is None or not found:
             return
         missing = [m for m in self.marker_ids if m not in found and m not in self.tracks]
         if not missing:
             return
-        predicted = self.layout.predict(t)
+        predicted = self.layout.predict(frame.t)
         anchors = [(m, self._undistorted(fix.detection.raw_center)) for m, fix in found.items() if m in predicted]
         if not anchors:
             return
@@ -307,37 +320,38 @@ class VisionProcessor:
                     continue
                 radius = float(np.mean([fix.detection.radius for fix in found.values()]))
                 half = self._roi_half(radius) * 1.25  # the layout is good to a fraction of the marker size
-                detection = self.rings.detect(full, (float(raw[0]), float(raw[1])), half)
-                regions.append(RegionRecord((float(raw[0]), float(raw[1])), half, marker if detection else None, Source.DETECT, detection is not None))
+                detection = self.rings.detect(frame.full, (float(raw[0]), float(raw[1])), half)
+                frame.regions.append(RegionRecord((float(raw[0]), float(raw[1])), half, marker if detection else None, Source.DETECT, detection is not None))
                 if detection is None or any(
                     np.hypot(detection.raw_center[0] - fix.detection.raw_center[0], detection.raw_center[1] - fix.detection.raw_center[1]) < 0.5 * fix.detection.radius
                     for fix in found.values()
                 ):
                     continue
-                self._start(marker, detection, small, found)
+                self._start(frame, marker, detection)
 
-    def _start(self, marker: int, detection: RingDetection, small: np.ndarray, found: Fixes) -> None:
-        found[marker] = MarkerFix(detection, Source.DETECT)
+    def _start(self, frame: _Frame, marker: int, detection: RingDetection) -> None:
+        """A marker found by detection: its fix, and its tracker started on the downscaled frame."""
+        frame.fixes[marker] = MarkerFix(detection, Source.DETECT)
         if self.settings.use_tracking:
             ds = self.settings.downscale
             center = (detection.raw_center[0] / ds, detection.raw_center[1] / ds)
-            self.tracks.start(marker, small, center, (2 * detection.radius / ds, 2 * detection.radius / ds))
+            self.tracks.start(marker, frame.small, center, (2 * detection.radius / ds, 2 * detection.radius / ds))
             self.misses[marker] = 0
             self.previous[marker] = detection
 
-    def _adopt(self, candidates: list[RingDetection], missing: list[int], found: Fixes, regions: list[RegionRecord], small, t) -> None:
+    def _adopt(self, frame: _Frame, candidates: list[RingDetection], missing: list[int]) -> None:
         """Identities for verified candidates, and their trackers."""
         ds = self.settings.downscale
         points = np.array([self._undistorted(c.raw_center) for c in candidates])
-        fixed = {m: self._undistorted(fix.detection.raw_center) for m, fix in found.items()}
+        fixed = {m: self._undistorted(fix.detection.raw_center) for m, fix in frame.fixes.items()}
         fixed.update({m: self._undistorted(tuple(np.asarray(c) * ds)) for m, c in self.tracks.positions().items() if m not in fixed})
-        assignment = self._assign(points, missing, fixed, t)
+        assignment = self._assign(points, missing, fixed, frame.t)
         for index, marker in assignment.items():
             detection = candidates[index]
-            for region in regions:
+            for region in frame.regions:
                 if region.marker is None and region.verified and np.hypot(region.center[0] - detection.raw_center[0], region.center[1] - detection.raw_center[1]) < region.half_size:
                     region.marker = marker
-            self._start(marker, detection, small, found)
+            self._start(frame, marker, detection)
 
 
 __all__ = ["VisionProcessor"]

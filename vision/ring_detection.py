@@ -45,8 +45,11 @@ def choose_ring(ellipses: list, near: tuple[float, float] | None = None):
 
 
 def _is_dark_inside(ellipse) -> bool:
+    """A marker's outer edge; an ellipse from a detector without polarities may be one."""
+    from vision.ellipse import Polarity  # (lazily, as the detector: importing vision.pipeline stays light)
+
     polarity = getattr(ellipse, "polarity", None)
-    return polarity is None or getattr(polarity, "value", polarity) == "dark_inside"
+    return polarity is None or polarity == Polarity.DARK_INSIDE
 
 
 class RingDetector:

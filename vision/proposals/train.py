@@ -24,7 +24,7 @@ import torch
 import torch.nn.functional as F
 
 from fgloc.base.errors import FlightFormatError
-from fgloc.base.flight import FRAMES_CSV, atomic_write_bytes, atomic_write_text, read_config, read_frames
+from fgloc.base.flight import FRAMES_CSV, Ring, atomic_write_bytes, atomic_write_text, read_config, read_frames
 from fgloc.base.geometry.conics import coefficients_to_matrix, conic_to_ellipse
 from vision.proposals.network import STRIDE, HeatmapNet, normalize
 
@@ -122,7 +122,7 @@ def samples_from_flight(directory: Path | str, downscale: float = 4.0, every: in
     config = read_config(directory / "flight.yaml")
     camera = config.camera.model
     truth = pd.read_csv(directory / TRUTH_CONICS_CSV)
-    outer = truth[truth["ring"].astype(str).str.strip() == "outer"]
+    outer = truth[truth["ring"].astype(str).str.strip() == Ring.OUTER.value]
     frames = read_frames(directory / FRAMES_CSV)
     rows = list(range(0, len(frames), every))[: max_frames or None]
     images = read_video_frames(directory, rows)
