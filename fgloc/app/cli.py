@@ -118,6 +118,9 @@ def info(directory: Path = typer.Argument(..., help="A flight directory.")) -> N
         out.print(f"marker {marker_id}: both rings in {100 * share:.1f} % of frames")
     true = f" (truth {summary.true_rope_length:.3f} m)" if summary.true_rope_length is not None else ""
     out.print(f"rope length (nominal): {summary.rope_length:.3f} m{true}")
+    rejects = ", ".join(f"{count} {reason}" for reason, count in summary.conic_rejects.items())
+    out.print(f"conic rows rejected on reading: {rejects or 'none'}")
+    out.print(f"consistency across files: {summary.consistency or 'ok'}")
 
 
 # --- vision (vision.pipeline) ----------------------------------------------------------------
@@ -301,7 +304,7 @@ def smooth(
     from fgloc.app.outputs import check_output
     from fgloc.base.atomic import OutputKind, atomic_directory, atomic_write_text
     from fgloc.base.flight import load_flight, write_trajectory
-    from fgloc.base.consistency import check_flight
+    from fgloc.base.flight.consistency import check_flight
     from fgloc.estimation.smoothing import RobustKernel, SmootherMethod, SmootherOptions, VisionFactor, run_smoother
 
     def choice(kind, value, name):
@@ -360,7 +363,7 @@ def filter_command(
     from fgloc.app.outputs import check_output
     from fgloc.base.atomic import OutputKind, atomic_directory, atomic_write_text
     from fgloc.base.flight import load_flight, write_trajectory
-    from fgloc.base.consistency import check_flight
+    from fgloc.base.flight.consistency import check_flight
     from fgloc.estimation.ukf import FilterMethod, FilterOptions, run_filter
 
     try:

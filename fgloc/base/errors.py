@@ -3,8 +3,22 @@
 from __future__ import annotations
 
 
+MESSAGE_LIMIT = 400  # characters: a message is read on a terminal, not scrolled through
+
+
+def brief(text: str, limit: int = MESSAGE_LIMIT) -> str:
+    """``text`` cut to ``limit`` characters, keeping its start and its end (where the cause often is)."""
+    if len(text) <= limit:
+        return text
+    head = (limit - 5) * 2 // 3
+    return f"{text[:head]} ... {text[-(limit - 5 - head):]}"
+
+
 class FglocError(Exception):
-    """Base class of every error fgloc raises on purpose."""
+    """Base class of every error fgloc raises on purpose. Messages are kept to :data:`MESSAGE_LIMIT`."""
+
+    def __str__(self) -> str:
+        return brief(super().__str__())
 
 
 class GeometryError(FglocError, ValueError):

@@ -8,7 +8,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from fgloc.base.errors import InconsistentFlightError
 from fgloc.base.flight import Flight, Ring, load_flight
+from fgloc.base.flight.consistency import check_flight
 
 if TYPE_CHECKING:  # the simulator imports this module's users, not the other way round
     from fgloc.sim.simulator import Simulation
@@ -38,6 +40,8 @@ class FlightSummary:
     scenario: str | None
     seed: int | None
     perfect: bool | None
+    conic_rejects: dict[str, int]  # conic rows dropped on reading, per reason
+    consistency: str | None  # why the files do not fit together, None when they do
 
 
 def _rate(name: str, t: np.ndarray) -> FileRate:
@@ -70,6 +74,8 @@ def summarize_flight(flight: Flight) -> FlightSummary:
     if flight.truth is not None and "rope_length" in flight.truth.columns:
         true_length = float(np.median(flight.truth.columns["rope_length"]))
     return FlightSummary(
+        conic_rejects=dict(flight.conic_rejects),
+        consistency=_consistency(flight),
         directory=str(flight.directory) if flight.directory else "",
         duration=float(flight.end - flight.start),
         files=tuple(files),
@@ -80,6 +86,14 @@ def summarize_flight(flight: Flight) -> FlightSummary:
         seed=meta.get("seed"),
         perfect=meta.get("perfect"),
     )
+
+
+def _consistency(flight: Flight) -> str | None:
+    try:
+        check_flight(flight)
+    except InconsistentFlightError as error:
+        return str(error)
+    return None
 
 
 def summarize_directory(directory: Path | str) -> FlightSummary:

@@ -20,7 +20,7 @@ from enum import Enum
 import numpy as np
 
 from fgloc.base.errors import InconsistentFlightError
-from fgloc.base.flight import ConicSeries, Flight, FlightConfig, PoseSeries, Ring
+from fgloc.base.flight.types import ConicSeries, Flight, FlightConfig, PoseSeries, Ring
 
 # Plausibility limits, each wide enough for any survey camera and UAV.
 FOCAL_RANGE = (0.05, 50.0)  # fx / image width: fields of view of ~170 deg down to ~1 deg

@@ -57,6 +57,7 @@ from fgloc.base.flight.types import (
     Rope,
     Trajectory,
 )
+from fgloc.base.flight.consistency import screen_conics
 from fgloc.base.flight.validation import (
     check_gyro_units,
     check_imu_units,
@@ -68,6 +69,7 @@ from fgloc.base.flight.validation import (
     numeric_column,
     numeric_columns,
     read_table,
+    require_file,
     std_columns,
     yaml_field,
     yaml_integer,
@@ -300,8 +302,7 @@ def config_from_dict(data: Any, file: str = FLIGHT_YAML) -> FlightConfig:
 
 def read_config(path: Path) -> FlightConfig:
     """flight.yaml of a flight directory."""
-    if not path.is_file():
-        raise FlightFormatError("file is missing", file=str(path))
+    require_file(path)
     try:
         data = yaml.safe_load(path.read_text())
     except yaml.YAMLError as error:
@@ -319,24 +320,28 @@ def load_flight(directory: Path | str, conics_file: str = CONICS_CSV) -> Flight:
     if not directory.is_dir():
         raise FlightFormatError("flight directory does not exist", file=str(directory))
     config = read_config(directory / FLIGHT_YAML)
-    optional = lambda name: directory / name if (directory / name).is_file() else None  # noqa: E731
+    optional = lambda name: directory / name if (directory / name).exists() else None  # noqa: E731 (a folder of that name is an error below)
     frames_path, conics_path, truth_path = optional(FRAMES_CSV), optional(conics_file), optional(TRUTH_CSV)
     master = read_master(directory / MASTER_CSV)
     imu = read_imu(directory / IMU_CSV)
     ahrs = read_ahrs(directory / AHRS_CSV)
     check_gyro_units(imu, ahrs, directory / IMU_CSV)
     frames = read_frames(frames_path) if frames_path else None
+    conics, rejects = None, {}
+    if conics_path:
+        # Every row is tested before any geometry sees it; the rejects are counted, never fatal.
+        screen = screen_conics(read_conics(conics_path, config.marker_ids, None if frames is None else frames.frame), config)
+        conics, rejects = screen.conics, {reason.value: count for reason, count in screen.rejected.items()}
     return Flight(
         config=config,
         master=master,
         imu=imu,
         ahrs=ahrs,
         frames=frames,
-        conics=read_conics(conics_path, config.marker_ids, None if frames is None else frames.frame)
-        if conics_path
-        else None,
+        conics=conics,
         truth=read_trajectory(truth_path) if truth_path else None,
         directory=directory,
+        conic_rejects=rejects,
     )
 
 

@@ -331,6 +331,7 @@ class Flight:
     conics: ConicSeries | None = None
     truth: Trajectory | None = None
     directory: Path | None = None
+    conic_rejects: dict[str, int] = field(default_factory=dict)  # conic rows dropped on reading, per reason
 
     @property
     def start(self) -> float:

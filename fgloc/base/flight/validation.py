@@ -38,11 +38,27 @@ _UNIT_RATIO_LIMIT = 8.0
 # CSV tables
 
 
+def require_file(path: Path) -> None:
+    """A file the flight needs must be there and be a file: a folder of that name says so."""
+    if path.is_dir():
+        raise FlightFormatError("is a directory, not a file", file=str(path))
+    if not path.exists():
+        raise FlightFormatError("file is missing", file=str(path))
+    if not path.is_file():
+        raise FlightFormatError("is not a regular file", file=str(path))
+
+
+def shown_columns(columns: list[str], limit: int = 12) -> str:
+    """A header for a message: all its names when few, else the first ones and the count."""
+    names = [name if len(name) <= 24 else name[:21] + "..." for name in columns[:limit]]
+    more = f" ... {len(columns)} columns in all" if len(columns) > limit else ""
+    return f"{names}{more}"
+
+
 def read_table(path: Path, required: list[str], optional: list[str] = (), keep_all: bool = False) -> pd.DataFrame:
     """A CSV file as strings with its required columns present and at least one row; only the
     required, optional and ``std_*`` columns unless ``keep_all``."""
-    if not path.is_file():
-        raise FlightFormatError("file is missing", file=str(path))
+    require_file(path)
     try:
         frame = pd.read_csv(path, dtype=str, keep_default_na=False)
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as error:
@@ -56,7 +72,7 @@ def read_table(path: Path, required: list[str], optional: list[str] = (), keep_a
         if column not in frame.columns:
             # Row 0 is the header, where the column should have been.
             raise FlightFormatError(
-                f"required column is missing (header has {list(frame.columns)})", file=str(path), row=0, column=column
+                f"required column is missing (header has {shown_columns(list(frame.columns))})", file=str(path), row=0, column=column
             )
     if len(frame) == 0:
         raise FlightFormatError("file has no data rows", file=str(path))
