@@ -5,13 +5,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 from enum import Enum
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.interpolate import CubicSpline
+from scipy.spatial.transform import Rotation, RotationSpline, Slerp
 
 from fgloc.base.gauss_markov import correlated_sample_factor
 from fgloc.base.geometry.camera import PinholeCamera
@@ -175,6 +177,9 @@ class FlightConfig:
 # Time series records (CSV files)
 
 
+SPLINE_BELOW_RATE = 20.0  # Hz: pose series sampled more sparsely are interpolated by splines
+
+
 @dataclass
 class PoseSeries:
     """A pose over time, ``R_GX`` as quaternions (N, 4) and ``p_X`` (N, 3) in G; optional one-sigma
@@ -193,12 +198,25 @@ class PoseSeries:
         return Rotation.from_quat(wxyz_to_xyzw(self.quaternion)).as_matrix()
 
     def interpolate(self, t: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
-        """Pose at times ``t``: rotations (M, 3, 3) by slerp, positions (M, 3) linearly. Times
-        outside the series are clamped to its ends."""
+        """Pose at times ``t``: rotations (M, 3, 3) and positions (M, 3). Times outside the series
+        are clamped to its ends.
+
+        At GNSS/INS rates (>= :data:`SPLINE_BELOW_RATE`) slerp and linear interpolation are exact to
+        well under a millimetre; a sparser series (a 1-10 Hz log) follows the UAV's motion by cubic
+        splines of position and rotation, since linear chords would cut its turns by decimetres."""
         times = np.clip(np.atleast_1d(np.asarray(t, dtype=float)), self.t[0], self.t[-1])
+        if self._splines is not None:
+            rotation, position = self._splines
+            return rotation(times).as_matrix(), position(times)
         slerp = Slerp(self.t, Rotation.from_quat(wxyz_to_xyzw(self.quaternion)))
         position = np.column_stack([np.interp(times, self.t, self.position[:, k]) for k in range(3)])
         return slerp(times).as_matrix(), position
+
+    @cached_property
+    def _splines(self) -> tuple[RotationSpline, CubicSpline] | None:
+        if len(self.t) < 4 or float(np.median(np.diff(self.t))) * SPLINE_BELOW_RATE <= 1.0:
+            return None
+        return RotationSpline(self.t, Rotation.from_quat(wxyz_to_xyzw(self.quaternion))), CubicSpline(self.t, self.position, axis=0)
 
 
 @dataclass
