@@ -1,0 +1,29 @@
+"""Garbage that used to give garbage with exit 0: a camera K in other units, a UAV track in mm, IMU
+times in ms or on another time base, a gyro in deg/s. Each is refused before any estimate with a
+typed error (exit 2) naming its likely cause; nothing is written, the inputs are untouched. And the
+readers' smaller faults: a folder where a file belongs is named as such, a garbage header gives a
+short message."""
+
+from __future__ import annotations
+
+import pytest
+
+from fault_flights import assert_refused, clean  # noqa: F401 (fixture)
+
+GARBAGE = ["focal-1e9", "principal-point-1e7", "master-in-mm", "imu-times-ms", "imu-shifted", "gyro-deg-per-s"]
+
+
+@pytest.mark.parametrize("method", ["ukf", "batch"])
+@pytest.mark.parametrize("name", GARBAGE)
+def test_garbage_is_refused_with_its_cause(clean, tmp_path, name, method):
+    assert_refused(clean, name, method, tmp_path)
+
+
+def test_a_directory_named_like_a_file_is_named_as_such(clean, tmp_path):
+    message = assert_refused(clean, "imu-csv-directory", "ukf", tmp_path)
+    assert "is a directory, not a file" in message
+
+
+def test_a_garbage_header_gives_a_short_message(clean, tmp_path):
+    message = assert_refused(clean, "garbage-header", "batch", tmp_path)
+    assert "required column is missing" in message and "400 columns in all" in message
