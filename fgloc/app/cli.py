@@ -336,7 +336,8 @@ def smooth(
         write_trajectory(temporary / "estimate.csv", finite(result.trajectory))
         if result.head is not None:
             write_trajectory(temporary / "head.csv", finite(result.head))
-        atomic_write_text(temporary / "diagnostics.json", json.dumps({"runtime": result.runtime, **result.diagnostics}, indent=2, default=str))
+        diagnostics = {"runtime": result.runtime, "conic_rejects": flight.conic_rejects, **result.diagnostics}
+        atomic_write_text(temporary / "diagnostics.json", json.dumps(diagnostics, indent=2, default=str))
     d = result.diagnostics
     console.print(
         f"wrote {out}/estimate.csv: {d.get('keyframes')} keyframes, {smoother_method.value}, {options.measurement.value}, "
@@ -356,6 +357,7 @@ def filter_command(
 ) -> None:
     """Filter a flight with the paper's UKF: writes OUT/estimate.csv (with std_ columns) and filter.json."""
     import json
+    from dataclasses import asdict
 
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -387,6 +389,8 @@ def filter_command(
         "cholesky_repairs": result.diagnostics.jitter_repairs + result.diagnostics.eigen_clips,
         "nonfinite_rejections": result.diagnostics.nonfinite_rejections,
         "fix_times": sorted({round(u[0], 6) for u in result.updates if u[1] == "fiducial"}),
+        "conic_rejects": flight.conic_rejects,
+        "heading_alignment": None if result.heading_alignment is None else asdict(result.heading_alignment),
     }
     with atomic_directory(out, OutputKind.ESTIMATE, force=force) as temporary:
         write_trajectory(temporary / "estimate.csv", result.trajectory)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from dataclasses import asdict
 from typing import Callable
 
 import gtsam
@@ -10,6 +11,7 @@ import numpy as np
 
 from fgloc.base.errors import EstimationError
 from fgloc.base.flight import Flight, Trajectory
+from fgloc.estimation.measurements.heading import align_flight_heading
 from fgloc.estimation.smoothing.batch import first_line, marginal_covariances, solve_batch
 from fgloc.estimation.smoothing.graph import FlightGraph
 from fgloc.estimation.smoothing.initialization import trajectory_initial_values, truth_values, vision_initial_values
@@ -51,6 +53,7 @@ def run_smoother(
         options = replace(options, keyframe_stride=options.fixed_lag_stride, parameter_segment=options.fixed_lag_parameter_segment)
         if method is SmootherMethod.ISAM2:
             options = replace(options, lag=float(flight.end - flight.start) + 1.0)
+    flight, alignment = align_flight_heading(flight, options.measurements)
     graph = build_graph(flight, options)
     report(0.1)
     if method is SmootherMethod.BATCH:
@@ -61,6 +64,7 @@ def run_smoother(
         result = run_fixed_lag(graph, initial_values(graph, initial), report)
     result.runtime = time.perf_counter() - start
     result.diagnostics.update(_counts(graph))
+    result.diagnostics["heading_alignment"] = None if alignment is None else asdict(alignment)
     report(1.0)
     return result
 

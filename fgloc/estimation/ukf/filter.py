@@ -45,6 +45,7 @@ from __future__ import annotations
 from typing import Callable
 
 from fgloc.base.flight import Flight
+from fgloc.estimation.measurements.heading import align_flight_heading
 from fgloc.estimation.ukf.manifold import run_manifold_filter
 from fgloc.estimation.ukf.options import FilterMethod, FilterOptions, FilterResult
 from fgloc.estimation.ukf.vector_baseline import run_vector_filter
@@ -59,6 +60,10 @@ def run_filter(flight: Flight, method: FilterMethod = FilterMethod.UKF, options:
     (additive-quaternion baseline in filterpy). ``progress`` is called with the fraction done.
     Raises :class:`fgloc.base.errors.EstimationError` when the flight has no usable conics."""
     method = FilterMethod(method)
+    flight, alignment = align_flight_heading(flight, options.measurements)
     if method in (FilterMethod.UKF, FilterMethod.UKF_BIAS):
-        return run_manifold_filter(flight, options, progress, imu_bias=method is FilterMethod.UKF_BIAS)
-    return run_vector_filter(flight, options, progress)
+        result = run_manifold_filter(flight, options, progress, imu_bias=method is FilterMethod.UKF_BIAS)
+    else:
+        result = run_vector_filter(flight, options, progress)
+    result.heading_alignment = alignment
+    return result

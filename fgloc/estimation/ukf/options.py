@@ -9,6 +9,7 @@ import numpy as np
 
 from fgloc.base.flight import Trajectory
 from fgloc.estimation.measurements import CALIBRATED_FIXES, PRIORS, MeasurementOptions
+from fgloc.estimation.measurements.heading import HeadingAlignment
 from fgloc.estimation.ukf.core import Diagnostics, UnscentedParameters
 
 
@@ -114,3 +115,4 @@ class FilterResult:
     diagnostics: Diagnostics
     edge_noise_px: float
     updates: list[tuple[float, str, float, bool]] = field(default_factory=list, repr=False)
+    heading_alignment: HeadingAlignment | None = None  # the AHRS heading against vision (and whether corrected)
