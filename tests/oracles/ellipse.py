@@ -23,7 +23,7 @@ from vision.ellipse.arcs import Arc
 from vision.ellipse.grouping import Candidate
 from vision.ellipse.refine import RefinedEllipse, perimeter
 from vision.ellipse.sampling import ImageData, bilinear, bilinear_many
-from vision.ellipse.segments import _ACROSS, _F_CRIT, SegmentSet, _bending, _empty, _oriented
+from vision.ellipse.segments import ACROSS, F_CRIT, SegmentSet, bending, empty_segments, orient_segments
 from vision.ellipse.types import DetectorConfig, Polarity
 
 # Grouping
@@ -45,17 +45,18 @@ MIN_INLIER_THRESHOLD = 0.2  # px
 
 def analyse_segments(lines: np.ndarray, data: ImageData, config: DetectorConfig, min_strength: float = 0.0) -> SegmentSet:
     """:func:`vision.ellipse.segments.analyse_segments`, one segment at a time."""
-    oriented = _oriented(lines, data, config)
+    oriented = orient_segments(lines, data, config)
     if oriented is None:
-        return _empty()
-    kept = [one for one in (_segment(*row, data, config, min_strength) for row in zip(*oriented)) if one is not None]
+        return empty_segments()
+    rows = zip(oriented.p0, oriented.p1, oriented.direction, oriented.length, oriented.right)
+    kept = [one for one in (_segment(*row, data, config, min_strength) for row in rows) if one is not None]
     if not kept:
-        return _empty()
+        return empty_segments()
     columns = list(zip(*kept))
     points = columns.pop(4)
     p0, p1, direction, length, strength, ratio, ratio_limit, a, tangent0, tangent1 = (np.array(column) for column in columns)
     counts = [len(p) for p in points]
-    curved, side, curvature = _bending(ratio, ratio_limit, a)
+    curved, side, curvature = bending(ratio, ratio_limit, a)
     return SegmentSet(
         p0, p1, direction, length, ratio, ratio_limit, curved, side, curvature, tangent0, tangent1, strength,
         np.concatenate(points), np.repeat(np.arange(len(kept)), counts), np.concatenate([[0], np.cumsum(counts)]),
@@ -69,8 +70,8 @@ def _segment(p0, p1, direction, length, right, data: ImageData, config: Detector
     count = max(math.ceil(length) + 1, 3)
     s = np.arange(count) / (count - 1.0) * length
     base = p0 + s[:, None] * direction
-    px = base[:, None, 0] + _ACROSS[None, :] * right[0]
-    py = base[:, None, 1] + _ACROSS[None, :] * right[1]
+    px = base[:, None, 0] + ACROSS[None, :] * right[0]
+    py = base[:, None, 1] + ACROSS[None, :] * right[1]
     gx, gy = bilinear_many((data.gx, data.gy), px, py)
     g = gx * right[0] + gy * right[1]
     strength = _sum(g.max(axis=1)) / count  # mean peak gradient across the segment
@@ -79,7 +80,7 @@ def _segment(p0, p1, direction, length, right, data: ImageData, config: Detector
     w = np.maximum(g, 0.0) ** 2
     wsum = w.sum(axis=1)
     valid = wsum > 1e-9
-    offset = np.where(valid, (w * _ACROSS).sum(axis=1) / np.maximum(wsum, 1e-12), 0.0)
+    offset = np.where(valid, (w * ACROSS).sum(axis=1) / np.maximum(wsum, 1e-12), 0.0)
     weight = np.where(valid, np.sqrt(wsum), 0.0)
     points = base + offset[:, None] * right
 
@@ -100,7 +101,7 @@ def _segment(p0, p1, direction, length, right, data: ImageData, config: Detector
     a, b, c = np.linalg.solve(A, [T[2], T[1], T[0]])
     residual = offset - (a * sc * sc + b * sc + c)
     sigma2 = _sum(weight * residual * residual) / W
-    ratio_limit = l1 / (sigma2 * (1.0 + _F_CRIT / max(count - 3.0, 1.0)) + 4.0 * config.min_sagitta**2 / 45.0)
+    ratio_limit = l1 / (sigma2 * (1.0 + F_CRIT / max(count - 3.0, 1.0)) + 4.0 * config.min_sagitta**2 / 45.0)
 
     def tangent(at: float) -> np.ndarray:
         t = direction + (2.0 * a * at + b) * right

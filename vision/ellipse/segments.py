@@ -27,10 +27,10 @@ from vision.ellipse.sampling import ImageData, bilinear_many
 from vision.ellipse.types import DetectorConfig
 
 # F(1, n) quantile near 99.8 %: a sagitta test that a straight edge fails about once in 500.
-_F_CRIT = 10.0
+F_CRIT = 10.0
 _HALF_WIDTH = 3.0  # px across the segment searched for the edge ridge
 _ACROSS_STEP = 0.5
-_ACROSS = np.arange(-_HALF_WIDTH, _HALF_WIDTH + 1e-9, _ACROSS_STEP)  # offsets across a segment (px)
+ACROSS = np.arange(-_HALF_WIDTH, _HALF_WIDTH + 1e-9, _ACROSS_STEP)  # offsets across a segment (px)
 
 
 @dataclass(frozen=True)
@@ -111,13 +111,14 @@ def run_lsd(gray_u8: np.ndarray, config: DetectorConfig, min_gradient: float = 0
     return lines if k <= 1 else (lines + 0.5) / k - 0.5  # pixel centres: u = (u_k + 0.5) / k - 0.5
 
 
-def _empty() -> SegmentSet:
+def empty_segments() -> SegmentSet:
+    """No segments (a patch without edges)."""
     z2 = np.zeros((0, 2))
     z1 = np.zeros(0)
     return SegmentSet(z2, z2, z2, z1, z1, z1, z1.astype(bool), z1.astype(int), z1, z2, z2, z1, z2, z1.astype(int), np.zeros(1, int))
 
 
-def _bending(ratio: np.ndarray, ratio_limit: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def bending(ratio: np.ndarray, ratio_limit: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Curved flag, side of the centre of curvature (+1 left, -1 right, 0 straight) and signed
     curvature of segments from their PCA ratio, its limit and the parabola's ``a``."""
     curved = ratio < ratio_limit
@@ -126,9 +127,21 @@ def _bending(ratio: np.ndarray, ratio_limit: np.ndarray, a: np.ndarray) -> tuple
     return curved, side, -2.0 * a
 
 
-def _oriented(lines: np.ndarray, data: ImageData, config: DetectorConfig) -> tuple[np.ndarray, ...] | None:
-    """LSD segments long enough, oriented with the gradient on the right: p0, p1, direction,
-    length, right normal (None when none is left)."""
+@dataclass(frozen=True)
+class OrientedSegments:
+    """LSD segments long enough to analyse, oriented with the gradient on the right (arrays over N):
+    ends, unit direction, length and the right normal."""
+
+    p0: np.ndarray
+    p1: np.ndarray
+    direction: np.ndarray
+    length: np.ndarray
+    right: np.ndarray
+
+
+def orient_segments(lines: np.ndarray, data: ImageData, config: DetectorConfig) -> OrientedSegments | None:
+    """The LSD segments at least ``config.min_segment_length`` long, oriented with the gradient on
+    the right (None when none is left)."""
     if len(lines) == 0:
         return None
     p0 = lines[:, :2].copy()
@@ -147,8 +160,7 @@ def _oriented(lines: np.ndarray, data: ImageData, config: DetectorConfig) -> tup
     flip = (gxm * nl[:, None, 0] + gym * nl[:, None, 1]).sum(axis=1) > 0
     p0[flip], p1[flip] = p1[flip].copy(), p0[flip].copy()
     direction[flip] *= -1.0
-    right = -left_normal(direction)
-    return p0, p1, direction, length, right
+    return OrientedSegments(p0, p1, direction, length, -left_normal(direction))
 
 
 def analyse_segments(lines: np.ndarray, data: ImageData, config: DetectorConfig, min_strength: float = 0.0) -> SegmentSet:
@@ -157,24 +169,24 @@ def analyse_segments(lines: np.ndarray, data: ImageData, config: DetectorConfig,
     whose edge strength is below ``min_strength`` are dropped as soon as it is known (the
     detector links only stronger ones; in ground texture they are most of LSD's output), the
     others are analysed exactly as with all segments present."""
-    oriented = _oriented(lines, data, config)
+    oriented = orient_segments(lines, data, config)
     if oriented is None:
-        return _empty()
-    p0, p1, direction, length, right = oriented
+        return empty_segments()
+    p0, p1, direction, length, right = oriented.p0, oriented.p1, oriented.direction, oriented.length, oriented.right
 
     # Ridge, straightness and curvature of every segment: one compiled call (its oracle, one
     # segment at a time, is tests/oracles/ellipse.py).
     kept, counts, points, strength, ratio, ratio_limit, a, tangents = segment_ridges(
-        data.gx, data.gy, p0, direction, length, right, _ACROSS, float(min_strength), float(config.min_sagitta), _F_CRIT,
+        data.gx, data.gy, p0, direction, length, right, ACROSS, float(min_strength), float(config.min_sagitta), F_CRIT,
     )
     if len(kept) == 0:
-        return _empty()
+        return empty_segments()
     if len(kept) < len(length):
         p0, p1, direction, length = p0[kept], p1[kept], direction[kept], length[kept]
     counts = counts[kept]
     owner = np.repeat(np.arange(len(length)), counts)
     first = np.concatenate([[0], np.cumsum(counts)])
-    curved, side, curvature = _bending(ratio, ratio_limit, a)
+    curved, side, curvature = bending(ratio, ratio_limit, a)
     tangent0 = np.ascontiguousarray(tangents[:, 0])
     tangent1 = np.ascontiguousarray(tangents[:, 1])
     return SegmentSet(p0, p1, direction, length, ratio, ratio_limit, curved, side, curvature, tangent0, tangent1, strength, points, owner, first)
