@@ -1,6 +1,6 @@
 """Faults of a flight's frames: a video or image folder holding half the frames frames.csv lists is
 a typed error naming both counts and both files, or with --allow-frame-mismatch a warning listing
-the frames processed; the inputs are never touched."""
+the frames processed; an unknown tracker is refused before any work; the inputs are never touched."""
 
 from __future__ import annotations
 
@@ -87,3 +87,12 @@ def test_the_error_is_an_fgloc_error_for_every_caller(rendered, tmp_path):
     directory = _half_the_video(rendered, tmp_path / "flight")
     with pytest.raises(FglocError):
         run_vision(directory, rows=range(2))  # a segment of an inconsistent flight is refused too
+
+
+def test_an_unknown_tracker_is_refused_before_the_work(rendered, tmp_path):
+    directory = tmp_path / "flight"
+    shutil.copytree(rendered, directory)
+    before = _checksums(directory)
+    result = CliRunner().invoke(app, ["vision", str(directory), "--tracker", "nope"])
+    assert result.exit_code == 2 and "'nope'" in result.output and "kcf" in result.output, result.output
+    assert _checksums(directory) == before

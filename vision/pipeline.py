@@ -17,11 +17,11 @@ from typing import Callable, Sequence
 import cv2
 import numpy as np
 
-from fgloc.base.errors import FlightFormatError
+from fgloc.base.errors import EstimationError, FlightFormatError
 from fgloc.base.flight import FRAMES_CSV, ConicSeries, FrameIndex, Ring, load_flight
 from vision.processor import VisionProcessor
 from vision.proposals import Proposer
-from vision.tracking import LayoutPredictor
+from vision.tracking import TRACKER_NAMES, LayoutPredictor
 from vision.types import FrameRecord, MarkerFix, PipelineConfig, Source, Stage, VisionStats
 from vision.video import iterate_frames, take_inventory
 
@@ -97,6 +97,8 @@ def run_vision(
     each frame; ``rows`` restricts the run to those frames.csv rows (a segment). Raises
     :class:`fgloc.base.errors.InconsistentFlightError` when the video or image folder does not
     hold the frames frames.csv lists (see :attr:`PipelineConfig.allow_frame_mismatch`)."""
+    if settings.tracker not in TRACKER_NAMES:  # refused before the work, not at the first tracked marker
+        raise EstimationError(f"tracker {settings.tracker!r}: use one of {list(TRACKER_NAMES)}")
     directory = Path(flight_directory)
     flight = load_flight(directory, conics_file="__none__")
     if flight.frames is None:
