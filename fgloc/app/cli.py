@@ -390,6 +390,7 @@ def filter_command(
         "nonfinite_rejections": result.diagnostics.nonfinite_rejections,
         "fix_times": sorted({round(u[0], 6) for u in result.updates if u[1] == "fiducial"}),
         "conic_rejects": flight.conic_rejects,
+        "imu_gaps": [] if result.imu_gaps is None else result.imu_gaps.tolist(),
         "heading_alignment": None if result.heading_alignment is None else asdict(result.heading_alignment),
     }
     with atomic_directory(out, OutputKind.ESTIMATE, force=force) as temporary:

@@ -230,6 +230,11 @@ class ImuSeries:
     def __len__(self) -> int:
         return len(self.t)
 
+    def gaps(self, max_gap: float) -> np.ndarray:
+        """(G, 2) start and end times (s) of the intervals between samples longer than ``max_gap`` s."""
+        long = np.flatnonzero(np.diff(self.t) > max_gap)
+        return np.column_stack([self.t[long], self.t[long + 1]]) if len(long) else np.zeros((0, 2))
+
 
 @dataclass
 class AttitudeSeries:

@@ -65,6 +65,7 @@ def run_smoother(
     result.runtime = time.perf_counter() - start
     result.diagnostics.update(_counts(graph))
     result.diagnostics["heading_alignment"] = None if alignment is None else asdict(alignment)
+    result.diagnostics["imu_gaps"] = flight.imu.gaps(options.max_imu_gap).tolist()
     report(1.0)
     return result
 

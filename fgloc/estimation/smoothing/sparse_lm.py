@@ -70,6 +70,29 @@ def _block_triplets(block: Block, layout: _Layout, row0: int) -> tuple[np.ndarra
     return np.concatenate(I), np.concatenate(J), np.concatenate(V), -block.residual.ravel(), row0 + n * d
 
 
+_PRIORS_BY_TYPE = (
+    ("atPose3", gtsam.PriorFactorPose3),
+    ("atPoint3", gtsam.PriorFactorPoint3),
+    ("atConstantBias", gtsam.PriorFactorConstantBias),
+    ("atDouble", gtsam.PriorFactorDouble),
+    ("atVector", gtsam.PriorFactorVector),
+)
+
+
+def _negligible_prior(key: int, values: gtsam.Values, dim: int) -> gtsam.NonlinearFactor:
+    """A prior of no weight at the key's current value, of the key's own type: a variable that no
+    built-in factor touches (a pose inside an IMU gap is held by vectorized factors only) still
+    needs its columns in gtsam's Jacobian."""
+    noise = gtsam.noiseModel.Isotropic.Sigma(dim, 1e6)
+    for getter, prior in _PRIORS_BY_TYPE:
+        try:
+            value = getattr(values, getter)(key)
+        except RuntimeError:
+            continue
+        return prior(key, value, noise)
+    raise TypeError(f"no prior for the value type of key {gtsam.DefaultKeyFormatter(key)}")
+
+
 class SparseProblem:
     """The batch problem in a form the banded solver can linearize quickly."""
 
@@ -79,8 +102,8 @@ class SparseProblem:
         self.vectorized = VectorizedFactors(graph)
         self.layout = _Layout(graph, values)
         missing = set(self.layout.dims) - set(self.builtin.keys())
-        for key in missing:  # keep gtsam's column numbering complete (negligible information)
-            self.builtin.add(gtsam.PriorFactorVector(key, np.zeros(self.layout.dims[key]), gtsam.noiseModel.Isotropic.Sigma(self.layout.dims[key], 1e6)))
+        for key in sorted(missing):  # keep gtsam's column numbering complete (negligible information)
+            self.builtin.add(_negligible_prior(key, values, self.layout.dims[key]))
         self.key_list = list(self.layout.dims)
 
     def error(self, values: gtsam.Values) -> float:

@@ -42,8 +42,9 @@ class FilterDriver(Protocol):
     diagnostics: Diagnostics
     layout: StateLayout  # the manifold layout the driver reads out in
 
-    def propagate(self, T: float, dR: np.ndarray, dv: np.ndarray, dp: np.ndarray) -> None:
-        """Carry the state over an interval of ``T`` s with the IMU increments ``dR, dv, dp``."""
+    def propagate(self, T: float, dR: np.ndarray, dv: np.ndarray, dp: np.ndarray, bridged: bool = False) -> None:
+        """Carry the state over an interval of ``T`` s with the IMU increments ``dR, dv, dp``;
+        ``bridged``: the interval lies in an IMU gap (propagate with the gap noise)."""
 
     def vector(self) -> np.ndarray:
         """The current estimate's vector part in the manifold layout (p, v, l, dt, tf...)."""
@@ -75,7 +76,7 @@ def run_loop(flight: Flight, options: FilterOptions, method: FilterMethod, make_
     report_every = max(1, n_epochs // 200)
     for e in range(n_epochs):
         if e > 0:
-            driver.propagate(float(pre.T[e - 1]), pre.dR[e - 1], pre.dv[e - 1], pre.dp[e - 1])
+            driver.propagate(float(pre.T[e - 1]), pre.dR[e - 1], pre.dv[e - 1], pre.dp[e - 1], bool(pre.bridged[e - 1]))
         t = float(schedule.epochs[e])
         for action in schedule.actions[e]:
             if action.step is Step.OUTPUT:
@@ -93,5 +94,5 @@ def run_loop(flight: Flight, options: FilterOptions, method: FilterMethod, make_
     return FilterResult(
         trajectory=trajectory, method=method, used=tally.used, gated=tally.gated, forced=tally.forced,
         runtime=time.perf_counter() - started, position_covariance=P_pos, diagnostics=driver.diagnostics,
-        edge_noise_px=fixes[0].edge_noise_px, updates=tally.updates,
+        edge_noise_px=fixes[0].edge_noise_px, updates=tally.updates, imu_gaps=flight.imu.gaps(options.max_imu_gap),
     )

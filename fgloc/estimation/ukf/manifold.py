@@ -10,7 +10,7 @@ from fgloc.base.flight import Flight
 from fgloc.estimation.ukf.core import UnscentedFilter
 from fgloc.estimation.ukf.initialization import initial_state
 from fgloc.estimation.ukf.loop import UpdateOutcome, run_loop
-from fgloc.estimation.ukf.noise import process_noise
+from fgloc.estimation.ukf.noise import gap_process_noise, process_noise
 from fgloc.estimation.ukf.options import FilterMethod, FilterOptions, FilterResult
 from fgloc.estimation.ukf.schedule import Schedule
 from fgloc.estimation.ukf.slung_load import StateLayout, process
@@ -25,12 +25,14 @@ class ManifoldDriver:
         self.ukf = UnscentedFilter(self.layout.space, options.unscented)
         self.diagnostics = self.ukf.diagnostics
         self.noise = process_noise(flight, options, imu_bias)
+        self.gap_noise = gap_process_noise(self.noise, options)
         self.mean, self.P = initial_state(flight, schedule, self.layout, options)
 
-    def propagate(self, T: float, dR: np.ndarray, dv: np.ndarray, dp: np.ndarray) -> None:
+    def propagate(self, T: float, dR: np.ndarray, dv: np.ndarray, dp: np.ndarray, bridged: bool = False) -> None:
         layout = self.layout
+        noise = self.gap_noise if bridged else self.noise
         self.mean, self.P = self.ukf.propagate(self.mean, self.P, lambda pts, w: process(pts, w, layout, dR, dv, dp, T),
-                                               self.noise.variances(layout, T))
+                                               noise.variances(layout, T))
 
     def vector(self) -> np.ndarray:
         return self.mean.vector

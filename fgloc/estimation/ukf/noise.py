@@ -21,6 +21,8 @@ reports rope/dt_z sigmas of ~1 cm while both drift by 5-15 cm together. The AHRS
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from fgloc.base.flight import Flight
@@ -138,6 +140,12 @@ def process_noise(flight: Flight, options: FilterOptions, imu_bias: bool = False
         rope=options.rope_density, dt=options.dt_density, tf=options.tf_density,
         gyro_bias=imu.gyro_bias_random_walk, accel_bias=imu.accel_bias_random_walk,
     )
+
+
+def gap_process_noise(noise: ProcessNoise, options: FilterOptions) -> ProcessNoise:
+    """The process noise inside an IMU gap: gyro and accel densities raised to the options' gap
+    levels (what a swinging bird does unseen), the parameters' random walks as always."""
+    return replace(noise, gyro=max(noise.gyro, options.gap_rotation_rate), accel=max(noise.accel, options.gap_acceleration))
 
 
 def consider_covariance(flight: Flight, t: np.ndarray, position: np.ndarray) -> np.ndarray:

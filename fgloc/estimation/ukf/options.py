@@ -61,6 +61,11 @@ class FilterOptions:
     range at near-frontal views by 0.1-0.5 %, which the rope length, t_F z and dt_z absorb), and the
     rings' radial edge bias calibrated into the fix covariance (``edge_bias_px`` None; without it
     the depth sigma of a fix is about half its error).
+    IMU gaps (samples more than ``max_imu_gap`` [s] apart): the bird is propagated with zero rate
+    and its last specific force, with the process densities raised to ``gap_acceleration``
+    [m/s^2/sqrt(Hz)] and ``gap_rotation_rate`` [rad/s/sqrt(Hz)] (a swinging bird's accelerations and
+    rates, unknown without the IMU): vision and the AHRS carry the state across the gap and its
+    covariance grows as honestly as the motion allows.
     Gating: ``gate_probability`` chi-square acceptance (None disables); after
     ``max_consecutive_gated`` rejections in a row of one stream the next measurement is accepted
     unconditionally (a filter that has lost track must be able to recover).
@@ -96,6 +101,9 @@ class FilterOptions:
     ahrs_heading_correlation: float | None = None
     initial_attitude_sigma: float | None = None
     initial_attitude_error: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    max_imu_gap: float = 0.1
+    gap_acceleration: float = 3.0
+    gap_rotation_rate: float = 0.5
 
 
 @dataclass
@@ -116,3 +124,4 @@ class FilterResult:
     edge_noise_px: float
     updates: list[tuple[float, str, float, bool]] = field(default_factory=list, repr=False)
     heading_alignment: HeadingAlignment | None = None  # the AHRS heading against vision (and whether corrected)
+    imu_gaps: np.ndarray | None = None  # (G, 2) start and end (s) of the IMU gaps bridged

@@ -128,12 +128,16 @@ class Preintegrated:
     dv: np.ndarray
     dp: np.ndarray
     T: np.ndarray
+    bridged: np.ndarray | None = None  # (K,) bool: the interval lies (partly) in an IMU gap
 
 
-def preintegrate(imu: ImuSeries, epochs: np.ndarray) -> Preintegrated:
+def preintegrate(imu: ImuSeries, epochs: np.ndarray, max_gap: float = np.inf) -> Preintegrated:
     """Zero-order-hold IMU increments between consecutive ``epochs`` (sorted, s), vectorized over
     intervals. The sample in force at a time is the last one at or before it (the first before the
-    IMU starts)."""
+    IMU starts). Inside an IMU gap (samples more than ``max_gap`` s apart) holding the last sample's
+    rate would spin the bird on for the whole gap: the rate is taken as zero there and the interval
+    is marked ``bridged``, so the filter propagates with its gap noise and leans on vision and the
+    AHRS until the IMU returns."""
     epochs = np.asarray(epochs, dtype=float)
     inside = imu.t[(imu.t > epochs[0]) & (imu.t < epochs[-1])]
     breaks = np.union1d(epochs, inside)
@@ -151,6 +155,10 @@ def preintegrate(imu: ImuSeries, epochs: np.ndarray) -> Preintegrated:
     D[interval, slot] = dt
     W[interval, slot] = imu.gyro[sample]
     A[interval, slot] = imu.accel[sample]
+    hold = np.diff(imu.t, append=np.inf)[sample]
+    in_gap = (hold > max_gap) & (start >= imu.t[sample]) & (start < imu.t[-1])
+    W[interval[in_gap], slot[in_gap]] = 0.0
+    bridged = np.bincount(interval[in_gap], minlength=K).astype(bool) if K else np.zeros(0, dtype=bool)
     dR = np.tile(np.eye(3), (K, 1, 1))
     dv = np.zeros((K, 3))
     dp = np.zeros((K, 3))
@@ -160,7 +168,7 @@ def preintegrate(imu: ImuSeries, epochs: np.ndarray) -> Preintegrated:
         dp += dv * h[:, None] + 0.5 * acc * (h * h)[:, None]
         dv += acc * h[:, None]
         dR = dR @ so3.exp(W[:, j] * h[:, None])
-    return Preintegrated(dR, dv, dp, np.diff(epochs))
+    return Preintegrated(dR, dv, dp, np.diff(epochs), bridged)
 
 
 def process(points: SigmaBatch, noise: np.ndarray, layout: StateLayout, dR: np.ndarray, dv: np.ndarray,

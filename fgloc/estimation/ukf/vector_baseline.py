@@ -27,10 +27,10 @@ from fgloc.base.geometry.so3 import matrix_to_quaternion, quaternion_to_matrix
 from fgloc.estimation.ukf.core import Diagnostics, SigmaBatch, robust_cholesky
 from fgloc.estimation.ukf.initialization import initial_state
 from fgloc.estimation.ukf.loop import UpdateOutcome, run_loop
-from fgloc.estimation.ukf.noise import process_noise
+from fgloc.estimation.ukf.noise import gap_process_noise, process_noise
 from fgloc.estimation.ukf.options import FilterMethod, FilterOptions, FilterResult
 from fgloc.estimation.ukf.schedule import Schedule
-from fgloc.estimation.ukf.slung_load import GRAVITY, StateLayout
+from fgloc.estimation.ukf.slung_load import GRAVITY, ProcessNoise, StateLayout
 from fgloc.estimation.ukf.updates import Update
 
 _JITTER = 1e-12
@@ -81,6 +81,7 @@ class VectorDriver:
     def __init__(self, flight: Flight, schedule: Schedule, options: FilterOptions):
         self.layout = layout = StateLayout(flight.config.marker_ids)
         self.noise = process_noise(flight, options)
+        self.gap_noise = gap_process_noise(self.noise, options)
         mean0, P0 = initial_state(flight, schedule, layout, options)
         q0 = matrix_to_quaternion(mean0.rotations[0])
         self.n_vec = n_vec = layout.space.n_vec
@@ -97,8 +98,8 @@ class VectorDriver:
         self.ukf.x = np.concatenate([q0, mean0.vector])
         self.ukf.P = J0 @ P0 @ J0.T + _JITTER * np.eye(dim_x)
 
-    def process_covariance(self, q: np.ndarray, T: float) -> np.ndarray:
-        dim_x, noise = self.dim_x, self.noise
+    def process_covariance(self, q: np.ndarray, T: float, noise: ProcessNoise) -> np.ndarray:
+        dim_x = self.dim_x
         Q = np.zeros((dim_x, dim_x))
         Xi = xi_matrix(q)
         Q[:4, :4] = 0.25 * noise.gyro**2 * T * (Xi @ Xi.T)
@@ -111,9 +112,9 @@ class VectorDriver:
         Q[14:, 14:] = noise.tf**2 * T * np.eye(dim_x - 14)
         return Q + _JITTER * np.eye(dim_x)
 
-    def propagate(self, T: float, dR: np.ndarray, dv: np.ndarray, dp: np.ndarray) -> None:
+    def propagate(self, T: float, dR: np.ndarray, dv: np.ndarray, dp: np.ndarray, bridged: bool = False) -> None:
         ukf = self.ukf
-        ukf.Q = self.process_covariance(ukf.x[:4] / np.linalg.norm(ukf.x[:4]), T)
+        ukf.Q = self.process_covariance(ukf.x[:4] / np.linalg.norm(ukf.x[:4]), T, self.gap_noise if bridged else self.noise)
         ukf.predict(dt=T, dR=dR, dv=dv, dp=dp)
         ukf.x, ukf.P = _normalized(ukf.x, ukf.P)
 
