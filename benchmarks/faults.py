@@ -175,7 +175,7 @@ def main() -> None:
         "cases": len(rows),
     }
     print(summary)
-    result = {"benchmark": "faults", **provenance(), "flight": {"scenario": "flight2", "seed": args.seed, "duration": args.duration},
+    result = {"benchmark": "faults", "provenance": provenance(), "flight": {"scenario": "flight2", "seed": args.seed, "duration": args.duration},
               "summary": summary, "rows": rows}
     target = ROOT / "benchmarks" / "results" / ("faults.json" if only is None else "faults_partial.json")
     target.write_text(json.dumps(result, indent=1, default=str))
