@@ -13,7 +13,8 @@ from fgloc.estimation.measurements.registry import REGISTRY, smoother_measuremen
 from fgloc.estimation.smoothing import SmootherOptions, VisionFactor, build_graph, initial_values
 from fgloc.estimation.smoothing.vectorized import VectorizedFactors, gather
 from fgloc.sim import load_scenario, simulate
-from fgloc.estimation.ukf.updates import UKF_KINDS
+from fgloc.estimation.ukf.schedule import Step
+from fgloc.estimation.ukf.updates import STEP_KINDS, UKF_KINDS, UPDATES
 
 
 @pytest.fixture(scope="module")
@@ -38,6 +39,9 @@ def _perturbed(graph) -> gtsam.Values:
 def test_every_kind_is_registered_once() -> None:
     assert sorted(m.kind.value for m in REGISTRY) == sorted(k.value for k in MeasurementKind)
     assert list(UKF_KINDS) == ukf_kinds() == [MeasurementKind.FIDUCIAL, MeasurementKind.ROPE, MeasurementKind.AHRS]
+    # The UKF has an update for every kind the registry says it applies, and for no other.
+    assert set(UPDATES) == set(STEP_KINDS) == set(Step) - {Step.OUTPUT}
+    assert sorted(k.value for kinds in STEP_KINDS.values() for k in kinds) == sorted(k.value for k in ukf_kinds())
     for vision in (MeasurementKind.FIDUCIAL, MeasurementKind.CONIC):
         chosen = {m.kind for m in smoother_measurements(vision) if m.vision}
         assert chosen == {vision}

@@ -76,5 +76,10 @@ def ahrs_update(flight: Flight, schedule: Schedule, index: int, vector: np.ndarr
                   gates=[gate.threshold("ahrs", 3)], streams=["ahrs"], kinds=[MeasurementKind.AHRS])
 
 
-# The update of every measuring step of the schedule (the output step measures nothing).
+# The update of every measuring step of the schedule (the output step measures nothing), and the
+# registered kinds each applies: together they must cover the registry's UKF kinds (tested).
 UPDATES: dict[Step, Callable[..., Update]] = {Step.FRAME: frame_update, Step.AHRS: ahrs_update}
+STEP_KINDS: dict[Step, tuple[MeasurementKind, ...]] = {
+    Step.FRAME: (MeasurementKind.FIDUCIAL, MeasurementKind.ROPE),
+    Step.AHRS: (MeasurementKind.AHRS,),
+}
