@@ -40,6 +40,8 @@ from evaluation.report import ReportPaths, write_report
 from fgloc.base.atomic import OutputKind, atomic_directory
 from fgloc.base.errors import EstimationError, FglocError, FlightFormatError, OutputExistsError
 from fgloc.base.flight import Flight, Trajectory, load_flight
+from fgloc.estimation.smoothing.options import SmootherMethod
+from fgloc.estimation.ukf.options import FilterMethod
 
 # A vision outage is a gap of more than this many frame periods without a conic (two missed frames
 # in a row are common and not what the figures should shade).
@@ -48,14 +50,24 @@ OUTAGE_FRAMES = 3.5
 Progress = Callable[[str, float], None]
 
 
-class Method(str, Enum):
-    """The estimators :func:`compare` can run: the paper's UKF (``ukf-bias``: with IMU bias states)
-    and the two factor-graph smoothers."""
+_FILTER_METHODS = {m.value for m in FilterMethod}
 
-    UKF = "ukf"
-    UKF_BIAS = "ukf-bias"
-    FIXED_LAG = "fixed-lag"
-    BATCH = "batch"
+
+class Method(str, Enum):
+    """The estimators :func:`compare` can run, a subset of the estimation layer's methods under
+    their names: the paper's UKF (``ukf-bias``: with IMU bias states; :class:`FilterMethod`) and
+    the two factor-graph smoothers (:class:`SmootherMethod`). The vector baseline and ISAM2 are
+    cross-checks, run by ``fgloc filter`` and ``fgloc smooth``. :attr:`estimator` is the method run."""
+
+    UKF = FilterMethod.UKF.value
+    UKF_BIAS = FilterMethod.UKF_BIAS.value
+    FIXED_LAG = SmootherMethod.FIXED_LAG.value
+    BATCH = SmootherMethod.BATCH.value
+
+    @property
+    def estimator(self) -> FilterMethod | SmootherMethod:
+        """The estimation layer's method this one runs."""
+        return FilterMethod(self.value) if self.value in _FILTER_METHODS else SmootherMethod(self.value)
 
 
 class VideoMode(str, Enum):
@@ -142,17 +154,17 @@ def run_method(flight: Flight, method: Method, measurement: str, filter_options=
     report = progress or (lambda fraction: None)
     start, cpu_start = time.perf_counter(), time.process_time()
     try:
-        if method in (Method.UKF, Method.UKF_BIAS):
-            from fgloc.estimation.ukf import FilterMethod, FilterOptions, run_filter
+        if isinstance(method.estimator, FilterMethod):
+            from fgloc.estimation.ukf import FilterOptions, run_filter
 
-            result = run_filter(flight, FilterMethod(method.value), filter_options or FilterOptions(), progress=report)
+            result = run_filter(flight, method.estimator, filter_options or FilterOptions(), progress=report)
             counts = {"used": result.used, "gated": result.gated, "forced": result.forced, "edge_noise_px": result.edge_noise_px}
             estimate, covariance, diagnostics = result.trajectory, result.position_covariance, counts
         else:
-            from fgloc.estimation.smoothing import SmootherMethod, SmootherOptions, VisionFactor, run_smoother
+            from fgloc.estimation.smoothing import SmootherOptions, VisionFactor, run_smoother
 
             options = replace(smoother_options or SmootherOptions(), measurement=VisionFactor(measurement))
-            result = run_smoother(flight, SmootherMethod(method.value), options, progress=report)
+            result = run_smoother(flight, method.estimator, options, progress=report)
             estimate, covariance, diagnostics = result.trajectory, None, dict(result.diagnostics)
     except Exception as error:  # noqa: BLE001  one method's failure must not hide the others' results
         return MethodRun(method.value, None, time.perf_counter() - start, _error_text(error), cpu_time=time.process_time() - cpu_start)
@@ -252,7 +264,7 @@ def compare(
         conics_source = f"conics.csv as found ({count} conics)"
         if mode is VideoMode.AUTO and video and not vision_available:
             notes.append(f"The flight has a video but the vision pipeline is not available ({vision_problem}); conics.csv was used.")
-    if measurement == "conic" and (Method.UKF in methods or Method.UKF_BIAS in methods):
+    if measurement == "conic" and any(isinstance(m.estimator, FilterMethod) for m in methods):
         notes.append("The UKF always uses marker-position fixes (the paper's filter); 'conic' applies to the smoothers.")
     runs = []
     for method in methods:
