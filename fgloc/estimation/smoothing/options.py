@@ -57,7 +57,7 @@ class SmootherOptions:
     ``dt``, the camera time offset (prior sigma ``time_offset_prior_sigma`` s around 0) and the
     marker centres; ``rope_sigma`` (m) of the rope constraint (a taut 7 m rope under the bird is
     straight to millimetres; the rope's entry point moves with the bird's tilt by a few). The rope,
-    dt and marker priors are the UKF's (fgloc.estimation.ukf.filter.FilterOptions), so that filter and
+    dt and marker priors are the UKF's (fgloc.estimation.ukf.options.FilterOptions), so that filter and
     smoothers compare on the same prior knowledge. Priors at the first keyframe: rope length (around flight.yaml's
     nominal), ``dt`` (around 0), marker centres (around flight.yaml), biases (around 0), position and
     velocity (around the initialization). ``ahrs_interval`` (s): spacing of AHRS rotation factors;
