@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from fgloc.base.geometry import so3
 from fgloc.estimation.ukf.core import (
     Diagnostics,
-    OutputKind,
+    OutputSpace,
     ProductSpace,
     SigmaBatch,
     State,
@@ -104,7 +104,7 @@ def test_so3_output_update_matches_small_angle_linear_update():
     y = truth @ so3.exp(np.array([0.01, -0.01, 0.0]))
     state = State(truth[None].copy(), np.zeros(0))
     h = lambda pts, v: np.einsum("sij,sjk->sik", pts.rotations[:, 0], so3.exp(v))  # noqa: E731
-    new, P_new, result = ukf.update(state, P, h, y, R, kind=OutputKind.SO3)
+    new, P_new, result = ukf.update(state, P, h, y, R, kind=OutputSpace.SO3)
     K = P @ np.linalg.inv(P + R)
     expected = K @ np.array([0.01, -0.01, 0.0])
     np.testing.assert_allclose(so3.log(truth.T @ new.rotations[0]), expected, atol=2e-6)

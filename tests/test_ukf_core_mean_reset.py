@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from fgloc.base.geometry import so3
 from fgloc.base.geometry.so3 import right_jacobian
 from fgloc.estimation.ukf.core import (
-    OutputKind,
+    OutputSpace,
     ProductSpace,
     PropagatedMean,
     SigmaBatch,
@@ -111,9 +111,9 @@ def _rotation_problem(parameters: UnscentedParameters):
 def test_reset_update_carries_the_covariance_to_the_corrected_mean():
     ukf, state, P, y, h = _rotation_problem(UnscentedParameters())
     R = np.diag([0.01, 0.01, 0.05])
-    plain_mean, plain_P, _ = ukf.update(state, P, h, y, R, kind=OutputKind.SO3)
+    plain_mean, plain_P, _ = ukf.update(state, P, h, y, R, kind=OutputSpace.SO3)
     ukf_r, *_ = _rotation_problem(UnscentedParameters(reset=True))
-    reset_mean, reset_P, result = ukf_r.update(state, P, h, y, R, kind=OutputKind.SO3)
+    reset_mean, reset_P, result = ukf_r.update(state, P, h, y, R, kind=OutputSpace.SO3)
     assert result.accepted
     # Same correction; the covariance differs by J P J^T with J the right Jacobian of it.
     np.testing.assert_allclose(reset_mean.rotations, plain_mean.rotations, atol=1e-14)

@@ -13,7 +13,7 @@ from evaluation.tables import summarize
 from fgloc.base.flight import load_flight, read_trajectory, save_flight
 from fgloc.base.geometry.conics import coefficients_to_matrix, matrix_to_coefficients, translate_conic
 from fgloc.estimation.ukf import FilterMethod, FilterOptions, run_filter
-from fgloc.estimation.ukf.slung_load import Preintegrated, preintegrate
+from fgloc.estimation.ukf.slung_load import Preintegrated, epoch_increments
 
 
 @pytest.fixture(scope="module")
@@ -78,7 +78,7 @@ def test_imu_bias_extension(flight):
 def test_preintegration_matches_sample_by_sample_integration(flight):
     imu = flight.imu
     epochs = np.array([imu.t[3] + 0.001, imu.t[10] + 0.004, imu.t[11], imu.t[30] + 0.002])
-    pre: Preintegrated = preintegrate(imu, epochs)
+    pre: Preintegrated = epoch_increments(imu, epochs)
     from fgloc.base.geometry import so3
 
     for k in range(len(epochs) - 1):

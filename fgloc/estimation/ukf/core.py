@@ -263,7 +263,7 @@ def robust_cholesky(P: np.ndarray, diagnostics: Diagnostics | None = None, where
         return V * np.sqrt(clipped)  # a valid square root (not triangular) of the clipped matrix
 
 
-class OutputKind(str, Enum):
+class OutputSpace(str, Enum):
     """Type of a measurement: vectors average linearly, SO(3) outputs by the Karcher mean."""
 
     VECTOR = "vector"
@@ -389,7 +389,7 @@ class UnscentedFilter:
         return new_mean, P_new
 
     def update(self, mean: State, P: np.ndarray, h: MeasurementModel, y: np.ndarray, R: np.ndarray,
-               kind: OutputKind = OutputKind.VECTOR, gate: float | None = None,
+               kind: OutputSpace = OutputSpace.VECTOR, gate: float | None = None,
                blocks: list[np.ndarray] | None = None, block_gates: list[float | None] | None = None,
                ) -> tuple[State, np.ndarray, UpdateResult]:
         """Update with measurement ``y`` (vector, or a 3x3 rotation for SO(3) outputs) of noise
@@ -413,7 +413,7 @@ class UnscentedFilter:
         n = len(P)
         w, delta, points, noise = self._sigma(mean, P, R, "update")
         Y = h(points, noise)
-        if kind is OutputKind.SO3:
+        if kind is OutputSpace.SO3:
             y_bar = so3.karcher_mean(Y, w.wm, initial=Y[0])
             eps_y = so3.log(np.swapaxes(y_bar, -1, -2)[None] @ Y)
             innovation = so3.log(y_bar.T @ np.asarray(y))
@@ -456,7 +456,7 @@ class UnscentedFilter:
         xi = K @ innovation
         P_new = symmetrize(P - K @ Pxy.T)
         base = mean  # the posterior is base (+) (xi + d), d ~ N(0, P_new)
-        if self.parameters.iterations > 1 and kind is OutputKind.VECTOR:
+        if self.parameters.iterations > 1 and kind is OutputSpace.VECTOR:
             base, xi, P_new = self._iterate(mean, P, h, np.asarray(y, dtype=float)[keep], R, keep, xi, P_new)
         if self.parameters.reset and self.space.n_rot:
             J = reset_jacobian(xi, self.space)

@@ -20,7 +20,7 @@ from fgloc.base.geometry import so3
 from fgloc.base.geometry.so3 import hat
 from fgloc.estimation.measurements import FiducialFix, attach_point, camera_pose, fiducial_fixes
 from fgloc.estimation.ukf.options import FilterOptions
-from fgloc.estimation.ukf.slung_load import Preintegrated, preintegrate
+from fgloc.estimation.ukf.slung_load import Preintegrated, epoch_increments
 
 
 class Step(Enum):
@@ -180,7 +180,7 @@ def build_schedule(flight: Flight, fixes: list[FiducialFix], options: FilterOpti
         for i, e in enumerate(np.searchsorted(epochs, times)):  # exact: epochs contain these times
             actions[e].append(Action(step, i))
     return Schedule(
-        epochs=epochs, actions=actions, preintegrated=preintegrate(flight.imu, epochs, options.max_imu_gap), fixes=fixes, groups=groups,
+        epochs=epochs, actions=actions, preintegrated=epoch_increments(flight.imu, epochs, options.max_imu_gap), fixes=fixes, groups=groups,
         fix_R_CG=R_CG, fix_t_CB=np.broadcast_to(t_CB, (len(fixes), 3)), fix_p_B=p_B,
         fix_omega_C=omega_C, fix_v_B=v_B, ahrs_R=ahrs_R, ahrs_t=ahrs_t, output_t=output_t,
         marker_index=marker_index,

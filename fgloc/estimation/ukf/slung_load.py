@@ -131,7 +131,7 @@ class Preintegrated:
     bridged: np.ndarray | None = None  # (K,) bool: the interval lies (partly) in an IMU gap
 
 
-def preintegrate(imu: ImuSeries, epochs: np.ndarray, max_gap: float = np.inf) -> Preintegrated:
+def epoch_increments(imu: ImuSeries, epochs: np.ndarray, max_gap: float = np.inf) -> Preintegrated:
     """Zero-order-hold IMU increments between consecutive ``epochs`` (sorted, s), vectorized over
     intervals. The sample in force at a time is the last one at or before it (the first before the
     IMU starts). Inside an IMU gap (samples more than ``max_gap`` s apart) holding the last sample's
