@@ -291,7 +291,7 @@ def smooth(
     method: str = typer.Option("batch", help="batch (Levenberg-Marquardt over all keyframes), fixed-lag or isam2."),
     lag: float = typer.Option(2.0, help="Fixed-lag window (s)."),
     measurement: str = typer.Option("position", help="Vision factor: position (marker fixes) or conic (direct conic factor)."),
-    robust: str = typer.Option("none", help="Robust kernel on the vision factors: none, huber or cauchy."),
+    robust: str = typer.Option("huber", help="Robust kernel on the vision factors: huber (default), cauchy or none."),
     force: bool = typer.Option(False, help="Overwrite a non-empty OUT."),
 ) -> None:
     """Smooth a flight with the GTSAM factor graph and write OUT/estimate.csv (the filter's format)."""

@@ -40,6 +40,7 @@ _UNIT_RATIO_LIMIT = 8.0
 
 def require_file(path: Path) -> None:
     """A file the flight needs must be there and be a file: a folder of that name says so."""
+    path = Path(path)
     if path.is_dir():
         raise FlightFormatError("is a directory, not a file", file=str(path))
     if not path.exists():

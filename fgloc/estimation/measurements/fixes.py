@@ -59,6 +59,7 @@ from fgloc.base.geometry.conics import (
     theta_to_conic,
 )
 from fgloc.base.geometry.so3 import hat, wxyz_to_xyzw
+from fgloc.estimation.measurements.temporal import tolerance, track_expectation
 
 # Median of the chi-square distribution with 3 degrees of freedom: the ring-disagreement statistic
 # with unit edge noise divided by it gives sigma^2.
@@ -147,6 +148,9 @@ class MeasurementOptions:
     ellipse and moves the centre along the line of sight by ``range * bias / radius_px``; None
     calibrates it together with the edge noise from the rings' disagreement along and across the
     line of sight (:func:`_calibrate`); 0 leaves it out of the covariance.
+    ``outlier_window`` (s; None: off), ``outlier_acceleration`` (m/s^2), ``outlier_sigmas``: a fix
+    farther from its marker's track than the pendulum's curvature over the window plus this many
+    of its own sigmas is dropped (:mod:`fgloc.estimation.measurements.temporal`).
     """
 
     edge_noise_px: float | None = None
@@ -159,6 +163,9 @@ class MeasurementOptions:
     ring_conflict: RingConflict = RingConflict.UNION
     normal_source: NormalSource = NormalSource.CONIC
     edge_bias_px: float | None = 0.0
+    outlier_window: float | None = 0.2
+    outlier_acceleration: float = 10.0
+    outlier_sigmas: float = 5.0
 
 
 CALIBRATED_FIXES = MeasurementOptions(normal_source=NormalSource.ATTITUDE, edge_bias_px=None)
@@ -633,6 +640,34 @@ def _poses(flight: Flight, obs: _Observations, choice: np.ndarray, options: Meas
     return _Poses(p, S_unit, normal, ambiguity, shared, usable, attitude, scale)
 
 
+def _screen_by_track(flight: Flight, options: MeasurementOptions, t: np.ndarray, marker: np.ndarray, p: np.ndarray,
+                     S_ring: np.ndarray, position: np.ndarray, covariance: np.ndarray, rings: np.ndarray,
+                     keep: np.ndarray, conflict: np.ndarray) -> None:
+    """Drop the fixes their marker's track cannot explain and settle ring conflicts by the track
+    (:mod:`fgloc.estimation.measurements.temporal`), in place: a fix whose rings disagree by more
+    than a track could tell apart takes the ring the track agrees with, or is dropped when neither
+    does; smaller conflicts, and any no track judges, stay the union."""
+    R_GB, _ = flight.master.interpolate(t)
+    R_CG, t_CB = camera_pose(flight.config, R_GB)
+    relative = np.einsum("nji,nj->ni", R_CG, position - t_CB)
+    window, a, k = options.outlier_window, options.outlier_acceleration, options.outlier_sigmas
+    size = lambda C: np.sqrt(np.trace(C, axis1=-2, axis2=-1))  # noqa: E731
+    track = track_expectation(t, marker, relative, keep & ~conflict, window)
+    plain = track.judged & ~conflict
+    miss = np.linalg.norm(relative - np.nan_to_num(track.expected), axis=1)
+    used = np.where(track.judged, track.window, window)
+    keep &= ~(plain & (miss > tolerance(size(covariance), used, a, k)))
+    gross = conflict & (np.linalg.norm(p[:, 0] - p[:, 1], axis=1) > tolerance(size(S_ring).min(axis=1), used, a, k))
+    for g in np.flatnonzero(gross & track.judged & keep):
+        ring_miss = [np.linalg.norm(R_CG[g].T @ (p[g, j] - t_CB) - track.expected[g]) for j in range(2)]
+        best = int(np.argmin(ring_miss))
+        if ring_miss[best] <= tolerance(size(S_ring[g, best]), used[g], a, k):
+            position[g], covariance[g] = p[g, best], S_ring[g, best]
+            rings[g] = RingUse.OUTER_ONLY if best == 0 else RingUse.INNER_ONLY
+        else:
+            keep[g] = False
+
+
 def fiducial_fixes(flight: Flight, options: MeasurementOptions = MeasurementOptions()) -> list[FiducialFix]:
     """Marker-centre fixes in the camera frame from a flight's conics, sorted by exposure time.
 
@@ -688,6 +723,8 @@ def fiducial_fixes(flight: Flight, options: MeasurementOptions = MeasurementOpti
     # reduced by fusing them.
     covariance = covariance + shared
     t = _exposure_times(flight, obs)
+    if options.outlier_window is not None:
+        _screen_by_track(flight, options, t, obs.marker, p, S + floor + shared[:, None], position, covariance, rings, keep, conflict)
     fixes = []
     for g in np.flatnonzero(keep):
         fixes.append(FiducialFix(

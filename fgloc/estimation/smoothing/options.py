@@ -49,7 +49,10 @@ class SmootherOptions:
 
     Measurement: ``measurement`` the vision factor (:class:`VisionFactor`), ``conic_points`` points sampled per ring, ``edge_noise_px``
     (None: self-calibrated from ring disagreement, see fgloc.estimation.measurements), ``robust`` kernel with
-    its threshold at the ``robust_quantile`` of the chi-square of the factor's dimension,
+    its threshold at the ``robust_quantile`` of the chi-square of the factor's dimension (Huber by
+    default: on flight2 seed 5 it leaves the clean batch as it is and keeps fixed lag within 2 % of
+    its clean error with 5 % outlier conics or 10 % identity swaps, where no kernel gave 3x; Cauchy
+    costs the clean runs 2-10 %; benchmarks/faults.py),
     ``conic_consistency_quantile``: a conic factor whose residuals at its own fix exceed this
     chi-square quantile gets its covariance scaled up to it (None: off; see
     :func:`fgloc.estimation.measurements.conic.covariance`).
@@ -90,7 +93,7 @@ class SmootherOptions:
 
     measurement: VisionFactor = VisionFactor.POSITION
     measurements: MeasurementOptions = CALIBRATED_FIXES
-    robust: RobustKernel = RobustKernel.NONE
+    robust: RobustKernel = RobustKernel.HUBER
     robust_quantile: float = 0.99
     conic_points: int = 8
     edge_noise_px: float | None = None
