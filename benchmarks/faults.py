@@ -42,7 +42,8 @@ def run(args: list[str], timeout: float = 900) -> dict:
     started = time.perf_counter()
     done = subprocess.run(FGLOC + args, capture_output=True, text=True, timeout=timeout)
     stderr = done.stderr
-    message = next((line for line in stderr.splitlines() if line.startswith("error:")), "")
+    lines = " ".join(stderr.split()).replace(" warning:", "\nwarning:").replace(" failed:", "\nfailed:").replace(" error:", "\nerror:")
+    message = " | ".join(line for line in lines.splitlines() if line.startswith(("error:", "failed:", "warning:")))
     return {
         "exit": done.returncode,
         "traceback": "Traceback (most recent call last)" in stderr,
@@ -97,6 +98,8 @@ def verdict(expectation: Expectation, result: dict, ratio: float | None, cause: 
     if expectation is Expectation.SURVIVE:
         return result["exit"] == 0 and ratio is not None and ratio <= 2.0
     named = cause is None or cause.lower() in result["message"].lower()
+    if expectation is Expectation.SUSPECT:  # marked failed (exit 3), or written with a warning naming the cause
+        return (result["exit"] == 3 or (result["exit"] == 0 and "warning:" in result["message"])) and named
     return result["exit"] == 2 and named and result["message_chars"] <= 400
 
 

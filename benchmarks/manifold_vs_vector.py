@@ -74,7 +74,6 @@ sys.path.insert(0, str(ROOT))
 from evaluation import metrics  # noqa: E402
 from evaluation.tables import summarize  # noqa: E402
 from fgloc.base.flight import load_flight, save_flight  # noqa: E402
-from evaluation.metrics import interpolate_trajectory  # noqa: E402
 from fgloc.base.geometry.so3 import wxyz_to_xyzw  # noqa: E402
 from fgloc.estimation.ukf import FilterMethod, FilterOptions, run_filter  # noqa: E402
 from fgloc.estimation.ukf.core import PropagatedMean, UnscentedParameters  # noqa: E402
@@ -145,7 +144,7 @@ def heading_error_deg(trajectory, truth) -> np.ndarray:
     """Heading (yaw) error per output sample, degrees in (-180, 180]: the rotation about G's vertical
     of ``D = R_est R_true^T`` (exact when D is a pure yaw; the tilt errors here are < 3 deg)."""
     inside = (trajectory.t >= truth.t[0]) & (trajectory.t <= truth.t[-1])
-    reference = interpolate_trajectory(truth, trajectory.t[inside])
+    reference = truth.at(trajectory.t[inside])
     from scipy.spatial.transform import Rotation
 
     D = (Rotation.from_quat(wxyz_to_xyzw(trajectory.quaternion[inside]))

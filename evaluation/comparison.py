@@ -357,7 +357,7 @@ def jsonable(value: Any) -> Any:
 def resample_for_plots(trajectory: Trajectory, rate: float = PLOT_RATE) -> Trajectory:
     """The trajectory at ``rate`` Hz over its span (linear/slerp, as the metrics interpolate)."""
     t = np.arange(trajectory.t[0], trajectory.t[-1] + 1e-9, 1.0 / rate)
-    return metrics.interpolate_trajectory(trajectory, t)
+    return trajectory.at(t)
 
 
 def save_comparison(comparison: Comparison, directory: str | Path) -> None:

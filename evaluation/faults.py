@@ -43,6 +43,7 @@ class FaultClass(str, Enum):
 class Expectation(str, Enum):
     SURVIVE = "survive"  # exit 0, RMSE within SURVIVABLE_RATIO of the clean run
     REFUSE = "refuse"  # typed error (exit 2) naming the cause
+    SUSPECT = "suspect"  # an estimate written but marked failed by its own diagnostics (exit 3)
 
 
 @dataclass(frozen=True)
@@ -246,6 +247,20 @@ def principal_point(value: float = 1e7) -> Callable[[Path, np.random.Generator],
     return apply
 
 
+def camera_mount_yaw(degrees: float = 45.0) -> Callable[[Path, np.random.Generator], None]:
+    """flight.yaml's R_BC turned about the UAV's z: a camera mounted (or calibrated) the other way."""
+
+    def apply(directory: Path, rng: np.random.Generator) -> None:
+        def edit(data: dict) -> None:
+            R_BC = np.asarray(data["extrinsics"]["R_BC"], float).reshape(3, 3)
+            c, s = np.cos(np.radians(degrees)), np.sin(np.radians(degrees))
+            data["extrinsics"]["R_BC"] = (np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ R_BC).tolist()
+
+        _edit_yaml(directory, edit)
+
+    return apply
+
+
 def master_in_millimetres(directory: Path, rng: np.random.Generator) -> None:
     master = _read(directory, "master.csv")
     for column in ("east", "north", "up"):
@@ -308,6 +323,8 @@ FAULTS: tuple[Fault, ...] = (
     Fault("imu-times-ms", FaultClass.GARBAGE, Expectation.REFUSE, "imu.csv times in ms", imu_time_scale(), cause="ms"),
     Fault("imu-shifted", FaultClass.GARBAGE, Expectation.REFUSE, "imu.csv times on another base (+1000 s)", imu_time_shift(), cause="overlap"),
     Fault("gyro-deg-per-s", FaultClass.GARBAGE, Expectation.REFUSE, "imu.csv gyro in deg/s", gyro_in_degrees, cause="rad/s"),
+    Fault("camera-mount-45deg", FaultClass.GARBAGE, Expectation.SUSPECT, "camera extrinsics turned 45 deg about the UAV's z",
+          camera_mount_yaw(), cause="mount"),
     Fault("imu-csv-directory", FaultClass.FORMAT, Expectation.REFUSE, "imu.csv is a directory", imu_file_is_directory, cause="directory"),
     Fault("garbage-header", FaultClass.FORMAT, Expectation.REFUSE, "imu.csv header is 10 kB of junk", garbage_header, cause="column"),
 )

@@ -12,11 +12,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
 from fgloc.base.flight import POSITION_COLUMNS, Trajectory
-from fgloc.base.geometry.so3 import wxyz_to_xyzw, xyzw_to_wxyz
+from fgloc.base.geometry.so3 import wxyz_to_xyzw
 
 AXES = ("east", "north", "up")
 
@@ -38,30 +38,13 @@ class AlignedErrors:
     mask: np.ndarray
 
 
-def interpolate_trajectory(trajectory: Trajectory, t: np.ndarray) -> Trajectory:
-    """A trajectory resampled at times ``t`` (s; clamped to its span): linear in position,
-    velocity, columns and std, slerp in rotation."""
-    t = np.clip(np.asarray(t, dtype=float), trajectory.t[0], trajectory.t[-1])
-    lin = lambda values: np.interp(t, trajectory.t, values)  # noqa: E731
-    slerp = Slerp(trajectory.t, Rotation.from_quat(wxyz_to_xyzw(trajectory.quaternion)))
-    q = xyzw_to_wxyz(slerp(t).as_quat())
-    return Trajectory(
-        t=t,
-        position=np.column_stack([lin(trajectory.position[:, k]) for k in range(3)]),
-        quaternion=q,
-        velocity=None if trajectory.velocity is None else np.column_stack([lin(trajectory.velocity[:, k]) for k in range(3)]),
-        columns={name: lin(values) for name, values in trajectory.columns.items()},
-        std={name: lin(values) for name, values in trajectory.std.items()},
-    )
-
-
 def align(estimate: Trajectory, truth: Trajectory) -> AlignedErrors:
     """Errors of ``estimate`` against ``truth`` interpolated to the estimate's times (see module)."""
     mask = (estimate.t >= truth.t[0]) & (estimate.t <= truth.t[-1])
     if not mask.any():
         raise ValueError("estimate and truth do not overlap in time")
     t = estimate.t[mask]
-    reference = interpolate_trajectory(truth, t)
+    reference = truth.at(t)
     R_est = Rotation.from_quat(wxyz_to_xyzw(estimate.quaternion[mask]))
     R_true = Rotation.from_quat(wxyz_to_xyzw(reference.quaternion))
     rotation = (R_true.inv() * R_est).as_rotvec()

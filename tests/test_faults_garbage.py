@@ -27,3 +27,20 @@ def test_a_directory_named_like_a_file_is_named_as_such(clean, tmp_path):
 def test_a_garbage_header_gives_a_short_message(clean, tmp_path):
     message = assert_refused(clean, "garbage-header", "batch", tmp_path)
     assert "required column is missing" in message and "400 columns in all" in message
+
+
+def test_a_filter_that_gates_most_fixes_says_so_with_its_own_exit_code(clean, tmp_path):
+    import json
+
+    from evaluation.faults import checksums
+    from fault_flights import estimate, faulty
+
+    flight, before = faulty(clean, "camera-mount-45deg", tmp_path)
+    run = estimate("ukf", flight, tmp_path / "out")
+    assert run.exit_code == 3, run.output
+    summary = json.loads((tmp_path / "out" / "filter.json").read_text())
+    assert summary["status"] == "failed" and summary["gated_share"] > 0.5 and "gated" in summary["diagnosis"]
+    assert (tmp_path / "out" / "estimate.csv").is_file()
+    accepted = estimate("ukf", flight, tmp_path / "accepted", "--accept-gated")
+    assert accepted.exit_code == 0
+    assert checksums(flight) == before

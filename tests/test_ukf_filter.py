@@ -68,7 +68,7 @@ def test_imu_bias_extension(flight):
         assert name in extended.trajectory.columns and name in extended.trajectory.std
     # Biases are consistent with their reported sigmas (horizontal accel bias trades off against
     # tilt, so only consistency is asked, not convergence, in 25 s).
-    truth = metrics.interpolate_trajectory(flight.truth, extended.trajectory.t[-1:]).columns
+    truth = flight.truth.at(extended.trajectory.t[-1:]).columns
     for name in ("bg_x", "bg_y", "bg_z", "ba_x", "ba_y", "ba_z"):
         error = extended.trajectory.columns[name][-1] - truth[name][0]
         assert abs(error) < 4.0 * extended.trajectory.std[name][-1], name

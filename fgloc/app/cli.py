@@ -15,6 +15,10 @@ from rich.console import Console
 
 from fgloc.base.errors import FglocError
 
+EXIT_ERROR = 2  # a typed error: nothing was estimated
+EXIT_SUSPECT = 3  # an estimate was written but its own diagnostics say it failed
+MAX_GATED_SHARE = 0.5  # of the vision fixes gated, beyond which a filter run is marked failed
+
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Visual cooperative localization of a slung magnetometer bird.")
 console = Console(stderr=True)
 
@@ -28,7 +32,7 @@ def friendly_errors(command: Callable) -> Callable:
             return command(*args, **kwargs)
         except FglocError as error:
             console.print(f"[bold red]error:[/] {error}")
-            raise typer.Exit(code=2) from error
+            raise typer.Exit(code=EXIT_ERROR) from error
 
     return wrapper
 
@@ -293,6 +297,7 @@ def smooth(
     measurement: str = typer.Option("position", help="Vision factor: position (marker fixes) or conic (direct conic factor)."),
     robust: str = typer.Option("huber", help="Robust kernel on the vision factors: huber (default), cauchy or none."),
     force: bool = typer.Option(False, help="Overwrite a non-empty OUT."),
+    accept_gated: bool = typer.Option(False, "--accept-gated", help="Exit 0 even when the estimate cannot explain most vision fixes."),
 ) -> None:
     """Smooth a flight with the GTSAM factor graph and write OUT/estimate.csv (the filter's format)."""
     import json
@@ -305,6 +310,7 @@ def smooth(
     from fgloc.base.atomic import OutputKind, atomic_directory, atomic_write_text
     from fgloc.base.flight import load_flight, write_trajectory
     from fgloc.base.flight.consistency import check_flight
+    from fgloc.estimation.measurements.heading import HeadingAlignment
     from fgloc.estimation.smoothing import RobustKernel, SmootherMethod, SmootherOptions, VisionFactor, run_smoother
 
     def choice(kind, value, name):
@@ -332,11 +338,12 @@ def smooth(
 
     import numpy as np
 
+    verdict = judge_estimate(flight, result.trajectory)
     with atomic_directory(out, OutputKind.ESTIMATE, force=force) as temporary:
         write_trajectory(temporary / "estimate.csv", finite(result.trajectory))
         if result.head is not None:
             write_trajectory(temporary / "head.csv", finite(result.head))
-        diagnostics = {"runtime": result.runtime, "conic_rejects": flight.conic_rejects, **result.diagnostics}
+        diagnostics = {"runtime": result.runtime, "conic_rejects": flight.conic_rejects, **result.diagnostics, **verdict}
         atomic_write_text(temporary / "diagnostics.json", json.dumps(diagnostics, indent=2, default=str))
     d = result.diagnostics
     console.print(
@@ -344,6 +351,11 @@ def smooth(
         f"robust {options.robust.value}, {result.runtime:.1f} s"
         + (f", {len(d['recoveries'])} recoveries" if d.get("recoveries") else "")
     )
+    alignment = d.get("heading_alignment")
+    warn_heading(None if alignment is None else HeadingAlignment(**alignment))
+    if verdict["status"] == "failed" and not accept_gated:
+        console.print(f"[bold red]failed:[/] {verdict['diagnosis']} (outputs marked failed; --accept-gated to accept them)")
+        raise typer.Exit(code=EXIT_SUSPECT)
 
 
 @app.command("filter")
@@ -354,8 +366,13 @@ def filter_command(
     method: str = typer.Option("ukf", "--method", help="ukf (UKF on Lie groups, the paper's state), ukf-bias (plus IMU bias states) or ukf-vector (additive-quaternion baseline)."),
     imu_bias: bool = typer.Option(False, "--imu-bias", help="Same as --method ukf-bias (kept for existing scripts)."),
     force: bool = typer.Option(False, "--force", help="Overwrite a non-empty output folder."),
+    accept_gated: bool = typer.Option(False, "--accept-gated", help=f"Exit 0 even when more than {MAX_GATED_SHARE:.0%} of the vision fixes were gated."),
 ) -> None:
-    """Filter a flight with the paper's UKF: writes OUT/estimate.csv (with std_ columns) and filter.json."""
+    """Filter a flight with the paper's UKF: writes OUT/estimate.csv (with std_ columns) and filter.json.
+
+    When the filter gated more than half of the vision fixes, its estimate does not follow the
+    camera: the outputs are still written, marked ``status: failed`` in filter.json with a
+    diagnosis, and the command exits with code 3 (unless ``--accept-gated``)."""
     import json
     from dataclasses import asdict
 
@@ -393,6 +410,9 @@ def filter_command(
         "imu_gaps": [] if result.imu_gaps is None else result.imu_gaps.tolist(),
         "heading_alignment": None if result.heading_alignment is None else asdict(result.heading_alignment),
     }
+    fixes = result.used.get("fiducial", 0) + result.gated.get("fiducial", 0)
+    summary["gated_share"] = result.gated.get("fiducial", 0) / max(fixes, 1)
+    summary.update(judge_estimate(flight, result.trajectory, summary["gated_share"]))
     with atomic_directory(out, OutputKind.ESTIMATE, force=force) as temporary:
         write_trajectory(temporary / "estimate.csv", result.trajectory)
         atomic_write_text(temporary / "filter.json", json.dumps(summary, indent=1))
@@ -400,6 +420,39 @@ def filter_command(
         f"wrote {out}/estimate.csv: {len(result.trajectory)} samples, {chosen.value}, {result.runtime:.1f} s; "
         f"used {result.used}, gated {result.gated}"
     )
+    warn_heading(result.heading_alignment)
+    if summary["status"] == "failed" and not accept_gated:
+        console.print(f"[bold red]failed:[/] {summary['diagnosis']} (outputs marked failed; --accept-gated to accept them)")
+        raise typer.Exit(code=EXIT_SUSPECT)
+
+
+def judge_estimate(flight, trajectory, gated_share: float = 0.0) -> dict:
+    """``status`` (ok / failed), the share of fixes the estimate cannot explain and, when failed, a
+    diagnosis: a run that gated, or cannot explain, more than half of the vision fixes has lost the
+    camera, however small its sigmas."""
+    from fgloc.estimation.measurements import CALIBRATED_FIXES, fiducial_fixes
+    from fgloc.estimation.measurements.explained import vision_consistency
+
+    consistency = vision_consistency(flight, trajectory, fiducial_fixes(flight, CALIBRATED_FIXES))
+    share = max(consistency.share, gated_share)
+    verdict = {"unexplained_share": consistency.share, "status": "failed" if share > MAX_GATED_SHARE else "ok"}
+    if verdict["status"] == "failed":
+        verdict["diagnosis"] = (
+            f"{share:.0%} of the vision fixes were gated or are unexplained by the estimate: it does not follow the "
+            "camera. Likely causes: camera calibration or mount (R_BC) that do not fit, clocks that do not overlap, "
+            "or an attitude reference far off (see fgloc info)")
+    return verdict
+
+
+def warn_heading(alignment) -> None:
+    """Say so when the AHRS heading was corrected from vision: the same disagreement would come from
+    a camera mount (R_BC) turned by that angle, which no estimator can tell apart from it."""
+    if alignment is not None and alignment.applied:
+        import numpy as np
+
+        console.print(
+            f"[bold yellow]warning:[/] the AHRS heading disagrees with the camera by {np.degrees(alignment.offset):+.1f} deg; "
+            "corrected as an AHRS heading offset (if the AHRS is right, the camera mount R_BC is off by that much)")
 
 
 @app.command("evaluate")

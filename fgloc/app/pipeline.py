@@ -37,7 +37,9 @@ from evaluation.comparison import (
 )
 from evaluation.metrics import outages as find_outages
 from evaluation.report import ReportPaths, write_report
-from fgloc.base.atomic import OutputKind, atomic_directory
+from fgloc.app.outputs import check_output
+from fgloc.base.atomic import OutputKind, atomic_directory, read_output_marker
+from fgloc.base.flight.consistency import check_flight
 from fgloc.base.errors import EstimationError, FglocError, FlightFormatError, OutputExistsError
 from fgloc.base.flight import Flight, Trajectory, load_flight
 from fgloc.estimation.smoothing.options import SmootherMethod
@@ -196,12 +198,11 @@ def _bound(flight: Flight, measurement: str, smoother_options, report: Progress)
     return bound, None, time.perf_counter() - start
 
 
-def _check_out(out: Path, force: bool) -> None:
-    """Only an empty folder or a previous comparison is replaced without ``force``."""
-    if out.exists() and not out.is_dir():
-        raise OutputExistsError(f"{out} exists and is not a folder")
-    if out.exists() and any(out.iterdir()) and not (out / SUMMARY_JSON).is_file() and not force:
-        raise OutputExistsError(f"{out} is not empty and is not a previous comparison (use --force to replace it)")
+def _check_out(out: Path, flight_directory: Path, force: bool) -> None:
+    """A previous comparison is replaced without ``force``; anything else as every command's ``--out``
+    (:func:`fgloc.app.outputs.check_output`: never the flight, never what fgloc did not write)."""
+    previous = out.is_dir() and read_output_marker(out) is OutputKind.REPORT
+    check_output(out, OutputKind.REPORT, [flight_directory], force=force or previous)
 
 
 def compare(
@@ -240,8 +241,9 @@ def compare(
     if not methods:
         raise EstimationError("no method to compare")
     mode = _video_mode(use_video)
-    _check_out(out, force)
+    _check_out(out, directory, force)
     flight = load_flight(directory)
+    check_flight(flight)
     notes: list[str] = []
     vision_stats = None
     video = has_video(directory) and flight.frames is not None

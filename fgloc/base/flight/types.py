@@ -18,7 +18,7 @@ from scipy.spatial.transform import Rotation, RotationSpline, Slerp
 from fgloc.base.gauss_markov import correlated_sample_factor
 from fgloc.base.geometry.camera import PinholeCamera
 from fgloc.base.geometry.frames import GeodeticOrigin
-from fgloc.base.geometry.so3 import wxyz_to_xyzw
+from fgloc.base.geometry.so3 import wxyz_to_xyzw, xyzw_to_wxyz
 
 SCHEMA_VERSION = 1
 
@@ -310,6 +310,21 @@ class Trajectory:
 
     def __len__(self) -> int:
         return len(self.t)
+
+    def at(self, t: np.ndarray) -> "Trajectory":
+        """The trajectory resampled at times ``t`` (s; clamped to its span): linear in position,
+        velocity, columns and std, slerp in rotation."""
+        t = np.clip(np.asarray(t, dtype=float), self.t[0], self.t[-1])
+        lin = lambda values: np.interp(t, self.t, values)  # noqa: E731
+        slerp = Slerp(self.t, Rotation.from_quat(wxyz_to_xyzw(self.quaternion)))
+        return Trajectory(
+            t=t,
+            position=np.column_stack([lin(self.position[:, k]) for k in range(3)]),
+            quaternion=xyzw_to_wxyz(slerp(t).as_quat()),
+            velocity=None if self.velocity is None else np.column_stack([lin(self.velocity[:, k]) for k in range(3)]),
+            columns={name: lin(values) for name, values in self.columns.items()},
+            std={name: lin(values) for name, values in self.std.items()},
+        )
 
     def rotations(self) -> np.ndarray:
         return Rotation.from_quat(wxyz_to_xyzw(self.quaternion)).as_matrix()

@@ -1,0 +1,68 @@
+"""Does an estimate explain the camera? The share of vision fixes it cannot, judged the same way
+for the UKF and the smoothers, after the run.
+
+An estimate that has lost the camera (a mount calibrated the other way, a clock off by seconds)
+still writes numbers with small sigmas: a filter gates the fixes, a robust smoother down-weights
+them, and either reports a confident trajectory that follows the IMU and the rope. Each fix is
+predicted from the estimate at its exposure time (the paper's measurement model with the
+estimate's own lever arm and marker centres) and compared in the metric of the fix's covariance
+plus the estimate's and the UAV's position uncertainty: beyond the ``probability`` chi-square
+quantile it is unexplained. More than half unexplained is a failed run, whatever its sigmas say.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.stats import chi2
+
+from fgloc.base.flight import Flight, Trajectory
+from fgloc.estimation.measurements.fixes import FiducialFix, camera_pose, predict_fiducial
+
+FAILED_SHARE = 0.5  # of the fixes unexplained, beyond which a run is marked failed
+
+
+@dataclass(frozen=True)
+class VisionConsistency:
+    """``fixes`` compared, ``unexplained`` of them beyond the quantile, and their share."""
+
+    fixes: int
+    unexplained: int
+
+    @property
+    def share(self) -> float:
+        return self.unexplained / self.fixes if self.fixes else 0.0
+
+    @property
+    def failed(self) -> bool:
+        return self.share > FAILED_SHARE
+
+
+def _column(estimate: Trajectory, name: str, default: float) -> np.ndarray:
+    values = estimate.columns.get(name)
+    return np.full(len(estimate.t), default) if values is None else values
+
+
+def vision_consistency(flight: Flight, estimate: Trajectory, fixes: list[FiducialFix],
+                       probability: float = 0.9999) -> VisionConsistency:
+    """How many of ``fixes`` the ``estimate`` explains (see the module docstring)."""
+    inside = [f for f in fixes if estimate.t[0] <= f.t <= estimate.t[-1]]
+    if not inside:
+        return VisionConsistency(0, 0)
+    config = flight.config
+    t = np.array([f.t for f in inside])
+    state = estimate.at(t)
+    R_GB, p_B = flight.master.interpolate(t)
+    R_CG, t_CB = camera_pose(config, R_GB)
+    dt = np.column_stack([_column(state, f"dt_{axis}", 0.0) for axis in "xyz"])
+    nominal = {m.id: np.asarray(m.t_LF, float) for m in config.markers}
+    t_LF = np.array([[_column(state, f"tf{f.marker}_{axis}", nominal[f.marker][k])[i] for k, axis in enumerate("xyz")]
+                     for i, f in enumerate(inside)])
+    predicted = predict_fiducial(R_CG, t_CB, p_B, state.rotations(), state.position, t_LF, dt)
+    residual = np.array([f.position_C for f in inside]) - predicted
+    position_var = np.column_stack([state.std.get(axis, np.zeros(len(t))) ** 2 for axis in ("east", "north", "up")])
+    position_var = position_var + config.gnss.position_sigma**2
+    S = np.array([f.covariance_C for f in inside]) + np.einsum("nij,nj,nkj->nik", R_CG, position_var, R_CG)
+    m2 = np.einsum("ni,ni->n", residual, np.linalg.solve(S, residual[..., None])[..., 0])
+    return VisionConsistency(len(inside), int(np.sum(m2 > chi2.ppf(probability, 3))))
