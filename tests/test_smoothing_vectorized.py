@@ -11,6 +11,7 @@ import pytest
 import scipy.sparse as sp
 from scipy.stats import chi2
 
+from factors.common import RobustKernel
 from factors.conic import RingObservation, sampson_residuals
 from fgloc.estimation.measurements import conic
 from fgloc.sim import load_scenario, simulate
@@ -84,8 +85,9 @@ def _vectorized_residual(problem: SparseProblem, values: gtsam.Values) -> np.nda
 def test_vectorized_jacobians_match_central_differences(flight, kind) -> None:
     """Every key a vision, rope or Gauss-Markov block touches, at a state off the truth (perturbed,
     a non-zero camera time offset and UAV position error): the analytic Jacobian against central
-    differences of the block's own residual."""
-    graph = build_graph(flight, SmootherOptions(measurement=kind))
+    differences of the block's own residual. Without a robust kernel: its reweighting holds the
+    weights fixed per iteration (IRLS), which is not the derivative of the reweighted residual."""
+    graph = build_graph(flight, SmootherOptions(measurement=kind, robust=RobustKernel.NONE))
     values = initial_values(graph)
     rng = np.random.default_rng(7)
     problem = SparseProblem(graph, values)

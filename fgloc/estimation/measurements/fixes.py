@@ -164,7 +164,7 @@ class MeasurementOptions:
     normal_source: NormalSource = NormalSource.CONIC
     edge_bias_px: float | None = 0.0
     outlier_window: float | None = 0.2
-    outlier_acceleration: float = 10.0
+    outlier_acceleration: float = 5.0
     outlier_sigmas: float = 5.0
 
 
@@ -652,11 +652,18 @@ def _screen_by_track(flight: Flight, options: MeasurementOptions, t: np.ndarray,
     relative = np.einsum("nji,nj->ni", R_CG, position - t_CB)
     window, a, k = options.outlier_window, options.outlier_acceleration, options.outlier_sigmas
     size = lambda C: np.sqrt(np.trace(C, axis1=-2, axis2=-1))  # noqa: E731
-    track = track_expectation(t, marker, relative, keep & ~conflict, window)
-    plain = track.judged & ~conflict
-    miss = np.linalg.norm(relative - np.nan_to_num(track.expected), axis=1)
-    used = np.where(track.judged, track.window, window)
-    keep &= ~(plain & (miss > tolerance(size(covariance), used, a, k)))
+    # Twice: outliers in a row (a tracker that swapped identities for a few frames) skew the first
+    # pass's track near them; without them the second pass sees the ones that hid there.
+    for _ in range(2):
+        track = track_expectation(t, marker, relative, keep & ~conflict, window)
+        plain = track.judged & ~conflict
+        offset_G = relative - np.nan_to_num(track.expected)
+        miss = np.linalg.norm(offset_G, axis=1)
+        # The fix's own sigma along the miss (in C): a swap moves a fix sideways, where it is precise.
+        along = np.einsum("nij,nj->ni", R_CG, offset_G) / np.maximum(miss, 1e-12)[:, None]
+        sigma_along = np.sqrt(np.einsum("ni,nij,nj->n", along, covariance, along))
+        used = np.where(track.judged, track.window, window)
+        keep &= ~(plain & (miss > tolerance(sigma_along, used, a, k)))
     gross = conflict & (np.linalg.norm(p[:, 0] - p[:, 1], axis=1) > tolerance(size(S_ring).min(axis=1), used, a, k))
     for g in np.flatnonzero(gross & track.judged & keep):
         ring_miss = [np.linalg.norm(R_CG[g].T @ (p[g, j] - t_CB) - track.expected[g]) for j in range(2)]

@@ -61,6 +61,8 @@ class FilterOptions:
     range at near-frontal views by 0.1-0.5 %, which the rope length, t_F z and dt_z absorb), and the
     rings' radial edge bias calibrated into the fix covariance (``edge_bias_px`` None; without it
     the depth sigma of a fix is about half its error).
+    Vision outages: where no frame comes for more than twice ``rope_outage_interval`` [s], the rope
+    is applied alone every ``rope_outage_interval``.
     IMU gaps (samples more than ``max_imu_gap`` [s] apart): the bird is propagated with zero rate
     and its last specific force, with the process densities raised to ``gap_acceleration``
     [m/s^2/sqrt(Hz)] and ``gap_rotation_rate`` [rad/s/sqrt(Hz)] (a swinging bird's accelerations and
@@ -101,6 +103,7 @@ class FilterOptions:
     ahrs_heading_correlation: float | None = None
     initial_attitude_sigma: float | None = None
     initial_attitude_error: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rope_outage_interval: float = 0.1
     max_imu_gap: float = 0.1
     gap_acceleration: float = 3.0
     gap_rotation_rate: float = 0.5

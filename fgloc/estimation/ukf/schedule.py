@@ -25,10 +25,11 @@ from fgloc.estimation.ukf.slung_load import Preintegrated, epoch_increments
 
 class Step(Enum):
     """What an epoch's action does: a camera frame's stacked update (fixes and rope), an AHRS
-    update, or an output sample of the posterior."""
+    update, the rope alone where the camera sees nothing, or an output sample of the posterior."""
 
     FRAME = "frame"
     AHRS = "ahrs"
+    ROPE = "rope"
     OUTPUT = "output"
 
 
@@ -80,6 +81,9 @@ class Schedule:
     ahrs_t: np.ndarray
     output_t: np.ndarray
     marker_index: dict[int, int]
+    rope_t: np.ndarray  # rope-only updates inside vision outages (s), their attach points (N, 3) m
+    rope_p_A: np.ndarray  # and master position covariances (N, 3, 3) m^2
+    rope_S_pB: np.ndarray
 
 
 def _thin(times: np.ndarray, interval: float) -> np.ndarray:
@@ -166,7 +170,17 @@ def build_schedule(flight: Flight, fixes: list[FiducialFix], options: FilterOpti
     ahrs_idx = np.flatnonzero(ahrs_mask)[_thin(flight.ahrs.t[ahrs_mask], options.ahrs_interval)]
     ahrs_t = flight.ahrs.t[ahrs_idx]
     ahrs_R = Rotation.from_quat(so3.wxyz_to_xyzw(flight.ahrs.quaternion[ahrs_idx])).as_matrix()
-    base = np.unique(np.concatenate([group_t, ahrs_t, [t0, t_end]]))
+    # The rope holds the bird whether the camera sees it or not: inside a vision outage it is
+    # applied alone, every rope_outage_interval, so the IMU does not carry the bird off its sphere.
+    frames_at = np.concatenate([group_t, [t_end]])
+    step = options.rope_outage_interval
+    rope_t = np.concatenate([np.arange(a + step, b - 0.5 * step, step) for a, b in zip(frames_at[:-1], frames_at[1:])
+                             if b - a > 2 * step] or [np.zeros(0)])
+    R_GB_r, p_B_r = flight.master.interpolate(rope_t) if len(rope_t) else (np.zeros((0, 3, 3)), np.zeros((0, 3)))
+    rope_p_A = attach_point(config, R_GB_r, p_B_r)
+    rope_S_pB = np.einsum("ni,ij->nij", _master_sigma(flight, rope_t) ** 2, np.eye(3)) if options.master_in_measurements \
+        else np.zeros((len(rope_t), 3, 3))
+    base = np.unique(np.concatenate([group_t, ahrs_t, rope_t, [t0, t_end]]))
     gaps = np.diff(base)
     fillers = [np.linspace(a, b, int(np.ceil((b - a) / options.max_interval)) + 1)[1:-1]
                for a, b, g in zip(base[:-1], base[1:], gaps) if g > options.max_interval]
@@ -176,14 +190,14 @@ def build_schedule(flight: Flight, fixes: list[FiducialFix], options: FilterOpti
     ticks = np.arange(t0, t_end + 1e-9, 1.0 / options.output_rate)
     output_t = epochs[np.unique(np.clip(np.searchsorted(epochs, ticks - 1e-12), 0, len(epochs) - 1))]
     actions: list[list[Action]] = [[] for _ in epochs]
-    for step, times in ((Step.FRAME, group_t), (Step.AHRS, ahrs_t), (Step.OUTPUT, output_t)):
+    for step, times in ((Step.FRAME, group_t), (Step.AHRS, ahrs_t), (Step.ROPE, rope_t), (Step.OUTPUT, output_t)):
         for i, e in enumerate(np.searchsorted(epochs, times)):  # exact: epochs contain these times
             actions[e].append(Action(step, i))
     return Schedule(
         epochs=epochs, actions=actions, preintegrated=epoch_increments(flight.imu, epochs, options.max_imu_gap), fixes=fixes, groups=groups,
         fix_R_CG=R_CG, fix_t_CB=np.broadcast_to(t_CB, (len(fixes), 3)), fix_p_B=p_B,
         fix_omega_C=omega_C, fix_v_B=v_B, ahrs_R=ahrs_R, ahrs_t=ahrs_t, output_t=output_t,
-        marker_index=marker_index,
+        marker_index=marker_index, rope_t=rope_t, rope_p_A=rope_p_A, rope_S_pB=rope_S_pB,
     )
 
 

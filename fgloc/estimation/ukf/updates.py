@@ -14,6 +14,7 @@ from typing import Callable
 import numpy as np
 
 from fgloc.base.flight import Flight
+from fgloc.estimation.measurements import rope
 from fgloc.estimation.measurements.kinds import MeasurementKind
 from fgloc.estimation.measurements.registry import ukf_kinds
 from fgloc.estimation.ukf.gating import Gate
@@ -76,10 +77,27 @@ def ahrs_update(flight: Flight, schedule: Schedule, index: int, vector: np.ndarr
                   gates=[gate.threshold("ahrs", 3)], streams=["ahrs"], kinds=[MeasurementKind.AHRS])
 
 
+def rope_update(flight: Flight, schedule: Schedule, index: int, vector: np.ndarray, options: FilterOptions,
+                gate: Gate) -> Update:
+    """The rope alone (inside a vision outage): ``|p_L - p_A| - l`` about zero, its noise the rope
+    constraint's plus the master position error along the rope."""
+    p_A = schedule.rope_p_A[index]
+    u = vector[0:3] - p_A
+    u = u / max(float(np.linalg.norm(u)), 1e-9)
+    R = np.array([[options.rope_sigma**2 + u @ schedule.rope_S_pB[index] @ u]])
+
+    def model(points, noise: np.ndarray) -> np.ndarray:
+        return rope.ukf_rope(points.vector[:, 0:3], points.vector[:, 6], p_A) + noise
+
+    return Update(model=model, y=np.zeros(1), R=R, blocks=None, gates=[gate.threshold("rope", 1)], streams=["rope"],
+                  kinds=[MeasurementKind.ROPE])
+
+
 # The update of every measuring step of the schedule (the output step measures nothing), and the
 # registered kinds each applies: together they must cover the registry's UKF kinds (tested).
-UPDATES: dict[Step, Callable[..., Update]] = {Step.FRAME: frame_update, Step.AHRS: ahrs_update}
+UPDATES: dict[Step, Callable[..., Update]] = {Step.FRAME: frame_update, Step.AHRS: ahrs_update, Step.ROPE: rope_update}
 STEP_KINDS: dict[Step, tuple[MeasurementKind, ...]] = {
     Step.FRAME: (MeasurementKind.FIDUCIAL, MeasurementKind.ROPE),
     Step.AHRS: (MeasurementKind.AHRS,),
+    Step.ROPE: (MeasurementKind.ROPE,),
 }
