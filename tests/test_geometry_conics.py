@@ -334,29 +334,19 @@ def _arc_point_sets(rng: np.random.Generator, count: int) -> list[np.ndarray]:
     return sets
 
 
-def test_batched_fit_and_conversion_equal_the_single_ones_bit_for_bit() -> None:
-    """fit_ellipses_batched / conics_to_ellipses / are_ellipses / normalize_conics give exactly the
-    values (and the failures) of fit_ellipse / conic_to_ellipse / is_ellipse / normalize_conic."""
-    from fgloc.base.geometry.conics import are_ellipses, conics_to_ellipses, fit_ellipses_batched, normalize_conics
+def test_batched_normalization_equals_the_single_one_bit_for_bit() -> None:
+    """normalize_conics (the vision refinement's) gives exactly normalize_conic's values and failures,
+    on unnormalized, sign-flipped fits, a hyperbola and a zero conic."""
+    from fgloc.base.geometry.conics import normalize_conics
 
-    sets = _arc_point_sets(np.random.default_rng(5), 150)
-    conics, ok = fit_ellipses_batched(sets)
-    for points, conic, fitted in zip(sets, conics, ok):
+    good = []
+    for points in _arc_point_sets(np.random.default_rng(5), 150):
         try:
-            expected = fit_ellipse(points)
+            good.append(fit_ellipse(points))
         except GeometryError:
-            assert not fitted and np.all(np.isnan(conic))
             continue
-        assert fitted and np.array_equal(conic, expected)
-    assert ok.sum() >= 140 and not ok[-3:].any()
-    for few in (sets[:1], sets[:2], sets[-3:-1]):  # small batches take the single functions' path
-        small, small_ok = fit_ellipses_batched(few)
-        assert np.array_equal(small_ok, ok[[k for k, p in enumerate(sets) if any(p is q for q in few)]])
-        assert np.array_equal(small[small_ok], conics[[k for k, p in enumerate(sets) if any(p is q for q in few)]][small_ok])
-    good = conics[ok]
-    assert np.array_equal(are_ellipses(good), np.array([is_ellipse(c) for c in good]))
-    # unnormalized, sign-flipped inputs, a hyperbola and a zero conic for the conversions
-    scaled = np.concatenate([good * -3.5, [coefficients_to_matrix([1.0, 0.0, -1.0, 0.0, 0.0, -1.0]), np.zeros((3, 3))]])
+    assert len(good) >= 140
+    scaled = np.concatenate([np.array(good) * -3.5, [coefficients_to_matrix([1.0, 0.0, -1.0, 0.0, 0.0, -1.0]), np.zeros((3, 3))]])
     normalized, normal_ok = normalize_conics(scaled)
     for C, n, n_ok in zip(scaled, normalized, normal_ok):
         try:
@@ -365,22 +355,3 @@ def test_batched_fit_and_conversion_equal_the_single_ones_bit_for_bit() -> None:
             assert not n_ok
             continue
         assert n_ok and np.array_equal(n, expected)
-    for C, ellipse in zip(scaled, conics_to_ellipses(scaled)):
-        try:
-            assert ellipse == conic_to_ellipse(C)
-        except GeometryError:
-            assert ellipse is None
-
-
-def test_batched_sampson_distances_equal_the_single_ones() -> None:
-    """Equal to rounding: the algebraic value of a point 100 px out cancels terms ~1e4 times larger,
-    and the two evaluate them in different orders."""
-    from fgloc.base.geometry.conics import fit_ellipses_batched, sampson_distances_batched
-
-    sets = _arc_point_sets(np.random.default_rng(6), 20)[:20]
-    conics, ok = fit_ellipses_batched(sets)
-    sets = [p for p, good in zip(sets, ok) if good]
-    owner = np.repeat(np.arange(len(sets)), [len(p) for p in sets])
-    batched = sampson_distances_batched(conics[ok], np.concatenate(sets), owner)
-    single = np.concatenate([sampson_distances(C, p) for C, p in zip(conics[ok], sets)])
-    np.testing.assert_allclose(batched, single, rtol=1e-8, atol=1e-9)

@@ -194,39 +194,6 @@ def _scatter_matrices(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
     return D1.T @ D1, D1.T @ D2, D2.T @ D2, mean, scale
 
 
-def _scatter_matrices_batched(point_sets: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`_scatter_matrices` of several (N_i, 2) point sets, bit for bit: the elementwise steps
-    run once over all points, only the sums (numpy's pairwise reductions, BLAS products) per set,
-    exactly as for one set. Returns stacked ``S1, S2, S3`` (k, 3, 3), means (k, 2), scales (k,)."""
-    k = len(point_sets)
-    sizes = [len(p) for p in point_sets]
-    bounds = np.concatenate([[0], np.cumsum(sizes)]).tolist()
-    points = np.concatenate(point_sets)
-    means = np.empty((k, 2))
-    for i in range(k):
-        means[i] = np.add.reduce(points[bounds[i] : bounds[i + 1]], axis=0) / sizes[i]
-    owner = np.repeat(np.arange(k), sizes)
-    centred = points - means[owner]
-    spread = centred * centred
-    radial = spread[:, 0] + spread[:, 1]
-    rms = np.array([math.sqrt(float(np.add.reduce(radial[bounds[i] : bounds[i + 1]]) / sizes[i])) for i in range(k)])
-    scales = math.sqrt(2.0) / np.maximum(rms, 1e-12)
-    x = centred[:, 0] * scales[owner]
-    y = centred[:, 1] * scales[owner]
-    D = np.empty((len(points), 6))
-    D[:, 0] = x * x
-    D[:, 1] = x * y
-    D[:, 2] = y * y
-    D[:, 3] = x
-    D[:, 4] = y
-    D[:, 5] = 1.0
-    S1, S2, S3 = np.empty((k, 3, 3)), np.empty((k, 3, 3)), np.empty((k, 3, 3))
-    for i in range(k):
-        D1, D2 = D[bounds[i] : bounds[i + 1], :3], D[bounds[i] : bounds[i + 1], 3:]
-        S1[i], S2[i], S3[i] = D1.T @ D1, D1.T @ D2, D2.T @ D2
-    return S1, S2, S3, means, scales
-
-
 def fit_ellipse(points: np.ndarray) -> np.ndarray:
     """Direct least-squares ellipse fit (Fitzgibbon et al. 1999) in the numerically stable form of
     Halir and Flusser (1998). Points are centred and scaled first (Hartley-style), which keeps the
@@ -303,21 +270,6 @@ def disambiguate_normals(first: list[CirclePose], second: list[CirclePose]) -> t
     return best
 
 
-def sampson_distances_batched(conics: np.ndarray, points: np.ndarray, owner: np.ndarray) -> np.ndarray:
-    """:func:`sampson_distances` of many point sets at once: point ``n`` (of ``points`` (N, 2)) to
-    the conic ``conics[owner[n]]`` ((k, 3, 3)). One pass over all points instead of one call per
-    set (the ellipse detector measures a dozen sets of 20-400 points per pass)."""
-    c = np.asarray(conics, dtype=float).reshape(-1, 9)[owner]
-    x, y = points[:, 0], points[:, 1]
-    # rows of C applied to (x, y, 1): the value is h . (C h), the gradient 2 (C h)[:2]
-    r0 = c[:, 0] * x + c[:, 1] * y + c[:, 2]
-    r1 = c[:, 3] * x + c[:, 4] * y + c[:, 5]
-    r2 = c[:, 6] * x + c[:, 7] * y + c[:, 8]
-    value = x * r0 + y * r1 + r2
-    norm = 2.0 * np.sqrt(r0 * r0 + r1 * r1)
-    return np.abs(value) / np.maximum(norm, 1e-300)
-
-
 def normalize_conics(conics: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """:func:`normalize_conic` of a stack of conics (k, 3, 3), bit for bit the same values (the norm
     by stacked matrix products, which numpy hands to the same BLAS dot per conic); ``(conics,
@@ -341,115 +293,6 @@ def normalize_conics(conics: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         C = sign[:, None, None] * C / norm[:, None, None]
     C[~ok] = np.nan
     return C, ok
-
-
-def fit_ellipses_batched(point_sets: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`fit_ellipse` of many point sets at once, bit for bit the same conics: each set's
-    scatter matrices as in :func:`fit_ellipse`, then the 3x3 solves, eigenproblems and conic
-    assembly of all sets stacked (numpy runs the same LAPACK/BLAS routine per matrix), so the
-    per-call overhead of those is paid once, not per set. Returns ``(conics (k, 3, 3), ok (k,))``:
-    ``ok[i]`` is False, and ``conics[i]`` NaN, where :func:`fit_ellipse` would raise
-    :class:`GeometryError` (fewer than 5 points, a degenerate set, no elliptical solution)."""
-    k = len(point_sets)
-    conics = np.full((k, 3, 3), np.nan)
-    ok = np.zeros(k, bool)
-    usable = [i for i in range(k) if len(point_sets[i]) >= 5]
-    if len(usable) <= _SINGLE_UP_TO:  # stacking costs more than it saves for one or two sets
-        for i in usable:
-            try:
-                conics[i] = fit_ellipse(point_sets[i])
-                ok[i] = True
-            except GeometryError:
-                pass
-        return conics, ok
-    m = len(usable)
-    S1, S2, S3, means, scales = _scatter_matrices_batched([np.asarray(point_sets[i], dtype=float) for i in usable])
-    good = np.ones(m, bool)
-    S2T = np.ascontiguousarray(np.swapaxes(S2, 1, 2))
-    try:
-        T = -np.linalg.solve(S3, S2T)
-    except np.linalg.LinAlgError:  # one singular set fails the stacked solve: solve one by one
-        T = np.zeros((m, 3, 3))
-        for row in range(m):
-            try:
-                T[row] = -np.linalg.solve(S3[row], S2T[row])
-            except np.linalg.LinAlgError:
-                good[row] = False
-    M = S1 + S2 @ T
-    M = M[:, [2, 1, 0], :] * _ROW_FACTORS  # rows M2 / 2, -M1, M0 / 2 (exact scalings)
-    M[~good] = np.eye(3)  # placeholders, discarded below
-    eigenvalues, eigenvectors = np.linalg.eig(M)
-    eigenvectors = np.real(eigenvectors)
-    condition = 4.0 * eigenvectors[:, 0, :] * eigenvectors[:, 2, :] - eigenvectors[:, 1, :] ** 2
-    valid = condition > 0.0
-    good &= valid.any(axis=1)
-    choice = np.argmin(np.where(valid, np.abs(np.real(eigenvalues)), np.inf), axis=1)
-    a1 = np.ascontiguousarray(eigenvectors[np.arange(m), :, choice])  # (m, 3)
-    a2 = (T @ a1[:, :, None])[:, :, 0]
-    # [[A, B/2, D/2], [B/2, C, E/2], [D/2, E/2, F]] from (A, B, C) = a1, (D, E, F) = a2
-    scaled = (np.concatenate([a1, a2], axis=1)[:, _CONIC_INDEX] * _CONIC_FACTORS).reshape(m, 3, 3)
-    H = np.zeros((m, 3, 3))
-    H[:, 0, 0] = scales
-    H[:, 0, 2] = -scales * means[:, 0]
-    H[:, 1, 1] = scales
-    H[:, 1, 2] = -scales * means[:, 1]
-    H[:, 2, 2] = 1.0
-    with np.errstate(invalid="ignore", over="ignore"):
-        C, normalized = normalize_conics(np.swapaxes(H, 1, 2) @ scaled @ H)
-    good &= normalized
-    rows = np.array(usable)[good]
-    conics[rows] = C[good]
-    ok[rows] = True
-    return conics, ok
-
-
-def conics_to_ellipses(conics: np.ndarray) -> list[EllipseParameters | None]:
-    """:func:`conic_to_ellipse` of a stack of conics (k, 3, 3), bit for bit the same parameters, None
-    where it would raise (not a real ellipse); the 2x2 solves and eigenproblems run stacked."""
-    if len(conics) == 0:
-        return []
-    if len(conics) <= _SINGLE_UP_TO:
-        result: list[EllipseParameters | None] = []
-        for conic in conics:
-            try:
-                result.append(conic_to_ellipse(conic))
-            except GeometryError:
-                result.append(None)
-        return result
-    C, finite = normalize_conics(conics)
-    C = np.where(finite[:, None, None], C, np.eye(3))
-    ellipse = finite & (C[:, 0, 0] * C[:, 1, 1] - C[:, 0, 1] ** 2 > 0.0)
-    ellipse &= np.linalg.det(C) * (C[:, 0, 0] + C[:, 1, 1]) < 0.0
-    C = np.where(ellipse[:, None, None], C, np.eye(3))
-    A = np.ascontiguousarray(C[:, :2, :2])
-    d = np.ascontiguousarray(C[:, :2, 2])
-    center = -np.linalg.solve(A, d[:, :, None])[:, :, 0]
-    f_center = C[:, 2, 2] + (d[:, None, :] @ center[:, :, None])[:, 0, 0]
-    eigenvalues, eigenvectors = np.linalg.eigh(A)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        semi = np.sqrt(-f_center[:, None] / eigenvalues)
-    angle = np.arctan2(eigenvectors[:, 1, 0], eigenvectors[:, 0, 0]) % np.pi
-    return [
-        EllipseParameters((float(center[i, 0]), float(center[i, 1])), float(semi[i, 0]), float(semi[i, 1]), float(angle[i])) if ellipse[i] else None
-        for i in range(len(C))
-    ]
-
-
-def are_ellipses(conics: np.ndarray) -> np.ndarray:
-    """:func:`is_ellipse` of a stack of conics (k, 3, 3): boolean (k,)."""
-    C = np.asarray(conics, dtype=float)
-    if len(C) == 0:
-        return np.zeros(0, bool)
-    if len(C) <= _SINGLE_UP_TO:
-        return np.array([bool(np.all(np.isfinite(c))) and is_ellipse(c) for c in C])
-    finite = np.all(np.isfinite(C.reshape(len(C), 9)), axis=1)
-    C = np.where(finite[:, None, None], C, 0.0)
-    positive = C[:, 0, 0] * C[:, 1, 1] - C[:, 0, 1] ** 2 > 0.0
-    return finite & positive & (np.linalg.det(C) * (C[:, 0, 0] + C[:, 1, 1]) < 0.0)
-
-
-# --------------------------------------------------------------------------------------------
-# Batched circle poses and ellipse parameters (the fiducial-fix front end's geometry)
 
 
 def circle_poses_batch(Q: np.ndarray, radius: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
