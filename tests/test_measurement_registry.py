@@ -41,7 +41,8 @@ def test_every_kind_is_registered_once() -> None:
     assert list(UKF_KINDS) == ukf_kinds() == [MeasurementKind.FIDUCIAL, MeasurementKind.ROPE, MeasurementKind.AHRS]
     # The UKF has an update for every kind the registry says it applies, and for no other.
     assert set(UPDATES) == set(STEP_KINDS) == set(Step) - {Step.OUTPUT}
-    assert sorted(k.value for kinds in STEP_KINDS.values() for k in kinds) == sorted(k.value for k in ukf_kinds())
+    # (the rope with every frame, and alone inside vision outages)
+    assert sorted({k.value for kinds in STEP_KINDS.values() for k in kinds}) == sorted(k.value for k in ukf_kinds())
     for vision in (MeasurementKind.FIDUCIAL, MeasurementKind.CONIC):
         chosen = {m.kind for m in smoother_measurements(vision) if m.vision}
         assert chosen == {vision}

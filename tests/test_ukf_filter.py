@@ -12,6 +12,7 @@ from evaluation import metrics
 from evaluation.tables import summarize
 from fgloc.base.flight import load_flight, read_trajectory, save_flight
 from fgloc.base.geometry.conics import coefficients_to_matrix, matrix_to_coefficients, translate_conic
+from fgloc.estimation.measurements import CALIBRATED_FIXES, fiducial_fixes
 from fgloc.estimation.ukf import FilterMethod, FilterOptions, run_filter
 from fgloc.estimation.ukf.slung_load import Preintegrated, epoch_increments
 
@@ -98,7 +99,11 @@ def test_preintegration_matches_sample_by_sample_integration(flight):
         np.testing.assert_allclose(pre.dp[k], p, atol=1e-12)
 
 
-def test_gating_counts_injected_outliers(flight, result):
+def test_gating_counts_injected_outliers(flight):
+    """The UKF's own gate, with the fixes' track screen off (it would drop these before the filter:
+    checked at the end)."""
+    unscreened = FilterOptions(measurements=replace(CALIBRATED_FIXES, outlier_window=None))
+    result = run_filter(flight, FilterMethod.UKF, unscreened)
     conics = flight.conics
     frames = np.unique(conics.frame)[100:700:30]  # 20 frames, well after convergence
     corrupt = np.isin(conics.frame, frames) & (conics.marker == 1)
@@ -106,16 +111,20 @@ def test_gating_counts_injected_outliers(flight, result):
     for i in np.flatnonzero(corrupt):
         coefficients[i] = matrix_to_coefficients(translate_conic(coefficients_to_matrix(coefficients[i]), 40.0, -25.0))
     bad = replace(flight, conics=replace(conics, coefficients=coefficients))
-    corrupted = run_filter(bad, FilterMethod.UKF)
+    corrupted = run_filter(bad, FilterMethod.UKF, unscreened)
     assert corrupted.gated["fiducial"] - result.gated["fiducial"] >= 18
     assert corrupted.gated["fiducial"] <= result.gated["fiducial"] + 22
     clean = metrics.mean_absolute_error(result.trajectory, flight.truth)
     dirty = metrics.mean_absolute_error(corrupted.trajectory, flight.truth)
     assert np.all(dirty < clean + 0.005)
     # Without gating the outliers pull the estimate away.
-    ungated = run_filter(bad, FilterMethod.UKF, FilterOptions(gate_probability=None))
+    ungated = run_filter(bad, FilterMethod.UKF, replace(unscreened, gate_probability=None))
     assert ungated.gated["fiducial"] == 0
     assert np.max(metrics.error_3d(ungated.trajectory, flight.truth)) > np.max(metrics.error_3d(corrupted.trajectory, flight.truth))
+    # By default the track screen drops the 20 displaced fixes before the filter sees them.
+    screened = fiducial_fixes(bad, CALIBRATED_FIXES)
+    assert len(fiducial_fixes(flight, CALIBRATED_FIXES)) - len(screened) >= 18
+    assert not any(f.frame in set(frames.tolist()) and f.marker == 1 for f in screened)
 
 
 def test_vector_baseline_and_cli(tmp_path):
