@@ -16,23 +16,13 @@ measurements in time order at their epochs:
   so neighbouring samples are not independent and feeding all of them as white noise
   would make the filter trust the AHRS far more than it deserves;
 * propagation-only epochs so that no interval exceeds ``max_interval``; output samples at the first
-  epoch after each tick of the ``output_rate`` clock (posterior, after that epoch's updates).
+  epoch after each tick of the ``output_rate`` clock (posterior, after that epoch's updates);
+* inside vision outages, the rope alone every ``rope_outage_interval``; across IMU gaps, zero rate
+  and the gap process noise (:mod:`.slung_load`).
 
-UAV GNSS/INS (master) errors: fixes and the rope are relative to the master pose, whose errors
-(~1.5 cm, slow) are the same for every fix of a frame and for the rope's attach point. The stacked
-noise covariance carries them as one shared term (``master_in_measurements``), and with
-``master_consider`` the reported position covariance adds the master position uncertainty again as
-a consider term: slow errors move the whole estimate and averaging fixes cannot remove them.
-The residual camera time-sync error (``time_sync_sigma``) enters the same way, through each fix's
-rate of change.
-
-Consistency of the paper's state (:attr:`FilterMethod.UKF`): the state has no IMU biases, so the
-gyro/accel process noise adds the white noise equivalent to flight.yaml's bias levels held over
-one pendulum period (:func:`fgloc.estimation.ukf.noise.bias_equivalent_densities`); without it the filter trusts the IMU's
-long-term dynamics, which are what separate rope length from the camera offset along the rope, and
-reports rope/dt_z sigmas of ~1 cm while both drift by 5-15 cm together. The AHRS samples, thinned to
-``ahrs_interval``, carry time-correlated errors: each used sample's variance is inflated by
-:func:`fgloc.base.flight.correlated_sample_factor`. :attr:`FilterMethod.UKF_BIAS` estimates the biases instead.
+The noise model (the UAV master-pose error shared by a frame's fixes and the rope, the camera
+time-sync error, the white equivalent of the IMU biases the paper's state does not carry, the AHRS
+inflation for correlated samples) is described where it lives, :mod:`.noise`.
 
 Where each part lives: knobs and result (:mod:`.options`), schedule (:mod:`.schedule`), noise
 (:mod:`.noise`), the first state (:mod:`.initialization`), the updates of the schedule's steps

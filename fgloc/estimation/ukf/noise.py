@@ -16,7 +16,7 @@ one pendulum period (:func:`bias_equivalent_densities`); without it the filter t
 long-term dynamics, which are what separate rope length from the camera offset along the rope, and
 reports rope/dt_z sigmas of ~1 cm while both drift by 5-15 cm together. The AHRS samples, thinned to
 ``ahrs_interval``, carry time-correlated errors: each used sample's variance is inflated by
-:func:`fgloc.base.flight.correlated_sample_factor`. :attr:`FilterMethod.UKF_BIAS` estimates the biases instead.
+:func:`fgloc.base.gauss_markov.correlated_sample_factor`. :attr:`FilterMethod.UKF_BIAS` estimates the biases instead.
 """
 
 from __future__ import annotations
@@ -67,7 +67,7 @@ def ahrs_covariance(flight: Flight, R_GL: np.ndarray, options: FilterOptions | N
     """AHRS noise about L's axes: flight.yaml roll/pitch and heading sigmas given about G's axes.
 
     With ``options`` (the covariance of a fused sample, not of the prior) each axis' variance is
-    multiplied by the correlation factor :func:`fgloc.base.flight.correlated_sample_factor` for the AHRS sample
+    multiplied by the correlation factor :func:`fgloc.base.gauss_markov.correlated_sample_factor` for the AHRS sample
     interval ``options.ahrs_interval`` and the tilt / heading correlation times."""
     a = flight.config.ahrs
     tilt, heading = (a.roll_pitch_sigma, a.heading_sigma) if options is None else a.fused_sigmas(
