@@ -100,7 +100,7 @@ def verdict(expectation: Expectation, result: dict, ratio: float | None, cause: 
     named = cause is None or cause.lower() in result["message"].lower()
     if expectation is Expectation.SUSPECT:  # marked failed (exit 3), or written with a warning naming the cause
         return (result["exit"] == 3 or (result["exit"] == 0 and "warning:" in result["message"])) and named
-    return result["exit"] == 2 and named and result["message_chars"] <= 400
+    return result["exit"] == 2 and named and result["message_chars"] <= 420  # 400 of message, its "error: " prefix
 
 
 def output_rows(work: Path, clean: Path) -> list[dict]:
