@@ -17,13 +17,14 @@ def clean_rmse(clean, tmp_path_factory) -> dict[str, float]:
     return {m: rmse_3d(estimate(m, clean, folder / m).out, clean) for m in ("ukf", "batch")}
 
 
-# Measured, not reached: the paper's state has no camera time offset, so 40 ms of camera clock error
-# costs the UKF 2.08x its clean error on this flight (0.117 m vs 0.056 m); the smoothers estimate
-# the offset. Strict: the day the UKF survives it, this marker must go.
-UKF_CAMERA_TIME = pytest.mark.xfail(strict=True, reason="UKF without a time-offset state: 2.08x the clean error")
-# Measured, not reached: 10 s without vision cost the batch 2.05x its clean error (0.076 vs 0.037 m;
+# Measured, not reached (benchmarks/faults.py, docs/results.md "Hostile input"): the paper's state has
+# no camera time offset, so 40 ms of camera clock error costs the UKF 2.1x its clean error on this
+# flight (0.125 vs 0.059 m); the smoothers estimate the offset (1.0x). Strict: the day the UKF
+# survives it, this marker must go.
+UKF_CAMERA_TIME = pytest.mark.xfail(strict=True, reason="UKF without a time-offset state: 2.1x the clean error")
+# Measured, not reached: 10 s without vision cost the batch 2.04x its clean error (0.076 vs 0.037 m;
 # the UKF, whose clean error is larger, 1.5x): the rope, IMU and AHRS alone let the swing drift.
-BATCH_OUTAGE = pytest.mark.xfail(strict=True, reason="batch through a 10 s vision outage: 2.05x the clean error")
+BATCH_OUTAGE = pytest.mark.xfail(strict=True, reason="batch through a 10 s vision outage: 2.04x the clean error")
 
 
 @pytest.mark.parametrize("method", ["ukf", "batch"])
