@@ -6,7 +6,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-import pytest
 from typer.testing import CliRunner
 
 from evaluation import metrics
@@ -84,8 +83,3 @@ def assert_refused(clean: Path, name: str, method: str, tmp_path: Path) -> str:
     assert checksums(flight) == before
     assert not (tmp_path / f"{name}-{method}").exists(), "a refused run left an output"
     return message
-
-
-@pytest.fixture(scope="session")
-def clean(tmp_path_factory) -> Path:
-    return clean_flight(tmp_path_factory)

@@ -8,7 +8,7 @@ import json
 
 import pytest
 
-from fault_flights import assert_survives, clean, estimate, faulty, rmse_3d  # noqa: F401 (fixture)
+from fault_flights import assert_survives, estimate, faulty, rmse_3d
 from fgloc.base.flight import load_flight
 
 

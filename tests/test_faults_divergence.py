@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from fault_flights import assert_survives, clean, estimate, rmse_3d  # noqa: F401 (fixture)
+from fault_flights import assert_survives, estimate, rmse_3d
 
 FAULTS = ["vision-outage-10s", "conics-deleted-30pct", "camera-time+40ms", "ahrs-heading+20deg", "uav-poses-1hz"]
 

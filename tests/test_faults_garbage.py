@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import pytest
 
-from fault_flights import assert_refused, clean  # noqa: F401 (fixture)
+from fault_flights import assert_refused
 
 GARBAGE = ["focal-1e9", "principal-point-1e7", "master-in-mm", "imu-times-ms", "imu-shifted", "gyro-deg-per-s"]
 

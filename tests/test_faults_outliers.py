@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from fault_flights import assert_survives, clean, estimate, rmse_3d  # noqa: F401 (fixture)
+from fault_flights import assert_survives, estimate, rmse_3d
 
 METHODS = ["ukf", "batch", "fixed-lag"]
 

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from evaluation.faults import checksums
-from fault_flights import clean, fgloc  # noqa: F401 (fixture)
+from fault_flights import fgloc
 
 FGLOC = str(Path(sys.executable).with_name("fgloc"))
 

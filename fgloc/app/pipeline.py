@@ -27,7 +27,6 @@ from typing import Callable, Sequence
 import numpy as np
 
 from evaluation.comparison import (
-    SUMMARY_JSON,
     Comparison,
     MethodEvaluation,
     MethodRun,
