@@ -10,7 +10,6 @@ and the CLI's printed table show the same numbers.
 
 from __future__ import annotations
 
-import base64
 import html
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,21 +19,11 @@ import numpy as np
 
 from evaluation import report_plots
 from evaluation.comparison import Comparison
+from evaluation.page import Figure, Rows, html_figure, html_head, html_table, markdown_table
 from fgloc.base.atomic import atomic_write_bytes, atomic_write_text
 
 REPORT_MD = "report.md"
 REPORT_HTML = "report.html"
-
-Rows = list[list[str]]
-
-
-@dataclass(frozen=True)
-class Figure:
-    """One figure of the report: file name, caption and PNG bytes."""
-
-    name: str
-    caption: str
-    png: bytes
 
 
 @dataclass(frozen=True)
@@ -189,33 +178,25 @@ _EXPLANATION = (
 )
 
 
-def _markdown_table(header: list[str], rows: Rows, text_columns: int = 2) -> str:
-    escape = lambda s: s.replace("|", "\\|")  # noqa: E731
-    rule = "|" + "|".join("---" if k < text_columns else "---:" for k in range(len(header))) + "|"
-    lines = ["| " + " | ".join(header) + " |", rule]
-    lines += ["| " + " | ".join(escape(c) for c in row) + " |" for row in rows]
-    return "\n".join(lines)
-
-
 def render_markdown(comparison: Comparison, figures: list[Figure]) -> str:
     """report.md: intro, tables, figures as relative image links."""
     parts = ["# Filter vs smoother: bird localization report", ""]
     parts += [f"- **{k}**: {v}" for k, v in _intro(comparison)]
     parts += ["", "## Accuracy (paper format)", ""]
     if comparison.evaluations:
-        parts += [_markdown_table(*accuracy_rows(comparison)), ""]
+        parts += [markdown_table(*accuracy_rows(comparison)), ""]
     else:
         parts += ["No truth.csv in the flight: no accuracy figures.", ""]
-    parts += ["## Summary", "", _markdown_table(*summary_rows(comparison)), ""]
+    parts += ["## Summary", "", markdown_table(*summary_rows(comparison)), ""]
     failures = failure_lines(comparison)
     if failures:
         parts += ["**Failures**", ""] + [f"- {line}" for line in failures] + [""]
     header, rows = parameter_rows(comparison)
     if rows:
-        parts += ["## Final parameters against the truth", "", _markdown_table(header, rows), ""]
+        parts += ["## Final parameters against the truth", "", markdown_table(header, rows), ""]
     header, rows = bound_rows(comparison)
     if rows:
-        parts += ["## Cramer-Rao bound", "", _markdown_table(header, rows, text_columns=1), ""]
+        parts += ["## Cramer-Rao bound", "", markdown_table(header, rows, text_columns=1), ""]
     parts += [_EXPLANATION, ""]
     for note in comparison.notes:
         parts.append(f"> {note}")
@@ -227,64 +208,30 @@ def render_markdown(comparison: Comparison, figures: list[Figure]) -> str:
     return "\n".join(parts)
 
 
-_CSS = """
-body { font-family: -apple-system, "Segoe UI", Helvetica, Arial, sans-serif; margin: 2em auto; max-width: 1200px; color: #222; padding: 0 1em; }
-h1 { font-size: 1.6em; } h2 { font-size: 1.25em; margin-top: 1.6em; border-bottom: 1px solid #ddd; }
-table { border-collapse: collapse; margin: 0.6em 0; font-size: 0.92em; }
-th, td { border: 1px solid #ccc; padding: 0.25em 0.7em; } th { background: #f2f2f2; }
-td.num { text-align: right; font-variant-numeric: tabular-nums; }
-td.failed, ul.failed { color: #b00; }
-figure { margin: 1.2em 0; } figure img { max-width: 100%; border: 1px solid #eee; }
-figcaption { font-size: 0.9em; color: #555; }
-p.note { background: #fff8e0; padding: 0.4em 0.8em; border-left: 3px solid #e0b000; }
-p.explain { font-size: 0.9em; color: #444; }
-"""
-
-
-def _html_table(header: list[str], rows: Rows) -> str:
-    head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
-    body = []
-    for row in rows:
-        cells = []
-        for k, cell in enumerate(row):
-            css = "num" if k >= 2 else ("failed" if cell == "failed" else "")
-            cells.append(f'<td class="{css}">{html.escape(cell)}</td>' if css else f"<td>{html.escape(cell)}</td>")
-        body.append("<tr>" + "".join(cells) + "</tr>")
-    return f"<table><thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>"
-
-
 def render_html(comparison: Comparison, figures: list[Figure]) -> str:
     """report.html: the same content as the Markdown with the figures embedded (data: URIs)."""
     parts = [
-        "<!DOCTYPE html>",
-        '<html lang="en"><head><meta charset="utf-8">',
-        "<title>Filter vs smoother report</title>",
-        f"<style>{_CSS}</style></head><body>",
+        *html_head("Filter vs smoother report"),
         "<h1>Filter vs smoother: bird localization report</h1>",
         "<ul>" + "".join(f"<li><b>{html.escape(k)}</b>: {html.escape(v)}</li>" for k, v in _intro(comparison)) + "</ul>",
         "<h2>Accuracy (paper format)</h2>",
-        _html_table(*accuracy_rows(comparison)) if comparison.evaluations else "<p>No truth.csv in the flight: no accuracy figures.</p>",
+        html_table(*accuracy_rows(comparison)) if comparison.evaluations else "<p>No truth.csv in the flight: no accuracy figures.</p>",
         "<h2>Summary</h2>",
-        _html_table(*summary_rows(comparison)),
+        html_table(*summary_rows(comparison)),
     ]
     failures = failure_lines(comparison)
     if failures:
         parts.append('<p><b>Failures</b></p><ul class="failed">' + "".join(f"<li>{html.escape(line)}</li>" for line in failures) + "</ul>")
     header, rows = parameter_rows(comparison)
     if rows:
-        parts += ["<h2>Final parameters against the truth</h2>", _html_table(header, rows)]
+        parts += ["<h2>Final parameters against the truth</h2>", html_table(header, rows)]
     header, rows = bound_rows(comparison)
     if rows:
-        parts += ["<h2>Cramer-Rao bound</h2>", _html_table(header, rows)]
+        parts += ["<h2>Cramer-Rao bound</h2>", html_table(header, rows)]
     parts.append(f'<p class="explain">{html.escape(_EXPLANATION)}</p>')
     parts += [f'<p class="note">{html.escape(note)}</p>' for note in comparison.notes]
     parts.append("<h2>Figures</h2>")
-    for figure in figures:
-        data = base64.b64encode(figure.png).decode("ascii")
-        parts.append(
-            f'<figure><img alt="{html.escape(figure.name)}" src="data:image/png;base64,{data}">'
-            f"<figcaption>{html.escape(figure.caption)}</figcaption></figure>"
-        )
+    parts += [html_figure(figure) for figure in figures]
     parts.append("</body></html>")
     return "\n".join(parts) + "\n"
 

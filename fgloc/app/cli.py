@@ -267,6 +267,39 @@ def compare(
     print_comparison(result, Console())
 
 
+# --- campaign (fgloc.app.campaign, on Dask) -----------------------------------------------------
+@app.command()
+@friendly_errors
+def campaign(
+    spec: Path = typer.Argument(..., help="Campaign spec (YAML): scenarios, seeds, duration, methods (docs/campaigns.md)."),
+    out: Path = typer.Option(..., help="Campaign folder: a new one, or an earlier run of the campaign to resume."),
+    workers: int | None = typer.Option(None, help="Worker processes of the local Dask cluster (default: one per core)."),
+    scheduler: str | None = typer.Option(None, help="Address of a running Dask scheduler (tcp://host:8786) instead of a local cluster."),
+    retry_failed: bool = typer.Option(False, help="Run the runs that failed in an earlier run of the campaign again."),
+) -> None:
+    """Run every (scenario, seed, duration, method) of SPEC as a Dask task; write OUT/runs.parquet,
+    OUT/runs.csv and OUT/summary.md/.html. A rerun skips finished runs."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from fgloc.app.campaign import load_spec, run_campaign
+
+    parsed = load_spec(spec)
+    with Progress(TextColumn("campaign"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  TextColumn("{task.description}"), console=console) as bar:
+        task = bar.add_task("", total=None)
+
+        def progress(done: int, total: int, row: dict | None) -> None:
+            last = "" if row is None else f"{row['scenario']} seed {row['seed']} {row['method']}: {row['status']}"
+            bar.update(task, completed=done, total=total, description=last)
+
+        result = run_campaign(parsed, out, workers=workers, scheduler=scheduler, retry_failed=retry_failed,
+                              spec_file=spec, progress=progress)
+    console.print(f"{len(result.table)} runs in {result.out}: {result.ran} run now, {result.reused} from before, "
+                  f"{result.failed} failed; {result.wall_s:.0f} s")
+    if result.failed:
+        raise typer.Exit(code=EXIT_SUSPECT)
+
+
 # --- demo (fgloc.sim + fgloc.app.pipeline) -------------------------------------------------------
 @app.command()
 @friendly_errors

@@ -135,7 +135,7 @@ def _finite_std(trajectory: Trajectory) -> tuple[Trajectory, list[str]]:
 ERROR_TEXT_LIMIT = 240  # characters of an error message kept for the report's tables
 
 
-def _error_text(error: BaseException) -> str:
+def error_text(error: BaseException) -> str:
     """One line for the report: the error type and where it was raised (for unexpected errors)
     and the message's first paragraph on one line (GTSAM's messages run over many lines)."""
     paragraph = str(error).strip().split("\n\n")[0]
@@ -147,33 +147,37 @@ def _error_text(error: BaseException) -> str:
     return message if len(message) <= ERROR_TEXT_LIMIT else message[: ERROR_TEXT_LIMIT - 3] + "..."
 
 
-def run_method(flight: Flight, method: Method, measurement: str, filter_options=None, smoother_options=None,
-               progress: Callable[[float], None] | None = None) -> MethodRun:
-    """Run one estimator on a flight and time it (wall clock). Any exception becomes a failed
-    :class:`MethodRun` carrying the error's message."""
-    method = Method(method)
+def run_method(flight: Flight, method: Method | FilterMethod | SmootherMethod, measurement: str | None = None,
+               filter_options=None, smoother_options=None, progress: Callable[[float], None] | None = None) -> MethodRun:
+    """Run one estimator on a flight and time it (wall clock and CPU). ``method``: one of
+    :func:`compare`'s methods or any estimation-layer method; ``measurement`` (a
+    :class:`VisionFactor` value) overrides the smoother options' vision factor. Any exception
+    becomes a failed :class:`MethodRun` carrying the error's message."""
+    estimator = method if isinstance(method, (FilterMethod, SmootherMethod)) else Method(method).estimator
     report = progress or (lambda fraction: None)
     start, cpu_start = time.perf_counter(), time.process_time()
     try:
-        if isinstance(method.estimator, FilterMethod):
+        if isinstance(estimator, FilterMethod):
             from fgloc.estimation.ukf import FilterOptions, run_filter
 
-            result = run_filter(flight, method.estimator, filter_options or FilterOptions(), progress=report)
+            result = run_filter(flight, estimator, filter_options or FilterOptions(), progress=report)
             counts = {"used": result.used, "gated": result.gated, "forced": result.forced, "edge_noise_px": result.edge_noise_px}
             estimate, covariance, diagnostics = result.trajectory, result.position_covariance, counts
         else:
             from fgloc.estimation.smoothing import SmootherOptions, VisionFactor, run_smoother
 
-            options = replace(smoother_options or SmootherOptions(), measurement=VisionFactor(measurement))
-            result = run_smoother(flight, method.estimator, options, progress=report)
+            options = smoother_options or SmootherOptions()
+            if measurement is not None:
+                options = replace(options, measurement=VisionFactor(measurement))
+            result = run_smoother(flight, estimator, options, progress=report)
             estimate, covariance, diagnostics = result.trajectory, None, dict(result.diagnostics)
     except Exception as error:  # noqa: BLE001  one method's failure must not hide the others' results
-        return MethodRun(method.value, None, time.perf_counter() - start, _error_text(error), cpu_time=time.process_time() - cpu_start)
+        return MethodRun(estimator.value, None, time.perf_counter() - start, error_text(error), cpu_time=time.process_time() - cpu_start)
     runtime, cpu_time = time.perf_counter() - start, time.process_time() - cpu_start
     estimate, dropped = _finite_std(estimate)
     if dropped:
         diagnostics["std_not_reported"] = dropped
-    return MethodRun(method.value, estimate, runtime, None, diagnostics, covariance, cpu_time)
+    return MethodRun(estimator.value, estimate, runtime, None, diagnostics, covariance, cpu_time)
 
 
 def _bound(flight: Flight, measurement: str, smoother_options, report: Progress) -> tuple[Trajectory | None, str | None, float | None]:
@@ -188,7 +192,7 @@ def _bound(flight: Flight, measurement: str, smoother_options, report: Progress)
         report("bound", 0.0)
         bound = cramer_rao_bound(flight, options)
     except Exception as error:  # noqa: BLE001  the comparison stands without its bound
-        return None, _error_text(error), time.perf_counter() - start
+        return None, error_text(error), time.perf_counter() - start
     report("bound", 1.0)
     missing = [a for a in ("east", "north", "up") if a not in bound.std or not np.all(np.isfinite(bound.std[a]))]
     if missing:

@@ -87,11 +87,19 @@ class OutputKind(str, Enum):
     ESTIMATE = "estimate"
     REPORT = "report"
     DEMO = "demo"
+    CAMPAIGN = "campaign"  # written run by run and resumed, not replaced whole (fgloc.app.campaign)
 
 
 def _write_marker(folder: Path, kind: OutputKind) -> None:
     owner = {"kind": kind.value, "pid": os.getpid(), "host": socket.gethostname(), "started": time.time()}
     (folder / OUTPUT_MARKER).write_text(json.dumps(owner) + "\n")
+
+
+def mark_output(folder: Path | str, kind: OutputKind) -> None:
+    """Mark a folder that fgloc fills piece by piece (each piece atomically) as its output of ``kind``."""
+    folder = Path(folder)
+    if read_output_marker(folder) is not kind:
+        _write_marker(folder, kind)
 
 
 def _read_marker(folder: Path) -> dict | None:
