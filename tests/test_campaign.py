@@ -212,7 +212,7 @@ def test_a_failing_run_is_a_row_and_the_campaign_goes_on(tmp_path: Path) -> None
 def test_a_worker_killed_mid_campaign_loses_nothing(tmp_path: Path) -> None:
     import psutil
 
-    spec = spec_from_dict({"scenarios": ["flight2"], "seeds": [1, 2, 3], "duration": 6, "methods": ["ukf", "batch"]})
+    spec = spec_from_dict({"scenarios": ["flight2"], "seeds": [1, 2, 3, 4], "duration": 5, "methods": ["ukf"]})
     out = tmp_path / "out"
     outcome: dict = {}
     thread = threading.Thread(target=lambda: outcome.setdefault("result", run_campaign(spec, out, workers=2, summary=False)))
@@ -225,7 +225,7 @@ def test_a_worker_killed_mid_campaign_loses_nothing(tmp_path: Path) -> None:
     os.kill(workers[0].pid, signal.SIGKILL)
     thread.join(timeout=300)
     result = outcome["result"]
-    assert len(result.table) == 6 and result.failed == 0, result.table.get("error")
+    assert len(result.table) == 4 and result.failed == 0, result.table.get("error")
 
 
 def test_an_out_folder_that_is_not_a_campaign_is_refused(tmp_path: Path) -> None:

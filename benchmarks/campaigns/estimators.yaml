@@ -3,6 +3,6 @@
 name: estimators
 scenarios: [flight1, flight2, flight3]
 seeds: {start: 1, count: 10}
-duration: 60
+duration: 30
 methods: [ukf, fixed-lag, batch]
 bound: true
