@@ -62,7 +62,7 @@ def _timed(spec, out: Path, workers: int, kill_after: int | None = None) -> dict
     def killer() -> None:
         while len(list((out / "runs").glob("*.json"))) < kill_after:
             time.sleep(0.1)
-        children = [p for p in psutil.Process().children(recursive=True) if "python" in p.name().lower()]
+        children = [p for p in psutil.Process().children(recursive=True) if "spawn_main" in " ".join(p.cmdline())]
         if children:
             os.kill(children[0].pid, signal.SIGKILL)
             killed.update(pid=children[0].pid, rows_before=len(list((out / "runs").glob("*.json"))))

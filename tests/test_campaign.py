@@ -220,7 +220,7 @@ def test_a_worker_killed_mid_campaign_loses_nothing(tmp_path: Path) -> None:
     deadline = time.monotonic() + 120
     while not list((out / "runs").glob("*.json")) and time.monotonic() < deadline:
         time.sleep(0.2)
-    workers = [p for p in psutil.Process().children(recursive=True) if "python" in p.name().lower()]
+    workers = [p for p in psutil.Process().children(recursive=True) if "spawn_main" in " ".join(p.cmdline())]
     assert workers, "no worker process to kill"
     os.kill(workers[0].pid, signal.SIGKILL)
     thread.join(timeout=300)
