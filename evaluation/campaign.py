@@ -245,7 +245,7 @@ def _sections(table: pd.DataFrame, methods: list[str]) -> list[tuple[str, str, l
     if not z.empty:
         rows = [[r.method, r.parameter, str(r.n), f"{r.mean_z:+.2f}", f"{r.rms_z:.2f}", f"{r.within_2:.2f}"] for _, r in z.iterrows()]
         sections.append(("Parameter z-scores", "Final error / reported sigma of each parameter: a calibrated sigma has RMS z "
-                         "near 1 and 95 % within 2.", ["method", "parameter", "n", "mean z", "RMS z", "|z| <= 2"], rows))
+                         "near 1 and 95 % within 2.", ["method", "parameter", "n", "mean z", "RMS z", "share within 2"], rows))
     return sections
 
 

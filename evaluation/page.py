@@ -36,7 +36,7 @@ def markdown_table(header: list[str], rows: Rows, text_columns: int = 2) -> str:
     """A Markdown table; the first ``text_columns`` columns left-aligned, the numbers right-aligned."""
     escape = lambda s: s.replace("|", "\\|")  # noqa: E731
     rule = "|" + "|".join("---" if k < text_columns else "---:" for k in range(len(header))) + "|"
-    lines = ["| " + " | ".join(header) + " |", rule]
+    lines = ["| " + " | ".join(escape(h) for h in header) + " |", rule]
     lines += ["| " + " | ".join(escape(c) for c in row) + " |" for row in rows]
     return "\n".join(lines)
 
