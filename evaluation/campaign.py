@@ -266,6 +266,11 @@ def write_summary(table: pd.DataFrame, out: Path | str, methods: list[str], titl
     heading = f"Campaign {title}: {len(table)} runs"
     md = [f"# {heading}", ""]
     page = [*html_head(f"Campaign {title}"), f"<h1>{html.escape(heading)}</h1>"]
+    codes = sorted(table["code"].dropna().unique()) if "code" in table else []
+    if codes:
+        note = f"Code: {', '.join(codes)}" + (" (rows made by different code versions: compare with care)" if len(codes) > 1 else "") + "."
+        md += [note, ""]
+        page.append(f'<p class="{"note" if len(codes) > 1 else "explain"}">{html.escape(note)}</p>')
     for name, explanation, header, rows in sections:
         text_columns = 2 if header[1] in ("method", "difference", "parameter") else 1
         md += [f"## {name}", "", explanation, "", markdown_table(header, rows, text_columns), ""]

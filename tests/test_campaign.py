@@ -174,6 +174,7 @@ def test_small_campaign_writes_the_table(small_campaign: Path) -> None:
     assert "Paired differences" in summary and "Efficiency" in summary and "batch - ukf" in summary
     assert (small_campaign / "summary.html").read_text().count("data:image/png;base64,") == 2
     assert (small_campaign / "spec.yaml").is_file()
+    assert table["code"].nunique() == 1 and "Code: " in summary  # every row says which code made it
 
 
 @pytest.mark.slow

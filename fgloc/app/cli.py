@@ -296,6 +296,9 @@ def campaign(
                               spec_file=spec, progress=progress)
     console.print(f"{len(result.table)} runs in {result.out}: {result.ran} run now, {result.reused} from before, "
                   f"{result.failed} failed; {result.wall_s:.0f} s")
+    if len(result.code_versions) > 1:
+        console.print(f"[yellow]warning:[/] the rows were made by {len(result.code_versions)} code versions "
+                      f"({', '.join(result.code_versions)}): start a new --out to compare like with like")
     if result.failed:
         raise typer.Exit(code=EXIT_SUSPECT)
 

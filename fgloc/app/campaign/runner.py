@@ -59,6 +59,11 @@ class CampaignResult:
     failed: int
     wall_s: float
 
+    @property
+    def code_versions(self) -> list[str]:
+        """The code versions that made the rows (more than one: a resumed campaign mixes code)."""
+        return sorted(self.table["code"].dropna().unique()) if "code" in self.table else []
+
 
 def read_rows(out: Path) -> dict[str, dict]:
     """The rows of finished runs in a campaign folder, by run id (unreadable files are skipped: a

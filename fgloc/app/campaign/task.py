@@ -9,8 +9,10 @@ strings) goes back through the scheduler; flights stay where the workers made th
 from __future__ import annotations
 
 import fcntl
+import functools
 import os
 import socket
+import subprocess
 import time
 from dataclasses import dataclass
 from enum import Enum
@@ -46,6 +48,20 @@ class _Memo:
 
 
 _MEMO = _Memo({})
+
+
+@functools.cache
+def code_version() -> str:
+    """The code a worker runs: fgloc's version and, in a git checkout, ``git describe --always
+    --dirty`` (rows of one campaign folder made by different code are flagged by the summary)."""
+    from fgloc import __version__
+
+    try:
+        described = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=Path(__file__).resolve().parent,
+                                   capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        described = ""
+    return f"{__version__}+{described}" if described else __version__
 
 
 def cached_flight(key: FlightKey, cache: Path) -> tuple[Flight, float]:
@@ -126,7 +142,7 @@ def _bound_row(flight: Flight) -> dict:
 
 def execute(run: RunSpec, cache: Path | str) -> dict:
     """Run one campaign run and return its table row (see the module docstring)."""
-    row = {**run.labels(), "worker": f"{socket.gethostname()}:{os.getpid()}"}
+    row = {**run.labels(), "worker": f"{socket.gethostname()}:{os.getpid()}", "code": code_version()}
     try:
         flight, row["simulate_cpu_s"] = cached_flight(run.flight, Path(cache))
         row["flight_seconds"] = float(flight.imu.t[-1] - flight.imu.t[0])
