@@ -287,7 +287,10 @@ def _ordering_cell(o: dict, i: int) -> str:
 
 def seeds() -> list[str]:
     s = load("smoothing_seeds.json")
-    out = section("Filter against smoothers over seeds", ".venv/bin/python benchmarks/seeds_smoothing.py", {"smoothing_seeds.json": s["provenance"]})
+    out = section("Filter against smoothers over seeds (whole flights)", "fgloc campaign benchmarks/campaigns/estimators.yaml --out runs/whole "
+                  "with the spec's `duration` removed", {"smoothing_seeds.json": s["provenance"]},
+                  " (this JSON was written by the serial script `benchmarks/seeds_smoothing.py` that the campaign replaced; its cases "
+                  "are each scenario's own seed and seeds 11-13, 21-23)")
     seeds_ = sorted({c["seed"] for c in s["cases"]})
     out += [f"{len(s['cases'])} cases ({', '.join(sorted({c['scenario'] for c in s['cases']}))} x seeds {', '.join(map(str, seeds_))}, each scenario's "
             "own seed included); mean RMSE in mm; paired difference mean +- standard error (bold beyond two standard errors) and the cases "
@@ -302,9 +305,10 @@ def seeds() -> list[str]:
 
 def lag_study() -> list[str]:
     base, lags = load("smoothing_seeds.json"), [load("smoothing_lag5.json"), load("smoothing_lag10.json")]
-    out = section("Fixed-lag window (lag study)", ".venv/bin/python benchmarks/seeds_smoothing.py --seeds default,11,12 --lag 5 --methods ukf,fixed-lag "
-                  "--out benchmarks/results/smoothing_lag5.json",
-                  {"smoothing_seeds.json (2 s)": base["provenance"], "smoothing_lag5.json": lags[0]["provenance"], "smoothing_lag10.json": lags[1]["provenance"]}, " (and the same with `--lag 10`)")
+    out = section("Fixed-lag window (lag study)", "fgloc campaign benchmarks/campaigns/lag_study.yaml --out runs/lag_study",
+                  {"smoothing_seeds.json (2 s)": base["provenance"], "smoothing_lag5.json": lags[0]["provenance"], "smoothing_lag10.json": lags[1]["provenance"]},
+                  " (these JSONs were written by the serial script `benchmarks/seeds_smoothing.py --lag 5` and `--lag 10` that the campaign "
+                  "replaced, on whole flights)")
     keys = {(c["scenario"], c["seed"]) for c in lags[0]["cases"]}
     two = [c for c in base["cases"] if (c["scenario"], c["seed"]) in keys]  # the 2 s lag on the same cases
     rows = []
