@@ -1,14 +1,18 @@
-"""Geodetic (WGS-84) <-> ECEF <-> local-level ENU conversions."""
+"""Geodetic (WGS-84) <-> ECEF <-> local-level ENU conversions, through pymap3d.
+
+The conversions are pymap3d's (a maintained, widely used implementation); this module only fixes
+the project's array convention, ``(..., 3)`` arrays of (lat deg, lon deg, h m) or (east, north, up)
+m, and the :class:`GeodeticOrigin` record of flight.yaml's ``origin``.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
+import pymap3d
 
-_A = 6378137.0  # WGS-84 semi-major axis (m)
-_F = 1.0 / 298.257223563
-_E2 = _F * (2.0 - _F)
+WGS84 = pymap3d.Ellipsoid.from_name("wgs84")
 
 
 @dataclass(frozen=True)
@@ -22,41 +26,20 @@ class GeodeticOrigin:
 
 def geodetic_to_ecef(latitude: np.ndarray, longitude: np.ndarray, height: np.ndarray) -> np.ndarray:
     """Geodetic (deg, deg, m) to ECEF (m), arrays broadcast, result (..., 3)."""
-    lat, lon = np.radians(latitude), np.radians(longitude)
-    n = _A / np.sqrt(1.0 - _E2 * np.sin(lat) ** 2)
-    return np.stack(
-        [
-            (n + height) * np.cos(lat) * np.cos(lon),
-            (n + height) * np.cos(lat) * np.sin(lon),
-            (n * (1.0 - _E2) + height) * np.sin(lat),
-        ],
-        axis=-1,
-    )
+    x, y, z = pymap3d.geodetic2ecef(np.asarray(latitude, float), np.asarray(longitude, float), np.asarray(height, float), WGS84)
+    return np.stack(np.broadcast_arrays(x, y, z), axis=-1)
 
 
 def ecef_to_geodetic(ecef: np.ndarray) -> np.ndarray:
-    """ECEF (..., 3) to geodetic (..., 3) = (lat deg, lon deg, h m), by Bowring's iteration."""
+    """ECEF (..., 3) to geodetic (..., 3) = (lat deg, lon deg, h m)."""
     ecef = np.asarray(ecef, dtype=float)
-    x, y, z = ecef[..., 0], ecef[..., 1], ecef[..., 2]
-    lon = np.arctan2(y, x)
-    p = np.hypot(x, y)
-    lat = np.arctan2(z, p * (1.0 - _E2))
-    for _ in range(6):
-        h = _height(p, z, lat)
-        n = _A / np.sqrt(1.0 - _E2 * np.sin(lat) ** 2)
-        lat = np.arctan2(z, p * (1.0 - _E2 * n / (n + h)))
-    return np.stack([np.degrees(lat), np.degrees(lon), _height(p, z, lat)], axis=-1)
-
-
-def _height(p: np.ndarray, z: np.ndarray, lat: np.ndarray) -> np.ndarray:
-    """Ellipsoidal height at latitude ``lat`` of a point at distance ``p`` from the axis and ``z``.
-    ``p cos + z sin - a^2 / N`` instead of ``p / cos - N``, which loses millimetres near the poles."""
-    sin, cos = np.sin(lat), np.cos(lat)
-    return p * cos + z * sin - _A * np.sqrt(1.0 - _E2 * sin * sin)
+    lat, lon, h = pymap3d.ecef2geodetic(ecef[..., 0], ecef[..., 1], ecef[..., 2], WGS84)
+    return np.stack(np.broadcast_arrays(lat, lon, h), axis=-1)
 
 
 def rotation_ecef_to_enu(origin: GeodeticOrigin) -> np.ndarray:
-    """``R_GE``: rotates ECEF vectors into the ENU frame at the origin."""
+    """``R_GE``: rotates ECEF vectors into the ENU frame at the origin (for velocities and
+    attitudes; positions go through :func:`geodetic_to_enu`)."""
     lat, lon = np.radians(origin.latitude), np.radians(origin.longitude)
     return np.array(
         [
@@ -69,12 +52,15 @@ def rotation_ecef_to_enu(origin: GeodeticOrigin) -> np.ndarray:
 
 def geodetic_to_enu(geodetic: np.ndarray, origin: GeodeticOrigin) -> np.ndarray:
     """Geodetic (..., 3) (lat deg, lon deg, h m) to ENU (..., 3) metres about the origin."""
-    ecef = geodetic_to_ecef(geodetic[..., 0], geodetic[..., 1], geodetic[..., 2])
-    ecef0 = geodetic_to_ecef(origin.latitude, origin.longitude, origin.height)
-    return (ecef - ecef0) @ rotation_ecef_to_enu(origin).T
+    geodetic = np.asarray(geodetic, dtype=float)
+    e, n, u = pymap3d.geodetic2enu(
+        geodetic[..., 0], geodetic[..., 1], geodetic[..., 2], origin.latitude, origin.longitude, origin.height, WGS84
+    )
+    return np.stack(np.broadcast_arrays(e, n, u), axis=-1)
 
 
 def enu_to_geodetic(enu: np.ndarray, origin: GeodeticOrigin) -> np.ndarray:
     """ENU (..., 3) metres about the origin to geodetic (..., 3)."""
-    ecef0 = geodetic_to_ecef(origin.latitude, origin.longitude, origin.height)
-    return ecef_to_geodetic(ecef0 + enu @ rotation_ecef_to_enu(origin))
+    enu = np.asarray(enu, dtype=float)
+    lat, lon, h = pymap3d.enu2geodetic(enu[..., 0], enu[..., 1], enu[..., 2], origin.latitude, origin.longitude, origin.height, WGS84)
+    return np.stack(np.broadcast_arrays(lat, lon, h), axis=-1)
