@@ -513,3 +513,31 @@ def evaluate_command(
         gaps = metrics.outages(fix_times, 0.5, start=float(estimate.t[0]), end=float(estimate.t[-1])) if len(fix_times) else []
         path = plot_position_errors(estimate, flight.truth, out / "errors.png", gaps, title=str(out))
         console.print(f"wrote {path}")
+
+
+# --- import (fgloc.importers) --------------------------------------------------------------------
+@app.command("import")
+@friendly_errors
+def import_command(
+    spec: Path = typer.Argument(..., help="Import spec YAML (docs/real-flights.md): which raw file holds what, units, conventions, time bases."),
+    out: Path = typer.Option(..., help="Output flight directory (must be empty unless --force)."),
+    force: bool = typer.Option(False, help="Replace an earlier flight directory written by fgloc."),
+) -> None:
+    """Convert raw logs (CSV exports, ROS bags, PX4 ULog, MP4 chapters) into a flight directory."""
+    from rich.table import Table
+
+    from fgloc.app.outputs import check_output
+    from fgloc.base.atomic import OutputKind
+    from fgloc.importers.build import run_import
+    from fgloc.importers.spec import load_spec
+
+    parsed = load_spec(spec)
+    inputs = [spec, *(path for source in parsed.sources.values() for path in source.files)]
+    check_output(out, OutputKind.FLIGHT, inputs, force)
+    report = run_import(spec, out, force=force)
+    table = Table("file", "from", "rows", "start (s)", "end (s)", "repeated stamps dropped", "converted")
+    for f in report.files:
+        table.add_row(f.name, f.source, str(f.rows), f"{f.start:.3f}", f"{f.end:.3f}", str(f.duplicates), f.conversions)
+    Console().print(table)
+    o = report.origin
+    console.print(f"wrote {out} (validated): origin {o.latitude:.7f} {o.longitude:.7f} {o.height:.2f} m, t = 0 at GPS {report.time_zero_gps:.3f} s")

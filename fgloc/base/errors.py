@@ -73,3 +73,19 @@ class OutputOverlapsInputError(FglocError, ValueError):
 
 class OutputNotWritableError(FglocError, PermissionError):
     """An output folder cannot be created or written (read-only place, a file in the way)."""
+
+
+class ImportSpecError(FglocError, ValueError):
+    """An import spec (``fgloc import SPEC.yaml``) is malformed: ``file`` is the spec, ``field`` the
+    dotted key that is wrong (e.g. ``imu.gyro.units``)."""
+
+    def __init__(self, message: str, file: str | None = None, field: str | None = None):
+        self.file, self.field = file, field
+        where = ", ".join(part for part in (f"spec {file}" if file else None, f"field {field!r}" if field else None) if part)
+        super().__init__(f"{where}: {message}" if where else message)
+
+
+class SourceDataError(FlightFormatError):
+    """A raw source file of an import (CSV export, bag, ULog, video) lacks what the spec asks for
+    (a column, a topic, a stream) or holds values that do not fit the stated units; named as for
+    :class:`FlightFormatError` (file, row, column; for a bag or log the column is ``topic:field``)."""

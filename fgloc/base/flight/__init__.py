@@ -9,6 +9,8 @@ heuristic). docs/flight-format.md documents every field, unit, frame and check.
 
 from fgloc.base.atomic import atomic_directory, atomic_write_bytes, atomic_write_csv, atomic_write_text
 from fgloc.base.flight.io import (
+    camera_from_dict,
+    camera_to_dict,
     config_from_dict,
     config_to_dict,
     conics_frame,
@@ -96,6 +98,8 @@ __all__ = [
     "atomic_write_bytes",
     "atomic_write_csv",
     "atomic_write_text",
+    "camera_from_dict",
+    "camera_to_dict",
     "check_gyro_units",
     "config_from_dict",
     "config_to_dict",

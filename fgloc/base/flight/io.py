@@ -212,22 +212,44 @@ def conics_frame(conics: ConicSeries) -> pd.DataFrame:
 # flight.yaml
 
 
+def camera_to_dict(camera: CameraConfig) -> dict[str, Any]:
+    """flight.yaml's ``camera`` section (also the whole of a ``camera.yaml`` from calibration)."""
+    return {
+        "K": np.asarray(camera.model.K).tolist(),
+        "distortion": np.asarray(camera.model.distortion).tolist(),
+        "width": int(camera.model.width),
+        "height": int(camera.model.height),
+        "fps": float(camera.fps),
+        "readout": float(camera.readout),
+        "time_offset": float(camera.time_offset),
+    }
+
+
+def camera_from_dict(cam: Any, file: str = FLIGHT_YAML) -> CameraConfig:
+    """Validate and convert flight.yaml's ``camera`` section (or a ``camera.yaml``)."""
+    K = yaml_vector(yaml_field(cam, "K", "camera", file), 9, "camera.K", file).reshape(3, 3)
+    if K[0, 0] <= 0.0 or K[1, 1] <= 0.0 or np.any(K[1:, 0] != 0.0) or K[2, 1] != 0.0 or K[2, 2] != 1.0:
+        raise FlightFormatError(
+            "K must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0 (pixels)", file=file, column="camera.K"
+        )
+    distortion = yaml_vector(cam.get("distortion", [0, 0, 0, 0, 0]), 5, "camera.distortion", file)
+    width = yaml_integer(cam, "width", "camera", file, 16, 100000)
+    height = yaml_integer(cam, "height", "camera", file, 16, 100000)
+    return CameraConfig(
+        PinholeCamera(K, distortion, width, height),
+        fps=yaml_number(cam, "fps", "camera", file, 0.1, 10000),
+        readout=yaml_number(cam, "readout", "camera", file, 0.0, 1.0, default=0.0),
+        time_offset=yaml_number(cam, "time_offset", "camera", file, -100.0, 100.0, default=0.0),
+    )
+
+
 def config_to_dict(config: FlightConfig) -> dict[str, Any]:
     """flight.yaml content of a configuration (plain lists and floats)."""
-    camera = config.camera
     return {
         "schema_version": config.schema_version,
         "metadata": dict(config.metadata),
         "origin": {"lat": config.origin.latitude, "lon": config.origin.longitude, "h": config.origin.height},
-        "camera": {
-            "K": np.asarray(camera.model.K).tolist(),
-            "distortion": np.asarray(camera.model.distortion).tolist(),
-            "width": int(camera.model.width),
-            "height": int(camera.model.height),
-            "fps": float(camera.fps),
-            "readout": float(camera.readout),
-            "time_offset": float(camera.time_offset),
-        },
+        "camera": camera_to_dict(config.camera),
         "extrinsics": {"R_BC": np.asarray(config.extrinsics.R_BC).tolist(), "p_BC": np.asarray(config.extrinsics.p_BC).tolist()},
         "markers": [
             {"id": int(m.id), "outer_d": float(m.outer_diameter), "inner_d": float(m.inner_diameter), "t_LF": np.asarray(m.t_LF).tolist()}
@@ -253,21 +275,7 @@ def config_from_dict(data: Any, file: str = FLIGHT_YAML) -> FlightConfig:
         yaml_number(origin_data, "lon", "origin", file, -180, 360),
         yaml_number(origin_data, "h", "origin", file, -1e4, 1e5),
     )
-    cam = yaml_field(data, "camera", "", file)
-    K = yaml_vector(yaml_field(cam, "K", "camera", file), 9, "camera.K", file).reshape(3, 3)
-    if K[0, 0] <= 0.0 or K[1, 1] <= 0.0 or np.any(K[1:, 0] != 0.0) or K[2, 1] != 0.0 or K[2, 2] != 1.0:
-        raise FlightFormatError(
-            "K must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0 (pixels)", file=file, column="camera.K"
-        )
-    distortion = yaml_vector(cam.get("distortion", [0, 0, 0, 0, 0]), 5, "camera.distortion", file)
-    width = yaml_integer(cam, "width", "camera", file, 16, 100000)
-    height = yaml_integer(cam, "height", "camera", file, 16, 100000)
-    camera = CameraConfig(
-        PinholeCamera(K, distortion, width, height),
-        fps=yaml_number(cam, "fps", "camera", file, 0.1, 10000),
-        readout=yaml_number(cam, "readout", "camera", file, 0.0, 1.0, default=0.0),
-        time_offset=yaml_number(cam, "time_offset", "camera", file, -100.0, 100.0, default=0.0),
-    )
+    camera = camera_from_dict(yaml_field(data, "camera", "", file), file)
     ext = yaml_field(data, "extrinsics", "", file)
     R_BC = yaml_vector(yaml_field(ext, "R_BC", "extrinsics", file), 9, "extrinsics.R_BC", file).reshape(3, 3)
     if np.abs(R_BC @ R_BC.T - np.eye(3)).max() > 1e-6 or np.linalg.det(R_BC) < 0:
