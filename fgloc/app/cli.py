@@ -541,3 +541,32 @@ def import_command(
     Console().print(table)
     o = report.origin
     console.print(f"wrote {out} (validated): origin {o.latitude:.7f} {o.longitude:.7f} {o.height:.2f} m, t = 0 at GPS {report.time_zero_gps:.3f} s")
+
+
+# --- sync (fgloc.estimation.sync, fgloc.app.sync) ---------------------------------------------------
+@app.command("sync")
+@friendly_errors
+def sync_command(
+    directory: Path = typer.Argument(..., help="Flight directory with conics.csv (run `fgloc vision` first on video)."),
+    out: Path = typer.Option(..., help="Output flight directory: the flight with frame and conic times aligned."),
+    max_offset: float = typer.Option(3.0, help="Search window (s, either sign) for the camera clock's offset."),
+    lag: float = typer.Option(0.3, help="Time between the frames whose rotations are compared (s)."),
+    force: bool = typer.Option(False, help="Replace an earlier flight directory written by fgloc."),
+) -> None:
+    """Estimate the camera-to-IMU clock offset from the bird's rotation (vision against gyro) and
+    write the aligned flight (frames.csv, conics.csv and camera.time_offset shifted)."""
+    from fgloc.app.outputs import check_output
+    from fgloc.app.sync import run_sync
+    from fgloc.base.atomic import OutputKind
+    from fgloc.estimation.sync import SyncOptions
+
+    check_output(out, OutputKind.FLIGHT, [directory], force)
+    result = run_sync(directory, out, SyncOptions(max_offset=max_offset, lag=lag), force)
+    Console().print(
+        f"camera clock offset {result.offset:+.4f} s +- {result.std * 1e3:.2f} ms (frame period {result.frame_period * 1e3:.1f} ms), "
+        f"contrast {result.contrast:.3f}, halves {result.halves[0]:+.4f} / {result.halves[1]:+.4f} s, {result.pairs} frame pairs"
+    )
+    console.print(f"wrote {out}: frame and conic times + {result.offset:+.4f} s, camera.time_offset updated")
+    if not result.confident:
+        console.print("[bold yellow]warning:[/] the offset is not well determined (see docs/real-flights.md, 'Clock alignment'); check it before use")
+        raise typer.Exit(code=EXIT_SUSPECT)
