@@ -570,3 +570,58 @@ def sync_command(
     if not result.confident:
         console.print("[bold yellow]warning:[/] the offset is not well determined (see docs/real-flights.md, 'Clock alignment'); check it before use")
         raise typer.Exit(code=EXIT_SUSPECT)
+
+
+# --- calibrate-camera (vision.calibration, fgloc.importers.kalibr) -----------------------------------
+@app.command("calibrate-camera")
+@friendly_errors
+def calibrate_camera_command(
+    source: Path = typer.Argument(..., help="Folder of board images, a video of the board, or a Kalibr camchain YAML."),
+    out: Path = typer.Option(..., help="camera.yaml to write (flight.yaml's camera section, plus the calibration's evidence)."),
+    board: str = typer.Option("chessboard:9x6:0.03", help="KIND:COLUMNSxROWS:SPACING (chessboard inner corners, circles, acircles; m)."),
+    model: str = typer.Option("pinhole", help="Lens model: pinhole (OpenCV k1 k2 p1 p2 k3) or fisheye (equidistant k1..k4)."),
+    step: int = typer.Option(1, help="Use every STEP-th frame of a video (or image of a folder)."),
+    fps: float = typer.Option(30.0, help="Frame rate written to the camera section (Hz)."),
+    readout: float = typer.Option(0.0, help="Rolling-shutter readout, first to last row (s)."),
+    kalibr_camera: str = typer.Option("cam0", help="Camchain import: which camera."),
+    imu_body: str = typer.Option("flu", help="Camchain import: the IMU's axes (flu, frd, rfu)."),
+) -> None:
+    """Calibrate the camera from board views (outlier views rejected, RMS per view, coverage plot
+    beside OUT) or import a Kalibr camchain; writes camera.yaml for `fgloc import`."""
+    import yaml
+
+    from fgloc.base.atomic import atomic_write_text
+    from fgloc.base.errors import CalibrationError
+    from fgloc.base.geometry.camera import LensModel
+
+    if source.suffix.lower() in (".yaml", ".yml"):
+        from fgloc.importers.conventions import BodyFrame
+        from fgloc.importers.kalibr import read_camchain
+
+        try:
+            body = BodyFrame(imu_body)
+        except ValueError:
+            raise CalibrationError(f"--imu-body {imu_body!r} is not one of {[b.value for b in BodyFrame]}") from None
+        document = read_camchain(source, kalibr_camera, body, fps)
+        atomic_write_text(out, yaml.safe_dump(document, sort_keys=False))
+        console.print(f"wrote {out} from the Kalibr camchain {source} ({kalibr_camera})")
+        return
+    from rich.table import Table
+
+    from vision.calibration import calibrate_source, camera_document, coverage_plot, parse_board
+
+    try:
+        lens = LensModel(model)
+    except ValueError:
+        raise CalibrationError(f"--model {model!r} is not one of {[m.value for m in LensModel]}") from None
+    result = calibrate_source(source, parse_board(board), lens, step)
+    atomic_write_text(out, yaml.safe_dump(camera_document(result, fps, readout), sort_keys=False))
+    plot = out.with_name(out.stem + "_coverage.png")
+    coverage_plot(result, plot)
+    table = Table("view", "RMS (px)", "kept")
+    for view in result.views:
+        table.add_row(view.name, f"{view.rms:.3f}", "yes" if view.kept else "[red]rejected[/]")
+    Console().print(table)
+    K = result.K
+    console.print(f"wrote {out} and {plot}: {lens.value}, fx {K[0, 0]:.2f} fy {K[1, 1]:.2f} cx {K[0, 2]:.2f} cy {K[1, 2]:.2f} px, "
+                  f"RMS {result.rms:.3f} px over {sum(v.kept for v in result.views)} of {len(result.views)} views")

@@ -89,3 +89,8 @@ class SourceDataError(FlightFormatError):
     """A raw source file of an import (CSV export, bag, ULog, video) lacks what the spec asks for
     (a column, a topic, a stream) or holds values that do not fit the stated units; named as for
     :class:`FlightFormatError` (file, row, column; for a bag or log the column is ``topic:field``)."""
+
+
+class CalibrationError(FglocError, ValueError):
+    """A camera calibration cannot be done as asked: a board spec that does not parse, too few
+    views with the board found, a source that holds no images, a camchain model fgloc lacks."""

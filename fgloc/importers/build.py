@@ -33,6 +33,8 @@ from fgloc.base.flight import (
     ImuSeries,
     PoseSeries,
     camera_from_dict,
+    config_from_dict,
+    config_to_dict,
     load_flight,
     read_config,
     write_flight_files,
@@ -202,6 +204,10 @@ def convert(spec: ImportSpec) -> tuple[Flight, ImportReport, dict]:
         if data is None:
             raise FlightFormatError("camera file is missing or empty", str(spec.camera))
         config = dataclasses.replace(config, camera=camera_from_dict(data.get("camera", data), str(spec.camera)))
+        if "extrinsics" in data:  # a Kalibr camchain's camera mounting (fgloc calibrate-camera CAMCHAIN.yaml)
+            mounting = config_to_dict(config)
+            mounting["extrinsics"] = data["extrinsics"]
+            config = config_from_dict(mounting, str(spec.camera))
     report: list[ConvertedFile] = []
 
     m = spec.master

@@ -227,6 +227,12 @@ def camera_to_dict(camera: CameraConfig) -> dict[str, Any]:
 
 def camera_from_dict(cam: Any, file: str = FLIGHT_YAML) -> CameraConfig:
     """Validate and convert flight.yaml's ``camera`` section (or a ``camera.yaml``)."""
+    model = cam.get("model", "pinhole") if isinstance(cam, dict) else "pinhole"
+    if model != "pinhole":
+        raise FlightFormatError(
+            f"camera model {model!r}: the flight format has the pinhole model (k1, k2, p1, p2, k3) only so far "
+            "(a fisheye calibration cannot be used by vision and the estimators yet)", file=file, column="camera.model"
+        )
     K = yaml_vector(yaml_field(cam, "K", "camera", file), 9, "camera.K", file).reshape(3, 3)
     if K[0, 0] <= 0.0 or K[1, 1] <= 0.0 or np.any(K[1:, 0] != 0.0) or K[2, 1] != 0.0 or K[2, 2] != 1.0:
         raise FlightFormatError(

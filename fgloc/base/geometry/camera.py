@@ -9,8 +9,18 @@ wherever the distortion model is invertible.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import Enum
 
 import numpy as np
+
+
+class LensModel(str, Enum):
+    """Camera models of calibration: OpenCV's pinhole with ``(k1, k2, p1, p2, k3)`` (the flight
+    format's, :class:`PinholeCamera`) and the equidistant fisheye of ``cv2.fisheye``
+    ``(k1, k2, k3, k4)`` (calibration and rendering only so far; docs/real-flights.md)."""
+
+    PINHOLE = "pinhole"
+    FISHEYE = "fisheye"
 
 
 @dataclass(frozen=True)
