@@ -49,7 +49,7 @@ class SyncResult:
     """The offset to add to the camera's frame times (s, exposure = frame time + offset), its
     standard error (s), the frame period (s), the contrast of the minimum (module doc; lower is
     clearer), the offsets of the two halves (s), the frame pairs used, and whether the estimate is
-    to be trusted (standard error under a fifth of a frame, contrast under 0.7, halves within a
+    to be trusted (standard error under a fifth of a frame, contrast under 0.5, halves within a
     frame of each other)."""
 
     offset: float
@@ -189,14 +189,16 @@ def estimate_time_offset(flight: Flight, options: SyncOptions = SyncOptions()) -
     # Coarse search on every 4th pair, where the basin (a few tenths of a second wide) is all that matters.
     grid, costs = _grid(problem, 0.0, options.max_offset, 2 * COARSE_STEP, np.arange(0, n, 4))
     start = float(grid[int(np.argmin(costs))])
-    far = np.abs(grid - start) > DISTINCT
-    contrast = float(costs.min() / costs[far].min()) if far.any() else 1.0
-    # Per-axis weights from the residuals there, then the search again around the start.
+    # Per-axis weights from the residuals there, then the search again, weighted: the contrast from
+    # the whole window, the minimum from around the start.
     r = problem.residuals(start)
     scale = np.median(np.abs(r), axis=0) * 1.4826
     problem.weights = 1.0 / np.maximum(scale, 1e-9) ** 2
+    grid, costs = _grid(problem, 0.0, options.max_offset, 2 * COARSE_STEP, np.arange(0, n, 4))
     local, local_costs = _grid(problem, start, 4 * COARSE_STEP, COARSE_STEP)
     tau = _refine(problem, float(local[int(np.argmin(local_costs))]))
+    far = np.abs(grid - tau) > DISTINCT
+    contrast = float(costs[~far].min() / costs[far].min()) if far.any() and (~far).any() else 1.0
     # Gauss-Newton standard error on the kept residuals (weighted).
     w = np.sqrt(problem.weights)
     r = problem.residuals(tau) * w
@@ -206,5 +208,5 @@ def estimate_time_offset(flight: Flight, options: SyncOptions = SyncOptions()) -
     variance = float(np.sum(r[kept] ** 2) / (r[kept].size - 1))
     std = float(np.sqrt(variance / max(np.sum(J**2), 1e-300)))
     halves = tuple(_refine(problem, tau, rows) for rows in (np.arange(n // 2), np.arange(n // 2, n)))
-    confident = std < period / 5 and contrast < 0.7 and abs(halves[0] - halves[1]) < period
+    confident = std < period / 5 and contrast < 0.5 and abs(halves[0] - halves[1]) < period
     return SyncResult(tau, std, period, contrast, halves, n, bool(confident))
