@@ -97,8 +97,8 @@ def write_video(times: np.ndarray, paths: list[Path], size: tuple[int, int] = (6
 
 def write_bag(flight: Flight, path: Path, ros1: bool = False, images: int = 0) -> dict:
     """A ROS bag (rosbags' writer): the UAV's NavSatFix and PoseStamped (ENU/FLU), the bird's
-    sensor_msgs/Imu (its orientation is the AHRS) and, with ``images``, the first camera frames as
-    CompressedImage; header stamps are UTC Unix time."""
+    sensor_msgs/Imu, its AHRS as QuaternionStamped and, with ``images``, the first camera frames
+    (CompressedImage PNG in ROS 2, raw mono8 Image in ROS 1); header stamps are UTC Unix time."""
     import cv2
     from rosbags.typesys import Stores, get_typestore
 
@@ -136,10 +136,16 @@ def write_bag(flight: Flight, path: Path, ros1: bool = False, images: int = 0) -
         messages.append(("/bird/imu", imu, t))
     for k, t in enumerate(flight.ahrs.t):
         messages.append(("/bird/ahrs", T["geometry_msgs/msg/QuaternionStamped"](header(t, "bird"), quaternion(flight.ahrs.quaternion[k])), t))
+    # Camera frames: PNG-compressed in the ROS 2 bag, raw mono8 sensor_msgs/Image in the ROS 1 bag.
+    image_topic = "/camera/image_raw" if ros1 else "/camera/image/compressed"
     for k in range(min(images, len(flight.frames))):
-        ok, data = cv2.imencode(".png", np.full((48, 64), 10 * k % 255, np.uint8))
-        image = T["sensor_msgs/msg/CompressedImage"](header(flight.frames.t[k], "camera"), "png", np.frombuffer(data.tobytes(), np.uint8))
-        messages.append(("/camera/image/compressed", image, flight.frames.t[k]))
+        pixels = np.full((48, 64), 10 * k % 255, np.uint8)
+        if ros1:
+            image = T["sensor_msgs/msg/Image"](header(flight.frames.t[k], "camera", k), 48, 64, "mono8", 0, 64, pixels.ravel())
+        else:
+            ok, data = cv2.imencode(".png", pixels)
+            image = T["sensor_msgs/msg/CompressedImage"](header(flight.frames.t[k], "camera"), "png", np.frombuffer(data.tobytes(), np.uint8))
+        messages.append((image_topic, image, flight.frames.t[k]))
     messages.sort(key=lambda item: item[2])
     if ros1:
         from rosbags.rosbag1 import Writer
@@ -170,7 +176,7 @@ def write_bag(flight: Flight, path: Path, ros1: bool = False, images: int = 0) -
                  "attitude": {"kind": "quaternion", "order": "xyzw", "world": "enu", "body": "flu", "columns": [f"quaternion.{a}" for a in "xyzw"]}},
     }
     if images:
-        spec["frames"] = {"source": "bag", "topic": "/camera/image/compressed", "time": stamp}
+        spec["frames"] = {"source": "bag", "topic": image_topic, "time": stamp}
     return spec
 
 

@@ -38,7 +38,8 @@ def test_ecef_geodetic_round_trip(lat: float, lon: float, h: float) -> None:
     assert abs(back[0] - lat) < 1e-9 and abs(back[2] - h) < 1e-6
     if abs(lat) < 90.0 - 1e-9:  # longitude is undefined at the poles
         assert abs((back[1] - lon + 180.0) % 360.0 - 180.0) < 1e-9
-    assert _ecef_distance(back, np.array([lat, lon, h])) < 1e-6
+    # pymap3d's ecef2geodetic: a few nm below 10 km, up to ~1.4 um at 100 km (its closed form).
+    assert _ecef_distance(back, np.array([lat, lon, h])) < (1e-8 if h < 1e4 else 1e-5)
 
 
 @SETTINGS

@@ -84,7 +84,11 @@ def test_rosbag_round_trip(original, tmp_path, ros1):
     # Stamps in integer ns of Unix time: float64 seconds of 1.7e9 keep ~0.3 us.
     _assert_same(imported, flight, position_m=1e-6, angle_rad=1e-9, time_s=1e-6, rate_rel=1e-12)
     np.testing.assert_allclose(imported.frames.t, flight.frames.t[:5], atol=1e-6, rtol=0)
-    assert all((tmp_path / "flight" / name).is_file() for name in imported.frames.file)
+    import cv2
+
+    for k, name in enumerate(imported.frames.file):  # the images themselves, decoded back
+        image = cv2.imread(str(tmp_path / "flight" / name), cv2.IMREAD_GRAYSCALE)
+        assert image.shape == (48, 64) and (image == 10 * k % 255).all()
     assert [f.rows for f in report.files] == [len(flight.master), len(flight.imu), len(flight.ahrs), 5]
 
 
