@@ -45,29 +45,36 @@ def test_bird_attitude_from_the_marker_pair_matches_the_truth(offset_flight):
     assert len(frames) > 300 and np.median(error) < 5.0, np.median(error)
 
 
-def test_sync_finds_the_offset_within_one_frame_and_writes_the_aligned_flight(offset_flight, tmp_path):
-    folder, simulation = offset_flight
+@pytest.fixture(scope="module")
+def aligned(offset_flight, tmp_path_factory):
+    """The CLI's aligned flight, and the input's files as they were before."""
+    folder, _ = offset_flight
     before = {p.name: p.read_bytes() for p in folder.iterdir() if p.is_file()}
-    result = CliRunner().invoke(app, ["sync", str(folder), "--out", str(tmp_path / "aligned")])
+    out = tmp_path_factory.mktemp("aligned") / "flight"
+    result = CliRunner().invoke(app, ["sync", str(folder), "--out", str(out)])
     assert result.exit_code == 0, result.output
-    aligned = yaml.safe_load((tmp_path / "aligned" / "flight.yaml").read_text())
+    return out, before
+
+
+def test_sync_finds_the_offset_within_one_frame_and_writes_the_aligned_flight(offset_flight, aligned):
+    folder, simulation = offset_flight
+    out, before = aligned
+    document = yaml.safe_load((out / "flight.yaml").read_text())
     truth = simulation.hidden.time_offset
-    found = aligned["camera"]["time_offset"]
+    found = document["camera"]["time_offset"]
     assert abs(found - truth) < 1.0 / 30.0, (found, truth)
-    assert aligned["metadata"]["sync"]["confident"] and abs(found - truth) < 5 * aligned["metadata"]["sync"]["std"] + 1e-3
+    assert document["metadata"]["sync"]["confident"] and abs(found - truth) < 5 * document["metadata"]["sync"]["std"] + 1e-3
     for name in ("frames.csv", "conics.csv", "truth_conics.csv"):
-        old, new = pd.read_csv(folder / name), pd.read_csv(tmp_path / "aligned" / name)
+        old, new = pd.read_csv(folder / name), pd.read_csv(out / name)
         np.testing.assert_allclose(new.t - old.t, found, atol=1e-12)
         assert new.drop(columns="t").equals(old.drop(columns="t"))
     for name in ("master.csv", "imu.csv", "ahrs.csv", "truth.csv"):
-        assert (tmp_path / "aligned" / name).read_bytes() == before[name]
+        assert (out / name).read_bytes() == before[name]
     assert {p.name: p.read_bytes() for p in folder.iterdir() if p.is_file()} == before  # input untouched
 
 
-def test_the_aligned_flight_needs_no_further_offset(offset_flight, tmp_path):
-    folder, _ = offset_flight
-    CliRunner().invoke(app, ["sync", str(folder), "--out", str(tmp_path / "aligned")])
-    again = estimate_time_offset(load_flight(tmp_path / "aligned"))
+def test_the_aligned_flight_needs_no_further_offset(aligned):
+    again = estimate_time_offset(load_flight(aligned[0]))
     assert abs(again.offset) < 1.0 / 30.0 / 4.0, again
 
 
