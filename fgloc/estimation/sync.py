@@ -62,8 +62,9 @@ class SyncResult:
 
 
 def camera_attitudes(flight: Flight) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Frame numbers, frame times and ``R_CL`` (N, 3, 3) of every frame in which both of the first
-    two markers' outer rings were measured (the solution pair whose normals agree best)."""
+    """Frame numbers, exposure times (the frame time moved to the markers' rows under the rolling
+    shutter) and ``R_CL`` (N, 3, 3) of every frame in which both of the first two markers' outer
+    rings were measured (the solution pair whose normals agree best)."""
     if flight.conics is None or len(flight.config.markers) < 2:
         raise EstimationError("clock sync needs conics.csv and two markers in flight.yaml")
     first, second = flight.config.markers[:2]
@@ -81,7 +82,7 @@ def camera_attitudes(flight: Flight) -> tuple[np.ndarray, np.ndarray, np.ndarray
         raise EstimationError("no frame has both markers' outer rings: nothing to align the clocks with")
     baseline_L = np.asarray(second.t_LF, float) - np.asarray(first.t_LF, float)
     E = _frame(np.array([0.0, 0.0, 1.0]), baseline_L)
-    frames, times, R_CL = [], [], []
+    frames, times, R_CL, centres = [], [], [], []
     for f in common:
         c1, n1, t = poses[first.id][f]
         c2, n2, _ = poses[second.id][f]
@@ -90,7 +91,12 @@ def camera_attitudes(flight: Flight) -> tuple[np.ndarray, np.ndarray, np.ndarray
         R_CL.append(_frame(normal, c2[j] - c1[i]) @ E.T)  # circle normals point toward the camera, as +z_L does
         frames.append(f)
         times.append(t)
-    return np.array(frames), np.array(times), np.array(R_CL)
+        centres.append(0.5 * (c1[i] + c2[j]))
+    # Rolling shutter: the markers were exposed when their rows were read, not at the centre row.
+    camera = flight.config.camera
+    rows = camera.model.project(np.array(centres), distorted=True)[:, 1]
+    times = np.array(times) + camera.readout * (rows / (camera.model.height - 1) - 0.5)
+    return np.array(frames), times, np.array(R_CL)
 
 
 def _frame(z: np.ndarray, x: np.ndarray) -> np.ndarray:
