@@ -516,6 +516,42 @@ def campaign_machinery() -> list[str]:
              "yes" if r["resumed_same_table"] else "**no**"]]
     out += table(["run", "wall s", "CPU s of the runs", "load before", "worker killed", "same table"], rows)
     out += ["", f"Speed-up with 2 workers: {r['speedup']:.2f}."]
+def clock_alignment() -> list[str]:
+    if not (RESULTS / "sync.json").is_file():
+        return []
+    r = load("sync.json")
+    s = r["summary"]
+    out = section("Clock alignment", f".venv/bin/python benchmarks/bench_sync.py --scenario {r['scenario']} --duration {r['duration_s']:g}",
+                  {"sync.json": r["provenance"]})
+    low, high = r["offset_range_s"]
+    out += [f"`fgloc sync` (`fgloc.estimation.sync`) on simulated {r['scenario']} flights of {r['duration_s']:g} s (conic level) whose camera "
+            f"clock is off by {low:g}-{high:g} s (random sign), unknown to fgloc; search window +-{r['options']['max_offset']:g} s, lag "
+            f"{r['options']['lag']:g} s. z: error over the reported standard error.", ""]
+    rows = [[str(x["seed"]), f(x["true_offset_s"], 4), f(x["offset_s"], 4), f(1e3 * x["error_s"], 2), f(1e3 * x["std_s"], 2), f(x["z"], 2),
+             f(x["contrast"], 3), "yes" if x["within_frame"] else "**no**", "yes" if x["confident"] else "no", f(x["wall_s"], 1)] for x in r["rows"]]
+    out += table(["seed", "true offset (s)", "found (s)", "error (ms)", "std (ms)", "z", "contrast", "within a frame", "confident", "wall (s)"], rows)
+    out += ["", f"Within one frame period ({1e3 * r['rows'][0]['frame_period_s']:.1f} ms) in {s['within_frame']} of {s['seeds']} seeds; largest "
+            f"|error| {1e3 * s['max_abs_error_s']:.2f} ms; RMS z {s['rms_z']:.2f} (1 if the standard error were exact), |z| < 2 in "
+            f"{100 * s['share_abs_z_below_2']:.0f} % of the seeds."]
+    return out
+
+
+def calibration() -> list[str]:
+    if not (RESULTS / "calibration.json").is_file():
+        return []
+    r = load("calibration.json")
+    out = section("Camera calibration", f".venv/bin/python benchmarks/bench_calibration.py --width {r['width']} --height {r['height']} --views {r['views']}",
+                  {"calibration.json": r["provenance"]})
+    out += [f"`vision.calibration` on {r['board']} boards rendered by `fgloc.sim.boards` with known intrinsics ({r['width']}x{r['height']} px; "
+            f"pinhole: 90 deg, k1 = -0.25; fisheye: 118 deg equidistant), {r['views']} views spread over the image plus one taken after a "
+            f"15 % zoom change (the outlier), Gaussian blur {r['blur_px']:g} px, noise {r['noise_grey']:g} grey levels. Intrinsics error: the "
+            "largest of fx, fy, cx, cy against the truth, in % of the focal length; projection: the largest distance between the true and "
+            "the calibrated camera's image of the same ray over the central 80 % of the image.", ""]
+    rows = [[x["model"], str(x["seed"]), f"{x['views_found']} / {x['views_rendered']}", str(x["views_kept"]),
+             "yes" if x["outlier_rejected"] else "**no**", f(x["rms_px"], 3), f(x["max_error_percent_of_f"], 3),
+             f(x["projection_error_central80_px"], 3), f(x["fit_wall_s"], 1)] for x in r["rows"]]
+    out += table(["model", "seed", "boards found", "views kept", "outlier rejected", "RMS (px)", "max intrinsics error (% of f)",
+                  "projection error (px)", "fit wall (s)"], rows)
     return out
 
 
@@ -529,7 +565,7 @@ def render_doc() -> str:
              "Conic level means the simulator's conics (noisy edge points refitted); video means rendered frames through the vision pipeline. "
              "How the figures evolved is in CHANGELOG.md."]
     for part in (simulator, renderer, ukf_accuracy, ukf_bound, manifold_vs_vector, smoothers, seeds, lag_study, campaign_study,
-                 campaign_machinery, compare, ellipse, tracking, faults):
+                 campaign_machinery, compare, ellipse, tracking, faults, clock_alignment, calibration):
         lines += part()
     return "\n".join(lines) + "\n"
 

@@ -549,3 +549,115 @@ def evaluate_command(
         gaps = metrics.outages(fix_times, 0.5, start=float(estimate.t[0]), end=float(estimate.t[-1])) if len(fix_times) else []
         path = plot_position_errors(estimate, flight.truth, out / "errors.png", gaps, title=str(out))
         console.print(f"wrote {path}")
+
+
+# --- import (fgloc.importers) --------------------------------------------------------------------
+@app.command("import")
+@friendly_errors
+def import_command(
+    spec: Path = typer.Argument(..., help="Import spec YAML (docs/real-flights.md): which raw file holds what, units, conventions, time bases."),
+    out: Path = typer.Option(..., help="Output flight directory (must be empty unless --force)."),
+    force: bool = typer.Option(False, help="Replace an earlier flight directory written by fgloc."),
+) -> None:
+    """Convert raw logs (CSV exports, ROS bags, PX4 ULog, MP4 chapters) into a flight directory."""
+    from rich.table import Table
+
+    from fgloc.app.outputs import check_output
+    from fgloc.base.atomic import OutputKind
+    from fgloc.importers.build import run_import
+    from fgloc.importers.spec import load_spec
+
+    parsed = load_spec(spec)
+    inputs = [spec, *(path for source in parsed.sources.values() for path in source.files)]
+    check_output(out, OutputKind.FLIGHT, inputs, force)
+    report = run_import(spec, out, force=force)
+    table = Table("file", "from", "rows", "start (s)", "end (s)", "repeated stamps dropped", "converted")
+    for f in report.files:
+        table.add_row(f.name, f.source, str(f.rows), f"{f.start:.3f}", f"{f.end:.3f}", str(f.duplicates), f.conversions)
+    Console().print(table)
+    o = report.origin
+    console.print(f"wrote {out} (validated): origin {o.latitude:.7f} {o.longitude:.7f} {o.height:.2f} m, t = 0 at GPS {report.time_zero_gps:.3f} s")
+
+
+# --- sync (fgloc.estimation.sync, fgloc.app.sync) ---------------------------------------------------
+@app.command("sync")
+@friendly_errors
+def sync_command(
+    directory: Path = typer.Argument(..., help="Flight directory with conics.csv (run `fgloc vision` first on video)."),
+    out: Path = typer.Option(..., help="Output flight directory: the flight with frame and conic times aligned."),
+    max_offset: float = typer.Option(3.0, help="Search window (s, either sign) for the camera clock's offset."),
+    lag: float = typer.Option(0.3, help="Time between the frames whose rotations are compared (s)."),
+    force: bool = typer.Option(False, help="Replace an earlier flight directory written by fgloc."),
+) -> None:
+    """Estimate the camera-to-IMU clock offset from the bird's rotation (vision against gyro) and
+    write the aligned flight (frames.csv, conics.csv and camera.time_offset shifted)."""
+    from fgloc.app.outputs import check_output
+    from fgloc.app.sync import run_sync
+    from fgloc.base.atomic import OutputKind
+    from fgloc.estimation.sync import SyncOptions
+
+    check_output(out, OutputKind.FLIGHT, [directory], force)
+    result = run_sync(directory, out, SyncOptions(max_offset=max_offset, lag=lag), force)
+    Console().print(
+        f"camera clock offset {result.offset:+.4f} s +- {result.std * 1e3:.2f} ms (frame period {result.frame_period * 1e3:.1f} ms), "
+        f"contrast {result.contrast:.3f}, halves {result.halves[0]:+.4f} / {result.halves[1]:+.4f} s, {result.pairs} frame pairs"
+    )
+    console.print(f"wrote {out}: frame and conic times + {result.offset:+.4f} s, camera.time_offset updated")
+    if not result.confident:
+        console.print("[bold yellow]warning:[/] the offset is not well determined (see docs/real-flights.md, 'Clock alignment'); check it before use")
+        raise typer.Exit(code=EXIT_SUSPECT)
+
+
+# --- calibrate-camera (vision.calibration, fgloc.importers.kalibr) -----------------------------------
+@app.command("calibrate-camera")
+@friendly_errors
+def calibrate_camera_command(
+    source: Path = typer.Argument(..., help="Folder of board images, a video of the board, or a Kalibr camchain YAML."),
+    out: Path = typer.Option(..., help="camera.yaml to write (flight.yaml's camera section, plus the calibration's evidence)."),
+    board: str = typer.Option("chessboard:9x6:0.03", help="KIND:COLUMNSxROWS:SPACING (chessboard inner corners, circles, acircles; m)."),
+    model: str = typer.Option("pinhole", help="Lens model: pinhole (OpenCV k1 k2 p1 p2 k3) or fisheye (equidistant k1..k4)."),
+    step: int = typer.Option(1, help="Use every STEP-th frame of a video (or image of a folder)."),
+    fps: float = typer.Option(30.0, help="Frame rate written to the camera section (Hz)."),
+    readout: float = typer.Option(0.0, help="Rolling-shutter readout, first to last row (s)."),
+    kalibr_camera: str = typer.Option("cam0", help="Camchain import: which camera."),
+    imu_body: str = typer.Option("flu", help="Camchain import: the IMU's axes (flu, frd, rfu)."),
+) -> None:
+    """Calibrate the camera from board views (outlier views rejected, RMS per view, coverage plot
+    beside OUT) or import a Kalibr camchain; writes camera.yaml for `fgloc import`."""
+    import yaml
+
+    from fgloc.base.atomic import atomic_write_text
+    from fgloc.base.errors import CalibrationError
+    from fgloc.base.geometry.camera import LensModel
+
+    if source.suffix.lower() in (".yaml", ".yml"):
+        from fgloc.importers.conventions import BodyFrame
+        from fgloc.importers.kalibr import read_camchain
+
+        try:
+            body = BodyFrame(imu_body)
+        except ValueError:
+            raise CalibrationError(f"--imu-body {imu_body!r} is not one of {[b.value for b in BodyFrame]}") from None
+        document = read_camchain(source, kalibr_camera, body, fps)
+        atomic_write_text(out, yaml.safe_dump(document, sort_keys=False))
+        console.print(f"wrote {out} from the Kalibr camchain {source} ({kalibr_camera})")
+        return
+    from rich.table import Table
+
+    from vision.calibration import calibrate_source, camera_document, coverage_plot, parse_board
+
+    try:
+        lens = LensModel(model)
+    except ValueError:
+        raise CalibrationError(f"--model {model!r} is not one of {[m.value for m in LensModel]}") from None
+    result = calibrate_source(source, parse_board(board), lens, step)
+    atomic_write_text(out, yaml.safe_dump(camera_document(result, fps, readout), sort_keys=False))
+    plot = out.with_name(out.stem + "_coverage.png")
+    coverage_plot(result, plot)
+    table = Table("view", "RMS (px)", "kept")
+    for view in result.views:
+        table.add_row(view.name, f"{view.rms:.3f}", "yes" if view.kept else "[red]rejected[/]")
+    Console().print(table)
+    K = result.K
+    console.print(f"wrote {out} and {plot}: {lens.value}, fx {K[0, 0]:.2f} fy {K[1, 1]:.2f} cx {K[0, 2]:.2f} cy {K[1, 2]:.2f} px, "
+                  f"RMS {result.rms:.3f} px over {sum(v.kept for v in result.views)} of {len(result.views)} views")
