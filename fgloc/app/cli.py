@@ -459,12 +459,20 @@ def warn_heading(alignment) -> None:
 @friendly_errors
 def evaluate_command(
     out: Path = typer.Argument(..., help="Folder with estimate.csv (from fgloc filter or fgloc smooth)."),
-    truth: Path = typer.Option(..., "--truth", help="Flight directory with truth.csv."),
+    truth: Path | None = typer.Option(None, "--truth", help="Flight directory with truth.csv."),
     plot: bool = typer.Option(False, "--plot", help="Also write OUT/errors.png (E/N/U error, vision outages shaded)."),
     settle: float = typer.Option(30.0, "--settle", help="Seconds after the start before parameter errors count (s)."),
+    reference: Path | None = typer.Option(None, "--reference", help="A reference trajectory (TUM file, or CSV in the flight format) instead of a truth."),
+    t_max_diff: float = typer.Option(0.01, "--t-max-diff", help="--reference: largest time difference of a pose pair (s), as evo."),
+    t_offset: float = typer.Option(0.0, "--t-offset", help="--reference: added to the estimate's times before pairing (s)."),
+    association: str = typer.Option("nearest", "--association", help="--reference: nearest (pair closest poses) or interpolate (resample the denser)."),
+    align: str = typer.Option("none", "--align", help="--reference: none, se3 (evo -a) or sim3 (with scale, evo -as)."),
+    n_to_align: int | None = typer.Option(None, "--n-to-align", help="--reference: align on the first N pairs (default all)."),
+    json_out: Path | None = typer.Option(None, "--json", help="Also write the results to this JSON file."),
 ) -> None:
     """Print the paper's accuracy table (ME, SD per E/N/U), RMSE, 3D error, NEES with its 95 % band and
-    the parameter errors (rope length, dt, t_F) of an estimate against the simulated truth."""
+    the parameter errors (rope length, dt, t_F) of an estimate against the simulated truth; or, with
+    --reference, evo's absolute pose error against a reference trajectory."""
     import json
 
     import numpy as np
@@ -473,10 +481,18 @@ def evaluate_command(
     from evaluation import metrics
     from evaluation.plots import plot_position_errors
     from evaluation.tables import summarize
+    from fgloc.base.atomic import atomic_write_text
     from fgloc.base.errors import FlightFormatError
     from fgloc.base.flight import ESTIMATE_CSV, TRUTH_CSV, load_flight, read_trajectory
 
     estimate = read_trajectory(out / ESTIMATE_CSV)
+    if reference is not None:
+        from fgloc.app.reference import evaluate_reference
+
+        evaluate_reference(out / ESTIMATE_CSV, estimate, reference, t_max_diff, t_offset, association, align, n_to_align, json_out, console)
+        return
+    if truth is None:
+        raise FlightFormatError("give --truth FLIGHT (a simulated flight) or --reference FILE (a reference trajectory)")
     flight = load_flight(truth)
     if flight.truth is None:
         raise FlightFormatError("no truth.csv: evaluation needs a simulated flight", file=str(truth / TRUTH_CSV))
@@ -505,6 +521,15 @@ def evaluate_command(
     for name, value in s.final.items():
         params.add_row(name, f"{value:+.4f}", f"{s.settled_max.get(name, float('nan')):.4f}")
     console.print(params)
+    if json_out is not None:
+        data = {"estimate": str(out / ESTIMATE_CSV), "truth": str(truth / TRUTH_CSV), "duration": s.duration,
+                "me": s.me.tolist(), "sd": s.sd.tolist(), "rmse": s.rmse.tolist(), "bias": s.bias.tolist(), "rmse_3d": s.rmse_3d,
+                "mean_3d": s.mean_3d, "max_3d": s.max_3d, "rotation_deg": s.rotation_deg, "nees": s.nees, "nees_band": list(s.nees_band),
+                "nees_samples": s.nees_samples, "final": s.final, "settled_max": s.settled_max, "settle": settle}
+        from evaluation.comparison import jsonable
+
+        atomic_write_text(json_out, json.dumps(jsonable(data), indent=1) + "\n")
+        console.print(f"wrote {json_out}")
     if plot:
         fix_times = np.asarray(flight.conics.t if flight.conics is not None else [])
         info = out / "filter.json"
@@ -513,3 +538,42 @@ def evaluate_command(
         gaps = metrics.outages(fix_times, 0.5, start=float(estimate.t[0]), end=float(estimate.t[-1])) if len(fix_times) else []
         path = plot_position_errors(estimate, flight.truth, out / "errors.png", gaps, title=str(out))
         console.print(f"wrote {path}")
+
+
+# --- export (fgloc.app.export) ------------------------------------------------------------------
+@app.command("export")
+@friendly_errors
+def export_command(
+    run: Path = typer.Argument(..., help="Folder with estimate.csv, a comparison folder (with --method) or a trajectory CSV."),
+    format: str = typer.Option(..., "--format", help="tum, kitti, csv, geodetic, geojson or kml."),
+    out: Path = typer.Option(..., "--out", help="Output file (written atomically)."),
+    at: Path | None = typer.Option(None, "--at", help="CSV with a column t: the estimate at these times (e.g. the magnetometer's)."),
+    flight: Path | None = typer.Option(None, "--flight", help="Flight directory: flight.yaml's origin, vision outages for --at."),
+    method: str | None = typer.Option(None, "--method", help="Which estimate of a comparison folder (ukf, fixed-lag, batch)."),
+    lever_arm: str | None = typer.Option(None, "--lever-arm", help="The sensor's position on the bird, x,y,z in L (m)."),
+    point_interval: float = typer.Option(1.0, "--point-interval", help="GeoJSON/KML: seconds between points with sigmas."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing --out file."),
+) -> None:
+    """Write an estimate as TUM or KITTI (evo), CSV, geodetic CSV, GeoJSON or KML; with --at at
+    arbitrary times (interpolated with the bird's motion, sigmas interpolated, samples flagged)."""
+    from fgloc.app.export import ExportRequest, export
+    from fgloc.base.errors import FlightFormatError
+    from fgloc.base.flight.exchange import ExportFormat
+
+    try:
+        chosen = ExportFormat(format)
+    except ValueError as error:
+        raise FlightFormatError(f"--format {format!r}: use one of {[f.value for f in ExportFormat]}") from error
+    arm = None
+    if lever_arm is not None:
+        try:
+            arm = tuple(float(v) for v in lever_arm.split(","))
+        except ValueError:
+            arm = ()
+        if len(arm) != 3:
+            raise FlightFormatError(f"--lever-arm {lever_arm!r}: give three numbers x,y,z in metres")
+    result = export(ExportRequest(run, chosen, out, at, flight, method, arm, point_interval, force))
+    counts = "" if result.counts is None else " (" + ", ".join(f"{v} {k}" for k, v in result.counts.items() if v) + ")"
+    console.print(f"wrote {result.out}: {result.rows} rows, {chosen.value}, from {result.source}{counts}")
+    for note in result.notes:
+        console.print(f"[bold yellow]note:[/] {note}")

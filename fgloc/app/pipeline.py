@@ -197,6 +197,13 @@ def _bound(flight: Flight, measurement: str, smoother_options, report: Progress)
     return bound, None, time.perf_counter() - start
 
 
+def vision_outages(flight: Flight) -> list[tuple[float, float]]:
+    """The flight's vision outages (s): gaps of more than :data:`OUTAGE_FRAMES` frame periods
+    without a conic, from the flight's start to its end."""
+    vision_times = np.unique(flight.conics.t) if flight.conics is not None and len(flight.conics) else np.array([])
+    return find_outages(vision_times, OUTAGE_FRAMES / flight.config.camera.fps, flight.start, flight.end)
+
+
 def _check_out(out: Path, flight_directory: Path, force: bool) -> None:
     """A previous comparison is replaced without ``force``; anything else as every command's ``--out``
     (:func:`fgloc.app.outputs.check_output`: never the flight, never what fgloc did not write)."""
@@ -290,9 +297,7 @@ def compare(
                     evaluations[run.name] = evaluate_method(run, truth, crb)
                 except ValueError as error:
                     notes.append(f"{run.name} could not be evaluated: {error}")
-    fps = flight.config.camera.fps
-    vision_times = np.unique(flight.conics.t) if flight.conics is not None and len(flight.conics) else np.array([])
-    gaps = find_outages(vision_times, OUTAGE_FRAMES / fps, flight.start, flight.end)
+    gaps = vision_outages(flight)
     uav = resample_for_plots(Trajectory(flight.master.t, flight.master.position, flight.master.quaternion))
     comparison = Comparison(
         flight=str(directory),

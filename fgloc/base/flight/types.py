@@ -18,6 +18,7 @@ from scipy.spatial.transform import Rotation, RotationSpline, Slerp
 from fgloc.base.gauss_markov import correlated_sample_factor
 from fgloc.base.geometry.camera import PinholeCamera
 from fgloc.base.geometry.frames import GeodeticOrigin
+from fgloc.base.geometry.interpolation import hermite_positions, hermite_rotations
 from fgloc.base.geometry.so3 import wxyz_to_xyzw, xyzw_to_wxyz
 
 SCHEMA_VERSION = 1
@@ -295,6 +296,16 @@ class ConicSeries:
         )
 
 
+class Interpolation(str, Enum):
+    """How :meth:`Trajectory.at` fills the time between samples: ``LINEAR`` (positions, columns and
+    sigmas linear, slerp; what the metrics compare a dense truth with) or ``MOTION`` (positions on
+    the cubic of the samples and their velocities, rotations on the cubic of the angular rates,
+    variances linear: the estimate between an estimator's samples, e.g. at a magnetometer's)."""
+
+    LINEAR = "linear"
+    MOTION = "motion"
+
+
 @dataclass
 class Trajectory:
     """The shared currency of estimates and truth: the bird's pose over time plus named scalar
@@ -311,18 +322,27 @@ class Trajectory:
     def __len__(self) -> int:
         return len(self.t)
 
-    def at(self, t: np.ndarray) -> "Trajectory":
+    def at(self, t: np.ndarray, interpolation: Interpolation = Interpolation.LINEAR) -> "Trajectory":
         """The trajectory resampled at times ``t`` (s; clamped to its span): linear in position,
-        velocity, columns and std, slerp in rotation."""
+        velocity, columns and std, slerp in rotation; with :attr:`Interpolation.MOTION` cubic in
+        position and rotation and linear in variance (never below the smaller neighbour's sigma)."""
         t = np.clip(np.asarray(t, dtype=float), self.t[0], self.t[-1])
         lin = lambda values: np.interp(t, self.t, values)  # noqa: E731
+        velocity = None if self.velocity is None else np.column_stack([lin(self.velocity[:, k]) for k in range(3)])
+        columns = {name: lin(values) for name, values in self.columns.items()}
+        if Interpolation(interpolation) is Interpolation.MOTION:
+            return Trajectory(
+                t=t, position=hermite_positions(self.t, self.position, self.velocity, t),
+                quaternion=hermite_rotations(self.t, self.quaternion, t), velocity=velocity, columns=columns,
+                std={name: np.sqrt(lin(values * values)) for name, values in self.std.items()},
+            )
         slerp = Slerp(self.t, Rotation.from_quat(wxyz_to_xyzw(self.quaternion)))
         return Trajectory(
             t=t,
             position=np.column_stack([lin(self.position[:, k]) for k in range(3)]),
             quaternion=xyzw_to_wxyz(slerp(t).as_quat()),
-            velocity=None if self.velocity is None else np.column_stack([lin(self.velocity[:, k]) for k in range(3)]),
-            columns={name: lin(values) for name, values in self.columns.items()},
+            velocity=velocity,
+            columns=columns,
             std={name: lin(values) for name, values in self.std.items()},
         )
 
