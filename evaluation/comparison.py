@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from evaluation import metrics
+from evaluation.health import FixConsistency, InnovationSeries
 from fgloc.base.flight import POSITION_COLUMNS, Trajectory
 
 AXES = metrics.AXES
@@ -48,6 +49,7 @@ class MethodRun:
     diagnostics: dict[str, Any] = field(default_factory=dict)
     position_covariance: np.ndarray | None = None
     cpu_time: float | None = None
+    innovations: InnovationSeries | None = None  # a filter's per-update NIS records
 
     @property
     def ok(self) -> bool:
@@ -290,7 +292,10 @@ class Comparison:
     their ``evaluations`` (by run name; empty without truth); ``truth`` (the truth resampled for
     the plots, or None); ``uav_t``/``uav_position`` the UAV's GNSS/INS path (s, m); ``bound`` the
     Cramer-Rao bound (std columns) or ``bound_error`` why there is none; ``outages`` vision gaps
-    (s); ``vision`` run statistics of the video pipeline when it ran; ``notes`` free text."""
+    (s); ``vision`` run statistics of the video pipeline when it ran; ``notes`` free text;
+    ``attach_position`` the rope's attach point under the UAV at ``uav_t`` (m); ``fix_consistency``
+    the fixes' two-ring disagreement; ``visibility`` per camera frame time ``t`` whether each
+    marker's ring (``m<id>_<ring>``) has a conic."""
 
     flight: str
     duration: float
@@ -308,6 +313,14 @@ class Comparison:
     vision: dict[str, Any] | None = None
     notes: list[str] = field(default_factory=list)
     created: str = ""
+    attach_position: np.ndarray | None = None
+    fix_consistency: FixConsistency | None = None
+    visibility: dict[str, np.ndarray] | None = None
+
+    @property
+    def has_truth(self) -> bool:
+        """Whether the flight has a truth (then the accuracy sections are added)."""
+        return self.truth is not None
 
     def run(self, name: str) -> MethodRun:
         """The run called ``name`` (KeyError if absent)."""
@@ -329,6 +342,9 @@ ERRORS_CSV = "errors.csv"
 PLOT_TRUTH_CSV = "truth.csv"
 UAV_CSV = "uav.csv"
 BOUND_CSV = "bound.csv"
+INNOVATIONS_CSV = "innovations.csv"
+FIXES_CSV = "fix_consistency.csv"
+VISIBILITY_CSV = "visibility.csv"
 PLOT_RATE = 10.0  # Hz of the truth and UAV paths kept for the figures (metrics use the full truth)
 
 
@@ -377,9 +393,17 @@ def save_comparison(comparison: Comparison, directory: str | Path) -> None:
         evaluation = comparison.evaluations.get(run.name)
         if evaluation is not None and evaluation.errors is not None:
             atomic_write_csv(directory / run.name / ERRORS_CSV, pd.DataFrame(errors_table(evaluation.errors)))
+        if run.innovations is not None:
+            atomic_write_csv(directory / run.name / INNOVATIONS_CSV, pd.DataFrame(run.innovations.table()))
     if comparison.truth is not None:
         write_trajectory(directory / PLOT_TRUTH_CSV, comparison.truth)
+    if comparison.fix_consistency is not None:
+        atomic_write_csv(directory / FIXES_CSV, pd.DataFrame(comparison.fix_consistency.table()))
+    if comparison.visibility is not None:
+        atomic_write_csv(directory / VISIBILITY_CSV, pd.DataFrame({k: np.asarray(v, float) for k, v in comparison.visibility.items()}))
     uav = {"t": comparison.uav_t, **{a: comparison.uav_position[:, k] for k, a in enumerate(POSITION_COLUMNS)}}
+    if comparison.attach_position is not None:
+        uav.update({f"attach_{a}": comparison.attach_position[:, k] for k, a in enumerate(POSITION_COLUMNS)})
     atomic_write_csv(directory / UAV_CSV, pd.DataFrame(uav))
     if comparison.bound is not None:
         write_trajectory(directory / BOUND_CSV, comparison.bound)
@@ -425,14 +449,22 @@ def load_comparison(directory: str | Path) -> Comparison:
         estimate_path = directory / item["name"] / "estimate.csv"
         estimate = read_trajectory(estimate_path) if item.get("error") is None and estimate_path.is_file() else None
         cpu = item.get("cpu_time")
+        innovations_path = directory / item["name"] / INNOVATIONS_CSV
+        innovations = InnovationSeries.from_table(pd.read_csv(innovations_path)) if innovations_path.is_file() else None
         runs.append(MethodRun(item["name"], estimate, float(item["runtime"]), item.get("error"), item.get("diagnostics") or {},
-                              cpu_time=None if cpu is None else float(cpu)))
+                              cpu_time=None if cpu is None else float(cpu), innovations=innovations))
     evaluations = {}
     for name, data in summary["evaluations"].items():
         errors_path = directory / name / ERRORS_CSV
         errors = errors_from_table(pd.read_csv(errors_path)) if errors_path.is_file() else None
         evaluations[name] = evaluation_from_dict(data, errors)
     uav = pd.read_csv(directory / UAV_CSV)
+    attach_columns = [f"attach_{a}" for a in POSITION_COLUMNS]
+    fixes_path, visibility_path = directory / FIXES_CSV, directory / VISIBILITY_CSV
+    visibility = None
+    if visibility_path.is_file():
+        table = pd.read_csv(visibility_path)
+        visibility = {c: table[c].to_numpy(float) if c == "t" else table[c].to_numpy(float) > 0.5 for c in table.columns}
     truth_path, bound_path = directory / PLOT_TRUTH_CSV, directory / BOUND_CSV
     return Comparison(
         flight=summary["flight"],
@@ -451,4 +483,7 @@ def load_comparison(directory: str | Path) -> Comparison:
         vision=summary.get("vision"),
         notes=list(summary.get("notes", [])),
         created=summary.get("created", ""),
+        attach_position=uav[attach_columns].to_numpy(float) if all(c in uav.columns for c in attach_columns) else None,
+        fix_consistency=FixConsistency.from_table(pd.read_csv(fixes_path)) if fixes_path.is_file() else None,
+        visibility=visibility,
     )

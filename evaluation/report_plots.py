@@ -259,3 +259,180 @@ def plot_efficiency(comparison: Comparison) -> Figure:
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     fig.tight_layout()
     return fig
+
+
+# --------------------------------------------------------------------------------------------
+# Figures that need no truth (evaluation.health)
+
+KIND_COLORS = {"fiducial": "tab:blue", "rope": "tab:brown", "ahrs": "tab:olive", "conic": "tab:pink"}
+
+
+def plot_innovations(comparison: Comparison) -> Figure:
+    """Each filter's NIS over dof over time per measurement kind (log scale) with its gate and the
+    chi-square 95 % line, and the fixes' ring disagreement over 3; gated updates in red."""
+    from scipy.stats import chi2
+
+    from evaluation.health import UKF_GATE_PROBABILITY
+
+    panels = [(run.name, kind) for run in comparison.runs if run.innovations is not None for kind in run.innovations.kinds()]
+    fixes = comparison.fix_consistency
+    rows = len(panels) + (1 if fixes is not None else 0)
+    fig, axes = plt.subplots(max(rows, 1), 1, figsize=(11, 2.1 * max(rows, 1) + 0.8), sharex=True, squeeze=False)
+    for ax, (name, kind) in zip(axes[:, 0], panels):
+        series = comparison.run(name).innovations
+        mask = series.kind == kind
+        dof = int(series.dof[mask][0])
+        shade_outages(ax, comparison.outages, label=False)
+        ok = mask & series.accepted
+        ax.plot(series.t[ok], series.nis[ok] / dof, ".", ms=2, color=KIND_COLORS.get(kind, "0.3"), label=f"{kind} NIS / {dof}")
+        bad = mask & ~series.accepted
+        if bad.any():
+            ax.plot(series.t[bad], series.nis[bad] / dof, "x", ms=4, color="tab:red", label=f"gated ({int(bad.sum())})")
+        ax.axhline(1.0, color="black", lw=0.6, label="expected mean")
+        ax.axhline(chi2.ppf(0.95, dof) / dof, color="0.4", lw=0.8, ls="--", label="95 %")
+        ax.axhline(chi2.ppf(UKF_GATE_PROBABILITY, dof) / dof, color="tab:red", lw=0.8, ls=":", label="gate")
+        ax.set_yscale("log")
+        ax.set_ylabel(f"{name}: {kind}")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right", fontsize=7, ncol=5)
+    if fixes is not None:
+        ax = axes[len(panels), 0]
+        shade_outages(ax, comparison.outages, label=False)
+        for marker in np.unique(fixes.marker):
+            m = (fixes.marker == marker) & np.isfinite(fixes.agreement)
+            ax.plot(fixes.t[m], fixes.agreement[m] / 3.0, ".", ms=2, label=f"marker {marker}")
+        ax.axhline(1.0, color="black", lw=0.6)
+        ax.axhline(chi2.ppf(0.95, 3) / 3.0, color="0.4", lw=0.8, ls="--", label="95 %")
+        ax.set_yscale("log")
+        ax.set_ylabel("fix rings / 3")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right", fontsize=7, ncol=4)
+    axes[-1, 0].set_xlabel("t (s)")
+    fig.suptitle("Normalized innovations over their degrees of freedom (1 expected; dashed: 95 %; dotted red: the filter's gate)")
+    fig.tight_layout()
+    return fig
+
+
+def plot_gating(comparison: Comparison) -> Figure:
+    """Gated (rejected) updates per kind in 10 s bins for each filter, and the used ones as a line."""
+    from evaluation.health import gated_counts
+
+    runs = [run for run in comparison.runs if run.innovations is not None]
+    fig, axes = plt.subplots(max(len(runs), 1), 1, figsize=(11, 2.6 * max(len(runs), 1) + 0.6), squeeze=False)
+    start, end = 0.0, comparison.duration
+    if comparison.uav_t is not None and len(comparison.uav_t):
+        start, end = float(comparison.uav_t[0]), float(comparison.uav_t[-1])
+    for ax, run in zip(axes[:, 0], runs):
+        edges, counts = gated_counts(run.innovations, 10.0, start, end)
+        centres, width = 0.5 * (edges[1:] + edges[:-1]), edges[1] - edges[0]
+        bottom = np.zeros(len(centres))
+        for kind, values in counts.items():
+            ax.bar(centres, values, width * 0.9, bottom=bottom, color=KIND_COLORS.get(kind, "0.4"), label=f"{kind} gated ({int(values.sum())})")
+            bottom += values
+        used = np.histogram(run.innovations.t[run.innovations.accepted], edges)[0]
+        twin = ax.twinx()
+        twin.plot(centres, used, color="0.3", lw=1.0, marker=".", label="used")
+        twin.set_ylabel("used per 10 s")
+        shade_outages(ax, comparison.outages, label=False)
+        ax.set_ylabel(f"{run.name}: gated per 10 s")
+        ax.set_ylim(0, max(1.0, float(bottom.max()) * 1.3))
+        ax.legend(loc="upper left", fontsize=7)
+        ax.grid(alpha=0.3)
+    axes[-1, 0].set_xlabel("t (s)")
+    fig.suptitle("Gated and used measurements over time (red spans: no vision)")
+    fig.tight_layout()
+    return fig
+
+
+def plot_visibility(comparison: Comparison) -> Figure:
+    """One row per marker and ring: the camera frames in which it has a conic."""
+    table = comparison.visibility or {"t": np.zeros(0)}
+    names = [name for name in table if name != "t"]
+    fig, ax = plt.subplots(figsize=(11, 0.45 * max(len(names), 1) + 1.4))
+    t = np.asarray(table["t"], float)
+    period = float(np.median(np.diff(t))) if len(t) > 1 else 0.033
+    for row, name in enumerate(names):
+        seen = np.asarray(table[name], bool)
+        # Runs of consecutive frames as bars: a timeline that reads at any flight length.
+        change = np.flatnonzero(np.diff(np.concatenate([[0], seen.astype(int), [0]])))
+        spans = [(t[a], t[b - 1] - t[a] + period) for a, b in zip(change[::2], change[1::2])]
+        ax.broken_barh(spans, (row - 0.35, 0.7), color=COMPONENT_COLORS[row % 3] if "outer" in name else "0.45")
+        ax.text(t[-1] if len(t) else 0.0, row, f"  {100 * seen.mean():.0f} %" if len(seen) else "", va="center", fontsize=8)
+    ax.set_yticks(range(len(names)), [n.replace("m", "marker ", 1).replace("_", " ") for n in names])
+    shade_outages(ax, comparison.outages)
+    ax.set_xlabel("t (s)")
+    ax.set_title("Marker visibility: frames with a conic per marker and ring (share of frames at the right)")
+    ax.grid(axis="x", alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def plot_sigma(comparison: Comparison) -> Figure:
+    """Each estimator's one-sigma position uncertainty over time per axis (log scale)."""
+    fig, axes = plt.subplots(3, 1, figsize=(11, 7), sharex=True)
+    for k, (ax, axis) in enumerate(zip(axes, AXES)):
+        shade_outages(ax, comparison.outages, label=k == 0)
+        for run in _ok_runs(comparison):
+            if axis in run.estimate.std:
+                ax.plot(run.estimate.t, 100 * run.estimate.std[axis], color=method_color(run.name), lw=1.0, label=run.name)
+        ax.set_yscale("log")
+        ax.set_ylabel(f"σ {axis} (cm)")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(loc="upper right", fontsize=7, ncol=5)
+    axes[-1].set_xlabel("t (s)")
+    fig.suptitle("Position uncertainty (one sigma) of each estimator over time")
+    fig.tight_layout()
+    return fig
+
+
+def plot_differences(comparison: Comparison, reference: str = "batch") -> Figure:
+    """Each other estimator minus the reference (batch) in position per axis over time (cm)."""
+    from evaluation.health import difference
+
+    fig, axes = plt.subplots(3, 1, figsize=(11, 7), sharex=True)
+    base = next((run for run in _ok_runs(comparison) if run.name == reference), None)
+    for k, (ax, axis) in enumerate(zip(axes, AXES)):
+        shade_outages(ax, comparison.outages, label=k == 0)
+        if base is not None:
+            for run in _ok_runs(comparison):
+                if run.name == reference:
+                    continue
+                t, d = difference(run.estimate, base.estimate)
+                rms = 100 * float(np.sqrt(np.mean(d[:, k] ** 2))) if len(d) else float("nan")
+                ax.plot(t, 100 * d[:, k], color=method_color(run.name), lw=0.9, label=f"{run.name} - {reference} (RMS {rms:.1f} cm)")
+                if axis in base.estimate.std:
+                    sigma = 100 * np.interp(t, base.estimate.t, base.estimate.std[axis])
+                    ax.fill_between(t, -sigma, sigma, color=method_color(reference), alpha=0.15, lw=0)
+        ax.axhline(0.0, color="black", lw=0.5)
+        ax.set_ylabel(f"{axis} (cm)")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right", fontsize=7, ncol=3)
+    axes[-1].set_xlabel("t (s)")
+    fig.suptitle(f"Estimators against the {reference} (shaded: the {reference}'s ±1σ)")
+    fig.tight_layout()
+    return fig
+
+
+def plot_swing(comparison: Comparison) -> Figure:
+    """Swing angle of the rope from the vertical per estimator, and the heights of the bird and the
+    UAV above the origin of the local frame (flight.yaml)."""
+    from evaluation.health import swing_angle
+
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(11, 6), sharex=True)
+    shade_outages(top, comparison.outages)
+    shade_outages(bottom, comparison.outages, label=False)
+    for run in _ok_runs(comparison):
+        if comparison.attach_position is not None:
+            top.plot(run.estimate.t, np.degrees(swing_angle(run.estimate, comparison.uav_t, comparison.attach_position)),
+                     color=method_color(run.name), lw=0.9, label=run.name)
+        bottom.plot(run.estimate.t, run.estimate.position[:, 2], color=method_color(run.name), lw=0.9, label=f"bird ({run.name})")
+    bottom.plot(comparison.uav_t, comparison.uav_position[:, 2], color="0.5", lw=1.0, label="UAV (GNSS/INS)")
+    top.set_ylabel("swing angle (deg)")
+    bottom.set_ylabel("height above origin (m)")
+    bottom.set_xlabel("t (s)")
+    for ax in (top, bottom):
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right", fontsize=7, ncol=5)
+    fig.suptitle("Swing of the bird from the vertical under the attach point, and height profile")
+    fig.tight_layout()
+    return fig

@@ -77,10 +77,17 @@ def test_table_numbers_are_the_metrics(result, flight_dir: Path) -> None:
     np.testing.assert_allclose(batch.efficiency, batch.rmse / expected, rtol=1e-9)
 
 
+def page_text(page: str) -> str:
+    """The page without its inline scripts (plotly.js names URLs it never loads) and image data."""
+    return re.sub(r"data:image/png;base64,[A-Za-z0-9+/=]+", "", re.sub(r"<script[^>]*>.*?</script>", "", page, flags=re.S))
+
+
 def test_html_is_self_contained(result) -> None:
     page = (result.out / "report.html").read_text()
-    assert "http://" not in page and "https://" not in page
-    assert "<link" not in page and "<script" not in page and "url(" not in page
+    assert not re.search(r"<script[^>]*\ssrc=", page), "every script is inline"
+    text = page_text(page)
+    assert "http://" not in text and "https://" not in text
+    assert "<link" not in text and "url(" not in text
     sources = re.findall(r'<img[^>]*\ssrc="([^"]+)"', page)
     assert len(sources) == len(result.report.figures) >= 4
     for source in sources:
@@ -195,4 +202,5 @@ def test_compare_without_truth_reports_estimates_only(flight_dir: Path, tmp_path
     assert result.evaluations == {} and result.comparison.bound is None
     assert "truth" in result.comparison.bound_error
     assert (result.out / "ukf" / "estimate.csv").is_file() and not (result.out / "errors.png").exists()
-    assert "No truth.csv" in (result.out / "report.md").read_text()
+    for name in ("report.md", "report.html"):
+        assert "truth" not in page_text((result.out / name).read_text()).lower(), name

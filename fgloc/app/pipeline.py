@@ -34,6 +34,7 @@ from evaluation.comparison import (
     resample_for_plots,
     save_comparison,
 )
+from evaluation.health import FixConsistency, InnovationSeries
 from evaluation.metrics import outages as find_outages
 from evaluation.report import ReportPaths, write_report
 from fgloc.app.outputs import check_output
@@ -161,19 +162,21 @@ def run_method(flight: Flight, method: Method, measurement: str, filter_options=
             result = run_filter(flight, method.estimator, filter_options or FilterOptions(), progress=report)
             counts = {"used": result.used, "gated": result.gated, "forced": result.forced, "edge_noise_px": result.edge_noise_px}
             estimate, covariance, diagnostics = result.trajectory, result.position_covariance, counts
+            innovations = InnovationSeries.from_records(result.updates)
         else:
             from fgloc.estimation.smoothing import SmootherOptions, VisionFactor, run_smoother
 
             options = replace(smoother_options or SmootherOptions(), measurement=VisionFactor(measurement))
             result = run_smoother(flight, method.estimator, options, progress=report)
             estimate, covariance, diagnostics = result.trajectory, None, dict(result.diagnostics)
+            innovations = None
     except Exception as error:  # noqa: BLE001  one method's failure must not hide the others' results
         return MethodRun(method.value, None, time.perf_counter() - start, _error_text(error), cpu_time=time.process_time() - cpu_start)
     runtime, cpu_time = time.perf_counter() - start, time.process_time() - cpu_start
     estimate, dropped = _finite_std(estimate)
     if dropped:
         diagnostics["std_not_reported"] = dropped
-    return MethodRun(method.value, estimate, runtime, None, diagnostics, covariance, cpu_time)
+    return MethodRun(method.value, estimate, runtime, None, diagnostics, covariance, cpu_time, innovations)
 
 
 def _bound(flight: Flight, measurement: str, smoother_options, report: Progress) -> tuple[Trajectory | None, str | None, float | None]:
@@ -202,6 +205,45 @@ def vision_outages(flight: Flight) -> list[tuple[float, float]]:
     without a conic, from the flight's start to its end."""
     vision_times = np.unique(flight.conics.t) if flight.conics is not None and len(flight.conics) else np.array([])
     return find_outages(vision_times, OUTAGE_FRAMES / flight.config.camera.fps, flight.start, flight.end)
+
+
+def fix_consistency(flight: Flight, filter_options=None) -> FixConsistency | None:
+    """The two-ring disagreement of the fixes the UKF uses (its measurement options), or None when
+    the flight has no conics."""
+    from fgloc.estimation.measurements import CALIBRATED_FIXES, fiducial_fixes
+
+    if flight.conics is None or len(flight.conics) == 0:
+        return None
+    options = CALIBRATED_FIXES if filter_options is None else filter_options.measurements
+    try:
+        fixes = fiducial_fixes(flight, options)
+    except FglocError:  # the estimators have said what is wrong with these conics
+        return None
+    if not fixes:
+        return None
+    return FixConsistency(np.array([f.t for f in fixes]), np.array([f.marker for f in fixes]), np.array([f.ring_agreement for f in fixes]))
+
+
+def visibility(flight: Flight) -> dict[str, np.ndarray] | None:
+    """Per camera frame (``t``) whether each marker's outer and inner ring has a conic."""
+    if flight.frames is None or len(flight.frames) == 0:
+        return None
+    out: dict[str, np.ndarray] = {"t": np.asarray(flight.frames.t, float)}
+    index = {int(f): k for k, f in enumerate(flight.frames.frame)}
+    for marker in flight.config.marker_ids:
+        for ring in ("outer", "inner"):
+            seen = np.zeros(len(flight.frames), bool)
+            if flight.conics is not None and len(flight.conics):
+                rows = (flight.conics.marker == marker) & (flight.conics.ring.astype(str) == ring)
+                seen[[index[int(f)] for f in flight.conics.frame[rows] if int(f) in index]] = True
+            out[f"m{marker}_{ring}"] = seen
+    return out
+
+
+def attach_points(flight: Flight, t: np.ndarray) -> np.ndarray:
+    """The rope's attach point under the UAV (m, in G) at times ``t``: ``p_B + R_GB p_BA``."""
+    R, p = flight.master.interpolate(t)
+    return p + R @ flight.config.rope.p_BA
 
 
 def _check_out(out: Path, flight_directory: Path, force: bool) -> None:
@@ -316,6 +358,9 @@ def compare(
         vision=vision_stats,
         notes=notes,
         created=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        attach_position=attach_points(flight, uav.t),
+        fix_consistency=fix_consistency(flight, filter_options),
+        visibility=visibility(flight),
     )
     report("report", 0.0)
     with atomic_directory(out, OutputKind.REPORT, force=True) as temporary:

@@ -54,9 +54,10 @@ def samples_at(estimate: Trajectory, t: np.ndarray, outages: list[tuple[float, f
     the position becomes ``p_L + R_GL t_LM`` and its variance gains the attitude's share
     ``[R t]x P_theta [R t]x^T`` (diagonal, from std_roll/pitch/yaw in G) when the estimate has it."""
     t = np.asarray(t, dtype=float)
-    resampled = estimate.at(t, Interpolation.MOTION)
-    resampled.t = t.copy()
-    status = np.full(len(t), SampleStatus.OK.value, dtype=object)
+    pose = Trajectory(estimate.t, estimate.position, estimate.quaternion, estimate.velocity,
+                      std={name: estimate.std[name] for name in (*POSITION_COLUMNS, *ROTATION_STD_COLUMNS) if name in estimate.std})
+    resampled = pose.at(t, Interpolation.MOTION)  # the pose alone: the other columns are not exported
+    status = np.full(len(t), SampleStatus.OK.value, dtype=f"<U{max(len(s.value) for s in SampleStatus)}")
     for start, end in outages:
         status[(t > start) & (t < end)] = SampleStatus.VISION_OUTAGE.value
     outside = (t < estimate.t[0]) | (t > estimate.t[-1])

@@ -107,6 +107,7 @@ def _run_batch(graph: FlightGraph, initial: Trajectory | None, report: Progress)
     diagnostics = {"iterations": batch_report.iterations, "initial_error": batch_report.initial_error,
                    "final_error": batch_report.final_error, "converged": batch_report.converged,
                    "solver": batch_report.solver, "optimize_seconds": batch_report.seconds, **diagnostics_pre}
+    diagnostics["normalized_residuals"] = residual_statistics(graph, values)
     if options.marginals:
         marginal_start = time.perf_counter()
         try:
@@ -118,6 +119,35 @@ def _run_batch(graph: FlightGraph, initial: Trajectory | None, report: Progress)
         np.array([kf.t for kf in graph.keyframes]), list(range(len(graph))), values, graph.keys, covariances,
     )
     return SmootherResult(trajectory, 0.0, diagnostics)
+
+
+RESIDUAL_QUANTILE = 0.95  # the chi-square quantile whose exceedance share residual_statistics reports
+
+
+def residual_statistics(graph: FlightGraph, values: gtsam.Values) -> dict[str, dict]:
+    """Per measurement kind with a vectorized form, the whitened residuals at the solution: count,
+    dimension, mean ``|r|^2 / dim`` and the share above the chi-square 95 % quantile. Without a
+    truth, they say whether the measurements' stated sigmas fit what the solution left over (much
+    above 1: sigmas too small; post-fit residuals sit somewhat below 1 as the solution absorbs part
+    of the noise)."""
+    from scipy.stats import chi2
+
+    from fgloc.estimation.measurements.registry import smoother_measurements
+    from fgloc.estimation.smoothing.vectorized import gather
+
+    state = gather(graph, values)
+    out: dict[str, dict] = {}
+    for measurement in smoother_measurements(graph.options.measurement.kind):
+        if measurement.vectorized is None:
+            continue
+        residuals = [b.residual for b in measurement.vectorized(graph).blocks(state, with_jacobians=False) if len(b.residual)]
+        if not residuals:
+            continue
+        dim = residuals[0].shape[1]
+        squared = np.concatenate([np.sum(r**2, axis=1) for r in residuals if r.shape[1] == dim])
+        out[measurement.kind.value] = {"count": int(len(squared)), "dof": int(dim), "mean": float(np.mean(squared) / dim),
+                                       "above_95": float(np.mean(squared > chi2.ppf(RESIDUAL_QUANTILE, dim)))}
+    return out
 
 
 def flight_marginals(graph: FlightGraph, values: gtsam.Values) -> dict[int, np.ndarray]:

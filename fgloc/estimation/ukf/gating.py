@@ -45,10 +45,11 @@ class Tally:
         self.used = {k.value: 0 for k in kinds}
         self.gated = {k.value: 0 for k in kinds}
         self.forced = {k.value: 0 for k in kinds}
-        self.updates: list[tuple[float, str, float, bool]] = []
+        self.updates: list[tuple[float, str, float, bool, int]] = []
 
-    def record(self, t: float, stream: str, kind: MeasurementKind, nis: float, rejected: bool, accepted: bool) -> None:
-        """One measurement block's outcome: gated (rejected), used (part of an accepted update)."""
+    def record(self, t: float, stream: str, kind: MeasurementKind, nis: float, rejected: bool, accepted: bool, dof: int = 0) -> None:
+        """One measurement block's outcome: gated (rejected), used (part of an accepted update);
+        ``dof`` the block's dimension (the NIS's chi-square degrees of freedom)."""
         kind = kind.value
         if self.gate.record(stream, rejected):
             self.forced[kind] += 1
@@ -56,4 +57,4 @@ class Tally:
             self.gated[kind] += 1
         elif accepted:
             self.used[kind] += 1
-        self.updates.append((t, kind, nis, accepted and not rejected))
+        self.updates.append((t, kind, nis, accepted and not rejected, dof))

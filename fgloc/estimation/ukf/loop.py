@@ -84,8 +84,9 @@ def run_loop(flight: Flight, options: FilterOptions, method: FilterMethod, make_
                 continue
             update = UPDATES[action.step](flight, schedule, action.index, driver.vector(), options, gate)
             outcome = driver.update(update)
-            for stream, kind, nis, rejected in zip(update.streams, update.kinds, outcome.nis, outcome.rejected):
-                tally.record(t, stream, kind, nis, rejected, outcome.accepted)
+            dofs = [len(block) for block in update.blocks] if update.blocks is not None else [len(update.y)]
+            for stream, kind, nis, rejected, dof in zip(update.streams, update.kinds, outcome.nis, outcome.rejected, dofs):
+                tally.record(t, stream, kind, nis, rejected, outcome.accepted, dof)
         driver.check(t)
         if progress is not None and (e % report_every == 0 or e == n_epochs - 1):
             progress((e + 1) / n_epochs)

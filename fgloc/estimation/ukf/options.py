@@ -114,7 +114,7 @@ class FilterResult:
     """Output of :func:`run_filter`: the estimate (``Trajectory`` with std columns), per-stream counts
     of used and gated measurements, forced acceptances, wall-clock ``runtime`` [s], the full
     position covariance at each output sample (N, 3, 3) [m^2], numerical diagnostics, the edge noise
-    the fix covariances used [px], and per-update records ``(t, kind, nis, accepted)``."""
+    the fix covariances used [px], and per-update records ``(t, kind, nis, accepted, dof)``."""
 
     trajectory: Trajectory
     method: FilterMethod
@@ -125,6 +125,6 @@ class FilterResult:
     position_covariance: np.ndarray
     diagnostics: Diagnostics
     edge_noise_px: float
-    updates: list[tuple[float, str, float, bool]] = field(default_factory=list, repr=False)
+    updates: list[tuple[float, str, float, bool, int]] = field(default_factory=list, repr=False)
     heading_alignment: HeadingAlignment | None = None  # the AHRS heading against vision (and whether corrected)
     imu_gaps: np.ndarray | None = None  # (G, 2) start and end (s) of the IMU gaps bridged
