@@ -203,4 +203,5 @@ def test_compare_without_truth_reports_estimates_only(flight_dir: Path, tmp_path
     assert "truth" in result.comparison.bound_error
     assert (result.out / "ukf" / "estimate.csv").is_file() and not (result.out / "errors.png").exists()
     for name in ("report.md", "report.html"):
-        assert "truth" not in page_text((result.out / name).read_text()).lower(), name
+        text = page_text((result.out / name).read_text()).replace(str(flight), "")  # this test's own folder is named after truth
+        assert "truth" not in text.lower(), name

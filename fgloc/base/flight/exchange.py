@@ -57,8 +57,8 @@ class ExportFormat(str, Enum):
 
 def table_text(columns: dict[str, np.ndarray]) -> str:
     """CSV text of named columns: numbers with :data:`FLOAT_FORMAT` (NaN as an empty cell), text as
-    it is. Formatted column by column with ``str.format`` (three times pandas' ``to_csv`` speed
-    on the million rows of a magnetometer log)."""
+    it is. Formatted column by column with ``str.format``, which measured faster than pandas'
+    ``to_csv`` and numpy's ``savetxt`` on a magnetometer log's rows."""
     number = "{:.12g}".format
     cells = []
     for values in columns.values():
@@ -114,13 +114,17 @@ def csv_text(samples: SurveySamples | Trajectory) -> str:
     """The trajectory columns ``t,east,north,up,qw,qx,qy,qz``, the pose's ``std_<col>`` (east,
     north, up; roll, pitch, yaw where the estimate has them) and ``status``."""
     trajectory, status = _table(samples)
-    data: dict[str, np.ndarray] = {"t": trajectory.t}
-    data.update(dict(zip(POSITION_COLUMNS, trajectory.position.T)))
+    return table_text(_pose_columns(trajectory, status, dict(zip(POSITION_COLUMNS, trajectory.position.T))))
+
+
+def _pose_columns(trajectory: Trajectory, status: np.ndarray | None, position: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """``t``, the position columns given, the quaternion, the sigmas and the status."""
+    data: dict[str, np.ndarray] = {"t": trajectory.t, **position}
     data.update(dict(zip(QUATERNION_COLUMNS, trajectory.quaternion.T)))
     data.update({f"std_{name}": values for name, values in trajectory.std.items()})
     if status is not None:
         data["status"] = status
-    return table_text(data)
+    return data
 
 
 def _geodetic(trajectory: Trajectory, origin: GeodeticOrigin) -> np.ndarray:
@@ -133,14 +137,9 @@ def geodetic_text(samples: SurveySamples | Trajectory, origin: GeodeticOrigin) -
     trajectory, status = _table(samples)
     geodetic = _geodetic(trajectory, origin)
     fixed = lambda values, digits: ["" if not np.isfinite(v) else f"{v:.{digits}f}" for v in values.tolist()]  # noqa: E731
-    data: dict[str, np.ndarray] = {"t": trajectory.t}
-    data["latitude"], data["longitude"] = np.array(fixed(geodetic[:, 0], 10)), np.array(fixed(geodetic[:, 1], 10))
-    data["height"] = np.array(fixed(geodetic[:, 2], 4))
-    data.update(dict(zip(QUATERNION_COLUMNS, trajectory.quaternion.T)))
-    data.update({f"std_{name}": values for name, values in trajectory.std.items()})
-    if status is not None:
-        data["status"] = status
-    return table_text(data)
+    position = {"latitude": np.array(fixed(geodetic[:, 0], 10)), "longitude": np.array(fixed(geodetic[:, 1], 10)),
+                "height": np.array(fixed(geodetic[:, 2], 4))}
+    return table_text(_pose_columns(trajectory, status, position))
 
 
 def _points(trajectory: Trajectory, point_interval: float) -> np.ndarray:

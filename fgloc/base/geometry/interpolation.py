@@ -37,42 +37,57 @@ def _cubic_coefficients(start: np.ndarray, end: np.ndarray, slope0: np.ndarray, 
 
 
 @njit(cache=True, inline="always")
-def _locate(knots, t):
-    """Interval k and fraction s of a query (clamped to the knots); s is exactly 0 at a knot."""
+def _locate(knots, t, hint):
+    """Interval k and fraction s of a query (clamped to the knots); s is exactly 0 at a knot.
+    ``hint`` is the previous query's interval: sorted queries (a sensor log) walk forward from it
+    instead of searching."""
     n = len(knots)
     if t <= knots[0]:
         return 0, 0.0
     if t >= knots[n - 1]:
         return n - 2, 1.0
-    k = np.searchsorted(knots, t, side="right") - 1
+    k = hint
+    if knots[k] <= t:
+        steps = 0
+        while k + 1 < n - 1 and knots[k + 1] <= t and steps < 8:
+            k += 1
+            steps += 1
+        if knots[k + 1] <= t:
+            k = np.searchsorted(knots, t, side="right") - 1
+    else:
+        k = np.searchsorted(knots, t, side="right") - 1
     return k, (t - knots[k]) / (knots[k + 1] - knots[k])
 
 
 @njit(cache=True)
 def _positions_kernel(knots, position, coefficients, t, out):
+    k = 0
     for i in range(len(t)):
-        k, s = _locate(knots, t[i])
+        k, s = _locate(knots, t[i], k)
         for d in range(3):
             if s == 0.0:
                 out[i, d] = position[k, d]
             elif s == 1.0:
                 out[i, d] = position[k + 1, d]
             else:
-                c = coefficients[k]
-                out[i, d] = c[0, d] + s * (c[1, d] + s * (c[2, d] + s * c[3, d]))
+                c = coefficients
+                out[i, d] = c[k, 0, d] + s * (c[k, 1, d] + s * (c[k, 2, d] + s * c[k, 3, d]))
 
 
 @njit(cache=True)
 def _rotations_kernel(knots, quaternion, coefficients, t, out):
+    k = 0
     for i in range(len(t)):
-        k, s = _locate(knots, t[i])
+        k, s = _locate(knots, t[i], k)
         if s == 0.0 or s == 1.0:
-            out[i] = quaternion[k if s == 0.0 else k + 1]
+            j = k if s == 0.0 else k + 1
+            for d in range(4):
+                out[i, d] = quaternion[j, d]
             continue
-        c = coefficients[k]
-        x = c[0, 0] + s * (c[1, 0] + s * (c[2, 0] + s * c[3, 0]))
-        y = c[0, 1] + s * (c[1, 1] + s * (c[2, 1] + s * c[3, 1]))
-        z = c[0, 2] + s * (c[1, 2] + s * (c[2, 2] + s * c[3, 2]))
+        c = coefficients
+        x = c[k, 0, 0] + s * (c[k, 1, 0] + s * (c[k, 2, 0] + s * c[k, 3, 0]))
+        y = c[k, 0, 1] + s * (c[k, 1, 1] + s * (c[k, 2, 1] + s * c[k, 3, 1]))
+        z = c[k, 0, 2] + s * (c[k, 1, 2] + s * (c[k, 2, 2] + s * c[k, 3, 2]))
         angle = np.sqrt(x * x + y * y + z * z)
         bw = np.cos(0.5 * angle)
         scale = 0.5 - angle * angle / 48.0 if angle < 1e-6 else np.sin(0.5 * angle) / angle
