@@ -90,13 +90,16 @@ def run_vision(
     rows: Sequence[int] | None = None,
     proposer: Proposer | None = None,
     detector: Callable | None = None,
+    on_frame: Callable[[np.ndarray, float, int, object], None] | None = None,
 ) -> tuple[ConicSeries, VisionStats]:
     """Extract ring conics from a flight directory's frames (video.mp4, or images/ per
     frames.csv). Returns the conics (undistorted full-image pixels, ``source`` "detect" or
     "track") and run statistics with per-frame records. ``progress(done, total)`` is called after
     each frame; ``rows`` restricts the run to those frames.csv rows (a segment). Raises
     :class:`fgloc.base.errors.InconsistentFlightError` when the video or image folder does not
-    hold the frames frames.csv lists (see :attr:`PipelineConfig.allow_frame_mismatch`)."""
+    hold the frames frames.csv lists (see :attr:`PipelineConfig.allow_frame_mismatch`).
+    ``on_frame(image, t, frame, result)`` sees each full-resolution frame and its
+    :class:`vision.types.FrameResult` (the overlay of :mod:`vision.overlay`)."""
     if settings.tracker not in TRACKER_NAMES:  # refused before the work, not at the first tracked marker
         raise EstimationError(f"tracker {settings.tracker!r}: use one of {list(TRACKER_NAMES)}")
     directory = Path(flight_directory)
@@ -117,6 +120,8 @@ def run_vision(
         t = float(frames.t[decoded.row])
         frame = int(frames.frame[decoded.row])
         result = processor.process(decoded.full, decoded.small, t)
+        if on_frame is not None:
+            on_frame(decoded.full, t, frame, result)
         stats.records.append(FrameRecord(decoded.row, frame, t, result.regions))
         if any(r.source is Source.DETECT for r in result.regions):
             stats.detection_frames += 1

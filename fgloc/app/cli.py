@@ -137,6 +137,8 @@ def vision_command(
     allow_frame_mismatch: bool = typer.Option(
         False, "--allow-frame-mismatch", help="When frames.csv and the video or images/ disagree in frame count, process the frames both have (with a warning)."
     ),
+    overlay: bool = typer.Option(False, "--overlay", help="Also write DIR/vision_overlay.mp4 and DIR/vision_contact_sheet.png (regions, ellipses, ids)."),
+    overlay_every: int = typer.Option(10, "--overlay-every", help="--overlay: draw every N-th frame."),
 ) -> None:
     """Extract ring conics from the flight's frames into DIR/conics.csv (the old one is kept as
     conics.previous.csv)."""
@@ -144,11 +146,20 @@ def vision_command(
 
     from vision.pipeline import PipelineConfig, run_vision, write_conics
 
+    writer = None
+    if overlay:
+        from fgloc.base.flight import FLIGHT_YAML, FRAMES_CSV, read_config, read_frames
+        from vision.overlay import OverlayWriter
+
+        config = read_config(directory / FLIGHT_YAML)
+        writer = OverlayWriter(directory, config.camera.model, config.camera.fps, len(read_frames(directory / FRAMES_CSV)), overlay_every)
+
     columns = (TextColumn("vision"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn())
     with Progress(*columns, console=console) as bar:
         task = bar.add_task("frames", total=None)
         conics, stats = run_vision(
             directory, progress=lambda done, total: bar.update(task, completed=done, total=total), settings=PipelineConfig(tracker=tracker, model=model, allow_frame_mismatch=allow_frame_mismatch),
+            on_frame=None if writer is None else writer.add,
         )
     for warning in stats.warnings:
         console.print(f"[bold yellow]warning:[/] {warning}")
@@ -157,6 +168,10 @@ def vision_command(
         f"wrote {path}: {len(conics)} conics from {stats.frames} frames in {stats.seconds:.1f} s ({stats.fps:.1f} frames/s); "
         f"markers tracked {stats.tracked_markers}, detected {stats.detected_markers}"
     )
+    if writer is not None:
+        drawn = writer.close()
+        console.print(f"wrote {', '.join(str(p) for p in drawn.paths)}: {drawn.frames} overlay frames, "
+                      f"{(drawn.video_bytes + drawn.sheet_bytes) / 1e6:.1f} MB, {drawn.seconds:.1f} s added")
 
 
 # --- train-detector (vision.proposals.train on frames rendered by fgloc.sim) ------------------
