@@ -316,6 +316,8 @@ class Comparison:
     attach_position: np.ndarray | None = None
     fix_consistency: FixConsistency | None = None
     visibility: dict[str, np.ndarray] | None = None
+    contact_sheet: bytes | None = None  # PNG of ``fgloc vision --overlay`` when the flight has one
+    overlay_video: str | None = None  # where that overlay's video is
 
     @property
     def has_truth(self) -> bool:
@@ -345,6 +347,7 @@ BOUND_CSV = "bound.csv"
 INNOVATIONS_CSV = "innovations.csv"
 FIXES_CSV = "fix_consistency.csv"
 VISIBILITY_CSV = "visibility.csv"
+CONTACT_SHEET_PNG = "vision_contact_sheet.png"
 PLOT_RATE = 10.0  # Hz of the truth and UAV paths kept for the figures (metrics use the full truth)
 
 
@@ -401,6 +404,10 @@ def save_comparison(comparison: Comparison, directory: str | Path) -> None:
         atomic_write_csv(directory / FIXES_CSV, pd.DataFrame(comparison.fix_consistency.table()))
     if comparison.visibility is not None:
         atomic_write_csv(directory / VISIBILITY_CSV, pd.DataFrame({k: np.asarray(v, float) for k, v in comparison.visibility.items()}))
+    if comparison.contact_sheet is not None:
+        from fgloc.base.atomic import atomic_write_bytes
+
+        atomic_write_bytes(directory / CONTACT_SHEET_PNG, comparison.contact_sheet)
     uav = {"t": comparison.uav_t, **{a: comparison.uav_position[:, k] for k, a in enumerate(POSITION_COLUMNS)}}
     if comparison.attach_position is not None:
         uav.update({f"attach_{a}": comparison.attach_position[:, k] for k, a in enumerate(POSITION_COLUMNS)})
@@ -418,6 +425,7 @@ def save_comparison(comparison: Comparison, directory: str | Path) -> None:
         "notes": comparison.notes,
         "bound_error": comparison.bound_error,
         "bound_runtime": comparison.bound_runtime,
+        "overlay_video": comparison.overlay_video,
         "plot_rate_hz": PLOT_RATE,
         "runs": [{"name": r.name, "runtime": r.runtime, "cpu_time": r.cpu_time, "error": r.error, "diagnostics": r.diagnostics}
                  for r in comparison.runs],
@@ -486,4 +494,6 @@ def load_comparison(directory: str | Path) -> Comparison:
         attach_position=uav[attach_columns].to_numpy(float) if all(c in uav.columns for c in attach_columns) else None,
         fix_consistency=FixConsistency.from_table(pd.read_csv(fixes_path)) if fixes_path.is_file() else None,
         visibility=visibility,
+        contact_sheet=(directory / CONTACT_SHEET_PNG).read_bytes() if (directory / CONTACT_SHEET_PNG).is_file() else None,
+        overlay_video=summary.get("overlay_video"),
     )

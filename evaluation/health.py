@@ -27,7 +27,6 @@ from fgloc.base.flight import Trajectory
 
 OVERCONFIDENT_RATIO = 2.0  # median statistic over its chi-square median above which sigmas are too small
 CONSERVATIVE_RATIO = 0.5  # ... below which they are larger than the data show
-UKF_GATE_PROBABILITY = 0.9999  # the filter's default gate (fgloc.estimation.ukf FilterOptions.gate_probability)
 RING_AGREEMENT = "fiducial rings"  # the fixes' own two-ring consistency, a measurement type of its own here
 
 

@@ -176,6 +176,23 @@ def visibility_rows(comparison: Comparison) -> tuple[list[str], Rows]:
     return header, rows
 
 
+def visibility_per_minute(comparison: Comparison) -> tuple[list[str], Rows]:
+    """Per minute of flight: frames, and the share of them with each marker's two rings."""
+    table = comparison.visibility or {}
+    t = np.asarray(table.get("t", []), float)
+    markers = sorted({name.split("_")[0] for name in table if name != "t"}, key=lambda m: (len(m), m))
+    header = ["Minute", "Frames", *(f"marker {m[1:]} (both rings)" for m in markers)]
+    if len(t) == 0:
+        return header, []
+    minute = np.floor((t - t[0]) / 60.0).astype(int)
+    rows = []
+    for k in np.unique(minute):
+        inside = minute == k
+        shares = [np.mean(np.asarray(table[f"{m}_outer"], bool)[inside] & np.asarray(table[f"{m}_inner"], bool)[inside]) for m in markers]
+        rows.append([str(k + 1), str(int(inside.sum())), *(f"{100 * v:.1f} %" for v in shares)])
+    return header, rows
+
+
 def difference_rows(comparison: Comparison, reference: str = "batch") -> tuple[list[str], Rows]:
     """RMS and largest difference of each estimator from the batch per axis (cm)."""
     from evaluation.health import difference
@@ -239,8 +256,15 @@ def build_sections(comparison: Comparison) -> list[Section]:
                             (_figure("innovations.png", "Normalized innovations per measurement type over time, with the 95 % line and the filter's gate; red spans: no vision.", P.plot_innovations, comparison),)))
     sections.append(Section("gating", "Gated and rejected measurements", "Updates the filter's chi-square gate rejected, per 10 s and measurement type, against those it used.",
                             (), (_figure("gating.png", "Gated measurements per 10 s (bars) and used ones (line) per filter.", P.plot_gating, comparison),)))
-    sections.append(Section("visibility", "Marker visibility", f"{len(comparison.outages)} vision outages, {sum(b - a for a, b in comparison.outages):.1f} s in total.",
-                            (visibility_rows(comparison),), (_figure("visibility.png", "Frames with a conic per marker and ring; red spans: vision outages.", P.plot_visibility, comparison),)))
+    visibility_figures = [_figure("visibility.png", "Frames with a conic per marker and ring; red spans: vision outages.", P.plot_visibility, comparison)]
+    visibility_text = f"{len(comparison.outages)} vision outages, {sum(b - a for a, b in comparison.outages):.1f} s in total."
+    if comparison.contact_sheet is not None:
+        visibility_figures.append(Figure("vision_contact_sheet.png", "What the vision stage saw (fgloc vision --overlay): regions, fitted rings, marker ids and scores.",
+                                         comparison.contact_sheet))
+    if comparison.overlay_video:
+        visibility_text += f" Overlay video: {comparison.overlay_video}."
+    sections.append(Section("visibility", "Marker visibility", visibility_text, (visibility_rows(comparison), visibility_per_minute(comparison)),
+                            tuple(visibility_figures)))
     sections.append(Section("uncertainty", "Uncertainty over time", "Each estimator's one-sigma position uncertainty per axis, as written in its estimate.csv.",
                             (), (_figure("sigma.png", "One-sigma position uncertainty per axis and estimator (log scale); red spans: no vision.", P.plot_sigma, comparison),)))
     header, rows = difference_rows(comparison)

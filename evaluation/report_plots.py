@@ -272,8 +272,6 @@ def plot_innovations(comparison: Comparison) -> Figure:
     chi-square 95 % line, and the fixes' ring disagreement over 3; gated updates in red."""
     from scipy.stats import chi2
 
-    from evaluation.health import UKF_GATE_PROBABILITY
-
     panels = [(run.name, kind) for run in comparison.runs if run.innovations is not None for kind in run.innovations.kinds()]
     fixes = comparison.fix_consistency
     rows = len(panels) + (1 if fixes is not None else 0)
@@ -290,7 +288,9 @@ def plot_innovations(comparison: Comparison) -> Figure:
             ax.plot(series.t[bad], series.nis[bad] / dof, "x", ms=4, color="tab:red", label=f"gated ({int(bad.sum())})")
         ax.axhline(1.0, color="black", lw=0.6, label="expected mean")
         ax.axhline(chi2.ppf(0.95, dof) / dof, color="0.4", lw=0.8, ls="--", label="95 %")
-        ax.axhline(chi2.ppf(UKF_GATE_PROBABILITY, dof) / dof, color="tab:red", lw=0.8, ls=":", label="gate")
+        gate = comparison.run(name).diagnostics.get("gate_probability")
+        if gate is not None:
+            ax.axhline(chi2.ppf(gate, dof) / dof, color="tab:red", lw=0.8, ls=":", label="gate")
         ax.set_yscale("log")
         ax.set_ylabel(f"{name}: {kind}")
         ax.grid(alpha=0.3)

@@ -159,8 +159,10 @@ def run_method(flight: Flight, method: Method, measurement: str, filter_options=
         if isinstance(method.estimator, FilterMethod):
             from fgloc.estimation.ukf import FilterOptions, run_filter
 
-            result = run_filter(flight, method.estimator, filter_options or FilterOptions(), progress=report)
-            counts = {"used": result.used, "gated": result.gated, "forced": result.forced, "edge_noise_px": result.edge_noise_px}
+            options = filter_options or FilterOptions()
+            result = run_filter(flight, method.estimator, options, progress=report)
+            counts = {"used": result.used, "gated": result.gated, "forced": result.forced, "edge_noise_px": result.edge_noise_px,
+                      "gate_probability": options.gate_probability}
             estimate, covariance, diagnostics = result.trajectory, result.position_covariance, counts
             innovations = InnovationSeries.from_records(result.updates)
         else:
@@ -238,6 +240,14 @@ def visibility(flight: Flight) -> dict[str, np.ndarray] | None:
                 seen[[index[int(f)] for f in flight.conics.frame[rows] if int(f) in index]] = True
             out[f"m{marker}_{ring}"] = seen
     return out
+
+
+def _overlay(directory: Path) -> dict:
+    """The contact sheet and the video's path of a ``fgloc vision --overlay`` run on the flight."""
+    from vision.overlay import CONTACT_SHEET, OVERLAY_VIDEO
+
+    sheet, video = directory / CONTACT_SHEET, directory / OVERLAY_VIDEO
+    return {"contact_sheet": sheet.read_bytes() if sheet.is_file() else None, "overlay_video": str(video) if video.is_file() else None}
 
 
 def attach_points(flight: Flight, t: np.ndarray) -> np.ndarray:
@@ -361,6 +371,7 @@ def compare(
         attach_position=attach_points(flight, uav.t),
         fix_consistency=fix_consistency(flight, filter_options),
         visibility=visibility(flight),
+        **_overlay(directory),
     )
     report("report", 0.0)
     with atomic_directory(out, OutputKind.REPORT, force=True) as temporary:
