@@ -6,7 +6,7 @@ time the steadier figure). Keeps the contact sheet in ``benchmarks/results/``.
 
     .venv/bin/python benchmarks/bench_overlay.py [--duration 20] [--seed 2] [--every 10]
 
-Writes ``benchmarks/results/overlay.json`` and ``benchmarks/results/overlay_contact_sheet.png``.
+Writes ``benchmarks/results/overlay.json`` and ``benchmarks/results/overlay_contact_sheet.jpg``.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 from provenance import provenance  # noqa: E402  (benchmarks/provenance.py: commit, machine, date)
 
 RESULTS = ROOT / "benchmarks" / "results" / "overlay.json"
-SHEET = ROOT / "benchmarks" / "results" / "overlay_contact_sheet.png"
+SHEET = ROOT / "benchmarks" / "results" / "overlay_contact_sheet.jpg"
 FGLOC = ROOT / ".venv" / "bin" / "fgloc"
 
 
@@ -48,7 +48,7 @@ def main() -> None:
     plain_s, _ = timed("vision", str(flight))
     overlay_s, output = timed("vision", str(flight), "--overlay", "--overlay-every", str(args.every))
     drawn = re.search(r"(\d+) overlay frames, ([0-9.]+) MB, ([0-9.]+) s added", output)
-    video, sheet = flight / "vision_overlay.mp4", flight / "vision_contact_sheet.png"
+    video, sheet = flight / "vision_overlay.mp4", flight / "vision_contact_sheet.jpg"
     shutil.copy(sheet, SHEET)
     frames = len((flight / "frames.csv").read_text().splitlines()) - 1
     report = {

@@ -513,7 +513,7 @@ def overlay() -> list[str]:
     out = section("Vision overlay (`fgloc vision --overlay`)", ".venv/bin/python benchmarks/bench_overlay.py", {"overlay.json": r["provenance"]})
     out += [f"{flight['scenario']} seed {flight['seed']}, {flight['duration_s']:g} s rendered ({flight['frames']} frames), every {r['every']}th frame drawn: "
             f"{r['overlay_frames']} overlay frames, video {r['video_bytes'] / 1e6:.2f} MB, contact sheet {r['sheet_bytes'] / 1e6:.2f} MB "
-            f"(`benchmarks/results/overlay_contact_sheet.png`). Drawing and encoding took {r['overlay_drawing_s']:.1f} s; the vision command "
+            f"(`benchmarks/results/overlay_contact_sheet.jpg`). Drawing and encoding took {r['overlay_drawing_s']:.1f} s; the vision command "
             f"took {r['vision_s']:.1f} s without the overlay and {r['vision_with_overlay_s']:.1f} s with it (one run each on a shared machine)."]
     return out
 

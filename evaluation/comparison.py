@@ -316,7 +316,7 @@ class Comparison:
     attach_position: np.ndarray | None = None
     fix_consistency: FixConsistency | None = None
     visibility: dict[str, np.ndarray] | None = None
-    contact_sheet: bytes | None = None  # PNG of ``fgloc vision --overlay`` when the flight has one
+    contact_sheet: bytes | None = None  # JPEG of ``fgloc vision --overlay`` when the flight has one
     overlay_video: str | None = None  # where that overlay's video is
 
     @property
@@ -347,7 +347,7 @@ BOUND_CSV = "bound.csv"
 INNOVATIONS_CSV = "innovations.csv"
 FIXES_CSV = "fix_consistency.csv"
 VISIBILITY_CSV = "visibility.csv"
-CONTACT_SHEET_PNG = "vision_contact_sheet.png"
+CONTACT_SHEET_JPG = "vision_contact_sheet.jpg"
 PLOT_RATE = 10.0  # Hz of the truth and UAV paths kept for the figures (metrics use the full truth)
 
 
@@ -407,7 +407,7 @@ def save_comparison(comparison: Comparison, directory: str | Path) -> None:
     if comparison.contact_sheet is not None:
         from fgloc.base.atomic import atomic_write_bytes
 
-        atomic_write_bytes(directory / CONTACT_SHEET_PNG, comparison.contact_sheet)
+        atomic_write_bytes(directory / CONTACT_SHEET_JPG, comparison.contact_sheet)
     uav = {"t": comparison.uav_t, **{a: comparison.uav_position[:, k] for k, a in enumerate(POSITION_COLUMNS)}}
     if comparison.attach_position is not None:
         uav.update({f"attach_{a}": comparison.attach_position[:, k] for k, a in enumerate(POSITION_COLUMNS)})
@@ -494,6 +494,6 @@ def load_comparison(directory: str | Path) -> Comparison:
         attach_position=uav[attach_columns].to_numpy(float) if all(c in uav.columns for c in attach_columns) else None,
         fix_consistency=FixConsistency.from_table(pd.read_csv(fixes_path)) if fixes_path.is_file() else None,
         visibility=visibility,
-        contact_sheet=(directory / CONTACT_SHEET_PNG).read_bytes() if (directory / CONTACT_SHEET_PNG).is_file() else None,
+        contact_sheet=(directory / CONTACT_SHEET_JPG).read_bytes() if (directory / CONTACT_SHEET_JPG).is_file() else None,
         overlay_video=summary.get("overlay_video"),
     )

@@ -34,7 +34,8 @@ Rows = list[list[str]]
 
 @dataclass(frozen=True)
 class Figure:
-    """One figure of the report: file name, caption and PNG bytes."""
+    """One figure of the report: file name, caption and the image's bytes (PNG; JPEG for a ``.jpg``
+    name)."""
 
     name: str
     caption: str
@@ -259,7 +260,7 @@ def build_sections(comparison: Comparison) -> list[Section]:
     visibility_figures = [_figure("visibility.png", "Frames with a conic per marker and ring; red spans: vision outages.", P.plot_visibility, comparison)]
     visibility_text = f"{len(comparison.outages)} vision outages, {sum(b - a for a, b in comparison.outages):.1f} s in total."
     if comparison.contact_sheet is not None:
-        visibility_figures.append(Figure("vision_contact_sheet.png", "What the vision stage saw (fgloc vision --overlay): regions, fitted rings, marker ids and scores.",
+        visibility_figures.append(Figure("vision_contact_sheet.jpg", "What the vision stage saw (fgloc vision --overlay): regions, fitted rings, marker ids and scores.",
                                          comparison.contact_sheet))
     if comparison.overlay_video:
         visibility_text += f" Overlay video: {comparison.overlay_video}."
@@ -421,7 +422,8 @@ def render_html(comparison: Comparison, sections: list[Section]) -> str:
             parts.append(_html_table(header, rows))
         for figure in section.figures:
             data = base64.b64encode(figure.png).decode("ascii")
-            parts.append(f'<figure><img alt="{html.escape(figure.name)}" src="data:image/png;base64,{data}">'
+            mime = "image/jpeg" if figure.name.endswith(".jpg") else "image/png"
+            parts.append(f'<figure><img alt="{html.escape(figure.name)}" src="data:{mime};base64,{data}">'
                          f"<figcaption>{html.escape(figure.caption)}</figcaption></figure>")
         if section.html:
             parts.append(section.html)

@@ -144,7 +144,7 @@ def test_visibility_section_shows_minutes_and_the_overlay(report) -> None:
     sheet = (report.out / "visibility.png").read_bytes()  # any PNG stands in for a contact sheet
     comparison = replace(report.comparison, contact_sheet=sheet, overlay_video="/flight/vision_overlay.mp4")
     [section] = [s for s in build_sections(comparison) if s.id == "visibility"]
-    assert [f.name for f in section.figures] == ["visibility.png", "vision_contact_sheet.png"]
+    assert [f.name for f in section.figures] == ["visibility.png", "vision_contact_sheet.jpg"]
     assert "vision_overlay.mp4" in section.text
     header, rows = section.tables[1]
     assert header[0] == "Minute" and rows[0][0] == "1" and int(rows[0][1]) == len(comparison.visibility["t"])

@@ -23,7 +23,7 @@ from fgloc.base.geometry.conics import conic_to_ellipse
 from vision.types import FrameResult, Source
 
 OVERLAY_VIDEO = "vision_overlay.mp4"
-CONTACT_SHEET = "vision_contact_sheet.png"
+CONTACT_SHEET = "vision_contact_sheet.jpg"  # JPEG: rendered and real frames are noise to PNG (6 MB for 12 tiles)
 OVERLAY_WIDTH = 1280  # px of the overlay frames (the camera's 2704 halved, about)
 SHEET_TILES = (4, 3)  # columns, rows
 COLORS = {Source.DETECT: (0, 140, 255), Source.TRACK: (0, 200, 0)}  # BGR: proposal orange, tracker green
@@ -84,7 +84,7 @@ def draw_overlay(image: np.ndarray, result: FrameResult, camera: PinholeCamera, 
 
 class OverlayWriter:
     """Writes every ``every``-th frame's overlay into DIR/vision_overlay.mp4 and, at :meth:`close`,
-    the contact sheet DIR/vision_contact_sheet.png; both appear only when complete (written under a
+    the contact sheet DIR/vision_contact_sheet.jpg; both appear only when complete (written under a
     temporary name, then renamed)."""
 
     def __init__(self, directory: Path, camera: PinholeCamera, fps: float, total_frames: int, every: int = 10):
@@ -138,11 +138,11 @@ class OverlayWriter:
             for k, tile in enumerate(self.tiles):
                 r, c = divmod(k, columns)
                 sheet[r * h:(r + 1) * h, c * w:(c + 1) * w] = tile
-            ok, png = cv2.imencode(".png", sheet)
+            ok, jpeg = cv2.imencode(".jpg", sheet, [cv2.IMWRITE_JPEG_QUALITY, 90])
             if ok:
-                atomic_write_bytes(self.directory / CONTACT_SHEET, png.tobytes())
+                atomic_write_bytes(self.directory / CONTACT_SHEET, jpeg.tobytes())
                 paths.append(self.directory / CONTACT_SHEET)
-                self.stats.sheet_bytes = len(png)
+                self.stats.sheet_bytes = len(jpeg)
         self.stats.frames = self.count
         self.stats.seconds += time.perf_counter() - start
         self.stats.paths = tuple(paths)

@@ -137,7 +137,7 @@ def vision_command(
     allow_frame_mismatch: bool = typer.Option(
         False, "--allow-frame-mismatch", help="When frames.csv and the video or images/ disagree in frame count, process the frames both have (with a warning)."
     ),
-    overlay: bool = typer.Option(False, "--overlay", help="Also write DIR/vision_overlay.mp4 and DIR/vision_contact_sheet.png (regions, ellipses, ids)."),
+    overlay: bool = typer.Option(False, "--overlay", help="Also write DIR/vision_overlay.mp4 and DIR/vision_contact_sheet.jpg (regions, ellipses, ids)."),
     overlay_every: int = typer.Option(10, "--overlay-every", help="--overlay: draw every N-th frame."),
 ) -> None:
     """Extract ring conics from the flight's frames into DIR/conics.csv (the old one is kept as
