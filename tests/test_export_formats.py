@@ -175,3 +175,14 @@ def test_bad_requests_are_typed_errors_and_change_nothing(ukf: Path, clean: Path
     assert result.exit_code == 2 and "exists" in result.output
     assert (tmp_path / "exists.csv").read_text() == "keep me\n"
     assert checksums(ukf) | checksums(clean) == before
+
+
+def test_export_from_a_comparison_folder_picks_the_method_and_its_flight(ukf: Path, clean: Path, tmp_path: Path) -> None:
+    comparison = tmp_path / "report"
+    (comparison / "ukf").mkdir(parents=True)
+    shutil.copy(ukf / "estimate.csv", comparison / "ukf" / "estimate.csv")
+    (comparison / "summary.json").write_text(json.dumps({"flight": str(clean), "runs": [{"name": "ukf"}, {"name": "batch"}]}))
+    result = runner.invoke(app, ["export", str(comparison), "--format", "geodetic", "--out", str(tmp_path / "x.csv")])
+    assert result.exit_code == 2 and "--method" in result.output and "ukf" in result.output
+    fgloc("export", comparison, "--method", "ukf", "--format", "geodetic", "--out", tmp_path / "g.csv")  # the flight from summary.json
+    assert len(pd.read_csv(tmp_path / "g.csv")) == len(read_trajectory(ukf / "estimate.csv"))

@@ -15,13 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
+from evaluation.comparison import SUMMARY_JSON
 from fgloc.base.atomic import atomic_write_text
 from fgloc.base.errors import FlightFormatError, OutputExistsError, OutputOverlapsInputError
 from fgloc.base.flight import ESTIMATE_CSV, Flight, Trajectory, load_flight, read_trajectory
 from fgloc.base.flight.exchange import ExportFormat, csv_text, geodetic_text, geojson_text, kitti_text, kml_text, read_times, tum_text
 from fgloc.base.flight.survey import SurveySamples, samples_at
-
-SUMMARY_JSON = "summary.json"  # of a comparison folder (evaluation.comparison)
 
 
 @dataclass(frozen=True)
