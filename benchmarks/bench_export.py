@@ -11,7 +11,7 @@ estimate:
   per axis between the estimator's rows against at them, and the position error of the motion
   interpolation against linear interpolation, on the estimate and on the truth thinned to 10 Hz.
 
-    .venv/bin/python benchmarks/bench_export.py [--duration 60] [--seed 2] [--repeats 3]
+    .venv/bin/python benchmarks/bench_export.py [--duration 30] [--seed 2] [--repeats 3]
 
 Writes ``benchmarks/results/export.json``.
 """
@@ -63,7 +63,7 @@ def z_spread(estimate, truth, settle: float) -> tuple[list[float], list[float]]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--duration", type=float, default=60.0)
+    parser.add_argument("--duration", type=float, default=30.0)
     parser.add_argument("--seed", type=int, default=2)
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()

@@ -7,7 +7,7 @@ network requests, figures drawn, the innovation table of both runs (the miscalib
 flagged), and keeps a screenshot of each section of the nominal report in
 ``benchmarks/results/report_screenshots/`` (and the miscalibrated run's innovation section).
 
-    .venv/bin/python benchmarks/bench_report.py [--duration 30] [--seed 2]
+    .venv/bin/python benchmarks/bench_report.py [--duration 20] [--seed 2]
 
 Writes ``benchmarks/results/report.json``.
 """
@@ -48,7 +48,7 @@ def page_record(html: Path) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--duration", type=float, default=30.0)
+    parser.add_argument("--duration", type=float, default=20.0)
     parser.add_argument("--seed", type=int, default=2)
     args = parser.parse_args()
     work = Path(tempfile.mkdtemp(prefix="bench_report_"))
