@@ -6,6 +6,7 @@ from __future__ import annotations
 import base64
 import html
 from dataclasses import dataclass
+from typing import Callable
 
 Rows = list[list[str]]
 
@@ -20,12 +21,14 @@ figure { margin: 1.2em 0; } figure img { max-width: 100%; border: 1px solid #eee
 figcaption { font-size: 0.9em; color: #555; }
 p.note { background: #fff8e0; padding: 0.4em 0.8em; border-left: 3px solid #e0b000; }
 p.explain { font-size: 0.9em; color: #444; }
+td.flag { color: #b00; font-weight: bold; } td.warn { color: #a60; }
+nav a { margin-right: 0.8em; font-size: 0.9em; }
 """
 
 
 @dataclass(frozen=True)
 class Figure:
-    """One figure of a page: file name, caption and PNG bytes."""
+    """One figure of a page: file name, caption and the image's bytes (PNG; JPEG for a ``.jpg`` name)."""
 
     name: str
     caption: str
@@ -41,27 +44,32 @@ def markdown_table(header: list[str], rows: Rows, text_columns: int = 2) -> str:
     return "\n".join(lines)
 
 
-def html_table(header: list[str], rows: Rows, text_columns: int = 2) -> str:
-    """The HTML form of :func:`markdown_table` (a cell reading ``failed`` is shown in red)."""
+def html_table(header: list[str], rows: Rows, text_columns: int = 2, highlight: Callable[[str], str] | None = None) -> str:
+    """The HTML form of :func:`markdown_table` (a cell reading ``failed`` is shown in red;
+    ``highlight(cell)`` may name a CSS class of the stylesheet for a cell, e.g. ``flag``)."""
     head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
     body = []
     for row in rows:
         cells = []
         for k, cell in enumerate(row):
-            css = "num" if k >= text_columns else ("failed" if cell == "failed" else "")
+            css = (highlight(cell) if highlight else "") or ("num" if k >= text_columns else ("failed" if cell == "failed" else ""))
             cells.append(f'<td class="{css}">{html.escape(cell)}</td>' if css else f"<td>{html.escape(cell)}</td>")
         body.append("<tr>" + "".join(cells) + "</tr>")
     return f"<table><thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>"
 
 
-def html_head(title: str) -> list[str]:
-    """The opening of a self-contained page (inline stylesheet, no external resource)."""
-    return ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">', f"<title>{html.escape(title)}</title>",
-            f"<style>{CSS}</style></head><body>"]
+def html_head(title: str, script: str | None = None) -> list[str]:
+    """The opening of a self-contained page (inline stylesheet and ``script``, no external resource)."""
+    parts = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">', f"<title>{html.escape(title)}</title>",
+             f"<style>{CSS}</style>"]
+    if script:
+        parts.append(f'<script type="text/javascript">{script}</script>')
+    return parts + ["</head><body>"]
 
 
 def html_figure(figure: Figure) -> str:
     """A figure embedded as a data: URI with its caption."""
     data = base64.b64encode(figure.png).decode("ascii")
-    return (f'<figure><img alt="{html.escape(figure.name)}" src="data:image/png;base64,{data}">'
+    mime = "image/jpeg" if figure.name.endswith(".jpg") else "image/png"
+    return (f'<figure><img alt="{html.escape(figure.name)}" src="data:{mime};base64,{data}">'
             f"<figcaption>{html.escape(figure.caption)}</figcaption></figure>")

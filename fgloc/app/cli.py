@@ -137,6 +137,8 @@ def vision_command(
     allow_frame_mismatch: bool = typer.Option(
         False, "--allow-frame-mismatch", help="When frames.csv and the video or images/ disagree in frame count, process the frames both have (with a warning)."
     ),
+    overlay: bool = typer.Option(False, "--overlay", help="Also write DIR/vision_overlay.mp4 and DIR/vision_contact_sheet.jpg (regions, ellipses, ids)."),
+    overlay_every: int = typer.Option(10, "--overlay-every", help="--overlay: draw every N-th frame."),
 ) -> None:
     """Extract ring conics from the flight's frames into DIR/conics.csv (the old one is kept as
     conics.previous.csv)."""
@@ -144,11 +146,20 @@ def vision_command(
 
     from vision.pipeline import PipelineConfig, run_vision, write_conics
 
+    writer = None
+    if overlay:
+        from fgloc.base.flight import FLIGHT_YAML, FRAMES_CSV, read_config, read_frames
+        from vision.overlay import OverlayWriter
+
+        config = read_config(directory / FLIGHT_YAML)
+        writer = OverlayWriter(directory, config.camera.model, config.camera.fps, len(read_frames(directory / FRAMES_CSV)), overlay_every)
+
     columns = (TextColumn("vision"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn())
     with Progress(*columns, console=console) as bar:
         task = bar.add_task("frames", total=None)
         conics, stats = run_vision(
             directory, progress=lambda done, total: bar.update(task, completed=done, total=total), settings=PipelineConfig(tracker=tracker, model=model, allow_frame_mismatch=allow_frame_mismatch),
+            on_frame=None if writer is None else writer.add,
         )
     for warning in stats.warnings:
         console.print(f"[bold yellow]warning:[/] {warning}")
@@ -157,6 +168,10 @@ def vision_command(
         f"wrote {path}: {len(conics)} conics from {stats.frames} frames in {stats.seconds:.1f} s ({stats.fps:.1f} frames/s); "
         f"markers tracked {stats.tracked_markers}, detected {stats.detected_markers}"
     )
+    if writer is not None:
+        drawn = writer.close()
+        console.print(f"wrote {', '.join(str(p) for p in drawn.paths)}: {drawn.frames} overlay frames, "
+                      f"{(drawn.video_bytes + drawn.sheet_bytes) / 1e6:.1f} MB, {drawn.seconds:.1f} s added")
 
 
 # --- train-detector (vision.proposals.train on frames rendered by fgloc.sim) ------------------
@@ -495,12 +510,20 @@ def warn_heading(alignment) -> None:
 @friendly_errors
 def evaluate_command(
     out: Path = typer.Argument(..., help="Folder with estimate.csv (from fgloc filter or fgloc smooth)."),
-    truth: Path = typer.Option(..., "--truth", help="Flight directory with truth.csv."),
+    truth: Path | None = typer.Option(None, "--truth", help="Flight directory with truth.csv."),
     plot: bool = typer.Option(False, "--plot", help="Also write OUT/errors.png (E/N/U error, vision outages shaded)."),
     settle: float = typer.Option(30.0, "--settle", help="Seconds after the start before parameter errors count (s)."),
+    reference: Path | None = typer.Option(None, "--reference", help="A reference trajectory (TUM file, or CSV in the flight format) instead of a truth."),
+    t_max_diff: float = typer.Option(0.01, "--t-max-diff", help="--reference: largest time difference of a pose pair (s), as evo."),
+    t_offset: float = typer.Option(0.0, "--t-offset", help="--reference: added to the estimate's times before pairing (s)."),
+    association: str = typer.Option("nearest", "--association", help="--reference: nearest (pair closest poses) or interpolate (resample the denser)."),
+    align: str = typer.Option("none", "--align", help="--reference: none, se3 (evo -a) or sim3 (with scale, evo -as)."),
+    n_to_align: int | None = typer.Option(None, "--n-to-align", help="--reference: align on the first N pairs (default all)."),
+    json_out: Path | None = typer.Option(None, "--json", help="Also write the results to this JSON file."),
 ) -> None:
     """Print the paper's accuracy table (ME, SD per E/N/U), RMSE, 3D error, NEES with its 95 % band and
-    the parameter errors (rope length, dt, t_F) of an estimate against the simulated truth."""
+    the parameter errors (rope length, dt, t_F) of an estimate against the simulated truth; or, with
+    --reference, evo's absolute pose error against a reference trajectory."""
     import json
 
     import numpy as np
@@ -509,10 +532,18 @@ def evaluate_command(
     from evaluation import metrics
     from evaluation.plots import plot_position_errors
     from evaluation.tables import summarize
+    from fgloc.base.atomic import atomic_write_text
     from fgloc.base.errors import FlightFormatError
     from fgloc.base.flight import ESTIMATE_CSV, TRUTH_CSV, load_flight, read_trajectory
 
     estimate = read_trajectory(out / ESTIMATE_CSV)
+    if reference is not None:
+        from fgloc.app.reference import evaluate_reference
+
+        evaluate_reference(out / ESTIMATE_CSV, estimate, reference, t_max_diff, t_offset, association, align, n_to_align, json_out, console)
+        return
+    if truth is None:
+        raise FlightFormatError("give --truth FLIGHT (a simulated flight) or --reference FILE (a reference trajectory)")
     flight = load_flight(truth)
     if flight.truth is None:
         raise FlightFormatError("no truth.csv: evaluation needs a simulated flight", file=str(truth / TRUTH_CSV))
@@ -541,6 +572,15 @@ def evaluate_command(
     for name, value in s.final.items():
         params.add_row(name, f"{value:+.4f}", f"{s.settled_max.get(name, float('nan')):.4f}")
     console.print(params)
+    if json_out is not None:
+        data = {"estimate": str(out / ESTIMATE_CSV), "truth": str(truth / TRUTH_CSV), "duration": s.duration,
+                "me": s.me.tolist(), "sd": s.sd.tolist(), "rmse": s.rmse.tolist(), "bias": s.bias.tolist(), "rmse_3d": s.rmse_3d,
+                "mean_3d": s.mean_3d, "max_3d": s.max_3d, "rotation_deg": s.rotation_deg, "nees": s.nees, "nees_band": list(s.nees_band),
+                "nees_samples": s.nees_samples, "final": s.final, "settled_max": s.settled_max, "settle": settle}
+        from evaluation.comparison import jsonable
+
+        atomic_write_text(json_out, json.dumps(jsonable(data), indent=1) + "\n")
+        console.print(f"wrote {json_out}")
     if plot:
         fix_times = np.asarray(flight.conics.t if flight.conics is not None else [])
         info = out / "filter.json"
@@ -661,3 +701,40 @@ def calibrate_camera_command(
     K = result.K
     console.print(f"wrote {out} and {plot}: {lens.value}, fx {K[0, 0]:.2f} fy {K[1, 1]:.2f} cx {K[0, 2]:.2f} cy {K[1, 2]:.2f} px, "
                   f"RMS {result.rms:.3f} px over {sum(v.kept for v in result.views)} of {len(result.views)} views")
+# --- export (fgloc.app.export) ------------------------------------------------------------------
+@app.command("export")
+@friendly_errors
+def export_command(
+    run: Path = typer.Argument(..., help="Folder with estimate.csv, a comparison folder (with --method) or a trajectory CSV."),
+    format: str = typer.Option(..., "--format", help="tum, kitti, csv, geodetic, geojson or kml."),
+    out: Path = typer.Option(..., "--out", help="Output file (written atomically)."),
+    at: Path | None = typer.Option(None, "--at", help="CSV with a column t: the estimate at these times (e.g. the magnetometer's)."),
+    flight: Path | None = typer.Option(None, "--flight", help="Flight directory: flight.yaml's origin, vision outages for --at."),
+    method: str | None = typer.Option(None, "--method", help="Which estimate of a comparison folder (ukf, fixed-lag, batch)."),
+    lever_arm: str | None = typer.Option(None, "--lever-arm", help="The sensor's position on the bird, x,y,z in L (m)."),
+    point_interval: float = typer.Option(1.0, "--point-interval", help="GeoJSON/KML: seconds between points with sigmas."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing --out file."),
+) -> None:
+    """Write an estimate as TUM or KITTI (evo), CSV, geodetic CSV, GeoJSON or KML; with --at at
+    arbitrary times (interpolated with the bird's motion, sigmas interpolated, samples flagged)."""
+    from fgloc.app.export import ExportRequest, export
+    from fgloc.base.errors import FlightFormatError
+    from fgloc.base.flight.exchange import ExportFormat
+
+    try:
+        chosen = ExportFormat(format)
+    except ValueError as error:
+        raise FlightFormatError(f"--format {format!r}: use one of {[f.value for f in ExportFormat]}") from error
+    arm = None
+    if lever_arm is not None:
+        try:
+            arm = tuple(float(v) for v in lever_arm.split(","))
+        except ValueError:
+            arm = ()
+        if len(arm) != 3:
+            raise FlightFormatError(f"--lever-arm {lever_arm!r}: give three numbers x,y,z in metres")
+    result = export(ExportRequest(run, chosen, out, at, flight, method, arm, point_interval, force))
+    counts = "" if result.counts is None else " (" + ", ".join(f"{v} {k}" for k, v in result.counts.items() if v) + ")"
+    console.print(f"wrote {result.out}: {result.rows} rows, {chosen.value}, from {result.source}{counts}")
+    for note in result.notes:
+        console.print(f"[bold yellow]note:[/] {note}")

@@ -34,6 +34,7 @@ from evaluation.comparison import (
     resample_for_plots,
     save_comparison,
 )
+from evaluation.health import FixConsistency, InnovationSeries
 from evaluation.metrics import outages as find_outages
 from evaluation.report import ReportPaths, write_report
 from fgloc.app.outputs import check_output
@@ -160,9 +161,12 @@ def run_method(flight: Flight, method: Method | FilterMethod | SmootherMethod, m
         if isinstance(estimator, FilterMethod):
             from fgloc.estimation.ukf import FilterOptions, run_filter
 
-            result = run_filter(flight, estimator, filter_options or FilterOptions(), progress=report)
-            counts = {"used": result.used, "gated": result.gated, "forced": result.forced, "edge_noise_px": result.edge_noise_px}
+            options = filter_options or FilterOptions()
+            result = run_filter(flight, estimator, options, progress=report)
+            counts = {"used": result.used, "gated": result.gated, "forced": result.forced, "edge_noise_px": result.edge_noise_px,
+                      "gate_probability": options.gate_probability}
             estimate, covariance, diagnostics = result.trajectory, result.position_covariance, counts
+            innovations = InnovationSeries.from_records(result.updates)
         else:
             from fgloc.estimation.smoothing import SmootherOptions, VisionFactor, run_smoother
 
@@ -171,13 +175,14 @@ def run_method(flight: Flight, method: Method | FilterMethod | SmootherMethod, m
                 options = replace(options, measurement=VisionFactor(measurement))
             result = run_smoother(flight, estimator, options, progress=report)
             estimate, covariance, diagnostics = result.trajectory, None, dict(result.diagnostics)
+            innovations = None
     except Exception as error:  # noqa: BLE001  one method's failure must not hide the others' results
         return MethodRun(estimator.value, None, time.perf_counter() - start, error_text(error), cpu_time=time.process_time() - cpu_start)
     runtime, cpu_time = time.perf_counter() - start, time.process_time() - cpu_start
     estimate, dropped = _finite_std(estimate)
     if dropped:
         diagnostics["std_not_reported"] = dropped
-    return MethodRun(estimator.value, estimate, runtime, None, diagnostics, covariance, cpu_time)
+    return MethodRun(estimator.value, estimate, runtime, None, diagnostics, covariance, cpu_time, innovations)
 
 
 def _bound(flight: Flight, measurement: str, smoother_options, report: Progress) -> tuple[Trajectory | None, str | None, float | None]:
@@ -199,6 +204,60 @@ def _bound(flight: Flight, measurement: str, smoother_options, report: Progress)
         return None, f"the bound has no finite sigma for {missing}", time.perf_counter() - start
     bound, _ = _finite_std(bound)
     return bound, None, time.perf_counter() - start
+
+
+def vision_outages(flight: Flight) -> list[tuple[float, float]]:
+    """The flight's vision outages (s): gaps of more than :data:`OUTAGE_FRAMES` frame periods
+    without a conic, from the flight's start to its end."""
+    vision_times = np.unique(flight.conics.t) if flight.conics is not None and len(flight.conics) else np.array([])
+    return find_outages(vision_times, OUTAGE_FRAMES / flight.config.camera.fps, flight.start, flight.end)
+
+
+def fix_consistency(flight: Flight, filter_options=None) -> FixConsistency | None:
+    """The two-ring disagreement of the fixes the UKF uses (its measurement options), or None when
+    the flight has no conics."""
+    from fgloc.estimation.measurements import CALIBRATED_FIXES, fiducial_fixes
+
+    if flight.conics is None or len(flight.conics) == 0:
+        return None
+    options = CALIBRATED_FIXES if filter_options is None else filter_options.measurements
+    try:
+        fixes = fiducial_fixes(flight, options)
+    except FglocError:  # the estimators have said what is wrong with these conics
+        return None
+    if not fixes:
+        return None
+    return FixConsistency(np.array([f.t for f in fixes]), np.array([f.marker for f in fixes]), np.array([f.ring_agreement for f in fixes]))
+
+
+def visibility(flight: Flight) -> dict[str, np.ndarray] | None:
+    """Per camera frame (``t``) whether each marker's outer and inner ring has a conic."""
+    if flight.frames is None or len(flight.frames) == 0:
+        return None
+    out: dict[str, np.ndarray] = {"t": np.asarray(flight.frames.t, float)}
+    index = {int(f): k for k, f in enumerate(flight.frames.frame)}
+    for marker in flight.config.marker_ids:
+        for ring in ("outer", "inner"):
+            seen = np.zeros(len(flight.frames), bool)
+            if flight.conics is not None and len(flight.conics):
+                rows = (flight.conics.marker == marker) & (flight.conics.ring.astype(str) == ring)
+                seen[[index[int(f)] for f in flight.conics.frame[rows] if int(f) in index]] = True
+            out[f"m{marker}_{ring}"] = seen
+    return out
+
+
+def _overlay(directory: Path) -> dict:
+    """The contact sheet and the video's path of a ``fgloc vision --overlay`` run on the flight."""
+    from vision.overlay import CONTACT_SHEET, OVERLAY_VIDEO
+
+    sheet, video = directory / CONTACT_SHEET, directory / OVERLAY_VIDEO
+    return {"contact_sheet": sheet.read_bytes() if sheet.is_file() else None, "overlay_video": str(video) if video.is_file() else None}
+
+
+def attach_points(flight: Flight, t: np.ndarray) -> np.ndarray:
+    """The rope's attach point under the UAV (m, in G) at times ``t``: ``p_B + R_GB p_BA``."""
+    R, p = flight.master.interpolate(t)
+    return p + R @ flight.config.rope.p_BA
 
 
 def _check_out(out: Path, flight_directory: Path, force: bool) -> None:
@@ -294,9 +353,7 @@ def compare(
                     evaluations[run.name] = evaluate_method(run, truth, crb)
                 except ValueError as error:
                     notes.append(f"{run.name} could not be evaluated: {error}")
-    fps = flight.config.camera.fps
-    vision_times = np.unique(flight.conics.t) if flight.conics is not None and len(flight.conics) else np.array([])
-    gaps = find_outages(vision_times, OUTAGE_FRAMES / fps, flight.start, flight.end)
+    gaps = vision_outages(flight)
     uav = resample_for_plots(Trajectory(flight.master.t, flight.master.position, flight.master.quaternion))
     comparison = Comparison(
         flight=str(directory),
@@ -315,6 +372,10 @@ def compare(
         vision=vision_stats,
         notes=notes,
         created=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        attach_position=attach_points(flight, uav.t),
+        fix_consistency=fix_consistency(flight, filter_options),
+        visibility=visibility(flight),
+        **_overlay(directory),
     )
     report("report", 0.0)
     with atomic_directory(out, OutputKind.REPORT, force=True) as temporary:
