@@ -142,12 +142,12 @@ def run_fgloc(items: list[dict], config: DetectorConfig = DetectorConfig()) -> d
 
 # Stages of vision.ellipse.detector.detect_ellipses, timed where the detector calls them.
 STAGES = (
-    "prepare_image", "run_lsd", "analyse_segments", "link_arcs", "group_and_fit", "cluster_candidates", "quick_supports",
+    "prepare_image", "edge_segments", "analyse_segments", "link_arcs", "group_and_fit", "cluster_candidates", "quick_supports",
     "refine_ellipses", "validate", "search_partners", "_output", "_ring_filter",
 )
 
 
-def stage_profile(items: list[dict]) -> dict[str, float]:
+def stage_profile(items: list[dict], config: DetectorConfig = DetectorConfig()) -> dict[str, float]:
     """Mean process CPU time (ms per image) of each detector stage, and of the whole call
     (``total``; ``other`` is what no stage covers), each image's fastest of three runs (the
     machine is shared: the minimum is the least disturbed). The stage functions are wrapped in the
@@ -177,9 +177,9 @@ def stage_profile(items: list[dict]) -> dict[str, float]:
                 spent.clear()
                 start = time.process_time()
                 if "frame" in item:
-                    detector.detect_ellipses(item["frame"], roi=item["roi"], camera=item["camera"])
+                    detector.detect_ellipses(item["frame"], roi=item["roi"], camera=item["camera"], config=config)
                 else:
-                    detector.detect_ellipses(item["image"])
+                    detector.detect_ellipses(item["image"], config=config)
                 total = time.process_time() - start
                 if best is None or total < best[0]:
                     best = (total, dict(spent))

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-_ELLIPSE_NAMES = ("detect_ellipses", "DetectedEllipse", "DetectorConfig", "Polarity", "RingPair", "pair_rings")
+_ELLIPSE_NAMES = ("detect_ellipses", "DetectedEllipse", "DetectorConfig", "Polarity", "Preset", "RingPair", "pair_rings")
 
 
 def __getattr__(name: str):

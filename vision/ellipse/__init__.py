@@ -9,6 +9,6 @@ outer and inner edges of ring markers. ``sampling`` and ``types`` hold shared he
 
 from vision.ellipse.detector import detect_ellipses
 from vision.ellipse.rings import RingPair, pair_rings
-from vision.ellipse.types import DetectedEllipse, DetectorConfig, Polarity
+from vision.ellipse.types import DetectedEllipse, DetectorConfig, EdgeSource, Polarity, Preset
 
-__all__ = ["detect_ellipses", "DetectedEllipse", "DetectorConfig", "Polarity", "RingPair", "pair_rings"]
+__all__ = ["detect_ellipses", "DetectedEllipse", "DetectorConfig", "EdgeSource", "Polarity", "Preset", "RingPair", "pair_rings"]

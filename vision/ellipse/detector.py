@@ -20,9 +20,35 @@ from vision.ellipse.partner import has_partner, search_partners
 from vision.ellipse.refine import RefinedEllipse, refine_ellipses
 from vision.ellipse.rings import pair_rings
 from vision.ellipse.sampling import prepare_image, to_gray_u8
-from vision.ellipse.segments import analyse_segments, run_lsd
+from vision.ellipse.segments import analyse_segments, edge_segments
 from vision.ellipse.types import DetectedEllipse, DetectorConfig, Polarity
 from vision.ellipse.validation import quick_supports, validate
+
+
+class _NearCentres:
+    """Items filed by ellipse centre on a grid, so that the detector's tests against everything
+    accepted so far (a duplicate, an enclosing surround, a ring partner: all need centres within a
+    small multiple of the ellipse's size) look only at nearby items: with hundreds of ellipses in a
+    whole image the all-pairs loops were most of the time. The tests themselves are unchanged."""
+
+    def __init__(self, cell: float = 16.0):
+        self.cell = cell
+        self.cells: dict[tuple[int, int], list] = {}
+
+    def add(self, center: tuple[float, float], item) -> None:
+        key = (int(center[0] // self.cell), int(center[1] // self.cell))
+        self.cells.setdefault(key, []).append(item)
+
+    def near(self, center: tuple[float, float], radius: float) -> list:
+        """Every item whose centre may lie within ``radius`` of ``center`` (a superset)."""
+        c = self.cell
+        i0, i1 = int((center[0] - radius) // c), int((center[0] + radius) // c)
+        j0, j1 = int((center[1] - radius) // c), int((center[1] + radius) // c)
+        out: list = []
+        for i in range(i0, i1 + 1):
+            for j in range(j0, j1 + 1):
+                out.extend(self.cells.get((i, j), ()))
+        return out
 
 
 def _crop(image: np.ndarray, roi: tuple[int, int, int, int] | None) -> tuple[np.ndarray, int, int]:
@@ -71,10 +97,15 @@ def _ring_filter(results: list[DetectedEllipse], config: DetectorConfig) -> list
         strong = max(pair.outer.score, pair.inner.score) >= config.min_support_unpaired
         if strong or pair.center_distance <= 0.03 * pair.outer.axes[1] + 1.0:
             paired.update((id(pair.outer), id(pair.inner)))
-    outers = [e for e in results if e.polarity is Polarity.DARK_INSIDE]
+    outers = _NearCentres()
+    for e in results:
+        if e.polarity is Polarity.DARK_INSIDE:
+            outers.add(e.center, e)
 
     def surround(e: DetectedEllipse) -> bool:
-        return e.polarity is Polarity.BRIGHT_INSIDE and any(_encloses(_parameters(e), _parameters(o)) for o in outers)
+        return e.polarity is Polarity.BRIGHT_INSIDE and any(
+            _encloses(_parameters(e), _parameters(o)) for o in outers.near(e.center, 0.15 * e.axes[1] + 1.0)
+        )
 
     return [e for e in results if (e.score >= config.min_support_unpaired or id(e) in paired) and not surround(e)]
 
@@ -131,12 +162,12 @@ def detect_ellipses(
     gradient_threshold = 0.15 * contrast_threshold
     # (segments too weak to be linked are dropped inside the analysis, before their shape statistics)
     min_strength = config.segment_strength * contrast_threshold
-    segments = analyse_segments(run_lsd(gray_u8, config, config.lsd_gradient_floor * min_strength), data, config, min_strength=min_strength)
+    segments = analyse_segments(edge_segments(gray_u8, config, config.lsd_gradient_floor * min_strength), data, config, min_strength=min_strength)
     arcs = link_arcs(segments, config, min_strength=min_strength)
     candidates = cluster_candidates(group_and_fit(arcs, config, shape), config)
     accepted: list[tuple[float, RefinedEllipse, Polarity]] = []
     tried: list[tuple[EllipseParameters, Polarity]] = []
-    queue = sorted(candidates, key=lambda c: -c.coverage)[: config.max_refined]
+    queue = sorted(candidates, key=lambda c: -c.coverage)[: config.caps(shape)[1]]
     # Fast validation and refinement depend on the candidate alone: done for all candidates at once
     # (the refinement's profiles sampled together), used below in the order of the queue. The few
     # the loop skips (duplicates, a marker's white surround) are refined in vain, which costs far
@@ -144,28 +175,40 @@ def detect_ellipses(
     supported = [support >= config.min_support for support in quick_supports(data, queue, config, gradient_threshold)]
     seeds = [(c.conic, c.ellipse, c.polarity) for c, ok in zip(queue, supported) if ok]
     refinements = iter(refine_ellipses(data, seeds, config, contrast_threshold, config.min_inside_fraction))
+    # (tried and accepted filed by centre: _same_ellipse and _encloses need centres within
+    # 0.15 of the smaller semi-minor axis plus 1 px)
+    tried_near, accepted_near = _NearCentres(), _NearCentres()
+
+    def reach(ellipse: EllipseParameters) -> float:
+        return 0.15 * ellipse.minor + 1.0
+
     for candidate, ok in zip(queue, supported):
         refined = next(refinements) if ok else None
-        if any(polarity is candidate.polarity and _same_ellipse(e, candidate.ellipse) for e, polarity in tried):
+        if any(polarity is candidate.polarity and _same_ellipse(e, candidate.ellipse)
+               for e, polarity in tried_near.near(candidate.ellipse.center, reach(candidate.ellipse))):
             continue  # refining it again would converge to the same ellipse
-        tried.append((candidate.ellipse, candidate.polarity))
+        tried_near.add(candidate.ellipse.center, (candidate.ellipse, candidate.polarity))
         if candidate.polarity is Polarity.BRIGHT_INSIDE and any(
-            p is Polarity.DARK_INSIDE and _encloses(candidate.ellipse, r.ellipse) for _, r, p in accepted
+            p is Polarity.DARK_INSIDE and _encloses(candidate.ellipse, r.ellipse)
+            for _, r, p in accepted_near.near(candidate.ellipse.center, reach(candidate.ellipse))
         ):
             continue  # the white surround of a marker already found: the ring filter drops it anyway
         if not ok:
             continue
         if refined is None:
             continue
-        tried.append((refined.ellipse, candidate.polarity))
+        tried_near.add(refined.ellipse.center, (refined.ellipse, candidate.polarity))
         verdict = validate(refined, shape, config, data.noise)
         if verdict.accepted:
             accepted.append((verdict.support, refined, candidate.polarity))
+            accepted_near.add(refined.ellipse.center, accepted[-1])
     # A marker edge found without its partner: look for the partner where the ring puts it. The
     # searches depend on the found edge alone: those wanted before any partner is added (a superset
     # of those wanted below, as partners only ever satisfy the test) are run together.
     def wants_search(score: float, refined: RefinedEllipse, polarity: Polarity) -> bool:
-        others = [(r.ellipse, p) for _, r, p in accepted]
+        # (a partner's centre lies within the larger edge's 0.15 semi-minor + 1 px, and the larger
+        # is at most 1 / 0.15 times this one)
+        others = [(r.ellipse, p) for _, r, p in accepted_near.near(refined.ellipse.center, refined.ellipse.major + 1.0)]
         # (only from an edge seen nearly whole: a border-cut edge's geometry is too loose a guide)
         seen_whole = refined.samples >= 0.9 * refined.profiles
         return score >= config.partner_search_support and seen_whole and not has_partner(refined.ellipse, polarity, others)
@@ -175,13 +218,21 @@ def detect_ellipses(
     for k, (score, refined, polarity) in enumerate(list(accepted)):
         if k in searches and wants_search(score, refined, polarity):
             partner = searches[k]
-            if partner is not None and not any(p is partner[2] and _same_ellipse(r.ellipse, partner[1].ellipse) for _, r, p in accepted):
+            if partner is not None and not any(
+                p is partner[2] and _same_ellipse(r.ellipse, partner[1].ellipse)
+                for _, r, p in accepted_near.near(partner[1].ellipse.center, reach(partner[1].ellipse))
+            ):
                 accepted.append(partner)
+                accepted_near.add(partner[1].ellipse.center, partner)
     accepted.sort(key=lambda item: -item[0])
     results: list[DetectedEllipse] = []
+    kept_near = _NearCentres()
     for score, refined, polarity in accepted:
         detected = _output(refined, polarity, score, dx, dy, camera)
-        if detected is None or any(_is_duplicate(detected, kept, config) for kept in results):
+        if detected is None or any(
+            _is_duplicate(detected, kept, config) for kept in kept_near.near(detected.center, config.duplicate_center_rel * detected.axes[1] + 0.5)
+        ):
             continue
         results.append(detected)
+        kept_near.add(detected.center, detected)
     return _ring_filter(results, config)

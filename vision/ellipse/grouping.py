@@ -67,7 +67,8 @@ def group_and_fit(arcs: list[Arc], config: DetectorConfig, shape: tuple[int, int
         return []
     spans = np.array([a.span for a in arcs], dtype=float)
     order = np.argsort(-spans)
-    queries = np.array([int(q) for q in order[: config.max_queries] if spans[q] >= config.min_query_span], dtype=np.int64)
+    max_queries, _ = config.caps(shape)
+    queries = np.array([int(q) for q in order[:max_queries] if spans[q] >= config.min_query_span], dtype=np.int64)
     if len(queries) == 0:
         return []
     counts = np.array([len(a.points) for a in arcs])

@@ -1092,3 +1092,106 @@ def segment_ridges(gx, gy, p0, direction, length, right, across, min_strength, m
         k += 1  # (a dropped segment's points are overwritten by the next one's)
         used += count
     return kept[:k], counts, points[:used], strength[:k], ratio[:k], ratio_limit[:k], curvature_a[:k], tangents[:k]
+
+
+_NEIGHBOUR_DX = np.array([1, 0, -1, 0, 1, -1, 1, -1])  # 4-neighbours first: a staircase keeps its corner pixels
+_NEIGHBOUR_DY = np.array([0, 1, 0, -1, 1, 1, -1, -1])
+
+
+@njit(cache=True)
+def _trace_chain(edges, visited, x, y, chain):
+    """Follow unvisited 8-connected edge pixels from (x, y), each step to the first unvisited
+    neighbour (4-neighbours first), marking them; the chain's (x, y) into ``chain``, its length
+    returned."""
+    h, w = edges.shape
+    n = 0
+    while True:
+        visited[y, x] = 1
+        chain[n, 0] = x
+        chain[n, 1] = y
+        n += 1
+        moved = False
+        for k in range(8):
+            nx = x + _NEIGHBOUR_DX[k]
+            ny = y + _NEIGHBOUR_DY[k]
+            if 0 <= nx < w and 0 <= ny < h and edges[ny, nx] != 0 and visited[ny, nx] == 0:
+                x, y = nx, ny
+                moved = True
+                break
+        if not moved:
+            return n
+
+
+@njit(cache=True)
+def _split_chain(chain, n, tolerance, out, count, stack):
+    """Douglas-Peucker on ``chain[:n]``: pieces whose points all lie within ``tolerance`` px of their
+    chord, appended to ``out`` as (x0, y0, x1, y1) from index ``count``; the new count returned."""
+    top = 0
+    stack[0, 0] = 0
+    stack[0, 1] = n - 1
+    top = 1
+    while top > 0:
+        top -= 1
+        a = stack[top, 0]
+        b = stack[top, 1]
+        ax, ay = float(chain[a, 0]), float(chain[a, 1])
+        bx, by = float(chain[b, 0]), float(chain[b, 1])
+        ex, ey = bx - ax, by - ay
+        norm = math.sqrt(ex * ex + ey * ey)
+        worst = -1.0
+        at = -1
+        for i in range(a + 1, b):
+            px, py = float(chain[i, 0]) - ax, float(chain[i, 1]) - ay
+            d = abs(px * ey - py * ex) / norm if norm > 0.0 else math.sqrt(px * px + py * py)
+            if d > worst:
+                worst = d
+                at = i
+        if at >= 0 and worst > tolerance:
+            stack[top, 0] = at  # (second half popped last: pieces come out in chain order)
+            stack[top, 1] = b
+            stack[top + 1, 0] = a
+            stack[top + 1, 1] = at
+            top += 2
+        else:
+            out[count, 0] = ax
+            out[count, 1] = ay
+            out[count, 2] = bx
+            out[count, 3] = by
+            count += 1
+    return count
+
+
+@njit(cache=True, nogil=True)
+def chain_segments(edges, tolerance):
+    """Line segments (N, 4) ``x0, y0, x1, y1`` (pixel centres) of a thin edge map (e.g. Canny's):
+    the edge pixels linked into 8-connected chains, open chains traced from their ends first, then
+    closed ones from any pixel, each chain split by Douglas-Peucker at ``tolerance`` px."""
+    h, w = edges.shape
+    total = 0
+    for y in range(h):
+        for x in range(w):
+            if edges[y, x] != 0:
+                total += 1
+    out = np.empty((max(total, 1), 4))
+    chain = np.empty((max(total, 1), 2), np.int64)
+    stack = np.empty((max(total, 1) + 2, 2), np.int64)
+    visited = np.zeros((h, w), np.uint8)
+    count = 0
+    for sweep in range(2):
+        for y in range(h):
+            for x in range(w):
+                if edges[y, x] == 0 or visited[y, x] != 0:
+                    continue
+                if sweep == 0:  # ends of open chains: one edge neighbour
+                    neighbours = 0
+                    for k in range(8):
+                        nx = x + _NEIGHBOUR_DX[k]
+                        ny = y + _NEIGHBOUR_DY[k]
+                        if 0 <= nx < w and 0 <= ny < h and edges[ny, nx] != 0:
+                            neighbours += 1
+                    if neighbours != 1:
+                        continue
+                n = _trace_chain(edges, visited, x, y, chain)
+                if n >= 2:
+                    count = _split_chain(chain, n, tolerance, out, count, stack)
+    return out[:count]

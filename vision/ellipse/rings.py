@@ -37,21 +37,24 @@ def pair_rings(
     """
     outers = [e for e in ellipses if e.polarity is Polarity.DARK_INSIDE]
     inners = [e for e in ellipses if e.polarity is Polarity.BRIGHT_INSIDE]
-    options = []
-    for i, outer in enumerate(outers):
-        for j, inner in enumerate(inners):
-            distance = float(np.hypot(outer.center[0] - inner.center[0], outer.center[1] - inner.center[1]))
-            if distance > max_center_offset * outer.axes[1] + 1.0:
-                continue
-            r_major, r_minor = inner.axes[0] / outer.axes[0], inner.axes[1] / outer.axes[1]
-            if not (ratio_range[0] <= r_major <= ratio_range[1] and ratio_range[0] <= r_minor <= ratio_range[1]):
-                continue
-            if abs(np.log(r_major / r_minor)) > max_shape_mismatch:
-                continue
-            # inside: the inner centre and its extent fit in the outer ellipse
-            if distance + inner.axes[0] > outer.axes[0] + 1.0:
-                continue
-            options.append((distance, i, j, 0.5 * (r_major + r_minor)))
+    if not outers or not inners:
+        return []
+    # all outer x inner combinations at once (hundreds of edges in a whole image), the tests as
+    # written per pair: the same options, in the same order
+    o = np.array([[e.center[0], e.center[1], e.axes[0], e.axes[1]] for e in outers])[:, None, :]
+    n = np.array([[e.center[0], e.center[1], e.axes[0], e.axes[1]] for e in inners])[None, :, :]
+    distance = np.hypot(o[..., 0] - n[..., 0], o[..., 1] - n[..., 1])
+    r_major, r_minor = n[..., 2] / o[..., 2], n[..., 3] / o[..., 3]
+    ok = (
+        (distance <= max_center_offset * o[..., 3] + 1.0)
+        & (ratio_range[0] <= r_major) & (r_major <= ratio_range[1]) & (ratio_range[0] <= r_minor) & (r_minor <= ratio_range[1])
+        & (np.abs(np.log(r_major / r_minor)) <= max_shape_mismatch)
+        # inside: the inner centre and its extent fit in the outer ellipse
+        & (distance + n[..., 2] <= o[..., 2] + 1.0)
+    )
+    options = [
+        (float(distance[i, j]), int(i), int(j), 0.5 * (float(r_major[i, j]) + float(r_minor[i, j]))) for i, j in zip(*np.nonzero(ok))
+    ]
     options.sort()
     used_outer, used_inner, pairs = set(), set(), []
     for distance, i, j, ratio in options:

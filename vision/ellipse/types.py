@@ -2,10 +2,29 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import Enum
 
 import numpy as np
+
+
+class EdgeSource(str, Enum):
+    """Where the line segments come from: OpenCV's LSD (a-contrario, robust in clutter) or Canny's
+    edge map chained and split into segments (fast on whole images, keeps rings a few px across)."""
+
+    LSD = "lsd"
+    CANNY = "canny"
+
+
+class Preset(str, Enum):
+    """Named settings of :class:`DetectorConfig` (:meth:`DetectorConfig.preset`). ``MARKER``: the
+    vision pipeline's default, for regions of interest around the project's ring markers (a few
+    ellipses per crop, clutter around them). ``GENERAL``: any image, any number of ellipses
+    (photographs of calibration patterns, whole frames): caps that scale with the image area and
+    Canny chains as the edge source."""
+
+    MARKER = "marker"
+    GENERAL = "general"
 
 
 class Polarity(str, Enum):
@@ -42,6 +61,8 @@ class DetectorConfig:
     """Settings of :func:`vision.detect_ellipses`. The defaults hold for 8-bit imagery of any size;
     lengths are pixels, angles radians."""
 
+    edge_source: EdgeSource = EdgeSource.LSD
+    chain_tolerance: float = 1.0  # px: Douglas-Peucker split of Canny chains (EdgeSource.CANNY)
     # Line segments (OpenCV's LSD; scale 1 keeps small ellipses, refine STD splits curved regions).
     lsd_scale: float = 1.0
     lsd_presmooth: float = 0.8  # Gaussian sigma (px) applied to LSD's input only
@@ -67,6 +88,7 @@ class DetectorConfig:
     prune_distance: float = 1.5
     max_candidates_per_arc: int = 6
     max_queries: int = 100  # arcs (largest span first) that start a group; in clutter the rest are texture
+    queries_per_megapixel: float = 0.0  # the cap grows with the image: max(max_queries, this x area / 1e6)
     min_query_span: float = np.deg2rad(30.0)  # shorter arcs only join groups started by others
     min_semi_minor: float = 2.5
     min_semi_major: float = 4.0
@@ -77,6 +99,7 @@ class DetectorConfig:
     cluster_bandwidth_angle: float = np.deg2rad(12.0)
     # Subpixel refinement (of at most `max_refined` candidates, widest coverage first).
     max_refined: int = 24
+    refined_per_megapixel: float = 0.0  # as queries_per_megapixel, for max_refined
     refine_iterations: int = 3
     profile_half_width: float = 4.0
     max_gradient_misalignment: float = np.deg2rad(30.0)
@@ -92,3 +115,32 @@ class DetectorConfig:
     rms_floor: float = 0.25
     rms_noise_factor: float = 6.0
     duplicate_center_rel: float = 0.15
+
+    def caps(self, shape: tuple[int, int]) -> tuple[int, int]:
+        """(query arcs, refined candidates) allowed in an image of ``shape`` (h, w): the fixed caps,
+        raised in proportion to the area by the per-megapixel rates."""
+        megapixels = shape[0] * shape[1] / 1e6
+        return (
+            max(self.max_queries, int(np.ceil(self.queries_per_megapixel * megapixels))),
+            max(self.max_refined, int(np.ceil(self.refined_per_megapixel * megapixels))),
+        )
+
+    @classmethod
+    def preset(cls, preset: Preset | str, **overrides) -> "DetectorConfig":
+        """The settings of ``preset`` (``DetectorConfig()`` is ``MARKER``), with ``overrides``."""
+        preset = Preset(preset)
+        base = cls() if preset is Preset.MARKER else cls(**_GENERAL)
+        return replace(base, **overrides) if overrides else base
+
+
+# The general preset (measured on real photographs: docs/results.md, "Ellipse detector"). No
+# assumption of two markers: Canny chains (LSD is most of the time on a whole image and drops rings
+# a few px across), caps per megapixel (a 1024x768 photograph of 70 rings gives ~1000 arcs), and
+# a lone edge accepted with less support than in a marker crop, where a capsule's round end must
+# not pass for a ring.
+_GENERAL = dict(
+    edge_source=EdgeSource.CANNY,
+    queries_per_megapixel=4000.0,
+    refined_per_megapixel=2000.0,
+    min_support_unpaired=0.6,
+)
