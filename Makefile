@@ -32,13 +32,16 @@ results: | $(STAMP)
 
 # OpenCV contrib's ellipse detectors, in their own venv (contrib cannot share one with the project's
 # opencv-python-headless), on the patch set that benchmarks/bench_ellipse.py saves.
+# ELSDC_DATA=DIR: also the real photographs with ground truth (bench_ellipse.py --data DIR).
 PEERS := .peers/venv
+ELSDC_DATA ?=
+PEER_DATA := $(if $(ELSDC_DATA),--data $(ELSDC_DATA))
 peers: $(STAMP)
 	test -x $(PEERS)/bin/python || $(PYTHON) -m venv $(PEERS)
 	$(PEERS)/bin/pip install -q numpy opencv-contrib-python-headless
-	test -f .peers/ellipse_patchset.npz || $(BIN)/python benchmarks/bench_ellipse.py
-	$(PEERS)/bin/python benchmarks/peers_ellipse.py
-	$(BIN)/python benchmarks/bench_ellipse.py --score-peers
+	test -f .peers/ellipse_patchset.npz || $(BIN)/python benchmarks/bench_ellipse.py $(PEER_DATA)
+	$(PEERS)/bin/python benchmarks/peers_ellipse.py $(PEER_DATA)
+	$(BIN)/python benchmarks/bench_ellipse.py --score-peers $(PEER_DATA)
 	test -f benchmarks/results/tracking.json || $(BIN)/python benchmarks/bench_tracking.py
 	$(BIN)/python benchmarks/bench_tracking.py --only-peers
 

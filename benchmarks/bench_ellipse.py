@@ -5,7 +5,11 @@ Sets (seeded, regenerated each run):
   textured ground, capsule-shaped bird body) plus marker-free patches;
 - ``rendered_patches``: 200x200 crops around the markers of frames from fgloc.sim.render (when the
   renderer is importable), truth conics mapped to raw patch pixels;
-- ``full_synthetic`` and ``rendered_full``: full 676x380 frames.
+- ``full_synthetic`` and ``rendered_full``: full 676x380 frames;
+- ``real_photographs`` (with ``--data DIR``): real 1024x768 photographs of printed disc and ring
+  patterns with published ground truth (evaluation/ellipse_dataset.py reads them), every truth
+  ellipse a target; the ring photographs also score ring pairing (the truth's concentric outer and
+  inner edges found as one detected pair).
 A ring counts as a target when at least 40 % of it is visible (not under the rope), its
 semi-minor axis is >= 3 px and, in crops, at least 60 % of it is inside; others are "don't care". Scores: precision / recall / F at IoU >= 0.8, centre error of matches,
 time per image (wall and process CPU, one thread for OpenCV and BLAS; the machine is shared, wall
@@ -15,10 +19,11 @@ The patch sets are saved to ``.peers/ellipse_patchset.npz`` for ``benchmarks/pee
 (run by ``make peers`` in its own environment); ``--score-peers`` scores the detections it wrote
 and merges them into ``benchmarks/results/ellipse.json``.
 
-    .venv/bin/python benchmarks/bench_ellipse.py [--quick] [--stages]
-    make peers
+    .venv/bin/python benchmarks/bench_ellipse.py [--quick] [--stages] [--data DIR]
+    make peers [ELSDC_DATA=DIR]
 
-``--stages`` also prints the detector's CPU time per stage (mean ms per image) on the patch sets.
+``--stages`` also prints the detector's CPU time per stage (mean ms per image) on the patch sets
+and, with ``--data``, of the general preset on the real photographs (stored in the JSON).
 """
 
 from __future__ import annotations
@@ -35,10 +40,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from evaluation.ellipse_metrics import DetectionScore, score_image  # noqa: E402
+from evaluation.ellipse_dataset import load_truth_images, truth_rings  # noqa: E402
+from evaluation.ellipse_metrics import DetectionScore, ellipse_overlap, score_image  # noqa: E402
 from evaluation.ellipse_synth import PatchSettings, random_full_image, random_marker_patch  # noqa: E402
 from fgloc.base.geometry.conics import conic_to_ellipse, fit_ellipse, sample_ellipse  # noqa: E402
-from vision import DetectorConfig, detect_ellipses  # noqa: E402
+from vision import DetectorConfig, Preset, detect_ellipses, pair_rings  # noqa: E402
 from provenance import provenance  # noqa: E402  (benchmarks/provenance.py: commit, machine, date)
 
 RESULTS = ROOT / "benchmarks" / "results" / "ellipse.json"
@@ -122,16 +128,73 @@ def rendered_sets(quick: bool) -> dict[str, list[dict]]:
     return {"rendered_patches": patches, "rendered_full": full, "rendered_roi_camera": undistorted}
 
 
+def real_sets(data: Path) -> dict[str, list[dict]]:
+    """The real photographs of ``data`` (every truth ellipse a target)."""
+    items = []
+    for photo in load_truth_images(data):
+        items.append({"image": photo.image, "truth": photo.truth, "care": [True] * len(photo.truth), "name": photo.name})
+    return {"real_photographs": items}
+
+
+def _matches(detections: list[np.ndarray], truths: list[np.ndarray]) -> dict[int, int]:
+    """Truth index -> detection index, one-to-one, greedy by overlap >= 0.8 (as score_image)."""
+    overlaps = np.array([[ellipse_overlap(d, t) for t in truths] for d in detections]).reshape(len(detections), len(truths))
+    used_d, found = set(), {}
+    for flat in np.argsort(-overlaps, axis=None):
+        i, j = np.unravel_index(flat, overlaps.shape)
+        if overlaps[i, j] < 0.8:
+            break
+        if i not in used_d and j not in found:
+            used_d.add(int(i))
+            found[int(j)] = int(i)
+    return found
+
+
+def ring_pairing(items: list[dict], config: DetectorConfig) -> dict:
+    """Rings of the truth (concentric outer/inner truth ellipses, :func:`truth_rings`) found as one
+    pair of :func:`vision.pair_rings`: both edges matched and paired with each other. Also the
+    centre agreement of the detected pairs (outer to inner centre, px) and how far the pair's
+    mean centre is from the truth's."""
+    rings = paired = 0
+    agreement, offset = [], []
+    for item in items:
+        found = detect_ellipses(item["image"], config=config)
+        match = _matches([e.conic for e in found], list(item["truth"]))
+        partner = {}
+        for pair in pair_rings(found):
+            partner[id(pair.outer)] = pair.inner
+            agreement.append(pair.center_distance)
+        for outer, inner in truth_rings(list(item["truth"])):
+            rings += 1
+            if outer in match and inner in match and partner.get(id(found[match[outer]])) is found[match[inner]]:
+                paired += 1
+                o, n = found[match[outer]], found[match[inner]]
+                truth_centre = np.mean([conic_to_ellipse(item["truth"][k]).center for k in (outer, inner)], axis=0)
+                offset.append(float(np.hypot(*(0.5 * (np.array(o.center) + np.array(n.center)) - truth_centre))))
+    return {
+        "truth_rings": rings, "found_as_pairs": paired, "share": paired / rings if rings else float("nan"),
+        "pairs_detected": len(agreement),
+        "center_agreement_median": float(np.median(agreement)) if agreement else float("nan"),
+        "center_agreement_p90": float(np.percentile(agreement, 90)) if agreement else float("nan"),
+        "pair_center_error_median": float(np.median(offset)) if offset else float("nan"),
+    }
+
+
+GENERAL = DetectorConfig.preset(Preset.GENERAL)
+
+
 def run_fgloc(items: list[dict], config: DetectorConfig = DetectorConfig()) -> dict:
     score = DetectionScore()
     cpu = []
-    for item in items:
+    for k, item in enumerate([items[0], *items]):  # (the first image twice: numba's first call loads or compiles)
         start, start_cpu = time.perf_counter(), time.process_time()
         if "frame" in item:
             found = detect_ellipses(item["frame"], roi=item["roi"], camera=item["camera"], config=config)
         else:
             found = detect_ellipses(item["image"], config=config)
         seconds = time.perf_counter() - start
+        if k == 0:
+            continue
         cpu.append(time.process_time() - start_cpu)
         score_image(score, [e.conic for e in found], item["truth"], item["care"], seconds)
     summary = score.summary()
@@ -215,9 +278,12 @@ def load_patchset() -> dict[str, list[dict]]:
     return {name: [items[k] for k in sorted(items)] for name, items in sets.items()}
 
 
-def score_peers() -> dict:
-    """Score the detections peers_ellipse.py wrote (conics per image, times) with the same metrics."""
+def score_peers(data: Path | None = None) -> dict:
+    """Score the detections peers_ellipse.py wrote (conics per image, times) with the same metrics
+    (the real photographs of ``data`` too, which the peers read from there)."""
     sets = load_patchset()
+    if data is not None:
+        sets.update(real_sets(data))
     detections = np.load(PEER_DETECTIONS)
     results: dict[str, dict] = {}
     for name, items in sets.items():
@@ -250,11 +316,11 @@ def print_table(results: dict) -> None:
             )
 
 
-def _write(results: dict, previous: dict | None = None) -> None:
+def _write(results: dict, previous: dict | None = None, extra: dict | None = None) -> None:
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     tmp = RESULTS.with_suffix(".json.tmp")
     meta = {"overlap_threshold": 0.8, "min_visible": MIN_VISIBLE, "min_semi_minor": MIN_SEMI_MINOR, "min_inside": MIN_INSIDE}
-    tmp.write_text(json.dumps({"sets": results, **meta, "provenance": provenance(previous)}, indent=2))
+    tmp.write_text(json.dumps({"sets": results, **meta, **(extra or {}), "provenance": provenance(previous)}, indent=2))
     tmp.replace(RESULTS)
 
 
@@ -263,6 +329,7 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="fewer images")
     parser.add_argument("--score-peers", action="store_true", help="merge the peers' detections into the results")
     parser.add_argument("--stages", action="store_true", help="also print the CPU time per detector stage on the patch sets")
+    parser.add_argument("--data", type=Path, default=None, help="folder of real photographs with ground truth (images/, ground_truth/)")
     args = parser.parse_args()
     # CPU time of one thread (OpenCV and BLAS would otherwise spread work over the shared cores)
     from threadpoolctl import threadpool_limits
@@ -272,35 +339,52 @@ def main() -> None:
     if args.score_peers:
         earlier = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
         results = earlier.get("sets", {})
-        for name, peers in score_peers().items():
+        for name, peers in score_peers(args.data).items():
             results.setdefault(name, {}).update(peers)
-        _write(results, earlier.get("provenance"))  # fgloc's rows were measured at the earlier write
+        kept = {k: v for k, v in earlier.items() if k in ("ring_pairing", "stages_cpu_ms")}
+        _write(results, earlier.get("provenance"), extra=kept)  # fgloc's rows were measured at the earlier write
         print_table(results)
         return
     sets = synthetic_sets(args.quick)
     sets.update(rendered_sets(args.quick))
     save_patchset(sets)
+    if args.data is not None:
+        sets.update(real_sets(args.data))
     results = {}
+    extra: dict[str, dict] = {}
     for name, items in sets.items():
         if items:
             results[name] = {"fgloc": run_fgloc(items)}
             if "full" in name:  # whole frames: markers only ~5 px across, LSD on the 2x image
                 results[name]["fgloc_upsample2"] = run_fgloc(items, DetectorConfig(lsd_upsample=2, min_segment_length=1.75))
+            if "full" in name or name == "real_photographs":
+                results[name]["fgloc_general"] = run_fgloc(items, GENERAL)
+    if args.data is not None:
+        rings = [item for item in sets["real_photographs"] if item["name"].startswith("ring")]
+        extra["ring_pairing"] = {"images": len(rings), "fgloc_general": ring_pairing(rings, GENERAL), "fgloc": ring_pairing(rings, DetectorConfig())}
     if RESULTS.exists():  # keep the peers' rows of an earlier `make peers`
         old = json.loads(RESULTS.read_text()).get("sets", {})
         for name in results:
             for detector, summary in old.get(name, {}).items():
                 if not detector.startswith("fgloc"):
                     results[name].setdefault(detector, summary)
-    _write(results)
-    print_table(results)
-    print(f"wrote {RESULTS.relative_to(ROOT)}; patch set for the peers in {PATCHSET.relative_to(ROOT)}")
     if args.stages:
         print("\nCPU ms per image by stage (mean over images of each one's fastest of 3 runs)")
-        for name in ("rendered_patches", "synthetic_patches"):
+        profiles = {}
+        for name, preset in (("rendered_patches", Preset.MARKER), ("synthetic_patches", Preset.MARKER), ("real_photographs", Preset.GENERAL),
+                             ("rendered_full", Preset.GENERAL)):
             if sets.get(name):
-                profile = stage_profile(sets[name])
-                print(f"{name}: " + "  ".join(f"{stage} {ms:.2f}" for stage, ms in profile.items()))
+                profiles[f"{name}/{preset.value}"] = profile = stage_profile(sets[name], DetectorConfig.preset(preset))
+                print(f"{name} ({preset.value}): " + "  ".join(f"{stage} {ms:.2f}" for stage, ms in profile.items()))
+        extra["stages_cpu_ms"] = profiles
+    _write(results, extra=extra)
+    print_table(results)
+    if "ring_pairing" in extra:
+        for detector, r in extra["ring_pairing"].items():
+            if isinstance(r, dict):
+                print(f"ring photographs, {detector}: {r['found_as_pairs']}/{r['truth_rings']} rings found as pairs ({100 * r['share']:.1f} %), "
+                      f"outer/inner centre agreement median {r['center_agreement_median']:.3f} px, p90 {r['center_agreement_p90']:.3f} px")
+    print(f"wrote {RESULTS.relative_to(ROOT)}; patch set for the peers in {PATCHSET.relative_to(ROOT)}")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """OpenCV contrib's ellipse detectors on the patch set of bench_ellipse.py (run by ``make peers``).
 
-Runs in ``.peers/venv`` (numpy + opencv-contrib-python-headless, which cannot share an environment
+With ``--data DIR`` also on the real photographs ``DIR/images/*.png``. Runs in ``.peers/venv`` (numpy + opencv-contrib-python-headless, which cannot share an environment
 with the project's opencv-python-headless), so it imports nothing of fgloc: it writes each
 detector's conics and times per image to ``.peers/ellipse_peer_detections.npz``; bench_ellipse.py
 ``--score-peers`` scores them with the same metrics and merges them into the results JSON.
@@ -13,6 +13,7 @@ ellipses of known parameters).
 
 from __future__ import annotations
 
+import argparse
 import time
 from pathlib import Path
 
@@ -59,12 +60,18 @@ def find_ellipses(gray: np.ndarray) -> list[np.ndarray]:
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", type=Path, default=None, help="also the real photographs DIR/images/*.png (bench_ellipse.py --data)")
+    args = parser.parse_args()
     data = np.load(PATCHSET)
-    images = sorted(k for k in data.files if k.endswith("/image"))
+    images = {key: (lambda key=key: data[key]) for key in sorted(k for k in data.files if k.endswith("/image"))}
+    if args.data is not None:  # read in place (in bench_ellipse.py's order: sorted by name)
+        for k, path in enumerate(sorted((args.data / "images").glob("*.png"))):
+            images[f"real_photographs/{k:04d}/image"] = lambda path=path: cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
     results = {}
     for name, detector in (("edge_drawing", edge_drawing), ("find_ellipses", find_ellipses)):
-        for key in images:
-            gray = data[key]
+        for key, read in images.items():
+            gray = read()
             start, start_cpu = time.perf_counter(), time.process_time()
             conics = detector(gray)
             times = (time.perf_counter() - start, time.process_time() - start_cpu)

@@ -26,18 +26,23 @@ class ImageData:
 
 def prepare_image(gray: np.ndarray) -> ImageData:
     """Gradients, noise level (Immerkaer 1996, robust to edges) and intensity range of a patch."""
+    # (an 8-bit image is filtered and counted in integers: the same values, a fraction of the time)
+    u8 = np.ascontiguousarray(gray) if np.asarray(gray).dtype == np.uint8 else None
     gray = np.ascontiguousarray(gray, dtype=np.float32)
     gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=3, scale=0.125, borderType=cv2.BORDER_REPLICATE)
     gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=3, scale=0.125, borderType=cv2.BORDER_REPLICATE)
     h, w = gray.shape
     if h > 3 and w > 3:
         kernel = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
-        response = np.abs(cv2.filter2D(gray, cv2.CV_32F, kernel)[1:-1, 1:-1])
+        if u8 is not None:  # |response| <= 16 * 255: exact in int16
+            response = np.abs(cv2.filter2D(u8, cv2.CV_16S, kernel)[1:-1, 1:-1]).view(np.uint16)
+        else:
+            response = np.abs(cv2.filter2D(gray, cv2.CV_32F, kernel)[1:-1, 1:-1])
         # the median over the absolute Laplacian-of-noise keeps strong edges from inflating it
         noise = _median_of_integers(response) / 0.6745 / 6.0
     else:
         noise = 0.0
-    lo, hi = _percentiles_of_integers(gray, (1.0, 99.0)) if gray.size else (0.0, 0.0)
+    lo, hi = _percentiles_of_integers(gray, (1.0, 99.0), u8) if gray.size else (0.0, 0.0)
     return ImageData(gray, gx, gy, noise, float(hi - lo))
 
 
@@ -46,24 +51,34 @@ def _sorted_values_at(counts: np.ndarray, ranks: np.ndarray) -> np.ndarray:
     return np.searchsorted(np.cumsum(counts), np.asarray(ranks) + 1).astype(np.float64)
 
 
+def _integer_histogram(values: np.ndarray) -> np.ndarray:
+    """``np.bincount`` of non-negative integers (or integer-valued floats): OpenCV's histogram for
+    8- and 16-bit arrays (a tenth of the time on a whole image), the same counts."""
+    if values.dtype in (np.uint8, np.uint16) and values.size:
+        top = 256 if values.dtype == np.uint8 else int(values.max()) + 1
+        return cv2.calcHist([np.ascontiguousarray(values)], [0], None, [top], [0, top]).ravel().astype(np.int64)
+    return np.bincount(values.astype(np.int64).ravel())
+
+
 def _median_of_integers(values: np.ndarray) -> float:
     """``np.median`` of non-negative integer-valued floats, by counting instead of sorting (the
     detector's images are 8-bit, so the Laplacian response is an integer); same value."""
     n = values.size
-    a, b = _sorted_values_at(np.bincount(values.astype(np.int64).ravel()), [(n - 1) // 2, n // 2])
+    a, b = _sorted_values_at(_integer_histogram(values), [(n - 1) // 2, n // 2])
     return float(0.5 * (a + b))
 
 
-def _percentiles_of_integers(values: np.ndarray, q: tuple[float, ...]) -> np.ndarray:
+def _percentiles_of_integers(values: np.ndarray, q: tuple[float, ...], counted: np.ndarray | None = None) -> np.ndarray:
     """``np.percentile`` (its default linear interpolation, same arithmetic, so the same value) of
-    non-negative integer-valued floats, by counting instead of partitioning."""
+    non-negative integer-valued floats, by counting instead of partitioning (``counted``: the same
+    values as an 8-bit array, which is counted faster)."""
     n = values.size
     quantiles = np.true_divide(np.asarray(q, np.float64), 100)
     virtual = (n - 1) * quantiles
     previous = np.floor(virtual)
     following = np.minimum(previous + 1, n - 1)
     gamma = virtual - previous
-    order = _sorted_values_at(np.bincount(values.astype(np.int64).ravel()), np.concatenate([previous, following]).astype(np.int64))
+    order = _sorted_values_at(_integer_histogram(values if counted is None else counted), np.concatenate([previous, following]).astype(np.int64))
     a, b = order[: len(q)].astype(values.dtype), order[len(q) :].astype(values.dtype)
     difference = b - a
     return np.where(gamma >= 0.5, b - difference * (1 - gamma), a + difference * gamma)
