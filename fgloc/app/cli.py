@@ -204,45 +204,27 @@ def train_detector(
     console.print(f"wrote {out}: {report.iterations} iterations in {report.seconds:.0f} s, validation {report.validation}")
 
 
-# --- detect-ellipses (vision.ellipse) ---------------------------------------------------------
+# --- detect-ellipses (fgloc.app.detect over vision.ellipse) -----------------------------------
 @app.command("detect-ellipses")
 @friendly_errors
 def detect_ellipses_command(
-    image: Path = typer.Argument(..., help="An image file (grayscale or colour)."),
-    out: Path | None = typer.Option(None, help="Write a PNG with the detected ellipses drawn."),
+    images: list[str] = typer.Argument(..., help="Image files, folders of images or glob patterns (quoted)."),
+    out: Path = typer.Option(..., help="Output folder: detections.csv and one overlay PNG per image."),
+    preset: str = typer.Option("general", help="Detector settings: general (any image) or marker (ring-marker crops, the vision pipeline's)."),
+    force: bool = typer.Option(False, help="Replace an earlier detect-ellipses output in OUT."),
 ) -> None:
-    """Detect ellipses (ring-marker edges) in an image, print a table and optionally draw them."""
-    import cv2
-    import numpy as np
-    from rich.table import Table
-
+    """Detect ellipses in images: OUT/detections.csv (image,xc,yc,a,b,theta,score,polarity,pair;
+    OpenCV pixel-centre coordinates, a >= b, theta of the major axis in rad, pair = ring-pair id)."""
+    from fgloc.app.detect import CSV_NAME, detect_images
     from fgloc.base.errors import FlightFormatError
-    from vision.ellipse import Polarity, detect_ellipses, pair_rings
+    from vision.ellipse import Preset
 
-    picture = cv2.imread(str(image), cv2.IMREAD_UNCHANGED)
-    if picture is None:
-        raise FlightFormatError("cannot read the image (missing or not an image)", file=str(image))
-    found = detect_ellipses(picture)
-    marker_of = {id(e): k for k, pair in enumerate(pair_rings(found)) for e in (pair.outer, pair.inner)}
-    table = Table(title=f"{len(found)} ellipses in {image.name}")
-    for name in ("#", "centre u", "centre v", "semi-major", "semi-minor", "angle deg", "score", "inside", "marker"):
-        table.add_column(name, justify="right")
-    for k, e in enumerate(found):
-        inside = "dark" if e.polarity is Polarity.DARK_INSIDE else "bright"
-        marker = str(marker_of.get(id(e), "-"))
-        table.add_row(str(k), f"{e.center[0]:.2f}", f"{e.center[1]:.2f}", f"{e.axes[0]:.2f}", f"{e.axes[1]:.2f}", f"{np.degrees(e.angle):.1f}", f"{e.score:.2f}", inside, marker)
-    Console(width=120).print(table)
-    if out is not None:
-        canvas = picture if picture.ndim == 3 else cv2.cvtColor(picture, cv2.COLOR_GRAY2BGR)
-        canvas = np.ascontiguousarray(canvas[:, :, :3]).astype(np.uint8)
-        for e in found:
-            colour = (0, 0, 255) if e.polarity is Polarity.DARK_INSIDE else (0, 200, 0)
-            box = ((e.center[0], e.center[1]), (2 * e.axes[0], 2 * e.axes[1]), float(np.degrees(e.angle)))
-            cv2.ellipse(canvas, box, colour, 1, cv2.LINE_AA)
-            cv2.drawMarker(canvas, (int(round(e.center[0])), int(round(e.center[1]))), colour, cv2.MARKER_CROSS, 5, 1)
-        if not cv2.imwrite(str(out), canvas):
-            raise FlightFormatError("cannot write the drawing", file=str(out))
-        console.print(f"wrote {out}")
+    try:
+        Preset(preset)
+    except ValueError:
+        raise FlightFormatError(f"unknown preset {preset!r} (one of {', '.join(p.value for p in Preset)})", column="--preset") from None
+    done = detect_images(images, out, preset, force, progress=lambda d: console.print(f"{d.path.name}: {d.ellipses} ellipses, {d.pairs} ring pairs"))
+    console.print(f"wrote {out / CSV_NAME} ({sum(d.ellipses for d in done)} ellipses in {len(done)} images) and {len(done)} overlays")
 
 
 # --- compare (fgloc.app.pipeline) ----------------------------------------------------------------

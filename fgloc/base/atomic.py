@@ -87,6 +87,7 @@ class OutputKind(str, Enum):
     ESTIMATE = "estimate"
     REPORT = "report"
     DEMO = "demo"
+    DETECTIONS = "detections"
 
 
 def _write_marker(folder: Path, kind: OutputKind) -> None:
