@@ -79,11 +79,12 @@ def link_arcs(segments: SegmentSet, config: DetectorConfig, min_strength: float 
     )
     i, j = i[ok], j[ok]
     cost = gap[ok] / max_gap[ok] + np.abs(turn[ok]) / config.max_link_turn
-    pairs = np.column_stack([i, j])
     order = np.argsort(cost)
-    successor = -np.ones(n, int)
-    predecessor = -np.ones(n, int)
-    chain_id = np.arange(n)  # union-find root, to refuse cycles
+    # (Python lists: the greedy loop below touches single elements, where numpy's indexing costs
+    # more than the work; thousands of candidate links in a whole image)
+    successor = [-1] * n
+    predecessor = [-1] * n
+    chain_id = list(range(n))  # union-find root, to refuse cycles
 
     def root(k: int) -> int:
         while chain_id[k] != k:
@@ -91,7 +92,7 @@ def link_arcs(segments: SegmentSet, config: DetectorConfig, min_strength: float 
             k = chain_id[k]
         return k
 
-    for i, j in pairs[order]:
+    for i, j in zip(i[order].tolist(), j[order].tolist()):
         if successor[i] >= 0 or predecessor[j] >= 0:
             continue
         ri, rj = root(i), root(j)
@@ -101,12 +102,14 @@ def link_arcs(segments: SegmentSet, config: DetectorConfig, min_strength: float 
         chain_id[rj] = ri
 
     # turn from each linked segment to its successor, for all links at once
-    linked = np.flatnonzero(successor >= 0)
+    successor_array = np.array(successor)
+    linked = np.flatnonzero(successor_array >= 0)
     step_to_next = np.zeros(n)
-    step_to_next[linked] = np.abs(_turn(d[linked], d[successor[linked]]))
+    step_to_next[linked] = np.abs(_turn(d[linked], d[successor_array[linked]]))
     step_to_next = step_to_next.tolist()
+    candidates = candidates.tolist()
     arcs: list[Arc] = []
-    for head in np.flatnonzero(predecessor < 0):
+    for head in (k for k in range(n) if predecessor[k] < 0):
         chain = [head]
         while successor[chain[-1]] >= 0:
             chain.append(successor[chain[-1]])

@@ -12,7 +12,7 @@ import numpy as np
 
 from fgloc.base.errors import GeometryError
 from fgloc.base.geometry.camera import PinholeCamera
-from fgloc.base.geometry.conics import EllipseParameters, conic_to_ellipse, fit_ellipse, normalize_conic, sampson_distances, translate_conic
+from fgloc.base.geometry.conics import EllipseParameters, conic_to_ellipse, fit_ellipse, normalize_conic, normalize_conics, sampson_distances, translate_conic
 from vision.ellipse.arcs import link_arcs
 from vision.ellipse.clustering import cluster_candidates
 from vision.ellipse.grouping import group_and_fit
@@ -139,6 +139,45 @@ def _output(refined: RefinedEllipse, polarity: Polarity, score: float, dx: int, 
     )
 
 
+def _outputs(accepted: list[tuple[float, RefinedEllipse, Polarity]], dx: int, dy: int, camera: PinholeCamera | None) -> list[DetectedEllipse | None]:
+    """:func:`_output` of every accepted ellipse. Without a camera all at once (the translated
+    conics, their parameters and residuals as stacked arrays: the same values to rounding, a
+    fraction of the time for the hundreds of ellipses of a whole image); with one, each refitted."""
+    if camera is not None or len(accepted) <= 2:
+        return [_output(refined, polarity, score, dx, dy, camera) for score, refined, polarity in accepted]
+    T = np.array([[1.0, 0.0, -dx], [0.0, 1.0, -dy], [0.0, 0.0, 1.0]])
+    conics, ok = normalize_conics(T.T @ np.array([r.conic for _, r, _ in accepted], dtype=float) @ T)
+    A = conics[:, :2, :2]
+    with np.errstate(invalid="ignore"):
+        ok &= (A[:, 0, 0] * A[:, 1, 1] - A[:, 0, 1] ** 2 > 0.0) & (np.linalg.det(np.where(ok[:, None, None], conics, np.eye(3))) * (A[:, 0, 0] + A[:, 1, 1]) < 0.0)
+    safe = np.where(ok[:, None, None], conics, np.diag([1.0, 1.0, -1.0]))
+    A = safe[:, :2, :2]
+    center = -np.linalg.solve(A, safe[:, :2, 2:3])[:, :, 0]
+    f_center = safe[:, 2, 2] + np.einsum("ki,ki->k", safe[:, :2, 2], center)
+    eigenvalues, eigenvectors = np.linalg.eigh(A)
+    with np.errstate(invalid="ignore"):
+        semi = np.sqrt(-f_center[:, None] / eigenvalues)
+    angle = np.arctan2(eigenvectors[:, 1, 0], eigenvectors[:, 0, 0]) % np.pi
+    counts = [len(r.points) for _, r, _ in accepted]
+    points = np.concatenate([r.points for _, r, _ in accepted]) + np.array([dx, dy])
+    owner = np.repeat(np.arange(len(accepted)), counts)
+    h = np.column_stack([points, np.ones(len(points))])
+    hC = np.einsum("ni,nij->nj", h, safe[owner])
+    value = np.einsum("nj,nj->n", hC, h)
+    norm = np.maximum(2.0 * np.hypot(hC[:, 0], hC[:, 1]), 1e-300)
+    squared = np.add.reduceat((value / norm) ** 2, np.concatenate([[0], np.cumsum(counts)[:-1]])) if len(points) else np.zeros(len(accepted))
+    out: list[DetectedEllipse | None] = []
+    for k, (score, refined, polarity) in enumerate(accepted):
+        if not ok[k] or counts[k] == 0 or not np.all(np.isfinite(semi[k])):
+            out.append(None)
+            continue
+        out.append(DetectedEllipse(
+            conic=conics[k], center=(float(center[k, 0]), float(center[k, 1])), axes=(float(semi[k, 0]), float(semi[k, 1])),
+            angle=float(angle[k]), score=float(score), polarity=polarity, rms=float(np.sqrt(squared[k] / counts[k])), n_points=counts[k],
+        ))
+    return out
+
+
 def detect_ellipses(
     image: np.ndarray,
     roi: tuple[int, int, int, int] | None = None,
@@ -227,8 +266,7 @@ def detect_ellipses(
     accepted.sort(key=lambda item: -item[0])
     results: list[DetectedEllipse] = []
     kept_near = _NearCentres()
-    for score, refined, polarity in accepted:
-        detected = _output(refined, polarity, score, dx, dy, camera)
+    for detected in _outputs(accepted, dx, dy, camera):
         if detected is None or any(
             _is_duplicate(detected, kept, config) for kept in kept_near.near(detected.center, config.duplicate_center_rel * detected.axes[1] + 0.5)
         ):

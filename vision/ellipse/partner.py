@@ -42,19 +42,38 @@ def has_partner(ellipse: EllipseParameters, polarity: Polarity, others: list[tup
 def scale_response(data: ImageData, ellipse: EllipseParameters, scales: np.ndarray, polarity: Polarity) -> np.ndarray:
     """Mean gradient (gray levels / px) of ``polarity`` along the normals of the ellipse scaled about
     its centre by each of ``scales`` (0 where a scaled ellipse leaves the image)."""
+    return scale_responses(data, [(ellipse, scales, polarity)])[0]
+
+
+def scale_responses(data: ImageData, requests: list[tuple[EllipseParameters, np.ndarray, Polarity]]) -> list[np.ndarray]:
+    """:func:`scale_response` of several (ellipse, scales, polarity), the image sampled once for all
+    (each the same values as alone)."""
     theta = np.linspace(0.0, 2 * np.pi, _POINTS, endpoint=False)
-    unit = sample_ellipse(EllipseParameters((0.0, 0.0), ellipse.major, ellipse.minor, ellipse.angle), theta)
-    # normal of the scaled ellipse at the same parametric angle: the gradient of the unit quadratic
-    C = ellipse_to_conic(EllipseParameters((0.0, 0.0), ellipse.major, ellipse.minor, ellipse.angle))
-    normal = unit @ normalize_conic(C)[:2, :2].T
-    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
-    points = np.array(ellipse.center)[None, None, :] + scales[:, None, None] * unit[None, :, :]
-    gx, gy = bilinear_many((data.gx, data.gy), points[..., 0], points[..., 1])
-    sign = 1.0 if polarity is Polarity.DARK_INSIDE else -1.0
-    along = sign * (gx * normal[None, :, 0] + gy * normal[None, :, 1])
+    geometry = []
+    for ellipse, scales, polarity in requests:
+        unit = sample_ellipse(EllipseParameters((0.0, 0.0), ellipse.major, ellipse.minor, ellipse.angle), theta)
+        # normal of the scaled ellipse at the same parametric angle: the gradient of the unit quadratic
+        C = ellipse_to_conic(EllipseParameters((0.0, 0.0), ellipse.major, ellipse.minor, ellipse.angle))
+        normal = unit @ normalize_conic(C)[:2, :2].T
+        normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+        points = np.array(ellipse.center)[None, None, :] + scales[:, None, None] * unit[None, :, :]
+        geometry.append((normal, points, 1.0 if polarity is Polarity.DARK_INSIDE else -1.0))
+    if not geometry:
+        return []
+    gx_all, gy_all = bilinear_many(
+        (data.gx, data.gy), np.concatenate([p[..., 0].ravel() for _, p, _ in geometry]), np.concatenate([p[..., 1].ravel() for _, p, _ in geometry])
+    )
     h, w = data.shape
-    inside = (points[..., 0] >= 0) & (points[..., 0] <= w - 1) & (points[..., 1] >= 0) & (points[..., 1] <= h - 1)
-    return np.where(inside.mean(axis=1) > 0.5, np.mean(np.maximum(along, 0.0) * inside, axis=1), 0.0)
+    out, at = [], 0
+    for normal, points, sign in geometry:
+        size = points.shape[0] * points.shape[1]
+        gx = gx_all[at : at + size].reshape(points.shape[:2])
+        gy = gy_all[at : at + size].reshape(points.shape[:2])
+        at += size
+        along = sign * (gx * normal[None, :, 0] + gy * normal[None, :, 1])
+        inside = (points[..., 0] >= 0) & (points[..., 0] <= w - 1) & (points[..., 1] >= 0) & (points[..., 1] <= h - 1)
+        out.append(np.where(inside.mean(axis=1) > 0.5, np.mean(np.maximum(along, 0.0) * inside, axis=1), 0.0))
+    return out
 
 
 def search_partner(
@@ -72,14 +91,15 @@ def search_partners(
     alone)."""
     results: list[tuple[float, RefinedEllipse, Polarity] | None] = [None] * len(founds)
     seeds, searched = [], []
+    requests = []
     for k, (found, polarity) in enumerate(founds):
         ellipse = found.ellipse
-        target = _opposite(polarity)
         scales = _INNER_SCALES if polarity is Polarity.DARK_INSIDE else _OUTER_SCALES
         scales = scales[(scales * ellipse.minor >= config.min_semi_minor) & (scales * ellipse.major <= 1.5 * np.hypot(*data.shape))]
-        if len(scales) == 0:
-            continue
-        response = scale_response(data, ellipse, scales, target)
+        if len(scales) > 0:
+            requests.append((k, (ellipse, scales, _opposite(polarity))))
+    responses = scale_responses(data, [r for _, r in requests])
+    for (k, (ellipse, scales, target)), response in zip(requests, responses):
         best = int(np.argmax(response))
         if response[best] < 0.15 * contrast_threshold:
             continue
