@@ -359,6 +359,8 @@ def main() -> None:
                 results[name]["fgloc_upsample2"] = run_fgloc(items, DetectorConfig(lsd_upsample=2, min_segment_length=1.75))
             if "full" in name or name == "real_photographs":
                 results[name]["fgloc_general"] = run_fgloc(items, GENERAL)
+            if "full" in name:
+                results[name]["fgloc_frame"] = run_fgloc(items, DetectorConfig.preset(Preset.FRAME))
     if args.data is not None:
         rings = [item for item in sets["real_photographs"] if item["name"].startswith("ring")]
         extra["ring_pairing"] = {"images": len(rings), "fgloc_general": ring_pairing(rings, GENERAL), "fgloc": ring_pairing(rings, DetectorConfig())}
@@ -372,7 +374,7 @@ def main() -> None:
         print("\nCPU ms per image by stage (mean over images of each one's fastest of 3 runs)")
         profiles = {}
         for name, preset in (("rendered_patches", Preset.MARKER), ("synthetic_patches", Preset.MARKER), ("real_photographs", Preset.GENERAL),
-                             ("rendered_full", Preset.GENERAL)):
+                             ("rendered_full", Preset.FRAME)):
             if sets.get(name):
                 profiles[f"{name}/{preset.value}"] = profile = stage_profile(sets[name], DetectorConfig.preset(preset))
                 print(f"{name} ({preset.value}): " + "  ".join(f"{stage} {ms:.2f}" for stage, ms in profile.items()))

@@ -210,7 +210,7 @@ def train_detector(
 def detect_ellipses_command(
     images: list[str] = typer.Argument(..., help="Image files, folders of images or glob patterns (quoted)."),
     out: Path = typer.Option(..., help="Output folder: detections.csv and one overlay PNG per image."),
-    preset: str = typer.Option("general", help="Detector settings: general (any image) or marker (ring-marker crops, the vision pipeline's)."),
+    preset: str = typer.Option("general", help="Detector settings: general (any image), frame (whole coarse flight frames, rings of a few px) or marker (ring-marker crops, the vision pipeline's)."),
     force: bool = typer.Option(False, help="Replace an earlier detect-ellipses output in OUT."),
 ) -> None:
     """Detect ellipses in images: OUT/detections.csv (image,xc,yc,a,b,theta,score,polarity,pair;

@@ -21,10 +21,13 @@ class Preset(str, Enum):
     vision pipeline's default, for regions of interest around the project's ring markers (a few
     ellipses per crop, clutter around them). ``GENERAL``: any image, any number of ellipses
     (photographs of calibration patterns, whole frames): caps that scale with the image area and
-    Canny chains as the edge source."""
+    Canny chains as the edge source. ``FRAME``: ``GENERAL`` for whole coarse video frames of a
+    flight (rings 4-8 px across over textured ground), where curved edges weaker than 1.75 times
+    the contrast floor are ground texture."""
 
     MARKER = "marker"
     GENERAL = "general"
+    FRAME = "frame"
 
 
 class Polarity(str, Enum):
@@ -129,7 +132,7 @@ class DetectorConfig:
     def preset(cls, preset: Preset | str, **overrides) -> "DetectorConfig":
         """The settings of ``preset`` (``DetectorConfig()`` is ``MARKER``), with ``overrides``."""
         preset = Preset(preset)
-        base = cls() if preset is Preset.MARKER else cls(**_GENERAL)
+        base = cls(**_PRESETS[preset])
         return replace(base, **overrides) if overrides else base
 
 
@@ -143,4 +146,6 @@ _GENERAL = dict(
     queries_per_megapixel=4000.0,
     refined_per_megapixel=2000.0,
     min_support_unpaired=0.6,
+    min_segment_length=2.5,
 )
+_PRESETS = {Preset.MARKER: {}, Preset.GENERAL: _GENERAL, Preset.FRAME: {**_GENERAL, "segment_strength": 1.75}}
