@@ -316,11 +316,13 @@ def print_table(results: dict) -> None:
             )
 
 
-def _write(results: dict, previous: dict | None = None, extra: dict | None = None) -> None:
+def _write(results: dict, previous: dict | None = None, extra: dict | None = None, record: dict | None = None) -> None:
+    """Write the results JSON (``record``: the provenance taken when the measurement started, so a
+    long run names the code it measured)."""
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     tmp = RESULTS.with_suffix(".json.tmp")
     meta = {"overlap_threshold": 0.8, "min_visible": MIN_VISIBLE, "min_semi_minor": MIN_SEMI_MINOR, "min_inside": MIN_INSIDE}
-    tmp.write_text(json.dumps({"sets": results, **meta, **(extra or {}), "provenance": provenance(previous)}, indent=2))
+    tmp.write_text(json.dumps({"sets": results, **meta, **(extra or {}), "provenance": record or provenance(previous)}, indent=2))
     tmp.replace(RESULTS)
 
 
@@ -345,6 +347,7 @@ def main() -> None:
         _write(results, earlier.get("provenance"), extra=kept)  # fgloc's rows were measured at the earlier write
         print_table(results)
         return
+    started = provenance()
     sets = synthetic_sets(args.quick)
     sets.update(rendered_sets(args.quick))
     save_patchset(sets)
@@ -379,7 +382,7 @@ def main() -> None:
                 profiles[f"{name}/{preset.value}"] = profile = stage_profile(sets[name], DetectorConfig.preset(preset))
                 print(f"{name} ({preset.value}): " + "  ".join(f"{stage} {ms:.2f}" for stage, ms in profile.items()))
         extra["stages_cpu_ms"] = profiles
-    _write(results, extra=extra)
+    _write(results, extra=extra, record=started)
     print_table(results)
     if "ring_pairing" in extra:
         for detector, r in extra["ring_pairing"].items():
