@@ -118,7 +118,14 @@ def score_image(
     care = [True] * len(truths) if care is None else list(care)
     if seconds is not None:
         score.times.append(float(seconds))
-    overlaps = np.array([[ellipse_overlap(d, t) for t in truths] for d in detections]).reshape(len(detections), len(truths))
+    # (only pairs whose bounding boxes meet are rasterized: the rest overlap 0, as ellipse_overlap says)
+    boxes_d = np.array([_bounding_box(d) for d in detections]).reshape(-1, 4)
+    boxes_t = np.array([_bounding_box(t) for t in truths]).reshape(-1, 4)
+    meet = ~((boxes_d[:, None, 1] < boxes_t[None, :, 0]) | (boxes_t[None, :, 1] < boxes_d[:, None, 0])
+             | (boxes_d[:, None, 3] < boxes_t[None, :, 2]) | (boxes_t[None, :, 3] < boxes_d[:, None, 2]))
+    overlaps = np.zeros((len(detections), len(truths)))
+    for i, j in zip(*np.nonzero(meet)):
+        overlaps[i, j] = ellipse_overlap(detections[i], truths[j])
     used_d, used_t = set(), set()
     for flat in np.argsort(-overlaps, axis=None):
         i, j = np.unravel_index(flat, overlaps.shape)

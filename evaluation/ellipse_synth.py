@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from fgloc.base.geometry.conics import circle_to_pixel_conic, conic_to_ellipse, sample_ellipse
+from fgloc.base.geometry.conics import circle_to_pixel_conic, conic_to_ellipse, fit_ellipse, sample_ellipse
 
 SUPERSAMPLE = 4
 
@@ -317,3 +317,69 @@ def random_full_image(rng: np.random.Generator, size: tuple[int, int] = (380, 67
     )
     result.settings.update({"tilt_deg": float(np.rad2deg(tilt)), "outer_radius_px": outer})
     return result
+
+
+def _distort(points: np.ndarray, centre: np.ndarray, scale: float, k: float) -> np.ndarray:
+    """Distorted positions of undistorted ``points`` under ``x_u = c + (x_d - c)(1 + k |x_d - c|^2 /
+    scale^2)`` (fixed-point inversion; converged far below 1e-6 px for |k| <= 0.2)."""
+    d = points - centre
+    x = d.copy()
+    for _ in range(30):
+        x = d / (1.0 + k * np.sum(x * x, axis=-1, keepdims=True) / scale**2)
+    return centre + x
+
+
+def render_calibration_pattern(
+    rng: np.random.Generator, shape: tuple[int, int] = (480, 640), grid: tuple[int, int] = (5, 7), blur: float = 1.0,
+    noise: float = 3.0, distortion: float = -0.12, light: float = 0.4, shear: float = 0.15,
+) -> SyntheticImage:
+    """A photograph of a printed calibration sheet: a ``grid`` (rows, columns) of black discs and
+    black annuli (alternating) on white, seen obliquely (an affine ``shear`` and squash: every
+    circle an ellipse), with radial lens distortion ``distortion`` (negative: barrel), uneven light
+    (``light``: fraction of the white lost toward one corner), Gaussian blur and noise. Truth: the
+    disc edges and both edges of each annulus (``ring`` "disc", "outer", "inner"; ``marker`` the
+    shape's index), each the ellipse fitted to its distorted outline (residual far below 0.01 px
+    for this distortion), in OpenCV pixel-centre coordinates."""
+    h, w = shape
+    s = SUPERSAMPLE
+    rows, cols = grid
+    cell = min(w / (cols + 1), h / (rows + 1))
+    radius = 0.34 * cell
+    centre = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
+    scale = float(np.hypot(w, h) / 2.0)
+    A = np.array([[1.0, shear], [0.0, 1.0 - shear]])  # the oblique view of the sheet
+    theta = np.linspace(0.0, 2 * np.pi, 512, endpoint=False)
+    circle = np.column_stack([np.cos(theta), np.sin(theta)])
+    sheet = np.zeros((h * s, w * s), np.uint8)  # undistorted, supersampled: 1 = black ink
+    truth: list[TruthEllipse] = []
+    index = 0
+    jitter = rng.uniform(-0.3, 0.3, 2) * cell
+    for r in range(rows):
+        for c in range(cols):
+            at = centre + jitter + A @ (np.array([(c - (cols - 1) / 2.0) * cell, (r - (rows - 1) / 2.0) * cell]))
+            ring = (r + c) % 2 == 1
+            edges = (("outer", radius), ("inner", 0.5 * radius)) if ring else (("disc", radius),)
+            for name, rad in edges:
+                outline = at + (rad * circle) @ A.T
+                sub = np.round(((outline + 0.5) * s - 0.5) * 16).astype(np.int32)
+                cv2.fillPoly(sheet, [sub], 0 if name == "inner" else 1, lineType=cv2.LINE_8, shift=4)
+                raw = _distort(outline, centre, scale, distortion)
+                inside = np.mean((raw[:, 0] >= 0) & (raw[:, 0] <= w - 1) & (raw[:, 1] >= 0) & (raw[:, 1] <= h - 1))
+                truth.append(TruthEllipse(fit_ellipse(raw), name, index, float(inside)))
+            index += 1
+    # distorted supersampled image: each sub-sample looks up where it comes from on the sheet
+    U, V = _subsample_grid(shape)
+    d = np.stack([U, V], axis=-1) - centre
+    source = centre + d * (1.0 + distortion * np.sum(d * d, axis=-1, keepdims=True) / scale**2)
+    map_x = ((source[..., 0] + 0.5) * s - 0.5).astype(np.float32)
+    map_y = ((source[..., 1] + 0.5) * s - 0.5).astype(np.float32)
+    ink = cv2.remap(sheet.astype(np.float32), map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+    ink = _downsample(ink, shape)
+    vv, uu = np.mgrid[0:h, 0:w]
+    white = 215.0 * (1.0 - light * (uu / w + vv / h) / 2.0)
+    image = white * (1.0 - ink) + 35.0 * ink
+    if blur > 0:
+        image = cv2.GaussianBlur(image.astype(np.float32), (0, 0), blur)
+    image = image + rng.normal(0.0, noise, image.shape)
+    settings = {"grid": grid, "blur": blur, "noise": noise, "distortion": distortion, "light": light, "shear": shear}
+    return SyntheticImage(np.clip(np.round(image), 0, 255).astype(np.uint8), truth, settings)
