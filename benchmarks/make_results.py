@@ -347,14 +347,16 @@ def compare() -> list[str]:
 
 ELLIPSE_SETS = {"rendered_patches": "rendered marker patches 200x200", "synthetic_patches": "synthetic patches 200x200 (marker and empty; rope, tilt, blur)",
                 "full_synthetic": "synthetic full 676x380", "rendered_full": "rendered full frames shrunk to 676x380",
-                "rendered_roi_camera": "rendered crops with the camera model (undistorted output)"}
-ELLIPSE_DETECTORS = {"fgloc": "fgloc", "fgloc_upsample2": "fgloc, LSD on the 2x image", "edge_drawing": "EdgeDrawing", "find_ellipses": "findEllipses"}
+                "rendered_roi_camera": "rendered crops with the camera model (undistorted output)",
+                "real_photographs": "real photographs 1024x768 (calibration discs and rings, published truth)"}
+ELLIPSE_DETECTORS = {"fgloc": "fgloc (marker preset)", "fgloc_upsample2": "fgloc marker, LSD on the 2x image", "fgloc_general": "fgloc general preset",
+                     "fgloc_frame": "fgloc frame preset", "edge_drawing": "EdgeDrawing", "find_ellipses": "findEllipses"}
 
 
 def ellipse() -> list[str]:
     e = load("ellipse.json")
-    out = section("Ellipse detector", ".venv/bin/python benchmarks/bench_ellipse.py [--stages]",
-                  {"ellipse.json": e["provenance"]}, ", then `make peers` for the OpenCV contrib rows")
+    out = section("Ellipse detector", ".venv/bin/python benchmarks/bench_ellipse.py --stages --data DIR",
+                  {"ellipse.json": e["provenance"]}, ", then `make peers ELSDC_DATA=DIR` for the OpenCV contrib rows (DIR: the real photographs with ground truth)")
     out += [f"A target ring must be >= {100 * e['min_visible']:.0f} % unoccluded, semi-minor axis >= {e['min_semi_minor']:g} px, >= "
             f"{100 * e['min_inside']:.0f} % inside the image; a match needs area IoU >= {e['overlap_threshold']:g}. CPU ms per image, one thread. "
             "Peers: OpenCV contrib's `ximgproc.EdgeDrawing` ellipses and `ximgproc.findEllipses` on the same images.", ""]
@@ -364,8 +366,24 @@ def ellipse() -> list[str]:
             rows.append([ELLIPSE_SETS.get(key, key) if i == 0 else "", ELLIPSE_DETECTORS.get(det, det), str(s["images"]), f(s["precision"], 3),
                          f(s["recall"], 3), f(s["f_measure"], 3), f(s["center_error_median"], 3), f(s["center_error_p90"], 3), f(s["cpu_median_ms"], 1)])
     out += table(["set", "detector", "images", "P", "R", "F", "median centre err (px)", "p90 (px)", "CPU ms/image"], rows)
-    out += ["", "The detector is meant for full-resolution regions of interest (rings 20-26 px across), where the pipeline runs it; "
-            "whole frames shrunk to 676x380 leave rings too small for LSD segments."]
+    out += ["", "Presets (`DetectorConfig.preset`, `fgloc detect-ellipses --preset`): marker, the vision pipeline's default for regions of "
+            "interest around the markers (fixed caps, LSD); general, any image (Canny chains, caps per megapixel); frame, general for whole coarse "
+            "flight frames (weak curved edges dropped as ground texture). On the real photographs every truth ellipse is a target and the "
+            "truth's centres are shifted by -0.5 px to pixel centres, as their README says."]
+    rp = e.get("ring_pairing")
+    if rp:
+        out += ["", f"Ring pairing on the {rp['images']} real ring photographs: truth rings (concentric outer and inner truth ellipses) found as one "
+                "detected outer/inner pair, and the pairs' centre agreement (outer to inner centre of each detected pair):", ""]
+        rows = [[ELLIPSE_DETECTORS.get(det, det), f"{r['found_as_pairs']} / {r['truth_rings']}", f"{100 * r['share']:.1f} %", str(r["pairs_detected"]),
+                 f(r["center_agreement_median"], 3), f(r["center_agreement_p90"], 3), f(r["pair_center_error_median"], 3)]
+                for det, r in rp.items() if isinstance(r, dict)]
+        out += table(["detector", "rings found as pairs", "share", "pairs detected", "outer-inner centre median (px)", "p90 (px)",
+                      "pair centre vs truth median (px)"], rows)
+    stages = e.get("stages_cpu_ms")
+    if stages:
+        names = list(next(iter(stages.values())))
+        out += ["", "CPU ms per image by stage (mean over images of each one's fastest of 3 runs; the machine was shared, so these are upper bounds):", ""]
+        out += table(["set / preset"] + names, [[key] + [f(v, 1) for v in profile.values()] for key, profile in stages.items()])
     return out
 
 
