@@ -88,6 +88,7 @@ class OutputKind(str, Enum):
     REPORT = "report"
     DEMO = "demo"
     CAMPAIGN = "campaign"  # written run by run and resumed, not replaced whole (fgloc.app.campaign)
+    DETECTIONS = "detections"
 
 
 def _write_marker(folder: Path, kind: OutputKind) -> None:
