@@ -7,12 +7,23 @@ the paper's left-multiplicative concentrated Gaussian ``chi = chi_bar (+) xi``, 
 ``[xi_R1, ..., xi_Ra, xi_x]``.
 
 Propagation draws sigma points on ``diag(P, Q)`` (state with process noise), pushes them through
-the (vectorized) process model, takes the propagated central point as the mean (Algorithm 1,
-``chi_bar_k|k-1 = chi^s0_k``) and ``P = sum W_c eps eps^T`` with ``eps = chi_i (-) chi_bar``. Updates
+the (vectorized) process model and takes the propagated central point as the mean (Algorithm 1,
+``chi_bar_k|k-1 = chi^s0_k``). Its covariance is the unscented transform's (Julier; van der Merwe
+2004): with ``eps_i = chi_i (-) chi_bar`` and their weighted mean ``eps_bar = sum W_m eps_i``,
+``P = sum W_c (eps_i - eps_bar)(eps_i - eps_bar)^T`` (the central weight carries ``beta``). Taken
+about the central point instead, as Algorithm 1 writes it (``covariance=ALGORITHM1``), ``beta``
+never acts and the spread of the sigma points' mean away from the central point (second-order
+effects of attitude errors on a gravity-compensated acceleration, say) is dropped: the filter
+becomes overconfident. Updates
 draw sigma points on ``diag(P, R)`` (state with measurement noise); vector outputs use the weighted
 mean, SO(3) outputs the weighted Karcher mean (``argmin sum W_m |y_i (-) y_bar|^2``), and the state
 is corrected by ``chi_bar (+) xi`` with ``P = P - P_xy K^T`` (Algorithm 1). Weights are Julier/van der
 Merwe with configurable ``alpha, beta, kappa``.
+
+A second sigma scheme (``scheme=SEPARATE``) reproduces UKF-M (Brossard, Barrau, Bonnabel, ICRA 2020):
+one sigma set on the state (noise at zero) and one on the noise (state at the mean), each of its own
+dimension, weights and ``alpha``, their covariances added; ``regularization`` (UKF-M: 1e-9) is added
+to ``P`` before each propagation and update (:meth:`UnscentedParameters.ukfm`).
 
 Three departures from Algorithm 1, off by default (:class:`UnscentedParameters`):
 ``propagated_mean=SIGMA_MEAN`` replaces the central point by the weighted intrinsic mean of the
@@ -31,7 +42,7 @@ result is not finite is rejected (counted) instead of poisoning the state.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import Enum
 from typing import Callable
 
@@ -123,12 +134,33 @@ class PropagatedMean(str, Enum):
     SIGMA_MEAN = "sigma-mean"
 
 
+class PropagatedCovariance(str, Enum):
+    """Centre of the propagated covariance: ``UNSCENTED`` the sigma points' weighted mean in the
+    tangent space at the propagated mean (the unscented transform; ``beta`` acts); ``ALGORITHM1`` the
+    propagated mean itself, as the paper's Algorithm 1 writes it (kept for the comparison)."""
+
+    UNSCENTED = "unscented"
+    ALGORITHM1 = "algorithm-1"
+
+
+class SigmaScheme(str, Enum):
+    """``AUGMENTED``: one sigma set on ``diag(P, noise)`` with the weights of dimension ``n + q``;
+    ``SEPARATE``: UKF-M's sets, one on the state with the noise at zero and one on the noise with
+    the state at its mean, each with the weights of its own dimension, covariances added."""
+
+    AUGMENTED = "augmented"
+    SEPARATE = "separate"
+
+
 @dataclass(frozen=True)
 class UnscentedParameters:
     """Scaled unscented transform parameters (Julier 1997 / van der Merwe 2004): spread ``alpha``,
-    prior-knowledge ``beta`` (2 is optimal for Gaussians), secondary scaling ``kappa``; and the
-    optional departures from Algorithm 1 (module docstring): ``propagated_mean``, ``reset`` and
-    ``iterations`` (passes per vector update; 1 = Algorithm 1)."""
+    prior-knowledge ``beta`` (2 is optimal for Gaussians), secondary scaling ``kappa``; the centre of
+    the propagated ``covariance``; the sigma ``scheme``, with ``noise_alpha`` (noise sets of
+    ``SEPARATE``; None: ``alpha``), ``update_alpha`` (the update's set; None: ``alpha``) and
+    ``regularization`` (times I, added to P before each propagation and update); and the optional
+    departures from Algorithm 1 (module docstring): ``propagated_mean``, ``reset`` and
+    ``iterations`` (passes per vector update; 1 = Algorithm 1; ``AUGMENTED`` only)."""
 
     alpha: float = 0.1
     beta: float = 2.0
@@ -136,6 +168,18 @@ class UnscentedParameters:
     propagated_mean: PropagatedMean = PropagatedMean.CENTRAL
     reset: bool = False
     iterations: int = 1
+    covariance: PropagatedCovariance = PropagatedCovariance.UNSCENTED
+    scheme: SigmaScheme = SigmaScheme.AUGMENTED
+    noise_alpha: float | None = None
+    update_alpha: float | None = None
+    regularization: float = 0.0
+
+    @classmethod
+    def ukfm(cls, alpha: tuple[float, float, float] = (1e-3, 1e-3, 1e-3)) -> "UnscentedParameters":
+        """UKF-M's filter: ``alpha`` of its state (propagation), noise (propagation) and state (update)
+        sets, ``beta = 2``, ``kappa = 0``, separate sets, ``1e-9 I`` regularization."""
+        return cls(alpha=alpha[0], beta=2.0, kappa=0.0, scheme=SigmaScheme.SEPARATE, noise_alpha=alpha[1],
+                   update_alpha=alpha[2], regularization=1e-9)
 
 
 def sigma_mean(batch: SigmaBatch, weights: np.ndarray, space: ProductSpace, initial: State | None = None,
@@ -329,28 +373,53 @@ def _finite(*arrays: np.ndarray) -> bool:
     return bool(np.isfinite(sum(float(np.sum(a)) for a in arrays)))
 
 
+def _weighted_covariance(eps: np.ndarray, w: Weights, parameters: UnscentedParameters) -> np.ndarray:
+    """``sum W_c (eps_i - eps_bar)(eps_i - eps_bar)^T`` of (S, d) deviations, ``eps_bar = sum W_m eps_i``
+    (:attr:`PropagatedCovariance.UNSCENTED`), or about zero (``ALGORITHM1``)."""
+    if parameters.covariance is PropagatedCovariance.UNSCENTED:
+        eps = eps - w.wm @ eps
+    return symmetrize((eps.T * w.wc) @ eps)
+
+
+def _output_deviations(Y: np.ndarray, w: Weights, kind: "OutputSpace") -> tuple[np.ndarray, np.ndarray]:
+    """Weighted mean of measurement sigma outputs (Karcher mean for SO(3)) and the deviations from it."""
+    if kind is OutputSpace.SO3:
+        y_bar = so3.karcher_mean(Y, w.wm, initial=Y[0])
+        return y_bar, so3.log(np.swapaxes(y_bar, -1, -2)[None] @ Y)
+    y_bar = w.wm @ Y
+    return y_bar, Y - y_bar
+
+
 class UnscentedFilter:
     """Algorithm 1 of the paper on a :class:`ProductSpace` (see the module docstring)."""
 
     def __init__(self, space: ProductSpace, parameters: UnscentedParameters = UnscentedParameters(),
                  diagnostics: Diagnostics | None = None):
+        if parameters.scheme is SigmaScheme.SEPARATE and parameters.iterations > 1:
+            raise ValueError("iterated updates (iterations > 1) are defined for the augmented sigma scheme only")
         self.space = space
         self.parameters = parameters
         self.diagnostics = diagnostics if diagnostics is not None else Diagnostics()
-        self._weights: dict[int, Weights] = {}
+        self._weights: dict[tuple[int, float | None], Weights] = {}
 
-    def weights(self, n: int) -> Weights:
-        """Cached :func:`sigma_weights` for augmented dimension ``n``."""
-        if n not in self._weights:
-            self._weights[n] = sigma_weights(n, self.parameters)
-        return self._weights[n]
+    def weights(self, n: int, alpha: float | None = None) -> Weights:
+        """Cached :func:`sigma_weights` for dimension ``n`` (and a set's own ``alpha``)."""
+        key = (n, alpha)
+        if key not in self._weights:
+            parameters = self.parameters if alpha is None else replace(self.parameters, alpha=alpha)
+            self._weights[key] = sigma_weights(n, parameters)
+        return self._weights[key]
 
-    def _sigma(self, mean: State, P: np.ndarray, noise_cov: np.ndarray, where: str):
+    def _regularized(self, P: np.ndarray) -> np.ndarray:
+        r = self.parameters.regularization
+        return P + r * np.eye(len(P)) if r else P
+
+    def _sigma(self, mean: State, P: np.ndarray, noise_cov: np.ndarray, where: str, alpha: float | None = None):
         """Weights, increments ``[0; gamma L^T; -gamma L^T]`` on ``diag(P, noise)``, the sigma states
         ``mean (+) increment`` and the noise parts."""
         n, q = len(P), len(noise_cov)
         N = n + q
-        w = self.weights(N)
+        w = self.weights(N, alpha)
         L = _block_factor(P, noise_cov, self.diagnostics, where)
         delta = np.empty((2 * N + 1, N))
         delta[0] = 0.0
@@ -369,21 +438,48 @@ class UnscentedFilter:
         points = SigmaBatch(rotations, mean.vector[None, :] + delta[:, nr:n])
         return w, delta, points, delta[:, n:]
 
+    def _state_sigma(self, mean: State, P: np.ndarray, q: int, where: str, alpha: float | None):
+        """:attr:`SigmaScheme.SEPARATE`'s state set: :meth:`_sigma` on ``P`` alone, noise at zero (q wide)."""
+        w, delta, points, _ = self._sigma(mean, P, np.zeros(0), where, alpha)
+        return w, delta, points, np.zeros((len(delta), q))
+
+    def _noise_sigma(self, mean: State, noise_cov: np.ndarray, where: str) -> tuple[Weights, SigmaBatch, np.ndarray]:
+        """:attr:`SigmaScheme.SEPARATE`'s noise set: the state at ``mean``, the noise ``[0; +-gamma L^T]``."""
+        q = len(noise_cov)
+        w = self.weights(q, self.parameters.noise_alpha)
+        noise_cov = np.asarray(noise_cov, dtype=float)
+        if noise_cov.ndim == 1:
+            L = np.diag(np.sqrt(np.maximum(noise_cov, 0.0)))
+        else:
+            L = robust_cholesky(noise_cov, self.diagnostics, where + " noise")
+        noise = np.zeros((2 * q + 1, q))
+        noise[1 : q + 1] = w.gamma * L.T
+        noise[q + 1 :] = -noise[1 : q + 1]
+        points = SigmaBatch(np.broadcast_to(mean.rotations, (2 * q + 1,) + mean.rotations.shape).copy(),
+                            np.broadcast_to(mean.vector, (2 * q + 1, len(mean.vector))).copy())
+        return w, points, noise
+
     def propagate(self, mean: State, P: np.ndarray, f: ProcessModel, Q: np.ndarray) -> tuple[State, np.ndarray]:
-        """Propagation: sigma points on ``diag(P, Q)`` through ``f(points, noise)``; the mean is the
-        propagated central point (or, with ``propagated_mean=SIGMA_MEAN``, the weighted intrinsic
-        mean of the propagated points), ``P = sum W_c eps eps^T`` about it. ``Q`` is a covariance
-        matrix or a 1-D array of variances (diagonal)."""
-        w, _, points, noise = self._sigma(mean, P, Q, "propagation")
+        """Propagation: sigma points through ``f(points, noise)``; the mean is the propagated central
+        point (or, with ``propagated_mean=SIGMA_MEAN``, the weighted intrinsic mean of the propagated
+        points), the covariance the unscented transform's about it (module docstring). ``Q`` is a
+        covariance matrix or a 1-D array of variances (diagonal)."""
+        parameters = self.parameters
+        P = self._regularized(P)
+        separate = parameters.scheme is SigmaScheme.SEPARATE
+        if separate:
+            w, _, points, noise = self._state_sigma(mean, P, len(Q), "propagation", parameters.alpha)
+        else:
+            w, _, points, noise = self._sigma(mean, P, Q, "propagation")
         moved = f(points, noise)
-        if self.parameters.propagated_mean is PropagatedMean.SIGMA_MEAN:
+        if parameters.propagated_mean is PropagatedMean.SIGMA_MEAN:
             new_mean = sigma_mean(moved, w.wm, self.space, initial=moved.point(0))
-            eps = local(moved, new_mean, self.space)
-            P_new = symmetrize((eps.T * w.wc) @ eps)
         else:
             new_mean = moved.point(0)
-            eps = local(moved, new_mean, self.space)[1:]  # the central point's own eps is zero
-            P_new = symmetrize((eps.T * w.wc[1:]) @ eps)
+        P_new = _weighted_covariance(local(moved, new_mean, self.space), w, parameters)
+        if separate and len(Q):
+            wq, points_q, noise_q = self._noise_sigma(mean, Q, "propagation")
+            P_new = P_new + _weighted_covariance(local(f(points_q, noise_q), new_mean, self.space), wq, parameters)
         if not _finite(P_new, new_mean.vector, new_mean.rotations):
             raise EstimationError("propagation produced non-finite values")
         return new_mean, P_new
@@ -393,7 +489,11 @@ class UnscentedFilter:
                blocks: list[np.ndarray] | None = None, block_gates: list[float | None] | None = None,
                ) -> tuple[State, np.ndarray, UpdateResult]:
         """Update with measurement ``y`` (vector, or a 3x3 rotation for SO(3) outputs) of noise
-        covariance ``R``: sigma points on ``diag(P, R)`` through ``h(points, noise)``.
+        covariance ``R``: sigma points on ``diag(P, R)`` through ``h(points, noise)`` (or, with
+        ``scheme=SEPARATE``, a set on ``P`` with the noise at zero, whose outputs give the mean and
+        the cross covariance, plus a set on ``R`` at the mean, whose output covariance is added and,
+        for vectors, whose mean shift ``y_bar_R - h(mean, 0)`` too: for additive noise that set adds
+        exactly ``R``, as UKF-M does).
 
         With ``parameters.iterations = k > 1`` (vector outputs only) the update is repeated k - 1 times
         as an iterated posterior linearization: sigma points are redrawn about the current
@@ -411,17 +511,27 @@ class UnscentedFilter:
         dropped and the update uses the others (the sigma outputs are reused: marginalizing the
         unscented transform over dropped outputs is exact)."""
         n = len(P)
-        w, delta, points, noise = self._sigma(mean, P, R, "update")
-        Y = h(points, noise)
+        prior_P = P
+        P = self._regularized(P)
+        separate = self.parameters.scheme is SigmaScheme.SEPARATE
+        if separate:
+            w, delta, points, noise = self._state_sigma(mean, P, len(R), "update", self.parameters.update_alpha)
+        else:
+            w, delta, points, noise = self._sigma(mean, P, R, "update", self.parameters.update_alpha)
+        y_bar, eps_y = _output_deviations(h(points, noise), w, kind)
+        Pyy = symmetrize((eps_y.T * w.wc) @ eps_y)
+        if separate and len(R):
+            wr, points_r, noise_r = self._noise_sigma(mean, R, "update")
+            Y_r = h(points_r, noise_r)
+            y_bar_r, eps_r = _output_deviations(Y_r, wr, kind)
+            Pyy = Pyy + symmetrize((eps_r.T * wr.wc) @ eps_r)
+            if kind is OutputSpace.VECTOR:
+                y_bar = y_bar + (y_bar_r - Y_r[0])
         if kind is OutputSpace.SO3:
-            y_bar = so3.karcher_mean(Y, w.wm, initial=Y[0])
-            eps_y = so3.log(np.swapaxes(y_bar, -1, -2)[None] @ Y)
             innovation = so3.log(y_bar.T @ np.asarray(y))
         else:
-            y_bar = w.wm @ Y
-            eps_y = Y - y_bar
             innovation = np.asarray(y, dtype=float) - y_bar
-        Pyy = symmetrize((eps_y.T * w.wc) @ eps_y)
+        Pxy = (delta[1:, :n].T * w.wc[1:]) @ eps_y[1:]
         block_nis: list[float] = []
         block_gated: list[bool] = []
         keep = np.ones(len(innovation), bool)
@@ -436,10 +546,9 @@ class UnscentedFilter:
                 block_gated.append(rejected)
                 keep[index] = not rejected
             if not keep.any():
-                return mean, P, UpdateResult(False, np.inf, innovation, Pyy, True, tuple(block_nis), tuple(block_gated))
+                return mean, prior_P, UpdateResult(False, np.inf, innovation, Pyy, True, tuple(block_nis), tuple(block_gated))
             if not keep.all():
-                eps_y, innovation, Pyy = eps_y[:, keep], innovation[keep], Pyy[np.ix_(keep, keep)]
-        Pxy = (delta[1:, :n].T * w.wc[1:]) @ eps_y[1:]
+                Pxy, innovation, Pyy = Pxy[:, keep], innovation[keep], Pyy[np.ix_(keep, keep)]
         # One solve gives Pyy^-1 [Pxy^T | innovation]; a robust factor only if Pyy is not SPD.
         rhs = np.concatenate([Pxy.T, innovation[:, None]], axis=1)
         try:
@@ -451,7 +560,7 @@ class UnscentedFilter:
             solved = np.linalg.solve(Pyy, rhs)
         nis = float(innovation @ solved[:, -1])
         if gate is not None and nis > gate:
-            return mean, P, UpdateResult(False, nis, innovation, Pyy, True, tuple(block_nis), tuple(block_gated))
+            return mean, prior_P, UpdateResult(False, nis, innovation, Pyy, True, tuple(block_nis), tuple(block_gated))
         K = solved[:, :-1].T
         xi = K @ innovation
         P_new = symmetrize(P - K @ Pxy.T)
@@ -465,7 +574,7 @@ class UnscentedFilter:
         if not _finite(P_new, new_mean.vector, new_mean.rotations):
             self.diagnostics.nonfinite_rejections += 1
             self.diagnostics.note("update rejected: non-finite result")
-            return mean, P, UpdateResult(False, nis, innovation, Pyy, False, tuple(block_nis), tuple(block_gated))
+            return mean, prior_P, UpdateResult(False, nis, innovation, Pyy, False, tuple(block_nis), tuple(block_gated))
         return new_mean, P_new, UpdateResult(True, nis, innovation, Pyy, False, tuple(block_nis), tuple(block_gated))
 
     def _iterate(self, prior: State, P: np.ndarray, h: MeasurementModel, y: np.ndarray, R: np.ndarray,
@@ -482,7 +591,7 @@ class UnscentedFilter:
             chi = retract_state(base, xi, space)
             J = reset_jacobian(xi, space)
             Sigma = symmetrize(J @ P_post @ J.T)  # the current posterior, about chi
-            w, delta, points, noise = self._sigma(chi, Sigma, R, "iterated update")
+            w, delta, points, noise = self._sigma(chi, Sigma, R, "iterated update", self.parameters.update_alpha)
             Y = h(points, noise)[:, keep]
             y_bar = w.wm @ Y
             eps_y = Y - y_bar
