@@ -176,6 +176,31 @@ def ukf_bound() -> list[str]:
     return out
 
 
+def peer_ukfm() -> list[str]:
+    d = load("peer_ukfm.json")
+    out = section("The generic UKF against UKF-M on UKF-M's problem", ".venv/bin/python benchmarks/peer_ukfm.py --data DIR",
+                  {"peer_ukfm.json": d["provenance"]})
+    out += [f"{d['problem']}, UKF-M's recorded runs (`{d['data']}`, seeds {', '.join(sorted({str(r['seed']) for r in d['runs']}))}). "
+            "Modes: `ukfm` = UKF-M's scheme (separate state and noise sigma sets, 1e-9 I); `default` = fgloc's augmented set with the "
+            "unscented covariance about the weighted mean; `algorithm-1` = the same about the central point (the paper as written). "
+            "Differences: largest over all steps, relative, against UKF-M's estimates and covariances. NEES per axis, averaged over "
+            "the steps; RMSE over the steps (attitude angle, 3D position).", ""]
+    rows = [[str(r["seed"]), r["mode"], f"{r['max_rel_state_diff']:.1e}", f"{r['max_rel_cov_diff']:.1e}",
+             f"{f(r['nees_attitude'], 2)} / {f(r['nees_position'], 2)}", f"{f(r['ukfm_nees_attitude'], 2)} / {f(r['ukfm_nees_position'], 2)}",
+             f"{f(r['rmse_attitude_deg'], 2)} / {f(r['rmse_position_m'], 3)}", f"{f(r['ukfm_rmse_attitude_deg'], 2)} / {f(r['ukfm_rmse_position_m'], 3)}",
+             f(1e3 * r["seconds_per_step"], 2)] for r in sorted(d["runs"], key=lambda r: (r["seed"], d["modes"].index(r["mode"])))]
+    out += table(["seed", "mode", "max rel. state diff", "max rel. cov. diff", "NEES att. / pos.", "UKF-M NEES att. / pos.",
+                  "RMSE att. (deg) / pos. (m)", "UKF-M RMSE att. / pos.", "ms per step"], rows)
+    means = []
+    for mode in d["modes"]:
+        mine = [r for r in d["runs"] if r["mode"] == mode]
+        means.append(f"{mode} {f(mean([r['nees_attitude'] for r in mine]), 2)} / {f(mean([r['nees_position'] for r in mine]), 2)}")
+    peer = [r for r in d["runs"] if r["mode"] == d["modes"][0]]
+    means.append(f"UKF-M {f(mean([r['ukfm_nees_attitude'] for r in peer]), 2)} / {f(mean([r['ukfm_nees_position'] for r in peer]), 2)}")
+    out += ["", "NEES attitude / position, mean over the seeds: " + "; ".join(means) + "."]
+    return out
+
+
 MV_LABELS = {"paper": "Alg. 1", "reset": "reset", "iterated": "iterated", "vector": "vector"}
 
 
@@ -469,7 +494,7 @@ def render_doc() -> str:
              "no machine. All were measured on a 2-core machine shared with other jobs: wall times are noisy, CPU times steadier. "
              "Conic level means the simulator's conics (noisy edge points refitted); video means rendered frames through the vision pipeline. "
              "How the figures evolved is in CHANGELOG.md."]
-    for part in (simulator, renderer, ukf_accuracy, ukf_bound, manifold_vs_vector, smoothers, seeds, lag_study, compare, ellipse, tracking,
+    for part in (simulator, renderer, ukf_accuracy, ukf_bound, peer_ukfm, manifold_vs_vector, smoothers, seeds, lag_study, compare, ellipse, tracking,
                  faults):
         lines += part()
     return "\n".join(lines) + "\n"
