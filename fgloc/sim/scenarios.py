@@ -18,6 +18,7 @@ from typing import Any, get_type_hints
 import yaml
 
 from fgloc.base.errors import SimulationError
+from fgloc.base.flight import Priors
 from fgloc.sim.conic_sim import ConicNoiseSpec
 from fgloc.sim.dynamics import BirdSpec
 from fgloc.sim.paths import HeadingMode, PathKind, PathSpec
@@ -67,16 +68,17 @@ class WindSpec:
 
 @dataclass(frozen=True)
 class ErrorSpec:
-    """What the estimator does not know: residual camera time offset (s, magnitude range), camera
-    lever-arm misalignment (m, magnitude range of a random direction), camera rotation misalignment
-    (deg, sigma per axis; 0 = none), rope length error (m, magnitude range, random sign), error of
-    the nominal marker centres in flight.yaml (m, magnitude range of a random direction)."""
+    """What the estimator does not know beyond its priors: residual camera time offset (s, magnitude
+    range), camera rotation misalignment (deg, sigma per axis; 0 = none). The rope length, lever
+    arm and marker errors are drawn from the scenario's ``priors`` (:class:`Scenario`)."""
 
     time_offset: tuple[float, float] = (0.002, 0.006)
-    lever_arm: tuple[float, float] = (0.02, 0.05)
     camera_rotation_deg: float = 0.0
-    rope_length: tuple[float, float] = (0.02, 0.05)
-    marker_position: tuple[float, float] = (0.01, 0.02)
+
+
+# What the simulated user states in flight.yaml and what the simulator draws the truth from:
+# a tape-measured rope (3 cm), a lever arm measured to 2 cm and marker centres to 1 cm per axis.
+SIMULATED_PRIORS = Priors(rope_length=0.03, lever_arm=0.02, marker_position=0.01)
 
 
 @dataclass(frozen=True)
@@ -87,7 +89,7 @@ class Scenario:
     duration: float
     path: PathSpec
     markers: tuple[MarkerSpec, ...]
-    rope_length: float = 7.0  # nominal (flight.yaml); the truth differs by errors.rope_length
+    rope_length: float = 7.0  # nominal (flight.yaml); the truth differs by N(0, priors.rope_length^2)
     p_BA: tuple[float, float, float] = (0.0, 0.0, -0.25)
     bird: BirdSpec = field(default_factory=BirdSpec)
     camera: CameraSpec = field(default_factory=CameraSpec)
@@ -97,6 +99,7 @@ class Scenario:
     gnss: GnssSpec = field(default_factory=GnssSpec)
     conics: ConicNoiseSpec = field(default_factory=ConicNoiseSpec)
     errors: ErrorSpec = field(default_factory=ErrorSpec)
+    priors: Priors = SIMULATED_PRIORS  # written to flight.yaml; the truth is drawn from them
     seed: int = 0
     dynamics_rate: float = 1000.0
     origin: tuple[float, float, float] = (51.0800, -114.1300, 1100.0)  # lat, lon (deg), h (m)

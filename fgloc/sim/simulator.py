@@ -112,20 +112,16 @@ def write_simulation_files(simulation: Simulation, directory: Path | str) -> Non
     atomic_write_csv(directory / TRUTH_CONICS_CSV, conics_frame(simulation.truth_conics))
 
 
-def _random_direction(rng: np.random.Generator, magnitude_range: tuple[float, float]) -> np.ndarray:
-    direction = rng.standard_normal(3)
-    return direction / np.linalg.norm(direction) * rng.uniform(*magnitude_range)
-
-
 def draw_hidden_errors(scenario: Scenario, rng: np.random.Generator, perfect: bool) -> HiddenErrors:
-    """Draw the hidden offsets of a flight (all zero when ``perfect``)."""
-    spec = scenario.errors
+    """Draw the hidden offsets of a flight (all zero when ``perfect``): the rope length, lever arm
+    and marker centres from exactly the Gaussian priors the flight.yaml states (``scenario.priors``)."""
+    spec, priors = scenario.errors, scenario.priors
     draws = HiddenErrors(
         time_offset=float(rng.choice([-1.0, 1.0]) * rng.uniform(*spec.time_offset)),
-        lever_arm=_random_direction(rng, spec.lever_arm),
+        lever_arm=rng.standard_normal(3) * priors.lever_arm,
         camera_rotation=rng.standard_normal(3) * math.radians(spec.camera_rotation_deg),
-        rope_length=float(rng.choice([-1.0, 1.0]) * rng.uniform(*spec.rope_length)),
-        marker_offsets={m.id: _random_direction(rng, spec.marker_position) for m in scenario.markers},
+        rope_length=float(rng.standard_normal() * priors.rope_length),
+        marker_offsets={m.id: rng.standard_normal(3) * priors.marker_position for m in scenario.markers},
     )
     if perfect:
         return HiddenErrors(0.0, np.zeros(3), np.zeros(3), 0.0, {m.id: np.zeros(3) for m in scenario.markers})
@@ -184,6 +180,7 @@ def build_config(scenario: Scenario, seed: int, perfect: bool, hidden: HiddenErr
         ahrs=AttitudeNoise(math.radians(ahrs.roll_pitch_deg), math.radians(ahrs.heading_deg), ahrs.rate, ahrs.tilt_tau, ahrs.heading_tau),
         gnss=GnssNoise(gnss.position_sigma, math.radians(gnss.roll_pitch_deg), math.radians(gnss.heading_deg), gnss.rate, gnss.position_tau),
         metadata=metadata,
+        priors=scenario.priors,
     )
 
 

@@ -53,6 +53,7 @@ from fgloc.base.flight.types import (
     ImuSeries,
     Marker,
     PoseSeries,
+    Priors,
     Ring,
     Rope,
     Trajectory,
@@ -237,6 +238,7 @@ def config_to_dict(config: FlightConfig) -> dict[str, Any]:
         "imu": {f.name: float(getattr(config.imu, f.name)) for f in fields(config.imu)},
         "ahrs": {f.name: float(getattr(config.ahrs, f.name)) for f in fields(config.ahrs)},
         "gnss": {f.name: float(getattr(config.gnss, f.name)) for f in fields(config.gnss)},
+        "priors": {f.name: float(getattr(config.priors, f.name)) for f in fields(config.priors)},
     }
 
 
@@ -297,7 +299,10 @@ def config_from_dict(data: Any, file: str = FLIGHT_YAML) -> FlightConfig:
     metadata = data.get("metadata") or {}
     if not isinstance(metadata, dict):
         raise FlightFormatError(f"metadata must be a mapping, got {metadata!r}", file=file, column="metadata")
-    return FlightConfig(origin, camera, extrinsics, tuple(markers), rope, imu, ahrs, gnss, dict(metadata), version)
+    priors = Priors()
+    if data.get("priors") is not None:  # optional: older files have none
+        priors = noise_record(Priors, data, "priors", file, {f.name: (1e-6, 100.0) for f in fields(Priors)})
+    return FlightConfig(origin, camera, extrinsics, tuple(markers), rope, imu, ahrs, gnss, dict(metadata), version, priors)
 
 
 def read_config(path: Path) -> FlightConfig:

@@ -147,6 +147,18 @@ class GnssNoise:
 
 
 @dataclass(frozen=True)
+class Priors:
+    """The user's one-sigma uncertainty of the nominal geometry in flight.yaml, which every estimator
+    takes as its prior: rope length (m), camera lever arm p_BC (m, per axis), marker centres t_LF
+    (m, per axis). Optional in flight.yaml (``priors:``); a file without it gets these generous
+    defaults (a tape measure gives a 7 m rope to 1-2 cm)."""
+
+    rope_length: float = 0.1
+    lever_arm: float = 0.05
+    marker_position: float = 0.03
+
+
+@dataclass(frozen=True)
 class FlightConfig:
     """Everything in flight.yaml. ``metadata`` holds free-form provenance (scenario, seed, version)."""
 
@@ -160,6 +172,7 @@ class FlightConfig:
     gnss: GnssNoise
     metadata: dict[str, Any] = field(default_factory=dict)
     schema_version: int = SCHEMA_VERSION
+    priors: Priors = field(default_factory=Priors)
 
     def marker(self, marker_id: int) -> Marker:
         """The marker with this id (KeyError if unknown)."""

@@ -120,13 +120,10 @@ class NormalSource(str, Enum):
 class PriorKnowledge:
     """What every estimator is told before the first measurement, so that the filter and the
     smoothers start from the same knowledge: one-sigma of the virtual rope constraint (m; a taut rope
-    under the bird's weight), and of the priors on the rope length (m), the camera offset dt (m)
-    and the marker centres t_F (m) about their flight.yaml nominals."""
+    under the bird's weight). The priors on the rope length, the camera offset dt and the marker
+    centres t_F are the flight's own (flight.yaml ``priors:``, :class:`fgloc.base.flight.Priors`)."""
 
     rope_sigma: float = 0.005
-    rope_length_sigma: float = 0.1
-    offset_sigma: float = 0.05
-    marker_sigma: float = 0.03
 
 
 PRIORS = PriorKnowledge()

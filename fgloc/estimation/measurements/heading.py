@@ -7,7 +7,7 @@ to decimetres away from the fixes, and the gates reject most of vision. The two 
 bird's heading directly: the vector between their centres, measured in G by the camera, against
 the same vector in L rotated by the AHRS attitude. Its median over the flight is a robust
 estimate of a constant AHRS heading offset, uncertain by what the marker centres' priors leave
-open (``PRIORS.marker_sigma`` on each end of a ~0.5 m baseline: several degrees). When the offset
+open (the flight's marker prior on each end of a ~0.5 m baseline: several degrees). When the offset
 exceeds :data:`OFFSET_SIGMAS` times the combined sigma of the stated AHRS heading and that
 uncertainty, the AHRS series is rotated about G's z by it before estimating, and its heading
 sigma becomes the combined sigma (what is now known of it). A normal AHRS error of its stated size
@@ -23,7 +23,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from fgloc.base.flight import AttitudeSeries, Flight
 from fgloc.base.geometry.so3 import wxyz_to_xyzw, xyzw_to_wxyz
-from fgloc.estimation.measurements.fixes import PRIORS, FiducialFix, MeasurementOptions, camera_pose, fiducial_fixes, fiducial_to_global
+from fgloc.estimation.measurements.fixes import FiducialFix, MeasurementOptions, camera_pose, fiducial_fixes, fiducial_to_global
 
 ALIGNMENT_SPAN = 60.0  # s of vision from the first conic that judge the AHRS heading (a constant offset shows at once)
 OFFSET_SIGMAS = 3.0  # a constant offset beyond this many combined sigmas is corrected
@@ -86,7 +86,7 @@ def estimate_heading_offset(flight: Flight, fixes: list[FiducialFix]) -> Heading
     sigma = 1.2533 * spread / np.sqrt(max(len(offsets) / CORRELATION_FRAMES, 1.0))
     first, second = flight.config.markers[0], flight.config.markers[1]
     baseline = np.asarray(second.t_LF, float) - np.asarray(first.t_LF, float)
-    prior_sigma = float(np.sqrt(2.0) * PRIORS.marker_sigma / max(float(np.hypot(baseline[0], baseline[1])), MIN_BASELINE))
+    prior_sigma = float(np.sqrt(2.0) * flight.config.priors.marker_position / max(float(np.hypot(baseline[0], baseline[1])), MIN_BASELINE))
     return HeadingAlignment(offset=centre, sigma=sigma, prior_sigma=prior_sigma, frames=len(offsets), applied=False)
 
 

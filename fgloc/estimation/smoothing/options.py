@@ -60,8 +60,9 @@ class SmootherOptions:
     ``dt``, the camera time offset (prior sigma ``time_offset_prior_sigma`` s around 0) and the
     marker centres; ``rope_sigma`` (m) of the rope constraint (a taut 7 m rope under the bird is
     straight to millimetres; the rope's entry point moves with the bird's tilt by a few). The rope,
-    dt and marker priors are the UKF's (fgloc.estimation.ukf.options.FilterOptions), so that filter and
-    smoothers compare on the same prior knowledge. Priors at the first keyframe: rope length (around flight.yaml's
+    dt and marker priors are flight.yaml's ``priors`` (``rope_prior_sigma``, ``offset_prior_sigma``,
+    ``marker_prior_sigma`` override them), as the UKF's are, so that filter and smoothers compare on
+    the same prior knowledge. Priors at the first keyframe: rope length (around flight.yaml's
     nominal), ``dt`` (around 0), marker centres (around flight.yaml), biases (around 0), position and
     velocity (around the initialization). ``ahrs_interval`` (s): spacing of AHRS rotation factors;
     the AHRS errors are time-correlated, so each factor's variance is inflated for the correlation
@@ -103,9 +104,9 @@ class SmootherOptions:
     time_offset_walk: float = 1e-5
     time_offset_prior_sigma: float = 0.02
     marker_walk: float = 1e-4
-    rope_prior_sigma: float = PRIORS.rope_length_sigma
-    offset_prior_sigma: float = PRIORS.offset_sigma
-    marker_prior_sigma: float = PRIORS.marker_sigma
+    rope_prior_sigma: float | None = None  # None: flight.yaml's priors (fgloc.base.flight.Priors)
+    offset_prior_sigma: float | None = None
+    marker_prior_sigma: float | None = None
     gyro_bias_prior_sigma: float = 1e-3
     accel_bias_prior_sigma: float = 0.02
     position_prior_sigma: float = 1.0

@@ -41,7 +41,9 @@ def initial_state(flight: Flight, schedule: Schedule, layout: StateLayout, optio
                else options.initial_attitude_sigma**2 * np.eye(3))
     th, p, v, lt, dt = slice(0, 3), slice(3, 6), slice(6, 9), 9, slice(10, 13)
     tfk = slice(13 + 3 * k, 16 + 3 * k)
-    sdt2, stf2 = options.initial_dt_sigma**2, options.initial_tf_sigma**2
+    priors = config.priors
+    sdt2 = (priors.lever_arm if options.initial_dt_sigma is None else options.initial_dt_sigma) ** 2
+    stf2 = (priors.marker_position if options.initial_tf_sigma is None else options.initial_tf_sigma) ** 2
     R_GC = R_CG.T
     # p_L = p_B + R_GC (y - t_CB - dt) - R_GL exp(theta) tf_k, linearized.
     J_theta = R_GL @ hat(tf_nominal[k])  # d p_L / d theta
@@ -50,7 +52,7 @@ def initial_state(flight: Flight, schedule: Schedule, layout: StateLayout, optio
     P[p, th] = J_theta @ S_theta
     P[th, p] = P[p, th].T
     P[v, v] = options.initial_velocity_sigma**2 * np.eye(3)
-    P[lt, lt] = options.initial_rope_sigma**2
+    P[lt, lt] = (priors.rope_length if options.initial_rope_sigma is None else options.initial_rope_sigma) ** 2
     P[dt, dt] = sdt2 * np.eye(3)
     P[p, dt] = -R_GC * sdt2
     P[dt, p] = P[p, dt].T

@@ -33,7 +33,8 @@ class FilterOptions:
     Noise: ``rope_sigma`` [m] of the rope constraint; random-walk densities ``rope_density``,
     ``dt_density``, ``tf_density`` [m/sqrt(s)]; ``imu_noise_scale`` multiplies flight.yaml's densities.
     Priors (one sigma): ``initial_velocity_sigma`` [m/s], ``initial_rope_sigma``, ``initial_dt_sigma``,
-    ``initial_tf_sigma`` [m] about the nominal values of flight.yaml (dt about 0).
+    ``initial_tf_sigma`` [m] about the nominal values of flight.yaml (dt about 0); None (default):
+    flight.yaml's ``priors`` (:class:`fgloc.base.flight.Priors`).
     Initial attitude: the AHRS sample at the first fix with the AHRS's flight.yaml sigmas, or
     ``initial_attitude_sigma`` [rad] per axis (about G's axes) when set; ``initial_attitude_error``
     [rad] is a rotation vector about G's axes applied to that sample (an experiment knob: start the
@@ -85,9 +86,9 @@ class FilterOptions:
     tf_density: float = 1e-4
     imu_noise_scale: float = 1.0
     initial_velocity_sigma: float = 1.0
-    initial_rope_sigma: float = PRIORS.rope_length_sigma
-    initial_dt_sigma: float = PRIORS.offset_sigma
-    initial_tf_sigma: float = PRIORS.marker_sigma
+    initial_rope_sigma: float | None = None
+    initial_dt_sigma: float | None = None
+    initial_tf_sigma: float | None = None
     time_sync_sigma: float = 0.005
     master_in_measurements: bool = True
     exact_fix_times: bool = False
