@@ -49,6 +49,14 @@ A run with non-default values carries them in every record (``alpha``, ``beta``,
 the method label (e.g. ``vector (ukf-vector) [alpha 1]``), so runs at several spreads can share one
 JSON (``--update`` or ``--merge``).
 
+The peer's problem (``--peer DIR``, UKF-M's inertial-navigation runs, as ``benchmarks/peer_ukfm.py``
+reads them; nothing else runs): each seed's data started from ``--peer-errors-deg`` initial
+attitude errors about ``--peer-draws`` seeded random axes, with an initial attitude sigma per axis
+of the error's size over sqrt(3) (the error is then a typical draw); fgloc's filter (``manifold``: the default unscented covariance; ``paper``: Algorithm 1's
+covariance) against the filterpy additive-quaternion UKF (``vector``), at UKF-M's spread. Per run:
+NEES per axis of attitude and position, RMSE over the run and over its last third, final errors.
+Writes ``benchmarks/results/manifold_vs_vector_peer.json`` (or ``--peer-out``).
+
     .venv/bin/python benchmarks/manifold_vs_vector.py [--seeds 3 11 12 13 21] [--duration S] [--cache DIR]
         [--methods paper mean reset mean+reset vector] [--conditions ...] [--alpha A --beta B --kappa K]
         [--out FILE] [--update] [--merge PART.json ...]
@@ -244,6 +252,85 @@ def paired_markdown(runs: list[dict], conditions: list[str]) -> str:
     return "\n".join(lines)
 
 
+PEER_METHODS = {"manifold": "manifold (unscented covariance)", "paper": "manifold (Alg. 1 covariance)", "vector": "vector (filterpy)"}
+
+
+def peer_study(data: Path, degrees: list[float], draws: int, steps: int | None) -> list[dict]:
+    """The peer-problem runs (module docstring)."""
+    from fgloc.estimation.ukf import inertial_navigation as ins
+    from fgloc.estimation.ukf.core import PropagatedCovariance
+
+    runs = []
+    for path in sorted(data.glob("seed*.npz")):
+        arrays = dict(np.load(path))
+        base = ins.Problem.from_arrays(arrays)
+        truth = (arrays["Rots"], arrays["vs"], arrays["ps"])
+        seed = int(path.stem[len("seed"):])
+        for deg in degrees:
+            for draw in range(draws):
+                axis = np.random.default_rng(1000 * seed + draw).normal(size=3)
+                rotation = np.radians(deg) * axis / np.linalg.norm(axis)
+                # sigma deg / sqrt(3) per axis: an error of that size is a typical draw (E|e|^2 = 3 sigma^2)
+                problem = ins.with_initial_error(base, arrays["Rots"][0], rotation, float(np.radians(deg) / np.sqrt(3.0)))
+                ut = UnscentedParameters(alpha=problem.alpha[0])
+                for key in PEER_METHODS:
+                    record = {"seed": seed, "initial_error_deg": deg, "draw": draw, "method_key": key, "method": PEER_METHODS[key]}
+                    try:
+                        if key == "vector":
+                            run = ins.replay_vector(problem, ut, steps)
+                        else:
+                            covariance = PropagatedCovariance.ALGORITHM1 if key == "paper" else PropagatedCovariance.UNSCENTED
+                            run = ins.replay(problem, replace(ut, covariance=covariance), steps)
+                        n = len(run.vs)
+                        c = ins.consistency(run.Rots, run.vs, run.ps, run.Ps, *truth)
+                        tail = slice(2 * n // 3, n)
+                        c_tail = ins.consistency(run.Rots[tail], run.vs[tail], run.ps[tail], run.Ps[tail],
+                                                 *(t[:n][tail] for t in truth))
+                        e = ins.peer_error(run.Rots[-1:], run.vs[-1:], run.ps[-1:], *(t[n - 1:n] for t in truth))[0]
+                        finite = bool(np.all(np.isfinite(run.ps)) and np.all(np.isfinite(run.Ps)))
+                        record.update({"failed": not finite, "nees_attitude": c.nees_attitude, "nees_position": c.nees_position,
+                                       "rmse_attitude_deg": c.rmse_attitude_deg, "rmse_position_m": c.rmse_position_m,
+                                       "rmse_attitude_deg_last_third": c_tail.rmse_attitude_deg,
+                                       "rmse_position_m_last_third": c_tail.rmse_position_m,
+                                       "final_attitude_deg": float(np.degrees(np.linalg.norm(e[:3]))),
+                                       "final_position_m": float(np.linalg.norm(e[6:])), "seconds_per_step": run.seconds_per_step})
+                    except Exception as error:  # a failure is a result here
+                        record.update({"failed": True, "error": f"{type(error).__name__}: {error}"})
+                    runs.append(record)
+                    text = (f"NEES {record['nees_attitude']:.2f}/{record['nees_position']:.2f} RMSE {record['rmse_attitude_deg']:.2f} deg "
+                            f"{record['rmse_position_m']:.3f} m, last third {record['rmse_attitude_deg_last_third']:.2f} deg "
+                            f"{record['rmse_position_m_last_third']:.3f} m") if not record["failed"] else record.get("error", "non-finite")
+                    print(f"peer seed {seed} {deg:g} deg draw {draw} {key:>8}: {text}", flush=True)
+    return runs
+
+
+def peer_markdown(runs: list[dict]) -> str:
+    """Means over the runs of each initial error and method."""
+    lines = ["| initial error (deg) | method | runs | failed | NEES att. / pos. | RMSE att. (deg) / pos. (m) | "
+             "last third att. / pos. | final att. (deg) / pos. (m) |", "|---:|---|---:|---:|---|---|---|---|"]
+    for deg in dict.fromkeys(r["initial_error_deg"] for r in runs):
+        for key, label in PEER_METHODS.items():
+            mine = [r for r in runs if r["initial_error_deg"] == deg and r["method_key"] == key]
+            ok = [r for r in mine if not r["failed"]]
+            if not mine:
+                continue
+            m = lambda k: float(np.mean([r[k] for r in ok])) if ok else float("nan")  # noqa: E731
+            lines.append(f"| {deg:g} | {label} | {len(mine)} | {len(mine) - len(ok)} | {m('nees_attitude'):.2f} / {m('nees_position'):.2f} | "
+                         f"{m('rmse_attitude_deg'):.2f} / {m('rmse_position_m'):.3f} | {m('rmse_attitude_deg_last_third'):.2f} / "
+                         f"{m('rmse_position_m_last_third'):.3f} | {m('final_attitude_deg'):.2f} / {m('final_position_m'):.3f} |")
+    return "\n".join(lines)
+
+
+def _run_peer(args) -> None:
+    runs = peer_study(args.peer, args.peer_errors_deg, args.peer_draws, args.peer_steps)
+    out = {"problem": "UKF-M inertial_navigation", "data": args.peer.name, "initial_errors_deg": args.peer_errors_deg,
+           "draws": args.peer_draws, "steps": args.peer_steps, "runs": runs, "provenance": provenance()}
+    args.peer_out.parent.mkdir(parents=True, exist_ok=True)
+    args.peer_out.write_text(json.dumps(out, indent=1, default=float))
+    print(peer_markdown(runs))
+    print(f"\n-> {args.peer_out}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", nargs="+", type=int, default=[3, 11, 12, 13, 21])
@@ -265,7 +352,15 @@ def main() -> None:
                              "method, keep the others (run one method without rerunning the rest)")
     parser.add_argument("--out", type=Path, default=RESULTS, help="JSON results (default: benchmarks/results/manifold_vs_vector.json)")
     parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "fgloc_manifold_vs_vector")
+    parser.add_argument("--peer", type=Path, default=None, help="run only the peer problem on this folder of seed<s>.npz")
+    parser.add_argument("--peer-errors-deg", nargs="+", type=float, default=[10.0, 45.0])
+    parser.add_argument("--peer-draws", type=int, default=3, help="initial-error axes per seed and size")
+    parser.add_argument("--peer-steps", type=int, default=None, help="cut the peer runs to this many steps")
+    parser.add_argument("--peer-out", type=Path, default=RESULTS.with_name("manifold_vs_vector_peer.json"))
     args = parser.parse_args()
+    if args.peer is not None:
+        _run_peer(args)
+        return
     if args.merge:
         _merge(args.merge, args.out, args.methods, args.conditions)
         return

@@ -183,3 +183,106 @@ def consistency(Rots_hat: np.ndarray, vs_hat: np.ndarray, ps_hat: np.ndarray, Ps
     return Consistency(nees(slice(0, 3)), nees(slice(6, 9)),
                        float(np.degrees(np.sqrt(np.mean(np.sum(e[:, :3] ** 2, axis=1))))),
                        float(np.sqrt(np.mean(np.sum(e[:, 6:] ** 2, axis=1)))))
+
+
+def _quaternion_product(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product ``a b`` of (w, x, y, z) quaternions."""
+    w1, v1, w2, v2 = a[0], a[1:], b[0], b[1:]
+    return np.concatenate([[w1 * w2 - v1 @ v2], w1 * v2 + w2 * v1 + np.cross(v1, v2)])
+
+
+def _rotation_quaternion(phi: np.ndarray) -> np.ndarray:
+    angle = float(np.linalg.norm(phi))
+    if angle < 1e-12:
+        return np.concatenate([[1.0], 0.5 * phi])
+    return np.concatenate([[np.cos(0.5 * angle)], np.sin(0.5 * angle) * phi / angle])
+
+
+def _vector_fx(x: np.ndarray, dt: float, gyro: np.ndarray, acc: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """:func:`propagate` (noise free) on the additive-quaternion state ``[q(C), v, p]``."""
+    from fgloc.base.geometry.so3 import quaternion_to_matrix
+
+    q = x[:4] / np.linalg.norm(x[:4])
+    a = quaternion_to_matrix(q) @ acc + g
+    v, p = x[4:7], x[7:10]
+    return np.concatenate([_quaternion_product(x[:4], _rotation_quaternion(gyro * dt)), v + a * dt, p + v * dt + 0.5 * a * dt * dt])
+
+
+def replay_vector(problem: Problem, parameters: UnscentedParameters, steps: int | None = None) -> Replay:
+    """The vector-space baseline on the same data (:mod:`fgloc.estimation.ukf.vector_baseline`'s
+    formulation): filterpy's UKF on ``x = [q(C), v, p]`` with an additive quaternion, Merwe sigma
+    points of ``parameters`` (alpha, beta, kappa), additive process noise mapped from the IMU's
+    (``dq = Xi(q) w_g dt / 2``, ``dv = C w_a dt``, ``dp = C w_a dt^2 / 2``), the quaternion re-normalized
+    after each step. The peer's left error relates to the body-frame one by ``xi = C theta``."""
+    from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+
+    from fgloc.base.geometry.so3 import matrix_to_quaternion, quaternion_to_matrix
+    from fgloc.estimation.ukf.core import Diagnostics
+    from fgloc.estimation.ukf.vector_baseline import _normalized, _robust_sqrt, xi_matrix
+
+    def tangent_to_x(q: np.ndarray) -> np.ndarray:  # peer xi (9) -> x (10)
+        J = np.zeros((10, 9))
+        J[:4, :3] = 0.5 * xi_matrix(q) @ quaternion_to_matrix(q).T
+        J[4:, 3:] = np.eye(6)
+        return J
+
+    def x_to_tangent(q: np.ndarray) -> np.ndarray:  # x (10) -> peer xi (9)
+        J = np.zeros((9, 10))
+        J[:3, :4] = quaternion_to_matrix(q) @ (2.0 * xi_matrix(q).T)
+        J[3:, 4:] = np.eye(6)
+        return J
+
+    N = problem.steps if steps is None else min(steps, problem.steps)
+    dt, g, landmarks = problem.dt, problem.g, problem.landmarks
+    points = MerweScaledSigmaPoints(10, alpha=parameters.alpha, beta=parameters.beta, kappa=parameters.kappa,
+                                    sqrt_method=_robust_sqrt(Diagnostics()))
+
+    def hx(x: np.ndarray) -> np.ndarray:
+        C = quaternion_to_matrix(x[:4] / np.linalg.norm(x[:4]))
+        return ((landmarks - x[7:10]) @ C).ravel()  # rows C^T (l_i - p)
+
+    ukf = UnscentedKalmanFilter(dim_x=10, dim_z=len(problem.R), dt=dt, hx=hx, fx=_vector_fx, points=points)
+    q0 = matrix_to_quaternion(problem.Rot0)
+    ukf.x = np.concatenate([q0, problem.v0, problem.p0])
+    J0 = tangent_to_x(q0)
+    ukf.P = J0 @ problem.P0 @ J0.T + 1e-12 * np.eye(10)
+    ukf.R = problem.R
+    rows = np.cumsum(problem.one_hot_ys) - 1
+    Rots, vs, ps, Ps = np.empty((N, 3, 3)), np.empty((N, 3)), np.empty((N, 3)), np.empty((N, 9, 9))
+
+    def record(n: int) -> None:
+        q = ukf.x[:4] / np.linalg.norm(ukf.x[:4])
+        Rots[n], vs[n], ps[n] = quaternion_to_matrix(q), ukf.x[4:7], ukf.x[7:10]
+        T = x_to_tangent(q)
+        Ps[n] = T @ ukf.P @ T.T
+
+    record(0)
+    start = time.perf_counter()
+    for n in range(1, N):
+        q = ukf.x[:4] / np.linalg.norm(ukf.x[:4])
+        C = quaternion_to_matrix(q)
+        G = np.zeros((10, 6))
+        G[:4, :3] = 0.5 * xi_matrix(q) * dt
+        G[4:7, 3:] = C * dt
+        G[7:10, 3:] = 0.5 * C * dt * dt
+        ukf.Q = G @ problem.Q @ G.T + 1e-12 * np.eye(10)
+        ukf.predict(dt=dt, gyro=problem.gyro[n - 1], acc=problem.acc[n - 1], g=g)
+        ukf.x, ukf.P = _normalized(ukf.x, ukf.P)
+        if problem.one_hot_ys[n]:
+            ukf.sigmas_f = points.sigma_points(ukf.x, ukf.P)  # redrawn about the current prior
+            ukf.update(problem.ys[rows[n]])
+            ukf.x, ukf.P = _normalized(ukf.x, ukf.P)
+        record(n)
+    elapsed = time.perf_counter() - start
+    return Replay(Rots, vs, ps, Ps, elapsed / max(N - 1, 1))
+
+
+def with_initial_error(problem: Problem, Rots0: np.ndarray, rotation: np.ndarray, sigma: float) -> Problem:
+    """The same data started from another attitude: the estimate ``Exp(-rotation) C_true`` (so that
+    the peer's error at step 0 is ``rotation`` [rad]) with attitude sigma ``sigma`` [rad] per axis."""
+    P0 = problem.P0.copy()
+    P0[:3, :3] = sigma**2 * np.eye(3)
+    P0[:3, 3:] = P0[3:, :3] = 0.0
+    from dataclasses import replace
+
+    return replace(problem, Rot0=so3.exp(-np.asarray(rotation, float)) @ Rots0, P0=P0)

@@ -1,0 +1,162 @@
+"""Per-parameter consistency of the UKF and the batch smoother over seeds: rope length l, camera
+offset dt_x/y/z and marker centres t_F, cut at ``--at`` s after the first fix and at the end.
+
+For each flight and seed the conic-level flight is simulated (or read from ``--cache``; the
+simulator draws l, dt and t_F from the Gaussian priors it writes into flight.yaml, which both
+estimators take as theirs). The UKF runs once over the whole flight (it is causal: its estimate at
+first fix + ``--at`` is what a run cut there gives); the batch runs on the flight cut at that time
+(:func:`bound_ukf.truncate`) and on the whole flight, both with marginals. Per parameter the error
+and reported sigma at the two times; per flight, method and time the NEES of each parameter over
+the seeds (mean of (error / sigma)^2, with its chi-square 95 % band for that many seeds), and the
+seeds with |l| and max |dt| within 2 cm. Flights: built-ins and ``flight3-excited``
+(``benchmarks/flight3_excited.yaml``: 40 m legs, swing up to ~45 deg).
+
+    .venv/bin/python benchmarks/consistency_parameters.py [--flights flight1 flight2 flight3 flight3-excited]
+        [--seeds 0 1 ...] [--at 30] [--cache DIR] [--methods ukf batch] [--out FILE] [--update]
+
+Writes ``benchmarks/results/consistency_parameters.json`` and prints Markdown tables.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.stats import chi2
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from bound_ukf import truncate  # noqa: E402
+from fgloc.base.flight import Flight, load_flight, save_flight  # noqa: E402
+from provenance import provenance  # noqa: E402
+
+RESULTS = ROOT / "benchmarks" / "results" / "consistency_parameters.json"
+SCENARIOS = {"flight1": "flight1", "flight2": "flight2", "flight3": "flight3",
+             "flight3-excited": str(ROOT / "benchmarks" / "flight3_excited.yaml")}
+WHEN = ("mid", "end")
+
+
+def _flight(cache: Path, name: str, seed: int) -> Flight:
+    directory = cache / f"{name}_seed{seed}"
+    if not (directory / "flight.yaml").is_file():
+        from fgloc.sim import load_scenario, simulate
+
+        save_flight(simulate(load_scenario(SCENARIOS[name]), seed=seed).flight, directory, force=True)
+    return load_flight(directory)
+
+
+def parameter_names(flight: Flight) -> list[str]:
+    return ["rope_length", "dt_x", "dt_y", "dt_z"] + [f"tf{m.id}_{a}" for m in flight.config.markers for a in "xyz"]
+
+
+def _sample(trajectory, truth, t: float, names: list[str]) -> dict:
+    """Error and sigma of each parameter at the last output at or before ``t``."""
+    i = int(np.clip(np.searchsorted(trajectory.t, t, side="right") - 1, 0, len(trajectory.t) - 1))
+    j = int(np.clip(np.searchsorted(truth.t, trajectory.t[i]), 0, len(truth.t) - 1))
+    return {n: {"error": float(trajectory.columns[n][i] - truth.columns[n][j]), "sigma": float(trajectory.std[n][i])} for n in names}
+
+
+def run_case(name: str, seed: int, cache: Path, at: float, methods: list[str]) -> dict:
+    from fgloc.estimation.measurements import fiducial_fixes
+    from fgloc.estimation.smoothing import SmootherMethod, run_smoother
+    from fgloc.estimation.ukf import FilterMethod, run_filter
+
+    flight = _flight(cache, name, seed)
+    names = parameter_names(flight)
+    t_mid = fiducial_fixes(flight)[0].t + at
+    record = {"flight": name, "seed": seed, "t_mid": t_mid, "t_end": float(flight.truth.t[-1]),
+              "priors": {"rope_length": flight.config.priors.rope_length, "lever_arm": flight.config.priors.lever_arm,
+                         "marker_position": flight.config.priors.marker_position}}
+    if "ukf" in methods:
+        start = time.perf_counter()
+        est = run_filter(flight, FilterMethod.UKF).trajectory
+        record["ukf"] = {"mid": _sample(est, flight.truth, t_mid, names), "end": _sample(est, flight.truth, est.t[-1], names),
+                         "runtime_s": time.perf_counter() - start}
+    if "batch" in methods:
+        start = time.perf_counter()
+        mid = run_smoother(truncate(flight, t_mid), SmootherMethod.BATCH).trajectory
+        end = run_smoother(flight, SmootherMethod.BATCH).trajectory
+        record["batch"] = {"mid": _sample(mid, flight.truth, t_mid, names), "end": _sample(end, flight.truth, end.t[-1], names),
+                           "runtime_s": time.perf_counter() - start}
+    return record
+
+
+def summary(runs: list[dict]) -> list[dict]:
+    """Per flight, method and time: NEES per parameter (tf pooled over markers and axes), its band, and
+    the seeds with |l| <= 2 cm and max |dt| <= 2 cm."""
+    rows = []
+    for name in dict.fromkeys(r["flight"] for r in runs):
+        for method in ("ukf", "batch"):
+            mine = [r for r in runs if r["flight"] == name and method in r]
+            if not mine:
+                continue
+            for when in WHEN:
+                samples = [r[method][when] for r in mine]
+                row = {"flight": name, "method": method, "when": when, "seeds": len(mine)}
+                for label, keys in (("l", ["rope_length"]), ("dt_x", ["dt_x"]), ("dt_y", ["dt_y"]), ("dt_z", ["dt_z"]),
+                                    ("t_F", [k for k in samples[0] if k.startswith("tf")])):
+                    z2 = [(s[k]["error"] / s[k]["sigma"]) ** 2 for s in samples for k in keys]
+                    row[f"nees_{label}"] = float(np.mean(z2))
+                    row[f"band_{label}"] = [float(chi2.ppf(0.025, len(z2)) / len(z2)), float(chi2.ppf(0.975, len(z2)) / len(z2))]
+                row["l_within_2cm"] = sum(abs(s["rope_length"]["error"]) <= 0.02 for s in samples)
+                row["dt_within_2cm"] = sum(max(abs(s[k]["error"]) for k in ("dt_x", "dt_y", "dt_z")) <= 0.02 for s in samples)
+                row["both_within_2cm"] = sum(abs(s["rope_length"]["error"]) <= 0.02
+                                             and max(abs(s[k]["error"]) for k in ("dt_x", "dt_y", "dt_z")) <= 0.02 for s in samples)
+                rows.append(row)
+    return rows
+
+
+def markdown(rows: list[dict]) -> str:
+    lines = ["| flight | method | when | seeds | NEES l | NEES dt_x / dt_y / dt_z | NEES t_F | 95 % band (one parameter) | "
+             "l within 2 cm | dt within 2 cm |", "|---|---|---|---:|---:|---|---:|---|---:|---:|"]
+    for r in rows:
+        band = r["band_l"]
+        lines.append(f"| {r['flight']} | {r['method']} | {r['when']} | {r['seeds']} | {r['nees_l']:.2f} | "
+                     f"{r['nees_dt_x']:.2f} / {r['nees_dt_y']:.2f} / {r['nees_dt_z']:.2f} | {r['nees_t_F']:.2f} | "
+                     f"[{band[0]:.2f}, {band[1]:.2f}] | {r['l_within_2cm']}/{r['seeds']} | {r['dt_within_2cm']}/{r['seeds']} |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--flights", nargs="+", default=list(SCENARIOS), choices=list(SCENARIOS))
+    parser.add_argument("--seeds", nargs="+", type=int, default=list(range(12)))
+    parser.add_argument("--at", type=float, default=30.0, help="s after the first fix")
+    parser.add_argument("--methods", nargs="+", default=["ukf", "batch"], choices=["ukf", "batch"])
+    parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "fgloc_consistency_parameters")
+    parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument("--update", action="store_true", help="keep the runs of --out not rerun here")
+    args = parser.parse_args()
+    previous = json.loads(args.out.read_text()) if args.update and args.out.is_file() else None
+    runs = []
+    for name in args.flights:
+        for seed in args.seeds:
+            record = run_case(name, seed, args.cache, args.at, args.methods)
+            runs.append(record)
+            cells = [f"{m} {w}: l {100 * record[m][w]['rope_length']['error']:+.1f}+-{100 * record[m][w]['rope_length']['sigma']:.1f} "
+                     f"dt_z {100 * record[m][w]['dt_z']['error']:+.1f}+-{100 * record[m][w]['dt_z']['sigma']:.1f} cm"
+                     for m in args.methods for w in WHEN]
+            print(f"{name} seed {seed}: " + "; ".join(cells), flush=True)
+    if previous:
+        mine = {(r["flight"], r["seed"]) for r in runs}
+        runs = [r for r in previous["runs"] if (r["flight"], r["seed"]) not in mine] + runs
+    rows = summary(runs)
+    out = {"at_s": args.at, "runs": runs, "summary": rows,
+           "provenance": provenance(previous.get("provenance") if previous else None)}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = args.out.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(out, indent=1))
+    tmp.replace(args.out)
+    print(markdown(rows))
+    print(f"-> {args.out}")
+
+
+if __name__ == "__main__":
+    main()
