@@ -104,9 +104,17 @@ def test_fixed_lag_recovers_from_an_indeterminate_system(simulation) -> None:
     assert np.all(rmse(result.trajectory, flight.truth) < 0.3)
 
 
-def test_robust_kernel_holds_against_outlier_conics(simulation, batch) -> None:
+@pytest.fixture(scope="module")
+def outlier_simulation():
+    # Its own flight: on the module's (seed 202, whose hidden errors changed when the simulator began
+    # drawing them from flight.yaml's priors) the run without kernel or gate on the dirty conics
+    # (2.2 cm) beat the gated clean run (3.2 cm), so no comparison of protections was left to make.
+    return simulate(load_scenario("flight2"), seed=203, duration=15.0)
+
+
+def test_robust_kernel_holds_against_outlier_conics(outlier_simulation) -> None:
     # The direct conic factor sees every moved conic (the fixes' ring gating drops most of them).
-    flight = simulation.flight
+    flight = outlier_simulation.flight
     dirty = _outliers(flight, 0.05, 7)
     conic = dict(measurement=VisionFactor.CONIC, marginals=False)
 

@@ -97,3 +97,18 @@ def test_ukfm_mode_equals_ukfm_on_its_recorded_run():
     run = ins.replay(problem, UnscentedParameters.ukfm(problem.alpha), steps=300)
     state_diff, cov_diff = ins.relative_differences(run, arrays["hRots"], arrays["hvs"], arrays["hps"], arrays["hPs"])
     assert state_diff.max() <= 1e-6 and cov_diff.max() <= 1e-6, (state_diff.max(), cov_diff.max())
+
+
+def test_vector_baseline_agrees_with_the_manifold_filter_before_the_first_update():
+    # Small initial error, tiny spread: both are the same linearized filter in two parametrizations,
+    # so their propagated covariances (in the peer's tangent space) agree; the means differ at second
+    # order (the baseline's is the sigma points' weighted mean, fgloc's the central point: ~1e-5 m
+    # after 20 steps); after the first update the quaternion's normalization makes them differ more.
+    problem, truth = _problem(1, steps=20, attitude_deg=0.5)
+    manifold = ins.replay(problem, UnscentedParameters(alpha=ALPHA[0]))
+    vector = ins.replay_vector(problem, UnscentedParameters(alpha=ALPHA[0]))
+    np.testing.assert_allclose(vector.ps, manifold.ps, atol=1e-4)
+    np.testing.assert_allclose(vector.Rots, manifold.Rots, atol=1e-6)
+    scale = np.abs(manifold.Ps).max(axis=(1, 2))
+    assert np.all(np.abs(vector.Ps - manifold.Ps).max(axis=(1, 2)) < 1e-3 * scale)
+    ins.consistency(vector.Rots, vector.vs, vector.ps, vector.Ps, *truth)  # finite, invertible covariances
