@@ -124,6 +124,14 @@ def markdown(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def _write(path: Path, data: dict) -> None:
+    """After every case, atomically: a run stopped part way keeps the cases done."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(data, indent=1))
+    tmp.replace(path)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--flights", nargs="+", default=list(SCENARIOS), choices=list(SCENARIOS))
@@ -132,28 +140,21 @@ def main() -> None:
     parser.add_argument("--methods", nargs="+", default=["ukf", "batch"], choices=["ukf", "batch"])
     parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "fgloc_consistency_parameters")
     parser.add_argument("--out", type=Path, default=RESULTS)
-    parser.add_argument("--update", action="store_true", help="keep the runs of --out not rerun here")
+    parser.add_argument("--update", action="store_true", help="merge into --out: keep its cases, and for a rerun case the methods not rerun here")
     args = parser.parse_args()
     previous = json.loads(args.out.read_text()) if args.update and args.out.is_file() else None
-    runs = []
+    runs = {(r["flight"], r["seed"]): r for r in (previous["runs"] if previous else [])}
     for name in args.flights:
         for seed in args.seeds:
             record = run_case(name, seed, args.cache, args.at, args.methods)
-            runs.append(record)
+            runs[(name, seed)] = {**runs.get((name, seed), {}), **record}  # --update: other methods' entries kept
             cells = [f"{m} {w}: l {100 * record[m][w]['rope_length']['error']:+.1f}+-{100 * record[m][w]['rope_length']['sigma']:.1f} "
                      f"dt_z {100 * record[m][w]['dt_z']['error']:+.1f}+-{100 * record[m][w]['dt_z']['sigma']:.1f} cm"
                      for m in args.methods for w in WHEN]
             print(f"{name} seed {seed}: " + "; ".join(cells), flush=True)
-    if previous:
-        mine = {(r["flight"], r["seed"]) for r in runs}
-        runs = [r for r in previous["runs"] if (r["flight"], r["seed"]) not in mine] + runs
-    rows = summary(runs)
-    out = {"at_s": args.at, "runs": runs, "summary": rows,
-           "provenance": provenance(previous.get("provenance") if previous else None)}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(out, indent=1))
-    tmp.replace(args.out)
+            rows = summary(list(runs.values()))
+            _write(args.out, {"at_s": args.at, "runs": list(runs.values()), "summary": rows,
+                              "provenance": provenance(previous.get("provenance") if previous else None)})
     print(markdown(rows))
     print(f"-> {args.out}")
 
