@@ -271,6 +271,53 @@ def manifold_vs_vector() -> list[str]:
     return out
 
 
+def manifold_vs_vector_peer() -> list[str]:
+    d = load("manifold_vs_vector_peer.json")
+    out = section("Manifold vs vector-space UKF on the peer's problem", ".venv/bin/python benchmarks/manifold_vs_vector.py --peer DIR",
+                  {"manifold_vs_vector_peer.json": d["provenance"]})
+    out += [f"{d['problem']} (`{d['data']}`, seeds {', '.join(sorted({str(r['seed']) for r in d['runs']}))}), each started from "
+            f"{' and '.join(f'{x:g}' for x in d['initial_errors_deg'])} deg initial attitude error about {d['draws']} random axes per seed "
+            "(attitude sigma per axis = error / sqrt(3)); UKF-M's spread (alpha 1e-3). Means over the runs; NEES per axis over all steps; "
+            "RMSE over all steps and over the last third; final errors at the last step.", ""]
+    rows = []
+    for deg in d["initial_errors_deg"]:
+        for key in dict.fromkeys(r["method_key"] for r in d["runs"]):
+            mine = [r for r in d["runs"] if r["initial_error_deg"] == deg and r["method_key"] == key]
+            ok = [r for r in mine if not r["failed"]]
+            if not mine:
+                continue
+            if not ok:
+                rows.append([f"{deg:g}", mine[0]["method"], str(len(mine)), str(len(mine))] + ["–"] * 4)
+                continue
+            m = lambda k: mean([r[k] for r in ok])  # noqa: E731
+            rows.append([f"{deg:g}", mine[0]["method"], str(len(mine)), str(len(mine) - len(ok)),
+                         f"{f(m('nees_attitude'), 2)} / {f(m('nees_position'), 2)}", f"{f(m('rmse_attitude_deg'), 2)} / {f(m('rmse_position_m'), 3)}",
+                         f"{f(m('rmse_attitude_deg_last_third'), 2)} / {f(m('rmse_position_m_last_third'), 3)}",
+                         f"{f(m('final_attitude_deg'), 2)} / {f(m('final_position_m'), 3)}"])
+    out += table(["initial error (deg)", "method", "runs", "failed", "NEES att. / pos.", "RMSE att. (deg) / pos. (m)",
+                  "last third att. / pos.", "final att. (deg) / pos. (m)"], rows)
+    return out
+
+
+def consistency_parameters() -> list[str]:
+    d = load("consistency_parameters.json")
+    out = section("Per-parameter consistency over seeds: UKF and batch", ".venv/bin/python benchmarks/consistency_parameters.py",
+                  {"consistency_parameters.json": d["provenance"]})
+    priors = d["runs"][0]["priors"]
+    out += [f"Conic-level flights; the simulator draws l, dt and t_F from the priors it writes (rope {100 * priors['rope_length']:.0f} cm, "
+            f"lever arm {100 * priors['lever_arm']:.0f} cm, markers {100 * priors['marker_position']:.0f} cm per axis), which both "
+            f"estimators take as theirs. `mid` = first fix + {d['at_s']:.0f} s (the batch on the flight cut there), `end` = the whole "
+            "flight. NEES = mean of (error / sigma)^2 over the seeds (t_F pooled over markers and axes); the band is the chi-square 95 % "
+            "band of one parameter over that many seeds. `flight3-excited` = benchmarks/flight3_excited.yaml (40 m legs).", ""]
+    rows = [[r["flight"], r["method"], r["when"], str(r["seeds"]), f(r["nees_l"], 2),
+             f"{f(r['nees_dt_x'], 2)} / {f(r['nees_dt_y'], 2)} / {f(r['nees_dt_z'], 2)}", f(r["nees_t_F"], 2),
+             f"[{f(r['band_l'][0], 2)}, {f(r['band_l'][1], 2)}]", f"{r['l_within_2cm']}/{r['seeds']}", f"{r['dt_within_2cm']}/{r['seeds']}"]
+            for r in d["summary"]]
+    out += table(["flight", "method", "when", "seeds", "NEES l", "NEES dt_x / dt_y / dt_z", "NEES t_F", "95 % band",
+                  "l within 2 cm", "max dt within 2 cm"], rows)
+    return out
+
+
 SMOOTHING_METHODS = (("ukf", "UKF"), ("fixed-lag", "fixed-lag 2 s"), ("batch-position", "batch, position factor"), ("batch-conic", "batch, conic factor"))
 
 
@@ -494,8 +541,8 @@ def render_doc() -> str:
              "no machine. All were measured on a 2-core machine shared with other jobs: wall times are noisy, CPU times steadier. "
              "Conic level means the simulator's conics (noisy edge points refitted); video means rendered frames through the vision pipeline. "
              "How the figures evolved is in CHANGELOG.md."]
-    for part in (simulator, renderer, ukf_accuracy, ukf_bound, peer_ukfm, manifold_vs_vector, smoothers, seeds, lag_study, compare, ellipse, tracking,
-                 faults):
+    for part in (simulator, renderer, ukf_accuracy, ukf_bound, consistency_parameters, peer_ukfm, manifold_vs_vector,
+                 manifold_vs_vector_peer, smoothers, seeds, lag_study, compare, ellipse, tracking, faults):
         lines += part()
     return "\n".join(lines) + "\n"
 
