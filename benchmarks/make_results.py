@@ -176,6 +176,31 @@ def ukf_bound() -> list[str]:
     return out
 
 
+def peer_ukfm() -> list[str]:
+    d = load("peer_ukfm.json")
+    out = section("The generic UKF against UKF-M on UKF-M's problem", ".venv/bin/python benchmarks/peer_ukfm.py --data DIR",
+                  {"peer_ukfm.json": d["provenance"]})
+    out += [f"{d['problem']}, UKF-M's recorded runs (`{d['data']}`, seeds {', '.join(sorted({str(r['seed']) for r in d['runs']}))}). "
+            "Modes: `ukfm` = UKF-M's scheme (separate state and noise sigma sets, 1e-9 I); `default` = fgloc's augmented set with the "
+            "unscented covariance about the weighted mean; `algorithm-1` = the same about the central point (the paper as written). "
+            "Differences: largest over all steps, relative, against UKF-M's estimates and covariances. NEES per axis, averaged over "
+            "the steps; RMSE over the steps (attitude angle, 3D position).", ""]
+    rows = [[str(r["seed"]), r["mode"], f"{r['max_rel_state_diff']:.1e}", f"{r['max_rel_cov_diff']:.1e}",
+             f"{f(r['nees_attitude'], 2)} / {f(r['nees_position'], 2)}", f"{f(r['ukfm_nees_attitude'], 2)} / {f(r['ukfm_nees_position'], 2)}",
+             f"{f(r['rmse_attitude_deg'], 2)} / {f(r['rmse_position_m'], 3)}", f"{f(r['ukfm_rmse_attitude_deg'], 2)} / {f(r['ukfm_rmse_position_m'], 3)}",
+             f(1e3 * r["seconds_per_step"], 2)] for r in sorted(d["runs"], key=lambda r: (r["seed"], d["modes"].index(r["mode"])))]
+    out += table(["seed", "mode", "max rel. state diff", "max rel. cov. diff", "NEES att. / pos.", "UKF-M NEES att. / pos.",
+                  "RMSE att. (deg) / pos. (m)", "UKF-M RMSE att. / pos.", "ms per step"], rows)
+    means = []
+    for mode in d["modes"]:
+        mine = [r for r in d["runs"] if r["mode"] == mode]
+        means.append(f"{mode} {f(mean([r['nees_attitude'] for r in mine]), 2)} / {f(mean([r['nees_position'] for r in mine]), 2)}")
+    peer = [r for r in d["runs"] if r["mode"] == d["modes"][0]]
+    means.append(f"UKF-M {f(mean([r['ukfm_nees_attitude'] for r in peer]), 2)} / {f(mean([r['ukfm_nees_position'] for r in peer]), 2)}")
+    out += ["", "NEES attitude / position, mean over the seeds: " + "; ".join(means) + "."]
+    return out
+
+
 MV_LABELS = {"paper": "Alg. 1", "reset": "reset", "iterated": "iterated", "vector": "vector"}
 
 
@@ -243,6 +268,53 @@ def manifold_vs_vector() -> list[str]:
     out += table(["condition"] + spreads, rows)
     out += ["", "Read with the table: the manifold filter does not beat the vector-space baseline in general. Runtimes were taken "
             "on a loaded machine."]
+    return out
+
+
+def manifold_vs_vector_peer() -> list[str]:
+    d = load("manifold_vs_vector_peer.json")
+    out = section("Manifold vs vector-space UKF on the peer's problem", ".venv/bin/python benchmarks/manifold_vs_vector.py --peer DIR",
+                  {"manifold_vs_vector_peer.json": d["provenance"]})
+    out += [f"{d['problem']} (`{d['data']}`, seeds {', '.join(sorted({str(r['seed']) for r in d['runs']}))}), each started from "
+            f"{' and '.join(f'{x:g}' for x in d['initial_errors_deg'])} deg initial attitude error about {d['draws']} random axes per seed "
+            "(attitude sigma per axis = error / sqrt(3)); UKF-M's spread (alpha 1e-3). Means over the runs; NEES per axis over all steps; "
+            "RMSE over all steps and over the last third; final errors at the last step.", ""]
+    rows = []
+    for deg in d["initial_errors_deg"]:
+        for key in dict.fromkeys(r["method_key"] for r in d["runs"]):
+            mine = [r for r in d["runs"] if r["initial_error_deg"] == deg and r["method_key"] == key]
+            ok = [r for r in mine if not r["failed"]]
+            if not mine:
+                continue
+            if not ok:
+                rows.append([f"{deg:g}", mine[0]["method"], str(len(mine)), str(len(mine))] + ["–"] * 4)
+                continue
+            m = lambda k: mean([r[k] for r in ok])  # noqa: E731
+            rows.append([f"{deg:g}", mine[0]["method"], str(len(mine)), str(len(mine) - len(ok)),
+                         f"{f(m('nees_attitude'), 2)} / {f(m('nees_position'), 2)}", f"{f(m('rmse_attitude_deg'), 2)} / {f(m('rmse_position_m'), 3)}",
+                         f"{f(m('rmse_attitude_deg_last_third'), 2)} / {f(m('rmse_position_m_last_third'), 3)}",
+                         f"{f(m('final_attitude_deg'), 2)} / {f(m('final_position_m'), 3)}"])
+    out += table(["initial error (deg)", "method", "runs", "failed", "NEES att. / pos.", "RMSE att. (deg) / pos. (m)",
+                  "last third att. / pos.", "final att. (deg) / pos. (m)"], rows)
+    return out
+
+
+def consistency_parameters() -> list[str]:
+    d = load("consistency_parameters.json")
+    out = section("Per-parameter consistency over seeds: UKF and batch", ".venv/bin/python benchmarks/consistency_parameters.py",
+                  {"consistency_parameters.json": d["provenance"]})
+    priors = d["runs"][0]["priors"]
+    out += [f"Conic-level flights; the simulator draws l, dt and t_F from the priors it writes (rope {100 * priors['rope_length']:.0f} cm, "
+            f"lever arm {100 * priors['lever_arm']:.0f} cm, markers {100 * priors['marker_position']:.0f} cm per axis), which both "
+            f"estimators take as theirs. `mid` = first fix + {d['at_s']:.0f} s (the batch on the flight cut there), `end` = the whole "
+            "flight. NEES = mean of (error / sigma)^2 over the seeds (t_F pooled over markers and axes); the band is the chi-square 95 % "
+            "band of one parameter over that many seeds. `flight3-excited` = benchmarks/flight3_excited.yaml (40 m legs).", ""]
+    rows = [[r["flight"], r["method"], r["when"], str(r["seeds"]), f(r["nees_l"], 2),
+             f"{f(r['nees_dt_x'], 2)} / {f(r['nees_dt_y'], 2)} / {f(r['nees_dt_z'], 2)}", f(r["nees_t_F"], 2),
+             f"[{f(r['band_l'][0], 2)}, {f(r['band_l'][1], 2)}]", f"{r['l_within_2cm']}/{r['seeds']}", f"{r['dt_within_2cm']}/{r['seeds']}"]
+            for r in d["summary"]]
+    out += table(["flight", "method", "when", "seeds", "NEES l", "NEES dt_x / dt_y / dt_z", "NEES t_F", "95 % band",
+                  "l within 2 cm", "max dt within 2 cm"], rows)
     return out
 
 
@@ -640,8 +712,9 @@ def render_doc() -> str:
              "no machine. All were measured on a 2-core machine shared with other jobs: wall times are noisy, CPU times steadier. "
              "Conic level means the simulator's conics (noisy edge points refitted); video means rendered frames through the vision pipeline. "
              "How the figures evolved is in CHANGELOG.md."]
-    for part in (simulator, renderer, ukf_accuracy, ukf_bound, manifold_vs_vector, smoothers, seeds, lag_study, campaign_study,
-                 campaign_machinery, compare, ellipse, tracking, faults, clock_alignment, calibration, export, report_health, overlay):
+    for part in (simulator, renderer, ukf_accuracy, ukf_bound, consistency_parameters, peer_ukfm, manifold_vs_vector,
+                 manifold_vs_vector_peer, smoothers, seeds, lag_study, campaign_study, campaign_machinery, compare, ellipse, tracking,
+                 faults, clock_alignment, calibration, export, report_health, overlay):
         lines += part()
     return "\n".join(lines) + "\n"
 
