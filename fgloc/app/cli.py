@@ -20,7 +20,7 @@ EXIT_SUSPECT = 3  # an estimate was written but its own diagnostics say it faile
 MAX_GATED_SHARE = 0.5  # of the vision fixes gated, beyond which a filter run is marked failed
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Visual cooperative localization of a slung magnetometer bird.")
-console = Console(stderr=True)
+console = Console(stderr=True, soft_wrap=True)  # messages name files: a path must not break across lines
 
 
 def friendly_errors(command: Callable) -> Callable:
