@@ -62,3 +62,19 @@ def test_overlay_changes_no_conic(sequence: Path) -> None:
     assert (sequence / "conics.csv").read_text() == plain
     result = runner.invoke(app, ["vision", str(sequence), "--overlay", "--overlay-every", "0"])
     assert result.exit_code == 2 and "at least 1" in result.output
+
+
+def test_a_tracker_region_shows_its_psr() -> None:
+    from fgloc.base.geometry.camera import PinholeCamera
+    from vision.overlay import draw_overlay
+    from vision.types import FrameResult, RegionRecord, Source
+
+    image = np.full((380, 676), 128, np.uint8)
+    camera = PinholeCamera(np.array([[600.0, 0, 338], [0, 600.0, 190], [0, 0, 1]]), np.zeros(5), 676, 380)
+    region = RegionRecord((300.0, 150.0), 40.0, 1, Source.TRACK, True)
+    plain = draw_overlay(image, FrameResult({}, [region]), camera, 0.0, 0, width=676)
+    with_psr = draw_overlay(image, FrameResult({}, [RegionRecord((300.0, 150.0), 40.0, 1, Source.TRACK, True, 12.5)]), camera, 0.0, 0,
+                            width=676)
+    changed = np.argwhere(np.any(with_psr != plain, axis=2))
+    assert len(changed) > 50  # the label's pixels
+    assert changed[:, 0].min() >= 190 - 2  # under the box (its lower edge at v = 190)

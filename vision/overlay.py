@@ -1,10 +1,9 @@
 """A picture of what the vision stage saw: every n-th frame with its regions of interest
 (proposals in orange, tracker regions in green, rejected ones in red), the fitted ring ellipses
 (drawn through the camera's distortion onto the raw image), the marker ids and scores, written as a
-decimated video and a contact sheet of evenly spaced frames.
-
-The correlation trackers' peak-to-sidelobe ratio stays inside the trackers (a frame's result holds
-the regions and the fixes, not the trackers' responses), so it is not drawn.
+decimated video and a contact sheet of evenly spaced frames. A tracker's region carries the
+peak-to-sidelobe ratio (PSR) of its correlation response, written under its box: the number the
+tracker's failure detection compares with its threshold.
 """
 
 from __future__ import annotations
@@ -62,6 +61,10 @@ def draw_overlay(image: np.ndarray, result: FrameResult, camera: PinholeCamera, 
         colour = COLORS.get(region.source, (200, 200, 200)) if region.verified else REJECTED
         (u, v), h = region.center, region.half_size
         cv2.rectangle(canvas, (int((u - h) * scale), int((v - h) * scale)), (int((u + h) * scale), int((v + h) * scale)), colour, 2 if region.verified else 1)
+        if region.psr is not None:
+            corner = (int((u - h) * scale), int((v + h) * scale) + 16)
+            cv2.putText(canvas, f"PSR {region.psr:.1f}", corner, cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 2, cv2.LINE_AA)
+            cv2.putText(canvas, f"PSR {region.psr:.1f}", corner, cv2.FONT_HERSHEY_SIMPLEX, 0.45, colour, 1, cv2.LINE_AA)
     for marker, fix in sorted(result.fixes.items()):
         detection = fix.detection
         for conic, colour in zip((detection.outer, detection.inner), RING_COLORS):

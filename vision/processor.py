@@ -125,7 +125,7 @@ class VisionProcessor:
                     detection = self.rings.refine(frame.full, previous, shift)
                 if detection is None:
                     detection = self.rings.detect(frame.full, center, half)
-                frame.regions.append(RegionRecord(center, half, marker, Source.TRACK, detection is not None))
+                frame.regions.append(RegionRecord(center, half, marker, Source.TRACK, detection is not None, float(state.psr)))
                 if detection is None:
                     self.misses[marker] = self.misses.get(marker, 0) + 1
                     self.previous.pop(marker, None)

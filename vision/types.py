@@ -79,13 +79,15 @@ class MarkerFix:
 @dataclass
 class RegionRecord:
     """One full-resolution ROI of a frame: centre (raw distorted px), half side (px), the marker it
-    belongs to (None for a proposal that no ellipse verified) and how it was found."""
+    belongs to (None for a proposal that no ellipse verified), how it was found, and for a tracker's
+    region the peak-to-sidelobe ratio of its correlation response (None otherwise)."""
 
     center: tuple[float, float]
     half_size: float
     marker: int | None
     source: Source
     verified: bool
+    psr: float | None = None
 
 
 @dataclass(frozen=True)
