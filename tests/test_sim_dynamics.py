@@ -101,12 +101,15 @@ def test_truth_columns_and_hidden_effects(noisy_flight3):
     config, world = sim.flight.config, sim.world
     dt_true = -config.extrinsics.R_BC.T @ (world.p_BC - config.extrinsics.p_BC)
     assert np.allclose([truth.columns[f"dt_{a}"][0] for a in "xyz"], dt_true)
-    assert 0.015 < np.linalg.norm(dt_true) < 0.06
-    assert 0.015 < abs(world.rope_length - config.rope.length) < 0.06
+    # The hidden errors are draws from the priors flight.yaml states (their distribution over seeds:
+    # tests/test_flight_priors.py): present, and within four sigma.
+    priors = config.priors
+    assert 0.0 < np.linalg.norm(dt_true) < 4.0 * np.sqrt(3.0) * priors.lever_arm
+    assert 0.0 < abs(world.rope_length - config.rope.length) < 4.0 * priors.rope_length
     assert 0.001 < abs(world.time_offset) < 0.01
     for marker in config.markers:
         offset = np.linalg.norm(marker.t_LF - world.t_LF[marker.id])
-        assert 0.005 < offset < 0.025
+        assert 0.0 < offset < 4.0 * np.sqrt(3.0) * priors.marker_position
         assert np.allclose([truth.columns[f"tf{marker.id}_{a}"][0] for a in "xyz"], world.t_LF[marker.id])
     # Biases drift (random walk) at a plausible level.
     bg = np.column_stack([truth.columns[f"bg_{a}"] for a in "xyz"])
