@@ -1,6 +1,6 @@
-"""Campaign machinery on this machine: a 200-run campaign with 1 and with 2 workers (speed-up), a
-worker killed during the 2-worker run, and a campaign whose client is killed halfway and resumed;
-all three tables must equal the 1-worker one.
+"""Campaign machinery on this machine: a 200-run campaign with 1 and with 2 workers (speed-up), the
+same with a worker killed a third of the way through, and a campaign whose client is killed halfway
+and resumed; every table must equal the 1-worker one.
 
 The runs are short (flight2, a few seconds, UKF and batch and the bound over many seeds) so that
 the campaign's own overhead (scheduling, simulation cache, row files) is visible beside the work.
@@ -109,8 +109,10 @@ def main() -> None:
     spec = load_spec(spec_file)
     one = _timed(spec, work / "one", 1)
     print(f"1 worker : {one['runs']} runs in {one['wall_s']:.1f} s (load {one['load_before']:.1f})", flush=True)
-    two = _timed(spec, work / "two", 2, kill_after=one["runs"] // 3)
-    print(f"2 workers: {two['runs']} runs in {two['wall_s']:.1f} s (load {two['load_before']:.1f}), worker killed: {two['killed_worker']}", flush=True)
+    two = _timed(spec, work / "two", 2)
+    print(f"2 workers: {two['runs']} runs in {two['wall_s']:.1f} s (load {two['load_before']:.1f})", flush=True)
+    killed = _timed(spec, work / "killed", 2, kill_after=one["runs"] // 3)
+    print(f"2 workers, one killed: {killed['runs']} runs in {killed['wall_s']:.1f} s, worker killed: {killed['killed_worker']}", flush=True)
     resumed = _interrupted(spec_file, work / "resumed", one["runs"] // 2)
     print(f"client killed at {resumed['rows_at_kill']} rows, resumed: {resumed['runs']} runs", flush=True)
     payload = {
@@ -119,11 +121,14 @@ def main() -> None:
         "two_workers": {k: v for k, v in two.items() if k != "table"},
         "speedup": one["wall_s"] / two["wall_s"],
         "two_workers_same_table": _same(one["table"], two["table"]),
+        "worker_killed": {k: v for k, v in killed.items() if k != "table"},
+        "worker_killed_same_table": _same(one["table"], killed["table"]),
         "resumed": {k: v for k, v in resumed.items() if k != "table"},
         "resumed_same_table": _same(one["table"], resumed["table"]),
         "provenance": provenance(),
     }
-    print(f"speed-up {payload['speedup']:.2f}; same table with a worker killed: {payload['two_workers_same_table']}, "
+    print(f"speed-up {payload['speedup']:.2f}; same table with 2 workers: {payload['two_workers_same_table']}, with a worker killed: "
+          f"{payload['worker_killed_same_table']}, "
           f"after the resume: {payload['resumed_same_table']}")
     atomic_write_text(RESULTS, json.dumps(payload, indent=2, default=float))
     print(f"wrote {RESULTS}")

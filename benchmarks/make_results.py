@@ -594,18 +594,21 @@ def campaign_machinery() -> list[str]:
     if not (RESULTS / "campaign.json").is_file():
         return []
     r = load("campaign.json")
-    one, two, resumed = r["one_worker"], r["two_workers"], r["resumed"]
+    one, two, killed, resumed = r["one_worker"], r["two_workers"], r["worker_killed"], r["resumed"]
     out = section("Campaign machinery (Dask)", ".venv/bin/python benchmarks/bench_campaign.py", {"campaign.json": r["provenance"]})
     out += [f"A {r['runs']}-run campaign ({r['spec']['scenarios'][0]}, {r['spec']['duration']:g} s flights, seeds 1-{r['spec']['seeds']['count']}, "
             f"{', '.join(r['spec']['methods'])} and the bound) on a LocalCluster of worker processes; the load average before each step "
             "says how busy the shared machine was.", ""]
     rows = [["1 worker", f(one["wall_s"], 1), f(one["cpu_s_of_runs"], 1), f(one["load_before"], 1), "–", "reference"],
-            ["2 workers, one killed", f(two["wall_s"], 1), f(two["cpu_s_of_runs"], 1), f(two["load_before"], 1),
-             "yes" if two["killed_worker"] else "no (finished first)", "yes" if r["two_workers_same_table"] else "**no**"],
+            ["2 workers", f(two["wall_s"], 1), f(two["cpu_s_of_runs"], 1), f(two["load_before"], 1), "–",
+             "yes" if r["two_workers_same_table"] else "**no**"],
+            ["2 workers, one killed", f(killed["wall_s"], 1), f(killed["cpu_s_of_runs"], 1), f(killed["load_before"], 1),
+             f"yes, after {killed['killed_worker']['rows_before']} rows" if killed["killed_worker"] else "no (finished first)",
+             "yes" if r["worker_killed_same_table"] else "**no**"],
             [f"client killed at {resumed['rows_at_kill']} rows, resumed", f(resumed["resume_wall_s"], 1), "–", "–", "–",
              "yes" if r["resumed_same_table"] else "**no**"]]
     out += table(["run", "wall s", "CPU s of the runs", "load before", "worker killed", "same table"], rows)
-    out += ["", f"Speed-up with 2 workers: {r['speedup']:.2f}."]
+    out += ["", f"Speed-up with 2 workers: {r['speedup']:.2f} (wall time of 1 worker over 2, no worker killed)."]
 def clock_alignment() -> list[str]:
     if not (RESULTS / "sync.json").is_file():
         return []

@@ -60,6 +60,17 @@ def test_run_ids_follow_what_a_run_computes() -> None:
     assert bounds(default_lag) == bounds(other_lag)  # one bound per flight, whatever the methods
 
 
+def test_runs_are_submitted_so_that_workers_start_on_different_flights() -> None:
+    from fgloc.app.campaign.runner import submission_order
+
+    runs = spec_from_dict({**SMALL, "seeds": [1, 2, 3]}).runs()  # 3 flights x (ukf, batch, bound)
+    order = submission_order(runs, workers=2)
+    assert sorted(r.run_id for r in order) == sorted(r.run_id for r in runs)
+    flights = [r.flight.seed for r in order]
+    assert flights[:2] == [1, 2] and flights[2:6] == [1, 2, 1, 2] and flights[6:] == [3, 3, 3]
+    assert [r.run_id for r in submission_order(runs, workers=1)] == [r.run_id for r in runs]
+
+
 def test_scenario_overrides_and_options(tmp_path: Path) -> None:
     agile = {"name": "agile", "base": "flight3", "path": {"line_length": 40.0, "hover": 1.0, "smoothing": 1.0}}
     spec = spec_from_dict({"scenarios": [agile], "seeds": [4], "methods": [{"method": "fixed-lag", "lag": 5}],

@@ -97,6 +97,23 @@ def _write_table(out: Path, table: pd.DataFrame) -> None:
     atomic_write_csv(out / TABLE_CSV, table)
 
 
+def submission_order(runs: list[RunSpec], workers: int) -> list[RunSpec]:
+    """The runs in the order they are submitted: flights in blocks of ``workers``, and within a block
+    method by method, so that the workers start on different flights (one simulates a flight while
+    the others would otherwise wait for it under the cache's lock) and a flight's later methods
+    find it cached."""
+    flights: dict[str, list[RunSpec]] = {}
+    for run in runs:
+        flights.setdefault(run.flight.flight_id, []).append(run)
+    groups = list(flights.values())
+    order = []
+    for start in range(0, len(groups), workers):
+        block = groups[start:start + workers]
+        for k in range(max(len(g) for g in block)):
+            order.extend(g[k] for g in block if k < len(g))
+    return order
+
+
 @contextmanager
 def dask_client(workers: int | None = None, scheduler: str | None = None) -> Iterator:
     """A Dask client: on an existing scheduler, or on a LocalCluster of ``workers`` single-threaded
@@ -142,8 +159,9 @@ def run_campaign(spec: CampaignSpec, out: Path | str, workers: int | None = None
         from distributed import as_completed
 
         with dask_client(workers, scheduler) as client:
+            order = submission_order(pending, max(1, len(client.scheduler_info().get("workers", {}))))
             futures = {client.submit(execute, run, str(out / CACHE), key=f"fgloc-run-{run.run_id}-{uuid.uuid4().hex[:8]}",
-                                     pure=False): run for run in pending}
+                                     pure=False): run for run in order}
             for future in as_completed(futures):
                 run = futures[future]
                 try:
