@@ -595,7 +595,8 @@ def campaign_machinery() -> list[str]:
         return []
     r = load("campaign.json")
     one, two, killed, resumed = r["one_worker"], r["two_workers"], r["worker_killed"], r["resumed"]
-    out = section("Campaign machinery (Dask)", ".venv/bin/python benchmarks/bench_campaign.py", {"campaign.json": r["provenance"]})
+    out = section("Campaign machinery (Dask)", f".venv/bin/python benchmarks/bench_campaign.py --seeds {r['spec']['seeds']['count']} --duration {r['spec']['duration']:g}",
+                  {"campaign.json": r["provenance"]})
     out += [f"A {r['runs']}-run campaign ({r['spec']['scenarios'][0]}, {r['spec']['duration']:g} s flights, seeds 1-{r['spec']['seeds']['count']}, "
             f"{', '.join(r['spec']['methods'])} and the bound) on a LocalCluster of worker processes; the load average before each step "
             "says how busy the shared machine was.", ""]
@@ -609,6 +610,7 @@ def campaign_machinery() -> list[str]:
              "yes" if r["resumed_same_table"] else "**no**"]]
     out += table(["run", "wall s", "CPU s of the runs", "load before", "worker killed", "same table"], rows)
     out += ["", f"Speed-up with 2 workers: {r['speedup']:.2f} (wall time of 1 worker over 2, no worker killed)."]
+    return out
 def clock_alignment() -> list[str]:
     if not (RESULTS / "sync.json").is_file():
         return []
