@@ -554,15 +554,16 @@ def faults() -> list[str]:
     return out
 
 
-def campaign_study() -> list[str]:
-    """The estimators compared in expectation (benchmarks/campaign_study.py on benchmarks/campaigns/estimators.yaml)."""
-    if not (RESULTS / "campaign_estimators.json").is_file():
+def _campaign_section(name: str, title: str) -> list[str]:
+    """A campaign's statistics (benchmarks/campaign_study.py on benchmarks/campaigns/<name>.yaml)."""
+    file = f"campaign_{name}.json"
+    if not (RESULTS / file).is_file():
         return []
-    r = load("campaign_estimators.json")
+    r = load(file)
     spec = r["spec"]
     durations = ", ".join("whole flight" if d is None else f"{d:g} s" for d in spec["durations"])
-    out = section("Estimators in expectation (campaign)", ".venv/bin/python benchmarks/campaign_study.py benchmarks/campaigns/estimators.yaml "
-                  "--campaign runs/estimators --workers 2", {"campaign_estimators.json": r["provenance"]})
+    out = section(title, f".venv/bin/python benchmarks/campaign_study.py benchmarks/campaigns/{name}.yaml "
+                  f"--campaign runs/{name} --workers 2", {file: r["provenance"]})
     out += [f"`fgloc campaign` over {', '.join(spec['scenarios'])} x seeds {spec['seeds'][0]}-{spec['seeds'][-1]} ({len(spec['seeds'])} per "
             f"scenario), {durations}, conic level: {r['runs']} runs, {r['failed']} failed. Mean RMSE in mm +- its standard error over "
             "the flights; paired difference of the later method minus the earlier on the same flights, mean +- standard error (bold "
@@ -588,6 +589,14 @@ def campaign_study() -> list[str]:
     checks = r["checks"]
     out += ["", "Checks: " + "; ".join(f"{k.replace('_', ' ')}: {v}" for k, v in checks.items()) + "."]
     return out
+
+
+def campaign_study() -> list[str]:
+    return _campaign_section("estimators", "Estimators in expectation (campaign)")
+
+
+def campaign_efficiency() -> list[str]:
+    return _campaign_section("efficiency", "The batch against its bound (campaign)")
 
 
 def campaign_machinery() -> list[str]:
@@ -718,7 +727,8 @@ def render_doc() -> str:
              "Conic level means the simulator's conics (noisy edge points refitted); video means rendered frames through the vision pipeline. "
              "How the figures evolved is in CHANGELOG.md."]
     for part in (simulator, renderer, ukf_accuracy, ukf_bound, consistency_parameters, peer_ukfm, manifold_vs_vector,
-                 manifold_vs_vector_peer, smoothers, seeds, lag_study, campaign_study, campaign_machinery, compare, ellipse, tracking,
+                 manifold_vs_vector_peer, smoothers, seeds, lag_study, campaign_study, campaign_efficiency,
+                 campaign_machinery, compare, ellipse, tracking,
                  faults, clock_alignment, calibration, export, report_health, overlay):
         lines += part()
     return "\n".join(lines) + "\n"
