@@ -47,7 +47,9 @@ def test_sigma_mean_of_symmetric_set_is_its_centre(centre_phi, start_phi, spread
     rotations = np.stack([centres[None, j] @ so3.exp(xi[:, 3 * j : 3 * j + 3]) for j in range(2)], axis=1)
     batch = SigmaBatch(rotations, x[None] + xi[:, 6:])
     start = State(centres @ so3.exp(0.02 * np.stack([start_phi, -start_phi])), x + 0.3)
-    mean = sigma_mean(batch, w, space, initial=start)
+    # The property is about the fixed point, so iterate to it (the filter's default 10 iterations
+    # stop within ~1e-8 for the widest spreads drawn here, where the central weight is most negative).
+    mean = sigma_mean(batch, w, space, initial=start, iterations=100)
     for j in range(2):
         assert np.linalg.norm(so3.log(centres[j].T @ mean.rotations[j])) < 1e-8
     np.testing.assert_allclose(mean.vector, x, atol=1e-12)
