@@ -20,7 +20,7 @@ from fgloc.base.flight import Flight, Ring
 from fgloc.base.geometry import so3
 from fgloc.base.geometry.conics import conic_to_ellipse
 from fgloc.estimation.measurements import DEFAULT_EDGE_NOISE_PX, FiducialFix, attach_point, calibrate_edge_noise, fiducial_fixes
-from fgloc.estimation.smoothing.noise import vision_noise_floor
+from fgloc.estimation.measurements.floor import vision_noise_floor
 from fgloc.estimation.smoothing.options import SmootherOptions, VisionFactor
 
 
@@ -65,7 +65,7 @@ class Keyframe:
 @dataclass
 class KeyframeSet:
     """The keyframes of a flight, the fixes used for initialization, the edge noise (px) and the
-    vision noise floor (one-sigma per camera axis, m, see fgloc.estimation.smoothing.noise)."""
+    vision noise floor (one-sigma per camera axis, m, see fgloc.estimation.measurements.floor)."""
 
     keyframes: list[Keyframe]
     fixes: list[FiducialFix]

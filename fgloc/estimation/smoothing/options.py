@@ -88,7 +88,7 @@ class SmootherOptions:
     the UAV's position error; None takes flight.yaml's ``gnss.position_correlation_time``.
     ``vision_floor``: one-sigma (m, camera axes) of white noise that the fixes' covariances miss
     (UAV solution jitter, model error); None estimates it from the flight
-    (:func:`fgloc.estimation.smoothing.noise.vision_noise_floor`). ``measurements``: the fix front-end
+    (:func:`fgloc.estimation.measurements.floor.vision_noise_floor`). ``measurements``: the fix front-end
     (:data:`fgloc.estimation.measurements.CALIBRATED_FIXES`, the UKF's, so filter and smoothers see the same fixes).
     """
 

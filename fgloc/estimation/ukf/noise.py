@@ -35,16 +35,17 @@ from fgloc.estimation.ukf.slung_load import GRAVITY, ProcessNoise
 def group_noise(schedule: Schedule, group: FrameGroup, velocity: np.ndarray, position: np.ndarray,
                 options: FilterOptions) -> np.ndarray:
     """Joint noise covariance of a frame group's stacked measurement ``[y_1; ...; y_n; y_rope]``:
-    vision covariances, the shared master-pose error (common to every fix of the frame and to the
+    vision covariances with the schedule's vision floor, the shared master-pose error (common to every fix of the frame and to the
     rope through the attach point), and the shared camera time-sync error."""
     n = len(group.fixes)
     dim = 3 * n + (1 if group.p_A is not None else 0)
     R = np.zeros((dim, dim))
     R[: 3 * n, : 3 * n] = group.master_cov
     rates = np.empty(3 * n)
+    floor = np.diag(schedule.vision_floor**2)
     for a, i in enumerate(group.fixes):
         fix = schedule.fixes[i]
-        R[3 * a : 3 * a + 3, 3 * a : 3 * a + 3] += fix.covariance_C
+        R[3 * a : 3 * a + 3, 3 * a : 3 * a + 3] += fix.covariance_C + floor
         w, y = schedule.fix_omega_C[i], fix.position_C
         # d y / d t = -omega x y + R_CG (v_L - v_B)
         rates[3 * a : 3 * a + 3] = schedule.fix_R_CG[i] @ (velocity - schedule.fix_v_B[i]) - np.array(

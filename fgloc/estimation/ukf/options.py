@@ -39,7 +39,11 @@ class FilterOptions:
     ``initial_attitude_sigma`` [rad] per axis (about G's axes) when set; ``initial_attitude_error``
     [rad] is a rotation vector about G's axes applied to that sample (an experiment knob: start the
     filter from a known wrong attitude, e.g. an AHRS not yet aligned; zero in normal use).
-    Measurement noise of a fix: its vision covariance, plus (``master_in_measurements``) the
+    Measurement noise of a fix: its vision covariance, plus the white noise its covariance misses
+    (``vision_floor``, one-sigma in m per camera axis: UAV solution jitter, pose-model error),
+    measured from the flight as the smoothers measure it
+    (:func:`fgloc.estimation.measurements.floor.vision_noise_floor`) when None, so that filter and
+    smoothers weigh a fix alike; plus (``master_in_measurements``) the
     master pose uncertainty it is transformed with (position sigma and attitude sigmas times the
     lever), plus the residual camera time-sync uncertainty ``time_sync_sigma`` [s] times the rate of
     change of the fix (UAV rotation and bird-UAV relative velocity).
@@ -90,6 +94,7 @@ class FilterOptions:
     initial_dt_sigma: float | None = None
     initial_tf_sigma: float | None = None
     time_sync_sigma: float = 0.005
+    vision_floor: tuple[float, float, float] | None = None
     master_in_measurements: bool = True
     exact_fix_times: bool = False
     gate_probability: float | None = 0.9999
@@ -126,6 +131,7 @@ class FilterResult:
     position_covariance: np.ndarray
     diagnostics: Diagnostics
     edge_noise_px: float
+    vision_floor: np.ndarray | None = None  # (3,) m per camera axis, added to each fix's covariance
     updates: list[tuple[float, str, float, bool, int]] = field(default_factory=list, repr=False)
     heading_alignment: HeadingAlignment | None = None  # the AHRS heading against vision (and whether corrected)
     imu_gaps: np.ndarray | None = None  # (G, 2) start and end (s) of the IMU gaps bridged

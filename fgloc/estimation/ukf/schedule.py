@@ -19,6 +19,7 @@ from fgloc.base.flight import Flight
 from fgloc.base.geometry import so3
 from fgloc.base.geometry.so3 import hat
 from fgloc.estimation.measurements import FiducialFix, attach_point, camera_pose, fiducial_fixes
+from fgloc.estimation.measurements.floor import vision_noise_floor
 from fgloc.estimation.ukf.options import FilterOptions
 from fgloc.estimation.ukf.slung_load import Preintegrated, epoch_increments
 
@@ -84,6 +85,7 @@ class Schedule:
     rope_t: np.ndarray  # rope-only updates inside vision outages (s), their attach points (N, 3) m
     rope_p_A: np.ndarray  # and master position covariances (N, 3, 3) m^2
     rope_S_pB: np.ndarray
+    vision_floor: np.ndarray  # (3,) m per camera axis: white noise the fixes' covariances miss
 
 
 def _thin(times: np.ndarray, interval: float) -> np.ndarray:
@@ -103,6 +105,13 @@ def _master_sigma(flight: Flight, t: np.ndarray) -> np.ndarray:
         column = flight.master.std.get(name)
         sigma[:, k] = np.interp(t, flight.master.t, column) if column is not None else flight.config.gnss.position_sigma
     return sigma
+
+
+def _vision_floor(flight: Flight, fixes: list[FiducialFix], R_CG: np.ndarray, p_C: np.ndarray, options: FilterOptions) -> np.ndarray:
+    """The option's floor, or the flight's own (camera centres ``p_C``: ``p = p_C + R_GC y``)."""
+    if options.vision_floor is not None:
+        return np.asarray(options.vision_floor, dtype=float)
+    return vision_noise_floor(flight, fixes, R_CG, p_C)
 
 
 def build_schedule(flight: Flight, fixes: list[FiducialFix], options: FilterOptions) -> Schedule:
@@ -198,6 +207,7 @@ def build_schedule(flight: Flight, fixes: list[FiducialFix], options: FilterOpti
         fix_R_CG=R_CG, fix_t_CB=np.broadcast_to(t_CB, (len(fixes), 3)), fix_p_B=p_B,
         fix_omega_C=omega_C, fix_v_B=v_B, ahrs_R=ahrs_R, ahrs_t=ahrs_t, output_t=output_t,
         marker_index=marker_index, rope_t=rope_t, rope_p_A=rope_p_A, rope_S_pB=rope_S_pB,
+        vision_floor=_vision_floor(flight, fixes, R_CG, p_B - np.einsum("nji,j->ni", R_CG, t_CB), options),
     )
 
 

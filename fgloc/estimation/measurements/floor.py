@@ -22,7 +22,7 @@ from scipy.stats import chi2
 
 from fgloc.base.flight import Flight
 from fgloc.base.geometry.so3 import wxyz_to_xyzw
-from fgloc.estimation.measurements import FiducialFix
+from fgloc.estimation.measurements.fixes import FiducialFix
 
 GRAVITY = np.array([0.0, 0.0, -9.80665])
 _CHI2_1_MEDIAN = float(chi2.ppf(0.5, 1))
