@@ -166,3 +166,63 @@ def test_refinement_kernel_polarity_and_failure():
     assert bright is None and dark is not None
     assert np.hypot(dark.ellipse.center[0] - 50.0, dark.ellipse.center[1] - 48.0) < 0.1
     assert abs(dark.ellipse.major - 25.0) < 0.3 and dark.samples == dark.profiles
+
+
+def test_partner_response_kernel_matches_the_oracle():
+    """The scaled-ellipse responses of the partner search: the oracle's values to rounding, for
+    ellipses inside, across the border (the half-outside rule) and both polarities."""
+    from vision.ellipse.partner import scale_responses
+
+    image = _patches(1)[0]
+    data = prepare_image(image)
+    rng = np.random.default_rng(5)
+    requests = []
+    for k in range(12):
+        ellipse = EllipseParameters((float(rng.uniform(-20, 220)), float(rng.uniform(-20, 220))), float(rng.uniform(8, 60)),
+                                    float(rng.uniform(4, 8)), float(rng.uniform(0, np.pi)))
+        scales = np.sort(rng.uniform(0.2, 5.0, int(rng.integers(1, 40))))
+        requests.append((ellipse, scales, Polarity.DARK_INSIDE if k % 2 else Polarity.BRIGHT_INSIDE))
+    fast, slow = scale_responses(data, requests), oracle.scale_responses(data, requests)
+    assert any(np.any(f == 0.0) for f in fast) and any(np.any(f > 1.0) for f in fast)  # both regimes met
+    for f, s in zip(fast, slow):
+        np.testing.assert_allclose(f, s, rtol=1e-9, atol=1e-9)
+
+
+def test_linking_kernels_match_a_plain_greedy_loop():
+    """link_greedy and split_chains against the loops they replace: greedy links cheapest first,
+    no cycle, each chain split before its turn exceeds the limit."""
+    rng = np.random.default_rng(8)
+    for _ in range(20):
+        n = int(rng.integers(2, 40))
+        i = rng.integers(0, n, 3 * n)
+        j = rng.integers(0, n, 3 * n)
+        successor, predecessor = kernels.link_greedy(i, j, n)
+        succ, pred, root = [-1] * n, [-1] * n, list(range(n))
+
+        def find(k):
+            while root[k] != k:
+                k = root[k]
+            return k
+
+        for a, b in zip(i.tolist(), j.tolist()):
+            if succ[a] >= 0 or pred[b] >= 0 or find(a) == find(b):
+                continue
+            succ[a], pred[b] = b, a
+            root[find(b)] = find(a)
+        assert successor.tolist() == succ and predecessor.tolist() == pred
+        steps = rng.uniform(0, 2.0, n)
+        order, starts = kernels.split_chains(successor, predecessor, steps, 3.0)
+        pieces = []
+        for head in (k for k in range(n) if pred[k] < 0):
+            piece, total, k = [head], 0.0, head
+            while succ[k] >= 0:
+                if total + steps[k] > 3.0:
+                    pieces.append(piece)
+                    piece, total = [], 0.0
+                else:
+                    total += steps[k]
+                k = succ[k]
+                piece.append(k)
+            pieces.append(piece)
+        assert [order[a:b].tolist() for a, b in zip(starts[:-1], starts[1:])] == pieces
+        assert sorted(order.tolist()) == list(range(n))

@@ -4,6 +4,8 @@
   (kernel ``segment_ridges``, behind :func:`vision.ellipse.segments.analyse_segments`).
 - :func:`group_and_fit`: the grouping of arcs, one query arc at a time (kernel ``group_arcs``,
   behind :func:`vision.ellipse.grouping.group_and_fit`).
+- :func:`scale_responses`: the partner search's response of scaled ellipses (kernel
+  ``scale_responses``, behind :func:`vision.ellipse.partner.scale_responses`).
 - :func:`refine_ellipses`: the iterated subpixel refinement, one ellipse at a time (kernel
   ``refine_all``, behind :func:`vision.ellipse.refine.refine_ellipses`).
 
@@ -18,7 +20,7 @@ import math
 import numpy as np
 
 from fgloc.base.errors import GeometryError
-from fgloc.base.geometry.conics import EllipseParameters, conic_to_ellipse, fit_ellipse, is_ellipse, normalize_conic, sampson_distances
+from fgloc.base.geometry.conics import EllipseParameters, conic_to_ellipse, ellipse_to_conic, fit_ellipse, is_ellipse, normalize_conic, sample_ellipse, sampson_distances
 from vision.ellipse.arcs import Arc
 from vision.ellipse.grouping import Candidate
 from vision.ellipse.refine import RefinedEllipse, perimeter
@@ -386,3 +388,40 @@ def _inside_fraction(ellipse: EllipseParameters, shape: tuple[int, int]) -> floa
     u, v = ellipse.center[0] + ca * x - sa * y, ellipse.center[1] + sa * x + ca * y
     h, w = shape
     return float(np.mean((u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)))
+
+
+# --------------------------------------------------------------------------------------------
+# Partner search
+
+PARTNER_POINTS = 64
+
+
+def scale_responses(data: ImageData, requests: list[tuple[EllipseParameters, np.ndarray, Polarity]]) -> list[np.ndarray]:
+    """:func:`vision.ellipse.partner.scale_responses` (kernel ``scale_responses``) in numpy, one
+    request at a time (the image sampled once for all)."""
+    theta = np.linspace(0.0, 2 * np.pi, PARTNER_POINTS, endpoint=False)
+    geometry = []
+    for ellipse, scales, polarity in requests:
+        unit = sample_ellipse(EllipseParameters((0.0, 0.0), ellipse.major, ellipse.minor, ellipse.angle), theta)
+        # normal of the scaled ellipse at the same parametric angle: the gradient of the unit quadratic
+        C = ellipse_to_conic(EllipseParameters((0.0, 0.0), ellipse.major, ellipse.minor, ellipse.angle))
+        normal = unit @ normalize_conic(C)[:2, :2].T
+        normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+        points = np.array(ellipse.center)[None, None, :] + scales[:, None, None] * unit[None, :, :]
+        geometry.append((normal, points, 1.0 if polarity is Polarity.DARK_INSIDE else -1.0))
+    if not geometry:
+        return []
+    gx_all, gy_all = bilinear_many(
+        (data.gx, data.gy), np.concatenate([p[..., 0].ravel() for _, p, _ in geometry]), np.concatenate([p[..., 1].ravel() for _, p, _ in geometry])
+    )
+    h, w = data.shape
+    out, at = [], 0
+    for normal, points, sign in geometry:
+        size = points.shape[0] * points.shape[1]
+        gx = gx_all[at : at + size].reshape(points.shape[:2])
+        gy = gy_all[at : at + size].reshape(points.shape[:2])
+        at += size
+        along = sign * (gx * normal[None, :, 0] + gy * normal[None, :, 1])
+        inside = (points[..., 0] >= 0) & (points[..., 0] <= w - 1) & (points[..., 1] >= 0) & (points[..., 1] <= h - 1)
+        out.append(np.where(inside.mean(axis=1) > 0.5, np.mean(np.maximum(along, 0.0) * inside, axis=1), 0.0))
+    return out

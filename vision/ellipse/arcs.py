@@ -15,7 +15,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from vision.ellipse.segments import SegmentSet, cross2
-from vision.ellipse.span import span_angle
+from vision.ellipse.kernels import link_greedy, split_chains
+from vision.ellipse.span import span_angles
 from vision.ellipse.types import DetectorConfig, Polarity
 
 
@@ -59,9 +60,22 @@ def link_arcs(segments: SegmentSet, config: DetectorConfig, min_strength: float 
     length = segments.length[candidates]
     n = len(candidates)
     # Candidate links: starts near ends (KD-tree), then the proximity / convexity / curvature tests.
-    reach = max(config.max_link_gap, 0.25 * float(length.max()))
-    near = cKDTree(p1).sparse_distance_matrix(cKDTree(p0), reach, output_type="ndarray")
-    i, j = near["i"].astype(int), near["j"].astype(int)
+    # (a link's gap is at most max(max_link_gap, a quarter of the shorter segment): the ends of
+    # the segments that reach only max_link_gap are queried with that radius, the few longer ones
+    # with theirs, which keeps a handful of long segments from multiplying the pairs tested;
+    # the pairs in (i, j) order, and the sort by cost below stable, so ties keep that order)
+    own_reach = np.maximum(config.max_link_gap, 0.25 * length)
+    starts_tree = cKDTree(p0)
+    i_parts, j_parts = [], []
+    for group in (own_reach <= config.max_link_gap, own_reach > config.max_link_gap):
+        if np.any(group):
+            members = np.flatnonzero(group)
+            near = cKDTree(p1[members]).sparse_distance_matrix(starts_tree, float(own_reach[members].max()) * (1.0 + 1e-9), output_type="ndarray")
+            i_parts.append(members[near["i"]])
+            j_parts.append(near["j"].astype(np.int64))
+    i, j = np.concatenate(i_parts), np.concatenate(j_parts)
+    canonical = np.lexsort((j, i))
+    i, j = i[canonical], j[canonical]
     gap_vec = p0[j] - p1[i]  # from the end of i to the start of j
     gap = np.linalg.norm(gap_vec, axis=1)
     turn = _turn(d[i], d[j]) * side[i]
@@ -79,83 +93,39 @@ def link_arcs(segments: SegmentSet, config: DetectorConfig, min_strength: float 
     )
     i, j = i[ok], j[ok]
     cost = gap[ok] / max_gap[ok] + np.abs(turn[ok]) / config.max_link_turn
-    order = np.argsort(cost)
-    # (Python lists: the greedy loop below touches single elements, where numpy's indexing costs
-    # more than the work; thousands of candidate links in a whole image)
-    successor = [-1] * n
-    predecessor = [-1] * n
-    chain_id = list(range(n))  # union-find root, to refuse cycles
-
-    def root(k: int) -> int:
-        while chain_id[k] != k:
-            chain_id[k] = chain_id[chain_id[k]]
-            k = chain_id[k]
-        return k
-
-    for i, j in zip(i[order].tolist(), j[order].tolist()):
-        if successor[i] >= 0 or predecessor[j] >= 0:
-            continue
-        ri, rj = root(i), root(j)
-        if ri == rj:
-            continue
-        successor[i], predecessor[j] = j, i
-        chain_id[rj] = ri
-
+    order = np.argsort(cost, kind="stable")
+    # the greedy linking, cheapest first, and the chains split before they close: compiled loops
+    # over single elements (thousands of candidate links in a whole image)
+    successor, predecessor = link_greedy(i[order], j[order], n)
     # turn from each linked segment to its successor, for all links at once
-    successor_array = np.array(successor)
-    linked = np.flatnonzero(successor_array >= 0)
+    linked = np.flatnonzero(successor >= 0)
     step_to_next = np.zeros(n)
-    step_to_next[linked] = np.abs(_turn(d[linked], d[successor_array[linked]]))
-    step_to_next = step_to_next.tolist()
-    candidates = candidates.tolist()
-    arcs: list[Arc] = []
-    for head in (k for k in range(n) if predecessor[k] < 0):
-        chain = [head]
-        while successor[chain[-1]] >= 0:
-            chain.append(successor[chain[-1]])
-        # An arc never turns a full circle: split a chain before it would close on itself.
-        piece, total_turn = [chain[0]], 0.0
-        for previous, nxt in zip(chain[:-1], chain[1:]):
-            step = step_to_next[previous]
-            if total_turn + step > 2.0 * np.pi - 0.3:
-                arcs.append(_make_arc(segments, [int(candidates[k]) for k in piece]))
-                piece, total_turn = [], 0.0
-            else:
-                total_turn += step
-            piece.append(nxt)
-        arcs.append(_make_arc(segments, [int(candidates[k]) for k in piece]))
+    step_to_next[linked] = np.abs(_turn(d[linked], d[successor[linked]]))
+    pieces, starts = split_chains(successor, predecessor, step_to_next, 2.0 * np.pi - 0.3)
+    return _make_arcs(segments, candidates[pieces], starts)
+
+
+def _make_arcs(segments: SegmentSet, chained: np.ndarray, starts: np.ndarray) -> list[Arc]:
+    """The arcs whose segments are ``chained[starts[k]:starts[k + 1]]``: their ridge points
+    gathered for all arcs at once, the span angles from the first, middle and last point."""
+    counts = segments.first[chained + 1] - segments.first[chained]
+    ends = np.cumsum(counts)
+    # ridge points of every arc's segments, in chain order, as one array
+    points = segments.points[np.arange(int(ends[-1])) - np.repeat(ends - counts - segments.first[chained], counts)]
+    bounds = np.concatenate([[0], ends])[starts]
+    owner = np.repeat(chained, counts)
+    middle = bounds[:-1] + (bounds[1:] - bounds[:-1]) // 2
+    head, tail = chained[starts[:-1]], chained[starts[1:] - 1]
+    side = segments.side[head]
+    t0, t1 = segments.tangent0[head], segments.tangent1[tail]
+    inward0, inward1, inward_m = (np.column_stack([-side * t[:, 1], side * t[:, 0]]) for t in (t0, t1, segments.direction[owner[middle]]))
+    spans = span_angles(points[bounds[:-1]], points[middle], points[bounds[1:] - 1], (t0, segments.direction[owner[middle]], t1), inward_m)
+    lengths = np.add.reduceat(segments.length[chained], starts[:-1])
+    arcs = []
+    for k, (a, b) in enumerate(zip(bounds[:-1].tolist(), bounds[1:].tolist())):
+        arc_points = points[a:b]
+        arcs.append(Arc(
+            segments=tuple(chained[starts[k] : starts[k + 1]].tolist()), side=int(side[k]), points=arc_points, start=arc_points[0],
+            end=arc_points[-1], tangent0=t0[k], tangent1=t1[k], inward0=inward0[k], inward1=inward1[k], span=spans[k], length=float(lengths[k]),
+        ))
     return arcs
-
-
-def _inward(tangent: np.ndarray, side: int) -> np.ndarray:
-    """``side * left_normal(tangent)`` for one tangent, without the stacking of the array version."""
-    return np.array([-side * tangent[1], side * tangent[0]])
-
-
-def _make_arc(segments: SegmentSet, chain: list[int]) -> Arc:
-    points = np.concatenate([segments.segment_points(k) for k in chain]) if len(chain) > 1 else segments.segment_points(chain[0])
-    side = int(segments.side[chain[0]])
-    t0 = segments.tangent0[chain[0]]
-    t1 = segments.tangent1[chain[-1]]
-    middle = len(points) // 2
-    if len(chain) > 1:
-        ends = np.cumsum([int(segments.first[k + 1] - segments.first[k]) for k in chain])
-        owner_of_middle = chain[int(np.searchsorted(ends, middle, side="right"))]
-    else:
-        owner_of_middle = chain[0]
-    tm = segments.direction[owner_of_middle]
-    inward_m = _inward(tm, side)
-    span = span_angle(points, (t0, tm, t1), inward_m)
-    return Arc(
-        segments=tuple(chain),
-        side=side,
-        points=points,
-        start=points[0],
-        end=points[-1],
-        tangent0=t0,
-        tangent1=t1,
-        inward0=_inward(t0, side),
-        inward1=_inward(t1, side),
-        span=float(span),
-        length=float(np.sum(segments.length[chain])),
-    )

@@ -1195,3 +1195,117 @@ def chain_segments(edges, tolerance):
                 if n >= 2:
                     count = _split_chain(chain, n, tolerance, out, count, stack)
     return out[:count]
+
+
+@njit(cache=True)
+def link_greedy(i, j, n):
+    """The greedy linking of :func:`vision.ellipse.arcs.link_arcs`: candidate links ``i -> j`` (in
+    the order given, cheapest first) made while ``i`` has no successor, ``j`` no predecessor and
+    the two are not already one chain (union-find with path halving). Returns (successor,
+    predecessor), -1 where none."""
+    successor = np.full(n, -1, np.int64)
+    predecessor = np.full(n, -1, np.int64)
+    chain_id = np.arange(n)
+    for k in range(len(i)):
+        a = i[k]
+        b = j[k]
+        if successor[a] >= 0 or predecessor[b] >= 0:
+            continue
+        ra = a
+        while chain_id[ra] != ra:
+            chain_id[ra] = chain_id[chain_id[ra]]
+            ra = chain_id[ra]
+        rb = b
+        while chain_id[rb] != rb:
+            chain_id[rb] = chain_id[chain_id[rb]]
+            rb = chain_id[rb]
+        if ra == rb:
+            continue
+        successor[a] = b
+        predecessor[b] = a
+        chain_id[rb] = ra
+    return successor, predecessor
+
+
+@njit(cache=True)
+def split_chains(successor, predecessor, step_to_next, limit):
+    """The chains of a linking (heads in index order), each split before its total turn would
+    exceed ``limit``: the segments of all pieces in order and the (pieces + 1) offsets into them."""
+    n = len(successor)
+    order = np.empty(n, np.int64)
+    starts = np.empty(n + 1, np.int64)
+    m = 0
+    pieces = 0
+    for head in range(n):
+        if predecessor[head] >= 0:
+            continue
+        starts[pieces] = m
+        pieces += 1
+        order[m] = head
+        m += 1
+        total = 0.0
+        k = head
+        while successor[k] >= 0:
+            nxt = successor[k]
+            step = step_to_next[k]
+            if total + step > limit:
+                starts[pieces] = m
+                pieces += 1
+                total = 0.0
+            else:
+                total += step
+            order[m] = nxt
+            m += 1
+            k = nxt
+    starts[pieces] = m
+    return order[:m], starts[: pieces + 1]
+
+
+@njit(cache=True, nogil=True)
+def scale_responses(gx, gy, params, scales, offsets, signs, n_points):
+    """The responses of :func:`vision.ellipse.partner.scale_responses`: for request ``r`` (ellipse
+    ``params[r]`` = cx, cy, a, b, angle and polarity sign ``signs[r]``) and each of its scales
+    ``scales[offsets[r]:offsets[r + 1]]``, the mean over ``n_points`` parametric angles of the
+    positive gradient of that polarity along the normal of the ellipse scaled about its centre,
+    0 when half of the scaled ellipse or more leaves the image."""
+    h, w = gx.shape
+    out = np.zeros(len(scales))
+    ux = np.empty(n_points)
+    uy = np.empty(n_points)
+    nx = np.empty(n_points)
+    ny = np.empty(n_points)
+    step = 2.0 * math.pi / n_points
+    for r in range(len(params)):
+        cx, cy, a, b, angle = params[r, 0], params[r, 1], params[r, 2], params[r, 3], params[r, 4]
+        ca, sa = math.cos(angle), math.sin(angle)
+        ia, ib = 1.0 / (a * a), 1.0 / (b * b)
+        a00 = ca * ca * ia + sa * sa * ib
+        a01 = ca * sa * (ia - ib)
+        a11 = sa * sa * ia + ca * ca * ib
+        for k in range(n_points):
+            t = k * step
+            x, y = a * math.cos(t), b * math.sin(t)
+            ux[k] = ca * x - sa * y
+            uy[k] = sa * x + ca * y
+            mx = a00 * ux[k] + a01 * uy[k]
+            my = a01 * ux[k] + a11 * uy[k]
+            norm = math.sqrt(mx * mx + my * my)
+            nx[k] = mx / norm
+            ny[k] = my / norm
+        sign = signs[r]
+        for s_at in range(offsets[r], offsets[r + 1]):
+            s = scales[s_at]
+            total = 0.0
+            inside = 0
+            for k in range(n_points):
+                px = cx + s * ux[k]
+                py = cy + s * uy[k]
+                if px < 0.0 or px > w - 1 or py < 0.0 or py > h - 1:
+                    continue
+                inside += 1
+                g1, g2 = bilinear_pair(gx, gy, np.float32(px), np.float32(py))
+                along = sign * (g1 * nx[k] + g2 * ny[k])
+                if along > 0.0:
+                    total += along
+            out[s_at] = total / n_points if inside > 0.5 * n_points else 0.0
+    return out

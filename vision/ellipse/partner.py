@@ -12,9 +12,10 @@ from __future__ import annotations
 import numpy as np
 
 from fgloc.base.errors import GeometryError
-from fgloc.base.geometry.conics import EllipseParameters, conic_to_ellipse, ellipse_to_conic, normalize_conic, sample_ellipse
+from fgloc.base.geometry.conics import EllipseParameters, conic_to_ellipse, ellipse_to_conic
+from vision.ellipse.kernels import scale_responses as kernel_scale_responses
 from vision.ellipse.refine import RefinedEllipse, refine_ellipses
-from vision.ellipse.sampling import ImageData, bilinear_many
+from vision.ellipse.sampling import ImageData
 from vision.ellipse.types import DetectorConfig, Polarity
 from vision.ellipse.validation import validate
 
@@ -46,34 +47,15 @@ def scale_response(data: ImageData, ellipse: EllipseParameters, scales: np.ndarr
 
 
 def scale_responses(data: ImageData, requests: list[tuple[EllipseParameters, np.ndarray, Polarity]]) -> list[np.ndarray]:
-    """:func:`scale_response` of several (ellipse, scales, polarity), the image sampled once for all
-    (each the same values as alone)."""
-    theta = np.linspace(0.0, 2 * np.pi, _POINTS, endpoint=False)
-    geometry = []
-    for ellipse, scales, polarity in requests:
-        unit = sample_ellipse(EllipseParameters((0.0, 0.0), ellipse.major, ellipse.minor, ellipse.angle), theta)
-        # normal of the scaled ellipse at the same parametric angle: the gradient of the unit quadratic
-        C = ellipse_to_conic(EllipseParameters((0.0, 0.0), ellipse.major, ellipse.minor, ellipse.angle))
-        normal = unit @ normalize_conic(C)[:2, :2].T
-        normal /= np.linalg.norm(normal, axis=1, keepdims=True)
-        points = np.array(ellipse.center)[None, None, :] + scales[:, None, None] * unit[None, :, :]
-        geometry.append((normal, points, 1.0 if polarity is Polarity.DARK_INSIDE else -1.0))
-    if not geometry:
+    """:func:`scale_response` of several (ellipse, scales, polarity): one compiled call for all
+    (its oracle, one request at a time in numpy, is tests/oracles/ellipse.py)."""
+    if not requests:
         return []
-    gx_all, gy_all = bilinear_many(
-        (data.gx, data.gy), np.concatenate([p[..., 0].ravel() for _, p, _ in geometry]), np.concatenate([p[..., 1].ravel() for _, p, _ in geometry])
-    )
-    h, w = data.shape
-    out, at = [], 0
-    for normal, points, sign in geometry:
-        size = points.shape[0] * points.shape[1]
-        gx = gx_all[at : at + size].reshape(points.shape[:2])
-        gy = gy_all[at : at + size].reshape(points.shape[:2])
-        at += size
-        along = sign * (gx * normal[None, :, 0] + gy * normal[None, :, 1])
-        inside = (points[..., 0] >= 0) & (points[..., 0] <= w - 1) & (points[..., 1] >= 0) & (points[..., 1] <= h - 1)
-        out.append(np.where(inside.mean(axis=1) > 0.5, np.mean(np.maximum(along, 0.0) * inside, axis=1), 0.0))
-    return out
+    params = np.array([[e.center[0], e.center[1], e.major, e.minor, e.angle] for e, _, _ in requests], dtype=float)
+    offsets = np.concatenate([[0], np.cumsum([len(s) for _, s, _ in requests])]).astype(np.int64)
+    signs = np.array([1.0 if p is Polarity.DARK_INSIDE else -1.0 for _, _, p in requests])
+    out = kernel_scale_responses(data.gx, data.gy, params, np.concatenate([np.asarray(s, dtype=float) for _, s, _ in requests]), offsets, signs, _POINTS)
+    return [out[offsets[k] : offsets[k + 1]] for k in range(len(requests))]
 
 
 def search_partner(

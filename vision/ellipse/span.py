@@ -60,10 +60,22 @@ def span_angle(points: np.ndarray, tangents: tuple[np.ndarray, np.ndarray, np.nd
     """Span angle (rad) of an arc given its ordered ridge points (first, middle and last are used),
     the tangents there and the inward normal at the middle point."""
     p1, p2, p3 = _vec(points[0]), _vec(points[len(points) // 2]), _vec(points[-1])
-    t1, t2, t3 = (_vec(t) for t in tangents)
+    return _span_f((p1, p2, p3), tuple(_vec(t) for t in tangents), _vec(inward))
+
+
+def span_angles(first: np.ndarray, middle: np.ndarray, last: np.ndarray, tangents: tuple[np.ndarray, np.ndarray, np.ndarray], inward: np.ndarray) -> list[float]:
+    """:func:`span_angle` of many arcs from (n, 2) arrays: their first, middle and last ridge points,
+    the tangents there and the inward normals at the middle points (the same values, one
+    conversion to Python floats for all)."""
+    rows = zip(*(map(tuple, a.tolist()) for a in (first, middle, last, *tangents, inward)))
+    return [_span_f((p1, p2, p3), (t1, t2, t3), n) for p1, p2, p3, t1, t2, t3, n in rows]
+
+
+def _span_f(points: tuple[_Vec, _Vec, _Vec], tangents: tuple[_Vec, _Vec, _Vec], inward: _Vec) -> float:
+    (p1, p2, p3), (t1, t2, t3) = points, tangents
     turn = _angle_f(t1, t2) + _angle_f(t2, t3)
     center = _yuen_f((p1, p2, p3), (t1, t2, t3))
-    if center is None or (center[0] - p2[0]) * float(inward[0]) + (center[1] - p2[1]) * float(inward[1]) <= 0.0:
+    if center is None or (center[0] - p2[0]) * inward[0] + (center[1] - p2[1]) * inward[1] <= 0.0:
         return turn
     r1 = (p1[0] - center[0], p1[1] - center[1])
     r2 = (p2[0] - center[0], p2[1] - center[1])
