@@ -206,7 +206,7 @@ def run_fgloc(items: list[dict], config: DetectorConfig = DetectorConfig()) -> d
 # Stages of vision.ellipse.detector.detect_ellipses, timed where the detector calls them.
 STAGES = (
     "prepare_image", "edge_segments", "analyse_segments", "link_arcs", "group_and_fit", "cluster_candidates", "quick_supports",
-    "refine_ellipses", "validate", "search_partners", "_outputs", "_ring_filter",
+    "refine_ellipses", "validate_all", "search_partners", "_outputs", "_ring_filter",
 )
 
 

@@ -193,14 +193,14 @@ def test_fast_statistics_of_validation_match_scipy():
     refinement's medians are the kernel's median_of, checked against np.median with the kernels)."""
     from scipy.stats import binom
 
-    from vision.ellipse.validation import _log_binomial_tail
+    from vision.ellipse.validation import _log_binomial_tails
 
     rng = np.random.default_rng(8)
-    for _ in range(500):
-        n = int(rng.integers(0, 400))
-        k = int(rng.integers(-1, n + 3))
+    for _ in range(50):
+        n = rng.integers(0, 400, 10)
+        k = np.array([int(rng.integers(-1, m + 3)) for m in n])
         p = float(rng.uniform(0.05, 0.5))
-        assert _log_binomial_tail(k, n, p) == float(binom.logsf(k - 1, n, p))
+        np.testing.assert_array_equal(_log_binomial_tails(k, n, p), binom.logsf(k - 1, n, p))
 
 
 def test_lsd_gradient_floor_drops_texture_keeps_the_edge():

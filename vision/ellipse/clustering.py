@@ -28,23 +28,47 @@ def mean_shift(points: np.ndarray, bandwidth: float = 1.0) -> np.ndarray:
         return np.zeros(0, int)
     tree = cKDTree(points) if len(points) > _DENSE_UP_TO else None
     modes = points.copy()
+    # A point with no other point within the bandwidth is its own mode from the start (the mean of
+    # itself): only the others climb (in a whole image most candidates are alone), the same modes.
+    if tree is None:
+        moving = np.arange(len(points))
+    else:
+        moving = np.flatnonzero(tree.query_ball_point(points, bandwidth, return_length=True) > 1)
     for _ in range(_MAX_ITERATIONS):
+        if len(moving) == 0:
+            break
         if tree is None:  # a handful of candidates: all distances at once beat the tree's queries (same sets, sorted)
             difference = modes[:, None, :] - points[None, :, :]
             within = np.sum(difference * difference, axis=2) <= bandwidth * bandwidth
             neighbours = [np.flatnonzero(row).tolist() for row in within]
         else:
-            neighbours = tree.query_ball_point(modes, bandwidth)
-        shifted = np.array([points[idx].mean(axis=0) if idx else m for idx, m in zip(neighbours, modes)])
-        moved = np.max(np.linalg.norm(shifted - modes, axis=1))
-        modes = shifted
+            neighbours = tree.query_ball_point(modes[moving], bandwidth)
+        shifted = np.array([points[idx].mean(axis=0) if idx else m for idx, m in zip(neighbours, modes[moving])])
+        moved = np.max(np.linalg.norm(shifted - modes[moving], axis=1))
+        modes[moving] = shifted
         if moved < 1e-3 * bandwidth:
             break
     labels = -np.ones(len(points), int)
+    # modes closer than half a bandwidth: the pairs from a tree (a margin over its rounding), the
+    # distance itself as before
+    close_to = [[] for _ in range(len(points))]
+    if len(points) > _DENSE_UP_TO:
+        for i, j in cKDTree(modes).query_pairs(0.5 * bandwidth * (1.0 + 1e-9) + 1e-12, output_type="ndarray").tolist():
+            close_to[i].append(j)
+            close_to[j].append(i)
+    next_label = 0
     for i in range(len(points)):
-        if labels[i] < 0:
+        if labels[i] >= 0:
+            continue
+        if len(points) > _DENSE_UP_TO:
+            others = np.array(sorted(close_to[i]), dtype=int)
+            members = others[np.linalg.norm(modes[others] - modes[i], axis=1) < 0.5 * bandwidth] if len(others) else others
+            members = np.concatenate([[i], members[labels[members] < 0]]).astype(int)
+            labels[members] = next_label
+        else:
             close = np.linalg.norm(modes - modes[i], axis=1) < 0.5 * bandwidth
-            labels[close & (labels < 0)] = labels.max() + 1
+            labels[close & (labels < 0)] = next_label
+        next_label += 1
     return labels
 
 
@@ -74,8 +98,13 @@ def cluster_candidates(candidates: list[Candidate], config: DetectorConfig) -> l
             ]
         )
         labels = mean_shift(features, 1.0)
+        by_label = np.argsort(labels, kind="stable")  # each label's members in index order
+        bounds = np.searchsorted(labels[by_label], np.arange(int(labels.max()) + 2)).tolist()
         for label in range(int(labels.max()) + 1):  # mean_shift labels 0, 1, ... in order
-            group = [members[i] for i in np.flatnonzero(labels == label)]
+            group = [members[i] for i in by_label[bounds[label] : bounds[label + 1]].tolist()]
+            if len(group) == 1:
+                result.append(group[0])
+                continue
             roundish = np.array([c.ellipse.minor / c.ellipse.major > 0.92 for c in group])
             if len(group) > 1 and not np.all(roundish):
                 angle_labels = _circular_mean_shift(np.array([c.ellipse.angle for c in group]), config.cluster_bandwidth_angle)

@@ -22,7 +22,7 @@ from vision.ellipse.rings import pair_rings
 from vision.ellipse.sampling import prepare_image, to_gray_u8
 from vision.ellipse.segments import analyse_segments, edge_segments
 from vision.ellipse.types import DetectedEllipse, DetectorConfig, Polarity
-from vision.ellipse.validation import quick_supports, validate
+from vision.ellipse.validation import quick_supports, validate_all
 
 
 class _NearCentres:
@@ -213,7 +213,10 @@ def detect_ellipses(
     # less than one refinement at a time.
     supported = [support >= config.min_support for support in quick_supports(data, queue, config, gradient_threshold)]
     seeds = [(c.conic, c.ellipse, c.polarity) for c, ok in zip(queue, supported) if ok]
-    refinements = iter(refine_ellipses(data, seeds, config, contrast_threshold, config.min_inside_fraction))
+    refined_all = refine_ellipses(data, seeds, config, contrast_threshold, config.min_inside_fraction)
+    # (validation, too, depends on the refined ellipse alone: all at once)
+    verdicts = iter(validate_all([r for r in refined_all if r is not None], shape, config, data.noise))
+    refinements = iter([(r, None if r is None else next(verdicts)) for r in refined_all])
     # (tried and accepted filed by centre: _same_ellipse and _encloses need centres within
     # 0.15 of the smaller semi-minor axis plus 1 px)
     tried_near, accepted_near = _NearCentres(), _NearCentres()
@@ -222,7 +225,7 @@ def detect_ellipses(
         return 0.15 * ellipse.minor + 1.0
 
     for candidate, ok in zip(queue, supported):
-        refined = next(refinements) if ok else None
+        refined, verdict = next(refinements) if ok else (None, None)
         if any(polarity is candidate.polarity and _same_ellipse(e, candidate.ellipse)
                for e, polarity in tried_near.near(candidate.ellipse.center, reach(candidate.ellipse))):
             continue  # refining it again would converge to the same ellipse
@@ -237,7 +240,6 @@ def detect_ellipses(
         if refined is None:
             continue
         tried_near.add(refined.ellipse.center, (refined.ellipse, candidate.polarity))
-        verdict = validate(refined, shape, config, data.noise)
         if verdict.accepted:
             accepted.append((verdict.support, refined, candidate.polarity))
             accepted_near.add(refined.ellipse.center, accepted[-1])

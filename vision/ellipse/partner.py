@@ -17,7 +17,7 @@ from vision.ellipse.kernels import scale_responses as kernel_scale_responses
 from vision.ellipse.refine import RefinedEllipse, refine_ellipses
 from vision.ellipse.sampling import ImageData
 from vision.ellipse.types import DetectorConfig, Polarity
-from vision.ellipse.validation import validate
+from vision.ellipse.validation import validate_all
 
 _INNER_SCALES = np.linspace(0.2, 0.85, 40)  # inner/outer radius ratios searched
 _OUTER_SCALES = 1.0 / _INNER_SCALES[::-1]
@@ -95,11 +95,11 @@ def search_partners(
             continue
         seeds.append((conic, parameters, target))
         searched.append((k, target, len(scales)))
-    for (k, target, tests), refined in zip(searched, refine_ellipses(data, seeds, config, contrast_threshold)):
-        if refined is None:
-            continue
-        # The search tried one family of ellipses (the scales), not every ellipse of the patch.
-        verdict = validate(refined, data.shape, config, data.noise, log10_tests=float(np.log10(tests)))
+    refined = refine_ellipses(data, seeds, config, contrast_threshold)
+    kept = [(k, target, tests, r) for (k, target, tests), r in zip(searched, refined) if r is not None]
+    # The search tried one family of ellipses (the scales), not every ellipse of the patch.
+    verdicts = validate_all([r for *_, r in kept], data.shape, config, data.noise, log10_tests=[float(np.log10(tests)) for _, _, tests, _ in kept])
+    for (k, target, _, r), verdict in zip(kept, verdicts):
         if verdict.accepted:
-            results[k] = (verdict.support, refined, target)
+            results[k] = (verdict.support, r, target)
     return results

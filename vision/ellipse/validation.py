@@ -35,16 +35,15 @@ class Validation:
     accepted: bool
 
 
-def _log_binomial_tail(k: int, n: int, p: float) -> float:
-    """``log P(X >= k)`` for ``X ~ Binomial(n, p)``: ``scipy.stats.binom.logsf(k - 1, n, p)``, whose
-    tail is the regularized incomplete beta ``I_p(k, n - k + 1)``, without its argument handling
-    (most of its cost: the detector validates a dozen ellipses per patch)."""
-    if k <= 0:
-        return 0.0
-    if k > n:
-        return -np.inf
+def _log_binomial_tails(k: np.ndarray, n: np.ndarray, p: float) -> np.ndarray:
+    """``log P(X >= k)`` for ``X ~ Binomial(n, p)`` elementwise: ``scipy.stats.binom.logsf(k - 1, n,
+    p)``, whose tail is the regularized incomplete beta ``I_p(k, n - k + 1)``, without its argument
+    handling (most of its cost)."""
+    k, n = np.asarray(k), np.asarray(n)
+    middle = (k > 0) & (k <= n)
     with np.errstate(divide="ignore"):  # a tail below the smallest double: -inf, as binom.logsf
-        return float(np.log(betainc(k, n - k + 1, p)))
+        tail = np.log(betainc(np.where(middle, k, 1), np.where(middle, n - k + 1, 1), p))
+    return np.where(k <= 0, 0.0, np.where(k > n, -np.inf, tail))
 
 
 def validate(refined: RefinedEllipse, shape: tuple[int, int], config: DetectorConfig, noise: float = 0.0, log10_tests: float | None = None) -> Validation:
@@ -53,25 +52,43 @@ def validate(refined: RefinedEllipse, shape: tuple[int, int], config: DetectorCo
     localization noise ``noise / peak gradient`` (a round-ended stripe fitted by an ellipse leaves
     systematic residuals far above it). ``log10_tests``: number of ellipses that could have been
     tried (default: all ellipses of the patch, ``(w h)^(5/2)``; fewer for a guided search)."""
-    k = len(refined.points)
-    support = k / max(refined.samples, 1)
+    return validate_all([refined], shape, config, noise, None if log10_tests is None else [log10_tests])[0]
+
+
+def validate_all(
+    refined: list[RefinedEllipse], shape: tuple[int, int], config: DetectorConfig, noise: float = 0.0, log10_tests: list[float] | None = None,
+) -> list[Validation]:
+    """:func:`validate` of several refined ellipses (``log10_tests``: one per ellipse, or None for
+    the default), their indicators computed as arrays (the same values as one at a time)."""
+    if not refined:
+        return []
+    k = np.array([len(r.points) for r in refined])
+    samples = np.array([r.samples for r in refined])
+    profiles = np.array([r.profiles for r in refined])
+    rms = np.array([r.rms for r in refined], dtype=float)
+    peak = np.array([r.peak_gradient for r in refined], dtype=float)
+    support = k / np.maximum(samples, 1)
     # no more bins than profiles around the ellipse, or a small ellipse could never be covered
-    n_bins = int(min(_COVERAGE_BINS, max(refined.profiles, 1)))
-    bins = ((refined.inlier_angles % (2 * np.pi)) / (2 * np.pi) * n_bins).astype(int) % n_bins
-    coverage = np.count_nonzero(np.bincount(bins, minlength=n_bins)) / n_bins  # distinct bins, without a sort
+    n_bins = np.minimum(_COVERAGE_BINS, np.maximum(profiles, 1)).astype(np.int64)
+    owner = np.repeat(np.arange(len(refined)), k)
+    angles = np.concatenate([r.inlier_angles for r in refined]) if len(owner) else np.zeros(0)
+    bins = ((angles % (2 * np.pi)) / (2 * np.pi) * n_bins[owner]).astype(int) % n_bins[owner]
+    distinct = np.unique(owner * (_COVERAGE_BINS + 1) + bins) // (_COVERAGE_BINS + 1)  # one entry per (ellipse, bin) held
+    coverage = np.bincount(distinct, minlength=len(refined)) / n_bins
     geometric = (
-        refined.samples >= config.min_inside_fraction * refined.profiles
-        and support >= config.min_support
-        and coverage >= config.min_coverage
-        and refined.rms <= min(config.max_rms, config.rms_floor + config.rms_noise_factor * noise / max(refined.peak_gradient, 1e-6))
+        (samples >= config.min_inside_fraction * profiles)
+        & (support >= config.min_support)
+        & (coverage >= config.min_coverage)
+        & (rms <= np.minimum(config.max_rms, config.rms_floor + config.rms_noise_factor * noise / np.maximum(peak, 1e-6)))
     )
     # Probability that a random gradient direction passes the polarity + alignment test.
     p = config.max_gradient_misalignment / np.pi
-    if log10_tests is None:
-        log10_tests = 2.5 * np.log10(max(shape[0] * shape[1], 1))
-    log10_nfa = log10_tests + _log_binomial_tail(k, refined.samples, p) / np.log(10.0) if geometric else np.inf
-    accepted = geometric and log10_nfa < 0.0
-    return Validation(float(support), float(coverage), refined.rms, float(log10_nfa), bool(accepted))
+    tests = np.full(len(refined), 2.5 * np.log10(max(shape[0] * shape[1], 1))) if log10_tests is None else np.asarray(log10_tests, dtype=float)
+    log10_nfa = np.where(geometric, tests + _log_binomial_tails(k, samples, p) / np.log(10.0), np.inf)
+    accepted = geometric & (log10_nfa < 0.0)
+    return [
+        Validation(float(support[i]), float(coverage[i]), refined[i].rms, float(log10_nfa[i]), bool(accepted[i])) for i in range(len(refined))
+    ]
 
 
 def quick_support(data: ImageData, conic: np.ndarray, ellipse: EllipseParameters, polarity: Polarity, config: DetectorConfig, gradient_threshold: float) -> float:
