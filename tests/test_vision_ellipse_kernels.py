@@ -226,3 +226,23 @@ def test_linking_kernels_match_a_plain_greedy_loop():
             pieces.append(piece)
         assert [order[a:b].tolist() for a, b in zip(starts[:-1], starts[1:])] == pieces
         assert sorted(order.tolist()) == list(range(n))
+
+
+@settings(max_examples=80, deadline=None)
+@given(major=st.floats(3, 200), ratio=st.floats(0.1, 1.0), angle=st.floats(0, np.pi), distance=st.floats(0.5, 5.0),
+       seed=st.integers(0, 2**16))
+def test_sampson_reach_bounds_the_distance_of_far_points(major, ratio, angle, distance, seed):
+    """Every point beyond _sampson_reach of the centre is farther than ``distance`` from the ellipse
+    in Sampson distance (what lets the salient absorption skip far arcs unmeasured), and the
+    reach is not loose for a circle (within a few ``distance`` of the radius)."""
+    ellipse = EllipseParameters((40.0, -12.0), major, ratio * major, angle)
+    conic = ellipse_to_conic(ellipse)
+    reach = kernels._sampson_reach(ellipse.major, ellipse.minor, distance)
+    rng = np.random.default_rng(seed)
+    phi = rng.uniform(0, 2 * np.pi, 400)
+    r = reach * (1.0 + rng.exponential(0.5, 400) * (rng.uniform(size=400) < 0.5))
+    points = np.array(ellipse.center) + np.column_stack([r * np.cos(phi), r * np.sin(phi)])
+    d = np.array([kernels.sampson_distance(conic, x, y) for x, y in points])
+    assert np.all(d >= distance)
+    if ratio == 1.0:
+        assert reach <= major + 2.0 * distance + 1e-6

@@ -773,6 +773,17 @@ def fit_checked_kernel(points, min_semi_minor, min_semi_major, min_axis_ratio, h
     return conic, params, math.sqrt(total / n), True
 
 
+@njit(cache=True)
+def _sampson_reach(major, minor, distance):
+    """A distance from an ellipse's centre beyond which every point's Sampson distance to it
+    exceeds ``distance``: with Q(x) = (x - c)^T A (x - c) - 1 (A's eigenvalues 1/a^2 >= ... <= 1/b^2),
+    Q >= r^2 / a^2 - 1 and |A (x - c)| <= r / b^2, so the Sampson distance Q / (2 |A (x - c)|) is
+    at least (r^2 / a^2 - 1) b^2 / (2 r), increasing in r beyond a; the root of it equal to
+    ``distance``, widened by a millionth against rounding."""
+    a2, b2 = major * major, minor * minor
+    return 1.000001 * a2 * (distance + math.sqrt(distance * distance + b2 * b2 / a2)) / b2
+
+
 @njit(cache=True, nogil=True)
 def group_arcs(ends, normals, side, points, starts, spans, order, queries, tolerance, min_group_span, salient_span,
                max_group_rms, prune_distance, max_candidates, min_semi_minor, min_semi_major, min_axis_ratio, h, w, bins):
@@ -802,6 +813,15 @@ def group_arcs(ends, normals, side, points, starts, spans, order, queries, toler
     out_size = np.zeros(q, np.int64)
     out_members = np.zeros((q, n), np.int64)
     group = np.empty(n, np.int64)
+    box = np.empty((n, 4))  # each arc's points' bounding box: x min, x max, y min, y max
+    for a in range(n):
+        box[a, 0] = box[a, 1] = points[starts[a], 0]
+        box[a, 2] = box[a, 3] = points[starts[a], 1]
+        for t in range(starts[a] + 1, starts[a + 1]):
+            box[a, 0] = min(box[a, 0], points[t, 0])
+            box[a, 1] = max(box[a, 1], points[t, 0])
+            box[a, 2] = min(box[a, 2], points[t, 1])
+            box[a, 3] = max(box[a, 3], points[t, 1])
     partners = np.empty(max_candidates, np.int64)
     far = np.zeros(max_candidates, np.bool_)
     c = 0
@@ -886,8 +906,15 @@ def group_arcs(ends, normals, side, points, starts, spans, order, queries, toler
             for g in range(size):
                 in_group[group[g]] = True
             added = 0
+            # An arc whose every point is at least `reach` from the centre has a mean Sampson
+            # distance above 2 prune_distance (below: the bound), so it is skipped unmeasured.
+            reach = _sampson_reach(params[2], params[3], 2.0 * prune_distance)
             for a in range(n):
                 if consumed[a] or side[a] != side[query] or in_group[a]:
+                    continue
+                gap_x = max(box[a, 0] - params[0], params[0] - box[a, 1], 0.0)
+                gap_y = max(box[a, 2] - params[1], params[1] - box[a, 3], 0.0)
+                if gap_x * gap_x + gap_y * gap_y >= reach * reach:
                     continue
                 total = 0.0
                 for t in range(starts[a], starts[a + 1]):
