@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -343,11 +344,12 @@ def main() -> None:
         results = earlier.get("sets", {})
         for name, peers in score_peers(args.data).items():
             results.setdefault(name, {}).update(peers)
-        kept = {k: v for k, v in earlier.items() if k in ("ring_pairing", "stages_cpu_ms")}
+        kept = {k: v for k, v in earlier.items() if k in ("ring_pairing", "stages_cpu_ms", "load_average")}
         _write(results, earlier.get("provenance"), extra=kept)  # fgloc's rows were measured at the earlier write
         print_table(results)
         return
     started = provenance()
+    load_at_start = os.getloadavg()  # (the CPU times below grow with the machine's load: recorded beside them)
     sets = synthetic_sets(args.quick)
     sets.update(rendered_sets(args.quick))
     save_patchset(sets)
@@ -382,6 +384,7 @@ def main() -> None:
                 profiles[f"{name}/{preset.value}"] = profile = stage_profile(sets[name], DetectorConfig.preset(preset))
                 print(f"{name} ({preset.value}): " + "  ".join(f"{stage} {ms:.2f}" for stage, ms in profile.items()))
         extra["stages_cpu_ms"] = profiles
+    extra["load_average"] = {"start": list(load_at_start), "end": list(os.getloadavg()), "cores": os.cpu_count()}
     _write(results, extra=extra, record=started)
     print_table(results)
     if "ring_pairing" in extra:

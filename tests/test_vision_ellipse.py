@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -137,3 +140,23 @@ def test_small_tilted_marker_pairs_through_partner_search():
         assert match is not None, truth.ring
         assert _center_error(match, truth.conic) < 0.25
     assert len(pair_rings(found)) == 1
+
+
+def test_marker_preset_detections_are_those_recorded_before_the_speed_ups():
+    """The marker preset (the vision pipeline's default) gives the detections recorded before the
+    speed-ups of issue 15 (tests/data/ellipse_marker_detections.json: the bench's synthetic
+    patches and full frames): the same ellipses in the same order, values to 1e-9 (bit for bit on
+    the machine that recorded them; other CPUs may round numpy's last bits differently)."""
+    from evaluation.ellipse_synth import random_full_image
+
+    recorded = json.loads((Path(__file__).parent / "data" / "ellipse_marker_detections.json").read_text())
+    rng = np.random.default_rng(2026)  # benchmarks/bench_ellipse.py's synthetic_sets: 150 marker patches, 30 empty, then full images
+    patches = [random_marker_patch(rng, PatchSettings(marker=k < 150)).image for k in range(180)]
+    full = [random_full_image(rng).image for _ in range(len(recorded["full"]))]
+    images = patches[: len(recorded["patches"])] + full
+    for image, expected in zip(images, recorded["patches"] + recorded["full"]):
+        found = detect_ellipses(image)
+        assert len(found) == len(expected)
+        for e, r in zip(found, expected):
+            assert e.polarity.value == r["polarity"] and e.n_points == r["n_points"]
+            np.testing.assert_allclose([*e.center, *e.axes, e.angle, e.score, e.rms], [*r["center"], *r["axes"], r["angle"], r["score"], r["rms"]], rtol=0, atol=1e-9)

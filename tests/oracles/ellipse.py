@@ -5,7 +5,7 @@
 - :func:`group_and_fit`: the grouping of arcs, one query arc at a time (kernel ``group_arcs``,
   behind :func:`vision.ellipse.grouping.group_and_fit`).
 - :func:`scale_responses`: the partner search's response of scaled ellipses (kernel
-  ``scale_responses``, behind :func:`vision.ellipse.partner.scale_responses`).
+  ``scaled_ellipse_responses``, behind :func:`vision.ellipse.partner.scale_responses`).
 - :func:`refine_ellipses`: the iterated subpixel refinement, one ellipse at a time (kernel
   ``refine_all``, behind :func:`vision.ellipse.refine.refine_ellipses`).
 
@@ -397,7 +397,7 @@ PARTNER_POINTS = 64
 
 
 def scale_responses(data: ImageData, requests: list[tuple[EllipseParameters, np.ndarray, Polarity]]) -> list[np.ndarray]:
-    """:func:`vision.ellipse.partner.scale_responses` (kernel ``scale_responses``) in numpy, one
+    """:func:`vision.ellipse.partner.scale_responses` (kernel ``scaled_ellipse_responses``) in numpy, one
     request at a time (the image sampled once for all)."""
     theta = np.linspace(0.0, 2 * np.pi, PARTNER_POINTS, endpoint=False)
     geometry = []

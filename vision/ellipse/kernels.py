@@ -1289,7 +1289,7 @@ def split_chains(successor, predecessor, step_to_next, limit):
 
 
 @njit(cache=True, nogil=True)
-def scale_responses(gx, gy, params, scales, offsets, signs, n_points):
+def scaled_ellipse_responses(gx, gy, params, scales, offsets, signs, n_points):
     """The responses of :func:`vision.ellipse.partner.scale_responses`: for request ``r`` (ellipse
     ``params[r]`` = cx, cy, a, b, angle and polarity sign ``signs[r]``) and each of its scales
     ``scales[offsets[r]:offsets[r + 1]]``, the mean over ``n_points`` parametric angles of the

@@ -13,7 +13,7 @@ import numpy as np
 
 from fgloc.base.errors import GeometryError
 from fgloc.base.geometry.conics import EllipseParameters, conic_to_ellipse, ellipse_to_conic
-from vision.ellipse.kernels import scale_responses as kernel_scale_responses
+from vision.ellipse.kernels import scaled_ellipse_responses
 from vision.ellipse.refine import RefinedEllipse, refine_ellipses
 from vision.ellipse.sampling import ImageData
 from vision.ellipse.types import DetectorConfig, Polarity
@@ -54,7 +54,7 @@ def scale_responses(data: ImageData, requests: list[tuple[EllipseParameters, np.
     params = np.array([[e.center[0], e.center[1], e.major, e.minor, e.angle] for e, _, _ in requests], dtype=float)
     offsets = np.concatenate([[0], np.cumsum([len(s) for _, s, _ in requests])]).astype(np.int64)
     signs = np.array([1.0 if p is Polarity.DARK_INSIDE else -1.0 for _, _, p in requests])
-    out = kernel_scale_responses(data.gx, data.gy, params, np.concatenate([np.asarray(s, dtype=float) for _, s, _ in requests]), offsets, signs, _POINTS)
+    out = scaled_ellipse_responses(data.gx, data.gy, params, np.concatenate([np.asarray(s, dtype=float) for _, s, _ in requests]), offsets, signs, _POINTS)
     return [out[offsets[k] : offsets[k + 1]] for k in range(len(requests))]
 
 
