@@ -144,16 +144,16 @@ def test_small_tilted_marker_pairs_through_partner_search():
 
 def test_marker_preset_detections_are_those_recorded_before_the_speed_ups():
     """The marker preset (the vision pipeline's default) gives the detections recorded before the
-    speed-ups of issue 15 (tests/data/ellipse_marker_detections.json: the bench's synthetic
-    patches and full frames): the same ellipses in the same order, values to 1e-9 (bit for bit on
-    the machine that recorded them; other CPUs may round numpy's last bits differently)."""
+    speed-ups of issue 15 (tests/data/ellipse_marker_detections.json: synthetic marker patches and
+    full frames with two markers): the same ellipses in the same order, values to 1e-9 (bit for
+    bit on the machine that recorded them; other CPUs may round numpy's last bits differently)."""
     from evaluation.ellipse_synth import random_full_image
 
     recorded = json.loads((Path(__file__).parent / "data" / "ellipse_marker_detections.json").read_text())
-    rng = np.random.default_rng(2026)  # benchmarks/bench_ellipse.py's synthetic_sets: 150 marker patches, 30 empty, then full images
-    patches = [random_marker_patch(rng, PatchSettings(marker=k < 150)).image for k in range(180)]
-    full = [random_full_image(rng).image for _ in range(len(recorded["full"]))]
-    images = patches[: len(recorded["patches"])] + full
+    rng = np.random.default_rng(2026)
+    images = [random_marker_patch(rng, PatchSettings(marker=True)).image for _ in recorded["patches"]]
+    rng = np.random.default_rng(16)
+    images += [random_full_image(rng).image for _ in recorded["full"]]
     for image, expected in zip(images, recorded["patches"] + recorded["full"]):
         found = detect_ellipses(image)
         assert len(found) == len(expected)
