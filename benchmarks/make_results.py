@@ -458,8 +458,8 @@ def ellipse() -> list[str]:
     stages = e.get("stages_cpu_ms")
     if stages:
         names = list(next(iter(stages.values())))
-        load = e.get("load_average")
-        shared = (f"; load average {load['start'][0]:.1f} at the start and {load['end'][0]:.1f} at the end on {load['cores']} cores" if load else "")
+        busy = e.get("load_average")
+        shared = (f"; load average {busy['start'][0]:.1f} at the start and {busy['end'][0]:.1f} at the end on {busy['cores']} cores" if busy else "")
         out += ["", f"CPU ms per image by stage (mean over images of each one's fastest of 3 runs; the machine was shared{shared}, so these are upper bounds):", ""]
         out += table(["set / preset"] + names, [[key] + [f(v, 1) for v in profile.values()] for key, profile in stages.items()])
     return out

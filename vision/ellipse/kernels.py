@@ -21,6 +21,10 @@ three stage kernels release the GIL (the video reader thread runs meanwhile).
   fits, far-arc skipping, salient absorption) for all query arcs of a patch.
 - :func:`segment_ridges`: the ridge points and straightness statistics of
   :func:`vision.ellipse.segments.analyse_segments` for all segments.
+- :func:`link_greedy`, :func:`split_chains`: the greedy linking of curved segments and the split
+  of the chains before they close (:func:`vision.ellipse.arcs.link_arcs`).
+- :func:`scaled_ellipse_responses`: the partner search's responses of scaled copies of a found
+  edge (:func:`vision.ellipse.partner.scale_responses`).
 
 Each stage kernel has an oracle in tests/oracles/ellipse.py, the plain loop over one segment, query
 arc or ellipse that defines its result, which the tests compare it with: the same groups, inliers
