@@ -45,7 +45,7 @@ class _ConicRows:
         """One row per measured ring edge of a marker's fix, the conic at unit Frobenius norm."""
         detection = fix.detection
         for ring, conic in ((Ring.OUTER, detection.outer), (Ring.INNER, detection.inner)):
-            if conic is None:
+            if conic is None or (ring is Ring.OUTER and not detection.outer_published):
                 continue
             C = conic / np.linalg.norm(conic)
             self.t.append(t)

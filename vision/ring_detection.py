@@ -96,16 +96,25 @@ class RingDetector:
             q = self.inner_ratio
             guess = ellipse_to_conic(EllipseParameters(ellipse.center, q * ellipse.major, q * ellipse.minor, ellipse.angle))
             inner = refine_ring(image, guess, (0.0, 0.0), False, self.camera)
+        publish_outer = True
         if inner is not None:
-            # The two edges of one marker are concentric to far below a pixel at these sizes; an inner
-            # fit pulled off centre (by the rope) is dropped rather than published.
+            # The two edges of one marker are concentric to far below a pixel at these sizes. When
+            # they are not, the rope pulled one fit off centre: the edge with the smaller support is
+            # the one the rope covers. A covered outer edge is kept for tracking but not published
+            # (on rendered flight2 such outer-only fixes were 50-140 mm long in range, NEES 200-1000,
+            # while the inner edge they had dropped was unoccluded; docs/vision.md).
             inner_ellipse = conic_to_ellipse(inner.conic)
             offset = np.hypot(inner_ellipse.center[0] - ellipse.center[0], inner_ellipse.center[1] - ellipse.center[1])
             if offset > max(_CONCENTRIC_TOLERANCE_PX, 0.02 * ellipse.major):
-                inner = None
+                if inner.support > outer.support:
+                    publish_outer = False
+                else:
+                    inner = None
         raw = self.camera.distort_pixels(np.array([ellipse.center]))[0]
-        score = outer.support if inner is None else 0.5 * (outer.support + inner.support)
-        return RingDetection(outer.conic, None if inner is None else inner.conic, (float(raw[0]), float(raw[1])), float(np.sqrt(ellipse.major * ellipse.minor)), score)
+        published = [r.support for r, shown in ((outer, publish_outer), (inner, inner is not None)) if shown]
+        score = float(np.mean(published))
+        return RingDetection(outer.conic, None if inner is None else inner.conic, (float(raw[0]), float(raw[1])),
+                             float(np.sqrt(ellipse.major * ellipse.minor)), score, publish_outer)
 
 
 __all__ = ["RingDetector", "choose_ring"]

@@ -59,13 +59,16 @@ class PipelineConfig:
 class RingDetection:
     """The ring conics of one marker in undistorted full-image pixels (either may be None when that
     edge was not measured), the marker centre in raw (distorted) full-image pixels, the outer radius
-    (px) and a confidence score."""
+    (px) and a confidence score. ``outer_published`` False: the outer edge is kept for tracking the
+    marker into the next frame but not published (the rope pulled its fit off the inner edge's
+    centre, and the inner edge had the better support)."""
 
     outer: np.ndarray | None
     inner: np.ndarray | None
     raw_center: tuple[float, float]
     radius: float
     score: float
+    outer_published: bool = True
 
 
 @dataclass(frozen=True)

@@ -532,9 +532,16 @@ def _bird_layout(world: World, scene: Scene, depth: float, focal: float) -> tupl
     return shapes, np.array([0.0, 0.0, world.bird_top_height])
 
 
+# Chord length (px) of the polygons that draw rings and plates. With 0.75 px chords the rasterized
+# rings measured 0.028 (outer) and 0.032 px (inner) smaller than their truth conics under the
+# vision's gradient-maximum edges, with 0.1 px chords 0.018 and 0.017 px (flight2 frames without
+# blur or noise, at the same rendering cost; benchmarks/fix_consistency.py, docs/rendering.md).
+_CHORD_PX = 0.1
+
+
 def _outline_count(radius: float, depth: float, focal: float) -> int:
-    """Vertices for a circle so that chords are <= 0.75 px (sagitta error < 0.003 px)."""
-    return int(np.clip(np.ceil(2.0 * np.pi * focal * radius / max(depth, 0.1) / 0.75), 48, 2048))
+    """Vertices for a circle so that chords are <= :data:`_CHORD_PX`."""
+    return int(np.clip(np.ceil(2.0 * np.pi * focal * radius / max(depth, 0.1) / _CHORD_PX), 48, 8192))
 
 
 def _point_segment_distance(points: np.ndarray, line: np.ndarray) -> np.ndarray:

@@ -145,6 +145,13 @@ class MeasurementOptions:
     ellipse and moves the centre along the line of sight by ``range * bias / radius_px``; None
     calibrates it together with the edge noise from the rings' disagreement along and across the
     line of sight (:func:`_calibrate`); 0 leaves it out of the covariance.
+    ``edge_offset_px``: systematic radial offset of both rings' edges (measured minus true radius,
+    px; the same for every ring of the flight: the detector's edge model on blurred or rasterized
+    rings, see docs/vision.md), removed from every ring's centre before the rings are fused; None
+    estimates it per flight from the mean disagreement of the two rings along the line of sight
+    (:func:`estimate_edge_offset`); 0 leaves the conics as they are. Only the part that differs
+    between the rings is seen by their disagreement: an offset of the same relative size on both
+    (a wrong marker scale) is not, and needs a pre-flight calibration of the printed markers.
     ``outlier_window`` (s; None: off), ``outlier_acceleration`` (m/s^2), ``outlier_sigmas``: a fix
     farther from its marker's track than the pendulum's curvature over the window plus this many
     of its own sigmas is dropped (:mod:`fgloc.estimation.measurements.temporal`).
@@ -160,15 +167,17 @@ class MeasurementOptions:
     ring_conflict: RingConflict = RingConflict.UNION
     normal_source: NormalSource = NormalSource.CONIC
     edge_bias_px: float | None = 0.0
+    edge_offset_px: float | None = 0.0
     outlier_window: float | None = 0.2
     outlier_acceleration: float = 5.0
     outlier_sigmas: float = 5.0
 
 
-CALIBRATED_FIXES = MeasurementOptions(normal_source=NormalSource.ATTITUDE, edge_bias_px=None)
+CALIBRATED_FIXES = MeasurementOptions(normal_source=NormalSource.ATTITUDE, edge_bias_px=None, edge_offset_px=None)
 """The fix front-end every estimator uses by default (the UKF and the smoothers see the same fixes):
-the attitude normal where the flight's data say it is the more precise, and the rings' radial edge
-bias calibrated into the covariance. ``MeasurementOptions()`` is the paper's front-end."""
+the attitude normal where the flight's data say it is the more precise, the rings' systematic
+radial edge offset estimated and removed, and their random radial edge bias calibrated into the
+covariance. ``MeasurementOptions()`` is the paper's front-end."""
 
 
 @dataclass(frozen=True)
@@ -180,7 +189,8 @@ class FiducialFix:
     (toward the camera); ``ring_agreement`` squared Mahalanobis distance between the rings' centres
     (NaN with one ring); ``rings`` the rings fused into the fix; ``conics`` pixel conic (3x3) per ring;
     ``resolution`` how the sign ambiguity was resolved; ``row`` the centre row (px);
-    ``edge_noise_px`` the edge noise the covariance was computed with.
+    ``edge_noise_px`` the edge noise the covariance was computed with, ``edge_bias_px`` the random
+    radial edge bias in it, ``edge_offset_px`` the systematic radial edge offset removed.
     """
 
     t: float
@@ -197,6 +207,7 @@ class FiducialFix:
     row: float = 0.0
     edge_noise_px: float = DEFAULT_EDGE_NOISE_PX
     edge_bias_px: float = 0.0
+    edge_offset_px: float = 0.0
 
     @property
     def range(self) -> float:
@@ -493,6 +504,42 @@ def _ring_statistics(p: np.ndarray, S: np.ndarray, present: np.ndarray) -> np.nd
     return out
 
 
+def estimate_edge_offset(p: np.ndarray, S_unit: np.ndarray, scale: np.ndarray, present: np.ndarray, usable: np.ndarray,
+                         min_pairs: int) -> float:
+    """Systematic radial edge offset (px, measured minus true radius, common to both rings) from the
+    two rings' disagreement ``d = p_outer - p_inner``: an offset ``o`` moves each ring's centre by
+    ``o s_ring`` (``s``: :func:`_scale_sensitivity`, along the line of sight and larger for the
+    smaller ring), so ``d = o (s_outer - s_inner) + noise``. Per (frame, marker) with both rings the
+    one-pair estimate ``o_g = w^T d / w^T w`` (``w = s_outer - s_inner``); their weighted mean with
+    weights ``(w^T w)^2 / (w^T S w)`` (``S`` the pair's unit-noise covariance: far and oblique views
+    count less), after dropping pairs beyond 3 robust sigmas of the median (a ring on the rope's
+    edge). 0 with fewer than ``min_pairs`` pairs."""
+    rows = present.all(axis=1) & usable & np.all(np.isfinite(p.reshape(len(p), -1)), axis=1)
+    w = scale[:, 0] - scale[:, 1]
+    ww = np.einsum("gi,gi->g", w, w)
+    rows &= ww > 0.0
+    if rows.sum() < min_pairs:
+        return 0.0
+    w, ww = w[rows], ww[rows]
+    d = p[rows, 0] - p[rows, 1]
+    one = np.einsum("gi,gi->g", w, d) / ww
+    spread = np.einsum("gi,gij,gj->g", w, S_unit[rows, 0] + S_unit[rows, 1], w)
+    weight = ww**2 / np.maximum(spread, 1e-300)
+    centre = float(np.median(one))
+    mad = 1.4826 * float(np.median(np.abs(one - centre)))
+    keep = np.abs(one - centre) <= 3.0 * max(mad, 1e-6)
+    return float(np.sum(weight[keep] * one[keep]) / np.sum(weight[keep]))
+
+
+def _without_edge_offset(poses: "_Poses", obs: "_Observations", options: MeasurementOptions) -> tuple[np.ndarray, float]:
+    """The ring centres (G, 2, 3) with the systematic radial edge offset removed, and the offset (px):
+    ``options.edge_offset_px``, or estimated (:func:`estimate_edge_offset`) when None."""
+    offset = options.edge_offset_px
+    if offset is None:
+        offset = estimate_edge_offset(poses.p, poses.S_unit, poses.scale, obs.present, poses.usable, options.min_calibration_pairs)
+    return (poses.p - offset * poses.scale if offset != 0.0 else poses.p), float(offset)
+
+
 def calibrate_edge_noise(flight: Flight, options: MeasurementOptions = MeasurementOptions()) -> float | None:
     """Edge-point noise (px) that makes the outer/inner ring disagreement chi-square(3) in the median.
 
@@ -505,7 +552,8 @@ def calibrate_edge_noise(flight: Flight, options: MeasurementOptions = Measureme
         return None
     choice, _ = _resolve_all(obs, options.temporal_window)
     poses = _poses(flight, obs, choice, options)
-    calibrated = _calibrate(poses.p, poses.S_unit, poses.scale, obs.present, poses.usable, options)
+    p, _ = _without_edge_offset(poses, obs, options)
+    calibrated = _calibrate(p, poses.S_unit, poses.scale, obs.present, poses.usable, options)
     return None if calibrated is None else calibrated[0]
 
 
@@ -632,7 +680,7 @@ def _poses(flight: Flight, obs: _Observations, choice: np.ndarray, options: Meas
         shared[attitude] = (S_n.sum(axis=1) / count)[attitude]
         usable = usable | attitude
     scale = np.zeros((G, 2, 3))
-    if options.edge_bias_px is None or options.edge_bias_px > 0.0:
+    if options.edge_bias_px is None or options.edge_bias_px > 0.0 or options.edge_offset_px is None or options.edge_offset_px != 0.0:
         scale[g_idx, r_idx] = _scale_sensitivity(obs.conics[g_idx, r_idx], radii, normal[g_idx], flight.config.camera.model.K)
     return _Poses(p, S_unit, normal, ambiguity, shared, usable, attitude, scale)
 
@@ -685,6 +733,7 @@ def fiducial_fixes(flight: Flight, options: MeasurementOptions = MeasurementOpti
     p, S_unit, normal, ambiguity, shared, usable, attitude, scale = (
         poses.p, poses.S_unit, poses.normal, poses.ambiguity, poses.shared, poses.usable, poses.attitude, poses.scale)
     how[attitude] = NormalResolution.ATTITUDE.value
+    p, offset = _without_edge_offset(poses, obs, options)
     sigma, bias = options.edge_noise_px, options.edge_bias_px
     if sigma is None or bias is None:
         calibrated = _calibrate(p, S_unit, scale, obs.present, usable,
@@ -737,7 +786,7 @@ def fiducial_fixes(flight: Flight, options: MeasurementOptions = MeasurementOpti
             rings=RingUse(int(rings[g])).rings,
             conics={r: obs.conics[g, k] for k, r in enumerate((Ring.OUTER, Ring.INNER)) if obs.present[g, k]},
             resolution=NormalResolution(how[g]), t_frame=float(obs.t[g]), row=float(obs.row[g]),
-            edge_noise_px=float(sigma), edge_bias_px=float(bias),
+            edge_noise_px=float(sigma), edge_bias_px=float(bias), edge_offset_px=float(offset),
         ))
     fixes.sort(key=lambda fix: (fix.t, fix.marker))
     return fixes

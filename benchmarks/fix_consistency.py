@@ -1,0 +1,290 @@
+"""Fix consistency on rendered video: is the fixes' stated covariance the error they make?
+
+For each flight and seed the flight is simulated and rendered once (cached under ``--cache``:
+rendering is the slow part), then the vision stage extracts conics from the video on every run (it
+is the code under test). The conics of two sources are judged side by side: the conic simulator's
+own (``conic``: exact conics of the true rings, noisy edge points refitted) and the vision stage's
+on the rendered video (``video``). Per source:
+
+* conics against the renderer's truth conics of the same (frame, marker, ring): centre error (px)
+  and semi-axis errors (px and relative), per ring;
+* fixes (the estimators' front end, ``CALIBRATED_FIXES``) against the true marker centre in the
+  true camera frame at the fix's true exposure time: NEES (3 dof) for two-ring and one-ring fixes
+  separately, the calibrated edge noise and radial edge bias, and the truth-free check, the median
+  ring disagreement over its chi-square(3) median (1 when the covariance holds);
+* the UKF and the batch smoother: position RMSE E/N/U after ``--settle`` s and the z-score
+  (error / sigma) of every parameter at the end.
+
+    .venv/bin/python benchmarks/fix_consistency.py [--flights flight2] [--seeds 8887 8888]
+        [--duration 12] [--methods ukf batch] [--step before] [--cache DIR] [--reuse-conics] [--out FILE]
+
+``--step`` labels the run (the state of the code it measures, e.g. ``before``, ``edge-bias``);
+runs of other steps already in ``--out`` are kept, so the JSON holds the table of each step's
+effect. Writes ``benchmarks/results/fix_consistency.json`` and prints Markdown tables.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from provenance import provenance  # noqa: E402
+
+RESULTS = ROOT / "benchmarks" / "results" / "fix_consistency.json"
+SIM_CONICS = "conics.simulated.csv"  # the conic simulator's conics, kept beside the video's
+VIDEO_CONICS = "conics.csv"
+SOURCES = {"conic": SIM_CONICS, "video": VIDEO_CONICS}
+
+
+def _cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
+def _simulation(name: str, seed: int, duration: float):
+    from fgloc.sim import simulate
+
+    return simulate(name, seed=seed, duration=duration)
+
+
+def rendered_flight(cache: Path, name: str, seed: int, duration: float) -> Path:
+    """The cached flight directory with the video (simulated and rendered when absent)."""
+    from fgloc.base.atomic import OutputKind, atomic_directory
+    from fgloc.sim import write_simulation_files
+    from fgloc.sim.render import render_flight
+
+    directory = cache / f"{name}_seed{seed}_{duration:g}s"
+    if (directory / "frames.csv").is_file() and (directory / SIM_CONICS).is_file():
+        return directory
+    simulation = _simulation(name, seed, duration)
+    with atomic_directory(directory, OutputKind.FLIGHT, force=True) as temporary:
+        write_simulation_files(simulation, temporary)
+        (temporary / "conics.csv").rename(temporary / SIM_CONICS)
+        render_flight(simulation.world, simulation.flight, temporary)
+    return directory
+
+
+def conic_errors(conics, truth) -> dict:
+    """Per ring, centre error (px) and semi-axis errors (px, and relative) of ``conics`` against the
+    ``truth`` conics of the same (frame, marker, ring)."""
+    from fgloc.base.geometry.conics import conic_to_ellipse
+
+    index = {(int(f), int(m), str(r)): k for k, (f, m, r) in enumerate(zip(truth.frame, truth.marker, truth.ring))}
+    measured, true = conics.matrices(), truth.matrices()
+    out = {}
+    for ring in ("outer", "inner"):
+        rows = []
+        for k in np.flatnonzero(conics.ring == ring):
+            j = index.get((int(conics.frame[k]), int(conics.marker[k]), ring))
+            if j is None or truth.score[j] < 0.999:  # the rope covers this ring: judged apart
+                continue
+            try:
+                e, g = conic_to_ellipse(measured[k]), conic_to_ellipse(true[j])
+            except Exception:  # noqa: BLE001 (a degenerate conic is not an ellipse: not judged)
+                continue
+            rows.append((np.hypot(e.center[0] - g.center[0], e.center[1] - g.center[1]), e.major - g.major,
+                         e.minor - g.minor, (e.major - g.major) / g.major, (e.minor - g.minor) / g.minor))
+        a = np.array(rows).reshape(-1, 5)
+        out[ring] = {"n": len(a), "centre_median_px": float(np.median(a[:, 0])) if len(a) else None,
+                     "centre_p90_px": float(np.percentile(a[:, 0], 90)) if len(a) else None,
+                     "major_mean_px": float(np.mean(a[:, 1])) if len(a) else None,
+                     "minor_mean_px": float(np.mean(a[:, 2])) if len(a) else None,
+                     "major_rel_mean": float(np.mean(a[:, 3])) if len(a) else None,
+                     "minor_rel_mean": float(np.mean(a[:, 4])) if len(a) else None}
+    return out
+
+
+def fix_truth(world, fixes) -> np.ndarray:
+    """True marker centre in the true camera frame at each fix's true exposure time (N, 3)."""
+    from fgloc.sim.world import circles_in_camera
+
+    out = np.empty((len(fixes), 3))
+    for k, fix in enumerate(fixes):
+        circles = circles_in_camera(world, fix.t + world.time_offset)
+        out[k] = next(c.center for c in circles if c.marker == fix.marker)
+    return out
+
+
+def fix_statistics(flight, world) -> dict:
+    """Fix NEES against truth, two-ring and one-ring fixes apart, and the truth-free ring check."""
+    from scipy.stats import chi2
+
+    from fgloc.estimation.measurements import CALIBRATED_FIXES, fiducial_fixes
+
+    fixes = fiducial_fixes(flight, CALIBRATED_FIXES)
+    truth = fix_truth(world, fixes)
+    error = np.array([f.position_C for f in fixes]) - truth
+    nees = np.array([e @ np.linalg.solve(f.covariance_C, e) for e, f in zip(error, fixes)])
+    two = np.array([len(f.rings) == 2 for f in fixes])
+    sigma = np.sqrt(np.array([np.diag(f.covariance_C) for f in fixes]))
+    agreement = np.array([f.ring_agreement for f in fixes])
+    agreement = agreement[np.isfinite(agreement)]
+    out = {"fixes": len(fixes), "edge_noise_px": fixes[0].edge_noise_px if fixes else None,
+           "edge_bias_px": fixes[0].edge_bias_px if fixes else None,
+           "ring_agreement_ratio": float(np.median(agreement) / chi2.ppf(0.5, 3)) if len(agreement) else None}
+    for label, rows in (("two_ring", two), ("one_ring", ~two)):
+        out[label] = {"n": int(rows.sum()),
+                      "nees_mean": float(np.mean(nees[rows])) if rows.any() else None,
+                      "nees_median": float(np.median(nees[rows])) if rows.any() else None,
+                      "error_rms_mm": (1e3 * np.sqrt(np.mean(error[rows] ** 2, axis=0))).tolist() if rows.any() else None,
+                      "sigma_rms_mm": (1e3 * np.sqrt(np.mean(sigma[rows] ** 2, axis=0))).tolist() if rows.any() else None}
+    return out
+
+
+def parameter_names(flight) -> list[str]:
+    return ["rope_length", "dt_x", "dt_y", "dt_z"] + [f"tf{m.id}_{a}" for m in flight.config.markers for a in "xyz"]
+
+
+def estimator_statistics(flight, method: str, settle: float) -> dict:
+    """Position RMSE (E/N/U, m) after ``settle`` s and the parameters' z-scores at the end."""
+    from evaluation.metrics import rmse
+    from fgloc.estimation.smoothing import SmootherMethod, run_smoother
+    from fgloc.estimation.ukf import FilterMethod, run_filter
+
+    cpu = _cpu()
+    trajectory = (run_filter(flight, FilterMethod.UKF) if method == "ukf" else run_smoother(flight, SmootherMethod.BATCH)).trajectory
+    truth = flight.truth
+    j = int(np.clip(np.searchsorted(truth.t, trajectory.t[-1]), 0, len(truth.t) - 1))
+    z = {n: float((trajectory.columns[n][-1] - truth.columns[n][j]) / trajectory.std[n][-1]) for n in parameter_names(flight)}
+    errors = {n: float(trajectory.columns[n][-1] - truth.columns[n][j]) for n in parameter_names(flight)}
+    return {"rmse_m": rmse(trajectory, truth, t_min=float(trajectory.t[0]) + settle).tolist(), "z": z, "error_m": errors,
+            "cpu_s": _cpu() - cpu}
+
+
+def run_case(name: str, seed: int, duration: float, cache: Path, methods: list[str], settle: float, reuse_conics: bool = False) -> dict:
+    from fgloc.base.flight import TRUTH_CONICS_CSV, load_flight, read_conics
+    from vision.pipeline import run_vision, write_conics
+
+    cpu = _cpu()
+    directory = rendered_flight(cache, name, seed, duration)
+    render_cpu = _cpu() - cpu
+    cpu = _cpu()
+    if reuse_conics and (directory / VIDEO_CONICS).is_file():
+        frames, vision_cpu = None, None
+    else:
+        conics, stats = run_vision(directory)
+        write_conics(directory, conics)
+        frames, vision_cpu = stats.frames, _cpu() - cpu
+    world = _simulation(name, seed, duration).world
+    truth_conics = read_conics(directory / TRUTH_CONICS_CSV)
+    record = {"flight": name, "seed": seed, "duration_s": duration, "render_cpu_s": render_cpu, "vision_cpu_s": vision_cpu,
+              "vision_frames": frames, "reused_conics": frames is None}
+    for source, file in SOURCES.items():
+        flight = load_flight(directory, conics_file=file)
+        entry = {"conics": conic_errors(flight.conics, truth_conics), "fixes": fix_statistics(flight, world)}
+        for method in methods:
+            entry[method] = estimator_statistics(flight, method, settle)
+        record[source] = entry
+    return record
+
+
+def summary(runs: list[dict]) -> list[dict]:
+    """Per step and source: mean fix NEES (two-ring, one-ring, pooled over fixes), the truth-free ring
+    ratio, RMSE per method (mean over flights of each axis), the share of |z| <= 2 over (flight,
+    seed, parameter), and the video / conic RMSE ratio."""
+    rows = []
+    for step in dict.fromkeys(r["step"] for r in runs):
+        mine = [r for r in runs if r["step"] == step]
+        for source in SOURCES:
+            row = {"step": step, "source": source, "cases": len(mine)}
+            for label in ("two_ring", "one_ring"):
+                n = [r[source]["fixes"][label]["n"] for r in mine]
+                means = [r[source]["fixes"][label]["nees_mean"] for r in mine]
+                total = sum(n)
+                row[f"{label}_n"] = total
+                row[f"{label}_nees"] = (sum(k * m for k, m in zip(n, means) if k) / total) if total else None
+            row["edge_bias_px"] = [r[source]["fixes"]["edge_bias_px"] for r in mine]
+            row["ring_ratio"] = float(np.mean([r[source]["fixes"]["ring_agreement_ratio"] for r in mine]))
+            minor = [r[source]["conics"][ring]["minor_rel_mean"] for r in mine for ring in ("outer", "inner")
+                     if r[source]["conics"][ring]["minor_rel_mean"] is not None]
+            row["minor_rel_mean"] = float(np.mean(minor)) if minor else None
+            for method in ("ukf", "batch"):
+                if not all(method in r[source] for r in mine):
+                    continue
+                row[f"{method}_rmse_cm"] = (100 * np.sqrt(np.mean([np.square(r[source][method]["rmse_m"]) for r in mine], axis=0))).tolist()
+                z = [abs(v) for r in mine for v in r[source][method]["z"].values()]
+                row[f"{method}_within_2sigma"] = float(np.mean(np.array(z) <= 2.0))
+                row[f"{method}_z_rms"] = float(np.sqrt(np.mean(np.square(z))))
+            rows.append(row)
+        for method in ("ukf", "batch"):
+            video = next((r for r in rows if r["step"] == step and r["source"] == "video" and f"{method}_rmse_cm" in r), None)
+            conic = next((r for r in rows if r["step"] == step and r["source"] == "conic" and f"{method}_rmse_cm" in r), None)
+            if video and conic:
+                video[f"{method}_rmse_ratio"] = float(np.linalg.norm(video[f"{method}_rmse_cm"]) / np.linalg.norm(conic[f"{method}_rmse_cm"]))
+    return rows
+
+
+def _number(value, fmt: str) -> str:
+    return "-" if value is None else format(value, fmt)
+
+
+def markdown(rows: list[dict]) -> str:
+    lines = ["| step | source | cases | fix NEES two-ring (n) | fix NEES one-ring (n) | ring check | minor axis error | "
+             "UKF RMSE E/N/U cm | UKF \\|z\\|<=2 | batch RMSE E/N/U cm | batch \\|z\\|<=2 | RMSE video/conic UKF, batch |",
+             "|---|---|---:|---:|---:|---:|---:|---|---:|---|---:|---|"]
+    for r in rows:
+        cells = []
+        for method in ("ukf", "batch"):
+            rm = r.get(f"{method}_rmse_cm")
+            cells += ["-" if rm is None else " / ".join(f"{v:.1f}" for v in rm),
+                      "-" if rm is None else f"{100 * r[f'{method}_within_2sigma']:.0f} %"]
+        ratio = " / ".join(_number(r.get(f"{m}_rmse_ratio"), ".2f") for m in ("ukf", "batch")) if r["source"] == "video" else ""
+        minor = "-" if r["minor_rel_mean"] is None else f"{100 * r['minor_rel_mean']:+.2f} %"
+        lines.append(f"| {r['step']} | {r['source']} | {r['cases']} | {_number(r['two_ring_nees'], '.1f')} ({r['two_ring_n']}) | "
+                     f"{_number(r['one_ring_nees'], '.1f')} ({r['one_ring_n']}) | {r['ring_ratio']:.2f} | {minor} | "
+                     + " | ".join(cells) + f" | {ratio} |")
+    return "\n".join(lines)
+
+
+def _write(path: Path, data: dict) -> None:
+    """After every case, atomically: a run stopped part way keeps the cases done."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(data, indent=1))
+    tmp.replace(path)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--flights", nargs="+", default=["flight2"], choices=["flight1", "flight2", "flight3"])
+    parser.add_argument("--seeds", nargs="+", type=int, default=[8887, 8888])
+    parser.add_argument("--duration", type=float, default=12.0)
+    parser.add_argument("--settle", type=float, default=3.0, help="s after the first estimate before the RMSE counts")
+    parser.add_argument("--methods", nargs="+", default=["ukf", "batch"], choices=["ukf", "batch"])
+    parser.add_argument("--step", default="current", help="label of the code state measured (kept apart in --out)")
+    parser.add_argument("--reuse-conics", action="store_true",
+                        help="keep the video conics the cache holds (to measure a change of the fix front end alone)")
+    parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "fgloc_fix_consistency")
+    parser.add_argument("--out", type=Path, default=RESULTS)
+    args = parser.parse_args()
+    previous = json.loads(args.out.read_text()) if args.out.is_file() else None
+    runs = {(r["step"], r["flight"], r["seed"], r["duration_s"]): r for r in (previous["runs"] if previous else [])}
+    for name in args.flights:
+        for seed in args.seeds:
+            start = time.perf_counter()
+            record = {"step": args.step, **run_case(name, seed, args.duration, args.cache, args.methods, args.settle, args.reuse_conics)}
+            runs[(args.step, name, seed, args.duration)] = record
+            v = record["video"]["fixes"]
+            print(f"{args.step} {name} seed {seed}: video fix NEES two-ring {_number(v['two_ring']['nees_mean'], '.1f')} "
+                  f"one-ring {_number(v['one_ring']['nees_mean'], '.1f')} bias {v['edge_bias_px']:.3f} px "
+                  f"({time.perf_counter() - start:.0f} s)", flush=True)
+            rows = summary(list(runs.values()))
+            _write(args.out, {"settle_s": args.settle, "runs": list(runs.values()), "summary": rows,
+                              "provenance": provenance(previous.get("provenance") if previous else None)})
+    print(markdown(rows))
+    print(f"-> {args.out}")
+
+
+if __name__ == "__main__":
+    main()
