@@ -132,6 +132,7 @@ def fix_statistics(flight, world) -> dict:
     agreement = agreement[np.isfinite(agreement)]
     out = {"fixes": len(fixes), "edge_noise_px": fixes[0].edge_noise_px if fixes else None,
            "edge_bias_px": fixes[0].edge_bias_px if fixes else None,
+           "edge_offset_px": fixes[0].edge_offset_px if fixes else None,
            "ring_agreement_ratio": float(np.median(agreement) / chi2.ppf(0.5, 3)) if len(agreement) else None}
     for label, rows in (("two_ring", two), ("one_ring", ~two)):
         out[label] = {"n": int(rows.sum()),
@@ -205,6 +206,7 @@ def summary(runs: list[dict]) -> list[dict]:
                 row[f"{label}_n"] = total
                 row[f"{label}_nees"] = (sum(k * m for k, m in zip(n, means) if k) / total) if total else None
             row["edge_bias_px"] = [r[source]["fixes"]["edge_bias_px"] for r in mine]
+            row["edge_offset_px"] = [r[source]["fixes"].get("edge_offset_px") for r in mine]
             row["ring_ratio"] = float(np.mean([r[source]["fixes"]["ring_agreement_ratio"] for r in mine]))
             minor = [r[source]["conics"][ring]["minor_rel_mean"] for r in mine for ring in ("outer", "inner")
                      if r[source]["conics"][ring]["minor_rel_mean"] is not None]

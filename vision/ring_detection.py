@@ -102,7 +102,7 @@ class RingDetector:
             # they are not, the rope pulled one fit off centre: the edge with the smaller support is
             # the one the rope covers. A covered outer edge is kept for tracking but not published
             # (on rendered flight2 such outer-only fixes were 50-140 mm long in range, NEES 200-1000,
-            # while the inner edge they had dropped was unoccluded; docs/vision.md).
+            # while the inner edge they had dropped was unoccluded; benchmarks/fix_consistency.py).
             inner_ellipse = conic_to_ellipse(inner.conic)
             offset = np.hypot(inner_ellipse.center[0] - ellipse.center[0], inner_ellipse.center[1] - ellipse.center[1])
             if offset > max(_CONCENTRIC_TOLERANCE_PX, 0.02 * ellipse.major):

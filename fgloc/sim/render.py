@@ -533,9 +533,9 @@ def _bird_layout(world: World, scene: Scene, depth: float, focal: float) -> tupl
 
 
 # Chord length (px) of the polygons that draw rings and plates. With 0.75 px chords the rasterized
-# rings measured 0.028 (outer) and 0.032 px (inner) smaller than their truth conics under the
+# rings measured 0.030 (outer) and 0.031 px (inner) smaller than their truth conics under the
 # vision's gradient-maximum edges, with 0.1 px chords 0.018 and 0.017 px (flight2 frames without
-# blur or noise, at the same rendering cost; benchmarks/fix_consistency.py, docs/rendering.md).
+# blur or noise, benchmarks/ring_edge_bias.py); the rest is estimated by the fixes as an edge offset.
 _CHORD_PX = 0.1
 
 

@@ -147,7 +147,7 @@ class MeasurementOptions:
     line of sight (:func:`_calibrate`); 0 leaves it out of the covariance.
     ``edge_offset_px``: systematic radial offset of both rings' edges (measured minus true radius,
     px; the same for every ring of the flight: the detector's edge model on blurred or rasterized
-    rings, see docs/vision.md), removed from every ring's centre before the rings are fused; None
+    rings, see docs/design.md), removed from every ring's centre before the rings are fused; None
     estimates it per flight from the mean disagreement of the two rings along the line of sight
     (:func:`estimate_edge_offset`); 0 leaves the conics as they are. Only the part that differs
     between the rings is seen by their disagreement: an offset of the same relative size on both
