@@ -272,6 +272,8 @@ def main() -> None:
     args = parser.parse_args()
     previous = json.loads(args.out.read_text()) if args.out.is_file() else None
     runs = {(r["step"], r["flight"], r["seed"], r["duration_s"]): r for r in (previous["runs"] if previous else [])}
+    # Taken now: the code measured is the code loaded at the start, whatever the checkout becomes.
+    started = provenance(previous.get("provenance") if previous else None)
     for name in args.flights:
         for seed in args.seeds:
             start = time.perf_counter()
@@ -283,7 +285,7 @@ def main() -> None:
                   f"({time.perf_counter() - start:.0f} s)", flush=True)
             rows = summary(list(runs.values()))
             _write(args.out, {"settle_s": args.settle, "runs": list(runs.values()), "summary": rows,
-                              "provenance": provenance(previous.get("provenance") if previous else None)})
+                              "provenance": started})
     print(markdown(rows))
     print(f"-> {args.out}")
 

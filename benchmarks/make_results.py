@@ -721,8 +721,13 @@ def fix_consistency() -> list[str]:
     d = load("fix_consistency.json")
     runs = d["runs"]
     flights = sorted({f"{r['flight']} seed {r['seed']} ({r['duration_s']:g} s)" for r in runs})
+    steps = d["provenance"].get("steps", {})
+    files = {f"fix_consistency.json[{step}]": p for step, p in steps.items()} or {"fix_consistency.json": d["provenance"]}
     out = section("Fix consistency on rendered video", ".venv/bin/python benchmarks/fix_consistency.py --step STEP "
-                  "[--reuse-conics] (flight2, seeds 8887 8888, 12 s)", {"fix_consistency.json": d["provenance"]})
+                  "[--reuse-conics] (flight2, seeds 8887 8888, 12 s)", files)
+    notes = [f"{step}: {p['note']}" for step, p in steps.items() if p.get("note")]
+    if notes:
+        out += ["Notes on provenance: " + "; ".join(notes) + ".", ""]
     out += [f"Flights: {', '.join(flights)}. Per step (the state of the code), the conic simulator's conics (`conic`) and the "
             "vision stage's on the rendered video (`video`) of the same flights through the estimators' fix front end "
             "(`CALIBRATED_FIXES`). Fix NEES against the true marker centre in the true camera frame (3 dof: 3 is consistent), "
@@ -742,7 +747,8 @@ def fix_consistency() -> list[str]:
         offsets = [x for x in r.get("edge_offset_px", []) if x is not None]
         rows.append([r["step"], r["source"], f"{f(r['two_ring_nees'], 2)} ({r['two_ring_n']})", f"{f(r['one_ring_nees'], 1)} ({r['one_ring_n']})",
                      f(r["ring_ratio"], 2), "–" if r["minor_rel_mean"] is None else f"{100 * r['minor_rel_mean']:+.2f} %",
-                     span(offsets, 3) if offsets else "–", *cells, ratio])
+                     ("–" if not offsets else f(offsets[0], 3) if min(offsets) == max(offsets) else f"{f(min(offsets), 3)} to {f(max(offsets), 3)}"),
+                     *cells, ratio])
     out += table(["step", "source", "fix NEES two-ring (n)", "fix NEES one-ring (n)", "ring check", "minor axis error",
                   "edge offset (px)", "UKF RMSE E/N/U (cm)", "UKF \\|z\\| <= 2", "batch RMSE E/N/U (cm)", "batch \\|z\\| <= 2",
                   "RMSE video / conic (UKF / batch)"], rows)
