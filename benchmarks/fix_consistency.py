@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import resource
 import sys
 import tempfile
 import time
@@ -39,17 +38,13 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
+from consistency_parameters import parameter_names  # noqa: E402
 from provenance import provenance  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "fix_consistency.json"
 SIM_CONICS = "conics.simulated.csv"  # the conic simulator's conics, kept beside the video's
 VIDEO_CONICS = "conics.csv"
 SOURCES = {"conic": SIM_CONICS, "video": VIDEO_CONICS}
-
-
-def _cpu() -> float:
-    usage = resource.getrusage(resource.RUSAGE_SELF)
-    return usage.ru_utime + usage.ru_stime
 
 
 def _simulation(name: str, seed: int, duration: float):
@@ -143,40 +138,36 @@ def fix_statistics(flight, world) -> dict:
     return out
 
 
-def parameter_names(flight) -> list[str]:
-    return ["rope_length", "dt_x", "dt_y", "dt_z"] + [f"tf{m.id}_{a}" for m in flight.config.markers for a in "xyz"]
-
-
 def estimator_statistics(flight, method: str, settle: float) -> dict:
     """Position RMSE (E/N/U, m) after ``settle`` s and the parameters' z-scores at the end."""
     from evaluation.metrics import rmse
     from fgloc.estimation.smoothing import SmootherMethod, run_smoother
     from fgloc.estimation.ukf import FilterMethod, run_filter
 
-    cpu = _cpu()
+    cpu = time.process_time()
     trajectory = (run_filter(flight, FilterMethod.UKF) if method == "ukf" else run_smoother(flight, SmootherMethod.BATCH)).trajectory
     truth = flight.truth
     j = int(np.clip(np.searchsorted(truth.t, trajectory.t[-1]), 0, len(truth.t) - 1))
     z = {n: float((trajectory.columns[n][-1] - truth.columns[n][j]) / trajectory.std[n][-1]) for n in parameter_names(flight)}
     errors = {n: float(trajectory.columns[n][-1] - truth.columns[n][j]) for n in parameter_names(flight)}
     return {"rmse_m": rmse(trajectory, truth, t_min=float(trajectory.t[0]) + settle).tolist(), "z": z, "error_m": errors,
-            "cpu_s": _cpu() - cpu}
+            "cpu_s": time.process_time() - cpu}
 
 
 def run_case(name: str, seed: int, duration: float, cache: Path, methods: list[str], settle: float, reuse_conics: bool = False) -> dict:
     from fgloc.base.flight import TRUTH_CONICS_CSV, load_flight, read_conics
     from vision.pipeline import run_vision, write_conics
 
-    cpu = _cpu()
+    cpu = time.process_time()
     directory = rendered_flight(cache, name, seed, duration)
-    render_cpu = _cpu() - cpu
-    cpu = _cpu()
+    render_cpu = time.process_time() - cpu
+    cpu = time.process_time()
     if reuse_conics and (directory / VIDEO_CONICS).is_file():
         frames, vision_cpu = None, None
     else:
         conics, stats = run_vision(directory)
         write_conics(directory, conics)
-        frames, vision_cpu = stats.frames, _cpu() - cpu
+        frames, vision_cpu = stats.frames, time.process_time() - cpu
     world = _simulation(name, seed, duration).world
     truth_conics = read_conics(directory / TRUTH_CONICS_CSV)
     record = {"flight": name, "seed": seed, "duration_s": duration, "render_cpu_s": render_cpu, "vision_cpu_s": vision_cpu,

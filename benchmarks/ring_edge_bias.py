@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import resource
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -30,11 +30,6 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from provenance import provenance  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "ring_edge_bias.json"
-
-
-def _cpu() -> float:
-    usage = resource.getrusage(resource.RUSAGE_SELF)
-    return usage.ru_utime + usage.ru_stime
 
 
 def measure(scenario: str, seed: int, frames: int, chord: float) -> dict:
@@ -50,9 +45,9 @@ def measure(scenario: str, seed: int, frames: int, chord: float) -> dict:
     cpu = 0.0
     try:
         for t in simulation.flight.frames.t[30 : 30 + frames]:
-            start = _cpu()
+            start = time.process_time()
             frame = render.render_frame(simulation.world, scene, float(t))
-            cpu += _cpu() - start
+            cpu += time.process_time() - start
             for ring in frame.rings:
                 if ring.score < 0.999:  # the rope covers it
                     continue
