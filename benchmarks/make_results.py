@@ -724,7 +724,7 @@ def fix_consistency() -> list[str]:
     steps = d["provenance"].get("steps", {})
     files = {f"fix_consistency.json[{step}]": p for step, p in steps.items()} or {"fix_consistency.json": d["provenance"]}
     out = section("Fix consistency on rendered video", ".venv/bin/python benchmarks/fix_consistency.py --step STEP "
-                  "[--reuse-conics] (flight2, seeds 8887 8888, 12 s)", files)
+                  "[--reuse-conics] (flight2, seeds 8887 8888, 12 s; the last step also --flights flight1 flight3 --seeds 8887)", files)
     notes = [f"{step}: {p['note']}" for step, p in steps.items() if p.get("note")]
     if notes:
         out += ["Notes on provenance: " + "; ".join(notes) + ".", ""]
@@ -747,7 +747,7 @@ def fix_consistency() -> list[str]:
         offsets = [x for x in r.get("edge_offset_px", []) if x is not None]
         rows.append([r["step"], r["source"], f"{f(r['two_ring_nees'], 2)} ({r['two_ring_n']})", f"{f(r['one_ring_nees'], 1)} ({r['one_ring_n']})",
                      f(r["ring_ratio"], 2), "–" if r["minor_rel_mean"] is None else f"{100 * r['minor_rel_mean']:+.2f} %",
-                     ("–" if not offsets else f(offsets[0], 3) if min(offsets) == max(offsets) else f"{f(min(offsets), 3)} to {f(max(offsets), 3)}"),
+                     ("–" if not offsets else f(offsets[0], 3) if f(min(offsets), 3) == f(max(offsets), 3) else f"{f(min(offsets), 3)} to {f(max(offsets), 3)}"),
                      *cells, ratio])
     out += table(["step", "source", "fix NEES two-ring (n)", "fix NEES one-ring (n)", "ring check", "minor axis error",
                   "edge offset (px)", "UKF RMSE E/N/U (cm)", "UKF \\|z\\| <= 2", "batch RMSE E/N/U (cm)", "batch \\|z\\| <= 2",
