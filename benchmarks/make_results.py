@@ -724,7 +724,7 @@ def fix_consistency() -> list[str]:
     steps = d["provenance"].get("steps", {})
     files = {f"fix_consistency.json[{step}]": p for step, p in steps.items()} or {"fix_consistency.json": d["provenance"]}
     out = section("Fix consistency on rendered video", ".venv/bin/python benchmarks/fix_consistency.py --step STEP "
-                  "[--reuse-conics] (flight2, seeds 8887 8888, 12 s; the last step also --flights flight1 flight3 --seeds 8887)", files)
+                  "[--reuse-conics] (flight2, seeds 8887 8888, 12 s; then --flights flight1 flight3 --seeds 8887, and --seeds 8887 --duration 30)", files)
     notes = [f"{step}: {p['note']}" for step, p in steps.items() if p.get("note")]
     if notes:
         out += ["Notes on provenance: " + "; ".join(notes) + ".", ""]
