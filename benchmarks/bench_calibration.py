@@ -28,7 +28,7 @@ BLUR, NOISE = 0.8, 2.0  # px Gaussian sigma, grey levels
 
 def true_camera(model: LensModel, width: int, height: int) -> TrueCamera:
     """A GoPro-like camera: 90 deg pinhole with strong barrel distortion, or a 118 deg equidistant fisheye."""
-    if model is LensModel.PINHOLE:
+    if model is LensModel.PINHOLE_RADTAN:
         f = 0.5 * width / np.tan(np.radians(45.0))
         D = np.array([-0.25, 0.07, 0.0004, -0.0003, -0.008])
     else:

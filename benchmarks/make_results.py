@@ -659,6 +659,33 @@ def calibration() -> list[str]:
     return out
 
 
+def fisheye() -> list[str]:
+    if not (RESULTS / "fisheye.json").is_file():
+        return []
+    r = load("fisheye.json")
+    seeds = sorted({x["seed"] for x in r["estimation"]})
+    duration = r["estimation"][0]["duration_s"]
+    out = section("Fisheye", f".venv/bin/python benchmarks/bench_fisheye.py --seeds {seeds[0]}-{seeds[-1]} --duration {duration:g}",
+                  {"fisheye.json": r["provenance"]})
+    out += ["A flight2 ring (26.84 cm) 7 m along rays off the camera axis, its plane tilted 20 deg from the ray, 720 exact edge points "
+            "in the raw image. *Raw fit*: the largest and RMS Sampson distance of those points from an ellipse fitted to them in the raw "
+            "image; *undistorted fit*: the same after undistorting the points (what vision and the simulator do); *fix error*: the "
+            "circle-pose centre of the undistorted fit against the true centre. Fisheye: equidistant, k = "
+            f"{', '.join(f'{k:g}' for k in r['fisheye_distortion'])}, the pinhole's focal length; pinhole: the flight format's "
+            "mild barrel (k1 = -0.045).", ""]
+    rows = [[lens, f(x["angle_deg"], 0), f"{x['raw_size_px'][0]:.0f} x {x['raw_size_px'][1]:.0f}", f(x["raw_fit_max_px"], 4),
+             f(x["raw_fit_rms_px"], 4), f"{x['undistorted_fit_max_px']:.1e}", f"{x['fix_error_m']:.1e}"]
+            for lens, xs in r["conics"].items() for x in xs]
+    out += table(["lens", "off axis (deg)", "raw image (px)", "raw fit max (px)", "raw fit RMS (px)", "undistorted fit max (px)", "fix error (m)"], rows)
+    out += ["", f"flight2, {duration:g} s, the same flight (seed: dynamics and sensors) through the pinhole camera and through the fisheye "
+            "with the same K: batch smoother and UKF RMSE E / N / U (m) and CPU time (s, user+sys, loaded machine).", ""]
+    rows = [[x["lens"], str(x["seed"]), str(x["conics"]), trio(x["batch_rmse_m"], 4), trio(x["ukf_rmse_m"], 4),
+             f(x["batch_cpu_s"], 1), f(x["ukf_cpu_s"], 1)] for x in r["estimation"]]
+    rows += [[f"**{lens}, RMS over seeds**", "", "", trio(v["batch_rmse_m"], 4), trio(v["ukf_rmse_m"], 4), "", ""] for lens, v in r["summary"].items()]
+    out += table(["lens", "seed", "conics", "batch RMSE (m)", "UKF RMSE (m)", "batch CPU (s)", "UKF CPU (s)"], rows)
+    return out
+
+
 def export() -> list[str]:
     if not (RESULTS / "export.json").is_file():
         return []
@@ -729,7 +756,7 @@ def render_doc() -> str:
     for part in (simulator, renderer, ukf_accuracy, ukf_bound, consistency_parameters, peer_ukfm, manifold_vs_vector,
                  manifold_vs_vector_peer, smoothers, seeds, lag_study, campaign_study, campaign_efficiency,
                  campaign_machinery, compare, ellipse, tracking,
-                 faults, clock_alignment, calibration, export, report_health, overlay):
+                 faults, clock_alignment, calibration, fisheye, export, report_health, overlay):
         lines += part()
     return "\n".join(lines) + "\n"
 

@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 
 from fgloc.base.flight import CONIC_COLUMNS, ConicSeries
-from fgloc.base.geometry.camera import PinholeCamera
+from fgloc.base.geometry.camera import Camera
 from fgloc.base.geometry.conics import coefficients_to_matrix, conic_to_ellipse
 
 # Tolerances of a matching conic, relative to the true semi-major axis / semi-axes.
@@ -42,7 +42,7 @@ class TruthRing:
     raw_center: np.ndarray
 
 
-def read_truth(path: Path | str, camera: PinholeCamera) -> dict[tuple[int, int, str], TruthRing]:
+def read_truth(path: Path | str, camera: Camera) -> dict[tuple[int, int, str], TruthRing]:
     """truth_conics.csv as (frame, marker, ring) -> :class:`TruthRing`."""
     table = pd.read_csv(path)
     truth = {}

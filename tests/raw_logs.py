@@ -1,5 +1,6 @@
 """Raw logs as a survey crew brings them home, written from a simulated flight with the real
-libraries (pandas CSV, rosbags, PyAV): the inputs of the import round-trip tests and of the worked
+libraries (pandas CSV, rosbags, PyAV; a ULog by tests/ulog_writer.py, pyulog having no writer
+of its own): the inputs of the import round-trip tests and of the worked
 example of docs/real-flights.md. Each writer returns the spec fragment that reads its output back."""
 
 from __future__ import annotations
@@ -178,6 +179,67 @@ def write_bag(flight: Flight, path: Path, ros1: bool = False, images: int = 0) -
     if images:
         spec["frames"] = {"source": "bag", "topic": image_topic, "time": stamp}
     return spec
+
+
+def write_ulog(flight: Flight, path: Path) -> dict:
+    """A PX4 ULog (tests/ulog_writer.py, from the format's specification) as PX4 v1.14 logs them:
+    ``vehicle_gps_position`` (lat/lon in 1e-7 deg, ``alt_ellipsoid`` in mm, ``time_utc_usec``),
+    ``vehicle_attitude`` (float32 ``q`` w-x-y-z, FRD body to NED) for the UAV (instance 0) and, as a
+    second instance, the bird's AHRS, and ``sensor_combined`` (float32 ``gyro_rad`` and
+    ``accelerometer_m_s2``, FRD) for the bird's IMU; timestamps in us since boot (at BOOT_AT)."""
+    from ulog_writer import Field, ULogWriter
+
+    def boot_us(t: np.ndarray) -> np.ndarray:
+        return np.round((np.asarray(t) - BOOT_AT) * 1e6).astype(np.int64)
+
+    writer = ULogWriter(start_us=0)
+    writer.add_info("sys_name", "PX4")
+    writer.add_info("ver_sw_release", "v1.14.3")
+    writer.add_format("vehicle_gps_position", [
+        Field("uint64_t", "timestamp"), Field("uint64_t", "time_utc_usec"), Field("int32_t", "lat"), Field("int32_t", "lon"),
+        Field("int32_t", "alt"), Field("int32_t", "alt_ellipsoid"), Field("float", "eph"), Field("float", "epv"), Field("uint8_t", "fix_type"),
+    ])
+    writer.add_format("vehicle_attitude", [Field("uint64_t", "timestamp"), Field("uint64_t", "timestamp_sample"), Field("float", "q", 4)])
+    writer.add_format("sensor_combined", [
+        Field("uint64_t", "timestamp"), Field("float", "gyro_rad", 3), Field("uint32_t", "gyro_integral_dt"),
+        Field("int32_t", "accelerometer_timestamp_relative"), Field("float", "accelerometer_m_s2", 3),
+        Field("uint32_t", "accelerometer_integral_dt"), Field("uint8_t", "accelerometer_clipping"),
+    ])
+    gps, uav = writer.subscribe("vehicle_gps_position"), writer.subscribe("vehicle_attitude")
+    imu, ahrs = writer.subscribe("sensor_combined"), writer.subscribe("vehicle_attitude", multi_id=1)
+    m = flight.master
+    geodetic = enu_to_geodetic(m.position, flight.config.origin)
+    utc = np.round(unix_from_gps(TIME_ZERO_GPS + m.t, LEAP) * 1e6).astype(np.int64)
+
+    def ned_frd(quaternions: np.ndarray) -> np.ndarray:
+        return cv.matrices_to_wxyz(cv.attitude_from_flight(quaternion_to_matrix(quaternions), cv.WorldFrame.NED, cv.BodyFrame.FRD))
+
+    for k, stamp in enumerate(boot_us(m.t)):
+        writer.write(gps, {"timestamp": stamp, "time_utc_usec": utc[k], "lat": round(geodetic[k, 0] * 1e7), "lon": round(geodetic[k, 1] * 1e7),
+                           "alt": round((geodetic[k, 2] - 45.0) * 1e3), "alt_ellipsoid": round(geodetic[k, 2] * 1e3), "eph": 0.02, "epv": 0.03, "fix_type": 6})
+    for k, (stamp, q) in enumerate(zip(boot_us(m.t), ned_frd(m.quaternion))):
+        writer.write(uav, {"timestamp": stamp, "timestamp_sample": stamp, "q": q})
+    frd = cv.rfu_to_body(cv.BodyFrame.FRD)
+    period = int(round(1e6 / flight.config.imu.rate))
+    for stamp, g, a in zip(boot_us(flight.imu.t), flight.imu.gyro @ frd.T, flight.imu.accel @ frd.T):
+        writer.write(imu, {"timestamp": stamp, "gyro_rad": g, "gyro_integral_dt": period, "accelerometer_timestamp_relative": 0,
+                           "accelerometer_m_s2": a, "accelerometer_integral_dt": period, "accelerometer_clipping": 0})
+    for stamp, q in zip(boot_us(flight.ahrs.t), ned_frd(flight.ahrs.quaternion)):
+        writer.write(ahrs, {"timestamp": stamp, "timestamp_sample": stamp, "q": q})
+    writer.log(int(boot_us(m.t[:1])[0]), "[logger] logging started")
+    writer.save(path)
+    boot = {"column": "timestamp", "base": "boot", "units": "us", "offset": "gps", "leap_seconds": LEAP}
+    quaternion = {"kind": "quaternion", "order": "wxyz", "world": "ned", "body": "frd", "columns": [f"q[{k}]" for k in range(4)]}
+    return {
+        "sources": {"px4": {"format": "ulog", "file": str(path)}},
+        "master": {"source": "px4", "topic": "vehicle_gps_position", "time": boot,
+                   "position": {"kind": "geodetic", "columns": ["lat", "lon", "alt_ellipsoid"], "units": ["degE7", "degE7", "mm"]},
+                   "attitude": {**quaternion, "source": "px4", "topic": "vehicle_attitude", "time": boot}},
+        "imu": {"source": "px4", "topic": "sensor_combined", "time": boot, "body": "frd",
+                "gyro": {"columns": [f"gyro_rad[{k}]" for k in range(3)], "units": "rad/s"},
+                "accel": {"columns": [f"accelerometer_m_s2[{k}]" for k in range(3)], "units": "m/s^2"}},
+        "ahrs": {"source": "px4", "topic": "vehicle_attitude:1", "time": boot, "attitude": quaternion},
+    }
 
 
 def write_spec(path: Path, template: Path, *parts: dict, **extra) -> Path:

@@ -24,7 +24,7 @@ from fgloc.base.flight import (
     Ring,
     Rope,
 )
-from fgloc.base.geometry.camera import PinholeCamera, intrinsics_from_fov
+from fgloc.base.geometry.camera import Camera, intrinsics_from_fov
 from fgloc.base.geometry.conics import circle_to_pixel_conic, fit_ellipse, matrix_to_coefficients
 from fgloc.base.geometry.frames import GeodeticOrigin
 
@@ -35,7 +35,7 @@ def make_config(readout: float = 0.02) -> FlightConfig:
     K = intrinsics_from_fov(2704, 1520, np.radians(90.0))
     return FlightConfig(
         origin=GeodeticOrigin(45.0, -75.0, 100.0),
-        camera=CameraConfig(PinholeCamera(K, np.zeros(5), 2704, 1520), fps=30.0, readout=readout),
+        camera=CameraConfig(Camera(K, np.zeros(5), 2704, 1520), fps=30.0, readout=readout),
         extrinsics=Extrinsics(R_BC_DOWN.copy(), np.array([0.0, 0.05, -0.1])),
         markers=(
             Marker(1, 0.2684, 0.11, np.array([-0.35, 0.0, 0.05])),

@@ -13,7 +13,7 @@ import yaml
 from typer.testing import CliRunner
 
 from fgloc.app.cli import app
-from fgloc.base.errors import CalibrationError, FlightFormatError
+from fgloc.base.errors import CalibrationError
 from fgloc.base.flight import camera_from_dict
 from fgloc.base.geometry.camera import LensModel
 from fgloc.sim.boards import BoardRenderer, Chessboard, TrueCamera, spread_poses
@@ -24,7 +24,7 @@ BOARD = Chessboard(9, 6, 0.03)
 
 
 def true_camera(model: LensModel) -> TrueCamera:
-    if model is LensModel.PINHOLE:
+    if model is LensModel.PINHOLE_RADTAN:
         f = 0.5 * W / np.tan(np.radians(45.0))
         return TrueCamera(model, np.array([[f, 0, W / 2 + 5.3], [0, f * 1.001, H / 2 - 3.1], [0, 0, 1]]),
                           np.array([-0.25, 0.07, 0.0004, -0.0003, -0.008]), W, H)
@@ -42,7 +42,7 @@ def projection_error(truth: TrueCamera, K: np.ndarray, D: np.ndarray) -> float:
     return float(np.linalg.norm(estimate - pixels, axis=1).max())
 
 
-@pytest.mark.parametrize("model", [LensModel.PINHOLE, LensModel.FISHEYE])
+@pytest.mark.parametrize("model", [LensModel.PINHOLE_RADTAN, LensModel.FISHEYE_EQUIDISTANT])
 def test_calibration_recovers_known_intrinsics_and_rejects_an_outlier_view(model, tmp_path):
     truth = true_camera(model)
     rng = np.random.default_rng(7)
@@ -68,12 +68,9 @@ def test_calibration_recovers_known_intrinsics_and_rejects_an_outlier_view(model
     assert not views["view_zoomed.png"]["kept"] and sum(v["kept"] for v in views.values()) >= 12
     assert 0.0 < document["calibration"]["rms_px"] < 0.3
     assert (tmp_path / "camera_coverage.png").stat().st_size > 1000
-    if model is LensModel.PINHOLE:
-        camera = camera_from_dict(document["camera"], str(out))  # flight.yaml's camera section as it is
-        np.testing.assert_allclose(camera.model.K, K)
-    else:
-        with pytest.raises(FlightFormatError, match="pinhole model .* only so far"):
-            camera_from_dict(document["camera"], str(out))
+    camera = camera_from_dict(document["camera"], str(out))  # flight.yaml's camera section as it is
+    np.testing.assert_allclose(camera.model.K, K)
+    assert camera.model.lens is model and len(camera.model.distortion) == model.coefficients
 
 
 def test_kalibr_camchain_import(tmp_path):

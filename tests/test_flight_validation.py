@@ -41,7 +41,7 @@ from fgloc.base.flight import (
 )
 from fgloc.base.flight.validation import check_gyro_units
 from fgloc.base.geometry import so3
-from fgloc.base.geometry.camera import PinholeCamera, intrinsics_from_fov
+from fgloc.base.geometry.camera import Camera, intrinsics_from_fov
 from fgloc.base.geometry.conics import circle_to_pixel_conic, matrix_to_coefficients
 from fgloc.base.geometry.frames import GeodeticOrigin
 
@@ -66,7 +66,7 @@ def _integrate(t: np.ndarray, rate: np.ndarray) -> np.ndarray:
 
 def make_config() -> FlightConfig:
     K = intrinsics_from_fov(2704, 1520, np.radians(90.0))
-    camera = CameraConfig(PinholeCamera(K, np.array([-0.05, 0.01, 0.0, 0.0, 0.0]), 2704, 1520), 30.0, 0.02, 0.001)
+    camera = CameraConfig(Camera(K, np.array([-0.05, 0.01, 0.0, 0.0, 0.0]), 2704, 1520), 30.0, 0.02, 0.001)
     return FlightConfig(
         origin=GeodeticOrigin(46.5, 7.25, 612.0),
         camera=camera,

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from fgloc.base.errors import GeometryError
 from fgloc.base.geometry import so3
-from fgloc.base.geometry.camera import PinholeCamera, intrinsics_from_fov
+from fgloc.base.geometry.camera import Camera, intrinsics_from_fov
 from fgloc.base.geometry.conics import (
     EllipseParameters,
     algebraic_residuals,
@@ -87,7 +87,7 @@ def _best_match(solutions, center: np.ndarray, normal: np.ndarray) -> tuple[floa
 def test_projected_circle_points_lie_on_the_conic(circle) -> None:
     center, normal, radius = circle
     points = _circle_points(center, normal, radius)
-    camera = PinholeCamera(K)
+    camera = Camera(K)
     pixels = camera.project(points, distorted=False)
     C = circle_to_pixel_conic(center, normal, radius, K)
     assert is_ellipse(C)

@@ -1,6 +1,6 @@
 """`fgloc import`: a simulated flight written into raw formats by their real writers (geodetic CSV
 with degrees, Euler angles and GPS time; ROS 1 and 2 bags by rosbags; MP4 chapters by PyAV with a
-non-zero start time) and imported back equals the original within the formats' precision; bad
+non-zero start time; a PX4 ULog by a writer of the format's specification) and imported back equals the original within the formats' precision; bad
 specs, missing topics and units that do not fit are typed errors naming where."""
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from fgloc.base.flight import config_to_dict, load_flight
 from fgloc.base.geometry.so3 import quaternion_to_matrix
 from fgloc.importers.build import run_import
 from fgloc.importers.spec import parse_spec
-from raw_logs import write_bag, write_csv_logs, write_spec, write_template, write_video
+from raw_logs import write_bag, write_csv_logs, write_spec, write_template, write_ulog, write_video
 
 DURATION = 8.0
 
@@ -90,6 +90,31 @@ def test_rosbag_round_trip(original, tmp_path, ros1):
         image = cv2.imread(str(tmp_path / "flight" / name), cv2.IMREAD_GRAYSCALE)
         assert image.shape == (48, 64) and (image == 10 * k % 255).all()
     assert [f.rows for f in report.files] == [len(flight.master), len(flight.imu), len(flight.ahrs), 5]
+
+
+def test_ulog_round_trip(original, tmp_path):
+    """A PX4 ULog written from the format's specification (pyulog has no writer and no public
+    sample ships with it), read by pyulog through the importer: GPS in 1e-7 deg and mm, float32
+    quaternions and IMU, us timestamps since boot with the boot's GPS time from time_utc_usec."""
+    flight, folder = original
+    ulog = write_ulog(flight, tmp_path / "log_0_2026-12-18-10-00-00.ulg")
+    spec = write_spec(tmp_path / "spec.yaml", folder / "template.yaml", ulog)
+    report = run_import(spec, tmp_path / "flight")
+    imported = load_flight(tmp_path / "flight")
+    # 1e-7 deg is 1.1 cm of latitude (rounding: 5.6 mm); float32 quaternions (~6e-8) and rates.
+    _assert_same(imported, flight, position_m=6e-3, angle_rad=3e-7, time_s=1.5e-6, rate_rel=1.2e-7)
+    assert [f.rows for f in report.files[:3]] == [len(flight.master), len(flight.imu), len(flight.ahrs)]
+    # A missing topic lists the log's topics, instances included; a corrupt log is named.
+    ulog["ahrs"]["topic"] = "vehicle_attitude:2"
+    spec = write_spec(tmp_path / "spec2.yaml", folder / "template.yaml", ulog)
+    with pytest.raises(SourceDataError, match=r"has no topic 'vehicle_attitude:2' \(topics: \['sensor_combined', 'vehicle_attitude', 'vehicle_attitude:1'"):
+        run_import(spec, tmp_path / "flight2")
+    broken = tmp_path / "broken.ulg"
+    broken.write_bytes(b"ULog\x01\x12\x35" + bytes(3))
+    ulog["sources"]["px4"]["file"] = str(broken)
+    spec = write_spec(tmp_path / "spec3.yaml", folder / "template.yaml", ulog)
+    with pytest.raises(SourceDataError, match="broken.ulg.*cannot be read as a ULog"):
+        run_import(spec, tmp_path / "flight3")
 
 
 def test_missing_topic_is_named(original, tmp_path):

@@ -15,13 +15,13 @@ import pytest
 from scipy.ndimage import map_coordinates, spline_filter
 
 from fgloc.base.flight import Flight, FrameIndex, Ring, read_conics, read_frames
-from fgloc.base.geometry.camera import PinholeCamera
+from fgloc.base.geometry.camera import Camera
 from fgloc.base.geometry.conics import conic_to_ellipse, is_ellipse, sample_ellipse, sampson_distances
 from fgloc.sim.render import ColorMode, RenderedFrame, RingTruth, Scene, render_flight, render_frame, render_marker_patch
 from fgloc.sim.render_demo import DemoMotion, demo_frames, demo_world
 
 
-def ring_edge_points(image: np.ndarray, truth_conic: np.ndarray, camera: PinholeCamera | None, rays: int = 120, window: float = 3.0) -> np.ndarray:
+def ring_edge_points(image: np.ndarray, truth_conic: np.ndarray, camera: Camera | None, rays: int = 120, window: float = 3.0) -> np.ndarray:
     """Edge points of one ring found independently of the renderer: the image is smoothed (sigma 1
     px) and, along rays from the ring's centre, the sub-pixel maximum of the intensity gradient
     within +-``window`` px of the predicted edge is taken (parabola through the peak). Returned in
@@ -71,7 +71,7 @@ def rope_distance(points: np.ndarray, frame: RenderedFrame) -> np.ndarray:
     return distance[np.arange(len(points)), nearest] - 0.5 * width
 
 
-def edge_errors(frame: RenderedFrame, truth: RingTruth, camera: PinholeCamera) -> np.ndarray:
+def edge_errors(frame: RenderedFrame, truth: RingTruth, camera: Camera) -> np.ndarray:
     """Sampson distances (px) of the undistorted edge points of one ring to its truth conic, for
     rays whose edge is at least 3 px clear of the rope."""
     edges = ring_edge_points(frame.image, truth.conic, camera)
@@ -192,7 +192,7 @@ def test_rope_occludes_the_marker_it_crosses(scene):
     assert np.array_equal(frame.image[patch], bare.image[patch])
 
 
-def annulus_contrast(image: np.ndarray, truth_outer: RingTruth, truth_inner: RingTruth, camera: PinholeCamera, shift=(0.0, 0.0)) -> float:
+def annulus_contrast(image: np.ndarray, truth_outer: RingTruth, truth_inner: RingTruth, camera: Camera, shift=(0.0, 0.0)) -> float:
     """Mean brightness of the centre disk and of a band just outside the outer ring, minus the mean
     of the annulus, with the ring pattern's geometry moved by ``shift`` (raw px)."""
 

@@ -7,7 +7,7 @@ import pytest
 
 from evaluation.ellipse_metrics import ellipse_overlap
 from evaluation.ellipse_synth import MarkerPlacement, PatchSettings, random_marker_patch, render_markers
-from fgloc.base.geometry.camera import PinholeCamera
+from fgloc.base.geometry.camera import Camera
 from fgloc.base.geometry.conics import conic_to_ellipse, normalize_conic, sample_ellipse
 from vision import DetectedEllipse, detect_ellipses, pair_rings
 from vision.ellipse import DetectorConfig, Polarity
@@ -99,7 +99,7 @@ def test_roi_and_bgr_give_full_image_conics():
 def test_camera_undistorts_edge_points():
     patch = _marker_patch(5)
     K = np.array([[300.0, 0, 10.0], [0, 300.0, 20.0], [0, 0, 1]])
-    camera = PinholeCamera(K, np.array([-0.25, 0.05, 0.0, 0.0, 0.0]), 200, 200)
+    camera = Camera(K, np.array([-0.25, 0.05, 0.0, 0.0, 0.0]), 200, 200)
     raw = detect_ellipses(patch.image)
     undistorted = detect_ellipses(patch.image, camera=camera)
     assert len(raw) == len(undistorted) == 2

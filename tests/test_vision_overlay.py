@@ -65,12 +65,12 @@ def test_overlay_changes_no_conic(sequence: Path) -> None:
 
 
 def test_a_tracker_region_shows_its_psr() -> None:
-    from fgloc.base.geometry.camera import PinholeCamera
+    from fgloc.base.geometry.camera import Camera
     from vision.overlay import draw_overlay
     from vision.types import FrameResult, RegionRecord, Source
 
     image = np.full((380, 676), 128, np.uint8)
-    camera = PinholeCamera(np.array([[600.0, 0, 338], [0, 600.0, 190], [0, 0, 1]]), np.zeros(5), 676, 380)
+    camera = Camera(np.array([[600.0, 0, 338], [0, 600.0, 190], [0, 0, 1]]), np.zeros(5), 676, 380)
     region = RegionRecord((300.0, 150.0), 40.0, 1, Source.TRACK, True)
     plain = draw_overlay(image, FrameResult({}, [region]), camera, 0.0, 0, width=676)
     with_psr = draw_overlay(image, FrameResult({}, [RegionRecord((300.0, 150.0), 40.0, 1, Source.TRACK, True, 12.5)]), camera, 0.0, 0,

@@ -6,11 +6,11 @@ import cv2
 import numpy as np
 import pytest
 
-from fgloc.base.geometry.camera import PinholeCamera, intrinsics_from_fov
+from fgloc.base.geometry.camera import Camera, intrinsics_from_fov
 from fgloc.base.geometry.conics import EllipseParameters, conic_to_ellipse, ellipse_to_conic
 from vision.tracking.refine import refine_ring
 
-CAMERA = PinholeCamera(intrinsics_from_fov(640, 480, np.radians(90.0)), np.zeros(5), 640, 480)
+CAMERA = Camera(intrinsics_from_fov(640, 480, np.radians(90.0)), np.zeros(5), 640, 480)
 
 
 def ring_image(centers, radius, shape=(128, 128), rng=None, inner_ratio=0.41):

@@ -21,7 +21,9 @@ import numpy as np
 
 from fgloc.base.atomic import atomic_write_bytes
 from fgloc.base.errors import CalibrationError
-from fgloc.base.geometry.camera import LensModel
+from fgloc.base.flight.io import camera_to_dict
+from fgloc.base.flight.types import CameraConfig
+from fgloc.base.geometry.camera import Camera, LensModel
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 _CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
@@ -143,7 +145,7 @@ class CameraCalibration:
 
 def _fit(objects: list[np.ndarray], images: list[np.ndarray], size: tuple[int, int], model: LensModel):
     """Intrinsics, distortion and per-view poses (rvecs, tvecs) of ``model`` fitted to the views."""
-    if model is LensModel.FISHEYE:
+    if model is LensModel.FISHEYE_EQUIDISTANT:
         return _fit_fisheye(objects, images, size)
     _, K, D, rvecs, tvecs = cv2.calibrateCamera(objects, images, size, None, None, criteria=_CRITERIA)
     return K, D.ravel()[:5], rvecs, tvecs
@@ -156,7 +158,7 @@ def _fit_fisheye(objects: list[np.ndarray], images: list[np.ndarray], size: tupl
     pinhole fit of the same views: near the axis the two models agree."""
     from scipy.optimize import least_squares
 
-    K0, _, rvecs, tvecs = _fit(objects, images, size, LensModel.PINHOLE)
+    K0, _, rvecs, tvecs = _fit(objects, images, size, LensModel.PINHOLE_RADTAN)
     n = len(objects)
     x0 = np.concatenate([[K0[0, 0], K0[1, 1], K0[0, 2], K0[1, 2], 0.0, 0.0, 0.0, 0.0],
                          *[np.concatenate([np.ravel(r), np.ravel(t)]) for r, t in zip(rvecs, tvecs)]])
@@ -182,14 +184,14 @@ def _fit_fisheye(objects: list[np.ndarray], images: list[np.ndarray], size: tupl
 
 
 def _project(points: np.ndarray, rvec, tvec, K, D, model: LensModel) -> np.ndarray:
-    if model is LensModel.FISHEYE:
+    if model is LensModel.FISHEYE_EQUIDISTANT:
         out, _ = cv2.fisheye.projectPoints(points.reshape(-1, 1, 3).astype(np.float64), rvec, tvec, K, D)
     else:
         out, _ = cv2.projectPoints(points, rvec, tvec, K, D)
     return out.reshape(-1, 2)
 
 
-def calibrate(detections: list[tuple[str, np.ndarray]], board: BoardSpec, size: tuple[int, int], model: LensModel = LensModel.PINHOLE,
+def calibrate(detections: list[tuple[str, np.ndarray]], board: BoardSpec, size: tuple[int, int], model: LensModel = LensModel.PINHOLE_RADTAN,
               outlier_factor: float = 3.0, floor_px: float = 0.2, min_views: int = 6) -> CameraCalibration:
     """Fit ``model`` to the views in which the board was found (module doc for the outlier rule)."""
     if len(detections) < min_views:
@@ -219,7 +221,7 @@ def calibrate(detections: list[tuple[str, np.ndarray]], board: BoardSpec, size: 
 
 
 def _view_rms_pnp(objects: np.ndarray, points: np.ndarray, K, D, model: LensModel) -> float:
-    if model is LensModel.FISHEYE:
+    if model is LensModel.FISHEYE_EQUIDISTANT:
         undistorted = cv2.fisheye.undistortPoints(points.reshape(-1, 1, 2).astype(np.float64), K, D)
         ok, rvec, tvec = cv2.solvePnP(objects, undistorted, np.eye(3), None)
     else:
@@ -229,7 +231,7 @@ def _view_rms_pnp(objects: np.ndarray, points: np.ndarray, K, D, model: LensMode
     return float(np.sqrt(np.mean(np.sum((_project(objects, rvec, tvec, K, D, model) - points) ** 2, axis=1))))
 
 
-def calibrate_source(source: Path, board: BoardSpec, model: LensModel = LensModel.PINHOLE, step: int = 1) -> CameraCalibration:
+def calibrate_source(source: Path, board: BoardSpec, model: LensModel = LensModel.PINHOLE_RADTAN, step: int = 1) -> CameraCalibration:
     """Detect the board in every image of ``source`` (folder or video) and calibrate."""
     detections, size = [], None
     for name, gray in iter_images(source, step):
@@ -248,17 +250,11 @@ def calibrate_source(source: Path, board: BoardSpec, model: LensModel = LensMode
 def camera_document(calibration: CameraCalibration, fps: float, readout: float = 0.0) -> dict:
     """camera.yaml: flight.yaml's camera section under ``camera`` (K, distortion, size, fps,
     readout, time_offset; ``model`` when fisheye) and the calibration's evidence under ``calibration``."""
-    camera = {
-        "K": np.asarray(calibration.K, float).tolist(),
-        "distortion": np.asarray(calibration.distortion, float).tolist(),
-        "width": int(calibration.width),
-        "height": int(calibration.height),
-        "fps": float(fps),
-        "readout": float(readout),
-        "time_offset": 0.0,
-    }
-    if calibration.model is not LensModel.PINHOLE:
-        camera["model"] = calibration.model.value
+    camera = camera_to_dict(CameraConfig(
+        Camera(np.asarray(calibration.K, float), np.asarray(calibration.distortion, float), int(calibration.width),
+               int(calibration.height), calibration.model),
+        fps=float(fps), readout=float(readout), time_offset=0.0,
+    ))
     board = calibration.board
     return {
         "camera": camera,

@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 from fgloc.base.errors import EstimationError, GeometryError
-from fgloc.base.geometry.camera import PinholeCamera
+from fgloc.base.geometry.camera import Camera
 from fgloc.base.geometry.conics import conic_to_ellipse
 from vision.types import FrameResult, Source
 
@@ -41,7 +41,7 @@ class OverlayStats:
     paths: tuple[Path, ...] = field(default_factory=tuple)
 
 
-def ellipse_polyline(conic: np.ndarray, camera: PinholeCamera, points: int = 72) -> np.ndarray:
+def ellipse_polyline(conic: np.ndarray, camera: Camera, points: int = 72) -> np.ndarray:
     """Raw (distorted) pixel points (points, 2) along an ellipse conic given in undistorted pixels."""
     e = conic_to_ellipse(conic)
     phi = np.linspace(0.0, 2.0 * np.pi, points, endpoint=False)
@@ -51,7 +51,7 @@ def ellipse_polyline(conic: np.ndarray, camera: PinholeCamera, points: int = 72)
     return camera.distort_pixels(np.column_stack([u, v]))
 
 
-def draw_overlay(image: np.ndarray, result: FrameResult, camera: PinholeCamera, t: float, frame: int, width: int = OVERLAY_WIDTH) -> np.ndarray:
+def draw_overlay(image: np.ndarray, result: FrameResult, camera: Camera, t: float, frame: int, width: int = OVERLAY_WIDTH) -> np.ndarray:
     """A BGR picture of one frame at ``width`` px with its regions, ellipses, ids and scores."""
     scale = width / image.shape[1]
     canvas = cv2.resize(image, (width, int(round(image.shape[0] * scale))), interpolation=cv2.INTER_AREA)
@@ -90,7 +90,7 @@ class OverlayWriter:
     the contact sheet DIR/vision_contact_sheet.jpg; both appear only when complete (written under a
     temporary name, then renamed)."""
 
-    def __init__(self, directory: Path, camera: PinholeCamera, fps: float, total_frames: int, every: int = 10):
+    def __init__(self, directory: Path, camera: Camera, fps: float, total_frames: int, every: int = 10):
         if every < 1:
             raise EstimationError(f"--overlay-every must be at least 1, got {every}")
         self.directory, self.camera, self.every = Path(directory), camera, every

@@ -8,7 +8,7 @@ from typing import Callable
 import numpy as np
 
 from fgloc.base.flight import FlightConfig
-from fgloc.base.geometry.camera import PinholeCamera
+from fgloc.base.geometry.camera import Camera
 from fgloc.base.geometry.conics import EllipseParameters, conic_to_ellipse, ellipse_to_conic
 from vision.tracking.refine import refine_ring, undistort_pixels
 from vision.types import RingDetection
@@ -57,7 +57,7 @@ class RingDetector:
     :class:`RingDetection` or None."""
 
     def __init__(self, config: FlightConfig, detector: Callable | None = None):
-        self.camera: PinholeCamera = config.camera.model
+        self.camera: Camera = config.camera.model
         self.inner_ratio = float(np.mean([m.inner_diameter / m.outer_diameter for m in config.markers]))
         self._detect = detector or _default_detector()
 

@@ -315,7 +315,8 @@ def run_import(spec_path: Path | str, out: Path | str, force: bool = False) -> I
         write_flight_files(flight, temporary)
         if "video" in media:
             _write_video(media["video"], temporary / VIDEO_FILE)
-        for name, (data, _) in zip(flight.frames.file or [], media.get("images", [])):
+        files = flight.frames.file if flight.frames is not None else None  # a spec without frames (logs only)
+        for name, (data, _) in zip(files or [], media.get("images", [])):
             atomic_write_bytes(temporary / name, data)
         load_flight(temporary)
     return dataclasses.replace(report, directory=Path(out))

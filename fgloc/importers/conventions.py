@@ -52,7 +52,7 @@ class Quantity(str, Enum):
 
 # Scale to SI of each unit a spec may name, per quantity.
 UNITS: dict[Quantity, dict[str, float]] = {
-    Quantity.ANGLE: {"rad": 1.0, "deg": np.pi / 180.0},
+    Quantity.ANGLE: {"rad": 1.0, "deg": np.pi / 180.0, "degE7": 1e-7 * np.pi / 180.0},  # degE7: PX4's and MAVLink's int32 lat/lon
     Quantity.RATE: {"rad/s": 1.0, "deg/s": np.pi / 180.0},
     Quantity.ACCELERATION: {"m/s^2": 1.0, "g": STANDARD_GRAVITY, "mg": 1e-3 * STANDARD_GRAVITY},
     Quantity.LENGTH: {"m": 1.0, "cm": 0.01, "mm": 0.001},

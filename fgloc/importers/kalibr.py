@@ -50,7 +50,7 @@ def read_camchain(path: Path | str, camera: str = "cam0", imu_body: BodyFrame = 
         "time_offset": float(cam.get("timeshift_cam_imu", 0.0)),
     }
     if distortion_model == "equidistant":
-        section["model"] = LensModel.FISHEYE.value
+        section["model"] = LensModel.FISHEYE_EQUIDISTANT.value
     document = {"camera": section}
     if "T_cam_imu" in cam:
         T = np.asarray(cam["T_cam_imu"], float)

@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from fgloc.base.geometry.camera import LensModel, PinholeCamera
+from fgloc.base.geometry.camera import LensModel, Camera
 
 
 
@@ -32,17 +32,17 @@ class TrueCamera:
     def rays(self, pixels: np.ndarray) -> np.ndarray:
         """(N, 2) raw pixels to normalized undistorted coordinates (N, 2)."""
         points = pixels.reshape(-1, 1, 2).astype(np.float64)
-        if self.model is LensModel.FISHEYE:
+        if self.model is LensModel.FISHEYE_EQUIDISTANT:
             out = cv2.fisheye.undistortPoints(points, self.K, self.distortion, criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-12))
             return out.reshape(-1, 2)
-        camera = PinholeCamera(self.K, self.distortion, self.width, self.height)
+        camera = Camera(self.K, self.distortion, self.width, self.height)
         return camera.undistort_normalized(camera.pixels_to_normalized(pixels))
 
     def project(self, points: np.ndarray) -> np.ndarray:
         """(N, 3) camera-frame points to raw pixels (N, 2)."""
         points = np.asarray(points, np.float64).reshape(-1, 1, 3)
         zero = np.zeros(3)
-        if self.model is LensModel.FISHEYE:
+        if self.model is LensModel.FISHEYE_EQUIDISTANT:
             out, _ = cv2.fisheye.projectPoints(points, zero, zero, self.K, self.distortion)
         else:
             out, _ = cv2.projectPoints(points, zero, zero, self.K, self.distortion)

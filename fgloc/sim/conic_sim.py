@@ -17,7 +17,7 @@ import numpy as np
 
 from fgloc.base.errors import GeometryError
 from fgloc.base.flight import ConicSeries, FrameIndex, Ring
-from fgloc.base.geometry.camera import PinholeCamera
+from fgloc.base.geometry.camera import Camera
 from fgloc.base.geometry.conics import fit_ellipse, is_ellipse, sampson_distances
 from fgloc.sim.world import World
 
@@ -94,24 +94,24 @@ def _symmetric_unit_conics(C: np.ndarray) -> np.ndarray:
 
 def _to_pixels(K: np.ndarray, normalized: np.ndarray) -> np.ndarray:
     """``K`` applied elementwise to (..., 2) normalized coordinates. Same as
-    :meth:`PinholeCamera.normalized_to_pixels`, without the (N, 3) @ (3, 3) product that a
+    :meth:`Camera.normalized_to_pixels`, without the (N, 3) @ (3, 3) product that a
     multi-threaded BLAS makes slow on a busy machine."""
     x, y = normalized[..., 0], normalized[..., 1]
     return np.stack([K[0, 0] * x + K[0, 1] * y + K[0, 2], K[1, 1] * y + K[1, 2]], axis=-1)
 
 
-def _distort_pixels(camera: PinholeCamera, pixels: np.ndarray) -> np.ndarray:
+def _distort_pixels(camera: Camera, pixels: np.ndarray) -> np.ndarray:
     """(N, 2) undistorted pixels to raw (distorted) pixels with the camera's distortion model."""
     return _to_pixels(camera.K, camera.distort(camera.pixels_to_normalized(pixels)))
 
 
-def _undistort_pixels(camera: PinholeCamera, pixels: np.ndarray) -> np.ndarray:
+def _undistort_pixels(camera: Camera, pixels: np.ndarray) -> np.ndarray:
     """(N, 2) raw pixels to undistorted pixels with the camera's (Newton-refined) inverse model."""
     return _to_pixels(camera.K, camera.undistort_normalized(camera.pixels_to_normalized(pixels)))
 
 
-def _project(camera: PinholeCamera, points: np.ndarray, distorted: bool) -> np.ndarray:
-    """:meth:`PinholeCamera.project` without the BLAS product (see :func:`_to_pixels`)."""
+def _project(camera: Camera, points: np.ndarray, distorted: bool) -> np.ndarray:
+    """:meth:`Camera.project` without the BLAS product (see :func:`_to_pixels`)."""
     normalized = points[:, :2] / points[:, 2:3]
     return _to_pixels(camera.K, camera.distort(normalized) if distorted else normalized)
 

@@ -808,7 +808,7 @@ class MarkerPatch:
 
 def render_marker_patch(frame: RenderedFrame, camera, marker: int, margin: float = 0.6, undistorted: bool = True) -> MarkerPatch | None:
     """Crop the region of one marker from a rendered frame (``camera``: the world's true
-    :class:`~fgloc.base.geometry.camera.PinholeCamera`): the outer ring's box grown by ``margin`` times
+    :class:`~fgloc.base.geometry.camera.Camera`): the outer ring's box grown by ``margin`` times
     its size on every side. None when the marker's outer ring is not visible in the frame."""
     outer = frame.ring(marker, Ring.OUTER)
     if outer is None:

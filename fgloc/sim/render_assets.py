@@ -16,7 +16,7 @@ import numpy as np
 from scipy import fft as sfft
 from scipy.interpolate import RectBivariateSpline
 
-from fgloc.base.geometry.camera import PinholeCamera
+from fgloc.base.geometry.camera import Camera
 
 # Standard deviation of the stored noise bank (DN around 128); frames scale it to the wanted sigma.
 NOISE_BANK_SIGMA = 32.0
@@ -147,7 +147,7 @@ class CameraMaps:
     canvas_vignetting: np.ndarray | None
 
 
-def undistorted_grid(camera: PinholeCamera, step: int = 8) -> tuple[np.ndarray, np.ndarray]:
+def undistorted_grid(camera: Camera, step: int = 8) -> tuple[np.ndarray, np.ndarray]:
     """Undistorted pixel coordinates of every raw pixel, computed exactly on a coarse grid (every
     ``step`` px) and interpolated by bicubic splines in between (the field is smooth; error well below
     1e-3 px for mild distortion). Returns float64 (H, W) arrays ``u``, ``v``."""
@@ -163,7 +163,7 @@ def undistorted_grid(camera: PinholeCamera, step: int = 8) -> tuple[np.ndarray, 
     return u, v
 
 
-def make_camera_maps(camera: PinholeCamera, scale: float, vignetting: float) -> CameraMaps:
+def make_camera_maps(camera: Camera, scale: float, vignetting: float) -> CameraMaps:
     """Remap tables from the ground canvas (undistorted space at ``scale``) to the raw image, and
     the vignetting gain ``1 - vignetting * (r / r_corner)^4`` (None when ``vignetting`` is 0)."""
     u, v = undistorted_grid(camera)

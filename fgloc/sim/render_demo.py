@@ -26,7 +26,7 @@ from fgloc.base.flight import (
     PoseSeries,
     Rope,
 )
-from fgloc.base.geometry.camera import PinholeCamera, intrinsics_from_fov
+from fgloc.base.geometry.camera import Camera, intrinsics_from_fov
 from fgloc.base.geometry.frames import GeodeticOrigin
 from fgloc.base.geometry.so3 import xyzw_to_wxyz
 from fgloc.sim.world import World
@@ -64,7 +64,7 @@ def demo_config(
     K = intrinsics_from_fov(2704, 1520, np.radians(90.0))
     return FlightConfig(
         origin=GeodeticOrigin(46.5, 6.6, 400.0),
-        camera=CameraConfig(PinholeCamera(K, np.array(distortion, float), 2704, 1520), fps=30.0, readout=readout),
+        camera=CameraConfig(Camera(K, np.array(distortion, float), 2704, 1520), fps=30.0, readout=readout),
         extrinsics=Extrinsics(R_BC_DOWN.copy(), np.array([0.0, 0.12, -0.15])),
         markers=(
             Marker(1, outer_diameter, inner_diameter, np.array([-0.28, 0.02, 0.07])),

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from fgloc.base.geometry.camera import PinholeCamera
+from fgloc.base.geometry.camera import Camera
 from fgloc.sim.world import World
 
 # Fixed-point bits of cv2.fillPoly vertex coordinates (1/256 px).
@@ -39,7 +39,7 @@ class FramePoses:
     R_CL: np.ndarray
     t_CL: np.ndarray
     A_C: np.ndarray
-    camera: PinholeCamera
+    camera: Camera
     world: World
 
     def row_times(self, rows: np.ndarray) -> np.ndarray:
@@ -99,7 +99,7 @@ def true_attach_point(world: World) -> np.ndarray:
     return np.asarray(world.config.rope.p_BA if world.p_BA is None else world.p_BA, float)
 
 
-def distortion_limit(camera: PinholeCamera) -> float:
+def distortion_limit(camera: Camera) -> float:
     """Normalized radius up to which the distortion model is trusted: a little beyond the image
     corners (the polynomial folds back further out, which would draw far-away points inside)."""
     corners = np.array([[0.0, 0.0], [camera.width - 1.0, 0.0], [0.0, camera.height - 1.0], [camera.width - 1.0, camera.height - 1.0]])

@@ -19,6 +19,7 @@ import yaml
 
 from fgloc.base.errors import SimulationError
 from fgloc.base.flight import Priors
+from fgloc.base.geometry.camera import LensModel
 from fgloc.sim.conic_sim import ConicNoiseSpec
 from fgloc.sim.dynamics import BirdSpec
 from fgloc.sim.paths import HeadingMode, PathKind, PathSpec
@@ -37,14 +38,16 @@ class MarkerSpec:
 
 @dataclass(frozen=True)
 class CameraSpec:
-    """The UAV's downward camera: image size (px), horizontal field of view (deg), OpenCV distortion
-    ``(k1, k2, p1, p2, k3)``, frame rate (Hz), rolling-shutter readout (s, first to last row),
+    """The UAV's downward camera: image size (px), horizontal field of view (deg), lens model and
+    its distortion (pinhole: OpenCV's ``(k1, k2, p1, p2, k3)``; fisheye: ``cv2.fisheye``'s
+    ``(k1, k2, k3, k4)``; the focal length follows from the HFOV through the lens), frame rate (Hz), rolling-shutter readout (s, first to last row),
     exposure time (s, sets motion blur), mounting ``R_BC`` and nominal centre ``p_BC`` (m, in B)."""
 
     width: int = 2704
     height: int = 1520
     hfov_deg: float = 90.0
-    distortion: tuple[float, float, float, float, float] = (-0.045, 0.012, 0.0002, -0.0001, 0.0)
+    distortion: tuple[float, ...] = (-0.045, 0.012, 0.0002, -0.0001, 0.0)
+    lens: LensModel = LensModel.PINHOLE_RADTAN
     fps: float = 30.0
     readout: float = 0.015
     exposure: float = 0.002
@@ -107,6 +110,19 @@ class Scenario:
     def with_duration(self, duration: float) -> "Scenario":
         """A copy with another duration (s)."""
         return replace(self, duration=float(duration))
+
+    def with_fisheye(self, distortion: tuple[float, float, float, float], focal_px: float | None = None) -> "Scenario":
+        """A copy seen through an equidistant fisheye with ``distortion`` (k1..k4) whose focal
+        length is ``focal_px`` (default: this camera's pinhole focal length, so that both see
+        alike at the image centre); the HFOV follows through the lens: ``f theta_d(hfov/2) = W/2``."""
+        from scipy.optimize import brentq
+
+        cam = self.camera
+        focal = 0.5 * cam.width / math.tan(math.radians(0.5 * cam.hfov_deg)) if focal_px is None else float(focal_px)
+        k1, k2, k3, k4 = (float(k) for k in distortion)
+        half = brentq(lambda t: t * (1 + t * t * (k1 + t * t * (k2 + t * t * (k3 + t * t * k4)))) - 0.5 * cam.width / focal, 1e-6, 0.5 * math.pi)
+        lens = replace(cam, lens=LensModel.FISHEYE_EQUIDISTANT, distortion=tuple(distortion), hfov_deg=math.degrees(2.0 * half))
+        return replace(self, camera=lens)
 
 
 def _markers(outer: float, inner: float) -> tuple[MarkerSpec, ...]:
@@ -240,6 +256,10 @@ def validate_scenario(scenario: Scenario) -> None:
         (scenario.rope_length > 0.5, "rope_length must exceed 0.5 m"),
         (scenario.path.speed > 0 and scenario.path.max_speed >= scenario.path.speed, "path.speed must be positive and <= path.max_speed"),
         (scenario.path.max_acceleration > 0, "path.max_acceleration must be positive"),
+        (
+            len(scenario.camera.distortion) == scenario.camera.lens.coefficients,
+            f"camera.distortion must have {scenario.camera.lens.coefficients} coefficients for camera.lens {scenario.camera.lens.value}",
+        ),
         (scenario.dynamics_rate >= 200.0, "dynamics_rate must be at least 200 Hz"),
         (scenario.camera.fps > 0 and scenario.imu.rate > 0 and scenario.ahrs.rate > 0 and scenario.gnss.rate > 0, "rates must be positive"),
         (_divides(scenario.imu.rate, scenario.dynamics_rate), "dynamics_rate must be a multiple of imu.rate"),

@@ -41,7 +41,7 @@ from fgloc.base.flight import (
     conics_frame,
     write_flight_files,
 )
-from fgloc.base.geometry.camera import PinholeCamera, intrinsics_from_fov
+from fgloc.base.geometry.camera import Camera, intrinsics_from_fov
 from fgloc.base.geometry.frames import GeodeticOrigin
 from fgloc.base.geometry.so3 import matrix_to_quaternion
 from fgloc.sim.conic_sim import simulate_conics
@@ -145,7 +145,7 @@ def _wind_series(scenario: Scenario, rng: np.random.Generator, t0: float, t1: fl
 def build_config(scenario: Scenario, seed: int, perfect: bool, hidden: HiddenErrors) -> FlightConfig:
     """flight.yaml content: nominal values only (what a survey engineer would write down)."""
     cam = scenario.camera
-    K = intrinsics_from_fov(cam.width, cam.height, math.radians(cam.hfov_deg))
+    K = intrinsics_from_fov(cam.width, cam.height, math.radians(cam.hfov_deg), cam.lens, np.asarray(cam.distortion, float))
     imu, ahrs, gnss = scenario.imu, scenario.ahrs, scenario.gnss
     markers = tuple(
         Marker(m.id, m.outer_d, m.inner_d, np.asarray(m.t_LF, float) + hidden.marker_offsets[m.id]) for m in scenario.markers
@@ -168,7 +168,7 @@ def build_config(scenario: Scenario, seed: int, perfect: bool, hidden: HiddenErr
     return FlightConfig(
         origin=GeodeticOrigin(*scenario.origin),
         camera=CameraConfig(
-            PinholeCamera(K, np.asarray(cam.distortion, float), cam.width, cam.height),
+            Camera(K, np.asarray(cam.distortion, float), cam.width, cam.height, cam.lens),
             fps=cam.fps,
             readout=cam.readout,
             time_offset=0.0,

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from fgloc.base.errors import GeometryError
-from fgloc.base.geometry.camera import PinholeCamera
+from fgloc.base.geometry.camera import Camera
 from fgloc.base.geometry.conics import EllipseParameters, conic_to_ellipse, fit_ellipse, normalize_conic, normalize_conics, sampson_distances, translate_conic
 from vision.ellipse.arcs import link_arcs
 from vision.ellipse.clustering import cluster_candidates
@@ -110,7 +110,7 @@ def _ring_filter(results: list[DetectedEllipse], config: DetectorConfig) -> list
     return [e for e in results if (e.score >= config.min_support_unpaired or id(e) in paired) and not surround(e)]
 
 
-def _output(refined: RefinedEllipse, polarity: Polarity, score: float, dx: int, dy: int, camera: PinholeCamera | None) -> DetectedEllipse | None:
+def _output(refined: RefinedEllipse, polarity: Polarity, score: float, dx: int, dy: int, camera: Camera | None) -> DetectedEllipse | None:
     """Express a refined ellipse in full-image pixel coordinates, undistorting its edge points and
     refitting when a camera is given."""
     if camera is None:
@@ -139,7 +139,7 @@ def _output(refined: RefinedEllipse, polarity: Polarity, score: float, dx: int, 
     )
 
 
-def _outputs(accepted: list[tuple[float, RefinedEllipse, Polarity]], dx: int, dy: int, camera: PinholeCamera | None) -> list[DetectedEllipse | None]:
+def _outputs(accepted: list[tuple[float, RefinedEllipse, Polarity]], dx: int, dy: int, camera: Camera | None) -> list[DetectedEllipse | None]:
     """:func:`_output` of every accepted ellipse. Without a camera all at once (the translated
     conics, their parameters and residuals as stacked arrays: the same values to rounding, a
     fraction of the time for the hundreds of ellipses of a whole image); with one, each refitted."""
@@ -181,7 +181,7 @@ def _outputs(accepted: list[tuple[float, RefinedEllipse, Polarity]], dx: int, dy
 def detect_ellipses(
     image: np.ndarray,
     roi: tuple[int, int, int, int] | None = None,
-    camera: PinholeCamera | None = None,
+    camera: Camera | None = None,
     config: DetectorConfig = DetectorConfig(),
 ) -> list[DetectedEllipse]:
     """Detect ellipses (e.g. ring-marker edges) in a grayscale or BGR image, optionally inside

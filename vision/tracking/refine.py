@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from fgloc.base.errors import GeometryError
-from fgloc.base.geometry.camera import PinholeCamera
+from fgloc.base.geometry.camera import Camera, LensModel
 from fgloc.base.geometry.conics import conic_to_ellipse, fit_ellipse, normalize_conic, sampson_distances
 
 
@@ -61,12 +61,14 @@ class RefinedRing:
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-14)
 
 
-def undistort_pixels(camera: PinholeCamera, pixels: np.ndarray) -> np.ndarray:
+def undistort_pixels(camera: Camera, pixels: np.ndarray) -> np.ndarray:
     """Raw (distorted) pixels (N, 2) to undistorted pixels of ``camera.K``: OpenCV's iterative
-    undistortion run to convergence (same model and result as
-    :meth:`PinholeCamera.undistort_pixels` to ~1e-12 px, about 8x faster on edge-point sets)."""
+    undistortion (``cv2.fisheye``'s for a fisheye) run to convergence (same model and result as
+    :meth:`Camera.undistort_pixels` to ~1e-12 px, about 8x faster on edge-point sets)."""
     points = np.ascontiguousarray(np.asarray(pixels, float).reshape(-1, 1, 2))
     distortion = np.asarray(camera.distortion, float)
+    if camera.lens is LensModel.FISHEYE_EQUIDISTANT:
+        return cv2.fisheye.undistortPoints(points, camera.K, distortion, None, camera.K, _UNDISTORT_CRITERIA).reshape(-1, 2)
     return cv2.undistortPoints(points, camera.K, distortion, None, None, camera.K, _UNDISTORT_CRITERIA).reshape(-1, 2)
 
 
@@ -88,7 +90,7 @@ def refine_ring(
     conic: np.ndarray,
     shift: tuple[float, float],
     dark_inside: bool,
-    camera: PinholeCamera,
+    camera: Camera,
     config: RefineConfig = RefineConfig(),
 ) -> RefinedRing | None:
     """Re-measure one ring edge in a grey full-resolution raw ``image``.

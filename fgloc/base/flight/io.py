@@ -77,7 +77,7 @@ from fgloc.base.flight.validation import (
     yaml_number,
     yaml_vector,
 )
-from fgloc.base.geometry.camera import PinholeCamera
+from fgloc.base.geometry.camera import Camera, LensModel
 from fgloc.base.geometry.frames import GeodeticOrigin
 
 
@@ -214,8 +214,12 @@ def conics_frame(conics: ConicSeries) -> pd.DataFrame:
 
 
 def camera_to_dict(camera: CameraConfig) -> dict[str, Any]:
-    """flight.yaml's ``camera`` section (also the whole of a ``camera.yaml`` from calibration)."""
-    return {
+    """flight.yaml's ``camera`` section (also the whole of a ``camera.yaml`` from calibration).
+    ``model`` is written only for a fisheye, so pinhole files stay as older readers expect them."""
+    section: dict[str, Any] = {}
+    if camera.model.lens is not LensModel.PINHOLE_RADTAN:
+        section["model"] = camera.model.lens.value
+    section.update({
         "K": np.asarray(camera.model.K).tolist(),
         "distortion": np.asarray(camera.model.distortion).tolist(),
         "width": int(camera.model.width),
@@ -223,27 +227,32 @@ def camera_to_dict(camera: CameraConfig) -> dict[str, Any]:
         "fps": float(camera.fps),
         "readout": float(camera.readout),
         "time_offset": float(camera.time_offset),
-    }
+    })
+    return section
 
 
 def camera_from_dict(cam: Any, file: str = FLIGHT_YAML) -> CameraConfig:
-    """Validate and convert flight.yaml's ``camera`` section (or a ``camera.yaml``)."""
-    model = cam.get("model", "pinhole") if isinstance(cam, dict) else "pinhole"
-    if model != "pinhole":
+    """Validate and convert flight.yaml's ``camera`` section (or a ``camera.yaml``). ``model``
+    absent means the pinhole model, so files written before it existed keep their meaning."""
+    name = cam.get("model", LensModel.PINHOLE_RADTAN.value) if isinstance(cam, dict) else LensModel.PINHOLE_RADTAN.value
+    try:
+        lens = LensModel(name)
+    except ValueError:
         raise FlightFormatError(
-            f"camera model {model!r}: the flight format has the pinhole model (k1, k2, p1, p2, k3) only so far "
-            "(a fisheye calibration cannot be used by vision and the estimators yet)", file=file, column="camera.model"
-        )
+            f"camera model {name!r} is not one of {[m.value for m in LensModel]} "
+            "(pinhole: OpenCV k1, k2, p1, p2, k3; fisheye: cv2.fisheye / Kalibr equidistant k1..k4)",
+            file=file, column="camera.model",
+        ) from None
     K = yaml_vector(yaml_field(cam, "K", "camera", file), 9, "camera.K", file).reshape(3, 3)
     if K[0, 0] <= 0.0 or K[1, 1] <= 0.0 or np.any(K[1:, 0] != 0.0) or K[2, 1] != 0.0 or K[2, 2] != 1.0:
         raise FlightFormatError(
             "K must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0 (pixels)", file=file, column="camera.K"
         )
-    distortion = yaml_vector(cam.get("distortion", [0, 0, 0, 0, 0]), 5, "camera.distortion", file)
+    distortion = yaml_vector(cam.get("distortion", [0.0] * lens.coefficients), lens.coefficients, "camera.distortion", file).reshape(-1)
     width = yaml_integer(cam, "width", "camera", file, 16, 100000)
     height = yaml_integer(cam, "height", "camera", file, 16, 100000)
     return CameraConfig(
-        PinholeCamera(K, distortion, width, height),
+        Camera(K, distortion, width, height, lens),
         fps=yaml_number(cam, "fps", "camera", file, 0.1, 10000),
         readout=yaml_number(cam, "readout", "camera", file, 0.0, 1.0, default=0.0),
         time_offset=yaml_number(cam, "time_offset", "camera", file, -100.0, 100.0, default=0.0),

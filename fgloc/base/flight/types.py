@@ -16,7 +16,7 @@ from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import Rotation, RotationSpline, Slerp
 
 from fgloc.base.gauss_markov import correlated_sample_factor
-from fgloc.base.geometry.camera import PinholeCamera
+from fgloc.base.geometry.camera import Camera
 from fgloc.base.geometry.frames import GeodeticOrigin
 from fgloc.base.geometry.interpolation import hermite_positions, hermite_rotations
 from fgloc.base.geometry.so3 import wxyz_to_xyzw, xyzw_to_wxyz
@@ -69,11 +69,11 @@ class Marker:
 
 @dataclass(frozen=True)
 class CameraConfig:
-    """The UAV camera: pinhole model with distortion, frame rate (Hz), rolling-shutter readout time
+    """The UAV camera: intrinsics and lens model with its distortion, frame rate (Hz), rolling-shutter readout time
     (s, first to last row) and the calibrated time offset (s) already applied to frame times
     (``t_common = t_camera + time_offset``)."""
 
-    model: PinholeCamera
+    model: Camera
     fps: float = 30.0
     readout: float = 0.0
     time_offset: float = 0.0

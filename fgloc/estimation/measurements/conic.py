@@ -46,9 +46,12 @@ def covariance(graph, obs) -> np.ndarray:
     covariance is scaled up to bring it to the quantile. Left as it is, such a factor sits at a
     chi-square of hundreds at the optimum and Gauss-Newton's missing second-order term makes the
     batch converge linearly (see factors.conic)."""
-    covariance = np.diag(point_sigmas(obs.rings, graph.edge_noise_px) ** 2)
+    # The lens stretches raw-image edge noise into undistorted pixels (fixes.edge_noise_scale: s^1.5
+    # for the points' noise and density, s for a radial bias).
+    scale = obs.noise_scale
+    covariance = np.diag((scale * point_sigmas(obs.rings, graph.edge_noise_px)) ** 2)
     if graph.edge_bias_px > 0.0:
-        covariance = covariance + ring_bias_covariance(obs.rings, graph.edge_bias_px)
+        covariance = covariance + ring_bias_covariance(obs.rings, graph.edge_bias_px * scale ** (2.0 / 3.0))
     if obs.view is None:
         return covariance
     residual, J = sampson_residuals(obs.view[0], obs.view[1], obs.rings, graph.flight.config.camera.model.K)

@@ -24,7 +24,7 @@ Per frame and marker (paper section III-B-1):
    below ``options.ring_gate``). Otherwise (a partial arc or a bad fit on one ring; nothing in the
    conic says which) by default the midpoint with the covariance widened by the disagreement
    (``RingConflict.UNION``; ``OUTER`` keeps the outer ring, ``DROP`` drops the fix).
-4. Rolling shutter: the conic's centre row ``v`` is exposed at ``t + readout (v / (height-1) - 0.5)``.
+4. Rolling shutter: the conic's centre's raw (distorted) row ``v`` is exposed at ``t + readout (v / (height-1) - 0.5)``.
 
 Measurement covariance (first-order propagation of edge-point noise through the pose formula):
 the ellipse is parametrised by ``theta = (c_u, c_v, A11, A12, A22)`` with
@@ -50,6 +50,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from fgloc.base.flight import Flight, FlightConfig, Ring
+from fgloc.base.geometry.camera import Camera
 from fgloc.base.geometry.conics import (
     circle_centre_given_normal,
     circle_poses_batch,
@@ -245,12 +246,27 @@ def fiducial_to_global(R_CG: np.ndarray, t_CB: np.ndarray, p_B: np.ndarray, posi
     return p_B + np.einsum("...ji,...j->...i", R_CG, y)
 
 
-def _ring_geometry(conics: np.ndarray, radii: np.ndarray, K: np.ndarray, spacing_px: float):
-    """Poses, unit-noise position covariances and centre rows of (N,3,3) pixel conics."""
+def edge_noise_scale(camera: Camera, centers_px: np.ndarray) -> np.ndarray:
+    """Factor (N,) by which the lens stretches the edge-point noise of conics centred at (N, 2)
+    undistorted pixels: undistortion magnifies the image locally by ``s = det(J)^-1/2`` (``J`` the
+    distortion's Jacobian; a fisheye's periphery, s ~ 1.6 at 45 deg), so raw edge points spaced
+    ``spacing`` with noise ``sigma`` become points spaced ``s spacing`` with noise ``s sigma``:
+    the fit's information drops by ``s^3`` and its standard deviations grow by ``s^1.5``. The
+    isotropic ``s`` is the geometric mean of the radial and tangential stretch."""
+    normalized = camera.pixels_to_normalized(np.nan_to_num(np.atleast_2d(centers_px)))
+    det = np.linalg.det(camera.distortion_jacobian(normalized))
+    return np.where(det > 1e-9, np.maximum(det, 1e-9) ** -0.75, 1.0)
+
+
+def _ring_geometry(conics: np.ndarray, radii: np.ndarray, camera: Camera, spacing_px: float):
+    """Poses, unit-noise position covariances and centre rows of (N,3,3) pixel conics; the unit is
+    one raw-image pixel of edge noise (:func:`edge_noise_scale`)."""
+    K = camera.K
     theta = conic_to_theta(conics)
     Q = K.T @ conics @ K
     centers, normals = circle_poses_batch(Q, radii)
     info = ellipse_information(np.nan_to_num(theta, nan=1.0), spacing_px)
+    info = info / edge_noise_scale(camera, theta[:, :2])[:, None, None] ** 2
     # Relative steps: pixels for the centre, a small fraction of A for its entries.
     step = np.column_stack([np.full(len(theta), 1e-3), np.full(len(theta), 1e-3),
                             np.repeat(1e-4 * np.abs(theta[:, [2, 4]]).max(axis=1, keepdims=True), 3, axis=1)])
@@ -385,7 +401,7 @@ def _observations(flight: Flight, options: MeasurementOptions) -> _Observations 
     radii = np.array([radius_of[(int(m), str(r))] for m, r in zip(conics.marker, conics.ring)])
     matrices = conics.matrices()
     matrices = matrices / np.linalg.norm(matrices, axis=(1, 2), keepdims=True)
-    centers, normals, cov, theta, cov_theta = _ring_geometry(matrices, radii, config.camera.model.K, options.edge_spacing_px)
+    centers, normals, cov, theta, cov_theta = _ring_geometry(matrices, radii, config.camera.model, options.edge_spacing_px)
     good = np.all(np.isfinite(centers.reshape(len(centers), -1)), axis=1) & np.all(np.isfinite(theta), axis=1)
     idx = np.flatnonzero(good)
     if len(idx) == 0:
@@ -409,7 +425,8 @@ def _observations(flight: Flight, options: MeasurementOptions) -> _Observations 
     out_cov_theta = np.zeros((G, 2, 5, 5))
     out_cov_theta[group, ring] = cov_theta[idx]
     present[group, ring] = True
-    rows[group, ring] = theta[idx, 1]
+    # Rolling shutter runs over raw image rows: each centre distorted back into the raw image.
+    rows[group, ring] = config.camera.model.distort_pixels(theta[idx, :2])[:, 1]
     t[group] = conics.t[idx]
     row = np.where(present[:, 0], rows[:, 0], rows[:, 1])
     order = np.lexsort((unique[:, 1], t))

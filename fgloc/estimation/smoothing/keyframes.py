@@ -20,6 +20,7 @@ from fgloc.base.flight import Flight, Ring
 from fgloc.base.geometry import so3
 from fgloc.base.geometry.conics import conic_to_ellipse
 from fgloc.estimation.measurements import DEFAULT_EDGE_NOISE_PX, FiducialFix, attach_point, calibrate_edge_noise, fiducial_fixes
+from fgloc.estimation.measurements.fixes import edge_noise_scale
 from fgloc.estimation.smoothing.noise import vision_noise_floor
 from fgloc.estimation.smoothing.options import SmootherOptions, VisionFactor
 
@@ -43,6 +44,7 @@ class ConicObservation:
     exposure: Exposure
     rings: list[RingObservation]
     view: tuple[np.ndarray, np.ndarray] | None = None  # the frame's fix (centre, normal) in C, if any
+    noise_scale: float = 1.0  # the lens's stretch of edge noise at the rings (measurements.fixes.edge_noise_scale)
 
 
 @dataclass
@@ -187,25 +189,28 @@ def _attach_conics(flight: Flight, keyframes: list[Keyframe], nearest, options: 
         for i in rows:
             try:
                 points = sample_measured_ellipse(matrices[i], options.conic_points)
-                center_row = conic_to_ellipse(matrices[i]).center[1]
+                # Rolling shutter runs over raw image rows: the centre distorted back into the image.
+                center = conic_to_ellipse(matrices[i]).center
             except GeometryError:
                 continue  # not an ellipse: nothing to compare with
-            rings.append((RingObservation(config.marker(marker).radius(Ring(conics.ring[i])), points), center_row))
+            center_row = float(config.camera.model.distort_pixels(center)[0, 1])
+            rings.append((RingObservation(config.marker(marker).radius(Ring(conics.ring[i])), points), center_row, center))
             rows_used.append(i)
         if rings:
             # The outer ring (larger) sets the exposure row when present.
             outer = [r for r, i in zip(rings, rows_used) if conics.ring[i] == Ring.OUTER.value]
-            row = (outer or rings)[0][1]
+            row, center = (outer or rings)[0][1:]
             t_frame = float(conics.t[rows_used[0]])
             fix = fixes_by_view.get((frame, marker))
             view = None if fix is None else (fix.position_C, fix.normal_C)
-            entries.append((t_frame, t_frame + readout * (row / (height - 1) - 0.5), marker, [r for r, _ in rings], view))
+            scale = float(edge_noise_scale(config.camera.model, np.asarray(center)[None])[0])
+            entries.append((t_frame, t_frame + readout * (row / (height - 1) - 0.5), marker, [r[0] for r in rings], view, scale))
     if not entries:
         return
     owner = nearest(np.array([e[0] for e in entries]))
     for i, exposure in enumerate(exposures(flight, np.array([e[1] for e in entries]), keyframes, owner)):
         if exposure is not None:
-            keyframes[owner[i]].conics.append(ConicObservation(entries[i][2], exposure, entries[i][3], entries[i][4]))
+            keyframes[owner[i]].conics.append(ConicObservation(entries[i][2], exposure, entries[i][3], entries[i][4], entries[i][5]))
 
 
 def delay_rotation(keyframe: Keyframe, delay: float) -> np.ndarray:
