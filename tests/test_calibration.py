@@ -16,7 +16,7 @@ from fgloc.app.cli import app
 from fgloc.base.errors import CalibrationError
 from fgloc.base.flight import camera_from_dict
 from fgloc.base.geometry.camera import LensModel
-from fgloc.sim.boards import BoardRenderer, Chessboard, TrueCamera, spread_poses
+from fgloc.sim.boards import BoardRenderer, Chessboard, CircleGrid, TrueCamera, spread_poses
 from vision.calibration import parse_board
 
 W, H = 480, 270
@@ -71,6 +71,27 @@ def test_calibration_recovers_known_intrinsics_and_rejects_an_outlier_view(model
     camera = camera_from_dict(document["camera"], str(out))  # flight.yaml's camera section as it is
     np.testing.assert_allclose(camera.model.K, K)
     assert camera.model.lens is model and len(camera.model.distortion) == model.coefficients
+
+
+@pytest.mark.parametrize("model", [LensModel.PINHOLE_RADTAN, LensModel.FISHEYE_EQUIDISTANT])
+def test_circle_grid_calibration(model, tmp_path):
+    """A symmetric circle grid (cv2.findCirclesGrid) rendered by the same true cameras: the same
+    must-shows as the chessboard's, although the blobs' centroids are not the projected centres."""
+    truth = true_camera(model)
+    rng = np.random.default_rng(7)
+    renderer, board = BoardRenderer(truth), CircleGrid(7, 5, 0.04)
+    folder = tmp_path / "boards"
+    folder.mkdir()
+    for k, (R, t) in enumerate(spread_poses(truth, board, 14, rng, fill=0.45, max_tilt_deg=45.0)):
+        cv2.imwrite(str(folder / f"view_{k:02d}.png"), renderer.render(board, R, t, blur=0.8, noise=2.0, rng=rng))
+    out = tmp_path / "camera.yaml"
+    result = CliRunner().invoke(app, ["calibrate-camera", str(folder), "--board", "circles:7x5:0.04", "--model", model.value, "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    document = yaml.safe_load(out.read_text())
+    K, D = np.array(document["camera"]["K"]), np.array(document["camera"]["distortion"])
+    assert np.abs([K[0, 0] - truth.K[0, 0], K[1, 1] - truth.K[1, 1], K[0, 2] - truth.K[0, 2], K[1, 2] - truth.K[1, 2]]).max() < 0.003 * truth.K[0, 0]
+    assert projection_error(truth, K, D) < 1.0
+    assert sum(v["kept"] for v in document["calibration"]["views"]) >= 12 and 0.0 < document["calibration"]["rms_px"] < 0.3
 
 
 def test_kalibr_camchain_import(tmp_path):

@@ -15,10 +15,10 @@ import pytest
 from scipy.ndimage import map_coordinates, spline_filter
 
 from fgloc.base.flight import Flight, FrameIndex, Ring, read_conics, read_frames
-from fgloc.base.geometry.camera import Camera
+from fgloc.base.geometry.camera import Camera, LensModel
 from fgloc.base.geometry.conics import conic_to_ellipse, is_ellipse, sample_ellipse, sampson_distances
 from fgloc.sim.render import ColorMode, RenderedFrame, RingTruth, Scene, render_flight, render_frame, render_marker_patch
-from fgloc.sim.render_demo import DemoMotion, demo_frames, demo_world
+from fgloc.sim.render_demo import DemoMotion, demo_config, demo_frames, demo_world
 
 
 def ring_edge_points(image: np.ndarray, truth_conic: np.ndarray, camera: Camera | None, rays: int = 120, window: float = 3.0) -> np.ndarray:
@@ -117,6 +117,29 @@ def test_ring_edges_lie_on_truth_conics(world, frames):
             assert len(errors) > 80, (truth.marker, truth.ring)
             assert np.max(errors) < 0.5, (frame.t, truth.marker, truth.ring, np.max(errors))
             assert np.median(errors) < 0.15
+
+
+def test_fisheye_ring_edges_lie_on_truth_conics(scene):
+    """Through an equidistant fisheye (the pinhole's K, camera turned 35 deg so that the rings are
+    seen some 30 deg off axis, where the lens stretches them) the rendered edges, undistorted,
+    lie on the truth conics as closely as through the pinhole."""
+    config = demo_config()
+    pinhole = config.camera.model
+    fisheye = Camera(pinhole.K, np.array([0.05, -0.02, 0.004, -0.001]), pinhole.width, pinhole.height, LensModel.FISHEYE_EQUIDISTANT)
+    a = np.radians(35.0)
+    R_y = np.array([[np.cos(a), 0.0, np.sin(a)], [0.0, 1.0, 0.0], [-np.sin(a), 0.0, np.cos(a)]])
+    config = replace(config, camera=replace(config.camera, model=fisheye), extrinsics=replace(config.extrinsics, R_BC=config.extrinsics.R_BC @ R_y))
+    frame = render_frame(demo_world(duration=2.0, config=config), scene, 0.5)
+    assert {(r.marker, r.ring) for r in frame.rings} == {(m, ring) for m in (1, 2) for ring in Ring}
+    for truth in frame.rings:
+        centre = np.asarray(conic_to_ellipse(truth.conic).center)
+        ray = np.append(pinhole.pixels_to_normalized(centre[None])[0], 1.0)
+        assert np.degrees(np.arccos(1.0 / np.linalg.norm(ray))) > 25.0
+        errors = edge_errors(frame, truth, fisheye)
+        assert len(errors) > 80 and np.max(errors) < 0.5 and np.median(errors) < 0.15, (truth.marker, truth.ring, np.max(errors))
+        # The raw image is the fisheye's: the edges are far from where the pinhole would put them.
+        raw = ring_edge_points(frame.image, truth.conic, fisheye)
+        assert np.median(sampson_distances(truth.conic, pinhole.undistort_pixels(raw))) > 5.0
 
 
 def test_edges_follow_rolling_shutter_and_motion(scene):

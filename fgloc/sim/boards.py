@@ -1,4 +1,4 @@
-"""Rendered calibration boards: images of a planar chessboard seen by a camera whose intrinsics are
+"""Rendered calibration boards: images of a planar chessboard or circle grid seen by a camera whose intrinsics are
 known exactly (pinhole with OpenCV's radial-tangential distortion, or the equidistant fisheye model
 of ``cv2.fisheye``), with defocus blur and sensor noise; the ground truth the camera calibration is
 scored against (tests/test_calibration.py, benchmarks/bench_calibration.py).
@@ -77,6 +77,38 @@ class Chessboard:
         return np.where(inside, 0.5 - 0.45 * sx * sy, np.where(margin, 0.95, 0.45))
 
 
+@dataclass(frozen=True)
+class CircleGrid:
+    """A symmetric grid of ``columns`` x ``rows`` black discs (diameter ``diameter`` times the
+    centre spacing ``square``, m) on white, a margin of one spacing around; the discs' centres are
+    the points ``cv2.findCirclesGrid`` finds (as the blobs' centroids, which perspective shifts
+    slightly off the projected centres: part of what the calibration test measures)."""
+
+    columns: int
+    rows: int
+    square: float
+    diameter: float = 0.5
+
+    def corners(self) -> np.ndarray:
+        """(rows*columns, 3) disc centres in the board frame, row by row (OpenCV's order)."""
+        x, y = np.meshgrid(np.arange(1, self.columns + 1), np.arange(1, self.rows + 1))
+        return np.column_stack([x.ravel(), y.ravel(), np.zeros(x.size)]) * self.square
+
+    def shade(self, xy: np.ndarray, footprint: np.ndarray) -> np.ndarray:
+        """Grey level (0..1) as :meth:`Chessboard.shade`: each disc's edge a linear ramp over the
+        pixel's footprint (symmetric, so the disc keeps its size), white margin, grey beyond."""
+        q = self.square
+        x, y = xy[:, 0] / q, xy[:, 1] / q
+        i = np.clip(np.rint(x), 1, self.columns)
+        j = np.clip(np.rint(y), 1, self.rows)
+        distance = np.hypot(x - i, y - j) * q  # to the nearest disc centre (m)
+        width = np.maximum(np.hypot(footprint[:, 0], footprint[:, 1]) / np.sqrt(2.0), 1e-12)
+        coverage = np.clip(0.5 - (distance - 0.5 * self.diameter * q) / width, 0.0, 1.0)
+        inside = (xy[:, 0] >= 0) & (xy[:, 0] <= (self.columns + 1) * q) & (xy[:, 1] >= 0) & (xy[:, 1] <= (self.rows + 1) * q)
+        margin = (xy[:, 0] >= -q) & (xy[:, 0] <= (self.columns + 2) * q) & (xy[:, 1] >= -q) & (xy[:, 1] <= (self.rows + 2) * q)
+        return np.where(inside, 0.95 - 0.9 * coverage, np.where(margin, 0.95, 0.45))
+
+
 class BoardRenderer:
     """Renders views of boards by one camera; the rays of its pixel centres are computed once,
     since undoing the distortion is the costly part."""
@@ -87,7 +119,7 @@ class BoardRenderer:
         rays = camera.rays(np.column_stack([u.ravel(), v.ravel()]))
         self.rays = np.column_stack([rays, np.ones(len(rays))])
 
-    def render(self, board: Chessboard, R_CW: np.ndarray, t_CW: np.ndarray, blur: float, noise: float, rng: np.random.Generator) -> np.ndarray:
+    def render(self, board: Chessboard | CircleGrid, R_CW: np.ndarray, t_CW: np.ndarray, blur: float, noise: float, rng: np.random.Generator) -> np.ndarray:
         """8-bit grey image of the board at pose (R_CW, t_CW) (board frame W to camera C); ``blur``:
         Gaussian sigma (px), ``noise``: sigma of additive noise (grey levels)."""
         camera = self.camera
@@ -105,7 +137,7 @@ class BoardRenderer:
         return np.clip(np.round(image), 0, 255).astype(np.uint8)
 
 
-def spread_poses(camera: TrueCamera, board: Chessboard, count: int, rng: np.random.Generator, fill: float = 0.35,
+def spread_poses(camera: TrueCamera, board: Chessboard | CircleGrid, count: int, rng: np.random.Generator, fill: float = 0.35,
                  max_tilt_deg: float = 40.0) -> list[tuple[np.ndarray, np.ndarray]]:
     """``count`` board poses whose corners lie inside the image, their centres spread over a grid
     of image cells (corners to centre) and tilted up to ``max_tilt_deg`` about random axes."""
