@@ -115,6 +115,13 @@ def test_kalibr_camchain_import(tmp_path):
     np.testing.assert_allclose(p_BC, [0.0, 0.02, -0.05], atol=1e-12)
     np.testing.assert_allclose(R_BC[:, 2], [0, 0, -1], atol=1e-12)
     np.testing.assert_allclose(R_BC[:, 0], [1, 0, 0], atol=1e-12)
+    # A pinhole-equidistant camchain becomes a fisheye camera section the flight format reads.
+    chain["cam0"].update(distortion_model="equidistant", distortion_coeffs=[0.05, -0.02, 0.004, -0.001])
+    (tmp_path / "camchain.yaml").write_text(yaml.safe_dump(chain))
+    result = CliRunner().invoke(app, ["calibrate-camera", str(tmp_path / "camchain.yaml"), "--out", str(tmp_path / "fisheye.yaml")])
+    assert result.exit_code == 0, result.output
+    camera = camera_from_dict(yaml.safe_load((tmp_path / "fisheye.yaml").read_text())["camera"])
+    assert camera.model.lens is LensModel.FISHEYE_EQUIDISTANT and list(camera.model.distortion) == [0.05, -0.02, 0.004, -0.001]
 
 
 @pytest.mark.parametrize("text", ["chessboard:9x6", "board:9x6:0.03", "chessboard:9by6:0.03", "chessboard:1x6:0.03", "chessboard:9x6:-1"])

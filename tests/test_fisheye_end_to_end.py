@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from evaluation.metrics import rmse
-from fgloc.base.errors import FlightFormatError
+from fgloc.base.errors import FlightFormatError, SimulationError
 from fgloc.base.flight import load_flight
 from fgloc.base.flight.io import camera_from_dict, camera_to_dict
 from fgloc.base.geometry.camera import LensModel
@@ -18,6 +18,7 @@ from fgloc.estimation.measurements.fixes import edge_noise_scale
 from fgloc.estimation.smoothing import SmootherMethod, SmootherOptions, run_smoother
 from fgloc.estimation.ukf import FilterMethod, run_filter
 from fgloc.sim import load_scenario, simulate
+from fgloc.sim.scenarios import scenario_from_dict
 
 DURATION = 10.0
 SEED = 11
@@ -92,3 +93,12 @@ def test_rows_and_edge_noise_follow_the_lens(flights):
     raw_row = camera.distort_pixels(below)[0, 1]
     assert centre[1] < raw_row < below[0, 1] - 30.0
     assert yaml.safe_load(yaml.safe_dump(camera_to_dict(flights[LensModel.FISHEYE_EQUIDISTANT].config.camera)))["model"] == "fisheye"
+
+
+def test_scenario_files_name_the_lens():
+    scenario = scenario_from_dict({"camera": {"lens": "fisheye", "distortion": list(FISHEYE_D), "hfov_deg": 120.0}})
+    assert scenario.camera.lens is LensModel.FISHEYE_EQUIDISTANT and scenario.camera.distortion == FISHEYE_D
+    with pytest.raises(SimulationError, match="camera.distortion must have 4 coefficients for camera.lens fisheye"):
+        scenario_from_dict({"camera": {"lens": "fisheye"}})  # flight2's five pinhole coefficients
+    with pytest.raises(SimulationError, match="camera.lens"):
+        scenario_from_dict({"camera": {"lens": "omnidirectional"}})
