@@ -678,11 +678,19 @@ def fisheye() -> list[str]:
             for lens, xs in r["conics"].items() for x in xs]
     out += table(["lens", "off axis (deg)", "raw image (px)", "raw fit max (px)", "raw fit RMS (px)", "undistorted fit max (px)", "fix error (m)"], rows)
     out += ["", f"flight2, {duration:g} s, the same flight (seed: dynamics and sensors) through the pinhole camera and through the fisheye "
-            "with the same K: batch smoother and UKF RMSE E / N / U (m) and CPU time (s, user+sys, loaded machine).", ""]
-    rows = [[x["lens"], str(x["seed"]), str(x["conics"]), trio(x["batch_rmse_m"], 4), trio(x["ukf_rmse_m"], 4),
+            f"with the same K, the camera at nadir and turned {r['camera_tilt_deg']:g} deg (the bird seen off axis: median angle of the "
+            "conics' centres). Batch smoother and UKF RMSE E / N / U (m), the batch's RMSE over its RMS sigma, CPU time (s, user+sys, "
+            "loaded machine). Fixes: conic normals with the rings' edge bias calibrated, against the fixes of the exact conics: RMS "
+            "error along the camera frame's x / y / z (mm; z is the range) and mean NEES (3 if honest), with the lens's edge-noise stretch "
+            "(`edge_noise_scale`) and as it would be without it (same calibrated edge noise); the median stretch.", ""]
+    rows = [[x["lens"], x["camera"], str(x["seed"]), f(x["off_axis_deg"], 1), trio(x["batch_rmse_m"], 4),
+             trio([e / s_ for e, s_ in zip(x["batch_rmse_m"], x["batch_sigma_m"])], 2), trio(x["ukf_rmse_m"], 4),
+             trio(x["fix_rms_m"], 1, 1e3), f(x["fix_nees"], 2), f(x["fix_nees_without_stretch"], 2), f(x["stretch_median"], 3),
              f(x["batch_cpu_s"], 1), f(x["ukf_cpu_s"], 1)] for x in r["estimation"]]
-    rows += [[f"**{lens}, RMS over seeds**", "", "", trio(v["batch_rmse_m"], 4), trio(v["ukf_rmse_m"], 4), "", ""] for lens, v in r["summary"].items()]
-    out += table(["lens", "seed", "conics", "batch RMSE (m)", "UKF RMSE (m)", "batch CPU (s)", "UKF CPU (s)"], rows)
+    rows += [[f"**{lens}**", "**RMS over seeds**", "", "", trio(v["batch_rmse_m"], 4), "", trio(v["ukf_rmse_m"], 4), trio(v["fix_rms_m"], 1, 1e3),
+              f(v["fix_nees"], 2), f(v["fix_nees_without_stretch"], 2), "", "", ""] for lens, v in r["summary"].items()]
+    out += table(["lens", "camera", "seed", "off axis (deg)", "batch RMSE (m)", "batch RMSE / sigma", "UKF RMSE (m)", "fix RMS x / y / z (mm)",
+                  "fix NEES", "fix NEES without stretch", "stretch", "batch CPU (s)", "UKF CPU (s)"], rows)
     return out
 
 

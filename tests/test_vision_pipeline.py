@@ -94,3 +94,25 @@ def test_cli_vision_writes_conics(sequence, tmp_path):
 def test_cli_vision_reports_a_missing_directory_cleanly(tmp_path):
     result = CliRunner().invoke(app, ["vision", str(tmp_path / "nothing")])
     assert result.exit_code == 2 and "does not exist" in result.output
+
+
+def test_pipeline_through_a_fisheye(tmp_path):
+    """Rendered frames through an equidistant fisheye, the camera turned 30 deg so that the bird
+    is seen some 30 deg off axis: vision undistorts the edge points with the fisheye model and
+    recovers the rendered conics as through the pinhole."""
+    from dataclasses import replace
+
+    from fgloc.base.geometry.camera import LensModel
+    from fgloc.sim import load_scenario
+
+    scenario = load_scenario("flight2").with_fisheye((0.05, -0.02, 0.004, -0.001))
+    a = np.radians(30.0)
+    R_y = np.array([[np.cos(a), 0.0, np.sin(a)], [0.0, 1.0, 0.0], [-np.sin(a), 0.0, np.cos(a)]])
+    R_BC = tuple(tuple(float(v) for v in row) for row in np.asarray(scenario.camera.R_BC) @ R_y)
+    scenario = replace(scenario, camera=replace(scenario.camera, R_BC=R_BC))
+    directory = render_sequence(tmp_path / "flight", scenario=scenario, seed=11, start=4.0, count=8, duration=6.0)
+    assert read_config(directory / "flight.yaml").camera.model.lens is LensModel.FISHEYE_EQUIDISTANT
+    conics, stats = run_vision(directory, progress=lambda done, total: None)
+    rates = _rates(directory, conics, stats)
+    assert rates["judged"] >= 14 and rates["vp"] >= 0.95 and rates["wrong_conics"] == 0, rates
+    assert rates["median_center_error_px"] < 0.5, rates

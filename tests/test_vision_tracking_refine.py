@@ -70,3 +70,15 @@ def test_refine_rejects_missing_or_wrong_edges():
     image = ring_image([(64, 64)], 26.0, rng=rng)
     # A prediction far too large (another ellipse size) does not snap onto the ring.
     assert refine_ring(image, circle(64, 64, 40), (0, 0), True, CAMERA) is None
+
+
+def test_undistort_pixels_of_a_fisheye_matches_the_camera_model():
+    import numpy as np
+
+    from fgloc.base.geometry.camera import Camera, LensModel, intrinsics_from_fov
+    from vision.tracking.refine import undistort_pixels
+
+    D = np.array([0.05, -0.02, 0.004, -0.001])
+    camera = Camera(intrinsics_from_fov(2704, 1520, np.radians(120.0), LensModel.FISHEYE_EQUIDISTANT, D), D, 2704, 1520, LensModel.FISHEYE_EQUIDISTANT)
+    raw = np.random.default_rng(3).uniform([0, 0], [2703, 1519], (300, 2))
+    np.testing.assert_allclose(undistort_pixels(camera, raw), camera.undistort_pixels(raw), atol=1e-6)

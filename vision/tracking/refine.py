@@ -68,7 +68,7 @@ def undistort_pixels(camera: Camera, pixels: np.ndarray) -> np.ndarray:
     points = np.ascontiguousarray(np.asarray(pixels, float).reshape(-1, 1, 2))
     distortion = np.asarray(camera.distortion, float)
     if camera.lens is LensModel.FISHEYE_EQUIDISTANT:
-        return cv2.fisheye.undistortPoints(points, camera.K, distortion, None, camera.K, _UNDISTORT_CRITERIA).reshape(-1, 2)
+        return cv2.fisheye.undistortPoints(points, camera.K, distortion, P=camera.K, criteria=_UNDISTORT_CRITERIA).reshape(-1, 2)
     return cv2.undistortPoints(points, camera.K, distortion, None, None, camera.K, _UNDISTORT_CRITERIA).reshape(-1, 2)
 
 
