@@ -74,18 +74,21 @@ def test_calibration_recovers_known_intrinsics_and_rejects_an_outlier_view(model
 
 
 @pytest.mark.parametrize("model", [LensModel.PINHOLE_RADTAN, LensModel.FISHEYE_EQUIDISTANT])
-def test_circle_grid_calibration(model, tmp_path):
-    """A symmetric circle grid (cv2.findCirclesGrid) rendered by the same true cameras: the same
-    must-shows as the chessboard's, although the blobs' centroids are not the projected centres."""
+@pytest.mark.parametrize("text", ["circles:7x5:0.04", "rings:7x5:0.04:0.5"])
+def test_circle_and_ring_grid_calibration(model, text, tmp_path):
+    """A symmetric circle grid (cv2.findCirclesGrid) and a ring grid (fgloc's ellipse detector)
+    rendered by the same true cameras: the same must-shows as the chessboard's, although the
+    blobs' centroids and the ellipses' centres are not the projected centres."""
     truth = true_camera(model)
     rng = np.random.default_rng(7)
-    renderer, board = BoardRenderer(truth), CircleGrid(7, 5, 0.04)
+    board = CircleGrid(7, 5, 0.04, diameter=0.7, hole=0.35) if text.startswith("rings") else CircleGrid(7, 5, 0.04)
+    renderer = BoardRenderer(truth)
     folder = tmp_path / "boards"
     folder.mkdir()
     for k, (R, t) in enumerate(spread_poses(truth, board, 14, rng, fill=0.45, max_tilt_deg=45.0)):
         cv2.imwrite(str(folder / f"view_{k:02d}.png"), renderer.render(board, R, t, blur=0.8, noise=2.0, rng=rng))
     out = tmp_path / "camera.yaml"
-    result = CliRunner().invoke(app, ["calibrate-camera", str(folder), "--board", "circles:7x5:0.04", "--model", model.value, "--out", str(out)])
+    result = CliRunner().invoke(app, ["calibrate-camera", str(folder), "--board", text, "--model", model.value, "--out", str(out)])
     assert result.exit_code == 0, result.output
     document = yaml.safe_load(out.read_text())
     K, D = np.array(document["camera"]["K"]), np.array(document["camera"]["distortion"])
@@ -124,7 +127,8 @@ def test_kalibr_camchain_import(tmp_path):
     assert camera.model.lens is LensModel.FISHEYE_EQUIDISTANT and list(camera.model.distortion) == [0.05, -0.02, 0.004, -0.001]
 
 
-@pytest.mark.parametrize("text", ["chessboard:9x6", "board:9x6:0.03", "chessboard:9by6:0.03", "chessboard:1x6:0.03", "chessboard:9x6:-1"])
+@pytest.mark.parametrize("text", ["chessboard:9x6", "board:9x6:0.03", "chessboard:9by6:0.03", "chessboard:1x6:0.03", "chessboard:9x6:-1",
+                                  "chessboard:9x6:0.03:0.5", "rings:7x5:0.04:1.5", "rings:7x5:0.04:0.5:1"])
 def test_bad_board_specs_are_refused(text):
     with pytest.raises(CalibrationError, match="board"):
         parse_board(text)

@@ -24,6 +24,7 @@ from fgloc.base.errors import CalibrationError
 from fgloc.base.flight.io import camera_to_dict
 from fgloc.base.flight.types import CameraConfig
 from fgloc.base.geometry.camera import Camera, LensModel
+from vision.ellipse import DetectorConfig, Preset, detect_ellipses, pair_rings
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 _CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
@@ -33,6 +34,7 @@ class BoardKind(str, Enum):
     CHESSBOARD = "chessboard"  # inner corners per row x per column, square size
     CIRCLES = "circles"  # symmetric circle grid, centre spacing
     ACIRCLES = "acircles"  # OpenCV's asymmetric circle grid, spacing of the diagonal pitch
+    RINGS = "rings"  # symmetric grid of rings (black annuli), centre spacing; found by fgloc's ellipse detector
 
 
 @dataclass(frozen=True)
@@ -41,6 +43,7 @@ class BoardSpec:
     columns: int
     rows: int
     spacing: float  # m
+    ratio: float = 0.5  # rings: inner / outer diameter
 
     def object_points(self) -> np.ndarray:
         """(rows*columns, 3) float32 board points in OpenCV's detection order."""
@@ -53,16 +56,24 @@ class BoardSpec:
 
 
 def parse_board(text: str) -> BoardSpec:
-    """``KIND:COLUMNSxROWS:SPACING``, e.g. ``chessboard:9x6:0.03`` (inner corners, metres)."""
+    """``KIND:COLUMNSxROWS:SPACING``, e.g. ``chessboard:9x6:0.03`` (inner corners, metres); a ring
+    grid may add its rings' inner / outer diameter ratio (``rings:7x5:0.04:0.5``, default 0.5)."""
     try:
-        kind, grid, spacing = text.split(":")
+        kind, grid, spacing, *rest = text.split(":")
         columns, rows = (int(n) for n in grid.lower().split("x"))
         board = BoardSpec(BoardKind(kind.lower()), columns, rows, float(spacing))
+        if rest:
+            if board.kind is not BoardKind.RINGS or len(rest) != 1:
+                raise ValueError
+            board = BoardSpec(board.kind, columns, rows, board.spacing, float(rest[0]))
     except ValueError:
         raise CalibrationError(f"board {text!r} is not KIND:COLUMNSxROWS:SPACING with KIND one of {[k.value for k in BoardKind]} "
-                               "(e.g. chessboard:9x6:0.03: inner corners per row x per column, square size in m)") from None
+                               "(e.g. chessboard:9x6:0.03: inner corners per row x per column, square size in m; "
+                               "rings:7x5:0.04:0.5 with the rings' inner / outer diameter ratio)") from None
     if board.columns < 2 or board.rows < 2 or not board.spacing > 0:
         raise CalibrationError(f"board {text!r}: at least 2x2 points and a positive spacing are needed")
+    if not 0.05 < board.ratio < 0.95:
+        raise CalibrationError(f"board {text!r}: the rings' inner / outer diameter ratio must lie in (0.05, 0.95)")
     return board
 
 
@@ -113,12 +124,74 @@ def detect(gray: np.ndarray, board: BoardSpec) -> np.ndarray | None:
         half = int(np.clip(spacing / 4.0, 2, 11))
         corners = cv2.cornerSubPix(gray, np.ascontiguousarray(corners, np.float32), (half, half), (-1, -1),
                                    (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-4))
+    elif board.kind is BoardKind.RINGS:
+        return _ring_grid(gray, board)
     else:
         flags = cv2.CALIB_CB_SYMMETRIC_GRID if board.kind is BoardKind.CIRCLES else cv2.CALIB_CB_ASYMMETRIC_GRID
         found, corners = cv2.findCirclesGrid(gray, size, flags=flags)
         if not found:
             return None
     return np.asarray(corners, np.float32).reshape(-1, 2)
+
+
+def _ring_grid(gray: np.ndarray, board: BoardSpec) -> np.ndarray | None:
+    """A ring grid's centres (N, 2) in object-point order, or None. Each ring is an outer and an
+    inner ellipse of fgloc's detector (vision.ellipse, paired by polarity), fitted in the raw image.
+    An ellipse's centre lies off the image of the circle's centre by an amount that grows with the
+    circle's radius squared (to first order), so the two are extrapolated to radius zero:
+    ``c = c_in - (c_out - c_in) rho^2 / (1 - rho^2)`` with ``rho`` the inner / outer ratio. On the
+    rendered boards of tests/test_calibration.py this brings the centres from 0.1-0.2 px (outer
+    ellipse) to 0.02-0.03 px RMS of the truth; the pole of the vanishing line of the two conics'
+    pencil, exact for exact conics, was 8-14 px off on the same fits (too sensitive to them)."""
+    pairs = pair_rings(detect_ellipses(gray, config=DetectorConfig.preset(Preset.GENERAL)))
+    if len(pairs) != board.columns * board.rows:
+        return None
+    outer = np.array([p.outer.center for p in pairs])
+    inner = np.array([p.inner.center for p in pairs])
+    rho2 = board.ratio**2
+    centres = inner - (outer - inner) * (rho2 / (1.0 - rho2))
+    ordered = _order_grid(centres, board.columns, board.rows)
+    return None if ordered is None else ordered.astype(np.float32)
+
+
+def _order_grid(points: np.ndarray, columns: int, rows: int) -> np.ndarray | None:
+    """``points`` (columns*rows, 2) of a symmetric grid seen from its front, ordered row by row as
+    the board's object points (OpenCV's order): the hull's four corners, taken clockwise on screen,
+    give a homography from grid indices for each of the four rotations; the rotation whose grid
+    lands on the points (each used once, within a third of a spacing) wins, ties (a square grid's
+    or a 180 deg turn's) going to the one starting nearest the image's top left."""
+    if len(points) != columns * rows:
+        return None
+    hull = cv2.convexHull(points.astype(np.float32)).reshape(-1, 2)
+    perimeter = cv2.arcLength(hull.reshape(-1, 1, 2), True)
+    quad = None
+    for fraction in np.linspace(0.01, 0.2, 40):
+        approx = cv2.approxPolyDP(hull.reshape(-1, 1, 2), fraction * perimeter, True).reshape(-1, 2)
+        if len(approx) == 4:
+            quad = approx.astype(float)
+            break
+    if quad is None:
+        return None
+    centre = quad.mean(axis=0)
+    quad = quad[np.argsort(np.arctan2(quad[:, 1] - centre[1], quad[:, 0] - centre[0]))]  # clockwise on screen (v down)
+    j, i = np.meshgrid(np.arange(columns), np.arange(rows))
+    grid = np.column_stack([j.ravel(), i.ravel()]).astype(np.float32)
+    corners = np.array([[0, 0], [columns - 1, 0], [columns - 1, rows - 1], [0, rows - 1]], np.float32)
+    best = None
+    for shift in range(4):
+        image_corners = np.roll(quad, -shift, axis=0).astype(np.float32)
+        H = cv2.getPerspectiveTransform(corners, image_corners)
+        predicted = cv2.perspectiveTransform(grid.reshape(-1, 1, 2), H).reshape(-1, 2)
+        distance = np.linalg.norm(predicted[:, None, :] - points[None, :, :], axis=2)
+        match = np.argmin(distance, axis=1)
+        spacing = np.median(np.linalg.norm(np.diff(predicted.reshape(rows, columns, 2), axis=1), axis=2))
+        error = distance[np.arange(len(grid)), match]
+        if len(set(match.tolist())) != len(grid) or error.max() > spacing / 3.0:
+            continue
+        key = (round(float(error.mean()), 3), float(np.sum(image_corners[0])))
+        if best is None or key < best[0]:
+            best = (key, points[match])
+    return None if best is None else best[1]
 
 
 @dataclass(frozen=True)
@@ -259,7 +332,7 @@ def camera_document(calibration: CameraCalibration, fps: float, readout: float =
     return {
         "camera": camera,
         "calibration": {
-            "board": f"{board.kind.value}:{board.columns}x{board.rows}:{board.spacing:g}",
+            "board": f"{board.kind.value}:{board.columns}x{board.rows}:{board.spacing:g}" + (f":{board.ratio:g}" if board.kind is BoardKind.RINGS else ""),
             "model": calibration.model.value,
             "rms_px": calibration.rms,
             "views": [{"name": v.name, "rms_px": v.rms, "kept": v.kept} for v in calibration.views],

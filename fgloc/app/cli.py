@@ -636,7 +636,7 @@ def sync_command(
 def calibrate_camera_command(
     source: Path = typer.Argument(..., help="Folder of board images, a video of the board, or a Kalibr camchain YAML."),
     out: Path = typer.Option(..., help="camera.yaml to write (flight.yaml's camera section, plus the calibration's evidence)."),
-    board: str = typer.Option("chessboard:9x6:0.03", help="KIND:COLUMNSxROWS:SPACING (chessboard inner corners, circles, acircles; m)."),
+    board: str = typer.Option("chessboard:9x6:0.03", help="KIND:COLUMNSxROWS:SPACING (chessboard inner corners, circles, acircles, rings[:INNER/OUTER]; m)."),
     model: str = typer.Option("pinhole", help="Lens model: pinhole (OpenCV k1 k2 p1 p2 k3) or fisheye (equidistant k1..k4)."),
     step: int = typer.Option(1, help="Use every STEP-th frame of a video (or image of a folder)."),
     fps: float = typer.Option(30.0, help="Frame rate written to the camera section (Hz)."),

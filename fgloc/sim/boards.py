@@ -80,14 +80,17 @@ class Chessboard:
 @dataclass(frozen=True)
 class CircleGrid:
     """A symmetric grid of ``columns`` x ``rows`` black discs (diameter ``diameter`` times the
-    centre spacing ``square``, m) on white, a margin of one spacing around; the discs' centres are
-    the points ``cv2.findCirclesGrid`` finds (as the blobs' centroids, which perspective shifts
-    slightly off the projected centres: part of what the calibration test measures)."""
+    centre spacing ``square``, m) on white, a margin of one spacing around; with ``hole`` > 0 each
+    disc has a white hole of that diameter (times ``square``): a ring grid. The centres are the
+    points ``cv2.findCirclesGrid`` finds as the blobs' centroids (which perspective shifts slightly
+    off the projected centres: part of what the calibration test measures), and the ring grid's
+    detector (vision.calibration) from its two ellipses."""
 
     columns: int
     rows: int
     square: float
     diameter: float = 0.5
+    hole: float = 0.0
 
     def corners(self) -> np.ndarray:
         """(rows*columns, 3) disc centres in the board frame, row by row (OpenCV's order)."""
@@ -104,6 +107,8 @@ class CircleGrid:
         distance = np.hypot(x - i, y - j) * q  # to the nearest disc centre (m)
         width = np.maximum(np.hypot(footprint[:, 0], footprint[:, 1]) / np.sqrt(2.0), 1e-12)
         coverage = np.clip(0.5 - (distance - 0.5 * self.diameter * q) / width, 0.0, 1.0)
+        if self.hole > 0.0:
+            coverage = coverage - np.clip(0.5 - (distance - 0.5 * self.hole * q) / width, 0.0, 1.0)
         inside = (xy[:, 0] >= 0) & (xy[:, 0] <= (self.columns + 1) * q) & (xy[:, 1] >= 0) & (xy[:, 1] <= (self.rows + 1) * q)
         margin = (xy[:, 0] >= -q) & (xy[:, 0] <= (self.columns + 2) * q) & (xy[:, 1] >= -q) & (xy[:, 1] <= (self.rows + 2) * q)
         return np.where(inside, 0.95 - 0.9 * coverage, np.where(margin, 0.95, 0.45))
