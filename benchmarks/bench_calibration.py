@@ -1,8 +1,9 @@
-"""Camera-calibration benchmark: ``vision.calibration`` on chessboards rendered by
-``fgloc.sim.boards`` with known intrinsics (pinhole and fisheye), views spread over the image,
-defocus blur and sensor noise, one outlier view (taken after a zoom change) among them.
+"""Camera-calibration benchmark: ``vision.calibration`` on boards rendered by ``fgloc.sim.boards``
+with known intrinsics (pinhole and fisheye): chessboards, circle grids (cv2.findCirclesGrid) and
+ring grids (fgloc's own ellipse detector), views spread over the image, defocus blur and sensor
+noise, one outlier view (taken after a zoom change) among them.
 
-Run: ``.venv/bin/python benchmarks/bench_calibration.py [--width 1280 --height 720 --views 18 --seeds 0-2]``.
+Run: ``.venv/bin/python benchmarks/bench_calibration.py [--width 1280 --height 720 --views 18 --seeds 0-2 --boards chessboard,circles,rings]``.
 Prints a table and writes ``benchmarks/results/calibration.json``. Must show: focal length and
 principal point within 0.3 % of the focal length, projection within 1 px of the true camera's over
 the central 80 % of the image, the outlier view rejected.
@@ -11,6 +12,7 @@ the central 80 % of the image, the outlier view rejected.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import time
 from pathlib import Path
@@ -18,12 +20,17 @@ from pathlib import Path
 import numpy as np
 
 from fgloc.base.geometry.camera import LensModel
-from fgloc.sim.boards import BoardRenderer, Chessboard, TrueCamera, spread_poses
+from fgloc.sim.boards import BoardRenderer, Chessboard, CircleGrid, TrueCamera, spread_poses
 from provenance import provenance  # noqa: E402  (benchmarks/provenance.py: commit, machine, date)
 from vision.calibration import calibrate, detect, parse_board
 
 RESULTS = Path(__file__).resolve().parent / "results" / "calibration.json"
 BLUR, NOISE = 0.8, 2.0  # px Gaussian sigma, grey levels
+BOARDS = {  # the rendered board and the --board text calibrate-camera is given
+    "chessboard": (Chessboard(9, 6, 0.03), "chessboard:9x6:0.03"),
+    "circles": (CircleGrid(7, 5, 0.04), "circles:7x5:0.04"),
+    "rings": (CircleGrid(7, 5, 0.04, diameter=0.7, hole=0.35), "rings:7x5:0.04:0.5"),
+}
 
 
 def true_camera(model: LensModel, width: int, height: int) -> TrueCamera:
@@ -53,12 +60,14 @@ def main() -> int:
     parser.add_argument("--height", type=int, default=720)
     parser.add_argument("--views", type=int, default=18)
     parser.add_argument("--seeds", default="0-2")
+    parser.add_argument("--boards", default="chessboard,circles,rings")
     args = parser.parse_args()
     first, _, last = args.seeds.partition("-")
-    board, spec = Chessboard(9, 6, 0.03), parse_board("chessboard:9x6:0.03")
     rows = []
-    print(f"{'model':>8} {'seed':>4} {'found':>5} {'kept':>4} {'outlier':>8} {'RMS px':>6} {'max |dK| % f':>12} {'proj px':>7} {'s':>5}")
-    for model in LensModel:
+    print(f"{'board':>10} {'model':>8} {'seed':>4} {'found':>5} {'kept':>4} {'outlier':>8} {'RMS px':>6} {'max |dK| % f':>12} {'proj px':>7} {'s':>5}")
+    for board_name, model in itertools.product(args.boards.split(","), LensModel):
+        board, text = BOARDS[board_name]
+        spec = parse_board(text)
         truth = true_camera(model, args.width, args.height)
         renderer = BoardRenderer(truth)
         for seed in range(int(first), int(last or first) + 1):
@@ -79,18 +88,18 @@ def main() -> int:
             f = truth.K[0, 0]
             errors = [result.K[0, 0] - truth.K[0, 0], result.K[1, 1] - truth.K[1, 1], result.K[0, 2] - truth.K[0, 2], result.K[1, 2] - truth.K[1, 2]]
             views = {v.name: v for v in result.views}
-            row = {"model": model.value, "seed": seed, "views_rendered": args.views + 1, "views_found": len(detections),
+            row = {"board": text, "model": model.value, "seed": seed, "views_rendered": args.views + 1, "views_found": len(detections),
                    "views_kept": sum(v.kept for v in result.views), "outlier_rejected": "zoomed" in views and not views["zoomed"].kept,
                    "rms_px": result.rms, "view_rms_px": [v.rms for v in result.views],
                    "error_fx_fy_cx_cy_percent_of_f": [100.0 * e / f for e in errors], "max_error_percent_of_f": 100.0 * max(map(abs, errors)) / f,
                    "projection_error_central80_px": projection_error(truth, result.K, result.distortion), "fit_wall_s": wall, "fit_cpu_s": cpu,
                    "true_K": truth.K.tolist(), "true_distortion": truth.distortion.tolist(), "K": result.K.tolist(), "distortion": list(map(float, result.distortion))}
             rows.append(row)
-            print(f"{model.value:>8} {seed:>4} {row['views_found']:>5} {row['views_kept']:>4} {str(row['outlier_rejected']):>8} {result.rms:>6.3f} "
+            print(f"{board_name:>10} {model.value:>8} {seed:>4} {row['views_found']:>5} {row['views_kept']:>4} {str(row['outlier_rejected']):>8} {result.rms:>6.3f} "
                   f"{row['max_error_percent_of_f']:>12.3f} {row['projection_error_central80_px']:>7.3f} {wall:>5.1f}")
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps({"width": args.width, "height": args.height, "views": args.views, "blur_px": BLUR, "noise_grey": NOISE,
-                                   "board": "chessboard:9x6:0.03", "rows": rows, "provenance": provenance()}, indent=2) + "\n")
+                                   "boards": [BOARDS[b][1] for b in args.boards.split(",")], "rows": rows, "provenance": provenance()}, indent=2) + "\n")
     print(f"wrote {RESULTS}")
     return 0
 

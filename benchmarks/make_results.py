@@ -644,17 +644,20 @@ def calibration() -> list[str]:
     if not (RESULTS / "calibration.json").is_file():
         return []
     r = load("calibration.json")
-    out = section("Camera calibration", f".venv/bin/python benchmarks/bench_calibration.py --width {r['width']} --height {r['height']} --views {r['views']}",
-                  {"calibration.json": r["provenance"]})
-    out += [f"`vision.calibration` on {r['board']} boards rendered by `fgloc.sim.boards` with known intrinsics ({r['width']}x{r['height']} px; "
-            f"pinhole: 90 deg, k1 = -0.25; fisheye: 118 deg equidistant), {r['views']} views spread over the image plus one taken after a "
+    boards = r.get("boards", [r.get("board")])
+    out = section("Camera calibration", f".venv/bin/python benchmarks/bench_calibration.py --width {r['width']} --height {r['height']} --views {r['views']}"
+                  f" --boards {','.join(b.split(':')[0] for b in boards)}", {"calibration.json": r["provenance"]})
+    out += [f"`vision.calibration` on boards rendered by `fgloc.sim.boards` with known intrinsics ({r['width']}x{r['height']} px; "
+            f"pinhole: 90 deg, k1 = -0.25; fisheye: 118 deg equidistant): {', '.join(f'`{b}`' for b in boards)} (chessboard corners and "
+            "circle-grid blobs by OpenCV, ring grids by fgloc's own ellipse detector), "
+            f"{r['views']} views spread over the image plus one taken after a "
             f"15 % zoom change (the outlier), Gaussian blur {r['blur_px']:g} px, noise {r['noise_grey']:g} grey levels. Intrinsics error: the "
             "largest of fx, fy, cx, cy against the truth, in % of the focal length; projection: the largest distance between the true and "
             "the calibrated camera's image of the same ray over the central 80 % of the image.", ""]
-    rows = [[x["model"], str(x["seed"]), f"{x['views_found']} / {x['views_rendered']}", str(x["views_kept"]),
+    rows = [[x.get("board", r.get("board", "")).split(":")[0], x["model"], str(x["seed"]), f"{x['views_found']} / {x['views_rendered']}", str(x["views_kept"]),
              "yes" if x["outlier_rejected"] else "**no**", f(x["rms_px"], 3), f(x["max_error_percent_of_f"], 3),
              f(x["projection_error_central80_px"], 3), f(x["fit_wall_s"], 1)] for x in r["rows"]]
-    out += table(["model", "seed", "boards found", "views kept", "outlier rejected", "RMS (px)", "max intrinsics error (% of f)",
+    out += table(["board", "model", "seed", "boards found", "views kept", "outlier rejected", "RMS (px)", "max intrinsics error (% of f)",
                   "projection error (px)", "fit wall (s)"], rows)
     return out
 
