@@ -54,7 +54,7 @@ def cpu_seconds() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def cameras() -> dict[str, Camera]:
+def lens_cameras() -> dict[str, Camera]:
     pinhole = load_scenario("flight2").camera
     fisheye = load_scenario("flight2").with_fisheye(FISHEYE_D).camera
     out = {}
@@ -64,7 +64,7 @@ def cameras() -> dict[str, Camera]:
     return out
 
 
-def ring_row(camera: Camera, angle_deg: float, depth: float) -> dict | None:
+def ring_conic_row(camera: Camera, angle_deg: float, depth: float) -> dict | None:
     """The ring ``depth`` m along a ray ``angle_deg`` off axis (towards the image's right edge)."""
     a = math.radians(angle_deg)
     ray = np.array([math.sin(a), 0.0, math.cos(a)])
@@ -100,11 +100,11 @@ def ring_row(camera: Camera, angle_deg: float, depth: float) -> dict | None:
 def conic_table() -> dict:
     out = {}
     print(f"{'lens':>8} {'depth':>5} {'angle':>5} {'size px':>13} {'raw fit max px':>14} {'rms px':>8} {'undist. fit max px':>18} {'fix err m':>9}")
-    for name, camera in cameras().items():
+    for name, camera in lens_cameras().items():
         rows = []
         for depth in DEPTHS:
             for angle in (0.0, 10.0, 20.0, 30.0, 40.0, 45.0, 50.0, 55.0):
-                row = ring_row(camera, angle, depth)
+                row = ring_conic_row(camera, angle, depth)
                 if row is None:
                     continue
                 rows.append(row)
@@ -140,7 +140,7 @@ def estimation_table(seeds: list[int], duration: float) -> list[dict]:
                 base = tilted(base)
             for name, scenario in (("pinhole", base), ("fisheye", base.with_fisheye(FISHEYE_D))):
                 simulation = simulate(scenario, seed=seed)
-                row = estimate(name, mount, seed, duration, simulation.flight)
+                row = estimate_flight(name, mount, seed, duration, simulation.flight)
                 row.update(fix_errors(simulation))
                 print(f"{'':>8} fixes: {row['fixes']}, RMS {' / '.join(f'{1e3 * v:.2f}' for v in row['fix_rms_m'])} mm, NEES {row['fix_nees']:.2f} "
                       f"(without the stretch {row['fix_nees_without_stretch']:.2f}), stretch {row['stretch_median']:.3f}")
@@ -167,7 +167,7 @@ def fix_errors(simulation) -> dict:
             "fix_nees_without_stretch": float(np.mean(nees * stretch**2)), "stretch_median": float(np.median(stretch))}
 
 
-def estimate(name: str, mount: str, seed: int, duration: float, flight) -> dict:
+def estimate_flight(name: str, mount: str, seed: int, duration: float, flight) -> dict:
     """Batch and UKF on one flight: RMSE, the batch's RMS sigma, CPU time."""
     start = cpu_seconds()
     batch = run_smoother(flight, SmootherMethod.BATCH, SmootherOptions())
