@@ -3,9 +3,9 @@ known exactly (pinhole with OpenCV's radial-tangential distortion, or the equidi
 of ``cv2.fisheye``), with defocus blur and sensor noise; the ground truth the camera calibration is
 scored against (tests/test_calibration.py, benchmarks/bench_calibration.py).
 
-Each pixel is traced backwards: its ray (distortion undone by OpenCV's own inverse of the model)
-meets the board plane through the inverse homography (pinhole: the project's own inverse,
-fgloc.base.geometry.camera), and the board there is box filtered over the pixel's footprint (the
+Each pixel is traced backwards: its ray (distortion undone by fgloc.base.geometry.camera, whose
+models the tests check against OpenCV's) meets the board plane through the inverse homography, and
+the board there is box filtered over the pixel's footprint (the
 anti-aliasing a sensor gives, without the edge quantization of sub-pixel sampling).
 """
 
@@ -17,36 +17,35 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from fgloc.base.geometry.camera import LensModel, Camera
+from fgloc.base.geometry.camera import Camera, LensModel
 
 
 
 @dataclass(frozen=True)
 class TrueCamera:
+    """The camera the boards are seen through: lens model, ``K``, distortion, image size. Its
+    rays and projection are :class:`fgloc.base.geometry.camera.Camera`'s, while the calibration
+    fits with OpenCV's models (``cv2.calibrateCamera``, ``cv2.fisheye.projectPoints``): the two
+    implementations check each other."""
+
     model: LensModel
     K: np.ndarray
     distortion: np.ndarray
     width: int
     height: int
 
+    @property
+    def camera(self) -> Camera:
+        return Camera(np.asarray(self.K, float), np.asarray(self.distortion, float), self.width, self.height, self.model)
+
     def rays(self, pixels: np.ndarray) -> np.ndarray:
         """(N, 2) raw pixels to normalized undistorted coordinates (N, 2)."""
-        points = pixels.reshape(-1, 1, 2).astype(np.float64)
-        if self.model is LensModel.FISHEYE_EQUIDISTANT:
-            out = cv2.fisheye.undistortPoints(points, self.K, self.distortion, criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-12))
-            return out.reshape(-1, 2)
-        camera = Camera(self.K, self.distortion, self.width, self.height)
-        return camera.undistort_normalized(camera.pixels_to_normalized(pixels))
+        camera = self.camera
+        return camera.undistort_normalized(camera.pixels_to_normalized(np.asarray(pixels, float).reshape(-1, 2)))
 
     def project(self, points: np.ndarray) -> np.ndarray:
         """(N, 3) camera-frame points to raw pixels (N, 2)."""
-        points = np.asarray(points, np.float64).reshape(-1, 1, 3)
-        zero = np.zeros(3)
-        if self.model is LensModel.FISHEYE_EQUIDISTANT:
-            out, _ = cv2.fisheye.projectPoints(points, zero, zero, self.K, self.distortion)
-        else:
-            out, _ = cv2.projectPoints(points, zero, zero, self.K, self.distortion)
-        return out.reshape(-1, 2)
+        return self.camera.project(np.asarray(points, float).reshape(-1, 3))
 
 
 @dataclass(frozen=True)
