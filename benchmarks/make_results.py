@@ -646,18 +646,56 @@ def calibration() -> list[str]:
     if not (RESULTS / "calibration.json").is_file():
         return []
     r = load("calibration.json")
-    out = section("Camera calibration", f".venv/bin/python benchmarks/bench_calibration.py --width {r['width']} --height {r['height']} --views {r['views']}",
-                  {"calibration.json": r["provenance"]})
-    out += [f"`vision.calibration` on {r['board']} boards rendered by `fgloc.sim.boards` with known intrinsics ({r['width']}x{r['height']} px; "
-            f"pinhole: 90 deg, k1 = -0.25; fisheye: 118 deg equidistant), {r['views']} views spread over the image plus one taken after a "
+    boards = r.get("boards", [r.get("board")])
+    out = section("Camera calibration", f".venv/bin/python benchmarks/bench_calibration.py --width {r['width']} --height {r['height']} --views {r['views']}"
+                  f" --boards {','.join(b.split(':')[0] for b in boards)}", {"calibration.json": r["provenance"]})
+    out += [f"`vision.calibration` on boards rendered by `fgloc.sim.boards` with known intrinsics ({r['width']}x{r['height']} px; "
+            f"pinhole: 90 deg, k1 = -0.25; fisheye: 118 deg equidistant): {', '.join(f'`{b}`' for b in boards)} (chessboard corners and "
+            "circle-grid blobs by OpenCV, ring grids by fgloc's own ellipse detector), "
+            f"{r['views']} views spread over the image plus one taken after a "
             f"15 % zoom change (the outlier), Gaussian blur {r['blur_px']:g} px, noise {r['noise_grey']:g} grey levels. Intrinsics error: the "
             "largest of fx, fy, cx, cy against the truth, in % of the focal length; projection: the largest distance between the true and "
             "the calibrated camera's image of the same ray over the central 80 % of the image.", ""]
-    rows = [[x["model"], str(x["seed"]), f"{x['views_found']} / {x['views_rendered']}", str(x["views_kept"]),
+    rows = [[x.get("board", r.get("board", "")).split(":")[0], x["model"], str(x["seed"]), f"{x['views_found']} / {x['views_rendered']}", str(x["views_kept"]),
              "yes" if x["outlier_rejected"] else "**no**", f(x["rms_px"], 3), f(x["max_error_percent_of_f"], 3),
              f(x["projection_error_central80_px"], 3), f(x["fit_wall_s"], 1)] for x in r["rows"]]
-    out += table(["model", "seed", "boards found", "views kept", "outlier rejected", "RMS (px)", "max intrinsics error (% of f)",
+    out += table(["board", "model", "seed", "boards found", "views kept", "outlier rejected", "RMS (px)", "max intrinsics error (% of f)",
                   "projection error (px)", "fit wall (s)"], rows)
+    return out
+
+
+def fisheye() -> list[str]:
+    if not (RESULTS / "fisheye.json").is_file():
+        return []
+    r = load("fisheye.json")
+    seeds = sorted({x["seed"] for x in r["estimation"]})
+    duration = r["estimation"][0]["duration_s"]
+    out = section("Fisheye", f".venv/bin/python benchmarks/bench_fisheye.py --seeds {seeds[0]}-{seeds[-1]} --duration {duration:g}",
+                  {"fisheye.json": r["provenance"]})
+    out += ["A flight2 ring (26.84 cm) 7 m along rays off the camera axis, its plane tilted 20 deg from the ray, 720 exact edge points "
+            "in the raw image. *Raw fit*: the largest and RMS Sampson distance of those points from an ellipse fitted to them in the raw "
+            "image; *undistorted fit*: the same after undistorting the points (what vision and the simulator do); *fix error*: the "
+            "circle-pose centre of the undistorted fit against the true centre. Fisheye: equidistant, k = "
+            f"{', '.join(f'{k:g}' for k in r['fisheye_distortion'])}, the pinhole's focal length; pinhole: the flight format's "
+            "mild barrel (k1 = -0.045).", ""]
+    rows = [[lens, f(x["angle_deg"], 0), f"{x['raw_size_px'][0]:.0f} x {x['raw_size_px'][1]:.0f}", f(x["raw_fit_max_px"], 4),
+             f(x["raw_fit_rms_px"], 4), f"{x['undistorted_fit_max_px']:.1e}", f"{x['fix_error_m']:.1e}"]
+            for lens, xs in r["conics"].items() for x in xs]
+    out += table(["lens", "off axis (deg)", "raw image (px)", "raw fit max (px)", "raw fit RMS (px)", "undistorted fit max (px)", "fix error (m)"], rows)
+    out += ["", f"flight2, {duration:g} s, the same flight (seed: dynamics and sensors) through the pinhole camera and through the fisheye "
+            f"with the same K, the camera at nadir and turned {r['camera_tilt_deg']:g} deg (the bird seen off axis: median angle of the "
+            "conics' centres). Batch smoother and UKF RMSE E / N / U (m), the batch's RMSE over its RMS sigma, CPU time (s, user+sys, "
+            "loaded machine). Fixes: conic normals with the rings' edge bias calibrated, against the fixes of the exact conics: RMS "
+            "error along the camera frame's x / y / z (mm; z is the range) and mean NEES (3 if honest), with the lens's edge-noise stretch "
+            "(`edge_noise_scale`) and as it would be without it (same calibrated edge noise); the median stretch.", ""]
+    rows = [[x["lens"], x["camera"], str(x["seed"]), f(x["off_axis_deg"], 1), trio(x["batch_rmse_m"], 4),
+             trio([e / s_ for e, s_ in zip(x["batch_rmse_m"], x["batch_sigma_m"])], 2), trio(x["ukf_rmse_m"], 4),
+             trio(x["fix_rms_m"], 1, 1e3), f(x["fix_nees"], 2), f(x["fix_nees_without_stretch"], 2), f(x["stretch_median"], 3),
+             f(x["batch_cpu_s"], 1), f(x["ukf_cpu_s"], 1)] for x in r["estimation"]]
+    rows += [[f"**{lens}**", "**RMS over seeds**", "", "", trio(v["batch_rmse_m"], 4), "", trio(v["ukf_rmse_m"], 4), trio(v["fix_rms_m"], 1, 1e3),
+              f(v["fix_nees"], 2), f(v["fix_nees_without_stretch"], 2), "", "", ""] for lens, v in r["summary"].items()]
+    out += table(["lens", "camera", "seed", "off axis (deg)", "batch RMSE (m)", "batch RMSE / sigma", "UKF RMSE (m)", "fix RMS x / y / z (mm)",
+                  "fix NEES", "fix NEES without stretch", "stretch", "batch CPU (s)", "UKF CPU (s)"], rows)
     return out
 
 
@@ -777,7 +815,7 @@ def render_doc() -> str:
     for part in (simulator, renderer, ukf_accuracy, ukf_bound, consistency_parameters, peer_ukfm, manifold_vs_vector,
                  manifold_vs_vector_peer, smoothers, seeds, lag_study, campaign_study, campaign_efficiency,
                  campaign_machinery, compare, ellipse, tracking,
-                 faults, clock_alignment, calibration, export, report_health, overlay, fix_consistency):
+                 faults, clock_alignment, calibration, fisheye, export, report_health, overlay, fix_consistency):
         lines += part()
     return "\n".join(lines) + "\n"
 

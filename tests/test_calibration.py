@@ -13,10 +13,10 @@ import yaml
 from typer.testing import CliRunner
 
 from fgloc.app.cli import app
-from fgloc.base.errors import CalibrationError, FlightFormatError
+from fgloc.base.errors import CalibrationError
 from fgloc.base.flight import camera_from_dict
 from fgloc.base.geometry.camera import LensModel
-from fgloc.sim.boards import BoardRenderer, Chessboard, TrueCamera, spread_poses
+from fgloc.sim.boards import BoardRenderer, Chessboard, CircleGrid, TrueCamera, spread_poses
 from vision.calibration import parse_board
 
 W, H = 480, 270
@@ -24,7 +24,7 @@ BOARD = Chessboard(9, 6, 0.03)
 
 
 def true_camera(model: LensModel) -> TrueCamera:
-    if model is LensModel.PINHOLE:
+    if model is LensModel.PINHOLE_RADTAN:
         f = 0.5 * W / np.tan(np.radians(45.0))
         return TrueCamera(model, np.array([[f, 0, W / 2 + 5.3], [0, f * 1.001, H / 2 - 3.1], [0, 0, 1]]),
                           np.array([-0.25, 0.07, 0.0004, -0.0003, -0.008]), W, H)
@@ -42,7 +42,7 @@ def projection_error(truth: TrueCamera, K: np.ndarray, D: np.ndarray) -> float:
     return float(np.linalg.norm(estimate - pixels, axis=1).max())
 
 
-@pytest.mark.parametrize("model", [LensModel.PINHOLE, LensModel.FISHEYE])
+@pytest.mark.parametrize("model", [LensModel.PINHOLE_RADTAN, LensModel.FISHEYE_EQUIDISTANT])
 def test_calibration_recovers_known_intrinsics_and_rejects_an_outlier_view(model, tmp_path):
     truth = true_camera(model)
     rng = np.random.default_rng(7)
@@ -68,12 +68,33 @@ def test_calibration_recovers_known_intrinsics_and_rejects_an_outlier_view(model
     assert not views["view_zoomed.png"]["kept"] and sum(v["kept"] for v in views.values()) >= 12
     assert 0.0 < document["calibration"]["rms_px"] < 0.3
     assert (tmp_path / "camera_coverage.png").stat().st_size > 1000
-    if model is LensModel.PINHOLE:
-        camera = camera_from_dict(document["camera"], str(out))  # flight.yaml's camera section as it is
-        np.testing.assert_allclose(camera.model.K, K)
-    else:
-        with pytest.raises(FlightFormatError, match="pinhole model .* only so far"):
-            camera_from_dict(document["camera"], str(out))
+    camera = camera_from_dict(document["camera"], str(out))  # flight.yaml's camera section as it is
+    np.testing.assert_allclose(camera.model.K, K)
+    assert camera.model.lens is model and len(camera.model.distortion) == model.coefficients
+
+
+@pytest.mark.parametrize("model", [LensModel.PINHOLE_RADTAN, LensModel.FISHEYE_EQUIDISTANT])
+@pytest.mark.parametrize("text", ["circles:7x5:0.04", "rings:7x5:0.04:0.5"])
+def test_circle_and_ring_grid_calibration(model, text, tmp_path):
+    """A symmetric circle grid (cv2.findCirclesGrid) and a ring grid (fgloc's ellipse detector)
+    rendered by the same true cameras: the same must-shows as the chessboard's, although the
+    blobs' centroids and the ellipses' centres are not the projected centres."""
+    truth = true_camera(model)
+    rng = np.random.default_rng(7)
+    board = CircleGrid(7, 5, 0.04, diameter=0.7, hole=0.35) if text.startswith("rings") else CircleGrid(7, 5, 0.04)
+    renderer = BoardRenderer(truth)
+    folder = tmp_path / "boards"
+    folder.mkdir()
+    for k, (R, t) in enumerate(spread_poses(truth, board, 14, rng, fill=0.45, max_tilt_deg=45.0)):
+        cv2.imwrite(str(folder / f"view_{k:02d}.png"), renderer.render(board, R, t, blur=0.8, noise=2.0, rng=rng))
+    out = tmp_path / "camera.yaml"
+    result = CliRunner().invoke(app, ["calibrate-camera", str(folder), "--board", text, "--model", model.value, "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    document = yaml.safe_load(out.read_text())
+    K, D = np.array(document["camera"]["K"]), np.array(document["camera"]["distortion"])
+    assert np.abs([K[0, 0] - truth.K[0, 0], K[1, 1] - truth.K[1, 1], K[0, 2] - truth.K[0, 2], K[1, 2] - truth.K[1, 2]]).max() < 0.003 * truth.K[0, 0]
+    assert projection_error(truth, K, D) < 1.0
+    assert sum(v["kept"] for v in document["calibration"]["views"]) >= 12 and 0.0 < document["calibration"]["rms_px"] < 0.3
 
 
 def test_kalibr_camchain_import(tmp_path):
@@ -97,9 +118,17 @@ def test_kalibr_camchain_import(tmp_path):
     np.testing.assert_allclose(p_BC, [0.0, 0.02, -0.05], atol=1e-12)
     np.testing.assert_allclose(R_BC[:, 2], [0, 0, -1], atol=1e-12)
     np.testing.assert_allclose(R_BC[:, 0], [1, 0, 0], atol=1e-12)
+    # A pinhole-equidistant camchain becomes a fisheye camera section the flight format reads.
+    chain["cam0"].update(distortion_model="equidistant", distortion_coeffs=[0.05, -0.02, 0.004, -0.001])
+    (tmp_path / "camchain.yaml").write_text(yaml.safe_dump(chain))
+    result = CliRunner().invoke(app, ["calibrate-camera", str(tmp_path / "camchain.yaml"), "--out", str(tmp_path / "fisheye.yaml")])
+    assert result.exit_code == 0, result.output
+    camera = camera_from_dict(yaml.safe_load((tmp_path / "fisheye.yaml").read_text())["camera"])
+    assert camera.model.lens is LensModel.FISHEYE_EQUIDISTANT and list(camera.model.distortion) == [0.05, -0.02, 0.004, -0.001]
 
 
-@pytest.mark.parametrize("text", ["chessboard:9x6", "board:9x6:0.03", "chessboard:9by6:0.03", "chessboard:1x6:0.03", "chessboard:9x6:-1"])
+@pytest.mark.parametrize("text", ["chessboard:9x6", "board:9x6:0.03", "chessboard:9by6:0.03", "chessboard:1x6:0.03", "chessboard:9x6:-1",
+                                  "chessboard:9x6:0.03:0.5", "rings:7x5:0.04:1.5", "rings:7x5:0.04:0.5:1"])
 def test_bad_board_specs_are_refused(text):
     with pytest.raises(CalibrationError, match="board"):
         parse_board(text)

@@ -21,7 +21,10 @@ import numpy as np
 
 from fgloc.base.atomic import atomic_write_bytes
 from fgloc.base.errors import CalibrationError
-from fgloc.base.geometry.camera import LensModel
+from fgloc.base.flight.io import camera_to_dict
+from fgloc.base.flight.types import CameraConfig
+from fgloc.base.geometry.camera import Camera, LensModel
+from vision.ellipse import DetectorConfig, Preset, detect_ellipses, pair_rings
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 _CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
@@ -31,6 +34,7 @@ class BoardKind(str, Enum):
     CHESSBOARD = "chessboard"  # inner corners per row x per column, square size
     CIRCLES = "circles"  # symmetric circle grid, centre spacing
     ACIRCLES = "acircles"  # OpenCV's asymmetric circle grid, spacing of the diagonal pitch
+    RINGS = "rings"  # symmetric grid of rings (black annuli), centre spacing; found by fgloc's ellipse detector
 
 
 @dataclass(frozen=True)
@@ -39,6 +43,7 @@ class BoardSpec:
     columns: int
     rows: int
     spacing: float  # m
+    ratio: float = 0.5  # rings: inner / outer diameter
 
     def object_points(self) -> np.ndarray:
         """(rows*columns, 3) float32 board points in OpenCV's detection order."""
@@ -51,16 +56,24 @@ class BoardSpec:
 
 
 def parse_board(text: str) -> BoardSpec:
-    """``KIND:COLUMNSxROWS:SPACING``, e.g. ``chessboard:9x6:0.03`` (inner corners, metres)."""
+    """``KIND:COLUMNSxROWS:SPACING``, e.g. ``chessboard:9x6:0.03`` (inner corners, metres); a ring
+    grid may add its rings' inner / outer diameter ratio (``rings:7x5:0.04:0.5``, default 0.5)."""
     try:
-        kind, grid, spacing = text.split(":")
+        kind, grid, spacing, *rest = text.split(":")
         columns, rows = (int(n) for n in grid.lower().split("x"))
         board = BoardSpec(BoardKind(kind.lower()), columns, rows, float(spacing))
+        if rest:
+            if board.kind is not BoardKind.RINGS or len(rest) != 1:
+                raise ValueError
+            board = BoardSpec(board.kind, columns, rows, board.spacing, float(rest[0]))
     except ValueError:
         raise CalibrationError(f"board {text!r} is not KIND:COLUMNSxROWS:SPACING with KIND one of {[k.value for k in BoardKind]} "
-                               "(e.g. chessboard:9x6:0.03: inner corners per row x per column, square size in m)") from None
+                               "(e.g. chessboard:9x6:0.03: inner corners per row x per column, square size in m; "
+                               "rings:7x5:0.04:0.5 with the rings' inner / outer diameter ratio)") from None
     if board.columns < 2 or board.rows < 2 or not board.spacing > 0:
         raise CalibrationError(f"board {text!r}: at least 2x2 points and a positive spacing are needed")
+    if not 0.05 < board.ratio < 0.95:
+        raise CalibrationError(f"board {text!r}: the rings' inner / outer diameter ratio must lie in (0.05, 0.95)")
     return board
 
 
@@ -111,12 +124,74 @@ def detect(gray: np.ndarray, board: BoardSpec) -> np.ndarray | None:
         half = int(np.clip(spacing / 4.0, 2, 11))
         corners = cv2.cornerSubPix(gray, np.ascontiguousarray(corners, np.float32), (half, half), (-1, -1),
                                    (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-4))
+    elif board.kind is BoardKind.RINGS:
+        return _ring_grid(gray, board)
     else:
         flags = cv2.CALIB_CB_SYMMETRIC_GRID if board.kind is BoardKind.CIRCLES else cv2.CALIB_CB_ASYMMETRIC_GRID
         found, corners = cv2.findCirclesGrid(gray, size, flags=flags)
         if not found:
             return None
     return np.asarray(corners, np.float32).reshape(-1, 2)
+
+
+def _ring_grid(gray: np.ndarray, board: BoardSpec) -> np.ndarray | None:
+    """A ring grid's centres (N, 2) in object-point order, or None. Each ring is an outer and an
+    inner ellipse of fgloc's detector (vision.ellipse, paired by polarity), fitted in the raw image.
+    An ellipse's centre lies off the image of the circle's centre by an amount that grows with the
+    circle's radius squared (to first order), so the two are extrapolated to radius zero:
+    ``c = c_in - (c_out - c_in) rho^2 / (1 - rho^2)`` with ``rho`` the inner / outer ratio. On the
+    rendered boards of tests/test_calibration.py this brings the centres from 0.1-0.2 px (outer
+    ellipse) to 0.02-0.03 px RMS of the truth; the pole of the vanishing line of the two conics'
+    pencil, exact for exact conics, was 8-14 px off on the same fits (too sensitive to them)."""
+    pairs = pair_rings(detect_ellipses(gray, config=DetectorConfig.preset(Preset.GENERAL)))
+    if len(pairs) != board.columns * board.rows:
+        return None
+    outer = np.array([p.outer.center for p in pairs])
+    inner = np.array([p.inner.center for p in pairs])
+    rho2 = board.ratio**2
+    centres = inner - (outer - inner) * (rho2 / (1.0 - rho2))
+    ordered = _order_grid(centres, board.columns, board.rows)
+    return None if ordered is None else ordered.astype(np.float32)
+
+
+def _order_grid(points: np.ndarray, columns: int, rows: int) -> np.ndarray | None:
+    """``points`` (columns*rows, 2) of a symmetric grid seen from its front, ordered row by row as
+    the board's object points (OpenCV's order): the hull's four corners, taken clockwise on screen,
+    give a homography from grid indices for each of the four rotations; the rotation whose grid
+    lands on the points (each used once, within a third of a spacing) wins, ties (a square grid's
+    or a 180 deg turn's) going to the one starting nearest the image's top left."""
+    if len(points) != columns * rows:
+        return None
+    hull = cv2.convexHull(points.astype(np.float32)).reshape(-1, 2)
+    perimeter = cv2.arcLength(hull.reshape(-1, 1, 2), True)
+    quad = None
+    for fraction in np.linspace(0.01, 0.2, 40):
+        approx = cv2.approxPolyDP(hull.reshape(-1, 1, 2), fraction * perimeter, True).reshape(-1, 2)
+        if len(approx) == 4:
+            quad = approx.astype(float)
+            break
+    if quad is None:
+        return None
+    centre = quad.mean(axis=0)
+    quad = quad[np.argsort(np.arctan2(quad[:, 1] - centre[1], quad[:, 0] - centre[0]))]  # clockwise on screen (v down)
+    j, i = np.meshgrid(np.arange(columns), np.arange(rows))
+    grid = np.column_stack([j.ravel(), i.ravel()]).astype(np.float32)
+    corners = np.array([[0, 0], [columns - 1, 0], [columns - 1, rows - 1], [0, rows - 1]], np.float32)
+    best = None
+    for shift in range(4):
+        image_corners = np.roll(quad, -shift, axis=0).astype(np.float32)
+        H = cv2.getPerspectiveTransform(corners, image_corners)
+        predicted = cv2.perspectiveTransform(grid.reshape(-1, 1, 2), H).reshape(-1, 2)
+        distance = np.linalg.norm(predicted[:, None, :] - points[None, :, :], axis=2)
+        match = np.argmin(distance, axis=1)
+        spacing = np.median(np.linalg.norm(np.diff(predicted.reshape(rows, columns, 2), axis=1), axis=2))
+        error = distance[np.arange(len(grid)), match]
+        if len(set(match.tolist())) != len(grid) or error.max() > spacing / 3.0:
+            continue
+        key = (round(float(error.mean()), 3), float(np.sum(image_corners[0])))
+        if best is None or key < best[0]:
+            best = (key, points[match])
+    return None if best is None else best[1]
 
 
 @dataclass(frozen=True)
@@ -143,7 +218,7 @@ class CameraCalibration:
 
 def _fit(objects: list[np.ndarray], images: list[np.ndarray], size: tuple[int, int], model: LensModel):
     """Intrinsics, distortion and per-view poses (rvecs, tvecs) of ``model`` fitted to the views."""
-    if model is LensModel.FISHEYE:
+    if model is LensModel.FISHEYE_EQUIDISTANT:
         return _fit_fisheye(objects, images, size)
     _, K, D, rvecs, tvecs = cv2.calibrateCamera(objects, images, size, None, None, criteria=_CRITERIA)
     return K, D.ravel()[:5], rvecs, tvecs
@@ -156,7 +231,7 @@ def _fit_fisheye(objects: list[np.ndarray], images: list[np.ndarray], size: tupl
     pinhole fit of the same views: near the axis the two models agree."""
     from scipy.optimize import least_squares
 
-    K0, _, rvecs, tvecs = _fit(objects, images, size, LensModel.PINHOLE)
+    K0, _, rvecs, tvecs = _fit(objects, images, size, LensModel.PINHOLE_RADTAN)
     n = len(objects)
     x0 = np.concatenate([[K0[0, 0], K0[1, 1], K0[0, 2], K0[1, 2], 0.0, 0.0, 0.0, 0.0],
                          *[np.concatenate([np.ravel(r), np.ravel(t)]) for r, t in zip(rvecs, tvecs)]])
@@ -182,14 +257,14 @@ def _fit_fisheye(objects: list[np.ndarray], images: list[np.ndarray], size: tupl
 
 
 def _project(points: np.ndarray, rvec, tvec, K, D, model: LensModel) -> np.ndarray:
-    if model is LensModel.FISHEYE:
+    if model is LensModel.FISHEYE_EQUIDISTANT:
         out, _ = cv2.fisheye.projectPoints(points.reshape(-1, 1, 3).astype(np.float64), rvec, tvec, K, D)
     else:
         out, _ = cv2.projectPoints(points, rvec, tvec, K, D)
     return out.reshape(-1, 2)
 
 
-def calibrate(detections: list[tuple[str, np.ndarray]], board: BoardSpec, size: tuple[int, int], model: LensModel = LensModel.PINHOLE,
+def calibrate(detections: list[tuple[str, np.ndarray]], board: BoardSpec, size: tuple[int, int], model: LensModel = LensModel.PINHOLE_RADTAN,
               outlier_factor: float = 3.0, floor_px: float = 0.2, min_views: int = 6) -> CameraCalibration:
     """Fit ``model`` to the views in which the board was found (module doc for the outlier rule)."""
     if len(detections) < min_views:
@@ -219,7 +294,7 @@ def calibrate(detections: list[tuple[str, np.ndarray]], board: BoardSpec, size: 
 
 
 def _view_rms_pnp(objects: np.ndarray, points: np.ndarray, K, D, model: LensModel) -> float:
-    if model is LensModel.FISHEYE:
+    if model is LensModel.FISHEYE_EQUIDISTANT:
         undistorted = cv2.fisheye.undistortPoints(points.reshape(-1, 1, 2).astype(np.float64), K, D)
         ok, rvec, tvec = cv2.solvePnP(objects, undistorted, np.eye(3), None)
     else:
@@ -229,7 +304,7 @@ def _view_rms_pnp(objects: np.ndarray, points: np.ndarray, K, D, model: LensMode
     return float(np.sqrt(np.mean(np.sum((_project(objects, rvec, tvec, K, D, model) - points) ** 2, axis=1))))
 
 
-def calibrate_source(source: Path, board: BoardSpec, model: LensModel = LensModel.PINHOLE, step: int = 1) -> CameraCalibration:
+def calibrate_source(source: Path, board: BoardSpec, model: LensModel = LensModel.PINHOLE_RADTAN, step: int = 1) -> CameraCalibration:
     """Detect the board in every image of ``source`` (folder or video) and calibrate."""
     detections, size = [], None
     for name, gray in iter_images(source, step):
@@ -248,22 +323,16 @@ def calibrate_source(source: Path, board: BoardSpec, model: LensModel = LensMode
 def camera_document(calibration: CameraCalibration, fps: float, readout: float = 0.0) -> dict:
     """camera.yaml: flight.yaml's camera section under ``camera`` (K, distortion, size, fps,
     readout, time_offset; ``model`` when fisheye) and the calibration's evidence under ``calibration``."""
-    camera = {
-        "K": np.asarray(calibration.K, float).tolist(),
-        "distortion": np.asarray(calibration.distortion, float).tolist(),
-        "width": int(calibration.width),
-        "height": int(calibration.height),
-        "fps": float(fps),
-        "readout": float(readout),
-        "time_offset": 0.0,
-    }
-    if calibration.model is not LensModel.PINHOLE:
-        camera["model"] = calibration.model.value
+    camera = camera_to_dict(CameraConfig(
+        Camera(np.asarray(calibration.K, float), np.asarray(calibration.distortion, float), int(calibration.width),
+               int(calibration.height), calibration.model),
+        fps=float(fps), readout=float(readout), time_offset=0.0,
+    ))
     board = calibration.board
     return {
         "camera": camera,
         "calibration": {
-            "board": f"{board.kind.value}:{board.columns}x{board.rows}:{board.spacing:g}",
+            "board": f"{board.kind.value}:{board.columns}x{board.rows}:{board.spacing:g}" + (f":{board.ratio:g}" if board.kind is BoardKind.RINGS else ""),
             "model": calibration.model.value,
             "rms_px": calibration.rms,
             "views": [{"name": v.name, "rms_px": v.rms, "kept": v.kept} for v in calibration.views],
