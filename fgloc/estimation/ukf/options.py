@@ -39,11 +39,11 @@ class FilterOptions:
     ``initial_attitude_sigma`` [rad] per axis (about G's axes) when set; ``initial_attitude_error``
     [rad] is a rotation vector about G's axes applied to that sample (an experiment knob: start the
     filter from a known wrong attitude, e.g. an AHRS not yet aligned; zero in normal use).
-    Measurement noise of a fix: its vision covariance, plus the white noise its covariance misses
-    (``vision_floor``, one-sigma in m per camera axis: UAV solution jitter, pose-model error),
-    measured from the flight as the smoothers measure it
-    (:func:`fgloc.estimation.measurements.floor.vision_noise_floor`) when None, so that filter and
-    smoothers weigh a fix alike; plus (``master_in_measurements``) the
+    Measurement noise of a fix: its vision covariance, plus ``vision_floor`` (one-sigma in m per
+    camera axis of white noise the covariance misses; None measures it from the flight as the
+    smoothers do, :func:`fgloc.estimation.measurements.floor.vision_noise_floor`; off by default,
+    since on the excited flight it made the rope length's errors larger, not its sigma honest:
+    CHANGELOG, sixth session), plus (``master_in_measurements``) the
     master pose uncertainty it is transformed with (position sigma and attitude sigmas times the
     lever), plus the residual camera time-sync uncertainty ``time_sync_sigma`` [s] times the rate of
     change of the fix (UAV rotation and bird-UAV relative velocity).
@@ -94,7 +94,7 @@ class FilterOptions:
     initial_dt_sigma: float | None = None
     initial_tf_sigma: float | None = None
     time_sync_sigma: float = 0.005
-    vision_floor: tuple[float, float, float] | None = None
+    vision_floor: tuple[float, float, float] | None = (0.0, 0.0, 0.0)
     master_in_measurements: bool = True
     exact_fix_times: bool = False
     gate_probability: float | None = 0.9999
