@@ -3,7 +3,8 @@
 A :class:`Scenario` fixes everything about a simulated flight except the random draws (seeded).
 Built-ins follow the paper's section IV: ``flight1`` (112 s survey lawnmower, 21.96/9 cm markers),
 ``flight2`` (180 s, more complex path, 26.84/11 cm markers) and ``flight3`` (103 s, agile: up to
-10 m/s and about 25 deg bank, 26.84/11 cm markers). A YAML file may start from a built-in
+10 m/s and about 25 deg bank, 26.84/11 cm markers); beyond the paper, ``survey30`` (flight2 flown
+for 30 minutes, a survey battery). A YAML file may start from a built-in
 (``base: flight2``) and override any field; the keys are documented in ``docs/scenarios.md``.
 """
 
@@ -148,6 +149,10 @@ BUILTIN: dict[str, Scenario] = {
         seed=3,
     ),
 }
+# A survey-length flight (one battery, 30 minutes): flight2's path pattern, markers and wind flown
+# ten times as long, so that its accuracy compares with flight2's and its cost measures how every
+# stage scales with the flight (benchmarks/bench_scale.py).
+BUILTIN["survey30"] = replace(BUILTIN["flight2"], name="survey30", duration=1800.0, seed=20)
 
 
 # --------------------------------------------------------------------------------------------
@@ -258,7 +263,7 @@ def validate_scenario(scenario: Scenario) -> None:
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
-    """A built-in scenario by name (``flight1``, ``flight2``, ``flight3``) or one from a YAML file."""
+    """A built-in scenario by name (``flight1``, ``flight2``, ``flight3``, ``survey30``) or one from a YAML file."""
     key = str(name_or_path)
     if key in BUILTIN:
         return BUILTIN[key]

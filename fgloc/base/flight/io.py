@@ -119,7 +119,7 @@ def read_ahrs(path: Path) -> AttitudeSeries:
 
 def read_frames(path: Path) -> FrameIndex:
     """frames.csv: frame index and time, optional image file names."""
-    frame = read_table(path, ["frame", "t"], ["file"])
+    frame = read_table(path, ["frame", "t"], ["file"], text=("file",))
     t = numeric_column(path, frame, "t")
     check_time(path, t)
     index = numeric_column(path, frame, "frame", integer=True)
@@ -133,7 +133,7 @@ def read_conics(
 ) -> ConicSeries:
     """conics.csv (or truth_conics.csv): ring conics; marker ids are checked against flight.yaml and
     frame numbers against frames.csv when given."""
-    frame = read_table(path, ["t", "frame", "marker", "ring", *CONIC_COLUMNS, "score"], ["source"])
+    frame = read_table(path, ["t", "frame", "marker", "ring", *CONIC_COLUMNS, "score"], ["source"], text=("ring", "source"))
     t = numeric_column(path, frame, "t")
     check_time(path, t, strict=False)
     frames = numeric_column(path, frame, "frame", integer=True)

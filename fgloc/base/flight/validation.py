@@ -56,12 +56,19 @@ def shown_columns(columns: list[str], limit: int = 12) -> str:
     return f"{names}{more}"
 
 
-def read_table(path: Path, required: list[str], optional: list[str] = (), keep_all: bool = False) -> pd.DataFrame:
-    """A CSV file as strings with its required columns present and at least one row; only the
-    required, optional and ``std_*`` columns unless ``keep_all``."""
+def read_table(path: Path, required: list[str], optional: list[str] = (), keep_all: bool = False,
+               text: tuple[str, ...] = ()) -> pd.DataFrame:
+    """A CSV file with its required columns present and at least one row; only the required,
+    optional and ``std_*`` columns unless ``keep_all``. The ``text`` columns are read as strings,
+    every other column as numbers where all its cells parse (float64 or int64, one compact array:
+    a 30-minute truth.csv read as Python strings took ~1 GB) and as strings otherwise, so that
+    :func:`numeric_column` can name the first cell that is not a number."""
     require_file(path)
     try:
-        frame = pd.read_csv(path, dtype=str, keep_default_na=False)
+        header = list(pd.read_csv(path, nrows=0).columns)
+        # All columns are read (a usecols selection would let ragged rows through), then selected.
+        frame = pd.read_csv(path, dtype={name: str for name in header if name.strip() in text}, keep_default_na=False, na_values=[],
+                            low_memory=False)
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as error:
         # pandas names the 1-based file line of a ragged row; the header is line 1 = row 0.
         line = re.search(r"line (\d+)", str(error))
@@ -73,7 +80,7 @@ def read_table(path: Path, required: list[str], optional: list[str] = (), keep_a
         if column not in frame.columns:
             # Row 0 is the header, where the column should have been.
             raise FlightFormatError(
-                f"required column is missing (header has {shown_columns(list(frame.columns))})", file=str(path), row=0, column=column
+                f"required column is missing (header has {shown_columns([c.strip() for c in header])})", file=str(path), row=0, column=column
             )
     if len(frame) == 0:
         raise FlightFormatError("file has no data rows", file=str(path))
@@ -84,18 +91,25 @@ def read_table(path: Path, required: list[str], optional: list[str] = (), keep_a
 
 def numeric_column(path: Path, frame: pd.DataFrame, column: str, integer: bool = False) -> np.ndarray:
     """A column as float (or int) array; the first non-numeric or non-finite cell is an error."""
-    raw = frame[column].str.strip()
-    values = pd.to_numeric(raw, errors="coerce").to_numpy(float)
+    cells = frame[column]
+    if pd.api.types.is_numeric_dtype(cells.dtype) and not pd.api.types.is_bool_dtype(cells.dtype):
+        values = cells.to_numpy(float)
+        raw = None
+    else:  # some cell did not parse as a number: find the first one, by its text
+        raw = cells.astype(str).str.strip()
+        values = pd.to_numeric(raw, errors="coerce").to_numpy(float)
     bad = ~np.isfinite(values)
     if bad.any():
         row = int(np.flatnonzero(bad)[0])
+        shown = str(values[row]) if raw is None else raw.iloc[row]
         raise FlightFormatError(
-            f"value {raw.iloc[row]!r} is not a finite number", file=str(path), row=row + 1, column=column
+            f"value {shown!r} is not a finite number", file=str(path), row=row + 1, column=column
         )
     if integer:
         if np.any(values != np.round(values)):
             row = int(np.flatnonzero(values != np.round(values))[0])
-            raise FlightFormatError(f"value {raw.iloc[row]!r} is not an integer", str(path), row + 1, column)
+            shown = repr(values[row]) if raw is None else repr(raw.iloc[row])
+            raise FlightFormatError(f"value {shown} is not an integer", str(path), row + 1, column)
         return values.astype(np.int64)
     return values
 

@@ -1,0 +1,185 @@
+"""Scale benchmark: CPU time and peak memory of every stage against the flight's length.
+
+    .venv/bin/python benchmarks/bench_scale.py [--scenario survey30] [--durations 60,180,600,1800]
+        [--stages simulate,ukf,batch,fixed-lag,compare] [--compare-methods ukf,batch]
+        [--cache /tmp/fgloc_scale] [--out benchmarks/results/scale.json]
+
+Each stage is one ``fgloc`` command in its own process (simulate at conic level, filter, smooth
+--method batch, smooth --method fixed-lag, compare), waited for with ``os.wait4``: its CPU time is
+user + sys of that process and its peak memory the kernel's ``ru_maxrss``, so nothing of one
+stage (imported libraries, caches, garbage) counts toward another. The simulated flights are
+cached under ``--cache`` (one folder per scenario, duration and seed) and reused: a 30-minute
+simulation takes minutes. Per stage, a least-squares line through the durations gives CPU seconds
+and MB per flight-minute and the constant; "x real time" is flight seconds per CPU second. The
+accuracy (RMSE per E/N/U axis against truth.csv) of each estimate is recorded beside its cost, so
+that a faster stage can be seen to estimate the same. CPU times on the shared 2-core machine grow
+with its load (caches, memory bandwidth); the JSON records the load average before each stage.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from evaluation.metrics import rmse  # noqa: E402
+from provenance import provenance  # noqa: E402  (benchmarks/provenance.py: commit, machine, date)
+from fgloc.base.flight import ESTIMATE_CSV, TRUTH_CSV, read_trajectory  # noqa: E402
+
+RESULTS = Path(__file__).resolve().parent / "results" / "scale.json"
+FGLOC = Path(sys.executable).with_name("fgloc")
+STAGES = ("simulate", "ukf", "batch", "fixed-lag", "compare")
+MEMORY_TARGET_MB = 1024.0
+
+
+@dataclass
+class StageRun:
+    """One stage's process: CPU seconds (user + sys), peak RSS (MB), wall seconds, exit code."""
+
+    cpu_s: float
+    peak_rss_mb: float
+    wall_s: float
+    returncode: int
+    load_before: float
+
+
+def run_measured(command: list[str], log: Path) -> StageRun:
+    """Run ``command`` as a child process and measure it alone (``os.wait4`` of its pid)."""
+    load = os.getloadavg()[0]
+    start = time.perf_counter()
+    with open(log, "w") as out:
+        process = subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT, env={**os.environ, "COLUMNS": "120"})
+        _, status, usage = os.wait4(process.pid, 0)
+    process.returncode = os.waitstatus_to_exitcode(status)
+    return StageRun(usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024.0, time.perf_counter() - start, process.returncode, load)
+
+
+def stage_command(stage: str, flight: Path, out: Path, compare_methods: str) -> list[str]:
+    """The ``fgloc`` command of a stage on a cached flight directory."""
+    if stage == "ukf":
+        return [str(FGLOC), "filter", str(flight), "--out", str(out), "--force", "--accept-gated"]
+    if stage in ("batch", "fixed-lag"):
+        return [str(FGLOC), "smooth", str(flight), "--out", str(out), "--method", stage, "--force", "--accept-gated"]
+    if stage == "compare":
+        return [str(FGLOC), "compare", str(flight), "--out", str(out), "--methods", compare_methods, "--force"]
+    raise ValueError(f"unknown stage {stage!r} (stages: {', '.join(STAGES)})")
+
+
+def accuracy(flight: Path, out: Path) -> dict[str, float] | None:
+    """RMSE (m) per axis of OUT/estimate.csv against the flight's truth, when both exist."""
+    estimate, truth = out / ESTIMATE_CSV, flight / TRUTH_CSV
+    if not (estimate.is_file() and truth.is_file()):
+        return None
+    values = rmse(read_trajectory(estimate), read_trajectory(truth))
+    return {axis: float(v) for axis, v in zip(("east", "north", "up"), values)}
+
+
+def fit_line(minutes: np.ndarray, values: np.ndarray) -> dict[str, float] | None:
+    """Least-squares ``values = constant + per_minute * minutes`` (None with fewer than two lengths)."""
+    if len(np.unique(minutes)) < 2:
+        return None
+    per_minute, constant = np.polyfit(minutes, values, 1)
+    return {"per_minute": float(per_minute), "constant": float(constant)}
+
+
+def measure(args: argparse.Namespace) -> list[dict]:
+    rows = []
+    for duration in args.durations:
+        folder = args.cache / f"{args.scenario}_{duration:g}s_seed{args.seed}"
+        flight = folder / "flight"
+        folder.mkdir(parents=True, exist_ok=True)
+        if "simulate" in args.stages or not (flight / TRUTH_CSV).is_file():
+            command = [str(FGLOC), "simulate", "--scenario", args.scenario, "--duration", f"{duration:g}", "--seed", str(args.seed),
+                       "--out", str(flight), "--force"]
+            run = run_measured(command, folder / "simulate.log")
+            if run.returncode != 0:
+                raise SystemExit(f"simulate {duration:g} s failed ({run.returncode}): see {folder / 'simulate.log'}")
+            if "simulate" in args.stages:
+                rows.append({"stage": "simulate", "duration_s": duration, **run.__dict__, "rmse_m": None})
+                print_row(rows[-1])
+        for stage in args.stages:
+            if stage == "simulate":
+                continue
+            out = folder / stage
+            run = run_measured(stage_command(stage, flight, out, args.compare_methods), folder / f"{stage}.log")
+            row = {"stage": stage, "duration_s": duration, **run.__dict__, "rmse_m": None if stage == "compare" else accuracy(flight, out)}
+            if stage == "compare":
+                row["compare_methods"] = args.compare_methods
+            rows.append(row)
+            print_row(row)
+    return rows
+
+
+def print_row(row: dict) -> None:
+    error = row["rmse_m"]
+    accuracy_text = "" if not error else "  RMSE E/N/U " + "/".join(f"{100 * error[a]:.1f}" for a in ("east", "north", "up")) + " cm"
+    print(f"{row['stage']:>10} {row['duration_s']:>6.0f} s  CPU {row['cpu_s']:8.1f} s  x{row['duration_s'] / row['cpu_s']:6.1f} real time  "
+          f"peak RSS {row['peak_rss_mb']:7.0f} MB  wall {row['wall_s']:7.1f} s  load {row['load_before']:.1f}  exit {row['returncode']}"
+          + accuracy_text, flush=True)
+
+
+def summarize(rows: list[dict]) -> dict[str, dict]:
+    """Per stage: the fitted growth of CPU and memory and the x-real-time at the longest flight."""
+    summary = {}
+    for stage in dict.fromkeys(r["stage"] for r in rows):
+        mine = sorted((r for r in rows if r["stage"] == stage), key=lambda r: r["duration_s"])
+        minutes = np.array([r["duration_s"] / 60.0 for r in mine])
+        longest = mine[-1]
+        summary[stage] = {
+            "cpu_s_fit": fit_line(minutes, np.array([r["cpu_s"] for r in mine])),
+            "peak_rss_mb_fit": fit_line(minutes, np.array([r["peak_rss_mb"] for r in mine])),
+            "longest_s": longest["duration_s"],
+            "x_real_time_longest": longest["duration_s"] / longest["cpu_s"],
+            "peak_rss_mb_longest": longest["peak_rss_mb"],
+            "memory_under_target": longest["peak_rss_mb"] < MEMORY_TARGET_MB,
+        }
+    return summary
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenario", default="survey30")
+    parser.add_argument("--seed", type=int, default=20)
+    parser.add_argument("--durations", default="60,180,600,1800", help="Comma-separated flight durations (s).")
+    parser.add_argument("--stages", default=",".join(STAGES), help=f"Comma-separated stages of {', '.join(STAGES)}.")
+    parser.add_argument("--compare-methods", default="ukf,batch", help="Methods of the compare stage.")
+    parser.add_argument("--cache", type=Path, default=Path("/tmp/fgloc_scale"), help="Folder of the cached flights and outputs.")
+    parser.add_argument("--out", type=Path, default=RESULTS)
+    args = parser.parse_args()
+    args.durations = [float(d) for d in args.durations.split(",") if d.strip()]
+    args.stages = [s.strip() for s in args.stages.split(",") if s.strip()]
+    unknown = [s for s in args.stages if s not in STAGES]
+    if unknown:
+        parser.error(f"unknown stages {unknown} (stages: {', '.join(STAGES)})")
+
+    rows = measure(args)
+    summary = summarize(rows)
+    print(f"\n{'stage':>10} {'CPU s/min':>10} {'CPU const':>10} {'MB/min':>8} {'MB const':>9} {'x real time':>12} {'peak MB':>8}  (longest flight)")
+    for stage, s in summary.items():
+        cpu, rss = s["cpu_s_fit"] or {}, s["peak_rss_mb_fit"] or {}
+        print(f"{stage:>10} {cpu.get('per_minute', float('nan')):10.2f} {cpu.get('constant', float('nan')):10.1f} "
+              f"{rss.get('per_minute', float('nan')):8.1f} {rss.get('constant', float('nan')):9.0f} "
+              f"{s['x_real_time_longest']:12.1f} {s['peak_rss_mb_longest']:8.0f}")
+    result = {
+        "scenario": args.scenario, "seed": args.seed, "durations_s": args.durations, "stages": args.stages,
+        "memory_target_mb": MEMORY_TARGET_MB, "rows": rows, "summary": summary,
+        "measurement": "each stage an fgloc process; CPU = user + sys and peak RSS = ru_maxrss from os.wait4",
+        "provenance": provenance(),
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=1) + "\n")
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
