@@ -76,3 +76,15 @@ def test_bad_yaml_scenarios_are_clear_errors(tmp_path, text, message):
 def test_unknown_name_is_a_clear_error():
     with pytest.raises(SimulationError, match="unknown scenario 'flight7'"):
         load_scenario("flight7")
+
+
+def test_survey30_is_flight2_flown_for_thirty_minutes():
+    from dataclasses import replace
+
+    from fgloc.sim.scenarios import BUILTIN, load_scenario
+
+    survey = load_scenario("survey30")
+    assert survey.duration == 1800.0 and survey.name == "survey30"
+    # Everything else is flight2's (path pattern, markers, wind, sensors), so its accuracy and cost
+    # compare with flight2's; only the seed differs.
+    assert replace(survey, name="flight2", duration=180.0, seed=BUILTIN["flight2"].seed) == BUILTIN["flight2"]

@@ -64,8 +64,9 @@ def _block_triplets(block: Block, layout: _Layout, row0: int) -> tuple[np.ndarra
             layout.offset_cache[id(keys)] = cached
         offsets = cached[1]
         cols = offsets[:, None, None] + np.arange(width)[None, None, :]
-        I.append(np.broadcast_to(rows[:, :, None], (n, d, width)).ravel())
-        J.append(np.broadcast_to(cols, (n, d, width)).ravel())
+        # int32 indices: half the memory of the triplets (a 30-minute flight has ~17 million).
+        I.append(np.broadcast_to(rows[:, :, None], (n, d, width)).astype(np.int32).ravel())
+        J.append(np.broadcast_to(cols, (n, d, width)).astype(np.int32).ravel())
         V.append(jac.ravel())
     return np.concatenate(I), np.concatenate(J), np.concatenate(V), -block.residual.ravel(), row0 + n * d
 
@@ -122,7 +123,7 @@ class SparseProblem:
         b = np.zeros(rows_builtin)
         b[i[rhs_column]] = v[rhs_column]
         keep = ~rhs_column
-        I, J, V, B = [i[keep]], [self.layout.permutation[j[keep]]], [v[keep]], [b]
+        I, J, V, B = [i[keep].astype(np.int32)], [self.layout.permutation[j[keep]].astype(np.int32)], [v[keep]], [b]
         error = 0.5 * float(b @ b)
         row = rows_builtin
         for block in self.vectorized.blocks(gather(self.graph, values)):
@@ -140,11 +141,32 @@ class SparseProblem:
         return values.retract(delta)
 
 
-def _banded(H: sp.spmatrix) -> tuple[np.ndarray, int]:
-    upper = sp.triu(H, format="coo")
-    u = int((upper.col - upper.row).max()) if upper.nnz else 0
-    ab = np.zeros((u + 1, H.shape[0]), order="F")
-    ab[u + upper.row - upper.col, upper.col] = upper.data
+def _bandwidth(A: sp.csr_matrix) -> int:
+    """Upper bandwidth of ``A^T A``: the widest column span of any row of ``A`` (two columns are
+    coupled exactly when some row holds both)."""
+    lengths = np.diff(A.indptr)
+    rows = np.flatnonzero(lengths)
+    if len(rows) == 0:
+        return 0
+    starts = A.indptr[rows]
+    return int((np.maximum.reduceat(A.indices, starts) - np.minimum.reduceat(A.indices, starts)).max())
+
+
+_NORMAL_CHUNK_ROWS = 20000  # rows of A per partial product: bounds the transient sparse matrices
+
+
+def _normal_band(A: sp.csr_matrix) -> tuple[np.ndarray, int]:
+    """The upper band of ``H = A^T A`` in LAPACK's layout (``ab[u + i - j, j] = H[i, j]``),
+    accumulated over chunks of rows of ``A``: ``H`` itself is never held as a sparse matrix (at 30
+    minutes of flight it has ~50 million entries, plus the copies its conversions made)."""
+    u = _bandwidth(A)
+    ab = np.zeros((u + 1, A.shape[1]), order="F")
+    for r0 in range(0, A.shape[0], _NORMAL_CHUNK_ROWS):
+        chunk = A[r0 : r0 + _NORMAL_CHUNK_ROWS]
+        partial = (chunk.T @ chunk).tocoo()
+        upper = partial.row <= partial.col
+        # (row, col) pairs are unique within one product, so the fancy-indexed += adds each once.
+        ab[u + partial.row[upper] - partial.col[upper], partial.col[upper]] += partial.data[upper]
     return ab, u
 
 
@@ -164,17 +186,21 @@ def _optimize_sparse(graph: FlightGraph, values: gtsam.Values, max_iterations: i
     A, b, error = problem.linearize(values)
     report.initial_error = error
     report.errors.append(error)
+    work = None
     for iteration in range(max_iterations):
-        H = (A.T @ A).tocsr()
         g = A.T @ b
-        ab, u = _banded(H)
+        ab, u = _normal_band(A)
         diagonal = np.maximum(ab[u].copy(), 1e-9)
+        if work is None or work.shape != ab.shape:
+            work = np.empty_like(ab, order="F")
         improved = False
         while damping <= _LAMBDA_MAX:
-            damped = ab.copy(order="F")
-            damped[u] += damping * diagonal
+            # The damped matrix is factored in place in one buffer reused by every attempt: the
+            # band is the solver's largest array (0.5 GB at 30 minutes of flight).
+            np.copyto(work, ab)
+            work[u] += damping * diagonal
             try:
-                factor = cholesky_banded(damped, lower=False, check_finite=False)
+                factor = cholesky_banded(work, lower=False, overwrite_ab=True, check_finite=False)
                 step = cho_solve_banded((factor, False), g, check_finite=False)
             except LinAlgError:
                 damping *= 10.0
@@ -187,6 +213,7 @@ def _optimize_sparse(graph: FlightGraph, values: gtsam.Values, max_iterations: i
                 damping = max(damping / 10.0, 1e-12)
                 break
             damping *= 10.0
+        del ab
         report.iterations = iteration + 1
         if not improved:
             report.converged = True
@@ -233,8 +260,9 @@ def banded_marginals(graph: FlightGraph, values: gtsam.Values) -> dict[int, np.n
     with threadpool_limits(limits=1, user_api="blas"):
         problem = SparseProblem(graph, values)
         A, _, _ = problem.linearize(values)
-        ab, u = _banded((A.T @ A).tocsr())
-        factor = cholesky_banded(ab, lower=False, check_finite=False)
+        ab, u = _normal_band(A)
+        del A
+        factor = cholesky_banded(ab, lower=False, overwrite_ab=True, check_finite=False)
         band = _selected_inverse(factor)
     out = {}
     for key, offset in problem.layout.band_offset.items():
