@@ -17,7 +17,7 @@ import tempfile
 import time
 from enum import Enum
 from pathlib import Path
-from typing import Iterator
+from typing import IO, Callable, Iterator
 
 import pandas as pd
 
@@ -42,14 +42,18 @@ def _publish_mode(path: Path | str, directory: bool = False) -> None:
     os.chmod(path, (0o777 if directory else 0o666) & ~_umask())
 
 
-def _atomic_write(path: Path | str, data: str | bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and ``os.replace``."""
+def _atomic_write(path: Path | str, data: str | bytes | Callable[[IO[str]], None]) -> None:
+    """Write ``data`` to ``path`` through a temporary file in the same folder and ``os.replace``;
+    ``data`` may be a function that writes text to the open stream (large tables, streamed)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(handle, "wb") if isinstance(data, bytes) else os.fdopen(handle, "w", newline="") as stream:
-            stream.write(data)
+            if callable(data):
+                data(stream)
+            else:
+                stream.write(data)
             stream.flush()
             os.fsync(stream.fileno())  # the rename must not outrun the data after a crash
         _publish_mode(temporary)
@@ -71,8 +75,9 @@ def atomic_write_bytes(path: Path | str, data: bytes) -> None:
 
 
 def atomic_write_csv(path: Path | str, frame: pd.DataFrame) -> None:
-    """Write a DataFrame as CSV atomically, full float precision."""
-    atomic_write_text(path, frame.to_csv(index=False, float_format="%.17g"))
+    """Write a DataFrame as CSV atomically, full float precision. Streamed to the file in chunks of
+    rows: the whole text of a 30-minute truth.csv would be a ~200 MB string."""
+    _atomic_write(path, lambda stream: frame.to_csv(stream, index=False, float_format="%.17g", lineterminator="\n", chunksize=20000))
 
 
 OUTPUT_MARKER = ".fgloc-output"
