@@ -91,7 +91,9 @@ def fit_line(minutes: np.ndarray, values: np.ndarray) -> dict[str, float] | None
     return {"per_minute": float(per_minute), "constant": float(constant)}
 
 
-def measure(args: argparse.Namespace) -> list[dict]:
+def measure(args: argparse.Namespace, save) -> list[dict]:
+    """Every stage at every duration; ``save(rows)`` after each row, so a long run that is stopped
+    keeps what it measured."""
     rows = []
     for duration in args.durations:
         folder = args.cache / f"{args.scenario}_{duration:g}s_seed{args.seed}"
@@ -106,6 +108,7 @@ def measure(args: argparse.Namespace) -> list[dict]:
             if "simulate" in args.stages:
                 rows.append({"stage": "simulate", "duration_s": duration, **run.__dict__, "rmse_m": None})
                 print_row(rows[-1])
+                save(rows)
         for stage in args.stages:
             if stage == "simulate":
                 continue
@@ -116,6 +119,7 @@ def measure(args: argparse.Namespace) -> list[dict]:
                 row["compare_methods"] = args.compare_methods
             rows.append(row)
             print_row(row)
+            save(rows)
     return rows
 
 
@@ -161,22 +165,25 @@ def main() -> int:
     if unknown:
         parser.error(f"unknown stages {unknown} (stages: {', '.join(STAGES)})")
 
-    rows = measure(args)
-    summary = summarize(rows)
+    def save(rows: list[dict]) -> dict:
+        summary = summarize(rows)
+        result = {
+            "scenario": args.scenario, "seed": args.seed, "durations_s": args.durations, "stages": args.stages,
+            "memory_target_mb": MEMORY_TARGET_MB, "rows": rows, "summary": summary,
+            "measurement": "each stage an fgloc process; CPU = user + sys and peak RSS = ru_maxrss from os.wait4",
+            "provenance": provenance(),
+        }
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(result, indent=1) + "\n")
+        return summary
+
+    summary = save(measure(args, save))
     print(f"\n{'stage':>10} {'CPU s/min':>10} {'CPU const':>10} {'MB/min':>8} {'MB const':>9} {'x real time':>12} {'peak MB':>8}  (longest flight)")
     for stage, s in summary.items():
         cpu, rss = s["cpu_s_fit"] or {}, s["peak_rss_mb_fit"] or {}
         print(f"{stage:>10} {cpu.get('per_minute', float('nan')):10.2f} {cpu.get('constant', float('nan')):10.1f} "
               f"{rss.get('per_minute', float('nan')):8.1f} {rss.get('constant', float('nan')):9.0f} "
               f"{s['x_real_time_longest']:12.1f} {s['peak_rss_mb_longest']:8.0f}")
-    result = {
-        "scenario": args.scenario, "seed": args.seed, "durations_s": args.durations, "stages": args.stages,
-        "memory_target_mb": MEMORY_TARGET_MB, "rows": rows, "summary": summary,
-        "measurement": "each stage an fgloc process; CPU = user + sys and peak RSS = ru_maxrss from os.wait4",
-        "provenance": provenance(),
-    }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=1) + "\n")
     print(f"wrote {args.out}")
     return 0
 
