@@ -359,7 +359,7 @@ def smooth(
     if lag <= 0.0:
         raise EstimationError(f"--lag must be positive, got {lag}")
     check_output(out, OutputKind.ESTIMATE, [directory], force)  # before the work, not after
-    flight = load_flight(directory)
+    flight = load_flight(directory, truth=False)  # an estimator never reads the truth
     check_flight(flight)
     columns = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn())
     with Progress(*columns, console=console) as bar:
@@ -427,7 +427,7 @@ def filter_command(
             raise EstimationError("--imu-bias: the vector baseline keeps the paper's state (use --method ukf-bias)")
         chosen = FilterMethod.UKF_BIAS
     check_output(out, OutputKind.ESTIMATE, [directory], force)  # before the work, not after
-    flight = load_flight(directory)
+    flight = load_flight(directory, truth=False)  # an estimator never reads the truth
     check_flight(flight)
     columns = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn())
     with Progress(*columns, console=console) as bar:

@@ -333,14 +333,16 @@ def read_config(path: Path) -> FlightConfig:
 # Whole directories
 
 
-def load_flight(directory: Path | str, conics_file: str = CONICS_CSV) -> Flight:
-    """Read and validate a flight directory. Optional files (frames, conics, truth) may be absent."""
+def load_flight(directory: Path | str, conics_file: str = CONICS_CSV, truth: bool = True) -> Flight:
+    """Read and validate a flight directory. Optional files (frames, conics, truth) may be absent.
+    ``truth=False`` leaves truth.csv unread: the estimators never look at it, and on a simulated
+    30-minute flight it is the largest file (200 Hz, ~30 columns)."""
     directory = Path(directory)
     if not directory.is_dir():
         raise FlightFormatError("flight directory does not exist", file=str(directory))
     config = read_config(directory / FLIGHT_YAML)
     optional = lambda name: directory / name if (directory / name).exists() else None  # noqa: E731 (a folder of that name is an error below)
-    frames_path, conics_path, truth_path = optional(FRAMES_CSV), optional(conics_file), optional(TRUTH_CSV)
+    frames_path, conics_path, truth_path = optional(FRAMES_CSV), optional(conics_file), optional(TRUTH_CSV) if truth else None
     master = read_master(directory / MASTER_CSV)
     imu = read_imu(directory / IMU_CSV)
     ahrs = read_ahrs(directory / AHRS_CSV)
