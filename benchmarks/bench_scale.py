@@ -106,7 +106,7 @@ def measure(args: argparse.Namespace, save) -> list[dict]:
             if run.returncode != 0:
                 raise SystemExit(f"simulate {duration:g} s failed ({run.returncode}): see {folder / 'simulate.log'}")
             if "simulate" in args.stages:
-                rows.append({"stage": "simulate", "duration_s": duration, **run.__dict__, "rmse_m": None})
+                rows.append({"stage": "simulate", "duration_s": duration, "scenario": args.scenario, **run.__dict__, "rmse_m": None})
                 print_row(rows[-1])
                 save(rows)
         for stage in args.stages:
@@ -114,7 +114,7 @@ def measure(args: argparse.Namespace, save) -> list[dict]:
                 continue
             out = folder / stage
             run = run_measured(stage_command(stage, flight, out, args.compare_methods), folder / f"{stage}.log")
-            row = {"stage": stage, "duration_s": duration, **run.__dict__, "rmse_m": None if stage == "compare" else accuracy(flight, out)}
+            row = {"stage": stage, "duration_s": duration, "scenario": args.scenario, **run.__dict__, "rmse_m": None if stage == "compare" else accuracy(flight, out)}
             if stage == "compare":
                 row["compare_methods"] = args.compare_methods
             rows.append(row)
@@ -158,6 +158,7 @@ def main() -> int:
     parser.add_argument("--compare-methods", default="ukf,batch", help="Methods of the compare stage.")
     parser.add_argument("--cache", type=Path, default=Path("/tmp/fgloc_scale"), help="Folder of the cached flights and outputs.")
     parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument("--append", action="store_true", help="Merge into --out: its rows of other stages and durations are kept.")
     args = parser.parse_args()
     args.durations = [float(d) for d in args.durations.split(",") if d.strip()]
     args.stages = [s.strip() for s in args.stages.split(",") if s.strip()]
@@ -165,13 +166,19 @@ def main() -> int:
     if unknown:
         parser.error(f"unknown stages {unknown} (stages: {', '.join(STAGES)})")
 
+    earlier = json.loads(args.out.read_text()) if args.append and args.out.is_file() else None
+
     def save(rows: list[dict]) -> dict:
+        measured = {(r["stage"], r["duration_s"]) for r in rows}
+        kept = [r for r in (earlier or {}).get("rows", []) if (r["stage"], r["duration_s"]) not in measured]
+        rows = kept + rows
         summary = summarize(rows)
+        stages = [s for s in STAGES if any(r["stage"] == s for r in rows)]
         result = {
-            "scenario": args.scenario, "seed": args.seed, "durations_s": args.durations, "stages": args.stages,
+            "scenario": args.scenario, "seed": args.seed, "durations_s": sorted({r["duration_s"] for r in rows}), "stages": stages,
             "memory_target_mb": MEMORY_TARGET_MB, "rows": rows, "summary": summary,
             "measurement": "each stage an fgloc process; CPU = user + sys and peak RSS = ru_maxrss from os.wait4",
-            "provenance": provenance(),
+            "provenance": provenance(earlier.get("provenance") if kept else None),
         }
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(result, indent=1) + "\n")

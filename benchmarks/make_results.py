@@ -736,7 +736,7 @@ def scale() -> list[str]:
         rows = []
         for row in sorted(result["rows"], key=lambda x: (result["stages"].index(x["stage"]) if x["stage"] in result["stages"] else 99, x["duration_s"])):
             error = row.get("rmse_m")
-            rows.append([row["stage"], f"{row['duration_s']:.0f}", f(row["cpu_s"], 1), f(row["duration_s"] / row["cpu_s"], 1),
+            rows.append([row["stage"], f"{row.get('scenario', result['scenario'])} {row['duration_s']:.0f}", f(row["cpu_s"], 1), f(row["duration_s"] / row["cpu_s"], 1),
                          f(row["peak_rss_mb"], 0), f(row["load_before"], 1),
                          "–" if not error else trio([error["east"], error["north"], error["up"]], 1, 100.0)])
         return rows
