@@ -32,7 +32,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from evaluation.metrics import rmse  # noqa: E402
-from provenance import provenance  # noqa: E402  (benchmarks/provenance.py: commit, machine, date)
+from provenance import git_commit, provenance  # noqa: E402  (benchmarks/provenance.py: commit, machine, date)
 from fgloc.base.flight import ESTIMATE_CSV, TRUTH_CSV, read_trajectory  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "scale.json"
@@ -102,19 +102,21 @@ def measure(args: argparse.Namespace, save) -> list[dict]:
         if "simulate" in args.stages or not (flight / TRUTH_CSV).is_file():
             command = [str(FGLOC), "simulate", "--scenario", args.scenario, "--duration", f"{duration:g}", "--seed", str(args.seed),
                        "--out", str(flight), "--force"]
+            commit = git_commit()  # the code this stage runs (the checkout may move on during a long run)
             run = run_measured(command, folder / "simulate.log")
             if run.returncode != 0:
                 raise SystemExit(f"simulate {duration:g} s failed ({run.returncode}): see {folder / 'simulate.log'}")
             if "simulate" in args.stages:
-                rows.append({"stage": "simulate", "duration_s": duration, "scenario": args.scenario, **run.__dict__, "rmse_m": None})
+                rows.append({"stage": "simulate", "duration_s": duration, "scenario": args.scenario, "commit": commit, **run.__dict__, "rmse_m": None})
                 print_row(rows[-1])
                 save(rows)
         for stage in args.stages:
             if stage == "simulate":
                 continue
             out = folder / stage
+            commit = git_commit()
             run = run_measured(stage_command(stage, flight, out, args.compare_methods), folder / f"{stage}.log")
-            row = {"stage": stage, "duration_s": duration, "scenario": args.scenario, **run.__dict__, "rmse_m": None if stage == "compare" else accuracy(flight, out)}
+            row = {"stage": stage, "duration_s": duration, "scenario": args.scenario, "commit": commit, **run.__dict__, "rmse_m": None if stage == "compare" else accuracy(flight, out)}
             if stage == "compare":
                 row["compare_methods"] = args.compare_methods
             rows.append(row)
