@@ -36,6 +36,14 @@ class Track:
 WIDENINGS = (1.0, 2.0, 4.0)  # windows tried, in units of the configured one
 
 
+def _median(ordered: np.ndarray) -> np.ndarray:
+    """np.median of values already sorted along axis 0, the same numbers: the middle one, or the
+    mean of the middle two. np.median's own partition and checks cost about a third of the UKF's
+    time on a 30-minute flight (four calls per fix on windows of a dozen values)."""
+    n = len(ordered)
+    return ordered[n // 2] if n % 2 else (ordered[n // 2 - 1] + ordered[n // 2]) / 2
+
+
 def _expected(tr: np.ndarray, rr: np.ndarray, t: float, window: float) -> np.ndarray | None:
     lo, mid_lo = np.searchsorted(tr, [t - window, t], side="left")
     mid_hi, hi = np.searchsorted(tr, [t, t + window], side="right")
@@ -48,8 +56,8 @@ def _expected(tr: np.ndarray, rr: np.ndarray, t: float, window: float) -> np.nda
         first, second = slice(lo, lo + n_before // 2), slice(lo + n_before // 2, mid_lo)
     else:
         return None
-    t0, t1 = np.median(tr[first]), np.median(tr[second])
-    r0, r1 = np.median(rr[first], axis=0), np.median(rr[second], axis=0)
+    t0, t1 = _median(tr[first]), _median(tr[second])  # tr is sorted
+    r0, r1 = _median(np.sort(rr[first], axis=0)), _median(np.sort(rr[second], axis=0))
     return r0 + (r1 - r0) * (t - t0) / (t1 - t0) if t1 > t0 else 0.5 * (r0 + r1)
 
 
