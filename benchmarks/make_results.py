@@ -755,6 +755,11 @@ def scale() -> list[str]:
     if before:
         out += ["", f"Before the memory and speed work (commit `{before['provenance']['commit']}`), same command:", ""]
         out += table(header, rows_of(before))
+        if before.get("source"):
+            out += ["", f"Source: {before['source']}."]
+        for u in before.get("unfinished", []):
+            out += ["", f"Unfinished: {u['stage']} of {u['scenario']} {u['duration_s']:.0f} s, stopped at {u['cpu_s_at_stop']:.0f} s of CPU "
+                    f"with a peak RSS of {u['peak_rss_mb_at_stop']:.0f} MB so far ({u['note']})."]
     out += ["", "CPU times on the shared 2-core machine grow with its load (the column says the 1-minute load average when "
             "the stage started); peak RSS is steadier."]
     return out
