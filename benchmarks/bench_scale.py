@@ -133,7 +133,7 @@ def print_row(row: dict) -> None:
           + accuracy_text, flush=True)
 
 
-def summarize(rows: list[dict]) -> dict[str, dict]:
+def summarize_stages(rows: list[dict]) -> dict[str, dict]:
     """Per stage: the fitted growth of CPU and memory and the x-real-time at the longest flight."""
     summary = {}
     for stage in dict.fromkeys(r["stage"] for r in rows):
@@ -174,7 +174,7 @@ def main() -> int:
         measured = {(r["stage"], r["duration_s"]) for r in rows}
         kept = [r for r in (earlier or {}).get("rows", []) if (r["stage"], r["duration_s"]) not in measured]
         rows = kept + rows
-        summary = summarize(rows)
+        summary = summarize_stages(rows)
         stages = [s for s in STAGES if any(r["stage"] == s for r in rows)]
         result = {
             "scenario": args.scenario, "seed": args.seed, "durations_s": sorted({r["duration_s"] for r in rows}), "stages": stages,
