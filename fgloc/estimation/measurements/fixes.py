@@ -374,6 +374,9 @@ class _Observations:
         return np.where(self.present[:, 0, None, None], self.normals[:, 0], self.normals[:, 1])
 
 
+_GEOMETRY_CHUNK = 2048  # conics per call of _ring_geometry
+
+
 def _observations(flight: Flight, options: MeasurementOptions) -> _Observations | None:
     """Batched circle poses of every usable conic, grouped by (frame, marker)."""
     conics = flight.conics
@@ -385,7 +388,11 @@ def _observations(flight: Flight, options: MeasurementOptions) -> _Observations 
     radii = np.array([radius_of[(int(m), str(r))] for m, r in zip(conics.marker, conics.ring)])
     matrices = conics.matrices()
     matrices = matrices / np.linalg.norm(matrices, axis=(1, 2), keepdims=True)
-    centers, normals, cov, theta, cov_theta = _ring_geometry(matrices, radii, config.camera.model.K, options.edge_spacing_px)
+    # In chunks of conics: each conic's geometry is its own, and the perturbed poses of a whole
+    # 30-minute flight at once took ~2 GB of temporaries.
+    parts = [_ring_geometry(matrices[i : i + _GEOMETRY_CHUNK], radii[i : i + _GEOMETRY_CHUNK], config.camera.model.K, options.edge_spacing_px)
+             for i in range(0, len(matrices), _GEOMETRY_CHUNK)]
+    centers, normals, cov, theta, cov_theta = (np.concatenate([part[k] for part in parts]) for k in range(5))
     good = np.all(np.isfinite(centers.reshape(len(centers), -1)), axis=1) & np.all(np.isfinite(theta), axis=1)
     idx = np.flatnonzero(good)
     if len(idx) == 0:
