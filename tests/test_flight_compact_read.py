@@ -19,7 +19,7 @@ def test_numeric_columns_are_parsed_once_into_float_arrays(tmp_path):
     frame = read_table(path, ["t", "a", "b", "ring"], text=("ring",))
     assert list(frame.columns) == ["t", "a", "b", "std_c", "ring"]  # file order, "unused" dropped
     assert all(frame[c].dtype == np.float64 for c in ("t", "a", "b", "std_c"))
-    assert frame["ring"].dtype == object and frame["ring"].iloc[0] == "outer"
+    assert not pd.api.types.is_numeric_dtype(frame["ring"].dtype) and frame["ring"].iloc[0] == "outer"
     for k, name in enumerate(("a", "b")):  # written with %.17g: read back bit for bit
         assert np.array_equal(numeric_column(path, frame, name), values[:, k])
 

@@ -185,3 +185,21 @@ def test_shared_geometry_roundtrip():
     # Batches broadcast.
     batch = attach_point(config, np.stack([R_GB, R_GB]), np.stack([p_B, p_B]))
     assert batch.shape == (2, 3)
+
+
+def test_ring_geometry_in_chunks_gives_the_same_fixes(monkeypatch):
+    """The rings' geometry is computed in chunks of conics to bound its temporaries (a 30-minute
+    flight's at once took ~2 GB): chunk boundaries inside the flight change no number."""
+    import fgloc.estimation.measurements.fixes as fixes_module
+
+    config = make_config(readout=0.03)
+    rng = np.random.default_rng(3)
+    poses = [(so3.exp(rng.normal(0, 0.2, 3)) @ DOWN, np.array([0.4, -0.8, 7.0]) + rng.normal(0, 0.3, 3)) for _ in range(40)]
+    flight = minimal_flight(config, conic_series(_frames(config, poses, noise_px=0.3, seed=5)), duration=2.0)
+    whole = fiducial_fixes(flight)
+    monkeypatch.setattr(fixes_module, "_GEOMETRY_CHUNK", 7)  # ~23 chunks, splitting frames and markers
+    chunked = fiducial_fixes(flight)
+    assert len(whole) == len(chunked) > 0
+    for a, b in zip(whole, chunked):
+        assert (a.t, a.frame, a.marker) == (b.t, b.frame, b.marker)
+        assert np.array_equal(a.position_C, b.position_C) and np.array_equal(a.covariance_C, b.covariance_C)
