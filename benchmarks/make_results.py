@@ -729,7 +729,7 @@ def scale() -> list[str]:
         files["scale_before.json"] = before["provenance"]
     durations = ",".join(f"{d:g}" for d in r["durations_s"])
     out = section(f"Scale: survey-length flights ({r['scenario']}, seed {r['seed']})",
-                  f".venv/bin/python benchmarks/bench_scale.py --durations {durations} --stages {','.join(r['stages'])}", files,
+                  f".venv/bin/python benchmarks/bench_scale.py --scenario {r['scenario']} --seed {r['seed']} --durations {durations} --stages {','.join(r['stages'])}", files,
                   " (each stage one `fgloc` process; CPU = user + sys, peak = ru_maxrss, from `os.wait4`)")
 
     def rows_of(result: dict) -> list[list[str]]:
@@ -738,10 +738,10 @@ def scale() -> list[str]:
             error = row.get("rmse_m")
             rows.append([row["stage"], f"{row.get('scenario', result['scenario'])} {row['duration_s']:.0f}", f(row["cpu_s"], 1), f(row["duration_s"] / row["cpu_s"], 1),
                          f(row["peak_rss_mb"], 0), f(row["load_before"], 1),
-                         "–" if not error else trio([error["east"], error["north"], error["up"]], 1, 100.0)])
+                         "–" if not error else trio([error["east"], error["north"], error["up"]], 1, 100.0), f"`{row.get('commit', '–')}`"])
         return rows
 
-    header = ["stage", "flight (s)", "CPU (s)", "x real time (CPU)", "peak RSS (MB)", "load before", "RMSE E / N / U (cm)"]
+    header = ["stage", "flight (s)", "CPU (s)", "x real time (CPU)", "peak RSS (MB)", "load before", "RMSE E / N / U (cm)", "commit"]
     out += table(header, rows_of(r))
     fits = []
     for stage, s in r["summary"].items():
@@ -761,7 +761,8 @@ def scale() -> list[str]:
             out += ["", f"Unfinished: {u['stage']} of {u['scenario']} {u['duration_s']:.0f} s, stopped at {u['cpu_s_at_stop']:.0f} s of CPU "
                     f"with a peak RSS of {u['peak_rss_mb_at_stop']:.0f} MB so far ({u['note']})."]
     out += ["", "CPU times on the shared 2-core machine grow with its load (the column says the 1-minute load average when "
-            "the stage started); peak RSS is steadier."]
+            "the stage started); peak RSS is steadier. flight2 with seed 20 is survey30 cut to the given duration (the same "
+            "scenario but for its name). The imports alone (numpy, pandas, scipy, gtsam, numba) hold about 370 MB of every stage (measured by hand from /proc/self/statm, in no JSON)."]
     return out
 
 
