@@ -748,10 +748,11 @@ def scale() -> list[str]:
         cpu, rss = s.get("cpu_s_fit") or {}, s.get("peak_rss_mb_fit") or {}
         fits.append([stage, f(cpu.get("per_minute"), 2), f(cpu.get("constant"), 1), f(rss.get("per_minute"), 1), f(rss.get("constant"), 0),
                      f"{s['longest_s']:.0f}", f(s["x_real_time_longest"], 1), f(s["peak_rss_mb_longest"], 0),
-                     "yes" if s["memory_under_target"] else "**no**"])
+                     "yes" if s["memory_under_target"] else "**no**",
+                     f(rss["constant"] + 30.0 * rss["per_minute"], 0) if rss else "–", f(cpu["constant"] + 30.0 * cpu["per_minute"], 0) if cpu else "–"])
     out += ["", f"Fitted growth (least squares over the flight lengths) and the longest flight against the {r['memory_target_mb']:.0f} MB target:", ""]
     out += table(["stage", "CPU s per flight-minute", "CPU constant (s)", "MB per flight-minute", "MB constant",
-                  "longest (s)", "x real time", "peak RSS (MB)", f"< {r['memory_target_mb']:.0f} MB"], fits)
+                  "longest (s)", "x real time", "peak RSS (MB)", f"< {r['memory_target_mb']:.0f} MB", "fit at 30 min (MB)", "fit at 30 min (CPU s)"], fits)
     if before:
         out += ["", f"Before the memory and speed work (commit `{before['provenance']['commit']}`), same command:", ""]
         out += table(header, rows_of(before))
