@@ -742,6 +742,8 @@ def scale() -> list[str]:
         return rows
 
     header = ["stage", "flight (s)", "CPU (s)", "x real time (CPU)", "peak RSS (MB)", "load before", "RMSE E / N / U (cm)", "commit"]
+    if r.get("merged"):
+        out += [f"The JSON holds {r['merged']}.", ""]
     out += table(header, rows_of(r))
     fits = []
     for stage, s in r["summary"].items():
