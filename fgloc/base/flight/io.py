@@ -119,7 +119,7 @@ def read_ahrs(path: Path) -> AttitudeSeries:
 
 def read_frames(path: Path) -> FrameIndex:
     """frames.csv: frame index and time, optional image file names."""
-    frame = read_table(path, ["frame", "t"], ["file"])
+    frame = read_table(path, ["frame", "t"], ["file"], text=("file",))
     t = numeric_column(path, frame, "t")
     check_time(path, t)
     index = numeric_column(path, frame, "frame", integer=True)
@@ -133,7 +133,7 @@ def read_conics(
 ) -> ConicSeries:
     """conics.csv (or truth_conics.csv): ring conics; marker ids are checked against flight.yaml and
     frame numbers against frames.csv when given."""
-    frame = read_table(path, ["t", "frame", "marker", "ring", *CONIC_COLUMNS, "score"], ["source"])
+    frame = read_table(path, ["t", "frame", "marker", "ring", *CONIC_COLUMNS, "score"], ["source"], text=("ring", "source"))
     t = numeric_column(path, frame, "t")
     check_time(path, t, strict=False)
     frames = numeric_column(path, frame, "frame", integer=True)
@@ -342,14 +342,16 @@ def read_config(path: Path) -> FlightConfig:
 # Whole directories
 
 
-def load_flight(directory: Path | str, conics_file: str = CONICS_CSV) -> Flight:
-    """Read and validate a flight directory. Optional files (frames, conics, truth) may be absent."""
+def load_flight(directory: Path | str, conics_file: str = CONICS_CSV, truth: bool = True) -> Flight:
+    """Read and validate a flight directory. Optional files (frames, conics, truth) may be absent.
+    ``truth=False`` leaves truth.csv unread: the estimators never look at it, and on a simulated
+    30-minute flight it is the largest file (200 Hz, ~30 columns)."""
     directory = Path(directory)
     if not directory.is_dir():
         raise FlightFormatError("flight directory does not exist", file=str(directory))
     config = read_config(directory / FLIGHT_YAML)
     optional = lambda name: directory / name if (directory / name).exists() else None  # noqa: E731 (a folder of that name is an error below)
-    frames_path, conics_path, truth_path = optional(FRAMES_CSV), optional(conics_file), optional(TRUTH_CSV)
+    frames_path, conics_path, truth_path = optional(FRAMES_CSV), optional(conics_file), optional(TRUTH_CSV) if truth else None
     master = read_master(directory / MASTER_CSV)
     imu = read_imu(directory / IMU_CSV)
     ahrs = read_ahrs(directory / AHRS_CSV)
