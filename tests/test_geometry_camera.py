@@ -187,7 +187,12 @@ def test_fisheye_round_trip_against_opencv(camera: Camera, points) -> None:
     if alpha == 0.0:  # cv2.fisheye.undistortPoints has no skew
         criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-14)
         theirs = cv2.fisheye.undistortPoints(raw.reshape(-1, 1, 2), camera.K, D, criteria=criteria).reshape(-1, 2)
-        np.testing.assert_allclose(normalized, theirs, rtol=1e-6, atol=1e-8)
+        # OpenCV's fixed-point iteration does not always converge far off axis (seen: a corner of a
+        # 2704x1520 image at ~75 deg, k1 0.098, 1.3 % off while ours re-distorts to the pixel): compare
+        # where OpenCV's own answer re-distorts to the pixel it came from.
+        back = cv2.fisheye.distortPoints(theirs.reshape(-1, 1, 2), camera.K, D).reshape(-1, 2)
+        converged = np.all(np.abs(back - raw) < 1e-6, axis=1)
+        np.testing.assert_allclose(normalized[converged], theirs[converged], rtol=1e-6, atol=1e-8)
 
 
 @SETTINGS
