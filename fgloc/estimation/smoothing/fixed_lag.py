@@ -28,7 +28,7 @@ import numpy as np
 
 from fgloc.estimation.smoothing.batch import first_line
 from fgloc.estimation.smoothing.graph import FlightGraph, Keys
-from fgloc.estimation.smoothing.options import SmootherResult
+from fgloc.estimation.smoothing.options import FixedLagSolver, SmootherResult
 from fgloc.estimation.smoothing.output import values_to_trajectory
 
 # Loose sigmas of the priors that close an unconstrained keyframe after a failure (per tangent
@@ -76,6 +76,8 @@ class _Window:
         for key in self.graph.keys.parameters_of(k):
             timestamps[key] = t
         self.smoother.update(factors, values, timestamps)
+        for _ in range(self.graph.options.fixed_lag_iterations - 1):  # further Gauss-Newton steps on the window
+            self.smoother.update()
         if not self.keyframes or self.keyframes[-1] != k:
             self.keyframes.append(k)
 
@@ -172,7 +174,7 @@ def _prior_like(factor, values: gtsam.Values, key: int, model) -> gtsam.Nonlinea
     raise TypeError(type(factor))
 
 
-def _predict(graph: FlightGraph, k: int, estimate: gtsam.Values, initial: gtsam.Values) -> gtsam.Values:
+def predict_keyframe(graph: FlightGraph, k: int, estimate: gtsam.Values, initial: gtsam.Values) -> gtsam.Values:
     """Values of keyframe k: the IMU prediction from the estimate of k-1 where the IMU link exists,
     the previous parameters for the slowly varying states, the initialization otherwise."""
     keys = graph.keys
@@ -220,7 +222,7 @@ def _covariances(smoother: gtsam.IncrementalFixedLagSmoother, keys: list[int]) -
     return out
 
 
-def _hold_parameter_covariances(graph: FlightGraph, keys: Keys, covariances: dict[int, np.ndarray]) -> None:
+def hold_covariances(graph: FlightGraph, keys: Keys, covariances: dict[int, np.ndarray]) -> None:
     """Fill the covariances (under the per-keyframe ``keys``) between the keyframes where they were
     computed with the latest computed one (sampled every covariance_interval; the pose's is held in
     the body frame)."""
@@ -236,8 +238,14 @@ def _hold_parameter_covariances(graph: FlightGraph, keys: Keys, covariances: dic
 
 
 def run_fixed_lag(graph: FlightGraph, initial: gtsam.Values, report=lambda fraction: None) -> SmootherResult:
-    """Run the fixed-lag smoother over the flight (see the module docstring)."""
+    """Run the fixed-lag smoother over the flight with ``options.fixed_lag_solver``: gtsam's
+    IncrementalFixedLagSmoother (see the module docstring) or the sliding-window solver
+    (:mod:`fgloc.estimation.smoothing.sliding_window`)."""
     options, keys = graph.options, graph.keys
+    if FixedLagSolver(options.fixed_lag_solver) is FixedLagSolver.SLIDING_WINDOW:
+        from fgloc.estimation.smoothing.sliding_window import run_sliding_window
+
+        return run_sliding_window(graph, initial, report)
     # The outputs are per keyframe even where keyframes share parameter variables.
     out_keys = Keys(keys.marker_ids)
     n = len(graph)
@@ -255,11 +263,10 @@ def run_fixed_lag(graph: FlightGraph, initial: gtsam.Values, report=lambda fract
     last_head_parameter_time = -np.inf
 
     def store(target: gtsam.Values, j: int) -> None:
-        for key, out in zip(keys.of_keyframe(j), out_keys.of_keyframe(j)):
-            target.insert(out, estimate.atPose3(key) if key == keys.pose(j) else _any(estimate, key))
+        store_keyframe(keys, out_keys, target, estimate, j)
 
     def renamed(covariances: dict[int, np.ndarray], j: int) -> dict[int, np.ndarray]:
-        return {out: covariances[key] for key, out in zip(keys.of_keyframe(j), out_keys.of_keyframe(j)) if key in covariances}
+        return renamed_covariances(keys, out_keys, covariances, j)
 
     def retire(indices: list[int]) -> None:
         nonlocal last_parameter_time
@@ -276,7 +283,7 @@ def run_fixed_lag(graph: FlightGraph, initial: gtsam.Values, report=lambda fract
         retire(leaving)
         window.keyframes = [j for j in window.keyframes if j not in leaving]
         factors = graph.keyframe_factors(k, initial)
-        values = _predict(graph, k, estimate, initial)
+        values = predict_keyframe(graph, k, estimate, initial)
         try:
             window.update(factors, values, k)
         except RuntimeError as error:
@@ -297,12 +304,33 @@ def run_fixed_lag(graph: FlightGraph, initial: gtsam.Values, report=lambda fract
         if k % 50 == 0:
             report(0.1 + 0.85 * k / n)
     retire(window.keyframes)
-    indices = list(range(n))
+    return fixed_lag_result(graph, lagged_values, head_values, lagged_cov, head_cov,
+                            {"solver": FixedLagSolver.ISAM2.value, "recoveries": recoveries, "lag": options.lag})
+
+
+def store_keyframe(keys: Keys, out_keys: Keys, target: gtsam.Values, estimate: gtsam.Values, j: int) -> None:
+    """Keyframe j's variables of ``estimate`` into ``target`` under the per-keyframe ``out_keys``."""
+    for key, out in zip(keys.of_keyframe(j), out_keys.of_keyframe(j)):
+        target.insert(out, estimate.atPose3(key) if key == keys.pose(j) else _any(estimate, key))
+
+
+def renamed_covariances(keys: Keys, out_keys: Keys, covariances: dict[int, np.ndarray], j: int) -> dict[int, np.ndarray]:
+    """Keyframe j's covariances under the per-keyframe ``out_keys``."""
+    return {out: covariances[key] for key, out in zip(keys.of_keyframe(j), out_keys.of_keyframe(j)) if key in covariances}
+
+
+def fixed_lag_result(graph: FlightGraph, lagged_values: gtsam.Values, head_values: gtsam.Values, lagged_cov: dict,
+                     head_cov: dict, diagnostics: dict) -> SmootherResult:
+    """The lagged and head trajectories of a fixed-lag run (either solver)."""
+    options = graph.options
+    out_keys = Keys(graph.keys.marker_ids)
+    times = np.array([kf.t for kf in graph.keyframes])
+    indices = list(range(len(graph)))
     if options.marginals:
-        _hold_parameter_covariances(graph, out_keys, lagged_cov)
+        hold_covariances(graph, out_keys, lagged_cov)
     lagged = values_to_trajectory(times, indices, lagged_values, out_keys, lagged_cov if options.marginals else None)
     head = values_to_trajectory(times, indices, head_values, out_keys, head_cov if options.head_covariance else None)
-    return SmootherResult(lagged, 0.0, {"recoveries": recoveries, "lag": options.lag}, head)
+    return SmootherResult(lagged, 0.0, diagnostics, head)
 
 
 def _recover(graph, k, estimate, last_good_cov, factors, values, window, retire, parameter_joint=None) -> _Window:

@@ -272,12 +272,22 @@ class FlightGraph:
         """Every factor the vectorized batch solver does not evaluate itself
         (:mod:`fgloc.estimation.smoothing.vectorized`): priors, IMU, random walks, and the registered
         measurements without a vectorized form (the AHRS)."""
-        unvectorized = [m for m in smoother_measurements(self.options.measurement.kind) if m.vectorized is None]
         graph = gtsam.NonlinearFactorGraph()
-        graph.push_back(self.prior_factors(initial))
         for k in range(len(self.keyframes)):
-            graph.push_back(self.motion_factors(k, gauss_markov=False))
-            for entry in unvectorized:
+            graph.push_back(self.builtin_factors(k, initial))
+        return graph
+
+    def builtin_factors(self, k: int, initial: gtsam.Values | None = None) -> gtsam.NonlinearFactorGraph:
+        """The factors of :meth:`builtin_graph` whose newest keyframe is k (the priors too for k = 0,
+        around ``initial``)."""
+        graph = gtsam.NonlinearFactorGraph()
+        if k == 0:
+            if initial is None:
+                raise ValueError("the first keyframe's priors need the initial values")
+            graph.push_back(self.prior_factors(initial))
+        graph.push_back(self.motion_factors(k, gauss_markov=False))
+        for entry in smoother_measurements(self.options.measurement.kind):
+            if entry.vectorized is None:
                 for factor in entry.graph_factors(self, k):
                     graph.add(factor)
         return graph

@@ -43,6 +43,16 @@ class BatchSolver(str, Enum):
     GTSAM_LM = "gtsam-lm"  # gtsam's LevenbergMarquardtOptimizer (copies Values per CustomFactor)
 
 
+class FixedLagSolver(str, Enum):
+    """How the fixed-lag smoother solves its window: the sliding-window solver over the same factors
+    (banded Cholesky and Schur-complement marginalization with the batch's vectorized
+    linearization, :mod:`fgloc.estimation.smoothing.sliding_window`) or gtsam's
+    IncrementalFixedLagSmoother (ISAM2, :mod:`fgloc.estimation.smoothing.fixed_lag`)."""
+
+    SLIDING_WINDOW = "sliding-window"
+    ISAM2 = "isam2"
+
+
 @dataclass(frozen=True)
 class SmootherOptions:
     """Knobs of the smoother; every default is a physical prior, not a fit to a simulated seed.
@@ -69,7 +79,10 @@ class SmootherOptions:
     over that spacing (:meth:`FlightGraph.ahrs_sigmas`) with the correlation times
     ``ahrs_tilt_correlation`` / ``ahrs_heading_correlation`` (s; None: flight.yaml's). ``max_imu_gap`` (s): longer IMU gaps break the IMU chain
     (bridged by velocity continuity within ``gap_acceleration`` m/s^2).
-    Fixed lag: ``lag`` (s), ISAM2's ``relinearize_threshold`` and ``relinearize_skip``,
+    Fixed lag: ``fixed_lag_solver`` (:class:`FixedLagSolver`), ``lag`` (s), ``relinearize_threshold``
+    and ``relinearize_skip`` (both solvers: every skip-th solve, variables whose tangent step exceeds
+    the threshold are relinearized), ``fixed_lag_iterations`` (solves per keyframe; 1 as ISAM2's
+    one update; more converge each window for cross-checks),
     ``head_covariance`` (pose and velocity sigmas of the head estimate), ``covariance_interval`` (s)
     between marginals of the lagged estimate (held in between), ``fixed_lag_stride``: the fixed-lag
     smoother's keyframe stride (1: every camera frame is a keyframe, as in the batch; n > 1: the
@@ -116,7 +129,9 @@ class SmootherOptions:
     ahrs_heading_correlation: float | None = None
     max_imu_gap: float = 0.1
     gap_acceleration: float = 10.0
+    fixed_lag_solver: FixedLagSolver = FixedLagSolver.SLIDING_WINDOW
     lag: float = 2.0
+    fixed_lag_iterations: int = 1
     relinearize_threshold: float = 0.05
     relinearize_skip: int = 10
     covariance_interval: float = 0.5

@@ -50,6 +50,16 @@ def gather(graph: FlightGraph, values: gtsam.Values) -> StateArrays:
     return StateArrays(R, p, v, rope, offset, tau, gnss, markers)
 
 
+def gauss_markov_block(phi: np.ndarray, sigma: np.ndarray, key_lists: list[np.ndarray], previous: np.ndarray, current: np.ndarray) -> Block:
+    """Whitened Gauss-Markov factors ``current - phi previous`` (UAV position error, one row per
+    pair of consecutive keyframes; ``phi``, ``sigma`` from :func:`factors.gauss_markov.gauss_markov_parameters`)."""
+    residual = (current - phi[:, None] * previous) / sigma[:, None]
+    I3 = np.eye(3)
+    J0 = (-phi / sigma)[:, None, None] * I3
+    J1 = (1.0 / sigma)[:, None, None] * I3
+    return Block(residual, [J0, J1], key_lists, 0.5 * np.sum(residual**2, axis=1))
+
+
 class VectorizedFactors:
     """The flight's factors with a vectorized form, as arrays (built once, evaluated per
     iteration): each registered measurement's (in registry order), then the Gauss-Markov factors."""
@@ -70,11 +80,7 @@ class VectorizedFactors:
             sigma = np.array([p[1] for p in params])
             self._gm = (phi, sigma, [np.array([keys.gnss(k - 1) for k in range(1, len(kfs))]), np.array([keys.gnss(k) for k in range(1, len(kfs))])])
         phi, sigma, key_lists = self._gm
-        residual = (s.gnss[1:] - phi[:, None] * s.gnss[:-1]) / sigma[:, None]
-        I3 = np.eye(3)
-        J0 = (-phi / sigma)[:, None, None] * I3
-        J1 = (1.0 / sigma)[:, None, None] * I3
-        return Block(residual, [J0, J1], key_lists, 0.5 * np.sum(residual**2, axis=1))
+        return gauss_markov_block(phi, sigma, key_lists, s.gnss[:-1], s.gnss[1:])
 
     def blocks(self, s: StateArrays, with_jacobians: bool = True) -> list[Block]:
         out = [block for measurement in self.measurements for block in measurement.blocks(s, with_jacobians)]

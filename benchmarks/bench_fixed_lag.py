@@ -1,0 +1,168 @@
+"""Fixed-lag smoother benchmark: the sliding-window solver against gtsam's IncrementalFixedLagSmoother
+(ISAM2) on conic-level flight2: CPU time, x real time, RMSE per axis (E/N/U) of the lagged and head
+estimates against the truth, and a cProfile breakdown of where each solver's time goes.
+
+    .venv/bin/python benchmarks/bench_fixed_lag.py [--durations 60,180] [--solvers sliding-window,isam2]
+        [--profile-duration 20] [--seed N] [--out benchmarks/results/fixed_lag.json] [--append]
+
+CPU seconds are user + sys of this process (``resource.getrusage``) around ``run_smoother`` (graph
+building, keyframes and outputs included; the simulation is not). The machine is a 2-core one shared
+with other jobs: CPU time is the steadier figure, wall time is recorded beside it. The profile runs
+under cProfile (which inflates Python-heavy parts); its shares, not its seconds, are the result.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import json
+import pstats
+import resource
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from evaluation.metrics import rmse  # noqa: E402
+from provenance import provenance  # noqa: E402  (benchmarks/provenance.py: commit, machine, date)
+from fgloc.base.atomic import atomic_write_text  # noqa: E402
+from fgloc.estimation.smoothing import SmootherMethod, SmootherOptions, run_smoother  # noqa: E402
+from fgloc.estimation.smoothing.options import FixedLagSolver  # noqa: E402
+from fgloc.sim import load_scenario, simulate  # noqa: E402
+
+SCENARIO = "flight2"
+
+# Profile categories: (name, predicate on a pstats entry (file, line, function)), cumulative time
+# of the outermost matching entries; "other" is the rest of run_smoother.
+CATEGORIES = {
+    "isam2": [
+        ("custom_factor_callbacks", lambda f, fn: "/factors/" in f and fn == "error"),
+        ("isam2_update_cpp", lambda f, fn: "IncrementalFixedLagSmoother" in fn and "update" in fn),
+        ("marginal_recovery", lambda f, fn: "arginalCovariance" in fn),
+        ("calculate_estimate", lambda f, fn: "calculateEstimate" in fn),
+        ("factor_building", lambda f, fn: f.endswith("graph.py") and fn == "keyframe_factors"),
+        ("prediction", lambda f, fn: f.endswith("fixed_lag.py") and fn == "predict_keyframe"),
+        ("graph_setup", lambda f, fn: f.endswith("api.py") and fn in ("build_graph", "initial_values")),
+        ("outputs", lambda f, fn: fn in ("fixed_lag_result", "store_keyframe")),
+    ],
+    "sliding-window": [
+        ("linearize_builtin_gtsam", lambda f, fn: "linearize" in fn and "method" in f),
+        ("linearize_vectorized", lambda f, fn: f.endswith("sliding_window.py") and fn == "_linearize"),
+        ("factor_building", lambda f, fn: f.endswith("graph.py") and fn == "builtin_factors"),
+        ("window_solve", lambda f, fn: f.endswith("sliding_window.py") and fn == "solve"),
+        ("marginal_covariances", lambda f, fn: f.endswith("sliding_window.py") and fn == "covariances_by_key"),
+        ("marginalization", lambda f, fn: f.endswith("sliding_window.py") and fn == "marginalize_oldest"),
+        ("relinearization_check", lambda f, fn: f.endswith("sliding_window.py") and fn == "relinearize"),
+        ("keyframe_entry", lambda f, fn: f.endswith("sliding_window.py") and fn == "add"),
+        ("prediction", lambda f, fn: f.endswith("fixed_lag.py") and fn == "predict_keyframe"),
+        ("estimates", lambda f, fn: f.endswith("sliding_window.py") and fn == "estimate"),
+        ("graph_setup", lambda f, fn: f.endswith("api.py") and fn in ("build_graph", "initial_values")),
+        ("outputs", lambda f, fn: fn in ("fixed_lag_result", "store_keyframe")),
+    ],
+}
+
+
+def cpu_seconds() -> float:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
+def options_for(solver: FixedLagSolver) -> SmootherOptions:
+    return SmootherOptions(fixed_lag_solver=solver)
+
+
+def run(flight, solver: FixedLagSolver, duration: float) -> dict:
+    wall, cpu = time.perf_counter(), cpu_seconds()
+    result = run_smoother(flight, SmootherMethod.FIXED_LAG, options_for(solver))
+    cpu, wall = cpu_seconds() - cpu, time.perf_counter() - wall
+    d = result.diagnostics
+    return {"solver": solver.value, "duration": duration, "keyframes": d["keyframes"], "cpu_seconds": cpu, "wall_seconds": wall,
+            "realtime_factor_cpu": duration / cpu, "realtime_factor_wall": duration / wall,
+            "rmse": [float(x) for x in rmse(result.trajectory, flight.truth)],
+            "head_rmse": [float(x) for x in rmse(result.head, flight.truth)],
+            "recoveries": len(d.get("recoveries", [])),
+            **{key: d[key] for key in ("solves", "relinearized_variables", "damped_solves") if key in d}}
+
+
+def _outermost(stats: pstats.Stats, predicate) -> float:
+    """Cumulative seconds of the entries matching ``predicate`` that no matching entry calls (so
+    recursion and nesting are not counted twice)."""
+    matching = {key for key in stats.stats if predicate(key[0], key[2])}
+    total = 0.0
+    for key in matching:
+        _, _, _, cumulative, callers = stats.stats[key]
+        nested = sum(callers[c][3] for c in callers if c in matching)
+        total += cumulative - nested
+    return total
+
+
+def profile(flight, solver: FixedLagSolver, duration: float) -> dict:
+    profiler = cProfile.Profile()
+    cpu = cpu_seconds()
+    profiler.enable()
+    run_smoother(flight, SmootherMethod.FIXED_LAG, options_for(solver))
+    profiler.disable()
+    cpu = cpu_seconds() - cpu
+    stats = pstats.Stats(profiler)
+    total = _outermost(stats, lambda f, fn: f.endswith("api.py") and fn == "run_smoother")
+    parts = {name: _outermost(stats, predicate) for name, predicate in CATEGORIES[solver.value]}
+    if solver is FixedLagSolver.ISAM2:
+        # The callbacks run inside ISAM2's update (relinearization) and inside graph building
+        # (none): the C++ part of the update is its cumulative time less the callbacks under it.
+        parts["isam2_update_cpp"] -= parts["custom_factor_callbacks"]
+    if solver is FixedLagSolver.SLIDING_WINDOW:
+        parts["linearize_vectorized"] -= parts["linearize_builtin_gtsam"]
+        parts["keyframe_entry"] -= parts["linearize_vectorized"] + parts["linearize_builtin_gtsam"] + parts["factor_building"]
+        parts["relinearization_check"] = max(parts["relinearization_check"], 0.0)
+    counted = sum(parts.values())
+    parts["other"] = total - counted
+    return {"solver": solver.value, "duration": duration, "cpu_seconds_profiled": cpu, "profiled_total_seconds": total,
+            "seconds": parts, "shares": {name: value / total for name, value in parts.items()}}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--durations", default="60,180")
+    parser.add_argument("--solvers", default=",".join(s.value for s in FixedLagSolver))
+    parser.add_argument("--profile-duration", type=float, default=20.0, help="0: no profile.")
+    parser.add_argument("--seed", type=int, default=None)
+    parser.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "fixed_lag.json"))
+    parser.add_argument("--append", action="store_true", help="Keep OUT's runs of other (solver, duration) pairs.")
+    args = parser.parse_args()
+    solvers = [FixedLagSolver(s.strip()) for s in args.solvers.split(",") if s.strip()]
+    out_path = Path(args.out)
+    previous = json.loads(out_path.read_text()) if args.append and out_path.is_file() else {}
+    runs = {(r["solver"], r["duration"]): r for r in previous.get("runs", [])}
+    profiles = {p["solver"]: p for p in previous.get("profiles", [])}
+    scenario = load_scenario(SCENARIO)
+    if args.profile_duration > 0:
+        flight = simulate(scenario, seed=args.seed, duration=args.profile_duration).flight
+        for solver in solvers:
+            profiles[solver.value] = profile(flight, solver, args.profile_duration)
+            print(f"profiled {solver.value} on {args.profile_duration:g} s", flush=True)
+    for duration in [float(d) for d in args.durations.split(",") if d.strip()]:
+        simulation = simulate(scenario, seed=args.seed, duration=duration)
+        for solver in solvers:
+            entry = run(simulation.flight, solver, duration)
+            entry["seed"] = simulation.seed
+            runs[(solver.value, duration)] = entry
+            print(f"{solver.value:15s} {duration:6.0f} s: {entry['cpu_seconds']:7.1f} s CPU (x{entry['realtime_factor_cpu']:.1f} real time), "
+                  f"RMSE E/N/U {' / '.join(f'{100 * x:.2f}' for x in entry['rmse'])} cm", flush=True)
+    result = {"scenario": SCENARIO, "level": "conic", "lag": SmootherOptions().lag,
+              "runs": sorted(runs.values(), key=lambda r: (r["duration"], r["solver"])),
+              "profiles": list(profiles.values()), "provenance": provenance(previous.get("provenance"))}
+    print("\nsolver           duration   CPU s   x real time   RMSE E / N / U (cm)    head RMSE E / N / U (cm)")
+    for r in result["runs"]:
+        print(f"{r['solver']:15s} {r['duration']:8.0f} {r['cpu_seconds']:7.1f} {r['realtime_factor_cpu']:11.1f}   "
+              f"{' / '.join(f'{100 * x:.2f}' for x in r['rmse']):20s}   {' / '.join(f'{100 * x:.2f}' for x in r['head_rmse'])}")
+    for p in result["profiles"]:
+        print(f"\nprofile {p['solver']} ({p['duration']:g} s, {p['profiled_total_seconds']:.1f} s under cProfile):")
+        for name, share in sorted(p["shares"].items(), key=lambda item: -item[1]):
+            print(f"  {name:26s} {100 * share:5.1f} %  {p['seconds'][name]:6.2f} s")
+    atomic_write_text(out_path, json.dumps(result, indent=1) + "\n")
+    print(f"wrote {out_path}")
+
+
+if __name__ == "__main__":
+    main()

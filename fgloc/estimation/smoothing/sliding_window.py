@@ -1,0 +1,487 @@
+"""Sliding-window fixed-lag solver: the fixed-lag smoother's factors, without ISAM2.
+
+Why: gtsam's IncrementalFixedLagSmoother spends its time in Python CustomFactor callbacks (each
+called with a copy of the window's Values), in ISAM2's Bayes-tree bookkeeping and in marginal
+recovery (profiled in CHANGELOG.md, 2026-12-18). The window of a fixed-lag smoother is a chain of
+keyframes plus a handful of static parameters, so its normal equations are block tridiagonal with
+a dense border; this module keeps them as such arrays.
+
+What it does, step for step as ISAM2 inside the IncrementalFixedLagSmoother (so that the two agree;
+tests/test_sliding_window.py checks it):
+
+* the estimate is a linearization point ``theta`` plus a tangent ``delta``; every
+  ``relinearize_skip``-th solve, the variables whose ``|delta|`` exceeds ``relinearize_threshold``
+  are moved to ``theta + delta`` and the factors that touch them are linearized again;
+* a new keyframe is predicted from the previous one (IMU preintegration) and its factors (those
+  :meth:`FlightGraph.keyframe_factors` would give: gtsam's built-in ones linearized in C++, the
+  vision, rope and UAV position-error factors with the batch's vectorized code) are linearized
+  once into a dense block over (previous keyframe, this keyframe, parameters);
+* the window is solved exactly: a banded Cholesky (LAPACK) of the keyframe states, a Schur
+  complement onto the static parameters (rope length, lever arm, time offset, marker centres);
+* keyframes older than ``lag`` behind the newest are marginalized by a Schur complement into a
+  dense Gaussian prior on the next keyframe's states and the parameters, at the linearization point;
+  the prior's variables are not relinearized any more (ISAM2 marks the keys of its marginal
+  factors fixed), so the prior stays consistent with its Jacobian (first-estimate Jacobians).
+
+Marginal covariances come from the same factorization: the newest keyframe's block from the last
+diagonal block of the Cholesky factor (no solve), the oldest's from one solve with its columns.
+Needs one parameter variable for the flight (``fixed_lag_parameter_segment`` inf, the default).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import gtsam
+import numpy as np
+from scipy.linalg import LinAlgError, cho_factor, cho_solve, cho_solve_banded, cholesky_banded, solve_triangular
+from threadpoolctl import threadpool_limits
+
+from factors.gauss_markov import gauss_markov_parameters
+from fgloc.base.errors import EstimationError
+from fgloc.estimation.measurements.registry import smoother_measurements
+from fgloc.estimation.smoothing.graph import FlightGraph, Keys
+from fgloc.estimation.smoothing.options import SmootherResult
+from fgloc.estimation.smoothing.output import values_to_trajectory
+from fgloc.estimation.smoothing.vectorized import StateArrays, gauss_markov_block
+
+STATE = 18  # tangent of one keyframe: pose (rotation, translation) 6, velocity 3, bias (acc, gyro) 6, UAV position error 3
+_POSE, _VELOCITY, _BIAS, _GNSS = slice(0, 6), slice(6, 9), slice(9, 15), slice(15, 18)
+_UPPER = 2 * STATE - 1  # upper bandwidth of the block-tridiagonal state matrix
+_STATE_DIMS = {"x": 6, "v": 3, "b": 6, "g": 3}
+_DAMPING = 1e-9  # Marquardt damping (relative to the diagonal) tried when the window is not positive definite
+
+
+class _OffsetKeys:
+    """The graph's keys with keyframe indices shifted by ``offset``: a one-keyframe view's index 0
+    is the flight's keyframe ``offset``."""
+
+    def __init__(self, keys: Keys, offset: int):
+        self._keys, self._offset = keys, offset
+        self.marker_ids = keys.marker_ids
+
+    def __getattr__(self, name):
+        method = getattr(self._keys, name)
+        return lambda k, *rest: method(k + self._offset, *rest)
+
+
+class _KeyframeView:
+    """A one-keyframe view of a :class:`FlightGraph` for the vectorized measurement forms (they
+    evaluate every row of their graph; here the rows of one keyframe)."""
+
+    def __init__(self, graph: FlightGraph, k: int):
+        self._graph = graph
+        self.keyframes = [replace(graph.keyframes[k], index=0)]
+        self.keys = _OffsetKeys(graph.keys, k)
+        self._k = k
+
+    def vision_keys(self, k: int, marker_id: int):
+        return self._graph.vision_keys(k + self._k, marker_id)
+
+    def __getattr__(self, name):
+        return getattr(self._graph, name)
+
+
+@dataclass(eq=False)
+class _Slot:
+    """One keyframe in the window: its linearization point, the factors whose newest keyframe it is
+    (gtsam built-ins and vectorized forms) and their linearized blocks over (previous keyframe,
+    this keyframe, parameters), split as gtsam's marginalization splits them: the factors that
+    touch the previous keyframe are folded into the prior with it, the others stay nonlinear until
+    their own keyframe leaves."""
+
+    k: int
+    t: float
+    keys: tuple[int, int, int, int]  # pose, velocity, bias, UAV position error
+    R: np.ndarray
+    p: np.ndarray
+    v: np.ndarray
+    gnss: np.ndarray
+    builtin: gtsam.NonlinearFactorGraph
+    vectorized: list
+    gauss_markov: tuple | None  # (phi, sigma, key lists) of the factor from the previous keyframe
+    columns: dict[int, int] = field(default_factory=dict)  # key -> column in the block
+    link_H: np.ndarray | None = None  # factors tying it to the previous keyframe (IMU, UAV error); None once folded
+    link_g: np.ndarray | None = None
+    local_H: np.ndarray | None = None  # factors on this keyframe and the parameters only (vision, rope, AHRS, priors)
+    local_g: np.ndarray | None = None
+
+
+class SlidingWindow:
+    """The window's variables, factors and last factorization (see the module docstring)."""
+
+    def __init__(self, graph: FlightGraph, initial: gtsam.Values):
+        keys = graph.keys
+        if keys.segments is None or len(set(keys.segments)) != 1:
+            raise EstimationError("the sliding-window fixed-lag solver needs one parameter variable for the flight "
+                                  "(fixed_lag_parameter_segment = inf); use fixed_lag_solver = isam2 otherwise")
+        self.graph, self.initial, self.options = graph, initial, graph.options
+        self.parameter_keys = keys.parameters_of(0)
+        dims = [1, 3, 1] + [3] * len(keys.marker_ids)
+        self.parameter_columns = dict(zip(self.parameter_keys, np.cumsum([0] + dims[:-1]).tolist()))
+        self.parameter_dims = dict(zip(self.parameter_keys, dims))
+        self.P = int(sum(dims))
+        self.theta = gtsam.Values()
+        self.slots: list[_Slot] = []
+        n = STATE + self.P
+        self.prior_H, self.prior_g = np.zeros((n, n)), np.zeros(n)  # marginal prior on (oldest keyframe, parameters)
+        self.delta = np.zeros((0, STATE))
+        self.delta_p = np.zeros(self.P)
+        self.vectorized_kinds = [m for m in smoother_measurements(graph.options.measurement.kind) if m.vectorized is not None]
+        self.solves = 0
+        self.marginalized = False  # a keyframe has left: the prior's variables keep their linearization point
+        self.relinearized = 0
+        self.damped = 0
+        self._band_index: dict[int, tuple] = {}
+        self._factor = None
+        self._dropped = 0
+        for key in self.parameter_keys:
+            self.theta.insert(key, _value(initial, key))
+        self._read_parameters()
+
+    # -- linearization point -----------------------------------------------------------------
+
+    def _read_parameters(self) -> None:
+        keys, theta = self.graph.keys, self.theta
+        self.rope = theta.atDouble(keys.rope(0))
+        self.offset = np.asarray(theta.atPoint3(keys.offset(0)), dtype=float)
+        self.tau = theta.atDouble(keys.time_offset(0))
+        self.markers = np.array([theta.atPoint3(keys.marker(0, m)) for m in keys.marker_ids]).reshape(-1, 3)
+
+    def add(self, k: int, values: gtsam.Values) -> None:
+        """Keyframe k enters at ``values`` (its prediction; the parameters are already in)."""
+        graph, keys = self.graph, self.graph.keys
+        slot_keys = (keys.pose(k), keys.velocity(k), keys.bias(k), keys.gnss(k))
+        for key in slot_keys:
+            self.theta.insert(key, _value(values, key) if key != keys.pose(k) else values.atPose3(key))
+        pose = values.atPose3(keys.pose(k))
+        view = _KeyframeView(graph, k)
+        gm = None
+        if k > 0:
+            gnss = graph.flight.config.gnss
+            phi, sigma = gauss_markov_parameters(gnss.position_sigma, graph.gnss_correlation_time, graph.keyframes[k].t - graph.keyframes[k - 1].t)
+            gm = (np.array([phi]), np.array([sigma]), [np.array([keys.gnss(k - 1)]), np.array([keys.gnss(k)])])
+        slot = _Slot(k, graph.keyframes[k].t, slot_keys, pose.rotation().matrix(), np.asarray(pose.translation(), float),
+                     np.asarray(values.atVector(keys.velocity(k)), float), np.asarray(values.atPoint3(keys.gnss(k)), float),
+                     graph.builtin_factors(k, self.initial), [m.vectorized(view) for m in self.vectorized_kinds], gm)
+        previous = self.slots[-1] if self.slots else None
+        if previous is not None and previous.k == k - 1:
+            for key, start in zip(previous.keys, (0, 6, 9, 15)):
+                slot.columns[key] = start
+        for key, start in zip(slot_keys, (0, 6, 9, 15)):
+            slot.columns[key] = STATE + start
+        for key, start in self.parameter_columns.items():
+            slot.columns[key] = 2 * STATE + start
+        self.slots.append(slot)
+        self.delta = np.vstack([self.delta, np.zeros((1, STATE))])
+        self._linearize(len(self.slots) - 1)
+
+    def _arrays(self, slot: _Slot) -> StateArrays:
+        return StateArrays(slot.R[None], slot.p[None], slot.v[None], np.array([self.rope]), self.offset[None],
+                           np.array([self.tau]), slot.gnss[None], self.markers[None])
+
+    def _linearize(self, i: int) -> None:
+        """The blocks (H, g) of slot i's factors at the linearization point."""
+        slot = self.slots[i]
+        n = 2 * STATE + self.P
+        link = (np.zeros((n, n)), np.zeros(n))
+        local = (np.zeros((n, n)), np.zeros(n))
+        columns = slot.columns
+        folded = slot.link_H is None and slot.local_H is not None  # the previous keyframe is gone
+        for f in range(slot.builtin.size()):
+            factor = slot.builtin.at(f)
+            index = np.concatenate([columns[key] + np.arange(self._dim(key)) for key in factor.keys()])
+            if folded and index.min() < STATE:
+                continue
+            A, b = factor.linearize(self.theta).jacobian()
+            H, g = link if index.min() < STATE else local
+            H[np.ix_(index, index)] += A.T @ A
+            g[index] += A.T @ b
+        blocks = [(block, local) for m in slot.vectorized for block in m.blocks(self._arrays(slot))]
+        if slot.gauss_markov is not None and not folded:
+            phi, sigma, key_lists = slot.gauss_markov
+            blocks.append((gauss_markov_block(phi, sigma, key_lists, self.slots[i - 1].gnss[None], slot.gnss[None]), link))
+        for block, (H, g) in blocks:
+            rows, d = block.residual.shape
+            if rows == 0:
+                continue
+            J = np.zeros((rows, d, n))
+            for jac, key_list in zip(block.jacobians, block.keys):
+                start = np.array([columns[int(key)] for key in key_list])
+                cols = start[:, None] + np.arange(jac.shape[2])[None, :]
+                np.add.at(J, (np.arange(rows)[:, None, None], np.arange(d)[None, :, None], cols[:, None, :]), jac)
+            J = J.reshape(rows * d, n)
+            H += J.T @ J
+            g -= J.T @ block.residual.ravel()
+        if not folded:
+            slot.link_H, slot.link_g = link
+        slot.local_H, slot.local_g = local
+
+    def _dim(self, key: int) -> int:
+        return self.parameter_dims.get(key) or _STATE_DIMS[_kind(key)]
+
+    # -- solve ---------------------------------------------------------------------------------
+
+    def _index(self, W: int) -> tuple:
+        """Where the diagonal and off-diagonal blocks go in LAPACK's upper band layout."""
+        if W not in self._band_index:
+            a, b = np.triu_indices(STATE)
+            i = np.arange(W)[:, None]
+            diag = (_UPPER + a - b + 0 * i, STATE * i + b, a, b)
+            oa, ob = np.meshgrid(np.arange(STATE), np.arange(STATE), indexing="ij")
+            oa, ob = oa.ravel(), ob.ravel()
+            j = np.arange(W - 1)[:, None]
+            off = (_UPPER + oa - ob - STATE + 0 * j, STATE * (j + 1) + ob, oa, ob)
+            self._band_index[W] = (diag, off)
+        return self._band_index[W]
+
+    def _assemble(self):
+        W, S, P = len(self.slots), STATE, self.P
+        D = np.zeros((W, S, S)); O = np.zeros((max(W - 1, 0), S, S)); C = np.zeros((W, P, S))
+        gs = np.zeros((W, S))
+        Hpp = self.prior_H[S:, S:].copy()
+        gp = self.prior_g[S:].copy()
+        D[0] += self.prior_H[:S, :S]; C[0] += self.prior_H[S:, :S]; gs[0] += self.prior_g[:S]
+        first = self.slots[0]  # its link is folded into the prior (or, at the flight's start, empty)
+        D[0] += first.local_H[S:2 * S, S:2 * S]; C[0] += first.local_H[2 * S:, S:2 * S]; gs[0] += first.local_g[S:2 * S]
+        Hpp += first.local_H[2 * S:, 2 * S:]; gp += first.local_g[2 * S:]
+        if W > 1:
+            H = np.stack([slot.link_H + slot.local_H for slot in self.slots[1:]])
+            g = np.stack([slot.link_g + slot.local_g for slot in self.slots[1:]])
+            D[:-1] += H[:, :S, :S]; D[1:] += H[:, S:2 * S, S:2 * S]; O[:] = H[:, :S, S:2 * S]
+            C[:-1] += H[:, 2 * S:, :S]; C[1:] += H[:, 2 * S:, S:2 * S]
+            Hpp += H[:, 2 * S:, 2 * S:].sum(axis=0)
+            gs[:-1] += g[:, :S]; gs[1:] += g[:, S:2 * S]; gp += g[:, 2 * S:].sum(axis=0)
+        return D, O, C, Hpp, gs, gp
+
+    def solve(self) -> None:
+        """Solve the window's linear system for ``delta`` (keeping the factorization)."""
+        W, S, P = len(self.slots), STATE, self.P
+        D, O, C, Hpp, gs, gp = self._assemble()
+        (dr, dc, da, db), (orr, oc, oa, ob) = self._index(W)
+        ab = np.zeros((_UPPER + 1, W * S), order="F")
+        ab[dr, dc] = D[:, da, db]
+        if W > 1:
+            ab[orr, oc] = O[:, oa, ob]
+        Hsp = C.transpose(0, 2, 1).reshape(W * S, P)
+        damping = 0.0
+        while True:
+            try:
+                damped = ab
+                if damping:
+                    damped = ab.copy(order="F"); damped[_UPPER] *= 1.0 + damping
+                U = cholesky_banded(damped, lower=False, check_finite=False)
+                Y = cho_solve_banded((U, False), np.column_stack([gs.ravel(), Hsp]), check_finite=False)
+                schur = Hpp - Hsp.T @ Y[:, 1:]
+                if damping:
+                    schur = schur + damping * np.diag(np.diag(schur))
+                schur_factor = cho_factor(schur, check_finite=False)
+                break
+            except LinAlgError:
+                damping = _DAMPING if not damping else damping * 100.0
+                if damping > 1.0:
+                    raise EstimationError(f"the fixed-lag window at keyframe {self.slots[-1].k} (t = {self.slots[-1].t:.3f} s) is singular")
+        if damping:
+            self.damped += 1
+        dp = cho_solve(schur_factor, gp - Hsp.T @ Y[:, 0], check_finite=False)
+        ds = Y[:, 0] - Y[:, 1:] @ dp
+        self.delta, self.delta_p = ds.reshape(W, S), dp
+        self._factor = (U, Y[:, 1:], schur_factor, W)
+        self._dropped = 0  # slots marginalized since this factorization (its marginals stay valid)
+        self.solves += 1
+
+    # -- relinearization -----------------------------------------------------------------------
+
+    def relinearize(self, threshold: float) -> None:
+        """Move the variables whose tangent exceeds ``threshold`` to ``theta + delta`` and linearize
+        the factors that touch them again. The variables of the marginal prior (the oldest
+        keyframe, and the parameters once a keyframe has left) keep their linearization point, as
+        ISAM2 keeps the keys of its marginal factors fixed: the prior's Jacobian was taken there."""
+        dirty: set[int] = set()
+        for i, slot in enumerate(self.slots):
+            if i == 0 and self.marginalized:
+                continue
+            d = self.delta[i]
+            moved = False
+            for key, part in zip(slot.keys, (_POSE, _VELOCITY, _BIAS, _GNSS)):
+                if np.max(np.abs(d[part])) > threshold:
+                    self.theta.update(key, _retract(self.theta, key, d[part]))
+                    d[part] = 0.0
+                    moved = True
+                    self.relinearized += 1
+            if moved:
+                pose = self.theta.atPose3(slot.keys[0])
+                slot.R, slot.p = pose.rotation().matrix(), np.asarray(pose.translation(), float)
+                slot.v = np.asarray(self.theta.atVector(slot.keys[1]), float)
+                slot.gnss = np.asarray(self.theta.atPoint3(slot.keys[3]), float)
+                dirty.update((i, i + 1))
+        if not self.marginalized:
+            moved_parameters = False
+            for key, start in self.parameter_columns.items():
+                part = slice(start, start + self.parameter_dims[key])
+                if np.max(np.abs(self.delta_p[part])) > threshold:
+                    self.theta.update(key, _retract(self.theta, key, self.delta_p[part]))
+                    self.delta_p[part] = 0.0
+                    moved_parameters = True
+                    self.relinearized += 1
+            if moved_parameters:
+                self._read_parameters()
+                dirty = set(range(len(self.slots)))
+        for i in sorted(dirty):
+            if i < len(self.slots):
+                self._linearize(i)
+
+    # -- marginalization -----------------------------------------------------------------------
+
+    def marginalize_oldest(self) -> None:
+        """Schur complement of the oldest keyframe into the prior on the next one and the parameters."""
+        S = STATE
+        oldest, nxt = self.slots[0], self.slots[1]
+        n = 2 * S + self.P
+        H, g = nxt.link_H.copy(), nxt.link_g.copy()
+        index = np.r_[0:S, 2 * S : n]
+        own = np.r_[S:n]  # the oldest keyframe's own factors, from its (this keyframe, parameters) columns
+        H[np.ix_(index, index)] += self.prior_H + oldest.local_H[np.ix_(own, own)]
+        g[index] += self.prior_g + oldest.local_g[own]
+        A, B = H[:S, :S], H[:S, S:]
+        factor = cho_factor(A, check_finite=False)
+        self.prior_H = H[S:, S:] - B.T @ cho_solve(factor, B, check_finite=False)
+        self.prior_H = 0.5 * (self.prior_H + self.prior_H.T)
+        self.prior_g = g[S:] - B.T @ cho_solve(factor, g[:S], check_finite=False)
+        nxt.link_H = nxt.link_g = None
+        for key in oldest.keys:
+            self.theta.erase(key)
+        self.slots.pop(0)
+        self.marginalized = True
+        self.delta = self.delta[1:]
+        self._dropped += 1
+
+    # -- estimates and marginals ---------------------------------------------------------------
+
+    def estimate(self, i: int) -> gtsam.Values:
+        """Slot i's variables and the parameters at ``theta + delta``."""
+        out = gtsam.Values()
+        slot = self.slots[i]
+        for key, part in zip(slot.keys, (_POSE, _VELOCITY, _BIAS, _GNSS)):
+            out.insert(key, _retract(self.theta, key, self.delta[i][part]))
+        for key, start in self.parameter_columns.items():
+            out.insert(key, _retract(self.theta, key, self.delta_p[start : start + self.parameter_dims[key]]))
+        return out
+
+    def covariance(self, i: int, newest_only: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
+        """Marginal covariance of slot i's 18 states (and, unless ``newest_only``, of the parameters)
+        from the last factorization."""
+        U, Y, schur_factor, W = self._factor
+        S = STATE
+        i += self._dropped  # the slot's place in the factorization
+        rows = slice(S * i, S * (i + 1))
+        if i == W - 1:  # the last diagonal block of S^-1 is that of the factor's inverse
+            last = np.empty((S, S))
+            for r in range(S):
+                for c in range(r, S):
+                    last[r, c] = U[_UPPER + r - c, S * i + c]
+            inverse = solve_triangular(np.triu(last), np.eye(S), check_finite=False)
+            inner = inverse @ inverse.T
+        else:
+            E = np.zeros((W * S, S)); E[rows] = np.eye(S)
+            inner = cho_solve_banded((U, False), E, check_finite=False)[rows]
+        schur_inverse = cho_solve(schur_factor, np.eye(self.P), check_finite=False)
+        Yi = Y[rows]
+        states = inner + Yi @ schur_inverse @ Yi.T
+        return states, (None if newest_only else schur_inverse)
+
+    def covariances_by_key(self, i: int, with_parameters: bool = True) -> dict[int, np.ndarray]:
+        states, parameters = self.covariance(i, newest_only=not with_parameters)
+        slot = self.slots[i]
+        out = {key: states[part, part] for key, part in zip(slot.keys, (_POSE, _VELOCITY, _BIAS, _GNSS))}
+        if parameters is not None:
+            for key, start in self.parameter_columns.items():
+                part = slice(start, start + self.parameter_dims[key])
+                out[key] = parameters[part, part]
+        return out
+
+
+def _value(values: gtsam.Values, key: int):
+    for getter in (values.atVector, values.atConstantBias, values.atDouble, values.atPoint3, values.atPose3):
+        try:
+            return getter(key)
+        except RuntimeError:
+            continue
+    raise KeyError(key)
+
+
+def _retract(values: gtsam.Values, key: int, delta: np.ndarray):
+    """The key's value moved by ``delta`` in gtsam's chart (what Values.retract does)."""
+    kind = _kind(key)
+    if kind == "x":
+        return values.atPose3(key).retract(delta)
+    if kind == "b":
+        bias = values.atConstantBias(key)
+        return gtsam.imuBias.ConstantBias(bias.accelerometer() + delta[:3], bias.gyroscope() + delta[3:])
+    if kind in ("l", "t"):
+        return values.atDouble(key) + float(delta[0])
+    if kind == "v":
+        return values.atVector(key) + delta
+    return values.atPoint3(key) + delta
+
+
+def _kind(key: int) -> str:
+    """The symbol character of a key (x pose, v velocity, b bias, g UAV error, l rope, d dt, t time offset, m marker)."""
+    return chr(gtsam.Symbol(key).chr())
+
+
+def run_sliding_window(graph: FlightGraph, initial: gtsam.Values, report=lambda fraction: None) -> SmootherResult:
+    """The fixed-lag smoother with the sliding-window solver: the same outputs as
+    :func:`fgloc.estimation.smoothing.fixed_lag.run_fixed_lag` (lagged and head estimates, their
+    marginals every ``covariance_interval``), the same order of work per keyframe as ISAM2 inside
+    gtsam's IncrementalFixedLagSmoother."""
+    from fgloc.estimation.smoothing.fixed_lag import fixed_lag_result, predict_keyframe, renamed_covariances, store_keyframe
+
+    options, keys = graph.options, graph.keys
+    out_keys = Keys(keys.marker_ids)
+    times = np.array([kf.t for kf in graph.keyframes])
+    lagged_values, head_values = gtsam.Values(), gtsam.Values()
+    lagged_cov: dict[int, np.ndarray] = {}
+    head_cov: dict[int, np.ndarray] = {}
+    skip = max(int(options.relinearize_skip), 1)
+    last_covariance_time = -np.inf
+    updates = 0
+    with threadpool_limits(limits=1, user_api="blas"):  # small factorizations: BLAS threads only spin
+        window = SlidingWindow(graph, initial)
+        estimate = gtsam.Values()
+
+        def retire(i: int) -> None:
+            nonlocal last_covariance_time
+            j = window.slots[i].k
+            store_keyframe(keys, out_keys, lagged_values, window.estimate(i), j)
+            if options.marginals and times[j] - last_covariance_time >= options.covariance_interval - 1e-9:
+                lagged_cov.update(renamed_covariances(keys, out_keys, window.covariances_by_key(i), j))
+                last_covariance_time = times[j]
+
+        for k in range(len(graph)):
+            leaving = sum(1 for slot in window.slots if slot.t < times[k] - options.lag)
+            for i in range(leaving):
+                retire(i)
+            values = predict_keyframe(graph, k, estimate, initial)
+            for iteration in range(max(int(options.fixed_lag_iterations), 1)):
+                updates += 1
+                if updates % skip == 0:
+                    window.relinearize(options.relinearize_threshold)
+                if iteration == 0:
+                    window.add(k, values)
+                window.solve()
+            newest = len(window.slots) - 1
+            estimate = window.estimate(newest)
+            store_keyframe(keys, out_keys, head_values, estimate, k)
+            if options.head_covariance:
+                covariances = window.covariances_by_key(newest, with_parameters=False)
+                head_cov.update(renamed_covariances(keys, out_keys, {key: covariances[key] for key in (keys.pose(k), keys.velocity(k))}, k))
+            for _ in range(leaving):
+                window.marginalize_oldest()
+            if k % 50 == 0:
+                report(0.1 + 0.85 * k / len(graph))
+        for i in range(len(window.slots)):
+            retire(i)
+    diagnostics = {"solver": "sliding-window", "recoveries": [], "lag": options.lag, "solves": window.solves,
+                   "relinearized_variables": window.relinearized, "damped_solves": window.damped}
+    return fixed_lag_result(graph, lagged_values, head_values, lagged_cov, head_cov, diagnostics)

@@ -1,0 +1,105 @@
+"""The sliding-window fixed-lag solver against gtsam's IncrementalFixedLagSmoother on the same
+factors: with every variable relinearized at every solve and a few Gauss-Newton solves per
+keyframe, both solve each window to its minimum and marginalize at the same points, so the head
+and lagged estimates and their marginal sigmas must agree to solver tolerance."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from fgloc.base.errors import EstimationError
+from fgloc.estimation.smoothing import SmootherMethod, SmootherOptions, run_smoother
+from fgloc.estimation.smoothing.options import FixedLagSolver
+from fgloc.sim import load_scenario, simulate
+
+# Both solvers follow the same scheme (fgloc.estimation.smoothing.sliding_window), so with the
+# same options they solve the same linear systems; relinearizing every variable at every solve
+# (threshold 0, skip 1) makes the check cover relinearization, and a 0.5 s lag on a 2 s flight
+# marginalization. Two regimes:
+# * "marginalization": one solve per keyframe, keyframes leave through the Schur complement here
+#   and ISAM2's marginalizeLeaves there;
+# * "gauss-newton": no keyframe leaves, three Gauss-Newton solves per keyframe.
+# What remains is floating point: ISAM2 factors the Jacobian by QR, here the normal equations by
+# Cholesky (condition number up to ~1e7 in these windows). Measured agreement: 1e-11 m and 5e-9
+# relative on sigmas; tolerances 1e-8 m and 1e-6 relative.
+# (With marginalization and several solves per keyframe the two differ by ~0.2 mm: ISAM2's extra
+# updates back-substitute only steps above its wildfire threshold, 1e-3.)
+POSITION_TOLERANCE, SIGMA_RELATIVE = 1e-8, 1e-6
+REGIMES = {
+    "marginalization": SmootherOptions(lag=0.5, relinearize_threshold=0.0, relinearize_skip=1, fixed_lag_iterations=1),
+    "gauss-newton": SmootherOptions(lag=10.0, relinearize_threshold=0.0, relinearize_skip=1, fixed_lag_iterations=3),
+}
+
+
+@pytest.fixture(scope="module")
+def flight():
+    return simulate(load_scenario("flight2"), seed=20, duration=2.0).flight
+
+
+@pytest.fixture(scope="module", params=sorted(REGIMES))
+def regime(request, flight):
+    options = REGIMES[request.param]
+    runs = {solver: run_smoother(flight, SmootherMethod.FIXED_LAG, replace(options, fixed_lag_solver=solver)) for solver in FixedLagSolver}
+    return request.param, runs, POSITION_TOLERANCE, SIGMA_RELATIVE
+
+
+def _positions(trajectory) -> np.ndarray:
+    return np.asarray(trajectory.position)
+
+
+@pytest.mark.parametrize("which", ["trajectory", "head"])
+def test_estimates_equal_gtsam_incremental_fixed_lag(regime, which) -> None:
+    _, runs, tolerance, _ = regime
+    ours, theirs = (getattr(runs[s], which) for s in (FixedLagSolver.SLIDING_WINDOW, FixedLagSolver.ISAM2))
+    assert len(ours) == len(theirs) > 30
+    assert np.allclose(ours.t, theirs.t)
+    difference = np.abs(_positions(ours) - _positions(theirs))
+    assert difference.max() < tolerance, difference.max()
+    assert np.abs(np.asarray(ours.velocity) - np.asarray(theirs.velocity)).max() < 10 * tolerance
+    for column in ("rope_length", "dt_x", "dt_z", "time_offset", "gnss_x", "ba_z", "bg_z", "tf1_x"):
+        assert np.abs(ours.columns[column] - theirs.columns[column]).max() < tolerance, column
+
+
+@pytest.mark.parametrize("which", ["trajectory", "head"])
+def test_marginals_equal_gtsam_incremental_fixed_lag(regime, which) -> None:
+    _, runs, _, relative = regime
+    ours, theirs = (getattr(runs[s], which) for s in (FixedLagSolver.SLIDING_WINDOW, FixedLagSolver.ISAM2))
+    columns = ("east", "north", "up", "ve", "vn", "vu", "roll", "pitch", "yaw")
+    if which == "trajectory":  # the lagged estimate has every variable's marginal
+        columns += ("rope_length", "time_offset", "dt_x", "dt_z", "gnss_x", "ba_z", "bg_z", "tf1_x")
+    for column in columns:
+        a, b = ours.std[column], theirs.std[column]
+        assert np.all(np.isfinite(a)) and np.all(np.isfinite(b)) and np.all(b > 0), column
+        assert np.max(np.abs(a - b) / b) < relative, (column, np.max(np.abs(a - b) / b))
+
+
+def test_marginalization_happened(regime) -> None:
+    # With the 0.5 s lag on a 2 s flight most keyframes left the window through the Schur
+    # complement; either way the lagged estimate differs from the head (it saw later frames).
+    name, runs, _, _ = regime
+    result = runs[FixedLagSolver.SLIDING_WINDOW]
+    assert result.diagnostics["solver"] == "sliding-window"
+    assert result.diagnostics["solves"] == (3 if name == "gauss-newton" else 1) * len(result.trajectory)
+    assert result.diagnostics["relinearized_variables"] > 0
+    assert np.abs(_positions(result.trajectory) - _positions(result.head)).max() > 1e-4
+
+
+def test_default_options_match_isam2_accuracy(flight) -> None:
+    # With the defaults (relinearize above 0.05 every 10th solve, one solve per keyframe), the two
+    # solvers follow the same scheme; their errors against the truth stay within 2 mm of each other.
+    from evaluation.metrics import rmse
+
+    errors = {solver: rmse(run_smoother(flight, SmootherMethod.FIXED_LAG, SmootherOptions(lag=0.5, fixed_lag_solver=solver)).trajectory, flight.truth)
+              for solver in FixedLagSolver}
+    assert np.all(np.abs(np.asarray(errors[FixedLagSolver.SLIDING_WINDOW]) - np.asarray(errors[FixedLagSolver.ISAM2])) < 2e-3), errors
+
+
+def test_parameter_segments_need_isam2(flight) -> None:
+    options = SmootherOptions(fixed_lag_parameter_segment=1.0, fixed_lag_solver=FixedLagSolver.SLIDING_WINDOW)
+    with pytest.raises(EstimationError, match="fixed_lag_parameter_segment"):
+        run_smoother(flight, SmootherMethod.FIXED_LAG, options)
+    assert math.isinf(SmootherOptions().fixed_lag_parameter_segment)
