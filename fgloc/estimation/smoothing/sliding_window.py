@@ -16,15 +16,16 @@ tests/test_sliding_window.py checks it):
   :meth:`FlightGraph.keyframe_factors` would give: gtsam's built-in ones linearized in C++, the
   vision, rope and UAV position-error factors with the batch's vectorized code) are linearized
   once into a dense block over (previous keyframe, this keyframe, parameters);
-* the window is solved exactly: a banded Cholesky (LAPACK) of the keyframe states, a Schur
-  complement onto the static parameters (rope length, lever arm, time offset, marker centres);
+* the window is solved exactly by eliminating it in time order (keyframe by keyframe, onto the
+  next keyframe and the static parameters: rope length, lever arm, time offset, marker centres):
+  a new keyframe costs one elimination step, not a factorization of the window;
 * keyframes older than ``lag`` behind the newest are marginalized by a Schur complement into a
   dense Gaussian prior on the next keyframe's states and the parameters, at the linearization point;
   the prior's variables are not relinearized any more (ISAM2 marks the keys of its marginal
   factors fixed), so the prior stays consistent with its Jacobian (first-estimate Jacobians).
 
-Marginal covariances come from the same factorization: the newest keyframe's block from the last
-diagonal block of the Cholesky factor (no solve), the oldest's from one solve with its columns.
+Marginal covariances come from the same elimination: the newest keyframe's and the parameters'
+from the last step, any older keyframe's through the composed conditionals (see ``solve``).
 Needs one parameter variable for the flight (``fixed_lag_parameter_segment`` inf, the default).
 """
 
@@ -34,7 +35,7 @@ from dataclasses import dataclass, field, replace
 
 import gtsam
 import numpy as np
-from scipy.linalg import LinAlgError, cho_factor, cho_solve, cho_solve_banded, cholesky_banded, solve_triangular
+from scipy.linalg import LinAlgError, cho_factor, cho_solve
 from threadpoolctl import threadpool_limits
 
 from factors.gauss_markov import gauss_markov_parameters
@@ -47,7 +48,6 @@ from fgloc.estimation.smoothing.vectorized import StateArrays, gauss_markov_bloc
 
 STATE = 18  # tangent of one keyframe: pose (rotation, translation) 6, velocity 3, bias (acc, gyro) 6, UAV position error 3
 _POSE, _VELOCITY, _BIAS, _GNSS = slice(0, 6), slice(6, 9), slice(9, 15), slice(15, 18)
-_UPPER = 2 * STATE - 1  # upper bandwidth of the block-tridiagonal state matrix
 _STATE_DIMS = {"x": 6, "v": 3, "b": 6, "g": 3}
 _DAMPING = 1e-9  # Marquardt damping (relative to the diagonal) tried when the window is not positive definite
 
@@ -101,6 +101,13 @@ class _Slot:
     vectorized: list
     gauss_markov: tuple | None  # (phi, sigma, key lists) of the factor from the previous keyframe
     columns: dict[int, int] = field(default_factory=dict)  # key -> column in the block
+    E: np.ndarray | None = None  # message into it: information on (this keyframe, parameters) from the older ones
+    e: np.ndarray | None = None
+    F: np.ndarray | None = None  # E plus its own factors
+    f: np.ndarray | None = None
+    a: np.ndarray | None = None  # conditional x_i = a + K (x_{i+1}, parameters) + noise of covariance Ainv
+    K: np.ndarray | None = None
+    Ainv: np.ndarray | None = None
     link_H: np.ndarray | None = None  # factors tying it to the previous keyframe (IMU, UAV error); None once folded
     link_g: np.ndarray | None = None
     local_H: np.ndarray | None = None  # factors on this keyframe and the parameters only (vision, rope, AHRS, priors)
@@ -125,16 +132,15 @@ class SlidingWindow:
         self.slots: list[_Slot] = []
         n = STATE + self.P
         self.prior_H, self.prior_g = np.zeros((n, n)), np.zeros(n)  # marginal prior on (oldest keyframe, parameters)
-        self.delta = np.zeros((0, STATE))
         self.delta_p = np.zeros(self.P)
+        self.head_delta = np.zeros(STATE)
         self.vectorized_kinds = [m for m in smoother_measurements(graph.options.measurement.kind) if m.vectorized is not None]
         self.solves = 0
         self.marginalized = False  # a keyframe has left: the prior's variables keep their linearization point
         self.relinearized = 0
         self.damped = 0
-        self._band_index: dict[int, tuple] = {}
-        self._factor = None
-        self._dropped = 0
+        self._valid = -1  # slots 0.._valid have F; 0.._valid-1 their conditionals
+        self._maps_stale = True
         for key in self.parameter_keys:
             self.theta.insert(key, _value(initial, key))
         self._read_parameters()
@@ -172,8 +178,9 @@ class SlidingWindow:
             slot.columns[key] = STATE + start
         for key, start in self.parameter_columns.items():
             slot.columns[key] = 2 * STATE + start
+        if not self.slots:
+            slot.E, slot.e = self.prior_H, self.prior_g
         self.slots.append(slot)
-        self.delta = np.vstack([self.delta, np.zeros((1, STATE))])
         self._linearize(len(self.slots) - 1)
 
     def _arrays(self, slot: _Slot) -> StateArrays:
@@ -221,74 +228,98 @@ class SlidingWindow:
         return self.parameter_dims.get(key) or _STATE_DIMS[_kind(key)]
 
     # -- solve ---------------------------------------------------------------------------------
+    # The window is eliminated in time order: eliminating keyframe i from what is known up to it
+    # (``F`` on (x_i, parameters)) and the factors linking it to i + 1 gives its conditional
+    # x_i | (x_{i+1}, parameters) and the message ``E`` into i + 1. A new keyframe costs one such
+    # step; the oldest keyframe's message is its marginalization (``E`` of the next one is the new
+    # prior). Each conditional is also composed into a map from the newest keyframe's and the
+    # parameters' steps to the keyframe's own (``c + X d_k + Q d_p``, with the covariance ``Sg``
+    # of what the conditionals add), so that any keyframe's estimate and marginal are one product.
 
-    def _index(self, W: int) -> tuple:
-        """Where the diagonal and off-diagonal blocks go in LAPACK's upper band layout."""
-        if W not in self._band_index:
-            a, b = np.triu_indices(STATE)
-            i = np.arange(W)[:, None]
-            diag = (_UPPER + a - b + 0 * i, STATE * i + b, a, b)
-            oa, ob = np.meshgrid(np.arange(STATE), np.arange(STATE), indexing="ij")
-            oa, ob = oa.ravel(), ob.ravel()
-            j = np.arange(W - 1)[:, None]
-            off = (_UPPER + oa - ob - STATE + 0 * j, STATE * (j + 1) + ob, oa, ob)
-            self._band_index[W] = (diag, off)
-        return self._band_index[W]
+    def _own(self) -> np.ndarray:
+        return np.r_[0:STATE, 2 * STATE : 2 * STATE + self.P]
 
-    def _assemble(self):
+    def _start(self, i: int) -> None:
+        """``F`` of slot i from its incoming message ``E`` and its own factors."""
+        slot, own = self.slots[i], np.r_[STATE : 2 * STATE + self.P]
+        slot.F = slot.E + slot.local_H[np.ix_(own, own)]
+        slot.f = slot.e + slot.local_g[own]
+
+    def _eliminate(self, i: int) -> None:
+        """Eliminate slot i into slot i + 1 (its conditional and slot i + 1's ``E``, ``F``)."""
+        S, slot, nxt = STATE, self.slots[i], self.slots[i + 1]
+        index = self._own()
+        H, g = nxt.link_H.copy(), nxt.link_g.copy()
+        H[np.ix_(index, index)] += slot.F
+        g[index] += slot.f
+        A, B = H[:S, :S], H[:S, S:]
+        try:
+            factor = cho_factor(A, check_finite=False)
+        except LinAlgError:  # a keyframe its factors leave unconstrained given the next: Marquardt's damping
+            self.damped += 1
+            factor = cho_factor(A + _DAMPING * np.diag(np.maximum(np.diag(A), 1e-12)), check_finite=False)
+        solved = cho_solve(factor, np.column_stack([g[:S], B]), check_finite=False)
+        slot.a, slot.K = solved[:, 0], -solved[:, 1:]
+        slot.Ainv = cho_solve(factor, np.eye(S), check_finite=False)
+        nxt.E = H[S:, S:] - B.T @ solved[:, 1:]
+        nxt.E = 0.5 * (nxt.E + nxt.E.T)
+        nxt.e = g[S:] - B.T @ solved[:, 0]
+        self._start(i + 1)
+
+    def _rebuild_maps(self) -> None:
         W, S, P = len(self.slots), STATE, self.P
-        D = np.zeros((W, S, S)); O = np.zeros((max(W - 1, 0), S, S)); C = np.zeros((W, P, S))
-        gs = np.zeros((W, S))
-        Hpp = self.prior_H[S:, S:].copy()
-        gp = self.prior_g[S:].copy()
-        D[0] += self.prior_H[:S, :S]; C[0] += self.prior_H[S:, :S]; gs[0] += self.prior_g[:S]
-        first = self.slots[0]  # its link is folded into the prior (or, at the flight's start, empty)
-        D[0] += first.local_H[S:2 * S, S:2 * S]; C[0] += first.local_H[2 * S:, S:2 * S]; gs[0] += first.local_g[S:2 * S]
-        Hpp += first.local_H[2 * S:, 2 * S:]; gp += first.local_g[2 * S:]
-        if W > 1:
-            H = np.stack([slot.link_H + slot.local_H for slot in self.slots[1:]])
-            g = np.stack([slot.link_g + slot.local_g for slot in self.slots[1:]])
-            D[:-1] += H[:, :S, :S]; D[1:] += H[:, S:2 * S, S:2 * S]; O[:] = H[:, :S, S:2 * S]
-            C[:-1] += H[:, 2 * S:, :S]; C[1:] += H[:, 2 * S:, S:2 * S]
-            Hpp += H[:, 2 * S:, 2 * S:].sum(axis=0)
-            gs[:-1] += g[:, :S]; gs[1:] += g[:, S:2 * S]; gp += g[:, 2 * S:].sum(axis=0)
-        return D, O, C, Hpp, gs, gp
+        self.c, self.X = np.zeros((W, S)), np.zeros((W, S, S))
+        self.Q, self.Sg = np.zeros((W, S, P)), np.zeros((W, S, S))
+        self.X[-1] = np.eye(S)
+        for i in range(W - 2, -1, -1):
+            slot = self.slots[i]
+            Kx, Kp = slot.K[:, :S], slot.K[:, S:]
+            self.c[i] = slot.a + Kx @ self.c[i + 1]
+            self.X[i] = Kx @ self.X[i + 1]
+            self.Q[i] = Kp + Kx @ self.Q[i + 1]
+            self.Sg[i] = slot.Ainv + Kx @ self.Sg[i + 1] @ Kx.T
+
+    def _extend_maps(self, i: int) -> None:
+        """The maps after slot i (the previous newest) got its conditional and i + 1 is the newest."""
+        S, slot = STATE, self.slots[i]
+        Kx, Kp = slot.K[:, :S], slot.K[:, S:]
+        X = self.X
+        self.c = np.vstack([self.c + X @ slot.a, np.zeros((1, S))])
+        self.Q = np.concatenate([self.Q + X @ Kp, np.zeros((1, S, self.P))])
+        self.Sg = np.concatenate([self.Sg + X @ slot.Ainv @ X.transpose(0, 2, 1), np.zeros((1, S, S))])
+        self.X = np.concatenate([X @ Kx, np.eye(S)[None]])
 
     def solve(self) -> None:
-        """Solve the window's linear system for ``delta`` (keeping the factorization)."""
-        W, S, P = len(self.slots), STATE, self.P
-        D, O, C, Hpp, gs, gp = self._assemble()
-        (dr, dc, da, db), (orr, oc, oa, ob) = self._index(W)
-        ab = np.zeros((_UPPER + 1, W * S), order="F")
-        ab[dr, dc] = D[:, da, db]
-        if W > 1:
-            ab[orr, oc] = O[:, oa, ob]
-        Hsp = C.transpose(0, 2, 1).reshape(W * S, P)
-        damping = 0.0
-        while True:
-            try:
-                damped = ab
-                if damping:
-                    damped = ab.copy(order="F"); damped[_UPPER] *= 1.0 + damping
-                U = cholesky_banded(damped, lower=False, check_finite=False)
-                Y = cho_solve_banded((U, False), np.column_stack([gs.ravel(), Hsp]), check_finite=False)
-                schur = Hpp - Hsp.T @ Y[:, 1:]
-                if damping:
-                    schur = schur + damping * np.diag(np.diag(schur))
-                schur_factor = cho_factor(schur, check_finite=False)
-                break
-            except LinAlgError:
-                damping = _DAMPING if not damping else damping * 100.0
-                if damping > 1.0:
-                    raise EstimationError(f"the fixed-lag window at keyframe {self.slots[-1].k} (t = {self.slots[-1].t:.3f} s) is singular")
-        if damping:
+        """Bring the elimination up to the newest keyframe and solve it (the window's full solution)."""
+        W = len(self.slots)
+        if self._valid < 0:  # slot 0 changed: its F again
+            self._start(0)
+            self._valid, self._maps_stale = 0, True
+        if self._valid == 0 and W >= 1 and not hasattr(self, "c"):
+            self._maps_stale = True
+        while self._valid < W - 1:
+            self._eliminate(self._valid)
+            if not self._maps_stale:
+                self._extend_maps(self._valid)
+            self._valid += 1
+        if self._maps_stale:
+            self._rebuild_maps()
+            self._maps_stale = False
+        newest = self.slots[-1]
+        try:
+            factor = cho_factor(newest.F, check_finite=False)
+        except LinAlgError:
             self.damped += 1
-        dp = cho_solve(schur_factor, gp - Hsp.T @ Y[:, 0], check_finite=False)
-        ds = Y[:, 0] - Y[:, 1:] @ dp
-        self.delta, self.delta_p = ds.reshape(W, S), dp
-        self._factor = (U, Y[:, 1:], schur_factor, W)
-        self._dropped = 0  # slots marginalized since this factorization (its marginals stay valid)
+            factor = cho_factor(newest.F + _DAMPING * np.diag(np.maximum(np.diag(newest.F), 1e-12)), check_finite=False)
+        self.head_cov = cho_solve(factor, np.eye(len(newest.F)), check_finite=False)
+        head = self.head_cov @ newest.f
+        self.head_delta, self.delta_p = head[:STATE], head[STATE:]
         self.solves += 1
+
+    @property
+    def delta(self) -> np.ndarray:
+        """The tangent step of every slot's states (W, 18)."""
+        return self.c + self.X @ self.head_delta + self.Q @ self.delta_p
 
     # -- relinearization -----------------------------------------------------------------------
 
@@ -297,11 +328,14 @@ class SlidingWindow:
         the factors that touch them again. The variables of the marginal prior (the oldest
         keyframe, and the parameters once a keyframe has left) keep their linearization point, as
         ISAM2 keeps the keys of its marginal factors fixed: the prior's Jacobian was taken there."""
+        if not self.slots:
+            return
         dirty: set[int] = set()
+        deltas = self.delta
         for i, slot in enumerate(self.slots):
             if i == 0 and self.marginalized:
                 continue
-            d = self.delta[i]
+            d = deltas[i]
             moved = False
             for key, part in zip(slot.keys, (_POSE, _VELOCITY, _BIAS, _GNSS)):
                 if np.max(np.abs(d[part])) > threshold:
@@ -327,78 +361,78 @@ class SlidingWindow:
             if moved_parameters:
                 self._read_parameters()
                 dirty = set(range(len(self.slots)))
+        dirty = {i for i in dirty if i < len(self.slots)}
         for i in sorted(dirty):
-            if i < len(self.slots):
-                self._linearize(i)
+            self._linearize(i)
+        if dirty:  # eliminate again from the first changed slot (slot i's F holds its own factors)
+            first = min(dirty)
+            self._valid = min(self._valid, first - 1)
+            self._maps_stale = True
 
     # -- marginalization -----------------------------------------------------------------------
 
     def marginalize_oldest(self) -> None:
-        """Schur complement of the oldest keyframe into the prior on the next one and the parameters."""
-        S = STATE
+        """The oldest keyframe leaves: the next one's incoming message (its Schur complement) is the
+        new prior on (that keyframe, parameters); its link factors are folded into it."""
         oldest, nxt = self.slots[0], self.slots[1]
-        n = 2 * S + self.P
-        H, g = nxt.link_H.copy(), nxt.link_g.copy()
-        index = np.r_[0:S, 2 * S : n]
-        own = np.r_[S:n]  # the oldest keyframe's own factors, from its (this keyframe, parameters) columns
-        H[np.ix_(index, index)] += self.prior_H + oldest.local_H[np.ix_(own, own)]
-        g[index] += self.prior_g + oldest.local_g[own]
-        A, B = H[:S, :S], H[:S, S:]
-        factor = cho_factor(A, check_finite=False)
-        self.prior_H = H[S:, S:] - B.T @ cho_solve(factor, B, check_finite=False)
-        self.prior_H = 0.5 * (self.prior_H + self.prior_H.T)
-        self.prior_g = g[S:] - B.T @ cho_solve(factor, g[:S], check_finite=False)
+        if self._valid < 1:
+            self.solve()
+        self.prior_H, self.prior_g = nxt.E, nxt.e
         nxt.link_H = nxt.link_g = None
         for key in oldest.keys:
             self.theta.erase(key)
         self.slots.pop(0)
         self.marginalized = True
-        self.delta = self.delta[1:]
-        self._dropped += 1
+        self._valid -= 1
+        self.c, self.X, self.Q, self.Sg = self.c[1:], self.X[1:], self.Q[1:], self.Sg[1:]
 
     # -- estimates and marginals ---------------------------------------------------------------
 
-    def estimate(self, i: int) -> gtsam.Values:
-        """Slot i's variables and the parameters at ``theta + delta``."""
-        out = gtsam.Values()
-        slot = self.slots[i]
-        for key, part in zip(slot.keys, (_POSE, _VELOCITY, _BIAS, _GNSS)):
-            out.insert(key, _retract(self.theta, key, self.delta[i][part]))
-        for key, start in self.parameter_columns.items():
-            out.insert(key, _retract(self.theta, key, self.delta_p[start : start + self.parameter_dims[key]]))
-        return out
+    def slot_delta(self, i: int) -> np.ndarray:
+        if i == len(self.slots) - 1:
+            return self.head_delta
+        return self.c[i] + self.X[i] @ self.head_delta + self.Q[i] @ self.delta_p
 
-    def covariance(self, i: int, newest_only: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
-        """Marginal covariance of slot i's 18 states (and, unless ``newest_only``, of the parameters)
-        from the last factorization."""
-        U, Y, schur_factor, W = self._factor
-        S = STATE
-        i += self._dropped  # the slot's place in the factorization
-        rows = slice(S * i, S * (i + 1))
-        if i == W - 1:  # the last diagonal block of S^-1 is that of the factor's inverse
-            last = np.empty((S, S))
-            for r in range(S):
-                for c in range(r, S):
-                    last[r, c] = U[_UPPER + r - c, S * i + c]
-            inverse = solve_triangular(np.triu(last), np.eye(S), check_finite=False)
-            inner = inverse @ inverse.T
-        else:
-            E = np.zeros((W * S, S)); E[rows] = np.eye(S)
-            inner = cho_solve_banded((U, False), E, check_finite=False)[rows]
-        schur_inverse = cho_solve(schur_factor, np.eye(self.P), check_finite=False)
-        Yi = Y[rows]
-        states = inner + Yi @ schur_inverse @ Yi.T
-        return states, (None if newest_only else schur_inverse)
+    def estimate(self, i: int) -> "_Estimate":
+        """Slot i's variables and the parameters at ``theta + delta``."""
+        out = _Estimate()
+        slot, d = self.slots[i], self.slot_delta(i)
+        for key, part in zip(slot.keys, (_POSE, _VELOCITY, _BIAS, _GNSS)):
+            out[key] = _retract(self.theta, key, d[part])
+        for key, start in self.parameter_columns.items():
+            out[key] = _retract(self.theta, key, self.delta_p[start : start + self.parameter_dims[key]])
+        return out
 
     def covariances_by_key(self, i: int, with_parameters: bool = True) -> dict[int, np.ndarray]:
-        states, parameters = self.covariance(i, newest_only=not with_parameters)
+        """Marginal covariances of slot i's variables (and the parameters')."""
+        S = STATE
+        if i == len(self.slots) - 1:
+            states = self.head_cov[:S, :S]
+        else:
+            G = np.concatenate([self.X[i], self.Q[i]], axis=1)
+            states = self.Sg[i] + G @ self.head_cov @ G.T
         slot = self.slots[i]
         out = {key: states[part, part] for key, part in zip(slot.keys, (_POSE, _VELOCITY, _BIAS, _GNSS))}
-        if parameters is not None:
+        if with_parameters:
             for key, start in self.parameter_columns.items():
-                part = slice(start, start + self.parameter_dims[key])
-                out[key] = parameters[part, part]
+                part = slice(S + start, S + start + self.parameter_dims[key])
+                out[key] = self.head_cov[part, part]
         return out
+
+
+class _Estimate(dict):
+    """Key -> value with the getters of gtsam.Values that the outputs and the prediction use
+    (inserting a bias or a double into gtsam.Values costs ~150 us: pybind tries every overload)."""
+
+    def atPose3(self, key): return self[key]  # noqa: E704
+    def atVector(self, key): return self[key]  # noqa: E704
+    def atPoint3(self, key): return self[key]  # noqa: E704
+    def atDouble(self, key): return self[key]  # noqa: E704
+    def atConstantBias(self, key): return self[key]  # noqa: E704
+    def exists(self, key): return key in self  # noqa: E704
+
+    def insert(self, key, value) -> None:
+        self[key] = value
 
 
 def _value(values: gtsam.Values, key: int):
@@ -440,7 +474,7 @@ def run_sliding_window(graph: FlightGraph, initial: gtsam.Values, report=lambda 
     options, keys = graph.options, graph.keys
     out_keys = Keys(keys.marker_ids)
     times = np.array([kf.t for kf in graph.keyframes])
-    lagged_values, head_values = gtsam.Values(), gtsam.Values()
+    lagged_values, head_values = _Estimate(), _Estimate()
     lagged_cov: dict[int, np.ndarray] = {}
     head_cov: dict[int, np.ndarray] = {}
     skip = max(int(options.relinearize_skip), 1)
@@ -448,7 +482,7 @@ def run_sliding_window(graph: FlightGraph, initial: gtsam.Values, report=lambda 
     updates = 0
     with threadpool_limits(limits=1, user_api="blas"):  # small factorizations: BLAS threads only spin
         window = SlidingWindow(graph, initial)
-        estimate = gtsam.Values()
+        estimate = _Estimate()
 
         def retire(i: int) -> None:
             nonlocal last_covariance_time
