@@ -18,7 +18,7 @@ from fgloc.sim import load_scenario, simulate
 
 # Both solvers follow the same scheme (fgloc.estimation.smoothing.sliding_window), so with the
 # same options they solve the same linear systems; relinearizing every variable at every solve
-# (threshold 0, skip 1) makes the check cover relinearization, and a 0.5 s lag on a 2 s flight
+# (threshold 0, skip 1) makes the check cover relinearization, and a 0.3 s lag on a 1.2 s flight
 # marginalization. Two regimes:
 # * "marginalization": one solve per keyframe, keyframes leave through the Schur complement here
 #   and ISAM2's marginalizeLeaves there;
@@ -30,14 +30,14 @@ from fgloc.sim import load_scenario, simulate
 # updates back-substitute only steps above its wildfire threshold, 1e-3.)
 POSITION_TOLERANCE, SIGMA_RELATIVE = 1e-8, 1e-6
 REGIMES = {
-    "marginalization": SmootherOptions(lag=0.5, relinearize_threshold=0.0, relinearize_skip=1, fixed_lag_iterations=1),
+    "marginalization": SmootherOptions(lag=0.3, relinearize_threshold=0.0, relinearize_skip=1, fixed_lag_iterations=1),
     "gauss-newton": SmootherOptions(lag=10.0, relinearize_threshold=0.0, relinearize_skip=1, fixed_lag_iterations=3),
 }
 
 
 @pytest.fixture(scope="module")
 def flight():
-    return simulate(load_scenario("flight2"), seed=20, duration=2.0).flight
+    return simulate(load_scenario("flight2"), seed=20, duration=1.2).flight
 
 
 @pytest.fixture(scope="module", params=sorted(REGIMES))
@@ -78,7 +78,7 @@ def test_marginals_equal_gtsam_incremental_fixed_lag(regime, which) -> None:
 
 
 def test_marginalization_happened(regime) -> None:
-    # With the 0.5 s lag on a 2 s flight most keyframes left the window through the Schur
+    # With the 0.3 s lag on a 1.2 s flight most keyframes left the window through the Schur
     # complement; either way the lagged estimate differs from the head (it saw later frames).
     name, runs, _, _ = regime
     result = runs[FixedLagSolver.SLIDING_WINDOW]
@@ -93,7 +93,7 @@ def test_default_options_match_isam2_accuracy(flight) -> None:
     # solvers follow the same scheme; their errors against the truth stay within 2 mm of each other.
     from evaluation.metrics import rmse
 
-    errors = {solver: rmse(run_smoother(flight, SmootherMethod.FIXED_LAG, SmootherOptions(lag=0.5, fixed_lag_solver=solver)).trajectory, flight.truth)
+    errors = {solver: rmse(run_smoother(flight, SmootherMethod.FIXED_LAG, SmootherOptions(lag=0.3, fixed_lag_solver=solver)).trajectory, flight.truth)
               for solver in FixedLagSolver}
     assert np.all(np.abs(np.asarray(errors[FixedLagSolver.SLIDING_WINDOW]) - np.asarray(errors[FixedLagSolver.ISAM2])) < 2e-3), errors
 

@@ -174,11 +174,12 @@ def _prior_like(factor, values: gtsam.Values, key: int, model) -> gtsam.Nonlinea
     raise TypeError(type(factor))
 
 
-def predict_keyframe(graph: FlightGraph, k: int, estimate: gtsam.Values, initial: gtsam.Values) -> gtsam.Values:
+def predict_keyframe(graph: FlightGraph, k: int, estimate: gtsam.Values, initial: gtsam.Values, values=None) -> gtsam.Values:
     """Values of keyframe k: the IMU prediction from the estimate of k-1 where the IMU link exists,
-    the previous parameters for the slowly varying states, the initialization otherwise."""
+    the previous parameters for the slowly varying states, the initialization otherwise; into
+    ``values`` when given (anything with ``insert``; default a new gtsam.Values)."""
     keys = graph.keys
-    values = gtsam.Values()
+    values = gtsam.Values() if values is None else values
     pim = graph.pims[k] if k > 0 else None
     if k > 0 and estimate.exists(keys.pose(k - 1)):
         bias = estimate.atConstantBias(keys.bias(k - 1))

@@ -211,7 +211,9 @@ class FlightGraph:
         # Parameter variables of consecutive segments (keyframes without segments): the walk over
         # the time between the segments' first keyframes; none inside a segment.
         walks = keys.segment(k) != keys.segment(k - 1)
-        span = self.keyframes[k].t - self.keyframes[self.segment_start(k - 1)].t
+        # (the segment's start is looked up only where walks are added: with one segment for the
+        # flight the lookup would walk back to the first keyframe at every keyframe)
+        span = self.keyframes[k].t - self.keyframes[self.segment_start(k - 1)].t if walks else 0.0
         if walks:
             graph.add(scalar_walk_factor(keys.rope(k - 1), keys.rope(k), walk_sigma(o.rope_walk, span)))
             graph.add(point_walk_factor(keys.offset(k - 1), keys.offset(k), walk_sigma(o.offset_walk, span)))

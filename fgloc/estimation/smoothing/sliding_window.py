@@ -139,6 +139,7 @@ class SlidingWindow:
         self.marginalized = False  # a keyframe has left: the prior's variables keep their linearization point
         self.relinearized = 0
         self.damped = 0
+        self._dims: dict[int, int] = {}
         self._valid = -1  # slots 0.._valid have F; 0.._valid-1 their conditionals
         self._maps_stale = True
         for key in self.parameter_keys:
@@ -209,23 +210,25 @@ class SlidingWindow:
             phi, sigma, key_lists = slot.gauss_markov
             blocks.append((gauss_markov_block(phi, sigma, key_lists, self.slots[i - 1].gnss[None], slot.gnss[None]), link))
         for block, (H, g) in blocks:
-            rows, d = block.residual.shape
+            rows = len(block.residual)
             if rows == 0:
                 continue
-            J = np.zeros((rows, d, n))
-            for jac, key_list in zip(block.jacobians, block.keys):
-                start = np.array([columns[int(key)] for key in key_list])
-                cols = start[:, None] + np.arange(jac.shape[2])[None, :]
-                np.add.at(J, (np.arange(rows)[:, None, None], np.arange(d)[None, :, None], cols[:, None, :]), jac)
-            J = J.reshape(rows * d, n)
-            H += J.T @ J
-            g -= J.T @ block.residual.ravel()
+            J = np.concatenate(block.jacobians, axis=2)  # (rows, d, width): one factor per row, distinct keys
+            cols = np.concatenate([np.array([columns[int(key)] for key in key_list])[:, None] + np.arange(jac.shape[2])
+                                   for jac, key_list in zip(block.jacobians, block.keys)], axis=1)
+            for r in range(rows):
+                index = np.ix_(cols[r], cols[r])
+                H[index] += J[r].T @ J[r]
+                g[cols[r]] -= J[r].T @ block.residual[r]
         if not folded:
             slot.link_H, slot.link_g = link
         slot.local_H, slot.local_g = local
 
     def _dim(self, key: int) -> int:
-        return self.parameter_dims.get(key) or _STATE_DIMS[_kind(key)]
+        dim = self.parameter_dims.get(key) or self._dims.get(key)
+        if dim is None:
+            dim = self._dims[key] = _STATE_DIMS[_kind(key)]
+        return dim
 
     # -- solve ---------------------------------------------------------------------------------
     # The window is eliminated in time order: eliminating keyframe i from what is known up to it
@@ -233,8 +236,8 @@ class SlidingWindow:
     # x_i | (x_{i+1}, parameters) and the message ``E`` into i + 1. A new keyframe costs one such
     # step; the oldest keyframe's message is its marginalization (``E`` of the next one is the new
     # prior). Each conditional is also composed into a map from the newest keyframe's and the
-    # parameters' steps to the keyframe's own (``c + X d_k + Q d_p``, with the covariance ``Sg``
-    # of what the conditionals add), so that any keyframe's estimate and marginal are one product.
+    # parameters' steps to the keyframe's own (``c + X d_k + Q d_p``), so that any keyframe's
+    # estimate is one product (its marginal adds what the conditionals in between add).
 
     def _own(self) -> np.ndarray:
         return np.r_[0:STATE, 2 * STATE : 2 * STATE + self.P]
@@ -268,8 +271,7 @@ class SlidingWindow:
 
     def _rebuild_maps(self) -> None:
         W, S, P = len(self.slots), STATE, self.P
-        self.c, self.X = np.zeros((W, S)), np.zeros((W, S, S))
-        self.Q, self.Sg = np.zeros((W, S, P)), np.zeros((W, S, S))
+        self.c, self.X, self.Q = np.zeros((W, S)), np.zeros((W, S, S)), np.zeros((W, S, P))
         self.X[-1] = np.eye(S)
         for i in range(W - 2, -1, -1):
             slot = self.slots[i]
@@ -277,17 +279,26 @@ class SlidingWindow:
             self.c[i] = slot.a + Kx @ self.c[i + 1]
             self.X[i] = Kx @ self.X[i + 1]
             self.Q[i] = Kp + Kx @ self.Q[i + 1]
-            self.Sg[i] = slot.Ainv + Kx @ self.Sg[i + 1] @ Kx.T
 
     def _extend_maps(self, i: int) -> None:
-        """The maps after slot i (the previous newest) got its conditional and i + 1 is the newest."""
+        """The maps after slot i (the previous newest) got its conditional and i + 1 is the newest
+        (one matrix product each over the stacked maps)."""
         S, slot = STATE, self.slots[i]
-        Kx, Kp = slot.K[:, :S], slot.K[:, S:]
-        X = self.X
-        self.c = np.vstack([self.c + X @ slot.a, np.zeros((1, S))])
-        self.Q = np.concatenate([self.Q + X @ Kp, np.zeros((1, S, self.P))])
-        self.Sg = np.concatenate([self.Sg + X @ slot.Ainv @ X.transpose(0, 2, 1), np.zeros((1, S, S))])
-        self.X = np.concatenate([X @ Kx, np.eye(S)[None]])
+        W = len(self.c)
+        X = self.X.reshape(W * S, S)
+        self.c = np.vstack([self.c + (X @ slot.a).reshape(W, S), np.zeros((1, S))])
+        self.Q = np.concatenate([self.Q + (X @ slot.K[:, S:]).reshape(W, S, self.P), np.zeros((1, S, self.P))])
+        self.X = np.concatenate([(X @ slot.K[:, :S]).reshape(W, S, S), np.eye(S)[None]])
+
+    def _conditional_covariance(self, i: int) -> np.ndarray:
+        """Covariance that the conditionals of slots i..newest-1 add to slot i's states given the
+        newest keyframe and the parameters."""
+        S = STATE
+        out = np.zeros((S, S))
+        for j in range(len(self.slots) - 2, i - 1, -1):
+            Kx = self.slots[j].K[:, :S]
+            out = self.slots[j].Ainv + Kx @ out @ Kx.T
+        return out
 
     def solve(self) -> None:
         """Bring the elimination up to the newest keyframe and solve it (the window's full solution)."""
@@ -384,7 +395,7 @@ class SlidingWindow:
         self.slots.pop(0)
         self.marginalized = True
         self._valid -= 1
-        self.c, self.X, self.Q, self.Sg = self.c[1:], self.X[1:], self.Q[1:], self.Sg[1:]
+        self.c, self.X, self.Q = self.c[1:], self.X[1:], self.Q[1:]
 
     # -- estimates and marginals ---------------------------------------------------------------
 
@@ -410,7 +421,7 @@ class SlidingWindow:
             states = self.head_cov[:S, :S]
         else:
             G = np.concatenate([self.X[i], self.Q[i]], axis=1)
-            states = self.Sg[i] + G @ self.head_cov @ G.T
+            states = self._conditional_covariance(i) + G @ self.head_cov @ G.T
         slot = self.slots[i]
         out = {key: states[part, part] for key, part in zip(slot.keys, (_POSE, _VELOCITY, _BIAS, _GNSS))}
         if with_parameters:
@@ -496,7 +507,7 @@ def run_sliding_window(graph: FlightGraph, initial: gtsam.Values, report=lambda 
             leaving = sum(1 for slot in window.slots if slot.t < times[k] - options.lag)
             for i in range(leaving):
                 retire(i)
-            values = predict_keyframe(graph, k, estimate, initial)
+            values = predict_keyframe(graph, k, estimate, initial, _Estimate())
             for iteration in range(max(int(options.fixed_lag_iterations), 1)):
                 updates += 1
                 if updates % skip == 0:
