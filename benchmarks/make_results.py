@@ -397,6 +397,25 @@ def lag_study() -> list[str]:
     return out
 
 
+def fixed_lag_solvers() -> list[str]:
+    if not (RESULTS / "fixed_lag.json").is_file():
+        return []
+    r = load("fixed_lag.json")
+    out = section(f"Fixed-lag solvers ({r['scenario']}, {r['level']} level, {r['lag']:g} s lag)",
+                  ".venv/bin/python benchmarks/bench_fixed_lag.py --durations 60,180", {"fixed_lag.json": r["provenance"]})
+    rows = [[r_["solver"], f"{r_['duration']:.0f}", str(r_["keyframes"]), f(r_["cpu_seconds"], 1), f(r_["realtime_factor_cpu"], 1),
+             trio(r_["rmse"], 2, 100.0), trio(r_["head_rmse"], 2, 100.0)] for r_ in r["runs"]]
+    out += table(["solver", "flight (s)", "keyframes", "CPU (s)", "x real time (CPU)", "lagged RMSE E / N / U (cm)", "head RMSE E / N / U (cm)"], rows)
+    out += ["", "CPU = user + sys of `run_smoother` (heading alignment, fixes, keyframes, graph, solver, outputs; not the simulation), "
+            "on a 2-core machine shared with other jobs."]
+    for p in r["profiles"]:
+        shares = sorted(p["shares"].items(), key=lambda item: -item[1])
+        out += ["", f"Where the time goes, {p['solver']} on {p['duration']:g} s (cProfile, {p['profiled_total_seconds']:.1f} s profiled; "
+                "shares of run_smoother):", ""]
+        out += table(["part", "share (%)", "seconds under cProfile"], [[name, f(100 * share, 1), f(p["seconds"][name], 2)] for name, share in shares])
+    return out
+
+
 def compare() -> list[str]:
     c = load("compare.json")
     out = []
@@ -727,7 +746,7 @@ def render_doc() -> str:
              "Conic level means the simulator's conics (noisy edge points refitted); video means rendered frames through the vision pipeline. "
              "How the figures evolved is in CHANGELOG.md."]
     for part in (simulator, renderer, ukf_accuracy, ukf_bound, consistency_parameters, peer_ukfm, manifold_vs_vector,
-                 manifold_vs_vector_peer, smoothers, seeds, lag_study, campaign_study, campaign_efficiency,
+                 manifold_vs_vector_peer, smoothers, fixed_lag_solvers, seeds, lag_study, campaign_study, campaign_efficiency,
                  campaign_machinery, compare, ellipse, tracking,
                  faults, clock_alignment, calibration, export, report_health, overlay):
         lines += part()

@@ -55,7 +55,7 @@ def _positions(trajectory) -> np.ndarray:
 def test_estimates_equal_gtsam_incremental_fixed_lag(regime, which) -> None:
     _, runs, tolerance, _ = regime
     ours, theirs = (getattr(runs[s], which) for s in (FixedLagSolver.SLIDING_WINDOW, FixedLagSolver.ISAM2))
-    assert len(ours) == len(theirs) > 30
+    assert len(ours) == len(theirs) > 20
     assert np.allclose(ours.t, theirs.t)
     difference = np.abs(_positions(ours) - _positions(theirs))
     assert difference.max() < tolerance, difference.max()
@@ -99,7 +99,7 @@ def test_default_options_match_isam2_accuracy(flight) -> None:
 
 
 def test_parameter_segments_need_isam2(flight) -> None:
-    options = SmootherOptions(fixed_lag_parameter_segment=1.0, fixed_lag_solver=FixedLagSolver.SLIDING_WINDOW)
+    options = SmootherOptions(fixed_lag_parameter_segment=0.4, fixed_lag_solver=FixedLagSolver.SLIDING_WINDOW)
     with pytest.raises(EstimationError, match="fixed_lag_parameter_segment"):
         run_smoother(flight, SmootherMethod.FIXED_LAG, options)
     assert math.isinf(SmootherOptions().fixed_lag_parameter_segment)

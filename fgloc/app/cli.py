@@ -327,6 +327,7 @@ def smooth(
     out: Path = typer.Option(..., help="Output folder: OUT/estimate.csv (+ head.csv for fixed-lag, diagnostics.json)."),
     method: str = typer.Option("batch", help="batch (Levenberg-Marquardt over all keyframes), fixed-lag or isam2."),
     lag: float = typer.Option(2.0, help="Fixed-lag window (s)."),
+    solver: str = typer.Option("sliding-window", help="Fixed-lag solver: sliding-window (default) or isam2 (gtsam's IncrementalFixedLagSmoother)."),
     measurement: str = typer.Option("position", help="Vision factor: position (marker fixes) or conic (direct conic factor)."),
     robust: str = typer.Option("huber", help="Robust kernel on the vision factors: huber (default), cauchy or none."),
     force: bool = typer.Option(False, help="Overwrite a non-empty OUT."),
@@ -344,7 +345,7 @@ def smooth(
     from fgloc.base.flight import load_flight, write_trajectory
     from fgloc.base.flight.consistency import check_flight
     from fgloc.estimation.measurements.heading import HeadingAlignment
-    from fgloc.estimation.smoothing import RobustKernel, SmootherMethod, SmootherOptions, VisionFactor, run_smoother
+    from fgloc.estimation.smoothing import FixedLagSolver, RobustKernel, SmootherMethod, SmootherOptions, VisionFactor, run_smoother
 
     def choice(kind, value, name):
         try:
@@ -353,7 +354,8 @@ def smooth(
             raise EstimationError(f"--{name} {value!r}: use one of {[k.value for k in kind]}") from error
 
     options = SmootherOptions(
-        measurement=choice(VisionFactor, measurement, "measurement"), robust=choice(RobustKernel, robust, "robust"), lag=lag
+        measurement=choice(VisionFactor, measurement, "measurement"), robust=choice(RobustKernel, robust, "robust"), lag=lag,
+        fixed_lag_solver=choice(FixedLagSolver, solver, "solver"),
     )
     smoother_method = choice(SmootherMethod, method, "method")
     if lag <= 0.0:

@@ -8,10 +8,11 @@ Public API: :func:`run_smoother` ``(flight, method, options) -> SmootherResult(.
 
 from factors.common import RobustKernel
 from fgloc.estimation.smoothing.api import build_graph, cramer_rao_bound, initial_values, run_smoother
-from fgloc.estimation.smoothing.options import BatchSolver, SmootherMethod, SmootherOptions, SmootherResult, VisionFactor
+from fgloc.estimation.smoothing.options import BatchSolver, FixedLagSolver, SmootherMethod, SmootherOptions, SmootherResult, VisionFactor
 
 __all__ = [
     "BatchSolver",
+    "FixedLagSolver",
     "RobustKernel",
     "SmootherMethod",
     "SmootherOptions",

@@ -16,7 +16,7 @@ from fgloc.estimation.smoothing.batch import first_line, marginal_covariances, s
 from fgloc.estimation.smoothing.graph import FlightGraph
 from fgloc.estimation.smoothing.initialization import trajectory_initial_values, truth_values, vision_initial_values
 from fgloc.estimation.smoothing.keyframes import build_keyframes
-from fgloc.estimation.smoothing.options import SmootherMethod, SmootherOptions, SmootherResult, VisionFactor
+from fgloc.estimation.smoothing.options import FixedLagSolver, SmootherMethod, SmootherOptions, SmootherResult, VisionFactor
 from fgloc.estimation.smoothing.output import values_to_trajectory
 
 Progress = Callable[[float], None]
@@ -51,8 +51,8 @@ def run_smoother(
         from dataclasses import replace
 
         options = replace(options, keyframe_stride=options.fixed_lag_stride, parameter_segment=options.fixed_lag_parameter_segment)
-        if method is SmootherMethod.ISAM2:
-            options = replace(options, lag=float(flight.end - flight.start) + 1.0)
+        if method is SmootherMethod.ISAM2:  # gtsam's ISAM2 over the whole flight (a sliding window of it would be the batch)
+            options = replace(options, lag=float(flight.end - flight.start) + 1.0, fixed_lag_solver=FixedLagSolver.ISAM2)
     flight, alignment = align_flight_heading(flight, options.measurements)
     graph = build_graph(flight, options)
     report(0.1)
@@ -60,8 +60,11 @@ def run_smoother(
         result = _run_batch(graph, initial, report)
     else:
         from fgloc.estimation.smoothing.fixed_lag import run_fixed_lag
+        from fgloc.estimation.smoothing.sliding_window import run_sliding_window
 
-        result = run_fixed_lag(graph, initial_values(graph, initial), report)
+        solver = FixedLagSolver(options.fixed_lag_solver)
+        run = run_sliding_window if solver is FixedLagSolver.SLIDING_WINDOW else run_fixed_lag
+        result = run(graph, initial_values(graph, initial), report)
     result.runtime = time.perf_counter() - start
     result.diagnostics.update(_counts(graph))
     result.diagnostics["heading_alignment"] = None if alignment is None else asdict(alignment)

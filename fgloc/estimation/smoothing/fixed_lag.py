@@ -239,14 +239,9 @@ def hold_covariances(graph: FlightGraph, keys: Keys, covariances: dict[int, np.n
 
 
 def run_fixed_lag(graph: FlightGraph, initial: gtsam.Values, report=lambda fraction: None) -> SmootherResult:
-    """Run the fixed-lag smoother over the flight with ``options.fixed_lag_solver``: gtsam's
-    IncrementalFixedLagSmoother (see the module docstring) or the sliding-window solver
-    (:mod:`fgloc.estimation.smoothing.sliding_window`)."""
+    """Run gtsam's IncrementalFixedLagSmoother over the flight (see the module docstring; the other
+    solver is :func:`fgloc.estimation.smoothing.sliding_window.run_sliding_window`)."""
     options, keys = graph.options, graph.keys
-    if FixedLagSolver(options.fixed_lag_solver) is FixedLagSolver.SLIDING_WINDOW:
-        from fgloc.estimation.smoothing.sliding_window import run_sliding_window
-
-        return run_sliding_window(graph, initial, report)
     # The outputs are per keyframe even where keyframes share parameter variables.
     out_keys = Keys(keys.marker_ids)
     n = len(graph)

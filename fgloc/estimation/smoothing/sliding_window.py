@@ -41,6 +41,7 @@ from threadpoolctl import threadpool_limits
 from factors.gauss_markov import gauss_markov_parameters
 from fgloc.base.errors import EstimationError
 from fgloc.estimation.measurements.registry import smoother_measurements
+from fgloc.estimation.smoothing.fixed_lag import fixed_lag_result, predict_keyframe, renamed_covariances, store_keyframe
 from fgloc.estimation.smoothing.graph import FlightGraph, Keys
 from fgloc.estimation.smoothing.options import SmootherResult
 from fgloc.estimation.smoothing.output import values_to_trajectory
@@ -480,8 +481,6 @@ def run_sliding_window(graph: FlightGraph, initial: gtsam.Values, report=lambda 
     :func:`fgloc.estimation.smoothing.fixed_lag.run_fixed_lag` (lagged and head estimates, their
     marginals every ``covariance_interval``), the same order of work per keyframe as ISAM2 inside
     gtsam's IncrementalFixedLagSmoother."""
-    from fgloc.estimation.smoothing.fixed_lag import fixed_lag_result, predict_keyframe, renamed_covariances, store_keyframe
-
     options, keys = graph.options, graph.keys
     out_keys = Keys(keys.marker_ids)
     times = np.array([kf.t for kf in graph.keyframes])
