@@ -12,7 +12,7 @@ import pytest
 
 from evaluation.metrics import rmse
 from fgloc.sim import load_scenario, simulate
-from fgloc.estimation.smoothing import SmootherMethod, SmootherOptions, run_smoother
+from fgloc.estimation.smoothing import FixedLagSolver, SmootherMethod, SmootherOptions, run_smoother
 from fgloc.estimation.smoothing.fixed_lag import run_fixed_lag
 from fgloc.estimation.smoothing.graph import FlightGraph, Keys, parameter_segments
 from fgloc.estimation.smoothing.initialization import vision_initial_values
@@ -62,7 +62,9 @@ def test_segments_walk_only_between_segments(flight) -> None:
 
 @pytest.mark.parametrize("segment", [math.inf, 4.0])
 def test_shared_parameters_keep_what_marginalization_folds_in(flight, segment) -> None:
-    options = SmootherOptions(fixed_lag_parameter_segment=segment, lag=1.0)
+    # The sliding-window solver needs one parameter variable for the flight; segments run on ISAM2.
+    solver = FixedLagSolver.SLIDING_WINDOW if math.isinf(segment) else FixedLagSolver.ISAM2
+    options = SmootherOptions(fixed_lag_parameter_segment=segment, lag=1.0, fixed_lag_solver=solver)
     fixed = run_smoother(flight, SmootherMethod.FIXED_LAG, options)
     whole = run_smoother(flight, SmootherMethod.ISAM2, options)
     assert len(fixed.trajectory) == len(fixed.head) == len(whole.trajectory)
