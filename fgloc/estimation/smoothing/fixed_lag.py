@@ -132,7 +132,7 @@ def _joint_prior(keys: list[int], values: gtsam.Values, covariance: np.ndarray) 
     with their joint covariance: the rope length and dt are strongly correlated (both move the
     bird along the rope), so separate marginal priors would claim information the smoother never
     had."""
-    vector = lambda v, key: np.atleast_1d(np.asarray(_any(v, key), dtype=float))  # noqa: E731
+    vector = lambda v, key: np.atleast_1d(np.asarray(value_of(v, key), dtype=float))  # noqa: E731
     mean = [vector(values, key) for key in keys]
     dims = [len(m) for m in mean]
     starts = np.cumsum([0] + dims)
@@ -194,17 +194,18 @@ def predict_keyframe(graph: FlightGraph, k: int, estimate: gtsam.Values, initial
         values.insert(keys.gnss(k), estimate.atPoint3(keys.gnss(k - 1)))
         for key, previous in zip(keys.parameters_of(k), keys.parameters_of(k - 1)):
             if not estimate.exists(key):  # a new parameter segment (or keyframe) starts at the previous value
-                values.insert(key, _any(estimate, previous))
+                values.insert(key, value_of(estimate, previous))
         return values
     for key in keys.of_keyframe(k):
         if key == keys.pose(k):
             values.insert(key, initial.atPose3(key))
         elif not estimate.exists(key):  # parameters shared with a keyframe in the window are there
-            values.insert(key, _any(initial, key))
+            values.insert(key, value_of(initial, key))
     return values
 
 
-def _any(values: gtsam.Values, key: int):
+def value_of(values: gtsam.Values, key: int):
+    """The value of a vector, bias, double or Point3 key (whichever type it holds)."""
     for getter in (values.atVector, values.atConstantBias, values.atDouble, values.atPoint3):
         try:
             return getter(key)
@@ -307,7 +308,7 @@ def run_fixed_lag(graph: FlightGraph, initial: gtsam.Values, report=lambda fract
 def store_keyframe(keys: Keys, out_keys: Keys, target: gtsam.Values, estimate: gtsam.Values, j: int) -> None:
     """Keyframe j's variables of ``estimate`` into ``target`` under the per-keyframe ``out_keys``."""
     for key, out in zip(keys.of_keyframe(j), out_keys.of_keyframe(j)):
-        target.insert(out, estimate.atPose3(key) if key == keys.pose(j) else _any(estimate, key))
+        target.insert(out, estimate.atPose3(key) if key == keys.pose(j) else value_of(estimate, key))
 
 
 def renamed_covariances(keys: Keys, out_keys: Keys, covariances: dict[int, np.ndarray], j: int) -> dict[int, np.ndarray]:
@@ -340,7 +341,7 @@ def _recover(graph, k, estimate, last_good_cov, factors, values, window, retire,
     if anchor is not None:
         anchor_values = gtsam.Values()
         for key in keys.of_keyframe(anchor):
-            anchor_values.insert(key, _any(estimate, key) if key != keys.pose(anchor) else estimate.atPose3(key))
+            anchor_values.insert(key, value_of(estimate, key) if key != keys.pose(anchor) else estimate.atPose3(key))
         fresh.update(_anchor_priors(graph, anchor, anchor_values, last_good_cov, parameter_joint), anchor_values, anchor)
     try:
         fresh.update(factors, values, k)

@@ -41,7 +41,7 @@ from threadpoolctl import threadpool_limits
 from factors.gauss_markov import gauss_markov_parameters
 from fgloc.base.errors import EstimationError
 from fgloc.estimation.measurements.registry import smoother_measurements
-from fgloc.estimation.smoothing.fixed_lag import fixed_lag_result, predict_keyframe, renamed_covariances, store_keyframe
+from fgloc.estimation.smoothing.fixed_lag import fixed_lag_result, predict_keyframe, renamed_covariances, store_keyframe, value_of
 from fgloc.estimation.smoothing.graph import FlightGraph, Keys
 from fgloc.estimation.smoothing.options import SmootherResult
 from fgloc.estimation.smoothing.output import values_to_trajectory
@@ -144,7 +144,7 @@ class SlidingWindow:
         self._valid = -1  # slots 0.._valid have F; 0.._valid-1 their conditionals
         self._maps_stale = True
         for key in self.parameter_keys:
-            self.theta.insert(key, _value(initial, key))
+            self.theta.insert(key, value_of(initial, key))
         self._read_parameters()
 
     # -- linearization point -----------------------------------------------------------------
@@ -161,7 +161,7 @@ class SlidingWindow:
         graph, keys = self.graph, self.graph.keys
         slot_keys = (keys.pose(k), keys.velocity(k), keys.bias(k), keys.gnss(k))
         for key in slot_keys:
-            self.theta.insert(key, _value(values, key) if key != keys.pose(k) else values.atPose3(key))
+            self.theta.insert(key, value_of(values, key) if key != keys.pose(k) else values.atPose3(key))
         pose = values.atPose3(keys.pose(k))
         view = _KeyframeView(graph, k)
         gm = None
@@ -445,15 +445,6 @@ class _Estimate(dict):
 
     def insert(self, key, value) -> None:
         self[key] = value
-
-
-def _value(values: gtsam.Values, key: int):
-    for getter in (values.atVector, values.atConstantBias, values.atDouble, values.atPoint3, values.atPose3):
-        try:
-            return getter(key)
-        except RuntimeError:
-            continue
-    raise KeyError(key)
 
 
 def _retract(values: gtsam.Values, key: int, delta: np.ndarray):
