@@ -38,16 +38,17 @@ SCENARIO = "flight2"
 CATEGORIES = {
     "isam2": [
         ("custom_factor_callbacks", lambda f, fn: "/factors/" in f and fn == "error"),
-        ("isam2_update_cpp", lambda f, fn: "IncrementalFixedLagSmoother" in fn and "update" in fn),
-        ("marginal_recovery", lambda f, fn: "arginalCovariance" in fn),
-        ("calculate_estimate", lambda f, fn: "calculateEstimate" in fn),
+        ("isam2_update_cpp", lambda f, fn: fn == "<built-in method gtsam.gtsam.update>"),
+        ("marginal_recovery", lambda f, fn: fn in ("<built-in method gtsam.gtsam.marginalCovariance>", "<built-in method gtsam.gtsam.jointMarginalCovariance>")),
+        ("calculate_estimate", lambda f, fn: fn == "<built-in method gtsam.gtsam.calculateEstimate>"),
         ("factor_building", lambda f, fn: f.endswith("graph.py") and fn == "keyframe_factors"),
         ("prediction", lambda f, fn: f.endswith("fixed_lag.py") and fn == "predict_keyframe"),
-        ("graph_setup", lambda f, fn: f.endswith("api.py") and fn in ("build_graph", "initial_values")),
+        ("heading_alignment_fixes", lambda f, fn: f.endswith("heading.py") and fn == "align_flight_heading"),
+        ("graph_setup_keyframes_fixes", lambda f, fn: f.endswith("api.py") and fn in ("build_graph", "initial_values")),
         ("outputs", lambda f, fn: fn in ("fixed_lag_result", "store_keyframe")),
     ],
     "sliding-window": [
-        ("linearize_builtin_gtsam", lambda f, fn: "linearize" in fn and "method" in f),
+        ("linearize_builtin_gtsam", lambda f, fn: fn == "<built-in method gtsam.gtsam.linearize>"),
         ("linearize_vectorized", lambda f, fn: f.endswith("sliding_window.py") and fn == "_linearize"),
         ("factor_building", lambda f, fn: f.endswith("graph.py") and fn == "builtin_factors"),
         ("window_solve", lambda f, fn: f.endswith("sliding_window.py") and fn == "solve"),
@@ -57,7 +58,8 @@ CATEGORIES = {
         ("keyframe_entry", lambda f, fn: f.endswith("sliding_window.py") and fn == "add"),
         ("prediction", lambda f, fn: f.endswith("fixed_lag.py") and fn == "predict_keyframe"),
         ("estimates", lambda f, fn: f.endswith("sliding_window.py") and fn == "estimate"),
-        ("graph_setup", lambda f, fn: f.endswith("api.py") and fn in ("build_graph", "initial_values")),
+        ("heading_alignment_fixes", lambda f, fn: f.endswith("heading.py") and fn == "align_flight_heading"),
+        ("graph_setup_keyframes_fixes", lambda f, fn: f.endswith("api.py") and fn in ("build_graph", "initial_values")),
         ("outputs", lambda f, fn: fn in ("fixed_lag_result", "store_keyframe")),
     ],
 }
