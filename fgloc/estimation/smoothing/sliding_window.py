@@ -44,7 +44,6 @@ from fgloc.estimation.measurements.registry import smoother_measurements
 from fgloc.estimation.smoothing.fixed_lag import fixed_lag_result, predict_keyframe, renamed_covariances, store_keyframe, value_of
 from fgloc.estimation.smoothing.graph import FlightGraph, Keys
 from fgloc.estimation.smoothing.options import SmootherResult
-from fgloc.estimation.smoothing.output import values_to_trajectory
 from fgloc.estimation.smoothing.vectorized import StateArrays, gauss_markov_block
 
 STATE = 18  # tangent of one keyframe: pose (rotation, translation) 6, velocity 3, bias (acc, gyro) 6, UAV position error 3
