@@ -31,6 +31,7 @@ Needs one parameter variable for the flight (``fixed_lag_parameter_segment`` inf
 
 from __future__ import annotations
 
+import gc
 from dataclasses import dataclass, field, replace
 
 import gtsam
@@ -471,6 +472,18 @@ def run_sliding_window(graph: FlightGraph, initial: gtsam.Values, report=lambda 
     :func:`fgloc.estimation.smoothing.fixed_lag.run_fixed_lag` (lagged and head estimates, their
     marginals every ``covariance_interval``), the same order of work per keyframe as ISAM2 inside
     gtsam's IncrementalFixedLagSmoother."""
+    # The flight, its keyframes and the graph are many small Python objects that the cyclic garbage
+    # collector scanned again at every full collection, so the run grew quadratically with the
+    # flight (measured on flight2 seed 20, 60 s: solver 26.4 s of CPU, 7.3 s frozen); frozen for
+    # the run, they are left alone (nothing of the run refers back to them in cycles).
+    gc.freeze()
+    try:
+        return _run(graph, initial, report)
+    finally:
+        gc.unfreeze()
+
+
+def _run(graph: FlightGraph, initial: gtsam.Values, report) -> SmootherResult:
     options, keys = graph.options, graph.keys
     out_keys = Keys(keys.marker_ids)
     times = np.array([kf.t for kf in graph.keyframes])
