@@ -211,7 +211,9 @@ class FlightGraph:
         # Parameter variables of consecutive segments (keyframes without segments): the walk over
         # the time between the segments' first keyframes; none inside a segment.
         walks = keys.segment(k) != keys.segment(k - 1)
-        span = self.keyframes[k].t - self.keyframes[self.segment_start(k - 1)].t
+        # (the segment's start is looked up only where walks are added: with one segment for the
+        # flight the lookup would walk back to the first keyframe at every keyframe)
+        span = self.keyframes[k].t - self.keyframes[self.segment_start(k - 1)].t if walks else 0.0
         if walks:
             graph.add(scalar_walk_factor(keys.rope(k - 1), keys.rope(k), walk_sigma(o.rope_walk, span)))
             graph.add(point_walk_factor(keys.offset(k - 1), keys.offset(k), walk_sigma(o.offset_walk, span)))
@@ -272,12 +274,22 @@ class FlightGraph:
         """Every factor the vectorized batch solver does not evaluate itself
         (:mod:`fgloc.estimation.smoothing.vectorized`): priors, IMU, random walks, and the registered
         measurements without a vectorized form (the AHRS)."""
-        unvectorized = [m for m in smoother_measurements(self.options.measurement.kind) if m.vectorized is None]
         graph = gtsam.NonlinearFactorGraph()
-        graph.push_back(self.prior_factors(initial))
         for k in range(len(self.keyframes)):
-            graph.push_back(self.motion_factors(k, gauss_markov=False))
-            for entry in unvectorized:
+            graph.push_back(self.builtin_factors(k, initial))
+        return graph
+
+    def builtin_factors(self, k: int, initial: gtsam.Values | None = None) -> gtsam.NonlinearFactorGraph:
+        """The factors of :meth:`builtin_graph` whose newest keyframe is k (the priors too for k = 0,
+        around ``initial``)."""
+        graph = gtsam.NonlinearFactorGraph()
+        if k == 0:
+            if initial is None:
+                raise ValueError("the first keyframe's priors need the initial values")
+            graph.push_back(self.prior_factors(initial))
+        graph.push_back(self.motion_factors(k, gauss_markov=False))
+        for entry in smoother_measurements(self.options.measurement.kind):
+            if entry.vectorized is None:
                 for factor in entry.graph_factors(self, k):
                     graph.add(factor)
         return graph
