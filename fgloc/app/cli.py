@@ -720,3 +720,73 @@ def export_command(
     console.print(f"wrote {result.out}: {result.rows} rows, {chosen.value}, from {result.source}{counts}")
     for note in result.notes:
         console.print(f"[bold yellow]note:[/] {note}")
+
+
+# --- plan (fgloc.app.plan) ---------------------------------------------------------------------
+@app.command("plan")
+@friendly_errors
+def plan_command(
+    scenario: str = typer.Argument(..., help="Built-in scenario, scenario YAML file, or a flight directory already flown."),
+    out: Path = typer.Option(..., "--out", help="Output folder: plan.csv, windows.csv, plan.json, plan.md, plan.png."),
+    duration: float | None = typer.Option(None, "--duration", help="Survey duration (s) after any manoeuvre (default: the scenario's)."),
+    seed: int | None = typer.Option(None, "--seed", help="Seed of the simulated planned flight (default: the scenario's)."),
+    manoeuvre: str = typer.Option("none", "--manoeuvre", help="Calibration manoeuvre flown first: none, zigzag or figure-eight."),
+    speed: float = typer.Option(4.0, "--speed", help="Manoeuvre speed (m/s): sets its bank and swing."),
+    repeats: int = typer.Option(2, "--repeats", help="Manoeuvre cycles (zig-zag left-right cycles, figure-eight pairs of circles)."),
+    calibrate: bool = typer.Option(False, "--calibrate", help="Size the manoeuvre (--manoeuvre kind) to reach --target-sigma."),
+    target_sigma: float = typer.Option(0.005, "--target-sigma", help="With --calibrate: one-sigma (m) of l and every dt axis to reach."),
+    max_swing: float = typer.Option(30.0, "--max-swing", help="With --calibrate: largest rope swing from the vertical (deg)."),
+    max_extra: float = typer.Option(60.0, "--max-extra", help="With --calibrate: most extra flight time (s) for the manoeuvre."),
+    window: float = typer.Option(10.0, "--window", help="Observability window (s)."),
+    step: float = typer.Option(1.0, "--step", help="Seconds between plan.csv rows."),
+    keyframe_stride: int = typer.Option(1, "--keyframe-stride", help="Every n-th camera frame a keyframe (faster, checked in docs/planning.md)."),
+    force: bool = typer.Option(False, "--force", help="Replace an earlier plan in --out."),
+) -> None:
+    """Predict, before the flight, the batch's one-sigma of the bird's position and of l, dt, t_F over
+    time (the Cramer-Rao bound of the planned flight), the weakest parameter directions, the
+    observability of sliding windows and the rope's excitation; optionally size a calibration
+    manoeuvre flown first."""
+    from fgloc.app.plan import PlanOptions, is_flight_directory, plan_directory, plan_scenario, size_manoeuvre, tuned_manoeuvre, write_plan
+    from fgloc.base.errors import SimulationError
+    from fgloc.sim.paths import Manoeuvre, ManoeuvreKind
+    from fgloc.sim.scenarios import load_scenario
+
+    try:
+        kind = ManoeuvreKind(manoeuvre)
+    except ValueError as error:
+        raise SimulationError(f"--manoeuvre {manoeuvre!r}: use one of {[k.value for k in ManoeuvreKind]}") from error
+    if step <= 0 or window <= 0 or keyframe_stride < 1 or repeats < 0 or speed <= 0:
+        raise SimulationError("--step, --window and --speed must be positive, --keyframe-stride and --repeats at least 1 and 0")
+    options = PlanOptions(duration=duration, seed=seed, step=step, window=window, keyframe_stride=keyframe_stride)
+    trials = None
+    if is_flight_directory(scenario):
+        if kind is not ManoeuvreKind.NONE or calibrate:
+            raise SimulationError("a flight already flown cannot be given a manoeuvre: plan its scenario instead")
+        plan = plan_directory(scenario, options)
+        inputs = (scenario,)
+    else:
+        chosen = load_scenario(scenario)
+        chosen_manoeuvre = Manoeuvre()
+        if calibrate:
+            if kind is ManoeuvreKind.NONE:
+                raise SimulationError("--calibrate needs --manoeuvre zigzag or figure-eight")
+            chosen_manoeuvre, trials = size_manoeuvre(chosen, kind, target_sigma, max_swing, max_extra, seed=seed, options=options)
+            for t in trials:
+                console.print(f"trial: {t.manoeuvre.repeats} x at {t.manoeuvre.speed:.1f} m/s ({t.extra_s:.1f} s): "
+                              f"sigma l {100 * t.sigma_rope_length:.2f} cm, dt {100 * t.sigma_dt:.2f} cm, swing {t.max_swing_deg:.1f} deg"
+                              f"{' - meets the target' if t.met else ''}")
+            if chosen_manoeuvre is None:
+                raise SimulationError(f"no {kind.value} within {max_extra:.0f} s and {max_swing:.0f} deg of swing reaches "
+                                      f"{100 * target_sigma:.2f} cm: see the trials above")
+        elif kind is not ManoeuvreKind.NONE:
+            chosen_manoeuvre = tuned_manoeuvre(kind, speed, repeats, chosen.rope_length)
+        from dataclasses import replace
+
+        plan = plan_scenario(chosen, replace(options, manoeuvre=chosen_manoeuvre))
+        inputs = ()
+    written = write_plan(plan, out, force=force, trials=trials, inputs=inputs)
+    final = plan.final()
+    console.print(f"wrote {written}: {plan.duration:.0f} s planned; at the end sigma l {100 * final['sigma_rope_length']:.2f} cm, "
+                  f"dt_z {100 * final['sigma_dt_z']:.2f} cm; weakest {plan.directions[0].label} "
+                  f"({100 * plan.directions[0].sigma:.2f} cm, prior {100 * plan.directions[0].prior_sigma:.2f} cm); "
+                  f"CPU {sum(plan.cpu.values()):.1f} s")

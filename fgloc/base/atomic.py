@@ -89,6 +89,7 @@ class OutputKind(str, Enum):
     DEMO = "demo"
     CAMPAIGN = "campaign"  # written run by run and resumed, not replaced whole (fgloc.app.campaign)
     DETECTIONS = "detections"
+    PLAN = "plan"  # fgloc plan: sigmas predicted before the flight
 
 
 def _write_marker(folder: Path, kind: OutputKind) -> None:

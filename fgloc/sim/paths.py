@@ -58,6 +58,63 @@ class Leg:
     up: float = 30.0
 
 
+class ManoeuvreKind(str, Enum):
+    """A calibration manoeuvre flown before the path (see :class:`Manoeuvre`)."""
+
+    NONE = "none"
+    ZIGZAG = "zigzag"  # lateral S-turns about the first leg's direction
+    FIGURE_EIGHT = "figure-eight"  # two opposite full circles, repeated
+
+
+@dataclass(frozen=True)
+class Manoeuvre:
+    """A calibration manoeuvre prepended to the path, to make the rope change direction as the
+    camera sees it (vision and the rope alone pin only l + dt_z; their difference needs the rope's
+    direction in the camera frame to vary). The UAV's turns tilt it at once while the bird follows
+    as a ~5 s pendulum, so each reversal of the turn swings the rope relative to the camera.
+
+    ``zigzag``: arcs of ``radius`` m through +-``angle_deg`` about the first leg's heading, ``repeats``
+    full left-right cycles (one cycle lasts ``4 angle radius / speed``; near the pendulum's period it
+    pumps the swing). ``figure-eight``: ``repeats`` pairs of opposite full circles of ``radius`` m.
+    Flown at ``speed`` m/s; the bank of a coordinated turn is ``atan(speed^2 / (radius g))``."""
+
+    kind: ManoeuvreKind = ManoeuvreKind.NONE
+    radius: float = 6.0
+    angle_deg: float = 60.0
+    speed: float = 5.0
+    repeats: int = 1
+
+    def legs(self, altitude: float) -> list["Leg"]:
+        """The manoeuvre's reference legs (none for ``kind: none``); it ends on the initial heading."""
+        if self.kind is ManoeuvreKind.NONE or self.repeats <= 0:
+            return []
+        if self.kind is ManoeuvreKind.FIGURE_EIGHT:
+            circle = 2.0 * math.pi
+            return [Leg(radius=self.radius, angle=sign * circle, speed=self.speed, up=altitude)
+                    for _ in range(self.repeats) for sign in (1.0, -1.0)]
+        half = math.radians(self.angle_deg)
+        turns = [half] + [(-2.0 if k % 2 == 0 else 2.0) * half for k in range(2 * self.repeats - 1)] + [half]
+        return [Leg(radius=self.radius, angle=a, speed=self.speed, up=altitude) for a in turns]
+
+    def arc_length(self) -> float:
+        """Length (m) of the manoeuvre's reference."""
+        return sum(abs(leg.angle) * leg.radius for leg in self.legs(0.0))
+
+    def nominal_duration(self) -> float:
+        """Flight time (s) of the manoeuvre at its speed, plus the time to accelerate to it: the
+        extra flight time it costs."""
+        if not self.legs(0.0):
+            return 0.0
+        return self.arc_length() / self.speed + 0.5 * self.speed / _MANOEUVRE_ACCELERATION
+
+    def bank_deg(self) -> float:
+        """Bank angle (deg) of the UAV in the manoeuvre's steady turns."""
+        return math.degrees(math.atan(self.speed**2 / (self.radius * 9.80665)))
+
+
+_MANOEUVRE_ACCELERATION = 1.5  # m/s^2, PathSpec's default along-track acceleration
+
+
 @dataclass(frozen=True)
 class PathSpec:
     """Parameters of a path family (see :func:`reference_legs`)."""
@@ -75,6 +132,7 @@ class PathSpec:
     max_acceleration: float = 1.5  # m/s^2, along track
     smoothing: float = 1.5  # s, sigma of the Gaussian corner smoothing (gentle turn entries)
     drag_per_mass: float = 0.25  # 1/s, linear body drag of the UAV (sets its pitch at speed)
+    manoeuvre: Manoeuvre = Manoeuvre()  # a calibration manoeuvre flown first (none by default)
 
 
 def reference_legs(spec: PathSpec, duration: float, rng: np.random.Generator) -> list[Leg]:
@@ -93,6 +151,8 @@ def reference_legs(spec: PathSpec, duration: float, rng: np.random.Generator) ->
         total_time += arc / max(leg.speed, 0.5)
 
     budget = duration + 30.0  # spare path so smoothing and end effects stay outside the flight
+    for leg in spec.manoeuvre.legs(spec.altitude):
+        add(leg)
     if spec.kind is PathKind.SURVEY:
         while total_time < budget:
             add(Leg(length=spec.line_length, speed=spec.speed, up=spec.altitude))

@@ -187,3 +187,21 @@ def cramer_rao_bound(flight: Flight, options: SmootherOptions = SmootherOptions(
     return values_to_trajectory(
         np.array([kf.t for kf in graph.keyframes]), list(range(len(graph))), values, graph.keys, covariances,
     )
+
+
+def cramer_rao_information(flight: Flight, options: SmootherOptions = SmootherOptions(), at: Trajectory | None = None):
+    """The bound of :func:`cramer_rao_bound` with what a plan needs beside it
+    (:class:`fgloc.estimation.smoothing.observability.Information`: the parameters' joint covariance
+    and priors), and the graph and values it was linearized at (for sliding windows). Linearized at
+    ``at`` (an estimate of a flown flight) when given, else at the flight's truth."""
+    from dataclasses import replace
+
+    from factors.common import RobustKernel
+    from fgloc.estimation.smoothing.observability import information_at
+
+    reference = flight.truth if at is None else at
+    if reference is None:
+        raise EstimationError("the information needs a trajectory to linearize at: the flight's truth or an estimate")
+    graph = build_graph(flight, replace(options, robust=RobustKernel.NONE))
+    values = truth_values(graph, reference) if at is None else trajectory_initial_values(graph, at)
+    return information_at(graph, values), graph, values

@@ -178,10 +178,7 @@ class FlightGraph:
                 keys.bias(0), gtsam.imuBias.ConstantBias(), sigmas([o.accel_bias_prior_sigma] * 3 + [o.gyro_bias_prior_sigma] * 3)
             )
         )
-        priors = config.priors  # the flight's, unless the options override them
-        rope_sigma = priors.rope_length if o.rope_prior_sigma is None else o.rope_prior_sigma
-        offset_sigma = priors.lever_arm if o.offset_prior_sigma is None else o.offset_prior_sigma
-        marker_sigma = priors.marker_position if o.marker_prior_sigma is None else o.marker_prior_sigma
+        rope_sigma, offset_sigma, marker_sigma = self.parameter_prior_sigmas()
         graph.add(gtsam.PriorFactorDouble(keys.rope(0), config.rope.length, sigmas(rope_sigma, 1)))
         graph.add(gtsam.PriorFactorPoint3(keys.offset(0), np.zeros(3), sigmas(offset_sigma, 3)))
         graph.add(gtsam.PriorFactorDouble(keys.time_offset(0), 0.0, sigmas(o.time_offset_prior_sigma, 1)))
@@ -189,6 +186,14 @@ class FlightGraph:
         for marker in config.markers:
             graph.add(gtsam.PriorFactorPoint3(keys.marker(0, marker.id), marker.t_LF, sigmas(marker_sigma, 3)))
         return graph
+
+    def parameter_prior_sigmas(self) -> tuple[float, float, float]:
+        """One-sigma priors (m) of the rope length, each axis of dt and of each marker centre: the
+        flight's (flight.yaml ``priors``), unless the options override them."""
+        o, priors = self.options, self.flight.config.priors
+        return (priors.rope_length if o.rope_prior_sigma is None else o.rope_prior_sigma,
+                priors.lever_arm if o.offset_prior_sigma is None else o.offset_prior_sigma,
+                priors.marker_position if o.marker_prior_sigma is None else o.marker_prior_sigma)
 
     def motion_factors(self, k: int, gauss_markov: bool = True) -> gtsam.NonlinearFactorGraph:
         """IMU and random-walk factors from keyframe k-1 to k (empty for k = 0); the UAV

@@ -201,7 +201,7 @@ def _optimize_sparse(graph: FlightGraph, values: gtsam.Values, max_iterations: i
     return values, report
 
 
-def _selected_inverse(factor: np.ndarray) -> np.ndarray:
+def selected_inverse(factor: np.ndarray) -> np.ndarray:
     """Band of ``H^-1`` from the upper banded Cholesky factor of ``H = U^T U`` (LAPACK layout
     ``factor[u + i - j, j] = U[i, j]``), by the Takahashi recursion from the last column back:
     ``S_ij = delta_ij / U_jj^2 - (1 / U_jj) sum_k U_jk S_ik`` over ``j < k <= j + u``; only entries
@@ -226,23 +226,38 @@ def _selected_inverse(factor: np.ndarray) -> np.ndarray:
     return band
 
 
+def whitened_jacobian(graph: FlightGraph, values: gtsam.Values) -> tuple[sp.csr_matrix, _Layout]:
+    """The whole flight's whitened Jacobian at ``values`` (columns keyframe by keyframe, the
+    layout's ``band_offset``): its Gram matrix is the Fisher information of the graph."""
+    problem = SparseProblem(graph, values)
+    A, _, _ = problem.linearize(values)
+    return A, problem.layout
+
+
+def banded_cholesky(H: sp.spmatrix) -> np.ndarray:
+    """Upper banded Cholesky factor (LAPACK layout) of a banded symmetric positive definite matrix;
+    raises LinAlgError when it is not positive definite."""
+    ab, _ = _banded(H)
+    return cholesky_banded(ab, lower=False, check_finite=False)
+
+
 def banded_marginals(graph: FlightGraph, values: gtsam.Values) -> dict[int, np.ndarray]:
     """Marginal covariance of every key at ``values`` (tangent space), from the banded normal
     equations: one LAPACK banded Cholesky and the selected inversion of its band. Raises
     LinAlgError when the information matrix is not positive definite."""
     with threadpool_limits(limits=1, user_api="blas"):
-        problem = SparseProblem(graph, values)
-        A, _, _ = problem.linearize(values)
-        ab, u = _banded((A.T @ A).tocsr())
-        factor = cholesky_banded(ab, lower=False, check_finite=False)
-        band = _selected_inverse(factor)
+        A, layout = whitened_jacobian(graph, values)
+        factor = banded_cholesky((A.T @ A).tocsr())
+        band = selected_inverse(factor)
+    return band_blocks(band, layout)
+
+
+def band_blocks(band: np.ndarray, layout: _Layout) -> dict[int, np.ndarray]:
+    """Every key's covariance block from the selected inverse's band (``band[i - j, j] = S[i, j]``)."""
     out = {}
-    for key, offset in problem.layout.band_offset.items():
-        d = problem.layout.dims[key]
-        block = np.empty((d, d))
-        for r in range(d):
-            for c in range(d):
-                i, j = max(r, c), min(r, c)
-                block[r, c] = band[i - j, offset + j]
-        out[key] = block
+    for key, offset in layout.band_offset.items():
+        d = layout.dims[key]
+        r, c = np.meshgrid(np.arange(d), np.arange(d), indexing="ij")
+        i, j = np.maximum(r, c), np.minimum(r, c)
+        out[key] = band[i - j, offset + j]
     return out

@@ -1,0 +1,156 @@
+"""Flight planning (issue 19): the plan's predicted sigmas against the batch's realized errors over
+seeds, the calibration manoeuvre on flight2, the windows' rank and condition, and the plan's speed.
+
+    .venv/bin/fgloc campaign benchmarks/campaigns/planning.yaml --out runs/planning --workers 1
+    .venv/bin/fgloc campaign benchmarks/campaigns/planning_manoeuvre.yaml --out runs/planning_manoeuvre --workers 1
+    .venv/bin/python benchmarks/bench_planning.py --spec benchmarks/campaigns/planning.yaml --campaign runs/planning \
+        --spec benchmarks/campaigns/planning_manoeuvre.yaml --campaign runs/planning_manoeuvre [--speed]
+
+Predictions are made at a seed no campaign run uses (PLAN_SEED): a plan knows the path, the sensors
+and the priors, not the flight's draw. Realized: per scenario, the root mean square over seeds of
+the batch's final parameter errors and of its per-flight position RMSE. With n seeds a perfectly
+predicted sigma gives a realized RMS within sqrt(chi2(n)/n) of it: the JSON records that 95 %
+interval beside the 25 % criterion of the issue. Writes benchmarks/results/planning.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import resource
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from scipy.stats import chi2
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from fgloc.app.campaign import load_spec  # noqa: E402
+from fgloc.app.plan import PlanOptions, plan_scenario, plan_summary  # noqa: E402
+from fgloc.base.atomic import atomic_write_text  # noqa: E402
+from fgloc.sim.scenarios import load_scenario  # noqa: E402
+from provenance import provenance  # noqa: E402
+
+PLAN_SEED = 100
+CRITERION = 0.25
+LIMIT_M = 0.01  # the issue's "within 1 cm"
+QUANTITIES = {"rope_length": "sigma_rope_length", "dt_x": "sigma_dt_x", "dt_y": "sigma_dt_y", "dt_z": "sigma_dt_z"}
+AXES = ("east", "north", "up")
+
+
+def cpu_seconds() -> float:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
+def _scenarios(spec_file: Path):
+    spec = load_spec(spec_file)
+    return spec, [(ref.label, ref.load()) for ref in spec.scenarios]
+
+
+def predict(scenario, duration: float) -> tuple[dict, dict]:
+    start = cpu_seconds()
+    plan = plan_scenario(scenario, PlanOptions(duration=duration, seed=PLAN_SEED, window=10.0))
+    summary = plan_summary(plan)
+    summary["plan_cpu_s"] = cpu_seconds() - start
+    return summary, plan.final()
+
+
+def realized(table: pd.DataFrame) -> dict:
+    ok = table[(table.method == "batch") & (table.status == "ok")]
+    out = {"seeds": int(len(ok))}
+    for name in QUANTITIES:
+        errors = ok[f"err_{name}"].to_numpy(float)
+        out[name] = float(np.sqrt(np.mean(errors**2)))
+    for axis in AXES:
+        out[axis] = float(np.sqrt(np.mean(ok[f"rmse_{axis}"].to_numpy(float) ** 2)))
+    worst = np.max(np.abs(ok[[f"err_{n}" for n in QUANTITIES]].to_numpy(float)), axis=1)
+    out["within_1cm"] = int(np.sum(worst <= LIMIT_M))
+    out["worst_parameter_error_m"] = [float(w) for w in worst]
+    return out
+
+
+def compare(predicted: dict, outcome: dict) -> list[dict]:
+    n = outcome["seeds"]
+    lo, hi = math.sqrt(chi2.ppf(0.025, n) / n), math.sqrt(chi2.ppf(0.975, n) / n)
+    rows = []
+    for name, column in QUANTITIES.items():
+        rows.append({"quantity": name, "predicted_m": predicted[column], "realized_m": outcome[name]})
+    for axis in AXES:
+        rows.append({"quantity": axis, "predicted_m": predicted[f"rms_sigma_{axis}"], "realized_m": outcome[axis]})
+    for row in rows:
+        row["ratio"] = row["realized_m"] / row["predicted_m"]
+        row["within_25_percent"] = bool(abs(row["ratio"] - 1.0) <= CRITERION)
+        row["chance_interval_95"] = [lo, hi] if row["quantity"] in QUANTITIES else None
+    return rows
+
+
+def speed(duration: float, strides: tuple[int, ...]) -> dict:
+    """CPU of planning a survey of ``duration`` s (flight1's lawnmower), per keyframe stride, and the
+    strided plan's sigmas against the full graph's on the same flight."""
+    from fgloc.app.plan import plan_flight
+    from fgloc.sim import simulate
+
+    scenario = load_scenario("flight1")
+    start = cpu_seconds()
+    flight = simulate(scenario, seed=PLAN_SEED, duration=duration).flight
+    out = {"duration_s": duration, "simulate_cpu_s": cpu_seconds() - start, "strides": []}
+    reference = None
+    for stride in strides:
+        start = cpu_seconds()
+        plan = plan_flight(flight, PlanOptions(keyframe_stride=stride, window=60.0, step=10.0), name="flight1", seed=PLAN_SEED)
+        final = plan.final()
+        row = {"stride": stride, "plan_cpu_s": cpu_seconds() - start, "final": final}
+        if reference is None:
+            reference = final
+        row["ratio_to_stride_1"] = {k: final[k] / reference[k] for k in final}
+        out["strides"].append(row)
+        print(f"{duration:.0f} s survey, stride {stride}: plan {row['plan_cpu_s']:.1f} s CPU (simulation {out['simulate_cpu_s']:.1f} s)")
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--spec", type=Path, action="append", required=True, help="campaign spec(s) (benchmarks/campaigns/planning*.yaml)")
+    parser.add_argument("--campaign", type=Path, action="append", required=True, help="their campaign folders (runs.parquet), in the same order")
+    parser.add_argument("--speed", action="store_true", help="also time the plan of a 10-minute survey")
+    parser.add_argument("--speed-duration", type=float, default=600.0)
+    parser.add_argument("--json", type=Path, default=ROOT / "benchmarks" / "results" / "planning.json")
+    args = parser.parse_args()
+    result = {"plan_seed": PLAN_SEED, "criterion": CRITERION, "scenarios": []}
+    if len(args.spec) != len(args.campaign):
+        parser.error("give one --campaign folder per --spec")
+    for spec_file, folder in zip(args.spec, args.campaign):
+        spec, scenarios = _scenarios(spec_file)
+        table = pd.read_parquet(folder / "runs.parquet")
+        for label, scenario in scenarios:
+            duration = float(spec.durations[0]) if spec.durations and spec.durations[0] is not None else scenario.duration
+            if scenario.path.manoeuvre.legs(0.0):
+                # The campaign's duration covers the manoeuvre: the plan's duration is the survey after it.
+                from fgloc.app.plan import with_manoeuvre
+
+                _, end = with_manoeuvre(scenario, scenario.path.manoeuvre, 0.0)
+                duration -= end
+            summary, final = predict(scenario, duration)
+            outcome = realized(table[table.scenario == label])
+            rows = compare(final, outcome)
+            result["scenarios"].append({"scenario": label, "spec": spec_file.name, "plan": summary, "realized": outcome, "comparison": rows})
+            print(f"{label}: {outcome['seeds']} seeds, within 1 cm {outcome['within_1cm']}; " +
+                  ", ".join(f"{r['quantity']} {100 * r['predicted_m']:.2f}/{100 * r['realized_m']:.2f} cm" for r in rows))
+    if args.speed:
+        result["speed"] = speed(args.speed_duration, (1, 3))
+        result["speed_check"] = speed(30.0, (1, 3))
+    result["provenance"] = provenance()
+    atomic_write_text(args.json, json.dumps(result, indent=2) + "\n")
+    print(f"wrote {args.json}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,176 @@
+"""Flight planning (issue 19): the calibration manoeuvre, the information of a planned flight (the
+forward parameter covariances, weakest directions, sliding windows, excitation) and ``fgloc plan``."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import replace
+
+import numpy as np
+import pandas as pd
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from typer.testing import CliRunner
+
+from fgloc.app.cli import EXIT_ERROR, app
+from fgloc.app.plan import PlanOptions, plan_scenario, tuned_manoeuvre, with_manoeuvre
+from fgloc.base.errors import SimulationError
+from fgloc.estimation.smoothing import SmootherOptions
+from fgloc.estimation.smoothing.api import cramer_rao_bound, cramer_rao_information
+from fgloc.estimation.smoothing.observability import (
+    direction_label,
+    forward_parameter_covariances,
+    rope_direction_spread,
+    window_information,
+)
+from fgloc.sim import simulate
+from fgloc.sim.paths import Manoeuvre, ManoeuvreKind, build_path
+from fgloc.sim.scenarios import BUILTIN, scenario_from_dict
+
+
+@given(st.integers(1, 4), st.floats(20.0, 80.0), st.floats(3.0, 12.0))
+def test_manoeuvre_legs_end_on_the_initial_heading(repeats, angle, radius):
+    for kind in (ManoeuvreKind.ZIGZAG, ManoeuvreKind.FIGURE_EIGHT):
+        m = Manoeuvre(kind=kind, radius=radius, angle_deg=angle, repeats=repeats)
+        legs = m.legs(30.0)
+        assert abs(sum(leg.angle for leg in legs)) < 1e-9  # the survey starts where it would have
+        assert m.arc_length() == pytest.approx(sum(abs(leg.angle) * leg.radius for leg in legs))
+    assert Manoeuvre().legs(30.0) == [] and Manoeuvre().nominal_duration() == 0.0
+
+
+def test_tuned_manoeuvre_reverses_once_per_pendulum_period():
+    period = 2 * math.pi * math.sqrt(7.0 / 9.80665)
+    zig = tuned_manoeuvre(ManoeuvreKind.ZIGZAG, 4.0, 1, 7.0)
+    assert 4 * math.radians(zig.angle_deg) * zig.radius / zig.speed == pytest.approx(period)
+    eight = tuned_manoeuvre(ManoeuvreKind.FIGURE_EIGHT, 4.0, 1, 7.0)
+    assert 2 * math.pi * eight.radius / eight.speed == pytest.approx(period)
+
+
+def test_manoeuvre_is_flown_before_the_path():
+    scenario, end = with_manoeuvre(BUILTIN["flight2"], tuned_manoeuvre(ManoeuvreKind.ZIGZAG, 4.0, 1, 7.0), 10.0)
+    assert scenario.duration == pytest.approx(10.0 + end) and end > scenario.path.hover
+    rng = np.random.default_rng(0)
+    plain = build_path(BUILTIN["flight2"].path, 40.0, np.random.default_rng(0), np.zeros(3))
+    flown = build_path(scenario.path, 40.0, rng, np.zeros(3))
+    t = np.linspace(scenario.path.hover + 1.0, end - 1.0, 50)
+    heading = np.unwrap(flown.heading(t))
+    assert np.ptp(heading) > math.radians(60.0)  # it turns both ways
+    assert np.ptp(np.unwrap(plain.heading(t))) < np.ptp(heading)
+
+
+def test_manoeuvre_from_yaml_and_bad_keys():
+    scenario = scenario_from_dict({"base": "flight2", "path": {"manoeuvre": {"kind": "figure-eight", "radius": 5.0, "repeats": 2}}})
+    assert scenario.path.manoeuvre.kind is ManoeuvreKind.FIGURE_EIGHT and scenario.path.manoeuvre.repeats == 2
+    with pytest.raises(SimulationError, match="path.manoeuvre.kind"):
+        scenario_from_dict({"path": {"manoeuvre": {"kind": "loop"}}})
+
+
+def test_direction_label_names_the_dominant_components():
+    names = ("l", "dt_x", "dt_y", "dt_z")
+    assert direction_label(np.array([0.7, 0.01, 0.0, -0.71]), names) == "l - dt_z"
+    assert direction_label(np.array([-0.7, 0.0, 0.0, 0.71]), names) == "l - dt_z"  # sign of the whole vector is free
+    assert direction_label(np.array([0.0, 0.0, 1.0, 0.1]), names) == "dt_y"
+
+
+@pytest.fixture(scope="module")
+def short_flight():
+    return simulate("flight2", seed=4, duration=6.0).flight
+
+
+@pytest.fixture(scope="module")
+def information(short_flight):
+    return cramer_rao_information(short_flight, SmootherOptions())
+
+
+def test_information_is_the_bound(short_flight, information):
+    info, graph, values = information
+    bound = cramer_rao_bound(short_flight)
+    for name in ("east", "up", "rope_length", "dt_z"):
+        np.testing.assert_allclose(info.bound.std[name], bound.std[name], rtol=1e-6)
+    sigma = np.sqrt(np.diag(info.covariance))
+    assert sigma[info.names.index("l")] == pytest.approx(bound.std["rope_length"][-1], rel=1e-6)
+    assert sigma[info.names.index("dt_z")] == pytest.approx(bound.std["dt_z"][-1], rel=1e-6)
+
+
+def test_forward_covariances_end_at_the_bound_and_shrink(information):
+    info, graph, values = information
+    times = np.array([kf.t for kf in graph.keyframes])
+    forward = forward_parameter_covariances(graph, values, np.array([times[0], times[len(times) // 2], times[-1]]))
+    np.testing.assert_allclose(forward[-1], info.covariance, rtol=1e-5, atol=1e-12)
+    sigma = np.sqrt(np.diagonal(forward, axis1=1, axis2=2))
+    assert np.all(sigma[0] <= info.prior * (1 + 1e-6))  # never worse than the prior
+    assert np.all(np.diff(sigma, axis=0) <= 1e-9)  # more flight, no less knowledge
+
+
+def test_forward_covariance_matches_the_bound_of_the_cut_flight(short_flight, information):
+    """The forward covariance at t is the bound of the flight flown up to t (cut there)."""
+    from fgloc.base.flight import ImuSeries
+
+    info, graph, values = information
+    t_cut = 3.0
+    forward = forward_parameter_covariances(graph, values, np.array([t_cut]))[0]
+    f = short_flight
+    keep = f.imu.t <= t_cut + 1e-9
+    imu = ImuSeries(f.imu.t[keep], f.imu.gyro[keep], f.imu.accel[keep])
+    cut = replace(f, imu=imu)
+    cut_info, _, _ = cramer_rao_information(cut, SmootherOptions())
+    i = info.names.index("dt_z")
+    # The cut flight also loses the frames after its last keyframe and the IMU link past it: the same graph.
+    assert math.sqrt(forward[i, i]) == pytest.approx(math.sqrt(cut_info.covariance[i, i]), rel=0.02)
+
+
+def test_weakest_direction_of_a_gentle_flight_is_l_minus_dt_z(information):
+    info, _, _ = information
+    weakest = info.weakest_directions(2)[0]
+    assert set(weakest.label.replace("-", " ").replace("+", " ").split()) >= {"l", "dt_z"}
+    assert weakest.ratio > 0.5  # 6 s of flight2: barely better than the prior along it
+
+
+def test_windows_rank_and_condition(information):
+    info, graph, values = information
+    windows = window_information(graph, values, 2.0)
+    assert len(windows) == 2
+    for w in windows:
+        assert w.rank <= len(w.eigenvalues) and w.condition >= 1.0
+        assert np.all(np.diff(w.eigenvalues) <= 0)
+        assert w.determined < len(w.eigenvalues)  # 2 s alone cannot beat the priors on every direction
+
+
+def test_rope_direction_spread(short_flight):
+    truth = short_flight.truth
+    spread = rope_direction_spread(short_flight, truth)
+    assert 0.0 < spread < 30.0
+    assert rope_direction_spread(short_flight, truth, t_start=1.0, t_end=1.0 + 1e-3) == pytest.approx(0.0, abs=0.5)
+
+
+def test_plan_cli_writes_the_plan(tmp_path):
+    out = tmp_path / "plan"
+    result = CliRunner().invoke(app, ["plan", "flight2", "--duration", "4", "--window", "2", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    table = pd.read_csv(out / "plan.csv")
+    assert list(table.columns) == ["t", "sigma_east", "sigma_north", "sigma_up", "sigma_rope_length", "sigma_dt_x", "sigma_dt_y",
+                                   "sigma_dt_z", "sigma_time_offset"]
+    assert np.all(np.isfinite(table.to_numpy())) and len(table) == 4
+    summary = json.loads((out / "plan.json").read_text())
+    assert summary["weakest_directions"][0]["label"] and len(summary["windows"]) == 2
+    assert (out / "plan.png").stat().st_size > 0 and "Weakest directions" in (out / "plan.md").read_text()
+    again = CliRunner().invoke(app, ["plan", "flight2", "--duration", "4", "--out", str(out)])
+    assert again.exit_code == EXIT_ERROR and "not empty" in again.output
+
+
+def test_plan_cli_refuses_bad_input(tmp_path):
+    bad = CliRunner().invoke(app, ["plan", "flight2", "--manoeuvre", "loop", "--out", str(tmp_path / "x")])
+    assert bad.exit_code == EXIT_ERROR and "--manoeuvre" in bad.output
+    missing = CliRunner().invoke(app, ["plan", "no-such-scenario.yaml", "--out", str(tmp_path / "y")])
+    assert missing.exit_code == EXIT_ERROR and "unknown scenario" in missing.output
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+
+
+def test_manoeuvre_excites_the_rope_and_separates_l_from_dt_z():
+    gentle = plan_scenario("flight2", PlanOptions(duration=8.0, seed=3, window=4.0))
+    manoeuvre = tuned_manoeuvre(ManoeuvreKind.ZIGZAG, 4.0, 1, 7.0)
+    excited = plan_scenario("flight2", PlanOptions(duration=2.0, seed=3, window=4.0, manoeuvre=manoeuvre))
+    assert excited.spread_deg > gentle.spread_deg
+    assert excited.final()["sigma_dt_z"] < gentle.final()["sigma_dt_z"]
