@@ -116,13 +116,12 @@ class Information:
 
 def direction_label(vector: np.ndarray, names: tuple[str, ...], share: float = 0.25) -> str:
     """``"l - dt_z"``: the components whose squared share of the unit vector is at least ``share``
-    (the largest alone when none), signed relative to the largest."""
+    (the largest alone when none), in the names' order, signed relative to the first."""
     v = np.asarray(vector, dtype=float)
     v = v / np.linalg.norm(v)
     lead = int(np.argmax(np.abs(v)))
-    v = v * np.sign(v[lead])
-    chosen = [i for i in np.argsort(-np.abs(v)) if v[i] ** 2 >= share] or [lead]
-    chosen.sort()
+    chosen = sorted([i for i in np.argsort(-np.abs(v)) if v[i] ** 2 >= share] or [lead])
+    v = v * np.sign(v[chosen[0]])  # a direction's sign is free: the first named component positive
     parts = []
     for i in chosen:
         sign = "-" if v[i] < 0 else "+"
