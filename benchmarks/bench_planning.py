@@ -55,6 +55,14 @@ def _scenarios(spec_file: Path):
     return spec, [(ref.label, ref.load()) for ref in spec.scenarios]
 
 
+def run_rows(folder: Path, spec) -> pd.DataFrame:
+    """The campaign's finished rows (OUT/runs/*.json, written as each run ends: a campaign stopped
+    at a deadline still counts), limited to the spec's seeds."""
+    rows = [json.loads(path.read_text()) for path in sorted((folder / "runs").glob("*.json"))]
+    table = pd.DataFrame(rows)
+    return table[table.seed.isin(list(spec.seeds))] if len(table) else table
+
+
 def predict(scenario, duration: float) -> tuple[dict, dict]:
     start = cpu_seconds()
     plan = plan_scenario(scenario, PlanOptions(duration=duration, seed=PLAN_SEED, window=10.0))
@@ -119,17 +127,21 @@ def speed(duration: float, strides: tuple[int, ...]) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--spec", type=Path, action="append", required=True, help="campaign spec(s) (benchmarks/campaigns/planning*.yaml)")
-    parser.add_argument("--campaign", type=Path, action="append", required=True, help="their campaign folders (runs.parquet), in the same order")
+    parser.add_argument("--campaign", type=Path, action="append", required=True, help="their campaign folders (runs/*.json), in the same order")
     parser.add_argument("--speed", action="store_true", help="also time the plan of a 10-minute survey")
-    parser.add_argument("--speed-duration", type=float, default=600.0)
+    parser.add_argument("--speed-duration", type=float, default=600.0, help="s of survey the speed is measured on")
+    parser.add_argument("--reuse-plans", action="store_true", help="take the plans from an earlier --json (same code)")
     parser.add_argument("--json", type=Path, default=ROOT / "benchmarks" / "results" / "planning.json")
     args = parser.parse_args()
     result = {"plan_seed": PLAN_SEED, "criterion": CRITERION, "scenarios": []}
+    previous = {}
+    if args.reuse_plans and args.json.is_file():  # the plans do not depend on the campaign: recompare only
+        previous = {entry["scenario"]: entry["plan"] for entry in json.loads(args.json.read_text())["scenarios"]}
     if len(args.spec) != len(args.campaign):
         parser.error("give one --campaign folder per --spec")
     for spec_file, folder in zip(args.spec, args.campaign):
         spec, scenarios = _scenarios(spec_file)
-        table = pd.read_parquet(folder / "runs.parquet")
+        table = run_rows(folder, spec)
         for label, scenario in scenarios:
             duration = float(spec.durations[0]) if spec.durations and spec.durations[0] is not None else scenario.duration
             if scenario.path.manoeuvre.legs(0.0):
@@ -138,7 +150,10 @@ def main() -> None:
 
                 _, end = with_manoeuvre(scenario, scenario.path.manoeuvre, 0.0)
                 duration -= end
-            summary, final = predict(scenario, duration)
+            if label in previous:
+                summary, final = previous[label], previous[label]["final"]
+            else:
+                summary, final = predict(scenario, duration)
             outcome = realized(table[table.scenario == label])
             rows = compare(final, outcome)
             result["scenarios"].append({"scenario": label, "spec": spec_file.name, "plan": summary, "realized": outcome, "comparison": rows})
@@ -146,7 +161,6 @@ def main() -> None:
                   ", ".join(f"{r['quantity']} {100 * r['predicted_m']:.2f}/{100 * r['realized_m']:.2f} cm" for r in rows))
     if args.speed:
         result["speed"] = speed(args.speed_duration, (1, 3))
-        result["speed_check"] = speed(30.0, (1, 3))
     result["provenance"] = provenance()
     atomic_write_text(args.json, json.dumps(result, indent=2) + "\n")
     print(f"wrote {args.json}")

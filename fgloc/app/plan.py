@@ -170,16 +170,19 @@ def _swing_deg(flight: Flight, trajectory) -> float:
 
 
 def plan_scenario(scenario: Scenario | str, options: PlanOptions = PlanOptions()) -> Plan:
-    """Simulate the planned flight (with ``options.manoeuvre`` first) and plan it."""
+    """Simulate the planned flight (``options.manoeuvre``, else the scenario's own, flown first;
+    ``options.duration`` s of the path after it) and plan it."""
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
     duration = scenario.duration if options.duration is None else float(options.duration)
-    planned, end = with_manoeuvre(scenario, options.manoeuvre, duration)
+    # The options' manoeuvre, else the scenario's own (a YAML scenario may carry one).
+    manoeuvre = options.manoeuvre if options.manoeuvre.legs(0.0) else scenario.path.manoeuvre
+    planned, end = with_manoeuvre(scenario, manoeuvre, duration)
     seed = int(scenario.seed if options.seed is None else options.seed)
     start = time.process_time()
     simulation = _simulate(planned, seed)
     cpu = {"simulate_s": time.process_time() - start}
-    return plan_flight(simulation.flight, options, name=scenario.name, seed=seed, manoeuvre=options.manoeuvre,
+    return plan_flight(simulation.flight, options, name=scenario.name, seed=seed, manoeuvre=manoeuvre,
                        manoeuvre_end=end, cpu=cpu)
 
 
