@@ -4,7 +4,8 @@ seeds, the calibration manoeuvre on flight2, the windows' rank and condition, an
     .venv/bin/fgloc campaign benchmarks/campaigns/planning.yaml --out runs/planning --workers 1
     .venv/bin/fgloc campaign benchmarks/campaigns/planning_manoeuvre.yaml --out runs/planning_manoeuvre --workers 1
     .venv/bin/python benchmarks/bench_planning.py --spec benchmarks/campaigns/planning.yaml --campaign runs/planning \
-        --spec benchmarks/campaigns/planning_manoeuvre.yaml --campaign runs/planning_manoeuvre [--speed]
+        --spec benchmarks/campaigns/planning_manoeuvre.yaml --campaign runs/planning_manoeuvre
+    .venv/bin/python benchmarks/bench_planning.py --speed [--speed-duration 600]
 
 Predictions are made at a seed no campaign run uses (PLAN_SEED): a plan knows the path, the sensors
 and the priors, not the flight's draw. Realized: per scenario, the root mean square over seeds of
@@ -63,7 +64,7 @@ def run_rows(folder: Path, spec) -> pd.DataFrame:
     return table[table.seed.isin(list(spec.seeds))] if len(table) else table
 
 
-def predict(scenario, duration: float) -> tuple[dict, dict]:
+def plan_prediction(scenario, duration: float) -> tuple[dict, dict]:
     start = cpu_seconds()
     plan = plan_scenario(scenario, PlanOptions(duration=duration, seed=PLAN_SEED, window=10.0))
     summary = plan_summary(plan)
@@ -85,9 +86,18 @@ def realized(table: pd.DataFrame) -> dict:
     return out
 
 
-def compare(predicted: dict, outcome: dict) -> list[dict]:
+def chance_interval(samples: float) -> list[float]:
+    """The 95 % interval of realized RMS / true sigma from ``samples`` independent Gaussian errors."""
+    return [math.sqrt(chi2.ppf(0.025, samples) / samples), math.sqrt(chi2.ppf(0.975, samples) / samples)]
+
+
+def compare_prediction(predicted: dict, outcome: dict, duration: float, gnss_tau: float) -> list[dict]:
+    """Realized against predicted per quantity. The chance interval: a parameter's final error is
+    one sample per seed; a position axis's RMSE over a flight holds about ``1 + T / (2 tau)``
+    independent samples, since the UAV's GNSS/INS error (Gauss-Markov, ``tau`` s), which moves the
+    bird one to one, dominates it."""
     n = outcome["seeds"]
-    lo, hi = math.sqrt(chi2.ppf(0.025, n) / n), math.sqrt(chi2.ppf(0.975, n) / n)
+    per_flight = 1.0 + duration / (2.0 * gnss_tau)
     rows = []
     for name, column in QUANTITIES.items():
         rows.append({"quantity": name, "predicted_m": predicted[column], "realized_m": outcome[name]})
@@ -96,7 +106,7 @@ def compare(predicted: dict, outcome: dict) -> list[dict]:
     for row in rows:
         row["ratio"] = row["realized_m"] / row["predicted_m"]
         row["within_25_percent"] = bool(abs(row["ratio"] - 1.0) <= CRITERION)
-        row["chance_interval_95"] = [lo, hi] if row["quantity"] in QUANTITIES else None
+        row["chance_interval_95"] = chance_interval(n if row["quantity"] in QUANTITIES else n * per_flight)
     return rows
 
 
@@ -126,14 +136,21 @@ def speed(duration: float, strides: tuple[int, ...]) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--spec", type=Path, action="append", required=True, help="campaign spec(s) (benchmarks/campaigns/planning*.yaml)")
-    parser.add_argument("--campaign", type=Path, action="append", required=True, help="their campaign folders (runs/*.json), in the same order")
-    parser.add_argument("--speed", action="store_true", help="also time the plan of a 10-minute survey")
+    parser.add_argument("--spec", type=Path, action="append", default=[], help="campaign spec(s) (benchmarks/campaigns/planning*.yaml)")
+    parser.add_argument("--campaign", type=Path, action="append", default=[], help="their campaign folders (runs/*.json), in the same order")
+    parser.add_argument("--speed", action="store_true", help="only time the plan of a survey (--speed-duration s) per keyframe stride, "
+                        "into benchmarks/results/planning_speed.json")
     parser.add_argument("--speed-duration", type=float, default=600.0, help="s of survey the speed is measured on")
     parser.add_argument("--reuse-plans", action="store_true", help="take the plans from an earlier --json (same code)")
     parser.add_argument("--json", type=Path, default=ROOT / "benchmarks" / "results" / "planning.json")
     args = parser.parse_args()
     result = {"plan_seed": PLAN_SEED, "criterion": CRITERION, "scenarios": []}
+    if args.speed:
+        timing = {**speed(args.speed_duration, (1, 3)), "provenance": provenance()}
+        path = args.json.with_name("planning_speed.json")
+        atomic_write_text(path, json.dumps(timing, indent=2) + "\n")
+        print(f"wrote {path}")
+        return
     previous = {}
     if args.reuse_plans and args.json.is_file():  # the plans do not depend on the campaign: recompare only
         previous = {entry["scenario"]: entry["plan"] for entry in json.loads(args.json.read_text())["scenarios"]}
@@ -153,14 +170,12 @@ def main() -> None:
             if label in previous:
                 summary, final = previous[label], previous[label]["final"]
             else:
-                summary, final = predict(scenario, duration)
+                summary, final = plan_prediction(scenario, duration)
             outcome = realized(table[table.scenario == label])
-            rows = compare(final, outcome)
+            rows = compare_prediction(final, outcome, duration, scenario.gnss.position_tau)
             result["scenarios"].append({"scenario": label, "spec": spec_file.name, "plan": summary, "realized": outcome, "comparison": rows})
             print(f"{label}: {outcome['seeds']} seeds, within 1 cm {outcome['within_1cm']}; " +
                   ", ".join(f"{r['quantity']} {100 * r['predicted_m']:.2f}/{100 * r['realized_m']:.2f} cm" for r in rows))
-    if args.speed:
-        result["speed"] = speed(args.speed_duration, (1, 3))
     result["provenance"] = provenance()
     atomic_write_text(args.json, json.dumps(result, indent=2) + "\n")
     print(f"wrote {args.json}")

@@ -723,12 +723,14 @@ def planning() -> list[str]:
     r = load("planning.json")
     out = section("Flight planning: predicted sigmas against the batch's errors (`fgloc plan`)",
                   ".venv/bin/python benchmarks/bench_planning.py --spec benchmarks/campaigns/planning.yaml --campaign DIR1 "
-                  "--spec benchmarks/campaigns/planning_manoeuvre.yaml --campaign DIR2 --speed", {"planning.json": r["provenance"]})
+                  "--spec benchmarks/campaigns/planning_manoeuvre.yaml --campaign DIR2", {"planning.json": r["provenance"]})
     out += [f"Each plan simulates its scenario at seed {r['plan_seed']} (a seed no campaign run uses) and evaluates the batch graph's "
             "information at that truth; realized: the root mean square over the campaign's seeds of the batch's final parameter errors "
             "and of its per-flight position RMSE. Ratio realized / predicted; the issue asks for it within "
             f"{100 * r['criterion']:.0f} %. With n seeds a perfect prediction of a parameter's sigma still gives a ratio anywhere in the "
-            "95 % interval sqrt(chi2(n)/n) (column `chance`), so for the parameters the criterion is below what the seeds can resolve.", ""]
+            "95 % interval sqrt(chi2(n)/n) (column `chance`; n = seeds for a parameter, seeds x (1 + T / 2 tau) for a position axis, whose "
+            "error is dominated by the UAV's GNSS/INS error correlated over tau = 20 s): where that interval is wider than 25 %, the "
+            "criterion is below what the seeds can resolve.", ""]
     rows = []
     for entry in r["scenarios"]:
         realized = entry["realized"]
@@ -736,7 +738,7 @@ def planning() -> list[str]:
             chance = row.get("chance_interval_95")
             rows.append([entry["scenario"], str(realized["seeds"]), row["quantity"], f(100 * row["predicted_m"], 2), f(100 * row["realized_m"], 2),
                          f(row["ratio"], 2), "yes" if row["within_25_percent"] else "no",
-                         "–" if chance is None else f"{chance[0]:.2f}-{chance[1]:.2f}"])
+                         f"{chance[0]:.2f}-{chance[1]:.2f}"])
     out += table(["scenario", "seeds", "quantity", "predicted (cm)", "realized (cm)", "ratio", "within 25 %", "chance (95 %)"], rows)
     out += ["", "The plans: excitation, weakest direction at the end of the flight (sigma along it and the prior's), seeds of the campaign "
             "with l and every dt axis within 1 cm, and the observability of 10 s windows (each window's measurements alone; numerical rank "
@@ -754,9 +756,11 @@ def planning() -> list[str]:
                      f"{realized['within_1cm']} / {realized['seeds']}", rank, determined, condition, f(plan["plan_cpu_s"], 1)])
     out += table(["scenario", "manoeuvre (s)", "max swing (deg)", "spread (deg)", "weakest direction (sigma / prior)", "within 1 cm",
                   "window rank", "determined", "condition", "plan CPU (s)"], rows)
-    if "speed" in r:
-        sp = r["speed"]
-        out += ["", f"Speed (CPU seconds on the loaded machine): a {sp['duration_s']:.0f} s flight1 survey, simulation {sp['simulate_cpu_s']:.1f} s; "
+    if (RESULTS / "planning_speed.json").is_file():
+        sp = load("planning_speed.json")
+        out += ["", f"Speed (`.venv/bin/python benchmarks/bench_planning.py --speed --speed-duration {sp['duration_s']:g}`; CPU seconds on "
+                f"the loaded machine; {provenance_line({'planning_speed.json': sp['provenance']})}): a {sp['duration_s']:.0f} s flight1 survey, "
+                f"simulation {sp['simulate_cpu_s']:.1f} s; "
                 + "; ".join(f"keyframe stride {x['stride']}: plan {x['plan_cpu_s']:.1f} s, final sigma l / dt_z / rms up "
                             f"x{x['ratio_to_stride_1']['sigma_rope_length']:.3f} / x{x['ratio_to_stride_1']['sigma_dt_z']:.3f} / "
                             f"x{x['ratio_to_stride_1']['rms_sigma_up']:.3f} of stride 1" for x in sp["strides"]) + "."]

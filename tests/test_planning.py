@@ -179,3 +179,15 @@ def test_manoeuvre_excites_the_rope_and_separates_l_from_dt_z():
     excited = plan_scenario("flight2", PlanOptions(duration=2.0, seed=3, window=4.0, manoeuvre=manoeuvre))
     assert excited.spread_deg > gentle.spread_deg
     assert excited.final()["sigma_dt_z"] < gentle.final()["sigma_dt_z"]
+
+
+def test_plan_of_a_flight_directory_already_flown(short_flight, tmp_path):
+    """A flown flight with a truth is planned at its truth: the same information as the bound."""
+    from fgloc.app.plan import plan_directory
+    from fgloc.base.flight import save_flight
+
+    save_flight(short_flight, tmp_path / "flown")
+    plan = plan_directory(tmp_path / "flown", PlanOptions(window=2.0))
+    bound = cramer_rao_bound(short_flight)
+    assert plan.final()["sigma_dt_z"] == pytest.approx(bound.std["dt_z"][-1], rel=1e-3)
+    assert plan.manoeuvre_end == 0.0 and plan.spread_survey_deg is None

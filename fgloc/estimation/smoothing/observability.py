@@ -40,7 +40,7 @@ NUMERICAL_RANK_TOLERANCE = 1e-10
 WINDOW_REGULARIZATION = 1e-6
 
 
-def parameter_names(graph: FlightGraph) -> tuple[str, ...]:
+def block_parameter_names(graph: FlightGraph) -> tuple[str, ...]:
     """Names of the parameter block of a keyframe, in the graph's key order
     (:meth:`Keys.parameters_of`): ``l, dt_x, dt_y, dt_z, t_F, tf<id>_x ...``."""
     names = ["l", *(f"dt_{a}" for a in AXES), "t_F"]
@@ -50,7 +50,7 @@ def parameter_names(graph: FlightGraph) -> tuple[str, ...]:
 
 
 def prior_sigmas(graph: FlightGraph) -> np.ndarray:
-    """The parameter block's prior one-sigmas (m; s for t_F), in :func:`parameter_names` order."""
+    """The parameter block's prior one-sigmas (m; s for t_F), in :func:`block_parameter_names` order."""
     rope, offset, marker = graph.parameter_prior_sigmas()
     values = [rope, offset, offset, offset, graph.options.time_offset_prior_sigma]
     return np.array(values + [marker] * (3 * len(graph.keys.marker_ids)))
@@ -175,7 +175,7 @@ def information_at(graph: FlightGraph, values: gtsam.Values) -> Information:
         raise EstimationError(f"the flight's information matrix is singular: {error}") from error
     covariances = band_blocks(band, layout)
     bound = values_to_trajectory(np.array([kf.t for kf in graph.keyframes]), list(range(len(graph))), values, graph.keys, covariances)
-    return Information(bound, parameter_names(graph), joint, prior_sigmas(graph))
+    return Information(bound, block_parameter_names(graph), joint, prior_sigmas(graph))
 
 
 def _row_spans(A: sp.csr_matrix) -> tuple[np.ndarray, np.ndarray]:
@@ -247,7 +247,7 @@ def window_information(graph: FlightGraph, values: gtsam.Values, window: float, 
 
     step = window if step is None else step
     times = np.array([kf.t for kf in graph.keyframes])
-    names = parameter_names(graph)
+    names = block_parameter_names(graph)
     metre = np.array([i for i, n in enumerate(names) if n != "t_F"])
     prior = prior_sigmas(graph)[metre]
     out = []
