@@ -224,8 +224,9 @@ def size_manoeuvre(scenario: Scenario | str, kind: ManoeuvreKind = ManoeuvreKind
     flight (the manoeuvre and ``tail`` s of the path) gets the sigmas of l and of every dt axis to
     ``target_sigma`` (m) within ``max_swing_deg`` of rope swing from the vertical and ``max_extra_s``
     of extra flight: repeats 1, 2, ... and for each the ``speeds`` from gentle to brisk (a faster
-    one swings more: once a speed exceeds the swing limit, faster ones are not tried). Returns the
-    manoeuvre (None when none qualifies) and every trial."""
+    one swings more: once a speed exceeds the swing limit, faster ones are not tried, and once the
+    gentlest does, no more repeats are). Returns the manoeuvre (None when none qualifies) and every
+    trial."""
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
     if target_sigma <= 0 or max_swing_deg <= 0 or max_extra_s <= 0:
@@ -250,7 +251,8 @@ def size_manoeuvre(scenario: Scenario | str, kind: ManoeuvreKind = ManoeuvreKind
                 return manoeuvre, trials
             if plan.max_swing_deg > max_swing_deg:
                 break
-        if not tried:
+        if not tried or trials[-1].manoeuvre.speed == min(speeds) and trials[-1].max_swing_deg > max_swing_deg:
+            # Even the gentlest speed swings too far: a tuned manoeuvre's swing grows with its cycles.
             return None, trials
         repeats += 1
 
