@@ -72,9 +72,14 @@ def plan_prediction(scenario, duration: float) -> tuple[dict, dict]:
     return summary, plan.final()
 
 
-def realized(table: pd.DataFrame) -> dict:
+def realized(table: pd.DataFrame, folder: Path) -> dict:
     ok = table[(table.method == "batch") & (table.status == "ok")]
     out = {"seeds": int(len(ok))}
+    swings = []
+    for flight_id in ok.flight_id:  # the simulated truth's rope swing from the vertical, per seed
+        truth = folder / "cache" / str(flight_id) / "truth.csv"
+        swings.append(float(np.degrees(pd.read_csv(truth, usecols=["swing"]).swing.max())) if truth.is_file() else float("nan"))
+    out["max_swing_deg"] = swings
     for name in QUANTITIES:
         errors = ok[f"err_{name}"].to_numpy(float)
         out[name] = float(np.sqrt(np.mean(errors**2)))
@@ -171,7 +176,7 @@ def main() -> None:
                 summary, final = previous[label], previous[label]["final"]
             else:
                 summary, final = plan_prediction(scenario, duration)
-            outcome = realized(table[table.scenario == label])
+            outcome = realized(table[table.scenario == label], folder)
             rows = compare_prediction(final, outcome, duration, scenario.gnss.position_tau)
             result["scenarios"].append({"scenario": label, "spec": spec_file.name, "plan": summary, "realized": outcome, "comparison": rows})
             print(f"{label}: {outcome['seeds']} seeds, within 1 cm {outcome['within_1cm']}; " +

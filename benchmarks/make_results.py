@@ -751,10 +751,12 @@ def planning() -> list[str]:
         rank = ", ".join(str(w["rank"]) for w in windows) or "–"
         determined = ", ".join(str(w["determined"]) for w in windows) or "–"
         condition = ", ".join(f"{w['condition']:.1e}" for w in windows) or "–"
-        rows.append([entry["scenario"], f(plan["manoeuvre_extra_s"], 1), f(plan["max_swing_deg"], 1), f(plan["rope_direction_spread_deg"], 1),
+        swings = [x for x in realized.get("max_swing_deg", []) if x == x]
+        seeds_swing = f"{min(swings):.1f}-{max(swings):.1f}" if swings else "–"
+        rows.append([entry["scenario"], f(plan["manoeuvre_extra_s"], 1), f"{f(plan['max_swing_deg'], 1)} ({seeds_swing})", f(plan["rope_direction_spread_deg"], 1),
                      f"{weakest['label']}: {f(100 * weakest['sigma_m'], 2)} / {f(100 * weakest['prior_sigma_m'], 2)} cm",
                      f"{realized['within_1cm']} / {realized['seeds']}", rank, determined, condition, f(plan["plan_cpu_s"], 1)])
-    out += table(["scenario", "manoeuvre (s)", "max swing (deg)", "spread (deg)", "weakest direction (sigma / prior)", "within 1 cm",
+    out += table(["scenario", "manoeuvre (s)", "max swing (deg): plan (seeds)", "spread (deg)", "weakest direction (sigma / prior)", "within 1 cm",
                   "window rank", "determined", "condition", "plan CPU (s)"], rows)
     if (RESULTS / "planning_speed.json").is_file():
         sp = load("planning_speed.json")
