@@ -3,7 +3,7 @@
 # (benchmarks/bench_planning.py).
 # .venv/bin/fgloc campaign benchmarks/campaigns/planning.yaml --out runs/planning --workers 1
 name: planning
-scenarios: [../flight3_excited.yaml, flight3, flight1, flight2]
-seeds: {start: 1, count: 5}
+scenarios: [../flight3_excited.yaml, flight2, flight3, flight1]
+seeds: {start: 1, count: 8}
 duration: 30
 methods: [batch]

@@ -345,7 +345,7 @@ def plot_plan(plan: Plan, path: Path) -> None:
         mid = [0.5 * (w.t_start + w.t_end) for w in plan.windows]
         eig = np.array([w.eigenvalues for w in plan.windows])
         for j in range(eig.shape[1]):
-            axes[2].semilogy(mid, np.clip(eig[:, j], 1e-12, None), lw=0.8)
+            axes[2].semilogy(mid, np.clip(eig[:, j], 1e-12, None), lw=0.8, marker="o", ms=3)
         axes[2].axhline(1.0, color="k", ls=":", lw=0.8)
         axes[2].set_xlabel("window centre (s)")
         axes[2].set_ylabel("scaled information eigenvalue")
