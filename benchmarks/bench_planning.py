@@ -146,12 +146,13 @@ def main() -> None:
     parser.add_argument("--speed", action="store_true", help="only time the plan of a survey (--speed-duration s) per keyframe stride, "
                         "into benchmarks/results/planning_speed.json")
     parser.add_argument("--speed-duration", type=float, default=600.0, help="s of survey the speed is measured on")
+    parser.add_argument("--strides", type=int, nargs="+", default=[1, 3], help="keyframe strides of --speed (the first is the reference)")
     parser.add_argument("--reuse-plans", action="store_true", help="take the plans from an earlier --json (same code)")
     parser.add_argument("--json", type=Path, default=ROOT / "benchmarks" / "results" / "planning.json")
     args = parser.parse_args()
     result = {"plan_seed": PLAN_SEED, "criterion": CRITERION, "scenarios": []}
     if args.speed:
-        timing = {**speed(args.speed_duration, (1, 3)), "provenance": provenance()}
+        timing = {**speed(args.speed_duration, tuple(args.strides)), "provenance": provenance()}
         path = args.json.with_name("planning_speed.json")
         atomic_write_text(path, json.dumps(timing, indent=2) + "\n")
         print(f"wrote {path}")
