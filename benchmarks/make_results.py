@@ -766,6 +766,12 @@ def planning() -> list[str]:
                 + "; ".join(f"keyframe stride {x['stride']}: plan {x['plan_cpu_s']:.1f} s, final sigma l / dt_z / rms up "
                             f"x{x['ratio_to_stride_1']['sigma_rope_length']:.3f} / x{x['ratio_to_stride_1']['sigma_dt_z']:.3f} / "
                             f"x{x['ratio_to_stride_1']['rms_sigma_up']:.3f} of stride 1" for x in sp["strides"]) + "."]
+    if (RESULTS / "planning_speed_600.json").is_file():
+        ten = load("planning_speed_600.json")
+        out += ["", f"A {ten['duration_s']:.0f} s survey (`.venv/bin/python benchmarks/bench_planning.py --speed --speed-duration "
+                f"{ten['duration_s']:g} --strides 3`, the JSON copied to `planning_speed_600.json`; "
+                f"{provenance_line({'planning_speed_600.json': ten['provenance']})}): simulation {ten['simulate_cpu_s']:.1f} s CPU, "
+                + "; ".join(f"plan at keyframe stride {x['stride']} {x['plan_cpu_s']:.1f} s CPU" for x in ten["strides"]) + "."]
     return out
 
 
