@@ -874,6 +874,64 @@ def scale() -> list[str]:
     return out
 
 
+def planning() -> list[str]:
+    if not (RESULTS / "planning.json").is_file():
+        return []
+    r = load("planning.json")
+    out = section("Flight planning: predicted sigmas against the batch's errors (`fgloc plan`)",
+                  ".venv/bin/python benchmarks/bench_planning.py --spec benchmarks/campaigns/planning.yaml --campaign DIR1 "
+                  "--spec benchmarks/campaigns/planning_manoeuvre.yaml --campaign DIR2", {"planning.json": r["provenance"]})
+    out += [f"Each plan simulates its scenario at seed {r['plan_seed']} (a seed no campaign run uses) and evaluates the batch graph's "
+            "information at that truth; realized: the root mean square over the campaign's seeds of the batch's final parameter errors "
+            "and of its per-flight position RMSE. Ratio realized / predicted; the issue asks for it within "
+            f"{100 * r['criterion']:.0f} %. With n seeds a perfect prediction of a parameter's sigma still gives a ratio anywhere in the "
+            "95 % interval sqrt(chi2(n)/n) (column `chance`; n = seeds for a parameter, seeds x (1 + T / 2 tau) for a position axis, whose "
+            "error is dominated by the UAV's GNSS/INS error correlated over tau = 20 s): where that interval is wider than 25 %, the "
+            "criterion is below what the seeds can resolve.", ""]
+    rows = []
+    for entry in r["scenarios"]:
+        realized = entry["realized"]
+        for row in entry["comparison"]:
+            chance = row.get("chance_interval_95")
+            rows.append([entry["scenario"], str(realized["seeds"]), row["quantity"], f(100 * row["predicted_m"], 2), f(100 * row["realized_m"], 2),
+                         f(row["ratio"], 2), "yes" if row["within_25_percent"] else "no",
+                         f"{chance[0]:.2f}-{chance[1]:.2f}"])
+    out += table(["scenario", "seeds", "quantity", "predicted (cm)", "realized (cm)", "ratio", "within 25 %", "chance (95 %)"], rows)
+    out += ["", "The plans: excitation, weakest direction at the end of the flight (sigma along it and the prior's), seeds of the campaign "
+            "with l and every dt axis within 1 cm, and the observability of 10 s windows (each window's measurements alone; numerical rank "
+            "of the 10 metre-unit parameters, directions the window knows better than the prior, condition of the prior-scaled information):", ""]
+    rows = []
+    for entry in r["scenarios"]:
+        plan, realized = entry["plan"], entry["realized"]
+        weakest = plan["weakest_directions"][0]
+        windows = plan["windows"]
+        rank = ", ".join(str(w["rank"]) for w in windows) or "–"
+        determined = ", ".join(str(w["determined"]) for w in windows) or "–"
+        condition = ", ".join(f"{w['condition']:.1e}" for w in windows) or "–"
+        swings = [x for x in realized.get("max_swing_deg", []) if x == x]
+        seeds_swing = f"{min(swings):.1f}-{max(swings):.1f}" if swings else "–"
+        rows.append([entry["scenario"], f(plan["manoeuvre_extra_s"], 1), f"{f(plan['max_swing_deg'], 1)} ({seeds_swing})", f(plan["rope_direction_spread_deg"], 1),
+                     f"{weakest['label']}: {f(100 * weakest['sigma_m'], 2)} / {f(100 * weakest['prior_sigma_m'], 2)} cm",
+                     f"{realized['within_1cm']} / {realized['seeds']}", rank, determined, condition, f(plan["plan_cpu_s"], 1)])
+    out += table(["scenario", "manoeuvre (s)", "max swing (deg): plan (seeds)", "spread (deg)", "weakest direction (sigma / prior)", "within 1 cm",
+                  "window rank", "determined", "condition", "plan CPU (s)"], rows)
+    if (RESULTS / "planning_speed.json").is_file():
+        sp = load("planning_speed.json")
+        out += ["", f"Speed (`.venv/bin/python benchmarks/bench_planning.py --speed --speed-duration {sp['duration_s']:g}`; CPU seconds on "
+                f"the loaded machine; {provenance_line({'planning_speed.json': sp['provenance']})}): a {sp['duration_s']:.0f} s flight1 survey, "
+                f"simulation {sp['simulate_cpu_s']:.1f} s; "
+                + "; ".join(f"keyframe stride {x['stride']}: plan {x['plan_cpu_s']:.1f} s, final sigma l / dt_z / rms up "
+                            f"x{x['ratio_to_stride_1']['sigma_rope_length']:.3f} / x{x['ratio_to_stride_1']['sigma_dt_z']:.3f} / "
+                            f"x{x['ratio_to_stride_1']['rms_sigma_up']:.3f} of stride 1" for x in sp["strides"]) + "."]
+    if (RESULTS / "planning_speed_600.json").is_file():
+        ten = load("planning_speed_600.json")
+        out += ["", f"A {ten['duration_s']:.0f} s survey (`.venv/bin/python benchmarks/bench_planning.py --speed --speed-duration "
+                f"{ten['duration_s']:g} --strides 3`, the JSON copied to `planning_speed_600.json`; "
+                f"{provenance_line({'planning_speed_600.json': ten['provenance']})}): simulation {ten['simulate_cpu_s']:.1f} s CPU, "
+                + "; ".join(f"plan at keyframe stride {x['stride']} {x['plan_cpu_s']:.1f} s CPU" for x in ten["strides"]) + "."]
+    return out
+
+
 def render_doc() -> str:
     lines = ["# Results", "",
              "<!-- Generated by benchmarks/make_results.py from benchmarks/results/*.json (`make results`); do not edit by hand. -->", "",
@@ -886,7 +944,7 @@ def render_doc() -> str:
     for part in (simulator, renderer, ukf_accuracy, ukf_bound, consistency_parameters, peer_ukfm, manifold_vs_vector,
                  manifold_vs_vector_peer, smoothers, fixed_lag_solvers, seeds, lag_study, campaign_study, campaign_efficiency,
                  campaign_machinery, compare, ellipse, tracking,
-                 faults, clock_alignment, calibration, fisheye, export, report_health, overlay, fix_consistency, scale):
+                 faults, clock_alignment, calibration, fisheye, export, report_health, overlay, fix_consistency, scale, planning):
         lines += part()
     return "\n".join(lines) + "\n"
 
