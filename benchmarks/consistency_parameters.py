@@ -34,6 +34,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from bound_ukf import truncate  # noqa: E402
+from fgloc.base.atomic import atomic_write_text  # noqa: E402
 from fgloc.base.flight import Flight, load_flight, save_flight  # noqa: E402
 from provenance import provenance  # noqa: E402
 
@@ -124,14 +125,6 @@ def markdown(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def _write(path: Path, data: dict) -> None:
-    """After every case, atomically: a run stopped part way keeps the cases done."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(data, indent=1))
-    tmp.replace(path)
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--flights", nargs="+", default=list(SCENARIOS), choices=list(SCENARIOS))
@@ -153,8 +146,9 @@ def main() -> None:
                      for m in args.methods for w in WHEN]
             print(f"{name} seed {seed}: " + "; ".join(cells), flush=True)
             rows = summary(list(runs.values()))
-            _write(args.out, {"at_s": args.at, "runs": list(runs.values()), "summary": rows,
-                              "provenance": provenance(previous.get("provenance") if previous else None)})
+            # After every case, atomically: a run stopped part way keeps the cases done.
+            atomic_write_text(args.out, json.dumps({"at_s": args.at, "runs": list(runs.values()), "summary": rows,
+                              "provenance": provenance(previous.get("provenance") if previous else None)}, indent=1))
     print(markdown(rows))
     print(f"-> {args.out}")
 

@@ -39,6 +39,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from consistency_parameters import parameter_names  # noqa: E402
+from fgloc.base.atomic import atomic_write_text  # noqa: E402
 from provenance import provenance  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "fix_consistency.json"
@@ -240,14 +241,6 @@ def markdown(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def _write(path: Path, data: dict) -> None:
-    """After every case, atomically: a run stopped part way keeps the cases done."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(data, indent=1))
-    tmp.replace(path)
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--flights", nargs="+", default=["flight2"], choices=["flight1", "flight2", "flight3"])
@@ -275,8 +268,9 @@ def main() -> None:
                   f"one-ring {_number(v['one_ring']['nees_mean'], '.1f')} bias {v['edge_bias_px']:.3f} px "
                   f"({time.perf_counter() - start:.0f} s)", flush=True)
             rows = summary(list(runs.values()))
-            _write(args.out, {"settle_s": args.settle, "runs": list(runs.values()), "summary": rows,
-                              "provenance": started})
+            # After every case, atomically: a run stopped part way keeps the cases done.
+            atomic_write_text(args.out, json.dumps({"settle_s": args.settle, "runs": list(runs.values()), "summary": rows,
+                              "provenance": started}, indent=1))
     print(markdown(rows))
     print(f"-> {args.out}")
 

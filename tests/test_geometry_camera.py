@@ -103,10 +103,13 @@ def test_undistort_matches_opencv() -> None:
 @SETTINGS
 @given(cameras(), st.tuples(st.floats(-1.0, 1.0), st.floats(-0.6, 0.6)))
 def test_distortion_jacobian_numerically(camera: Camera, point) -> None:
-    x = np.array([point])
+    _assert_jacobian_is_numerical(camera, np.array([point]), atol=1e-8)
+
+
+def _assert_jacobian_is_numerical(camera: Camera, x: np.ndarray, atol: float) -> None:
     step = 1e-6
     numerical = np.stack([(camera.distort(x + step * e) - camera.distort(x - step * e)) / (2 * step) for e in np.eye(2)], axis=-1)
-    np.testing.assert_allclose(camera.distortion_jacobian(x), numerical, atol=1e-8)
+    np.testing.assert_allclose(camera.distortion_jacobian(x), numerical, atol=atol)
 
 
 @SETTINGS
@@ -198,10 +201,7 @@ def test_fisheye_round_trip_against_opencv(camera: Camera, points) -> None:
 @SETTINGS
 @given(fisheye_cameras(), st.tuples(st.floats(-2.0, 2.0), st.floats(-1.5, 1.5)))
 def test_fisheye_distortion_jacobian_numerically(camera: Camera, point) -> None:
-    x = np.array([point])
-    step = 1e-6
-    numerical = np.stack([(camera.distort(x + step * e) - camera.distort(x - step * e)) / (2 * step) for e in np.eye(2)], axis=-1)
-    np.testing.assert_allclose(camera.distortion_jacobian(x), numerical, atol=1e-7)
+    _assert_jacobian_is_numerical(camera, np.array([point]), atol=1e-7)
 
 
 def test_fisheye_at_the_axis_and_beyond_the_image_circle() -> None:
