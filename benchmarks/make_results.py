@@ -17,6 +17,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
+import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -567,7 +569,8 @@ def faults() -> list[str]:
     rows = []
     for row in r["rows"]:
         ratio = "–" if row.get("ratio") is None else f"{row['ratio']:.2f}"
-        message = (row.get("message") or "").replace("|", "/")
+        # The message names the file where the benchmark ran (a temporary folder): show it relative.
+        message = re.sub(r"(?<![\w.])" + re.escape(tempfile.gettempdir()) + r"/[^/\s]+/", "", row.get("message") or "").replace("|", "/")
         rows.append([row["case"], row["class"], row["expect"], row["method"], str(row["exit"]), "yes" if row["traceback"] else "no",
                      "yes" if row["intact"] else "**no**", ratio, "yes" if row.get("ok", True) else "**no**",
                      message[:110] + ("..." if len(message) > 110 else "")])
