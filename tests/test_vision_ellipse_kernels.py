@@ -81,9 +81,11 @@ def test_conic_parameters_of_a_known_ellipse():
 
 def test_median_of_is_numpy_median():
     rng = np.random.default_rng(5)
-    for n in (1, 2, 3, 10, 11, 400):
+    for n in (1, 2, 3, 10, 11, 32, 33, 34, 400, 401):  # (both sides of the switch to a selection)
         values = rng.normal(size=n)
         assert kernels.median_of(values) == np.median(values)
+        ties = np.round(values * 2.0)  # repeated values
+        assert kernels.median_of(ties) == np.median(ties)
 
 
 def _patches(count: int) -> list[np.ndarray]:
@@ -246,3 +248,28 @@ def test_sampson_reach_bounds_the_distance_of_far_points(major, ratio, angle, di
     assert np.all(d >= distance)
     if ratio == 1.0:
         assert reach <= major + 2.0 * distance + 1e-6
+
+
+def test_quick_support_kernel_matches_the_oracle():
+    """The fast validation's supports, kernel against numpy, on the candidates of a few patches and
+    on seeds moved off their edges (supports between 0 and 1, both polarities), at two thresholds."""
+    from vision.ellipse.grouping import Candidate
+    from vision.ellipse.validation import quick_supports
+
+    config = DetectorConfig()
+    rng = np.random.default_rng(21)
+    values = []
+    for image in _patches(4):
+        data, contrast, arcs = _stages(image, config)
+        candidates = group_and_fit(arcs, config, data.shape)
+        moved = []
+        for c in candidates:
+            e = c.ellipse
+            shifted = EllipseParameters((e.center[0] + float(rng.normal(0, 2)), e.center[1] + float(rng.normal(0, 2))), e.major, e.minor, e.angle)
+            polarity = Polarity.BRIGHT_INSIDE if c.polarity is Polarity.DARK_INSIDE else Polarity.DARK_INSIDE
+            moved.append(Candidate(ellipse_to_conic(shifted), shifted, polarity if rng.uniform() < 0.3 else c.polarity, c.arcs, c.points, c.coverage, c.rms))
+        for threshold in (0.15 * contrast, 0.5 * contrast):
+            fast = quick_supports(data, candidates + moved, config, threshold)
+            assert fast == oracle.quick_supports(data, candidates + moved, config, threshold)
+            values += fast
+    assert min(values) < 0.5 and max(values) == 1.0

@@ -8,6 +8,8 @@
   ``scaled_ellipse_responses``, behind :func:`vision.ellipse.partner.scale_responses`).
 - :func:`refine_ellipses`: the iterated subpixel refinement, one ellipse at a time (kernel
   ``refine_all``, behind :func:`vision.ellipse.refine.refine_ellipses`).
+- :func:`quick_supports`: the fast validation before refinement, numpy over all points (kernel
+  ``quick_support_counts``, behind :func:`vision.ellipse.validation.quick_supports`).
 
 Every fit is :func:`fgloc.base.geometry.conics.fit_ellipse`, the one reference Halir-Flusser fit.
 The constants below are the definition: a kernel that changes one must change it here too.
@@ -425,3 +427,28 @@ def scale_responses(data: ImageData, requests: list[tuple[EllipseParameters, np.
         inside = (points[..., 0] >= 0) & (points[..., 0] <= w - 1) & (points[..., 1] >= 0) & (points[..., 1] <= h - 1)
         out.append(np.where(inside.mean(axis=1) > 0.5, np.mean(np.maximum(along, 0.0) * inside, axis=1), 0.0))
     return out
+
+
+QUICK_OFFSETS = np.array([-1.0, 0.0, 1.0])  # px along the normal searched by the fast validation
+
+
+def quick_supports(data: ImageData, candidates: list, config: DetectorConfig, gradient_threshold: float) -> list[float]:
+    """The fast validation as numpy over all sampled points (kernel ``quick_support_counts``,
+    behind :func:`vision.ellipse.validation.quick_supports`): the fraction of points around each
+    candidate with, within one pixel along the normal, a strong gradient of the expected polarity
+    aligned with the normal."""
+    from vision.ellipse.refine import profile_points
+
+    seeds = [(c.conic, c.ellipse, c.polarity) for c in candidates]
+    if not seeds:
+        return []
+    counts = [min(max(int(round(perimeter(ellipse))), 16), 96) for _, ellipse, _ in seeds]
+    base, normal = profile_points(seeds, counts)
+    sign = np.repeat(np.array([1.0 if polarity is Polarity.DARK_INSIDE else -1.0 for _, _, polarity in seeds]), counts)[:, None]
+    px = base[:, None, 0] + QUICK_OFFSETS[None, :] * normal[:, None, 0]
+    py = base[:, None, 1] + QUICK_OFFSETS[None, :] * normal[:, None, 1]
+    gx, gy = bilinear_many((data.gx, data.gy), px, py)
+    along = sign * (gx * normal[:, None, 0] + gy * normal[:, None, 1])
+    good = np.any((along >= np.cos(config.max_gradient_misalignment) * np.hypot(gx, gy)) & (along >= gradient_threshold), axis=1)
+    supported = np.add.reduceat(good.astype(np.int64), np.concatenate([[0], np.cumsum(counts)[:-1]]))
+    return [int(k) / n for k, n in zip(supported, counts)]

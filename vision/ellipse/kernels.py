@@ -44,6 +44,7 @@ _BROAD_LOBE = 3
 _MIN_INLIER_THRESHOLD = 0.2
 _ROBUST_PASSES = 3
 _STEP_LO, _STEP_HI = 0.65, 1.5
+_INSERTION_MEDIAN = 32  # values up to which median_of sorts (faster than a selection there)
 
 
 @njit(cache=True, inline="always")
@@ -134,18 +135,30 @@ def _matmul3(A, B):
 
 @njit(cache=True)
 def median_of(values):
-    """``np.median`` of a non-empty 1-D array (the middle element or the mean of the two middle
-    ones) by an insertion sort of a copy (a few hundred values at most)."""
-    v = values.copy()
-    n = len(v)
-    for i in range(1, n):
-        x = v[i]
-        j = i - 1
-        while j >= 0 and v[j] > x:
-            v[j + 1] = v[j]
-            j -= 1
-        v[j + 1] = x
-    return (v[(n - 1) // 2] + v[n // 2]) / 2.0
+    """``np.median`` of a non-empty 1-D array of finite values (the middle element or the mean of
+    the two middle ones): an insertion sort of a copy for a few values, a selection
+    (``np.partition``) beyond, where the sort's n^2 / 4 moves were most of the refinement's time
+    (the refinement takes several medians of a few hundred values per ellipse and pass)."""
+    n = len(values)
+    if n <= _INSERTION_MEDIAN:
+        v = values.copy()
+        for i in range(1, n):
+            x = v[i]
+            j = i - 1
+            while j >= 0 and v[j] > x:
+                v[j + 1] = v[j]
+                j -= 1
+            v[j + 1] = x
+        return (v[(n - 1) // 2] + v[n // 2]) / 2.0
+    v = np.partition(values, n // 2)
+    upper = v[n // 2]
+    if n % 2 == 1:
+        return (upper + upper) / 2.0
+    lower = v[0]  # the largest of the lower half (all <= upper) is the other middle element
+    for i in range(1, n // 2):
+        if v[i] > lower:
+            lower = v[i]
+    return (lower + upper) / 2.0
 
 
 @njit(cache=True)
@@ -1340,3 +1353,28 @@ def scaled_ellipse_responses(gx, gy, params, scales, offsets, signs, n_points):
                     total += along
             out[s_at] = total / n_points if inside > 0.5 * n_points else 0.0
     return out
+
+
+@njit(cache=True, nogil=True)
+def quick_support_counts(gx, gy, base, normal, signs, starts, offsets, cos_misalignment, gradient_threshold):
+    """The fast validation of :func:`vision.ellipse.validation.quick_supports`: for each candidate
+    (its points ``base[starts[c]:starts[c + 1]]`` around the ellipse, unit normals there, polarity
+    sign ``signs[c]``), how many points hold, at one of ``offsets`` px along the normal, a gradient
+    of that polarity at least ``gradient_threshold`` along the normal and aligned with it (the
+    numpy arithmetic, sample by sample: the same counts)."""
+    k = len(starts) - 1
+    counts = np.zeros(k, np.int64)
+    for c in range(k):
+        sign = signs[c]
+        held = 0
+        for i in range(starts[c], starts[c + 1]):
+            bx, by = base[i, 0], base[i, 1]
+            nx, ny = normal[i, 0], normal[i, 1]
+            for o in range(len(offsets)):
+                sx, sy = bilinear_pair(gx, gy, np.float32(bx + offsets[o] * nx), np.float32(by + offsets[o] * ny))
+                along = sign * (np.float64(sx) * nx + np.float64(sy) * ny)
+                if along >= cos_misalignment * np.float64(math.hypot(sx, sy)) and along >= gradient_threshold:
+                    held += 1
+                    break
+        counts[c] = held
+    return counts

@@ -16,8 +16,9 @@ import numpy as np
 from scipy.special import betainc
 
 from fgloc.base.geometry.conics import EllipseParameters
+from vision.ellipse.kernels import quick_support_counts
 from vision.ellipse.refine import RefinedEllipse, perimeter, profile_points
-from vision.ellipse.sampling import ImageData, bilinear_many
+from vision.ellipse.sampling import ImageData
 from vision.ellipse.types import DetectorConfig, Polarity
 
 _COVERAGE_BINS = 72
@@ -111,12 +112,11 @@ def _quick_supports(
         return []
     counts = [min(max(int(round(perimeter(ellipse))), 16), 96) for _, ellipse, _ in seeds]
     base, normal = profile_points(seeds, counts)
-    sign = np.repeat(np.array([1.0 if polarity is Polarity.DARK_INSIDE else -1.0 for _, _, polarity in seeds]), counts)[:, None]
-    offsets = _QUICK_OFFSETS
-    px = base[:, None, 0] + offsets[None, :] * normal[:, None, 0]
-    py = base[:, None, 1] + offsets[None, :] * normal[:, None, 1]
-    gx, gy = bilinear_many((data.gx, data.gy), px, py)
-    along = sign * (gx * normal[:, None, 0] + gy * normal[:, None, 1])
-    good = np.any((along >= np.cos(config.max_gradient_misalignment) * np.hypot(gx, gy)) & (along >= gradient_threshold), axis=1)
-    supported = np.add.reduceat(good.astype(np.int64), np.concatenate([[0], np.cumsum(counts)[:-1]]))
-    return [int(k) / n for k, n in zip(supported, counts)]
+    signs = np.array([1.0 if polarity is Polarity.DARK_INSIDE else -1.0 for _, _, polarity in seeds])
+    # (one compiled call for all candidates: numpy over ~100 000 samples of a whole image was a
+    # few ms; the same counts, tests/test_vision_ellipse_kernels.py)
+    supported = quick_support_counts(
+        data.gx, data.gy, base, normal, signs, np.concatenate([[0], np.cumsum(counts)]), _QUICK_OFFSETS,
+        float(np.cos(config.max_gradient_misalignment)), float(gradient_threshold),
+    )
+    return [int(k) / n for k, n in zip(supported.tolist(), counts)]
