@@ -273,3 +273,27 @@ def test_quick_support_kernel_matches_the_oracle():
             assert fast == oracle.quick_supports(data, candidates + moved, config, threshold)
             values += fast
     assert min(values) < 0.5 and max(values) == 1.0
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**16), noise=st.floats(0.0, 0.5), n=st.integers(1, 60))
+def test_span_kernel_matches_the_oracle(seed, noise, n):
+    """Yuen's span of arcs of random ellipses (extents 5-350 deg, points and tangents perturbed,
+    some inward normals flipped: the turn fallback too), kernel against plain Python floats."""
+    from vision.ellipse.span import span_angles
+
+    rng = np.random.default_rng(seed)
+    rows = []
+    for _ in range(n):
+        a, b = rng.uniform(3, 80), rng.uniform(2, 80)
+        start, extent = rng.uniform(0, 2 * np.pi), np.deg2rad(rng.uniform(5, 350))
+        theta = start + np.array([0.0, 0.5, 1.0]) * extent
+        points = np.column_stack([a * np.cos(theta), b * np.sin(theta)]) + rng.normal(0, noise, (3, 2))
+        tangents = np.column_stack([-a * np.sin(theta), b * np.cos(theta)]) + rng.normal(0, noise / 10, (3, 2))
+        tangents /= np.linalg.norm(tangents, axis=1)[:, None]
+        inward = -points[1] / np.linalg.norm(points[1]) * (1 if rng.uniform() < 0.8 else -1)
+        rows.append((points, tangents, inward))
+    first, middle, last = (np.array([r[0][k] for r in rows]) for k in range(3))
+    tangents = tuple(np.array([r[1][k] for r in rows]) for k in range(3))
+    inward = np.array([r[2] for r in rows])
+    assert span_angles(first, middle, last, tangents, inward) == oracle.span_angles(first, middle, last, tangents, inward)

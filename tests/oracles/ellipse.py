@@ -8,6 +8,8 @@
   ``scaled_ellipse_responses``, behind :func:`vision.ellipse.partner.scale_responses`).
 - :func:`refine_ellipses`: the iterated subpixel refinement, one ellipse at a time (kernel
   ``refine_all``, behind :func:`vision.ellipse.refine.refine_ellipses`).
+- :func:`span_angles`: Yuen's span angle of arcs in Python floats (kernel ``arc_spans``, behind
+  :func:`vision.ellipse.span.span_angles`).
 - :func:`quick_supports`: the fast validation before refinement, numpy over all points (kernel
   ``quick_support_counts``, behind :func:`vision.ellipse.validation.quick_supports`).
 
@@ -452,3 +454,38 @@ def quick_supports(data: ImageData, candidates: list, config: DetectorConfig, gr
     good = np.any((along >= np.cos(config.max_gradient_misalignment) * np.hypot(gx, gy)) & (along >= gradient_threshold), axis=1)
     supported = np.add.reduceat(good.astype(np.int64), np.concatenate([[0], np.cumsum(counts)[:-1]]))
     return [int(k) / n for k, n in zip(supported, counts)]
+
+
+def span_angles(first: np.ndarray, middle: np.ndarray, last: np.ndarray, tangents: tuple[np.ndarray, np.ndarray, np.ndarray], inward: np.ndarray) -> list[float]:
+    """Yuen's span angle of each arc in plain Python floats, one arc at a time (kernel
+    ``arc_spans``, behind :func:`vision.ellipse.span.span_angles`)."""
+
+    def cross(a, b):
+        return a[0] * b[1] - a[1] * b[0]
+
+    def intersect(p, d, q, e):
+        denominator = cross(d, e)
+        if abs(denominator) < 1e-6 * math.hypot(*d) * math.hypot(*e):
+            return None
+        s = cross((q[0] - p[0], q[1] - p[1]), e) / denominator
+        return (p[0] + s * d[0], p[1] + s * d[1])
+
+    def angle(a, b):
+        return abs(math.atan2(cross(a, b), a[0] * b[0] + a[1] * b[1]))
+
+    def span(p1, p2, p3, t1, t2, t3, n):
+        turn = angle(t1, t2) + angle(t2, t3)
+        q12, q23 = intersect(p1, t1, p2, t2), intersect(p2, t2, p3, t3)
+        if q12 is None or q23 is None:
+            return turn
+        m12 = (0.5 * (p1[0] + p2[0]), 0.5 * (p1[1] + p2[1]))
+        m23 = (0.5 * (p2[0] + p3[0]), 0.5 * (p2[1] + p3[1]))
+        center = intersect(m12, (q12[0] - m12[0], q12[1] - m12[1]), m23, (q23[0] - m23[0], q23[1] - m23[1]))
+        if center is None or (center[0] - p2[0]) * n[0] + (center[1] - p2[1]) * n[1] <= 0.0:
+            return turn
+        r1, r2, r3 = ((p[0] - center[0], p[1] - center[1]) for p in (p1, p2, p3))
+        value = angle(r1, r2) + angle(r2, r3)
+        return value if value < 2.0 * turn + 0.5 else turn
+
+    rows = zip(*(map(tuple, np.asarray(a, dtype=float).reshape(-1, 2).tolist()) for a in (first, middle, last, *tangents, inward)))
+    return [span(*row) for row in rows]

@@ -1378,3 +1378,56 @@ def quick_support_counts(gx, gy, base, normal, signs, starts, offsets, cos_misal
                     break
         counts[c] = held
     return counts
+
+
+@njit(cache=True, inline="always")
+def _cross_2(ax, ay, bx, by):
+    return ax * by - ay * bx
+
+
+@njit(cache=True, inline="always")
+def _angle_between(ax, ay, bx, by):
+    return abs(math.atan2(_cross_2(ax, ay, bx, by), ax * bx + ay * by))
+
+
+@njit(cache=True, inline="always")
+def _intersect(px, py, dx, dy, qx, qy, ex, ey):
+    """Intersection of the lines p + s d and q + t e (ok False when nearly parallel)."""
+    denominator = _cross_2(dx, dy, ex, ey)
+    if abs(denominator) < 1e-6 * math.hypot(dx, dy) * math.hypot(ex, ey):
+        return 0.0, 0.0, False
+    s = _cross_2(qx - px, qy - py, ex, ey) / denominator
+    return px + s * dx, py + s * dy, True
+
+
+@njit(cache=True, nogil=True)
+def arc_spans(first, middle, last, t1, t2, t3, inward):
+    """Span angles (rad) of arcs (as ``span_angle`` of tests/oracles/ellipse.py, the same double
+    arithmetic): from (n, 2) arrays of their first, middle and last ridge points, the unit tangents
+    there and the inward normal at the middle point. Yuen's centre (the chord-midpoint lines
+    through the tangents' intersections) gives the span; the tangent's total turn replaces it when
+    the construction degenerates, puts the centre on the convex side or far off."""
+    n = first.shape[0]
+    out = np.empty(n)
+    for k in range(n):
+        p1x, p1y = first[k, 0], first[k, 1]
+        p2x, p2y = middle[k, 0], middle[k, 1]
+        p3x, p3y = last[k, 0], last[k, 1]
+        a1x, a1y = t1[k, 0], t1[k, 1]
+        a2x, a2y = t2[k, 0], t2[k, 1]
+        a3x, a3y = t3[k, 0], t3[k, 1]
+        turn = _angle_between(a1x, a1y, a2x, a2y) + _angle_between(a2x, a2y, a3x, a3y)
+        out[k] = turn
+        q12x, q12y, ok12 = _intersect(p1x, p1y, a1x, a1y, p2x, p2y, a2x, a2y)
+        q23x, q23y, ok23 = _intersect(p2x, p2y, a2x, a2y, p3x, p3y, a3x, a3y)
+        if not (ok12 and ok23):
+            continue
+        m12x, m12y = 0.5 * (p1x + p2x), 0.5 * (p1y + p2y)
+        m23x, m23y = 0.5 * (p2x + p3x), 0.5 * (p2y + p3y)
+        cx, cy, ok = _intersect(m12x, m12y, q12x - m12x, q12y - m12y, m23x, m23y, q23x - m23x, q23y - m23y)
+        if not ok or (cx - p2x) * inward[k, 0] + (cy - p2y) * inward[k, 1] <= 0.0:
+            continue
+        span = _angle_between(p1x - cx, p1y - cy, p2x - cx, p2y - cy) + _angle_between(p2x - cx, p2y - cy, p3x - cx, p3y - cy)
+        if span < 2.0 * turn + 0.5:  # (a centre far outside the arc's plausible range is noise)
+            out[k] = span
+    return out
