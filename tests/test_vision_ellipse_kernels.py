@@ -297,3 +297,18 @@ def test_span_kernel_matches_the_oracle(seed, noise, n):
     tangents = tuple(np.array([r[1][k] for r in rows]) for k in range(3))
     inward = np.array([r[2] for r in rows])
     assert span_angles(first, middle, last, tangents, inward) == oracle.span_angles(first, middle, last, tangents, inward)
+
+
+def test_squared_sampson_kernel_is_the_einsum_formulation():
+    """The detector's output residuals: the kernel against the stacked einsum it replaced (equal to
+    the bit with this numpy; the tolerance allows another summation order of einsum's dot)."""
+    rng = np.random.default_rng(13)
+    counts = rng.integers(0, 300, 60)
+    points = rng.uniform(-10, 1100, (int(counts.sum()), 2))
+    owner = np.repeat(np.arange(len(counts)), counts)
+    conics = np.array([ellipse_to_conic(EllipseParameters((float(rng.uniform(0, 1000)), float(rng.uniform(0, 700))), float(a), float(a * rng.uniform(0.2, 1)),
+                                                          float(rng.uniform(0, np.pi)))) for a in rng.uniform(3, 200, len(counts))])
+    h = np.column_stack([points, np.ones(len(points))])
+    hC = np.einsum("ni,nij->nj", h, conics[owner])
+    expected = (np.einsum("nj,nj->n", hC, h) / np.maximum(2.0 * np.hypot(hC[:, 0], hC[:, 1]), 1e-300)) ** 2
+    np.testing.assert_allclose(kernels.squared_sampson(points, owner, conics), expected, rtol=1e-13, atol=0)

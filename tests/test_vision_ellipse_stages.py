@@ -188,6 +188,29 @@ def test_fast_fit_and_counting_statistics_match_the_reference():
         assert np.array_equal(_percentiles_of_integers(values, (1.0, 99.0)), np.percentile(values, [1.0, 99.0]))
 
 
+def test_noise_level_is_the_median_of_immerkaers_mask():
+    """Speed-up only: prepare_image's noise (separable int16 filter, counted saturated to 8 bits,
+    the exact 16-bit count when the median reaches 255) is np.median of |Immerkaer's 3x3 mask|
+    inside a one-pixel border, for 8-bit and float images, quiet and saturated alike."""
+    rng = np.random.default_rng(9)
+    mask = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float64)
+    saturated = 0
+    for k in range(60):
+        h, w = int(rng.integers(4, 90)), int(rng.integers(4, 90))
+        if k % 3 == 0:
+            image = rng.integers(0, 256, (h, w)).astype(np.uint8)
+        elif k % 3 == 1:
+            image = (rng.integers(0, 2, (h, w)) * 255).astype(np.uint8)  # median of |mask| >= 255
+        else:
+            image = np.clip(rng.normal(128, rng.uniform(0, 20), (h, w)), 0, 255).astype(np.uint8)
+        response = cv2.filter2D(image.astype(np.float64), cv2.CV_64F, mask)[1:-1, 1:-1]
+        expected = float(np.median(np.abs(response))) / 0.6745 / 6.0
+        saturated += expected * 6.0 * 0.6745 >= 255
+        assert prepare_image(image).noise == expected
+        assert prepare_image(image.astype(np.float32)).noise == expected
+    assert saturated >= 5
+
+
 def test_fast_statistics_of_validation_match_scipy():
     """Speed-up only: the validation's binomial tail is scipy's binom.logsf, value for value (the
     refinement's medians are the kernel's median_of, checked against np.median with the kernels)."""

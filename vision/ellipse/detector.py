@@ -16,6 +16,7 @@ from fgloc.base.geometry.conics import EllipseParameters, conic_to_ellipse, fit_
 from vision.ellipse.arcs import link_arcs
 from vision.ellipse.clustering import cluster_candidates
 from vision.ellipse.grouping import group_and_fit
+from vision.ellipse.kernels import squared_sampson
 from vision.ellipse.partner import has_partner, search_partners
 from vision.ellipse.refine import RefinedEllipse, refine_ellipses
 from vision.ellipse.rings import pair_rings
@@ -161,11 +162,7 @@ def _outputs(accepted: list[tuple[float, RefinedEllipse, Polarity]], dx: int, dy
     counts = [len(r.points) for _, r, _ in accepted]
     points = np.concatenate([r.points for _, r, _ in accepted]) + np.array([dx, dy])
     owner = np.repeat(np.arange(len(accepted)), counts)
-    h = np.column_stack([points, np.ones(len(points))])
-    hC = np.einsum("ni,nij->nj", h, safe[owner])
-    value = np.einsum("nj,nj->n", hC, h)
-    norm = np.maximum(2.0 * np.hypot(hC[:, 0], hC[:, 1]), 1e-300)
-    squared = np.add.reduceat((value / norm) ** 2, np.concatenate([[0], np.cumsum(counts)[:-1]])) if len(points) else np.zeros(len(accepted))
+    squared = np.add.reduceat(squared_sampson(points, owner, safe), np.concatenate([[0], np.cumsum(counts)[:-1]])) if len(points) else np.zeros(len(accepted))
     out: list[DetectedEllipse | None] = []
     for k, (score, refined, polarity) in enumerate(accepted):
         if not ok[k] or counts[k] == 0 or not np.all(np.isfinite(semi[k])):

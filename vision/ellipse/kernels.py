@@ -1431,3 +1431,23 @@ def arc_spans(first, middle, last, t1, t2, t3, inward):
         if span < 2.0 * turn + 0.5:  # (a centre far outside the arc's plausible range is noise)
             out[k] = span
     return out
+
+
+@njit(cache=True, nogil=True)
+def squared_sampson(points, owner, conics):
+    """Squared Sampson distance of each point to the conic of its owner (points (n, 2), owner (n,),
+    conics (k, 3, 3)): the arithmetic of ``einsum("ni,nij->nj")`` / ``einsum("nj,nj->n")`` over
+    homogeneous points, term for term in numpy's order, without the (n, 3, 3) stack of conics."""
+    n = points.shape[0]
+    out = np.empty(n)
+    for i in range(n):
+        C = conics[owner[i]]
+        x, y = points[i, 0], points[i, 1]
+        r0 = x * C[0, 0] + y * C[1, 0] + 1.0 * C[2, 0]
+        r1 = x * C[0, 1] + y * C[1, 1] + 1.0 * C[2, 1]
+        r2 = x * C[0, 2] + y * C[1, 2] + 1.0 * C[2, 2]
+        value = (r0 * x + r2 * 1.0) + r1 * y
+        norm = max(2.0 * math.hypot(r0, r1), 1e-300)
+        d = value / norm
+        out[i] = d * d
+    return out

@@ -33,17 +33,30 @@ def prepare_image(gray: np.ndarray) -> ImageData:
     gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=3, scale=0.125, borderType=cv2.BORDER_REPLICATE)
     h, w = gray.shape
     if h > 3 and w > 3:
-        kernel = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
-        if u8 is not None:  # |response| <= 16 * 255: exact in int16
-            response = np.abs(cv2.filter2D(u8, cv2.CV_16S, kernel)[1:-1, 1:-1]).view(np.uint16)
-        else:
-            response = np.abs(cv2.filter2D(gray, cv2.CV_32F, kernel)[1:-1, 1:-1])
         # the median over the absolute Laplacian-of-noise keeps strong edges from inflating it
-        noise = _median_of_integers(response) / 0.6745 / 6.0
+        noise = _noise_median(gray, u8) / 0.6745 / 6.0
     else:
         noise = 0.0
     lo, hi = _percentiles_of_integers(gray, (1.0, 99.0), u8) if gray.size else (0.0, 0.0)
     return ImageData(gray, gx, gy, noise, float(hi - lo))
+
+
+_NOISE_KERNEL = np.array([1.0, -2.0, 1.0], np.float32)  # Immerkaer's mask is its outer product
+
+
+def _noise_median(gray: np.ndarray, u8: np.ndarray | None) -> float:
+    """Median of |Immerkaer's mask| over the image inside a one-pixel border. An 8-bit image is
+    filtered separably in int16 (|response| <= 16 * 255: exact, the same integers as the 3x3 mask)
+    and counted with the response saturated to 8 bits: a median below 255 is then the exact one
+    (saturation moves only values above it), a third of the time of counting 16-bit values."""
+    if u8 is None:
+        response = np.abs(cv2.filter2D(gray, cv2.CV_32F, np.outer(_NOISE_KERNEL, _NOISE_KERNEL))[1:-1, 1:-1])
+        return _median_of_integers(response)
+    response = cv2.sepFilter2D(u8, cv2.CV_16S, _NOISE_KERNEL, _NOISE_KERNEL)[1:-1, 1:-1]
+    median = _median_of_integers(cv2.convertScaleAbs(response))
+    if median < 255.0:
+        return median
+    return _median_of_integers(np.abs(response).view(np.uint16))
 
 
 def _sorted_values_at(counts: np.ndarray, ranks: np.ndarray) -> np.ndarray:
