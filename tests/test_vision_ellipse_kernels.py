@@ -312,3 +312,14 @@ def test_squared_sampson_kernel_is_the_einsum_formulation():
     hC = np.einsum("ni,nij->nj", h, conics[owner])
     expected = (np.einsum("nj,nj->n", hC, h) / np.maximum(2.0 * np.hypot(hC[:, 0], hC[:, 1]), 1e-300)) ** 2
     np.testing.assert_allclose(kernels.squared_sampson(points, owner, conics), expected, rtol=1e-13, atol=0)
+
+
+def test_chain_kernel_matches_raster_scans():
+    """chain_segments (edge pixels listed once) gives the segments of two raster scans of the map,
+    in the same order, on Canny maps of patches and on random sparse and dense maps."""
+    rng = np.random.default_rng(17)
+    maps = [cv2.Canny(image, 40, 80, L2gradient=True) for image in _patches(3)]
+    maps += [(rng.uniform(size=(int(rng.integers(3, 60)), int(rng.integers(3, 60)))) < rng.uniform(0.02, 0.5)).astype(np.uint8) * 255 for _ in range(12)]
+    for edges in maps:
+        for tolerance in (0.5, 1.0, 2.0):
+            np.testing.assert_array_equal(kernels.chain_segments(edges, tolerance), oracle.chain_segments(edges, tolerance))

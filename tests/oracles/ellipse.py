@@ -10,6 +10,7 @@
   ``refine_all``, behind :func:`vision.ellipse.refine.refine_ellipses`).
 - :func:`span_angles`: Yuen's span angle of arcs in Python floats (kernel ``arc_spans``, behind
   :func:`vision.ellipse.span.span_angles`).
+- :func:`chain_segments`: Canny chains by raster scans of every pixel (kernel ``chain_segments``).
 - :func:`quick_supports`: the fast validation before refinement, numpy over all points (kernel
   ``quick_support_counts``, behind :func:`vision.ellipse.validation.quick_supports`).
 
@@ -489,3 +490,29 @@ def span_angles(first: np.ndarray, middle: np.ndarray, last: np.ndarray, tangent
 
     rows = zip(*(map(tuple, np.asarray(a, dtype=float).reshape(-1, 2).tolist()) for a in (first, middle, last, *tangents, inward)))
     return [span(*row) for row in rows]
+
+
+def chain_segments(edges: np.ndarray, tolerance: float) -> np.ndarray:
+    """Chains of an edge map by two raster scans of every pixel (kernel ``chain_segments``, which
+    visits only the listed edge pixels): open chains from their ends, then closed ones, each
+    traced and split by the kernel's own ``_trace_chain`` / ``_split_chain``."""
+    from vision.ellipse import kernels
+
+    h, w = edges.shape
+    total = max(int(np.count_nonzero(edges)), 1)
+    out, chain, stack = np.empty((total, 4)), np.empty((total, 2), np.int64), np.empty((total + 2, 2), np.int64)
+    visited = np.zeros((h, w), np.uint8)
+    count = 0
+    for sweep in range(2):
+        for y in range(h):
+            for x in range(w):
+                if edges[y, x] == 0 or visited[y, x]:
+                    continue
+                if sweep == 0:
+                    window = edges[max(y - 1, 0) : y + 2, max(x - 1, 0) : x + 2]
+                    if np.count_nonzero(window) - 1 != 1:
+                        continue
+                n = kernels._trace_chain(edges, visited, x, y, chain)
+                if n >= 2:
+                    count = kernels._split_chain(chain, n, tolerance, out, count, stack)
+    return out[:count]

@@ -1209,35 +1209,45 @@ def _split_chain(chain, n, tolerance, out, count, stack):
 def chain_segments(edges, tolerance):
     """Line segments (N, 4) ``x0, y0, x1, y1`` (pixel centres) of a thin edge map (e.g. Canny's):
     the edge pixels linked into 8-connected chains, open chains traced from their ends first, then
-    closed ones from any pixel, each chain split by Douglas-Peucker at ``tolerance`` px."""
+    closed ones from any pixel, each chain split by Douglas-Peucker at ``tolerance`` px. (The edge
+    pixels are listed in raster order once and both sweeps visit only them: the same chains as
+    two raster scans of the whole map, where a few per cent of the pixels are edges.)"""
     h, w = edges.shape
     total = 0
     for y in range(h):
         for x in range(w):
             if edges[y, x] != 0:
                 total += 1
+    pixels = np.empty(max(total, 1), np.int64)
+    m = 0
+    for y in range(h):
+        for x in range(w):
+            if edges[y, x] != 0:
+                pixels[m] = y * w + x
+                m += 1
     out = np.empty((max(total, 1), 4))
     chain = np.empty((max(total, 1), 2), np.int64)
     stack = np.empty((max(total, 1) + 2, 2), np.int64)
     visited = np.zeros((h, w), np.uint8)
     count = 0
     for sweep in range(2):
-        for y in range(h):
-            for x in range(w):
-                if edges[y, x] == 0 or visited[y, x] != 0:
+        for p in range(total):
+            y = pixels[p] // w
+            x = pixels[p] - y * w
+            if visited[y, x] != 0:
+                continue
+            if sweep == 0:  # ends of open chains: one edge neighbour
+                neighbours = 0
+                for k in range(8):
+                    nx = x + _NEIGHBOUR_DX[k]
+                    ny = y + _NEIGHBOUR_DY[k]
+                    if 0 <= nx < w and 0 <= ny < h and edges[ny, nx] != 0:
+                        neighbours += 1
+                if neighbours != 1:
                     continue
-                if sweep == 0:  # ends of open chains: one edge neighbour
-                    neighbours = 0
-                    for k in range(8):
-                        nx = x + _NEIGHBOUR_DX[k]
-                        ny = y + _NEIGHBOUR_DY[k]
-                        if 0 <= nx < w and 0 <= ny < h and edges[ny, nx] != 0:
-                            neighbours += 1
-                    if neighbours != 1:
-                        continue
-                n = _trace_chain(edges, visited, x, y, chain)
-                if n >= 2:
-                    count = _split_chain(chain, n, tolerance, out, count, stack)
+            n = _trace_chain(edges, visited, x, y, chain)
+            if n >= 2:
+                count = _split_chain(chain, n, tolerance, out, count, stack)
     return out[:count]
 
 
