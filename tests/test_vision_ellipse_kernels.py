@@ -323,3 +323,25 @@ def test_chain_kernel_matches_raster_scans():
     for edges in maps:
         for tolerance in (0.5, 1.0, 2.0):
             np.testing.assert_array_equal(kernels.chain_segments(edges, tolerance), oracle.chain_segments(edges, tolerance))
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**16), n=st.integers(0, 300), m=st.integers(0, 300), spread=st.floats(5.0, 400.0))
+def test_pairs_within_is_the_kd_tree_query(seed, n, m, spread):
+    """The linking's candidate pairs: every (end, start) within the end's own reach, in (i, j)
+    order, as a KD-tree's query ball gives them (reaches from 4 px to a quarter of long segments,
+    points on and off the grid's cells)."""
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(seed)
+    ends, starts = rng.uniform(-1, spread, (n, 2)), rng.uniform(-1, spread, (m, 2))
+    if n and m and rng.uniform() < 0.5:  # a few starts exactly on ends, or at exactly the reach
+        k = min(n, m, 5)
+        starts[:k] = ends[:k] + np.array([4.0, 0.0]) * (rng.uniform() < 0.5)
+    reach = np.maximum(4.0, 0.25 * rng.exponential(10.0, n))
+    i, j = kernels.pairs_within(ends, starts, reach, 4.0)
+    expected = []
+    if n and m:
+        tree = cKDTree(starts)
+        expected = [(a, b) for a in range(n) for b in sorted(tree.query_ball_point(ends[a], reach[a]))]
+    assert list(zip(i.tolist(), j.tolist())) == expected

@@ -12,10 +12,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from vision.ellipse.segments import SegmentSet, cross2
-from vision.ellipse.kernels import link_greedy, split_chains
+from vision.ellipse.kernels import link_greedy, pairs_within, split_chains
 from vision.ellipse.span import span_angles
 from vision.ellipse.types import DetectorConfig, Polarity
 
@@ -59,23 +58,13 @@ def link_arcs(segments: SegmentSet, config: DetectorConfig, min_strength: float 
     side = segments.side[candidates]
     length = segments.length[candidates]
     n = len(candidates)
-    # Candidate links: starts near ends (KD-tree), then the proximity / convexity / curvature tests.
-    # (a link's gap is at most max(max_link_gap, a quarter of the shorter segment): the ends of
-    # the segments that reach only max_link_gap are queried with that radius, the few longer ones
-    # with theirs, which keeps a handful of long segments from multiplying the pairs tested;
-    # the pairs in (i, j) order, and the sort by cost below stable, so ties keep that order)
+    # Candidate links: starts near ends, then the proximity / convexity / curvature tests. (A
+    # link's gap is at most max(max_link_gap, a quarter of the shorter segment), so each end is
+    # looked up with its own segment's reach, widened by a billionth against rounding: every pair
+    # the exact test below keeps, from a grid in one compiled call, in (i, j) order; the sort by
+    # cost below is stable, so ties keep that order.)
     own_reach = np.maximum(config.max_link_gap, 0.25 * length)
-    starts_tree = cKDTree(p0)
-    i_parts, j_parts = [], []
-    for group in (own_reach <= config.max_link_gap, own_reach > config.max_link_gap):
-        if np.any(group):
-            members = np.flatnonzero(group)
-            near = cKDTree(p1[members]).sparse_distance_matrix(starts_tree, float(own_reach[members].max()) * (1.0 + 1e-9), output_type="ndarray")
-            i_parts.append(members[near["i"]])
-            j_parts.append(near["j"].astype(np.int64))
-    i, j = np.concatenate(i_parts), np.concatenate(j_parts)
-    canonical = np.lexsort((j, i))
-    i, j = i[canonical], j[canonical]
+    i, j = pairs_within(np.ascontiguousarray(p1), np.ascontiguousarray(p0), own_reach * (1.0 + 1e-9), float(config.max_link_gap))
     gap_vec = p0[j] - p1[i]  # from the end of i to the start of j
     gap = np.linalg.norm(gap_vec, axis=1)
     turn = _turn(d[i], d[j]) * side[i]

@@ -1461,3 +1461,53 @@ def squared_sampson(points, owner, conics):
         d = value / norm
         out[i] = d * d
     return out
+
+
+@njit(cache=True, nogil=True)
+def pairs_within(ends, starts, reach, cell):
+    """Every pair (i, j) with ``|starts[j] - ends[i]| <= reach[i]`` (ends (n, 2), starts (m, 2)),
+    sorted by i then j: the candidate links of :func:`vision.ellipse.arcs.link_arcs`, from a grid of
+    the starts with ``cell`` px cells (each end looks at the cells its own reach covers)."""
+    n, m = ends.shape[0], starts.shape[0]
+    if n == 0 or m == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    x0, y0 = starts[0, 0], starts[0, 1]
+    x1, y1 = x0, y0
+    for j in range(m):
+        x0, x1 = min(x0, starts[j, 0]), max(x1, starts[j, 0])
+        y0, y1 = min(y0, starts[j, 1]), max(y1, starts[j, 1])
+    cols = int((x1 - x0) / cell) + 1
+    rows = int((y1 - y0) / cell) + 1
+    key = np.empty(m, np.int64)
+    for j in range(m):
+        key[j] = int((starts[j, 1] - y0) / cell) * cols + int((starts[j, 0] - x0) / cell)
+    order = np.argsort(key, kind="mergesort")  # (stable: each cell's starts in index order)
+    first = np.zeros(rows * cols + 1, np.int64)
+    for j in range(m):
+        first[key[j] + 1] += 1
+    for c in range(rows * cols):
+        first[c + 1] += first[c]
+    out_i = []
+    out_j = []
+    found = np.empty(m, np.int64)
+    for i in range(n):
+        ex, ey, r = ends[i, 0], ends[i, 1], reach[i]
+        c0 = max(int(math.floor((ex - r - x0) / cell)), 0)
+        c1 = min(int(math.floor((ex + r - x0) / cell)), cols - 1)
+        r0 = max(int(math.floor((ey - r - y0) / cell)), 0)
+        r1 = min(int(math.floor((ey + r - y0) / cell)), rows - 1)
+        k = 0
+        for row in range(r0, r1 + 1):
+            for col in range(c0, c1 + 1):
+                c = row * cols + col
+                for t in range(first[c], first[c + 1]):
+                    j = order[t]
+                    dx, dy = starts[j, 0] - ex, starts[j, 1] - ey
+                    if math.sqrt(dx * dx + dy * dy) <= r:
+                        found[k] = j
+                        k += 1
+        chosen = np.sort(found[:k])
+        for t in range(k):
+            out_i.append(i)
+            out_j.append(chosen[t])
+    return np.array(out_i, np.int64), np.array(out_j, np.int64)
