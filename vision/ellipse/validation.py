@@ -74,8 +74,9 @@ def validate_all(
     owner = np.repeat(np.arange(len(refined)), k)
     angles = np.concatenate([r.inlier_angles for r in refined]) if len(owner) else np.zeros(0)
     bins = ((angles % (2 * np.pi)) / (2 * np.pi) * n_bins[owner]).astype(int) % n_bins[owner]
-    distinct = np.unique(owner * (_COVERAGE_BINS + 1) + bins) // (_COVERAGE_BINS + 1)  # one entry per (ellipse, bin) held
-    coverage = np.bincount(distinct, minlength=len(refined)) / n_bins
+    held = np.zeros((len(refined), _COVERAGE_BINS), bool)  # (ellipse, bin) pairs held: a table, not a sort
+    held[owner, bins] = True
+    coverage = np.count_nonzero(held, axis=1) / n_bins
     geometric = (
         (samples >= config.min_inside_fraction * profiles)
         & (support >= config.min_support)
