@@ -271,3 +271,22 @@ def test_refinement_gives_up_on_an_ellipse_mostly_outside():
     assert validate(full[0], data.shape, config, data.noise).accepted
     assert full[1] is not None and not validate(full[1], data.shape, config, data.noise).accepted
     assert early[1] is None
+
+
+def test_validation_coverage_counts_the_distinct_bins_held():
+    """validate_all's angular coverage (a table of held bins) is, per ellipse, the number of
+    distinct bins its inliers' angles fall in over the bins used (at most one per profile)."""
+    from fgloc.base.geometry.conics import EllipseParameters
+    from vision.ellipse.refine import RefinedEllipse
+    from vision.ellipse.validation import validate_all
+
+    rng = np.random.default_rng(12)
+    refined, expected = [], []
+    for _ in range(40):
+        profiles = int(rng.integers(1, 300))
+        k = int(rng.integers(0, profiles + 1))
+        angles = rng.uniform(-1.0, 2 * np.pi + 1.0, k) * (rng.uniform() < 0.9)  # some all at 0
+        bins = min(72, profiles)
+        expected.append(len({int((a % (2 * np.pi)) / (2 * np.pi) * bins) % bins for a in angles}) / bins)
+        refined.append(RefinedEllipse(np.eye(3), EllipseParameters((0.0, 0.0), 5.0, 4.0, 0.0), np.zeros((k, 2)), profiles, profiles, angles, 0.1, 30.0, 10.0))
+    assert [v.coverage for v in validate_all(refined, (100, 100), DetectorConfig())] == expected
