@@ -290,3 +290,30 @@ def test_validation_coverage_counts_the_distinct_bins_held():
         expected.append(len({int((a % (2 * np.pi)) / (2 * np.pi) * bins) % bins for a in angles}) / bins)
         refined.append(RefinedEllipse(np.eye(3), EllipseParameters((0.0, 0.0), 5.0, 4.0, 0.0), np.zeros((k, 2)), profiles, profiles, angles, 0.1, 30.0, 10.0))
     assert [v.coverage for v in validate_all(refined, (100, 100), DetectorConfig())] == expected
+
+
+def test_workspace_buffers_give_the_same_image_data_and_edges():
+    """prepare_image / edge_segments with a reused Workspace (sizes growing and shrinking, a
+    non-contiguous crop, float input) return what fresh arrays give; each thread has its own."""
+    import threading
+
+    from vision.ellipse.sampling import Workspace, thread_workspace
+    from vision.ellipse.segments import edge_segments
+    from vision.ellipse.types import Preset
+
+    rng = np.random.default_rng(4)
+    workspace = Workspace()
+    config = DetectorConfig.preset(Preset.GENERAL)
+    big = cv2.GaussianBlur(rng.integers(0, 256, (240, 320)).astype(np.uint8), (0, 0), 2.0)
+    for image in (big, big[10:200:1, 30:250], big[:60, :90].copy(), big.astype(np.float32)[5:100, 7:150], big):
+        fresh, reused = prepare_image(image), prepare_image(image, workspace)
+        for field in ("gray", "gx", "gy"):
+            np.testing.assert_array_equal(getattr(reused, field), getattr(fresh, field))
+        assert (reused.noise, reused.intensity_range) == (fresh.noise, fresh.intensity_range)
+        if image.dtype == np.uint8:
+            np.testing.assert_array_equal(edge_segments(image, config, 2.0, workspace), edge_segments(image, config, 2.0))
+    seen = []
+    thread = threading.Thread(target=lambda: seen.append(thread_workspace()))
+    thread.start()
+    thread.join()
+    assert seen[0] is not thread_workspace() and thread_workspace() is thread_workspace()

@@ -20,7 +20,7 @@ from vision.ellipse.kernels import squared_sampson
 from vision.ellipse.partner import has_partner, search_partners
 from vision.ellipse.refine import RefinedEllipse, refine_ellipses
 from vision.ellipse.rings import pair_rings
-from vision.ellipse.sampling import prepare_image, to_gray_u8
+from vision.ellipse.sampling import prepare_image, thread_workspace, to_gray_u8
 from vision.ellipse.segments import analyse_segments, edge_segments
 from vision.ellipse.types import DetectedEllipse, DetectorConfig, Polarity
 from vision.ellipse.validation import quick_supports, validate_all
@@ -190,7 +190,9 @@ def detect_ellipses(
     :func:`vision.ellipse.rings.pair_rings` uses to pair a marker's outer and inner edges.
     """
     gray_u8, dx, dy = _crop(to_gray_u8(image), roi)
-    data = prepare_image(gray_u8)
+    # (the whole-image arrays in this thread's reusable buffers: nothing of them outlives the call)
+    workspace = thread_workspace()
+    data = prepare_image(gray_u8, workspace)
     shape = data.shape
     contrast_threshold = max(config.min_contrast, config.relative_contrast * data.intensity_range, 4.0 * data.noise)
     # A step of height h blurred by sigma ~ 1-2 px peaks at h / (2.5 sigma): a loose floor that
@@ -198,7 +200,7 @@ def detect_ellipses(
     gradient_threshold = 0.15 * contrast_threshold
     # (segments too weak to be linked are dropped inside the analysis, before their shape statistics)
     min_strength = config.segment_strength * contrast_threshold
-    segments = analyse_segments(edge_segments(gray_u8, config, config.lsd_gradient_floor * min_strength), data, config, min_strength=min_strength)
+    segments = analyse_segments(edge_segments(gray_u8, config, config.lsd_gradient_floor * min_strength, workspace), data, config, min_strength=min_strength)
     arcs = link_arcs(segments, config, min_strength=min_strength)
     candidates = cluster_candidates(group_and_fit(arcs, config, shape), config)
     accepted: list[tuple[float, RefinedEllipse, Polarity]] = []

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import cv2
@@ -24,17 +25,58 @@ class ImageData:
         return self.gray.shape
 
 
-def prepare_image(gray: np.ndarray) -> ImageData:
-    """Gradients, noise level (Immerkaer 1996, robust to edges) and intensity range of a patch."""
+class Workspace:
+    """Whole-image buffers one thread's detector calls reuse (the float image, its gradients, the
+    noise filter's response, Canny's input and output): freshly allocated, every image's ~13 MB of
+    them were new pages for the kernel to fault in and zero (~3000 minor faults per 1024x768
+    image, several ms of system time on a loaded machine). A buffer grows to the largest image
+    seen and is handed out as a view of the size asked for, so crops of varying sizes reuse it
+    too. The arrays it hands out are valid until the next request of the same name: only for
+    data that does not outlive one detector call."""
+
+    def __init__(self) -> None:
+        self._buffers: dict[str, np.ndarray] = {}
+
+    def array(self, name: str, shape: tuple[int, ...], dtype) -> np.ndarray:
+        """A C-contiguous array of ``shape`` and ``dtype`` (contents undefined)."""
+        dtype = np.dtype(dtype)
+        size = int(np.prod(shape))
+        buffer = self._buffers.get(name)
+        if buffer is None or buffer.dtype != dtype or buffer.size < size:
+            buffer = self._buffers[name] = np.empty(max(size, 1), dtype)
+        return buffer[:size].reshape(shape)
+
+
+_THREAD = threading.local()
+
+
+def thread_workspace() -> Workspace:
+    """The calling thread's :class:`Workspace` (threads never share buffers)."""
+    workspace = getattr(_THREAD, "workspace", None)
+    if workspace is None:
+        workspace = _THREAD.workspace = Workspace()
+    return workspace
+
+
+def prepare_image(gray: np.ndarray, workspace: Workspace | None = None) -> ImageData:
+    """Gradients, noise level (Immerkaer 1996, robust to edges) and intensity range of a patch.
+    With a ``workspace`` the arrays are its buffers (the same values; valid until its next use)."""
     # (an 8-bit image is filtered and counted in integers: the same values, a fraction of the time)
     u8 = np.ascontiguousarray(gray) if np.asarray(gray).dtype == np.uint8 else None
-    gray = np.ascontiguousarray(gray, dtype=np.float32)
-    gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=3, scale=0.125, borderType=cv2.BORDER_REPLICATE)
-    gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=3, scale=0.125, borderType=cv2.BORDER_REPLICATE)
+    if workspace is None:
+        gray = np.ascontiguousarray(gray, dtype=np.float32)
+        gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=3, scale=0.125, borderType=cv2.BORDER_REPLICATE)
+        gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=3, scale=0.125, borderType=cv2.BORDER_REPLICATE)
+    else:
+        source = np.asarray(gray)
+        gray = workspace.array("gray", source.shape, np.float32)
+        np.copyto(gray, source, casting="unsafe")  # (as astype)
+        gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, dst=workspace.array("gx", gray.shape, np.float32), ksize=3, scale=0.125, borderType=cv2.BORDER_REPLICATE)
+        gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, dst=workspace.array("gy", gray.shape, np.float32), ksize=3, scale=0.125, borderType=cv2.BORDER_REPLICATE)
     h, w = gray.shape
     if h > 3 and w > 3:
         # the median over the absolute Laplacian-of-noise keeps strong edges from inflating it
-        noise = _noise_median(gray, u8) / 0.6745 / 6.0
+        noise = _noise_median(gray, u8, workspace) / 0.6745 / 6.0
     else:
         noise = 0.0
     lo, hi = _percentiles_of_integers(gray, (1.0, 99.0), u8) if gray.size else (0.0, 0.0)
@@ -44,7 +86,7 @@ def prepare_image(gray: np.ndarray) -> ImageData:
 _NOISE_KERNEL = np.array([1.0, -2.0, 1.0], np.float32)  # Immerkaer's mask is its outer product
 
 
-def _noise_median(gray: np.ndarray, u8: np.ndarray | None) -> float:
+def _noise_median(gray: np.ndarray, u8: np.ndarray | None, workspace: Workspace | None = None) -> float:
     """Median of |Immerkaer's mask| over the image inside a one-pixel border. An 8-bit image is
     filtered separably in int16 (|response| <= 16 * 255: exact, the same integers as the 3x3 mask)
     and counted with the response saturated to 8 bits: a median below 255 is then the exact one
@@ -52,8 +94,14 @@ def _noise_median(gray: np.ndarray, u8: np.ndarray | None) -> float:
     if u8 is None:
         response = np.abs(cv2.filter2D(gray, cv2.CV_32F, np.outer(_NOISE_KERNEL, _NOISE_KERNEL))[1:-1, 1:-1])
         return _median_of_integers(response)
-    response = cv2.sepFilter2D(u8, cv2.CV_16S, _NOISE_KERNEL, _NOISE_KERNEL)[1:-1, 1:-1]
-    median = _median_of_integers(cv2.convertScaleAbs(response))
+    h, w = u8.shape
+    if workspace is None:
+        response = cv2.sepFilter2D(u8, cv2.CV_16S, _NOISE_KERNEL, _NOISE_KERNEL)[1:-1, 1:-1]
+        saturated = cv2.convertScaleAbs(response)
+    else:
+        response = cv2.sepFilter2D(u8, cv2.CV_16S, _NOISE_KERNEL, _NOISE_KERNEL, dst=workspace.array("noise", (h, w), np.int16))[1:-1, 1:-1]
+        saturated = cv2.convertScaleAbs(response, dst=workspace.array("noise_u8", (h - 2, w - 2), np.uint8))
+    median = _median_of_integers(saturated)
     if median < 255.0:
         return median
     return _median_of_integers(np.abs(response).view(np.uint16))

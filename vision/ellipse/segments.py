@@ -23,7 +23,7 @@ import cv2
 import numpy as np
 
 from vision.ellipse.kernels import chain_segments, segment_ridges
-from vision.ellipse.sampling import ImageData, bilinear_many
+from vision.ellipse.sampling import ImageData, Workspace, bilinear_many
 from vision.ellipse.types import DetectorConfig, EdgeSource
 
 # F(1, n) quantile near 99.8 %: a sagitta test that a straight edge fails about once in 500.
@@ -111,22 +111,27 @@ def run_lsd(gray_u8: np.ndarray, config: DetectorConfig, min_gradient: float = 0
     return lines if k <= 1 else (lines + 0.5) / k - 0.5  # pixel centres: u = (u_k + 0.5) / k - 0.5
 
 
-def run_chains(gray_u8: np.ndarray, config: DetectorConfig, min_gradient: float = 0.0) -> np.ndarray:
+def run_chains(gray_u8: np.ndarray, config: DetectorConfig, min_gradient: float = 0.0, workspace: Workspace | None = None) -> np.ndarray:
     """Segments ``(N, 4)`` as :func:`run_lsd` gives them, from Canny's edge map instead: its pixels
     chained and split by Douglas-Peucker at ``config.chain_tolerance`` px. Canny keeps the edges of
     rings a few pixels across that LSD's a-contrario test rejects, and costs a fraction of LSD on
     a whole image. Hysteresis: pixels above ``min_gradient`` (gray levels per px) continue an edge,
-    twice that starts one."""
-    image = cv2.GaussianBlur(gray_u8, (0, 0), config.lsd_presmooth) if config.lsd_presmooth > 0 else gray_u8
+    twice that starts one. ``workspace``: buffers for the smoothed image and the edge map."""
+    shape = np.shape(gray_u8)
+    if config.lsd_presmooth > 0:
+        blurred = workspace.array("blurred", shape, np.uint8) if workspace is not None else None
+        image = cv2.GaussianBlur(gray_u8, (0, 0), config.lsd_presmooth, dst=blurred)
+    else:
+        image = gray_u8
     low = 8.0 * max(min_gradient, 1.0)  # Canny's 3x3 Sobel is 8 times the gradient per px
-    edges = cv2.Canny(image, low, 2.0 * low, L2gradient=True)
+    edges = cv2.Canny(image, low, 2.0 * low, edges=workspace.array("edges", shape, np.uint8) if workspace is not None else None, L2gradient=True)
     return chain_segments(edges, float(config.chain_tolerance))
 
 
-def edge_segments(gray_u8: np.ndarray, config: DetectorConfig, min_gradient: float = 0.0) -> np.ndarray:
+def edge_segments(gray_u8: np.ndarray, config: DetectorConfig, min_gradient: float = 0.0, workspace: Workspace | None = None) -> np.ndarray:
     """The segments of ``config.edge_source``: :func:`run_lsd` or :func:`run_chains`."""
     if EdgeSource(config.edge_source) is EdgeSource.CANNY:
-        return run_chains(gray_u8, config, min_gradient)
+        return run_chains(gray_u8, config, min_gradient, workspace)
     return run_lsd(gray_u8, config, min_gradient)
 
 
