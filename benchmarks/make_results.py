@@ -486,6 +486,50 @@ def ellipse() -> list[str]:
     return out
 
 
+def ellipse_interleaved() -> list[str]:
+    e = load("ellipse_interleaved.json")
+    out = section("Ellipse detector: old against new code in the same minutes",
+                  f".venv/bin/python benchmarks/ellipse_interleaved.py --data DIR --old {e['old_commit']} --rounds {e['rounds']}",
+                  {"ellipse_interleaved.json": e["provenance"]})
+    loads = e["load_average_at_each_run"]
+    out += [f"The tree at {e['old_commit']} and this one, run in turns ({e['rounds']} rounds, the order alternating; load average "
+            f"{min(loads):.1f}-{max(loads):.1f} on {e['cores']} cores, so every time is an upper bound and only the ratios are fair). "
+            "CPU ms per image: the median over images of single runs after a warm-up (numba's compilation excluded), per round; "
+            "stage totals: the mean over images of each one's fastest of 3. Identical: images whose detections (conics) are the same "
+            "to the bit in both trees.", ""]
+    rows = []
+    for name, s in e["sets"].items():
+        rows.append([ELLIPSE_SETS.get(name, name), s["preset"], str(s["images"]), " / ".join(f(v, 1) for v in s["old"]["cpu_median_ms"]),
+                     " / ".join(f(v, 1) for v in s["new"]["cpu_median_ms"]), f(s["ratio_cpu_median"], 2),
+                     f"{f(s['old']['stages_cpu_ms']['total'], 1)} -> {f(s['new']['stages_cpu_ms']['total'], 1)}",
+                     f"{f(mean(s['old']['minor_faults_per_image']), 0)} -> {f(mean(s['new']['minor_faults_per_image']), 0)}",
+                     f"{s['identical_images']} / {s['images']}", f"{f(s['score']['old']['f_measure'], 3)} / {f(s['score']['new']['f_measure'], 3)}"])
+    out += table(["set", "preset", "images", "old CPU ms (rounds)", "new CPU ms (rounds)", "new / old", "stage total old -> new (ms)",
+                  "minor page faults per image", "identical", "F old / new"], rows)
+    for name, s in e["sets"].items():
+        if s["preset"] != "general":
+            continue
+        stages = [k for k in s["new"]["stages_cpu_ms"]]
+        out += ["", f"By stage, {ELLIPSE_SETS.get(name, name)}, {s['preset']} preset (CPU ms per image):", ""]
+        out += table(["tree"] + stages, [[tree] + [f(s[tree]["stages_cpu_ms"][k], 1) for k in stages] for tree in ("old", "new")])
+    return out
+
+
+def ellipse_robustness() -> list[str]:
+    e = load("ellipse_robustness.json")
+    out = section("Ellipse detector on degraded photographs (general preset, untuned)", ".venv/bin/python benchmarks/ellipse_robustness.py --data DIR",
+                  {"ellipse_robustness.json": e["provenance"]})
+    busy = e["load_average"]
+    out += [f"The {e['rows'][0]['images']} real photographs, each degraded one way at a time (Gaussian blur sigma, additive Gaussian noise, "
+            "contrast scaled about the mean gray, JPEG quality, halved with the truth mapped), detected with the general preset as it is. "
+            f"Scored as above (IoU >= 0.8, every truth ellipse a target). CPU ms: median per image, load average {busy['start'][0]:.1f} "
+            f"at the start on {busy['cores']} cores.", ""]
+    rows = [[r["degradation"], f(r["all"]["precision"], 3), f(r["all"]["recall"], 3), f(r["all"]["f_measure"], 3), f(r["circle"]["f_measure"], 3),
+             f(r["ring"]["f_measure"], 3), f(r["all"]["center_error_median"], 3), f(r["cpu_median_ms"], 1)] for r in e["rows"]]
+    out += table(["photographs", "P", "R", "F", "F discs", "F rings", "median centre err (px)", "CPU ms/image"], rows)
+    return out
+
+
 def tracking() -> list[str]:
     t, v = load("tracking.json"), load("vision_pipeline.json")
     out = section("Trackers and the video pipeline", ".venv/bin/python benchmarks/bench_tracking.py --e2e",
@@ -946,7 +990,7 @@ def render_doc() -> str:
              "How the figures evolved is in CHANGELOG.md."]
     for part in (simulator, renderer, ukf_accuracy, ukf_bound, consistency_parameters, peer_ukfm, manifold_vs_vector,
                  manifold_vs_vector_peer, smoothers, fixed_lag_solvers, seeds, lag_study, campaign_study, campaign_efficiency,
-                 campaign_machinery, compare, ellipse, tracking,
+                 campaign_machinery, compare, ellipse, ellipse_interleaved, ellipse_robustness, tracking,
                  faults, clock_alignment, calibration, fisheye, export, report_health, overlay, fix_consistency, scale, planning):
         lines += part()
     return "\n".join(lines) + "\n"
