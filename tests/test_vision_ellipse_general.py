@@ -130,3 +130,15 @@ def test_general_preset_on_real_photographs(name):
     offsets = np.array(offsets)
     scatter = np.hypot(*(offsets - np.median(offsets, axis=0)).T)
     assert np.median(scatter) < 0.1
+
+
+def test_general_preset_finds_the_sheet_at_a_tenth_of_its_contrast(sheet):
+    """A sheet photographed at a tenth of the contrast (steps of ~20 gray levels): the general
+    preset's 4-level contrast floor keeps its edges, the marker preset's 12-level floor, kept by
+    the frame preset, rejects them (noise and range set the threshold on ordinary photographs)."""
+    gray = sheet.image.astype(np.float64)
+    faint = np.clip(np.round(gray.mean() + 0.1 * (gray - gray.mean())), 0, 255).astype(np.uint8)
+    general = _score(detect_ellipses(faint, config=DetectorConfig.preset(Preset.GENERAL)), sheet.truth)
+    assert general.recall >= 0.9 and general.precision >= 0.95, general.summary()
+    framed = _score(detect_ellipses(faint, config=DetectorConfig.preset(Preset.FRAME)), sheet.truth)
+    assert framed.recall < 0.5

@@ -141,11 +141,17 @@ class DetectorConfig:
 # a few px across), caps per megapixel (a 1024x768 photograph of 70 rings gives ~1000 arcs), and
 # a lone edge accepted with less support than in a marker crop, where a capsule's round end must
 # not pass for a ring.
+# The contrast floor: the marker preset's 12 gray levels assume a marker printed black on white; in
+# a photograph of a tenth of that contrast (an 18-level step) it rejected every edge (F 0.000,
+# benchmarks/ellipse_robustness.py), while 4 levels, a few quantization steps, recover F 0.983: the
+# noise (4 sigma) and range (12 %) terms of the threshold bind first on any ordinary photograph.
 _GENERAL = dict(
     edge_source=EdgeSource.CANNY,
     queries_per_megapixel=4000.0,
     refined_per_megapixel=2000.0,
     min_support_unpaired=0.6,
     min_segment_length=2.5,
+    min_contrast=4.0,
 )
-_PRESETS = {Preset.MARKER: {}, Preset.GENERAL: _GENERAL, Preset.FRAME: {**_GENERAL, "segment_strength": 1.75}}
+# (whole flight frames keep the marker's floor: their weak edges are ground texture)
+_PRESETS = {Preset.MARKER: {}, Preset.GENERAL: _GENERAL, Preset.FRAME: {**_GENERAL, "segment_strength": 1.75, "min_contrast": 12.0}}
