@@ -22,6 +22,35 @@ from fgloc.base.geometry.conics import fit_ellipse, is_ellipse, sampson_distance
 from fgloc.sim.world import World
 
 _RINGS = (Ring.OUTER, Ring.INNER)
+FRAMES_PER_BLOCK = 2000  # candidate frames whose edge points exist at once (~35 MB per array at 720 points)
+
+
+class _Draw:
+    """One random draw of the whole flight (``size = (n,) + tail``), handed out in consecutive
+    blocks of rows: a generator's values do not depend on how a draw is split, so the blocks
+    concatenate to exactly the single draw."""
+
+    def __init__(self, generator: np.random.Generator, method: str, tail: tuple[int, ...], keywords: dict):
+        self._generator, self._method, self._tail, self._keywords = generator, method, tail, keywords
+
+    def next(self, rows: int) -> np.ndarray:
+        return getattr(self._generator, self._method)(size=(rows,) + self._tail, **self._keywords)
+
+
+class _DeferredDraws:
+    """Replays a generator's draws in their whole-flight order while the work runs in frame blocks:
+    :meth:`reserve` forks the generator at the draw's start and moves the original past it (in
+    blocks, so no draw is ever whole in memory); each fork then serves its draw block by block."""
+
+    def __init__(self, rng: np.random.Generator):
+        self._rng = rng
+
+    def reserve(self, method: str, n: int, tail: tuple[int, ...] = (), **keywords) -> _Draw:
+        bit_generator = type(self._rng.bit_generator)()
+        bit_generator.state = self._rng.bit_generator.state
+        for first in range(0, n, FRAMES_PER_BLOCK):
+            getattr(self._rng, method)(size=(min(FRAMES_PER_BLOCK, n - first),) + tail, **keywords)
+        return _Draw(np.random.Generator(bit_generator), method, tail, keywords)
 
 
 @dataclass(frozen=True)
@@ -174,6 +203,7 @@ def simulate_conics(
     out_rows: list[tuple] = []
     truth_rows: list[tuple] = []
     nominal_depth = max(float(world.rope_length or config.rope.length), 0.5)
+    draws = _DeferredDraws(rng)
 
     for m_index, marker in enumerate(markers):
         t_e = exposure_times[marker.id]
@@ -208,93 +238,143 @@ def simulate_conics(
         index = np.flatnonzero(candidate)
         if len(index) == 0:
             continue
-        c, nrm = centre[index], normal[index]
-        e1, e2 = _circle_basis(nrm)
+        c_all, nrm_all = centre[index], normal[index]
         speed = np.linalg.norm(
-            _project(camera, centre2[index], False) - _project(camera, c, False), axis=1
+            _project(camera, centre2[index], False) - _project(camera, c_all, False), axis=1
         ) / 1e-3
-        blur = speed * exposure
-        sigma = sigma0 + (0.0 if perfect else settings.blur_factor) * blur
-        detected = np.ones(len(index), bool)
-        if not perfect:
-            detected = (blur <= settings.max_blur_px) & (rng.random(len(index)) >= settings.miss_probability)
+        blur_all = speed * exposure
+        sigma_all = sigma0 + (0.0 if perfect else settings.blur_factor) * blur_all
         n_outer = int(np.clip(np.ceil(settings.points_per_pixel * 2 * np.pi * marker.radius(Ring.OUTER) * focal / nominal_depth), 24, 720))
-        in_view = np.ones(len(index), bool)
-        ring_data = []
+        # The random draws in the order of the whole-flight computation, replayed block by block.
+        n_cand = len(index)
+        detected_draw = None if perfect else draws.reserve("random", n_cand)
+        ring_draws = []
         for k, ring in enumerate(_RINGS):
             radius = marker.radius(ring)
             n_pts = n_outer if k == 0 else int(np.clip(np.ceil(n_outer * radius / marker.radius(Ring.OUTER)), 16, 720))
-            phi = np.linspace(0.0, 2 * np.pi, n_pts, endpoint=False)[None, :] + rng.uniform(0.0, 2 * np.pi, (len(index), 1))
-            points = c[:, None, :] + radius * (np.cos(phi)[:, :, None] * e1[:, None, :] + np.sin(phi)[:, :, None] * e2[:, None, :])
-            front = np.all(points[:, :, 2] > near, axis=1)
-            z = np.where(points[:, :, 2:3] > near, points[:, :, 2:3], 1.0)
-            undistorted = _to_pixels(K, points[:, :, :2] / z)
-            raw = _distort_pixels(camera, undistorted.reshape(-1, 2)).reshape(len(index), n_pts, 2)
-            inside = camera.contains(raw.reshape(-1, 2), settings.image_margin_px).reshape(len(index), n_pts).all(axis=1)
-            if k == 0:
-                in_view &= front & inside  # the whole outer ring must be in the raw image
-            ab = rope_b2[index] - rope_a2[index]
-            length2 = np.maximum(np.sum(ab * ab, axis=1), 1e-12)
-            rel = undistorted - rope_a2[index][:, None, :]
-            s = np.clip(np.einsum("fpk,fk->fp", rel, ab) / length2[:, None], 0.0, 1.0)
-            gap = np.linalg.norm(rel - s[:, :, None] * ab[:, None, :], axis=2)
-            hidden = (gap < rope_half_width[index][:, None]) & rope_ok[index][:, None]
-            keep = ~hidden
-            ring_ok = hidden.mean(axis=1) <= settings.max_occluded_fraction
+            plan = {"phase": draws.reserve("uniform", n_cand, (1,), low=0.0, high=2 * np.pi)}
             if not perfect:
-                partial = rng.random(len(index)) < settings.partial_arc_probability
-                span = np.radians(rng.uniform(*settings.partial_arc_span_deg, len(index)))
-                start = rng.uniform(0.0, 2 * np.pi, len(index))
-                arc = ((phi - start[:, None]) % (2 * np.pi)) < span[:, None]
-                keep &= np.where(partial[:, None], arc, True)
-                # Radial edge bias: shift the ring's points away from (or toward) their centre.
-                centre_raw = raw.mean(axis=1, keepdims=True)
-                outward = raw - centre_raw
-                outward /= np.maximum(np.linalg.norm(outward, axis=2, keepdims=True), 1e-9)
-                bias = rng.standard_normal((len(index), 1, 1)) * settings.edge_bias_sigma
-                noisy = raw + bias * outward + rng.standard_normal(raw.shape) * sigma[:, None, None]
-                measured = _undistort_pixels(camera, noisy.reshape(-1, 2)).reshape(raw.shape)
-            else:
-                measured = undistorted
-            ring_data.append((ring, radius, keep, ring_ok, measured))
-
-        true_conics = {
-            ring: circles_to_pixel_conics(c, nrm, np.full(len(index), radius), K) for ring, radius, *_ in ring_data
-        }
-        for f_local, i in enumerate(index):
-            if not in_view[f_local]:
-                continue
-            seen = 0
-            for ring, radius, keep, ring_ok, measured in ring_data:
-                if not ring_ok[f_local]:
-                    continue
-                # Geometrically visible: the exact conic goes to truth_conics.csv whether or not
-                # the (simulated) detector reports it.
-                exact = _coefficients(true_conics[ring][f_local : f_local + 1])[0]
-                truth_rows.append((stamps[i], int(frames.frame[i]), marker.id, ring.value, *exact, 1.0))
-                mask = keep[f_local]
-                if perfect:
-                    coefficients, score = exact, float(mask.mean())
-                else:
-                    if not detected[f_local] or mask.sum() < 12:
-                        continue
-                    points = measured[f_local][mask]
-                    try:
-                        C = fit_ellipse(points)
-                    except GeometryError:
-                        continue
-                    if not is_ellipse(C):
-                        continue
-                    rms = float(np.sqrt(np.mean(sampson_distances(C, points) ** 2)))
-                    coefficients = _coefficients(C[None])[0]
-                    score = float(np.clip(mask.mean() * np.exp(-rms), 0.0, 1.0))
-                out_rows.append((stamps[i], int(frames.frame[i]), marker.id, ring.value, *coefficients, score))
-                seen += 1
-            visible[marker.id][i] = seen == 2
-            if progress is not None and f_local % 200 == 0:
-                progress((m_index + f_local / len(index)) / len(markers))
+                plan["partial"] = draws.reserve("random", n_cand)
+                low, high = settings.partial_arc_span_deg
+                plan["span"] = draws.reserve("uniform", n_cand, low=low, high=high)
+                plan["start"] = draws.reserve("uniform", n_cand, low=0.0, high=2 * np.pi)
+                plan["bias"] = draws.reserve("standard_normal", n_cand, (1, 1))
+                plan["noise"] = draws.reserve("standard_normal", n_cand, (n_pts, 2))
+            ring_draws.append((ring, radius, n_pts, plan))
+        for first in range(0, n_cand, FRAMES_PER_BLOCK):
+            block = slice(first, min(first + FRAMES_PER_BLOCK, n_cand))
+            _conics_of_block(
+                camera, settings, perfect, marker, frames, stamps, index[block], c_all[block], nrm_all[block], blur_all[block],
+                sigma_all[block], None if detected_draw is None else detected_draw, ring_draws, rope_a2, rope_b2, rope_ok,
+                rope_half_width, visible, out_rows, truth_rows,
+            )
+            if progress is not None:
+                progress((m_index + block.stop / n_cand) / len(markers))
 
     return ConicSimResult(_series(out_rows), _series(truth_rows), visible)
+
+
+def _conics_of_block(
+    camera: Camera,
+    settings: ConicNoiseSpec,
+    perfect: bool,
+    marker,
+    frames: FrameIndex,
+    stamps: np.ndarray,
+    index: np.ndarray,
+    c: np.ndarray,
+    nrm: np.ndarray,
+    blur: np.ndarray,
+    sigma: np.ndarray,
+    detected_draw: "_Draw | None",
+    ring_draws: list,
+    rope_a2: np.ndarray,
+    rope_b2: np.ndarray,
+    rope_ok: np.ndarray,
+    rope_half_width: np.ndarray,
+    visible: dict[int, np.ndarray],
+    out_rows: list[tuple],
+    truth_rows: list[tuple],
+) -> None:
+    """Edge points, noise and refitted conics of one marker on a block of candidate frames
+    (``index``: frame rows; the other arrays are per candidate); appends rows to ``out_rows`` and
+    ``truth_rows``. The per-point arrays (frames x points x 3) are what must stay block-sized."""
+    K = camera.K
+    near = 0.05
+    e1, e2 = _circle_basis(nrm)
+    detected = np.ones(len(index), bool)
+    if not perfect:
+        detected = (blur <= settings.max_blur_px) & (detected_draw.next(len(index)) >= settings.miss_probability)
+    in_view = np.ones(len(index), bool)
+    ring_data = []
+    for k, (ring, radius, n_pts, plan) in enumerate(ring_draws):
+        phi = np.linspace(0.0, 2 * np.pi, n_pts, endpoint=False)[None, :] + plan["phase"].next(len(index))
+        points = c[:, None, :] + radius * (np.cos(phi)[:, :, None] * e1[:, None, :] + np.sin(phi)[:, :, None] * e2[:, None, :])
+        front = np.all(points[:, :, 2] > near, axis=1)
+        z = np.where(points[:, :, 2:3] > near, points[:, :, 2:3], 1.0)
+        undistorted = _to_pixels(K, points[:, :, :2] / z)
+        raw = _distort_pixels(camera, undistorted.reshape(-1, 2)).reshape(len(index), n_pts, 2)
+        inside = camera.contains(raw.reshape(-1, 2), settings.image_margin_px).reshape(len(index), n_pts).all(axis=1)
+        if k == 0:
+            in_view &= front & inside  # the whole outer ring must be in the raw image
+        ab = rope_b2[index] - rope_a2[index]
+        length2 = np.maximum(np.sum(ab * ab, axis=1), 1e-12)
+        rel = undistorted - rope_a2[index][:, None, :]
+        s = np.clip(np.einsum("fpk,fk->fp", rel, ab) / length2[:, None], 0.0, 1.0)
+        gap = np.linalg.norm(rel - s[:, :, None] * ab[:, None, :], axis=2)
+        hidden = (gap < rope_half_width[index][:, None]) & rope_ok[index][:, None]
+        keep = ~hidden
+        ring_ok = hidden.mean(axis=1) <= settings.max_occluded_fraction
+        if not perfect:
+            partial = plan["partial"].next(len(index)) < settings.partial_arc_probability
+            span = np.radians(plan["span"].next(len(index)))
+            start = plan["start"].next(len(index))
+            arc = ((phi - start[:, None]) % (2 * np.pi)) < span[:, None]
+            keep &= np.where(partial[:, None], arc, True)
+            # Radial edge bias: shift the ring's points away from (or toward) their centre.
+            centre_raw = raw.mean(axis=1, keepdims=True)
+            outward = raw - centre_raw
+            outward /= np.maximum(np.linalg.norm(outward, axis=2, keepdims=True), 1e-9)
+            bias = plan["bias"].next(len(index)) * settings.edge_bias_sigma
+            noisy = raw + bias * outward + plan["noise"].next(len(index)) * sigma[:, None, None]
+            measured = _undistort_pixels(camera, noisy.reshape(-1, 2)).reshape(raw.shape)
+        else:
+            measured = undistorted
+        ring_data.append((ring, radius, keep, ring_ok, measured))
+
+    true_conics = {
+        ring: circles_to_pixel_conics(c, nrm, np.full(len(index), radius), K) for ring, radius, *_ in ring_data
+    }
+    for f_local, i in enumerate(index):
+        if not in_view[f_local]:
+            continue
+        seen = 0
+        for ring, radius, keep, ring_ok, measured in ring_data:
+            if not ring_ok[f_local]:
+                continue
+            # Geometrically visible: the exact conic goes to truth_conics.csv whether or not
+            # the (simulated) detector reports it.
+            exact = _coefficients(true_conics[ring][f_local : f_local + 1])[0]
+            truth_rows.append((stamps[i], int(frames.frame[i]), marker.id, ring.value, *exact, 1.0))
+            mask = keep[f_local]
+            if perfect:
+                coefficients, score = exact, float(mask.mean())
+            else:
+                if not detected[f_local] or mask.sum() < 12:
+                    continue
+                points = measured[f_local][mask]
+                try:
+                    C = fit_ellipse(points)
+                except GeometryError:
+                    continue
+                if not is_ellipse(C):
+                    continue
+                rms = float(np.sqrt(np.mean(sampson_distances(C, points) ** 2)))
+                coefficients = _coefficients(C[None])[0]
+                score = float(np.clip(mask.mean() * np.exp(-rms), 0.0, 1.0))
+            out_rows.append((stamps[i], int(frames.frame[i]), marker.id, ring.value, *coefficients, score))
+            seen += 1
+        visible[marker.id][i] = seen == 2
 
 
 def _series(rows: list[tuple]) -> ConicSeries:

@@ -67,6 +67,47 @@ class PendulumForcing:
     uav_heading: np.ndarray  # (2n+1,)
     yaw_torque: np.ndarray  # (2n+1,)
 
+    @property
+    def steps(self) -> int:
+        """Number of integration steps n."""
+        return (len(self.v_A) - 1) // 2
+
+    def block(self, start: int, stop: int) -> np.ndarray:
+        """(stop - start, 11) half-step rows ``[v_A - wind, a_A, cos psi, sin psi, tau]``."""
+        return _forcing_rows(self.v_A[start:stop], self.a_A[start:stop], self.wind[start:stop], self.uav_heading[start:stop], self.yaw_torque[start:stop])
+
+
+@dataclass
+class SampledForcing:
+    """The same inputs as :class:`PendulumForcing`, as functions of time evaluated one block of the
+    half-step grid at a time: a 30-minute flight at 1 kHz has 3.6 million half steps, whose forcing
+    would take ~1.5 GB as the integrator's Python rows and ~0.3 GB as arrays. Each function maps
+    (M,) times to (M, 3) or (M,) values and must be pointwise, so a block equals the whole grid's rows."""
+
+    t0: float
+    h: float
+    steps: int
+    v_A: Callable[[np.ndarray], np.ndarray]
+    a_A: Callable[[np.ndarray], np.ndarray]
+    wind: Callable[[np.ndarray], np.ndarray]
+    uav_heading: Callable[[np.ndarray], np.ndarray]
+    yaw_torque: Callable[[np.ndarray], np.ndarray]
+
+    def times(self, start: int, stop: int) -> np.ndarray:
+        """Half-step times ``t0 + i h / 2`` for i in [start, stop)."""
+        return self.t0 + 0.5 * self.h * np.arange(start, stop)
+
+    def block(self, start: int, stop: int) -> np.ndarray:
+        """(stop - start, 11) half-step rows, as :meth:`PendulumForcing.block`."""
+        t = self.times(start, stop)
+        return _forcing_rows(self.v_A(t), self.a_A(t), self.wind(t), self.uav_heading(t), self.yaw_torque(t))
+
+
+def _forcing_rows(v_A: np.ndarray, a_A: np.ndarray, wind: np.ndarray, psi: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """The integrator's per-half-step inputs: base air-relative velocity, attach-point acceleration,
+    cos/sin of the UAV heading and the gust torque."""
+    return np.column_stack([v_A - wind, a_A, np.cos(psi), np.sin(psi), tau])
+
 
 @dataclass
 class PendulumState:
@@ -88,8 +129,11 @@ def equilibrium_direction(bird: BirdSpec, wind: np.ndarray, v_A: np.ndarray) -> 
     return f / np.linalg.norm(f)
 
 
+STEPS_PER_BLOCK = 20000  # integration steps whose forcing rows exist at once (~16 MB of Python floats)
+
+
 def integrate_pendulum(
-    forcing: PendulumForcing,
+    forcing: PendulumForcing | SampledForcing,
     length: float,
     bird: BirdSpec,
     u0: np.ndarray,
@@ -99,8 +143,10 @@ def integrate_pendulum(
     """RK4 integration of the slung bird (module docstring) over the forcing's grid.
 
     The inner loop is plain Python floats on purpose: for a 8-dimensional state that is several
-    times faster than numpy's per-call overhead. ``progress(fraction)`` is called now and then."""
-    n = (len(forcing.v_A) - 1) // 2
+    times faster than numpy's per-call overhead. The forcing is turned into Python rows one block
+    of steps at a time and the states go straight into one array, so memory is that array plus a
+    block. ``progress(fraction)`` is called now and then."""
+    n = forcing.steps
     if n < 1 or length <= 0:
         raise SimulationError("pendulum: empty time grid or non-positive rope length")
     h = forcing.h
@@ -110,10 +156,6 @@ def integrate_pendulum(
     k_cross = 0.5 * bird.air_density * bird.cross_drag_area / bird.mass
     k_w, k_r = bird.weathervane_gain, bird.rope_torsion
     c0, ca = bird.yaw_damping, bird.yaw_aero_damping
-    # One tuple per half step: base air-relative velocity (v_A - w), attach-point acceleration,
-    # cos/sin of the UAV heading and the gust torque; a single index and unpack per RHS call.
-    psi = forcing.uav_heading
-    F = np.column_stack([forcing.v_A - forcing.wind, forcing.a_A, np.cos(psi), np.sin(psi), forcing.yaw_torque]).tolist()
     sqrt, sin, cos = math.sqrt, math.sin, math.cos
 
     def rhs(f, ux, uy, uz, wx, wy, wz, th, thd):
@@ -147,41 +189,46 @@ def integrate_pendulum(
     ux, uy, uz = u0
     wx = wy = wz = 0.0
     th, thd = float(theta0), 0.0
-    out = []
+    states = np.empty((n + 1, 8))
     report_every = max(n // 50, 1)
     hh = 0.5 * h
     h6 = h / 6.0
-    for j in range(n + 1):
-        out.append((ux, uy, uz, wx, wy, wz, th, thd))
-        if j == n:
-            break
-        i = 2 * j
-        f0, f1, f2 = F[i], F[i + 1], F[i + 2]
-        a1x, a1y, a1z, t1 = rhs(f0, ux, uy, uz, wx, wy, wz, th, thd)
-        w2x, w2y, w2z, d2 = wx + hh * a1x, wy + hh * a1y, wz + hh * a1z, thd + hh * t1
-        a2x, a2y, a2z, t2 = rhs(f1, ux + hh * wx, uy + hh * wy, uz + hh * wz, w2x, w2y, w2z, th + hh * thd, d2)
-        w3x, w3y, w3z, d3 = wx + hh * a2x, wy + hh * a2y, wz + hh * a2z, thd + hh * t2
-        a3x, a3y, a3z, t3 = rhs(f1, ux + hh * w2x, uy + hh * w2y, uz + hh * w2z, w3x, w3y, w3z, th + hh * d2, d3)
-        w4x, w4y, w4z, d4 = wx + h * a3x, wy + h * a3y, wz + h * a3z, thd + h * t3
-        a4x, a4y, a4z, t4 = rhs(f2, ux + h * w3x, uy + h * w3y, uz + h * w3z, w4x, w4y, w4z, th + h * d3, d4)
-        ux += h6 * (wx + 2.0 * (w2x + w3x) + w4x)
-        uy += h6 * (wy + 2.0 * (w2y + w3y) + w4y)
-        uz += h6 * (wz + 2.0 * (w2z + w3z) + w4z)
-        th += h6 * (thd + 2.0 * (d2 + d3) + d4)
-        wx += h6 * (a1x + 2.0 * (a2x + a3x) + a4x)
-        wy += h6 * (a1y + 2.0 * (a2y + a3y) + a4y)
-        wz += h6 * (a1z + 2.0 * (a2z + a3z) + a4z)
-        thd += h6 * (t1 + 2.0 * (t2 + t3) + t4)
-        # Back onto the constraint manifold: |u| = 1, u . u' = 0 (keeps |p_L - p_A| = l exactly).
-        norm = sqrt(ux * ux + uy * uy + uz * uz)
-        ux, uy, uz = ux / norm, uy / norm, uz / norm
-        radial = wx * ux + wy * uy + wz * uz
-        wx, wy, wz = wx - radial * ux, wy - radial * uy, wz - radial * uz
-        if not (abs(wx) + abs(wy) + abs(wz) < 1e3):
-            raise SimulationError(f"pendulum integration diverged at t = {forcing.t0 + j * h:.3f} s")
-        if progress is not None and j % report_every == 0:
-            progress(j / n)
-    states = np.asarray(out)
+    for first in range(0, n + 1, STEPS_PER_BLOCK):
+        last = min(first + STEPS_PER_BLOCK, n + 1)  # states first..last-1, steps first..min(last, n)-1
+        # One list per half step (a single index and unpack per RHS call), this block's only.
+        F = forcing.block(2 * first, 2 * min(last, n) + 1).tolist()
+        out = []
+        for j in range(first, last):
+            out.append((ux, uy, uz, wx, wy, wz, th, thd))
+            if j == n:
+                break
+            i = 2 * (j - first)
+            f0, f1, f2 = F[i], F[i + 1], F[i + 2]
+            a1x, a1y, a1z, t1 = rhs(f0, ux, uy, uz, wx, wy, wz, th, thd)
+            w2x, w2y, w2z, d2 = wx + hh * a1x, wy + hh * a1y, wz + hh * a1z, thd + hh * t1
+            a2x, a2y, a2z, t2 = rhs(f1, ux + hh * wx, uy + hh * wy, uz + hh * wz, w2x, w2y, w2z, th + hh * thd, d2)
+            w3x, w3y, w3z, d3 = wx + hh * a2x, wy + hh * a2y, wz + hh * a2z, thd + hh * t2
+            a3x, a3y, a3z, t3 = rhs(f1, ux + hh * w2x, uy + hh * w2y, uz + hh * w2z, w3x, w3y, w3z, th + hh * d2, d3)
+            w4x, w4y, w4z, d4 = wx + h * a3x, wy + h * a3y, wz + h * a3z, thd + h * t3
+            a4x, a4y, a4z, t4 = rhs(f2, ux + h * w3x, uy + h * w3y, uz + h * w3z, w4x, w4y, w4z, th + h * d3, d4)
+            ux += h6 * (wx + 2.0 * (w2x + w3x) + w4x)
+            uy += h6 * (wy + 2.0 * (w2y + w3y) + w4y)
+            uz += h6 * (wz + 2.0 * (w2z + w3z) + w4z)
+            th += h6 * (thd + 2.0 * (d2 + d3) + d4)
+            wx += h6 * (a1x + 2.0 * (a2x + a3x) + a4x)
+            wy += h6 * (a1y + 2.0 * (a2y + a3y) + a4y)
+            wz += h6 * (a1z + 2.0 * (a2z + a3z) + a4z)
+            thd += h6 * (t1 + 2.0 * (t2 + t3) + t4)
+            # Back onto the constraint manifold: |u| = 1, u . u' = 0 (keeps |p_L - p_A| = l exactly).
+            norm = sqrt(ux * ux + uy * uy + uz * uz)
+            ux, uy, uz = ux / norm, uy / norm, uz / norm
+            radial = wx * ux + wy * uy + wz * uz
+            wx, wy, wz = wx - radial * ux, wy - radial * uy, wz - radial * uz
+            if not (abs(wx) + abs(wy) + abs(wz) < 1e3):
+                raise SimulationError(f"pendulum integration diverged at t = {forcing.t0 + j * h:.3f} s")
+            if progress is not None and j % report_every == 0:
+                progress(j / n)
+        states[first:last] = out
     t = forcing.t0 + h * np.arange(n + 1)
     return PendulumState(t, states[:, 0:3], states[:, 3:6], states[:, 6].copy(), states[:, 7].copy())
 

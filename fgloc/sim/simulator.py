@@ -46,8 +46,8 @@ from fgloc.base.geometry.frames import GeodeticOrigin
 from fgloc.base.geometry.so3 import matrix_to_quaternion
 from fgloc.sim.conic_sim import simulate_conics
 from fgloc.sim.dynamics import (
-    PendulumForcing,
     PendulumState,
+    SampledForcing,
     bird_rotation,
     equilibrium_direction,
     integrate_pendulum,
@@ -68,6 +68,7 @@ TRUTH_CONICS_CSV = _TRUTH_CONICS_CSV  # re-exported from fgloc.base.flight
 WARMUP = 4.0  # s of dynamics before t = 0, so the bird's start-up transient is mostly gone
 TAIL = 2.0  # s of dynamics after the flight, covering late exposures and interpolation
 PATH_MARGIN = 6.0  # s of path beyond both ends of the dynamics
+DENSE_BLOCK = 50000  # dynamics samples converted to quaternions at once (bounds the temporaries)
 
 
 @dataclass(frozen=True)
@@ -235,35 +236,51 @@ def simulate(
 
     h = 1.0 / scenario.dynamics_rate
     n_steps = int(round((t_end - t_start) / h))
-    t_half = t_start + 0.5 * h * np.arange(2 * n_steps + 1)
     yaw_torque = CubicSpline(
         t_lever, gauss_markov(rng_yaw, len(t_lever), 0.01, scenario.bird.yaw_torque_sigma, scenario.bird.yaw_torque_tau, dims=1)[:, 0]
     )
-    forcing = PendulumForcing(
+
+    def attach_velocity(t: np.ndarray) -> np.ndarray:
+        return path.position(t, 1) + lever(t, 1)
+
+    forcing = SampledForcing(
         t0=t_start,
         h=h,
-        v_A=path.position(t_half, 1) + lever(t_half, 1),
-        a_A=path.position(t_half, 2) + lever(t_half, 2),
-        wind=wind(t_half),
-        uav_heading=path.heading(t_half),
-        yaw_torque=yaw_torque(t_half),
+        steps=n_steps,
+        v_A=attach_velocity,
+        a_A=lambda t: path.position(t, 2) + lever(t, 2),
+        wind=wind,
+        uav_heading=path.heading,
+        yaw_torque=yaw_torque,
     )
     length = scenario.rope_length + hidden.rope_length
-    u0 = equilibrium_direction(scenario.bird, wind(t_start), forcing.v_A[0])
-    air = forcing.v_A[0] - forcing.wind[0]
-    theta0 = math.atan2(air[1], air[0]) if np.hypot(air[0], air[1]) > 0.3 else float(forcing.uav_heading[0])
+    start = np.array([t_start])
+    v_A0 = attach_velocity(start)[0]
+    u0 = equilibrium_direction(scenario.bird, wind(t_start), v_A0)
+    air = v_A0 - wind(start)[0]
+    theta0 = math.atan2(air[1], air[0]) if np.hypot(air[0], air[1]) > 0.3 else float(path.heading(start)[0])
     state = integrate_pendulum(forcing, length, scenario.bird, u0, theta0, progress=lambda f: report(0.05 + 0.55 * f))
     report(0.6)
 
-    # Dense truth on the dynamics grid.
+    # Dense truth on the dynamics grid, as positions and quaternions only (what the conic simulator
+    # and the renderer interpolate); rotation matrices and velocities are formed block by block or
+    # at the sensor times only, since at 1 kHz each (N, 3, 3) array costs ~70 MB per flight-minute.
     t_grid = state.t
     grid_B = path.position(t_grid)
-    R_GB_grid = path.rotation(t_grid)
-    p_A = grid_B + lever(t_grid)
-    v_A = forcing.v_A[::2]
-    p_L = p_A + length * state.u
-    v_L = v_A + length * state.u_dot
-    R_GL = bird_rotation(state.u, state.theta)
+    p_L = np.empty_like(grid_B)
+    q_B = np.empty((len(t_grid), 4))
+    q_L = np.empty((len(t_grid), 4))
+    for first in range(0, len(t_grid), DENSE_BLOCK):
+        block = slice(first, first + DENSE_BLOCK)
+        p_L[block] = grid_B[block] + lever(t_grid[block]) + length * state.u[block]
+        q_B[block] = matrix_to_quaternion(path.rotation(t_grid[block]))
+        q_L[block] = matrix_to_quaternion(bird_rotation(state.u[block], state.theta[block]))
+
+    def bird_velocity(index: np.ndarray) -> np.ndarray:
+        return attach_velocity(t_grid[index]) + length * state.u_dot[index]
+
+    def bird_attitude(index: np.ndarray) -> np.ndarray:
+        return bird_rotation(state.u[index], state.theta[index])
 
     def grid_index(times: np.ndarray) -> np.ndarray:
         index = np.rint((times - t_start) / h).astype(np.int64)
@@ -276,16 +293,17 @@ def simulate(
     j_imu = grid_index(t_imu)
     step = int(round(scenario.dynamics_rate / scenario.imu.rate))
     j_next = j_imu + step
-    gyro, accel = imu_increments(
-        np.concatenate([R_GL[j_imu], R_GL[j_next[-1:]]]), np.concatenate([v_L[j_imu], v_L[j_next[-1:]]]), 1.0 / scenario.imu.rate
-    )
+    j_increments = np.concatenate([j_imu, j_next[-1:]])
+    R_GL_imu = bird_attitude(j_increments)
+    v_L_imu = bird_velocity(j_increments)
+    gyro, accel = imu_increments(R_GL_imu, v_L_imu, 1.0 / scenario.imu.rate)
     imu = simulate_imu(rng_imu, gyro, accel, scenario.imu, perfect)
 
     t_ahrs = _uniform_times(scenario.ahrs.rate, T)
-    ahrs_q = simulate_ahrs(rng_ahrs, R_GL[grid_index(t_ahrs)], scenario.ahrs, perfect)
+    ahrs_q = simulate_ahrs(rng_ahrs, bird_attitude(grid_index(t_ahrs)), scenario.ahrs, perfect)
     t_gnss = _uniform_times(scenario.gnss.rate, T)
     j_gnss = grid_index(t_gnss)
-    gnss_p, gnss_q = simulate_gnss_ins(rng_gnss, R_GB_grid[j_gnss], grid_B[j_gnss], scenario.gnss, perfect)
+    gnss_p, gnss_q = simulate_gnss_ins(rng_gnss, path.rotation(t_grid[j_gnss]), grid_B[j_gnss], scenario.gnss, perfect)
     report(0.65)
 
     # Ground truth shared with the renderer.
@@ -293,8 +311,8 @@ def simulate(
     p_BC_true = config.extrinsics.p_BC + hidden.lever_arm
     world = World(
         config=config,
-        uav=PoseSeries(t_grid, grid_B, matrix_to_quaternion(R_GB_grid)),
-        bird=PoseSeries(t_grid, p_L, matrix_to_quaternion(R_GL)),
+        uav=PoseSeries(t_grid, grid_B, q_B),
+        bird=PoseSeries(t_grid, p_L, q_L),
         R_BC=R_BC_true,
         p_BC=p_BC_true,
         time_offset=hidden.time_offset,
@@ -328,7 +346,7 @@ def simulate(
     for k, axis in enumerate("xyz"):
         columns[f"ba_{axis}"] = imu.accel_bias[:, k]
     columns["swing"] = swing_angle(state.u[j_imu])
-    truth = Trajectory(t_imu, p_L[j_imu], matrix_to_quaternion(R_GL[j_imu]), v_L[j_imu], columns)
+    truth = Trajectory(t_imu, p_L[j_imu], matrix_to_quaternion(R_GL_imu[:-1]), v_L_imu[:-1], columns)
 
     flight = Flight(
         config=config,
