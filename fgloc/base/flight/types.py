@@ -4,7 +4,7 @@ time series of the CSV files (docs/flight-format.md), as dataclasses without I/O
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from enum import Enum
 from pathlib import Path
@@ -362,6 +362,25 @@ class Trajectory:
     def rotations(self) -> np.ndarray:
         return Rotation.from_quat(wxyz_to_xyzw(self.quaternion)).as_matrix()
 
+    def select(self, rows: np.ndarray) -> "Trajectory":
+        """The samples at ``rows`` (a boolean mask or indices)."""
+        return Trajectory(
+            self.t[rows], self.position[rows], self.quaternion[rows], None if self.velocity is None else self.velocity[rows],
+            {k: v[rows] for k, v in self.columns.items()}, {k: v[rows] for k, v in self.std.items()},
+        )
+
+    @staticmethod
+    def concatenate(parts: list["Trajectory"]) -> "Trajectory":
+        """Trajectories with the same columns, one after the other."""
+        first = parts[0]
+        return Trajectory(
+            np.concatenate([p.t for p in parts]), np.concatenate([p.position for p in parts]),
+            np.concatenate([p.quaternion for p in parts]),
+            None if first.velocity is None else np.concatenate([p.velocity for p in parts]),
+            {k: np.concatenate([p.columns[k] for p in parts]) for k in first.columns},
+            {k: np.concatenate([p.std[k] for p in parts]) for k in first.std},
+        )
+
     def to_frame(self) -> pd.DataFrame:
         """A DataFrame with the file's column names."""
         data: dict[str, np.ndarray] = {"t": self.t}
@@ -411,3 +430,28 @@ class Flight:
     @property
     def end(self) -> float:
         return float(self.imu.t[-1])
+
+    def between(self, t0: float, t1: float, margin: float = 1.0) -> "Flight":
+        """The part of the flight from ``t0`` to ``t1`` (s): IMU, frames, conics and truth inside it,
+        the UAV's GNSS/INS and the AHRS ``margin`` s beyond both ends (they are interpolated at the
+        camera's and IMU's times). The arrays are copies, so the part can outlive the flight."""
+
+        def inside(t: np.ndarray, pad: float = 0.0) -> np.ndarray:
+            return (t >= t0 - pad) & (t <= t1 + pad)
+
+        m, a, i = inside(self.master.t, margin), inside(self.ahrs.t, margin), inside(self.imu.t)
+        frames = None
+        if self.frames is not None:
+            f = inside(self.frames.t)
+            files = None if self.frames.file is None else [name for name, keep in zip(self.frames.file, f) if keep]
+            frames = FrameIndex(self.frames.frame[f], self.frames.t[f], files)
+        truth = None if self.truth is None else self.truth.select(inside(self.truth.t))
+        return replace(
+            self,
+            master=PoseSeries(self.master.t[m], self.master.position[m], self.master.quaternion[m], {k: v[m] for k, v in self.master.std.items()}),
+            imu=ImuSeries(self.imu.t[i], self.imu.gyro[i], self.imu.accel[i]),
+            ahrs=AttitudeSeries(self.ahrs.t[a], self.ahrs.quaternion[a]),
+            frames=frames,
+            conics=None if self.conics is None else self.conics.select(inside(self.conics.t)),
+            truth=truth,
+        )

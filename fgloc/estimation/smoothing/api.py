@@ -47,6 +47,9 @@ def run_smoother(
     method = SmootherMethod(method)
     report = progress or (lambda fraction: None)
     start = time.perf_counter()
+    window = options.batch_window
+    if method is SmootherMethod.BATCH and window is not None and flight.end - flight.start > window:
+        return _run_windowed(flight, options, initial, report, start)
     if method is not SmootherMethod.BATCH:
         from dataclasses import replace
 
@@ -69,6 +72,30 @@ def run_smoother(
     result.diagnostics.update(_counts(graph))
     result.diagnostics["heading_alignment"] = None if alignment is None else asdict(alignment)
     result.diagnostics["imu_gaps"] = flight.imu.gaps(options.max_imu_gap).tolist()
+    report(1.0)
+    return result
+
+
+def _run_windowed(flight: Flight, options: SmootherOptions, initial: Trajectory | None, report: Progress, start: float) -> SmootherResult:
+    """The batch over overlapping windows of ``options.batch_window`` s
+    (:mod:`fgloc.estimation.smoothing.windows`), each window this function's own batch."""
+    from dataclasses import replace
+
+    from fgloc.estimation.smoothing.windows import run_windowed_batch
+
+    whole = replace(options, batch_window=None)
+    kept: dict = {}
+
+    def batch(part: Flight, part_initial: Trajectory | None, part_progress: Progress) -> SmootherResult:
+        result = run_smoother(part, SmootherMethod.BATCH, whole, part_initial, part_progress)
+        kept.setdefault("heading_alignment", result.diagnostics.get("heading_alignment"))
+        kept["converged"] = kept.get("converged", True) and bool(result.diagnostics.get("converged"))
+        return result
+
+    result = run_windowed_batch(flight, batch, options.batch_window, options.batch_window_overlap, initial, report)
+    result.diagnostics.update(kept)
+    result.diagnostics["imu_gaps"] = flight.imu.gaps(options.max_imu_gap).tolist()
+    result.runtime = time.perf_counter() - start
     report(1.0)
     return result
 

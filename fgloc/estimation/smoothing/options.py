@@ -89,7 +89,10 @@ class SmootherOptions:
     frames in between are carried to their keyframe by its velocity and gyro over up to n/2 frame
     periods; measured with persistent parameters: 3 is ~3.5x cheaper but its up error is larger on
     every default flight, 2.8/4.3/3.1 cm against 2.4/3.8/3.1 cm with 1). Batch: ``max_iterations``,
-    ``relative_tolerance``, ``solver``. ``marginals``: compute one-sigma columns.
+    ``relative_tolerance``, ``solver``. ``marginals``: compute one-sigma columns. ``batch_window`` (s):
+    a longer flight is smoothed in windows of at most this length that overlap by
+    ``batch_window_overlap`` s (:mod:`fgloc.estimation.smoothing.windows`: memory of one window
+    whatever the flight's length; None: one batch over the whole flight).
     ``keyframe_stride``: use every n-th camera frame as a keyframe. ``parameter_segment`` (s): the
     rope length, dt, time offset and marker centres are one variable per segment of this length,
     tied across segments by their random walks (None: one per keyframe; inf: one for the whole
@@ -141,6 +144,8 @@ class SmootherOptions:
     relative_tolerance: float = 1e-6
     solver: BatchSolver = BatchSolver.SPARSE_LM
     marginals: bool = True
+    batch_window: float | None = 180.0
+    batch_window_overlap: float = 30.0
     keyframe_stride: int = 1
     parameter_segment: float | None = None
     fixed_lag_parameter_segment: float | None = math.inf
