@@ -64,9 +64,9 @@ def window_spans(start: float, end: float, length: float, overlap: float) -> lis
     count = math.ceil((total - overlap) / (length - overlap))
     advance = (total - overlap) / count
     starts = [start + i * advance for i in range(count)]
-    junctions = [s + advance + 0.5 * overlap for s in starts[:-1]]  # mid-overlap with the next window
-    keep = [-math.inf, *junctions, math.inf]
-    return [WindowSpan(s, min(s + advance + overlap, end) if i < count - 1 else end, keep[i], keep[i + 1]) for i, s in enumerate(starts)]
+    ends = [min(s + overlap, end) for s in starts[1:]] + [end]
+    keep = [-math.inf, *(s + 0.5 * overlap for s in starts[1:]), math.inf]  # mid-overlap with the next window
+    return [WindowSpan(s, e, keep[i], keep[i + 1]) for i, (s, e) in enumerate(zip(starts, ends))]
 
 
 def junction(left: Trajectory, right: Trajectory, at: float, span: tuple[float, float], index: int) -> Junction:

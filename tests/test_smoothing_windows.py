@@ -1,0 +1,69 @@
+"""The windowed batch (fgloc.estimation.smoothing.windows): spans, equality with the whole-flight
+batch when one window covers the flight, and consistent junctions."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from hypothesis import given, strategies as st
+
+from evaluation.metrics import rmse
+from fgloc.estimation.smoothing import SmootherOptions, run_smoother
+from fgloc.estimation.smoothing.windows import window_spans
+from fgloc.sim import simulate
+
+
+@given(
+    start=st.floats(-10.0, 10.0),
+    total=st.floats(1.0, 4000.0),
+    length=st.floats(5.0, 400.0),
+    overlap_share=st.floats(0.0, 0.9),
+)
+def test_spans_cover_the_flight_and_hand_over_mid_overlap(start, total, length, overlap_share):
+    overlap = overlap_share * length
+    end = start + total
+    spans = window_spans(start, end, length, overlap)
+    assert spans[0].start == start and spans[-1].end == end
+    assert spans[0].keep_start == -math.inf and spans[-1].keep_end == math.inf
+    for span in spans:
+        assert span.end - span.start <= length * (1 + 1e-9)
+    for left, right in zip(spans, spans[1:]):
+        assert left.keep_end == right.keep_start  # kept parts tile the flight
+        assert right.start <= right.keep_start <= left.end  # the handover is inside both windows
+        assert np.isclose(left.end - right.start, overlap)
+        assert np.isclose(right.keep_start, 0.5 * (right.start + left.end))
+
+
+@pytest.fixture(scope="module")
+def flight():
+    return simulate("flight2", duration=30.0, seed=31).flight
+
+
+@pytest.fixture(scope="module")
+def whole(flight):
+    return run_smoother(flight, "batch", replace(SmootherOptions(), batch_window=None))
+
+
+def test_one_window_is_the_whole_flight_batch(flight, whole):
+    whole = whole.trajectory
+    default = run_smoother(flight, "batch", replace(SmootherOptions(), batch_window=60.0)).trajectory
+    np.testing.assert_array_equal(default.t, whole.t)
+    np.testing.assert_array_equal(default.position, whole.position)
+    for name, values in whole.std.items():
+        np.testing.assert_array_equal(default.std[name], values)
+
+
+def test_windows_join_consistently(flight, whole):
+    windowed = run_smoother(flight, "batch", replace(SmootherOptions(), batch_window=17.0, batch_window_overlap=7.0))
+    estimate = windowed.trajectory
+    np.testing.assert_array_equal(estimate.t, whole.trajectory.t)  # every keyframe once, in order
+    junctions = windowed.diagnostics["junctions"]
+    assert len(junctions) == len(windowed.diagnostics["windows"]) - 1 >= 1
+    for j in junctions:
+        assert j["sigma_ratio"] < 2.0, j  # neighbours agree within their own uncertainty
+    # Each window is a shorter batch: its accuracy stays close to the whole flight's.
+    error, reference = rmse(estimate, flight.truth), rmse(whole.trajectory, flight.truth)
+    assert np.all(error < 1.5 * reference + 0.005), (error, reference)
