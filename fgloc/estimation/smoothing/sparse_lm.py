@@ -16,7 +16,7 @@ import gtsam
 import numpy as np
 import scipy.sparse as sp
 from threadpoolctl import threadpool_limits
-from scipy.linalg import LinAlgError, cho_solve_banded, cholesky_banded
+from scipy.linalg import LinAlgError, cho_solve_banded, cholesky_banded, solve_triangular
 
 from fgloc.estimation.smoothing.report import BatchReport
 from fgloc.estimation.smoothing.graph import FlightGraph
@@ -230,26 +230,44 @@ def _optimize_sparse(graph: FlightGraph, values: gtsam.Values, max_iterations: i
 
 def selected_inverse(factor: np.ndarray) -> np.ndarray:
     """Band of ``H^-1`` from the upper banded Cholesky factor of ``H = U^T U`` (LAPACK layout
-    ``factor[u + i - j, j] = U[i, j]``), by the Takahashi recursion from the last column back:
-    ``S_ij = delta_ij / U_jj^2 - (1 / U_jj) sum_k U_jk S_ik`` over ``j < k <= j + u``; only entries
-    inside the band are ever needed. Returns ``band[i - j, j] = S[i, j]`` for ``0 <= i - j <= u``."""
+    ``factor[u + i - j, j] = U[i, j]``): the Takahashi recursion in blocks of ``u`` columns, from the
+    last block back. With blocks that wide ``U`` is block upper bidiagonal (diagonal blocks ``D_I``,
+    couplings ``C_I`` to the next block), and ``U S = U^-T`` gives ``S_I,I+1 = -D_I^-1 C_I S_I+1,I+1``
+    and ``S_I,I = D_I^-1 (D_I^-T - C_I S_I+1,I)``: a few dense triangular solves per block instead of
+    one Python step per column (30x fewer steps at the smoothers' u = 37). Only entries inside the band
+    are ever needed. Returns ``band[i - j, j] = S[i, j]`` for ``0 <= i - j <= u``."""
     u = factor.shape[0] - 1
     n = factor.shape[1]
     band = np.zeros((u + 1, n))
-    a = np.arange(u)
-    D = np.abs(a[:, None] - a[None, :])
-    Mn = np.minimum(a[:, None], a[None, :])
-    for j in range(n - 1, -1, -1):
-        diagonal = factor[u, j]
-        width = min(u, n - 1 - j)
-        if width == 0:
-            band[0, j] = 1.0 / diagonal**2
-            continue
-        l = factor[u - 1 - np.arange(width), j + 1 + np.arange(width)]  # U[j, j+1 .. j+width]
-        S = band[D[:width, :width], j + 1 + Mn[:width, :width]]
-        column = -(S @ l) / diagonal
-        band[1 : width + 1, j] = column
-        band[0, j] = 1.0 / diagonal**2 - (l @ column) / diagonal
+    b = max(u, 1)
+    starts = list(range(0, n, b))
+    rows = np.arange(b)[:, None]
+    cols = np.arange(2 * b)[None, :]
+    inside = (cols - rows >= 0) & (cols - rows <= u)
+    diagonal_offsets = np.clip(u + rows - cols, 0, u)
+    following = None  # S of the next block (dense, symmetric)
+    for start in reversed(starts):
+        size = min(b, n - start)
+        width = min(2 * b, n - start)
+        columns = start + np.arange(width)
+        U = np.where(inside[:size, :width], factor[diagonal_offsets[:size, :width], columns[None, :]], 0.0)
+        D, C = U[:, :size], U[:, size:width]
+        D_inverse = solve_triangular(D, np.eye(size), lower=False, check_finite=False)
+        if following is None:
+            S = D_inverse @ D_inverse.T
+            coupling = np.zeros((0, size))
+        else:
+            upper = -D_inverse @ (C @ following)  # S_I,I+1
+            S = D_inverse @ D_inverse.T - D_inverse @ (C @ upper.T)
+            coupling = upper.T  # S_I+1,I
+        S = 0.5 * (S + S.T)
+        # band[d, start + j] = S[start + j + d, start + j], from [S_II; S_I+1,I].
+        stacked = np.vstack([S, coupling])
+        d = np.arange(u + 1)[:, None]
+        j = np.arange(size)[None, :]
+        valid = j + d < len(stacked)
+        band[:, start : start + size] = np.where(valid, stacked[np.minimum(j + d, len(stacked) - 1), j], 0.0)
+        following = S
     return band
 
 
