@@ -8,7 +8,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from hypothesis import given, strategies as st
+from hypothesis import given, settings, strategies as st
 
 from evaluation.metrics import rmse
 from fgloc.estimation.smoothing import SmootherOptions, run_smoother
@@ -16,6 +16,7 @@ from fgloc.estimation.smoothing.windows import window_spans
 from fgloc.sim import simulate
 
 
+@settings(deadline=None)
 @given(
     start=st.floats(-10.0, 10.0),
     total=st.floats(1.0, 4000.0),
@@ -67,3 +68,17 @@ def test_windows_join_consistently(flight, whole):
     # Each window is a shorter batch: its accuracy stays close to the whole flight's.
     error, reference = rmse(estimate, flight.truth), rmse(whole.trajectory, flight.truth)
     assert np.all(error < 1.5 * reference + 0.005), (error, reference)
+
+
+def test_windowed_bound_is_close_to_the_whole_flight_bound(flight):
+    from fgloc.estimation.smoothing import cramer_rao_bound
+
+    whole = cramer_rao_bound(flight, replace(SmootherOptions(), batch_window=None))
+    windowed = cramer_rao_bound(flight, replace(SmootherOptions(), batch_window=17.0, batch_window_overlap=7.0))
+    np.testing.assert_array_equal(windowed.t, whole.t)
+    for axis in ("east", "north", "up"):
+        ratio = windowed.std[axis] / whole.std[axis]
+        # A window sees less data than the whole flight (the rope, lever arm and markers are
+        # learnt over all of it): its bound is larger, by up to 35 % (north) with windows this
+        # short (17 s); it takes the flight.yaml priors once more at its start, hence the 0.95.
+        assert np.all((ratio > 0.95) & (ratio < 1.5)), (axis, ratio.min(), ratio.max())

@@ -207,6 +207,15 @@ def cramer_rao_bound(flight: Flight, options: SmootherOptions = SmootherOptions(
 
     from factors.common import RobustKernel
 
+    window = options.batch_window
+    if window is not None and flight.end - flight.start > window:
+        # As the batch: window by window, each window's bound kept up to mid-overlap (a window
+        # lacks the information beyond its ends, which mid-overlap is negligible: see windows.py).
+        from fgloc.estimation.smoothing.windows import run_windowed_batch
+
+        whole = replace(options, batch_window=None)
+        return run_windowed_batch(flight, lambda part, _, __: SmootherResult(cramer_rao_bound(part, whole), 0.0),
+                                  window, options.batch_window_overlap).trajectory
     options = replace(options, robust=RobustKernel.NONE)
     graph = build_graph(flight, options)
     values = truth_values(graph, flight.truth)
