@@ -330,6 +330,9 @@ def smooth(
     solver: str = typer.Option("sliding-window", help="Fixed-lag solver: sliding-window (default) or isam2 (gtsam's IncrementalFixedLagSmoother)."),
     measurement: str = typer.Option("position", help="Vision factor: position (marker fixes) or conic (direct conic factor)."),
     robust: str = typer.Option("huber", help="Robust kernel on the vision factors: huber (default), cauchy or none."),
+    batch_window: float = typer.Option(180.0, help="Batch: a longer flight is smoothed in overlapping windows of this length (s), "
+                                       "in the memory of one window; 0: one batch over the whole flight."),
+    batch_overlap: float = typer.Option(30.0, help="Batch: overlap of consecutive windows (s); they hand over in its middle."),
     force: bool = typer.Option(False, help="Overwrite a non-empty OUT."),
     accept_gated: bool = typer.Option(False, "--accept-gated", help="Exit 0 even when the estimate cannot explain most vision fixes."),
 ) -> None:
@@ -356,10 +359,13 @@ def smooth(
     options = SmootherOptions(
         measurement=choice(VisionFactor, measurement, "measurement"), robust=choice(RobustKernel, robust, "robust"), lag=lag,
         fixed_lag_solver=choice(FixedLagSolver, solver, "solver"),
+        batch_window=batch_window if batch_window > 0.0 else None, batch_window_overlap=batch_overlap,
     )
     smoother_method = choice(SmootherMethod, method, "method")
     if lag <= 0.0:
         raise EstimationError(f"--lag must be positive, got {lag}")
+    if batch_window > 0.0 and not 0.0 <= batch_overlap < batch_window:
+        raise EstimationError(f"--batch-overlap must be in [0, --batch-window), got {batch_overlap} with a window of {batch_window}")
     check_output(out, OutputKind.ESTIMATE, [directory], force)  # before the work, not after
     flight = load_flight(directory, truth=False)  # an estimator never reads the truth
     check_flight(flight)
