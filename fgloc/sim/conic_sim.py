@@ -200,8 +200,8 @@ def simulate_conics(
     sigma0 = 0.0 if perfect else settings.pixel_sigma
     visible = {m.id: np.zeros(n_frames, bool) for m in markers}
     # rows: (t, frame, marker, ring, a..f, score) measured and exact
-    out_rows: list[tuple] = []
-    truth_rows: list[tuple] = []
+    out_rows: list[np.ndarray] = []  # one (n, 11) array per block: t, frame, marker, ring code, a..f, score
+    truth_rows: list[np.ndarray] = []
     nominal_depth = max(float(world.rope_length or config.rope.length), 0.5)
     draws = _DeferredDraws(rng)
 
@@ -293,12 +293,15 @@ def _conics_of_block(
     rope_ok: np.ndarray,
     rope_half_width: np.ndarray,
     visible: dict[int, np.ndarray],
-    out_rows: list[tuple],
-    truth_rows: list[tuple],
+    out_rows: list[np.ndarray],
+    truth_rows: list[np.ndarray],
 ) -> None:
     """Edge points, noise and refitted conics of one marker on a block of candidate frames
-    (``index``: frame rows; the other arrays are per candidate); appends rows to ``out_rows`` and
-    ``truth_rows``. The per-point arrays (frames x points x 3) are what must stay block-sized."""
+    (``index``: frame rows; the other arrays are per candidate); appends the block's rows to
+    ``out_rows`` and ``truth_rows`` as one array each (a Python tuple per row costs ~4x as much on a
+    30-minute flight). The per-point arrays (frames x points x 3) are what must stay block-sized."""
+    measured_rows: list[tuple] = []
+    exact_rows: list[tuple] = []
     K = camera.K
     near = 0.05
     e1, e2 = _circle_basis(nrm)
@@ -355,7 +358,7 @@ def _conics_of_block(
             # Geometrically visible: the exact conic goes to truth_conics.csv whether or not
             # the (simulated) detector reports it.
             exact = _coefficients(true_conics[ring][f_local : f_local + 1])[0]
-            truth_rows.append((stamps[i], int(frames.frame[i]), marker.id, ring.value, *exact, 1.0))
+            exact_rows.append((stamps[i], int(frames.frame[i]), marker.id, _RINGS.index(ring), *exact, 1.0))
             mask = keep[f_local]
             if perfect:
                 coefficients, score = exact, float(mask.mean())
@@ -372,24 +375,27 @@ def _conics_of_block(
                 rms = float(np.sqrt(np.mean(sampson_distances(C, points) ** 2)))
                 coefficients = _coefficients(C[None])[0]
                 score = float(np.clip(mask.mean() * np.exp(-rms), 0.0, 1.0))
-            out_rows.append((stamps[i], int(frames.frame[i]), marker.id, ring.value, *coefficients, score))
+            measured_rows.append((stamps[i], int(frames.frame[i]), marker.id, _RINGS.index(ring), *coefficients, score))
             seen += 1
         visible[marker.id][i] = seen == 2
+    out_rows.append(np.array(measured_rows, dtype=float).reshape(-1, 11))
+    truth_rows.append(np.array(exact_rows, dtype=float).reshape(-1, 11))
 
 
-def _series(rows: list[tuple]) -> ConicSeries:
-    """Rows (t, frame, marker, ring, a..f, score) sorted by time, frame, marker, ring."""
-    rows = sorted(rows, key=lambda r: (r[0], r[1], r[2], r[3] != Ring.OUTER.value))
-    if not rows:
+def _series(chunks: list[np.ndarray]) -> ConicSeries:
+    """Rows (t, frame, marker, ring code, a..f, score) sorted by time, frame, marker, ring (outer first)."""
+    rows = np.concatenate([c for c in chunks if len(c)]) if any(len(c) for c in chunks) else np.zeros((0, 11))
+    if not len(rows):
         empty = np.zeros(0)
         return ConicSeries(empty, empty.astype(np.int64), empty.astype(np.int64), empty.astype(str), np.zeros((0, 6)), empty, np.array([], dtype=object))
-    t = np.array([r[0] for r in rows], float)
+    rows = rows[np.lexsort((rows[:, 3], rows[:, 2], rows[:, 1], rows[:, 0]))]
+    names = np.array([ring.value for ring in _RINGS])
     return ConicSeries(
-        t=t,
-        frame=np.array([r[1] for r in rows], np.int64),
-        marker=np.array([r[2] for r in rows], np.int64),
-        ring=np.array([r[3] for r in rows], dtype=str),
-        coefficients=np.array([r[4:10] for r in rows], float),
-        score=np.array([r[10] for r in rows], float),
+        t=rows[:, 0].copy(),
+        frame=rows[:, 1].astype(np.int64),
+        marker=rows[:, 2].astype(np.int64),
+        ring=names[rows[:, 3].astype(np.int64)],
+        coefficients=rows[:, 4:10].copy(),
+        score=rows[:, 10].copy(),
         source=np.array(["sim"] * len(rows), dtype=object),
     )
