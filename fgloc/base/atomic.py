@@ -76,8 +76,10 @@ def atomic_write_bytes(path: Path | str, data: bytes) -> None:
 
 def atomic_write_csv(path: Path | str, frame: pd.DataFrame) -> None:
     """Write a DataFrame as CSV atomically, full float precision. Streamed to the file in chunks of
-    rows: the whole text of a 30-minute truth.csv would be a ~200 MB string."""
-    _atomic_write(path, lambda stream: frame.to_csv(stream, index=False, float_format="%.17g", lineterminator="\n", chunksize=20000))
+    rows: the whole text of a 30-minute truth.csv would be a ~200 MB string, and pandas formats a chunk
+    through an object array of strings (5,000 rows of truth.csv: ~15 MB; 20,000 rows added ~60 MB to
+    a simulation's peak)."""
+    _atomic_write(path, lambda stream: frame.to_csv(stream, index=False, float_format="%.17g", lineterminator="\n", chunksize=5000))
 
 
 OUTPUT_MARKER = ".fgloc-output"
