@@ -22,7 +22,7 @@ from fgloc.base.geometry.conics import fit_ellipse, is_ellipse, sampson_distance
 from fgloc.sim.world import World
 
 _RINGS = (Ring.OUTER, Ring.INNER)
-FRAMES_PER_BLOCK = 2000  # candidate frames whose edge points exist at once (~35 MB per array at 720 points)
+FRAMES_PER_BLOCK = 500  # candidate frames whose edge points exist at once (~9 MB per array at 720 points)
 
 
 class _Draw:

@@ -230,7 +230,7 @@ def integrate_pendulum(
                 progress(j / n)
         states[first:last] = out
     t = forcing.t0 + h * np.arange(n + 1)
-    return PendulumState(t, states[:, 0:3], states[:, 3:6], states[:, 6].copy(), states[:, 7].copy())
+    return PendulumState(t, states[:, 0:3], states[:, 3:6], states[:, 6], states[:, 7])  # views: no copy of a 1 kHz series
 
 
 def bird_rotation(u: np.ndarray, theta: np.ndarray) -> np.ndarray:
