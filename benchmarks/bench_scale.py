@@ -83,6 +83,21 @@ def accuracy(flight: Path, out: Path) -> dict[str, float] | None:
     return {axis: float(v) for axis, v in zip(("east", "north", "up"), values)}
 
 
+def junctions(out: Path) -> dict[str, float] | None:
+    """The windowed batch's junctions (fgloc.estimation.smoothing.windows) from OUT/diagnostics.json:
+    how many, the largest position difference between neighbouring windows at a handover (m) and
+    its largest ratio to the sigma there; None when the run had one window."""
+    path = out / "diagnostics.json"
+    if not path.is_file():
+        return None
+    found = json.loads(path.read_text()).get("junctions")
+    if not found:
+        return None
+    return {"count": len(found), "windows": len(found) + 1,
+            "max_difference_3d_m": max(j["difference_3d"] for j in found),
+            "max_sigma_ratio": max(j["sigma_ratio"] for j in found)}
+
+
 def fit_line(minutes: np.ndarray, values: np.ndarray) -> dict[str, float] | None:
     """Least-squares ``values = constant + per_minute * minutes`` (None with fewer than two lengths)."""
     if len(np.unique(minutes)) < 2:
@@ -119,6 +134,8 @@ def measure(args: argparse.Namespace, save) -> list[dict]:
             row = {"stage": stage, "duration_s": duration, "scenario": args.scenario, "commit": commit, **run.__dict__, "rmse_m": None if stage == "compare" else accuracy(flight, out)}
             if stage == "compare":
                 row["compare_methods"] = args.compare_methods
+            if stage == "batch":
+                row["junctions"] = junctions(out)
             rows.append(row)
             print_row(row)
             save(rows)
