@@ -853,6 +853,14 @@ def scale() -> list[str]:
     if r.get("merged"):
         out += [f"The JSON holds {r['merged']}.", ""]
     out += table(header, rows_of(r))
+    windowed = [row for row in r["rows"] if row.get("junctions")]
+    if windowed:
+        out += [""]
+        for row in windowed:
+            j = row["junctions"]
+            out += [f"- batch on {row['duration_s']:.0f} s: {j['windows']} overlapping windows (`SmootherOptions.batch_window`); at the "
+                    f"{j['count']} handovers neighbouring windows' positions differ by at most {100 * j['max_difference_3d_m']:.2f} cm (3D), "
+                    f"{j['max_sigma_ratio']:.2f} of the sigma there."]
     fits = []
     for stage, s in r["summary"].items():
         cpu, rss = s.get("cpu_s_fit") or {}, s.get("peak_rss_mb_fit") or {}
