@@ -305,9 +305,13 @@ def banded_marginals(graph: FlightGraph, values: gtsam.Values) -> dict[int, np.n
 def band_blocks(band: np.ndarray, layout: _Layout) -> dict[int, np.ndarray]:
     """Every key's covariance block from the selected inverse's band (``band[i - j, j] = S[i, j]``)."""
     out = {}
-    for key, offset in layout.band_offset.items():
-        d = layout.dims[key]
+    by_dimension: dict[int, list[int]] = {}
+    for key in layout.band_offset:
+        by_dimension.setdefault(layout.dims[key], []).append(key)
+    for d, keys in by_dimension.items():  # one fancy index per dimension, not one per key
         r, c = np.meshgrid(np.arange(d), np.arange(d), indexing="ij")
         i, j = np.maximum(r, c), np.minimum(r, c)
-        out[key] = band[i - j, offset + j]
+        offsets = np.array([layout.band_offset[key] for key in keys])
+        blocks = band[(i - j)[None], offsets[:, None, None] + j[None]]
+        out.update(zip(keys, blocks))
     return out
