@@ -70,7 +70,7 @@ def values_to_trajectory(
 
 
 def _sigma(covariance: np.ndarray) -> np.ndarray:
-    return np.sqrt(np.clip(np.diag(np.atleast_2d(covariance)), 0.0, None))
+    return np.sqrt(np.maximum(np.diagonal(np.atleast_2d(covariance)), 0.0))
 
 
 def _fill_std(std, row, k, R, keys: Keys, covariances) -> None:
@@ -98,10 +98,12 @@ def _fill_std(std, row, k, R, keys: Keys, covariances) -> None:
     for prefix, key in (("dt", keys.offset(k)), ("gnss", keys.gnss(k))):
         vector_cov = covariances.get(key)
         if vector_cov is not None:
+            sigma = _sigma(vector_cov)
             for i, a in enumerate(AXES):
-                std[f"{prefix}_{a}"][row] = _sigma(vector_cov)[i]
+                std[f"{prefix}_{a}"][row] = sigma[i]
     for m in keys.marker_ids:
         marker_cov = covariances.get(keys.marker(k, m))
         if marker_cov is not None:
+            sigma = _sigma(marker_cov)
             for i, a in enumerate(AXES):
-                std[f"tf{m}_{a}"][row] = _sigma(marker_cov)[i]
+                std[f"tf{m}_{a}"][row] = sigma[i]
