@@ -471,10 +471,10 @@ def judge_estimate(flight, trajectory, gated_share: float = 0.0) -> dict:
     """``status`` (ok / failed), the share of fixes the estimate cannot explain and, when failed, a
     diagnosis: a run that gated, or cannot explain, more than half of the vision fixes has lost the
     camera, however small its sigmas."""
-    from fgloc.estimation.measurements import CALIBRATED_FIXES, fiducial_fixes
-    from fgloc.estimation.measurements.explained import vision_consistency
+    from fgloc.estimation.measurements import CALIBRATED_FIXES
+    from fgloc.estimation.measurements.explained import flight_vision_consistency
 
-    consistency = vision_consistency(flight, trajectory, fiducial_fixes(flight, CALIBRATED_FIXES))
+    consistency = flight_vision_consistency(flight, trajectory, CALIBRATED_FIXES)
     share = max(consistency.share, gated_share)
     verdict = {"unexplained_share": consistency.share, "status": "failed" if share > MAX_GATED_SHARE else "ok"}
     if verdict["status"] == "failed":

@@ -18,7 +18,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from fgloc.base.flight import Flight, Trajectory
-from fgloc.estimation.measurements.fixes import FiducialFix, camera_pose, predict_fiducial
+from fgloc.estimation.measurements.fixes import FiducialFix, camera_pose, fiducial_fixes, predict_fiducial
 
 FAILED_SHARE = 0.5  # of the fixes unexplained, beyond which a run is marked failed
 
@@ -66,3 +66,22 @@ def vision_consistency(flight: Flight, estimate: Trajectory, fixes: list[Fiducia
     S = np.array([f.covariance_C for f in inside]) + np.einsum("nij,nj,nkj->nik", R_CG, position_var, R_CG)
     m2 = np.einsum("ni,ni->n", residual, np.linalg.solve(S, residual[..., None])[..., 0])
     return VisionConsistency(len(inside), int(np.sum(m2 > chi2.ppf(probability, 3))))
+
+
+JUDGE_SPAN = 300.0  # s of flight whose fixes exist at once when a long flight is judged
+
+
+def flight_vision_consistency(flight: Flight, estimate: Trajectory, options, span: float = JUDGE_SPAN) -> VisionConsistency:
+    """:func:`vision_consistency` of the flight's own fixes (front end ``options``), made span by span
+    of ``span`` s on a longer flight: the fixes of a 30-minute flight are ~100k records, more than an
+    estimator's window holds. A fix near a span's end is screened against its marker's track on one
+    side only, so the count of a long flight can differ from one made whole by a fix or two."""
+    if flight.end - flight.start <= span:
+        return vision_consistency(flight, estimate, fiducial_fixes(flight, options))
+    fixes = unexplained = 0
+    for start in np.arange(flight.start, flight.end, span):
+        part = flight.between(start, min(start + span, flight.end))
+        inside = [f for f in fiducial_fixes(part, options) if start <= f.t < start + span]
+        result = vision_consistency(part, estimate, inside)
+        fixes, unexplained = fixes + result.fixes, unexplained + result.unexplained
+    return VisionConsistency(fixes, unexplained)
