@@ -12,6 +12,7 @@ Jacobian ``J_l(phi) = J_r(-phi)`` satisfies ``exp(phi + d) ~= exp(J_l(phi) d) ex
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 from scipy.spatial.transform import Rotation
 
 # Below this angle the closed forms lose precision to cancellation; Taylor series take over.
@@ -39,35 +40,42 @@ def vee(matrix: np.ndarray) -> np.ndarray:
 def exp(phi: np.ndarray) -> np.ndarray:
     """Rodrigues' formula: rotations (..., 3, 3) ``exp(phi^)`` of (..., 3) rotation vectors (rad)."""
     phi = np.asarray(phi, dtype=float)
-    if phi.ndim == 2 and len(phi):
-        # scipy's compiled Rodrigues (series near zero) is several times cheaper per call on the
-        # filter's sigma-point stacks; it agrees with the closed form below to ~1e-16.
-        return Rotation.from_rotvec(phi).as_matrix()
-    x, y, z = phi[..., 0], phi[..., 1], phi[..., 2]
+    flat = np.ascontiguousarray(phi.reshape(-1, 3))
+    return _exp_kernel(flat).reshape(phi.shape[:-1] + (3, 3))
+
+
+@njit(cache=True)
+def exp_into(x: float, y: float, z: float, R: np.ndarray) -> None:
+    """``exp`` of one rotation vector written into the (3, 3) array ``R`` (compiled; for kernels)."""
     theta2 = x * x + y * y + z * z
-    if theta2.size and theta2.min() >= _SMALL_ANGLE * _SMALL_ANGLE:
+    if theta2 < _SMALL_ANGLE * _SMALL_ANGLE:
+        a = 1.0 - theta2 / 6.0
+        b = 0.5 - theta2 / 24.0
+    else:
         theta = np.sqrt(theta2)
         half = np.sin(0.5 * theta)
         a = np.sin(theta) / theta
         b = 2.0 * half * half / theta2  # (1 - cos t) / t^2 without the cancellation
-    else:
-        small = theta2 < _SMALL_ANGLE * _SMALL_ANGLE
-        theta = np.sqrt(np.where(small, 1.0, theta2))
-        half = np.sin(0.5 * theta)
-        a = np.where(small, 1.0 - theta2 / 6.0, np.sin(theta) / theta)
-        b = np.where(small, 0.5 - theta2 / 24.0, 2.0 * half * half / (theta * theta))
-    # I + a K + b K^2 with K^2 = phi phi^T - theta^2 I, written out element by element.
-    R = np.empty(phi.shape[:-1] + (3, 3))
+    # I + a K + b K^2 with K^2 = phi phi^T - theta^2 I, element by element.
     bxy, bxz, byz = b * x * y, b * x * z, b * y * z
-    R[..., 0, 0] = 1.0 - b * (y * y + z * z)
-    R[..., 1, 1] = 1.0 - b * (x * x + z * z)
-    R[..., 2, 2] = 1.0 - b * (x * x + y * y)
-    R[..., 0, 1] = bxy - a * z
-    R[..., 1, 0] = bxy + a * z
-    R[..., 0, 2] = bxz + a * y
-    R[..., 2, 0] = bxz - a * y
-    R[..., 1, 2] = byz - a * x
-    R[..., 2, 1] = byz + a * x
+    R[0, 0] = 1.0 - b * (y * y + z * z)
+    R[1, 1] = 1.0 - b * (x * x + z * z)
+    R[2, 2] = 1.0 - b * (x * x + y * y)
+    R[0, 1] = bxy - a * z
+    R[1, 0] = bxy + a * z
+    R[0, 2] = bxz + a * y
+    R[2, 0] = bxz - a * y
+    R[1, 2] = byz - a * x
+    R[2, 1] = byz + a * x
+
+
+@njit(cache=True)
+def _exp_kernel(phi):
+    # One compiled pass: the filter calls exp on a few dozen vectors tens of thousands of times,
+    # where numpy's (or scipy's) per-call overhead was most of its cost.
+    R = np.empty((phi.shape[0], 3, 3))
+    for i in range(phi.shape[0]):
+        exp_into(phi[i, 0], phi[i, 1], phi[i, 2], R[i])
     return R
 
 
@@ -75,26 +83,50 @@ def log(R: np.ndarray) -> np.ndarray:
     """Rotation vectors (..., 3) ``log(R)^v`` of (..., 3, 3) rotations, angle in [0, pi], accurate
     near 0 and near pi."""
     R = np.asarray(R, dtype=float)
-    cos_theta = np.clip(0.5 * (R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1.0), -1.0, 1.0)
-    skew = vee(R)  # = sin(theta) * axis
-    sin_theta = np.sqrt(skew[..., 0] ** 2 + skew[..., 1] ** 2 + skew[..., 2] ** 2)
-    theta = np.arctan2(sin_theta, cos_theta)
-    small = theta < _SMALL_ANGLE
-    # theta / sin(theta) ~= 1 + theta^2 / 6 below the small angle
-    factor = np.where(small, 1.0 + theta * theta / 6.0, theta / np.where(sin_theta > 0.0, sin_theta, 1.0))
-    out = skew * factor[..., None]
-    if theta.size and theta.max() > np.pi - 1e-3:
-        # Near pi the antisymmetric part vanishes; the axis comes from the symmetric part
-        # (R + R^T)/2 - cos(theta) I = (1 - cos(theta)) n n^T, its largest column.
-        near_pi = theta.reshape(-1) > np.pi - 1e-3
-        Rs = R.reshape(-1, 3, 3)[near_pi]
-        sym = 0.5 * (Rs + np.swapaxes(Rs, -1, -2)) - cos_theta.reshape(-1)[near_pi][:, None, None] * np.eye(3)
-        column = np.argmax(np.diagonal(sym, axis1=-2, axis2=-1), axis=-1)
-        axis = np.take_along_axis(sym, column[:, None, None].repeat(3, 1), axis=2)[..., 0]
-        axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
-        flip = np.einsum("ni,ni->n", axis, skew.reshape(-1, 3)[near_pi]) < 0.0
-        axis[flip] *= -1.0
-        out.reshape(-1, 3)[near_pi] = axis * theta.reshape(-1)[near_pi][:, None]
+    flat = np.ascontiguousarray(R.reshape(-1, 3, 3))
+    return _log_kernel(flat).reshape(R.shape[:-2] + (3,))
+
+
+@njit(cache=True)
+def log_into(R: np.ndarray, out: np.ndarray) -> None:
+    """``log`` of one (3, 3) rotation written into the (3,) array ``out`` (compiled; for kernels).
+    The angle from atan2(|skew|, cos); theta / sin by its series below the small angle; near pi the
+    antisymmetric part vanishes and the axis comes from the symmetric part
+    (R + R^T)/2 - cos(theta) I = (1 - cos(theta)) n n^T, its largest column, signed like the
+    antisymmetric part."""
+    c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
+    c = min(max(c, -1.0), 1.0)
+    sx = 0.5 * (R[2, 1] - R[1, 2])
+    sy = 0.5 * (R[0, 2] - R[2, 0])
+    sz = 0.5 * (R[1, 0] - R[0, 1])
+    s = np.sqrt(sx * sx + sy * sy + sz * sz)
+    theta = np.arctan2(s, c)
+    if theta > np.pi - 1e-3:
+        best, column = -np.inf, 0
+        for k in range(3):
+            if R[k, k] - c > best:
+                best, column = R[k, k] - c, k
+        ax0 = 0.5 * (R[0, column] + R[column, 0]) - (c if column == 0 else 0.0)
+        ax1 = 0.5 * (R[1, column] + R[column, 1]) - (c if column == 1 else 0.0)
+        ax2 = 0.5 * (R[2, column] + R[column, 2]) - (c if column == 2 else 0.0)
+        scale = theta / np.sqrt(ax0 * ax0 + ax1 * ax1 + ax2 * ax2)
+        if ax0 * sx + ax1 * sy + ax2 * sz < 0.0:
+            scale = -scale
+        out[0], out[1], out[2] = ax0 * scale, ax1 * scale, ax2 * scale
+        return
+    if theta < _SMALL_ANGLE:
+        factor = 1.0 + theta * theta / 6.0
+    else:
+        factor = theta / (s if s > 0.0 else 1.0)
+    out[0], out[1], out[2] = sx * factor, sy * factor, sz * factor
+
+
+@njit(cache=True)
+def _log_kernel(R):
+    # Compiled for the same reason as _exp_kernel.
+    out = np.empty((R.shape[0], 3))
+    for i in range(R.shape[0]):
+        log_into(R[i], out[i])
     return out
 
 

@@ -47,9 +47,11 @@ from enum import Enum
 from typing import Callable
 
 import numpy as np
+from numba import njit
 
 from fgloc.base.errors import EstimationError
 from fgloc.base.geometry import so3
+from fgloc.base.geometry.so3 import exp_into, log_into
 
 log = logging.getLogger(__name__)
 
@@ -93,31 +95,74 @@ class SigmaBatch:
 
 def retract(state: State, xi: np.ndarray, space: ProductSpace) -> SigmaBatch:
     """``chi (+) xi`` for (S, dim) tangent vectors: ``R exp(xi_R)`` and ``x + xi_x``."""
-    xi = np.atleast_2d(xi)
-    nr = 3 * space.n_rot
-    rot = xi[:, :nr].reshape(len(xi), space.n_rot, 3)
-    rotations = np.broadcast_to(state.rotations, (len(xi),) + state.rotations.shape).copy()
-    # Sigma points from the lower-triangular factor mostly leave the rotations alone: only the
-    # rows that move them pay for exp.
-    moving = np.flatnonzero(np.any(rot != 0.0, axis=(1, 2)))
-    if len(moving):
-        rotations[moving] = state.rotations[None] @ so3.exp(rot[moving])
-    return SigmaBatch(rotations, state.vector[None, :] + xi[:, nr:])
+    xi = np.ascontiguousarray(np.atleast_2d(np.asarray(xi, dtype=float)))
+    rotations, vector = _retract_kernel(np.ascontiguousarray(state.rotations, dtype=float),
+                                        np.ascontiguousarray(state.vector, dtype=float), xi)
+    return SigmaBatch(rotations, vector)
+
+
+@njit(cache=True)
+def _matmul3(A, B, out):
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
+
+
+@njit(cache=True)
+def _retract_kernel(rotations, vector, xi):
+    # Compiled: the filter retracts a few dozen points per step, where numpy's per-call overhead
+    # dominated. Points whose rotation part is zero keep the mean's rotations exactly.
+    S, n_rot, m = xi.shape[0], rotations.shape[0], vector.shape[0]
+    nr = 3 * n_rot
+    out_R = np.empty((S, n_rot, 3, 3))
+    out_x = np.empty((S, m))
+    E = np.empty((3, 3))
+    for i in range(S):
+        for k in range(m):
+            out_x[i, k] = vector[k] + xi[i, nr + k]
+        moving = False
+        for k in range(nr):
+            if xi[i, k] != 0.0:
+                moving = True
+        for j in range(n_rot):
+            if moving:
+                exp_into(xi[i, 3 * j], xi[i, 3 * j + 1], xi[i, 3 * j + 2], E)
+                _matmul3(rotations[j], E, out_R[i, j])
+            else:
+                out_R[i, j] = rotations[j]
+    return out_R, out_x
 
 
 def local(batch: SigmaBatch, mean: State, space: ProductSpace) -> np.ndarray:
     """``chi_i (-) chi_bar`` for a batch: (S, dim) tangent vectors."""
-    S = len(batch)
-    out = np.empty((S, space.dim))
-    nr = 3 * space.n_rot
-    out[:, nr:] = batch.vector - mean.vector[None, :]
-    if nr:
-        # Points whose rotations equal the mean's (most of a sigma set) have a zero rotation part.
-        moved = np.flatnonzero(np.any((batch.rotations != mean.rotations[None]).reshape(S, -1), axis=1))
-        out[:, :nr] = 0.0
-        if len(moved):
-            relative = np.swapaxes(mean.rotations, -1, -2)[None] @ batch.rotations[moved]
-            out[moved, :nr] = so3.log(relative).reshape(len(moved), nr)
+    return _local_kernel(np.ascontiguousarray(batch.rotations, dtype=float), np.ascontiguousarray(batch.vector, dtype=float),
+                         np.ascontiguousarray(mean.rotations, dtype=float), np.ascontiguousarray(mean.vector, dtype=float))
+
+
+@njit(cache=True)
+def _local_kernel(rotations, vector, mean_rotations, mean_vector):
+    # Compiled like _retract_kernel. Points whose rotations equal the mean's (most of a sigma set)
+    # have a zero rotation part.
+    S, n_rot, m = vector.shape[0], mean_rotations.shape[0], mean_vector.shape[0]
+    nr = 3 * n_rot
+    out = np.zeros((S, nr + m))
+    relative = np.empty((3, 3))
+    for i in range(S):
+        for k in range(m):
+            out[i, nr + k] = vector[i, k] - mean_vector[k]
+        moved = False
+        for j in range(n_rot):
+            for a in range(3):
+                for b in range(3):
+                    if rotations[i, j, a, b] != mean_rotations[j, a, b]:
+                        moved = True
+        if moved:
+            for j in range(n_rot):
+                for a in range(3):
+                    for b in range(3):
+                        relative[a, b] = (mean_rotations[j, 0, a] * rotations[i, j, 0, b] + mean_rotations[j, 1, a] * rotations[i, j, 1, b]
+                                          + mean_rotations[j, 2, a] * rotations[i, j, 2, b])
+                log_into(relative, out[i, 3 * j : 3 * j + 3])
     return out
 
 
@@ -390,6 +435,54 @@ def _output_deviations(Y: np.ndarray, w: Weights, kind: "OutputSpace") -> tuple[
     return y_bar, Y - y_bar
 
 
+@njit(cache=True)
+def _sigma_kernel(rotations, vector, L, gamma, n):
+    """Sigma points ``mean (+) delta_i`` with ``delta = [0; gamma L^T; -gamma L^T]`` over the state
+    part (the first ``n`` columns; the rest is noise), compiled: numpy's per-call overhead on these
+    few dozen points was most of the filter's time. Only rows whose rotation part is non-zero pay
+    for exp, and ``exp(-phi) = exp(phi)^T``."""
+    N = L.shape[0]
+    n_rot, m = rotations.shape[0], vector.shape[0]
+    nr = 3 * n_rot
+    S = 2 * N + 1
+    delta = np.empty((S, N))
+    for j in range(N):
+        delta[0, j] = 0.0
+    for i in range(N):
+        for j in range(N):
+            value = gamma * L[j, i]
+            delta[1 + i, j] = value
+            delta[N + 1 + i, j] = -value
+    out_R = np.empty((S, n_rot, 3, 3))
+    out_x = np.empty((S, m))
+    for k in range(m):
+        out_x[0, k] = vector[k]
+    for j in range(n_rot):
+        out_R[0, j] = rotations[j]
+    E = np.empty((3, 3))
+    Et = np.empty((3, 3))
+    for i in range(N):
+        for k in range(m):
+            out_x[1 + i, k] = vector[k] + delta[1 + i, nr + k]
+            out_x[N + 1 + i, k] = vector[k] + delta[N + 1 + i, nr + k]
+        moving = False
+        for k in range(nr):
+            if delta[1 + i, k] != 0.0:
+                moving = True
+        for j in range(n_rot):
+            if moving:
+                exp_into(delta[1 + i, 3 * j], delta[1 + i, 3 * j + 1], delta[1 + i, 3 * j + 2], E)
+                for a in range(3):
+                    for b in range(3):
+                        Et[a, b] = E[b, a]
+                _matmul3(rotations[j], E, out_R[1 + i, j])
+                _matmul3(rotations[j], Et, out_R[N + 1 + i, j])
+            else:
+                out_R[1 + i, j] = rotations[j]
+                out_R[N + 1 + i, j] = rotations[j]
+    return out_R, out_x, delta
+
+
 class UnscentedFilter:
     """Algorithm 1 of the paper on a :class:`ProductSpace` (see the module docstring)."""
 
@@ -421,21 +514,9 @@ class UnscentedFilter:
         N = n + q
         w = self.weights(N, alpha)
         L = _block_factor(P, noise_cov, self.diagnostics, where)
-        delta = np.empty((2 * N + 1, N))
-        delta[0] = 0.0
-        delta[1 : N + 1] = w.gamma * L.T
-        delta[N + 1 :] = -delta[1 : N + 1]
-        nr = 3 * self.space.n_rot
-        rotations = np.broadcast_to(mean.rotations, (2 * N + 1,) + mean.rotations.shape).copy()
-        if nr:
-            # Only the first columns of the lower factor move the rotations; exp(-phi) = exp(phi)^T.
-            rot = delta[1 : N + 1, :nr].reshape(N, self.space.n_rot, 3)
-            moving = np.flatnonzero(np.any(rot != 0.0, axis=(1, 2)))
-            if len(moving):
-                E = so3.exp(rot[moving])
-                rotations[1 + moving] = mean.rotations[None] @ E
-                rotations[N + 1 + moving] = mean.rotations[None] @ np.swapaxes(E, -1, -2)
-        points = SigmaBatch(rotations, mean.vector[None, :] + delta[:, nr:n])
+        rotations, vector, delta = _sigma_kernel(np.ascontiguousarray(mean.rotations, dtype=float),
+                                                 np.ascontiguousarray(mean.vector, dtype=float), L, w.gamma, n)
+        points = SigmaBatch(rotations, vector)
         return w, delta, points, delta[:, n:]
 
     def _state_sigma(self, mean: State, P: np.ndarray, q: int, where: str, alpha: float | None):
