@@ -24,6 +24,8 @@ from fgloc.estimation.measurements.fixes import (
     attach_point,
     calibrate_edge_noise,
     camera_pose,
+    conic_observations,
+    ConicObservations,
     fiducial_fixes,
     fiducial_to_global,
     predict_fiducial,
@@ -34,5 +36,5 @@ from fgloc.estimation.measurements.kinds import MeasurementKind
 __all__ = [
     "CALIBRATED_FIXES", "DEFAULT_EDGE_NOISE_PX", "PRIORS", "FiducialFix", "MeasurementKind", "MeasurementOptions",
     "NormalResolution", "NormalSource", "PriorKnowledge", "RingConflict", "attach_point", "calibrate_edge_noise",
-    "camera_pose", "fiducial_fixes", "fiducial_to_global", "predict_fiducial", "with_covariance_scale",
+    "camera_pose", "conic_observations", "ConicObservations", "fiducial_fixes", "fiducial_to_global", "predict_fiducial", "with_covariance_scale",
 ]

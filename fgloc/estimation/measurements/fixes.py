@@ -377,12 +377,17 @@ def _scale_sensitivity(conics: np.ndarray, radii: np.ndarray, normals: np.ndarra
 
 
 @dataclass
-class _Observations:
-    """One row per (frame, marker) with both rings' candidate solutions (NaN when a ring is absent).
+class ConicObservations:
+    """One row per (frame, marker) with both rings' candidate solutions (NaN when a ring is absent):
+    the per-conic geometry of the fix front end, which depends on the conics, the camera and the
+    markers only (not on the AHRS, the master or the calibrated edge noise). It is the costly part
+    of :func:`fiducial_fixes`; an estimator computes it once per run (:func:`conic_observations`)
+    and hands it to each use of the front end (heading alignment, fixes).
 
     ``centers``/``normals`` (G, 2 rings, 2 solutions, 3), ``cov`` unit-noise covariances
     (G, 2, 2, 3, 3), ``present`` (G, 2) outer/inner seen, ``row`` (G,) centre row (px) of the
-    reference ring, ``conics`` (G, 2, 3, 3) pixel conics."""
+    reference ring, ``conics`` (G, 2, 3, 3) pixel conics; ``key`` the options it was made with
+    (``min_score``, ``edge_spacing_px``)."""
 
     t: np.ndarray
     frame: np.ndarray
@@ -394,6 +399,15 @@ class _Observations:
     row: np.ndarray
     conics: np.ndarray
     cov_theta: np.ndarray | None = None  # (G, 2, 5, 5) unit-noise covariance of each ring's theta
+    key: tuple[float, float] = (-np.inf, 1.0)
+
+    def until(self, t_max: float) -> "ConicObservations":
+        """The rows of frames stamped at or before ``t_max`` (s): what the conics up to then give,
+        row for row (each conic's geometry is its own, and the rows stay in time order)."""
+        rows = self.t <= t_max
+        return ConicObservations(self.t[rows], self.frame[rows], self.marker[rows], self.centers[rows], self.normals[rows],
+                                 self.cov[rows], self.present[rows], self.row[rows], self.conics[rows],
+                                 None if self.cov_theta is None else self.cov_theta[rows], self.key)
 
     @property
     def reference_normals(self) -> np.ndarray:
@@ -404,8 +418,12 @@ class _Observations:
 _GEOMETRY_CHUNK = 2048  # conics per call of _ring_geometry
 
 
-def _observations(flight: Flight, options: MeasurementOptions) -> _Observations | None:
-    """Batched circle poses of every usable conic, grouped by (frame, marker)."""
+def _observation_key(options: MeasurementOptions) -> tuple[float, float]:
+    return (float(options.min_score), float(options.edge_spacing_px))
+
+
+def conic_observations(flight: Flight, options: MeasurementOptions = MeasurementOptions()) -> ConicObservations | None:
+    """Batched circle poses of every usable conic, grouped by (frame, marker) (None: no usable conic)."""
     conics = flight.conics
     if conics is None or len(conics) == 0:
         return None
@@ -448,11 +466,12 @@ def _observations(flight: Flight, options: MeasurementOptions) -> _Observations 
     t[group] = conics.t[idx]
     row = np.where(present[:, 0], rows[:, 0], rows[:, 1])
     order = np.lexsort((unique[:, 1], t))
-    return _Observations(t[order], unique[order, 0], unique[order, 1], out_centers[order], out_normals[order],
-                         out_cov[order], present[order], row[order], out_conics[order], out_cov_theta[order])
+    return ConicObservations(t[order], unique[order, 0], unique[order, 1], out_centers[order], out_normals[order],
+                             out_cov[order], present[order], row[order], out_conics[order], out_cov_theta[order],
+                             _observation_key(options))
 
 
-def _resolve_all(obs: _Observations, window: float) -> tuple[np.ndarray, np.ndarray]:
+def _resolve_all(obs: ConicObservations, window: float) -> tuple[np.ndarray, np.ndarray]:
     """Chosen reference solution per (frame, marker) (-1 unresolved) and how (NormalResolution)."""
     G = len(obs.t)
     choice = np.full(G, -1)
@@ -493,7 +512,7 @@ def _resolve_all(obs: _Observations, window: float) -> tuple[np.ndarray, np.ndar
     return choice, how
 
 
-def _select(obs: _Observations, choice: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _select(obs: ConicObservations, choice: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per ring, the solution matching the marker's chosen normal (averaged when unresolved):
     positions (G, 2, 3), unit-noise covariances (G, 2, 3, 3), the marker normal (G, 3) and the
     ambiguity covariance (G, 2, 3, 3; half the solutions' difference, zero when resolved)."""
@@ -555,7 +574,7 @@ def estimate_edge_offset(p: np.ndarray, S_unit: np.ndarray, scale: np.ndarray, p
     return float(np.sum(weight[keep] * one[keep]) / np.sum(weight[keep]))
 
 
-def _without_edge_offset(poses: "_Poses", obs: "_Observations", options: MeasurementOptions) -> tuple[np.ndarray, float]:
+def _without_edge_offset(poses: "_Poses", obs: "ConicObservations", options: MeasurementOptions) -> tuple[np.ndarray, float]:
     """The ring centres (G, 2, 3) with the systematic radial edge offset removed, and the offset (px):
     ``options.edge_offset_px``, or estimated (:func:`estimate_edge_offset`) when None."""
     offset = options.edge_offset_px
@@ -571,7 +590,7 @@ def calibrate_edge_noise(flight: Flight, options: MeasurementOptions = Measureme
     squared Mahalanobis distance is ``sigma^2 chi2(3)``; the median ratio estimates ``sigma^2``
     robustly (outliers do not move a median). None if fewer than ``options.min_calibration_pairs``
     frames show both rings of a marker with a resolved sign."""
-    obs = _observations(flight, options)
+    obs = conic_observations(flight, options)
     if obs is None:
         return None
     choice, _ = _resolve_all(obs, options.temporal_window)
@@ -630,13 +649,13 @@ def _calibrate(p: np.ndarray, S_unit: np.ndarray, scale: np.ndarray, present: np
     return noise, bias
 
 
-def _exposure_times(flight: Flight, obs: _Observations) -> np.ndarray:
+def _exposure_times(flight: Flight, obs: ConicObservations) -> np.ndarray:
     """Rolling-shutter exposure time of each (frame, marker)'s centre row (s)."""
     camera = flight.config.camera
     return obs.t + camera.readout * (obs.row / (camera.model.height - 1) - 0.5)
 
 
-def _attitude_normal_better(obs: _Observations, choice: np.ndarray, conic_normal: np.ndarray, normals: np.ndarray,
+def _attitude_normal_better(obs: ConicObservations, choice: np.ndarray, conic_normal: np.ndarray, normals: np.ndarray,
                             S_normal: np.ndarray) -> bool:
     """Whether the attitudes' normal is the more precise one on this flight: the angle between the
     conic's resolved normal and the attitudes' has per-axis variance ``s_conic^2 + s_att^2`` (median
@@ -666,7 +685,7 @@ class _Poses:
     scale: np.ndarray  # (G, 2, 3) centre shift per px of radial edge bias
 
 
-def _poses(flight: Flight, obs: _Observations, choice: np.ndarray, options: MeasurementOptions) -> _Poses:
+def _poses(flight: Flight, obs: ConicObservations, choice: np.ndarray, options: MeasurementOptions) -> _Poses:
     """Per (frame, marker) and ring: centres (G, 2, 3), unit-edge-noise covariances (G, 2, 3, 3),
     the marker normal (G, 3), the sign-ambiguity covariance (G, 2, 3, 3), the covariance shared by
     both rings (G, 3, 3; the attitude normal's error), which rows have a resolved orientation
@@ -744,12 +763,16 @@ def _screen_by_track(flight: Flight, options: MeasurementOptions, t: np.ndarray,
             keep[g] = False
 
 
-def fiducial_fixes(flight: Flight, options: MeasurementOptions = MeasurementOptions()) -> list[FiducialFix]:
+def fiducial_fixes(flight: Flight, options: MeasurementOptions = MeasurementOptions(),
+                   observations: ConicObservations | None = None) -> list[FiducialFix]:
     """Marker-centre fixes in the camera frame from a flight's conics, sorted by exposure time.
 
     See the module docstring for the steps and the covariance model. Conics that are not images of
-    a circle are skipped. Returns an empty list when the flight has no conics."""
-    obs = _observations(flight, options)
+    a circle are skipped. Returns an empty list when the flight has no conics. ``observations``:
+    the flight's :func:`conic_observations`, when already computed (with other options' score
+    threshold or edge spacing they are recomputed)."""
+    obs = observations if observations is not None and observations.key == _observation_key(options) \
+        else conic_observations(flight, options)
     if obs is None:
         return []
     choice, how = _resolve_all(obs, options.temporal_window)

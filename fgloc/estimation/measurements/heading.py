@@ -23,7 +23,14 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from fgloc.base.flight import AttitudeSeries, Flight
 from fgloc.base.geometry.so3 import wxyz_to_xyzw, xyzw_to_wxyz
-from fgloc.estimation.measurements.fixes import FiducialFix, MeasurementOptions, camera_pose, fiducial_fixes, fiducial_to_global
+from fgloc.estimation.measurements.fixes import (
+    ConicObservations,
+    FiducialFix,
+    MeasurementOptions,
+    camera_pose,
+    fiducial_fixes,
+    fiducial_to_global,
+)
 
 ALIGNMENT_SPAN = 60.0  # s of vision from the first conic that judge the AHRS heading (a constant offset shows at once)
 OFFSET_SIGMAS = 3.0  # a constant offset beyond this many combined sigmas is corrected
@@ -112,11 +119,15 @@ def align_ahrs_heading(flight: Flight, fixes: list[FiducialFix]) -> tuple[Flight
     return replace(flight, config=config, ahrs=rotate_heading(flight.ahrs, alignment.offset)), replace(alignment, applied=True)
 
 
-def align_flight_heading(flight: Flight, options: MeasurementOptions = MeasurementOptions()) -> tuple[Flight, HeadingAlignment | None]:
+def align_flight_heading(flight: Flight, options: MeasurementOptions = MeasurementOptions(),
+                         observations: ConicObservations | None = None) -> tuple[Flight, HeadingAlignment | None]:
     """:func:`align_ahrs_heading` judged on the fixes of the first :data:`ALIGNMENT_SPAN` seconds of
-    vision: what both estimators run on a flight before they use its AHRS."""
+    vision: what both estimators run on a flight before they use its AHRS. ``observations``: the
+    flight's :func:`~fgloc.estimation.measurements.fixes.conic_observations` when the caller has
+    them (their first seconds are the sample's own, row for row)."""
     conics = flight.conics
     if conics is None or len(conics) == 0:
         return flight, None
-    sample = replace(flight, conics=conics.select(conics.t <= conics.t[0] + ALIGNMENT_SPAN))
-    return align_ahrs_heading(flight, fiducial_fixes(sample, options))
+    t_max = conics.t[0] + ALIGNMENT_SPAN
+    sample = replace(flight, conics=conics.select(conics.t <= t_max))
+    return align_ahrs_heading(flight, fiducial_fixes(sample, options, None if observations is None else observations.until(t_max)))

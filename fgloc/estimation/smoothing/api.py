@@ -11,6 +11,7 @@ import numpy as np
 
 from fgloc.base.errors import EstimationError
 from fgloc.base.flight import Flight, Trajectory
+from fgloc.estimation.measurements import ConicObservations, conic_observations
 from fgloc.estimation.measurements.heading import align_flight_heading
 from fgloc.estimation.smoothing.batch import first_line, marginal_covariances, solve_batch
 from fgloc.estimation.smoothing.graph import FlightGraph
@@ -22,9 +23,10 @@ from fgloc.estimation.smoothing.output import values_to_trajectory
 Progress = Callable[[float], None]
 
 
-def build_graph(flight: Flight, options: SmootherOptions) -> FlightGraph:
-    """Keyframes and factors of a flight (nothing optimized yet)."""
-    return FlightGraph(flight, build_keyframes(flight, options), options)
+def build_graph(flight: Flight, options: SmootherOptions, observations: ConicObservations | None = None) -> FlightGraph:
+    """Keyframes and factors of a flight (nothing optimized yet); ``observations``: the flight's conic
+    geometry when already computed."""
+    return FlightGraph(flight, build_keyframes(flight, options, observations), options)
 
 
 def initial_values(graph: FlightGraph, initial: Trajectory | None = None) -> gtsam.Values:
@@ -53,8 +55,10 @@ def run_smoother(
         options = replace(options, keyframe_stride=options.fixed_lag_stride, parameter_segment=options.fixed_lag_parameter_segment)
         if method is SmootherMethod.ISAM2:  # gtsam's ISAM2 over the whole flight (a sliding window of it would be the batch)
             options = replace(options, lag=float(flight.end - flight.start) + 1.0, fixed_lag_solver=FixedLagSolver.ISAM2)
-    flight, alignment = align_flight_heading(flight, options.measurements)
-    graph = build_graph(flight, options)
+    # The fix front end's per-conic geometry, once for the run: the heading alignment and the keyframes share it.
+    observations = conic_observations(flight, options.measurements) if flight.conics is not None else None
+    flight, alignment = align_flight_heading(flight, options.measurements, observations)
+    graph = build_graph(flight, options, observations)
     report(0.1)
     if method is SmootherMethod.BATCH:
         result = _run_batch(graph, initial, report)

@@ -19,7 +19,14 @@ from fgloc.base.errors import EstimationError, GeometryError
 from fgloc.base.flight import Flight, Ring
 from fgloc.base.geometry import so3
 from fgloc.base.geometry.conics import conic_to_ellipse
-from fgloc.estimation.measurements import DEFAULT_EDGE_NOISE_PX, FiducialFix, attach_point, calibrate_edge_noise, fiducial_fixes
+from fgloc.estimation.measurements import (
+    DEFAULT_EDGE_NOISE_PX,
+    ConicObservations,
+    FiducialFix,
+    attach_point,
+    calibrate_edge_noise,
+    fiducial_fixes,
+)
 from fgloc.estimation.measurements.fixes import edge_noise_scale
 from fgloc.estimation.measurements.floor import vision_noise_floor
 from fgloc.estimation.smoothing.options import SmootherOptions, VisionFactor
@@ -136,8 +143,9 @@ def keyframe_times(flight: Flight, stride: int = 1) -> np.ndarray:
     return t
 
 
-def build_keyframes(flight: Flight, options: SmootherOptions) -> KeyframeSet:
-    """Keyframes with their measurements of the chosen kind (see the module docstring)."""
+def build_keyframes(flight: Flight, options: SmootherOptions, observations: ConicObservations | None = None) -> KeyframeSet:
+    """Keyframes with their measurements of the chosen kind (see the module docstring);
+    ``observations``: the flight's conic geometry when already computed."""
     t = keyframe_times(flight, options.keyframe_stride)
     config = flight.config
     R_GB, p_B = flight.master.interpolate(t)
@@ -152,7 +160,7 @@ def build_keyframes(flight: Flight, options: SmootherOptions) -> KeyframeSet:
         index = np.where(np.abs(times - t[index - 1]) <= np.abs(times - t[index]), index - 1, index)
         return np.where(np.abs(times - t[index]) <= 0.5 * period, index, -1)
 
-    fixes = fiducial_fixes(flight, options.measurements) if flight.conics is not None else []
+    fixes = fiducial_fixes(flight, options.measurements, observations) if flight.conics is not None else []
     edge_noise = options.edge_noise_px
     if edge_noise is None:
         edge_noise = (fixes[0].edge_noise_px if fixes else None) or calibrate_edge_noise(flight) or DEFAULT_EDGE_NOISE_PX

@@ -35,6 +35,7 @@ from __future__ import annotations
 from typing import Callable
 
 from fgloc.base.flight import Flight
+from fgloc.estimation.measurements import conic_observations
 from fgloc.estimation.measurements.heading import align_flight_heading
 from fgloc.estimation.ukf.manifold import run_manifold_filter
 from fgloc.estimation.ukf.options import FilterMethod, FilterOptions, FilterResult
@@ -50,10 +51,12 @@ def run_filter(flight: Flight, method: FilterMethod = FilterMethod.UKF, options:
     (additive-quaternion baseline in filterpy). ``progress`` is called with the fraction done.
     Raises :class:`fgloc.base.errors.EstimationError` when the flight has no usable conics."""
     method = FilterMethod(method)
-    flight, alignment = align_flight_heading(flight, options.measurements)
+    # The fix front end's per-conic geometry, once for the run: the heading alignment and the fixes share it.
+    observations = conic_observations(flight, options.measurements) if flight.conics is not None else None
+    flight, alignment = align_flight_heading(flight, options.measurements, observations)
     if method in (FilterMethod.UKF, FilterMethod.UKF_BIAS):
-        result = run_manifold_filter(flight, options, progress, imu_bias=method is FilterMethod.UKF_BIAS)
+        result = run_manifold_filter(flight, options, progress, imu_bias=method is FilterMethod.UKF_BIAS, observations=observations)
     else:
-        result = run_vector_filter(flight, options, progress)
+        result = run_vector_filter(flight, options, progress, observations=observations)
     result.heading_alignment = alignment
     return result

@@ -16,6 +16,7 @@ from typing import Callable, Protocol
 import numpy as np
 
 from fgloc.base.flight import Flight
+from fgloc.estimation.measurements import ConicObservations
 from fgloc.estimation.ukf.core import Diagnostics
 from fgloc.estimation.ukf.gating import Gate, Tally
 from fgloc.estimation.ukf.noise import consider_covariance
@@ -60,10 +61,11 @@ class FilterDriver(Protocol):
 
 
 def run_loop(flight: Flight, options: FilterOptions, method: FilterMethod, make_driver: Callable[[Schedule], FilterDriver],
-             progress: Callable[[float], None] | None = None) -> FilterResult:
-    """Prepare the schedule, run the filter ``make_driver(schedule)`` over it, and collect the result."""
+             progress: Callable[[float], None] | None = None, observations: ConicObservations | None = None) -> FilterResult:
+    """Prepare the schedule, run the filter ``make_driver(schedule)`` over it, and collect the result
+    (``observations``: the flight's conic geometry when already computed)."""
     started = time.perf_counter()
-    fixes, schedule = prepare(flight, options)
+    fixes, schedule = prepare(flight, options, observations)
     driver = make_driver(schedule)
     gate = Gate(options)
     tally = Tally(gate, UKF_KINDS)

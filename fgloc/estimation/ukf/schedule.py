@@ -18,7 +18,7 @@ from fgloc.base.errors import EstimationError
 from fgloc.base.flight import Flight
 from fgloc.base.geometry import so3
 from fgloc.base.geometry.so3 import hat
-from fgloc.estimation.measurements import FiducialFix, attach_point, camera_pose, fiducial_fixes
+from fgloc.estimation.measurements import ConicObservations, FiducialFix, attach_point, camera_pose, fiducial_fixes
 from fgloc.estimation.measurements.floor import vision_noise_floor
 from fgloc.estimation.ukf.options import FilterOptions
 from fgloc.estimation.ukf.slung_load import Preintegrated, epoch_increments
@@ -212,11 +212,13 @@ def build_schedule(flight: Flight, fixes: list[FiducialFix], options: FilterOpti
 
 
 
-def prepare(flight: Flight, options: FilterOptions) -> tuple[list[FiducialFix], Schedule]:
-    """Fixes and schedule, with the checks every method needs."""
+def prepare(flight: Flight, options: FilterOptions,
+            observations: ConicObservations | None = None) -> tuple[list[FiducialFix], Schedule]:
+    """Fixes and schedule, with the checks every method needs (``observations``: the flight's conic
+    geometry when already computed)."""
     if flight.conics is None or len(flight.conics) == 0:
         raise EstimationError("flight has no conics: nothing to filter (run the vision stage or simulate conics)")
-    fixes = fiducial_fixes(flight, options.measurements)
+    fixes = fiducial_fixes(flight, options.measurements, observations)
     if not fixes:
         raise EstimationError("no usable fiducial fix in the flight's conics")
     return fixes, build_schedule(flight, fixes, options)
