@@ -135,8 +135,11 @@ def _retract_kernel(rotations, vector, xi):
 
 def local(batch: SigmaBatch, mean: State, space: ProductSpace) -> np.ndarray:
     """``chi_i (-) chi_bar`` for a batch: (S, dim) tangent vectors."""
-    return _local_kernel(np.ascontiguousarray(batch.rotations, dtype=float), np.ascontiguousarray(batch.vector, dtype=float),
-                         np.ascontiguousarray(mean.rotations, dtype=float), np.ascontiguousarray(mean.vector, dtype=float))
+    S = len(batch)
+    rotations = np.ascontiguousarray(np.reshape(batch.rotations, (S, space.n_rot, 3, 3)), dtype=float)
+    return _local_kernel(rotations, np.ascontiguousarray(batch.vector, dtype=float),
+                         np.ascontiguousarray(np.reshape(mean.rotations, (space.n_rot, 3, 3)), dtype=float),
+                         np.ascontiguousarray(mean.vector, dtype=float))
 
 
 @njit(cache=True)
@@ -312,14 +315,10 @@ def robust_cholesky(P: np.ndarray, diagnostics: Diagnostics | None = None, where
     k = 0..6, then clip eigenvalues at ``1e-12 * max eigenvalue``. Repairs are counted and logged;
     non-finite input raises :class:`EstimationError` (nothing sensible can be recovered)."""
     P = np.asarray(P, dtype=float)
-    if np.array_equal(P, P.T):
-        try:
-            # Fast path: the filter keeps its covariances symmetric; a finite factor proves the input.
-            L = np.linalg.cholesky(P)
-            if np.isfinite(L.sum()):
-                return L
-        except np.linalg.LinAlgError:
-            pass
+    # Fast path: the filter keeps its covariances symmetric; a finite factor proves the input.
+    L, ok = _cholesky_kernel(P)
+    if ok:
+        return L
     P = symmetrize(P)
     if not np.all(np.isfinite(P)):
         raise EstimationError(f"covariance is not finite{' in ' + where if where else ''}")
@@ -382,6 +381,10 @@ def _block_factor(P: np.ndarray, N: np.ndarray, diagnostics: Diagnostics | None,
     as a 1-D array of variances (a diagonal covariance)."""
     n = len(P)
     q = len(N)
+    if N.ndim == 1:
+        L, ok = _block_factor_kernel(np.asarray(P, dtype=float), np.asarray(N, dtype=float))
+        if ok:
+            return L
     L = np.zeros((n + q, n + q))
     L[:n, :n] = robust_cholesky(P, diagnostics, where + " state")
     if q:
@@ -393,37 +396,231 @@ def _block_factor(P: np.ndarray, N: np.ndarray, diagnostics: Diagnostics | None,
 
 
 def _block_nis(Pyy: np.ndarray, innovation: np.ndarray, blocks: list[np.ndarray]) -> np.ndarray:
-    """Marginal NIS ``nu_b^T Pyy_bb^-1 nu_b`` of each block (batched by block size; inf when a
-    block's covariance is singular)."""
-    values = np.full(len(blocks), np.inf)
-    sizes: dict[int, list[int]] = {}
-    for b, index in enumerate(blocks):
-        sizes.setdefault(len(index), []).append(b)
-    for size, members in sizes.items():
-        idx = np.stack([blocks[b] for b in members])  # (k, size)
-        sub = Pyy[idx[:, :, None], idx[:, None, :]]
-        nu = innovation[idx]
-        try:
-            values[members] = np.einsum("ki,ki->k", nu, np.linalg.solve(sub, nu[..., None])[..., 0])
-        except np.linalg.LinAlgError:
-            for b in members:
-                try:
-                    values[b] = float(innovation[blocks[b]] @ np.linalg.solve(Pyy[np.ix_(blocks[b], blocks[b])], innovation[blocks[b]]))
-                except np.linalg.LinAlgError:
-                    pass
+    """Marginal NIS ``nu_b^T Pyy_bb^-1 nu_b`` of each block (inf when a block's covariance is singular)."""
+    flat = np.concatenate(blocks).astype(np.int64) if blocks else np.zeros(0, np.int64)
+    starts = np.zeros(len(blocks) + 1, np.int64)
+    starts[1:] = np.cumsum([len(index) for index in blocks])
+    return _block_nis_kernel(np.ascontiguousarray(Pyy, dtype=float), np.ascontiguousarray(innovation, dtype=float), flat, starts)
+
+
+@njit(cache=True)
+def _block_nis_kernel(Pyy, innovation, flat, starts):
+    # Per block, Gaussian elimination with partial pivoting (LAPACK's gesv in miniature; an exact
+    # zero pivot is a singular block, as there).
+    B = starts.shape[0] - 1
+    values = np.full(B, np.inf)
+    for blk in range(B):
+        a, k = starts[blk], starts[blk + 1] - starts[blk]
+        A = np.empty((k, k))
+        x = np.empty(k)
+        for i in range(k):
+            x[i] = innovation[flat[a + i]]
+            for j in range(k):
+                A[i, j] = Pyy[flat[a + i], flat[a + j]]
+        nu = x.copy()
+        singular = False
+        for c in range(k):
+            pivot = c
+            for r in range(c + 1, k):
+                if abs(A[r, c]) > abs(A[pivot, c]):
+                    pivot = r
+            if A[pivot, c] == 0.0:
+                singular = True
+                break
+            if pivot != c:
+                for j in range(k):
+                    A[c, j], A[pivot, j] = A[pivot, j], A[c, j]
+                x[c], x[pivot] = x[pivot], x[c]
+            for r in range(c + 1, k):
+                f = A[r, c] / A[c, c]
+                for j in range(c, k):
+                    A[r, j] -= f * A[c, j]
+                x[r] -= f * x[c]
+        if singular:
+            continue
+        for c in range(k - 1, -1, -1):
+            acc = x[c]
+            for j in range(c + 1, k):
+                acc -= A[c, j] * x[j]
+            x[c] = acc / A[c, c]
+        value = 0.0
+        for i in range(k):
+            value += nu[i] * x[i]
+        values[blk] = value
     return values
 
 
+@njit(cache=True)
+def _cholesky_kernel(P):
+    """Lower Cholesky factor of an exactly symmetric positive-definite ``P`` and True, or False
+    (not symmetric, not positive definite or not finite: the caller repairs). Compiled: LAPACK's
+    call overhead exceeded the work on the filter's 19 x 19 covariances."""
+    n = P.shape[0]
+    L = np.zeros((n, n))
+    for i in range(n):
+        for j in range(i):
+            if P[i, j] != P[j, i]:
+                return L, False
+    for j in range(n):
+        d = P[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not d > 0.0 or not np.isfinite(d):
+            return L, False
+        d = np.sqrt(d)
+        L[j, j] = d
+        for i in range(j + 1, n):
+            acc = P[i, j]
+            for k in range(j):
+                acc -= L[i, k] * L[j, k]
+            L[i, j] = acc / d
+            if not np.isfinite(L[i, j]):
+                return L, False
+    return L, True
+
+
+@njit(cache=True)
+def _block_factor_kernel(P, variances):
+    """``diag(chol(P), sqrt(max(variances, 0)))`` and whether ``P``'s factor succeeded."""
+    n, q = P.shape[0], variances.shape[0]
+    L = np.zeros((n + q, n + q))
+    factor, ok = _cholesky_kernel(P)
+    if not ok:
+        return L, False
+    L[:n, :n] = factor
+    for k in range(q):
+        L[n + k, n + k] = np.sqrt(max(variances[k], 0.0))
+    return L, True
+
+
+@njit(cache=True)
+def _all_finite(a):
+    for value in a.ravel():
+        if not np.isfinite(value):
+            return False
+    return True
+
+
+@njit(cache=True)
+def _gain_kernel(Pyy, Pxy, innovation, P):
+    """Through a Cholesky factor of ``Pyy``: the NIS, the gain ``K = Pxy Pyy^-1``, the correction
+    ``xi = K nu`` and ``P - K Pxy^T`` symmetrized; False when ``Pyy`` is not positive definite
+    (the caller takes the robust path)."""
+    n, m = Pxy.shape
+    L, ok = _cholesky_kernel(Pyy)
+    K = np.zeros((n, m))
+    xi = np.zeros(n)
+    P_new = np.zeros((n, n))
+    if not ok:
+        return ok, 0.0, K, xi, P_new
+    # Solve Pyy [X | z] = [Pxy^T | nu]: forward then backward substitution, column by column.
+    rhs = np.empty((m, n + 1))
+    for i in range(m):
+        for j in range(n):
+            rhs[i, j] = Pxy[j, i]
+        rhs[i, n] = innovation[i]
+    for c in range(n + 1):
+        for i in range(m):
+            acc = rhs[i, c]
+            for k in range(i):
+                acc -= L[i, k] * rhs[k, c]
+            rhs[i, c] = acc / L[i, i]
+        for i in range(m - 1, -1, -1):
+            acc = rhs[i, c]
+            for k in range(i + 1, m):
+                acc -= L[k, i] * rhs[k, c]
+            rhs[i, c] = acc / L[i, i]
+    nis = 0.0
+    for i in range(m):
+        nis += innovation[i] * rhs[i, n]
+    for j in range(n):
+        for i in range(m):
+            K[j, i] = rhs[i, j]
+        acc = 0.0
+        for i in range(m):
+            acc += K[j, i] * innovation[i]
+        xi[j] = acc
+    for a in range(n):
+        for b in range(n):
+            acc = 0.0
+            for i in range(m):
+                acc += K[a, i] * Pxy[b, i]
+            P_new[a, b] = P[a, b] - acc
+    for a in range(n):
+        for b in range(a + 1, n):
+            value = 0.5 * (P_new[a, b] + P_new[b, a])
+            P_new[a, b] = value
+            P_new[b, a] = value
+    return ok, nis, K, xi, P_new
+
+
+@njit(cache=True)
+def _vector_moments(Y, wm, wc, delta, n):
+    """Unscented moments of vector outputs ``Y`` (S, m) of sigma increments ``delta`` (S, N):
+    mean ``wm Y``, deviations, ``Pyy`` (symmetrized) and ``Pxy`` over the state part (first ``n``
+    columns). Compiled for the per-call overhead, as the other kernels."""
+    S, m = Y.shape
+    y_bar = np.zeros(m)
+    for i in range(S):
+        for k in range(m):
+            y_bar[k] += wm[i] * Y[i, k]
+    eps = np.empty((S, m))
+    for i in range(S):
+        for k in range(m):
+            eps[i, k] = Y[i, k] - y_bar[k]
+    Pyy = np.zeros((m, m))
+    for i in range(S):
+        for a in range(m):
+            wa = wc[i] * eps[i, a]
+            for b in range(a, m):
+                Pyy[a, b] += wa * eps[i, b]
+    for a in range(m):
+        for b in range(a + 1, m):
+            Pyy[b, a] = Pyy[a, b]
+    Pxy = np.zeros((n, m))
+    for i in range(1, S):
+        for a in range(n):
+            wa = wc[i] * delta[i, a]
+            for b in range(m):
+                Pxy[a, b] += wa * eps[i, b]
+    return y_bar, eps, Pyy, Pxy
+
+
+@njit(cache=True)
+def _covariance_kernel(eps, wm, wc, centred):
+    """``sum W_c (eps_i - eps_bar)(eps_i - eps_bar)^T`` (``eps_bar = sum W_m eps_i`` when
+    ``centred``, else zero), exactly symmetric."""
+    S, d = eps.shape
+    centre = np.zeros(d)
+    if centred:
+        for i in range(S):
+            for k in range(d):
+                centre[k] += wm[i] * eps[i, k]
+    out = np.zeros((d, d))
+    e = np.empty(d)
+    for i in range(S):
+        for k in range(d):
+            e[k] = eps[i, k] - centre[k]
+        for a in range(d):
+            wa = wc[i] * e[a]
+            if wa != 0.0:
+                for b in range(a, d):
+                    out[a, b] += wa * e[b]
+    for a in range(d):
+        for b in range(a + 1, d):
+            out[b, a] = out[a, b]
+    return out
+
+
 def _finite(*arrays: np.ndarray) -> bool:
-    return bool(np.isfinite(sum(float(np.sum(a)) for a in arrays)))
+    return all(_all_finite(np.ascontiguousarray(a, dtype=float)) for a in arrays)
 
 
 def _weighted_covariance(eps: np.ndarray, w: Weights, parameters: UnscentedParameters) -> np.ndarray:
     """``sum W_c (eps_i - eps_bar)(eps_i - eps_bar)^T`` of (S, d) deviations, ``eps_bar = sum W_m eps_i``
     (:attr:`PropagatedCovariance.UNSCENTED`), or about zero (``ALGORITHM1``)."""
-    if parameters.covariance is PropagatedCovariance.UNSCENTED:
-        eps = eps - w.wm @ eps
-    return symmetrize((eps.T * w.wc) @ eps)
+    return _covariance_kernel(np.ascontiguousarray(eps, dtype=float), w.wm, w.wc,
+                              parameters.covariance is PropagatedCovariance.UNSCENTED)
 
 
 def _output_deviations(Y: np.ndarray, w: Weights, kind: "OutputSpace") -> tuple[np.ndarray, np.ndarray]:
@@ -599,8 +796,12 @@ class UnscentedFilter:
             w, delta, points, noise = self._state_sigma(mean, P, len(R), "update", self.parameters.update_alpha)
         else:
             w, delta, points, noise = self._sigma(mean, P, R, "update", self.parameters.update_alpha)
-        y_bar, eps_y = _output_deviations(h(points, noise), w, kind)
-        Pyy = symmetrize((eps_y.T * w.wc) @ eps_y)
+        if kind is OutputSpace.VECTOR:
+            y_bar, eps_y, Pyy, Pxy = _vector_moments(np.ascontiguousarray(h(points, noise), dtype=float), w.wm, w.wc, delta, n)
+        else:
+            y_bar, eps_y = _output_deviations(h(points, noise), w, kind)
+            Pyy = symmetrize((eps_y.T * w.wc) @ eps_y)
+            Pxy = (delta[1:, :n].T * w.wc[1:]) @ eps_y[1:]
         if separate and len(R):
             wr, points_r, noise_r = self._noise_sigma(mean, R, "update")
             Y_r = h(points_r, noise_r)
@@ -612,7 +813,6 @@ class UnscentedFilter:
             innovation = so3.log(y_bar.T @ np.asarray(y))
         else:
             innovation = np.asarray(y, dtype=float) - y_bar
-        Pxy = (delta[1:, :n].T * w.wc[1:]) @ eps_y[1:]
         block_nis: list[float] = []
         block_gated: list[bool] = []
         keep = np.ones(len(innovation), bool)
@@ -630,21 +830,25 @@ class UnscentedFilter:
                 return mean, prior_P, UpdateResult(False, np.inf, innovation, Pyy, True, tuple(block_nis), tuple(block_gated))
             if not keep.all():
                 Pxy, innovation, Pyy = Pxy[:, keep], innovation[keep], Pyy[np.ix_(keep, keep)]
-        # One solve gives Pyy^-1 [Pxy^T | innovation]; a robust factor only if Pyy is not SPD.
-        rhs = np.concatenate([Pxy.T, innovation[:, None]], axis=1)
-        try:
-            np.linalg.cholesky(Pyy)
-            solved = np.linalg.solve(Pyy, rhs)
-        except np.linalg.LinAlgError:
-            L = robust_cholesky(Pyy, self.diagnostics, "innovation covariance")
-            Pyy = L @ L.T
-            solved = np.linalg.solve(Pyy, rhs)
-        nis = float(innovation @ solved[:, -1])
+        # One factor of Pyy gives the NIS, the gain and the posterior; a robust factor only if
+        # Pyy is not SPD.
+        Pxy, innovation = np.ascontiguousarray(Pxy), np.ascontiguousarray(innovation, dtype=float)
+        ok, nis, K, xi, P_new = _gain_kernel(np.ascontiguousarray(Pyy), Pxy, innovation, np.ascontiguousarray(P))
+        if not ok:
+            rhs = np.concatenate([Pxy.T, innovation[:, None]], axis=1)
+            try:
+                np.linalg.cholesky(Pyy)
+                solved = np.linalg.solve(Pyy, rhs)
+            except np.linalg.LinAlgError:
+                L = robust_cholesky(Pyy, self.diagnostics, "innovation covariance")
+                Pyy = L @ L.T
+                solved = np.linalg.solve(Pyy, rhs)
+            nis = float(innovation @ solved[:, -1])
+            K = solved[:, :-1].T
+            xi = K @ innovation
+            P_new = symmetrize(P - K @ Pxy.T)
         if gate is not None and nis > gate:
             return mean, prior_P, UpdateResult(False, nis, innovation, Pyy, True, tuple(block_nis), tuple(block_gated))
-        K = solved[:, :-1].T
-        xi = K @ innovation
-        P_new = symmetrize(P - K @ Pxy.T)
         base = mean  # the posterior is base (+) (xi + d), d ~ N(0, P_new)
         if self.parameters.iterations > 1 and kind is OutputSpace.VECTOR:
             base, xi, P_new = self._iterate(mean, P, h, np.asarray(y, dtype=float)[keep], R, keep, xi, P_new)
