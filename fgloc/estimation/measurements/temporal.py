@@ -18,6 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 MIN_SIDE = 2  # neighbours needed on each side to judge a fix
 
@@ -36,29 +37,51 @@ class Track:
 WIDENINGS = (1.0, 2.0, 4.0)  # windows tried, in units of the configured one
 
 
-def _median(ordered: np.ndarray) -> np.ndarray:
-    """np.median of values already sorted along axis 0, the same numbers: the middle one, or the
-    mean of the middle two. np.median's own partition and checks cost about a third of the UKF's
-    time on a 30-minute flight (four calls per fix on windows of a dozen values)."""
+@njit(cache=True)
+def _median(ordered: np.ndarray) -> float:
+    """The median of values already sorted: the middle one, or the mean of the middle two (the same
+    number np.median gives, without its partition and checks)."""
     n = len(ordered)
     return ordered[n // 2] if n % 2 else (ordered[n // 2 - 1] + ordered[n // 2]) / 2
 
 
-def _expected(tr: np.ndarray, rr: np.ndarray, t: float, window: float) -> np.ndarray | None:
-    lo, mid_lo = np.searchsorted(tr, [t - window, t], side="left")
-    mid_hi, hi = np.searchsorted(tr, [t, t + window], side="right")
+@njit(cache=True)
+def _expected_into(tr, rr, t, window, out) -> bool:
+    """The track's position at ``t`` from the reference fixes (times ``tr`` sorted, positions
+    ``rr``) within ``window``, written into ``out`` (3,); False when too few are near."""
+    lo = np.searchsorted(tr, t - window, side="left")
+    mid_lo = np.searchsorted(tr, t, side="left")
+    mid_hi = np.searchsorted(tr, t, side="right")
+    hi = np.searchsorted(tr, t + window, side="right")
     n_before, n_after = mid_lo - lo, hi - mid_hi
     if n_before >= MIN_SIDE and n_after >= MIN_SIDE:
-        first, second = slice(lo, mid_lo), slice(mid_hi, hi)
+        a0, a1, b0, b1 = lo, mid_lo, mid_hi, hi
     elif n_after >= 2 * MIN_SIDE:  # the start of a track: extrapolate back
-        first, second = slice(mid_hi, mid_hi + n_after // 2), slice(mid_hi + n_after // 2, hi)
+        a0, a1, b0, b1 = mid_hi, mid_hi + n_after // 2, mid_hi + n_after // 2, hi
     elif n_before >= 2 * MIN_SIDE:  # its end: extrapolate forward
-        first, second = slice(lo, lo + n_before // 2), slice(lo + n_before // 2, mid_lo)
+        a0, a1, b0, b1 = lo, lo + n_before // 2, lo + n_before // 2, mid_lo
     else:
-        return None
-    t0, t1 = _median(tr[first]), _median(tr[second])  # tr is sorted
-    r0, r1 = _median(np.sort(rr[first], axis=0)), _median(np.sort(rr[second], axis=0))
-    return r0 + (r1 - r0) * (t - t0) / (t1 - t0) if t1 > t0 else 0.5 * (r0 + r1)
+        return False
+    t0, t1 = _median(tr[a0:a1]), _median(tr[b0:b1])  # tr is sorted
+    for k in range(3):
+        r0 = _median(np.sort(rr[a0:a1, k]))
+        r1 = _median(np.sort(rr[b0:b1, k]))
+        out[k] = r0 + (r1 - r0) * (t - t0) / (t1 - t0) if t1 > t0 else 0.5 * (r0 + r1)
+    return True
+
+
+@njit(cache=True)
+def _track_kernel(tr, rr, queries, windows, expected, used, rows):
+    # One compiled pass over a marker's fixes (a Python loop of numpy calls per fix cost a quarter
+    # of the fix front end): the first window of ``windows`` with enough neighbours.
+    out = np.empty(3)
+    for q in range(len(rows)):
+        i = rows[q]
+        for w in windows:
+            if _expected_into(tr, rr, queries[q], w, out):
+                expected[i] = out
+                used[i] = w
+                break
 
 
 def track_expectation(t: np.ndarray, marker: np.ndarray, r: np.ndarray, reference: np.ndarray, window: float) -> Track:
@@ -68,16 +91,15 @@ def track_expectation(t: np.ndarray, marker: np.ndarray, r: np.ndarray, referenc
     at the ends; where too few are near, the window is widened (:data:`WIDENINGS`)."""
     expected = np.full((len(t), 3), np.nan)
     used = np.full(len(t), np.nan)
+    windows = np.array([widening * window for widening in WIDENINGS], dtype=float)
+    t = np.asarray(t, dtype=float)
+    r = np.asarray(r, dtype=float)
     for m in np.unique(marker):
         ref = np.flatnonzero((marker == m) & reference)
         ref = ref[np.argsort(t[ref], kind="stable")]
-        tr, rr = t[ref], r[ref]
-        for i in np.flatnonzero(marker == m):
-            for widening in WIDENINGS:
-                guess = _expected(tr, rr, t[i], widening * window)
-                if guess is not None:
-                    expected[i], used[i] = guess, widening * window
-                    break
+        rows = np.flatnonzero(marker == m)
+        _track_kernel(np.ascontiguousarray(t[ref]), np.ascontiguousarray(r[ref]), np.ascontiguousarray(t[rows]), windows,
+                      expected, used, rows)
     return Track(expected, ~np.isnan(used), used)
 
 
