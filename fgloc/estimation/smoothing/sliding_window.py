@@ -36,6 +36,7 @@ from dataclasses import dataclass, field, replace
 
 import gtsam
 import numpy as np
+from numba import njit
 from scipy.linalg import LinAlgError, cho_factor, cho_solve
 from threadpoolctl import threadpool_limits
 
@@ -113,6 +114,26 @@ class _Slot:
     link_g: np.ndarray | None = None
     local_H: np.ndarray | None = None  # factors on this keyframe and the parameters only (vision, rope, AHRS, priors)
     local_g: np.ndarray | None = None
+
+
+@njit(cache=True)
+def _accumulate(H, g, J, residual, cols):
+    """``H[c, c] += J_r^T J_r`` and ``g[c] -= J_r^T r_r`` for each row ``r`` of a vectorized block
+    (``J`` (rows, d, width), ``cols`` (rows, width) distinct columns per row): one compiled pass
+    instead of a fancy-indexed update per factor."""
+    rows, d, width = J.shape
+    for r in range(rows):
+        for a in range(width):
+            ca = cols[r, a]
+            acc = 0.0
+            for k in range(d):
+                acc += J[r, k, a] * residual[r, k]
+            g[ca] -= acc
+            for b in range(width):
+                acc = 0.0
+                for k in range(d):
+                    acc += J[r, k, a] * J[r, k, b]
+                H[ca, cols[r, b]] += acc
 
 
 class SlidingWindow:
@@ -217,10 +238,8 @@ class SlidingWindow:
             J = np.concatenate(block.jacobians, axis=2)  # (rows, d, width): one factor per row, distinct keys
             cols = np.concatenate([np.array([columns[int(key)] for key in key_list])[:, None] + np.arange(jac.shape[2])
                                    for jac, key_list in zip(block.jacobians, block.keys)], axis=1)
-            for r in range(rows):
-                index = np.ix_(cols[r], cols[r])
-                H[index] += J[r].T @ J[r]
-                g[cols[r]] -= J[r].T @ block.residual[r]
+            _accumulate(H, g, np.ascontiguousarray(J, dtype=float), np.ascontiguousarray(block.residual, dtype=float),
+                        np.ascontiguousarray(cols, dtype=np.int64))
         if not folded:
             slot.link_H, slot.link_g = link
         slot.local_H, slot.local_g = local
