@@ -2,11 +2,18 @@
 
 A 180 s flight2 (200 Hz bird IMU, 30 Hz camera, two markers) is simulated at conic level (seeded),
 then filtered end to end (fix extraction from conics included) a few times. Reports wall-clock and
-process CPU time, the real-time factor (flight seconds per second of filtering; the target is
->= 20) and the work done (epochs, updates). The machine is shared by several developers: wall times
-are noisy, the CPU time and the best of the repeats are the more faithful numbers.
+process CPU time (user + sys), the real-time factor (flight seconds per second of filtering; the
+target is >= 50, issue 20) and the work done (epochs, updates), and a cProfile breakdown of one run
+(updates, propagation, the fix front end, the heading alignment, the schedule). The machine is
+shared by several developers: wall times are noisy, the CPU time and the best of the repeats are
+the more faithful numbers.
 
-    .venv/bin/python benchmarks/bench_ukf.py [--duration 180] [--repeats 3] [--flight DIR]
+``--baseline DIR`` (a checkout of an older commit, e.g. ``git archive <commit> | tar -x -C DIR``)
+also times that code on the same flight, interleaved with the current code run for run (each in
+its own process, the flight loaded from disk, one warm-up run then a timed one), so that both see
+the same load and their ratio is fair on a shared machine.
+
+    .venv/bin/python benchmarks/bench_ukf.py [--duration 180] [--repeats 3] [--flight DIR] [--baseline DIR]
 
 Writes ``benchmarks/results/ukf.json``.
 """
@@ -14,7 +21,12 @@ Writes ``benchmarks/results/ukf.json``.
 from __future__ import annotations
 
 import argparse
+import cProfile
 import json
+import os
+import pstats
+import resource
+import subprocess
 import sys
 import tempfile
 import time
@@ -23,11 +35,86 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from fgloc.base.atomic import atomic_write_text  # noqa: E402
 from fgloc.base.flight import load_flight, save_flight  # noqa: E402
 from fgloc.estimation.ukf import FilterMethod, run_filter  # noqa: E402
 from provenance import provenance  # noqa: E402  (benchmarks/provenance.py: commit, machine, date)
 
 RESULTS = ROOT / "benchmarks" / "results" / "ukf.json"
+TARGET = 50.0
+
+# Profile categories: (name, predicate on (file, function)); cumulative seconds of the outermost
+# matching entries, "other" the rest of run_filter.
+CATEGORIES = [
+    ("updates", lambda f, fn: f.endswith("ukf/manifold.py") and fn == "update"),
+    ("propagation", lambda f, fn: f.endswith("ukf/manifold.py") and fn == "propagate"),
+    ("conic_geometry", lambda f, fn: f.endswith("measurements/fixes.py") and fn == "conic_observations"),
+    ("heading_alignment", lambda f, fn: f.endswith("measurements/heading.py") and fn == "align_flight_heading"),
+    ("fixes", lambda f, fn: f.endswith("measurements/fixes.py") and fn == "fiducial_fixes"),
+    ("schedule", lambda f, fn: f.endswith("ukf/schedule.py") and fn == "build_schedule"),
+]
+
+# One timed run in a fresh process, for the interleaved comparison: the same code for any checkout
+# (it uses only run_filter and load_flight). Prints the CPU seconds of a warm-up and a timed run.
+CHILD = """
+import json, resource, sys
+from pathlib import Path
+from fgloc.base.flight import load_flight
+from fgloc.estimation.ukf import FilterMethod, run_filter
+import fgloc
+flight = load_flight(Path(sys.argv[1]))
+def cpu():
+    u = resource.getrusage(resource.RUSAGE_SELF)
+    return u.ru_utime + u.ru_stime
+times = []
+for _ in range(2):
+    c = cpu()
+    run_filter(flight, FilterMethod.UKF)
+    times.append(cpu() - c)
+print(json.dumps({"cpu_s": times, "module": fgloc.__file__}))
+"""
+
+
+def cpu_seconds() -> float:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
+def _outermost(stats: pstats.Stats, predicate) -> float:
+    """Cumulative seconds of the entries matching ``predicate`` that no matching entry calls."""
+    matching = {key for key in stats.stats if predicate(key[0], key[2])}
+    total = 0.0
+    for key in matching:
+        _, _, _, cumulative, callers = stats.stats[key]
+        total += cumulative - sum(callers[c][3] for c in callers if c in matching)
+    return total
+
+
+def profile(flight) -> dict:
+    profiler = cProfile.Profile()
+    profiler.enable()
+    run_filter(flight, FilterMethod.UKF)
+    profiler.disable()
+    stats = pstats.Stats(profiler)
+    total = _outermost(stats, lambda f, fn: f.endswith("ukf/filter.py") and fn == "run_filter")
+    parts = {name: _outermost(stats, predicate) for name, predicate in CATEGORIES}
+    # The alignment's own fixes (its first seconds) are counted under the alignment, not twice.
+    for key, (_, _, _, _, callers) in stats.stats.items():
+        if key[0].endswith("measurements/fixes.py") and key[2] == "fiducial_fixes":
+            parts["fixes"] -= sum(t[3] for c, t in callers.items() if c[0].endswith("heading.py") and c[2] == "align_flight_heading")
+    parts["other"] = total - sum(parts.values())
+    return {"profiled_total_seconds": total, "seconds": parts, "shares": {k: v / total for k, v in parts.items()}}
+
+
+def child_run(checkout: Path, flight_dir: Path) -> dict:
+    """The CHILD script under ``checkout``'s fgloc (PYTHONPATH and working directory there)."""
+    env = dict(os.environ, PYTHONPATH=str(checkout))
+    out = subprocess.run([sys.executable, "-c", CHILD, str(flight_dir)], cwd=checkout, env=env, capture_output=True,
+                         text=True, check=True)
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    if not Path(result["module"]).resolve().is_relative_to(checkout.resolve()):
+        raise RuntimeError(f"the child ran {result['module']}, not the checkout {checkout}")
+    return result
 
 
 def main() -> None:
@@ -36,6 +123,8 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--seed", type=int, default=None)
     parser.add_argument("--flight", type=Path, default=None, help="existing flight directory (skips simulation)")
+    parser.add_argument("--baseline", type=Path, default=None, help="checkout of older code to time interleaved with this one")
+    parser.add_argument("--no-profile", action="store_true")
     args = parser.parse_args()
     if args.flight is None:
         from fgloc.sim import load_scenario, simulate
@@ -47,13 +136,15 @@ def main() -> None:
         directory = args.flight
     flight = load_flight(directory)
     duration = flight.end - flight.start
+    run_filter(flight, FilterMethod.UKF)  # compiled kernels loaded (numba cache) before timing
     runs = []
     for _ in range(args.repeats):
-        wall, cpu = time.perf_counter(), time.process_time()
+        wall, cpu = time.perf_counter(), cpu_seconds()
         result = run_filter(flight, FilterMethod.UKF)
-        runs.append({"wall_s": time.perf_counter() - wall, "cpu_s": time.process_time() - cpu})
+        runs.append({"wall_s": time.perf_counter() - wall, "cpu_s": cpu_seconds() - cpu})
     best_wall = min(r["wall_s"] for r in runs)
     best_cpu = min(r["cpu_s"] for r in runs)
+    load_average = os.getloadavg()
     report = {
         # Provenance from flight.yaml rather than the (temporary, machine-specific) folder.
         "flight": {k: flight.config.metadata.get(k) for k in ("scenario", "seed", "perfect")},
@@ -69,18 +160,40 @@ def main() -> None:
         "best_cpu_s": best_cpu,
         "realtime_factor_wall": duration / best_wall,
         "realtime_factor_cpu": duration / best_cpu,
-        "target_realtime_factor": 20.0,
+        "target_realtime_factor": TARGET,
+        "load_average_1_5_15": list(load_average),
         "note": "shared 2-core machine; wall times are noisy",
-        "provenance": provenance(),
     }
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(report, indent=2))
-    print(f"UKF on Lie groups, {duration:.0f} s flight, {flight.config.imu.rate:.0f} Hz IMU, {len(flight.conics)} conics")
-    print(f"{'run':>4} {'wall (s)':>9} {'cpu (s)':>8} {'x real time (wall)':>19}")
+    if not args.no_profile:
+        report["profile"] = profile(flight)
+    if args.baseline is not None:
+        pairs = []
+        for _ in range(args.repeats):
+            old = child_run(args.baseline, directory)["cpu_s"][-1]
+            new = child_run(ROOT, directory)["cpu_s"][-1]
+            pairs.append({"baseline_cpu_s": old, "current_cpu_s": new, "ratio": old / new})
+            print(f"interleaved: baseline {old:.2f} s, current {new:.2f} s CPU (x{old / new:.2f})", flush=True)
+        report["interleaved"] = {"baseline": args.baseline.name, "pairs": pairs,
+                                 "best_baseline_cpu_s": min(p["baseline_cpu_s"] for p in pairs),
+                                 "best_current_cpu_s": min(p["current_cpu_s"] for p in pairs)}
+        report["interleaved"]["ratio_of_best"] = report["interleaved"]["best_baseline_cpu_s"] / report["interleaved"]["best_current_cpu_s"]
+    report["provenance"] = provenance()
+    atomic_write_text(RESULTS, json.dumps(report, indent=2) + "\n")
+    print(f"UKF on Lie groups, {duration:.0f} s flight, {flight.config.imu.rate:.0f} Hz IMU, {len(flight.conics)} conics "
+          f"(load average {load_average[0]:.1f})")
+    print(f"{'run':>4} {'wall (s)':>9} {'cpu (s)':>8} {'x real time (CPU)':>18}")
     for k, run in enumerate(runs):
-        print(f"{k:>4} {run['wall_s']:9.2f} {run['cpu_s']:8.2f} {duration / run['wall_s']:19.1f}")
-    print(f"best: {best_wall:.2f} s wall ({duration / best_wall:.1f}x real time), {best_cpu:.2f} s CPU "
-          f"({duration / best_cpu:.1f}x); target >= 20x -> {RESULTS.relative_to(ROOT)}")
+        print(f"{k:>4} {run['wall_s']:9.2f} {run['cpu_s']:8.2f} {duration / run['cpu_s']:18.1f}")
+    print(f"best: {best_wall:.2f} s wall, {best_cpu:.2f} s CPU ({duration / best_cpu:.1f}x real time); target >= {TARGET:.0f}x")
+    if "profile" in report:
+        p = report["profile"]
+        print(f"profile ({p['profiled_total_seconds']:.1f} s under cProfile):")
+        for name, share in sorted(p["shares"].items(), key=lambda item: -item[1]):
+            print(f"  {name:18s} {100 * share:5.1f} %  {p['seconds'][name]:6.2f} s")
+    if "interleaved" in report:
+        i = report["interleaved"]
+        print(f"interleaved best: baseline {i['best_baseline_cpu_s']:.2f} s, current {i['best_current_cpu_s']:.2f} s CPU: x{i['ratio_of_best']:.2f}")
+    print(f"-> {RESULTS.relative_to(ROOT)}")
 
 
 if __name__ == "__main__":

@@ -1,0 +1,223 @@
+"""The compiled (numba) kernels of the UKF, SO(3), the track screen and the sliding window give the
+numbers of the numpy code they replaced (issue 20: performance only). Each reference below is the
+replaced numpy implementation, kept here as the specification."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from fgloc.base.geometry import so3
+from fgloc.estimation.measurements import temporal
+from fgloc.estimation.smoothing.sliding_window import _accumulate
+from fgloc.estimation.ukf import core
+from fgloc.estimation.ukf.core import ProductSpace, State, UnscentedParameters, sigma_weights
+
+SMALL = so3._SMALL_ANGLE
+
+
+def _exp_reference(phi):
+    x, y, z = phi[..., 0], phi[..., 1], phi[..., 2]
+    theta2 = x * x + y * y + z * z
+    small = theta2 < SMALL * SMALL
+    theta = np.sqrt(np.where(small, 1.0, theta2))
+    half = np.sin(0.5 * theta)
+    a = np.where(small, 1.0 - theta2 / 6.0, np.sin(theta) / theta)
+    b = np.where(small, 0.5 - theta2 / 24.0, 2.0 * half * half / (theta * theta))
+    K = so3.hat(phi)
+    return np.eye(3) + a[..., None, None] * K + b[..., None, None] * (K @ K)
+
+
+def _log_reference(R):
+    cos_theta = np.clip(0.5 * (np.trace(R, axis1=-2, axis2=-1) - 1.0), -1.0, 1.0)
+    skew = so3.vee(R)
+    sin_theta = np.linalg.norm(skew, axis=-1)
+    theta = np.arctan2(sin_theta, cos_theta)
+    factor = np.where(theta < SMALL, 1.0 + theta * theta / 6.0, theta / np.where(sin_theta > 0.0, sin_theta, 1.0))
+    out = skew * factor[..., None]
+    for i in np.flatnonzero(theta > np.pi - 1e-3):
+        sym = 0.5 * (R[i] + R[i].T) - cos_theta[i] * np.eye(3)
+        axis = sym[:, int(np.argmax(np.diag(sym)))]
+        axis = axis / np.linalg.norm(axis)
+        out[i] = (axis if axis @ skew[i] >= 0.0 else -axis) * theta[i]
+    return out
+
+
+def _rotation_vectors(seed, n):
+    rng = np.random.default_rng(seed)
+    axis = rng.normal(size=(n, 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    angle = rng.choice([1e-9, 1e-5, 1e-3, 0.3, 2.0, np.pi - 1e-4], size=n) * rng.uniform(0.5, 1.0, n)
+    return axis * angle[:, None]
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**16))
+def test_so3_kernels_equal_the_closed_forms(seed):
+    phi = _rotation_vectors(seed, 40)
+    R = so3.exp(phi)
+    np.testing.assert_allclose(R, _exp_reference(phi), rtol=0, atol=2e-15)
+    np.testing.assert_allclose(so3.exp(phi[0]), _exp_reference(phi[0]), rtol=0, atol=2e-15)
+    np.testing.assert_allclose(so3.log(R), _log_reference(R), rtol=0, atol=1e-13)
+    assert so3.exp(phi.reshape(4, 10, 3)).shape == (4, 10, 3, 3) and so3.log(R.reshape(2, 20, 3, 3)).shape == (2, 20, 3)
+
+
+def _random_state(rng, n_rot, n_vec):
+    rotations = so3.exp(rng.normal(size=(n_rot, 3))) if n_rot else np.zeros((0, 3, 3))
+    return State(rotations, rng.normal(size=n_vec))
+
+
+def _spd(rng, n, scale=1.0):
+    A = rng.normal(size=(n, n))
+    return scale * (A @ A.T / n + 0.1 * np.eye(n))
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**16), st.integers(0, 2), st.integers(1, 6))
+def test_sigma_points_retract_and_local_equal_numpy(seed, n_rot, n_vec):
+    rng = np.random.default_rng(seed)
+    space = ProductSpace(n_rot, n_vec)
+    mean = _random_state(rng, n_rot, n_vec)
+    P, Q = _spd(rng, space.dim, 0.01), rng.uniform(1e-4, 1e-2, 4)
+    ukf = core.UnscentedFilter(space, UnscentedParameters(alpha=0.5))
+    w, delta, points, noise = ukf._sigma(mean, P, Q, "test")
+    # Reference: the numpy construction the kernel replaced.
+    N = space.dim + len(Q)
+    L = np.zeros((N, N))
+    L[: space.dim, : space.dim] = np.linalg.cholesky(P)
+    L[space.dim :, space.dim :] = np.diag(np.sqrt(Q))
+    ref_delta = np.concatenate([np.zeros((1, N)), w.gamma * L.T, -w.gamma * L.T])
+    nr = 3 * n_rot
+    ref_R = np.broadcast_to(mean.rotations, (2 * N + 1, n_rot, 3, 3)).copy()
+    if nr:
+        ref_R = mean.rotations[None] @ so3.exp(ref_delta[:, :nr].reshape(-1, n_rot, 3))
+    np.testing.assert_allclose(delta, ref_delta, rtol=1e-14, atol=1e-15)
+    np.testing.assert_allclose(points.rotations, ref_R, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(points.vector, mean.vector + ref_delta[:, nr : space.dim], rtol=0, atol=1e-14)
+    np.testing.assert_array_equal(noise, delta[:, space.dim :])
+    # local is the inverse of retract, and exactly zero on points that share the mean's rotations.
+    local = core.local(points, mean, space)
+    np.testing.assert_allclose(local, ref_delta[:, : space.dim], rtol=0, atol=1e-12)
+    back = core.retract(mean, local, space)
+    np.testing.assert_allclose(back.rotations, points.rotations, atol=1e-13)
+    same = np.all(points.rotations == mean.rotations[None], axis=(1, 2, 3))
+    assert np.all(local[same, :nr] == 0.0)
+    if nr:
+        reference = so3.log(np.swapaxes(mean.rotations, -1, -2)[None] @ points.rotations).reshape(len(points), nr)
+        np.testing.assert_allclose(local[~same, :nr], reference[~same], rtol=0, atol=1e-14)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**16), st.integers(1, 9))
+def test_cholesky_block_factor_and_gain_equal_lapack(seed, m):
+    rng = np.random.default_rng(seed)
+    n = 7
+    P, Pyy = _spd(rng, n), _spd(rng, m)
+    L, ok = core._cholesky_kernel(P)
+    assert ok
+    np.testing.assert_allclose(L, np.linalg.cholesky(P), rtol=1e-12, atol=1e-14)
+    assert not core._cholesky_kernel(P + np.triu(np.full((n, n), 1e-17), 1))[1]  # not exactly symmetric: repaired elsewhere
+    assert not core._cholesky_kernel(-P)[1]
+    variances = rng.uniform(0, 1, 3)
+    B, ok = core._block_factor_kernel(P, variances)
+    assert ok and np.allclose(B[:n, :n], L) and np.array_equal(np.diag(B)[n:], np.sqrt(variances)) and not B[n:, :n].any()
+    Pxy, nu = rng.normal(size=(n, m)), rng.normal(size=m)
+    ok, nis, K, xi, P_new = core._gain_kernel(Pyy, Pxy, nu, P)
+    solved = np.linalg.solve(Pyy, np.concatenate([Pxy.T, nu[:, None]], axis=1))
+    K_ref = solved[:, :-1].T
+    assert ok
+    np.testing.assert_allclose(nis, nu @ solved[:, -1], rtol=1e-10)
+    np.testing.assert_allclose(K, K_ref, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(xi, K_ref @ nu, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(P_new, core.symmetrize(P - K_ref @ Pxy.T), rtol=1e-10, atol=1e-12)
+    assert np.array_equal(P_new, P_new.T)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**16))
+def test_moments_covariance_and_block_nis_equal_numpy(seed):
+    rng = np.random.default_rng(seed)
+    n, m, S = 5, 4, 2 * 9 + 1
+    w = sigma_weights(9, UnscentedParameters(alpha=0.3))
+    Y, delta = rng.normal(size=(S, m)), rng.normal(size=(S, 9))
+    y_bar, eps, Pyy, Pxy = core._vector_moments(Y, w.wm, w.wc, delta, n)
+    np.testing.assert_allclose(y_bar, w.wm @ Y, rtol=1e-12, atol=1e-13)
+    np.testing.assert_allclose(eps, Y - w.wm @ Y, rtol=1e-12, atol=1e-13)
+    np.testing.assert_allclose(Pyy, core.symmetrize(((Y - y_bar).T * w.wc) @ (Y - y_bar)), rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(Pxy, (delta[1:, :n].T * w.wc[1:]) @ eps[1:], rtol=1e-10, atol=1e-12)
+    for centred in (True, False):
+        e = Y - (w.wm @ Y if centred else 0.0)
+        np.testing.assert_allclose(core._covariance_kernel(Y, w.wm, w.wc, centred), core.symmetrize((e.T * w.wc) @ e), rtol=1e-10, atol=1e-12)
+    C = _spd(rng, 7)
+    C[6, :] = C[:, 6] = 0.0  # a singular one-row block: inf, as the LAPACK path gives
+    nu = rng.normal(size=7)
+    blocks = [np.arange(0, 3), np.arange(3, 6), np.array([6])]
+    values = core._block_nis(C, nu, blocks)
+    for b, index in enumerate(blocks[:2]):
+        np.testing.assert_allclose(values[b], nu[index] @ np.linalg.solve(C[np.ix_(index, index)], nu[index]), rtol=1e-11)
+    assert values[2] == np.inf
+
+
+def _track_reference(t, marker, r, reference, window):
+    """The replaced per-fix numpy implementation of track_expectation."""
+    def expected(tr, rr, t, window):
+        lo, mid_lo = np.searchsorted(tr, [t - window, t], side="left")
+        mid_hi, hi = np.searchsorted(tr, [t, t + window], side="right")
+        n_before, n_after = mid_lo - lo, hi - mid_hi
+        if n_before >= temporal.MIN_SIDE and n_after >= temporal.MIN_SIDE:
+            first, second = slice(lo, mid_lo), slice(mid_hi, hi)
+        elif n_after >= 2 * temporal.MIN_SIDE:
+            first, second = slice(mid_hi, mid_hi + n_after // 2), slice(mid_hi + n_after // 2, hi)
+        elif n_before >= 2 * temporal.MIN_SIDE:
+            first, second = slice(lo, lo + n_before // 2), slice(lo + n_before // 2, mid_lo)
+        else:
+            return None
+        t0, t1 = np.median(tr[first]), np.median(tr[second])
+        r0, r1 = np.median(rr[first], axis=0), np.median(rr[second], axis=0)
+        return r0 + (r1 - r0) * (t - t0) / (t1 - t0) if t1 > t0 else 0.5 * (r0 + r1)
+
+    out, used = np.full((len(t), 3), np.nan), np.full(len(t), np.nan)
+    for m in np.unique(marker):
+        ref = np.flatnonzero((marker == m) & reference)
+        ref = ref[np.argsort(t[ref], kind="stable")]
+        for i in np.flatnonzero(marker == m):
+            for widening in temporal.WIDENINGS:
+                guess = expected(t[ref], r[ref], t[i], widening * window)
+                if guess is not None:
+                    out[i], used[i] = guess, widening * window
+                    break
+    return out, used
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**16))
+def test_track_expectation_equals_the_per_fix_reference(seed):
+    rng = np.random.default_rng(seed)
+    n = 120
+    t = np.sort(rng.uniform(0.0, 4.0, n))
+    t[10] = t[11]  # equal stamps (two markers of a frame)
+    marker = rng.choice([1, 2], n)
+    r = rng.normal(size=(n, 3))
+    reference = rng.uniform(size=n) > 0.3
+    track = temporal.track_expectation(t, marker, r, reference, 0.2)
+    expected, used = _track_reference(t, marker, r, reference, 0.2)
+    np.testing.assert_array_equal(track.expected, expected)
+    np.testing.assert_array_equal(track.window, used)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**16))
+def test_accumulate_equals_the_fancy_indexed_updates(seed):
+    rng = np.random.default_rng(seed)
+    rows, d, width, size = 6, 3, 5, 12
+    J, residual = rng.normal(size=(rows, d, width)), rng.normal(size=(rows, d))
+    cols = np.array([rng.choice(size, width, replace=False) for _ in range(rows)])
+    H, g = rng.normal(size=(size, size)), rng.normal(size=size)
+    H_ref, g_ref = H.copy(), g.copy()
+    for r in range(rows):
+        H_ref[np.ix_(cols[r], cols[r])] += J[r].T @ J[r]
+        g_ref[cols[r]] -= J[r].T @ residual[r]
+    _accumulate(H, g, J, residual, cols)
+    np.testing.assert_allclose(H, H_ref, rtol=1e-12, atol=1e-13)
+    np.testing.assert_allclose(g, g_ref, rtol=1e-12, atol=1e-13)
