@@ -87,7 +87,7 @@ def run(flight, solver: FixedLagSolver, duration: float) -> dict:
             **{key: d[key] for key in ("solves", "relinearized_variables", "damped_solves") if key in d}}
 
 
-def _outermost(stats: pstats.Stats, predicate) -> float:
+def outermost_seconds(stats: pstats.Stats, predicate) -> float:
     """Cumulative seconds of the entries matching ``predicate`` that no matching entry calls (so
     recursion and nesting are not counted twice)."""
     matching = {key for key in stats.stats if predicate(key[0], key[2])}
@@ -107,8 +107,8 @@ def profile(flight, solver: FixedLagSolver, duration: float) -> dict:
     profiler.disable()
     cpu = cpu_seconds() - cpu
     stats = pstats.Stats(profiler)
-    total = _outermost(stats, lambda f, fn: f.endswith("api.py") and fn == "run_smoother")
-    parts = {name: _outermost(stats, predicate) for name, predicate in CATEGORIES[solver.value]}
+    total = outermost_seconds(stats, lambda f, fn: f.endswith("api.py") and fn == "run_smoother")
+    parts = {name: outermost_seconds(stats, predicate) for name, predicate in CATEGORIES[solver.value]}
     if solver is FixedLagSolver.ISAM2:
         # The callbacks run inside ISAM2's update (relinearization) and inside graph building
         # (none): the C++ part of the update is its cumulative time less the callbacks under it.

@@ -25,7 +25,6 @@ import cProfile
 import json
 import os
 import pstats
-import resource
 import subprocess
 import sys
 import tempfile
@@ -38,6 +37,7 @@ sys.path.insert(0, str(ROOT))
 from fgloc.base.atomic import atomic_write_text  # noqa: E402
 from fgloc.base.flight import load_flight, save_flight  # noqa: E402
 from fgloc.estimation.ukf import FilterMethod, run_filter  # noqa: E402
+from bench_fixed_lag import cpu_seconds, outermost_seconds  # noqa: E402
 from provenance import provenance  # noqa: E402  (benchmarks/provenance.py: commit, machine, date)
 
 RESULTS = ROOT / "benchmarks" / "results" / "ukf.json"
@@ -75,29 +75,14 @@ print(json.dumps({"cpu_s": times, "module": fgloc.__file__}))
 """
 
 
-def cpu_seconds() -> float:
-    usage = resource.getrusage(resource.RUSAGE_SELF)
-    return usage.ru_utime + usage.ru_stime
-
-
-def _outermost(stats: pstats.Stats, predicate) -> float:
-    """Cumulative seconds of the entries matching ``predicate`` that no matching entry calls."""
-    matching = {key for key in stats.stats if predicate(key[0], key[2])}
-    total = 0.0
-    for key in matching:
-        _, _, _, cumulative, callers = stats.stats[key]
-        total += cumulative - sum(callers[c][3] for c in callers if c in matching)
-    return total
-
-
 def profile(flight) -> dict:
     profiler = cProfile.Profile()
     profiler.enable()
     run_filter(flight, FilterMethod.UKF)
     profiler.disable()
     stats = pstats.Stats(profiler)
-    total = _outermost(stats, lambda f, fn: f.endswith("ukf/filter.py") and fn == "run_filter")
-    parts = {name: _outermost(stats, predicate) for name, predicate in CATEGORIES}
+    total = outermost_seconds(stats, lambda f, fn: f.endswith("ukf/filter.py") and fn == "run_filter")
+    parts = {name: outermost_seconds(stats, predicate) for name, predicate in CATEGORIES}
     # The alignment's own fixes (its first seconds) are counted under the alignment, not twice.
     for key, (_, _, _, _, callers) in stats.stats.items():
         if key[0].endswith("measurements/fixes.py") and key[2] == "fiducial_fixes":

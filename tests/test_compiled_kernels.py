@@ -221,3 +221,44 @@ def test_accumulate_equals_the_fancy_indexed_updates(seed):
     _accumulate(H, g, J, residual, cols)
     np.testing.assert_allclose(H, H_ref, rtol=1e-12, atol=1e-13)
     np.testing.assert_allclose(g, g_ref, rtol=1e-12, atol=1e-13)
+
+
+def _process_reference(points, noise, layout, dR, dv, dp, T):
+    """The replaced numpy body of slung_load.process."""
+    from fgloc.estimation.ukf.slung_load import GRAVITY
+
+    R, x, n_theta = points.rotations[:, 0], points.vector, noise[:, 0:3]
+    if layout.imu_bias:
+        b = layout.bias
+        b_g, b_a = x[:, b : b + 3], x[:, b + 3 : b + 6]
+        dR, dv, dp = dR[None] @ so3.exp(-b_g * T), dv[None] - b_a * T, dp[None] - 0.5 * b_a * T * T
+    RdR = R @ dR
+    new_R = RdR.copy()
+    turning = np.flatnonzero(np.any(n_theta != 0.0, axis=1))
+    if len(turning):
+        new_R[turning] = RdR[turning] @ so3.exp(n_theta[turning])
+    v, out = x[:, 3:6], x.copy()
+    increments = R @ np.stack(np.broadcast_arrays(dv, dp), axis=-1) if layout.imu_bias else R @ np.stack([dv, dp], axis=1)
+    kicks = RdR @ np.stack([noise[:, 3:6], 0.5 * T * noise[:, 3:6] + noise[:, 6:9]], axis=2)
+    out[:, 3:6] = v + GRAVITY * T + increments[:, :, 0] + kicks[:, :, 0]
+    out[:, 0:3] = x[:, 0:3] + v * T + 0.5 * GRAVITY * T * T + increments[:, :, 1] + kicks[:, :, 1]
+    out[:, 6:] += noise[:, 9:]
+    return new_R, out
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**16), st.booleans())
+def test_process_model_equals_numpy(seed, imu_bias):
+    from fgloc.estimation.ukf.core import SigmaBatch
+    from fgloc.estimation.ukf.slung_load import StateLayout, process
+
+    rng = np.random.default_rng(seed)
+    layout = StateLayout((1, 2), imu_bias)
+    S = 2 * (layout.dim + layout.noise_dim) + 1
+    points = SigmaBatch(so3.exp(rng.normal(size=(S, 1, 3))), rng.normal(size=(S, layout.space.n_vec)))
+    noise = rng.normal(size=(S, layout.noise_dim)) * (rng.uniform(size=(S, 1)) > 0.5)
+    dR, dv, dp, T = so3.exp(rng.normal(size=3) * 0.01), rng.normal(size=3), rng.normal(size=3), 0.033
+    moved = process(points, noise, layout, dR, dv, dp, T)
+    R_ref, x_ref = _process_reference(points, noise, layout, dR, dv, dp, T)
+    np.testing.assert_allclose(moved.rotations[:, 0], R_ref, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(moved.vector, x_ref, rtol=1e-13, atol=1e-13)

@@ -102,7 +102,7 @@ def retract(state: State, xi: np.ndarray, space: ProductSpace) -> SigmaBatch:
 
 
 @njit(cache=True)
-def _matmul3(A, B, out):
+def _matmul3_into(A, B, out):
     for i in range(3):
         for j in range(3):
             out[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
@@ -127,7 +127,7 @@ def _retract_kernel(rotations, vector, xi):
         for j in range(n_rot):
             if moving:
                 exp_into(xi[i, 3 * j], xi[i, 3 * j + 1], xi[i, 3 * j + 2], E)
-                _matmul3(rotations[j], E, out_R[i, j])
+                _matmul3_into(rotations[j], E, out_R[i, j])
             else:
                 out_R[i, j] = rotations[j]
     return out_R, out_x
@@ -672,8 +672,8 @@ def _sigma_kernel(rotations, vector, L, gamma, n):
                 for a in range(3):
                     for b in range(3):
                         Et[a, b] = E[b, a]
-                _matmul3(rotations[j], E, out_R[1 + i, j])
-                _matmul3(rotations[j], Et, out_R[N + 1 + i, j])
+                _matmul3_into(rotations[j], E, out_R[1 + i, j])
+                _matmul3_into(rotations[j], Et, out_R[N + 1 + i, j])
             else:
                 out_R[1 + i, j] = rotations[j]
                 out_R[N + 1 + i, j] = rotations[j]

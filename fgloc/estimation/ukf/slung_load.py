@@ -32,9 +32,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from fgloc.base.flight import ImuSeries
 from fgloc.base.geometry import so3
+from fgloc.base.geometry.so3 import exp_into
 from fgloc.estimation.measurements import ahrs, fiducial, rope
 from fgloc.estimation.ukf.core import ProductSpace, SigmaBatch
 
@@ -177,29 +179,57 @@ def process(points: SigmaBatch, noise: np.ndarray, layout: StateLayout, dR: np.n
     states the increments are corrected to first order for each point's biases (constant over the
     interval): ``dR exp(-b_g T)``, ``dv - dR_mid b_a T``, ``dp - dR_mid b_a T^2 / 2`` with ``dR_mid``
     approximated by ``I`` (errors of order ``|w| T |b| T``, negligible for T <= 50 ms)."""
-    R = points.rotations[:, 0]
-    x = points.vector
-    n_theta = noise[:, 0:3]
+    R = np.ascontiguousarray(points.rotations[:, 0], dtype=float)
+    x = np.ascontiguousarray(points.vector, dtype=float)
     if layout.imu_bias:
         b = layout.bias
         b_g, b_a = x[:, b : b + 3], x[:, b + 3 : b + 6]
         dR = dR[None] @ so3.exp(-b_g * T)
         dv = dv[None] - b_a * T
         dp = dp[None] - 0.5 * b_a * T * T
-    RdR = R @ dR
-    new_R = RdR.copy()
-    turning = np.flatnonzero(np.any(n_theta != 0.0, axis=1))  # only gyro-noise sigma points
-    if len(turning):
-        new_R[turning] = RdR[turning] @ so3.exp(n_theta[turning])
-    v = x[:, 3:6]
-    out = x.copy()
-    # [R dv | R dp] in one product, then the accel noise rotated by R dR.
-    increments = R @ np.stack(np.broadcast_arrays(dv, dp), axis=-1) if layout.imu_bias else R @ np.stack([dv, dp], axis=1)
-    kicks = RdR @ np.stack([noise[:, 3:6], 0.5 * T * noise[:, 3:6] + noise[:, 6:9]], axis=2)
-    out[:, 3:6] = v + GRAVITY * T + increments[:, :, 0] + kicks[:, :, 0]
-    out[:, 0:3] = x[:, 0:3] + v * T + 0.5 * GRAVITY * T * T + increments[:, :, 1] + kicks[:, :, 1]
-    out[:, 6:] += noise[:, 9:]
+    # One increment for every point, or per point (with biases): (S or 1, 3, 3), (S or 1, 3).
+    dR, dv, dp = (np.ascontiguousarray(np.reshape(a, (-1,) + np.shape(a)[-k:]), dtype=float) for a, k in ((dR, 2), (dv, 1), (dp, 1)))
+    new_R, out = _process_kernel(R, x, np.ascontiguousarray(noise, dtype=float), dR, dv, dp, float(T), GRAVITY)
     return SigmaBatch(new_R[:, None], out)
+
+
+@njit(cache=True)
+def _process_kernel(R, x, noise, dR, dv, dp, T, gravity):
+    """The discrete process model of :func:`process` per sigma point, compiled (numpy's per-call
+    overhead on a few dozen points was the largest part of the filter's propagation):
+    ``R' = R dR exp(n_theta)`` (exp only for points with gyro noise), ``v' = v + g T + R dv + R dR n_v``,
+    ``p' = p + v T + g T^2 / 2 + R dp + R dR (n_v T / 2 + n_p)``, the rest plus its noise."""
+    S, m = x.shape
+    new_R = np.empty((S, 3, 3))
+    out = x.copy()
+    RdR = np.empty((3, 3))
+    E = np.empty((3, 3))
+    for i in range(S):
+        j = i if dR.shape[0] > 1 else 0
+        for a in range(3):
+            for b in range(3):
+                RdR[a, b] = R[i, a, 0] * dR[j, 0, b] + R[i, a, 1] * dR[j, 1, b] + R[i, a, 2] * dR[j, 2, b]
+        if noise[i, 0] != 0.0 or noise[i, 1] != 0.0 or noise[i, 2] != 0.0:  # only gyro-noise sigma points turn
+            exp_into(noise[i, 0], noise[i, 1], noise[i, 2], E)
+            for a in range(3):
+                for b in range(3):
+                    new_R[i, a, b] = RdR[a, 0] * E[0, b] + RdR[a, 1] * E[1, b] + RdR[a, 2] * E[2, b]
+        else:
+            new_R[i] = RdR
+        jv = i if dv.shape[0] > 1 else 0
+        jp = i if dp.shape[0] > 1 else 0
+        for a in range(3):
+            increment_v = R[i, a, 0] * dv[jv, 0] + R[i, a, 1] * dv[jv, 1] + R[i, a, 2] * dv[jv, 2]
+            increment_p = R[i, a, 0] * dp[jp, 0] + R[i, a, 1] * dp[jp, 1] + R[i, a, 2] * dp[jp, 2]
+            kick_v = RdR[a, 0] * noise[i, 3] + RdR[a, 1] * noise[i, 4] + RdR[a, 2] * noise[i, 5]
+            kick_p = (RdR[a, 0] * (0.5 * T * noise[i, 3] + noise[i, 6]) + RdR[a, 1] * (0.5 * T * noise[i, 4] + noise[i, 7])
+                      + RdR[a, 2] * (0.5 * T * noise[i, 5] + noise[i, 8]))
+            v = x[i, 3 + a]
+            out[i, 3 + a] = v + gravity[a] * T + increment_v + kick_v
+            out[i, a] = x[i, a] + v * T + 0.5 * gravity[a] * T * T + increment_p + kick_p
+        for k in range(6, m):
+            out[i, k] += noise[i, k + 3]
+    return new_R, out
 
 
 def fiducial_model(points: SigmaBatch, noise: np.ndarray, k: int, R_CG: np.ndarray, t_CB: np.ndarray,
