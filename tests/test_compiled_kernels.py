@@ -262,3 +262,81 @@ def test_process_model_equals_numpy(seed, imu_bias):
     R_ref, x_ref = _process_reference(points, noise, layout, dR, dv, dp, T)
     np.testing.assert_allclose(moved.rotations[:, 0], R_ref, rtol=0, atol=1e-14)
     np.testing.assert_allclose(moved.vector, x_ref, rtol=1e-13, atol=1e-13)
+
+
+def _centre_reference(Q, normal, radius):
+    """The replaced numpy body of conics.circle_centre_given_normal."""
+    from fgloc.base.geometry.conics import tangent_basis
+
+    Q = 0.5 * (Q + np.swapaxes(Q, -1, -2))
+    Q = Q / np.linalg.norm(Q, axis=(-2, -1), keepdims=True)
+    n = normal / np.linalg.norm(normal, axis=-1, keepdims=True)
+    Qin = np.einsum("nij,nj->ni", np.linalg.inv(Q), n)
+    q = np.einsum("ni,ni->n", n, Qin)
+    sign = np.where(q < 0.0, 1.0, -1.0)
+    Q, Qin, q = Q * sign[:, None, None], Qin * sign[:, None], q * sign
+    E = np.stack(tangent_basis(n), axis=2)
+    det = np.linalg.det(np.swapaxes(E, 1, 2) @ Q @ E)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        h = radius * np.sqrt(-q * np.sqrt(np.where(det > 0.0, det, np.nan)))
+        X0 = (-h / q)[:, None] * Qin
+    X0 = X0 * np.where(X0[:, 2:3] < 0.0, -1.0, 1.0)
+    X0[~np.all(np.isfinite(X0), axis=1)] = np.nan
+    return X0
+
+
+def _information_reference(theta, spacing_px, samples=64):
+    """The replaced numpy body of conics.ellipse_information."""
+    A = np.empty((len(theta), 2, 2))
+    A[:, 0, 0], A[:, 0, 1], A[:, 1, 0], A[:, 1, 1] = theta[:, 2], theta[:, 3], theta[:, 3], theta[:, 4]
+    w, U = np.linalg.eigh(A)
+    axes = 1.0 / np.sqrt(np.clip(w, 1e-300, None))
+    s = np.linspace(0.0, 2.0 * np.pi, samples, endpoint=False)
+    local = np.stack([np.cos(s)[None] * axes[:, :1], np.sin(s)[None] * axes[:, 1:]], -1)
+    d = np.einsum("nij,nsj->nsi", U, local)
+    tangent_local = np.stack([-np.sin(s)[None] * axes[:, :1], np.cos(s)[None] * axes[:, 1:]], -1)
+    weight = np.linalg.norm(tangent_local, axis=-1) * (2.0 * np.pi / samples) / spacing_px
+    grad = 2.0 * np.einsum("nij,nsj->nsi", A, d)
+    dF = np.stack([-grad[..., 0], -grad[..., 1], d[..., 0] ** 2, 2.0 * d[..., 0] * d[..., 1], d[..., 1] ** 2], -1)
+    g = dF / np.linalg.norm(grad, axis=-1, keepdims=True)
+    return np.swapaxes(g * weight[..., None], 1, 2) @ g
+
+
+def _ring_conics(rng, n):
+    """Normalized-camera conics of circles seen from 5-9 m at up to 40 deg, and their normals."""
+    normals, Qs = [], []
+    for _ in range(n):
+        tilt = rng.uniform(0.0, np.radians(40.0))
+        axis = np.array([np.cos(rng.uniform(0, 2 * np.pi)), np.sin(rng.uniform(0, 2 * np.pi)), 0.0])
+        R = so3.exp(axis * tilt)
+        centre = np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(5, 9)])
+        # The cone through the circle of radius 0.1 about `centre` in the plane with normal R e_z.
+        e1, e2, nz = R[:, 0], R[:, 1], R[:, 2]
+        H = np.column_stack([0.1 * e1, 0.1 * e2, centre])  # plane point (u, v) -> camera X
+        Hi = np.linalg.inv(H)
+        Qs.append(Hi.T @ np.diag([1.0, 1.0, -1.0]) @ Hi)
+        normals.append(-nz if nz[2] > 0 else nz)
+    return np.array(Qs), np.array(normals)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**16))
+def test_conic_geometry_kernels_equal_numpy(seed):
+    from fgloc.base.geometry import conics
+
+    rng = np.random.default_rng(seed)
+    Q, normal = _ring_conics(rng, 30)
+    normal = normal + 1e-3 * rng.normal(size=normal.shape)  # a slightly wrong normal, as from the attitudes
+    radius = rng.uniform(0.05, 0.2, 30)
+    centre = conics.circle_centre_given_normal(Q, normal, radius)
+    assert np.isfinite(centre).all()
+    np.testing.assert_allclose(centre, _centre_reference(Q, normal, radius), rtol=1e-10, atol=1e-12)
+    theta = np.column_stack([rng.uniform(0, 2000, 30), rng.uniform(0, 1500, 30), np.zeros((30, 3))])
+    L = rng.normal(size=(30, 2, 2)) * 0.05
+    A = L @ np.swapaxes(L, 1, 2) + 1e-4 * np.eye(2)
+    theta[:, 2], theta[:, 3], theta[:, 4] = A[:, 0, 0], A[:, 0, 1], A[:, 1, 1]
+    info, reference = conics.ellipse_information(theta, 1.5), _information_reference(theta, 1.5)
+    # Entries that vanish by the ellipse's symmetry are rounding noise in both: judged against each
+    # matrix's scale.
+    scale = np.abs(reference).max(axis=(1, 2))
+    assert np.all(np.abs(info - reference).max(axis=(1, 2)) <= 1e-12 * scale)

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import math
 
 import numpy as np
+from numba import njit
 
 from fgloc.base.errors import GeometryError
 
@@ -350,24 +351,79 @@ def circle_centre_given_normal(Q: np.ndarray, normal: np.ndarray, radius: np.nda
     gives ``h``. Exact for the true normal (the same centre as Kanatani's solution); a slightly
     wrong normal (the section is then an ellipse) moves the centre by an amount odd in the normal's
     error (~1 mm at 7 m for 0.2 deg), so an independent zero-mean normal error adds no bias. Rows
-    where no such section exists come back NaN."""
-    Q = 0.5 * (Q + np.swapaxes(Q, -1, -2))
-    Q = Q / np.linalg.norm(Q, axis=(-2, -1), keepdims=True)
-    n = np.asarray(normal, dtype=float)
-    n = n / np.linalg.norm(n, axis=-1, keepdims=True)
-    Qi = np.linalg.inv(Q)
-    Qin = np.einsum("nij,nj->ni", Qi, n)
-    q = np.einsum("ni,ni->n", n, Qin)
-    sign = np.where(q < 0.0, 1.0, -1.0)  # the conic's sign for which n^T Q^-1 n < 0
-    Q, Qin, q = Q * sign[:, None, None], Qin * sign[:, None], q * sign
-    E = np.stack(tangent_basis(n), axis=2)
-    M = np.swapaxes(E, 1, 2) @ Q @ E
-    det = np.linalg.det(M)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        h = np.asarray(radius, dtype=float) * np.sqrt(-q * np.sqrt(np.where(det > 0.0, det, np.nan)))
-        X0 = (-h / q)[:, None] * Qin
-    X0 = X0 * np.where(X0[:, 2:3] < 0.0, -1.0, 1.0)
-    X0[~np.all(np.isfinite(X0), axis=1)] = np.nan
+    where no such section exists come back NaN (a singular ``Q`` too)."""
+    Q = np.ascontiguousarray(Q, dtype=float).reshape(-1, 3, 3)
+    normal = np.ascontiguousarray(normal, dtype=float).reshape(-1, 3)
+    radius = np.ascontiguousarray(np.broadcast_to(np.asarray(radius, dtype=float), (len(Q),)))
+    return _centre_given_normal_kernel(Q, normal, radius)
+
+
+@njit(cache=True, error_model="numpy")
+def _centre_given_normal_kernel(Q_in, normal, radius):
+    # Row by row, compiled: the fix front end calls this on every conic 17 times per run (the
+    # covariance's central differences), where numpy's batched 3x3 inverse and determinant cost
+    # most of its time. Q^-1 by the adjugate; the tangent basis as in tangent_basis.
+    N = Q_in.shape[0]
+    X0 = np.empty((N, 3))
+    Q = np.empty((3, 3))
+    Qi = np.empty((3, 3))
+    for r in range(N):
+        norm = 0.0
+        for i in range(3):
+            for j in range(3):
+                Q[i, j] = 0.5 * (Q_in[r, i, j] + Q_in[r, j, i])
+                norm += Q[i, j] * Q[i, j]
+        norm = np.sqrt(norm)
+        for i in range(3):
+            for j in range(3):
+                Q[i, j] /= norm
+        nn = np.sqrt(normal[r, 0] ** 2 + normal[r, 1] ** 2 + normal[r, 2] ** 2)
+        n0, n1, n2 = normal[r, 0] / nn, normal[r, 1] / nn, normal[r, 2] / nn
+        c00 = Q[1, 1] * Q[2, 2] - Q[1, 2] * Q[2, 1]
+        c01 = Q[1, 2] * Q[2, 0] - Q[1, 0] * Q[2, 2]
+        c02 = Q[1, 0] * Q[2, 1] - Q[1, 1] * Q[2, 0]
+        det_Q = Q[0, 0] * c00 + Q[0, 1] * c01 + Q[0, 2] * c02
+        Qi[0, 0], Qi[1, 0], Qi[2, 0] = c00 / det_Q, c01 / det_Q, c02 / det_Q
+        Qi[0, 1] = (Q[0, 2] * Q[2, 1] - Q[0, 1] * Q[2, 2]) / det_Q
+        Qi[1, 1] = (Q[0, 0] * Q[2, 2] - Q[0, 2] * Q[2, 0]) / det_Q
+        Qi[2, 1] = (Q[0, 1] * Q[2, 0] - Q[0, 0] * Q[2, 1]) / det_Q
+        Qi[0, 2] = (Q[0, 1] * Q[1, 2] - Q[0, 2] * Q[1, 1]) / det_Q
+        Qi[1, 2] = (Q[0, 2] * Q[1, 0] - Q[0, 0] * Q[1, 2]) / det_Q
+        Qi[2, 2] = (Q[0, 0] * Q[1, 1] - Q[0, 1] * Q[1, 0]) / det_Q
+        m0 = Qi[0, 0] * n0 + Qi[0, 1] * n1 + Qi[0, 2] * n2
+        m1 = Qi[1, 0] * n0 + Qi[1, 1] * n1 + Qi[1, 2] * n2
+        m2 = Qi[2, 0] * n0 + Qi[2, 1] * n1 + Qi[2, 2] * n2
+        q = n0 * m0 + n1 * m1 + n2 * m2
+        sign = 1.0 if q < 0.0 else -1.0  # the conic's sign for which n^T Q^-1 n < 0
+        m0, m1, m2, q = m0 * sign, m1 * sign, m2 * sign, q * sign
+        # Tangent basis: a = n x h / |n x h| (h the x axis, the y axis where n is near x), b = n x a.
+        if abs(n0) < 0.9:
+            a0, a1, a2 = 0.0, n2, -n1
+        else:
+            a0, a1, a2 = -n2, 0.0, n0
+        na = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+        a0, a1, a2 = a0 / na, a1 / na, a2 / na
+        b0, b1, b2 = n1 * a2 - n2 * a1, n2 * a0 - n0 * a2, n0 * a1 - n1 * a0
+        Qa0 = sign * (Q[0, 0] * a0 + Q[0, 1] * a1 + Q[0, 2] * a2)
+        Qa1 = sign * (Q[1, 0] * a0 + Q[1, 1] * a1 + Q[1, 2] * a2)
+        Qa2 = sign * (Q[2, 0] * a0 + Q[2, 1] * a1 + Q[2, 2] * a2)
+        Qb0 = sign * (Q[0, 0] * b0 + Q[0, 1] * b1 + Q[0, 2] * b2)
+        Qb1 = sign * (Q[1, 0] * b0 + Q[1, 1] * b1 + Q[1, 2] * b2)
+        Qb2 = sign * (Q[2, 0] * b0 + Q[2, 1] * b1 + Q[2, 2] * b2)
+        M00 = a0 * Qa0 + a1 * Qa1 + a2 * Qa2
+        M01 = a0 * Qb0 + a1 * Qb1 + a2 * Qb2
+        M10 = b0 * Qa0 + b1 * Qa1 + b2 * Qa2
+        M11 = b0 * Qb0 + b1 * Qb1 + b2 * Qb2
+        det = M00 * M11 - M01 * M10
+        h = radius[r] * np.sqrt(-q * np.sqrt(det if det > 0.0 else np.nan))
+        f = -h / q
+        x0, x1, x2 = f * m0, f * m1, f * m2
+        if x2 < 0.0:
+            x0, x1, x2 = -x0, -x1, -x2
+        if np.isfinite(x0) and np.isfinite(x1) and np.isfinite(x2):
+            X0[r, 0], X0[r, 1], X0[r, 2] = x0, x1, x2
+        else:
+            X0[r, 0] = X0[r, 1] = X0[r, 2] = np.nan
     return X0
 
 
@@ -411,12 +467,33 @@ def ellipse_information(theta: np.ndarray, spacing_px: float = 1.0, samples: int
     w, U = np.linalg.eigh(A)  # A = U diag(w) U^T, semi-axes 1/sqrt(w)
     axes = 1.0 / np.sqrt(np.clip(w, 1e-300, None))
     s = np.linspace(0.0, 2.0 * np.pi, samples, endpoint=False)
-    local = np.stack([np.cos(s)[None] * axes[:, :1], np.sin(s)[None] * axes[:, 1:]], -1)  # (N, S, 2)
-    d = np.einsum("nij,nsj->nsi", U, local)  # x - c
-    tangent_local = np.stack([-np.sin(s)[None] * axes[:, :1], np.cos(s)[None] * axes[:, 1:]], -1)
-    arc = np.linalg.norm(tangent_local, axis=-1) * (2.0 * np.pi / samples)  # perimeter per sample
-    weight = arc / spacing_px  # edge points represented by each sample
-    grad = 2.0 * np.einsum("nij,nsj->nsi", A, d)
-    dF = np.stack([-grad[..., 0], -grad[..., 1], d[..., 0] ** 2, 2.0 * d[..., 0] * d[..., 1], d[..., 1] ** 2], -1)
-    g = dF / np.linalg.norm(grad, axis=-1, keepdims=True)
-    return np.swapaxes(g * weight[..., None], 1, 2) @ g
+    return _ellipse_information_kernel(np.ascontiguousarray(A), np.ascontiguousarray(U), np.ascontiguousarray(axes),
+                                       np.cos(s), np.sin(s), float(spacing_px))
+
+
+@njit(cache=True, error_model="numpy")
+def _ellipse_information_kernel(A, U, axes, cos_s, sin_s, spacing_px):
+    # Per conic and perimeter sample, compiled (numpy's (N, 64, 5) temporaries cost a third of the
+    # fix front end's per-conic geometry): the point d = U (a cos s, b sin s) on the ellipse, its
+    # share of the perimeter |(-a sin s, b cos s)| 2 pi / S per edge-point spacing, the gradient
+    # 2 A d, and g = dF/dtheta / |grad| accumulated as weight g g^T.
+    N, S = A.shape[0], cos_s.shape[0]
+    info = np.zeros((N, 5, 5))
+    g = np.empty(5)
+    step = 2.0 * np.pi / S
+    for n in range(N):
+        for k in range(S):
+            l0, l1 = cos_s[k] * axes[n, 0], sin_s[k] * axes[n, 1]
+            d0 = U[n, 0, 0] * l0 + U[n, 0, 1] * l1
+            d1 = U[n, 1, 0] * l0 + U[n, 1, 1] * l1
+            t0, t1 = -sin_s[k] * axes[n, 0], cos_s[k] * axes[n, 1]
+            weight = np.sqrt(t0 * t0 + t1 * t1) * step / spacing_px
+            g0 = 2.0 * (A[n, 0, 0] * d0 + A[n, 0, 1] * d1)
+            g1 = 2.0 * (A[n, 1, 0] * d0 + A[n, 1, 1] * d1)
+            norm = np.sqrt(g0 * g0 + g1 * g1)
+            g[0], g[1], g[2], g[3], g[4] = -g0 / norm, -g1 / norm, d0 * d0 / norm, 2.0 * d0 * d1 / norm, d1 * d1 / norm
+            for i in range(5):
+                wi = weight * g[i]
+                for j in range(5):
+                    info[n, i, j] += wi * g[j]
+    return info
