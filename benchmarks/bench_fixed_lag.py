@@ -22,9 +22,11 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
 
 from evaluation.metrics import rmse  # noqa: E402
+from interleave import outermost_seconds  # noqa: E402
 from provenance import provenance  # noqa: E402  (benchmarks/provenance.py: commit, machine, date)
 from fgloc.base.atomic import atomic_write_text  # noqa: E402
 from fgloc.estimation.smoothing import SmootherMethod, SmootherOptions, run_smoother  # noqa: E402
@@ -87,18 +89,6 @@ def run(flight, solver: FixedLagSolver, duration: float) -> dict:
             **{key: d[key] for key in ("solves", "relinearized_variables", "damped_solves") if key in d}}
 
 
-def outermost_seconds(stats: pstats.Stats, predicate) -> float:
-    """Cumulative seconds of the entries matching ``predicate`` that no matching entry calls (so
-    recursion and nesting are not counted twice)."""
-    matching = {key for key in stats.stats if predicate(key[0], key[2])}
-    total = 0.0
-    for key in matching:
-        _, _, _, cumulative, callers = stats.stats[key]
-        nested = sum(callers[c][3] for c in callers if c in matching)
-        total += cumulative - nested
-    return total
-
-
 def profile(flight, solver: FixedLagSolver, duration: float) -> dict:
     profiler = cProfile.Profile()
     cpu = cpu_seconds()
@@ -131,6 +121,9 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=None)
     parser.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "fixed_lag.json"))
     parser.add_argument("--append", action="store_true", help="Keep OUT's runs of other (solver, duration) pairs.")
+    parser.add_argument("--baseline", type=Path, default=None,
+                        help="checkout of older code: time it and this code interleaved on the profile flight (benchmarks/interleave.py)")
+    parser.add_argument("--repeats", type=int, default=3, help="interleaved pairs with --baseline")
     args = parser.parse_args()
     solvers = [FixedLagSolver(s.strip()) for s in args.solvers.split(",") if s.strip()]
     out_path = Path(args.out)
@@ -138,11 +131,23 @@ def main() -> None:
     runs = {(r["solver"], r["duration"]): r for r in previous.get("runs", [])}
     profiles = {p["solver"]: p for p in previous.get("profiles", [])}
     scenario = load_scenario(SCENARIO)
+    interleaving = previous.get("interleaved")
     if args.profile_duration > 0:
-        flight = simulate(scenario, seed=args.seed, duration=args.profile_duration).flight
+        simulation = simulate(scenario, seed=args.seed, duration=args.profile_duration)
+        flight = simulation.flight
+        run_smoother(flight, SmootherMethod.FIXED_LAG)  # compiled kernels loaded (numba cache) before profiling
         for solver in solvers:
             profiles[solver.value] = profile(flight, solver, args.profile_duration)
             print(f"profiled {solver.value} on {args.profile_duration:g} s", flush=True)
+        if args.baseline is not None:
+            import tempfile
+
+            from interleave import interleaved
+
+            directory = Path(tempfile.mkdtemp(prefix="bench_fixed_lag_")) / "flight"
+            directory = simulation.save(directory)
+            interleaving = {"duration": args.profile_duration, "solver": SmootherOptions().fixed_lag_solver.value,
+                            **interleaved(args.baseline, ROOT, directory, "fixed-lag", args.repeats)}
     for duration in [float(d) for d in args.durations.split(",") if d.strip()]:
         simulation = simulate(scenario, seed=args.seed, duration=duration)
         for solver in solvers:
@@ -154,6 +159,8 @@ def main() -> None:
     result = {"scenario": SCENARIO, "level": "conic", "lag": SmootherOptions().lag,
               "runs": sorted(runs.values(), key=lambda r: (r["duration"], r["solver"])),
               "profiles": list(profiles.values()), "provenance": provenance(previous.get("provenance"))}
+    if interleaving is not None:
+        result["interleaved"] = interleaving
     print("\nsolver           duration   CPU s   x real time   RMSE E / N / U (cm)    head RMSE E / N / U (cm)")
     for r in result["runs"]:
         print(f"{r['solver']:15s} {r['duration']:8.0f} {r['cpu_seconds']:7.1f} {r['realtime_factor_cpu']:11.1f}   "

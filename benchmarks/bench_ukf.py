@@ -21,11 +21,8 @@ Writes ``benchmarks/results/ukf.json``.
 from __future__ import annotations
 
 import argparse
-import cProfile
 import json
 import os
-import pstats
-import subprocess
 import sys
 import tempfile
 import time
@@ -37,70 +34,12 @@ sys.path.insert(0, str(ROOT))
 from fgloc.base.atomic import atomic_write_text  # noqa: E402
 from fgloc.base.flight import load_flight, save_flight  # noqa: E402
 from fgloc.estimation.ukf import FilterMethod, run_filter  # noqa: E402
-from bench_fixed_lag import cpu_seconds, outermost_seconds  # noqa: E402
+from bench_fixed_lag import cpu_seconds  # noqa: E402
+from interleave import interleaved, ukf_profile, ukf_profile_in  # noqa: E402
 from provenance import provenance  # noqa: E402  (benchmarks/provenance.py: commit, machine, date)
 
 RESULTS = ROOT / "benchmarks" / "results" / "ukf.json"
 TARGET = 50.0
-
-# Profile categories: (name, predicate on (file, function)); cumulative seconds of the outermost
-# matching entries, "other" the rest of run_filter.
-CATEGORIES = [
-    ("updates", lambda f, fn: f.endswith("ukf/manifold.py") and fn == "update"),
-    ("propagation", lambda f, fn: f.endswith("ukf/manifold.py") and fn == "propagate"),
-    ("conic_geometry", lambda f, fn: f.endswith("measurements/fixes.py") and fn == "conic_observations"),
-    ("heading_alignment", lambda f, fn: f.endswith("measurements/heading.py") and fn == "align_flight_heading"),
-    ("fixes", lambda f, fn: f.endswith("measurements/fixes.py") and fn == "fiducial_fixes"),
-    ("schedule", lambda f, fn: f.endswith("ukf/schedule.py") and fn == "build_schedule"),
-]
-
-# One timed run in a fresh process, for the interleaved comparison: the same code for any checkout
-# (it uses only run_filter and load_flight). Prints the CPU seconds of a warm-up and a timed run.
-CHILD = """
-import json, resource, sys
-from pathlib import Path
-from fgloc.base.flight import load_flight
-from fgloc.estimation.ukf import FilterMethod, run_filter
-import fgloc
-flight = load_flight(Path(sys.argv[1]))
-def cpu():
-    u = resource.getrusage(resource.RUSAGE_SELF)
-    return u.ru_utime + u.ru_stime
-times = []
-for _ in range(2):
-    c = cpu()
-    run_filter(flight, FilterMethod.UKF)
-    times.append(cpu() - c)
-print(json.dumps({"cpu_s": times, "module": fgloc.__file__}))
-"""
-
-
-def profile(flight) -> dict:
-    profiler = cProfile.Profile()
-    profiler.enable()
-    run_filter(flight, FilterMethod.UKF)
-    profiler.disable()
-    stats = pstats.Stats(profiler)
-    total = outermost_seconds(stats, lambda f, fn: f.endswith("ukf/filter.py") and fn == "run_filter")
-    parts = {name: outermost_seconds(stats, predicate) for name, predicate in CATEGORIES}
-    # The alignment's own fixes (its first seconds) are counted under the alignment, not twice.
-    for key, (_, _, _, _, callers) in stats.stats.items():
-        if key[0].endswith("measurements/fixes.py") and key[2] == "fiducial_fixes":
-            parts["fixes"] -= sum(t[3] for c, t in callers.items() if c[0].endswith("heading.py") and c[2] == "align_flight_heading")
-    parts["other"] = total - sum(parts.values())
-    return {"profiled_total_seconds": total, "seconds": parts, "shares": {k: v / total for k, v in parts.items()}}
-
-
-def child_run(checkout: Path, flight_dir: Path) -> dict:
-    """The CHILD script under ``checkout``'s fgloc (PYTHONPATH and working directory there)."""
-    env = dict(os.environ, PYTHONPATH=str(checkout))
-    out = subprocess.run([sys.executable, "-c", CHILD, str(flight_dir)], cwd=checkout, env=env, capture_output=True,
-                         text=True, check=True)
-    result = json.loads(out.stdout.strip().splitlines()[-1])
-    if not Path(result["module"]).resolve().is_relative_to(checkout.resolve()):
-        raise RuntimeError(f"the child ran {result['module']}, not the checkout {checkout}")
-    return result
-
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -150,18 +89,11 @@ def main() -> None:
         "note": "shared 2-core machine; wall times are noisy",
     }
     if not args.no_profile:
-        report["profile"] = profile(flight)
+        report["profile"] = ukf_profile(flight)
     if args.baseline is not None:
-        pairs = []
-        for _ in range(args.repeats):
-            old = child_run(args.baseline, directory)["cpu_s"][-1]
-            new = child_run(ROOT, directory)["cpu_s"][-1]
-            pairs.append({"baseline_cpu_s": old, "current_cpu_s": new, "ratio": old / new})
-            print(f"interleaved: baseline {old:.2f} s, current {new:.2f} s CPU (x{old / new:.2f})", flush=True)
-        report["interleaved"] = {"baseline": args.baseline.name, "pairs": pairs,
-                                 "best_baseline_cpu_s": min(p["baseline_cpu_s"] for p in pairs),
-                                 "best_current_cpu_s": min(p["current_cpu_s"] for p in pairs)}
-        report["interleaved"]["ratio_of_best"] = report["interleaved"]["best_baseline_cpu_s"] / report["interleaved"]["best_current_cpu_s"]
+        report["interleaved"] = interleaved(args.baseline, ROOT, directory, "ukf", args.repeats)
+        if not args.no_profile:
+            report["baseline_profile"] = ukf_profile_in(args.baseline, directory)
     report["provenance"] = provenance()
     atomic_write_text(RESULTS, json.dumps(report, indent=2) + "\n")
     print(f"UKF on Lie groups, {duration:.0f} s flight, {flight.config.imu.rate:.0f} Hz IMU, {len(flight.conics)} conics "
@@ -173,6 +105,11 @@ def main() -> None:
     if "profile" in report:
         p = report["profile"]
         print(f"profile ({p['profiled_total_seconds']:.1f} s under cProfile):")
+        for name, share in sorted(p["shares"].items(), key=lambda item: -item[1]):
+            print(f"  {name:18s} {100 * share:5.1f} %  {p['seconds'][name]:6.2f} s")
+    if "baseline_profile" in report:
+        p = report["baseline_profile"]
+        print(f"baseline profile ({p['profiled_total_seconds']:.1f} s under cProfile):")
         for name, share in sorted(p["shares"].items(), key=lambda item: -item[1]):
             print(f"  {name:18s} {100 * share:5.1f} %  {p['seconds'][name]:6.2f} s")
     if "interleaved" in report:

@@ -144,6 +144,36 @@ def ukf_accuracy() -> list[str]:
     out += [f"Speed ({fl['scenario']} seed {fl['seed']}, {speed['flight_duration_s']:.0f} s, {speed['imu_rate_hz']:.0f} Hz IMU, {speed['conics']} conics, "
             f"{speed['fixes_used']} fixes used, best of {len(speed['runs'])}): {speed['best_wall_s']:.2f} s wall, {speed['best_cpu_s']:.2f} s CPU, "
             f"**{speed['realtime_factor_wall']:.1f}x real time** (target {speed['target_realtime_factor']:.0f}x)."]
+    out += speed_details(speed, "UKF")
+    return out
+
+
+def speed_details(r: dict, what: str) -> list[str]:
+    """The load, the interleaved old/new CPU times and the profile breakdown a speed JSON carries
+    (bench_ukf.py, bench_fixed_lag.py), where present."""
+    out = []
+    if "realtime_factor_cpu" in r and "load_average_1_5_15" in r:
+        out += ["", f"On CPU time: {r['best_cpu_s']:.2f} s, **{r['realtime_factor_cpu']:.1f}x real time**, with the machine loaded "
+                f"(load average {r['load_average_1_5_15'][0]:.1f} on 2 cores)."]
+    if "interleaved" in r:
+        i = r["interleaved"]
+        pairs = "; ".join(f"{p['baseline_cpu_s']:.2f} / {p['current_cpu_s']:.2f}" for p in i["pairs"])
+        out += ["", f"{what} old against new on the same flight, run for run in the same minutes (baseline `{i['baseline']}` / this code, "
+                f"CPU s of one warm run each, in its own process): {pairs}; best {i['best_baseline_cpu_s']:.2f} / "
+                f"{i['best_current_cpu_s']:.2f} s, **x{i['ratio_of_best']:.2f}**."]
+    if "profile" in r:
+        p, before = r["profile"], r.get("baseline_profile")
+        names = sorted(p["shares"], key=lambda name: -p["shares"][name])
+        if before is None:
+            out += ["", f"Where the time goes (cProfile of one run, {p['profiled_total_seconds']:.1f} s profiled; shares of `run_filter`):", ""]
+            out += table(["part", "share (%)", "seconds under cProfile"], [[n, f(100 * p["shares"][n], 1), f(p["seconds"][n], 2)] for n in names])
+        else:
+            out += ["", f"Where the time goes (cProfile of one run each, seconds under the profiler, which inflates Python-heavy parts; "
+                    f"baseline `{r['interleaved']['baseline']}` {before['profiled_total_seconds']:.1f} s, this code "
+                    f"{p['profiled_total_seconds']:.1f} s):", ""]
+            out += table(["part", "baseline (s)", "baseline share (%)", "this code (s)", "this code share (%)"],
+                         [[n, f(before["seconds"].get(n, 0.0), 2), f(100 * before["shares"].get(n, 0.0), 1), f(p["seconds"][n], 2),
+                           f(100 * p["shares"][n], 1)] for n in names])
     return out
 
 
@@ -410,6 +440,8 @@ def fixed_lag_solvers() -> list[str]:
     out += table(["solver", "flight (s)", "keyframes", "CPU (s)", "x real time (CPU)", "lagged RMSE E / N / U (cm)", "head RMSE E / N / U (cm)"], rows)
     out += ["", "CPU = user + sys of `run_smoother` (heading alignment, fixes, keyframes, graph, solver, outputs; not the simulation), "
             "on a 2-core machine shared with other jobs."]
+    if "interleaved" in r:
+        out += speed_details({"interleaved": r["interleaved"]}, f"Fixed lag ({r['interleaved']['solver']}, {r['interleaved']['duration']:g} s flight):")
     for p in r["profiles"]:
         shares = sorted(p["shares"].items(), key=lambda item: -item[1])
         out += ["", f"Where the time goes, {p['solver']} on {p['duration']:g} s (cProfile, {p['profiled_total_seconds']:.1f} s profiled; "

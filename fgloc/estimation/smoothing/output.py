@@ -56,13 +56,14 @@ def values_to_trajectory(
         offset = values.atPoint3(keys.offset(k))
         gnss = values.atPoint3(keys.gnss(k))
         gyro, accel = bias.gyroscope(), bias.accelerometer()
+        markers = [values.atPoint3(keys.marker(k, m)) for m in keys.marker_ids]  # each read once, not per axis
         for i, a in enumerate(AXES):
             columns[f"dt_{a}"][row] = offset[i]
             columns[f"bg_{a}"][row] = gyro[i]
             columns[f"ba_{a}"][row] = accel[i]
             columns[f"gnss_{a}"][row] = gnss[i]
-            for m in keys.marker_ids:
-                columns[f"tf{m}_{a}"][row] = values.atPoint3(keys.marker(k, m))[i]
+            for m, marker in zip(keys.marker_ids, markers):
+                columns[f"tf{m}_{a}"][row] = marker[i]
         if covariances is None:
             continue
         _fill_std(std, row, k, R, keys, covariances)
@@ -98,10 +99,12 @@ def _fill_std(std, row, k, R, keys: Keys, covariances) -> None:
     for prefix, key in (("dt", keys.offset(k)), ("gnss", keys.gnss(k))):
         vector_cov = covariances.get(key)
         if vector_cov is not None:
+            sigma = _sigma(vector_cov)
             for i, a in enumerate(AXES):
-                std[f"{prefix}_{a}"][row] = _sigma(vector_cov)[i]
+                std[f"{prefix}_{a}"][row] = sigma[i]
     for m in keys.marker_ids:
         marker_cov = covariances.get(keys.marker(k, m))
         if marker_cov is not None:
+            sigma = _sigma(marker_cov)
             for i, a in enumerate(AXES):
-                std[f"tf{m}_{a}"][row] = _sigma(marker_cov)[i]
+                std[f"tf{m}_{a}"][row] = sigma[i]
