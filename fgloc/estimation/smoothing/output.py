@@ -56,13 +56,14 @@ def values_to_trajectory(
         offset = values.atPoint3(keys.offset(k))
         gnss = values.atPoint3(keys.gnss(k))
         gyro, accel = bias.gyroscope(), bias.accelerometer()
+        markers = [values.atPoint3(keys.marker(k, m)) for m in keys.marker_ids]  # each read once, not per axis
         for i, a in enumerate(AXES):
             columns[f"dt_{a}"][row] = offset[i]
             columns[f"bg_{a}"][row] = gyro[i]
             columns[f"ba_{a}"][row] = accel[i]
             columns[f"gnss_{a}"][row] = gnss[i]
-            for m in keys.marker_ids:
-                columns[f"tf{m}_{a}"][row] = values.atPoint3(keys.marker(k, m))[i]
+            for m, marker in zip(keys.marker_ids, markers):
+                columns[f"tf{m}_{a}"][row] = marker[i]
         if covariances is None:
             continue
         _fill_std(std, row, k, R, keys, covariances)

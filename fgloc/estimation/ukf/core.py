@@ -47,9 +47,11 @@ from enum import Enum
 from typing import Callable
 
 import numpy as np
+from numba import njit
 
 from fgloc.base.errors import EstimationError
 from fgloc.base.geometry import so3
+from fgloc.base.geometry.so3 import exp_into, log_into
 
 log = logging.getLogger(__name__)
 
@@ -93,31 +95,77 @@ class SigmaBatch:
 
 def retract(state: State, xi: np.ndarray, space: ProductSpace) -> SigmaBatch:
     """``chi (+) xi`` for (S, dim) tangent vectors: ``R exp(xi_R)`` and ``x + xi_x``."""
-    xi = np.atleast_2d(xi)
-    nr = 3 * space.n_rot
-    rot = xi[:, :nr].reshape(len(xi), space.n_rot, 3)
-    rotations = np.broadcast_to(state.rotations, (len(xi),) + state.rotations.shape).copy()
-    # Sigma points from the lower-triangular factor mostly leave the rotations alone: only the
-    # rows that move them pay for exp.
-    moving = np.flatnonzero(np.any(rot != 0.0, axis=(1, 2)))
-    if len(moving):
-        rotations[moving] = state.rotations[None] @ so3.exp(rot[moving])
-    return SigmaBatch(rotations, state.vector[None, :] + xi[:, nr:])
+    xi = np.ascontiguousarray(np.atleast_2d(np.asarray(xi, dtype=float)))
+    rotations, vector = _retract_kernel(np.ascontiguousarray(state.rotations, dtype=float),
+                                        np.ascontiguousarray(state.vector, dtype=float), xi)
+    return SigmaBatch(rotations, vector)
+
+
+@njit(cache=True)
+def _matmul3_into(A, B, out):
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
+
+
+@njit(cache=True)
+def _retract_kernel(rotations, vector, xi):
+    # Compiled: the filter retracts a few dozen points per step, where numpy's per-call overhead
+    # dominated. Points whose rotation part is zero keep the mean's rotations exactly.
+    S, n_rot, m = xi.shape[0], rotations.shape[0], vector.shape[0]
+    nr = 3 * n_rot
+    out_R = np.empty((S, n_rot, 3, 3))
+    out_x = np.empty((S, m))
+    E = np.empty((3, 3))
+    for i in range(S):
+        for k in range(m):
+            out_x[i, k] = vector[k] + xi[i, nr + k]
+        moving = False
+        for k in range(nr):
+            if xi[i, k] != 0.0:
+                moving = True
+        for j in range(n_rot):
+            if moving:
+                exp_into(xi[i, 3 * j], xi[i, 3 * j + 1], xi[i, 3 * j + 2], E)
+                _matmul3_into(rotations[j], E, out_R[i, j])
+            else:
+                out_R[i, j] = rotations[j]
+    return out_R, out_x
 
 
 def local(batch: SigmaBatch, mean: State, space: ProductSpace) -> np.ndarray:
     """``chi_i (-) chi_bar`` for a batch: (S, dim) tangent vectors."""
     S = len(batch)
-    out = np.empty((S, space.dim))
-    nr = 3 * space.n_rot
-    out[:, nr:] = batch.vector - mean.vector[None, :]
-    if nr:
-        # Points whose rotations equal the mean's (most of a sigma set) have a zero rotation part.
-        moved = np.flatnonzero(np.any((batch.rotations != mean.rotations[None]).reshape(S, -1), axis=1))
-        out[:, :nr] = 0.0
-        if len(moved):
-            relative = np.swapaxes(mean.rotations, -1, -2)[None] @ batch.rotations[moved]
-            out[moved, :nr] = so3.log(relative).reshape(len(moved), nr)
+    rotations = np.ascontiguousarray(np.reshape(batch.rotations, (S, space.n_rot, 3, 3)), dtype=float)
+    return _local_kernel(rotations, np.ascontiguousarray(batch.vector, dtype=float),
+                         np.ascontiguousarray(np.reshape(mean.rotations, (space.n_rot, 3, 3)), dtype=float),
+                         np.ascontiguousarray(mean.vector, dtype=float))
+
+
+@njit(cache=True)
+def _local_kernel(rotations, vector, mean_rotations, mean_vector):
+    # Compiled like _retract_kernel. Points whose rotations equal the mean's (most of a sigma set)
+    # have a zero rotation part.
+    S, n_rot, m = vector.shape[0], mean_rotations.shape[0], mean_vector.shape[0]
+    nr = 3 * n_rot
+    out = np.zeros((S, nr + m))
+    relative = np.empty((3, 3))
+    for i in range(S):
+        for k in range(m):
+            out[i, nr + k] = vector[i, k] - mean_vector[k]
+        moved = False
+        for j in range(n_rot):
+            for a in range(3):
+                for b in range(3):
+                    if rotations[i, j, a, b] != mean_rotations[j, a, b]:
+                        moved = True
+        if moved:
+            for j in range(n_rot):
+                for a in range(3):
+                    for b in range(3):
+                        relative[a, b] = (mean_rotations[j, 0, a] * rotations[i, j, 0, b] + mean_rotations[j, 1, a] * rotations[i, j, 1, b]
+                                          + mean_rotations[j, 2, a] * rotations[i, j, 2, b])
+                log_into(relative, out[i, 3 * j : 3 * j + 3])
     return out
 
 
@@ -267,14 +315,10 @@ def robust_cholesky(P: np.ndarray, diagnostics: Diagnostics | None = None, where
     k = 0..6, then clip eigenvalues at ``1e-12 * max eigenvalue``. Repairs are counted and logged;
     non-finite input raises :class:`EstimationError` (nothing sensible can be recovered)."""
     P = np.asarray(P, dtype=float)
-    if np.array_equal(P, P.T):
-        try:
-            # Fast path: the filter keeps its covariances symmetric; a finite factor proves the input.
-            L = np.linalg.cholesky(P)
-            if np.isfinite(L.sum()):
-                return L
-        except np.linalg.LinAlgError:
-            pass
+    # Fast path: the filter keeps its covariances symmetric; a finite factor proves the input.
+    L, ok = _cholesky_kernel(P)
+    if ok:
+        return L
     P = symmetrize(P)
     if not np.all(np.isfinite(P)):
         raise EstimationError(f"covariance is not finite{' in ' + where if where else ''}")
@@ -337,6 +381,10 @@ def _block_factor(P: np.ndarray, N: np.ndarray, diagnostics: Diagnostics | None,
     as a 1-D array of variances (a diagonal covariance)."""
     n = len(P)
     q = len(N)
+    if N.ndim == 1:
+        L, ok = _block_factor_kernel(np.asarray(P, dtype=float), np.asarray(N, dtype=float))
+        if ok:
+            return L
     L = np.zeros((n + q, n + q))
     L[:n, :n] = robust_cholesky(P, diagnostics, where + " state")
     if q:
@@ -348,37 +396,231 @@ def _block_factor(P: np.ndarray, N: np.ndarray, diagnostics: Diagnostics | None,
 
 
 def _block_nis(Pyy: np.ndarray, innovation: np.ndarray, blocks: list[np.ndarray]) -> np.ndarray:
-    """Marginal NIS ``nu_b^T Pyy_bb^-1 nu_b`` of each block (batched by block size; inf when a
-    block's covariance is singular)."""
-    values = np.full(len(blocks), np.inf)
-    sizes: dict[int, list[int]] = {}
-    for b, index in enumerate(blocks):
-        sizes.setdefault(len(index), []).append(b)
-    for size, members in sizes.items():
-        idx = np.stack([blocks[b] for b in members])  # (k, size)
-        sub = Pyy[idx[:, :, None], idx[:, None, :]]
-        nu = innovation[idx]
-        try:
-            values[members] = np.einsum("ki,ki->k", nu, np.linalg.solve(sub, nu[..., None])[..., 0])
-        except np.linalg.LinAlgError:
-            for b in members:
-                try:
-                    values[b] = float(innovation[blocks[b]] @ np.linalg.solve(Pyy[np.ix_(blocks[b], blocks[b])], innovation[blocks[b]]))
-                except np.linalg.LinAlgError:
-                    pass
+    """Marginal NIS ``nu_b^T Pyy_bb^-1 nu_b`` of each block (inf when a block's covariance is singular)."""
+    flat = np.concatenate(blocks).astype(np.int64) if blocks else np.zeros(0, np.int64)
+    starts = np.zeros(len(blocks) + 1, np.int64)
+    starts[1:] = np.cumsum([len(index) for index in blocks])
+    return _block_nis_kernel(np.ascontiguousarray(Pyy, dtype=float), np.ascontiguousarray(innovation, dtype=float), flat, starts)
+
+
+@njit(cache=True)
+def _block_nis_kernel(Pyy, innovation, flat, starts):
+    # Per block, Gaussian elimination with partial pivoting (LAPACK's gesv in miniature; an exact
+    # zero pivot is a singular block, as there).
+    B = starts.shape[0] - 1
+    values = np.full(B, np.inf)
+    for blk in range(B):
+        a, k = starts[blk], starts[blk + 1] - starts[blk]
+        A = np.empty((k, k))
+        x = np.empty(k)
+        for i in range(k):
+            x[i] = innovation[flat[a + i]]
+            for j in range(k):
+                A[i, j] = Pyy[flat[a + i], flat[a + j]]
+        nu = x.copy()
+        singular = False
+        for c in range(k):
+            pivot = c
+            for r in range(c + 1, k):
+                if abs(A[r, c]) > abs(A[pivot, c]):
+                    pivot = r
+            if A[pivot, c] == 0.0:
+                singular = True
+                break
+            if pivot != c:
+                for j in range(k):
+                    A[c, j], A[pivot, j] = A[pivot, j], A[c, j]
+                x[c], x[pivot] = x[pivot], x[c]
+            for r in range(c + 1, k):
+                f = A[r, c] / A[c, c]
+                for j in range(c, k):
+                    A[r, j] -= f * A[c, j]
+                x[r] -= f * x[c]
+        if singular:
+            continue
+        for c in range(k - 1, -1, -1):
+            acc = x[c]
+            for j in range(c + 1, k):
+                acc -= A[c, j] * x[j]
+            x[c] = acc / A[c, c]
+        value = 0.0
+        for i in range(k):
+            value += nu[i] * x[i]
+        values[blk] = value
     return values
 
 
+@njit(cache=True)
+def _cholesky_kernel(P):
+    """Lower Cholesky factor of an exactly symmetric positive-definite ``P`` and True, or False
+    (not symmetric, not positive definite or not finite: the caller repairs). Compiled: LAPACK's
+    call overhead exceeded the work on the filter's 19 x 19 covariances."""
+    n = P.shape[0]
+    L = np.zeros((n, n))
+    for i in range(n):
+        for j in range(i):
+            if P[i, j] != P[j, i]:
+                return L, False
+    for j in range(n):
+        d = P[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not d > 0.0 or not np.isfinite(d):
+            return L, False
+        d = np.sqrt(d)
+        L[j, j] = d
+        for i in range(j + 1, n):
+            acc = P[i, j]
+            for k in range(j):
+                acc -= L[i, k] * L[j, k]
+            L[i, j] = acc / d
+            if not np.isfinite(L[i, j]):
+                return L, False
+    return L, True
+
+
+@njit(cache=True)
+def _block_factor_kernel(P, variances):
+    """``diag(chol(P), sqrt(max(variances, 0)))`` and whether ``P``'s factor succeeded."""
+    n, q = P.shape[0], variances.shape[0]
+    L = np.zeros((n + q, n + q))
+    factor, ok = _cholesky_kernel(P)
+    if not ok:
+        return L, False
+    L[:n, :n] = factor
+    for k in range(q):
+        L[n + k, n + k] = np.sqrt(max(variances[k], 0.0))
+    return L, True
+
+
+@njit(cache=True)
+def _all_finite(a):
+    for value in a.ravel():
+        if not np.isfinite(value):
+            return False
+    return True
+
+
+@njit(cache=True)
+def _gain_kernel(Pyy, Pxy, innovation, P):
+    """Through a Cholesky factor of ``Pyy``: the NIS, the gain ``K = Pxy Pyy^-1``, the correction
+    ``xi = K nu`` and ``P - K Pxy^T`` symmetrized; False when ``Pyy`` is not positive definite
+    (the caller takes the robust path)."""
+    n, m = Pxy.shape
+    L, ok = _cholesky_kernel(Pyy)
+    K = np.zeros((n, m))
+    xi = np.zeros(n)
+    P_new = np.zeros((n, n))
+    if not ok:
+        return ok, 0.0, K, xi, P_new
+    # Solve Pyy [X | z] = [Pxy^T | nu]: forward then backward substitution, column by column.
+    rhs = np.empty((m, n + 1))
+    for i in range(m):
+        for j in range(n):
+            rhs[i, j] = Pxy[j, i]
+        rhs[i, n] = innovation[i]
+    for c in range(n + 1):
+        for i in range(m):
+            acc = rhs[i, c]
+            for k in range(i):
+                acc -= L[i, k] * rhs[k, c]
+            rhs[i, c] = acc / L[i, i]
+        for i in range(m - 1, -1, -1):
+            acc = rhs[i, c]
+            for k in range(i + 1, m):
+                acc -= L[k, i] * rhs[k, c]
+            rhs[i, c] = acc / L[i, i]
+    nis = 0.0
+    for i in range(m):
+        nis += innovation[i] * rhs[i, n]
+    for j in range(n):
+        for i in range(m):
+            K[j, i] = rhs[i, j]
+        acc = 0.0
+        for i in range(m):
+            acc += K[j, i] * innovation[i]
+        xi[j] = acc
+    for a in range(n):
+        for b in range(n):
+            acc = 0.0
+            for i in range(m):
+                acc += K[a, i] * Pxy[b, i]
+            P_new[a, b] = P[a, b] - acc
+    for a in range(n):
+        for b in range(a + 1, n):
+            value = 0.5 * (P_new[a, b] + P_new[b, a])
+            P_new[a, b] = value
+            P_new[b, a] = value
+    return ok, nis, K, xi, P_new
+
+
+@njit(cache=True)
+def _vector_moments(Y, wm, wc, delta, n):
+    """Unscented moments of vector outputs ``Y`` (S, m) of sigma increments ``delta`` (S, N):
+    mean ``wm Y``, deviations, ``Pyy`` (symmetrized) and ``Pxy`` over the state part (first ``n``
+    columns). Compiled for the per-call overhead, as the other kernels."""
+    S, m = Y.shape
+    y_bar = np.zeros(m)
+    for i in range(S):
+        for k in range(m):
+            y_bar[k] += wm[i] * Y[i, k]
+    eps = np.empty((S, m))
+    for i in range(S):
+        for k in range(m):
+            eps[i, k] = Y[i, k] - y_bar[k]
+    Pyy = np.zeros((m, m))
+    for i in range(S):
+        for a in range(m):
+            wa = wc[i] * eps[i, a]
+            for b in range(a, m):
+                Pyy[a, b] += wa * eps[i, b]
+    for a in range(m):
+        for b in range(a + 1, m):
+            Pyy[b, a] = Pyy[a, b]
+    Pxy = np.zeros((n, m))
+    for i in range(1, S):
+        for a in range(n):
+            wa = wc[i] * delta[i, a]
+            for b in range(m):
+                Pxy[a, b] += wa * eps[i, b]
+    return y_bar, eps, Pyy, Pxy
+
+
+@njit(cache=True)
+def _covariance_kernel(eps, wm, wc, centred):
+    """``sum W_c (eps_i - eps_bar)(eps_i - eps_bar)^T`` (``eps_bar = sum W_m eps_i`` when
+    ``centred``, else zero), exactly symmetric."""
+    S, d = eps.shape
+    centre = np.zeros(d)
+    if centred:
+        for i in range(S):
+            for k in range(d):
+                centre[k] += wm[i] * eps[i, k]
+    out = np.zeros((d, d))
+    e = np.empty(d)
+    for i in range(S):
+        for k in range(d):
+            e[k] = eps[i, k] - centre[k]
+        for a in range(d):
+            wa = wc[i] * e[a]
+            if wa != 0.0:
+                for b in range(a, d):
+                    out[a, b] += wa * e[b]
+    for a in range(d):
+        for b in range(a + 1, d):
+            out[b, a] = out[a, b]
+    return out
+
+
 def _finite(*arrays: np.ndarray) -> bool:
-    return bool(np.isfinite(sum(float(np.sum(a)) for a in arrays)))
+    return all(_all_finite(np.ascontiguousarray(a, dtype=float)) for a in arrays)
 
 
 def _weighted_covariance(eps: np.ndarray, w: Weights, parameters: UnscentedParameters) -> np.ndarray:
     """``sum W_c (eps_i - eps_bar)(eps_i - eps_bar)^T`` of (S, d) deviations, ``eps_bar = sum W_m eps_i``
     (:attr:`PropagatedCovariance.UNSCENTED`), or about zero (``ALGORITHM1``)."""
-    if parameters.covariance is PropagatedCovariance.UNSCENTED:
-        eps = eps - w.wm @ eps
-    return symmetrize((eps.T * w.wc) @ eps)
+    return _covariance_kernel(np.ascontiguousarray(eps, dtype=float), w.wm, w.wc,
+                              parameters.covariance is PropagatedCovariance.UNSCENTED)
 
 
 def _output_deviations(Y: np.ndarray, w: Weights, kind: "OutputSpace") -> tuple[np.ndarray, np.ndarray]:
@@ -388,6 +630,54 @@ def _output_deviations(Y: np.ndarray, w: Weights, kind: "OutputSpace") -> tuple[
         return y_bar, so3.log(np.swapaxes(y_bar, -1, -2)[None] @ Y)
     y_bar = w.wm @ Y
     return y_bar, Y - y_bar
+
+
+@njit(cache=True)
+def _sigma_kernel(rotations, vector, L, gamma, n):
+    """Sigma points ``mean (+) delta_i`` with ``delta = [0; gamma L^T; -gamma L^T]`` over the state
+    part (the first ``n`` columns; the rest is noise), compiled: numpy's per-call overhead on these
+    few dozen points was most of the filter's time. Only rows whose rotation part is non-zero pay
+    for exp, and ``exp(-phi) = exp(phi)^T``."""
+    N = L.shape[0]
+    n_rot, m = rotations.shape[0], vector.shape[0]
+    nr = 3 * n_rot
+    S = 2 * N + 1
+    delta = np.empty((S, N))
+    for j in range(N):
+        delta[0, j] = 0.0
+    for i in range(N):
+        for j in range(N):
+            value = gamma * L[j, i]
+            delta[1 + i, j] = value
+            delta[N + 1 + i, j] = -value
+    out_R = np.empty((S, n_rot, 3, 3))
+    out_x = np.empty((S, m))
+    for k in range(m):
+        out_x[0, k] = vector[k]
+    for j in range(n_rot):
+        out_R[0, j] = rotations[j]
+    E = np.empty((3, 3))
+    Et = np.empty((3, 3))
+    for i in range(N):
+        for k in range(m):
+            out_x[1 + i, k] = vector[k] + delta[1 + i, nr + k]
+            out_x[N + 1 + i, k] = vector[k] + delta[N + 1 + i, nr + k]
+        moving = False
+        for k in range(nr):
+            if delta[1 + i, k] != 0.0:
+                moving = True
+        for j in range(n_rot):
+            if moving:
+                exp_into(delta[1 + i, 3 * j], delta[1 + i, 3 * j + 1], delta[1 + i, 3 * j + 2], E)
+                for a in range(3):
+                    for b in range(3):
+                        Et[a, b] = E[b, a]
+                _matmul3_into(rotations[j], E, out_R[1 + i, j])
+                _matmul3_into(rotations[j], Et, out_R[N + 1 + i, j])
+            else:
+                out_R[1 + i, j] = rotations[j]
+                out_R[N + 1 + i, j] = rotations[j]
+    return out_R, out_x, delta
 
 
 class UnscentedFilter:
@@ -421,21 +711,9 @@ class UnscentedFilter:
         N = n + q
         w = self.weights(N, alpha)
         L = _block_factor(P, noise_cov, self.diagnostics, where)
-        delta = np.empty((2 * N + 1, N))
-        delta[0] = 0.0
-        delta[1 : N + 1] = w.gamma * L.T
-        delta[N + 1 :] = -delta[1 : N + 1]
-        nr = 3 * self.space.n_rot
-        rotations = np.broadcast_to(mean.rotations, (2 * N + 1,) + mean.rotations.shape).copy()
-        if nr:
-            # Only the first columns of the lower factor move the rotations; exp(-phi) = exp(phi)^T.
-            rot = delta[1 : N + 1, :nr].reshape(N, self.space.n_rot, 3)
-            moving = np.flatnonzero(np.any(rot != 0.0, axis=(1, 2)))
-            if len(moving):
-                E = so3.exp(rot[moving])
-                rotations[1 + moving] = mean.rotations[None] @ E
-                rotations[N + 1 + moving] = mean.rotations[None] @ np.swapaxes(E, -1, -2)
-        points = SigmaBatch(rotations, mean.vector[None, :] + delta[:, nr:n])
+        rotations, vector, delta = _sigma_kernel(np.ascontiguousarray(mean.rotations, dtype=float),
+                                                 np.ascontiguousarray(mean.vector, dtype=float), L, w.gamma, n)
+        points = SigmaBatch(rotations, vector)
         return w, delta, points, delta[:, n:]
 
     def _state_sigma(self, mean: State, P: np.ndarray, q: int, where: str, alpha: float | None):
@@ -518,8 +796,12 @@ class UnscentedFilter:
             w, delta, points, noise = self._state_sigma(mean, P, len(R), "update", self.parameters.update_alpha)
         else:
             w, delta, points, noise = self._sigma(mean, P, R, "update", self.parameters.update_alpha)
-        y_bar, eps_y = _output_deviations(h(points, noise), w, kind)
-        Pyy = symmetrize((eps_y.T * w.wc) @ eps_y)
+        if kind is OutputSpace.VECTOR:
+            y_bar, eps_y, Pyy, Pxy = _vector_moments(np.ascontiguousarray(h(points, noise), dtype=float), w.wm, w.wc, delta, n)
+        else:
+            y_bar, eps_y = _output_deviations(h(points, noise), w, kind)
+            Pyy = symmetrize((eps_y.T * w.wc) @ eps_y)
+            Pxy = (delta[1:, :n].T * w.wc[1:]) @ eps_y[1:]
         if separate and len(R):
             wr, points_r, noise_r = self._noise_sigma(mean, R, "update")
             Y_r = h(points_r, noise_r)
@@ -531,7 +813,6 @@ class UnscentedFilter:
             innovation = so3.log(y_bar.T @ np.asarray(y))
         else:
             innovation = np.asarray(y, dtype=float) - y_bar
-        Pxy = (delta[1:, :n].T * w.wc[1:]) @ eps_y[1:]
         block_nis: list[float] = []
         block_gated: list[bool] = []
         keep = np.ones(len(innovation), bool)
@@ -549,21 +830,25 @@ class UnscentedFilter:
                 return mean, prior_P, UpdateResult(False, np.inf, innovation, Pyy, True, tuple(block_nis), tuple(block_gated))
             if not keep.all():
                 Pxy, innovation, Pyy = Pxy[:, keep], innovation[keep], Pyy[np.ix_(keep, keep)]
-        # One solve gives Pyy^-1 [Pxy^T | innovation]; a robust factor only if Pyy is not SPD.
-        rhs = np.concatenate([Pxy.T, innovation[:, None]], axis=1)
-        try:
-            np.linalg.cholesky(Pyy)
-            solved = np.linalg.solve(Pyy, rhs)
-        except np.linalg.LinAlgError:
-            L = robust_cholesky(Pyy, self.diagnostics, "innovation covariance")
-            Pyy = L @ L.T
-            solved = np.linalg.solve(Pyy, rhs)
-        nis = float(innovation @ solved[:, -1])
+        # One factor of Pyy gives the NIS, the gain and the posterior; a robust factor only if
+        # Pyy is not SPD.
+        Pxy, innovation = np.ascontiguousarray(Pxy), np.ascontiguousarray(innovation, dtype=float)
+        ok, nis, K, xi, P_new = _gain_kernel(np.ascontiguousarray(Pyy), Pxy, innovation, np.ascontiguousarray(P))
+        if not ok:
+            rhs = np.concatenate([Pxy.T, innovation[:, None]], axis=1)
+            try:
+                np.linalg.cholesky(Pyy)
+                solved = np.linalg.solve(Pyy, rhs)
+            except np.linalg.LinAlgError:
+                L = robust_cholesky(Pyy, self.diagnostics, "innovation covariance")
+                Pyy = L @ L.T
+                solved = np.linalg.solve(Pyy, rhs)
+            nis = float(innovation @ solved[:, -1])
+            K = solved[:, :-1].T
+            xi = K @ innovation
+            P_new = symmetrize(P - K @ Pxy.T)
         if gate is not None and nis > gate:
             return mean, prior_P, UpdateResult(False, nis, innovation, Pyy, True, tuple(block_nis), tuple(block_gated))
-        K = solved[:, :-1].T
-        xi = K @ innovation
-        P_new = symmetrize(P - K @ Pxy.T)
         base = mean  # the posterior is base (+) (xi + d), d ~ N(0, P_new)
         if self.parameters.iterations > 1 and kind is OutputSpace.VECTOR:
             base, xi, P_new = self._iterate(mean, P, h, np.asarray(y, dtype=float)[keep], R, keep, xi, P_new)
