@@ -8,9 +8,10 @@ turning one effect off does not reshuffle the others. No global random state is 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from enum import Enum
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterable
 
 import numpy as np
 import pandas as pd
@@ -70,6 +71,52 @@ TAIL = 2.0  # s of dynamics after the flight, covering late exposures and interp
 PATH_MARGIN = 6.0  # s of path beyond both ends of the dynamics
 
 
+class ErrorSource(str, Enum):
+    """One source of error the simulator can switch off on its own (``simulate(errors_off=...)``),
+    for decomposing an estimator's error by source: ``imu-noise`` (white gyro/accel noise),
+    ``imu-bias`` (turn-on and random-walk biases), ``ahrs`` (tilt, heading drift and jitter),
+    ``gnss-ins`` (the UAV's position and attitude errors), ``conic-noise`` (edge-point noise and
+    motion-blur noise), ``edge-bias`` (per ring and frame radial edge shift), ``detector`` (partial
+    arcs and random misses), ``time-offset`` (camera clock), ``camera-rotation`` (misalignment),
+    ``parameters`` (the rope length, lever arm and marker centres drawn from the priors)."""
+
+    IMU_NOISE = "imu-noise"
+    IMU_BIAS = "imu-bias"
+    AHRS = "ahrs"
+    GNSS_INS = "gnss-ins"
+    CONIC_NOISE = "conic-noise"
+    EDGE_BIAS = "edge-bias"
+    DETECTOR = "detector"
+    TIME_OFFSET = "time-offset"
+    CAMERA_ROTATION = "camera-rotation"
+    PARAMETERS = "parameters"
+
+
+def without_errors(scenario: Scenario, sources: Iterable[ErrorSource]) -> Scenario:
+    """The scenario whose sensor specs generate the data with ``sources`` off: their error levels set
+    to zero. The random draws stay the same (a zero level scales the same normal draws), so the
+    other sources' errors are identical with and without. Hidden offsets (time, rotation,
+    parameters) are zeroed in :func:`draw_hidden_errors`, not here."""
+    off = frozenset(ErrorSource(s) for s in sources)
+    imu, ahrs, gnss, conics = scenario.imu, scenario.ahrs, scenario.gnss, scenario.conics
+    if ErrorSource.IMU_NOISE in off:
+        imu = replace(imu, arw_deg_sqrt_h=0.0, vrw_m_s_sqrt_h=0.0)
+    if ErrorSource.IMU_BIAS in off:
+        imu = replace(imu, gyro_bias_instability_deg_h=0.0, accel_bias_instability_mg=0.0,
+                      gyro_initial_bias_deg_h=0.0, accel_initial_bias_mg=0.0)
+    if ErrorSource.AHRS in off:
+        ahrs = replace(ahrs, roll_pitch_deg=0.0, heading_deg=0.0, jitter_deg=0.0)
+    if ErrorSource.GNSS_INS in off:
+        gnss = replace(gnss, position_sigma=0.0, position_white=0.0, roll_pitch_deg=0.0, heading_deg=0.0)
+    if ErrorSource.CONIC_NOISE in off:
+        conics = replace(conics, pixel_sigma=0.0, blur_factor=0.0)
+    if ErrorSource.EDGE_BIAS in off:
+        conics = replace(conics, edge_bias_sigma=0.0)
+    if ErrorSource.DETECTOR in off:
+        conics = replace(conics, partial_arc_probability=0.0, miss_probability=0.0)
+    return replace(scenario, imu=imu, ahrs=ahrs, gnss=gnss, conics=conics)
+
+
 @dataclass(frozen=True)
 class HiddenErrors:
     """The simulator's effects the estimator must not be told: residual camera time offset (s),
@@ -112,9 +159,11 @@ def write_simulation_files(simulation: Simulation, directory: Path | str) -> Non
     atomic_write_csv(directory / TRUTH_CONICS_CSV, conics_frame(simulation.truth_conics))
 
 
-def draw_hidden_errors(scenario: Scenario, rng: np.random.Generator, perfect: bool) -> HiddenErrors:
-    """Draw the hidden offsets of a flight (all zero when ``perfect``): the rope length, lever arm
-    and marker centres from exactly the Gaussian priors the flight.yaml states (``scenario.priors``)."""
+def draw_hidden_errors(scenario: Scenario, rng: np.random.Generator, perfect: bool,
+                       off: frozenset[ErrorSource] = frozenset()) -> HiddenErrors:
+    """Draw the hidden offsets of a flight (all zero when ``perfect``; the ones of ``off`` zero,
+    the others unchanged): the rope length, lever arm and marker centres from exactly the Gaussian
+    priors the flight.yaml states (``scenario.priors``)."""
     spec, priors = scenario.errors, scenario.priors
     draws = HiddenErrors(
         time_offset=float(rng.choice([-1.0, 1.0]) * rng.uniform(*spec.time_offset)),
@@ -125,6 +174,12 @@ def draw_hidden_errors(scenario: Scenario, rng: np.random.Generator, perfect: bo
     )
     if perfect:
         return HiddenErrors(0.0, np.zeros(3), np.zeros(3), 0.0, {m.id: np.zeros(3) for m in scenario.markers})
+    if ErrorSource.TIME_OFFSET in off:
+        draws = replace(draws, time_offset=0.0)
+    if ErrorSource.CAMERA_ROTATION in off:
+        draws = replace(draws, camera_rotation=np.zeros(3))
+    if ErrorSource.PARAMETERS in off:
+        draws = replace(draws, lever_arm=np.zeros(3), rope_length=0.0, marker_offsets={m.id: np.zeros(3) for m in scenario.markers})
     return draws
 
 
@@ -200,13 +255,15 @@ def simulate(
     duration: float | None = None,
     perfect: bool = False,
     progress: Callable[[float], None] | None = None,
+    errors_off: Iterable[ErrorSource] = (),
 ) -> Simulation:
     """Simulate a flight: UAV path, slung bird dynamics, sensors and conic measurements.
 
     ``scenario`` is a :class:`Scenario` or a name/YAML path for :func:`load_scenario`; ``seed``
     defaults to the scenario's; ``duration`` (s) overrides the scenario's; ``perfect`` turns every
-    sensor noise, bias, offset and misalignment off (the physics, gusts included, stays).
-    ``progress(fraction)`` is called with increasing fractions in [0, 1]. Deterministic by seed."""
+    sensor noise, bias, offset and misalignment off (the physics, gusts included, stays);
+    ``errors_off`` turns only the listed :class:`ErrorSource` off (flight.yaml still states the
+    scenario's noise levels, so the estimators keep their usual tuning). ``progress(fraction)`` is called with increasing fractions in [0, 1]. Deterministic by seed."""
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
     if duration is not None:
@@ -218,8 +275,12 @@ def simulate(
     streams = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(8)]
     rng_path, rng_wind, rng_errors, rng_imu, rng_ahrs, rng_gnss, rng_conics, rng_yaw = streams
 
-    hidden = draw_hidden_errors(scenario, rng_errors, perfect)
+    off = frozenset(ErrorSource(e) for e in errors_off)
+    hidden = draw_hidden_errors(scenario, rng_errors, perfect, off)
     config = build_config(scenario, seed, perfect, hidden)
+    if off:
+        config.metadata["errors_off"] = sorted(e.value for e in off)
+    data = without_errors(scenario, off)  # the sensors' data; config (flight.yaml) keeps the nominal levels
     T = scenario.duration
     t_start, t_end = -WARMUP, T + TAIL
     wind, wind_mean = _wind_series(scenario, rng_wind, t_start, t_end)
@@ -279,13 +340,13 @@ def simulate(
     gyro, accel = imu_increments(
         np.concatenate([R_GL[j_imu], R_GL[j_next[-1:]]]), np.concatenate([v_L[j_imu], v_L[j_next[-1:]]]), 1.0 / scenario.imu.rate
     )
-    imu = simulate_imu(rng_imu, gyro, accel, scenario.imu, perfect)
+    imu = simulate_imu(rng_imu, gyro, accel, data.imu, perfect)
 
     t_ahrs = _uniform_times(scenario.ahrs.rate, T)
-    ahrs_q = simulate_ahrs(rng_ahrs, R_GL[grid_index(t_ahrs)], scenario.ahrs, perfect)
+    ahrs_q = simulate_ahrs(rng_ahrs, R_GL[grid_index(t_ahrs)], data.ahrs, perfect)
     t_gnss = _uniform_times(scenario.gnss.rate, T)
     j_gnss = grid_index(t_gnss)
-    gnss_p, gnss_q = simulate_gnss_ins(rng_gnss, R_GB_grid[j_gnss], grid_B[j_gnss], scenario.gnss, perfect)
+    gnss_p, gnss_q = simulate_gnss_ins(rng_gnss, R_GB_grid[j_gnss], grid_B[j_gnss], data.gnss, perfect)
     report(0.65)
 
     # Ground truth shared with the renderer.
@@ -310,7 +371,7 @@ def simulate(
     stamps = np.arange(cam.start, T - 0.5 * cam.readout - abs(hidden.time_offset) - 1e-9, 1.0 / cam.fps)
     frames = FrameIndex(np.arange(len(stamps), dtype=np.int64), stamps)
     conics = simulate_conics(
-        world, frames, scenario.conics, rng_conics, exposure=cam.exposure, perfect=perfect, progress=lambda f: report(0.65 + 0.33 * f)
+        world, frames, data.conics, rng_conics, exposure=cam.exposure, perfect=perfect, progress=lambda f: report(0.65 + 0.33 * f)
     )
 
     # Truth at the IMU times.
