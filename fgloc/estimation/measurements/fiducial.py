@@ -2,7 +2,8 @@
 (:mod:`fgloc.estimation.measurements.fixes`), predicted by the paper's position model at the
 fix's rolling-shutter exposure time.
 
-* UKF: :func:`ukf_fix`, one fix over sigma points, carried from the epoch to its exposure time.
+* UKF: :func:`ukf_fix`, one fix over sigma points, carried from the epoch to its exposure time;
+  :func:`ukf_fix_at_offset` the same at each sigma point's own camera time offset (a state).
 * Graph: :func:`graph_factors`, the CustomFactor :func:`factors.fiducial.fiducial_position_factor`
   per fix of a keyframe; :class:`FiducialBlocks` its vectorized form for the default batch solver.
 """
@@ -11,6 +12,7 @@ from __future__ import annotations
 
 import gtsam
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from factors.common import gaussian, robust
 from factors.fiducial import fiducial_position_factor
@@ -31,6 +33,24 @@ def ukf_fix(R: np.ndarray, p: np.ndarray, v: np.ndarray, dt: np.ndarray, tf: np.
     p_i = p + v * d + 0.5 * d * d * acc if d != 0.0 else p
     p_F = p_i + (R_i @ tf[:, :, None])[:, :, 0]
     return (p_F - p_B) @ R_CG.T + t_CB + dt
+
+
+def ukf_fix_at_offset(R: np.ndarray, p: np.ndarray, v: np.ndarray, dt: np.ndarray, tf: np.ndarray, tau: np.ndarray,
+                      delta: float, gyro: np.ndarray, acc: np.ndarray, R_CG: np.ndarray, t_CB: np.ndarray, p_B: np.ndarray,
+                      omega_C: np.ndarray, v_B: np.ndarray) -> np.ndarray:
+    """:func:`ukf_fix` when the true exposure is ``tau`` s (S,) after the stamp's (the residual camera
+    time offset, a state; the smoothers' :mod:`factors.exposure` convention). The bird is carried to
+    ``t + delta + tau`` exactly for the zero-order-hold IMU (``gyro`` the rate in force, rad/s); the
+    camera pose from the stamp's to the exposure's to first order in ``tau`` (ms): the camera turns at
+    ``omega_C`` (rad/s, in C) and the UAV moves at ``v_B`` (m/s, G), so with ``c = R_CG (p_F - p_B)``
+    the fix is ``c + t_CB - tau (omega_C x c + R_CG v_B) + dt`` (the lever arm's ``t_CB`` turns with the
+    camera: ``-omega_C x t_CB`` from ``-omega_C x (c + t_CB)`` and the camera centre's velocity cancel).
+    At ``tau = 0`` it equals :func:`ukf_fix` (tested)."""
+    d = delta + tau
+    R_i = R @ Rotation.from_rotvec(d[:, None] * gyro[None]).as_matrix()
+    p_i = p + v * d[:, None] + 0.5 * (d * d)[:, None] * acc
+    c = (p_i + (R_i @ tf[:, :, None])[:, :, 0] - p_B) @ R_CG.T
+    return c + t_CB - tau[:, None] * (np.cross(omega_C, c) + R_CG @ v_B) + dt
 
 
 def graph_factors(graph, k: int) -> list[gtsam.NonlinearFactor]:

@@ -34,7 +34,8 @@ def initial_state(flight: Flight, schedule: Schedule, layout: StateLayout, optio
     _, p_before = flight.master.interpolate(fix.t - 0.1)
     _, p_after = flight.master.interpolate(fix.t + 0.1)
     v0 = (p_after[0] - p_before[0]) / 0.2
-    vector = np.concatenate([p_L, v0, [config.rope.length], np.zeros(3), *tf_nominal] + ([np.zeros(6)] if layout.imu_bias else []))
+    vector = np.concatenate([p_L, v0, [config.rope.length], np.zeros(3), *tf_nominal] + ([np.zeros(6)] if layout.imu_bias else [])
+                            + ([np.zeros(1)] if layout.clock else []))
     n = layout.dim
     P = np.zeros((n, n))
     S_theta = (ahrs_covariance(flight, R_GL) if options.initial_attitude_sigma is None
@@ -67,4 +68,6 @@ def initial_state(flight: Flight, schedule: Schedule, layout: StateLayout, optio
                             else (options.initial_gyro_bias_sigma, options.initial_accel_bias_sigma))
         P[b : b + 3, b : b + 3] = sigma_g**2 * np.eye(3)
         P[b + 3 : b + 6, b + 3 : b + 6] = sigma_a**2 * np.eye(3)
+    if layout.clock:
+        P[3 + layout.tau, 3 + layout.tau] = options.time_offset_prior_sigma**2
     return State(R_GL[None].copy(), vector), 0.5 * (P + P.T)

@@ -82,7 +82,7 @@ def run_loop(flight: Flight, options: FilterOptions, method: FilterMethod, make_
             if action.step is Step.OUTPUT:
                 out_R[action.index], out_x[action.index], out_P[action.index] = driver.read_out()
                 continue
-            update = UPDATES[action.step](flight, schedule, action.index, driver.vector(), options, gate)
+            update = UPDATES[action.step](flight, schedule, action.index, driver.vector(), options, gate, driver.layout)
             outcome = driver.update(update)
             dofs = [len(block) for block in update.blocks] if update.blocks is not None else [len(update.y)]
             for stream, kind, nis, rejected, dof in zip(update.streams, update.kinds, outcome.nis, outcome.rejected, dofs):
@@ -91,7 +91,7 @@ def run_loop(flight: Flight, options: FilterOptions, method: FilterMethod, make_
         if progress is not None and (e % report_every == 0 or e == n_epochs - 1):
             progress((e + 1) / n_epochs)
     consider = consider_covariance(flight, schedule.output_t, out_x[:, 0:3]) if options.master_consider else None
-    trajectory, P_pos = trajectory_from_samples(flight, schedule.output_t, out_R, out_x, out_P, consider)
+    trajectory, P_pos = trajectory_from_samples(flight, schedule.output_t, out_R, out_x, out_P, consider, driver.layout.clock)
     return FilterResult(
         trajectory=trajectory, method=method, used=tally.used, gated=tally.gated, forced=tally.forced,
         runtime=time.perf_counter() - started, position_covariance=P_pos, diagnostics=driver.diagnostics,

@@ -21,7 +21,7 @@ class ManifoldDriver:
     """State ``(R_GL, vector)`` and its tangent covariance, moved by :class:`UnscentedFilter`."""
 
     def __init__(self, flight: Flight, schedule: Schedule, options: FilterOptions, imu_bias: bool):
-        self.layout = StateLayout(flight.config.marker_ids, imu_bias)
+        self.layout = StateLayout(flight.config.marker_ids, imu_bias, clock=options.time_offset_state)
         self.ukf = UnscentedFilter(self.layout.space, options.unscented)
         self.diagnostics = self.ukf.diagnostics
         self.noise = process_noise(flight, options, imu_bias)

@@ -33,10 +33,11 @@ from fgloc.estimation.ukf.slung_load import GRAVITY, ProcessNoise
 
 
 def group_noise(schedule: Schedule, group: FrameGroup, velocity: np.ndarray, position: np.ndarray,
-                options: FilterOptions) -> np.ndarray:
+                options: FilterOptions, clock_state: bool = False) -> np.ndarray:
     """Joint noise covariance of a frame group's stacked measurement ``[y_1; ...; y_n; y_rope]``:
     vision covariances with the schedule's vision floor, the shared master-pose error (common to every fix of the frame and to the
-    rope through the attach point), and the shared camera time-sync error."""
+    rope through the attach point), and the shared camera time-sync error (white; not with
+    ``clock_state``, where the time offset is a state and the model carries it)."""
     n = len(group.fixes)
     dim = 3 * n + (1 if group.p_A is not None else 0)
     R = np.zeros((dim, dim))
@@ -50,7 +51,7 @@ def group_noise(schedule: Schedule, group: FrameGroup, velocity: np.ndarray, pos
         # d y / d t = -omega x y + R_CG (v_L - v_B)
         rates[3 * a : 3 * a + 3] = schedule.fix_R_CG[i] @ (velocity - schedule.fix_v_B[i]) - np.array(
             [w[1] * y[2] - w[2] * y[1], w[2] * y[0] - w[0] * y[2], w[0] * y[1] - w[1] * y[0]])
-    if options.time_sync_sigma > 0.0:
+    if options.time_sync_sigma > 0.0 and not clock_state:
         R[: 3 * n, : 3 * n] += options.time_sync_sigma**2 * np.outer(rates, rates)
     if group.p_A is not None:
         u = position - group.p_A
@@ -139,7 +140,7 @@ def process_noise(flight: Flight, options: FilterOptions, imu_bias: bool = False
     return ProcessNoise(
         gyro=gyro, accel=accel,
         rope=options.rope_density, dt=options.dt_density, tf=options.tf_density,
-        gyro_bias=imu.gyro_bias_random_walk, accel_bias=imu.accel_bias_random_walk,
+        gyro_bias=imu.gyro_bias_random_walk, accel_bias=imu.accel_bias_random_walk, clock=options.time_offset_density,
     )
 
 

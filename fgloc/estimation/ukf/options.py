@@ -45,8 +45,16 @@ class FilterOptions:
     since on the excited flight it made the rope length's errors larger, not its sigma honest:
     CHANGELOG, sixth session), plus (``master_in_measurements``) the
     master pose uncertainty it is transformed with (position sigma and attitude sigmas times the
-    lever), plus the residual camera time-sync uncertainty ``time_sync_sigma`` [s] times the rate of
-    change of the fix (UAV rotation and bird-UAV relative velocity).
+    lever), plus, without the time-offset state, the residual camera time-sync uncertainty
+    ``time_sync_sigma`` [s] times the rate of change of the fix (UAV rotation and bird-UAV relative
+    velocity) as white noise.
+    Camera time offset (``time_offset_state``, default on; an extension beyond the paper's state):
+    the residual offset ``tau`` [s] is a state with prior ``time_offset_prior_sigma`` [s] and
+    random-walk density ``time_offset_density`` [s/sqrt(s)] (the smoothers' defaults), and each fix
+    is predicted at its exposure ``tau`` after the stamp. Off, the paper's state: a constant offset
+    of 2-6 ms then enters every fix as the same error per unit rate, which the white
+    ``time_sync_sigma`` term treats as independent from frame to frame
+    (benchmarks/consistency_sources.py measures what that does to the parameters' NEES).
     Unmodelled IMU biases (paper's state, :attr:`FilterMethod.UKF` and the vector baseline): with
     ``bias_equivalent_noise`` the gyro/accel densities add the white noise equivalent to a bias held
     over ``bias_window`` [s] (None: the nominal rope's pendulum period; see
@@ -94,6 +102,9 @@ class FilterOptions:
     initial_dt_sigma: float | None = None
     initial_tf_sigma: float | None = None
     time_sync_sigma: float = 0.005
+    time_offset_state: bool = True
+    time_offset_prior_sigma: float = 0.02
+    time_offset_density: float = 1e-5
     vision_floor: tuple[float, float, float] | None = (0.0, 0.0, 0.0)
     master_in_measurements: bool = True
     exact_fix_times: bool = False

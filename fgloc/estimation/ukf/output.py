@@ -10,9 +10,10 @@ from fgloc.base.geometry.so3 import xyzw_to_wxyz
 
 
 def trajectory_from_samples(flight: Flight, t: np.ndarray, rotations: np.ndarray, vectors: np.ndarray,
-                            covariances: np.ndarray, consider: np.ndarray | None) -> tuple[Trajectory, np.ndarray]:
+                            covariances: np.ndarray, consider: np.ndarray | None, clock: bool = False) -> tuple[Trajectory, np.ndarray]:
     """Estimate trajectory (with std columns) from output samples in the manifold layout: rotations
-    (N,3,3), vector parts (N, 10+3m), tangent covariances (N, dim, dim)."""
+    (N,3,3), vector parts (N, 10+3m [+6 biases] [+1 time offset, ``clock``]), tangent covariances
+    (N, dim, dim). The time offset (s) is the column ``time_offset``."""
     q = xyzw_to_wxyz(Rotation.from_matrix(rotations).as_quat())
     q *= np.where(q[:, :1] < 0, -1.0, 1.0)
     std = np.sqrt(np.clip(np.diagonal(covariances, axis1=1, axis2=2), 0.0, None))
@@ -29,7 +30,9 @@ def trajectory_from_samples(flight: Flight, t: np.ndarray, rotations: np.ndarray
             columns[f"tf{marker.id}_{axis}"] = vectors[:, 10 + 3 * j + k]
             stds[f"tf{marker.id}_{axis}"] = std[:, 13 + 3 * j + k]
     m = len(flight.config.markers)
-    if vectors.shape[1] >= 16 + 3 * m:  # IMU bias states
+    if clock:
+        columns["time_offset"], stds["time_offset"] = vectors[:, -1], std[:, -1]
+    if vectors.shape[1] - (1 if clock else 0) >= 16 + 3 * m:  # IMU bias states
         b = 10 + 3 * m
         for k, axis in enumerate("xyz"):
             columns[f"bg_{axis}"], stds[f"bg_{axis}"] = vectors[:, b + k], std[:, 3 + b + k]

@@ -38,7 +38,7 @@ class Step(Enum):
 class FrameGroup:
     """The fixes of one frame (or one fix with ``exact_fix_times``), applied together at the
     epoch ``t``: fix indices, their exposure-time offsets ``delta`` (s) from ``t``, marker slots,
-    ``E = exp(gyro delta)`` per fix, the IMU specific force at ``t``, the master-pose part of their
+    ``E = exp(gyro delta)`` per fix, the IMU specific force at ``t`` (and the rate ``gyro``), the master-pose part of their
     joint noise ``master_cov`` (3n x 3n, m^2), the master position covariance ``S_pB`` (m^2) and,
     when the rope is applied with this group, the attach point ``p_A`` at ``t``."""
 
@@ -51,6 +51,7 @@ class FrameGroup:
     master_cov: np.ndarray
     S_pB: np.ndarray
     p_A: np.ndarray | None
+    gyro: np.ndarray | None = None
 
 
 
@@ -173,7 +174,7 @@ def build_schedule(flight: Flight, fixes: list[FiducialFix], options: FilterOpti
             t=float(group_t[g]), fixes=idx, delta=delta, slots=[marker_index[fixes[i].marker] for i in idx], E=E,
             accel=flight.imu.accel[sample[g]], master_cov=master_cov,
             S_pB=S_pB_fix[idx[0]] if options.master_in_measurements else np.zeros((3, 3)),
-            p_A=p_A_g[g] if g in rope_groups else None,
+            p_A=p_A_g[g] if g in rope_groups else None, gyro=flight.imu.gyro[sample[g]],
         ))
     ahrs_mask = (flight.ahrs.t > t0) & (flight.ahrs.t <= t_end)
     ahrs_idx = np.flatnonzero(ahrs_mask)[_thin(flight.ahrs.t[ahrs_mask], options.ahrs_interval)]

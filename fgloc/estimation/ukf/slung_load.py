@@ -16,6 +16,7 @@ mean propagation). Process noise over an interval ``T`` enters as the discrete m
     v' = v + g T + R dv + R dR n_v,         n_v     ~ N(0, s_a^2 T I)
     p' = p + v T + g T^2/2 + R dp + R dR (n_v T/2 + n_p),  n_p ~ N(0, s_a^2 T^3/12 I)
     l' = l + n_l,  dt' = dt + n_dt,  tf_i' = tf_i + n_tf   (random walks, densities in FilterOptions)
+    tau' = tau + n_tau   (with the camera time-offset state, a random walk too)
 
 so angle, velocity and position variances and the v-p correlation match white gyro/accel noise
 of densities ``s_g``, ``s_a`` (flight.yaml ``imu``) integrated over ``T``.
@@ -23,7 +24,9 @@ of densities ``s_g``, ``s_a`` (flight.yaml ``imu``) integrated over ``T``.
 Measurements (paper eq. for y_R, y_p, y_l):
 * AHRS rotation ``y_R = log(R_bar^T R_GL) + n``, measured 0; noise roll/pitch and heading sigmas
   (flight.yaml ``ahrs``) given about G's axes and rotated into L.
-* fiducial ``y_p_i = R_CG (p_L + R_GL t_LF_i - p_B) + t_CB + dt_CB + n`` with the fix's covariance.
+* fiducial ``y_p_i = R_CG (p_L + R_GL t_LF_i - p_B) + t_CB + dt_CB + n`` with the fix's covariance
+  (with the time-offset state: at the exposure ``tau`` after the stamp's,
+  :func:`fgloc.estimation.measurements.fiducial.ukf_fix_at_offset`).
 * rope ``y_l = |p_L - p_A| - l + n`` measured 0 (``p_A`` the attach point).
 """
 
@@ -44,15 +47,25 @@ GRAVITY = np.array([0.0, 0.0, -9.80665])
 @dataclass(frozen=True)
 class StateLayout:
     """Index bookkeeping for ``m`` markers (vector part and tangent offsets). With ``imu_bias``
-    (an extension beyond the paper's state) the vector part ends with the gyro and accel biases
-    ``[b_g(3), b_a(3)]``."""
+    (an extension beyond the paper's state) the vector part goes on with the gyro and accel biases
+    ``[b_g(3), b_a(3)]``; with ``clock`` (extension) it ends with the residual camera time offset
+    ``tau`` (s: true exposure = stamp + tau), which the smoothers estimate too. Without it a
+    constant offset of a few ms moves every fix by its rate of change times the offset, the same
+    way for the whole flight, and a white time-sync noise lets the filter average that away.
+    """
 
     marker_ids: tuple[int, ...]
     imu_bias: bool = False
+    clock: bool = False
 
     @property
     def space(self) -> ProductSpace:
-        return ProductSpace(1, 10 + 3 * len(self.marker_ids) + (6 if self.imu_bias else 0))
+        return ProductSpace(1, 10 + 3 * len(self.marker_ids) + (6 if self.imu_bias else 0) + (1 if self.clock else 0))
+
+    @property
+    def tau(self) -> int:
+        """Vector-part index of the camera time offset; only with ``clock``."""
+        return 10 + 3 * len(self.marker_ids) + (6 if self.imu_bias else 0)
 
     @property
     def bias(self) -> int:
@@ -82,14 +95,15 @@ class StateLayout:
 
     @property
     def noise_dim(self) -> int:
-        """Process noise: theta(3), v(3), p(3), l(1), dt(3), tf(3m) [, b_g(3), b_a(3)]."""
-        return 13 + 3 * len(self.marker_ids) + (6 if self.imu_bias else 0)
+        """Process noise: theta(3), v(3), p(3), l(1), dt(3), tf(3m) [, b_g(3), b_a(3)] [, tau(1)]."""
+        return 13 + 3 * len(self.marker_ids) + (6 if self.imu_bias else 0) + (1 if self.clock else 0)
 
 
 @dataclass(frozen=True)
 class ProcessNoise:
     """Continuous-time densities: gyro (rad/s/sqrt(Hz)), accel (m/s^2/sqrt(Hz)), rope length,
-    lever-arm misalignment and marker-position random walks (m/sqrt(s))."""
+    lever-arm misalignment and marker-position random walks (m/sqrt(s)), camera time-offset random
+    walk ``clock`` (s/sqrt(s))."""
 
     gyro: float
     accel: float
@@ -98,6 +112,7 @@ class ProcessNoise:
     tf: float
     gyro_bias: float = 0.0
     accel_bias: float = 0.0
+    clock: float = 0.0
 
     def variances(self, layout: StateLayout, T: float) -> np.ndarray:
         """Variances (the diagonal) of the discrete process noise over ``T`` s (module docstring)."""
@@ -112,6 +127,8 @@ class ProcessNoise:
         ]
         if layout.imu_bias:
             parts += [np.full(3, self.gyro_bias**2), np.full(3, self.accel_bias**2)]
+        if layout.clock:
+            parts += [[self.clock**2]]
         return np.maximum(np.concatenate(parts) * T, 1e-30)
 
     def covariance(self, layout: StateLayout, T: float) -> np.ndarray:
@@ -223,9 +240,21 @@ def ahrs_model(points: SigmaBatch, noise: np.ndarray, R_ref: np.ndarray) -> np.n
     return ahrs.ukf_ahrs(points.rotations[:, 0], R_ref) + noise
 
 
+@dataclass(frozen=True)
+class ClockGeometry:
+    """What a frame's fixes need beyond :func:`frame_model`'s arguments when the time offset is a
+    state: its vector index ``tau``, the gyro rate in force at the epoch (rad/s), and per fix the
+    camera's angular rate in C (n,3) and the UAV's velocity (n,3)."""
+
+    tau: int
+    gyro: np.ndarray
+    omega_C: np.ndarray
+    v_B: np.ndarray
+
+
 def frame_model(points: SigmaBatch, noise: np.ndarray, slots: list[int], delta: np.ndarray, E: np.ndarray,
                 accel: np.ndarray, R_CG: np.ndarray, t_CB: np.ndarray, p_B: np.ndarray,
-                p_A: np.ndarray | None) -> np.ndarray:
+                p_A: np.ndarray | None, clock: ClockGeometry | None = None) -> np.ndarray:
     """Stacked measurement of one frame over a sigma batch: each fix ``i`` (marker slot ``slots[i]``)
     at its rolling-shutter exposure time ``t + delta_i``, then the rope at ``t`` when ``p_A`` is given.
 
@@ -237,8 +266,14 @@ def frame_model(points: SigmaBatch, noise: np.ndarray, slots: list[int], delta: 
     x = points.vector
     p, v, dt = x[:, 0:3], x[:, 3:6], x[:, 7:10]
     acc = R @ accel + GRAVITY
-    outputs = [fiducial.ukf_fix(R, p, v, dt, x[:, 10 + 3 * k : 13 + 3 * k], delta[i], E[i], acc, R_CG[i], t_CB, p_B[i])
-               for i, k in enumerate(slots)]
+    if clock is None:
+        outputs = [fiducial.ukf_fix(R, p, v, dt, x[:, 10 + 3 * k : 13 + 3 * k], delta[i], E[i], acc, R_CG[i], t_CB, p_B[i])
+                   for i, k in enumerate(slots)]
+    else:
+        tau = x[:, clock.tau]
+        outputs = [fiducial.ukf_fix_at_offset(R, p, v, dt, x[:, 10 + 3 * k : 13 + 3 * k], tau, float(delta[i]), clock.gyro, acc,
+                                              R_CG[i], t_CB, p_B[i], clock.omega_C[i], clock.v_B[i])
+                   for i, k in enumerate(slots)]
     if p_A is not None:
         outputs.append(rope.ukf_rope(p, x[:, 6], p_A))
     return np.concatenate(outputs, axis=1) + noise

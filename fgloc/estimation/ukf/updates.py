@@ -21,7 +21,7 @@ from fgloc.estimation.ukf.gating import Gate
 from fgloc.estimation.ukf.noise import ahrs_covariance, group_noise
 from fgloc.estimation.ukf.options import FilterOptions
 from fgloc.estimation.ukf.schedule import Schedule, Step
-from fgloc.estimation.ukf.slung_load import ahrs_model, frame_model
+from fgloc.estimation.ukf.slung_load import ClockGeometry, StateLayout, ahrs_model, frame_model
 
 # The kinds the UKF applies (its tallies), from the registry: the conic factor is the smoothers' only.
 UKF_KINDS = tuple(ukf_kinds())
@@ -44,8 +44,9 @@ class Update:
 
 
 def frame_update(flight: Flight, schedule: Schedule, index: int, vector: np.ndarray, options: FilterOptions,
-                 gate: Gate) -> Update:
-    """The stacked measurement of frame group ``index`` at the current estimate's vector part."""
+                 gate: Gate, layout: StateLayout | None = None) -> Update:
+    """The stacked measurement of frame group ``index`` at the current estimate's vector part (with
+    the camera time-offset state when ``layout.clock``)."""
     group = schedule.groups[index]
     idx = group.fixes
     has_rope = group.p_A is not None
@@ -54,19 +55,21 @@ def frame_update(flight: Flight, schedule: Schedule, index: int, vector: np.ndar
     kinds = [MeasurementKind.FIDUCIAL] * len(idx) + ([MeasurementKind.ROPE] if has_rope else [])
     blocks = [np.arange(3 * a, 3 * a + 3) for a in range(len(idx))] + ([np.array([3 * len(idx)])] if has_rope else [])
     R_CG, p_B, t_CB = schedule.fix_R_CG[idx], schedule.fix_p_B[idx], schedule.fix_t_CB[0]
+    clocked = layout is not None and layout.clock
+    clock = ClockGeometry(layout.tau, group.gyro, schedule.fix_omega_C[idx], schedule.fix_v_B[idx]) if clocked else None
 
     def model(points, noise: np.ndarray) -> np.ndarray:
-        return frame_model(points, noise, group.slots, group.delta, group.E, group.accel, R_CG, t_CB, p_B, group.p_A)
+        return frame_model(points, noise, group.slots, group.delta, group.E, group.accel, R_CG, t_CB, p_B, group.p_A, clock)
 
     return Update(
-        model=model, y=y, R=group_noise(schedule, group, vector[3:6], vector[0:3], options), blocks=blocks,
+        model=model, y=y, R=group_noise(schedule, group, vector[3:6], vector[0:3], options, clocked), blocks=blocks,
         gates=[gate.threshold(stream, len(block)) for stream, block in zip(streams, blocks)],
         streams=streams, kinds=kinds,
     )
 
 
 def ahrs_update(flight: Flight, schedule: Schedule, index: int, vector: np.ndarray, options: FilterOptions,
-                gate: Gate) -> Update:
+                gate: Gate, layout: StateLayout | None = None) -> Update:
     """The AHRS rotation of sample ``index``: ``log(R_ref^T R_GL)`` about zero."""
     R_ref = schedule.ahrs_R[index]
 
@@ -78,7 +81,7 @@ def ahrs_update(flight: Flight, schedule: Schedule, index: int, vector: np.ndarr
 
 
 def rope_update(flight: Flight, schedule: Schedule, index: int, vector: np.ndarray, options: FilterOptions,
-                gate: Gate) -> Update:
+                gate: Gate, layout: StateLayout | None = None) -> Update:
     """The rope alone (inside a vision outage): ``|p_L - p_A| - l`` about zero, its noise the rope
     constraint's plus the master position error along the rope."""
     p_A = schedule.rope_p_A[index]
