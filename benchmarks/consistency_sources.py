@@ -10,7 +10,11 @@ model, the rope/bird dynamics against the estimator's); ``only-<source>`` (that 
 t_F pooled over markers and axes), rms error and mean sigma.
 
     .venv/bin/python benchmarks/consistency_sources.py [--flight flight3-excited] [--seeds 0 1 2 3]
-        [--at 30] [--configs all-on all-off only-ahrs ...] [--methods ukf batch] [--update]
+        [--at 30] [--configs all-on all-off only-ahrs ...] [--methods ukf batch] [--paper-state] [--update]
+
+``--paper-state`` runs the UKF with the paper's state (``FilterOptions(time_offset_state=False)``:
+no camera time-offset state, a white time-sync noise instead); results are kept per UKF model
+(``models.paper`` / ``models.time-offset-state``) in one JSON.
 
 Writes ``benchmarks/results/consistency_sources.json`` and prints a Markdown table.
 """
@@ -86,13 +90,15 @@ def statistics(cases: list[dict], method: str) -> dict:
 
 
 def markdown(result: dict) -> str:
-    lines = ["| configuration | method | seeds | NEES l | NEES dt_x / dt_y / dt_z | NEES t_F | l rms / sigma (cm) | t_F rms / sigma (cm) |",
-             "|---|---|---:|---:|---|---:|---|---|"]
-    for name, entry in result["configs"].items():
-        for method, s in entry["stats"].items():
-            lines.append(f"| {name} | {method} | {s['seeds']} | {s['l']['nees']:.2f} | {s['dt_x']['nees']:.2f} / {s['dt_y']['nees']:.2f} / "
-                         f"{s['dt_z']['nees']:.2f} | {s['t_F']['nees']:.2f} | {100 * s['l']['rms_error']:.2f} / {100 * s['l']['mean_sigma']:.2f} | "
-                         f"{100 * s['t_F']['rms_error']:.2f} / {100 * s['t_F']['mean_sigma']:.2f} |")
+    lines = ["| UKF model | configuration | method | seeds | NEES l | NEES dt_x / dt_y / dt_z | NEES t_F | l rms / sigma (cm) | t_F rms / sigma (cm) |",
+             "|---|---|---|---:|---:|---|---:|---|---|"]
+    for model, configs in result["models"].items():
+        for name, entry in configs.items():
+            for method, s in entry["stats"].items():
+                lines.append(f"| {model} | {name} | {method} | {s['seeds']} | {s['l']['nees']:.2f} | {s['dt_x']['nees']:.2f} / "
+                             f"{s['dt_y']['nees']:.2f} / {s['dt_z']['nees']:.2f} | {s['t_F']['nees']:.2f} | "
+                             f"{100 * s['l']['rms_error']:.2f} / {100 * s['l']['mean_sigma']:.2f} | "
+                             f"{100 * s['t_F']['rms_error']:.2f} / {100 * s['t_F']['mean_sigma']:.2f} |")
     return "\n".join(lines)
 
 
@@ -107,17 +113,20 @@ def main() -> None:
     parser.add_argument("--configs", nargs="+", default=list(configs), choices=list(configs))
     parser.add_argument("--methods", nargs="+", default=["ukf"], choices=["ukf", "batch"])
     parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument("--paper-state", action="store_true", help="UKF without the time-offset state")
     parser.add_argument("--update", action="store_true", help="merge into --out (configurations not rerun are kept)")
     args = parser.parse_args()
     previous = json.loads(args.out.read_text()) if args.update and args.out.is_file() else None
-    result = previous or {"flight": args.flight, "at_s": args.at, "configs": {}}
+    result = previous or {"flight": args.flight, "at_s": args.at, "models": {}}
     if (result["flight"], result["at_s"]) != (args.flight, args.at):
         raise SystemExit(f"{args.out} holds {result['flight']} at {result['at_s']} s; use another --out")
+    model = "paper" if args.paper_state else "time-offset-state"
+    options = FilterOptions(time_offset_state=not args.paper_state)
     for name in args.configs:
-        cases = [run_case(args.flight, seed, configs[name], args.at, args.methods, FilterOptions()) for seed in args.seeds]
+        cases = [run_case(args.flight, seed, configs[name], args.at, args.methods, options) for seed in args.seeds]
         entry = {"off": sorted(s.value for s in configs[name]), "cases": cases,
                  "stats": {m: statistics(cases, m) for m in args.methods}}
-        result["configs"][name] = entry
+        result["models"].setdefault(model, {})[name] = entry
         s = entry["stats"]
         print(name + ": " + "; ".join(f"{m} NEES l {s[m]['l']['nees']:.2f} dt_z {s[m]['dt_z']['nees']:.2f} t_F {s[m]['t_F']['nees']:.2f}"
                                       for m in args.methods), flush=True)

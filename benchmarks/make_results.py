@@ -320,6 +320,29 @@ def consistency_parameters() -> list[str]:
     return out
 
 
+def consistency_sources() -> list[str]:
+    d = load("consistency_sources.json")
+    out = section("Per-parameter NEES by error source (UKF)", ".venv/bin/python benchmarks/consistency_sources.py [--paper-state]",
+                  {"consistency_sources.json": d["provenance"]})
+    out += [f"{d['flight']}, the UKF at first fix + {d['at_s']:.0f} s over the seeds of each row, on the same simulated flights with the "
+            "simulator's error sources switched off (`simulate(errors_off=...)`: the other sources' draws unchanged, flight.yaml's noise "
+            "levels unchanged, so the filter's tuning is the same in every row). `all-off`: what remains is model error; "
+            "`only-X`: source X alone; `all-but-X`: every source but X. UKF model `paper`: the paper's state (the camera time offset "
+            "as white time-sync noise); `time-offset-state`: the offset as a state (the default). NEES = mean (error / sigma)^2 "
+            "(t_F pooled over markers and axes); rms error and mean reported sigma in cm.", ""]
+    rows = []
+    for model, configs in d["models"].items():
+        for name, entry in configs.items():
+            for method, s in entry["stats"].items():
+                rows.append([model, name, method, str(s["seeds"]), f(s["l"]["nees"], 2),
+                             f"{f(s['dt_x']['nees'], 2)} / {f(s['dt_y']['nees'], 2)} / {f(s['dt_z']['nees'], 2)}", f(s["t_F"]["nees"], 2),
+                             f"{f(100 * s['l']['rms_error'], 2)} / {f(100 * s['l']['mean_sigma'], 2)}",
+                             f"{f(100 * s['t_F']['rms_error'], 2)} / {f(100 * s['t_F']['mean_sigma'], 2)}"])
+    out += table(["UKF model", "configuration", "method", "seeds", "NEES l", "NEES dt_x / dt_y / dt_z", "NEES t_F",
+                  "l rms / sigma (cm)", "t_F rms / sigma (cm)"], rows)
+    return out
+
+
 SMOOTHING_METHODS = (("ukf", "UKF"), ("fixed-lag", "fixed-lag 2 s"), ("batch-position", "batch, position factor"), ("batch-conic", "batch, conic factor"))
 
 
@@ -944,7 +967,7 @@ def render_doc() -> str:
              "no machine. All were measured on a 2-core machine shared with other jobs: wall times are noisy, CPU times steadier. "
              "Conic level means the simulator's conics (noisy edge points refitted); video means rendered frames through the vision pipeline. "
              "How the figures evolved is in CHANGELOG.md."]
-    for part in (simulator, renderer, ukf_accuracy, ukf_bound, consistency_parameters, peer_ukfm, manifold_vs_vector,
+    for part in (simulator, renderer, ukf_accuracy, ukf_bound, consistency_parameters, consistency_sources, peer_ukfm, manifold_vs_vector,
                  manifold_vs_vector_peer, smoothers, fixed_lag_solvers, seeds, lag_study, campaign_study, campaign_efficiency,
                  campaign_machinery, compare, ellipse, tracking,
                  faults, clock_alignment, calibration, fisheye, export, report_health, overlay, fix_consistency, scale, planning):
