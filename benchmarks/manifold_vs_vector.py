@@ -371,7 +371,8 @@ def main() -> None:
         for seed in args.seeds:
             flight = _flight(args.cache, SCENARIO_OF[condition], seed, args.duration)
             # One set of UT parameters for every method: the vector baseline reads options.unscented.
-            options = FilterOptions(unscented=replace(FilterOptions().unscented, **spread))
+            # One state too: the paper's (the vector baseline has no time-offset state).
+            options = FilterOptions(unscented=replace(FilterOptions().unscented, **spread), time_offset_state=False)
             if "initial" in condition:
                 options = replace(options, initial_attitude_error=initial_error(seed, args.initial_error_deg),
                                   initial_attitude_sigma=float(np.radians(args.initial_error_deg)))

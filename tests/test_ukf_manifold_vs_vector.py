@@ -52,7 +52,8 @@ def test_manifold_and_vector_agree_on_default_sensors():
     from fgloc.sim import load_scenario, simulate
 
     flight = simulate(load_scenario("flight3"), seed=5, duration=12.0).flight
-    manifold = run_filter(flight, FilterMethod.UKF, FilterOptions()).trajectory
+    # The same (paper's) state for both: the vector baseline has no time-offset state.
+    manifold = run_filter(flight, FilterMethod.UKF, FilterOptions(time_offset_state=False)).trajectory
     vector = run_filter(flight, FilterMethod.UKF_VECTOR, FilterOptions()).trajectory
     np.testing.assert_allclose(manifold.t, vector.t)
     difference = np.linalg.norm(manifold.position - vector.position, axis=1)
