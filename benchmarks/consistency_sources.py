@@ -51,7 +51,7 @@ def configurations() -> dict[str, frozenset[ErrorSource]]:
     return configs
 
 
-def run_case(flight_name: str, seed: int, off: frozenset[ErrorSource], at: float, methods: list[str], options) -> dict:
+def run_source_case(flight_name: str, seed: int, off: frozenset[ErrorSource], at: float, methods: list[str], options) -> dict:
     from fgloc.sim import load_scenario, simulate
     from fgloc.estimation.measurements import fiducial_fixes
     from fgloc.estimation.smoothing import SmootherMethod, run_smoother
@@ -77,7 +77,7 @@ def run_case(flight_name: str, seed: int, off: frozenset[ErrorSource], at: float
     return record
 
 
-def statistics(cases: list[dict], method: str) -> dict:
+def source_statistics(cases: list[dict], method: str) -> dict:
     """NEES, rms error and mean sigma per parameter group over the cases."""
     samples = [c[method]["sample"] for c in cases if method in c]
     out = {"seeds": len(samples)}
@@ -89,7 +89,7 @@ def statistics(cases: list[dict], method: str) -> dict:
     return out
 
 
-def markdown(result: dict) -> str:
+def sources_markdown(result: dict) -> str:
     lines = ["| UKF model | configuration | method | seeds | NEES l | NEES dt_x / dt_y / dt_z | NEES t_F | l rms / sigma (cm) | t_F rms / sigma (cm) |",
              "|---|---|---|---:|---:|---|---:|---|---|"]
     for model, configs in result["models"].items():
@@ -123,16 +123,16 @@ def main() -> None:
     model = "paper" if args.paper_state else "time-offset-state"
     options = FilterOptions(time_offset_state=not args.paper_state)
     for name in args.configs:
-        cases = [run_case(args.flight, seed, configs[name], args.at, args.methods, options) for seed in args.seeds]
+        cases = [run_source_case(args.flight, seed, configs[name], args.at, args.methods, options) for seed in args.seeds]
         entry = {"off": sorted(s.value for s in configs[name]), "cases": cases,
-                 "stats": {m: statistics(cases, m) for m in args.methods}}
+                 "stats": {m: source_statistics(cases, m) for m in args.methods}}
         result["models"].setdefault(model, {})[name] = entry
         s = entry["stats"]
         print(name + ": " + "; ".join(f"{m} NEES l {s[m]['l']['nees']:.2f} dt_z {s[m]['dt_z']['nees']:.2f} t_F {s[m]['t_F']['nees']:.2f}"
                                       for m in args.methods), flush=True)
         result["provenance"] = provenance(previous.get("provenance") if previous else None)
         atomic_write_text(args.out, json.dumps(result, indent=1))
-    print(markdown(result))
+    print(sources_markdown(result))
     print(f"-> {args.out}")
 
 
