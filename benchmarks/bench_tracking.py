@@ -95,7 +95,7 @@ def tracker_table(directory: Path, names: tuple[str, ...]) -> dict:
     config = read_config(directory / "flight.yaml")
     truth = read_truth(directory / "truth_conics.csv", config.camera.model)
     frames = read_frames(directory / FRAMES_CSV)
-    smalls = [small for _, _, small, _ in iterate_frames(directory, DOWNSCALE)]
+    smalls = [frame.small for frame in iterate_frames(directory, DOWNSCALE)]
     ids = [int(f) for f in frames.frame[: len(smalls)]]
     times = frames.t[: len(smalls)]
     results = {}

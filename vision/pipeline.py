@@ -1,7 +1,8 @@
 """The visual processing module (paper §III-A): a flight directory's frames -> ring conics.
 
-Per frame: decode (:mod:`vision.video`, in a background thread), downscale (e.g. 2704 x 1520 ->
-676 x 380), then the per-frame state machine of :mod:`vision.processor`: correlation trackers on
+Per frame: decode (:mod:`vision.video`, in a background thread, with the downscaling e.g. 2704 x
+1520 -> 676 x 380; full-resolution pixels are made grey only where they are read,
+:mod:`vision.frames`), then the per-frame state machine of :mod:`vision.processor`: correlation trackers on
 the downscaled frame, ring measurement at full resolution (:mod:`vision.ring_detection`),
 proposals for the markers not tracked and identities from the flight geometry. Conics are in
 undistorted full-image pixels (edge points are undistorted before fitting), one row per (frame,
@@ -19,6 +20,7 @@ import numpy as np
 
 from fgloc.base.errors import EstimationError, FlightFormatError
 from fgloc.base.flight import FRAMES_CSV, ConicSeries, FrameIndex, Ring, load_flight
+from vision.frames import full_array
 from vision.processor import VisionProcessor
 from vision.proposals import Proposer
 from vision.tracking import TRACKER_NAMES, LayoutPredictor
@@ -30,41 +32,53 @@ PREVIOUS_CONICS_CSV = "conics.previous.csv"
 
 
 class _ConicRows:
-    """The conics.csv rows of a run, collected frame by frame."""
+    """The conics.csv rows of a run, collected frame by frame into compact arrays (about 90 bytes a
+    row, grown by doubling; a row of Python objects took ~5x that, which a survey-length video
+    would feel)."""
 
-    def __init__(self) -> None:
-        self.t: list[float] = []
-        self.frame: list[int] = []
-        self.marker: list[int] = []
-        self.ring: list[str] = []
-        self.coefficients: list[list[float]] = []
-        self.score: list[float] = []
-        self.source: list[str] = []
+    _RINGS = (Ring.OUTER, Ring.INNER)
+    _SOURCES = (Source.DETECT, Source.TRACK)
+
+    def __init__(self, capacity: int = 1024) -> None:
+        self.size = 0
+        self.t = np.empty(capacity)
+        self.index = np.empty((capacity, 4), np.int64)  # frame, marker, ring code, source code
+        self.values = np.empty((capacity, 7))  # the 6 conic coefficients and the score
+
+    def _grow(self) -> None:
+        capacity = 2 * len(self.t)
+        self.t = np.resize(self.t, capacity)
+        self.index = np.resize(self.index, (capacity, 4))
+        self.values = np.resize(self.values, (capacity, 7))
 
     def add(self, t: float, frame: int, marker: int, fix: MarkerFix) -> None:
         """One row per measured ring edge of a marker's fix, the conic at unit Frobenius norm."""
         detection = fix.detection
-        for ring, conic in ((Ring.OUTER, detection.outer), (Ring.INNER, detection.inner)):
+        for code, (ring, conic) in enumerate(((Ring.OUTER, detection.outer), (Ring.INNER, detection.inner))):
             if conic is None or (ring is Ring.OUTER and not detection.outer_published):
                 continue
+            if self.size == len(self.t):
+                self._grow()
             C = conic / np.linalg.norm(conic)
-            self.t.append(t)
-            self.frame.append(frame)
-            self.marker.append(marker)
-            self.ring.append(ring.value)
-            self.coefficients.append([C[0, 0], C[0, 1], C[1, 1], C[0, 2], C[1, 2], C[2, 2]])
-            self.score.append(detection.score)
-            self.source.append(fix.source.value)
+            k = self.size
+            self.t[k] = t
+            self.index[k] = (frame, marker, code, self._SOURCES.index(fix.source))
+            self.values[k] = (C[0, 0], C[0, 1], C[1, 1], C[0, 2], C[1, 2], C[2, 2], detection.score)
+            self.size += 1
 
     def series(self) -> ConicSeries:
+        n = self.size
+        index = self.index[:n]
+        rings = np.array([ring.value for ring in self._RINGS], dtype=object)
+        sources = np.array([source.value for source in self._SOURCES], dtype=object)
         return ConicSeries(
-            np.asarray(self.t, float),
-            np.asarray(self.frame, int),
-            np.asarray(self.marker, int),
-            np.asarray(self.ring, dtype=object).astype(str),
-            np.asarray(self.coefficients, float).reshape(-1, 6),
-            np.asarray(self.score, float),
-            np.asarray(self.source, dtype=object),
+            self.t[:n].copy(),
+            index[:, 0].astype(int),
+            index[:, 1].astype(int),
+            rings[index[:, 2]].astype(str),
+            self.values[:n, :6].copy(),
+            self.values[:n, 6].copy(),
+            sources[index[:, 3]],
         )
 
 
@@ -114,14 +128,18 @@ def run_vision(
     processor = VisionProcessor(flight.config, layout, settings, proposer, detector)
     total = len(frames) if rows is None else len(rows)
     conics = _ConicRows()
-    start = time.perf_counter()
-    for done, decoded in enumerate(iterate_frames(directory, settings.downscale, rows), start=1):
-        stats.stage_seconds[Stage.DECODE.value] += decoded.decode_seconds
+    start, cpu_start = time.perf_counter(), time.process_time()
+    output_wall = output_cpu = 0.0
+    for done, decoded in enumerate(iterate_frames(directory, settings.downscale, rows, roi_conversion=settings.roi_conversion), start=1):
+        for stage, wall, cpu in ((Stage.DECODE, decoded.decode_seconds, decoded.decode_cpu), (Stage.CONVERT, decoded.convert_seconds, decoded.convert_cpu)):
+            stats.stage_seconds[stage.value] += wall
+            stats.stage_cpu_seconds[stage.value] += cpu
         t = float(frames.t[decoded.row])
         frame = int(frames.frame[decoded.row])
         result = processor.process(decoded.full, decoded.small, t)
         if on_frame is not None:
-            on_frame(decoded.full, t, frame, result)
+            on_frame(full_array(decoded.full), t, frame, result)
+        began, began_cpu = time.perf_counter(), time.thread_time()
         stats.records.append(FrameRecord(decoded.row, frame, t, result.regions))
         if any(r.source is Source.DETECT for r in result.regions):
             stats.detection_frames += 1
@@ -131,10 +149,16 @@ def run_vision(
             stats.detected_markers += fix.source is Source.DETECT
             conics.add(t, frame, marker, fix)
         stats.frames = done
+        output_wall += time.perf_counter() - began
+        output_cpu += time.thread_time() - began_cpu
         if progress is not None:
             progress(done, total)
     stats.seconds = time.perf_counter() - start
+    stats.cpu_seconds = time.process_time() - cpu_start
     stats.stage_seconds.update(processor.timing)
+    stats.stage_cpu_seconds.update(processor.cpu_timing)
+    stats.stage_seconds[Stage.OUTPUT.value] = output_wall
+    stats.stage_cpu_seconds[Stage.OUTPUT.value] = output_cpu
     return conics.series(), stats
 
 

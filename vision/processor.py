@@ -68,15 +68,18 @@ class VisionProcessor:
         # for ROI sizes when a tracker's box shrinks.
         outer = max(m.outer_diameter for m in config.markers) / 2
         self.nominal_radius = float(camera.K[0, 0] * outer / max(config.rope.length, 1.0))
-        self.timing = {stage.value: 0.0 for stage in (Stage.TRACK, Stage.PROPOSALS, Stage.DETECT)}
+        stages = (Stage.TRACK, Stage.REFINE, Stage.PROPOSALS, Stage.DETECT)
+        self.timing = {stage.value: 0.0 for stage in stages}  # wall s
+        self.cpu_timing = {stage.value: 0.0 for stage in stages}  # this thread's CPU s
 
     @contextmanager
     def _timed(self, stage: Stage) -> Iterator[None]:
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.thread_time()
         try:
             yield
         finally:
             self.timing[stage.value] += time.perf_counter() - start
+            self.cpu_timing[stage.value] += time.thread_time() - cpu
 
     def _roi_half(self, radius: float) -> float:
         return self.settings.roi_scale * max(radius, 0.4 * self.nominal_radius)
@@ -114,29 +117,30 @@ class VisionProcessor:
         ds = s.downscale
         with self._timed(Stage.TRACK):
             states = self.tracks.update(frame.small) if s.use_tracking else {}
-        with self._timed(Stage.DETECT):
-            for marker, state in states.items():
-                center = (state.center[0] * ds, state.center[1] * ds)
-                half = self._roi_half(0.5 * state.size[0] * ds)
-                detection = None
-                previous = self.previous.get(marker)
-                if previous is not None and s.refine:
-                    shift = (center[0] - previous.raw_center[0], center[1] - previous.raw_center[1])
+        for marker, state in states.items():
+            center = (state.center[0] * ds, state.center[1] * ds)
+            half = self._roi_half(0.5 * state.size[0] * ds)
+            detection = None
+            previous = self.previous.get(marker)
+            if previous is not None and s.refine:
+                shift = (center[0] - previous.raw_center[0], center[1] - previous.raw_center[1])
+                with self._timed(Stage.REFINE):
                     detection = self.rings.refine(frame.full, previous, shift)
-                if detection is None:
+            if detection is None:
+                with self._timed(Stage.DETECT):
                     detection = self.rings.detect(frame.full, center, half)
-                frame.regions.append(RegionRecord(center, half, marker, Source.TRACK, detection is not None, float(state.psr)))
-                if detection is None:
-                    self.misses[marker] = self.misses.get(marker, 0) + 1
-                    self.previous.pop(marker, None)
-                    if self.misses[marker] > s.max_track_misses:
-                        self.tracks.drop(marker)
-                    continue
-                self.misses[marker] = 0
-                frame.fixes[marker] = MarkerFix(detection, Source.TRACK)
-                self.previous[marker] = detection
-                # The ellipse centre is sharper than the correlation peak: keep the tracker on it.
-                self.tracks.correct(marker, (detection.raw_center[0] / ds, detection.raw_center[1] / ds))
+            frame.regions.append(RegionRecord(center, half, marker, Source.TRACK, detection is not None, float(state.psr)))
+            if detection is None:
+                self.misses[marker] = self.misses.get(marker, 0) + 1
+                self.previous.pop(marker, None)
+                if self.misses[marker] > s.max_track_misses:
+                    self.tracks.drop(marker)
+                continue
+            self.misses[marker] = 0
+            frame.fixes[marker] = MarkerFix(detection, Source.TRACK)
+            self.previous[marker] = detection
+            # The ellipse centre is sharper than the correlation peak: keep the tracker on it.
+            self.tracks.correct(marker, (detection.raw_center[0] / ds, detection.raw_center[1] / ds))
 
     def _label_regions(self, regions: list[RegionRecord], found: Fixes) -> None:
         """Verified ROIs take the (possibly relabelled) id of the fix they hold."""

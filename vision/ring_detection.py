@@ -10,6 +10,7 @@ import numpy as np
 from fgloc.base.flight import FlightConfig
 from fgloc.base.geometry.camera import Camera
 from fgloc.base.geometry.conics import EllipseParameters, conic_to_ellipse, ellipse_to_conic
+from vision.frames import LumaFrame, pixels_in
 from vision.tracking.refine import refine_ring, undistort_pixels
 from vision.types import RingDetection
 
@@ -61,14 +62,14 @@ class RingDetector:
         self.inner_ratio = float(np.mean([m.inner_diameter / m.outer_diameter for m in config.markers]))
         self._detect = detector or _default_detector()
 
-    def detect(self, image: np.ndarray, center: tuple[float, float], half_size: float) -> RingDetection | None:
+    def detect(self, image: np.ndarray | LumaFrame, center: tuple[float, float], half_size: float) -> RingDetection | None:
         """Rings in the square ROI of ``half_size`` px around ``center`` (raw full-image px)."""
         h, w = image.shape[:2]
         x0, y0 = max(int(center[0] - half_size), 0), max(int(center[1] - half_size), 0)
         x1, y1 = min(int(center[0] + half_size) + 1, w), min(int(center[1] + half_size) + 1, h)
         if x1 - x0 < 8 or y1 - y0 < 8:
             return None
-        ellipses = self._detect(image, roi=(x0, y0, x1 - x0, y1 - y0), camera=self.camera)
+        ellipses = self._detect(pixels_in(image, x0, y0, x1, y1), roi=(x0, y0, x1 - x0, y1 - y0), camera=self.camera)
         near = tuple(undistort_pixels(self.camera, np.array([center]))[0])
         pair = choose_ring(ellipses, near)
         if pair is None:
@@ -79,7 +80,7 @@ class RingDetector:
         radius = float(np.sqrt(outer.axes[0] * outer.axes[1]))
         return RingDetection(outer.conic, None if inner is None else inner.conic, (float(raw[0]), float(raw[1])), radius, score)
 
-    def refine(self, image: np.ndarray, previous: RingDetection, shift: tuple[float, float]) -> RingDetection | None:
+    def refine(self, image: np.ndarray | LumaFrame, previous: RingDetection, shift: tuple[float, float]) -> RingDetection | None:
         """Re-measure a tracked marker's rings from its previous detection moved by ``shift`` (raw
         px) (:func:`vision.tracking.refine.refine_ring`); None unless the outer edge is found."""
         if previous.outer is None:

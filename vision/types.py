@@ -17,12 +17,16 @@ class Source(str, Enum):
 
 
 class Stage(str, Enum):
-    """The timed stages of a run (keys of :attr:`VisionStats.stage_seconds` by value)."""
+    """The timed stages of a run (keys of :attr:`VisionStats.stage_seconds` and
+    :attr:`VisionStats.stage_cpu_seconds` by value)."""
 
-    DECODE = "decode"
-    TRACK = "track"
-    PROPOSALS = "proposals"
-    DETECT = "detect"
+    DECODE = "decode"  # the reader thread: video decoding or image reading
+    CONVERT = "convert"  # the reader thread: grey conversion and downscaling
+    TRACK = "track"  # correlation trackers (PSR) on the downscaled frame
+    REFINE = "refine"  # tracked markers' rings re-measured from the previous frame's ellipses
+    PROPOSALS = "proposals"  # coarse detection on the downscaled frame (markers not tracked)
+    DETECT = "detect"  # the arc-based ellipse detector in full-resolution ROIs
+    OUTPUT = "output"  # conic rows and frame records
 
 
 @dataclass(frozen=True)
@@ -38,7 +42,9 @@ class PipelineConfig:
     method when absent). ``use_tracking``: False detects from proposals in every frame.
     ``refine``: in tracked frames re-measure the rings from the previous frame's ellipses
     (:mod:`vision.tracking.refine`) before falling back to the arc-based detector. ``threads``:
-    OpenCV threads. ``allow_frame_mismatch``: when frames.csv and the video (or image folder)
+    OpenCV threads. ``roi_conversion``: convert a luma-decoded video's frames to grey only where
+    they are read, into reused buffers (:mod:`vision.frames`); False converts each frame whole (the
+    reference; the conics are the same). ``allow_frame_mismatch``: when frames.csv and the video (or image folder)
     disagree in frame count, process the frames both have with a warning instead of failing.
     """
 
@@ -52,6 +58,7 @@ class PipelineConfig:
     use_tracking: bool = True
     refine: bool = True
     threads: int = 2
+    roi_conversion: bool = True
     allow_frame_mismatch: bool = False
 
 
@@ -113,14 +120,18 @@ class FrameRecord:
 
 @dataclass
 class VisionStats:
-    """Counts and timings of a run. ``stage_seconds``: processing time per :class:`Stage` value
-    (decode is the reader thread's time, overlapped with the rest); ``seconds``: wall time of the
-    whole run; ``warnings``: what the run accepted but the user should know (e.g. a frame count
-    mismatch allowed by option)."""
+    """Counts and timings of a run. ``stage_seconds``: wall time per :class:`Stage` value (decode
+    and convert are the reader thread's, overlapped with the rest); ``stage_cpu_seconds``: the CPU
+    time of the thread that ran each stage (decode excludes FFmpeg's own decoding threads, which
+    ``cpu_seconds`` includes); ``seconds``: wall time of the whole run; ``cpu_seconds``: the
+    process's CPU time (user + system, all threads) over the run; ``warnings``: what the run
+    accepted but the user should know (e.g. a frame count mismatch allowed by option)."""
 
     frames: int = 0
     seconds: float = 0.0
+    cpu_seconds: float = 0.0
     stage_seconds: dict[str, float] = field(default_factory=lambda: {stage.value: 0.0 for stage in Stage})
+    stage_cpu_seconds: dict[str, float] = field(default_factory=lambda: {stage.value: 0.0 for stage in Stage})
     detection_frames: int = 0
     tracked_markers: int = 0
     detected_markers: int = 0
@@ -130,6 +141,16 @@ class VisionStats:
     @property
     def fps(self) -> float:
         return self.frames / self.seconds if self.seconds > 0 else 0.0
+
+    @property
+    def cpu_fps(self) -> float:
+        """Frames per CPU second: the rate of a machine with the cores to spare."""
+        return self.frames / self.cpu_seconds if self.cpu_seconds > 0 else 0.0
+
+    @property
+    def cores_used(self) -> float:
+        """Mean number of cores the run kept busy (CPU over wall time)."""
+        return self.cpu_seconds / self.seconds if self.seconds > 0 else 0.0
 
 
 __all__ = ["FrameRecord", "FrameResult", "MarkerFix", "PipelineConfig", "RegionRecord", "RingDetection", "Source", "Stage", "VisionStats"]

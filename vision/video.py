@@ -2,9 +2,11 @@
 
 A flight's frames are either image files named in frames.csv (``images/``) or the frames of
 ``video.mp4`` in frames.csv order. Decoding runs in a background thread (OpenCV releases the GIL),
-so it overlaps the processing. The number of frames the source holds is checked against frames.csv
-before any frame is processed: a video or image folder that lost frames would otherwise give
-conics for part of the flight without a word.
+so it overlaps the processing; a video decoded to its luma plane is converted to grey only where
+it is looked at (:mod:`vision.frames`), into buffers reused from frame to frame (a bounded pool:
+memory does not grow with the video). The number of frames the source holds is checked against
+frames.csv before any frame is processed: a video or image folder that lost frames would otherwise
+give conics for part of the flight without a word.
 """
 
 from __future__ import annotations
@@ -22,13 +24,11 @@ import numpy as np
 
 from fgloc.base.errors import FlightFormatError, InconsistentFlightError
 from fgloc.base.flight import FRAMES_CSV, FrameIndex, read_frames
+from vision.frames import LUMA_TO_GRAY, LumaFrame, downscaled_size, luma_area_downscale
 
 IMAGES_DIR = "images"
 VIDEO_FILE = "video.mp4"
 _PREFETCH = 4  # decoded frames held ahead of the processing
-
-# Video-range luma (16..235) to full-range grey, as OpenCV's BGR decode + BGR2GRAY gives it.
-_LUMA_TO_GRAY = np.clip(np.round((np.arange(256) - 16.0) * 255.0 / 219.0), 0, 255).astype(np.uint8)
 
 
 class FrameSource(str, Enum):
@@ -39,13 +39,19 @@ class FrameSource(str, Enum):
 
 
 class DecodedFrame(NamedTuple):
-    """One decoded frame: its frames.csv row, the full-resolution and downscaled grey images and the
-    time the reader thread spent on it (s)."""
+    """One decoded frame: its frames.csv row, the full-resolution grey image (an array, or a
+    :class:`vision.frames.LumaFrame` converted where it is read; valid until the next frame is
+    requested, its buffers are then reused), the downscaled grey image (the consumer's to keep),
+    and the reader thread's wall and CPU times (s) in decoding and in converting (grey conversion
+    and downscaling)."""
 
     row: int
-    full: np.ndarray
+    full: np.ndarray | LumaFrame
     small: np.ndarray
     decode_seconds: float
+    convert_seconds: float = 0.0
+    decode_cpu: float = 0.0
+    convert_cpu: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -151,7 +157,14 @@ def _decoded_frame_count(video: Path) -> int:
         capture.release()
 
 
-def open_gray_video(path: Path) -> tuple[cv2.VideoCapture, Callable[[np.ndarray], np.ndarray]]:
+class GrayMode(str, Enum):
+    """What a capture opened by :func:`open_gray_video` delivers."""
+
+    LUMA = "luma"  # the video-range luma plane (uint8, rows x cols): grey through vision.frames.LUMA_TO_GRAY
+    BGR = "bgr"  # BGR frames (or grey ones), made grey by cv2.cvtColor
+
+
+def open_gray_video(path: Path) -> tuple[cv2.VideoCapture, GrayMode]:
     """Open a video for grey frames, as cheaply as this OpenCV build allows.
 
     Decoding straight to the luma plane (FFmpeg with ``CAP_PROP_CONVERT_RGB`` off) skips the
@@ -163,7 +176,6 @@ def open_gray_video(path: Path) -> tuple[cv2.VideoCapture, Callable[[np.ndarray]
     reference = _open_capture(path)
     ok, first = reference.read()
     reference.release()
-    bgr_to_gray = lambda frame: cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY) if frame.ndim == 3 else frame  # noqa: E731
     if ok:
         # OpenCV warns that the raw mode is untested for planar formats: that is what the check
         # below is for, so the warning is silenced while probing (the reader silences its own).
@@ -173,50 +185,96 @@ def open_gray_video(path: Path) -> tuple[cv2.VideoCapture, Callable[[np.ndarray]
             raw = cv2.VideoCapture(video, cv2.CAP_FFMPEG, [cv2.CAP_PROP_CONVERT_RGB, 0])
             good, luma = raw.read() if raw.isOpened() else (False, None)
             raw.release()
-            expected = bgr_to_gray(first)
+            expected = _bgr_to_gray(first)
             if good and luma is not None and luma.ndim == 2 and luma.shape == expected.shape and luma.dtype == np.uint8:
-                if float(np.mean(np.abs(cv2.LUT(luma, _LUMA_TO_GRAY).astype(np.int16) - expected))) < 1.5:
+                if float(np.mean(np.abs(cv2.LUT(luma, LUMA_TO_GRAY).astype(np.int16) - expected))) < 1.5:
                     capture = cv2.VideoCapture(video, cv2.CAP_FFMPEG, [cv2.CAP_PROP_CONVERT_RGB, 0])
                     if capture.isOpened():
-                        return capture, lambda frame: cv2.LUT(frame, _LUMA_TO_GRAY)
+                        return capture, GrayMode.LUMA
         finally:
             cv2.utils.logging.setLogLevel(level)
-    return _open_capture(path), bgr_to_gray
+    return _open_capture(path), GrayMode.BGR
 
 
-def _read_images(directory: Path, frames: FrameIndex, wanted: Sequence[int]) -> Iterator[tuple[int, np.ndarray, float]]:
-    """(row, grey image, seconds) of the wanted rows' image files."""
+def _bgr_to_gray(frame: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY) if frame.ndim == 3 else frame
+
+
+class _Buffers:
+    """A ring of full-size frame buffers, ``size`` deep, handed out in turn: the reader decodes
+    (and converts) into them instead of allocating two 4 MB arrays per frame. With ``size`` equal to
+    the prefetch queue's depth + 2, a buffer comes round again only after its frame was queued,
+    taken and followed by the next request of the consumer."""
+
+    def __init__(self, size: int):
+        self.size = size
+        self.slots: list[dict[str, np.ndarray]] = [{} for _ in range(size)]
+        self.turn = 0
+
+    def next(self) -> dict[str, np.ndarray]:
+        slot = self.slots[self.turn]
+        self.turn = (self.turn + 1) % self.size
+        return slot
+
+
+def _slot_array(slot: dict[str, np.ndarray], name: str, shape: tuple[int, ...]) -> np.ndarray | None:
+    array = slot.get(name)
+    return array if array is not None and array.shape == shape else None
+
+
+class _Decoded(NamedTuple):
+    """A frame as read: row, image (grey, or luma in :attr:`GrayMode.LUMA`), wall and CPU seconds,
+    and the buffer slot it was decoded into (None: a new array)."""
+
+    row: int
+    image: np.ndarray
+    mode: GrayMode
+    seconds: float
+    cpu: float
+    slot: dict | None
+
+
+def _read_images(directory: Path, frames: FrameIndex, wanted: Sequence[int]) -> Iterator[_Decoded]:
+    """The wanted rows' image files, grey."""
     for row in wanted:
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.thread_time()
         path = directory / IMAGES_DIR / frames.file[row]
         gray = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
         if gray is None:
             raise FlightFormatError("image cannot be read", file=str(path))
-        yield row, gray, time.perf_counter() - start
+        yield _Decoded(row, gray, GrayMode.BGR, time.perf_counter() - start, time.thread_time() - cpu, None)
 
 
-def _read_video(video: Path, wanted: Sequence[int]) -> Iterator[tuple[int, np.ndarray, float]]:
-    """(row, grey frame, seconds) of the wanted rows (ascending) of a video, skipping the others by
-    grabbing them undecoded. Raises when the video ends before the last wanted row (the inventory
-    counted it, so only a video that changed or lied about its length gets here)."""
-    capture, to_gray = open_gray_video(video)
+def _read_video(video: Path, wanted: Sequence[int], buffers: _Buffers | None = None) -> Iterator[_Decoded]:
+    """The wanted rows (ascending) of a video, skipping the others by grabbing them undecoded,
+    decoded into the ``buffers`` given (else into new arrays). Raises when the video ends before
+    the last wanted row (the inventory counted it, so only a video that changed or lied about its
+    length gets here)."""
+    capture, mode = open_gray_video(video)
     # OpenCV logs the raw-mode warning at the first decode of every capture, and counts it only
     # once actually printed: keep it quiet while this reader runs.
     level = cv2.utils.logging.getLogLevel()
     cv2.utils.logging.setLogLevel(min(level, cv2.utils.logging.LOG_LEVEL_ERROR))
+    shape: tuple[int, ...] | None = None
     try:
         position = 0
         for target in wanted:
-            start = time.perf_counter()
+            start, cpu = time.perf_counter(), time.thread_time()
             while position < target:
                 if not capture.grab():
                     raise _ended(video, position, target)
                 position += 1
-            ok, frame = capture.read()
+            slot = buffers.next() if buffers is not None else None
+            into = None if slot is None or shape is None else _slot_array(slot, "decoded", shape)
+            ok, frame = capture.read(into) if into is not None else capture.read()
             position += 1
             if not ok:
                 raise _ended(video, position - 1, target)
-            yield target, to_gray(frame), time.perf_counter() - start
+            if slot is not None:
+                slot["decoded"] = frame  # (the same array when it was decoded into)
+            shape = frame.shape
+            image = frame if mode is GrayMode.LUMA else _bgr_to_gray(frame)
+            yield _Decoded(target, image, mode, time.perf_counter() - start, time.thread_time() - cpu, slot)
     finally:
         capture.release()
         cv2.utils.logging.setLogLevel(level)
@@ -226,26 +284,34 @@ def _ended(video: Path, position: int, target: int) -> InconsistentFlightError:
     return InconsistentFlightError(f"{video} ended after {position} frames, before frames.csv row {target}", files=(str(video),))
 
 
-def iterate_frames(directory: Path, downscale: float, rows: Sequence[int] | None = None, prefetch: int = _PREFETCH) -> Iterator[DecodedFrame]:
+def iterate_frames(directory: Path, downscale: float, rows: Sequence[int] | None = None, prefetch: int = _PREFETCH,
+                   roi_conversion: bool = True) -> Iterator[DecodedFrame]:
     """The decoded frames of the frames.csv rows ``rows`` (default all), from ``images/`` or
-    ``video.mp4``, decoded in a background thread."""
+    ``video.mp4``, decoded in a background thread. ``roi_conversion``: a luma-decoded video's
+    frames come as :class:`vision.frames.LumaFrame` (grey where read) in reused buffers; False
+    converts every frame whole into a new array (the reference the lazy path equals)."""
     directory = Path(directory)
     frames = read_frames(directory / FRAMES_CSV)
     wanted = list(range(len(frames))) if rows is None else sorted(int(r) for r in rows)
+    buffers = _Buffers(prefetch + 2) if roi_conversion else None
     if frame_source(frames) is FrameSource.IMAGES:
         decoded = _read_images(directory, frames, wanted)
     else:
-        decoded = _read_video(directory / VIDEO_FILE, wanted)
+        decoded = _read_video(directory / VIDEO_FILE, wanted, buffers)
 
-    def shrink(gray: np.ndarray) -> np.ndarray:
-        size = (int(round(gray.shape[1] / downscale)), int(round(gray.shape[0] / downscale)))
-        return cv2.resize(gray, size, interpolation=cv2.INTER_AREA)
+    def convert(item: _Decoded) -> tuple[np.ndarray | LumaFrame, np.ndarray]:
+        if item.mode is GrayMode.LUMA and item.slot is not None:
+            full = LumaFrame(item.image, out=_slot_array(item.slot, "gray", item.image.shape))
+            item.slot["gray"] = full.out
+            return full, luma_area_downscale(item.image, downscale)
+        gray = cv2.LUT(item.image, LUMA_TO_GRAY) if item.mode is GrayMode.LUMA else item.image
+        return gray, cv2.resize(gray, downscaled_size(gray.shape, downscale), interpolation=cv2.INTER_AREA)
 
     def frames_in_order() -> Iterator[DecodedFrame]:
-        for row, gray, seconds in decoded:
-            start = time.perf_counter()
-            small = shrink(gray)
-            yield DecodedFrame(row, gray, small, seconds + time.perf_counter() - start)
+        for item in decoded:
+            start, cpu = time.perf_counter(), time.thread_time()
+            full, small = convert(item)
+            yield DecodedFrame(item.row, full, small, item.seconds, time.perf_counter() - start, item.cpu, time.thread_time() - cpu)
 
     return _prefetched(frames_in_order(), prefetch)
 
@@ -294,6 +360,7 @@ __all__ = [
     "DecodedFrame",
     "FrameInventory",
     "FrameSource",
+    "GrayMode",
     "frame_source",
     "iterate_frames",
     "open_gray_video",

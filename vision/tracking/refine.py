@@ -22,6 +22,7 @@ import numpy as np
 from fgloc.base.errors import GeometryError
 from fgloc.base.geometry.camera import Camera, LensModel
 from fgloc.base.geometry.conics import conic_to_ellipse, fit_ellipse, normalize_conic, sampson_distances
+from vision.frames import LumaFrame, pixels_in
 
 
 # Distance (px) from an edge at which its two sides' intensities are read.
@@ -86,14 +87,15 @@ def _outline(conic: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray, flo
 
 
 def refine_ring(
-    image: np.ndarray,
+    image: np.ndarray | LumaFrame,
     conic: np.ndarray,
     shift: tuple[float, float],
     dark_inside: bool,
     camera: Camera,
     config: RefineConfig = RefineConfig(),
 ) -> RefinedRing | None:
-    """Re-measure one ring edge in a grey full-resolution raw ``image``.
+    """Re-measure one ring edge in a grey full-resolution raw ``image`` (an array, or a
+    :class:`vision.frames.LumaFrame`, converted only along the search lines).
 
     ``conic``: the ring's previous conic (undistorted px); ``shift``: the marker's predicted raw
     pixel displacement since; ``dark_inside``: True for the outer edge of a ring marker. Returns
@@ -109,10 +111,13 @@ def refine_ring(
     half = max(config.min_search, config.search * radius)
     offsets = np.arange(-half, half + 1e-9, config.step)
     coordinates = points[:, None, :] + offsets[None, :, None] * normals[:, None, :]
+    map_x, map_y = coordinates[..., 0].astype(np.float32), coordinates[..., 1].astype(np.float32)
+    # (bilinear samples read the pixel below and the one after each coordinate)
+    image = pixels_in(image, float(map_x.min()) - 1.0, float(map_y.min()) - 1.0, float(map_x.max()) + 2.0, float(map_y.max()) + 2.0)
     profiles = cv2.remap(
         image,
-        coordinates[..., 0].astype(np.float32),
-        coordinates[..., 1].astype(np.float32),
+        map_x,
+        map_y,
         cv2.INTER_LINEAR,
         borderMode=cv2.BORDER_REPLICATE,
     ).astype(np.float32)
