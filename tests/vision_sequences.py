@@ -40,3 +40,20 @@ def render_sequence(directory: Path, scenario: str = "flight2", seed: int = 7, s
     pd.DataFrame(truth, columns=["t", "frame", "marker", "ring", *CONIC_COLUMNS, "score"]).to_csv(directory / "truth_conics.csv", index=False, float_format="%.17g")
     (directory / "conics.csv").unlink(missing_ok=True)  # the simulator's conic-level measurements
     return directory
+
+
+def images_to_video(directory: Path, out: Path) -> Path:
+    """A copy of a rendered sequence with its images in ``out/video.mp4`` (grey mp4v, the
+    renderer's codec) instead of images/, and frames.csv without the file column."""
+    import shutil
+
+    shutil.copytree(directory, out)
+    frames = pd.read_csv(out / FRAMES_CSV)
+    first = cv2.imread(str(out / "images" / frames.file[0]), cv2.IMREAD_GRAYSCALE)
+    writer = cv2.VideoWriter(str(out / "video.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 30, (first.shape[1], first.shape[0]), False)
+    for name in frames.file:
+        writer.write(cv2.imread(str(out / "images" / name), cv2.IMREAD_GRAYSCALE))
+    writer.release()
+    shutil.rmtree(out / "images")
+    frames.drop(columns="file").to_csv(out / FRAMES_CSV, index=False, float_format="%.17g")
+    return out

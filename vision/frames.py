@@ -70,12 +70,12 @@ def downscaled_size(shape: tuple[int, ...], downscale: float) -> tuple[int, int]
 def luma_area_downscale(raw: np.ndarray, downscale: float, out: np.ndarray | None = None) -> np.ndarray:
     """``cv2.resize(cv2.LUT(raw, LUMA_TO_GRAY), size, INTER_AREA)`` without the full-size
     converted image: one compiled pass over the luma when the frame divides into whole blocks of an
-    even integer ``downscale`` (2704 x 1520 by 4: ~1 ms against OpenCV's ~4 ms of CPU), else
-    exactly that OpenCV call."""
+    even integer ``downscale`` of at least 4 (2704 x 1520 by 4: ~1 ms against OpenCV's ~4 ms of
+    CPU), else exactly that OpenCV call (which by 2 has its own kernel, rounding halves up)."""
     width, height = downscaled_size(raw.shape, downscale)
     factor = int(round(downscale))
     fused = (
-        raw.ndim == 2 and raw.dtype == np.uint8 and abs(downscale - factor) < 1e-12 and factor >= 2 and factor % 2 == 0
+        raw.ndim == 2 and raw.dtype == np.uint8 and abs(downscale - factor) < 1e-12 and factor >= 4 and factor % 2 == 0
         and raw.shape == (height * factor, width * factor) and raw.strides[1] == 1 and raw.strides[0] % 2 == 0
     )
     if not fused:
