@@ -100,3 +100,12 @@ def test_roi_conversion_gives_the_same_conics_as_whole_frames(clip):
     assert lazy_stats.cpu_seconds > 0 and 0 < lazy_stats.cores_used < 8
     assert set(lazy_stats.stage_cpu_seconds) == set(whole_stats.stage_cpu_seconds)
     assert lazy_stats.stage_cpu_seconds["refine"] > 0 and lazy_stats.stage_cpu_seconds["convert"] > 0
+
+
+@settings(max_examples=200, deadline=None)
+@given(values=st.lists(st.floats(-1e6, 1e6, allow_nan=False, width=32), min_size=1, max_size=60), double=st.booleans())
+def test_refine_median_is_numpys_to_the_bit(values, double):
+    from vision.tracking.refine import _median
+
+    array = np.asarray(values, np.float64 if double else np.float32)
+    assert _median(array) == float(np.median(array))

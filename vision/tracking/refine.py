@@ -73,6 +73,17 @@ def undistort_pixels(camera: Camera, pixels: np.ndarray) -> np.ndarray:
     return cv2.undistortPoints(points, camera.K, distortion, None, None, camera.K, _UNDISTORT_CRITERIA).reshape(-1, 2)
 
 
+def _median(values: np.ndarray) -> float:
+    """``float(np.median(values))`` of a finite 1-D array, to the bit (its partition, and for an
+    even count the mean of the middle two in the array's precision), without np.median's generic
+    machinery: three medians per ring were a tenth of a tracked frame's time."""
+    n = len(values)
+    if n % 2:
+        return float(np.partition(values, n // 2)[n // 2])
+    part = np.partition(values, (n // 2 - 1, n // 2))
+    return float((part[n // 2 - 1] + part[n // 2]) / values.dtype.type(2))
+
+
 def _outline(conic: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray, float, float]:
     """Points (N, 2) and outward unit normals (N, 2) of an ellipse conic, and its semi-axes."""
     ellipse = conic_to_ellipse(conic)
@@ -136,7 +147,7 @@ def refine_ring(
     outside = profiles[index, np.minimum(k + 1 + reach, profiles.shape[1] - 1)]
     inside = profiles[index, np.maximum(k - reach, 0)]
     step = (outside - inside) if dark_inside else (inside - outside)
-    strong = inner & (peak >= max(config.min_gradient, 0.35 * float(np.median(peak)))) & (step >= config.min_step * float(np.median(step)))
+    strong = inner & (peak >= max(config.min_gradient, 0.35 * _median(peak))) & (step >= config.min_step * _median(step))
     if strong.sum() < 6:
         return None
     rows = np.flatnonzero(strong)
@@ -158,7 +169,7 @@ def refine_ring(
         except GeometryError:
             return None
         distance = sampson_distances(fitted, edges)
-        spread = 1.4826 * float(np.median(distance[keep]))
+        spread = 1.4826 * _median(distance[keep])
         keep = distance <= max(3.0 * spread, 0.35)
     try:
         fitted_ellipse = conic_to_ellipse(fitted)
