@@ -165,7 +165,8 @@ def vision_command(
         console.print(f"[bold yellow]warning:[/] {warning}")
     path = write_conics(directory, conics)
     console.print(
-        f"wrote {path}: {len(conics)} conics from {stats.frames} frames in {stats.seconds:.1f} s ({stats.fps:.1f} frames/s); "
+        f"wrote {path}: {len(conics)} conics from {stats.frames} frames in {stats.seconds:.1f} s ({stats.fps:.1f} frames/s; "
+        f"{stats.cpu_fps:.1f} frames per CPU second, {stats.cores_used:.2f} cores busy); "
         f"markers tracked {stats.tracked_markers}, detected {stats.detected_markers}"
     )
     if writer is not None:
