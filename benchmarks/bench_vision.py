@@ -181,8 +181,11 @@ def main() -> None:
     config = read_config(directory / FLIGHT_YAML)
     frames = read_frames(directory / FRAMES_CSV)
     video = directory / "video.mp4"
+    import yaml
+
+    metadata = (yaml.safe_load((directory / FLIGHT_YAML).read_text()) or {}).get("metadata") or {}
     record = {
-        "benchmark": "vision", "flight": {"scenario": "flight2" if args.flight is None else str(args.flight.name), "seed": args.seed if args.flight is None else None,
+        "benchmark": "vision", "flight": {"scenario": metadata.get("scenario", directory.name), "seed": metadata.get("seed"),
                                           "frames": len(frames), "seconds": float(frames.t[-1] - frames.t[0]), "fps": config.camera.fps,
                                           "resolution": [config.camera.model.width, config.camera.model.height],
                                           "video_mb": video.stat().st_size / 1e6},
