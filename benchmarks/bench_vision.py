@@ -81,7 +81,7 @@ def child(directory: Path, seconds: float | None, mode: str, conics_out: Path | 
         count = sum(1 for _ in iterate_frames(directory, 4.0, rows))
         wall, cpu = time.perf_counter() - start, time.process_time() - cpu
         return {"frames": count, "wall_s": wall, "cpu_s": cpu, "rss_before_mb": rss_before}
-    settings = PipelineConfig(roi_conversion=(mode == "lazy"))
+    settings = PipelineConfig(roi_conversion=(mode == "lazy"), keep_records=False)  # as fgloc vision runs it
     start, main_cpu = time.perf_counter(), time.thread_time()
     conics, stats = run_vision(directory, settings=settings, rows=rows)
     main_cpu = time.thread_time() - main_cpu

@@ -109,3 +109,11 @@ def test_refine_median_is_numpys_to_the_bit(values, double):
 
     array = np.asarray(values, np.float64 if double else np.float32)
     assert _median(array) == float(np.median(array))
+
+
+def test_without_records_the_conics_are_the_same(clip):
+    kept, kept_stats = run_vision(clip, rows=range(6))
+    lean, lean_stats = run_vision(clip, rows=range(6), settings=PipelineConfig(keep_records=False))
+    assert len(kept_stats.records) == 6 and lean_stats.records == []
+    np.testing.assert_array_equal(kept.coefficients, lean.coefficients)
+    assert (kept_stats.tracked_markers, kept_stats.detection_frames) == (lean_stats.tracked_markers, lean_stats.detection_frames)

@@ -140,7 +140,8 @@ def run_vision(
         if on_frame is not None:
             on_frame(full_array(decoded.full), t, frame, result)
         began, began_cpu = time.perf_counter(), time.thread_time()
-        stats.records.append(FrameRecord(decoded.row, frame, t, result.regions))
+        if settings.keep_records:
+            stats.records.append(FrameRecord(decoded.row, frame, t, result.regions))
         if any(r.source is Source.DETECT for r in result.regions):
             stats.detection_frames += 1
         for marker in sorted(result.fixes):

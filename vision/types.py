@@ -44,7 +44,9 @@ class PipelineConfig:
     (:mod:`vision.tracking.refine`) before falling back to the arc-based detector. ``threads``:
     OpenCV threads. ``roi_conversion``: convert a luma-decoded video's frames to grey only where
     they are read, into reused buffers (:mod:`vision.frames`); False converts each frame whole (the
-    reference; the conics are the same). ``allow_frame_mismatch``: when frames.csv and the video (or image folder)
+    reference; the conics are the same). ``keep_records``: keep a :class:`FrameRecord` of every
+    frame in :attr:`VisionStats.records` (the ROIs, for evaluation: ~1 KB a frame, 100 MB over a
+    30-minute video; ``fgloc vision`` does without). ``allow_frame_mismatch``: when frames.csv and the video (or image folder)
     disagree in frame count, process the frames both have with a warning instead of failing.
     """
 
@@ -59,6 +61,7 @@ class PipelineConfig:
     refine: bool = True
     threads: int = 2
     roi_conversion: bool = True
+    keep_records: bool = True
     allow_frame_mismatch: bool = False
 
 

@@ -158,7 +158,7 @@ def vision_command(
     with Progress(*columns, console=console) as bar:
         task = bar.add_task("frames", total=None)
         conics, stats = run_vision(
-            directory, progress=lambda done, total: bar.update(task, completed=done, total=total), settings=PipelineConfig(tracker=tracker, model=model, allow_frame_mismatch=allow_frame_mismatch),
+            directory, progress=lambda done, total: bar.update(task, completed=done, total=total), settings=PipelineConfig(tracker=tracker, model=model, allow_frame_mismatch=allow_frame_mismatch, keep_records=False),
             on_frame=None if writer is None else writer.add,
         )
     for warning in stats.warnings:
