@@ -158,14 +158,15 @@ def vision_command(
     with Progress(*columns, console=console) as bar:
         task = bar.add_task("frames", total=None)
         conics, stats = run_vision(
-            directory, progress=lambda done, total: bar.update(task, completed=done, total=total), settings=PipelineConfig(tracker=tracker, model=model, allow_frame_mismatch=allow_frame_mismatch),
+            directory, progress=lambda done, total: bar.update(task, completed=done, total=total), settings=PipelineConfig(tracker=tracker, model=model, allow_frame_mismatch=allow_frame_mismatch, keep_records=False),
             on_frame=None if writer is None else writer.add,
         )
     for warning in stats.warnings:
         console.print(f"[bold yellow]warning:[/] {warning}")
     path = write_conics(directory, conics)
     console.print(
-        f"wrote {path}: {len(conics)} conics from {stats.frames} frames in {stats.seconds:.1f} s ({stats.fps:.1f} frames/s); "
+        f"wrote {path}: {len(conics)} conics from {stats.frames} frames in {stats.seconds:.1f} s ({stats.fps:.1f} frames/s; "
+        f"{stats.cpu_fps:.1f} frames per CPU second, {stats.cores_used:.2f} cores busy); "
         f"markers tracked {stats.tracked_markers}, detected {stats.detected_markers}"
     )
     if writer is not None:

@@ -22,6 +22,7 @@ import numpy as np
 from fgloc.base.errors import GeometryError
 from fgloc.base.geometry.camera import Camera, LensModel
 from fgloc.base.geometry.conics import conic_to_ellipse, fit_ellipse, normalize_conic, sampson_distances
+from vision.frames import LumaFrame, pixels_in
 
 
 # Distance (px) from an edge at which its two sides' intensities are read.
@@ -72,6 +73,17 @@ def undistort_pixels(camera: Camera, pixels: np.ndarray) -> np.ndarray:
     return cv2.undistortPoints(points, camera.K, distortion, None, None, camera.K, _UNDISTORT_CRITERIA).reshape(-1, 2)
 
 
+def _median(values: np.ndarray) -> float:
+    """``float(np.median(values))`` of a finite 1-D array, to the bit (its partition, and for an
+    even count the mean of the middle two in the array's precision), without np.median's generic
+    machinery: three medians per ring were a tenth of a tracked frame's time."""
+    n = len(values)
+    if n % 2:
+        return float(np.partition(values, n // 2)[n // 2])
+    part = np.partition(values, (n // 2 - 1, n // 2))
+    return float((part[n // 2 - 1] + part[n // 2]) / values.dtype.type(2))
+
+
 def _outline(conic: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray, float, float]:
     """Points (N, 2) and outward unit normals (N, 2) of an ellipse conic, and its semi-axes."""
     ellipse = conic_to_ellipse(conic)
@@ -86,14 +98,15 @@ def _outline(conic: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray, flo
 
 
 def refine_ring(
-    image: np.ndarray,
+    image: np.ndarray | LumaFrame,
     conic: np.ndarray,
     shift: tuple[float, float],
     dark_inside: bool,
     camera: Camera,
     config: RefineConfig = RefineConfig(),
 ) -> RefinedRing | None:
-    """Re-measure one ring edge in a grey full-resolution raw ``image``.
+    """Re-measure one ring edge in a grey full-resolution raw ``image`` (an array, or a
+    :class:`vision.frames.LumaFrame`, converted only along the search lines).
 
     ``conic``: the ring's previous conic (undistorted px); ``shift``: the marker's predicted raw
     pixel displacement since; ``dark_inside``: True for the outer edge of a ring marker. Returns
@@ -109,10 +122,13 @@ def refine_ring(
     half = max(config.min_search, config.search * radius)
     offsets = np.arange(-half, half + 1e-9, config.step)
     coordinates = points[:, None, :] + offsets[None, :, None] * normals[:, None, :]
+    map_x, map_y = coordinates[..., 0].astype(np.float32), coordinates[..., 1].astype(np.float32)
+    # (bilinear samples read the pixel below and the one after each coordinate)
+    image = pixels_in(image, float(map_x.min()) - 1.0, float(map_y.min()) - 1.0, float(map_x.max()) + 2.0, float(map_y.max()) + 2.0)
     profiles = cv2.remap(
         image,
-        coordinates[..., 0].astype(np.float32),
-        coordinates[..., 1].astype(np.float32),
+        map_x,
+        map_y,
         cv2.INTER_LINEAR,
         borderMode=cv2.BORDER_REPLICATE,
     ).astype(np.float32)
@@ -131,7 +147,7 @@ def refine_ring(
     outside = profiles[index, np.minimum(k + 1 + reach, profiles.shape[1] - 1)]
     inside = profiles[index, np.maximum(k - reach, 0)]
     step = (outside - inside) if dark_inside else (inside - outside)
-    strong = inner & (peak >= max(config.min_gradient, 0.35 * float(np.median(peak)))) & (step >= config.min_step * float(np.median(step)))
+    strong = inner & (peak >= max(config.min_gradient, 0.35 * _median(peak))) & (step >= config.min_step * _median(step))
     if strong.sum() < 6:
         return None
     rows = np.flatnonzero(strong)
@@ -153,7 +169,7 @@ def refine_ring(
         except GeometryError:
             return None
         distance = sampson_distances(fitted, edges)
-        spread = 1.4826 * float(np.median(distance[keep]))
+        spread = 1.4826 * _median(distance[keep])
         keep = distance <= max(3.0 * spread, 0.35)
     try:
         fitted_ellipse = conic_to_ellipse(fitted)
