@@ -91,6 +91,36 @@ def realized(table: pd.DataFrame, folder: Path) -> dict:
     return out
 
 
+def seed_draws(scenario, seeds: list[int], duration: float) -> dict:
+    """What each campaign seed drew, against what the plan assumes (the question of why North was
+    under-predicted): per seed, the RMS over the flight of the UAV's GNSS/INS position error that
+    the simulator drew (it moves the bird one to one, and the plan's bound carries it at its
+    stated sigma), and the plan of that seed's own flight (the bound at its truth, instead of the
+    plan seed's). Each seed is simulated again (deterministic by seed: the campaign's flight)."""
+    from fgloc.app.plan import plan_flight, with_manoeuvre
+    from fgloc.sim import simulate
+
+    planned, _ = with_manoeuvre(scenario, scenario.path.manoeuvre, duration)
+    gnss, own = [], []
+    for seed in seeds:
+        sim = simulate(planned, seed=seed)
+        master = sim.flight.master
+        _, p_true = sim.world.uav.interpolate(master.t)  # the GNSS times lie on the dynamics grid: exact
+        error = master.position - p_true
+        gnss.append(np.sqrt(np.mean(error**2, axis=0)))
+        own.append(plan_flight(sim.flight, PlanOptions(window=10.0), seed=seed).final())
+    gnss = np.array(gnss)
+    sigma = scenario.gnss.position_sigma
+    out = {"seeds": list(seeds), "gnss_sigma_m": sigma,
+           "gnss_rms_m": {axis: [float(x) for x in gnss[:, k]] for k, axis in enumerate(AXES)},
+           "gnss_draw_ratio": {axis: float(np.sqrt(np.mean(gnss[:, k] ** 2)) / sigma) for k, axis in enumerate(AXES)},
+           "own_prediction": {}}
+    for key in list(QUANTITIES.values()) + [f"rms_sigma_{axis}" for axis in AXES]:
+        values = np.array([row[key] for row in own])
+        out["own_prediction"][key] = {"rms_m": float(np.sqrt(np.mean(values**2))), "min_m": float(values.min()), "max_m": float(values.max())}
+    return out
+
+
 def chance_interval(samples: float) -> list[float]:
     """The 95 % interval of realized RMS / true sigma from ``samples`` independent Gaussian errors."""
     return [math.sqrt(chi2.ppf(0.025, samples) / samples), math.sqrt(chi2.ppf(0.975, samples) / samples)]
@@ -167,7 +197,7 @@ def main() -> None:
         table = run_rows(folder, spec)
         for label, scenario in scenarios:
             duration = float(spec.durations[0]) if spec.durations and spec.durations[0] is not None else scenario.duration
-            if scenario.path.manoeuvre.legs(0.0):
+            if scenario.path.manoeuvre.active:
                 # The campaign's duration covers the manoeuvre: the plan's duration is the survey after it.
                 from fgloc.app.plan import with_manoeuvre
 

@@ -732,9 +732,11 @@ def plan_command(
     out: Path = typer.Option(..., "--out", help="Output folder: plan.csv, windows.csv, plan.json, plan.md, plan.png."),
     duration: float | None = typer.Option(None, "--duration", help="Survey duration (s) after any manoeuvre (default: the scenario's)."),
     seed: int | None = typer.Option(None, "--seed", help="Seed of the simulated planned flight (default: the scenario's)."),
-    manoeuvre: str = typer.Option("none", "--manoeuvre", help="Calibration manoeuvre flown first: none, zigzag or figure-eight."),
-    speed: float = typer.Option(4.0, "--speed", help="Manoeuvre speed (m/s): sets its bank and swing."),
-    repeats: int = typer.Option(2, "--repeats", help="Manoeuvre cycles (zig-zag left-right cycles, figure-eight pairs of circles)."),
+    manoeuvre: str = typer.Option("none", "--manoeuvre", help="Calibration manoeuvre flown first: none, zigzag, figure-eight or wobble."),
+    speed: float = typer.Option(4.0, "--speed", help="Zig-zag / figure-eight speed (m/s): sets its bank and swing."),
+    repeats: int = typer.Option(2, "--repeats", help="Manoeuvre cycles (zig-zag left-right cycles, figure-eight pairs of circles, wobble circles)."),
+    bank: float = typer.Option(12.0, "--bank", help="Wobble: the UAV's tilt (deg) at full amplitude (sets the circles' radius)."),
+    period: float = typer.Option(2.0, "--period", help="Wobble: seconds per circle (well under the pendulum's period)."),
     calibrate: bool = typer.Option(False, "--calibrate", help="Size the manoeuvre (--manoeuvre kind) to reach --target-sigma."),
     target_sigma: float = typer.Option(0.005, "--target-sigma", help="With --calibrate: one-sigma (m) of l and every dt axis to reach."),
     max_swing: float = typer.Option(30.0, "--max-swing", help="With --calibrate: largest rope swing from the vertical (deg)."),
@@ -748,7 +750,8 @@ def plan_command(
     time (the Cramer-Rao bound of the planned flight), the weakest parameter directions, the
     observability of sliding windows and the rope's excitation; optionally size a calibration
     manoeuvre flown first."""
-    from fgloc.app.plan import PlanOptions, is_flight_directory, plan_directory, plan_scenario, size_manoeuvre, tuned_manoeuvre, write_plan
+    from fgloc.app.plan import (PlanOptions, is_flight_directory, plan_directory, plan_scenario, size_manoeuvre, tuned_manoeuvre,
+                                wobble_manoeuvre, write_plan)
     from fgloc.base.errors import SimulationError
     from fgloc.sim.paths import Manoeuvre, ManoeuvreKind
     from fgloc.sim.scenarios import load_scenario
@@ -757,8 +760,9 @@ def plan_command(
         kind = ManoeuvreKind(manoeuvre)
     except ValueError as error:
         raise SimulationError(f"--manoeuvre {manoeuvre!r}: use one of {[k.value for k in ManoeuvreKind]}") from error
-    if step <= 0 or window <= 0 or keyframe_stride < 1 or repeats < 0 or speed <= 0:
-        raise SimulationError("--step, --window and --speed must be positive, --keyframe-stride and --repeats at least 1 and 0")
+    if step <= 0 or window <= 0 or keyframe_stride < 1 or repeats < 0 or speed <= 0 or period <= 0 or not 0 < bank < 45:
+        raise SimulationError("--step, --window, --speed and --period must be positive, --bank in (0, 45) deg, "
+                              "--keyframe-stride and --repeats at least 1 and 0")
     options = PlanOptions(duration=duration, seed=seed, step=step, window=window, keyframe_stride=keyframe_stride)
     trials = None
     if is_flight_directory(scenario):
@@ -771,15 +775,23 @@ def plan_command(
         chosen_manoeuvre = Manoeuvre()
         if calibrate:
             if kind is ManoeuvreKind.NONE:
-                raise SimulationError("--calibrate needs --manoeuvre zigzag or figure-eight")
-            chosen_manoeuvre, trials = size_manoeuvre(chosen, kind, target_sigma, max_swing, max_extra, seed=seed, options=options)
+                raise SimulationError("--calibrate needs --manoeuvre zigzag, figure-eight or wobble")
+            chosen_manoeuvre, trials = size_manoeuvre(chosen, kind, target_sigma, max_swing, max_extra, seed=seed, options=options,
+                                                      period=period)
             for t in trials:
-                console.print(f"trial: {t.manoeuvre.repeats} x at {t.manoeuvre.speed:.1f} m/s ({t.extra_s:.1f} s): "
+                size = (f"{t.manoeuvre.repeats} circles at {t.manoeuvre.bank_deg():.0f} deg bank" if kind is ManoeuvreKind.WOBBLE
+                        else f"{t.manoeuvre.repeats} x at {t.manoeuvre.speed:.1f} m/s")
+                console.print(f"trial: {size} ({t.extra_s:.1f} s): "
                               f"sigma l {100 * t.sigma_rope_length:.2f} cm, dt {100 * t.sigma_dt:.2f} cm, swing {t.max_swing_deg:.1f} deg"
                               f"{' - meets the target' if t.met else ''}")
             if chosen_manoeuvre is None:
+                floor = trials[-1].rope_floor if trials else float("nan")
+                why = (f"the rope length cannot get below {100 * floor:.2f} cm with these priors (the markers' z: measure them better)"
+                       if floor > target_sigma else "see the trials above")
                 raise SimulationError(f"no {kind.value} within {max_extra:.0f} s and {max_swing:.0f} deg of swing reaches "
-                                      f"{100 * target_sigma:.2f} cm: see the trials above")
+                                      f"{100 * target_sigma:.2f} cm: {why}")
+        elif kind is ManoeuvreKind.WOBBLE:
+            chosen_manoeuvre = wobble_manoeuvre(bank, period, repeats)
         elif kind is not ManoeuvreKind.NONE:
             chosen_manoeuvre = tuned_manoeuvre(kind, speed, repeats, chosen.rope_length)
         from dataclasses import replace

@@ -69,7 +69,8 @@ class PlanOptions:
 class Plan:
     """A plan: ``table`` (plan.csv), ``information`` (the whole flight's), ``directions`` (weakest
     first), ``windows``, the excitation ``spread_deg`` (after the manoeuvre: ``spread_survey_deg``),
-    ``max_swing_deg`` (rope from vertical), the ``manoeuvre`` and when it ends (s), CPU seconds."""
+    ``max_swing_deg`` (rope from vertical), the ``manoeuvre`` and when it ends (s), the
+    ``rope_floor`` (m, :meth:`Information.rope_length_floor`), CPU seconds."""
 
     scenario: str
     seed: int
@@ -83,6 +84,7 @@ class Plan:
     max_swing_deg: float
     manoeuvre: Manoeuvre
     manoeuvre_end: float
+    rope_floor: float = float("nan")
     cpu: dict[str, float] = field(default_factory=dict)
 
     def final(self) -> dict[str, float]:
@@ -110,6 +112,15 @@ def tuned_manoeuvre(kind: ManoeuvreKind, speed: float, repeats: int, rope_length
     else:
         radius = speed * period / (4.0 * math.radians(angle_deg))
     return Manoeuvre(kind=kind, radius=radius, angle_deg=angle_deg, speed=speed, repeats=repeats)
+
+
+def wobble_manoeuvre(bank_deg: float, period: float, repeats: int) -> Manoeuvre:
+    """A wobble (:class:`fgloc.sim.paths.Manoeuvre`) of ``repeats`` circles in ``period`` s each whose
+    radius tilts the UAV by ``bank_deg`` at full amplitude: ``radius = g tan(bank) / w^2``. A
+    period well under the pendulum's (:func:`pendulum_period`) keeps the bird nearly still."""
+    omega = 2.0 * math.pi / period
+    radius = GRAVITY * math.tan(math.radians(bank_deg)) / omega**2
+    return Manoeuvre(kind=ManoeuvreKind.WOBBLE, radius=radius, period=period, repeats=repeats)
 
 
 def with_manoeuvre(scenario: Scenario, manoeuvre: Manoeuvre, duration: float) -> tuple[Scenario, float]:
@@ -156,7 +167,7 @@ def plan_flight(flight: Flight, options: PlanOptions, at=None, name: str = "flig
     spread = rope_direction_spread(flight, reference)
     survey_spread = rope_direction_spread(flight, reference, t_start=manoeuvre_end) if manoeuvre_end > 0 else None
     return Plan(name, seed, float(t1 - t0), pd.DataFrame(table), information, information.weakest_directions(3), windows,
-                spread, survey_spread, swing, manoeuvre, manoeuvre_end, cpu)
+                spread, survey_spread, swing, manoeuvre, manoeuvre_end, information.rope_length_floor(), cpu)
 
 
 def _swing_deg(flight: Flight, trajectory) -> float:
@@ -176,7 +187,7 @@ def plan_scenario(scenario: Scenario | str, options: PlanOptions = PlanOptions()
         scenario = load_scenario(scenario)
     duration = scenario.duration if options.duration is None else float(options.duration)
     # The options' manoeuvre, else the scenario's own (a YAML scenario may carry one).
-    manoeuvre = options.manoeuvre if options.manoeuvre.legs(0.0) else scenario.path.manoeuvre
+    manoeuvre = options.manoeuvre if options.manoeuvre.active else scenario.path.manoeuvre
     planned, end = with_manoeuvre(scenario, manoeuvre, duration)
     seed = int(scenario.seed if options.seed is None else options.seed)
     start = time.process_time()
@@ -205,8 +216,8 @@ def plan_directory(directory: Path | str, options: PlanOptions = PlanOptions()) 
 @dataclass(frozen=True)
 class ManoeuvreTrial:
     """One candidate of :func:`size_manoeuvre`: the manoeuvre, its extra flight time (s), the sigmas
-    (m) of l and the worst dt axis at the end of the trial flight, its maximum swing (deg) and
-    whether it met the target."""
+    (m) of l and the worst dt axis at the end of the trial flight, its maximum swing (deg), whether
+    it met the target and the rope-length floor (m) no manoeuvre can beat."""
 
     manoeuvre: Manoeuvre
     extra_s: float
@@ -214,19 +225,33 @@ class ManoeuvreTrial:
     sigma_dt: float
     max_swing_deg: float
     met: bool
+    rope_floor: float = float("nan")
+
+
+def _candidates(kind: ManoeuvreKind, repeats: int, rope_length: float, speeds: tuple[float, ...], banks: tuple[float, ...],
+                period: float, wobble_step: int) -> list[Manoeuvre]:
+    """The trial manoeuvres of one size, gentlest first: pendulum-tuned turns at each speed, or a
+    wobble of ``repeats * wobble_step`` circles at each bank."""
+    if kind is ManoeuvreKind.WOBBLE:
+        return [wobble_manoeuvre(bank, period, repeats * wobble_step) for bank in sorted(banks)]
+    return [tuned_manoeuvre(kind, speed, repeats, rope_length) for speed in sorted(speeds)]
 
 
 def size_manoeuvre(scenario: Scenario | str, kind: ManoeuvreKind = ManoeuvreKind.ZIGZAG, target_sigma: float = 0.005,
                    max_swing_deg: float = 30.0, max_extra_s: float = 60.0, tail: float = 10.0,
                    speeds: tuple[float, ...] = (3.0, 4.0, 5.0), seed: int | None = None,
-                   options: PlanOptions = PlanOptions()) -> tuple[Manoeuvre | None, list[ManoeuvreTrial]]:
-    """The shortest pendulum-tuned manoeuvre (:func:`tuned_manoeuvre`) of ``kind`` whose trial
-    flight (the manoeuvre and ``tail`` s of the path) gets the sigmas of l and of every dt axis to
-    ``target_sigma`` (m) within ``max_swing_deg`` of rope swing from the vertical and ``max_extra_s``
-    of extra flight: repeats 1, 2, ... and for each the ``speeds`` from gentle to brisk (a faster
-    one swings more: once a speed exceeds the swing limit, faster ones are not tried, and once the
-    gentlest does, no more repeats are). Returns the manoeuvre (None when none qualifies) and every
-    trial."""
+                   options: PlanOptions = PlanOptions(), banks: tuple[float, ...] = (8.0, 12.0, 16.0),
+                   period: float = 2.0, wobble_step: int = 5) -> tuple[Manoeuvre | None, list[ManoeuvreTrial]]:
+    """The shortest manoeuvre of ``kind`` whose trial flight (the manoeuvre and ``tail`` s of the
+    path) gets the sigmas of l and of every dt axis to ``target_sigma`` (m) within ``max_swing_deg``
+    of rope swing from the vertical and ``max_extra_s`` of extra flight. Zig-zag and figure eight:
+    pendulum-tuned (:func:`tuned_manoeuvre`), repeats 1, 2, ... and for each the ``speeds`` from
+    gentle to brisk; wobble (:func:`wobble_manoeuvre`): ``wobble_step``, 2 ``wobble_step``, ...
+    circles of ``period`` s at each of the ``banks`` (deg). A harder one swings more: once one
+    exceeds the swing limit, harder ones of that size are not tried, and once the gentlest does, no
+    larger size is. The search also stops when the target lies below the rope-length floor
+    (:meth:`Information.rope_length_floor`), which no manoeuvre beats. Returns the manoeuvre (None
+    when none qualifies) and every trial."""
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
     if target_sigma <= 0 or max_swing_deg <= 0 or max_extra_s <= 0:
@@ -236,8 +261,7 @@ def size_manoeuvre(scenario: Scenario | str, kind: ManoeuvreKind = ManoeuvreKind
     repeats = 1
     while True:
         tried = False
-        for speed in sorted(speeds):
-            manoeuvre = tuned_manoeuvre(kind, speed, repeats, scenario.rope_length)
+        for manoeuvre in _candidates(kind, repeats, scenario.rope_length, speeds, banks, period, wobble_step):
             if manoeuvre.nominal_duration() > max_extra_s:
                 continue
             tried = True
@@ -246,13 +270,16 @@ def size_manoeuvre(scenario: Scenario | str, kind: ManoeuvreKind = ManoeuvreKind
             sigma_dt = max(final["sigma_dt_x"], final["sigma_dt_y"], final["sigma_dt_z"])
             met = (final["sigma_rope_length"] <= target_sigma and sigma_dt <= target_sigma and plan.max_swing_deg <= max_swing_deg)
             trials.append(ManoeuvreTrial(manoeuvre, manoeuvre.nominal_duration(), final["sigma_rope_length"], sigma_dt,
-                                         plan.max_swing_deg, met))
+                                         plan.max_swing_deg, met, plan.rope_floor))
             if met:
                 return manoeuvre, trials
+            if plan.rope_floor > target_sigma:  # no manoeuvre gets l there: the markers' z priors limit it
+                return None, trials
             if plan.max_swing_deg > max_swing_deg:
                 break
-        if not tried or trials[-1].manoeuvre.speed == min(speeds) and trials[-1].max_swing_deg > max_swing_deg:
-            # Even the gentlest speed swings too far: a tuned manoeuvre's swing grows with its cycles.
+        if not tried or trials[-1].manoeuvre == _candidates(kind, repeats, scenario.rope_length, speeds, banks, period,
+                                                            wobble_step)[0] and trials[-1].max_swing_deg > max_swing_deg:
+            # Even the gentlest one swings too far: a manoeuvre's swing grows with its size.
             return None, trials
         repeats += 1
 
@@ -283,7 +310,7 @@ def plan_summary(plan: Plan) -> dict:
                        "prior_sigma": [float(s) for s in plan.information.prior]},
         "windows": [_window_dict(w) for w in plan.windows],
         "rope_direction_spread_deg": plan.spread_deg, "rope_direction_spread_survey_deg": plan.spread_survey_deg,
-        "max_swing_deg": plan.max_swing_deg, "cpu_s": plan.cpu,
+        "max_swing_deg": plan.max_swing_deg, "rope_length_floor_m": plan.rope_floor, "cpu_s": plan.cpu,
     }
 
 
@@ -294,14 +321,19 @@ def plan_markdown(plan: Plan) -> str:
     lines = [f"# Plan: {plan.scenario} (seed {plan.seed}, {plan.duration:.0f} s)", ""]
     if plan.manoeuvre.kind is not ManoeuvreKind.NONE:
         m = plan.manoeuvre
-        lines += [f"Calibration manoeuvre: {m.kind.value}, {m.repeats} x, radius {m.radius:.1f} m, {m.speed:.1f} m/s "
-                  f"(bank {m.bank_deg():.0f} deg), ends at {plan.manoeuvre_end:.1f} s ({m.nominal_duration():.1f} s of extra flight).", ""]
+        how = (f"{m.repeats} circles of {m.radius:.2f} m radius in {m.period:.1f} s each, heading held" if m.kind is ManoeuvreKind.WOBBLE
+               else f"{m.repeats} x, radius {m.radius:.1f} m, {m.speed:.1f} m/s")
+        lines += [f"Calibration manoeuvre: {m.kind.value}, {how} (bank {m.bank_deg():.0f} deg), ends at {plan.manoeuvre_end:.1f} s "
+                  f"({m.nominal_duration():.1f} s of extra flight).", ""]
     lines += ["Predicted one-sigma of the batch at the end of the flight:", "",
               "| rope length | dt_x | dt_y | dt_z | time offset |", "|---|---|---|---|---|",
               f"| {final['sigma_rope_length'] * cm:.2f} cm | {final['sigma_dt_x'] * cm:.2f} cm | {final['sigma_dt_y'] * cm:.2f} cm "
               f"| {final['sigma_dt_z'] * cm:.2f} cm | {final['sigma_time_offset'] * 1e3:.2f} ms |", "",
               f"Bird position, root mean square of the one-sigma over the flight: east {final['rms_sigma_east'] * cm:.2f} cm, "
               f"north {final['rms_sigma_north'] * cm:.2f} cm, up {final['rms_sigma_up'] * cm:.2f} cm.", "",
+              f"Rope-length floor: no manoeuvre gets l below {plan.rope_floor * cm:.2f} cm with these priors (the bird hangs "
+              "along its rope, so l and the markers' z are one direction for vision; measure the marker centres better "
+              "to lower it).", "",
               "Weakest directions of the parameters (sigma along them against the prior's; a ratio near 1: the flight does not "
               "determine it):", "", "| direction | sigma | prior | ratio |", "|---|---|---|---|"]
     for d in plan.directions:
@@ -365,8 +397,9 @@ def write_plan(plan: Plan, out: Path | str, force: bool = False, trials: list[Ma
     out = check_output(out, OutputKind.PLAN, inputs, force)
     summary = plan_summary(plan)
     if trials is not None:
-        summary["manoeuvre_trials"] = [{"repeats": t.manoeuvre.repeats, "speed": t.manoeuvre.speed, "radius": t.manoeuvre.radius,
-                                        "extra_s": t.extra_s, "sigma_rope_length": t.sigma_rope_length, "sigma_dt": t.sigma_dt,
+        summary["manoeuvre_trials"] = [{"kind": t.manoeuvre.kind.value, "repeats": t.manoeuvre.repeats, "speed": t.manoeuvre.speed,
+                                        "radius": t.manoeuvre.radius, "period": t.manoeuvre.period,
+                                        "bank_deg": t.manoeuvre.bank_deg(), "extra_s": t.extra_s, "rope_floor": t.rope_floor, "sigma_rope_length": t.sigma_rope_length, "sigma_dt": t.sigma_dt,
                                         "max_swing_deg": t.max_swing_deg, "met": t.met} for t in trials]
     with atomic_directory(out, OutputKind.PLAN, force=force) as temporary:
         plan.table.to_csv(temporary / "plan.csv", index=False, float_format="%.6g")
@@ -384,4 +417,4 @@ def is_flight_directory(value: str) -> bool:
 
 
 __all__ = ["Plan", "PlanOptions", "ManoeuvreTrial", "SimulationError", "plan_directory", "plan_flight", "plan_scenario",
-           "size_manoeuvre", "tuned_manoeuvre", "with_manoeuvre", "write_plan"]
+           "size_manoeuvre", "tuned_manoeuvre", "wobble_manoeuvre", "with_manoeuvre", "write_plan"]

@@ -64,6 +64,7 @@ class ManoeuvreKind(str, Enum):
     NONE = "none"
     ZIGZAG = "zigzag"  # lateral S-turns about the first leg's direction
     FIGURE_EIGHT = "figure-eight"  # two opposite full circles, repeated
+    WOBBLE = "wobble"  # small fast circles at a held heading, faster than the pendulum
 
 
 @dataclass(frozen=True)
@@ -76,17 +77,32 @@ class Manoeuvre:
     ``zigzag``: arcs of ``radius`` m through +-``angle_deg`` about the first leg's heading, ``repeats``
     full left-right cycles (one cycle lasts ``4 angle radius / speed``; near the pendulum's period it
     pumps the swing). ``figure-eight``: ``repeats`` pairs of opposite full circles of ``radius`` m.
-    Flown at ``speed`` m/s; the bank of a coordinated turn is ``atan(speed^2 / (radius g))``."""
+    Flown at ``speed`` m/s; the bank of a coordinated turn is ``atan(speed^2 / (radius g))``.
+
+    ``wobble``: in the hover before the path, ``repeats`` circles of ``radius`` m (a few decimetres)
+    in ``period`` s each, heading held (``speed`` and ``angle_deg`` unused). Why: a turn slower
+    than the pendulum tilts the UAV and the rope alike (a quasi-static swing is invisible to the
+    camera), while a circle faster than the pendulum tilts the UAV by ``atan(radius w^2 / g)`` and
+    leaves the bird nearly still: the rope sweeps a cone in the camera frame with a swing from the
+    vertical of only ``radius / rope`` times ``w^2 / (w^2 - w0^2)``. The circles' amplitude rises
+    and falls with a ``sin^4`` envelope (the path stays C^4; the free pendulum is barely excited).
+    They are added after the corner smoothing, which would otherwise remove them."""
 
     kind: ManoeuvreKind = ManoeuvreKind.NONE
     radius: float = 6.0
     angle_deg: float = 60.0
     speed: float = 5.0
     repeats: int = 1
+    period: float = 2.0  # s per circle (wobble only)
+
+    @property
+    def active(self) -> bool:
+        """Whether there is a manoeuvre to fly."""
+        return self.kind is not ManoeuvreKind.NONE and self.repeats > 0
 
     def legs(self, altitude: float) -> list["Leg"]:
         """The manoeuvre's reference legs (none for ``kind: none``); it ends on the initial heading."""
-        if self.kind is ManoeuvreKind.NONE or self.repeats <= 0:
+        if not self.active or self.kind is ManoeuvreKind.WOBBLE:  # a wobble is flown in the hover
             return []
         if self.kind is ManoeuvreKind.FIGURE_EIGHT:
             circle = 2.0 * math.pi
@@ -103,13 +119,33 @@ class Manoeuvre:
     def nominal_duration(self) -> float:
         """Flight time (s) of the manoeuvre at its speed, plus the time to accelerate to it: the
         extra flight time it costs."""
-        if not self.legs(0.0):
+        if not self.active:
             return 0.0
+        if self.kind is ManoeuvreKind.WOBBLE:
+            return self.repeats * self.period
         return self.arc_length() / self.speed + 0.5 * self.speed / _MANOEUVRE_ACCELERATION
 
     def bank_deg(self) -> float:
-        """Bank angle (deg) of the UAV in the manoeuvre's steady turns."""
+        """Bank angle (deg) of the UAV in the manoeuvre's steady turns (a wobble: at its full radius)."""
+        if self.kind is ManoeuvreKind.WOBBLE:
+            return math.degrees(math.atan(self.radius * (2.0 * math.pi / self.period) ** 2 / 9.80665))
         return math.degrees(math.atan(self.speed**2 / (self.radius * 9.80665)))
+
+
+    def wobble_offset(self, tau: np.ndarray) -> np.ndarray:
+        """(N, 3) horizontal offset (m) of a wobble ``tau`` s after it starts (zero outside it and
+        for other kinds): circles of ``radius`` under a ``sin^4`` envelope."""
+        tau = np.asarray(tau, dtype=float)
+        out = np.zeros((len(tau), 3))
+        if self.kind is not ManoeuvreKind.WOBBLE or not self.active:
+            return out
+        total = self.nominal_duration()
+        inside = (tau > 0.0) & (tau < total)
+        phase = 2.0 * math.pi * tau[inside] / self.period
+        envelope = self.radius * np.sin(math.pi * tau[inside] / total) ** 4
+        out[inside, 0] = envelope * np.sin(phase)
+        out[inside, 1] = -envelope * np.cos(phase)
+        return out
 
 
 _MANOEUVRE_ACCELERATION = 1.5  # m/s^2, PathSpec's default along-track acceleration
@@ -295,7 +331,8 @@ def build_path(spec: PathSpec, duration: float, rng: np.random.Generator, wind_m
     # Walk along the reference with a speed controller: bounded acceleration toward the target,
     # slowing down early enough for the next leg (look-ahead on arc length).
     dt = 0.05
-    t_total = duration + 2 * margin + spec.hover
+    hover = spec.hover + (spec.manoeuvre.nominal_duration() if spec.manoeuvre.kind is ManoeuvreKind.WOBBLE else 0.0)
+    t_total = duration + 2 * margin + hover
     n_steps = int(math.ceil(t_total / dt)) + 1
     s, v = 0.0, 0.0
     s_hist = np.empty(n_steps)
@@ -307,7 +344,7 @@ def build_path(spec: PathSpec, duration: float, rng: np.random.Generator, wind_m
     for k in range(n_steps):
         s_hist[k] = s
         t_now = k * dt - margin
-        if t_now < spec.hover:
+        if t_now < hover:
             continue
         target = float(np.interp(s, s_ref, look))
         a = min(max((target - v) / 1.0, -a_max), a_max)
@@ -324,6 +361,7 @@ def build_path(spec: PathSpec, duration: float, rng: np.random.Generator, wind_m
     sigma = spec.smoothing / dt
     position = gaussian_filter1d(np.column_stack([xy, up]), sigma, axis=0, mode="nearest")
     heading = gaussian_filter1d(heading, sigma, mode="nearest")
+    position += spec.manoeuvre.wobble_offset(times - spec.hover)
     # A quintic spline through 10 Hz samples of the smoothed path: C^4, so acceleration (attitude)
     # and jerk (angular rate) are continuous.
     stride = 2

@@ -113,6 +113,18 @@ class Information:
         index = self.metre_index
         return _directions(self.covariance[np.ix_(index, index)], self.prior[index], tuple(self.names[i] for i in index), count)
 
+    def rope_length_floor(self) -> float:
+        """The best one-sigma (m) of the rope length a flight can give whatever its manoeuvres: the
+        bird hangs along its rope (its z axis is the rope's direction), so vision and the rope
+        measure each marker's ``l - tf_z``, never l apart from the markers' z, and only the priors
+        separate them: ``1 / sqrt(1 / s_l^2 + sum_i 1 / s_tfi_z^2)`` (the IMU's lever-arm effects
+        add a little; measured against plans in benchmarks/bench_planning.py)."""
+        names = list(self.names)
+        prior = np.asarray(self.prior, float)
+        precision = 1.0 / prior[names.index("l")] ** 2
+        precision += sum(1.0 / prior[i] ** 2 for i, name in enumerate(names) if name.startswith("tf") and name.endswith("_z"))
+        return float(1.0 / np.sqrt(precision))
+
 
 def direction_label(vector: np.ndarray, names: tuple[str, ...], share: float = 0.25) -> str:
     """``"l - dt_z"``: the components whose squared share of the unit vector is at least ``share``
