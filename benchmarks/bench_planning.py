@@ -178,6 +178,8 @@ def main() -> None:
     parser.add_argument("--speed-duration", type=float, default=600.0, help="s of survey the speed is measured on")
     parser.add_argument("--strides", type=int, nargs="+", default=[1, 3], help="keyframe strides of --speed (the first is the reference)")
     parser.add_argument("--reuse-plans", action="store_true", help="take the plans from an earlier --json (same code)")
+    parser.add_argument("--draws", action="store_true", help="also simulate each campaign seed again: its GNSS/INS error draw and "
+                        "the plan of its own flight (about 10 s CPU per seed and scenario)")
     parser.add_argument("--json", type=Path, default=ROOT / "benchmarks" / "results" / "planning.json")
     args = parser.parse_args()
     result = {"plan_seed": PLAN_SEED, "criterion": CRITERION, "scenarios": []}
@@ -207,9 +209,23 @@ def main() -> None:
                 summary, final = previous[label], previous[label]["final"]
             else:
                 summary, final = plan_prediction(scenario, duration)
-            outcome = realized(table[table.scenario == label], folder)
+            runs = table[table.scenario == label]
+            outcome = realized(runs, folder)
             rows = compare_prediction(final, outcome, duration, scenario.gnss.position_tau)
-            result["scenarios"].append({"scenario": label, "spec": spec_file.name, "plan": summary, "realized": outcome, "comparison": rows})
+            entry = {"scenario": label, "spec": spec_file.name, "plan": summary, "realized": outcome, "comparison": rows}
+            if args.draws:
+                ok = runs[(runs.method == "batch") & (runs.status == "ok")].sort_values("seed")
+                draws = seed_draws(scenario, [int(x) for x in ok.seed], duration)
+                for row in rows:
+                    key = QUANTITIES.get(row["quantity"], f"rms_sigma_{row['quantity']}")
+                    row["own_predicted_m"] = draws["own_prediction"][key]["rms_m"]
+                    row["ratio_own"] = row["realized_m"] / row["own_predicted_m"]
+                    if row["quantity"] in AXES:
+                        bird = ok[f"rmse_{row['quantity']}"].to_numpy(float)
+                        row["gnss_draw_ratio"] = draws["gnss_draw_ratio"][row["quantity"]]
+                        row["bird_gnss_correlation"] = float(np.corrcoef(bird, draws["gnss_rms_m"][row["quantity"]])[0, 1])
+                entry["draws"] = draws
+            result["scenarios"].append(entry)
             print(f"{label}: {outcome['seeds']} seeds, within 1 cm {outcome['within_1cm']}; " +
                   ", ".join(f"{r['quantity']} {100 * r['predicted_m']:.2f}/{100 * r['realized_m']:.2f} cm" for r in rows))
     result["provenance"] = provenance()

@@ -191,3 +191,77 @@ def test_plan_of_a_flight_directory_already_flown(short_flight, tmp_path):
     bound = cramer_rao_bound(short_flight)
     assert plan.final()["sigma_dt_z"] == pytest.approx(bound.std["dt_z"][-1], rel=1e-3)
     assert plan.manoeuvre_end == 0.0 and plan.spread_survey_deg is None
+
+
+# --- the wobble manoeuvre and the rope-length floor (seventh session) ---------------------------
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(2, 12), st.floats(0.05, 0.6), st.floats(1.0, 3.0))
+def test_wobble_offset_circles_under_its_envelope(repeats, radius, period):
+    m = Manoeuvre(kind=ManoeuvreKind.WOBBLE, radius=radius, period=period, repeats=repeats)
+    total = m.nominal_duration()
+    assert total == pytest.approx(repeats * period) and m.legs(30.0) == []  # flown in the hover, no legs
+    tau = np.linspace(-1.0, total + 1.0, 4001)
+    offset = m.wobble_offset(tau)
+    assert np.all(offset[(tau <= 0) | (tau >= total)] == 0.0) and np.all(offset[:, 2] == 0.0)
+    assert np.max(np.linalg.norm(offset, axis=1)) == pytest.approx(radius, rel=1e-3)  # the envelope peaks at 1
+    # Smooth at its ends: the sin^4 envelope makes the offset vanish with its first derivatives.
+    h = tau[1] - tau[0]
+    velocity = np.gradient(offset, h, axis=0)
+    start = np.abs(tau - 0.02 * total).argmin()
+    assert np.linalg.norm(velocity[start]) < 1e-3 * radius * 2 * math.pi / period * 100
+    assert np.all(Manoeuvre(kind=ManoeuvreKind.ZIGZAG).wobble_offset(tau) == 0.0)
+
+
+def test_wobble_tilts_the_uav_by_its_bank_and_holds_the_heading():
+    from fgloc.app.plan import wobble_manoeuvre
+
+    m = wobble_manoeuvre(15.0, 2.0, 6)
+    assert m.bank_deg() == pytest.approx(15.0)
+    spec = replace(BUILTIN["flight2"].path, manoeuvre=m)
+    path = build_path(spec, 30.0, np.random.default_rng(0), np.zeros(3))
+    plain = build_path(BUILTIN["flight2"].path, 30.0, np.random.default_rng(0), np.zeros(3))
+    hover, end = spec.hover, spec.hover + m.nominal_duration()
+    t = np.linspace(hover + 0.4 * m.nominal_duration(), hover + 0.6 * m.nominal_duration(), 200)
+    # Near full amplitude the tilt is the circle's acceleration (the small drag of its speed aside).
+    assert np.max(np.degrees(path.bank_angles(t))) == pytest.approx(15.0, abs=1.5)
+    assert np.ptp(path.heading(t)) < 1e-3
+    # The wobble is added to the hover and the survey starts after it: the plain path delayed by the
+    # wobble's length, plus the circles (to the quintic spline's interpolation of the 10 Hz samples).
+    later = np.linspace(hover, end + 10.0, 400)
+    expected = plain.position(later - m.nominal_duration()) + m.wobble_offset(later - hover)
+    np.testing.assert_allclose(path.position(later), expected, atol=2e-3 * m.radius)
+
+
+def test_bird_hangs_along_its_rope(short_flight):
+    """The premise of the rope-length floor: the bird's z axis is the rope's direction, so l and the
+    markers' z move the markers alike."""
+    from fgloc.base.geometry.so3 import quaternion_to_matrix
+    from fgloc.estimation.measurements import attach_point
+
+    f = short_flight
+    truth = f.truth
+    t = truth.t[(truth.t > f.master.t[0]) & (truth.t < f.master.t[-1])][::50]
+    state = truth.at(t)
+    R_GB, p_B = f.master.interpolate(t)  # the measured UAV: its GNSS/INS error shifts the attach point by ~1.5 cm
+    rope = state.position - attach_point(f.config, R_GB, p_B)
+    rope /= np.linalg.norm(rope, axis=1, keepdims=True)
+    z_L = quaternion_to_matrix(state.quaternion)[:, :, 2]
+    angle = np.degrees(np.arccos(np.clip(np.sum(-rope * z_L, axis=1), -1, 1)))
+    assert np.max(angle) < 0.5
+
+
+def test_rope_length_floor_and_the_search_stops_there():
+    from fgloc.app.plan import size_manoeuvre
+    from fgloc.estimation.smoothing.observability import Information
+
+    names = ("l", "dt_x", "dt_y", "dt_z", "t_F", "tf1_x", "tf1_y", "tf1_z", "tf2_x", "tf2_y", "tf2_z")
+    prior = np.array([0.03, 0.02, 0.02, 0.02, 0.02, 0.01, 0.01, 0.01, 0.01, 0.01, 0.004])
+    info = Information(bound=None, names=names, covariance=np.diag(prior**2), prior=prior)
+    assert info.rope_length_floor() == pytest.approx(1.0 / math.sqrt(1 / 0.03**2 + 1 / 0.01**2 + 1 / 0.004**2))
+    chosen, trials = size_manoeuvre("flight2", ManoeuvreKind.WOBBLE, target_sigma=0.005, tail=1.0, seed=3, banks=(10.0,),
+                                    wobble_step=2, options=PlanOptions(window=2.0))
+    floor = 1.0 / math.sqrt(1 / 0.03**2 + 2 / 0.01**2)  # flight2's priors: rope 3 cm, markers 1 cm
+    assert chosen is None and len(trials) == 1 and trials[0].rope_floor == pytest.approx(floor, rel=1e-6)
+    assert trials[0].sigma_rope_length > 0.9 * floor
