@@ -91,33 +91,67 @@ def realized(table: pd.DataFrame, folder: Path) -> dict:
     return out
 
 
-def seed_draws(scenario, seeds: list[int], duration: float) -> dict:
-    """What each campaign seed drew, against what the plan assumes (the question of why North was
-    under-predicted): per seed, the RMS over the flight of the UAV's GNSS/INS position error that
-    the simulator drew (it moves the bird one to one, and the plan's bound carries it at its
-    stated sigma), and the plan of that seed's own flight (the bound at its truth, instead of the
-    plan seed's). Each seed is simulated again (deterministic by seed: the campaign's flight)."""
-    from fgloc.app.plan import plan_flight, with_manoeuvre
+def gnss_error(scenario, seed: int, duration: float) -> np.ndarray:
+    """(N, 3) the UAV GNSS/INS position error (m) the simulator draws for ``seed`` on ``scenario``
+    flown for ``duration`` s after its manoeuvre: the flight simulated again, measured minus true."""
+    from fgloc.app.plan import with_manoeuvre
     from fgloc.sim import simulate
 
     planned, _ = with_manoeuvre(scenario, scenario.path.manoeuvre, duration)
+    sim = simulate(planned, seed=seed)
+    master = sim.flight.master
+    _, p_true = sim.world.uav.interpolate(master.t)  # the GNSS times lie on the dynamics grid: exact
+    return master.position - p_true
+
+
+_GNSS_DRAWS: dict = {}
+
+
+def _gnss_error_cached(scenario, seed: int, duration: float) -> np.ndarray:
+    """:func:`gnss_error`, once per seed, flight length and GNSS spec: the simulator draws it from
+    the seed's own stream, whatever the path (checked once against a second scenario)."""
+    from fgloc.app.plan import with_manoeuvre
+
+    planned, _ = with_manoeuvre(scenario, scenario.path.manoeuvre, duration)
+    key = (seed, round(planned.duration, 6), scenario.gnss)
+    if key not in _GNSS_DRAWS:
+        _GNSS_DRAWS[key] = (scenario.name, gnss_error(scenario, seed, duration))
+    elif _GNSS_DRAWS[key][0] != scenario.name and not _GNSS_DRAWS.get(("checked",)):
+        np.testing.assert_array_equal(gnss_error(scenario, seed, duration), _GNSS_DRAWS[key][1])
+        _GNSS_DRAWS[("checked",)] = True
+    return _GNSS_DRAWS[key][1]
+
+
+def seed_draws(scenario, seeds: list[int], duration: float, own_plans: bool) -> dict:
+    """What each campaign seed drew, against what the plan assumes (why North looked
+    under-predicted): per seed the RMS over the flight of the UAV's GNSS/INS position error (it
+    moves the bird one to one; the plan's bound carries it at its stated sigma) and, with
+    ``own_plans``, the plan of that seed's own flight (the bound at its truth, not the plan seed's)."""
+    from fgloc.app.plan import plan_flight, with_manoeuvre
+    from fgloc.sim import simulate
+
     gnss, own = [], []
+    planned, _ = with_manoeuvre(scenario, scenario.path.manoeuvre, duration)
     for seed in seeds:
-        sim = simulate(planned, seed=seed)
-        master = sim.flight.master
-        _, p_true = sim.world.uav.interpolate(master.t)  # the GNSS times lie on the dynamics grid: exact
-        error = master.position - p_true
+        if own_plans:
+            sim = simulate(planned, seed=seed)
+            _, p_true = sim.world.uav.interpolate(sim.flight.master.t)
+            error = sim.flight.master.position - p_true
+            own.append(plan_flight(sim.flight, PlanOptions(window=10.0), seed=seed).final())
+        else:
+            error = _gnss_error_cached(scenario, seed, duration)
         gnss.append(np.sqrt(np.mean(error**2, axis=0)))
-        own.append(plan_flight(sim.flight, PlanOptions(window=10.0), seed=seed).final())
     gnss = np.array(gnss)
     sigma = scenario.gnss.position_sigma
     out = {"seeds": list(seeds), "gnss_sigma_m": sigma,
            "gnss_rms_m": {axis: [float(x) for x in gnss[:, k]] for k, axis in enumerate(AXES)},
-           "gnss_draw_ratio": {axis: float(np.sqrt(np.mean(gnss[:, k] ** 2)) / sigma) for k, axis in enumerate(AXES)},
-           "own_prediction": {}}
-    for key in list(QUANTITIES.values()) + [f"rms_sigma_{axis}" for axis in AXES]:
-        values = np.array([row[key] for row in own])
-        out["own_prediction"][key] = {"rms_m": float(np.sqrt(np.mean(values**2))), "min_m": float(values.min()), "max_m": float(values.max())}
+           "gnss_draw_ratio": {axis: float(np.sqrt(np.mean(gnss[:, k] ** 2)) / sigma) for k, axis in enumerate(AXES)}}
+    if own:
+        out["own_prediction"] = {}
+        for key in list(QUANTITIES.values()) + [f"rms_sigma_{axis}" for axis in AXES]:
+            values = np.array([row[key] for row in own])
+            out["own_prediction"][key] = {"rms_m": float(np.sqrt(np.mean(values**2))), "min_m": float(values.min()),
+                                          "max_m": float(values.max())}
     return out
 
 
@@ -178,8 +212,10 @@ def main() -> None:
     parser.add_argument("--speed-duration", type=float, default=600.0, help="s of survey the speed is measured on")
     parser.add_argument("--strides", type=int, nargs="+", default=[1, 3], help="keyframe strides of --speed (the first is the reference)")
     parser.add_argument("--reuse-plans", action="store_true", help="take the plans from an earlier --json (same code)")
-    parser.add_argument("--draws", action="store_true", help="also simulate each campaign seed again: its GNSS/INS error draw and "
-                        "the plan of its own flight (about 10 s CPU per seed and scenario)")
+    parser.add_argument("--draws", action="store_true", help="also simulate each campaign seed again for its GNSS/INS error draw "
+                        "(about 5 s CPU per seed and scenario)")
+    parser.add_argument("--own-plans", nargs="*", default=[], help="scenario labels whose seeds are also planned at their own "
+                        "truth (about 10 s CPU per seed)")
     parser.add_argument("--json", type=Path, default=ROOT / "benchmarks" / "results" / "planning.json")
     args = parser.parse_args()
     result = {"plan_seed": PLAN_SEED, "criterion": CRITERION, "scenarios": []}
@@ -215,11 +251,12 @@ def main() -> None:
             entry = {"scenario": label, "spec": spec_file.name, "plan": summary, "realized": outcome, "comparison": rows}
             if args.draws:
                 ok = runs[(runs.method == "batch") & (runs.status == "ok")].sort_values("seed")
-                draws = seed_draws(scenario, [int(x) for x in ok.seed], duration)
+                draws = seed_draws(scenario, [int(x) for x in ok.seed], duration, label in args.own_plans)
                 for row in rows:
                     key = QUANTITIES.get(row["quantity"], f"rms_sigma_{row['quantity']}")
-                    row["own_predicted_m"] = draws["own_prediction"][key]["rms_m"]
-                    row["ratio_own"] = row["realized_m"] / row["own_predicted_m"]
+                    if "own_prediction" in draws:
+                        row["own_predicted_m"] = draws["own_prediction"][key]["rms_m"]
+                        row["ratio_own"] = row["realized_m"] / row["own_predicted_m"]
                     if row["quantity"] in AXES:
                         bird = ok[f"rmse_{row['quantity']}"].to_numpy(float)
                         row["gnss_draw_ratio"] = draws["gnss_draw_ratio"][row["quantity"]]
