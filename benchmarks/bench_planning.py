@@ -203,6 +203,36 @@ def speed(duration: float, strides: tuple[int, ...]) -> dict:
     return out
 
 
+def wobble_study(duration: float = 30.0) -> dict:
+    """Plans of flight2 with wobbles of several banks, sizes and periods (the survey's ``duration``
+    s after each), with flight2's marker prior (1 cm) and with the markers measured to 2 mm: what
+    limits l and dt after a manoeuvre that barely swings the bird, against the rope-length floor."""
+    from fgloc.app.plan import wobble_manoeuvre
+    from fgloc.base.flight import Priors
+
+    base = load_scenario("flight2")
+    measured = replace(base, priors=Priors(base.priors.rope_length, base.priors.lever_arm, 0.002))
+    cases = [(base, bank, 2.0, repeats) for bank in (8.0, 12.0, 16.0) for repeats in (5, 10)]
+    cases += [(base, 12.0, period, 10) for period in (1.5, 3.0)] + [(measured, 12.0, 2.0, 10), (measured, 16.0, 2.0, 10)]
+    rows = []
+    for scenario, bank, period, repeats in cases:
+        manoeuvre = wobble_manoeuvre(bank, period, repeats)
+        start = cpu_seconds()
+        plan = plan_scenario(scenario, PlanOptions(duration=duration, seed=PLAN_SEED, window=10.0, manoeuvre=manoeuvre))
+        final = plan.final()
+        at_end = plan.table.iloc[int((plan.table.t - plan.manoeuvre_end).abs().argmin())]
+        rows.append({"marker_prior_m": scenario.priors.marker_position, "bank_deg": bank, "period_s": period, "repeats": repeats,
+                     "radius_m": manoeuvre.radius, "extra_s": manoeuvre.nominal_duration(), "max_swing_deg": plan.max_swing_deg,
+                     "spread_deg": plan.spread_deg, "rope_floor_m": plan.rope_floor,
+                     "after_manoeuvre": {k: float(at_end[k]) for k in ("sigma_rope_length", "sigma_dt_x", "sigma_dt_y", "sigma_dt_z")},
+                     "final": final, "weakest": plan.directions[0].label, "plan_cpu_s": cpu_seconds() - start})
+        print(f"marker prior {100 * scenario.priors.marker_position:.1f} cm, bank {bank:.0f} deg, {repeats} x {period:.1f} s "
+              f"(radius {manoeuvre.radius:.2f} m): swing {plan.max_swing_deg:.1f} deg, final l {100 * final['sigma_rope_length']:.2f} "
+              f"dt_x/y/z {100 * final['sigma_dt_x']:.2f}/{100 * final['sigma_dt_y']:.2f}/{100 * final['sigma_dt_z']:.2f} cm, "
+              f"floor {100 * plan.rope_floor:.2f} cm, weakest {plan.directions[0].label}")
+    return {"scenario": "flight2", "survey_s": duration, "plan_seed": PLAN_SEED, "cases": rows}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--spec", type=Path, action="append", default=[], help="campaign spec(s) (benchmarks/campaigns/planning*.yaml)")
@@ -211,6 +241,8 @@ def main() -> None:
                         "into benchmarks/results/planning_speed.json")
     parser.add_argument("--speed-duration", type=float, default=600.0, help="s of survey the speed is measured on")
     parser.add_argument("--strides", type=int, nargs="+", default=[1, 3], help="keyframe strides of --speed (the first is the reference)")
+    parser.add_argument("--wobble-study", action="store_true", help="only plan flight2 with several wobbles, into "
+                        "benchmarks/results/planning_wobble_study.json")
     parser.add_argument("--reuse-plans", action="store_true", help="take the plans from an earlier --json (same code)")
     parser.add_argument("--draws", action="store_true", help="also simulate each campaign seed again for its GNSS/INS error draw "
                         "(about 5 s CPU per seed and scenario)")
@@ -219,6 +251,12 @@ def main() -> None:
     parser.add_argument("--json", type=Path, default=ROOT / "benchmarks" / "results" / "planning.json")
     args = parser.parse_args()
     result = {"plan_seed": PLAN_SEED, "criterion": CRITERION, "scenarios": []}
+    if args.wobble_study:
+        study = {**wobble_study(), "provenance": provenance()}
+        path = args.json.with_name("planning_wobble_study.json")
+        atomic_write_text(path, json.dumps(study, indent=2) + "\n")
+        print(f"wrote {path}")
+        return
     if args.speed:
         timing = {**speed(args.speed_duration, tuple(args.strides)), "provenance": provenance()}
         path = args.json.with_name("planning_speed.json")
