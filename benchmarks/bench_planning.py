@@ -130,7 +130,7 @@ def seed_draws(scenario, seeds: list[int], duration: float, own_plans: bool) -> 
     from fgloc.app.plan import plan_flight, with_manoeuvre
     from fgloc.sim import simulate
 
-    gnss, own = [], []
+    gnss, mean, own = [], [], []
     planned, _ = with_manoeuvre(scenario, scenario.path.manoeuvre, duration)
     for seed in seeds:
         if own_plans:
@@ -141,10 +141,12 @@ def seed_draws(scenario, seeds: list[int], duration: float, own_plans: bool) -> 
         else:
             error = _gnss_error_cached(scenario, seed, duration)
         gnss.append(np.sqrt(np.mean(error**2, axis=0)))
-    gnss = np.array(gnss)
+        mean.append(np.mean(error, axis=0))
+    gnss, mean = np.array(gnss), np.array(mean)
     sigma = scenario.gnss.position_sigma
     out = {"seeds": list(seeds), "gnss_sigma_m": sigma,
            "gnss_rms_m": {axis: [float(x) for x in gnss[:, k]] for k, axis in enumerate(AXES)},
+           "gnss_mean_m": {axis: [float(x) for x in mean[:, k]] for k, axis in enumerate(AXES)},
            "gnss_draw_ratio": {axis: float(np.sqrt(np.mean(gnss[:, k] ** 2)) / sigma) for k, axis in enumerate(AXES)}}
     if own:
         out["own_prediction"] = {}

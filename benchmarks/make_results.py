@@ -881,9 +881,12 @@ def planning() -> list[str]:
     if not (RESULTS / "planning.json").is_file():
         return []
     r = load("planning.json")
-    out = section("Flight planning: predicted sigmas against the batch's errors (`fgloc plan`)",
-                  ".venv/bin/python benchmarks/bench_planning.py --spec benchmarks/campaigns/planning.yaml --campaign DIR1 "
-                  "--spec benchmarks/campaigns/planning_manoeuvre.yaml --campaign DIR2", {"planning.json": r["provenance"]})
+    specs = sorted({entry["spec"] for entry in r["scenarios"]}, key=lambda name: name != "planning.yaml")
+    command = ".venv/bin/python benchmarks/bench_planning.py " + " ".join(
+        f"--spec benchmarks/campaigns/{name} --campaign DIR{k + 1}" for k, name in enumerate(specs))
+    if any("draws" in entry for entry in r["scenarios"]):
+        command += " --draws --own-plans " + " ".join(sorted({e["scenario"] for e in r["scenarios"] if "own_prediction" in e.get("draws", {})}))
+    out = section("Flight planning: predicted sigmas against the batch's errors (`fgloc plan`)", command, {"planning.json": r["provenance"]})
     out += [f"Each plan simulates its scenario at seed {r['plan_seed']} (a seed no campaign run uses) and evaluates the batch graph's "
             "information at that truth; realized: the root mean square over the campaign's seeds of the batch's final parameter errors "
             "and of its per-flight position RMSE. Ratio realized / predicted; the issue asks for it within "
@@ -896,10 +899,18 @@ def planning() -> list[str]:
         realized = entry["realized"]
         for row in entry["comparison"]:
             chance = row.get("chance_interval_95")
+            own = f(row["ratio_own"], 2) if "ratio_own" in row else "–"
+            gnss = (f"{row['gnss_draw_ratio']:.2f} (r {row['bird_gnss_correlation']:.2f})" if "gnss_draw_ratio" in row else "–")
             rows.append([entry["scenario"], str(realized["seeds"]), row["quantity"], f(100 * row["predicted_m"], 2), f(100 * row["realized_m"], 2),
                          f(row["ratio"], 2), "yes" if row["within_25_percent"] else "no",
-                         f"{chance[0]:.2f}-{chance[1]:.2f}"])
-    out += table(["scenario", "seeds", "quantity", "predicted (cm)", "realized (cm)", "ratio", "within 25 %", "chance (95 %)"], rows)
+                         f"{chance[0]:.2f}-{chance[1]:.2f}", own, gnss])
+    out += table(["scenario", "seeds", "quantity", "predicted (cm)", "realized (cm)", "ratio", "within 25 %", "chance (95 %)",
+                  "ratio to each seed's own plan", "seeds' GNSS/INS draw / its sigma (correlation with the bird's RMSE)"], rows)
+    out += ["", "The last two columns (`--draws`): realized against the root mean square of each seed's own plan (the bound at that "
+            "seed's truth instead of the plan seed's), and, for a position axis, the root mean square over the seeds of the UAV's "
+            "GNSS/INS position error the simulator drew, over its stated sigma, with the correlation across seeds between that draw's "
+            "RMS and the bird's RMSE. The plan's bound carries that error at its stated sigma; a draw ratio above 1 is the seeds' luck, "
+            "and it moves the realized position by the same factor in every scenario (the seeds draw the same GNSS/INS error in each)."]
     out += ["", "The plans: excitation, weakest direction at the end of the flight (sigma along it and the prior's), seeds of the campaign "
             "with l and every dt axis within 1 cm, and the observability of 10 s windows (each window's measurements alone; numerical rank "
             "of the 10 metre-unit parameters, directions the window knows better than the prior, condition of the prior-scaled information):", ""]
@@ -915,9 +926,27 @@ def planning() -> list[str]:
         seeds_swing = f"{min(swings):.1f}-{max(swings):.1f}" if swings else "–"
         rows.append([entry["scenario"], f(plan["manoeuvre_extra_s"], 1), f"{f(plan['max_swing_deg'], 1)} ({seeds_swing})", f(plan["rope_direction_spread_deg"], 1),
                      f"{weakest['label']}: {f(100 * weakest['sigma_m'], 2)} / {f(100 * weakest['prior_sigma_m'], 2)} cm",
-                     f"{realized['within_1cm']} / {realized['seeds']}", rank, determined, condition, f(plan["plan_cpu_s"], 1)])
+                     f"{realized['within_1cm']} / {realized['seeds']}", f(100 * plan["rope_length_floor_m"], 2) if "rope_length_floor_m" in plan else "–",
+                     rank, determined, condition, f(plan["plan_cpu_s"], 1)])
     out += table(["scenario", "manoeuvre (s)", "max swing (deg): plan (seeds)", "spread (deg)", "weakest direction (sigma / prior)", "within 1 cm",
-                  "window rank", "determined", "condition", "plan CPU (s)"], rows)
+                  "l floor (cm)", "window rank", "determined", "condition", "plan CPU (s)"], rows)
+    if (RESULTS / "planning_wobble_study.json").is_file():
+        w = load("planning_wobble_study.json")
+        out += ["", f"The wobble (`.venv/bin/python benchmarks/bench_planning.py --wobble-study`; "
+                f"{provenance_line({'planning_wobble_study.json': w['provenance']})}): plans of {w['scenario']} at seed {w['plan_seed']} with "
+                f"circles flown in the hover before {w['survey_s']:.0f} s of the survey; sigmas at the end of the manoeuvre and of the flight, "
+                "against the rope-length floor `1 / sqrt(1 / s_l^2 + sum_i 1 / s_tfi_z^2)` that no manoeuvre beats (the bird hangs along "
+                "its rope, so vision and the rope see each marker's `l - tf_z`):", ""]
+        rows = []
+        for c in w["cases"]:
+            a, e = c["after_manoeuvre"], c["final"]
+            rows.append([f(100 * c["marker_prior_m"], 1), f(c["bank_deg"], 0), f"{c['repeats']} x {c['period_s']:.1f} s", f(100 * c["radius_m"], 0),
+                         f(c["extra_s"], 0), f(c["max_swing_deg"], 1), f(c["spread_deg"], 1),
+                         f"{100 * a['sigma_rope_length']:.2f} / {100 * max(a['sigma_dt_x'], a['sigma_dt_y'], a['sigma_dt_z']):.2f}",
+                         f"{100 * e['sigma_rope_length']:.2f} / {100 * max(e['sigma_dt_x'], e['sigma_dt_y'], e['sigma_dt_z']):.2f}",
+                         f(100 * c["rope_floor_m"], 2), c["weakest"]])
+        out += table(["marker prior (cm)", "bank (deg)", "circles", "radius (cm)", "extra (s)", "max swing (deg)", "spread (deg)",
+                      "after it: l / worst dt (cm)", "end: l / worst dt (cm)", "l floor (cm)", "weakest at the end"], rows)
     if (RESULTS / "planning_speed.json").is_file():
         sp = load("planning_speed.json")
         out += ["", f"Speed (`.venv/bin/python benchmarks/bench_planning.py --speed --speed-duration {sp['duration_s']:g}`; CPU seconds on "
