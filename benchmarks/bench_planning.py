@@ -301,6 +301,10 @@ def main() -> None:
                         bird = ok[f"rmse_{row['quantity']}"].to_numpy(float)
                         row["gnss_draw_ratio"] = draws["gnss_draw_ratio"][row["quantity"]]
                         row["bird_gnss_correlation"] = float(np.corrcoef(bird, draws["gnss_rms_m"][row["quantity"]])[0, 1])
+                # Which parameter errors follow the seeds' GNSS/INS draw (correlation across seeds with its mean per axis).
+                draws["parameter_gnss_correlation"] = {
+                    name: {axis: float(np.corrcoef(ok[f"err_{name}"].to_numpy(float), draws["gnss_mean_m"][axis])[0, 1]) for axis in AXES}
+                    for name in QUANTITIES}
                 entry["draws"] = draws
             result["scenarios"].append(entry)
             print(f"{label}: {outcome['seeds']} seeds, within 1 cm {outcome['within_1cm']}; " +
