@@ -235,6 +235,17 @@ def wobble_study(duration: float = 30.0) -> dict:
     return {"scenario": "flight2", "survey_s": duration, "plan_seed": PLAN_SEED, "cases": rows}
 
 
+def _survey_duration(spec, scenario) -> float:
+    """The survey's seconds in a campaign of ``spec``: its duration, less a manoeuvre flown first."""
+    duration = float(spec.durations[0]) if spec.durations and spec.durations[0] is not None else scenario.duration
+    if scenario.path.manoeuvre.active:
+        from fgloc.app.plan import with_manoeuvre
+
+        _, end = with_manoeuvre(scenario, scenario.path.manoeuvre, 0.0)
+        duration -= end
+    return duration
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--spec", type=Path, action="append", default=[], help="campaign spec(s) (benchmarks/campaigns/planning*.yaml)")
@@ -246,13 +257,27 @@ def main() -> None:
     parser.add_argument("--wobble-study", action="store_true", help="only plan flight2 with several wobbles, into "
                         "benchmarks/results/planning_wobble_study.json")
     parser.add_argument("--reuse-plans", action="store_true", help="take the plans from an earlier --json (same code)")
-    parser.add_argument("--draws", action="store_true", help="also simulate each campaign seed again for its GNSS/INS error draw "
-                        "(about 5 s CPU per seed and scenario)")
+    parser.add_argument("--draws", action="store_true", help="only simulate each seed of the specs again for its GNSS/INS error "
+                        "draw (about 5 s CPU per seed and flight length) and, for --own-plans, plan it: into "
+                        "benchmarks/results/planning_draws.json, which the comparison then reads")
     parser.add_argument("--own-plans", nargs="*", default=[], help="scenario labels whose seeds are also planned at their own "
                         "truth (about 10 s CPU per seed)")
     parser.add_argument("--json", type=Path, default=ROOT / "benchmarks" / "results" / "planning.json")
     args = parser.parse_args()
     result = {"plan_seed": PLAN_SEED, "criterion": CRITERION, "scenarios": []}
+    draws_path = args.json.with_name("planning_draws.json")
+    if args.draws:
+        drawn = {}
+        for spec_file in args.spec:
+            spec, scenarios = _scenarios(spec_file)
+            for label, scenario in scenarios:
+                duration = _survey_duration(spec, scenario)
+                drawn[label] = seed_draws(scenario, [int(x) for x in spec.seeds], duration, label in args.own_plans)
+                print(f"{label}: GNSS/INS draw / sigma " + ", ".join(f"{a} {v:.2f}" for a, v in drawn[label]["gnss_draw_ratio"].items()))
+        atomic_write_text(draws_path, json.dumps({"scenarios": drawn, "provenance": provenance()}, indent=2) + "\n")
+        print(f"wrote {draws_path}")
+        return
+    drawn = json.loads(draws_path.read_text())["scenarios"] if draws_path.is_file() else {}
     if args.wobble_study:
         study = {**wobble_study(), "provenance": provenance()}
         path = args.json.with_name("planning_wobble_study.json")
@@ -274,13 +299,7 @@ def main() -> None:
         spec, scenarios = _scenarios(spec_file)
         table = run_rows(folder, spec)
         for label, scenario in scenarios:
-            duration = float(spec.durations[0]) if spec.durations and spec.durations[0] is not None else scenario.duration
-            if scenario.path.manoeuvre.active:
-                # The campaign's duration covers the manoeuvre: the plan's duration is the survey after it.
-                from fgloc.app.plan import with_manoeuvre
-
-                _, end = with_manoeuvre(scenario, scenario.path.manoeuvre, 0.0)
-                duration -= end
+            duration = _survey_duration(spec, scenario)
             if label in previous:
                 summary, final = previous[label], previous[label]["final"]
             else:
@@ -289,9 +308,9 @@ def main() -> None:
             outcome = realized(runs, folder)
             rows = compare_prediction(final, outcome, duration, scenario.gnss.position_tau)
             entry = {"scenario": label, "spec": spec_file.name, "plan": summary, "realized": outcome, "comparison": rows}
-            if args.draws:
-                ok = runs[(runs.method == "batch") & (runs.status == "ok")].sort_values("seed")
-                draws = seed_draws(scenario, [int(x) for x in ok.seed], duration, label in args.own_plans)
+            if label in drawn:
+                draws = drawn[label]
+                ok = runs[(runs.method == "batch") & (runs.status == "ok")].set_index("seed").reindex(draws["seeds"])
                 for row in rows:
                     key = QUANTITIES.get(row["quantity"], f"rms_sigma_{row['quantity']}")
                     if "own_prediction" in draws:
