@@ -91,55 +91,21 @@ def realized(table: pd.DataFrame, folder: Path) -> dict:
     return out
 
 
-def gnss_error(scenario, seed: int, duration: float) -> np.ndarray:
-    """(N, 3) the UAV GNSS/INS position error (m) the simulator draws for ``seed`` on ``scenario``
-    flown for ``duration`` s after its manoeuvre: the flight simulated again, measured minus true."""
-    from fgloc.app.plan import with_manoeuvre
-    from fgloc.sim import simulate
-
-    planned, _ = with_manoeuvre(scenario, scenario.path.manoeuvre, duration)
-    sim = simulate(planned, seed=seed)
-    master = sim.flight.master
-    _, p_true = sim.world.uav.interpolate(master.t)  # the GNSS times lie on the dynamics grid: exact
-    return master.position - p_true
-
-
-_GNSS_DRAWS: dict = {}
-
-
-def _gnss_error_cached(scenario, seed: int, duration: float) -> np.ndarray:
-    """:func:`gnss_error`, once per seed, flight length and GNSS spec: the simulator draws it from
-    the seed's own stream, whatever the path (checked once against a second scenario)."""
-    from fgloc.app.plan import with_manoeuvre
-
-    planned, _ = with_manoeuvre(scenario, scenario.path.manoeuvre, duration)
-    key = (seed, round(planned.duration, 6), scenario.gnss)
-    if key not in _GNSS_DRAWS:
-        _GNSS_DRAWS[key] = (scenario.name, gnss_error(scenario, seed, duration))
-    elif _GNSS_DRAWS[key][0] != scenario.name and not _GNSS_DRAWS.get(("checked",)):
-        np.testing.assert_array_equal(gnss_error(scenario, seed, duration), _GNSS_DRAWS[key][1])
-        _GNSS_DRAWS[("checked",)] = True
-    return _GNSS_DRAWS[key][1]
-
-
 def seed_draws(scenario, seeds: list[int], duration: float, own_plans: bool) -> dict:
     """What each campaign seed drew, against what the plan assumes (why North looked
     under-predicted): per seed the RMS over the flight of the UAV's GNSS/INS position error (it
     moves the bird one to one; the plan's bound carries it at its stated sigma) and, with
-    ``own_plans``, the plan of that seed's own flight (the bound at its truth, not the plan seed's)."""
+    ``own_plans``, the plan of that seed's own flight (the bound at its truth, not the plan seed's,
+    about 10 s CPU per seed)."""
     from fgloc.app.plan import plan_flight, with_manoeuvre
-    from fgloc.sim import simulate
+    from fgloc.sim import gnss_position_errors, simulate
 
     gnss, mean, own = [], [], []
     planned, _ = with_manoeuvre(scenario, scenario.path.manoeuvre, duration)
     for seed in seeds:
+        _, error = gnss_position_errors(planned, seed)  # the simulator's own draw for this seed and flight length
         if own_plans:
-            sim = simulate(planned, seed=seed)
-            _, p_true = sim.world.uav.interpolate(sim.flight.master.t)
-            error = sim.flight.master.position - p_true
-            own.append(plan_flight(sim.flight, PlanOptions(window=10.0), seed=seed).final())
-        else:
-            error = _gnss_error_cached(scenario, seed, duration)
+            own.append(plan_flight(simulate(planned, seed=seed).flight, PlanOptions(window=10.0), seed=seed).final())
         gnss.append(np.sqrt(np.mean(error**2, axis=0)))
         mean.append(np.mean(error, axis=0))
     gnss, mean = np.array(gnss), np.array(mean)
@@ -257,8 +223,8 @@ def main() -> None:
     parser.add_argument("--wobble-study", action="store_true", help="only plan flight2 with several wobbles, into "
                         "benchmarks/results/planning_wobble_study.json")
     parser.add_argument("--reuse-plans", action="store_true", help="take the plans from an earlier --json (same code)")
-    parser.add_argument("--draws", action="store_true", help="only simulate each seed of the specs again for its GNSS/INS error "
-                        "draw (about 5 s CPU per seed and flight length) and, for --own-plans, plan it: into "
+    parser.add_argument("--draws", action="store_true", help="only find each seed's GNSS/INS error draw for the specs' "
+                        "scenarios (fgloc.sim.gnss_position_errors) and, for --own-plans, plan its flight: into "
                         "benchmarks/results/planning_draws.json, which the comparison then reads")
     parser.add_argument("--own-plans", nargs="*", default=[], help="scenario labels whose seeds are also planned at their own "
                         "truth (about 10 s CPU per seed)")

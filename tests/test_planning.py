@@ -265,3 +265,17 @@ def test_rope_length_floor_and_the_search_stops_there():
     floor = 1.0 / math.sqrt(1 / 0.03**2 + 2 / 0.01**2)  # flight2's priors: rope 3 cm, markers 1 cm
     assert chosen is None and len(trials) == 1 and trials[0].rope_floor == pytest.approx(floor, rel=1e-6)
     assert trials[0].sigma_rope_length > 0.9 * floor
+
+
+def test_gnss_position_errors_are_the_simulators_draw():
+    """What a seed drew for the UAV's GNSS/INS position, without simulating (bench_planning compares
+    it with the plan's assumption): the same as the simulated flight's measured minus true UAV."""
+    from fgloc.sim import gnss_position_errors
+
+    sim = simulate("flight2", seed=7, duration=2.0)
+    master = sim.flight.master
+    _, p_true = sim.world.uav.interpolate(master.t)
+    t, error = gnss_position_errors("flight2", seed=7, duration=2.0)
+    np.testing.assert_array_equal(t, master.t)
+    np.testing.assert_allclose(error, master.position - p_true, atol=1e-9)
+    assert not np.allclose(gnss_position_errors("flight2", seed=8, duration=2.0)[1], error)

@@ -6,6 +6,6 @@ entry point; ``Simulation.flight`` is what the estimators get, ``Simulation.worl
 """
 
 from fgloc.sim.scenarios import Scenario, load_scenario
-from fgloc.sim.simulator import TRUTH_CONICS_CSV, Simulation, simulate, write_simulation_files
+from fgloc.sim.simulator import TRUTH_CONICS_CSV, Simulation, gnss_position_errors, simulate, write_simulation_files
 
-__all__ = ["Scenario", "Simulation", "TRUTH_CONICS_CSV", "load_scenario", "simulate", "write_simulation_files"]
+__all__ = ["Scenario", "Simulation", "TRUTH_CONICS_CSV", "gnss_position_errors", "load_scenario", "simulate", "write_simulation_files"]

@@ -194,6 +194,27 @@ def _uniform_times(rate: float, duration: float) -> np.ndarray:
     return np.arange(int(math.floor(duration * rate + 1e-9)) + 1) / rate
 
 
+def _random_streams(seed: int) -> list[np.random.Generator]:
+    """The independent random streams of a flight: path, wind, hidden errors, IMU, AHRS, GNSS/INS,
+    conics, bird yaw (one each, so that changing one sensor leaves the others' draws alone)."""
+    return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(8)]
+
+
+def gnss_position_errors(scenario: Scenario | str, seed: int | None = None, duration: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The GNSS/INS position error (times (N,), errors (N, 3) m) that :func:`simulate` draws for
+    ``seed``: it depends on the seed, the flight's length and the GNSS spec only, so it is found
+    without simulating the flight (what a plan assumes against what a seed drew)."""
+    if not isinstance(scenario, Scenario):
+        scenario = load_scenario(scenario)
+    if duration is not None:
+        scenario = scenario.with_duration(duration)
+    seed = int(scenario.seed if seed is None else seed)
+    t = _uniform_times(scenario.gnss.rate, scenario.duration)
+    zero = np.zeros((len(t), 3))
+    position, _ = simulate_gnss_ins(_random_streams(seed)[5], np.broadcast_to(np.eye(3), (len(t), 3, 3)), zero, scenario.gnss, False)
+    return t, position
+
+
 def simulate(
     scenario: Scenario | str,
     seed: int | None = None,
@@ -215,7 +236,7 @@ def simulate(
     seed = int(scenario.seed if seed is None else seed)
     report = progress or (lambda fraction: None)
     report(0.0)
-    streams = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(8)]
+    streams = _random_streams(seed)
     rng_path, rng_wind, rng_errors, rng_imu, rng_ahrs, rng_gnss, rng_conics, rng_yaw = streams
 
     hidden = draw_hidden_errors(scenario, rng_errors, perfect)
