@@ -882,11 +882,16 @@ def planning() -> list[str]:
         return []
     r = load("planning.json")
     specs = sorted({entry["spec"] for entry in r["scenarios"]}, key=lambda name: name != "planning.yaml")
+    spec_args = " ".join(f"--spec benchmarks/campaigns/{name}" for name in specs)
     command = ".venv/bin/python benchmarks/bench_planning.py " + " ".join(
         f"--spec benchmarks/campaigns/{name} --campaign DIR{k + 1}" for k, name in enumerate(specs))
-    if any("draws" in entry for entry in r["scenarios"]):
-        command += " --draws --own-plans " + " ".join(sorted({e["scenario"] for e in r["scenarios"] if "own_prediction" in e.get("draws", {})}))
-    out = section("Flight planning: predicted sigmas against the batch's errors (`fgloc plan`)", command, {"planning.json": r["provenance"]})
+    sources = {"planning.json": r["provenance"]}
+    if any("draws" in entry for entry in r["scenarios"]) and (RESULTS / "planning_draws.json").is_file():
+        own = " ".join(sorted({e["scenario"] for e in r["scenarios"] if "own_prediction" in e.get("draws", {})}))
+        command = (f".venv/bin/python benchmarks/bench_planning.py --draws {spec_args}" + (f" --own-plans {own}" if own else "")
+                   + "`, then `" + command)
+        sources["planning_draws.json"] = load("planning_draws.json")["provenance"]
+    out = section("Flight planning: predicted sigmas against the batch's errors (`fgloc plan`)", command, sources)
     out += [f"Each plan simulates its scenario at seed {r['plan_seed']} (a seed no campaign run uses) and evaluates the batch graph's "
             "information at that truth; realized: the root mean square over the campaign's seeds of the batch's final parameter errors "
             "and of its per-flight position RMSE. Ratio realized / predicted; the issue asks for it within "
