@@ -16,7 +16,8 @@ on the rendered video (``video``). Per source:
   (error / sigma) of every parameter at the end.
 
     .venv/bin/python benchmarks/fix_consistency.py [--flights flight2] [--seeds 8887 8888]
-        [--duration 12] [--methods ukf batch] [--step before] [--cache DIR] [--reuse-conics] [--out FILE]
+        [--duration 12] [--methods ukf batch] [--step before] [--video clean|gopro] [--cache DIR]
+        [--reuse-conics] [--out FILE]
 
 ``--step`` labels the run (the state of the code it measures, e.g. ``before``, ``edge-bias``);
 runs of other steps already in ``--out`` are kept, so the JSON holds the table of each step's
@@ -54,20 +55,25 @@ def _simulation(name: str, seed: int, duration: float):
     return simulate(name, seed=seed, duration=duration)
 
 
-def rendered_flight(cache: Path, name: str, seed: int, duration: float) -> Path:
-    """The cached flight directory with the video (simulated and rendered when absent)."""
+def rendered_flight(cache: Path, name: str, seed: int, duration: float, video: str = "clean") -> Path:
+    """The cached flight directory with the video (simulated and rendered when absent), rendered
+    with the camera realism of ``video`` (a :class:`~fgloc.sim.render_camera.VideoPreset` name)."""
     from fgloc.base.atomic import OutputKind, atomic_directory
     from fgloc.sim import write_simulation_files
-    from fgloc.sim.render import render_flight
+    from fgloc.sim.render import Scene, render_flight
+    from fgloc.sim.render_camera import VideoPreset, VideoRealism
 
-    directory = cache / f"{name}_seed{seed}_{duration:g}s"
+    preset = VideoPreset(video)
+    suffix = "" if preset is VideoPreset.CLEAN else f"_{preset.value}"
+    directory = cache / f"{name}_seed{seed}_{duration:g}s{suffix}"
     if (directory / "frames.csv").is_file() and (directory / SIM_CONICS).is_file():
         return directory
     simulation = _simulation(name, seed, duration)
     with atomic_directory(directory, OutputKind.FLIGHT, force=True) as temporary:
         write_simulation_files(simulation, temporary)
         (temporary / "conics.csv").rename(temporary / SIM_CONICS)
-        render_flight(simulation.world, simulation.flight, temporary)
+        scene = Scene.from_seed(seed, realism=VideoRealism.preset_named(preset))
+        render_flight(simulation.world, simulation.flight, temporary, scene=scene)
     return directory
 
 
@@ -155,12 +161,13 @@ def estimator_statistics(flight, method: str, settle: float) -> dict:
             "cpu_s": time.process_time() - cpu}
 
 
-def run_case(name: str, seed: int, duration: float, cache: Path, methods: list[str], settle: float, reuse_conics: bool = False) -> dict:
+def run_case(name: str, seed: int, duration: float, cache: Path, methods: list[str], settle: float, reuse_conics: bool = False,
+             video: str = "clean") -> dict:
     from fgloc.base.flight import TRUTH_CONICS_CSV, load_flight, read_conics
     from vision.pipeline import run_vision, write_conics
 
     cpu = time.process_time()
-    directory = rendered_flight(cache, name, seed, duration)
+    directory = rendered_flight(cache, name, seed, duration, video)
     render_cpu = time.process_time() - cpu
     cpu = time.process_time()
     if reuse_conics and (directory / VIDEO_CONICS).is_file():
@@ -171,7 +178,7 @@ def run_case(name: str, seed: int, duration: float, cache: Path, methods: list[s
         frames, vision_cpu = stats.frames, time.process_time() - cpu
     world = _simulation(name, seed, duration).world
     truth_conics = read_conics(directory / TRUTH_CONICS_CSV)
-    record = {"flight": name, "seed": seed, "duration_s": duration, "render_cpu_s": render_cpu, "vision_cpu_s": vision_cpu,
+    record = {"flight": name, "seed": seed, "duration_s": duration, "video": video, "render_cpu_s": render_cpu, "vision_cpu_s": vision_cpu,
               "vision_frames": frames, "reused_conics": frames is None}
     for source, file in SOURCES.items():
         flight = load_flight(directory, conics_file=file)
@@ -251,18 +258,20 @@ def main() -> None:
     parser.add_argument("--step", default="current", help="label of the code state measured (kept apart in --out)")
     parser.add_argument("--reuse-conics", action="store_true",
                         help="keep the video conics the cache holds (to measure a change of the fix front end alone)")
+    parser.add_argument("--video", default="clean", choices=["clean", "gopro"],
+                        help="camera realism of the rendered video (fgloc.sim.render_camera.VideoPreset)")
     parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "fgloc_fix_consistency")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
     previous = json.loads(args.out.read_text()) if args.out.is_file() else None
-    runs = {(r["step"], r["flight"], r["seed"], r["duration_s"]): r for r in (previous["runs"] if previous else [])}
+    runs = {(r["step"], r["flight"], r["seed"], r["duration_s"], r.get("video", "clean")): r for r in (previous["runs"] if previous else [])}
     # Taken now: the code measured is the code loaded at the start, whatever the checkout becomes.
     started = provenance(previous.get("provenance") if previous else None)
     for name in args.flights:
         for seed in args.seeds:
             start = time.perf_counter()
-            record = {"step": args.step, **run_case(name, seed, args.duration, args.cache, args.methods, args.settle, args.reuse_conics)}
-            runs[(args.step, name, seed, args.duration)] = record
+            record = {"step": args.step, **run_case(name, seed, args.duration, args.cache, args.methods, args.settle, args.reuse_conics, args.video)}
+            runs[(args.step, name, seed, args.duration, args.video)] = record
             v = record["video"]["fixes"]
             print(f"{args.step} {name} seed {seed}: video fix NEES two-ring {_number(v['two_ring']['nees_mean'], '.1f')} "
                   f"one-ring {_number(v['one_ring']['nees_mean'], '.1f')} bias {v['edge_bias_px']:.3f} px "

@@ -59,6 +59,7 @@ from fgloc.sim.render_assets import (
     make_noise_bank,
     make_pyramid,
 )
+from fgloc.sim.render_camera import H264Writer, VideoCodec, VideoRealism, apply_defocus, apply_sensor
 from fgloc.sim.render_geometry import (
     SHIFT,
     FramePoses,
@@ -114,7 +115,10 @@ class Scene:
     focus). Camera: ``exposure`` (s, for motion blur), ``noise_sigma`` (DN, signal-independent read
     noise), ``shot_noise`` (DN at full scale: photon noise of sigma ``shot_noise * sqrt(I / 255)``,
     0 = off, costs ~5 ms per frame), ``vignetting`` (gain loss at the corners), ``supersample``
-    factor, output ``color`` mode."""
+    factor, output ``color`` mode. ``realism``: what the camera does to the light before the file
+    (defocus, sensor noise in linear light under the gamma curve, H.264; :class:`VideoRealism`);
+    off by default here, so that a Scene gives the exact frames the vision's own accuracy is
+    measured on; ``fgloc simulate --render`` turns the GoPro settings on."""
 
     seed: int = 0
     color: ColorMode = ColorMode.GRAY
@@ -151,6 +155,7 @@ class Scene:
     shot_noise: float = 0.0
     vignetting: float = 0.15
     supersample: int = 8
+    realism: VideoRealism = VideoRealism.off()
     _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @staticmethod
@@ -238,7 +243,7 @@ class Scene:
         key = (model.width, model.height, tuple(np.ravel(model.K)), tuple(np.ravel(model.distortion)))
         if self._cache.get("camera_key") != key:
             maps = make_camera_maps(model, self.ground_scale, self.vignetting)
-            noisy = self.noise_sigma > 0 or self.shot_noise > 0
+            noisy = self.noise_sigma > 0 or self.shot_noise > 0 or self.realism.gamma_sensor
             noise = make_noise_bank(self.seed, model.width, model.height, self.channels) if noisy else None
             self._cache["camera"] = _CameraAssets(maps, noise, distortion_limit(model))
             self._cache["camera_key"] = key
@@ -690,6 +695,7 @@ def render_frame(world: World, scene: Scene, t_frame: float) -> RenderedFrame:
         if kernel is not None:
             _blur_region(image, bird_box, kernel)
 
+    image = apply_defocus(image, scene.realism.defocus_sigma)
     image = _finish(image, scene, assets, t_frame, t_center)
     return RenderedFrame(image, float(t_frame), rings, bird_box, (rope_line, rope_widths))
 
@@ -780,6 +786,12 @@ def _finish(image: np.ndarray, scene: Scene, assets: _CameraAssets, t_frame: flo
     dy, dx, sy, sx = rng.integers(0, NOISE_BANK_MARGIN, 4)
     height, width = image.shape[:2]
     window = assets.noise[dy : dy + height, dx : dx + width]
+    if scene.realism.gamma_sensor:
+        # The sensor's own noise in linear light replaces the encoded-domain noise below.
+        normal = window.astype(np.float32)
+        normal -= 128.0
+        normal *= 1.0 / NOISE_BANK_SIGMA
+        return apply_sensor(cv2.convertScaleAbs(image, alpha=gain), scene.realism, normal)
     scale = scene.noise_sigma / NOISE_BANK_SIGMA
     image = cv2.addWeighted(image, gain, window, scale, -128.0 * scale)
     if scene.shot_noise > 0.0:
@@ -904,9 +916,10 @@ def render_flight(
     video: bool = True,
     truth_file: str = TRUTH_CONICS_CSV,
 ) -> RenderSummary:
-    """Render every frame of ``flight.frames`` into ``directory/video.mp4`` (fourcc 'mp4v'; frame k
-    of the video is row k of frames.csv), or, when ``video`` is False or this OpenCV cannot write
-    and read back mp4, into ``directory/images/NNNNNN.png`` with a ``file`` column in frames.csv.
+    """Render every frame of ``flight.frames`` into ``directory/video.mp4`` (H.264 through PyAV or
+    fourcc 'mp4v' through OpenCV, by ``scene.realism.codec``; frame k of the video is row k of
+    frames.csv, at presentation time k / fps), or, when ``video`` is False or this OpenCV cannot write
+    and read back mp4v, into ``directory/images/NNNNNN.png`` with a ``file`` column in frames.csv.
     Writes ``directory/<truth_file>`` (t = frame stamp, one row per visible ring, source
     ``render-truth``) and frames.csv. ``scene`` defaults to ``Scene.from_seed`` of the flight's
     seed. ``progress(fraction)`` is called as frames complete. Every file is written atomically."""
@@ -919,7 +932,8 @@ def render_flight(
     width, height = camera.model.width, camera.model.height
     color = scene.color is ColorMode.BGR
     report = progress or (lambda fraction: None)
-    use_video = video and video_supported(width, height, color, directory)
+    h264 = scene.realism.codec is VideoCodec.H264
+    use_video = video and (h264 or video_supported(width, height, color, directory))
     start = time.perf_counter()
     frames: FrameIndex = flight.frames
     rows: list[dict] = []
@@ -929,8 +943,11 @@ def render_flight(
         writer = None
         if use_video:
             video_tmp = temporary / VIDEO_FILE
-            writer = cv2.VideoWriter(str(video_tmp), cv2.VideoWriter_fourcc(*VIDEO_FOURCC), float(camera.fps), (width, height), color)
-            if not writer.isOpened():
+            if h264:
+                writer = H264Writer(video_tmp, width, height, float(camera.fps), scene.realism)
+            else:
+                writer = cv2.VideoWriter(str(video_tmp), cv2.VideoWriter_fourcc(*VIDEO_FOURCC), float(camera.fps), (width, height), color)
+            if not h264 and not writer.isOpened():
                 raise SimulationError(f"cv2.VideoWriter could not open {video_tmp} although the probe succeeded")
         else:
             files = []
