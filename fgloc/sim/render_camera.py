@@ -18,12 +18,14 @@ switches every effect off (today's clean frames, mp4v).
 from __future__ import annotations
 
 import fractions
+import math
 from dataclasses import dataclass, replace
 from enum import Enum
 from pathlib import Path
 
 import cv2
 import numpy as np
+from scipy.special import ive as _ive
 
 from fgloc.base.errors import SimulationError
 
@@ -124,12 +126,22 @@ def apply_sensor(image: np.ndarray, realism: VideoRealism, normal: np.ndarray) -
     return _ENCODE[levels]
 
 
+def defocus_kernel(sigma: float) -> np.ndarray:
+    """1-D kernel of the lens blur (applied along rows and columns): Lindeberg's discrete Gaussian
+    exp(-t) I_n(t) with t = sigma^2, whose variance is exactly sigma^2 px^2 at any sigma. A Gaussian
+    sampled at pixel centres loses most of its spread below ~0.5 px (0.3 px sampled is 0.09 px)."""
+    t = sigma * sigma
+    radius = int(math.ceil(4.0 * sigma)) + 1
+    kernel = _ive(np.arange(-radius, radius + 1), t)
+    return kernel / kernel.sum()
+
+
 def apply_defocus(image: np.ndarray, sigma: float) -> np.ndarray:
-    """The lens's point spread, a Gaussian of ``sigma`` px (kernel out to 3 sigma)."""
+    """The lens's point spread over the frame: :func:`defocus_kernel` along rows and columns."""
     if sigma <= 0.0:
         return image
-    size = 2 * int(np.ceil(3.0 * sigma)) + 1
-    return cv2.GaussianBlur(image, (size, size), sigma, borderType=cv2.BORDER_REPLICATE)
+    kernel = defocus_kernel(sigma).astype(np.float32)
+    return cv2.sepFilter2D(image, -1, kernel, kernel, borderType=cv2.BORDER_REPLICATE)
 
 
 class H264Writer:
