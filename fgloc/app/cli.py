@@ -62,6 +62,8 @@ def simulate(
     seed: int | None = typer.Option(None, help="Random seed (default: the scenario's)."),
     duration: float | None = typer.Option(None, help="Override the scenario's duration (s)."),
     render: bool = typer.Option(False, "--render/--no-render", help="Also render the camera images."),
+    video: str = typer.Option("gopro", help="Camera realism of --render: gopro (defocus, sensor noise under the gamma curve, "
+                              "H.264 at 60 Mbit/s) or clean (exact frames, mp4v); docs/rendering.md."),
     perfect: bool = typer.Option(False, help="No sensor noise, biases, offsets or misalignments."),
     plot: bool = typer.Option(False, help="Write simulation.png: both paths and the swing angle."),
     force: bool = typer.Option(False, help="Overwrite a non-empty output directory."),
@@ -81,9 +83,15 @@ def simulate(
     render_flight = None
     if render:
         try:
-            render_flight = importlib.import_module("fgloc.sim.render").render_flight
+            render_module = importlib.import_module("fgloc.sim.render")
+            camera_module = importlib.import_module("fgloc.sim.render_camera")
+            render_flight = render_module.render_flight
         except (ImportError, AttributeError) as error:
             raise SimulationError(f"--render needs fgloc.sim.render.render_flight, which is not available ({error})") from error
+        presets = [p.value for p in camera_module.VideoPreset]
+        if video not in presets:
+            raise SimulationError(f"--video {video!r} is not one of {', '.join(presets)}")
+        realism = camera_module.VideoRealism.preset_named(camera_module.VideoPreset(video))
     check_output(out, OutputKind.FLIGHT, [], force)
     columns = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn())
     with atomic_directory(out, OutputKind.FLIGHT, force=force) as temporary, Progress(*columns, console=console) as bar:
@@ -94,7 +102,8 @@ def simulate(
             plot_simulation(simulation, temporary / "simulation.png")
         if render_flight is not None:
             task = bar.add_task("rendering", total=1.0)
-            render_flight(simulation.world, simulation.flight, temporary, lambda f: bar.update(task, completed=f))
+            scene = render_module.Scene.from_seed(simulation.seed, realism=realism)
+            render_flight(simulation.world, simulation.flight, temporary, lambda f: bar.update(task, completed=f), scene=scene)
     flight = simulation.flight
     console.print(
         f"wrote {out}: {flight.end - flight.start:.1f} s, {len(flight.frames)} frames, {len(flight.conics)} conics, "
