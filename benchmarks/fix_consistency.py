@@ -118,13 +118,16 @@ def fix_truth(world, fixes) -> np.ndarray:
     return out
 
 
-def fix_statistics(flight, world) -> dict:
-    """Fix NEES against truth, two-ring and one-ring fixes apart, and the truth-free ring check."""
+def fix_statistics(flight, world, conic_covariance: bool = True) -> dict:
+    """Fix NEES against truth, two-ring and one-ring fixes apart, and the truth-free ring check;
+    ``conic_covariance`` False: with the edge model for every conic, whatever the conics carry."""
+    from dataclasses import replace
+
     from scipy.stats import chi2
 
     from fgloc.estimation.measurements import CALIBRATED_FIXES, fiducial_fixes
 
-    fixes = fiducial_fixes(flight, CALIBRATED_FIXES)
+    fixes = fiducial_fixes(flight, replace(CALIBRATED_FIXES, conic_covariance=conic_covariance))
     truth = fix_truth(world, fixes)
     error = np.array([f.position_C for f in fixes]) - truth
     nees = np.array([e @ np.linalg.solve(f.covariance_C, e) for e, f in zip(error, fixes)])
@@ -135,7 +138,8 @@ def fix_statistics(flight, world) -> dict:
     out = {"fixes": len(fixes), "edge_noise_px": fixes[0].edge_noise_px if fixes else None,
            "edge_bias_px": fixes[0].edge_bias_px if fixes else None,
            "edge_offset_px": fixes[0].edge_offset_px if fixes else None,
-           "ring_agreement_ratio": float(np.median(agreement) / chi2.ppf(0.5, 3)) if len(agreement) else None}
+           "ring_agreement_ratio": float(np.median(agreement) / chi2.ppf(0.5, 3)) if len(agreement) else None,
+           "own_covariance_share": float(np.mean([f.own_covariance / max(len(f.conics), 1) for f in fixes])) if fixes else None}
     for label, rows in (("two_ring", two), ("one_ring", ~two)):
         out[label] = {"n": int(rows.sum()),
                       "nees_mean": float(np.mean(nees[rows])) if rows.any() else None,
@@ -183,6 +187,8 @@ def run_case(name: str, seed: int, duration: float, cache: Path, methods: list[s
     for source, file in SOURCES.items():
         flight = load_flight(directory, conics_file=file)
         entry = {"conics": conic_errors(flight.conics, truth_conics), "fixes": fix_statistics(flight, world)}
+        if flight.conics.covariance is not None:  # the same conics with the edge model, for the step's effect
+            entry["fixes_edge_model"] = fix_statistics(flight, world, conic_covariance=False)
         for method in methods:
             entry[method] = estimator_statistics(flight, method, settle)
         record[source] = entry
@@ -204,6 +210,12 @@ def summary(runs: list[dict]) -> list[dict]:
                 total = sum(n)
                 row[f"{label}_n"] = total
                 row[f"{label}_nees"] = (sum(k * m for k, m in zip(n, means) if k) / total) if total else None
+            if all("fixes_edge_model" in r[source] for r in mine):
+                for label in ("two_ring", "one_ring"):
+                    n = [r[source]["fixes_edge_model"][label]["n"] for r in mine]
+                    means = [r[source]["fixes_edge_model"][label]["nees_mean"] for r in mine]
+                    total = sum(n)
+                    row[f"{label}_nees_edge_model"] = (sum(k * m for k, m in zip(n, means) if k) / total) if total else None
             row["edge_bias_px"] = [r[source]["fixes"]["edge_bias_px"] for r in mine]
             row["edge_offset_px"] = [r[source]["fixes"].get("edge_offset_px") for r in mine]
             row["ring_ratio"] = float(np.mean([r[source]["fixes"]["ring_agreement_ratio"] for r in mine]))
@@ -231,9 +243,9 @@ def _number(value, fmt: str) -> str:
 
 
 def markdown(rows: list[dict]) -> str:
-    lines = ["| step | source | cases | fix NEES two-ring (n) | fix NEES one-ring (n) | ring check | minor axis error | "
-             "UKF RMSE E/N/U cm | UKF \\|z\\|<=2 | batch RMSE E/N/U cm | batch \\|z\\|<=2 | RMSE video/conic UKF, batch |",
-             "|---|---|---:|---:|---:|---:|---:|---|---:|---|---:|---|"]
+    lines = ["| step | source | cases | fix NEES two-ring (n) | fix NEES one-ring (n) | same conics, edge model: two / one | ring check | "
+             "minor axis error | UKF RMSE E/N/U cm | UKF \\|z\\|<=2 | batch RMSE E/N/U cm | batch \\|z\\|<=2 | RMSE video/conic UKF, batch |",
+             "|---|---|---:|---:|---:|---|---:|---:|---|---:|---|---:|---|"]
     for r in rows:
         cells = []
         for method in ("ukf", "batch"):
@@ -242,8 +254,10 @@ def markdown(rows: list[dict]) -> str:
                       "-" if rm is None else f"{100 * r[f'{method}_within_2sigma']:.0f} %"]
         ratio = " / ".join(_number(r.get(f"{m}_rmse_ratio"), ".2f") for m in ("ukf", "batch")) if r["source"] == "video" else ""
         minor = "-" if r["minor_rel_mean"] is None else f"{100 * r['minor_rel_mean']:+.2f} %"
+        model = (f"{_number(r['two_ring_nees_edge_model'], '.1f')} / {_number(r['one_ring_nees_edge_model'], '.1f')}"
+                 if "two_ring_nees_edge_model" in r else "-")
         lines.append(f"| {r['step']} | {r['source']} | {r['cases']} | {_number(r['two_ring_nees'], '.1f')} ({r['two_ring_n']}) | "
-                     f"{_number(r['one_ring_nees'], '.1f')} ({r['one_ring_n']}) | {r['ring_ratio']:.2f} | {minor} | "
+                     f"{_number(r['one_ring_nees'], '.1f')} ({r['one_ring_n']}) | {model} | {r['ring_ratio']:.2f} | {minor} | "
                      + " | ".join(cells) + f" | {ratio} |")
     return "\n".join(lines)
 

@@ -40,13 +40,17 @@ class _ConicRows:
         self.coefficients: list[list[float]] = []
         self.score: list[float] = []
         self.source: list[str] = []
+        self.covariance: list[np.ndarray] = []
 
     def add(self, t: float, frame: int, marker: int, fix: MarkerFix) -> None:
         """One row per measured ring edge of a marker's fix, the conic at unit Frobenius norm."""
         detection = fix.detection
-        for ring, conic in ((Ring.OUTER, detection.outer), (Ring.INNER, detection.inner)):
+        rings = ((Ring.OUTER, detection.outer, detection.outer_covariance), (Ring.INNER, detection.inner, detection.inner_covariance))
+        for ring, conic, covariance in rings:
             if conic is None or (ring is Ring.OUTER and not detection.outer_published):
                 continue
+            # theta (and so its covariance) does not depend on the conic's scale.
+            self.covariance.append(np.full((5, 5), np.nan) if covariance is None else covariance)
             C = conic / np.linalg.norm(conic)
             self.t.append(t)
             self.frame.append(frame)
@@ -65,6 +69,7 @@ class _ConicRows:
             np.asarray(self.coefficients, float).reshape(-1, 6),
             np.asarray(self.score, float),
             np.asarray(self.source, dtype=object),
+            np.asarray(self.covariance, float).reshape(-1, 5, 5),
         )
 
 

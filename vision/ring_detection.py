@@ -77,7 +77,18 @@ class RingDetector:
         raw = self.camera.distort_pixels(np.array([outer.center]))[0]
         score = float(np.mean([outer.score, inner.score])) if inner is not None else float(outer.score)
         radius = float(np.sqrt(outer.axes[0] * outer.axes[1]))
-        return RingDetection(outer.conic, None if inner is None else inner.conic, (float(raw[0]), float(raw[1])), radius, score)
+        return RingDetection(outer.conic, None if inner is None else inner.conic, (float(raw[0]), float(raw[1])), radius, score,
+                             outer_covariance=self.covariance(image, outer.conic, True),
+                             inner_covariance=None if inner is None else self.covariance(image, inner.conic, False))
+
+    def covariance(self, image: np.ndarray, conic: np.ndarray, dark_inside: bool) -> np.ndarray | None:
+        """The covariance of a detected ring's theta: its edge re-measured in place by the tracker's
+        refinement (edge points along the ellipse's normals, sub-pixel), then the first-order
+        covariance of the fit to them (:func:`vision.tracking.refine.ring_covariance`). The
+        detector's own arcs are not kept, and the re-measured edge is what the next frame's
+        tracking measures, so both sources of a row state their precision the same way."""
+        refined = refine_ring(image, conic, (0.0, 0.0), dark_inside, self.camera)
+        return None if refined is None else refined.covariance
 
     def refine(self, image: np.ndarray, previous: RingDetection, shift: tuple[float, float]) -> RingDetection | None:
         """Re-measure a tracked marker's rings from its previous detection moved by ``shift`` (raw
@@ -114,7 +125,8 @@ class RingDetector:
         published = [r.support for r, shown in ((outer, publish_outer), (inner, inner is not None)) if shown]
         score = float(np.mean(published))
         return RingDetection(outer.conic, None if inner is None else inner.conic, (float(raw[0]), float(raw[1])),
-                             float(np.sqrt(ellipse.major * ellipse.minor)), score, publish_outer)
+                             float(np.sqrt(ellipse.major * ellipse.minor)), score, publish_outer,
+                             outer.covariance, None if inner is None else inner.covariance)
 
 
 __all__ = ["RingDetector", "choose_ring"]

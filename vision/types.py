@@ -69,6 +69,10 @@ class RingDetection:
     radius: float
     score: float
     outer_published: bool = True
+    # (5, 5) covariance of each ring's theta from its own edge points (conics.csv cov_* columns);
+    # None: no estimate (the fix front end then uses its edge model for that ring).
+    outer_covariance: np.ndarray | None = None
+    inner_covariance: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

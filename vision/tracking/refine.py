@@ -21,7 +21,7 @@ import numpy as np
 
 from fgloc.base.errors import GeometryError
 from fgloc.base.geometry.camera import Camera, LensModel
-from fgloc.base.geometry.conics import conic_to_ellipse, fit_ellipse, normalize_conic, sampson_distances
+from fgloc.base.geometry.conics import conic_to_ellipse, fit_ellipse, normalize_conic, sampson_distances, theta_fit_covariance
 
 
 # Distance (px) from an edge at which its two sides' intensities are read.
@@ -50,12 +50,25 @@ class RefineConfig:
 
 @dataclass(frozen=True)
 class RefinedRing:
-    """A re-measured ring: normalized conic (undistorted px), the fraction of samples supporting it
-    and the RMS Sampson residual (px) of those samples."""
+    """A re-measured ring: normalized conic (undistorted px), the fraction of samples supporting it,
+    the RMS Sampson residual (px) of those samples and the conic's own covariance from them
+    (:func:`ring_covariance`; None when it cannot be formed)."""
 
     conic: np.ndarray
     support: float
     rms: float
+    covariance: np.ndarray | None = None
+
+
+def ring_covariance(conic: np.ndarray, edges: np.ndarray) -> np.ndarray | None:
+    """The (5, 5) covariance of a ring's theta from the undistorted edge points that support its fit
+    (:func:`fgloc.base.geometry.conics.theta_fit_covariance`): their count, the arc they cover and
+    their scatter about the ellipse. None when the points cannot constrain it."""
+    try:
+        covariance, _ = theta_fit_covariance(conic, edges)
+    except GeometryError:
+        return None
+    return covariance if np.all(np.isfinite(covariance)) else None
 
 
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-14)
@@ -164,4 +177,4 @@ def refine_ring(
     change = max(abs(fitted_ellipse.major / major - 1.0), abs(fitted_ellipse.minor / minor - 1.0))
     if support < config.min_support or rms > config.max_rms or change > config.max_size_change:
         return None
-    return RefinedRing(normalize_conic(fitted), support, rms)
+    return RefinedRing(normalize_conic(fitted), support, rms, ring_covariance(fitted, edges[keep]))

@@ -29,6 +29,7 @@ from fgloc.base.flight.io import (
 from fgloc.base.flight.types import (
     AHRS_CSV,
     CONIC_COLUMNS,
+    CONIC_COVARIANCE_COLUMNS,
     CONICS_CSV,
     ESTIMATE_CSV,
     FLIGHT_YAML,
@@ -68,6 +69,7 @@ from fgloc.base.gauss_markov import correlated_sample_factor
 __all__ = [
     "AHRS_CSV",
     "CONIC_COLUMNS",
+    "CONIC_COVARIANCE_COLUMNS",
     "CONICS_CSV",
     "ESTIMATE_CSV",
     "FLIGHT_YAML",

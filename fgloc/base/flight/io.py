@@ -31,6 +31,7 @@ from fgloc.base.errors import FlightFormatError
 from fgloc.base.flight.types import (
     AHRS_CSV,
     CONIC_COLUMNS,
+    CONIC_COVARIANCE_COLUMNS,
     CONICS_CSV,
     FLIGHT_YAML,
     FRAMES_CSV,
@@ -133,7 +134,8 @@ def read_conics(
 ) -> ConicSeries:
     """conics.csv (or truth_conics.csv): ring conics; marker ids are checked against flight.yaml and
     frame numbers against frames.csv when given."""
-    frame = read_table(path, ["t", "frame", "marker", "ring", *CONIC_COLUMNS, "score"], ["source"], text=("ring", "source"))
+    frame = read_table(path, ["t", "frame", "marker", "ring", *CONIC_COLUMNS, "score"], ["source", *CONIC_COVARIANCE_COLUMNS],
+                       text=("ring", "source"))
     t = numeric_column(path, frame, "t")
     check_time(path, t, strict=False)
     frames = numeric_column(path, frame, "frame", integer=True)
@@ -170,7 +172,60 @@ def read_conics(
         coefficients,
         numeric_column(path, frame, "score"),
         source,
+        _conic_covariances(path, frame),
     )
+
+
+def _conic_covariances(path: Path, frame: pd.DataFrame) -> np.ndarray | None:
+    """The optional per-conic covariance columns as (N, 5, 5), NaN for rows left empty; None when
+    the file has none (older files and other producers: the fixes use their edge model). A file
+    with some of the columns, a row with some cells empty, a cell that is no number, a negative
+    variance or a matrix that is not positive semi-definite is an error naming the row."""
+    present = [c for c in CONIC_COVARIANCE_COLUMNS if c in frame.columns]
+    if not present:
+        return None
+    if len(present) != len(CONIC_COVARIANCE_COLUMNS):
+        missing = [c for c in CONIC_COVARIANCE_COLUMNS if c not in frame.columns]
+        raise FlightFormatError(f"has some conic covariance columns but not {', '.join(missing)}", str(path), None, missing[0])
+    cells = {}
+    for column in CONIC_COVARIANCE_COLUMNS:
+        raw = frame[column]
+        if pd.api.types.is_numeric_dtype(raw.dtype) and not pd.api.types.is_bool_dtype(raw.dtype):
+            values = raw.to_numpy(float)
+        else:
+            text = raw.astype(str).str.strip()
+            values = pd.to_numeric(text, errors="coerce").to_numpy(float)
+            bad = np.isnan(values) & (text != "").to_numpy()
+            if bad.any():
+                row = int(np.flatnonzero(bad)[0])
+                raise FlightFormatError(f"{text.iloc[row]!r} is not a number", str(path), row + 1, column)
+        if np.isinf(values).any():
+            row = int(np.flatnonzero(np.isinf(values))[0])
+            raise FlightFormatError("covariance is not finite", str(path), row + 1, column)
+        cells[column] = values
+    table = np.column_stack([cells[c] for c in CONIC_COVARIANCE_COLUMNS])
+    empty = np.isnan(table)
+    partial = empty.any(axis=1) & ~empty.all(axis=1)
+    if partial.any():
+        row = int(np.flatnonzero(partial)[0])
+        column = CONIC_COVARIANCE_COLUMNS[int(np.flatnonzero(empty[row])[0])]
+        raise FlightFormatError("conic covariance is partly empty (fill all 15 cells or none)", str(path), row + 1, column)
+    covariance = np.full((len(table), 5, 5), np.nan)
+    upper = np.triu_indices(5)
+    covariance[:, upper[0], upper[1]] = table
+    covariance[:, upper[1], upper[0]] = table
+    given = ~empty.all(axis=1)
+    if given.any():
+        lowest = np.full(len(table), np.inf)
+        # Scale-free check: the theta entries differ by orders of magnitude (px against 1/px^2).
+        d = np.sqrt(np.abs(np.diagonal(covariance[given], axis1=1, axis2=2)))
+        d = np.where(d > 0, d, 1.0)
+        lowest[given] = np.linalg.eigvalsh(covariance[given] / d[:, :, None] / d[:, None, :])[:, 0]
+        bad = given & ((np.diagonal(covariance, axis1=1, axis2=2) < 0).any(axis=1) | (lowest < -1e-6))
+        if bad.any():
+            row = int(np.flatnonzero(bad)[0])
+            raise FlightFormatError("conic covariance is not positive semi-definite", str(path), row + 1, CONIC_COVARIANCE_COLUMNS[0])
+    return covariance
 
 
 def read_trajectory(path: Path) -> Trajectory:
@@ -206,6 +261,9 @@ def conics_frame(conics: ConicSeries) -> pd.DataFrame:
     data["score"] = conics.score
     if conics.source is not None:
         data["source"] = conics.source
+    if conics.covariance is not None:
+        upper = np.triu_indices(5)
+        data.update(dict(zip(CONIC_COVARIANCE_COLUMNS, conics.covariance[:, upper[0], upper[1]].T)))
     return pd.DataFrame(data)
 
 

@@ -37,6 +37,11 @@ QUATERNION_COLUMNS = ["qw", "qx", "qy", "qz"]
 POSITION_COLUMNS = ["east", "north", "up"]
 VELOCITY_COLUMNS = ["ve", "vn", "vu"]
 CONIC_COLUMNS = ["a", "b", "c", "d", "e", "f"]
+# Optional conics.csv columns: the conic's own covariance, the upper triangle of the 5x5 covariance
+# of theta = (c_u, c_v, A11, A12, A22) (the ellipse (x - c)^T A (x - c) = 1 in undistorted px;
+# fgloc.base.geometry.conics.conic_to_theta), row by row. Empty cells: no estimate for that row.
+THETA_NAMES = ["cu", "cv", "a11", "a12", "a22"]
+CONIC_COVARIANCE_COLUMNS = [f"cov_{THETA_NAMES[i]}_{THETA_NAMES[j]}" for i in range(5) for j in range(i, 5)]
 
 
 class Ring(str, Enum):
@@ -287,6 +292,9 @@ class ConicSeries:
     coefficients: np.ndarray  # (N, 6): a, b, c, d, e, f
     score: np.ndarray
     source: np.ndarray | None = None  # e.g. "sim", "track", "detect"
+    # (N, 5, 5) covariance of each conic's theta (px, 1/px^2; CONIC_COVARIANCE_COLUMNS); NaN rows
+    # have no estimate of their own; None: the file has none (the fixes use their edge model).
+    covariance: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.t)
@@ -306,6 +314,7 @@ class ConicSeries:
             self.coefficients[mask],
             self.score[mask],
             None if self.source is None else self.source[mask],
+            None if self.covariance is None else self.covariance[mask],
         )
 
 

@@ -420,3 +420,35 @@ def ellipse_information(theta: np.ndarray, spacing_px: float = 1.0, samples: int
     dF = np.stack([-grad[..., 0], -grad[..., 1], d[..., 0] ** 2, 2.0 * d[..., 0] * d[..., 1], d[..., 1] ** 2], -1)
     g = dF / np.linalg.norm(grad, axis=-1, keepdims=True)
     return np.swapaxes(g * weight[..., None], 1, 2) @ g
+
+
+def theta_fit_covariance(C: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, float]:
+    """Covariance (5, 5) of ``theta`` (:func:`conic_to_theta`) of an ellipse ``C`` fitted to the
+    (N, 2) edge ``points`` it was fitted to, and the residual rms (px): ``s^2 (G^T G)^-1`` with
+    ``G`` the rows ``g_i`` of :func:`ellipse_information` at the actual points (normal displacement
+    of the curve per unit parameter change) and ``s^2 = sum r_i^2 / (N - 5)`` from the points'
+    first-order geometric residuals. So the count, the arc the points cover (a partial arc leaves
+    ``G^T G`` ill-conditioned along the axes it does not constrain) and the edge noise the image
+    really had (contrast, blur, compression) all enter, as they do in the first-order covariance of
+    a geometric fit. Raises :class:`GeometryError` for fewer than 6 points or a non-ellipse."""
+    points = np.asarray(points, dtype=float)
+    n = len(points)
+    if n < 6:
+        raise GeometryError(f"conic covariance needs at least 6 edge points, got {n}")
+    theta = conic_to_theta(np.asarray(C, dtype=float)[None])[0]
+    if not np.all(np.isfinite(theta)):
+        raise GeometryError("conic covariance: not an ellipse")
+    A = np.array([[theta[2], theta[3]], [theta[3], theta[4]]])
+    d = points - theta[:2]
+    grad = 2.0 * d @ A
+    norm = np.linalg.norm(grad, axis=1)
+    F = np.einsum("ni,ij,nj->n", d, A, d) - 1.0
+    G = np.column_stack([-grad[:, 0], -grad[:, 1], d[:, 0] ** 2, 2.0 * d[:, 0] * d[:, 1], d[:, 1] ** 2]) / norm[:, None]
+    residual = F / norm
+    s2 = float(residual @ residual) / (n - 5)
+    information = G.T @ G
+    try:
+        covariance = s2 * np.linalg.inv(information)
+    except np.linalg.LinAlgError as error:
+        raise GeometryError("conic covariance: the edge points do not constrain the ellipse") from error
+    return 0.5 * (covariance + covariance.T), math.sqrt(s2)

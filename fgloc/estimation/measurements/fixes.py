@@ -156,6 +156,9 @@ class MeasurementOptions:
     ``outlier_window`` (s; None: off), ``outlier_acceleration`` (m/s^2), ``outlier_sigmas``: a fix
     farther from its marker's track than the pendulum's curvature over the window plus this many
     of its own sigmas is dropped (:mod:`fgloc.estimation.measurements.temporal`).
+    ``conic_covariance``: a conic that carries its own covariance (conics.csv ``cov_*`` columns, from
+    the vision's edge points) uses it for its edge noise instead of the flight's edge model; False
+    ignores those columns (the edge model for every conic, as for files without them).
     """
 
     edge_noise_px: float | None = None
@@ -172,6 +175,7 @@ class MeasurementOptions:
     outlier_window: float | None = 0.2
     outlier_acceleration: float = 5.0
     outlier_sigmas: float = 5.0
+    conic_covariance: bool = True
 
 
 CALIBRATED_FIXES = MeasurementOptions(normal_source=NormalSource.ATTITUDE, edge_bias_px=None, edge_offset_px=None)
@@ -209,6 +213,7 @@ class FiducialFix:
     edge_noise_px: float = DEFAULT_EDGE_NOISE_PX
     edge_bias_px: float = 0.0
     edge_offset_px: float = 0.0
+    own_covariance: int = 0  # how many of its conics carried their own covariance
 
     @property
     def range(self) -> float:
@@ -269,9 +274,10 @@ def edge_noise_scale(camera: Camera, centers_px: np.ndarray) -> np.ndarray:
     return np.where(det > 1e-9, np.maximum(det, 1e-9) ** -0.75, 1.0)
 
 
-def _ring_geometry(conics: np.ndarray, radii: np.ndarray, camera: Camera, spacing_px: float):
+def _ring_geometry(conics: np.ndarray, radii: np.ndarray, camera: Camera, spacing_px: float, own: np.ndarray | None = None):
     """Poses, unit-noise position covariances and centre rows of (N,3,3) pixel conics; the unit is
-    one raw-image pixel of edge noise (:func:`edge_noise_scale`)."""
+    one raw-image pixel of edge noise (:func:`edge_noise_scale`). With ``own`` (N, 5, 5), the conics'
+    own theta covariances (NaN rows: none), also the position covariances they give (N, 2, 3, 3)."""
     K = camera.K
     theta = conic_to_theta(conics)
     Q = K.T @ conics @ K
@@ -300,7 +306,9 @@ def _ring_geometry(conics: np.ndarray, radii: np.ndarray, camera: Camera, spacin
     cov_theta = np.linalg.inv(info_reg)
     cov_theta = np.nan_to_num(cov_theta, nan=0.0)
     cov = jac @ cov_theta[:, None] @ np.swapaxes(jac, -1, -2)
-    return centers, normals, cov, theta, cov_theta
+    own = np.full((len(theta), 5, 5), np.nan) if own is None else own
+    cov_own = jac @ np.nan_to_num(own)[:, None] @ np.swapaxes(jac, -1, -2)
+    return centers, normals, cov, theta, cov_theta, cov_own
 
 
 def _attitude_normals(flight: Flight, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -346,7 +354,8 @@ def _attitude_geometry(conics: np.ndarray, radii: np.ndarray, normals: np.ndarra
         moved[1][:, k] -= step[:, k]
         plus, minus = (circle_centre_given_normal(K.T @ theta_to_conic(m) @ K, normals, radii) for m in moved)
         jac[:, :, k] = (plus - minus) / (2.0 * step[:, k, None])
-    cov = np.nan_to_num(jac @ cov_theta @ np.swapaxes(jac, 1, 2), nan=0.0)
+    # cov_theta (N, 5, 5), or (N, K, 5, 5) for K covariances of each conic at once.
+    cov = np.nan_to_num(np.einsum("nij,n...jk,nlk->n...il", jac, cov_theta, jac), nan=0.0)
     # Normal error: two tangent directions, central differences of the centre.
     e1, e2 = tangent_basis(normals)
     T = np.stack([e1, e2], axis=2)  # (N, 3, 2)
@@ -394,6 +403,9 @@ class _Observations:
     row: np.ndarray
     conics: np.ndarray
     cov_theta: np.ndarray | None = None  # (G, 2, 5, 5) unit-noise covariance of each ring's theta
+    own: np.ndarray | None = None  # (G, 2) the ring's conic carries its own covariance
+    cov_own: np.ndarray | None = None  # (G, 2, 2, 3, 3) position covariances from the conic's own
+    own_theta: np.ndarray | None = None  # (G, 2, 5, 5) the conic's own theta covariance (0 where none)
 
     @property
     def reference_normals(self) -> np.ndarray:
@@ -415,11 +427,14 @@ def _observations(flight: Flight, options: MeasurementOptions) -> _Observations 
     radii = np.array([radius_of[(int(m), str(r))] for m, r in zip(conics.marker, conics.ring)])
     matrices = conics.matrices()
     matrices = matrices / np.linalg.norm(matrices, axis=(1, 2), keepdims=True)
+    own_all = conics.covariance if options.conic_covariance and conics.covariance is not None else np.full((len(matrices), 5, 5), np.nan)
     # In chunks of conics: each conic's geometry is its own, and the perturbed poses of a whole
     # 30-minute flight at once took ~2 GB of temporaries.
-    parts = [_ring_geometry(matrices[i : i + _GEOMETRY_CHUNK], radii[i : i + _GEOMETRY_CHUNK], config.camera.model, options.edge_spacing_px)
+    parts = [_ring_geometry(matrices[i : i + _GEOMETRY_CHUNK], radii[i : i + _GEOMETRY_CHUNK], config.camera.model, options.edge_spacing_px,
+                            own_all[i : i + _GEOMETRY_CHUNK])
              for i in range(0, len(matrices), _GEOMETRY_CHUNK)]
-    centers, normals, cov, theta, cov_theta = (np.concatenate([part[k] for part in parts]) for k in range(5))
+    centers, normals, cov, theta, cov_theta, cov_own = (np.concatenate([part[k] for part in parts]) for k in range(6))
+    has_own = np.all(np.isfinite(own_all.reshape(len(own_all), -1)), axis=1)
     good = np.all(np.isfinite(centers.reshape(len(centers), -1)), axis=1) & np.all(np.isfinite(theta), axis=1)
     idx = np.flatnonzero(good)
     if len(idx) == 0:
@@ -443,13 +458,20 @@ def _observations(flight: Flight, options: MeasurementOptions) -> _Observations 
     out_cov_theta = np.zeros((G, 2, 5, 5))
     out_cov_theta[group, ring] = cov_theta[idx]
     present[group, ring] = True
+    out_own = np.zeros((G, 2), bool)
+    out_own[group, ring] = has_own[idx]
+    out_cov_own = np.zeros((G, 2, 2, 3, 3))
+    out_cov_own[group, ring] = cov_own[idx]
+    out_own_theta = np.zeros((G, 2, 5, 5))
+    out_own_theta[group, ring] = np.nan_to_num(own_all[idx])
     # Rolling shutter runs over raw image rows: each centre distorted back into the raw image.
     rows[group, ring] = config.camera.model.distort_pixels(theta[idx, :2])[:, 1]
     t[group] = conics.t[idx]
     row = np.where(present[:, 0], rows[:, 0], rows[:, 1])
     order = np.lexsort((unique[:, 1], t))
     return _Observations(t[order], unique[order, 0], unique[order, 1], out_centers[order], out_normals[order],
-                         out_cov[order], present[order], row[order], out_conics[order], out_cov_theta[order])
+                         out_cov[order], present[order], row[order], out_conics[order], out_cov_theta[order],
+                         out_own[order], out_cov_own[order], out_own_theta[order])
 
 
 def _resolve_all(obs: _Observations, window: float) -> tuple[np.ndarray, np.ndarray]:
@@ -493,10 +515,11 @@ def _resolve_all(obs: _Observations, window: float) -> tuple[np.ndarray, np.ndar
     return choice, how
 
 
-def _select(obs: _Observations, choice: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _select(obs: _Observations, choice: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Per ring, the solution matching the marker's chosen normal (averaged when unresolved):
-    positions (G, 2, 3), unit-noise covariances (G, 2, 3, 3), the marker normal (G, 3) and the
-    ambiguity covariance (G, 2, 3, 3; half the solutions' difference, zero when resolved)."""
+    positions (G, 2, 3), unit-noise covariances (G, 2, 3, 3), the marker normal (G, 3), the
+    ambiguity covariance (G, 2, 3, 3; half the solutions' difference, zero when resolved) and the
+    covariances from the conics' own (G, 2, 3, 3; zero where a conic has none)."""
     G = len(obs.t)
     ref = obs.reference_normals
     resolved = choice >= 0
@@ -506,6 +529,7 @@ def _select(obs: _Observations, choice: np.ndarray) -> tuple[np.ndarray, np.ndar
     g_idx, r_idx = np.meshgrid(np.arange(G), np.arange(2), indexing="ij")
     p = obs.centers[g_idx, r_idx, k]
     S = obs.cov[g_idx, r_idx, k]
+    S_own = obs.cov_own[g_idx, r_idx, k]
     ambiguity = np.zeros_like(S)
     if (~resolved).any():
         u = ~resolved
@@ -513,8 +537,9 @@ def _select(obs: _Observations, choice: np.ndarray) -> tuple[np.ndarray, np.ndar
         half = 0.5 * (c[:, :, 0] - c[:, :, 1])
         p[u] = 0.5 * (c[:, :, 0] + c[:, :, 1])
         S[u] = 0.5 * (obs.cov[u][:, :, 0] + obs.cov[u][:, :, 1])
+        S_own[u] = 0.5 * (obs.cov_own[u][:, :, 0] + obs.cov_own[u][:, :, 1])
         ambiguity[u] = half[..., :, None] * half[..., None, :]
-    return p, S, normal, ambiguity
+    return p, S, normal, ambiguity, S_own
 
 
 def _ring_statistics(p: np.ndarray, S: np.ndarray, present: np.ndarray) -> np.ndarray:
@@ -664,6 +689,7 @@ class _Poses:
     usable: np.ndarray  # (G,) orientation resolved: usable for the edge-noise calibration
     attitude: np.ndarray  # (G,) the attitude normal was used
     scale: np.ndarray  # (G, 2, 3) centre shift per px of radial edge bias
+    S_own: np.ndarray  # (G, 2, 3, 3) covariances from the conics' own (zero where none: obs.own)
 
 
 def _poses(flight: Flight, obs: _Observations, choice: np.ndarray, options: MeasurementOptions) -> _Poses:
@@ -675,7 +701,7 @@ def _poses(flight: Flight, obs: _Observations, choice: np.ndarray, options: Meas
     ``NormalSource.ATTITUDE``, when the attitudes' normal is the more precise one on the flight
     (:func:`_attitude_normal_better`), rows whose attitude-normal centres are all finite use them;
     the others keep the conic's own pose."""
-    p, S_unit, normal, ambiguity = _select(obs, choice)
+    p, S_unit, normal, ambiguity, S_own = _select(obs, choice)
     G = len(obs.t)
     shared = np.zeros((G, 3, 3))
     usable = choice >= 0
@@ -688,16 +714,19 @@ def _poses(flight: Flight, obs: _Observations, choice: np.ndarray, options: Meas
     if options.normal_source is NormalSource.ATTITUDE:
         normals, S_normal = _attitude_normals(flight, _exposure_times(flight, obs))
     if options.normal_source is NormalSource.ATTITUDE and _attitude_normal_better(obs, choice, normal, normals, S_normal):
+        stacked = np.stack([obs.cov_theta[g_idx, r_idx], obs.own_theta[g_idx, r_idx]], axis=1)
         centre, cov, cov_normal = _attitude_geometry(obs.conics[g_idx, r_idx], radii, normals[g_idx], S_normal[g_idx],
-                                                     flight.config.camera.model.K, obs.cov_theta[g_idx, r_idx])
+                                                     flight.config.camera.model.K, stacked)
         p_att = np.full((G, 2, 3), np.nan)
         S_att = np.zeros((G, 2, 3, 3))
+        S_att_own = np.zeros((G, 2, 3, 3))
         S_n = np.zeros((G, 2, 3, 3))
-        p_att[g_idx, r_idx], S_att[g_idx, r_idx], S_n[g_idx, r_idx] = centre, cov, cov_normal
+        p_att[g_idx, r_idx], S_att[g_idx, r_idx], S_att_own[g_idx, r_idx], S_n[g_idx, r_idx] = centre, cov[:, 0], cov[:, 1], cov_normal
         finite = np.all(np.isfinite(p_att), axis=2) | ~obs.present
         attitude = np.all(finite, axis=1) & (centre.size > 0)
         p[attitude] = np.where(obs.present[attitude, :, None], p_att[attitude], p[attitude])
         S_unit[attitude] = S_att[attitude]
+        S_own[attitude] = S_att_own[attitude]
         normal[attitude] = normals[attitude]
         ambiguity[attitude] = 0.0
         count = np.maximum(obs.present.sum(axis=1), 1)[:, None, None]
@@ -706,7 +735,7 @@ def _poses(flight: Flight, obs: _Observations, choice: np.ndarray, options: Meas
     scale = np.zeros((G, 2, 3))
     if options.edge_bias_px is None or options.edge_bias_px > 0.0 or options.edge_offset_px is None or options.edge_offset_px != 0.0:
         scale[g_idx, r_idx] = _scale_sensitivity(obs.conics[g_idx, r_idx], radii, normal[g_idx], flight.config.camera.model.K)
-    return _Poses(p, S_unit, normal, ambiguity, shared, usable, attitude, scale)
+    return _Poses(p, S_unit, normal, ambiguity, shared, usable, attitude, scale, S_own)
 
 
 def _screen_by_track(flight: Flight, options: MeasurementOptions, t: np.ndarray, marker: np.ndarray, p: np.ndarray,
@@ -767,7 +796,11 @@ def fiducial_fixes(flight: Flight, options: MeasurementOptions = MeasurementOpti
         if bias is None:
             bias = calibrated[1] if calibrated is not None else 0.0
     sigma2 = sigma * sigma
-    S = S_unit * sigma2 + ambiguity + bias**2 * scale[..., :, None] * scale[..., None, :]
+    # A conic that carries its own covariance (conics.csv cov_* columns) states its edge noise
+    # itself; the others take the flight's calibrated edge model. The radial bias and the sign
+    # ambiguity are not in a single fit's residuals and are added to both.
+    noise = np.where(obs.own[..., None, None], poses.S_own, S_unit * sigma2)
+    S = noise + ambiguity + bias**2 * scale[..., :, None] * scale[..., None, :]
     floor = options.covariance_floor * np.eye(3)
     G = len(obs.t)
     both = obs.present.all(axis=1)
@@ -811,6 +844,7 @@ def fiducial_fixes(flight: Flight, options: MeasurementOptions = MeasurementOpti
             conics={r: obs.conics[g, k] for k, r in enumerate((Ring.OUTER, Ring.INNER)) if obs.present[g, k]},
             resolution=NormalResolution(how[g]), t_frame=float(obs.t[g]), row=float(obs.row[g]),
             edge_noise_px=float(sigma), edge_bias_px=float(bias), edge_offset_px=float(offset),
+            own_covariance=int(np.sum(obs.own[g] & obs.present[g])),
         ))
     fixes.sort(key=lambda fix: (fix.t, fix.marker))
     return fixes
