@@ -78,10 +78,10 @@ class RingDetector:
         score = float(np.mean([outer.score, inner.score])) if inner is not None else float(outer.score)
         radius = float(np.sqrt(outer.axes[0] * outer.axes[1]))
         return RingDetection(outer.conic, None if inner is None else inner.conic, (float(raw[0]), float(raw[1])), radius, score,
-                             outer_covariance=self.covariance(image, outer.conic, True),
-                             inner_covariance=None if inner is None else self.covariance(image, inner.conic, False))
+                             outer_covariance=self.ring_uncertainty(image, outer.conic, True),
+                             inner_covariance=None if inner is None else self.ring_uncertainty(image, inner.conic, False))
 
-    def covariance(self, image: np.ndarray, conic: np.ndarray, dark_inside: bool) -> np.ndarray | None:
+    def ring_uncertainty(self, image: np.ndarray, conic: np.ndarray, dark_inside: bool) -> np.ndarray | None:
         """The covariance of a detected ring's theta: its edge re-measured in place by the tracker's
         refinement (edge points along the ellipse's normals, sub-pixel), then the first-order
         covariance of the fit to them (:func:`vision.tracking.refine.ring_covariance`). The
