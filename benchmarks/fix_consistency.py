@@ -149,14 +149,22 @@ def fix_statistics(flight, world, conic_covariance: bool = True) -> dict:
     return out
 
 
-def estimator_statistics(flight, method: str, settle: float) -> dict:
-    """Position RMSE (E/N/U, m) after ``settle`` s and the parameters' z-scores at the end."""
+def estimator_statistics(flight, method: str, settle: float, conic_covariance: bool = True) -> dict:
+    """Position RMSE (E/N/U, m) after ``settle`` s and the parameters' z-scores at the end
+    (``conic_covariance`` False: fixes from the edge model whatever the conics carry)."""
+    from dataclasses import replace
+
     from evaluation.metrics import rmse
-    from fgloc.estimation.smoothing import SmootherMethod, run_smoother
-    from fgloc.estimation.ukf import FilterMethod, run_filter
+    from fgloc.estimation.measurements import CALIBRATED_FIXES
+    from fgloc.estimation.smoothing import SmootherMethod, SmootherOptions, run_smoother
+    from fgloc.estimation.ukf import FilterMethod, FilterOptions, run_filter
 
     cpu = time.process_time()
-    trajectory = (run_filter(flight, FilterMethod.UKF) if method == "ukf" else run_smoother(flight, SmootherMethod.BATCH)).trajectory
+    fixes = replace(CALIBRATED_FIXES, conic_covariance=conic_covariance)
+    if method == "ukf":
+        trajectory = run_filter(flight, FilterMethod.UKF, FilterOptions(measurements=fixes)).trajectory
+    else:
+        trajectory = run_smoother(flight, SmootherMethod.BATCH, SmootherOptions(measurements=fixes)).trajectory
     truth = flight.truth
     j = int(np.clip(np.searchsorted(truth.t, trajectory.t[-1]), 0, len(truth.t) - 1))
     z = {n: float((trajectory.columns[n][-1] - truth.columns[n][j]) / trajectory.std[n][-1]) for n in parameter_names(flight)}
@@ -187,11 +195,15 @@ def run_case(name: str, seed: int, duration: float, cache: Path, methods: list[s
     for source, file in SOURCES.items():
         flight = load_flight(directory, conics_file=file)
         entry = {"conics": conic_errors(flight.conics, truth_conics), "fixes": fix_statistics(flight, world)}
-        if flight.conics.covariance is not None:  # the same conics with the edge model, for the step's effect
-            entry["fixes_edge_model"] = fix_statistics(flight, world, conic_covariance=False)
         for method in methods:
             entry[method] = estimator_statistics(flight, method, settle)
         record[source] = entry
+        if flight.conics.covariance is not None:
+            # The same conics with the edge model for every conic: the effect of their own covariances.
+            model = {"conics": entry["conics"], "fixes": fix_statistics(flight, world, conic_covariance=False)}
+            for method in methods:
+                model[method] = estimator_statistics(flight, method, settle, conic_covariance=False)
+            record[f"{source}_edge_model"] = model
     return record
 
 
@@ -202,7 +214,7 @@ def summary(runs: list[dict]) -> list[dict]:
     rows = []
     for step in dict.fromkeys(r["step"] for r in runs):
         mine = [r for r in runs if r["step"] == step]
-        for source in SOURCES:
+        for source in [s for s in (*SOURCES, *(f"{k}_edge_model" for k in SOURCES)) if all(s in r for r in mine)]:
             row = {"step": step, "source": source, "cases": len(mine)}
             for label in ("two_ring", "one_ring"):
                 n = [r[source]["fixes"][label]["n"] for r in mine]
@@ -210,12 +222,6 @@ def summary(runs: list[dict]) -> list[dict]:
                 total = sum(n)
                 row[f"{label}_n"] = total
                 row[f"{label}_nees"] = (sum(k * m for k, m in zip(n, means) if k) / total) if total else None
-            if all("fixes_edge_model" in r[source] for r in mine):
-                for label in ("two_ring", "one_ring"):
-                    n = [r[source]["fixes_edge_model"][label]["n"] for r in mine]
-                    means = [r[source]["fixes_edge_model"][label]["nees_mean"] for r in mine]
-                    total = sum(n)
-                    row[f"{label}_nees_edge_model"] = (sum(k * m for k, m in zip(n, means) if k) / total) if total else None
             row["edge_bias_px"] = [r[source]["fixes"]["edge_bias_px"] for r in mine]
             row["edge_offset_px"] = [r[source]["fixes"].get("edge_offset_px") for r in mine]
             row["ring_ratio"] = float(np.mean([r[source]["fixes"]["ring_agreement_ratio"] for r in mine]))
@@ -231,10 +237,11 @@ def summary(runs: list[dict]) -> list[dict]:
                 row[f"{method}_z_rms"] = float(np.sqrt(np.mean(np.square(z))))
             rows.append(row)
         for method in ("ukf", "batch"):
-            video = next((r for r in rows if r["step"] == step and r["source"] == "video" and f"{method}_rmse_cm" in r), None)
             conic = next((r for r in rows if r["step"] == step and r["source"] == "conic" and f"{method}_rmse_cm" in r), None)
-            if video and conic:
-                video[f"{method}_rmse_ratio"] = float(np.linalg.norm(video[f"{method}_rmse_cm"]) / np.linalg.norm(conic[f"{method}_rmse_cm"]))
+            for name in ("video", "video_edge_model"):
+                video = next((r for r in rows if r["step"] == step and r["source"] == name and f"{method}_rmse_cm" in r), None)
+                if video and conic:
+                    video[f"{method}_rmse_ratio"] = float(np.linalg.norm(video[f"{method}_rmse_cm"]) / np.linalg.norm(conic[f"{method}_rmse_cm"]))
     return rows
 
 
@@ -243,21 +250,19 @@ def _number(value, fmt: str) -> str:
 
 
 def markdown(rows: list[dict]) -> str:
-    lines = ["| step | source | cases | fix NEES two-ring (n) | fix NEES one-ring (n) | same conics, edge model: two / one | ring check | "
+    lines = ["| step | source | cases | fix NEES two-ring (n) | fix NEES one-ring (n) | ring check | "
              "minor axis error | UKF RMSE E/N/U cm | UKF \\|z\\|<=2 | batch RMSE E/N/U cm | batch \\|z\\|<=2 | RMSE video/conic UKF, batch |",
-             "|---|---|---:|---:|---:|---|---:|---:|---|---:|---|---:|---|"]
+             "|---|---|---:|---:|---:|---:|---:|---|---:|---|---:|---|"]
     for r in rows:
         cells = []
         for method in ("ukf", "batch"):
             rm = r.get(f"{method}_rmse_cm")
             cells += ["-" if rm is None else " / ".join(f"{v:.1f}" for v in rm),
                       "-" if rm is None else f"{100 * r[f'{method}_within_2sigma']:.0f} %"]
-        ratio = " / ".join(_number(r.get(f"{m}_rmse_ratio"), ".2f") for m in ("ukf", "batch")) if r["source"] == "video" else ""
+        ratio = " / ".join(_number(r.get(f"{m}_rmse_ratio"), ".2f") for m in ("ukf", "batch")) if r["source"].startswith("video") else ""
         minor = "-" if r["minor_rel_mean"] is None else f"{100 * r['minor_rel_mean']:+.2f} %"
-        model = (f"{_number(r['two_ring_nees_edge_model'], '.1f')} / {_number(r['one_ring_nees_edge_model'], '.1f')}"
-                 if "two_ring_nees_edge_model" in r else "-")
         lines.append(f"| {r['step']} | {r['source']} | {r['cases']} | {_number(r['two_ring_nees'], '.1f')} ({r['two_ring_n']}) | "
-                     f"{_number(r['one_ring_nees'], '.1f')} ({r['one_ring_n']}) | {model} | {r['ring_ratio']:.2f} | {minor} | "
+                     f"{_number(r['one_ring_nees'], '.1f')} ({r['one_ring_n']}) | {r['ring_ratio']:.2f} | {minor} | "
                      + " | ".join(cells) + f" | {ratio} |")
     return "\n".join(lines)
 

@@ -62,10 +62,11 @@ class RefinedRing:
 
 def ring_covariance(conic: np.ndarray, edges: np.ndarray) -> np.ndarray | None:
     """The (5, 5) covariance of a ring's theta from the undistorted edge points that support its fit
-    (:func:`fgloc.base.geometry.conics.theta_fit_covariance`): their count, the arc they cover and
+    (:func:`fgloc.base.geometry.conics.theta_fit_covariance`, in their order around the ring, so
+    that noise spread over neighbouring samples counts once): their count, the arc they cover and
     their scatter about the ellipse. None when the points cannot constrain it."""
     try:
-        covariance, _ = theta_fit_covariance(conic, edges)
+        covariance, _ = theta_fit_covariance(conic, edges, ordered=True)
     except GeometryError:
         return None
     return covariance if np.all(np.isfinite(covariance)) else None

@@ -422,7 +422,7 @@ def ellipse_information(theta: np.ndarray, spacing_px: float = 1.0, samples: int
     return np.swapaxes(g * weight[..., None], 1, 2) @ g
 
 
-def theta_fit_covariance(C: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, float]:
+def theta_fit_covariance(C: np.ndarray, points: np.ndarray, ordered: bool = False) -> tuple[np.ndarray, float]:
     """Covariance (5, 5) of ``theta`` (:func:`conic_to_theta`) of an ellipse ``C`` fitted to the
     (N, 2) edge ``points`` it was fitted to, and the residual rms (px): ``s^2 (G^T G)^-1`` with
     ``G`` the rows ``g_i`` of :func:`ellipse_information` at the actual points (normal displacement
@@ -430,7 +430,12 @@ def theta_fit_covariance(C: np.ndarray, points: np.ndarray) -> tuple[np.ndarray,
     first-order geometric residuals. So the count, the arc the points cover (a partial arc leaves
     ``G^T G`` ill-conditioned along the axes it does not constrain) and the edge noise the image
     really had (contrast, blur, compression) all enter, as they do in the first-order covariance of
-    a geometric fit. Raises :class:`GeometryError` for fewer than 6 points or a non-ellipse."""
+    a geometric fit. With ``ordered`` (the points follow the curve, as edge samples along a ring's
+    normals do) neighbouring residuals may be correlated (blur, defocus and compression spread the
+    noise over more than the samples' spacing), which makes the points worth fewer independent
+    ones: the covariance is multiplied by ``(1 + rho) / (1 - rho)`` for a positive lag-one
+    correlation ``rho`` of the residuals (an AR(1) sequence's variance of the mean). Raises
+    :class:`GeometryError` for fewer than 6 points or a non-ellipse."""
     points = np.asarray(points, dtype=float)
     n = len(points)
     if n < 6:
@@ -446,6 +451,11 @@ def theta_fit_covariance(C: np.ndarray, points: np.ndarray) -> tuple[np.ndarray,
     G = np.column_stack([-grad[:, 0], -grad[:, 1], d[:, 0] ** 2, 2.0 * d[:, 0] * d[:, 1], d[:, 1] ** 2]) / norm[:, None]
     residual = F / norm
     s2 = float(residual @ residual) / (n - 5)
+    if ordered:
+        centred = residual - residual.mean()
+        rho = float(centred[:-1] @ centred[1:]) / max(float(centred @ centred), 1e-300)
+        rho = min(max(rho, 0.0), 0.9)
+        s2 *= (1.0 + rho) / (1.0 - rho)
     information = G.T @ G
     try:
         covariance = s2 * np.linalg.inv(information)
