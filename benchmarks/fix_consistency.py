@@ -190,7 +190,7 @@ def run_case(name: str, seed: int, duration: float, cache: Path, methods: list[s
         frames, vision_cpu = stats.frames, time.process_time() - cpu
     world = _simulation(name, seed, duration).world
     truth_conics = read_conics(directory / TRUTH_CONICS_CSV)
-    record = {"flight": name, "seed": seed, "duration_s": duration, "video": video, "render_cpu_s": render_cpu, "vision_cpu_s": vision_cpu,
+    record = {"flight": name, "seed": seed, "duration_s": duration, "video_preset": video, "render_cpu_s": render_cpu, "vision_cpu_s": vision_cpu,
               "vision_frames": frames, "reused_conics": frames is None}
     for source, file in SOURCES.items():
         flight = load_flight(directory, conics_file=file)
@@ -283,7 +283,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
     previous = json.loads(args.out.read_text()) if args.out.is_file() else None
-    runs = {(r["step"], r["flight"], r["seed"], r["duration_s"], r.get("video", "clean")): r for r in (previous["runs"] if previous else [])}
+    runs = {(r["step"], r["flight"], r["seed"], r["duration_s"], r.get("video_preset", "clean")): r for r in (previous["runs"] if previous else [])}
     # Taken now: the code measured is the code loaded at the start, whatever the checkout becomes.
     started = provenance(previous.get("provenance") if previous else None)
     for name in args.flights:
