@@ -786,7 +786,9 @@ def fix_consistency() -> list[str]:
     steps = d["provenance"].get("steps", {})
     files = {f"fix_consistency.json[{step}]": p for step, p in steps.items()} or {"fix_consistency.json": d["provenance"]}
     out = section("Fix consistency on rendered video", ".venv/bin/python benchmarks/fix_consistency.py --step STEP "
-                  "[--reuse-conics] (flight2, seeds 8887 8888, 12 s; then --flights flight1 flight3 --seeds 8887, and --seeds 8887 --duration 30)", files)
+                  "[--reuse-conics] (flight2, seeds 8887 8888, 12 s; then --flights flight1 flight3 --seeds 8887, and --seeds 8887 --duration 30); "
+                  "the gopro steps: nice -n 10 ... --flights F --seeds S --duration 30 --video gopro --step gopro-before|gopro-own, "
+                  "one (flight, seed) per run", files)
     notes = [f"{step}: {p['note']}" for step, p in steps.items() if p.get("note")]
     if notes:
         out += ["Notes on provenance: " + "; ".join(notes) + ".", ""]
@@ -798,20 +800,24 @@ def fix_consistency() -> list[str]:
             "unoccluded conics against the renderer's truth; RMSE after the first 3 s; |z| <= 2 = share of the (flight, seed, "
             "parameter) cases (rope, dt, t_F at the end) within 2 sigma. Steps: `before` = the code of the fifth session; "
             "`edge offset` = the same video conics, fixes with the per-flight radial edge offset removed; `after` = rings "
-            "rendered with 0.1 px chords, the vision keeping the better-supported edge of a rope-covered marker, and the edge offset.", ""]
+            "rendered with 0.1 px chords, the vision keeping the better-supported edge of a rope-covered marker, and the edge offset. "
+            "`gopro-before` = 30 s flights rendered with the GoPro camera realism (defocus, sensor noise under the sRGB curve, "
+            "H.264 at 60 Mbit/s; docs/rendering.md), the vision and fixes of that commit (edge model); `gopro-own` = the same "
+            "renders, the vision writing each conic's own covariance and the fixes using it (`video`), and the same conics "
+            "through the edge model (`video_edge_model`). A mean fix NEES in [2.1, 4.5] is the issue's [0.7, 1.5] x 3 dof.", ""]
     rows = []
     for r in d["summary"]:
         cells = []
         for method in ("ukf", "batch"):
             rm = r.get(f"{method}_rmse_cm")
             cells += ["–" if rm is None else trio(rm, 1), "–" if rm is None else f"{100 * r[f'{method}_within_2sigma']:.0f} %"]
-        ratio = " / ".join(f(r.get(f"{m}_rmse_ratio"), 2) for m in ("ukf", "batch")) if r["source"] == "video" else ""
+        ratio = " / ".join(f(r.get(f"{m}_rmse_ratio"), 2) for m in ("ukf", "batch")) if r["source"].startswith("video") else ""
         offsets = [x for x in r.get("edge_offset_px", []) if x is not None]
-        rows.append([r["step"], r["source"], f"{f(r['two_ring_nees'], 2)} ({r['two_ring_n']})", f"{f(r['one_ring_nees'], 1)} ({r['one_ring_n']})",
+        rows.append([r["step"], f"{r['source']} ({r['cases']})", f"{f(r['two_ring_nees'], 2)} ({r['two_ring_n']})", f"{f(r['one_ring_nees'], 1)} ({r['one_ring_n']})",
                      f(r["ring_ratio"], 2), "–" if r["minor_rel_mean"] is None else f"{100 * r['minor_rel_mean']:+.2f} %",
                      ("–" if not offsets else f(offsets[0], 3) if f(min(offsets), 3) == f(max(offsets), 3) else f"{f(min(offsets), 3)} to {f(max(offsets), 3)}"),
                      *cells, ratio])
-    out += table(["step", "source", "fix NEES two-ring (n)", "fix NEES one-ring (n)", "ring check", "minor axis error",
+    out += table(["step", "source (cases)", "fix NEES two-ring (n)", "fix NEES one-ring (n)", "ring check", "minor axis error",
                   "edge offset (px)", "UKF RMSE E/N/U (cm)", "UKF \\|z\\| <= 2", "batch RMSE E/N/U (cm)", "batch \\|z\\| <= 2",
                   "RMSE video / conic (UKF / batch)"], rows)
     if (RESULTS / "ring_edge_bias.json").is_file():

@@ -145,3 +145,13 @@ def test_realism_is_off_able_and_changes_the_frame():
     for knob in (dict(defocus_sigma=0.0), dict(gamma_sensor=False)):
         alone = render_frame(world, Scene(seed=5, texture_size=512, realism=VideoRealism().with_(**knob)), t).image
         assert not np.array_equal(alone, real)
+
+
+def test_cli_refuses_an_unknown_video_preset(tmp_path):
+    from typer.testing import CliRunner
+
+    from fgloc.app.cli import app
+
+    result = CliRunner().invoke(app, ["simulate", "--duration", "2", "--render", "--video", "vhs", "--out", str(tmp_path / "f")])
+    assert result.exit_code == 2 and "--video 'vhs' is not one of gopro, clean" in result.output
+    assert not (tmp_path / "f").exists()
