@@ -16,7 +16,8 @@ on the rendered video (``video``). Per source:
   (error / sigma) of every parameter at the end.
 
     .venv/bin/python benchmarks/fix_consistency.py [--flights flight2] [--seeds 8887 8888]
-        [--duration 12] [--methods ukf batch] [--step before] [--cache DIR] [--reuse-conics] [--out FILE]
+        [--duration 12] [--methods ukf batch] [--step before] [--video clean|gopro] [--cache DIR]
+        [--reuse-conics] [--out FILE]
 
 ``--step`` labels the run (the state of the code it measures, e.g. ``before``, ``edge-bias``);
 runs of other steps already in ``--out`` are kept, so the JSON holds the table of each step's
@@ -54,20 +55,25 @@ def _simulation(name: str, seed: int, duration: float):
     return simulate(name, seed=seed, duration=duration)
 
 
-def rendered_flight(cache: Path, name: str, seed: int, duration: float) -> Path:
-    """The cached flight directory with the video (simulated and rendered when absent)."""
+def rendered_flight(cache: Path, name: str, seed: int, duration: float, video: str = "clean") -> Path:
+    """The cached flight directory with the video (simulated and rendered when absent), rendered
+    with the camera realism of ``video`` (a :class:`~fgloc.sim.render_camera.VideoPreset` name)."""
     from fgloc.base.atomic import OutputKind, atomic_directory
     from fgloc.sim import write_simulation_files
-    from fgloc.sim.render import render_flight
+    from fgloc.sim.render import Scene, render_flight
+    from fgloc.sim.render_camera import VideoPreset, VideoRealism
 
-    directory = cache / f"{name}_seed{seed}_{duration:g}s"
+    preset = VideoPreset(video)
+    suffix = "" if preset is VideoPreset.CLEAN else f"_{preset.value}"
+    directory = cache / f"{name}_seed{seed}_{duration:g}s{suffix}"
     if (directory / "frames.csv").is_file() and (directory / SIM_CONICS).is_file():
         return directory
     simulation = _simulation(name, seed, duration)
     with atomic_directory(directory, OutputKind.FLIGHT, force=True) as temporary:
         write_simulation_files(simulation, temporary)
         (temporary / "conics.csv").rename(temporary / SIM_CONICS)
-        render_flight(simulation.world, simulation.flight, temporary)
+        scene = Scene.from_seed(seed, realism=VideoRealism.preset_named(preset))
+        render_flight(simulation.world, simulation.flight, temporary, scene=scene)
     return directory
 
 
@@ -112,13 +118,16 @@ def fix_truth(world, fixes) -> np.ndarray:
     return out
 
 
-def fix_statistics(flight, world) -> dict:
-    """Fix NEES against truth, two-ring and one-ring fixes apart, and the truth-free ring check."""
+def fix_statistics(flight, world, conic_covariance: bool = True) -> dict:
+    """Fix NEES against truth, two-ring and one-ring fixes apart, and the truth-free ring check;
+    ``conic_covariance`` False: with the edge model for every conic, whatever the conics carry."""
+    from dataclasses import replace
+
     from scipy.stats import chi2
 
     from fgloc.estimation.measurements import CALIBRATED_FIXES, fiducial_fixes
 
-    fixes = fiducial_fixes(flight, CALIBRATED_FIXES)
+    fixes = fiducial_fixes(flight, replace(CALIBRATED_FIXES, conic_covariance=conic_covariance))
     truth = fix_truth(world, fixes)
     error = np.array([f.position_C for f in fixes]) - truth
     nees = np.array([e @ np.linalg.solve(f.covariance_C, e) for e, f in zip(error, fixes)])
@@ -129,7 +138,8 @@ def fix_statistics(flight, world) -> dict:
     out = {"fixes": len(fixes), "edge_noise_px": fixes[0].edge_noise_px if fixes else None,
            "edge_bias_px": fixes[0].edge_bias_px if fixes else None,
            "edge_offset_px": fixes[0].edge_offset_px if fixes else None,
-           "ring_agreement_ratio": float(np.median(agreement) / chi2.ppf(0.5, 3)) if len(agreement) else None}
+           "ring_agreement_ratio": float(np.median(agreement) / chi2.ppf(0.5, 3)) if len(agreement) else None,
+           "own_covariance_share": float(np.mean([f.own_covariance / max(len(f.conics), 1) for f in fixes])) if fixes else None}
     for label, rows in (("two_ring", two), ("one_ring", ~two)):
         out[label] = {"n": int(rows.sum()),
                       "nees_mean": float(np.mean(nees[rows])) if rows.any() else None,
@@ -139,14 +149,22 @@ def fix_statistics(flight, world) -> dict:
     return out
 
 
-def estimator_statistics(flight, method: str, settle: float) -> dict:
-    """Position RMSE (E/N/U, m) after ``settle`` s and the parameters' z-scores at the end."""
+def estimator_statistics(flight, method: str, settle: float, conic_covariance: bool = True) -> dict:
+    """Position RMSE (E/N/U, m) after ``settle`` s and the parameters' z-scores at the end
+    (``conic_covariance`` False: fixes from the edge model whatever the conics carry)."""
+    from dataclasses import replace
+
     from evaluation.metrics import rmse
-    from fgloc.estimation.smoothing import SmootherMethod, run_smoother
-    from fgloc.estimation.ukf import FilterMethod, run_filter
+    from fgloc.estimation.measurements import CALIBRATED_FIXES
+    from fgloc.estimation.smoothing import SmootherMethod, SmootherOptions, run_smoother
+    from fgloc.estimation.ukf import FilterMethod, FilterOptions, run_filter
 
     cpu = time.process_time()
-    trajectory = (run_filter(flight, FilterMethod.UKF) if method == "ukf" else run_smoother(flight, SmootherMethod.BATCH)).trajectory
+    fixes = replace(CALIBRATED_FIXES, conic_covariance=conic_covariance)
+    if method == "ukf":
+        trajectory = run_filter(flight, FilterMethod.UKF, FilterOptions(measurements=fixes)).trajectory
+    else:
+        trajectory = run_smoother(flight, SmootherMethod.BATCH, SmootherOptions(measurements=fixes)).trajectory
     truth = flight.truth
     j = int(np.clip(np.searchsorted(truth.t, trajectory.t[-1]), 0, len(truth.t) - 1))
     z = {n: float((trajectory.columns[n][-1] - truth.columns[n][j]) / trajectory.std[n][-1]) for n in parameter_names(flight)}
@@ -155,12 +173,13 @@ def estimator_statistics(flight, method: str, settle: float) -> dict:
             "cpu_s": time.process_time() - cpu}
 
 
-def run_case(name: str, seed: int, duration: float, cache: Path, methods: list[str], settle: float, reuse_conics: bool = False) -> dict:
+def run_case(name: str, seed: int, duration: float, cache: Path, methods: list[str], settle: float, reuse_conics: bool = False,
+             video: str = "clean") -> dict:
     from fgloc.base.flight import TRUTH_CONICS_CSV, load_flight, read_conics
     from vision.pipeline import run_vision, write_conics
 
     cpu = time.process_time()
-    directory = rendered_flight(cache, name, seed, duration)
+    directory = rendered_flight(cache, name, seed, duration, video)
     render_cpu = time.process_time() - cpu
     cpu = time.process_time()
     if reuse_conics and (directory / VIDEO_CONICS).is_file():
@@ -171,7 +190,7 @@ def run_case(name: str, seed: int, duration: float, cache: Path, methods: list[s
         frames, vision_cpu = stats.frames, time.process_time() - cpu
     world = _simulation(name, seed, duration).world
     truth_conics = read_conics(directory / TRUTH_CONICS_CSV)
-    record = {"flight": name, "seed": seed, "duration_s": duration, "render_cpu_s": render_cpu, "vision_cpu_s": vision_cpu,
+    record = {"flight": name, "seed": seed, "duration_s": duration, "video_preset": video, "render_cpu_s": render_cpu, "vision_cpu_s": vision_cpu,
               "vision_frames": frames, "reused_conics": frames is None}
     for source, file in SOURCES.items():
         flight = load_flight(directory, conics_file=file)
@@ -179,6 +198,12 @@ def run_case(name: str, seed: int, duration: float, cache: Path, methods: list[s
         for method in methods:
             entry[method] = estimator_statistics(flight, method, settle)
         record[source] = entry
+        if flight.conics.covariance is not None:
+            # The same conics with the edge model for every conic: the effect of their own covariances.
+            model = {"conics": entry["conics"], "fixes": fix_statistics(flight, world, conic_covariance=False)}
+            for method in methods:
+                model[method] = estimator_statistics(flight, method, settle, conic_covariance=False)
+            record[f"{source}_edge_model"] = model
     return record
 
 
@@ -189,7 +214,7 @@ def summary(runs: list[dict]) -> list[dict]:
     rows = []
     for step in dict.fromkeys(r["step"] for r in runs):
         mine = [r for r in runs if r["step"] == step]
-        for source in SOURCES:
+        for source in [s for s in (*SOURCES, *(f"{k}_edge_model" for k in SOURCES)) if all(s in r for r in mine)]:
             row = {"step": step, "source": source, "cases": len(mine)}
             for label in ("two_ring", "one_ring"):
                 n = [r[source]["fixes"][label]["n"] for r in mine]
@@ -212,10 +237,11 @@ def summary(runs: list[dict]) -> list[dict]:
                 row[f"{method}_z_rms"] = float(np.sqrt(np.mean(np.square(z))))
             rows.append(row)
         for method in ("ukf", "batch"):
-            video = next((r for r in rows if r["step"] == step and r["source"] == "video" and f"{method}_rmse_cm" in r), None)
             conic = next((r for r in rows if r["step"] == step and r["source"] == "conic" and f"{method}_rmse_cm" in r), None)
-            if video and conic:
-                video[f"{method}_rmse_ratio"] = float(np.linalg.norm(video[f"{method}_rmse_cm"]) / np.linalg.norm(conic[f"{method}_rmse_cm"]))
+            for name in ("video", "video_edge_model"):
+                video = next((r for r in rows if r["step"] == step and r["source"] == name and f"{method}_rmse_cm" in r), None)
+                if video and conic:
+                    video[f"{method}_rmse_ratio"] = float(np.linalg.norm(video[f"{method}_rmse_cm"]) / np.linalg.norm(conic[f"{method}_rmse_cm"]))
     return rows
 
 
@@ -224,8 +250,8 @@ def _number(value, fmt: str) -> str:
 
 
 def markdown(rows: list[dict]) -> str:
-    lines = ["| step | source | cases | fix NEES two-ring (n) | fix NEES one-ring (n) | ring check | minor axis error | "
-             "UKF RMSE E/N/U cm | UKF \\|z\\|<=2 | batch RMSE E/N/U cm | batch \\|z\\|<=2 | RMSE video/conic UKF, batch |",
+    lines = ["| step | source | cases | fix NEES two-ring (n) | fix NEES one-ring (n) | ring check | "
+             "minor axis error | UKF RMSE E/N/U cm | UKF \\|z\\|<=2 | batch RMSE E/N/U cm | batch \\|z\\|<=2 | RMSE video/conic UKF, batch |",
              "|---|---|---:|---:|---:|---:|---:|---|---:|---|---:|---|"]
     for r in rows:
         cells = []
@@ -233,7 +259,7 @@ def markdown(rows: list[dict]) -> str:
             rm = r.get(f"{method}_rmse_cm")
             cells += ["-" if rm is None else " / ".join(f"{v:.1f}" for v in rm),
                       "-" if rm is None else f"{100 * r[f'{method}_within_2sigma']:.0f} %"]
-        ratio = " / ".join(_number(r.get(f"{m}_rmse_ratio"), ".2f") for m in ("ukf", "batch")) if r["source"] == "video" else ""
+        ratio = " / ".join(_number(r.get(f"{m}_rmse_ratio"), ".2f") for m in ("ukf", "batch")) if r["source"].startswith("video") else ""
         minor = "-" if r["minor_rel_mean"] is None else f"{100 * r['minor_rel_mean']:+.2f} %"
         lines.append(f"| {r['step']} | {r['source']} | {r['cases']} | {_number(r['two_ring_nees'], '.1f')} ({r['two_ring_n']}) | "
                      f"{_number(r['one_ring_nees'], '.1f')} ({r['one_ring_n']}) | {r['ring_ratio']:.2f} | {minor} | "
@@ -251,18 +277,20 @@ def main() -> None:
     parser.add_argument("--step", default="current", help="label of the code state measured (kept apart in --out)")
     parser.add_argument("--reuse-conics", action="store_true",
                         help="keep the video conics the cache holds (to measure a change of the fix front end alone)")
+    parser.add_argument("--video", default="clean", choices=["clean", "gopro"],
+                        help="camera realism of the rendered video (fgloc.sim.render_camera.VideoPreset)")
     parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "fgloc_fix_consistency")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
     previous = json.loads(args.out.read_text()) if args.out.is_file() else None
-    runs = {(r["step"], r["flight"], r["seed"], r["duration_s"]): r for r in (previous["runs"] if previous else [])}
+    runs = {(r["step"], r["flight"], r["seed"], r["duration_s"], r.get("video_preset", "clean")): r for r in (previous["runs"] if previous else [])}
     # Taken now: the code measured is the code loaded at the start, whatever the checkout becomes.
     started = provenance(previous.get("provenance") if previous else None)
     for name in args.flights:
         for seed in args.seeds:
             start = time.perf_counter()
-            record = {"step": args.step, **run_case(name, seed, args.duration, args.cache, args.methods, args.settle, args.reuse_conics)}
-            runs[(args.step, name, seed, args.duration)] = record
+            record = {"step": args.step, **run_case(name, seed, args.duration, args.cache, args.methods, args.settle, args.reuse_conics, args.video)}
+            runs[(args.step, name, seed, args.duration, args.video)] = record
             v = record["video"]["fixes"]
             print(f"{args.step} {name} seed {seed}: video fix NEES two-ring {_number(v['two_ring']['nees_mean'], '.1f')} "
                   f"one-ring {_number(v['one_ring']['nees_mean'], '.1f')} bias {v['edge_bias_px']:.3f} px "

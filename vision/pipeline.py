@@ -32,9 +32,9 @@ PREVIOUS_CONICS_CSV = "conics.previous.csv"
 
 
 class _ConicRows:
-    """The conics.csv rows of a run, collected frame by frame into compact arrays (about 90 bytes a
-    row, grown by doubling; a row of Python objects took ~5x that, which a survey-length video
-    would feel)."""
+    """The conics.csv rows of a run, collected frame by frame into compact arrays (about 290 bytes a
+    row with the conic's own 5x5 covariance, grown by doubling; a row of Python objects took
+    several times that, which a survey-length video would feel)."""
 
     _RINGS = (Ring.OUTER, Ring.INNER)
     _SOURCES = (Source.DETECT, Source.TRACK)
@@ -44,17 +44,20 @@ class _ConicRows:
         self.t = np.empty(capacity)
         self.index = np.empty((capacity, 4), np.int64)  # frame, marker, ring code, source code
         self.values = np.empty((capacity, 7))  # the 6 conic coefficients and the score
+        self.covariance = np.empty((capacity, 5, 5))  # theta's covariance (NaN where the fit gave none)
 
     def _grow(self) -> None:
         capacity = 2 * len(self.t)
         self.t = np.resize(self.t, capacity)
         self.index = np.resize(self.index, (capacity, 4))
         self.values = np.resize(self.values, (capacity, 7))
+        self.covariance = np.resize(self.covariance, (capacity, 5, 5))
 
     def add(self, t: float, frame: int, marker: int, fix: MarkerFix) -> None:
         """One row per measured ring edge of a marker's fix, the conic at unit Frobenius norm."""
         detection = fix.detection
-        for code, (ring, conic) in enumerate(((Ring.OUTER, detection.outer), (Ring.INNER, detection.inner))):
+        rings = ((Ring.OUTER, detection.outer, detection.outer_covariance), (Ring.INNER, detection.inner, detection.inner_covariance))
+        for code, (ring, conic, covariance) in enumerate(rings):
             if conic is None or (ring is Ring.OUTER and not detection.outer_published):
                 continue
             if self.size == len(self.t):
@@ -64,6 +67,8 @@ class _ConicRows:
             self.t[k] = t
             self.index[k] = (frame, marker, code, self._SOURCES.index(fix.source))
             self.values[k] = (C[0, 0], C[0, 1], C[1, 1], C[0, 2], C[1, 2], C[2, 2], detection.score)
+            # theta (and so its covariance) does not depend on the conic's scale.
+            self.covariance[k] = np.nan if covariance is None else covariance
             self.size += 1
 
     def series(self) -> ConicSeries:
@@ -79,6 +84,7 @@ class _ConicRows:
             self.values[:n, :6].copy(),
             self.values[:n, 6].copy(),
             sources[index[:, 3]],
+            self.covariance[:n].copy(),
         )
 
 
