@@ -14,13 +14,14 @@ import fgloc.sim.simulator as simulator
 from fgloc.sim import simulate, write_simulation_files
 
 # SHA-256 of the CSV files of ``simulate("flight1", duration=15.0)`` (seed 1 of the scenario), written
-# by the whole-flight simulator of b584320, before any block existed.
+# by the whole-flight simulator of b584320, before any block existed; ahrs.csv and master.csv as
+# re-recorded with the compiled so3 kernels, which move their attitude noise by at most 2.2e-16.
 WHOLE_FLIGHT_SHA256 = {
-    "ahrs.csv": "d72007ba71f26ea21b3f5736b998506c6ac9400fb7837c68f8906f1a2d1d9321",
+    "ahrs.csv": "aa0af46dcf37f287adb92f1aa68f16fcd23e9e0bf38cd9558a87a6218264d775",
     "conics.csv": "e5f45eff4f69bba00dae71b00d84226bee160b2fa9a0d04ae240ba3f4b4b64dd",
     "frames.csv": "65650616d7b417ae10ac9bf52947ae85e421ffb5bd28e52ffa4f1e18c1883af7",
     "imu.csv": "94e4e9caa0a10482ad0df9dfe998a593a305e62f02ab2ac734ceb9d2afe97830",
-    "master.csv": "9f3d3944e107cb682550275c30992d96cc0592e642eeede8279c38895eab7a74",
+    "master.csv": "b5b4ae2cae92a3838d4b300bace9bb455e5d9ae455561a8ef8f18f57b4557c4a",
     "truth.csv": "37d528f1d13d10262d6980c00818e82400656aded187a3ae2b79be5eeeeaeb17",
     "truth_conics.csv": "0e5d62c8307757cb9e9aed13b966f0466d3aaadcff32ca0450651f89e8323321",
 }
