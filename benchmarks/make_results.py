@@ -142,8 +142,9 @@ def ukf_accuracy() -> list[str]:
             "The NEES band uses the effective number of independent samples of each run.", ""]
     fl = speed["flight"]
     out += [f"Speed ({fl['scenario']} seed {fl['seed']}, {speed['flight_duration_s']:.0f} s, {speed['imu_rate_hz']:.0f} Hz IMU, {speed['conics']} conics, "
-            f"{speed['fixes_used']} fixes used, best of {len(speed['runs'])}): {speed['best_wall_s']:.2f} s wall, {speed['best_cpu_s']:.2f} s CPU, "
-            f"**{speed['realtime_factor_wall']:.1f}x real time** (target {speed['target_realtime_factor']:.0f}x)."]
+            f"{speed['fixes_used']} fixes used, best of {len(speed['runs'])}): {speed['best_wall_s']:.2f} s wall "
+            f"({speed['realtime_factor_wall']:.1f}x on the wall clock), {speed['best_cpu_s']:.2f} s CPU, "
+            f"**{speed['realtime_factor_cpu']:.1f}x real time on CPU** (target {speed['target_realtime_factor']:.0f}x)."]
     out += speed_details(speed, "UKF")
     return out
 
@@ -153,8 +154,8 @@ def speed_details(r: dict, what: str) -> list[str]:
     (bench_ukf.py, bench_fixed_lag.py), where present."""
     out = []
     if "realtime_factor_cpu" in r and "load_average_1_5_15" in r:
-        out += ["", f"On CPU time: {r['best_cpu_s']:.2f} s, **{r['realtime_factor_cpu']:.1f}x real time**, with the machine loaded "
-                f"(load average {r['load_average_1_5_15'][0]:.1f} on 2 cores)."]
+        out += ["", f"The machine was loaded by other jobs (load average {r['load_average_1_5_15'][0]:.1f} on 2 cores): wall times "
+                "are inflated, CPU times (user + sys) less so."]
     if "interleaved" in r:
         i = r["interleaved"]
         pairs = "; ".join(f"{p['baseline_cpu_s']:.2f} / {p['current_cpu_s']:.2f}" for p in i["pairs"])
