@@ -50,18 +50,33 @@ def test_luma_frame_converts_exactly_where_asked_and_only_there(rects, seed):
     raw = np.random.default_rng(seed).integers(0, 256, (200, 300)).astype(np.uint8)
     reference = cv2.LUT(raw, LUMA_TO_GRAY)
     frame = LumaFrame(raw, out=np.zeros_like(raw))  # a reused buffer's old content must not show
+
+    def clamped(x, y, w, h):  # (a rectangle beside the image: the edge pixels a replicated border reads)
+        x0, y0 = min(max(x, 0), 299), min(max(y, 0), 199)
+        return x0, y0, max(min(x + w, 300), x0 + 1), max(min(y + h, 200), y0 + 1)
+
     for x, y, w, h in rects:
         image = pixels_in(frame, x, y, x + w, y + h)
-        x0, y0, x1, y1 = max(x, 0), max(y, 0), min(x + w, 300), min(y + h, 200)
+        x0, y0, x1, y1 = clamped(x, y, w, h)
         np.testing.assert_array_equal(image[y0:y1, x0:x1], reference[y0:y1, x0:x1])
     # only the tiles the rectangles touch were converted
     touched = np.zeros_like(frame.done)
     for x, y, w, h in rects:
-        x0, y0, x1, y1 = max(x, 0), max(y, 0), min(x + w, 300), min(y + h, 200)
-        if x1 > x0 and y1 > y0:
-            touched[y0 // TILE:(y1 - 1) // TILE + 1, x0 // TILE:(x1 - 1) // TILE + 1] = True
+        x0, y0, x1, y1 = clamped(x, y, w, h)
+        touched[y0 // TILE:(y1 - 1) // TILE + 1, x0 // TILE:(x1 - 1) // TILE + 1] = True
     np.testing.assert_array_equal(frame.done, touched)
     np.testing.assert_array_equal(full_array(frame), reference)
+
+
+def test_search_lines_beside_the_image_read_converted_edge_pixels():
+    """remap with BORDER_REPLICATE returns the edge pixels for samples outside the image: a LumaFrame
+    asked for such samples' box must hold those pixels converted."""
+    raw = np.random.default_rng(3).integers(0, 256, (130, 150)).astype(np.uint8)
+    map_x = np.full((4, 5), -7.3, np.float32)  # all left of the image
+    map_y = np.linspace(10.0, 100.0, 20, dtype=np.float32).reshape(4, 5)
+    image = pixels_in(LumaFrame(raw, out=np.zeros_like(raw)), float(map_x.min()) - 1, float(map_y.min()) - 1, float(map_x.max()) + 2, float(map_y.max()) + 2)
+    expected = cv2.remap(cv2.LUT(raw, LUMA_TO_GRAY), map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    np.testing.assert_array_equal(cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE), expected)
 
 
 def test_plain_arrays_pass_through():

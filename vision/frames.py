@@ -104,11 +104,12 @@ class LumaFrame:
 
     def pixels(self, x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
         """The full-size grey image, converted at least in columns ``x0:x1`` and rows ``y0:y1``
-        (clipped to the frame); other pixels are undefined."""
+        clamped into the frame as a replicated border reads it (a rectangle beside the frame
+        converts the edge pixels next to it, which ``BORDER_REPLICATE`` sampling there returns);
+        other pixels are undefined."""
         h, w = self.raw.shape
-        x0, y0, x1, y1 = max(int(x0), 0), max(int(y0), 0), min(int(x1), w), min(int(y1), h)
-        if x1 <= x0 or y1 <= y0:
-            return self.out
+        x0, y0 = min(max(int(x0), 0), w - 1), min(max(int(y0), 0), h - 1)
+        x1, y1 = max(min(int(x1), w), x0 + 1), max(min(int(y1), h), y0 + 1)
         ty0, ty1, tx0, tx1 = y0 // TILE, (y1 - 1) // TILE + 1, x0 // TILE, (x1 - 1) // TILE + 1
         block = self.done[ty0:ty1, tx0:tx1]
         if block.all():
@@ -131,7 +132,8 @@ class LumaFrame:
 
 def pixels_in(image: np.ndarray | LumaFrame, x0: float, y0: float, x1: float, y1: float) -> np.ndarray:
     """A grey image whose pixels in columns ``x0:x1``, rows ``y0:y1`` are valid (full-image
-    coordinates, half-open, clipped): a plain array itself, a :class:`LumaFrame` converted there."""
+    coordinates, half-open, clamped into the image as :meth:`LumaFrame.pixels` says): a plain
+    array itself, a :class:`LumaFrame` converted there."""
     if isinstance(image, LumaFrame):
         return image.pixels(math.floor(x0), math.floor(y0), math.ceil(x1), math.ceil(y1))
     return image
