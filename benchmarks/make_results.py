@@ -464,8 +464,8 @@ def ellipse() -> list[str]:
                          f(s["recall"], 3), f(s["f_measure"], 3), f(s["center_error_median"], 3), f(s["center_error_p90"], 3), f(s["cpu_median_ms"], 1)])
     out += table(["set", "detector", "images", "P", "R", "F", "median centre err (px)", "p90 (px)", "CPU ms/image"], rows)
     out += ["", "Presets (`DetectorConfig.preset`, `fgloc detect-ellipses --preset`): marker, the vision pipeline's default for regions of "
-            "interest around the markers (fixed caps, LSD); general, any image (Canny chains, caps per megapixel); frame, general for whole coarse "
-            "flight frames (weak curved edges dropped as ground texture). On the real photographs every truth ellipse is a target and the "
+            "interest around the markers (fixed caps, LSD); general, any image (Canny chains, caps per megapixel, a 4-gray-level contrast floor); frame, general for whole coarse "
+            "flight frames (weak curved edges dropped as ground texture, the marker's 12-level floor). On the real photographs every truth ellipse is a target and the "
             "truth's centres are shifted by -0.5 px to pixel centres, as their README says."]
     rp = e.get("ring_pairing")
     if rp:
