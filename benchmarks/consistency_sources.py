@@ -120,6 +120,7 @@ def main() -> None:
     result = previous or {"flight": args.flight, "at_s": args.at, "models": {}}
     if (result["flight"], result["at_s"]) != (args.flight, args.at):
         raise SystemExit(f"{args.out} holds {result['flight']} at {result['at_s']} s; use another --out")
+    earlier = previous.get("provenance") if previous else None  # once: result is previous, rewritten per configuration
     model = "paper" if args.paper_state else "time-offset-state"
     options = FilterOptions(time_offset_state=not args.paper_state)
     for name in args.configs:
@@ -130,7 +131,7 @@ def main() -> None:
         s = entry["stats"]
         print(name + ": " + "; ".join(f"{m} NEES l {s[m]['l']['nees']:.2f} dt_z {s[m]['dt_z']['nees']:.2f} t_F {s[m]['t_F']['nees']:.2f}"
                                       for m in args.methods), flush=True)
-        result["provenance"] = provenance(previous.get("provenance") if previous else None)
+        result["provenance"] = provenance(earlier)
         atomic_write_text(args.out, json.dumps(result, indent=1))
     print(sources_markdown(result))
     print(f"-> {args.out}")

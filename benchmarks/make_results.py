@@ -329,7 +329,9 @@ def consistency_sources() -> list[str]:
             "levels unchanged, so the filter's tuning is the same in every row). `all-off`: what remains is model error; "
             "`only-X`: source X alone; `all-but-X`: every source but X. UKF model `paper`: the paper's state (the camera time offset "
             "as white time-sync noise); `time-offset-state`: the offset as a state (the default). NEES = mean (error / sigma)^2 "
-            "(t_F pooled over markers and axes); rms error and mean reported sigma in cm.", ""]
+            "(t_F pooled over markers and axes); rms error and mean reported sigma in cm."
+            + (f" Rows merged from an earlier run (`--update`) were measured at its commit `{d['provenance']['previous'].get('commit')}`"
+               f" ({d['provenance']['previous'].get('note', '')})." if "previous" in d["provenance"] else ""), ""]
     rows = []
     for model, configs in d["models"].items():
         for name, entry in configs.items():
