@@ -320,6 +320,15 @@ def consistency_parameters() -> list[str]:
     return out
 
 
+def _merged_runs(provenance: dict) -> str:
+    """The earlier runs a JSON merged with ``--update`` (its ``previous`` chain): commit, date, note."""
+    runs, p = [], provenance.get("previous")
+    while p:
+        runs.append(f"`{p.get('commit')}` ({p.get('date')}{'; ' + p['note'] if p.get('note') else ''})")
+        p = p.get("previous")
+    return f" Rows merged from earlier runs (`--update`) were measured at: {', '.join(runs)}." if runs else ""
+
+
 def consistency_sources() -> list[str]:
     d = load("consistency_sources.json")
     out = section("Per-parameter NEES by error source (UKF)", ".venv/bin/python benchmarks/consistency_sources.py [--paper-state]",
@@ -330,8 +339,7 @@ def consistency_sources() -> list[str]:
             "`only-X`: source X alone; `all-but-X`: every source but X. UKF model `paper`: the paper's state (the camera time offset "
             "as white time-sync noise); `time-offset-state`: the offset as a state (the default). NEES = mean (error / sigma)^2 "
             "(t_F pooled over markers and axes); rms error and mean reported sigma in cm."
-            + (f" Rows merged from an earlier run (`--update`) were measured at its commit `{d['provenance']['previous'].get('commit')}`"
-               f" ({d['provenance']['previous'].get('note', '')})." if "previous" in d["provenance"] else ""), ""]
+            + _merged_runs(d["provenance"]), ""]
     rows = []
     for model, configs in d["models"].items():
         for name, entry in configs.items():
