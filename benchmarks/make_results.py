@@ -820,6 +820,26 @@ def fix_consistency() -> list[str]:
     out += table(["step", "source (cases)", "fix NEES two-ring (n)", "fix NEES one-ring (n)", "ring check", "minor axis error",
                   "edge offset (px)", "UKF RMSE E/N/U (cm)", "UKF \\|z\\| <= 2", "batch RMSE E/N/U (cm)", "batch \\|z\\| <= 2",
                   "RMSE video / conic (UKF / batch)"], rows)
+    gopro = [r for r in runs if r["step"].startswith("gopro")]
+    if gopro:
+        out += ["", "Per flight on the GoPro renders (30 s, one seed each): ratio = position RMSE norm on the video conics over the "
+                "conic simulator's of the same flight; worst = the parameter with the largest \\|z\\| at the end.", ""]
+        per = []
+        for r in gopro:
+            for source in ("video", "video_edge_model"):
+                if source not in r:
+                    continue
+                e = r[source]
+                cells = []
+                for method in ("ukf", "batch"):
+                    ratio = math.hypot(*e[method]["rmse_m"]) / math.hypot(*r["conic"][method]["rmse_m"])
+                    z = e[method]["z"]
+                    name = max(z, key=lambda k: abs(z[k]))
+                    cells += [f(ratio, 2), f"{100 * sum(abs(v) <= 2 for v in z.values()) / len(z):.0f} %", f"{name} {z[name]:+.1f}"]
+                per.append([r["step"], f"{r['flight']} seed {r['seed']}", source, f(e["fixes"]["two_ring"]["nees_mean"], 2),
+                            f(e["fixes"]["one_ring"]["nees_mean"], 2), f(e["fixes"]["ring_agreement_ratio"], 2), *cells])
+        out += table(["step", "flight", "source", "fix NEES two-ring", "fix NEES one-ring", "ring check", "UKF ratio", "UKF \\|z\\| <= 2",
+                      "UKF worst", "batch ratio", "batch \\|z\\| <= 2", "batch worst"], per)
     if (RESULTS / "ring_edge_bias.json").is_file():
         e = load("ring_edge_bias.json")
         out += ["", f"Why rendered rings measured small ({e['scenario']} seed {e['seed']}, frames without motion blur and noise, the "

@@ -69,7 +69,8 @@ def test_defocus_keeps_the_light_and_spreads_an_edge_by_sigma(sigma):
 
 @given(st.floats(0.0, 1.0))
 def test_srgb_curve_round_trip(x):
-    assert srgb_encode(srgb_decode(x)) == pytest.approx(x, abs=1e-9)
+    # The standard's two branches meet only to 3e-8 at the break (0.04045 / 12.92 > 0.0031308).
+    assert srgb_encode(srgb_decode(x)) == pytest.approx(x, abs=1e-7)
 
 
 @pytest.mark.parametrize("level", [20, 60, 128, 235])
