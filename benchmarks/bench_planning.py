@@ -232,8 +232,8 @@ def main() -> None:
     args = parser.parse_args()
     result = {"plan_seed": PLAN_SEED, "criterion": CRITERION, "scenarios": []}
     draws_path = args.json.with_name("planning_draws.json")
-    if args.draws:
-        drawn = {}
+    if args.draws:  # merged into an earlier planning_draws.json: the specs given replace their scenarios' entries
+        drawn = json.loads(draws_path.read_text())["scenarios"] if draws_path.is_file() else {}
         for spec_file in args.spec:
             spec, scenarios = _scenarios(spec_file)
             for label, scenario in scenarios:
