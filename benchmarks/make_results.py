@@ -881,7 +881,7 @@ def planning() -> list[str]:
     if not (RESULTS / "planning.json").is_file():
         return []
     r = load("planning.json")
-    specs = sorted({entry["spec"] for entry in r["scenarios"]}, key=lambda name: name != "planning.yaml")
+    specs = sorted({entry["spec"] for entry in r["scenarios"]}, key=lambda name: (name != "planning.yaml", name))
     spec_args = " ".join(f"--spec benchmarks/campaigns/{name}" for name in specs)
     command = ".venv/bin/python benchmarks/bench_planning.py " + " ".join(
         f"--spec benchmarks/campaigns/{name} --campaign DIR{k + 1}" for k, name in enumerate(specs))
