@@ -868,7 +868,10 @@ def scale() -> list[str]:
                      f"{s['longest_s']:.0f}", f(s["x_real_time_longest"], 1), f(s["peak_rss_mb_longest"], 0),
                      "yes" if s["memory_under_target"] else "**no**",
                      f(rss["constant"] + 30.0 * rss["per_minute"], 0) if rss else "–", f(cpu["constant"] + 30.0 * cpu["per_minute"], 0) if cpu else "–"])
-    out += ["", f"Fitted growth (least squares over the flight lengths) and the longest flight against the {r['memory_target_mb']:.0f} MB target:", ""]
+    commits = {row.get("commit") for row in r["rows"]}
+    mixed = (" The rows were measured on different commits (column `commit`): where a stage's rows differ in commit, its fit "
+             "joins different code (the batch at 1800 s runs in windows, the shorter ones as one batch) and says little.") if len(commits) > 1 else ""
+    out += ["", f"Fitted growth (least squares over the flight lengths) and the longest flight against the {r['memory_target_mb']:.0f} MB target.{mixed}", ""]
     out += table(["stage", "CPU s per flight-minute", "CPU constant (s)", "MB per flight-minute", "MB constant",
                   "longest (s)", "x real time", "peak RSS (MB)", f"< {r['memory_target_mb']:.0f} MB", "fit at 30 min (MB)", "fit at 30 min (CPU s)"], fits)
     if before:
