@@ -105,19 +105,29 @@ def test_render_without_renderer_is_a_clear_error(tmp_path, monkeypatch):
 def test_render_calls_the_renderer_inside_the_atomic_directory(tmp_path, monkeypatch):
     calls = []
 
-    def fake_render_flight(world, flight, directory, progress):
-        calls.append((world, flight))
+    def fake_render_flight(world, flight, directory, progress, scene):
+        calls.append((world, flight, scene))
         assert (Path(directory) / "conics.csv").is_file()  # flight files come first
         (Path(directory) / "video.mp4").write_bytes(b"fake")
         progress(1.0)
 
     module = types.ModuleType("fgloc.sim.render")
     module.render_flight = fake_render_flight
+
+    class FakeScene:
+        @staticmethod
+        def from_seed(seed, realism):
+            return ("scene", seed, realism)
+
+    module.Scene = FakeScene
     monkeypatch.setitem(sys.modules, "fgloc.sim.render", module)
     out = tmp_path / "r"
     result = _run("simulate", "--scenario", "flight1", "--out", str(out), "--duration", "1", "--render")
     assert result.exit_code == 0, result.output
     assert len(calls) == 1 and calls[0][1].frames is not None
+    from fgloc.sim.render_camera import VideoPreset, VideoRealism
+
+    assert calls[0][2][2] == VideoRealism.preset_named(VideoPreset.GOPRO)  # the default --video
     assert (out / "video.mp4").read_bytes() == b"fake"
 
 
