@@ -17,17 +17,7 @@ def clean_rmse(clean, tmp_path_factory) -> dict[str, float]:
     return {m: rmse_3d(estimate(m, clean, folder / m).out, clean) for m in ("ukf", "batch")}
 
 
-# Measured, not reached (this test, on the clean flight as drawn since flight.yaml's priors, 3139458):
-# 10 s without vision cost the UKF 2.5x its clean error (0.112 vs 0.044 m): the rope, IMU and AHRS
-# alone let the swing drift. Strict: the day the UKF survives it, this marker must go. (Before the
-# priors, on the flight as drawn then, the UKF's figure was 1.5x and the batch's 2.04x, and the UKF
-# lost 2.1x to 40 ms of camera clock error; on this draw both of those are within 2x.)
-UKF_OUTAGE = pytest.mark.xfail(strict=True, reason="UKF through a 10 s vision outage: 2.5x the clean error")
-
-
 @pytest.mark.parametrize("method", ["ukf", "batch"])
 @pytest.mark.parametrize("name", FAULTS)
-def test_survivable_fault_stays_within_twice_the_clean_error(clean, clean_rmse, tmp_path, name, method, request):
-    if (name, method) == ("vision-outage-10s", "ukf"):
-        request.applymarker(UKF_OUTAGE)
+def test_survivable_fault_stays_within_twice_the_clean_error(clean, clean_rmse, tmp_path, name, method):
     assert_survives(clean, name, method, tmp_path, clean_rmse[method])
