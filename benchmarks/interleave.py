@@ -142,5 +142,14 @@ def interleaved(baseline: Path, current: Path, flight_dir: Path, stage: str, rep
         pairs.append({"baseline_cpu_s": old, "current_cpu_s": new, "ratio": old / new})
         print(f"interleaved {stage}: baseline {old:.2f} s, current {new:.2f} s CPU (x{old / new:.2f})", flush=True)
     best_old, best_new = min(p["baseline_cpu_s"] for p in pairs), min(p["current_cpu_s"] for p in pairs)
-    return {"baseline": Path(baseline).name, "pairs": pairs,  # the folder name: name it after its commit "best_baseline_cpu_s": best_old, "best_current_cpu_s": best_new,
+    return {"baseline": checkout_label(baseline), "pairs": pairs, "best_baseline_cpu_s": best_old, "best_current_cpu_s": best_new,
             "ratio_of_best": best_old / best_new}
+
+
+def checkout_label(folder: Path) -> str:
+    """The baseline's commit (short hash) when the folder is a git checkout, else its name."""
+    try:
+        done = subprocess.run(["git", "-C", str(folder), "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True)
+        return done.stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return Path(folder).name
