@@ -154,10 +154,9 @@ def main() -> None:
               f"(x{entry['ratio_cpu_median']:.2f}); stage totals {entry['old']['stages_cpu_ms']['total']:.1f} -> {entry['new']['stages_cpu_ms']['total']:.1f} ms; "
               f"identical detections on {same}/{len(keys)} images; F old {entry['score']['old']['f_measure']:.3f} new {entry['score']['new']['f_measure']:.3f}")
     result["provenance"] = started
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    tmp_file = RESULTS.with_suffix(".json.tmp")
-    tmp_file.write_text(json.dumps(result, indent=2))
-    tmp_file.replace(RESULTS)
+    from fgloc.base.atomic import atomic_write_text  # here, not at the top: children import another tree's fgloc
+
+    atomic_write_text(RESULTS, json.dumps(result, indent=2) + "\n")
     print(f"wrote {RESULTS.relative_to(ROOT)}")
 
 

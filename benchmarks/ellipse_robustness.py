@@ -32,6 +32,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from bench_ellipse import real_sets  # noqa: E402
 from evaluation.ellipse_metrics import DetectionScore, score_image  # noqa: E402
+from fgloc.base.atomic import atomic_write_text  # noqa: E402
 from fgloc.base.geometry.conics import EllipseParameters, conic_to_ellipse, ellipse_to_conic  # noqa: E402
 from provenance import provenance  # noqa: E402
 from vision import DetectorConfig, Preset, detect_ellipses  # noqa: E402
@@ -121,10 +122,7 @@ def main() -> None:
         print(f"{d.label:26s} F {row['all']['f_measure']:.3f} (P {row['all']['precision']:.3f} R {row['all']['recall']:.3f}; discs {row['circle']['f_measure']:.3f}, "
               f"rings {row['ring']['f_measure']:.3f}) centre err {row['all']['center_error_median']:.3f} px, {row['cpu_median_ms']:.1f} ms", flush=True)
     out = {"rows": rows, "load_average": {"start": list(load_at_start), "end": list(os.getloadavg()), "cores": os.cpu_count()}, "provenance": started}
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    tmp = RESULTS.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(out, indent=2))
-    tmp.replace(RESULTS)
+    atomic_write_text(RESULTS, json.dumps(out, indent=2) + "\n")
     print(f"wrote {RESULTS.relative_to(ROOT)}")
 
 
