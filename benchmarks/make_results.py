@@ -261,6 +261,26 @@ def _mv_table(runs: list[dict], conditions: list[str]) -> list[str]:
                   "pooled NEES", "runtime (s)"], rows)
 
 
+def manifold_vs_vector_no_heading() -> list[str]:
+    mv = load("manifold_vs_vector_no_heading.json")
+    out = section("Manifold vs vector-space UKF without AHRS heading, on the current filter",
+                  ".venv/bin/python benchmarks/manifold_vs_vector.py --conditions no-heading-ahrs --methods paper vector "
+                  "--out benchmarks/results/manifold_vs_vector_no_heading.json", {"manifold_vs_vector_no_heading.json": mv["provenance"]})
+    out += [f"flight3 with {mv['no_heading_scenario']} (benchmarks/), seeds {', '.join(map(str, mv['seeds']))}; scored after "
+            f"{mv['settle_s']:.0f} s; diverged = max 3D error > {mv['diverge_m']} m. The unscented covariance of issue 14; both "
+            "filters keep the paper's state (no time-offset state).", ""]
+    out += _mv_table(mv["runs"], mv["conditions"])
+    keys = [k for k in MV_LABELS if any(r["method_key"] == k for r in mv["runs"])]
+    out += ["", "Per seed: initial heading error and 3D RMSE (m; * = diverged):", ""]
+    rows = []
+    for seed in sorted({r["seed"] for r in mv["runs"]}):
+        mine = {r["method_key"]: r for r in mv["runs"] if r["seed"] == seed}
+        first = next(iter(mine.values()))
+        rows.append([str(seed), f(first["heading_initial_deg"], 0)] + [
+            (f(mine[k]["rmse_3d"], 3) + ("*" if mine[k]["diverged"] else "")) if k in mine and not mine[k]["failed"] else "–" for k in keys])
+    return out + table(["seed", "initial heading err (deg)"] + [MV_LABELS[k] for k in keys], rows) + [""]
+
+
 def manifold_vs_vector() -> list[str]:
     mv = load("manifold_vs_vector.json")
     out = section("Manifold vs vector-space UKF", ".venv/bin/python benchmarks/manifold_vs_vector.py", {"manifold_vs_vector.json": mv["provenance"]})
@@ -1170,7 +1190,7 @@ def render_doc() -> str:
              "no machine. All were measured on a 2-core machine shared with other jobs: wall times are noisy, CPU times steadier. "
              "Conic level means the simulator's conics (noisy edge points refitted); video means rendered frames through the vision pipeline. "
              "How the figures evolved is in CHANGELOG.md."]
-    for part in (simulator, renderer, ukf_accuracy, ukf_bound, consistency_parameters, consistency_sources, peer_ukfm, manifold_vs_vector,
+    for part in (simulator, renderer, ukf_accuracy, ukf_bound, consistency_parameters, consistency_sources, peer_ukfm, manifold_vs_vector, manifold_vs_vector_no_heading,
                  manifold_vs_vector_peer, smoothers, fixed_lag_solvers, seeds, lag_study, campaign_study, campaign_efficiency,
                  campaign_machinery, compare, ellipse, ellipse_interleaved, ellipse_robustness, tracking, vision_speed,
                  faults, clock_alignment, calibration, fisheye, export, report_health, overlay, fix_consistency, scale, planning):
