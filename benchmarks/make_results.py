@@ -270,15 +270,20 @@ def manifold_vs_vector_no_heading() -> list[str]:
             f"{mv['settle_s']:.0f} s; diverged = max 3D error > {mv['diverge_m']} m. The unscented covariance of issue 14; both "
             "filters keep the paper's state (no time-offset state).", ""]
     out += _mv_table(mv["runs"], mv["conditions"])
-    keys = [k for k in MV_LABELS if any(r["method_key"] == k for r in mv["runs"])]
     out += ["", "Per seed: initial heading error and 3D RMSE (m; * = diverged):", ""]
+    return out + _mv_per_seed(mv["runs"]) + [""]
+
+
+def _mv_per_seed(runs: list[dict]) -> list[str]:
+    """Per seed: the initial heading error and each method's 3D RMSE (* = diverged)."""
+    keys = [k for k in MV_LABELS if any(r["method_key"] == k for r in runs)]
     rows = []
-    for seed in sorted({r["seed"] for r in mv["runs"]}):
-        mine = {r["method_key"]: r for r in mv["runs"] if r["seed"] == seed}
+    for seed in sorted({r["seed"] for r in runs}):
+        mine = {r["method_key"]: r for r in runs if r["seed"] == seed}
         first = next(iter(mine.values()))
         rows.append([str(seed), f(first["heading_initial_deg"], 0)] + [
             (f(mine[k]["rmse_3d"], 3) + ("*" if mine[k]["diverged"] else "")) if k in mine and not mine[k]["failed"] else "–" for k in keys])
-    return out + table(["seed", "initial heading err (deg)"] + [MV_LABELS[k] for k in keys], rows) + [""]
+    return table(["seed", "initial heading err (deg)"] + [MV_LABELS[k] for k in keys], rows)
 
 
 def manifold_vs_vector() -> list[str]:
@@ -294,15 +299,8 @@ def manifold_vs_vector() -> list[str]:
     out += _mv_table(mv["runs"], mv["conditions"])
     nh = [r for r in mv["runs"] if r["condition"] == "no-heading-ahrs"]
     if nh:
-        keys = [k for k in MV_LABELS if any(r["method_key"] == k for r in nh)]
         out += ["", "Per seed without AHRS heading: initial heading error and 3D RMSE (m; * = diverged):", ""]
-        rows = []
-        for seed in sorted({r["seed"] for r in nh}):
-            mine = {r["method_key"]: r for r in nh if r["seed"] == seed}
-            first = next(iter(mine.values()))
-            rows.append([str(seed), f(first["heading_initial_deg"], 0)] + [
-                (f(mine[k]["rmse_3d"], 3) + ("*" if mine[k]["diverged"] else "")) if k in mine and not mine[k]["failed"] else "–" for k in keys])
-        out += table(["seed", "initial heading err (deg)"] + [MV_LABELS[k] for k in keys], rows)
+        out += _mv_per_seed(nh)
     alpha = load("manifold_vs_vector_alpha.json")
     out += ["", f"Sigma-point spread (`manifold_vs_vector_alpha.json`, {len(alpha['runs'])} runs merged from {len(alpha['parts'])} parts; "
             f"{provenance_line({'manifold_vs_vector_alpha.json': alpha['provenance']})[len('Provenance: '):]} Note in the file: {alpha.get('note', '')}"]

@@ -19,6 +19,7 @@ from fgloc.base.geometry.camera import Camera, LensModel
 from fgloc.base.geometry.conics import conic_to_ellipse, is_ellipse, sample_ellipse, sampson_distances
 from fgloc.sim.render import ColorMode, RenderedFrame, RingTruth, Scene, render_flight, render_frame, render_marker_patch
 from fgloc.sim.render_demo import DemoMotion, demo_config, demo_frames, demo_world
+from vision_sequences import decoded_gray_frames
 
 
 def ring_edge_points(image: np.ndarray, truth_conic: np.ndarray, camera: Camera | None, rays: int = 120, window: float = 3.0) -> np.ndarray:
@@ -305,14 +306,7 @@ def test_video_round_trip(world, scene, tmp_path):
     summary = render_flight(world, flight_of(world, frames), tmp_path, progress=fractions.append, scene=scene)
     assert summary.video == tmp_path / "video.mp4" and summary.images is None and summary.frames == 3
     assert fractions[-1] == 1.0
-    capture = cv2.VideoCapture(str(summary.video))
-    decoded = []
-    while True:
-        ok, image = capture.read()
-        if not ok:
-            break
-        decoded.append(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY))
-    capture.release()
+    decoded = decoded_gray_frames(summary.video)
     assert len(decoded) == 3
     for image, t in zip(decoded, frames.t):
         original = render_frame(world, scene, float(t)).image

@@ -28,6 +28,7 @@ from fgloc.sim.render_camera import (
 )
 from fgloc.sim.render_demo import demo_frames, demo_world
 from fgloc.sim.render_geometry import blur_kernel
+from vision_sequences import decoded_gray_frames
 
 
 @settings(max_examples=60, deadline=None)
@@ -101,14 +102,7 @@ def test_h264_round_trip_same_frames_count_and_times(tmp_path):
     for image in frames:
         writer.write(image)
     writer.release()
-    capture = cv2.VideoCapture(str(path))
-    decoded = []
-    while True:
-        ok, image = capture.read()
-        if not ok:
-            break
-        decoded.append(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY))
-    capture.release()
+    decoded = decoded_gray_frames(path)
     assert len(decoded) == len(frames)
     errors = [np.mean(np.abs(d.astype(float) - f)) for d, f in zip(decoded, frames)]
     assert max(errors) < 3.0  # lossy, limited range, but the same pictures in the same order

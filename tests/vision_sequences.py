@@ -57,3 +57,16 @@ def images_to_video(directory: Path, out: Path) -> Path:
     shutil.rmtree(out / "images")
     frames.drop(columns="file").to_csv(out / FRAMES_CSV, index=False, float_format="%.17g")
     return out
+
+
+def decoded_gray_frames(path: Path | str) -> list[np.ndarray]:
+    """Every frame of a video file as OpenCV decodes it, in grey."""
+    capture = cv2.VideoCapture(str(path))
+    decoded = []
+    while True:
+        ok, image = capture.read()
+        if not ok:
+            break
+        decoded.append(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY))
+    capture.release()
+    return decoded
