@@ -15,7 +15,7 @@ from fgloc.estimation.measurements import ConicObservations, conic_observations
 from fgloc.estimation.measurements.heading import align_flight_heading
 from fgloc.estimation.smoothing.batch import first_line, marginal_covariances, solve_batch
 from fgloc.estimation.smoothing.graph import FlightGraph
-from fgloc.estimation.smoothing.initialization import trajectory_initial_values, truth_values, vision_initial_values
+from fgloc.estimation.smoothing.initialization import InitialStates, trajectory_initial_states, trajectory_initial_values, truth_values, vision_initial_states
 from fgloc.estimation.smoothing.keyframes import build_keyframes
 from fgloc.estimation.smoothing.options import FixedLagSolver, SmootherMethod, SmootherOptions, SmootherResult, VisionFactor
 from fgloc.estimation.smoothing.output import values_to_trajectory
@@ -31,7 +31,12 @@ def build_graph(flight: Flight, options: SmootherOptions, observations: ConicObs
 
 def initial_values(graph: FlightGraph, initial: Trajectory | None = None) -> gtsam.Values:
     """Initial values: from ``initial`` (e.g. the UKF's estimate) when given, else vision plus AHRS."""
-    return vision_initial_values(graph) if initial is None else trajectory_initial_values(graph, initial)
+    return initial_states(graph, initial).values()
+
+
+def initial_states(graph: FlightGraph, initial: Trajectory | None = None) -> InitialStates:
+    """:func:`initial_values` as arrays (one keyframe's gtsam.Values at a time, for the sliding window)."""
+    return vision_initial_states(graph) if initial is None else trajectory_initial_states(graph, initial)
 
 
 def run_smoother(
@@ -70,8 +75,10 @@ def run_smoother(
         from fgloc.estimation.smoothing.sliding_window import run_sliding_window
 
         solver = FixedLagSolver(options.fixed_lag_solver)
-        run = run_sliding_window if solver is FixedLagSolver.SLIDING_WINDOW else run_fixed_lag
-        result = run(graph, initial_values(graph, initial), report)
+        if solver is FixedLagSolver.SLIDING_WINDOW:
+            result = run_sliding_window(graph, initial_states(graph, initial), report)
+        else:
+            result = run_fixed_lag(graph, initial_values(graph, initial), report)
     result.runtime = time.perf_counter() - start
     result.diagnostics.update(_counts(graph))
     result.diagnostics["heading_alignment"] = None if alignment is None else asdict(alignment)

@@ -10,6 +10,8 @@ centres at flight.yaml's values.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import gtsam
 import numpy as np
 from scipy.ndimage import uniform_filter1d
@@ -23,8 +25,59 @@ from fgloc.estimation.smoothing.keyframes import camera_poses
 _VELOCITY_SMOOTHING = 0.5
 
 
+@dataclass
+class InitialStates:
+    """Initial values as arrays, one row per keyframe (rotations ``R_GL``, positions, velocities and,
+    from a previous estimate, its columns); :meth:`keyframe` gives one keyframe's gtsam.Values,
+    :meth:`values` the flight's. Why: a fixed-lag smoother needs one keyframe's at a time, and a
+    30-minute flight's gtsam.Values (nine boxed values per keyframe) are tens of MB it never reads."""
+
+    graph: FlightGraph
+    position: np.ndarray
+    rotation: np.ndarray
+    velocity: np.ndarray
+    columns: dict[str, np.ndarray] | None
+
+    def keyframe(self, k: int, values: gtsam.Values | None = None) -> gtsam.Values:
+        """Keyframe k's initial values (its parameters too unless ``values`` already holds them:
+        with parameter segments, keyframes of a segment share them), into ``values`` when given."""
+        graph, columns = self.graph, self.columns
+        config, keys = graph.flight.config, graph.keys
+        values = gtsam.Values() if values is None else values
+        R = so3.project_to_so3(self.rotation[k])
+        values.insert(keys.pose(k), gtsam.Pose3(gtsam.Rot3(R), self.position[k]))
+        values.insert(keys.velocity(k), np.asarray(self.velocity[k], dtype=float))
+        accel = [_column(columns, f"ba_{a}", k, 0.0) for a in "xyz"]
+        gyro = [_column(columns, f"bg_{a}", k, 0.0) for a in "xyz"]
+        values.insert(keys.bias(k), gtsam.imuBias.ConstantBias(np.array(accel), np.array(gyro)))
+        values.insert(keys.gnss(k), np.array([_column(columns, f"gnss_{a}", k, 0.0) for a in "xyz"]))
+        if values.exists(keys.rope(k)):
+            return values  # parameters shared with the previous keyframe (parameter segments)
+        values.insert(keys.rope(k), _column(columns, "rope_length", k, config.rope.length))
+        values.insert(keys.offset(k), np.array([_column(columns, f"dt_{a}", k, 0.0) for a in "xyz"]))
+        values.insert(keys.time_offset(k), _column(columns, "time_offset", k, 0.0))
+        for marker in config.markers:
+            values.insert(
+                keys.marker(k, marker.id),
+                np.array([_column(columns, f"tf{marker.id}_{a}", k, marker.t_LF[i]) for i, a in enumerate("xyz")]),
+            )
+        return values
+
+    def values(self) -> gtsam.Values:
+        """Every keyframe's initial values."""
+        values = gtsam.Values()
+        for k in range(len(self.graph.keyframes)):
+            self.keyframe(k, values)
+        return values
+
+
 def vision_initial_values(graph: FlightGraph) -> gtsam.Values:
     """Initial values from the fiducial fixes and the AHRS (see the module docstring)."""
+    return vision_initial_states(graph).values()
+
+
+def vision_initial_states(graph: FlightGraph) -> InitialStates:
+    """:func:`vision_initial_values` as arrays."""
     config = graph.flight.config
     keyframes = graph.keyframes
     t = np.array([kf.t for kf in keyframes])
@@ -53,12 +106,17 @@ def vision_initial_values(graph: FlightGraph) -> gtsam.Values:
     window = max(int(round(_VELOCITY_SMOOTHING / max(np.median(np.diff(t)), 1e-6))), 1)
     smooth = uniform_filter1d(position, size=window, axis=0, mode="nearest")
     velocity = np.gradient(smooth, t, axis=0)
-    return _values(graph, position, R_ahrs, velocity, None)
+    return InitialStates(graph, position, R_ahrs, velocity, None)
 
 
 def trajectory_initial_values(graph: FlightGraph, estimate: Trajectory) -> gtsam.Values:
     """Initial values interpolated from a previous estimate (e.g. the UKF's) at the keyframes; columns
     it lacks (velocity, rope length, dt, marker centres, biases) fall back to the defaults."""
+    return trajectory_initial_states(graph, estimate).values()
+
+
+def trajectory_initial_states(graph: FlightGraph, estimate: Trajectory) -> InitialStates:
+    """:func:`trajectory_initial_values` as arrays."""
     t = np.array([kf.t for kf in graph.keyframes])
     position = np.column_stack([np.interp(t, estimate.t, estimate.position[:, k]) for k in range(3)])
     rotations = _slerp(estimate, t)
@@ -67,7 +125,7 @@ def trajectory_initial_values(graph: FlightGraph, estimate: Trajectory) -> gtsam
     else:
         velocity = np.gradient(position, t, axis=0)
     columns = {name: np.interp(t, estimate.t, values) for name, values in estimate.columns.items()}
-    return _values(graph, position, rotations, velocity, columns)
+    return InitialStates(graph, position, rotations, velocity, columns)
 
 
 def truth_values(graph: FlightGraph, truth: Trajectory) -> gtsam.Values:
@@ -88,27 +146,3 @@ def _column(columns: dict[str, np.ndarray] | None, name: str, k: int, default: f
         return float(default)
     value = float(columns[name][k])
     return value if np.isfinite(value) else float(default)
-
-
-def _values(graph: FlightGraph, position: np.ndarray, rotations: np.ndarray, velocity: np.ndarray, columns) -> gtsam.Values:
-    config, keys = graph.flight.config, graph.keys
-    values = gtsam.Values()
-    for k in range(len(graph.keyframes)):
-        R = so3.project_to_so3(rotations[k])
-        values.insert(keys.pose(k), gtsam.Pose3(gtsam.Rot3(R), position[k]))
-        values.insert(keys.velocity(k), np.asarray(velocity[k], dtype=float))
-        accel = [_column(columns, f"ba_{a}", k, 0.0) for a in "xyz"]
-        gyro = [_column(columns, f"bg_{a}", k, 0.0) for a in "xyz"]
-        values.insert(keys.bias(k), gtsam.imuBias.ConstantBias(np.array(accel), np.array(gyro)))
-        values.insert(keys.gnss(k), np.array([_column(columns, f"gnss_{a}", k, 0.0) for a in "xyz"]))
-        if values.exists(keys.rope(k)):
-            continue  # parameters shared with the previous keyframe (parameter segments)
-        values.insert(keys.rope(k), _column(columns, "rope_length", k, config.rope.length))
-        values.insert(keys.offset(k), np.array([_column(columns, f"dt_{a}", k, 0.0) for a in "xyz"]))
-        values.insert(keys.time_offset(k), _column(columns, "time_offset", k, 0.0))
-        for marker in config.markers:
-            values.insert(
-                keys.marker(k, marker.id),
-                np.array([_column(columns, f"tf{marker.id}_{a}", k, marker.t_LF[i]) for i, a in enumerate("xyz")]),
-            )
-    return values

@@ -27,29 +27,47 @@ def values_to_trajectory(
 ) -> Trajectory:
     """A Trajectory of the keyframes ``indices`` (at ``times``) from ``values``; ``covariances`` (key ->
     tangent covariance) fills the std columns where present."""
-    n = len(indices)
-    position = np.empty((n, 3))
-    quaternion = np.empty((n, 4))
-    velocity = np.empty((n, 3))
-    columns: dict[str, np.ndarray] = {"rope_length": np.empty(n), "time_offset": np.empty(n)}
-    for a in AXES:
-        columns[f"dt_{a}"] = np.empty(n)
-    for m in keys.marker_ids:
-        for a in AXES:
-            columns[f"tf{m}_{a}"] = np.empty(n)
-    for name in ("bg", "ba", "gnss"):
-        for a in AXES:
-            columns[f"{name}_{a}"] = np.empty(n)
-    std: dict[str, np.ndarray] = {}
-    if covariances is not None:
-        for name in ["east", "north", "up", "roll", "pitch", "yaw", "ve", "vn", "vu", *columns]:
-            std[name] = np.full(n, np.nan)
+    rows = TrajectoryRows(times, keys.marker_ids, covariances is not None)
     for row, k in enumerate(indices):
+        rows.set(row, values, keys, k, covariances)
+    return rows.trajectory()
+
+
+class TrajectoryRows:
+    """A Trajectory's arrays, filled row by row as estimates come (the fixed-lag smoother's outputs:
+    a row per keyframe as it leaves the window, so nothing per keyframe is kept as Python objects)."""
+
+    def __init__(self, times: np.ndarray, marker_ids, with_std: bool):
+        n = len(times)
+        self.times = np.asarray(times, dtype=float)
+        self.position = np.empty((n, 3))
+        self.quaternion = np.empty((n, 4))
+        self.velocity = np.empty((n, 3))
+        self.marker_ids = tuple(marker_ids)
+        columns: dict[str, np.ndarray] = {"rope_length": np.empty(n), "time_offset": np.empty(n)}
+        for a in AXES:
+            columns[f"dt_{a}"] = np.empty(n)
+        for m in self.marker_ids:
+            for a in AXES:
+                columns[f"tf{m}_{a}"] = np.empty(n)
+        for name in ("bg", "ba", "gnss"):
+            for a in AXES:
+                columns[f"{name}_{a}"] = np.empty(n)
+        self.columns = columns
+        self.std: dict[str, np.ndarray] = {}
+        if with_std:
+            for name in ["east", "north", "up", "roll", "pitch", "yaw", "ve", "vn", "vu", *columns]:
+                self.std[name] = np.full(n, np.nan)
+
+    def set(self, row: int, values, keys: Keys, k: int, covariances: dict[int, np.ndarray] | None = None) -> None:
+        """Row ``row`` from keyframe k's variables in ``values`` (anything with gtsam.Values' getters)
+        and, where given, their covariances (key -> tangent covariance)."""
+        columns = self.columns
         pose = values.atPose3(keys.pose(k))
         R = pose.rotation().matrix()
-        position[row] = pose.translation()
-        quaternion[row] = so3.matrix_to_quaternion(R)
-        velocity[row] = values.atVector(keys.velocity(k))
+        self.position[row] = pose.translation()
+        self.quaternion[row] = so3.matrix_to_quaternion(R)
+        self.velocity[row] = values.atVector(keys.velocity(k))
         bias = values.atConstantBias(keys.bias(k))
         columns["rope_length"][row] = values.atDouble(keys.rope(k))
         columns["time_offset"][row] = values.atDouble(keys.time_offset(k))
@@ -64,10 +82,11 @@ def values_to_trajectory(
             columns[f"gnss_{a}"][row] = gnss[i]
             for m, marker in zip(keys.marker_ids, markers):
                 columns[f"tf{m}_{a}"][row] = marker[i]
-        if covariances is None:
-            continue
-        _fill_std(std, row, k, R, keys, covariances)
-    return Trajectory(np.asarray(times, dtype=float), position, quaternion, velocity, columns, std)
+        if covariances is not None and self.std:
+            _fill_std(self.std, row, k, R, keys, covariances)
+
+    def trajectory(self) -> Trajectory:
+        return Trajectory(self.times, self.position, self.quaternion, self.velocity, self.columns, self.std)
 
 
 def _sigma(covariance: np.ndarray) -> np.ndarray:

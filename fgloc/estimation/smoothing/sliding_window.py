@@ -43,14 +43,16 @@ from threadpoolctl import threadpool_limits
 from factors.gauss_markov import gauss_markov_parameters
 from fgloc.base.errors import EstimationError
 from fgloc.estimation.measurements.registry import smoother_measurements
-from fgloc.estimation.smoothing.fixed_lag import fixed_lag_result, predict_keyframe, renamed_covariances, store_keyframe, value_of
+from fgloc.estimation.smoothing.fixed_lag import predict_keyframe, value_of
 from fgloc.estimation.smoothing.graph import FlightGraph, Keys
+from fgloc.estimation.smoothing.initialization import InitialStates
 from fgloc.estimation.smoothing.options import SmootherResult
+from fgloc.estimation.smoothing.output import TrajectoryRows
 from fgloc.estimation.smoothing.vectorized import StateArrays, gauss_markov_block
 
 STATE = 18  # tangent of one keyframe: pose (rotation, translation) 6, velocity 3, bias (acc, gyro) 6, UAV position error 3
 _POSE, _VELOCITY, _BIAS, _GNSS = slice(0, 6), slice(6, 9), slice(9, 15), slice(15, 18)
-_STATE_DIMS = {"x": 6, "v": 3, "b": 6, "g": 3}
+_STARTS, _DIMS = (0, 6, 9, 15), (6, 3, 6, 3)  # of a keyframe's pose, velocity, bias and UAV position error
 _DAMPING = 1e-9  # Marquardt damping (relative to the diagonal) tried when the window is not positive definite
 
 
@@ -103,6 +105,7 @@ class _Slot:
     vectorized: list
     gauss_markov: tuple | None  # (phi, sigma, key lists) of the factor from the previous keyframe
     columns: dict[int, int] = field(default_factory=dict)  # key -> column in the block
+    dims: dict[int, int] = field(default_factory=dict)  # key -> its tangent's dimension
     E: np.ndarray | None = None  # message into it: information on (this keyframe, parameters) from the older ones
     e: np.ndarray | None = None
     F: np.ndarray | None = None  # E plus its own factors
@@ -161,7 +164,6 @@ class SlidingWindow:
         self.marginalized = False  # a keyframe has left: the prior's variables keep their linearization point
         self.relinearized = 0
         self.damped = 0
-        self._dims: dict[int, int] = {}
         self._valid = -1  # slots 0.._valid have F; 0.._valid-1 their conditionals
         self._maps_stale = True
         for key in self.parameter_keys:
@@ -195,12 +197,12 @@ class SlidingWindow:
                      graph.builtin_factors(k, self.initial), [m.vectorized(view) for m in self.vectorized_kinds], gm)
         previous = self.slots[-1] if self.slots else None
         if previous is not None and previous.k == k - 1:
-            for key, start in zip(previous.keys, (0, 6, 9, 15)):
-                slot.columns[key] = start
-        for key, start in zip(slot_keys, (0, 6, 9, 15)):
-            slot.columns[key] = STATE + start
+            for key, start, dim in zip(previous.keys, _STARTS, _DIMS):
+                slot.columns[key], slot.dims[key] = start, dim
+        for key, start, dim in zip(slot_keys, _STARTS, _DIMS):
+            slot.columns[key], slot.dims[key] = STATE + start, dim
         for key, start in self.parameter_columns.items():
-            slot.columns[key] = 2 * STATE + start
+            slot.columns[key], slot.dims[key] = 2 * STATE + start, self.parameter_dims[key]
         if not self.slots:
             slot.E, slot.e = self.prior_H, self.prior_g
         self.slots.append(slot)
@@ -220,7 +222,7 @@ class SlidingWindow:
         folded = slot.link_H is None and slot.local_H is not None  # the previous keyframe is gone
         for f in range(slot.builtin.size()):
             factor = slot.builtin.at(f)
-            index = np.concatenate([columns[key] + np.arange(self._dim(key)) for key in factor.keys()])
+            index = np.concatenate([columns[key] + np.arange(slot.dims[key]) for key in factor.keys()])
             if folded and index.min() < STATE:
                 continue
             A, b = factor.linearize(self.theta).jacobian()
@@ -243,12 +245,6 @@ class SlidingWindow:
         if not folded:
             slot.link_H, slot.link_g = link
         slot.local_H, slot.local_g = local
-
-    def _dim(self, key: int) -> int:
-        dim = self.parameter_dims.get(key) or self._dims.get(key)
-        if dim is None:
-            dim = self._dims[key] = _STATE_DIMS[_kind(key)]
-        return dim
 
     # -- solve ---------------------------------------------------------------------------------
     # The window is eliminated in time order: eliminating keyframe i from what is known up to it
@@ -486,11 +482,13 @@ def _kind(key: int) -> str:
     return chr(gtsam.Symbol(key).chr())
 
 
-def run_sliding_window(graph: FlightGraph, initial: gtsam.Values, report=lambda fraction: None) -> SmootherResult:
+def run_sliding_window(graph: FlightGraph, initial: InitialStates, report=lambda fraction: None) -> SmootherResult:
     """The fixed-lag smoother with the sliding-window solver: the same outputs as
     :func:`fgloc.estimation.smoothing.fixed_lag.run_fixed_lag` (lagged and head estimates, their
     marginals every ``covariance_interval``), the same order of work per keyframe as ISAM2 inside
-    gtsam's IncrementalFixedLagSmoother."""
+    gtsam's IncrementalFixedLagSmoother. ``initial``: the initial values as arrays (each keyframe's
+    gtsam.Values are made as it enters); the outputs are filled row by row, so what the run holds
+    beyond the flight and its keyframes is bounded by the window."""
     # The flight, its keyframes and the graph are many small Python objects that the cyclic garbage
     # collector scanned again at every full collection, so the run grew quadratically with the
     # flight (measured on flight2 seed 20, 60 s: solver 26.4 s of CPU, 7.3 s frozen); frozen for
@@ -502,33 +500,37 @@ def run_sliding_window(graph: FlightGraph, initial: gtsam.Values, report=lambda 
         gc.unfreeze()
 
 
-def _run(graph: FlightGraph, initial: gtsam.Values, report) -> SmootherResult:
+def _run(graph: FlightGraph, initial: InitialStates, report) -> SmootherResult:
     options, keys = graph.options, graph.keys
-    out_keys = Keys(keys.marker_ids)
     times = np.array([kf.t for kf in graph.keyframes])
-    lagged_values, head_values = _Estimate(), _Estimate()
-    lagged_cov: dict[int, np.ndarray] = {}
-    head_cov: dict[int, np.ndarray] = {}
+    lagged = TrajectoryRows(times, keys.marker_ids, options.marginals)
+    head = TrajectoryRows(times, keys.marker_ids, options.head_covariance)
+    held: dict[int, np.ndarray] = {}  # the lagged marginals last computed, held until the next (hold_covariances' rule)
+    held_k = -1
     skip = max(int(options.relinearize_skip), 1)
     last_covariance_time = -np.inf
     updates = 0
+    first = initial.keyframe(0)
     with threadpool_limits(limits=1, user_api="blas"):  # small factorizations: BLAS threads only spin
-        window = SlidingWindow(graph, initial)
+        window = SlidingWindow(graph, first)
         estimate = _Estimate()
 
         def retire(i: int) -> None:
-            nonlocal last_covariance_time
+            nonlocal last_covariance_time, held, held_k
             j = window.slots[i].k
-            store_keyframe(keys, out_keys, lagged_values, window.estimate(i), j)
             if options.marginals and times[j] - last_covariance_time >= options.covariance_interval - 1e-9:
-                lagged_cov.update(renamed_covariances(keys, out_keys, window.covariances_by_key(i), j))
+                held, held_k = window.covariances_by_key(i), j
                 last_covariance_time = times[j]
+            covariances = None
+            if options.marginals and held_k >= 0:
+                covariances = {now: held[then] for then, now in zip(keys.of_keyframe(held_k), keys.of_keyframe(j)) if then in held}
+            lagged.set(j, window.estimate(i), keys, j, covariances)
 
         for k in range(len(graph)):
             leaving = sum(1 for slot in window.slots if slot.t < times[k] - options.lag)
             for i in range(leaving):
                 retire(i)
-            values = predict_keyframe(graph, k, estimate, initial, _Estimate())
+            values = predict_keyframe(graph, k, estimate, first if k == 0 else _KeyframeInitial(initial, k), _Estimate())
             for iteration in range(max(int(options.fixed_lag_iterations), 1)):
                 updates += 1
                 if updates % skip == 0:
@@ -538,10 +540,11 @@ def _run(graph: FlightGraph, initial: gtsam.Values, report) -> SmootherResult:
                 window.solve()
             newest = len(window.slots) - 1
             estimate = window.estimate(newest)
-            store_keyframe(keys, out_keys, head_values, estimate, k)
+            covariances = None
             if options.head_covariance:
                 covariances = window.covariances_by_key(newest, with_parameters=False)
-                head_cov.update(renamed_covariances(keys, out_keys, {key: covariances[key] for key in (keys.pose(k), keys.velocity(k))}, k))
+                covariances = {key: covariances[key] for key in (keys.pose(k), keys.velocity(k))}
+            head.set(k, estimate, keys, k, covariances)
             for _ in range(leaving):
                 window.marginalize_oldest()
             if k % 50 == 0:
@@ -550,4 +553,16 @@ def _run(graph: FlightGraph, initial: gtsam.Values, report) -> SmootherResult:
             retire(i)
     diagnostics = {"solver": "sliding-window", "recoveries": [], "lag": options.lag, "solves": window.solves,
                    "relinearized_variables": window.relinearized, "damped_solves": window.damped}
-    return fixed_lag_result(graph, lagged_values, head_values, lagged_cov, head_cov, diagnostics)
+    return SmootherResult(lagged.trajectory(), 0.0, diagnostics, head.trajectory())
+
+
+class _KeyframeInitial:
+    """Keyframe k's initial values, made only if the prediction asks (an IMU gap: no IMU link)."""
+
+    def __init__(self, initial: InitialStates, k: int):
+        self._initial, self._k, self._values = initial, k, None
+
+    def __getattr__(self, name):
+        if self._values is None:
+            self._values = self._initial.keyframe(self._k)
+        return getattr(self._values, name)
