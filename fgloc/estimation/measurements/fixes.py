@@ -449,14 +449,23 @@ def conic_observations(flight: Flight, options: MeasurementOptions = Measurement
     radii = np.array([radius_of[(int(m), str(r))] for m, r in zip(conics.marker, conics.ring)])
     matrices = conics.matrices()
     matrices = matrices / np.linalg.norm(matrices, axis=(1, 2), keepdims=True)
-    own_all = conics.covariance if options.conic_covariance and conics.covariance is not None else np.full((len(matrices), 5, 5), np.nan)
+    # The conics' own theta covariances (None: none carry one, NaN rows for each chunk).
+    own_all = conics.covariance if options.conic_covariance and conics.covariance is not None else None
     # In chunks of conics: each conic's geometry is its own, and the perturbed poses of a whole
-    # 30-minute flight at once took ~2 GB of temporaries.
-    parts = [_ring_geometry(matrices[i : i + _GEOMETRY_CHUNK], radii[i : i + _GEOMETRY_CHUNK], config.camera.model, options.edge_spacing_px,
-                            own_all[i : i + _GEOMETRY_CHUNK])
-             for i in range(0, len(matrices), _GEOMETRY_CHUNK)]
-    centers, normals, cov, theta, cov_theta, cov_own = (np.concatenate([part[k] for part in parts]) for k in range(6))
-    has_own = np.all(np.isfinite(own_all.reshape(len(own_all), -1)), axis=1)
+    # 30-minute flight at once took ~2 GB of temporaries. Each chunk goes straight into arrays for
+    # the flight, and the groups are scattered in their final (time) order: a list of chunks
+    # concatenated and reordered copies held the flight's geometry three times over (30 minutes:
+    # 1.1 GB peak for 180 MB of result).
+    parts = None
+    for i in range(0, len(matrices), _GEOMETRY_CHUNK):
+        part = _ring_geometry(matrices[i : i + _GEOMETRY_CHUNK], radii[i : i + _GEOMETRY_CHUNK], config.camera.model, options.edge_spacing_px,
+                              np.full((len(matrices[i : i + _GEOMETRY_CHUNK]), 5, 5), np.nan) if own_all is None else own_all[i : i + _GEOMETRY_CHUNK])
+        if parts is None:
+            parts = [np.empty((len(matrices),) + array.shape[1:], dtype=array.dtype) for array in part]
+        for whole, array in zip(parts, part):
+            whole[i : i + len(array)] = array
+    centers, normals, cov, theta, cov_theta, cov_own = parts
+    has_own = np.zeros(len(matrices), bool) if own_all is None else np.all(np.isfinite(own_all.reshape(len(own_all), -1)), axis=1)
     good = np.all(np.isfinite(centers.reshape(len(centers), -1)), axis=1) & np.all(np.isfinite(theta), axis=1)
     idx = np.flatnonzero(good)
     if len(idx) == 0:
@@ -465,6 +474,13 @@ def conic_observations(flight: Flight, options: MeasurementOptions = Measurement
     unique, group = np.unique(keys, axis=0, return_inverse=True)
     group = group.reshape(-1)
     G = len(unique)
+    t = np.zeros(G)
+    t[group] = conics.t[idx]
+    order = np.lexsort((unique[:, 1], t))
+    rank = np.empty(G, dtype=np.intp)
+    rank[order] = np.arange(G)
+    group = rank[group]  # each group's row in time order
+    unique, t = unique[order], t[order]
     ring = (conics.ring[idx] == Ring.INNER.value).astype(int)
     out_centers = np.full((G, 2, 2, 3), np.nan)
     out_normals = np.full((G, 2, 2, 3), np.nan)
@@ -472,7 +488,6 @@ def conic_observations(flight: Flight, options: MeasurementOptions = Measurement
     out_conics = np.full((G, 2, 3, 3), np.nan)
     present = np.zeros((G, 2), bool)
     rows = np.full((G, 2), np.nan)
-    t = np.zeros(G)
     out_centers[group, ring] = centers[idx]
     out_normals[group, ring] = normals[idx]
     out_cov[group, ring] = cov[idx]
@@ -485,15 +500,13 @@ def conic_observations(flight: Flight, options: MeasurementOptions = Measurement
     out_cov_own = np.zeros((G, 2, 2, 3, 3))
     out_cov_own[group, ring] = cov_own[idx]
     out_own_theta = np.zeros((G, 2, 5, 5))
-    out_own_theta[group, ring] = np.nan_to_num(own_all[idx])
+    if own_all is not None:
+        out_own_theta[group, ring] = np.nan_to_num(own_all[idx])
     # Rolling shutter runs over raw image rows: each centre distorted back into the raw image.
     rows[group, ring] = config.camera.model.distort_pixels(theta[idx, :2])[:, 1]
-    t[group] = conics.t[idx]
     row = np.where(present[:, 0], rows[:, 0], rows[:, 1])
-    order = np.lexsort((unique[:, 1], t))
-    return ConicObservations(t[order], unique[order, 0], unique[order, 1], out_centers[order], out_normals[order],
-                             out_cov[order], present[order], row[order], out_conics[order], out_cov_theta[order],
-                             out_own[order], out_cov_own[order], out_own_theta[order], _observation_key(options))
+    return ConicObservations(t, unique[:, 0], unique[:, 1], out_centers, out_normals, out_cov, present, row, out_conics, out_cov_theta,
+                             out_own, out_cov_own, out_own_theta, _observation_key(options))
 
 
 def _resolve_all(obs: ConicObservations, window: float) -> tuple[np.ndarray, np.ndarray]:
