@@ -67,6 +67,7 @@ def run_smoother(
     observations = conic_observations(flight, options.measurements) if flight.conics is not None else None
     flight, alignment = align_flight_heading(flight, options.measurements, observations)
     graph = build_graph(flight, options, observations)
+    del observations  # the fixes are made: a 30-minute flight's conic geometry is ~180 MB the solvers never read
     report(0.1)
     if method is SmootherMethod.BATCH:
         result = _run_batch(graph, initial, report)

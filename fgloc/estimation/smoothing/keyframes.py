@@ -110,14 +110,15 @@ def exposures(flight: Flight, t: np.ndarray, keyframes: list[Keyframe], owner: n
     R_minus, p_minus = camera_poses(flight, t - _RATE_STEP)
     R_rate = (R_plus - R_minus) / (2.0 * _RATE_STEP)
     p_rate = (p_plus - p_minus) / (2.0 * _RATE_STEP)
-    out: list[Exposure | None] = []
-    for i in range(len(t)):
-        if owner[i] < 0:
-            out.append(None)
-            continue
+    # The bird's turn over each delay from its keyframe's gyro, in one call (bias neglected: at
+    # 10 ms a 10 deg/h bias turns it by 3e-8 rad).
+    seen = np.flatnonzero(owner >= 0)
+    delays = np.array([float(t[i] - keyframes[owner[i]].t) for i in seen])
+    turns = so3.exp(np.array([keyframes[owner[i]].gyro for i in seen]).reshape(-1, 3) * delays[:, None]) if len(seen) else None
+    out: list[Exposure | None] = [None] * len(t)
+    for n, i in enumerate(seen):
         kf = keyframes[owner[i]]
-        delay = float(t[i] - kf.t)
-        out.append(Exposure(R_CG[i], p_C[i], delay, delay_rotation(kf, delay), R_rate[i], p_rate[i], kf.gyro))
+        out[i] = Exposure(R_CG[i], p_C[i], float(delays[n]), turns[n], R_rate[i], p_rate[i], kf.gyro)
     return out
 
 
@@ -167,11 +168,9 @@ def build_keyframes(flight: Flight, options: SmootherOptions, observations: Coni
     floor = np.zeros(3) if options.vision_floor is None else np.asarray(options.vision_floor, dtype=float)
     if fixes:
         owner = nearest(np.array([f.t_frame for f in fixes]))
-        fix_exposures = exposures(flight, np.array([f.t for f in fixes]), keyframes, np.zeros(len(fixes), dtype=int))
-        if options.vision_floor is None:
-            floor = vision_noise_floor(
-                flight, fixes, np.array([e.R_CG for e in fix_exposures]), np.array([e.p_C for e in fix_exposures])
-            )
+        if options.vision_floor is None:  # the camera poses at the fixes' exposures (no Exposure records needed)
+            R_CG, p_C = camera_poses(flight, np.array([f.t for f in fixes]))
+            floor = vision_noise_floor(flight, fixes, np.ascontiguousarray(R_CG), p_C)
         if options.measurement is VisionFactor.POSITION:
             for i, exposure in enumerate(exposures(flight, np.array([f.t for f in fixes]), keyframes, owner)):
                 if exposure is not None:
@@ -219,9 +218,3 @@ def _attach_conics(flight: Flight, keyframes: list[Keyframe], nearest, options: 
     for i, exposure in enumerate(exposures(flight, np.array([e[1] for e in entries]), keyframes, owner)):
         if exposure is not None:
             keyframes[owner[i]].conics.append(ConicObservation(entries[i][2], exposure, entries[i][3], entries[i][4], entries[i][5]))
-
-
-def delay_rotation(keyframe: Keyframe, delay: float) -> np.ndarray:
-    """The bird's rotation over ``delay`` s after the keyframe from the gyro (bias neglected: at
-    10 ms a 10 deg/h bias turns it by 3e-8 rad)."""
-    return so3.exp(keyframe.gyro * delay)
