@@ -37,7 +37,8 @@ from dataclasses import dataclass, field, replace
 import gtsam
 import numpy as np
 from numba import njit
-from scipy.linalg import LinAlgError, cho_factor, cho_solve
+from scipy.linalg import LinAlgError
+from scipy.linalg.lapack import dpotrf, dpotrs
 from threadpoolctl import threadpool_limits
 
 from factors.gauss_markov import gauss_markov_parameters
@@ -137,6 +138,24 @@ def _accumulate(H, g, J, residual, cols):
                 for k in range(d):
                     acc += J[r, k, a] * J[r, k, b]
                 H[ca, cols[r, b]] += acc
+
+
+def _cho_factor(A: np.ndarray) -> np.ndarray:
+    """``scipy.linalg.cho_factor(A, check_finite=False)``'s factor (upper, not cleaned) from LAPACK's
+    dpotrf directly: the same numbers without the wrappers' checks, which cost more than the 18x18
+    and 29x29 factorizations themselves."""
+    factor, info = dpotrf(A, lower=False, overwrite_a=False, clean=False)
+    if info > 0:
+        raise LinAlgError(f"{info}-th leading minor of the array is not positive definite")
+    return factor
+
+
+def _cho_solve(factor: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """``scipy.linalg.cho_solve((factor, False), B, check_finite=False)`` by LAPACK's dpotrs."""
+    solution, info = dpotrs(factor, B, lower=False, overwrite_b=False)
+    if info != 0:
+        raise ValueError(f"illegal value in {-info}th argument of dpotrs")
+    return solution
 
 
 class SlidingWindow:
@@ -273,13 +292,13 @@ class SlidingWindow:
         g[index] += slot.f
         A, B = H[:S, :S], H[:S, S:]
         try:
-            factor = cho_factor(A, check_finite=False)
+            factor = _cho_factor(A)
         except LinAlgError:  # a keyframe its factors leave unconstrained given the next: Marquardt's damping
             self.damped += 1
-            factor = cho_factor(A + _DAMPING * np.diag(np.maximum(np.diag(A), 1e-12)), check_finite=False)
-        solved = cho_solve(factor, np.column_stack([g[:S], B]), check_finite=False)
+            factor = _cho_factor(A + _DAMPING * np.diag(np.maximum(np.diag(A), 1e-12)))
+        solved = _cho_solve(factor, np.column_stack([g[:S], B]))
         slot.a, slot.K = solved[:, 0], -solved[:, 1:]
-        slot.Ainv = cho_solve(factor, np.eye(S), check_finite=False)
+        slot.Ainv = _cho_solve(factor, np.eye(S))
         nxt.E = H[S:, S:] - B.T @ solved[:, 1:]
         nxt.E = 0.5 * (nxt.E + nxt.E.T)
         nxt.e = g[S:] - B.T @ solved[:, 0]
@@ -334,11 +353,11 @@ class SlidingWindow:
             self._maps_stale = False
         newest = self.slots[-1]
         try:
-            factor = cho_factor(newest.F, check_finite=False)
+            factor = _cho_factor(newest.F)
         except LinAlgError:
             self.damped += 1
-            factor = cho_factor(newest.F + _DAMPING * np.diag(np.maximum(np.diag(newest.F), 1e-12)), check_finite=False)
-        self.head_cov = cho_solve(factor, np.eye(len(newest.F)), check_finite=False)
+            factor = _cho_factor(newest.F + _DAMPING * np.diag(np.maximum(np.diag(newest.F), 1e-12)))
+        self.head_cov = _cho_solve(factor, np.eye(len(newest.F)))
         head = self.head_cov @ newest.f
         self.head_delta, self.delta_p = head[:STATE], head[STATE:]
         self.solves += 1
