@@ -103,3 +103,33 @@ def test_parameter_segments_need_isam2(flight) -> None:
     with pytest.raises(EstimationError, match="fixed_lag_parameter_segment"):
         run_smoother(flight, SmootherMethod.FIXED_LAG, options)
     assert math.isinf(SmootherOptions().fixed_lag_parameter_segment)
+
+
+def test_memory_bounded_by_the_window() -> None:
+    # What a run holds beyond its outputs must not grow with the flight: keyframes leave the window
+    # with their factors, linearization points and conditionals, and the outputs are compact rows.
+    # Traced peak of the solver on a 2 s and a 4 s flight with a 0.3 s lag: measured 0.5 kB more per
+    # extra keyframe (the output rows); with per-keyframe Values and covariance dicts it was 12 kB.
+    import tracemalloc
+
+    from fgloc.estimation.smoothing import api
+    from fgloc.estimation.smoothing.sliding_window import run_sliding_window
+
+    options = SmootherOptions(lag=0.3)
+    options = replace(options, keyframe_stride=options.fixed_lag_stride, parameter_segment=options.fixed_lag_parameter_segment)
+    peaks = []
+    for duration in (2.0, 4.0):
+        graph = api.build_graph(simulate(load_scenario("flight2"), seed=3, duration=duration).flight, options)
+        initial = api.initial_states(graph)
+        run_sliding_window(graph, initial)  # compiled kernels and caches loaded before tracing
+        tracemalloc.start()
+        try:
+            start = tracemalloc.get_traced_memory()[0]
+            run_sliding_window(graph, initial)
+            peaks.append((len(graph), tracemalloc.get_traced_memory()[1] - start))
+        finally:
+            tracemalloc.stop()
+    (n_short, short), (n_long, long) = peaks
+    assert n_long > 1.8 * n_short
+    per_keyframe = (long - short) / (n_long - n_short)
+    assert per_keyframe < 2000, per_keyframe
