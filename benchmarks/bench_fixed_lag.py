@@ -4,6 +4,7 @@ estimates against the truth, and a cProfile breakdown of where each solver's tim
 
     .venv/bin/python benchmarks/bench_fixed_lag.py [--durations 60,180] [--solvers sliding-window,isam2]
         [--profile-duration 20] [--seed N] [--out benchmarks/results/fixed_lag.json] [--append]
+        [--baseline DIR --repeats 3 --interleave-duration 180]
 
 CPU seconds are user + sys of this process (``resource.getrusage``) around ``run_smoother`` (graph
 building, keyframes and outputs included; the simulation is not). The machine is a 2-core one shared
@@ -62,7 +63,7 @@ CATEGORIES = {
         ("estimates", lambda f, fn: f.endswith("sliding_window.py") and fn == "estimate"),
         ("heading_alignment_fixes", lambda f, fn: f.endswith("heading.py") and fn == "align_flight_heading"),
         ("graph_setup_keyframes_fixes", lambda f, fn: f.endswith("api.py") and fn in ("build_graph", "initial_values")),
-        ("outputs", lambda f, fn: fn in ("fixed_lag_result", "store_keyframe")),
+        ("outputs", lambda f, fn: f.endswith("output.py") and fn in ("set", "trajectory")),
     ],
 }
 
@@ -124,6 +125,8 @@ def main() -> None:
     parser.add_argument("--baseline", type=Path, default=None,
                         help="checkout of older code: time it and this code interleaved on the profile flight (benchmarks/interleave.py)")
     parser.add_argument("--repeats", type=int, default=3, help="interleaved pairs with --baseline")
+    parser.add_argument("--interleave-duration", type=float, default=None,
+                        help="flight length (s) of the --baseline pairs (default: --profile-duration)")
     args = parser.parse_args()
     solvers = [FixedLagSolver(s.strip()) for s in args.solvers.split(",") if s.strip()]
     out_path = Path(args.out)
@@ -139,15 +142,19 @@ def main() -> None:
         for solver in solvers:
             profiles[solver.value] = profile(flight, solver, args.profile_duration)
             print(f"profiled {solver.value} on {args.profile_duration:g} s", flush=True)
-        if args.baseline is not None:
-            import tempfile
+    if args.baseline is not None:
+        import tempfile
 
-            from interleave import interleaved
+        from interleave import interleaved
 
-            directory = Path(tempfile.mkdtemp(prefix="bench_fixed_lag_")) / "flight"
-            directory = simulation.save(directory)
-            interleaving = {"duration": args.profile_duration, "solver": SmootherOptions().fixed_lag_solver.value,
-                            **interleaved(args.baseline, ROOT, directory, "fixed-lag", args.repeats)}
+        duration = args.interleave_duration or args.profile_duration
+        if duration <= 0:
+            parser.error("--baseline needs --interleave-duration or --profile-duration")
+        directory = Path(tempfile.mkdtemp(prefix="bench_fixed_lag_")) / "flight"
+        directory = simulate(scenario, seed=args.seed, duration=duration).save(directory)
+        interleaving = {"duration": duration, "solver": SmootherOptions().fixed_lag_solver.value,
+                        **interleaved(args.baseline, ROOT, directory, "fixed-lag", args.repeats)}
+        print(f"interleaved on {duration:g} s: {json.dumps(interleaving)}", flush=True)
     for duration in [float(d) for d in args.durations.split(",") if d.strip()]:
         simulation = simulate(scenario, seed=args.seed, duration=duration)
         for solver in solvers:
