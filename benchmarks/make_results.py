@@ -1087,6 +1087,32 @@ def scale() -> list[str]:
     return out
 
 
+def scale_fixed_lag() -> list[str]:
+    """bench_scale.py's fixed-lag stage alone (scale_fixed_lag.json), beside scale.json's fixed-lag
+    rows of the code before (the sliding window's memory and speed work)."""
+    if not (RESULTS / "scale_fixed_lag.json").is_file():
+        return []
+    r = load("scale_fixed_lag.json")
+    files = {"scale_fixed_lag.json": r["provenance"]}
+    durations = ",".join(f"{d:g}" for d in r["durations_s"])
+    out = section(f"Scale: the fixed-lag smoother on survey-length flights ({r['scenario']}, seed {r['seed']})",
+                  f".venv/bin/python benchmarks/bench_scale.py --scenario {r['scenario']} --seed {r['seed']} --durations {durations} "
+                  "--stages fixed-lag --out benchmarks/results/scale_fixed_lag.json", files,
+                  " (`fgloc smooth --method fixed-lag` in its own process; CPU = user + sys, peak = ru_maxrss, from `os.wait4`)")
+    rows = []
+    before = load("scale.json")["rows"] if (RESULTS / "scale.json").is_file() else []
+    for label, source in (("this code", r["rows"]), ("before (scale.json)", [x for x in before if x["stage"] == "fixed-lag" and x.get("scenario") == r["scenario"]])):
+        for row in sorted(source, key=lambda x: x["duration_s"]):
+            error = row.get("rmse_m")
+            rows.append([label, f"{row['duration_s']:.0f}", f(row["cpu_s"], 1), f(row["duration_s"] / row["cpu_s"], 1), f(row["peak_rss_mb"], 0),
+                         "yes" if row["peak_rss_mb"] < r["memory_target_mb"] else "**no**", f(row["load_before"], 1),
+                         "–" if not error else trio([error["east"], error["north"], error["up"]], 2, 100.0), f"`{row.get('commit', '–')}`"])
+    out += table(["code", "flight (s)", "CPU (s)", "x real time (CPU)", "peak RSS (MB)", f"< {r['memory_target_mb']:.0f} MB", "load before",
+                  "RMSE E / N / U (cm)", "commit"], rows)
+    out += ["", "CPU times are those of a loaded 2-core machine (the load column); peak RSS is steadier. The accuracy target: "
+            "the 30-minute flight's RMSE per axis no worse than the 180 s flight's."]
+    return out
+
 def planning() -> list[str]:
     if not (RESULTS / "planning.json").is_file():
         return []
@@ -1191,7 +1217,7 @@ def render_doc() -> str:
     for part in (simulator, renderer, ukf_accuracy, ukf_bound, consistency_parameters, consistency_sources, peer_ukfm, manifold_vs_vector, manifold_vs_vector_no_heading,
                  manifold_vs_vector_peer, smoothers, fixed_lag_solvers, seeds, lag_study, campaign_study, campaign_efficiency,
                  campaign_machinery, compare, ellipse, ellipse_interleaved, ellipse_robustness, tracking, vision_speed,
-                 faults, clock_alignment, calibration, fisheye, export, report_health, overlay, fix_consistency, scale, planning):
+                 faults, clock_alignment, calibration, fisheye, export, report_health, overlay, fix_consistency, scale, scale_fixed_lag, planning):
         lines += part()
     return "\n".join(lines) + "\n"
 
