@@ -77,7 +77,11 @@ def run_smoother(
 
         solver = FixedLagSolver(options.fixed_lag_solver)
         if solver is FixedLagSolver.SLIDING_WINDOW:
-            result = run_sliding_window(graph, initial_states(graph, initial), report)
+            states = initial_states(graph, initial)
+            # The fixes made the initial values; the window reads the keyframes' observations only
+            # (a 30-minute flight's fix records with their conics are ~100 MB).
+            graph.fixes = []
+            result = run_sliding_window(graph, states, report)
         else:
             result = run_fixed_lag(graph, initial_values(graph, initial), report)
     result.runtime = time.perf_counter() - start
