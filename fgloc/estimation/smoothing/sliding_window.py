@@ -54,6 +54,7 @@ from fgloc.estimation.smoothing.vectorized import StateArrays, gauss_markov_bloc
 STATE = 18  # tangent of one keyframe: pose (rotation, translation) 6, velocity 3, bias (acc, gyro) 6, UAV position error 3
 _POSE, _VELOCITY, _BIAS, _GNSS = slice(0, 6), slice(6, 9), slice(9, 15), slice(15, 18)
 _STARTS, _DIMS = (0, 6, 9, 15), (6, 3, 6, 3)  # of a keyframe's pose, velocity, bias and UAV position error
+_KINDS = ("x", "v", "b", "g")  # their symbol characters
 _DAMPING = 1e-9  # Marquardt damping (relative to the diagonal) tried when the window is not positive definite
 
 
@@ -177,6 +178,8 @@ class SlidingWindow:
         n = STATE + self.P
         self.prior_H, self.prior_g = np.zeros((n, n)), np.zeros(n)  # marginal prior on (oldest keyframe, parameters)
         self.delta_p = np.zeros(self.P)
+        self.parameter_kinds = {key: _kind(key) for key in self.parameter_keys}
+        self._parameters_at: dict | None = None  # the parameters at theta + delta (estimate's cache)
         self.head_delta = np.zeros(STATE)
         self.vectorized_kinds = [m for m in smoother_measurements(graph.options.measurement.kind) if m.vectorized is not None]
         self.solves = 0
@@ -360,6 +363,7 @@ class SlidingWindow:
         self.head_cov = _cho_solve(factor, np.eye(len(newest.F)))
         head = self.head_cov @ newest.f
         self.head_delta, self.delta_p = head[:STATE], head[STATE:]
+        self._parameters_at = None
         self.solves += 1
 
     @property
@@ -376,6 +380,7 @@ class SlidingWindow:
         ISAM2 keeps the keys of its marginal factors fixed: the prior's Jacobian was taken there."""
         if not self.slots:
             return
+        self._parameters_at = None
         dirty: set[int] = set()
         deltas = self.delta
         for i, slot in enumerate(self.slots):
@@ -443,10 +448,12 @@ class SlidingWindow:
         """Slot i's variables and the parameters at ``theta + delta``."""
         out = _Estimate()
         slot, d = self.slots[i], self.slot_delta(i)
-        for key, part in zip(slot.keys, (_POSE, _VELOCITY, _BIAS, _GNSS)):
-            out[key] = _retract(self.theta, key, d[part])
-        for key, start in self.parameter_columns.items():
-            out[key] = _retract(self.theta, key, self.delta_p[start : start + self.parameter_dims[key]])
+        for key, part, kind in zip(slot.keys, (_POSE, _VELOCITY, _BIAS, _GNSS), _KINDS):
+            out[key] = _retract(self.theta, key, d[part], kind)
+        if self._parameters_at is None:  # the same for every slot until the next solve or relinearization
+            self._parameters_at = {key: _retract(self.theta, key, self.delta_p[start : start + self.parameter_dims[key]], self.parameter_kinds[key])
+                                   for key, start in self.parameter_columns.items()}
+        out.update(self._parameters_at)
         return out
 
     def covariances_by_key(self, i: int, with_parameters: bool = True) -> dict[int, np.ndarray]:
@@ -481,9 +488,10 @@ class _Estimate(dict):
         self[key] = value
 
 
-def _retract(values: gtsam.Values, key: int, delta: np.ndarray):
-    """The key's value moved by ``delta`` in gtsam's chart (what Values.retract does)."""
-    kind = _kind(key)
+def _retract(values: gtsam.Values, key: int, delta: np.ndarray, kind: str | None = None):
+    """The key's value moved by ``delta`` in gtsam's chart (what Values.retract does); ``kind`` its
+    symbol character when known (:func:`_kind`)."""
+    kind = kind or _kind(key)
     if kind == "x":
         return values.atPose3(key).retract(delta)
     if kind == "b":
