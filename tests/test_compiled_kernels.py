@@ -5,6 +5,7 @@ replaced numpy implementation, kept here as the specification."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -340,3 +341,118 @@ def test_conic_geometry_kernels_equal_numpy(seed):
     # matrix's scale.
     scale = np.abs(reference).max(axis=(1, 2))
     assert np.all(np.abs(info - reference).max(axis=(1, 2)) <= 1e-12 * scale)
+
+
+def _frame_reference(points, noise, slots, delta, E, accel, R_CG, t_CB, p_B, p_A, clock):
+    """The replaced numpy body of slung_load.frame_model with fiducial.ukf_fix, ukf_fix_at_offset
+    (scipy's rotation vector) and rope.ukf_rope."""
+    from scipy.spatial.transform import Rotation
+
+    from fgloc.estimation.ukf.slung_load import GRAVITY
+
+    R, x = points.rotations[:, 0], points.vector
+    p, v, dt = x[:, 0:3], x[:, 3:6], x[:, 7:10]
+    acc = R @ accel + GRAVITY
+    outputs = []
+    for i, k in enumerate(slots):
+        tf = x[:, 10 + 3 * k : 13 + 3 * k]
+        if clock is None:
+            d = float(delta[i])
+            R_i = R @ E[i] if d != 0.0 else R
+            p_i = p + v * d + 0.5 * d * d * acc if d != 0.0 else p
+            outputs.append((p_i + (R_i @ tf[:, :, None])[:, :, 0] - p_B[i]) @ R_CG[i].T + t_CB + dt)
+        else:
+            tau = x[:, clock.tau]
+            d = delta[i] + tau
+            R_i = R @ Rotation.from_rotvec(d[:, None] * clock.gyro[None]).as_matrix()
+            p_i = p + v * d[:, None] + 0.5 * (d * d)[:, None] * acc
+            c = (p_i + (R_i @ tf[:, :, None])[:, :, 0] - p_B[i]) @ R_CG[i].T
+            outputs.append(c + t_CB - tau[:, None] * (np.cross(clock.omega_C[i], c) + R_CG[i] @ clock.v_B[i]) + dt)
+    if p_A is not None:
+        outputs.append((np.linalg.norm(p - p_A, axis=1) - x[:, 6])[:, None])
+    return np.concatenate(outputs, axis=1) + noise
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**16), st.booleans(), st.booleans(), st.integers(1, 3))
+def test_frame_model_equals_numpy(seed, clocked, with_rope, n_fixes):
+    from fgloc.estimation.ukf.core import SigmaBatch
+    from fgloc.estimation.ukf.slung_load import ClockGeometry, StateLayout, frame_model
+
+    rng = np.random.default_rng(seed)
+    layout = StateLayout((1, 2, 3), clock=clocked)
+    S = 2 * (layout.dim + 3 * n_fixes + 1) + 1
+    x = rng.normal(size=(S, layout.space.n_vec))
+    x[:, 0:3] *= 5.0
+    if clocked:
+        x[:, layout.tau] *= 0.01
+    points = SigmaBatch(so3.exp(rng.normal(size=(S, 1, 3))), x)
+    slots = rng.integers(0, 3, n_fixes)
+    delta = rng.uniform(-0.008, 0.008, n_fixes) * (rng.uniform(size=n_fixes) > 0.2)  # some fixes at the epoch
+    gyro = rng.normal(size=3)
+    E = so3.exp(gyro[None] * delta[:, None])
+    accel, t_CB = rng.normal(size=3) + [0.0, 0.0, 9.8], rng.normal(0.0, 0.2, 3)
+    R_CG, p_B = so3.exp(rng.normal(size=(n_fixes, 3))), rng.normal(0.0, 5.0, (n_fixes, 3))
+    p_A = rng.normal(0.0, 5.0, 3) if with_rope else None
+    clock = ClockGeometry(layout.tau, gyro, rng.normal(size=(n_fixes, 3)), rng.normal(size=(n_fixes, 3))) if clocked else None
+    noise = rng.normal(0.0, 0.01, (S, 3 * n_fixes + int(with_rope)))
+    got = frame_model(points, noise, slots, delta, E, accel, R_CG, t_CB, p_B, p_A, clock)
+    expected = _frame_reference(points, noise, slots, delta, E, accel, R_CG, t_CB, p_B, p_A, clock)
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-13)
+
+
+def _group_noise_reference(schedule, index, velocity, position, options, clock_state):
+    """The replaced numpy body of noise.group_noise (with the schedule's per-frame master block
+    ``R_CG_i S_pB_i R_CG_j^T + J_i S_att J_j^T`` it precomputed)."""
+    frames = schedule.frames
+    idx = frames.fixes(index)
+    n = len(idx)
+    has_rope = bool(frames.rope[index])
+    R = np.zeros((3 * n + int(has_rope),) * 2)
+    for a, i in enumerate(idx):
+        for b, j in enumerate(idx):
+            R[3 * a : 3 * a + 3, 3 * b : 3 * b + 3] = (schedule.fix_R_CG[i] @ np.diag(schedule.fix_S_pB[i]) @ schedule.fix_R_CG[j].T
+                                                       + schedule.fix_J_att[i] @ schedule.S_att @ schedule.fix_J_att[j].T)
+    rates = np.empty(3 * n)
+    floor = np.diag(schedule.vision_floor**2)
+    for a, i in enumerate(idx):
+        R[3 * a : 3 * a + 3, 3 * a : 3 * a + 3] += schedule.fix_cov[i] + floor
+        w, y = schedule.fix_omega_C[i], schedule.fix_y[i]
+        rates[3 * a : 3 * a + 3] = schedule.fix_R_CG[i] @ (velocity - schedule.fix_v_B[i]) - np.array(
+            [w[1] * y[2] - w[2] * y[1], w[2] * y[0] - w[0] * y[2], w[0] * y[1] - w[1] * y[0]])
+    if options.time_sync_sigma > 0.0 and not clock_state:
+        R[: 3 * n, : 3 * n] += options.time_sync_sigma**2 * np.outer(rates, rates)
+    if has_rope:
+        S_pB = frames.S_pB[index]
+        u = position - frames.p_A[index]
+        u = u / max(float(np.linalg.norm(u)), 1e-9)
+        R[-1, -1] = options.rope_sigma**2 + u @ S_pB @ u
+        for a, i in enumerate(idx):
+            R[3 * a : 3 * a + 3, -1] = R[-1, 3 * a : 3 * a + 3] = schedule.fix_R_CG[i] @ S_pB @ u
+    return R
+
+
+@pytest.fixture(scope="module")
+def short_schedule():
+    from fgloc.estimation.ukf import FilterOptions
+    from fgloc.estimation.ukf.schedule import prepare
+    from fgloc.sim import simulate
+
+    flight = simulate("flight2", seed=5, duration=3.0).flight
+    options = FilterOptions(vision_floor=(0.001, 0.002, 0.003), time_sync_sigma=0.004, rope_interval=0.1)
+    return prepare(flight, options)[1], options
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**16), st.booleans())
+def test_group_noise_equals_numpy(short_schedule, seed, clock_state):
+    from fgloc.estimation.ukf.noise import group_noise
+
+    schedule, options = short_schedule
+    rng = np.random.default_rng(seed)
+    index = int(rng.integers(0, len(schedule.frames)))
+    velocity, position = rng.normal(size=3), schedule.frames.p_A[index] + rng.normal(0.0, 7.0, 3)
+    got = group_noise(schedule, index, velocity, position, options, clock_state)
+    expected = _group_noise_reference(schedule, index, velocity, position, options, clock_state)
+    np.testing.assert_array_equal(got, got.T)  # exactly symmetric: the Cholesky fast path takes it
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-13 * np.abs(expected).max())  # rounding, relative to the scale

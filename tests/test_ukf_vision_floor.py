@@ -33,10 +33,10 @@ def test_the_floor_is_off_by_default_and_enters_each_fix_block(flight):
     np.testing.assert_array_equal(plain.vision_floor, np.zeros(3))
     floor = (0.001, 0.002, 0.003)
     _, floored = prepare(flight, FilterOptions(vision_floor=floor))
-    group = next(g for g in floored.groups if len(g.fixes) == 2)
+    group = next(g for g in range(len(floored.frames)) if len(floored.frames.fixes(g)) == 2)
     velocity, position = np.zeros(3), np.zeros(3)
     difference = group_noise(floored, group, velocity, position, FilterOptions()) - group_noise(
-        plain, plain.groups[floored.groups.index(group)], velocity, position, FilterOptions())
+        plain, group, velocity, position, FilterOptions())
     expected = np.zeros_like(difference)
     for a in range(2):
         expected[3 * a : 3 * a + 3, 3 * a : 3 * a + 3] = np.diag(np.square(floor))

@@ -12,10 +12,11 @@ from __future__ import annotations
 
 import gtsam
 import numpy as np
-from scipy.spatial.transform import Rotation
+from numba import njit
 
 from factors.common import gaussian, robust
 from factors.fiducial import fiducial_position_factor
+from fgloc.base.geometry.so3 import exp_into
 from fgloc.estimation.measurements.arrays import Block, exposure_group, exposure_views, robust_threshold, robustify
 from fgloc.estimation.measurements.kinds import MeasurementKind
 
@@ -27,12 +28,8 @@ def ukf_fix(R: np.ndarray, p: np.ndarray, v: np.ndarray, dt: np.ndarray, tf: np.
     """The paper's ``y = R_CG (p_L + R_GL t_LF - p_B) + t_CB + dt`` over sigma points (S, 3) at the
     fix's exposure time ``t + delta``: the state at the epoch ``t`` is carried with the IMU in force,
     ``R(t+d) = R E`` with ``E = exp(gyro d)``, ``p(t+d) = p + v d + acc d^2 / 2`` (``acc = R a + g``;
-    exact for the zero-order-hold IMU). ``R`` (S,3,3), ``p, v, dt, tf`` (S,3)."""
-    d = float(delta)
-    R_i = R @ E if d != 0.0 else R
-    p_i = p + v * d + 0.5 * d * d * acc if d != 0.0 else p
-    p_F = p_i + (R_i @ tf[:, :, None])[:, :, 0]
-    return (p_F - p_B) @ R_CG.T + t_CB + dt
+    exact for the zero-order-hold IMU). ``R`` (S,3,3), ``p, v, dt, tf, acc`` (S,3)."""
+    return _ukf_fix_batch(*_contiguous(R, p, v, dt, tf), float(delta), *_contiguous(E, acc, R_CG, t_CB, p_B))
 
 
 def ukf_fix_at_offset(R: np.ndarray, p: np.ndarray, v: np.ndarray, dt: np.ndarray, tf: np.ndarray, tau: np.ndarray,
@@ -46,11 +43,88 @@ def ukf_fix_at_offset(R: np.ndarray, p: np.ndarray, v: np.ndarray, dt: np.ndarra
     the fix is ``c + t_CB - tau (omega_C x c + R_CG v_B) + dt`` (the lever arm's ``t_CB`` turns with the
     camera: ``-omega_C x t_CB`` from ``-omega_C x (c + t_CB)`` and the camera centre's velocity cancel).
     At ``tau = 0`` it equals :func:`ukf_fix` (tested)."""
+    return _ukf_fix_at_offset_batch(*_contiguous(R, p, v, dt, tf, tau), float(delta),
+                                    *_contiguous(gyro, acc, R_CG, t_CB, p_B, omega_C, v_B))
+
+
+def _contiguous(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+    return tuple(np.ascontiguousarray(a, dtype=float) for a in arrays)
+
+
+# The fix of one sigma point, compiled: the UKF's frame model (fgloc.estimation.ukf.slung_load)
+# calls these per point and fix, where numpy's per-call overhead on a few dozen points was most of
+# the filter's update. tests/test_compiled_kernels.py keeps the numpy code they replaced.
+
+
+@njit(cache=True)
+def fix_point_into(R, p, v, dt, tf, delta, E, acc, R_CG, t_CB, p_B, out):
+    """:func:`ukf_fix` of one point (``R`` (3,3), ``p, v, dt, tf, acc`` (3,)) written into ``out`` (3,)."""
+    if delta != 0.0:
+        d0 = _carried(R, E, tf, p, v, acc, delta, 0) - p_B[0]
+        d1 = _carried(R, E, tf, p, v, acc, delta, 1) - p_B[1]
+        d2 = _carried(R, E, tf, p, v, acc, delta, 2) - p_B[2]
+    else:
+        d0 = p[0] + (R[0, 0] * tf[0] + R[0, 1] * tf[1] + R[0, 2] * tf[2]) - p_B[0]
+        d1 = p[1] + (R[1, 0] * tf[0] + R[1, 1] * tf[1] + R[1, 2] * tf[2]) - p_B[1]
+        d2 = p[2] + (R[2, 0] * tf[0] + R[2, 1] * tf[1] + R[2, 2] * tf[2]) - p_B[2]
+    for c in range(3):
+        out[c] = (d0 * R_CG[c, 0] + d1 * R_CG[c, 1] + d2 * R_CG[c, 2]) + t_CB[c] + dt[c]
+
+
+@njit(cache=True)
+def _carried(R, E, tf, p, v, acc, d, a):
+    """Row ``a`` of ``p + v d + d^2 acc / 2 + (R E) tf``: the marker centre at the exposure time."""
+    r0 = R[a, 0] * E[0, 0] + R[a, 1] * E[1, 0] + R[a, 2] * E[2, 0]
+    r1 = R[a, 0] * E[0, 1] + R[a, 1] * E[1, 1] + R[a, 2] * E[2, 1]
+    r2 = R[a, 0] * E[0, 2] + R[a, 1] * E[1, 2] + R[a, 2] * E[2, 2]
+    return p[a] + v[a] * d + 0.5 * d * d * acc[a] + (r0 * tf[0] + r1 * tf[1] + r2 * tf[2])
+
+
+@njit(cache=True)
+def fix_at_offset_point_into(R, p, v, dt, tf, tau, delta, gyro, acc, R_CG, t_CB, p_B, omega_C, v_B, E, out):
+    """:func:`ukf_fix_at_offset` of one point (``tau`` its time offset, s) written into ``out`` (3,);
+    ``E`` (3,3) is scratch."""
     d = delta + tau
-    R_i = R @ Rotation.from_rotvec(d[:, None] * gyro[None]).as_matrix()
-    p_i = p + v * d[:, None] + 0.5 * (d * d)[:, None] * acc
-    c = (p_i + (R_i @ tf[:, :, None])[:, :, 0] - p_B) @ R_CG.T
-    return c + t_CB - tau[:, None] * (np.cross(omega_C, c) + R_CG @ v_B) + dt
+    exp_into(d * gyro[0], d * gyro[1], d * gyro[2], E)
+    half = 0.5 * (d * d)
+    d0 = _carried_offset(R, E, tf, p, v, acc, d, half, 0) - p_B[0]
+    d1 = _carried_offset(R, E, tf, p, v, acc, d, half, 1) - p_B[1]
+    d2 = _carried_offset(R, E, tf, p, v, acc, d, half, 2) - p_B[2]
+    c0 = d0 * R_CG[0, 0] + d1 * R_CG[0, 1] + d2 * R_CG[0, 2]
+    c1 = d0 * R_CG[1, 0] + d1 * R_CG[1, 1] + d2 * R_CG[1, 2]
+    c2 = d0 * R_CG[2, 0] + d1 * R_CG[2, 1] + d2 * R_CG[2, 2]
+    turn0 = omega_C[1] * c2 - omega_C[2] * c1
+    turn1 = omega_C[2] * c0 - omega_C[0] * c2
+    turn2 = omega_C[0] * c1 - omega_C[1] * c0
+    out[0] = c0 + t_CB[0] - tau * (turn0 + (R_CG[0, 0] * v_B[0] + R_CG[0, 1] * v_B[1] + R_CG[0, 2] * v_B[2])) + dt[0]
+    out[1] = c1 + t_CB[1] - tau * (turn1 + (R_CG[1, 0] * v_B[0] + R_CG[1, 1] * v_B[1] + R_CG[1, 2] * v_B[2])) + dt[1]
+    out[2] = c2 + t_CB[2] - tau * (turn2 + (R_CG[2, 0] * v_B[0] + R_CG[2, 1] * v_B[1] + R_CG[2, 2] * v_B[2])) + dt[2]
+
+
+@njit(cache=True)
+def _carried_offset(R, E, tf, p, v, acc, d, half, a):
+    """Row ``a`` of ``p + v d + (d^2 / 2) acc + (R E) tf`` (the order of the offset model's numpy form)."""
+    r0 = R[a, 0] * E[0, 0] + R[a, 1] * E[1, 0] + R[a, 2] * E[2, 0]
+    r1 = R[a, 0] * E[0, 1] + R[a, 1] * E[1, 1] + R[a, 2] * E[2, 1]
+    r2 = R[a, 0] * E[0, 2] + R[a, 1] * E[1, 2] + R[a, 2] * E[2, 2]
+    return p[a] + v[a] * d + half * acc[a] + (r0 * tf[0] + r1 * tf[1] + r2 * tf[2])
+
+
+@njit(cache=True)
+def _ukf_fix_batch(R, p, v, dt, tf, delta, E, acc, R_CG, t_CB, p_B):
+    out = np.empty((R.shape[0], 3))
+    for i in range(R.shape[0]):
+        fix_point_into(R[i], p[i], v[i], dt[i], tf[i], delta, E, acc[i], R_CG, t_CB, p_B, out[i])
+    return out
+
+
+@njit(cache=True)
+def _ukf_fix_at_offset_batch(R, p, v, dt, tf, tau, delta, gyro, acc, R_CG, t_CB, p_B, omega_C, v_B):
+    out = np.empty((R.shape[0], 3))
+    E = np.empty((3, 3))
+    for i in range(R.shape[0]):
+        fix_at_offset_point_into(R[i], p[i], v[i], dt[i], tf[i], tau[i], delta, gyro, acc[i], R_CG, t_CB, p_B, omega_C, v_B, E, out[i])
+    return out
 
 
 def graph_factors(graph, k: int) -> list[gtsam.NonlinearFactor]:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import gtsam
 import numpy as np
+from numba import njit
 
 from factors.common import sigmas
 from factors.rope import rope_length_factor
@@ -22,7 +23,23 @@ KIND = MeasurementKind.ROPE
 
 def ukf_rope(p: np.ndarray, length: np.ndarray, p_A: np.ndarray) -> np.ndarray:
     """``|p_L - p_A| - l`` over sigma points: positions (S, 3), rope lengths (S,); returns (S, 1)."""
-    return (np.linalg.norm(p - p_A, axis=1) - length)[:, None]
+    p, length, p_A = (np.ascontiguousarray(a, dtype=float) for a in (p, length, p_A))
+    return _ukf_rope_batch(p, length, p_A)
+
+
+@njit(cache=True)
+def rope_point(p, length, p_A):
+    """``|p_L - p_A| - l`` of one sigma point (compiled, for the UKF's frame model)."""
+    d0, d1, d2 = p[0] - p_A[0], p[1] - p_A[1], p[2] - p_A[2]
+    return np.sqrt(d0 * d0 + d1 * d1 + d2 * d2) - length
+
+
+@njit(cache=True)
+def _ukf_rope_batch(p, length, p_A):
+    out = np.empty((p.shape[0], 1))
+    for i in range(p.shape[0]):
+        out[i, 0] = rope_point(p[i], length[i], p_A)
+    return out
 
 
 def graph_factors(graph, k: int) -> list[gtsam.NonlinearFactor]:

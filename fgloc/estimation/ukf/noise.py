@@ -24,44 +24,98 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
+from numba import njit
 
 from fgloc.base.flight import Flight
 from fgloc.base.geometry.so3 import hat
 from fgloc.estimation.ukf.options import FilterOptions
-from fgloc.estimation.ukf.schedule import FrameGroup, Schedule
+from fgloc.estimation.ukf.schedule import Schedule
 from fgloc.estimation.ukf.slung_load import GRAVITY, ProcessNoise
 
 
-def group_noise(schedule: Schedule, group: FrameGroup, velocity: np.ndarray, position: np.ndarray,
+def group_noise(schedule: Schedule, index: int, velocity: np.ndarray, position: np.ndarray,
                 options: FilterOptions, clock_state: bool = False) -> np.ndarray:
-    """Joint noise covariance of a frame group's stacked measurement ``[y_1; ...; y_n; y_rope]``:
+    """Joint noise covariance of frame group ``index``'s stacked measurement ``[y_1; ...; y_n; y_rope]``:
     vision covariances with the schedule's vision floor, the shared master-pose error (common to every fix of the frame and to the
     rope through the attach point), and the shared camera time-sync error (white; not with
-    ``clock_state``, where the time offset is a state and the model carries it)."""
-    n = len(group.fixes)
-    dim = 3 * n + (1 if group.p_A is not None else 0)
+    ``clock_state``, where the time offset is a state and the model carries it). Exactly symmetric."""
+    frames = schedule.frames
+    members = frames.fixes(index)
+    time_sync2 = options.time_sync_sigma**2 if options.time_sync_sigma > 0.0 and not clock_state else 0.0
+    return _group_noise_kernel(members, schedule.fix_R_CG, schedule.fix_S_pB, schedule.fix_J_att, schedule.S_att, schedule.fix_cov,
+                               schedule.vision_floor**2, schedule.fix_omega_C, schedule.fix_y, schedule.fix_v_B,
+                               np.ascontiguousarray(velocity, dtype=float), np.ascontiguousarray(position, dtype=float),
+                               bool(frames.rope[index]), frames.p_A[index], frames.S_pB[index], time_sync2, options.rope_sigma**2)
+
+
+@njit(cache=True)
+def _group_noise_kernel(members, R_CG, S_pB_fix, J_att, S_att, cov, floor2, omega_C, y, v_B, velocity, position, has_rope,
+                        p_A, S_pB, time_sync2, rope_sigma2):
+    """:func:`group_noise` compiled (it was the largest part of a frame update's setup). Fix ``i``'s
+    block with fix ``j``'s: ``R_CG_i S_pB_i R_CG_j^T + J_i S_att J_j^T`` (the master pose), plus on
+    the diagonal the fix's covariance and the floor; the time-sync term ``s^2 r r^T`` with the
+    fixes' rates of change ``r = R_CG (v_L - v_B) - omega_C x y``; the rope's variance and its
+    covariance ``R_CG S_pB u`` with the fixes (``u`` the rope's direction)."""
+    n = members.shape[0]
+    dim = 3 * n + (1 if has_rope else 0)
     R = np.zeros((dim, dim))
-    R[: 3 * n, : 3 * n] = group.master_cov
-    rates = np.empty(3 * n)
-    floor = np.diag(schedule.vision_floor**2)
-    for a, i in enumerate(group.fixes):
-        fix = schedule.fixes[i]
-        R[3 * a : 3 * a + 3, 3 * a : 3 * a + 3] += fix.covariance_C + floor
-        w, y = schedule.fix_omega_C[i], fix.position_C
-        # d y / d t = -omega x y + R_CG (v_L - v_B)
-        rates[3 * a : 3 * a + 3] = schedule.fix_R_CG[i] @ (velocity - schedule.fix_v_B[i]) - np.array(
-            [w[1] * y[2] - w[2] * y[1], w[2] * y[0] - w[0] * y[2], w[0] * y[1] - w[1] * y[0]])
-    if options.time_sync_sigma > 0.0 and not clock_state:
-        R[: 3 * n, : 3 * n] += options.time_sync_sigma**2 * np.outer(rates, rates)
-    if group.p_A is not None:
-        u = position - group.p_A
-        u = u / max(float(np.linalg.norm(u)), 1e-9)
-        R[-1, -1] = options.rope_sigma**2 + u @ group.S_pB @ u
-        for a, i in enumerate(group.fixes):
-            # fix error -R_CG delta, rope error -u^T delta: covariance R_CG S u.
-            cross = schedule.fix_R_CG[i] @ group.S_pB @ u
-            R[3 * a : 3 * a + 3, -1] = cross
-            R[-1, 3 * a : 3 * a + 3] = cross
+    left = np.empty((3, 3))
+    left_att = np.empty((3, 3))
+    for a in range(n):
+        i = members[a]
+        for r in range(3):
+            for k in range(3):
+                left[r, k] = R_CG[i, r, k] * S_pB_fix[i, k]
+                left_att[r, k] = J_att[i, r, 0] * S_att[0, k] + J_att[i, r, 1] * S_att[1, k] + J_att[i, r, 2] * S_att[2, k]
+        for b in range(a, n):
+            j = members[b]
+            for r in range(3):
+                for c in range(3):
+                    master = left[r, 0] * R_CG[j, c, 0] + left[r, 1] * R_CG[j, c, 1] + left[r, 2] * R_CG[j, c, 2]
+                    attitude = left_att[r, 0] * J_att[j, c, 0] + left_att[r, 1] * J_att[j, c, 1] + left_att[r, 2] * J_att[j, c, 2]
+                    R[3 * a + r, 3 * b + c] = master + attitude
+        for r in range(3):
+            for c in range(3):
+                R[3 * a + r, 3 * a + c] += cov[i, r, c] + (floor2[r] if r == c else 0.0)
+    if time_sync2 > 0.0:
+        rates = np.empty(3 * n)
+        for a in range(n):
+            i = members[a]
+            w = omega_C[i]
+            yi = y[i]
+            turn = (w[1] * yi[2] - w[2] * yi[1], w[2] * yi[0] - w[0] * yi[2], w[0] * yi[1] - w[1] * yi[0])
+            for r in range(3):
+                moving = (R_CG[i, r, 0] * (velocity[0] - v_B[i, 0]) + R_CG[i, r, 1] * (velocity[1] - v_B[i, 1])
+                          + R_CG[i, r, 2] * (velocity[2] - v_B[i, 2]))
+                rates[3 * a + r] = moving - turn[r]
+        for r in range(3 * n):
+            for c in range(r, 3 * n):
+                R[r, c] += time_sync2 * (rates[r] * rates[c])
+    for r in range(3 * n):
+        for c in range(r + 1, 3 * n):
+            R[c, r] = R[r, c]
+    if has_rope:
+        u = np.empty(3)
+        norm = 0.0
+        for k in range(3):
+            u[k] = position[k] - p_A[k]
+            norm += u[k] * u[k]
+        norm = max(np.sqrt(norm), 1e-9)
+        for k in range(3):
+            u[k] = u[k] / norm
+        Su = np.empty(3)
+        for k in range(3):
+            Su[k] = u[0] * S_pB[0, k] + u[1] * S_pB[1, k] + u[2] * S_pB[2, k]
+        R[dim - 1, dim - 1] = rope_sigma2 + (Su[0] * u[0] + Su[1] * u[1] + Su[2] * u[2])
+        for a in range(n):
+            i = members[a]
+            for r in range(3):
+                # fix error -R_CG delta, rope error -u^T delta: covariance R_CG S u.
+                acc = 0.0
+                for l in range(3):
+                    acc += (R_CG[i, r, 0] * S_pB[0, l] + R_CG[i, r, 1] * S_pB[1, l] + R_CG[i, r, 2] * S_pB[2, l]) * u[l]
+                R[3 * a + r, dim - 1] = acc
+                R[dim - 1, 3 * a + r] = acc
     return R
 
 

@@ -35,25 +35,32 @@ class Step(Enum):
 
 
 @dataclass
-class FrameGroup:
-    """The fixes of one frame (or one fix with ``exact_fix_times``), applied together at the
-    epoch ``t``: fix indices, their exposure-time offsets ``delta`` (s) from ``t``, marker slots,
-    ``E = exp(gyro delta)`` per fix, the IMU specific force at ``t`` (and the rate ``gyro``), the master-pose part of their
-    joint noise ``master_cov`` (3n x 3n, m^2), the master position covariance ``S_pB`` (m^2) and,
-    when the rope is applied with this group, the attach point ``p_A`` at ``t``."""
+class FrameGroups:
+    """The frame groups of a flight as arrays, one row per group (the fixes of one frame, or one fix
+    with ``exact_fix_times``), applied together at the epoch ``t`` (G,): the fix indices of group
+    ``g`` are ``members[start[g]:start[g + 1]]``, and per member its exposure-time offset ``delta`` (s)
+    from ``t``, its marker slot and ``E = exp(gyro delta)`` (M, 3, 3); per group the IMU specific
+    force ``accel`` and rate ``gyro`` in force at ``t``, the master position covariance ``S_pB`` (m^2)
+    and the attach point ``p_A`` at ``t``, with ``rope`` whether the rope is applied with the group."""
 
-    t: float
-    fixes: list[int]
+    t: np.ndarray
+    start: np.ndarray
+    members: np.ndarray
     delta: np.ndarray
-    slots: list[int]
+    slot: np.ndarray
     E: np.ndarray
     accel: np.ndarray
-    master_cov: np.ndarray
+    gyro: np.ndarray
     S_pB: np.ndarray
-    p_A: np.ndarray | None
-    gyro: np.ndarray | None = None
+    p_A: np.ndarray
+    rope: np.ndarray
 
+    def __len__(self) -> int:
+        return len(self.t)
 
+    def fixes(self, g: int) -> np.ndarray:
+        """Fix indices of group ``g``."""
+        return self.members[self.start[g] : self.start[g + 1]]
 
 
 @dataclass
@@ -73,12 +80,18 @@ class Schedule:
     actions: list[list[Action]]
     preintegrated: Preintegrated
     fixes: list[FiducialFix]
-    groups: list[FrameGroup]
+    frames: FrameGroups
+    fix_y: np.ndarray  # (N, 3) m: each fix's marker centre in C
+    fix_cov: np.ndarray  # (N, 3, 3) m^2: its covariance
+    fix_marker: np.ndarray  # (N,) marker id
     fix_R_CG: np.ndarray
     fix_t_CB: np.ndarray
     fix_p_B: np.ndarray
     fix_omega_C: np.ndarray
     fix_v_B: np.ndarray
+    fix_J_att: np.ndarray  # (N, 3, 3): the fix's move per master attitude error (B frame, rad)
+    fix_S_pB: np.ndarray  # (N, 3) m^2: master position variances at the fix (0 without master_in_measurements)
+    S_att: np.ndarray  # (3, 3) rad^2: master attitude covariance (0 without master_in_measurements)
     ahrs_R: np.ndarray
     ahrs_t: np.ndarray
     output_t: np.ndarray
@@ -137,7 +150,8 @@ def build_schedule(flight: Flight, fixes: list[FiducialFix], options: FilterOpti
     J_att = np.einsum("ij,njk->nik", config.extrinsics.R_BC.T, hat(d_B))
     gnss = config.gnss
     S_att = np.diag([gnss.roll_pitch_sigma**2, gnss.roll_pitch_sigma**2, gnss.heading_sigma**2])
-    S_pB_fix = np.einsum("ni,ij->nij", _master_sigma(flight, fix_t) ** 2, np.eye(3))
+    master_var = _master_sigma(flight, fix_t) ** 2
+    S_pB_fix = np.einsum("ni,ij->nij", master_var, np.eye(3))
     # Frame groups.
     if options.exact_fix_times:
         members = [[i] for i in range(len(fixes))]
@@ -158,24 +172,16 @@ def build_schedule(flight: Flight, fixes: list[FiducialFix], options: FilterOpti
     owner = np.repeat(np.arange(len(members)), [len(idx) for idx in members])
     all_delta = fix_t[flat] - group_t[owner]
     all_E = so3.exp(flight.imu.gyro[sample[owner]] * all_delta[:, None])
-    starts = np.concatenate([[0], np.cumsum([len(idx) for idx in members])])
-    groups = []
-    for g, idx in enumerate(members):
-        delta = all_delta[starts[g] : starts[g + 1]]
-        E = all_E[starts[g] : starts[g + 1]]
-        n = len(idx)
-        master_cov = np.zeros((3 * n, 3 * n))
-        if options.master_in_measurements:
-            for a, i in enumerate(idx):
-                for b, j in enumerate(idx):
-                    block = R_CG[i] @ S_pB_fix[i] @ R_CG[j].T + J_att[i] @ S_att @ J_att[j].T
-                    master_cov[3 * a : 3 * a + 3, 3 * b : 3 * b + 3] = block
-        groups.append(FrameGroup(
-            t=float(group_t[g]), fixes=idx, delta=delta, slots=[marker_index[fixes[i].marker] for i in idx], E=E,
-            accel=flight.imu.accel[sample[g]], master_cov=master_cov,
-            S_pB=S_pB_fix[idx[0]] if options.master_in_measurements else np.zeros((3, 3)),
-            p_A=p_A_g[g] if g in rope_groups else None, gyro=flight.imu.gyro[sample[g]],
-        ))
+    starts = np.concatenate([[0], np.cumsum([len(idx) for idx in members])]).astype(np.int64)
+    rope = np.zeros(len(members), dtype=bool)
+    rope[list(rope_groups)] = True
+    master = options.master_in_measurements
+    frames = FrameGroups(
+        t=group_t, start=starts, members=flat.astype(np.int64), delta=all_delta,
+        slot=np.array([marker_index[fixes[i].marker] for i in flat], dtype=np.int64), E=all_E,
+        accel=flight.imu.accel[sample], gyro=flight.imu.gyro[sample],
+        S_pB=S_pB_fix[flat[starts[:-1]]] if master else np.zeros((len(members), 3, 3)), p_A=p_A_g, rope=rope,
+    )
     ahrs_mask = (flight.ahrs.t > t0) & (flight.ahrs.t <= t_end)
     ahrs_idx = np.flatnonzero(ahrs_mask)[_thin(flight.ahrs.t[ahrs_mask], options.ahrs_interval)]
     ahrs_t = flight.ahrs.t[ahrs_idx]
@@ -204,9 +210,13 @@ def build_schedule(flight: Flight, fixes: list[FiducialFix], options: FilterOpti
         for i, e in enumerate(np.searchsorted(epochs, times)):  # exact: epochs contain these times
             actions[e].append(Action(step, i))
     return Schedule(
-        epochs=epochs, actions=actions, preintegrated=epoch_increments(flight.imu, epochs, options.max_imu_gap), fixes=fixes, groups=groups,
+        epochs=epochs, actions=actions, preintegrated=epoch_increments(flight.imu, epochs, options.max_imu_gap), fixes=fixes,
+        frames=frames, fix_y=fix_y, fix_cov=np.array([f.covariance_C for f in fixes]),
+        fix_marker=np.array([f.marker for f in fixes], dtype=np.int64),
         fix_R_CG=R_CG, fix_t_CB=np.broadcast_to(t_CB, (len(fixes), 3)), fix_p_B=p_B,
-        fix_omega_C=omega_C, fix_v_B=v_B, ahrs_R=ahrs_R, ahrs_t=ahrs_t, output_t=output_t,
+        fix_omega_C=omega_C, fix_v_B=v_B, fix_J_att=J_att,
+        fix_S_pB=master_var if master else np.zeros((len(fixes), 3)),
+        S_att=S_att if master else np.zeros((3, 3)), ahrs_R=ahrs_R, ahrs_t=ahrs_t, output_t=output_t,
         marker_index=marker_index, rope_t=rope_t, rope_p_A=rope_p_A, rope_S_pB=rope_S_pB,
         vision_floor=_vision_floor(flight, fixes, R_CG, p_B - np.einsum("nji,j->ni", R_CG, t_CB), options),
     )

@@ -282,7 +282,7 @@ class ClockGeometry:
     v_B: np.ndarray
 
 
-def frame_model(points: SigmaBatch, noise: np.ndarray, slots: list[int], delta: np.ndarray, E: np.ndarray,
+def frame_model(points: SigmaBatch, noise: np.ndarray, slots: np.ndarray, delta: np.ndarray, E: np.ndarray,
                 accel: np.ndarray, R_CG: np.ndarray, t_CB: np.ndarray, p_B: np.ndarray,
                 p_A: np.ndarray | None, clock: ClockGeometry | None = None) -> np.ndarray:
     """Stacked measurement of one frame over a sigma batch: each fix ``i`` (marker slot ``slots[i]``)
@@ -291,19 +291,48 @@ def frame_model(points: SigmaBatch, noise: np.ndarray, slots: list[int], delta: 
     The state at the epoch ``t`` is carried to ``t + delta`` with the IMU in force at ``t``:
     ``R(t+d) = R E`` with ``E = exp(gyro d)``, ``p(t+d) = p + v d + (R a + g) d^2 / 2`` (exact for the
     zero-order-hold IMU; ``|d|`` is at most half the readout time). ``R_CG`` (n,3,3) and ``p_B`` (n,3)
-    are the master's camera rotation and position at each fix's time. Returns (S, 3n [+1])."""
-    R = points.rotations[:, 0]
-    x = points.vector
-    p, v, dt = x[:, 0:3], x[:, 3:6], x[:, 7:10]
-    acc = R @ accel + GRAVITY
+    are the master's camera rotation and position at each fix's time. Returns (S, 3n [+1]). The fixes
+    are :func:`fgloc.estimation.measurements.fiducial.fix_point_into` (or ``fix_at_offset_point_into``
+    with the time-offset state) and the rope :func:`fgloc.estimation.measurements.rope.rope_point`,
+    per point in one compiled loop."""
+    rotations = np.ascontiguousarray(points.rotations, dtype=float)
+    x = np.ascontiguousarray(points.vector, dtype=float)
+    slots = np.asarray(slots, dtype=np.int64)
+    rope_point = _NO_POINT if p_A is None else np.asarray(p_A, dtype=float)
     if clock is None:
-        outputs = [fiducial.ukf_fix(R, p, v, dt, x[:, 10 + 3 * k : 13 + 3 * k], delta[i], E[i], acc, R_CG[i], t_CB, p_B[i])
-                   for i, k in enumerate(slots)]
-    else:
-        tau = x[:, clock.tau]
-        outputs = [fiducial.ukf_fix_at_offset(R, p, v, dt, x[:, 10 + 3 * k : 13 + 3 * k], tau, float(delta[i]), clock.gyro, acc,
-                                              R_CG[i], t_CB, p_B[i], clock.omega_C[i], clock.v_B[i])
-                   for i, k in enumerate(slots)]
-    if p_A is not None:
-        outputs.append(rope.ukf_rope(p, x[:, 6], p_A))
-    return np.concatenate(outputs, axis=1) + noise
+        return _frame_kernel(rotations, x, np.ascontiguousarray(noise, dtype=float), slots, delta, E, accel, R_CG, t_CB, p_B,
+                             rope_point, p_A is not None, -1, _NO_POINT, _NO_POINTS, _NO_POINTS, GRAVITY)
+    return _frame_kernel(rotations, x, np.ascontiguousarray(noise, dtype=float), slots, delta, E, accel, R_CG, t_CB, p_B,
+                         rope_point, p_A is not None, clock.tau, clock.gyro, clock.omega_C, clock.v_B, GRAVITY)
+
+
+_NO_POINT = np.zeros(3)
+_NO_POINTS = np.zeros((0, 3))
+
+
+@njit(cache=True)
+def _frame_kernel(rotations, x, noise, slots, delta, E, accel, R_CG, t_CB, p_B, p_A, has_rope, tau, gyro, omega_C, v_B, gravity):
+    """:func:`frame_model` per sigma point (``tau`` < 0: no time-offset state)."""
+    S, n = x.shape[0], slots.shape[0]
+    m = 3 * n + (1 if has_rope else 0)
+    out = np.empty((S, m))
+    acc = np.empty(3)
+    scratch = np.empty((3, 3))
+    for i in range(S):
+        R = rotations[i, 0]
+        for a in range(3):
+            acc[a] = (R[a, 0] * accel[0] + R[a, 1] * accel[1] + R[a, 2] * accel[2]) + gravity[a]
+        p, v, dt = x[i, 0:3], x[i, 3:6], x[i, 7:10]
+        for f in range(n):
+            k = 10 + 3 * slots[f]
+            if tau >= 0:
+                fiducial.fix_at_offset_point_into(R, p, v, dt, x[i, k : k + 3], x[i, tau], delta[f], gyro, acc, R_CG[f], t_CB,
+                                                  p_B[f], omega_C[f], v_B[f], scratch, out[i, 3 * f : 3 * f + 3])
+            else:
+                fiducial.fix_point_into(R, p, v, dt, x[i, k : k + 3], delta[f], E[f], acc, R_CG[f], t_CB, p_B[f],
+                                        out[i, 3 * f : 3 * f + 3])
+        if has_rope:
+            out[i, 3 * n] = rope.rope_point(p, x[i, 6], p_A)
+        for c in range(m):
+            out[i, c] += noise[i, c]
+    return out

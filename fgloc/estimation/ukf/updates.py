@@ -9,6 +9,7 @@ AHRS sample is one update gated as a whole.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Callable
 
 import numpy as np
@@ -47,25 +48,37 @@ def frame_update(flight: Flight, schedule: Schedule, index: int, vector: np.ndar
                  gate: Gate, layout: StateLayout | None = None) -> Update:
     """The stacked measurement of frame group ``index`` at the current estimate's vector part (with
     the camera time-offset state when ``layout.clock``)."""
-    group = schedule.groups[index]
-    idx = group.fixes
-    has_rope = group.p_A is not None
-    y = np.concatenate([schedule.fixes[i].position_C for i in idx] + ([np.zeros(1)] if has_rope else []))
-    streams = [f"marker{schedule.fixes[i].marker}" for i in idx] + (["rope"] if has_rope else [])
-    kinds = [MeasurementKind.FIDUCIAL] * len(idx) + ([MeasurementKind.ROPE] if has_rope else [])
-    blocks = [np.arange(3 * a, 3 * a + 3) for a in range(len(idx))] + ([np.array([3 * len(idx)])] if has_rope else [])
+    frames = schedule.frames
+    a, b = int(frames.start[index]), int(frames.start[index + 1])
+    idx = frames.members[a:b]
+    has_rope = bool(frames.rope[index])
+    streams, kinds, blocks = _frame_layout(tuple(schedule.fix_marker[idx].tolist()), has_rope)
+    y = np.zeros(3 * len(idx) + (1 if has_rope else 0))
+    y[: 3 * len(idx)] = schedule.fix_y[idx].ravel()
     R_CG, p_B, t_CB = schedule.fix_R_CG[idx], schedule.fix_p_B[idx], schedule.fix_t_CB[0]
+    slots, delta, E, accel = frames.slot[a:b], frames.delta[a:b], frames.E[a:b], frames.accel[index]
+    p_A = frames.p_A[index] if has_rope else None
     clocked = layout is not None and layout.clock
-    clock = ClockGeometry(layout.tau, group.gyro, schedule.fix_omega_C[idx], schedule.fix_v_B[idx]) if clocked else None
+    clock = ClockGeometry(layout.tau, frames.gyro[index], schedule.fix_omega_C[idx], schedule.fix_v_B[idx]) if clocked else None
 
     def model(points, noise: np.ndarray) -> np.ndarray:
-        return frame_model(points, noise, group.slots, group.delta, group.E, group.accel, R_CG, t_CB, p_B, group.p_A, clock)
+        return frame_model(points, noise, slots, delta, E, accel, R_CG, t_CB, p_B, p_A, clock)
 
     return Update(
-        model=model, y=y, R=group_noise(schedule, group, vector[3:6], vector[0:3], options, clocked), blocks=blocks,
+        model=model, y=y, R=group_noise(schedule, index, vector[3:6], vector[0:3], options, clocked), blocks=blocks,
         gates=[gate.threshold(stream, len(block)) for stream, block in zip(streams, blocks)],
         streams=streams, kinds=kinds,
     )
+
+
+@lru_cache(maxsize=None)
+def _frame_layout(markers: tuple[int, ...], rope: bool) -> tuple[list[str], list[MeasurementKind], list[np.ndarray]]:
+    """Streams, kinds and blocks of a frame whose fixes are of ``markers`` (in order), with the rope
+    or not: the same few layouts recur all flight long, so they are made once."""
+    streams = [f"marker{m}" for m in markers] + (["rope"] if rope else [])
+    kinds = [MeasurementKind.FIDUCIAL] * len(markers) + ([MeasurementKind.ROPE] if rope else [])
+    blocks = [np.arange(3 * a, 3 * a + 3) for a in range(len(markers))] + ([np.array([3 * len(markers)])] if rope else [])
+    return streams, kinds, blocks
 
 
 def ahrs_update(flight: Flight, schedule: Schedule, index: int, vector: np.ndarray, options: FilterOptions,
