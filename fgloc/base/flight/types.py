@@ -227,9 +227,14 @@ class PoseSeries:
         if self._splines is not None:
             rotation, position = self._splines
             return rotation(times).as_matrix(), position(times)
-        slerp = Slerp(self.t, Rotation.from_quat(wxyz_to_xyzw(self.quaternion)))
         position = np.column_stack([np.interp(times, self.t, self.position[:, k]) for k in range(3)])
-        return slerp(times).as_matrix(), position
+        return self._slerp(times).as_matrix(), position
+
+    @cached_property
+    def _slerp(self) -> Slerp:
+        # Made once per series: its set-up (the relative rotation of every pair of neighbouring
+        # samples) costs as much as an interpolation, and estimators interpolate a series often.
+        return Slerp(self.t, Rotation.from_quat(wxyz_to_xyzw(self.quaternion)))
 
     @cached_property
     def _splines(self) -> tuple[RotationSpline, CubicSpline] | None:

@@ -862,15 +862,24 @@ def fiducial_fixes(flight: Flight, options: MeasurementOptions = MeasurementOpti
     if options.outlier_window is not None:
         _screen_by_track(flight, options, t, obs.marker, p, S + floor + shared[:, None], position, covariance, rings, keep, conflict)
     fixes = []
-    for g in np.flatnonzero(keep):
+    kept = np.flatnonzero(keep)
+    # Per-fix values as Python lists first: indexing numpy arrays element by element was most of
+    # this loop's time.
+    present = obs.present[kept].tolist()
+    own = np.sum(obs.own[kept] & obs.present[kept], axis=1).tolist()
+    ring_tuples = {int(u): RingUse(int(u)).rings for u in np.unique(rings[kept])}
+    resolutions = {h: NormalResolution(h) for h in set(how[kept].tolist())}
+    for g, t_g, frame, marker, agree, use, h, t_frame, row, seen, n_own in zip(
+            kept.tolist(), t[kept].tolist(), obs.frame[kept].tolist(), obs.marker[kept].tolist(), agreement[kept].tolist(),
+            rings[kept].tolist(), how[kept].tolist(), obs.t[kept].tolist(), obs.row[kept].tolist(), present, own):
         fixes.append(FiducialFix(
-            t=float(t[g]), frame=int(obs.frame[g]), marker=int(obs.marker[g]), position_C=position[g],
-            covariance_C=covariance[g], normal_C=normal[g], ring_agreement=float(agreement[g]),
-            rings=RingUse(int(rings[g])).rings,
-            conics={r: obs.conics[g, k] for k, r in enumerate((Ring.OUTER, Ring.INNER)) if obs.present[g, k]},
-            resolution=NormalResolution(how[g]), t_frame=float(obs.t[g]), row=float(obs.row[g]),
+            t=t_g, frame=int(frame), marker=int(marker), position_C=position[g],
+            covariance_C=covariance[g], normal_C=normal[g], ring_agreement=agree,
+            rings=ring_tuples[int(use)],
+            conics={r: obs.conics[g, k] for k, r in enumerate((Ring.OUTER, Ring.INNER)) if seen[k]},
+            resolution=resolutions[h], t_frame=t_frame, row=row,
             edge_noise_px=float(sigma), edge_bias_px=float(bias), edge_offset_px=float(offset),
-            own_covariance=int(np.sum(obs.own[g] & obs.present[g])),
+            own_covariance=int(n_own),
         ))
     fixes.sort(key=lambda fix: (fix.t, fix.marker))
     return fixes

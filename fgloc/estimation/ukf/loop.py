@@ -72,7 +72,10 @@ def run_loop(flight: Flight, options: FilterOptions, method: FilterMethod, make_
     n_out = len(schedule.output_t)
     out_R = np.zeros((n_out, 3, 3))
     out_x = np.zeros((n_out, driver.layout.space.n_vec))
-    out_P = np.zeros((n_out, driver.layout.dim, driver.layout.dim))
+    # The outputs keep what the estimate reports: each state's variance and the position block
+    # (the whole tangent covariance per sample was 20x20 doubles, 58 MB on a 30-minute flight).
+    out_var = np.zeros((n_out, driver.layout.dim))
+    out_P_pos = np.zeros((n_out, 3, 3))
     pre = schedule.preintegrated
     n_epochs = len(schedule.epochs)
     report_every = max(1, n_epochs // 200)
@@ -82,7 +85,8 @@ def run_loop(flight: Flight, options: FilterOptions, method: FilterMethod, make_
         t = float(schedule.epochs[e])
         for action in schedule.actions[e]:
             if action.step is Step.OUTPUT:
-                out_R[action.index], out_x[action.index], out_P[action.index] = driver.read_out()
+                out_R[action.index], out_x[action.index], P = driver.read_out()
+                out_var[action.index], out_P_pos[action.index] = np.diagonal(P), P[3:6, 3:6]
                 continue
             update = UPDATES[action.step](flight, schedule, action.index, driver.vector(), options, gate, driver.layout)
             outcome = driver.update(update)
@@ -93,7 +97,8 @@ def run_loop(flight: Flight, options: FilterOptions, method: FilterMethod, make_
         if progress is not None and (e % report_every == 0 or e == n_epochs - 1):
             progress((e + 1) / n_epochs)
     consider = consider_covariance(flight, schedule.output_t, out_x[:, 0:3]) if options.master_consider else None
-    trajectory, P_pos = trajectory_from_samples(flight, schedule.output_t, out_R, out_x, out_P, consider, driver.layout.clock)
+    trajectory, P_pos = trajectory_from_samples(flight, schedule.output_t, out_R, out_x, out_var, out_P_pos, consider,
+                                               driver.layout.clock)
     return FilterResult(
         trajectory=trajectory, method=method, used=tally.used, gated=tally.gated, forced=tally.forced,
         runtime=time.perf_counter() - started, position_covariance=P_pos, diagnostics=driver.diagnostics,

@@ -10,14 +10,15 @@ from fgloc.base.geometry.so3 import xyzw_to_wxyz
 
 
 def trajectory_from_samples(flight: Flight, t: np.ndarray, rotations: np.ndarray, vectors: np.ndarray,
-                            covariances: np.ndarray, consider: np.ndarray | None, clock: bool = False) -> tuple[Trajectory, np.ndarray]:
+                            variances: np.ndarray, P_pos: np.ndarray, consider: np.ndarray | None,
+                            clock: bool = False) -> tuple[Trajectory, np.ndarray]:
     """Estimate trajectory (with std columns) from output samples in the manifold layout: rotations
-    (N,3,3), vector parts (N, 10+3m [+6 biases] [+1 time offset, ``clock``]), tangent covariances
-    (N, dim, dim). The time offset (s) is the column ``time_offset``."""
+    (N,3,3), vector parts (N, 10+3m [+6 biases] [+1 time offset, ``clock``]), the diagonals of the
+    tangent covariances (N, dim) and their position blocks (N, 3, 3). The time offset (s) is the
+    column ``time_offset``."""
     q = xyzw_to_wxyz(Rotation.from_matrix(rotations).as_quat())
     q *= np.where(q[:, :1] < 0, -1.0, 1.0)
-    std = np.sqrt(np.clip(np.diagonal(covariances, axis1=1, axis2=2), 0.0, None))
-    P_pos = covariances[:, 3:6, 3:6]
+    std = np.sqrt(np.clip(variances, 0.0, None))
     if consider is not None:
         P_pos = P_pos + consider
     columns = {"rope_length": vectors[:, 6]}

@@ -160,7 +160,8 @@ def build_schedule(flight: Flight, fixes: list[FiducialFix], options: FilterOpti
         for i, fix in enumerate(fixes):
             by_frame.setdefault(fix.frame, []).append(i)
         members = sorted(by_frame.values(), key=lambda idx: fix_t[idx[0]])
-    group_t = np.array([float(np.mean(fix_t[idx])) for idx in members])
+    sizes = np.array([len(idx) for idx in members])
+    group_t = np.add.reduceat(fix_t[np.concatenate(members)], np.concatenate([[0], np.cumsum(sizes)[:-1]])) / sizes  # the mean per frame
     order = np.argsort(group_t, kind="stable")
     members, group_t = [members[k] for k in order], group_t[order]
     rope_groups = set(_thin(group_t, options.rope_interval).tolist()) if options.rope_interval >= 0 else set()
