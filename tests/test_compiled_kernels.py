@@ -456,3 +456,52 @@ def test_group_noise_equals_numpy(short_schedule, seed, clock_state):
     expected = _group_noise_reference(schedule, index, velocity, position, options, clock_state)
     np.testing.assert_array_equal(got, got.T)  # exactly symmetric: the Cholesky fast path takes it
     np.testing.assert_allclose(got, expected, rtol=0, atol=1e-13 * np.abs(expected).max())  # rounding, relative to the scale
+
+
+def _circle_poses_reference(Q, radius):
+    """The replaced numpy body of conics.circle_poses_batch (LAPACK's batched eigh)."""
+    Q = 0.5 * (Q + np.swapaxes(Q, -1, -2))
+    Q = Q / np.linalg.norm(Q, axis=(-2, -1), keepdims=True)
+    w, V = np.linalg.eigh(Q)
+    flip = np.sum(w > 0.0, axis=-1) == 1
+    w = np.where(flip[:, None], -w[:, ::-1], w)
+    V = np.where(flip[:, None, None], V[:, :, ::-1], V)
+    valid = (w[:, 2] >= w[:, 1]) & (w[:, 1] > 0.0) & (w[:, 0] < 0.0)
+    l1, l2, l3 = w[:, 2], w[:, 1], w[:, 0]
+    v1, v3 = V[:, :, 2], V[:, :, 0]
+    span = np.where(valid, l1 - l3, 1.0)
+    alpha = np.sqrt(np.clip(l1 - l2, 0.0, None) / span)
+    beta = np.sqrt(np.clip(l2 - l3, 0.0, None) / span)
+    scale = radius / np.sqrt(np.where(valid, -l1 * l3, 1.0))
+    centers, normals = np.empty((len(Q), 2, 3)), np.empty((len(Q), 2, 3))
+    for k, s2 in enumerate((1.0, -1.0)):
+        n = alpha[:, None] * v1 + s2 * beta[:, None] * v3
+        p = scale[:, None] * (l3[:, None] * alpha[:, None] * v1 + s2 * l1[:, None] * beta[:, None] * v3)
+        toward = np.where(n[:, 2] > 0.0, -1.0, 1.0)[:, None]
+        n, p = n * toward, p * toward
+        normals[:, k] = n / np.linalg.norm(n, axis=-1, keepdims=True)
+        centers[:, k] = p * np.where(p[:, 2] < 0.0, -1.0, 1.0)[:, None]
+    centers[~valid], normals[~valid] = np.nan, np.nan
+    return centers, normals
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**16))
+def test_circle_poses_kernel_equals_lapack(seed):
+    """The same two solutions per conic (their order follows the eigenvectors' signs, which LAPACK
+    and the Jacobi kernel choose differently), NaN for the same non-circle rows."""
+    from fgloc.base.geometry.conics import circle_poses_batch
+
+    rng = np.random.default_rng(seed)
+    Q, _ = _ring_conics(rng, 40)
+    Q = Q * rng.choice([-1.0, 1.0], size=(40, 1, 1)) * rng.uniform(0.1, 10.0, (40, 1, 1))  # either sign, any scale
+    Q[:3] = np.diag([1.0, 1.0, 1.0])  # no real cone: not a circle's image
+    radius = rng.uniform(0.05, 0.2, 40)
+    centers, normals = circle_poses_batch(Q, radius)
+    c_ref, n_ref = _circle_poses_reference(Q, radius)
+    np.testing.assert_array_equal(np.isnan(centers), np.isnan(c_ref))
+    ok = ~np.isnan(c_ref[:, 0, 0])
+    swapped = np.sum(np.abs(normals[:, ::-1] - n_ref), axis=(1, 2)) < np.sum(np.abs(normals - n_ref), axis=(1, 2))
+    centers[swapped], normals[swapped] = centers[swapped, ::-1], normals[swapped, ::-1]
+    np.testing.assert_allclose(normals[ok], n_ref[ok], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(centers[ok], c_ref[ok], rtol=0, atol=1e-9)  # m at 5-9 m: the closed form amplifies eigenvalue rounding

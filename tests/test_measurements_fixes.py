@@ -51,8 +51,10 @@ def test_circle_poses_batch_matches_single(rx, ry, rz, x, y, z):
     centers, normals = circle_poses_batch(Q[None], np.array([0.13]))
     for k in range(2):
         match = np.argmin([np.linalg.norm(s.center - centers[0, k]) for s in single])
-        np.testing.assert_allclose(centers[0, k], single[match].center, atol=1e-9)
-        np.testing.assert_allclose(normals[0, k], single[match].normal, atol=1e-9)
+        # Seen head-on (l1 = l2) the closed form's sqrt((l1 - l2) / (l1 - l3)) turns the eigenvalues'
+        # rounding (eps) into sqrt(eps) ~ 1.5e-8 in the normal, differently for the two eigensolvers.
+        np.testing.assert_allclose(centers[0, k], single[match].center, atol=2e-7)
+        np.testing.assert_allclose(normals[0, k], single[match].normal, atol=3e-8)
     # One of the two solutions is the truth.
     assert min(np.linalg.norm(centers[0, k] - center) for k in range(2)) < 1e-8
 

@@ -300,34 +300,104 @@ def circle_poses_batch(Q: np.ndarray, radius: np.ndarray) -> tuple[np.ndarray, n
     """Both circle poses for each of (N, 3, 3) normalized-camera conics: centres (N, 2, 3) and unit
     normals (N, 2, 3), the same two solutions and conventions as
     :func:`circle_poses_from_conic` (``p_z > 0``, ``n_z < 0``). Rows that are
-    not images of a circle come back NaN."""
-    Q = np.asarray(Q, dtype=float)
-    Q = 0.5 * (Q + np.swapaxes(Q, -1, -2))
-    Q = Q / np.linalg.norm(Q, axis=(-2, -1), keepdims=True)
-    w, V = np.linalg.eigh(Q)
-    # Two positive eigenvalues required; flip the sign of conics with one.
-    flip = np.sum(w > 0.0, axis=-1) == 1
-    w = np.where(flip[:, None], -w[:, ::-1], w)
-    V = np.where(flip[:, None, None], V[:, :, ::-1], V)
-    valid = (w[:, 2] >= w[:, 1]) & (w[:, 1] > 0.0) & (w[:, 0] < 0.0)
-    l1, l2, l3 = w[:, 2], w[:, 1], w[:, 0]
-    v1, v3 = V[:, :, 2], V[:, :, 0]
-    span = np.where(valid, l1 - l3, 1.0)
-    alpha = np.sqrt(np.clip(l1 - l2, 0.0, None) / span)
-    beta = np.sqrt(np.clip(l2 - l3, 0.0, None) / span)
-    scale = np.asarray(radius, dtype=float) / np.sqrt(np.where(valid, -l1 * l3, 1.0))
-    centers = np.empty((len(Q), 2, 3))
-    normals = np.empty((len(Q), 2, 3))
-    for k, s2 in enumerate((1.0, -1.0)):
-        n = alpha[:, None] * v1 + s2 * beta[:, None] * v3
-        p = scale[:, None] * (l3[:, None] * alpha[:, None] * v1 + s2 * l1[:, None] * beta[:, None] * v3)
-        toward = np.where(n[:, 2] > 0.0, -1.0, 1.0)[:, None]
-        n, p = n * toward, p * toward
-        p = p * np.where(p[:, 2] < 0.0, -1.0, 1.0)[:, None]
-        normals[:, k] = n / np.linalg.norm(n, axis=-1, keepdims=True)
-        centers[:, k] = p
-    centers[~valid] = np.nan
-    normals[~valid] = np.nan
+    not images of a circle come back NaN. The order of the two solutions is not meaningful (it
+    follows the eigenvectors' signs)."""
+    Q = np.ascontiguousarray(Q, dtype=float).reshape(-1, 3, 3)
+    radius = np.ascontiguousarray(np.broadcast_to(np.asarray(radius, dtype=float), (len(Q),)))
+    return _circle_poses_kernel(Q, radius)
+
+
+@njit(cache=True)
+def _symmetric_eigen3(A, w, V):
+    """Eigenvalues ``w`` (ascending) and eigenvectors (columns of ``V``) of the symmetric 3x3 ``A``
+    (overwritten) by cyclic Jacobi rotations, to rounding: LAPACK's batched ``eigh`` spent more on
+    calling overhead than on the 3x3 work (it was most of the fix front end's time)."""
+    for i in range(3):
+        for j in range(3):
+            V[i, j] = 1.0 if i == j else 0.0
+    for _ in range(60):
+        off = A[0, 1] * A[0, 1] + A[0, 2] * A[0, 2] + A[1, 2] * A[1, 2]
+        scale = A[0, 0] * A[0, 0] + A[1, 1] * A[1, 1] + A[2, 2] * A[2, 2] + off
+        if not off > 1e-36 * scale:  # off-diagonal below rounding (or not finite)
+            break
+        for p, q in ((0, 1), (0, 2), (1, 2)):
+            apq = A[p, q]
+            if apq == 0.0:
+                continue
+            theta = (A[q, q] - A[p, p]) / (2.0 * apq)
+            t = (1.0 if theta >= 0.0 else -1.0) / (abs(theta) + np.sqrt(theta * theta + 1.0))
+            c = 1.0 / np.sqrt(t * t + 1.0)
+            s = t * c
+            for k in range(3):  # A <- A J (columns p, q)
+                akp, akq = A[k, p], A[k, q]
+                A[k, p] = c * akp - s * akq
+                A[k, q] = s * akp + c * akq
+            for k in range(3):  # A <- J^T A (rows p, q)
+                apk, aqk = A[p, k], A[q, k]
+                A[p, k] = c * apk - s * aqk
+                A[q, k] = s * apk + c * aqk
+            A[p, q] = 0.0
+            A[q, p] = 0.0
+            for k in range(3):
+                vkp, vkq = V[k, p], V[k, q]
+                V[k, p] = c * vkp - s * vkq
+                V[k, q] = s * vkp + c * vkq
+    for i in range(3):
+        w[i] = A[i, i]
+    for i in range(2):  # sort ascending (three elements)
+        for j in range(2 - i):
+            if w[j] > w[j + 1]:
+                w[j], w[j + 1] = w[j + 1], w[j]
+                for k in range(3):
+                    V[k, j], V[k, j + 1] = V[k, j + 1], V[k, j]
+
+
+@njit(cache=True)
+def _circle_poses_kernel(Q_in, radius):
+    """:func:`circle_poses_batch` per conic (the closed form of :func:`circle_poses_from_conic`)."""
+    N = Q_in.shape[0]
+    centers = np.full((N, 2, 3), np.nan)
+    normals = np.full((N, 2, 3), np.nan)
+    A = np.empty((3, 3))
+    V = np.empty((3, 3))
+    w = np.empty(3)
+    for i in range(N):
+        norm2 = 0.0
+        for r in range(3):
+            for c in range(3):
+                A[r, c] = 0.5 * (Q_in[i, r, c] + Q_in[i, c, r])
+                norm2 += A[r, c] * A[r, c]
+        norm = np.sqrt(norm2)
+        for r in range(3):
+            for c in range(3):
+                A[r, c] = A[r, c] / norm
+        _symmetric_eigen3(A, w, V)
+        if (w[0] > 0.0) + (w[1] > 0.0) + (w[2] > 0.0) == 1:  # two positive eigenvalues required: flip the conic's sign
+            l1, l2, l3 = -w[0], -w[1], -w[2]
+            v1, v3 = V[:, 0], V[:, 2]
+        else:
+            l1, l2, l3 = w[2], w[1], w[0]
+            v1, v3 = V[:, 2], V[:, 0]
+        if not (l1 >= l2 and l2 > 0.0 and l3 < 0.0):
+            continue
+        span = l1 - l3
+        alpha = np.sqrt(max(l1 - l2, 0.0) / span)
+        beta = np.sqrt(max(l2 - l3, 0.0) / span)
+        scale = radius[i] / np.sqrt(-l1 * l3)
+        for k in range(2):
+            s2 = 1.0 if k == 0 else -1.0
+            n0 = alpha * v1[0] + s2 * beta * v3[0]
+            n1 = alpha * v1[1] + s2 * beta * v3[1]
+            n2 = alpha * v1[2] + s2 * beta * v3[2]
+            p0 = scale * (l3 * alpha * v1[0] + s2 * l1 * beta * v3[0])
+            p1 = scale * (l3 * alpha * v1[1] + s2 * l1 * beta * v3[1])
+            p2 = scale * (l3 * alpha * v1[2] + s2 * l1 * beta * v3[2])
+            toward = -1.0 if n2 > 0.0 else 1.0
+            n0, n1, n2, p0, p1, p2 = n0 * toward, n1 * toward, n2 * toward, p0 * toward, p1 * toward, p2 * toward
+            front = -1.0 if p2 < 0.0 else 1.0
+            length = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+            normals[i, k, 0], normals[i, k, 1], normals[i, k, 2] = n0 / length, n1 / length, n2 / length
+            centers[i, k, 0], centers[i, k, 1], centers[i, k, 2] = p0 * front, p1 * front, p2 * front
     return centers, normals
 
 
