@@ -308,6 +308,21 @@ def circle_poses_batch(Q: np.ndarray, radius: np.ndarray) -> tuple[np.ndarray, n
 
 
 @njit(cache=True)
+def _symmetric_unit_into(Q, out):
+    """``(Q + Q^T) / 2`` scaled to unit Frobenius norm, into ``out`` (3, 3): the normalization every
+    conic kernel starts with."""
+    norm = 0.0
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = 0.5 * (Q[i, j] + Q[j, i])
+            norm += out[i, j] * out[i, j]
+    norm = np.sqrt(norm)
+    for i in range(3):
+        for j in range(3):
+            out[i, j] /= norm
+
+
+@njit(cache=True)
 def _symmetric_eigen3(A, w, V):
     """Eigenvalues ``w`` (ascending) and eigenvectors (columns of ``V``) of the symmetric 3x3 ``A``
     (overwritten) by cyclic Jacobi rotations, to rounding: LAPACK's batched ``eigh`` spent more on
@@ -362,15 +377,7 @@ def _circle_poses_kernel(Q_in, radius):
     V = np.empty((3, 3))
     w = np.empty(3)
     for i in range(N):
-        norm2 = 0.0
-        for r in range(3):
-            for c in range(3):
-                A[r, c] = 0.5 * (Q_in[i, r, c] + Q_in[i, c, r])
-                norm2 += A[r, c] * A[r, c]
-        norm = np.sqrt(norm2)
-        for r in range(3):
-            for c in range(3):
-                A[r, c] = A[r, c] / norm
+        _symmetric_unit_into(Q_in[i], A)
         _symmetric_eigen3(A, w, V)
         if (w[0] > 0.0) + (w[1] > 0.0) + (w[2] > 0.0) == 1:  # two positive eigenvalues required: flip the conic's sign
             l1, l2, l3 = -w[0], -w[1], -w[2]
@@ -438,15 +445,7 @@ def _centre_given_normal_kernel(Q_in, normal, radius):
     Q = np.empty((3, 3))
     Qi = np.empty((3, 3))
     for r in range(N):
-        norm = 0.0
-        for i in range(3):
-            for j in range(3):
-                Q[i, j] = 0.5 * (Q_in[r, i, j] + Q_in[r, j, i])
-                norm += Q[i, j] * Q[i, j]
-        norm = np.sqrt(norm)
-        for i in range(3):
-            for j in range(3):
-                Q[i, j] /= norm
+        _symmetric_unit_into(Q_in[r], Q)
         nn = np.sqrt(normal[r, 0] ** 2 + normal[r, 1] ** 2 + normal[r, 2] ** 2)
         n0, n1, n2 = normal[r, 0] / nn, normal[r, 1] / nn, normal[r, 2] / nn
         c00 = Q[1, 1] * Q[2, 2] - Q[1, 2] * Q[2, 1]
