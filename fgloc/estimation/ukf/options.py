@@ -23,6 +23,11 @@ class FilterMethod(str, Enum):
     UKF_VECTOR = "ukf-vector"
 
 
+# The parameters' random-walk density [m/sqrt(s)] the UKF used before the rig was taken as constant
+# within a flight (sessions 1-7); FilterOptions(rope_density=..., dt_density=..., tf_density=...) with it
+# reproduces that filter.
+DRIFTING_RIG_DENSITY = 1e-4
+
 
 @dataclass(frozen=True)
 class FilterOptions:
@@ -31,7 +36,12 @@ class FilterOptions:
     Rates: ``output_rate`` [Hz], ``max_interval`` [s] longest propagation step, ``ahrs_interval`` [s]
     between used AHRS samples, ``rope_interval`` [s] between rope pseudo-measurements.
     Noise: ``rope_sigma`` [m] of the rope constraint; random-walk densities ``rope_density``,
-    ``dt_density``, ``tf_density`` [m/sqrt(s)]; ``imu_noise_scale`` multiplies flight.yaml's densities.
+    ``dt_density``, ``tf_density`` [m/sqrt(s)] of the rope length, camera offset and marker centres,
+    0 by default: a rig's rope, lever arm and markers are constant within a flight (so the
+    simulator draws them, and the fixed lag keeps one variable each). A walk only makes the filter
+    forget: the marker walk alone (1e-4, the old default, :data:`DRIFTING_RIG_DENSITY`) doubled the
+    reported dt_x/dt_y sigma at 30 s (benchmarks/consistency_densities.py). Set them for a rig
+    that really drifts; ``imu_noise_scale`` multiplies flight.yaml's densities.
     Priors (one sigma): ``initial_velocity_sigma`` [m/s], ``initial_rope_sigma``, ``initial_dt_sigma``,
     ``initial_tf_sigma`` [m] about the nominal values of flight.yaml (dt about 0); None (default):
     flight.yaml's ``priors`` (:class:`fgloc.base.flight.Priors`).
@@ -93,9 +103,9 @@ class FilterOptions:
     ahrs_interval: float = 1.0
     rope_interval: float = 0.0
     rope_sigma: float = PRIORS.rope_sigma
-    rope_density: float = 1e-4
-    dt_density: float = 1e-4
-    tf_density: float = 1e-4
+    rope_density: float = 0.0
+    dt_density: float = 0.0
+    tf_density: float = 0.0
     imu_noise_scale: float = 1.0
     initial_velocity_sigma: float = 1.0
     initial_rope_sigma: float | None = None
