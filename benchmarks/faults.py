@@ -28,6 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from benchmarks.provenance import provenance  # noqa: E402
+from fgloc.base.atomic import atomic_write_text  # noqa: E402
 from evaluation.faults import FAULTS, Expectation, checksums, inject  # noqa: E402
 
 FGLOC = [str(Path(sys.executable).with_name("fgloc"))]
@@ -92,6 +93,12 @@ def fault_rows(work: Path, clean: Path, methods: list[str], only: set[str] | Non
     return rows
 
 
+def tally(rows: list[dict]) -> dict:
+    """Tracebacks, changed inputs, failed verdicts and cases over the rows."""
+    return {"tracebacks": sum(r["traceback"] for r in rows), "inputs_changed": sum(not r["intact"] for r in rows),
+            "failed": sum(not r.get("ok", True) for r in rows), "cases": len(rows)}
+
+
 def verdict(expectation: Expectation, result: dict, ratio: float | None, cause: str | None) -> bool:
     if result["traceback"]:
         return False
@@ -154,6 +161,8 @@ def main() -> None:
     parser.add_argument("--only", default="", help="comma-separated fault names (default: all)")
     parser.add_argument("--no-safety", action="store_true", help="skip the --out and kill -9 cases")
     parser.add_argument("--keep", type=Path, help="work folder to keep (default: a temporary one)")
+    parser.add_argument("--update", action="store_true",
+                        help="merge into faults.json: keep its rows of the methods not rerun here (and its output-safety rows with --no-safety)")
     args = parser.parse_args()
     methods = args.methods.split(",")
     only = set(filter(None, args.only.split(","))) or None
@@ -171,17 +180,21 @@ def main() -> None:
         ratio = f"{row['ratio']:.2f}" if row.get("ratio") is not None else "-"
         print(f"{row['case']:24s} {row['method']:10s} {row['exit']:>4d} {str(row['traceback'])[0]:>5s} "
               f"{str(row['intact'])[0]:>6s} {ratio:>7s}  {'y' if row.get('ok', True) else 'N'}   {row['message'][:90]}")
-    summary = {
-        "tracebacks": sum(r["traceback"] for r in rows),
-        "inputs_changed": sum(not r["intact"] for r in rows),
-        "failed": sum(not r.get("ok", True) for r in rows),
-        "cases": len(rows),
-    }
+    summary = tally(rows)
     print(summary)
-    result = {"benchmark": "faults", "provenance": provenance(), "flight": {"scenario": "flight2", "seed": args.seed, "duration": args.duration},
-              "summary": summary, "rows": rows}
     target = ROOT / "benchmarks" / "results" / ("faults.json" if only is None else "faults_partial.json")
-    target.write_text(json.dumps(result, indent=1, default=str))
+    previous = json.loads(target.read_text()) if args.update and target.is_file() else None
+    if previous is not None:
+        fault_cases = {"clean"} | {fault.name for fault in FAULTS}
+        kept = [r for r in previous["rows"] if (r["method"] not in methods if r["case"] in fault_cases else args.no_safety)]
+        order = {(r["case"], r["method"]): i for i, r in enumerate(previous["rows"])}
+        rows = sorted(rows + kept, key=lambda r: order.get((r["case"], r["method"]), len(order)))
+        summary = tally(rows)
+        print("merged with the earlier rows:", summary)
+    result = {"benchmark": "faults", "provenance": provenance(previous.get("provenance") if previous else None),
+              "flight": {"scenario": "flight2", "seed": args.seed, "duration": args.duration}, "summary": summary, "rows": rows,
+              **({"rerun_methods": methods} if previous is not None else {})}
+    atomic_write_text(target, json.dumps(result, indent=1, default=str))
     if args.keep is None:
         shutil.rmtree(work, ignore_errors=True)
 

@@ -7,6 +7,7 @@ Each command parses its options, calls one library function and prints with rich
 from __future__ import annotations
 
 import functools
+import math
 from pathlib import Path
 from typing import Callable
 
@@ -418,6 +419,7 @@ def filter_command(
     imu_bias: bool = typer.Option(False, "--imu-bias", help="Same as --method ukf-bias (kept for existing scripts)."),
     force: bool = typer.Option(False, "--force", help="Overwrite a non-empty output folder."),
     accept_gated: bool = typer.Option(False, "--accept-gated", help=f"Exit 0 even when more than {MAX_GATED_SHARE:.0%} of the vision fixes were gated."),
+    rig_drift: float = typer.Option(0.0, "--rig-drift", help="Random-walk density (m/sqrt(s)) of the rope length, camera offset and marker centres: 0 (default) for a rig that is constant within the flight; set it for one that creeps (1e-4 was the filter's walk before)."),
 ) -> None:
     """Filter a flight with the paper's UKF: writes OUT/estimate.csv (with std_ columns) and filter.json.
 
@@ -444,15 +446,18 @@ def filter_command(
         if chosen is FilterMethod.UKF_VECTOR:
             raise EstimationError("--imu-bias: the vector baseline keeps the paper's state (use --method ukf-bias)")
         chosen = FilterMethod.UKF_BIAS
+    if not (math.isfinite(rig_drift) and 0.0 <= rig_drift <= 1.0):
+        raise EstimationError(f"--rig-drift {rig_drift!r}: a random-walk density in m/sqrt(s), from 0 to 1")
     check_output(out, OutputKind.ESTIMATE, [directory], force)  # before the work, not after
     flight = load_flight(directory, truth=False)  # an estimator never reads the truth
     check_flight(flight)
+    options = FilterOptions(rope_density=rig_drift, dt_density=rig_drift, tf_density=rig_drift)
     columns = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn())
     with Progress(*columns, console=console) as bar:
         task = bar.add_task(f"filtering ({chosen.value})", total=1.0)
-        result = run_filter(flight, chosen, FilterOptions(), progress=lambda f: bar.update(task, completed=f))
+        result = run_filter(flight, chosen, options, progress=lambda f: bar.update(task, completed=f))
     summary = {
-        "method": chosen.value, "imu_bias": chosen is FilterMethod.UKF_BIAS, "runtime_s": result.runtime, "used": result.used, "gated": result.gated,
+        "method": chosen.value, "imu_bias": chosen is FilterMethod.UKF_BIAS, "rig_drift": rig_drift, "runtime_s": result.runtime, "used": result.used, "gated": result.gated,
         "forced": result.forced, "edge_noise_px": result.edge_noise_px,
         "cholesky_repairs": result.diagnostics.jitter_repairs + result.diagnostics.eigen_clips,
         "nonfinite_rejections": result.diagnostics.nonfinite_rejections,
