@@ -359,13 +359,30 @@ def consistency_parameters() -> list[str]:
             f"lever arm {100 * priors['lever_arm']:.0f} cm, markers {100 * priors['marker_position']:.0f} cm per axis), which both "
             f"estimators take as theirs. `mid` = first fix + {d['at_s']:.0f} s (the batch on the flight cut there), `end` = the whole "
             "flight. NEES = mean of (error / sigma)^2 over the seeds (t_F pooled over markers and axes); the band is the chi-square 95 % "
-            "band of one parameter over that many seeds. `flight3-excited` = benchmarks/flight3_excited.yaml (40 m legs).", ""]
+            "band of one parameter over that many seeds. `flight3-excited` = benchmarks/flight3_excited.yaml (40 m legs)."
+            + _merged_runs(d["provenance"]), ""]
     rows = [[r["flight"], r["method"], r["when"], str(r["seeds"]), f(r["nees_l"], 2),
              f"{f(r['nees_dt_x'], 2)} / {f(r['nees_dt_y'], 2)} / {f(r['nees_dt_z'], 2)}", f(r["nees_t_F"], 2),
              f"[{f(r['band_l'][0], 2)}, {f(r['band_l'][1], 2)}]", f"{r['l_within_2cm']}/{r['seeds']}", f"{r['dt_within_2cm']}/{r['seeds']}"]
             for r in d["summary"]]
     out += table(["flight", "method", "when", "seeds", "NEES l", "NEES dt_x / dt_y / dt_z", "NEES t_F", "95 % band",
                   "l within 2 cm", "max dt within 2 cm"], rows)
+    return out
+
+
+def consistency_densities() -> list[str]:
+    d = load("consistency_densities.json")
+    out = section("The UKF's parameters with and without a rig drift", ".venv/bin/python benchmarks/consistency_densities.py",
+                  {"consistency_densities.json": d["provenance"]})
+    out += [f"The UKF with the random-walk density of the rope length, camera offset and marker centres set alike (m/sqrt(s); "
+            f"0 is the default, a rig constant within the flight, as the simulator draws it; 1e-4 was the default before), beside the batch "
+            f"on the same flights (its entries in {d['batch_source']}, walks of its own options). `mid` = first fix + {d['at_s']:.0f} s, "
+            "`end` = the whole flight. Per parameter: NEES over the seeds, rms error / rms reported sigma (cm).", ""]
+    names = ("rope_length", "dt_x", "dt_y", "dt_z")
+    rows = [[r["flight"], r["estimator"], r["when"], str(r["seeds"])]
+            + [f"{f(r[f'nees_{k}'], 2)}, {f(100 * r[f'rms_error_{k}'], 2)} / {f(100 * r[f'rms_sigma_{k}'], 2)}" for k in names]
+            for r in d["summary"]]
+    out += table(["flight", "estimator (density)", "when", "seeds", "l", "dt_x", "dt_y", "dt_z"], rows)
     return out
 
 
@@ -1188,7 +1205,7 @@ def render_doc() -> str:
              "no machine. All were measured on a 2-core machine shared with other jobs: wall times are noisy, CPU times steadier. "
              "Conic level means the simulator's conics (noisy edge points refitted); video means rendered frames through the vision pipeline. "
              "How the figures evolved is in CHANGELOG.md."]
-    for part in (simulator, renderer, ukf_accuracy, ukf_bound, consistency_parameters, consistency_sources, peer_ukfm, manifold_vs_vector, manifold_vs_vector_no_heading,
+    for part in (simulator, renderer, ukf_accuracy, ukf_bound, consistency_parameters, consistency_densities, consistency_sources, peer_ukfm, manifold_vs_vector, manifold_vs_vector_no_heading,
                  manifold_vs_vector_peer, smoothers, fixed_lag_solvers, seeds, lag_study, campaign_study, campaign_efficiency,
                  campaign_machinery, compare, ellipse, ellipse_interleaved, ellipse_robustness, tracking, vision_speed,
                  faults, clock_alignment, calibration, fisheye, export, report_health, overlay, fix_consistency, scale, planning):
