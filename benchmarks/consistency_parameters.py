@@ -12,7 +12,7 @@ seeds with |l| and max |dt| within 2 cm. Flights: built-ins and ``flight3-excite
 (``benchmarks/flight3_excited.yaml``: 40 m legs, swing up to ~45 deg).
 
     .venv/bin/python benchmarks/consistency_parameters.py [--flights flight1 flight2 flight3 flight3-excited]
-        [--seeds 0 1 ...] [--at 30] [--cache DIR] [--methods ukf batch] [--out FILE] [--update]
+        [--seeds 0 1 ...] [--at 30] [--cache DIR] [--methods ukf batch] [--out FILE] [--update [--merge PART.json ...]]
 
 Writes ``benchmarks/results/consistency_parameters.json`` and prints Markdown tables.
 """
@@ -127,16 +127,29 @@ def markdown(rows: list[dict]) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--flights", nargs="+", default=list(SCENARIOS), choices=list(SCENARIOS))
+    parser.add_argument("--flights", nargs="*", default=list(SCENARIOS), choices=list(SCENARIOS))
     parser.add_argument("--seeds", nargs="+", type=int, default=list(range(12)))
     parser.add_argument("--at", type=float, default=30.0, help="s after the first fix")
     parser.add_argument("--methods", nargs="+", default=["ukf", "batch"], choices=["ukf", "batch"])
     parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "fgloc_consistency_parameters")
     parser.add_argument("--out", type=Path, default=RESULTS)
     parser.add_argument("--update", action="store_true", help="merge into --out: keep its cases, and for a rerun case the methods not rerun here")
+    parser.add_argument("--merge", nargs="+", type=Path, default=[],
+                        help="with --update: first merge these JSONs' cases (of parallel runs, --flights/--methods split) into --out, "
+                             "their methods' entries replacing --out's; then run the --flights asked (none: --flights with no names)")
     args = parser.parse_args()
     previous = json.loads(args.out.read_text()) if args.update and args.out.is_file() else None
     runs = {(r["flight"], r["seed"]): r for r in (previous["runs"] if previous else [])}
+    for other in args.merge:
+        part = json.loads(other.read_text())
+        for r in part["runs"]:
+            runs[(r["flight"], r["seed"])] = {**runs.get((r["flight"], r["seed"]), {}), **r}
+        if previous is not None:
+            previous["provenance"] = {**part["provenance"], "previous": previous["provenance"], "note": f"merged from {other.name}"}
+    rows = summary(list(runs.values()))
+    if args.merge:
+        atomic_write_text(args.out, json.dumps({"at_s": args.at, "runs": list(runs.values()), "summary": rows,
+                          "provenance": previous["provenance"] if previous else provenance()}, indent=1))
     for name in args.flights:
         for seed in args.seeds:
             record = run_case(name, seed, args.cache, args.at, args.methods)
