@@ -377,13 +377,21 @@ def consistency_densities() -> list[str]:
     out += [f"The UKF with the random-walk density of the rope length, camera offset and marker centres set alike (m/sqrt(s); "
             f"0 is the default, a rig constant within the flight, as the simulator draws it; 1e-4 was the default before), beside the batch "
             f"on the same flights (its entries in {d['batch_source']}, walks of its own options). `mid` = first fix + {d['at_s']:.0f} s, "
-            "`end` = the whole flight. Per parameter: NEES over the seeds, rms error / rms reported sigma (cm).", ""]
+            "`end` = the whole flight. Per parameter: NEES over the seeds, rms error / rms reported sigma (cm); the chi-square 95 % "
+            f"band of one parameter's NEES over {d['summary'][0]['seeds']} seeds is {_nees_band(d['summary'][0]['seeds'])}.", ""]
     names = ("rope_length", "dt_x", "dt_y", "dt_z")
     rows = [[r["flight"], r["estimator"], r["when"], str(r["seeds"])]
             + [f"{f(r[f'nees_{k}'], 2)}, {f(100 * r[f'rms_error_{k}'], 2)} / {f(100 * r[f'rms_sigma_{k}'], 2)}" for k in names]
             for r in d["summary"]]
     out += table(["flight", "estimator (density)", "when", "seeds", "l", "dt_x", "dt_y", "dt_z"], rows)
     return out
+
+
+def _nees_band(seeds: int) -> str:
+    """The chi-square 95 % band of the mean of ``seeds`` squared unit normals."""
+    from scipy.stats import chi2
+
+    return f"[{chi2.ppf(0.025, seeds) / seeds:.2f}, {chi2.ppf(0.975, seeds) / seeds:.2f}]"
 
 
 def _merged_runs(provenance: dict) -> str:
@@ -396,9 +404,20 @@ def _merged_runs(provenance: dict) -> str:
 
 
 def consistency_sources() -> list[str]:
-    d = load("consistency_sources.json")
-    out = section("Per-parameter NEES by error source (UKF)", ".venv/bin/python benchmarks/consistency_sources.py [--paper-state]",
-                  {"consistency_sources.json": d["provenance"]})
+    return _consistency_sources("consistency_sources.json", "Per-parameter NEES by error source (UKF)",
+                                ".venv/bin/python benchmarks/consistency_sources.py [--paper-state]")
+
+
+def consistency_sources_flight3() -> list[str]:
+    return _consistency_sources("consistency_sources_flight3.json", "Per-parameter NEES by error source, flight3 (UKF, constant rig)",
+                                ".venv/bin/python benchmarks/consistency_sources.py --flight flight3 --seeds 0 1 2 --configs all-on "
+                                "all-but-gnss-ins all-but-ahrs all-but-imu-bias all-but-conic-noise all-but-edge-bias "
+                                "--out benchmarks/results/consistency_sources_flight3.json")
+
+
+def _consistency_sources(name: str, title: str, command: str) -> list[str]:
+    d = load(name)
+    out = section(title, command, {name: d["provenance"]})
     out += [f"{d['flight']}, the UKF at first fix + {d['at_s']:.0f} s over the seeds of each row, on the same simulated flights with the "
             "simulator's error sources switched off (`simulate(errors_off=...)`: the other sources' draws unchanged, flight.yaml's noise "
             "levels unchanged, so the filter's tuning is the same in every row). `all-off`: what remains is model error; "
@@ -1205,7 +1224,7 @@ def render_doc() -> str:
              "no machine. All were measured on a 2-core machine shared with other jobs: wall times are noisy, CPU times steadier. "
              "Conic level means the simulator's conics (noisy edge points refitted); video means rendered frames through the vision pipeline. "
              "How the figures evolved is in CHANGELOG.md."]
-    for part in (simulator, renderer, ukf_accuracy, ukf_bound, consistency_parameters, consistency_densities, consistency_sources, peer_ukfm, manifold_vs_vector, manifold_vs_vector_no_heading,
+    for part in (simulator, renderer, ukf_accuracy, ukf_bound, consistency_parameters, consistency_densities, consistency_sources, consistency_sources_flight3, peer_ukfm, manifold_vs_vector, manifold_vs_vector_no_heading,
                  manifold_vs_vector_peer, smoothers, fixed_lag_solvers, seeds, lag_study, campaign_study, campaign_efficiency,
                  campaign_machinery, compare, ellipse, ellipse_interleaved, ellipse_robustness, tracking, vision_speed,
                  faults, clock_alignment, calibration, fisheye, export, report_health, overlay, fix_consistency, scale, planning):
