@@ -31,6 +31,37 @@ def test_bilinear_is_cv2_remap_to_the_bit():
     np.testing.assert_array_equal(kernels.bilinear_points(image, x, y), bilinear(image, x, y))
 
 
+@settings(max_examples=80, deadline=None)
+@given(
+    x0=st.floats(1.0, 51.0), y0=st.floats(1.0, 35.0), x1=st.floats(1.0, 51.0), y1=st.floats(1.0, 35.0),
+    snap=st.sampled_from([None, 1.0, 51.0]), seed=st.integers(0, 2**16),
+)
+def test_interior_samplers_are_bilinear_at(x0, y0, x1, y1, snap, seed):
+    """On a segment that _segment_interior accepts (ends at the 1 px margins included), every
+    float32-rounded point between the ends gives the clamping samplers' values to the bit."""
+    rng = np.random.default_rng(seed)
+    image, second = rng.normal(0.0, 50.0, (2, 37, 53)).astype(np.float32)
+    if snap is not None:
+        x0 = snap
+    h, w = image.shape
+    assert kernels._segment_interior(x0, y0, x1, y1, h, w)
+    for t in np.linspace(0.0, 1.0, 41):
+        x, y = np.float32(x0 + t * (x1 - x0)), np.float32(y0 + t * (y1 - y0))
+        assert kernels.bilinear_interior(image, x, y) == kernels.bilinear_at(image, x, y)
+        assert kernels.bilinear_pair_interior(image, second, x, y) == kernels.bilinear_pair(image, second, x, y)
+    assert not kernels._segment_interior(0.5, y0, x1, y1, h, w) and not kernels._segment_interior(x0, y0, x1, h - 1.5, h, w)
+
+
+@settings(max_examples=80, deadline=None)
+@given(cx=st.floats(-40, 140), cy=st.floats(-40, 110), major=st.floats(3, 80), ratio=st.floats(0.15, 1.0), angle=st.floats(0, np.pi))
+def test_inside_fraction_kernel_is_the_oracle(cx, cy, major, ratio, angle):
+    """The kernel's shortcut (a circumscribed circle inside the image: all points inside) and its
+    loop give the oracle's fraction."""
+    ellipse = EllipseParameters((cx, cy), major, ratio * major, angle)
+    params = np.array([cx, cy, major, ratio * major, angle])
+    assert kernels.inside_fraction(params, 90, 120, oracle.MAX_PROFILES) == oracle._inside_fraction(ellipse, (90, 120))
+
+
 @settings(max_examples=60, deadline=None)
 @given(
     cx=st.floats(-50, 250), cy=st.floats(-50, 250), major=st.floats(3, 150), ratio=st.floats(0.15, 1.0),

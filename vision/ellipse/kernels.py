@@ -99,6 +99,46 @@ def bilinear_pair(first, second, x, y):
     return _fma32(ay, t1 - t0, t0), _fma32(ay, u1 - u0, u0)
 
 
+@njit(cache=True, inline="always")
+def _interior_cell(x, y):
+    """:func:`_cell` of a position with 0 <= x < w - 1 and 0 <= y < h - 1, where the clamps do
+    nothing and truncation is the floor: the same corners and weights, fewer instructions."""
+    x0 = int(x)
+    y0 = int(y)
+    return x0, y0, np.float32(x - np.float32(x0)), np.float32(y - np.float32(y0))
+
+
+@njit(cache=True, inline="always")
+def bilinear_interior(image, x, y):
+    """:func:`bilinear_at` of an interior position (:func:`_interior_cell`): the same value."""
+    x0, y0, ax, ay = _interior_cell(x, y)
+    p00, p01 = image[y0, x0], image[y0, x0 + 1]
+    p10, p11 = image[y0 + 1, x0], image[y0 + 1, x0 + 1]
+    t0 = _fma32(ax, p01 - p00, p00)
+    t1 = _fma32(ax, p11 - p10, p10)
+    return _fma32(ay, t1 - t0, t0)
+
+
+@njit(cache=True, inline="always")
+def bilinear_pair_interior(first, second, x, y):
+    """:func:`bilinear_pair` of an interior position (:func:`_interior_cell`): the same values."""
+    x0, y0, ax, ay = _interior_cell(x, y)
+    p00, p01, p10, p11 = first[y0, x0], first[y0, x0 + 1], first[y0 + 1, x0], first[y0 + 1, x0 + 1]
+    t0 = _fma32(ax, p01 - p00, p00)
+    t1 = _fma32(ax, p11 - p10, p10)
+    q00, q01, q10, q11 = second[y0, x0], second[y0, x0 + 1], second[y0 + 1, x0], second[y0 + 1, x0 + 1]
+    u0 = _fma32(ax, q01 - q00, q00)
+    u1 = _fma32(ax, q11 - q10, q10)
+    return _fma32(ay, t1 - t0, t0), _fma32(ay, u1 - u0, u0)
+
+
+@njit(cache=True, inline="always")
+def _segment_interior(x0, y0, x1, y1, h, w):
+    """Every point of the segment (x0, y0)-(x1, y1), rounded to float32, is an interior position
+    of an h x w image (a margin of 1 px covers the rounding of the points between the ends)."""
+    return (min(x0, x1) >= 1.0 and max(x0, x1) <= w - 2.0 and min(y0, y1) >= 1.0 and max(y0, y1) <= h - 2.0)
+
+
 @njit(cache=True)
 def bilinear_points(image, x, y):
     """:func:`bilinear_at` of arrays of positions (float64, rounded to float32 as cv2.remap's maps)."""
@@ -489,15 +529,20 @@ def edge_points(gray, gx, gy, conic, params, sign, half_width, count, contrast_t
         nn = math.sqrt(nx * nx + ny * ny)
         nx /= nn
         ny /= nn
-        for j in range(width):
-            profile[j] = sign * np.float64(bilinear_at(gray, np.float32(bx + offsets[j] * nx), np.float32(by + offsets[j] * ny)))
         x0, x1 = bx + offsets[0] * nx, bx + offsets[last] * nx
         y0, y1 = by + offsets[0] * ny, by + offsets[last] * ny
         inside = x0 >= 0 and x1 >= 0 and y0 >= 0 and y1 >= 0 and x0 <= w - 1 and x1 <= w - 1 and y0 <= h - 1 and y1 <= h - 1
         if inside:
             inside_count += 1
         else:
-            continue
+            continue  # (a profile leaving the image is not sampled at all)
+        interior = _segment_interior(x0, y0, x1, y1, h, w)
+        if interior:
+            for j in range(width):
+                profile[j] = sign * np.float64(bilinear_interior(gray, np.float32(bx + offsets[j] * nx), np.float32(by + offsets[j] * ny)))
+        else:
+            for j in range(width):
+                profile[j] = sign * np.float64(bilinear_at(gray, np.float32(bx + offsets[j] * nx), np.float32(by + offsets[j] * ny)))
         for j in range(1, last):
             derivative[j] = (profile[j + 1] - profile[j - 1]) / (2 * _STEP)
         k = 0
@@ -539,7 +584,10 @@ def edge_points(gray, gx, gy, conic, params, sign, half_width, count, contrast_t
             t = moment / total
         px = bx + t * nx
         py = by + t * ny
-        gxv, gyv = bilinear_pair(gx, gy, np.float32(px), np.float32(py))
+        if interior:
+            gxv, gyv = bilinear_pair_interior(gx, gy, np.float32(px), np.float32(py))
+        else:
+            gxv, gyv = bilinear_pair(gx, gy, np.float32(px), np.float32(py))
         along = sign * (gxv * nx + gyv * ny)
         magnitude = np.float32(math.hypot(gxv, gyv))
         if not (along >= cos_misalignment * magnitude and magnitude > 0):
@@ -611,6 +659,11 @@ def robust_fit(points):
 @njit(cache=True)
 def inside_fraction(params, h, w, max_profiles):
     """Fraction of an ellipse's profile points (at the count of a full pass) inside an h x w image."""
+    # (an ellipse whose circumscribed circle lies inside, a margin for rounding, has them all: most
+    # of a photograph's, which need no trigonometry then)
+    reach = params[2] + 1.0
+    if params[0] - reach >= 0.0 and params[0] + reach <= w - 1 and params[1] - reach >= 0.0 and params[1] + reach <= h - 1:
+        return 1.0
     count = profile_count(params[2], params[3], max_profiles)
     ca, sa = math.cos(params[4]), math.sin(params[4])
     step = 2.0 * math.pi / count
