@@ -281,6 +281,39 @@ def test_sampson_reach_bounds_the_distance_of_far_points(major, ratio, angle, di
         assert reach <= major + 2.0 * distance + 1e-6
 
 
+@settings(max_examples=40, deadline=None)
+@given(n=st.integers(1, 12), seed=st.integers(0, 2**16))
+def test_profile_points_kernel_is_the_numpy_expression(n, seed):
+    """profile_points (compiled) against numpy's element-wise points and per-ellipse 2 x 2 products:
+    the points to the bit, the normals to rounding (numpy's product may fuse multiply-adds) and
+    of unit length."""
+    from fgloc.base.geometry.conics import normalize_conic
+    from vision.ellipse.refine import profile_angles, profile_points
+
+    rng = np.random.default_rng(seed)
+    seeds, counts = [], []
+    for _ in range(n):
+        major = rng.uniform(3, 80)
+        ellipse = EllipseParameters((rng.uniform(-20, 300), rng.uniform(-20, 200)), major, major * rng.uniform(0.15, 1.0), rng.uniform(0, np.pi))
+        conic = ellipse_to_conic(ellipse) * rng.uniform(0.1, 10.0)
+        seeds.append((conic, conic_to_ellipse(conic), Polarity.DARK_INSIDE))
+        counts.append(int(rng.integers(16, 97)))
+    base, normal = profile_points(seeds, counts)
+    at = 0
+    for (conic, e, _), count in zip(seeds, counts):
+        theta = profile_angles(count)
+        x, y = e.major * np.cos(theta), e.minor * np.sin(theta)
+        ca, sa = np.cos(e.angle), np.sin(e.angle)
+        expected = np.column_stack([e.center[0] + ca * x - sa * y, e.center[1] + sa * x + ca * y])
+        C = normalize_conic(conic)
+        gradient = expected @ C[:2, :2].T + C[:2, 2]
+        np.testing.assert_array_equal(base[at : at + count], expected)
+        np.testing.assert_allclose(normal[at : at + count], gradient / np.linalg.norm(gradient, axis=1)[:, None], rtol=0, atol=1e-12)
+        at += count
+    np.testing.assert_allclose(np.linalg.norm(normal, axis=1), 1.0, atol=1e-14)
+    assert at == len(base)
+
+
 def test_quick_support_kernel_matches_the_oracle():
     """The fast validation's supports, kernel against numpy, on the candidates of a few patches and
     on seeds moved off their edges (supports between 0 and 1, both polarities), at two thresholds."""

@@ -1419,6 +1419,36 @@ def scaled_ellipse_responses(gx, gy, params, scales, offsets, signs, n_points):
 
 
 @njit(cache=True, nogil=True)
+def ellipse_profile_points(params, ca, sa, conics, cos_t, sin_t, starts):
+    """The points and unit outward normals of ``vision.ellipse.refine.profile_points``: for ellipse
+    ``i`` (``params[i]`` = cx, cy, a, b, angle; ``ca``/``sa`` the cosine and sine of its angle,
+    normalized conic ``conics[i]``) at the parametric angles whose cosines and sines are
+    ``cos_t``/``sin_t[starts[i]:starts[i + 1]]``, the same arithmetic in the same order (no fused
+    multiply-adds: the values of numpy's element-wise expression and 2 x 2 products)."""
+    n = starts[len(starts) - 1]
+    base = np.empty((n, 2))
+    normal = np.empty((n, 2))
+    for i in range(len(params)):
+        cx, cy, a, b = params[i, 0], params[i, 1], params[i, 2], params[i, 3]
+        c, s = ca[i], sa[i]
+        c00, c01, c02 = conics[i, 0, 0], conics[i, 0, 1], conics[i, 0, 2]
+        c10, c11, c12 = conics[i, 1, 0], conics[i, 1, 1], conics[i, 1, 2]
+        for k in range(starts[i], starts[i + 1]):
+            x = a * cos_t[k]
+            y = b * sin_t[k]
+            bx = cx + c * x - s * y
+            by = cy + s * x + c * y
+            base[k, 0] = bx
+            base[k, 1] = by
+            nx = (bx * c00 + by * c01) + c02
+            ny = (bx * c10 + by * c11) + c12
+            norm = math.sqrt(nx * nx + ny * ny)
+            normal[k, 0] = nx / norm
+            normal[k, 1] = ny / norm
+    return base, normal
+
+
+@njit(cache=True, nogil=True)
 def quick_support_counts(gx, gy, base, normal, signs, starts, offsets, cos_misalignment, gradient_threshold):
     """The fast validation of :func:`vision.ellipse.validation.quick_supports`: for each candidate
     (its points ``base[starts[c]:starts[c + 1]]`` around the ellipse, unit normals there, polarity

@@ -20,7 +20,7 @@ import numpy as np
 
 from fgloc.base.errors import GeometryError
 from fgloc.base.geometry.conics import EllipseParameters, conic_to_ellipse, normalize_conics
-from vision.ellipse.kernels import refine_all
+from vision.ellipse.kernels import ellipse_profile_points, refine_all
 from vision.ellipse.sampling import ImageData
 from vision.ellipse.types import DetectorConfig, Polarity
 
@@ -74,25 +74,17 @@ def _profile_trig(count: int) -> tuple[np.ndarray, np.ndarray]:
 def profile_points(seeds: list[tuple[np.ndarray, EllipseParameters, Polarity]], counts: list[int]) -> tuple[np.ndarray, np.ndarray]:
     """Points at :func:`profile_angles` (``counts[i]`` of them) around each seed's ellipse and the
     unit outward normals there, stacked: the arithmetic of ``sample_ellipse`` and of the conic's
-    gradient ``x C[:2, :2]^T + C[:2, 2]`` (one small product per ellipse, as alone), for all
-    ellipses at once."""
+    gradient ``x C[:2, :2]^T + C[:2, 2]``, for all ellipses in one compiled call
+    (:func:`vision.ellipse.kernels.ellipse_profile_points`; the cosines and sines of the angles
+    from numpy, as before)."""
     trig = [_profile_trig(c) for c in counts]
     cos_t = np.concatenate([t[0] for t in trig]) if len(seeds) > 1 else trig[0][0]
     sin_t = np.concatenate([t[1] for t in trig]) if len(seeds) > 1 else trig[0][1]
     params = np.array([[e.center[0], e.center[1], e.major, e.minor, e.angle] for _, e, _ in seeds])
     C, _ = normalize_conics(np.array([c for c, _, _ in seeds]).reshape(-1, 3, 3))
-    per = np.repeat(np.arange(len(seeds)), counts)
-    angle = params[:, 4]
-    ca, sa = np.cos(angle)[per], np.sin(angle)[per]
-    x = params[per, 2] * cos_t
-    y = params[per, 3] * sin_t
-    base = np.column_stack([params[per, 0] + ca * x - sa * y, params[per, 1] + sa * x + ca * y])
-    bounds = np.concatenate([[0], np.cumsum(counts)]).tolist()
-    normal = np.empty_like(base)
-    for i in range(len(seeds)):
-        normal[bounds[i] : bounds[i + 1]] = base[bounds[i] : bounds[i + 1]] @ C[i, :2, :2].T + C[i, :2, 2]
-    normal /= np.sqrt(normal[:, 0] * normal[:, 0] + normal[:, 1] * normal[:, 1])[:, None]
-    return base, normal
+    starts = np.zeros(len(seeds) + 1, np.int64)
+    np.cumsum(counts, out=starts[1:])
+    return ellipse_profile_points(params, np.cos(params[:, 4]), np.sin(params[:, 4]), np.ascontiguousarray(C, dtype=np.float64), cos_t, sin_t, starts)
 
 
 def refine_ellipse(
