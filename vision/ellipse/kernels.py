@@ -372,21 +372,46 @@ def fit_ellipse_hf(points):
         dy = points[i, 1] - my
         spread += dx * dx + dy * dy
     scale = math.sqrt(2.0) / max(math.sqrt(spread / n), 1e-12)
-    S1 = np.zeros((3, 3))
-    S2 = np.zeros((3, 3))
-    S3 = np.zeros((3, 3))
-    d1 = np.empty(3)
-    d2 = np.empty(3)
+    # The scatter matrices S1 = D1^T D1, S2 = D1^T D2, S3 = D2^T D2 of the rows D1 = (x^2, xy, y^2),
+    # D2 = (x, y, 1): their 18 distinct sums in scalars (each summed in point order, as the
+    # matrices' entries were: the same values, a third of the time of 27 updates in memory).
+    s_aa = s_ab = s_ac = s_bb = s_bc = s_cc = 0.0
+    s_ax = s_ay = s_bx = s_by = s_cx = s_cy = 0.0
+    s_a = s_b = s_c = s_x = s_y = s_1 = 0.0
     for i in range(n):
         x = (points[i, 0] - mx) * scale
         y = (points[i, 1] - my) * scale
-        d1[0], d1[1], d1[2] = x * x, x * y, y * y
-        d2[0], d2[1], d2[2] = x, y, 1.0
-        for r in range(3):
-            for c in range(3):
-                S1[r, c] += d1[r] * d1[c]
-                S2[r, c] += d1[r] * d2[c]
-                S3[r, c] += d2[r] * d2[c]
+        a, b, c = x * x, x * y, y * y
+        s_aa += a * a
+        s_ab += a * b
+        s_ac += a * c
+        s_bb += b * b
+        s_bc += b * c
+        s_cc += c * c
+        s_ax += a * x
+        s_ay += a * y
+        s_bx += b * x
+        s_by += b * y
+        s_cx += c * x
+        s_cy += c * y
+        s_a += a
+        s_b += b
+        s_c += c
+        s_x += x
+        s_y += y
+        s_1 += 1.0
+    S1 = np.empty((3, 3))
+    S1[0, 0], S1[0, 1], S1[0, 2] = s_aa, s_ab, s_ac
+    S1[1, 0], S1[1, 1], S1[1, 2] = s_ab, s_bb, s_bc
+    S1[2, 0], S1[2, 1], S1[2, 2] = s_ac, s_bc, s_cc
+    S2 = np.empty((3, 3))
+    S2[0, 0], S2[0, 1], S2[0, 2] = s_ax, s_ay, s_a
+    S2[1, 0], S2[1, 1], S2[1, 2] = s_bx, s_by, s_b
+    S2[2, 0], S2[2, 1], S2[2, 2] = s_cx, s_cy, s_c
+    S3 = np.empty((3, 3))  # (x x = a, x y = b, y y = c)
+    S3[0, 0], S3[0, 1], S3[0, 2] = s_a, s_b, s_x
+    S3[1, 0], S3[1, 1], S3[1, 2] = s_b, s_c, s_y
+    S3[2, 0], S3[2, 1], S3[2, 2] = s_x, s_y, s_1
     S2T = np.empty((3, 3))
     for r in range(3):
         for c in range(3):
