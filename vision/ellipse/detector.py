@@ -42,13 +42,17 @@ class _NearCentres:
 
     def near(self, center: tuple[float, float], radius: float) -> list:
         """Every item whose centre may lie within ``radius`` of ``center`` (a superset)."""
-        c = self.cell
+        c, cells = self.cell, self.cells
+        if not cells:
+            return []
         i0, i1 = int((center[0] - radius) // c), int((center[0] + radius) // c)
         j0, j1 = int((center[1] - radius) // c), int((center[1] + radius) // c)
         out: list = []
         for i in range(i0, i1 + 1):
             for j in range(j0, j1 + 1):
-                out.extend(self.cells.get((i, j), ()))
+                items = cells.get((i, j))
+                if items:
+                    out += items
         return out
 
 
@@ -245,25 +249,32 @@ def detect_ellipses(
     # A marker edge found without its partner: look for the partner where the ring puts it. The
     # searches depend on the found edge alone: those wanted before any partner is added (a superset
     # of those wanted below, as partners only ever satisfy the test) are run together.
-    def wants_search(score: float, refined: RefinedEllipse, polarity: Polarity) -> bool:
+    def partner_among(near: _NearCentres, refined: RefinedEllipse, polarity: Polarity) -> bool:
         # (a partner's centre lies within the larger edge's 0.15 semi-minor + 1 px, and the larger
         # is at most 1 / 0.15 times this one)
-        others = [(r.ellipse, p) for _, r, p in accepted_near.near(refined.ellipse.center, refined.ellipse.major + 1.0)]
+        return has_partner(refined.ellipse, polarity, [(r.ellipse, p) for _, r, p in near.near(refined.ellipse.center, refined.ellipse.major + 1.0)])
+
+    def wants_search(score: float, refined: RefinedEllipse, polarity: Polarity) -> bool:
         # (only from an edge seen nearly whole: a border-cut edge's geometry is too loose a guide)
         seen_whole = refined.samples >= 0.9 * refined.profiles
-        return score >= config.partner_search_support and seen_whole and not has_partner(refined.ellipse, polarity, others)
+        return score >= config.partner_search_support and seen_whole and not partner_among(accepted_near, refined, polarity)
 
     wanted = [k for k, item in enumerate(accepted) if wants_search(*item)]
-    searches = dict(zip(wanted, search_partners(data, [(accepted[k][1], accepted[k][2]) for k in wanted], config, contrast_threshold)))
-    for k, (score, refined, polarity) in enumerate(list(accepted)):
-        if k in searches and wants_search(score, refined, polarity):
-            partner = searches[k]
-            if partner is not None and not any(
-                p is partner[2] and _same_ellipse(r.ellipse, partner[1].ellipse)
-                for _, r, p in accepted_near.near(partner[1].ellipse.center, reach(partner[1].ellipse))
-            ):
-                accepted.append(partner)
-                accepted_near.add(partner[1].ellipse.center, partner)
+    searches = search_partners(data, [(accepted[k][1], accepted[k][2]) for k in wanted], config, contrast_threshold)
+    # The edges are visited in order and each wants its search still: none of the edges found above
+    # is its partner (tested), so only the partners added before it can be.
+    added = _NearCentres()
+    for k, partner in zip(wanted, searches):
+        _, refined, polarity = accepted[k]
+        if partner_among(added, refined, polarity):
+            continue
+        if partner is not None and not any(
+            p is partner[2] and _same_ellipse(r.ellipse, partner[1].ellipse)
+            for _, r, p in accepted_near.near(partner[1].ellipse.center, reach(partner[1].ellipse))
+        ):
+            accepted.append(partner)
+            accepted_near.add(partner[1].ellipse.center, partner)
+            added.add(partner[1].ellipse.center, partner)
     accepted.sort(key=lambda item: -item[0])
     results: list[DetectedEllipse] = []
     kept_near = _NearCentres()
