@@ -31,6 +31,37 @@ def test_bilinear_is_cv2_remap_to_the_bit():
     np.testing.assert_array_equal(kernels.bilinear_points(image, x, y), bilinear(image, x, y))
 
 
+@settings(max_examples=80, deadline=None)
+@given(
+    x0=st.floats(1.0, 51.0), y0=st.floats(1.0, 35.0), x1=st.floats(1.0, 51.0), y1=st.floats(1.0, 35.0),
+    snap=st.sampled_from([None, 1.0, 51.0]), seed=st.integers(0, 2**16),
+)
+def test_interior_samplers_are_bilinear_at(x0, y0, x1, y1, snap, seed):
+    """On a segment that _segment_interior accepts (ends at the 1 px margins included), every
+    float32-rounded point between the ends gives the clamping samplers' values to the bit."""
+    rng = np.random.default_rng(seed)
+    image, second = rng.normal(0.0, 50.0, (2, 37, 53)).astype(np.float32)
+    if snap is not None:
+        x0 = snap
+    h, w = image.shape
+    assert kernels._segment_interior(x0, y0, x1, y1, h, w)
+    for t in np.linspace(0.0, 1.0, 41):
+        x, y = np.float32(x0 + t * (x1 - x0)), np.float32(y0 + t * (y1 - y0))
+        assert kernels.bilinear_interior(image, x, y) == kernels.bilinear_at(image, x, y)
+        assert kernels.bilinear_pair_interior(image, second, x, y) == kernels.bilinear_pair(image, second, x, y)
+    assert not kernels._segment_interior(0.5, y0, x1, y1, h, w) and not kernels._segment_interior(x0, y0, x1, h - 1.5, h, w)
+
+
+@settings(max_examples=80, deadline=None)
+@given(cx=st.floats(-40, 140), cy=st.floats(-40, 110), major=st.floats(3, 80), ratio=st.floats(0.15, 1.0), angle=st.floats(0, np.pi))
+def test_inside_fraction_kernel_is_the_oracle(cx, cy, major, ratio, angle):
+    """The kernel's shortcut (a circumscribed circle inside the image: all points inside) and its
+    loop give the oracle's fraction."""
+    ellipse = EllipseParameters((cx, cy), major, ratio * major, angle)
+    params = np.array([cx, cy, major, ratio * major, angle])
+    assert kernels.inside_fraction(params, 90, 120, oracle.MAX_PROFILES) == oracle._inside_fraction(ellipse, (90, 120))
+
+
 @settings(max_examples=60, deadline=None)
 @given(
     cx=st.floats(-50, 250), cy=st.floats(-50, 250), major=st.floats(3, 150), ratio=st.floats(0.15, 1.0),
@@ -248,6 +279,39 @@ def test_sampson_reach_bounds_the_distance_of_far_points(major, ratio, angle, di
     assert np.all(d >= distance)
     if ratio == 1.0:
         assert reach <= major + 2.0 * distance + 1e-6
+
+
+@settings(max_examples=40, deadline=None)
+@given(n=st.integers(1, 12), seed=st.integers(0, 2**16))
+def test_profile_points_kernel_is_the_numpy_expression(n, seed):
+    """profile_points (compiled) against numpy's element-wise points and per-ellipse 2 x 2 products:
+    the points to the bit, the normals to rounding (numpy's product may fuse multiply-adds) and
+    of unit length."""
+    from fgloc.base.geometry.conics import normalize_conic
+    from vision.ellipse.refine import profile_angles, profile_points
+
+    rng = np.random.default_rng(seed)
+    seeds, counts = [], []
+    for _ in range(n):
+        major = rng.uniform(3, 80)
+        ellipse = EllipseParameters((rng.uniform(-20, 300), rng.uniform(-20, 200)), major, major * rng.uniform(0.15, 1.0), rng.uniform(0, np.pi))
+        conic = ellipse_to_conic(ellipse) * rng.uniform(0.1, 10.0)
+        seeds.append((conic, conic_to_ellipse(conic), Polarity.DARK_INSIDE))
+        counts.append(int(rng.integers(16, 97)))
+    base, normal = profile_points(seeds, counts)
+    at = 0
+    for (conic, e, _), count in zip(seeds, counts):
+        theta = profile_angles(count)
+        x, y = e.major * np.cos(theta), e.minor * np.sin(theta)
+        ca, sa = np.cos(e.angle), np.sin(e.angle)
+        expected = np.column_stack([e.center[0] + ca * x - sa * y, e.center[1] + sa * x + ca * y])
+        C = normalize_conic(conic)
+        gradient = expected @ C[:2, :2].T + C[:2, 2]
+        np.testing.assert_array_equal(base[at : at + count], expected)
+        np.testing.assert_allclose(normal[at : at + count], gradient / np.linalg.norm(gradient, axis=1)[:, None], rtol=0, atol=1e-12)
+        at += count
+    np.testing.assert_allclose(np.linalg.norm(normal, axis=1), 1.0, atol=1e-14)
+    assert at == len(base)
 
 
 def test_quick_support_kernel_matches_the_oracle():
