@@ -22,6 +22,8 @@ from fgloc.sim.render_camera import (
     apply_defocus,
     defocus_kernel,
     apply_sensor,
+    apply_sensor_table,
+    sensor_table,
     sensor_sigma,
     srgb_decode,
     srgb_encode,
@@ -84,6 +86,19 @@ def test_sensor_noise_follows_photon_and_read_noise_through_the_gamma_curve(leve
     assert noisy.mean() == pytest.approx(level, abs=0.15 + 0.05 * expected)
     # 8-bit quantization adds 1/12 DN^2.
     assert noisy.std() == pytest.approx(np.sqrt(expected**2 + 1 / 12), rel=0.1)
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from([VideoRealism(), VideoRealism(full_well=900.0, read_noise=7.0)]))
+def test_sensor_table_is_the_sensor_bit_for_bit(seed, realism):
+    # The renderer's one-gather sensor must give exactly apply_sensor's frame for every
+    # (grey, noise-bank byte) it can meet; the bank's bytes map to normals as (b - 128) / sigma.
+    rng = np.random.default_rng(seed)
+    image = rng.integers(0, 256, (37, 53), dtype=np.uint8)
+    bank = rng.integers(0, 256, (37, 53), dtype=np.uint8)
+    normal = (bank.astype(np.float32) - np.float32(128.0)) * np.float32(1.0 / 32.0)
+    expected = apply_sensor(image, realism, normal)
+    assert np.array_equal(apply_sensor_table(image, bank, sensor_table(realism, 32.0)), expected)
 
 
 def test_sensor_noise_is_largest_in_the_dark_in_encoded_values():

@@ -59,7 +59,7 @@ from fgloc.sim.render_assets import (
     make_noise_bank,
     make_pyramid,
 )
-from fgloc.sim.render_camera import H264Writer, VideoCodec, VideoRealism, apply_defocus, apply_sensor
+from fgloc.sim.render_camera import H264Writer, VideoCodec, VideoRealism, apply_defocus, apply_sensor_table, sensor_table
 from fgloc.sim.render_geometry import (
     SHIFT,
     FramePoses,
@@ -236,6 +236,12 @@ class Scene:
             light = np.clip(np.rint(255.0 * (1.0 - self.cloud_shadow * (1.0 - field))), 0, 255).astype(np.uint8)
             self._cache["clouds"] = light
         return self._cache["clouds"]
+
+    def sensor_table(self) -> np.ndarray:
+        """The realism's sensor as a lookup over (grey, noise-bank byte) (computed once per scene)."""
+        if "sensor" not in self._cache:
+            self._cache["sensor"] = sensor_table(self.realism, NOISE_BANK_SIGMA)
+        return self._cache["sensor"]
 
     def camera_assets(self, world: World) -> "_CameraAssets":
         """Remap tables, vignetting and noise bank for the world's camera (computed once per camera)."""
@@ -788,10 +794,7 @@ def _finish(image: np.ndarray, scene: Scene, assets: _CameraAssets, t_frame: flo
     window = assets.noise[dy : dy + height, dx : dx + width]
     if scene.realism.gamma_sensor:
         # The sensor's own noise in linear light replaces the encoded-domain noise below.
-        normal = window.astype(np.float32)
-        normal -= 128.0
-        normal *= 1.0 / NOISE_BANK_SIGMA
-        return apply_sensor(cv2.convertScaleAbs(image, alpha=gain), scene.realism, normal)
+        return apply_sensor_table(cv2.convertScaleAbs(image, alpha=gain), window, scene.sensor_table())
     scale = scene.noise_sigma / NOISE_BANK_SIGMA
     image = cv2.addWeighted(image, gain, window, scale, -128.0 * scale)
     if scene.shot_noise > 0.0:

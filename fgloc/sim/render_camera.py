@@ -126,6 +126,27 @@ def apply_sensor(image: np.ndarray, realism: VideoRealism, normal: np.ndarray) -
     return _ENCODE[levels]
 
 
+def sensor_table(realism: VideoRealism, bank_sigma: float) -> np.ndarray:
+    """:func:`apply_sensor` as a (256, 256) uint8 table over (encoded grey, noise-bank value): the
+    output depends only on those two bytes (the normal is ``(bank - 128) / bank_sigma``), so one
+    gather per pixel gives the same image bit for bit, without the frame-sized float arithmetic
+    (which was most of the renderer's CPU)."""
+    grey, bank = np.meshgrid(np.arange(256, dtype=np.uint8), np.arange(256, dtype=np.uint8), indexing="ij")
+    normal = bank.astype(np.float32)
+    normal -= 128.0
+    normal *= 1.0 / bank_sigma
+    return apply_sensor(grey, realism, normal)
+
+
+def apply_sensor_table(image: np.ndarray, bank: np.ndarray, table: np.ndarray) -> np.ndarray:
+    """The sensor's frame from the encoded ``image`` and the noise-bank window ``bank`` (both
+    uint8, same shape) through a :func:`sensor_table`."""
+    index = image.astype(np.uint16)
+    index <<= 8
+    index |= bank
+    return table.reshape(-1)[index]
+
+
 def defocus_kernel(sigma: float) -> np.ndarray:
     """1-D kernel of the lens blur (applied along rows and columns): Lindeberg's discrete Gaussian
     exp(-t) I_n(t) with t = sigma^2, whose variance is exactly sigma^2 px^2 at any sigma. A Gaussian
