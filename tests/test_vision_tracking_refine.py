@@ -8,12 +8,12 @@ import pytest
 
 from fgloc.base.geometry.camera import Camera, intrinsics_from_fov
 from fgloc.base.geometry.conics import EllipseParameters, conic_to_ellipse, ellipse_to_conic
-from vision.tracking.refine import refine_ring
+from vision.tracking.refine import RefineConfig, refine_ring
 
 CAMERA = Camera(intrinsics_from_fov(640, 480, np.radians(90.0)), np.zeros(5), 640, 480)
 
 
-def ring_image(centers, radius, shape=(128, 128), rng=None, inner_ratio=0.41):
+def ring_image(centers, radius, shape=(128, 128), rng=None, inner_ratio=0.41, noise=3.0):
     """Ring markers rendered exactly: 8x supersampled hard discs averaged down, so the 50 % level
     of every edge lies on the true circle; plus noise."""
     factor = 8
@@ -25,7 +25,7 @@ def ring_image(centers, radius, shape=(128, 128), rng=None, inner_ratio=0.41):
         rho = np.hypot(u - cx, v - cy)
         image[(rho < radius) & (rho >= inner_ratio * radius)] = 25.0
     image = image.reshape(h, factor, w, factor).mean(axis=(1, 3))
-    image += (rng or np.random.default_rng(0)).normal(0.0, 3.0, image.shape)
+    image += (rng or np.random.default_rng(0)).normal(0.0, noise, image.shape)
     return np.clip(image, 0, 255).astype(np.uint8)
 
 
@@ -48,6 +48,26 @@ def test_refine_recovers_a_moved_ring(shift):
         assert e.center == pytest.approx((cx, cy), abs=0.15)
         assert e.major == pytest.approx(radius, abs=0.3) and e.minor == pytest.approx(radius, abs=0.3)
         assert refined.support > 0.9 and refined.rms < 0.3
+
+
+@pytest.mark.parametrize("blur", [0.6, 1.2])
+def test_curvature_correction_removes_the_blurred_rings_shrink(blur):
+    # A blurred disk's derivative maximum lies blur^2 / (2R) inside it: both rings measure small,
+    # the inner (smaller R) more, unless the refinement moves each edge out by its curvature shift.
+    r = 26.0
+    errors = {False: [], True: []}
+    for cx, cy in [(64.3, 63.6), (63.8, 64.45), (64.1, 64.05)]:
+        image = cv2.GaussianBlur(ring_image([(cx, cy)], r, noise=0.0), (0, 0), blur)
+        for corrected in (False, True):
+            config = RefineConfig(curvature=corrected)
+            for radius, dark_inside in ((r, True), (0.41 * r, False)):
+                found = refine_ring(image, circle(cx, cy, radius), (0.0, 0.0), dark_inside, CAMERA, config)
+                e = conic_to_ellipse(found.conic)
+                errors[corrected].append(np.sqrt(e.major * e.minor) - radius)
+    plain, corrected = np.array(errors[False]).reshape(3, 2), np.array(errors[True]).reshape(3, 2)
+    expected = -(blur**2) / (2.0 * np.array([r, 0.41 * r]))
+    assert np.all(plain.mean(axis=0) < 0.6 * expected)  # at least the blur's own share of the shrink
+    assert np.all(np.abs(corrected.mean(axis=0)) < 0.25 * np.abs(plain.mean(axis=0)))
 
 
 def test_refine_ignores_a_rope_across_the_ring():

@@ -14,6 +14,7 @@ tens of milliseconds, which is what keeps the pipeline at video rate.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -36,7 +37,8 @@ class RefineConfig:
     ``min_gradient``: weakest accepted edge (grey levels per px); ``min_support``: fraction of the
     samples that must end up on the fitted ellipse; ``max_rms`` (px); ``max_size_change``: allowed
     relative change of the semi-axes from the prediction; ``min_step``: weakest accepted intensity
-    step across the edge, relative to the ring's median step."""
+    step across the edge, relative to the ring's median step. ``curvature``: move each edge point
+    out by the blurred curved edge's shift (:func:`curvature_shift`)."""
 
     points: int = 48
     search: float = 0.25
@@ -47,6 +49,7 @@ class RefineConfig:
     max_rms: float = 0.5
     max_size_change: float = 0.2
     min_step: float = 0.7
+    curvature: bool = True
 
 
 @dataclass(frozen=True)
@@ -98,17 +101,36 @@ def _median(values: np.ndarray) -> float:
     return float((part[n // 2 - 1] + part[n // 2]) / values.dtype.type(2))
 
 
-def _outline(conic: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray, float, float]:
-    """Points (N, 2) and outward unit normals (N, 2) of an ellipse conic, and its semi-axes."""
+def _outline(conic: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float]:
+    """Points (N, 2), outward unit normals (N, 2) and radii of curvature (N,) of an ellipse conic,
+    and its semi-axes."""
     ellipse = conic_to_ellipse(conic)
     theta = np.linspace(0.0, 2.0 * np.pi, count, endpoint=False)
     ca, sa = np.cos(ellipse.angle), np.sin(ellipse.angle)
     R = np.array([[ca, -sa], [sa, ca]])
-    local = np.column_stack([ellipse.major * np.cos(theta), ellipse.minor * np.sin(theta)])
+    a, b = ellipse.major, ellipse.minor
+    local = np.column_stack([a * np.cos(theta), b * np.sin(theta)])
     points = local @ R.T + np.asarray(ellipse.center)
-    normals = np.column_stack([np.cos(theta) / ellipse.major, np.sin(theta) / ellipse.minor]) @ R.T
+    normals = np.column_stack([np.cos(theta) / a, np.sin(theta) / b]) @ R.T
     normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-    return points, normals, ellipse.major, ellipse.minor
+    curvature_radius = (a * a * np.sin(theta) ** 2 + b * b * np.cos(theta) ** 2) ** 1.5 / (a * b)
+    return points, normals, curvature_radius, a, b
+
+
+def curvature_shift(step: np.ndarray, peak: np.ndarray, curvature_radius: np.ndarray, reach: float) -> np.ndarray:
+    """How far (px) inside the true edge a blurred curved edge's derivative maximum lies:
+    s^2 / (2 rho) for a blur of variance s^2 and a radius of curvature rho (a blurred disk's profile
+    is, to first order, a step at R - s^2 / (2R); on rendered rings the radius error times 2R is
+    the same for both rings and grows with the lens blur's variance: benchmarks/ring_edge_bias.py).
+    The variance is the ring's own, from its edges: a Gaussian-blurred step of height h has a
+    derivative peak h / (s sqrt(2 pi)), and read ``reach`` px to either side of the edge it shows
+    h erf(reach / (s sqrt 2)) (solved by a few fixed-point steps); the median over the ring's
+    samples gives one blur per ring (the lens and the motion are smooth over it)."""
+    ratio = float(np.median(step / peak))  # = s sqrt(2 pi) erf(reach / (s sqrt 2))
+    sigma = ratio / np.sqrt(2.0 * np.pi)
+    for _ in range(4):
+        sigma = ratio / (np.sqrt(2.0 * np.pi) * max(math.erf(reach / (sigma * np.sqrt(2.0))), 0.5))
+    return sigma * sigma / (2.0 * curvature_radius)
 
 
 def refine_ring(
@@ -126,7 +148,7 @@ def refine_ring(
     pixel displacement since; ``dark_inside``: True for the outer edge of a ring marker. Returns
     None when the edge is not found convincingly (see module doc)."""
     try:
-        points_u, normals, major, minor = _outline(normalize_conic(conic), config.points)
+        points_u, normals, curvature_radius, major, minor = _outline(normalize_conic(conic), config.points)
     except GeometryError:
         return None
     # Move the outline to the raw image: distort the points (normals barely change under mild
@@ -171,6 +193,9 @@ def refine_ring(
     delta = np.where(np.abs(denominator) > 1e-9, 0.5 * (left - right) / np.where(np.abs(denominator) > 1e-9, denominator, 1.0), 0.0)
     # Derivative sample j sits between profile samples j and j+1.
     position = offsets[0] + (kk + 0.5 + np.clip(delta, -0.5, 0.5)) * config.step
+    if config.curvature:
+        # The normals point away from the ring's centre for both polarities.
+        position = position + curvature_shift(step[rows], peak[rows], curvature_radius[rows], (reach + 0.5) * config.step)
     edges = points[rows] + position[:, None] * normals[rows]
     edges = undistort_pixels(camera, edges)
     keep = np.ones(len(edges), bool)
