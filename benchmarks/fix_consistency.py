@@ -17,7 +17,7 @@ on the rendered video (``video``). Per source:
 
     .venv/bin/python benchmarks/fix_consistency.py [--flights flight2] [--seeds 8887 8888]
         [--duration 12] [--methods ukf batch] [--step before] [--video clean|gopro] [--cache DIR]
-        [--reuse-conics] [--out FILE]
+        [--reuse-conics] [--no-edge-model] [--out FILE]
 
 ``--step`` labels the run (the state of the code it measures, e.g. ``before``, ``edge-bias``);
 runs of other steps already in ``--out`` are kept, so the JSON holds the table of each step's
@@ -174,7 +174,7 @@ def estimator_statistics(flight, method: str, settle: float, conic_covariance: b
 
 
 def run_case(name: str, seed: int, duration: float, cache: Path, methods: list[str], settle: float, reuse_conics: bool = False,
-             video: str = "clean") -> dict:
+             video: str = "clean", edge_model: bool = True) -> dict:
     from fgloc.base.flight import TRUTH_CONICS_CSV, load_flight, read_conics
     from vision.pipeline import run_vision, write_conics
 
@@ -198,7 +198,7 @@ def run_case(name: str, seed: int, duration: float, cache: Path, methods: list[s
         for method in methods:
             entry[method] = estimator_statistics(flight, method, settle)
         record[source] = entry
-        if flight.conics.covariance is not None:
+        if edge_model and flight.conics.covariance is not None:
             # The same conics with the edge model for every conic: the effect of their own covariances.
             model = {"conics": entry["conics"], "fixes": fix_statistics(flight, world, conic_covariance=False)}
             for method in methods:
@@ -279,6 +279,8 @@ def main() -> None:
                         help="keep the video conics the cache holds (to measure a change of the fix front end alone)")
     parser.add_argument("--video", default="clean", choices=["clean", "gopro"],
                         help="camera realism of the rendered video (fgloc.sim.render_camera.VideoPreset)")
+    parser.add_argument("--no-edge-model", action="store_true",
+                        help="skip the second pass of every source with the edge model instead of the conics' own covariances")
     parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "fgloc_fix_consistency")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
@@ -289,7 +291,8 @@ def main() -> None:
     for name in args.flights:
         for seed in args.seeds:
             start = time.perf_counter()
-            record = {"step": args.step, **run_case(name, seed, args.duration, args.cache, args.methods, args.settle, args.reuse_conics, args.video)}
+            record = {"step": args.step, **run_case(name, seed, args.duration, args.cache, args.methods, args.settle, args.reuse_conics, args.video,
+                                                     not args.no_edge_model)}
             runs[(args.step, name, seed, args.duration, args.video)] = record
             v = record["video"]["fixes"]
             print(f"{args.step} {name} seed {seed}: video fix NEES two-ring {_number(v['two_ring']['nees_mean'], '.1f')} "

@@ -977,7 +977,10 @@ def fix_consistency() -> list[str]:
             "`gopro-before` = 30 s flights rendered with the GoPro camera realism (defocus, sensor noise under the sRGB curve, "
             "H.264 at 60 Mbit/s; docs/rendering.md), the vision and fixes of that commit (edge model); `gopro-own` = the same "
             "renders, the vision writing each conic's own covariance and the fixes using it (`video`), and the same conics "
-            "through the edge model (`video_edge_model`). A mean fix NEES in [2.1, 4.5] is the issue's [0.7, 1.5] x 3 dof.", ""]
+            "through the edge model (`video_edge_model`). `curvature` = the same GoPro renders (and flight3 seed 8888, rendered "
+            "this session) with the ring refinement's curvature correction (a blurred curved edge's derivative maximum lies "
+            "s^2 / (2R) inside the ring; each edge point is moved out by it, s^2 from the ring's own edge profiles), "
+            "`--no-edge-model`. A mean fix NEES in [2.1, 4.5] is the issue's [0.7, 1.5] x 3 dof.", ""]
     rows = []
     for r in d["summary"]:
         cells = []
@@ -993,7 +996,7 @@ def fix_consistency() -> list[str]:
     out += table(["step", "source (cases)", "fix NEES two-ring (n)", "fix NEES one-ring (n)", "ring check", "minor axis error",
                   "edge offset (px)", "UKF RMSE E/N/U (cm)", "UKF \\|z\\| <= 2", "batch RMSE E/N/U (cm)", "batch \\|z\\| <= 2",
                   "RMSE video / conic (UKF / batch)"], rows)
-    gopro = [r for r in runs if r["step"].startswith("gopro")]
+    gopro = [r for r in runs if r.get("video_preset") == "gopro"]
     if gopro:
         out += ["", "Per flight on the GoPro renders (30 s, one seed each): ratio = position RMSE norm on the video conics over the "
                 "conic simulator's of the same flight; worst = the parameter with the largest \\|z\\| at the end.", ""]
@@ -1017,10 +1020,15 @@ def fix_consistency() -> list[str]:
         e = load("ring_edge_bias.json")
         out += ["", f"Why rendered rings measured small ({e['scenario']} seed {e['seed']}, frames without motion blur and noise, the "
                 "tracker's refinement seeded with the truth conic; `.venv/bin/python benchmarks/ring_edge_bias.py`; "
-                + provenance_line({"ring_edge_bias.json": e["provenance"]}) + "):", ""]
-        out += table(["ring polygon chord (px)", "outer radius error (px)", "inner radius error (px)", "render CPU (ms/frame, loaded machine)"],
-                     [[f"{x['chord_px']:g}", f"{x['outer']['radius_error_px']:+.4f} ± {x['outer']['stderr_px']:.4f}",
-                       f"{x['inner']['radius_error_px']:+.4f} ± {x['inner']['stderr_px']:.4f}", f(x["render_cpu_ms"], 0)] for x in e["rows"]])
+                + provenance_line({"ring_edge_bias.json": e["provenance"]}) + "). Error x 2R: the radius error times the ring's "
+                "diameter, the same for both rings when the cause is the blurred edge's curvature (s^2 / (2R)):", ""]
+        out += table(["ring polygon chord (px)", "lens blur (px)", "curvature correction", "outer radius error (px)", "inner radius error (px)",
+                      "error x 2R outer / inner (px²)", "render CPU (ms/frame, loaded machine)"],
+                     [[f"{x['chord_px']:g}", f"{x.get('defocus_px', 0.0):g}", "on" if x.get("curvature") else "off",
+                       f"{x['outer']['radius_error_px']:+.4f} ± {x['outer']['stderr_px']:.4f}",
+                       f"{x['inner']['radius_error_px']:+.4f} ± {x['inner']['stderr_px']:.4f}",
+                       "–" if "error_times_2r_px2" not in x["outer"] else f"{x['outer']['error_times_2r_px2']:+.2f} / {x['inner']['error_times_2r_px2']:+.2f}",
+                       f(x["render_cpu_ms"], 0)] for x in e["rows"]])
     return out
 
 

@@ -120,8 +120,8 @@ def _outline(conic: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray, np.
 def curvature_shift(step: np.ndarray, peak: np.ndarray, curvature_radius: np.ndarray, reach: float) -> np.ndarray:
     """How far (px) inside the true edge a blurred curved edge's derivative maximum lies:
     s^2 / (2 rho) for a blur of variance s^2 and a radius of curvature rho (a blurred disk's profile
-    is, to first order, a step at R - s^2 / (2R); on rendered rings the radius error times 2R is
-    the same for both rings and grows with the lens blur's variance: benchmarks/ring_edge_bias.py).
+    is, to first order, a step at R - s^2 / (2R); on rendered rings the radius error times 2R
+    grows with the lens blur's variance, and the correction takes it away: benchmarks/ring_edge_bias.py).
     The variance is the ring's own, from its edges: a Gaussian-blurred step of height h has a
     derivative peak h / (s sqrt(2 pi)), and read ``reach`` px to either side of the edge it shows
     h erf(reach / (s sqrt 2)) (solved by a few fixed-point steps); the median over the ring's
