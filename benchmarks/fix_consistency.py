@@ -161,8 +161,11 @@ def estimator_statistics(flight, method: str, settle: float, conic_covariance: b
 
     cpu = time.process_time()
     fixes = replace(CALIBRATED_FIXES, conic_covariance=conic_covariance)
+    innovations = {}
     if method == "ukf":
-        trajectory = run_filter(flight, FilterMethod.UKF, FilterOptions(measurements=fixes)).trajectory
+        result = run_filter(flight, FilterMethod.UKF, FilterOptions(measurements=fixes))
+        trajectory = result.trajectory
+        innovations = innovation_statistics(result.updates)
     else:
         trajectory = run_smoother(flight, SmootherMethod.BATCH, SmootherOptions(measurements=fixes)).trajectory
     truth = flight.truth
@@ -170,7 +173,24 @@ def estimator_statistics(flight, method: str, settle: float, conic_covariance: b
     z = {n: float((trajectory.columns[n][-1] - truth.columns[n][j]) / trajectory.std[n][-1]) for n in parameter_names(flight)}
     errors = {n: float(trajectory.columns[n][-1] - truth.columns[n][j]) for n in parameter_names(flight)}
     return {"rmse_m": rmse(trajectory, truth, t_min=float(trajectory.t[0]) + settle).tolist(), "z": z, "error_m": errors,
-            "cpu_s": time.process_time() - cpu}
+            "innovations": innovations, "cpu_s": time.process_time() - cpu}
+
+
+def innovation_statistics(updates: list[tuple]) -> dict:
+    """The truth-free check a real flight has: per measurement kind, the filter's normalized
+    innovations (NIS) as median over the chi-square median and mean over the dof (1 when the
+    covariances hold; evaluation.health, as the report shows them), the share above the 95 %
+    quantile and the count gated."""
+    from evaluation.health import InnovationSeries, Statistic, consistency
+
+    series = InnovationSeries.from_records(updates)
+    out = {}
+    for kind in series.kinds():
+        mask = series.kind == kind
+        c = consistency("ukf", kind, Statistic.NIS, series.nis[mask], int(series.dof[mask][0]), int(np.sum(~series.accepted[mask])))
+        out[kind] = {"count": c.count, "dof": c.dof, "median_ratio": c.median_ratio, "mean_ratio": c.mean_ratio,
+                     "above_95": c.above_95, "gated": c.gated}
+    return out
 
 
 def run_case(name: str, seed: int, duration: float, cache: Path, methods: list[str], settle: float, reuse_conics: bool = False,

@@ -999,7 +999,9 @@ def fix_consistency() -> list[str]:
     gopro = [r for r in runs if r.get("video_preset") == "gopro"]
     if gopro:
         out += ["", "Per flight on the GoPro renders (30 s, one seed each): ratio = position RMSE norm on the video conics over the "
-                "conic simulator's of the same flight; worst = the parameter with the largest \\|z\\| at the end.", ""]
+                "conic simulator's of the same flight; worst = the parameter with the largest \\|z\\| at the end; UKF fix NIS = the "
+                "truth-free check a real flight has, the filter's normalized fix innovations over the chi-square(3) median and mean "
+                "(1 when the covariances hold; recorded from the flight1/flight2 curvature runs on).", ""]
         per = []
         for r in gopro:
             for source in ("video", "video_edge_model"):
@@ -1012,10 +1014,12 @@ def fix_consistency() -> list[str]:
                     z = e[method]["z"]
                     name = max(z, key=lambda k: abs(z[k]))
                     cells += [f(ratio, 2), f"{100 * sum(abs(v) <= 2 for v in z.values()) / len(z):.0f} %", f"{name} {z[name]:+.1f}"]
+                nis = e["ukf"].get("innovations", {}).get("fiducial")
                 per.append([r["step"], f"{r['flight']} seed {r['seed']}", source, f(e["fixes"]["two_ring"]["nees_mean"], 2),
-                            f(e["fixes"]["one_ring"]["nees_mean"], 2), f(e["fixes"]["ring_agreement_ratio"], 2), *cells])
-        out += table(["step", "flight", "source", "fix NEES two-ring", "fix NEES one-ring", "ring check", "UKF ratio", "UKF \\|z\\| <= 2",
-                      "UKF worst", "batch ratio", "batch \\|z\\| <= 2", "batch worst"], per)
+                            f(e["fixes"]["one_ring"]["nees_mean"], 2), f(e["fixes"]["ring_agreement_ratio"], 2),
+                            "–" if nis is None else f"{f(nis['median_ratio'], 2)} / {f(nis['mean_ratio'], 2)}", *cells])
+        out += table(["step", "flight", "source", "fix NEES two-ring", "fix NEES one-ring", "ring check", "UKF fix NIS median / mean ratio",
+                      "UKF ratio", "UKF \\|z\\| <= 2", "UKF worst", "batch ratio", "batch \\|z\\| <= 2", "batch worst"], per)
     if (RESULTS / "ring_edge_bias.json").is_file():
         e = load("ring_edge_bias.json")
         out += ["", f"Why rendered rings measured small ({e['scenario']} seed {e['seed']}, frames without motion blur and noise, the "
