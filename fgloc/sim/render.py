@@ -237,7 +237,7 @@ class Scene:
             self._cache["clouds"] = light
         return self._cache["clouds"]
 
-    def sensor_table(self) -> np.ndarray:
+    def sensor_lookup(self) -> np.ndarray:
         """The realism's sensor as a lookup over (grey, noise-bank byte) (computed once per scene)."""
         if "sensor" not in self._cache:
             self._cache["sensor"] = sensor_table(self.realism, NOISE_BANK_SIGMA)
@@ -794,7 +794,7 @@ def _finish(image: np.ndarray, scene: Scene, assets: _CameraAssets, t_frame: flo
     window = assets.noise[dy : dy + height, dx : dx + width]
     if scene.realism.gamma_sensor:
         # The sensor's own noise in linear light replaces the encoded-domain noise below.
-        return apply_sensor_table(cv2.convertScaleAbs(image, alpha=gain), window, scene.sensor_table())
+        return apply_sensor_table(cv2.convertScaleAbs(image, alpha=gain), window, scene.sensor_lookup())
     scale = scene.noise_sigma / NOISE_BANK_SIGMA
     image = cv2.addWeighted(image, gain, window, scale, -128.0 * scale)
     if scene.shot_noise > 0.0:
