@@ -1036,6 +1036,25 @@ def fix_consistency() -> list[str]:
     return out
 
 
+def fix_error_correlation() -> list[str]:
+    """fix_error_correlation.py: whether the fixes' errors on the GoPro renders are white."""
+    if not (RESULTS / "fix_error_correlation.json").is_file():
+        return []
+    d = load("fix_error_correlation.json")
+    cases = " ".join(f"{r['flight']}:{r['seed']}" for r in d["rows"])
+    out = section("Fix errors over time on rendered video", f".venv/bin/python benchmarks/fix_error_correlation.py --cases {cases}",
+                  {"fix_error_correlation.json": d["provenance"]}, " (after the `curvature` runs of fix_consistency.py, on their cached renders)")
+    out += [f"Two-ring fixes of each marker against truth, in the camera frame (x, y across, z along the line of sight). "
+            f"Correlation ratio = rms of the {d['bin_s']:g} s bins' mean error over sqrt(mean sigma² / fixes per bin): 1 when the "
+            "errors are independent from frame to frame; r when about r² consecutive fixes carry one error, which the estimators "
+            "count r² times (their parameter sigmas then are up to r times too small).", ""]
+    rows = [[f"{r['flight']} seed {r['seed']}", source, marker, str(c["n"]), trio(c["mean_error_mm"], 2), trio(c["sigma_mm"], 2),
+             trio(c["mean_z"], 2), trio(c["correlation_ratio"], 1)]
+            for r in d["rows"] for source in ("conic", "video") for marker, c in r[source].items()]
+    out += table(["flight", "source", "marker", "fixes", "mean error x/y/z (mm)", "sigma x/y/z (mm)", "mean z x/y/z", "correlation ratio x/y/z"], rows)
+    return out
+
+
 def scale() -> list[str]:
     """bench_scale.py: CPU and peak memory per stage against the flight's length (and, when
     scale_before.json exists, the same stages measured on the code before the memory work)."""
@@ -1203,7 +1222,7 @@ def render_doc() -> str:
     for part in (simulator, renderer, ukf_accuracy, ukf_bound, consistency_parameters, consistency_sources, peer_ukfm, manifold_vs_vector, manifold_vs_vector_no_heading,
                  manifold_vs_vector_peer, smoothers, fixed_lag_solvers, seeds, lag_study, campaign_study, campaign_efficiency,
                  campaign_machinery, compare, ellipse, ellipse_interleaved, ellipse_robustness, tracking, vision_speed,
-                 faults, clock_alignment, calibration, fisheye, export, report_health, overlay, fix_consistency, scale, planning):
+                 faults, clock_alignment, calibration, fisheye, export, report_health, overlay, fix_consistency, fix_error_correlation, scale, planning):
         lines += part()
     return "\n".join(lines) + "\n"
 
