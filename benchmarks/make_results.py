@@ -1052,6 +1052,12 @@ def fix_error_correlation() -> list[str]:
              trio(c["mean_z"], 2), trio(c["correlation_ratio"], 1)]
             for r in d["rows"] for source in ("conic", "video") for marker, c in r[source].items()]
     out += table(["flight", "source", "marker", "fixes", "mean error x/y/z (mm)", "sigma x/y/z (mm)", "mean z x/y/z", "correlation ratio x/y/z"], rows)
+    conic_rows = [[f"{r['flight']} seed {r['seed']}", source, key, str(c["n"]), trio(c["rms_px"], 3), trio(c["correlation_ratio"], 1)]
+                  for r in d["rows"] for source in ("conic", "video") for key, c in r.get(f"{source}_conics", {}).items()]
+    if conic_rows:
+        out += ["", "Where it arises: the conics against the renderer's truth conics (unoccluded rings; the ratio with the errors' "
+                "own spread standing in for sigma):", ""]
+        out += table(["flight", "conics", "ring marker", "conics", "rms error centre u / v, radius (px)", "correlation ratio u / v / radius"], conic_rows)
     return out
 
 
