@@ -17,7 +17,7 @@ on the rendered video (``video``). Per source:
 
     .venv/bin/python benchmarks/fix_consistency.py [--flights flight2] [--seeds 8887 8888]
         [--duration 12] [--methods ukf batch] [--step before] [--video clean|gopro] [--cache DIR]
-        [--reuse-conics] [--out FILE]
+        [--reuse-conics] [--no-edge-model] [--out FILE]
 
 ``--step`` labels the run (the state of the code it measures, e.g. ``before``, ``edge-bias``);
 runs of other steps already in ``--out`` are kept, so the JSON holds the table of each step's
@@ -161,8 +161,11 @@ def estimator_statistics(flight, method: str, settle: float, conic_covariance: b
 
     cpu = time.process_time()
     fixes = replace(CALIBRATED_FIXES, conic_covariance=conic_covariance)
+    innovations = {}
     if method == "ukf":
-        trajectory = run_filter(flight, FilterMethod.UKF, FilterOptions(measurements=fixes)).trajectory
+        result = run_filter(flight, FilterMethod.UKF, FilterOptions(measurements=fixes))
+        trajectory = result.trajectory
+        innovations = innovation_statistics(result.updates)
     else:
         trajectory = run_smoother(flight, SmootherMethod.BATCH, SmootherOptions(measurements=fixes)).trajectory
     truth = flight.truth
@@ -170,11 +173,28 @@ def estimator_statistics(flight, method: str, settle: float, conic_covariance: b
     z = {n: float((trajectory.columns[n][-1] - truth.columns[n][j]) / trajectory.std[n][-1]) for n in parameter_names(flight)}
     errors = {n: float(trajectory.columns[n][-1] - truth.columns[n][j]) for n in parameter_names(flight)}
     return {"rmse_m": rmse(trajectory, truth, t_min=float(trajectory.t[0]) + settle).tolist(), "z": z, "error_m": errors,
-            "cpu_s": time.process_time() - cpu}
+            "innovations": innovations, "cpu_s": time.process_time() - cpu}
+
+
+def innovation_statistics(updates: list[tuple]) -> dict:
+    """The truth-free check a real flight has: per measurement kind, the filter's normalized
+    innovations (NIS) as median over the chi-square median and mean over the dof (1 when the
+    covariances hold; evaluation.health, as the report shows them), the share above the 95 %
+    quantile and the count gated."""
+    from evaluation.health import InnovationSeries, Statistic, consistency
+
+    series = InnovationSeries.from_records(updates)
+    out = {}
+    for kind in series.kinds():
+        mask = series.kind == kind
+        c = consistency("ukf", kind, Statistic.NIS, series.nis[mask], int(series.dof[mask][0]), int(np.sum(~series.accepted[mask])))
+        out[kind] = {"count": c.count, "dof": c.dof, "median_ratio": c.median_ratio, "mean_ratio": c.mean_ratio,
+                     "above_95": c.above_95, "gated": c.gated}
+    return out
 
 
 def run_case(name: str, seed: int, duration: float, cache: Path, methods: list[str], settle: float, reuse_conics: bool = False,
-             video: str = "clean") -> dict:
+             video: str = "clean", edge_model: bool = True) -> dict:
     from fgloc.base.flight import TRUTH_CONICS_CSV, load_flight, read_conics
     from vision.pipeline import run_vision, write_conics
 
@@ -198,7 +218,7 @@ def run_case(name: str, seed: int, duration: float, cache: Path, methods: list[s
         for method in methods:
             entry[method] = estimator_statistics(flight, method, settle)
         record[source] = entry
-        if flight.conics.covariance is not None:
+        if edge_model and flight.conics.covariance is not None:
             # The same conics with the edge model for every conic: the effect of their own covariances.
             model = {"conics": entry["conics"], "fixes": fix_statistics(flight, world, conic_covariance=False)}
             for method in methods:
@@ -279,6 +299,8 @@ def main() -> None:
                         help="keep the video conics the cache holds (to measure a change of the fix front end alone)")
     parser.add_argument("--video", default="clean", choices=["clean", "gopro"],
                         help="camera realism of the rendered video (fgloc.sim.render_camera.VideoPreset)")
+    parser.add_argument("--no-edge-model", action="store_true",
+                        help="skip the second pass of every source with the edge model instead of the conics' own covariances")
     parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "fgloc_fix_consistency")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
@@ -289,7 +311,8 @@ def main() -> None:
     for name in args.flights:
         for seed in args.seeds:
             start = time.perf_counter()
-            record = {"step": args.step, **run_case(name, seed, args.duration, args.cache, args.methods, args.settle, args.reuse_conics, args.video)}
+            record = {"step": args.step, **run_case(name, seed, args.duration, args.cache, args.methods, args.settle, args.reuse_conics, args.video,
+                                                     not args.no_edge_model)}
             runs[(args.step, name, seed, args.duration, args.video)] = record
             v = record["video"]["fixes"]
             print(f"{args.step} {name} seed {seed}: video fix NEES two-ring {_number(v['two_ring']['nees_mean'], '.1f')} "

@@ -1013,7 +1013,10 @@ def fix_consistency() -> list[str]:
             "`gopro-before` = 30 s flights rendered with the GoPro camera realism (defocus, sensor noise under the sRGB curve, "
             "H.264 at 60 Mbit/s; docs/rendering.md), the vision and fixes of that commit (edge model); `gopro-own` = the same "
             "renders, the vision writing each conic's own covariance and the fixes using it (`video`), and the same conics "
-            "through the edge model (`video_edge_model`). A mean fix NEES in [2.1, 4.5] is the issue's [0.7, 1.5] x 3 dof.", ""]
+            "through the edge model (`video_edge_model`). `curvature` = the same GoPro renders (and flight3 seed 8888, rendered "
+            "this session) with the ring refinement's curvature correction (a blurred curved edge's derivative maximum lies "
+            "s^2 / (2R) inside the ring; each edge point is moved out by it, s^2 from the ring's own edge profiles), "
+            "`--no-edge-model`. A mean fix NEES in [2.1, 4.5] is the issue's [0.7, 1.5] x 3 dof.", ""]
     rows = []
     for r in d["summary"]:
         cells = []
@@ -1029,10 +1032,12 @@ def fix_consistency() -> list[str]:
     out += table(["step", "source (cases)", "fix NEES two-ring (n)", "fix NEES one-ring (n)", "ring check", "minor axis error",
                   "edge offset (px)", "UKF RMSE E/N/U (cm)", "UKF \\|z\\| <= 2", "batch RMSE E/N/U (cm)", "batch \\|z\\| <= 2",
                   "RMSE video / conic (UKF / batch)"], rows)
-    gopro = [r for r in runs if r["step"].startswith("gopro")]
+    gopro = [r for r in runs if r.get("video_preset") == "gopro"]
     if gopro:
         out += ["", "Per flight on the GoPro renders (30 s, one seed each): ratio = position RMSE norm on the video conics over the "
-                "conic simulator's of the same flight; worst = the parameter with the largest \\|z\\| at the end.", ""]
+                "conic simulator's of the same flight; worst = the parameter with the largest \\|z\\| at the end; UKF fix NIS = the "
+                "truth-free check a real flight has, the filter's normalized fix innovations over the chi-square(3) median and mean "
+                "(1 when the covariances hold; recorded from the flight1/flight2 curvature runs on).", ""]
         per = []
         for r in gopro:
             for source in ("video", "video_edge_model"):
@@ -1045,18 +1050,50 @@ def fix_consistency() -> list[str]:
                     z = e[method]["z"]
                     name = max(z, key=lambda k: abs(z[k]))
                     cells += [f(ratio, 2), f"{100 * sum(abs(v) <= 2 for v in z.values()) / len(z):.0f} %", f"{name} {z[name]:+.1f}"]
+                nis = e["ukf"].get("innovations", {}).get("fiducial")
                 per.append([r["step"], f"{r['flight']} seed {r['seed']}", source, f(e["fixes"]["two_ring"]["nees_mean"], 2),
-                            f(e["fixes"]["one_ring"]["nees_mean"], 2), f(e["fixes"]["ring_agreement_ratio"], 2), *cells])
-        out += table(["step", "flight", "source", "fix NEES two-ring", "fix NEES one-ring", "ring check", "UKF ratio", "UKF \\|z\\| <= 2",
-                      "UKF worst", "batch ratio", "batch \\|z\\| <= 2", "batch worst"], per)
+                            f(e["fixes"]["one_ring"]["nees_mean"], 2), f(e["fixes"]["ring_agreement_ratio"], 2),
+                            "–" if nis is None else f"{f(nis['median_ratio'], 2)} / {f(nis['mean_ratio'], 2)}", *cells])
+        out += table(["step", "flight", "source", "fix NEES two-ring", "fix NEES one-ring", "ring check", "UKF fix NIS median / mean ratio",
+                      "UKF ratio", "UKF \\|z\\| <= 2", "UKF worst", "batch ratio", "batch \\|z\\| <= 2", "batch worst"], per)
     if (RESULTS / "ring_edge_bias.json").is_file():
         e = load("ring_edge_bias.json")
         out += ["", f"Why rendered rings measured small ({e['scenario']} seed {e['seed']}, frames without motion blur and noise, the "
                 "tracker's refinement seeded with the truth conic; `.venv/bin/python benchmarks/ring_edge_bias.py`; "
-                + provenance_line({"ring_edge_bias.json": e["provenance"]}) + "):", ""]
-        out += table(["ring polygon chord (px)", "outer radius error (px)", "inner radius error (px)", "render CPU (ms/frame, loaded machine)"],
-                     [[f"{x['chord_px']:g}", f"{x['outer']['radius_error_px']:+.4f} ± {x['outer']['stderr_px']:.4f}",
-                       f"{x['inner']['radius_error_px']:+.4f} ± {x['inner']['stderr_px']:.4f}", f(x["render_cpu_ms"], 0)] for x in e["rows"]])
+                + provenance_line({"ring_edge_bias.json": e["provenance"]}) + "). Error x 2R: the radius error times the ring's "
+                "diameter, the same for both rings when the cause is the blurred edge's curvature (s^2 / (2R)):", ""]
+        out += table(["ring polygon chord (px)", "lens blur (px)", "curvature correction", "outer radius error (px)", "inner radius error (px)",
+                      "error x 2R outer / inner (px²)", "render CPU (ms/frame, loaded machine)"],
+                     [[f"{x['chord_px']:g}", f"{x.get('defocus_px', 0.0):g}", "on" if x.get("curvature") else "off",
+                       f"{x['outer']['radius_error_px']:+.4f} ± {x['outer']['stderr_px']:.4f}",
+                       f"{x['inner']['radius_error_px']:+.4f} ± {x['inner']['stderr_px']:.4f}",
+                       "–" if "error_times_2r_px2" not in x["outer"] else f"{x['outer']['error_times_2r_px2']:+.2f} / {x['inner']['error_times_2r_px2']:+.2f}",
+                       f(x["render_cpu_ms"], 0)] for x in e["rows"]])
+    return out
+
+
+def fix_error_correlation() -> list[str]:
+    """fix_error_correlation.py: whether the fixes' errors on the GoPro renders are white."""
+    if not (RESULTS / "fix_error_correlation.json").is_file():
+        return []
+    d = load("fix_error_correlation.json")
+    cases = " ".join(f"{r['flight']}:{r['seed']}" for r in d["rows"])
+    out = section("Fix errors over time on rendered video", f".venv/bin/python benchmarks/fix_error_correlation.py --cases {cases}",
+                  {"fix_error_correlation.json": d["provenance"]}, " (after the `curvature` runs of fix_consistency.py, on their cached renders)")
+    out += [f"Two-ring fixes of each marker against truth, in the camera frame (x, y across, z along the line of sight). "
+            f"Correlation ratio = rms of the {d['bin_s']:g} s bins' mean error over sqrt(mean sigma² / fixes per bin): 1 when the "
+            "errors are independent from frame to frame; r when about r² consecutive fixes carry one error, which the estimators "
+            "count r² times (their parameter sigmas then are up to r times too small).", ""]
+    rows = [[f"{r['flight']} seed {r['seed']}", source, marker, str(c["n"]), trio(c["mean_error_mm"], 2), trio(c["sigma_mm"], 2),
+             trio(c["mean_z"], 2), trio(c["correlation_ratio"], 1)]
+            for r in d["rows"] for source in ("conic", "video") for marker, c in r[source].items()]
+    out += table(["flight", "source", "marker", "fixes", "mean error x/y/z (mm)", "sigma x/y/z (mm)", "mean z x/y/z", "correlation ratio x/y/z"], rows)
+    conic_rows = [[f"{r['flight']} seed {r['seed']}", source, key, str(c["n"]), trio(c["rms_px"], 3), trio(c["correlation_ratio"], 1)]
+                  for r in d["rows"] for source in ("conic", "video") for key, c in r.get(f"{source}_conics", {}).items()]
+    if conic_rows:
+        out += ["", "Where it arises: the conics against the renderer's truth conics (unoccluded rings; the ratio with the errors' "
+                "own spread standing in for sigma):", ""]
+        out += table(["flight", "conics", "ring marker", "conics", "rms error centre u / v, radius (px)", "correlation ratio u / v / radius"], conic_rows)
     return out
 
 
@@ -1253,7 +1290,7 @@ def render_doc() -> str:
     for part in (simulator, renderer, ukf_accuracy, ukf_bound, consistency_parameters, consistency_densities, consistency_sources, consistency_sources_flight3, peer_ukfm, manifold_vs_vector, manifold_vs_vector_no_heading,
                  manifold_vs_vector_peer, smoothers, fixed_lag_solvers, seeds, lag_study, campaign_study, campaign_efficiency,
                  campaign_machinery, compare, ellipse, ellipse_interleaved, ellipse_robustness, tracking, vision_speed,
-                 faults, clock_alignment, calibration, fisheye, export, report_health, overlay, fix_consistency, scale, scale_fixed_lag, planning):
+                 faults, clock_alignment, calibration, fisheye, export, report_health, overlay, fix_consistency, fix_error_correlation, scale, scale_fixed_lag, planning):
         lines += part()
     return "\n".join(lines) + "\n"
 
