@@ -17,7 +17,7 @@ from fgloc.estimation.smoothing.batch import first_line, marginal_covariances, s
 from fgloc.estimation.smoothing.graph import FlightGraph
 from fgloc.estimation.smoothing.initialization import trajectory_initial_values, truth_values, vision_initial_values
 from fgloc.estimation.smoothing.keyframes import build_keyframes
-from fgloc.estimation.smoothing.options import FixedLagSolver, SmootherMethod, SmootherOptions, SmootherResult, VisionFactor
+from fgloc.estimation.smoothing.options import BatchSolver, FixedLagSolver, SmootherMethod, SmootherOptions, SmootherResult, VisionFactor
 from fgloc.estimation.smoothing.output import values_to_trajectory
 
 Progress = Callable[[float], None]
@@ -135,17 +135,24 @@ def _run_batch(graph: FlightGraph, initial: Trajectory | None, report: Progress)
         values0, pre = solve_batch(position_graph, values0, position_graph.options)
         diagnostics_pre = {"position_warm_start_iterations": pre.iterations}
     report(0.2)
-    values, batch_report = solve_batch(graph, values0, options)
+    problem = None
+    if BatchSolver(options.solver) is BatchSolver.SPARSE_LM:
+        from fgloc.estimation.smoothing.sparse_lm import SparseProblem
+
+        problem = SparseProblem(graph, values0)  # built once: the marginals reuse its final linearization
+    values, batch_report = solve_batch(graph, values0, options, problem)
     report(0.8)
     covariances = None
     diagnostics = {"iterations": batch_report.iterations, "initial_error": batch_report.initial_error,
                    "final_error": batch_report.final_error, "converged": batch_report.converged,
                    "solver": batch_report.solver, "optimize_seconds": batch_report.seconds, **diagnostics_pre}
-    diagnostics["normalized_residuals"] = residual_statistics(graph, values)
+    diagnostics["normalized_residuals"] = residual_statistics(graph, values, problem)
+    if problem is not None and not options.marginals:
+        problem.release()
     if options.marginals:
         marginal_start = time.perf_counter()
         try:
-            covariances = flight_marginals(graph, values)
+            covariances = flight_marginals(graph, values, problem)
         except (RuntimeError, np.linalg.LinAlgError) as error:  # singular information matrix
             diagnostics["marginals_error"] = first_line(error)
         diagnostics["marginals_seconds"] = time.perf_counter() - marginal_start
@@ -158,7 +165,7 @@ def _run_batch(graph: FlightGraph, initial: Trajectory | None, report: Progress)
 RESIDUAL_QUANTILE = 0.95  # the chi-square quantile whose exceedance share residual_statistics reports
 
 
-def residual_statistics(graph: FlightGraph, values: gtsam.Values) -> dict[str, dict]:
+def residual_statistics(graph: FlightGraph, values: gtsam.Values, problem=None) -> dict[str, dict]:
     """Per measurement kind with a vectorized form, the whitened residuals at the solution: count,
     dimension, mean ``|r|^2 / dim`` and the share above the chi-square 95 % quantile. Without a
     truth, they say whether the measurements' stated sigmas fit what the solution left over (much
@@ -169,7 +176,7 @@ def residual_statistics(graph: FlightGraph, values: gtsam.Values) -> dict[str, d
     from fgloc.estimation.measurements.registry import smoother_measurements
     from fgloc.estimation.smoothing.vectorized import gather
 
-    state = gather(graph, values)
+    state = gather(graph, values) if problem is None else problem.state(values)
     out: dict[str, dict] = {}
     for measurement in smoother_measurements(graph.options.measurement.kind):
         if measurement.vectorized is None:
@@ -184,16 +191,17 @@ def residual_statistics(graph: FlightGraph, values: gtsam.Values) -> dict[str, d
     return out
 
 
-def flight_marginals(graph: FlightGraph, values: gtsam.Values) -> dict[int, np.ndarray]:
+def flight_marginals(graph: FlightGraph, values: gtsam.Values, problem=None) -> dict[int, np.ndarray]:
     """Marginal covariances of every variable at ``values``: the banded Cholesky and its selected
     inversion (fgloc.estimation.smoothing.sparse_lm.banded_marginals). The information matrix's condition
     number reaches 1e13-1e14 (bias random walks over 33 ms next to metre-level states), where gtsam's
     multifrontal Cholesky and QR report indeterminate systems; LAPACK's banded Cholesky does not
-    (checked against a dense inverse to 1e-7 relative). gtsam's Bayes tree is the fallback."""
+    (checked against a dense inverse to 1e-7 relative). gtsam's Bayes tree is the fallback.
+    ``problem``: the sparse solver's problem, whose final linearization at ``values`` is reused."""
     from fgloc.estimation.smoothing.sparse_lm import banded_marginals
 
     try:
-        return banded_marginals(graph, values)
+        return banded_marginals(graph, values, problem)
     except np.linalg.LinAlgError:
         return marginal_covariances(graph.full_graph(values), values, graph.ordering(), _all_keys(graph))
 

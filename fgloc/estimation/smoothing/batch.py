@@ -56,12 +56,14 @@ def optimize_batch(
     return values, report
 
 
-def solve_batch(graph, initial: gtsam.Values, options) -> tuple[gtsam.Values, BatchReport]:
+def solve_batch(graph, initial: gtsam.Values, options, problem=None) -> tuple[gtsam.Values, BatchReport]:
     """Optimize a :class:`fgloc.estimation.smoothing.graph.FlightGraph` from ``initial`` with the solver of
-    ``options.solver`` (see the module docstring): the one place the batch solver is chosen."""
+    ``options.solver`` (see the module docstring): the one place the batch solver is chosen.
+    ``problem``: the sparse solver's :class:`fgloc.estimation.smoothing.sparse_lm.SparseProblem` to
+    solve in (it keeps the final linearization for the marginals)."""
     solver = BatchSolver(options.solver)
     if solver is BatchSolver.SPARSE_LM:
-        return optimize_sparse(graph, initial, options.max_iterations, options.relative_tolerance)
+        return optimize_sparse(graph, initial, options.max_iterations, options.relative_tolerance, problem)
     return optimize_batch(graph.full_graph(initial), initial, graph.ordering(), solver, options.max_iterations, options.relative_tolerance)
 
 

@@ -83,32 +83,45 @@ def _slerp(trajectory: Trajectory, t: np.ndarray) -> np.ndarray:
     return Slerp(trajectory.t, Rotation.from_quat(so3.wxyz_to_xyzw(trajectory.quaternion)))(times).as_matrix()
 
 
-def _column(columns: dict[str, np.ndarray] | None, name: str, k: int, default: float) -> float:
+def _column(columns: dict[str, np.ndarray] | None, name: str, n: int, default: float) -> np.ndarray:
+    """Column ``name`` at the n keyframes, its non-finite values (and a missing column) at ``default``."""
     if columns is None or name not in columns:
-        return float(default)
-    value = float(columns[name][k])
-    return value if np.isfinite(value) else float(default)
+        return np.full(n, float(default))
+    values = np.asarray(columns[name], dtype=float)
+    return np.where(np.isfinite(values), values, float(default))
+
+
+def _vectors(columns, names: list[str], n: int, defaults) -> np.ndarray:
+    return np.column_stack([_column(columns, name, n, d) for name, d in zip(names, defaults)])
 
 
 def _values(graph: FlightGraph, position: np.ndarray, rotations: np.ndarray, velocity: np.ndarray, columns) -> gtsam.Values:
+    """The Values of every keyframe; the defaults and projections are formed for all keyframes at
+    once, so what is left per keyframe is gtsam's inserts."""
     config, keys = graph.flight.config, graph.keys
+    n = len(graph.keyframes)
+    R = so3.project_to_so3(np.asarray(rotations, dtype=float))
+    position = np.asarray(position, dtype=float)
+    velocity = np.asarray(velocity, dtype=float)
+    accel = _vectors(columns, [f"ba_{a}" for a in "xyz"], n, [0.0] * 3)
+    gyro = _vectors(columns, [f"bg_{a}" for a in "xyz"], n, [0.0] * 3)
+    gnss = _vectors(columns, [f"gnss_{a}" for a in "xyz"], n, [0.0] * 3)
+    rope = _column(columns, "rope_length", n, config.rope.length)
+    offset = _vectors(columns, [f"dt_{a}" for a in "xyz"], n, [0.0] * 3)
+    tau = _column(columns, "time_offset", n, 0.0)
+    markers = [_vectors(columns, [f"tf{marker.id}_{a}" for a in "xyz"], n, marker.t_LF) for marker in config.markers]
     values = gtsam.Values()
-    for k in range(len(graph.keyframes)):
-        R = so3.project_to_so3(rotations[k])
-        values.insert(keys.pose(k), gtsam.Pose3(gtsam.Rot3(R), position[k]))
-        values.insert(keys.velocity(k), np.asarray(velocity[k], dtype=float))
-        accel = [_column(columns, f"ba_{a}", k, 0.0) for a in "xyz"]
-        gyro = [_column(columns, f"bg_{a}", k, 0.0) for a in "xyz"]
-        values.insert(keys.bias(k), gtsam.imuBias.ConstantBias(np.array(accel), np.array(gyro)))
-        values.insert(keys.gnss(k), np.array([_column(columns, f"gnss_{a}", k, 0.0) for a in "xyz"]))
+    insert = values.insert
+    for k in range(n):
+        insert(keys.pose(k), gtsam.Pose3(gtsam.Rot3(R[k]), position[k]))
+        insert(keys.velocity(k), velocity[k])
+        insert(keys.bias(k), gtsam.imuBias.ConstantBias(accel[k], gyro[k]))
+        insert(keys.gnss(k), gnss[k])
         if values.exists(keys.rope(k)):
             continue  # parameters shared with the previous keyframe (parameter segments)
-        values.insert(keys.rope(k), _column(columns, "rope_length", k, config.rope.length))
-        values.insert(keys.offset(k), np.array([_column(columns, f"dt_{a}", k, 0.0) for a in "xyz"]))
-        values.insert(keys.time_offset(k), _column(columns, "time_offset", k, 0.0))
-        for marker in config.markers:
-            values.insert(
-                keys.marker(k, marker.id),
-                np.array([_column(columns, f"tf{marker.id}_{a}", k, marker.t_LF[i]) for i, a in enumerate("xyz")]),
-            )
+        insert(keys.rope(k), float(rope[k]))
+        insert(keys.offset(k), offset[k])
+        insert(keys.time_offset(k), float(tau[k]))
+        for marker, centre in zip(config.markers, markers):
+            insert(keys.marker(k, marker.id), centre[k])
     return values

@@ -26,85 +26,74 @@ def values_to_trajectory(
     covariances: dict[int, np.ndarray] | None = None,
 ) -> Trajectory:
     """A Trajectory of the keyframes ``indices`` (at ``times``) from ``values``; ``covariances`` (key ->
-    tangent covariance) fills the std columns where present."""
+    tangent covariance) fills the std columns where present. Each variable is read once, and the
+    columns are formed for all keyframes at once (a 180 s window has 5,400 keyframes)."""
     n = len(indices)
-    position = np.empty((n, 3))
-    quaternion = np.empty((n, 4))
-    velocity = np.empty((n, 3))
-    columns: dict[str, np.ndarray] = {"rope_length": np.empty(n), "time_offset": np.empty(n)}
-    for a in AXES:
-        columns[f"dt_{a}"] = np.empty(n)
+    poses = list(map(values.atPose3, [keys.pose(k) for k in indices]))
+    R = np.array([pose.rotation().matrix() for pose in poses]).reshape(n, 3, 3)
+    position = np.array([pose.translation() for pose in poses], dtype=float).reshape(n, 3)
+    quaternion = so3.matrix_to_quaternion(R) if n else np.empty((0, 4))
+    velocity = np.array(list(map(values.atVector, [keys.velocity(k) for k in indices])), dtype=float).reshape(n, 3)
+    biases = np.array([b.vector() for b in map(values.atConstantBias, [keys.bias(k) for k in indices])], dtype=float).reshape(n, 6)
+    point = values.atPoint3
+    offset = np.array(list(map(point, [keys.offset(k) for k in indices])), dtype=float).reshape(n, 3)
+    gnss = np.array(list(map(point, [keys.gnss(k) for k in indices])), dtype=float).reshape(n, 3)
+    columns: dict[str, np.ndarray] = {
+        "rope_length": np.fromiter(map(values.atDouble, [keys.rope(k) for k in indices]), float, n),
+        "time_offset": np.fromiter(map(values.atDouble, [keys.time_offset(k) for k in indices]), float, n),
+    }
+    for i, a in enumerate(AXES):
+        columns[f"dt_{a}"] = offset[:, i].copy()
     for m in keys.marker_ids:
-        for a in AXES:
-            columns[f"tf{m}_{a}"] = np.empty(n)
-    for name in ("bg", "ba", "gnss"):
-        for a in AXES:
-            columns[f"{name}_{a}"] = np.empty(n)
+        centre = np.array(list(map(point, [keys.marker(k, m) for k in indices])), dtype=float).reshape(n, 3)
+        for i, a in enumerate(AXES):
+            columns[f"tf{m}_{a}"] = centre[:, i].copy()
+    for name, block in (("bg", biases[:, 3:]), ("ba", biases[:, :3]), ("gnss", gnss)):  # ConstantBias vector: accelerometer, gyroscope
+        for i, a in enumerate(AXES):
+            columns[f"{name}_{a}"] = block[:, i].copy()
     std: dict[str, np.ndarray] = {}
     if covariances is not None:
         for name in ["east", "north", "up", "roll", "pitch", "yaw", "ve", "vn", "vu", *columns]:
             std[name] = np.full(n, np.nan)
-    for row, k in enumerate(indices):
-        pose = values.atPose3(keys.pose(k))
-        R = pose.rotation().matrix()
-        position[row] = pose.translation()
-        quaternion[row] = so3.matrix_to_quaternion(R)
-        velocity[row] = values.atVector(keys.velocity(k))
-        bias = values.atConstantBias(keys.bias(k))
-        columns["rope_length"][row] = values.atDouble(keys.rope(k))
-        columns["time_offset"][row] = values.atDouble(keys.time_offset(k))
-        offset = values.atPoint3(keys.offset(k))
-        gnss = values.atPoint3(keys.gnss(k))
-        gyro, accel = bias.gyroscope(), bias.accelerometer()
-        markers = [values.atPoint3(keys.marker(k, m)) for m in keys.marker_ids]  # each read once, not per axis
-        for i, a in enumerate(AXES):
-            columns[f"dt_{a}"][row] = offset[i]
-            columns[f"bg_{a}"][row] = gyro[i]
-            columns[f"ba_{a}"][row] = accel[i]
-            columns[f"gnss_{a}"][row] = gnss[i]
-            for m, marker in zip(keys.marker_ids, markers):
-                columns[f"tf{m}_{a}"][row] = marker[i]
-        if covariances is None:
-            continue
-        _fill_std(std, row, k, R, keys, covariances)
+        _fill_std(std, indices, R, keys, covariances)
     return Trajectory(np.asarray(times, dtype=float), position, quaternion, velocity, columns, std)
 
 
-def _sigma(covariance: np.ndarray) -> np.ndarray:
-    return np.sqrt(np.maximum(np.diagonal(np.atleast_2d(covariance)), 0.0))
+def _sigmas(covariances: dict[int, np.ndarray], key_list: list[int], dim: int) -> tuple[np.ndarray, np.ndarray]:
+    """The rows that have a covariance and their one-sigmas ``(rows, dim)``."""
+    rows = [row for row, key in enumerate(key_list) if key in covariances]
+    if not rows:
+        return np.array([], dtype=int), np.empty((0, dim))
+    blocks = np.array([np.atleast_2d(covariances[key_list[row]]) for row in rows])
+    return np.array(rows), np.sqrt(np.maximum(np.diagonal(blocks, axis1=1, axis2=2), 0.0))
 
 
-def _fill_std(std, row, k, R, keys: Keys, covariances) -> None:
-    pose_cov = covariances.get(keys.pose(k))
-    if pose_cov is not None:
+def _fill_std(std, indices, R, keys: Keys, covariances) -> None:
+    pose_keys = [keys.pose(k) for k in indices]
+    rows = [row for row, key in enumerate(pose_keys) if key in covariances]
+    if rows:
         # Tangent (omega, nu) in the body: position covariance in G is R S_nu R^T, rotation R S_w R^T.
-        position_cov = R @ pose_cov[3:, 3:] @ R.T
-        for name, value in zip(("east", "north", "up"), _sigma(position_cov)):
-            std[name][row] = value
-        for name, value in zip(("roll", "pitch", "yaw"), _sigma(R @ pose_cov[:3, :3] @ R.T)):
-            std[name][row] = value
-    velocity_cov = covariances.get(keys.velocity(k))
-    if velocity_cov is not None:
-        for name, value in zip(("ve", "vn", "vu"), _sigma(velocity_cov)):
-            std[name][row] = value
-    bias_cov = covariances.get(keys.bias(k))
-    if bias_cov is not None:
-        sigma = _sigma(bias_cov)  # ConstantBias tangent: accelerometer first, then gyroscope
+        blocks = np.array([covariances[pose_keys[row]] for row in rows])
+        Rr = R[rows]
+        for names, part in ((("roll", "pitch", "yaw"), slice(0, 3)), (("east", "north", "up"), slice(3, 6))):
+            rotated = np.einsum("nij,njk,nlk->nil", Rr, blocks[:, part, part], Rr)
+            sigma = np.sqrt(np.maximum(np.diagonal(rotated, axis1=1, axis2=2), 0.0))
+            for i, name in enumerate(names):
+                std[name][rows] = sigma[:, i]
+    found, sigma = _sigmas(covariances, [keys.velocity(k) for k in indices], 3)
+    for i, name in enumerate(("ve", "vn", "vu")):
+        std[name][found] = sigma[:, i]
+    found, sigma = _sigmas(covariances, [keys.bias(k) for k in indices], 6)  # ConstantBias tangent: accelerometer first, then gyroscope
+    for i, a in enumerate(AXES):
+        std[f"ba_{a}"][found], std[f"bg_{a}"][found] = sigma[:, i], sigma[:, 3 + i]
+    for name, make in (("rope_length", keys.rope), ("time_offset", keys.time_offset)):
+        found, sigma = _sigmas(covariances, [make(k) for k in indices], 1)
+        std[name][found] = sigma[:, 0]
+    for prefix, make in (("dt", keys.offset), ("gnss", keys.gnss)):
+        found, sigma = _sigmas(covariances, [make(k) for k in indices], 3)
         for i, a in enumerate(AXES):
-            std[f"ba_{a}"][row], std[f"bg_{a}"][row] = sigma[i], sigma[3 + i]
-    for name, key in (("rope_length", keys.rope(k)), ("time_offset", keys.time_offset(k))):
-        scalar_cov = covariances.get(key)
-        if scalar_cov is not None:
-            std[name][row] = float(_sigma(scalar_cov)[0])
-    for prefix, key in (("dt", keys.offset(k)), ("gnss", keys.gnss(k))):
-        vector_cov = covariances.get(key)
-        if vector_cov is not None:
-            sigma = _sigma(vector_cov)
-            for i, a in enumerate(AXES):
-                std[f"{prefix}_{a}"][row] = sigma[i]
+            std[f"{prefix}_{a}"][found] = sigma[:, i]
     for m in keys.marker_ids:
-        marker_cov = covariances.get(keys.marker(k, m))
-        if marker_cov is not None:
-            sigma = _sigma(marker_cov)
-            for i, a in enumerate(AXES):
-                std[f"tf{m}_{a}"][row] = sigma[i]
+        found, sigma = _sigmas(covariances, [keys.marker(k, m) for k in indices], 3)
+        for i, a in enumerate(AXES):
+            std[f"tf{m}_{a}"][found] = sigma[:, i]

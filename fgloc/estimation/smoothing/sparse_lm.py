@@ -15,6 +15,7 @@ import time
 import gtsam
 import numpy as np
 import scipy.sparse as sp
+from numba import njit
 from threadpoolctl import threadpool_limits
 from scipy.linalg import LinAlgError, cho_solve_banded, cholesky_banded, solve_triangular
 
@@ -31,8 +32,7 @@ class _Layout:
     """Column offsets of every key: gtsam's (sorted keys) and the banded solver's (by keyframe)."""
 
     def __init__(self, graph: FlightGraph, values: gtsam.Values):
-        zero = values.zeroVectors()
-        self.dims = {key: len(zero.at(key)) for key in values.keys()}
+        self.dims = {int(key): int(d) for key, d in values.dims().items()}  # one C++ call, not one per key
         self.sorted_keys = sorted(self.dims)
         self.gtsam_offset, offset = {}, 0
         for key in self.sorted_keys:
@@ -44,11 +44,11 @@ class _Layout:
             for key in graph.keys.of_keyframe(k):
                 self.band_offset[key] = offset
                 offset += self.dims[key]
-        # gtsam column -> banded column
-        self.permutation = np.empty(self.size, dtype=np.int64)
-        for key in self.sorted_keys:
-            d = self.dims[key]
-            self.permutation[self.gtsam_offset[key] : self.gtsam_offset[key] + d] = self.band_offset[key] + np.arange(d)
+        # gtsam column -> banded column (one repeat per key, not one slice assignment)
+        dims = np.array([self.dims[key] for key in self.sorted_keys], dtype=np.int64)
+        band = np.array([self.band_offset[key] for key in self.sorted_keys], dtype=np.int64)
+        within = np.arange(self.size, dtype=np.int64) - np.repeat(np.cumsum(dims) - dims, dims)
+        self.permutation = np.repeat(band, dims) + within
         self.offset_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
 
@@ -106,13 +106,29 @@ class SparseProblem:
         for key in sorted(missing):  # keep gtsam's column numbering complete (negligible information)
             self.builtin.add(_negligible_prior(key, values, self.layout.dims[key]))
         self.key_list = list(self.layout.dims)
+        self._slices = [(key, slice(self.layout.band_offset[key], self.layout.band_offset[key] + self.layout.dims[key]))
+                        for key in self.key_list]
+        # The state arrays of the Values last evaluated (a step's error, then its linearization when
+        # accepted, read the same Values) and the last linearization (the marginals reuse the
+        # optimizer's final one): gtsam value reads cost a Python call per variable.
+        self._state: tuple[gtsam.Values, object] | None = None
+        self._linearization: tuple[gtsam.Values, tuple[sp.csr_matrix, np.ndarray, float]] | None = None
+
+    def state(self, values: gtsam.Values):
+        """:func:`gather` of ``values``, kept for the next call with the same Values object."""
+        if self._state is None or self._state[0] is not values:
+            self._state = (values, gather(self.graph, values))
+        return self._state[1]
 
     def error(self, values: gtsam.Values) -> float:
-        s = gather(self.graph, values)
+        s = self.state(values)
         return float(self.builtin.error(values) + sum(block.loss.sum() for block in self.vectorized.blocks(s, with_jacobians=False)))
 
     def linearize(self, values: gtsam.Values) -> tuple[sp.csr_matrix, np.ndarray, float]:
-        """Whitened Jacobian (banded column order), right-hand side ``-r`` and the error."""
+        """Whitened Jacobian (banded column order), right-hand side ``-r`` and the error (the
+        previous call's when ``values`` is the Values object it linearized)."""
+        if self._linearization is not None and self._linearization[0] is values:
+            return self._linearization[1]
         linear = self.builtin.linearize(values)
         triplets = linear.sparseJacobian_()
         i = triplets[0].astype(np.int64) - 1
@@ -126,18 +142,24 @@ class SparseProblem:
         I, J, V, B = [i[keep].astype(np.int32)], [self.layout.permutation[j[keep]].astype(np.int32)], [v[keep]], [b]
         error = 0.5 * float(b @ b)
         row = rows_builtin
-        for block in self.vectorized.blocks(gather(self.graph, values)):
+        for block in self.vectorized.blocks(self.state(values)):
             bi, bj, bv, bb, row = _block_triplets(block, self.layout, row)
             I.append(bi); J.append(bj); V.append(bv); B.append(bb)
             error += float(block.loss.sum())
         A = sp.csr_matrix((np.concatenate(V), (np.concatenate(I), np.concatenate(J))), shape=(row, self.layout.size))
-        return A, np.concatenate(B), error
+        self._linearization = None  # the previous A is no longer needed: free it before the next is kept
+        self._linearization = (values, (A, np.concatenate(B), error))
+        return self._linearization[1]
+
+    def release(self) -> None:
+        """Drop the kept linearization and state (the largest arrays of a solve)."""
+        self._linearization = self._state = None
 
     def retract(self, values: gtsam.Values, delta_banded: np.ndarray) -> gtsam.Values:
         delta = gtsam.VectorValues()
-        for key in self.key_list:
-            offset = self.layout.band_offset[key]
-            delta.insert(key, delta_banded[offset : offset + self.layout.dims[key]])
+        insert = delta.insert
+        for key, part in self._slices:
+            insert(key, delta_banded[part])
         return values.retract(delta)
 
 
@@ -152,35 +174,50 @@ def _bandwidth(A: sp.csr_matrix) -> int:
     return int((np.maximum.reduceat(A.indices, starts) - np.minimum.reduceat(A.indices, starts)).max())
 
 
-_NORMAL_CHUNK_ROWS = 20000  # rows of A per partial product: bounds the transient sparse matrices
+@njit(cache=True)
+def _accumulate_band(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, u: int, ab: np.ndarray) -> None:
+    """``ab[u + i - j, j] += A[r, i] A[r, j]`` for every row r and column pair i <= j of its
+    entries (a repeated column in a row counts its cross product twice, as in ``(x + y)^2``)."""
+    for r in range(len(indptr) - 1):
+        end = indptr[r + 1]
+        for a in range(indptr[r], end):
+            ja, va = indices[a], data[a]
+            ab[u, ja] += va * va
+            for b in range(a + 1, end):
+                jb = indices[b]
+                w = va * data[b]
+                if ja == jb:
+                    ab[u, ja] += 2.0 * w
+                elif ja < jb:
+                    ab[u + ja - jb, jb] += w
+                else:
+                    ab[u + jb - ja, ja] += w
 
 
 def _normal_band(A: sp.csr_matrix) -> tuple[np.ndarray, int]:
-    """The upper band of ``H = A^T A`` in LAPACK's layout (``ab[u + i - j, j] = H[i, j]``),
-    accumulated over chunks of rows of ``A``: ``H`` itself is never held as a sparse matrix (at 30
-    minutes of flight it has ~50 million entries, plus the copies its conversions made)."""
+    """The upper band of ``H = A^T A`` in LAPACK's layout (``ab[u + i - j, j] = H[i, j]``), summed
+    row by row of ``A`` into the band (compiled): ``H`` is never held as a sparse matrix (at 30
+    minutes of flight it has ~50 million entries), and no partial products are formed (measured:
+    the scipy products of row chunks were 12 % of a 180 s window's batch)."""
     u = _bandwidth(A)
     ab = np.zeros((u + 1, A.shape[1]), order="F")
-    for r0 in range(0, A.shape[0], _NORMAL_CHUNK_ROWS):
-        chunk = A[r0 : r0 + _NORMAL_CHUNK_ROWS]
-        partial = (chunk.T @ chunk).tocoo()
-        upper = partial.row <= partial.col
-        # (row, col) pairs are unique within one product, so the fancy-indexed += adds each once.
-        ab[u + partial.row[upper] - partial.col[upper], partial.col[upper]] += partial.data[upper]
+    _accumulate_band(A.indptr.astype(np.int64), A.indices.astype(np.int64), A.data.astype(np.float64), u, ab)
     return ab, u
 
 
-def optimize_sparse(graph: FlightGraph, values: gtsam.Values, max_iterations: int = 50, tolerance: float = 1e-7) -> tuple[gtsam.Values, BatchReport]:
-    """Levenberg-Marquardt (Marquardt's diagonal scaling) on the whole flight (see the module docstring)."""
+def optimize_sparse(graph: FlightGraph, values: gtsam.Values, max_iterations: int = 50, tolerance: float = 1e-7,
+                    problem: SparseProblem | None = None) -> tuple[gtsam.Values, BatchReport]:
+    """Levenberg-Marquardt (Marquardt's diagonal scaling) on the whole flight (see the module
+    docstring). ``problem``: a :class:`SparseProblem` of ``graph`` to solve in (it keeps the final
+    linearization, which :func:`banded_marginals` can reuse); a new one when None."""
     # One BLAS thread: the banded factorizations are small per call, and OpenBLAS's threads spin
     # against each other on a shared machine (measured: 6.8 s instead of 0.02 s for one solve).
     with threadpool_limits(limits=1, user_api="blas"):
-        return _optimize_sparse(graph, values, max_iterations, tolerance)
+        return _optimize_sparse(problem or SparseProblem(graph, values), values, max_iterations, tolerance)
 
 
-def _optimize_sparse(graph: FlightGraph, values: gtsam.Values, max_iterations: int, tolerance: float) -> tuple[gtsam.Values, BatchReport]:
+def _optimize_sparse(problem: SparseProblem, values: gtsam.Values, max_iterations: int, tolerance: float) -> tuple[gtsam.Values, BatchReport]:
     start = time.perf_counter()
-    problem = SparseProblem(graph, values)
     report = BatchReport(solver="sparse-lm")
     damping = _LAMBDA_INITIAL
     A, b, error = problem.linearize(values)
@@ -289,12 +326,17 @@ def banded_cholesky(H: sp.spmatrix) -> np.ndarray:
     return cholesky_banded(ab, lower=False, overwrite_ab=True, check_finite=False)
 
 
-def banded_marginals(graph: FlightGraph, values: gtsam.Values) -> dict[int, np.ndarray]:
+def banded_marginals(graph: FlightGraph, values: gtsam.Values, problem: SparseProblem | None = None) -> dict[int, np.ndarray]:
     """Marginal covariance of every key at ``values`` (tangent space), from the banded normal
-    equations: one LAPACK banded Cholesky and the selected inversion of its band. Raises
+    equations: one LAPACK banded Cholesky and the selected inversion of its band. ``problem``: the
+    optimizer's :class:`SparseProblem` (its final linearization at ``values`` is reused). Raises
     LinAlgError when the information matrix is not positive definite."""
     with threadpool_limits(limits=1, user_api="blas"):
-        A, layout = whitened_jacobian(graph, values)
+        if problem is None:
+            A, layout = whitened_jacobian(graph, values)
+        else:
+            (A, _, _), layout = problem.linearize(values), problem.layout
+            problem.release()
         ab, _ = _normal_band(A)
         del A
         factor = cholesky_banded(ab, lower=False, overwrite_ab=True, check_finite=False)

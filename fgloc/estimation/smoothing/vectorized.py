@@ -10,6 +10,7 @@ variable and the keys ``(N,)`` of each variable, plus the robust-kernel loss.
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import gtsam
@@ -35,18 +36,53 @@ class StateArrays:
     markers: np.ndarray  # (K, m, 3)
 
 
+@dataclass(frozen=True)
+class _StateKeys:
+    """The gtsam keys :func:`gather` reads, per keyframe, computed once per graph."""
+
+    velocity: list[int]
+    rope: list[int]
+    tau: list[int]
+    offset: list[int]
+    gnss: list[int]
+    markers: list[int]  # keyframe-major, marker-minor
+
+
+_STATE_KEYS: "weakref.WeakKeyDictionary[FlightGraph, _StateKeys]" = weakref.WeakKeyDictionary()
+
+
+def _state_keys(graph: FlightGraph) -> _StateKeys:
+    found = _STATE_KEYS.get(graph)
+    if found is None:
+        keys, n = graph.keys, len(graph)
+        found = _StateKeys([keys.velocity(k) for k in range(n)], [keys.rope(k) for k in range(n)],
+                           [keys.time_offset(k) for k in range(n)], [keys.offset(k) for k in range(n)],
+                           [keys.gnss(k) for k in range(n)], [keys.marker(k, m) for k in range(n) for m in keys.marker_ids])
+        _STATE_KEYS[graph] = found
+    return found
+
+
 def gather(graph: FlightGraph, values: gtsam.Values) -> StateArrays:
-    keys = graph.keys
-    n, m = len(graph), len(keys.marker_ids)
-    R = np.empty((n, 3, 3)); p = np.empty((n, 3)); v = np.empty((n, 3)); offset = np.empty((n, 3)); gnss = np.empty((n, 3))
-    rope = np.empty(n); tau = np.empty(n); markers = np.empty((n, m, 3))
-    for k in range(n):
-        pose = values.atPose3(keys.pose(k))
-        R[k] = pose.rotation().matrix(); p[k] = pose.translation(); v[k] = values.atVector(keys.velocity(k))
-        rope[k] = values.atDouble(keys.rope(k)); tau[k] = values.atDouble(keys.time_offset(k))
-        offset[k] = values.atPoint3(keys.offset(k)); gnss[k] = values.atPoint3(keys.gnss(k))
-        for j, marker in enumerate(keys.marker_ids):
-            markers[k, j] = values.atPoint3(keys.marker(k, marker))
+    """The graph's values as arrays. The poses come in one C++ call (gtsam.utilities.extractPose3,
+    in key order, which is keyframe order when the Values hold exactly the graph's poses); the
+    others one typed read per variable with the keys computed once per graph."""
+    n, m = len(graph), len(graph.keys.marker_ids)
+    keys = _state_keys(graph)
+    poses = gtsam.utilities.extractPose3(values)
+    if len(poses) == n:
+        R = np.ascontiguousarray(poses[:, :9].reshape(n, 3, 3)); p = np.ascontiguousarray(poses[:, 9:])
+    else:  # Values with other poses too: read the graph's one by one
+        R = np.empty((n, 3, 3)); p = np.empty((n, 3))
+        for k in range(n):
+            pose = values.atPose3(graph.keys.pose(k))
+            R[k] = pose.rotation().matrix(); p[k] = pose.translation()
+    point = values.atPoint3
+    v = np.array(list(map(values.atVector, keys.velocity)), dtype=float).reshape(n, 3)
+    rope = np.fromiter(map(values.atDouble, keys.rope), float, n)
+    tau = np.fromiter(map(values.atDouble, keys.tau), float, n)
+    offset = np.array(list(map(point, keys.offset)), dtype=float).reshape(n, 3)
+    gnss = np.array(list(map(point, keys.gnss)), dtype=float).reshape(n, 3)
+    markers = np.array(list(map(point, keys.markers)), dtype=float).reshape(n, m, 3)
     return StateArrays(R, p, v, rope, offset, tau, gnss, markers)
 
 
