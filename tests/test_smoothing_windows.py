@@ -82,3 +82,45 @@ def test_windowed_bound_is_close_to_the_whole_flight_bound(flight):
         # learnt over all of it): its bound is larger, by up to 35 % (north) with windows this
         # short (17 s); it takes the flight.yaml priors once more at its start, hence the 0.95.
         assert np.all((ratio > 0.95) & (ratio < 1.5)), (axis, ratio.min(), ratio.max())
+
+
+def _without_vision(flight, t0: float, t1: float):
+    """The flight with no conic from ``t0`` to ``t1`` (s): a vision outage."""
+    keep = (flight.conics.t < t0) | (flight.conics.t > t1)
+    return replace(flight, conics=flight.conics.select(keep))
+
+
+GAP = (8.0, 24.0)  # 16 s without vision: longer than two 8 s windows
+
+
+@pytest.fixture(scope="module")
+def outage(flight):
+    return _without_vision(flight, *GAP)
+
+
+def test_a_window_without_vision_bridges_on_imu_rope_and_carried_priors(outage):
+    options = replace(SmootherOptions(), batch_window=8.0, batch_window_overlap=2.0)
+    windowed = run_smoother(outage, "batch", options)
+    d = windowed.diagnostics
+    bridged = [w for w in d["windows"] if not w["vision"]]
+    assert d["windows_without_vision"] == len(bridged) >= 1
+    for w in bridged:
+        assert w["keyframes_with_vision"] == 0 and w["converged"]
+        # The rope length comes from the neighbours (flight.yaml's prior sigma is 10 cm).
+        carried = w["carried_prior"]
+        assert carried["rope_sigma"] < 0.5 * outage.config.priors.rope_length
+        true_rope = float(np.interp(0.5 * (w["start"] + w["end"]), outage.truth.t, outage.truth.columns["rope_length"]))
+        assert abs(carried["rope_length"] - true_rope) < 3.0 * carried["rope_sigma"] + 1e-3
+    for w in d["windows"]:
+        assert w["converged"], w
+    for j in d["junctions"]:
+        assert j["sigma_ratio"] < 3.0, j
+    # Through the outage the bird stays within centimetres of the truth (measured with these 8 s
+    # windows: 7.4 / 5.9 / 1.3 cm E/N/U; the whole-flight batch, one graph across the outage, 2.2 /
+    # 2.4 / 1.2 cm; without the carried states 20 / 26 / 2.3 cm, and metres from a start that
+    # stood still over the outage).
+    whole = run_smoother(outage, "batch", replace(SmootherOptions(), batch_window=None)).trajectory
+    inside = lambda trajectory: trajectory.select((trajectory.t >= GAP[0]) & (trajectory.t <= GAP[1]))
+    error, reference = rmse(inside(windowed.trajectory), outage.truth), rmse(inside(whole), outage.truth)
+    assert np.all(error < 0.10), error
+    assert np.all(error < 4.0 * reference + 0.01), (error, reference)

@@ -14,7 +14,7 @@ from fgloc.base.flight import Flight, Trajectory
 from fgloc.estimation.measurements import ConicObservations, conic_observations
 from fgloc.estimation.measurements.heading import align_flight_heading
 from fgloc.estimation.smoothing.batch import first_line, marginal_covariances, solve_batch
-from fgloc.estimation.smoothing.graph import FlightGraph
+from fgloc.estimation.smoothing.graph import FlightGraph, StateAnchor
 from fgloc.estimation.smoothing.initialization import trajectory_initial_values, truth_values, vision_initial_values
 from fgloc.estimation.smoothing.keyframes import build_keyframes
 from fgloc.estimation.smoothing.options import BatchSolver, FixedLagSolver, SmootherMethod, SmootherOptions, SmootherResult, VisionFactor
@@ -23,10 +23,11 @@ from fgloc.estimation.smoothing.output import values_to_trajectory
 Progress = Callable[[float], None]
 
 
-def build_graph(flight: Flight, options: SmootherOptions, observations: ConicObservations | None = None) -> FlightGraph:
+def build_graph(flight: Flight, options: SmootherOptions, observations: ConicObservations | None = None,
+                anchors: tuple[StateAnchor, ...] = ()) -> FlightGraph:
     """Keyframes and factors of a flight (nothing optimized yet); ``observations``: the flight's conic
-    geometry when already computed."""
-    return FlightGraph(flight, build_keyframes(flight, options, observations), options)
+    geometry when already computed; ``anchors``: position/velocity priors (a bridged batch window's)."""
+    return FlightGraph(flight, build_keyframes(flight, options, observations), options, anchors)
 
 
 def initial_values(graph: FlightGraph, initial: Trajectory | None = None) -> gtsam.Values:
@@ -40,11 +41,13 @@ def run_smoother(
     options: SmootherOptions = SmootherOptions(),
     initial: Trajectory | None = None,
     progress: Progress | None = None,
+    anchors: tuple[StateAnchor, ...] = (),
 ) -> SmootherResult:
     """Smooth a flight with the factor graph: full batch (Levenberg-Marquardt over all keyframes) or
     fixed lag (incremental smoother over a ``options.lag`` s window). ``initial`` (a previous
     estimate, e.g. the UKF's) seeds the batch; otherwise vision plus AHRS does. ``progress(fraction)``
-    is called with increasing fractions. Raises :class:`EstimationError` when the flight cannot be
+    is called with increasing fractions. ``anchors``: position/velocity priors added to the graph
+    (what a batch window without vision takes from its neighbours). Raises :class:`EstimationError` when the flight cannot be
     estimated (no keyframes, no measurements, a singular graph that cannot be recovered)."""
     method = SmootherMethod(method)
     report = progress or (lambda fraction: None)
@@ -61,7 +64,7 @@ def run_smoother(
     # The fix front end's per-conic geometry, once for the run: the heading alignment and the keyframes share it.
     observations = conic_observations(flight, options.measurements) if flight.conics is not None else None
     flight, alignment = align_flight_heading(flight, options.measurements, observations)
-    graph = build_graph(flight, options, observations)
+    graph = build_graph(flight, options, observations, anchors)
     report(0.1)
     if method is SmootherMethod.BATCH:
         result = _run_batch(graph, initial, report)
@@ -90,13 +93,14 @@ def _run_windowed(flight: Flight, options: SmootherOptions, initial: Trajectory 
     whole = replace(options, batch_window=None)
     kept: dict = {}
 
-    def batch(part: Flight, part_initial: Trajectory | None, part_progress: Progress) -> SmootherResult:
-        result = run_smoother(part, SmootherMethod.BATCH, whole, part_initial, part_progress)
+    def batch(part: Flight, part_initial: Trajectory | None, part_progress: Progress, anchors: tuple = ()) -> SmootherResult:
+        result = run_smoother(part, SmootherMethod.BATCH, whole, part_initial, part_progress, anchors)
         kept.setdefault("heading_alignment", result.diagnostics.get("heading_alignment"))
         kept["converged"] = kept.get("converged", True) and bool(result.diagnostics.get("converged"))
         return result
 
-    result = run_windowed_batch(flight, batch, options.batch_window, options.batch_window_overlap, initial, report)
+    result = run_windowed_batch(flight, batch, options.batch_window, options.batch_window_overlap, initial, report,
+                                options.rope_walk, options.marker_walk)
     result.diagnostics.update(kept)
     result.diagnostics["imu_gaps"] = flight.imu.gaps(options.max_imu_gap).tolist()
     result.runtime = time.perf_counter() - start
@@ -226,7 +230,7 @@ def cramer_rao_bound(flight: Flight, options: SmootherOptions = SmootherOptions(
         from fgloc.estimation.smoothing.windows import run_windowed_batch
 
         whole = replace(options, batch_window=None)
-        return run_windowed_batch(flight, lambda part, _, __: SmootherResult(cramer_rao_bound(part, whole), 0.0),
+        return run_windowed_batch(flight, lambda part, *_: SmootherResult(cramer_rao_bound(part, whole), 0.0),
                                   window, options.batch_window_overlap).trajectory
     options = replace(options, robust=RobustKernel.NONE)
     graph = build_graph(flight, options)

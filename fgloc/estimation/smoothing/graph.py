@@ -46,6 +46,20 @@ _MARKER_SLOTS = 100
 
 
 @dataclass(frozen=True)
+class StateAnchor:
+    """A prior on the bird's position and velocity (G, m and m/s, one-sigma per axis) at the keyframe
+    nearest ``t``: what a window of the windowed batch without vision takes from a neighbour's
+    estimate at its end (:mod:`fgloc.estimation.smoothing.windows`)."""
+
+    t: float
+    position: tuple[float, float, float]
+    position_sigma: tuple[float, float, float]
+    velocity: tuple[float, float, float]
+    velocity_sigma: tuple[float, float, float]
+    quaternion: tuple[float, float, float, float]  # w-x-y-z, the neighbour's attitude (the prior's mean rotation)
+
+
+@dataclass(frozen=True)
 class Keys:
     """gtsam keys of the variables at each keyframe. ``segments`` (one index per keyframe, None: the
     keyframe's own index) names the variable of the slowly varying parameters (rope length, dt,
@@ -110,7 +124,7 @@ def parameter_segments(times: np.ndarray, segment: float | None) -> tuple[int, .
 class FlightGraph:
     """Builds the factors of a flight keyframe by keyframe (see the module docstring)."""
 
-    def __init__(self, flight: Flight, keyframe_set: KeyframeSet, options: SmootherOptions):
+    def __init__(self, flight: Flight, keyframe_set: KeyframeSet, options: SmootherOptions, anchors: tuple[StateAnchor, ...] = ()):
         self.flight = flight
         self.keyframes = keyframe_set.keyframes
         self.fixes = keyframe_set.fixes
@@ -132,6 +146,10 @@ class FlightGraph:
             else:
                 self.pims.append(preintegrate(self.params, flight.imu, t0, t1, gtsam.imuBias.ConstantBias(), start_index=int(lo)))
         self.ahrs_keyframes = self._ahrs_schedule()
+        times = np.array([kf.t for kf in self.keyframes])
+        self.anchors: dict[int, list[StateAnchor]] = {}
+        for anchor in anchors:
+            self.anchors.setdefault(int(np.argmin(np.abs(times - anchor.t))), []).append(anchor)
         self.vision_floor = np.diag(np.asarray(keyframe_set.vision_floor, dtype=float) ** 2)
 
     def __len__(self) -> int:
@@ -185,6 +203,20 @@ class FlightGraph:
         graph.add(gtsam.PriorFactorPoint3(keys.gnss(0), np.zeros(3), self._gnss_sigma()))
         for marker in config.markers:
             graph.add(gtsam.PriorFactorPoint3(keys.marker(0, marker.id), marker.t_LF, sigmas(marker_sigma, 3)))
+        return graph
+
+    def anchor_factors(self, k: int) -> gtsam.NonlinearFactorGraph:
+        """The :class:`StateAnchor` priors at keyframe k: the pose's position (isotropic at the
+        largest axis sigma, as the pose tangent's translation is in the body frame; the rotation
+        left free) and the velocity."""
+        graph = gtsam.NonlinearFactorGraph()
+        for anchor in self.anchors.get(k, ()):
+            # The rotation is free (pi sigma; the AHRS holds it) but is the neighbour's: a Pose3
+            # prior's translation error is taken in the prior's frame, turned by the rotation error.
+            w, x, y, z = anchor.quaternion
+            pose = gtsam.Pose3(gtsam.Rot3.Quaternion(w, x, y, z), np.asarray(anchor.position, dtype=float))
+            graph.add(gtsam.PriorFactorPose3(self.keys.pose(k), pose, sigmas([np.pi] * 3 + [max(anchor.position_sigma)] * 3)))
+            graph.add(gtsam.PriorFactorVector(self.keys.velocity(k), np.asarray(anchor.velocity, dtype=float), sigmas(list(anchor.velocity_sigma))))
         return graph
 
     def parameter_prior_sigmas(self) -> tuple[float, float, float]:
@@ -273,6 +305,7 @@ class FlightGraph:
             graph.push_back(self.prior_factors(initial))
         graph.push_back(self.motion_factors(k))
         graph.push_back(self.measurement_factors(k))
+        graph.push_back(self.anchor_factors(k))
         return graph
 
     def builtin_graph(self, initial: gtsam.Values) -> gtsam.NonlinearFactorGraph:
@@ -297,6 +330,7 @@ class FlightGraph:
             if entry.vectorized is None:
                 for factor in entry.graph_factors(self, k):
                     graph.add(factor)
+        graph.push_back(self.anchor_factors(k))
         return graph
 
     def full_graph(self, initial: gtsam.Values) -> gtsam.NonlinearFactorGraph:

@@ -2,8 +2,9 @@
 
 Vision plus AHRS ("dead reckoning plus vision"): at each keyframe with fixes, the bird position is
 ``p_F - R_GL t_LF`` averaged over its markers, with ``p_F`` the fix carried to G through the UAV's
-camera pose and ``R_GL`` the AHRS; keyframes without vision are interpolated in time (or hung below
-the attach point by the rope length when the flight has no vision at all). Velocities are the time
+camera pose and ``R_GL`` the AHRS; keyframes without vision are hung below the attach point by the
+rope length, shifted by vision's offset from that point interpolated in time (the plain hanging
+point when the flight has no vision at all). Velocities are the time
 derivative of a smoothed position track. Biases and dt start at zero, rope length and marker
 centres at flight.yaml's values.
 """
@@ -43,13 +44,16 @@ def vision_initial_values(graph: FlightGraph) -> gtsam.Values:
             sums[k] += p_F - R_ahrs[k] @ config.marker(fix.marker).t_LF
             counts[k] += 1
     seen = counts > 0
-    position = np.empty((len(t), 3))
+    # The bird hanging straight below the attach point, and vision's offset from it interpolated
+    # over the keyframes without vision (held at the ends): across a long outage the bird follows
+    # the UAV (a position interpolated by itself would stand still for the outage, tens to
+    # hundreds of metres from the truth, beyond where Levenberg-Marquardt recovers).
+    hanging = np.array([kf.p_A for kf in keyframes]) - np.array([0.0, 0.0, config.rope.length])
+    position = hanging.copy()
     if seen.sum() >= 2:
-        mean = sums[seen] / counts[seen, None]
+        offset = sums[seen] / counts[seen, None] - hanging[seen]
         for axis in range(3):
-            position[:, axis] = np.interp(t, t[seen], mean[:, axis])
-    else:
-        position = np.array([kf.p_A for kf in keyframes]) - np.array([0.0, 0.0, config.rope.length])
+            position[:, axis] += np.interp(t, t[seen], offset[:, axis])
     window = max(int(round(_VELOCITY_SMOOTHING / max(np.median(np.diff(t)), 1e-6))), 1)
     smooth = uniform_filter1d(position, size=window, axis=0, mode="nearest")
     velocity = np.gradient(smooth, t, axis=0)
