@@ -33,7 +33,7 @@ if sys.argv[2] == "ukf":
     run = lambda: run_filter(flight, FilterMethod.UKF)
 else:
     from fgloc.estimation.smoothing import SmootherMethod, run_smoother
-    run = lambda: run_smoother(flight, SmootherMethod.FIXED_LAG)
+    run = lambda: run_smoother(flight, SmootherMethod.BATCH if sys.argv[2] == "batch" else SmootherMethod.FIXED_LAG)
 def cpu():
     u = resource.getrusage(resource.RUSAGE_SELF)
     return u.ru_utime + u.ru_stime
@@ -125,7 +125,7 @@ def _child(checkout: Path, code: str, *args: str) -> dict:
 
 
 def stage_cpu(checkout: Path, flight_dir: Path, stage: str) -> float:
-    """CPU seconds of the timed (second) run of ``stage`` ("ukf" or "fixed-lag") under ``checkout``."""
+    """CPU seconds of the timed (second) run of ``stage`` ("ukf", "fixed-lag" or "batch") under ``checkout``."""
     return float(_child(checkout, CHILD, str(flight_dir), stage)["cpu_s"][-1])
 
 
