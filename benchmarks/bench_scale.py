@@ -83,6 +83,30 @@ def accuracy(flight: Path, out: Path) -> dict[str, float] | None:
     return {axis: float(v) for axis, v in zip(("east", "north", "up"), values)}
 
 
+STRETCH_S = 150.0  # s: the stretches of a long flight whose RMSE spread says how much one short flight's RMSE varies
+
+
+def stretch_accuracy(flight: Path, out: Path, length: float = STRETCH_S) -> dict | None:
+    """RMSE (m) per axis over consecutive ``length`` s stretches of OUT/estimate.csv: per axis the
+    list, its min, median and max. On a long flight this is the spread one flight of that length
+    would show, against which a short flight's single RMSE is compared (like with like)."""
+    estimate, truth = out / ESTIMATE_CSV, flight / TRUTH_CSV
+    if not (estimate.is_file() and truth.is_file()):
+        return None
+    e, t = read_trajectory(estimate), read_trajectory(truth)
+    edges = np.arange(e.t[0], e.t[-1] + 1e-9, length)
+    per_axis: dict[str, list[float]] = {a: [] for a in ("east", "north", "up")}
+    for t0 in edges:
+        rows = (e.t >= t0) & (e.t < t0 + length)
+        if rows.sum() < 2 or e.t[rows][-1] - e.t[rows][0] < 0.9 * length:
+            continue  # a short remainder at the end is no stretch of this length
+        for axis, v in zip(per_axis, rmse(e.select(rows), t)):
+            per_axis[axis].append(float(v))
+    if not per_axis["east"]:
+        return None
+    return {"length_s": length, **{a: {"rmse_m": v, "min": min(v), "median": float(np.median(v)), "max": max(v)} for a, v in per_axis.items()}}
+
+
 def junctions(out: Path) -> dict[str, float] | None:
     """The windowed batch's junctions (fgloc.estimation.smoothing.windows) from OUT/diagnostics.json:
     how many, the largest position difference between neighbouring windows at a handover (m) and
@@ -132,6 +156,8 @@ def measure(args: argparse.Namespace, save) -> list[dict]:
             commit = git_commit()
             run = run_measured(stage_command(stage, flight, out, args.compare_methods), folder / f"{stage}.log")
             row = {"stage": stage, "duration_s": duration, "scenario": args.scenario, "commit": commit, **run.__dict__, "rmse_m": None if stage == "compare" else accuracy(flight, out)}
+            if stage != "compare":
+                row["stretch_rmse"] = stretch_accuracy(flight, out)
             if stage == "compare":
                 row["compare_methods"] = args.compare_methods
             if stage == "batch":
@@ -178,6 +204,9 @@ def main() -> int:
     parser.add_argument("--cache", type=Path, default=Path("/tmp/fgloc_scale"), help="Folder of the cached flights and outputs.")
     parser.add_argument("--out", type=Path, default=RESULTS)
     parser.add_argument("--append", action="store_true", help="Merge into --out: its rows of other stages and durations are kept.")
+    parser.add_argument("--rescore", action="store_true",
+                        help="Run nothing: recompute the accuracy (RMSE, stretch RMSE) of --out's rows of --stages/--durations from the "
+                             "outputs cached under --cache (after the scoring changed), keeping their costs.")
     args = parser.parse_args()
     args.durations = [float(d) for d in args.durations.split(",") if d.strip()]
     args.stages = [s.strip() for s in args.stages.split(",") if s.strip()]
@@ -185,7 +214,20 @@ def main() -> int:
     if unknown:
         parser.error(f"unknown stages {unknown} (stages: {', '.join(STAGES)})")
 
-    earlier = json.loads(args.out.read_text()) if args.append and args.out.is_file() else None
+    earlier = json.loads(args.out.read_text()) if (args.append or args.rescore) and args.out.is_file() else None
+    if args.rescore:
+        if earlier is None:
+            parser.error(f"--rescore needs an existing {args.out}")
+        for row in earlier["rows"]:
+            if row["stage"] in args.stages and row["stage"] not in ("simulate", "compare") and row["duration_s"] in args.durations:
+                folder = args.cache / f"{row['scenario']}_{row['duration_s']:g}s_seed{args.seed}"
+                row["rmse_m"] = accuracy(folder / "flight", folder / row["stage"])
+                row["stretch_rmse"] = stretch_accuracy(folder / "flight", folder / row["stage"])
+                print_row(row)
+        earlier["summary"] = summarize_stages(earlier["rows"])
+        args.out.write_text(json.dumps(earlier, indent=1) + "\n")
+        print(f"rescored {args.out}")
+        return 0
 
     def save(rows: list[dict]) -> dict:
         measured = {(r["stage"], r["duration_s"]) for r in rows}

@@ -1060,6 +1060,16 @@ def scale() -> list[str]:
             out += [f"- batch on {row['duration_s']:.0f} s: {j['windows']} overlapping windows (`SmootherOptions.batch_window`); at the "
                     f"{j['count']} handovers neighbouring windows' positions differ by at most {100 * j['max_difference_3d_m']:.2f} cm (3D), "
                     f"{j['max_sigma_ratio']:.2f} of the sigma there."]
+    stretched = [row for row in r["rows"] if row.get("stretch_rmse")]
+    if stretched:
+        out += ["", "RMSE per stretch of the flight (`stretch_rmse`: consecutive stretches of equal length, a short remainder left out): "
+                "the spread a flight of that length shows, against which the short flight's one RMSE is set.", ""]
+        stretch_rows = []
+        for row in sorted(stretched, key=lambda x: (x["stage"], x["duration_s"])):
+            st = row["stretch_rmse"]
+            stretch_rows.append([row["stage"], f"{row['duration_s']:.0f}", f"{st['length_s']:.0f} x {len(st['east']['rmse_m'])}",
+                                 *(f"{100 * st[a]['min']:.2f}-{100 * st[a]['max']:.2f} ({100 * st[a]['median']:.2f})" for a in ("east", "north", "up"))])
+        out += table(["stage", "flight (s)", "stretches (s x n)", "East min-max (median), cm", "North", "Up"], stretch_rows)
     fits = []
     for stage, s in r["summary"].items():
         cpu, rss = s.get("cpu_s_fit") or {}, s.get("peak_rss_mb_fit") or {}
@@ -1084,6 +1094,21 @@ def scale() -> list[str]:
     out += ["", "CPU times on the shared 2-core machine grow with its load (the column says the 1-minute load average when "
             "the stage started); peak RSS is steadier. flight2 with seed 20 is survey30 cut to the given duration (the same "
             "scenario but for its name). The imports alone (numpy, pandas, scipy, gtsam, numba) hold about 370 MB of every stage (measured by hand from /proc/self/statm, in no JSON)."]
+    return out
+
+
+def batch_speed() -> list[str]:
+    """bench_batch_speed.py: the batch against a baseline checkout, interleaved."""
+    if not (RESULTS / "batch_speed.json").is_file():
+        return []
+    r = load("batch_speed.json")
+    out = section(f"Batch speed against {r['baseline']} ({r['flight']}, {r['duration_s']:.0f} s)",
+                  ".venv/bin/python benchmarks/bench_batch_speed.py --flight FLIGHT_DIR --baseline CHECKOUT --repeats "
+                  f"{len(r['pairs'])}", {"batch_speed.json": r["provenance"]}, " (pairs interleaved, each run in a fresh process after a warm-up)")
+    out += table(["pair", "baseline CPU (s)", "current CPU (s)", "ratio"],
+                 [[str(i + 1), f(p["baseline_cpu_s"], 2), f(p["current_cpu_s"], 2), f(p["ratio"], 2)] for i, p in enumerate(r["pairs"])])
+    out += ["", f"Best of each: {f(r['best_baseline_cpu_s'], 2)} s against {f(r['best_current_cpu_s'], 2)} s, x{f(r['ratio_of_best'], 2)} "
+            f"(load average {f(r['load_before'], 1)} before, {f(r['load_after'], 1)} after, on 2 cores)."]
     return out
 
 
@@ -1191,7 +1216,7 @@ def render_doc() -> str:
     for part in (simulator, renderer, ukf_accuracy, ukf_bound, consistency_parameters, consistency_sources, peer_ukfm, manifold_vs_vector, manifold_vs_vector_no_heading,
                  manifold_vs_vector_peer, smoothers, fixed_lag_solvers, seeds, lag_study, campaign_study, campaign_efficiency,
                  campaign_machinery, compare, ellipse, ellipse_interleaved, ellipse_robustness, tracking, vision_speed,
-                 faults, clock_alignment, calibration, fisheye, export, report_health, overlay, fix_consistency, scale, planning):
+                 faults, clock_alignment, calibration, fisheye, export, report_health, overlay, fix_consistency, scale, batch_speed, planning):
         lines += part()
     return "\n".join(lines) + "\n"
 
