@@ -1,6 +1,6 @@
 """The batch smoother's speed against a baseline checkout, interleaved on one flight.
 
-    .venv/bin/python benchmarks/bench_batch_speed.py --flight FLIGHT_DIR --baseline CHECKOUT [--repeats 2]
+    .venv/bin/python benchmarks/bench_batch_speed.py --flight FLIGHT_DIR --baseline CHECKOUT [--baseline-commit REV] [--repeats 2]
         [--out benchmarks/results/batch_speed.json]
 
 CHECKOUT is an older tree of the project (``git archive <commit> | tar -x -C DIR``). Each pair runs
@@ -35,12 +35,15 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--flight", type=Path, required=True, help="A saved flight directory (e.g. survey30 cut to 180 s).")
     parser.add_argument("--baseline", type=Path, required=True, help="The older checkout to compare against.")
+    parser.add_argument("--baseline-commit", default=None, help="The commit the baseline was exported from (a git-archive tree has no git).")
     parser.add_argument("--repeats", type=int, default=2, help="Interleaved (baseline, current) pairs.")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
     flight = load_flight(args.flight, truth=False)
     load = os.getloadavg()[0]
     timing = interleaved(args.baseline, ROOT, args.flight, "batch", args.repeats)
+    if args.baseline_commit:
+        timing["baseline"] = args.baseline_commit
     result = {"flight": f"{args.flight.parent.name}/{args.flight.name}", "duration_s": float(flight.end - flight.start), "stage": "batch",
               "load_before": load, "load_after": os.getloadavg()[0], **timing,
               "measurement": "CPU (user + sys) of the second of two runs in a fresh process per checkout, pairs interleaved",
