@@ -124,3 +124,17 @@ def test_a_window_without_vision_bridges_on_imu_rope_and_carried_priors(outage):
     error, reference = rmse(inside(windowed.trajectory), outage.truth), rmse(inside(whole), outage.truth)
     assert np.all(error < 0.10), error
     assert np.all(error < 4.0 * reference + 0.01), (error, reference)
+
+
+@settings(deadline=None)
+@given(a=st.floats(-10, 10), b=st.floats(-10, 10), sa=st.floats(1e-4, 1.0), sb=st.floats(1e-4, 1.0))
+def test_carried_priors_fuse_by_information(a, b, sa, sb):
+    from fgloc.estimation.smoothing.windows import _fuse
+
+    mean, sigma = _fuse([(a, sa), (b, sb)], fallback_sigma=1.0)
+    wa, wb = sa**-2, sb**-2
+    assert np.isclose(mean, (wa * a + wb * b) / (wa + wb), rtol=1e-12, atol=1e-12)
+    assert np.isclose(sigma, (wa + wb) ** -0.5, rtol=1e-12)
+    assert sigma <= min(sa, sb) * (1 + 1e-12)  # two neighbours know more than either
+    # A neighbour without a sigma counts with the fallback (flight.yaml's prior).
+    assert np.isclose(_fuse([(a, float("nan"))], fallback_sigma=sb)[1], sb)
