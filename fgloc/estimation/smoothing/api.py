@@ -14,19 +14,20 @@ from fgloc.base.flight import Flight, Trajectory
 from fgloc.estimation.measurements import ConicObservations, conic_observations
 from fgloc.estimation.measurements.heading import align_flight_heading
 from fgloc.estimation.smoothing.batch import first_line, marginal_covariances, solve_batch
-from fgloc.estimation.smoothing.graph import FlightGraph
+from fgloc.estimation.smoothing.graph import FlightGraph, StateAnchor
 from fgloc.estimation.smoothing.initialization import InitialStates, trajectory_initial_states, trajectory_initial_values, truth_values, vision_initial_states
 from fgloc.estimation.smoothing.keyframes import build_keyframes
-from fgloc.estimation.smoothing.options import FixedLagSolver, SmootherMethod, SmootherOptions, SmootherResult, VisionFactor
+from fgloc.estimation.smoothing.options import BatchSolver, FixedLagSolver, SmootherMethod, SmootherOptions, SmootherResult, VisionFactor
 from fgloc.estimation.smoothing.output import values_to_trajectory
 
 Progress = Callable[[float], None]
 
 
-def build_graph(flight: Flight, options: SmootherOptions, observations: ConicObservations | None = None) -> FlightGraph:
+def build_graph(flight: Flight, options: SmootherOptions, observations: ConicObservations | None = None,
+                anchors: tuple[StateAnchor, ...] = ()) -> FlightGraph:
     """Keyframes and factors of a flight (nothing optimized yet); ``observations``: the flight's conic
-    geometry when already computed."""
-    return FlightGraph(flight, build_keyframes(flight, options, observations), options)
+    geometry when already computed; ``anchors``: position/velocity priors (a bridged batch window's)."""
+    return FlightGraph(flight, build_keyframes(flight, options, observations), options, anchors)
 
 
 def initial_values(graph: FlightGraph, initial: Trajectory | None = None) -> gtsam.Values:
@@ -45,11 +46,13 @@ def run_smoother(
     options: SmootherOptions = SmootherOptions(),
     initial: Trajectory | None = None,
     progress: Progress | None = None,
+    anchors: tuple[StateAnchor, ...] = (),
 ) -> SmootherResult:
     """Smooth a flight with the factor graph: full batch (Levenberg-Marquardt over all keyframes) or
     fixed lag (incremental smoother over a ``options.lag`` s window). ``initial`` (a previous
     estimate, e.g. the UKF's) seeds the batch; otherwise vision plus AHRS does. ``progress(fraction)``
-    is called with increasing fractions. Raises :class:`EstimationError` when the flight cannot be
+    is called with increasing fractions. ``anchors``: position/velocity priors added to the graph
+    (what a batch window without vision takes from its neighbours). Raises :class:`EstimationError` when the flight cannot be
     estimated (no keyframes, no measurements, a singular graph that cannot be recovered)."""
     method = SmootherMethod(method)
     report = progress or (lambda fraction: None)
@@ -66,7 +69,7 @@ def run_smoother(
     # The fix front end's per-conic geometry, once for the run: the heading alignment and the keyframes share it.
     observations = conic_observations(flight, options.measurements) if flight.conics is not None else None
     flight, alignment = align_flight_heading(flight, options.measurements, observations)
-    graph = build_graph(flight, options, observations)
+    graph = build_graph(flight, options, observations, anchors)
     del observations  # the fixes are made: a 30-minute flight's conic geometry is ~180 MB the solvers never read
     report(0.1)
     if method is SmootherMethod.BATCH:
@@ -102,13 +105,14 @@ def _run_windowed(flight: Flight, options: SmootherOptions, initial: Trajectory 
     whole = replace(options, batch_window=None)
     kept: dict = {}
 
-    def batch(part: Flight, part_initial: Trajectory | None, part_progress: Progress) -> SmootherResult:
-        result = run_smoother(part, SmootherMethod.BATCH, whole, part_initial, part_progress)
+    def batch(part: Flight, part_initial: Trajectory | None, part_progress: Progress, anchors: tuple = ()) -> SmootherResult:
+        result = run_smoother(part, SmootherMethod.BATCH, whole, part_initial, part_progress, anchors)
         kept.setdefault("heading_alignment", result.diagnostics.get("heading_alignment"))
         kept["converged"] = kept.get("converged", True) and bool(result.diagnostics.get("converged"))
         return result
 
-    result = run_windowed_batch(flight, batch, options.batch_window, options.batch_window_overlap, initial, report)
+    result = run_windowed_batch(flight, batch, options.batch_window, options.batch_window_overlap, initial, report,
+                                options.rope_walk, options.marker_walk)
     result.diagnostics.update(kept)
     result.diagnostics["imu_gaps"] = flight.imu.gaps(options.max_imu_gap).tolist()
     result.runtime = time.perf_counter() - start
@@ -147,17 +151,24 @@ def _run_batch(graph: FlightGraph, initial: Trajectory | None, report: Progress)
         values0, pre = solve_batch(position_graph, values0, position_graph.options)
         diagnostics_pre = {"position_warm_start_iterations": pre.iterations}
     report(0.2)
-    values, batch_report = solve_batch(graph, values0, options)
+    problem = None
+    if BatchSolver(options.solver) is BatchSolver.SPARSE_LM:
+        from fgloc.estimation.smoothing.sparse_lm import SparseProblem
+
+        problem = SparseProblem(graph, values0)  # built once: the marginals reuse its final linearization
+    values, batch_report = solve_batch(graph, values0, options, problem)
     report(0.8)
     covariances = None
     diagnostics = {"iterations": batch_report.iterations, "initial_error": batch_report.initial_error,
                    "final_error": batch_report.final_error, "converged": batch_report.converged,
                    "solver": batch_report.solver, "optimize_seconds": batch_report.seconds, **diagnostics_pre}
-    diagnostics["normalized_residuals"] = residual_statistics(graph, values)
+    diagnostics["normalized_residuals"] = residual_statistics(graph, values, problem)
+    if problem is not None and not options.marginals:
+        problem.release()
     if options.marginals:
         marginal_start = time.perf_counter()
         try:
-            covariances = flight_marginals(graph, values)
+            covariances = flight_marginals(graph, values, problem)
         except (RuntimeError, np.linalg.LinAlgError) as error:  # singular information matrix
             diagnostics["marginals_error"] = first_line(error)
         diagnostics["marginals_seconds"] = time.perf_counter() - marginal_start
@@ -170,7 +181,7 @@ def _run_batch(graph: FlightGraph, initial: Trajectory | None, report: Progress)
 RESIDUAL_QUANTILE = 0.95  # the chi-square quantile whose exceedance share residual_statistics reports
 
 
-def residual_statistics(graph: FlightGraph, values: gtsam.Values) -> dict[str, dict]:
+def residual_statistics(graph: FlightGraph, values: gtsam.Values, problem=None) -> dict[str, dict]:
     """Per measurement kind with a vectorized form, the whitened residuals at the solution: count,
     dimension, mean ``|r|^2 / dim`` and the share above the chi-square 95 % quantile. Without a
     truth, they say whether the measurements' stated sigmas fit what the solution left over (much
@@ -181,7 +192,7 @@ def residual_statistics(graph: FlightGraph, values: gtsam.Values) -> dict[str, d
     from fgloc.estimation.measurements.registry import smoother_measurements
     from fgloc.estimation.smoothing.vectorized import gather
 
-    state = gather(graph, values)
+    state = gather(graph, values) if problem is None else problem.state(values)
     out: dict[str, dict] = {}
     for measurement in smoother_measurements(graph.options.measurement.kind):
         if measurement.vectorized is None:
@@ -196,16 +207,17 @@ def residual_statistics(graph: FlightGraph, values: gtsam.Values) -> dict[str, d
     return out
 
 
-def flight_marginals(graph: FlightGraph, values: gtsam.Values) -> dict[int, np.ndarray]:
+def flight_marginals(graph: FlightGraph, values: gtsam.Values, problem=None) -> dict[int, np.ndarray]:
     """Marginal covariances of every variable at ``values``: the banded Cholesky and its selected
     inversion (fgloc.estimation.smoothing.sparse_lm.banded_marginals). The information matrix's condition
     number reaches 1e13-1e14 (bias random walks over 33 ms next to metre-level states), where gtsam's
     multifrontal Cholesky and QR report indeterminate systems; LAPACK's banded Cholesky does not
-    (checked against a dense inverse to 1e-7 relative). gtsam's Bayes tree is the fallback."""
+    (checked against a dense inverse to 1e-7 relative). gtsam's Bayes tree is the fallback.
+    ``problem``: the sparse solver's problem, whose final linearization at ``values`` is reused."""
     from fgloc.estimation.smoothing.sparse_lm import banded_marginals
 
     try:
-        return banded_marginals(graph, values)
+        return banded_marginals(graph, values, problem)
     except np.linalg.LinAlgError:
         return marginal_covariances(graph.full_graph(values), values, graph.ordering(), _all_keys(graph))
 
@@ -230,7 +242,7 @@ def cramer_rao_bound(flight: Flight, options: SmootherOptions = SmootherOptions(
         from fgloc.estimation.smoothing.windows import run_windowed_batch
 
         whole = replace(options, batch_window=None)
-        return run_windowed_batch(flight, lambda part, _, __: SmootherResult(cramer_rao_bound(part, whole), 0.0),
+        return run_windowed_batch(flight, lambda part, *_: SmootherResult(cramer_rao_bound(part, whole), 0.0),
                                   window, options.batch_window_overlap).trajectory
     options = replace(options, robust=RobustKernel.NONE)
     graph = build_graph(flight, options)

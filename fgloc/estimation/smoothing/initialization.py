@@ -2,8 +2,9 @@
 
 Vision plus AHRS ("dead reckoning plus vision"): at each keyframe with fixes, the bird position is
 ``p_F - R_GL t_LF`` averaged over its markers, with ``p_F`` the fix carried to G through the UAV's
-camera pose and ``R_GL`` the AHRS; keyframes without vision are interpolated in time (or hung below
-the attach point by the rope length when the flight has no vision at all). Velocities are the time
+camera pose and ``R_GL`` the AHRS; keyframes without vision are hung below the attach point by the
+rope length, shifted by vision's offset from that point interpolated in time (the plain hanging
+point when the flight has no vision at all). Velocities are the time
 derivative of a smoothed position track. Biases and dt start at zero, rope length and marker
 centres at flight.yaml's values.
 """
@@ -38,29 +39,38 @@ class InitialStates:
     velocity: np.ndarray
     columns: dict[str, np.ndarray] | None
 
+    def __post_init__(self) -> None:
+        # The defaults and projections for all keyframes at once, so that what is left per keyframe
+        # is gtsam's inserts.
+        config, columns, n = self.graph.flight.config, self.columns, len(self.position)
+        self._R = so3.project_to_so3(np.asarray(self.rotation, dtype=float))
+        self.position = np.asarray(self.position, dtype=float)
+        self.velocity = np.asarray(self.velocity, dtype=float)
+        self._accel = _vectors(columns, [f"ba_{a}" for a in "xyz"], n, [0.0] * 3)
+        self._gyro = _vectors(columns, [f"bg_{a}" for a in "xyz"], n, [0.0] * 3)
+        self._gnss = _vectors(columns, [f"gnss_{a}" for a in "xyz"], n, [0.0] * 3)
+        self._rope = _column(columns, "rope_length", n, config.rope.length)
+        self._offset = _vectors(columns, [f"dt_{a}" for a in "xyz"], n, [0.0] * 3)
+        self._tau = _column(columns, "time_offset", n, 0.0)
+        self._markers = [(m.id, _vectors(columns, [f"tf{m.id}_{a}" for a in "xyz"], n, m.t_LF)) for m in config.markers]
+
     def keyframe(self, k: int, values: gtsam.Values | None = None) -> gtsam.Values:
         """Keyframe k's initial values (its parameters too unless ``values`` already holds them:
         with parameter segments, keyframes of a segment share them), into ``values`` when given."""
-        graph, columns = self.graph, self.columns
-        config, keys = graph.flight.config, graph.keys
+        keys = self.graph.keys
         values = gtsam.Values() if values is None else values
-        R = so3.project_to_so3(self.rotation[k])
-        values.insert(keys.pose(k), gtsam.Pose3(gtsam.Rot3(R), self.position[k]))
-        values.insert(keys.velocity(k), np.asarray(self.velocity[k], dtype=float))
-        accel = [_column(columns, f"ba_{a}", k, 0.0) for a in "xyz"]
-        gyro = [_column(columns, f"bg_{a}", k, 0.0) for a in "xyz"]
-        values.insert(keys.bias(k), gtsam.imuBias.ConstantBias(np.array(accel), np.array(gyro)))
-        values.insert(keys.gnss(k), np.array([_column(columns, f"gnss_{a}", k, 0.0) for a in "xyz"]))
+        insert = values.insert
+        insert(keys.pose(k), gtsam.Pose3(gtsam.Rot3(self._R[k]), self.position[k]))
+        insert(keys.velocity(k), self.velocity[k])
+        insert(keys.bias(k), gtsam.imuBias.ConstantBias(self._accel[k], self._gyro[k]))
+        insert(keys.gnss(k), self._gnss[k])
         if values.exists(keys.rope(k)):
             return values  # parameters shared with the previous keyframe (parameter segments)
-        values.insert(keys.rope(k), _column(columns, "rope_length", k, config.rope.length))
-        values.insert(keys.offset(k), np.array([_column(columns, f"dt_{a}", k, 0.0) for a in "xyz"]))
-        values.insert(keys.time_offset(k), _column(columns, "time_offset", k, 0.0))
-        for marker in config.markers:
-            values.insert(
-                keys.marker(k, marker.id),
-                np.array([_column(columns, f"tf{marker.id}_{a}", k, marker.t_LF[i]) for i, a in enumerate("xyz")]),
-            )
+        insert(keys.rope(k), float(self._rope[k]))
+        insert(keys.offset(k), self._offset[k])
+        insert(keys.time_offset(k), float(self._tau[k]))
+        for marker_id, centre in self._markers:
+            insert(keys.marker(k, marker_id), centre[k])
         return values
 
     def values(self) -> gtsam.Values:
@@ -96,13 +106,16 @@ def vision_initial_states(graph: FlightGraph) -> InitialStates:
             sums[k] += p_F - R_ahrs[k] @ config.marker(fix.marker).t_LF
             counts[k] += 1
     seen = counts > 0
-    position = np.empty((len(t), 3))
+    # The bird hanging straight below the attach point, and vision's offset from it interpolated
+    # over the keyframes without vision (held at the ends): across a long outage the bird follows
+    # the UAV (a position interpolated by itself would stand still for the outage, tens to
+    # hundreds of metres from the truth, beyond where Levenberg-Marquardt recovers).
+    hanging = np.array([kf.p_A for kf in keyframes]) - np.array([0.0, 0.0, config.rope.length])
+    position = hanging.copy()
     if seen.sum() >= 2:
-        mean = sums[seen] / counts[seen, None]
+        offset = sums[seen] / counts[seen, None] - hanging[seen]
         for axis in range(3):
-            position[:, axis] = np.interp(t, t[seen], mean[:, axis])
-    else:
-        position = np.array([kf.p_A for kf in keyframes]) - np.array([0.0, 0.0, config.rope.length])
+            position[:, axis] += np.interp(t, t[seen], offset[:, axis])
     window = max(int(round(_VELOCITY_SMOOTHING / max(np.median(np.diff(t)), 1e-6))), 1)
     smooth = uniform_filter1d(position, size=window, axis=0, mode="nearest")
     velocity = np.gradient(smooth, t, axis=0)
@@ -141,8 +154,13 @@ def _slerp(trajectory: Trajectory, t: np.ndarray) -> np.ndarray:
     return Slerp(trajectory.t, Rotation.from_quat(so3.wxyz_to_xyzw(trajectory.quaternion)))(times).as_matrix()
 
 
-def _column(columns: dict[str, np.ndarray] | None, name: str, k: int, default: float) -> float:
+def _column(columns: dict[str, np.ndarray] | None, name: str, n: int, default: float) -> np.ndarray:
+    """Column ``name`` at the n keyframes, its non-finite values (and a missing column) at ``default``."""
     if columns is None or name not in columns:
-        return float(default)
-    value = float(columns[name][k])
-    return value if np.isfinite(value) else float(default)
+        return np.full(n, float(default))
+    values = np.asarray(columns[name], dtype=float)
+    return np.where(np.isfinite(values), values, float(default))
+
+
+def _vectors(columns, names: list[str], n: int, defaults) -> np.ndarray:
+    return np.column_stack([_column(columns, name, n, d) for name, d in zip(names, defaults)])
