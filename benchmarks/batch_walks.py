@@ -1,14 +1,14 @@
 """Does the batch forget its rig as the UKF did? The batch's sigma and error of l, dt_x/y/z and t_F
 on flights cut at ``--at`` s after the first fix, with the parameters' random walks as
-``SmootherOptions`` has them and with all four (rope, offset, marker, time offset) at a floor.
+the batch had them before session 8 (``DRIFTING_RIG_WALKS``) and with all four (rope, offset, marker, time offset) at a floor.
 
 The simulated rig is rigid, so a walk only lets the graph forget; the floor is the smallest walk
 that keeps the banded normal equations positive definite (0 makes them singular, see
-``bound_ukf.WALK_FLOOR``). Per run: converged, iterations, and whether the marginals came out
+``RIG_WALK_FLOOR``). Per run: converged, iterations, and whether the marginals came out
 (every sigma finite and positive). The flights are ``consistency_parameters.py``'s (same ``--cache``).
 
     .venv/bin/python benchmarks/batch_walks.py [--flights flight1 flight3] [--seeds 0 1 2 3] [--at 30]
-        [--floors 1e-6] [--cache DIR] [--out FILE]
+        [--floors 1e-5 1e-6] [--cache DIR] [--out FILE]
 
 Writes ``benchmarks/results/batch_walks.json`` and prints a Markdown table.
 """
@@ -20,7 +20,6 @@ import json
 import resource
 import sys
 import tempfile
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -36,7 +35,7 @@ from provenance import provenance  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "batch_walks.json"
 GROUPS = {"l": ["rope_length"], "dt_x": ["dt_x"], "dt_y": ["dt_y"], "dt_z": ["dt_z"]}
-AS_NOW = "as now"
+AS_NOW = "drifting (1e-3 rope, 1e-4 offset/markers, 1e-5 time)"
 
 
 def _cpu() -> float:
@@ -45,13 +44,10 @@ def _cpu() -> float:
 
 
 def walk_options(floor: float | None):
-    """SmootherOptions with the walks as now (None) or all four at ``floor``."""
-    from fgloc.estimation.smoothing import SmootherOptions
+    """SmootherOptions with the drifting rig's walks (None: the walks before session 8) or all four at ``floor``."""
+    from fgloc.estimation.smoothing.options import DRIFTING_RIG_WALKS, RigWalks, SmootherOptions
 
-    base = SmootherOptions()
-    if floor is None:
-        return base
-    return replace(base, rope_walk=floor, offset_walk=floor, marker_walk=floor, time_offset_walk=floor)
+    return SmootherOptions().with_walks(DRIFTING_RIG_WALKS if floor is None else RigWalks(floor, floor, floor, floor))
 
 
 def run_case(name: str, seed: int, cache: Path, at: float, floors: list[float | None]) -> dict:
@@ -113,7 +109,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--flights", nargs="+", default=["flight1", "flight3"], choices=list(SCENARIOS))
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3])
-    parser.add_argument("--floors", nargs="+", type=float, default=[1e-6], help="walk densities set alike for all four")
+    parser.add_argument("--floors", nargs="+", type=float, default=[1e-5, 1e-6], help="walk densities set alike for all four")
     parser.add_argument("--at", type=float, default=30.0, help="s after the first fix")
     parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "fgloc_consistency_parameters")
     parser.add_argument("--out", type=Path, default=RESULTS)

@@ -6,7 +6,7 @@ error as unknowns, linearised at the truth) on the flight truncated to its first
 vision (the last keyframe's sigma = the filtering bound at that time) and on the whole flight (the
 last keyframe's sigma = the filtering bound at the end), next to the UKF's reported sigma and error
 at the same two times. The parameters' random walks are the UKF's (``FilterOptions``, 0: the truth is
-constant), at least ``WALK_FLOOR``. The graph's fixes are the smoother's
+constant), at least ``RIG_WALK_FLOOR``. The graph's fixes are the smoother's
 (``SmootherOptions.measurements`` = the UKF's ``CALIBRATED_FIXES``, plus the graph's estimated vision floor); the
 priors are the shared ``PRIORS`` (rope 10 cm, dt 5 cm, t_F 3 cm), which barely constrain l and dt_z.
 
@@ -32,6 +32,7 @@ sys.path.insert(0, str(ROOT))
 
 from fgloc.base.atomic import atomic_write_text  # noqa: E402
 from fgloc.base.flight import Flight, load_flight, save_flight  # noqa: E402
+from fgloc.estimation.smoothing.options import RIG_WALK_FLOOR  # noqa: E402
 from provenance import provenance  # noqa: E402  (benchmarks/provenance.py: commit, machine, date)
 
 RESULTS = ROOT / "benchmarks" / "results" / "ukf_bound.json"
@@ -75,9 +76,8 @@ def truncate(flight: Flight, t_end: float) -> Flight:
 
 
 PARAMETERS = ["rope_length", "dt_x", "dt_y", "dt_z"]
-# m/sqrt(s): 0.013 mm over 180 s. flight3 15 s, seed 3: the bound of l, dt, t_F at 1e-6 and 1e-5 agree
-# to 0.001 cm (by hand, session 8); at 0 the banded Cholesky of the marginals fails.
-WALK_FLOOR = 1e-6
+# RIG_WALK_FLOOR: flight3 15 s, seed 3: the bound of l, dt, t_F at 1e-6 and 1e-5 agree to
+# 0.001 cm (by hand, session 8); at 0 the banded Cholesky of the marginals fails.
 
 
 def _tf_names(flight: Flight) -> list[str]:
@@ -102,9 +102,9 @@ def main() -> None:
 
     ukf_options = FilterOptions()
     # The graph holds a parameter per keyframe tied by its walk: a zero walk (the UKF's constant rig)
-    # makes its normal equations singular, WALK_FLOOR keeps them solvable and the bound unchanged.
-    smoother_options = SmootherOptions(rope_walk=max(ukf_options.rope_density, WALK_FLOOR), offset_walk=max(ukf_options.dt_density, WALK_FLOOR),
-                                       marker_walk=max(ukf_options.tf_density, WALK_FLOOR))
+    # makes its normal equations singular, RIG_WALK_FLOOR keeps them solvable and the bound unchanged.
+    smoother_options = SmootherOptions(rope_walk=max(ukf_options.rope_density, RIG_WALK_FLOOR), offset_walk=max(ukf_options.dt_density, RIG_WALK_FLOOR),
+                                       marker_walk=max(ukf_options.tf_density, RIG_WALK_FLOOR))
     runs = []
     for scenario in args.flights:
         for seed in args.seeds:

@@ -346,6 +346,7 @@ def smooth(
     batch_overlap: float = typer.Option(30.0, help="Batch: overlap of consecutive windows (s); they hand over in its middle."),
     force: bool = typer.Option(False, help="Overwrite a non-empty OUT."),
     accept_gated: bool = typer.Option(False, "--accept-gated", help="Exit 0 even when the estimate cannot explain most vision fixes."),
+    rig_drift: float = typer.Option(0.0, "--rig-drift", help="Random-walk density (m/sqrt(s)) of the rope length, camera offset and marker centres, as for `fgloc filter`: 0 (default) for a rig constant within the flight (the graph's floor, 1e-6); set it for one that creeps."),
 ) -> None:
     """Smooth a flight with the GTSAM factor graph and write OUT/estimate.csv (the filter's format)."""
     import json
@@ -360,6 +361,7 @@ def smooth(
     from fgloc.base.flight.consistency import check_flight
     from fgloc.estimation.measurements.heading import HeadingAlignment
     from fgloc.estimation.smoothing import FixedLagSolver, RobustKernel, SmootherMethod, SmootherOptions, VisionFactor, run_smoother
+    from fgloc.estimation.smoothing.options import RIG_WALK_FLOOR, RigWalks
 
     def choice(kind, value, name):
         try:
@@ -367,11 +369,15 @@ def smooth(
         except ValueError as error:
             raise EstimationError(f"--{name} {value!r}: use one of {[k.value for k in kind]}") from error
 
+    if not (math.isfinite(rig_drift) and 0.0 <= rig_drift <= 1.0):
+        raise EstimationError(f"--rig-drift {rig_drift!r}: a random-walk density in m/sqrt(s), from 0 to 1")
     options = SmootherOptions(
         measurement=choice(VisionFactor, measurement, "measurement"), robust=choice(RobustKernel, robust, "robust"), lag=lag,
         fixed_lag_solver=choice(FixedLagSolver, solver, "solver"),
         batch_window=batch_window if batch_window > 0.0 else None, batch_window_overlap=batch_overlap,
     )
+    walk = max(rig_drift, RIG_WALK_FLOOR)
+    options = options.with_walks(RigWalks(rope=walk, offset=walk, marker=walk, time_offset=options.time_offset_walk))
     smoother_method = choice(SmootherMethod, method, "method")
     if lag <= 0.0:
         raise EstimationError(f"--lag must be positive, got {lag}")
@@ -395,7 +401,7 @@ def smooth(
         write_trajectory(temporary / "estimate.csv", finite(result.trajectory))
         if result.head is not None:
             write_trajectory(temporary / "head.csv", finite(result.head))
-        diagnostics = {"runtime": result.runtime, "conic_rejects": flight.conic_rejects, **result.diagnostics, **verdict}
+        diagnostics = {"runtime": result.runtime, "rig_drift": rig_drift, "conic_rejects": flight.conic_rejects, **result.diagnostics, **verdict}
         atomic_write_text(temporary / "diagnostics.json", json.dumps(diagnostics, indent=2, default=str))
     d = result.diagnostics
     console.print(

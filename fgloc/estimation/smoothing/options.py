@@ -3,13 +3,38 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import Enum
 from typing import Any
 
 from factors.common import RobustKernel
 from fgloc.base.flight import Trajectory
 from fgloc.estimation.measurements import CALIBRATED_FIXES, PRIORS, MeasurementKind, MeasurementOptions
+
+
+# Random-walk density (m/sqrt(s); s/sqrt(s) for the time offset) of the batch's rig parameters when
+# the rig is constant within a flight. The batch keeps one parameter variable per keyframe (its banded
+# solver needs them) tied by walks; a zero walk makes its normal equations singular, 1e-6 keeps them
+# positive definite and is 0.013 mm over 180 s (benchmarks/batch_walks.py).
+RIG_WALK_FLOOR = 1e-6
+
+
+@dataclass(frozen=True)
+class RigWalks:
+    """Random-walk densities of the rope length, camera offset, marker centres (m/sqrt(s)) and
+    camera time offset (s/sqrt(s)) between parameter segments."""
+
+    rope: float
+    offset: float
+    marker: float
+    time_offset: float
+
+
+# A rig constant within a flight (default): all four at the floor. DRIFTING_RIG_WALKS are the walks
+# of sessions 1-8, for a rig that creeps; with them the batch forgot dt against the marker centres
+# (its dt sigmas too large, as the UKF's were with its walks).
+CONSTANT_RIG_WALKS = RigWalks(RIG_WALK_FLOOR, RIG_WALK_FLOOR, RIG_WALK_FLOOR, RIG_WALK_FLOOR)
+DRIFTING_RIG_WALKS = RigWalks(rope=1e-3, offset=1e-4, marker=1e-4, time_offset=1e-5)
 
 
 class SmootherMethod(str, Enum):
@@ -68,7 +93,8 @@ class SmootherOptions:
     :func:`fgloc.estimation.measurements.conic.covariance`).
     Process: random-walk densities (unit/sqrt(s)) of the rope length, the camera-frame offset
     ``dt``, the camera time offset (prior sigma ``time_offset_prior_sigma`` s around 0) and the
-    marker centres; ``rope_sigma`` (m) of the rope constraint (a taut 7 m rope under the bird is
+    marker centres, :data:`CONSTANT_RIG_WALKS` by default (a rig constant within the flight, at
+    :data:`RIG_WALK_FLOOR`; :meth:`with_walks` for others); ``rope_sigma`` (m) of the rope constraint (a taut 7 m rope under the bird is
     straight to millimetres; the rope's entry point moves with the bird's tilt by a few). The rope,
     dt and marker priors are flight.yaml's ``priors`` (``rope_prior_sigma``, ``offset_prior_sigma``,
     ``marker_prior_sigma`` override them), as the UKF's are, so that filter and smoothers compare on
@@ -115,11 +141,11 @@ class SmootherOptions:
     conic_points: int = 8
     edge_noise_px: float | None = None
     rope_sigma: float = PRIORS.rope_sigma
-    rope_walk: float = 1e-3
-    offset_walk: float = 1e-4
-    time_offset_walk: float = 1e-5
+    rope_walk: float = CONSTANT_RIG_WALKS.rope
+    offset_walk: float = CONSTANT_RIG_WALKS.offset
+    time_offset_walk: float = CONSTANT_RIG_WALKS.time_offset
     time_offset_prior_sigma: float = 0.02
-    marker_walk: float = 1e-4
+    marker_walk: float = CONSTANT_RIG_WALKS.marker
     rope_prior_sigma: float | None = None  # None: flight.yaml's priors (fgloc.base.flight.Priors)
     offset_prior_sigma: float | None = None
     marker_prior_sigma: float | None = None
@@ -152,6 +178,11 @@ class SmootherOptions:
     gnss_correlation_time: float | None = None
     vision_floor: tuple[float, float, float] | None = None
     conic_consistency_quantile: float | None = 0.99
+
+    def with_walks(self, walks: RigWalks) -> SmootherOptions:
+        """These options with the parameters' walks replaced (e.g. :data:`DRIFTING_RIG_WALKS`)."""
+        return replace(self, rope_walk=walks.rope, offset_walk=walks.offset, marker_walk=walks.marker,
+                       time_offset_walk=walks.time_offset)
 
 
 @dataclass
