@@ -387,6 +387,24 @@ def consistency_densities() -> list[str]:
     return out
 
 
+def batch_walks() -> list[str]:
+    d = load("batch_walks.json")
+    out = section("The batch's parameters with and without its walks", ".venv/bin/python benchmarks/batch_walks.py",
+                  {"batch_walks.json": d["provenance"]})
+    out += [f"The batch on the flights of consistency_parameters cut at first fix + {d['at_s']:.0f} s, with the random walks of the "
+            "rope length, camera offset, marker centres and time offset it had before session 8 (`drifting`) and with all four at a "
+            "floor (m/sqrt(s)). Converged: Levenberg-Marquardt stopped on its tolerance (not on max_iterations); marginals: every sigma "
+            "finite and positive. Per parameter (t_F pooled over markers and axes): NEES over the seeds, rms error / rms reported "
+            f"sigma (cm); the chi-square 95 % band of one parameter's NEES over {d['summary'][0]['seeds']} seeds is "
+            f"{_nees_band(d['summary'][0]['seeds'])}.", ""]
+    groups = ("l", "dt_x", "dt_y", "dt_z", "t_F")
+    rows = [[r["flight"], r["walks"], str(r["seeds"]), f"{r['converged']} / {r['sigmas_positive']}"]
+            + [f"{f(r[f'nees_{g}'], 2)}, {f(100 * r[f'rms_error_{g}'], 2)} / {f(100 * r[f'rms_sigma_{g}'], 2)}" for g in groups]
+            for r in d["summary"]]
+    out += table(["flight", "walks", "seeds", "converged / marginals", *groups], rows)
+    return out
+
+
 def _nees_band(seeds: int) -> str:
     """The chi-square 95 % band of the mean of ``seeds`` squared unit normals."""
     from scipy.stats import chi2
@@ -1224,7 +1242,7 @@ def render_doc() -> str:
              "no machine. All were measured on a 2-core machine shared with other jobs: wall times are noisy, CPU times steadier. "
              "Conic level means the simulator's conics (noisy edge points refitted); video means rendered frames through the vision pipeline. "
              "How the figures evolved is in CHANGELOG.md."]
-    for part in (simulator, renderer, ukf_accuracy, ukf_bound, consistency_parameters, consistency_densities, consistency_sources, consistency_sources_flight3, peer_ukfm, manifold_vs_vector, manifold_vs_vector_no_heading,
+    for part in (simulator, renderer, ukf_accuracy, ukf_bound, consistency_parameters, consistency_densities, batch_walks, consistency_sources, consistency_sources_flight3, peer_ukfm, manifold_vs_vector, manifold_vs_vector_no_heading,
                  manifold_vs_vector_peer, smoothers, fixed_lag_solvers, seeds, lag_study, campaign_study, campaign_efficiency,
                  campaign_machinery, compare, ellipse, ellipse_interleaved, ellipse_robustness, tracking, vision_speed,
                  faults, clock_alignment, calibration, fisheye, export, report_health, overlay, fix_consistency, scale, planning):
