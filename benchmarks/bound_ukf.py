@@ -76,8 +76,8 @@ def truncate(flight: Flight, t_end: float) -> Flight:
 
 
 PARAMETERS = ["rope_length", "dt_x", "dt_y", "dt_z"]
-# RIG_WALK_FLOOR: flight3 15 s, seed 3: the bound of l, dt, t_F at 1e-6 and 1e-5 agree to
-# 0.001 cm (by hand, session 8); at 0 the banded Cholesky of the marginals fails.
+# RIG_WALK_FLOOR (1e-5; ukf_bound.json was written at 1e-6): flight3 15 s, seed 3: the bound of l,
+# dt, t_F at 1e-6 and 1e-5 agree to 0.001 cm (by hand, session 8); at 0 the banded Cholesky fails.
 
 
 def _tf_names(flight: Flight) -> list[str]:

@@ -346,7 +346,7 @@ def smooth(
     batch_overlap: float = typer.Option(30.0, help="Batch: overlap of consecutive windows (s); they hand over in its middle."),
     force: bool = typer.Option(False, help="Overwrite a non-empty OUT."),
     accept_gated: bool = typer.Option(False, "--accept-gated", help="Exit 0 even when the estimate cannot explain most vision fixes."),
-    rig_drift: float = typer.Option(0.0, "--rig-drift", help="Random-walk density (m/sqrt(s)) of the rope length, camera offset and marker centres, as for `fgloc filter`: 0 (default) for a rig constant within the flight (the graph's floor, 1e-6); set it for one that creeps."),
+    rig_drift: float = typer.Option(0.0, "--rig-drift", help="Random-walk density (m/sqrt(s)) of the rope length, camera offset and marker centres, as for `fgloc filter`: 0 (default) for a rig constant within the flight (the batch graph's floor); set it for one that creeps."),
 ) -> None:
     """Smooth a flight with the GTSAM factor graph and write OUT/estimate.csv (the filter's format)."""
     import json

@@ -14,9 +14,10 @@ from fgloc.estimation.measurements import CALIBRATED_FIXES, PRIORS, MeasurementK
 
 # Random-walk density (m/sqrt(s); s/sqrt(s) for the time offset) of the batch's rig parameters when
 # the rig is constant within a flight. The batch keeps one parameter variable per keyframe (its banded
-# solver needs them) tied by walks; a zero walk makes its normal equations singular, 1e-6 keeps them
-# positive definite and is 0.013 mm over 180 s (benchmarks/batch_walks.py).
-RIG_WALK_FLOOR = 1e-6
+# solver needs them) tied by walks; a zero walk makes its normal equations singular. 1e-5 is 0.13 mm
+# over 180 s and gives the sigmas of 1e-6, which slowed Levenberg-Marquardt down to its iteration
+# limit (stiff walks; benchmarks/batch_walks.py, CHANGELOG eighth session).
+RIG_WALK_FLOOR = 1e-5
 
 
 @dataclass(frozen=True)
