@@ -388,9 +388,18 @@ def consistency_densities() -> list[str]:
 
 
 def batch_walks() -> list[str]:
-    d = load("batch_walks.json")
-    out = section("The batch's parameters with and without its walks", ".venv/bin/python benchmarks/batch_walks.py",
-                  {"batch_walks.json": d["provenance"]})
+    return _batch_walks("batch_walks.json", "The batch's parameters with and without its walks", ".venv/bin/python benchmarks/batch_walks.py")
+
+
+def batch_walks_12() -> list[str]:
+    return _batch_walks("batch_walks_12.json", "The batch's parameters with and without its walks, 12 seeds",
+                        ".venv/bin/python benchmarks/batch_walks.py --seeds 0 1 2 3 4 5 6 7 8 9 10 11 --floors 1e-5 "
+                        "--out benchmarks/results/batch_walks_12.json")
+
+
+def _batch_walks(name: str, title: str, command: str) -> list[str]:
+    d = load(name)
+    out = section(title, command, {name: d["provenance"]})
     out += [f"The batch on the flights of consistency_parameters cut at first fix + {d['at_s']:.0f} s, with the random walks of the "
             "rope length, camera offset, marker centres and time offset it had before session 8 (`drifting`) and with all four at a "
             "floor (m/sqrt(s)). Converged: Levenberg-Marquardt stopped on its tolerance (not on max_iterations); marginals: every sigma "
