@@ -1251,7 +1251,7 @@ def render_doc() -> str:
              "no machine. All were measured on a 2-core machine shared with other jobs: wall times are noisy, CPU times steadier. "
              "Conic level means the simulator's conics (noisy edge points refitted); video means rendered frames through the vision pipeline. "
              "How the figures evolved is in CHANGELOG.md."]
-    for part in (simulator, renderer, ukf_accuracy, ukf_bound, consistency_parameters, consistency_densities, batch_walks, consistency_sources, consistency_sources_flight3, peer_ukfm, manifold_vs_vector, manifold_vs_vector_no_heading,
+    for part in (simulator, renderer, ukf_accuracy, ukf_bound, consistency_parameters, consistency_densities, batch_walks, batch_walks_12, consistency_sources, consistency_sources_flight3, peer_ukfm, manifold_vs_vector, manifold_vs_vector_no_heading,
                  manifold_vs_vector_peer, smoothers, fixed_lag_solvers, seeds, lag_study, campaign_study, campaign_efficiency,
                  campaign_machinery, compare, ellipse, ellipse_interleaved, ellipse_robustness, tracking, vision_speed,
                  faults, clock_alignment, calibration, fisheye, export, report_health, overlay, fix_consistency, scale, planning):
