@@ -11,7 +11,7 @@ import numpy as np
 
 from fgloc.base.errors import EstimationError
 from fgloc.base.flight import Flight, Trajectory
-from fgloc.estimation.measurements import ConicObservations, conic_observations
+from fgloc.estimation.measurements import ConicObservations, conic_observations, fiducial_fixes
 from fgloc.estimation.measurements.heading import align_flight_heading
 from fgloc.estimation.smoothing.batch import first_line, marginal_covariances, solve_batch
 from fgloc.estimation.smoothing.graph import FlightGraph
@@ -66,8 +66,12 @@ def run_smoother(
     # The fix front end's per-conic geometry, once for the run: the heading alignment and the keyframes share it.
     observations = conic_observations(flight, options.measurements) if flight.conics is not None else None
     flight, alignment = align_flight_heading(flight, options.measurements, observations)
-    graph = build_graph(flight, options, observations)
-    del observations  # the fixes are made: a 30-minute flight's conic geometry is ~180 MB the solvers never read
+    # The fixes first, then the conic geometry goes (a 30-minute flight's is ~180 MB, which the
+    # keyframes' records would otherwise join at the peak).
+    fixes = fiducial_fixes(flight, options.measurements, observations) if flight.conics is not None else []
+    del observations
+    graph = FlightGraph(flight, build_keyframes(flight, options, fixes=fixes), options)
+    del fixes
     report(0.1)
     if method is SmootherMethod.BATCH:
         result = _run_batch(graph, initial, report)

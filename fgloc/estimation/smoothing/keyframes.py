@@ -144,9 +144,11 @@ def keyframe_times(flight: Flight, stride: int = 1) -> np.ndarray:
     return t
 
 
-def build_keyframes(flight: Flight, options: SmootherOptions, observations: ConicObservations | None = None) -> KeyframeSet:
+def build_keyframes(flight: Flight, options: SmootherOptions, observations: ConicObservations | None = None,
+                    fixes: list[FiducialFix] | None = None) -> KeyframeSet:
     """Keyframes with their measurements of the chosen kind (see the module docstring);
-    ``observations``: the flight's conic geometry when already computed."""
+    ``observations``: the flight's conic geometry when already computed; ``fixes``: the flight's
+    fixes (``fiducial_fixes(flight, options.measurements, ...)``) when already made."""
     t = keyframe_times(flight, options.keyframe_stride)
     config = flight.config
     R_GB, p_B = flight.master.interpolate(t)
@@ -161,7 +163,8 @@ def build_keyframes(flight: Flight, options: SmootherOptions, observations: Coni
         index = np.where(np.abs(times - t[index - 1]) <= np.abs(times - t[index]), index - 1, index)
         return np.where(np.abs(times - t[index]) <= 0.5 * period, index, -1)
 
-    fixes = fiducial_fixes(flight, options.measurements, observations) if flight.conics is not None else []
+    if fixes is None:
+        fixes = fiducial_fixes(flight, options.measurements, observations) if flight.conics is not None else []
     edge_noise = options.edge_noise_px
     if edge_noise is None:
         edge_noise = (fixes[0].edge_noise_px if fixes else None) or calibrate_edge_noise(flight) or DEFAULT_EDGE_NOISE_PX
