@@ -64,7 +64,7 @@ def test_yuen_span_on_exact_circle_arc():
 
 
 def test_mutual_region_constraint():
-    from vision.ellipse.arcs import Arc
+    from vision.ellipse.arcs import Arc, ArcSet
 
     def arc(t0: float, t1: float, center=(0.0, 0.0), radius=10.0) -> Arc:
         theta = np.linspace(t0, t1, 20)
@@ -75,7 +75,7 @@ def test_mutual_region_constraint():
 
     same_a, same_b = arc(0.0, 1.0), arc(2.5, 3.5)
     far = arc(2.5, 3.5, center=(40.0, 0.0))  # an arc of another circle, outside both regions
-    ok = mutual_region_matrix([same_a, same_b, far])
+    ok = mutual_region_matrix(ArcSet.of([same_a, same_b, far]))
     assert ok[0, 1] and ok[1, 0]
     assert not ok[0, 2] and not ok[1, 2]
 
@@ -317,3 +317,32 @@ def test_workspace_buffers_give_the_same_image_data_and_edges():
     thread.start()
     thread.join()
     assert seen[0] is not thread_workspace() and thread_workspace() is thread_workspace()
+
+
+def test_arc_set_rows_are_the_arcs():
+    """The arrays of link_arcs' ArcSet and its per-arc records say the same: an arc's points are its
+    segments' ridge points in chain order, its ends their first and last; records -> set -> records
+    is exact; no curved segment gives an empty set that grouping accepts."""
+    from vision.ellipse.arcs import ArcSet
+    from vision.ellipse.grouping import group_and_fit
+
+    image = np.full((200, 200), 210, np.uint8)
+    cv2.circle(image, (70, 100), 40, 30, -1, cv2.LINE_AA)
+    cv2.circle(image, (150, 60), 25, 30, 3, cv2.LINE_AA)
+    image = cv2.GaussianBlur(image, (0, 0), 0.8)
+    segments = _segments(image)
+    arcs = link_arcs(segments, DetectorConfig())
+    assert len(arcs) >= 4
+    for arc in arcs:
+        np.testing.assert_array_equal(arc.points, np.concatenate([segments.points[segments.first[s] : segments.first[s + 1]] for s in arc.segments]))
+        np.testing.assert_array_equal(arc.start, arc.points[0])
+        np.testing.assert_array_equal(arc.end, arc.points[-1])
+        assert arc.side == segments.side[arc.segments[0]]
+    again = ArcSet.of(list(arcs))
+    for field in ArcSet.__dataclass_fields__:
+        np.testing.assert_array_equal(getattr(again, field), getattr(arcs, field), err_msg=field)
+    np.testing.assert_array_equal(arcs.ends[:, 1], np.array([a.end for a in arcs]))
+    with pytest.raises(IndexError):
+        arcs[len(arcs)]
+    none = link_arcs(segments, DetectorConfig(), min_strength=np.inf)
+    assert len(none) == 0 and list(none) == [] and group_and_fit(none, DetectorConfig(), image.shape) == []

@@ -26,7 +26,7 @@ import numpy as np
 
 from fgloc.base.errors import GeometryError
 from fgloc.base.geometry.conics import EllipseParameters, conic_to_ellipse, ellipse_to_conic, fit_ellipse, is_ellipse, normalize_conic, sample_ellipse, sampson_distances
-from vision.ellipse.arcs import Arc
+from vision.ellipse.arcs import Arc, ArcSet
 from vision.ellipse.grouping import Candidate
 from vision.ellipse.refine import RefinedEllipse, perimeter
 from vision.ellipse.sampling import ImageData, bilinear, bilinear_many
@@ -127,11 +127,12 @@ def _sum(values: np.ndarray) -> float:
 # Grouping
 
 
-def group_and_fit(arcs: list[Arc], config: DetectorConfig, shape: tuple[int, int]) -> list[Candidate]:
+def group_and_fit(arc_set: ArcSet, config: DetectorConfig, shape: tuple[int, int]) -> list[Candidate]:
     """:func:`vision.ellipse.grouping.group_and_fit`, one query arc at a time: arcs by decreasing
     span start groups; a group takes compatible arcs (mutual region constraint), largest span
     first, while the joint fit stays consistent; a salient ellipse absorbs every free arc of its
-    polarity lying on it."""
+    polarity lying on it. (On the arcs as records, one per arc.)"""
+    arcs = list(arc_set)
     n = len(arcs)
     spans = np.array([a.span for a in arcs])
     order = [int(k) for k in np.argsort(-spans)]

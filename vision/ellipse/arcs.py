@@ -42,17 +42,89 @@ class Arc:
         return Polarity.DARK_INSIDE if self.side > 0 else Polarity.BRIGHT_INSIDE
 
 
+@dataclass(frozen=True)
+class ArcSet:
+    """All arcs of an image as arrays, one row per arc (the fields of :class:`Arc`): built and
+    handed to grouping without one Python record per arc (hundreds in a whole image). Arc ``k``
+    holds the segments ``segments[segment_bounds[k]:segment_bounds[k + 1]]`` and the points
+    ``points[bounds[k]:bounds[k + 1]]``; ``arcs[k]`` gives it as an :class:`Arc`."""
+
+    segments: np.ndarray
+    segment_bounds: np.ndarray
+    side: np.ndarray
+    points: np.ndarray
+    bounds: np.ndarray
+    tangent0: np.ndarray
+    tangent1: np.ndarray
+    inward0: np.ndarray
+    inward1: np.ndarray
+    span: np.ndarray
+    length: np.ndarray
+
+    @classmethod
+    def of(cls, arcs: list[Arc]) -> ArcSet:
+        """The set of the given records (their start and end must be their first and last point)."""
+        if not arcs:
+            return empty_arcs()
+        counts = [len(a.segments) for a in arcs]
+        sizes = [len(a.points) for a in arcs]
+        return cls(
+            np.array([s for a in arcs for s in a.segments], dtype=np.int64), np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+            np.array([a.side for a in arcs], dtype=np.int64), np.concatenate([a.points for a in arcs]).astype(float),
+            np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64), *(np.array([getattr(a, f) for a in arcs], dtype=float)
+            for f in ("tangent0", "tangent1", "inward0", "inward1", "span", "length")),
+        )
+
+    def __len__(self) -> int:
+        return len(self.side)
+
+    def __getitem__(self, k: int) -> Arc:
+        if not -len(self) <= k < len(self):
+            raise IndexError(k)
+        k %= len(self)
+        arc_points = self.arc_points(k)
+        return Arc(
+            tuple(self.segments[self.segment_bounds[k] : self.segment_bounds[k + 1]].tolist()), int(self.side[k]), arc_points, arc_points[0],
+            arc_points[-1], self.tangent0[k], self.tangent1[k], self.inward0[k], self.inward1[k], float(self.span[k]), float(self.length[k]),
+        )
+
+    def __iter__(self):
+        return (self[k] for k in range(len(self)))
+
+    def arc_points(self, k: int) -> np.ndarray:
+        return self.points[self.bounds[k] : self.bounds[k + 1]]
+
+    @property
+    def ends(self) -> np.ndarray:
+        """(n, 2, 2): each arc's first and last point."""
+        return np.stack([self.points[self.bounds[:-1]], self.points[self.bounds[1:] - 1]], axis=1)
+
+    @property
+    def normals(self) -> np.ndarray:
+        """(n, 2, 2): the inward unit normals at the two ends."""
+        return np.stack([self.inward0, self.inward1], axis=1)
+
+    def polarity(self, k: int) -> Polarity:
+        return Polarity.DARK_INSIDE if self.side[k] > 0 else Polarity.BRIGHT_INSIDE
+
+
+def empty_arcs() -> ArcSet:
+    """No arcs."""
+    none, pairs = np.zeros(0, np.int64), np.zeros((0, 2))
+    return ArcSet(none, np.zeros(1, np.int64), none, pairs, np.zeros(1, np.int64), pairs, pairs, pairs, pairs, np.zeros(0), np.zeros(0))
+
+
 def _turn(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Signed angle from directions a to b (positive toward the left normal)."""
     return np.arctan2(cross2(a, b), np.sum(a * b, axis=-1))
 
 
-def link_arcs(segments: SegmentSet, config: DetectorConfig, min_strength: float = 0.0) -> list[Arc]:
+def link_arcs(segments: SegmentSet, config: DetectorConfig, min_strength: float = 0.0) -> ArcSet:
     """Link curved segments whose edge strength reaches ``min_strength`` into arcs and estimate
     each arc's span angle."""
     candidates = np.flatnonzero(segments.curved & (segments.strength >= min_strength))
     if len(candidates) == 0:
-        return []
+        return empty_arcs()
     p0, p1 = segments.p0[candidates], segments.p1[candidates]
     d = segments.direction[candidates]
     side = segments.side[candidates]
@@ -94,7 +166,7 @@ def link_arcs(segments: SegmentSet, config: DetectorConfig, min_strength: float 
     return _make_arcs(segments, candidates[pieces], starts)
 
 
-def _make_arcs(segments: SegmentSet, chained: np.ndarray, starts: np.ndarray) -> list[Arc]:
+def _make_arcs(segments: SegmentSet, chained: np.ndarray, starts: np.ndarray) -> ArcSet:
     """The arcs whose segments are ``chained[starts[k]:starts[k + 1]]``: their ridge points
     gathered for all arcs at once, the span angles from the first, middle and last point."""
     counts = segments.first[chained + 1] - segments.first[chained]
@@ -110,11 +182,4 @@ def _make_arcs(segments: SegmentSet, chained: np.ndarray, starts: np.ndarray) ->
     inward0, inward1, inward_m = (np.column_stack([-side * t[:, 1], side * t[:, 0]]) for t in (t0, t1, segments.direction[owner[middle]]))
     spans = span_angles(points[bounds[:-1]], points[middle], points[bounds[1:] - 1], (t0, segments.direction[owner[middle]], t1), inward_m)
     lengths = np.add.reduceat(segments.length[chained], starts[:-1])
-    arcs = []
-    for k, (a, b) in enumerate(zip(bounds[:-1].tolist(), bounds[1:].tolist())):
-        arc_points = points[a:b]
-        arcs.append(Arc(
-            segments=tuple(chained[starts[k] : starts[k + 1]].tolist()), side=int(side[k]), points=arc_points, start=arc_points[0],
-            end=arc_points[-1], tangent0=t0[k], tangent1=t1[k], inward0=inward0[k], inward1=inward1[k], span=spans[k], length=float(lengths[k]),
-        ))
-    return arcs
+    return ArcSet(chained, starts, side.astype(np.int64), points, bounds, t0, t1, inward0, inward1, np.asarray(spans, dtype=float), lengths.astype(float))

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fgloc.base.geometry.conics import EllipseParameters
-from vision.ellipse.arcs import Arc
+from vision.ellipse.arcs import ArcSet
 from vision.ellipse.kernels import group_arcs, region_row
 from vision.ellipse.types import DetectorConfig, Polarity
 
@@ -38,26 +38,17 @@ class Candidate:
     rms: float
 
 
-def _arc_arrays(arcs: list[Arc]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Arc ends (n, 2, 2), inward end normals (n, 2, 2) and sides (n,) as the kernels take them."""
-    return (
-        np.array([[a.start, a.end] for a in arcs], dtype=float),
-        np.array([[a.inward0, a.inward1] for a in arcs], dtype=float),
-        np.array([a.side for a in arcs], dtype=np.int64),
-    )
-
-
-def mutual_region_matrix(arcs: list[Arc], tolerance: float = _REGION_TOLERANCE) -> np.ndarray:
+def mutual_region_matrix(arcs: ArcSet, tolerance: float = _REGION_TOLERANCE) -> np.ndarray:
     """Boolean (n, n): arcs i and j have the same polarity and each lies in the other's region (the
     rows :func:`group_and_fit` computes on demand)."""
-    ends, normals, side = _arc_arrays(arcs)
+    ends, normals, side = arcs.ends, arcs.normals, arcs.side
     matrix = np.zeros((len(arcs), len(arcs)), bool)
     for i in range(len(arcs)):
         region_row(i, ends, normals, side, float(tolerance), matrix[i])
     return matrix
 
 
-def group_and_fit(arcs: list[Arc], config: DetectorConfig, shape: tuple[int, int]) -> list[Candidate]:
+def group_and_fit(arcs: ArcSet, config: DetectorConfig, shape: tuple[int, int]) -> list[Candidate]:
     """Candidate ellipses from arcs: grouping by the mutual region constraint, largest span first,
     direct fitting and on-the-fly pruning with salient ellipses. One call of the compiled kernel
     :func:`vision.ellipse.kernels.group_arcs` (its oracle, one query arc at a time, is
@@ -65,18 +56,15 @@ def group_and_fit(arcs: list[Arc], config: DetectorConfig, shape: tuple[int, int
     n = len(arcs)
     if n == 0:
         return []
-    spans = np.array([a.span for a in arcs], dtype=float)
+    spans = arcs.span
     order = np.argsort(-spans)
     max_queries, _ = config.caps(shape)
     queries = np.array([int(q) for q in order[:max_queries] if spans[q] >= config.min_query_span], dtype=np.int64)
     if len(queries) == 0:
         return []
-    counts = np.array([len(a.points) for a in arcs])
-    starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
     h, w = shape
-    ends, normals, side = _arc_arrays(arcs)
     found, query, conic, params, coverage, rms, size, members = group_arcs(
-        ends, normals, side, np.concatenate([a.points for a in arcs]).astype(float), starts, spans,
+        arcs.ends, arcs.normals, arcs.side, arcs.points, arcs.bounds, spans,
         order.astype(np.int64), queries, _REGION_TOLERANCE, float(config.min_group_span), float(config.salient_span),
         float(config.max_group_rms), float(config.prune_distance), int(config.max_candidates_per_arc), float(config.min_semi_minor),
         float(config.min_semi_major), float(config.min_axis_ratio), float(h), float(w), _COVERAGE_BINS,
@@ -86,7 +74,7 @@ def group_and_fit(arcs: list[Arc], config: DetectorConfig, shape: tuple[int, int
         group = tuple(members[c, : size[c]].tolist())
         cx, cy, major, minor, angle = params[c].tolist()
         candidates.append(Candidate(
-            conic[c], EllipseParameters((cx, cy), major, minor, angle), arcs[int(query[c])].polarity, group,
-            np.concatenate([arcs[g].points for g in group]), float(coverage[c]), float(rms[c]),
+            conic[c], EllipseParameters((cx, cy), major, minor, angle), arcs.polarity(int(query[c])), group,
+            np.concatenate([arcs.arc_points(g) for g in group]), float(coverage[c]), float(rms[c]),
         ))
     return candidates
