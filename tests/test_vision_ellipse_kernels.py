@@ -409,3 +409,24 @@ def test_pairs_within_is_the_kd_tree_query(seed, n, m, spread):
         tree = cKDTree(starts)
         expected = [(a, b) for a in range(n) for b in sorted(tree.query_ball_point(ends[a], reach[a]))]
     assert list(zip(i.tolist(), j.tolist())) == expected
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**16), n=st.sampled_from([1, 2, 5, 40, 64, 65, 150, 260]), dim=st.sampled_from([2, 4]),
+    clusters=st.integers(1, 12), spread=st.floats(0.05, 1.5), bandwidth=st.floats(0.3, 2.0),
+)
+def test_mean_shift_kernel_gives_the_oracle_labels(seed, n, dim, clusters, spread, bandwidth):
+    """The compiled mean shift labels as the numpy/KD-tree oracle, on clustered clouds of both
+    sides of the oracle's switch from all distances to a KD-tree (64 points), with ties: repeated
+    points and points on a grid one bandwidth apart."""
+    from vision.ellipse.clustering import mean_shift
+
+    rng = np.random.default_rng(seed)
+    centres = rng.uniform(-5.0, 5.0, (clusters, dim))
+    points = centres[rng.integers(0, clusters, n)] + rng.normal(0.0, spread, (n, dim))
+    points[: n // 5] = np.round(points[: n // 5] / bandwidth) * bandwidth  # exact grid distances
+    points[n // 5 : n // 4] = points[: n // 4 - n // 5]  # duplicates
+    labels = mean_shift(points, bandwidth)
+    np.testing.assert_array_equal(labels, oracle.mean_shift(points, bandwidth))
+    assert labels.dtype.kind == "i" and len(labels) == n

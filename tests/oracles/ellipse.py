@@ -13,6 +13,8 @@
 - :func:`chain_segments`: Canny chains by raster scans of every pixel (kernel ``chain_segments``).
 - :func:`quick_supports`: the fast validation before refinement, numpy over all points (kernel
   ``quick_support_counts``, behind :func:`vision.ellipse.validation.quick_supports`).
+- :func:`mean_shift`: the candidates' mean shift in numpy, with a KD-tree above 64 points (kernel
+  ``mean_shift_labels``, behind :func:`vision.ellipse.clustering.mean_shift`).
 
 Every fit is :func:`fgloc.base.geometry.conics.fit_ellipse`, the one reference Halir-Flusser fit.
 The constants below are the definition: a kernel that changes one must change it here too.
@@ -23,6 +25,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from fgloc.base.errors import GeometryError
 from fgloc.base.geometry.conics import EllipseParameters, conic_to_ellipse, ellipse_to_conic, fit_ellipse, is_ellipse, normalize_conic, sample_ellipse, sampson_distances
@@ -517,3 +520,63 @@ def chain_segments(edges: np.ndarray, tolerance: float) -> np.ndarray:
                 if n >= 2:
                     count = kernels._split_chain(chain, n, tolerance, out, count, stack)
     return out[:count]
+
+
+# --------------------------------------------------------------------------------------------
+# Clustering
+
+MEAN_SHIFT_ITERATIONS = 30
+MEAN_SHIFT_DENSE_UP_TO = 64  # points for which mean_shift compares all distances instead of querying a KD-tree
+
+
+def mean_shift(points: np.ndarray, bandwidth: float = 1.0) -> np.ndarray:
+    """Flat-kernel mean shift: every point climbs to the mean of the original points within
+    ``bandwidth`` until it stops moving; modes closer than half a bandwidth merge. Returns a label
+    per point."""
+    points = np.asarray(points, dtype=float)
+    if len(points) == 0:
+        return np.zeros(0, int)
+    tree = cKDTree(points) if len(points) > MEAN_SHIFT_DENSE_UP_TO else None
+    modes = points.copy()
+    # A point with no other point within the bandwidth is its own mode from the start (the mean of
+    # itself): only the others climb (in a whole image most candidates are alone), the same modes.
+    if tree is None:
+        moving = np.arange(len(points))
+    else:
+        moving = np.flatnonzero(tree.query_ball_point(points, bandwidth, return_length=True) > 1)
+    for _ in range(MEAN_SHIFT_ITERATIONS):
+        if len(moving) == 0:
+            break
+        if tree is None:  # a handful of candidates: all distances at once beat the tree's queries (same sets, sorted)
+            difference = modes[:, None, :] - points[None, :, :]
+            within = np.sum(difference * difference, axis=2) <= bandwidth * bandwidth
+            neighbours = [np.flatnonzero(row).tolist() for row in within]
+        else:
+            neighbours = tree.query_ball_point(modes[moving], bandwidth)
+        shifted = np.array([points[idx].mean(axis=0) if idx else m for idx, m in zip(neighbours, modes[moving])])
+        moved = np.max(np.linalg.norm(shifted - modes[moving], axis=1))
+        modes[moving] = shifted
+        if moved < 1e-3 * bandwidth:
+            break
+    labels = -np.ones(len(points), int)
+    # modes closer than half a bandwidth: the pairs from a tree (a margin over its rounding), the
+    # distance itself as before
+    close_to = [[] for _ in range(len(points))]
+    if len(points) > MEAN_SHIFT_DENSE_UP_TO:
+        for i, j in cKDTree(modes).query_pairs(0.5 * bandwidth * (1.0 + 1e-9) + 1e-12, output_type="ndarray").tolist():
+            close_to[i].append(j)
+            close_to[j].append(i)
+    next_label = 0
+    for i in range(len(points)):
+        if labels[i] >= 0:
+            continue
+        if len(points) > MEAN_SHIFT_DENSE_UP_TO:
+            others = np.array(sorted(close_to[i]), dtype=int)
+            members = others[np.linalg.norm(modes[others] - modes[i], axis=1) < 0.5 * bandwidth] if len(others) else others
+            members = np.concatenate([[i], members[labels[members] < 0]]).astype(int)
+            labels[members] = next_label
+        else:
+            close = np.linalg.norm(modes - modes[i], axis=1) < 0.5 * bandwidth
+            labels[close & (labels < 0)] = next_label
+        next_label += 1
+    return labels

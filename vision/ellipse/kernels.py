@@ -25,6 +25,8 @@ three stage kernels release the GIL (the video reader thread runs meanwhile).
   of the chains before they close (:func:`vision.ellipse.arcs.link_arcs`).
 - :func:`scaled_ellipse_responses`: the partner search's responses of scaled copies of a found
   edge (:func:`vision.ellipse.partner.scale_responses`).
+- :func:`mean_shift_labels`: the flat-kernel mean shift of the candidates' clustering
+  (:func:`vision.ellipse.clustering.mean_shift`).
 
 Each stage kernel has an oracle in tests/oracles/ellipse.py, the plain loop over one segment, query
 arc or ellipse that defines its result, which the tests compare it with: the same groups, inliers
@@ -1623,3 +1625,75 @@ def pairs_within(ends, starts, reach, cell):
             out_i.append(i)
             out_j.append(chosen[t])
     return np.array(out_i, np.int64), np.array(out_j, np.int64)
+
+
+@njit(cache=True)
+def _squared_distance(a, i, b, j):
+    # (in coordinate order, as scipy's cKDTree and numpy's sum over 4 coordinates add them)
+    s = 0.0
+    for k in range(a.shape[1]):
+        d = a[i, k] - b[j, k]
+        s += d * d
+    return s
+
+
+@njit(cache=True)
+def mean_shift_labels(points, bandwidth, max_iterations):
+    """The flat-kernel mean shift of :func:`vision.ellipse.clustering.mean_shift` in one call:
+    every point with another within ``bandwidth`` climbs to the mean of the original points within
+    ``bandwidth`` of its mode (summed in index order) until the largest step is below 1e-3
+    bandwidths; then, in point order, each unlabelled point and the unlabelled points whose modes
+    lie closer than half a bandwidth to its mode take the next label. The neighbours from all
+    distances (a few hundred candidates at most), the same sets as a KD-tree's."""
+    n, dim = points.shape
+    bound = bandwidth * bandwidth
+    modes = points.copy()
+    moving = np.empty(n, np.int64)
+    m = 0
+    for i in range(n):
+        count = 0
+        for j in range(n):
+            if _squared_distance(points, i, points, j) <= bound:
+                count += 1
+                if count > 1:
+                    break
+        if count > 1:
+            moving[m] = i
+            m += 1
+    shifted = np.empty((m, dim))
+    total = np.empty(dim)
+    for _ in range(max_iterations):
+        if m == 0:
+            break
+        moved = 0.0
+        for q in range(m):
+            i = moving[q]
+            total[:] = 0.0
+            count = 0
+            for j in range(n):
+                if _squared_distance(modes, i, points, j) <= bound:
+                    for k in range(dim):
+                        total[k] += points[j, k]
+                    count += 1
+            step = 0.0
+            for k in range(dim):
+                shifted[q, k] = total[k] / count if count else modes[i, k]
+                d = shifted[q, k] - modes[i, k]
+                step += d * d
+            moved = max(moved, math.sqrt(step))
+        for q in range(m):
+            modes[moving[q]] = shifted[q]
+        if moved < 1e-3 * bandwidth:
+            break
+    labels = np.full(n, -1, np.int64)
+    half = 0.5 * bandwidth
+    label = 0
+    for i in range(n):
+        if labels[i] >= 0:
+            continue
+        labels[i] = label
+        for j in range(i + 1, n):
+            if labels[j] < 0 and math.sqrt(_squared_distance(modes, j, modes, i)) < half:
+                labels[j] = label
+        label += 1
+    return labels
