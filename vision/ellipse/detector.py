@@ -8,6 +8,8 @@ refinement (all candidates together) -> validation -> ring-guided search for a m
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from fgloc.base.errors import GeometryError
@@ -69,10 +71,12 @@ def _crop(image: np.ndarray, roi: tuple[int, int, int, int] | None) -> tuple[np.
 
 
 def _same_ellipse(a: EllipseParameters, b: EllipseParameters, center_rel: float = 0.15, axis_log: float = 0.1) -> bool:
-    distance = np.hypot(a.center[0] - b.center[0], a.center[1] - b.center[1])
+    # (math, not numpy, on these Python floats: numpy's scalar call costs ~3 us, and the tests run
+    # hundreds of times per whole image; math.hypot may differ from numpy's in the last bit)
+    distance = math.hypot(a.center[0] - b.center[0], a.center[1] - b.center[1])
     if distance > center_rel * min(a.minor, b.minor) + 0.5:
         return False
-    return abs(np.log(a.major / b.major)) < axis_log and abs(np.log(a.minor / b.minor)) < axis_log
+    return abs(math.log(a.major / b.major)) < axis_log and abs(math.log(a.minor / b.minor)) < axis_log
 
 
 def _parameters(e: DetectedEllipse) -> EllipseParameters:
@@ -86,7 +90,7 @@ def _is_duplicate(a: DetectedEllipse, b: DetectedEllipse, config: DetectorConfig
 def _encloses(big: EllipseParameters, small: EllipseParameters) -> bool:
     """``big`` is concentric with ``small`` and larger along both axes (a marker's white surround
     around its outer edge)."""
-    distance = np.hypot(big.center[0] - small.center[0], big.center[1] - small.center[1])
+    distance = math.hypot(big.center[0] - small.center[0], big.center[1] - small.center[1])
     return distance <= 0.15 * small.minor + 1.0 and big.major > small.major and big.minor > small.minor
 
 

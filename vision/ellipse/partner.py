@@ -9,6 +9,8 @@ polarity along their normals; the best scale seeds the usual subpixel refinement
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from fgloc.base.errors import GeometryError
@@ -34,7 +36,7 @@ def has_partner(ellipse: EllipseParameters, polarity: Polarity, others: list[tup
         if other_polarity is polarity:
             continue
         small, big = (other, ellipse) if other.major < ellipse.major else (ellipse, other)
-        distance = np.hypot(small.center[0] - big.center[0], small.center[1] - big.center[1])
+        distance = math.hypot(small.center[0] - big.center[0], small.center[1] - big.center[1])  # (math: Python floats)
         if distance <= 0.15 * big.minor + 1.0 and 0.15 <= small.major / big.major <= 0.9:
             return True
     return False
