@@ -50,6 +50,13 @@ class _NearCentres:
         i0, i1 = int((center[0] - radius) // c), int((center[0] + radius) // c)
         j0, j1 = int((center[1] - radius) // c), int((center[1] + radius) // c)
         out: list = []
+        if (i1 - i0 + 1) * (j1 - j0 + 1) > len(cells):
+            # (a wide query, as the partner test's, over fewer filled cells than it spans: the
+            # filled cells in range, in filing order; every caller asks whether any item passes)
+            for (i, j), items in cells.items():
+                if i0 <= i <= i1 and j0 <= j <= j1:
+                    out += items
+            return out
         for i in range(i0, i1 + 1):
             for j in range(j0, j1 + 1):
                 items = cells.get((i, j))
@@ -171,14 +178,19 @@ def _outputs(accepted: list[tuple[float, RefinedEllipse, Polarity]], dx: int, dy
     points = np.concatenate([r.points for _, r, _ in accepted]) + np.array([dx, dy])
     owner = np.repeat(np.arange(len(accepted)), counts)
     squared = np.add.reduceat(squared_sampson(points, owner, safe), np.concatenate([[0], np.cumsum(counts)[:-1]])) if len(points) else np.zeros(len(accepted))
+    # (the per-ellipse values as Python floats in one conversion each, not element by element)
+    good = (ok & (np.array(counts) > 0) & np.all(np.isfinite(semi), axis=1)).tolist()
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rms = np.sqrt(squared / np.maximum(counts, 1)).tolist()
+    centers, semis, angles = center.tolist(), semi.tolist(), angle.tolist()
     out: list[DetectedEllipse | None] = []
     for k, (score, refined, polarity) in enumerate(accepted):
-        if not ok[k] or counts[k] == 0 or not np.all(np.isfinite(semi[k])):
+        if not good[k]:
             out.append(None)
             continue
         out.append(DetectedEllipse(
-            conic=conics[k], center=(float(center[k, 0]), float(center[k, 1])), axes=(float(semi[k, 0]), float(semi[k, 1])),
-            angle=float(angle[k]), score=float(score), polarity=polarity, rms=float(np.sqrt(squared[k] / counts[k])), n_points=counts[k],
+            conic=conics[k], center=(centers[k][0], centers[k][1]), axes=(semis[k][0], semis[k][1]),
+            angle=angles[k], score=float(score), polarity=polarity, rms=rms[k], n_points=counts[k],
         ))
     return out
 
