@@ -8,6 +8,8 @@ refinement (all candidates together) -> validation -> ring-guided search for a m
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from fgloc.base.errors import GeometryError
@@ -48,6 +50,13 @@ class _NearCentres:
         i0, i1 = int((center[0] - radius) // c), int((center[0] + radius) // c)
         j0, j1 = int((center[1] - radius) // c), int((center[1] + radius) // c)
         out: list = []
+        if (i1 - i0 + 1) * (j1 - j0 + 1) > len(cells):
+            # (a wide query, as the partner test's, over fewer filled cells than it spans: the
+            # filled cells in range, in filing order; every caller asks whether any item passes)
+            for (i, j), items in cells.items():
+                if i0 <= i <= i1 and j0 <= j <= j1:
+                    out += items
+            return out
         for i in range(i0, i1 + 1):
             for j in range(j0, j1 + 1):
                 items = cells.get((i, j))
@@ -69,10 +78,12 @@ def _crop(image: np.ndarray, roi: tuple[int, int, int, int] | None) -> tuple[np.
 
 
 def _same_ellipse(a: EllipseParameters, b: EllipseParameters, center_rel: float = 0.15, axis_log: float = 0.1) -> bool:
-    distance = np.hypot(a.center[0] - b.center[0], a.center[1] - b.center[1])
+    # (math, not numpy, on these Python floats: numpy's scalar call costs ~3 us, and the tests run
+    # hundreds of times per whole image; math.hypot may differ from numpy's in the last bit)
+    distance = math.hypot(a.center[0] - b.center[0], a.center[1] - b.center[1])
     if distance > center_rel * min(a.minor, b.minor) + 0.5:
         return False
-    return abs(np.log(a.major / b.major)) < axis_log and abs(np.log(a.minor / b.minor)) < axis_log
+    return abs(math.log(a.major / b.major)) < axis_log and abs(math.log(a.minor / b.minor)) < axis_log
 
 
 def _parameters(e: DetectedEllipse) -> EllipseParameters:
@@ -86,7 +97,7 @@ def _is_duplicate(a: DetectedEllipse, b: DetectedEllipse, config: DetectorConfig
 def _encloses(big: EllipseParameters, small: EllipseParameters) -> bool:
     """``big`` is concentric with ``small`` and larger along both axes (a marker's white surround
     around its outer edge)."""
-    distance = np.hypot(big.center[0] - small.center[0], big.center[1] - small.center[1])
+    distance = math.hypot(big.center[0] - small.center[0], big.center[1] - small.center[1])
     return distance <= 0.15 * small.minor + 1.0 and big.major > small.major and big.minor > small.minor
 
 
@@ -167,14 +178,19 @@ def _outputs(accepted: list[tuple[float, RefinedEllipse, Polarity]], dx: int, dy
     points = np.concatenate([r.points for _, r, _ in accepted]) + np.array([dx, dy])
     owner = np.repeat(np.arange(len(accepted)), counts)
     squared = np.add.reduceat(squared_sampson(points, owner, safe), np.concatenate([[0], np.cumsum(counts)[:-1]])) if len(points) else np.zeros(len(accepted))
+    # (the per-ellipse values as Python floats in one conversion each, not element by element)
+    good = (ok & (np.array(counts) > 0) & np.all(np.isfinite(semi), axis=1)).tolist()
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rms = np.sqrt(squared / np.maximum(counts, 1)).tolist()
+    centers, semis, angles = center.tolist(), semi.tolist(), angle.tolist()
     out: list[DetectedEllipse | None] = []
     for k, (score, refined, polarity) in enumerate(accepted):
-        if not ok[k] or counts[k] == 0 or not np.all(np.isfinite(semi[k])):
+        if not good[k]:
             out.append(None)
             continue
         out.append(DetectedEllipse(
-            conic=conics[k], center=(float(center[k, 0]), float(center[k, 1])), axes=(float(semi[k, 0]), float(semi[k, 1])),
-            angle=float(angle[k]), score=float(score), polarity=polarity, rms=float(np.sqrt(squared[k] / counts[k])), n_points=counts[k],
+            conic=conics[k], center=(centers[k][0], centers[k][1]), axes=(semis[k][0], semis[k][1]),
+            angle=angles[k], score=float(score), polarity=polarity, rms=rms[k], n_points=counts[k],
         ))
     return out
 
