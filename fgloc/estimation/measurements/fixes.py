@@ -452,10 +452,16 @@ def conic_observations(flight: Flight, options: MeasurementOptions = Measurement
     own_all = conics.covariance if options.conic_covariance and conics.covariance is not None else np.full((len(matrices), 5, 5), np.nan)
     # In chunks of conics: each conic's geometry is its own, and the perturbed poses of a whole
     # 30-minute flight at once took ~2 GB of temporaries.
-    parts = [_ring_geometry(matrices[i : i + _GEOMETRY_CHUNK], radii[i : i + _GEOMETRY_CHUNK], config.camera.model, options.edge_spacing_px,
-                            own_all[i : i + _GEOMETRY_CHUNK])
-             for i in range(0, len(matrices), _GEOMETRY_CHUNK)]
-    centers, normals, cov, theta, cov_theta, cov_own = (np.concatenate([part[k] for part in parts]) for k in range(6))
+    # Each chunk's results go straight into the whole flight's arrays (a list of parts and their
+    # concatenation held every result twice: the run's peak memory on a 30-minute flight).
+    N = len(matrices)
+    centers, normals = np.empty((N, 2, 3)), np.empty((N, 2, 3))
+    cov, theta, cov_theta, cov_own = np.empty((N, 2, 3, 3)), np.empty((N, 5)), np.empty((N, 5, 5)), np.empty((N, 2, 3, 3))
+    for i in range(0, N, _GEOMETRY_CHUNK):
+        part = _ring_geometry(matrices[i : i + _GEOMETRY_CHUNK], radii[i : i + _GEOMETRY_CHUNK], config.camera.model, options.edge_spacing_px,
+                              own_all[i : i + _GEOMETRY_CHUNK])
+        for whole, piece in zip((centers, normals, cov, theta, cov_theta, cov_own), part):
+            whole[i : i + _GEOMETRY_CHUNK] = piece
     has_own = np.all(np.isfinite(own_all.reshape(len(own_all), -1)), axis=1)
     good = np.all(np.isfinite(centers.reshape(len(centers), -1)), axis=1) & np.all(np.isfinite(theta), axis=1)
     idx = np.flatnonzero(good)
@@ -465,6 +471,14 @@ def conic_observations(flight: Flight, options: MeasurementOptions = Measurement
     unique, group = np.unique(keys, axis=0, return_inverse=True)
     group = group.reshape(-1)
     G = len(unique)
+    # Rows in time order (then marker): each conic is scattered straight into its row's place, so
+    # that no reordered copy of the whole table is made.
+    t = np.zeros(G)
+    t[group] = conics.t[idx]
+    order = np.lexsort((unique[:, 1], t))
+    rank = np.empty(G, dtype=np.int64)
+    rank[order] = np.arange(G)
+    group, unique, t = rank[group], unique[order], t[order]
     ring = (conics.ring[idx] == Ring.INNER.value).astype(int)
     out_centers = np.full((G, 2, 2, 3), np.nan)
     out_normals = np.full((G, 2, 2, 3), np.nan)
@@ -472,7 +486,6 @@ def conic_observations(flight: Flight, options: MeasurementOptions = Measurement
     out_conics = np.full((G, 2, 3, 3), np.nan)
     present = np.zeros((G, 2), bool)
     rows = np.full((G, 2), np.nan)
-    t = np.zeros(G)
     out_centers[group, ring] = centers[idx]
     out_normals[group, ring] = normals[idx]
     out_cov[group, ring] = cov[idx]
@@ -488,12 +501,9 @@ def conic_observations(flight: Flight, options: MeasurementOptions = Measurement
     out_own_theta[group, ring] = np.nan_to_num(own_all[idx])
     # Rolling shutter runs over raw image rows: each centre distorted back into the raw image.
     rows[group, ring] = config.camera.model.distort_pixels(theta[idx, :2])[:, 1]
-    t[group] = conics.t[idx]
     row = np.where(present[:, 0], rows[:, 0], rows[:, 1])
-    order = np.lexsort((unique[:, 1], t))
-    return ConicObservations(t[order], unique[order, 0], unique[order, 1], out_centers[order], out_normals[order],
-                             out_cov[order], present[order], row[order], out_conics[order], out_cov_theta[order],
-                             out_own[order], out_cov_own[order], out_own_theta[order], _observation_key(options))
+    return ConicObservations(t, unique[:, 0], unique[:, 1], out_centers, out_normals, out_cov, present, row, out_conics, out_cov_theta,
+                             out_own, out_cov_own, out_own_theta, _observation_key(options))
 
 
 def _resolve_all(obs: ConicObservations, window: float) -> tuple[np.ndarray, np.ndarray]:
