@@ -24,3 +24,22 @@ def test_spans_count_as_the_whole_flight():
     shifted.position = shifted.position + np.array([0.5, 0.0, 0.0])
     assert flight_vision_consistency(flight, shifted, CALIBRATED_FIXES, span=8.0).failed
     assert vision_consistency(flight, shifted, fiducial_fixes(flight, CALIBRATED_FIXES)).failed
+
+
+def test_the_filters_own_fixes_judge_as_the_front_ends():
+    """``fgloc filter`` judges its estimate against the fixes the UKF was fed (``keep_fixes``) instead
+    of making them again: on a flight whose heading needs no correction they are the same fixes, so
+    the verdict is the same, for a good estimate and for a wrong one."""
+    from fgloc.estimation.ukf import FilterMethod, run_filter
+
+    flight = simulate("flight2", duration=12.0, seed=12).flight
+    result = run_filter(flight, FilterMethod.UKF, keep_fixes=True)
+    assert run_filter(flight, FilterMethod.UKF).fixes is None  # kept only when asked (107k records at 30 min)
+    assert not result.heading_alignment.applied
+    made = fiducial_fixes(flight, CALIBRATED_FIXES)
+    assert [f.t for f in result.fixes] == [f.t for f in made]
+    estimate = result.trajectory
+    assert vision_consistency(flight, estimate, result.fixes) == vision_consistency(flight, estimate, made)
+    shifted = estimate.select(np.arange(len(estimate)))
+    shifted.position = shifted.position + np.array([0.5, 0.0, 0.0])
+    assert vision_consistency(flight, shifted, result.fixes).failed

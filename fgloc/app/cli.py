@@ -450,7 +450,7 @@ def filter_command(
     columns = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn())
     with Progress(*columns, console=console) as bar:
         task = bar.add_task(f"filtering ({chosen.value})", total=1.0)
-        result = run_filter(flight, chosen, FilterOptions(), progress=lambda f: bar.update(task, completed=f))
+        result = run_filter(flight, chosen, FilterOptions(), progress=lambda f: bar.update(task, completed=f), keep_fixes=True)
     summary = {
         "method": chosen.value, "imu_bias": chosen is FilterMethod.UKF_BIAS, "runtime_s": result.runtime, "used": result.used, "gated": result.gated,
         "forced": result.forced, "edge_noise_px": result.edge_noise_px,
@@ -463,7 +463,8 @@ def filter_command(
     }
     fixes = result.used.get("fiducial", 0) + result.gated.get("fiducial", 0)
     summary["gated_share"] = result.gated.get("fiducial", 0) / max(fixes, 1)
-    summary.update(judge_estimate(flight, result.trajectory, summary["gated_share"]))
+    summary.update(judge_estimate(flight, result.trajectory, summary["gated_share"], result.fixes))
+    result.fixes = None  # ~200 MB at 30 minutes, not needed for writing
     with atomic_directory(out, OutputKind.ESTIMATE, force=force) as temporary:
         write_trajectory(temporary / "estimate.csv", result.trajectory)
         atomic_write_text(temporary / "filter.json", json.dumps(summary, indent=1))
@@ -477,14 +478,16 @@ def filter_command(
         raise typer.Exit(code=EXIT_SUSPECT)
 
 
-def judge_estimate(flight, trajectory, gated_share: float = 0.0) -> dict:
+def judge_estimate(flight, trajectory, gated_share: float = 0.0, fixes=None) -> dict:
     """``status`` (ok / failed), the share of fixes the estimate cannot explain and, when failed, a
     diagnosis: a run that gated, or cannot explain, more than half of the vision fixes has lost the
-    camera, however small its sigmas."""
+    camera, however small its sigmas. ``fixes``: the estimator's own fixes (the UKF keeps them), judged
+    as they are instead of made again span by span (12 s of a 30-minute flight's filter stage)."""
     from fgloc.estimation.measurements import CALIBRATED_FIXES
-    from fgloc.estimation.measurements.explained import flight_vision_consistency
+    from fgloc.estimation.measurements.explained import flight_vision_consistency, vision_consistency
 
-    consistency = flight_vision_consistency(flight, trajectory, CALIBRATED_FIXES)
+    consistency = (flight_vision_consistency(flight, trajectory, CALIBRATED_FIXES) if fixes is None
+                   else vision_consistency(flight, trajectory, fixes))
     share = max(consistency.share, gated_share)
     verdict = {"unexplained_share": consistency.share, "status": "failed" if share > MAX_GATED_SHARE else "ok"}
     if verdict["status"] == "failed":

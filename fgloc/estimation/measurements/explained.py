@@ -56,9 +56,13 @@ def vision_consistency(flight: Flight, estimate: Trajectory, fixes: list[Fiducia
     R_GB, p_B = flight.master.interpolate(t)
     R_CG, t_CB = camera_pose(config, R_GB)
     dt = np.column_stack([_column(state, f"dt_{axis}", 0.0) for axis in "xyz"])
-    nominal = {m.id: np.asarray(m.t_LF, float) for m in config.markers}
-    t_LF = np.array([[_column(state, f"tf{f.marker}_{axis}", nominal[f.marker][k])[i] for k, axis in enumerate("xyz")]
-                     for i, f in enumerate(inside)])
+    # Each fix's marker centre, from the estimate's own columns (nominal where it has none), marker by marker.
+    marker = np.array([f.marker for f in inside])
+    t_LF = np.full((len(inside), 3), np.nan)
+    for m in config.markers:
+        chosen = marker == m.id
+        for k, axis in enumerate("xyz"):
+            t_LF[chosen, k] = _column(state, f"tf{m.id}_{axis}", float(m.t_LF[k]))[chosen]
     predicted = predict_fiducial(R_CG, t_CB, p_B, state.rotations(), state.position, t_LF, dt)
     residual = np.array([f.position_C for f in inside]) - predicted
     position_var = np.column_stack([state.std.get(axis, np.zeros(len(t))) ** 2 for axis in ("east", "north", "up")])

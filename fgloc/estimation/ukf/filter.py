@@ -43,12 +43,15 @@ from fgloc.estimation.ukf.vector_baseline import run_vector_filter
 
 
 def run_filter(flight: Flight, method: FilterMethod = FilterMethod.UKF, options: FilterOptions = FilterOptions(),
-               progress: Callable[[float], None] | None = None) -> FilterResult:
+               progress: Callable[[float], None] | None = None, keep_fixes: bool = False) -> FilterResult:
     """Filter a flight's conics, IMU, AHRS and master solution into the bird's trajectory.
 
     ``method``: :attr:`FilterMethod.UKF` (paper's UKF on Lie groups, the paper's state),
     :attr:`FilterMethod.UKF_BIAS` (the same with IMU bias states) or :attr:`FilterMethod.UKF_VECTOR`
     (additive-quaternion baseline in filterpy). ``progress`` is called with the fraction done.
+    ``keep_fixes``: the result keeps the fiducial fixes the run was fed (``FilterResult.fixes``), so
+    that the estimate can be judged against them (:func:`fgloc.estimation.measurements.explained.vision_consistency`)
+    without making them again.
     Raises :class:`fgloc.base.errors.EstimationError` when the flight has no usable conics."""
     method = FilterMethod(method)
     # The fix front end's per-conic geometry, once for the run: the heading alignment and the fixes share it.
@@ -59,4 +62,6 @@ def run_filter(flight: Flight, method: FilterMethod = FilterMethod.UKF, options:
     else:
         result = run_vector_filter(flight, options, progress, observations=observations)
     result.heading_alignment = alignment
+    if not keep_fixes:
+        result.fixes = None
     return result

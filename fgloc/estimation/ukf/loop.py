@@ -103,5 +103,5 @@ def run_loop(flight: Flight, options: FilterOptions, method: FilterMethod, make_
         trajectory=trajectory, method=method, used=tally.used, gated=tally.gated, forced=tally.forced,
         runtime=time.perf_counter() - started, position_covariance=P_pos, diagnostics=driver.diagnostics,
         edge_noise_px=fixes[0].edge_noise_px, vision_floor=schedule.vision_floor, updates=tally.updates,
-        imu_gaps=flight.imu.gaps(options.max_imu_gap),
+        imu_gaps=flight.imu.gaps(options.max_imu_gap), fixes=fixes,
     )

@@ -8,7 +8,7 @@ from enum import Enum
 import numpy as np
 
 from fgloc.base.flight import Trajectory
-from fgloc.estimation.measurements import CALIBRATED_FIXES, PRIORS, MeasurementOptions
+from fgloc.estimation.measurements import CALIBRATED_FIXES, PRIORS, FiducialFix, MeasurementOptions
 from fgloc.estimation.measurements.heading import HeadingAlignment
 from fgloc.estimation.ukf.core import Diagnostics, UnscentedParameters
 
@@ -146,3 +146,6 @@ class FilterResult:
     updates: list[tuple[float, str, float, bool, int]] = field(default_factory=list, repr=False)
     heading_alignment: HeadingAlignment | None = None  # the AHRS heading against vision (and whether corrected)
     imu_gaps: np.ndarray | None = None  # (G, 2) start and end (s) of the IMU gaps bridged
+    # The fixes the run was fed (``run_filter(..., keep_fixes=True)``), for judging the estimate
+    # against them without making them again; None otherwise (107k records at 30 minutes).
+    fixes: list[FiducialFix] | None = field(default=None, repr=False)
