@@ -185,7 +185,7 @@ radial edge offset estimated and removed, and their random radial edge bias cali
 covariance. ``MeasurementOptions()`` is the paper's front-end."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class FiducialFix:
     """One marker seen in one frame: the marker centre in the camera frame C.
 
