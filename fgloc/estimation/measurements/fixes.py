@@ -854,6 +854,7 @@ def fiducial_fixes(flight: Flight, options: MeasurementOptions = MeasurementOpti
         covariance[fuse] = 0.5 * (fused + np.swapaxes(fused, 1, 2))
         position[fuse] = (fused @ ((I1 @ p[fuse, 0][..., None]) + (I2 @ p[fuse, 1][..., None])))[..., 0]
         rings[fuse] = RingUse.FUSED
+        del I1, I2, fused
     conflict = both & ~(agreement <= options.ring_gate)
     if conflict.any():
         if options.ring_conflict is RingConflict.DROP:
@@ -871,6 +872,9 @@ def fiducial_fixes(flight: Flight, options: MeasurementOptions = MeasurementOpti
     t = _exposure_times(flight, obs)
     if options.outlier_window is not None:
         _screen_by_track(flight, options, t, obs.marker, p, S + floor + shared[:, None], position, covariance, rings, keep, conflict)
+    # The per-ring arrays are done with: freed before the records are built, where the filter
+    # stage's peak memory is (each (G, 2, 3, 3) array is ~15 MB at 30 minutes).
+    del poses, p, S_unit, S, noise, ambiguity, shared, scale, usable, attitude
     fixes = []
     kept = np.flatnonzero(keep)
     # Per-fix values as Python lists first: indexing numpy arrays element by element was most of
