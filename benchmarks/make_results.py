@@ -961,7 +961,8 @@ def fix_consistency() -> list[str]:
     out = section("Fix consistency on rendered video", ".venv/bin/python benchmarks/fix_consistency.py --step STEP "
                   "[--reuse-conics] (flight2, seeds 8887 8888, 12 s; then --flights flight1 flight3 --seeds 8887, and --seeds 8887 --duration 30); "
                   "the gopro steps: nice -n 10 ... --flights F --seeds S --duration 30 --video gopro --step gopro-before|gopro-own, "
-                  "one (flight, seed) per run", files)
+                  "one (flight, seed) per run; the curvature step: ... --flights F --seeds S --duration 30 --video gopro --step curvature "
+                  "--no-edge-model", files)
     notes = [f"{step}: {p['note']}" for step, p in steps.items() if p.get("note")]
     if notes:
         out += ["Notes on provenance: " + "; ".join(notes) + ".", ""]
