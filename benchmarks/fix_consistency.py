@@ -107,6 +107,18 @@ def conic_errors(conics, truth) -> dict:
     return out
 
 
+FIX_CORRELATION = {"on": False}  # --fix-correlation: the fix front end's error-correlation inflation
+
+
+def fix_options():
+    """The estimators' fix front end, with the error-correlation inflation when asked for."""
+    from dataclasses import replace
+
+    from fgloc.estimation.measurements import CALIBRATED_FIXES
+
+    return replace(CALIBRATED_FIXES, error_correlation=True) if FIX_CORRELATION["on"] else CALIBRATED_FIXES
+
+
 def fix_truth(world, fixes) -> np.ndarray:
     """True marker centre in the true camera frame at each fix's true exposure time (N, 3)."""
     from fgloc.sim.world import circles_in_camera
@@ -125,9 +137,9 @@ def fix_statistics(flight, world, conic_covariance: bool = True) -> dict:
 
     from scipy.stats import chi2
 
-    from fgloc.estimation.measurements import CALIBRATED_FIXES, fiducial_fixes
+    from fgloc.estimation.measurements import fiducial_fixes
 
-    fixes = fiducial_fixes(flight, replace(CALIBRATED_FIXES, conic_covariance=conic_covariance))
+    fixes = fiducial_fixes(flight, replace(fix_options(), conic_covariance=conic_covariance))
     truth = fix_truth(world, fixes)
     error = np.array([f.position_C for f in fixes]) - truth
     nees = np.array([e @ np.linalg.solve(f.covariance_C, e) for e, f in zip(error, fixes)])
@@ -139,6 +151,8 @@ def fix_statistics(flight, world, conic_covariance: bool = True) -> dict:
            "edge_bias_px": fixes[0].edge_bias_px if fixes else None,
            "edge_offset_px": fixes[0].edge_offset_px if fixes else None,
            "ring_agreement_ratio": float(np.median(agreement) / chi2.ppf(0.5, 3)) if len(agreement) else None,
+           "correlation_range": fixes[0].correlation_range if fixes else None,
+           "correlation_lateral": fixes[0].correlation_lateral if fixes else None,
            "own_covariance_share": float(np.mean([f.own_covariance / max(len(f.conics), 1) for f in fixes])) if fixes else None}
     for label, rows in (("two_ring", two), ("one_ring", ~two)):
         out[label] = {"n": int(rows.sum()),
@@ -155,12 +169,11 @@ def estimator_statistics(flight, method: str, settle: float, conic_covariance: b
     from dataclasses import replace
 
     from evaluation.metrics import rmse
-    from fgloc.estimation.measurements import CALIBRATED_FIXES
     from fgloc.estimation.smoothing import SmootherMethod, SmootherOptions, run_smoother
     from fgloc.estimation.ukf import FilterMethod, FilterOptions, run_filter
 
     cpu = time.process_time()
-    fixes = replace(CALIBRATED_FIXES, conic_covariance=conic_covariance)
+    fixes = replace(fix_options(), conic_covariance=conic_covariance)
     innovations = {}
     if method == "ukf":
         result = run_filter(flight, FilterMethod.UKF, FilterOptions(measurements=fixes))
@@ -301,9 +314,12 @@ def main() -> None:
                         help="camera realism of the rendered video (fgloc.sim.render_camera.VideoPreset)")
     parser.add_argument("--no-edge-model", action="store_true",
                         help="skip the second pass of every source with the edge model instead of the conics' own covariances")
+    parser.add_argument("--fix-correlation", action="store_true",
+                        help="fixes with MeasurementOptions.error_correlation (their covariance inflated by their errors' integrated correlation)")
     parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "fgloc_fix_consistency")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
+    FIX_CORRELATION["on"] = args.fix_correlation
     previous = json.loads(args.out.read_text()) if args.out.is_file() else None
     runs = {(r["step"], r["flight"], r["seed"], r["duration_s"], r.get("video_preset", "clean")): r for r in (previous["runs"] if previous else [])}
     # Taken now: the code measured is the code loaded at the start, whatever the checkout becomes.

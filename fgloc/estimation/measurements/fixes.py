@@ -60,6 +60,7 @@ from fgloc.base.geometry.conics import (
     theta_to_conic,
 )
 from fgloc.base.geometry.so3 import hat, wxyz_to_xyzw
+from fgloc.estimation.measurements.correlation import MIN_FIT, INDEPENDENT, CorrelationFactors, correlation_factors, inflate
 from fgloc.estimation.measurements.temporal import tolerance, track_expectation
 
 # Median of the chi-square distribution with 3 degrees of freedom: the ring-disagreement statistic
@@ -159,6 +160,14 @@ class MeasurementOptions:
     ``conic_covariance``: a conic that carries its own covariance (conics.csv ``cov_*`` columns, from
     the vision's edge points) uses it for its edge noise instead of the flight's edge model; False
     ignores those columns (the edge model for every conic, as for files without them).
+    ``error_correlation``: inflate every fix's covariance by its errors' integrated correlation
+    (``1 + 2 sum rho_k``) along and across the line of sight, estimated on the flight's own fixes
+    against each marker's smooth track within ``correlation_window`` s, capped at
+    ``correlation_cap`` (:mod:`fgloc.estimation.measurements.correlation`): time-correlated fix
+    errors then count once, not once per fix. Only along the line of sight unless
+    ``correlation_lateral``: across it the fixes are sub-mm and the smooth track's own misfit
+    (the bird's fast motion) dominates the residuals, so the estimate is not the fixes' (it reads
+    ~15 on conic-level fixes, which are independent).
     """
 
     edge_noise_px: float | None = None
@@ -176,6 +185,10 @@ class MeasurementOptions:
     outlier_acceleration: float = 5.0
     outlier_sigmas: float = 5.0
     conic_covariance: bool = True
+    error_correlation: bool = False
+    correlation_window: float = 1.0
+    correlation_cap: float = 30.0
+    correlation_lateral: bool = False
 
 
 CALIBRATED_FIXES = MeasurementOptions(normal_source=NormalSource.ATTITUDE, edge_bias_px=None, edge_offset_px=None)
@@ -214,6 +227,8 @@ class FiducialFix:
     edge_bias_px: float = 0.0
     edge_offset_px: float = 0.0
     own_covariance: int = 0  # how many of its conics carried their own covariance
+    correlation_range: float = 1.0  # the covariance inflation along the line of sight (error_correlation)
+    correlation_lateral: float = 1.0  # ... and across it
 
     @property
     def range(self) -> float:
@@ -795,6 +810,22 @@ def _screen_by_track(flight: Flight, options: MeasurementOptions, t: np.ndarray,
             keep[g] = False
 
 
+def _correlation(flight: Flight, options: MeasurementOptions, obs: ConicObservations, t: np.ndarray,
+                 position: np.ndarray, covariance: np.ndarray, keep: np.ndarray) -> CorrelationFactors:
+    """The kept fixes' integrated error correlation (:func:`correlation_factors`), their smooth
+    series being each marker's position relative to the UAV in G (as the outlier screen's track)."""
+    rows = np.flatnonzero(keep)
+    stamps = np.unique(obs.t)
+    if len(rows) < 2 * MIN_FIT or len(stamps) < 2:
+        return INDEPENDENT
+    R_GB, _ = flight.master.interpolate(t[rows])
+    R_CG, t_CB = camera_pose(flight.config, R_GB)
+    relative = np.einsum("nji,nj->ni", R_CG, position[rows] - t_CB)
+    rate = 1.0 / float(np.median(np.diff(stamps)))
+    return correlation_factors(obs.frame[rows], t[rows], obs.marker[rows], relative, R_CG, position[rows],
+                               covariance[rows], options.correlation_window, rate, options.correlation_cap)
+
+
 def fiducial_fixes(flight: Flight, options: MeasurementOptions = MeasurementOptions(),
                    observations: ConicObservations | None = None) -> list[FiducialFix]:
     """Marker-centre fixes in the camera frame from a flight's conics, sorted by exposure time.
@@ -861,6 +892,11 @@ def fiducial_fixes(flight: Flight, options: MeasurementOptions = MeasurementOpti
     t = _exposure_times(flight, obs)
     if options.outlier_window is not None:
         _screen_by_track(flight, options, t, obs.marker, p, S + floor + shared[:, None], position, covariance, rings, keep, conflict)
+    factors = INDEPENDENT
+    if options.error_correlation:
+        factors = _correlation(flight, options, obs, t, position, covariance, keep)
+        applied = factors if options.correlation_lateral else replace(factors, lateral=1.0)
+        covariance[keep] = inflate(position[keep], covariance[keep], applied)
     fixes = []
     for g in np.flatnonzero(keep):
         fixes.append(FiducialFix(
@@ -871,6 +907,7 @@ def fiducial_fixes(flight: Flight, options: MeasurementOptions = MeasurementOpti
             resolution=NormalResolution(how[g]), t_frame=float(obs.t[g]), row=float(obs.row[g]),
             edge_noise_px=float(sigma), edge_bias_px=float(bias), edge_offset_px=float(offset),
             own_covariance=int(np.sum(obs.own[g] & obs.present[g])),
+            correlation_range=factors.range, correlation_lateral=factors.lateral,
         ))
     fixes.sort(key=lambda fix: (fix.t, fix.marker))
     return fixes
