@@ -746,9 +746,11 @@ def _poses(flight: Flight, obs: ConicObservations, choice: np.ndarray, options: 
     if options.normal_source is NormalSource.ATTITUDE:
         normals, S_normal = _attitude_normals(flight, _exposure_times(flight, obs))
     if options.normal_source is NormalSource.ATTITUDE and _attitude_normal_better(obs, choice, normal, normals, S_normal):
-        stacked = np.stack([obs.cov_theta[g_idx, r_idx], obs.own_theta[g_idx, r_idx]], axis=1)
-        centre, cov, cov_normal = _attitude_geometry(obs.conics[g_idx, r_idx], radii, normals[g_idx], S_normal[g_idx],
-                                                     flight.config.camera.model.K, stacked)
+        # The stacked theta covariances (~85 MB at 30 minutes) live only for the call: the filter
+        # stage's memory peaks in this branch.
+        centre, cov, cov_normal = _attitude_geometry(
+            obs.conics[g_idx, r_idx], radii, normals[g_idx], S_normal[g_idx], flight.config.camera.model.K,
+            np.stack([obs.cov_theta[g_idx, r_idx], obs.own_theta[g_idx, r_idx]], axis=1))
         p_att = np.full((G, 2, 3), np.nan)
         S_att = np.zeros((G, 2, 3, 3))
         S_att_own = np.zeros((G, 2, 3, 3))
@@ -764,6 +766,7 @@ def _poses(flight: Flight, obs: ConicObservations, choice: np.ndarray, options: 
         count = np.maximum(obs.present.sum(axis=1), 1)[:, None, None]
         shared[attitude] = (S_n.sum(axis=1) / count)[attitude]
         usable = usable | attitude
+        del centre, cov, cov_normal, p_att, S_att, S_att_own, S_n, finite  # before the scale sensitivity's temporaries
     scale = np.zeros((G, 2, 3))
     if options.edge_bias_px is None or options.edge_bias_px > 0.0 or options.edge_offset_px is None or options.edge_offset_px != 0.0:
         scale[g_idx, r_idx] = _scale_sensitivity(obs.conics[g_idx, r_idx], radii, normal[g_idx], flight.config.camera.model.K)
