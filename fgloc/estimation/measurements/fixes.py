@@ -875,8 +875,8 @@ def fiducial_fixes(flight: Flight, options: MeasurementOptions = MeasurementOpti
     t = _exposure_times(flight, obs)
     if options.outlier_window is not None:
         _screen_by_track(flight, options, t, obs.marker, p, S + floor + shared[:, None], position, covariance, rings, keep, conflict)
-    # The per-ring arrays are done with: freed before the records are built, where the filter
-    # stage's peak memory is (each (G, 2, 3, 3) array is ~15 MB at 30 minutes).
+    # The per-ring arrays are done with (each (G, 2, 3, 3) one ~15 MB at 30 minutes): freed
+    # before the records are built.
     del poses, p, S_unit, S, noise, ambiguity, shared, scale, usable, attitude
     fixes = []
     kept = np.flatnonzero(keep)
