@@ -8,16 +8,17 @@ parameters' sigmas shrink by the same factor. The variance of a mean of n correl
 *integrated correlation* ``1 + 2 sum_k rho_k`` makes n correlated fixes weigh what the
 ``n / (1 + 2 sum rho_k)`` independent ones they are worth weigh.
 
-The fix errors are not known on a real flight, but their fast part is: each marker's fix, relative
-to the UAV, against a local polynomial through its neighbours within ``window`` s (the pendulum
-swings over seconds; a centred cubic follows it to well under a mm over 1 s). Those residuals,
-normalized by the fix's own sigma along an axis, give the autocorrelation rho_k per lag of k
+The fix errors are not known on a real flight, but a part of them is, free of the motion: the
+difference of a marker's two rings' centres in the same frame (both are the same point). Its
+series, normalized by its own sigma along an axis, gives the autocorrelation rho_k per lag of k
 frames, per axis in the camera frame: along the line of sight (range: the rings' size errors move
-a fix along it) and across it (lateral, the two axes pooled). The sum is cut at the first
-non-positive rho_k (white errors then give 1 up to noise) and at half the window (the smooth track
-absorbs what lasts longer, so longer correlations are not seen). The factor is floored at 1 (an
-estimate below 1 is noise or the track's own negative correlation, not a more precise fix) and
-capped.
+a fix along it) and across it (lateral, the two axes pooled), each marker's mean removed (a
+constant offset is the edge offset's business, not a correlation). The sum is cut at the first
+non-positive rho_k (white errors then give 1 up to noise) and at ``max_lag``. The factor is floored
+at 1 (an estimate below 1 is noise, not a more precise fix) and capped. It assumes the error both
+rings share is correlated as their difference is; a residual against a smooth track would see the
+whole error but mixes in the track's own misfit (measured: ~10 across the line of sight on
+conic-level fixes, which are independent), so it is not used.
 """
 
 from __future__ import annotations
@@ -26,14 +27,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-MIN_FIT = 8  # neighbours a local fit needs (a cubic with margin)
+MIN_PAIRS = 20  # two-ring frames an estimate needs
 
 
 @dataclass(frozen=True)
 class CorrelationFactors:
     """The integrated correlation of the fix errors per axis: ``range`` along the line of sight,
     ``lateral`` across it (>= 1; 1 is independent fixes), the ``lags`` summed per axis, and the
-    residuals the estimate used (``count``)."""
+    two-ring frames the estimate used (``count``)."""
 
     range: float
     lateral: float
@@ -72,24 +73,6 @@ def integrated_correlation(series: np.ndarray, max_lag: int, cap: float = np.inf
     return float(np.clip(1.0 + 2.0 * total, 1.0, cap)), used
 
 
-def smooth_residuals(t: np.ndarray, r: np.ndarray, window: float, degree: int = 3) -> np.ndarray:
-    """Each sample of one marker's series ``r`` (N, 3) at times ``t`` (sorted) minus a local
-    polynomial of ``degree`` fitted to its neighbours within ``window`` s (itself included); NaN
-    where fewer than ``MIN_FIT`` neighbours. The fit is centred on each sample (its time as origin)
-    for a well-conditioned system."""
-    out = np.full_like(r, np.nan, dtype=float)
-    lo = np.searchsorted(t, t - window, side="left")
-    hi = np.searchsorted(t, t + window, side="right")
-    for i in range(len(t)):
-        if hi[i] - lo[i] < max(MIN_FIT, degree + 2):
-            continue
-        dt = (t[lo[i]:hi[i]] - t[i]) / window
-        V = np.vander(dt, degree + 1, increasing=True)
-        coef, *_ = np.linalg.lstsq(V, r[lo[i]:hi[i]], rcond=None)
-        out[i] = r[i] - coef[0]
-    return out
-
-
 def _axes(position_C: np.ndarray) -> np.ndarray:
     """Per fix (N, 3, 3): rows the line of sight and two unit axes across it."""
     u = position_C / np.linalg.norm(position_C, axis=1, keepdims=True)
@@ -100,32 +83,24 @@ def _axes(position_C: np.ndarray) -> np.ndarray:
     return np.stack([u, a, b], axis=1)
 
 
-def correlation_factors(frame: np.ndarray, t: np.ndarray, marker: np.ndarray, relative_G: np.ndarray,
-                        R_CG: np.ndarray, position_C: np.ndarray, covariance_C: np.ndarray, window: float,
-                        frame_rate: float, cap: float) -> CorrelationFactors:
-    """The integrated correlation per axis of a flight's fixes (module doc), from each fix's frame
-    index, time, marker, position relative to the UAV in G (the smooth series), the camera
-    rotation ``R_CG`` (to bring residuals into C), its position and covariance in C."""
+def correlation_factors(frame: np.ndarray, marker: np.ndarray, difference_C: np.ndarray, covariance_C: np.ndarray,
+                        position_C: np.ndarray, max_lag: int, cap: float) -> CorrelationFactors:
+    """The integrated correlation per axis of a flight's fix errors (module doc), from the frames
+    where a marker's two rings were both seen: frame index, marker, the rings' centre difference
+    (N, 3) and its covariance (N, 3, 3) in C, and the fix position (N, 3; for the line of sight)."""
+    if len(frame) == 0:
+        return INDEPENDENT
     axes = _axes(position_C)
-    z = np.full((len(t), 3), np.nan)
-    for m in np.unique(marker):
-        rows = np.flatnonzero(marker == m)
-        rows = rows[np.argsort(t[rows], kind="stable")]
-        res_G = smooth_residuals(t[rows], relative_G[rows], window)
-        res_C = np.einsum("nij,nj->ni", R_CG[rows], res_G)
-        along = np.einsum("nij,nj->ni", axes[rows], res_C)
-        sigma = np.sqrt(np.einsum("nij,njk,nik->ni", axes[rows], covariance_C[rows], axes[rows]))
-        z[rows] = along / sigma
+    z = np.einsum("nij,nj->ni", axes, difference_C) / np.sqrt(np.einsum("nij,njk,nik->ni", axes, covariance_C, axes))
     frames = frame - frame.min()
     markers = np.unique(marker)
-    grid = np.full((3, len(markers), int(frames.max()) + 1 if len(frames) else 0), np.nan)
+    grid = np.full((3, len(markers), int(frames.max()) + 1), np.nan)
     for j, m in enumerate(markers):
         rows = marker == m
-        grid[:, j, frames[rows]] = z[rows].T
-    max_lag = max(int(0.5 * window * frame_rate), 1)
+        grid[:, j, frames[rows]] = (z[rows] - z[rows].mean(axis=0)).T
     f_range, k_range = integrated_correlation(grid[0], max_lag, cap)
     f_lateral, k_lateral = integrated_correlation(grid[1:].reshape(-1, grid.shape[2]), max_lag, cap)
-    return CorrelationFactors(f_range, f_lateral, k_range, k_lateral, int(np.isfinite(z[:, 0]).sum()))
+    return CorrelationFactors(f_range, f_lateral, k_range, k_lateral, len(frame))
 
 
 def inflate(position_C: np.ndarray, covariance_C: np.ndarray, factors: CorrelationFactors) -> np.ndarray:

@@ -60,7 +60,7 @@ from fgloc.base.geometry.conics import (
     theta_to_conic,
 )
 from fgloc.base.geometry.so3 import hat, wxyz_to_xyzw
-from fgloc.estimation.measurements.correlation import MIN_FIT, INDEPENDENT, CorrelationFactors, correlation_factors, inflate
+from fgloc.estimation.measurements.correlation import MIN_PAIRS, INDEPENDENT, CorrelationFactors, correlation_factors, inflate
 from fgloc.estimation.measurements.temporal import tolerance, track_expectation
 
 # Median of the chi-square distribution with 3 degrees of freedom: the ring-disagreement statistic
@@ -161,13 +161,11 @@ class MeasurementOptions:
     the vision's edge points) uses it for its edge noise instead of the flight's edge model; False
     ignores those columns (the edge model for every conic, as for files without them).
     ``error_correlation``: inflate every fix's covariance by its errors' integrated correlation
-    (``1 + 2 sum rho_k``) along and across the line of sight, estimated on the flight's own fixes
-    against each marker's smooth track within ``correlation_window`` s, capped at
-    ``correlation_cap`` (:mod:`fgloc.estimation.measurements.correlation`): time-correlated fix
-    errors then count once, not once per fix. Only along the line of sight unless
-    ``correlation_lateral``: across it the fixes are sub-mm and the smooth track's own misfit
-    (the bird's fast motion) dominates the residuals, so the estimate is not the fixes' (it reads
-    ~15 on conic-level fixes, which are independent).
+    (``1 + 2 sum rho_k``, lags up to ``correlation_window`` s) along and across the line of
+    sight, estimated without truth on the flight's own two-ring frames (the series of the rings'
+    centre difference), capped at ``correlation_cap``
+    (:mod:`fgloc.estimation.measurements.correlation`): time-correlated fix errors then count
+    once, not once per fix. ``correlation_lateral`` False applies the range factor alone.
     """
 
     edge_noise_px: float | None = None
@@ -188,7 +186,7 @@ class MeasurementOptions:
     error_correlation: bool = False
     correlation_window: float = 1.0
     correlation_cap: float = 30.0
-    correlation_lateral: bool = False
+    correlation_lateral: bool = True
 
 
 CALIBRATED_FIXES = MeasurementOptions(normal_source=NormalSource.ATTITUDE, edge_bias_px=None, edge_offset_px=None)
@@ -810,20 +808,18 @@ def _screen_by_track(flight: Flight, options: MeasurementOptions, t: np.ndarray,
             keep[g] = False
 
 
-def _correlation(flight: Flight, options: MeasurementOptions, obs: ConicObservations, t: np.ndarray,
-                 position: np.ndarray, covariance: np.ndarray, keep: np.ndarray) -> CorrelationFactors:
-    """The kept fixes' integrated error correlation (:func:`correlation_factors`), their smooth
-    series being each marker's position relative to the UAV in G (as the outlier screen's track)."""
-    rows = np.flatnonzero(keep)
+def _correlation(options: MeasurementOptions, obs: ConicObservations, p: np.ndarray, S: np.ndarray,
+                 usable: np.ndarray) -> CorrelationFactors:
+    """The fix errors' integrated correlation from the series of the two rings' centre difference
+    (:func:`correlation_factors`), over the frames where both rings were seen and the orientation
+    was resolved."""
+    both = obs.present.all(axis=1) & usable & np.all(np.isfinite(p), axis=(1, 2))
     stamps = np.unique(obs.t)
-    if len(rows) < 2 * MIN_FIT or len(stamps) < 2:
+    if both.sum() < MIN_PAIRS or len(stamps) < 2:
         return INDEPENDENT
-    R_GB, _ = flight.master.interpolate(t[rows])
-    R_CG, t_CB = camera_pose(flight.config, R_GB)
-    relative = np.einsum("nji,nj->ni", R_CG, position[rows] - t_CB)
     rate = 1.0 / float(np.median(np.diff(stamps)))
-    return correlation_factors(obs.frame[rows], t[rows], obs.marker[rows], relative, R_CG, position[rows],
-                               covariance[rows], options.correlation_window, rate, options.correlation_cap)
+    return correlation_factors(obs.frame[both], obs.marker[both], p[both, 0] - p[both, 1], S[both, 0] + S[both, 1],
+                               p[both, 1], max(int(round(options.correlation_window * rate)), 1), options.correlation_cap)
 
 
 def fiducial_fixes(flight: Flight, options: MeasurementOptions = MeasurementOptions(),
@@ -894,7 +890,7 @@ def fiducial_fixes(flight: Flight, options: MeasurementOptions = MeasurementOpti
         _screen_by_track(flight, options, t, obs.marker, p, S + floor + shared[:, None], position, covariance, rings, keep, conflict)
     factors = INDEPENDENT
     if options.error_correlation:
-        factors = _correlation(flight, options, obs, t, position, covariance, keep)
+        factors = _correlation(options, obs, p, S, usable)
         applied = factors if options.correlation_lateral else replace(factors, lateral=1.0)
         covariance[keep] = inflate(position[keep], covariance[keep], applied)
     fixes = []
