@@ -962,7 +962,8 @@ def fix_consistency() -> list[str]:
                   "[--reuse-conics] (flight2, seeds 8887 8888, 12 s; then --flights flight1 flight3 --seeds 8887, and --seeds 8887 --duration 30); "
                   "the gopro steps: nice -n 10 ... --flights F --seeds S --duration 30 --video gopro --step gopro-before|gopro-own, "
                   "one (flight, seed) per run; the curvature step: ... --flights F --seeds S --duration 30 --video gopro --step curvature "
-                  "--no-edge-model", files)
+                  "--no-edge-model; the fix-correlation step: ... --flights flight1 flight2 flight3 --seeds 8887 8888 --duration 30 "
+                  "--video gopro --step fix-correlation --no-edge-model --reuse-conics --fix-correlation", files)
     notes = [f"{step}: {p['note']}" for step, p in steps.items() if p.get("note")]
     if notes:
         out += ["Notes on provenance: " + "; ".join(notes) + ".", ""]
@@ -981,7 +982,10 @@ def fix_consistency() -> list[str]:
             "through the edge model (`video_edge_model`). `curvature` = the same GoPro renders (and flight3 seed 8888, rendered "
             "this session) with the ring refinement's curvature correction (a blurred curved edge's derivative maximum lies "
             "s^2 / (2R) inside the ring; each edge point is moved out by it, s^2 from the ring's own edge profiles), "
-            "`--no-edge-model`. A mean fix NEES in [2.1, 4.5] is the issue's [0.7, 1.5] x 3 dof.", ""]
+            "`--no-edge-model`. `fix-correlation` = the curvature step's video conics (`--reuse-conics`), every fix's covariance "
+            "inflated by its errors' integrated correlation 1 + 2 sum rho_k along and across the line of sight, estimated without "
+            "truth from the flight's own series of the two rings' centre difference (`MeasurementOptions.error_correlation`); "
+            "its fix NEES is then below 3 by design (each fix's covariance holds the shared error n times). A mean fix NEES in [2.1, 4.5] is the issue's [0.7, 1.5] x 3 dof.", ""]
     rows = []
     for r in d["summary"]:
         cells = []
@@ -1016,10 +1020,12 @@ def fix_consistency() -> list[str]:
                     name = max(z, key=lambda k: abs(z[k]))
                     cells += [f(ratio, 2), f"{100 * sum(abs(v) <= 2 for v in z.values()) / len(z):.0f} %", f"{name} {z[name]:+.1f}"]
                 nis = e["ukf"].get("innovations", {}).get("fiducial")
-                per.append([r["step"], f"{r['flight']} seed {r['seed']}", source, f(e["fixes"]["two_ring"]["nees_mean"], 2),
+                corr = e["fixes"].get("correlation_range")
+                corr = "–" if corr is None else f"{f(corr, 2)} / {f(e['fixes']['correlation_lateral'], 2)}"
+                per.append([r["step"], f"{r['flight']} seed {r['seed']}", source, corr, f(e["fixes"]["two_ring"]["nees_mean"], 2),
                             f(e["fixes"]["one_ring"]["nees_mean"], 2), f(e["fixes"]["ring_agreement_ratio"], 2),
                             "–" if nis is None else f"{f(nis['median_ratio'], 2)} / {f(nis['mean_ratio'], 2)}", *cells])
-        out += table(["step", "flight", "source", "fix NEES two-ring", "fix NEES one-ring", "ring check", "UKF fix NIS median / mean ratio",
+        out += table(["step", "flight", "source", "fix correlation range / lateral", "fix NEES two-ring", "fix NEES one-ring", "ring check", "UKF fix NIS median / mean ratio",
                       "UKF ratio", "UKF \\|z\\| <= 2", "UKF worst", "batch ratio", "batch \\|z\\| <= 2", "batch worst"], per)
     if (RESULTS / "ring_edge_bias.json").is_file():
         e = load("ring_edge_bias.json")

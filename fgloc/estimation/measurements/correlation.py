@@ -73,7 +73,7 @@ def integrated_correlation(series: np.ndarray, max_lag: int, cap: float = np.inf
     return float(np.clip(1.0 + 2.0 * total, 1.0, cap)), used
 
 
-def _axes(position_C: np.ndarray) -> np.ndarray:
+def _sight_axes(position_C: np.ndarray) -> np.ndarray:
     """Per fix (N, 3, 3): rows the line of sight and two unit axes across it."""
     u = position_C / np.linalg.norm(position_C, axis=1, keepdims=True)
     helper = np.where(np.abs(u[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
@@ -90,7 +90,7 @@ def correlation_factors(frame: np.ndarray, marker: np.ndarray, difference_C: np.
     (N, 3) and its covariance (N, 3, 3) in C, and the fix position (N, 3; for the line of sight)."""
     if len(frame) == 0:
         return INDEPENDENT
-    axes = _axes(position_C)
+    axes = _sight_axes(position_C)
     z = np.einsum("nij,nj->ni", axes, difference_C) / np.sqrt(np.einsum("nij,njk,nik->ni", axes, covariance_C, axes))
     frames = frame - frame.min()
     markers = np.unique(marker)
