@@ -92,3 +92,24 @@ def test_conic_level_flight_reads_independent_fixes():
     assert 1.0 <= f_range < 1.3 and 1.0 <= f_lateral < 1.3
     ratio = np.array([np.trace(f.covariance_C) / np.trace(g.covariance_C) for f, g in zip(fixes, plain)])
     assert np.all(ratio >= 1.0 - 1e-12) and np.all(ratio <= max(f_range, f_lateral) + 1e-9)
+
+
+def test_cli_filter_with_fix_correlation_inflates_the_fixes(tmp_path):
+    # `fgloc filter --fix-correlation` reaches the fix front end: on a conic-level flight the factors
+    # are ~1, so the estimate moves a little (not at all would mean the flag did nothing) and its
+    # final sigmas are no smaller.
+    import pandas as pd
+    from typer.testing import CliRunner
+
+    from fgloc.app.cli import app
+    from fgloc.sim import load_scenario, simulate
+
+    simulate(load_scenario("flight2"), seed=2020, duration=6.0).save(tmp_path / "f", force=True)
+    runner = CliRunner()
+    for out, extra in (("plain", []), ("corr", ["--fix-correlation"])):
+        result = runner.invoke(app, ["filter", str(tmp_path / "f"), "--out", str(tmp_path / out), *extra])
+        assert result.exit_code == 0, result.output
+    plain, corr = (pd.read_csv(tmp_path / out / "estimate.csv") for out in ("plain", "corr"))
+    std = [c for c in plain.columns if c.startswith("std_")]
+    assert std and not np.array_equal(corr[std].to_numpy(), plain[std].to_numpy())
+    assert np.all(corr[std].to_numpy()[-1] >= plain[std].to_numpy()[-1] * (1 - 1e-3))

@@ -329,6 +329,16 @@ def demo(
     print_comparison(result, Console())
 
 
+def _fix_front_end(correlation: bool):
+    """The estimators' fix front end, with the fixes' error-correlation inflation when asked for
+    (``--fix-correlation``)."""
+    from dataclasses import replace
+
+    from fgloc.estimation.measurements import CALIBRATED_FIXES
+
+    return replace(CALIBRATED_FIXES, error_correlation=True) if correlation else CALIBRATED_FIXES
+
+
 # --- smooth (fgloc.estimation.smoothing) ----------------------------------------------------------------
 @app.command()
 @friendly_errors
@@ -343,6 +353,9 @@ def smooth(
     batch_window: float = typer.Option(180.0, help="Batch: a longer flight is smoothed in overlapping windows of this length (s), "
                                        "in the memory of one window; 0: one batch over the whole flight."),
     batch_overlap: float = typer.Option(30.0, help="Batch: overlap of consecutive windows (s); they hand over in its middle."),
+    fix_correlation: bool = typer.Option(False, "--fix-correlation", help="Inflate each vision fix's covariance by its errors' "
+                                         "integrated correlation, estimated from the flight's own ring-difference series "
+                                         "(time-correlated fix errors counted once; docs/design.md)."),
     force: bool = typer.Option(False, help="Overwrite a non-empty OUT."),
     accept_gated: bool = typer.Option(False, "--accept-gated", help="Exit 0 even when the estimate cannot explain most vision fixes."),
 ) -> None:
@@ -370,6 +383,7 @@ def smooth(
         measurement=choice(VisionFactor, measurement, "measurement"), robust=choice(RobustKernel, robust, "robust"), lag=lag,
         fixed_lag_solver=choice(FixedLagSolver, solver, "solver"),
         batch_window=batch_window if batch_window > 0.0 else None, batch_window_overlap=batch_overlap,
+        measurements=_fix_front_end(fix_correlation),
     )
     smoother_method = choice(SmootherMethod, method, "method")
     if lag <= 0.0:
@@ -416,6 +430,9 @@ def filter_command(
     out: Path = typer.Option(..., "--out", help="Output folder for estimate.csv (must be empty unless --force)."),
     method: str = typer.Option("ukf", "--method", help="ukf (UKF on Lie groups, the paper's state), ukf-bias (plus IMU bias states) or ukf-vector (additive-quaternion baseline)."),
     imu_bias: bool = typer.Option(False, "--imu-bias", help="Same as --method ukf-bias (kept for existing scripts)."),
+    fix_correlation: bool = typer.Option(False, "--fix-correlation", help="Inflate each vision fix's covariance by its errors' "
+                                         "integrated correlation, estimated from the flight's own ring-difference series "
+                                         "(time-correlated fix errors counted once; docs/design.md)."),
     force: bool = typer.Option(False, "--force", help="Overwrite a non-empty output folder."),
     accept_gated: bool = typer.Option(False, "--accept-gated", help=f"Exit 0 even when more than {MAX_GATED_SHARE:.0%} of the vision fixes were gated."),
 ) -> None:
@@ -450,7 +467,7 @@ def filter_command(
     columns = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn())
     with Progress(*columns, console=console) as bar:
         task = bar.add_task(f"filtering ({chosen.value})", total=1.0)
-        result = run_filter(flight, chosen, FilterOptions(), progress=lambda f: bar.update(task, completed=f))
+        result = run_filter(flight, chosen, FilterOptions(measurements=_fix_front_end(fix_correlation)), progress=lambda f: bar.update(task, completed=f))
     summary = {
         "method": chosen.value, "imu_bias": chosen is FilterMethod.UKF_BIAS, "runtime_s": result.runtime, "used": result.used, "gated": result.gated,
         "forced": result.forced, "edge_noise_px": result.edge_noise_px,
