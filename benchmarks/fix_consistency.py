@@ -107,7 +107,7 @@ def conic_errors(conics, truth) -> dict:
     return out
 
 
-FIX_CORRELATION = {"on": False}  # --fix-correlation: the fix front end's error-correlation inflation
+FIX_CORRELATION = {"on": False, "factor": None}  # --fix-correlation [--correlation-factor F]: the fix front end's inflation
 
 
 def fix_options():
@@ -116,7 +116,9 @@ def fix_options():
 
     from fgloc.estimation.measurements import CALIBRATED_FIXES
 
-    return replace(CALIBRATED_FIXES, error_correlation=True) if FIX_CORRELATION["on"] else CALIBRATED_FIXES
+    if not FIX_CORRELATION["on"]:
+        return CALIBRATED_FIXES
+    return replace(CALIBRATED_FIXES, error_correlation=True, correlation_factor=FIX_CORRELATION["factor"])
 
 
 def fix_truth(world, fixes) -> np.ndarray:
@@ -316,10 +318,13 @@ def main() -> None:
                         help="skip the second pass of every source with the edge model instead of the conics' own covariances")
     parser.add_argument("--fix-correlation", action="store_true",
                         help="fixes with MeasurementOptions.error_correlation (their covariance inflated by their errors' integrated correlation)")
+    parser.add_argument("--correlation-factor", type=float, default=None,
+                        help="with --fix-correlation: this factor on both axes instead of the flight's estimate (what a correct factor would do)")
     parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "fgloc_fix_consistency")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
     FIX_CORRELATION["on"] = args.fix_correlation
+    FIX_CORRELATION["factor"] = args.correlation_factor
     previous = json.loads(args.out.read_text()) if args.out.is_file() else None
     runs = {(r["step"], r["flight"], r["seed"], r["duration_s"], r.get("video_preset", "clean")): r for r in (previous["runs"] if previous else [])}
     # Taken now: the code measured is the code loaded at the start, whatever the checkout becomes.

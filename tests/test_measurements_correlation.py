@@ -92,6 +92,8 @@ def test_conic_level_flight_reads_independent_fixes():
     assert 1.0 <= f_range < 1.3 and 1.0 <= f_lateral < 1.3
     ratio = np.array([np.trace(f.covariance_C) / np.trace(g.covariance_C) for f, g in zip(fixes, plain)])
     assert np.all(ratio >= 1.0 - 1e-12) and np.all(ratio <= max(f_range, f_lateral) + 1e-9)
+    stated = fiducial_fixes(flight, replace(CALIBRATED_FIXES, error_correlation=True, correlation_factor=4.0))
+    assert np.allclose([f.covariance_C for f in stated], [4.0 * g.covariance_C for g in plain], rtol=1e-9, atol=0)
 
 
 def test_cli_filter_with_fix_correlation_inflates_the_fixes(tmp_path):

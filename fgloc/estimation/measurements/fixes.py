@@ -166,6 +166,8 @@ class MeasurementOptions:
     centre difference), capped at ``correlation_cap``
     (:mod:`fgloc.estimation.measurements.correlation`): time-correlated fix errors then count
     once, not once per fix. ``correlation_lateral`` False applies the range factor alone.
+    ``correlation_factor``: a stated factor for both axes instead of the estimate (e.g. from a
+    flight with a truth; the estimate sees only the part of the error where the rings differ).
     """
 
     edge_noise_px: float | None = None
@@ -187,6 +189,7 @@ class MeasurementOptions:
     correlation_window: float = 1.0
     correlation_cap: float = 30.0
     correlation_lateral: bool = True
+    correlation_factor: float | None = None
 
 
 CALIBRATED_FIXES = MeasurementOptions(normal_source=NormalSource.ATTITUDE, edge_bias_px=None, edge_offset_px=None)
@@ -890,7 +893,8 @@ def fiducial_fixes(flight: Flight, options: MeasurementOptions = MeasurementOpti
         _screen_by_track(flight, options, t, obs.marker, p, S + floor + shared[:, None], position, covariance, rings, keep, conflict)
     factors = INDEPENDENT
     if options.error_correlation:
-        factors = _correlation(options, obs, p, S, usable)
+        factors = _correlation(options, obs, p, S, usable) if options.correlation_factor is None else \
+            CorrelationFactors(max(options.correlation_factor, 1.0), max(options.correlation_factor, 1.0), 0, 0, 0)
         applied = factors if options.correlation_lateral else replace(factors, lateral=1.0)
         covariance[keep] = inflate(position[keep], covariance[keep], applied)
     fixes = []
