@@ -963,7 +963,8 @@ def fix_consistency() -> list[str]:
                   "the gopro steps: nice -n 10 ... --flights F --seeds S --duration 30 --video gopro --step gopro-before|gopro-own, "
                   "one (flight, seed) per run; the curvature step: ... --flights F --seeds S --duration 30 --video gopro --step curvature "
                   "--no-edge-model; the fix-correlation step: ... --flights flight1 flight2 flight3 --seeds 8887 8888 --duration 30 "
-                  "--video gopro --step fix-correlation --no-edge-model --reuse-conics --fix-correlation", files)
+                  "--video gopro --step fix-correlation --no-edge-model --reuse-conics --fix-correlation (fix-correlation-x10: --flights flight2 "
+                  "flight3 ... --step fix-correlation-x10 ... --correlation-factor 10)", files)
     notes = [f"{step}: {p['note']}" for step, p in steps.items() if p.get("note")]
     if notes:
         out += ["Notes on provenance: " + "; ".join(notes) + ".", ""]
@@ -985,7 +986,9 @@ def fix_consistency() -> list[str]:
             "`--no-edge-model`. `fix-correlation` = the curvature step's video conics (`--reuse-conics`), every fix's covariance "
             "inflated by its errors' integrated correlation 1 + 2 sum rho_k along and across the line of sight, estimated without "
             "truth from the flight's own series of the two rings' centre difference (`MeasurementOptions.error_correlation`); "
-            "its fix NEES is then below 3 by design (each fix's covariance holds the shared error n times). A mean fix NEES in [2.1, 4.5] is the issue's [0.7, 1.5] x 3 dof.", ""]
+            "its fix NEES is then below 3 by design (each fix's covariance holds the shared error n times). `fix-correlation-x10` = "
+            "the same with a stated factor of 10 on both axes (`--correlation-factor 10`, the size the truth's 1 s bins give: "
+            "what a correct factor would do). A mean fix NEES in [2.1, 4.5] is the issue's [0.7, 1.5] x 3 dof.", ""]
     rows = []
     for r in d["summary"]:
         cells = []
