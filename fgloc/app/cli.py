@@ -330,6 +330,16 @@ def demo(
     print_comparison(result, Console())
 
 
+def _fix_front_end(correlation: bool):
+    """The estimators' fix front end, with the fixes' error-correlation inflation when asked for
+    (``--fix-correlation``)."""
+    from dataclasses import replace
+
+    from fgloc.estimation.measurements import CALIBRATED_FIXES
+
+    return replace(CALIBRATED_FIXES, error_correlation=True) if correlation else CALIBRATED_FIXES
+
+
 # --- smooth (fgloc.estimation.smoothing) ----------------------------------------------------------------
 @app.command()
 @friendly_errors
@@ -344,6 +354,9 @@ def smooth(
     batch_window: float = typer.Option(180.0, help="Batch: a longer flight is smoothed in overlapping windows of this length (s), "
                                        "in the memory of one window; 0: one batch over the whole flight."),
     batch_overlap: float = typer.Option(30.0, help="Batch: overlap of consecutive windows (s); they hand over in its middle."),
+    fix_correlation: bool = typer.Option(False, "--fix-correlation", help="Inflate each vision fix's covariance by its errors' "
+                                         "integrated correlation, estimated from the flight's own ring-difference series "
+                                         "(time-correlated fix errors counted once; docs/design.md)."),
     force: bool = typer.Option(False, help="Overwrite a non-empty OUT."),
     accept_gated: bool = typer.Option(False, "--accept-gated", help="Exit 0 even when the estimate cannot explain most vision fixes."),
     rig_drift: float = typer.Option(0.0, "--rig-drift", help="Random-walk density (m/sqrt(s)) of the rope length, camera offset and marker centres, as for `fgloc filter`: 0 (default) for a rig constant within the flight (the batch graph's floor); set it for one that creeps."),
@@ -375,6 +388,7 @@ def smooth(
         measurement=choice(VisionFactor, measurement, "measurement"), robust=choice(RobustKernel, robust, "robust"), lag=lag,
         fixed_lag_solver=choice(FixedLagSolver, solver, "solver"),
         batch_window=batch_window if batch_window > 0.0 else None, batch_window_overlap=batch_overlap,
+        measurements=_fix_front_end(fix_correlation),
     )
     walk = max(rig_drift, RIG_WALK_FLOOR)
     options = options.with_walks(RigWalks(rope=walk, offset=walk, marker=walk, time_offset=options.time_offset_walk))
@@ -423,6 +437,9 @@ def filter_command(
     out: Path = typer.Option(..., "--out", help="Output folder for estimate.csv (must be empty unless --force)."),
     method: str = typer.Option("ukf", "--method", help="ukf (UKF on Lie groups, the paper's state), ukf-bias (plus IMU bias states) or ukf-vector (additive-quaternion baseline)."),
     imu_bias: bool = typer.Option(False, "--imu-bias", help="Same as --method ukf-bias (kept for existing scripts)."),
+    fix_correlation: bool = typer.Option(False, "--fix-correlation", help="Inflate each vision fix's covariance by its errors' "
+                                         "integrated correlation, estimated from the flight's own ring-difference series "
+                                         "(time-correlated fix errors counted once; docs/design.md)."),
     force: bool = typer.Option(False, "--force", help="Overwrite a non-empty output folder."),
     accept_gated: bool = typer.Option(False, "--accept-gated", help=f"Exit 0 even when more than {MAX_GATED_SHARE:.0%} of the vision fixes were gated."),
     rig_drift: float = typer.Option(0.0, "--rig-drift", help="Random-walk density (m/sqrt(s)) of the rope length, camera offset and marker centres: 0 (default) for a rig that is constant within the flight; set it for one that creeps (1e-4 was the filter's walk before)."),
@@ -457,7 +474,7 @@ def filter_command(
     check_output(out, OutputKind.ESTIMATE, [directory], force)  # before the work, not after
     flight = load_flight(directory, truth=False)  # an estimator never reads the truth
     check_flight(flight)
-    options = FilterOptions(rope_density=rig_drift, dt_density=rig_drift, tf_density=rig_drift)
+    options = FilterOptions(rope_density=rig_drift, dt_density=rig_drift, tf_density=rig_drift, measurements=_fix_front_end(fix_correlation))
     columns = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn())
     with Progress(*columns, console=console) as bar:
         task = bar.add_task(f"filtering ({chosen.value})", total=1.0)
