@@ -122,11 +122,18 @@ def test_forward_covariance_matches_the_bound_of_the_cut_flight(short_flight, in
 
 
 def test_weakest_direction_of_a_gentle_flight_is_dt_z(information):
-    """Vision and the rope pin l + dt_z; on 6 s of gentle flight2 dt_z itself stays near its prior."""
+    """Vision and the rope pin l + dt_z; on 6 s of gentle flight2 dt_z itself stays near its prior.
+    The markers' common z (seen only as l - tf_z) is as weak: the two weakest directions, a near tie
+    whose order and labels the walks' floor may swap, lie in the z parameters."""
     info, _, _ = information
-    weakest = info.weakest_directions(2)[0]
-    assert "dt_z" in weakest.label.replace("-", " ").replace("+", " ").split()
-    assert weakest.ratio > 0.5
+    metre = [info.names[i] for i in info.metre_index]
+    z = [metre.index(name) for name in metre if name in ("l", "dt_z") or (name.startswith("tf") and name.endswith("_z"))]
+    for direction in info.weakest_directions(2):
+        v = direction.vector / np.linalg.norm(direction.vector)
+        assert np.sum(v[z] ** 2) > 0.8, direction.label
+        assert direction.ratio > 0.5
+    i = info.names.index("dt_z")
+    assert math.sqrt(info.covariance[i, i]) / info.prior[i] > 0.5
     names = info.names
     l, z = names.index("l"), names.index("dt_z")
     correlation = info.covariance[l, z] / np.sqrt(info.covariance[l, l] * info.covariance[z, z])
