@@ -118,7 +118,9 @@ def test_cholesky_block_factor_and_gain_equal_lapack(seed, m):
     L, ok = core._cholesky_kernel(P)
     assert ok
     np.testing.assert_allclose(L, np.linalg.cholesky(P), rtol=1e-12, atol=1e-14)
-    assert not core._cholesky_kernel(P + np.triu(np.full((n, n), 1e-17), 1))[1]  # not exactly symmetric: repaired elsewhere
+    skewed = P.copy()
+    skewed[0, 1] = np.nextafter(P[0, 1], np.inf)  # one ulp off: adding 1e-17 vanished in entries above ~0.1
+    assert not core._cholesky_kernel(skewed)[1]  # not exactly symmetric: repaired elsewhere
     assert not core._cholesky_kernel(-P)[1]
     variances = rng.uniform(0, 1, 3)
     B, ok = core._block_factor_kernel(P, variances)
