@@ -507,3 +507,106 @@ def test_circle_poses_kernel_equals_lapack(seed):
     centers[swapped], normals[swapped] = centers[swapped, ::-1], normals[swapped, ::-1]
     np.testing.assert_allclose(normals[ok], n_ref[ok], rtol=0, atol=1e-12)
     np.testing.assert_allclose(centers[ok], c_ref[ok], rtol=0, atol=1e-9)  # m at 5-9 m: the closed form amplifies eigenvalue rounding
+
+
+# -- the sliding window's keyframe linearization: compiled rows against the batch's numpy blocks --
+
+
+class _FakeGraph:
+    """What the measurements' array forms read of a FlightGraph: keyframes with fixes, options, keys."""
+
+    def __init__(self, rng, kernel, n_keyframes=3, marker_ids=(1, 4)):
+        from types import SimpleNamespace
+
+        from factors.exposure import Exposure
+        from fgloc.estimation.smoothing.graph import Keys
+
+        self.keys = Keys(marker_ids)
+        self.options = SimpleNamespace(robust=kernel, robust_quantile=0.99, rope_sigma=0.004)
+        self.vision_floor = np.diag(rng.uniform(1e-4, 2e-3, 3) ** 2)
+        self.keyframes = []
+        for index in range(n_keyframes):
+            positions = []
+            for marker in rng.permutation(marker_ids)[: rng.integers(0, len(marker_ids) + 1)]:
+                exposure = Exposure(so3.exp(rng.normal(size=3)), rng.normal(size=3) * 3, float(rng.uniform(-0.01, 0.01)),
+                                    so3.exp(0.01 * rng.normal(size=3)), 0.3 * rng.normal(size=(3, 3)), rng.normal(size=3),
+                                    rng.normal(size=3))
+                # sigmas of 1 cm to 10 m: whitened residuals far outside the robust kernel's threshold and inside it
+                A = rng.normal(size=(3, 3)) * float(rng.choice([0.01, 10.0]))
+                positions.append(SimpleNamespace(marker=int(marker), exposure=exposure, position_C=rng.normal(size=3) * 4,
+                                                 covariance_C=A @ A.T + 1e-6 * np.eye(3)))
+            self.keyframes.append(SimpleNamespace(index=index, positions=positions, p_A=rng.normal(size=3) * 5))
+
+    def __len__(self):
+        return len(self.keyframes)
+
+
+def _state(rng, n_markers, k, n_keyframes):
+    from fgloc.estimation.smoothing.vectorized import StateArrays
+
+    def rows(shape, scale=1.0):
+        return rng.normal(size=(n_keyframes,) + shape) * scale
+
+    s = StateArrays(so3.exp(rows((3,))), rows((3,), 5), rows((3,)), rng.uniform(6, 8, n_keyframes), rows((3,), 0.05),
+                    rows((), 0.02), rows((3,), 0.02), rows((n_markers, 3), 0.3))
+    one = StateArrays(*(np.ascontiguousarray(getattr(s, f)[k : k + 1]) for f in ("R", "p", "v", "rope", "offset", "tau", "gnss", "markers")))
+    return s, one
+
+
+def _dense_reference(blocks, columns_of, size, H, g):
+    """The replaced path: each block's rows into (H, g) with fancy indexing."""
+    for block in blocks:
+        for r in range(len(block.residual)):
+            J = np.concatenate([jac[r] for jac in block.jacobians], axis=1)
+            cols = np.concatenate([columns_of(int(keys[r])) + np.arange(jac.shape[2]) for jac, keys in zip(block.jacobians, block.keys)])
+            H[np.ix_(cols, cols)] += J.T @ J
+            g[cols] -= J.T @ block.residual[r]
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**16), st.sampled_from(["none", "huber", "cauchy"]))
+def test_fiducial_and_rope_keyframe_kernels_equal_the_numpy_blocks(seed, kernel):
+    from factors.common import RobustKernel
+    from fgloc.estimation.measurements.arrays import NormalColumns
+    from fgloc.estimation.measurements.fiducial import FiducialBlocks
+    from fgloc.estimation.measurements.rope import RopeBlocks
+
+    rng = np.random.default_rng(seed)
+    graph = _FakeGraph(rng, RobustKernel(kernel))
+    keys, n = graph.keys, len(graph)
+    k = int(rng.integers(0, n))
+    full, one = _state(rng, len(keys.marker_ids), k, n)
+    # columns as the sliding window lays them out: keyframe states, then the parameters
+    layout = {keys.pose(k): 18, keys.velocity(k): 24, keys.gnss(k): 33, keys.rope(k): 36, keys.offset(k): 37, keys.time_offset(k): 40}
+    layout.update({keys.marker(k, m): 41 + 3 * i for i, m in enumerate(keys.marker_ids)})
+    columns = NormalColumns(18, 24, 33, 36, 37, 40, np.array([41 + 3 * i for i in range(len(keys.marker_ids))], dtype=np.int64))
+    size = 41 + 3 * len(keys.marker_ids)
+    for cls in (FiducialBlocks, RopeBlocks):
+        H0, g0 = rng.normal(size=(size, size)), rng.normal(size=size)
+        H, g, H_ref, g_ref = H0.copy(), g0.copy(), H0.copy(), g0.copy()
+        cls(graph, range(0, n)).accumulate_keyframe(k, one, H, g, columns)
+        # reference: the flight's numpy blocks, the rows of keyframe k only
+        blocks = []
+        for block in cls(graph).blocks(full):
+            mine = np.flatnonzero(np.isin(block.keys[0], [keys.pose(k)]))
+            blocks.append(type(block)(block.residual[mine], [j[mine] for j in block.jacobians], [kk[mine] for kk in block.keys], block.loss[mine]))
+        _dense_reference(blocks, layout.__getitem__, size, H_ref, g_ref)
+        np.testing.assert_allclose(H, H_ref, rtol=1e-10, atol=1e-9 * np.max(np.abs(H_ref - H0)) + 1e-12)
+        np.testing.assert_allclose(g, g_ref, rtol=1e-10, atol=1e-9 * np.max(np.abs(g_ref - g0)) + 1e-12)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**16))
+def test_gauss_markov_kernel_equals_the_numpy_block(seed):
+    from fgloc.estimation.smoothing.vectorized import accumulate_gauss_markov, gauss_markov_block
+
+    rng = np.random.default_rng(seed)
+    phi, sigma = float(rng.uniform(0.5, 1.0)), float(rng.uniform(1e-4, 1e-2))
+    previous, current = rng.normal(size=3) * 0.02, rng.normal(size=3) * 0.02
+    H0, g0 = rng.normal(size=(12, 12)), rng.normal(size=12)
+    H, g, H_ref, g_ref = H0.copy(), g0.copy(), H0.copy(), g0.copy()
+    accumulate_gauss_markov(H, g, phi, sigma, previous, current, 2, 7)
+    block = gauss_markov_block(np.array([phi]), np.array([sigma]), [np.array([10]), np.array([11])], previous[None], current[None])
+    _dense_reference([block], {10: 2, 11: 7}.__getitem__, 12, H_ref, g_ref)
+    np.testing.assert_allclose(H, H_ref, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(g, g_ref, rtol=1e-12, atol=1e-12)

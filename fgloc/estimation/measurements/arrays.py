@@ -43,6 +43,21 @@ class Block:
     loss: np.ndarray  # (N,) robust loss of each factor (0.5 |r|^2 without a kernel)
 
 
+@dataclass(frozen=True)
+class NormalColumns:
+    """Where one keyframe's variables start in a normal-equation block (H, g): the columns a
+    measurement's ``accumulate_keyframe`` adds its rows at (``markers``: one column per marker
+    slot, in the graph's marker order)."""
+
+    pose: int
+    velocity: int
+    gnss: int
+    rope: int
+    offset: int
+    time_offset: int
+    markers: np.ndarray  # (m,) int64
+
+
 def robustify(residual: np.ndarray, jacobians: list[np.ndarray], kernel: RobustKernel, threshold: float):
     """Iteratively-reweighted rows (gtsam's Robust noise model: weight on the whitened norm)."""
     norm = np.linalg.norm(residual, axis=1)

@@ -5,7 +5,9 @@ fix's rolling-shutter exposure time.
 * UKF: :func:`ukf_fix`, one fix over sigma points, carried from the epoch to its exposure time;
   :func:`ukf_fix_at_offset` the same at each sigma point's own camera time offset (a state).
 * Graph: :func:`graph_factors`, the CustomFactor :func:`factors.fiducial.fiducial_position_factor`
-  per fix of a keyframe; :class:`FiducialBlocks` its vectorized form for the default batch solver.
+  per fix of a keyframe; :class:`FiducialBlocks` its vectorized form for the default batch solver,
+  and :meth:`FiducialBlocks.accumulate_keyframe` one keyframe's rows linearized straight into a
+  normal-equation block (the sliding-window fixed lag; compiled, :func:`_accumulate_fix_rows`).
 """
 
 from __future__ import annotations
@@ -14,10 +16,10 @@ import gtsam
 import numpy as np
 from numba import njit
 
-from factors.common import gaussian, robust
+from factors.common import RobustKernel, gaussian, robust
 from factors.fiducial import fiducial_position_factor
 from fgloc.base.geometry.so3 import exp_into
-from fgloc.estimation.measurements.arrays import Block, exposure_group, exposure_views, robust_threshold, robustify
+from fgloc.estimation.measurements.arrays import Block, NormalColumns, exposure_group, exposure_views, robust_threshold, robustify
 from fgloc.estimation.measurements.kinds import MeasurementKind
 
 KIND = MeasurementKind.FIDUCIAL
@@ -136,13 +138,19 @@ def graph_factors(graph, k: int) -> list[gtsam.NonlinearFactor]:
             for obs in graph.keyframes[k].positions]
 
 
-class FiducialBlocks:
-    """Every fiducial position factor of the flight as arrays (built once, evaluated per iteration)."""
+_KERNEL_CODES = {RobustKernel.NONE: 0, RobustKernel.HUBER: 1, RobustKernel.CAUCHY: 2}
 
-    def __init__(self, graph):
+
+class FiducialBlocks:
+    """Every fiducial position factor of the flight as arrays (built once, evaluated per iteration);
+    ``keyframes`` (a range) limits them to those keyframes' factors (the fixed lag takes the flight
+    in chunks, so that these arrays stay bounded by the chunk, not the flight)."""
+
+    def __init__(self, graph, keyframes: range | None = None):
         self.graph = graph
         o = graph.options
-        rows = [(kf.index, obs) for kf in graph.keyframes for obs in kf.positions]
+        chosen = graph.keyframes if keyframes is None else graph.keyframes[keyframes.start : keyframes.stop]
+        rows = [(kf.index, obs) for kf in chosen for obs in kf.positions]
         self.kernel = o.robust
         self.groups = [exposure_group(rows)] if rows else []
         if rows:
@@ -152,6 +160,22 @@ class FiducialBlocks:
             g["whiten"] = np.linalg.inv(L)
             g["measured"] = np.array([obs.position_C for _, obs in rows])
             g["threshold"] = robust_threshold(3, o.robust_quantile)
+            g["slot"] = np.array([graph.keys.marker_ids.index(m) for m in g["marker"]], dtype=np.int64)
+
+    def accumulate_keyframe(self, k: int, s, H: np.ndarray, g: np.ndarray, columns: NormalColumns) -> None:
+        """Keyframe k's fiducial factors linearized at ``s`` (:class:`StateArrays` of one row) and
+        added to the normal equations: ``H += J^T J``, ``g -= J^T r`` over the whitened, robustly
+        reweighted rows (what :meth:`blocks` gives for them, accumulated), in one compiled call."""
+        if not self.groups:
+            return
+        rows = self.groups[0]
+        lo, hi = np.searchsorted(rows["k"], [k, k + 1])
+        if lo == hi:
+            return
+        _accumulate_fix_rows(H, g, int(lo), int(hi), s.R[0], s.p[0], s.v[0], s.offset[0], float(s.tau[0]), s.gnss[0], s.markers[0],
+                             rows["slot"], rows["R_CG"], rows["p_C"], rows["delay"], rows["dR"], rows["W"], rows["u"], rows["omega"],
+                             rows["whiten"], rows["measured"], _KERNEL_CODES[RobustKernel(self.kernel)], float(rows["threshold"]),
+                             columns.pose, columns.velocity, columns.markers, columns.offset, columns.time_offset, columns.gnss)
 
     def blocks(self, s, with_jacobians: bool = True) -> list[Block]:
         blocks = []
@@ -171,3 +195,94 @@ class FiducialBlocks:
             residual, J, loss = robustify(residual, J, self.kernel, g["threshold"])
             blocks.append(Block(residual, J, key_lists, loss))
         return blocks
+
+
+@njit(cache=True)
+def _accumulate_fix_rows(H, g, lo, hi, R, p, v, dt, tau, e, markers, slot, R_CG, p_C, delay, dR, W, u, omega, whiten, measured,
+                         kernel, threshold, col_pose, col_velocity, col_markers, col_offset, col_tau, col_gnss):
+    """Rows ``lo:hi`` of a fiducial exposure group (:func:`exposure_views`' model, whitened and
+    reweighted as :func:`robustify` does; ``kernel`` 0 none, 1 Huber, 2 Cauchy) at one keyframe's
+    state, accumulated into ``H``, ``g`` at the variables' first columns (pose 6, velocity 3, marker
+    3, dt 3, time offset 1, UAV position error 3). tests/test_compiled_kernels.py pins it to the
+    numpy blocks."""
+    J = np.empty((3, 19))
+    Jw = np.empty((3, 19))
+    cols = np.empty(19, dtype=np.int64)
+    D = np.empty((3, 3))
+    X = np.empty((3, 3))
+    M = np.empty((3, 3))
+    MR = np.empty((3, 3))
+    MRD = np.empty((3, 3))
+    rm = np.empty(3)
+    q = np.empty(3)
+    r = np.empty(3)
+    rw = np.empty(3)
+    for a in range(6):
+        cols[a] = col_pose + a
+    for a in range(3):
+        cols[6 + a] = col_velocity + a
+        cols[12 + a] = col_offset + a
+        cols[16 + a] = col_gnss + a
+    cols[15] = col_tau
+    for n in range(lo, hi):
+        t_F = markers[slot[n]]
+        for a in range(3):
+            cols[9 + a] = col_markers[slot[n]] + a
+        sdel = delay[n] + tau
+        om = omega[n]
+        exp_into(tau * om[0], tau * om[1], tau * om[2], X)
+        for i in range(3):
+            for j in range(3):
+                D[i, j] = dR[n, i, 0] * X[0, j] + dR[n, i, 1] * X[1, j] + dR[n, i, 2] * X[2, j]
+                M[i, j] = R_CG[n, i, j] + tau * W[n, i, j]
+        for i in range(3):
+            rm[i] = D[i, 0] * t_F[0] + D[i, 1] * t_F[1] + D[i, 2] * t_F[2]
+        for i in range(3):
+            q[i] = (p[i] + sdel * v[i] + (R[i, 0] * rm[0] + R[i, 1] * rm[1] + R[i, 2] * rm[2]) - p_C[n, i] + e[i] - tau * u[n, i])
+        for i in range(3):
+            for j in range(3):
+                MR[i, j] = M[i, 0] * R[0, j] + M[i, 1] * R[1, j] + M[i, 2] * R[2, j]
+        for i in range(3):
+            for j in range(3):
+                MRD[i, j] = MR[i, 0] * D[0, j] + MR[i, 1] * D[1, j] + MR[i, 2] * D[2, j]
+        # omega x t_F
+        w0 = om[1] * t_F[2] - om[2] * t_F[1]
+        w1 = om[2] * t_F[0] - om[0] * t_F[2]
+        w2 = om[0] * t_F[1] - om[1] * t_F[0]
+        for i in range(3):
+            r[i] = (M[i, 0] * q[0] + M[i, 1] * q[1] + M[i, 2] * q[2]) + dt[i] - measured[n, i]
+            # -MR hat(rm): column j of hat(rm) is e_j x rm
+            J[i, 0] = -(MR[i, 1] * rm[2] - MR[i, 2] * rm[1])
+            J[i, 1] = -(-MR[i, 0] * rm[2] + MR[i, 2] * rm[0])
+            J[i, 2] = -(MR[i, 0] * rm[1] - MR[i, 1] * rm[0])
+            for j in range(3):
+                J[i, 3 + j] = MR[i, j]
+                J[i, 6 + j] = sdel * M[i, j]
+                J[i, 9 + j] = MRD[i, j]
+                J[i, 12 + j] = 1.0 if i == j else 0.0
+                J[i, 16 + j] = M[i, j]
+            J[i, 15] = ((W[n, i, 0] * q[0] + W[n, i, 1] * q[1] + W[n, i, 2] * q[2])
+                        + (M[i, 0] * (v[0] - u[n, 0]) + M[i, 1] * (v[1] - u[n, 1]) + M[i, 2] * (v[2] - u[n, 2]))
+                        + (MRD[i, 0] * w0 + MRD[i, 1] * w1 + MRD[i, 2] * w2))
+        Wh = whiten[n]
+        for i in range(3):
+            rw[i] = Wh[i, 0] * r[0] + Wh[i, 1] * r[1] + Wh[i, 2] * r[2]
+            for c in range(19):
+                Jw[i, c] = Wh[i, 0] * J[0, c] + Wh[i, 1] * J[1, c] + Wh[i, 2] * J[2, c]
+        if kernel != 0:
+            norm = np.sqrt(rw[0] * rw[0] + rw[1] * rw[1] + rw[2] * rw[2])
+            if kernel == 1:
+                weight = 1.0 if norm <= threshold else threshold / max(norm, 1e-300)
+            else:
+                ratio = norm / threshold
+                weight = 1.0 / (1.0 + ratio * ratio)
+            s = np.sqrt(weight)
+            for i in range(3):
+                rw[i] *= s
+                for c in range(19):
+                    Jw[i, c] *= s
+        for a in range(19):
+            ca = cols[a]
+            g[ca] -= Jw[0, a] * rw[0] + Jw[1, a] * rw[1] + Jw[2, a] * rw[2]
+            for b in range(19):
+                H[ca, cols[b]] += Jw[0, a] * Jw[0, b] + Jw[1, a] * Jw[1, b] + Jw[2, a] * Jw[2, b]

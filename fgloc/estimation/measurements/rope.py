@@ -4,7 +4,8 @@ position error in the graph).
 
 * UKF: :func:`ukf_rope`, stacked with a frame's fixes (they share the UAV pose error).
 * Graph: :func:`graph_factors`, the CustomFactor :func:`factors.rope.rope_length_factor` at every
-  keyframe; :class:`RopeBlocks` its vectorized form for the default batch solver.
+  keyframe; :class:`RopeBlocks` its vectorized form for the default batch solver, and
+  :meth:`RopeBlocks.accumulate_keyframe` one keyframe's factor straight into a normal-equation block.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from numba import njit
 
 from factors.common import sigmas
 from factors.rope import rope_length_factor
-from fgloc.estimation.measurements.arrays import Block
+from fgloc.estimation.measurements.arrays import Block, NormalColumns
 from fgloc.estimation.measurements.kinds import MeasurementKind
 
 KIND = MeasurementKind.ROPE
@@ -49,14 +50,22 @@ def graph_factors(graph, k: int) -> list[gtsam.NonlinearFactor]:
 
 
 class RopeBlocks:
-    """Every keyframe's rope factor as arrays (built once, evaluated per iteration)."""
+    """Every keyframe's rope factor as arrays (built once, evaluated per iteration); ``keyframes``
+    (a range) limits them to those keyframes'."""
 
-    def __init__(self, graph):
+    def __init__(self, graph, keyframes: range | None = None):
         self.graph = graph
-        kfs = graph.keyframes
-        self.rope_k = np.arange(len(kfs))
-        self.rope_pA = np.array([kf.p_A for kf in kfs])
+        chosen = range(len(graph.keyframes)) if keyframes is None else keyframes
+        kfs = graph.keyframes[chosen.start : chosen.stop]
+        self.rope_k = np.arange(chosen.start, chosen.start + len(kfs))
+        self.rope_pA = np.array([kf.p_A for kf in kfs]).reshape(-1, 3)
         self.rope_sigma = graph.options.rope_sigma
+
+    def accumulate_keyframe(self, k: int, s, H: np.ndarray, g: np.ndarray, columns: NormalColumns) -> None:
+        """Keyframe k's rope factor at ``s`` (:class:`StateArrays` of one row) added to the normal
+        equations ``H``, ``g`` (what :meth:`blocks` gives for it, accumulated; compiled)."""
+        _accumulate_rope(H, g, s.R[0], s.p[0], s.gnss[0], float(s.rope[0]), self.rope_pA[k - self.rope_k[0]], float(self.rope_sigma),
+                         columns.pose, columns.rope, columns.gnss)
 
     def blocks(self, s, with_jacobians: bool = True) -> list[Block]:
         keys = self.graph.keys
@@ -71,3 +80,28 @@ class RopeBlocks:
         J_rope = -np.ones((len(u), 1, 1)) / self.rope_sigma
         J_gnss = u[:, None, :] / self.rope_sigma
         return [Block(residual, [J_pose, J_rope, J_gnss], self._rope_keys, 0.5 * residual[:, 0] ** 2)]
+
+
+@njit(cache=True)
+def _accumulate_rope(H, g, R, p, e, length, p_A, sigma, col_pose, col_rope, col_gnss):
+    """One rope factor (:meth:`RopeBlocks.blocks`' residual and Jacobians: pose 6, rope 1, UAV
+    position error 3) accumulated into ``H``, ``g`` (tests/test_compiled_kernels.py pins it)."""
+    J = np.zeros(7)
+    cols = np.empty(7, dtype=np.int64)
+    d0, d1, d2 = p[0] - p_A[0] + e[0], p[1] - p_A[1] + e[1], p[2] - p_A[2] + e[2]
+    dist = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    scale = max(dist, 1e-9)
+    u0, u1, u2 = d0 / scale, d1 / scale, d2 / scale
+    r = (dist - length) / sigma
+    for j in range(3):  # [0, u^T R] for the pose (rotation, translation) and u for the UAV error
+        J[j] = (u0 * R[0, j] + u1 * R[1, j] + u2 * R[2, j]) / sigma
+        cols[j] = col_pose + 3 + j
+    J[3] = -1.0 / sigma
+    cols[3] = col_rope
+    J[4], J[5], J[6] = u0 / sigma, u1 / sigma, u2 / sigma
+    for j in range(3):
+        cols[4 + j] = col_gnss + j
+    for a in range(7):
+        g[cols[a]] -= J[a] * r
+        for b in range(7):
+            H[cols[a], cols[b]] += J[a] * J[b]

@@ -49,13 +49,15 @@ from fgloc.estimation.smoothing.graph import FlightGraph, Keys
 from fgloc.estimation.smoothing.initialization import InitialStates
 from fgloc.estimation.smoothing.options import SmootherResult
 from fgloc.estimation.smoothing.output import TrajectoryRows
-from fgloc.estimation.smoothing.vectorized import StateArrays, gauss_markov_block
+from fgloc.estimation.measurements.arrays import NormalColumns
+from fgloc.estimation.smoothing.vectorized import StateArrays, accumulate_gauss_markov
 
 STATE = 18  # tangent of one keyframe: pose (rotation, translation) 6, velocity 3, bias (acc, gyro) 6, UAV position error 3
 _POSE, _VELOCITY, _BIAS, _GNSS = slice(0, 6), slice(6, 9), slice(9, 15), slice(15, 18)
 _STARTS, _DIMS = (0, 6, 9, 15), (6, 3, 6, 3)  # of a keyframe's pose, velocity, bias and UAV position error
 _KINDS = ("x", "v", "b", "g")  # their symbol characters
 _DAMPING = 1e-9  # Marquardt damping (relative to the diagonal) tried when the window is not positive definite
+_CHUNK = 512  # keyframes per chunk of the measurements' arrays (built as keyframes enter, dropped as they leave)
 
 
 class _OffsetKeys:
@@ -105,7 +107,7 @@ class _Slot:
     gnss: np.ndarray
     builtin: gtsam.NonlinearFactorGraph
     vectorized: list
-    gauss_markov: tuple | None  # (phi, sigma, key lists) of the factor from the previous keyframe
+    gauss_markov: tuple[float, float] | None  # (phi, sigma) of the UAV error's factor from the previous keyframe
     columns: dict[int, int] = field(default_factory=dict)  # key -> column in the block
     dims: dict[int, int] = field(default_factory=dict)  # key -> its tangent's dimension
     E: np.ndarray | None = None  # message into it: information on (this keyframe, parameters) from the older ones
@@ -182,6 +184,13 @@ class SlidingWindow:
         self._parameters_at: dict | None = None  # the parameters at theta + delta (estimate's cache)
         self.head_delta = np.zeros(STATE)
         self.vectorized_kinds = [m for m in smoother_measurements(graph.options.measurement.kind) if m.vectorized is not None]
+        # Where a keyframe's own variables and the parameters sit in its block, for the measurements
+        # that linearize a keyframe's rows straight into it (``accumulate_keyframe``).
+        self.normal_columns = NormalColumns(
+            STATE + _STARTS[0], STATE + _STARTS[1], STATE + _STARTS[3], 2 * STATE + self.parameter_columns[keys.rope(0)],
+            2 * STATE + self.parameter_columns[keys.offset(0)], 2 * STATE + self.parameter_columns[keys.time_offset(0)],
+            np.array([2 * STATE + self.parameter_columns[keys.marker(0, m)] for m in keys.marker_ids], dtype=np.int64))
+        self._chunks: dict[int, list] = {}  # chunk index -> each vectorized kind's arrays over that chunk's keyframes
         self.solves = 0
         self.marginalized = False  # a keyframe has left: the prior's variables keep their linearization point
         self.relinearized = 0
@@ -213,10 +222,10 @@ class SlidingWindow:
         if k > 0:
             gnss = graph.flight.config.gnss
             phi, sigma = gauss_markov_parameters(gnss.position_sigma, graph.gnss_correlation_time, graph.keyframes[k].t - graph.keyframes[k - 1].t)
-            gm = (np.array([phi]), np.array([sigma]), [np.array([keys.gnss(k - 1)]), np.array([keys.gnss(k)])])
+            gm = (phi, sigma)
         slot = _Slot(k, graph.keyframes[k].t, slot_keys, pose.rotation().matrix(), np.asarray(pose.translation(), float),
                      np.asarray(values.atVector(keys.velocity(k)), float), np.asarray(values.atPoint3(keys.gnss(k)), float),
-                     graph.builtin_factors(k, self.initial), [m.vectorized(view) for m in self.vectorized_kinds], gm)
+                     graph.builtin_factors(k, self.initial), self._measurement_arrays(k, view), gm)
         previous = self.slots[-1] if self.slots else None
         if previous is not None and previous.k == k - 1:
             for key, start, dim in zip(previous.keys, _STARTS, _DIMS):
@@ -229,6 +238,19 @@ class SlidingWindow:
             slot.E, slot.e = self.prior_H, self.prior_g
         self.slots.append(slot)
         self._linearize(len(self.slots) - 1)
+
+    def _measurement_arrays(self, k: int, view: "_KeyframeView") -> list:
+        """Each vectorized kind's arrays holding keyframe k's factors: the chunk's (built once for
+        ``_CHUNK`` keyframes) where the kind linearizes a keyframe itself, else the one-keyframe view's."""
+        chunk = k // _CHUNK
+        if chunk not in self._chunks:
+            oldest = self.slots[0].k // _CHUNK if self.slots else chunk
+            for old in [c for c in self._chunks if c < oldest]:
+                del self._chunks[old]
+            span = range(chunk * _CHUNK, min((chunk + 1) * _CHUNK, len(self.graph)))
+            self._chunks[chunk] = [m.vectorized(self.graph, span) if hasattr(m.vectorized, "accumulate_keyframe") else None
+                                   for m in self.vectorized_kinds]
+        return [arrays if arrays is not None else m.vectorized(view) for m, arrays in zip(self.vectorized_kinds, self._chunks[chunk])]
 
     def _arrays(self, slot: _Slot) -> StateArrays:
         return StateArrays(slot.R[None], slot.p[None], slot.v[None], np.array([self.rope]), self.offset[None],
@@ -251,10 +273,17 @@ class SlidingWindow:
             H, g = link if index.min() < STATE else local
             H[np.ix_(index, index)] += A.T @ A
             g[index] += A.T @ b
-        blocks = [(block, local) for m in slot.vectorized for block in m.blocks(self._arrays(slot))]
+        state = self._arrays(slot)
+        blocks = []
+        for m in slot.vectorized:
+            if hasattr(m, "accumulate_keyframe"):  # compiled: the keyframe's rows straight into the block
+                m.accumulate_keyframe(slot.k, state, local[0], local[1], self.normal_columns)
+            else:
+                blocks.extend((block, local) for block in m.blocks(state))
         if slot.gauss_markov is not None and not folded:
-            phi, sigma, key_lists = slot.gauss_markov
-            blocks.append((gauss_markov_block(phi, sigma, key_lists, self.slots[i - 1].gnss[None], slot.gnss[None]), link))
+            phi, sigma = slot.gauss_markov
+            accumulate_gauss_markov(link[0], link[1], phi, sigma, self.slots[i - 1].gnss, slot.gnss,
+                                    _STARTS[3], STATE + _STARTS[3])
         for block, (H, g) in blocks:
             rows = len(block.residual)
             if rows == 0:

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import gtsam
 import numpy as np
+from numba import njit
 
 from factors.gauss_markov import gauss_markov_parameters
 from fgloc.estimation.measurements.arrays import Block
@@ -94,6 +95,23 @@ def gauss_markov_block(phi: np.ndarray, sigma: np.ndarray, key_lists: list[np.nd
     J0 = (-phi / sigma)[:, None, None] * I3
     J1 = (1.0 / sigma)[:, None, None] * I3
     return Block(residual, [J0, J1], key_lists, 0.5 * np.sum(residual**2, axis=1))
+
+
+@njit(cache=True)
+def accumulate_gauss_markov(H, g, phi, sigma, previous, current, col_previous, col_current):
+    """One Gauss-Markov factor (:func:`gauss_markov_block`'s row: ``J = [-phi I, I] / sigma``)
+    accumulated into ``H``, ``g`` at the two UAV position errors' columns (compiled, for the
+    sliding window's keyframe entry; tests/test_compiled_kernels.py pins it)."""
+    a, b = -phi / sigma, 1.0 / sigma
+    for i in range(3):
+        r = (current[i] - phi * previous[i]) / sigma
+        p, c = col_previous + i, col_current + i
+        g[p] -= a * r
+        g[c] -= b * r
+        H[p, p] += a * a
+        H[p, c] += a * b
+        H[c, p] += b * a
+        H[c, c] += b * b
 
 
 class VectorizedFactors:
