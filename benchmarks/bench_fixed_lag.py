@@ -55,7 +55,7 @@ CATEGORIES = {
         ("linearize_vectorized", lambda f, fn: f.endswith("sliding_window.py") and fn == "_linearize"),
         ("factor_building", lambda f, fn: f.endswith("graph.py") and fn == "builtin_factors"),
         ("window_solve", lambda f, fn: f.endswith("sliding_window.py") and fn == "solve"),
-        ("marginal_covariances", lambda f, fn: f.endswith("sliding_window.py") and fn == "covariances_by_key"),
+        ("marginal_covariances", lambda f, fn: f.endswith("sliding_window.py") and fn == "covariance_blocks"),
         ("marginalization", lambda f, fn: f.endswith("sliding_window.py") and fn == "marginalize_oldest"),
         ("relinearization_check", lambda f, fn: f.endswith("sliding_window.py") and fn == "relinearize"),
         ("keyframe_entry", lambda f, fn: f.endswith("sliding_window.py") and fn == "add"),
@@ -63,7 +63,7 @@ CATEGORIES = {
         ("estimates", lambda f, fn: f.endswith("sliding_window.py") and fn == "estimate"),
         ("heading_alignment_fixes", lambda f, fn: f.endswith("heading.py") and fn == "align_flight_heading"),
         ("graph_setup_keyframes_fixes", lambda f, fn: f.endswith("api.py") and fn in ("build_graph", "initial_values")),
-        ("outputs", lambda f, fn: f.endswith("output.py") and fn in ("set", "trajectory")),
+        ("outputs", lambda f, fn: f.endswith("output.py") and fn in ("set_state", "set_std", "write_state", "trajectory")),
     ],
 }
 

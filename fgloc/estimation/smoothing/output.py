@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import gtsam
 import numpy as np
+from numba import njit
 
 from fgloc.base.flight import Trajectory
 from fgloc.base.geometry import so3
@@ -61,61 +62,89 @@ def values_to_trajectory(
 
 class TrajectoryRows:
     """A Trajectory's arrays, filled row by row as estimates come (the fixed-lag smoother's outputs:
-    a row per keyframe as it leaves the window, so nothing per keyframe is kept as Python objects)."""
+    a row per keyframe as it leaves the window, so nothing per keyframe is kept as Python objects).
+    A row is written from the solver's arrays (:meth:`set_state`, :meth:`set_std`): the columns
+    and sigmas are rows of two tables, the rotations kept as matrices and turned into quaternions
+    for all rows at once in :meth:`trajectory` (per row, numpy's call overhead was most of the
+    fixed lag's output cost)."""
 
     def __init__(self, times: np.ndarray, marker_ids, with_std: bool):
         n = len(times)
         self.times = np.asarray(times, dtype=float)
         self.position = np.empty((n, 3))
-        self.quaternion = np.empty((n, 4))
+        self.rotation = np.empty((n, 3, 3))
         self.velocity = np.empty((n, 3))
         self.marker_ids = tuple(marker_ids)
-        columns: dict[str, np.ndarray] = {"rope_length": np.empty(n), "time_offset": np.empty(n)}
-        for a in AXES:
-            columns[f"dt_{a}"] = np.empty(n)
-        for m in self.marker_ids:
-            for a in AXES:
-                columns[f"tf{m}_{a}"] = np.empty(n)
-        for name in ("bg", "ba", "gnss"):
-            for a in AXES:
-                columns[f"{name}_{a}"] = np.empty(n)
-        self.columns = columns
-        self.std: dict[str, np.ndarray] = {}
-        if with_std:
-            for name in ["east", "north", "up", "roll", "pitch", "yaw", "ve", "vn", "vu", *columns]:
-                self.std[name] = np.full(n, np.nan)
+        # Column order of the table: rope, time offset, dt, each marker, gyro bias, accelerometer bias, UAV error.
+        self.names = ["rope_length", "time_offset", *(f"dt_{a}" for a in AXES),
+                      *(f"tf{m}_{a}" for m in self.marker_ids for a in AXES),
+                      *(f"{name}_{a}" for name in ("bg", "ba", "gnss") for a in AXES)]
+        # Column-major: each column is a contiguous view the Trajectory takes without a copy.
+        self.table = np.empty((n, len(self.names)), order="F")
+        self.std_names = ["east", "north", "up", "roll", "pitch", "yaw", "ve", "vn", "vu", *self.names] if with_std else []
+        self.std_table = np.full((n, len(self.std_names)), np.nan, order="F") if with_std else None
 
-    def set(self, row: int, values, keys: Keys, k: int, covariances: dict[int, np.ndarray] | None = None) -> None:
-        """Row ``row`` from keyframe k's variables in ``values`` (anything with gtsam.Values' getters)
-        and, where given, their covariances (key -> tangent covariance)."""
-        columns = self.columns
-        pose = values.atPose3(keys.pose(k))
-        R = pose.rotation().matrix()
-        self.position[row] = pose.translation()
-        self.quaternion[row] = so3.matrix_to_quaternion(R)
-        self.velocity[row] = values.atVector(keys.velocity(k))
-        bias = values.atConstantBias(keys.bias(k))
-        columns["rope_length"][row] = values.atDouble(keys.rope(k))
-        columns["time_offset"][row] = values.atDouble(keys.time_offset(k))
-        offset = values.atPoint3(keys.offset(k))
-        gnss = values.atPoint3(keys.gnss(k))
-        gyro, accel = bias.gyroscope(), bias.accelerometer()
-        markers = [values.atPoint3(keys.marker(k, m)) for m in keys.marker_ids]  # each read once, not per axis
-        for i, a in enumerate(AXES):
-            columns[f"dt_{a}"][row] = offset[i]
-            columns[f"bg_{a}"][row] = gyro[i]
-            columns[f"ba_{a}"][row] = accel[i]
-            columns[f"gnss_{a}"][row] = gnss[i]
-            for m, marker in zip(keys.marker_ids, markers):
-                columns[f"tf{m}_{a}"][row] = marker[i]
-        if covariances is not None and self.std:
-            one = {name: np.full(1, np.nan) for name in self.std}
-            _fill_std(one, [k], R[None], keys, covariances)
-            for name, value in one.items():
-                self.std[name][row] = value[0]
+    def set_state(self, row: int, R: np.ndarray, p: np.ndarray, v: np.ndarray, accel_bias: np.ndarray, gyro_bias: np.ndarray,
+                  gnss: np.ndarray, rope: float, tau: float, offset: np.ndarray, markers: np.ndarray) -> None:
+        """Row ``row``: the bird's rotation ``R`` (3x3), position, velocity, IMU biases, UAV
+        position error, and the parameters (rope length, time offset, dt, marker centres (m, 3))."""
+        self.rotation[row] = R
+        self.position[row] = p
+        self.velocity[row] = v
+        m = len(self.marker_ids)
+        values = self.table[row]
+        values[0], values[1] = rope, tau
+        values[2:5] = offset
+        values[5 : 5 + 3 * m] = markers.reshape(-1)
+        values[5 + 3 * m : 8 + 3 * m] = gyro_bias
+        values[8 + 3 * m : 11 + 3 * m] = accel_bias
+        values[11 + 3 * m : 14 + 3 * m] = gnss
+
+    def set_std(self, row: int, R: np.ndarray, states: np.ndarray, parameters: np.ndarray | None) -> None:
+        """Row ``row``'s one-sigmas from the marginal covariance of the keyframe's tangent
+        ``states`` (pose rotation and translation in the body, velocity, then, when it is 18x18,
+        bias (accelerometer, gyroscope) and UAV position error; a 9x9 gives the pose and velocity
+        only) and, when given, the parameters' (rope, dt, time offset, markers, in the graph's
+        order); ``R`` turns the pose's body-frame blocks into G."""
+        if self.std_table is None:
+            return
+        empty = np.empty((0, 0))
+        _std_row(R, np.ascontiguousarray(states), empty if parameters is None else np.ascontiguousarray(parameters),
+                 len(self.marker_ids), self.std_table[row])
 
     def trajectory(self) -> Trajectory:
-        return Trajectory(self.times, self.position, self.quaternion, self.velocity, self.columns, self.std)
+        quaternion = so3.matrix_to_quaternion(self.rotation) if len(self.times) else np.empty((0, 4))
+        columns = {name: self.table[:, j] for j, name in enumerate(self.names)}
+        std = {name: self.std_table[:, j] for j, name in enumerate(self.std_names)}
+        return Trajectory(self.times, self.position, quaternion, self.velocity, columns, std)
+
+
+@njit(cache=True)
+def _std_row(R, states, parameters, n_markers, out):
+    """:meth:`TrajectoryRows.set_std` into ``out`` (the std table's row, in its column order)."""
+    for i in range(3):  # position and rotation: diag(R S R^T) of the translation and rotation blocks
+        pos = 0.0
+        rot = 0.0
+        for j in range(3):
+            for k in range(3):
+                pos += R[i, j] * states[3 + j, 3 + k] * R[i, k]
+                rot += R[i, j] * states[j, k] * R[i, k]
+        out[i] = np.sqrt(max(pos, 0.0))
+        out[3 + i] = np.sqrt(max(rot, 0.0))
+        out[6 + i] = np.sqrt(max(states[6 + i, 6 + i], 0.0))
+    m3 = 3 * n_markers
+    if states.shape[0] >= 18:
+        for i in range(3):
+            out[9 + 5 + m3 + i] = np.sqrt(max(states[12 + i, 12 + i], 0.0))  # bg
+            out[9 + 8 + m3 + i] = np.sqrt(max(states[9 + i, 9 + i], 0.0))  # ba
+            out[9 + 11 + m3 + i] = np.sqrt(max(states[15 + i, 15 + i], 0.0))  # gnss
+    if parameters.shape[0] > 0:  # rope 0, dt 1-3, time offset 4, markers 5...
+        out[9] = np.sqrt(max(parameters[0, 0], 0.0))
+        out[10] = np.sqrt(max(parameters[4, 4], 0.0))
+        for i in range(3):
+            out[11 + i] = np.sqrt(max(parameters[1 + i, 1 + i], 0.0))
+        for i in range(m3):
+            out[14 + i] = np.sqrt(max(parameters[5 + i, 5 + i], 0.0))
 
 
 def _sigmas(covariances: dict[int, np.ndarray], key_list: list[int], dim: int) -> tuple[np.ndarray, np.ndarray]:

@@ -57,7 +57,7 @@ _POSE, _VELOCITY, _BIAS, _GNSS = slice(0, 6), slice(6, 9), slice(9, 15), slice(1
 _STARTS, _DIMS = (0, 6, 9, 15), (6, 3, 6, 3)  # of a keyframe's pose, velocity, bias and UAV position error
 _KINDS = ("x", "v", "b", "g")  # their symbol characters
 _DAMPING = 1e-9  # Marquardt damping (relative to the diagonal) tried when the window is not positive definite
-_CHUNK = 512  # keyframes per chunk of the measurements' arrays (built as keyframes enter, dropped as they leave)
+_CHUNK = 64  # keyframes per chunk of the measurements' arrays (built as keyframes enter, dropped as they leave)
 
 
 class _OffsetKeys:
@@ -121,6 +121,7 @@ class _Slot:
     link_g: np.ndarray | None = None
     local_H: np.ndarray | None = None  # factors on this keyframe and the parameters only (vision, rope, AHRS, priors)
     local_g: np.ndarray | None = None
+    bias: np.ndarray | None = None  # the linearization point's IMU bias (accelerometer, gyroscope)
 
 
 @njit(cache=True)
@@ -182,6 +183,7 @@ class SlidingWindow:
         self.delta_p = np.zeros(self.P)
         self.parameter_kinds = {key: _kind(key) for key in self.parameter_keys}
         self._parameters_at: dict | None = None  # the parameters at theta + delta (estimate's cache)
+        self._parameter_arrays: tuple | None = None  # the same as arrays (write_state's cache)
         self.head_delta = np.zeros(STATE)
         self.vectorized_kinds = [m for m in smoother_measurements(graph.options.measurement.kind) if m.vectorized is not None]
         # Where a keyframe's own variables and the parameters sit in its block, for the measurements
@@ -226,6 +228,7 @@ class SlidingWindow:
         slot = _Slot(k, graph.keyframes[k].t, slot_keys, pose.rotation().matrix(), np.asarray(pose.translation(), float),
                      np.asarray(values.atVector(keys.velocity(k)), float), np.asarray(values.atPoint3(keys.gnss(k)), float),
                      graph.builtin_factors(k, self.initial), self._measurement_arrays(k, view), gm)
+        slot.bias = _bias_vector(values.atConstantBias(keys.bias(k)))
         previous = self.slots[-1] if self.slots else None
         if previous is not None and previous.k == k - 1:
             for key, start, dim in zip(previous.keys, _STARTS, _DIMS):
@@ -392,7 +395,7 @@ class SlidingWindow:
         self.head_cov = _cho_solve(factor, np.eye(len(newest.F)))
         head = self.head_cov @ newest.f
         self.head_delta, self.delta_p = head[:STATE], head[STATE:]
-        self._parameters_at = None
+        self._parameters_at = self._parameter_arrays = None
         self.solves += 1
 
     @property
@@ -409,7 +412,7 @@ class SlidingWindow:
         ISAM2 keeps the keys of its marginal factors fixed: the prior's Jacobian was taken there."""
         if not self.slots:
             return
-        self._parameters_at = None
+        self._parameters_at = self._parameter_arrays = None
         dirty: set[int] = set()
         deltas = self.delta
         for i, slot in enumerate(self.slots):
@@ -428,6 +431,7 @@ class SlidingWindow:
                 slot.R, slot.p = pose.rotation().matrix(), np.asarray(pose.translation(), float)
                 slot.v = np.asarray(self.theta.atVector(slot.keys[1]), float)
                 slot.gnss = np.asarray(self.theta.atPoint3(slot.keys[3]), float)
+                slot.bias = _bias_vector(self.theta.atConstantBias(slot.keys[2]))
                 dirty.update((i, i + 1))
         if not self.marginalized:
             moved_parameters = False
@@ -485,21 +489,28 @@ class SlidingWindow:
         out.update(self._parameters_at)
         return out
 
-    def covariances_by_key(self, i: int, with_parameters: bool = True) -> dict[int, np.ndarray]:
-        """Marginal covariances of slot i's variables (and the parameters')."""
+    def write_state(self, i: int, rows: TrajectoryRows, row: int) -> None:
+        """Slot i's variables and the parameters at ``theta + delta`` as row ``row`` of ``rows``
+        (what :meth:`estimate` gives, from the slot's arrays: only the pose goes through gtsam)."""
+        slot, d = self.slots[i], self.slot_delta(i)
+        pose = self.theta.atPose3(slot.keys[0]).retract(d[_POSE])
+        if self._parameter_arrays is None:
+            P, m = self.delta_p, len(self.markers)
+            self._parameter_arrays = (self.rope + float(P[0]), self.tau + float(P[4]), self.offset + P[1:4], self.markers + P[5 : 5 + 3 * m].reshape(m, 3))
+        rope, tau, offset, markers = self._parameter_arrays
+        rows.set_state(row, pose.rotation().matrix(), pose.translation(), slot.v + d[_VELOCITY], slot.bias[:3] + d[9:12],
+                       slot.bias[3:] + d[12:15], slot.gnss + d[_GNSS], rope, tau, offset, markers)
+
+    def covariance_blocks(self, i: int, with_parameters: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+        """Marginal covariance of slot i's states (18x18: pose, velocity, bias, UAV position error)
+        and, when asked, the parameters' (P x P)."""
         S = STATE
         if i == len(self.slots) - 1:
             states = self.head_cov[:S, :S]
         else:
             G = np.concatenate([self.X[i], self.Q[i]], axis=1)
             states = self._conditional_covariance(i) + G @ self.head_cov @ G.T
-        slot = self.slots[i]
-        out = {key: states[part, part] for key, part in zip(slot.keys, (_POSE, _VELOCITY, _BIAS, _GNSS))}
-        if with_parameters:
-            for key, start in self.parameter_columns.items():
-                part = slice(S + start, S + start + self.parameter_dims[key])
-                out[key] = self.head_cov[part, part]
-        return out
+        return states, (self.head_cov[S:, S:] if with_parameters else None)
 
 
 class _Estimate(dict):
@@ -533,6 +544,11 @@ def _retract(values: gtsam.Values, key: int, delta: np.ndarray, kind: str | None
     return values.atPoint3(key) + delta
 
 
+def _bias_vector(bias: gtsam.imuBias.ConstantBias) -> np.ndarray:
+    """A ConstantBias as its tangent's order: accelerometer, then gyroscope."""
+    return np.concatenate([bias.accelerometer(), bias.gyroscope()])
+
+
 def _kind(key: int) -> str:
     """The symbol character of a key (x pose, v velocity, b bias, g UAV error, l rope, d dt, t time offset, m marker)."""
     return chr(gtsam.Symbol(key).chr())
@@ -561,8 +577,7 @@ def _run(graph: FlightGraph, initial: InitialStates, report) -> SmootherResult:
     times = np.array([kf.t for kf in graph.keyframes])
     lagged = TrajectoryRows(times, keys.marker_ids, options.marginals)
     head = TrajectoryRows(times, keys.marker_ids, options.head_covariance)
-    held: dict[int, np.ndarray] = {}  # the lagged marginals last computed, held until the next (hold_covariances' rule)
-    held_k = -1
+    held: tuple | None = None  # the lagged marginals last computed, held until the next (hold_covariances' rule)
     skip = max(int(options.relinearize_skip), 1)
     last_covariance_time = -np.inf
     updates = 0
@@ -572,15 +587,14 @@ def _run(graph: FlightGraph, initial: InitialStates, report) -> SmootherResult:
         estimate = _Estimate()
 
         def retire(i: int) -> None:
-            nonlocal last_covariance_time, held, held_k
+            nonlocal last_covariance_time, held
             j = window.slots[i].k
             if options.marginals and times[j] - last_covariance_time >= options.covariance_interval - 1e-9:
-                held, held_k = window.covariances_by_key(i), j
+                held = window.covariance_blocks(i)
                 last_covariance_time = times[j]
-            covariances = None
-            if options.marginals and held_k >= 0:
-                covariances = {now: held[then] for then, now in zip(keys.of_keyframe(held_k), keys.of_keyframe(j)) if then in held}
-            lagged.set(j, window.estimate(i), keys, j, covariances)
+            window.write_state(i, lagged, j)
+            if held is not None:
+                lagged.set_std(j, lagged.rotation[j], *held)
 
         for k in range(len(graph)):
             leaving = sum(1 for slot in window.slots if slot.t < times[k] - options.lag)
@@ -596,11 +610,10 @@ def _run(graph: FlightGraph, initial: InitialStates, report) -> SmootherResult:
                 window.solve()
             newest = len(window.slots) - 1
             estimate = window.estimate(newest)
-            covariances = None
-            if options.head_covariance:
-                covariances = window.covariances_by_key(newest, with_parameters=False)
-                covariances = {key: covariances[key] for key in (keys.pose(k), keys.velocity(k))}
-            head.set(k, estimate, keys, k, covariances)
+            window.write_state(newest, head, k)
+            if options.head_covariance:  # the pose's and velocity's (what ISAM2's run keeps of the head)
+                states, _ = window.covariance_blocks(newest, with_parameters=False)
+                head.set_std(k, head.rotation[k], states[:9, :9], None)
             for _ in range(leaving):
                 window.marginalize_oldest()
             if k % 50 == 0:
