@@ -610,3 +610,87 @@ def test_gauss_markov_kernel_equals_the_numpy_block(seed):
     _dense_reference([block], {10: 2, 11: 7}.__getitem__, 12, H_ref, g_ref)
     np.testing.assert_allclose(H, H_ref, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(g, g_ref, rtol=1e-12, atol=1e-12)
+
+
+# -- the sliding window's elimination: compiled steps against the numpy/LAPACK code they replaced --
+
+
+def _spd(rng, n, scale=1.0):
+    A = rng.normal(size=(n, n))
+    return scale * (A @ A.T + n * np.eye(n))
+
+
+def _elimination_reference(link_H, link_g, F, f, S, damping):
+    from scipy.linalg import cho_factor, cho_solve
+
+    P = len(link_g) - 2 * S
+    index = np.r_[0:S, 2 * S : 2 * S + P]
+    H, g = link_H.copy(), link_g.copy()
+    H[np.ix_(index, index)] += F
+    g[index] += f
+    A, B = H[:S, :S], H[:S, S:]
+    if damping:
+        A = A + damping * np.diag(np.maximum(np.diag(A), 1e-12))
+    factor = cho_factor(A, lower=False)
+    solved = cho_solve(factor, np.column_stack([g[:S], B]))
+    E = H[S:, S:] - B.T @ solved[:, 1:]
+    return solved[:, 0], -solved[:, 1:], cho_solve(factor, np.eye(S)), 0.5 * (E + E.T), g[S:] - B.T @ solved[:, 0]
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**16), st.integers(1, 6), st.integers(1, 5), st.booleans())
+def test_elimination_step_equals_lapack(seed, S, P, damped):
+    from fgloc.estimation.smoothing.sliding_window import _elimination_step, _head_solve
+
+    rng = np.random.default_rng(seed)
+    n, m = 2 * S + P, S + P
+    link_H, link_g, F, f = _spd(rng, n), rng.normal(size=n), _spd(rng, m), rng.normal(size=m)
+    damping = 1e-3 if damped else 0.0
+    a, K, Ainv = np.empty(S), np.empty((S, m)), np.empty((S, S))
+    E, e, ok = _elimination_step(link_H, link_g, F, f, S, damping, a, K, Ainv)
+    assert ok
+    for got, want in zip((a, K, Ainv, E, e), _elimination_reference(link_H, link_g, F, f, S, damping)):
+        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12 * np.max(np.abs(want)))
+    cov, step, ok = _head_solve(F, f, damping)
+    assert ok
+    reference = np.linalg.inv(F + damping * np.diag(np.maximum(np.diag(F), 1e-12)))
+    np.testing.assert_allclose(cov, reference, rtol=1e-9, atol=1e-12 * np.max(np.abs(reference)))
+    np.testing.assert_allclose(step, reference @ f, rtol=1e-9, atol=1e-12 * np.max(np.abs(reference @ f)))
+    # not positive definite: reported, as LAPACK's info > 0 was
+    indefinite = F.copy()
+    indefinite[0, 0] = -1.0
+    assert not _head_solve(indefinite, f, 0.0)[2]
+    H_bad = link_H.copy()
+    H_bad[0, 0] = -1e6
+    assert not _elimination_step(H_bad, link_g, F, f, S, 0.0, a, K, Ainv)[2]
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**16), st.integers(2, 7), st.integers(0, 9))
+def test_back_substitution_and_slot_covariance_equal_the_composed_maps(seed, W, first):
+    """The replaced form: maps c, X, Q composed over the conditionals (slot i's step c + X d + Q p)
+    and its marginal conditional covariance plus G head_cov G^T."""
+    from fgloc.estimation.smoothing.sliding_window import _back_substitute, _slot_covariance
+
+    rng = np.random.default_rng(seed)
+    S, P, capacity = 4, 3, 10
+    a, K, Ainv = rng.normal(size=(capacity, S)), 0.4 * rng.normal(size=(capacity, S, S + P)), np.empty((capacity, S, S))
+    for r in range(capacity):
+        Ainv[r] = _spd(rng, S, 0.1)
+    head, parameters, head_cov = rng.normal(size=S), rng.normal(size=P), _spd(rng, S + P)
+    rows = [(first + i) % capacity for i in range(W)]
+    c, X, Q = np.zeros((W, S)), np.zeros((W, S, S)), np.zeros((W, S, P))
+    X[-1] = np.eye(S)
+    for i in range(W - 2, -1, -1):
+        Kx, Kp = K[rows[i], :, :S], K[rows[i], :, S:]
+        c[i], X[i], Q[i] = a[rows[i]] + Kx @ c[i + 1], Kx @ X[i + 1], Kp + Kx @ Q[i + 1]
+    expected = c + X @ head + Q @ parameters
+    np.testing.assert_allclose(_back_substitute(a, K, first, W, head, parameters), expected, rtol=1e-10, atol=1e-10)
+    for i in range(W - 1):
+        conditional = np.zeros((S, S))
+        for j in range(W - 2, i - 1, -1):
+            Kx = K[rows[j], :, :S]
+            conditional = Ainv[rows[j]] + Kx @ conditional @ Kx.T
+        G = np.concatenate([X[i], Q[i]], axis=1)
+        reference = conditional + G @ head_cov @ G.T
+        np.testing.assert_allclose(_slot_covariance(K, Ainv, rows[i], W - 1 - i, head_cov), reference, rtol=1e-10, atol=1e-10)

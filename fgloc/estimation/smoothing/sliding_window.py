@@ -38,7 +38,6 @@ import gtsam
 import numpy as np
 from numba import njit
 from scipy.linalg import LinAlgError
-from scipy.linalg.lapack import dpotrf, dpotrs
 from threadpoolctl import threadpool_limits
 
 from factors.gauss_markov import gauss_markov_parameters
@@ -114,14 +113,12 @@ class _Slot:
     e: np.ndarray | None = None
     F: np.ndarray | None = None  # E plus its own factors
     f: np.ndarray | None = None
-    a: np.ndarray | None = None  # conditional x_i = a + K (x_{i+1}, parameters) + noise of covariance Ainv
-    K: np.ndarray | None = None
-    Ainv: np.ndarray | None = None
     link_H: np.ndarray | None = None  # factors tying it to the previous keyframe (IMU, UAV error); None once folded
     link_g: np.ndarray | None = None
     local_H: np.ndarray | None = None  # factors on this keyframe and the parameters only (vision, rope, AHRS, priors)
     local_g: np.ndarray | None = None
     bias: np.ndarray | None = None  # the linearization point's IMU bias (accelerometer, gyroscope)
+    row: int = -1  # its conditional's row in the window's arrays (SlidingWindow._a, _K, _Ainv)
 
 
 @njit(cache=True)
@@ -144,22 +141,201 @@ def _accumulate(H, g, J, residual, cols):
                 H[ca, cols[r, b]] += acc
 
 
-def _cho_factor(A: np.ndarray) -> np.ndarray:
-    """``scipy.linalg.cho_factor(A, check_finite=False)``'s factor (upper, not cleaned) from LAPACK's
-    dpotrf directly: the same numbers without the wrappers' checks, which cost more than the 18x18
-    and 29x29 factorizations themselves."""
-    factor, info = dpotrf(A, lower=False, overwrite_a=False, clean=False)
-    if info > 0:
-        raise LinAlgError(f"{info}-th leading minor of the array is not positive definite")
-    return factor
+@njit(cache=True)
+def _cholesky_upper(A, U):
+    """``A = U^T U`` (upper U, as LAPACK's dpotrf with lower=False); False if A is not positive definite."""
+    n = A.shape[0]
+    for j in range(n):
+        d = A[j, j]
+        for k in range(j):
+            d -= U[k, j] * U[k, j]
+        if not d > 0.0:
+            return False
+        d = np.sqrt(d)
+        U[j, j] = d
+        for i in range(j + 1, n):
+            acc = A[j, i]
+            for k in range(j):
+                acc -= U[k, j] * U[k, i]
+            U[j, i] = acc / d
+        for i in range(j):
+            U[j, i] = 0.0
+    return True
 
 
-def _cho_solve(factor: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """``scipy.linalg.cho_solve((factor, False), B, check_finite=False)`` by LAPACK's dpotrs."""
-    solution, info = dpotrs(factor, B, lower=False, overwrite_b=False)
-    if info != 0:
-        raise ValueError(f"illegal value in {-info}th argument of dpotrs")
-    return solution
+@njit(cache=True)
+def _cholesky_solve(U, B):
+    """``A^{-1} B`` from ``A = U^T U`` (B (n, c), solved in place)."""
+    n, c = B.shape
+    for col in range(c):
+        for i in range(n):  # U^T y = b
+            acc = B[i, col]
+            for k in range(i):
+                acc -= U[k, i] * B[k, col]
+            B[i, col] = acc / U[i, i]
+        for i in range(n - 1, -1, -1):  # U x = y
+            acc = B[i, col]
+            for k in range(i + 1, n):
+                acc -= U[i, k] * B[k, col]
+            B[i, col] = acc / U[i, i]
+
+
+@njit(cache=True)
+def _elimination_step(link_H, link_g, F, f, S, damping, a, K, Ainv):
+    """Eliminate a keyframe (S states) from its ``F``, ``f`` on (itself, parameters) and the link
+    block ``link_H``, ``link_g`` over (it, the next keyframe, parameters): its conditional ``a``,
+    ``K`` (``x = a + K (next, parameters)``), ``Ainv`` written in place, the message ``E``, ``e`` on
+    (next keyframe, parameters) returned, with False when the keyframe's block is not positive
+    definite (``damping`` > 0: Marquardt's, relative to the diagonal). The numpy/LAPACK form it
+    replaced is pinned in tests/test_compiled_kernels.py."""
+    n = link_H.shape[0]
+    m = n - S
+    H = link_H.copy()
+    g = link_g.copy()
+    for r in range(m):  # the keyframe's and the parameters' rows of F go to columns 0..S-1 and 2S..
+        ir = r if r < S else r + S
+        g[ir] += f[r]
+        for c in range(m):
+            H[ir, c if c < S else c + S] += F[r, c]
+    A = H[:S, :S].copy()
+    if damping > 0.0:
+        for i in range(S):
+            A[i, i] += damping * max(A[i, i], 1e-12)
+    U = np.zeros((S, S))
+    E = np.empty((m, m))
+    e = np.empty(m)
+    if not _cholesky_upper(A, U):
+        return E, e, False
+    X = np.empty((S, 1 + m))
+    for i in range(S):
+        X[i, 0] = g[i]
+        for c in range(m):
+            X[i, 1 + c] = H[i, S + c]
+    _cholesky_solve(U, X)
+    I = np.zeros((S, S))
+    for i in range(S):
+        I[i, i] = 1.0
+    _cholesky_solve(U, I)
+    for i in range(S):
+        a[i] = X[i, 0]
+        for c in range(m):
+            K[i, c] = -X[i, 1 + c]
+        for c in range(S):
+            Ainv[i, c] = I[i, c]
+    for r in range(m):  # E = H_nn - B^T X_B, e = g_n - B^T x_g
+        acc = g[S + r]
+        for k in range(S):
+            acc -= H[k, S + r] * X[k, 0]
+        e[r] = acc
+        for c in range(m):
+            acc = H[S + r, S + c]
+            for k in range(S):
+                acc -= H[k, S + r] * X[k, 1 + c]
+            E[r, c] = acc
+    for r in range(m):
+        for c in range(r + 1, m):
+            mean = 0.5 * (E[r, c] + E[c, r])
+            E[r, c] = mean
+            E[c, r] = mean
+    return E, e, True
+
+
+@njit(cache=True)
+def _head_solve(F, f, damping):
+    """The newest keyframe's and the parameters' covariance ``F^{-1}`` and step ``F^{-1} f``
+    (False when F is not positive definite; ``damping`` as in :func:`_elimination_step`)."""
+    m = F.shape[0]
+    A = F.copy()
+    if damping > 0.0:
+        for i in range(m):
+            A[i, i] += damping * max(F[i, i], 1e-12)
+    U = np.zeros((m, m))
+    cov = np.zeros((m, m))
+    step = np.zeros(m)
+    if not _cholesky_upper(A, U):
+        return cov, step, False
+    for i in range(m):
+        cov[i, i] = 1.0
+    _cholesky_solve(U, cov)
+    for i in range(m):
+        acc = 0.0
+        for k in range(m):
+            acc += cov[i, k] * f[k]
+        step[i] = acc
+    return cov, step, True
+
+
+@njit(cache=True)
+def _back_substitute(a, K, first, W, head, parameters):
+    """Every slot's step (W, S): the newest's ``head``, then ``x_i = a_i + K_i (x_{i+1}, parameters)``
+    back to the oldest (slot i's conditional in ring row ``(first + i) % capacity``)."""
+    S = head.shape[0]
+    P = parameters.shape[0]
+    capacity = a.shape[0]
+    out = np.empty((W, S))
+    out[W - 1] = head
+    for i in range(W - 2, -1, -1):
+        r = (first + i) % capacity
+        for j in range(S):
+            acc = a[r, j]
+            for k in range(S):
+                acc += K[r, j, k] * out[i + 1, k]
+            for k in range(P):
+                acc += K[r, j, S + k] * parameters[k]
+            out[i, j] = acc
+    return out
+
+
+@njit(cache=True)
+def _slot_covariance(K, Ainv, row, steps, head_cov):
+    """Marginal covariance of a slot's states ``steps`` conditionals before the newest keyframe:
+    composing them gives its map ``G = [X, Q]`` from the newest's and the parameters' steps and the
+    covariance ``C`` they add, so ``C + G head_cov G^T``."""
+    S = K.shape[1]
+    m = K.shape[2]
+    capacity = K.shape[0]
+    G = np.zeros((S, m))  # the newest keyframe's own map: [I, 0]
+    for i in range(S):
+        G[i, i] = 1.0
+    C = np.zeros((S, S))
+    T = np.empty((S, m))
+    CT = np.empty((S, S))
+    for step in range(steps - 1, -1, -1):
+        r = (row + step) % capacity
+        for i in range(S):  # G <- [Kx X, Kp + Kx Q]
+            for c in range(m):
+                acc = K[r, i, c] if c >= S else 0.0
+                for k in range(S):
+                    acc += K[r, i, k] * G[k, c]
+                T[i, c] = acc
+        G[:, :] = T
+        for i in range(S):  # C <- Ainv + Kx C Kx^T
+            for c in range(S):
+                acc = 0.0
+                for k in range(S):
+                    acc += K[r, i, k] * C[k, c]
+                CT[i, c] = acc
+        for i in range(S):
+            for c in range(S):
+                acc = Ainv[r, i, c]
+                for k in range(S):
+                    acc += CT[i, k] * K[r, c, k]
+                C[i, c] = acc
+    out = C.copy()
+    GH = np.zeros((S, m))
+    for i in range(S):
+        for c in range(m):
+            acc = 0.0
+            for k in range(m):
+                acc += G[i, k] * head_cov[k, c]
+            GH[i, c] = acc
+    for i in range(S):
+        for c in range(S):
+            acc = out[i, c]
+            for k in range(m):
+                acc += GH[i, k] * G[c, k]
+            out[i, c] = acc
+    return out
 
 
 class SlidingWindow:
@@ -198,7 +374,13 @@ class SlidingWindow:
         self.relinearized = 0
         self.damped = 0
         self._valid = -1  # slots 0.._valid have F; 0.._valid-1 their conditionals
-        self._maps_stale = True
+        # The conditionals x_i = a_i + K_i (x_{i+1}, parameters) + noise (covariance Ainv_i) in rows of
+        # arrays used as a ring: the window's slots hold consecutive rows (modulo the capacity), so
+        # the compiled back substitution and covariance composition read them without stacking.
+        self._capacity = 0
+        self._next_row = 0
+        self._grow(64)
+        self._deltas: np.ndarray | None = None  # every slot's tangent step (W, 18), made on demand after a solve
         for key in self.parameter_keys:
             self.theta.insert(key, value_of(initial, key))
         self._read_parameters()
@@ -229,6 +411,9 @@ class SlidingWindow:
                      np.asarray(values.atVector(keys.velocity(k)), float), np.asarray(values.atPoint3(keys.gnss(k)), float),
                      graph.builtin_factors(k, self.initial), self._measurement_arrays(k, view), gm)
         slot.bias = _bias_vector(values.atConstantBias(keys.bias(k)))
+        if len(self.slots) == self._capacity:
+            self._grow(2 * self._capacity)
+        slot.row, self._next_row = self._next_row, (self._next_row + 1) % self._capacity
         previous = self.slots[-1] if self.slots else None
         if previous is not None and previous.k == k - 1:
             for key, start, dim in zip(previous.keys, _STARTS, _DIMS):
@@ -305,103 +490,70 @@ class SlidingWindow:
     # (``F`` on (x_i, parameters)) and the factors linking it to i + 1 gives its conditional
     # x_i | (x_{i+1}, parameters) and the message ``E`` into i + 1. A new keyframe costs one such
     # step; the oldest keyframe's message is its marginalization (``E`` of the next one is the new
-    # prior). Each conditional is also composed into a map from the newest keyframe's and the
-    # parameters' steps to the keyframe's own (``c + X d_k + Q d_p``), so that any keyframe's
-    # estimate is one product (its marginal adds what the conditionals in between add).
+    # prior). A keyframe's step is the conditionals back-substituted from the newest keyframe's and
+    # the parameters' steps; its marginal composes the conditionals in between (both compiled, on
+    # demand: once per keyframe for the keyframe that leaves, every covariance_interval for its marginal).
 
-    def _own(self) -> np.ndarray:
-        return np.r_[0:STATE, 2 * STATE : 2 * STATE + self.P]
+    def _grow(self, capacity: int) -> None:
+        """Room for ``capacity`` conditionals; the window's slots move to rows 0..W-1 in order."""
+        S, m = STATE, STATE + self.P
+        a, K, Ainv = np.zeros((capacity, S)), np.zeros((capacity, S, m)), np.zeros((capacity, S, S))
+        for i, slot in enumerate(self.slots):
+            if self._capacity:
+                a[i], K[i], Ainv[i] = self._a[slot.row], self._K[slot.row], self._Ainv[slot.row]
+            slot.row = i
+        self._a, self._K, self._Ainv, self._capacity = a, K, Ainv, capacity
+        self._next_row = len(self.slots) % capacity
 
     def _start(self, i: int) -> None:
         """``F`` of slot i from its incoming message ``E`` and its own factors."""
-        slot, own = self.slots[i], np.r_[STATE : 2 * STATE + self.P]
-        slot.F = slot.E + slot.local_H[np.ix_(own, own)]
-        slot.f = slot.e + slot.local_g[own]
+        slot = self.slots[i]
+        slot.F = slot.E + slot.local_H[STATE:, STATE:]
+        slot.f = slot.e + slot.local_g[STATE:]
 
     def _eliminate(self, i: int) -> None:
-        """Eliminate slot i into slot i + 1 (its conditional and slot i + 1's ``E``, ``F``)."""
-        S, slot, nxt = STATE, self.slots[i], self.slots[i + 1]
-        index = self._own()
-        H, g = nxt.link_H.copy(), nxt.link_g.copy()
-        H[np.ix_(index, index)] += slot.F
-        g[index] += slot.f
-        A, B = H[:S, :S], H[:S, S:]
-        try:
-            factor = _cho_factor(A)
-        except LinAlgError:  # a keyframe its factors leave unconstrained given the next: Marquardt's damping
+        """Eliminate slot i into slot i + 1 (its conditional and slot i + 1's ``E``, ``F``): one
+        compiled step (Cholesky of the 18x18 block, the conditional, the Schur complement)."""
+        slot, nxt = self.slots[i], self.slots[i + 1]
+        r = slot.row
+        E, e, ok = _elimination_step(nxt.link_H, nxt.link_g, slot.F, slot.f, STATE, 0.0, self._a[r], self._K[r], self._Ainv[r])
+        if not ok:  # a keyframe its factors leave unconstrained given the next: Marquardt's damping
             self.damped += 1
-            factor = _cho_factor(A + _DAMPING * np.diag(np.maximum(np.diag(A), 1e-12)))
-        solved = _cho_solve(factor, np.column_stack([g[:S], B]))
-        slot.a, slot.K = solved[:, 0], -solved[:, 1:]
-        slot.Ainv = _cho_solve(factor, np.eye(S))
-        nxt.E = H[S:, S:] - B.T @ solved[:, 1:]
-        nxt.E = 0.5 * (nxt.E + nxt.E.T)
-        nxt.e = g[S:] - B.T @ solved[:, 0]
+            E, e, ok = _elimination_step(nxt.link_H, nxt.link_g, slot.F, slot.f, STATE, _DAMPING, self._a[r], self._K[r], self._Ainv[r])
+            if not ok:
+                raise LinAlgError("the window's keyframe block is not positive definite even with damping")
+        nxt.E, nxt.e = E, e
         self._start(i + 1)
-
-    def _rebuild_maps(self) -> None:
-        W, S, P = len(self.slots), STATE, self.P
-        self.c, self.X, self.Q = np.zeros((W, S)), np.zeros((W, S, S)), np.zeros((W, S, P))
-        self.X[-1] = np.eye(S)
-        for i in range(W - 2, -1, -1):
-            slot = self.slots[i]
-            Kx, Kp = slot.K[:, :S], slot.K[:, S:]
-            self.c[i] = slot.a + Kx @ self.c[i + 1]
-            self.X[i] = Kx @ self.X[i + 1]
-            self.Q[i] = Kp + Kx @ self.Q[i + 1]
-
-    def _extend_maps(self, i: int) -> None:
-        """The maps after slot i (the previous newest) got its conditional and i + 1 is the newest
-        (one matrix product each over the stacked maps)."""
-        S, slot = STATE, self.slots[i]
-        W = len(self.c)
-        X = self.X.reshape(W * S, S)
-        self.c = np.vstack([self.c + (X @ slot.a).reshape(W, S), np.zeros((1, S))])
-        self.Q = np.concatenate([self.Q + (X @ slot.K[:, S:]).reshape(W, S, self.P), np.zeros((1, S, self.P))])
-        self.X = np.concatenate([(X @ slot.K[:, :S]).reshape(W, S, S), np.eye(S)[None]])
-
-    def _conditional_covariance(self, i: int) -> np.ndarray:
-        """Covariance that the conditionals of slots i..newest-1 add to slot i's states given the
-        newest keyframe and the parameters."""
-        S = STATE
-        out = np.zeros((S, S))
-        for j in range(len(self.slots) - 2, i - 1, -1):
-            Kx = self.slots[j].K[:, :S]
-            out = self.slots[j].Ainv + Kx @ out @ Kx.T
-        return out
 
     def solve(self) -> None:
         """Bring the elimination up to the newest keyframe and solve it (the window's full solution)."""
         W = len(self.slots)
         if self._valid < 0:  # slot 0 changed: its F again
             self._start(0)
-            self._valid, self._maps_stale = 0, True
-        if self._valid == 0 and W >= 1 and not hasattr(self, "c"):
-            self._maps_stale = True
+            self._valid = 0
         while self._valid < W - 1:
             self._eliminate(self._valid)
-            if not self._maps_stale:
-                self._extend_maps(self._valid)
             self._valid += 1
-        if self._maps_stale:
-            self._rebuild_maps()
-            self._maps_stale = False
         newest = self.slots[-1]
-        try:
-            factor = _cho_factor(newest.F)
-        except LinAlgError:
+        cov, head, ok = _head_solve(newest.F, newest.f, 0.0)
+        if not ok:
             self.damped += 1
-            factor = _cho_factor(newest.F + _DAMPING * np.diag(np.maximum(np.diag(newest.F), 1e-12)))
-        self.head_cov = _cho_solve(factor, np.eye(len(newest.F)))
-        head = self.head_cov @ newest.f
+            cov, head, ok = _head_solve(newest.F, newest.f, _DAMPING)
+            if not ok:
+                raise LinAlgError("the window's newest block is not positive definite even with damping")
+        self.head_cov = cov
         self.head_delta, self.delta_p = head[:STATE], head[STATE:]
         self._parameters_at = self._parameter_arrays = None
+        self._deltas = None
         self.solves += 1
 
     @property
     def delta(self) -> np.ndarray:
-        """The tangent step of every slot's states (W, 18)."""
-        return self.c + self.X @ self.head_delta + self.Q @ self.delta_p
+        """The tangent step of every slot's states (W, 18): the conditionals back-substituted from
+        the newest keyframe's and the parameters' steps (compiled; cached until the next solve)."""
+        if self._deltas is None:
+            self._deltas = _back_substitute(self._a, self._K, self.slots[0].row, len(self.slots), self.head_delta, self.delta_p)
+        return self._deltas
 
     # -- relinearization -----------------------------------------------------------------------
 
@@ -414,8 +566,12 @@ class SlidingWindow:
             return
         self._parameters_at = self._parameter_arrays = None
         dirty: set[int] = set()
-        deltas = self.delta
-        for i, slot in enumerate(self.slots):
+        deltas = self.delta.copy()
+        self._deltas = None
+        # the slots with a block over the threshold, found for all at once
+        large = np.abs(deltas) > threshold
+        for i in np.flatnonzero(large.any(axis=1)).tolist():
+            slot = self.slots[i]
             if i == 0 and self.marginalized:
                 continue
             d = deltas[i]
@@ -451,7 +607,6 @@ class SlidingWindow:
         if dirty:  # eliminate again from the first changed slot (slot i's F holds its own factors)
             first = min(dirty)
             self._valid = min(self._valid, first - 1)
-            self._maps_stale = True
 
     # -- marginalization -----------------------------------------------------------------------
 
@@ -468,14 +623,15 @@ class SlidingWindow:
         self.slots.pop(0)
         self.marginalized = True
         self._valid -= 1
-        self.c, self.X, self.Q = self.c[1:], self.X[1:], self.Q[1:]
+        if self._deltas is not None:
+            self._deltas = self._deltas[1:]
 
     # -- estimates and marginals ---------------------------------------------------------------
 
     def slot_delta(self, i: int) -> np.ndarray:
         if i == len(self.slots) - 1:
             return self.head_delta
-        return self.c[i] + self.X[i] @ self.head_delta + self.Q[i] @ self.delta_p
+        return self.delta[i]
 
     def estimate(self, i: int) -> "_Estimate":
         """Slot i's variables and the parameters at ``theta + delta``."""
@@ -508,8 +664,7 @@ class SlidingWindow:
         if i == len(self.slots) - 1:
             states = self.head_cov[:S, :S]
         else:
-            G = np.concatenate([self.X[i], self.Q[i]], axis=1)
-            states = self._conditional_covariance(i) + G @ self.head_cov @ G.T
+            states = _slot_covariance(self._K, self._Ainv, self.slots[i].row, len(self.slots) - 1 - i, self.head_cov)
         return states, (self.head_cov[S:, S:] if with_parameters else None)
 
 
