@@ -694,3 +694,65 @@ def test_back_substitution_and_slot_covariance_equal_the_composed_maps(seed, W, 
         G = np.concatenate([X[i], Q[i]], axis=1)
         reference = conditional + G @ head_cov @ G.T
         np.testing.assert_allclose(_slot_covariance(K, Ainv, rows[i], W - 1 - i, head_cov), reference, rtol=1e-10, atol=1e-10)
+
+
+def _floor_triples_reference(fixes, t, p_G, accel, R_CG, period):
+    """The replaced per-triple loop of measurements.floor.vision_noise_floor (its z, s, wsum)."""
+    z, s, wsum = [], [], []
+    for marker in np.unique([f.marker for f in fixes]):
+        index = np.array([i for i, f in enumerate(fixes) if f.marker == marker])
+        for a, b, c in zip(index[:-2], index[1:-1], index[2:]):
+            h1, h2 = t[b] - t[a], t[c] - t[b]
+            if not (0.2 * period < h1 < 1.6 * period and 0.2 * period < h2 < 1.6 * period):
+                continue
+            w = np.array([2.0 / (h1 * (h1 + h2)), -2.0 / (h1 * h2), 2.0 / (h2 * (h1 + h2))])
+            residual = w[0] * p_G[a] + w[1] * p_G[b] + w[2] * p_G[c] - accel[b]
+            R = R_CG[b]
+            z.append(R @ residual)
+            s.append(sum(w[j] ** 2 * np.diag(R @ R_CG[i].T @ fixes[i].covariance_C @ R_CG[i] @ R.T) for j, i in enumerate((a, b, c))))
+            wsum.append(np.sum(w * w))
+    return np.array(z), np.array(s), np.array(wsum)
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 2**16))
+def test_vision_floor_equals_the_per_triple_loop(seed):
+    """The floor's triples formed per marker at once give the loop's floor (dropped frames, both markers)."""
+    from types import SimpleNamespace
+
+    from scipy.optimize import brentq
+
+    from fgloc.estimation.measurements import floor
+
+    rng = np.random.default_rng(seed)
+    period, n = 1 / 30, 240
+    t = np.sort(np.repeat(np.arange(n // 2) * period, 2) + rng.choice([0.0, 0.0, 0.0, period], n))  # some frames dropped
+    # a marker moving at constant velocity, seen with 2 mm of white noise its 1 mm covariances miss
+    R_CG, p_C = so3.exp(rng.normal(size=(n, 3)) * 0.2), rng.normal(size=(n, 3))
+    p_true = np.column_stack([t, 2 * t, 0 * t]) + rng.normal(size=(n, 3)) * 0.002
+    accel = np.zeros((n, 3))
+    fixes = []
+    for i in range(n):
+        A = rng.normal(size=(3, 3)) * 6e-4
+        fixes.append(SimpleNamespace(t=float(t[i]), marker=int(i % 2) + 1, position_C=R_CG[i] @ (p_true[i] - p_C[i]),
+                                     covariance_C=A @ A.T + 1e-8 * np.eye(3)))
+    flight = SimpleNamespace(config=SimpleNamespace(camera=SimpleNamespace(fps=30.0)))
+    original = floor._imu_acceleration
+    floor._imu_acceleration = lambda flight, times: accel
+    try:
+        got = floor.vision_noise_floor(flight, fixes, R_CG, p_C)
+    finally:
+        floor._imu_acceleration = original
+    p_G = p_C + np.einsum("nji,nj->ni", R_CG, np.array([f.position_C for f in fixes]))
+    z, s, wsum = _floor_triples_reference(fixes, t, p_G, accel, R_CG, period)
+    expected = np.zeros(3)
+    for axis in range(3):
+        ratio = lambda variance: np.median(z[:, axis] ** 2 / (s[:, axis] + wsum * variance)) - floor._CHI2_1_MEDIAN  # noqa: E731
+        if ratio(0.0) <= 0.0:
+            continue
+        high = 1e-6
+        while ratio(high) > 0.0 and high < 1.0:
+            high *= 10.0
+        expected[axis] = np.sqrt(brentq(ratio, 0.0, high, xtol=1e-14))
+    assert np.any(expected > 0)  # the case where the floor is measured, not only the zero branch
+    np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-15)

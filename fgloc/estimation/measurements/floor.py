@@ -40,23 +40,30 @@ def vision_noise_floor(flight: Flight, fixes: list[FiducialFix], R_CG: np.ndarra
     p_G = p_C + np.einsum("nji,nj->ni", R_CG, np.array([f.position_C for f in fixes]))
     accel = _imu_acceleration(flight, t)
     period = 1.0 / flight.config.camera.fps
+    covariance = np.array([f.covariance_C for f in fixes])
+    markers = np.array([f.marker for f in fixes])
     z, s, wsum = [], [], []
-    for marker in np.unique([f.marker for f in fixes]):
-        index = np.array([i for i, f in enumerate(fixes) if f.marker == marker])
-        for a, b, c in zip(index[:-2], index[1:-1], index[2:]):
-            h1, h2 = t[b] - t[a], t[c] - t[b]
-            if not (0.2 * period < h1 < 1.6 * period and 0.2 * period < h2 < 1.6 * period):
-                continue  # a dropped frame in between: the difference would mix in real motion
-            w = np.array([2.0 / (h1 * (h1 + h2)), -2.0 / (h1 * h2), 2.0 / (h2 * (h1 + h2))])
-            residual = w[0] * p_G[a] + w[1] * p_G[b] + w[2] * p_G[c] - accel[b]
-            R = R_CG[b]
-            z.append(R @ residual)
-            fix_variance = sum(w[j] ** 2 * np.diag(R @ R_CG[i].T @ fixes[i].covariance_C @ R_CG[i] @ R.T) for j, i in enumerate((a, b, c)))
-            s.append(fix_variance)
-            wsum.append(np.sum(w * w))
+    for marker in np.unique(markers):  # every marker's consecutive triples at once
+        index = np.flatnonzero(markers == marker)
+        a, b, c = index[:-2], index[1:-1], index[2:]
+        h1, h2 = t[b] - t[a], t[c] - t[b]
+        # a dropped frame in between: the difference would mix in real motion
+        keep = (0.2 * period < h1) & (h1 < 1.6 * period) & (0.2 * period < h2) & (h2 < 1.6 * period)
+        a, b, c, h1, h2 = a[keep], b[keep], c[keep], h1[keep], h2[keep]
+        w = np.column_stack([2.0 / (h1 * (h1 + h2)), -2.0 / (h1 * h2), 2.0 / (h2 * (h1 + h2))])
+        residual = w[:, 0:1] * p_G[a] + w[:, 1:2] * p_G[b] + w[:, 2:3] * p_G[c] - accel[b]
+        R = R_CG[b]
+        z.append(np.einsum("nij,nj->ni", R, residual))
+        # each fix's covariance turned into the middle frame's camera axes: diag(T C T^T), T = R_b R_i^T
+        variance = np.zeros((len(b), 3))
+        for j, i in enumerate((a, b, c)):
+            T = R @ np.transpose(R_CG[i], (0, 2, 1))
+            variance += w[:, j : j + 1] ** 2 * np.einsum("nij,njk,nik->ni", T, covariance[i], T)
+        s.append(variance)
+        wsum.append(np.sum(w * w, axis=1))
+    z, s, wsum = np.concatenate(z), np.concatenate(s), np.concatenate(wsum)
     if len(z) < _MIN_TRIPLES:
         return np.zeros(3)
-    z, s, wsum = np.array(z), np.array(s), np.array(wsum)
     floor = np.zeros(3)
     for axis in range(3):
         ratio = lambda variance: np.median(z[:, axis] ** 2 / (s[:, axis] + wsum * variance)) - _CHI2_1_MEDIAN  # noqa: E731

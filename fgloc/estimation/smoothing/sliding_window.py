@@ -398,8 +398,13 @@ class SlidingWindow:
         """Keyframe k enters at ``values`` (its prediction; the parameters are already in)."""
         graph, keys = self.graph, self.graph.keys
         slot_keys = (keys.pose(k), keys.velocity(k), keys.bias(k), keys.gnss(k))
-        for key in slot_keys:
-            self.theta.insert(key, value_of(values, key) if key != keys.pose(k) else values.atPose3(key))
+        insert = self.theta.insert
+        # By keyword: pybind then skips the overloads it would otherwise try one by one (a bias's
+        # positional insert cost 75 us, by keyword 20).
+        insert(slot_keys[0], pose3=values.atPose3(slot_keys[0]))
+        insert(slot_keys[1], vector=values.atVector(slot_keys[1]))
+        insert(slot_keys[2], constant_bias=values.atConstantBias(slot_keys[2]))
+        insert(slot_keys[3], vector=values.atPoint3(slot_keys[3]))
         pose = values.atPose3(keys.pose(k))
         view = _KeyframeView(graph, k)
         gm = None
@@ -578,7 +583,7 @@ class SlidingWindow:
             moved = False
             for key, part in zip(slot.keys, (_POSE, _VELOCITY, _BIAS, _GNSS)):
                 if np.max(np.abs(d[part])) > threshold:
-                    self.theta.update(key, _retract(self.theta, key, d[part]))
+                    _update(self.theta, key, _retract(self.theta, key, d[part]))
                     d[part] = 0.0
                     moved = True
                     self.relinearized += 1
@@ -699,6 +704,16 @@ def _retract(values: gtsam.Values, key: int, delta: np.ndarray, kind: str | None
     return values.atPoint3(key) + delta
 
 
+def _update(values: gtsam.Values, key: int, value) -> None:
+    """``values.update(key, value)`` for a keyframe's variable, by keyword (see ``add``)."""
+    if isinstance(value, gtsam.Pose3):
+        values.update(key, pose3=value)
+    elif isinstance(value, gtsam.imuBias.ConstantBias):
+        values.update(key, constant_bias=value)
+    else:
+        values.update(key, vector=value)
+
+
 def _bias_vector(bias: gtsam.imuBias.ConstantBias) -> np.ndarray:
     """A ConstantBias as its tangent's order: accelerometer, then gyroscope."""
     return np.concatenate([bias.accelerometer(), bias.gyroscope()])
@@ -752,7 +767,9 @@ def _run(graph: FlightGraph, initial: InitialStates, report) -> SmootherResult:
                 lagged.set_std(j, lagged.rotation[j], *held)
 
         for k in range(len(graph)):
-            leaving = sum(1 for slot in window.slots if slot.t < times[k] - options.lag)
+            leaving, cutoff = 0, times[k] - options.lag  # the slots are in time order: count from the oldest
+            while leaving < len(window.slots) and window.slots[leaving].t < cutoff:
+                leaving += 1
             for i in range(leaving):
                 retire(i)
             values = predict_keyframe(graph, k, estimate, first if k == 0 else _KeyframeInitial(initial, k), _Estimate())
