@@ -54,7 +54,6 @@ from fgloc.estimation.smoothing.vectorized import StateArrays, accumulate_gauss_
 STATE = 18  # tangent of one keyframe: pose (rotation, translation) 6, velocity 3, bias (acc, gyro) 6, UAV position error 3
 _POSE, _VELOCITY, _BIAS, _GNSS = slice(0, 6), slice(6, 9), slice(9, 15), slice(15, 18)
 _STARTS, _DIMS = (0, 6, 9, 15), (6, 3, 6, 3)  # of a keyframe's pose, velocity, bias and UAV position error
-_KINDS = ("x", "v", "b", "g")  # their symbol characters
 _DAMPING = 1e-9  # Marquardt damping (relative to the diagonal) tried when the window is not positive definite
 _CHUNK = 64  # keyframes per chunk of the measurements' arrays (built as keyframes enter, dropped as they leave)
 
@@ -119,6 +118,7 @@ class _Slot:
     local_g: np.ndarray | None = None
     bias: np.ndarray | None = None  # the linearization point's IMU bias (accelerometer, gyroscope)
     row: int = -1  # its conditional's row in the window's arrays (SlidingWindow._a, _K, _Ainv)
+    builtin_parts: list = field(default_factory=list)  # (factor, its block's np.ix_, its columns, touches the previous keyframe)
 
 
 @njit(cache=True)
@@ -357,7 +357,6 @@ class SlidingWindow:
         n = STATE + self.P
         self.prior_H, self.prior_g = np.zeros((n, n)), np.zeros(n)  # marginal prior on (oldest keyframe, parameters)
         self.delta_p = np.zeros(self.P)
-        self.parameter_kinds = {key: _kind(key) for key in self.parameter_keys}
         self._parameters_at: dict | None = None  # the parameters at theta + delta (estimate's cache)
         self._parameter_arrays: tuple | None = None  # the same as arrays (write_state's cache)
         self.head_delta = np.zeros(STATE)
@@ -406,7 +405,6 @@ class SlidingWindow:
         insert(slot_keys[2], constant_bias=values.atConstantBias(slot_keys[2]))
         insert(slot_keys[3], vector=values.atPoint3(slot_keys[3]))
         pose = values.atPose3(keys.pose(k))
-        view = _KeyframeView(graph, k)
         gm = None
         if k > 0:
             gnss = graph.flight.config.gnss
@@ -414,7 +412,7 @@ class SlidingWindow:
             gm = (phi, sigma)
         slot = _Slot(k, graph.keyframes[k].t, slot_keys, pose.rotation().matrix(), np.asarray(pose.translation(), float),
                      np.asarray(values.atVector(keys.velocity(k)), float), np.asarray(values.atPoint3(keys.gnss(k)), float),
-                     graph.builtin_factors(k, self.initial), self._measurement_arrays(k, view), gm)
+                     graph.builtin_factors(k, self.initial), self._measurement_arrays(k), gm)
         slot.bias = _bias_vector(values.atConstantBias(keys.bias(k)))
         if len(self.slots) == self._capacity:
             self._grow(2 * self._capacity)
@@ -427,12 +425,17 @@ class SlidingWindow:
             slot.columns[key], slot.dims[key] = STATE + start, dim
         for key, start in self.parameter_columns.items():
             slot.columns[key], slot.dims[key] = 2 * STATE + start, self.parameter_dims[key]
+        # each built-in factor's columns, once: (factor, np.ix_ of its columns, its columns, links to the previous keyframe)
+        for f in range(slot.builtin.size()):
+            factor = slot.builtin.at(f)
+            index = np.concatenate([slot.columns[key] + np.arange(slot.dims[key]) for key in factor.keys()])
+            slot.builtin_parts.append((factor, np.ix_(index, index), index, bool(index.min() < STATE)))
         if not self.slots:
             slot.E, slot.e = self.prior_H, self.prior_g
         self.slots.append(slot)
         self._linearize(len(self.slots) - 1)
 
-    def _measurement_arrays(self, k: int, view: "_KeyframeView") -> list:
+    def _measurement_arrays(self, k: int) -> list:
         """Each vectorized kind's arrays holding keyframe k's factors: the chunk's (built once for
         ``_CHUNK`` keyframes) where the kind linearizes a keyframe itself, else the one-keyframe view's."""
         chunk = k // _CHUNK
@@ -443,7 +446,8 @@ class SlidingWindow:
             span = range(chunk * _CHUNK, min((chunk + 1) * _CHUNK, len(self.graph)))
             self._chunks[chunk] = [m.vectorized(self.graph, span) if hasattr(m.vectorized, "accumulate_keyframe") else None
                                    for m in self.vectorized_kinds]
-        return [arrays if arrays is not None else m.vectorized(view) for m, arrays in zip(self.vectorized_kinds, self._chunks[chunk])]
+        return [arrays if arrays is not None else m.vectorized(_KeyframeView(self.graph, k))
+                for m, arrays in zip(self.vectorized_kinds, self._chunks[chunk])]
 
     def _arrays(self, slot: _Slot) -> StateArrays:
         return StateArrays(slot.R[None], slot.p[None], slot.v[None], np.array([self.rope]), self.offset[None],
@@ -457,15 +461,14 @@ class SlidingWindow:
         local = (np.zeros((n, n)), np.zeros(n))
         columns = slot.columns
         folded = slot.link_H is None and slot.local_H is not None  # the previous keyframe is gone
-        for f in range(slot.builtin.size()):
-            factor = slot.builtin.at(f)
-            index = np.concatenate([columns[key] + np.arange(slot.dims[key]) for key in factor.keys()])
-            if folded and index.min() < STATE:
+        for factor, block, index, linked in slot.builtin_parts:
+            if folded and linked:
                 continue
-            A, b = factor.linearize(self.theta).jacobian()
-            H, g = link if index.min() < STATE else local
-            H[np.ix_(index, index)] += A.T @ A
-            g[index] += A.T @ b
+            # [A b]^T [A b] of the whitened Jacobian factor, formed in C++: A^T A and A^T b
+            information = factor.linearize(self.theta).augmentedInformation()
+            H, g = link if linked else local
+            H[block] += information[:-1, :-1]
+            g[index] += information[:-1, -1]
         state = self._arrays(slot)
         blocks = []
         for m in slot.vectorized:
@@ -642,23 +645,33 @@ class SlidingWindow:
         """Slot i's variables and the parameters at ``theta + delta``."""
         out = _Estimate()
         slot, d = self.slots[i], self.slot_delta(i)
-        for key, part, kind in zip(slot.keys, (_POSE, _VELOCITY, _BIAS, _GNSS), _KINDS):
-            out[key] = _retract(self.theta, key, d[part], kind)
+        pose, velocity, bias, gnss = slot.keys
+        # theta's values are the slot's arrays: only the pose goes through gtsam's retraction
+        out[pose] = self.theta.atPose3(pose).retract(d[_POSE])
+        out[velocity] = slot.v + d[_VELOCITY]
+        out[bias] = gtsam.imuBias.ConstantBias(slot.bias[:3] + d[9:12], slot.bias[3:] + d[12:15])
+        out[gnss] = slot.gnss + d[_GNSS]
         if self._parameters_at is None:  # the same for every slot until the next solve or relinearization
-            self._parameters_at = {key: _retract(self.theta, key, self.delta_p[start : start + self.parameter_dims[key]], self.parameter_kinds[key])
-                                   for key, start in self.parameter_columns.items()}
+            rope, tau, offset, markers = self._parameter_values()
+            keys = self.graph.keys
+            self._parameters_at = {keys.rope(0): rope, keys.offset(0): offset, keys.time_offset(0): tau,
+                                   **{keys.marker(0, m): markers[j] for j, m in enumerate(keys.marker_ids)}}
         out.update(self._parameters_at)
         return out
+
+    def _parameter_values(self) -> tuple:
+        """The parameters at ``theta + delta``: rope length, time offset, dt, marker centres (m, 3)."""
+        if self._parameter_arrays is None:
+            P, m = self.delta_p, len(self.markers)
+            self._parameter_arrays = (self.rope + float(P[0]), self.tau + float(P[4]), self.offset + P[1:4], self.markers + P[5 : 5 + 3 * m].reshape(m, 3))
+        return self._parameter_arrays
 
     def write_state(self, i: int, rows: TrajectoryRows, row: int) -> None:
         """Slot i's variables and the parameters at ``theta + delta`` as row ``row`` of ``rows``
         (what :meth:`estimate` gives, from the slot's arrays: only the pose goes through gtsam)."""
         slot, d = self.slots[i], self.slot_delta(i)
         pose = self.theta.atPose3(slot.keys[0]).retract(d[_POSE])
-        if self._parameter_arrays is None:
-            P, m = self.delta_p, len(self.markers)
-            self._parameter_arrays = (self.rope + float(P[0]), self.tau + float(P[4]), self.offset + P[1:4], self.markers + P[5 : 5 + 3 * m].reshape(m, 3))
-        rope, tau, offset, markers = self._parameter_arrays
+        rope, tau, offset, markers = self._parameter_values()
         rows.set_state(row, pose.rotation().matrix(), pose.translation(), slot.v + d[_VELOCITY], slot.bias[:3] + d[9:12],
                        slot.bias[3:] + d[12:15], slot.gnss + d[_GNSS], rope, tau, offset, markers)
 
