@@ -43,3 +43,27 @@ def test_the_filters_own_fixes_judge_as_the_front_ends():
     shifted = estimate.select(np.arange(len(estimate)))
     shifted.position = shifted.position + np.array([0.5, 0.0, 0.0])
     assert vision_consistency(flight, shifted, result.fixes).failed
+
+
+def test_the_smoothers_own_fixes_judge_as_the_front_ends():
+    """``fgloc smooth`` judges its estimate against the fixes the smoother was fed, kept as arrays
+    (``keep_fixes``, a FixTable: ~100 B a fix where the records with their conics are ~1 kB): the
+    same fixes as the front end makes again, so the same verdict, for a good estimate and a wrong one."""
+    from fgloc.estimation.measurements.explained import FixTable
+    from fgloc.estimation.smoothing import SmootherMethod, SmootherOptions, run_smoother
+
+    flight = simulate("flight2", duration=6.0, seed=12).flight
+    options = SmootherOptions(lag=0.5)
+    result = run_smoother(flight, SmootherMethod.FIXED_LAG, options, keep_fixes=True)
+    assert run_smoother(flight, SmootherMethod.FIXED_LAG, options).fixes is None  # kept only when asked
+    assert not result.diagnostics["heading_alignment"]["applied"]
+    made = fiducial_fixes(flight, CALIBRATED_FIXES)
+    assert isinstance(result.fixes, FixTable)
+    np.testing.assert_array_equal(result.fixes.t, [f.t for f in made])
+    np.testing.assert_array_equal(result.fixes.position_C, [f.position_C for f in made])
+    estimate = result.trajectory
+    assert vision_consistency(flight, estimate, result.fixes) == vision_consistency(flight, estimate, made)
+    shifted = estimate.select(np.arange(len(estimate)))
+    shifted.position = shifted.position + np.array([0.5, 0.0, 0.0])
+    assert vision_consistency(flight, shifted, result.fixes).failed
+    assert vision_consistency(flight, shifted, result.fixes) == vision_consistency(flight, shifted, made)

@@ -403,14 +403,14 @@ def smooth(
     columns = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn())
     with Progress(*columns, console=console) as bar:
         task = bar.add_task(f"smoothing ({smoother_method.value}, {options.measurement.value})", total=1.0)
-        result = run_smoother(flight, smoother_method, options, progress=lambda f: bar.update(task, completed=f))
+        result = run_smoother(flight, smoother_method, options, progress=lambda f: bar.update(task, completed=f), keep_fixes=True)
 
     def finite(trajectory):  # estimate.csv holds finite numbers only: drop sigmas that were not computed
         return replace(trajectory, std={k: v for k, v in trajectory.std.items() if np.all(np.isfinite(v))})
 
     import numpy as np
 
-    verdict = judge_estimate(flight, result.trajectory)
+    verdict = judge_estimate(flight, result.trajectory, fixes=result.fixes)  # on the fixes the smoother was fed
     with atomic_directory(out, OutputKind.ESTIMATE, force=force) as temporary:
         write_trajectory(temporary / "estimate.csv", finite(result.trajectory))
         if result.head is not None:
@@ -509,8 +509,9 @@ def filter_command(
 def judge_estimate(flight, trajectory, gated_share: float = 0.0, fixes=None) -> dict:
     """``status`` (ok / failed), the share of fixes the estimate cannot explain and, when failed, a
     diagnosis: a run that gated, or cannot explain, more than half of the vision fixes has lost the
-    camera, however small its sigmas. ``fixes``: the estimator's own fixes (the UKF keeps them), judged
-    as they are instead of made again span by span (12 s of a 30-minute flight's filter stage)."""
+    camera, however small its sigmas. ``fixes``: the estimator's own fixes (the UKF's records, the
+    smoothers' ``FixTable``), judged as they are instead of made again span by span (12 s of a
+    30-minute flight's filter stage)."""
     from fgloc.estimation.measurements import CALIBRATED_FIXES
     from fgloc.estimation.measurements.explained import flight_vision_consistency, vision_consistency
 

@@ -39,37 +39,60 @@ class VisionConsistency:
         return self.share > FAILED_SHARE
 
 
+@dataclass(frozen=True)
+class FixTable:
+    """What the judge reads of the fixes, as arrays: times, markers, centres in C (n, 3) and their
+    covariances (n, 3, 3). An estimator hands these instead of its fix records (~1 kB each with
+    their conics), so that the judge neither keeps the records nor makes the fixes again."""
+
+    t: np.ndarray
+    marker: np.ndarray
+    position_C: np.ndarray
+    covariance_C: np.ndarray
+
+    @classmethod
+    def of(cls, fixes: list[FiducialFix]) -> "FixTable":
+        return cls(np.array([f.t for f in fixes], dtype=float), np.array([f.marker for f in fixes], dtype=int),
+                   np.array([f.position_C for f in fixes], dtype=float).reshape(-1, 3),
+                   np.array([f.covariance_C for f in fixes], dtype=float).reshape(-1, 3, 3))
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+
 def _column(estimate: Trajectory, name: str, default: float) -> np.ndarray:
     values = estimate.columns.get(name)
     return np.full(len(estimate.t), default) if values is None else values
 
 
-def vision_consistency(flight: Flight, estimate: Trajectory, fixes: list[FiducialFix],
+def vision_consistency(flight: Flight, estimate: Trajectory, fixes: list[FiducialFix] | FixTable,
                        probability: float = 0.9999) -> VisionConsistency:
-    """How many of ``fixes`` the ``estimate`` explains (see the module docstring)."""
-    inside = [f for f in fixes if estimate.t[0] <= f.t <= estimate.t[-1]]
-    if not inside:
+    """How many of ``fixes`` (records or their :class:`FixTable`) the ``estimate`` explains (see the
+    module docstring)."""
+    table = fixes if isinstance(fixes, FixTable) else FixTable.of(fixes)
+    inside = (estimate.t[0] <= table.t) & (table.t <= estimate.t[-1])
+    if not inside.any():
         return VisionConsistency(0, 0)
     config = flight.config
-    t = np.array([f.t for f in inside])
+    t = table.t[inside]
     state = estimate.at(t)
     R_GB, p_B = flight.master.interpolate(t)
     R_CG, t_CB = camera_pose(config, R_GB)
     dt = np.column_stack([_column(state, f"dt_{axis}", 0.0) for axis in "xyz"])
     # Each fix's marker centre, from the estimate's own columns (nominal where it has none), marker by marker.
-    marker = np.array([f.marker for f in inside])
-    t_LF = np.full((len(inside), 3), np.nan)
+    marker = table.marker[inside]
+    t_LF = np.full((len(t), 3), np.nan)
     for m in config.markers:
         chosen = marker == m.id
         for k, axis in enumerate("xyz"):
             t_LF[chosen, k] = _column(state, f"tf{m.id}_{axis}", float(m.t_LF[k]))[chosen]
     predicted = predict_fiducial(R_CG, t_CB, p_B, state.rotations(), state.position, t_LF, dt)
-    residual = np.array([f.position_C for f in inside]) - predicted
+    residual = table.position_C[inside] - predicted
     position_var = np.column_stack([state.std.get(axis, np.zeros(len(t))) ** 2 for axis in ("east", "north", "up")])
     position_var = position_var + config.gnss.position_sigma**2
-    S = np.array([f.covariance_C for f in inside]) + np.einsum("nij,nj,nkj->nik", R_CG, position_var, R_CG)
+    S = table.covariance_C[inside] + np.einsum("nij,nj,nkj->nik", R_CG, position_var, R_CG)
     m2 = np.einsum("ni,ni->n", residual, np.linalg.solve(S, residual[..., None])[..., 0])
-    return VisionConsistency(len(inside), int(np.sum(m2 > chi2.ppf(probability, 3))))
+    return VisionConsistency(len(t), int(np.sum(m2 > chi2.ppf(probability, 3))))
 
 
 JUDGE_SPAN = 300.0  # s of flight whose fixes exist at once when a long flight is judged

@@ -12,6 +12,7 @@ import numpy as np
 from fgloc.base.errors import EstimationError
 from fgloc.base.flight import Flight, Trajectory
 from fgloc.estimation.measurements import ConicObservations, conic_observations, fiducial_fixes
+from fgloc.estimation.measurements.explained import FixTable
 from fgloc.estimation.measurements.heading import align_flight_heading
 from fgloc.estimation.smoothing.batch import first_line, marginal_covariances, solve_batch
 from fgloc.estimation.smoothing.graph import FlightGraph, StateAnchor
@@ -47,12 +48,15 @@ def run_smoother(
     initial: Trajectory | None = None,
     progress: Progress | None = None,
     anchors: tuple[StateAnchor, ...] = (),
+    keep_fixes: bool = False,
 ) -> SmootherResult:
     """Smooth a flight with the factor graph: full batch (Levenberg-Marquardt over all keyframes) or
     fixed lag (incremental smoother over a ``options.lag`` s window). ``initial`` (a previous
     estimate, e.g. the UKF's) seeds the batch; otherwise vision plus AHRS does. ``progress(fraction)``
     is called with increasing fractions. ``anchors``: position/velocity priors added to the graph
-    (what a batch window without vision takes from its neighbours). Raises :class:`EstimationError` when the flight cannot be
+    (what a batch window without vision takes from its neighbours). ``keep_fixes``: the result keeps
+    the fixes the run was fed as arrays (``SmootherResult.fixes``; not for the windowed batch), so
+    that the estimate can be judged on them without making them again. Raises :class:`EstimationError` when the flight cannot be
     estimated (no keyframes, no measurements, a singular graph that cannot be recovered)."""
     method = SmootherMethod(method)
     report = progress or (lambda fraction: None)
@@ -74,6 +78,7 @@ def run_smoother(
     fixes = fiducial_fixes(flight, options.measurements, observations) if flight.conics is not None else []
     del observations
     graph = FlightGraph(flight, build_keyframes(flight, options, fixes=fixes), options, anchors)
+    fed = FixTable.of(fixes) if keep_fixes else None
     del fixes
     report(0.1)
     if method is SmootherMethod.BATCH:
@@ -92,6 +97,7 @@ def run_smoother(
         else:
             result = run_fixed_lag(graph, initial_values(graph, initial), report)
     result.runtime = time.perf_counter() - start
+    result.fixes = fed
     result.diagnostics.update(_counts(graph))
     result.diagnostics["heading_alignment"] = None if alignment is None else asdict(alignment)
     result.diagnostics["imu_gaps"] = flight.imu.gaps(options.max_imu_gap).tolist()

@@ -10,6 +10,7 @@ from typing import Any
 from factors.common import RobustKernel
 from fgloc.base.flight import Trajectory
 from fgloc.estimation.measurements import CALIBRATED_FIXES, PRIORS, MeasurementKind, MeasurementOptions
+from fgloc.estimation.measurements.explained import FixTable
 
 
 # Random-walk density (m/sqrt(s); s/sqrt(s) for the time offset) of the batch's rig parameters when
@@ -197,3 +198,6 @@ class SmootherResult:
     runtime: float
     diagnostics: dict[str, Any] = field(default_factory=dict)
     head: Trajectory | None = None
+    # The fixes the run was fed, as arrays (``run_smoother(..., keep_fixes=True)``), for judging the
+    # estimate on them instead of making the fixes again (fgloc smooth).
+    fixes: FixTable | None = field(default=None, repr=False)

@@ -302,24 +302,29 @@ def _slot_covariance(K, Ainv, row, steps, head_cov):
     CT = np.empty((S, S))
     for step in range(steps - 1, -1, -1):
         r = (row + step) % capacity
-        for i in range(S):  # G <- [Kx X, Kp + Kx Q]
-            for c in range(m):
-                acc = K[r, i, c] if c >= S else 0.0
-                for k in range(S):
-                    acc += K[r, i, k] * G[k, c]
-                T[i, c] = acc
+        Kr = K[r]
+        for i in range(S):  # G <- [Kx X, Kp + Kx Q] (inner loops along rows: contiguous)
+            for c in range(S):
+                T[i, c] = 0.0
+            for c in range(S, m):
+                T[i, c] = Kr[i, c]
+            for k in range(S):
+                w = Kr[i, k]
+                for c in range(m):
+                    T[i, c] += w * G[k, c]
         G[:, :] = T
         for i in range(S):  # C <- Ainv + Kx C Kx^T
             for c in range(S):
-                acc = 0.0
-                for k in range(S):
-                    acc += K[r, i, k] * C[k, c]
-                CT[i, c] = acc
+                CT[i, c] = 0.0
+            for k in range(S):
+                w = Kr[i, k]
+                for c in range(S):
+                    CT[i, c] += w * C[k, c]
         for i in range(S):
             for c in range(S):
                 acc = Ainv[r, i, c]
                 for k in range(S):
-                    acc += CT[i, k] * K[r, c, k]
+                    acc += CT[i, k] * Kr[c, k]
                 C[i, c] = acc
     out = C.copy()
     GH = np.zeros((S, m))
@@ -368,6 +373,7 @@ class SlidingWindow:
             2 * STATE + self.parameter_columns[keys.offset(0)], 2 * STATE + self.parameter_columns[keys.time_offset(0)],
             np.array([2 * STATE + self.parameter_columns[keys.marker(0, m)] for m in keys.marker_ids], dtype=np.int64))
         self._chunks: dict[int, list] = {}  # chunk index -> each vectorized kind's arrays over that chunk's keyframes
+        self._builtin_columns: dict[tuple, tuple] = {}  # a built-in factor's key columns -> (np.ix_, columns, links the previous keyframe)
         self.solves = 0
         self.marginalized = False  # a keyframe has left: the prior's variables keep their linearization point
         self.relinearized = 0
@@ -428,8 +434,12 @@ class SlidingWindow:
         # each built-in factor's columns, once: (factor, np.ix_ of its columns, its columns, links to the previous keyframe)
         for f in range(slot.builtin.size()):
             factor = slot.builtin.at(f)
-            index = np.concatenate([slot.columns[key] + np.arange(slot.dims[key]) for key in factor.keys()])
-            slot.builtin_parts.append((factor, np.ix_(index, index), index, bool(index.min() < STATE)))
+            starts = tuple(slot.columns[key] for key in factor.keys())
+            part = self._builtin_columns.get(starts)
+            if part is None:  # the same few layouts (IMU, AHRS, priors) at every keyframe
+                index = np.concatenate([start + np.arange(slot.dims[key]) for start, key in zip(starts, factor.keys())])
+                part = self._builtin_columns[starts] = (np.ix_(index, index), index, bool(index.min() < STATE))
+            slot.builtin_parts.append((factor, *part))
         if not self.slots:
             slot.E, slot.e = self.prior_H, self.prior_g
         self.slots.append(slot)
@@ -666,11 +676,13 @@ class SlidingWindow:
             self._parameter_arrays = (self.rope + float(P[0]), self.tau + float(P[4]), self.offset + P[1:4], self.markers + P[5 : 5 + 3 * m].reshape(m, 3))
         return self._parameter_arrays
 
-    def write_state(self, i: int, rows: TrajectoryRows, row: int) -> None:
+    def write_state(self, i: int, rows: TrajectoryRows, row: int, pose: gtsam.Pose3 | None = None) -> None:
         """Slot i's variables and the parameters at ``theta + delta`` as row ``row`` of ``rows``
-        (what :meth:`estimate` gives, from the slot's arrays: only the pose goes through gtsam)."""
+        (what :meth:`estimate` gives, from the slot's arrays: only the pose goes through gtsam;
+        ``pose``: that pose when the estimate has it already)."""
         slot, d = self.slots[i], self.slot_delta(i)
-        pose = self.theta.atPose3(slot.keys[0]).retract(d[_POSE])
+        if pose is None:
+            pose = self.theta.atPose3(slot.keys[0]).retract(d[_POSE])
         rope, tau, offset, markers = self._parameter_values()
         rows.set_state(row, pose.rotation().matrix(), pose.translation(), slot.v + d[_VELOCITY], slot.bias[:3] + d[9:12],
                        slot.bias[3:] + d[12:15], slot.gnss + d[_GNSS], rope, tau, offset, markers)
@@ -795,7 +807,7 @@ def _run(graph: FlightGraph, initial: InitialStates, report) -> SmootherResult:
                 window.solve()
             newest = len(window.slots) - 1
             estimate = window.estimate(newest)
-            window.write_state(newest, head, k)
+            window.write_state(newest, head, k, estimate[keys.pose(k)])
             if options.head_covariance:  # the pose's and velocity's (what ISAM2's run keeps of the head)
                 states, _ = window.covariance_blocks(newest, with_parameters=False)
                 head.set_std(k, head.rotation[k], states[:9, :9], None)
