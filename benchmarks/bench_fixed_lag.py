@@ -51,7 +51,7 @@ CATEGORIES = {
         ("outputs", lambda f, fn: fn in ("fixed_lag_result", "store_keyframe")),
     ],
     "sliding-window": [
-        ("linearize_builtin_gtsam", lambda f, fn: fn == "<built-in method gtsam.gtsam.linearize>"),
+        ("linearize_builtin_gtsam", lambda f, fn: fn in ("<built-in method gtsam.gtsam.linearize>", "<built-in method gtsam.gtsam.augmentedInformation>")),
         ("linearize_vectorized", lambda f, fn: f.endswith("sliding_window.py") and fn == "_linearize"),
         ("factor_building", lambda f, fn: f.endswith("graph.py") and fn == "builtin_factors"),
         ("window_solve", lambda f, fn: f.endswith("sliding_window.py") and fn == "solve"),
@@ -61,9 +61,13 @@ CATEGORIES = {
         ("keyframe_entry", lambda f, fn: f.endswith("sliding_window.py") and fn == "add"),
         ("prediction", lambda f, fn: f.endswith("fixed_lag.py") and fn == "predict_keyframe"),
         ("estimates", lambda f, fn: f.endswith("sliding_window.py") and fn == "estimate"),
-        ("heading_alignment_fixes", lambda f, fn: f.endswith("heading.py") and fn == "align_flight_heading"),
-        ("graph_setup_keyframes_fixes", lambda f, fn: f.endswith("api.py") and fn in ("build_graph", "initial_values")),
-        ("outputs", lambda f, fn: f.endswith("output.py") and fn in ("set_state", "set_std", "write_state", "trajectory")),
+        ("heading_alignment", lambda f, fn: f.endswith("heading.py") and fn == "align_flight_heading"),
+        ("conic_geometry", lambda f, fn: f.endswith("measurements/fixes.py") and fn == "conic_observations"),
+        ("fixes", lambda f, fn: f.endswith("measurements/fixes.py") and fn == "fiducial_fixes"),
+        ("keyframes", lambda f, fn: f.endswith("keyframes.py") and fn == "build_keyframes"),
+        ("graph_setup_preintegration", lambda f, fn: f.endswith("smoothing/graph.py") and fn == "__init__"),
+        ("initial_states", lambda f, fn: f.endswith("api.py") and fn == "initial_states"),
+        ("outputs", lambda f, fn: fn in ("set_state", "set_std", "write_state", "trajectory") and (f.endswith("output.py") or f.endswith("sliding_window.py"))),
     ],
 }
 
