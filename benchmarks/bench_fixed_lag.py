@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from evaluation.metrics import rmse  # noqa: E402
-from interleave import outermost_seconds  # noqa: E402
+from interleave import _under, outermost_seconds  # noqa: E402
 from provenance import provenance  # noqa: E402  (benchmarks/provenance.py: commit, machine, date)
 from fgloc.base.atomic import atomic_write_text  # noqa: E402
 from fgloc.estimation.smoothing import SmootherMethod, SmootherOptions, run_smoother  # noqa: E402
@@ -112,6 +112,9 @@ def profile(flight, solver: FixedLagSolver, duration: float) -> dict:
         parts["linearize_vectorized"] -= parts["linearize_builtin_gtsam"]
         parts["keyframe_entry"] -= parts["linearize_vectorized"] + parts["linearize_builtin_gtsam"] + parts["factor_building"]
         parts["relinearization_check"] = max(parts["relinearization_check"], 0.0)
+        # the heading alignment makes its own fixes: they count under the alignment
+        predicates = dict(CATEGORIES[solver.value])
+        parts["fixes"] -= _under(stats, predicates["fixes"], predicates["heading_alignment"])
     counted = sum(parts.values())
     parts["other"] = total - counted
     return {"solver": solver.value, "duration": duration, "cpu_seconds_profiled": cpu, "profiled_total_seconds": total,
