@@ -165,19 +165,25 @@ def _cholesky_upper(A, U):
 
 @njit(cache=True)
 def _cholesky_solve(U, B):
-    """``A^{-1} B`` from ``A = U^T U`` (B (n, c), solved in place)."""
+    """``A^{-1} B`` from ``A = U^T U`` (B (n, c), solved in place; all columns at once, row by row,
+    so that the inner loops run along B's rows)."""
     n, c = B.shape
-    for col in range(c):
-        for i in range(n):  # U^T y = b
-            acc = B[i, col]
-            for k in range(i):
-                acc -= U[k, i] * B[k, col]
-            B[i, col] = acc / U[i, i]
-        for i in range(n - 1, -1, -1):  # U x = y
-            acc = B[i, col]
-            for k in range(i + 1, n):
-                acc -= U[i, k] * B[k, col]
-            B[i, col] = acc / U[i, i]
+    for i in range(n):  # U^T y = b
+        d = U[i, i]
+        for col in range(c):
+            B[i, col] /= d
+        for k in range(i + 1, n):
+            w = U[i, k]
+            for col in range(c):
+                B[k, col] -= w * B[i, col]
+    for i in range(n - 1, -1, -1):  # U x = y
+        d = U[i, i]
+        for col in range(c):
+            B[i, col] /= d
+        for k in range(i):
+            w = U[k, i]
+            for col in range(c):
+                B[k, col] -= w * B[i, col]
 
 
 @njit(cache=True)
