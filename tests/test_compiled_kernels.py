@@ -756,3 +756,52 @@ def test_vision_floor_equals_the_per_triple_loop(seed):
         expected[axis] = np.sqrt(brentq(ratio, 0.0, high, xtol=1e-14))
     assert np.any(expected > 0)  # the case where the floor is measured, not only the zero branch
     np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-15)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**16), st.booleans(), st.integers(1, 3))
+def test_output_rows_equal_the_covariance_dict_path(seed, full, n_markers):
+    """TrajectoryRows.set_state/set_std (the sliding window's outputs, sigmas by the compiled
+    ``_std_row``) against values_to_trajectory with key -> covariance dicts (the replaced path, still
+    the batch's and ISAM2's)."""
+    import gtsam
+
+    from fgloc.estimation.smoothing.graph import Keys
+    from fgloc.estimation.smoothing.output import TrajectoryRows, values_to_trajectory
+
+    rng = np.random.default_rng(seed)
+    keys = Keys(tuple(range(1, n_markers + 1)))
+    P = 5 + 3 * n_markers
+    R, p, v = so3.exp(rng.normal(size=3)), rng.normal(size=3), rng.normal(size=3)
+    accel, gyro, gnss, offset = rng.normal(size=3), rng.normal(size=3), rng.normal(size=3), rng.normal(size=3)
+    rope, tau, markers = float(rng.uniform(6, 8)), float(rng.normal() * 1e-3), rng.normal(size=(n_markers, 3))
+    A, B = rng.normal(size=(18, 18)), rng.normal(size=(P, P))
+    states, parameters = A @ A.T, B @ B.T
+    rows = TrajectoryRows(np.array([0.5]), keys.marker_ids, True)
+    rows.set_state(0, R, p, v, accel, gyro, gnss, rope, tau, offset, markers)
+    rows.set_std(0, R, states if full else states[:9, :9], parameters if full else None)
+    got = rows.trajectory()
+    values = gtsam.Values()
+    values.insert(keys.pose(0), gtsam.Pose3(gtsam.Rot3(R), p))
+    values.insert(keys.velocity(0), v)
+    values.insert(keys.bias(0), gtsam.imuBias.ConstantBias(accel, gyro))
+    values.insert(keys.rope(0), rope)
+    values.insert(keys.offset(0), offset)
+    values.insert(keys.time_offset(0), tau)
+    values.insert(keys.gnss(0), gnss)
+    for j, m in enumerate(keys.marker_ids):
+        values.insert(keys.marker(0, m), markers[j])
+    covariances = {keys.pose(0): states[:6, :6], keys.velocity(0): states[6:9, 6:9]}
+    if full:
+        covariances.update({keys.bias(0): states[9:15, 9:15], keys.gnss(0): states[15:18, 15:18], keys.rope(0): parameters[:1, :1],
+                            keys.offset(0): parameters[1:4, 1:4], keys.time_offset(0): parameters[4:5, 4:5]})
+        covariances.update({keys.marker(0, m): parameters[5 + 3 * j : 8 + 3 * j, 5 + 3 * j : 8 + 3 * j] for j, m in enumerate(keys.marker_ids)})
+    expected = values_to_trajectory(np.array([0.5]), [0], values, keys, covariances)
+    np.testing.assert_allclose(got.position, expected.position, rtol=0, atol=0)
+    np.testing.assert_allclose(got.quaternion, expected.quaternion, rtol=1e-15, atol=1e-15)
+    np.testing.assert_array_equal(got.velocity, expected.velocity)
+    assert list(got.columns) == list(expected.columns) and list(got.std) == list(expected.std)
+    for name in expected.columns:
+        np.testing.assert_array_equal(got.columns[name], expected.columns[name])
+    for name in expected.std:
+        np.testing.assert_allclose(got.std[name], expected.std[name], rtol=1e-12, atol=0, equal_nan=True)
