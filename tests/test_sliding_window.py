@@ -133,3 +133,26 @@ def test_memory_bounded_by_the_window() -> None:
     assert n_long > 1.8 * n_short
     per_keyframe = (long - short) / (n_long - n_short)
     assert per_keyframe < 2000, per_keyframe
+
+
+def test_ring_growth_keeps_the_estimates(monkeypatch) -> None:
+    # A 2.5 s lag holds ~75 keyframes, more than the conditionals' first ring capacity (64): the ring
+    # grows mid-flight and its rows move. Started large enough never to grow, the run must give the
+    # same numbers to the bit (the ring's layout is bookkeeping, not arithmetic).
+    from fgloc.estimation.smoothing import sliding_window
+
+    flight = simulate(load_scenario("flight2"), seed=20, duration=3.0).flight
+    options = SmootherOptions(lag=2.5)
+    capacities = []
+    grow = sliding_window.SlidingWindow._grow
+    monkeypatch.setattr(sliding_window.SlidingWindow, "_grow", lambda self, capacity: (capacities.append(capacity), grow(self, capacity))[1])
+    grown = run_smoother(flight, SmootherMethod.FIXED_LAG, options)
+    assert capacities == [64, 128]
+    monkeypatch.setattr(sliding_window, "_RING", 512)
+    roomy = run_smoother(flight, SmootherMethod.FIXED_LAG, options)
+    assert capacities[2:] == [512]
+    for a, b in ((grown.trajectory, roomy.trajectory), (grown.head, roomy.head)):
+        np.testing.assert_array_equal(a.position, b.position)
+        np.testing.assert_array_equal(a.quaternion, b.quaternion)
+        for name in a.std:
+            np.testing.assert_array_equal(a.std[name], b.std[name])

@@ -56,6 +56,7 @@ _POSE, _VELOCITY, _BIAS, _GNSS = slice(0, 6), slice(6, 9), slice(9, 15), slice(1
 _STARTS, _DIMS = (0, 6, 9, 15), (6, 3, 6, 3)  # of a keyframe's pose, velocity, bias and UAV position error
 _DAMPING = 1e-9  # Marquardt damping (relative to the diagonal) tried when the window is not positive definite
 _CHUNK = 64  # keyframes per chunk of the measurements' arrays (built as keyframes enter, dropped as they leave)
+_RING = 64  # first capacity of the conditionals' ring arrays (doubled when the window outgrows it)
 
 
 class _OffsetKeys:
@@ -390,7 +391,7 @@ class SlidingWindow:
         # the compiled back substitution and covariance composition read them without stacking.
         self._capacity = 0
         self._next_row = 0
-        self._grow(64)
+        self._grow(_RING)
         self._deltas: np.ndarray | None = None  # every slot's tangent step (W, 18), made on demand after a solve
         for key in self.parameter_keys:
             self.theta.insert(key, value_of(initial, key))
