@@ -14,8 +14,9 @@ tests/test_sliding_window.py checks it):
   are moved to ``theta + delta`` and the factors that touch them are linearized again;
 * a new keyframe is predicted from the previous one (IMU preintegration) and its factors (those
   :meth:`FlightGraph.keyframe_factors` would give: gtsam's built-in ones linearized in C++, the
-  vision, rope and UAV position-error factors with the batch's vectorized code) are linearized
-  once into a dense block over (previous keyframe, this keyframe, parameters);
+  vision, rope and UAV position-error factors by the compiled ``accumulate_keyframe`` beside each
+  factor's vectorized form, or that form itself) are linearized once into a dense block over
+  (previous keyframe, this keyframe, parameters);
 * the window is solved exactly by eliminating it in time order (keyframe by keyframe, onto the
   next keyframe and the static parameters: rope length, lever arm, time offset, marker centres):
   a new keyframe costs one elimination step, not a factorization of the window;
