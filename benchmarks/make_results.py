@@ -1233,6 +1233,22 @@ def scale_fixed_lag() -> list[str]:
             "the 30-minute flight's RMSE per axis no worse than the 180 s flight's."]
     return out
 
+def fixed_lag_equality() -> list[str]:
+    """fixed_lag_equality.py: the fixed lag's estimates against an older checkout's."""
+    if not (RESULTS / "fixed_lag_equality.json").is_file():
+        return []
+    r = load("fixed_lag_equality.json")
+    out = section(f"Fixed lag: the same estimates as {r['baseline']} ({r['flight']}, {r['keyframes']} keyframes)",
+                  f".venv/bin/python benchmarks/fixed_lag_equality.py --flight FLIGHT_DIR --baseline CHECKOUT --label {r['baseline']}",
+                  {"fixed_lag_equality.json": r["provenance"]}, " (each checkout in its own process, default options)")
+    groups = ["position", "quaternion", "velocity", "column", "std"]
+    out += table(["trajectory", "position (m)", "quaternion", "velocity (m/s)", "parameter columns", "sigma columns", "NaN mismatches"],
+                 [[which, *(f"{d[g]:.1e}" for g in groups), str(d["nan_mismatches"])] for which, d in sorted(r["differences"].items())])
+    out += ["", "Largest absolute difference over the keyframes; the solver's relinearization thresholds amplify rounding, so "
+            "equal to the bit is not expected after a change of the arithmetic's order."]
+    return out
+
+
 def batch_speed() -> list[str]:
     """bench_batch_speed.py: the batch against a baseline checkout, interleaved."""
     if not (RESULTS / "batch_speed.json").is_file():
@@ -1352,7 +1368,7 @@ def render_doc() -> str:
     for part in (simulator, renderer, ukf_accuracy, ukf_bound, consistency_parameters, consistency_densities, batch_walks, batch_walks_12, consistency_sources, consistency_sources_flight3, peer_ukfm, manifold_vs_vector, manifold_vs_vector_no_heading,
                  manifold_vs_vector_peer, smoothers, fixed_lag_solvers, seeds, lag_study, campaign_study, campaign_efficiency,
                  campaign_machinery, compare, ellipse, ellipse_interleaved, ellipse_robustness, tracking, vision_speed,
-                 faults, clock_alignment, calibration, fisheye, export, report_health, overlay, fix_consistency, fix_error_correlation, scale, scale_fixed_lag, batch_speed, planning):
+                 faults, clock_alignment, calibration, fisheye, export, report_health, overlay, fix_consistency, fix_error_correlation, scale, scale_fixed_lag, fixed_lag_equality, batch_speed, planning):
         lines += part()
     return "\n".join(lines) + "\n"
 
