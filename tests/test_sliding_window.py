@@ -156,3 +156,23 @@ def test_ring_growth_keeps_the_estimates(monkeypatch) -> None:
         np.testing.assert_array_equal(a.quaternion, b.quaternion)
         for name in a.std:
             np.testing.assert_array_equal(a.std[name], b.std[name])
+
+
+def test_released_fix_records_keep_the_estimates() -> None:
+    # run_smoother's fixed lag drops each keyframe's fix records once the window's arrays hold them
+    # (~1.5 kB a fix carried to the end otherwise); the estimates are those of a run that keeps them.
+    from fgloc.estimation.smoothing import api
+    from fgloc.estimation.smoothing.sliding_window import run_sliding_window
+
+    options = SmootherOptions(lag=0.5)
+    options = replace(options, keyframe_stride=options.fixed_lag_stride, parameter_segment=options.fixed_lag_parameter_segment)
+    graph = api.build_graph(simulate(load_scenario("flight2"), seed=3, duration=3.0).flight, options)
+    initial = api.initial_states(graph)
+    kept = run_sliding_window(graph, initial)
+    assert sum(len(kf.positions) for kf in graph.keyframes) > 100
+    released = run_sliding_window(graph, initial, release_fixes=True)
+    assert sum(len(kf.positions) for kf in graph.keyframes) == 0
+    np.testing.assert_array_equal(kept.trajectory.position, released.trajectory.position)
+    np.testing.assert_array_equal(kept.head.position, released.head.position)
+    for name in kept.trajectory.std:
+        np.testing.assert_array_equal(kept.trajectory.std[name], released.trajectory.std[name])

@@ -81,6 +81,7 @@ def run_smoother(
     fed = FixTable.of(fixes) if keep_fixes else None
     del fixes
     report(0.1)
+    counts = _counts(graph)  # before the run: the fixed lag drops the keyframes' fix records as it goes
     if method is SmootherMethod.BATCH:
         result = _run_batch(graph, initial, report)
     else:
@@ -93,12 +94,12 @@ def run_smoother(
             # The fixes made the initial values; the window reads the keyframes' observations only
             # (a 30-minute flight's fix records with their conics are ~100 MB).
             graph.fixes = []
-            result = run_sliding_window(graph, states, report)
+            result = run_sliding_window(graph, states, report, release_fixes=True)
         else:
             result = run_fixed_lag(graph, initial_values(graph, initial), report)
     result.runtime = time.perf_counter() - start
     result.fixes = fed
-    result.diagnostics.update(_counts(graph))
+    result.diagnostics.update(counts)
     result.diagnostics["heading_alignment"] = None if alignment is None else asdict(alignment)
     result.diagnostics["imu_gaps"] = flight.imu.gaps(options.max_imu_gap).tolist()
     report(1.0)

@@ -354,7 +354,7 @@ def _slot_covariance(K, Ainv, row, steps, head_cov):
 class SlidingWindow:
     """The window's variables, factors and last factorization (see the module docstring)."""
 
-    def __init__(self, graph: FlightGraph, initial: gtsam.Values):
+    def __init__(self, graph: FlightGraph, initial: gtsam.Values, release_fixes: bool = False):
         keys = graph.keys
         if keys.segments is None or len(set(keys.segments)) != 1:
             raise EstimationError("the sliding-window fixed-lag solver needs one parameter variable for the flight "
@@ -381,6 +381,9 @@ class SlidingWindow:
             2 * STATE + self.parameter_columns[keys.offset(0)], 2 * STATE + self.parameter_columns[keys.time_offset(0)],
             np.array([2 * STATE + self.parameter_columns[keys.marker(0, m)] for m in keys.marker_ids], dtype=np.int64))
         self._chunks: dict[int, list] = {}  # chunk index -> each vectorized kind's arrays over that chunk's keyframes
+        # Drop the keyframes' fix records once their chunk's arrays hold them (~1.5 kB a fix, 160 MB
+        # over a 30-minute flight that the window would otherwise carry to its end): a graph run once.
+        self.release_fixes = release_fixes
         self._builtin_columns: dict[tuple, tuple] = {}  # a built-in factor's key columns -> (np.ix_, columns, links the previous keyframe)
         self.solves = 0
         self.marginalized = False  # a keyframe has left: the prior's variables keep their linearization point
@@ -464,6 +467,9 @@ class SlidingWindow:
             span = range(chunk * _CHUNK, min((chunk + 1) * _CHUNK, len(self.graph)))
             self._chunks[chunk] = [m.vectorized(self.graph, span) if hasattr(m.vectorized, "accumulate_keyframe") else None
                                    for m in self.vectorized_kinds]
+            if self.release_fixes and all(arrays is not None for arrays in self._chunks[chunk]):
+                for keyframe in self.graph.keyframes[span.start : span.stop]:
+                    keyframe.positions = []
         return [arrays if arrays is not None else m.vectorized(_KeyframeView(self.graph, k))
                 for m, arrays in zip(self.vectorized_kinds, self._chunks[chunk])]
 
@@ -757,25 +763,26 @@ def _kind(key: int) -> str:
     return chr(gtsam.Symbol(key).chr())
 
 
-def run_sliding_window(graph: FlightGraph, initial: InitialStates, report=lambda fraction: None) -> SmootherResult:
+def run_sliding_window(graph: FlightGraph, initial: InitialStates, report=lambda fraction: None, release_fixes: bool = False) -> SmootherResult:
     """The fixed-lag smoother with the sliding-window solver: the same outputs as
     :func:`fgloc.estimation.smoothing.fixed_lag.run_fixed_lag` (lagged and head estimates, their
     marginals every ``covariance_interval``), the same order of work per keyframe as ISAM2 inside
     gtsam's IncrementalFixedLagSmoother. ``initial``: the initial values as arrays (each keyframe's
     gtsam.Values are made as it enters); the outputs are filled row by row, so what the run holds
-    beyond the flight and its keyframes is bounded by the window."""
+    beyond the flight and its keyframes is bounded by the window. ``release_fixes``: the keyframes' fix
+    records are dropped as the window's arrays take them (for a graph that is not used again)."""
     # The flight, its keyframes and the graph are many small Python objects that the cyclic garbage
     # collector scanned again at every full collection, so the run grew quadratically with the
     # flight (measured on flight2 seed 20, 60 s: solver 26.4 s of CPU, 7.3 s frozen); frozen for
     # the run, they are left alone (nothing of the run refers back to them in cycles).
     gc.freeze()
     try:
-        return _run(graph, initial, report)
+        return _run(graph, initial, report, release_fixes)
     finally:
         gc.unfreeze()
 
 
-def _run(graph: FlightGraph, initial: InitialStates, report) -> SmootherResult:
+def _run(graph: FlightGraph, initial: InitialStates, report, release_fixes: bool) -> SmootherResult:
     options, keys = graph.options, graph.keys
     times = np.array([kf.t for kf in graph.keyframes])
     lagged = TrajectoryRows(times, keys.marker_ids, options.marginals)
@@ -786,7 +793,7 @@ def _run(graph: FlightGraph, initial: InitialStates, report) -> SmootherResult:
     updates = 0
     first = initial.keyframe(0)
     with threadpool_limits(limits=1, user_api="blas"):  # small factorizations: BLAS threads only spin
-        window = SlidingWindow(graph, first)
+        window = SlidingWindow(graph, first, release_fixes)
         estimate = _Estimate()
 
         def retire(i: int) -> None:
