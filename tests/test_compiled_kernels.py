@@ -428,7 +428,7 @@ def _group_noise_reference(schedule, index, velocity, position, options, clock_s
         S_pB = frames.S_pB[index]
         u = position - frames.p_A[index]
         u = u / max(float(np.linalg.norm(u)), 1e-9)
-        R[-1, -1] = options.rope_sigma**2 + u @ S_pB @ u
+        R[-1, -1] = schedule.rope_sigma**2 + u @ S_pB @ u
         for a, i in enumerate(idx):
             R[3 * a : 3 * a + 3, -1] = R[-1, 3 * a : 3 * a + 3] = schedule.fix_R_CG[i] @ S_pB @ u
     return R

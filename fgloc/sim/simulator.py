@@ -231,7 +231,9 @@ def build_config(scenario: Scenario, seed: int, perfect: bool, hidden: HiddenErr
         ),
         extrinsics=Extrinsics(np.asarray(cam.R_BC, float), np.asarray(cam.p_BC, float)),
         markers=markers,
-        rope=Rope(scenario.rope_length, np.asarray(scenario.p_BA, float)),
+        # The pendulum keeps |p_L - p_A| = l to rounding (inextensible, straight, ending at the
+        # bird's origin): the rope's stretch is exactly zero, and the file says so.
+        rope=Rope(scenario.rope_length, np.asarray(scenario.p_BA, float), stretch_sigma=0.0),
         imu=ImuNoise(imu.gyro_noise_density, imu.gyro_bias_random_walk, imu.accel_noise_density, imu.accel_bias_random_walk, imu.rate),
         ahrs=AttitudeNoise(math.radians(ahrs.roll_pitch_deg), math.radians(ahrs.heading_deg), ahrs.rate, ahrs.tilt_tau, ahrs.heading_tau),
         gnss=GnssNoise(gnss.position_sigma, math.radians(gnss.roll_pitch_deg), math.radians(gnss.heading_deg), gnss.rate, gnss.position_tau),

@@ -329,7 +329,8 @@ def config_to_dict(config: FlightConfig) -> dict[str, Any]:
             {"id": int(m.id), "outer_d": float(m.outer_diameter), "inner_d": float(m.inner_diameter), "t_LF": np.asarray(m.t_LF).tolist()}
             for m in config.markers
         ],
-        "rope": {"length": float(config.rope.length), "p_BA": np.asarray(config.rope.p_BA).tolist()},
+        "rope": {"length": float(config.rope.length), "p_BA": np.asarray(config.rope.p_BA).tolist(),
+                 **({} if config.rope.stretch_sigma is None else {"stretch_sigma": float(config.rope.stretch_sigma)})},
         "imu": {f.name: float(getattr(config.imu, f.name)) for f in fields(config.imu)},
         "ahrs": {f.name: float(getattr(config.ahrs, f.name)) for f in fields(config.ahrs)},
         "gnss": {f.name: float(getattr(config.gnss, f.name)) for f in fields(config.gnss)},
@@ -373,7 +374,9 @@ def config_from_dict(data: Any, file: str = FLIGHT_YAML) -> FlightConfig:
     if len({m.id for m in markers}) != len(markers):
         raise FlightFormatError("marker ids are not unique", file=file, column="markers")
     rope_data = yaml_field(data, "rope", "", file)
-    rope = Rope(yaml_number(rope_data, "length", "rope", file, 0.1, 200.0), yaml_vector(yaml_field(rope_data, "p_BA", "rope", file), 3, "rope.p_BA", file))
+    stretch = yaml_number(rope_data, "stretch_sigma", "rope", file, 0.0, 1.0) if isinstance(rope_data, dict) and "stretch_sigma" in rope_data else None
+    rope = Rope(yaml_number(rope_data, "length", "rope", file, 0.1, 200.0), yaml_vector(yaml_field(rope_data, "p_BA", "rope", file), 3, "rope.p_BA", file),
+                stretch)
     imu = noise_record(ImuNoise, data, "imu", file)
     ahrs = noise_record(AttitudeNoise, data, "ahrs", file, {"tilt_correlation_time": (0.0, 1e6), "heading_correlation_time": (0.0, 1e6)})
     gnss = noise_record(GnssNoise, data, "gnss", file, {"position_correlation_time": (0.01, 1e6)})

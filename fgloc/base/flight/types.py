@@ -94,10 +94,16 @@ class Extrinsics:
 
 @dataclass(frozen=True)
 class Rope:
-    """Nominal rope length (m) from the attach point ``p_BA`` (in B, m) to the bird's origin."""
+    """Nominal rope length (m) from the attach point ``p_BA`` (in B, m) to the bird's origin, and
+    ``stretch_sigma`` (m): one sigma of how far that distance departs from its constant in-flight
+    value (the rope's stretch under the changing tension, sag, the entry point moving with the
+    bird's tilt); 0 for an inextensible straight rope ending at the origin, None when the file does
+    not state it (the estimators then assume a generous value, see
+    :func:`fgloc.estimation.measurements.rope.rope_constraint_sigma`)."""
 
     length: float
     p_BA: np.ndarray
+    stretch_sigma: float | None = None
 
 
 @dataclass(frozen=True)

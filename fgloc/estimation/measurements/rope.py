@@ -15,10 +15,35 @@ from numba import njit
 
 from factors.common import sigmas
 from factors.rope import rope_length_factor
+from fgloc.base.flight import FlightConfig
 from fgloc.estimation.measurements.arrays import Block
+from fgloc.estimation.measurements.fixes import PRIORS
 from fgloc.estimation.measurements.kinds import MeasurementKind
 
 KIND = MeasurementKind.ROPE
+
+ROPE_SIGMA_FLOOR = 5e-4
+"""Smallest one-sigma (m) of the rope constraint: an inextensible rope (the simulator's, stretch 0)
+would make the graph's rope factor infinitely stiff. Numerical only: at 0.5 mm the UKF's and the
+batch's estimates and sigmas equal those at 0.1 mm to 0.01 cm in dt_x / dt_y, and Levenberg-Marquardt
+takes the iterations it takes at 5 mm (at 0.1 mm up to two more; CHANGELOG, ninth session)."""
+
+
+def rope_constraint_sigma(config: FlightConfig, override: float | None = None) -> float:
+    """One-sigma (m) of the virtual rope measurement ``|p_L - p_A| - l`` apart from the UAV's pose
+    error (modelled on its own): ``override`` when given (the estimators' ``rope_sigma`` option),
+    else the flight's own ``rope.stretch_sigma`` (flight.yaml; at least :data:`ROPE_SIGMA_FLOOR`),
+    else, for a file that does not state it, :data:`PRIORS.rope_sigma` (a generous 5 mm for a rope
+    of unknown stretch).
+
+    Why it matters: the camera sees the camera offset dt plus the bird's position, and across the
+    image only the rope tells them apart, through the bird's distance from the attach point (a
+    lateral offset d moves it by d sin(swing)); a constraint stated wider than the rope is turns
+    into a dt_x / dt_y sigma wider than its error (benchmarks/consistency_noise_terms.py)."""
+    if override is not None:
+        return float(override)
+    stretch = config.rope.stretch_sigma
+    return PRIORS.rope_sigma if stretch is None else max(float(stretch), ROPE_SIGMA_FLOOR)
 
 
 def ukf_rope(p: np.ndarray, length: np.ndarray, p_A: np.ndarray) -> np.ndarray:
@@ -45,7 +70,7 @@ def _ukf_rope_batch(p, length, p_A):
 def graph_factors(graph, k: int) -> list[gtsam.NonlinearFactor]:
     """The rope factor of keyframe k of a :class:`fgloc.estimation.smoothing.graph.FlightGraph`."""
     keys = graph.keys
-    return [rope_length_factor(keys.pose(k), keys.rope(k), graph.keyframes[k].p_A, sigmas(graph.options.rope_sigma, 1), keys.gnss(k))]
+    return [rope_length_factor(keys.pose(k), keys.rope(k), graph.keyframes[k].p_A, sigmas(graph.rope_sigma, 1), keys.gnss(k))]
 
 
 class RopeBlocks:
@@ -56,7 +81,7 @@ class RopeBlocks:
         kfs = graph.keyframes
         self.rope_k = np.arange(len(kfs))
         self.rope_pA = np.array([kf.p_A for kf in kfs])
-        self.rope_sigma = graph.options.rope_sigma
+        self.rope_sigma = graph.rope_sigma
 
     def blocks(self, s, with_jacobians: bool = True) -> list[Block]:
         keys = self.graph.keys

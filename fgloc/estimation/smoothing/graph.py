@@ -39,6 +39,7 @@ from factors.imu import combined_imu_factor, preintegrate, preintegration_params
 from factors.random_walk import point_walk_factor, scalar_walk_factor, walk_sigma
 from fgloc.base.flight import Flight
 from fgloc.estimation.measurements.registry import smoother_measurements
+from fgloc.estimation.measurements.rope import rope_constraint_sigma
 from fgloc.estimation.smoothing.keyframes import KeyframeSet
 from fgloc.estimation.smoothing.options import SmootherOptions, VisionFactor
 
@@ -132,6 +133,7 @@ class FlightGraph:
         # The rings' radial edge bias as the fix front-end calibrated it (0 when it is not modelled).
         self.edge_bias_px = float(self.fixes[0].edge_bias_px) if self.fixes else 0.0
         self.options = options
+        self.rope_sigma = rope_constraint_sigma(flight.config, options.rope_sigma)  # the flight's rope, unless the options say
         self.keys = Keys(flight.config.marker_ids, parameter_segments(np.array([kf.t for kf in self.keyframes]), options.parameter_segment))
         self.params = preintegration_params(flight.config.imu)
         self.pims: list[gtsam.PreintegratedCombinedMeasurements | None] = [None]

@@ -9,7 +9,7 @@ from typing import Any
 
 from factors.common import RobustKernel
 from fgloc.base.flight import Trajectory
-from fgloc.estimation.measurements import CALIBRATED_FIXES, PRIORS, MeasurementKind, MeasurementOptions
+from fgloc.estimation.measurements import CALIBRATED_FIXES, MeasurementKind, MeasurementOptions
 
 
 # Random-walk density (m/sqrt(s); s/sqrt(s) for the time offset) of the batch's rig parameters when
@@ -141,7 +141,7 @@ class SmootherOptions:
     robust_quantile: float = 0.99
     conic_points: int = 8
     edge_noise_px: float | None = None
-    rope_sigma: float = PRIORS.rope_sigma
+    rope_sigma: float | None = None
     rope_walk: float = CONSTANT_RIG_WALKS.rope
     offset_walk: float = CONSTANT_RIG_WALKS.offset
     time_offset_walk: float = CONSTANT_RIG_WALKS.time_offset

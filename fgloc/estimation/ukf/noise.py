@@ -45,7 +45,7 @@ def group_noise(schedule: Schedule, index: int, velocity: np.ndarray, position: 
     return _group_noise_kernel(members, schedule.fix_R_CG, schedule.fix_S_pB, schedule.fix_J_att, schedule.S_att, schedule.fix_cov,
                                schedule.vision_floor**2, schedule.fix_omega_C, schedule.fix_y, schedule.fix_v_B,
                                np.ascontiguousarray(velocity, dtype=float), np.ascontiguousarray(position, dtype=float),
-                               bool(frames.rope[index]), frames.p_A[index], frames.S_pB[index], time_sync2, options.rope_sigma**2)
+                               bool(frames.rope[index]), frames.p_A[index], frames.S_pB[index], time_sync2, schedule.rope_sigma**2)
 
 
 @njit(cache=True)

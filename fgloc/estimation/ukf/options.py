@@ -8,7 +8,7 @@ from enum import Enum
 import numpy as np
 
 from fgloc.base.flight import Trajectory
-from fgloc.estimation.measurements import CALIBRATED_FIXES, PRIORS, FiducialFix, MeasurementOptions
+from fgloc.estimation.measurements import CALIBRATED_FIXES, FiducialFix, MeasurementOptions
 from fgloc.estimation.measurements.heading import HeadingAlignment
 from fgloc.estimation.ukf.core import Diagnostics, UnscentedParameters
 
@@ -35,7 +35,8 @@ class FilterOptions:
 
     Rates: ``output_rate`` [Hz], ``max_interval`` [s] longest propagation step, ``ahrs_interval`` [s]
     between used AHRS samples, ``rope_interval`` [s] between rope pseudo-measurements.
-    Noise: ``rope_sigma`` [m] of the rope constraint; random-walk densities ``rope_density``,
+    Noise: ``rope_sigma`` [m] of the rope constraint (None: the flight's rope,
+    :func:`fgloc.estimation.measurements.rope.rope_constraint_sigma`); random-walk densities ``rope_density``,
     ``dt_density``, ``tf_density`` [m/sqrt(s)] of the rope length, camera offset and marker centres,
     0 by default: a rig's rope, lever arm and markers are constant within a flight (so the
     simulator draws them, and the fixed lag keeps one variable each). A walk only makes the filter
@@ -102,7 +103,7 @@ class FilterOptions:
     max_interval: float = 0.05
     ahrs_interval: float = 1.0
     rope_interval: float = 0.0
-    rope_sigma: float = PRIORS.rope_sigma
+    rope_sigma: float | None = None
     rope_density: float = 0.0
     dt_density: float = 0.0
     tf_density: float = 0.0

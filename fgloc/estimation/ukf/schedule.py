@@ -20,6 +20,7 @@ from fgloc.base.geometry import so3
 from fgloc.base.geometry.so3 import hat
 from fgloc.estimation.measurements import ConicObservations, FiducialFix, attach_point, camera_pose, fiducial_fixes
 from fgloc.estimation.measurements.floor import vision_noise_floor
+from fgloc.estimation.measurements.rope import rope_constraint_sigma
 from fgloc.estimation.ukf.options import FilterOptions
 from fgloc.estimation.ukf.slung_load import Preintegrated, epoch_increments
 
@@ -99,6 +100,7 @@ class Schedule:
     rope_t: np.ndarray  # rope-only updates inside vision outages (s), their attach points (N, 3) m
     rope_p_A: np.ndarray  # and master position covariances (N, 3, 3) m^2
     rope_S_pB: np.ndarray
+    rope_sigma: float  # m, the rope constraint's own one sigma (rope.rope_constraint_sigma: the flight's rope unless the options say)
     vision_floor: np.ndarray  # (3,) m per camera axis: white noise the fixes' covariances miss
 
 
@@ -219,6 +221,7 @@ def build_schedule(flight: Flight, fixes: list[FiducialFix], options: FilterOpti
         fix_S_pB=master_var if master else np.zeros((len(fixes), 3)),
         S_att=S_att if master else np.zeros((3, 3)), ahrs_R=ahrs_R, ahrs_t=ahrs_t, output_t=output_t,
         marker_index=marker_index, rope_t=rope_t, rope_p_A=rope_p_A, rope_S_pB=rope_S_pB,
+        rope_sigma=rope_constraint_sigma(config, options.rope_sigma),
         vision_floor=_vision_floor(flight, fixes, R_CG, p_B - np.einsum("nji,j->ni", R_CG, t_CB), options),
     )
 

@@ -100,7 +100,7 @@ def rope_update(flight: Flight, schedule: Schedule, index: int, vector: np.ndarr
     p_A = schedule.rope_p_A[index]
     u = vector[0:3] - p_A
     u = u / max(float(np.linalg.norm(u)), 1e-9)
-    R = np.array([[options.rope_sigma**2 + u @ schedule.rope_S_pB[index] @ u]])
+    R = np.array([[schedule.rope_sigma**2 + u @ schedule.rope_S_pB[index] @ u]])
 
     def model(points, noise: np.ndarray) -> np.ndarray:
         return rope.ukf_rope(points.vector[:, 0:3], points.vector[:, 6], p_A) + noise
