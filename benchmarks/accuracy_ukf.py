@@ -31,7 +31,6 @@ sys.path.insert(0, str(ROOT))
 
 from evaluation.metrics import nees_band  # noqa: E402
 from evaluation.tables import AccuracySummary, paper_table_markdown, summarize, summary_markdown  # noqa: E402
-from fgloc.base.flight import load_flight, save_flight  # noqa: E402
 from fgloc.estimation.ukf import FilterMethod, FilterOptions, run_filter  # noqa: E402
 from provenance import provenance  # noqa: E402  (benchmarks/provenance.py: commit, machine, date)
 
@@ -40,13 +39,9 @@ PAPER_ME = {"flight1": [0.0332, 0.0510, 0.0732], "flight2": [0.0338, 0.0553, 0.0
 
 
 def _flight(cache: Path, scenario: str, seed: str):
-    directory = cache / f"{scenario}_seed{seed}"
-    if not (directory / "flight.yaml").is_file():
-        from fgloc.sim import load_scenario, simulate
+    from flight_cache import cached_flight
 
-        simulation = simulate(load_scenario(scenario), seed=None if seed == "default" else int(seed))
-        save_flight(simulation.flight, directory, force=True)
-    return load_flight(directory)
+    return cached_flight(cache / f"{scenario}_seed{seed}", scenario, None if seed == "default" else int(seed))
 
 
 def _record(s: AccuracySummary, result) -> dict:

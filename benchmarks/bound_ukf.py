@@ -31,7 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from fgloc.base.atomic import atomic_write_text  # noqa: E402
-from fgloc.base.flight import Flight, load_flight, save_flight  # noqa: E402
+from fgloc.base.flight import Flight  # noqa: E402
 from fgloc.estimation.smoothing.options import RIG_WALK_FLOOR  # noqa: E402
 from provenance import provenance  # noqa: E402  (benchmarks/provenance.py: commit, machine, date)
 
@@ -39,13 +39,9 @@ RESULTS = ROOT / "benchmarks" / "results" / "ukf_bound.json"
 
 
 def _flight(cache: Path, scenario: str, seed: str) -> Flight:
-    directory = cache / f"{scenario}_seed{seed}"
-    if not (directory / "flight.yaml").is_file():
-        from fgloc.sim import load_scenario, simulate
+    from flight_cache import cached_flight
 
-        simulation = simulate(load_scenario(scenario), seed=None if seed == "default" else int(seed))
-        save_flight(simulation.flight, directory, force=True)
-    return load_flight(directory)
+    return cached_flight(cache / f"{scenario}_seed{seed}", scenario, None if seed == "default" else int(seed))
 
 
 def truncate(flight: Flight, t_end: float) -> Flight:

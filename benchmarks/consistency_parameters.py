@@ -35,7 +35,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from bound_ukf import truncate  # noqa: E402
 from fgloc.base.atomic import atomic_write_text  # noqa: E402
-from fgloc.base.flight import Flight, load_flight, save_flight  # noqa: E402
+from fgloc.base.flight import Flight  # noqa: E402
 from provenance import provenance  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "consistency_parameters.json"
@@ -45,12 +45,9 @@ WHEN = ("mid", "end")
 
 
 def _flight(cache: Path, name: str, seed: int) -> Flight:
-    directory = cache / f"{name}_seed{seed}"
-    if not (directory / "flight.yaml").is_file():
-        from fgloc.sim import load_scenario, simulate
+    from flight_cache import cached_flight
 
-        save_flight(simulate(load_scenario(SCENARIOS[name]), seed=seed).flight, directory, force=True)
-    return load_flight(directory)
+    return cached_flight(cache / f"{name}_seed{seed}", SCENARIOS[name], seed)
 
 
 def parameter_names(flight: Flight) -> list[str]:

@@ -370,6 +370,41 @@ def consistency_parameters() -> list[str]:
     return out
 
 
+def consistency_noise_terms() -> list[str]:
+    out = []
+    for name, title, command, what in (
+            ("consistency_noise_terms.json", "Which noise-model term makes dt_x / dt_y's sigma too wide (the study)",
+             ".venv/bin/python benchmarks/consistency_noise_terms.py --rope-sigma 0.005 --methods ukf batch",
+             "the model before the ninth session (the rope constraint at 5 mm, `--rope-sigma 0.005`)"),
+            ("consistency_noise_terms_fixed.json", "The same with the flight's rope, on seeds not in the study",
+             ".venv/bin/python benchmarks/consistency_noise_terms.py --seeds 3 4 5 --methods ukf batch "
+             "--out benchmarks/results/consistency_noise_terms_fixed.json",
+             "the flight's rope (flight.yaml `rope.stretch_sigma`; the simulator's is 0, so the 0.5 mm floor)")):
+        d = load(name)
+        s = d["summary"]
+        out += section(title, command, {name: d["provenance"]})
+        out += [f"Conic-level flights (simulated to first fix + {d['at_s']:.0f} s + 2 s), {what}. First the fixes (the estimators' front "
+                "end) against the true marker centre in the true camera frame: the range error's z^2 along the line of sight and the "
+                "NEES per dof across it (1 when the stated covariance is the error's). Then the estimators cut at first fix + "
+                f"{d['at_s']:.0f} s with one term of their noise model times {d['scale']:g} (one sigma; the flight's data unchanged), over the "
+                "cases: rms error and rms sigma of dt_x / dt_y, their NEES, and the NEES of l, dt_z and t_F (pooled over markers and "
+                "axes). The term that is too wide is the one whose scaling brings sigma to the error.", ""]
+        rows = [[flight, label.replace("_", "-"), str(x["n"]), f(x["range_z2"], 2), f(x["lateral_nees_per_dof"], 2),
+                 f"{f(x['range_rms_error_mm'], 1)} / {f(x['range_rms_sigma_mm'], 1)}",
+                 f"{f(x['lateral_rms_error_mm'], 3)} / {f(x['lateral_rms_sigma_mm'], 3)}"]
+                for flight, fixes in s["fixes"].items() for label, x in fixes.items() if x["n"]]
+        out += table(["flight", "fixes", "n", "range z^2", "lateral NEES / dof", "range rms error / sigma (mm)",
+                      "lateral rms error / sigma (mm)"], rows)
+        out += [""]
+        rows = [[method, term, str(t["cases"]), f"{f(100 * t['dt_x']['rms_error'], 2)} / {f(100 * t['dt_x']['rms_sigma'], 2)}",
+                 f"{f(100 * t['dt_y']['rms_error'], 2)} / {f(100 * t['dt_y']['rms_sigma'], 2)}", f"{f(t['dt_x']['nees'], 2)} / {f(t['dt_y']['nees'], 2)}",
+                 f"{f(t['l']['nees'], 2)} / {f(t['dt_z']['nees'], 2)} / {f(t['t_F']['nees'], 2)}"]
+                for method in ("ukf", "batch") for term, t in s.get(method, {}).items()]
+        out += table(["method", f"term x {d['scale']:g}", "cases", "dt_x rms error / sigma (cm)", "dt_y rms error / sigma (cm)",
+                      "NEES dt_x / dt_y", "NEES l / dt_z / t_F"], rows)
+    return out
+
+
 def consistency_densities() -> list[str]:
     d = load("consistency_densities.json")
     out = section("The UKF's parameters with and without a rig drift", ".venv/bin/python benchmarks/consistency_densities.py",
@@ -1349,7 +1384,7 @@ def render_doc() -> str:
              "no machine. All were measured on a 2-core machine shared with other jobs: wall times are noisy, CPU times steadier. "
              "Conic level means the simulator's conics (noisy edge points refitted); video means rendered frames through the vision pipeline. "
              "How the figures evolved is in CHANGELOG.md."]
-    for part in (simulator, renderer, ukf_accuracy, ukf_bound, consistency_parameters, consistency_densities, batch_walks, batch_walks_12, consistency_sources, consistency_sources_flight3, peer_ukfm, manifold_vs_vector, manifold_vs_vector_no_heading,
+    for part in (simulator, renderer, ukf_accuracy, ukf_bound, consistency_parameters, consistency_noise_terms, consistency_densities, batch_walks, batch_walks_12, consistency_sources, consistency_sources_flight3, peer_ukfm, manifold_vs_vector, manifold_vs_vector_no_heading,
                  manifold_vs_vector_peer, smoothers, fixed_lag_solvers, seeds, lag_study, campaign_study, campaign_efficiency,
                  campaign_machinery, compare, ellipse, ellipse_interleaved, ellipse_robustness, tracking, vision_speed,
                  faults, clock_alignment, calibration, fisheye, export, report_health, overlay, fix_consistency, fix_error_correlation, scale, scale_fixed_lag, batch_speed, planning):

@@ -81,7 +81,6 @@ sys.path.insert(0, str(ROOT))
 
 from evaluation import metrics  # noqa: E402
 from evaluation.tables import summarize  # noqa: E402
-from fgloc.base.flight import load_flight, save_flight  # noqa: E402
 from fgloc.base.geometry.so3 import wxyz_to_xyzw  # noqa: E402
 from fgloc.estimation.ukf import FilterMethod, FilterOptions, run_filter  # noqa: E402
 from fgloc.estimation.ukf.core import PropagatedMean, UnscentedParameters  # noqa: E402
@@ -133,13 +132,9 @@ def _method_order(runs: list[dict]) -> list[str]:
 def _flight(cache: Path, scenario: str, seed: int, duration: float | None):
     """Simulated conic-level flight, cached on disk (delete the cache after simulator changes)."""
     tag = Path(scenario).stem
-    directory = cache / f"{tag}_seed{seed}_{duration or 'full'}"
-    if not (directory / "flight.yaml").is_file():
-        from fgloc.sim import load_scenario, simulate
+    from flight_cache import cached_flight
 
-        simulation = simulate(load_scenario(scenario), seed=seed, duration=duration)
-        save_flight(simulation.flight, directory, force=True)
-    return load_flight(directory)
+    return cached_flight(cache / f"{tag}_seed{seed}_{duration or 'full'}", scenario, seed, duration)
 
 
 def initial_error(seed: int, degrees: float) -> tuple[float, float, float]:
