@@ -8,7 +8,8 @@ last keyframe's sigma = the filtering bound at the end), next to the UKF's repor
 at the same two times. The parameters' random walks are the UKF's (``FilterOptions``, 0: the truth is
 constant), at least ``RIG_WALK_FLOOR``. The graph's fixes are the smoother's
 (``SmootherOptions.measurements`` = the UKF's ``CALIBRATED_FIXES``, plus the graph's estimated vision floor); the
-priors are the shared ``PRIORS`` (rope 10 cm, dt 5 cm, t_F 3 cm), which barely constrain l and dt_z.
+priors are flight.yaml's (:class:`fgloc.base.flight.Priors`), and the rope constraint the flight's rope
+(:func:`fgloc.estimation.measurements.rope.rope_constraint_sigma`), as the UKF's and the smoothers' are.
 
     .venv/bin/python benchmarks/bound_ukf.py [--flights flight1 flight2 flight3] [--seeds default 11 12 13]
         [--cache DIR] [--at 30] [--no-ukf]
