@@ -12,7 +12,8 @@ seeds with |l| and max |dt| within 2 cm. Flights: built-ins and ``flight3-excite
 (``benchmarks/flight3_excited.yaml``: 40 m legs, swing up to ~45 deg).
 
     .venv/bin/python benchmarks/consistency_parameters.py [--flights flight1 flight2 flight3 flight3-excited]
-        [--seeds 0 1 ...] [--at 30] [--cache DIR] [--methods ukf batch] [--out FILE] [--update [--merge PART.json ...]]
+        [--seeds 0 1 ...] [--at 30] [--cache DIR] [--methods ukf batch] [--ukf-rope default|flight] [--out FILE]
+        [--update [--merge PART.json ...]]
 
 Writes ``benchmarks/results/consistency_parameters.json`` and prints Markdown tables.
 """
@@ -61,10 +62,10 @@ def _sample(trajectory, truth, t: float, names: list[str]) -> dict:
     return {n: {"error": float(trajectory.columns[n][i] - truth.columns[n][j]), "sigma": float(trajectory.std[n][i])} for n in names}
 
 
-def run_case(name: str, seed: int, cache: Path, at: float, methods: list[str]) -> dict:
+def run_case(name: str, seed: int, cache: Path, at: float, methods: list[str], ukf_rope: str = "default") -> dict:
     from fgloc.estimation.measurements import fiducial_fixes
     from fgloc.estimation.smoothing import SmootherMethod, run_smoother
-    from fgloc.estimation.ukf import FilterMethod, run_filter
+    from fgloc.estimation.ukf import FilterMethod, FilterOptions, run_filter
 
     flight = _flight(cache, name, seed)
     names = parameter_names(flight)
@@ -74,7 +75,8 @@ def run_case(name: str, seed: int, cache: Path, at: float, methods: list[str]) -
                          "marker_position": flight.config.priors.marker_position}}
     if "ukf" in methods:
         start = time.perf_counter()
-        est = run_filter(flight, FilterMethod.UKF).trajectory
+        options = FilterOptions(rope_sigma=None) if ukf_rope == "flight" else FilterOptions()
+        est = run_filter(flight, FilterMethod.UKF, options).trajectory
         record["ukf"] = {"mid": _sample(est, flight.truth, t_mid, names), "end": _sample(est, flight.truth, est.t[-1], names),
                          "runtime_s": time.perf_counter() - start}
     if "batch" in methods:
@@ -129,6 +131,8 @@ def main() -> None:
     parser.add_argument("--at", type=float, default=30.0, help="s after the first fix")
     parser.add_argument("--methods", nargs="+", default=["ukf", "batch"], choices=["ukf", "batch"])
     parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "fgloc_consistency_parameters")
+    parser.add_argument("--ukf-rope", default="default", choices=["default", "flight"],
+                        help="the UKF's rope constraint: its default (UKF_ROPE_SIGMA) or the flight's rope (rope.stretch_sigma)")
     parser.add_argument("--out", type=Path, default=RESULTS)
     parser.add_argument("--update", action="store_true", help="merge into --out: keep its cases, and for a rerun case the methods not rerun here")
     parser.add_argument("--merge", nargs="+", type=Path, default=[],
@@ -149,7 +153,7 @@ def main() -> None:
                           "provenance": previous["provenance"] if previous else provenance()}, indent=1))
     for name in args.flights:
         for seed in args.seeds:
-            record = run_case(name, seed, args.cache, args.at, args.methods)
+            record = run_case(name, seed, args.cache, args.at, args.methods, args.ukf_rope)
             runs[(name, seed)] = {**runs.get((name, seed), {}), **record}  # --update: other methods' entries kept
             cells = [f"{m} {w}: l {100 * record[m][w]['rope_length']['error']:+.1f}+-{100 * record[m][w]['rope_length']['sigma']:.1f} "
                      f"dt_z {100 * record[m][w]['dt_z']['error']:+.1f}+-{100 * record[m][w]['dt_z']['sigma']:.1f} cm"

@@ -350,10 +350,10 @@ def manifold_vs_vector_peer() -> list[str]:
     return out
 
 
-def consistency_parameters() -> list[str]:
-    d = load("consistency_parameters.json")
-    out = section("Per-parameter consistency over seeds: UKF and batch", ".venv/bin/python benchmarks/consistency_parameters.py",
-                  {"consistency_parameters.json": d["provenance"]})
+def consistency_parameters(name: str = "consistency_parameters.json", title: str = "Per-parameter consistency over seeds: UKF and batch",
+                           command: str = ".venv/bin/python benchmarks/consistency_parameters.py") -> list[str]:
+    d = load(name)
+    out = section(title, command, {name: d["provenance"]})
     priors = d["runs"][0]["priors"]
     out += [f"Conic-level flights; the simulator draws l, dt and t_F from the priors it writes (rope {100 * priors['rope_length']:.0f} cm, "
             f"lever arm {100 * priors['lever_arm']:.0f} cm, markers {100 * priors['marker_position']:.0f} cm per axis), which both "
@@ -368,6 +368,12 @@ def consistency_parameters() -> list[str]:
     out += table(["flight", "method", "when", "seeds", "NEES l", "NEES dt_x / dt_y / dt_z", "NEES t_F", "95 % band",
                   "l within 2 cm", "max dt within 2 cm"], rows)
     return out
+
+
+def consistency_parameters_true_rope() -> list[str]:
+    return consistency_parameters("consistency_parameters_true_rope.json", "Per-parameter consistency: the UKF with the flight's (true) rope",
+                                  ".venv/bin/python benchmarks/consistency_parameters.py --methods ukf --flights flight1 flight2 --ukf-rope flight "
+                                  "--out benchmarks/results/consistency_parameters_true_rope.json")
 
 
 def consistency_noise_terms() -> list[str]:
@@ -1384,7 +1390,7 @@ def render_doc() -> str:
              "no machine. All were measured on a 2-core machine shared with other jobs: wall times are noisy, CPU times steadier. "
              "Conic level means the simulator's conics (noisy edge points refitted); video means rendered frames through the vision pipeline. "
              "How the figures evolved is in CHANGELOG.md."]
-    for part in (simulator, renderer, ukf_accuracy, ukf_bound, consistency_parameters, consistency_noise_terms, consistency_densities, batch_walks, batch_walks_12, consistency_sources, consistency_sources_flight3, peer_ukfm, manifold_vs_vector, manifold_vs_vector_no_heading,
+    for part in (simulator, renderer, ukf_accuracy, ukf_bound, consistency_parameters, consistency_parameters_true_rope, consistency_noise_terms, consistency_densities, batch_walks, batch_walks_12, consistency_sources, consistency_sources_flight3, peer_ukfm, manifold_vs_vector, manifold_vs_vector_no_heading,
                  manifold_vs_vector_peer, smoothers, fixed_lag_solvers, seeds, lag_study, campaign_study, campaign_efficiency,
                  campaign_machinery, compare, ellipse, ellipse_interleaved, ellipse_robustness, tracking, vision_speed,
                  faults, clock_alignment, calibration, fisheye, export, report_health, overlay, fix_consistency, fix_error_correlation, scale, scale_fixed_lag, batch_speed, planning):

@@ -14,6 +14,7 @@ from fgloc.estimation.measurements import PRIORS
 from fgloc.estimation.measurements.rope import ROPE_SIGMA_FLOOR, rope_constraint_sigma
 from fgloc.estimation.smoothing import SmootherOptions, build_graph
 from fgloc.estimation.ukf import FilterMethod, FilterOptions, run_filter
+from fgloc.estimation.ukf.options import UKF_ROPE_SIGMA
 from fgloc.estimation.ukf.schedule import prepare
 from fgloc.sim import load_scenario, simulate
 from tests.synthetic_flight import make_config
@@ -54,13 +55,16 @@ def test_the_constraint_sigma_is_the_flights_rope_unless_the_options_say():
     assert rope_constraint_sigma(_with_stretch(config, 0.0), 0.004) == 0.004
 
 
-def test_simulator_states_its_inextensible_rope_and_every_estimator_takes_it(flight):
+def test_simulator_states_its_inextensible_rope_and_the_estimators_take_it(flight):
+    """The smoothers take the flight's rope; the UKF its own wider one unless told (UKF_ROPE_SIGMA:
+    its white model of the UAV's position error cannot carry the true rope yet)."""
     assert flight.config.rope.stretch_sigma == 0.0
-    _, schedule = prepare(flight, FilterOptions())
-    assert schedule.rope_sigma == ROPE_SIGMA_FLOOR
     assert build_graph(flight, SmootherOptions()).rope_sigma == ROPE_SIGMA_FLOOR
+    assert prepare(flight, FilterOptions())[1].rope_sigma == UKF_ROPE_SIGMA == PRIORS.rope_sigma
+    assert prepare(flight, FilterOptions(rope_sigma=None))[1].rope_sigma == ROPE_SIGMA_FLOOR
     unknown = replace(flight, config=_with_stretch(flight.config, None))
-    assert prepare(unknown, FilterOptions())[1].rope_sigma == PRIORS.rope_sigma
+    assert prepare(unknown, FilterOptions(rope_sigma=None))[1].rope_sigma == PRIORS.rope_sigma
+    assert build_graph(unknown, SmootherOptions()).rope_sigma == PRIORS.rope_sigma
     assert build_graph(unknown, SmootherOptions(rope_sigma=0.002)).rope_sigma == 0.002
 
 
@@ -68,7 +72,7 @@ def test_the_rope_is_what_separates_the_camera_offset_across_the_image(flight):
     """The camera offset dt_x / dt_y and the bird's position differ only in the bird's distance
     from the attach point: the tighter (and true) rope shrinks their sigmas; the rope length's
     own sigma, set by the fixes' range, does not move by as much."""
-    tight = run_filter(flight, FilterMethod.UKF).trajectory
+    tight = run_filter(flight, FilterMethod.UKF, FilterOptions(rope_sigma=None)).trajectory
     loose = run_filter(flight, FilterMethod.UKF, FilterOptions(rope_sigma=PRIORS.rope_sigma)).trajectory
     for name in ("dt_x", "dt_y"):
         assert tight.std[name][-1] < 0.8 * loose.std[name][-1]

@@ -8,7 +8,7 @@ from enum import Enum
 import numpy as np
 
 from fgloc.base.flight import Trajectory
-from fgloc.estimation.measurements import CALIBRATED_FIXES, FiducialFix, MeasurementOptions
+from fgloc.estimation.measurements import CALIBRATED_FIXES, PRIORS, FiducialFix, MeasurementOptions
 from fgloc.estimation.measurements.heading import HeadingAlignment
 from fgloc.estimation.ukf.core import Diagnostics, UnscentedParameters
 
@@ -29,14 +29,29 @@ class FilterMethod(str, Enum):
 DRIFTING_RIG_DENSITY = 1e-4
 
 
+UKF_ROPE_SIGMA = PRIORS.rope_sigma
+"""The UKF's rope constraint (m), 5 mm, wider than the simulated rope (inextensible: flight.yaml
+``rope.stretch_sigma`` 0), and deliberately so until the UKF carries the UAV's position error as
+the slow error it is. The filter models that error as white per frame (shared by a frame's fixes
+and the rope); the GNSS/INS's is Gauss-Markov over ~20 s, as long as a survey leg, so it aliases
+into the camera offset (dt flips with the heading, the error does not) and into l - dt_z. With the
+flight's rope the UKF's dt_x/y sigma halves while that error stays: over 12 seeds at the flight's
+end NEES dt_x / dt_y 3.52 / 4.37 (flight1) and 2.49 / 2.24 (flight2), l 2.70 / 3.15
+(consistency_parameters_true_rope.json); without the simulated GNSS/INS position error the same
+flight1 run is consistent (CHANGELOG, ninth session). The 5 mm slack keeps the filter conservative
+(dt_x NEES 0.35-1.07) instead of overconfident. The smoothers carry the error as a Gauss-Markov
+state and take the flight's rope."""
+
+
 @dataclass(frozen=True)
 class FilterOptions:
     """Knobs of :func:`run_filter` (units in brackets).
 
     Rates: ``output_rate`` [Hz], ``max_interval`` [s] longest propagation step, ``ahrs_interval`` [s]
     between used AHRS samples, ``rope_interval`` [s] between rope pseudo-measurements.
-    Noise: ``rope_sigma`` [m] of the rope constraint (None: the flight's rope,
-    :func:`fgloc.estimation.measurements.rope.rope_constraint_sigma`); random-walk densities ``rope_density``,
+    Noise: ``rope_sigma`` [m] of the rope constraint: :data:`UKF_ROPE_SIGMA` by default, None the
+    flight's rope (:func:`fgloc.estimation.measurements.rope.rope_constraint_sigma`, what the
+    smoothers take); random-walk densities ``rope_density``,
     ``dt_density``, ``tf_density`` [m/sqrt(s)] of the rope length, camera offset and marker centres,
     0 by default: a rig's rope, lever arm and markers are constant within a flight (so the
     simulator draws them, and the fixed lag keeps one variable each). A walk only makes the filter
@@ -103,7 +118,7 @@ class FilterOptions:
     max_interval: float = 0.05
     ahrs_interval: float = 1.0
     rope_interval: float = 0.0
-    rope_sigma: float | None = None
+    rope_sigma: float | None = UKF_ROPE_SIGMA
     rope_density: float = 0.0
     dt_density: float = 0.0
     tf_density: float = 0.0
