@@ -100,7 +100,7 @@ def main() -> None:
     ukf_options = FilterOptions()
     # The graph holds a parameter per keyframe tied by its walk: a zero walk (the UKF's constant rig)
     # makes its normal equations singular, RIG_WALK_FLOOR keeps them solvable and the bound unchanged.
-    smoother_options = SmootherOptions(rope_walk=max(ukf_options.rope_density, RIG_WALK_FLOOR), offset_walk=max(ukf_options.dt_density, RIG_WALK_FLOOR),
+    smoother_options = SmootherOptions(rope_sigma=None, rope_walk=max(ukf_options.rope_density, RIG_WALK_FLOOR), offset_walk=max(ukf_options.dt_density, RIG_WALK_FLOOR),
                                        marker_walk=max(ukf_options.tf_density, RIG_WALK_FLOOR))
     runs = []
     for scenario in args.flights:

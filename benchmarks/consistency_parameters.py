@@ -12,7 +12,7 @@ seeds with |l| and max |dt| within 2 cm. Flights: built-ins and ``flight3-excite
 (``benchmarks/flight3_excited.yaml``: 40 m legs, swing up to ~45 deg).
 
     .venv/bin/python benchmarks/consistency_parameters.py [--flights flight1 flight2 flight3 flight3-excited]
-        [--seeds 0 1 ...] [--at 30] [--cache DIR] [--methods ukf batch] [--ukf-rope default|flight] [--out FILE]
+        [--seeds 0 1 ...] [--at 30] [--cache DIR] [--methods ukf batch] [--ukf-rope default|flight] [--batch-rope default|flight] [--out FILE]
         [--update [--merge PART.json ...]]
 
 Writes ``benchmarks/results/consistency_parameters.json`` and prints Markdown tables.
@@ -62,9 +62,9 @@ def _sample(trajectory, truth, t: float, names: list[str]) -> dict:
     return {n: {"error": float(trajectory.columns[n][i] - truth.columns[n][j]), "sigma": float(trajectory.std[n][i])} for n in names}
 
 
-def run_case(name: str, seed: int, cache: Path, at: float, methods: list[str], ukf_rope: str = "default") -> dict:
+def run_case(name: str, seed: int, cache: Path, at: float, methods: list[str], ukf_rope: str = "default", batch_rope: str = "default") -> dict:
     from fgloc.estimation.measurements import fiducial_fixes
-    from fgloc.estimation.smoothing import SmootherMethod, run_smoother
+    from fgloc.estimation.smoothing import SmootherMethod, SmootherOptions, run_smoother
     from fgloc.estimation.ukf import FilterMethod, FilterOptions, run_filter
 
     flight = _flight(cache, name, seed)
@@ -81,8 +81,9 @@ def run_case(name: str, seed: int, cache: Path, at: float, methods: list[str], u
                          "runtime_s": time.perf_counter() - start}
     if "batch" in methods:
         start = time.perf_counter()
-        mid = run_smoother(truncate(flight, t_mid), SmootherMethod.BATCH).trajectory
-        end = run_smoother(flight, SmootherMethod.BATCH).trajectory
+        options = SmootherOptions(rope_sigma=None) if batch_rope == "flight" else SmootherOptions()
+        mid = run_smoother(truncate(flight, t_mid), SmootherMethod.BATCH, options).trajectory
+        end = run_smoother(flight, SmootherMethod.BATCH, options).trajectory
         record["batch"] = {"mid": _sample(mid, flight.truth, t_mid, names), "end": _sample(end, flight.truth, end.t[-1], names),
                            "runtime_s": time.perf_counter() - start}
     return record
@@ -133,6 +134,8 @@ def main() -> None:
     parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "fgloc_consistency_parameters")
     parser.add_argument("--ukf-rope", default="default", choices=["default", "flight"],
                         help="the UKF's rope constraint: its default (UKF_ROPE_SIGMA) or the flight's rope (rope.stretch_sigma)")
+    parser.add_argument("--batch-rope", default="default", choices=["default", "flight"],
+                        help="the batch's rope constraint: its default (5 mm) or the flight's rope (rope.stretch_sigma)")
     parser.add_argument("--out", type=Path, default=RESULTS)
     parser.add_argument("--update", action="store_true", help="merge into --out: keep its cases, and for a rerun case the methods not rerun here")
     parser.add_argument("--merge", nargs="+", type=Path, default=[],
@@ -153,7 +156,7 @@ def main() -> None:
                           "provenance": previous["provenance"] if previous else provenance()}, indent=1))
     for name in args.flights:
         for seed in args.seeds:
-            record = run_case(name, seed, args.cache, args.at, args.methods, args.ukf_rope)
+            record = run_case(name, seed, args.cache, args.at, args.methods, args.ukf_rope, args.batch_rope)
             runs[(name, seed)] = {**runs.get((name, seed), {}), **record}  # --update: other methods' entries kept
             cells = [f"{m} {w}: l {100 * record[m][w]['rope_length']['error']:+.1f}+-{100 * record[m][w]['rope_length']['sigma']:.1f} "
                      f"dt_z {100 * record[m][w]['dt_z']['error']:+.1f}+-{100 * record[m][w]['dt_z']['sigma']:.1f} cm"

@@ -55,16 +55,18 @@ def test_the_constraint_sigma_is_the_flights_rope_unless_the_options_say():
     assert rope_constraint_sigma(_with_stretch(config, 0.0), 0.004) == 0.004
 
 
-def test_simulator_states_its_inextensible_rope_and_the_estimators_take_it(flight):
-    """The smoothers take the flight's rope; the UKF its own wider one unless told (UKF_ROPE_SIGMA:
-    its white model of the UAV's position error cannot carry the true rope yet)."""
+def test_simulator_states_its_inextensible_rope_and_the_estimators_take_it_when_told(flight):
+    """Both estimators keep 5 mm by default and take the flight's rope with ``rope_sigma=None``
+    (UKF_ROPE_SIGMA: the UKF's white model of the UAV's position error cannot carry the true rope
+    yet; the batch's Levenberg-Marquardt struggles with it in windows without vision)."""
     assert flight.config.rope.stretch_sigma == 0.0
-    assert build_graph(flight, SmootherOptions()).rope_sigma == ROPE_SIGMA_FLOOR
+    assert build_graph(flight, SmootherOptions()).rope_sigma == PRIORS.rope_sigma
+    assert build_graph(flight, SmootherOptions(rope_sigma=None)).rope_sigma == ROPE_SIGMA_FLOOR
     assert prepare(flight, FilterOptions())[1].rope_sigma == UKF_ROPE_SIGMA == PRIORS.rope_sigma
     assert prepare(flight, FilterOptions(rope_sigma=None))[1].rope_sigma == ROPE_SIGMA_FLOOR
     unknown = replace(flight, config=_with_stretch(flight.config, None))
     assert prepare(unknown, FilterOptions(rope_sigma=None))[1].rope_sigma == PRIORS.rope_sigma
-    assert build_graph(unknown, SmootherOptions()).rope_sigma == PRIORS.rope_sigma
+    assert build_graph(unknown, SmootherOptions(rope_sigma=None)).rope_sigma == PRIORS.rope_sigma
     assert build_graph(unknown, SmootherOptions(rope_sigma=0.002)).rope_sigma == 0.002
 
 

@@ -9,7 +9,7 @@ from typing import Any
 
 from factors.common import RobustKernel
 from fgloc.base.flight import Trajectory
-from fgloc.estimation.measurements import CALIBRATED_FIXES, MeasurementKind, MeasurementOptions
+from fgloc.estimation.measurements import CALIBRATED_FIXES, PRIORS, MeasurementKind, MeasurementOptions
 
 
 # Random-walk density (m/sqrt(s); s/sqrt(s) for the time offset) of the batch's rig parameters when
@@ -95,7 +95,10 @@ class SmootherOptions:
     Process: random-walk densities (unit/sqrt(s)) of the rope length, the camera-frame offset
     ``dt``, the camera time offset (prior sigma ``time_offset_prior_sigma`` s around 0) and the
     marker centres, :data:`CONSTANT_RIG_WALKS` by default (a rig constant within the flight, at
-    :data:`RIG_WALK_FLOOR`; :meth:`with_walks` for others); ``rope_sigma`` (m) of the rope constraint (a taut 7 m rope under the bird is
+    :data:`RIG_WALK_FLOOR`; :meth:`with_walks` for others); ``rope_sigma`` (m) of the rope constraint, 5 mm by default; None takes the flight's rope
+    (flight.yaml ``rope.stretch_sigma``; the simulator's is exact, 0.5 mm at the floor), with which the
+    batch is as consistent over 12 seeds but Levenberg-Marquardt needs its 30 iterations and more in a
+    window without vision (CHANGELOG, ninth session) (a taut 7 m rope under the bird is
     straight to millimetres; the rope's entry point moves with the bird's tilt by a few). The rope,
     dt and marker priors are flight.yaml's ``priors`` (``rope_prior_sigma``, ``offset_prior_sigma``,
     ``marker_prior_sigma`` override them), as the UKF's are, so that filter and smoothers compare on
@@ -141,7 +144,7 @@ class SmootherOptions:
     robust_quantile: float = 0.99
     conic_points: int = 8
     edge_noise_px: float | None = None
-    rope_sigma: float | None = None
+    rope_sigma: float | None = PRIORS.rope_sigma  # None: the flight's rope (rope.stretch_sigma)
     rope_walk: float = CONSTANT_RIG_WALKS.rope
     offset_walk: float = CONSTANT_RIG_WALKS.offset
     time_offset_walk: float = CONSTANT_RIG_WALKS.time_offset
