@@ -360,7 +360,7 @@ def consistency_parameters(name: str = "consistency_parameters.json", title: str
             f"estimators take as theirs. `mid` = first fix + {d['at_s']:.0f} s (the batch on the flight cut there), `end` = the whole "
             "flight. NEES = mean of (error / sigma)^2 over the seeds (t_F pooled over markers and axes); the band is the chi-square 95 % "
             "band of one parameter over that many seeds. `flight3-excited` = benchmarks/flight3_excited.yaml (40 m legs)."
-            + _merged_runs(d["provenance"]), ""]
+            + (f" This file: {d['provenance']['note']}." if d["provenance"].get("note") else "") + _merged_runs(d["provenance"]), ""]
     rows = [[r["flight"], r["method"], r["when"], str(r["seeds"]), f(r["nees_l"], 2),
              f"{f(r['nees_dt_x'], 2)} / {f(r['nees_dt_y'], 2)} / {f(r['nees_dt_z'], 2)}", f(r["nees_t_F"], 2),
              f"[{f(r['band_l'][0], 2)}, {f(r['band_l'][1], 2)}]", f"{r['l_within_2cm']}/{r['seeds']}", f"{r['dt_within_2cm']}/{r['seeds']}"]
