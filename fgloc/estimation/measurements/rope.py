@@ -26,7 +26,9 @@ ROPE_SIGMA_FLOOR = 5e-4
 """Smallest one-sigma (m) of the rope constraint: an inextensible rope (the simulator's, stretch 0)
 would make the graph's rope factor infinitely stiff. Numerical only: at 0.5 mm the UKF's and the
 batch's estimates and sigmas equal those at 0.1 mm to 0.01 cm in dt_x / dt_y, and Levenberg-Marquardt
-takes the iterations it takes at 5 mm (at 0.1 mm up to two more; CHANGELOG, ninth session)."""
+takes the iterations it takes at 5 mm (at 0.1 mm up to two more) on flights with vision; in a
+batch window without vision it needs its 30 (CHANGELOG, ninth session), which is why the
+estimators keep 5 mm unless told to take the flight's rope."""
 
 
 def rope_constraint_sigma(config: FlightConfig, override: float | None = None) -> float:
