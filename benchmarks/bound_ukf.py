@@ -8,7 +8,8 @@ last keyframe's sigma = the filtering bound at the end), next to the UKF's repor
 at the same two times. The parameters' random walks are the UKF's (``FilterOptions``, 0: the truth is
 constant), at least ``RIG_WALK_FLOOR``. The graph's fixes are the smoother's
 (``SmootherOptions.measurements`` = the UKF's ``CALIBRATED_FIXES``, plus the graph's estimated vision floor); the
-priors are the shared ``PRIORS`` (rope 10 cm, dt 5 cm, t_F 3 cm), which barely constrain l and dt_z.
+priors are flight.yaml's (:class:`fgloc.base.flight.Priors`), and the rope constraint the flight's rope
+(:func:`fgloc.estimation.measurements.rope.rope_constraint_sigma`), as the UKF's and the smoothers' are.
 
     .venv/bin/python benchmarks/bound_ukf.py [--flights flight1 flight2 flight3] [--seeds default 11 12 13]
         [--cache DIR] [--at 30] [--no-ukf]
@@ -31,7 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from fgloc.base.atomic import atomic_write_text  # noqa: E402
-from fgloc.base.flight import Flight, load_flight, save_flight  # noqa: E402
+from fgloc.base.flight import Flight  # noqa: E402
 from fgloc.estimation.smoothing.options import RIG_WALK_FLOOR  # noqa: E402
 from provenance import provenance  # noqa: E402  (benchmarks/provenance.py: commit, machine, date)
 
@@ -39,13 +40,9 @@ RESULTS = ROOT / "benchmarks" / "results" / "ukf_bound.json"
 
 
 def _flight(cache: Path, scenario: str, seed: str) -> Flight:
-    directory = cache / f"{scenario}_seed{seed}"
-    if not (directory / "flight.yaml").is_file():
-        from fgloc.sim import load_scenario, simulate
+    from flight_cache import cached_flight
 
-        simulation = simulate(load_scenario(scenario), seed=None if seed == "default" else int(seed))
-        save_flight(simulation.flight, directory, force=True)
-    return load_flight(directory)
+    return cached_flight(cache / f"{scenario}_seed{seed}", scenario, None if seed == "default" else int(seed))
 
 
 def truncate(flight: Flight, t_end: float) -> Flight:
@@ -103,7 +100,7 @@ def main() -> None:
     ukf_options = FilterOptions()
     # The graph holds a parameter per keyframe tied by its walk: a zero walk (the UKF's constant rig)
     # makes its normal equations singular, RIG_WALK_FLOOR keeps them solvable and the bound unchanged.
-    smoother_options = SmootherOptions(rope_walk=max(ukf_options.rope_density, RIG_WALK_FLOOR), offset_walk=max(ukf_options.dt_density, RIG_WALK_FLOOR),
+    smoother_options = SmootherOptions(rope_sigma=None, rope_walk=max(ukf_options.rope_density, RIG_WALK_FLOOR), offset_walk=max(ukf_options.dt_density, RIG_WALK_FLOOR),
                                        marker_walk=max(ukf_options.tf_density, RIG_WALK_FLOOR))
     runs = []
     for scenario in args.flights:

@@ -428,7 +428,7 @@ def _group_noise_reference(schedule, index, velocity, position, options, clock_s
         S_pB = frames.S_pB[index]
         u = position - frames.p_A[index]
         u = u / max(float(np.linalg.norm(u)), 1e-9)
-        R[-1, -1] = options.rope_sigma**2 + u @ S_pB @ u
+        R[-1, -1] = schedule.rope_sigma**2 + u @ S_pB @ u
         for a, i in enumerate(idx):
             R[3 * a : 3 * a + 3, -1] = R[-1, 3 * a : 3 * a + 3] = schedule.fix_R_CG[i] @ S_pB @ u
     return R
@@ -522,7 +522,8 @@ class _FakeGraph:
         from fgloc.estimation.smoothing.graph import Keys
 
         self.keys = Keys(marker_ids)
-        self.options = SimpleNamespace(robust=kernel, robust_quantile=0.99, rope_sigma=0.004)
+        self.options = SimpleNamespace(robust=kernel, robust_quantile=0.99)
+        self.rope_sigma = 0.004
         self.vision_floor = np.diag(rng.uniform(1e-4, 2e-3, 3) ** 2)
         self.keyframes = []
         for index in range(n_keyframes):
