@@ -17,7 +17,7 @@ on the rendered video (``video``). Per source:
 
     .venv/bin/python benchmarks/fix_consistency.py [--flights flight2] [--seeds 8887 8888]
         [--duration 12] [--methods ukf batch] [--step before] [--video clean|gopro] [--cache DIR]
-        [--reuse-conics] [--no-edge-model] [--out FILE]
+        [--reuse-conics] [--no-edge-model] [--radius-scale] [--out FILE]
 
 ``--step`` labels the run (the state of the code it measures, e.g. ``before``, ``edge-bias``);
 runs of other steps already in ``--out`` are kept, so the JSON holds the table of each step's
@@ -108,6 +108,7 @@ def conic_errors(conics, truth) -> dict:
 
 
 FIX_CORRELATION = {"on": False, "factor": None}  # --fix-correlation [--correlation-factor F]: the fix front end's inflation
+RADIUS_SCALE = {"on": False}  # --radius-scale: the estimators' per-marker radius-scale Gauss-Markov states
 
 
 def fix_options():
@@ -178,11 +179,11 @@ def estimator_statistics(flight, method: str, settle: float, conic_covariance: b
     fixes = replace(fix_options(), conic_covariance=conic_covariance)
     innovations = {}
     if method == "ukf":
-        result = run_filter(flight, FilterMethod.UKF, FilterOptions(measurements=fixes))
+        result = run_filter(flight, FilterMethod.UKF, FilterOptions(measurements=fixes, radius_scale_state=RADIUS_SCALE["on"]))
         trajectory = result.trajectory
         innovations = innovation_statistics(result.updates)
     else:
-        trajectory = run_smoother(flight, SmootherMethod.BATCH, SmootherOptions(measurements=fixes)).trajectory
+        trajectory = run_smoother(flight, SmootherMethod.BATCH, SmootherOptions(measurements=fixes, radius_scale_state=RADIUS_SCALE["on"])).trajectory
     truth = flight.truth
     j = int(np.clip(np.searchsorted(truth.t, trajectory.t[-1]), 0, len(truth.t) - 1))
     z = {n: float((trajectory.columns[n][-1] - truth.columns[n][j]) / trajectory.std[n][-1]) for n in parameter_names(flight)}
@@ -320,11 +321,14 @@ def main() -> None:
                         help="fixes with MeasurementOptions.error_correlation (their covariance inflated by their errors' integrated correlation)")
     parser.add_argument("--correlation-factor", type=float, default=None,
                         help="with --fix-correlation: this factor on both axes instead of the flight's estimate (what a correct factor would do)")
+    parser.add_argument("--radius-scale", action="store_true",
+                        help="the UKF and the smoothers with one radius-scale Gauss-Markov state per marker (radius_scale_state)")
     parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "fgloc_fix_consistency")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
     FIX_CORRELATION["on"] = args.fix_correlation
     FIX_CORRELATION["factor"] = args.correlation_factor
+    RADIUS_SCALE["on"] = args.radius_scale
     previous = json.loads(args.out.read_text()) if args.out.is_file() else None
     runs = {(r["step"], r["flight"], r["seed"], r["duration_s"], r.get("video_preset", "clean")): r for r in (previous["runs"] if previous else [])}
     # Taken now: the code measured is the code loaded at the start, whatever the checkout becomes.

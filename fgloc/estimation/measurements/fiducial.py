@@ -131,13 +131,14 @@ def graph_factors(graph, k: int) -> list[gtsam.NonlinearFactor]:
     """The fiducial position factors of keyframe k (vision floor added, optionally robust)."""
     o = graph.options
     threshold = robust_threshold(3, o.robust_quantile)
-    return [fiducial_position_factor(graph.vision_keys(k, obs.marker), obs.position_C, obs.exposure,
+    return [fiducial_position_factor(graph.fix_keys(k, obs.marker), obs.position_C, obs.exposure,
                                      robust(gaussian(obs.covariance_C + graph.vision_floor), o.robust, threshold))
             for obs in graph.keyframes[k].positions]
 
 
 class FiducialBlocks:
-    """Every fiducial position factor of the flight as arrays (built once, evaluated per iteration)."""
+    """Every fiducial position factor of the flight as arrays (built once, evaluated per iteration);
+    with the graph's radius scales, ``(1 + s)`` times the prediction (:mod:`factors.fiducial`)."""
 
     def __init__(self, graph):
         self.graph = graph
@@ -152,11 +153,20 @@ class FiducialBlocks:
             g["whiten"] = np.linalg.inv(L)
             g["measured"] = np.array([obs.position_C for _, obs in rows])
             g["threshold"] = robust_threshold(3, o.robust_quantile)
+            if graph.keys.radius_scale:
+                g["scale_slot"] = np.array([graph.keys.marker_ids.index(obs.marker) for _, obs in rows])
+                g["scale_keys"] = np.array([graph.keys.scale(k, obs.marker) for k, obs in rows])
 
     def blocks(self, s, with_jacobians: bool = True) -> list[Block]:
         blocks = []
         for g in self.groups:
             c, n, c_pose, n_pose, c_vel, c_marker, c_tau, n_tau, M, key_lists = exposure_views(self.graph, g, s)
+            scaled = "scale_keys" in g
+            if scaled:
+                grow = 1.0 + s.scale[g["k"], g["scale_slot"]]
+                key_lists = key_lists + [g["scale_keys"]]
+                c_scale = c[:, :, None]
+                c = grow[:, None] * c
             residual = c - g["measured"]
             if not with_jacobians:
                 residual = np.einsum("nij,nj->ni", g["whiten"], residual)
@@ -165,6 +175,8 @@ class FiducialBlocks:
                 continue
             I3 = np.broadcast_to(np.eye(3), c_pose.shape[:1] + (3, 3))
             J = [c_pose, c_vel, c_marker, I3, c_tau, M]
+            if scaled:
+                J = [grow[:, None, None] * j for j in J] + [c_scale]
             W = g["whiten"]
             residual = np.einsum("nij,nj->ni", W, residual)
             J = [W @ j for j in J]

@@ -123,9 +123,17 @@ class PriorKnowledge:
     """What every estimator is told before the first measurement, so that the filter and the
     smoothers start from the same knowledge: one-sigma of the virtual rope constraint (m; a taut rope
     under the bird's weight). The priors on the rope length, the camera offset dt and the marker
-    centres t_F are the flight's own (flight.yaml ``priors:``, :class:`fgloc.base.flight.Priors`)."""
+    centres t_F are the flight's own (flight.yaml ``priors:``, :class:`fgloc.base.flight.Priors`).
+
+    ``radius_scale_sigma`` / ``radius_scale_time`` (relative, s): the Gauss-Markov model of a marker's
+    apparent-radius scale error in images, the estimators' optional per-marker state
+    (``radius_scale_state``); the fix is ``1 + s`` times the model's along its line of sight.
+    Measured on rendered GoPro video against truth (benchmarks/radius_error.py): a slow part of
+    0.05-0.07 % decaying over 0.5-1 s beside the white part the fix covariance holds."""
 
     rope_sigma: float = 0.005
+    radius_scale_sigma: float = 6e-4
+    radius_scale_time: float = 0.8
 
 
 PRIORS = PriorKnowledge()

@@ -192,6 +192,8 @@ def predict_keyframe(graph: FlightGraph, k: int, estimate: gtsam.Values, initial
             values.insert(keys.velocity(k), initial.atVector(keys.velocity(k)))
         values.insert(keys.bias(k), bias)
         values.insert(keys.gnss(k), estimate.atPoint3(keys.gnss(k - 1)))
+        for m in keys.marker_ids if keys.radius_scale else ():  # a Gauss-Markov process: the previous value
+            values.insert(keys.scale(k, m), estimate.atDouble(keys.scale(k - 1, m)))
         for key, previous in zip(keys.parameters_of(k), keys.parameters_of(k - 1)):
             if not estimate.exists(key):  # a new parameter segment (or keyframe) starts at the previous value
                 values.insert(key, value_of(estimate, previous))

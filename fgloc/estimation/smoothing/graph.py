@@ -3,7 +3,8 @@
 Variables at keyframe k: bird pose ``X(k)`` (R_GL, p_L), velocity ``V(k)``, IMU bias ``B(k)``, rope
 length ``L(k)`` (double), camera-frame offset ``D(k)`` (Point3), residual camera time offset
 ``T(k)`` (double, s), the UAV's GNSS/INS position error ``G(k)`` (Point3, G) and one marker centre
-``M(k, i)`` (Point3) per marker.
+``M(k, i)`` (Point3) per marker; with ``options.radius_scale_state`` one apparent-radius scale
+``S(k, i)`` (double, relative) per marker, a Gauss-Markov chain the fiducial factors take.
 
 Why a UAV position-error state: every vision and rope factor is relative to the UAV's reported
 pose, so its slowly varying error (flight.yaml ``gnss.position_sigma``, correlated over
@@ -19,7 +20,7 @@ can add them as keyframes arrive):
   it); an IMU gap longer than ``max_imu_gap`` gets a bias random-walk factor and a loose velocity
   continuity factor instead;
 * random walks k-1 -> k of the rope length, dt, the time offset and each marker centre (built-in
-  BetweenFactors), a Gauss-Markov factor on the UAV position error. With parameter segments
+  BetweenFactors), a Gauss-Markov factor on the UAV position error (and on each radius scale). With parameter segments
   (``options.parameter_segment`` s, :class:`Keys`) the keyframes of a segment share one variable of
   each parameter and the walks tie consecutive segments only (inf: one variable for the flight);
 * the rope-length constraint at every keyframe; an AHRS rotation factor every ``ahrs_interval``;
@@ -34,7 +35,7 @@ import gtsam
 import numpy as np
 
 from factors.common import sigmas
-from factors.gauss_markov import gauss_markov_factor
+from factors.gauss_markov import gauss_markov_factor, scalar_gauss_markov_factor
 from factors.imu import combined_imu_factor, preintegrate, preintegration_params
 from factors.random_walk import point_walk_factor, scalar_walk_factor, walk_sigma
 from fgloc.base.flight import Flight
@@ -67,6 +68,7 @@ class Keys:
 
     marker_ids: tuple[int, ...]
     segments: tuple[int, ...] | None = None
+    radius_scale: bool = False
 
     def segment(self, k: int) -> int:
         """Index of the parameter variables keyframe k uses."""
@@ -100,11 +102,15 @@ class Keys:
     def marker(self, k: int, marker_id: int) -> int:
         return gtsam.symbol("m", self.segment(k) * _MARKER_SLOTS + self.marker_ids.index(marker_id))
 
+    def scale(self, k: int, marker_id: int) -> int:
+        """The marker's radius scale at keyframe k (one per keyframe: a process, not a parameter)."""
+        return gtsam.symbol("s", k * _MARKER_SLOTS + self.marker_ids.index(marker_id))
+
     def of_keyframe(self, k: int) -> list[int]:
         """Every key of keyframe k, in a fixed order."""
         return [self.pose(k), self.velocity(k), self.bias(k), self.rope(k), self.offset(k), self.time_offset(k), self.gnss(k)] + [
             self.marker(k, m) for m in self.marker_ids
-        ]
+        ] + ([self.scale(k, m) for m in self.marker_ids] if self.radius_scale else [])
 
     def parameters_of(self, k: int) -> list[int]:
         """The slowly varying parameters' keys of keyframe k (shared within its segment)."""
@@ -132,7 +138,8 @@ class FlightGraph:
         # The rings' radial edge bias as the fix front-end calibrated it (0 when it is not modelled).
         self.edge_bias_px = float(self.fixes[0].edge_bias_px) if self.fixes else 0.0
         self.options = options
-        self.keys = Keys(flight.config.marker_ids, parameter_segments(np.array([kf.t for kf in self.keyframes]), options.parameter_segment))
+        self.keys = Keys(flight.config.marker_ids, parameter_segments(np.array([kf.t for kf in self.keyframes]), options.parameter_segment),
+                         options.radius_scale_state)
         self.params = preintegration_params(flight.config.imu)
         self.pims: list[gtsam.PreintegratedCombinedMeasurements | None] = [None]
         imu_t = flight.imu.t
@@ -203,6 +210,8 @@ class FlightGraph:
         graph.add(gtsam.PriorFactorPoint3(keys.gnss(0), np.zeros(3), self._gnss_sigma()))
         for marker in config.markers:
             graph.add(gtsam.PriorFactorPoint3(keys.marker(0, marker.id), marker.t_LF, sigmas(marker_sigma, 3)))
+            if keys.radius_scale:  # the stationary process's own sigma
+                graph.add(gtsam.PriorFactorDouble(keys.scale(0, marker.id), 0.0, sigmas(o.radius_scale_sigma, 1)))
         return graph
 
     def anchor_factors(self, k: int) -> gtsam.NonlinearFactorGraph:
@@ -258,6 +267,8 @@ class FlightGraph:
         if gauss_markov:
             gnss = self.flight.config.gnss
             graph.add(gauss_markov_factor(keys.gnss(k - 1), keys.gnss(k), gnss.position_sigma, self.gnss_correlation_time, dt))
+            for m in keys.marker_ids if keys.radius_scale else ():
+                graph.add(scalar_gauss_markov_factor(keys.scale(k - 1, m), keys.scale(k, m), o.radius_scale_sigma, o.radius_scale_time, dt))
         for m in keys.marker_ids if walks else ():
             graph.add(point_walk_factor(keys.marker(k - 1, m), keys.marker(k, m), walk_sigma(o.marker_walk, span)))
         return graph
@@ -286,6 +297,12 @@ class FlightGraph:
         position error."""
         keys = self.keys
         return (keys.pose(k), keys.velocity(k), keys.marker(k, marker_id), keys.offset(k), keys.time_offset(k), keys.gnss(k))
+
+    def fix_keys(self, k: int, marker_id: int) -> tuple[int, ...]:
+        """Keys of a fiducial position factor at keyframe k: :meth:`vision_keys`, then the marker's
+        radius scale when the graph has it."""
+        keys = self.vision_keys(k, marker_id)
+        return keys + (self.keys.scale(k, marker_id),) if self.keys.radius_scale else keys
 
     @property
     def gnss_correlation_time(self) -> float:

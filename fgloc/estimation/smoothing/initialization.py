@@ -53,6 +53,7 @@ class InitialStates:
         self._offset = _vectors(columns, [f"dt_{a}" for a in "xyz"], n, [0.0] * 3)
         self._tau = _column(columns, "time_offset", n, 0.0)
         self._markers = [(m.id, _vectors(columns, [f"tf{m.id}_{a}" for a in "xyz"], n, m.t_LF)) for m in config.markers]
+        self._scales = [(m.id, _column(columns, f"radius_scale{m.id}", n, 0.0)) for m in config.markers] if self.graph.keys.radius_scale else []
 
     def keyframe(self, k: int, values: gtsam.Values | None = None) -> gtsam.Values:
         """Keyframe k's initial values (its parameters too unless ``values`` already holds them:
@@ -64,6 +65,8 @@ class InitialStates:
         insert(keys.velocity(k), self.velocity[k])
         insert(keys.bias(k), gtsam.imuBias.ConstantBias(self._accel[k], self._gyro[k]))
         insert(keys.gnss(k), self._gnss[k])
+        for marker_id, scale in self._scales:  # a process: one per keyframe, whatever the segments
+            insert(keys.scale(k, marker_id), float(scale[k]))
         if values.exists(keys.rope(k)):
             return values  # parameters shared with the previous keyframe (parameter segments)
         insert(keys.rope(k), float(self._rope[k]))

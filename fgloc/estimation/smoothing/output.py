@@ -48,6 +48,8 @@ def values_to_trajectory(
         centre = np.array(list(map(point, [keys.marker(k, m) for k in indices])), dtype=float).reshape(n, 3)
         for i, a in enumerate(AXES):
             columns[f"tf{m}_{a}"] = centre[:, i].copy()
+    for m in keys.marker_ids if keys.radius_scale else ():
+        columns[f"radius_scale{m}"] = np.fromiter(map(values.atDouble, [keys.scale(k, m) for k in indices]), float, n)
     for name, block in (("bg", biases[:, 3:]), ("ba", biases[:, :3]), ("gnss", gnss)):  # ConstantBias vector: accelerometer, gyroscope
         for i, a in enumerate(AXES):
             columns[f"{name}_{a}"] = block[:, i].copy()
@@ -156,3 +158,6 @@ def _fill_std(std, indices, R, keys: Keys, covariances) -> None:
         found, sigma = _sigmas(covariances, [keys.marker(k, m) for k in indices], 3)
         for i, a in enumerate(AXES):
             std[f"tf{m}_{a}"][found] = sigma[:, i]
+        if keys.radius_scale:
+            found, sigma = _sigmas(covariances, [keys.scale(k, m) for k in indices], 1)
+            std[f"radius_scale{m}"][found] = sigma[:, 0]

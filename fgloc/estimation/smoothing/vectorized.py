@@ -34,6 +34,7 @@ class StateArrays:
     tau: np.ndarray
     gnss: np.ndarray
     markers: np.ndarray  # (K, m, 3)
+    scale: np.ndarray | None = None  # (K, m) the markers' radius scales, when the graph has them
 
 
 @dataclass(frozen=True)
@@ -46,6 +47,7 @@ class _StateKeys:
     offset: list[int]
     gnss: list[int]
     markers: list[int]  # keyframe-major, marker-minor
+    scales: list[int]  # keyframe-major, marker-minor (empty without radius scales)
 
 
 _STATE_KEYS: "weakref.WeakKeyDictionary[FlightGraph, _StateKeys]" = weakref.WeakKeyDictionary()
@@ -57,7 +59,8 @@ def _state_keys(graph: FlightGraph) -> _StateKeys:
         keys, n = graph.keys, len(graph)
         found = _StateKeys([keys.velocity(k) for k in range(n)], [keys.rope(k) for k in range(n)],
                            [keys.time_offset(k) for k in range(n)], [keys.offset(k) for k in range(n)],
-                           [keys.gnss(k) for k in range(n)], [keys.marker(k, m) for k in range(n) for m in keys.marker_ids])
+                           [keys.gnss(k) for k in range(n)], [keys.marker(k, m) for k in range(n) for m in keys.marker_ids],
+                           [keys.scale(k, m) for k in range(n) for m in keys.marker_ids] if keys.radius_scale else [])
         _STATE_KEYS[graph] = found
     return found
 
@@ -83,16 +86,18 @@ def gather(graph: FlightGraph, values: gtsam.Values) -> StateArrays:
     offset = np.array(list(map(point, keys.offset)), dtype=float).reshape(n, 3)
     gnss = np.array(list(map(point, keys.gnss)), dtype=float).reshape(n, 3)
     markers = np.array(list(map(point, keys.markers)), dtype=float).reshape(n, m, 3)
-    return StateArrays(R, p, v, rope, offset, tau, gnss, markers)
+    scale = np.fromiter(map(values.atDouble, keys.scales), float, n * m).reshape(n, m) if keys.scales else None
+    return StateArrays(R, p, v, rope, offset, tau, gnss, markers, scale)
 
 
 def gauss_markov_block(phi: np.ndarray, sigma: np.ndarray, key_lists: list[np.ndarray], previous: np.ndarray, current: np.ndarray) -> Block:
-    """Whitened Gauss-Markov factors ``current - phi previous`` (UAV position error, one row per
-    pair of consecutive keyframes; ``phi``, ``sigma`` from :func:`factors.gauss_markov.gauss_markov_parameters`)."""
+    """Whitened Gauss-Markov factors ``current - phi previous`` (UAV position error (N, 3), or a
+    radius scale (N, 1), one row per pair of consecutive keyframes; ``phi``, ``sigma`` from
+    :func:`factors.gauss_markov.gauss_markov_parameters`)."""
     residual = (current - phi[:, None] * previous) / sigma[:, None]
-    I3 = np.eye(3)
-    J0 = (-phi / sigma)[:, None, None] * I3
-    J1 = (1.0 / sigma)[:, None, None] * I3
+    I = np.eye(current.shape[1])
+    J0 = (-phi / sigma)[:, None, None] * I
+    J1 = (1.0 / sigma)[:, None, None] * I
     return Block(residual, [J0, J1], key_lists, 0.5 * np.sum(residual**2, axis=1))
 
 
@@ -118,8 +123,22 @@ class VectorizedFactors:
         phi, sigma, key_lists = self._gm
         return gauss_markov_block(phi, sigma, key_lists, s.gnss[:-1], s.gnss[1:])
 
+    def scale_blocks(self, s: StateArrays) -> list[Block]:
+        """Each marker's radius-scale Gauss-Markov factors between keyframes (with the scales)."""
+        if not hasattr(self, "_scale_gm"):
+            keys, kfs, o = self.graph.keys, self.graph.keyframes, self.graph.options
+            params = [gauss_markov_parameters(o.radius_scale_sigma, o.radius_scale_time, kfs[k].t - kfs[k - 1].t) for k in range(1, len(kfs))]
+            phi, sigma = np.array([p[0] for p in params]), np.array([p[1] for p in params])
+            self._scale_gm = [(j, phi, sigma, [np.array([keys.scale(k - 1, m) for k in range(1, len(kfs))]),
+                                               np.array([keys.scale(k, m) for k in range(1, len(kfs))])])
+                              for j, m in enumerate(keys.marker_ids)]
+        return [gauss_markov_block(phi, sigma, key_lists, s.scale[:-1, j : j + 1], s.scale[1:, j : j + 1])
+                for j, phi, sigma, key_lists in self._scale_gm]
+
     def blocks(self, s: StateArrays, with_jacobians: bool = True) -> list[Block]:
         out = [block for measurement in self.measurements for block in measurement.blocks(s, with_jacobians)]
         if len(s.gnss) > 1:
             out.append(self.gauss_markov_block(s))
+            if s.scale is not None:
+                out.extend(self.scale_blocks(s))
         return out

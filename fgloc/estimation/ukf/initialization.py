@@ -35,7 +35,7 @@ def initial_state(flight: Flight, schedule: Schedule, layout: StateLayout, optio
     _, p_after = flight.master.interpolate(fix.t + 0.1)
     v0 = (p_after[0] - p_before[0]) / 0.2
     vector = np.concatenate([p_L, v0, [config.rope.length], np.zeros(3), *tf_nominal] + ([np.zeros(6)] if layout.imu_bias else [])
-                            + ([np.zeros(1)] if layout.clock else []))
+                            + ([np.zeros(1)] if layout.clock else []) + [np.zeros(layout.scales)])
     n = layout.dim
     P = np.zeros((n, n))
     S_theta = (ahrs_covariance(flight, R_GL) if options.initial_attitude_sigma is None
@@ -70,4 +70,6 @@ def initial_state(flight: Flight, schedule: Schedule, layout: StateLayout, optio
         P[b + 3 : b + 6, b + 3 : b + 6] = sigma_a**2 * np.eye(3)
     if layout.clock:
         P[3 + layout.tau, 3 + layout.tau] = options.time_offset_prior_sigma**2
+    for j in range(layout.scales):  # the stationary process: its own sigma from the start
+        P[3 + layout.scale_start + j, 3 + layout.scale_start + j] = options.radius_scale_sigma**2
     return State(R_GL[None].copy(), vector), 0.5 * (P + P.T)

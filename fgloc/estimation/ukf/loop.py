@@ -98,7 +98,7 @@ def run_loop(flight: Flight, options: FilterOptions, method: FilterMethod, make_
             progress((e + 1) / n_epochs)
     consider = consider_covariance(flight, schedule.output_t, out_x[:, 0:3]) if options.master_consider else None
     trajectory, P_pos = trajectory_from_samples(flight, schedule.output_t, out_R, out_x, out_var, out_P_pos, consider,
-                                               driver.layout.clock)
+                                               driver.layout.clock, driver.layout.scales)
     return FilterResult(
         trajectory=trajectory, method=method, used=tally.used, gated=tally.gated, forced=tally.forced,
         runtime=time.perf_counter() - started, position_covariance=P_pos, diagnostics=driver.diagnostics,

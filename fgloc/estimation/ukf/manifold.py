@@ -22,7 +22,8 @@ class ManifoldDriver:
     """State ``(R_GL, vector)`` and its tangent covariance, moved by :class:`UnscentedFilter`."""
 
     def __init__(self, flight: Flight, schedule: Schedule, options: FilterOptions, imu_bias: bool):
-        self.layout = StateLayout(flight.config.marker_ids, imu_bias, clock=options.time_offset_state)
+        self.layout = StateLayout(flight.config.marker_ids, imu_bias, clock=options.time_offset_state,
+                                  radius_scale=options.radius_scale_state)
         self.ukf = UnscentedFilter(self.layout.space, options.unscented)
         self.diagnostics = self.ukf.diagnostics
         self.noise = process_noise(flight, options, imu_bias)
@@ -32,7 +33,8 @@ class ManifoldDriver:
     def propagate(self, T: float, dR: np.ndarray, dv: np.ndarray, dp: np.ndarray, bridged: bool = False) -> None:
         layout = self.layout
         noise = self.gap_noise if bridged else self.noise
-        self.mean, self.P = self.ukf.propagate(self.mean, self.P, lambda pts, w: process(pts, w, layout, dR, dv, dp, T),
+        decay = noise.scale_decay(T) if layout.radius_scale else None
+        self.mean, self.P = self.ukf.propagate(self.mean, self.P, lambda pts, w: process(pts, w, layout, dR, dv, dp, T, decay),
                                                noise.variances(layout, T))
 
     def vector(self) -> np.ndarray:

@@ -195,6 +195,7 @@ def process_noise(flight: Flight, options: FilterOptions, imu_bias: bool = False
         gyro=gyro, accel=accel,
         rope=options.rope_density, dt=options.dt_density, tf=options.tf_density,
         gyro_bias=imu.gyro_bias_random_walk, accel_bias=imu.accel_bias_random_walk, clock=options.time_offset_density,
+        scale_sigma=options.radius_scale_sigma, scale_time=options.radius_scale_time,
     )
 
 

@@ -65,6 +65,14 @@ class FilterOptions:
     of 2-6 ms then enters every fix as the same error per unit rate, which the white
     ``time_sync_sigma`` term treats as independent from frame to frame
     (benchmarks/consistency_sources.py measures what that does to the parameters' NEES).
+    Radius scales (``radius_scale_state``, an extension beyond the paper's state): one apparent-radius
+    scale per marker (relative; the fix is ``1 + s`` times the model's, along its line of sight), a
+    first-order Gauss-Markov process of stationary sigma ``radius_scale_sigma`` and correlation time
+    ``radius_scale_time`` [s]. The defaults are measured on rendered GoPro video against truth
+    (benchmarks/radius_error.py: the fixes' range error about its flight mean is 0.08-0.17 %, of which
+    ~30 % of the variance is a slow part decaying over ~0.8 s; the rest is white and in the fix
+    covariance): a per-flight constant or a pre-flight calibration would leave the slow part, which
+    is what moved dt_x (docs/fix-uncertainty.md).
     Unmodelled IMU biases (paper's state, :attr:`FilterMethod.UKF` and the vector baseline): with
     ``bias_equivalent_noise`` the gyro/accel densities add the white noise equivalent to a bias held
     over ``bias_window`` [s] (None: the nominal rope's pendulum period; see
@@ -115,6 +123,9 @@ class FilterOptions:
     time_offset_state: bool = True
     time_offset_prior_sigma: float = 0.02
     time_offset_density: float = 1e-5
+    radius_scale_state: bool = False
+    radius_scale_sigma: float = PRIORS.radius_scale_sigma
+    radius_scale_time: float = PRIORS.radius_scale_time
     vision_floor: tuple[float, float, float] | None = (0.0, 0.0, 0.0)
     master_in_measurements: bool = True
     exact_fix_times: bool = False

@@ -11,11 +11,12 @@ from fgloc.base.geometry.so3 import xyzw_to_wxyz
 
 def trajectory_from_samples(flight: Flight, t: np.ndarray, rotations: np.ndarray, vectors: np.ndarray,
                             variances: np.ndarray, P_pos: np.ndarray, consider: np.ndarray | None,
-                            clock: bool = False) -> tuple[Trajectory, np.ndarray]:
+                            clock: bool = False, scales: int = 0) -> tuple[Trajectory, np.ndarray]:
     """Estimate trajectory (with std columns) from output samples in the manifold layout: rotations
     (N,3,3), vector parts (N, 10+3m [+6 biases] [+1 time offset, ``clock``]), the diagonals of the
     tangent covariances (N, dim) and their position blocks (N, 3, 3). The time offset (s) is the
-    column ``time_offset``."""
+    column ``time_offset``; the ``scales`` radius scales after it (one per marker, relative) the
+    columns ``radius_scale<id>``."""
     q = xyzw_to_wxyz(Rotation.from_matrix(rotations).as_quat())
     q *= np.where(q[:, :1] < 0, -1.0, 1.0)
     std = np.sqrt(np.clip(variances, 0.0, None))
@@ -31,9 +32,13 @@ def trajectory_from_samples(flight: Flight, t: np.ndarray, rotations: np.ndarray
             columns[f"tf{marker.id}_{axis}"] = vectors[:, 10 + 3 * j + k]
             stds[f"tf{marker.id}_{axis}"] = std[:, 13 + 3 * j + k]
     m = len(flight.config.markers)
+    if scales:
+        for j, marker in enumerate(flight.config.markers):
+            name = f"radius_scale{marker.id}"
+            columns[name], stds[name] = vectors[:, -scales + j], std[:, vectors.shape[1] + 3 - scales + j]
     if clock:
-        columns["time_offset"], stds["time_offset"] = vectors[:, -1], std[:, -1]
-    if vectors.shape[1] - (1 if clock else 0) >= 16 + 3 * m:  # IMU bias states
+        columns["time_offset"], stds["time_offset"] = vectors[:, -1 - scales], std[:, -1 - scales]
+    if vectors.shape[1] - (1 if clock else 0) - scales >= 16 + 3 * m:  # IMU bias states
         b = 10 + 3 * m
         for k, axis in enumerate("xyz"):
             columns[f"bg_{axis}"], stds[f"bg_{axis}"] = vectors[:, b + k], std[:, 3 + b + k]

@@ -17,6 +17,8 @@ mean propagation). Process noise over an interval ``T`` enters as the discrete m
     p' = p + v T + g T^2/2 + R dp + R dR (n_v T/2 + n_p),  n_p ~ N(0, s_a^2 T^3/12 I)
     l' = l + n_l,  dt' = dt + n_dt,  tf_i' = tf_i + n_tf   (random walks, densities in FilterOptions)
     tau' = tau + n_tau   (with the camera time-offset state, a random walk too)
+    s_i' = phi s_i + n_s,  phi = exp(-T / tau_s),  n_s ~ N(0, sigma_s^2 (1 - phi^2))
+                         (with the radius-scale states: first-order Gauss-Markov, stationary)
 
 so angle, velocity and position variances and the v-p correlation match white gyro/accel noise
 of densities ``s_g``, ``s_a`` (flight.yaml ``imu``) integrated over ``T``.
@@ -26,7 +28,10 @@ Measurements (paper eq. for y_R, y_p, y_l):
   (flight.yaml ``ahrs``) given about G's axes and rotated into L.
 * fiducial ``y_p_i = R_CG (p_L + R_GL t_LF_i - p_B) + t_CB + dt_CB + n`` with the fix's covariance
   (with the time-offset state: at the exposure ``tau`` after the stamp's,
-  :func:`fgloc.estimation.measurements.fiducial.ukf_fix_at_offset`).
+  :func:`fgloc.estimation.measurements.fiducial.ukf_fix_at_offset`); with the radius-scale states
+  ``(1 + s_i)`` times that: a marker whose rings look ``s_i`` too small puts its fix ``s_i`` too far
+  along the line of sight (the circle pose's range is proportional to the stated radius over the
+  apparent one).
 * rope ``y_l = |p_L - p_A| - l + n`` measured 0 (``p_A`` the attach point).
 """
 
@@ -54,15 +59,31 @@ class StateLayout:
     ``tau`` (s: true exposure = stamp + tau), which the smoothers estimate too. Without it a
     constant offset of a few ms moves every fix by its rate of change times the offset, the same
     way for the whole flight, and a white time-sync noise lets the filter average that away.
+    With ``radius_scale`` (extension) one apparent-radius scale ``s_i`` per marker follows, last: the
+    error both rings of a marker share in images (video fixes' range error is a slow process of
+    about 0.06 % over about 1 s, benchmarks/radius_error.py; fed as white fix noise it moved dt_x by
+    5-7 sigma on rendered GoPro video).
     """
 
     marker_ids: tuple[int, ...]
     imu_bias: bool = False
     clock: bool = False
+    radius_scale: bool = False
 
     @property
     def space(self) -> ProductSpace:
-        return ProductSpace(1, 10 + 3 * len(self.marker_ids) + (6 if self.imu_bias else 0) + (1 if self.clock else 0))
+        return ProductSpace(1, self.scale_start + (len(self.marker_ids) if self.radius_scale else 0))
+
+    @property
+    def scale_start(self) -> int:
+        """Vector-part index of the first marker's radius scale ``s_1`` (``s_k`` at ``+ k``, in
+        ``marker_ids`` order); only with ``radius_scale``. They come last, after ``tau``."""
+        return 10 + 3 * len(self.marker_ids) + (6 if self.imu_bias else 0) + (1 if self.clock else 0)
+
+    @property
+    def scales(self) -> int:
+        """How many radius-scale states (one per marker, or none)."""
+        return len(self.marker_ids) if self.radius_scale else 0
 
     @property
     def tau(self) -> int:
@@ -97,15 +118,16 @@ class StateLayout:
 
     @property
     def noise_dim(self) -> int:
-        """Process noise: theta(3), v(3), p(3), l(1), dt(3), tf(3m) [, b_g(3), b_a(3)] [, tau(1)]."""
-        return 13 + 3 * len(self.marker_ids) + (6 if self.imu_bias else 0) + (1 if self.clock else 0)
+        """Process noise: theta(3), v(3), p(3), l(1), dt(3), tf(3m) [, b_g(3), b_a(3)] [, tau(1)] [, s(m)]."""
+        return 3 + self.scale_start + self.scales
 
 
 @dataclass(frozen=True)
 class ProcessNoise:
     """Continuous-time densities: gyro (rad/s/sqrt(Hz)), accel (m/s^2/sqrt(Hz)), rope length,
     lever-arm misalignment and marker-position random walks (m/sqrt(s)), camera time-offset random
-    walk ``clock`` (s/sqrt(s))."""
+    walk ``clock`` (s/sqrt(s)); the radius scales' Gauss-Markov sigma ``scale_sigma`` (relative, the
+    stationary level) and correlation time ``scale_time`` (s)."""
 
     gyro: float
     accel: float
@@ -115,6 +137,12 @@ class ProcessNoise:
     gyro_bias: float = 0.0
     accel_bias: float = 0.0
     clock: float = 0.0
+    scale_sigma: float = 0.0
+    scale_time: float = 1.0
+
+    def scale_decay(self, T: float) -> float:
+        """``phi = exp(-T / scale_time)`` of the radius scales over ``T`` s."""
+        return float(np.exp(-max(T, 0.0) / max(self.scale_time, 1e-9)))
 
     def variances(self, layout: StateLayout, T: float) -> np.ndarray:
         """Variances (the diagonal) of the discrete process noise over ``T`` s (module docstring)."""
@@ -131,7 +159,11 @@ class ProcessNoise:
             parts += [np.full(3, self.gyro_bias**2), np.full(3, self.accel_bias**2)]
         if layout.clock:
             parts += [[self.clock**2]]
-        return np.maximum(np.concatenate(parts) * T, 1e-30)
+        walks = np.concatenate(parts) * T
+        if layout.radius_scale:  # not a density: the stationary process's variance over T
+            phi = self.scale_decay(T)
+            walks = np.concatenate([walks, np.full(layout.scales, self.scale_sigma**2 * (1.0 - phi * phi))])
+        return np.maximum(walks, 1e-30)
 
     def covariance(self, layout: StateLayout, T: float) -> np.ndarray:
         """Diagonal discrete process-noise covariance matrix over ``T`` s."""
@@ -191,8 +223,9 @@ def epoch_increments(imu: ImuSeries, epochs: np.ndarray, max_gap: float = np.inf
 
 
 def process(points: SigmaBatch, noise: np.ndarray, layout: StateLayout, dR: np.ndarray, dv: np.ndarray,
-            dp: np.ndarray, T: float) -> SigmaBatch:
-    """Vectorized discrete process model of the module docstring for one interval. With IMU bias
+            dp: np.ndarray, T: float, decay: float | None = None) -> SigmaBatch:
+    """Vectorized discrete process model of the module docstring for one interval (``decay`` the
+    radius scales' ``phi`` over it, :meth:`ProcessNoise.scale_decay`; None: they walk). With IMU bias
     states the increments are corrected to first order for each point's biases (constant over the
     interval): ``dR exp(-b_g T)``, ``dv - dR_mid b_a T``, ``dp - dR_mid b_a T^2 / 2`` with ``dR_mid``
     approximated by ``I`` (errors of order ``|w| T |b| T``, negligible for T <= 50 ms)."""
@@ -207,6 +240,9 @@ def process(points: SigmaBatch, noise: np.ndarray, layout: StateLayout, dR: np.n
     # One increment for every point, or per point (with biases): (S or 1, 3, 3), (S or 1, 3).
     dR, dv, dp = (np.ascontiguousarray(np.reshape(a, (-1,) + np.shape(a)[-k:]), dtype=float) for a, k in ((dR, 2), (dv, 1), (dp, 1)))
     new_R, out = _process_kernel(R, x, np.ascontiguousarray(noise, dtype=float), dR, dv, dp, float(T), GRAVITY)
+    if layout.radius_scale and decay is not None:  # the kernel added the noise as a walk: s' = phi s + n
+        scales = slice(layout.scale_start, layout.scale_start + layout.scales)
+        out[:, scales] -= (1.0 - decay) * x[:, scales]
     return SigmaBatch(new_R[:, None], out)
 
 
@@ -284,7 +320,7 @@ class ClockGeometry:
 
 def frame_model(points: SigmaBatch, noise: np.ndarray, slots: np.ndarray, delta: np.ndarray, E: np.ndarray,
                 accel: np.ndarray, R_CG: np.ndarray, t_CB: np.ndarray, p_B: np.ndarray,
-                p_A: np.ndarray | None, clock: ClockGeometry | None = None) -> np.ndarray:
+                p_A: np.ndarray | None, clock: ClockGeometry | None = None, scale: int = -1) -> np.ndarray:
     """Stacked measurement of one frame over a sigma batch: each fix ``i`` (marker slot ``slots[i]``)
     at its rolling-shutter exposure time ``t + delta_i``, then the rope at ``t`` when ``p_A`` is given.
 
@@ -294,16 +330,17 @@ def frame_model(points: SigmaBatch, noise: np.ndarray, slots: np.ndarray, delta:
     are the master's camera rotation and position at each fix's time. Returns (S, 3n [+1]). The fixes
     are :func:`fgloc.estimation.measurements.fiducial.fix_point_into` (or ``fix_at_offset_point_into``
     with the time-offset state) and the rope :func:`fgloc.estimation.measurements.rope.rope_point`,
-    per point in one compiled loop."""
+    per point in one compiled loop. ``scale`` >= 0: the vector index of the first radius scale
+    (:attr:`StateLayout.scale_start`); each fix is then ``(1 + s_slot)`` times the model's."""
     rotations = np.ascontiguousarray(points.rotations, dtype=float)
     x = np.ascontiguousarray(points.vector, dtype=float)
     slots = np.asarray(slots, dtype=np.int64)
     rope_point = _NO_POINT if p_A is None else np.asarray(p_A, dtype=float)
     if clock is None:
         return _frame_kernel(rotations, x, np.ascontiguousarray(noise, dtype=float), slots, delta, E, accel, R_CG, t_CB, p_B,
-                             rope_point, p_A is not None, -1, _NO_POINT, _NO_POINTS, _NO_POINTS, GRAVITY)
+                             rope_point, p_A is not None, -1, _NO_POINT, _NO_POINTS, _NO_POINTS, GRAVITY, scale)
     return _frame_kernel(rotations, x, np.ascontiguousarray(noise, dtype=float), slots, delta, E, accel, R_CG, t_CB, p_B,
-                         rope_point, p_A is not None, clock.tau, clock.gyro, clock.omega_C, clock.v_B, GRAVITY)
+                         rope_point, p_A is not None, clock.tau, clock.gyro, clock.omega_C, clock.v_B, GRAVITY, scale)
 
 
 _NO_POINT = np.zeros(3)
@@ -311,8 +348,9 @@ _NO_POINTS = np.zeros((0, 3))
 
 
 @njit(cache=True)
-def _frame_kernel(rotations, x, noise, slots, delta, E, accel, R_CG, t_CB, p_B, p_A, has_rope, tau, gyro, omega_C, v_B, gravity):
-    """:func:`frame_model` per sigma point (``tau`` < 0: no time-offset state)."""
+def _frame_kernel(rotations, x, noise, slots, delta, E, accel, R_CG, t_CB, p_B, p_A, has_rope, tau, gyro, omega_C, v_B, gravity, scale):
+    """:func:`frame_model` per sigma point (``tau`` < 0: no time-offset state; ``scale`` < 0: no
+    radius scales)."""
     S, n = x.shape[0], slots.shape[0]
     m = 3 * n + (1 if has_rope else 0)
     out = np.empty((S, m))
@@ -331,6 +369,10 @@ def _frame_kernel(rotations, x, noise, slots, delta, E, accel, R_CG, t_CB, p_B, 
             else:
                 fiducial.fix_point_into(R, p, v, dt, x[i, k : k + 3], delta[f], E[f], acc, R_CG[f], t_CB, p_B[f],
                                         out[i, 3 * f : 3 * f + 3])
+            if scale >= 0:
+                grow = 1.0 + x[i, scale + slots[f]]
+                for c in range(3):
+                    out[i, 3 * f + c] *= grow
         if has_rope:
             out[i, 3 * n] = rope.rope_point(p, x[i, 6], p_A)
         for c in range(m):

@@ -61,8 +61,10 @@ def frame_update(flight: Flight, schedule: Schedule, index: int, vector: np.ndar
     clocked = layout is not None and layout.clock
     clock = ClockGeometry(layout.tau, frames.gyro[index], schedule.fix_omega_C[idx], schedule.fix_v_B[idx]) if clocked else None
 
+    scale = layout.scale_start if layout is not None and layout.radius_scale else -1
+
     def model(points, noise: np.ndarray) -> np.ndarray:
-        return frame_model(points, noise, slots, delta, E, accel, R_CG, t_CB, p_B, p_A, clock)
+        return frame_model(points, noise, slots, delta, E, accel, R_CG, t_CB, p_B, p_A, clock, scale)
 
     return Update(
         model=model, y=y, R=group_noise(schedule, index, vector[3:6], vector[0:3], options, clocked), blocks=blocks,
