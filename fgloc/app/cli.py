@@ -357,6 +357,9 @@ def smooth(
     fix_correlation: bool = typer.Option(False, "--fix-correlation", help="Inflate each vision fix's covariance by its errors' "
                                          "integrated correlation, estimated from the flight's own ring-difference series "
                                          "(time-correlated fix errors counted once; docs/design.md)."),
+    radius_scale: bool = typer.Option(False, "--radius-scale", help="Estimate one apparent-radius scale per marker (a Gauss-Markov "
+                                      "state the fixes' range error shares over ~1 s on video; docs/real-flights.md). Batch and isam2 "
+                                      "(not the sliding-window fixed lag)."),
     force: bool = typer.Option(False, help="Overwrite a non-empty OUT."),
     accept_gated: bool = typer.Option(False, "--accept-gated", help="Exit 0 even when the estimate cannot explain most vision fixes."),
     rig_drift: float = typer.Option(0.0, "--rig-drift", help="Random-walk density (m/sqrt(s)) of the rope length, camera offset and marker centres, as for `fgloc filter`: 0 (default) for a rig constant within the flight (the batch graph's floor); set it for one that creeps."),
@@ -388,7 +391,7 @@ def smooth(
         measurement=choice(VisionFactor, measurement, "measurement"), robust=choice(RobustKernel, robust, "robust"), lag=lag,
         fixed_lag_solver=choice(FixedLagSolver, solver, "solver"),
         batch_window=batch_window if batch_window > 0.0 else None, batch_window_overlap=batch_overlap,
-        measurements=_fix_front_end(fix_correlation),
+        measurements=_fix_front_end(fix_correlation), radius_scale_state=radius_scale,
     )
     walk = max(rig_drift, RIG_WALK_FLOOR)
     options = options.with_walks(RigWalks(rope=walk, offset=walk, marker=walk, time_offset=options.time_offset_walk))
@@ -440,6 +443,8 @@ def filter_command(
     fix_correlation: bool = typer.Option(False, "--fix-correlation", help="Inflate each vision fix's covariance by its errors' "
                                          "integrated correlation, estimated from the flight's own ring-difference series "
                                          "(time-correlated fix errors counted once; docs/design.md)."),
+    radius_scale: bool = typer.Option(False, "--radius-scale", help="Estimate one apparent-radius scale per marker (a Gauss-Markov "
+                                      "state the fixes' range error shares over ~1 s on video; docs/real-flights.md; not with ukf-vector)."),
     force: bool = typer.Option(False, "--force", help="Overwrite a non-empty output folder."),
     accept_gated: bool = typer.Option(False, "--accept-gated", help=f"Exit 0 even when more than {MAX_GATED_SHARE:.0%} of the vision fixes were gated."),
     rig_drift: float = typer.Option(0.0, "--rig-drift", help="Random-walk density (m/sqrt(s)) of the rope length, camera offset and marker centres: 0 (default) for a rig that is constant within the flight; set it for one that creeps (1e-4 was the filter's walk before)."),
@@ -474,7 +479,8 @@ def filter_command(
     check_output(out, OutputKind.ESTIMATE, [directory], force)  # before the work, not after
     flight = load_flight(directory, truth=False)  # an estimator never reads the truth
     check_flight(flight)
-    options = FilterOptions(rope_density=rig_drift, dt_density=rig_drift, tf_density=rig_drift, measurements=_fix_front_end(fix_correlation))
+    options = FilterOptions(rope_density=rig_drift, dt_density=rig_drift, tf_density=rig_drift, measurements=_fix_front_end(fix_correlation),
+                            radius_scale_state=radius_scale)
     columns = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn())
     with Progress(*columns, console=console) as bar:
         task = bar.add_task(f"filtering ({chosen.value})", total=1.0)

@@ -86,7 +86,7 @@ def run_smoother(
         if solver is FixedLagSolver.SLIDING_WINDOW and options.radius_scale_state:
             # Its window keeps a fixed 18-dimensional state per keyframe; ISAM2 takes any graph.
             raise EstimationError("radius_scale_state: the fixed-lag smoother's sliding-window solver has no radius-scale "
-                                  "states; use fixed_lag_solver isam2 (or the batch smoother)")
+                                  "states; use the isam2 solver (fgloc smooth --solver isam2) or the batch smoother")
         if solver is FixedLagSolver.SLIDING_WINDOW:
             states = initial_states(graph, initial)
             # The fixes made the initial values; the window reads the keyframes' observations only
