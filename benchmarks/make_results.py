@@ -1027,7 +1027,9 @@ def fix_consistency() -> list[str]:
                   "one (flight, seed) per run; the curvature step: ... --flights F --seeds S --duration 30 --video gopro --step curvature "
                   "--no-edge-model; the fix-correlation step: ... --flights flight1 flight2 flight3 --seeds 8887 8888 --duration 30 "
                   "--video gopro --step fix-correlation --no-edge-model --reuse-conics --fix-correlation (fix-correlation-x10: --flights flight2 "
-                  "flight3 ... --step fix-correlation-x10 ... --correlation-factor 10)", files)
+                  "flight3 ... --step fix-correlation-x10 ... --correlation-factor 10); the ninth session's steps, nine cases: ... --flights flight1 "
+                  "flight2 flight3 --seeds 8887 8888 8889 --duration 30 --video gopro --no-edge-model --reuse-conics --step before-s9 "
+                  "(then --step radius-scale --radius-scale)", files)
     notes = [f"{step}: {p['note']}" for step, p in steps.items() if p.get("note")]
     if notes:
         out += ["Notes on provenance: " + "; ".join(notes) + ".", ""]
@@ -1051,7 +1053,10 @@ def fix_consistency() -> list[str]:
             "truth from the flight's own series of the two rings' centre difference (`MeasurementOptions.error_correlation`); "
             "its fix NEES is then below 3 by design (each fix's covariance holds the shared error n times). `fix-correlation-x10` = "
             "the same with a stated factor of 10 on both axes (`--correlation-factor 10`, the size the truth's 1 s bins give: "
-            "what a correct factor would do). A mean fix NEES in [2.1, 4.5] is the issue's [0.7, 1.5] x 3 dof.", ""]
+            "what a correct factor would do). `before-s9` = the ninth session's starting code on all nine (flight, seed) cases "
+            "(the curvature step's video conics; seed 8889 rendered and run through the vision this session), `radius-scale` = the same "
+            "with one apparent-radius scale per marker as a Gauss-Markov state in the UKF and the batch (`radius_scale_state`; "
+            "section \"What the rings share\" below). A mean fix NEES in [2.1, 4.5] is the issue's [0.7, 1.5] x 3 dof.", ""]
     rows = []
     for r in d["summary"]:
         cells = []
@@ -1106,6 +1111,45 @@ def fix_consistency() -> list[str]:
                        f"{x['inner']['radius_error_px']:+.4f} ± {x['inner']['stderr_px']:.4f}",
                        "–" if "error_times_2r_px2" not in x["outer"] else f"{x['outer']['error_times_2r_px2']:+.2f} / {x['inner']['error_times_2r_px2']:+.2f}",
                        f(x["render_cpu_ms"], 0)] for x in e["rows"]])
+    return out
+
+
+def radius_error() -> list[str]:
+    """radius_error.py: the error both rings of a marker share, constant or process, and which part moves the parameters."""
+    if not (RESULTS / "radius_error.json").is_file():
+        return []
+    d = load("radius_error.json")
+    cases = " ".join(d["cases"])
+    oracle = any("oracle" in c for c in d["cases"].values())
+    out = section("What the rings share: the fixes' range scale error on rendered video",
+                  f".venv/bin/python benchmarks/radius_error.py --cases {cases}" + (" --oracle" if oracle else ""), {"radius_error.json": d["provenance"]},
+                  " (on the 30 s GoPro renders that fix_consistency.py caches)")
+    t = d["summary"]
+    out += ["Two-ring fixes of each marker against truth: s = range error / range (what one apparent-scale error of both rings "
+            "does). Constant = its flight mean; spread = its standard deviation about that; acf = its autocorrelation lags "
+            "apart (frames at 30 fps); the slow part is a first-order Gauss-Markov fit rho(lag) = w exp(-lag / tau) to the lags of "
+            "3-30 frames (share w of the variance, sigma = sqrt(w) x spread). The estimators' `radius_scale_sigma` / "
+            "`radius_scale_time` defaults (0.06 %, 1 s) are these medians rounded.", ""]
+    rows = []
+    for case, c in d["cases"].items():
+        for marker, m in c["fixes"].items():
+            if marker == "marker_correlation_1s":
+                continue
+            rows.append([case, marker, str(m["n"]), f"{100 * m['constant']:+.3f}", f"{100 * m['spread']:.3f}",
+                         " / ".join(f"{m['acf'][k]:+.2f}" for k in ("1", "6", "30", "60")), f(m["slow_share"], 2),
+                         f(m["correlation_time_s"], 2), "–" if m["slow_sigma"] is None else f"{100 * m['slow_sigma']:.3f}",
+                         f"{100 * m['one_second_rms']:.3f}"])
+    out += table(["case", "marker", "fixes", "constant (%)", "spread (%)", "acf 1 / 6 / 30 / 60 frames", "slow share", "corr. time (s)",
+                  "slow sigma (%)", "1 s means rms (%)"], rows)
+    out += ["", f"Over the {t['markers']} (case, marker): constant {100 * t['constant_mean']:+.3f} % (spread between cases "
+            f"{100 * t['constant_spread']:.3f} %), spread about it {100 * t['spread_rms']:.3f} % rms, slow share {f(t['slow_share_median'], 2)}, "
+            f"slow sigma {100 * t['slow_sigma_median']:.3f} %, correlation time {f(t['correlation_time_s_median'], 2)} s (medians); the two "
+            f"markers' 1 s means correlate {t['marker_correlation_1s_median']:+.2f} (median)."]
+    if "oracle_within_2sigma" in t:
+        out += ["", "Which part moves the parameters: the batch smoother fed fixes made from the truth plus one part of the measured "
+                "error (rope length, dt x/y/z at the end, over the cases with the oracle):", ""]
+        out += table(["fixes = truth +", "parameters within 2 sigma", "mean \|z\| of dt_x"],
+                     [[label, f"{100 * share:.0f} %", f(t["oracle_dt_x_abs_z_mean"][label], 1)] for label, share in t["oracle_within_2sigma"].items()])
     return out
 
 
@@ -1352,7 +1396,7 @@ def render_doc() -> str:
     for part in (simulator, renderer, ukf_accuracy, ukf_bound, consistency_parameters, consistency_densities, batch_walks, batch_walks_12, consistency_sources, consistency_sources_flight3, peer_ukfm, manifold_vs_vector, manifold_vs_vector_no_heading,
                  manifold_vs_vector_peer, smoothers, fixed_lag_solvers, seeds, lag_study, campaign_study, campaign_efficiency,
                  campaign_machinery, compare, ellipse, ellipse_interleaved, ellipse_robustness, tracking, vision_speed,
-                 faults, clock_alignment, calibration, fisheye, export, report_health, overlay, fix_consistency, fix_error_correlation, scale, scale_fixed_lag, batch_speed, planning):
+                 faults, clock_alignment, calibration, fisheye, export, report_health, overlay, fix_consistency, radius_error, fix_error_correlation, scale, scale_fixed_lag, batch_speed, planning):
         lines += part()
     return "\n".join(lines) + "\n"
 

@@ -129,11 +129,12 @@ class PriorKnowledge:
     apparent-radius scale error in images, the estimators' optional per-marker state
     (``radius_scale_state``); the fix is ``1 + s`` times the model's along its line of sight.
     Measured on rendered GoPro video against truth (benchmarks/radius_error.py): a slow part of
-    0.05-0.07 % decaying over 0.5-1 s beside the white part the fix covariance holds."""
+    0.06 % (median over 16 flight-markers) decaying over ~1 s beside the white part the fix
+    covariance holds."""
 
     rope_sigma: float = 0.005
     radius_scale_sigma: float = 6e-4
-    radius_scale_time: float = 0.8
+    radius_scale_time: float = 1.0
 
 
 PRIORS = PriorKnowledge()

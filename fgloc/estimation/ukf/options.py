@@ -70,9 +70,9 @@ class FilterOptions:
     first-order Gauss-Markov process of stationary sigma ``radius_scale_sigma`` and correlation time
     ``radius_scale_time`` [s]. The defaults are measured on rendered GoPro video against truth
     (benchmarks/radius_error.py: the fixes' range error about its flight mean is 0.08-0.17 %, of which
-    ~30 % of the variance is a slow part decaying over ~0.8 s; the rest is white and in the fix
+    ~30 % of the variance is a slow part decaying over ~1 s; the rest is white and in the fix
     covariance): a per-flight constant or a pre-flight calibration would leave the slow part, which
-    is what moved dt_x (docs/fix-uncertainty.md).
+    is what moved dt_x (docs/real-flights.md).
     Unmodelled IMU biases (paper's state, :attr:`FilterMethod.UKF` and the vector baseline): with
     ``bias_equivalent_noise`` the gyro/accel densities add the white noise equivalent to a bias held
     over ``bias_window`` [s] (None: the nominal rope's pendulum period; see
