@@ -17,7 +17,8 @@ on the rendered video (``video``). Per source:
 
     .venv/bin/python benchmarks/fix_consistency.py [--flights flight2] [--seeds 8887 8888]
         [--duration 12] [--methods ukf batch] [--step before] [--video clean|gopro] [--cache DIR]
-        [--reuse-conics] [--no-edge-model] [--radius-scale] [--out FILE]
+        [--reuse-conics] [--no-edge-model] [--radius-scale [--radius-scale-sigma S] [--radius-scale-time T]]
+        [--out FILE]
 
 ``--step`` labels the run (the state of the code it measures, e.g. ``before``, ``edge-bias``);
 runs of other steps already in ``--out`` are kept, so the JSON holds the table of each step's
@@ -108,7 +109,7 @@ def conic_errors(conics, truth) -> dict:
 
 
 FIX_CORRELATION = {"on": False, "factor": None}  # --fix-correlation [--correlation-factor F]: the fix front end's inflation
-RADIUS_SCALE = {"on": False}  # --radius-scale: the estimators' per-marker radius-scale Gauss-Markov states
+RADIUS_SCALE = {"on": False, "sigma": None, "time": None}  # --radius-scale [--radius-scale-sigma S --radius-scale-time T]
 
 
 def fix_options():
@@ -179,17 +180,27 @@ def estimator_statistics(flight, method: str, settle: float, conic_covariance: b
     fixes = replace(fix_options(), conic_covariance=conic_covariance)
     innovations = {}
     if method == "ukf":
-        result = run_filter(flight, FilterMethod.UKF, FilterOptions(measurements=fixes, radius_scale_state=RADIUS_SCALE["on"]))
+        result = run_filter(flight, FilterMethod.UKF, FilterOptions(measurements=fixes, **radius_scale_options()))
         trajectory = result.trajectory
         innovations = innovation_statistics(result.updates)
     else:
-        trajectory = run_smoother(flight, SmootherMethod.BATCH, SmootherOptions(measurements=fixes, radius_scale_state=RADIUS_SCALE["on"])).trajectory
+        trajectory = run_smoother(flight, SmootherMethod.BATCH, SmootherOptions(measurements=fixes, **radius_scale_options())).trajectory
     truth = flight.truth
     j = int(np.clip(np.searchsorted(truth.t, trajectory.t[-1]), 0, len(truth.t) - 1))
     z = {n: float((trajectory.columns[n][-1] - truth.columns[n][j]) / trajectory.std[n][-1]) for n in parameter_names(flight)}
     errors = {n: float(trajectory.columns[n][-1] - truth.columns[n][j]) for n in parameter_names(flight)}
     return {"rmse_m": rmse(trajectory, truth, t_min=float(trajectory.t[0]) + settle).tolist(), "z": z, "error_m": errors,
             "innovations": innovations, "cpu_s": time.process_time() - cpu}
+
+
+def radius_scale_options() -> dict:
+    """The estimators' radius-scale options of the run (their defaults unless stated)."""
+    out = {"radius_scale_state": RADIUS_SCALE["on"]}
+    if RADIUS_SCALE["sigma"] is not None:
+        out["radius_scale_sigma"] = RADIUS_SCALE["sigma"]
+    if RADIUS_SCALE["time"] is not None:
+        out["radius_scale_time"] = RADIUS_SCALE["time"]
+    return out
 
 
 def innovation_statistics(updates: list[tuple]) -> dict:
@@ -323,12 +334,15 @@ def main() -> None:
                         help="with --fix-correlation: this factor on both axes instead of the flight's estimate (what a correct factor would do)")
     parser.add_argument("--radius-scale", action="store_true",
                         help="the UKF and the smoothers with one radius-scale Gauss-Markov state per marker (radius_scale_state)")
+    parser.add_argument("--radius-scale-sigma", type=float, default=None, help="with --radius-scale: its stationary sigma (relative)")
+    parser.add_argument("--radius-scale-time", type=float, default=None,
+                        help="with --radius-scale: its correlation time (s; e.g. 1e6 for a constant per flight)")
     parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "fgloc_fix_consistency")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
     FIX_CORRELATION["on"] = args.fix_correlation
     FIX_CORRELATION["factor"] = args.correlation_factor
-    RADIUS_SCALE["on"] = args.radius_scale
+    RADIUS_SCALE.update(on=args.radius_scale, sigma=args.radius_scale_sigma, time=args.radius_scale_time)
     previous = json.loads(args.out.read_text()) if args.out.is_file() else None
     runs = {(r["step"], r["flight"], r["seed"], r["duration_s"], r.get("video_preset", "clean")): r for r in (previous["runs"] if previous else [])}
     # Taken now: the code measured is the code loaded at the start, whatever the checkout becomes.
