@@ -181,3 +181,17 @@ def test_estimators_with_the_state_on_conic_level_fixes() -> None:
 def test_sliding_window_refuses_the_state(flight) -> None:
     with pytest.raises(EstimationError, match="radius_scale_state"):
         run_smoother(flight, SmootherMethod.FIXED_LAG, SmootherOptions(radius_scale_state=True))
+
+
+def test_default_carries_the_state_for_conics_measured_in_images(flight) -> None:
+    from dataclasses import replace as swap
+
+    from fgloc.estimation.measurements.fiducial import radius_scale_wanted
+
+    assert not radius_scale_wanted(flight.conics, None)  # the conic simulator's: white fixes
+    assert radius_scale_wanted(flight.conics, True)
+    measured = swap(flight.conics, source=np.where(flight.conics.source == "sim", "track", flight.conics.source))
+    assert radius_scale_wanted(measured, None) and not radius_scale_wanted(measured, False)
+    assert radius_scale_wanted(swap(flight.conics, source=None), None)  # unknown source: as measured
+    assert build_graph(flight, SmootherOptions()).keys.radius_scale is False
+    assert build_graph(swap(flight, conics=measured), SmootherOptions()).keys.radius_scale is True

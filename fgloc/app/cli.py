@@ -9,7 +9,7 @@ from __future__ import annotations
 import functools
 import math
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Optional
 
 import typer
 from rich.console import Console
@@ -357,9 +357,10 @@ def smooth(
     fix_correlation: bool = typer.Option(False, "--fix-correlation", help="Inflate each vision fix's covariance by its errors' "
                                          "integrated correlation, estimated from the flight's own ring-difference series "
                                          "(time-correlated fix errors counted once; docs/design.md)."),
-    radius_scale: bool = typer.Option(False, "--radius-scale", help="Estimate one apparent-radius scale per marker (a Gauss-Markov "
-                                      "state the fixes' range error shares over ~1 s on video; docs/real-flights.md). Batch and isam2 "
-                                      "(not the sliding-window fixed lag)."),
+    radius_scale: Optional[bool] = typer.Option(None, "--radius-scale/--no-radius-scale", help="Estimate one apparent-radius scale per "
+                                                "marker (a Gauss-Markov state the fixes' range error shares over ~1 s on video; "
+                                                "docs/real-flights.md). Default: on for conics measured in images, off for the "
+                                                "simulator's conic level; batch and isam2 only (the sliding-window fixed lag has none)."),
     force: bool = typer.Option(False, help="Overwrite a non-empty OUT."),
     accept_gated: bool = typer.Option(False, "--accept-gated", help="Exit 0 even when the estimate cannot explain most vision fixes."),
     rig_drift: float = typer.Option(0.0, "--rig-drift", help="Random-walk density (m/sqrt(s)) of the rope length, camera offset and marker centres, as for `fgloc filter`: 0 (default) for a rig constant within the flight (the batch graph's floor); set it for one that creeps."),
@@ -443,8 +444,10 @@ def filter_command(
     fix_correlation: bool = typer.Option(False, "--fix-correlation", help="Inflate each vision fix's covariance by its errors' "
                                          "integrated correlation, estimated from the flight's own ring-difference series "
                                          "(time-correlated fix errors counted once; docs/design.md)."),
-    radius_scale: bool = typer.Option(False, "--radius-scale", help="Estimate one apparent-radius scale per marker (a Gauss-Markov "
-                                      "state the fixes' range error shares over ~1 s on video; docs/real-flights.md; not with ukf-vector)."),
+    radius_scale: Optional[bool] = typer.Option(None, "--radius-scale/--no-radius-scale", help="Estimate one apparent-radius scale per "
+                                                "marker (a Gauss-Markov state the fixes' range error shares over ~1 s on video; "
+                                                "docs/real-flights.md). Default: on for conics measured in images, off for the "
+                                                "simulator's conic level; not with ukf-vector."),
     force: bool = typer.Option(False, "--force", help="Overwrite a non-empty output folder."),
     accept_gated: bool = typer.Option(False, "--accept-gated", help=f"Exit 0 even when more than {MAX_GATED_SHARE:.0%} of the vision fixes were gated."),
     rig_drift: float = typer.Option(0.0, "--rig-drift", help="Random-walk density (m/sqrt(s)) of the rope length, camera offset and marker centres: 0 (default) for a rig that is constant within the flight; set it for one that creeps (1e-4 was the filter's walk before)."),

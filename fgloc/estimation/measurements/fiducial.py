@@ -23,6 +23,19 @@ from fgloc.estimation.measurements.kinds import MeasurementKind
 KIND = MeasurementKind.FIDUCIAL
 
 
+def radius_scale_wanted(conics, choice: bool | None) -> bool:
+    """Whether an estimator carries the per-marker radius-scale states: ``choice`` when stated;
+    None (the estimators' default): on unless every conic is the conic simulator's (``source``
+    "sim"), whose fixes are white by construction, so that the state has nothing to explain there
+    and would only cost CPU (+8 % UKF, +16 % batch, no accuracy either way:
+    benchmarks/radius_scale_conic.py); conics measured in images (or of unknown source) get it."""
+    if choice is not None:
+        return bool(choice)
+    if conics is None or len(conics.frame) == 0:
+        return False
+    return conics.source is None or not bool(np.all(np.asarray(conics.source) == "sim"))
+
+
 def ukf_fix(R: np.ndarray, p: np.ndarray, v: np.ndarray, dt: np.ndarray, tf: np.ndarray, delta: float,
             E: np.ndarray, acc: np.ndarray, R_CG: np.ndarray, t_CB: np.ndarray, p_B: np.ndarray) -> np.ndarray:
     """The paper's ``y = R_CG (p_L + R_GL t_LF - p_B) + t_CB + dt`` over sigma points (S, 3) at the

@@ -66,6 +66,12 @@ def run_smoother(
         options = replace(options, keyframe_stride=options.fixed_lag_stride, parameter_segment=options.fixed_lag_parameter_segment)
         if method is SmootherMethod.ISAM2:  # gtsam's ISAM2 over the whole flight (a sliding window of it would be the batch)
             options = replace(options, lag=float(flight.end - flight.start) + 1.0, fixed_lag_solver=FixedLagSolver.ISAM2)
+        if FixedLagSolver(options.fixed_lag_solver) is FixedLagSolver.SLIDING_WINDOW:
+            if options.radius_scale_state:
+                # Its window keeps a fixed 18-dimensional state per keyframe; ISAM2 takes any graph.
+                raise EstimationError("radius_scale_state: the fixed-lag smoother's sliding-window solver has no radius-scale "
+                                      "states; use the isam2 solver (fgloc smooth --solver isam2) or the batch smoother")
+            options = replace(options, radius_scale_state=False)
     # The fix front end's per-conic geometry, once for the run: the heading alignment and the keyframes share it.
     observations = conic_observations(flight, options.measurements) if flight.conics is not None else None
     flight, alignment = align_flight_heading(flight, options.measurements, observations)
@@ -83,10 +89,6 @@ def run_smoother(
         from fgloc.estimation.smoothing.sliding_window import run_sliding_window
 
         solver = FixedLagSolver(options.fixed_lag_solver)
-        if solver is FixedLagSolver.SLIDING_WINDOW and options.radius_scale_state:
-            # Its window keeps a fixed 18-dimensional state per keyframe; ISAM2 takes any graph.
-            raise EstimationError("radius_scale_state: the fixed-lag smoother's sliding-window solver has no radius-scale "
-                                  "states; use the isam2 solver (fgloc smooth --solver isam2) or the batch smoother")
         if solver is FixedLagSolver.SLIDING_WINDOW:
             states = initial_states(graph, initial)
             # The fixes made the initial values; the window reads the keyframes' observations only

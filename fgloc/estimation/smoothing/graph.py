@@ -39,6 +39,7 @@ from factors.gauss_markov import gauss_markov_factor, scalar_gauss_markov_factor
 from factors.imu import combined_imu_factor, preintegrate, preintegration_params
 from factors.random_walk import point_walk_factor, scalar_walk_factor, walk_sigma
 from fgloc.base.flight import Flight
+from fgloc.estimation.measurements.fiducial import radius_scale_wanted
 from fgloc.estimation.measurements.registry import smoother_measurements
 from fgloc.estimation.smoothing.keyframes import KeyframeSet
 from fgloc.estimation.smoothing.options import SmootherOptions, VisionFactor
@@ -139,7 +140,7 @@ class FlightGraph:
         self.edge_bias_px = float(self.fixes[0].edge_bias_px) if self.fixes else 0.0
         self.options = options
         self.keys = Keys(flight.config.marker_ids, parameter_segments(np.array([kf.t for kf in self.keyframes]), options.parameter_segment),
-                         options.radius_scale_state)
+                         radius_scale_wanted(flight.conics, options.radius_scale_state))
         self.params = preintegration_params(flight.config.imu)
         self.pims: list[gtsam.PreintegratedCombinedMeasurements | None] = [None]
         imu_t = flight.imu.t

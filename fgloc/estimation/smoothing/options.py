@@ -133,7 +133,8 @@ class SmootherOptions:
     (UAV solution jitter, model error); None estimates it from the flight
     (:func:`fgloc.estimation.measurements.floor.vision_noise_floor`). ``measurements``: the fix front-end
     (:data:`fgloc.estimation.measurements.CALIBRATED_FIXES`, the UKF's, so filter and smoothers see the same fixes).
-    ``radius_scale_state``: one apparent-radius scale ``S(k, i)`` per marker and keyframe, a
+    ``radius_scale_state`` (None: on for conics measured in images, off for the conic simulator's;
+    the sliding-window fixed lag has none): one apparent-radius scale ``S(k, i)`` per marker and keyframe, a
     Gauss-Markov chain of sigma ``radius_scale_sigma`` (relative) and correlation time
     ``radius_scale_time`` (s), taken by the fiducial factors (``(1 + s)`` times the prediction; the
     UKF's same state and defaults, :class:`fgloc.estimation.measurements.PriorKnowledge`).
@@ -183,7 +184,7 @@ class SmootherOptions:
     gnss_correlation_time: float | None = None
     vision_floor: tuple[float, float, float] | None = None
     conic_consistency_quantile: float | None = 0.99
-    radius_scale_state: bool = False
+    radius_scale_state: bool | None = None
     radius_scale_sigma: float = PRIORS.radius_scale_sigma
     radius_scale_time: float = PRIORS.radius_scale_time
 

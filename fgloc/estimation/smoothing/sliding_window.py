@@ -65,6 +65,7 @@ class _OffsetKeys:
     def __init__(self, keys: Keys, offset: int):
         self._keys, self._offset = keys, offset
         self.marker_ids = keys.marker_ids
+        self.radius_scale = keys.radius_scale  # a field, not a key maker (the window has no scales)
 
     def __getattr__(self, name):
         method = getattr(self._keys, name)

@@ -8,6 +8,7 @@ import numpy as np
 
 from fgloc.base.flight import Flight
 from fgloc.estimation.measurements import ConicObservations
+from fgloc.estimation.measurements.fiducial import radius_scale_wanted
 from fgloc.estimation.ukf.core import UnscentedFilter
 from fgloc.estimation.ukf.initialization import initial_state
 from fgloc.estimation.ukf.loop import UpdateOutcome, run_loop
@@ -23,7 +24,7 @@ class ManifoldDriver:
 
     def __init__(self, flight: Flight, schedule: Schedule, options: FilterOptions, imu_bias: bool):
         self.layout = StateLayout(flight.config.marker_ids, imu_bias, clock=options.time_offset_state,
-                                  radius_scale=options.radius_scale_state)
+                                  radius_scale=radius_scale_wanted(flight.conics, options.radius_scale_state))
         self.ukf = UnscentedFilter(self.layout.space, options.unscented)
         self.diagnostics = self.ukf.diagnostics
         self.noise = process_noise(flight, options, imu_bias)

@@ -65,7 +65,9 @@ class FilterOptions:
     of 2-6 ms then enters every fix as the same error per unit rate, which the white
     ``time_sync_sigma`` term treats as independent from frame to frame
     (benchmarks/consistency_sources.py measures what that does to the parameters' NEES).
-    Radius scales (``radius_scale_state``, an extension beyond the paper's state): one apparent-radius
+    Radius scales (``radius_scale_state``, an extension beyond the paper's state; None: on for conics
+    measured in images, off for the conic simulator's,
+    :func:`fgloc.estimation.measurements.fiducial.radius_scale_wanted`): one apparent-radius
     scale per marker (relative; the fix is ``1 + s`` times the model's, along its line of sight), a
     first-order Gauss-Markov process of stationary sigma ``radius_scale_sigma`` and correlation time
     ``radius_scale_time`` [s]. The defaults are measured on rendered GoPro video against truth
@@ -123,7 +125,7 @@ class FilterOptions:
     time_offset_state: bool = True
     time_offset_prior_sigma: float = 0.02
     time_offset_density: float = 1e-5
-    radius_scale_state: bool = False
+    radius_scale_state: bool | None = None
     radius_scale_sigma: float = PRIORS.radius_scale_sigma
     radius_scale_time: float = PRIORS.radius_scale_time
     vision_floor: tuple[float, float, float] | None = (0.0, 0.0, 0.0)

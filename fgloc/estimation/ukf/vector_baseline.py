@@ -80,7 +80,7 @@ class VectorDriver:
     ``UnscentedKalmanFilter``; read out in the manifold layout (``dtheta = 2 Xi^T dq``)."""
 
     def __init__(self, flight: Flight, schedule: Schedule, options: FilterOptions):
-        if options.radius_scale_state:
+        if options.radius_scale_state is True:  # the default (None) leaves the baseline its state
             raise EstimationError("radius_scale_state: the vector baseline keeps the paper's state (use the UKF on Lie groups)")
         self.layout = layout = StateLayout(flight.config.marker_ids)
         self.noise = process_noise(flight, options)
