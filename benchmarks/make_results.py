@@ -1029,7 +1029,8 @@ def fix_consistency() -> list[str]:
                   "--video gopro --step fix-correlation --no-edge-model --reuse-conics --fix-correlation (fix-correlation-x10: --flights flight2 "
                   "flight3 ... --step fix-correlation-x10 ... --correlation-factor 10); the ninth session's steps, nine cases: ... --flights flight1 "
                   "flight2 flight3 --seeds 8887 8888 8889 --duration 30 --video gopro --no-edge-model --reuse-conics --step before-s9 "
-                  "(then --step radius-scale --radius-scale)", files)
+                  "(then --step radius-scale --radius-scale, and --step radius-constant --radius-scale --radius-scale-time 1e6 "
+                  "--radius-scale-sigma 3e-3)", files)
     notes = [f"{step}: {p['note']}" for step, p in steps.items() if p.get("note")]
     if notes:
         out += ["Notes on provenance: " + "; ".join(notes) + ".", ""]
@@ -1056,7 +1057,9 @@ def fix_consistency() -> list[str]:
             "what a correct factor would do). `before-s9` = the ninth session's starting code on all nine (flight, seed) cases "
             "(the curvature step's video conics; seed 8889 rendered and run through the vision this session), `radius-scale` = the same "
             "with one apparent-radius scale per marker as a Gauss-Markov state in the UKF and the batch (`radius_scale_state`; "
-            "section \"What the rings share\" below). A mean fix NEES in [2.1, 4.5] is the issue's [0.7, 1.5] x 3 dof.", ""]
+            "section \"What the rings share\" below); `radius-constant` = the same state held constant for the flight (correlation "
+            "time 1e6 s, sigma 0.3 %: a per-flight radius correction, what a calibration would fix). A mean fix NEES in [2.1, 4.5] "
+            "is the issue's [0.7, 1.5] x 3 dof.", ""]
     rows = []
     for r in d["summary"]:
         cells = []
@@ -1129,7 +1132,8 @@ def radius_error() -> list[str]:
             "does). Constant = its flight mean; spread = its standard deviation about that; acf = its autocorrelation lags "
             "apart (frames at 30 fps); the slow part is a first-order Gauss-Markov fit rho(lag) = w exp(-lag / tau) to the lags of "
             "3-30 frames (share w of the variance, sigma = sqrt(w) x spread). The estimators' `radius_scale_sigma` / "
-            "`radius_scale_time` defaults (0.06 %, 1 s) are these medians rounded.", ""]
+            "`radius_scale_time` defaults (0.06 %, 1 s) were set from the first 16 (case, marker) of this table (medians "
+            "0.062 %, 1.06 s); the medians over all of them are below." + (f" Note: {d['provenance']['note']}." if d["provenance"].get("note") else ""), ""]
     rows = []
     for case, c in d["cases"].items():
         for marker, m in c["fixes"].items():
@@ -1150,6 +1154,31 @@ def radius_error() -> list[str]:
                 "error (rope length, dt x/y/z at the end, over the cases with the oracle):", ""]
         out += table(["fixes = truth +", "parameters within 2 sigma", "mean \|z\| of dt_x"],
                      [[label, f"{100 * share:.0f} %", f(t["oracle_dt_x_abs_z_mean"][label], 1)] for label, share in t["oracle_within_2sigma"].items()])
+    return out
+
+
+def radius_scale_conic() -> list[str]:
+    """radius_scale_conic.py: the radius-scale state where there is nothing for it to explain (conic level)."""
+    if not (RESULTS / "radius_scale_conic.json").is_file():
+        return []
+    d = load("radius_scale_conic.json")
+    flights = sorted({r["flight"] for r in d["rows"]})
+    seeds = sorted({r["seed"] for r in d["rows"]})
+    out = section("The radius-scale state at conic level", ".venv/bin/python benchmarks/radius_scale_conic.py", {"radius_scale_conic.json": d["provenance"]})
+    out += [f"Conic-level flights ({', '.join(flights)}; seeds {', '.join(seeds)}; each scenario's own duration), the UKF and the batch "
+            "with `radius_scale_state` off and on, interleaved in one process after a warm-up (CPU = user + sys of each run, loaded "
+            "machine). RMSE after " + f"{d['settle_s']:g} s; \\|z\\| <= 2 over rope, dt and t_F at the end."
+            + (f" Note: {d['provenance']['note']}." if d["provenance"].get("note") else ""), ""]
+    rows = []
+    for r in d["rows"]:
+        share = {s_: 100 * sum(abs(v) <= 2 for v in r[s_]["z"].values()) / len(r[s_]["z"]) for s_ in ("off", "on")}
+        rows.append([f"{r['flight']} seed {r['seed']}", r["method"], trio([100 * v for v in r["off"]["rmse_m"]], 2), trio([100 * v for v in r["on"]["rmse_m"]], 2),
+                     f"{share['off']:.0f} / {share['on']:.0f} %", f"{r['off']['cpu_s']:.1f} / {r['on']['cpu_s']:.1f}"])
+    out += table(["flight", "method", "RMSE E/N/U off (cm)", "RMSE E/N/U on (cm)", "\\|z\\| <= 2 off / on", "CPU off / on (s)"], rows)
+    out += [""]
+    out += table(["method", "runs", "RMSE 3-D off / on (cm)", "ratio on / off (worst flight)", "\\|z\\| <= 2 off / on", "CPU ratio on / off"],
+                 [[m, str(t["runs"]), f"{f(t['rmse_3d_cm']['off'], 2)} / {f(t['rmse_3d_cm']['on'], 2)}", f"{f(t['rmse_ratio'], 3)} ({f(t['worst_flight_ratio'], 3)})",
+                   f"{100 * t['within_2sigma']['off']:.0f} / {100 * t['within_2sigma']['on']:.0f} %", f(t["cpu_ratio"], 2)] for m, t in d["summary"].items()])
     return out
 
 
@@ -1396,7 +1425,7 @@ def render_doc() -> str:
     for part in (simulator, renderer, ukf_accuracy, ukf_bound, consistency_parameters, consistency_densities, batch_walks, batch_walks_12, consistency_sources, consistency_sources_flight3, peer_ukfm, manifold_vs_vector, manifold_vs_vector_no_heading,
                  manifold_vs_vector_peer, smoothers, fixed_lag_solvers, seeds, lag_study, campaign_study, campaign_efficiency,
                  campaign_machinery, compare, ellipse, ellipse_interleaved, ellipse_robustness, tracking, vision_speed,
-                 faults, clock_alignment, calibration, fisheye, export, report_health, overlay, fix_consistency, radius_error, fix_error_correlation, scale, scale_fixed_lag, batch_speed, planning):
+                 faults, clock_alignment, calibration, fisheye, export, report_health, overlay, fix_consistency, radius_error, radius_scale_conic, fix_error_correlation, scale, scale_fixed_lag, batch_speed, planning):
         lines += part()
     return "\n".join(lines) + "\n"
 
