@@ -64,7 +64,7 @@ def semi_axes(matrices: np.ndarray) -> np.ndarray:
     return out
 
 
-def conic_errors(conics, truth) -> dict:
+def axis_errors(conics, truth) -> dict:
     """Per marker and ring: the flight constant and spread of the relative semi-axis errors."""
     index = {(int(f), int(m), str(r)): k for k, (f, m, r) in enumerate(zip(truth.frame, truth.marker, truth.ring))}
     measured, true = semi_axes(conics.matrices()), semi_axes(truth.matrices())
@@ -198,7 +198,7 @@ def measure(directory: Path, name: str, seed: int, with_oracle: bool, settle: fl
     fixes = fiducial_fixes(flight, CALIBRATED_FIXES)
     truth = fix_truth(world, fixes)
     parts = range_parts(fixes, truth)
-    out = {"conics": conic_errors(flight.conics, read_conics(directory / TRUTH_CONICS_CSV)), "fixes": fix_range_statistics(flight, parts)}
+    out = {"conics": axis_errors(flight.conics, read_conics(directory / TRUTH_CONICS_CSV)), "fixes": fix_range_statistics(flight, parts)}
     if with_oracle:
         out["oracle"] = oracle(flight, fixes, truth, parts, settle)
     return out

@@ -19,9 +19,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import resource
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -35,11 +35,6 @@ from fgloc.base.atomic import atomic_write_text  # noqa: E402
 from provenance import provenance  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "radius_scale_conic.json"
-
-
-def cpu() -> float:
-    usage = resource.getrusage(resource.RUSAGE_SELF)
-    return usage.ru_utime + usage.ru_stime
 
 
 def flight_dir(cache: Path, name: str, seed: str, duration: float | None = None) -> Path:
@@ -62,12 +57,12 @@ def run(flight, method: str, on: bool, settle: float) -> dict:
     from fgloc.estimation.smoothing import SmootherMethod, SmootherOptions, run_smoother
     from fgloc.estimation.ukf import FilterMethod, FilterOptions, run_filter
 
-    start = cpu()
+    start = time.process_time()  # user + sys of this process
     if method == "ukf":
         trajectory = run_filter(flight, FilterMethod.UKF, FilterOptions(radius_scale_state=on)).trajectory
     else:
         trajectory = run_smoother(flight, SmootherMethod.BATCH, SmootherOptions(radius_scale_state=on)).trajectory
-    spent = cpu() - start
+    spent = time.process_time() - start
     truth = flight.truth
     j = int(np.clip(np.searchsorted(truth.t, trajectory.t[-1]), 0, len(truth.t) - 1))
     z = {n: float((trajectory.columns[n][-1] - truth.columns[n][j]) / trajectory.std[n][-1]) for n in parameter_names(flight)}

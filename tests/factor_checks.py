@@ -49,3 +49,24 @@ def _shifted(values: gtsam.Values, key: int, index: int, step: float, dimension:
             vector[index] = step
         delta.insert(other, vector)
     return values.retract(delta)
+
+
+def assert_batch_matches_custom_factors(graph, values: gtsam.Values):
+    """The sparse batch's linearization at ``values`` (its vectorized factors) against gtsam's of
+    the CustomFactor graph: the same error, normal equations and gradient. Returns the problem."""
+    from fgloc.estimation.smoothing.sparse_lm import SparseProblem
+
+    problem = SparseProblem(graph, values)
+    A, b, error = problem.linearize(values)
+    full = graph.full_graph(values)
+    assert np.isclose(error, full.error(values), rtol=1e-9)
+    i, j, v = full.linearize(values).sparseJacobian_()
+    size = problem.layout.size
+    dense = np.zeros((int(i.max()), size + 1))
+    dense[i.astype(int) - 1, j.astype(int) - 1] = v
+    A_gtsam = dense[:, :size][:, np.argsort(problem.layout.permutation)]
+    H_gtsam, H = A_gtsam.T @ A_gtsam, (A.T @ A).toarray()
+    assert np.abs(H - H_gtsam).max() <= 1e-7 * np.abs(H_gtsam).max()
+    g_gtsam = A_gtsam.T @ dense[:, size]
+    assert np.abs(A.T @ b - g_gtsam).max() <= 1e-7 * max(np.abs(g_gtsam).max(), 1.0)
+    return problem

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from factor_checks import analytic_jacobians, numerical_jacobians, random_pose, random_rotation
+from factor_checks import analytic_jacobians, assert_batch_matches_custom_factors, numerical_jacobians, random_pose, random_rotation
 from factors.common import gaussian
 from factors.exposure import Exposure
 from factors.fiducial import fiducial_position_factor
@@ -19,7 +19,6 @@ from fgloc.base.errors import EstimationError
 from fgloc.base.geometry import so3
 from fgloc.estimation.measurements import PRIORS
 from fgloc.estimation.smoothing import SmootherMethod, SmootherOptions, build_graph, initial_values, run_smoother
-from fgloc.estimation.smoothing.sparse_lm import SparseProblem
 from fgloc.estimation.ukf import FilterMethod, FilterOptions, run_filter
 from fgloc.estimation.ukf.core import SigmaBatch
 from fgloc.estimation.ukf.slung_load import ProcessNoise, StateLayout, frame_model, process
@@ -90,20 +89,7 @@ def test_vectorized_batch_matches_custom_factors_with_scales(flight) -> None:
     for k in range(len(graph)):
         for m in graph.keys.marker_ids:
             values.update(graph.keys.scale(k, m), float(rng.normal(0.0, 2e-3)))
-    problem = SparseProblem(graph, values)
-    A, b, error = problem.linearize(values)
-    full = graph.full_graph(values)
-    assert np.isclose(error, full.error(values), rtol=1e-9)
-    linear = full.linearize(values)
-    i, j, v = linear.sparseJacobian_()
-    size = problem.layout.size
-    dense = np.zeros((int(i.max()), size + 1))
-    dense[i.astype(int) - 1, j.astype(int) - 1] = v
-    A_gtsam = dense[:, :size][:, np.argsort(problem.layout.permutation)]
-    H_gtsam, H = A_gtsam.T @ A_gtsam, (A.T @ A).toarray()
-    assert np.abs(H - H_gtsam).max() <= 1e-7 * np.abs(H_gtsam).max()
-    g_gtsam = A_gtsam.T @ dense[:, size]
-    assert np.abs(A.T @ b - g_gtsam).max() <= 1e-7 * max(np.abs(g_gtsam).max(), 1.0)
+    problem = assert_batch_matches_custom_factors(graph, values)
     # The scales are in the graph: one per marker and keyframe, each in one Gauss-Markov link per step.
     scale_keys = {graph.keys.scale(k, m) for k in range(len(graph)) for m in graph.keys.marker_ids}
     assert scale_keys <= set(problem.layout.dims)

@@ -11,6 +11,7 @@ import pytest
 import scipy.sparse as sp
 from scipy.stats import chi2
 
+from factor_checks import assert_batch_matches_custom_factors
 from factors.common import RobustKernel
 from factors.conic import RingObservation, sampson_residuals
 from fgloc.estimation.measurements import conic
@@ -34,23 +35,8 @@ def test_vectorized_linearization_matches_custom_factors(flight, kind) -> None:
     # A non-zero camera time offset: the bird is carried (moved and turned) over it as well.
     for key in {graph.keys.time_offset(k) for k in range(len(graph))}:
         values.update(key, 0.004)
-    problem = SparseProblem(graph, values)
-    A, b, error = problem.linearize(values)
-    full = graph.full_graph(values)
-    assert np.isclose(error, full.error(values), rtol=1e-9)
-    # Same normal equations as gtsam's linearization of the CustomFactor graph.
-    linear = full.linearize(values)
-    i, j, v = linear.sparseJacobian_()
-    size = problem.layout.size
-    rows = int(i.max())
-    dense = np.zeros((rows, size + 1))
-    dense[i.astype(int) - 1, j.astype(int) - 1] = v
-    A_gtsam = dense[:, :size][:, np.argsort(problem.layout.permutation)]
-    H_gtsam = A_gtsam.T @ A_gtsam
-    H = (A.T @ A).toarray()
-    assert np.abs(H - H_gtsam).max() <= 1e-7 * np.abs(H_gtsam).max()
-    g_gtsam = A_gtsam.T @ dense[:, size]
-    assert np.abs(A.T @ b - g_gtsam).max() <= 1e-7 * max(np.abs(g_gtsam).max(), 1.0)
+    # Same error and normal equations as gtsam's linearization of the CustomFactor graph.
+    assert_batch_matches_custom_factors(graph, values)
 
 
 def test_banded_marginals_match_dense_inverse(flight) -> None:
