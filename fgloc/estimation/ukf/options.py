@@ -71,7 +71,7 @@ class FilterOptions:
     scale per marker (relative; the fix is ``1 + s`` times the model's, along its line of sight), a
     first-order Gauss-Markov process of stationary sigma ``radius_scale_sigma`` and correlation time
     ``radius_scale_time`` [s]. The defaults are measured on rendered GoPro video against truth
-    (benchmarks/radius_error.py: the fixes' range error about its flight mean is 0.08-0.17 %, of which
+    (benchmarks/radius_error.py: the fixes' range error about its flight mean is 0.08-0.19 %, of which
     ~30 % of the variance is a slow part decaying over ~1 s; the rest is white and in the fix
     covariance): a per-flight constant or a pre-flight calibration would leave the slow part, which
     is what moved dt_x (docs/real-flights.md).

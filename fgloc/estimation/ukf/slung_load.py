@@ -62,7 +62,7 @@ class StateLayout:
     With ``radius_scale`` (extension) one apparent-radius scale ``s_i`` per marker follows, last: the
     error both rings of a marker share in images (video fixes' range error is a slow process of
     about 0.06 % over about 1 s, benchmarks/radius_error.py; fed as white fix noise it moved dt_x by
-    5-7 sigma on rendered GoPro video).
+    up to 8 sigma in the batch on rendered GoPro video).
     """
 
     marker_ids: tuple[int, ...]
