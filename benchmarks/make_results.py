@@ -1029,8 +1029,8 @@ def fix_consistency() -> list[str]:
                   "--video gopro --step fix-correlation --no-edge-model --reuse-conics --fix-correlation (fix-correlation-x10: --flights flight2 "
                   "flight3 ... --step fix-correlation-x10 ... --correlation-factor 10); the ninth session's steps, nine cases: ... --flights flight1 "
                   "flight2 flight3 --seeds 8887 8888 8889 --duration 30 --video gopro --no-edge-model --reuse-conics --step before-s9 "
-                  "(then --step radius-scale --radius-scale, and --step radius-constant --radius-scale --radius-scale-time 1e6 "
-                  "--radius-scale-sigma 3e-3)", files)
+                  "(then --step radius-scale --radius-scale, --step radius-constant --radius-scale --radius-scale-time 1e6 "
+                  "--radius-scale-sigma 3e-3, and --step radius-scale-sigma-S --radius-scale --radius-scale-sigma S for S = 1e-3, 3e-4)", files)
     notes = [f"{step}: {p['note']}" for step, p in steps.items() if p.get("note")]
     if notes:
         out += ["Notes on provenance: " + "; ".join(notes) + ".", ""]
@@ -1058,7 +1058,9 @@ def fix_consistency() -> list[str]:
             "(the curvature step's video conics; seed 8889 rendered and run through the vision this session), `radius-scale` = the same "
             "with one apparent-radius scale per marker as a Gauss-Markov state in the UKF and the batch (`radius_scale_state`; "
             "section \"What the rings share\" below); `radius-constant` = the same state held constant for the flight (correlation "
-            "time 1e6 s, sigma 0.3 %: a per-flight radius correction, what a calibration would fix). A mean fix NEES in [2.1, 4.5] "
+            "time 1e6 s, sigma 0.3 %: a per-flight radius correction, what a calibration would fix); `radius-scale-sigma-1e-3` / "
+            "`-3e-4` = the state with its sigma at 0.1 % / 0.03 % (`--radius-scale-sigma`; the measured slow sigmas of the 18 "
+            "flight-markers span 0.03-0.11 %, median 0.062 %, rms 0.070 %): a sensitivity, not a choice of default. A mean fix NEES in [2.1, 4.5] "
             "is the issue's [0.7, 1.5] x 3 dof.", ""]
     rows = []
     for r in d["summary"]:
