@@ -16,7 +16,7 @@ on the rendered video (``video``). Per source:
   (error / sigma) of every parameter at the end.
 
     .venv/bin/python benchmarks/fix_consistency.py [--flights flight2] [--seeds 8887 8888]
-        [--duration 12] [--methods ukf batch] [--step before] [--video clean|gopro] [--cache DIR]
+        [--duration 12] [--methods ukf batch isam2-lag] [--step before] [--video clean|gopro] [--cache DIR]
         [--reuse-conics] [--no-edge-model] [--radius-scale [--radius-scale-sigma S] [--radius-scale-time T]]
         [--out FILE]
 
@@ -109,6 +109,7 @@ def conic_errors(conics, truth) -> dict:
 
 
 FIX_CORRELATION = {"on": False, "factor": None}  # --fix-correlation [--correlation-factor F]: the fix front end's inflation
+METHODS = ("ukf", "batch", "isam2-lag")  # isam2-lag: the fixed-lag smoother (2 s) on ISAM2
 RADIUS_SCALE = {"on": False, "sigma": None, "time": None}  # --radius-scale [--radius-scale-sigma S --radius-scale-time T]
 
 
@@ -173,7 +174,7 @@ def estimator_statistics(flight, method: str, settle: float, conic_covariance: b
     from dataclasses import replace
 
     from evaluation.metrics import rmse
-    from fgloc.estimation.smoothing import SmootherMethod, SmootherOptions, run_smoother
+    from fgloc.estimation.smoothing import FixedLagSolver, SmootherMethod, SmootherOptions, run_smoother
     from fgloc.estimation.ukf import FilterMethod, FilterOptions, run_filter
 
     cpu = time.process_time()
@@ -183,6 +184,9 @@ def estimator_statistics(flight, method: str, settle: float, conic_covariance: b
         result = run_filter(flight, FilterMethod.UKF, FilterOptions(measurements=fixes, **radius_scale_options()))
         trajectory = result.trajectory
         innovations = innovation_statistics(result.updates)
+    elif method == "isam2-lag":  # the fixed-lag smoother on gtsam's ISAM2 (the sliding window has no radius scales)
+        trajectory = run_smoother(flight, SmootherMethod.FIXED_LAG, SmootherOptions(measurements=fixes, fixed_lag_solver=FixedLagSolver.ISAM2,
+                                                                                    **radius_scale_options())).trajectory
     else:
         trajectory = run_smoother(flight, SmootherMethod.BATCH, SmootherOptions(measurements=fixes, **radius_scale_options())).trajectory
     truth = flight.truth
@@ -275,7 +279,7 @@ def summary(runs: list[dict]) -> list[dict]:
             minor = [r[source]["conics"][ring]["minor_rel_mean"] for r in mine for ring in ("outer", "inner")
                      if r[source]["conics"][ring]["minor_rel_mean"] is not None]
             row["minor_rel_mean"] = float(np.mean(minor)) if minor else None
-            for method in ("ukf", "batch"):
+            for method in METHODS:
                 if not all(method in r[source] for r in mine):
                     continue
                 row[f"{method}_rmse_cm"] = (100 * np.sqrt(np.mean([np.square(r[source][method]["rmse_m"]) for r in mine], axis=0))).tolist()
@@ -283,7 +287,7 @@ def summary(runs: list[dict]) -> list[dict]:
                 row[f"{method}_within_2sigma"] = float(np.mean(np.array(z) <= 2.0))
                 row[f"{method}_z_rms"] = float(np.sqrt(np.mean(np.square(z))))
             rows.append(row)
-        for method in ("ukf", "batch"):
+        for method in METHODS:
             conic = next((r for r in rows if r["step"] == step and r["source"] == "conic" and f"{method}_rmse_cm" in r), None)
             for name in ("video", "video_edge_model"):
                 video = next((r for r in rows if r["step"] == step and r["source"] == name and f"{method}_rmse_cm" in r), None)
@@ -320,7 +324,7 @@ def main() -> None:
     parser.add_argument("--seeds", nargs="+", type=int, default=[8887, 8888])
     parser.add_argument("--duration", type=float, default=12.0)
     parser.add_argument("--settle", type=float, default=3.0, help="s after the first estimate before the RMSE counts")
-    parser.add_argument("--methods", nargs="+", default=["ukf", "batch"], choices=["ukf", "batch"])
+    parser.add_argument("--methods", nargs="+", default=["ukf", "batch"], choices=list(METHODS))
     parser.add_argument("--step", default="current", help="label of the code state measured (kept apart in --out)")
     parser.add_argument("--reuse-conics", action="store_true",
                         help="keep the video conics the cache holds (to measure a change of the fix front end alone)")
@@ -362,6 +366,10 @@ def main() -> None:
             atomic_write_text(args.out, json.dumps({"settle_s": args.settle, "runs": list(runs.values()), "summary": rows,
                               "provenance": started}, indent=1))
     print(markdown(rows))
+    for r in rows:
+        if "isam2-lag_rmse_cm" in r:
+            print(f"{r['step']} {r['source']}: fixed lag (ISAM2) RMSE " + " / ".join(f"{v:.1f}" for v in r["isam2-lag_rmse_cm"])
+                  + f" cm, |z|<=2 {100 * r['isam2-lag_within_2sigma']:.0f} %" + (f", video/conic {r['isam2-lag_rmse_ratio']:.2f}" if "isam2-lag_rmse_ratio" in r else ""))
     print(f"-> {args.out}")
 
 
