@@ -1077,6 +1077,13 @@ def fix_consistency() -> list[str]:
     out += table(["step", "source (cases)", "fix NEES two-ring (n)", "fix NEES one-ring (n)", "ring check", "minor axis error",
                   "edge offset (px)", "UKF RMSE E/N/U (cm)", "UKF \\|z\\| <= 2", "batch RMSE E/N/U (cm)", "batch \\|z\\| <= 2",
                   "RMSE video / conic (UKF / batch)"], rows)
+    lag = [r for r in d["summary"] if "isam2-lag_rmse_cm" in r]
+    if lag:
+        out += ["", "The fixed-lag smoother (2 s window) on ISAM2 (`--methods isam2-lag`; the sliding-window solver has no radius "
+                "scales), on the seed-8888 flights only (a fixed-lag run on ISAM2 costs ~1.5 min CPU per 30 s flight on this machine):", ""]
+        out += table(["step", "source (cases)", "RMSE E/N/U (cm)", "\\|z\\| <= 2", "RMSE video / conic"],
+                     [[r["step"], f"{r['source']} ({r['cases']})", trio(r["isam2-lag_rmse_cm"], 1), f"{100 * r['isam2-lag_within_2sigma']:.0f} %",
+                       f(r.get("isam2-lag_rmse_ratio"), 2) if r["source"].startswith("video") else ""] for r in lag])
     gopro = [r for r in runs if r.get("video_preset") == "gopro"]
     if gopro:
         out += ["", "Per flight on the GoPro renders (30 s, one seed each): ratio = position RMSE norm on the video conics over the "
@@ -1089,6 +1096,8 @@ def fix_consistency() -> list[str]:
                 if source not in r:
                     continue
                 e = r[source]
+                if not all(m in e for m in ("ukf", "batch")):  # a fixed-lag-only step: in its own table above
+                    continue
                 cells = []
                 for method in ("ukf", "batch"):
                     ratio = math.hypot(*e[method]["rmse_m"]) / math.hypot(*r["conic"][method]["rmse_m"])
