@@ -17,7 +17,9 @@ import numpy as np
 
 from fgloc.base.flight import Flight
 from fgloc.estimation.measurements import ConicObservations
+from fgloc.estimation.measurements.kinds import MeasurementKind
 from fgloc.estimation.ukf.core import Diagnostics
+from fgloc.estimation.ukf.fix_check import FIX_DIFFERENCE, fix_difference_nis
 from fgloc.estimation.ukf.gating import Gate, Tally
 from fgloc.estimation.ukf.noise import consider_covariance
 from fgloc.estimation.ukf.options import FilterMethod, FilterOptions, FilterResult
@@ -35,6 +37,10 @@ class UpdateOutcome:
     nis: list[float]
     rejected: list[bool]
     accepted: bool
+    # The whole innovation and its covariance when no block was gated (None otherwise or when the
+    # filter does not report them): the fix-difference check (:mod:`.fix_check`) reads them.
+    innovation: np.ndarray | None = None
+    innovation_covariance: np.ndarray | None = None
 
 
 class FilterDriver(Protocol):
@@ -93,6 +99,11 @@ def run_loop(flight: Flight, options: FilterOptions, method: FilterMethod, make_
             dofs = [len(block) for block in update.blocks] if update.blocks is not None else [len(update.y)]
             for stream, kind, nis, rejected, dof in zip(update.streams, update.kinds, outcome.nis, outcome.rejected, dofs):
                 tally.record(t, stream, kind, nis, rejected, outcome.accepted, dof)
+            if outcome.innovation is not None and update.blocks is not None:
+                fix_blocks = [block for block, kind in zip(update.blocks, update.kinds) if kind is MeasurementKind.FIDUCIAL]
+                for first, second in zip(fix_blocks[:-1], fix_blocks[1:]):
+                    tally.updates.append((t, FIX_DIFFERENCE, fix_difference_nis(outcome.innovation, outcome.innovation_covariance, first, second),
+                                          True, len(first)))
         driver.check(t)
         if progress is not None and (e % report_every == 0 or e == n_epochs - 1):
             progress((e + 1) / n_epochs)

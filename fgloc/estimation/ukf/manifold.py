@@ -47,7 +47,9 @@ class ManifoldDriver:
             return UpdateOutcome([result.nis], [result.gated], result.accepted)
         self.mean, self.P, result = self.ukf.update(self.mean, self.P, update.model, update.y, update.R,
                                                     blocks=update.blocks, block_gates=update.gates)
-        return UpdateOutcome(result.block_nis, result.block_gated, result.accepted)
+        whole = result.accepted and not any(result.block_gated)
+        return UpdateOutcome(result.block_nis, result.block_gated, result.accepted,
+                             result.innovation if whole else None, result.innovation_covariance if whole else None)
 
     def read_out(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return self.mean.rotations[0], self.mean.vector, self.P
