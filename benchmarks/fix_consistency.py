@@ -42,6 +42,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from consistency_parameters import parameter_names  # noqa: E402
 from fgloc.base.atomic import atomic_write_text  # noqa: E402
+from fgloc.estimation.ukf.fix_check import FIX_DIFFERENCE  # noqa: E402
 from provenance import provenance  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "fix_consistency.json"
@@ -276,6 +277,13 @@ def summary(runs: list[dict]) -> list[dict]:
             row["edge_bias_px"] = [r[source]["fixes"]["edge_bias_px"] for r in mine]
             row["edge_offset_px"] = [r[source]["fixes"].get("edge_offset_px") for r in mine]
             row["ring_ratio"] = float(np.mean([r[source]["fixes"]["ring_agreement_ratio"] for r in mine]))
+            # The UKF's truth-free checks (median ratio, mean over the cases): the fix NIS and the
+            # two markers' innovation difference (fgloc.estimation.ukf.fix_check), where recorded.
+            for kind in ("fiducial", FIX_DIFFERENCE):
+                ratios = [r[source]["ukf"]["innovations"][kind]["median_ratio"] for r in mine
+                          if kind in r[source].get("ukf", {}).get("innovations", {})]
+                if len(ratios) == len(mine):
+                    row[f"ukf_{kind}_nis_ratio"] = float(np.mean(ratios))
             minor = [r[source]["conics"][ring]["minor_rel_mean"] for r in mine for ring in ("outer", "inner")
                      if r[source]["conics"][ring]["minor_rel_mean"] is not None]
             row["minor_rel_mean"] = float(np.mean(minor)) if minor else None

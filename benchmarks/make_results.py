@@ -1030,7 +1030,8 @@ def fix_consistency() -> list[str]:
                   "flight3 ... --step fix-correlation-x10 ... --correlation-factor 10); the ninth session's steps, nine cases: ... --flights flight1 "
                   "flight2 flight3 --seeds 8887 8888 8889 --duration 30 --video gopro --no-edge-model --reuse-conics --step before-s9 "
                   "(then --step radius-scale --radius-scale, --step radius-constant --radius-scale --radius-scale-time 1e6 "
-                  "--radius-scale-sigma 3e-3, and --step radius-scale-sigma-S --radius-scale --radius-scale-sigma S for S = 1e-3, 3e-4)", files)
+                  "--radius-scale-sigma 3e-3, and --step radius-scale-sigma-S --radius-scale --radius-scale-sigma S for S = 1e-3, 3e-4; "
+                  "--step fix-check --radius-scale, --step fix-check-x4 --radius-scale --fix-correlation --correlation-factor 4)", files)
     notes = [f"{step}: {p['note']}" for step, p in steps.items() if p.get("note")]
     if notes:
         out += ["Notes on provenance: " + "; ".join(notes) + ".", ""]
@@ -1077,6 +1078,18 @@ def fix_consistency() -> list[str]:
     out += table(["step", "source (cases)", "fix NEES two-ring (n)", "fix NEES one-ring (n)", "ring check", "minor axis error",
                   "edge offset (px)", "UKF RMSE E/N/U (cm)", "UKF \\|z\\| <= 2", "batch RMSE E/N/U (cm)", "batch \\|z\\| <= 2",
                   "RMSE video / conic (UKF / batch)"], rows)
+    checks = [r for r in d["summary"] if "ukf_fix_difference_nis_ratio" in r]
+    if checks:
+        out += ["", "The UKF's truth-free checks (`fix-check` steps on; median NIS over its chi-square(3) median, mean over the "
+                "cases; 0.5-2 reads consistent, evaluation.health): the fix NIS, whose innovation covariance H P H' + R is ~30x the "
+                "fix's own covariance (R holds the UAV master-pose term, the same for both markers of a frame), reads ~0.1-0.2 "
+                "whatever the fix covariance; the two markers' innovation difference in one frame (`fix_difference`, "
+                "fgloc.estimation.ukf.fix_check) cancels the master term and reads the fixes. `fix-check` = the radius-scale "
+                "code with the check (`--radius-scale`); `fix-check-x4` = the same with every fix covariance x4 "
+                "(`--fix-correlation --correlation-factor 4`): a conservative covariance the check must flag.", ""]
+        out += table(["step", "source (cases)", "UKF fix NIS ratio", "UKF fix-difference NIS ratio", "fix NEES two-ring / 3 (truth)"],
+                     [[r["step"], f"{r['source']} ({r['cases']})", f(r["ukf_fiducial_nis_ratio"], 2), f(r["ukf_fix_difference_nis_ratio"], 2),
+                       f(r["two_ring_nees"] / 3 if r["two_ring_nees"] is not None else None, 2)] for r in checks])
     lag = [r for r in d["summary"] if "isam2-lag_rmse_cm" in r]
     if lag:
         out += ["", "The fixed-lag smoother (2 s window) on ISAM2 (`--methods isam2-lag`; the sliding-window solver has no radius "
@@ -1105,12 +1118,15 @@ def fix_consistency() -> list[str]:
                     name = max(z, key=lambda k: abs(z[k]))
                     cells += [f(ratio, 2), f"{100 * sum(abs(v) <= 2 for v in z.values()) / len(z):.0f} %", f"{name} {z[name]:+.1f}"]
                 nis = e["ukf"].get("innovations", {}).get("fiducial")
+                difference = e["ukf"].get("innovations", {}).get("fix_difference")
                 corr = e["fixes"].get("correlation_range")
                 corr = "–" if corr is None else f"{f(corr, 2)} / {f(e['fixes']['correlation_lateral'], 2)}"
                 per.append([r["step"], f"{r['flight']} seed {r['seed']}", source, corr, f(e["fixes"]["two_ring"]["nees_mean"], 2),
                             f(e["fixes"]["one_ring"]["nees_mean"], 2), f(e["fixes"]["ring_agreement_ratio"], 2),
-                            "–" if nis is None else f"{f(nis['median_ratio'], 2)} / {f(nis['mean_ratio'], 2)}", *cells])
+                            "–" if nis is None else f"{f(nis['median_ratio'], 2)} / {f(nis['mean_ratio'], 2)}",
+                            "–" if difference is None else f"{f(difference['median_ratio'], 2)} / {f(difference['mean_ratio'], 2)}", *cells])
         out += table(["step", "flight", "source", "fix correlation range / lateral", "fix NEES two-ring", "fix NEES one-ring", "ring check", "UKF fix NIS median / mean ratio",
+                      "UKF fix-difference NIS median / mean ratio",
                       "UKF ratio", "UKF \\|z\\| <= 2", "UKF worst", "batch ratio", "batch \\|z\\| <= 2", "batch worst"], per)
     if (RESULTS / "ring_edge_bias.json").is_file():
         e = load("ring_edge_bias.json")
