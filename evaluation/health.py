@@ -5,9 +5,11 @@ sigmas the estimators gave it, and the bird's motion as the estimates tell it.
   innovation squared (NIS, chi-square with the block's dimension when the filter's model holds);
   for the smoothers, the whitened post-fit residuals per factor type (somewhat below chi-square,
   as the solution absorbs part of the noise); for the fixes themselves, the disagreement of a
-  marker's two rings normalized by the covariances the fixes carry (chi-square(3)), the one
-  statistic that sees the fix covariance alone (the UKF's innovations also carry the UAV's pose
-  error and the state's prediction, which dominate them). Each is summarized by the ratio of its
+  marker's two rings normalized by the covariances the fixes carry (chi-square(3)), which sees the
+  fix covariance alone but not an error both rings share; and the UKF's ``fix_difference`` row, the
+  two markers' fix innovations differenced in each frame
+  (:mod:`fgloc.estimation.ukf.fix_check`), which cancels the UAV's pose error that dominates each
+  fix's own ``fiducial`` NIS (that row reads ~0.1-0.2 whatever the fix covariance). Each is summarized by the ratio of its
   median to the chi-square median: far above 1 the stated sigmas are too small
   (:attr:`Verdict.OVERCONFIDENT`), far below they are larger than the data show
   (:attr:`Verdict.CONSERVATIVE`).
