@@ -64,3 +64,19 @@ def test_difference_nis_is_chi_square_under_its_covariance(seed):
     values = np.array([fix_difference_nis(x, S, first, second) for x in draws])
     assert abs(values.mean() - 3.0) < 0.35
     assert fix_difference_nis(draws[0], S, first, second) == pytest.approx(fix_difference_nis(draws[0] - np.tile(common, 2), S, first, second))
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.integers(0, 2))
+def test_difference_nis_matches_a_dense_solve(seed, place):
+    """The compiled statistic against numpy's solve, for blocks anywhere in a frame's stack."""
+    rng = np.random.default_rng(seed)
+    A = rng.normal(size=(10, 10))
+    S = A @ A.T + 0.1 * np.eye(10)
+    x = rng.normal(size=10)
+    first, second = np.arange(3 * place, 3 * place + 3), np.arange(7, 10) if place < 2 else np.arange(0, 3)
+    D = np.zeros((3, 10))
+    D[:, first] = np.eye(3)
+    D[:, second] -= np.eye(3)
+    expected = (D @ x) @ np.linalg.solve(D @ S @ D.T, D @ x)
+    assert fix_difference_nis(x, S, first, second) == pytest.approx(expected, rel=1e-9)
