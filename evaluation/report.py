@@ -211,7 +211,9 @@ def _figure(name: str, caption: str, draw: Callable, comparison: Comparison) -> 
 INNOVATION_TEXT = (
     "Each measurement type against the sigmas the estimators gave it (no reference trajectory needed). UKF: the normalized innovation squared of "
     "each update (chi-square with the block's dimension if the filter's model holds; it also carries the UAV's pose error and "
-    "the prediction, which dominate a fix's). Fixes: the disagreement of a marker's two rings under the fixes' own "
+    "the prediction, which dominate a fix's, so its fiducial row reads far below 1 whatever the fix sigmas; its fix_difference row, the two "
+    "markers' fix innovations differenced in each frame, cancels the UAV's pose error and is the check of the fix covariance: it does "
+    "not see an error both markers share). Fixes: the disagreement of a marker's two rings under the fixes' own "
     "covariances (chi-square(3); the edge noise is calibrated on it unless fixed by hand, so a large value means the fix "
     "sigmas in use are too small). Smoothers: the whitened post-fit residuals (somewhat below chi-square, as the solution "
     "absorbs part of the noise; mean for median). Verdict: OVERCONFIDENT when the median is more than "
