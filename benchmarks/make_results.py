@@ -1209,6 +1209,29 @@ def radius_scale_conic() -> list[str]:
     return out
 
 
+def fix_check_scaling() -> list[str]:
+    """fix_check_scaling.py: does the UKF's truth-free fix check flag a fix covariance scaled by 0.25 / 4?"""
+    if not (RESULTS / "fix_check_scaling.json").is_file():
+        return []
+    d = load("fix_check_scaling.json")
+    out = section("The UKF's truth-free fix check against a scaled fix covariance",
+                  ".venv/bin/python benchmarks/fix_check_scaling.py --video CACHE/flight1_seed8889_30s_gopro "
+                  "CACHE/flight2_seed8888_30s_gopro CACHE/flight3_seed8887_30s_gopro "
+                  "(CACHE: fix_consistency.py's --cache, the rendered flights)", {"fix_check_scaling.json": d["provenance"]})
+    out += ["Every fix covariance times 0.25 (should read OVERCONFIDENT), 1 (consistent) and 4 (CONSERVATIVE): the UKF's fix NIS "
+            "(`fiducial`) and the two markers' fix-difference NIS (`fix_difference`, fgloc.estimation.ukf.fix_check), median over "
+            "the chi-square(3) median, with the difference's verdict (0.5-2 consistent). Video: the edge model for every conic "
+            "(the conics' own covariances do not scale with it).", ""]
+    scales = list(d["expected"])
+    out += table(["case", *(f"x{s_}: fix NIS / fix difference" for s_ in scales)],
+                 [[c["case"], *(f"{f(c['scales'][s_]['fiducial']['median_ratio'], 2)} / {f(c['scales'][s_]['fix_difference']['median_ratio'], 2)} "
+                                f"({c['scales'][s_]['fix_difference']['verdict']})" for s_ in scales)] for c in d["cases"]])
+    out += [""]
+    out += table(["source", *(f"x{s_} read {d['expected'][s_]}: fix NIS / fix difference" for s_ in scales)],
+                 [[source, *(f"{t[s_]['fiducial']} / {t[s_]['fix_difference']} of {t[s_]['cases']}" for s_ in scales)] for source, t in d["summary"].items()])
+    return out
+
+
 def fix_error_correlation() -> list[str]:
     """fix_error_correlation.py: whether the fixes' errors on the GoPro renders are white."""
     if not (RESULTS / "fix_error_correlation.json").is_file():
@@ -1452,7 +1475,7 @@ def render_doc() -> str:
     for part in (simulator, renderer, ukf_accuracy, ukf_bound, consistency_parameters, consistency_densities, batch_walks, batch_walks_12, consistency_sources, consistency_sources_flight3, peer_ukfm, manifold_vs_vector, manifold_vs_vector_no_heading,
                  manifold_vs_vector_peer, smoothers, fixed_lag_solvers, seeds, lag_study, campaign_study, campaign_efficiency,
                  campaign_machinery, compare, ellipse, ellipse_interleaved, ellipse_robustness, tracking, vision_speed,
-                 faults, clock_alignment, calibration, fisheye, export, report_health, overlay, fix_consistency, radius_error, radius_scale_conic, fix_error_correlation, scale, scale_fixed_lag, batch_speed, planning):
+                 faults, clock_alignment, calibration, fisheye, export, report_health, overlay, fix_consistency, radius_error, radius_scale_conic, fix_check_scaling, fix_error_correlation, scale, scale_fixed_lag, batch_speed, planning):
         lines += part()
     return "\n".join(lines) + "\n"
 
