@@ -2,14 +2,14 @@
 
 A fix's own normalized innovation cannot show its covariance: the innovation covariance of a fix
 is ``H P H' + R`` with ``R`` the fix's covariance plus the UAV master-pose term (~1.5 cm, the same
-for every fix of a frame) and the time-sync term, and on the simulated flights the master term
-is about 30x the fix's own variance, while the master error in the data is slow and
-partly followed by the state. The fix NIS then reads ~0.1-0.2 of its chi-square median whatever
-the fix covariance is (scaling it by 0.25 or 4 moves it 0.17 -> 0.29 / 0.09: CHANGELOG, ninth
-session). The difference of two markers' innovations in one frame cancels the master position
-term exactly (both fixes are in the same camera frame) and most of the attitude term; its
-covariance ``D S D'`` is what the fixes (and the bird's attitude, which the state knows well)
-contribute, so its NIS moves with the stated fix covariance.
+for every fix of a frame) and the time-sync term; the master term dominates the lateral axes,
+while the master error in the data is slow and partly followed by the state. The fix NIS then
+reads far below its chi-square median whatever the fix covariance is (measured: CHANGELOG, ninth
+session, issue 13 second round). The difference of two markers' innovations in one frame cancels
+the master position term exactly (both fixes are in the same camera frame) and most of the
+attitude term; its covariance ``D S D'`` is what the fixes (and the bird's attitude, which the
+state knows well) contribute, so its NIS moves with the stated fix covariance. It does not see
+an error both markers' fixes share.
 """
 
 from __future__ import annotations
