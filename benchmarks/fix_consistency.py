@@ -16,8 +16,9 @@ on the rendered video (``video``). Per source:
   (error / sigma) of every parameter at the end.
 
     .venv/bin/python benchmarks/fix_consistency.py [--flights flight2] [--seeds 8887 8888]
-        [--duration 12] [--methods ukf batch] [--step before] [--video clean|gopro] [--cache DIR]
-        [--reuse-conics] [--no-edge-model] [--out FILE]
+        [--duration 12] [--methods ukf batch isam2-lag] [--step before] [--video clean|gopro] [--cache DIR]
+        [--reuse-conics] [--no-edge-model] [--radius-scale [--radius-scale-sigma S] [--radius-scale-time T]]
+        [--out FILE]
 
 ``--step`` labels the run (the state of the code it measures, e.g. ``before``, ``edge-bias``);
 runs of other steps already in ``--out`` are kept, so the JSON holds the table of each step's
@@ -41,6 +42,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from consistency_parameters import parameter_names  # noqa: E402
 from fgloc.base.atomic import atomic_write_text  # noqa: E402
+from fgloc.estimation.ukf.fix_check import FIX_DIFFERENCE  # noqa: E402
 from provenance import provenance  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results" / "fix_consistency.json"
@@ -108,6 +110,8 @@ def conic_errors(conics, truth) -> dict:
 
 
 FIX_CORRELATION = {"on": False, "factor": None}  # --fix-correlation [--correlation-factor F]: the fix front end's inflation
+METHODS = ("ukf", "batch", "isam2-lag")  # isam2-lag: the fixed-lag smoother (2 s) on ISAM2
+RADIUS_SCALE = {"on": False, "sigma": None, "time": None}  # --radius-scale [--radius-scale-sigma S --radius-scale-time T]
 
 
 def fix_options():
@@ -171,24 +175,37 @@ def estimator_statistics(flight, method: str, settle: float, conic_covariance: b
     from dataclasses import replace
 
     from evaluation.metrics import rmse
-    from fgloc.estimation.smoothing import SmootherMethod, SmootherOptions, run_smoother
+    from fgloc.estimation.smoothing import FixedLagSolver, SmootherMethod, SmootherOptions, run_smoother
     from fgloc.estimation.ukf import FilterMethod, FilterOptions, run_filter
 
     cpu = time.process_time()
     fixes = replace(fix_options(), conic_covariance=conic_covariance)
     innovations = {}
     if method == "ukf":
-        result = run_filter(flight, FilterMethod.UKF, FilterOptions(measurements=fixes))
+        result = run_filter(flight, FilterMethod.UKF, FilterOptions(measurements=fixes, **radius_scale_options()))
         trajectory = result.trajectory
         innovations = innovation_statistics(result.updates)
+    elif method == "isam2-lag":  # the fixed-lag smoother on gtsam's ISAM2 (the sliding window has no radius scales)
+        trajectory = run_smoother(flight, SmootherMethod.FIXED_LAG, SmootherOptions(measurements=fixes, fixed_lag_solver=FixedLagSolver.ISAM2,
+                                                                                    **radius_scale_options())).trajectory
     else:
-        trajectory = run_smoother(flight, SmootherMethod.BATCH, SmootherOptions(measurements=fixes)).trajectory
+        trajectory = run_smoother(flight, SmootherMethod.BATCH, SmootherOptions(measurements=fixes, **radius_scale_options())).trajectory
     truth = flight.truth
     j = int(np.clip(np.searchsorted(truth.t, trajectory.t[-1]), 0, len(truth.t) - 1))
     z = {n: float((trajectory.columns[n][-1] - truth.columns[n][j]) / trajectory.std[n][-1]) for n in parameter_names(flight)}
     errors = {n: float(trajectory.columns[n][-1] - truth.columns[n][j]) for n in parameter_names(flight)}
     return {"rmse_m": rmse(trajectory, truth, t_min=float(trajectory.t[0]) + settle).tolist(), "z": z, "error_m": errors,
             "innovations": innovations, "cpu_s": time.process_time() - cpu}
+
+
+def radius_scale_options() -> dict:
+    """The estimators' radius-scale options of the run (their defaults unless stated)."""
+    out = {"radius_scale_state": RADIUS_SCALE["on"]}
+    if RADIUS_SCALE["sigma"] is not None:
+        out["radius_scale_sigma"] = RADIUS_SCALE["sigma"]
+    if RADIUS_SCALE["time"] is not None:
+        out["radius_scale_time"] = RADIUS_SCALE["time"]
+    return out
 
 
 def innovation_statistics(updates: list[tuple]) -> dict:
@@ -260,10 +277,17 @@ def summary(runs: list[dict]) -> list[dict]:
             row["edge_bias_px"] = [r[source]["fixes"]["edge_bias_px"] for r in mine]
             row["edge_offset_px"] = [r[source]["fixes"].get("edge_offset_px") for r in mine]
             row["ring_ratio"] = float(np.mean([r[source]["fixes"]["ring_agreement_ratio"] for r in mine]))
+            # The UKF's truth-free checks (median ratio, mean over the cases): the fix NIS and the
+            # two markers' innovation difference (fgloc.estimation.ukf.fix_check), where recorded.
+            for kind in ("fiducial", FIX_DIFFERENCE):
+                ratios = [r[source]["ukf"]["innovations"][kind]["median_ratio"] for r in mine
+                          if kind in r[source].get("ukf", {}).get("innovations", {})]
+                if len(ratios) == len(mine):
+                    row[f"ukf_{kind}_nis_ratio"] = float(np.mean(ratios))
             minor = [r[source]["conics"][ring]["minor_rel_mean"] for r in mine for ring in ("outer", "inner")
                      if r[source]["conics"][ring]["minor_rel_mean"] is not None]
             row["minor_rel_mean"] = float(np.mean(minor)) if minor else None
-            for method in ("ukf", "batch"):
+            for method in METHODS:
                 if not all(method in r[source] for r in mine):
                     continue
                 row[f"{method}_rmse_cm"] = (100 * np.sqrt(np.mean([np.square(r[source][method]["rmse_m"]) for r in mine], axis=0))).tolist()
@@ -271,7 +295,7 @@ def summary(runs: list[dict]) -> list[dict]:
                 row[f"{method}_within_2sigma"] = float(np.mean(np.array(z) <= 2.0))
                 row[f"{method}_z_rms"] = float(np.sqrt(np.mean(np.square(z))))
             rows.append(row)
-        for method in ("ukf", "batch"):
+        for method in METHODS:
             conic = next((r for r in rows if r["step"] == step and r["source"] == "conic" and f"{method}_rmse_cm" in r), None)
             for name in ("video", "video_edge_model"):
                 video = next((r for r in rows if r["step"] == step and r["source"] == name and f"{method}_rmse_cm" in r), None)
@@ -308,7 +332,7 @@ def main() -> None:
     parser.add_argument("--seeds", nargs="+", type=int, default=[8887, 8888])
     parser.add_argument("--duration", type=float, default=12.0)
     parser.add_argument("--settle", type=float, default=3.0, help="s after the first estimate before the RMSE counts")
-    parser.add_argument("--methods", nargs="+", default=["ukf", "batch"], choices=["ukf", "batch"])
+    parser.add_argument("--methods", nargs="+", default=["ukf", "batch"], choices=list(METHODS))
     parser.add_argument("--step", default="current", help="label of the code state measured (kept apart in --out)")
     parser.add_argument("--reuse-conics", action="store_true",
                         help="keep the video conics the cache holds (to measure a change of the fix front end alone)")
@@ -320,11 +344,17 @@ def main() -> None:
                         help="fixes with MeasurementOptions.error_correlation (their covariance inflated by their errors' integrated correlation)")
     parser.add_argument("--correlation-factor", type=float, default=None,
                         help="with --fix-correlation: this factor on both axes instead of the flight's estimate (what a correct factor would do)")
+    parser.add_argument("--radius-scale", action="store_true",
+                        help="the UKF and the smoothers with one radius-scale Gauss-Markov state per marker (radius_scale_state)")
+    parser.add_argument("--radius-scale-sigma", type=float, default=None, help="with --radius-scale: its stationary sigma (relative)")
+    parser.add_argument("--radius-scale-time", type=float, default=None,
+                        help="with --radius-scale: its correlation time (s; e.g. 1e6 for a constant per flight)")
     parser.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "fgloc_fix_consistency")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
     FIX_CORRELATION["on"] = args.fix_correlation
     FIX_CORRELATION["factor"] = args.correlation_factor
+    RADIUS_SCALE.update(on=args.radius_scale, sigma=args.radius_scale_sigma, time=args.radius_scale_time)
     previous = json.loads(args.out.read_text()) if args.out.is_file() else None
     runs = {(r["step"], r["flight"], r["seed"], r["duration_s"], r.get("video_preset", "clean")): r for r in (previous["runs"] if previous else [])}
     # Taken now: the code measured is the code loaded at the start, whatever the checkout becomes.
@@ -344,6 +374,10 @@ def main() -> None:
             atomic_write_text(args.out, json.dumps({"settle_s": args.settle, "runs": list(runs.values()), "summary": rows,
                               "provenance": started}, indent=1))
     print(markdown(rows))
+    for r in rows:
+        if "isam2-lag_rmse_cm" in r:
+            print(f"{r['step']} {r['source']}: fixed lag (ISAM2) RMSE " + " / ".join(f"{v:.1f}" for v in r["isam2-lag_rmse_cm"])
+                  + f" cm, |z|<=2 {100 * r['isam2-lag_within_2sigma']:.0f} %" + (f", video/conic {r['isam2-lag_rmse_ratio']:.2f}" if "isam2-lag_rmse_ratio" in r else ""))
     print(f"-> {args.out}")
 
 

@@ -1068,7 +1068,11 @@ def fix_consistency() -> list[str]:
                   "one (flight, seed) per run; the curvature step: ... --flights F --seeds S --duration 30 --video gopro --step curvature "
                   "--no-edge-model; the fix-correlation step: ... --flights flight1 flight2 flight3 --seeds 8887 8888 --duration 30 "
                   "--video gopro --step fix-correlation --no-edge-model --reuse-conics --fix-correlation (fix-correlation-x10: --flights flight2 "
-                  "flight3 ... --step fix-correlation-x10 ... --correlation-factor 10)", files)
+                  "flight3 ... --step fix-correlation-x10 ... --correlation-factor 10); the ninth session's steps, nine cases: ... --flights flight1 "
+                  "flight2 flight3 --seeds 8887 8888 8889 --duration 30 --video gopro --no-edge-model --reuse-conics --step before-s9 "
+                  "(then --step radius-scale --radius-scale, --step radius-constant --radius-scale --radius-scale-time 1e6 "
+                  "--radius-scale-sigma 3e-3, and --step radius-scale-sigma-S --radius-scale --radius-scale-sigma S for S = 1e-3, 3e-4; "
+                  "--step fix-check --radius-scale, --step fix-check-x4 --radius-scale --fix-correlation --correlation-factor 4)", files)
     notes = [f"{step}: {p['note']}" for step, p in steps.items() if p.get("note")]
     if notes:
         out += ["Notes on provenance: " + "; ".join(notes) + ".", ""]
@@ -1092,7 +1096,14 @@ def fix_consistency() -> list[str]:
             "truth from the flight's own series of the two rings' centre difference (`MeasurementOptions.error_correlation`); "
             "its fix NEES is then below 3 by design (each fix's covariance holds the shared error n times). `fix-correlation-x10` = "
             "the same with a stated factor of 10 on both axes (`--correlation-factor 10`, the size the truth's 1 s bins give: "
-            "what a correct factor would do). A mean fix NEES in [2.1, 4.5] is the issue's [0.7, 1.5] x 3 dof.", ""]
+            "what a correct factor would do). `before-s9` = the ninth session's starting code on all nine (flight, seed) cases "
+            "(the curvature step's video conics; seed 8889 rendered and run through the vision this session), `radius-scale` = the same "
+            "with one apparent-radius scale per marker as a Gauss-Markov state in the UKF and the batch (`radius_scale_state`; "
+            "section \"What the rings share\" below); `radius-constant` = the same state held constant for the flight (correlation "
+            "time 1e6 s, sigma 0.3 %: a per-flight radius correction, what a calibration would fix); `radius-scale-sigma-1e-3` / "
+            "`-3e-4` = the state with its sigma at 0.1 % / 0.03 % (`--radius-scale-sigma`; the measured slow sigmas of the 18 "
+            "flight-markers span 0.03-0.11 %, median 0.062 %, rms 0.070 %): a sensitivity, not a choice of default. A mean fix NEES in [2.1, 4.5] "
+            "is the issue's [0.7, 1.5] x 3 dof.", ""]
     rows = []
     for r in d["summary"]:
         cells = []
@@ -1108,6 +1119,25 @@ def fix_consistency() -> list[str]:
     out += table(["step", "source (cases)", "fix NEES two-ring (n)", "fix NEES one-ring (n)", "ring check", "minor axis error",
                   "edge offset (px)", "UKF RMSE E/N/U (cm)", "UKF \\|z\\| <= 2", "batch RMSE E/N/U (cm)", "batch \\|z\\| <= 2",
                   "RMSE video / conic (UKF / batch)"], rows)
+    checks = [r for r in d["summary"] if "ukf_fix_difference_nis_ratio" in r]
+    if checks:
+        out += ["", "The UKF's truth-free checks (`fix-check` steps on; median NIS over its chi-square(3) median, mean over the "
+                "cases; 0.5-2 reads consistent, evaluation.health): the fix NIS, whose innovation covariance H P H' + R is ~30x the "
+                "fix's own covariance (R holds the UAV master-pose term, the same for both markers of a frame), reads ~0.1-0.2 "
+                "whatever the fix covariance; the two markers' innovation difference in one frame (`fix_difference`, "
+                "fgloc.estimation.ukf.fix_check) cancels the master term and reads the fixes. `fix-check` = the radius-scale "
+                "code with the check (`--radius-scale`); `fix-check-x4` = the same with every fix covariance x4 "
+                "(`--fix-correlation --correlation-factor 4`): a conservative covariance the check must flag.", ""]
+        out += table(["step", "source (cases)", "UKF fix NIS ratio", "UKF fix-difference NIS ratio", "fix NEES two-ring / 3 (truth)"],
+                     [[r["step"], f"{r['source']} ({r['cases']})", f(r["ukf_fiducial_nis_ratio"], 2), f(r["ukf_fix_difference_nis_ratio"], 2),
+                       f(r["two_ring_nees"] / 3 if r["two_ring_nees"] is not None else None, 2)] for r in checks])
+    lag = [r for r in d["summary"] if "isam2-lag_rmse_cm" in r]
+    if lag:
+        out += ["", "The fixed-lag smoother (2 s window) on ISAM2 (`--methods isam2-lag`; the sliding-window solver has no radius "
+                "scales), on the seed-8888 flights only (a fixed-lag run on ISAM2 costs ~1.5 min CPU per 30 s flight on this machine):", ""]
+        out += table(["step", "source (cases)", "RMSE E/N/U (cm)", "\\|z\\| <= 2", "RMSE video / conic"],
+                     [[r["step"], f"{r['source']} ({r['cases']})", trio(r["isam2-lag_rmse_cm"], 1), f"{100 * r['isam2-lag_within_2sigma']:.0f} %",
+                       f(r.get("isam2-lag_rmse_ratio"), 2) if r["source"].startswith("video") else ""] for r in lag])
     gopro = [r for r in runs if r.get("video_preset") == "gopro"]
     if gopro:
         out += ["", "Per flight on the GoPro renders (30 s, one seed each): ratio = position RMSE norm on the video conics over the "
@@ -1120,6 +1150,8 @@ def fix_consistency() -> list[str]:
                 if source not in r:
                     continue
                 e = r[source]
+                if not all(m in e for m in ("ukf", "batch")):  # a fixed-lag-only step: in its own table above
+                    continue
                 cells = []
                 for method in ("ukf", "batch"):
                     ratio = math.hypot(*e[method]["rmse_m"]) / math.hypot(*r["conic"][method]["rmse_m"])
@@ -1127,12 +1159,15 @@ def fix_consistency() -> list[str]:
                     name = max(z, key=lambda k: abs(z[k]))
                     cells += [f(ratio, 2), f"{100 * sum(abs(v) <= 2 for v in z.values()) / len(z):.0f} %", f"{name} {z[name]:+.1f}"]
                 nis = e["ukf"].get("innovations", {}).get("fiducial")
+                difference = e["ukf"].get("innovations", {}).get("fix_difference")
                 corr = e["fixes"].get("correlation_range")
                 corr = "–" if corr is None else f"{f(corr, 2)} / {f(e['fixes']['correlation_lateral'], 2)}"
                 per.append([r["step"], f"{r['flight']} seed {r['seed']}", source, corr, f(e["fixes"]["two_ring"]["nees_mean"], 2),
                             f(e["fixes"]["one_ring"]["nees_mean"], 2), f(e["fixes"]["ring_agreement_ratio"], 2),
-                            "–" if nis is None else f"{f(nis['median_ratio'], 2)} / {f(nis['mean_ratio'], 2)}", *cells])
+                            "–" if nis is None else f"{f(nis['median_ratio'], 2)} / {f(nis['mean_ratio'], 2)}",
+                            "–" if difference is None else f"{f(difference['median_ratio'], 2)} / {f(difference['mean_ratio'], 2)}", *cells])
         out += table(["step", "flight", "source", "fix correlation range / lateral", "fix NEES two-ring", "fix NEES one-ring", "ring check", "UKF fix NIS median / mean ratio",
+                      "UKF fix-difference NIS median / mean ratio",
                       "UKF ratio", "UKF \\|z\\| <= 2", "UKF worst", "batch ratio", "batch \\|z\\| <= 2", "batch worst"], per)
     if (RESULTS / "ring_edge_bias.json").is_file():
         e = load("ring_edge_bias.json")
@@ -1147,6 +1182,94 @@ def fix_consistency() -> list[str]:
                        f"{x['inner']['radius_error_px']:+.4f} ± {x['inner']['stderr_px']:.4f}",
                        "–" if "error_times_2r_px2" not in x["outer"] else f"{x['outer']['error_times_2r_px2']:+.2f} / {x['inner']['error_times_2r_px2']:+.2f}",
                        f(x["render_cpu_ms"], 0)] for x in e["rows"]])
+    return out
+
+
+def radius_error() -> list[str]:
+    """radius_error.py: the error both rings of a marker share, constant or process, and which part moves the parameters."""
+    if not (RESULTS / "radius_error.json").is_file():
+        return []
+    d = load("radius_error.json")
+    cases = " ".join(d["cases"])
+    oracle = any("oracle" in c for c in d["cases"].values())
+    out = section("What the rings share: the fixes' range scale error on rendered video",
+                  f".venv/bin/python benchmarks/radius_error.py --cases {cases}" + (" --oracle" if oracle else ""), {"radius_error.json": d["provenance"]},
+                  " (on the 30 s GoPro renders that fix_consistency.py caches)")
+    t = d["summary"]
+    out += ["Two-ring fixes of each marker against truth: s = range error / range (what one apparent-scale error of both rings "
+            "does). Constant = its flight mean; spread = its standard deviation about that; acf = its autocorrelation lags "
+            "apart (frames at 30 fps); the slow part is a first-order Gauss-Markov fit rho(lag) = w exp(-lag / tau) to the lags of "
+            "3-30 frames (share w of the variance, sigma = sqrt(w) x spread). The estimators' `radius_scale_sigma` / "
+            "`radius_scale_time` defaults (0.06 %, 1 s) were set from the first 16 (case, marker) of this table (medians "
+            "0.062 %, 1.06 s); the medians over all of them are below." + (f" Note: {d['provenance']['note']}." if d["provenance"].get("note") else ""), ""]
+    rows = []
+    for case, c in d["cases"].items():
+        for marker, m in c["fixes"].items():
+            if marker == "marker_correlation_1s":
+                continue
+            rows.append([case, marker, str(m["n"]), f"{100 * m['constant']:+.3f}", f"{100 * m['spread']:.3f}",
+                         " / ".join(f"{m['acf'][k]:+.2f}" for k in ("1", "6", "30", "60")), f(m["slow_share"], 2),
+                         f(m["correlation_time_s"], 2), "–" if m["slow_sigma"] is None else f"{100 * m['slow_sigma']:.3f}",
+                         f"{100 * m['one_second_rms']:.3f}"])
+    out += table(["case", "marker", "fixes", "constant (%)", "spread (%)", "acf 1 / 6 / 30 / 60 frames", "slow share", "corr. time (s)",
+                  "slow sigma (%)", "1 s means rms (%)"], rows)
+    out += ["", f"Over the {t['markers']} (case, marker): constant {100 * t['constant_mean']:+.3f} % (spread between cases "
+            f"{100 * t['constant_spread']:.3f} %), spread about it {100 * t['spread_rms']:.3f} % rms, slow share {f(t['slow_share_median'], 2)}, "
+            f"slow sigma {100 * t['slow_sigma_median']:.3f} %, correlation time {f(t['correlation_time_s_median'], 2)} s (medians); the two "
+            f"markers' 1 s means correlate {t['marker_correlation_1s_median']:+.2f} (median)."]
+    if "oracle_within_2sigma" in t:
+        out += ["", "Which part moves the parameters: the batch smoother fed fixes made from the truth plus one part of the measured "
+                "error (rope length, dt x/y/z at the end, over the cases with the oracle):", ""]
+        out += table(["fixes = truth +", "parameters within 2 sigma", "mean \|z\| of dt_x"],
+                     [[label, f"{100 * share:.0f} %", f(t["oracle_dt_x_abs_z_mean"][label], 1)] for label, share in t["oracle_within_2sigma"].items()])
+    return out
+
+
+def radius_scale_conic() -> list[str]:
+    """radius_scale_conic.py: the radius-scale state where there is nothing for it to explain (conic level)."""
+    if not (RESULTS / "radius_scale_conic.json").is_file():
+        return []
+    d = load("radius_scale_conic.json")
+    flights = sorted({r["flight"] for r in d["rows"]})
+    seeds = sorted({r["seed"] for r in d["rows"]})
+    out = section("The radius-scale state at conic level", ".venv/bin/python benchmarks/radius_scale_conic.py", {"radius_scale_conic.json": d["provenance"]})
+    out += [f"Conic-level flights ({', '.join(flights)}; seeds {', '.join(seeds)}; each scenario's own duration), the UKF and the batch "
+            "with `radius_scale_state` off and on, interleaved in one process after a warm-up (CPU = user + sys of each run, loaded "
+            "machine). RMSE after " + f"{d['settle_s']:g} s; \\|z\\| <= 2 over rope, dt and t_F at the end."
+            + (f" Note: {d['provenance']['note']}." if d["provenance"].get("note") else ""), ""]
+    rows = []
+    for r in d["rows"]:
+        share = {s_: 100 * sum(abs(v) <= 2 for v in r[s_]["z"].values()) / len(r[s_]["z"]) for s_ in ("off", "on")}
+        rows.append([f"{r['flight']} seed {r['seed']}", r["method"], trio([100 * v for v in r["off"]["rmse_m"]], 2), trio([100 * v for v in r["on"]["rmse_m"]], 2),
+                     f"{share['off']:.0f} / {share['on']:.0f} %", f"{r['off']['cpu_s']:.1f} / {r['on']['cpu_s']:.1f}"])
+    out += table(["flight", "method", "RMSE E/N/U off (cm)", "RMSE E/N/U on (cm)", "\\|z\\| <= 2 off / on", "CPU off / on (s)"], rows)
+    out += [""]
+    out += table(["method", "runs", "RMSE 3-D off / on (cm)", "ratio on / off (worst flight)", "\\|z\\| <= 2 off / on", "CPU ratio on / off"],
+                 [[m, str(t["runs"]), f"{f(t['rmse_3d_cm']['off'], 2)} / {f(t['rmse_3d_cm']['on'], 2)}", f"{f(t['rmse_ratio'], 3)} ({f(t['worst_flight_ratio'], 3)})",
+                   f"{100 * t['within_2sigma']['off']:.0f} / {100 * t['within_2sigma']['on']:.0f} %", f(t["cpu_ratio"], 2)] for m, t in d["summary"].items()])
+    return out
+
+
+def fix_check_scaling() -> list[str]:
+    """fix_check_scaling.py: does the UKF's truth-free fix check flag a fix covariance scaled by 0.25 / 4?"""
+    if not (RESULTS / "fix_check_scaling.json").is_file():
+        return []
+    d = load("fix_check_scaling.json")
+    out = section("The UKF's truth-free fix check against a scaled fix covariance",
+                  ".venv/bin/python benchmarks/fix_check_scaling.py --video CACHE/flight1_seed8889_30s_gopro "
+                  "CACHE/flight2_seed8888_30s_gopro CACHE/flight3_seed8887_30s_gopro "
+                  "(CACHE: fix_consistency.py's --cache, the rendered flights)", {"fix_check_scaling.json": d["provenance"]})
+    out += ["Every fix covariance times 0.25 (should read OVERCONFIDENT), 1 (consistent) and 4 (CONSERVATIVE): the UKF's fix NIS "
+            "(`fiducial`) and the two markers' fix-difference NIS (`fix_difference`, fgloc.estimation.ukf.fix_check), median over "
+            "the chi-square(3) median, with the difference's verdict (0.5-2 consistent). Video: the edge model for every conic "
+            "(the conics' own covariances do not scale with it).", ""]
+    scales = list(d["expected"])
+    out += table(["case", *(f"x{s_}: fix NIS / fix difference" for s_ in scales)],
+                 [[c["case"], *(f"{f(c['scales'][s_]['fiducial']['median_ratio'], 2)} / {f(c['scales'][s_]['fix_difference']['median_ratio'], 2)} "
+                                f"({c['scales'][s_]['fix_difference']['verdict']})" for s_ in scales)] for c in d["cases"]])
+    out += [""]
+    out += table(["source", *(f"x{s_} read {d['expected'][s_]}: fix NIS / fix difference" for s_ in scales)],
+                 [[source, *(f"{t[s_]['fiducial']} / {t[s_]['fix_difference']} of {t[s_]['cases']}" for s_ in scales)] for source, t in d["summary"].items()])
     return out
 
 
@@ -1409,7 +1532,7 @@ def render_doc() -> str:
     for part in (simulator, renderer, ukf_accuracy, ukf_bound, consistency_parameters, consistency_parameters_true_rope, consistency_noise_terms, consistency_densities, batch_walks, batch_walks_12, consistency_sources, consistency_sources_flight3, peer_ukfm, manifold_vs_vector, manifold_vs_vector_no_heading,
                  manifold_vs_vector_peer, smoothers, fixed_lag_solvers, seeds, lag_study, campaign_study, campaign_efficiency,
                  campaign_machinery, compare, ellipse, ellipse_interleaved, ellipse_robustness, tracking, vision_speed,
-                 faults, clock_alignment, calibration, fisheye, export, report_health, overlay, fix_consistency, fix_error_correlation, scale, scale_fixed_lag, fixed_lag_equality, batch_speed, planning):
+                 faults, clock_alignment, calibration, fisheye, export, report_health, overlay, fix_consistency, radius_error, radius_scale_conic, fix_check_scaling, fix_error_correlation, scale, scale_fixed_lag, fixed_lag_equality, batch_speed, planning):
         lines += part()
     return "\n".join(lines) + "\n"
 

@@ -18,11 +18,25 @@ from numba import njit
 
 from factors.common import RobustKernel, gaussian, robust
 from factors.fiducial import fiducial_position_factor
+from fgloc.base.errors import EstimationError
 from fgloc.base.geometry.so3 import exp_into
 from fgloc.estimation.measurements.arrays import Block, NormalColumns, exposure_group, exposure_views, robust_threshold, robustify
 from fgloc.estimation.measurements.kinds import MeasurementKind
 
 KIND = MeasurementKind.FIDUCIAL
+
+
+def radius_scale_wanted(conics, choice: bool | None) -> bool:
+    """Whether an estimator carries the per-marker radius-scale states: ``choice`` when stated;
+    None (the estimators' default): on unless every conic is the conic simulator's (``source``
+    "sim"), whose fixes are white by construction, so that the state has nothing to explain there
+    and would only cost CPU (+8 % UKF, +16 % batch, no accuracy either way:
+    benchmarks/radius_scale_conic.py); conics measured in images (or of unknown source) get it."""
+    if choice is not None:
+        return bool(choice)
+    if conics is None or len(conics.frame) == 0:
+        return False
+    return conics.source is None or not bool(np.all(np.asarray(conics.source) == "sim"))
 
 
 def ukf_fix(R: np.ndarray, p: np.ndarray, v: np.ndarray, dt: np.ndarray, tf: np.ndarray, delta: float,
@@ -133,7 +147,7 @@ def graph_factors(graph, k: int) -> list[gtsam.NonlinearFactor]:
     """The fiducial position factors of keyframe k (vision floor added, optionally robust)."""
     o = graph.options
     threshold = robust_threshold(3, o.robust_quantile)
-    return [fiducial_position_factor(graph.vision_keys(k, obs.marker), obs.position_C, obs.exposure,
+    return [fiducial_position_factor(graph.fix_keys(k, obs.marker), obs.position_C, obs.exposure,
                                      robust(gaussian(obs.covariance_C + graph.vision_floor), o.robust, threshold))
             for obs in graph.keyframes[k].positions]
 
@@ -144,7 +158,8 @@ _KERNEL_CODES = {RobustKernel.NONE: 0, RobustKernel.HUBER: 1, RobustKernel.CAUCH
 class FiducialBlocks:
     """Every fiducial position factor of the flight as arrays (built once, evaluated per iteration);
     ``keyframes`` (a range) limits them to those keyframes' factors (the fixed lag takes the flight
-    in chunks, so that these arrays stay bounded by the chunk, not the flight)."""
+    in chunks, so that these arrays stay bounded by the chunk, not the flight); with the graph's radius
+    scales, ``(1 + s)`` times the prediction (:mod:`factors.fiducial`)."""
 
     def __init__(self, graph, keyframes: range | None = None):
         self.graph = graph
@@ -161,11 +176,15 @@ class FiducialBlocks:
             g["measured"] = np.array([obs.position_C for _, obs in rows])
             g["threshold"] = robust_threshold(3, o.robust_quantile)
             g["slot"] = np.array([graph.keys.marker_ids.index(m) for m in g["marker"]], dtype=np.int64)
+            if graph.keys.radius_scale:
+                g["scale_keys"] = np.array([graph.keys.scale(k, obs.marker) for k, obs in rows])
 
     def accumulate_keyframe(self, k: int, s, H: np.ndarray, g: np.ndarray, columns: NormalColumns) -> None:
         """Keyframe k's fiducial factors linearized at ``s`` (:class:`StateArrays` of one row) and
         added to the normal equations: ``H += J^T J``, ``g -= J^T r`` over the whitened, robustly
         reweighted rows (what :meth:`blocks` gives for them, accumulated), in one compiled call."""
+        if self.graph.keys.radius_scale:
+            raise EstimationError("fiducial keyframe kernel: the radius-scale state is not in its columns (the sliding window has none)")
         if not self.groups:
             return
         rows = self.groups[0]
@@ -181,6 +200,12 @@ class FiducialBlocks:
         blocks = []
         for g in self.groups:
             c, n, c_pose, n_pose, c_vel, c_marker, c_tau, n_tau, M, key_lists = exposure_views(self.graph, g, s)
+            scaled = "scale_keys" in g
+            if scaled:
+                grow = 1.0 + s.scale[g["k"], g["slot"]]
+                key_lists = key_lists + [g["scale_keys"]]
+                c_scale = c[:, :, None]
+                c = grow[:, None] * c
             residual = c - g["measured"]
             if not with_jacobians:
                 residual = np.einsum("nij,nj->ni", g["whiten"], residual)
@@ -189,6 +214,8 @@ class FiducialBlocks:
                 continue
             I3 = np.broadcast_to(np.eye(3), c_pose.shape[:1] + (3, 3))
             J = [c_pose, c_vel, c_marker, I3, c_tau, M]
+            if scaled:
+                J = [grow[:, None, None] * j for j in J] + [c_scale]
             W = g["whiten"]
             residual = np.einsum("nij,nj->ni", W, residual)
             J = [W @ j for j in J]

@@ -8,6 +8,7 @@ import numpy as np
 
 from fgloc.base.flight import Flight
 from fgloc.estimation.measurements import ConicObservations
+from fgloc.estimation.measurements.fiducial import radius_scale_wanted
 from fgloc.estimation.ukf.core import UnscentedFilter
 from fgloc.estimation.ukf.initialization import initial_state
 from fgloc.estimation.ukf.loop import UpdateOutcome, run_loop
@@ -22,7 +23,8 @@ class ManifoldDriver:
     """State ``(R_GL, vector)`` and its tangent covariance, moved by :class:`UnscentedFilter`."""
 
     def __init__(self, flight: Flight, schedule: Schedule, options: FilterOptions, imu_bias: bool):
-        self.layout = StateLayout(flight.config.marker_ids, imu_bias, clock=options.time_offset_state)
+        self.layout = StateLayout(flight.config.marker_ids, imu_bias, clock=options.time_offset_state,
+                                  radius_scale=radius_scale_wanted(flight.conics, options.radius_scale_state))
         self.ukf = UnscentedFilter(self.layout.space, options.unscented)
         self.diagnostics = self.ukf.diagnostics
         self.noise = process_noise(flight, options, imu_bias)
@@ -32,7 +34,8 @@ class ManifoldDriver:
     def propagate(self, T: float, dR: np.ndarray, dv: np.ndarray, dp: np.ndarray, bridged: bool = False) -> None:
         layout = self.layout
         noise = self.gap_noise if bridged else self.noise
-        self.mean, self.P = self.ukf.propagate(self.mean, self.P, lambda pts, w: process(pts, w, layout, dR, dv, dp, T),
+        decay = noise.scale_decay(T) if layout.radius_scale else None
+        self.mean, self.P = self.ukf.propagate(self.mean, self.P, lambda pts, w: process(pts, w, layout, dR, dv, dp, T, decay),
                                                noise.variances(layout, T))
 
     def vector(self) -> np.ndarray:
@@ -44,7 +47,9 @@ class ManifoldDriver:
             return UpdateOutcome([result.nis], [result.gated], result.accepted)
         self.mean, self.P, result = self.ukf.update(self.mean, self.P, update.model, update.y, update.R,
                                                     blocks=update.blocks, block_gates=update.gates)
-        return UpdateOutcome(result.block_nis, result.block_gated, result.accepted)
+        whole = result.accepted and not any(result.block_gated)
+        return UpdateOutcome(result.block_nis, result.block_gated, result.accepted,
+                             result.innovation if whole else None, result.innovation_covariance if whole else None)
 
     def read_out(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return self.mean.rotations[0], self.mean.vector, self.P
