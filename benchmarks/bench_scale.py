@@ -23,6 +23,7 @@ import json
 import os
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,24 +44,74 @@ MEMORY_TARGET_MB = 1024.0
 
 @dataclass
 class StageRun:
-    """One stage's process: CPU seconds (user + sys), peak RSS (MB), wall seconds, exit code."""
+    """One stage's process: CPU seconds (user + sys, its child processes included), peak RSS (MB) of
+    its largest process, wall seconds, exit code; sampled: the peak sum of RSS over its process tree
+    (MB) and each process's peak RSS (``processes``: label and MB, largest first)."""
 
     cpu_s: float
     peak_rss_mb: float
     wall_s: float
     returncode: int
     load_before: float
+    peak_tree_rss_mb: float | None = None
+    processes: list | None = None
+
+
+TREE_SAMPLE_S = 0.2  # s between samples of the process tree's memory
+
+
+def _tree_rss(pid: int, labels: dict[int, str]) -> dict[int, float]:
+    """VmRSS (MB) of ``pid`` and each of its descendants (/proc; a process gone between two reads
+    is left out). ``labels`` collects a short name of each process seen (its command's module or
+    subcommand)."""
+    found, pending = {}, [pid]
+    while pending:
+        current = pending.pop()
+        try:
+            status = Path(f"/proc/{current}/status").read_text()
+            found[current] = next(int(line.split()[1]) for line in status.splitlines() if line.startswith("VmRSS:")) / 1024.0
+            if current not in labels:
+                words = Path(f"/proc/{current}/cmdline").read_bytes().split(b"\0")
+                job = next((w.decode() for w in words if w.endswith(b".job")), None)
+                labels[current] = Path(job).name.split(".")[1] if job else " ".join(w.decode() for w in words[1:3])
+            for task in Path(f"/proc/{current}/task").iterdir():
+                pending += [int(child) for child in (task / "children").read_text().split()]
+        except (OSError, ValueError, StopIteration):
+            continue
+    return found
 
 
 def run_measured(command: list[str], log: Path) -> StageRun:
-    """Run ``command`` as a child process and measure it alone (``os.wait4`` of its pid)."""
+    """Run ``command`` as a child process and measure it alone (``os.wait4`` of its pid: CPU of it and
+    its children, ru_maxrss of its largest process), with a thread sampling the RSS of its process
+    tree every :data:`TREE_SAMPLE_S` s: a stage that runs its steps in processes of their own holds
+    the parent's memory and a step's at once (the sum counts shared libraries once per process, an
+    upper bound)."""
     load = os.getloadavg()[0]
     start = time.perf_counter()
+    tree_peak, peaks, labels = [0.0], {}, {}
     with open(log, "w") as out:
         process = subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT, env={**os.environ, "COLUMNS": "120"})
+        running = threading.Event()
+        running.set()
+
+        def sample() -> None:
+            while running.is_set():
+                found = _tree_rss(process.pid, labels)
+                tree_peak[0] = max(tree_peak[0], sum(found.values()))
+                for pid, mb in found.items():
+                    peaks[pid] = max(peaks.get(pid, 0.0), mb)
+                time.sleep(TREE_SAMPLE_S)
+
+        sampler = threading.Thread(target=sample, daemon=True)
+        sampler.start()
         _, status, usage = os.wait4(process.pid, 0)
+        running.clear()
+        sampler.join()
     process.returncode = os.waitstatus_to_exitcode(status)
-    return StageRun(usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024.0, time.perf_counter() - start, process.returncode, load)
+    largest = sorted(((labels.get(pid, str(pid)), round(mb, 1)) for pid, mb in peaks.items()), key=lambda item: -item[1])
+    return StageRun(usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024.0, time.perf_counter() - start, process.returncode, load,
+                    tree_peak[0], largest[:8])
 
 
 def stage_command(stage: str, flight: Path, out: Path, compare_methods: str) -> list[str]:
@@ -172,8 +223,10 @@ def print_row(row: dict) -> None:
     error = row["rmse_m"]
     accuracy_text = "" if not error else "  RMSE E/N/U " + "/".join(f"{100 * error[a]:.1f}" for a in ("east", "north", "up")) + " cm"
     print(f"{row['stage']:>10} {row['duration_s']:>6.0f} s  CPU {row['cpu_s']:8.1f} s  x{row['duration_s'] / row['cpu_s']:6.1f} real time  "
-          f"peak RSS {row['peak_rss_mb']:7.0f} MB  wall {row['wall_s']:7.1f} s  load {row['load_before']:.1f}  exit {row['returncode']}"
+          f"peak RSS {row['peak_rss_mb']:7.0f} MB  tree {row.get('peak_tree_rss_mb') or float('nan'):7.0f} MB  wall {row['wall_s']:7.1f} s  load {row['load_before']:.1f}  exit {row['returncode']}"
           + accuracy_text, flush=True)
+    if row.get("processes") and len(row["processes"]) > 1:
+        print("            processes' peak RSS: " + ", ".join(f"{name} {mb:.0f} MB" for name, mb in row["processes"]), flush=True)
 
 
 def summarize_stages(rows: list[dict]) -> dict[str, dict]:
@@ -189,6 +242,7 @@ def summarize_stages(rows: list[dict]) -> dict[str, dict]:
             "longest_s": longest["duration_s"],
             "x_real_time_longest": longest["duration_s"] / longest["cpu_s"],
             "peak_rss_mb_longest": longest["peak_rss_mb"],
+            "peak_tree_rss_mb_longest": longest.get("peak_tree_rss_mb"),
             "memory_under_target": longest["peak_rss_mb"] < MEMORY_TARGET_MB,
         }
     return summary
@@ -238,7 +292,9 @@ def main() -> int:
         result = {
             "scenario": args.scenario, "seed": args.seed, "durations_s": sorted({r["duration_s"] for r in rows}), "stages": stages,
             "memory_target_mb": MEMORY_TARGET_MB, "rows": rows, "summary": summary,
-            "measurement": "each stage an fgloc process; CPU = user + sys and peak RSS = ru_maxrss from os.wait4",
+            "measurement": "each stage an fgloc process; CPU = user + sys (its child processes included) and peak RSS = ru_maxrss "
+                           "(its largest process) from os.wait4; peak_tree_rss_mb: the sum of VmRSS over its process tree and "
+                           f"processes: each one's VmRSS peak, sampled every {TREE_SAMPLE_S} s",
             "provenance": provenance(earlier.get("provenance") if kept else None),
         }
         args.out.parent.mkdir(parents=True, exist_ok=True)

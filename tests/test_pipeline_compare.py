@@ -33,8 +33,9 @@ def flight_dir(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def result(flight_dir: Path):
-    """One full comparison (all three methods and the bound), shared by the tests below."""
-    return compare(flight_dir, flight_dir.parent / "report", use_video=False)
+    """One full comparison (all three methods and the bound, each in its own process as on a long
+    flight), shared by the tests below."""
+    return compare(flight_dir, flight_dir.parent / "report", use_video=False, processes=True)
 
 
 def test_compare_writes_report_and_estimates(result, flight_dir: Path) -> None:
@@ -205,3 +206,25 @@ def test_compare_without_truth_reports_estimates_only(flight_dir: Path, tmp_path
     for name in ("report.md", "report.html"):
         text = page_text((result.out / name).read_text()).replace(str(flight), "")  # this test's own folder is named after truth
         assert "truth" not in text.lower(), name
+
+
+def test_steps_in_their_own_processes_equal_one_process(result, flight_dir: Path, tmp_path: Path) -> None:
+    """``processes`` (the default on long flights, fgloc.app.isolation) only moves where the steps run: the same
+    runs, evaluations, bound and fixes' check as all of them in this process, bit for bit."""
+    here = compare(flight_dir, tmp_path / "here", use_video=False, processes=False)
+    isolated, local = result.comparison, here.comparison
+    assert [(r.name, r.ok, r.error) for r in isolated.runs] == [(r.name, r.ok, r.error) for r in local.runs]
+    for a, b in zip(isolated.runs, local.runs):
+        if a.ok:
+            np.testing.assert_array_equal(a.estimate.position, b.estimate.position)
+            assert set(a.estimate.std) == set(b.estimate.std)
+            for key in a.estimate.std:
+                np.testing.assert_array_equal(a.estimate.std[key], b.estimate.std[key])
+    for name, evaluation in isolated.evaluations.items():
+        other = local.evaluations[name]
+        for field in ("me", "sd", "rmse", "efficiency", "bound_rms"):
+            np.testing.assert_array_equal(getattr(evaluation, field), getattr(other, field))
+        assert evaluation.nees_mean == other.nees_mean or (np.isnan(evaluation.nees_mean) and np.isnan(other.nees_mean))
+    np.testing.assert_array_equal(isolated.bound.std["east"], local.bound.std["east"])
+    np.testing.assert_array_equal(isolated.fix_consistency.agreement, local.fix_consistency.agreement)
+    assert isolated.notes == local.notes

@@ -263,6 +263,9 @@ def compare(
     video: bool | None = typer.Option(None, "--video/--no-video", help="Run the vision pipeline on the flight's video first (default: when it has one)."),
     methods: str = typer.Option("ukf,fixed-lag,batch", help="Comma-separated methods: ukf, ukf-bias, fixed-lag, batch."),
     force: bool = typer.Option(False, help="Replace a non-empty OUT that is not a previous comparison."),
+    isolate: bool | None = typer.Option(None, "--isolate/--no-isolate", help="Run each method, the bound and the fixes' check in a "
+                                        "process of its own, so that each one's memory is freed before the next (default: on flights "
+                                        "longer than 5 minutes, ISOLATE_ABOVE_S in fgloc.app.pipeline; the same results either way)."),
 ) -> None:
     """Run the UKF, fixed-lag and batch smoothers on one flight's conics, evaluate them against the
     truth and write OUT/report.md, OUT/report.html and OUT/<method>/estimate.csv."""
@@ -270,7 +273,7 @@ def compare(
 
     result = run_compare_with_progress(
         directory, out, console, methods=[m.strip() for m in methods.split(",") if m.strip()],
-        measurement=measurement, use_video="auto" if video is None else video, force=force,
+        measurement=measurement, use_video="auto" if video is None else video, force=force, processes=isolate,
     )
     print_comparison(result, Console())
 

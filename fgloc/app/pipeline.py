@@ -21,8 +21,9 @@ import time
 import traceback
 from dataclasses import dataclass, replace
 from enum import Enum
+from functools import partial
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import TYPE_CHECKING, Callable, Sequence
 
 import numpy as np
 
@@ -36,14 +37,17 @@ from evaluation.comparison import (
 )
 from evaluation.health import FixConsistency, InnovationSeries
 from evaluation.metrics import outages as find_outages
-from evaluation.report import ReportPaths, write_report
+from fgloc.app.isolation import release_memory, run_here, run_isolated
 from fgloc.app.outputs import check_output
 from fgloc.base.atomic import OutputKind, atomic_directory, read_output_marker
 from fgloc.base.flight.consistency import check_flight
 from fgloc.base.errors import EstimationError, FglocError, FlightFormatError, OutputExistsError
-from fgloc.base.flight import Flight, Trajectory, load_flight
+from fgloc.base.flight import TRUTH_CSV, Flight, Trajectory, load_flight, read_trajectory
 from fgloc.estimation.smoothing.options import SmootherMethod
 from fgloc.estimation.ukf.options import FilterMethod
+
+if TYPE_CHECKING:
+    from evaluation.report import ReportPaths
 
 # A vision outage is a gap of more than this many frame periods without a conic (two missed frames
 # in a row are common and not what the figures should shade).
@@ -83,6 +87,11 @@ class VideoMode(str, Enum):
 
 
 ALL_METHODS = (Method.UKF, Method.FIXED_LAG, Method.BATCH)
+# Flights longer than this (s) run compare's steps in processes of their own. Measured (ukf, batch
+# and the bound; loaded machine): in one process 27 s CPU and 797 MB peak at 180 s, 1335 MB at 30
+# minutes; isolated, each step's process pays its own imports and flight read (~2.5 s CPU each,
+# +40 % at 180 s) and the peak is the largest step's.
+ISOLATE_ABOVE_S = 300.0
 MEASUREMENTS = ("position", "conic")  # values of fgloc.estimation.smoothing.VisionFactor
 
 
@@ -260,6 +269,38 @@ def attach_points(flight: Flight, t: np.ndarray) -> np.ndarray:
     return p + R @ flight.config.rope.p_BA
 
 
+# The costly steps of a comparison, each ``step(flight, *args, report)`` (fgloc.app.isolation): run
+# in a process of their own (``compare(processes=True)``) or here on the loaded flight.
+
+
+def _method_step(flight: Flight, method: "Method", measurement: str, filter_options, smoother_options, report: Progress) -> MethodRun:
+    return run_method(flight, method, measurement, filter_options, smoother_options, progress=lambda fraction: report(method.value, fraction))
+
+
+def _bound_step(flight: Flight, measurement: str, smoother_options, report: Progress) -> tuple[Trajectory | None, str | None, float | None]:
+    return _bound(flight, measurement, smoother_options, report)
+
+
+def _fix_consistency_step(flight: Flight, filter_options, report: Progress) -> FixConsistency | None:
+    return fix_consistency(flight, filter_options)
+
+
+def _isolated_step(directory: Path, scratch: Path, step, args: tuple, report: Progress, label: str, truth: bool = False):
+    """A step in its own process; a method whose process ended without a result is a failed run."""
+    try:
+        return run_isolated(step, directory, args, scratch, report, truth=truth, label=label)
+    except EstimationError as error:
+        if step is _method_step:
+            return MethodRun(args[0].value, None, 0.0, error_text(error))
+        if step is _bound_step:
+            return None, error_text(error), None
+        return None  # the fixes' consistency: the report stands without it
+
+
+def _step_here(flight: Flight, step, args: tuple, report: Progress, label: str, truth: bool = False):
+    return run_here(step, flight, args, report)
+
+
 def _check_out(out: Path, flight_directory: Path, force: bool) -> None:
     """A previous comparison is replaced without ``force``; anything else as every command's ``--out``
     (:func:`fgloc.app.outputs.check_output`: never the flight, never what fgloc did not write)."""
@@ -278,6 +319,7 @@ def compare(
     filter_options=None,
     smoother_options=None,
     bound: bool = True,
+    processes: bool | None = None,
 ) -> ComparisonResult:
     """Compare filter and smoothers on a flight and write the report folder ``out`` (see the module
     docstring for what is written and the failure policy).
@@ -286,9 +328,12 @@ def compare(
     smoothers' vision factor, ``position`` (marker-centre fixes, the filter's measurement) or
     ``conic`` (direct conic factor); the UKF always uses fixes. ``use_video``: :class:`VideoMode`
     or a bool. ``progress(stage, fraction)`` with stages vision, ukf, fixed-lag, batch, bound,
-    report. ``filter_options``/``smoother_options``: :class:`fgloc.estimation.ukf.options.FilterOptions` and
+    fixes (the fixes' two-ring check), report. ``filter_options``/``smoother_options``: :class:`fgloc.estimation.ukf.options.FilterOptions` and
     :class:`fgloc.estimation.smoothing.SmootherOptions` (defaults when None). ``bound``: compute the
-    Cramer-Rao bound (needs truth).
+    Cramer-Rao bound (needs truth). ``processes``: run each method, the bound and the fixes' two-ring
+    check in a process of its own, one after another (:mod:`fgloc.app.isolation`), so that each one's
+    memory is released before the next; False runs them here, with the same results; None (default)
+    isolates them on flights longer than :data:`ISOLATE_ABOVE_S`.
     Raises :class:`FlightFormatError` for an unreadable flight, :class:`OutputExistsError` for an
     OUT that must not be replaced, :class:`EstimationError` when every method failed."""
     directory, out = Path(flight_directory), Path(out)
@@ -304,7 +349,7 @@ def compare(
         raise EstimationError("no method to compare")
     mode = _video_mode(use_video)
     _check_out(out, directory, force)
-    flight = load_flight(directory)
+    flight = load_flight(directory, truth=False)  # the truth is read where it is used: the bound, the evaluation
     check_flight(flight)
     notes: list[str] = []
     vision_stats = None
@@ -321,7 +366,7 @@ def compare(
         raise EstimationError(f"the vision pipeline is not available ({vision_problem})")
     if mode is not VideoMode.OFF and video and vision_available:
         vision_stats = _run_vision(directory, report)
-        flight = load_flight(directory)
+        flight = load_flight(directory, truth=False)
         conics_source = f"vision pipeline on the flight's video ({vision_stats['conics']} conics, written to conics.csv)"
     else:
         count = 0 if flight.conics is None else len(flight.conics)
@@ -330,55 +375,79 @@ def compare(
             notes.append(f"The flight has a video but the vision pipeline is not available ({vision_problem}); conics.csv was used.")
     if measurement == "conic" and any(isinstance(m.estimator, FilterMethod) for m in methods):
         notes.append("The UKF always uses marker-position fixes (the paper's filter); 'conic' applies to the smoothers.")
-    runs = []
-    for method in methods:
-        report(method.value, 0.0)
-        run = run_method(flight, method, measurement, filter_options, smoother_options,
-                         progress=lambda fraction, name=method.value: report(name, fraction))
-        report(method.value, 1.0)
-        runs.append(run)
-        if "std_not_reported" in run.diagnostics:
-            notes.append(f"{run.name} reported no finite one-sigma for {run.diagnostics['std_not_reported']}; those std columns are left out.")
-    if not any(run.ok for run in runs):
-        raise EstimationError("every method failed: " + "; ".join(f"{r.name}: {r.error}" for r in runs))
-    truth = flight.truth
-    crb, bound_error, bound_runtime = (None, "not requested", None)
-    if bound:
-        crb, bound_error, bound_runtime = _bound(flight, measurement, smoother_options, report)
-    evaluations: dict[str, MethodEvaluation] = {}
-    if truth is not None:
-        for run in runs:
-            if run.ok:
-                try:
-                    evaluations[run.name] = evaluate_method(run, truth, crb)
-                except ValueError as error:
-                    notes.append(f"{run.name} could not be evaluated: {error}")
+    # What the report needs of the flight itself is small: taken now, so that with ``processes``
+    # this process holds no flight while the steps run.
+    duration = flight.end - flight.start
     gaps = vision_outages(flight)
     uav = resample_for_plots(Trajectory(flight.master.t, flight.master.position, flight.master.quaternion))
-    comparison = Comparison(
-        flight=str(directory),
-        duration=flight.end - flight.start,
-        measurement=str(measurement),
-        conics_source=conics_source,
-        runs=runs,
-        evaluations=evaluations,
-        truth=None if truth is None else resample_for_plots(truth),
-        uav_t=uav.t,
-        uav_position=uav.position,
-        bound=crb,
-        bound_error=bound_error,
-        bound_runtime=bound_runtime,
-        outages=gaps,
-        vision=vision_stats,
-        notes=notes,
-        created=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        attach_position=attach_points(flight, uav.t),
-        fix_consistency=fix_consistency(flight, filter_options),
-        visibility=visibility(flight),
-        **_overlay(directory),
-    )
-    report("report", 0.0)
+    attach = attach_points(flight, uav.t)
+    seen = visibility(flight)
+    has_truth = (directory / TRUTH_CSV).is_file()
+    if processes is None:
+        processes = duration > ISOLATE_ABOVE_S
     with atomic_directory(out, OutputKind.REPORT, force=True) as temporary:
+        if processes:
+            del flight
+            release_memory()
+            step = partial(_isolated_step, directory, temporary)
+        else:
+            if has_truth:  # the bound linearizes at the truth
+                flight.truth = read_trajectory(directory / TRUTH_CSV)
+            step = partial(_step_here, flight)
+        runs = []
+        for method in methods:
+            report(method.value, 0.0)
+            run = step(_method_step, (method, measurement, filter_options, smoother_options), report, method.value)
+            report(method.value, 1.0)
+            runs.append(run)
+            if "std_not_reported" in run.diagnostics:
+                notes.append(f"{run.name} reported no finite one-sigma for {run.diagnostics['std_not_reported']}; those std columns are left out.")
+        if not any(run.ok for run in runs):
+            raise EstimationError("every method failed: " + "; ".join(f"{r.name}: {r.error}" for r in runs))
+        crb, bound_error, bound_runtime = (None, "not requested", None)
+        if bound:
+            crb, bound_error, bound_runtime = step(_bound_step, (measurement, smoother_options), report, "bound", truth=True)
+        report("fixes", 0.0)
+        consistency = step(_fix_consistency_step, (filter_options,), report, "fixes")
+        report("fixes", 1.0)
+        truth = (flight.truth if not processes else read_trajectory(directory / TRUTH_CSV)) if has_truth else None
+        del step
+        if not processes:
+            del flight
+        evaluations: dict[str, MethodEvaluation] = {}
+        if truth is not None:
+            for run in runs:
+                if run.ok:
+                    try:
+                        evaluations[run.name] = evaluate_method(run, truth, crb)
+                    except ValueError as error:
+                        notes.append(f"{run.name} could not be evaluated: {error}")
+        comparison = Comparison(
+            flight=str(directory),
+            duration=duration,
+            measurement=str(measurement),
+            conics_source=conics_source,
+            runs=runs,
+            evaluations=evaluations,
+            truth=None if truth is None else resample_for_plots(truth),
+            uav_t=uav.t,
+            uav_position=uav.position,
+            bound=crb,
+            bound_error=bound_error,
+            bound_runtime=bound_runtime,
+            outages=gaps,
+            vision=vision_stats,
+            notes=notes,
+            created=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+            attach_position=attach,
+            fix_consistency=consistency,
+            visibility=seen,
+            **_overlay(directory),
+        )
+        del truth
+        report("report", 0.0)
+        from evaluation.report import ReportPaths, write_report  # matplotlib: not for the steps' processes
+
         save_comparison(comparison, temporary)
         paths = write_report(comparison, temporary)
     report("report", 1.0)
