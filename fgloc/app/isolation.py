@@ -21,9 +21,6 @@ flight already in memory, so both ways compute the same thing. A child that ends
 from __future__ import annotations
 
 import contextlib
-import ctypes
-import ctypes.util
-import gc
 import os
 import pickle
 import subprocess
@@ -116,17 +113,6 @@ def run_isolated(step: Callable, directory: Path | str, args: tuple, scratch: Pa
         for path in files:
             with contextlib.suppress(FileNotFoundError):
                 os.unlink(path)
-
-
-def release_memory() -> None:
-    """Give freed memory back to the operating system: a garbage collection, then glibc's
-    ``malloc_trim`` (freed blocks below glibc's mmap threshold stay in the heap otherwise: a
-    30-minute flight loaded and dropped left 63 of its 106 MB resident). A no-op elsewhere."""
-    gc.collect()
-    name = ctypes.util.find_library("c")
-    if name:
-        with contextlib.suppress(OSError, AttributeError):
-            ctypes.CDLL(name).malloc_trim(0)
 
 
 def run_here(step: Callable, flight, args: tuple, report: Progress | None = None) -> Any:

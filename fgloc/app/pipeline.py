@@ -37,11 +37,12 @@ from evaluation.comparison import (
 )
 from evaluation.health import FixConsistency, InnovationSeries
 from evaluation.metrics import outages as find_outages
-from fgloc.app.isolation import release_memory, run_here, run_isolated
+from fgloc.app.isolation import run_here, run_isolated
 from fgloc.app.outputs import check_output
 from fgloc.base.atomic import OutputKind, atomic_directory, read_output_marker
 from fgloc.base.flight.consistency import check_flight
 from fgloc.base.errors import EstimationError, FglocError, FlightFormatError, OutputExistsError
+from fgloc.base.memory import release_memory
 from fgloc.base.flight import TRUTH_CSV, Flight, Trajectory, load_flight, read_trajectory
 from fgloc.estimation.smoothing.options import SmootherMethod
 from fgloc.estimation.ukf.options import FilterMethod

@@ -447,7 +447,7 @@ class ConicObservations:
         return np.where(self.present[:, 0, None, None], self.normals[:, 0], self.normals[:, 1])
 
 
-_GEOMETRY_CHUNK = 2048  # conics per call of _ring_geometry
+_GEOMETRY_CHUNK = 2048  # conics per call of the per-conic geometry (_ring_geometry, _attitude_geometry, _scale_sensitivity)
 
 
 def _observation_key(options: MeasurementOptions) -> tuple[float, float, bool]:
@@ -765,18 +765,20 @@ def _poses(flight: Flight, obs: ConicObservations, choice: np.ndarray, options: 
     if options.normal_source is NormalSource.ATTITUDE:
         normals, S_normal = _attitude_normals(flight, _exposure_times(flight, obs))
     if options.normal_source is NormalSource.ATTITUDE and _attitude_normal_better(obs, choice, normal, normals, S_normal):
-        # The stacked theta covariances (~85 MB at 30 minutes) live only for the call: the filter
-        # stage's memory peaks in this branch.
-        centre, cov, cov_normal = _attitude_geometry(
-            obs.conics[g_idx, r_idx], radii, normals[g_idx], S_normal[g_idx], flight.config.camera.model.K,
-            np.stack([obs.cov_theta[g_idx, r_idx], obs.own_theta[g_idx, r_idx]], axis=1))
         p_att = np.full((G, 2, 3), np.nan)
         S_att = np.zeros((G, 2, 3, 3))
         S_att_own = np.zeros((G, 2, 3, 3))
         S_n = np.zeros((G, 2, 3, 3))
-        p_att[g_idx, r_idx], S_att[g_idx, r_idx], S_att_own[g_idx, r_idx], S_n[g_idx, r_idx] = centre, cov[:, 0], cov[:, 1], cov_normal
+        # In chunks of rings, each ring's geometry its own: the whole flight's stacked theta
+        # covariances and Jacobian temporaries at once were the filter stage's memory peak.
+        for i in range(0, len(g_idx), _GEOMETRY_CHUNK):
+            g, r = g_idx[i : i + _GEOMETRY_CHUNK], r_idx[i : i + _GEOMETRY_CHUNK]
+            p_att[g, r], cov, S_n[g, r] = _attitude_geometry(
+                obs.conics[g, r], radii[i : i + _GEOMETRY_CHUNK], normals[g], S_normal[g], flight.config.camera.model.K,
+                np.stack([obs.cov_theta[g, r], obs.own_theta[g, r]], axis=1))
+            S_att[g, r], S_att_own[g, r] = cov[:, 0], cov[:, 1]
         finite = np.all(np.isfinite(p_att), axis=2) | ~obs.present
-        attitude = np.all(finite, axis=1) & (centre.size > 0)
+        attitude = np.all(finite, axis=1) & (len(g_idx) > 0)
         p[attitude] = np.where(obs.present[attitude, :, None], p_att[attitude], p[attitude])
         S_unit[attitude] = S_att[attitude]
         S_own[attitude] = S_att_own[attitude]
@@ -785,10 +787,12 @@ def _poses(flight: Flight, obs: ConicObservations, choice: np.ndarray, options: 
         count = np.maximum(obs.present.sum(axis=1), 1)[:, None, None]
         shared[attitude] = (S_n.sum(axis=1) / count)[attitude]
         usable = usable | attitude
-        del centre, cov, cov_normal, p_att, S_att, S_att_own, S_n, finite  # before the scale sensitivity's temporaries
+        del p_att, S_att, S_att_own, S_n, finite
     scale = np.zeros((G, 2, 3))
     if options.edge_bias_px is None or options.edge_bias_px > 0.0 or options.edge_offset_px is None or options.edge_offset_px != 0.0:
-        scale[g_idx, r_idx] = _scale_sensitivity(obs.conics[g_idx, r_idx], radii, normal[g_idx], flight.config.camera.model.K)
+        for i in range(0, len(g_idx), _GEOMETRY_CHUNK):
+            g, r = g_idx[i : i + _GEOMETRY_CHUNK], r_idx[i : i + _GEOMETRY_CHUNK]
+            scale[g, r] = _scale_sensitivity(obs.conics[g, r], radii[i : i + _GEOMETRY_CHUNK], normal[g], flight.config.camera.model.K)
     return _Poses(p, S_unit, normal, ambiguity, shared, usable, attitude, scale, S_own)
 
 
@@ -919,6 +923,9 @@ def fiducial_fixes(flight: Flight, options: MeasurementOptions = MeasurementOpti
     del poses, p, S_unit, S, noise, ambiguity, shared, scale, usable, attitude
     fixes = []
     kept = np.flatnonzero(keep)
+    # Made in their final order, by exposure time then marker (a stable sort, as list.sort was):
+    # sorting the records afterwards held a key tuple per fix at the front end's memory peak.
+    kept = kept[np.lexsort((obs.marker[kept], t[kept]))]
     # Per-fix values as Python lists first: indexing numpy arrays element by element was most of
     # this loop's time.
     present = obs.present[kept].tolist()
@@ -938,7 +945,6 @@ def fiducial_fixes(flight: Flight, options: MeasurementOptions = MeasurementOpti
             own_covariance=int(n_own),
             correlation_range=factors.range, correlation_lateral=factors.lateral,
         ))
-    fixes.sort(key=lambda fix: (fix.t, fix.marker))
     return fixes
 
 

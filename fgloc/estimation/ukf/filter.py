@@ -35,10 +35,12 @@ from __future__ import annotations
 from typing import Callable
 
 from fgloc.base.flight import Flight
+from fgloc.base.memory import release_memory
 from fgloc.estimation.measurements import conic_observations
 from fgloc.estimation.measurements.heading import align_flight_heading
 from fgloc.estimation.ukf.manifold import run_manifold_filter
 from fgloc.estimation.ukf.options import FilterMethod, FilterOptions, FilterResult
+from fgloc.estimation.ukf.schedule import filter_fixes
 from fgloc.estimation.ukf.vector_baseline import run_vector_filter
 
 
@@ -54,13 +56,17 @@ def run_filter(flight: Flight, method: FilterMethod = FilterMethod.UKF, options:
     without making them again.
     Raises :class:`fgloc.base.errors.EstimationError` when the flight has no usable conics."""
     method = FilterMethod(method)
-    # The fix front end's per-conic geometry, once for the run: the heading alignment and the fixes share it.
+    # The fix front end's per-conic geometry, once for the run: the heading alignment and the fixes
+    # share it. It is dropped once the fixes are made (~170 MB at 30 minutes, held through the run).
     observations = conic_observations(flight, options.measurements) if flight.conics is not None else None
     flight, alignment = align_flight_heading(flight, options.measurements, observations)
+    fixes = filter_fixes(flight, options, observations)
+    del observations
+    release_memory()  # the front end's freed temporaries: ~230 MB resident through the run at 30 minutes
     if method in (FilterMethod.UKF, FilterMethod.UKF_BIAS):
-        result = run_manifold_filter(flight, options, progress, imu_bias=method is FilterMethod.UKF_BIAS, observations=observations)
+        result = run_manifold_filter(flight, options, progress, imu_bias=method is FilterMethod.UKF_BIAS, fixes=fixes)
     else:
-        result = run_vector_filter(flight, options, progress, observations=observations)
+        result = run_vector_filter(flight, options, progress, fixes=fixes)
     result.heading_alignment = alignment
     if not keep_fixes:
         result.fixes = None

@@ -16,7 +16,7 @@ from typing import Callable, Protocol
 import numpy as np
 
 from fgloc.base.flight import Flight
-from fgloc.estimation.measurements import ConicObservations
+from fgloc.estimation.measurements import FiducialFix
 from fgloc.estimation.ukf.core import Diagnostics
 from fgloc.estimation.ukf.gating import Gate, Tally
 from fgloc.estimation.ukf.noise import consider_covariance
@@ -61,11 +61,11 @@ class FilterDriver(Protocol):
 
 
 def run_loop(flight: Flight, options: FilterOptions, method: FilterMethod, make_driver: Callable[[Schedule], FilterDriver],
-             progress: Callable[[float], None] | None = None, observations: ConicObservations | None = None) -> FilterResult:
+             progress: Callable[[float], None] | None = None, fixes: list[FiducialFix] | None = None) -> FilterResult:
     """Prepare the schedule, run the filter ``make_driver(schedule)`` over it, and collect the result
-    (``observations``: the flight's conic geometry when already computed)."""
+    (``fixes``: the flight's fixes when already made, :func:`~fgloc.estimation.ukf.schedule.filter_fixes`)."""
     started = time.perf_counter()
-    fixes, schedule = prepare(flight, options, observations)
+    fixes, schedule = prepare(flight, options, fixes)
     driver = make_driver(schedule)
     gate = Gate(options)
     tally = Tally(gate, UKF_KINDS)

@@ -7,7 +7,7 @@ from typing import Callable
 import numpy as np
 
 from fgloc.base.flight import Flight
-from fgloc.estimation.measurements import ConicObservations
+from fgloc.estimation.measurements import FiducialFix
 from fgloc.estimation.ukf.core import UnscentedFilter
 from fgloc.estimation.ukf.initialization import initial_state
 from fgloc.estimation.ukf.loop import UpdateOutcome, run_loop
@@ -55,10 +55,9 @@ class ManifoldDriver:
 
 def run_manifold_filter(flight: Flight, options: FilterOptions = FilterOptions(),
                         progress: Callable[[float], None] | None = None, imu_bias: bool = False,
-                        observations: ConicObservations | None = None) -> FilterResult:
+                        fixes: list[FiducialFix] | None = None) -> FilterResult:
     """The paper's UKF on Lie groups over a flight (see :func:`fgloc.estimation.ukf.filter.run_filter`);
-    ``imu_bias`` adds the bias states (:attr:`FilterMethod.UKF_BIAS`); ``observations`` the flight's
-    conic geometry when already computed."""
+    ``imu_bias`` adds the bias states (:attr:`FilterMethod.UKF_BIAS`); ``fixes`` the flight's fixes
+    when already made."""
     method = FilterMethod.UKF_BIAS if imu_bias else FilterMethod.UKF
-    return run_loop(flight, options, method, lambda schedule: ManifoldDriver(flight, schedule, options, imu_bias), progress,
-                    observations)
+    return run_loop(flight, options, method, lambda schedule: ManifoldDriver(flight, schedule, options, imu_bias), progress, fixes)

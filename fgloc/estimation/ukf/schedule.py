@@ -224,13 +224,18 @@ def build_schedule(flight: Flight, fixes: list[FiducialFix], options: FilterOpti
 
 
 
-def prepare(flight: Flight, options: FilterOptions,
-            observations: ConicObservations | None = None) -> tuple[list[FiducialFix], Schedule]:
-    """Fixes and schedule, with the checks every method needs (``observations``: the flight's conic
-    geometry when already computed)."""
+def filter_fixes(flight: Flight, options: FilterOptions, observations: ConicObservations | None = None) -> list[FiducialFix]:
+    """The flight's fiducial fixes for a filter run, with the checks every method needs
+    (``observations``: the flight's conic geometry when already computed)."""
     if flight.conics is None or len(flight.conics) == 0:
         raise EstimationError("flight has no conics: nothing to filter (run the vision stage or simulate conics)")
     fixes = fiducial_fixes(flight, options.measurements, observations)
     if not fixes:
         raise EstimationError("no usable fiducial fix in the flight's conics")
+    return fixes
+
+
+def prepare(flight: Flight, options: FilterOptions, fixes: list[FiducialFix] | None = None) -> tuple[list[FiducialFix], Schedule]:
+    """Fixes (:func:`filter_fixes`, unless already made) and schedule."""
+    fixes = filter_fixes(flight, options) if fixes is None else fixes
     return fixes, build_schedule(flight, fixes, options)

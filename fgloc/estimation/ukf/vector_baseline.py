@@ -23,7 +23,7 @@ from filterpy.kalman.unscented_transform import unscented_transform
 
 from fgloc.base.errors import EstimationError
 from fgloc.base.flight import Flight
-from fgloc.estimation.measurements import ConicObservations
+from fgloc.estimation.measurements import FiducialFix
 from fgloc.base.geometry.so3 import matrix_to_quaternion, quaternion_to_matrix
 from fgloc.estimation.ukf.core import Diagnostics, SigmaBatch, robust_cholesky
 from fgloc.estimation.ukf.initialization import initial_state
@@ -177,8 +177,7 @@ def _fx(x: np.ndarray, dt: float, dR=None, dv=None, dp=None) -> np.ndarray:
 
 def run_vector_filter(flight: Flight, options: FilterOptions = FilterOptions(),
                       progress: Callable[[float], None] | None = None,
-                      observations: ConicObservations | None = None) -> FilterResult:
+                      fixes: list[FiducialFix] | None = None) -> FilterResult:
     """The additive-quaternion UKF (filterpy) on the same schedule and measurements as
     :func:`fgloc.estimation.ukf.manifold.run_manifold_filter`."""
-    return run_loop(flight, options, FilterMethod.UKF_VECTOR, lambda schedule: VectorDriver(flight, schedule, options), progress,
-                    observations)
+    return run_loop(flight, options, FilterMethod.UKF_VECTOR, lambda schedule: VectorDriver(flight, schedule, options), progress, fixes)
