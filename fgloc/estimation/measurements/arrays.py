@@ -12,7 +12,7 @@ import functools
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import chi2
+from scipy.special import gammaincinv
 
 from factors.common import RobustKernel
 from fgloc.base.geometry.so3 import exp, hat
@@ -23,8 +23,9 @@ E3 = np.array([0.0, 0.0, 1.0])
 @functools.lru_cache(maxsize=None)
 def chi_square_quantile(quantile: float, dimension: int) -> float:
     """``chi2.ppf(quantile, dimension)``, cached: graph building asks for the same few values once
-    per factor (~40 us each uncached)."""
-    return float(chi2.ppf(quantile, dimension))
+    per factor (~40 us each uncached). Computed as scipy.stats computes it, ``2 gammaincinv(k/2, q)``,
+    without importing scipy.stats (0.34 s of CPU at the start of every ``fgloc filter``)."""
+    return float(2.0 * gammaincinv(dimension / 2.0, quantile))
 
 
 def robust_threshold(dimension: int, quantile: float) -> float:

@@ -15,9 +15,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import chi2
 
 from fgloc.base.flight import Flight, Trajectory
+from fgloc.estimation.measurements.arrays import chi_square_quantile
 from fgloc.estimation.measurements.fixes import FiducialFix, camera_pose, fiducial_fixes, predict_fiducial
 
 FAILED_SHARE = 0.5  # of the fixes unexplained, beyond which a run is marked failed
@@ -69,7 +69,7 @@ def vision_consistency(flight: Flight, estimate: Trajectory, fixes: list[Fiducia
     position_var = position_var + config.gnss.position_sigma**2
     S = np.array([f.covariance_C for f in inside]) + np.einsum("nij,nj,nkj->nik", R_CG, position_var, R_CG)
     m2 = np.einsum("ni,ni->n", residual, np.linalg.solve(S, residual[..., None])[..., 0])
-    return VisionConsistency(len(inside), int(np.sum(m2 > chi2.ppf(probability, 3))))
+    return VisionConsistency(len(inside), int(np.sum(m2 > chi_square_quantile(probability, 3))))
 
 
 JUDGE_SPAN = 300.0  # s of flight whose fixes exist at once when a long flight is judged

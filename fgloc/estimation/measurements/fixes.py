@@ -47,7 +47,6 @@ from dataclasses import dataclass, field, replace
 from enum import Enum, IntEnum
 
 import numpy as np
-from scipy.stats import chi2
 
 from fgloc.base.flight import Flight, FlightConfig, Ring
 from fgloc.base.geometry.camera import Camera
@@ -60,12 +59,13 @@ from fgloc.base.geometry.conics import (
     theta_to_conic,
 )
 from fgloc.base.geometry.so3 import hat, wxyz_to_xyzw
+from fgloc.estimation.measurements.arrays import chi_square_quantile
 from fgloc.estimation.measurements.correlation import MIN_PAIRS, INDEPENDENT, CorrelationFactors, correlation_factors, inflate
 from fgloc.estimation.measurements.temporal import tolerance, track_expectation
 
 # Median of the chi-square distribution with 3 degrees of freedom: the ring-disagreement statistic
 # with unit edge noise divided by it gives sigma^2.
-_CHI2_3_MEDIAN = float(chi2.ppf(0.5, 3))
+_CHI2_3_MEDIAN = chi_square_quantile(0.5, 3)
 # Fallback edge noise (px) when a flight has too few two-ring fixes to self-calibrate.
 DEFAULT_EDGE_NOISE_PX = 0.5
 
@@ -172,7 +172,7 @@ class MeasurementOptions:
 
     edge_noise_px: float | None = None
     edge_spacing_px: float = 1.0
-    ring_gate: float = float(chi2.ppf(0.999, 3))
+    ring_gate: float = chi_square_quantile(0.999, 3)
     temporal_window: float = 0.5
     min_score: float = -np.inf
     covariance_floor: float = 1e-8
@@ -692,7 +692,7 @@ def _calibrate(p: np.ndarray, S_unit: np.ndarray, scale: np.ndarray, present: np
     Su_across, Sb_across = PT @ Su @ P, PT @ Sb @ P
     d_along = np.einsum("gi,gi->g", u, d)
     su_along, sb_along = np.einsum("gi,gij,gj->g", u, Su, u), np.einsum("gi,gij,gj->g", u, Sb, u)
-    chi2_2, chi2_1 = float(chi2.ppf(0.5, 2)), float(chi2.ppf(0.5, 1))
+    chi2_2, chi2_1 = chi_square_quantile(0.5, 2), chi_square_quantile(0.5, 1)
     noise, bias = float(np.sqrt(np.median(np.einsum("gi,gi->g", d, np.linalg.solve(Su, d[..., None])[..., 0])) / _CHI2_3_MEDIAN)), 0.0
     for _ in range(20):
         across = lambda sg: np.median(np.einsum("gi,gi->g", d_across, np.linalg.solve(sg**2 * Su_across + bias**2 * Sb_across, d_across[..., None])[..., 0])) - chi2_2  # noqa: E731
@@ -723,7 +723,7 @@ def _attitude_normal_better(obs: ConicObservations, choice: np.ndarray, conic_no
     if rows.sum() < 20:
         return True
     cosine = np.clip(np.einsum("gi,gi->g", conic_normal[rows], normals[rows]), -1.0, 1.0)
-    total = float(np.median(np.arccos(cosine) ** 2) / chi2.ppf(0.5, 2))
+    total = float(np.median(np.arccos(cosine) ** 2) / chi_square_quantile(0.5, 2))
     attitude = float(np.mean(np.trace(S_normal[rows], axis1=1, axis2=2)) / 2.0)
     return attitude < total - attitude
 

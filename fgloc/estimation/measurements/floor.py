@@ -18,14 +18,14 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import brentq
 from scipy.spatial.transform import Rotation, Slerp
-from scipy.stats import chi2
 
 from fgloc.base.flight import Flight
 from fgloc.base.geometry.so3 import wxyz_to_xyzw
+from fgloc.estimation.measurements.arrays import chi_square_quantile
 from fgloc.estimation.measurements.fixes import FiducialFix
 
 GRAVITY = np.array([0.0, 0.0, -9.80665])
-_CHI2_1_MEDIAN = float(chi2.ppf(0.5, 1))
+_CHI2_1_MEDIAN = chi_square_quantile(0.5, 1)
 _MIN_TRIPLES = 30
 
 

@@ -41,7 +41,6 @@ from fgloc.estimation.measurements.heading import align_flight_heading
 from fgloc.estimation.ukf.manifold import run_manifold_filter
 from fgloc.estimation.ukf.options import FilterMethod, FilterOptions, FilterResult
 from fgloc.estimation.ukf.schedule import filter_fixes
-from fgloc.estimation.ukf.vector_baseline import run_vector_filter
 
 
 def run_filter(flight: Flight, method: FilterMethod = FilterMethod.UKF, options: FilterOptions = FilterOptions(),
@@ -66,6 +65,9 @@ def run_filter(flight: Flight, method: FilterMethod = FilterMethod.UKF, options:
     if method in (FilterMethod.UKF, FilterMethod.UKF_BIAS):
         result = run_manifold_filter(flight, options, progress, imu_bias=method is FilterMethod.UKF_BIAS, fixes=fixes)
     else:
+        # filterpy (and the scipy.stats it imports, 0.34 s of CPU) only for the baseline.
+        from fgloc.estimation.ukf.vector_baseline import run_vector_filter
+
         result = run_vector_filter(flight, options, progress, fixes=fixes)
     result.heading_alignment = alignment
     if not keep_fixes:

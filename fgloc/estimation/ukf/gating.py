@@ -5,8 +5,8 @@ from __future__ import annotations
 
 from typing import Iterable
 
-from scipy.stats import chi2
 
+from fgloc.estimation.measurements.arrays import chi_square_quantile
 from fgloc.estimation.measurements.kinds import MeasurementKind
 from fgloc.estimation.ukf.options import FilterOptions
 
@@ -25,7 +25,7 @@ class Gate:
         if self.run.get(stream, 0) >= self.options.max_consecutive_gated:
             return None
         if dof not in self.thresholds:
-            self.thresholds[dof] = float(chi2.ppf(self.options.gate_probability, dof))
+            self.thresholds[dof] = chi_square_quantile(self.options.gate_probability, dof)
         return self.thresholds[dof]
 
     def record(self, stream: str, gated: bool) -> bool:
