@@ -73,7 +73,7 @@ def _tree_rss(pid: int, labels: dict[int, str]) -> dict[int, float]:
             if current not in labels:
                 words = Path(f"/proc/{current}/cmdline").read_bytes().split(b"\0")
                 job = next((w.decode() for w in words if w.endswith(b".job")), None)
-                labels[current] = Path(job).name.split(".")[1] if job else " ".join(w.decode() for w in words[1:3])
+                labels[current] = Path(job).name.split(".")[1] if job else " ".join([Path(words[1].decode()).name, *(w.decode() for w in words[2:3])])
             for task in Path(f"/proc/{current}/task").iterdir():
                 pending += [int(child) for child in (task / "children").read_text().split()]
         except (OSError, ValueError, StopIteration):

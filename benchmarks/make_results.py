@@ -1170,6 +1170,13 @@ def scale() -> list[str]:
             out += [f"- batch on {row['duration_s']:.0f} s: {j['windows']} overlapping windows (`SmootherOptions.batch_window`); at the "
                     f"{j['count']} handovers neighbouring windows' positions differ by at most {100 * j['max_difference_3d_m']:.2f} cm (3D), "
                     f"{j['max_sigma_ratio']:.2f} of the sigma there."]
+    split = [row for row in r["rows"] if len(row.get("processes") or []) > 1]
+    if split:
+        out += [""]
+        for row in split:
+            out += [f"- {row['stage']} on {row['duration_s']:.0f} s ran in {len(row['processes'])} processes: peak RSS of each "
+                    "(sampled every 0.2 s) " + ", ".join(f"{name} {mb:.0f} MB" for name, mb in row["processes"])
+                    + f"; the sum over the process tree at most {row['peak_tree_rss_mb']:.0f} MB (shared libraries counted once per process)."]
     stretched = [row for row in r["rows"] if row.get("stretch_rmse")]
     if stretched:
         out += ["", "RMSE per stretch of the flight (`stretch_rmse`: consecutive stretches of equal length, a short remainder left out): "
