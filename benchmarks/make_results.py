@@ -1214,6 +1214,29 @@ def scale() -> list[str]:
     return out
 
 
+def accuracy_scale() -> list[str]:
+    """accuracy_scale.py: the 30-minute RMSE per axis against several seeds of the short flight."""
+    if not (RESULTS / "accuracy_scale.json").is_file():
+        return []
+    r = load("accuracy_scale.json")
+    seeds = ",".join(str(s) for s in r["seeds"])
+    out = section(f"Accuracy at {r['long_duration_s'] / 60:.0f} minutes against {r['short_duration_s']:.0f} s flights over {len(r['seeds'])} seeds",
+                  f".venv/bin/python benchmarks/accuracy_scale.py --seeds {seeds} --duration {r['short_duration_s']:g} --scenario {r['scenario']}",
+                  {"accuracy_scale.json": r["provenance"]},
+                  f" ({r['scenario']} cut to {r['short_duration_s']:g} s per seed; the long flight's rows from scale.json)")
+    rows = []
+    for method, per_axis in r["verdicts"].items():
+        for axis, v in per_axis.items():
+            rows.append([method, axis, f"{100 * v['short_mean_m']:.2f} ± {100 * v['short_sd_m']:.2f}",
+                         f"{100 * v['short_min_m']:.2f}-{100 * v['short_max_m']:.2f}", f"{100 * v['prediction_bound_95_m']:.2f}",
+                         "–" if v["long_m"] is None else f"{100 * v['long_m']:.2f}",
+                         "–" if v["no_worse"] is None else ("yes" if v["no_worse"] else "**no**")])
+    out += table(["method", "axis", f"{r['short_duration_s']:g} s: mean ± sd (cm)", "min-max (cm)", "95 % prediction bound (cm)",
+                  f"{r['long_duration_s'] / 60:.0f} min (cm)", "no worse"], rows)
+    out += ["", f"Rule: {r['rule']} (one-sided, t distribution with n-1 degrees of freedom, sqrt(1 + 1/n) for a new draw)."]
+    return out
+
+
 def scale_fixed_lag() -> list[str]:
     """bench_scale.py's fixed-lag stage alone (scale_fixed_lag.json), beside scale.json's fixed-lag
     rows of the code before (the sliding window's memory and speed work)."""
@@ -1359,7 +1382,7 @@ def render_doc() -> str:
     for part in (simulator, renderer, ukf_accuracy, ukf_bound, consistency_parameters, consistency_densities, batch_walks, batch_walks_12, consistency_sources, consistency_sources_flight3, peer_ukfm, manifold_vs_vector, manifold_vs_vector_no_heading,
                  manifold_vs_vector_peer, smoothers, fixed_lag_solvers, seeds, lag_study, campaign_study, campaign_efficiency,
                  campaign_machinery, compare, ellipse, ellipse_interleaved, ellipse_robustness, tracking, vision_speed,
-                 faults, clock_alignment, calibration, fisheye, export, report_health, overlay, fix_consistency, fix_error_correlation, scale, scale_fixed_lag, batch_speed, planning):
+                 faults, clock_alignment, calibration, fisheye, export, report_health, overlay, fix_consistency, fix_error_correlation, scale, accuracy_scale, scale_fixed_lag, batch_speed, planning):
         lines += part()
     return "\n".join(lines) + "\n"
 
