@@ -1223,7 +1223,8 @@ def accuracy_scale() -> list[str]:
     out = section(f"Accuracy at {r['long_duration_s'] / 60:.0f} minutes against {r['short_duration_s']:.0f} s flights over {len(r['seeds'])} seeds",
                   f".venv/bin/python benchmarks/accuracy_scale.py --seeds {seeds} --duration {r['short_duration_s']:g} --scenario {r['scenario']}",
                   {"accuracy_scale.json": r["provenance"]},
-                  f" ({r['scenario']} cut to {r['short_duration_s']:g} s per seed; the long flight's rows from scale.json)")
+                  f" ({r['scenario']} cut to {r['short_duration_s']:g} s per seed; the long flight is scale.json's, seed "
+                  f"{next(iter(r['long_rows'].values()), {}).get('seed', '?')}, one flight)")
     rows = []
     for method, per_axis in r["verdicts"].items():
         for axis, v in per_axis.items():
