@@ -69,7 +69,8 @@ def run_isolated(step: Callable, directory: Path | str, args: tuple, scratch: Pa
     """``step(load_flight(directory, truth=truth), *args, report)`` in a child process; its result.
 
     ``scratch``: an existing folder for the job and result files (removed when done; put it on the
-    output's disk, not in a RAM-backed /tmp). ``report(stage, fraction)`` receives the step's
+    output's disk, not in a RAM-backed /tmp). POSIX only: the progress pipe is passed to the child
+    as a file descriptor. ``report(stage, fraction)`` receives the step's
     progress. Raises :class:`EstimationError` when the child ends without a result."""
     name = label or getattr(step, "__name__", "step")
     report = report or (lambda stage, fraction: None)

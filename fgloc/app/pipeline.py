@@ -17,6 +17,7 @@ comparison (has summary.json), or ``force`` is given.
 from __future__ import annotations
 
 import datetime
+import os
 import time
 import traceback
 from dataclasses import dataclass, replace
@@ -384,8 +385,8 @@ def compare(
     attach = attach_points(flight, uav.t)
     seen = visibility(flight)
     has_truth = (directory / TRUTH_CSV).is_file()
-    if processes is None:
-        processes = duration > ISOLATE_ABOVE_S
+    if processes is None:  # the child's progress pipe is passed as a POSIX file descriptor (fgloc.app.isolation)
+        processes = duration > ISOLATE_ABOVE_S and os.name == "posix"
     with atomic_directory(out, OutputKind.REPORT, force=True) as temporary:
         if processes:
             del flight
