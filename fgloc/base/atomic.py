@@ -17,7 +17,7 @@ import tempfile
 import time
 from enum import Enum
 from pathlib import Path
-from typing import IO, Callable, Iterator
+from typing import IO, Callable, Iterable, Iterator
 
 import pandas as pd
 
@@ -80,6 +80,19 @@ def atomic_write_csv(path: Path | str, frame: pd.DataFrame) -> None:
     through an object array of strings (5,000 rows of truth.csv: ~15 MB; 20,000 rows added ~60 MB to
     a simulation's peak)."""
     _atomic_write(path, lambda stream: frame.to_csv(stream, index=False, float_format="%.17g", lineterminator="\n", chunksize=5000))
+
+
+def atomic_write_csv_chunks(path: Path | str, chunks: Iterable[pd.DataFrame]) -> None:
+    """Write consecutive row chunks of one table as CSV atomically, formatted as
+    :func:`atomic_write_csv` formats a whole frame (the header from the first chunk): the caller
+    never holds the whole table as one DataFrame (a 30-minute truth.csv's is an 80 MB copy, at the
+    simulator's memory peak)."""
+
+    def write(stream: IO[str]) -> None:
+        for k, chunk in enumerate(chunks):
+            chunk.to_csv(stream, index=False, header=k == 0, float_format="%.17g", lineterminator="\n")
+
+    _atomic_write(path, write)
 
 
 OUTPUT_MARKER = ".fgloc-output"

@@ -26,7 +26,7 @@ import numpy as np
 import pandas as pd
 import yaml
 
-from fgloc.base.atomic import OutputKind, atomic_directory, atomic_write_csv, atomic_write_text
+from fgloc.base.atomic import OutputKind, atomic_directory, atomic_write_csv, atomic_write_csv_chunks, atomic_write_text
 from fgloc.base.errors import FlightFormatError
 from fgloc.base.flight.types import (
     AHRS_CSV,
@@ -241,9 +241,16 @@ def read_trajectory(path: Path) -> Trajectory:
     return trajectory
 
 
+_WRITE_ROWS = 5000  # samples per chunk of a written trajectory (as atomic_write_csv's pandas chunks)
+
+
 def write_trajectory(path: Path | str, trajectory: Trajectory) -> None:
-    """Write truth.csv / estimate.csv atomically."""
-    atomic_write_csv(path, trajectory.to_frame())
+    """Write truth.csv / estimate.csv atomically, chunk by chunk (no copy of the whole trajectory)."""
+    n = len(trajectory.t)
+    if n == 0:
+        atomic_write_csv(path, trajectory.to_frame())
+        return
+    atomic_write_csv_chunks(path, (trajectory.to_frame(slice(i, i + _WRITE_ROWS)) for i in range(0, n, _WRITE_ROWS)))
 
 
 def _pose_frame(series: PoseSeries) -> pd.DataFrame:

@@ -395,15 +395,15 @@ class Trajectory:
             {k: np.concatenate([p.std[k] for p in parts]) for k in first.std},
         )
 
-    def to_frame(self) -> pd.DataFrame:
-        """A DataFrame with the file's column names."""
-        data: dict[str, np.ndarray] = {"t": self.t}
-        data.update(dict(zip(POSITION_COLUMNS, self.position.T)))
-        data.update(dict(zip(QUATERNION_COLUMNS, self.quaternion.T)))
+    def to_frame(self, rows: slice = slice(None)) -> pd.DataFrame:
+        """A DataFrame with the file's column names (of the samples ``rows``)."""
+        data: dict[str, np.ndarray] = {"t": self.t[rows]}
+        data.update(dict(zip(POSITION_COLUMNS, self.position[rows].T)))
+        data.update(dict(zip(QUATERNION_COLUMNS, self.quaternion[rows].T)))
         if self.velocity is not None:
-            data.update(dict(zip(VELOCITY_COLUMNS, self.velocity.T)))
-        data.update(self.columns)
-        data.update({f"std_{name}": values for name, values in self.std.items()})
+            data.update(dict(zip(VELOCITY_COLUMNS, self.velocity[rows].T)))
+        data.update({name: values[rows] for name, values in self.columns.items()})
+        data.update({f"std_{name}": values[rows] for name, values in self.std.items()})
         return pd.DataFrame(data)
 
     @staticmethod
