@@ -1334,6 +1334,13 @@ def scale() -> list[str]:
             out += [f"- batch on {row['duration_s']:.0f} s: {j['windows']} overlapping windows (`SmootherOptions.batch_window`); at the "
                     f"{j['count']} handovers neighbouring windows' positions differ by at most {100 * j['max_difference_3d_m']:.2f} cm (3D), "
                     f"{j['max_sigma_ratio']:.2f} of the sigma there."]
+    split = [row for row in r["rows"] if len(row.get("processes") or []) > 1]
+    if split:
+        out += [""]
+        for row in split:
+            out += [f"- {row['stage']} on {row['duration_s']:.0f} s ran in {len(row['processes'])} processes: peak RSS of each "
+                    "(sampled every 0.2 s) " + ", ".join(f"{name} {mb:.0f} MB" for name, mb in row["processes"])
+                    + f"; the sum over the process tree at most {row['peak_tree_rss_mb']:.0f} MB (shared libraries counted once per process)."]
     stretched = [row for row in r["rows"] if row.get("stretch_rmse")]
     if stretched:
         out += ["", "RMSE per stretch of the flight (`stretch_rmse`: consecutive stretches of equal length, a short remainder left out): "
@@ -1368,6 +1375,30 @@ def scale() -> list[str]:
     out += ["", "CPU times on the shared 2-core machine grow with its load (the column says the 1-minute load average when "
             "the stage started); peak RSS is steadier. flight2 with seed 20 is survey30 cut to the given duration (the same "
             "scenario but for its name). The imports alone (numpy, pandas, scipy, gtsam, numba) hold about 370 MB of every stage (measured by hand from /proc/self/statm, in no JSON)."]
+    return out
+
+
+def accuracy_scale() -> list[str]:
+    """accuracy_scale.py: the 30-minute RMSE per axis against several seeds of the short flight."""
+    if not (RESULTS / "accuracy_scale.json").is_file():
+        return []
+    r = load("accuracy_scale.json")
+    seeds = ",".join(str(s) for s in r["seeds"])
+    out = section(f"Accuracy at {r['long_duration_s'] / 60:.0f} minutes against {r['short_duration_s']:.0f} s flights over {len(r['seeds'])} seeds",
+                  f".venv/bin/python benchmarks/accuracy_scale.py --seeds {seeds} --duration {r['short_duration_s']:g} --scenario {r['scenario']}",
+                  {"accuracy_scale.json": r["provenance"]},
+                  f" ({r['scenario']} cut to {r['short_duration_s']:g} s per seed; the long flight is scale.json's, seed "
+                  f"{next(iter(r['long_rows'].values()), {}).get('seed', '?')}, one flight)")
+    rows = []
+    for method, per_axis in r["verdicts"].items():
+        for axis, v in per_axis.items():
+            rows.append([method, axis, f"{100 * v['short_mean_m']:.2f} ± {100 * v['short_sd_m']:.2f}",
+                         f"{100 * v['short_min_m']:.2f}-{100 * v['short_max_m']:.2f}", f"{100 * v['prediction_bound_95_m']:.2f}",
+                         "–" if v["long_m"] is None else f"{100 * v['long_m']:.2f}",
+                         "–" if v["no_worse"] is None else ("yes" if v["no_worse"] else "**no**")])
+    out += table(["method", "axis", f"{r['short_duration_s']:g} s: mean ± sd (cm)", "min-max (cm)", "95 % prediction bound (cm)",
+                  f"{r['long_duration_s'] / 60:.0f} min (cm)", "no worse"], rows)
+    out += ["", f"Rule: {r['rule']} (one-sided, t distribution with n-1 degrees of freedom, sqrt(1 + 1/n) for a new draw)."]
     return out
 
 
@@ -1532,7 +1563,7 @@ def render_doc() -> str:
     for part in (simulator, renderer, ukf_accuracy, ukf_bound, consistency_parameters, consistency_parameters_true_rope, consistency_noise_terms, consistency_densities, batch_walks, batch_walks_12, consistency_sources, consistency_sources_flight3, peer_ukfm, manifold_vs_vector, manifold_vs_vector_no_heading,
                  manifold_vs_vector_peer, smoothers, fixed_lag_solvers, seeds, lag_study, campaign_study, campaign_efficiency,
                  campaign_machinery, compare, ellipse, ellipse_interleaved, ellipse_robustness, tracking, vision_speed,
-                 faults, clock_alignment, calibration, fisheye, export, report_health, overlay, fix_consistency, radius_error, radius_scale_conic, fix_check_scaling, fix_error_correlation, scale, scale_fixed_lag, fixed_lag_equality, batch_speed, planning):
+                 faults, clock_alignment, calibration, fisheye, export, report_health, overlay, fix_consistency, radius_error, radius_scale_conic, fix_check_scaling, fix_error_correlation, scale, accuracy_scale, scale_fixed_lag, fixed_lag_equality, batch_speed, planning):
         lines += part()
     return "\n".join(lines) + "\n"
 
