@@ -1220,7 +1220,7 @@ def radius_error() -> list[str]:
     if "oracle_within_2sigma" in t:
         out += ["", "Which part moves the parameters: the batch smoother fed fixes made from the truth plus one part of the measured "
                 "error (rope length, dt x/y/z at the end, over the cases with the oracle):", ""]
-        out += table(["fixes = truth +", "parameters within 2 sigma", "mean \|z\| of dt_x"],
+        out += table(["fixes = truth +", "parameters within 2 sigma", r"mean \|z\| of dt_x"],
                      [[label, f"{100 * share:.0f} %", f(t["oracle_dt_x_abs_z_mean"][label], 1)] for label, share in t["oracle_within_2sigma"].items()])
     return out
 
