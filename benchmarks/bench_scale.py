@@ -46,7 +46,9 @@ MEMORY_TARGET_MB = 1024.0
 class StageRun:
     """One stage's process: CPU seconds (user + sys, its child processes included), peak RSS (MB) of
     its largest process, wall seconds, exit code; sampled: the peak sum of RSS over its process tree
-    (MB) and each process's peak RSS (``processes``: label and MB, largest first)."""
+    (MB), the peak sum of PSS over it (MB: shared pages split among the processes that map them, so
+    the libraries every process loads count once) and each process's peak RSS (``processes``: label
+    and MB, largest first)."""
 
     cpu_s: float
     peak_rss_mb: float
@@ -55,21 +57,28 @@ class StageRun:
     load_before: float
     peak_tree_rss_mb: float | None = None
     processes: list | None = None
+    peak_tree_pss_mb: float | None = None
 
 
 TREE_SAMPLE_S = 0.2  # s between samples of the process tree's memory
 
 
-def _tree_rss(pid: int, labels: dict[int, str]) -> dict[int, float]:
+def _kb_field(text: str, name: str) -> float:
+    """The MB of a ``name: <kB> kB`` line of a /proc file."""
+    return next(int(line.split()[1]) for line in text.splitlines() if line.startswith(name)) / 1024.0
+
+
+def _tree_rss(pid: int, labels: dict[int, str], pss: dict[int, float] | None = None) -> dict[int, float]:
     """VmRSS (MB) of ``pid`` and each of its descendants (/proc; a process gone between two reads
-    is left out). ``labels`` collects a short name of each process seen (its command's module or
-    subcommand)."""
+    is left out); their PSS (MB, smaps_rollup) into ``pss`` when given. ``labels`` collects a short
+    name of each process seen (its command's module or subcommand)."""
     found, pending = {}, [pid]
     while pending:
         current = pending.pop()
         try:
-            status = Path(f"/proc/{current}/status").read_text()
-            found[current] = next(int(line.split()[1]) for line in status.splitlines() if line.startswith("VmRSS:")) / 1024.0
+            found[current] = _kb_field(Path(f"/proc/{current}/status").read_text(), "VmRSS:")
+            if pss is not None:
+                pss[current] = _kb_field(Path(f"/proc/{current}/smaps_rollup").read_text(), "Pss:")
             if current not in labels:
                 words = Path(f"/proc/{current}/cmdline").read_bytes().split(b"\0")
                 job = next((w.decode() for w in words if w.endswith(b".job")), None)
@@ -89,7 +98,7 @@ def run_measured(command: list[str], log: Path) -> StageRun:
     upper bound)."""
     load = os.getloadavg()[0]
     start = time.perf_counter()
-    tree_peak, peaks, labels = [0.0], {}, {}
+    tree_peak, tree_pss_peak, peaks, labels = [0.0], [0.0], {}, {}
     with open(log, "w") as out:
         process = subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT, env={**os.environ, "COLUMNS": "120"})
         running = threading.Event()
@@ -97,8 +106,10 @@ def run_measured(command: list[str], log: Path) -> StageRun:
 
         def sample() -> None:
             while running.is_set():
-                found = _tree_rss(process.pid, labels)
+                pss: dict[int, float] = {}
+                found = _tree_rss(process.pid, labels, pss)
                 tree_peak[0] = max(tree_peak[0], sum(found.values()))
+                tree_pss_peak[0] = max(tree_pss_peak[0], sum(pss.values()))
                 for pid, mb in found.items():
                     peaks[pid] = max(peaks.get(pid, 0.0), mb)
                 time.sleep(TREE_SAMPLE_S)
@@ -111,7 +122,7 @@ def run_measured(command: list[str], log: Path) -> StageRun:
     process.returncode = os.waitstatus_to_exitcode(status)
     largest = sorted(((labels.get(pid, str(pid)), round(mb, 1)) for pid, mb in peaks.items()), key=lambda item: -item[1])
     return StageRun(usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024.0, time.perf_counter() - start, process.returncode, load,
-                    tree_peak[0], largest[:8])
+                    tree_peak[0], largest[:8], tree_pss_peak[0])
 
 
 def stage_command(stage: str, flight: Path, out: Path, compare_methods: str) -> list[str]:
@@ -223,7 +234,7 @@ def print_row(row: dict) -> None:
     error = row["rmse_m"]
     accuracy_text = "" if not error else "  RMSE E/N/U " + "/".join(f"{100 * error[a]:.1f}" for a in ("east", "north", "up")) + " cm"
     print(f"{row['stage']:>10} {row['duration_s']:>6.0f} s  CPU {row['cpu_s']:8.1f} s  x{row['duration_s'] / row['cpu_s']:6.1f} real time  "
-          f"peak RSS {row['peak_rss_mb']:7.0f} MB  tree {row.get('peak_tree_rss_mb') or float('nan'):7.0f} MB  wall {row['wall_s']:7.1f} s  load {row['load_before']:.1f}  exit {row['returncode']}"
+          f"peak RSS {row['peak_rss_mb']:7.0f} MB  tree {row.get('peak_tree_rss_mb') or float('nan'):7.0f} MB (PSS {row.get('peak_tree_pss_mb') or float('nan'):7.0f})  wall {row['wall_s']:7.1f} s  load {row['load_before']:.1f}  exit {row['returncode']}"
           + accuracy_text, flush=True)
     if row.get("processes") and len(row["processes"]) > 1:
         print("            processes' peak RSS: " + ", ".join(f"{name} {mb:.0f} MB" for name, mb in row["processes"]), flush=True)
@@ -243,6 +254,7 @@ def summarize_stages(rows: list[dict]) -> dict[str, dict]:
             "x_real_time_longest": longest["duration_s"] / longest["cpu_s"],
             "peak_rss_mb_longest": longest["peak_rss_mb"],
             "peak_tree_rss_mb_longest": longest.get("peak_tree_rss_mb"),
+            "peak_tree_pss_mb_longest": longest.get("peak_tree_pss_mb"),
             "memory_under_target": longest["peak_rss_mb"] < MEMORY_TARGET_MB,
         }
     return summary
@@ -293,7 +305,8 @@ def main() -> int:
             "scenario": args.scenario, "seed": args.seed, "durations_s": sorted({r["duration_s"] for r in rows}), "stages": stages,
             "memory_target_mb": MEMORY_TARGET_MB, "rows": rows, "summary": summary,
             "measurement": "each stage an fgloc process; CPU = user + sys (its child processes included) and peak RSS = ru_maxrss "
-                           "(its largest process) from os.wait4; peak_tree_rss_mb: the sum of VmRSS over its process tree and "
+                           "(its largest process) from os.wait4; peak_tree_rss_mb: the sum of VmRSS over its process tree, "
+                           "peak_tree_pss_mb: the sum of its PSS (smaps_rollup: shared pages split among the processes that map them) and "
                            f"processes: each one's VmRSS peak, sampled every {TREE_SAMPLE_S} s",
             "provenance": provenance(earlier.get("provenance") if kept else None),
         }

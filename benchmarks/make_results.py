@@ -1340,7 +1340,9 @@ def scale() -> list[str]:
         for row in split:
             out += [f"- {row['stage']} on {row['duration_s']:.0f} s ran in {len(row['processes'])} processes: peak RSS of each "
                     "(sampled every 0.2 s) " + ", ".join(f"{name} {mb:.0f} MB" for name, mb in row["processes"])
-                    + f"; the sum over the process tree at most {row['peak_tree_rss_mb']:.0f} MB (shared libraries counted once per process)."]
+                    + f"; the sum over the process tree at most {row['peak_tree_rss_mb']:.0f} MB (shared libraries counted once per process)"
+                    + (f", its PSS (shared pages split among the processes that map them) at most {row['peak_tree_pss_mb']:.0f} MB."
+                       if row.get("peak_tree_pss_mb") else ".")]
     stretched = [row for row in r["rows"] if row.get("stretch_rmse")]
     if stretched:
         out += ["", "RMSE per stretch of the flight (`stretch_rmse`: consecutive stretches of equal length, a short remainder left out): "
