@@ -167,6 +167,27 @@ def _cholesky_upper(A, U):
 
 
 @njit(cache=True)
+def _damped_cholesky(A, damping, U):
+    """``U`` of ``A`` with Marquardt's damping (relative to the diagonal) added in place: the one
+    factorization of the elimination step and the head solve (False when not positive definite)."""
+    if damping > 0.0:
+        for i in range(A.shape[0]):
+            A[i, i] += damping * max(A[i, i], 1e-12)
+    return _cholesky_upper(A, U)
+
+
+@njit(cache=True)
+def _cholesky_inverse(U):
+    """``A^{-1}`` from ``U`` (:func:`_cholesky_solve` on the identity)."""
+    n = U.shape[0]
+    inverse = np.zeros((n, n))
+    for i in range(n):
+        inverse[i, i] = 1.0
+    _cholesky_solve(U, inverse)
+    return inverse
+
+
+@njit(cache=True)
 def _cholesky_solve(U, B):
     """``A^{-1} B`` from ``A = U^T U`` (B (n, c), solved in place; all columns at once, row by row,
     so that the inner loops run along B's rows)."""
@@ -206,14 +227,10 @@ def _elimination_step(link_H, link_g, F, f, S, damping, a, K, Ainv):
         g[ir] += f[r]
         for c in range(m):
             H[ir, c if c < S else c + S] += F[r, c]
-    A = H[:S, :S].copy()
-    if damping > 0.0:
-        for i in range(S):
-            A[i, i] += damping * max(A[i, i], 1e-12)
     U = np.zeros((S, S))
     E = np.empty((m, m))
     e = np.empty(m)
-    if not _cholesky_upper(A, U):
+    if not _damped_cholesky(H[:S, :S].copy(), damping, U):
         return E, e, False
     X = np.empty((S, 1 + m))
     for i in range(S):
@@ -221,10 +238,7 @@ def _elimination_step(link_H, link_g, F, f, S, damping, a, K, Ainv):
         for c in range(m):
             X[i, 1 + c] = H[i, S + c]
     _cholesky_solve(U, X)
-    I = np.zeros((S, S))
-    for i in range(S):
-        I[i, i] = 1.0
-    _cholesky_solve(U, I)
+    I = _cholesky_inverse(U)
     for i in range(S):
         a[i] = X[i, 0]
         for c in range(m):
@@ -254,18 +268,11 @@ def _head_solve(F, f, damping):
     """The newest keyframe's and the parameters' covariance ``F^{-1}`` and step ``F^{-1} f``
     (False when F is not positive definite; ``damping`` as in :func:`_elimination_step`)."""
     m = F.shape[0]
-    A = F.copy()
-    if damping > 0.0:
-        for i in range(m):
-            A[i, i] += damping * max(F[i, i], 1e-12)
     U = np.zeros((m, m))
-    cov = np.zeros((m, m))
     step = np.zeros(m)
-    if not _cholesky_upper(A, U):
-        return cov, step, False
-    for i in range(m):
-        cov[i, i] = 1.0
-    _cholesky_solve(U, cov)
+    if not _damped_cholesky(F.copy(), damping, U):
+        return np.zeros((m, m)), step, False
+    cov = _cholesky_inverse(U)
     for i in range(m):
         acc = 0.0
         for k in range(m):
