@@ -333,6 +333,14 @@ def demo(
     print_comparison(result, Console())
 
 
+# Help of the fix options `fgloc filter` and `fgloc smooth` share (one text for both).
+FIX_CORRELATION_HELP = ("Inflate each vision fix's covariance by its errors' integrated correlation, estimated from the flight's "
+                        "own ring-difference series (time-correlated fix errors counted once; docs/design.md).")
+RADIUS_SCALE_HELP = ("Estimate one apparent-radius scale per marker (a Gauss-Markov state the fixes' range error shares over "
+                     "~1 s on video; docs/real-flights.md). Default: on for conics measured in images, off for the simulator's "
+                     "conic level; ")
+
+
 def _fix_front_end(correlation: bool):
     """The estimators' fix front end, with the fixes' error-correlation inflation when asked for
     (``--fix-correlation``)."""
@@ -357,13 +365,8 @@ def smooth(
     batch_window: float = typer.Option(180.0, help="Batch: a longer flight is smoothed in overlapping windows of this length (s), "
                                        "in the memory of one window; 0: one batch over the whole flight."),
     batch_overlap: float = typer.Option(30.0, help="Batch: overlap of consecutive windows (s); they hand over in its middle."),
-    fix_correlation: bool = typer.Option(False, "--fix-correlation", help="Inflate each vision fix's covariance by its errors' "
-                                         "integrated correlation, estimated from the flight's own ring-difference series "
-                                         "(time-correlated fix errors counted once; docs/design.md)."),
-    radius_scale: Optional[bool] = typer.Option(None, "--radius-scale/--no-radius-scale", help="Estimate one apparent-radius scale per "
-                                                "marker (a Gauss-Markov state the fixes' range error shares over ~1 s on video; "
-                                                "docs/real-flights.md). Default: on for conics measured in images, off for the "
-                                                "simulator's conic level; batch and isam2 only (the sliding-window fixed lag has none)."),
+    fix_correlation: bool = typer.Option(False, "--fix-correlation", help=FIX_CORRELATION_HELP),
+    radius_scale: Optional[bool] = typer.Option(None, "--radius-scale/--no-radius-scale", help=RADIUS_SCALE_HELP + "batch and isam2 only (the sliding-window fixed lag has none)."),
     force: bool = typer.Option(False, help="Overwrite a non-empty OUT."),
     accept_gated: bool = typer.Option(False, "--accept-gated", help="Exit 0 even when the estimate cannot explain most vision fixes."),
     rig_drift: float = typer.Option(0.0, "--rig-drift", help="Random-walk density (m/sqrt(s)) of the rope length, camera offset and marker centres, as for `fgloc filter`: 0 (default) for a rig constant within the flight (the batch graph's floor); set it for one that creeps."),
@@ -444,13 +447,8 @@ def filter_command(
     out: Path = typer.Option(..., "--out", help="Output folder for estimate.csv (must be empty unless --force)."),
     method: str = typer.Option("ukf", "--method", help="ukf (UKF on Lie groups, the paper's state), ukf-bias (plus IMU bias states) or ukf-vector (additive-quaternion baseline)."),
     imu_bias: bool = typer.Option(False, "--imu-bias", help="Same as --method ukf-bias (kept for existing scripts)."),
-    fix_correlation: bool = typer.Option(False, "--fix-correlation", help="Inflate each vision fix's covariance by its errors' "
-                                         "integrated correlation, estimated from the flight's own ring-difference series "
-                                         "(time-correlated fix errors counted once; docs/design.md)."),
-    radius_scale: Optional[bool] = typer.Option(None, "--radius-scale/--no-radius-scale", help="Estimate one apparent-radius scale per "
-                                                "marker (a Gauss-Markov state the fixes' range error shares over ~1 s on video; "
-                                                "docs/real-flights.md). Default: on for conics measured in images, off for the "
-                                                "simulator's conic level; not with ukf-vector."),
+    fix_correlation: bool = typer.Option(False, "--fix-correlation", help=FIX_CORRELATION_HELP),
+    radius_scale: Optional[bool] = typer.Option(None, "--radius-scale/--no-radius-scale", help=RADIUS_SCALE_HELP + "not with ukf-vector."),
     force: bool = typer.Option(False, "--force", help="Overwrite a non-empty output folder."),
     accept_gated: bool = typer.Option(False, "--accept-gated", help=f"Exit 0 even when more than {MAX_GATED_SHARE:.0%} of the vision fixes were gated."),
     rig_drift: float = typer.Option(0.0, "--rig-drift", help="Random-walk density (m/sqrt(s)) of the rope length, camera offset and marker centres: 0 (default) for a rig that is constant within the flight; set it for one that creeps (1e-4 was the filter's walk before)."),
